@@ -1,0 +1,482 @@
+"""Default parameters: frozen dataclasses with units, ranges and sources.
+
+Every parameter is a field of a frozen dataclass *block*; its metadata holds the unit, the
+allowed range, a one-line description and where the default comes from. A whole run is
+described by one :class:`Params` tree, addressed with dotted keys (``marble.volume_m3``),
+loadable from TOML or JSON, overridable with ``key=value`` strings, and dumped to
+``params.json`` so a run can be reproduced bit for bit.
+
+The defaults are chosen together (see ``docs/parameters.md``): with them the paper's
+trajectory ``x_d = 3 sin(2 pi t / 50) cm`` is feasible in all three setups within the paper's
+actuator ranges, and no magnet captures the marble inside its crossover distance.
+
+Examples
+--------
+>>> p = default_params()
+>>> p.marble.radius_m
+0.0015
+>>> q = override(p, {"coil.fixed_current_a": "1.2"})
+>>> q.coil.fixed_current_a
+1.2
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, describe_range
+
+MU0 = 4e-7 * math.pi  # vacuum permeability in T m / A (the 2019 SI value differs by 1e-10)
+
+
+def p(
+    default: Any,
+    unit: str,
+    doc: str,
+    source: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """A parameter field: default plus metadata (unit, range or choices, doc, source)."""
+    meta = dict(unit=unit, doc=doc, source=source, lo=lo, hi=hi, lo_open=lo_open,
+                hi_open=hi_open, choices=choices)
+    return field(default=default, metadata=meta)
+
+
+class Block:
+    """Mixin for parameter blocks: validates every field against its metadata."""
+
+    _prefix = ""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            m = f.metadata
+            if not m:
+                continue
+            name = f"{self._prefix}.{f.name}" if self._prefix else f.name
+            if m["choices"] is not None:
+                if v not in m["choices"]:
+                    raise ParameterError(name, v, "", "one of " + ", ".join(m["choices"]))
+                continue
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, (int, float)):
+                if not math.isfinite(float(v)):
+                    raise ParameterError(name, v, m["unit"], "a finite number")
+                lo, hi = m["lo"], m["hi"]
+                bad = (lo is not None and (v < lo or (m["lo_open"] and v == lo))) or (
+                    hi is not None and (v > hi or (m["hi_open"] and v == hi))
+                )
+                if bad:
+                    rng = describe_range(lo, hi, m["lo_open"], m["hi_open"])
+                    raise ParameterError(name, v, m["unit"], rng)
+
+
+@dataclass(frozen=True)
+class FerrofluidMarble(Block):
+    """The ferrofluid marble (FM): a ferrofluid droplet coated in hydrophobic powder."""
+
+    _prefix = "marble"
+    volume_m3: float = p(4.0 / 3.0 * math.pi * 1.5e-3**3, "m^3",
+                         "liquid volume of the marble (14.1 uL, radius 1.5 mm)",
+                         "physics notes, reference parameter set (R = 1.5 mm)", 0.0, 1e-6, True)
+    density_kg_m3: float = p(1200.0, "kg/m^3", "density of the ferrofluid core",
+                             "physics notes: EMG 70x datasheets 1100-1290", 100.0, 20000.0)
+    chi: float = p(1.5, "1", "intrinsic SI volume susceptibility chi0 of the ferrofluid",
+                   "EMG 707 datasheet 1.51 (physics notes); gives chi_eff = 1.0", 0.0, 100.0)
+    demagnetisation: bool = p(True, "", "use chi_eff = 3 chi / (3 + chi) for a sphere",
+                              "physics notes, Eq 3 check")
+    magnetisation: str = p("linear", "", "linear M = chi_eff H, or Langevin saturation",
+                           "physics notes: linear is fine at a few mT",
+                           choices=("linear", "langevin"))
+    saturation_t: float = p(0.011, "T", "saturation magnetisation mu0 Ms (Langevin option)",
+                            "EMG 707 datasheet 11 mT (physics notes)", 0.0, 2.0, True)
+    beta: float = p(1.0, "1", "friction correction factor of Eq 2",
+                    "physics notes reference set; measured values vary (Ooi 2016)", 0.0, 1e4, True)
+    viscosity_pa_s: float = p(1.0e-3, "Pa s", "dynamic viscosity mu of Eq 2",
+                              "water, 1.0 mPa s (physics notes)", 0.0, 10.0, True)
+    contact_angle_deg: float = p(150.0, "deg", "apparent contact angle with the water (capillarity)",
+                                 "physics notes, Cheerios figures (theta = 150 deg)", 90.0, 180.0)
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the spherical marble in m."""
+        return round((3.0 * self.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0), 15)
+
+    @property
+    def mass_kg(self) -> float:
+        """Mass in kg."""
+        return self.density_kg_m3 * self.volume_m3
+
+    @property
+    def chi_eff(self) -> float:
+        """Effective susceptibility (demagnetising factor 1/3 when switched on)."""
+        return 3.0 * self.chi / (3.0 + self.chi) if self.demagnetisation else self.chi
+
+    @property
+    def drag_n_s_per_m(self) -> float:
+        """Drag coefficient c = 6 pi beta R mu of Eq 2, in N s / m."""
+        return 6.0 * math.pi * self.beta * self.radius_m * self.viscosity_pa_s
+
+
+@dataclass(frozen=True)
+class LiquidMarble(Block):
+    """A non-magnetic liquid marble (water in PTFE powder) for the carry task."""
+
+    _prefix = "liquid"
+    volume_m3: float = p(4.0 / 3.0 * math.pi * 1.5e-3**3, "m^3", "volume (14.1 uL, R = 1.5 mm)",
+                         "chosen equal to the FM, as in Fig 10a", 0.0, 1e-6, True)
+    density_kg_m3: float = p(998.0, "kg/m^3", "density (water core)", "water", 100.0, 20000.0)
+    beta: float = p(1.0, "1", "friction correction factor", "same as the FM", 0.0, 1e4, True)
+    viscosity_pa_s: float = p(1.0e-3, "Pa s", "viscosity in Eq 2", "water", 0.0, 10.0, True)
+    contact_angle_deg: float = p(150.0, "deg", "apparent contact angle with the water",
+                                 "physics notes (PTFE-coated marble)", 90.0, 180.0)
+
+
+@dataclass(frozen=True)
+class Coil(Block):
+    """Helmholtz coils: calibration, limits, electrical model, optional finite-loop geometry."""
+
+    _prefix = "coil"
+    k_t_per_a: float = p(1.817e-3, "T/A", "calibration B = k I along z in the workspace",
+                         "paper Eq 13 (1.817 mT/A, R^2 = 0.9771)", 0.0, 1.0, True)
+    max_current_a: float = p(2.0, "A", "current limit of the driver (+-)",
+                             "chosen: above the paper's -1 .. +1.2 A range", 0.0, 50.0, True)
+    fixed_current_a: float = p(1.5, "A", "constant current in Setups 2 and 3",
+                               "physics notes reference set", -50.0, 50.0)
+    resistance_ohm: float = p(2.0, "ohm", "resistance of the coil pair (energy I^2 R)",
+                              "chosen: about 2 x 200 turns of 1 mm copper at R = 10 cm", 0.0, 1e3, True)
+    inductance_h: float = p(0.01, "H", "inductance; current lags its command with L/R",
+                            "chosen: L/R = 5 ms, fast against the 33 ms camera period", 0.0, 10.0)
+    slew_a_per_s: float = p(20.0, "A/s", "slew-rate limit of the current driver",
+                            "chosen: a typical linear driver; matches the firmware default",
+                            0.0, 1e4, True)
+    model: str = p("uniform", "", "plant coil model: uniform field k I, or finite loops",
+                   "uniform is the paper's assumption", choices=("uniform", "loops"))
+    loop_radius_m: float = p(0.10, "m", "radius of each coil of the pair (loops model)",
+                             "chosen: with 202 turns gives k = 1.817 mT/A", 0.0, 10.0, True)
+    turns: int = p(202, "1", "turns per coil (loops model)",
+                   "chosen so 0.7155 mu0 N / R = 1.817 mT/A (physics notes)", 1, 100000)
+
+
+@dataclass(frozen=True)
+class Magnets(Block):
+    """The permanent magnet(s): point dipoles in the water plane, beside the channel ends."""
+
+    _prefix = "magnets"
+    moment_a_m2: float = p(3.25, "A m^2", "moment of the Setup 1/2 magnet; Setup 3 uses two of half",
+                           "physics notes: about a 20 x 10 mm N42 cylinder", 0.0, 1e3, True)
+    distance_m: float = p(0.10, "m", "distance of each magnet from the workspace centre",
+                          "physics notes: 6 cm captured the marble, 10 cm works", 0.0, 10.0, True)
+    housing_half_m: float = p(0.01, "m", "half size of the magnet housing (an obstacle)",
+                              "chosen: a 20 mm magnet in its mount", 0.0, 1.0, True)
+    servo_rate_deg_s: float = p(300.0, "deg/s", "servo slew rate",
+                                "chosen: hobby servo 60 deg / 0.2 s", 0.0, 1e5, True)
+    servo_hold_w: float = p(0.05, "W", "servo power while holding (energy model)",
+                            "chosen: about 10 mA at 5 V", 0.0, 100.0)
+    servo_move_j_per_deg: float = p(2e-4, "J/deg", "servo energy per degree turned",
+                                    "chosen: 1 W at 300 deg/s under load, order of magnitude",
+                                    0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Channel(Block):
+    """The water pool: a straight channel along x, seen from above."""
+
+    _prefix = "channel"
+    width_m: float = p(3.6e-3, "m", "channel width (a little over a marble diameter)",
+                       "chosen: 1.2 x the default marble diameter", 0.0, 1.0, True)
+    half_length_m: float = p(0.09, "m", "channel runs from -L to +L; end walls there",
+                             "chosen: up to the magnet housings at 10 cm - 1 cm", 0.0, 10.0, True)
+    surface_tension_n_m: float = p(0.072, "N/m", "water surface tension", "physics notes", 0.0, 1.0, True)
+    water_density_kg_m3: float = p(998.0, "kg/m^3", "water density", "physics notes", 100.0, 2e4)
+
+
+@dataclass(frozen=True)
+class Capillary(Block):
+    """Capillary attraction (Cheerios law) and attachment of touching marbles."""
+
+    _prefix = "capillary"
+    enabled: bool = p(True, "", "capillary attraction between floating marbles", "physics notes")
+    scale: float = p(0.03, "1", "multiplier on the Cheerios law",
+                     "chosen: the law with datasheet figures gives ~8 uN at contact, ten times "
+                     "the largest magnetic force of this layout, which would make the paper's "
+                     "dispense impossible; 0.03 gives ~0.25 uN", 0.0, 10.0)
+    cutoff_m: float = p(0.011, "m", "range beyond which the attraction is dropped",
+                        "physics notes: negligible beyond about 4 capillary lengths", 0.0, 1.0, True)
+    attach: bool = p(True, "", "touching marbles stick until pulled apart", "issue 3")
+    pull_off_n: float = p(0.2e-6, "N", "pull-apart force that breaks an attachment",
+                          "chosen: below the dispense force (~0.35 uN), above the pull forces "
+                          "while carrying", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Needle(Block):
+    """The microneedle for the extract task (a static segment along x, tip towards -x)."""
+
+    _prefix = "needle"
+    tip_x_m: float = p(0.05, "m", "x of the needle tip", "chosen: close enough to the right "
+                       "magnet that its attraction can press the marble on", -10.0, 10.0)
+    length_m: float = p(0.02, "m", "length of the needle segment", "chosen", 0.0, 1.0, True)
+    tip_radius_m: float = p(15e-6, "m", "inner radius of the tip",
+                            "paper: tip diameter 20-50 um", 0.0, 1e-2, True)
+    penetration_n: float = p(1.0e-6, "N", "contact force that breaks the powder shell",
+                             "chosen below the maximum pressing force at the tip; the wetting "
+                             "bound 2 pi a gamma is 4.5-11 uN (physics notes)", 0.0, 1.0, True)
+    mode: str = p("constant", "", "uptake law after penetration", "issue 3",
+                  choices=("constant", "washburn"))
+    rate_m3_s: float = p(0.5e-9, "m^3/s", "constant uptake rate (0.5 uL/s)",
+                         "chosen: a 14 uL core in about 30 s", 0.0, 1e-3, True)
+    washburn_radius_m: float = p(0.1e-3, "m", "effective bore radius for the Washburn law",
+                                 "chosen: the shank, not the 15 um tip (which would take days)",
+                                 0.0, 1e-2, True)
+    wetting_angle_deg: float = p(20.0, "deg", "contact angle of ferrofluid on glass",
+                                 "physics notes", 0.0, 89.0)
+
+
+@dataclass(frozen=True)
+class Camera(Block):
+    """The camera model: what the controller sees."""
+
+    _prefix = "camera"
+    fps: float = p(30.0, "1/s", "frame rate (the control rate)", "issue 3 default", 1.0, 10000.0)
+    latency_frames: int = p(1, "1", "frames between exposure and the controller seeing it",
+                            "physics notes reference model", 0, 100)
+    pixel_size_m: float = p(1.0e-4, "m", "pixel size on the water (positions are quantised)",
+                            "chosen: 640 px over 64 mm", 0.0, 1e-2)
+    noise_std_m: float = p(0.2e-3, "m", "Gaussian position noise (1 sigma)",
+                           "physics notes reference model", 0.0, 1e-2)
+
+
+@dataclass(frozen=True)
+class Control(Block):
+    """PI + feed-forward controller of Eq 14 (gains in units of the drag coefficient c)."""
+
+    _prefix = "control"
+    kp_per_c: float = p(-2.0, "1/s", "kp = kp_per_c * c (N/m); negative: e = x - x_d",
+                        "physics notes reference set kp = -2c", -1e4, 0.0)
+    ki_per_c: float = p(-1.0, "1/s^2", "ki = ki_per_c * c (N/(m s)); negative",
+                        "physics notes reference set ki = -c", -1e4, 0.0)
+    feedforward: bool = p(True, "", "add C xd' + m xd'' (Eq 14)", "paper Eq 14")
+    anti_windup: bool = p(True, "", "freeze the integral while the actuator saturates", "issue 4")
+    integral_limit_n: float = p(1e-6, "N", "clamp on |ki * integral|", "chosen: ~the largest "
+                                "force of the layout", 0.0, 1.0, True)
+
+
+@dataclass(frozen=True)
+class Disturbance(Block):
+    """Seeded random force (surface ripples), low-pass filtered white noise."""
+
+    _prefix = "disturbance"
+    force_std_n: float = p(0.0, "N", "standard deviation of the ripple force per axis",
+                           "off by default", 0.0, 1e-3)
+    correlation_s: float = p(0.5, "s", "correlation time of the ripple force", "chosen", 0.0, 100.0, True)
+
+
+@dataclass(frozen=True)
+class Sim(Block):
+    """Simulation settings."""
+
+    _prefix = "sim"
+    dt_s: float = p(1.0 / 300.0, "s", "physics time step", "chosen: 10 steps a camera frame",
+                    0.0, 0.05, True)
+    seed: int = p(0, "1", "seed of the run's one random generator", "", 0, 2**63 - 1)
+    marble_interaction: bool = p(True, "", "induced dipole-dipole force between FMs", "physics notes")
+
+
+BLOCKS: dict[str, type] = {
+    "marble": FerrofluidMarble,
+    "liquid": LiquidMarble,
+    "coil": Coil,
+    "magnets": Magnets,
+    "channel": Channel,
+    "capillary": Capillary,
+    "needle": Needle,
+    "camera": Camera,
+    "control": Control,
+    "disturbance": Disturbance,
+    "sim": Sim,
+}
+
+
+@dataclass(frozen=True)
+class Params:
+    """Every parameter of a run. ``task`` is the scenario's own block (or None)."""
+
+    marble: FerrofluidMarble = field(default_factory=FerrofluidMarble)
+    liquid: LiquidMarble = field(default_factory=LiquidMarble)
+    coil: Coil = field(default_factory=Coil)
+    magnets: Magnets = field(default_factory=Magnets)
+    channel: Channel = field(default_factory=Channel)
+    capillary: Capillary = field(default_factory=Capillary)
+    needle: Needle = field(default_factory=Needle)
+    camera: Camera = field(default_factory=Camera)
+    control: Control = field(default_factory=Control)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    sim: Sim = field(default_factory=Sim)
+    task: Any = None
+
+
+def default_params(task: Any = None) -> Params:
+    """The default parameter tree, with an optional scenario block."""
+    return Params(task=task)
+
+
+def _blocks(params: Params) -> dict[str, Any]:
+    out = {name: getattr(params, name) for name in BLOCKS}
+    if params.task is not None:
+        out["task"] = params.task
+    return out
+
+
+def valid_keys(params: Params) -> list[str]:
+    """All dotted keys that :func:`override` accepts."""
+    return [f"{b}.{f.name}" for b, blk in _blocks(params).items() for f in fields(blk)]
+
+
+def describe(params: Params) -> list[dict[str, Any]]:
+    """One dict per parameter: key, value, unit, allowed range, doc, source."""
+    rows = []
+    for b, blk in _blocks(params).items():
+        for f in fields(blk):
+            m = f.metadata or {}
+            allowed = ""
+            if m.get("choices"):
+                allowed = "one of " + ", ".join(m["choices"])
+            elif f.type in ("float", "int") or isinstance(getattr(blk, f.name), (int, float)):
+                if not isinstance(getattr(blk, f.name), bool):
+                    allowed = describe_range(m.get("lo"), m.get("hi"), m.get("lo_open", False),
+                                             m.get("hi_open", False))
+            rows.append(dict(key=f"{b}.{f.name}", value=getattr(blk, f.name),
+                             unit=m.get("unit", ""), allowed=allowed, doc=m.get("doc", ""),
+                             source=m.get("source", "")))
+    return rows
+
+
+def _coerce(key: str, raw: Any, current: Any, unit: str) -> Any:
+    """Turn a TOML/JSON value or a ``--set`` string into the type of the current value."""
+    try:
+        if isinstance(current, bool):
+            if isinstance(raw, bool):
+                return raw
+            s = str(raw).strip().lower()
+            if s in ("1", "true", "yes", "on"):
+                return True
+            if s in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if isinstance(current, int):
+            f = float(raw)
+            if not f.is_integer():
+                raise ValueError
+            return int(f)
+        if isinstance(current, float):
+            if isinstance(raw, bool):
+                raise ValueError
+            return float(raw)
+        if isinstance(current, str):
+            return str(raw)
+        if isinstance(current, tuple):
+            if isinstance(raw, str):
+                raw = [x for x in raw.replace(";", ",").split(",") if x.strip()]
+            return tuple(float(x) for x in raw)
+    except (TypeError, ValueError):
+        kind = type(current).__name__
+        raise ParameterError(key, raw, unit, f"a value of type {kind}") from None
+    return raw
+
+
+def override(params: Params, values: dict[str, Any]) -> Params:
+    """Return a copy of ``params`` with dotted keys replaced (values are type-coerced).
+
+    Raises
+    ------
+    ParameterError
+        For an unknown key (the message lists the valid keys near it) or a value out of range.
+    """
+    blocks = _blocks(params)
+    changes: dict[str, dict[str, Any]] = {}
+    keys = valid_keys(params)
+    for key, raw in values.items():
+        bname, _, fname = key.partition(".")
+        blk = blocks.get(bname)
+        fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
+        if fname not in fdefs:
+            near = difflib.get_close_matches(key, keys, n=4, cutoff=0.5)
+            raise UnknownParameterError(key, near)
+        unit = (fdefs[fname].metadata or {}).get("unit", "")
+        changes.setdefault(bname, {})[fname] = _coerce(key, raw, getattr(blk, fname), unit)
+    new = {}
+    for bname, ch in changes.items():
+        new[bname] = dataclasses.replace(blocks[bname], **ch)
+    return dataclasses.replace(params, **new)
+
+
+def to_dict(params: Params) -> dict[str, dict[str, Any]]:
+    """Nested plain dict (JSON-safe) of every resolved parameter."""
+    out = {}
+    for b, blk in _blocks(params).items():
+        out[b] = {f.name: (list(v) if isinstance(v := getattr(blk, f.name), tuple) else v)
+                  for f in fields(blk)}
+    return out
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def load_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML or JSON config into flat dotted keys.
+
+    A ``params.json`` written by a run is accepted as it is (keys ``scenario`` and ``seed`` at
+    the top level, if present, are returned too under those names).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"config {path}: cannot read ({e.strerror})") from None
+    try:
+        if path.suffix.lower() == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            raise ConfigError(f"config {path}: unknown format (use .toml or .json)")
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"config {path}: does not parse: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {path}: top level must be a table of parameter blocks")
+    if "params" in data and isinstance(data["params"], dict):
+        meta = {k: v for k, v in data.items() if k != "params"}
+        flat = flatten(data["params"])
+        flat.update({f"__{k}": v for k, v in meta.items() if not isinstance(v, dict)})
+        return flat
+    return flatten(data)
+
+
+def parse_set(expr: str) -> tuple[str, str]:
+    """Split a ``key=value`` string; ConfigError if there is no ``=``."""
+    key, sep, value = expr.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {expr!r}: expected key=value, e.g. marble.beta=2")
+    return key.strip(), value.strip()
