@@ -48,8 +48,16 @@ def p(
     choices: tuple[str, ...] | None = None,
 ) -> Any:
     """A parameter field: default plus metadata (unit, range or choices, doc, source)."""
-    meta = dict(unit=unit, doc=doc, source=source, lo=lo, hi=hi, lo_open=lo_open,
-                hi_open=hi_open, choices=choices)
+    meta = dict(
+        unit=unit,
+        doc=doc,
+        source=source,
+        lo=lo,
+        hi=hi,
+        lo_open=lo_open,
+        hi_open=hi_open,
+        choices=choices,
+    )
     return field(default=default, metadata=meta)
 
 
@@ -88,26 +96,76 @@ class FerrofluidMarble(Block):
     """The ferrofluid marble (FM): a ferrofluid droplet coated in hydrophobic powder."""
 
     _prefix = "marble"
-    volume_m3: float = p(4.0 / 3.0 * math.pi * 1.5e-3**3, "m^3",
-                         "liquid volume of the marble (14.1 uL, radius 1.5 mm)",
-                         "physics notes, reference parameter set (R = 1.5 mm)", 0.0, 1e-6, True)
-    density_kg_m3: float = p(1200.0, "kg/m^3", "density of the ferrofluid core",
-                             "physics notes: EMG 70x datasheets 1100-1290", 100.0, 20000.0)
-    chi: float = p(1.5, "1", "intrinsic SI volume susceptibility chi0 of the ferrofluid",
-                   "EMG 707 datasheet 1.51 (physics notes); gives chi_eff = 1.0", 0.0, 100.0)
-    demagnetisation: bool = p(True, "", "use chi_eff = 3 chi / (3 + chi) for a sphere",
-                              "physics notes, Eq 3 check")
-    magnetisation: str = p("linear", "", "linear M = chi_eff H, or Langevin saturation",
-                           "physics notes: linear is fine at a few mT",
-                           choices=("linear", "langevin"))
-    saturation_t: float = p(0.011, "T", "saturation magnetisation mu0 Ms (Langevin option)",
-                            "EMG 707 datasheet 11 mT (physics notes)", 0.0, 2.0, True)
-    beta: float = p(1.0, "1", "friction correction factor of Eq 2",
-                    "physics notes reference set; measured values vary (Ooi 2016)", 0.0, 1e4, True)
-    viscosity_pa_s: float = p(1.0e-3, "Pa s", "dynamic viscosity mu of Eq 2",
-                              "water, 1.0 mPa s (physics notes)", 0.0, 10.0, True)
-    contact_angle_deg: float = p(150.0, "deg", "apparent contact angle with the water (capillarity)",
-                                 "physics notes, Cheerios figures (theta = 150 deg)", 90.0, 180.0)
+    volume_m3: float = p(
+        4.0 / 3.0 * math.pi * 1.5e-3**3,
+        "m^3",
+        "liquid volume of the marble (14.1 uL, radius 1.5 mm)",
+        "physics notes, reference parameter set (R = 1.5 mm)",
+        0.0,
+        1e-6,
+        True,
+    )
+    density_kg_m3: float = p(
+        1200.0,
+        "kg/m^3",
+        "density of the ferrofluid core",
+        "physics notes: EMG 70x datasheets 1100-1290",
+        100.0,
+        20000.0,
+    )
+    chi: float = p(
+        1.5,
+        "1",
+        "intrinsic SI volume susceptibility chi0 of the ferrofluid",
+        "EMG 707 datasheet 1.51 (physics notes); gives chi_eff = 1.0",
+        0.0,
+        100.0,
+    )
+    demagnetisation: bool = p(
+        True, "", "use chi_eff = 3 chi / (3 + chi) for a sphere", "physics notes, Eq 3 check"
+    )
+    magnetisation: str = p(
+        "linear",
+        "",
+        "linear M = chi_eff H, or Langevin saturation",
+        "physics notes: linear is fine at a few mT",
+        choices=("linear", "langevin"),
+    )
+    saturation_t: float = p(
+        0.011,
+        "T",
+        "saturation magnetisation mu0 Ms (Langevin option)",
+        "EMG 707 datasheet 11 mT (physics notes)",
+        0.0,
+        2.0,
+        True,
+    )
+    beta: float = p(
+        1.0,
+        "1",
+        "friction correction factor of Eq 2",
+        "physics notes reference set; measured values vary (Ooi 2016)",
+        0.0,
+        1e4,
+        True,
+    )
+    viscosity_pa_s: float = p(
+        1.0e-3,
+        "Pa s",
+        "dynamic viscosity mu of Eq 2",
+        "water, 1.0 mPa s (physics notes)",
+        0.0,
+        10.0,
+        True,
+    )
+    contact_angle_deg: float = p(
+        150.0,
+        "deg",
+        "apparent contact angle with the water (capillarity)",
+        "physics notes, Cheerios figures (theta = 150 deg)",
+        90.0,
+        180.0,
+    )
 
     @property
     def radius_m(self) -> float:
@@ -135,13 +193,26 @@ class LiquidMarble(Block):
     """A non-magnetic liquid marble (water in PTFE powder) for the carry task."""
 
     _prefix = "liquid"
-    volume_m3: float = p(4.0 / 3.0 * math.pi * 1.5e-3**3, "m^3", "volume (14.1 uL, R = 1.5 mm)",
-                         "chosen equal to the FM, as in Fig 10a", 0.0, 1e-6, True)
+    volume_m3: float = p(
+        4.0 / 3.0 * math.pi * 1.5e-3**3,
+        "m^3",
+        "volume (14.1 uL, R = 1.5 mm)",
+        "chosen equal to the FM, as in Fig 10a",
+        0.0,
+        1e-6,
+        True,
+    )
     density_kg_m3: float = p(998.0, "kg/m^3", "density (water core)", "water", 100.0, 20000.0)
     beta: float = p(1.0, "1", "friction correction factor", "same as the FM", 0.0, 1e4, True)
     viscosity_pa_s: float = p(1.0e-3, "Pa s", "viscosity in Eq 2", "water", 0.0, 10.0, True)
-    contact_angle_deg: float = p(150.0, "deg", "apparent contact angle with the water",
-                                 "physics notes (PTFE-coated marble)", 90.0, 180.0)
+    contact_angle_deg: float = p(
+        150.0,
+        "deg",
+        "apparent contact angle with the water",
+        "physics notes (PTFE-coated marble)",
+        90.0,
+        180.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -149,25 +220,77 @@ class Coil(Block):
     """Helmholtz coils: calibration, limits, electrical model, optional finite-loop geometry."""
 
     _prefix = "coil"
-    k_t_per_a: float = p(1.817e-3, "T/A", "calibration B = k I along z in the workspace",
-                         "paper Eq 13 (1.817 mT/A, R^2 = 0.9771)", 0.0, 1.0, True)
-    max_current_a: float = p(2.0, "A", "current limit of the driver (+-)",
-                             "chosen: above the paper's -1 .. +1.2 A range", 0.0, 50.0, True)
-    fixed_current_a: float = p(1.5, "A", "constant current in Setups 2 and 3",
-                               "physics notes reference set", -50.0, 50.0)
-    resistance_ohm: float = p(2.0, "ohm", "resistance of the coil pair (energy I^2 R)",
-                              "chosen: about 2 x 200 turns of 1 mm copper at R = 10 cm", 0.0, 1e3, True)
-    inductance_h: float = p(0.01, "H", "inductance; current lags its command with L/R",
-                            "chosen: L/R = 5 ms, fast against the 33 ms camera period", 0.0, 10.0)
-    slew_a_per_s: float = p(20.0, "A/s", "slew-rate limit of the current driver",
-                            "chosen: a typical linear driver; matches the firmware default",
-                            0.0, 1e4, True)
-    model: str = p("uniform", "", "plant coil model: uniform field k I, or finite loops",
-                   "uniform is the paper's assumption", choices=("uniform", "loops"))
-    loop_radius_m: float = p(0.10, "m", "radius of each coil of the pair (loops model)",
-                             "chosen: with 202 turns gives k = 1.817 mT/A", 0.0, 10.0, True)
-    turns: int = p(202, "1", "turns per coil (loops model)",
-                   "chosen so 0.7155 mu0 N / R = 1.817 mT/A (physics notes)", 1, 100000)
+    k_t_per_a: float = p(
+        1.817e-3,
+        "T/A",
+        "calibration B = k I along z in the workspace",
+        "paper Eq 13 (1.817 mT/A, R^2 = 0.9771)",
+        0.0,
+        1.0,
+        True,
+    )
+    max_current_a: float = p(
+        2.0,
+        "A",
+        "current limit of the driver (+-)",
+        "chosen: above the paper's -1 .. +1.2 A range",
+        0.0,
+        50.0,
+        True,
+    )
+    fixed_current_a: float = p(
+        1.5, "A", "constant current in Setups 2 and 3", "physics notes reference set", -50.0, 50.0
+    )
+    resistance_ohm: float = p(
+        2.0,
+        "ohm",
+        "resistance of the coil pair (energy I^2 R)",
+        "chosen: about 2 x 200 turns of 1 mm copper at R = 10 cm",
+        0.0,
+        1e3,
+        True,
+    )
+    inductance_h: float = p(
+        0.01,
+        "H",
+        "inductance; current lags its command with L/R",
+        "chosen: L/R = 5 ms, fast against the 33 ms camera period",
+        0.0,
+        10.0,
+    )
+    slew_a_per_s: float = p(
+        20.0,
+        "A/s",
+        "slew-rate limit of the current driver",
+        "chosen: a typical linear driver; matches the firmware default",
+        0.0,
+        1e4,
+        True,
+    )
+    model: str = p(
+        "uniform",
+        "",
+        "plant coil model: uniform field k I, or finite loops",
+        "uniform is the paper's assumption",
+        choices=("uniform", "loops"),
+    )
+    loop_radius_m: float = p(
+        0.10,
+        "m",
+        "radius of each coil of the pair (loops model)",
+        "chosen: with 202 turns gives k = 1.817 mT/A",
+        0.0,
+        10.0,
+        True,
+    )
+    turns: int = p(
+        202,
+        "1",
+        "turns per coil (loops model)",
+        "chosen so 0.7155 mu0 N / R = 1.817 mT/A (physics notes)",
+        1,
+        100000,
+    )
 
 
 @dataclass(frozen=True)
@@ -175,19 +298,52 @@ class Magnets(Block):
     """The permanent magnet(s): point dipoles in the water plane, beside the channel ends."""
 
     _prefix = "magnets"
-    moment_a_m2: float = p(3.25, "A m^2", "moment of the Setup 1/2 magnet; Setup 3 uses two of half",
-                           "physics notes: about a 20 x 10 mm N42 cylinder", 0.0, 1e3, True)
-    distance_m: float = p(0.10, "m", "distance of each magnet from the workspace centre",
-                          "physics notes: 6 cm captured the marble, 10 cm works", 0.0, 10.0, True)
-    housing_half_m: float = p(0.01, "m", "half size of the magnet housing (an obstacle)",
-                              "chosen: a 20 mm magnet in its mount", 0.0, 1.0, True)
-    servo_rate_deg_s: float = p(300.0, "deg/s", "servo slew rate",
-                                "chosen: hobby servo 60 deg / 0.2 s", 0.0, 1e5, True)
-    servo_hold_w: float = p(0.05, "W", "servo power while holding (energy model)",
-                            "chosen: about 10 mA at 5 V", 0.0, 100.0)
-    servo_move_j_per_deg: float = p(2e-4, "J/deg", "servo energy per degree turned",
-                                    "chosen: 1 W at 300 deg/s under load, order of magnitude",
-                                    0.0, 1.0)
+    moment_a_m2: float = p(
+        3.25,
+        "A m^2",
+        "moment of the Setup 1/2 magnet; Setup 3 uses two of half",
+        "physics notes: about a 20 x 10 mm N42 cylinder",
+        0.0,
+        1e3,
+        True,
+    )
+    distance_m: float = p(
+        0.10,
+        "m",
+        "distance of each magnet from the workspace centre",
+        "physics notes: 6 cm captured the marble, 10 cm works",
+        0.0,
+        10.0,
+        True,
+    )
+    housing_half_m: float = p(
+        0.01,
+        "m",
+        "half size of the magnet housing (an obstacle)",
+        "chosen: a 20 mm magnet in its mount",
+        0.0,
+        1.0,
+        True,
+    )
+    servo_rate_deg_s: float = p(
+        300.0, "deg/s", "servo slew rate", "chosen: hobby servo 60 deg / 0.2 s", 0.0, 1e5, True
+    )
+    servo_hold_w: float = p(
+        0.05,
+        "W",
+        "servo power while holding (energy model)",
+        "chosen: about 10 mA at 5 V",
+        0.0,
+        100.0,
+    )
+    servo_move_j_per_deg: float = p(
+        2e-4,
+        "J/deg",
+        "servo energy per degree turned",
+        "chosen: 1 W at 300 deg/s under load, order of magnitude",
+        0.0,
+        1.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -195,11 +351,27 @@ class Channel(Block):
     """The water pool: a straight channel along x, seen from above."""
 
     _prefix = "channel"
-    width_m: float = p(3.6e-3, "m", "channel width (a little over a marble diameter)",
-                       "chosen: 1.2 x the default marble diameter", 0.0, 1.0, True)
-    half_length_m: float = p(0.09, "m", "channel runs from -L to +L; end walls there",
-                             "chosen: up to the magnet housings at 10 cm - 1 cm", 0.0, 10.0, True)
-    surface_tension_n_m: float = p(0.072, "N/m", "water surface tension", "physics notes", 0.0, 1.0, True)
+    width_m: float = p(
+        3.6e-3,
+        "m",
+        "channel width (a little over a marble diameter)",
+        "chosen: 1.2 x the default marble diameter",
+        0.0,
+        1.0,
+        True,
+    )
+    half_length_m: float = p(
+        0.09,
+        "m",
+        "channel runs from -L to +L; end walls there",
+        "chosen: up to the magnet housings at 10 cm - 1 cm",
+        0.0,
+        10.0,
+        True,
+    )
+    surface_tension_n_m: float = p(
+        0.072, "N/m", "water surface tension", "physics notes", 0.0, 1.0, True
+    )
     water_density_kg_m3: float = p(998.0, "kg/m^3", "water density", "physics notes", 100.0, 2e4)
 
 
@@ -209,16 +381,34 @@ class Capillary(Block):
 
     _prefix = "capillary"
     enabled: bool = p(True, "", "capillary attraction between floating marbles", "physics notes")
-    scale: float = p(0.03, "1", "multiplier on the Cheerios law",
-                     "chosen: the law with datasheet figures gives ~8 uN at contact, ten times "
-                     "the largest magnetic force of this layout, which would make the paper's "
-                     "dispense impossible; 0.03 gives ~0.25 uN", 0.0, 10.0)
-    cutoff_m: float = p(0.011, "m", "range beyond which the attraction is dropped",
-                        "physics notes: negligible beyond about 4 capillary lengths", 0.0, 1.0, True)
+    scale: float = p(
+        0.03,
+        "1",
+        "multiplier on the Cheerios law",
+        "chosen: the law with datasheet figures gives ~8 uN at contact, ten times "
+        "the largest magnetic force of this layout, which would make the paper's "
+        "dispense impossible; 0.03 gives ~0.25 uN",
+        0.0,
+        10.0,
+    )
+    cutoff_m: float = p(
+        0.011,
+        "m",
+        "range beyond which the attraction is dropped",
+        "physics notes: negligible beyond about 4 capillary lengths",
+        0.0,
+        1.0,
+        True,
+    )
     attach: bool = p(True, "", "touching marbles stick until pulled apart", "issue 3")
-    pull_off_n: float = p(0.2e-6, "N", "pull-apart force that breaks an attachment",
-                          "chosen: below the dispense force (~0.35 uN), above the pull forces "
-                          "while carrying", 0.0, 1.0)
+    pull_off_n: float = p(
+        0.2e-6,
+        "N",
+        "pull-apart force that breaks an attachment",
+        "chosen: below the dispense force (~0.35 uN), above the pull forces while carrying",
+        0.0,
+        1.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -226,23 +416,52 @@ class Needle(Block):
     """The microneedle for the extract task (a static segment along x, tip towards -x)."""
 
     _prefix = "needle"
-    tip_x_m: float = p(0.05, "m", "x of the needle tip", "chosen: close enough to the right "
-                       "magnet that its attraction can press the marble on", -10.0, 10.0)
+    tip_x_m: float = p(
+        0.05,
+        "m",
+        "x of the needle tip",
+        "chosen: close enough to the right magnet that its attraction can press the marble on",
+        -10.0,
+        10.0,
+    )
     length_m: float = p(0.02, "m", "length of the needle segment", "chosen", 0.0, 1.0, True)
-    tip_radius_m: float = p(15e-6, "m", "inner radius of the tip",
-                            "paper: tip diameter 20-50 um", 0.0, 1e-2, True)
-    penetration_n: float = p(1.0e-6, "N", "contact force that breaks the powder shell",
-                             "chosen below the maximum pressing force at the tip; the wetting "
-                             "bound 2 pi a gamma is 4.5-11 uN (physics notes)", 0.0, 1.0, True)
-    mode: str = p("constant", "", "uptake law after penetration", "issue 3",
-                  choices=("constant", "washburn"))
-    rate_m3_s: float = p(0.5e-9, "m^3/s", "constant uptake rate (0.5 uL/s)",
-                         "chosen: a 14 uL core in about 30 s", 0.0, 1e-3, True)
-    washburn_radius_m: float = p(0.1e-3, "m", "effective bore radius for the Washburn law",
-                                 "chosen: the shank, not the 15 um tip (which would take days)",
-                                 0.0, 1e-2, True)
-    wetting_angle_deg: float = p(20.0, "deg", "contact angle of ferrofluid on glass",
-                                 "physics notes", 0.0, 89.0)
+    tip_radius_m: float = p(
+        15e-6, "m", "inner radius of the tip", "paper: tip diameter 20-50 um", 0.0, 1e-2, True
+    )
+    penetration_n: float = p(
+        1.0e-6,
+        "N",
+        "contact force that breaks the powder shell",
+        "chosen below the maximum pressing force at the tip; the wetting "
+        "bound 2 pi a gamma is 4.5-11 uN (physics notes)",
+        0.0,
+        1.0,
+        True,
+    )
+    mode: str = p(
+        "constant", "", "uptake law after penetration", "issue 3", choices=("constant", "washburn")
+    )
+    rate_m3_s: float = p(
+        0.5e-9,
+        "m^3/s",
+        "constant uptake rate (0.5 uL/s)",
+        "chosen: a 14 uL core in about 30 s",
+        0.0,
+        1e-3,
+        True,
+    )
+    washburn_radius_m: float = p(
+        0.1e-3,
+        "m",
+        "effective bore radius for the Washburn law",
+        "chosen: the shank, not the 15 um tip (which would take days)",
+        0.0,
+        1e-2,
+        True,
+    )
+    wetting_angle_deg: float = p(
+        20.0, "deg", "contact angle of ferrofluid on glass", "physics notes", 0.0, 89.0
+    )
 
 
 @dataclass(frozen=True)
@@ -251,12 +470,25 @@ class Camera(Block):
 
     _prefix = "camera"
     fps: float = p(30.0, "1/s", "frame rate (the control rate)", "issue 3 default", 1.0, 10000.0)
-    latency_frames: int = p(1, "1", "frames between exposure and the controller seeing it",
-                            "physics notes reference model", 0, 100)
-    pixel_size_m: float = p(1.0e-4, "m", "pixel size on the water (positions are quantised)",
-                            "chosen: 640 px over 64 mm", 0.0, 1e-2)
-    noise_std_m: float = p(0.2e-3, "m", "Gaussian position noise (1 sigma)",
-                           "physics notes reference model", 0.0, 1e-2)
+    latency_frames: int = p(
+        1,
+        "1",
+        "frames between exposure and the controller seeing it",
+        "physics notes reference model",
+        0,
+        100,
+    )
+    pixel_size_m: float = p(
+        1.0e-4,
+        "m",
+        "pixel size on the water (positions are quantised)",
+        "chosen: 640 px over 64 mm",
+        0.0,
+        1e-2,
+    )
+    noise_std_m: float = p(
+        0.2e-3, "m", "Gaussian position noise (1 sigma)", "physics notes reference model", 0.0, 1e-2
+    )
 
 
 @dataclass(frozen=True)
@@ -264,14 +496,33 @@ class Control(Block):
     """PI + feed-forward controller of Eq 14 (gains in units of the drag coefficient c)."""
 
     _prefix = "control"
-    kp_per_c: float = p(-2.0, "1/s", "kp = kp_per_c * c (N/m); negative: e = x - x_d",
-                        "physics notes reference set kp = -2c", -1e4, 0.0)
-    ki_per_c: float = p(-1.0, "1/s^2", "ki = ki_per_c * c (N/(m s)); negative",
-                        "physics notes reference set ki = -c", -1e4, 0.0)
+    kp_per_c: float = p(
+        -2.0,
+        "1/s",
+        "kp = kp_per_c * c (N/m); negative: e = x - x_d",
+        "physics notes reference set kp = -2c",
+        -1e4,
+        0.0,
+    )
+    ki_per_c: float = p(
+        -1.0,
+        "1/s^2",
+        "ki = ki_per_c * c (N/(m s)); negative",
+        "physics notes reference set ki = -c",
+        -1e4,
+        0.0,
+    )
     feedforward: bool = p(True, "", "add C xd' + m xd'' (Eq 14)", "paper Eq 14")
     anti_windup: bool = p(True, "", "freeze the integral while the actuator saturates", "issue 4")
-    integral_limit_n: float = p(1e-6, "N", "clamp on |ki * integral|", "chosen: ~the largest "
-                                "force of the layout", 0.0, 1.0, True)
+    integral_limit_n: float = p(
+        1e-6,
+        "N",
+        "clamp on |ki * integral|",
+        "chosen: ~the largest force of the layout",
+        0.0,
+        1.0,
+        True,
+    )
 
 
 @dataclass(frozen=True)
@@ -279,9 +530,12 @@ class Disturbance(Block):
     """Seeded random force (surface ripples), low-pass filtered white noise."""
 
     _prefix = "disturbance"
-    force_std_n: float = p(0.0, "N", "standard deviation of the ripple force per axis",
-                           "off by default", 0.0, 1e-3)
-    correlation_s: float = p(0.5, "s", "correlation time of the ripple force", "chosen", 0.0, 100.0, True)
+    force_std_n: float = p(
+        0.0, "N", "standard deviation of the ripple force per axis", "off by default", 0.0, 1e-3
+    )
+    correlation_s: float = p(
+        0.5, "s", "correlation time of the ripple force", "chosen", 0.0, 100.0, True
+    )
 
 
 @dataclass(frozen=True)
@@ -289,10 +543,13 @@ class Sim(Block):
     """Simulation settings."""
 
     _prefix = "sim"
-    dt_s: float = p(1.0 / 300.0, "s", "physics time step", "chosen: 10 steps a camera frame",
-                    0.0, 0.05, True)
+    dt_s: float = p(
+        1.0 / 300.0, "s", "physics time step", "chosen: 10 steps a camera frame", 0.0, 0.05, True
+    )
     seed: int = p(0, "1", "seed of the run's one random generator", "", 0, 2**63 - 1)
-    marble_interaction: bool = p(True, "", "induced dipole-dipole force between FMs", "physics notes")
+    marble_interaction: bool = p(
+        True, "", "induced dipole-dipole force between FMs", "physics notes"
+    )
 
 
 BLOCKS: dict[str, type] = {
@@ -356,11 +613,19 @@ def describe(params: Params) -> list[dict[str, Any]]:
                 allowed = "one of " + ", ".join(m["choices"])
             elif f.type in ("float", "int") or isinstance(getattr(blk, f.name), (int, float)):
                 if not isinstance(getattr(blk, f.name), bool):
-                    allowed = describe_range(m.get("lo"), m.get("hi"), m.get("lo_open", False),
-                                             m.get("hi_open", False))
-            rows.append(dict(key=f"{b}.{f.name}", value=getattr(blk, f.name),
-                             unit=m.get("unit", ""), allowed=allowed, doc=m.get("doc", ""),
-                             source=m.get("source", "")))
+                    allowed = describe_range(
+                        m.get("lo"), m.get("hi"), m.get("lo_open", False), m.get("hi_open", False)
+                    )
+            rows.append(
+                dict(
+                    key=f"{b}.{f.name}",
+                    value=getattr(blk, f.name),
+                    unit=m.get("unit", ""),
+                    allowed=allowed,
+                    doc=m.get("doc", ""),
+                    source=m.get("source", ""),
+                )
+            )
     return rows
 
 
@@ -427,8 +692,10 @@ def to_dict(params: Params) -> dict[str, dict[str, Any]]:
     """Nested plain dict (JSON-safe) of every resolved parameter."""
     out = {}
     for b, blk in _blocks(params).items():
-        out[b] = {f.name: (list(v) if isinstance(v := getattr(blk, f.name), tuple) else v)
-                  for f in fields(blk)}
+        out[b] = {
+            f.name: (list(v) if isinstance(v := getattr(blk, f.name), tuple) else v)
+            for f in fields(blk)
+        }
     return out
 
 

@@ -1,0 +1,1 @@
+"""Controllers, trajectories, the plant interface, the loop runner and metrics."""

@@ -1,0 +1,123 @@
+"""Closed-form fields and field Jacobians, vectorised over points and sources.
+
+Conventions: points are ``(n, 3)`` arrays in m; fields are in T; a Jacobian ``J`` has shape
+``(n, 3, 3)`` with ``J[i, a, b] = dB_a / dx_b`` at point ``i`` (in T/m). For the curl- and
+divergence-free fields here ``J`` is symmetric and traceless.
+
+The point-dipole formulas are the paper's Eq 6 (field) and Eq 4 (gradient), written for a
+general moment vector. At the dipole's own position the field is singular: contributions from
+points closer than ``R_MIN_M`` are set to zero on purpose (as magpylib does), and callers that
+must not silently accept this (the force on a marble) check for it and raise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import ellipe, ellipk
+
+MU0 = 4e-7 * np.pi  # T m / A
+R_MIN_M = 1e-9  # distance below which a dipole contributes nothing (singular point)
+
+
+def dipole_field_and_gradient(
+    points_m: np.ndarray, positions_m: np.ndarray, moments_a_m2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Field and Jacobian of point dipoles, summed over the dipoles.
+
+    Parameters
+    ----------
+    points_m : numpy.ndarray, shape (n, 3)
+        Observation points in m.
+    positions_m : numpy.ndarray, shape (k, 3)
+        Dipole positions in m.
+    moments_a_m2 : numpy.ndarray, shape (k, 3)
+        Dipole moment vectors in A m^2.
+
+    Returns
+    -------
+    B : numpy.ndarray, shape (n, 3)
+        Flux density in T: ``mu0/(4 pi r^3) (3 r_hat (m . r_hat) - m)`` (Eq 6).
+    J : numpy.ndarray, shape (n, 3, 3)
+        ``dB_a/dx_b = 3 mu0/(4 pi r^4) [m_a r_b + r_a m_b + (m . r)(delta_ab - 5 r_a r_b)]``
+        with ``r`` the unit vector (Eq 4), in T/m.
+
+    Examples
+    --------
+    >>> B, J = dipole_field_and_gradient(np.array([[0.1, 0, 0]]), np.zeros((1, 3)),
+    ...                                  np.array([[0, 0, 1.0]]))
+    >>> round(float(B[0, 2]) * 1e6, 6)  # equatorial plane: -mu0 m / (4 pi r^3), in uT
+    -100.0
+    """
+    points_m = np.asarray(points_m, dtype=float)
+    d = points_m[:, None, :] - np.asarray(positions_m, float)[None, :, :]  # (n, k, 3)
+    r = np.sqrt(np.einsum("nkc,nkc->nk", d, d))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_r = np.where(r > R_MIN_M, 1.0 / r, 0.0)
+    u = d * inv_r[..., None]
+    m = np.asarray(moments_a_m2, float)[None, :, :]
+    mu = np.einsum("nkc,nkc->nk", u, np.broadcast_to(m, u.shape))
+    c3 = MU0 / (4 * np.pi) * inv_r**3
+    B = np.einsum("nk,nkc->nc", c3, 3.0 * u * mu[..., None] - m)
+    c4 = 3.0 * MU0 / (4 * np.pi) * inv_r**4
+    mm = np.broadcast_to(m, u.shape)
+    eye = np.eye(3)
+    term = (
+        mm[..., :, None] * u[..., None, :]
+        + u[..., :, None] * mm[..., None, :]
+        + mu[..., None, None] * (eye - 5.0 * u[..., :, None] * u[..., None, :])
+    )
+    J = np.einsum("nk,nkab->nab", c4, term)
+    return B, J
+
+
+def loop_field(
+    points_m: np.ndarray, radius_m: float, z_m: float, turns_current_a: float
+) -> np.ndarray:
+    """Exact field of a circular current loop with its axis along z, centred on the z axis.
+
+    Parameters
+    ----------
+    points_m : numpy.ndarray, shape (n, 3)
+        Observation points in m.
+    radius_m : float
+        Loop radius in m.
+    z_m : float
+        Height of the loop's plane in m.
+    turns_current_a : float
+        Ampere-turns N I (positive gives B along +z at the centre).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3)
+        Flux density in T (elliptic-integral form; on the axis the radial part is 0).
+    """
+    p = np.asarray(points_m, float)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2] - z_m
+    rho = np.hypot(x, y)
+    a = radius_m
+    q = (a + rho) ** 2 + z**2
+    msq = np.clip(4 * a * rho / q, 0.0, 1 - 1e-15)
+    K, E = ellipk(msq), ellipe(msq)
+    den = (a - rho) ** 2 + z**2
+    c = MU0 * turns_current_a / (2 * np.pi * np.sqrt(q))
+    bz = c * (K + (a**2 - rho**2 - z**2) / den * E)
+    small = rho < 1e-9 * a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        brho = np.where(small, 0.0, c * z / rho * (-K + (a**2 + rho**2 + z**2) / den * E))
+        cosp = np.where(small, 0.0, x / rho)
+        sinp = np.where(small, 0.0, y / rho)
+    return np.stack([brho * cosp, brho * sinp, bz], axis=1)
+
+
+def numerical_gradient(field, points_m: np.ndarray, h_m: float = 1e-6) -> np.ndarray:
+    """Central-difference Jacobian ``J[i, a, b] = dB_a/dx_b`` of ``field(points) -> (n, 3)``.
+
+    Used for sources without a closed-form gradient (finite loops) and in tests.
+    """
+    p = np.asarray(points_m, float)
+    J = np.empty((p.shape[0], 3, 3))
+    for b in range(3):
+        dp = np.zeros(3)
+        dp[b] = h_m
+        J[:, :, b] = (field(p + dp) - field(p - dp)) / (2 * h_m)
+    return J

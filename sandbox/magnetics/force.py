@@ -1,0 +1,170 @@
+"""Force on a ferrofluid marble, magnetisation laws, and the marble-marble dipole force.
+
+The force on a small linearly magnetised body is Eq 3,
+``F = (chi_eff V / mu0) (B . grad) B``; with the Jacobian ``J[a, b] = dB_a/dx_b`` (symmetric
+for a curl-free field) this is ``F = (chi_eff V / mu0) J B``. For a sphere the demagnetising
+factor 1/3 gives ``chi_eff = 3 chi / (3 + chi)``.
+
+Near a magnet the ferrofluid saturates; the Langevin option solves
+``M = Ms L(3 chi0 H_in / Ms)`` with ``H_in = H0 - M/3`` self-consistently and uses
+``F = V |M| (B_hat . grad) B``, which reduces to Eq 3 at low field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sandbox.errors import check_range
+from sandbox.magnetics.fields import MU0
+
+
+@dataclass(frozen=True)
+class MarbleMaterial:
+    """Magnetic properties of the ferrofluid core.
+
+    Attributes
+    ----------
+    chi : float
+        Intrinsic SI volume susceptibility chi0 (dimensionless, >= 0).
+    demagnetisation : bool
+        Apply the sphere's demagnetising factor (``chi_eff = 3 chi/(3 + chi)``).
+    magnetisation : str
+        ``"linear"`` or ``"langevin"``.
+    saturation_t : float
+        ``mu0 Ms`` in T (Langevin only).
+    """
+
+    chi: float = 1.5
+    demagnetisation: bool = True
+    magnetisation: str = "linear"
+    saturation_t: float = 0.011
+
+    def __post_init__(self) -> None:
+        check_range("marble.chi", self.chi, "1", 0.0, 100.0)
+        check_range("marble.saturation_t", self.saturation_t, "T", 0.0, 2.0, lo_open=True)
+
+    @property
+    def chi_eff(self) -> float:
+        """Low-field effective susceptibility (dimensionless)."""
+        return effective_susceptibility(self.chi, self.demagnetisation)
+
+    def susceptibility_at(self, b_t: np.ndarray) -> np.ndarray:
+        """Secant susceptibility ``mu0 |M| / |B|`` at external fields ``|B|`` (T), shape (n,)."""
+        b_t = np.asarray(b_t, float)
+        if self.magnetisation == "linear":
+            return np.full(b_t.shape, self.chi_eff)
+        return langevin_susceptibility(b_t, self.chi, self.saturation_t, self.demagnetisation)
+
+
+def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
+    """``3 chi / (3 + chi)`` for a sphere (never above 3), or ``chi`` when switched off.
+
+    Examples
+    --------
+    >>> effective_susceptibility(1.5)
+    1.0
+    """
+    return 3.0 * chi / (3.0 + chi) if demagnetisation else float(chi)
+
+
+def langevin_susceptibility(
+    b_t: np.ndarray, chi0: float, saturation_t: float, demagnetisation: bool = True
+) -> np.ndarray:
+    """Secant susceptibility ``mu0 M / B0`` of a Langevin sphere in external field ``B0``.
+
+    Solves ``M = Ms L(3 chi0 (H0 - N M) / Ms)`` (N = 1/3, or 0 without demagnetisation) by
+    bisection on ``[0, min(Ms, H0/N)]``, vectorised. Returns shape ``b_t.shape``.
+    """
+    b = np.abs(np.asarray(b_t, float))
+    ms = saturation_t / MU0
+    h0 = b / MU0
+    nd = 1.0 / 3.0 if demagnetisation else 0.0
+    lo = np.zeros_like(h0)
+    hi = np.full_like(h0, ms)
+    if nd > 0:
+        hi = np.minimum(hi, h0 / nd)
+
+    def lang(x: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = 1.0 / np.tanh(x) - 1.0 / x
+        return np.where(np.abs(x) < 1e-4, x / 3.0, out)
+
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        g = mid - ms * lang(3.0 * chi0 * (h0 - nd * mid) / ms)
+        lo = np.where(g < 0, mid, lo)
+        hi = np.where(g < 0, hi, mid)
+    m = 0.5 * (lo + hi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = np.where(h0 > 0, m / h0, effective_susceptibility(chi0, demagnetisation))
+    return chi
+
+
+def marble_force(
+    B_t: np.ndarray, J_t_per_m: np.ndarray, volumes_m3: np.ndarray, material: MarbleMaterial
+) -> np.ndarray:
+    """Eq 3: force on each marble from the field and Jacobian at its centre.
+
+    Parameters
+    ----------
+    B_t : numpy.ndarray, shape (n, 3)
+        Total flux density at the marble centres in T.
+    J_t_per_m : numpy.ndarray, shape (n, 3, 3)
+        Jacobian ``dB_a/dx_b`` there, in T/m.
+    volumes_m3 : numpy.ndarray, shape (n,)
+        Magnetic (ferrofluid) volume of each marble in m^3.
+    material : MarbleMaterial
+        Susceptibility law.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3)
+        Force in N.
+    """
+    chi = material.susceptibility_at(np.linalg.norm(B_t, axis=1))
+    return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * np.einsum(
+        "nab,nb->na", J_t_per_m, B_t
+    )
+
+
+def induced_moments(
+    B_t: np.ndarray, volumes_m3: np.ndarray, material: MarbleMaterial
+) -> np.ndarray:
+    """Induced dipole moment of each marble, ``chi V B / mu0``, in A m^2, shape (n, 3)."""
+    chi = material.susceptibility_at(np.linalg.norm(B_t, axis=1))
+    return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * B_t
+
+
+def dipole_dipole_forces(points_m: np.ndarray, moments_a_m2: np.ndarray) -> np.ndarray:
+    """Pairwise force between point dipoles (the induced marble-marble force), shape (n, 3).
+
+    Force on dipole j from dipole i, with ``r`` the unit vector from i to j:
+    ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j) r - 5 (m_i.r)(m_j.r) r]``.
+    Side by side in a common field (m perpendicular to r) this is ``3 mu0 m1 m2 / (4 pi d^4)``,
+    repulsive. Coincident points contribute nothing.
+    """
+    p = np.asarray(points_m, float)
+    m = np.asarray(moments_a_m2, float)
+    n = p.shape[0]
+    if n < 2:
+        return np.zeros_like(p)
+    d = p[None, :, :] - p[:, None, :]  # d[i, j] = p_j - p_i
+    r = np.linalg.norm(d, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(r > 1e-12, 1.0 / r, 0.0)
+    u = d * inv[..., None]
+    mi = np.broadcast_to(m[:, None, :], u.shape)
+    mj = np.broadcast_to(m[None, :, :], u.shape)
+    a = np.einsum("ijc,ijc->ij", mi, u)
+    b = np.einsum("ijc,ijc->ij", mj, u)
+    c = np.einsum("ijc,ijc->ij", mi, mj)
+    f = (
+        3
+        * MU0
+        / (4 * np.pi)
+        * inv[..., None] ** 4
+        * (a[..., None] * mj + b[..., None] * mi + c[..., None] * u - 5 * (a * b)[..., None] * u)
+    )
+    return f.sum(axis=0)
