@@ -1,0 +1,135 @@
+"""The PI + feed-forward controller of Eq 14, discrete, with anti-windup.
+
+``F_des = kp (x - x_d) + ki int (x - x_d) dt + C xd' + m xd''``
+
+Sign convention: the error is ``e = x - x_d`` (as printed in Eq 14), so stabilising gains are
+**negative** (``kp < 0``, ``ki < 0``): a marble right of its set-point (e > 0) gets a force
+towards -x. ``C`` is the drag coefficient ``6 pi beta R mu`` (N s/m) and ``m`` the mass (kg)
+of the controller's nominal model.
+
+Time is an argument of :meth:`PIFeedForward.update`: the controller never reads a clock, so
+the same object runs in simulation and on the rig. It works on arrays, one entry per
+controlled marble.
+
+Examples
+--------
+>>> c = PIFeedForward(kp=-2.0, ki=-1.0, drag_n_s_per_m=1.0, mass_kg=0.0)
+>>> float(c.update(0.0, [0.1], [0.0], [0.0], [0.0])[0])   # kp e on the first tick
+-0.2
+>>> float(c.update(1.0, [0.1], [0.0], [0.0], [0.0])[0])   # + ki * 0.1 * 1 s
+-0.30000000000000004
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sandbox.errors import ParameterError, check_finite
+
+
+class PIFeedForward:
+    """Discrete PI + feed-forward of Eq 14.
+
+    Parameters
+    ----------
+    kp : float or array_like
+        Proportional gain in N/m (negative, see the sign convention).
+    ki : float or array_like
+        Integral gain in N/(m s) (negative).
+    drag_n_s_per_m : float
+        ``C`` of the feed-forward, N s/m.
+    mass_kg : float
+        ``m`` of the feed-forward, kg.
+    feedforward : bool
+        Include ``C xd' + m xd''``.
+    anti_windup : bool
+        Conditional integration: while the actuator saturates, the integral is not allowed
+        to grow in the direction that deepens the saturation.
+    integral_limit_n : float
+        Clamp on ``|ki * integral|`` in N (``inf`` for none).
+    """
+
+    def __init__(
+        self,
+        kp: float | np.ndarray,
+        ki: float | np.ndarray,
+        drag_n_s_per_m: float,
+        mass_kg: float,
+        *,
+        feedforward: bool = True,
+        anti_windup: bool = True,
+        integral_limit_n: float = np.inf,
+    ):
+        kp_a, ki_a = np.atleast_1d(np.asarray(kp, float)), np.atleast_1d(np.asarray(ki, float))
+        if np.any(kp_a > 0) or not np.all(np.isfinite(kp_a)):
+            raise ParameterError("control.kp", kp, "N/m", "<= 0 (error is x - x_d)")
+        if np.any(ki_a > 0) or not np.all(np.isfinite(ki_a)):
+            raise ParameterError("control.ki", ki, "N/(m s)", "<= 0 (error is x - x_d)")
+        self.kp, self.ki = kp_a, ki_a
+        self.c = check_finite("drag_n_s_per_m", drag_n_s_per_m, "N s/m")
+        self.m = check_finite("mass_kg", mass_kg, "kg")
+        self.feedforward = feedforward
+        self.anti_windup = anti_windup
+        self.integral_limit_n = float(integral_limit_n)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the integral and the last time."""
+        self.integral = np.zeros(0)
+        self._t_prev: float | None = None
+        self._excess = np.zeros(0)  # desired - achieved force of the last tick (anti-windup)
+
+    def saturation(self, desired_n: np.ndarray, achieved_n: np.ndarray) -> None:
+        """Tell the controller what the actuator could deliver on the last tick.
+
+        Parameters
+        ----------
+        desired_n, achieved_n : array_like, shape (n,)
+            The force asked for and the force the (clipped) command gives, in N.
+        """
+        self._excess = np.asarray(desired_n, float) - np.asarray(achieved_n, float)
+
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
+        """Desired force(s) in N at time ``t_s`` from measured and desired states (arrays)."""
+        x = np.atleast_1d(np.asarray(x_m, float))
+        e = x - np.atleast_1d(np.asarray(x_d_m, float))
+        if self.integral.shape != e.shape:
+            self.integral = np.zeros_like(e)
+            self._excess = np.zeros_like(e)
+        if self._t_prev is not None:
+            dt = t_s - self._t_prev
+            if dt < 0:
+                raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_prev:g}")
+            step = e * dt
+            if self.anti_windup and self._excess.shape == e.shape:
+                # integrating would push the request further past what the actuator delivers
+                deeper = (self.ki * step) * self._excess > 0
+                step = np.where(deeper, 0.0, step)
+            self.integral = self.integral + step
+            if np.isfinite(self.integral_limit_n):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    lim = np.where(self.ki != 0, self.integral_limit_n / np.abs(self.ki), np.inf)
+                self.integral = np.clip(self.integral, -lim, lim)
+        self._t_prev = t_s
+        f = self.kp * e + self.ki * self.integral
+        if self.feedforward:
+            f = f + self.c * np.atleast_1d(v_d_m_s) + self.m * np.atleast_1d(a_d_m_s2)
+        return f
+
+
+def gains_from_params(params, n: int = 1) -> PIFeedForward:
+    """The controller of a run: gains ``kp = kp_per_c * c``, ``ki = ki_per_c * c``.
+
+    ``c`` and ``m`` are the nominal marble's drag coefficient and mass.
+    """
+    mk, ctl = params.marble, params.control
+    c = mk.drag_n_s_per_m
+    return PIFeedForward(
+        np.full(n, ctl.kp_per_c * c),
+        np.full(n, ctl.ki_per_c * c),
+        c,
+        mk.mass_kg,
+        feedforward=ctl.feedforward,
+        anti_windup=ctl.anti_windup,
+        integral_limit_n=ctl.integral_limit_n,
+    )

@@ -1,0 +1,208 @@
+"""The loop runner: measure, control, actuate, record, once per camera frame.
+
+The runner knows only the :class:`~sandbox.control.plant.Plant` interface, so the same
+controller, actuation map and trajectories run on the simulated world and on the rig. It
+reads no clock: tick times are ``t0 + k * period`` and the plant is asked to reach them
+(the world simulates, the rig waits on absolute deadlines).
+
+Missing frames: a tick without a new frame holds the previous command; two in a row send the
+safe command (coil current 0, magnets held where they are) until frames come back.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sandbox.control.plant import Measurement, Plant
+from sandbox.control.trajectories import Trajectory
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+
+
+@dataclass
+class Tick:
+    """What a supervisor sees on one tick (and may change by returning a new result)."""
+
+    k: int
+    t_s: float
+    measurement: Measurement
+    x_d_m: np.ndarray
+    f_des_n: np.ndarray
+    result: ActuationResult
+    events: list[Any]
+    plant: Plant
+
+
+Supervisor = Callable[[Tick], ActuationResult | None]
+
+
+class CsvLog:
+    """A CSV sink that writes a header on the first row and flushes every row.
+
+    Parameters
+    ----------
+    fh : text file
+        Open for writing; the caller owns it.
+    """
+
+    def __init__(self, fh: io.TextIOBase):
+        self.fh = fh
+        self._w: csv.DictWriter | None = None
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        if self._w is None:
+            self._w = csv.DictWriter(
+                self.fh, fieldnames=list(row), extrasaction="ignore", lineterminator="\n"
+            )
+            self._w.writeheader()
+        self._w.writerow({k: _fmt(v) for k, v in row.items()})
+        self.fh.flush()
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else str(v))
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    return v
+
+
+@dataclass
+class LoopResult:
+    """Rows of the log (one dict per tick) and why the loop ended."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    interrupted: bool = False
+    stopped_by: str = ""
+    events: list[Any] = field(default_factory=list)
+
+
+def safe_command(last: ActuatorCommand) -> ActuatorCommand:
+    """Coil current 0, magnets held at their last angles (the firmware's safe state)."""
+    return ActuatorCommand(0.0, tuple(last.magnet_angles_deg))
+
+
+def run_loop(
+    plant: Plant,
+    controller: Any,
+    actuation_map: Any,
+    trajectories: Sequence[Trajectory],
+    *,
+    duration_s: float,
+    period_s: float,
+    controlled: Sequence[int] = (0,),
+    sink: Callable[[dict[str, Any]], None] | None = None,
+    supervisor: Supervisor | None = None,
+    progress: Callable[[float], None] | None = None,
+    stop: Callable[[Tick], str] | None = None,
+) -> LoopResult:
+    """Run the closed loop for ``duration_s`` at one tick per ``period_s``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The world or the rig.
+    controller : PIFeedForward
+        Any object with ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired,
+        achieved)``.
+    actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
+        Desired forces and measured positions to commands.
+    trajectories : sequence of Trajectory
+        One per controlled marble.
+    duration_s, period_s : float
+        Run length and control period in s.
+    controlled : sequence of int
+        Indices (into the measurement) of the controlled marbles, one per trajectory.
+    sink : callable, optional
+        Gets each row as it is produced (e.g. :class:`CsvLog`).
+    supervisor : callable, optional
+        Task logic: may replace the command on a tick (dispense, press onto the needle...).
+    progress : callable, optional
+        Called with the fraction done.
+    stop : callable, optional
+        Returns a non-empty reason to end the run early (e.g. "extraction_complete").
+
+    Returns
+    -------
+    LoopResult
+    """
+    ctl = list(controlled)
+    n_ticks = int(round(duration_s / period_s))
+    t0 = plant.t_s
+    out = LoopResult()
+    last_cmd: ActuatorCommand | None = None
+    missing = 0
+    try:
+        for k in range(n_ticks + 1):
+            t = t0 + k * period_s
+            plant.advance_to(t)
+            meas = plant.measure()
+            refs = np.array([tr(t - t0) for tr in trajectories]).reshape(-1, 3)
+            x_d, v_d, a_d = refs[:, 0], refs[:, 1], refs[:, 2]
+            x_all = np.asarray(meas.x_m, float)
+            x = x_all[ctl] if x_all.size else np.full(len(ctl), np.nan)
+            valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
+            if valid:
+                missing = 0
+                f_des = controller.update(t - t0, x, x_d, v_d, a_d)
+                res = actuation_map.command(f_des, x)
+                controller.saturation(f_des, res.force_n)
+            else:
+                missing += 1
+                f_des = np.full(len(ctl), np.nan)
+                hold = last_cmd if last_cmd is not None else ActuatorCommand()
+                cmd = hold if missing < 2 else safe_command(hold)
+                res = ActuationResult(
+                    cmd, False, np.full(len(ctl), np.nan), "hold" if missing < 2 else "no_frames"
+                )
+            events = plant.pop_events() if hasattr(plant, "pop_events") else []
+            tick = Tick(k, t - t0, meas, x_d, f_des, res, events, plant)
+            if supervisor is not None:
+                new = supervisor(tick)
+                if new is not None:
+                    res = tick.result = new
+            plant.apply(res.command)
+            last_cmd = res.command
+            out.events.extend(events)
+            row = _row(tick, res, x_all, ctl, plant)
+            out.rows.append(row)
+            if sink is not None:
+                sink(row)
+            if progress is not None:
+                progress(k / max(n_ticks, 1))
+            if stop is not None:
+                why = stop(tick)
+                if why:
+                    out.stopped_by = why
+                    break
+    except KeyboardInterrupt:
+        out.interrupted = True
+        out.stopped_by = "interrupted"
+    return out
+
+
+def _row(tick: Tick, res: ActuationResult, x_all: np.ndarray, ctl: list[int], plant) -> dict:
+    row: dict[str, Any] = {"t_s": float(tick.t_s)}
+    true_x = plant.true_x_m() if hasattr(plant, "true_x_m") else None
+    for i in range(len(x_all)):
+        row[f"x{i}_true_m"] = float(true_x[i]) if true_x is not None else float("nan")
+        row[f"x{i}_meas_m"] = float(x_all[i])
+    for j, i in enumerate(ctl):
+        row[f"xd{i}_m"] = float(tick.x_d_m[j])
+        ref = row[f"x{i}_true_m"] if true_x is not None else row[f"x{i}_meas_m"]
+        row[f"err{i}_m"] = ref - float(tick.x_d_m[j])
+        row[f"fdes{i}_n"] = float(tick.f_des_n[j])
+    for key, v in res.command.as_dict().items():
+        row[f"cmd_{key}"] = v
+    for key, v in plant.actuator_state().items():
+        row[f"act_{key}"] = float(v)
+    row["saturated"] = bool(res.saturated)
+    row["frame_valid"] = bool(tick.measurement.valid)
+    row["events"] = ";".join(getattr(e, "kind", str(e)) for e in tick.events)
+    return row

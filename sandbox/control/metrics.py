@@ -1,0 +1,100 @@
+"""Tracking, actuator and energy metrics of a run, computed from the log rows."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+
+def column(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
+    """One log column as a float array (NaN where missing)."""
+    return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
+
+
+def tracking(rows: Sequence[dict[str, Any]], controlled: Sequence[int], skip_s: float = 0.0):
+    """MAE, RMSE and max |error| in mm over the controlled marbles, and per marble.
+
+    The error is the true position minus the desired one where the plant knows the truth
+    (simulation), else the measured position (the rig, and the paper's own figures).
+    Ticks before ``skip_s`` are left out (start-up transient), and so are ticks without a
+    valid error.
+    """
+    t = column(rows, "t_s")
+    keep = t >= skip_s
+    per: dict[str, dict[str, float]] = {}
+    errs = []
+    for i in controlled:
+        e = column(rows, f"err{i}_m")[keep]
+        e = e[np.isfinite(e)]
+        errs.append(e)
+        per[str(i)] = _stats(e)
+        em = (column(rows, f"x{i}_meas_m") - column(rows, f"xd{i}_m"))[keep]
+        em = em[np.isfinite(em)]
+        per[str(i)]["mae_measured_mm"] = float(np.mean(np.abs(em)) * 1e3) if em.size else math.nan
+    allerr = np.concatenate(errs) if errs else np.zeros(0)
+    return _stats(allerr), per
+
+
+def _stats(e: np.ndarray) -> dict[str, float]:
+    if e.size == 0:
+        return {"mae_mm": math.nan, "rmse_mm": math.nan, "max_error_mm": math.nan}
+    return {
+        "mae_mm": float(np.mean(np.abs(e)) * 1e3),
+        "rmse_mm": float(np.sqrt(np.mean(e * e)) * 1e3),
+        "max_error_mm": float(np.max(np.abs(e)) * 1e3),
+    }
+
+
+_ACT = re.compile(r"^act_(.+)$")
+
+
+def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """``{"coil_current_a": {"min": .., "max": ..}, "magnet1_angle_deg": {...}}``.
+
+    From the *commanded* values (what the controller asked for, as the paper plots).
+    """
+    out: dict[str, dict[str, float]] = {}
+    if not rows:
+        return out
+    for key in rows[0]:
+        if key.startswith("cmd_"):
+            v = column(rows, key)
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[key[4:]] = {"min": float(v.min()), "max": float(v.max())}
+    return out
+
+
+def energy_from_rows(
+    rows: Sequence[dict[str, Any]], resistance_ohm: float, hold_w: float, move_j_per_deg: float
+) -> dict[str, float]:
+    """Energy estimate from the actual actuator values at the tick rate, in J.
+
+    Coil: ``I^2 R dt``; each servo: ``hold_w dt + move_j_per_deg |d angle|``. Used on the rig;
+    the simulated world integrates the same model at every physics step.
+    """
+    t = column(rows, "t_s")
+    dt = np.diff(t, prepend=t[0]) if t.size else t
+    out: dict[str, float] = {}
+    if rows and "act_coil_current_a" in rows[0]:
+        i = column(rows, "act_coil_current_a")
+        out["coil"] = float(np.nansum(i * i * resistance_ohm * dt))
+    for key in rows[0] if rows else []:
+        m = re.match(r"act_(magnet\d+)_angle_deg", key)
+        if m:
+            a = column(rows, key)
+            out[m.group(1)] = float(np.nansum(hold_w * dt) + move_j_per_deg * np.nansum(
+                np.abs(np.diff(a, prepend=a[0]))))
+    out["total"] = float(sum(out.values()))
+    return out
+
+
+def saturated_fraction(rows: Sequence[dict[str, Any]]) -> float:
+    """Fraction of ticks on which the actuation map saturated."""
+    if not rows:
+        return math.nan
+    return float(np.mean([bool(r.get("saturated")) for r in rows]))

@@ -1,0 +1,204 @@
+"""Desired trajectories with first and second derivatives (for the feed-forward of Eq 14).
+
+Every trajectory maps time ``t_s`` to ``(x_m, v_m_s, a_m_s2)``. Compose them with
+:class:`Piecewise`; load a measured or hand-drawn one with :class:`FromCSV`.
+
+The paper's trajectories: Eq 15 ``x_d = 3 sin(2 pi t / 50)`` cm is ``Sine(0.03, 50)``;
+Eq 19 is ``Sine(0.015, 50, offset_m=0.03)`` and ``Sine(0.01, 100, offset_m=-0.025,
+phase_rad=pi/2)``; Fig 10 is ``Sine(0.02, 80)``. Fig 9's printed formulas are garbled (a
+``0.1 t sin(...)`` term would grow without bound, contradicting the captions); the captions
+say the centre of the oscillation moves at a constant rate and then holds, which
+:func:`fig9a` and :func:`fig9b` implement with a configurable amplitude.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from sandbox.errors import ConfigError, ParameterError
+
+
+class Trajectory(Protocol):
+    """A desired position and its derivatives as a function of time."""
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        """Return ``(x_m, v_m_s, a_m_s2)`` at ``t_s``."""
+        ...
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``x = offset + amplitude sin(2 pi t / period + phase)``.
+
+    Examples
+    --------
+    >>> x, v, a = Sine(0.03, 50.0)(12.5)   # Eq 15 at its first peak
+    >>> round(x, 12), abs(round(v, 12))
+    (0.03, 0.0)
+    """
+
+    amplitude_m: float
+    period_s: float
+    offset_m: float = 0.0
+    phase_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.period_s > 0 and math.isfinite(self.period_s)):
+            raise ParameterError("period_s", self.period_s, "s", "> 0")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        w = 2 * math.pi / self.period_s
+        ph = w * t_s + self.phase_rad
+        s, c = math.sin(ph), math.cos(ph)
+        return (
+            self.offset_m + self.amplitude_m * s,
+            self.amplitude_m * w * c,
+            -self.amplitude_m * w * w * s,
+        )
+
+
+@dataclass(frozen=True)
+class Constant:
+    """A fixed set-point ``x_m``."""
+
+    x_m: float
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        return (self.x_m, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s`` at constant speed, held outside."""
+
+    x0_m: float
+    x1_m: float
+    t0_s: float
+    t1_s: float
+
+    def __post_init__(self) -> None:
+        if not self.t1_s > self.t0_s:
+            raise ParameterError("t1_s", self.t1_s, "s", f"> t0_s = {self.t0_s:g}")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        if t_s <= self.t0_s:
+            return (self.x0_m, 0.0, 0.0)
+        if t_s >= self.t1_s:
+            return (self.x1_m, 0.0, 0.0)
+        v = (self.x1_m - self.x0_m) / (self.t1_s - self.t0_s)
+        return (self.x0_m + v * (t_s - self.t0_s), v, 0.0)
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Piecewise-constant set-points: ``values_m[i]`` from ``times_s[i]`` on.
+
+    The derivatives are zero (a step has no finite feed-forward).
+    """
+
+    times_s: tuple[float, ...]
+    values_m: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.times_s) != len(self.values_m) or not self.times_s:
+            raise ParameterError("values_m", len(self.values_m), "", "one value per time")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ParameterError("times_s", self.times_s, "s", "strictly increasing")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        i = int(np.searchsorted(self.times_s, t_s, side="right")) - 1
+        return (self.values_m[max(i, 0)], 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Sum:
+    """The sum of several trajectories (e.g. a moving centre plus an oscillation)."""
+
+    parts: tuple[Trajectory, ...]
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        x = v = a = 0.0
+        for p in self.parts:
+            dx, dv, da = p(t_s)
+            x, v, a = x + dx, v + dv, a + da
+        return (x, v, a)
+
+
+@dataclass(frozen=True)
+class Piecewise:
+    """``segments[i]`` applies from ``starts_s[i]`` on (each sees absolute time)."""
+
+    starts_s: tuple[float, ...]
+    segments: tuple[Trajectory, ...]
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        i = int(np.searchsorted(self.starts_s, t_s, side="right")) - 1
+        return self.segments[max(i, 0)](t_s)
+
+
+class FromCSV:
+    """A trajectory from a CSV file with columns ``t_s,x_m`` (a cubic spline through them).
+
+    Derivatives come from the spline; outside the time range the ends are held.
+    """
+
+    def __init__(self, path: str | Path):
+        from scipy.interpolate import CubicSpline
+
+        path = Path(path)
+        try:
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        except OSError as e:
+            raise ConfigError(f"trajectory {path}: cannot read ({e.strerror})") from None
+        try:
+            t = np.array([float(r["t_s"]) for r in rows])
+            x = np.array([float(r["x_m"]) for r in rows])
+        except (KeyError, ValueError, TypeError):
+            raise ConfigError(f"trajectory {path}: needs numeric columns t_s,x_m") from None
+        if len(t) < 2 or np.any(np.diff(t) <= 0):
+            raise ConfigError(f"trajectory {path}: needs >= 2 rows with increasing t_s")
+        self.t0, self.t1 = float(t[0]), float(t[-1])
+        self._s = CubicSpline(t, x, bc_type="natural")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        if t_s <= self.t0 or t_s >= self.t1:
+            return (float(self._s(min(max(t_s, self.t0), self.t1))), 0.0, 0.0)
+        return (float(self._s(t_s)), float(self._s(t_s, 1)), float(self._s(t_s, 2)))
+
+
+def moving_centre_sine(
+    c0_m: float, c1_m: float, t_move_s: float, amplitude_m: float, period_s: float
+) -> Trajectory:
+    """Centre from ``c0_m`` to ``c1_m`` over ``[0, t_move_s]``, then held, plus a sine."""
+    return Sum((Ramp(c0_m, c1_m, 0.0, t_move_s), Sine(amplitude_m, period_s)))
+
+
+def fig9a(amplitude_m: float = 0.005) -> Trajectory:
+    """Fig 9a (reading of the captions): centre 0 -> 2 cm over 0..20 s, period 6 s."""
+    return moving_centre_sine(0.0, 0.02, 20.0, amplitude_m, 6.0)
+
+
+def fig9b(amplitude_m: float = 0.005) -> Trajectory:
+    """Fig 9b (reading of the captions): centre 2 -> -1 cm over 0..30 s, period 5 s."""
+    return moving_centre_sine(0.02, -0.01, 30.0, amplitude_m, 5.0)
+
+
+def eq19() -> tuple[Trajectory, Trajectory]:
+    """Eq 19: ``3 + 1.5 sin(2 pi t/50)`` cm and ``-2.5 + cos(2 pi t/100)`` cm."""
+    return (
+        Sine(0.015, 50.0, offset_m=0.03),
+        Sine(0.01, 100.0, offset_m=-0.025, phase_rad=math.pi / 2),
+    )
+
+
+def sample(traj: Trajectory, t_s: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Evaluate a trajectory at many times: array of shape (len(t_s), 3)."""
+    return np.array([traj(float(t)) for t in t_s])
