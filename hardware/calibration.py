@@ -1,0 +1,179 @@
+"""Coil calibration: the field of the Helmholtz coils versus their current.
+
+The paper fits ``B = k I`` to Hall-probe readings (its Eq 13: ``k = 1.817 mT/A``,
+``R^2 = 0.9771``). :func:`fit_coil` does the same least-squares fit, through the origin by
+default or with an offset, and :func:`load_coil_csv` reads the measurements.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sandbox.errors import ConfigError, ParameterError
+
+__all__ = ["CoilFit", "fit_coil", "load_coil_csv"]
+
+
+@dataclass(frozen=True)
+class CoilFit:
+    """Result of :func:`fit_coil`: ``B = k_t_per_a * I + offset_t``.
+
+    Attributes
+    ----------
+    k_t_per_a : float
+        Slope in T/A.
+    offset_t : float
+        Field at zero current in T (0 for a fit through the origin).
+    r2 : float
+        Coefficient of determination ``1 - SS_res / SS_tot`` with ``SS_tot`` about the mean
+        field (the usual, centred definition, also for the fit through the origin; it can
+        then be negative). NaN if every field reading is the same.
+    n : int
+        Number of points.
+    through_origin : bool
+        Whether the offset was fixed at 0.
+    rms_t : float
+        RMS residual in T.
+    """
+
+    k_t_per_a: float
+    offset_t: float
+    r2: float
+    n: int
+    through_origin: bool = True
+    rms_t: float = 0.0
+
+    def field_t(self, current_a: float | np.ndarray) -> float | np.ndarray:
+        """Field in T for a current in A."""
+        return self.k_t_per_a * np.asarray(current_a, dtype=float) + self.offset_t
+
+    def current_a(self, field_t: float | np.ndarray) -> float | np.ndarray:
+        """Current in A that gives a field in T."""
+        return (np.asarray(field_t, dtype=float) - self.offset_t) / self.k_t_per_a
+
+
+def fit_coil(current_a: np.ndarray, field_t: np.ndarray, *, through_origin: bool = True) -> CoilFit:
+    """Least-squares fit of the coil constant.
+
+    Parameters
+    ----------
+    current_a : numpy.ndarray
+        ``(n,)`` coil currents in A.
+    field_t : numpy.ndarray
+        ``(n,)`` measured fields in T.
+    through_origin : bool
+        Fit ``B = k I`` (default, as the paper's Eq 13) or ``B = k I + B0``.
+
+    Returns
+    -------
+    CoilFit
+
+    Raises
+    ------
+    ParameterError
+        If the arrays differ in length, contain non-finite values, or cannot fix the fit
+        (no non-zero current; fewer than two distinct currents with an offset).
+
+    Examples
+    --------
+    >>> fit = fit_coil([-1.0, 0.0, 1.0], [-1.817e-3, 0.0, 1.817e-3])
+    >>> round(fit.k_t_per_a * 1e3, 6), fit.r2
+    (1.817, 1.0)
+    """
+    i = np.asarray(current_a, dtype=float).ravel()
+    b = np.asarray(field_t, dtype=float).ravel()
+    if i.shape != b.shape:
+        raise ParameterError("field_t", f"{b.size} values", "T", f"{i.size} like current_a")
+    if not (np.isfinite(i).all() and np.isfinite(b).all()):
+        raise ParameterError("current_a/field_t", "non-finite", "", "finite numbers")
+    n = int(i.size)
+    if through_origin:
+        sii = float(np.dot(i, i))
+        if sii == 0:
+            raise ParameterError("current_a", "all zero", "A", "at least one non-zero current")
+        k = float(np.dot(i, b)) / sii
+        offset = 0.0
+    else:
+        if n < 2 or np.ptp(i) == 0:
+            raise ParameterError("current_a", f"{n} points", "A", ">= 2 distinct currents")
+        im, bm = float(i.mean()), float(b.mean())
+        k = float(np.dot(i - im, b - bm) / np.dot(i - im, i - im))
+        offset = bm - k * im
+    res = b - (k * i + offset)
+    ss_res = float(np.dot(res, res))
+    ss_tot = float(np.dot(b - b.mean(), b - b.mean()))
+    r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else math.nan
+    return CoilFit(k, offset, r2, n, through_origin, math.sqrt(ss_res / n))
+
+
+_COLUMNS = {"field_t": 1.0, "field_mt": 1e-3}
+
+
+def load_coil_csv(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Read coil measurements from a CSV file.
+
+    The header is ``current_a,field_t`` (T) or ``current_a,field_mt`` (mT, converted to T).
+    Blank lines and lines starting with ``#`` are skipped.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        CSV file.
+
+    Returns
+    -------
+    current_a, field_t : numpy.ndarray
+        ``(n,)`` currents in A and fields in T.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, the header is wrong, or a line is not two finite numbers
+        (the message names the file and the line).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ConfigError(f"coil file {str(p)!r}: not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"coil file {str(p)!r}: cannot be read ({exc})") from None
+    header: list[str] | None = None
+    scale = 1.0
+    cur: list[float] = []
+    fld: list[float] = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row]
+        if not cells or all(not c for c in cells) or cells[0].startswith("#"):
+            continue
+        where = f"coil file {str(p)!r} line {lineno}"
+        if header is None:
+            header = [c.lower() for c in cells]
+            if len(header) != 2 or header[0] != "current_a" or header[1] not in _COLUMNS:
+                raise ConfigError(
+                    f"{where}: header {','.join(cells)!r}, expected 'current_a,field_t' "
+                    "or 'current_a,field_mt'"
+                )
+            scale = _COLUMNS[header[1]]
+            continue
+        if len(cells) != 2:
+            raise ConfigError(f"{where}: expected 2 values, got {len(cells)}")
+        try:
+            a, f = float(cells[0]), float(cells[1])
+        except ValueError:
+            raise ConfigError(f"{where}: {','.join(cells)!r} is not two numbers") from None
+        if not (math.isfinite(a) and math.isfinite(f)):
+            raise ConfigError(f"{where}: {','.join(cells)!r} is not finite")
+        cur.append(a)
+        fld.append(f * scale)
+    if header is None:
+        raise ConfigError(f"coil file {str(p)!r}: empty, expected a 'current_a,field_t' header")
+    if not cur:
+        raise ConfigError(f"coil file {str(p)!r}: no data lines after the header")
+    return np.array(cur), np.array(fld)

@@ -1,0 +1,591 @@
+"""The firmware state machine in Python, for emulators and tests.
+
+:class:`FirmwareEmulator` behaves line for line like ``hardware/firmware/rig_core.cpp`` (both
+are run on ``hardware/testvectors/protocol_vectors.json``). It works in the firmware's integer
+units (mA, 0.1 deg, ms, mA^2 ms) so that both implementations round identically, and exposes
+the applied outputs in SI (``current_a``, ``angles_deg``) for a simulated world to use.
+
+Time is passed in: ``tick(now_s)`` / ``tick_ms(now_ms)``; bytes go in with ``feed`` and the
+reply bytes come out of both calls. Nothing here reads a clock or sleeps.
+
+Examples
+--------
+>>> emu = FirmwareEmulator()
+>>> emu.tick(0.0)
+b'READY fmrig 1.0.0 proto=1 reset=power*76\\n'
+>>> emu.feed(b"1 ENABLE*2C\\n") + emu.feed(b"2 SETI 1.000*BF\\n")
+b'1 OK*92\\n2 OK 0.000 90.0 90.0*E2\\n'
+>>> _ = emu.tick(0.010)  # 20 A/s slew limit: 0.2 A after 10 ms
+>>> emu.current_a
+0.2
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass
+
+from hardware.protocol import PROTOCOL_VERSION, RESET_CAUSES, VERBS, ErrorCode, crc8
+from sandbox.errors import ParameterError, check_range
+
+FW_NAME = "fmrig"
+FW_VERSION = "1.0.0"
+RX_MAX = 64  # bytes of a line without '\n'; mirrors rig::RX_MAX
+TX_CAP = 256  # bytes of queued output; mirrors rig::TX_CAP
+MAX_TOKENS = 6
+U32 = 0xFFFFFFFF
+SAT = 999_999_999  # fixed-point magnitudes saturate here (always out of range)
+
+FLAG_WDT = 1
+FLAG_THERMAL = 2
+FLAG_RX_ERROR = 4
+FLAG_TX_OVERFLOW = 8
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Firmware limits, in SI (converted to the firmware's integer units on use).
+
+    Attributes
+    ----------
+    current_limit_a : float
+        Largest |current| accepted, A (requests beyond it get ERR 4).
+    slew_a_per_s : float
+        Largest rate of change of the applied current, A/s; must be a whole number
+        (the firmware steps in mA per ms).
+    angle_min_deg, angle_max_deg : float
+        Accepted servo angle range, degrees.
+    angle_init_deg : float
+        Servo angle at boot, degrees (the Servo library's 1500 us centre).
+    watchdog_s : float
+        Command watchdog: this long without an OK-answered command trips it, s.
+    current_cont_a : float
+        Continuous current rating of the coils, A (I^2 t leaks below it).
+    thermal_budget_a2s : float
+        I^2 t budget above the continuous rating, A^2 s.
+    thermal_release_frac : float
+        A thermal trip clears when the used budget falls to this fraction.
+    """
+
+    current_limit_a: float = 2.0
+    slew_a_per_s: float = 20.0
+    angle_min_deg: float = 0.0
+    angle_max_deg: float = 180.0
+    angle_init_deg: float = 90.0
+    watchdog_s: float = 0.25
+    current_cont_a: float = 1.2
+    thermal_budget_a2s: float = 4.0
+    thermal_release_frac: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_range("current_limit_a", self.current_limit_a, "A", 0, 100, lo_open=True)
+        check_range("slew_a_per_s", self.slew_a_per_s, "A/s", 1, 10_000)
+        if self.slew_a_per_s != int(self.slew_a_per_s):
+            raise ParameterError("slew_a_per_s", self.slew_a_per_s, "A/s", "a whole number")
+        check_range("angle_min_deg", self.angle_min_deg, "deg", 0, 360)
+        check_range("angle_max_deg", self.angle_max_deg, "deg", self.angle_min_deg, 360)
+        check_range(
+            "angle_init_deg", self.angle_init_deg, "deg", self.angle_min_deg, self.angle_max_deg
+        )
+        check_range("watchdog_s", self.watchdog_s, "s", 0.001, 60)
+        check_range("current_cont_a", self.current_cont_a, "A", 0, self.current_limit_a)
+        check_range("thermal_budget_a2s", self.thermal_budget_a2s, "A^2 s", 0, 1e6, lo_open=True)
+        check_range("thermal_release_frac", self.thermal_release_frac, "1", 0, 1, hi_open=True)
+
+
+def ms_from_s(now_s: float) -> int:
+    """Seconds to the firmware's ``millis()``: floor, wrapped to 32 bits.
+
+    The tiny offset keeps ``0.249`` (stored as 0.24899999...) at 249 ms.
+    """
+    return math.floor(now_s * 1000.0 + 1e-6) & U32
+
+
+def _parse_fixed(tok: str, decimals: int) -> int | None:
+    """``[+-]digits[.digits]`` to an integer in units of 10^-decimals (mirrors C++).
+
+    Rounds half away from zero on the first dropped digit; saturates at ``SAT``.
+    Returns None if the token is not such a number.
+    """
+    i = 0
+    neg = False
+    if i < len(tok) and tok[i] in "+-":
+        neg = tok[i] == "-"
+        i += 1
+    value = 0
+    ndig = 0  # digits seen
+    seen_dot = False
+    nfrac = 0  # fractional digits kept
+    dropped = 0  # fractional digits beyond the resolution
+    round_up = False
+    for c in tok[i:]:
+        if c == ".":
+            if seen_dot:
+                return None
+            seen_dot = True
+        elif "0" <= c <= "9":
+            d = ord(c) - 48
+            ndig += 1
+            if not seen_dot or nfrac < decimals:
+                value = SAT if value >= SAT // 10 else value * 10 + d
+                nfrac += 1 if seen_dot else 0
+            else:
+                if dropped == 0:
+                    round_up = d >= 5
+                dropped += 1
+        else:
+            return None
+    if ndig == 0:
+        return None
+    while nfrac < decimals:
+        value = SAT if value >= SAT // 10 else value * 10
+        nfrac += 1
+    if round_up:
+        value = min(value + 1, SAT)
+    return -value if neg else value
+
+
+def _parse_uint(tok: str) -> int | None:
+    """Plain decimal digits (1..5 of them) to int, else None."""
+    if not 1 <= len(tok) <= 5 or any(not "0" <= c <= "9" for c in tok):
+        return None
+    return int(tok)
+
+
+def _fmt_fixed(value: int, decimals: int) -> str:
+    sign = "-" if value < 0 else ""
+    mag = abs(value)
+    scale = 10**decimals
+    return f"{sign}{mag // scale}.{mag % scale:0{decimals}d}"
+
+
+class FirmwareEmulator:
+    """The rig firmware's protocol and safety state machine (a port of ``rig_core.cpp``).
+
+    Parameters
+    ----------
+    config : FirmwareConfig, optional
+        Limits; the defaults are the firmware's.
+    reset_cause : str
+        Reported in the boot banner: one of ``power, external, watchdog, brownout, software``.
+    now_s : float
+        Boot time on the caller's clock, s. The banner is queued and returned by the next
+        ``tick`` or ``feed``.
+    now_ms : int, optional
+        Boot time as a raw 32-bit ``millis()`` value (overrides ``now_s``; test vectors).
+    """
+
+    def __init__(
+        self,
+        config: FirmwareConfig | None = None,
+        *,
+        reset_cause: str = "power",
+        now_s: float = 0.0,
+        now_ms: int | None = None,
+    ):
+        self.config = config or FirmwareConfig()
+        c = self.config
+        self._limit_ma = round(c.current_limit_a * 1000)
+        self._slew = int(c.slew_a_per_s)  # mA per ms == A per s
+        self._amin = round(c.angle_min_deg * 10)
+        self._amax = round(c.angle_max_deg * 10)
+        self._ainit = round(c.angle_init_deg * 10)
+        self._wdt_ms = round(c.watchdog_s * 1000)
+        self._cont_ma = round(c.current_cont_a * 1000)
+        self._budget = round(c.thermal_budget_a2s * 1e9)  # mA^2 ms
+        self._release = round(c.thermal_budget_a2s * c.thermal_release_frac * 1e9)
+        self.reset(now_s=now_s, now_ms=now_ms, reset_cause=reset_cause)
+
+    # ----------------------------------------------------------------- public API
+    def reset(
+        self, *, now_s: float = 0.0, now_ms: int | None = None, reset_cause: str = "software"
+    ) -> None:
+        """Reboot: every state back to its boot value, banner queued."""
+        if reset_cause not in RESET_CAUSES:
+            raise ParameterError("reset_cause", reset_cause, "", ", ".join(RESET_CAUSES))
+        ms = ms_from_s(now_s) if now_ms is None else now_ms & U32
+        self.reset_cause = reset_cause
+        self._boot_ms = self._now_ms = self._last_tick_ms = self._last_ok_ms = ms
+        self._enabled = False
+        self._wdt = False
+        self._thermal = False
+        self._rx_error = False
+        self._tx_overflow = False
+        self._target_ma = 0
+        self._actual_ma = 0
+        self._angle = [self._ainit, self._ainit]
+        self._used = 0
+        self._rx = bytearray()
+        self._rx_overflow = False
+        self._rx_bad_char = False
+        self._tx = bytearray()
+        self._emit(f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause}")
+
+    def tick(self, now_s: float) -> bytes:
+        """Advance to ``now_s`` (the caller's monotonic clock, s); return output bytes."""
+        return self.tick_ms(ms_from_s(now_s))
+
+    def tick_ms(self, now_ms: int) -> bytes:
+        """Advance to a raw 32-bit ``millis()`` value; return output bytes."""
+        self._tick(now_ms & U32)
+        return self._take()
+
+    def feed(self, data: bytes) -> bytes:
+        """Bytes from the host, processed at the time of the last tick; return output bytes."""
+        for b in data:
+            self._feed_byte(b)
+        return self._take()
+
+    @property
+    def current_a(self) -> float:
+        """Current applied to the coils now (after slew, clamps, watchdog, thermal), A."""
+        return self._actual_ma / 1000.0
+
+    @property
+    def target_current_a(self) -> float:
+        """Current set-point the slew limiter is moving towards, A."""
+        return self._target_ma / 1000.0
+
+    @property
+    def angles_deg(self) -> tuple[float, float]:
+        """Servo angles of magnets 1 and 2, degrees."""
+        return (self._angle[0] / 10.0, self._angle[1] / 10.0)
+
+    @property
+    def enabled(self) -> bool:
+        """True between ENABLE and DISABLE / a watchdog trip."""
+        return self._enabled
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        """Latched by a command-watchdog trip, cleared by ENABLE."""
+        return self._wdt
+
+    @property
+    def thermal_tripped(self) -> bool:
+        """True while the I^2 t budget is exhausted (until it cools to the release level)."""
+        return self._thermal
+
+    @property
+    def thermal_used(self) -> float:
+        """Fraction of the I^2 t budget in use, 0..1."""
+        return self._used / self._budget
+
+    @property
+    def flags(self) -> int:
+        """Error flag bits as STATUS reports them (1 WDT, 2 THERMAL, 4 RX_ERROR, 8 TX)."""
+        return (
+            (FLAG_WDT if self._wdt else 0)
+            | (FLAG_THERMAL if self._thermal else 0)
+            | (FLAG_RX_ERROR if self._rx_error else 0)
+            | (FLAG_TX_OVERFLOW if self._tx_overflow else 0)
+        )
+
+    @property
+    def uptime_s(self) -> float:
+        """Time since boot at the last tick, s."""
+        return ((self._now_ms - self._boot_ms) & U32) / 1000.0
+
+    def state(self) -> dict[str, float | bool | int]:
+        """Snapshot of the applied outputs and safety state (SI units)."""
+        a1, a2 = self.angles_deg
+        return {
+            "current_a": self.current_a,
+            "target_current_a": self.target_current_a,
+            "angle1_deg": a1,
+            "angle2_deg": a2,
+            "enabled": self._enabled,
+            "wdt": self._wdt,
+            "thermal_tripped": self._thermal,
+            "thermal_used": self.thermal_used,
+            "flags": self.flags,
+            "uptime_s": self.uptime_s,
+        }
+
+    # ------------------------------------------------------------ state machine
+    def _force_zero(self) -> None:
+        self._target_ma = 0
+        self._actual_ma = 0
+
+    def _tick(self, now: int) -> None:
+        dt = (now - self._last_tick_ms) & U32
+        self._last_tick_ms = now
+        self._now_ms = now
+        # Watchdog first, so a long gap never slews the coil up before it trips.
+        if self._enabled and ((now - self._last_ok_ms) & U32) >= self._wdt_ms:
+            self._enabled = False
+            self._wdt = True
+            self._force_zero()
+            self._emit("! WDT")
+        if not self._enabled:
+            self._force_zero()
+        step = self._slew * dt
+        if self._actual_ma < self._target_ma:
+            self._actual_ma = min(self._target_ma, self._actual_ma + step)
+        elif self._actual_ma > self._target_ma:
+            self._actual_ma = max(self._target_ma, self._actual_ma - step)
+        # I^2 t with the value at the end of the interval (overestimates while ramping up).
+        self._used += (self._actual_ma**2 - self._cont_ma**2) * dt
+        self._used = max(self._used, 0)
+        if not self._thermal and self._used >= self._budget:
+            self._used = self._budget
+            self._thermal = True
+            self._force_zero()
+            self._emit("! THERMAL")
+        elif self._thermal:
+            self._used = min(self._used, self._budget)
+            if self._used <= self._release:
+                self._thermal = False
+
+    def _feed_byte(self, b: int) -> None:
+        if b == 0x0D:  # '\r' is ignored anywhere so CRLF terminals work
+            return
+        if b == 0x0A:
+            if self._rx_overflow:
+                self._rx_error = True
+                self._emit_err(None, ErrorCode.LINE_TOO_LONG)
+            elif self._rx:
+                self._handle_line(bytes(self._rx), self._rx_bad_char)
+            self._rx.clear()
+            self._rx_overflow = False
+            self._rx_bad_char = False
+            return
+        if self._rx_overflow:
+            return
+        if len(self._rx) >= RX_MAX:
+            self._rx_overflow = True
+            return
+        if b < 0x20 or b > 0x7E:
+            self._rx_bad_char = True
+        self._rx.append(b)
+
+    def _handle_line(self, line: bytes, bad_char: bool) -> None:
+        # The seq is echoed whenever the line starts with one, even if the rest is bad, so
+        # the host can retry at once instead of waiting for its timeout.
+        seq: int | None = None
+        sp = line.find(b" ")
+        if sp > 0:
+            v = _parse_uint(line[:sp].decode("latin-1"))
+            if v is not None and v <= 65535:
+                seq = v
+        n = len(line)
+        if (
+            bad_char
+            or n < 3
+            or line[n - 3] != 0x2A
+            or any(c not in b"0123456789ABCDEF" for c in line[n - 2 :])
+        ):
+            self._rx_error = True
+            self._emit_err(seq, ErrorCode.BAD_FRAME)
+            return
+        body = line[: n - 3]
+        if crc8(body) != int(line[n - 2 :], 16):
+            self._rx_error = True
+            self._emit_err(seq, ErrorCode.BAD_CHECKSUM)
+            return
+        if seq is None:
+            self._rx_error = True
+            self._emit_err(None, ErrorCode.BAD_FRAME)
+            return
+        tokens = [t for t in body.decode("ascii").split(" ") if t]
+        if len(tokens) < 2:
+            self._emit_err(seq, ErrorCode.UNKNOWN_COMMAND)
+            return
+        self._dispatch(seq, tokens[1], tokens[2:])
+
+    def _ok(self, seq: int, values: str = "") -> None:
+        self._last_ok_ms = self._now_ms  # only executed commands feed the watchdog
+        self._emit(f"{seq} OK {values}" if values else f"{seq} OK")
+
+    def _ack(self, seq: int) -> None:
+        a1, a2 = self._angle
+        self._ok(seq, f"{_fmt_fixed(self._actual_ma, 3)} {_fmt_fixed(a1, 1)} {_fmt_fixed(a2, 1)}")
+
+    def _check_current(self, seq: int, ma: int | None) -> bool:
+        if ma is None:
+            self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
+            return False
+        if abs(ma) > self._limit_ma:
+            self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
+            return False
+        return True
+
+    def _angle_ok(self, ddeg: int) -> bool:
+        return self._amin <= ddeg <= self._amax
+
+    def _dispatch(self, seq: int, verb: str, args: list[str]) -> None:
+        nargs = {"SETI": 1, "SETA": 2, "SET": 3}.get(verb, 0)
+        if verb not in VERBS:
+            self._emit_err(seq, ErrorCode.UNKNOWN_COMMAND)
+            return
+        if len(args) != nargs:
+            self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
+            return
+        if verb == "HELLO":
+            self._ok(
+                seq,
+                f"{FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} "
+                f"imax={_fmt_fixed(self._limit_ma, 3)} slew={_fmt_fixed(self._slew * 1000, 3)} "
+                f"wdt_ms={self._wdt_ms}",
+            )
+        elif verb == "PING":
+            self._ok(seq)
+        elif verb == "STATUS":
+            self._ok(
+                seq,
+                f"i={_fmt_fixed(self._actual_ma, 3)} it={_fmt_fixed(self._target_ma, 3)} "
+                f"a1={_fmt_fixed(self._angle[0], 1)} a2={_fmt_fixed(self._angle[1], 1)} "
+                f"en={int(self._enabled)} wdt={int(self._wdt)} "
+                f"therm={_fmt_fixed(self._used * 1000 // self._budget, 3)} "
+                f"flags={self.flags} up={(self._now_ms - self._boot_ms) & U32}",
+            )
+            self._rx_error = False  # reported once, then cleared
+            self._tx_overflow = False
+        elif verb == "ENABLE":
+            self._enabled = True
+            self._wdt = False
+            self._ok(seq)
+        elif verb == "DISABLE":
+            self._enabled = False
+            self._force_zero()
+            self._ok(seq)
+        elif verb == "ZERO":
+            self._force_zero()
+            self._ack(seq)
+        elif verb == "SETI":
+            ma = _parse_fixed(args[0], 3)
+            if not self._check_current(seq, ma) or not self._may_drive(seq, ma):
+                return
+            self._target_ma = ma
+            self._ack(seq)
+        elif verb == "SETA":
+            idx = _parse_uint(args[0])
+            ddeg = _parse_fixed(args[1], 1)
+            if idx is None or ddeg is None:
+                self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
+                return
+            if idx not in (1, 2) or not self._angle_ok(ddeg):
+                self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
+                return
+            if not self._may_drive(seq, 0):
+                return
+            self._angle[idx - 1] = ddeg
+            self._ack(seq)
+        else:  # SET
+            ma = _parse_fixed(args[0], 3)
+            d1 = _parse_fixed(args[1], 1)
+            d2 = _parse_fixed(args[2], 1)
+            if ma is None or d1 is None or d2 is None:
+                self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
+                return
+            if abs(ma) > self._limit_ma or not self._angle_ok(d1) or not self._angle_ok(d2):
+                self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
+                return
+            if not self._may_drive(seq, ma):
+                return
+            self._target_ma = ma
+            self._angle = [d1, d2]
+            self._ack(seq)
+
+    def _may_drive(self, seq: int, ma: int | None) -> bool:
+        if not self._enabled:
+            self._emit_err(seq, ErrorCode.NOT_ENABLED)
+            return False
+        if self._thermal and ma:
+            self._emit_err(seq, ErrorCode.THERMAL_LIMIT)
+            return False
+        return True
+
+    # ------------------------------------------------------------------ output
+    def _emit(self, body: str) -> None:
+        raw = body.encode("ascii")
+        line = raw + b"*%02X\n" % crc8(raw)
+        if len(self._tx) + len(line) > TX_CAP:
+            self._tx_overflow = True  # drop the whole line, never half of one
+            return
+        self._tx += line
+
+    def _emit_err(self, seq: int | None, code: ErrorCode) -> None:
+        self._emit(f"{'!' if seq is None else seq} ERR {int(code)} {code.name}")
+
+    def _take(self) -> bytes:
+        out = bytes(self._tx)
+        self._tx.clear()
+        return out
+
+
+class FaultyLink:
+    """Fault injection around a :class:`FirmwareEmulator` (lossy cable, slow replies).
+
+    Parameters
+    ----------
+    emulator : FirmwareEmulator
+        The device behind the link.
+    rx_drop_prob, rx_corrupt_prob : float
+        Per-byte probability that a host-to-device byte is lost / has one bit flipped.
+    tx_drop_prob, tx_corrupt_prob : float
+        The same for device-to-host bytes.
+    reply_delay_s : float
+        Output is held back this long (on the caller's clock) before it is returned.
+    seed : int
+        Seed of the link's own random generator (never the global one).
+    """
+
+    def __init__(
+        self,
+        emulator: FirmwareEmulator,
+        *,
+        rx_drop_prob: float = 0.0,
+        rx_corrupt_prob: float = 0.0,
+        tx_drop_prob: float = 0.0,
+        tx_corrupt_prob: float = 0.0,
+        reply_delay_s: float = 0.0,
+        seed: int = 0,
+    ):
+        for name, p in (
+            ("rx_drop_prob", rx_drop_prob),
+            ("rx_corrupt_prob", rx_corrupt_prob),
+            ("tx_drop_prob", tx_drop_prob),
+            ("tx_corrupt_prob", tx_corrupt_prob),
+        ):
+            check_range(name, p, "1", 0, 1)
+        self.emulator = emulator
+        self.rx_drop_prob, self.rx_corrupt_prob = rx_drop_prob, rx_corrupt_prob
+        self.tx_drop_prob, self.tx_corrupt_prob = tx_drop_prob, tx_corrupt_prob
+        self.reply_delay_s = check_range("reply_delay_s", reply_delay_s, "s", 0, 10)
+        self._rng = random.Random(seed)
+        self._now_s = 0.0
+        self._pending: deque[tuple[float, bytes]] = deque()
+
+    def _mangle(self, data: bytes, drop: float, corrupt: float) -> bytes:
+        if not drop and not corrupt:
+            return data
+        out = bytearray()
+        for b in data:
+            if self._rng.random() < drop:
+                continue
+            if self._rng.random() < corrupt:
+                b ^= 1 << self._rng.randrange(8)
+            out.append(b)
+        return bytes(out)
+
+    def _release(self, produced: bytes) -> bytes:
+        produced = self._mangle(produced, self.tx_drop_prob, self.tx_corrupt_prob)
+        if produced:
+            self._pending.append((self._now_s + self.reply_delay_s, produced))
+        out = bytearray()
+        while self._pending and self._pending[0][0] <= self._now_s + 1e-12:
+            out += self._pending.popleft()[1]
+        return bytes(out)
+
+    def tick(self, now_s: float) -> bytes:
+        """Advance the emulator and return the output that is due by ``now_s``."""
+        self._now_s = now_s
+        return self._release(self.emulator.tick(now_s))
+
+    def feed(self, data: bytes) -> bytes:
+        """Pass (possibly mangled) host bytes to the emulator; return output that is due."""
+        data = self._mangle(data, self.rx_drop_prob, self.rx_corrupt_prob)
+        return self._release(self.emulator.feed(data))

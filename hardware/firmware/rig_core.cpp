@@ -1,0 +1,456 @@
+// rig_core.cpp: see rig_core.h. Mirrors hardware/emulator_core.py line for line; both run
+// hardware/testvectors/protocol_vectors.json.
+#include "rig_core.h"
+
+#include <string.h>
+
+namespace rig {
+
+namespace {
+
+constexpr int32_t SAT = 999999999;  // fixed-point magnitudes saturate here (out of range)
+
+bool is_digit(char c) { return c >= '0' && c <= '9'; }
+bool is_hex_upper(char c) { return is_digit(c) || (c >= 'A' && c <= 'F'); }
+int hex_value(char c) { return is_digit(c) ? c - '0' : c - 'A' + 10; }
+
+// "[+-]digits[.digits]" -> integer in units of 10^-decimals; rounds half away from zero on
+// the first dropped digit. Returns false if the token is not such a number.
+bool parse_fixed(const char* tok, int decimals, int32_t* out) {
+  bool neg = false;
+  if (*tok == '+' || *tok == '-') {
+    neg = *tok == '-';
+    ++tok;
+  }
+  int32_t value = 0;
+  int ndig = 0, nfrac = 0, dropped = 0;
+  bool seen_dot = false, round_up = false;
+  for (; *tok; ++tok) {
+    char c = *tok;
+    if (c == '.') {
+      if (seen_dot) return false;
+      seen_dot = true;
+    } else if (is_digit(c)) {
+      int d = c - '0';
+      ++ndig;
+      if (!seen_dot || nfrac < decimals) {
+        value = value >= SAT / 10 ? SAT : value * 10 + d;
+        if (seen_dot) ++nfrac;
+      } else {
+        if (dropped == 0) round_up = d >= 5;
+        ++dropped;
+      }
+    } else {
+      return false;
+    }
+  }
+  if (ndig == 0) return false;
+  while (nfrac < decimals) {
+    value = value >= SAT / 10 ? SAT : value * 10;
+    ++nfrac;
+  }
+  if (round_up && value < SAT) ++value;
+  *out = neg ? -value : value;
+  return true;
+}
+
+// 1..5 plain decimal digits.
+bool parse_uint(const char* tok, size_t len, int32_t* out) {
+  if (len < 1 || len > 5) return false;
+  int32_t v = 0;
+  for (size_t i = 0; i < len; ++i) {
+    if (!is_digit(tok[i])) return false;
+    v = v * 10 + (tok[i] - '0');
+  }
+  *out = v;
+  return true;
+}
+
+int32_t abs32(int32_t v) { return v < 0 ? -v : v; }
+
+}  // namespace
+
+const char* reset_cause_name(ResetCause cause) {
+  switch (cause) {
+    case ResetCause::Power: return "power";
+    case ResetCause::External: return "external";
+    case ResetCause::Watchdog: return "watchdog";
+    case ResetCause::Brownout: return "brownout";
+    default: return "software";
+  }
+}
+
+const char* error_name(ErrorCode code) {
+  switch (code) {
+    case ERR_BAD_CHECKSUM: return "BAD_CHECKSUM";
+    case ERR_UNKNOWN_COMMAND: return "UNKNOWN_COMMAND";
+    case ERR_BAD_ARGUMENT: return "BAD_ARGUMENT";
+    case ERR_OUT_OF_RANGE: return "OUT_OF_RANGE";
+    case ERR_NOT_ENABLED: return "NOT_ENABLED";
+    case ERR_THERMAL_LIMIT: return "THERMAL_LIMIT";
+    case ERR_LINE_TOO_LONG: return "LINE_TOO_LONG";
+    default: return "BAD_FRAME";
+  }
+}
+
+uint8_t crc8(const uint8_t* data, size_t n) {
+  uint8_t crc = 0;
+  for (size_t i = 0; i < n; ++i) {
+    crc ^= data[i];
+    for (int b = 0; b < 8; ++b) crc = (crc & 0x80) ? (uint8_t)((crc << 1) ^ 0x07) : (uint8_t)(crc << 1);
+  }
+  return crc;
+}
+
+// A bounded text builder (no printf: AVR's has no 64-bit and costs flash).
+struct Core::Line {
+  char buf[LINE_MAX + 1];
+  size_t len = 0;
+  bool overflow = false;
+
+  Line() { buf[0] = '\0'; }
+  Line& ch(char c) {
+    if (len < LINE_MAX) {
+      buf[len++] = c;
+      buf[len] = '\0';
+    } else {
+      overflow = true;
+    }
+    return *this;
+  }
+  Line& str(const char* s) {
+    while (*s) ch(*s++);
+    return *this;
+  }
+  Line& u64(uint64_t v) {
+    char tmp[21];
+    int n = 0;
+    do {
+      tmp[n++] = (char)('0' + v % 10);
+      v /= 10;
+    } while (v);
+    while (n) ch(tmp[--n]);
+    return *this;
+  }
+  Line& i64(int64_t v) {
+    if (v < 0) {
+      ch('-');
+      return u64((uint64_t)(-v));
+    }
+    return u64((uint64_t)v);
+  }
+  // value in units of 10^-decimals printed as "[-]int.frac"
+  Line& fixed(int64_t value, int decimals) {
+    if (value < 0) ch('-');
+    uint64_t mag = (uint64_t)(value < 0 ? -value : value);
+    uint64_t scale = 1;
+    for (int i = 0; i < decimals; ++i) scale *= 10;
+    u64(mag / scale);
+    ch('.');
+    uint64_t frac = mag % scale;
+    for (uint64_t s = scale / 10; s > 0; s /= 10) ch((char)('0' + (frac / s) % 10));
+    return *this;
+  }
+};
+
+Core::Core(const Config& cfg) : cfg_(cfg) {
+  rx_[0] = '\0';
+  tx_[0] = '\0';
+  begin(0, ResetCause::Power);
+  clear_output();
+}
+
+void Core::begin(uint32_t now_ms, ResetCause cause) {
+  cause_ = cause;
+  boot_ms_ = now_ms_ = last_tick_ms_ = last_ok_ms_ = now_ms;
+  enabled_ = wdt_ = thermal_ = false;
+  rx_error_ = tx_overflow_ = false;
+  target_ma_ = actual_ma_ = 0;
+  angle_[0] = angle_[1] = cfg_.angle_init_ddeg;
+  used_ = 0;
+  rx_len_ = 0;
+  rx_overflow_ = rx_bad_char_ = false;
+  clear_output();
+  Line l;
+  l.str("READY ").str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
+  l.str(" reset=").str(reset_cause_name(cause));
+  emit(l);
+}
+
+uint8_t Core::flags() const {
+  return (uint8_t)((wdt_ ? FLAG_WDT : 0) | (thermal_ ? FLAG_THERMAL : 0) |
+                   (rx_error_ ? FLAG_RX_ERROR : 0) | (tx_overflow_ ? FLAG_TX_OVERFLOW : 0));
+}
+
+void Core::force_zero() { target_ma_ = actual_ma_ = 0; }
+
+void Core::tick(uint32_t now_ms) {
+  uint32_t dt = now_ms - last_tick_ms_;  // unsigned: correct across the 49-day wrap
+  last_tick_ms_ = now_ms_ = now_ms;
+  // Watchdog first, so a long gap never slews the coil up before it trips.
+  if (enabled_ && (uint32_t)(now_ms - last_ok_ms_) >= cfg_.watchdog_ms) {
+    enabled_ = false;
+    wdt_ = true;
+    force_zero();
+    Line l;
+    emit(l.str("! WDT"));
+  }
+  if (!enabled_) force_zero();
+  int64_t step = (int64_t)cfg_.slew_ma_per_ms * dt;
+  if (actual_ma_ < target_ma_) {
+    int64_t v = (int64_t)actual_ma_ + step;
+    actual_ma_ = v > target_ma_ ? target_ma_ : (int32_t)v;
+  } else if (actual_ma_ > target_ma_) {
+    int64_t v = (int64_t)actual_ma_ - step;
+    actual_ma_ = v < target_ma_ ? target_ma_ : (int32_t)v;
+  }
+  // I^2 t with the value at the end of the interval (overestimates while ramping up).
+  int64_t i2 = (int64_t)actual_ma_ * actual_ma_;
+  int64_t c2 = (int64_t)cfg_.current_cont_ma * cfg_.current_cont_ma;
+  used_ += (i2 - c2) * (int64_t)dt;
+  if (used_ < 0) used_ = 0;
+  if (!thermal_ && used_ >= cfg_.thermal_budget) {
+    used_ = cfg_.thermal_budget;
+    thermal_ = true;
+    force_zero();
+    Line l;
+    emit(l.str("! THERMAL"));
+  } else if (thermal_) {
+    if (used_ > cfg_.thermal_budget) used_ = cfg_.thermal_budget;
+    if (used_ <= cfg_.thermal_release) thermal_ = false;
+  }
+}
+
+void Core::feed_byte(uint8_t b) {
+  if (b == '\r') return;  // ignored anywhere, so CRLF terminals work
+  if (b == '\n') {
+    if (rx_overflow_) {
+      rx_error_ = true;
+      emit_err(-1, ERR_LINE_TOO_LONG);
+    } else if (rx_len_ > 0) {
+      rx_[rx_len_] = '\0';
+      handle_line();
+    }
+    rx_len_ = 0;
+    rx_overflow_ = rx_bad_char_ = false;
+    return;
+  }
+  if (rx_overflow_) return;
+  if (rx_len_ >= RX_MAX) {
+    rx_overflow_ = true;  // drop the rest of this line; resynchronise at the next '\n'
+    return;
+  }
+  if (b < 0x20 || b > 0x7E) rx_bad_char_ = true;
+  rx_[rx_len_++] = (char)b;
+}
+
+void Core::handle_line() {
+  // The seq is echoed whenever the line starts with one, even if the rest is bad, so the
+  // host can retry at once instead of waiting for its timeout.
+  int32_t seq = -1;
+  const char* sp = (const char*)memchr(rx_, ' ', rx_len_);
+  if (sp && sp > rx_) {
+    int32_t v;
+    if (parse_uint(rx_, (size_t)(sp - rx_), &v) && v <= 65535) seq = v;
+  }
+  size_t n = rx_len_;
+  if (rx_bad_char_ || n < 3 || rx_[n - 3] != '*' || !is_hex_upper(rx_[n - 2]) ||
+      !is_hex_upper(rx_[n - 1])) {
+    rx_error_ = true;
+    emit_err(seq, ERR_BAD_FRAME);
+    return;
+  }
+  uint8_t want = (uint8_t)(hex_value(rx_[n - 2]) * 16 + hex_value(rx_[n - 1]));
+  if (crc8((const uint8_t*)rx_, n - 3) != want) {
+    rx_error_ = true;
+    emit_err(seq, ERR_BAD_CHECKSUM);
+    return;
+  }
+  if (seq < 0) {
+    rx_error_ = true;
+    emit_err(-1, ERR_BAD_FRAME);
+    return;
+  }
+  // Tokenise the body in place on spaces (runs of spaces count as one).
+  rx_[n - 3] = '\0';
+  char* tokens[MAX_TOKENS];
+  int ntok = 0, extra = 0;
+  char* p = rx_;
+  while (*p) {
+    while (*p == ' ') *p++ = '\0';
+    if (!*p) break;
+    if (ntok < MAX_TOKENS) {
+      tokens[ntok++] = p;
+    } else {
+      ++extra;
+    }
+    while (*p && *p != ' ') ++p;
+  }
+  if (ntok < 2) {
+    emit_err(seq, ERR_UNKNOWN_COMMAND);
+    return;
+  }
+  // Too many tokens can only be a bad argument count; pass an impossible count.
+  dispatch(seq, tokens[1], extra ? 99 : ntok - 2, tokens + 2);
+}
+
+bool Core::may_drive(int32_t seq, int32_t ma) {
+  if (!enabled_) {
+    emit_err(seq, ERR_NOT_ENABLED);
+    return false;
+  }
+  if (thermal_ && ma != 0) {
+    emit_err(seq, ERR_THERMAL_LIMIT);
+    return false;
+  }
+  return true;
+}
+
+void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args) {
+  static const char* const verbs[] = {"HELLO", "ENABLE", "DISABLE", "SETI", "SETA",
+                                      "SET",   "ZERO",   "PING",    "STATUS"};
+  static const int want_args[] = {0, 0, 0, 1, 2, 3, 0, 0, 0};
+  int v = -1;
+  for (int i = 0; i < 9; ++i) {
+    if (strcmp(verb, verbs[i]) == 0) v = i;
+  }
+  if (v < 0) {
+    emit_err(seq, ERR_UNKNOWN_COMMAND);
+    return;
+  }
+  if (nargs != want_args[v]) {
+    emit_err(seq, ERR_BAD_ARGUMENT);
+    return;
+  }
+  Line l;
+  switch (v) {
+    case 0:  // HELLO
+      l.str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
+      l.str(" imax=").fixed(cfg_.current_limit_ma, 3);
+      l.str(" slew=").fixed((int64_t)cfg_.slew_ma_per_ms * 1000, 3);
+      l.str(" wdt_ms=").u64(cfg_.watchdog_ms);
+      ok(seq, &l);
+      break;
+    case 1:  // ENABLE
+      enabled_ = true;
+      wdt_ = false;
+      ok(seq, nullptr);
+      break;
+    case 2:  // DISABLE
+      enabled_ = false;
+      force_zero();
+      ok(seq, nullptr);
+      break;
+    case 3: {  // SETI
+      int32_t ma;
+      if (!parse_fixed(args[0], 3, &ma)) {
+        emit_err(seq, ERR_BAD_ARGUMENT);
+        return;
+      }
+      if (abs32(ma) > cfg_.current_limit_ma) {
+        emit_err(seq, ERR_OUT_OF_RANGE);
+        return;
+      }
+      if (!may_drive(seq, ma)) return;
+      target_ma_ = ma;
+      ack(seq);
+      break;
+    }
+    case 4: {  // SETA
+      int32_t idx, dd;
+      if (!parse_uint(args[0], strlen(args[0]), &idx) || !parse_fixed(args[1], 1, &dd)) {
+        emit_err(seq, ERR_BAD_ARGUMENT);
+        return;
+      }
+      if ((idx != 1 && idx != 2) || dd < cfg_.angle_min_ddeg || dd > cfg_.angle_max_ddeg) {
+        emit_err(seq, ERR_OUT_OF_RANGE);
+        return;
+      }
+      if (!may_drive(seq, 0)) return;
+      angle_[idx - 1] = dd;
+      ack(seq);
+      break;
+    }
+    case 5: {  // SET
+      int32_t ma, d1, d2;
+      if (!parse_fixed(args[0], 3, &ma) || !parse_fixed(args[1], 1, &d1) ||
+          !parse_fixed(args[2], 1, &d2)) {
+        emit_err(seq, ERR_BAD_ARGUMENT);
+        return;
+      }
+      if (abs32(ma) > cfg_.current_limit_ma || d1 < cfg_.angle_min_ddeg ||
+          d1 > cfg_.angle_max_ddeg || d2 < cfg_.angle_min_ddeg || d2 > cfg_.angle_max_ddeg) {
+        emit_err(seq, ERR_OUT_OF_RANGE);
+        return;
+      }
+      if (!may_drive(seq, ma)) return;
+      target_ma_ = ma;
+      angle_[0] = d1;
+      angle_[1] = d2;
+      ack(seq);
+      break;
+    }
+    case 6:  // ZERO: always allowed, immediate (not slewed), servos hold
+      force_zero();
+      ack(seq);
+      break;
+    case 7:  // PING
+      ok(seq, nullptr);
+      break;
+    default: {  // STATUS
+      l.str("i=").fixed(actual_ma_, 3).str(" it=").fixed(target_ma_, 3);
+      l.str(" a1=").fixed(angle_[0], 1).str(" a2=").fixed(angle_[1], 1);
+      l.str(" en=").u64(enabled_ ? 1 : 0).str(" wdt=").u64(wdt_ ? 1 : 0);
+      l.str(" therm=").fixed(used_ * 1000 / cfg_.thermal_budget, 3);
+      l.str(" flags=").u64(flags()).str(" up=").u64(uptime_ms());
+      ok(seq, &l);
+      rx_error_ = false;  // reported once, then cleared
+      tx_overflow_ = false;
+      break;
+    }
+  }
+}
+
+void Core::ok(int32_t seq, const Line* values) {
+  last_ok_ms_ = now_ms_;  // only executed commands feed the watchdog
+  Line l;
+  l.i64(seq).str(" OK");
+  if (values) l.ch(' ').str(values->buf);
+  emit(l);
+}
+
+void Core::ack(int32_t seq) {
+  Line v;
+  v.fixed(actual_ma_, 3).ch(' ').fixed(angle_[0], 1).ch(' ').fixed(angle_[1], 1);
+  ok(seq, &v);
+}
+
+void Core::emit_err(int32_t seq, ErrorCode code) {
+  Line l;
+  if (seq < 0) {
+    l.ch('!');
+  } else {
+    l.i64(seq);
+  }
+  l.str(" ERR ").u64(code).ch(' ').str(error_name(code));
+  emit(l);
+}
+
+void Core::emit(const Line& line) {
+  static const char hex[] = "0123456789ABCDEF";
+  uint8_t crc = crc8((const uint8_t*)line.buf, line.len);
+  size_t need = line.len + 4;  // "*XX\n"
+  if (line.overflow || tx_len_ + need > TX_CAP) {
+    tx_overflow_ = true;  // drop the whole line, never half of one
+    return;
+  }
+  memcpy(tx_ + tx_len_, line.buf, line.len);
+  tx_len_ += line.len;
+  tx_[tx_len_++] = '*';
+  tx_[tx_len_++] = hex[crc >> 4];
+  tx_[tx_len_++] = hex[crc & 0x0F];
+  tx_[tx_len_++] = '\n';
+  tx_[tx_len_] = '\0';
+}
+
+}  // namespace rig

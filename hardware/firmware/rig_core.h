@@ -1,0 +1,114 @@
+// rig_core.h: protocol, command handling and every safety rule of the rig firmware.
+//
+// Portable C++17: no Arduino headers, no heap, no floating point (AVR doubles are 32-bit,
+// and integer units make this core and hardware/emulator_core.py round identically).
+// Units inside: current in mA, angles in 0.1 deg, time in ms (32-bit millis(), wraps),
+// thermal budget in mA^2 ms (1e-9 A^2 s). The protocol is in hardware/PROTOCOL.md.
+//
+// Use: Core core; core.begin(millis(), cause); then every loop: core.tick(millis()),
+// core.feed_byte(b) for each received byte, write core.output() and core.clear_output(),
+// and apply core.current_ma() / core.angle_ddeg(i) to the hardware.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+namespace rig {
+
+constexpr int PROTOCOL_VERSION = 1;
+constexpr const char* FW_NAME = "fmrig";
+constexpr const char* FW_VERSION = "1.0.0";
+constexpr size_t RX_MAX = 64;     // longest accepted line, bytes, without '\n'
+constexpr size_t TX_CAP = 256;    // queued output bytes; a line that does not fit is dropped
+constexpr size_t LINE_MAX = 120;  // longest line the core emits (STATUS is about 90)
+constexpr int MAX_TOKENS = 6;     // "<seq> SET i a1 a2" is 5 tokens
+
+enum class ResetCause : uint8_t { Power, External, Watchdog, Brownout, Software };
+const char* reset_cause_name(ResetCause cause);
+
+enum ErrorCode : uint8_t {
+  ERR_BAD_CHECKSUM = 1,
+  ERR_UNKNOWN_COMMAND = 2,
+  ERR_BAD_ARGUMENT = 3,
+  ERR_OUT_OF_RANGE = 4,
+  ERR_NOT_ENABLED = 5,
+  ERR_THERMAL_LIMIT = 6,
+  ERR_LINE_TOO_LONG = 7,
+  ERR_BAD_FRAME = 8,
+};
+const char* error_name(ErrorCode code);
+
+enum Flag : uint8_t {
+  FLAG_WDT = 1,          // command watchdog tripped (latched until ENABLE)
+  FLAG_THERMAL = 2,      // I^2 t budget exhausted (until it cools to the release level)
+  FLAG_RX_ERROR = 4,     // a framing/checksum error since the last STATUS
+  FLAG_TX_OVERFLOW = 8,  // an output line was dropped since the last STATUS
+};
+
+struct Config {
+  int32_t current_limit_ma = 2000;         // |I| accepted, mA
+  int32_t slew_ma_per_ms = 20;             // 20 mA/ms = 20 A/s
+  int32_t angle_min_ddeg = 0;              // 0.0 deg
+  int32_t angle_max_ddeg = 1800;           // 180.0 deg
+  int32_t angle_init_ddeg = 900;           // 90.0 deg (Servo library centre)
+  uint32_t watchdog_ms = 250;              // no OK-answered command this long -> trip
+  int32_t current_cont_ma = 1200;          // continuous coil rating, mA
+  int64_t thermal_budget = 4000000000LL;   // 4 A^2 s above the continuous rating
+  int64_t thermal_release = 2000000000LL;  // trip clears at 50 % of the budget
+};
+
+uint8_t crc8(const uint8_t* data, size_t n);
+
+class Core {
+ public:
+  explicit Core(const Config& cfg = Config());
+
+  // Boot: reset every state and queue the READY banner.
+  void begin(uint32_t now_ms, ResetCause cause);
+  // Advance time: watchdog, slew limiter, I^2 t. Call at least every few ms.
+  void tick(uint32_t now_ms);
+  // One received byte; a complete line is handled at the time of the last tick().
+  void feed_byte(uint8_t b);
+
+  const char* output() const { return tx_; }
+  size_t output_len() const { return tx_len_; }
+  void clear_output() { tx_len_ = 0; tx_[0] = '\0'; }
+
+  int32_t current_ma() const { return actual_ma_; }  // applied (after all limits)
+  int32_t target_ma() const { return target_ma_; }
+  int32_t angle_ddeg(int idx) const { return angle_[idx == 2 ? 1 : 0]; }  // idx 1 or 2
+  bool enabled() const { return enabled_; }
+  bool watchdog_tripped() const { return wdt_; }
+  bool thermal_tripped() const { return thermal_; }
+  int64_t thermal_used() const { return used_; }
+  uint8_t flags() const;
+  uint32_t uptime_ms() const { return now_ms_ - boot_ms_; }
+
+ private:
+  struct Line;  // an output line being built
+
+  void handle_line();
+  void dispatch(int32_t seq, const char* verb, int nargs, char* const* args);
+  bool may_drive(int32_t seq, int32_t ma);
+  void force_zero();
+  void ok(int32_t seq, const Line* values);
+  void ack(int32_t seq);
+  void emit(const Line& line);
+  void emit_err(int32_t seq, ErrorCode code);
+
+  Config cfg_;
+  ResetCause cause_ = ResetCause::Power;
+  uint32_t boot_ms_ = 0, now_ms_ = 0, last_tick_ms_ = 0, last_ok_ms_ = 0;
+  bool enabled_ = false, wdt_ = false, thermal_ = false;
+  bool rx_error_ = false, tx_overflow_ = false;
+  int32_t target_ma_ = 0, actual_ma_ = 0;
+  int32_t angle_[2] = {900, 900};
+  int64_t used_ = 0;
+  char rx_[RX_MAX + 1];
+  size_t rx_len_ = 0;
+  bool rx_overflow_ = false, rx_bad_char_ = false;
+  char tx_[TX_CAP + 1];
+  size_t tx_len_ = 0;
+};
+
+}  // namespace rig

@@ -1,0 +1,181 @@
+"""Actuator dynamics and energy of the simulated rig.
+
+The coil current follows its command with a first-order lag of time constant ``tau = L / R``
+(``coil.inductance_h`` / ``coil.resistance_ohm``), limited by the driver's slew rate
+(``coil.slew_a_per_s``) and its current limit (``coil.max_current_a``, the command is clipped
+to it). Each servo turns towards its commanded angle at ``magnets.servo_rate_deg_s``.
+
+Energy, accumulated per actuator (keys ``"coil"``, ``"magnet1"``, ``"magnet2"``...):
+
+- coil: ``integral I^2 R dt``, exact for the piecewise-linear current of each step
+  (``R dt (I0^2 + I0 I1 + I1^2) / 3``);
+- each rotating magnet: ``servo_hold_w * dt`` plus ``servo_move_j_per_deg * |d angle|``.
+  A fixed magnet (Setup 1) has no servo and uses no energy: pass ``rotating``.
+
+Examples
+--------
+>>> from sandbox.params import default_params
+>>> from sandbox.magnetics.commands import ActuatorCommand
+>>> a = Actuators(default_params(), n_magnets=1)
+>>> a.command(ActuatorCommand(1.0, (0.0,)))
+>>> for _ in range(1000):
+...     a.advance(1e-3)
+>>> round(a.current_a, 6)
+1.0
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from sandbox.errors import ParameterError, check_finite, check_range
+from sandbox.magnetics.commands import ActuatorCommand
+
+
+class Actuators:
+    """Coil driver and servos: commanded values, actual values, energy.
+
+    Parameters
+    ----------
+    params : sandbox.params.Params
+        Uses the ``coil`` and ``magnets`` blocks.
+    n_magnets : int
+        Number of permanent magnets (one servo each, unless ``rotating`` says otherwise).
+    rotating : sequence of bool, optional
+        Which magnets sit on a servo (default: all).
+    resistance_ohm : float, optional
+        Coil resistance for the energy and the time constant (default ``coil.resistance_ohm``).
+    initial : ActuatorCommand, optional
+        Starting state: commanded and actual values set at once, without a transient.
+    """
+
+    def __init__(
+        self,
+        params: Any,
+        n_magnets: int,
+        rotating: Sequence[bool] | None = None,
+        resistance_ohm: float | None = None,
+        initial: ActuatorCommand | None = None,
+    ):
+        c, m = params.coil, params.magnets
+        self.n_magnets = int(n_magnets)
+        r = c.resistance_ohm if resistance_ohm is None else resistance_ohm
+        self.resistance_ohm = check_range("coil.resistance_ohm", r, "ohm", 0.0, None,
+                                          lo_open=True)
+        self.inductance_h = float(c.inductance_h)
+        self.tau_s = self.inductance_h / self.resistance_ohm
+        self.slew_a_per_s = float(c.slew_a_per_s)
+        self.max_current_a = float(c.max_current_a)
+        self.servo_rate_deg_s = float(m.servo_rate_deg_s)
+        self.servo_hold_w = float(m.servo_hold_w)
+        self.servo_move_j_per_deg = float(m.servo_move_j_per_deg)
+        if rotating is None:
+            rotating = [True] * self.n_magnets
+        if len(rotating) != self.n_magnets:
+            raise ParameterError("rotating", tuple(rotating), "", f"{self.n_magnets} flags")
+        self.rotating = tuple(bool(x) for x in rotating)
+        self.commanded_current_a = 0.0
+        self.current_a = 0.0
+        self.commanded_angles_deg: tuple[float, ...] = (0.0,) * self.n_magnets
+        self.angles_deg: tuple[float, ...] = (0.0,) * self.n_magnets
+        self._energy = {"coil": 0.0}
+        for i in range(self.n_magnets):
+            self._energy[f"magnet{i + 1}"] = 0.0
+        if initial is not None:
+            self.command(initial)
+            self.current_a = self.commanded_current_a
+            self.angles_deg = self.commanded_angles_deg
+
+    # ------------------------------------------------------------------ commands
+    def command(self, cmd: ActuatorCommand) -> None:
+        """Set new set-points. The current is clipped to +-``coil.max_current_a``.
+
+        An empty ``magnet_angles_deg`` keeps the previous angle commands.
+        """
+        i_c = check_finite("coil_current_a", cmd.coil_current_a, "A")
+        self.commanded_current_a = min(max(i_c, -self.max_current_a), self.max_current_a)
+        angles = tuple(cmd.magnet_angles_deg)
+        if angles:
+            if len(angles) != self.n_magnets:
+                raise ParameterError("magnet_angles_deg", angles, "deg",
+                                     f"{self.n_magnets} angle(s), one per magnet")
+            self.commanded_angles_deg = tuple(
+                check_finite(f"magnet{k + 1}_angle_deg", a, "deg") for k, a in enumerate(angles))
+
+    # ------------------------------------------------------------------ dynamics
+    def advance(self, dt_s: float) -> None:
+        """Advance the actuators by ``dt_s`` and add the energy used over the step."""
+        i0 = self.current_a
+        ic = self.commanded_current_a
+        if i0 != ic:
+            if self.tau_s > 0.0:
+                target = ic + (i0 - ic) * math.exp(-dt_s / self.tau_s)
+            else:
+                target = ic
+            step = self.slew_a_per_s * dt_s
+            d = target - i0
+            if d > step:
+                d = step
+            elif d < -step:
+                d = -step
+            i1 = i0 + d
+            if (ic - i1) * (ic - i0) < 0.0:  # never overshoot the command
+                i1 = ic
+            self.current_a = i1
+        else:
+            i1 = i0
+        self._energy["coil"] += self.resistance_ohm * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
+        if self.n_magnets:
+            if self.angles_deg != self.commanded_angles_deg:
+                step = self.servo_rate_deg_s * dt_s
+                new = []
+                for k, (a, ac) in enumerate(zip(self.angles_deg, self.commanded_angles_deg,
+                                                strict=True)):
+                    d = ac - a
+                    if d > step:
+                        d = step
+                    elif d < -step:
+                        d = -step
+                    a1 = ac if abs(ac - (a + d)) == 0.0 or abs(d) == abs(ac - a) else a + d
+                    if self.rotating[k]:
+                        self._energy[f"magnet{k + 1}"] += self.servo_move_j_per_deg * abs(a1 - a)
+                    new.append(a1)
+                self.angles_deg = tuple(new)
+            hold = self.servo_hold_w * dt_s
+            for k in range(self.n_magnets):
+                if self.rotating[k]:
+                    self._energy[f"magnet{k + 1}"] += hold
+
+    # ------------------------------------------------------------------ reports
+    def state(self) -> dict[str, float]:
+        """Actual values, units in the keys (``coil_current_a``, ``magnet1_angle_deg``...)."""
+        out = {"coil_current_a": self.current_a}
+        for k, a in enumerate(self.angles_deg):
+            out[f"magnet{k + 1}_angle_deg"] = a
+        return out
+
+    def commanded(self) -> dict[str, float]:
+        """Commanded (clipped) values, same keys as :meth:`state`."""
+        out = {"coil_current_a": self.commanded_current_a}
+        for k, a in enumerate(self.commanded_angles_deg):
+            out[f"magnet{k + 1}_angle_deg"] = a
+        return out
+
+    def energy_j(self) -> dict[str, float]:
+        """Energy used so far per actuator in J, plus ``"total"``."""
+        out = dict(self._energy)
+        out["total"] = sum(self._energy.values())
+        return out
+
+    def snapshot(self) -> dict[str, Any]:
+        """State as plain values (see :meth:`restore`)."""
+        return dict(ic=self.commanded_current_a, i=self.current_a,
+                    ac=self.commanded_angles_deg, a=self.angles_deg, e=dict(self._energy))
+
+    def restore(self, s: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot`."""
+        self.commanded_current_a, self.current_a = s["ic"], s["i"]
+        self.commanded_angles_deg, self.angles_deg = s["ac"], s["a"]
+        self._energy = dict(s["e"])
