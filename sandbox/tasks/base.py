@@ -1,0 +1,62 @@
+"""What a scenario is: the pieces a task module assembles for the loop runner.
+
+A task module (see ``setup1.py`` for the template) defines
+
+* ``NAME`` and ``DESCRIPTION``;
+* ``TaskParams``: a frozen parameter block (prefix ``task``) with at least ``duration_s``;
+* ``default_params() -> Params``: the defaults, with any scenario-specific changes;
+* ``make_world(params) -> World``: the simulated plant with its marbles and fixtures;
+* ``build(params) -> Scenario``: controller, actuation map, trajectories, task logic.
+
+``build`` never touches the plant, so the same scenario runs on the rig in hardware mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from sandbox.control.loop import Tick
+from sandbox.control.trajectories import Trajectory
+
+
+@dataclass
+class Scenario:
+    """Everything the loop runner needs besides the plant.
+
+    Attributes
+    ----------
+    controller : PIFeedForward
+    actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
+    trajectories : sequence of Trajectory
+        One per controlled marble.
+    controlled : sequence of int
+        Indices of the controlled marbles in the plant's measurement.
+    duration_s : float
+    title : str
+        For plots.
+    supervisor : callable, optional
+        Task logic on each tick (may replace the command).
+    stop : callable, optional
+        Returns a reason to end early.
+    metrics : callable, optional
+        ``metrics(rows, events, plant) -> dict`` of task-specific metrics.
+    screenshots_s : tuple of float
+        Default screenshot times.
+    n_marbles : int
+        Marbles the plant measures (controlled or not).
+    """
+
+    controller: Any
+    actuation_map: Any
+    trajectories: Sequence[Trajectory]
+    controlled: Sequence[int]
+    duration_s: float
+    title: str
+    supervisor: Callable[[Tick], Any] | None = None
+    stop: Callable[[Tick], str] | None = None
+    metrics: Callable[..., dict[str, Any]] | None = None
+    screenshots_s: tuple[float, ...] = ()
+    n_marbles: int = 1
+    notes: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,136 @@
+"""Extract (Fig 11): bring the FM to a microneedle, press it on, extract its core.
+
+Setup 3. The FM is brought under control to the needle tip (``needle.tip_x_m``); on contact
+the right magnet turns to 180 deg (attracting) and the left one to 0 deg (repelling), the
+largest force towards the needle, until the needle penetrates the powder shell; capillary
+uptake then drains the core (``needle.mode``) and the run ends when it is complete.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sandbox.control.controller import gains_from_params
+from sandbox.control.loop import Tick
+from sandbox.control.trajectories import Ramp
+from sandbox.magnetics.actuation import build_actuation_map
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.model import build_field_model
+from sandbox.params import Block, Params, p
+from sandbox.tasks.base import Scenario
+
+NAME = "extract"
+DESCRIPTION = "Fig 11: Setup 3, bring the FM to a needle, press it on, extract the core"
+
+
+@dataclass(frozen=True)
+class TaskParams(Block):
+    """``task.*`` keys of the extract scenario."""
+
+    _prefix = "task"
+    duration_s: float = p(
+        90.0, "s", "longest run (ends after the extraction)", "chosen", 0.0, 1e5, True
+    )
+    approach_s: float = p(
+        20.0, "s", "time of the controlled approach to the tip", "chosen", 0.1, 1e5
+    )
+    contact_tol_m: float = p(
+        0.5e-3,
+        "m",
+        "measured distance to the tip that counts as contact",
+        "chosen: about 2.5 camera noise sigmas",
+        0.0,
+        0.01,
+    )
+
+
+def default_params() -> Params:
+    return Params(task=TaskParams())
+
+
+def make_world(params: Params):
+    """Setup 3, the FM at the centre and the needle at ``needle.tip_x_m``."""
+    from sandbox.world import World
+
+    world = World(params, field_model=build_field_model(params, 3))
+    world.add_ferrofluid_marble(0.0)
+    world.add_needle()
+    return world
+
+
+class ExtractSupervisor:
+    """Approach under control, then press with the largest force towards the needle."""
+
+    def __init__(self, params: Params):
+        self.tip = params.needle.tip_x_m
+        self.r = params.marble.radius_m
+        self.tol = params.task.contact_tol_m
+        self.current_a = params.coil.fixed_current_a
+        self.contact_at: float | None = None
+        self.completed_at: float | None = None
+        self.penetrated_at: float | None = None
+
+    def __call__(self, tick: Tick) -> ActuationResult | None:
+        for e in tick.events:
+            if e.kind == "penetrate" and self.penetrated_at is None:
+                self.penetrated_at = e.t_s
+            if e.kind == "extraction_complete" and self.completed_at is None:
+                self.completed_at = e.t_s
+        x = tick.measurement.x_m
+        if self.contact_at is None and len(x) and np.isfinite(x[0]):
+            if x[0] + self.r >= self.tip - self.tol:
+                self.contact_at = tick.t_s
+        if self.contact_at is None:
+            return None
+        sign = 1.0 if self.tip > 0 else -1.0  # press towards the needle's side
+        angles = (0.0, 180.0) if sign > 0 else (180.0, 0.0)
+        return ActuationResult(
+            ActuatorCommand(self.current_a, angles), False, np.full(1, np.nan), "press"
+        )
+
+    def stop(self, tick: Tick) -> str:
+        if self.completed_at is not None and tick.t_s >= self.completed_at + 1.0:
+            return "extraction_complete"
+        return ""
+
+
+def build(params: Params) -> Scenario:
+    t = params.task
+    sup = ExtractSupervisor(params)
+    target = params.needle.tip_x_m - params.marble.radius_m
+
+    def metrics(rows, events, plant) -> dict:
+        out = {
+            "contact_at_s": sup.contact_at if sup.contact_at is not None else math.nan,
+            "penetration_at_s": sup.penetrated_at if sup.penetrated_at is not None else math.nan,
+            "completed_at_s": sup.completed_at if sup.completed_at is not None else math.nan,
+        }
+        if hasattr(plant, "extraction"):
+            out.update(plant.extraction())
+        return out
+
+    return Scenario(
+        controller=gains_from_params(params, n=1),
+        actuation_map=build_actuation_map(params, 3),
+        trajectories=[Ramp(0.0, target, 0.0, t.approach_s)],
+        controlled=[0],
+        duration_s=t.duration_s,
+        title="Sample extraction with a microneedle, Setup 3 (Fig 11)",
+        supervisor=sup,
+        stop=sup.stop,
+        metrics=metrics,
+        screenshots_s=(0.0, t.approach_s, t.approach_s + 10.0),
+    )
+
+
+def main(argv=None) -> int:
+    from sandbox.tasks.cli import task_main
+
+    return task_main(NAME, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

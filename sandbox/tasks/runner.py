@@ -1,0 +1,318 @@
+"""Run a scenario on a plant and write its outputs (log, metrics, params, plots, images).
+
+Outputs in the run folder:
+
+* ``params.json`` first (every resolved parameter: ``sandbox run NAME --config
+  DIR/params.json`` reproduces the run bit for bit);
+* ``log.csv``, one row per control tick, flushed as it goes (a crash or Ctrl-C loses nothing);
+* ``metrics.json`` at the end (``"interrupted": true`` after Ctrl-C);
+* ``position.png`` and ``actuators.png`` (the paper's panels b and c), screenshots
+  ``screenshot_<t>s.png`` and, with ``--video``, ``video.mp4``.
+
+This module is the command-line side of a run: it is the one place that reads the wall
+clock (for ``wall_s`` and the progress bar).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from sandbox.control.loop import CsvLog, Tick, run_loop
+from sandbox.control.metrics import (
+    actuator_ranges,
+    energy_from_rows,
+    saturated_fraction,
+    tracking,
+)
+from sandbox.errors import ConfigError
+from sandbox.params import Params, load_file, override, parse_set, to_dict
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, shown only on a terminal and after 1 s."""
+
+    def __init__(self, label: str, stream=None, enabled: bool = True, clock=time.perf_counter):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.label, self.clock = label, clock
+        self.t0 = clock()
+        self._last = -1.0
+
+    def __call__(self, frac: float) -> None:
+        if not self.enabled:
+            return
+        now = self.clock()
+        if now - self.t0 < 1.0 or (now - self._last < 0.1 and frac < 1.0):
+            return
+        self._last = now
+        n = int(frac * 30)
+        eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
+        self.stream.write(
+            f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {frac * 100:5.1f}% eta {eta:5.1f} s"
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self._last >= 0:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def resolve_params(
+    module: ModuleType,
+    config: str | None = None,
+    sets=(),
+    seed: int | None = None,
+    duration_s: float | None = None,
+) -> Params:
+    """The scenario's defaults, then the config file, then ``--set``, ``--seed``, ``--duration``."""
+    params = module.default_params()
+    if config:
+        flat = load_file(config)
+        scen = flat.pop("__scenario", None)
+        if scen is not None and scen != module.NAME:
+            raise ConfigError(f"config {config}: written by scenario {scen!r}, not {module.NAME!r}")
+        params = override(params, {k: v for k, v in flat.items() if not k.startswith("__")})
+    if sets:
+        params = override(params, dict(parse_set(s) for s in sets))
+    if seed is not None:
+        params = override(params, {"sim.seed": seed})
+    if duration_s is not None:
+        params = override(params, {"task.duration_s": duration_s})
+    return params
+
+
+@dataclass
+class RunResult:
+    """What :func:`run_scenario` returns."""
+
+    out_dir: Path
+    metrics: dict[str, Any]
+    rows: list[dict[str, Any]]
+    events: list[Any]
+
+
+def _event_dict(e: Any) -> dict[str, Any]:
+    d = {"t": float(e.t_s), "kind": e.kind}
+    for k, v in (getattr(e, "data", None) or {}).items():
+        d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+    return d
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if hasattr(x, "item"):
+        return _jsonable(x.item())
+    return x
+
+
+class _Imaging:
+    """Screenshots at given times and video frames, rendered from the plant if it can."""
+
+    def __init__(self, plant, scenario, out_dir: Path, times_s, video: bool):
+        self.plant, self.scenario, self.out_dir = plant, scenario, out_dir
+        self.times = sorted(float(t) for t in times_s)
+        self.video = video and hasattr(plant, "render")
+        self.writer = None
+        self.written: list[Path] = []
+
+    def _frame(self, tick: Tick):
+        overlays = {
+            "x_d_m": {
+                i: float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)
+            },
+            "command": tick.result.command,
+            "forces": True,
+        }
+        return self.plant.render(overlays=overlays)
+
+    def __call__(self, tick: Tick) -> None:
+        if not hasattr(self.plant, "render"):
+            return
+        img = None
+        while self.times and tick.t_s >= self.times[0] - 1e-9:
+            t = self.times.pop(0)
+            img = self._frame(tick) if img is None else img
+            import cv2
+
+            p = self.out_dir / f"screenshot_{t:g}s.png"
+            cv2.imwrite(str(p), img)
+            self.written.append(p)
+        if self.video:
+            img = self._frame(tick) if img is None else img
+            if self.writer is None:
+                import cv2
+
+                h, w = img.shape[:2]
+                fps = 1.0 / max(self.period_s, 1e-6)
+                self.writer = cv2.VideoWriter(
+                    str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h)
+                )
+            self.writer.write(img)
+
+    period_s = 1 / 30
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.written.append(self.out_dir / "video.mp4")
+
+
+def run_scenario(
+    module: ModuleType,
+    params: Params,
+    out_dir: str | Path,
+    *,
+    plant: Any = None,
+    screenshots_s=None,
+    video: bool = False,
+    plots: bool = True,
+    quiet: bool = True,
+    clock=time.perf_counter,
+) -> RunResult:
+    """Run ``module``'s scenario with ``params`` on ``plant`` (default: its simulated world).
+
+    Returns the metrics (also written to ``metrics.json``) and the log rows.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "params.json").write_text(
+        json.dumps(
+            {"scenario": module.NAME, "seed": params.sim.seed, "params": to_dict(params)}, indent=2
+        )
+    )
+    if plant is None:
+        plant = module.make_world(params)
+    scenario = module.build(params)
+    period = 1.0 / params.camera.fps
+    shots = scenario.screenshots_s if screenshots_s is None else tuple(screenshots_s)
+    imaging = _Imaging(plant, scenario, out, shots, video)
+    imaging.period_s = period
+    task_sup = scenario.supervisor
+
+    def supervisor(tick: Tick):
+        res = task_sup(tick) if task_sup is not None else None
+        if res is not None:
+            tick.result = res
+        imaging(tick)
+        return res
+
+    bar = ProgressBar(module.NAME, enabled=not quiet)
+    t_wall = clock()
+    with (out / "log.csv").open("w", newline="") as fh:
+        try:
+            res = run_loop(
+                plant,
+                scenario.controller,
+                scenario.actuation_map,
+                scenario.trajectories,
+                duration_s=scenario.duration_s,
+                period_s=period,
+                controlled=scenario.controlled,
+                sink=CsvLog(fh),
+                supervisor=supervisor,
+                progress=bar,
+                stop=scenario.stop,
+            )
+        finally:
+            bar.close()
+            imaging.close()
+    wall = clock() - t_wall
+    rows = res.rows
+    summary, per = tracking(rows, scenario.controlled)
+    if hasattr(plant, "energy_j"):
+        energy = dict(plant.energy_j())
+    else:
+        energy = energy_from_rows(
+            rows,
+            params.coil.resistance_ohm,
+            params.magnets.servo_hold_w,
+            params.magnets.servo_move_j_per_deg,
+        )
+    sim_s = float(rows[-1]["t_s"]) if rows else 0.0
+    metrics: dict[str, Any] = {
+        "scenario": module.NAME,
+        "seed": params.sim.seed,
+        **summary,
+        "marbles": per,
+        "energy_j": energy.get("total", float("nan")),
+        "energy_by_actuator_j": {k: v for k, v in energy.items() if k != "total"},
+        "actuators": actuator_ranges(rows),
+        "saturated_fraction": saturated_fraction(rows),
+        "events": [_event_dict(e) for e in res.events],
+        "sim_s": sim_s,
+        "wall_s": wall,
+        "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
+        "interrupted": res.interrupted,
+        "stopped_by": res.stopped_by,
+    }
+    if scenario.metrics is not None:
+        metrics.update(scenario.metrics(rows, res.events, plant))
+    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
+    if plots and rows:
+        from sandbox.plots import plot_run
+
+        plot_run(rows, scenario.controlled, scenario.n_marbles, out, scenario.title, res.events)
+    if res.interrupted:
+        raise KeyboardInterrupt
+    return RunResult(out, metrics, rows, res.events)
+
+
+def default_out_dir(name: str) -> Path:
+    """``runs/NAME-<timestamp>/`` (wall clock: this is the command-line side)."""
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def parse_times(spec: str | None) -> tuple[float, ...] | None:
+    """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk."""
+    if spec is None:
+        return None
+    try:
+        return tuple(float(s) for s in spec.split(",") if s.strip())
+    except ValueError:
+        raise ConfigError(f"--screenshots {spec!r}: expected times in s like 10,18,35") from None
+
+
+def run_from_args(args) -> int:
+    """``sandbox run NAME ...``: resolve, run, print a summary."""
+    from sandbox.tasks import get
+
+    module = get(args.name)
+    params = resolve_params(module, args.config, args.set, args.seed, args.duration)
+    out = Path(args.out) if args.out else default_out_dir(module.NAME)
+    try:
+        r = run_scenario(
+            module,
+            params,
+            out,
+            screenshots_s=parse_times(args.screenshots),
+            video=args.video,
+            plots=not args.no_plots,
+            quiet=args.quiet,
+        )
+    except KeyboardInterrupt:
+        print(f"interrupted: partial log and metrics in {out}", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        m = r.metrics
+        acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())
+        print(
+            f"{module.NAME}: MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
+            f"max {m['max_error_mm']:.3f} mm, energy {m['energy_j']:.3g} J, {acts}, "
+            f"saturated {m['saturated_fraction'] * 100:.1f} %, "
+            f"{m['realtime_factor']:.1f}x real time"
+        )
+        print(f"wrote {out}/ (log.csv, metrics.json, params.json, plots)")
+    return 0

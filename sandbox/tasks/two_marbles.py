@@ -1,0 +1,70 @@
+"""Two marbles (Fig 8): Setup 3's two magnets steer two FMs on their own trajectories.
+
+Eq 16-18: ``F = R C`` with ``C`` the cosines of the two magnet angles, solved for ``C``; both
+attraction and repulsion are used (angles 0..180 deg). Trajectories of Eq 19:
+``x1 = 3 + 1.5 sin(2 pi t/50)`` cm, ``x2 = -2.5 + cos(2 pi t/100)`` cm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sandbox.control.controller import gains_from_params
+from sandbox.control.trajectories import eq19
+from sandbox.magnetics.actuation import build_actuation_map
+from sandbox.magnetics.model import build_field_model
+from sandbox.params import Block, Params, override, p
+from sandbox.tasks.base import Scenario
+
+NAME = "two-marbles"
+DESCRIPTION = "Fig 8: two FMs on the trajectories of Eq 19 with two rotating magnets (Eq 16-18)"
+
+
+@dataclass(frozen=True)
+class TaskParams(Block):
+    """``task.*`` keys of the two-marble scenario."""
+
+    _prefix = "task"
+    duration_s: float = p(
+        100.0, "s", "run length (one period of the slower trajectory)", "chosen", 0.0, 1e5, True
+    )
+
+
+def default_params() -> Params:
+    """Stiffer gains than the single-marble runs: near 90 deg the magnets' own attraction,
+    which Eq 16 neglects, dominates the small net forces (physics notes)."""
+    return override(Params(task=TaskParams()), {"control.kp_per_c": -8.0, "control.ki_per_c": -4.0})
+
+
+def make_world(params: Params):
+    """Setup 3 layout with two ferrofluid marbles at their trajectories' start."""
+    from sandbox.world import World
+
+    world = World(params, field_model=build_field_model(params, 3))
+    for tr in eq19():
+        world.add_ferrofluid_marble(tr(0.0)[0])
+    return world
+
+
+def build(params: Params) -> Scenario:
+    """Two PI + FF controllers (one array controller) and the two-marble map."""
+    return Scenario(
+        controller=gains_from_params(params, n=2),
+        actuation_map=build_actuation_map(params, "two-marbles"),
+        trajectories=list(eq19()),
+        controlled=[0, 1],
+        duration_s=params.task.duration_s,
+        title="Two marbles, Setup 3 (Fig 8)",
+        screenshots_s=(0.0, 25.0, 50.0),
+        n_marbles=2,
+    )
+
+
+def main(argv=None) -> int:
+    from sandbox.tasks.cli import task_main
+
+    return task_main(NAME, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
