@@ -195,7 +195,7 @@ class Setup3Map:
             c1 = c2 = c_hi
             singular = True
             c_req = c_hi
-        elif f >= a * (1 / r1**4 - 1 / r2**4):
+        elif f / a >= 1 / r1**4 - 1 / r2**4:
             c1 = c_hi
             c_req = (c1 / r1**4 - f / a) * r2**4
             c2 = min(max(c_req, c_lo), c_hi)
@@ -203,6 +203,8 @@ class Setup3Map:
             c2 = c_hi
             c_req = (f / a + c2 / r2**4) * r1**4
             c1 = min(max(c_req, c_lo), c_hi)
+        if not math.isfinite(c_req):
+            c1 = c2 = c_hi
         clipped = not (c_lo <= c_req <= c_hi)
         cmd = ActuatorCommand(
             self.current_a, (math.degrees(math.acos(c1)), math.degrees(math.acos(c2)))
@@ -218,8 +220,7 @@ class TwoMarbleMap:
 
     ``R[i, j] = A s_j / r_ij^4`` with ``s = (+1, -1)`` (magnet 1 left pushes +x, magnet 2 right
     pushes -x). ``C`` is clipped to ``[cos angle_max, cos angle_min]`` (default [-1, 1], both
-    attraction and repulsion); when R is near singular (marbles at mirror positions, or on top
-    of each other) the least-squares solution is used and the result is flagged.
+    attraction and repulsion); when R is near singular (both marbles at the same x) the least-squares solution is used and the result is flagged.
     """
 
     chi_eff: float

@@ -35,16 +35,24 @@ class ForceMap:
         """Array (nx*ny, 5): x_m, y_m, fx_n, fy_n, fmag_n (the CSV columns)."""
         X, Y = np.meshgrid(self.x_m, self.y_m)
         f = self.f_n
-        return np.column_stack([X.ravel(), Y.ravel(), f[..., 0].ravel(), f[..., 1].ravel(),
-                                np.linalg.norm(f[..., :2], axis=-1).ravel()])
+        return np.column_stack(
+            [
+                X.ravel(),
+                Y.ravel(),
+                f[..., 0].ravel(),
+                f[..., 1].ravel(),
+                np.linalg.norm(f[..., :2], axis=-1).ravel(),
+            ]
+        )
 
     def write_csv(self, path) -> None:
         """Write the map with the header ``x_m,y_m,fx_n,fy_n,fmag_n``."""
         np.savetxt(path, self.rows(), delimiter=",", header=CSV_HEADER, comments="", fmt="%.9g")
 
 
-def axis_zeros(model: FieldModel, volume_m3: float, x0_m: float, x1_m: float,
-               n: int = 2001) -> list[tuple[float, bool]]:
+def axis_zeros(
+    model: FieldModel, volume_m3: float, x0_m: float, x1_m: float, n: int = 2001
+) -> list[tuple[float, bool]]:
     """Zeros of F_x along the axis between ``x0_m`` and ``x1_m``, with their stability."""
 
     def fx(x: float) -> float:

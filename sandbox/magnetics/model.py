@@ -96,7 +96,7 @@ class FieldModel:
         """Raise ParameterError if a point coincides with a magnet (the singular point)."""
         pts = np.atleast_2d(np.asarray(points_m, float))
         if not np.all(np.isfinite(pts)):
-            raise ParameterError("marble position", "non-finite", "m", "finite coordinates")
+            raise ParameterError("marble position", "non-finite", "", "finite coordinates in m")
         if self.n_magnets:
             d = np.linalg.norm(pts[:, None, :] - self.magnet_positions_m[None], axis=2)
             if np.any(d < 1e-6):

@@ -43,7 +43,7 @@ def _points_near(rng, pos, n, r_lo=0.01, r_hi=0.20):
 
 
 def _fd_jacobian(pts, pos, mom, rel_step=1e-6):
-    """Central differences of B with a per-point step h = rel_step * (distance to nearest dipole)."""
+    """Central differences of B, per-point step h = rel_step * (distance to the nearest dipole)."""
     h = rel_step * np.min(np.linalg.norm(pts[:, None] - pos[None], axis=2), axis=1)
     J = np.empty((len(pts), 3, 3))
     for b in range(3):
@@ -121,9 +121,7 @@ def test_dipole_matches_magpylib_cylinder(rng, diameter_m, height_m, angle_deg):
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         pts = centre + u * factor * size * rng.uniform(1.0, 1.5, (200, 1))
         b_exact = magnet.getB(pts)
-        b_dip, _ = dipole_field_and_gradient(
-            pts, centre[None], moment_vector(m, angle_deg)[None]
-        )
+        b_dip, _ = dipole_field_and_gradient(pts, centre[None], moment_vector(m, angle_deg)[None])
         err = np.linalg.norm(b_dip - b_exact, axis=1) / np.linalg.norm(b_exact, axis=1)
         assert err.max() < tol, f"{factor:g} sizes away: worst error {err.max():.3%}"
 
@@ -163,8 +161,11 @@ def test_loop_field_matches_biot_savart_quadrature(rng):
     )
     pts = rng.uniform([-0.06, -0.06, -0.05], [0.06, 0.06, 0.0], (40, 3))
     d = pts[:, None, :] - wire[None]
-    bs = MU0 * ni / (4 * np.pi) * np.sum(
-        np.cross(dl[None], d) / np.linalg.norm(d, axis=2, keepdims=True) ** 3, axis=1
+    bs = (
+        MU0
+        * ni
+        / (4 * np.pi)
+        * np.sum(np.cross(dl[None], d) / np.linalg.norm(d, axis=2, keepdims=True) ** 3, axis=1)
     )
     B = loop_field(pts, a, zc, ni)
     err = np.linalg.norm(B - bs, axis=1) / np.linalg.norm(bs, axis=1)

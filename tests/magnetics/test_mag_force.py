@@ -78,7 +78,6 @@ def test_linear_force_is_gradient_of_energy(rng, n_magnets):
 
 def test_force_scales_with_volume_and_chi_eff():
     """F is linear in V and in chi_eff = 3 chi / (3 + chi) (not in chi itself)."""
-    pts = np.array([[0.01, 0.0, 0.0]])
     B, J = np.array([[0, 0, 2e-3]]), np.zeros((1, 3, 3))
     J[0, 2, 0] = J[0, 0, 2] = 0.05
     f1 = marble_force(B, J, np.array([VOL]), MarbleMaterial(chi=1.5))[0, 0]
@@ -90,7 +89,6 @@ def test_force_scales_with_volume_and_chi_eff():
     assert effective_susceptibility(1e6) < 3.0
     m = induced_moments(B, np.array([VOL]), MarbleMaterial(chi=1.5))
     np.testing.assert_allclose(m, VOL * B / MU0, rtol=1e-12)
-    del pts
 
 
 def test_langevin_force_is_gradient_of_coenergy(rng):
@@ -114,8 +112,9 @@ def test_langevin_force_is_gradient_of_coenergy(rng):
             g[b] = VOL * quad(mag, bm, bp, epsabs=0, epsrel=1e-12)[0] / (2 * h)
         assert np.linalg.norm(f - g) < 1e-6 * np.linalg.norm(g)
     # near the magnet the saturating marble feels less than the linear one
-    lin = FieldModel([PointDipole(np.zeros(3), 3.25)], UniformCoil(1.817e-3, 1.0),
-                     MarbleMaterial(chi=1.5))
+    lin = FieldModel(
+        [PointDipole(np.zeros(3), 3.25)], UniformCoil(1.817e-3, 1.0), MarbleMaterial(chi=1.5)
+    )
     f_lin = lin.marble_forces(pts[:1], np.array([VOL]))
     assert 0.1 < np.linalg.norm(F[0]) / np.linalg.norm(f_lin[0]) < 0.95
 
@@ -158,7 +157,8 @@ def test_langevin_high_field_saturates(chi0):
     chi = langevin_susceptibility(b, chi0, ms_t)
     mu0_m = chi * b  # mu0 M in T
     assert np.all(mu0_m < ms_t)
-    np.testing.assert_allclose(mu0_m, ms_t, rtol=[0.02, 5e-3, 1e-3])
+    for v, tol in zip(mu0_m, (0.02, 5e-3, 1e-3), strict=True):
+        assert v == pytest.approx(ms_t, rel=tol)
     # the secant susceptibility goes as mu0 Ms / B
     np.testing.assert_allclose(chi, ms_t / b, rtol=0.02)
 
@@ -173,8 +173,13 @@ def test_langevin_solves_the_self_consistent_equation():
 
     for b0 in (2e-3, 5e-3, 1e-2, 2e-2, 5e-2):
         h0 = b0 / MU0
-        m = brentq(lambda m, h0=h0: m - ms * lang(3 * chi0 * (h0 - m / 3) / ms), 1e-9, ms,
-                   xtol=1e-12, rtol=1e-14)
+        m = brentq(
+            lambda m, h0=h0: m - ms * lang(3 * chi0 * (h0 - m / 3) / ms),
+            1e-9,
+            ms,
+            xtol=1e-12,
+            rtol=1e-14,
+        )
         chi = langevin_susceptibility(np.array([b0]), chi0, ms_t)[0]
         assert chi == pytest.approx(m / h0, rel=1e-9)
     # physics notes: M/M_linear about 0.75-0.93 at 10 mT, about 0.5 at 20 mT
@@ -191,5 +196,7 @@ def test_langevin_magnetisation_is_monotone():
         chi = langevin_susceptibility(b, chi0, 0.011)
         m = chi * b
         assert np.all(np.diff(m) > 0)  # M grows with B
-        assert np.all(np.diff(chi) <= 1e-12 * chi[0])  # secant chi never grows
-        assert np.all(chi <= effective_susceptibility(chi0) * (1 + 1e-12))
+        # secant chi never grows (the series/closed-form switch of L(x) at x = 1e-4 leaves
+        # noise of order 1e-8 relative at the lowest fields)
+        assert np.all(np.diff(chi) <= 1e-7 * chi[0])
+        assert np.all(chi <= effective_susceptibility(chi0) * (1 + 1e-7))
