@@ -486,9 +486,10 @@ class Tracker:
 
         Merged blobs: when fewer blobs than marbles pass the gate, blobs of area up to
         ``n_marbles * max_area_px`` that are at least 1.5 times the usual marble area (learnt
-        from unmerged detections; without it, the largest blob) are split into as many parts
-        as marbles are missing by k-means on their pixel coordinates. Each part is reported
-        as a found marble with ``merged=True``.
+        from unmerged detections; before any, only blobs above ``max_area_px``) are split into
+        as many parts as marbles are missing by k-means on their pixel coordinates. Each part
+        is reported as a found marble with ``merged=True``; a blob above ``max_area_px`` that
+        is not split is rejected.
         """
         n = self.n_marbles
         gray, y_off = self._seg.gray(image)
@@ -537,16 +538,13 @@ class Tracker:
         parts = [1] * len(cand)
         missing = n - len(cand)
         while missing > 0:
-            if self._area_ref:
-                ratio = [c.area_px / (self._area_ref * p) for c, p in zip(cand, parts, strict=True)]
-                j = int(np.argmax(ratio))
-                if ratio[j] < 1.5:
-                    break
-            else:
-                ratio = [c.area_px / p for c, p in zip(cand, parts, strict=True)]
-                j = int(np.argmax(ratio))
-                if cand[j].area_px / (parts[j] + 1) < self.min_area_px:
-                    break
+            # k parts need an area of at least (k - 1/2) usual marbles, or without a learnt
+            # marble area, more than (k - 1) * max_area_px
+            ref, need = (self._area_ref, 1.5) if self._area_ref else (self.max_area_px, 1.0)
+            ratio = [c.area_px / (ref * p) for c, p in zip(cand, parts, strict=True)]
+            j = int(np.argmax(ratio))
+            if ratio[j] < need or (need == 1.0 and ratio[j] == 1.0):
+                break
             parts[j] += 1
             missing -= 1
         out: list[_Blob] = []

@@ -175,6 +175,24 @@ def test_two_marbles_crossing_close_keep_identities():
     assert a[0] > b[0]  # they did cross
 
 
+def test_single_marble_is_not_split_when_more_are_expected():
+    rng = np.random.default_rng(24)
+    c = [[300.4, 240.2]]
+    tracker = Tracker(2, min_area_px=30, max_area_px=400)
+    for _ in range(2):  # first frame (no learnt area) and later
+        res = tracker.track(camera_frame(c, rng))
+        assert res.found.tolist() == [True, False] and not res.merged.any()
+        assert error_px(res, c)[0] < 0.1
+
+
+def test_merged_blob_on_first_frame_is_split_when_too_big_for_one():
+    rng = np.random.default_rng(25)
+    truth = np.array([[300.0, 240.0], [316.0, 240.0]])  # touching
+    res = Tracker(2, min_area_px=30, max_area_px=300).track(camera_frame(truth, rng))
+    assert res.found.all() and res.merged.all()
+    assert error_px(res, truth).max() < 0.5
+
+
 def test_touching_marbles_are_split_and_keep_identities():
     """A approaches a resting B along the channel, touches it (one blob) and backs off."""
     rng = np.random.default_rng(22)
