@@ -90,7 +90,7 @@ class FirmwareConfig:
             "angle_init_deg", self.angle_init_deg, "deg", self.angle_min_deg, self.angle_max_deg
         )
         check_range("watchdog_s", self.watchdog_s, "s", 0.001, 60)
-        check_range("current_cont_a", self.current_cont_a, "A", 0, self.current_limit_a)
+        check_range("current_cont_a", self.current_cont_a, "A", 0, 100)
         check_range("thermal_budget_a2s", self.thermal_budget_a2s, "A^2 s", 0, 1e6, lo_open=True)
         check_range("thermal_release_frac", self.thermal_release_frac, "1", 0, 1, hi_open=True)
 

@@ -1,8 +1,14 @@
 // test_core.cpp: host unit test of rig_core on the shared vectors (build/vectors.inc is
 // generated from ../testvectors/protocol_vectors.json by gen_vectors.py; see Makefile).
 // Exits 0 when every step matches, 1 otherwise, printing each mismatch.
+//
+// `test_core --replay` instead reads steps from stdin, one per line: "<t_ms> <hex bytes>"
+// ("-" for none), and prints per step "<output hex or -> <state>", so a test can compare
+// this core with hardware/emulator_core.py on long random scripts.
+#include <inttypes.h>
 #include <stdint.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "rig_core.h"
@@ -37,9 +43,41 @@ void check(const Case& c, size_t i, const char* what, int32_t want, int32_t got)
   ++failures;
 }
 
+int hex_nibble(int c) {
+  if (c >= '0' && c <= '9') return c - '0';
+  if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+  if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+  return -1;
+}
+
+int replay() {
+  rig::Core core;
+  core.begin(0, rig::ResetCause::Power);
+  static char buf[4096];
+  while (fgets(buf, sizeof buf, stdin)) {
+    char* p = buf;
+    uint32_t t = (uint32_t)strtoul(p, &p, 10);
+    core.tick(t);
+    while (*p == ' ') ++p;
+    while (hex_nibble(p[0]) >= 0 && hex_nibble(p[1]) >= 0) {
+      core.feed_byte((uint8_t)(hex_nibble(p[0]) * 16 + hex_nibble(p[1])));
+      p += 2;
+    }
+    if (core.output_len() == 0) printf("-");
+    for (size_t i = 0; i < core.output_len(); ++i) printf("%02x", (uint8_t)core.output()[i]);
+    core.clear_output();
+    printf(" %ld %ld %ld %ld %d %d %d %" PRId64 "\n", (long)core.current_ma(),
+           (long)core.target_ma(), (long)core.angle_ddeg(1), (long)core.angle_ddeg(2),
+           core.enabled() ? 1 : 0, core.watchdog_tripped() ? 1 : 0,
+           core.thermal_tripped() ? 1 : 0, core.thermal_used());
+  }
+  return 0;
+}
+
 }  // namespace
 
-int main() {
+int main(int argc, char** argv) {
+  if (argc > 1 && strcmp(argv[1], "--replay") == 0) return replay();
   size_t n_cases = sizeof(cases) / sizeof(cases[0]), n_steps = 0;
   for (size_t ci = 0; ci < n_cases; ++ci) {
     const Case& c = cases[ci];
@@ -49,7 +87,8 @@ int main() {
       const Step& s = c.steps[i];
       core.tick(s.t_ms);
       for (size_t k = 0; s.rx && k < s.rx_len; ++k) core.feed_byte((uint8_t)s.rx[k]);
-      if (core.output_len() != strlen(s.expect) || memcmp(core.output(), s.expect, strlen(s.expect)) != 0) {
+      size_t want_len = strlen(s.expect);
+      if (core.output_len() != want_len || memcmp(core.output(), s.expect, want_len) != 0) {
         printf("FAIL %s step %zu (t=%lu ms):\n  got:      [%s]\n  expected: [%s]\n", c.name, i,
                (unsigned long)s.t_ms, core.output(), s.expect);
         ++failures;

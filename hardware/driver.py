@@ -1,0 +1,504 @@
+"""Host driver for the rig firmware (protocol in ``hardware/PROTOCOL.md``).
+
+The port is passed in, so the same driver runs on a real serial port, a pseudo-terminal,
+``loop://``, ``socket://host:port`` (an emulator as a TCP server) or ``spy://`` (hex trace)::
+
+    with RigDriver(open_port("/dev/ttyACM0")) as rig:
+        rig.wait_banner()
+        rig.enable()
+        rig.set_all(0.5, (90.0, 45.0))
+    # leaving the block sends ZERO then DISABLE, whatever happened inside
+
+Limits are checked on the host before anything is sent (:class:`ParameterError`); every
+failure of the rig or its port is a one-line :class:`HardwareError`. The firmware keeps its
+own limits and its 250 ms command watchdog, so a dead host leaves the coils off.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, TextIO
+
+import serial
+
+from hardware.protocol import (
+    PROTOCOL_VERSION,
+    Banner,
+    Command,
+    Err,
+    ErrorCode,
+    Event,
+    LineParser,
+    Message,
+    Ok,
+    encode_command,
+    format_angle_deg,
+    format_current_a,
+    next_seq,
+)
+from sandbox.errors import HardwareError, ParameterError, check_range
+
+TraceFn = Callable[[float, str, str], None]
+
+
+class RigError(HardwareError):
+    """The firmware answered ``ERR``: ``code`` is the :class:`ErrorCode`, ``verb`` the command."""
+
+    def __init__(self, message: str, code: int, verb: str):
+        self.code, self.verb = code, verb
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Outputs the firmware reported when it accepted an actuation command.
+
+    ``current_a`` is the current applied at that moment (the slew limiter moves it towards
+    the new set-point afterwards); ``t_s`` is the host clock when the reply arrived.
+    """
+
+    current_a: float
+    angle1_deg: float
+    angle2_deg: float
+    t_s: float
+
+
+@dataclass(frozen=True)
+class FirmwareInfo:
+    """What HELLO reports."""
+
+    fw_name: str
+    fw_version: str
+    protocol: int
+    current_limit_a: float
+    slew_a_per_s: float
+    watchdog_s: float
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def open_port(
+    url_or_path: str, baudrate: int = 115200, *, timeout_s: float = 0.01
+) -> serial.SerialBase:
+    """Open a serial port or pyserial URL for :class:`RigDriver`.
+
+    Uses ``serial.serial_for_url(..., exclusive=True)`` where the backend supports exclusive
+    locks, so a second program cannot talk to the rig at the same time.
+
+    Parameters
+    ----------
+    url_or_path : str
+        ``/dev/ttyACM0``, ``COM3``, ``loop://``, ``socket://localhost:7777``, ``spy://...``.
+    baudrate : int
+        Bits per second (the firmware uses 115200).
+    timeout_s : float
+        Read timeout of the port, s; the driver polls, so keep it short.
+
+    Returns
+    -------
+    serial.SerialBase
+
+    Raises
+    ------
+    HardwareError
+        The port does not exist, is busy, or cannot be opened (one line naming the port).
+    """
+    try:
+        try:
+            return serial.serial_for_url(
+                url_or_path, baudrate=baudrate, timeout=timeout_s, exclusive=True
+            )
+        except (TypeError, ValueError) as exc:
+            if "exclusive" not in str(exc):
+                raise
+            # Backends without locking (Windows) reject the keyword: open without it.
+            return serial.serial_for_url(url_or_path, baudrate=baudrate, timeout=timeout_s)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        text = _one_line(exc)
+        errno = getattr(exc, "errno", None)
+        if errno == 2 or "No such file" in text or "FileNotFoundError" in text:
+            why = "no such device"
+        elif errno in (11, 16) or "exclusively lock" in text or "busy" in text.lower():
+            why = "busy (another program has it open)"
+        elif errno == 13 or "Permission denied" in text:
+            why = "permission denied (is the user in the dialout group?)"
+        else:
+            why = text
+        raise HardwareError(f"cannot open port {url_or_path}: {why}") from None
+
+
+class RigDriver:
+    """Talks to the rig firmware over a ready serial port.
+
+    Parameters
+    ----------
+    port : serial.SerialBase
+        An open port (anything with ``write``, ``read``, ``in_waiting``). The driver sets its
+        ``timeout`` to ``poll_s`` because it frames lines itself.
+    banner_timeout_s : float
+        How long :meth:`wait_banner` waits for ``READY``, s (an Arduino resets on open and
+        its bootloader takes 1-2 s).
+    reply_timeout_s : float
+        How long one attempt waits for its reply, s.
+    retries : int
+        Extra attempts after a timeout or a reply saying the line arrived damaged.
+    expected_protocol : int
+        Protocol version the host speaks.
+    current_limit_a : float
+        Host-side limit on |current|, A (lowered to the firmware's by :meth:`hello`).
+    angle_range_deg : (float, float)
+        Host-side servo angle range, degrees.
+    trace : callable or text file, optional
+        Every line in and out: called as ``trace(t_s, "tx"|"rx", line)``, or written to the
+        file as ``"<t_s> tx|rx <line>"`` and flushed.
+    clock : callable
+        Monotonic clock in s (injected in tests).
+    poll_s : float
+        Read timeout used while waiting, s.
+    """
+
+    def __init__(
+        self,
+        port: Any,
+        *,
+        banner_timeout_s: float = 3.0,
+        reply_timeout_s: float = 0.2,
+        retries: int = 2,
+        expected_protocol: int = PROTOCOL_VERSION,
+        current_limit_a: float = 2.0,
+        angle_range_deg: tuple[float, float] = (0.0, 180.0),
+        trace: TraceFn | TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        poll_s: float = 0.005,
+    ):
+        self.port = port
+        self.banner_timeout_s = check_range("banner_timeout_s", banner_timeout_s, "s", 0, 60)
+        self.reply_timeout_s = check_range(
+            "reply_timeout_s", reply_timeout_s, "s", 0, 10, lo_open=True
+        )
+        if not isinstance(retries, int) or retries < 0:
+            raise ParameterError("retries", retries, "", "an integer >= 0")
+        self.retries = retries
+        self.expected_protocol = expected_protocol
+        self.current_limit_a = check_range("current_limit_a", current_limit_a, "A", 0, 100)
+        lo, hi = (float(a) for a in angle_range_deg)
+        check_range("angle_range_deg[0]", lo, "deg", 0, 360)
+        check_range("angle_range_deg[1]", hi, "deg", lo, 360)
+        self.angle_range_deg = (lo, hi)
+        self._clock = clock
+        self._trace = trace
+        self.port_name = str(
+            getattr(port, "port", None) or getattr(port, "name", None) or type(port).__name__
+        )
+        try:
+            port.timeout = poll_s
+        except (AttributeError, ValueError, serial.SerialException):
+            pass  # a fake port without a timeout; reads return at once anyway
+        self._parser = LineParser(on_line=self._trace_rx)
+        self._inbox: deque[Message] = deque()
+        self._seq = 0
+        self._owns_port = False
+        self.last_sent: str = ""
+        """Last command line written or attempted (without ``\\n``)."""
+        self.zero_sent: bool = False
+        """True once ZERO was written and no SETI/SET has been written since."""
+        self.sent: deque[str] = deque(maxlen=64)
+        """The most recent command lines written or attempted."""
+        self.banner: Banner | None = None
+        self.info: FirmwareInfo | None = None
+        self.events: list[Event] = []
+        """Unsolicited lines seen (``! WDT``, ``! THERMAL``, ``! ERR ...``)."""
+        self.stale_replies = 0
+        """Replies whose seq matched no waiting command (late answers to timed-out tries)."""
+
+    # ------------------------------------------------------------ lifecycle
+    @classmethod
+    def open(cls, url_or_path: str, baudrate: int = 115200, **kwargs: Any) -> RigDriver:
+        """Open the port with :func:`open_port` and own it (closed on exit / :meth:`close`)."""
+        drv = cls(open_port(url_or_path, baudrate), **kwargs)
+        drv._owns_port = True
+        return drv
+
+    def close(self) -> None:
+        """Close the port if this driver opened it."""
+        if self._owns_port:
+            try:
+                self.port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def __enter__(self) -> RigDriver:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        # Leave the rig safe whatever happened: ZERO then DISABLE, each tried even if the
+        # other fails. The firmware watchdog covers the case where neither gets through.
+        failures: list[BaseException] = []
+        for step in (self.zero, self.disable):
+            try:
+                step()
+            except Exception as err:  # cleanup must try every step, whatever failed
+                failures.append(err)
+        self.close()
+        if failures and exc_type is None:
+            raise HardwareError(
+                f"could not leave the rig safe: {_one_line(failures[0])}"
+            ) from failures[0]
+        return False
+
+    # ------------------------------------------------------------ commands
+    def wait_banner(self) -> Banner:
+        """Read lines until the ``READY`` boot banner (no sleeping) and check the protocol.
+
+        Raises
+        ------
+        HardwareError
+            No banner within ``banner_timeout_s``, or the firmware speaks another protocol.
+        """
+        deadline = self._clock() + self.banner_timeout_s
+        while True:
+            while self._inbox:
+                msg = self._inbox.popleft()
+                if isinstance(msg, Banner):
+                    self._check_protocol(msg.protocol)
+                    self.banner = msg
+                    return msg
+                self._note(msg)
+            if self._clock() >= deadline:
+                raise HardwareError(
+                    f"no READY banner from {self.port_name} within {self.banner_timeout_s:g} s "
+                    "(wrong port, firmware not flashed, or the board did not reset on open)"
+                )
+            self._read_some()
+
+    def hello(self) -> FirmwareInfo:
+        """Ask the firmware who it is; lowers ``current_limit_a`` to the firmware's limit."""
+        v = self._command("HELLO").values
+        try:
+            kv = dict(t.split("=", 1) for t in v[2:])
+            info = FirmwareInfo(
+                v[0],
+                v[1],
+                int(kv["proto"]),
+                float(kv["imax"]),
+                float(kv["slew"]),
+                int(kv["wdt_ms"]) / 1000.0,
+            )
+        except (IndexError, KeyError, ValueError):
+            raise HardwareError(f"unreadable HELLO reply from {self.port_name}: {v}") from None
+        self._check_protocol(info.protocol)
+        self.current_limit_a = min(self.current_limit_a, info.current_limit_a)
+        self.info = info
+        return info
+
+    def enable(self) -> None:
+        """Turn the outputs on (also clears a latched watchdog trip)."""
+        self._command("ENABLE")
+
+    def disable(self) -> None:
+        """Current to 0 at once and outputs off; servos hold."""
+        self._command("DISABLE")
+
+    def ping(self) -> float:
+        """Round trip; feeds the firmware watchdog. Returns the round-trip time, s."""
+        t0 = self._clock()
+        self._command("PING")
+        return self._clock() - t0
+
+    def zero(self) -> Ack:
+        """The safe state: current to 0 at once (no slew), servos hold, outputs stay enabled."""
+        return self._ack(self._command("ZERO"))
+
+    def set_current(self, current_a: float) -> Ack:
+        """Coil current set-point, A (the firmware slews towards it at its slew limit)."""
+        i = self._check_current(current_a)
+        return self._ack(self._command("SETI", format_current_a(i)))
+
+    def set_angle(self, idx: int, angle_deg: float) -> Ack:
+        """Servo angle of magnet ``idx`` (1 or 2), degrees."""
+        if idx not in (1, 2) or isinstance(idx, bool):
+            raise ParameterError("idx", idx, "", "1 or 2")
+        a = self._check_angle(f"angle{idx}_deg", angle_deg)
+        return self._ack(self._command("SETA", str(idx), format_angle_deg(a)))
+
+    def set_all(self, current_a: float, angles_deg: Sequence[float]) -> Ack:
+        """Current and both angles in one line (one call per control tick)."""
+        i = self._check_current(current_a)
+        if len(angles_deg) != 2:
+            raise ParameterError("angles_deg", tuple(angles_deg), "deg", "two angles")
+        a1 = self._check_angle("angle1_deg", angles_deg[0])
+        a2 = self._check_angle("angle2_deg", angles_deg[1])
+        return self._ack(
+            self._command("SET", format_current_a(i), format_angle_deg(a1), format_angle_deg(a2))
+        )
+
+    def status(self) -> dict[str, Any]:
+        """Telemetry: applied and target current (A), angles (deg), safety state.
+
+        Keys: ``current_a, target_current_a, angle1_deg, angle2_deg, enabled,
+        watchdog_tripped, thermal_tripped, thermal_budget_used`` (fraction 0..1), ``flags``,
+        ``uptime_s``.
+        """
+        v = self._command("STATUS").values
+        try:
+            kv = dict(t.split("=", 1) for t in v)
+            flags = int(kv["flags"])
+            return {
+                "current_a": float(kv["i"]),
+                "target_current_a": float(kv["it"]),
+                "angle1_deg": float(kv["a1"]),
+                "angle2_deg": float(kv["a2"]),
+                "enabled": kv["en"] == "1",
+                "watchdog_tripped": kv["wdt"] == "1",
+                "thermal_tripped": bool(flags & 2),
+                "thermal_budget_used": float(kv["therm"]),
+                "flags": flags,
+                "uptime_s": int(kv["up"]) / 1000.0,
+            }
+        except (KeyError, ValueError):
+            raise HardwareError(f"unreadable STATUS reply from {self.port_name}: {v}") from None
+
+    def read_events(self, timeout_s: float = 0.0) -> list[Event]:
+        """Read what has arrived for up to ``timeout_s`` (returns early once an event came).
+
+        Returns the unsolicited events (``! WDT``, ``! THERMAL``) seen in this call; they are
+        also appended to :attr:`events`.
+        """
+        before = len(self.events)
+        deadline = self._clock() + timeout_s
+        while True:
+            while self._inbox:
+                self._note(self._inbox.popleft())
+            if len(self.events) > before or self._clock() >= deadline:
+                return self.events[before:]
+            self._read_some()
+
+    # ------------------------------------------------------------ internals
+    def _check_protocol(self, proto: int) -> None:
+        if proto != self.expected_protocol:
+            raise HardwareError(f"firmware protocol {proto}, host needs {self.expected_protocol}")
+
+    def _check_current(self, current_a: float) -> float:
+        lim = self.current_limit_a
+        return check_range("current_a", current_a, "A", -lim, lim)
+
+    def _check_angle(self, name: str, angle_deg: float) -> float:
+        lo, hi = self.angle_range_deg
+        return check_range(name, angle_deg, "deg", lo, hi)
+
+    def _ack(self, reply: Ok) -> Ack:
+        try:
+            i, a1, a2 = (float(x) for x in reply.values)
+        except ValueError:
+            raise HardwareError(
+                f"unreadable reply from {self.port_name}: {reply.raw or reply.values}"
+            ) from None
+        return Ack(i, a1, a2, self._clock())
+
+    def _trace_rx(self, raw: bytes, _msg: Message | None) -> None:
+        self._emit_trace("rx", raw.decode("latin-1").rstrip("\r"))
+
+    def _emit_trace(self, direction: str, line: str) -> None:
+        if self._trace is None:
+            return
+        t = self._clock()
+        if callable(self._trace):
+            self._trace(t, direction, line)
+        else:
+            self._trace.write(f"{t:.6f} {direction} {line}\n")
+            self._trace.flush()
+
+    def _lost(self, exc: BaseException | str) -> HardwareError:
+        text = exc if isinstance(exc, str) else _one_line(exc)
+        return HardwareError(f"lost port {self.port_name}: {text}")
+
+    def _write(self, line: bytes) -> None:
+        self._emit_trace("tx", line.decode("ascii").rstrip("\n"))
+        try:
+            self.port.write(line)
+            flush = getattr(self.port, "flush", None)
+            if flush is not None:
+                flush()
+        except (serial.SerialException, OSError) as exc:
+            raise self._lost(exc) from None
+
+    def _read_some(self) -> None:
+        """One read (blocks at most the port timeout); complete lines go to the inbox."""
+        try:
+            waiting = self.port.in_waiting
+            data = self.port.read(waiting if waiting > 0 else 1)
+        except (serial.SerialException, OSError) as exc:
+            raise self._lost(exc) from None
+        if waiting > 0 and not data:
+            raise self._lost("port reports data waiting but read returned none (unplugged?)")
+        if data:
+            self._inbox.extend(self._parser.feed(data))
+
+    def _note(self, msg: Message) -> None:
+        """A message that is not the reply being waited for."""
+        if isinstance(msg, Event) or (isinstance(msg, Err) and msg.seq is None):
+            if isinstance(msg, Err):
+                msg = Event("ERR", (str(msg.code), msg.name), raw=msg.raw)
+            self.events.append(msg)
+        elif isinstance(msg, Banner):
+            self.banner = msg
+            raise HardwareError(
+                f"rig on {self.port_name} restarted during the session "
+                f"(reset={msg.reset_cause}); outputs are off"
+            )
+        elif isinstance(msg, Ok | Err):
+            self.stale_replies += 1
+        # Command: our own line echoed back (loop://); ignore it.
+
+    def _command(self, verb: str, *args: str) -> Ok:
+        attempts = 1 + self.retries
+        for _ in range(attempts):
+            self._seq = next_seq(self._seq)
+            seq = self._seq
+            line = encode_command(seq, verb, *args)
+            self.last_sent = line.decode("ascii").rstrip("\n")
+            self.sent.append(self.last_sent)
+            if verb == "ZERO":
+                self.zero_sent = True
+            elif verb in ("SETI", "SET"):
+                self.zero_sent = False
+            self._write(line)
+            reply = self._await(seq, self._clock() + self.reply_timeout_s)
+            if reply is None or (
+                isinstance(reply, Err)
+                and reply.code in (ErrorCode.BAD_CHECKSUM, ErrorCode.BAD_FRAME)
+            ):
+                continue  # lost or damaged on the way: send again with a new seq
+            if isinstance(reply, Ok):
+                return reply
+            raise RigError(self._refusal(verb, args, reply), reply.code, verb)
+        raise HardwareError(
+            f"no reply to {verb} from {self.port_name} after {attempts} attempts "
+            f"of {self.reply_timeout_s:g} s"
+        )
+
+    def _refusal(self, verb: str, args: tuple[str, ...], reply: Err) -> str:
+        hint = {
+            ErrorCode.NOT_ENABLED: " (send ENABLE; a watchdog trip disables the rig)",
+            ErrorCode.THERMAL_LIMIT: " (coil I^2 t budget used up; wait for it to cool)",
+        }.get(reply.code, "")
+        cmd = " ".join((verb, *args))
+        return f"rig refused '{cmd}': ERR {reply.code} {reply.name}{hint}"
+
+    def _await(self, seq: int, deadline: float) -> Ok | Err | None:
+        while True:
+            while self._inbox:
+                msg = self._inbox.popleft()
+                if isinstance(msg, Ok | Err) and msg.seq == seq:
+                    return msg
+                if isinstance(msg, Command):
+                    continue
+                self._note(msg)
+            if self._clock() >= deadline:
+                return None
+            self._read_some()

@@ -1,0 +1,356 @@
+"""RigDriver: exact bytes on a scripted port, the emulator in-process and over a real pty."""
+
+from __future__ import annotations
+
+import io
+import os
+import time
+
+import pytest
+
+from hardware.driver import Ack, RigDriver, RigError, open_port
+from hardware.emulator_core import FaultyLink, FirmwareEmulator
+from hardware.protocol import encode_line
+from sandbox.errors import HardwareError, ParameterError
+
+BANNER = b"READY fmrig 1.0.0 proto=1 reset=power*76\n"
+HELLO_OK = b"1 OK fmrig 1.0.0 proto=1 imax=2.000 slew=20.000 wdt_ms=250*25\n"
+
+
+@pytest.fixture
+def make(hw):
+    """make(pairs, clock, **driver_kwargs) -> (scripted port, driver on it)."""
+
+    def _make(pairs, clock, **kw):
+        port = hw.ScriptedPort(pairs, clock)
+        return port, RigDriver(port, clock=clock, **kw)
+
+    return _make
+
+
+# ---------------------------------------------------------------- exact bytes
+def test_banner_hello_enable_set_exact_bytes(make, clock):
+    port, drv = make(
+        [
+            (None, BANNER),
+            (b"1 HELLO*A3\n", HELLO_OK),
+            (b"2 ENABLE*19\n", b"2 OK*A8\n"),
+            (b"3 SETI 0.500*40\n", b"3 OK 0.000 90.0 90.0*CE\n"),
+            (b"4 SET -0.350 90.0 45.5*A5\n", encode_line("4 OK 0.200 90.0 45.5")),
+            (b"5 ZERO*A6\n", encode_line("5 OK 0.000 90.0 45.5")),
+        ],
+        clock,
+        current_limit_a=3.0,
+    )
+    banner = drv.wait_banner()
+    assert (banner.fw_name, banner.protocol, banner.reset_cause) == ("fmrig", 1, "power")
+    info = drv.hello()
+    assert (info.fw_version, info.current_limit_a, info.watchdog_s) == ("1.0.0", 2.0, 0.25)
+    assert drv.current_limit_a == 2.0  # lowered to the firmware's limit
+    drv.enable()
+    assert drv.set_current(0.5) == Ack(0.0, 90.0, 90.0, clock())
+    ack = drv.set_all(-0.35, (90.0, 45.5))
+    assert (ack.current_a, ack.angle2_deg) == (0.2, 45.5)
+    assert drv.zero_sent is False
+    drv.zero()
+    assert drv.zero_sent is True and drv.last_sent == "5 ZERO*A6"
+    port.assert_done()
+
+
+def test_status_is_parsed_into_si_values(make, clock):
+    reply = encode_line(
+        "1 OK i=-0.400 it=-0.500 a1=10.5 a2=170.0 en=1 wdt=0 therm=0.013 flags=6 up=1234"
+    )
+    port, drv = make([(b"1 STATUS*FC\n", reply)], clock)
+    assert drv.status() == {
+        "current_a": -0.4,
+        "target_current_a": -0.5,
+        "angle1_deg": 10.5,
+        "angle2_deg": 170.0,
+        "enabled": True,
+        "watchdog_tripped": False,
+        "thermal_tripped": True,
+        "thermal_budget_used": 0.013,
+        "flags": 6,
+        "uptime_s": 1.234,
+    }
+    port.assert_done()
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda d: d.set_current(2.5), "current_a"),
+        (lambda d: d.set_current(float("nan")), "current_a"),
+        (lambda d: d.set_angle(3, 10.0), "idx"),
+        (lambda d: d.set_angle(1, 181.0), "angle1_deg"),
+        (lambda d: d.set_all(0.1, (10.0,)), "angles_deg"),
+        (lambda d: d.set_all(0.1, (10.0, -1.0)), "angle2_deg"),
+    ],
+)
+def test_host_limits_raise_before_anything_is_sent(make, clock, call, name):
+    port, drv = make([], clock)
+    with pytest.raises(ParameterError) as info:
+        call(drv)
+    assert info.value.name == name
+    assert "\n" not in str(info.value)
+    assert drv.last_sent == ""
+    port.assert_done()
+
+
+def test_timeout_retries_with_a_new_seq(make, clock):
+    port, drv = make([(b"1 PING*F7\n", b""), (b"2 PING*8C\n", b"2 OK*A8\n")], clock, retries=1)
+    drv.ping()
+    assert clock() >= 0.2  # the first attempt waited its full timeout
+    assert drv.last_sent == "2 PING*8C"
+    port.assert_done()
+
+
+def test_late_reply_to_an_old_seq_is_ignored(make, clock):
+    port, drv = make([(b"1 PING*F7\n", b""), (b"2 PING*8C\n", b"1 OK*92\n2 OK*A8\n")], clock)
+    drv.ping()
+    assert drv.stale_replies == 1  # "1 OK" came too late and was not taken for "2 OK"
+    port.assert_done()
+
+
+def test_damaged_line_reply_triggers_an_immediate_retry(make, clock):
+    port, drv = make(
+        [(b"1 PING*F7\n", encode_line("1 ERR 1 BAD_CHECKSUM")), (b"2 PING*8C\n", b"2 OK*A8\n")],
+        clock,
+    )
+    drv.ping()
+    assert clock() == 0.0  # no timeout was needed
+    port.assert_done()
+
+
+def test_no_reply_raises_after_all_attempts(make, clock):
+    port, drv = make(
+        [(b"1 PING*F7\n", b""), (b"2 PING*8C\n", b""), (b"3 PING*A5\n", b"")], clock, retries=2
+    )
+    with pytest.raises(HardwareError, match=r"^no reply to PING from scripted:// after 3 "):
+        drv.ping()
+    assert clock() == pytest.approx(0.6, abs=0.02)
+    port.assert_done()
+
+
+def test_refusal_is_a_one_line_rig_error(make, clock):
+    port, drv = make([(b"1 SETI 1.000*58\n", encode_line("1 ERR 5 NOT_ENABLED"))], clock)
+    with pytest.raises(RigError) as info:
+        drv.set_current(1.0)
+    assert info.value.code == 5 and info.value.verb == "SETI"
+    assert str(info.value).startswith("rig refused 'SETI 1.000': ERR 5 NOT_ENABLED")
+    assert "\n" not in str(info.value)
+    port.assert_done()
+
+
+def test_protocol_mismatch_and_missing_banner(make, clock):
+    port, drv = make([(None, b"READY fmrig 2.0.0 proto=2 reset=power*DC\n")], clock)
+    with pytest.raises(HardwareError, match=r"^firmware protocol 2, host needs 1$"):
+        drv.wait_banner()
+    port, drv = make([(None, b"noise\n")], clock, banner_timeout_s=0.5)
+    t0 = clock()
+    with pytest.raises(HardwareError, match="no READY banner from scripted:// within 0.5 s"):
+        drv.wait_banner()
+    assert clock() - t0 == pytest.approx(0.5, abs=0.02)
+
+
+def test_reboot_during_session_is_reported(make, clock):
+    port, drv = make([(b"1 PING*F7\n", BANNER)], clock)
+    with pytest.raises(HardwareError, match=r"restarted during the session \(reset=power\)"):
+        drv.ping()
+
+
+def test_context_manager_zeroes_then_disables_on_error(make, clock):
+    port, drv = make(
+        [
+            (b"1 SETI 1.000*58\n", encode_line("1 ERR 5 NOT_ENABLED")),
+            (b"2 ZERO*79\n", encode_line("2 OK 0.000 90.0 90.0")),
+            (b"3 DISABLE*B7\n", encode_line("3 OK")),
+        ],
+        clock,
+    )
+    with pytest.raises(RigError), drv:
+        drv.set_current(1.0)
+    assert list(drv.sent)[-2:] == ["2 ZERO*79", "3 DISABLE*B7"]
+    assert drv.zero_sent
+    port.assert_done()
+
+
+@pytest.mark.parametrize("mode", ["read", "write", "empty"])
+def test_lost_port_raises_and_zero_is_still_attempted(hw, clock, mode):
+    port = hw.BrokenPort([(b"1 ENABLE*2C\n", encode_line("1 OK"))], clock, mode)
+    drv = RigDriver(port, clock=clock)
+    with pytest.raises(HardwareError, match=r"^lost port scripted://: "), drv:
+        drv.enable()
+        drv.set_current(0.5)
+    assert drv.zero_sent
+    assert [w.split(b" ")[1].split(b"*")[0] for w in port.writes] == [
+        b"ENABLE",
+        b"SETI",
+        b"ZERO",
+        b"DISABLE",
+    ]
+    assert "ZERO" in list(drv.sent)[-2]
+
+
+def test_context_exit_without_error_raises_if_rig_cannot_be_made_safe(hw, clock):
+    port = hw.BrokenPort([], clock, "read")
+    with pytest.raises(HardwareError, match="could not leave the rig safe: lost port"):
+        with RigDriver(port, clock=clock):
+            pass
+
+
+def test_trace_records_every_line_with_time(make, clock):
+    lines = []
+    port, drv = make(
+        [(None, b"garbage\n" + BANNER), (b"1 PING*F7\n", b"1 OK*92\n")],
+        clock,
+        trace=lambda t, d, line: lines.append((t, d, line)),
+    )
+    drv.wait_banner()
+    drv.ping()
+    assert [(d, line) for _, d, line in lines] == [
+        ("rx", "garbage"),
+        ("rx", BANNER.decode().strip()),
+        ("tx", "1 PING*F7"),
+        ("rx", "1 OK*92"),
+    ]
+    buf = io.StringIO()
+    port, drv = make([(b"1 PING*F7\n", b"1 OK*92\n")], clock, trace=buf)
+    drv.ping()
+    assert buf.getvalue().splitlines()[0].endswith(" tx 1 PING*F7")
+
+
+# ---------------------------------------------------------------- in-process emulator
+def test_session_against_emulator_with_injected_clock(hw, clock):
+    port = hw.EmulatorPort(FirmwareEmulator(), clock)
+    with RigDriver(port, clock=clock) as drv:
+        drv.wait_banner()
+        drv.enable()
+        drv.set_all(1.0, (30.0, 150.0))
+        clock.advance(0.025)
+        s = drv.status()
+        assert (s["current_a"], s["target_current_a"]) == (0.5, 1.0)
+        assert (s["angle1_deg"], s["angle2_deg"]) == (30.0, 150.0)
+    emu = port.device
+    assert (emu.current_a, emu.enabled, emu.angles_deg) == (0.0, False, (30.0, 150.0))
+    assert drv.zero_sent
+
+
+def test_watchdog_trips_when_host_goes_silent(hw, clock):
+    port = hw.EmulatorPort(FirmwareEmulator(), clock)
+    drv = RigDriver(port, clock=clock)
+    drv.wait_banner()
+    drv.enable()
+    drv.set_current(1.5)
+    clock.advance(0.2)
+    drv.ping()  # still fed
+    assert port.device.current_a == 1.5
+    clock.advance(0.26)  # silence
+    events = drv.read_events(timeout_s=0.05)
+    assert [e.name for e in events] == ["WDT"]
+    assert port.device.current_a == 0.0
+    with pytest.raises(RigError, match="NOT_ENABLED") as info:
+        drv.set_current(0.5)
+    assert info.value.code == 5
+    assert drv.status()["watchdog_tripped"] is True
+    drv.enable()
+    assert drv.status()["watchdog_tripped"] is False
+
+
+def test_driver_survives_a_lossy_slow_link(hw, clock):
+    link = FaultyLink(
+        FirmwareEmulator(), rx_corrupt_prob=0.01, tx_corrupt_prob=0.01, reply_delay_s=0.01, seed=7
+    )
+    drv = RigDriver(hw.EmulatorPort(link, clock), clock=clock, retries=5, reply_timeout_s=0.05)
+    drv.wait_banner()
+    drv.enable()
+    for k in range(40):
+        ack = drv.set_all(0.5, (float(k), 90.0))
+        assert ack.angle1_deg == float(k)
+    assert drv._parser.bad_frame + drv.stale_replies > 0  # faults did happen
+    assert link.emulator.target_current_a == 0.5
+
+
+# ---------------------------------------------------------------- real transports
+def test_loop_url_round_trip():
+    port = open_port("loop://")
+    port.write(b"1 OK*92\n")  # the "device" answer, queued ahead of our own echo
+    drv = RigDriver(port, reply_timeout_s=0.2)
+    assert drv.ping() < 0.2
+    assert drv.last_sent == "1 PING*F7"
+    port.close()
+
+
+def test_open_port_errors_name_the_port(hw, tmp_path):
+    missing = str(tmp_path / "ttyNOPE")
+    with pytest.raises(HardwareError, match=f"^cannot open port {missing}: no such device$"):
+        open_port(missing)
+    emu = hw.PtyEmulator()
+    try:
+        first = open_port(emu.path)
+        with pytest.raises(HardwareError, match="busy"):
+            open_port(emu.path)
+        first.close()
+    finally:
+        emu.close()
+
+
+def test_session_over_a_real_pty(pty_emulator):
+    port = open_port(pty_emulator.path)
+    pty_emulator.start()  # boots now, like an Arduino reset by the port opening
+    drv = RigDriver(port, banner_timeout_s=2.0, reply_timeout_s=0.5)
+    with drv:
+        assert drv.wait_banner().reset_cause == "power"
+        assert drv.hello().fw_name == "fmrig"
+        drv.enable()
+        drv.set_angle(2, 45.5)
+        ack = drv.set_all(0.3, (12.0, 45.5))
+        assert (ack.angle1_deg, ack.angle2_deg) == (12.0, 45.5)
+        status = drv.status()
+        assert status["target_current_a"] == 0.3 and status["enabled"]
+        assert 0.0 <= status["current_a"] <= 0.3
+    emu = pty_emulator.emulator
+    assert (emu.current_a, emu.enabled) == (0.0, False)
+    assert drv.zero_sent and [s.split()[1].split("*")[0] for s in list(drv.sent)[-2:]] == [
+        "ZERO",
+        "DISABLE",
+    ]
+    assert pty_emulator.received.endswith(drv.last_sent.encode() + b"\n")
+    port.close()
+
+
+def test_watchdog_over_pty_with_offset_clock(hw):
+    offset = [0.0]
+    emu = hw.PtyEmulator(clock=lambda: time.monotonic() + offset[0])
+    try:
+        port = open_port(emu.path)
+        emu.start()
+        drv = RigDriver(port, banner_timeout_s=2.0, reply_timeout_s=0.5)
+        drv.wait_banner()
+        drv.enable()
+        drv.set_current(1.0)
+        offset[0] += 0.3  # the host "goes silent" for 300 ms of emulator time
+        events = drv.read_events(timeout_s=0.5)
+        assert [e.name for e in events] == ["WDT"]
+        assert emu.emulator.watchdog_tripped and emu.emulator.current_a == 0.0
+        port.close()
+    finally:
+        emu.close()
+
+
+def test_unplugged_pty_is_a_lost_port(hw):
+    emu = hw.PtyEmulator()
+    try:
+        port = open_port(emu.path)
+        emu.start()
+        drv = RigDriver(port, banner_timeout_s=2.0, reply_timeout_s=0.3, retries=0)
+        drv.wait_banner()
+        emu.unplug()
+        os.close(emu.slave)  # the last reference: reads on the port now fail
+        emu.slave = -1
+        with pytest.raises(HardwareError, match="lost port|no reply"):
+            drv.ping()
+        port.close()
+    finally:
+        emu.close()

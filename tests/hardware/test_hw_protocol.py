@@ -1,0 +1,194 @@
+"""Framing, checksum and the incremental line parser (with hypothesis fuzzing)."""
+
+from __future__ import annotations
+
+import doctest
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hardware.emulator_core
+import hardware.protocol
+from hardware.protocol import (
+    HOST_MAX_LINE,
+    VERBS,
+    Banner,
+    Command,
+    Err,
+    Event,
+    LineParser,
+    Ok,
+    ProtocolError,
+    crc8,
+    decode_line,
+    encode_command,
+    encode_line,
+    next_seq,
+)
+
+
+def test_crc8_check_value_and_known_lines():
+    # 0xF4 is the published check value of CRC-8/SMBUS over "123456789".
+    assert crc8(b"123456789") == 0xF4
+    assert crc8(b"") == 0
+    assert encode_command(7, "SETI", "-0.350") == b"7 SETI -0.350*24\n"
+    assert encode_line("! WDT") == b"! WDT*%02X\n" % crc8(b"! WDT")
+
+
+def test_doctests_of_protocol_and_emulator():
+    for mod in (hardware.protocol, hardware.emulator_core):
+        result = doctest.testmod(mod)
+        assert result.attempted > 0 and result.failed == 0, mod.__name__
+
+
+def test_seq_wraps_and_is_range_checked():
+    assert next_seq(65535) == 0
+    assert next_seq(41) == 42
+    with pytest.raises(ValueError):
+        encode_command(65536, "PING")
+
+
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        ("12 OK", Ok(12, ())),
+        ("12 OK 0.000 90.0 45.5", Ok(12, ("0.000", "90.0", "45.5"))),
+        ("3 ERR 4 OUT_OF_RANGE", Err(3, 4, "OUT_OF_RANGE")),
+        ("! ERR 8 BAD_FRAME", Err(None, 8, "BAD_FRAME")),
+        ("! WDT", Event("WDT")),
+        ("READY fmrig 1.0.0 proto=1 reset=watchdog", Banner("fmrig", "1.0.0", 1, "watchdog")),
+        ("65535 SET 1.000 90.0 0.0", Command(65535, "SET", ("1.000", "90.0", "0.0"))),
+    ],
+)
+def test_decode_each_kind(body, expected):
+    msg = decode_line(encode_line(body).rstrip(b"\n"))
+    assert msg == expected
+    assert msg.raw == body
+
+
+@pytest.mark.parametrize(
+    ("line", "kind"),
+    [
+        (b"1 OK", "no_checksum"),
+        (b"1 OK*e6", "no_checksum"),  # lowercase hex is not the format
+        (b"1 OK*E", "no_checksum"),
+        (b"1 OK*E7", "bad_checksum"),
+        (encode_line("99999 OK").rstrip(b"\n"), "malformed"),  # seq > 65535
+        (encode_line("1").rstrip(b"\n"), "malformed"),
+        (encode_line("READY fmrig").rstrip(b"\n"), "malformed"),
+    ],
+)
+def test_decode_rejects(line, kind):
+    with pytest.raises(ProtocolError) as info:
+        decode_line(line)
+    assert info.value.kind == kind
+
+
+def test_parser_partial_lines_crlf_and_counters():
+    p = LineParser()
+    line = encode_line("5 OK 1.000 90.0 90.0")
+    assert p.feed(line[:4]) == []
+    assert p.buffered == 4
+    assert p.feed(line[4:]) == [Ok(5, ("1.000", "90.0", "90.0"))]
+    assert p.feed(encode_line("6 OK")[:-1] + b"\r\n") == [Ok(6)]
+    assert p.feed(b"1 OK*00\nno star\n\n") == []
+    assert (p.bad_checksum, p.no_checksum, p.empty, p.lines_ok) == (1, 1, 1, 2)
+
+
+def test_parser_overlong_line_is_dropped_and_buffer_bounded():
+    p = LineParser(max_line=40)
+    assert p.feed(b"x" * 100) == []
+    assert p.buffered == 0
+    assert p.feed(b"y" * 100 + b"\n" + encode_line("7 OK")) == [Ok(7)]
+    assert p.overlong == 1
+
+
+def test_parser_trace_sees_every_line():
+    seen = []
+    p = LineParser(on_line=lambda raw, msg: seen.append((raw, msg)))
+    p.feed(b"junk\n" + encode_line("! WDT"))
+    assert seen[0] == (b"junk", None)
+    assert seen[1][1] == Event("WDT")
+
+
+# ---------------------------------------------------------------- fuzzing
+@st.composite
+def valid_lines(draw) -> tuple[bytes, object]:
+    seq = draw(st.integers(0, 65535))
+    kind = draw(st.sampled_from(["cmd", "ok", "err", "event", "banner"]))
+    num = st.floats(-999, 999, allow_nan=False).map(lambda x: f"{x:.3f}")
+    if kind == "cmd":
+        verb = draw(st.sampled_from(VERBS))
+        args = tuple(draw(st.lists(num, max_size=3)))
+        return encode_command(seq, verb, *args), Command(seq, verb, args)
+    if kind == "ok":
+        vals = tuple(draw(st.lists(num, max_size=4)))
+        return encode_line(" ".join((str(seq), "OK", *vals))), Ok(seq, vals)
+    if kind == "err":
+        code = draw(st.integers(1, 8))
+        return encode_line(f"{seq} ERR {code} SOME_NAME"), Err(seq, code, "SOME_NAME")
+    if kind == "event":
+        return encode_line("! WDT"), Event("WDT")
+    return encode_line("READY fmrig 1.0.0 proto=1 reset=power"), Banner(
+        "fmrig", "1.0.0", 1, "power"
+    )
+
+
+garbage = st.binary(max_size=2 * HOST_MAX_LINE)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    segments=st.lists(st.one_of(valid_lines(), garbage), max_size=25),
+    cuts=st.lists(st.integers(0, 10_000), max_size=20),
+)
+def test_fuzz_every_intact_line_is_recovered(segments, cuts):
+    stream = bytearray()
+    expected = []
+    for seg in segments:
+        if isinstance(seg, tuple):
+            stream += seg[0]
+            expected.append(seg[1])
+        else:
+            stream += seg + b"\n"  # garbage ends its own line, so the next valid one is intact
+    data = bytes(stream)
+    points = sorted({c % (len(data) + 1) for c in cuts} | {0, len(data)})
+    p = LineParser()
+    got = []
+    for a, b in zip(points, points[1:], strict=False):
+        got += p.feed(data[a:b])
+        assert p.buffered <= p.max_line
+    # Garbage could in principle decode by chance, so ask for a subsequence, in order.
+    it = iter(got)
+    missing = [m for m in expected if not any(m == g for g in it)]
+    assert missing == []
+    assert p.buffered == 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(chunks=st.lists(st.binary(max_size=300), max_size=20))
+def test_fuzz_random_bytes_never_raise(chunks):
+    p = LineParser()
+    for c in chunks:
+        for msg in p.feed(c):
+            assert isinstance(msg, Command | Ok | Err | Event | Banner)
+        assert p.buffered <= p.max_line
+    # After any garbage, a newline resynchronises the next line.
+    assert p.feed(b"\n" + encode_line("9 OK")) == [Ok(9)]
+
+
+@settings(max_examples=100, deadline=None)
+@given(line=valid_lines(), pos=st.integers(0, 200), bit=st.integers(0, 7))
+def test_fuzz_single_bit_flip_is_detected(line, pos, bit):
+    raw = bytearray(line[0])
+    pos %= len(raw) - 1  # any byte but the '\n'
+    raw[pos] ^= 1 << bit
+    p = LineParser()
+    out = p.feed(bytes(raw) + encode_line("1 OK"))
+    # CRC-8 catches every single-bit error: the damaged line never decodes as anything.
+    if raw.count(b"\n") == 1:
+        assert out == [Ok(1)]
+    else:  # the flip made a '\n': the halves are dropped, the next line still arrives
+        assert out[-1] == Ok(1)
+        assert line[1] not in out[:-1]

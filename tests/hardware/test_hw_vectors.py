@@ -1,0 +1,246 @@
+"""The Python emulator and the C++ firmware core on the same vectors, and against each other."""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hardware.emulator_core import FaultyLink, FirmwareConfig, FirmwareEmulator
+from hardware.protocol import VERBS, LineParser, Ok, encode_command, encode_line
+from sandbox.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parents[2]
+FW = ROOT / "hardware" / "firmware"
+VECTORS = ROOT / "hardware" / "testvectors" / "protocol_vectors.json"
+CASES = json.loads(VECTORS.read_text())
+GXX = shutil.which("g++")
+needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not installed: C++ core not tested")
+
+
+def run_python_case(case: dict) -> list[str]:
+    """Run one case on FirmwareEmulator; return a list of mismatch descriptions."""
+    emu = FirmwareEmulator(reset_cause=case.get("reset", "power"), now_ms=case.get("boot_ms", 0))
+    problems = []
+    for k, step in enumerate(case["steps"]):
+        out = emu.tick_ms(step["t_ms"])
+        if "rx" in step:
+            out += emu.feed(step["rx"].encode("latin-1"))
+        got = out.decode("latin-1").splitlines()
+        if got != step["expect"]:
+            problems.append(f"step {k} t={step['t_ms']}: got {got}, expected {step['expect']}")
+        state = emu.state()
+        for key, want in step.get("state", {}).items():
+            if state[key] != want:
+                problems.append(f"step {k}: {key} = {state[key]}, expected {want}")
+    return problems
+
+
+def test_vectors_cover_the_required_behaviours():
+    text = VECTORS.read_text()
+    for needle in (
+        "READY fmrig",
+        "OK fmrig 1.0.0 proto=1",
+        "1 ENABLE*",
+        "ERR 4 OUT_OF_RANGE",
+        "ERR 1 BAD_CHECKSUM",
+        "ERR 2 UNKNOWN_COMMAND",
+        "! WDT",
+        "! THERMAL",
+        "ZERO*",
+        "reset=watchdog",
+    ):
+        assert needle in text, needle
+    names = {c["name"] for c in CASES}
+    assert {
+        "watchdog_trip_at_250_ms",
+        "slew_limit_20_a_per_s",
+        "thermal_trip_and_cool_down",
+    } <= names
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
+def test_python_emulator_matches_vectors(case):
+    assert run_python_case(case) == []
+
+
+def test_python_runner_detects_a_wrong_vector():
+    case = json.loads(json.dumps(CASES[0]))
+    case["steps"][0]["expect"] = ["READY something else*00"]
+    case["steps"][0]["state"] = {"enabled": True}
+    assert len(run_python_case(case)) == 2
+
+
+def _build(vectors: Path, build: Path) -> Path:
+    build.mkdir(parents=True, exist_ok=True)
+    subprocess.run(
+        [sys.executable, str(FW / "gen_vectors.py"), str(vectors), str(build / "vectors.inc")],
+        check=True,
+    )
+    exe = build / "test_core"
+    cmd = [GXX, "-std=c++17", "-O1", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
+           "-fno-exceptions", f"-I{build}", f"-I{FW}",
+           str(FW / "rig_core.cpp"), str(FW / "test_core.cpp"), "-o", str(exe)]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    return exe
+
+
+@pytest.fixture(scope="module")
+def core_exe() -> Path:
+    if GXX is None:
+        pytest.skip("g++ not installed: C++ core not tested")
+    return _build(VECTORS, FW / "build")
+
+
+@needs_gxx
+def test_cpp_core_matches_vectors(core_exe):
+    res = subprocess.run([str(core_exe)], capture_output=True, text=True, timeout=30)
+    assert res.returncode == 0, res.stdout
+    assert f"OK: {len(CASES)} cases" in res.stdout
+
+
+@needs_gxx
+def test_cpp_runner_fails_on_a_wrong_vector(tmp_path):
+    bad = json.loads(VECTORS.read_text())
+    bad[0]["steps"][0]["expect"] = ["READY wrong"]
+    bad[3]["steps"][3]["state"]["current_a"] = 0.3
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    exe = _build(tmp_path / "bad.json", tmp_path / "build")
+    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=30)
+    assert res.returncode == 1
+    assert "2 failures" in res.stdout
+
+
+def _random_script(seed: int, n: int) -> list[tuple[int, bytes]]:
+    """Random traffic: good and bad commands, garbage, split lines, time jumps."""
+    rng = random.Random(seed)
+    t = 0
+    seq = 0
+    steps = []
+    nums = ["0", "1", "-1", "2.0", "2.001", "-2", "0.0005", "179.96", "180", "45.25", "-0.04",
+            "1e3", "abc", "", ".5", "7.", "99999999999", "1.2.3", "+0.3"]  # fmt: skip
+    nargs = {"SETI": 1, "SETA": 2, "SET": 3}
+    for i in range(n):
+        if i == n // 2:  # a sustained 2 A burst, so the I^2 t trip is compared as well
+            steps.append((t, encode_command(60000, "ENABLE") + encode_command(60001, "SETI", "2")))
+            for k in range(20):
+                t += 100
+                steps.append((t, encode_command(60002 + k, "SETI", "2")))
+        t += rng.choice([0, 0, 1, 3, 10, 30, 50, 120, 249, 250, 400, 2000])
+        r = rng.random()
+        seq = (seq + 1) % 65536
+        if r < 0.7:
+            verb = rng.choice(VERBS + ("ENABLE", "SETI", "SETI", "SET", "SET", "FOO"))
+            k = nargs.get(verb, 0) if rng.random() < 0.85 else rng.randrange(5)
+            pool = nums if rng.random() < 0.3 else ["2.0", "-2", "1.5", "90", "0", "1"]
+            args = [rng.choice(pool) for _ in range(k)]
+            if verb == "SETA" and args:
+                args[0] = rng.choice(["1", "2", "2", "3", "x"])
+            data = encode_command(seq, verb, *[a for a in args if a])
+        elif r < 0.8:
+            data = bytearray(encode_command(seq, "SETI", rng.choice(nums) or "1"))
+            data[rng.randrange(len(data) - 1)] ^= 1 << rng.randrange(8)
+            data = bytes(data)
+        elif r < 0.9:
+            data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 90)))
+        else:
+            data = encode_command(seq, "PING")[: rng.randrange(1, 8)]  # a partial line
+        steps.append((t, data))
+    return steps
+
+
+@needs_gxx
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_cpp_core_equals_python_emulator_on_random_traffic(core_exe, seed):
+    steps = _random_script(seed, 1500)
+    script = "".join(f"{t} {d.hex() or '-'}\n" for t, d in steps)
+    res = subprocess.run(
+        [str(core_exe), "--replay"], input=script, capture_output=True, text=True, timeout=30
+    )
+    assert res.returncode == 0
+    cpp = res.stdout.splitlines()
+    emu = FirmwareEmulator()
+    py = []
+    for t, data in steps:
+        out = emu.tick_ms(t) + emu.feed(data)
+        state = (
+            f"{round(emu.current_a * 1000)} {round(emu.target_current_a * 1000)} "
+            f"{round(emu.angles_deg[0] * 10)} {round(emu.angles_deg[1] * 10)} "
+            f"{int(emu.enabled)} {int(emu.watchdog_tripped)} {int(emu.thermal_tripped)} "
+            f"{emu._used}"
+        )
+        py.append(f"{out.hex() or '-'} {state}")
+    assert len(cpp) == len(py)
+    first_diff = next((k for k, (a, b) in enumerate(zip(cpp, py, strict=True)) if a != b), None)
+    assert first_diff is None, (steps[first_diff], cpp[first_diff], py[first_diff])
+    # The script must exercise the machine, not just produce errors.
+    text = b"".join(bytes.fromhex(line.split()[0]) for line in py if line[0] != "-")
+    assert text.count(b" OK") > 300
+    assert b"! WDT" in text and b"ERR 6 THERMAL_LIMIT" in text and b"ERR 1 BAD_CHECKSUM" in text
+
+
+# ---------------------------------------------------------------- emulator extras
+def test_emulator_exposes_applied_outputs_in_si():
+    emu = FirmwareEmulator(now_s=10.0)
+    assert emu.tick(10.0).startswith(b"READY fmrig 1.0.0 proto=1 reset=power*")
+    emu.feed(encode_command(1, "ENABLE"))
+    emu.feed(encode_command(2, "SET", "-1.000", "12.5", "170.0"))
+    emu.tick(10.025)
+    assert emu.current_a == pytest.approx(-0.5)
+    assert emu.target_current_a == -1.0
+    assert emu.angles_deg == (12.5, 170.0)
+    assert emu.uptime_s == pytest.approx(0.025)
+    emu.tick(10.3)  # host silent for 275 ms
+    assert (emu.enabled, emu.watchdog_tripped, emu.current_a) == (False, True, 0.0)
+
+
+def test_emulator_config_is_validated_and_used():
+    with pytest.raises(ParameterError, match="slew_a_per_s"):
+        FirmwareConfig(slew_a_per_s=2.5)
+    emu = FirmwareEmulator(FirmwareConfig(current_limit_a=1.0, slew_a_per_s=5, watchdog_s=1.0))
+    emu.tick(0.0)
+    assert emu.feed(encode_command(1, "HELLO")) == encode_line(
+        "1 OK fmrig 1.0.0 proto=1 imax=1.000 slew=5.000 wdt_ms=1000"
+    )
+    emu.feed(encode_command(2, "ENABLE"))
+    assert b"ERR 4" in emu.feed(encode_command(3, "SETI", "1.5"))
+    emu.feed(encode_command(4, "SETI", "1.0"))
+    emu.tick(0.1)
+    assert emu.current_a == pytest.approx(0.5)
+    assert emu.tick(0.999) == b""
+    assert emu.tick(1.0) == encode_line("! WDT")
+
+
+def test_faulty_link_delays_drops_and_corrupts():
+    link = FaultyLink(FirmwareEmulator(), reply_delay_s=0.05)
+    assert link.tick(0.0) == b""  # the banner is held back 50 ms
+    assert link.tick(0.05).startswith(b"READY")
+    assert link.feed(encode_command(1, "PING")) == b""
+    assert link.tick(0.1) == encode_line("1 OK")
+
+    lossy = FaultyLink(FirmwareEmulator(), rx_corrupt_prob=0.05, seed=3)
+    lossy.tick(0.0)
+    out = b"".join(lossy.feed(encode_command(k, "PING")) for k in range(40))
+    assert 0 < out.count(b" OK") < 40
+    assert b" ERR " in out
+
+    deaf = FaultyLink(FirmwareEmulator(), tx_drop_prob=1.0)
+    assert deaf.tick(0.0) == b""
+    assert deaf.feed(encode_command(1, "PING")) == b""
+    assert deaf.emulator.uptime_s == 0.0
+    with pytest.raises(ParameterError):
+        FaultyLink(FirmwareEmulator(), rx_drop_prob=1.5)
+
+
+def test_emulator_output_parses_with_the_host_parser():
+    emu = FirmwareEmulator()
+    p = LineParser()
+    msgs = p.feed(emu.tick(0) + emu.feed(encode_command(5, "PING") + b"garbage\n"))
+    assert msgs[1] == Ok(5)
+    assert p.bad_frame == 0 and len(msgs) == 3  # banner, OK, "! ERR 8 BAD_FRAME"
