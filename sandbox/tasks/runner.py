@@ -118,28 +118,36 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def _renderer(plant):
+    """A function ``overlays -> BGR image`` for the plant, or None if it cannot draw itself."""
+    if hasattr(plant, "render"):
+        return lambda ov: plant.render(overlays=ov)
+    from sandbox.world import World
+
+    if isinstance(plant, World):
+        from sandbox.world.render import render
+
+        return lambda ov: render(plant, overlays=ov)
+    return None
+
+
 class _Imaging:
     """Screenshots at given times and video frames, rendered from the plant if it can."""
 
     def __init__(self, plant, scenario, out_dir: Path, times_s, video: bool):
         self.plant, self.scenario, self.out_dir = plant, scenario, out_dir
         self.times = sorted(float(t) for t in times_s)
-        self.video = video and hasattr(plant, "render")
+        self.render = _renderer(plant)
+        self.video = video and self.render is not None
         self.writer = None
         self.written: list[Path] = []
 
     def _frame(self, tick: Tick):
-        overlays = {
-            "x_d_m": {
-                i: float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)
-            },
-            "command": tick.result.command,
-            "forces": True,
-        }
-        return self.plant.render(overlays=overlays)
+        x_d = {int(i): float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)}
+        return self.render({"x_d_m": x_d, "forces": True, "text": True})
 
     def __call__(self, tick: Tick) -> None:
-        if not hasattr(self.plant, "render"):
+        if self.render is None:
             return
         img = None
         while self.times and tick.t_s >= self.times[0] - 1e-9:
@@ -211,7 +219,14 @@ def run_scenario(
 
     bar = ProgressBar(module.NAME, enabled=not quiet)
     t_wall = clock()
+    sink_rows: list[dict[str, Any]] = []
     with (out / "log.csv").open("w", newline="") as fh:
+        log = CsvLog(fh)
+
+        def sink(row: dict[str, Any]) -> None:
+            sink_rows.append(row)
+            log(row)
+
         try:
             res = run_loop(
                 plant,
@@ -221,11 +236,25 @@ def run_scenario(
                 duration_s=scenario.duration_s,
                 period_s=period,
                 controlled=scenario.controlled,
-                sink=CsvLog(fh),
+                sink=sink,
                 supervisor=supervisor,
                 progress=bar,
                 stop=scenario.stop,
             )
+        except Exception as e:
+            # the log is already on disk; leave a metrics.json that says what happened
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            partial = {
+                "scenario": module.NAME,
+                "seed": params.sim.seed,
+                "error": msg,
+                "interrupted": True,
+                "ticks": len(sink_rows),
+                "sim_s": sink_rows[-1]["t_s"] if sink_rows else 0.0,
+                **tracking(sink_rows, scenario.controlled)[0],
+            }
+            (out / "metrics.json").write_text(json.dumps(_jsonable(partial), indent=2))
+            raise
         finally:
             bar.close()
             imaging.close()

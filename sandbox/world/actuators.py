@@ -135,10 +135,11 @@ class Actuators:
                                                 strict=True)):
                     d = ac - a
                     if d > step:
-                        d = step
+                        a1 = a + step
                     elif d < -step:
-                        d = -step
-                    a1 = ac if abs(ac - (a + d)) == 0.0 or abs(d) == abs(ac - a) else a + d
+                        a1 = a - step
+                    else:
+                        a1 = ac
                     if self.rotating[k]:
                         self._energy[f"magnet{k + 1}"] += self.servo_move_j_per_deg * abs(a1 - a)
                     new.append(a1)

@@ -1,0 +1,146 @@
+"""The camera model: what the controller sees of the simulated pool.
+
+Frames are exposed at ``t_k = k / fps`` (``camera.fps``). The world hands each exposure the
+true marble positions at ``t_k``: exact when a frame period is a whole number of physics steps
+(the default, 10 steps of 1/300 s); otherwise the state at the end of the step that contains
+``t_k``. The frame the controller receives at ``t_k`` is the one exposed
+``latency_frames`` frames earlier; its positions carry Gaussian noise (``noise_std_m``, drawn
+from the run's one generator when the frame is exposed) and are quantised to
+``pixel_size_m`` (when > 0): ``x_meas = round((x + noise) / p) * p``.
+
+Before ``t = 0`` the pool is taken as still: the first exposure is repeated back in time
+(``t = -k / fps``) so a measurement exists from the first tick (set ``prefill=False`` to
+report ``valid=False`` for the first ``latency_frames`` frames instead).
+
+The true positions of each exposure are kept (``Frame.x_true_m``), separate from what is
+reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sandbox.control.plant import Measurement
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One exposure: its index, time, marble ids and true and measured positions (m)."""
+
+    index: int
+    t_s: float
+    ids: tuple[int, ...]
+    x_true_m: np.ndarray
+    y_true_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+
+
+class CameraModel:
+    """Frame timing, latency, noise and quantisation of the synthetic camera.
+
+    Parameters
+    ----------
+    camera : sandbox.params.Camera
+        The ``camera`` parameter block.
+    rng : numpy.random.Generator
+        The run's generator (noise).
+    prefill : bool
+        Repeat the first exposure back in time so the first ticks have a measurement.
+    """
+
+    def __init__(self, camera: Any, rng: np.random.Generator, prefill: bool = True):
+        self.fps = float(camera.fps)
+        self.period_s = 1.0 / self.fps
+        self.latency_frames = int(camera.latency_frames)
+        self.pixel_size_m = float(camera.pixel_size_m)
+        self.noise_std_m = float(camera.noise_std_m)
+        self.rng = rng
+        self.prefill = prefill
+        self.next_index = 0
+        self._frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+
+    @property
+    def next_frame_time_s(self) -> float:
+        """Exposure time of the next frame, in s."""
+        return self.next_index / self.fps
+
+    def frame_time_s(self, index: int) -> float:
+        """Exposure time of frame ``index``, in s."""
+        return index / self.fps
+
+    def _measure(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = x.size
+        if self.noise_std_m > 0.0 and n:
+            e = self.rng.standard_normal(2 * n) * self.noise_std_m
+            x = x + e[:n]
+            y = y + e[n:]
+        p = self.pixel_size_m
+        if p > 0.0:
+            x = np.round(x / p) * p
+            y = np.round(y / p) * p
+        return x, y
+
+    def capture(self, ids: Sequence[int], x_m: Sequence[float], y_m: Sequence[float]) -> Frame:
+        """Expose the next frame with the true positions at its exposure time."""
+        xt = np.array(x_m, float)
+        yt = np.array(y_m, float)
+        ids = tuple(ids)
+        if self.next_index == 0 and self.prefill:
+            for k in range(-self.latency_frames, 0):
+                xm, ym = self._measure(xt, yt)
+                self._frames.append(Frame(k, k / self.fps, ids, xt, yt, xm, ym))
+        xm, ym = self._measure(xt, yt)
+        f = Frame(self.next_index, self.next_index / self.fps, ids, xt, yt, xm, ym)
+        self._frames.append(f)
+        self.next_index += 1
+        return f
+
+    @property
+    def newest(self) -> Frame | None:
+        """The newest exposure (not yet delivered when ``latency_frames > 0``)."""
+        return self._frames[-1] if self._frames else None
+
+    @property
+    def delivered(self) -> Frame | None:
+        """The frame the controller sees now (exposed ``latency_frames`` frames ago)."""
+        if len(self._frames) < self.latency_frames + 1:
+            return None
+        return self._frames[0]
+
+    def measurement(self, ids: Sequence[int]) -> Measurement:
+        """The delivered frame as a :class:`~sandbox.control.plant.Measurement`.
+
+        ``x_m``/``y_m`` are in the order of ``ids`` (NaN for a marble not in that frame).
+        ``valid`` is False only when no frame has been delivered yet.
+        """
+        f = self.delivered
+        n = len(ids)
+        if f is None:
+            nan = np.full(n, np.nan)
+            return Measurement(t_s=math.nan, x_m=nan, valid=False, y_m=nan.copy())
+        if tuple(ids) == f.ids:
+            return Measurement(t_s=f.t_s, x_m=f.x_m.copy(), valid=True, y_m=f.y_m.copy())
+        pos = {i: k for k, i in enumerate(f.ids)}
+        x = np.full(n, np.nan)
+        y = np.full(n, np.nan)
+        for j, i in enumerate(ids):
+            k = pos.get(i)
+            if k is not None:
+                x[j], y[j] = f.x_m[k], f.y_m[k]
+        return Measurement(t_s=f.t_s, x_m=x, valid=True, y_m=y)
+
+    def snapshot(self) -> dict[str, Any]:
+        """State as plain values (frames are immutable, so a shallow copy suffices)."""
+        return dict(next_index=self.next_index, frames=list(self._frames))
+
+    def restore(self, s: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot`."""
+        self.next_index = s["next_index"]
+        self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)

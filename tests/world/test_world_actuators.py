@@ -1,0 +1,97 @@
+"""Coil lag and slew, servo rate, energy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from _world_helpers import params
+
+from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.model import build_field_model
+from sandbox.world import Actuators, World
+
+
+def test_first_order_lag_time_constant():
+    p = params(**{"coil.slew_a_per_s": 1e4})
+    a = Actuators(p, 0)
+    tau = p.coil.inductance_h / p.coil.resistance_ohm
+    a.command(ActuatorCommand(0.1))
+    dt = 1e-4
+    out = []
+    for _ in range(200):
+        a.advance(dt)
+        out.append(a.current_a)
+    t = dt * np.arange(1, 201)
+    np.testing.assert_allclose(out, 0.1 * (1 - np.exp(-t / tau)), rtol=1e-9)
+    assert tau == pytest.approx(5e-3)
+
+
+def test_slew_limit():
+    p = params()
+    a = Actuators(p, 0)
+    a.command(ActuatorCommand(1.0))
+    dt = 1e-3
+    out = []
+    for _ in range(30):
+        a.advance(dt)
+        out.append(a.current_a)
+    slew = p.coil.slew_a_per_s
+    np.testing.assert_allclose(out[:20], slew * dt * np.arange(1, 21), rtol=1e-9)
+    assert np.max(np.diff(out)) <= slew * dt * (1 + 1e-12)
+    assert a.commanded_current_a == 1.0
+
+
+def test_command_clipped_to_driver_limit():
+    p = params()
+    a = Actuators(p, 0)
+    a.command(ActuatorCommand(10.0))
+    assert a.commanded_current_a == p.coil.max_current_a
+
+
+def test_servo_rate_limit():
+    p = params()
+    a = Actuators(p, 2)
+    a.command(ActuatorCommand(0.0, (90.0, -30.0)))
+    rate = p.magnets.servo_rate_deg_s
+    dt = 0.01
+    for k in range(1, 40):
+        a.advance(dt)
+        assert a.angles_deg[0] == pytest.approx(min(rate * dt * k, 90.0), abs=1e-9)
+        assert a.angles_deg[1] == pytest.approx(max(-rate * dt * k, -30.0), abs=1e-9)
+    assert a.commanded_angles_deg == (90.0, -30.0)
+
+
+def test_energy_constant_current_and_servos():
+    p = params()
+    w = World(p, build_field_model(p, 3), initial_command=ActuatorCommand(1.0, (0.0, 0.0)),
+              rotating_magnets=(True, False))
+    w.apply(ActuatorCommand(1.0, (90.0, 90.0)))
+    w.advance_to(10.0)
+    e = w.energy_j()
+    R = p.coil.resistance_ohm
+    assert e["coil"] == pytest.approx(1.0**2 * R * 10.0, rel=1e-9)
+    mg = p.magnets
+    assert e["magnet1"] == pytest.approx(mg.servo_hold_w * 10.0 + mg.servo_move_j_per_deg * 90,
+                                         rel=1e-9)
+    assert e["magnet2"] == 0.0  # fixed magnet: no servo
+    assert e["total"] == pytest.approx(e["coil"] + e["magnet1"])
+    assert w.actuator_state() == {"coil_current_a": 1.0, "magnet1_angle_deg": 90.0,
+                                  "magnet2_angle_deg": 90.0}
+
+
+def test_world_feeds_actual_values_to_the_field_model():
+    p = params()
+    fm = build_field_model(p, 1)
+    w = World(p, fm)
+    w.add_ferrofluid_marble(0.0)
+    w.apply(ActuatorCommand(1.0, (0.0,)))
+    w.step()  # forces use the state at the start of the step: I = 0
+    assert fm.coil.current_a == 0.0
+    w.step()
+    i_actual = w.actuator_state()["coil_current_a"]
+    assert 0 < i_actual < 1.0
+    w.step()
+    assert fm.coil.current_a == i_actual
+    assert not math.isnan(w.forces()["magnetic"][0, 0])
