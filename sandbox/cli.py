@@ -40,8 +40,7 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
 
     p = default_params()
     if args.config:
-        p = override(p, {k: v for k, v in load_file(args.config).items()
-                         if not k.startswith("__")})
+        p = override(p, {k: v for k, v in load_file(args.config).items() if not k.startswith("__")})
     if args.set:
         from sandbox.params import parse_set
 
@@ -51,8 +50,11 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
     theta = list(args.theta) if args.theta else [0.0] * n_mag
     if len(theta) != n_mag:
         raise ParameterError("--theta", theta, "deg", f"{n_mag} angle(s) for Setup {args.setup}")
-    current = args.current if args.current is not None else (
-        1.0 if args.setup == 1 else p.coil.fixed_current_a)
+    current = (
+        args.current
+        if args.current is not None
+        else (1.0 if args.setup == 1 else p.coil.fixed_current_a)
+    )
     from sandbox.errors import check_range
 
     check_range("--current", current, "A", -p.coil.max_current_a, p.coil.max_current_a)
@@ -62,21 +64,27 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
     lim = p.magnets.distance_m - p.magnets.housing_half_m - p.marble.radius_m
     x0 = -lim
     x1 = lim if args.setup == 3 else min(lim, p.channel.half_length_m - p.marble.radius_m)
-    fmap = force_map(model, p.marble.volume_m3, (x0, x1), (-args.y_half_m, args.y_half_m),
-                     nx=args.nx, ny=args.ny)
+    fmap = force_map(
+        model, p.marble.volume_m3, (x0, x1), (-args.y_half_m, args.y_half_m), nx=args.nx, ny=args.ny
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fmap.write_csv(out)
     print(f"wrote {out} ({len(fmap.x_m) * len(fmap.y_m)} points)")
     for x, stable in fmap.zeros:
-        print(f"zero force on the axis at x = {x * 100:.3f} cm ({'stable' if stable else 'unstable'})")
+        print(
+            f"zero force on the axis at x = {x * 100:.3f} cm ({'stable' if stable else 'unstable'})"
+        )
     if args.png:
         from sandbox.plots import plot_forcemap
 
-        title = (f"Setup {args.setup}: |F| on a {p.marble.volume_m3 * 1e9:.1f} uL marble, "
-                 f"I = {current:g} A, theta = {', '.join(f'{t:g}' for t in theta)} deg")
-        plot_forcemap(fmap, model.magnet_positions_m[:, 0], p.magnets.housing_half_m,
-                      Path(args.png), title)
+        title = (
+            f"Setup {args.setup}: |F| on a {p.marble.volume_m3 * 1e9:.1f} uL marble, "
+            f"I = {current:g} A, theta = {', '.join(f'{t:g}' for t in theta)} deg"
+        )
+        plot_forcemap(
+            fmap, model.magnet_positions_m[:, 0], p.magnets.housing_half_m, Path(args.png), title
+        )
         print(f"wrote {args.png}")
     _ = np
     return 0
@@ -109,10 +117,19 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
     ap.add_argument("--seed", type=int, help="seed of the run's random generator")
     ap.add_argument("--config", help="TOML or JSON file of parameters (e.g. a run's params.json)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override one parameter (repeatable); see `sandbox params`")
-    ap.add_argument("--screenshots", default=None, metavar="T1,T2,...",
-                    help="times in s for screenshots (default: the scenario's)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one parameter (repeatable); see `sandbox params`",
+    )
+    ap.add_argument(
+        "--screenshots",
+        default=None,
+        metavar="T1,T2,...",
+        help="times in s for screenshots (default: the scenario's)",
+    )
     ap.add_argument("--video", action="store_true", help="also write video.mp4")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -129,10 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("forcemap", help="force on the marble over the workspace (Fig 7d)")
     s.add_argument("--setup", type=int, choices=(1, 2, 3), required=True)
-    s.add_argument("--current", type=float, help="coil current in A (default 1 A in Setup 1, "
-                   "the fixed current otherwise)")
-    s.add_argument("--theta", type=float, nargs="+", metavar="DEG",
-                   help="magnet angle(s) in deg about x (default 0)")
+    s.add_argument(
+        "--current",
+        type=float,
+        help="coil current in A (default 1 A in Setup 1, the fixed current otherwise)",
+    )
+    s.add_argument(
+        "--theta",
+        type=float,
+        nargs="+",
+        metavar="DEG",
+        help="magnet angle(s) in deg about x (default 0)",
+    )
     s.add_argument("--out", required=True, help="CSV file: x_m,y_m,fx_n,fy_n,fmag_n")
     s.add_argument("--png", help="also draw the contour plot")
     s.add_argument("--nx", type=int, default=241)

@@ -21,7 +21,9 @@ from sandbox.params import default_params, describe
 def _force(params, setup: int, x_m: float, current_a: float, angles) -> float:
     fm = build_field_model(params, setup)
     fm.set_actuators(current_a, angles)
-    return float(fm.marble_forces(np.array([[x_m, 0, 0]]), np.array([params.marble.volume_m3]))[0, 0])
+    return float(
+        fm.marble_forces(np.array([[x_m, 0, 0]]), np.array([params.marble.volume_m3]))[0, 0]
+    )
 
 
 def _capacity(params, setup: int, x_m: float, direction: float) -> float:
@@ -76,9 +78,13 @@ def helmholtz_figures(params=None) -> dict[str, float]:
     h = HelmholtzPair(p.coil.loop_radius_m, p.coil.turns)
     u3 = h.uniformity(0.03)
     u9 = h.uniformity(p.channel.half_length_m)
-    return {"k_t_per_a": h.k_t_per_a, "dev3": u3["max_rel_deviation"],
-            "grad3": u3["max_gradient_t_per_m_per_a"], "dev9": u9["max_rel_deviation"],
-            "grad9": u9["max_gradient_t_per_m_per_a"]}
+    return {
+        "k_t_per_a": h.k_t_per_a,
+        "dev3": u3["max_rel_deviation"],
+        "grad3": u3["max_gradient_t_per_m_per_a"],
+        "dev9": u9["max_rel_deviation"],
+        "grad9": u9["max_gradient_t_per_m_per_a"],
+    }
 
 
 HEADER = """# Parameters
@@ -121,14 +127,17 @@ def parameters_markdown() -> str:
             lines.append("|---|---|---|---|---|---|")
         v = r["value"]
         vs = f"{v:.6g}" if isinstance(v, float) else repr(v)
-        lines.append(f"| `{r['key']}` | {vs} | {r['unit']} | {r['allowed']} | {r['doc']} | "
-                     f"{r['source']} |")
+        lines.append(
+            f"| `{r['key']}` | {vs} | {r['unit']} | {r['allowed']} | {r['doc']} | {r['source']} |"
+        )
     mk = p.marble
+    kp = p.control.kp_per_c * mk.drag_n_s_per_m
+    ki = p.control.ki_per_c * mk.drag_n_s_per_m
     lines.append(f"""
 Derived: marble radius {mk.radius_m * 1e3:.3f} mm, mass {mk.mass_kg * 1e6:.2f} mg,
 chi_eff {mk.chi_eff:.3f}, drag coefficient c = 6 pi beta R mu = {mk.drag_n_s_per_m:.4g} N s/m,
 mechanical time constant m/c = {mk.mass_kg / mk.drag_n_s_per_m:.3f} s; gains kp =
-{p.control.kp_per_c * mk.drag_n_s_per_m:.4g} N/m and ki = {p.control.ki_per_c * mk.drag_n_s_per_m:.4g}
+{kp:.4g} N/m and ki = {ki:.4g}
 N/(m s) for the single-marble runs (Setup 2 uses kp = -4c, the two-marble run kp = -8c,
 ki = -4c: see the scenario modules).
 """)
@@ -142,20 +151,20 @@ Setup 3, 1.5 A fixed coil current), kept because together they make the paper's 
 `x_d = 3 sin(2 pi t / 50) cm` feasible within the paper's actuator ranges. Figures from the
 full vector model (`python -m sandbox.docgen` recomputes them):
 
-* Force needed at most: drag at the peak speed {f['drag_n'] * 1e9:.0f} nN plus inertia
-  {f['inertia_n'] * 1e9:.1f} nN: about **{f['need_n'] * 1e9:.0f} nN**.
+* Force needed at most: drag at the peak speed {f["drag_n"] * 1e9:.0f} nN plus inertia
+  {f["inertia_n"] * 1e9:.1f} nN: about **{f["need_n"] * 1e9:.0f} nN**.
 * Along the trajectory, the smallest ratio of the force the actuators can give (in the
-  direction needed) to the force needed: Setup 1 **{f['s1_margin']:.1f}x** (at x =
-  {f['s1_margin_x_m'] * 100:.1f} cm), Setup 2 **{f['s2_margin']:.1f}x** (at x =
-  {f['s2_margin_x_m'] * 100:.1f} cm), Setup 3 **{f['s3_margin']:.1f}x** (at x =
-  {f['s3_margin_x_m'] * 100:.1f} cm, within the repulsion-only range 0..90 deg). What is
+  direction needed) to the force needed: Setup 1 **{f["s1_margin"]:.1f}x** (at x =
+  {f["s1_margin_x_m"] * 100:.1f} cm), Setup 2 **{f["s2_margin"]:.1f}x** (at x =
+  {f["s2_margin_x_m"] * 100:.1f} cm), Setup 3 **{f["s3_margin"]:.1f}x** (at x =
+  {f["s3_margin_x_m"] * 100:.1f} cm, within the repulsion-only range 0..90 deg). What is
   left over goes to correcting errors and noise.
 * Setup 1: at the current limit ({p.coil.max_current_a:g} A) the crossover distance is
-  r* = {f['r_star_imax_m'] * 100:.2f} cm, and the nearest the trajectory comes to the magnet
-  is {f['r_near_m'] * 100:.1f} cm: a margin of
-  **{(f['r_near_m'] - f['r_star_imax_m']) * 100:.1f} cm**, so no current the controller can
+  r* = {f["r_star_imax_m"] * 100:.2f} cm, and the nearest the trajectory comes to the magnet
+  is {f["r_near_m"] * 100:.1f} cm: a margin of
+  **{(f["r_near_m"] - f["r_star_imax_m"]) * 100:.1f} cm**, so no current the controller can
   ask for puts the marble inside r* (where it would be pulled in and captured).
-* Setup 2: at 90 deg the true force is not zero but {f['s2_at90_near_n'] * 1e9:.0f} nN at
+* Setup 2: at 90 deg the true force is not zero but {f["s2_at90_near_n"] * 1e9:.0f} nN at
   x = -3 cm: the magnet's own field, which Eq 10 neglects. It grows as r^-7; its stiffness
   7|F|/r is the reason Setup 2 tracks worst and needs the stiffer kp = -4c (with kp = -2c
   the loop loses the marble to the magnet just past x = -3 cm).
@@ -168,10 +177,11 @@ full vector model (`python -m sandbox.docgen` recomputes them):
 
 The paper assumes the coils' field gradient is zero in the workspace. The finite pair of the
 default geometry (two coils of radius {p.coil.loop_radius_m * 100:g} cm, {p.coil.turns} turns,
-spacing = radius) gives k = {h['k_t_per_a'] * 1e3:.4f} mT/A at the centre (Eq 13: 1.817).
-Over |x| <= 3 cm the field deviates from its centre value by at most {h['dev3'] * 100:.2f} %
-and its gradient dB_z/dx reaches {h['grad3'] * 1e3:.3f} mT/m per A; over the whole channel
-(|x| <= {p.channel.half_length_m * 100:g} cm) {h['dev9'] * 100:.1f} % and {h['grad9'] * 1e3:.2f} mT/m per A.
+spacing = radius) gives k = {h["k_t_per_a"] * 1e3:.4f} mT/A at the centre (Eq 13: 1.817).
+Over |x| <= 3 cm the field deviates from its centre value by at most {h["dev3"] * 100:.2f} %
+and its gradient dB_z/dx reaches {h["grad3"] * 1e3:.3f} mT/m per A; over the whole channel
+(|x| <= {p.channel.half_length_m * 100:g} cm) {h["dev9"] * 100:.1f} % and
+{h["grad9"] * 1e3:.2f} mT/m per A.
 At 1.5 A the coils' own gradient at x = 3 cm is a sizeable fraction (about 40 %) of the magnet's
 in Setups 2 and 3, so the "zero gradient" assumption is the second modelling gap after the
 magnet's own field; run any scenario with `--set coil.model=loops` to see its effect.

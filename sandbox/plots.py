@@ -18,8 +18,9 @@ def _plt():
     return plt
 
 
-def plot_forcemap(fmap, magnets_x_m: Sequence[float], housing_half_m: float, path: Path,
-                  title: str = "") -> None:
+def plot_forcemap(
+    fmap, magnets_x_m: Sequence[float], housing_half_m: float, path: Path, title: str = ""
+) -> None:
     """Contour of |F| (log scale) like Fig 7d, magnets drawn, zero-force points marked."""
     plt = _plt()
     from matplotlib.patches import Rectangle
@@ -38,18 +39,42 @@ def plot_forcemap(fmap, magnets_x_m: Sequence[float], housing_half_m: float, pat
     n = np.hypot(u, v) + 1e-30
     ax.quiver(X, Y, u / n, v / n, color="w", alpha=0.6, scale=40, width=0.002)
     for xm in magnets_x_m:
-        ax.add_patch(Rectangle(((xm - housing_half_m) * 100, -housing_half_m * 1000),
-                               2 * housing_half_m * 100, 2 * housing_half_m * 1000,
-                               color="firebrick", alpha=0.8, clip_on=True))
+        ax.add_patch(
+            Rectangle(
+                ((xm - housing_half_m) * 100, -housing_half_m * 1000),
+                2 * housing_half_m * 100,
+                2 * housing_half_m * 1000,
+                color="firebrick",
+                alpha=0.8,
+                clip_on=True,
+            )
+        )
     for x0, stable in fmap.zeros:
         if stable:
-            ax.plot(x0 * 100, 0, marker="*", ms=16, color="gold", mec="k",
-                    label=f"stable zero-force point x = {x0 * 100:.2f} cm")
+            ax.plot(
+                x0 * 100,
+                0,
+                marker="*",
+                ms=16,
+                color="gold",
+                mec="k",
+                label=f"stable zero-force point x = {x0 * 100:.2f} cm",
+            )
         else:
-            ax.plot(x0 * 100, 0, marker="x", ms=10, color="red", mew=2,
-                    label=f"unstable zero-force point x = {x0 * 100:.2f} cm")
-    xs = [fmap.x_m[0], fmap.x_m[-1], *(x + s * housing_half_m for x in magnets_x_m
-                                         for s in (-1, 1))]
+            ax.plot(
+                x0 * 100,
+                0,
+                marker="x",
+                ms=10,
+                color="red",
+                mew=2,
+                label=f"unstable zero-force point x = {x0 * 100:.2f} cm",
+            )
+    xs = [
+        fmap.x_m[0],
+        fmap.x_m[-1],
+        *(x + s * housing_half_m for x in magnets_x_m for s in (-1, 1)),
+    ]
     ax.set_xlim(min(xs) * 100, max(xs) * 100)
     ax.set_ylim(fmap.y_m[0] * 1000, fmap.y_m[-1] * 1000)
     ax.set_xlabel("x along the channel (cm)")
@@ -66,8 +91,14 @@ def _col(rows, key):
     return np.array([float(r.get(key, np.nan)) for r in rows])
 
 
-def plot_run(rows: Sequence[dict[str, Any]], controlled: Sequence[int], n_marbles: int,
-             out_dir: Path, title: str, events: Sequence[Any] = ()) -> list[Path]:
+def plot_run(
+    rows: Sequence[dict[str, Any]],
+    controlled: Sequence[int],
+    n_marbles: int,
+    out_dir: Path,
+    title: str,
+    events: Sequence[Any] = (),
+) -> list[Path]:
     """Position against desired (Fig 5b...) and actuators against time (Fig 5c...)."""
     plt = _plt()
     t = _col(rows, "t_s")
@@ -79,11 +110,18 @@ def plot_run(rows: Sequence[dict[str, Any]], controlled: Sequence[int], n_marble
         lab = f"marble {i}" + (" (controlled)" if i in controlled else "")
         ax.plot(t, _col(rows, key) * 100, color=colors[i % 4], lw=1.5, label=lab)
     for i in controlled:
-        ax.plot(t, _col(rows, f"xd{i}_m") * 100, "--", color=colors[i % 4], lw=1.2,
-                label=f"desired {i}")
+        ax.plot(
+            t, _col(rows, f"xd{i}_m") * 100, "--", color=colors[i % 4], lw=1.2, label=f"desired {i}"
+        )
     for e in events:
-        if getattr(e, "kind", "") in ("attach", "detach", "penetrate", "captured",
-                                        "extraction_complete", "contact"):
+        if getattr(e, "kind", "") in (
+            "attach",
+            "detach",
+            "penetrate",
+            "captured",
+            "extraction_complete",
+            "contact",
+        ):
             ax.axvline(e.t_s, color="grey", lw=0.8, ls=":")
             ax.text(e.t_s, ax.get_ylim()[1], e.kind, rotation=90, va="top", fontsize=7)
     ax.set_xlabel("t (s)")
@@ -98,8 +136,9 @@ def plot_run(rows: Sequence[dict[str, Any]], controlled: Sequence[int], n_marble
     paths.append(p)
 
     keys = [k for k in rows[0] if k.startswith("cmd_")] if rows else []
-    fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * max(len(keys), 1)), dpi=120,
-                             sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        len(keys), 1, figsize=(8, 2.4 * max(len(keys), 1)), dpi=120, sharex=True, squeeze=False
+    )
     for ax, k in zip(axes[:, 0], keys, strict=False):
         name = k[4:]
         ax.plot(t, _col(rows, k), lw=1.2, label="commanded")

@@ -87,8 +87,10 @@ def energy_from_rows(
         m = re.match(r"act_(magnet\d+)_angle_deg", key)
         if m:
             a = column(rows, key)
-            out[m.group(1)] = float(np.nansum(hold_w * dt) + move_j_per_deg * np.nansum(
-                np.abs(np.diff(a, prepend=a[0]))))
+            out[m.group(1)] = float(
+                np.nansum(hold_w * dt)
+                + move_j_per_deg * np.nansum(np.abs(np.diff(a, prepend=a[0])))
+            )
     out["total"] = float(sum(out.values()))
     return out
 

@@ -220,7 +220,8 @@ class TwoMarbleMap:
 
     ``R[i, j] = A s_j / r_ij^4`` with ``s = (+1, -1)`` (magnet 1 left pushes +x, magnet 2 right
     pushes -x). ``C`` is clipped to ``[cos angle_max, cos angle_min]`` (default [-1, 1], both
-    attraction and repulsion); when R is near singular (both marbles at the same x) the least-squares solution is used and the result is flagged.
+    attraction and repulsion); when R is near singular (both marbles at the same x) the
+    least-squares solution is used and the result is flagged.
     """
 
     chi_eff: float
