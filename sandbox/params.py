@@ -417,10 +417,11 @@ class Needle(Block):
 
     _prefix = "needle"
     tip_x_m: float = p(
-        0.05,
+        0.04,
         "m",
         "x of the needle tip",
-        "chosen: close enough to the right magnet that its attraction can press the marble on",
+        "chosen: the right magnet at 180 deg presses the marble on with 1.34 uN there, above "
+        "penetration_n; closer to it the approach runs inside its capture range",
         -10.0,
         10.0,
     )

@@ -113,7 +113,10 @@ def plot_run(
         ax.plot(
             t, _col(rows, f"xd{i}_m") * 100, "--", color=colors[i % 4], lw=1.2, label=f"desired {i}"
         )
+    last_label = -1e9
     for e in events:
+        if e.t_s - last_label < 1.0:
+            continue  # a burst of attach/detach bounces gets one label
         if getattr(e, "kind", "") in (
             "attach",
             "detach",
@@ -124,6 +127,7 @@ def plot_run(
         ):
             ax.axvline(e.t_s, color="grey", lw=0.8, ls=":")
             ax.text(e.t_s, ax.get_ylim()[1], e.kind, rotation=90, va="top", fontsize=7)
+            last_label = e.t_s
     ax.set_xlabel("t (s)")
     ax.set_ylabel("x (cm)")
     ax.set_title(title)

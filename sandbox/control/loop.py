@@ -163,14 +163,17 @@ def run_loop(
                 )
             events = plant.pop_events() if hasattr(plant, "pop_events") else []
             tick = Tick(k, t - t0, meas, x_d, f_des, res, events, plant)
+            supervised = False
             if supervisor is not None:
                 new = supervisor(tick)
                 if new is not None:
                     res = tick.result = new
+                    supervised = True
             plant.apply(res.command)
             last_cmd = res.command
             out.events.extend(events)
             row = _row(tick, res, x_all, ctl, plant)
+            row["supervised"] = supervised
             out.rows.append(row)
             if sink is not None:
                 sink(row)
@@ -203,6 +206,7 @@ def _row(tick: Tick, res: ActuationResult, x_all: np.ndarray, ctl: list[int], pl
     for key, v in plant.actuator_state().items():
         row[f"act_{key}"] = float(v)
     row["saturated"] = bool(res.saturated)
+    row["reason"] = res.reason
     row["frame_valid"] = bool(tick.measurement.valid)
     row["events"] = ";".join(getattr(e, "kind", str(e)) for e in tick.events)
     return row

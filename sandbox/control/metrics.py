@@ -21,10 +21,12 @@ def tracking(rows: Sequence[dict[str, Any]], controlled: Sequence[int], skip_s: 
     The error is the true position minus the desired one where the plant knows the truth
     (simulation), else the measured position (the rig, and the paper's own figures).
     Ticks before ``skip_s`` are left out (start-up transient), and so are ticks without a
-    valid error.
+    valid error and ticks on which task logic replaced the controller (``supervised``: the
+    dispense of ``carry``, the press of ``extract``), where there is nothing to track.
     """
     t = column(rows, "t_s")
-    keep = t >= skip_s
+    sup = np.array([bool(r.get("supervised", False)) for r in rows], dtype=bool)
+    keep = (t >= skip_s) & ~sup
     per: dict[str, dict[str, float]] = {}
     errs = []
     for i in controlled:
@@ -96,7 +98,6 @@ def energy_from_rows(
 
 
 def saturated_fraction(rows: Sequence[dict[str, Any]]) -> float:
-    """Fraction of ticks on which the actuation map saturated."""
-    if not rows:
-        return math.nan
-    return float(np.mean([bool(r.get("saturated")) for r in rows]))
+    """Fraction of the controlled ticks on which the actuation map saturated."""
+    sat = [bool(r.get("saturated")) for r in rows if not r.get("supervised", False)]
+    return float(np.mean(sat)) if sat else math.nan

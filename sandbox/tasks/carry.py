@@ -40,7 +40,7 @@ class TaskParams(Block):
     amplitude_m: float = p(0.02, "m", "amplitude of the FM's sine", "paper Fig 10", 0.0, 0.08)
     period_s: float = p(80.0, "s", "period of the FM's sine", "paper Fig 10", 0.1, 1e4)
     liquid_x_m: float = p(
-        0.023,
+        0.028,
         "m",
         "start position of the liquid marble",
         "chosen: the FM meets it near the sine's first peak (paper: attached at 18 s)",

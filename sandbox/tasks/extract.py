@@ -108,8 +108,15 @@ def build(params: Params) -> Scenario:
             "penetration_at_s": sup.penetrated_at if sup.penetrated_at is not None else math.nan,
             "completed_at_s": sup.completed_at if sup.completed_at is not None else math.nan,
         }
-        if hasattr(plant, "extraction"):
-            out.update(plant.extraction())
+        if hasattr(plant, "state"):  # the simulated world knows the volumes
+            st = plant.state()
+            v0 = params.marble.volume_m3
+            out["extracted_fraction"] = float(st["needle_volume_m3"]) / v0
+            out["volume_conservation_rel_error"] = (
+                abs(float(st["volume_m3"][0]) + float(st["needle_volume_m3"]) - v0) / v0
+            )
+        else:
+            out["extracted_fraction"] = math.nan
         return out
 
     return Scenario(

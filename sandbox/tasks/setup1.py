@@ -43,7 +43,9 @@ def make_world(params: Params, setup: int = SETUP):
     """The simulated plant: the channel, the setup's magnet(s), one ferrofluid marble."""
     from sandbox.world import World
 
-    world = World(params, field_model=build_field_model(params, setup))
+    # Setup 1's magnet is fixed: no servo, no servo energy
+    rotating = (False,) if setup == 1 else None
+    world = World(params, field_model=build_field_model(params, setup), rotating_magnets=rotating)
     world.add_ferrofluid_marble(params.task.x0_m)
     return world
 
