@@ -55,9 +55,11 @@ _ACT = re.compile(r"^act_(.+)$")
 
 
 def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """``{"coil_current_a": {"min": .., "max": ..}, "magnet1_angle_deg": {...}}``.
+    """``{"coil_current_a": {"min": .., "max": .., "p2": .., "p98": ..}, ...}``.
 
-    From the *commanded* values (what the controller asked for, as the paper plots).
+    From the *commanded* values (what the controller asked for, as the paper plots). ``p2``
+    and ``p98`` are the 2nd and 98th percentiles: the range the actuator "mostly" covers, as
+    the paper describes Setup 2's angle, without the odd saturated tick.
     """
     out: dict[str, dict[str, float]] = {}
     if not rows:
@@ -67,7 +69,12 @@ def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float
             v = column(rows, key)
             v = v[np.isfinite(v)]
             if v.size:
-                out[key[4:]] = {"min": float(v.min()), "max": float(v.max())}
+                out[key[4:]] = {
+                    "min": float(v.min()),
+                    "max": float(v.max()),
+                    "p2": float(np.percentile(v, 2)),
+                    "p98": float(np.percentile(v, 98)),
+                }
     return out
 
 

@@ -97,11 +97,10 @@ def run_compare(args) -> int:
 
     for s in args.set:
         parse_set(s)
+    periods = parse_periods(args.periods)
     out = Path(args.out) if args.out else default_out_dir("compare")
     out.mkdir(parents=True, exist_ok=True)
-    table = compare(
-        parse_periods(args.periods), out, args.seed, args.cycles, args.set, quiet=args.quiet
-    )
+    table = compare(periods, out, args.seed, args.cycles, args.set, quiet=args.quiet)
     with (out / "compare.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0]))
         w.writeheader()
