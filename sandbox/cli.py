@@ -180,6 +180,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="output folder (default runs/compare-<time>/)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--cycles", type=float, default=1.0, help="periods simulated per run")
+    s.add_argument(
+        "--amplitude-m",
+        type=float,
+        default=0.01,
+        help="amplitude of the sine in m (default 1 cm; Eq 15's 3 cm saturates "
+        "every setup below a 25 s period)",
+    )
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_compare)

@@ -34,8 +34,13 @@ def compare(
     sets=(),
     min_duration_s: float = 50.0,
     quiet: bool = True,
+    amplitude_m: float = 0.01,
 ) -> list[dict]:
-    """Run every setup at every period; return one row per run."""
+    """Run every setup at every period; return one row per run.
+
+    The amplitude defaults to 1 cm: with Eq 15's 3 cm every setup saturates below a 25 s
+    period (the drag at the peak speed exceeds what the actuators can give).
+    """
     from sandbox.tasks import get
     from sandbox.tasks.runner import resolve_params, run_scenario
 
@@ -44,13 +49,15 @@ def compare(
         for setup in (1, 2, 3):
             mod = get(f"setup{setup}")
             duration = max(cycles * period, min_duration_s)
-            params = resolve_params(mod, None, [*sets, f"task.period_s={period}"], seed, duration)
+            sets_run = [*sets, f"task.period_s={period}", f"task.amplitude_m={amplitude_m}"]
+            params = resolve_params(mod, None, sets_run, seed, duration)
             r = run_scenario(mod, params, out_dir / f"setup{setup}-T{period:g}s", plots=False)
             m = r.metrics
             table.append(
                 {
                     "setup": setup,
                     "period_s": period,
+                    "amplitude_m": amplitude_m,
                     "mae_mm": m["mae_mm"],
                     "rmse_mm": m["rmse_mm"],
                     "max_error_mm": m["max_error_mm"],
@@ -100,7 +107,15 @@ def run_compare(args) -> int:
     periods = parse_periods(args.periods)
     out = Path(args.out) if args.out else default_out_dir("compare")
     out.mkdir(parents=True, exist_ok=True)
-    table = compare(periods, out, args.seed, args.cycles, args.set, quiet=args.quiet)
+    table = compare(
+        periods,
+        out,
+        args.seed,
+        args.cycles,
+        args.set,
+        quiet=args.quiet,
+        amplitude_m=args.amplitude_m,
+    )
     with (out / "compare.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0]))
         w.writeheader()

@@ -69,3 +69,15 @@ def test_extract_completes_and_conserves_volume(tmp_path_factory):
 def test_mixing_tracks_the_fast_oscillation(name, tmp_path_factory):
     m = run(name, tmp_path_factory)
     assert m["mae_mm"] < 1.0 and m["saturated_fraction"] < 0.05
+
+
+def test_setup1_tracks_best_at_high_frequency(tmp_path):
+    """Supplementary Note 3: Setup 1 handles fast reciprocating motion best, with less energy."""
+    from sandbox.tasks.compare import compare, markdown
+
+    table = compare([6.0], tmp_path, seed=0, cycles=4, min_duration_s=24.0, amplitude_m=0.01)
+    by = {r["setup"]: r for r in table}
+    assert by[1]["mae_mm"] < 1.0
+    assert by[1]["mae_mm"] < 0.5 * min(by[2]["mae_mm"], by[3]["mae_mm"])
+    assert by[1]["energy_j"] < min(by[2]["energy_j"], by[3]["energy_j"])
+    assert "| 6 |" in markdown(table)
