@@ -63,8 +63,6 @@ class Setup1Map:
     magnet_x_m: float
     k_t_per_a: float
     max_current_a: float
-    magnet_angle_deg: float = 0.0
-    n_magnets: int = 1
 
     def _geom(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         rs = x - self.magnet_x_m
@@ -91,7 +89,7 @@ class Setup1Map:
         if not math.isfinite(i):
             i, singular = 0.0, True
         clipped = min(max(i, -self.max_current_a), self.max_current_a)
-        cmd = ActuatorCommand(clipped, (self.magnet_angle_deg,) * self.n_magnets)
+        cmd = ActuatorCommand(clipped, ())  # the magnet is fixed at 0 deg: no angle command
         sat = bool(singular or clipped != i)
         reason = "singular" if singular else ("current_limit" if clipped != i else "")
         return ActuationResult(cmd, sat, self.force(cmd, x), reason)

@@ -41,7 +41,7 @@ def test_setup1_map_round_trip(params, rng):
         res = amap.command(f, x)
         assert not res.saturated and res.reason == ""
         assert res.command.coil_current_a == pytest.approx(i, rel=1e-9, abs=1e-12)
-        assert res.command.magnet_angles_deg == (0.0,)
+        assert res.command.magnet_angles_deg == ()  # the fixed magnet gets no command
         assert res.force_n[0] == pytest.approx(f, rel=1e-9)
         assert amap.force(res.command, x)[0] == pytest.approx(f, rel=1e-9)
 
