@@ -62,8 +62,7 @@ class Actuators:
         c, m = params.coil, params.magnets
         self.n_magnets = int(n_magnets)
         r = c.resistance_ohm if resistance_ohm is None else resistance_ohm
-        self.resistance_ohm = check_range("coil.resistance_ohm", r, "ohm", 0.0, None,
-                                          lo_open=True)
+        self.resistance_ohm = check_range("coil.resistance_ohm", r, "ohm", 0.0, None, lo_open=True)
         self.inductance_h = float(c.inductance_h)
         self.tau_s = self.inductance_h / self.resistance_ohm
         self.slew_a_per_s = float(c.slew_a_per_s)
@@ -99,10 +98,12 @@ class Actuators:
         angles = tuple(cmd.magnet_angles_deg)
         if angles:
             if len(angles) != self.n_magnets:
-                raise ParameterError("magnet_angles_deg", angles, "deg",
-                                     f"{self.n_magnets} angle(s), one per magnet")
+                raise ParameterError(
+                    "magnet_angles_deg", angles, "deg", f"{self.n_magnets} angle(s), one per magnet"
+                )
             self.commanded_angles_deg = tuple(
-                check_finite(f"magnet{k + 1}_angle_deg", a, "deg") for k, a in enumerate(angles))
+                check_finite(f"magnet{k + 1}_angle_deg", a, "deg") for k, a in enumerate(angles)
+            )
 
     # ------------------------------------------------------------------ dynamics
     def advance(self, dt_s: float) -> None:
@@ -131,8 +132,9 @@ class Actuators:
             if self.angles_deg != self.commanded_angles_deg:
                 step = self.servo_rate_deg_s * dt_s
                 new = []
-                for k, (a, ac) in enumerate(zip(self.angles_deg, self.commanded_angles_deg,
-                                                strict=True)):
+                for k, (a, ac) in enumerate(
+                    zip(self.angles_deg, self.commanded_angles_deg, strict=True)
+                ):
                     d = ac - a
                     if d > step:
                         a1 = a + step
@@ -172,8 +174,13 @@ class Actuators:
 
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (see :meth:`restore`)."""
-        return dict(ic=self.commanded_current_a, i=self.current_a,
-                    ac=self.commanded_angles_deg, a=self.angles_deg, e=dict(self._energy))
+        return dict(
+            ic=self.commanded_current_a,
+            i=self.current_a,
+            ac=self.commanded_angles_deg,
+            a=self.angles_deg,
+            e=dict(self._energy),
+        )
 
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""

@@ -43,18 +43,26 @@ def sigma(density_ratio: float, contact_angle_deg: float) -> float:
 
 
 def cheerios_prefactor_n(
-    r1_m: float, r2_m: float, sigma1: float, sigma2: float, surface_tension_n_m: float,
+    r1_m: float,
+    r2_m: float,
+    sigma1: float,
+    sigma2: float,
+    surface_tension_n_m: float,
     capillary_length: float,
 ) -> float:
     """``2 pi gamma Q1 Q2 / Lc`` in N: the Cheerios force is this times ``K1(l / Lc)``."""
     lc = capillary_length
-    return (2.0 * math.pi * surface_tension_n_m * r1_m**3 * r2_m**3 * sigma1 * sigma2
-            / lc**5)
+    return 2.0 * math.pi * surface_tension_n_m * r1_m**3 * r2_m**3 * sigma1 * sigma2 / lc**5
 
 
 def cheerios_force_n(
-    l_m: float, r1_m: float, r2_m: float, sigma1: float, sigma2: float,
-    surface_tension_n_m: float, capillary_length: float,
+    l_m: float,
+    r1_m: float,
+    r2_m: float,
+    sigma1: float,
+    sigma2: float,
+    surface_tension_n_m: float,
+    capillary_length: float,
 ) -> float:
     """Attraction (N, positive = towards each other) between two floating spheres ``l_m`` apart.
 
@@ -71,13 +79,15 @@ def cheerios_force_n(
     capillary_length : float
         Capillary length in m (:func:`capillary_length_m`).
     """
-    pre = cheerios_prefactor_n(r1_m, r2_m, sigma1, sigma2, surface_tension_n_m,
-                               capillary_length)
+    pre = cheerios_prefactor_n(r1_m, r2_m, sigma1, sigma2, surface_tension_n_m, capillary_length)
     return pre * float(k1(l_m / capillary_length))
 
 
 def washburn_volume_m3(
-    t_s: float, bore_radius_m: float, surface_tension_n_m: float, wetting_angle_deg: float,
+    t_s: float,
+    bore_radius_m: float,
+    surface_tension_n_m: float,
+    wetting_angle_deg: float,
     viscosity_pa_s: float,
 ) -> float:
     """Volume taken up by a capillary of radius ``a`` after ``t_s`` (Washburn law), in m^3.
@@ -93,6 +103,11 @@ def washburn_volume_m3(
     if t_s <= 0.0:
         return 0.0
     a = bore_radius_m
-    l2 = surface_tension_n_m * a * math.cos(math.radians(wetting_angle_deg)) * t_s / (
-        2.0 * viscosity_pa_s)
+    l2 = (
+        surface_tension_n_m
+        * a
+        * math.cos(math.radians(wetting_angle_deg))
+        * t_s
+        / (2.0 * viscosity_pa_s)
+    )
     return math.pi * a * a * math.sqrt(l2)

@@ -55,18 +55,26 @@ class FastDipoleForce:
         """Force in N on a marble of ferrofluid volume ``volume_m3`` at ``(x, y, z)`` m."""
         return self.force_and_field(x, y, z, volume_m3)[0]
 
-    def forces(self, points: Sequence[tuple[float, float, float]], volumes_m3: Sequence[float],
-               interactions: bool = False) -> list[list[float]]:
+    def forces(
+        self,
+        points: Sequence[tuple[float, float, float]],
+        volumes_m3: Sequence[float],
+        interactions: bool = False,
+    ) -> list[list[float]]:
         """Like ``FieldModel.marble_forces`` (lists of floats), induced pair forces included."""
-        fb = [self.force_and_field(x, y, z, v) for (x, y, z), v in
-              zip(points, volumes_m3, strict=True)]
+        fb = [
+            self.force_and_field(x, y, z, v)
+            for (x, y, z), v in zip(points, volumes_m3, strict=True)
+        ]
         out = [list(f) for f, _ in fb]
         n = len(out)
         if not interactions or n < 2:
             return out
         k = self.chi_eff / MU0
-        mom = [(k * v * b[0], k * v * b[1], k * v * b[2]) for v, (_, b) in
-               zip(volumes_m3, fb, strict=True)]
+        mom = [
+            (k * v * b[0], k * v * b[1], k * v * b[2])
+            for v, (_, b) in zip(volumes_m3, fb, strict=True)
+        ]
         c0 = 3.0 * MU0 / (4.0 * math.pi)
         for i in range(n):
             for j in range(i + 1, n):
@@ -82,15 +90,18 @@ class FastDipoleForce:
                 b = mj[0] * ux + mj[1] * uy + mj[2] * uz
                 mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
                 c = c0 / d**4
-                f = [c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
-                     for q, u in enumerate((ux, uy, uz))]
+                f = [
+                    c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
+                    for q, u in enumerate((ux, uy, uz))
+                ]
                 for q in range(3):
                     out[j][q] += f[q]
                     out[i][q] -= f[q]
         return out
 
-    def force_and_field(self, x: float, y: float, z: float, volume_m3: float
-                        ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    def force_and_field(
+        self, x: float, y: float, z: float, volume_m3: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Force (N) and total field (T) at a marble."""
         bx = by = 0.0
         bz = self.bz
@@ -100,8 +111,12 @@ class FastDipoleForce:
             dx, dy, dz = x - px, y - py, z - pz
             r = math.sqrt(dx * dx + dy * dy + dz * dz)
             if r < 1e-6:
-                raise ParameterError("marble position", "at a magnet", "m",
-                                     "at least 1e-06 m from every magnet's centre")
+                raise ParameterError(
+                    "marble position",
+                    "at a magnet",
+                    "m",
+                    "at least 1e-06 m from every magnet's centre",
+                )
             inv = 1.0 / r
             ux, uy, uz = dx * inv, dy * inv, dz * inv
             mu = mx * ux + my * uy + mz * uz
@@ -118,9 +133,14 @@ class FastDipoleForce:
             j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz)
             j12 += c4 * (my * uz + uy * mz - f5 * uy * uz)
         s = self.chi_eff * volume_m3 / MU0
-        return ((s * (bx * j00 + by * j01 + bz * j02),
-                 s * (bx * j01 + by * j11 + bz * j12),
-                 s * (bx * j02 + by * j12 + bz * j22)), (bx, by, bz))
+        return (
+            (
+                s * (bx * j00 + by * j01 + bz * j02),
+                s * (bx * j01 + by * j11 + bz * j12),
+                s * (bx * j02 + by * j12 + bz * j22),
+            ),
+            (bx, by, bz),
+        )
 
 
 def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:

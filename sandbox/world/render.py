@@ -96,8 +96,9 @@ def pixel_mapping(
     return a, -a * x0 - 0.5
 
 
-def world_to_px(x_m: Any, y_m: Any, width_px: int, height_px: int,
-                view_m: tuple[float, float]) -> tuple[Any, Any]:
+def world_to_px(
+    x_m: Any, y_m: Any, width_px: int, height_px: int, view_m: tuple[float, float]
+) -> tuple[Any, Any]:
     """Pixel coordinates ``(u, v)`` (floats, sub-pixel) of points in m."""
     a, b = pixel_mapping(width_px, height_px, view_m)
     return a * np.asarray(x_m) + b, (height_px - 1) / 2.0 - a * np.asarray(y_m)
@@ -109,9 +110,17 @@ def _fx(u: float) -> int:
 
 def _background(world: Any, w: int, h: int, view: tuple[float, float]) -> np.ndarray:
     g = world.geometry()
-    key = (w, h, view, g["half_width_m"], g["half_length_m"],
-           tuple(map(tuple, np.round(g["magnet_positions_m"], 12))), g["housing_half_m"],
-           g["needle"], g["coil_radius_m"])
+    key = (
+        w,
+        h,
+        view,
+        g["half_width_m"],
+        g["half_length_m"],
+        tuple(map(tuple, np.round(g["magnet_positions_m"], 12))),
+        g["housing_half_m"],
+        g["needle"],
+        g["coil_radius_m"],
+    )
     img = _CACHE.get(key)
     if img is not None:
         _CACHE.move_to_end(key)
@@ -137,10 +146,12 @@ def _background(world: Any, w: int, h: int, view: tuple[float, float]) -> np.nda
     hh = g["housing_half_m"]
     for p in g["magnet_positions_m"]:
         cx, cy = float(p[0]), float(p[1])
-        cv2.rectangle(img, px(cx - hh, cy + hh), px(cx + hh, cy - hh), HOUSING_FILL, -1,
-                      cv2.LINE_AA, SHIFT)
-        cv2.rectangle(img, px(cx - hh, cy + hh), px(cx + hh, cy - hh), HOUSING_EDGE, 1,
-                      cv2.LINE_AA, SHIFT)
+        cv2.rectangle(
+            img, px(cx - hh, cy + hh), px(cx + hh, cy - hh), HOUSING_FILL, -1, cv2.LINE_AA, SHIFT
+        )
+        cv2.rectangle(
+            img, px(cx - hh, cy + hh), px(cx + hh, cy - hh), HOUSING_EDGE, 1, cv2.LINE_AA, SHIFT
+        )
     if g["needle"] is not None:
         x0, x1 = g["needle"]
         cv2.line(img, px(x0, 0.0), px(x1, 0.0), NEEDLE, 2, cv2.LINE_AA, SHIFT)
@@ -200,21 +211,58 @@ def render(
         cu, cv = a * float(p[0]) + b, vc - a * float(p[1])
         L = 0.8 * hh * a
         if abs(my) > 1e-3:
-            cv2.arrowedLine(img, (_fx(cu), _fx(cv + L * my)), (_fx(cu), _fx(cv - L * my)),
-                            MAGNET_ARROW, 2, cv2.LINE_AA, SHIFT, 0.3)
+            cv2.arrowedLine(
+                img,
+                (_fx(cu), _fx(cv + L * my)),
+                (_fx(cu), _fx(cv - L * my)),
+                MAGNET_ARROW,
+                2,
+                cv2.LINE_AA,
+                SHIFT,
+                0.3,
+            )
         rz = max(2.0, 0.35 * hh * a * abs(mz))
         cv2.circle(img, (_fx(cu), _fx(cv)), _fx(rz), MAGNET_ARROW, 1, cv2.LINE_AA, SHIFT)
         if mz > 1e-3:
-            cv2.circle(img, (_fx(cu), _fx(cv)), _fx(max(1.0, 0.3 * rz)), MAGNET_ARROW, -1,
-                       cv2.LINE_AA, SHIFT)
+            cv2.circle(
+                img,
+                (_fx(cu), _fx(cv)),
+                _fx(max(1.0, 0.3 * rz)),
+                MAGNET_ARROW,
+                -1,
+                cv2.LINE_AA,
+                SHIFT,
+            )
         elif mz < -1e-3:
             d = rz * 0.7
-            cv2.line(img, (_fx(cu - d), _fx(cv - d)), (_fx(cu + d), _fx(cv + d)), MAGNET_ARROW,
-                     1, cv2.LINE_AA, SHIFT)
-            cv2.line(img, (_fx(cu - d), _fx(cv + d)), (_fx(cu + d), _fx(cv - d)), MAGNET_ARROW,
-                     1, cv2.LINE_AA, SHIFT)
-        cv2.putText(img, f"{ang:.0f} deg", (int(cu - 0.9 * hh * a), int(cv - hh * a) - 4),
-                    cv2.FONT_HERSHEY_PLAIN, 0.9, MAGNET_ARROW, 1, cv2.LINE_8)
+            cv2.line(
+                img,
+                (_fx(cu - d), _fx(cv - d)),
+                (_fx(cu + d), _fx(cv + d)),
+                MAGNET_ARROW,
+                1,
+                cv2.LINE_AA,
+                SHIFT,
+            )
+            cv2.line(
+                img,
+                (_fx(cu - d), _fx(cv + d)),
+                (_fx(cu + d), _fx(cv - d)),
+                MAGNET_ARROW,
+                1,
+                cv2.LINE_AA,
+                SHIFT,
+            )
+        cv2.putText(
+            img,
+            f"{ang:.0f} deg",
+            (int(cu - 0.9 * hh * a), int(cv - hh * a) - 4),
+            cv2.FONT_HERSHEY_PLAIN,
+            0.9,
+            MAGNET_ARROW,
+            1,
+            cv2.LINE_8,
+        )
     # marbles
     st = world.state()
     xs, ys, rs, kinds = st["x_m"], st["y_m"], st["radius_m"], st["kind"]
@@ -232,8 +280,17 @@ def render(
     return img
 
 
-def _overlays(img: np.ndarray, world: Any, ov: Mapping[str, Any], a: float, b: float,
-              vc: float, st: dict[str, Any], us: np.ndarray, vs: np.ndarray) -> None:
+def _overlays(
+    img: np.ndarray,
+    world: Any,
+    ov: Mapping[str, Any],
+    a: float,
+    b: float,
+    vc: float,
+    st: dict[str, Any],
+    us: np.ndarray,
+    vs: np.ndarray,
+) -> None:
     ids = list(st["id"])
     xd = ov.get("x_d_m")
     if xd is not None:
@@ -246,10 +303,24 @@ def _overlays(img: np.ndarray, world: Any, ov: Mapping[str, Any], a: float, b: f
             if x is None or not math.isfinite(float(x)):
                 continue
             u = a * float(x) + b
-            cv2.line(img, (_fx(u), _fx(vc - hw - 6)), (_fx(u), _fx(vc - hw - 1)), DESIRED, 2,
-                     cv2.LINE_AA, SHIFT)
-            cv2.line(img, (_fx(u), _fx(vc + hw + 1)), (_fx(u), _fx(vc + hw + 6)), DESIRED, 2,
-                     cv2.LINE_AA, SHIFT)
+            cv2.line(
+                img,
+                (_fx(u), _fx(vc - hw - 6)),
+                (_fx(u), _fx(vc - hw - 1)),
+                DESIRED,
+                2,
+                cv2.LINE_AA,
+                SHIFT,
+            )
+            cv2.line(
+                img,
+                (_fx(u), _fx(vc + hw + 1)),
+                (_fx(u), _fx(vc + hw + 6)),
+                DESIRED,
+                2,
+                cv2.LINE_AA,
+                SHIFT,
+            )
     fo = ov.get("forces")
     if fo:
         forces = world.forces()
@@ -264,14 +335,25 @@ def _overlays(img: np.ndarray, world: Any, ov: Mapping[str, Any], a: float, b: f
                 du, dv = fx * scale, -fy * scale
                 if du * du + dv * dv < 1.0:
                     continue
-                cv2.arrowedLine(img, (_fx(u), _fx(v)), (_fx(u + du), _fx(v + dv)), col, 1,
-                                cv2.LINE_AA, SHIFT, 0.2)
+                cv2.arrowedLine(
+                    img,
+                    (_fx(u), _fx(v)),
+                    (_fx(u + du), _fx(v + dv)),
+                    col,
+                    1,
+                    cv2.LINE_AA,
+                    SHIFT,
+                    0.2,
+                )
     txt = ov.get("text")
     if txt:
         if txt is True:
             s = world.actuator_state()
             parts = [f"t = {world.t_s:6.2f} s", f"I = {s['coil_current_a']:+.3f} A"]
-            parts += [f"{k.split('_')[0]} = {v:5.1f} deg" for k, v in s.items()
-                      if k.endswith("_angle_deg")]
+            parts += [
+                f"{k.split('_')[0]} = {v:5.1f} deg"
+                for k, v in s.items()
+                if k.endswith("_angle_deg")
+            ]
             txt = "   ".join(parts)
         cv2.putText(img, str(txt), (10, 18), cv2.FONT_HERSHEY_PLAIN, 1.0, TEXT, 1, cv2.LINE_8)

@@ -138,11 +138,11 @@ class FieldModelLike(Protocol):
     @property
     def n_magnets(self) -> int: ...
 
-    def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None:
-        ...
+    def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None: ...
 
-    def marble_forces(self, points_m: np.ndarray, volumes_m3: np.ndarray,
-                      interactions: bool = False) -> np.ndarray: ...
+    def marble_forces(
+        self, points_m: np.ndarray, volumes_m3: np.ndarray, interactions: bool = False
+    ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -161,13 +161,48 @@ class Event:
 class _Marble:
     """Per-marble state (SI floats) plus its pymunk body and shape."""
 
-    __slots__ = ("id", "kind", "body", "shape", "volume", "volume0", "density", "beta",
-                 "viscosity", "chi_eff", "mag_scale", "sigma", "radius", "mass", "c",
-                 "x", "y", "px", "py", "vx", "vy", "vmx", "vmy",
-                 "fmx", "fmy", "fcx", "fcy", "fdx", "fdy", "fex", "fey",
-                 "dt_cache", "decay", "meanfac",
-                 "needle_raw", "needle_force", "penetrated", "extracting", "t_pen",
-                 "captured")
+    __slots__ = (
+        "id",
+        "kind",
+        "body",
+        "shape",
+        "volume",
+        "volume0",
+        "density",
+        "beta",
+        "viscosity",
+        "chi_eff",
+        "mag_scale",
+        "sigma",
+        "radius",
+        "mass",
+        "c",
+        "x",
+        "y",
+        "px",
+        "py",
+        "vx",
+        "vy",
+        "vmx",
+        "vmy",
+        "fmx",
+        "fmy",
+        "fcx",
+        "fcy",
+        "fdx",
+        "fdy",
+        "fex",
+        "fey",
+        "dt_cache",
+        "decay",
+        "meanfac",
+        "needle_raw",
+        "needle_force",
+        "penetrated",
+        "extracting",
+        "t_pen",
+        "captured",
+    )
 
     def __init__(self) -> None:
         self.dt_cache = -1.0
@@ -234,8 +269,9 @@ class World:
         self.params = params if params is not None else default_params()
         p = self.params
         self.field_model = field_model
-        self.rng = rng if rng is not None else np.random.default_rng(
-            p.sim.seed if seed is None else seed)
+        self.rng = (
+            rng if rng is not None else np.random.default_rng(p.sim.seed if seed is None else seed)
+        )
         self.dt_s = float(p.sim.dt_s)
         self._check_dt(self.dt_s, DT_MAX_S)
         self.half_width_m = p.channel.width_m / 2.0
@@ -243,8 +279,9 @@ class World:
         self._interact = bool(p.sim.marble_interaction)
         self._fast = fast_kernel_for(field_model) if (fast_field and field_model) else None
         if field_model is not None:
-            self.magnet_positions_m = np.asarray(field_model.magnet_positions_m,
-                                                 float).reshape(-1, 3)
+            self.magnet_positions_m = np.asarray(field_model.magnet_positions_m, float).reshape(
+                -1, 3
+            )
         else:
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
@@ -307,8 +344,9 @@ class World:
         self._housings = []
         for k, pos in enumerate(self.magnet_positions_m):
             cx, cy = pos[0] * _TO_E, pos[1] * _TO_E
-            box = pymunk.Poly(sb, [(cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h),
-                                   (cx - h, cy + h)])
+            box = pymunk.Poly(
+                sb, [(cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h)]
+            )
             box.collision_type = _HOUSING
             box.friction = 0.0
             box.elasticity = 0.0
@@ -324,8 +362,13 @@ class World:
         except (TypeError, ValueError):
             raise ParameterError("sim.dt_s", dt, "s", f"(0, {bound:g}]") from None
         if not (math.isfinite(dt) and 0.0 < dt <= bound * (1.0 + 1e-12)):
-            raise ParameterError("sim.dt_s", dt, "s", f"(0, {bound:g}]",
-                                 hint="contacts need dt <= 0.01 s and <= 0.1 m/c")
+            raise ParameterError(
+                "sim.dt_s",
+                dt,
+                "s",
+                f"(0, {bound:g}]",
+                hint="contacts need dt <= 0.01 s and <= 0.1 m/c",
+            )
         return dt
 
     def dt_max_s(self) -> float:
@@ -335,13 +378,23 @@ class World:
             b = min(b, DT_RELAX_FRACTION * m.mass / m.c)
         return b
 
-    def _add_marble(self, kind: str, block: Any, prefix: str, x_m: float, y_m: float,
-                    vx_m_s: float, vy_m_s: float, overrides: dict[str, Any]) -> int:
+    def _add_marble(
+        self,
+        kind: str,
+        block: Any,
+        prefix: str,
+        x_m: float,
+        y_m: float,
+        vx_m_s: float,
+        vy_m_s: float,
+        overrides: dict[str, Any],
+    ) -> int:
         names = {f.name for f in dataclasses.fields(block)}
         for k in overrides:
             if k not in names:
-                raise UnknownParameterError(f"{prefix}.{k}",
-                                            [f"{prefix}.{n}" for n in sorted(names)])
+                raise UnknownParameterError(
+                    f"{prefix}.{k}", [f"{prefix}.{n}" for n in sorted(names)]
+                )
         blk = dataclasses.replace(block, **overrides) if overrides else block
         x = check_finite("x_m", x_m, "m")
         y = check_finite("y_m", y_m, "m")
@@ -363,29 +416,51 @@ class World:
         else:
             m.chi_eff = 0.0
             m.mag_scale = 0.0
-        m.sigma = sigma(m.density / self.params.channel.water_density_kg_m3,
-                        blk.contact_angle_deg)
+        m.sigma = sigma(m.density / self.params.channel.water_density_kg_m3, blk.contact_angle_deg)
         hw, hl = self.half_width_m, self.half_length_m
         if r > hw:
-            raise ParameterError(f"{prefix}.volume_m3", blk.volume_m3, "m^3",
-                                 f"a radius <= channel half width {hw:g} m",
-                                 hint=f"radius {r:.4g} m")
+            raise ParameterError(
+                f"{prefix}.volume_m3",
+                blk.volume_m3,
+                "m^3",
+                f"a radius <= channel half width {hw:g} m",
+                hint=f"radius {r:.4g} m",
+            )
         eps = 1e-12  # m: rounding of the sums below
         if abs(y) + r > hw + eps:
-            raise ParameterError("y_m", y_m, "m", f"[{-(hw - r):.6g}, {hw - r:.6g}]",
-                                 hint="marble outside the channel")
+            raise ParameterError(
+                "y_m",
+                y_m,
+                "m",
+                f"[{-(hw - r):.6g}, {hw - r:.6g}]",
+                hint="marble outside the channel",
+            )
         if abs(x) + r > hl + eps:
-            raise ParameterError("x_m", x_m, "m", f"[{-(hl - r):.6g}, {hl - r:.6g}]",
-                                 hint="marble outside the channel")
+            raise ParameterError(
+                "x_m",
+                x_m,
+                "m",
+                f"[{-(hl - r):.6g}, {hl - r:.6g}]",
+                hint="marble outside the channel",
+            )
         for o in self._marbles:
             d = math.hypot(o.x - x, o.y - y)
             if d < o.radius + r - eps:
-                raise ParameterError("x_m", x_m, "m",
-                                     f"a centre >= {o.radius + r:.6g} from marble {o.id}",
-                                     hint=f"overlaps marble {o.id} at x = {o.x:.6g} m")
+                raise ParameterError(
+                    "x_m",
+                    x_m,
+                    "m",
+                    f"a centre >= {o.radius + r:.6g} from marble {o.id}",
+                    hint=f"overlaps marble {o.id} at x = {o.x:.6g} m",
+                )
         if self._needle_shape is not None and self._needle_dist(x, y) < r:
-            raise ParameterError("x_m", x_m, "m", "a marble clear of the needle",
-                                 hint="the needle would be inside the marble")
+            raise ParameterError(
+                "x_m",
+                x_m,
+                "m",
+                "a marble clear of the needle",
+                hint="the needle would be inside the marble",
+            )
         bound = min(self.dt_max_s(), DT_RELAX_FRACTION * m.mass / m.c)
         self._check_dt(self.dt_s, bound)
         m.id = self._next_id
@@ -411,8 +486,15 @@ class World:
             self._fms.append(m)
         return m.id
 
-    def add_ferrofluid_marble(self, x_m: float, y_m: float = 0.0, *, vx_m_s: float = 0.0,
-                              vy_m_s: float = 0.0, **overrides: Any) -> int:
+    def add_ferrofluid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
         """Add a ferrofluid marble at ``(x_m, y_m)``; returns its id.
 
         ``overrides`` replace fields of ``params.marble`` for this marble (``volume_m3``,
@@ -420,14 +502,23 @@ class World:
         checked against the same ranges. The magnetic force uses the magnetic volume
         ``V chi_eff / chi_eff(params.marble)``, exact for the linear law.
         """
-        return self._add_marble(FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s,
-                                vy_m_s, overrides)
+        return self._add_marble(
+            FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
 
-    def add_liquid_marble(self, x_m: float, y_m: float = 0.0, *, vx_m_s: float = 0.0,
-                          vy_m_s: float = 0.0, **overrides: Any) -> int:
+    def add_liquid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
         """Add a non-magnetic liquid marble (``params.liquid``, overridable); returns its id."""
-        return self._add_marble(LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s,
-                                vy_m_s, overrides)
+        return self._add_marble(
+            LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
 
     def _needle_dist(self, x: float, y: float) -> float:
         nd = self.params.needle
@@ -441,18 +532,25 @@ class World:
             return
         nd = self.params.needle
         if abs(nd.tip_x_m) >= self.half_length_m:
-            raise ParameterError("needle.tip_x_m", nd.tip_x_m, "m",
-                                 f"(-{self.half_length_m:g}, {self.half_length_m:g})",
-                                 hint="the tip must be inside the channel")
+            raise ParameterError(
+                "needle.tip_x_m",
+                nd.tip_x_m,
+                "m",
+                f"(-{self.half_length_m:g}, {self.half_length_m:g})",
+                hint="the tip must be inside the channel",
+            )
         for m in self._marbles:
             if self._needle_dist(m.x, m.y) < m.radius:
-                raise ParameterError("needle.tip_x_m", nd.tip_x_m, "m",
-                                     f"a tip clear of marble {m.id}",
-                                     hint=f"the needle would be inside marble {m.id}")
+                raise ParameterError(
+                    "needle.tip_x_m",
+                    nd.tip_x_m,
+                    "m",
+                    f"a tip clear of marble {m.id}",
+                    hint=f"the needle would be inside marble {m.id}",
+                )
         x0 = nd.tip_x_m * _TO_E
         x1 = (nd.tip_x_m + nd.length_m) * _TO_E
-        seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0),
-                             nd.tip_radius_m * _TO_E)
+        seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
         seg.collision_type = _NEEDLE
         seg.friction = 0.0
         seg.elasticity = 0.0
@@ -474,8 +572,9 @@ class World:
         try:
             return self._by_id[marble_id]
         except KeyError:
-            raise ParameterError("marble_id", marble_id, "",
-                                 f"one of {sorted(self._by_id)}") from None
+            raise ParameterError(
+                "marble_id", marble_id, "", f"one of {sorted(self._by_id)}"
+            ) from None
 
     # ================================================================== callbacks
     def _on_marble_begin(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
@@ -547,18 +646,21 @@ class World:
                 self._last_act = key
             if fast is not None and len(fms) == 1:
                 m = fms[0]
-                m.fmx, m.fmy, _ = fast.force(m.x + m.vx * half, m.y + m.vy * half, 0.0,
-                                             m.volume * m.mag_scale)
+                m.fmx, m.fmy, _ = fast.force(
+                    m.x + m.vx * half, m.y + m.vy * half, 0.0, m.volume * m.mag_scale
+                )
             elif fast is not None:
-                f = fast.forces([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
-                                [m.volume * m.mag_scale for m in fms], self._interact)
+                f = fast.forces(
+                    [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
+                    [m.volume * m.mag_scale for m in fms],
+                    self._interact,
+                )
                 for m, fi in zip(fms, f, strict=True):
                     m.fmx, m.fmy = fi[0], fi[1]
             else:
                 pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
                 vol = np.array([m.volume * m.mag_scale for m in fms])
-                f = self.field_model.marble_forces(pts, vol,
-                                                   interactions=self._interact).tolist()
+                f = self.field_model.marble_forces(pts, vol, interactions=self._interact).tolist()
                 for m, fi in zip(fms, f, strict=True):
                     m.fmx, m.fmy = fi[0], fi[1]
         # ---- capillary attraction between pairs
@@ -594,8 +696,7 @@ class World:
             # pymunk moves the body by v dt with the velocity it is given; give it v_end (what
             # contacts and joints must act on) and pre-shift the position so that the step's
             # displacement is the exact v_mean dt.
-            m.body.position = (m.px + (vmx - vex) * dt * _TO_E,
-                               m.py + (vmy - vey) * dt * _TO_E)
+            m.body.position = (m.px + (vmx - vex) * dt * _TO_E, m.py + (vmy - vey) * dt * _TO_E)
             m.body.velocity = (vex * _TO_E, vey * _TO_E)
         self._space.step(dt)
         hw, hl = self.half_width_m, self.half_length_m
@@ -611,9 +712,16 @@ class World:
             # hard-wall guard: a marble so fast that it crossed a wall (or the needle tip) in
             # one step, where pymunk cannot see the contact, is put back against it.
             r = m.radius
-            if (abs(m.x) > hl - r + tol or abs(m.y) > hw - r + tol
-                    or (needle and old_x < tip and abs(m.y) < r
-                        and m.x > tip - math.sqrt(r * r - m.y * m.y) + tol)):
+            if (
+                abs(m.x) > hl - r + tol
+                or abs(m.y) > hw - r + tol
+                or (
+                    needle
+                    and old_x < tip
+                    and abs(m.y) < r
+                    and m.x > tip - math.sqrt(r * r - m.y * m.y) + tol
+                )
+            ):
                 self._guard(m, old_x, tip if needle else None)
             if self._housings and not m.captured:
                 self._check_capture(m)
@@ -728,8 +836,9 @@ class World:
                         m.penetrated = True
                         m.extracting = True
                         m.t_pen = t
-                        self.events.append(Event(t, "penetrate",
-                                                 {"id": m.id, "force_n": m.needle_force}))
+                        self.events.append(
+                            Event(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
+                        )
                 continue
             m.needle_raw = 0.0
             if not m.extracting:
@@ -738,17 +847,29 @@ class World:
             if nd.mode == "constant":
                 dv = nd.rate_m3_s * dt
             else:
-                args = (nd.washburn_radius_m, self.params.channel.surface_tension_n_m,
-                        nd.wetting_angle_deg, m.viscosity)
+                args = (
+                    nd.washburn_radius_m,
+                    self.params.channel.surface_tension_n_m,
+                    nd.wetting_angle_deg,
+                    m.viscosity,
+                )
                 dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
             dv = min(dv, 0.999 * m.volume)
             self._set_marble_volume(m, m.volume - dv)
             self.needle_volume_m3 += dv
             if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
                 m.extracting = False
-                self.events.append(Event(t, "extraction_complete",
-                                         {"id": m.id, "volume_m3": m.volume,
-                                          "needle_volume_m3": self.needle_volume_m3}))
+                self.events.append(
+                    Event(
+                        t,
+                        "extraction_complete",
+                        {
+                            "id": m.id,
+                            "volume_m3": m.volume,
+                            "needle_volume_m3": self.needle_volume_m3,
+                        },
+                    )
+                )
 
     def _set_marble_volume(self, m: _Marble, v: float) -> None:
         m.set_volume(v)
@@ -838,14 +959,13 @@ class World:
             "capillary": np.array([(m.fcx, m.fcy) for m in ms]).reshape(-1, 2),
             "disturbance": np.array([(m.fdx, m.fdy) for m in ms]).reshape(-1, 2),
             "external": np.array([(m.fex, m.fey) for m in ms]).reshape(-1, 2),
-            "drag": np.array([(-m.c * m.vmx, -m.c * m.vmy)
-                              for m in ms]).reshape(-1, 2),
+            "drag": np.array([(-m.c * m.vmx, -m.c * m.vmy) for m in ms]).reshape(-1, 2),
         }
         return out
 
     def pop_events(self) -> list[Event]:
         """Events since the last call."""
-        new = self.events[self._events_popped:]
+        new = self.events[self._events_popped :]
         self._events_popped = len(self.events)
         return new
 
@@ -866,8 +986,7 @@ class World:
         """The world's state as plain values (not the pymunk space): see :meth:`restore`."""
         ms = {}
         for m in self._marbles:
-            ms[m.id] = {k: getattr(m, k) for k in _Marble.__slots__
-                        if k not in ("body", "shape")}
+            ms[m.id] = {k: getattr(m, k) for k in _Marble.__slots__ if k not in ("body", "shape")}
         return {
             "t": (self._t, self._t_anchor, self._n_since, self.n_steps),
             "marbles": ms,
@@ -927,7 +1046,7 @@ class World:
         self.actuators.restore(s["actuators"])
         self.camera.restore(s["camera"])
         self.rng.bit_generator.state = copy.deepcopy(s["rng"])
-        del self.events[s["n_events"]:]
+        del self.events[s["n_events"] :]
         self._events_popped = min(s["events_popped"], len(self.events))
         self._last_act = None
         self._touch.clear()
