@@ -284,6 +284,7 @@ def run_scenario(
         "sim_s": sim_s,
         "wall_s": wall,
         "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
+        "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }

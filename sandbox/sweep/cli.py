@@ -1,0 +1,318 @@
+"""Command line of sweeps: ``sandbox sweep``, ``sweep-plot``, ``robust`` and ``tune``.
+
+:func:`add_sweep_parsers` adds the four commands to the ``sandbox`` parser. This module is the
+command-line side: it reads the wall clock for the progress bar (on stderr, only on a
+terminal) and prints summaries; the work is in :mod:`sandbox.sweep.sweep`,
+:mod:`~sandbox.sweep.robust` and :mod:`~sandbox.sweep.tune`. Every input error is a
+:class:`~sandbox.errors.SandboxError` raised before any run starts (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sandbox.errors import ConfigError
+
+
+class SweepProgress:
+    """``sweep [#####.....] 12/40 done, 1 failed, 28 s left`` on stderr, on a terminal only."""
+
+    def __init__(self, label: str, stream=None, enabled: bool = True, clock=time.perf_counter):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.label, self.clock = label, clock
+        self.t0 = clock()
+        self.start_done: int | None = None
+        self.shown = False
+
+    def __call__(self, done: int, failed: int, total: int, skipped: int = 0) -> None:
+        if not self.enabled:
+            return
+        if self.start_done is None:
+            self.start_done = done
+        el = self.clock() - self.t0
+        new = done - self.start_done
+        left = total - done
+        eta = f"{el / new * left:.0f} s left" if new > 0 else "-- s left"
+        frac = done / total if total else 1.0
+        n = int(frac * 30)
+        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {done}/{total} done, "
+                          f"{failed} failed, {eta}   ")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _sets(args) -> dict[str, Any]:
+    from sandbox.params import parse_set
+    from sandbox.sweep.spec import resolve_key
+
+    return {resolve_key(k): v for k, v in (parse_set(s) for s in args.set)}
+
+
+def _check_base(module, base: dict[str, Any], config: str | None, duration: float | None):
+    """Validate the fixed overrides now (one line, exit 2) rather than in every run."""
+    from sandbox.params import override
+    from sandbox.tasks.runner import resolve_params
+
+    params = resolve_params(module, config, (), None, duration)
+    return override(params, base) if base else params
+
+
+def _executor(args):
+    from sandbox.sweep.executors import make_executor
+
+    return make_executor(args.workers, args.scheduler)
+
+
+def _run_with_executor(args, label: str, fn):
+    bar = SweepProgress(label, enabled=not args.quiet)
+    ex = _executor(args)
+    try:
+        with ex:
+            return fn(ex, bar)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"interrupted: finished runs are in {args.out}/results.csv "
+              "(continue with --resume)", file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``sandbox sweep``."""
+    from sandbox.params import valid_keys
+    from sandbox.sweep.spec import build_runs, check_keys, parse_grid, parse_sample
+    from sandbox.sweep.sweep import run_sweep
+    from sandbox.tasks import get
+
+    module = get(args.scenario)
+    grids = [parse_grid(g) for g in args.grid]
+    samples = [parse_sample(s) for s in args.sample]
+    if not grids and not samples and args.seeds == 1:
+        raise ConfigError("sweep: nothing to sweep; give --grid, --sample or --seeds N")
+    base = _sets(args)
+    keys = [k for k, _ in grids] + [s.key for s in samples]
+    check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
+    _check_base(module, base, args.config, args.duration)
+    runs = build_runs(grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed)
+    spec = dict(scenario=module.NAME, grid=args.grid, sample=args.sample, samples=args.samples,
+                sample_seed=args.sample_seed, seeds=args.seeds, seed_base=args.seed_base,
+                set=args.set, config=args.config, duration_s=args.duration, n_runs=len(runs))
+    out = Path(args.out)
+
+    def go(ex, bar):
+        return run_sweep(module.NAME, runs, out, ex, base=base, duration_s=args.duration,
+                         config=args.config, run_dirs=not args.no_run_dirs,
+                         resume=args.resume, max_runs=args.max_runs, progress=bar, spec=spec)
+
+    res = _run_with_executor(args, f"sweep {module.NAME}", go)
+    if not args.quiet:
+        print(f"sweep {module.NAME}: {res.n_runs} runs ({res.n_new} new, {res.n_skipped} "
+              f"skipped as done), {res.n_ok} ok, {res.n_failed} failed")
+        ok = [r for r in res.rows if r.get("status") == "ok"
+              and isinstance(r.get(args.metric), (int, float))]
+        if ok:
+            best = min(ok, key=lambda r: r[args.metric])
+            vals = ", ".join(f"{k}={best[k]!r}" for k in keys)
+            print(f"best {args.metric} {best[args.metric]:.4g} at {vals or 'defaults'}, "
+                  f"seed {best['seed']} (run {best['run_id']})")
+        failed = [r for r in res.rows if r.get("status") != "ok"]
+        for r in failed[:3]:
+            print(f"failed {r['run_id']}: {r.get('error')}")
+        print(f"wrote {res.table}" + (f" and {res.parquet.name}" if res.parquet else ""))
+    if args.plot and keys and res.rows:
+        from sandbox.sweep.sweep import plot_sweep
+
+        y = keys[1] if len(keys) >= 2 and not samples else None
+        p = plot_sweep(res.rows, keys[0], args.metric, out / f"sweep_{args.metric}.png", y)
+        if not args.quiet:
+            print(f"wrote {p}")
+    if res.n_runs and res.n_failed == res.n_runs:
+        return 1
+    return 0
+
+
+def cmd_sweep_plot(args: argparse.Namespace) -> int:
+    """``sandbox sweep-plot DIR --x KEY [--y KEY] --metric M``."""
+    from sandbox.sweep.spec import resolve_key
+    from sandbox.sweep.sweep import plot_sweep, read_results
+
+    rows = read_results(args.dir)
+    name = f"sweep_{args.metric}_{resolve_key(args.x)}" + (
+        f"_{resolve_key(args.y)}" if args.y else "")
+    path = Path(args.png) if args.png else Path(args.dir) / f"{name}.png"
+    plot_sweep(rows, args.x, args.metric, path, args.y)
+    print(f"wrote {path}")
+    return 0
+
+
+def _scenarios(args) -> list[str]:
+    names: list[str] = []
+    if args.setups:
+        try:
+            nums = [int(s) for s in args.setups.split(",") if s.strip()]
+        except ValueError:
+            raise ConfigError(f"--setups {args.setups!r}: expected numbers like 1,2,3") from None
+        if not nums or any(n not in (1, 2, 3) for n in nums):
+            raise ConfigError(f"--setups {args.setups!r}: setups are 1, 2 and 3")
+        names += [f"setup{n}" for n in nums]
+    if args.scenarios:
+        names += [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if args.scenario:
+        names.insert(0, args.scenario)
+    if not names:
+        raise ConfigError("robust: give a SCENARIO, --setups 1,2,3 or --scenarios a,b")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"robust: scenario listed twice in {', '.join(names)}")
+    return names
+
+
+def cmd_robust(args: argparse.Namespace) -> int:
+    """``sandbox robust``."""
+    from sandbox.params import valid_keys
+    from sandbox.sweep.robust import parse_uncertain, robust
+    from sandbox.sweep.spec import check_keys
+    from sandbox.tasks import get
+
+    names = _scenarios(args)
+    specs = [parse_uncertain(u) for u in args.uncertain]
+    base = _sets(args)
+    for n in names:
+        module = get(n)
+        check_keys([s.key for s in specs] + list(base), valid_keys(module.default_params()),
+                   "robust")
+        _check_base(module, base, None, args.duration)
+
+    def go(ex, bar):
+        return robust(names, specs, args.runs, Path(args.out), ex, base=base,
+                      duration_s=args.duration, seed_base=args.seed_base,
+                      sample_seed=args.sample_seed, run_dirs=args.run_dirs,
+                      resume=args.resume, plot=not args.no_plot, progress=bar)
+
+    res = _run_with_executor(args, "robust", go)
+    if not args.quiet:
+        for s in res["summary"]:
+            lf = s["lost_fraction"]
+            print(f"{s['scenario']}: {s['runs']} runs, {s['failed']} failed, lost "
+                  f"{lf * 100:.0f} %, MAE {s['mae_mm_p50']:.3g} mm "
+                  f"(p5 {s['mae_mm_p5']:.3g}, p95 {s['mae_mm_p95']:.3g}), "
+                  f"energy {s['energy_j_p50']:.3g} J")
+        print("wrote " + ", ".join(str(p) for p in res["files"]))
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``sandbox tune``."""
+    from sandbox.params import valid_keys
+    from sandbox.sweep.spec import check_keys, resolve_key
+    from sandbox.sweep.tune import parse_bounds, tune
+    from sandbox.tasks import get
+
+    module = get(args.scenario)
+    base = _sets(args)
+    _check_base(module, base, None, args.duration)
+    keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
+    bounds = parse_bounds(args.bounds)
+    check_keys(keys + list(bounds), valid_keys(module.default_params()), "tune")
+
+    def go(ex, bar):
+        return tune(module.NAME, keys, Path(args.out), ex, objective=args.objective,
+                    energy_weight=args.energy_weight, budget=args.budget, n_seeds=args.seeds,
+                    seed_base=args.seed_base, base=base, duration_s=args.duration,
+                    bounds=bounds, resume=args.resume, progress=bar)
+
+    r = _run_with_executor(args, f"tune {module.NAME}", go)
+    if not args.quiet:
+        b, a = r["before"], r["after"]
+        gains = ", ".join(f"{k} {b['values'][k]:.4g} -> {a['values'][k]:.4g}" for k in r["keys"])
+        print(f"tune {module.NAME} ({r['objective']}, {r['runs_used']} runs, "
+              f"{r['evaluations_used']} evaluations of {len(r['seeds'])} seeds): {gains}")
+        for label, e in (("before", b), ("after", a)):
+            mae = f"{e['mae_mm']:.4g} mm" if e["mae_mm"] is not None else "-"
+            en = f"{e['energy_j']:.4g} J" if e["energy_j"] is not None else "-"
+            print(f"  {label:<6} objective {e['objective']:.4g}, MAE {mae}, energy {en}")
+        print(f"wrote {Path(args.out) / 'tune.json'}")
+    return 0
+
+
+def _add_exec(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: all CPUs; 1 = in this process); "
+                   "with --scheduler local, the cluster's workers")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on Dask: tcp://host:8786 (existing scheduler) or 'local' "
+                   "(a LocalCluster); needs pip install 'fm-sandbox[cluster]'")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--resume", action="store_true",
+                   help="continue: skip the runs already in DIR/results.csv")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="fixed override for every run (repeatable)")
+    s.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
+    s.add_argument("--seed-base", type=int, default=0, help="first seed (default 0)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+
+def add_sweep_parsers(sub) -> None:
+    """Add ``sweep``, ``sweep-plot``, ``robust`` and ``tune`` to the ``sandbox`` subparsers."""
+    s = sub.add_parser("sweep", help="grid / random sweep of parameters x seeds -> results.csv")
+    s.add_argument("scenario", help="scenario name (see `sandbox list`)")
+    s.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2|START:STOP:N",
+                   help="grid axis (repeatable; axes are crossed)")
+    s.add_argument("--sample", action="append", default=[], metavar="KEY=DIST(A,B)",
+                   help="sampled key: uniform(a,b), normal(mu,sigma), loguniform(a,b)")
+    s.add_argument("--samples", type=int, default=None, help="number of draws (default 10)")
+    s.add_argument("--sample-seed", type=int, default=0, help="seed of the draws (default 0)")
+    s.add_argument("--seeds", type=int, default=1, help="seeds per point: seed-base .. +N-1")
+    s.add_argument("--config", help="TOML or JSON parameters applied before --set")
+    s.add_argument("--metric", default="mae_mm", help="metric for the summary and --plot")
+    s.add_argument("--plot", action="store_true", help="plot the metric over the swept keys")
+    s.add_argument("--no-run-dirs", action="store_true",
+                   help="keep no per-run folder (only results.csv)")
+    s.add_argument("--max-runs", type=int, default=None,
+                   help="stop after this many new runs (finish later with --resume)")
+    _add_exec(s)
+    s.set_defaults(func=cmd_sweep)
+
+    s = sub.add_parser("sweep-plot", help="plot a sweep's metric over one or two swept keys")
+    s.add_argument("dir", help="a sweep's output folder (with results.csv)")
+    s.add_argument("--x", required=True, help="swept key on the x axis")
+    s.add_argument("--y", default=None, help="second key: a heat map")
+    s.add_argument("--metric", default="mae_mm")
+    s.add_argument("--png", default=None, help="output file (default DIR/sweep_<...>.png)")
+    s.set_defaults(func=cmd_sweep_plot)
+
+    s = sub.add_parser("robust", help="Monte Carlo over plant uncertainty, nominal controller")
+    s.add_argument("scenario", nargs="?", default=None, help="scenario name")
+    s.add_argument("--setups", default=None, help="setups side by side, e.g. 1,2,3")
+    s.add_argument("--scenarios", default=None, help="scenarios side by side, comma separated")
+    s.add_argument("--uncertain", action="append", default=[], metavar="KEY=SPEC",
+                   help="20%% (normal), ±20%% (uniform), mean:std or dist(a,b); repeatable")
+    s.add_argument("--runs", type=int, default=50, help="Monte Carlo runs per scenario")
+    s.add_argument("--sample-seed", type=int, default=0, help="seed of the perturbations")
+    s.add_argument("--run-dirs", action="store_true", help="keep each run's folder")
+    s.add_argument("--no-plot", action="store_true", help="skip robust.png")
+    _add_exec(s)
+    s.set_defaults(func=cmd_robust)
+
+    s = sub.add_parser("tune", help="controller gains by optimisation over sweep runs")
+    s.add_argument("scenario", help="scenario name")
+    s.add_argument("--params", default="kp,ki", help="keys to tune (default kp,ki)")
+    s.add_argument("--objective", default="mae", choices=("mae", "mae+energy"))
+    s.add_argument("--energy-weight", type=float, default=0.01,
+                   help="w in mae_mm + w * energy_j, mm per J (default 0.01)")
+    s.add_argument("--budget", type=int, default=60, help="total runs (default 60)")
+    s.add_argument("--seeds", type=int, default=2, help="seeds per evaluation (default 2)")
+    s.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI",
+                   help="search range (default 1.5 decades around the default)")
+    _add_exec(s)
+    s.set_defaults(func=cmd_tune)

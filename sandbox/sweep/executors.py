@@ -1,0 +1,176 @@
+"""Where sweep runs execute: in-process, a local process pool, or a Dask cluster.
+
+Every executor has the same small interface: ``map_unordered(fn, items)`` yields
+``fn(item)`` for each item as it finishes (any order), keeping at most a few tasks per worker
+in flight so that stopping the sweep (Ctrl-C, ``--max-runs``) cancels the rest quickly; and
+``close()`` (or use it as a context manager). ``fn`` must be a module-level function and the
+items picklable.
+
+* :class:`InProcessExecutor` (``--workers 1``): no subprocess, handy for debugging.
+* :class:`LocalPoolExecutor` (``--workers N``): :class:`concurrent.futures.ProcessPoolExecutor`
+  with the ``spawn`` start method; each worker imports the sandbox once, in its initializer.
+  Needs nothing beyond the standard library.
+* :class:`DaskExecutor` (``--scheduler ADDRESS`` or ``--scheduler local``): a
+  ``dask.distributed.Client``. Dask is imported here, lazily, and only when asked for; without
+  it the error is one line: ``dask is not installed: pip install 'fm-sandbox[cluster]'``.
+
+Each run is deterministic given its parameters, so the results do not depend on the executor.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any
+
+from sandbox.errors import ConfigError
+
+DASK_MISSING = "dask is not installed: pip install 'fm-sandbox[cluster]'"
+
+
+def _warm_worker() -> None:
+    """Pool initializer: import the run machinery once per worker process."""
+    import sandbox.sweep.sweep  # noqa: F401
+    import sandbox.tasks.runner  # noqa: F401
+
+
+class InProcessExecutor:
+    """Runs each item in the calling process, in order."""
+
+    workers = 1
+    name = "in-process"
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        for item in items:
+            yield fn(item)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class LocalPoolExecutor(InProcessExecutor):
+    """A pool of ``workers`` local processes (no Dask needed)."""
+
+    name = "local pool"
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ConfigError(f"--workers {workers}: need at least 1")
+        self.workers = workers
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_warm_worker,
+        )
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        it = iter(items)
+        window = 2 * self.workers
+        pending: set = set()
+        try:
+            for item in it:
+                pending.add(self._pool.submit(fn, item))
+                if len(pending) >= window:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        yield f.result()
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    yield f.result()
+        finally:
+            for f in pending:
+                f.cancel()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskExecutor(InProcessExecutor):
+    """A ``dask.distributed`` client: an existing scheduler, or a local cluster.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://host:8786`` (an existing scheduler) or ``local`` (start a
+        ``LocalCluster(n_workers=workers, threads_per_worker=1, processes=True)``).
+    workers : int
+        Workers of the local cluster (ignored for an existing scheduler).
+    """
+
+    def __init__(self, address: str, workers: int | None = None):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigError(DASK_MISSING) from None
+        self._cluster = None
+        if address == "local":
+            n = workers or os.cpu_count() or 1
+            self._cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=50,
+            )
+            self.client = Client(self._cluster)
+            self.name = f"dask local cluster ({n} workers)"
+        else:
+            try:
+                self.client = Client(address, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as e:
+                msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+                raise ConfigError(f"--scheduler {address}: cannot connect ({msg})") from None
+            self.name = f"dask scheduler {address}"
+        self.client.run(_warm_worker)  # import the sandbox once per worker, up front
+        info = self.client.scheduler_info()
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        from dask.distributed import as_completed
+
+        it = iter(items)
+        window = 2 * self.workers
+        first = [self.client.submit(fn, x, pure=False)
+                 for _, x in zip(range(window), it, strict=False)]
+        ac = as_completed(first)
+        try:
+            for fut in ac:
+                res = fut.result()
+                fut.release()
+                nxt = next(it, _END)
+                if nxt is not _END:
+                    ac.add(self.client.submit(fn, nxt, pure=False))
+                yield res
+        finally:
+            ac.clear()
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+_END = object()
+
+
+def make_executor(workers: int | None = None, scheduler: str | None = None):
+    """The executor the CLI options ask for.
+
+    ``scheduler`` given: a :class:`DaskExecutor`; else ``workers`` (default ``os.cpu_count()``)
+    local processes, or in-process when ``workers == 1``.
+    """
+    if scheduler:
+        return DaskExecutor(scheduler, workers)
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigError(f"--workers {n}: need at least 1")
+    return InProcessExecutor() if n == 1 else LocalPoolExecutor(n)
