@@ -301,33 +301,13 @@ def build_actuation_map(
         return Setup2Map(
             chi, vol, mag.moment_a_m2, float(mag.position_m[0]), b_h, c.fixed_current_a, lo, hi
         )
-    m1, m2 = magnet_layout(params, 3)
-    if setup == 3:
-        lo, hi = angle_range_deg or (0.0, 90.0)
-        return Setup3Map(
-            chi,
-            vol,
-            m1.moment_a_m2,
-            float(m1.position_m[0]),
-            float(m2.position_m[0]),
-            b_h,
-            c.fixed_current_a,
-            lo,
-            hi,
-        )
-    if setup == "two-marbles":
-        lo, hi = angle_range_deg or (0.0, 180.0)
-        return TwoMarbleMap(
-            chi,
-            vol,
-            m1.moment_a_m2,
-            float(m1.position_m[0]),
-            float(m2.position_m[0]),
-            b_h,
-            c.fixed_current_a,
-            lo,
-            hi,
-        )
+    two_magnets = {3: (Setup3Map, (0.0, 90.0)), "two-marbles": (TwoMarbleMap, (0.0, 180.0))}
+    if setup in two_magnets:
+        cls, default_range = two_magnets[setup]
+        lo, hi = angle_range_deg or default_range
+        m1, m2 = magnet_layout(params, 3)
+        x1, x2 = float(m1.position_m[0]), float(m2.position_m[0])
+        return cls(chi, vol, m1.moment_a_m2, x1, x2, b_h, c.fixed_current_a, lo, hi)
     from sandbox.errors import ParameterError
 
     raise ParameterError("setup", setup, "", "one of 1, 2, 3, two-marbles")
