@@ -1,0 +1,391 @@
+"""``sandbox hw ...``: run a scenario on the rig, emulate the rig, calibrate camera and coil.
+
+Argument parsing, pre-flight checks and output files only; the work is done by
+:mod:`hardware.rig`, :mod:`hardware.emulator`, :mod:`hardware.tracker` and
+:mod:`hardware.calibration`. Every error the user can cause is one line (exit status 2, from
+``sandbox.cli.main``); a rig failure during a run is one line and exit status 1; Ctrl-C 130.
+
+``sandbox hw run`` opens everything that can fail *before* the coils are enabled: the
+calibration file, the port (exclusive), the boot banner, the firmware's protocol version,
+the camera and its first frame. Only then ENABLE; whatever happens next, the coils are zeroed
+and disabled on the way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sandbox.errors import ConfigError, HardwareError
+
+LIGHT_MARBLES = {"carry": 1}
+"""Scenarios with light (white, non-magnetic) marbles, tracked by a second, light tracker
+after the dark ones. Their tracking needs a contrasting (dark) pool background on the rig."""
+
+DEFAULT_CALIBRATION = "camera_calibration.json"
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def add_hw_parser(sub: Any) -> None:
+    """Add ``hw`` with its subcommands to the ``sandbox`` command's subparsers."""
+    hw = sub.add_parser("hw", help="hardware mode: run on the rig, emulate it, calibrate")
+    hsub = hw.add_subparsers(dest="hw_command", required=True, metavar="HWCOMMAND")
+
+    s = hsub.add_parser("run", help="run a scenario on the rig (same outputs as `sandbox run`)")
+    s.add_argument("name", help="scenario name (see `sandbox list`)")
+    s.add_argument("--port", required=True,
+                   help="serial port or pyserial URL: /dev/ttyACM0, COM3, socket://HOST:PORT")
+    s.add_argument("--camera", required=True,
+                   help="camera: device number, /dev/videoN, file:VIDEO, rtsp://..., tcp://HOST:PORT")
+    s.add_argument("--calib", default=None,
+                   help=f"camera calibration JSON (default ./{DEFAULT_CALIBRATION})")
+    s.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
+    s.add_argument("--out", help="output folder (default runs/NAME-<timestamp>/)")
+    s.add_argument("--seed", type=int, help="seed (recorded; the rig itself is not seeded)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one parameter (repeatable); see `sandbox params`")
+    s.add_argument("--config", help="TOML or JSON file of parameters (e.g. a run's params.json)")
+    s.add_argument("--trace", help="write every serial line in and out to this file")
+    s.add_argument("--light-marbles", type=int, default=None, metavar="N",
+                   help="light marbles tracked by a second tracker (default: 1 for carry, else 0)")
+    s.add_argument("--banner-timeout", type=float, default=3.0, metavar="S",
+                   help="wait this long for the READY banner after opening the port (s)")
+    s.add_argument("--camera-timeout", type=float, default=3.0, metavar="S",
+                   help="wait this long for the camera's first frame (s)")
+    s.add_argument("--baud", type=int, default=115200)
+    s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    s.set_defaults(func=_cmd_run)
+
+    s = hsub.add_parser("emulate", help="a rig emulator (firmware + simulated pool + camera)")
+    s.add_argument("--scenario", default="setup1", help="scenario whose world is simulated")
+    s.add_argument("--tcp", type=int, default=None, metavar="PORT",
+                   help="serve the link on socket://127.0.0.1:PORT (0: any) instead of a pty")
+    s.add_argument("--log", help="CSV of every command received and the outputs applied")
+    s.add_argument("--calib-out", help="where to write the camera calibration JSON")
+    s.add_argument("--seed", type=int, help="seed of the world, camera noise and faults")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--config", help="TOML or JSON file of parameters")
+    s.add_argument("--drop-bytes", type=float, default=0.0, metavar="P",
+                   help="probability that a byte is lost (both directions, after ENABLE)")
+    s.add_argument("--corrupt-bytes", type=float, default=0.0, metavar="P",
+                   help="probability that a byte has a bit flipped (both directions)")
+    s.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+                   help="extra delay of every reply, ms")
+    s.add_argument("--stall-at", type=float, default=None, metavar="S",
+                   help="camera stops delivering frames S s after ENABLE")
+    s.add_argument("--disconnect-at", type=float, default=None, metavar="S",
+                   help="close the port (USB unplug) S s after ENABLE, then exit")
+    s.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
+                   help="probability that a frame is dropped (after ENABLE; 1: no frames)")
+    s.add_argument("--speed", type=float, default=1.0, help="world time per real second")
+    s.add_argument("--protocol", type=int, default=None, help=argparse.SUPPRESS)
+    s.set_defaults(func=_cmd_emulate)
+
+    s = hsub.add_parser("calibrate-camera",
+                        help="pixels to metres from marks at a known spacing")
+    s.add_argument("--camera", required=True, help="camera spec, as for `hw run`")
+    s.add_argument("--spacing-m", type=float, required=True, help="distance between marks, m")
+    s.add_argument("--out", default=DEFAULT_CALIBRATION, help="JSON file to write")
+    s.add_argument("--polarity", choices=("dark", "light"), default="dark")
+    s.add_argument("--strip", default=None, metavar="Y0,Y1", help="rows to search")
+    s.add_argument("--min-area", type=float, default=3.0, help="smallest mark, px^2")
+    s.add_argument("--max-area", type=float, default=500.0, help="largest mark, px^2")
+    s.add_argument("--timeout", type=float, default=5.0, help="wait for a frame, s")
+    s.set_defaults(func=_cmd_calibrate_camera)
+
+    s = hsub.add_parser("calibrate-coil", help="fit B = k I to Hall-probe readings (Eq 13)")
+    s.add_argument("data", help="CSV with header current_a,field_t or current_a,field_mt")
+    s.add_argument("--offset", action="store_true", help="fit B = k I + B0 instead")
+    s.set_defaults(func=_cmd_calibrate_coil)
+
+
+# ----------------------------------------------------------------------------- hw run
+
+
+def _where(port: str, exc: HardwareError) -> HardwareError:
+    msg = " ".join(str(exc).split())
+    return exc if port in msg else HardwareError(f"rig on {port}: {msg}")
+
+
+def make_trackers(params: Any, calibration: Any, image_shape: tuple[int, ...],
+                  n_dark: int, n_light: int) -> list[Any]:
+    """Trackers for the channel strip, their area gate from the marble size and the scale."""
+    from hardware.tracker import Tracker
+
+    px = calibration.pixel_size_m
+    h = int(image_shape[0])
+    half = params.channel.width_m / 2.0 + 2.0 * params.marble.radius_m
+    v = np.asarray(calibration.to_px(np.array([[0.0, -half], [0.0, half]])), float)[:, 1]
+    y0 = int(max(0, math.floor(v.min())))
+    y1 = int(min(h, math.ceil(v.max()) + 1))
+    strip = (y0, y1) if 0 <= y0 < y1 <= h and (y1 - y0) < h else None
+    out = []
+    for n, pol, marble in ((n_dark, "dark", params.marble), (n_light, "light", params.liquid)):
+        if n <= 0:
+            continue
+        r_m = (3.0 * marble.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+        area = math.pi * (r_m / px) ** 2
+        out.append(Tracker(n, strip=strip, polarity=pol, min_area_px=max(4.0, 0.3 * area),
+                           max_area_px=max(20.0, 3.0 * area),
+                           min_contrast=30.0 if pol == "dark" else 12.0))
+    return out
+
+
+def initial_positions(scenario: Any) -> np.ndarray:
+    """Expected x of each measured marble on the first frame: the trajectories' start
+    points for the controlled ones, NaN (anywhere) for the others, m."""
+    x0 = np.full(scenario.n_marbles, np.nan)
+    for i, tr in zip(scenario.controlled, scenario.trajectories, strict=False):
+        x0[i] = float(tr(0.0)[0])
+    return x0
+
+
+class _RigScenario:
+    """The scenario module, with a stop hook that zeroes the rig right after the last tick
+    (before metrics and plots are written) instead of leaving it to the watchdog."""
+
+    def __init__(self, module: Any, rig: Any, period_s: float):
+        self._module, self._rig, self._period = module, rig, period_s
+        self.NAME = module.NAME
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+    def build(self, params: Any) -> Any:
+        sc = self._module.build(params)
+        n_ticks = int(round(sc.duration_s / self._period))
+        inner = sc.stop
+
+        def stop(tick: Any) -> str:
+            why = inner(tick) if inner is not None else ""
+            if why or tick.k >= n_ticks:
+                self._rig.zero_now(f"stopped: {why}" if why else "completed")
+            return why
+
+        sc.stop = stop
+        return sc
+
+
+def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any]) -> None:
+    from sandbox.tasks.runner import _jsonable
+
+    p = out / "metrics.json"
+    try:
+        metrics = json.loads(p.read_text())
+    except (OSError, ValueError):
+        metrics = dict(base)
+    metrics["hardware"] = section
+    out.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(_jsonable(metrics), indent=2))
+
+
+def _sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hardware.camera import open_source
+    from hardware.driver import RigDriver
+    from hardware.rig import RigPlant, scenario_n_angles
+    from hardware.tracker import CameraCalibration
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import default_out_dir, resolve_params, run_scenario
+
+    module = get(args.name)
+    params = resolve_params(module, args.config, args.set, args.seed, args.duration)
+    scenario = module.build(params)  # never touches the plant
+    n_light = args.light_marbles
+    if n_light is None:
+        n_light = LIGHT_MARBLES.get(module.NAME, 0)
+    if not 0 <= n_light < scenario.n_marbles:
+        raise ConfigError(f"--light-marbles {n_light}: allowed 0..{scenario.n_marbles - 1} "
+                          f"for {module.NAME}")
+    n_angles = scenario_n_angles(scenario)
+    calib_path = Path(args.calib or DEFAULT_CALIBRATION)
+    calibration = CameraCalibration.load(calib_path)  # ConfigError names the file
+
+    # ---- pre-flight: everything that can fail, before the coils are enabled
+    trace_fh = None
+    driver = camera = None
+    try:
+        if args.trace:
+            try:
+                trace_fh = open(args.trace, "w")  # noqa: SIM115 - closed in finally
+            except OSError as exc:
+                raise ConfigError(f"--trace {args.trace}: {exc.strerror}") from None
+        driver = RigDriver.open(args.port, args.baud, banner_timeout_s=args.banner_timeout,
+                                reply_timeout_s=0.05, retries=2, trace=trace_fh,
+                                current_limit_a=params.coil.max_current_a)
+        try:
+            driver.wait_banner()
+            info = driver.hello()
+        except HardwareError as exc:
+            raise _where(args.port, exc) from None
+        try:
+            camera = open_source(args.camera)
+        except HardwareError as exc:
+            msg = " ".join(str(exc).split())
+            raise exc if args.camera in msg else HardwareError(
+                f"camera {args.camera}: {msg}") from None
+        frame = camera.read(args.camera_timeout)
+        if frame is None:
+            raise HardwareError(f"camera {args.camera}: no frame within {args.camera_timeout:g} s")
+        trackers = make_trackers(params, calibration, frame.image.shape,
+                                 scenario.n_marbles - n_light, n_light)
+        rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
+                       n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
+                       initial_x_m=initial_positions(scenario))
+        rig._pending = frame
+    except BaseException:
+        for obj in (camera, driver, trace_fh):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:  # noqa: S110 - releasing after a failed pre-flight
+                    pass
+        raise
+
+    out = Path(args.out) if args.out else default_out_dir(module.NAME)
+    out.mkdir(parents=True, exist_ok=True)
+    old_term = signal.signal(signal.SIGTERM, _sigterm)
+    status, error, result = 0, None, None
+    try:
+        with rig:
+            rig.start()  # phase-locks time zero to the camera (may wait a frame), then
+            driver.enable()  # ENABLE, so the watchdog never sees that wait
+            try:
+                result = run_scenario(_RigScenario(module, rig, 1.0 / params.camera.fps),
+                                      params, out, plant=rig, plots=not args.no_plots,
+                                      quiet=args.quiet)
+            except KeyboardInterrupt:
+                status = 130
+                rig.zero_now("interrupted")
+    except HardwareError as exc:
+        status, error = 1, " ".join(str(exc).split())
+    except KeyboardInterrupt:
+        status = 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        if trace_fh is not None:
+            trace_fh.close()
+        try:
+            shutil.copyfile(calib_path, out / "camera_calibration.json")
+        except OSError:
+            pass
+        s = rig.safe_stop
+        section = {
+            "port": args.port,
+            "camera": args.camera,
+            "calibration_file": str(calib_path),
+            "firmware": {"name": info.fw_name, "version": info.fw_version,
+                         "protocol": info.protocol, "current_limit_a": info.current_limit_a,
+                         "watchdog_s": info.watchdog_s,
+                         "reset_cause": driver.banner.reset_cause if driver.banner else None},
+            **rig.counters(),
+            "zero_sent": bool(s.get("zero_sent")),
+            "zero_attempted": bool(s.get("zero_attempted")),
+            "exit_reason": rig.exit_reason or ("interrupted" if status == 130 else "normal"),
+            "safe_stop": dict(s),
+            "error": error,
+        }
+        _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed,
+                                       "interrupted": status != 0, "error": error})
+    zero = "coils zeroed" if s.get("zero_sent") else "zeroing tried, not confirmed"
+    if status == 1:
+        print(f"sandbox: error: {error} ({zero}; partial log in {out})", file=sys.stderr)
+        return 1
+    if status == 130:
+        print(f"interrupted: {zero}; partial log and metrics in {out}", file=sys.stderr)
+        return 130
+    if not args.quiet and result is not None:
+        m = result.metrics
+        print(f"{module.NAME} on the rig: MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
+              f"max {m['max_error_mm']:.3f} mm, overruns {rig.overruns}, missed frames "
+              f"{rig.missed_frames}, link errors {rig.link_errors}; {zero}")
+        plots = "" if args.no_plots else ", plots"
+        print(f"wrote {out}/ (log.csv, metrics.json, params.json, camera_calibration.json{plots})")
+    return 0
+
+
+# ----------------------------------------------------------------------------- emulate
+
+
+def _cmd_emulate(args: argparse.Namespace) -> int:
+    from hardware.emulator import EmulatorOptions, run_emulator
+    from hardware.protocol import PROTOCOL_VERSION
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params
+
+    module = get(args.scenario)
+    params = resolve_params(module, args.config, args.set, args.seed)
+    opt = EmulatorOptions(
+        tcp_port=args.tcp, log=args.log, calib_out=args.calib_out,
+        drop_bytes=args.drop_bytes, corrupt_bytes=args.corrupt_bytes,
+        delay_s=args.delay_ms / 1000.0, stall_at_s=args.stall_at,
+        disconnect_at_s=args.disconnect_at, drop_frames=args.drop_frames, speed=args.speed,
+        protocol=PROTOCOL_VERSION if args.protocol is None else args.protocol,
+        seed=int(params.sim.seed),
+    )
+    return run_emulator(module, params, opt)
+
+
+# ----------------------------------------------------------------------------- calibration
+
+
+def _cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    from hardware.camera import open_source
+    from hardware.tracker import find_marks, fit_marks
+    from sandbox.errors import check_range
+
+    spacing = check_range("--spacing-m", args.spacing_m, "m", 0.0, 1.0, lo_open=True)
+    strip = None
+    if args.strip:
+        try:
+            strip = tuple(int(s) for s in args.strip.split(","))
+            if len(strip) != 2:
+                raise ValueError
+        except ValueError:
+            raise ConfigError(f"--strip {args.strip!r}: expected Y0,Y1 (rows)") from None
+    with open_source(args.camera) as cam:
+        frame = cam.read(args.timeout)
+    if frame is None:
+        raise HardwareError(f"camera {args.camera}: no frame within {args.timeout:g} s")
+    marks = find_marks(frame.image, strip=strip, polarity=args.polarity,
+                       min_area_px=args.min_area, max_area_px=args.max_area)
+    if len(marks) < 2:
+        raise HardwareError(f"camera {args.camera}: found {len(marks)} mark(s), need >= 2 "
+                            "(check --polarity, --strip and the area gate)")
+    k = len(marks)
+    positions = (np.arange(k) - (k - 1) / 2.0) * spacing  # x = 0 at the middle mark
+    cal = fit_marks(marks, positions)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cal.save(out)
+    print(f"{k} marks at {spacing * 1e3:g} mm: {abs(cal.ax_m_per_px) * 1e6:.3f} um/px "
+          f"({1e-3 / abs(cal.ax_m_per_px):.3f} px/mm), x = {cal.ax_m_per_px:.6e} u "
+          f"{cal.bx_m:+.6e} m, residual RMS {cal.residual_rms_m * 1e6:.2f} um")
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_calibrate_coil(args: argparse.Namespace) -> int:
+    from hardware.calibration import fit_coil, load_coil_csv
+
+    current, field = load_coil_csv(args.data)
+    fit = fit_coil(current, field, through_origin=not args.offset)
+    off = "" if fit.through_origin else f" + {fit.offset_t * 1e3:.4f} mT"
+    print(f"B = {fit.k_t_per_a * 1e3:.4f} mT/A * I{off}  (Eq 13), R^2 = {fit.r2:.4f}, "
+          f"RMS {fit.rms_t * 1e3:.4f} mT, {fit.n} points")
+    print(f"set it with: --set coil.k_t_per_a={fit.k_t_per_a:.6g}")
+    return 0

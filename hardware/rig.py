@@ -1,0 +1,398 @@
+"""The rig as a :class:`~sandbox.control.plant.Plant`: serial driver + camera + tracker.
+
+:class:`RigPlant` is what ``sandbox hw run`` hands to the same loop runner, controller,
+actuation map and trajectories that drive the simulated world:
+
+* ``t_s`` -- seconds since :meth:`RigPlant.start` on the monotonic clock;
+* ``advance_to(t_s)`` -- sleeps until the absolute deadline ``t0 + t_s``; a deadline already
+  passed is counted as an overrun and the loop goes on at once (never a burst to catch up);
+* ``measure()`` -- the newest camera frame (waiting up to ``frame_timeout_s`` for one) through
+  the tracker (predictions = the last positions) and the pixel-to-metre calibration;
+  ``valid=False`` when no new frame came since the last call;
+* ``apply(cmd)`` -- host clamps (current within the driver's limit, angles within its range),
+  then one ``SET`` line; the firmware's acknowledgement is kept as the actual state;
+* ``actuator_state()`` -- from the last acknowledgement, with the world's keys
+  (``coil_current_a``, ``magnet1_angle_deg``...).
+
+Safety: :meth:`RigPlant.close` (and leaving the ``with`` block) sends ZERO on every exit path,
+then DISABLE and a final ZERO, so the last command on the wire is always the zeroing one. A
+KeyboardInterrupt or a hardware failure inside ``measure``/``apply``/``advance_to`` zeroes the
+coils at once, before the exception travels up. A lost port is recorded as a tried zero
+(``safe_stop["zero_attempted"]``). The firmware's 250 ms command watchdog covers a host that
+dies without any of this.
+
+The camera and the plant must share the clock: frame stamps (``Frame.t_s``) are taken on
+``time.monotonic`` by :class:`hardware.camera.OpenCVCamera` and by the emulator.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from hardware.realtime import DeadlineClock
+from sandbox.control.plant import Measurement
+from sandbox.errors import HardwareError, ParameterError
+from sandbox.magnetics.commands import ActuatorCommand
+
+__all__ = ["RigPlant", "scenario_n_angles"]
+
+
+def scenario_n_angles(scenario: Any) -> int:
+    """How many magnet angles the scenario's actuation map commands (0: fixed magnets)."""
+    x0 = np.array([float(tr(0.0)[0]) for tr in scenario.trajectories])
+    res = scenario.actuation_map.command(np.zeros(len(scenario.controlled)), x0)
+    return len(res.command.magnet_angles_deg)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+class RigPlant:
+    """The real rig (or its emulator) behind the Plant interface.
+
+    Parameters
+    ----------
+    driver : hardware.driver.RigDriver
+        Connected driver (banner seen, HELLO done); ``enable()`` is the caller's.
+    camera : hardware.camera.FrameSource
+        Frame source stamped on ``clock``.
+    tracker : hardware.tracker.Tracker or sequence of Tracker
+        One tracker, or several whose marbles are concatenated in order (e.g. dark
+        ferrofluid marbles, then a light liquid marble).
+    calibration : hardware.tracker.CameraCalibration
+        Pixels to metres.
+    n_marbles : int
+        Marbles in each measurement (the trackers' total).
+    n_angles : int, optional
+        Magnet angles the setup uses (keys of :meth:`actuator_state`); default: as many as
+        the commands carry.
+    clock, sleep : callable
+        Monotonic clock in s and ``sleep(dt_s)`` (injected in tests).
+    frame_timeout_s : float
+        How long ``measure`` waits for a new frame when none is pending, s. Keep it at least
+        one camera period so a tick whose deadline falls just before a frame gets it.
+    camera_lost_s : float
+        No frame for this long is a failure (HardwareError), s.
+    max_link_errors : int
+        Consecutive commands without a reply (after the driver's own retries) tolerated
+        before the link counts as lost.
+    initial_x_m : sequence of float, optional
+        Where each marble is expected on the first frame (NaN: anywhere), m; gives the
+        tracker the scenario's identities (e.g. the trajectories' start points). Without it
+        the first frame numbers the marbles by increasing x.
+    """
+
+    def __init__(
+        self,
+        driver: Any,
+        camera: Any,
+        tracker: Any,
+        calibration: Any,
+        *,
+        n_marbles: int,
+        n_angles: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        frame_timeout_s: float = 0.05,
+        camera_lost_s: float = 2.0,
+        max_link_errors: int = 5,
+        initial_x_m: Sequence[float] | None = None,
+    ):
+        self.driver = driver
+        self.camera = camera
+        self.trackers = list(tracker) if isinstance(tracker, Sequence) else [tracker]
+        self.calibration = calibration
+        self.n_marbles = int(n_marbles)
+        total = sum(int(t.n_marbles) for t in self.trackers)
+        if total != self.n_marbles:
+            raise ParameterError("n_marbles", n_marbles, "", f"{total} (the trackers' total)")
+        self.n_angles = n_angles
+        self._infer_angles = n_angles is None
+        self._predict: np.ndarray | None = None
+        if initial_x_m is not None:
+            x0 = np.asarray(initial_x_m, float).reshape(-1)
+            if x0.size != self.n_marbles:
+                raise ParameterError("initial_x_m", x0.size, "marbles", f"{self.n_marbles}")
+            pts = np.column_stack([x0, np.zeros_like(x0)])
+            px = np.asarray(calibration.to_px(np.nan_to_num(pts)), float).reshape(-1, 2)
+            px[~np.isfinite(x0)] = np.nan
+            self._predict = px
+        self._clock = clock
+        self._dc = DeadlineClock(clock, sleep)
+        self.frame_timeout_s = float(frame_timeout_s)
+        self.camera_lost_s = float(camera_lost_s)
+        self.max_link_errors = int(max_link_errors)
+        # counters
+        self.missed_frames = 0
+        self.reconnects = 0  # the host never reconnects mid-run: a lost port ends the run
+        self.link_errors = 0
+        self.ticks = 0
+        self._consecutive_link_errors = 0
+        # state
+        self._pending: Any = None  # a frame read before the first measure
+        self._last_frame_wall: float | None = None
+        self._ack: Any = None
+        self._angles_held: list[float] = [90.0, 90.0]
+        self._last_meas: Measurement | None = None
+        self._closed = False
+        self.exit_reason = ""
+        self.safe_stop: dict[str, Any] = {"zero_attempted": False, "zero_sent": False}
+
+    # ------------------------------------------------------------ plant interface
+    @property
+    def t_s(self) -> float:
+        """Seconds since :meth:`start` on the monotonic clock."""
+        return self._dc.t_s
+
+    @property
+    def overruns(self) -> int:
+        """Ticks whose deadline had already passed when ``advance_to`` was called."""
+        return self._dc.overruns
+
+    @property
+    def max_late_s(self) -> float:
+        return self._dc.max_late_s
+
+    def wait_first_frame(self, timeout_s: float) -> Any:
+        """Read one frame (pre-flight check); it is kept for the first :meth:`measure`.
+
+        Raises
+        ------
+        HardwareError
+            No frame within ``timeout_s``.
+        """
+        frame = self.camera.read(timeout_s)
+        if frame is None:
+            name = getattr(self.camera, "address", None) or getattr(self.camera, "device", "")
+            raise HardwareError(f"camera {name or type(self.camera).__name__}: no frame within "
+                                f"{timeout_s:g} s")
+        self._pending = frame
+        self._last_frame_wall = float(self._clock())
+        return frame
+
+    def start(self, sync_timeout_s: float = 1.0) -> None:
+        """Time zero: just after a fresh frame arrives, so deadlines fall after frames.
+
+        Reads the driver's current state (ZERO's acknowledgement) for the held angles.
+        """
+        try:
+            self._ack = self.driver.zero()
+            self._angles_held = [self._ack.angle1_deg, self._ack.angle2_deg]
+        except AttributeError:  # pragma: no cover - a driver without zero()
+            pass
+        frame = self.camera.read(sync_timeout_s)
+        if frame is not None:
+            self._pending = frame
+            self._last_frame_wall = float(self._clock())
+        self._dc.start()
+
+    def advance_to(self, t_s: float) -> None:
+        """Wait until ``t0 + t_s`` (absolute deadline; late -> overrun, no catching up)."""
+        with self._guard("advance_to"):
+            self._dc.wait_until(t_s)
+
+    def measure(self) -> Measurement:
+        """Newest frame -> tracker -> calibration (see the module docstring)."""
+        with self._guard("measure"):
+            return self._measure()
+
+    def _measure(self) -> Measurement:
+        self.ticks += 1
+        frame = self.camera.read(0.0)
+        if frame is None and self._pending is None:
+            frame = self.camera.read(self.frame_timeout_s)
+        if frame is None:
+            frame = self._pending
+        self._pending = None
+        now = float(self._clock())
+        if frame is None:
+            self.missed_frames += 1
+            if (
+                self._last_frame_wall is not None
+                and now - self._last_frame_wall > self.camera_lost_s
+            ):
+                raise HardwareError(
+                    f"camera lost: no frame for {now - self._last_frame_wall:.1f} s"
+                )
+            last = self._last_meas
+            x = last.x_m if last is not None else np.full(self.n_marbles, np.nan)
+            y = last.y_m if last is not None else np.full(self.n_marbles, np.nan)
+            return Measurement(self.t_s, np.asarray(x, float), False, np.asarray(y, float))
+        self._last_frame_wall = now
+        pos = []
+        k = 0
+        for tr in self.trackers:
+            n = int(tr.n_marbles)
+            pred = None if self._predict is None else self._predict[k : k + n]
+            pos.append(tr.track(frame.image, pred).positions_px)
+            k += n
+        self._predict = None  # from now on the tracker predicts from its last positions
+        px = np.concatenate(pos, axis=0) if pos else np.zeros((0, 2))
+        xy = np.asarray(self.calibration.to_m(px), float).reshape(-1, 2)
+        t0 = self._dc.t0 if self._dc.t0 is not None else now
+        meas = Measurement(float(frame.t_s) - t0, xy[:, 0].copy(), True, xy[:, 1].copy())
+        self._last_meas = meas
+        return meas
+
+    def apply(self, command: ActuatorCommand) -> None:
+        """Clamp on the host, send one SET, keep the acknowledgement."""
+        with self._guard("apply"):
+            self._apply(command)
+
+    def _clamp(self, command: ActuatorCommand) -> tuple[float, tuple[float, float]]:
+        lim = float(self.driver.current_limit_a)
+        i = float(command.coil_current_a)
+        i = 0.0 if not math.isfinite(i) else min(max(i, -lim), lim)
+        lo, hi = self.driver.angle_range_deg
+        angles = list(command.magnet_angles_deg)
+        if len(angles) > 2:
+            raise ParameterError("magnet_angles_deg", tuple(angles), "deg", "at most 2 on the rig")
+        if self._infer_angles:
+            self.n_angles = max(self.n_angles or 0, len(angles))
+        out = list(self._angles_held)
+        for k, a in enumerate(angles):
+            a = float(a)
+            out[k] = min(max(a, lo), hi) if math.isfinite(a) else out[k]
+        return i, (out[0], out[1])
+
+    def _apply(self, command: ActuatorCommand) -> None:
+        i, angles = self._clamp(command)
+        try:
+            ack = self.driver.set_all(i, angles)
+        except HardwareError as exc:
+            if not str(exc).startswith("no reply"):
+                raise
+            # damaged in both attempts: keep going on the last acknowledgement; the firmware
+            # watchdog still guards the coils
+            self.link_errors += 1
+            self._consecutive_link_errors += 1
+            if self._consecutive_link_errors >= self.max_link_errors:
+                raise HardwareError(
+                    f"{_one_line(exc)} ({self._consecutive_link_errors} commands in a row)"
+                ) from None
+            return
+        self._consecutive_link_errors = 0
+        self._ack = ack
+        self._angles_held = [angles[0], angles[1]]
+
+    def actuator_state(self) -> dict[str, float]:
+        """From the last acknowledgement: ``coil_current_a``, ``magnet1_angle_deg``..."""
+        ack = self._ack
+        out = {"coil_current_a": float(ack.current_a) if ack is not None else 0.0}
+        n = self.n_angles or 0
+        vals = (
+            (ack.angle1_deg, ack.angle2_deg) if ack is not None else tuple(self._angles_held)
+        )
+        for k in range(min(n, 2)):
+            out[f"magnet{k + 1}_angle_deg"] = float(vals[k])
+        return out
+
+    # ------------------------------------------------------------ safety
+    class _Guard:
+        def __init__(self, plant: RigPlant, where: str):
+            self.plant, self.where = plant, where
+
+        def __enter__(self) -> None:
+            return None
+
+        def __exit__(self, exc_type, exc, tb) -> bool:
+            if exc_type is None:
+                return False
+            if issubclass(exc_type, KeyboardInterrupt):
+                self.plant.zero_now("interrupted")
+            elif issubclass(exc_type, HardwareError):
+                self.plant.zero_now(f"error: {_one_line(exc)}")
+            return False
+
+    def _guard(self, where: str) -> RigPlant._Guard:
+        return RigPlant._Guard(self, where)
+
+    def zero_now(self, reason: str) -> dict[str, Any]:
+        """Leave the rig safe at once (idempotent): ZERO, then DISABLE and a final ZERO.
+
+        If the first ZERO fails (a lost port), nothing else is tried, so the last command
+        attempted is the zeroing one. Returns :attr:`safe_stop`.
+        """
+        if self.safe_stop["zero_attempted"]:
+            return self.safe_stop
+        s = self.safe_stop
+        s["zero_attempted"] = True
+        s["reason"] = reason
+        self.exit_reason = self.exit_reason or reason
+        interrupted: BaseException | None = None
+        errors: list[str] = []
+        for step in ("zero", "disable", "zero"):
+            try:
+                r = getattr(self.driver, step)()
+            except KeyboardInterrupt as e:  # keep making it safe, re-raise afterwards
+                interrupted = e
+                errors.append(f"{step}: interrupted")
+                continue
+            except Exception as e:  # cleanup tries what it can, whatever failed
+                errors.append(f"{step}: {_one_line(e)}")
+                if step == "zero" and not s["zero_sent"]:
+                    break  # lost port: the zeroing attempt stays the last command
+                continue
+            if step == "zero":
+                s["zero_sent"] = True
+                s["current_after_a"] = float(getattr(r, "current_a", 0.0))
+                self._ack = r
+            else:
+                s["disabled"] = True
+        s.setdefault("disabled", False)
+        s["error"] = "; ".join(errors) if errors else None
+        s["last_command"] = getattr(self.driver, "last_sent", "")
+        if interrupted is not None:
+            raise interrupted
+        return s
+
+    def close(self, reason: str = "normal") -> dict[str, Any]:
+        """Safe stop (if not done yet), then release the camera and the port."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self.zero_now(reason)
+            finally:
+                for obj in (self.camera, self.driver):
+                    try:
+                        obj.close()
+                    except Exception:  # noqa: S110 - best effort release after the safe stop
+                        pass
+        return self.safe_stop
+
+    def __enter__(self) -> RigPlant:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            reason = "normal"
+        elif issubclass(exc_type, KeyboardInterrupt):
+            reason = "interrupted"
+        elif issubclass(exc_type, HardwareError):
+            reason = f"error: {_one_line(exc)}"
+        else:
+            reason = f"exception: {type(exc).__name__}: {_one_line(exc)}"
+        self.close(reason)
+        return False
+
+    def counters(self) -> dict[str, Any]:
+        """Overruns, missed frames, reconnects, link errors and friends (for metrics.json)."""
+        drv = self.driver
+        parser = getattr(drv, "_parser", None)
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "max_late_s": self.max_late_s,
+            "missed_frames": self.missed_frames,
+            "reconnects": self.reconnects,
+            "link_errors": self.link_errors,
+            "stale_replies": int(getattr(drv, "stale_replies", 0)),
+            "bad_lines_received": int(parser.bad_frame) if parser is not None else 0,
+            "firmware_events": [getattr(e, "raw", str(e)) for e in getattr(drv, "events", [])],
+        }

@@ -1,0 +1,376 @@
+"""End to end: ``sandbox hw emulate`` as a subprocess, ``sandbox hw run`` against it over a
+real pseudo-terminal, frames from the emulator's rendered world through the OpenCV tracker."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+class Emulator:
+    def __init__(self, tmp: Path, *extra: str, seed: int = 7):
+        self.log = tmp / f"emu-{time.monotonic_ns()}.csv"
+        cmd = [sys.executable, "-m", "sandbox", "hw", "emulate", "--seed", str(seed),
+               "--log", str(self.log), "--calib-out", str(tmp / "calib.json"), *extra]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=ENV, cwd=tmp)
+        self.info: dict[str, str] = {}
+        lines: list[str] = []
+
+        def reader():
+            for line in self.proc.stdout:
+                lines.append(line)
+
+        th = threading.Thread(target=reader, daemon=True)
+        th.start()
+        deadline = time.monotonic() + 30
+        while len(self.info) < 3 and time.monotonic() < deadline:
+            for line in list(lines):
+                k, _, v = line.strip().partition(" ")
+                self.info[k] = v
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        assert set(self.info) >= {"PORT", "CAMERA", "CALIB"}, self.proc.stderr.read()
+
+    def rows(self) -> list[dict[str, str]]:
+        with open(self.log) as fh:
+            return list(csv.DictReader(fh))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+@pytest.fixture
+def emulators(tmp_path):
+    made: list[Emulator] = []
+
+    def start(*extra: str, seed: int = 7) -> Emulator:
+        e = Emulator(tmp_path, *extra, seed=seed)
+        made.append(e)
+        return e
+
+    yield start
+    for e in made:
+        e.stop()
+
+
+def hw_args(emu: Emulator, out: Path, name: str = "setup1", duration: float = 3.0, *extra):
+    return [sys.executable, "-m", "sandbox", "hw", "run", name, "--port", emu.info["PORT"],
+            "--camera", emu.info["CAMERA"], "--calib", emu.info["CALIB"],
+            "--duration", str(duration), "--out", str(out), "--quiet", *extra]
+
+
+def run_host(args, timeout=60):
+    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
+
+
+def read_log(path: Path) -> list[dict[str, str]]:
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def never_energised(emu: Emulator) -> None:
+    rows = emu.rows()
+    assert rows, "the emulator wrote no log"
+    assert all(float(r["current_a"]) == 0.0 for r in rows)
+    assert not any(" ENABLE" in r["line"] for r in rows if r["event"] == "rx")
+
+
+def last_tx(trace: Path) -> str:
+    lines = [ln for ln in trace.read_text().splitlines() if " tx " in ln]
+    return lines[-1].split(" tx ", 1)[1]
+
+
+def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
+    emu = emulators(seed=3)
+    out = tmp_path / "hw"
+    trace = tmp_path / "trace.txt"
+    r = run_host(hw_args(emu, out, "setup1", 8.0, "--seed", "3", "--trace", str(trace)))
+    assert r.returncode == 0, r.stderr
+    sim = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "8",
+                    "--seed", "3", "--out", str(tmp_path / "sim"), "--quiet", "--no-plots"])
+    assert sim.returncode == 0, sim.stderr
+    m_hw = json.loads((out / "metrics.json").read_text())
+    m_sim = json.loads((tmp_path / "sim" / "metrics.json").read_text())
+    print(f"MAE hardware {m_hw['mae_mm']:.3f} mm, simulation {m_sim['mae_mm']:.3f} mm")
+    assert 0 < m_hw["mae_mm"] <= 2.0 * m_sim["mae_mm"]
+    for f in ("log.csv", "metrics.json", "params.json", "position.png", "actuators.png",
+              "camera_calibration.json"):
+        assert (out / f).is_file(), f
+    rows = read_log(out / "log.csv")
+    assert len(rows) == 241 and sum(int(x["frame_valid"]) for x in rows) >= 235
+    hwm = m_hw["hardware"]
+    assert hwm["zero_sent"] and hwm["exit_reason"] == "completed"
+    assert hwm["firmware"]["protocol"] == 1 and hwm["missed_frames"] <= 5
+    assert "ZERO" in last_tx(trace)
+    assert float(emu.rows()[-1]["current_a"]) == 0.0
+
+
+def _wait_for(pred, timeout, step=0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
+    emu = emulators()
+    host = subprocess.Popen(hw_args(emu, tmp_path / "hw", "setup1", 30.0),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    try:
+        def running():
+            rows = emu.rows()
+            starts = [float(r["t_s"]) for r in rows if r["event"] == "world_start"]
+            return starts and float(rows[-1]["t_s"]) - starts[0] > 1.5 and any(
+                float(r["current_a"]) != 0.0 for r in rows)
+
+        assert _wait_for(running, 20)
+        host.send_signal(signal.SIGKILL)
+        host.wait(5)
+        time.sleep(0.6)
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+    rows = emu.rows()
+    t_last_rx = max(float(r["t_s"]) for r in rows if r["event"] == "rx")
+    assert any(float(r["current_a"]) != 0.0 for r in rows if float(r["t_s"]) <= t_last_rx)
+    after = [r for r in rows if float(r["t_s"]) > t_last_rx and r["event"] == "state"]
+    t_zero = min(float(r["t_s"]) for r in after if float(r["current_a"]) == 0.0)
+    assert t_zero - t_last_rx <= 0.3
+    assert float(rows[-1]["current_a"]) == 0.0
+
+
+def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
+    emu = emulators("--disconnect-at", "5")
+    out = tmp_path / "hw"
+    trace = tmp_path / "trace.txt"
+    host = subprocess.Popen(hw_args(emu, out, "setup1", 20.0, "--trace", str(trace),
+                                    "--no-plots"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        emu.proc.wait(30)  # exits at the disconnect
+        t_gone = time.monotonic()
+        host.wait(10)
+        t_host = time.monotonic()
+        err = host.stderr.read()
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+        host.stdout.close()
+        host.stderr.close()
+    assert t_host - t_gone < 1.0
+    assert host.returncode not in (0, None)
+    assert len(err.strip().splitlines()) == 1, err
+    assert "lost port" in err or "camera" in err, err
+    rows = read_log(out / "log.csv")
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert 4.5 < t[-1] < 5.5 and np.all(np.diff(t) > 0)
+    assert "ZERO" in last_tx(trace)
+    m = json.loads((out / "metrics.json").read_text())
+    hw = m["hardware"]
+    assert hw["zero_attempted"] and hw["exit_reason"].startswith("error")
+    assert "ZERO" in hw["safe_stop"]["last_command"]
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
+    emu = emulators()
+    out = tmp_path / "hw"
+    host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        assert _wait_for(lambda: (out / "log.csv").is_file()
+                         and len(read_log(out / "log.csv")) > 30, 20)
+        host.send_signal(signal.SIGINT)
+        host.wait(10)
+        err = host.stderr.read()
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+        host.stdout.close()
+        host.stderr.close()
+    assert host.returncode == 130, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True
+    assert m["hardware"]["zero_sent"] and m["hardware"]["exit_reason"] == "interrupted"
+    time.sleep(0.1)
+    assert float(emu.rows()[-1]["current_a"]) == 0.0
+
+
+def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path):
+    emu = emulators("--corrupt-bytes", "0.01", "--delay-ms", "5")
+    out = tmp_path / "hw"
+    r = run_host(hw_args(emu, out, "setup1", 4.0, "--no-plots"))
+    assert r.returncode == 0, r.stderr
+    hw = json.loads((out / "metrics.json").read_text())["hardware"]
+    assert hw["bad_lines_received"] + hw["stale_replies"] + hw["link_errors"] > 0  # it hit
+    assert hw["zero_sent"]
+    assert len(read_log(out / "log.csv")) == 121
+
+
+@pytest.mark.parametrize("fault", [("--drop-frames", "1.0"), ("--stall-at", "1.0")])
+def test_camera_stops_safe_stop(emulators, tmp_path, fault):
+    emu = emulators(*fault)
+    out = tmp_path / "hw"
+    r = run_host(hw_args(emu, out, "setup1", 10.0, "--no-plots"))
+    assert r.returncode == 1 and "camera lost" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    rows = read_log(out / "log.csv")
+    valid = np.array([int(x["frame_valid"]) for x in rows])
+    cmd = np.array([float(x["cmd_coil_current_a"]) for x in rows])
+    k = int(np.argmin(valid))  # first tick without a frame
+    assert valid[k] == 0 and np.all(valid[k:] == 0)
+    assert np.all(cmd[k + 1:] == 0.0)  # hold one tick, then the safe command
+    e = emu.rows()
+    t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
+    t_stop = t0 + (0.0 if fault[0] == "--drop-frames" else 1.0)
+    late = [x for x in e if float(x["t_s"]) > t_stop + 0.3]
+    assert late and all(float(x["current_a"]) == 0.0 for x in late)
+
+
+# ------------------------------------------------------------------ bad input
+
+
+@pytest.fixture
+def good_calib(tmp_path):
+    from hardware.tracker import CameraCalibration
+
+    p = tmp_path / "cal.json"
+    CameraCalibration(2e-4, -0.1).save(p)
+    return p
+
+
+def _one_line_exit_2(r, *words):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_port_that_does_not_exist(good_calib, tmp_path):
+    r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                  "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
+                  "--out", str(tmp_path / "o")])
+    _one_line_exit_2(r, "/dev/ttyNOPE9", "no such device")
+
+
+def test_device_that_never_sends_the_banner(good_calib, tmp_path):
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    os.close(slave)
+    try:
+        r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port", path,
+                      "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
+                      "--banner-timeout", "0.5", "--out", str(tmp_path / "o")])
+    finally:
+        os.close(master)
+    _one_line_exit_2(r, path, "READY")
+
+
+def test_wrong_firmware_protocol(emulators, tmp_path):
+    emu = emulators("--protocol", "2")
+    r = run_host(hw_args(emu, tmp_path / "o"))
+    _one_line_exit_2(r, "protocol 2", emu.info["PORT"])
+    never_energised(emu)
+
+
+def test_camera_that_cannot_be_opened_and_bad_calibration(emulators, tmp_path):
+    emu = emulators()
+    args = hw_args(emu, tmp_path / "o")
+    bad_cam = list(args)
+    bad_cam[bad_cam.index("--camera") + 1] = "tcp://127.0.0.1:9"
+    _one_line_exit_2(run_host(bad_cam), "tcp://127.0.0.1:9")
+    bad = tmp_path / "broken.json"
+    bad.write_text('{"ax_m_per_px": 1e-4,')
+    bad_cal = list(args)
+    bad_cal[bad_cal.index("--calib") + 1] = str(bad)
+    _one_line_exit_2(run_host(bad_cal), "broken.json", "not valid JSON")
+    time.sleep(0.3)
+    never_energised(emu)
+    assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------ calibration commands
+
+
+def test_calibrate_camera_from_marks(tmp_path, capsys):
+    from hardware.camera import Frame, TcpFrameServer
+    from hardware.tracker import CameraCalibration
+    from sandbox.cli import main
+
+    img = np.full((80, 400), 220, np.uint8)
+    us = [50.0, 150.0, 250.0, 350.0]  # 100 px per 5 mm
+    import cv2
+
+    for u in us:
+        cv2.circle(img, (int(u * 16), 40 * 16), 5 * 16, 20, -1, cv2.LINE_AA, 4)
+    srv = TcpFrameServer()
+    stop = threading.Event()
+
+    def serve():
+        k = 0
+        while not stop.is_set():
+            srv.send(Frame(time.monotonic(), img, k))
+            k += 1
+            time.sleep(0.02)
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    try:
+        out = tmp_path / "cal.json"
+        rc = main(["hw", "calibrate-camera", "--camera", f"tcp://127.0.0.1:{srv.port}",
+                   "--spacing-m", "0.005", "--out", str(out)])
+    finally:
+        stop.set()
+        th.join()
+        srv.close()
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "4 marks" in text and "residual" in text
+    cal = CameraCalibration.load(out)
+    assert cal.ax_m_per_px == pytest.approx(5e-5, rel=1e-3)
+    assert float(cal.to_m(np.array([200.0]))[0]) == pytest.approx(0.0, abs=2e-6)
+
+
+def test_calibrate_coil_prints_k_and_r2(tmp_path, capsys):
+    from sandbox.cli import main
+
+    p = tmp_path / "coil.csv"
+    p.write_text("current_a,field_mt\n-1,-1.80\n0,0.02\n0.5,0.92\n1,1.83\n1.2,2.17\n")
+    assert main(["hw", "calibrate-coil", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "mT/A" in out and "R^2 = 0.99" in out
+    k = float(out.split("B = ")[1].split()[0])
+    assert k == pytest.approx(1.817, abs=0.01)
+    p.write_text("current,field\n1,2\n")
+    assert main(["hw", "calibrate-coil", str(p)]) == 2

@@ -1,0 +1,341 @@
+"""RigPlant with a fake driver, camera and clock: deadlines, frames, clamps, safe stop."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hardware.camera import Frame
+from hardware.driver import RigDriver
+from hardware.emulator_core import FirmwareEmulator
+from hardware.rig import RigPlant, scenario_n_angles
+from hardware.tracker import CameraCalibration, TrackResult
+from sandbox.control.loop import run_loop
+from sandbox.errors import HardwareError
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+
+
+class FakeClock:
+    def __init__(self, t: float = 100.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        assert dt >= 0
+        self.t += dt
+
+
+class FakeDriver:
+    """Records every command; ``fail`` makes calls raise like a lost port or a dead link."""
+
+    def __init__(self):
+        self.current_limit_a = 2.0
+        self.angle_range_deg = (0.0, 180.0)
+        self.sent: list[tuple] = []
+        self.fail: str | None = None  # None, "lost", "noreply"
+        self.fail_set_only = False
+        self.closed = False
+
+    @property
+    def last_sent(self) -> str:
+        return self.sent[-1][0] if self.sent else ""
+
+    def _do(self, verb, *args):
+        self.sent.append((verb, *args))
+        if self.fail == "lost" and (verb == "SET" or not self.fail_set_only):
+            raise HardwareError("lost port fake://: write failed: [Errno 5] Input/output error")
+        if self.fail == "noreply" and verb == "SET":
+            raise HardwareError("no reply to SET from fake:// after 3 attempts of 0.05 s")
+
+    def set_all(self, current_a, angles):
+        self._do("SET", current_a, tuple(angles))
+        return SimpleNamespace(current_a=current_a, angle1_deg=angles[0], angle2_deg=angles[1])
+
+    def zero(self):
+        self._do("ZERO")
+        return SimpleNamespace(current_a=0.0, angle1_deg=90.0, angle2_deg=90.0)
+
+    def disable(self):
+        self._do("DISABLE")
+
+    def close(self):
+        self.closed = True
+
+
+class FakeCamera:
+    """Frames on demand: ``frames`` is a list of x positions in px (None: no frame)."""
+
+    def __init__(self, clock: FakeClock, us=()):
+        self.clock = clock
+        self.us = list(us)
+        self.reads = 0
+        self.default_u: float | None = 50.0
+
+    def read(self, timeout_s):
+        self.reads += 1
+        u = self.us.pop(0) if self.us else self.default_u
+        if u is None:
+            self.clock.t += timeout_s
+            return None
+        img = np.array([[u]])
+        return Frame(self.clock() - 0.004, img, self.reads)
+
+    def close(self):
+        pass
+
+
+class FakeTracker:
+    n_marbles = 1
+
+    def track(self, image, predicted_px=None):
+        u = float(image[0, 0])
+        pos = np.array([[u, 10.0]])
+        return TrackResult(pos, np.array([True]), np.array([1.0]), np.array([False]), 1, 0.0)
+
+
+CAL = CameraCalibration(1e-4, -0.005, -1e-4, 0.001)
+
+
+def make(us=(), **kw):
+    clock = FakeClock()
+    drv = FakeDriver()
+    cam = FakeCamera(clock, us)
+    rig = RigPlant(drv, cam, FakeTracker(), CAL, n_marbles=1, clock=clock, sleep=clock.sleep,
+                   **kw)
+    return rig, drv, cam, clock
+
+
+def test_absolute_deadlines_do_not_drift():
+    rig, drv, cam, clock = make()
+    rig.start()
+    t0 = clock.t
+    period = 1 / 30
+    rng = np.random.default_rng(0)
+    for k in range(20000):
+        rig.advance_to(k * period)
+        assert clock.t == pytest.approx(t0 + k * period, abs=1e-9)
+        clock.t += float(rng.uniform(0, 0.9 * period))  # the tick's work
+    assert rig.overruns == 0
+    assert rig.t_s == pytest.approx(19999 * period, abs=0.9 * period)
+
+
+def test_late_tick_is_an_overrun_without_catching_up():
+    rig, drv, cam, clock = make()
+    rig.start()
+    t0 = clock.t
+    rig.advance_to(0.0)
+    clock.t += 0.1  # three periods of work
+    rig.advance_to(1 / 30)  # already late: no sleep
+    assert rig.overruns == 1 and clock.t == pytest.approx(t0 + 0.1)
+    rig.advance_to(2 / 30)  # still late
+    assert rig.overruns == 2
+    rig.advance_to(4 / 30)  # in the future again: sleeps to exactly the deadline
+    assert clock.t == pytest.approx(t0 + 4 / 30)
+    assert rig.overruns == 2
+    assert rig.max_late_s == pytest.approx(0.1 - 1 / 30)
+
+
+def test_measure_maps_pixels_and_flags_missing_frames():
+    rig, drv, cam, clock = make(us=[50.0, None, 60.0])
+    rig.start()  # takes the first frame (u = 50) for tick 0
+    m = rig.measure()  # nothing newer: the start frame
+    assert m.valid and m.x_m[0] == pytest.approx(1e-4 * 50 - 0.005)
+    assert m.y_m[0] == pytest.approx(-1e-4 * 10 + 0.001)
+    assert m.t_s == pytest.approx(-0.004)  # the frame's exposure, relative to the start
+    m = rig.measure()
+    assert m.valid and m.x_m[0] == pytest.approx(1e-4 * 60 - 0.005)
+    cam.us = [None, None]
+    m = rig.measure()  # no new frame (it also waited frame_timeout_s)
+    assert not m.valid and rig.missed_frames == 1
+    assert m.x_m[0] == pytest.approx(1e-4 * 60 - 0.005)  # last known, flagged invalid
+
+
+def test_camera_lost_raises_and_zeroes():
+    rig, drv, cam, clock = make(camera_lost_s=0.5, frame_timeout_s=0.1)
+    rig.start()
+    rig.measure()
+    cam.default_u = None
+    with pytest.raises(HardwareError, match="camera lost"):
+        for _ in range(20):
+            rig.measure()
+    assert drv.last_sent == "ZERO" and rig.safe_stop["zero_sent"]
+
+
+def test_host_clamps_and_held_angles():
+    rig, drv, cam, clock = make()
+    rig.start()  # ZERO ack: servos at 90 deg
+    rig.apply(ActuatorCommand(5.0, (200.0,)))
+    assert drv.sent[-1] == ("SET", 2.0, (180.0, 90.0))
+    rig.apply(ActuatorCommand(-7.0, (-5.0, 45.0)))
+    assert drv.sent[-1] == ("SET", -2.0, (0.0, 45.0))
+    rig.apply(ActuatorCommand(float("nan"), ()))
+    assert drv.sent[-1] == ("SET", 0.0, (0.0, 45.0))
+    st = rig.actuator_state()
+    assert st == {"coil_current_a": 0.0, "magnet1_angle_deg": 0.0, "magnet2_angle_deg": 45.0}
+
+
+def test_actuator_keys_follow_the_setup():
+    rig, drv, cam, clock = make(n_angles=0)
+    rig.start()
+    rig.apply(ActuatorCommand(0.5, ()))
+    assert rig.actuator_state() == {"coil_current_a": 0.5}
+
+
+def test_missing_replies_are_tolerated_then_fatal():
+    rig, drv, cam, clock = make(max_link_errors=3)
+    rig.start()
+    rig.apply(ActuatorCommand(0.5, ()))
+    drv.fail = "noreply"
+    rig.apply(ActuatorCommand(0.6, ()))
+    rig.apply(ActuatorCommand(0.7, ()))
+    assert rig.link_errors == 2
+    assert rig.actuator_state()["coil_current_a"] == 0.5  # the last acknowledged state
+    with pytest.raises(HardwareError, match="no reply"):
+        rig.apply(ActuatorCommand(0.8, ()))
+    assert drv.last_sent == "ZERO"
+
+
+# ------------------------------------------------------------------ zero on every exit path
+
+
+class ConstMap:
+    def command(self, f, x):
+        return ActuationResult(ActuatorCommand(0.8, (30.0, 60.0)), False, np.asarray(f, float))
+
+
+class Ctl:
+    def update(self, t, x, xd, vd, ad):
+        return np.zeros(len(x))
+
+    def saturation(self, a, b):
+        pass
+
+
+def loop(rig, duration=1.0):
+    return run_loop(rig, Ctl(), ConstMap(), [lambda t: (0.0, 0.0, 0.0)], duration_s=duration,
+                    period_s=1 / 30)
+
+
+def _assert_zero_last(drv, rig, sent=True):
+    assert drv.sent[-1][0] == "ZERO", drv.sent[-4:]
+    assert rig.safe_stop["zero_attempted"]
+    assert rig.safe_stop["zero_sent"] is sent
+
+
+def test_zero_after_normal_end():
+    rig, drv, cam, clock = make()
+    with rig:
+        rig.start()
+        res = loop(rig)
+    assert len(res.rows) == 31 and drv.sent[-4][0] == "SET"
+    assert [s[0] for s in drv.sent[-3:]] == ["ZERO", "DISABLE", "ZERO"]
+    _assert_zero_last(drv, rig)
+    assert rig.exit_reason == "normal" and drv.closed
+
+
+def test_zero_after_exception():
+    rig, drv, cam, clock = make()
+    with pytest.raises(RuntimeError), rig:
+        rig.start()
+        loop(rig, 0.3)
+        raise RuntimeError("controller bug")
+    _assert_zero_last(drv, rig)
+    assert rig.exit_reason.startswith("exception: RuntimeError")
+
+
+def test_zero_at_once_on_keyboard_interrupt():
+    rig, drv, cam, clock = make()
+    calls = {"n": 0}
+
+    def sleep(dt):
+        calls["n"] += 1
+        if calls["n"] == 10:
+            raise KeyboardInterrupt
+        clock.sleep(dt)
+
+    rig._dc.sleep = sleep
+    with rig:
+        rig.start()
+        res = loop(rig)
+        # the loop caught the interrupt; the rig was zeroed inside advance_to already
+        assert res.interrupted
+        _assert_zero_last(drv, rig)
+        n = len(drv.sent)
+    assert len(drv.sent) == n  # close() did not send anything after the zeroing
+    assert rig.exit_reason == "interrupted"
+
+
+def test_lost_port_records_the_zeroing_attempt():
+    rig, drv, cam, clock = make()
+    with pytest.raises(HardwareError, match="lost port"), rig:
+        rig.start()
+        loop(rig, 0.2)
+        drv.fail = "lost"
+        loop(rig, 0.2)
+    _assert_zero_last(drv, rig, sent=False)
+    assert [s[0] for s in drv.sent[-2:]] == ["SET", "ZERO"]  # no DISABLE after a failed ZERO
+    assert "lost port" in rig.safe_stop["error"]
+    assert rig.exit_reason.startswith("error: lost port")
+
+
+# ------------------------------------------------------------------ every scenario's wiring
+
+
+@pytest.mark.parametrize("name", ["setup1", "setup2", "setup3", "two-marbles", "mixing-a",
+                                  "mixing-b", "carry", "extract"])
+def test_every_scenario_runs_on_a_rig_plant(name, tmp_path, hw):
+    """The real driver on an in-process firmware emulator, frames rendered from the
+    scenario's world (static), the CLI's trackers: a short run with the runner."""
+    from hardware.cli import LIGHT_MARBLES, _RigScenario, initial_positions, make_trackers
+    from hardware.emulator import calibration_for
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params, run_scenario
+    from sandbox.world.render import default_view_m, render
+
+    module = get(name)
+    params = resolve_params(module, duration_s=0.5)
+    world = module.make_world(params)
+    w, h = 1024, 128
+    view = default_view_m(world)
+    cal = calibration_for(w, h, view)
+    import cv2
+
+    img = cv2.cvtColor(render(world, w, h, view), cv2.COLOR_BGR2GRAY)
+    clock = hw.FakeClock(10.0)
+    port = hw.EmulatorPort(FirmwareEmulator(now_s=clock()), clock)
+    drv = RigDriver(port, clock=clock, reply_timeout_s=0.05)
+    drv.wait_banner()
+    drv.hello()
+    scenario = module.build(params)
+    n_light = LIGHT_MARBLES.get(name, 0)
+    trackers = make_trackers(params, cal, img.shape, scenario.n_marbles - n_light, n_light)
+
+    class Cam:
+        def read(self, timeout_s):
+            return Frame(clock(), img, 0)
+
+        def close(self):
+            pass
+
+    rig = RigPlant(drv, Cam(), trackers, cal, n_marbles=scenario.n_marbles,
+                   n_angles=scenario_n_angles(scenario), clock=clock, sleep=clock.advance,
+                   initial_x_m=initial_positions(scenario))
+    with rig:
+        drv.enable()
+        rig.start()
+        r = run_scenario(_RigScenario(module, rig, 1 / params.camera.fps), params, tmp_path,
+                         plant=rig, plots=False)
+    assert len(r.rows) == 16
+    assert all(row["frame_valid"] for row in r.rows)
+    true_x = world.true_x_m()
+    for i in range(scenario.n_marbles):  # found where the world has them (light ones too)
+        assert r.rows[0][f"x{i}_meas_m"] == pytest.approx(true_x[i], abs=1e-4)
+    assert math.isfinite(r.metrics["mae_mm"])
+    assert rig.safe_stop["zero_sent"] and rig.exit_reason == "completed"
+    assert port.device.current_a == 0.0 and not port.device.enabled
+    assert drv.last_sent.split()[1].startswith("ZERO*")
