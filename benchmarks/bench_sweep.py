@@ -31,8 +31,9 @@ def _time(make, runs, duration_s: float, root: Path, name: str):
     return t1 - t0, t2 - t1, table
 
 
-def run(n_runs: int = 1000, duration_s: float = 50.0, workers: int = 2,
-        dask: bool = True) -> dict[str, float]:
+def run(
+    n_runs: int = 1000, duration_s: float = 50.0, workers: int = 2, dask: bool = True
+) -> dict[str, float]:
     """Seconds per run for each executor, the pool's speed-up and Dask's overhead per run.
 
     Returns
@@ -45,15 +46,21 @@ def run(n_runs: int = 1000, duration_s: float = 50.0, workers: int = 2,
         same table (machine columns aside).
     """
     runs = build_runs(n_seeds=n_runs)
-    out: dict[str, float] = {"n_runs": float(n_runs), "duration_s": duration_s,
-                             "workers": float(workers)}
+    out: dict[str, float] = {
+        "n_runs": float(n_runs),
+        "duration_s": duration_s,
+        "workers": float(workers),
+    }
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         _, t_serial, ref = _time(InProcessExecutor, runs, duration_s, root, "serial")
-        up, t_pool, pool = _time(lambda: LocalPoolExecutor(workers), runs, duration_s, root,
-                                 "pool")
-        out.update(serial_s_per_run=t_serial / n_runs, pool_s_per_run=t_pool / n_runs,
-                   pool_speedup=t_serial / t_pool, pool_startup_s=up)
+        up, t_pool, pool = _time(lambda: LocalPoolExecutor(workers), runs, duration_s, root, "pool")
+        out.update(
+            serial_s_per_run=t_serial / n_runs,
+            pool_s_per_run=t_pool / n_runs,
+            pool_speedup=t_serial / t_pool,
+            pool_startup_s=up,
+        )
         same = pool == ref
         if dask:
             try:
@@ -61,11 +68,15 @@ def run(n_runs: int = 1000, duration_s: float = 50.0, workers: int = 2,
             except ImportError:
                 dask = False
         if dask:
-            up, t_dask, dtab = _time(lambda: DaskExecutor("local", workers), runs, duration_s,
-                                     root, "dask")
-            out.update(dask_s_per_run=t_dask / n_runs, dask_startup_s=up,
-                       dask_overhead_s_per_run=(t_dask - t_pool) / n_runs,
-                       dask_speedup=t_serial / t_dask)
+            up, t_dask, dtab = _time(
+                lambda: DaskExecutor("local", workers), runs, duration_s, root, "dask"
+            )
+            out.update(
+                dask_s_per_run=t_dask / n_runs,
+                dask_startup_s=up,
+                dask_overhead_s_per_run=(t_dask - t_pool) / n_runs,
+                dask_speedup=t_serial / t_dask,
+            )
             same = same and dtab == ref
         out["identical"] = 1.0 if same else 0.0
     return out

@@ -551,6 +551,17 @@ class Sim(Block):
     marble_interaction: bool = p(
         True, "", "induced dipole-dipole force between FMs", "physics notes"
     )
+    interaction_cutoff_m: float = p(
+        0.2,
+        "m",
+        "range beyond which the induced dipole-dipole force between FMs is dropped",
+        "chosen: longer than the default channel, so no pair is cut there; the force falls as "
+        "d^-4 and is < 5e-4 of the magnet's force at 2 A beyond 4 cm (0.04 keeps the cost "
+        "near-linear in the number of FMs along a long channel)",
+        0.0,
+        10.0,
+        True,
+    )
 
 
 BLOCKS: dict[str, type] = {

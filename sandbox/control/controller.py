@@ -22,9 +22,18 @@ Examples
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite
+
+
+def _vec(a) -> np.ndarray:
+    """``np.atleast_1d(np.asarray(a, float))`` without its overhead for a float vector."""
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
+        return a
+    return np.atleast_1d(np.asarray(a, float))
 
 
 class PIFeedForward:
@@ -91,8 +100,8 @@ class PIFeedForward:
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
         """Desired force(s) in N at time ``t_s`` from measured and desired states (arrays)."""
-        x = np.atleast_1d(np.asarray(x_m, float))
-        e = x - np.atleast_1d(np.asarray(x_d_m, float))
+        x = _vec(x_m)
+        e = x - _vec(x_d_m)
         if self.integral.shape != e.shape:
             self.integral = np.zeros_like(e)
             self._excess = np.zeros_like(e)
@@ -106,15 +115,25 @@ class PIFeedForward:
                 deeper = (self.ki * step) * self._excess > 0
                 step = np.where(deeper, 0.0, step)
             self.integral = self.integral + step
-            if np.isfinite(self.integral_limit_n):
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    lim = np.where(self.ki != 0, self.integral_limit_n / np.abs(self.ki), np.inf)
-                self.integral = np.clip(self.integral, -lim, lim)
+            if math.isfinite(self.integral_limit_n):
+                lim = self._integral_bound()
+                self.integral = np.minimum(np.maximum(self.integral, -lim), lim)
         self._t_prev = t_s
         f = self.kp * e + self.ki * self.integral
         if self.feedforward:
             f = f + self.c * np.atleast_1d(v_d_m_s) + self.m * np.atleast_1d(a_d_m_s2)
         return f
+
+    def _integral_bound(self) -> np.ndarray:
+        """``integral_limit_n / |ki|`` (inf where ki = 0), cached for the current gains."""
+        key = (self.ki, self.integral_limit_n)
+        cached = getattr(self, "_bound_cache", None)
+        if cached is None or cached[0][0] is not key[0] or cached[0][1] != key[1]:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lim = np.where(self.ki != 0, self.integral_limit_n / np.abs(self.ki), np.inf)
+            self._bound_cache = (key, lim)
+            return lim
+        return cached[1]
 
 
 def gains_from_params(params, n: int = 1) -> PIFeedForward:

@@ -74,6 +74,9 @@ class Setup1Map:
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) this map's model predicts for ``command`` at positions ``x_m``."""
         r, sign, _ = self._geom(_as1(x_m))
+        return self._force(command, r, sign)
+
+    def _force(self, command: ActuatorCommand, r: np.ndarray, sign: np.ndarray) -> np.ndarray:
         b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * r**3)
         b = self.k_t_per_a * command.coil_current_a - b_pm
         return sign * _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * b / r**4
@@ -92,7 +95,7 @@ class Setup1Map:
         cmd = ActuatorCommand(clipped, ())  # the magnet is fixed at 0 deg: no angle command
         sat = bool(singular or clipped != i)
         reason = "singular" if singular else ("current_limit" if clipped != i else "")
-        return ActuationResult(cmd, sat, self.force(cmd, x), reason)
+        return ActuationResult(cmd, sat, self._force(cmd, r, sign), reason)
 
 
 @dataclass
@@ -177,6 +180,9 @@ class Setup3Map:
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) predicted by Eq 11."""
         r1, r2, _ = self._r(_as1(x_m))
+        return self._force(command, r1, r2)
+
+    def _force(self, command: ActuatorCommand, r1, r2) -> np.ndarray:
         c1, c2 = (math.cos(math.radians(t)) for t in command.magnet_angles_deg[:2])
         return self.a * (c1 / r1**4 - c2 / r2**4)
 
@@ -184,8 +190,8 @@ class Setup3Map:
         """Angles (deg) of both magnets for the desired force on the first marble."""
         f = float(_as1(f_des_n)[0])
         x = _as1(x_m)[:1]
-        r1, r2, singular = self._r(x)
-        r1, r2 = float(r1[0]), float(r2[0])
+        r1a, r2a, singular = self._r(x)
+        r1, r2 = float(r1a[0]), float(r2a[0])
         a = self.a
         c_lo = math.cos(math.radians(self.angle_max_deg))
         c_hi = math.cos(math.radians(self.angle_min_deg))
@@ -209,7 +215,7 @@ class Setup3Map:
         )
         sat = singular or clipped
         reason = "singular" if singular else ("angle_limit" if clipped else "")
-        return ActuationResult(cmd, sat, self.force(cmd, x), reason)
+        return ActuationResult(cmd, sat, self._force(cmd, r1a, r2a), reason)
 
 
 @dataclass
@@ -239,7 +245,11 @@ class TwoMarbleMap:
         r1 = np.maximum(x - self.magnet1_x_m, R_MIN_M)
         r2 = np.maximum(self.magnet2_x_m - x, R_MIN_M)
         a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
-        return a * np.stack([1.0 / r1**4, -1.0 / r2**4], axis=1)
+        m = np.empty((len(x), 2))
+        m[:, 0] = 1.0 / r1**4
+        m[:, 1] = -1.0 / r2**4
+        m *= a
+        return m
 
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Forces (2,) in N predicted by Eq 16."""
@@ -250,11 +260,19 @@ class TwoMarbleMap:
         """Angles of both magnets for the desired forces on both marbles."""
         f = _as1(f_des_n)[:2]
         x = _as1(x_m)[:2]
-        singular = bool(
-            np.any(x - self.magnet1_x_m < R_MIN_M) or np.any(self.magnet2_x_m - x < R_MIN_M)
+        singular = any(
+            v - self.magnet1_x_m < R_MIN_M or self.magnet2_x_m - v < R_MIN_M for v in x.tolist()
         )
         R = self.matrix(x)
-        cond = np.linalg.cond(R) if np.all(np.isfinite(R)) else np.inf
+        (r00, r01), (r10, r11) = R.tolist()
+        # cond_2(R) = s1 / s2 <= (s1^2 + s2^2) / (s1 s2) = |R|_F^2 / |det R|: when that bound is
+        # well below the limit (the usual case) the SVD of np.linalg.cond is not needed.
+        frob2 = r00 * r00 + r01 * r01 + r10 * r10 + r11 * r11
+        det = abs(r00 * r11 - r01 * r10)
+        if math.isfinite(frob2) and det > 0.0 and frob2 < 0.5 * self.max_condition * det:
+            cond = 1.0
+        else:
+            cond = np.linalg.cond(R) if np.all(np.isfinite(R)) else np.inf
         if not np.isfinite(cond) or cond > self.max_condition:
             singular = True
             c = (
@@ -266,12 +284,14 @@ class TwoMarbleMap:
             c = np.linalg.solve(R, f)
         c_lo = math.cos(math.radians(self.angle_max_deg))
         c_hi = math.cos(math.radians(self.angle_min_deg))
-        cc = np.clip(np.nan_to_num(c, nan=0.0), c_lo, c_hi)
+        c_fin = c if np.isfinite(c).all() else np.nan_to_num(c, nan=0.0)
+        cc = np.minimum(np.maximum(c_fin, c_lo), c_hi)
         clipped = bool(np.any(cc != c))
         theta = tuple(float(t) for t in np.degrees(np.arccos(cc)))
         cmd = ActuatorCommand(self.current_a, theta)
         reason = "singular" if singular else ("angle_limit" if clipped else "")
-        return ActuationResult(cmd, singular or clipped, self.force(cmd, x), reason)
+        force = R @ np.cos(np.radians(np.asarray(cmd.magnet_angles_deg[:2], float)))
+        return ActuationResult(cmd, singular or clipped, force, reason)
 
 
 ActuationMap = Setup1Map | Setup2Map | Setup3Map | TwoMarbleMap

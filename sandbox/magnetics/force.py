@@ -137,8 +137,12 @@ def induced_moments(
     return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * B_t
 
 
-def dipole_dipole_forces(points_m: np.ndarray, moments_a_m2: np.ndarray) -> np.ndarray:
+def dipole_dipole_forces(
+    points_m: np.ndarray, moments_a_m2: np.ndarray, cutoff_m: float = np.inf
+) -> np.ndarray:
     """Pairwise force between point dipoles (the induced marble-marble force), shape (n, 3).
+
+    Pairs ``cutoff_m`` (m) or more apart are left out (default: none).
 
     Force on dipole j from dipole i, with ``r`` the unit vector from i to j:
     ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j) r - 5 (m_i.r)(m_j.r) r]``.
@@ -153,7 +157,7 @@ def dipole_dipole_forces(points_m: np.ndarray, moments_a_m2: np.ndarray) -> np.n
     d = p[None, :, :] - p[:, None, :]  # d[i, j] = p_j - p_i
     r = np.linalg.norm(d, axis=2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(r > 1e-12, 1.0 / r, 0.0)
+        inv = np.where((r > 1e-12) & (r < cutoff_m), 1.0 / r, 0.0)
     u = d * inv[..., None]
     mi = np.broadcast_to(m[:, None, :], u.shape)
     mj = np.broadcast_to(m[None, :, :], u.shape)

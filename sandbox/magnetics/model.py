@@ -108,7 +108,11 @@ class FieldModel:
                 )
 
     def marble_forces(
-        self, points_m: np.ndarray, volumes_m3: np.ndarray, interactions: bool = False
+        self,
+        points_m: np.ndarray,
+        volumes_m3: np.ndarray,
+        interactions: bool = False,
+        cutoff_m: float = np.inf,
     ) -> np.ndarray:
         """Force of Eq 3 on each marble, plus the induced marble-marble force if asked.
 
@@ -120,6 +124,8 @@ class FieldModel:
             Ferrofluid volume of each marble in m^3.
         interactions : bool
             Add the induced dipole-dipole force between marbles.
+        cutoff_m : float
+            Leave out the induced force between marbles this far apart or more, m.
 
         Returns
         -------
@@ -132,7 +138,7 @@ class FieldModel:
         B, J = self.field_and_gradient(pts)
         f = marble_force(B, J, vol, self.material)
         if interactions and len(pts) > 1:
-            f = f + dipole_dipole_forces(pts, induced_moments(B, vol, self.material))
+            f = f + dipole_dipole_forces(pts, induced_moments(B, vol, self.material), cutoff_m)
         return f
 
 

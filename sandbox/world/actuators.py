@@ -75,6 +75,8 @@ class Actuators:
         if len(rotating) != self.n_magnets:
             raise ParameterError("rotating", tuple(rotating), "", f"{self.n_magnets} flags")
         self.rotating = tuple(bool(x) for x in rotating)
+        self._keys = tuple(f"magnet{k + 1}" for k in range(self.n_magnets))
+        self._rotating_keys = tuple(k for k, r in zip(self._keys, self.rotating, strict=True) if r)
         self.commanded_current_a = 0.0
         self.current_a = 0.0
         self.commanded_angles_deg: tuple[float, ...] = (0.0,) * self.n_magnets
@@ -143,13 +145,12 @@ class Actuators:
                     else:
                         a1 = ac
                     if self.rotating[k]:
-                        self._energy[f"magnet{k + 1}"] += self.servo_move_j_per_deg * abs(a1 - a)
+                        self._energy[self._keys[k]] += self.servo_move_j_per_deg * abs(a1 - a)
                     new.append(a1)
                 self.angles_deg = tuple(new)
             hold = self.servo_hold_w * dt_s
-            for k in range(self.n_magnets):
-                if self.rotating[k]:
-                    self._energy[f"magnet{k + 1}"] += hold
+            for key in self._rotating_keys:
+                self._energy[key] += hold
 
     # ------------------------------------------------------------------ reports
     def state(self) -> dict[str, float]:

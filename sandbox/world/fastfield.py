@@ -60,8 +60,14 @@ class FastDipoleForce:
         points: Sequence[tuple[float, float, float]],
         volumes_m3: Sequence[float],
         interactions: bool = False,
+        cutoff_m: float = math.inf,
     ) -> list[list[float]]:
-        """Like ``FieldModel.marble_forces`` (lists of floats), induced pair forces included."""
+        """Like ``FieldModel.marble_forces`` (lists of floats), induced pair forces included.
+
+        Only pairs closer than ``cutoff_m`` interact; they are found by a sweep along x, so the
+        cost is near-linear in the number of marbles for a short cut-off, and they are summed
+        in the order of the plain double loop over ``i < j``.
+        """
         fb = [
             self.force_and_field(x, y, z, v)
             for (x, y, z), v in zip(points, volumes_m3, strict=True)
@@ -76,27 +82,26 @@ class FastDipoleForce:
             for v, (_, b) in zip(volumes_m3, fb, strict=True)
         ]
         c0 = 3.0 * MU0 / (4.0 * math.pi)
-        for i in range(n):
-            for j in range(i + 1, n):
-                dx = points[j][0] - points[i][0]
-                dy = points[j][1] - points[i][1]
-                dz = points[j][2] - points[i][2]
-                d = math.sqrt(dx * dx + dy * dy + dz * dz)
-                if d <= 1e-12:
-                    continue
-                ux, uy, uz = dx / d, dy / d, dz / d
-                mi, mj = mom[i], mom[j]
-                a = mi[0] * ux + mi[1] * uy + mi[2] * uz
-                b = mj[0] * ux + mj[1] * uy + mj[2] * uz
-                mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
-                c = c0 / d**4
-                f = [
-                    c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
-                    for q, u in enumerate((ux, uy, uz))
-                ]
-                for q in range(3):
-                    out[j][q] += f[q]
-                    out[i][q] -= f[q]
+        for i, j in near_pairs([q[0] for q in points], cutoff_m):
+            dx = points[j][0] - points[i][0]
+            dy = points[j][1] - points[i][1]
+            dz = points[j][2] - points[i][2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if d <= 1e-12 or d >= cutoff_m:
+                continue
+            ux, uy, uz = dx / d, dy / d, dz / d
+            mi, mj = mom[i], mom[j]
+            a = mi[0] * ux + mi[1] * uy + mi[2] * uz
+            b = mj[0] * ux + mj[1] * uy + mj[2] * uz
+            mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
+            c = c0 / d**4
+            f = [
+                c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
+                for q, u in enumerate((ux, uy, uz))
+            ]
+            for q in range(3):
+                out[j][q] += f[q]
+                out[i][q] -= f[q]
         return out
 
     def force_and_field(
@@ -141,6 +146,34 @@ class FastDipoleForce:
             ),
             (bx, by, bz),
         )
+
+
+def near_pairs(xs: Sequence[float], cutoff: float) -> list[tuple[int, int]]:
+    """Index pairs ``(i, j)``, ``i < j``, with ``|xs[j] - xs[i]| < cutoff``, in ``(i, j)`` order.
+
+    A sweep over the sorted coordinates: O(n log n + pairs) instead of all n (n - 1) / 2 pairs.
+    The caller still applies its exact distance test (the pairs are a superset).
+
+    >>> near_pairs([0.0, 5.0, 1.0], 2.0)
+    [(0, 2)]
+    """
+    n = len(xs)
+    if n < 2:
+        return []
+    if not cutoff < math.inf:
+        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+    order = sorted(range(n), key=xs.__getitem__)
+    pairs = []
+    for a in range(n):
+        i = order[a]
+        lim = xs[i] + cutoff * (1.0 + 1e-9)  # a superset: rounding never drops a pair
+        for b in range(a + 1, n):
+            j = order[b]
+            if xs[j] >= lim:
+                break
+            pairs.append((i, j) if i < j else (j, i))
+    pairs.sort()
+    return pairs
 
 
 def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:

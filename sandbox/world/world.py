@@ -30,7 +30,8 @@ Each step of ``dt`` (``sim.dt_s``):
 1. every force is evaluated at the predicted mid-step position ``x + v dt / 2`` (second order
    for smooth forces; one field-model call for all ferrofluid marbles): magnetic (the full
    vector model ``field_model.marble_forces`` with the actual actuator values, and the induced
-   marble-marble force when ``sim.marble_interaction``), capillary (Cheerios law between every
+   marble-marble force when ``sim.marble_interaction``, between FMs closer than
+   ``sim.interaction_cutoff_m``), capillary (Cheerios law between every
    pair of marbles closer than ``capillary.cutoff_m`` that are not attached), the seeded
    Ornstein-Uhlenbeck disturbance and any external force;
 2. drag ``c = 6 pi beta R mu`` (Eq 2) with inertia (Eq 1) is integrated exactly for the constant
@@ -110,7 +111,16 @@ from sandbox.params import Params, default_params
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel
 from sandbox.world.capillary import capillary_length_m, sigma, washburn_volume_m3
-from sandbox.world.fastfield import fast_kernel_for
+from sandbox.world.fastfield import fast_kernel_for, near_pairs
+
+try:  # pymunk's own C accessors: the Body properties wrap exactly these calls
+    from pymunk._chipmunk_cffi import lib as _cp
+
+    _cp_set_pos, _cp_set_vel = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
+    _cp_get_pos, _cp_get_vel = _cp.cpBodyGetPosition, _cp.cpBodyGetVelocity
+    _FAST_BODY_IO = hasattr(pymunk.Body(1.0, 1.0), "_body")
+except (ImportError, AttributeError):  # pragma: no cover - another pymunk layout
+    _FAST_BODY_IO = False
 
 L_UNIT_M = 1e-3  # one engine length unit in m
 M_UNIT_KG = 1e-6  # one engine mass unit in kg
@@ -141,7 +151,11 @@ class FieldModelLike(Protocol):
     def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None: ...
 
     def marble_forces(
-        self, points_m: np.ndarray, volumes_m3: np.ndarray, interactions: bool = False
+        self,
+        points_m: np.ndarray,
+        volumes_m3: np.ndarray,
+        interactions: bool = False,
+        cutoff_m: float = math.inf,
     ) -> np.ndarray: ...
 
 
@@ -277,6 +291,7 @@ class World:
         self.half_width_m = p.channel.width_m / 2.0
         self.half_length_m = p.channel.half_length_m
         self._interact = bool(p.sim.marble_interaction)
+        self._icut = float(p.sim.interaction_cutoff_m)
         self._fast = fast_kernel_for(field_model) if (fast_field and field_model) else None
         if field_model is not None:
             self.magnet_positions_m = np.asarray(field_model.magnet_positions_m, float).reshape(
@@ -285,6 +300,7 @@ class World:
         else:
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
+        self._magnet_xy = [(float(q[0]), float(q[1])) for q in self.magnet_positions_m]
         self.actuators = Actuators(p, n_mag, rotating_magnets, resistance_ohm, initial_command)
         self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
         # capillarity
@@ -654,13 +670,19 @@ class World:
                     [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
                     [m.volume * m.mag_scale for m in fms],
                     self._interact,
+                    self._icut,
                 )
                 for m, fi in zip(fms, f, strict=True):
                     m.fmx, m.fmy = fi[0], fi[1]
             else:
                 pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
                 vol = np.array([m.volume * m.mag_scale for m in fms])
-                f = self.field_model.marble_forces(pts, vol, interactions=self._interact).tolist()
+                if self._interact:
+                    f = self.field_model.marble_forces(
+                        pts, vol, interactions=True, cutoff_m=self._icut
+                    ).tolist()
+                else:
+                    f = self.field_model.marble_forces(pts, vol).tolist()
                 for m, fi in zip(fms, f, strict=True):
                     m.fmx, m.fmy = fi[0], fi[1]
         # ---- capillary attraction between pairs
@@ -679,6 +701,7 @@ class World:
                 m.fdx = m.fdx * a + s * e[2 * i]
                 m.fdy = m.fdy * a + s * e[2 * i + 1]
         # ---- exact drag + inertia for the constant force; pymunk gets the mean velocity
+        fast_io = _FAST_BODY_IO
         for m in marbles:
             if m.dt_cache != dt:
                 kdt = m.c / m.mass * dt
@@ -696,18 +719,33 @@ class World:
             # pymunk moves the body by v dt with the velocity it is given; give it v_end (what
             # contacts and joints must act on) and pre-shift the position so that the step's
             # displacement is the exact v_mean dt.
-            m.body.position = (m.px + (vmx - vex) * dt * _TO_E, m.py + (vmy - vey) * dt * _TO_E)
-            m.body.velocity = (vex * _TO_E, vey * _TO_E)
+            pos = (m.px + (vmx - vex) * dt * _TO_E, m.py + (vmy - vey) * dt * _TO_E)
+            vel = (vex * _TO_E, vey * _TO_E)
+            if fast_io:
+                cpb = m.body._body
+                _cp_set_pos(cpb, pos)
+                _cp_set_vel(cpb, vel)
+            else:
+                m.body.position = pos
+                m.body.velocity = vel
         self._space.step(dt)
         hw, hl = self.half_width_m, self.half_length_m
         tol = 2.0 * COLLISION_SLOP_M
         needle = self._needle_shape is not None
         tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
+        housings = self._housings
         for m in marbles:
             old_x = m.x
-            vx, vy = m.body.velocity
+            if fast_io:
+                cpb = m.body._body
+                v = _cp_get_vel(cpb)
+                vx, vy = v.x, v.y
+                q = _cp_get_pos(cpb)
+                m.px, m.py = q.x, q.y
+            else:
+                vx, vy = m.body.velocity
+                m.px, m.py = m.body.position
             m.vx, m.vy = vx * _FROM_E, vy * _FROM_E
-            m.px, m.py = m.body.position
             m.x, m.y = m.px * _FROM_E, m.py * _FROM_E
             # hard-wall guard: a marble so fast that it crossed a wall (or the needle tip) in
             # one step, where pymunk cannot see the contact, is put back against it.
@@ -723,7 +761,7 @@ class World:
                 )
             ):
                 self._guard(m, old_x, tip if needle else None)
-            if self._housings and not m.captured:
+            if housings and not m.captured:
                 self._check_capture(m)
         t_end = self._t + dt
         # ---- attachments
@@ -763,9 +801,9 @@ class World:
     def _check_capture(self, m: _Marble) -> None:
         h = self.params.magnets.housing_half_m
         reach = m.radius + 2.0 * COLLISION_SLOP_M
-        for p in self.magnet_positions_m:
-            dx = max(abs(m.x - p[0]) - h, 0.0)
-            dy = max(abs(m.y - p[1]) - h, 0.0)
+        for px, py in self._magnet_xy:
+            dx = max(abs(m.x - px) - h, 0.0)
+            dy = max(abs(m.y - py) - h, 0.0)
             if dx * dx + dy * dy <= reach * reach:
                 m.captured = True
                 self._captures.append(m.id)
@@ -776,26 +814,23 @@ class World:
         lc = self._lc
         pk = self._cap_k
         joints = self._joints
-        n = len(marbles)
         px = [m.x + m.vx * half for m in marbles]
         py = [m.y + m.vy * half for m in marbles]
-        for i in range(n):
-            mi = marbles[i]
-            for j in range(i + 1, n):
-                mj = marbles[j]
-                dx, dy = px[j] - px[i], py[j] - py[i]
-                d = math.hypot(dx, dy)
-                if d >= cut or d <= 0.0:
-                    continue
-                key = (mi.id, mj.id) if mi.id < mj.id else (mj.id, mi.id)
-                if key in joints:
-                    continue
-                ri, rj = mi.radius, mj.radius
-                f = pk * ri**3 * rj**3 * mi.sigma * mj.sigma * float(k1(d / lc)) / d
-                mi.fcx += f * dx
-                mi.fcy += f * dy
-                mj.fcx -= f * dx
-                mj.fcy -= f * dy
+        for i, j in near_pairs(px, cut):
+            mi, mj = marbles[i], marbles[j]
+            dx, dy = px[j] - px[i], py[j] - py[i]
+            d = math.hypot(dx, dy)
+            if d >= cut or d <= 0.0:
+                continue
+            key = (mi.id, mj.id) if mi.id < mj.id else (mj.id, mi.id)
+            if key in joints:
+                continue
+            ri, rj = mi.radius, mj.radius
+            f = pk * ri**3 * rj**3 * mi.sigma * mj.sigma * float(k1(d / lc)) / d
+            mi.fcx += f * dx
+            mi.fcy += f * dy
+            mj.fcx -= f * dx
+            mj.fcy -= f * dy
 
     def _attach(self, t: float) -> None:
         if self.params.capillary.attach:
