@@ -4,12 +4,10 @@ Both run the same parameters, controller, actuation map and one-frame camera lat
 camera noise or quantisation. The like-for-like check compares the true x at every tick:
 ``max |x_sandbox - x_script|`` must stay below 0.05 mm.
 
-The check runs with ``control.anti_windup = False`` on both sides: Setup 1 never saturates,
-so conditional integration should never act, but it decides on the sign of
-``desired - achieved`` force, which without saturation is rounding noise (~1e-22 N); flipping
-on that noise makes the loop sensitive to the last bit, and even the script against itself at
-``rtol`` 1e-8 and 1e-11 differs by ~0.06 mm in the start-up transient. The timings are taken
-on the same noise-free parameters (anti-windup as configured) and on the default Setup 1.
+Both sides use the configured controller (anti-windup included: it acts only on ticks where
+the actuation map reports saturation, so rounding differences between the two integrators do
+not steer the integral). The timings are taken on the same noise-free parameters and on the
+default Setup 1.
 """
 
 from __future__ import annotations
@@ -48,9 +46,8 @@ def run(repeats: int = 5, duration_s: float = 50.0) -> dict[str, Any]:
     """Median wall times (s), realtime factors and the trajectory check (mm)."""
     base = override(setup1.default_params(), {"task.duration_s": duration_s})
     free = override(base, NOISE_FREE)
-    check = override(free, {"control.anti_windup": False})
-    _, x_ref = run_handwritten(check)
-    x_sb = run_sandbox(check)
+    _, x_ref = run_handwritten(free)
+    x_sb = run_sandbox(free)
     max_dx_mm = float(np.max(np.abs(x_sb - x_ref)) * 1e3)
     t_hand = median_time_s(lambda: run_handwritten(free), repeats, warmup=0)
     t_sb = median_time_s(lambda: run_sandbox(free), repeats)

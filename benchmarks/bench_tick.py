@@ -30,7 +30,7 @@ def _time_ticks(ctl, amap, inputs, repeats: int) -> float:
         for k in range(len(xs)):
             f = ctl.update(t + k * PERIOD_S, xs[k], xd[k], vd[k], ad[k])
             res = amap.command(f, xs[k])
-            ctl.saturation(f, res.force_n)
+            ctl.saturation(f, res.force_n, res.saturated)
         state["t"] = t + len(xs) * PERIOD_S
 
     return median_time_s(go, repeats)

@@ -102,7 +102,7 @@ def run_handwritten(
         x_d, v_d, a_d = ref(t)
         f_des = controller.update(t, x_meas, [x_d], [v_d], [a_d])
         res = amap.command(f_des, x_meas)
-        controller.saturation(f_des, res.force_n)
+        controller.saturation(f_des, res.force_n, res.saturated)
         i_cmd = min(max(res.command.coil_current_a, -i_max), i_max)
         if k == n_ticks:
             break

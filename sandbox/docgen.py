@@ -138,8 +138,8 @@ Derived: marble radius {mk.radius_m * 1e3:.3f} mm, mass {mk.mass_kg * 1e6:.2f} m
 chi_eff {mk.chi_eff:.3f}, drag coefficient c = 6 pi beta R mu = {mk.drag_n_s_per_m:.4g} N s/m,
 mechanical time constant m/c = {mk.mass_kg / mk.drag_n_s_per_m:.3f} s; gains kp =
 {kp:.4g} N/m and ki = {ki:.4g}
-N/(m s) for the single-marble runs (Setup 2 uses kp = -4c, the two-marble run kp = -8c,
-ki = -4c: see the scenario modules).
+N/(m s) for the single-marble runs (the two-marble run uses kp = -5c, ki = -2c: see
+`sandbox/tasks/two_marbles.py`).
 """)
     f = feasibility(p)
     lines.append(f"""
@@ -165,9 +165,10 @@ full vector model (`python -m sandbox.docgen` recomputes them):
   **{(f["r_near_m"] - f["r_star_imax_m"]) * 100:.1f} cm**, so no current the controller can
   ask for puts the marble inside r* (where it would be pulled in and captured).
 * Setup 2: at 90 deg the true force is not zero but {f["s2_at90_near_n"] * 1e9:.0f} nN at
-  x = -3 cm: the magnet's own field, which Eq 10 neglects. It grows as r^-7; its stiffness
-  7|F|/r is the reason Setup 2 tracks worst and needs the stiffer kp = -4c (with kp = -2c
-  the loop loses the marble to the magnet just past x = -3 cm).
+  x = -3 cm: the magnet's own field, which Eq 10 neglects. It grows as r^-7; its
+  destabilising stiffness 7|F|/r (4.3e-5 N/m at x = -3 cm) is close to |kp| = 5.7e-5 N/m,
+  which is why Setup 2 tracks worst and why a marble that overshoots past x = -3.5 cm is
+  lost to the magnet.
 * Magnets at 6 cm put the trajectory inside r* (capture); weaker magnets or a larger beta
   saturate the actuators (physics notes).
 """)

@@ -88,15 +88,26 @@ class PIFeedForward:
         self._t_prev: float | None = None
         self._excess = np.zeros(0)  # desired - achieved force of the last tick (anti-windup)
 
-    def saturation(self, desired_n: np.ndarray, achieved_n: np.ndarray) -> None:
+    def saturation(
+        self, desired_n: np.ndarray, achieved_n: np.ndarray, saturated: bool = True
+    ) -> None:
         """Tell the controller what the actuator could deliver on the last tick.
 
         Parameters
         ----------
         desired_n, achieved_n : array_like, shape (n,)
             The force asked for and the force the (clipped) command gives, in N.
+        saturated : bool
+            Whether the actuation map clipped. When it did not, the two forces differ only by
+            rounding, and that difference must not steer the integral: it is ignored.
         """
-        self._excess = np.asarray(desired_n, float) - np.asarray(achieved_n, float)
+        if not saturated:
+            self._excess = np.zeros_like(np.asarray(desired_n, float))
+            return
+        d = np.asarray(desired_n, float)
+        ex = d - np.asarray(achieved_n, float)
+        # differences at the rounding level are not saturation either
+        self._excess = np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0)
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
         """Desired force(s) in N at time ``t_s`` from measured and desired states (arrays)."""

@@ -110,7 +110,7 @@ def run_loop(
         The world or the rig.
     controller : PIFeedForward
         Any object with ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired,
-        achieved)``.
+        achieved, saturated)``.
     actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
         Desired forces and measured positions to commands.
     trajectories : sequence of Trajectory
@@ -152,7 +152,7 @@ def run_loop(
                 missing = 0
                 f_des = controller.update(t - t0, x, x_d, v_d, a_d)
                 res = actuation_map.command(f_des, x)
-                controller.saturation(f_des, res.force_n)
+                controller.saturation(f_des, res.force_n, res.saturated)
             else:
                 missing += 1
                 f_des = np.full(len(ctl), np.nan)

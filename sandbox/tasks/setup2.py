@@ -6,7 +6,7 @@ this setup tracks worse than Setup 1 (the paper's MAE: 0.94 mm against 0.47 mm).
 
 from __future__ import annotations
 
-from sandbox.params import Params, override
+from sandbox.params import Params
 from sandbox.tasks import setup1
 from sandbox.tasks.base import Scenario
 
@@ -15,11 +15,7 @@ DESCRIPTION = "Fig 6: Setup 2, one rotating magnet at fixed current, x_d = 3 sin
 SETUP = 2
 TaskParams = setup1.TaskParams
 
-
-def default_params() -> Params:
-    """Stiffer gains than Setup 1 (kp = -4c): the magnet's own field, which Eq 10 neglects,
-    adds a destabilising stiffness that grows as r^-8 near the magnet (docs/parameters.md)."""
-    return override(Params(task=TaskParams()), {"control.kp_per_c": -4.0})
+default_params = setup1.default_params
 
 
 def make_world(params: Params):

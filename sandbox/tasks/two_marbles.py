@@ -33,7 +33,7 @@ class TaskParams(Block):
 def default_params() -> Params:
     """Stiffer gains than the single-marble runs: near 90 deg the magnets' own attraction,
     which Eq 16 neglects, dominates the small net forces (physics notes)."""
-    return override(Params(task=TaskParams()), {"control.kp_per_c": -8.0, "control.ki_per_c": -4.0})
+    return override(Params(task=TaskParams()), {"control.kp_per_c": -5.0, "control.ki_per_c": -2.0})
 
 
 def make_world(params: Params):

@@ -212,7 +212,7 @@ class Ctl:
     def update(self, t, x, xd, vd, ad):
         return np.zeros(len(x))
 
-    def saturation(self, a, b):
+    def saturation(self, a, b, saturated=True):
         pass
 
 

@@ -38,7 +38,7 @@ def test_actuator_ranges_match_the_paper(tmp_path_factory):
     a1 = run("setup1", tmp_path_factory)["actuators"]["coil_current_a"]
     assert within(a1["min"], -1.0) and within(a1["max"], 1.2)  # Fig 5c: -1 .. +1.2 A
     a2 = run("setup2", tmp_path_factory)["actuators"]["magnet1_angle_deg"]
-    assert within(a2["p2"], 30.0) and within(a2["p98"], 150.0)  # Fig 6c: mostly 30 .. 150
+    assert within(a2["min"], 30.0) and within(a2["max"], 150.0)  # Fig 6c: mostly 30 .. 150
     m3 = run("setup3", tmp_path_factory)["actuators"]
     for k in ("magnet1_angle_deg", "magnet2_angle_deg"):  # Fig 7c: within 0 .. 90 deg
         assert m3[k]["min"] >= 0.0 and within(m3[k]["max"], 90.0)
