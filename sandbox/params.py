@@ -295,7 +295,7 @@ class Coil(Block):
 
 @dataclass(frozen=True)
 class Magnets(Block):
-    """The permanent magnet(s): point dipoles in the water plane, beside the channel ends."""
+    """The permanent magnet(s) in the water plane, beside the channel ends."""
 
     _prefix = "magnets"
     moment_a_m2: float = p(
@@ -343,6 +343,31 @@ class Magnets(Block):
         "chosen: 1 W at 300 deg/s under load, order of magnitude",
         0.0,
         1.0,
+    )
+    model: str = p(
+        "dipole",
+        "",
+        "plant magnet model: point dipole (closed form) or finite cylinder (magpylib extra)",
+        "the paper's Eq 4 and 6 are the dipole; the cylinder checks the near field",
+        choices=("dipole", "cylinder"),
+    )
+    diameter_m: float = p(
+        0.02,
+        "m",
+        "cylinder diameter (cylinder model; the moment fixes the polarisation)",
+        "physics notes: a 20 x 10 mm N42 cylinder gives about 3.25 A m^2",
+        0.0,
+        1.0,
+        True,
+    )
+    length_m: float = p(
+        0.01,
+        "m",
+        "cylinder length along the moment (Setup 3's half-moment magnets are half as long)",
+        "physics notes",
+        0.0,
+        1.0,
+        True,
     )
 
 

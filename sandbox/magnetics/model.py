@@ -51,8 +51,11 @@ class FieldModel:
         magnets: Sequence[PointDipole],
         coil: UniformCoil | HelmholtzPair,
         material: MarbleMaterial,
+        magnet_backend=None,
     ):
         self.magnets = list(magnets)
+        # None: the closed-form dipoles; else e.g. magpylib_backend.CylinderBackend
+        self.magnet_backend = magnet_backend
         self.coil = coil
         self.material = material
         self.magnet_positions_m = np.array([m.position_m for m in self.magnets]).reshape(-1, 3)
@@ -75,7 +78,11 @@ class FieldModel:
     def field_and_gradient(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Total field (n, 3) in T and Jacobian (n, 3, 3) in T/m at ``points_m`` (n, 3)."""
         pts = np.atleast_2d(np.asarray(points_m, float))
-        if self.n_magnets:
+        if self.n_magnets and self.magnet_backend is not None:
+            B, J = self.magnet_backend.field_and_gradient(
+                pts, self.magnet_positions_m, self._moments
+            )
+        elif self.n_magnets:
             B, J = dipole_field_and_gradient(pts, self.magnet_positions_m, self._moments)
         else:
             B, J = np.zeros((len(pts), 3)), np.zeros((len(pts), 3, 3))
@@ -103,7 +110,7 @@ class FieldModel:
                 raise ParameterError(
                     "marble position",
                     "at a magnet",
-                    "m",
+                    "",
                     "at least 1e-06 m from every magnet's centre",
                 )
 
@@ -170,4 +177,13 @@ def build_field_model(params, setup: int) -> FieldModel:
         coil = HelmholtzPair(c.loop_radius_m, c.turns)
     mk = params.marble
     material = MarbleMaterial(mk.chi, mk.demagnetisation, mk.magnetisation, mk.saturation_t)
-    return FieldModel(magnet_layout(params, setup), coil, material)
+    magnets = magnet_layout(params, setup)
+    backend = None
+    if params.magnets.model == "cylinder":
+        from sandbox.magnetics.magpylib_backend import CylinderBackend
+
+        full = params.magnets.moment_a_m2
+        # a half-moment magnet (Setup 3) is half as long, at the same polarisation
+        lengths = [params.magnets.length_m * m.moment_a_m2 / full for m in magnets]
+        backend = CylinderBackend([params.magnets.diameter_m] * len(magnets), lengths)
+    return FieldModel(magnets, coil, material, backend)

@@ -189,4 +189,6 @@ def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
         return None
     if field_model.material.magnetisation != "linear":
         return None
+    if getattr(field_model, "magnet_backend", None) is not None:
+        return None
     return FastDipoleForce(field_model)
