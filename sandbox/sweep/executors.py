@@ -104,9 +104,12 @@ class DaskExecutor(InProcessExecutor):
         ``LocalCluster(n_workers=workers, threads_per_worker=1, processes=True)``).
     workers : int
         Workers of the local cluster (ignored for an existing scheduler).
+    chunksize : int, optional
+        Runs per Dask task (default: automatic, at most 8).
     """
 
-    def __init__(self, address: str, workers: int | None = None):
+    def __init__(self, address: str, workers: int | None = None, chunksize: int | None = None):
+        self.chunksize = chunksize
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
@@ -135,21 +138,31 @@ class DaskExecutor(InProcessExecutor):
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        """Results as they finish, with a bounded number of tasks in flight.
+
+        Runs are sent in chunks (``chunksize``, default: up to 8, fewer for short sweeps so
+        every worker gets at least 4 chunks): one Dask task per run costs tens of ms of
+        scheduler work on a busy 2-core machine, a sizeable share of a 0.2 s run.
+        """
         from dask.distributed import as_completed
 
-        it = iter(items)
+        todo = list(items)
+        size = self.chunksize or max(1, min(8, len(todo) // (4 * self.workers)))
+        chunks = iter([todo[i : i + size] for i in range(0, len(todo), size)])
         window = 2 * self.workers
-        first = [self.client.submit(fn, x, pure=False)
-                 for _, x in zip(range(window), it, strict=False)]
+        first = [
+            self.client.submit(_run_chunk, fn, c, pure=False)
+            for _, c in zip(range(window), chunks, strict=False)
+        ]
         ac = as_completed(first)
         try:
             for fut in ac:
                 res = fut.result()
                 fut.release()
-                nxt = next(it, _END)
+                nxt = next(chunks, _END)
                 if nxt is not _END:
-                    ac.add(self.client.submit(fn, nxt, pure=False))
-                yield res
+                    ac.add(self.client.submit(_run_chunk, fn, nxt, pure=False))
+                yield from res
         finally:
             ac.clear()
 
@@ -160,6 +173,11 @@ class DaskExecutor(InProcessExecutor):
 
 
 _END = object()
+
+
+def _run_chunk(fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
+    """Run a chunk of items on one Dask worker."""
+    return [fn(x) for x in items]
 
 
 def make_executor(workers: int | None = None, scheduler: str | None = None):
