@@ -94,6 +94,19 @@ class LocalPoolExecutor(InProcessExecutor):
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+LEAN_WORKER_CONFIG = {
+    # Dask's statistical profiler samples every worker thread's stack every 10 ms; for
+    # CPU-bound 0.2 s runs it costs about 15-25 % (measured on 2 cores). Sweeps need no
+    # profiles: sample rarely. The monitors are slowed for the same reason.
+    "distributed.worker.profile.enabled": False,
+    "distributed.worker.profile.interval": "10s",
+    "distributed.worker.profile.cycle": "100s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "5s",
+}
+"""Worker settings for sweeps on a local cluster (set the same on a real cluster's workers)."""
+
+
 class DaskExecutor(InProcessExecutor):
     """A ``dask.distributed`` client: an existing scheduler, or a local cluster.
 
@@ -116,14 +129,18 @@ class DaskExecutor(InProcessExecutor):
             raise ConfigError(DASK_MISSING) from None
         self._cluster = None
         if address == "local":
+            import dask
+
             n = workers or os.cpu_count() or 1
-            self._cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=50,
-            )
+            # the nannies copy the config when they start the workers
+            with dask.config.set(LEAN_WORKER_CONFIG):
+                self._cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=50,
+                )
             self.client = Client(self._cluster)
             self.name = f"dask local cluster ({n} workers)"
         else:
