@@ -103,3 +103,18 @@ def test_docs_parameters_is_current():
 
     path = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
     assert path.read_text() == parameters_markdown(), "run: python -m sandbox.docgen"
+
+
+def test_video_has_one_frame_per_tick(tmp_path):
+    import cv2
+
+    out = tmp_path / "v"
+    assert main(["run", "setup1", "--duration", "1", "--video", "--no-plots", "--quiet",
+                 "--out", str(out)]) == 0
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        ok, frame = cap.read()
+    finally:
+        cap.release()
+    assert ok and frame.shape[2] == 3 and n == 31
