@@ -137,7 +137,12 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``sandbox`` command."""
-    ap = argparse.ArgumentParser(prog="sandbox", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="sandbox",
+        description="Closed-loop control of ferrofluid marbles: the paper's setups and "
+        "experiments in a physics sandbox, and the same controllers on the rig.",
+        epilog="Start with `sandbox list`, `sandbox run setup1`; `sandbox COMMAND --help` for more.",
+    )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("params", help="print every default parameter with its unit and range")
