@@ -141,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sandbox",
         description="Closed-loop control of ferrofluid marbles: the paper's setups and "
         "experiments in a physics sandbox, and the same controllers on the rig.",
-        epilog="Start with `sandbox list`, `sandbox run setup1`; `sandbox COMMAND --help` for more.",
+        epilog="Start with `sandbox list` and `sandbox run setup1`; "
+        "`sandbox COMMAND --help` for more.",
     )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
