@@ -246,7 +246,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
                        n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
                        initial_x_m=initial_positions(scenario))
-        rig._pending = frame
+        rig.prime(frame)
     except BaseException:
         for obj in (camera, driver, trace_fh):
             if obj is not None:

@@ -252,6 +252,11 @@ class RigDriver:
         return False
 
     # ------------------------------------------------------------ commands
+    @property
+    def bad_lines_received(self) -> int:
+        """Received lines dropped by the parser (bad checksum, malformed, over-long...)."""
+        return int(self._parser.bad_frame)
+
     def wait_banner(self) -> Banner:
         """Read lines until the ``READY`` boot banner (no sleeping) and check the protocol.
 

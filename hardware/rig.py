@@ -159,6 +159,11 @@ class RigPlant:
     def max_late_s(self) -> float:
         return self._dc.max_late_s
 
+    def prime(self, frame: Any) -> None:
+        """Keep a frame read before the plant was made (pre-flight) for the first measure."""
+        self._pending = frame
+        self._last_frame_wall = float(self._clock())
+
     def wait_first_frame(self, timeout_s: float) -> Any:
         """Read one frame (pre-flight check); it is kept for the first :meth:`measure`.
 
@@ -384,7 +389,6 @@ class RigPlant:
     def counters(self) -> dict[str, Any]:
         """Overruns, missed frames, reconnects, link errors and friends (for metrics.json)."""
         drv = self.driver
-        parser = getattr(drv, "_parser", None)
         return {
             "ticks": self.ticks,
             "overruns": self.overruns,
@@ -393,6 +397,6 @@ class RigPlant:
             "reconnects": self.reconnects,
             "link_errors": self.link_errors,
             "stale_replies": int(getattr(drv, "stale_replies", 0)),
-            "bad_lines_received": int(parser.bad_frame) if parser is not None else 0,
+            "bad_lines_received": int(getattr(drv, "bad_lines_received", 0)),
             "firmware_events": [getattr(e, "raw", str(e)) for e in getattr(drv, "events", [])],
         }
