@@ -178,7 +178,7 @@ class _RigScenario:
 
 
 def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any]) -> None:
-    from sandbox.tasks.runner import _jsonable
+    from sandbox.tasks.runner import jsonable
 
     p = out / "metrics.json"
     try:
@@ -187,7 +187,7 @@ def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any]) ->
         metrics = dict(base)
     metrics["hardware"] = section
     out.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(_jsonable(metrics), indent=2))
+    p.write_text(json.dumps(jsonable(metrics), indent=2))
 
 
 def _sigterm(signum, frame):  # noqa: ARG001 - signal handler signature

@@ -106,15 +106,16 @@ def _event_dict(e: Any) -> dict[str, Any]:
     return d
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if hasattr(x, "item"):
-        return _jsonable(x.item())
+        return jsonable(x.item())
     return x
 
 
@@ -253,7 +254,7 @@ def run_scenario(
                 "sim_s": sink_rows[-1]["t_s"] if sink_rows else 0.0,
                 **tracking(sink_rows, scenario.controlled)[0],
             }
-            (out / "metrics.json").write_text(json.dumps(_jsonable(partial), indent=2))
+            (out / "metrics.json").write_text(json.dumps(jsonable(partial), indent=2))
             raise
         finally:
             bar.close()
@@ -290,7 +291,7 @@ def run_scenario(
     }
     if scenario.metrics is not None:
         metrics.update(scenario.metrics(rows, res.events, plant))
-    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
+    (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
     if plots and rows:
         from sandbox.plots import plot_run
 
