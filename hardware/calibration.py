@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sandbox.errors import ConfigError, ParameterError
+from sandbox.errors import ConfigError, ParameterError, read_text_file
 
 __all__ = ["CoilFit", "fit_coil", "load_coil_csv"]
 
@@ -138,12 +138,7 @@ def load_coil_csv(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]
         (the message names the file and the line).
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(f"coil file {str(p)!r}: not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"coil file {str(p)!r}: cannot be read ({exc})") from None
+    text = read_text_file(p, "coil file", "utf-8-sig")
     header: list[str] | None = None
     scale = 1.0
     cur: list[float] = []

@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from sandbox.errors import ConfigError, ParameterError, check_range
+from sandbox.errors import ConfigError, ParameterError, check_range, read_text_file
 
 __all__ = [
     "TrackResult",
@@ -772,12 +772,7 @@ class CameraCalibration:
             names the file and the problem).
         """
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ConfigError(f"calibration file {str(p)!r}: not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"calibration file {str(p)!r}: cannot be read ({exc})") from None
+        text = read_text_file(p, "calibration file", "utf-8")
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:

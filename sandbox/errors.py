@@ -102,3 +102,20 @@ def describe_range(
     if lo is None:
         return f"{'<' if hi_open else '<='} {hi:g}"
     return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def read_text_file(path, what: str, encoding: str = "utf-8") -> str:
+    """The text of a user-supplied file, or a one-line :class:`ConfigError` naming it.
+
+    ``what`` names the file's role in the message (``"coil file"``, ``"calibration file"``).
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return p.read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(p)!r}: not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{what} {str(p)!r}: cannot be read ({exc})") from None
+
