@@ -14,8 +14,9 @@ result arrives, so a sweep that is stopped or crashes keeps every finished run, 
 
 where the metrics are the scalars of ``metrics.json`` flattened with dots
 (``actuators.coil_current_a.min``); the events list becomes ``n_events``, ``n_captured`` and
-``event_kinds`` (``"attach:2 captured:1"``). ``wall_s`` and ``realtime_factor`` are the
-only columns that depend on the machine. When a new metric column appears (the first
+``event_kinds`` (``"attach:2 captured:1"``). ``wall_s``, ``realtime_factor`` and ``kernel``
+(``c`` or ``python``, see :mod:`sandbox.world.kernel`) are the only columns that depend on
+the machine. When a new metric column appears (the first
 successful run after failures, or a task metric only some runs report), the file is rewritten
 once with the wider header. At the end the table is also written as ``results.parquet`` when
 pyarrow is installed.
@@ -41,7 +42,7 @@ from sandbox.sweep.spec import RunSpec
 FIXED_COLUMNS = ("run_id", "index", "scenario")
 STATUS_COLUMNS = ("seed", "status", "error")
 #: Metric columns that depend on the machine, not on the run (left out of comparisons).
-MACHINE_COLUMNS = ("wall_s", "realtime_factor")
+MACHINE_COLUMNS = ("wall_s", "realtime_factor", "kernel")
 _SKIP_METRICS = ("events", "scenario", "seed")
 
 

@@ -285,6 +285,8 @@ def run_scenario(
         "sim_s": sim_s,
         "wall_s": wall,
         "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
+        # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
+        "kernel": getattr(plant, "kernel", "rig"),
         "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,

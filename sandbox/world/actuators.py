@@ -32,6 +32,7 @@ from typing import Any
 
 from sandbox.errors import ParameterError, check_finite, check_range
 from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.world.kernel import ffi as _kffi
 
 
 class Actuators:
@@ -76,18 +77,65 @@ class Actuators:
             raise ParameterError("rotating", tuple(rotating), "", f"{self.n_magnets} flags")
         self.rotating = tuple(bool(x) for x in rotating)
         self._keys = tuple(f"magnet{k + 1}" for k in range(self.n_magnets))
-        self._rotating_keys = tuple(k for k, r in zip(self._keys, self.rotating, strict=True) if r)
-        self.commanded_current_a = 0.0
-        self.current_a = 0.0
-        self.commanded_angles_deg: tuple[float, ...] = (0.0,) * self.n_magnets
-        self.angles_deg: tuple[float, ...] = (0.0,) * self.n_magnets
-        self._energy = {"coil": 0.0}
-        for i in range(self.n_magnets):
-            self._energy[f"magnet{i + 1}"] = 0.0
+        # the state lives in a struct that the compiled step kernel advances as well
+        n = max(self.n_magnets, 1)
+        a = self.struct = _kffi.new("fm_act *")
+        self._angles = _kffi.new("double[]", n)
+        self._commanded = _kffi.new("double[]", n)
+        self._e_mag = _kffi.new("double[]", n)
+        self._rot = _kffi.new("int[]", [1 if r else 0 for r in self.rotating] or [0])
+        a.angles, a.commanded_angles, a.e_mag, a.rotating = (
+            self._angles,
+            self._commanded,
+            self._e_mag,
+            self._rot,
+        )
+        a.n_mag = self.n_magnets
+        a.tau, a.slew, a.resistance = self.tau_s, self.slew_a_per_s, self.resistance_ohm
+        a.servo_rate = self.servo_rate_deg_s
+        a.servo_hold = self.servo_hold_w
+        a.servo_move = self.servo_move_j_per_deg
         if initial is not None:
             self.command(initial)
             self.current_a = self.commanded_current_a
             self.angles_deg = self.commanded_angles_deg
+
+    # ------------------------------------------------------------------ state
+    @property
+    def current_a(self) -> float:
+        """Actual coil current in A."""
+        return self.struct.current
+
+    @current_a.setter
+    def current_a(self, v: float) -> None:
+        self.struct.current = v
+
+    @property
+    def commanded_current_a(self) -> float:
+        """Commanded (clipped) coil current in A."""
+        return self.struct.commanded
+
+    @commanded_current_a.setter
+    def commanded_current_a(self, v: float) -> None:
+        self.struct.commanded = v
+
+    @property
+    def angles_deg(self) -> tuple[float, ...]:
+        """Actual magnet angles in deg."""
+        return tuple(self._angles[0 : self.n_magnets])
+
+    @angles_deg.setter
+    def angles_deg(self, v: Sequence[float]) -> None:
+        self._angles[0 : self.n_magnets] = list(v)
+
+    @property
+    def commanded_angles_deg(self) -> tuple[float, ...]:
+        """Commanded magnet angles in deg."""
+        return tuple(self._commanded[0 : self.n_magnets])
+
+    @commanded_angles_deg.setter
+    def commanded_angles_deg(self, v: Sequence[float]) -> None:
+        self._commanded[0 : self.n_magnets] = list(v)
 
     # ------------------------------------------------------------------ commands
     def command(self, cmd: ActuatorCommand) -> None:
@@ -109,9 +157,13 @@ class Actuators:
 
     # ------------------------------------------------------------------ dynamics
     def advance(self, dt_s: float) -> None:
-        """Advance the actuators by ``dt_s`` and add the energy used over the step."""
-        i0 = self.current_a
-        ic = self.commanded_current_a
+        """Advance the actuators by ``dt_s`` and add the energy used over the step.
+
+        ``fm_actuators`` in ``sandbox/world/kernel.c`` is the same arithmetic in C.
+        """
+        st = self.struct
+        i0 = st.current
+        ic = st.commanded
         if i0 != ic:
             if self.tau_s > 0.0:
                 target = ic + (i0 - ic) * math.exp(-dt_s / self.tau_s)
@@ -126,17 +178,17 @@ class Actuators:
             i1 = i0 + d
             if (ic - i1) * (ic - i0) < 0.0:  # never overshoot the command
                 i1 = ic
-            self.current_a = i1
+            st.current = i1
         else:
             i1 = i0
-        self._energy["coil"] += self.resistance_ohm * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
-        if self.n_magnets:
-            if self.angles_deg != self.commanded_angles_deg:
+        st.e_coil += self.resistance_ohm * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
+        n = self.n_magnets
+        if n:
+            ang, com, e = self._angles, self._commanded, self._e_mag
+            if any(ang[k] != com[k] for k in range(n)):
                 step = self.servo_rate_deg_s * dt_s
-                new = []
-                for k, (a, ac) in enumerate(
-                    zip(self.angles_deg, self.commanded_angles_deg, strict=True)
-                ):
+                for k in range(n):
+                    a, ac = ang[k], com[k]
                     d = ac - a
                     if d > step:
                         a1 = a + step
@@ -145,12 +197,12 @@ class Actuators:
                     else:
                         a1 = ac
                     if self.rotating[k]:
-                        self._energy[self._keys[k]] += self.servo_move_j_per_deg * abs(a1 - a)
-                    new.append(a1)
-                self.angles_deg = tuple(new)
+                        e[k] += self.servo_move_j_per_deg * abs(a1 - a)
+                    ang[k] = a1
             hold = self.servo_hold_w * dt_s
-            for key in self._rotating_keys:
-                self._energy[key] += hold
+            for k in range(n):
+                if self.rotating[k]:
+                    e[k] += hold
 
     # ------------------------------------------------------------------ reports
     def state(self) -> dict[str, float]:
@@ -167,10 +219,16 @@ class Actuators:
             out[f"magnet{k + 1}_angle_deg"] = a
         return out
 
+    def _energy(self) -> dict[str, float]:
+        out = {"coil": self.struct.e_coil}
+        for k, key in enumerate(self._keys):
+            out[key] = self._e_mag[k]
+        return out
+
     def energy_j(self) -> dict[str, float]:
         """Energy used so far per actuator in J, plus ``"total"``."""
-        out = dict(self._energy)
-        out["total"] = sum(self._energy.values())
+        out = self._energy()
+        out["total"] = sum(out.values())
         return out
 
     def snapshot(self) -> dict[str, Any]:
@@ -180,11 +238,13 @@ class Actuators:
             i=self.current_a,
             ac=self.commanded_angles_deg,
             a=self.angles_deg,
-            e=dict(self._energy),
+            e=self._energy(),
         )
 
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
         self.commanded_current_a, self.current_a = s["ic"], s["i"]
         self.commanded_angles_deg, self.angles_deg = s["ac"], s["a"]
-        self._energy = dict(s["e"])
+        self.struct.e_coil = s["e"]["coil"]
+        for k, key in enumerate(self._keys):
+            self._e_mag[k] = s["e"][key]

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,17 +28,69 @@ import numpy as np
 from sandbox.control.plant import Measurement
 
 
-@dataclass(frozen=True)
 class Frame:
-    """One exposure: its index, time, marble ids and true and measured positions (m)."""
+    """One exposure: its index, time, marble ids and true and measured positions (m).
 
-    index: int
-    t_s: float
-    ids: tuple[int, ...]
-    x_true_m: np.ndarray
-    y_true_m: np.ndarray
-    x_m: np.ndarray
-    y_m: np.ndarray
+    ``x_true_m``, ``y_true_m``, ``x_m`` and ``y_m`` are (n,) arrays in the order of ``ids``,
+    read-only. The noise is drawn when the frame is exposed; the arrays are made when first
+    read (a frame costs a few us at exposure, whether or not anyone looks at it).
+    """
+
+    __slots__ = ("index", "t_s", "ids", "_xt", "_yt", "_e", "_std", "_p", "_arrays")
+
+    def __init__(
+        self,
+        index: int,
+        t_s: float,
+        ids: tuple[int, ...],
+        x_true: Sequence[float],
+        y_true: Sequence[float],
+        noise: np.ndarray | None,
+        noise_std_m: float,
+        pixel_size_m: float,
+    ):
+        self.index, self.t_s, self.ids = index, t_s, ids
+        self._xt, self._yt = x_true, y_true
+        self._e, self._std, self._p = noise, noise_std_m, pixel_size_m
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    def _make(self) -> tuple[np.ndarray, ...]:
+        if self._arrays is None:
+            xt = np.array(self._xt, float)
+            yt = np.array(self._yt, float)
+            x, y = xt, yt
+            n = xt.size
+            if self._e is not None:
+                e = self._e * self._std
+                x = x + e[:n]
+                y = y + e[n:]
+            p = self._p
+            if p > 0.0:
+                x = np.round(x / p) * p
+                y = np.round(y / p) * p
+            for a in (xt, yt, x, y):
+                a.flags.writeable = False
+            self._arrays = (xt, yt, x, y)
+        return self._arrays
+
+    @property
+    def x_true_m(self) -> np.ndarray:
+        return self._make()[0]
+
+    @property
+    def y_true_m(self) -> np.ndarray:
+        return self._make()[1]
+
+    @property
+    def x_m(self) -> np.ndarray:
+        return self._make()[2]
+
+    @property
+    def y_m(self) -> np.ndarray:
+        return self._make()[3]
+
+    def __repr__(self) -> str:
+        return f"Frame(index={self.index}, t_s={self.t_s!r}, ids={self.ids})"
 
 
 class CameraModel:
@@ -75,29 +126,22 @@ class CameraModel:
         """Exposure time of frame ``index``, in s."""
         return index / self.fps
 
-    def _measure(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        n = x.size
+    def _expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+        n = len(xt)
+        e = None
         if self.noise_std_m > 0.0 and n:
-            e = self.rng.standard_normal(2 * n) * self.noise_std_m
-            x = x + e[:n]
-            y = y + e[n:]
-        p = self.pixel_size_m
-        if p > 0.0:
-            x = np.round(x / p) * p
-            y = np.round(y / p) * p
-        return x, y
+            e = self.rng.standard_normal(2 * n)
+        return Frame(index, index / self.fps, ids, xt, yt, e, self.noise_std_m, self.pixel_size_m)
 
     def capture(self, ids: Sequence[int], x_m: Sequence[float], y_m: Sequence[float]) -> Frame:
         """Expose the next frame with the true positions at its exposure time."""
-        xt = np.array(x_m, float)
-        yt = np.array(y_m, float)
+        xt = [float(v) for v in x_m]
+        yt = [float(v) for v in y_m]
         ids = tuple(ids)
         if self.next_index == 0 and self.prefill:
             for k in range(-self.latency_frames, 0):
-                xm, ym = self._measure(xt, yt)
-                self._frames.append(Frame(k, k / self.fps, ids, xt, yt, xm, ym))
-        xm, ym = self._measure(xt, yt)
-        f = Frame(self.next_index, self.next_index / self.fps, ids, xt, yt, xm, ym)
+                self._frames.append(self._expose(k, ids, xt, yt))
+        f = self._expose(self.next_index, ids, xt, yt)
         self._frames.append(f)
         self.next_index += 1
         return f

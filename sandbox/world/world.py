@@ -43,6 +43,15 @@ Each step of ``dt`` (``sim.dt_s``):
    steps: its solver resolves contacts (walls, housings, needle, marble-marble) and
    attachment joints on the end-of-step velocity, which is then the true velocity.
 
+Steps 1 (magnetic force of the plain-float model), 2 and 3, the read-back, the hard-wall
+guard, the capture test and the actuator dynamics run in the compiled kernel
+(:mod:`sandbox.world.kernel`) when a C compiler is there, with the same arithmetic in the same
+order as the Python path (same bits; ``World(kernel=...)`` chooses). Capillarity, the
+disturbance, the induced marble-marble force, the numpy field model (Langevin, finite loops,
+magpylib), bonds and the needle stay in Python around it. ``advance_to`` hands whole runs of
+steps between camera frames to the kernel when nothing needs Python in between (one marble,
+no needle, no disturbance).
+
 This is unconditionally stable for the drag; contacts need ``dt`` well below the relaxation
 time: ``dt <= min(DT_MAX_S, DT_RELAX_FRACTION * min(m / c))`` (0.01 s and 0.1 m/c), checked
 when the world or a marble is made and for any explicit ``step(dt_s)``.
@@ -105,13 +114,15 @@ import pymunk
 from scipy.special import k1
 
 from sandbox.control.plant import Measurement
-from sandbox.errors import ParameterError, UnknownParameterError, check_finite
+from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, check_finite
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.params import Params, default_params
+from sandbox.world import kernel as _kernel
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel
 from sandbox.world.capillary import capillary_length_m, sigma, washburn_volume_m3
-from sandbox.world.fastfield import fast_kernel_for, near_pairs
+from sandbox.world.fastfield import MU0, fast_kernel_for, near_pairs
+from sandbox.world.kernel import ffi as _kffi
 
 try:  # pymunk's own C accessors: the Body properties wrap exactly these calls
     from pymunk._chipmunk_cffi import lib as _cp
@@ -136,6 +147,13 @@ FERROFLUID = "ferrofluid"
 LIQUID = "liquid"
 
 _MARBLE, _WALL, _HOUSING, _NEEDLE = 1, 2, 3, 4
+_KERNEL_FN_TYPES = {
+    "space_step": "void(*)(void *, double)",
+    "set_pos": "void(*)(void *, fm_vect)",
+    "set_vel": "void(*)(void *, fm_vect)",
+    "get_pos": "fm_vect(*)(void *)",
+    "get_vel": "fm_vect(*)(void *)",
+}
 _TO_E = 1.0 / L_UNIT_M  # m -> mm, m/s -> mm/s
 _FROM_E = L_UNIT_M
 
@@ -172,14 +190,48 @@ class Event:
     data: dict[str, Any] = field(default_factory=dict)
 
 
+# per-marble state the step reads and writes; it lives in a cffi struct (see
+# sandbox.world.kernel) that the compiled kernel and the Python path share
+_HOT = (
+    "x",
+    "y",
+    "px",
+    "py",
+    "vx",
+    "vy",
+    "vmx",
+    "vmy",
+    "fmx",
+    "fmy",
+    "fcx",
+    "fcy",
+    "fdx",
+    "fdy",
+    "fex",
+    "fey",
+    "c",
+    "mass",
+    "radius",
+    "magvol",
+    "decay",
+    "meanfac",
+    "dt_cache",
+)
+
+
 class _Marble:
-    """Per-marble state (SI floats) plus its pymunk body and shape."""
+    """Per-marble state (SI floats) plus its pymunk body and shape.
+
+    The hot fields (``_HOT``, ``captured``) are properties over the struct ``s``; the step
+    itself works on ``s`` directly.
+    """
 
     __slots__ = (
         "id",
         "kind",
         "body",
         "shape",
+        "s",
         "volume",
         "volume0",
         "density",
@@ -188,55 +240,59 @@ class _Marble:
         "chi_eff",
         "mag_scale",
         "sigma",
-        "radius",
-        "mass",
-        "c",
-        "x",
-        "y",
-        "px",
-        "py",
-        "vx",
-        "vy",
-        "vmx",
-        "vmy",
-        "fmx",
-        "fmy",
-        "fcx",
-        "fcy",
-        "fdx",
-        "fdy",
-        "fex",
-        "fey",
-        "dt_cache",
-        "decay",
-        "meanfac",
         "needle_raw",
         "needle_force",
         "penetrated",
         "extracting",
         "t_pen",
-        "captured",
     )
 
     def __init__(self) -> None:
-        self.dt_cache = -1.0
-        self.decay = self.meanfac = 1.0
-        self.fmx = self.fmy = self.fcx = self.fcy = 0.0
-        self.fdx = self.fdy = self.fex = self.fey = 0.0
-        self.vmx = self.vmy = 0.0
+        self.s = _kffi.new("fm_marble *")
+        self.s.dt_cache = -1.0
+        self.s.decay = self.s.meanfac = 1.0
+        self.mag_scale = 0.0
         self.needle_raw = 0.0
         self.needle_force = 0.0
         self.penetrated = False
         self.extracting = False
         self.t_pen = math.nan
-        self.captured = False
+
+    @property
+    def captured(self) -> bool:
+        return bool(self.s.captured)
+
+    @captured.setter
+    def captured(self, v: bool) -> None:
+        self.s.captured = 1 if v else 0
 
     def set_volume(self, v: float) -> None:
+        s = self.s
         self.volume = v
-        self.radius = (3.0 * v / (4.0 * math.pi)) ** (1.0 / 3.0)
-        self.mass = self.density * v
-        self.c = 6.0 * math.pi * self.beta * self.radius * self.viscosity
-        self.dt_cache = -1.0
+        s.radius = (3.0 * v / (4.0 * math.pi)) ** (1.0 / 3.0)
+        s.mass = self.density * v
+        s.c = 6.0 * math.pi * self.beta * s.radius * self.viscosity
+        s.magvol = v * self.mag_scale
+        s.dt_cache = -1.0
+
+
+def _hot_property(name: str) -> property:
+    def get(self: _Marble) -> float:
+        return getattr(self.s, name)
+
+    def put(self: _Marble, v: float) -> None:
+        setattr(self.s, name, v)
+
+    return property(get, put)
+
+
+for _name in _HOT:
+    setattr(_Marble, _name, _hot_property(_name))
+# what a snapshot keeps of a marble
+_MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape", "s")) + (
+    *_HOT,
+    "captured",
+)
 
 
 class World:
@@ -248,7 +304,8 @@ class World:
         The parameter tree (default :func:`sandbox.params.default_params`).
     field_model : FieldModel, optional
         Magnetic model (``sandbox.magnetics.model.build_field_model``); None = no magnetic
-        force and no magnets.
+        force and no magnets. The world evaluates it with the actual actuator values; its own
+        actuator state afterwards is not part of the interface (the kernel does not set it).
     rng : numpy.random.Generator, optional
         The run's one generator; default ``numpy.random.default_rng(seed)``.
     seed : int, optional
@@ -265,6 +322,10 @@ class World:
         Use the plain-float twin of the field model's force (:mod:`sandbox.world.fastfield`)
         when it applies (point dipoles, uniform coil, linear law); it agrees to rounding and
         is ~10-30 times cheaper per step.
+    kernel : {"auto", "c", "python"}
+        Who does the per-step arithmetic: the compiled kernel (:mod:`sandbox.world.kernel`),
+        the Python path, or ``"auto"`` (``FM_SANDBOX_KERNEL`` if set, else C when a compiler
+        is there). Both give the same bits; C is several times faster.
     """
 
     def __init__(
@@ -279,6 +340,7 @@ class World:
         initial_command: ActuatorCommand | None = None,
         camera_prefill: bool = True,
         fast_field: bool = True,
+        kernel: str = "auto",
     ):
         self.params = params if params is not None else default_params()
         p = self.params
@@ -303,6 +365,8 @@ class World:
         self._magnet_xy = [(float(q[0]), float(q[1])) for q in self.magnet_positions_m]
         self.actuators = Actuators(p, n_mag, rotating_magnets, resistance_ohm, initial_command)
         self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
+        self._frame_t = self.camera.next_frame_time_s  # when the next frame is due, s
+        self._frame_tol = 1e-6 * self.dt_s
         # capillarity
         cp, ch = p.capillary, p.channel
         self._lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
@@ -336,6 +400,7 @@ class World:
         self.events: list[Event] = []
         self._events_popped = 0
         self._space = self._make_space()
+        self._kernel_setup(kernel)
 
     # ================================================================== construction
     def _make_space(self) -> pymunk.Space:
@@ -432,6 +497,8 @@ class World:
         else:
             m.chi_eff = 0.0
             m.mag_scale = 0.0
+        m.s.magvol = m.volume * m.mag_scale
+        m.s.ferro = 1 if kind == FERROFLUID else 0
         m.sigma = sigma(m.density / self.params.channel.water_density_kg_m3, blk.contact_angle_deg)
         hw, hl = self.half_width_m, self.half_length_m
         if r > hw:
@@ -500,6 +567,7 @@ class World:
         self._by_shape[shape] = m
         if kind == FERROFLUID:
             self._fms.append(m)
+        self._kernel_bind()
         return m.id
 
     def add_ferrofluid_marble(
@@ -572,6 +640,7 @@ class World:
         seg.elasticity = 0.0
         self._space.add(seg)
         self._needle_shape = seg
+        self._kernel_bind()
 
     @property
     def has_needle(self) -> bool:
@@ -615,9 +684,15 @@ class World:
     def step(self, dt_s: float | None = None) -> None:
         """One physics step of ``dt_s`` (default ``sim.dt_s``)."""
         if dt_s is None:
-            self._step(self.dt_s)
+            dt = self.dt_s
+            if self._kfast:
+                r = self._kstep(self._kw, dt)
+                if r:
+                    self._kernel_flags(r, dt)
+            else:
+                self._step(dt)
             self._n_since += 1
-            self._t = self._t_anchor + self._n_since * self.dt_s
+            self._t = self._t_anchor + self._n_since * dt
         else:
             dt = self._check_dt(dt_s, self.dt_max_s())
             self._step(dt)
@@ -625,7 +700,8 @@ class World:
             self._n_since = 0
             self._t = self._t_anchor
         self.n_steps += 1
-        self._capture_due()
+        if self._frame_t <= self._t + self._frame_tol:  # _capture_due's test, cached
+            self._capture_due()
 
     def advance_to(self, t_s: float) -> None:
         """Step until plant time ``t_s``.
@@ -640,19 +716,197 @@ class World:
         if t_s < self._t - tol:
             raise ParameterError("t_s", t_s, "s", f">= current time {self._t:.9g}")
         while self._t + dt <= t_s + tol:
-            self.step()
+            if self._kfast:
+                self._kernel_run(t_s + tol)
+            else:
+                self.step()
         rest = t_s - self._t
         if rest > tol:
             self.step(rest)
 
+    def _kernel_run(self, t_end: float) -> None:
+        """Whole steps in one kernel call, up to ``t_end`` or the next camera frame.
+
+        The same steps as calling :meth:`step` in a loop (time on the same grid, the frame
+        taken after the same step).
+        """
+        dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
+        # whole steps that fit: the largest k with a + (n0 + k) dt <= t_end
+        k = max(int((t_end - a) / dt) - n0, 1)
+        while a + (n0 + k + 1) * dt <= t_end:
+            k += 1
+        while k > 1 and not a + (n0 + k) * dt <= t_end:
+            k -= 1
+        # and not past the step that makes a frame due (it is taken after that step)
+        frame = self.camera.next_frame_time_s - 1e-6 * dt
+        j = max(int((frame - a) / dt) - n0, 1)
+        while j > 1 and a + (n0 + j - 1) * dt >= frame:
+            j -= 1
+        while not a + (n0 + j) * dt >= frame:
+            j += 1
+        r = self._krun(self._kw, dt, min(k, j))
+        taken, flags = r >> 8, r & 0xFF
+        self._n_since = n0 + taken
+        self.n_steps += taken
+        if flags & _kernel.FM_CAPTURED:
+            # reported at the end of the step that raised it, as the Python path does
+            self._t = a + (self._n_since - 1) * dt
+            self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
+        self._t = a + self._n_since * dt
+        if flags & _kernel.FM_AT_MAGNET:
+            self._at_magnet()
+        self._capture_due()
+
+    def _kernel_flags(self, r: int, dt: float) -> None:
+        if r & _kernel.FM_AT_MAGNET:
+            self._at_magnet()
+        if r & _kernel.FM_CAPTURED:
+            for m in self._marbles:
+                if m.captured and m.id not in self._captured_ids:
+                    self._captured_ids.add(m.id)
+                    self._captures.append(m.id)
+            if self._kfast:  # otherwise _after reports them
+                t_end = self._t + dt
+                for i in self._captures:
+                    self.events.append(Event(t_end, "captured", {"id": i}))
+                self._captures.clear()
+
+    @staticmethod
+    def _at_magnet() -> None:
+        raise ParameterError(
+            "marble position",
+            "at a magnet",
+            "m",
+            "at least 1e-06 m from every magnet's centre",
+        )
+
+    # ------------------------------------------------------------------ kernel binding
+    def _kernel_bind(self) -> None:
+        """(Re)build the compiled kernel's view of the world after a change of structure."""
+        self._kfast = False
+        lib = self._klib
+        if lib is None:
+            return
+        kw = self._kw
+        ms = self._marbles
+        self._karr = _kffi.new("fm_marble *[]", max(len(ms), 1))
+        for i, m in enumerate(ms):
+            m.s.body = _kffi.cast("void *", self._kaddr(m.body))
+            self._karr[i] = m.s
+        kw.n = len(ms)
+        kw.marbles = self._karr
+        fms = self._fms
+        self._mag_in_c = self._fast is not None and not (self._interact and len(fms) > 1)
+        kw.mag_in_c = 1 if self._mag_in_c else 0
+        kw.needle = 1 if self._needle_shape is not None else 0
+        kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
+        self._py_forces = (
+            (self.field_model is not None and bool(fms) and not self._mag_in_c)
+            or len(ms) > 1
+            or self._dist_std > 0.0
+        )
+        self._kdirty = True  # new bodies: pymunk's own step checks them once
+
+    def _kernel_refresh(self) -> None:
+        """Whether the next steps can go to the kernel without any Python around them."""
+        self._kfast = (
+            self._klib is not None
+            and not self._kdirty
+            and not self._py_forces
+            and len(self._marbles) <= 1
+            and self._needle_shape is None
+        )
+
+    def _kernel_setup(self, kernel: str | None) -> None:
+        lib = _kernel.resolve(kernel)
+        ptr = _kernel.pymunk_pointers() if lib is not None else None
+        if lib is not None and (ptr is None or not _FAST_BODY_IO):
+            if kernel == "c":  # pragma: no cover - another pymunk layout
+                raise ConfigError("kernel = 'c': this pymunk's layout is not supported")
+            lib = None
+        self._klib = lib
+        self._kfast = self._kdirty = self._mag_in_c = False
+        self._py_forces = True
+        self._captured_ids: set[int] = set()
+        if lib is None:
+            return
+        self._kstep, self._krun = lib.fm_step, lib.fm_run
+        kw = self._kw = _kffi.new("fm_world *")
+        for name, addr in ptr.items():
+            setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
+        kw.space = _kffi.cast("void *", self._kaddr(self._space))
+        kw.act = self.actuators.struct
+        n_mag = len(self.magnet_positions_m)
+        kw.n_mag = n_mag
+        pos = [float(c) for c in self.magnet_positions_m.ravel()]
+        self._kmag = _kffi.new("double[]", pos or [0.0])
+        kw.mag_pos = self._kmag
+        self._kmom = _kffi.new("double[]", max(3 * n_mag, 1))
+        kw.moments = self._kmom
+        fast = self._fast
+        strength = fast.magnitudes if fast is not None else [0.0] * n_mag
+        self._kstr = _kffi.new("double[]", list(strength) or [0.0])
+        kw.mag_strength = self._kstr
+        if fast is not None:
+            kw.k_t_per_a = fast.k_t_per_a
+            kw.chi_eff = fast.chi_eff
+        kw.mu0 = MU0
+        kw.hw, kw.hl = self.half_width_m, self.half_length_m
+        kw.tol = 2.0 * COLLISION_SLOP_M
+        kw.housing_half = self.params.magnets.housing_half_m
+        kw.slop2 = 2.0 * COLLISION_SLOP_M
+        kw.to_e, kw.from_e = _TO_E, _FROM_E
+        self._kernel_bind()
+
+    @staticmethod
+    def _kaddr(obj: Any) -> int:
+        """Address of a pymunk object's C struct (Body._body, Space._space)."""
+        from pymunk._chipmunk_cffi import ffi as pffi
+
+        raw = obj._body if isinstance(obj, pymunk.Body) else obj._space
+        return int(pffi.cast("uintptr_t", raw))
+
+    @property
+    def kernel(self) -> str:
+        """``"c"`` when the compiled kernel steps this world, else ``"python"``."""
+        return "c" if self._klib is not None else "python"
+
     def _step(self, dt: float) -> None:
-        marbles = self._marbles
+        lib = self._klib
+        if lib is None:
+            self._step_py(dt)
+            return
         self._cur_dt = dt
+        if self._py_forces:
+            self._forces_py(dt, magnetic=not self._mag_in_c)
+        if self._kdirty:
+            r = lib.fm_pre(self._kw, dt)
+            if r:
+                self._kernel_flags(r, dt)
+            self._space.step(dt)
+            r = lib.fm_post(self._kw, dt, 1)
+            self._kdirty = False
+            self._kernel_refresh()
+        else:
+            r = self._kstep(self._kw, dt)
+        if r:
+            self._kernel_flags(r, dt)
+        self._after(dt, self._t + dt)
+
+    def _step_py(self, dt: float) -> None:
+        self._cur_dt = dt
+        self._forces_py(dt, magnetic=True)
+        self._kinematics_py(dt)
+        self._after(dt, self._t + dt)
+        self.actuators.advance(dt)
+
+    def _forces_py(self, dt: float, magnetic: bool) -> None:
+        marbles = self._marbles
         half = 0.5 * dt
         act = self.actuators
         # ---- magnetic force (one call for all ferrofluid marbles)
         fms = self._fms
-        if self.field_model is not None and fms:
+        if magnetic and self.field_model is not None and fms:
             key = (act.current_a, act.angles_deg)
             fast = self._fast
             if key != self._last_act:
@@ -661,14 +915,12 @@ class World:
                     fast.set_actuators(act.current_a, act.angles_deg)
                 self._last_act = key
             if fast is not None and len(fms) == 1:
-                m = fms[0]
-                m.fmx, m.fmy, _ = fast.force(
-                    m.x + m.vx * half, m.y + m.vy * half, 0.0, m.volume * m.mag_scale
-                )
+                s = fms[0].s
+                s.fmx, s.fmy, _ = fast.force(s.x + s.vx * half, s.y + s.vy * half, 0.0, s.magvol)
             elif fast is not None:
                 f = fast.forces(
                     [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
-                    [m.volume * m.mag_scale for m in fms],
+                    [m.magvol for m in fms],
                     self._interact,
                     self._icut,
                 )
@@ -676,7 +928,7 @@ class World:
                     m.fmx, m.fmy = fi[0], fi[1]
             else:
                 pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
-                vol = np.array([m.volume * m.mag_scale for m in fms])
+                vol = np.array([m.magvol for m in fms])
                 if self._interact:
                     f = self.field_model.marble_forces(
                         pts, vol, interactions=True, cutoff_m=self._icut
@@ -700,26 +952,30 @@ class World:
             for i, m in enumerate(marbles):
                 m.fdx = m.fdx * a + s * e[2 * i]
                 m.fdy = m.fdy * a + s * e[2 * i + 1]
+
+    def _kinematics_py(self, dt: float) -> None:
+        marbles = self._marbles
         # ---- exact drag + inertia for the constant force; pymunk gets the mean velocity
         fast_io = _FAST_BODY_IO
         for m in marbles:
-            if m.dt_cache != dt:
-                kdt = m.c / m.mass * dt
-                m.decay = math.exp(-kdt)
-                m.meanfac = -math.expm1(-kdt) / kdt
-                m.dt_cache = dt
-            c = m.c
-            vix = (m.fmx + m.fcx + m.fdx + m.fex) / c
-            viy = (m.fmy + m.fcy + m.fdy + m.fey) / c
-            dx, dy = m.vx - vix, m.vy - viy
-            vex = vix + dx * m.decay
-            vey = viy + dy * m.decay
-            m.vmx = vmx = vix + dx * m.meanfac
-            m.vmy = vmy = viy + dy * m.meanfac
+            s = m.s
+            if s.dt_cache != dt:
+                kdt = s.c / s.mass * dt
+                s.decay = math.exp(-kdt)
+                s.meanfac = -math.expm1(-kdt) / kdt
+                s.dt_cache = dt
+            c = s.c
+            vix = (s.fmx + s.fcx + s.fdx + s.fex) / c
+            viy = (s.fmy + s.fcy + s.fdy + s.fey) / c
+            dx, dy = s.vx - vix, s.vy - viy
+            vex = vix + dx * s.decay
+            vey = viy + dy * s.decay
+            s.vmx = vmx = vix + dx * s.meanfac
+            s.vmy = vmy = viy + dy * s.meanfac
             # pymunk moves the body by v dt with the velocity it is given; give it v_end (what
             # contacts and joints must act on) and pre-shift the position so that the step's
             # displacement is the exact v_mean dt.
-            pos = (m.px + (vmx - vex) * dt * _TO_E, m.py + (vmy - vey) * dt * _TO_E)
+            pos = (s.px + (vmx - vex) * dt * _TO_E, s.py + (vmy - vey) * dt * _TO_E)
             vel = (vex * _TO_E, vey * _TO_E)
             if fast_io:
                 cpb = m.body._body
@@ -735,36 +991,39 @@ class World:
         tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
         housings = self._housings
         for m in marbles:
-            old_x = m.x
+            s = m.s
+            old_x = s.x
             if fast_io:
                 cpb = m.body._body
                 v = _cp_get_vel(cpb)
                 vx, vy = v.x, v.y
                 q = _cp_get_pos(cpb)
-                m.px, m.py = q.x, q.y
+                s.px, s.py = q.x, q.y
             else:
                 vx, vy = m.body.velocity
-                m.px, m.py = m.body.position
-            m.vx, m.vy = vx * _FROM_E, vy * _FROM_E
-            m.x, m.y = m.px * _FROM_E, m.py * _FROM_E
+                s.px, s.py = m.body.position
+            s.vx, s.vy = vx * _FROM_E, vy * _FROM_E
+            s.x, s.y = s.px * _FROM_E, s.py * _FROM_E
             # hard-wall guard: a marble so fast that it crossed a wall (or the needle tip) in
             # one step, where pymunk cannot see the contact, is put back against it.
-            r = m.radius
+            r = s.radius
+            x, y = s.x, s.y
             if (
-                abs(m.x) > hl - r + tol
-                or abs(m.y) > hw - r + tol
+                abs(x) > hl - r + tol
+                or abs(y) > hw - r + tol
                 or (
                     needle
                     and old_x < tip
-                    and abs(m.y) < r
-                    and m.x > tip - math.sqrt(r * r - m.y * m.y) + tol
+                    and abs(y) < r
+                    and x > tip - math.sqrt(r * r - y * y) + tol
                 )
             ):
                 self._guard(m, old_x, tip if needle else None)
-            if housings and not m.captured:
+            if housings and not s.captured:
                 self._check_capture(m)
-        t_end = self._t + dt
-        # ---- attachments
+
+    def _after(self, dt: float, t_end: float) -> None:
+        """Bookkeeping after the engine's step: bonds, captures, the needle."""
         if self._joints:
             self._check_detach(dt, t_end)
         if self._touch:
@@ -773,10 +1032,8 @@ class World:
             for i in self._captures:
                 self.events.append(Event(t_end, "captured", {"id": i}))
             self._captures.clear()
-        # ---- needle
         if self._needle_shape is not None:
             self._needle_update(dt, t_end)
-        act.advance(dt)
 
     def _guard(self, m: _Marble, old_x: float, tip: float | None) -> None:
         hw, hl, r = self.half_width_m, self.half_length_m, m.radius
@@ -806,6 +1063,7 @@ class World:
             dy = max(abs(m.y - py) - h, 0.0)
             if dx * dx + dy * dy <= reach * reach:
                 m.captured = True
+                self._captured_ids.add(m.id)
                 self._captures.append(m.id)
                 return
 
@@ -917,16 +1175,19 @@ class World:
 
     def _capture_due(self) -> None:
         cam = self.camera
-        tol = 1e-6 * self.dt_s
+        tol = self._frame_tol
         if cam.next_frame_time_s > self._t + tol:
+            self._frame_t = cam.next_frame_time_s
             return
         # frames are taken on the step grid: a frame time inside a step gets the state at the
         # end of that step; with a whole number of steps per frame this is exact.
-        ids = [m.id for m in self._marbles]
-        xs = [m.x for m in self._marbles]
-        ys = [m.y for m in self._marbles]
+        ms = self._marbles
+        ids = [m.id for m in ms]
+        xs = [m.s.x for m in ms]
+        ys = [m.s.y for m in ms]
         while cam.next_frame_time_s <= self._t + tol:
             cam.capture(ids, xs, ys)
+        self._frame_t = cam.next_frame_time_s
 
     # ================================================================== plant interface
     def measure(self) -> Measurement:
@@ -1021,7 +1282,7 @@ class World:
         """The world's state as plain values (not the pymunk space): see :meth:`restore`."""
         ms = {}
         for m in self._marbles:
-            ms[m.id] = {k: getattr(m, k) for k in _Marble.__slots__ if k not in ("body", "shape")}
+            ms[m.id] = {k: getattr(m, k) for k in _MARBLE_STATE}
         return {
             "t": (self._t, self._t_anchor, self._n_since, self.n_steps),
             "marbles": ms,
@@ -1080,6 +1341,7 @@ class World:
         self.needle_volume_m3 = s["needle_volume_m3"]
         self.actuators.restore(s["actuators"])
         self.camera.restore(s["camera"])
+        self._frame_t = self.camera.next_frame_time_s
         self.rng.bit_generator.state = copy.deepcopy(s["rng"])
         del self.events[s["n_events"] :]
         self._events_popped = min(s["events_popped"], len(self.events))
@@ -1088,6 +1350,8 @@ class World:
         self._captures.clear()
         for m in self._marbles:
             self._space.reindex_shapes_for_body(m.body)
+        self._captured_ids = {m.id for m in self._marbles if m.captured}
+        self._kernel_bind()
 
     @classmethod
     def for_setup(cls, params: Params, setup: int, **kwargs: Any) -> World:

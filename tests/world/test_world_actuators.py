@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from _world_helpers import params
@@ -81,17 +79,24 @@ def test_energy_constant_current_and_servos():
                                   "magnet2_angle_deg": 90.0}
 
 
-def test_world_feeds_actual_values_to_the_field_model():
+@pytest.mark.parametrize("kernel", ["c", "python"])
+def test_world_forces_use_the_actual_actuator_values(kernel):
+    """The magnetic force of a step is the field model's at the start-of-step actuator values
+    (lagging the command) and the mid-step position, on both step paths."""
     p = params()
-    fm = build_field_model(p, 1)
-    w = World(p, fm)
-    w.add_ferrofluid_marble(0.0)
-    w.apply(ActuatorCommand(1.0, (0.0,)))
-    w.step()  # forces use the state at the start of the step: I = 0
-    assert fm.coil.current_a == 0.0
-    w.step()
-    i_actual = w.actuator_state()["coil_current_a"]
-    assert 0 < i_actual < 1.0
-    w.step()
-    assert fm.coil.current_a == i_actual
-    assert not math.isnan(w.forces()["magnetic"][0, 0])
+    fm = build_field_model(p, 2)
+    w = World(p, fm, kernel=kernel)
+    w.add_ferrofluid_marble(0.01)
+    w.apply(ActuatorCommand(1.0, (60.0,)))
+    ref = build_field_model(p, 2)
+    dt = w.dt_s
+    seen = []
+    for _ in range(5):
+        st, act = w.state(), w.actuator_state()
+        w.step()
+        ref.set_actuators(act["coil_current_a"], (act["magnet1_angle_deg"],))
+        pt = [[st["x_m"][0] + st["vx_m_s"][0] * dt / 2, st["y_m"][0] + st["vy_m_s"][0] * dt / 2, 0]]
+        f = ref.marble_forces(np.array(pt), np.array([p.marble.volume_m3]))[0, :2]
+        np.testing.assert_allclose(w.forces()["magnetic"][0], f, rtol=1e-11, atol=0.0)
+        seen.append(act["coil_current_a"])
+    assert seen[0] == 0.0 and 0.0 < seen[-1] < 1.0  # the lag is really there

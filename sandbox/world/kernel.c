@@ -1,0 +1,301 @@
+/* The world's physics step in C: the same arithmetic as the Python path of
+ * sandbox/world/world.py (World._step_py, Actuators.advance, FastDipoleForce.force_and_field),
+ * in the same order, so that both give the same bits. Compiled by sandbox/world/kernel.py with
+ * -ffp-contract=off and without -ffast-math; loaded with cffi in ABI mode (no Python headers).
+ * Keep the struct layouts in step with CDEF in kernel.py.
+ *
+ * pymunk's own C functions (cpSpaceStep, cpBodySet/GetPosition, cpBodySet/GetVelocity) are
+ * reached through the pointers that kernel.py takes from pymunk's cffi module: exactly what
+ * pymunk's Python properties call.
+ */
+#include <math.h>
+
+typedef struct { double x, y; } fm_vect;
+typedef void (*fm_space_step_fn)(void *space, double dt);
+typedef void (*fm_set_vect_fn)(void *body, fm_vect v);
+typedef fm_vect (*fm_get_vect_fn)(void *body);
+
+typedef struct {
+    double x, y, px, py, vx, vy, vmx, vmy;
+    double fmx, fmy, fcx, fcy, fdx, fdy, fex, fey;
+    double c, mass, radius, magvol, decay, meanfac, dt_cache;
+    int captured, ferro;
+    void *body;
+} fm_marble;
+
+typedef struct {
+    double current, commanded, tau, slew, resistance;
+    double servo_rate, servo_hold, servo_move;
+    double e_coil;
+    int n_mag;
+    double *angles, *commanded_angles, *e_mag;
+    int *rotating;
+} fm_act;
+
+typedef struct {
+    int n, mag_in_c, n_mag, needle;
+    fm_marble **marbles;
+    fm_act *act;
+    double *mag_pos;      /* (n_mag, 3), m */
+    double *mag_strength; /* (n_mag,), A m^2 */
+    double *moments;      /* (n_mag, 3) scratch */
+    double k_t_per_a, chi_eff, mu0;
+    double hw, hl, tol, tip, housing_half, slop2, to_e, from_e;
+    void *space;
+    fm_space_step_fn space_step;
+    fm_set_vect_fn set_pos, set_vel;
+    fm_get_vect_fn get_pos, get_vel;
+} fm_world;
+
+#define FM_CAPTURED 1
+#define FM_AT_MAGNET 2
+
+/* FastDipoleForce.force_and_field for one point, z = 0; the force's x and y. */
+static int fm_force(const fm_world *w, double x, double y, double volume, double *fx, double *fy)
+{
+    const double pi = 3.141592653589793;
+    double bx = 0.0, by = 0.0, bz = w->k_t_per_a * w->act->current;
+    double j00 = 0.0, j01 = 0.0, j02 = 0.0, j11 = 0.0, j12 = 0.0, j22 = 0.0;
+    double c0 = w->mu0 / (4.0 * pi);
+    double z = 0.0;
+    for (int k = 0; k < w->n_mag; k++) {
+        const double *p = w->mag_pos + 3 * k;
+        const double *m = w->moments + 3 * k;
+        double mx = m[0], my = m[1], mz = m[2];
+        double dx = x - p[0], dy = y - p[1], dz = z - p[2];
+        double r = sqrt(dx * dx + dy * dy + dz * dz);
+        if (r < 1e-6)
+            return FM_AT_MAGNET;
+        double inv = 1.0 / r;
+        double ux = dx * inv, uy = dy * inv, uz = dz * inv;
+        double mu = mx * ux + my * uy + mz * uz;
+        double c3 = c0 * inv * inv * inv;
+        bx += c3 * (3.0 * ux * mu - mx);
+        by += c3 * (3.0 * uy * mu - my);
+        bz += c3 * (3.0 * uz * mu - mz);
+        double c4 = 3.0 * c0 * inv * inv * inv * inv;
+        double f5 = 5.0 * mu;
+        j00 += c4 * (2.0 * mx * ux + mu - f5 * ux * ux);
+        j11 += c4 * (2.0 * my * uy + mu - f5 * uy * uy);
+        j22 += c4 * (2.0 * mz * uz + mu - f5 * uz * uz);
+        j01 += c4 * (mx * uy + ux * my - f5 * ux * uy);
+        j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz);
+        j12 += c4 * (my * uz + uy * mz - f5 * uy * uz);
+    }
+    (void)j22;
+    double s = w->chi_eff * volume / w->mu0;
+    *fx = s * (bx * j00 + by * j01 + bz * j02);
+    *fy = s * (bx * j01 + by * j11 + bz * j12);
+    return 0;
+}
+
+/* Forces (magnetic, when mag_in_c), exact drag, and the bodies' new velocity and pre-shifted
+ * position. Returns FM_AT_MAGNET if a marble sits on a magnet's centre (nothing written). */
+int fm_pre(fm_world *w, double dt)
+{
+    double half = 0.5 * dt;
+    if (w->mag_in_c) {
+        const double pi = 3.141592653589793;
+        for (int k = 0; k < w->n_mag; k++) {
+            double t = w->act->angles[k] * (pi / 180.0);
+            double mag = w->mag_strength[k];
+            w->moments[3 * k] = 0.0;
+            w->moments[3 * k + 1] = -mag * sin(t);
+            w->moments[3 * k + 2] = mag * cos(t);
+        }
+        for (int i = 0; i < w->n; i++) {
+            fm_marble *m = w->marbles[i];
+            if (!m->ferro)
+                continue;
+            double fx, fy;
+            if (fm_force(w, m->x + m->vx * half, m->y + m->vy * half, m->magvol, &fx, &fy))
+                return FM_AT_MAGNET;
+            m->fmx = fx;
+            m->fmy = fy;
+        }
+    }
+    for (int i = 0; i < w->n; i++) {
+        fm_marble *m = w->marbles[i];
+        if (m->dt_cache != dt) {
+            double kdt = m->c / m->mass * dt;
+            m->decay = exp(-kdt);
+            m->meanfac = -expm1(-kdt) / kdt;
+            m->dt_cache = dt;
+        }
+        double c = m->c;
+        double vix = (m->fmx + m->fcx + m->fdx + m->fex) / c;
+        double viy = (m->fmy + m->fcy + m->fdy + m->fey) / c;
+        double dx = m->vx - vix, dy = m->vy - viy;
+        double vex = vix + dx * m->decay;
+        double vey = viy + dy * m->decay;
+        double vmx = vix + dx * m->meanfac;
+        double vmy = viy + dy * m->meanfac;
+        m->vmx = vmx;
+        m->vmy = vmy;
+        fm_vect pos = {m->px + (vmx - vex) * dt * w->to_e, m->py + (vmy - vey) * dt * w->to_e};
+        fm_vect vel = {vex * w->to_e, vey * w->to_e};
+        w->set_pos(m->body, pos);
+        w->set_vel(m->body, vel);
+    }
+    return 0;
+}
+
+static void fm_guard(const fm_world *w, fm_marble *m, double old_x)
+{
+    double hw = w->hw, hl = w->hl, r = m->radius;
+    double x = m->x, y = m->y, vx = m->vx, vy = m->vy;
+    if (x > hl - r) {
+        x = hl - r;
+        vx = 0.0 < vx ? 0.0 : vx; /* Python's min(vx, 0.0) */
+    } else if (x < -(hl - r)) {
+        x = -(hl - r);
+        vx = 0.0 > vx ? 0.0 : vx; /* max(vx, 0.0) */
+    }
+    if (y > hw - r) {
+        y = hw - r;
+        vy = 0.0 < vy ? 0.0 : vy;
+    } else if (y < -(hw - r)) {
+        y = -(hw - r);
+        vy = 0.0 > vy ? 0.0 : vy;
+    }
+    if (w->needle && old_x < w->tip && fabs(y) < r) {
+        double lim = w->tip - sqrt(r * r - y * y);
+        if (x > lim) {
+            x = lim;
+            vx = 0.0 < vx ? 0.0 : vx; /* Python's min(vx, 0.0) */
+        }
+    }
+    m->x = x;
+    m->y = y;
+    m->vx = vx;
+    m->vy = vy;
+    fm_vect pos = {x * w->to_e, y * w->to_e};
+    fm_vect vel = {vx * w->to_e, vy * w->to_e};
+    w->set_pos(m->body, pos);
+    w->set_vel(m->body, vel);
+    fm_vect q = w->get_pos(m->body);
+    m->px = q.x;
+    m->py = q.y;
+}
+
+static int fm_check_capture(const fm_world *w, fm_marble *m)
+{
+    double h = w->housing_half;
+    double reach = m->radius + w->slop2;
+    for (int k = 0; k < w->n_mag; k++) {
+        double dx = fabs(m->x - w->mag_pos[3 * k]) - h;
+        double dy = fabs(m->y - w->mag_pos[3 * k + 1]) - h;
+        dx = 0.0 > dx ? 0.0 : dx; /* max(dx, 0.0), signed zeros included */
+        dy = 0.0 > dy ? 0.0 : dy;
+        if (dx * dx + dy * dy <= reach * reach) {
+            m->captured = 1;
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Actuators.advance */
+static void fm_actuators(fm_act *a, double dt)
+{
+    double i0 = a->current, ic = a->commanded, i1;
+    if (i0 != ic) {
+        double target;
+        if (a->tau > 0.0)
+            target = ic + (i0 - ic) * exp(-dt / a->tau);
+        else
+            target = ic;
+        double step = a->slew * dt;
+        double d = target - i0;
+        if (d > step)
+            d = step;
+        else if (d < -step)
+            d = -step;
+        i1 = i0 + d;
+        if ((ic - i1) * (ic - i0) < 0.0)
+            i1 = ic;
+        a->current = i1;
+    } else {
+        i1 = i0;
+    }
+    a->e_coil += a->resistance * dt * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0;
+    if (a->n_mag) {
+        int moving = 0;
+        for (int k = 0; k < a->n_mag; k++)
+            if (a->angles[k] != a->commanded_angles[k])
+                moving = 1;
+        if (moving) {
+            double step = a->servo_rate * dt;
+            for (int k = 0; k < a->n_mag; k++) {
+                double ang = a->angles[k], ac = a->commanded_angles[k], a1;
+                double d = ac - ang;
+                if (d > step)
+                    a1 = ang + step;
+                else if (d < -step)
+                    a1 = ang - step;
+                else
+                    a1 = ac;
+                if (a->rotating[k])
+                    a->e_mag[k] += a->servo_move * fabs(a1 - ang);
+                a->angles[k] = a1;
+            }
+        }
+        double hold = a->servo_hold * dt;
+        for (int k = 0; k < a->n_mag; k++)
+            if (a->rotating[k])
+                a->e_mag[k] += hold;
+    }
+}
+
+/* Read the bodies back after the engine's step, hard-wall guard, capture test. With
+ * `actuators`, also advance the actuators (the Python path does it after its own
+ * bookkeeping, which does not touch them). Returns FM_CAPTURED if a marble was captured. */
+int fm_post(fm_world *w, double dt, int actuators)
+{
+    int flags = 0;
+    double hw = w->hw, hl = w->hl, tol = w->tol, tip = w->tip;
+    for (int i = 0; i < w->n; i++) {
+        fm_marble *m = w->marbles[i];
+        double old_x = m->x;
+        fm_vect v = w->get_vel(m->body);
+        fm_vect q = w->get_pos(m->body);
+        m->px = q.x;
+        m->py = q.y;
+        m->vx = v.x * w->from_e;
+        m->vy = v.y * w->from_e;
+        m->x = m->px * w->from_e;
+        m->y = m->py * w->from_e;
+        double r = m->radius;
+        if (fabs(m->x) > hl - r + tol || fabs(m->y) > hw - r + tol
+            || (w->needle && old_x < tip && fabs(m->y) < r
+                && m->x > tip - sqrt(r * r - m->y * m->y) + tol))
+            fm_guard(w, m, old_x);
+        if (w->n_mag && !m->captured && fm_check_capture(w, m))
+            flags |= FM_CAPTURED;
+    }
+    if (actuators)
+        fm_actuators(w->act, dt);
+    return flags;
+}
+
+/* One whole step: fm_pre, the engine's step, fm_post (actuators included). */
+int fm_step(fm_world *w, double dt)
+{
+    int r = fm_pre(w, dt);
+    if (r)
+        return r;
+    w->space_step(w->space, dt);
+    return fm_post(w, dt, 1);
+}
+
+/* Up to n whole steps; stops after a step that returned flags. Returns the flags in the low
+ * byte and the number of steps taken above it (steps << 8). */
+int fm_run(fm_world *w, double dt, int n)
+{
+    for (int k = 0; k < n; k++) {
+        int r = fm_step(w, dt);
+        if (r)
+            return r | ((r == FM_AT_MAGNET ? k : k + 1) << 8);
+    }
+    return n << 8;
+}

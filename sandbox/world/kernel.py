@@ -1,0 +1,200 @@
+"""The compiled step kernel: the world's per-step arithmetic in C (``kernel.c``), optional.
+
+The world keeps its marbles' and actuators' hot state in cffi structs (the layouts of
+``CDEF``) whether or not the kernel is compiled; the Python path of
+:class:`sandbox.world.world.World` works on the same structs. When a C compiler is there, the
+first use compiles ``kernel.c`` into a shared library in the cache directory (about 0.3 s,
+once per source and compiler) and loads it with cffi in ABI mode, so no Python headers are
+needed. The C code does the same floating-point operations in the same order as the Python
+path (built with ``-ffp-contract=off``, no fast-math), so a run gives the same bits with and
+without it; ``tests/world/test_world_kernel.py`` checks that on every scenario.
+
+Choosing
+--------
+``World(..., kernel="auto" | "c" | "python")``; the default ``"auto"`` is the environment
+variable ``FM_SANDBOX_KERNEL`` if set (same three values), else C when it builds, else Python.
+``"c"`` raises :class:`sandbox.errors.ConfigError` when it cannot build. :func:`status` says
+what is in use and why. Environment: ``CC`` (compiler, default ``cc``), ``FM_SANDBOX_CACHE``
+(cache directory, default ``$XDG_CACHE_HOME/fm-sandbox`` or ``~/.cache/fm-sandbox``).
+
+``python -m sandbox.world.kernel`` builds it and prints the status.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import cffi
+
+from sandbox.errors import ConfigError
+
+CDEF = """
+typedef struct { double x, y; } fm_vect;
+typedef struct {
+    double x, y, px, py, vx, vy, vmx, vmy;
+    double fmx, fmy, fcx, fcy, fdx, fdy, fex, fey;
+    double c, mass, radius, magvol, decay, meanfac, dt_cache;
+    int captured, ferro;
+    void *body;
+} fm_marble;
+typedef struct {
+    double current, commanded, tau, slew, resistance;
+    double servo_rate, servo_hold, servo_move;
+    double e_coil;
+    int n_mag;
+    double *angles, *commanded_angles, *e_mag;
+    int *rotating;
+} fm_act;
+typedef struct {
+    int n, mag_in_c, n_mag, needle;
+    fm_marble **marbles;
+    fm_act *act;
+    double *mag_pos;
+    double *mag_strength;
+    double *moments;
+    double k_t_per_a, chi_eff, mu0;
+    double hw, hl, tol, tip, housing_half, slop2, to_e, from_e;
+    void *space;
+    void (*space_step)(void *, double);
+    void (*set_pos)(void *, fm_vect);
+    void (*set_vel)(void *, fm_vect);
+    fm_vect (*get_pos)(void *);
+    fm_vect (*get_vel)(void *);
+} fm_world;
+"""
+
+FUNCS = """
+int fm_pre(fm_world *w, double dt);
+int fm_post(fm_world *w, double dt, int actuators);
+int fm_step(fm_world *w, double dt);
+int fm_run(fm_world *w, double dt, int n);
+"""
+
+FM_CAPTURED = 1  # a marble reached a magnet housing in this step
+FM_AT_MAGNET = 2  # a ferrofluid marble sits on a magnet's centre (the dipole field diverges)
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+SOURCE = Path(__file__).with_name("kernel.c")
+CHOICES = ("auto", "c", "python")
+
+ffi = cffi.FFI()
+ffi.cdef(CDEF)
+ffi.cdef(FUNCS)
+
+_lib: Any = None
+_status: dict[str, str] = {}
+
+
+def cache_dir() -> Path:
+    """Where the compiled kernel is kept."""
+    env = os.environ.get("FM_SANDBOX_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "fm-sandbox"
+
+
+def _build() -> Path:
+    cc = os.environ.get("CC", "cc")
+    exe = shutil.which(cc)
+    if exe is None:
+        raise OSError(f"no C compiler {cc!r} on PATH (set CC)")
+    src = SOURCE.read_bytes()
+    tag = hashlib.sha256(src + " ".join((exe, *CFLAGS)).encode()).hexdigest()[:16]
+    out = cache_dir() / f"fmkernel-{tag}-{sys.platform}.so"
+    if out.exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # build beside the target and rename: parallel workers never load a half-written file
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+    os.close(fd)
+    try:
+        r = subprocess.run(
+            [exe, *CFLAGS, str(SOURCE), "-o", tmp, "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if r.returncode != 0:
+            msg = (r.stderr or r.stdout).strip().splitlines()
+            raise OSError(f"{cc} failed: {msg[0] if msg else r.returncode}")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def load() -> Any:
+    """The compiled kernel's cffi library, or None (then :func:`status` says why)."""
+    global _lib
+    if _lib is not None or _status:
+        return _lib
+    try:
+        path = _build()
+        _lib = ffi.dlopen(str(path))
+        _status.update(kernel="c", detail=str(path))
+    except (OSError, subprocess.SubprocessError) as e:
+        _status.update(kernel="python", detail=f"C kernel unavailable: {e}")
+    return _lib
+
+
+def resolve(choice: str | None = "auto") -> Any:
+    """The library for a world's ``kernel`` choice, or None for the Python path."""
+    choice = "auto" if choice is None else choice
+    if choice not in CHOICES:
+        raise ConfigError(f"kernel = {choice!r}: allowed {', '.join(CHOICES)}")
+    if choice == "auto":
+        env = os.environ.get("FM_SANDBOX_KERNEL", "auto")
+        if env not in CHOICES:
+            raise ConfigError(f"FM_SANDBOX_KERNEL = {env!r}: allowed {', '.join(CHOICES)}")
+        choice = env
+    if choice == "python":
+        return None
+    lib = load()
+    if lib is None and choice == "c":
+        raise ConfigError(f"kernel = 'c': {_status['detail']}")
+    return lib
+
+
+def status() -> dict[str, str]:
+    """``{"kernel": "c" | "python", "detail": path or reason}`` after trying to load it."""
+    load()
+    return dict(_status)
+
+
+def pymunk_pointers() -> dict[str, Any] | None:
+    """pymunk's C functions the kernel calls, as addresses, or None if pymunk's layout differs."""
+    try:
+        from pymunk._chipmunk_cffi import ffi as pffi
+        from pymunk._chipmunk_cffi import lib as plib
+
+        names = {
+            "space_step": "cpSpaceStep",
+            "set_pos": "cpBodySetPosition",
+            "set_vel": "cpBodySetVelocity",
+            "get_pos": "cpBodyGetPosition",
+            "get_vel": "cpBodyGetVelocity",
+        }
+        return {
+            k: int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for k, n in names.items()
+        }
+    except (ImportError, AttributeError, TypeError):  # pragma: no cover - another pymunk
+        return None
+
+
+def main() -> int:
+    """Build the kernel and print what the world will use."""
+    s = status()
+    print(f"kernel: {s['kernel']} ({s['detail']})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,229 @@
+"""The compiled step kernel (sandbox/world/kernel.c) against the Python path: same bits.
+
+Both paths must give identical trajectories, actuator states, energies, events and camera
+frames, for every scenario and for the special cases (disturbance, Langevin law, hard-wall
+guard, capture, marble at a magnet, snapshot/restore, explicit dt).
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from _world_helpers import params
+
+from sandbox.errors import ConfigError, ParameterError
+from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.model import build_field_model
+from sandbox.tasks import get
+from sandbox.tasks.runner import resolve_params, run_scenario
+from sandbox.world import World
+from sandbox.world import kernel as kmod
+
+HAVE_CC = shutil.which("cc") is not None
+
+
+@pytest.fixture(autouse=True)
+def _need_kernel():
+    if not HAVE_CC:
+        pytest.skip("no C compiler (cc): only the Python path can run here")
+    assert kmod.status()["kernel"] == "c", kmod.status()["detail"]
+
+
+def trace(w: World, steps: int, cmds=()):
+    """Everything observable after each step, as exact floats."""
+    out = []
+    for k in range(steps):
+        for at, c in cmds:
+            if at == k:
+                w.apply(c)
+        w.step()
+        st = w.state()
+        out.append(
+            (
+                w.t_s,
+                tuple(st["x_m"]),
+                tuple(st["y_m"]),
+                tuple(st["vx_m_s"]),
+                tuple(st["vy_m_s"]),
+                tuple(w.actuator_state().values()),
+                tuple(w.energy_j().values()),
+                tuple(map(tuple, w.forces()["magnetic"])),
+                tuple(w.measure().x_m),
+            )
+        )
+    return out, [(e.t_s, e.kind, str(e.data)) for e in w.events]
+
+
+def both(make, steps, cmds=()):
+    runs = []
+    for kernel in ("c", "python"):
+        w = make(kernel)
+        assert w.kernel == kernel
+        runs.append(trace(w, steps, cmds))
+    return runs
+
+
+def test_kernel_status_and_choice(monkeypatch):
+    assert kmod.resolve("python") is None
+    assert kmod.resolve("c") is not None
+    monkeypatch.setenv("FM_SANDBOX_KERNEL", "python")
+    assert World(params()).kernel == "python"
+    monkeypatch.setenv("FM_SANDBOX_KERNEL", "c")
+    assert World(params()).kernel == "c"
+    with pytest.raises(ConfigError, match="kernel"):
+        World(params(), kernel="fortran")
+    monkeypatch.setenv("FM_SANDBOX_KERNEL", "fast")
+    with pytest.raises(ConfigError, match="FM_SANDBOX_KERNEL"):
+        World(params())
+
+
+def test_no_compiler_falls_back_to_python(monkeypatch, tmp_path):
+    monkeypatch.setattr(kmod, "_lib", None)
+    monkeypatch.setattr(kmod, "_status", {})
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    monkeypatch.setenv("FM_SANDBOX_CACHE", str(tmp_path))
+    assert kmod.status()["kernel"] == "python"
+    assert "no-such-compiler-here" in kmod.status()["detail"]
+    assert World(params()).kernel == "python"
+    with pytest.raises(ConfigError, match="kernel = 'c'"):
+        World(params(), kernel="c")
+
+
+@pytest.mark.parametrize(
+    "name, duration",
+    [
+        ("setup1", 8.0),
+        ("setup2", 8.0),
+        ("setup3", 8.0),
+        ("two-marbles", 8.0),
+        ("mixing-a", 8.0),
+        ("carry", 75.0),  # attach, pull, push, dispense and detach
+        ("extract", 48.0),  # penetration and the whole extraction
+    ],
+)
+def test_scenarios_identical_on_both_paths(name, duration, tmp_path, monkeypatch):
+    mod = get(name)
+    res = {}
+    for kernel in ("c", "python"):
+        monkeypatch.setenv("FM_SANDBOX_KERNEL", kernel)
+        p = resolve_params(mod, seed=3, duration_s=duration)
+        r = run_scenario(mod, p, tmp_path / kernel, plots=False, screenshots_s=())
+        m = dict(r.metrics)
+        assert m.pop("kernel") == kernel
+        for k in ("wall_s", "realtime_factor"):
+            m.pop(k)
+        res[kernel] = (r.rows, m)
+    assert res["c"][0] == res["python"][0]
+    assert res["c"][1] == res["python"][1]
+    if name in ("carry", "extract"):
+        kinds = {e["kind"] for e in res["c"][1]["events"]}
+        assert {"carry": {"attach", "detach"}, "extract": {"penetrate", "extraction_complete"}}[
+            name
+        ] <= kinds
+
+
+def test_disturbance_and_langevin_identical():
+    p = params(**{"disturbance.force_std_n": 2e-7, "marble.magnetisation": "langevin"})
+
+    def make(kernel):
+        w = World(p, build_field_model(p, 2), kernel=kernel)
+        w.add_ferrofluid_marble(0.01)
+        w.add_liquid_marble(-0.03)
+        return w
+
+    c, py = both(make, 600, [(0, ActuatorCommand(1.5, (40.0,)))])
+    assert c == py
+
+
+def test_capture_and_guard_identical():
+    """A marble pulled onto Setup 2's magnet: the capture event, then pressed against the
+    housing; another shot at the end wall at a speed where the guard must act."""
+    p = params()
+
+    def make(kernel):
+        w = World(p, build_field_model(p, 2), kernel=kernel)
+        w.add_ferrofluid_marble(-0.06)
+        return w
+
+    c, py = both(make, 300, [(0, ActuatorCommand(2.0, (0.0,)))])
+    assert c == py
+    assert [e[1] for e in c[1]] == ["captured"] and 0.1 < c[1][0][0] < 0.2
+    # the same through advance_to, where the capture falls inside a batch of steps
+    ws = [make(k) for k in ("c", "python")]
+    for w in ws:
+        w.apply(ActuatorCommand(2.0, (0.0,)))
+        w.advance_to(0.5)
+    assert [(e.t_s, e.kind) for e in ws[0].events] == [(e.t_s, e.kind) for e in ws[1].events]
+    assert ws[0].events[0].t_s == c[1][0][0]
+
+    def fast(kernel):
+        w = World(p, kernel=kernel)
+        i = w.add_liquid_marble(0.0)
+        w.set_external_force(i, 3e-2, 2e-2)  # ~1e4 m/s^2: crosses the wall within one step
+        return w
+
+    c, py = both(fast, 50)
+    assert c == py
+    r = fast("c").state()["radius_m"][0]
+    x_end = c[0][-1][1][0]
+    assert x_end == pytest.approx(p.channel.half_length_m - r, abs=1e-12)  # held at the wall
+
+
+def test_marble_at_a_magnet_centre_same_error():
+    p = params()
+    errs = []
+    for kernel in ("c", "python"):
+        fm = build_field_model(p, 1)
+        w = World(p, fm, kernel=kernel)
+        w.add_ferrofluid_marble(0.0)
+        w.step()
+        s = w.snapshot()
+        x_mag = float(fm.magnet_positions_m[0][0])
+        s["marbles"][0]["x"] = x_mag
+        s["marbles"][0]["y"] = float(fm.magnet_positions_m[0][1])
+        w.restore(s)
+        with pytest.raises(ParameterError, match="magnet") as e:
+            w.advance_to(1.0)
+        errs.append((str(e.value), w.t_s, w.n_steps))
+    assert errs[0] == errs[1]
+
+
+def test_batched_advance_equals_single_steps():
+    """advance_to hands whole runs of steps to fm_run; the same steps one by one agree."""
+    p = params()
+
+    def make():
+        w = World(p, build_field_model(p, 1), kernel="c", rotating_magnets=(False,))
+        w.add_ferrofluid_marble(0.01)
+        w.apply(ActuatorCommand(0.8, (0.0,)))
+        return w
+
+    a, b = make(), make()
+    xs_a, xs_b = [], []
+    for k in range(1, 61):
+        t = k / 30.0
+        a.advance_to(t)
+        while b.t_s + b.dt_s <= t + 1e-6 * b.dt_s:
+            b.step()
+        xs_a.append((a.t_s, a.n_steps, tuple(a.measure().x_m), tuple(a.state()["x_m"])))
+        xs_b.append((b.t_s, b.n_steps, tuple(b.measure().x_m), tuple(b.state()["x_m"])))
+    assert xs_a == xs_b
+
+
+def test_snapshot_restore_and_explicit_dt_on_the_kernel():
+    p = params()
+    w = World(p, build_field_model(p, 3), kernel="c")
+    w.add_ferrofluid_marble(0.01)
+    w.apply(ActuatorCommand(1.0, (30.0, 60.0)))
+    w.advance_to(0.5)
+    snap = w.snapshot()
+    w.advance_to(1.0)
+    w.step(0.001)
+    first = (w.state()["x_m"].copy(), w.energy_j(), w.actuator_state(), w.t_s)
+    w.restore(snap)
+    w.advance_to(1.0)
+    w.step(0.001)
+    second = (w.state()["x_m"], w.energy_j(), w.actuator_state(), w.t_s)
+    assert np.array_equal(first[0], second[0]) and first[1:] == second[1:]
