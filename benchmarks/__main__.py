@@ -116,9 +116,7 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         _row("1", "speed-up sandbox / script", rt["speedup"], ".1f", ">= 2", rt["speedup"] >= 2.0)
     )
     st = res["step"]
-    rows.append(
-        _row("2", "World.step, us (1 FM, field model)", st["world_step_us"], ".2f", "", None)
-    )
+    kern = st.get("kernel", {}).get("kernel", "python")
     rows.append(_row("2", "bare pymunk Space.step, us", st["bare_step_us"], ".2f", "", None))
     rows.append(
         _row(
@@ -126,7 +124,44 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         )
     )
     rows.append(
-        _row("2", "World.step / bare Space.step", st["ratio"], ".1f", "<= 3", st["ratio"] <= 3.0)
+        _row(
+            "2",
+            f"World.step, us (1 FM, field model, {kern} kernel)",
+            st["world_step_us"],
+            ".2f",
+            "",
+            None,
+        )
+    )
+    rows.append(
+        _row("2", "World.step / bare Space.step", st["ratio"], ".2f", "<= 3", st["ratio"] <= 3.0)
+    )
+    if "world_advance_us" in st:
+        rows.append(
+            _row(
+                "2",
+                "World.advance_to per step, us (10-step ticks)",
+                st["world_advance_us"],
+                ".2f",
+                "",
+                None,
+            )
+        )
+        rows.append(
+            _row("2", "advance_to per step / bare Space.step", st["ratio_advance"], ".2f", "", None)
+        )
+    rows.append(
+        _row(
+            "2",
+            "World.step, us, Python path (no compiler)",
+            st["world_step_python_us"],
+            ".2f",
+            "",
+            None,
+        )
+    )
+    rows.append(
+        _row("2", "Python path / bare Space.step", st["ratio_python"], ".1f", "", None)
     )
     sc = res["scaling"]
     for d, t in sc["duration_wall_s"].items():

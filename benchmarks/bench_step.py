@@ -4,7 +4,8 @@ The bare space has the world's static shapes (four walls, the magnet housing) an
 circle of the same engine size and mass (mm and mg, see :mod:`sandbox.world.world`), with the
 same collision slop; it only steps. A second bare figure also sets the body's velocity and
 reads its position and velocity back each step, the least Python a driver of pymunk does.
-The world steps Setup 1 (one ferrofluid marble, the full field model) with a held command.
+The world steps Setup 1 (one ferrofluid marble, the full field model) with a held command,
+with the compiled kernel (:mod:`sandbox.world.kernel`) and on the Python path.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import pymunk
 
 from benchmarks import median_time_s
 from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.model import build_field_model
 from sandbox.tasks import setup1
+from sandbox.world.kernel import status as kernel_status
 from sandbox.world.world import COLLISION_SLOP_M, L_UNIT_M, M_UNIT_KG, World
 
 
@@ -51,16 +54,39 @@ def bare_space(world: World) -> tuple[pymunk.Space, pymunk.Body]:
 
 
 def run(repeats: int = 5, steps: int = 3000) -> dict[str, Any]:
-    """Median us per step of the world, the bare space and the bare space with Python I/O."""
+    """Median us per step: the world (compiled kernel and Python path), the bare space.
+
+    ``world_step_us`` is :meth:`World.step` called once per step with the kernel (camera
+    frames at 30 fps included, as in a run); ``world_advance_us`` the same steps through
+    ``advance_to`` one control tick (10 steps) at a time, as the control loop does;
+    ``world_step_python_us`` :meth:`World.step` on the Python path (``kernel="python"``, what a
+    machine without a C compiler gets).
+    """
     p = setup1.default_params()
-    world = setup1.make_world(p)
-    world.apply(ActuatorCommand(0.5, (0.0,)))
+    out: dict[str, Any] = {"kernel": kernel_status()}
+    worlds = {}
+    for k in ("c", "python") if out["kernel"]["kernel"] == "c" else ("python",):
+        # setup1.make_world, with the kernel chosen
+        w = World(p, build_field_model(p, 1), rotating_magnets=(False,), kernel=k)
+        w.add_ferrofluid_marble(p.task.x0_m)
+        w.apply(ActuatorCommand(0.5, (0.0,)))
+        worlds[k] = w
+    world = worlds.get("c", worlds["python"])
     space, body = bare_space(world)
     dt = world.dt_s
+    per_tick = 10
 
-    def world_steps() -> None:
-        for _ in range(steps):
-            world.step()
+    def steps_of(w: World) -> Any:
+        def f() -> None:
+            for _ in range(steps):
+                w.step()
+
+        return f
+
+    def advance_steps() -> None:
+        t0 = world.t_s
+        for i in range(1, steps // per_tick + 1):
+            world.advance_to(t0 + i * per_tick * dt)
 
     def bare_steps() -> None:
         for _ in range(steps):
@@ -73,18 +99,24 @@ def run(repeats: int = 5, steps: int = 3000) -> dict[str, Any]:
             _ = body.position, body.velocity
 
     us = 1e6 / steps
-    t_world = median_time_s(world_steps, repeats) * us
     t_bare = median_time_s(bare_steps, repeats) * us
     t_io = median_time_s(bare_io_steps, repeats) * us
-    return {
-        "world_step_us": t_world,
-        "bare_step_us": t_bare,
-        "bare_step_with_io_us": t_io,
-        "ratio": t_world / t_bare,
-        "ratio_to_bare_with_io": t_world / t_io,
-    }
+    t_py = median_time_s(steps_of(worlds["python"]), repeats) * us
+    out.update(
+        bare_step_us=t_bare,
+        bare_step_with_io_us=t_io,
+        world_step_python_us=t_py,
+        ratio_python=t_py / t_bare,
+    )
+    t_world = t_py
+    if "c" in worlds:
+        t_world = median_time_s(steps_of(world), repeats) * us
+        t_adv = median_time_s(advance_steps, repeats) * 1e6 / (steps // per_tick * per_tick)
+        out.update(world_advance_us=t_adv, ratio_advance=t_adv / t_bare)
+    out.update(world_step_us=t_world, ratio=t_world / t_bare, ratio_to_bare_with_io=t_world / t_io)
+    return out
 
 
 if __name__ == "__main__":
     for k, v in run().items():
-        print(f"{k:28s} {v:.3f}")
+        print(f"{k:28s} {v:.3f}" if isinstance(v, float) else f"{k:28s} {v}")

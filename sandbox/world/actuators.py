@@ -185,7 +185,7 @@ class Actuators:
         n = self.n_magnets
         if n:
             ang, com, e = self._angles, self._commanded, self._e_mag
-            if any(ang[k] != com[k] for k in range(n)):
+            if ang[0:n] != com[0:n]:
                 step = self.servo_rate_deg_s * dt_s
                 for k in range(n):
                     a, ac = ang[k], com[k]

@@ -18,7 +18,7 @@ typedef fm_vect (*fm_get_vect_fn)(void *body);
 typedef struct {
     double x, y, px, py, vx, vy, vmx, vmy;
     double fmx, fmy, fcx, fcy, fdx, fdy, fex, fey;
-    double c, mass, radius, magvol, decay, meanfac, dt_cache;
+    double c, mass, radius, magvol, decay, meanfac, dt_cache, sigma;
     int captured, ferro;
     void *body;
 } fm_marble;
@@ -32,14 +32,20 @@ typedef struct {
     int *rotating;
 } fm_act;
 
+typedef double (*fm_k1_fn)(double x, int skip_dispatch);
+
 typedef struct {
-    int n, mag_in_c, n_mag, needle;
+    int n, mag_in_c, n_mag, needle, interact, cap_in_c, cap_on;
     fm_marble **marbles;
+    unsigned char *bonded; /* (n, n) by marble index: the pair is held by a bond */
     fm_act *act;
     double *mag_pos;      /* (n_mag, 3), m */
     double *mag_strength; /* (n_mag,), A m^2 */
     double *moments;      /* (n_mag, 3) scratch */
     double k_t_per_a, chi_eff, mu0;
+    double icut;             /* induced marble-marble force cut-off, m */
+    double cap_k, cap_cut, lc; /* capillary prefactor, cut-off (m), capillary length (m) */
+    fm_k1_fn k1;             /* scipy.special.cython_special.k1: the Python path's K1 */
     double hw, hl, tol, tip, housing_half, slop2, to_e, from_e;
     void *space;
     fm_space_step_fn space_step;
@@ -50,8 +56,8 @@ typedef struct {
 #define FM_CAPTURED 1
 #define FM_AT_MAGNET 2
 
-/* FastDipoleForce.force_and_field for one point, z = 0; the force's x and y. */
-static int fm_force(const fm_world *w, double x, double y, double volume, double *fx, double *fy)
+/* FastDipoleForce.force_and_field for one point, z = 0: force f (N) and field b (T). */
+static int fm_force(const fm_world *w, double x, double y, double volume, double *f, double *b)
 {
     const double pi = 3.141592653589793;
     double bx = 0.0, by = 0.0, bz = w->k_t_per_a * w->act->current;
@@ -82,15 +88,92 @@ static int fm_force(const fm_world *w, double x, double y, double volume, double
         j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz);
         j12 += c4 * (my * uz + uy * mz - f5 * uy * uz);
     }
-    (void)j22;
     double s = w->chi_eff * volume / w->mu0;
-    *fx = s * (bx * j00 + by * j01 + bz * j02);
-    *fy = s * (bx * j01 + by * j11 + bz * j12);
+    f[0] = s * (bx * j00 + by * j01 + bz * j02);
+    f[1] = s * (bx * j01 + by * j11 + bz * j12);
+    f[2] = s * (bx * j02 + by * j12 + bz * j22);
+    b[0] = bx;
+    b[1] = by;
+    b[2] = bz;
     return 0;
 }
 
-/* Forces (magnetic, when mag_in_c), exact drag, and the bodies' new velocity and pre-shifted
- * position. Returns FM_AT_MAGNET if a marble sits on a magnet's centre (nothing written). */
+/* The induced dipole-dipole forces (sandbox.magnetics.force.dipole_dipole_forces, as
+ * FastDipoleForce.forces sums them), all points at z = 0. */
+static void fm_pairs(const fm_world *w, int nf, const double *px, const double *py,
+                     const double *vol, double (*b)[3], double (*f)[3])
+{
+    const double pi = 3.141592653589793;
+    double k = w->chi_eff / w->mu0;
+    double mom[nf][3];
+    for (int a = 0; a < nf; a++)
+        for (int q = 0; q < 3; q++)
+            mom[a][q] = k * vol[a] * b[a][q];
+    double c0 = 3.0 * w->mu0 / (4.0 * pi);
+    double cut = w->icut;
+    for (int i = 0; i < nf; i++) {
+        for (int j = i + 1; j < nf; j++) {
+            double dx = px[j] - px[i];
+            if (fabs(dx) >= cut) /* then d >= cut too: the Python path skips the pair */
+                continue;
+            double dy = py[j] - py[i], dz = 0.0 - 0.0;
+            double d = sqrt(dx * dx + dy * dy + dz * dz);
+            if (d <= 1e-12 || d >= cut)
+                continue;
+            double u[3] = {dx / d, dy / d, dz / d};
+            const double *mi = mom[i], *mj = mom[j];
+            double ai = mi[0] * u[0] + mi[1] * u[1] + mi[2] * u[2];
+            double bj = mj[0] * u[0] + mj[1] * u[1] + mj[2] * u[2];
+            double mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2];
+            double c = c0 / pow(d, 4.0);
+            for (int q = 0; q < 3; q++) {
+                double fq = c * (ai * mj[q] + bj * mi[q] + (mm - 5.0 * ai * bj) * u[q]);
+                f[j][q] += fq;
+                f[i][q] -= fq;
+            }
+        }
+    }
+}
+
+/* World._capillary: the Cheerios attraction between every pair closer than the cut-off that
+ * is not held by a bond, at the mid-step positions. */
+static void fm_capillary(const fm_world *w, double half)
+{
+    int n = w->n;
+    double px[n], py[n];
+    for (int i = 0; i < n; i++) {
+        fm_marble *m = w->marbles[i];
+        m->fcx = m->fcy = 0.0;
+        px[i] = m->x + m->vx * half;
+        py[i] = m->y + m->vy * half;
+    }
+    if (!w->cap_on)
+        return;
+    double cut = w->cap_cut, lc = w->lc, pk = w->cap_k;
+    for (int i = 0; i < n; i++) {
+        for (int j = i + 1; j < n; j++) {
+            double dx = px[j] - px[i];
+            if (fabs(dx) >= cut)
+                continue;
+            double dy = py[j] - py[i];
+            double d = sqrt(dx * dx + dy * dy);
+            if (d >= cut || d <= 0.0)
+                continue;
+            if (w->bonded[i * n + j])
+                continue;
+            fm_marble *mi = w->marbles[i], *mj = w->marbles[j];
+            double f = pk * pow(mi->radius, 3.0) * pow(mj->radius, 3.0) * mi->sigma * mj->sigma
+                       * w->k1(d / lc, 0) / d;
+            mi->fcx += f * dx;
+            mi->fcy += f * dy;
+            mj->fcx -= f * dx;
+            mj->fcy -= f * dy;
+        }
+    }
+}
+
+/* Forces (magnetic when mag_in_c, capillary when cap_in_c), exact drag, and the bodies' new
+ * velocity and pre-shifted position. Returns FM_AT_MAGNET if a marble sits on a magnet's centre (nothing written). */
 int fm_pre(fm_world *w, double dt)
 {
     double half = 0.5 * dt;
@@ -103,17 +186,37 @@ int fm_pre(fm_world *w, double dt)
             w->moments[3 * k + 1] = -mag * sin(t);
             w->moments[3 * k + 2] = mag * cos(t);
         }
-        for (int i = 0; i < w->n; i++) {
-            fm_marble *m = w->marbles[i];
-            if (!m->ferro)
-                continue;
-            double fx, fy;
-            if (fm_force(w, m->x + m->vx * half, m->y + m->vy * half, m->magvol, &fx, &fy))
-                return FM_AT_MAGNET;
-            m->fmx = fx;
-            m->fmy = fy;
+        int nf = 0;
+        for (int i = 0; i < w->n; i++)
+            nf += w->marbles[i]->ferro;
+        if (nf > 0) {
+            /* FastDipoleForce.forces: the external field's force on each FM, then the induced
+             * pair forces summed in (a, b) order as the Python path's near_pairs gives them */
+            double f[nf][3], b[nf][3], px[nf], py[nf], vol[nf];
+            fm_marble *fm[nf];
+            int a = 0;
+            for (int i = 0; i < w->n; i++) {
+                fm_marble *m = w->marbles[i];
+                if (!m->ferro)
+                    continue;
+                fm[a] = m;
+                px[a] = m->x + m->vx * half;
+                py[a] = m->y + m->vy * half;
+                vol[a] = m->magvol;
+                if (fm_force(w, px[a], py[a], vol[a], f[a], b[a]))
+                    return FM_AT_MAGNET;
+                a++;
+            }
+            if (w->interact && nf > 1)
+                fm_pairs(w, nf, px, py, vol, b, f);
+            for (a = 0; a < nf; a++) {
+                fm[a]->fmx = f[a][0];
+                fm[a]->fmy = f[a][1];
+            }
         }
     }
+    if (w->cap_in_c && w->n > 1)
+        fm_capillary(w, half);
     for (int i = 0; i < w->n; i++) {
         fm_marble *m = w->marbles[i];
         if (m->dt_cache != dt) {

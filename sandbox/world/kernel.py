@@ -40,7 +40,7 @@ typedef struct { double x, y; } fm_vect;
 typedef struct {
     double x, y, px, py, vx, vy, vmx, vmy;
     double fmx, fmy, fcx, fcy, fdx, fdy, fex, fey;
-    double c, mass, radius, magvol, decay, meanfac, dt_cache;
+    double c, mass, radius, magvol, decay, meanfac, dt_cache, sigma;
     int captured, ferro;
     void *body;
 } fm_marble;
@@ -53,13 +53,17 @@ typedef struct {
     int *rotating;
 } fm_act;
 typedef struct {
-    int n, mag_in_c, n_mag, needle;
+    int n, mag_in_c, n_mag, needle, interact, cap_in_c, cap_on;
     fm_marble **marbles;
+    unsigned char *bonded;
     fm_act *act;
     double *mag_pos;
     double *mag_strength;
     double *moments;
     double k_t_per_a, chi_eff, mu0;
+    double icut;
+    double cap_k, cap_cut, lc;
+    double (*k1)(double, int);
     double hw, hl, tol, tip, housing_half, slop2, to_e, from_e;
     void *space;
     void (*space_step)(void *, double);
@@ -186,6 +190,32 @@ def pymunk_pointers() -> dict[str, Any] | None:
             k: int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for k, n in names.items()
         }
     except (ImportError, AttributeError, TypeError):  # pragma: no cover - another pymunk
+        return None
+
+
+def scipy_k1_pointer() -> int | None:
+    """Address of ``scipy.special.cython_special.k1`` (``double (double, int)``), or None.
+
+    It is the same compiled function as ``scipy.special.k1`` (the tests check that bit for
+    bit), so the kernel's capillary force equals the Python path's. None when this scipy does
+    not export it: the capillary force then stays on the Python path.
+    """
+    import ctypes
+
+    try:
+        from scipy.special import cython_special
+
+        cap = cython_special.__pyx_capi__["k1"]
+        api = ctypes.pythonapi
+        api.PyCapsule_GetName.restype = ctypes.c_char_p
+        api.PyCapsule_GetName.argtypes = [ctypes.py_object]
+        name = api.PyCapsule_GetName(cap)
+        if name != b"double (double, int __pyx_skip_dispatch)":
+            return None
+        api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+        api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        return api.PyCapsule_GetPointer(cap, name) or None
+    except (ImportError, AttributeError, KeyError, TypeError, ValueError):
         return None
 
 

@@ -216,6 +216,7 @@ _HOT = (
     "decay",
     "meanfac",
     "dt_cache",
+    "sigma",
 )
 
 
@@ -239,7 +240,6 @@ class _Marble:
         "viscosity",
         "chi_eff",
         "mag_scale",
-        "sigma",
         "needle_raw",
         "needle_force",
         "penetrated",
@@ -796,16 +796,32 @@ class World:
         kw.n = len(ms)
         kw.marbles = self._karr
         fms = self._fms
-        self._mag_in_c = self._fast is not None and not (self._interact and len(fms) > 1)
+        self._mag_in_c = self._fast is not None
         kw.mag_in_c = 1 if self._mag_in_c else 0
         kw.needle = 1 if self._needle_shape is not None else 0
         kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
         self._py_forces = (
             (self.field_model is not None and bool(fms) and not self._mag_in_c)
-            or len(ms) > 1
+            or (len(ms) > 1 and not self._cap_in_c)
             or self._dist_std > 0.0
         )
+        self._kernel_bonds()
         self._kdirty = True  # new bodies: pymunk's own step checks them once
+
+    def _kernel_bonds(self) -> None:
+        """Tell the kernel which pairs are held by a bond (no capillary force between them)."""
+        if self._klib is None:
+            return
+        ms = self._marbles
+        n = len(ms)
+        flags = bytearray(max(n * n, 1))
+        if self._joints:
+            pos = {m.id: k for k, m in enumerate(ms)}
+            for a, b in self._joints:
+                i, j = sorted((pos[a], pos[b]))
+                flags[i * n + j] = 1
+        self._kbonded = _kffi.new("unsigned char[]", bytes(flags))
+        self._kw.bonded = self._kbonded
 
     def _kernel_refresh(self) -> None:
         """Whether the next steps can go to the kernel without any Python around them."""
@@ -825,7 +841,7 @@ class World:
                 raise ConfigError("kernel = 'c': this pymunk's layout is not supported")
             lib = None
         self._klib = lib
-        self._kfast = self._kdirty = self._mag_in_c = False
+        self._kfast = self._kdirty = self._mag_in_c = self._cap_in_c = False
         self._py_forces = True
         self._captured_ids: set[int] = set()
         if lib is None:
@@ -851,6 +867,15 @@ class World:
             kw.k_t_per_a = fast.k_t_per_a
             kw.chi_eff = fast.chi_eff
         kw.mu0 = MU0
+        kw.interact = 1 if self._interact else 0
+        kw.icut = self._icut
+        k1_addr = _kernel.scipy_k1_pointer()
+        self._cap_in_c = k1_addr is not None
+        if self._cap_in_c:
+            kw.k1 = _kffi.cast("double(*)(double, int)", k1_addr)
+        kw.cap_in_c = 1 if self._cap_in_c else 0
+        kw.cap_on = 1 if self._cap_on else 0
+        kw.cap_k, kw.cap_cut, kw.lc = self._cap_k, self._cutoff, self._lc
         kw.hw, kw.hl = self.half_width_m, self.half_length_m
         kw.tol = 2.0 * COLLISION_SLOP_M
         kw.housing_half = self.params.magnets.housing_half_m
@@ -878,7 +903,7 @@ class World:
             return
         self._cur_dt = dt
         if self._py_forces:
-            self._forces_py(dt, magnetic=not self._mag_in_c)
+            self._forces_py(dt, magnetic=not self._mag_in_c, capillary=not self._cap_in_c)
         if self._kdirty:
             r = lib.fm_pre(self._kw, dt)
             if r:
@@ -895,12 +920,12 @@ class World:
 
     def _step_py(self, dt: float) -> None:
         self._cur_dt = dt
-        self._forces_py(dt, magnetic=True)
+        self._forces_py(dt, magnetic=True, capillary=True)
         self._kinematics_py(dt)
         self._after(dt, self._t + dt)
         self.actuators.advance(dt)
 
-    def _forces_py(self, dt: float, magnetic: bool) -> None:
+    def _forces_py(self, dt: float, magnetic: bool, capillary: bool) -> None:
         marbles = self._marbles
         half = 0.5 * dt
         act = self.actuators
@@ -939,7 +964,7 @@ class World:
                     m.fmx, m.fmy = fi[0], fi[1]
         # ---- capillary attraction between pairs
         n = len(marbles)
-        if n > 1:
+        if capillary and n > 1:
             for m in marbles:
                 m.fcx = m.fcy = 0.0
             if self._cap_on:
@@ -1057,10 +1082,12 @@ class World:
 
     def _check_capture(self, m: _Marble) -> None:
         h = self.params.magnets.housing_half_m
-        reach = m.radius + 2.0 * COLLISION_SLOP_M
+        s = m.s
+        reach = s.radius + 2.0 * COLLISION_SLOP_M
+        x, y = s.x, s.y
         for px, py in self._magnet_xy:
-            dx = max(abs(m.x - px) - h, 0.0)
-            dy = max(abs(m.y - py) - h, 0.0)
+            dx = max(abs(x - px) - h, 0.0)
+            dy = max(abs(y - py) - h, 0.0)
             if dx * dx + dy * dy <= reach * reach:
                 m.captured = True
                 self._captured_ids.add(m.id)
@@ -1077,7 +1104,7 @@ class World:
         for i, j in near_pairs(px, cut):
             mi, mj = marbles[i], marbles[j]
             dx, dy = px[j] - px[i], py[j] - py[i]
-            d = math.hypot(dx, dy)
+            d = math.sqrt(dx * dx + dy * dy)  # not hypot: the kernel computes the same
             if d >= cut or d <= 0.0:
                 continue
             key = (mi.id, mj.id) if mi.id < mj.id else (mj.id, mi.id)
@@ -1103,6 +1130,7 @@ class World:
                 self._joints[key] = j
                 self._tension[key] = 0.0
                 self.events.append(Event(t, "attach", {"ids": key}))
+                self._kernel_bonds()
         self._touch.clear()
 
     def _check_detach(self, dt: float, t: float) -> None:
@@ -1116,6 +1144,7 @@ class World:
                 del self._joints[key]
                 del self._tension[key]
                 self.events.append(Event(t, "detach", {"ids": key, "force_n": f}))
+                self._kernel_bonds()
 
     def _needle_update(self, dt: float, t: float) -> None:
         nd = self.params.needle

@@ -227,3 +227,46 @@ def test_snapshot_restore_and_explicit_dt_on_the_kernel():
     w.step(0.001)
     second = (w.state()["x_m"], w.energy_j(), w.actuator_state(), w.t_s)
     assert np.array_equal(first[0], second[0]) and first[1:] == second[1:]
+
+
+def test_kernel_k1_is_scipys():
+    """The capillary law's K1 in the kernel is scipy's own compiled k1, bit for bit."""
+    import ctypes
+
+    from scipy.special import k1
+
+    addr = kmod.scipy_k1_pointer()
+    assert addr is not None
+    f = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_double, ctypes.c_int)(addr)
+    rng = np.random.default_rng(1)
+    xs = np.concatenate([np.geomspace(1e-6, 60.0, 5000), rng.uniform(0.0, 5.0, 5000)])
+    assert all(f(float(x), 0) == float(k1(float(x))) for x in xs)
+
+
+def test_many_marbles_with_pair_forces_identical():
+    """Six FMs and two liquid marbles in a row: induced pair forces (some pairs beyond the
+    cut-off), capillarity, contacts and bonds, on both paths."""
+    p = params(**{"sim.interaction_cutoff_m": 0.012, "channel.half_length_m": 0.2})
+
+    def make(kernel):
+        w = World(p, build_field_model(p, 1), kernel=kernel, rotating_magnets=(False,))
+        for k in range(6):
+            w.add_ferrofluid_marble(-0.03 + 0.007 * k)
+        w.add_liquid_marble(0.015)
+        w.add_liquid_marble(0.0185)
+        return w
+
+    c, py = both(make, 900, [(0, ActuatorCommand(1.5, (0.0,)))])
+    assert c == py
+    assert "attach" in [e[1] for e in c[1]]
+    # the kernel's first-step forces against the numpy field model, pair forces and cut-off
+    # included (from rest, the mid-step points are the start positions)
+    w = make("c")
+    pts = np.column_stack([w.state()["x_m"][:6], np.zeros(6), np.zeros(6)])
+    w.step()
+    fm = build_field_model(p, 1)
+    vol = np.full(6, p.marble.volume_m3)
+    with_pairs = fm.marble_forces(pts, vol, interactions=True, cutoff_m=0.012)[:, :2]
+    np.testing.assert_allclose(w.forces()["magnetic"][:6], with_pairs, rtol=1e-10, atol=0)
+    alone = fm.marble_forces(pts, vol)[:, :2]
+    assert np.all(np.abs(with_pairs - alone)[:, 0] > 1e-3 * np.abs(alone)[:, 0])
