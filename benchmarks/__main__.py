@@ -35,7 +35,9 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
     res["realtime"] = bench_realtime.run(r, duration_s=0.5 if quick else 50.0)
     res["step"] = bench_step.run(r, steps=20 if quick else 3000)
     if quick:
-        res["scaling"] = bench_scaling.run(r, durations_s=(0.2, 0.4), marbles=(1, 2), sim_s=0.02)
+        res["scaling"] = bench_scaling.run(
+            r, durations_s=(0.2, 0.4), marbles=(1, 2), sim_s=0.02, marbles_large=()
+        )
     else:
         res["scaling"] = bench_scaling.run(r)
     try:
@@ -176,9 +178,12 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
             0.9 <= sc["duration_exponent"] <= 1.1,
         )
     )
+    sim = sc.get("marbles_sim_s", 1.0)
     for n, t in sc["marbles_wall_s"].items():
         us = sc["marbles_us_per_marble_step"][n]
-        rows.append(_row("3", f"{n} FMs, wall s ({us:.1f} us per FM-step)", t, ".3f", "", None))
+        rows.append(
+            _row("3", f"{n} FMs, {sim:g} s, wall s ({us:.2f} us per FM-step)", t, ".3f", "", None)
+        )
     rows.append(
         _row(
             "3",
@@ -189,6 +194,10 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
             sc["marbles_exponent"] <= 1.15,
         )
     )
+    if "marbles_exponent_8_up" in sc:
+        rows.append(
+            _row("3", "exponent in FMs (8 and up)", sc["marbles_exponent_8_up"], ".2f", "", None)
+        )
     tr = res["tracker"]
     if "skipped" in tr:
         rows.append(["4", "tracker", "skipped", tr["skipped"], "-"])

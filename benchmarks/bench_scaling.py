@@ -3,8 +3,9 @@
 Duration: Setup 1 (closed loop, no rendering) for 10, 50 and 200 s. Marbles: N ferrofluid
 marbles 8 mm apart on the axis of a channel made long enough for them (the magnet beyond its
 end), induced marble-marble force (``sim.interaction_cutoff_m`` = 4 cm) and capillarity on,
-a held coil current, stepped for a fixed simulated time. The exponents are least-squares
-slopes of log(wall time) on log(size).
+a held coil current, stepped for a fixed simulated time (10 s; building the world is timed
+apart). 64 and 128 marbles are stepped too, to show what the cut-offs buy beyond the issue's
+range. The exponents are least-squares slopes of log(wall time) on log(size).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from sandbox.world import World
 
 DURATIONS_S = (10.0, 50.0, 200.0)
 MARBLES = (1, 2, 4, 8, 16, 32)
+MARBLES_LARGE = (64, 128)
 SPACING_M = 0.008
 INTERACTION_CUTOFF_M = 0.04  # the induced force is < 5e-4 of the magnet's force beyond it
 
@@ -56,7 +58,8 @@ def run(
     repeats: int = 5,
     durations_s=DURATIONS_S,
     marbles=MARBLES,
-    sim_s: float = 1.0,
+    sim_s: float = 10.0,
+    marbles_large=MARBLES_LARGE,
 ) -> dict[str, Any]:
     """Median wall times (s) per duration and per marble count, and the fitted exponents."""
     out: dict[str, Any] = {}
@@ -65,20 +68,34 @@ def run(
         params = override(setup1.default_params(), {"task.duration_s": d})
         t_dur.append(median_time_s(lambda params=params: run_sandbox(params), repeats, warmup=0))
     out["duration_wall_s"] = dict(zip((f"{d:g}" for d in durations_s), t_dur, strict=True))
-    t_n = []
-    for n in marbles:
+    sizes = tuple(marbles) + tuple(marbles_large)
+    t_n, t_build = [], []
+    for n in sizes:
+        worlds: list[World] = []
 
-        def go(n=n) -> None:
-            marble_world(n).advance_to(sim_s)
+        def build(n: int = n, worlds: list[World] = worlds) -> None:
+            worlds.append(marble_world(n))
+
+        t_build.append(median_time_s(build, repeats, warmup=0))
+
+        def go(worlds: list[World] = worlds) -> None:
+            worlds.pop().advance_to(sim_s)
 
         t_n.append(median_time_s(go, repeats, warmup=0))
-    out["marbles_wall_s"] = dict(zip((str(n) for n in marbles), t_n, strict=True))
+    steps = round(sim_s / default_params().sim.dt_s)
+    out["marbles_sim_s"] = sim_s
+    out["marbles_wall_s"] = dict(zip((str(n) for n in sizes), t_n, strict=True))
+    out["marbles_build_s"] = dict(zip((str(n) for n in sizes), t_build, strict=True))
     out["marbles_us_per_marble_step"] = {
-        str(n): t / n / round(sim_s / default_params().sim.dt_s) * 1e6
-        for n, t in zip(marbles, t_n, strict=True)
+        str(n): t / n / steps * 1e6 for n, t in zip(sizes, t_n, strict=True)
     }
+    k = len(marbles)
     out["duration_exponent"] = fit_exponent(durations_s, t_dur) if len(durations_s) > 1 else 1.0
-    out["marbles_exponent"] = fit_exponent(marbles, t_n) if len(marbles) > 1 else 1.0
+    out["marbles_exponent"] = fit_exponent(marbles, t_n[:k]) if k > 1 else 1.0
+    big = [i for i, n in enumerate(sizes) if n >= 8]
+    out["marbles_exponent_8_up"] = (
+        fit_exponent([sizes[i] for i in big], [t_n[i] for i in big]) if len(big) > 1 else 1.0
+    )
     return out
 
 
