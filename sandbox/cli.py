@@ -99,6 +99,12 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_kernel(args: argparse.Namespace) -> int:
+    from sandbox.world import kernel
+
+    return kernel.main()
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from sandbox.tasks.runner import run_from_args
 
@@ -175,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("list", help="list the scenarios")
     s.set_defaults(func=_cmd_list)
+
+    s = sub.add_parser("kernel", help="build the compiled step kernel and say which is in use")
+    s.set_defaults(func=_cmd_kernel)
 
     s = sub.add_parser("run", help="run a scenario and write its log, metrics, plots")
     s.add_argument("name", help="scenario name (see `sandbox list`)")

@@ -345,7 +345,7 @@ def run_from_args(args) -> int:
             f"{module.NAME}: MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
             f"max {m['max_error_mm']:.3f} mm, energy {m['energy_j']:.3g} J, {acts}, "
             f"saturated {m['saturated_fraction'] * 100:.1f} %, "
-            f"{m['realtime_factor']:.1f}x real time ({m['kernel']} kernel)"
+            f"{m['realtime_factor']:.1f}x real time (kernel: {m['kernel']})"
         )
         print(f"wrote {out}/ (log.csv, metrics.json, params.json, plots)")
     return 0

@@ -17,7 +17,7 @@ variable ``FM_SANDBOX_KERNEL`` if set (same three values), else C when it builds
 what is in use and why. Environment: ``CC`` (compiler, default ``cc``), ``FM_SANDBOX_CACHE``
 (cache directory, default ``$XDG_CACHE_HOME/fm-sandbox`` or ``~/.cache/fm-sandbox``).
 
-``python -m sandbox.world.kernel`` builds it and prints the status.
+``sandbox kernel`` builds it and prints the status.
 """
 
 from __future__ import annotations
@@ -220,11 +220,8 @@ def scipy_k1_pointer() -> int | None:
 
 
 def main() -> int:
-    """Build the kernel and print what the world will use."""
+    """Build the kernel and print what the world will use (``sandbox kernel``)."""
     s = status()
     print(f"kernel: {s['kernel']} ({s['detail']})")
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -270,3 +270,11 @@ def test_many_marbles_with_pair_forces_identical():
     np.testing.assert_allclose(w.forces()["magnetic"][:6], with_pairs, rtol=1e-10, atol=0)
     alone = fm.marble_forces(pts, vol)[:, :2]
     assert np.all(np.abs(with_pairs - alone)[:, 0] > 1e-3 * np.abs(alone)[:, 0])
+
+
+def test_cli_kernel_reports_the_build(capsys):
+    from sandbox.cli import main
+
+    assert main(["kernel"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("kernel: c (") and "fmkernel-" in out
