@@ -731,18 +731,25 @@ class World:
         taken after the same step).
         """
         dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
-        # whole steps that fit: the largest k with a + (n0 + k) dt <= t_end
+
+        # the predicates of the step-by-step loop, with the same float expressions
+        def fits(k: int) -> bool:  # advance_to would take step k
+            return a + (n0 + k - 1) * dt + dt <= t_end
+
+        nf, ftol = self._frame_t, self._frame_tol
+
+        def due(j: int) -> bool:  # a frame is due after step j
+            return nf <= a + (n0 + j) * dt + ftol
+
         k = max(int((t_end - a) / dt) - n0, 1)
-        while a + (n0 + k + 1) * dt <= t_end:
+        while fits(k + 1):
             k += 1
-        while k > 1 and not a + (n0 + k) * dt <= t_end:
+        while k > 1 and not fits(k):
             k -= 1
-        # and not past the step that makes a frame due (it is taken after that step)
-        frame = self.camera.next_frame_time_s - 1e-6 * dt
-        j = max(int((frame - a) / dt) - n0, 1)
-        while j > 1 and a + (n0 + j - 1) * dt >= frame:
+        j = max(int((nf - a) / dt) - n0, 1)
+        while j > 1 and due(j - 1):
             j -= 1
-        while not a + (n0 + j) * dt >= frame:
+        while not due(j):
             j += 1
         r = self._krun(self._kw, dt, min(k, j))
         taken, flags = r >> 8, r & 0xFF
