@@ -304,10 +304,14 @@ class Emulator:
         self.world = module.make_world(params)
         from hardware.rig import scenario_n_angles
 
-        self.n_magnets = len(self.world.actuators.angles_deg)
+        # the world's magnet angles at start, through the plant interface (magnet1, magnet2...)
+        act = self.world.actuator_state()
+        self._world_angles0 = tuple(
+            act[f"magnet{k + 1}_angle_deg"] for k in range(len(act) - 1)
+        )
+        self.n_magnets = len(self._world_angles0)
         # servos the host drives; the other magnets are fixed and keep the world's angles
         self.n_servos = min(scenario_n_angles(module.build(params)), self.n_magnets)
-        self._world_angles0 = tuple(self.world.actuators.angles_deg)
         self.t_boot = clock()
         self.fw = FirmwareEmulator(now_s=0.0)
         self.link_dev = FaultyLink(_ProtocolRewrite(self.fw, options.protocol), seed=options.seed)
