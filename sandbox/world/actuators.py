@@ -35,6 +35,18 @@ from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.world.kernel import ffi as _kffi
 
 
+def _struct_field(name: str, doc: str, settable: bool = False) -> property:
+    """An attribute that reads (and writes) the field ``name`` of ``self.struct``."""
+
+    def get(self: Actuators) -> float:
+        return getattr(self.struct, name)
+
+    def put(self: Actuators, v: float) -> None:
+        setattr(self.struct, name, v)
+
+    return property(get, put if settable else None, doc=doc)
+
+
 class Actuators:
     """Coil driver and servos: commanded values, actual values, energy.
 
@@ -62,22 +74,17 @@ class Actuators:
     ):
         c, m = params.coil, params.magnets
         self.n_magnets = int(n_magnets)
-        r = c.resistance_ohm if resistance_ohm is None else resistance_ohm
-        self.resistance_ohm = check_range("coil.resistance_ohm", r, "ohm", 0.0, None, lo_open=True)
-        self.inductance_h = float(c.inductance_h)
-        self.tau_s = self.inductance_h / self.resistance_ohm
-        self.slew_a_per_s = float(c.slew_a_per_s)
-        self.max_current_a = float(c.max_current_a)
-        self.servo_rate_deg_s = float(m.servo_rate_deg_s)
-        self.servo_hold_w = float(m.servo_hold_w)
-        self.servo_move_j_per_deg = float(m.servo_move_j_per_deg)
         if rotating is None:
             rotating = [True] * self.n_magnets
         if len(rotating) != self.n_magnets:
             raise ParameterError("rotating", tuple(rotating), "", f"{self.n_magnets} flags")
         self.rotating = tuple(bool(x) for x in rotating)
         self._keys = tuple(f"magnet{k + 1}" for k in range(self.n_magnets))
-        # the state lives in a struct that the compiled step kernel advances as well
+        r = c.resistance_ohm if resistance_ohm is None else resistance_ohm
+        r = check_range("coil.resistance_ohm", r, "ohm", 0.0, None, lo_open=True)
+        self.inductance_h = float(c.inductance_h)
+        self.max_current_a = float(c.max_current_a)
+        # state and constants live in a struct that the compiled step kernel advances as well
         n = max(self.n_magnets, 1)
         a = self.struct = _kffi.new("fm_act *")
         self._angles = _kffi.new("double[]", n)
@@ -91,33 +98,28 @@ class Actuators:
             self._rot,
         )
         a.n_mag = self.n_magnets
-        a.tau, a.slew, a.resistance = self.tau_s, self.slew_a_per_s, self.resistance_ohm
-        a.servo_rate = self.servo_rate_deg_s
-        a.servo_hold = self.servo_hold_w
-        a.servo_move = self.servo_move_j_per_deg
+        a.resistance = r
+        a.tau = self.inductance_h / r
+        a.slew = float(c.slew_a_per_s)
+        a.servo_rate = float(m.servo_rate_deg_s)
+        a.servo_hold = float(m.servo_hold_w)
+        a.servo_move = float(m.servo_move_j_per_deg)
         if initial is not None:
             self.command(initial)
             self.current_a = self.commanded_current_a
             self.angles_deg = self.commanded_angles_deg
 
     # ------------------------------------------------------------------ state
-    @property
-    def current_a(self) -> float:
-        """Actual coil current in A."""
-        return self.struct.current
-
-    @current_a.setter
-    def current_a(self, v: float) -> None:
-        self.struct.current = v
-
-    @property
-    def commanded_current_a(self) -> float:
-        """Commanded (clipped) coil current in A."""
-        return self.struct.commanded
-
-    @commanded_current_a.setter
-    def commanded_current_a(self, v: float) -> None:
-        self.struct.commanded = v
+    current_a = _struct_field("current", "Actual coil current in A.", settable=True)
+    commanded_current_a = _struct_field(
+        "commanded", "Commanded (clipped) coil current in A.", settable=True
+    )
+    resistance_ohm = _struct_field("resistance", "Coil resistance in ohm.")
+    tau_s = _struct_field("tau", "Coil time constant L / R in s.")
+    slew_a_per_s = _struct_field("slew", "Driver slew rate in A/s.")
+    servo_rate_deg_s = _struct_field("servo_rate", "Servo speed in deg/s.")
+    servo_hold_w = _struct_field("servo_hold", "Servo power while holding, W.")
+    servo_move_j_per_deg = _struct_field("servo_move", "Servo energy per degree turned, J/deg.")
 
     @property
     def angles_deg(self) -> tuple[float, ...]:
@@ -165,11 +167,11 @@ class Actuators:
         i0 = st.current
         ic = st.commanded
         if i0 != ic:
-            if self.tau_s > 0.0:
-                target = ic + (i0 - ic) * math.exp(-dt_s / self.tau_s)
+            if st.tau > 0.0:
+                target = ic + (i0 - ic) * math.exp(-dt_s / st.tau)
             else:
                 target = ic
-            step = self.slew_a_per_s * dt_s
+            step = st.slew * dt_s
             d = target - i0
             if d > step:
                 d = step
@@ -181,12 +183,12 @@ class Actuators:
             st.current = i1
         else:
             i1 = i0
-        st.e_coil += self.resistance_ohm * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
+        st.e_coil += st.resistance * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
         n = self.n_magnets
         if n:
             ang, com, e = self._angles, self._commanded, self._e_mag
             if ang[0:n] != com[0:n]:
-                step = self.servo_rate_deg_s * dt_s
+                step = st.servo_rate * dt_s
                 for k in range(n):
                     a, ac = ang[k], com[k]
                     d = ac - a
@@ -197,9 +199,9 @@ class Actuators:
                     else:
                         a1 = ac
                     if self.rotating[k]:
-                        e[k] += self.servo_move_j_per_deg * abs(a1 - a)
+                        e[k] += st.servo_move * abs(a1 - a)
                     ang[k] = a1
-            hold = self.servo_hold_w * dt_s
+            hold = st.servo_hold * dt_s
             for k in range(n):
                 if self.rotating[k]:
                     e[k] += hold

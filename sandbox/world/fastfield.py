@@ -116,12 +116,7 @@ class FastDipoleForce:
             dx, dy, dz = x - px, y - py, z - pz
             r = math.sqrt(dx * dx + dy * dy + dz * dz)
             if r < 1e-6:
-                raise ParameterError(
-                    "marble position",
-                    "at a magnet",
-                    "m",
-                    "at least 1e-06 m from every magnet's centre",
-                )
+                raise at_magnet_error()
             inv = 1.0 / r
             ux, uy, uz = dx * inv, dy * inv, dz * inv
             mu = mx * ux + my * uy + mz * uz
@@ -146,6 +141,13 @@ class FastDipoleForce:
             ),
             (bx, by, bz),
         )
+
+
+def at_magnet_error() -> ParameterError:
+    """The error for a marble on a magnet's centre, where the dipole field diverges."""
+    return ParameterError(
+        "marble position", "at a magnet", "m", "at least 1e-06 m from every magnet's centre"
+    )
 
 
 def near_pairs(xs: Sequence[float], cutoff: float) -> list[tuple[int, int]]:

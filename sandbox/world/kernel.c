@@ -2,7 +2,8 @@
  * sandbox/world/world.py (World._step_py, Actuators.advance, FastDipoleForce.force_and_field),
  * in the same order, so that both give the same bits. Compiled by sandbox/world/kernel.py with
  * -ffp-contract=off and without -ffast-math; loaded with cffi in ABI mode (no Python headers).
- * Keep the struct layouts in step with CDEF in kernel.py.
+ * kernel.py hands the block between the "cdef" markers to cffi as is: the one place where
+ * the shared structs are declared.
  *
  * pymunk's own C functions (cpSpaceStep, cpBodySet/GetPosition, cpBodySet/GetVelocity) are
  * reached through the pointers that kernel.py takes from pymunk's cffi module: exactly what
@@ -10,6 +11,7 @@
  */
 #include <math.h>
 
+/* cdef: begin */
 typedef struct { double x, y; } fm_vect;
 typedef void (*fm_space_step_fn)(void *space, double dt);
 typedef void (*fm_set_vect_fn)(void *body, fm_vect v);
@@ -52,9 +54,11 @@ typedef struct {
     fm_set_vect_fn set_pos, set_vel;
     fm_get_vect_fn get_pos, get_vel;
 } fm_world;
+/* cdef: end */
 
 #define FM_CAPTURED 1
 #define FM_AT_MAGNET 2
+#define FM_CAPTURED_NEW 2 /* fm_marble.captured: captured in this call, not yet reported */
 
 /* FastDipoleForce.force_and_field for one point, z = 0: force f (N) and field b (T). */
 static int fm_force(const fm_world *w, double x, double y, double volume, double *f, double *b)
@@ -291,7 +295,7 @@ static int fm_check_capture(const fm_world *w, fm_marble *m)
         dx = 0.0 > dx ? 0.0 : dx; /* max(dx, 0.0), signed zeros included */
         dy = 0.0 > dy ? 0.0 : dy;
         if (dx * dx + dy * dy <= reach * reach) {
-            m->captured = 1;
+            m->captured = FM_CAPTURED_NEW; /* Python reports it, then sets 1 */
             return 1;
         }
     }

@@ -1,7 +1,7 @@
 """The compiled step kernel: the world's per-step arithmetic in C (``kernel.c``), optional.
 
-The world keeps its marbles' and actuators' hot state in cffi structs (the layouts of
-``CDEF``) whether or not the kernel is compiled; the Python path of
+The world keeps its marbles' and actuators' hot state in cffi structs (declared once, in
+``kernel.c``; ``CDEF`` is that block) whether or not the kernel is compiled; the Python path of
 :class:`sandbox.world.world.World` works on the same structs. When a C compiler is there, the
 first use compiles ``kernel.c`` into a shared library in the cache directory (about 0.3 s,
 once per source and compiler) and loads it with cffi in ABI mode, so no Python headers are
@@ -35,44 +35,17 @@ import cffi
 
 from sandbox.errors import ConfigError
 
-CDEF = """
-typedef struct { double x, y; } fm_vect;
-typedef struct {
-    double x, y, px, py, vx, vy, vmx, vmy;
-    double fmx, fmy, fcx, fcy, fdx, fdy, fex, fey;
-    double c, mass, radius, magvol, decay, meanfac, dt_cache, sigma;
-    int captured, ferro;
-    void *body;
-} fm_marble;
-typedef struct {
-    double current, commanded, tau, slew, resistance;
-    double servo_rate, servo_hold, servo_move;
-    double e_coil;
-    int n_mag;
-    double *angles, *commanded_angles, *e_mag;
-    int *rotating;
-} fm_act;
-typedef struct {
-    int n, mag_in_c, n_mag, needle, interact, cap_in_c, cap_on;
-    fm_marble **marbles;
-    unsigned char *bonded;
-    fm_act *act;
-    double *mag_pos;
-    double *mag_strength;
-    double *moments;
-    double k_t_per_a, chi_eff, mu0;
-    double icut;
-    double cap_k, cap_cut, lc;
-    double (*k1)(double, int);
-    double hw, hl, tol, tip, housing_half, slop2, to_e, from_e;
-    void *space;
-    void (*space_step)(void *, double);
-    void (*set_pos)(void *, fm_vect);
-    void (*set_vel)(void *, fm_vect);
-    fm_vect (*get_pos)(void *);
-    fm_vect (*get_vel)(void *);
-} fm_world;
-"""
+SOURCE = Path(__file__).with_name("kernel.c")
+
+
+def _cdef_block(src: str) -> str:
+    """The struct declarations of ``kernel.c`` (between its ``cdef`` markers)."""
+    begin, end = "/* cdef: begin */", "/* cdef: end */"
+    return src[src.index(begin) + len(begin) : src.index(end)]
+
+
+# the structs the world shares with the kernel, declared once, in kernel.c
+CDEF = _cdef_block(SOURCE.read_text())
 
 FUNCS = """
 int fm_pre(fm_world *w, double dt);
@@ -83,8 +56,8 @@ int fm_run(fm_world *w, double dt, int n);
 
 FM_CAPTURED = 1  # a marble reached a magnet housing in this step
 FM_AT_MAGNET = 2  # a ferrofluid marble sits on a magnet's centre (the dipole field diverges)
+CAPTURED_NEW = 2  # fm_marble.captured of a marble the kernel captured and Python not yet reported
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
-SOURCE = Path(__file__).with_name("kernel.c")
 CHOICES = ("auto", "c", "python")
 
 ffi = cffi.FFI()

@@ -121,7 +121,7 @@ from sandbox.world import kernel as _kernel
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel
 from sandbox.world.capillary import capillary_length_m, sigma, washburn_volume_m3
-from sandbox.world.fastfield import MU0, fast_kernel_for, near_pairs
+from sandbox.world.fastfield import MU0, at_magnet_error, fast_kernel_for, near_pairs
 from sandbox.world.kernel import ffi as _kffi
 
 try:  # pymunk's own C accessors: the Body properties wrap exactly these calls
@@ -147,12 +147,12 @@ FERROFLUID = "ferrofluid"
 LIQUID = "liquid"
 
 _MARBLE, _WALL, _HOUSING, _NEEDLE = 1, 2, 3, 4
-_KERNEL_FN_TYPES = {
-    "space_step": "void(*)(void *, double)",
-    "set_pos": "void(*)(void *, fm_vect)",
-    "set_vel": "void(*)(void *, fm_vect)",
-    "get_pos": "fm_vect(*)(void *)",
-    "get_vel": "fm_vect(*)(void *)",
+_KERNEL_FN_TYPES = {  # the kernel's pointer types (kernel.c) for pymunk's functions
+    "space_step": "fm_space_step_fn",
+    "set_pos": "fm_set_vect_fn",
+    "set_vel": "fm_set_vect_fn",
+    "get_pos": "fm_get_vect_fn",
+    "get_vel": "fm_get_vect_fn",
 }
 _TO_E = 1.0 / L_UNIT_M  # m -> mm, m/s -> mm/s
 _FROM_E = L_UNIT_M
@@ -761,31 +761,24 @@ class World:
             self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
         self._t = a + self._n_since * dt
         if flags & _kernel.FM_AT_MAGNET:
-            self._at_magnet()
+            raise at_magnet_error()
         self._capture_due()
 
     def _kernel_flags(self, r: int, dt: float) -> None:
         if r & _kernel.FM_AT_MAGNET:
-            self._at_magnet()
+            raise at_magnet_error()
         if r & _kernel.FM_CAPTURED:
             for m in self._marbles:
-                if m.captured and m.id not in self._captured_ids:
-                    self._captured_ids.add(m.id)
+                if m.s.captured == _kernel.CAPTURED_NEW:
+                    m.s.captured = 1
                     self._captures.append(m.id)
             if self._kfast:  # otherwise _after reports them
-                t_end = self._t + dt
-                for i in self._captures:
-                    self.events.append(Event(t_end, "captured", {"id": i}))
-                self._captures.clear()
+                self._report_captures(self._t + dt)
 
-    @staticmethod
-    def _at_magnet() -> None:
-        raise ParameterError(
-            "marble position",
-            "at a magnet",
-            "m",
-            "at least 1e-06 m from every magnet's centre",
-        )
+    def _report_captures(self, t_end: float) -> None:
+        for i in self._captures:
+            self.events.append(Event(t_end, "captured", {"id": i}))
+        self._captures.clear()
 
     # ------------------------------------------------------------------ kernel binding
     def _kernel_bind(self) -> None:
@@ -850,7 +843,6 @@ class World:
         self._klib = lib
         self._kfast = self._kdirty = self._mag_in_c = self._cap_in_c = False
         self._py_forces = True
-        self._captured_ids: set[int] = set()
         if lib is None:
             return
         self._kstep, self._krun = lib.fm_step, lib.fm_run
@@ -879,7 +871,7 @@ class World:
         k1_addr = _kernel.scipy_k1_pointer()
         self._cap_in_c = k1_addr is not None
         if self._cap_in_c:
-            kw.k1 = _kffi.cast("double(*)(double, int)", k1_addr)
+            kw.k1 = _kffi.cast("fm_k1_fn", k1_addr)
         kw.cap_in_c = 1 if self._cap_in_c else 0
         kw.cap_on = 1 if self._cap_on else 0
         kw.cap_k, kw.cap_cut, kw.lc = self._cap_k, self._cutoff, self._lc
@@ -1061,9 +1053,7 @@ class World:
         if self._touch:
             self._attach(t_end)
         if self._captures:
-            for i in self._captures:
-                self.events.append(Event(t_end, "captured", {"id": i}))
-            self._captures.clear()
+            self._report_captures(t_end)
         if self._needle_shape is not None:
             self._needle_update(dt, t_end)
 
@@ -1097,7 +1087,6 @@ class World:
             dy = max(abs(y - py) - h, 0.0)
             if dx * dx + dy * dy <= reach * reach:
                 m.captured = True
-                self._captured_ids.add(m.id)
                 self._captures.append(m.id)
                 return
 
@@ -1386,7 +1375,6 @@ class World:
         self._captures.clear()
         for m in self._marbles:
             self._space.reindex_shapes_for_body(m.body)
-        self._captured_ids = {m.id for m in self._marbles if m.captured}
         self._kernel_bind()
 
     @classmethod
