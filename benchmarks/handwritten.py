@@ -33,8 +33,11 @@ from scipy.integrate import solve_ivp
 from sandbox.control.controller import gains_from_params
 from sandbox.control.trajectories import Sine
 from sandbox.magnetics.actuation import build_actuation_map
-
-MU0 = 4e-7 * math.pi  # T m / A
+from sandbox.physics import (
+    MU0,
+    drag_coefficient_n_s_per_m,
+    sphere_radius_m,
+)
 
 
 def dipole_field_and_jacobian(r_m: np.ndarray, moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,9 +67,9 @@ def run_handwritten(
     mk, co, mg, cam, task = params.marble, params.coil, params.magnets, params.camera, params.task
     volume = mk.volume_m3
     chi_eff = mk.chi_eff
-    radius = (3.0 * volume / (4.0 * math.pi)) ** (1.0 / 3.0)
+    radius = sphere_radius_m(volume)
     mass = mk.density_kg_m3 * volume
-    drag = 6.0 * math.pi * mk.beta * radius * mk.viscosity_pa_s  # Eq 2
+    drag = drag_coefficient_n_s_per_m(mk.beta, radius, mk.viscosity_pa_s)  # Eq 2
     magnet = np.array([-mg.distance_m, 0.0, 0.0])
     moment = np.array([0.0, 0.0, mg.moment_a_m2])  # Setup 1: fixed at 0 deg (+z)
     k_coil = co.k_t_per_a

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ConfigError, HardwareError
+from sandbox.physics import sphere_radius_m
 
 LIGHT_MARBLES = {"carry": 1}
 """Scenarios with light (white, non-magnetic) marbles, tracked by a second, light tracker
@@ -134,7 +135,7 @@ def make_trackers(params: Any, calibration: Any, image_shape: tuple[int, ...],
     for n, pol, marble in ((n_dark, "dark", params.marble), (n_light, "light", params.liquid)):
         if n <= 0:
             continue
-        r_m = (3.0 * marble.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+        r_m = sphere_radius_m(marble.volume_m3)
         area = math.pi * (r_m / px) ** 2
         out.append(Tracker(n, strip=strip, polarity=pol, min_area_px=max(4.0, 0.3 * area),
                            max_area_px=max(20.0, 3.0 * area),

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sandbox.magnetics.fields import MU0
 from sandbox.magnetics.model import build_field_model
 from sandbox.magnetics.sources import HelmholtzPair
 from sandbox.params import default_params, describe
+from sandbox.physics import MU0
 
 
 def _force(params, setup: int, x_m: float, current_a: float, angles) -> float:

@@ -32,8 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, describe_range
-
-MU0 = 4e-7 * math.pi  # vacuum permeability in T m / A (the 2019 SI value differs by 1e-10)
+from sandbox.physics import MU0 as MU0  # re-exported: older code imports it from here
+from sandbox.physics import (
+    drag_coefficient_n_s_per_m,
+    effective_susceptibility,
+    sphere_radius_m,
+)
 
 
 def p(
@@ -170,7 +174,7 @@ class FerrofluidMarble(Block):
     @property
     def radius_m(self) -> float:
         """Radius of the spherical marble in m."""
-        return round((3.0 * self.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0), 15)
+        return round(sphere_radius_m(self.volume_m3), 15)
 
     @property
     def mass_kg(self) -> float:
@@ -180,12 +184,12 @@ class FerrofluidMarble(Block):
     @property
     def chi_eff(self) -> float:
         """Effective susceptibility (demagnetising factor 1/3 when switched on)."""
-        return 3.0 * self.chi / (3.0 + self.chi) if self.demagnetisation else self.chi
+        return effective_susceptibility(self.chi, self.demagnetisation)
 
     @property
     def drag_n_s_per_m(self) -> float:
         """Drag coefficient c = 6 pi beta R mu of Eq 2, in N s / m."""
-        return 6.0 * math.pi * self.beta * self.radius_m * self.viscosity_pa_s
+        return drag_coefficient_n_s_per_m(self.beta, self.radius_m, self.viscosity_pa_s)
 
 
 @dataclass(frozen=True)

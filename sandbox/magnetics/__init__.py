@@ -12,7 +12,7 @@ from sandbox.magnetics.actuation import (
     build_actuation_map,
 )
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
-from sandbox.magnetics.fields import MU0, dipole_field_and_gradient, loop_field, numerical_gradient
+from sandbox.magnetics.fields import dipole_field_and_gradient, loop_field, numerical_gradient
 from sandbox.magnetics.force import (
     MarbleMaterial,
     dipole_dipole_forces,
@@ -29,6 +29,7 @@ from sandbox.magnetics.sources import (
     moment_from_cylinder,
     moment_vector,
 )
+from sandbox.physics import MU0
 
 __all__ = [
     "MU0",

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
-from sandbox.magnetics.fields import MU0
+from sandbox.physics import MU0
 
 R_MIN_M = 1e-4  # closer than this to a magnet the maps treat the geometry as singular
 

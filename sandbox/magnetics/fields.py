@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ellipe, ellipk
 
-MU0 = 4e-7 * np.pi  # T m / A
+from sandbox.physics import MU0
+
 R_MIN_M = 1e-9  # distance below which a dipole contributes nothing (singular point)
 
 

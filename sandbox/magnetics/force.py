@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import check_range
-from sandbox.magnetics.fields import MU0
+from sandbox.physics import MU0
+from sandbox.physics import effective_susceptibility as _effective_susceptibility
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
     >>> effective_susceptibility(1.5)
     1.0
     """
-    return 3.0 * chi / (3.0 + chi) if demagnetisation else float(chi)
+    return _effective_susceptibility(chi, demagnetisation)
 
 
 def langevin_susceptibility(

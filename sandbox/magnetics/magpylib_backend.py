@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from sandbox.errors import ConfigError
-from sandbox.magnetics.fields import MU0
+from sandbox.physics import MU0
 
 
 def _magpylib():

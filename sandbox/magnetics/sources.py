@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
-from sandbox.magnetics.fields import MU0, loop_field, numerical_gradient
+from sandbox.magnetics.fields import loop_field, numerical_gradient
+from sandbox.physics import MU0
 
 
 def moment_from_cylinder(remanence_t: float, diameter_m: float, length_m: float) -> float:

@@ -28,12 +28,16 @@ import math
 
 from scipy.special import k1
 
-G_M_S2 = 9.80665  # standard gravity, m/s^2
+from sandbox.physics import G_M_S2, capillary_length_m
 
-
-def capillary_length_m(surface_tension_n_m: float, water_density_kg_m3: float) -> float:
-    """Capillary length ``Lc = sqrt(gamma / (rho g))`` in m."""
-    return math.sqrt(surface_tension_n_m / (water_density_kg_m3 * G_M_S2))
+__all__ = [
+    "G_M_S2",
+    "capillary_length_m",
+    "cheerios_force_n",
+    "cheerios_prefactor_n",
+    "sigma",
+    "washburn_volume_m3",
+]
 
 
 def sigma(density_ratio: float, contact_angle_deg: float) -> float:

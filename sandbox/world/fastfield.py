@@ -21,8 +21,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from sandbox.errors import ParameterError
-
-MU0 = 4e-7 * math.pi
+from sandbox.physics import MU0
 
 
 class FastDipoleForce:

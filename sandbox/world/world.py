@@ -117,11 +117,18 @@ from sandbox.control.plant import Measurement
 from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, check_finite
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.params import Params, default_params
+from sandbox.physics import (
+    MU0,
+    capillary_length_m,
+    drag_coefficient_n_s_per_m,
+    effective_susceptibility,
+    sphere_radius_m,
+)
 from sandbox.world import kernel as _kernel
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel
-from sandbox.world.capillary import capillary_length_m, sigma, washburn_volume_m3
-from sandbox.world.fastfield import MU0, at_magnet_error, fast_kernel_for, near_pairs
+from sandbox.world.capillary import sigma, washburn_volume_m3
+from sandbox.world.fastfield import at_magnet_error, fast_kernel_for, near_pairs
 from sandbox.world.kernel import ffi as _kffi
 
 try:  # pymunk's own C accessors: the Body properties wrap exactly these calls
@@ -269,9 +276,9 @@ class _Marble:
     def set_volume(self, v: float) -> None:
         s = self.s
         self.volume = v
-        s.radius = (3.0 * v / (4.0 * math.pi)) ** (1.0 / 3.0)
+        s.radius = sphere_radius_m(v)
         s.mass = self.density * v
-        s.c = 6.0 * math.pi * self.beta * s.radius * self.viscosity
+        s.c = drag_coefficient_n_s_per_m(self.beta, s.radius, self.viscosity)
         s.magvol = v * self.mag_scale
         s.dt_cache = -1.0
 
@@ -491,7 +498,7 @@ class World:
         r = m.radius
         if kind == FERROFLUID:
             chi = blk.chi
-            m.chi_eff = 3.0 * chi / (3.0 + chi) if blk.demagnetisation else chi
+            m.chi_eff = effective_susceptibility(chi, blk.demagnetisation)
             ref = self.params.marble.chi_eff
             m.mag_scale = m.chi_eff / ref if ref > 0.0 else 0.0
         else:

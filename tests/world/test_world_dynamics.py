@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
-from sandbox.params import MU0
+from sandbox.physics import MU0
 from sandbox.world import World
 from sandbox.world.world import COLLISION_SLOP_M
 

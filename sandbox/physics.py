@@ -1,0 +1,67 @@
+"""Physical constants and the small formulas, each defined once (SI in, SI out).
+
+Everything else (parameters, field models, the world, the compiled kernel's inputs,
+benchmarks, hardware) imports from here, so a formula cannot drift between copies.
+
+``MU0`` is the pre-2019 exact value ``4 pi 1e-7`` T m / A, built from ``scipy.constants.pi``.
+``scipy.constants.mu_0`` (CODATA, ``MU0_CODATA``) differs from it by about 5e-10 relative,
+far below every parameter's uncertainty; switching would still change every trajectory in
+its last bits, which the golden-log test forbids, so the choice is kept and written here.
+
+Examples
+--------
+>>> round(MU0 * 1e7, 12)
+12.566370614359
+>>> effective_susceptibility(1.5)
+1.0
+>>> round(sphere_radius_m(4.0 / 3.0 * math.pi * 1.5e-3**3) * 1e3, 12)
+1.5
+"""
+
+from __future__ import annotations
+
+import math
+
+import scipy.constants as _const
+
+MU0: float = 4e-7 * _const.pi  # vacuum permeability in T m / A (pre-2019 exact value)
+MU0_CODATA: float = float(_const.mu_0)  # the measured value, for comparison only
+G_M_S2: float = float(_const.g)  # standard gravity in m / s^2 (9.80665)
+
+
+def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
+    """``3 chi / (3 + chi)`` for a sphere (demagnetising factor 1/3), or ``chi`` when off.
+
+    Parameters
+    ----------
+    chi : float
+        Intrinsic volume susceptibility (dimensionless, >= 0).
+    demagnetisation : bool
+        Apply the sphere's demagnetising factor.
+    """
+    return 3.0 * chi / (3.0 + chi) if demagnetisation else float(chi)
+
+
+def sphere_radius_m(volume_m3: float) -> float:
+    """Radius in m of a sphere of ``volume_m3`` (m^3)."""
+    return (3.0 * volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+
+
+def drag_coefficient_n_s_per_m(beta: float, radius_m: float, viscosity_pa_s: float) -> float:
+    """Stokes drag coefficient ``c = 6 pi beta R mu`` of Eq 2, in N s / m.
+
+    Parameters
+    ----------
+    beta : float
+        Drag correction factor of the floating marble (dimensionless).
+    radius_m : float
+        Marble radius in m.
+    viscosity_pa_s : float
+        Dynamic viscosity of the water in Pa s.
+    """
+    return 6.0 * math.pi * beta * radius_m * viscosity_pa_s
+
+
+def capillary_length_m(surface_tension_n_m: float, water_density_kg_m3: float) -> float:
+    """Capillary length ``Lc = sqrt(gamma / (rho g))`` in m."""
+    return math.sqrt(surface_tension_n_m / (water_density_kg_m3 * G_M_S2))
