@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +38,11 @@ from hardware.realtime import DeadlineClock
 from sandbox.control.plant import Measurement
 from sandbox.errors import HardwareError, ParameterError
 from sandbox.magnetics.commands import ActuatorCommand
+
+if TYPE_CHECKING:  # hints only: the plant takes any objects with these interfaces
+    from hardware.camera import FrameSource
+    from hardware.driver import RigDriver
+    from hardware.tracker import CameraCalibration, Tracker
 
 __all__ = ["RigPlant", "scenario_n_angles"]
 
@@ -90,10 +95,10 @@ class RigPlant:
 
     def __init__(
         self,
-        driver: Any,
-        camera: Any,
-        tracker: Any,
-        calibration: Any,
+        driver: RigDriver,
+        camera: FrameSource,
+        tracker: Tracker | Sequence[Tracker],
+        calibration: CameraCalibration,
         *,
         n_marbles: int,
         n_angles: int | None = None,
@@ -285,6 +290,15 @@ class RigPlant:
         self._consecutive_link_errors = 0
         self._ack = ack
         self._angles_held = [angles[0], angles[1]]
+
+    def pop_events(self) -> list[Any]:
+        """Plant events since the last call: the rig reports none (its faults raise)."""
+        return []
+
+    @property
+    def simulated(self) -> None:
+        """The rig has no simulation side (no truth, energy or rendering of its own)."""
+        return None
 
     def actuator_state(self) -> dict[str, float]:
         """From the last acknowledgement: ``coil_current_a``, ``magnet1_angle_deg``..."""

@@ -23,10 +23,36 @@ Examples
 from __future__ import annotations
 
 import math
+from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sandbox.errors import ParameterError, check_finite
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the loop needs of a controller (today's :class:`PIFeedForward` meets it).
+
+    Time is an argument: a controller reads no clock, so one object runs in sim and on the rig.
+    """
+
+    def reset(self) -> None:
+        """Forget all internal state (integrals, the last time)."""
+        ...
+
+    def update(
+        self, t_s: float, x_m: ArrayLike, x_d_m: ArrayLike, v_d_m_s: ArrayLike, a_d_m_s2: ArrayLike
+    ) -> np.ndarray:
+        """Desired force(s) in N, shape (n,), from measured and desired states (m, m/s, m/s^2)."""
+        ...
+
+    def saturation(
+        self, desired_n: np.ndarray, achieved_n: np.ndarray, saturated: bool = True
+    ) -> None:
+        """What the actuators could deliver on the last tick (N, shape (n,))."""
+        ...
 
 
 def _vec(a) -> np.ndarray:

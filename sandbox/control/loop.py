@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.control.plant import Measurement, Plant
+from sandbox.control.controller import Controller
+from sandbox.control.plant import ActuationMap, Measurement, Plant, PlantEvent
 from sandbox.control.trajectories import Trajectory
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 
@@ -35,8 +36,8 @@ class Tick:
     x_d_m: np.ndarray
     f_des_n: np.ndarray
     result: ActuationResult
-    events: list[Any]
-    plant: Plant
+    events: list[PlantEvent]
+    plant: Plant  # the plant being run (the runner's imaging renders from its simulated side)
 
 
 Supervisor = Callable[[Tick], ActuationResult | None]
@@ -90,8 +91,8 @@ def safe_command(last: ActuatorCommand) -> ActuatorCommand:
 
 def run_loop(
     plant: Plant,
-    controller: Any,
-    actuation_map: Any,
+    controller: Controller,
+    actuation_map: ActuationMap,
     trajectories: Sequence[Trajectory],
     *,
     duration_s: float,
@@ -108,11 +109,11 @@ def run_loop(
     ----------
     plant : Plant
         The world or the rig.
-    controller : PIFeedForward
-        Any object with ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired,
-        achieved, saturated)``.
-    actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
-        Desired forces and measured positions to commands.
+    controller : Controller
+        ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired, achieved,
+        saturated)`` (e.g. PIFeedForward).
+    actuation_map : ActuationMap
+        Desired forces and measured positions to commands (Setup1Map ... TwoMarbleMap).
     trajectories : sequence of Trajectory
         One per controlled marble.
     duration_s, period_s : float
@@ -136,6 +137,7 @@ def run_loop(
     n_ticks = int(round(duration_s / period_s))
     t0 = plant.t_s
     out = LoopResult()
+    sim = plant.simulated  # the truth for the log, or None on the rig
     last_cmd: ActuatorCommand | None = None
     missing = 0
     try:
@@ -161,7 +163,7 @@ def run_loop(
                 res = ActuationResult(
                     cmd, False, np.full(len(ctl), np.nan), "hold" if missing < 2 else "no_frames"
                 )
-            events = plant.pop_events() if hasattr(plant, "pop_events") else []
+            events = plant.pop_events()
             tick = Tick(k, t - t0, meas, x_d, f_des, res, events, plant)
             supervised = False
             if supervisor is not None:
@@ -172,7 +174,7 @@ def run_loop(
             plant.apply(res.command)
             last_cmd = res.command
             out.events.extend(events)
-            row = _row(tick, res, x_all, ctl, plant)
+            row = _row(tick, res, x_all, ctl, plant, None if sim is None else sim.true_x_m())
             row["supervised"] = supervised
             out.rows.append(row)
             if sink is not None:
@@ -190,9 +192,15 @@ def run_loop(
     return out
 
 
-def _row(tick: Tick, res: ActuationResult, x_all: np.ndarray, ctl: list[int], plant) -> dict:
+def _row(
+    tick: Tick,
+    res: ActuationResult,
+    x_all: np.ndarray,
+    ctl: list[int],
+    plant: Plant,
+    true_x: np.ndarray | None,
+) -> dict[str, Any]:
     row: dict[str, Any] = {"t_s": float(tick.t_s)}
-    true_x = plant.true_x_m() if hasattr(plant, "true_x_m") else None
     for i in range(len(x_all)):
         row[f"x{i}_true_m"] = float(true_x[i]) if true_x is not None else float("nan")
         row[f"x{i}_meas_m"] = float(x_all[i])
@@ -208,5 +216,5 @@ def _row(tick: Tick, res: ActuationResult, x_all: np.ndarray, ctl: list[int], pl
     row["saturated"] = bool(res.saturated)
     row["reason"] = res.reason
     row["frame_valid"] = bool(tick.measurement.valid)
-    row["events"] = ";".join(getattr(e, "kind", str(e)) for e in tick.events)
+    row["events"] = ";".join(e.kind for e in tick.events)
     return row

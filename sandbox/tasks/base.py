@@ -17,7 +17,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from sandbox.control.controller import Controller
 from sandbox.control.loop import Tick
+from sandbox.control.plant import ActuationMap
 from sandbox.control.trajectories import Trajectory
 
 
@@ -27,8 +29,10 @@ class Scenario:
 
     Attributes
     ----------
-    controller : PIFeedForward
-    actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
+    controller : Controller
+        e.g. PIFeedForward.
+    actuation_map : ActuationMap
+        Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap.
     trajectories : sequence of Trajectory
         One per controlled marble.
     controlled : sequence of int
@@ -48,8 +52,8 @@ class Scenario:
         Marbles the plant measures (controlled or not).
     """
 
-    controller: Any
-    actuation_map: Any
+    controller: Controller
+    actuation_map: ActuationMap
     trajectories: Sequence[Trajectory]
     controlled: Sequence[int]
     duration_s: float

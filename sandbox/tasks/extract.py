@@ -15,6 +15,7 @@ import numpy as np
 
 from sandbox.control.controller import gains_from_params
 from sandbox.control.loop import Tick
+from sandbox.control.plant import Plant
 from sandbox.control.trajectories import Ramp
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
@@ -102,14 +103,15 @@ def build(params: Params) -> Scenario:
     sup = ExtractSupervisor(params)
     target = params.needle.tip_x_m - params.marble.radius_m
 
-    def metrics(rows, events, plant) -> dict:
+    def metrics(rows, events, plant: Plant) -> dict:
         out = {
             "contact_at_s": sup.contact_at if sup.contact_at is not None else math.nan,
             "penetration_at_s": sup.penetrated_at if sup.penetrated_at is not None else math.nan,
             "completed_at_s": sup.completed_at if sup.completed_at is not None else math.nan,
         }
-        if hasattr(plant, "state"):  # the simulated world knows the volumes
-            st = plant.state()
+        sim = plant.simulated
+        if sim is not None:  # the simulated world knows the volumes
+            st = sim.state()
             v0 = params.marble.volume_m3
             out["extracted_fraction"] = float(st["needle_volume_m3"]) / v0
             out["volume_conservation_rel_error"] = (

@@ -19,10 +19,13 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
+
+import numpy as np
 
 from sandbox.control.loop import CsvLog, Tick, run_loop
 from sandbox.control.metrics import (
@@ -31,6 +34,7 @@ from sandbox.control.metrics import (
     saturated_fraction,
     tracking,
 )
+from sandbox.control.plant import Plant
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, parse_set, to_dict
 
@@ -119,17 +123,12 @@ def jsonable(x: Any) -> Any:
     return x
 
 
-def _renderer(plant):
+def _renderer(plant: Plant) -> Callable[[dict[str, Any]], np.ndarray] | None:
     """A function ``overlays -> BGR image`` for the plant, or None if it cannot draw itself."""
-    if hasattr(plant, "render"):
-        return lambda ov: plant.render(overlays=ov)
-    from sandbox.world import World
-
-    if isinstance(plant, World):
-        from sandbox.world.render import render
-
-        return lambda ov: render(plant, overlays=ov)
-    return None
+    sim = plant.simulated
+    if sim is None:
+        return None
+    return lambda ov: sim.render(overlays=ov)
 
 
 class _Imaging:
@@ -143,9 +142,11 @@ class _Imaging:
         self.writer = None
         self.written: list[Path] = []
 
-    def _frame(self, tick: Tick):
+    def _frame(self, tick: Tick) -> np.ndarray:
         x_d = {int(i): float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)}
-        return self.render({"x_d_m": x_d, "forces": True, "text": True})
+        draw = _renderer(tick.plant)  # the tick's plant: what the supervisor saw
+        assert draw is not None  # only called when the plant can draw itself
+        return draw({"x_d_m": x_d, "forces": True, "text": True})
 
     def __call__(self, tick: Tick) -> None:
         if self.render is None:
@@ -184,7 +185,7 @@ def run_scenario(
     params: Params,
     out_dir: str | Path,
     *,
-    plant: Any = None,
+    plant: Plant | None = None,
     screenshots_s=None,
     video: bool = False,
     plots: bool = True,
@@ -262,8 +263,9 @@ def run_scenario(
     wall = clock() - t_wall
     rows = res.rows
     summary, per = tracking(rows, scenario.controlled)
-    if hasattr(plant, "energy_j"):
-        energy = dict(plant.energy_j())
+    sim = plant.simulated
+    if sim is not None:
+        energy = dict(sim.energy_j())
     else:
         energy = energy_from_rows(
             rows,
@@ -286,8 +288,8 @@ def run_scenario(
         "wall_s": wall,
         "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
         # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
-        "kernel": getattr(plant, "kernel", "rig"),
-        "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
+        "kernel": sim.kernel if sim is not None else "rig",
+        "captured": any(e.kind == "captured" for e in res.events),
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }

@@ -105,7 +105,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -1238,6 +1238,17 @@ class World:
     def energy_j(self) -> dict[str, float]:
         """Energy used per actuator (``coil``, ``magnet1``...) and ``total``, in J."""
         return self.actuators.energy_j()
+
+    @property
+    def simulated(self) -> World:
+        """The world is its own simulation side (:class:`~sandbox.control.plant.SimulatedPlant`)."""
+        return self
+
+    def render(self, overlays: Mapping[str, Any] | None = None, **kwargs: Any) -> np.ndarray:
+        """Top view as an ``(H, W, 3)`` BGR image: :func:`sandbox.world.render.render`."""
+        from sandbox.world.render import render  # cv2 is imported only to draw
+
+        return render(self, overlays=overlays, **kwargs)
 
     # ================================================================== reports
     @property
