@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -34,6 +35,7 @@ from typing import Any
 import cffi
 
 from sandbox.errors import ConfigError
+from sandbox.world import engine_adapter
 
 SOURCE = Path(__file__).with_name("kernel.c")
 
@@ -77,14 +79,31 @@ def cache_dir() -> Path:
     return Path(base) / "fm-sandbox"
 
 
+def cache_key(compiler: str) -> str:
+    """Name of the compiled library: what must differ between builds that cannot be shared.
+
+    The machine (OS and architecture: two machines sharing a home folder, the Dask case), the
+    Python ABI (cffi's ABI mode does not need it, but it keeps builds of different
+    interpreters apart), the pymunk version (the kernel calls its Chipmunk by address and
+    relies on its struct layout), and a hash of the source, the compiler and the flags.
+    """
+    import sysconfig
+
+    import pymunk
+
+    abi = sysconfig.get_config_var("SOABI") or sys.implementation.cache_tag or "py"
+    machine = f"{sys.platform}-{platform.machine() or 'unknown'}"
+    src = SOURCE.read_bytes()
+    h = hashlib.sha256(src + " ".join((compiler, *CFLAGS)).encode()).hexdigest()[:16]
+    return f"{h}-{machine}-{abi}-pymunk{pymunk.version}".replace("/", "_")
+
+
 def _build() -> Path:
     cc = os.environ.get("CC", "cc")
     exe = shutil.which(cc)
     if exe is None:
         raise OSError(f"no C compiler {cc!r} on PATH (set CC)")
-    src = SOURCE.read_bytes()
-    tag = hashlib.sha256(src + " ".join((exe, *CFLAGS)).encode()).hexdigest()[:16]
-    out = cache_dir() / f"fmkernel-{tag}-{sys.platform}.so"
+    out = cache_dir() / f"fmkernel-{cache_key(exe)}.so"
     if out.exists():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -146,55 +165,22 @@ def status() -> dict[str, str]:
     return dict(_status)
 
 
-def pymunk_pointers() -> dict[str, Any] | None:
-    """pymunk's C functions the kernel calls, as addresses, or None if pymunk's layout differs."""
-    try:
-        from pymunk._chipmunk_cffi import ffi as pffi
-        from pymunk._chipmunk_cffi import lib as plib
-
-        names = {
-            "space_step": "cpSpaceStep",
-            "set_pos": "cpBodySetPosition",
-            "set_vel": "cpBodySetVelocity",
-            "get_pos": "cpBodyGetPosition",
-            "get_vel": "cpBodyGetVelocity",
-        }
-        return {
-            k: int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for k, n in names.items()
-        }
-    except (ImportError, AttributeError, TypeError):  # pragma: no cover - another pymunk
-        return None
+def pymunk_pointers() -> dict[str, int] | None:
+    """pymunk's C functions the kernel calls (see :mod:`sandbox.world.engine_adapter`)."""
+    return engine_adapter.pymunk_pointers()
 
 
 def scipy_k1_pointer() -> int | None:
-    """Address of ``scipy.special.cython_special.k1`` (``double (double, int)``), or None.
-
-    It is the same compiled function as ``scipy.special.k1`` (the tests check that bit for
-    bit), so the kernel's capillary force equals the Python path's. None when this scipy does
-    not export it: the capillary force then stays on the Python path.
-    """
-    import ctypes
-
-    try:
-        from scipy.special import cython_special
-
-        cap = cython_special.__pyx_capi__["k1"]
-        api = ctypes.pythonapi
-        api.PyCapsule_GetName.restype = ctypes.c_char_p
-        api.PyCapsule_GetName.argtypes = [ctypes.py_object]
-        name = api.PyCapsule_GetName(cap)
-        if name != b"double (double, int __pyx_skip_dispatch)":
-            return None
-        api.PyCapsule_GetPointer.restype = ctypes.c_void_p
-        api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-        return api.PyCapsule_GetPointer(cap, name) or None
-    except (ImportError, AttributeError, KeyError, TypeError, ValueError):
-        return None
+    """scipy's compiled K1 (see :mod:`sandbox.world.engine_adapter`)."""
+    return engine_adapter.scipy_k1_pointer()
 
 
 def main() -> int:
     """Build the kernel and print what the world will use (``sandbox kernel``)."""
     s = status()
     print(f"kernel: {s['kernel']} ({s['detail']})")
+    e = engine_adapter.status()
+    print(f"engine: pymunk {e['pymunk']}, scipy {e['scipy']}, fast body I/O {e['fast_body_io']}"
+          + (f"; fallbacks: {e['fallbacks']}" if e["fallbacks"] else ""))
     return 0
 

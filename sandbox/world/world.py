@@ -124,6 +124,7 @@ from sandbox.physics import (
     effective_susceptibility,
     sphere_radius_m,
 )
+from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel
@@ -131,14 +132,11 @@ from sandbox.world.capillary import sigma, washburn_volume_m3
 from sandbox.world.fastfield import at_magnet_error, fast_kernel_for, near_pairs
 from sandbox.world.kernel import ffi as _kffi
 
-try:  # pymunk's own C accessors: the Body properties wrap exactly these calls
-    from pymunk._chipmunk_cffi import lib as _cp
-
-    _cp_set_pos, _cp_set_vel = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
-    _cp_get_pos, _cp_get_vel = _cp.cpBodyGetPosition, _cp.cpBodyGetVelocity
-    _FAST_BODY_IO = hasattr(pymunk.Body(1.0, 1.0), "_body")
-except (ImportError, AttributeError):  # pragma: no cover - another pymunk layout
-    _FAST_BODY_IO = False
+# pymunk's own C accessors (the Body properties wrap exactly these calls), or the properties
+_BODY_IO = engine_adapter.body_io()
+_FAST_BODY_IO = _BODY_IO is not None
+if _BODY_IO is not None:
+    _cp_set_pos, _cp_set_vel, _cp_get_pos, _cp_get_vel = _BODY_IO
 
 L_UNIT_M = 1e-3  # one engine length unit in m
 M_UNIT_KG = 1e-6  # one engine mass unit in kg
@@ -239,6 +237,7 @@ class _Marble:
         "kind",
         "body",
         "shape",
+        "cpb",
         "s",
         "volume",
         "volume0",
@@ -296,7 +295,7 @@ def _hot_property(name: str) -> property:
 for _name in _HOT:
     setattr(_Marble, _name, _hot_property(_name))
 # what a snapshot keeps of a marble
-_MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape", "s")) + (
+_MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape", "cpb", "s")) + (
     *_HOT,
     "captured",
 )
@@ -349,6 +348,7 @@ class World:
         fast_field: bool = True,
         kernel: str = "auto",
     ):
+        engine_adapter.check_pymunk()
         self.params = params if params is not None else default_params()
         p = self.params
         self.field_model = field_model
@@ -564,6 +564,7 @@ class World:
         shape.elasticity = 0.0
         self._space.add(body, shape)
         m.body, m.shape = body, shape
+        m.cpb = engine_adapter.body_handle(body)
         m.x, m.y, m.vx, m.vy = x, y, vx, vy
         m.px, m.py = body.position
         if self._dist_std > 0.0:
@@ -891,11 +892,8 @@ class World:
 
     @staticmethod
     def _kaddr(obj: Any) -> int:
-        """Address of a pymunk object's C struct (Body._body, Space._space)."""
-        from pymunk._chipmunk_cffi import ffi as pffi
-
-        raw = obj._body if isinstance(obj, pymunk.Body) else obj._space
-        return int(pffi.cast("uintptr_t", raw))
+        """Address of a pymunk object's C struct (see :mod:`sandbox.world.engine_adapter`)."""
+        return engine_adapter.c_address(obj)
 
     @property
     def kernel(self) -> str:
@@ -1009,7 +1007,7 @@ class World:
             pos = (s.px + (vmx - vex) * dt * _TO_E, s.py + (vmy - vey) * dt * _TO_E)
             vel = (vex * _TO_E, vey * _TO_E)
             if fast_io:
-                cpb = m.body._body
+                cpb = m.cpb
                 _cp_set_pos(cpb, pos)
                 _cp_set_vel(cpb, vel)
             else:
@@ -1025,7 +1023,7 @@ class World:
             s = m.s
             old_x = s.x
             if fast_io:
-                cpb = m.body._body
+                cpb = m.cpb
                 v = _cp_get_vel(cpb)
                 vx, vy = v.x, v.y
                 q = _cp_get_pos(cpb)
