@@ -42,7 +42,18 @@ def _version(s: str) -> tuple[int, int]:
         return (0, 0)
 
 
-PYMUNK_VERSION = _version(pymunk.version)
+def _installed_pymunk() -> str:
+    # the distribution's version: pymunk 7.0.0's own ``pymunk.version`` says "2.0.0"
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pymunk")
+    except PackageNotFoundError:  # pragma: no cover - pymunk not installed as a distribution
+        return str(pymunk.version)
+
+
+PYMUNK = _installed_pymunk()
+PYMUNK_VERSION = _version(PYMUNK)
 _reasons: dict[str, str] = {}
 
 
@@ -72,7 +83,7 @@ def internals_supported(version: tuple[int, int] = PYMUNK_VERSION) -> bool:
 def _load_cp() -> tuple[Any, Any] | None:
     if not internals_supported():
         _reasons["pymunk"] = (
-            f"pymunk {pymunk.version} is outside the tested range >=7,<8: "
+            f"pymunk {PYMUNK} is outside the tested range >=7,<8: "
             "public API only (Python path, body properties)"
         )
         return None
@@ -86,7 +97,7 @@ def _load_cp() -> tuple[Any, Any] | None:
         pffi.cast("uintptr_t", space._space)
         return pffi, plib
     except (ImportError, AttributeError, TypeError) as e:  # pragma: no cover - another layout
-        _reasons["pymunk"] = f"pymunk {pymunk.version}: internals not as expected ({e})"
+        _reasons["pymunk"] = f"pymunk {PYMUNK}: internals not as expected ({e})"
         return None
 
 
@@ -133,7 +144,7 @@ def pymunk_pointers() -> dict[str, int] | None:
     try:
         return {k: int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for k, n in names.items()}
     except (AttributeError, TypeError) as e:  # pragma: no cover - another pymunk
-        _reasons["pymunk"] = f"pymunk {pymunk.version}: Chipmunk functions not found ({e})"
+        _reasons["pymunk"] = f"pymunk {PYMUNK}: Chipmunk functions not found ({e})"
         return None
 
 
@@ -169,7 +180,7 @@ def status() -> dict[str, str]:
     import scipy
 
     return {
-        "pymunk": pymunk.version,
+        "pymunk": PYMUNK,
         "scipy": scipy.__version__,
         "fast_body_io": "yes" if FAST_BODY_IO else "no",
         "fallbacks": "; ".join(_reasons.values()),

@@ -89,13 +89,11 @@ def cache_key(compiler: str) -> str:
     """
     import sysconfig
 
-    import pymunk
-
     abi = sysconfig.get_config_var("SOABI") or sys.implementation.cache_tag or "py"
     machine = f"{sys.platform}-{platform.machine() or 'unknown'}"
     src = SOURCE.read_bytes()
     h = hashlib.sha256(src + " ".join((compiler, *CFLAGS)).encode()).hexdigest()[:16]
-    return f"{h}-{machine}-{abi}-pymunk{pymunk.version}".replace("/", "_")
+    return f"{h}-{machine}-{abi}-pymunk{engine_adapter.PYMUNK}".replace("/", "_")
 
 
 def _build() -> Path:

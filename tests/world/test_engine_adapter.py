@@ -28,7 +28,7 @@ def test_internals_only_in_the_tested_range() -> None:
 
 
 def test_installed_pymunk_is_in_range_and_its_accessors_match_the_properties() -> None:
-    assert ea.internals_supported(), f"pymunk {pymunk.version} outside the tested range"
+    assert ea.internals_supported(), f"pymunk {ea.PYMUNK} outside the tested range"
     io = ea.body_io()
     assert io is not None
     set_pos, set_vel, get_pos, get_vel = io
@@ -59,5 +59,5 @@ def test_kernel_cache_key_separates_machine_abi_pymunk_and_source() -> None:
     key = kernel.cache_key("/usr/bin/cc")
     assert platform.machine() in key
     assert sys.platform in key
-    assert f"pymunk{pymunk.version}" in key
+    assert f"pymunk{ea.PYMUNK}" in key
     assert key != kernel.cache_key("/usr/bin/clang")

@@ -1,0 +1,141 @@
+"""The compiled backend: binding the world's structs to ``kernel.c`` (:mod:`sandbox.world.kernel`)
+and deciding when whole runs of steps can go to C without Python in between.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sandbox.errors import ConfigError
+from sandbox.physics import (
+    MU0,
+)
+from sandbox.world import engine_adapter
+from sandbox.world import kernel as _kernel
+from sandbox.world.kernel import ffi as _kffi
+from sandbox.world.state import WorldState
+from sandbox.world.stepper import _FAST_BODY_IO
+from sandbox.world.units import (
+    _FROM_E,
+    _TO_E,
+    COLLISION_SLOP_M,
+)
+
+_KERNEL_FN_TYPES = {  # the kernel's pointer types (kernel.c) for pymunk's functions
+    "space_step": "fm_space_step_fn",
+    "set_pos": "fm_set_vect_fn",
+    "set_vel": "fm_set_vect_fn",
+    "get_pos": "fm_get_vect_fn",
+    "get_vel": "fm_get_vect_fn",
+}
+
+
+
+class CompiledBackendMixin(WorldState):
+    """The compiled backend of :class:`sandbox.world.world.World`."""
+
+    def _kernel_bind(self) -> None:
+        """(Re)build the compiled kernel's view of the world after a change of structure."""
+        self._kfast = False
+        lib = self._klib
+        if lib is None:
+            return
+        kw = self._kw
+        ms = self._marbles
+        self._karr = _kffi.new("fm_marble *[]", max(len(ms), 1))
+        for i, m in enumerate(ms):
+            m.s.body = _kffi.cast("void *", self._kaddr(m.body))
+            self._karr[i] = m.s
+        kw.n = len(ms)
+        kw.marbles = self._karr
+        fms = self._fms
+        self._mag_in_c = self._fast is not None
+        kw.mag_in_c = 1 if self._mag_in_c else 0
+        kw.needle = 1 if self._needle_shape is not None else 0
+        kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
+        self._py_forces = (
+            (self.field_model is not None and bool(fms) and not self._mag_in_c)
+            or (len(ms) > 1 and not self._cap_in_c)
+            or self._dist_std > 0.0
+        )
+        self._kernel_bonds()
+        self._kdirty = True  # new bodies: pymunk's own step checks them once
+    def _kernel_bonds(self) -> None:
+        """Tell the kernel which pairs are held by a bond (no capillary force between them)."""
+        if self._klib is None:
+            return
+        ms = self._marbles
+        n = len(ms)
+        flags = bytearray(max(n * n, 1))
+        if self._joints:
+            pos = {m.id: k for k, m in enumerate(ms)}
+            for a, b in self._joints:
+                i, j = sorted((pos[a], pos[b]))
+                flags[i * n + j] = 1
+        self._kbonded = _kffi.new("unsigned char[]", bytes(flags))
+        self._kw.bonded = self._kbonded
+    def _kernel_refresh(self) -> None:
+        """Whether the next steps can go to the kernel without any Python around them."""
+        self._kfast = (
+            self._klib is not None
+            and not self._kdirty
+            and not self._py_forces
+            and len(self._marbles) <= 1
+            and self._needle_shape is None
+        )
+    def _kernel_setup(self, kernel: str | None) -> None:
+        lib = _kernel.resolve(kernel)
+        ptr = _kernel.pymunk_pointers() if lib is not None else None
+        if lib is not None and (ptr is None or not _FAST_BODY_IO):
+            if kernel == "c":  # pragma: no cover - another pymunk layout
+                raise ConfigError("kernel = 'c': this pymunk's layout is not supported")
+            lib = None
+        self._klib = lib
+        self._kfast = self._kdirty = self._mag_in_c = self._cap_in_c = False
+        self._py_forces = True
+        if lib is None:
+            return
+        self._kstep, self._krun = lib.fm_step, lib.fm_run
+        kw = self._kw = _kffi.new("fm_world *")
+        for name, addr in ptr.items():
+            setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
+        kw.space = _kffi.cast("void *", self._kaddr(self._space))
+        kw.act = self.actuators.struct
+        n_mag = len(self.magnet_positions_m)
+        kw.n_mag = n_mag
+        pos = [float(c) for c in self.magnet_positions_m.ravel()]
+        self._kmag = _kffi.new("double[]", pos or [0.0])
+        kw.mag_pos = self._kmag
+        self._kmom = _kffi.new("double[]", max(3 * n_mag, 1))
+        kw.moments = self._kmom
+        fast = self._fast
+        strength = fast.magnitudes if fast is not None else [0.0] * n_mag
+        self._kstr = _kffi.new("double[]", list(strength) or [0.0])
+        kw.mag_strength = self._kstr
+        if fast is not None:
+            kw.k_t_per_a = fast.k_t_per_a
+            kw.chi_eff = fast.chi_eff
+        kw.mu0 = MU0
+        kw.interact = 1 if self._interact else 0
+        kw.icut = self._icut
+        k1_addr = _kernel.scipy_k1_pointer()
+        self._cap_in_c = k1_addr is not None
+        if self._cap_in_c:
+            kw.k1 = _kffi.cast("fm_k1_fn", k1_addr)
+        kw.cap_in_c = 1 if self._cap_in_c else 0
+        kw.cap_on = 1 if self._cap_on else 0
+        kw.cap_k, kw.cap_cut, kw.lc = self._cap_k, self._cutoff, self._lc
+        kw.hw, kw.hl = self.half_width_m, self.half_length_m
+        kw.tol = 2.0 * COLLISION_SLOP_M
+        kw.housing_half = self.params.magnets.housing_half_m
+        kw.slop2 = 2.0 * COLLISION_SLOP_M
+        kw.to_e, kw.from_e = _TO_E, _FROM_E
+        self._kernel_bind()
+    @staticmethod
+    def _kaddr(obj: Any) -> int:
+        """Address of a pymunk object's C struct (see :mod:`sandbox.world.engine_adapter`)."""
+        return engine_adapter.c_address(obj)
+    @property
+    def kernel(self) -> str:
+        """``"c"`` when the compiled kernel steps this world, else ``"python"``."""
+        return "c" if self._klib is not None else "python"

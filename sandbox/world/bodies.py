@@ -1,0 +1,368 @@
+"""Marbles: the per-marble state (a cffi struct shared with the kernel), adding and
+validating marbles, volume changes, and the true-state reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pymunk
+
+from sandbox.errors import ParameterError, UnknownParameterError, check_finite
+from sandbox.physics import (
+    drag_coefficient_n_s_per_m,
+    effective_susceptibility,
+    sphere_radius_m,
+)
+from sandbox.world import engine_adapter
+from sandbox.world.capillary import sigma
+from sandbox.world.kernel import ffi as _kffi
+from sandbox.world.state import WorldState
+from sandbox.world.units import (
+    _MARBLE,
+    _TO_E,
+    DT_MAX_S,
+    DT_RELAX_FRACTION,
+    M_UNIT_KG,
+)
+
+FERROFLUID = "ferrofluid"
+LIQUID = "liquid"
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened in the world.
+
+    ``kind`` is one of ``"attach"``, ``"detach"``, ``"captured"``, ``"penetrate"``,
+    ``"extraction_complete"``; ``data`` holds the marble id(s) and figures (SI units in keys).
+    """
+
+    t_s: float
+    kind: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+_HOT = (
+    "x",
+    "y",
+    "px",
+    "py",
+    "vx",
+    "vy",
+    "vmx",
+    "vmy",
+    "fmx",
+    "fmy",
+    "fcx",
+    "fcy",
+    "fdx",
+    "fdy",
+    "fex",
+    "fey",
+    "c",
+    "mass",
+    "radius",
+    "magvol",
+    "decay",
+    "meanfac",
+    "dt_cache",
+    "sigma",
+)
+
+
+class _Marble:
+    """Per-marble state (SI floats) plus its pymunk body and shape.
+
+    The hot fields (``_HOT``, ``captured``) are properties over the struct ``s``; the step
+    itself works on ``s`` directly.
+    """
+
+    __slots__ = (
+        "id",
+        "kind",
+        "body",
+        "shape",
+        "cpb",
+        "s",
+        "volume",
+        "volume0",
+        "density",
+        "beta",
+        "viscosity",
+        "chi_eff",
+        "mag_scale",
+        "needle_raw",
+        "needle_force",
+        "penetrated",
+        "extracting",
+        "t_pen",
+    )
+
+    def __init__(self) -> None:
+        self.s = _kffi.new("fm_marble *")
+        self.s.dt_cache = -1.0
+        self.s.decay = self.s.meanfac = 1.0
+        self.mag_scale = 0.0
+        self.needle_raw = 0.0
+        self.needle_force = 0.0
+        self.penetrated = False
+        self.extracting = False
+        self.t_pen = math.nan
+
+    @property
+    def captured(self) -> bool:
+        return bool(self.s.captured)
+
+    @captured.setter
+    def captured(self, v: bool) -> None:
+        self.s.captured = 1 if v else 0
+
+    def set_volume(self, v: float) -> None:
+        s = self.s
+        self.volume = v
+        s.radius = sphere_radius_m(v)
+        s.mass = self.density * v
+        s.c = drag_coefficient_n_s_per_m(self.beta, s.radius, self.viscosity)
+        s.magvol = v * self.mag_scale
+        s.dt_cache = -1.0
+
+
+def _hot_property(name: str) -> property:
+    def get(self: _Marble) -> float:
+        return getattr(self.s, name)
+
+    def put(self: _Marble, v: float) -> None:
+        setattr(self.s, name, v)
+
+    return property(get, put)
+
+
+for _name in _HOT:
+    setattr(_Marble, _name, _hot_property(_name))
+_MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape", "cpb", "s")) + (
+    *_HOT,
+    "captured",
+)
+
+
+class MarblesMixin(WorldState):
+    """Marbles of :class:`sandbox.world.world.World`."""
+
+    def _check_dt(self, dt: float, bound: float) -> float:
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise ParameterError("sim.dt_s", dt, "s", f"(0, {bound:g}]") from None
+        if not (math.isfinite(dt) and 0.0 < dt <= bound * (1.0 + 1e-12)):
+            raise ParameterError(
+                "sim.dt_s",
+                dt,
+                "s",
+                f"(0, {bound:g}]",
+                hint="contacts need dt <= 0.01 s and <= 0.1 m/c",
+            )
+        return dt
+    def dt_max_s(self) -> float:
+        """Largest allowed physics step in s: ``min(0.01, 0.1 * min m/c)`` over the marbles."""
+        b = DT_MAX_S
+        for m in self._marbles:
+            b = min(b, DT_RELAX_FRACTION * m.mass / m.c)
+        return b
+    def _add_marble(
+        self,
+        kind: str,
+        block: Any,
+        prefix: str,
+        x_m: float,
+        y_m: float,
+        vx_m_s: float,
+        vy_m_s: float,
+        overrides: dict[str, Any],
+    ) -> int:
+        names = {f.name for f in dataclasses.fields(block)}
+        for k in overrides:
+            if k not in names:
+                raise UnknownParameterError(
+                    f"{prefix}.{k}", [f"{prefix}.{n}" for n in sorted(names)]
+                )
+        blk = dataclasses.replace(block, **overrides) if overrides else block
+        x = check_finite("x_m", x_m, "m")
+        y = check_finite("y_m", y_m, "m")
+        vx = check_finite("vx_m_s", vx_m_s, "m/s")
+        vy = check_finite("vy_m_s", vy_m_s, "m/s")
+        m = _Marble()
+        m.kind = kind
+        m.density = blk.density_kg_m3
+        m.beta = blk.beta
+        m.viscosity = blk.viscosity_pa_s
+        m.set_volume(blk.volume_m3)
+        m.volume0 = m.volume
+        r = m.radius
+        if kind == FERROFLUID:
+            chi = blk.chi
+            m.chi_eff = effective_susceptibility(chi, blk.demagnetisation)
+            ref = self.params.marble.chi_eff
+            m.mag_scale = m.chi_eff / ref if ref > 0.0 else 0.0
+        else:
+            m.chi_eff = 0.0
+            m.mag_scale = 0.0
+        m.s.magvol = m.volume * m.mag_scale
+        m.s.ferro = 1 if kind == FERROFLUID else 0
+        m.sigma = sigma(m.density / self.params.channel.water_density_kg_m3, blk.contact_angle_deg)
+        hw, hl = self.half_width_m, self.half_length_m
+        if r > hw:
+            raise ParameterError(
+                f"{prefix}.volume_m3",
+                blk.volume_m3,
+                "m^3",
+                f"a radius <= channel half width {hw:g} m",
+                hint=f"radius {r:.4g} m",
+            )
+        eps = 1e-12  # m: rounding of the sums below
+        if abs(y) + r > hw + eps:
+            raise ParameterError(
+                "y_m",
+                y_m,
+                "m",
+                f"[{-(hw - r):.6g}, {hw - r:.6g}]",
+                hint="marble outside the channel",
+            )
+        if abs(x) + r > hl + eps:
+            raise ParameterError(
+                "x_m",
+                x_m,
+                "m",
+                f"[{-(hl - r):.6g}, {hl - r:.6g}]",
+                hint="marble outside the channel",
+            )
+        for o in self._marbles:
+            d = math.hypot(o.x - x, o.y - y)
+            if d < o.radius + r - eps:
+                raise ParameterError(
+                    "x_m",
+                    x_m,
+                    "m",
+                    f"a centre >= {o.radius + r:.6g} from marble {o.id}",
+                    hint=f"overlaps marble {o.id} at x = {o.x:.6g} m",
+                )
+        if self._needle_shape is not None and self._needle_dist(x, y) < r:
+            raise ParameterError(
+                "x_m",
+                x_m,
+                "m",
+                "a marble clear of the needle",
+                hint="the needle would be inside the marble",
+            )
+        bound = min(self.dt_max_s(), DT_RELAX_FRACTION * m.mass / m.c)
+        self._check_dt(self.dt_s, bound)
+        m.id = self._next_id
+        self._next_id += 1
+        body = pymunk.Body(m.mass / M_UNIT_KG, math.inf)
+        body.position = (x * _TO_E, y * _TO_E)
+        body.velocity = (vx * _TO_E, vy * _TO_E)
+        shape = pymunk.Circle(body, r * _TO_E)
+        shape.collision_type = _MARBLE
+        shape.friction = 0.0
+        shape.elasticity = 0.0
+        self._space.add(body, shape)
+        m.body, m.shape = body, shape
+        m.cpb = engine_adapter.body_handle(body)
+        m.x, m.y, m.vx, m.vy = x, y, vx, vy
+        m.px, m.py = body.position
+        if self._dist_std > 0.0:
+            e = self.rng.standard_normal(2)
+            m.fdx, m.fdy = float(e[0]) * self._dist_std, float(e[1]) * self._dist_std
+        self._marbles.append(m)
+        self._by_id[m.id] = m
+        self._by_shape[shape] = m
+        if kind == FERROFLUID:
+            self._fms.append(m)
+        self._kernel_bind()
+        return m.id
+    def add_ferrofluid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
+        """Add a ferrofluid marble at ``(x_m, y_m)``; returns its id.
+
+        ``overrides`` replace fields of ``params.marble`` for this marble (``volume_m3``,
+        ``density_kg_m3``, ``chi``, ``beta``, ``viscosity_pa_s``, ``contact_angle_deg``...),
+        checked against the same ranges. The magnetic force uses the magnetic volume
+        ``V chi_eff / chi_eff(params.marble)``, exact for the linear law.
+        """
+        return self._add_marble(
+            FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
+    def add_liquid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
+        """Add a non-magnetic liquid marble (``params.liquid``, overridable); returns its id."""
+        return self._add_marble(
+            LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
+    def set_external_force(self, marble_id: int, fx_n: float, fy_n: float = 0.0) -> None:
+        """Apply a constant extra force (N) to a marble from now on (0, 0 to remove)."""
+        m = self._marble(marble_id)
+        m.fex = check_finite("fx_n", fx_n, "N")
+        m.fey = check_finite("fy_n", fy_n, "N")
+    def _marble(self, marble_id: int) -> _Marble:
+        try:
+            return self._by_id[marble_id]
+        except KeyError:
+            raise ParameterError(
+                "marble_id", marble_id, "", f"one of {sorted(self._by_id)}"
+            ) from None
+    def _set_marble_volume(self, m: _Marble, v: float) -> None:
+        m.set_volume(v)
+        m.body.mass = m.mass / M_UNIT_KG
+        m.shape.unsafe_set_radius(m.radius * _TO_E)
+        for key, j in self._joints.items():
+            if m.id in key:
+                a, b = self._by_id[key[0]], self._by_id[key[1]]
+                j.max = (a.radius + b.radius) * _TO_E
+    @property
+    def marble_ids(self) -> list[int]:
+        """Ids of all marbles in creation order."""
+        return [m.id for m in self._marbles]
+    def kinds(self) -> list[str]:
+        """Kind of each marble (``"ferrofluid"`` or ``"liquid"``), in id order."""
+        return [m.kind for m in self._marbles]
+    def true_x_m(self) -> np.ndarray:
+        """True x of every marble in id order, m."""
+        return np.array([m.x for m in self._marbles])
+    def state(self) -> dict[str, Any]:
+        """True state, arrays in id order (SI units in the keys)."""
+        ms = self._marbles
+        return {
+            "t_s": self._t,
+            "id": np.array([m.id for m in ms], int),
+            "kind": [m.kind for m in ms],
+            "x_m": np.array([m.x for m in ms]),
+            "y_m": np.array([m.y for m in ms]),
+            "vx_m_s": np.array([m.vx for m in ms]),
+            "vy_m_s": np.array([m.vy for m in ms]),
+            "volume_m3": np.array([m.volume for m in ms]),
+            "radius_m": np.array([m.radius for m in ms]),
+            "mass_kg": np.array([m.mass for m in ms]),
+            "needle_volume_m3": self.needle_volume_m3,
+            "needle_force_n": np.array([m.needle_force for m in ms]),
+            "penetrated": np.array([m.penetrated for m in ms], bool),
+            "attached": sorted(self._joints),
+            "bond_tension_n": [self._tension[k] for k in sorted(self._joints)],
+        }

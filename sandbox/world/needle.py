@@ -1,0 +1,119 @@
+"""The microneedle: contact, penetration above ``needle.penetration_n``, uptake of the core
+(constant rate or Washburn), extraction complete (see :mod:`sandbox.world.world`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pymunk
+
+from sandbox.errors import ParameterError
+from sandbox.world.bodies import Event
+from sandbox.world.capillary import washburn_volume_m3
+from sandbox.world.state import WorldState
+from sandbox.world.units import (
+    _NEEDLE,
+    _TO_E,
+    EXTRACTION_DONE_FRACTION,
+    FORCE_FILTER_TAU_S,
+    IMPULSE_UNIT_N_S,
+)
+
+
+class NeedleMixin(WorldState):
+    """The microneedle of :class:`sandbox.world.world.World`."""
+
+    def _needle_dist(self, x: float, y: float) -> float:
+        nd = self.params.needle
+        x0, x1 = nd.tip_x_m, nd.tip_x_m + nd.length_m
+        cx = min(max(x, x0), x1)
+        return math.hypot(x - cx, y) - nd.tip_radius_m
+    def add_needle(self) -> None:
+        """Add the microneedle (``params.needle``): tip at ``tip_x_m``, pointing to -x."""
+        if self._needle_shape is not None:
+            return
+        nd = self.params.needle
+        if abs(nd.tip_x_m) >= self.half_length_m:
+            raise ParameterError(
+                "needle.tip_x_m",
+                nd.tip_x_m,
+                "m",
+                f"(-{self.half_length_m:g}, {self.half_length_m:g})",
+                hint="the tip must be inside the channel",
+            )
+        for m in self._marbles:
+            if self._needle_dist(m.x, m.y) < m.radius:
+                raise ParameterError(
+                    "needle.tip_x_m",
+                    nd.tip_x_m,
+                    "m",
+                    f"a tip clear of marble {m.id}",
+                    hint=f"the needle would be inside marble {m.id}",
+                )
+        x0 = nd.tip_x_m * _TO_E
+        x1 = (nd.tip_x_m + nd.length_m) * _TO_E
+        seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
+        seg.collision_type = _NEEDLE
+        seg.friction = 0.0
+        seg.elasticity = 0.0
+        self._space.add(seg)
+        self._needle_shape = seg
+        self._kernel_bind()
+    @property
+    def has_needle(self) -> bool:
+        """True once :meth:`add_needle` was called."""
+        return self._needle_shape is not None
+    def _on_needle_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        for s in arb.shapes:
+            m = self._by_shape.get(s)
+            if m is not None:
+                j = arb.total_impulse
+                m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / self._cur_dt
+    def _needle_update(self, dt: float, t: float) -> None:
+        nd = self.params.needle
+        alpha = -math.expm1(-dt / FORCE_FILTER_TAU_S)
+        for m in self._marbles:
+            if not m.penetrated:
+                if m.needle_raw != 0.0 or m.needle_force != 0.0:
+                    m.needle_force += (m.needle_raw - m.needle_force) * alpha
+                    m.needle_raw = 0.0
+                    if m.needle_force > nd.penetration_n:
+                        m.penetrated = True
+                        m.extracting = True
+                        m.t_pen = t
+                        self.events.append(
+                            Event(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
+                        )
+                continue
+            m.needle_raw = 0.0
+            if not m.extracting:
+                continue
+            tau = (t - dt) - m.t_pen  # time since penetration at the start of this step
+            if nd.mode == "constant":
+                dv = nd.rate_m3_s * dt
+            else:
+                args = (
+                    nd.washburn_radius_m,
+                    self.params.channel.surface_tension_n_m,
+                    nd.wetting_angle_deg,
+                    m.viscosity,
+                )
+                dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
+            dv = min(dv, 0.999 * m.volume)
+            self._set_marble_volume(m, m.volume - dv)
+            self.needle_volume_m3 += dv
+            if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
+                m.extracting = False
+                self.events.append(
+                    Event(
+                        t,
+                        "extraction_complete",
+                        {
+                            "id": m.id,
+                            "volume_m3": m.volume,
+                            "needle_volume_m3": self.needle_volume_m3,
+                        },
+                    )
+                )

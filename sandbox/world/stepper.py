@@ -1,0 +1,357 @@
+"""The step loop: time keeping, one step (forces, exact drag, pymunk, read-back, guard,
+capture), the batched kernel runs, camera frames. Two backends give the same bits: the
+Python path here and the compiled kernel (:mod:`sandbox.world.backend`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import k1
+
+from sandbox.errors import ParameterError, check_finite
+from sandbox.world import engine_adapter
+from sandbox.world import kernel as _kernel
+from sandbox.world.bodies import Event, _Marble
+from sandbox.world.fastfield import at_magnet_error, near_pairs
+from sandbox.world.state import WorldState
+from sandbox.world.units import (
+    _FROM_E,
+    _TO_E,
+    COLLISION_SLOP_M,
+)
+
+_BODY_IO = engine_adapter.body_io()
+_FAST_BODY_IO = _BODY_IO is not None
+if _BODY_IO is not None:
+    _cp_set_pos, _cp_set_vel, _cp_get_pos, _cp_get_vel = _BODY_IO
+
+
+
+class StepperMixin(WorldState):
+    """The step loop of :class:`sandbox.world.world.World`."""
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time in s."""
+        return self._t
+    def step(self, dt_s: float | None = None) -> None:
+        """One physics step of ``dt_s`` (default ``sim.dt_s``)."""
+        if dt_s is None:
+            dt = self.dt_s
+            if self._kfast:
+                r = self._kstep(self._kw, dt)
+                if r:
+                    self._kernel_flags(r, dt)
+            else:
+                self._step(dt)
+            self._n_since += 1
+            self._t = self._t_anchor + self._n_since * dt
+        else:
+            dt = self._check_dt(dt_s, self.dt_max_s())
+            self._step(dt)
+            self._t_anchor = self._t + dt
+            self._n_since = 0
+            self._t = self._t_anchor
+        self.n_steps += 1
+        if self._frame_t <= self._t + self._frame_tol:  # _capture_due's test, cached
+            self._capture_due()
+    def advance_to(self, t_s: float) -> None:
+        """Step until plant time ``t_s``.
+
+        Full steps of ``sim.dt_s`` are taken while they fit; a shorter last step lands on
+        ``t_s`` exactly. A control period that is a whole number of steps (the default 1/30 s
+        is 10 steps of 1/300 s) never needs one, so time stays on the step grid.
+        """
+        t_s = check_finite("t_s", t_s, "s")
+        dt = self.dt_s
+        tol = 1e-6 * dt
+        if t_s < self._t - tol:
+            raise ParameterError("t_s", t_s, "s", f">= current time {self._t:.9g}")
+        while self._t + dt <= t_s + tol:
+            if self._kfast:
+                self._kernel_run(t_s + tol)
+            else:
+                self.step()
+        rest = t_s - self._t
+        if rest > tol:
+            self.step(rest)
+    def _kernel_run(self, t_end: float) -> None:
+        """Whole steps in one kernel call, up to ``t_end`` or the next camera frame.
+
+        The same steps as calling :meth:`step` in a loop (time on the same grid, the frame
+        taken after the same step).
+        """
+        dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
+
+        # the predicates of the step-by-step loop, with the same float expressions
+        def fits(k: int) -> bool:  # advance_to would take step k
+            return a + (n0 + k - 1) * dt + dt <= t_end
+
+        nf, ftol = self._frame_t, self._frame_tol
+
+        def due(j: int) -> bool:  # a frame is due after step j
+            return nf <= a + (n0 + j) * dt + ftol
+
+        k = max(int((t_end - a) / dt) - n0, 1)
+        while fits(k + 1):
+            k += 1
+        while k > 1 and not fits(k):
+            k -= 1
+        j = max(int((nf - a) / dt) - n0, 1)
+        while j > 1 and due(j - 1):
+            j -= 1
+        while not due(j):
+            j += 1
+        r = self._krun(self._kw, dt, min(k, j))
+        taken, flags = r >> 8, r & 0xFF
+        self._n_since = n0 + taken
+        self.n_steps += taken
+        if flags & _kernel.FM_CAPTURED:
+            # reported at the end of the step that raised it, as the Python path does
+            self._t = a + (self._n_since - 1) * dt
+            self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
+        self._t = a + self._n_since * dt
+        if flags & _kernel.FM_AT_MAGNET:
+            raise at_magnet_error()
+        self._capture_due()
+    def _kernel_flags(self, r: int, dt: float) -> None:
+        if r & _kernel.FM_AT_MAGNET:
+            raise at_magnet_error()
+        if r & _kernel.FM_CAPTURED:
+            for m in self._marbles:
+                if m.s.captured == _kernel.CAPTURED_NEW:
+                    m.s.captured = 1
+                    self._captures.append(m.id)
+            if self._kfast:  # otherwise _after reports them
+                self._report_captures(self._t + dt)
+    def _report_captures(self, t_end: float) -> None:
+        for i in self._captures:
+            self.events.append(Event(t_end, "captured", {"id": i}))
+        self._captures.clear()
+    def _step(self, dt: float) -> None:
+        lib = self._klib
+        if lib is None:
+            self._step_py(dt)
+            return
+        self._cur_dt = dt
+        if self._py_forces:
+            self._forces_py(dt, magnetic=not self._mag_in_c, capillary=not self._cap_in_c)
+        if self._kdirty:
+            r = lib.fm_pre(self._kw, dt)
+            if r:
+                self._kernel_flags(r, dt)
+            self._space.step(dt)
+            r = lib.fm_post(self._kw, dt, 1)
+            self._kdirty = False
+            self._kernel_refresh()
+        else:
+            r = self._kstep(self._kw, dt)
+        if r:
+            self._kernel_flags(r, dt)
+        self._after(dt, self._t + dt)
+    def _step_py(self, dt: float) -> None:
+        self._cur_dt = dt
+        self._forces_py(dt, magnetic=True, capillary=True)
+        self._kinematics_py(dt)
+        self._after(dt, self._t + dt)
+        self.actuators.advance(dt)
+    def _forces_py(self, dt: float, magnetic: bool, capillary: bool) -> None:
+        marbles = self._marbles
+        half = 0.5 * dt
+        act = self.actuators
+        # ---- magnetic force (one call for all ferrofluid marbles)
+        fms = self._fms
+        if magnetic and self.field_model is not None and fms:
+            key = (act.current_a, act.angles_deg)
+            fast = self._fast
+            if key != self._last_act:
+                self.field_model.set_actuators(act.current_a, act.angles_deg)
+                if fast is not None:
+                    fast.set_actuators(act.current_a, act.angles_deg)
+                self._last_act = key
+            if fast is not None and len(fms) == 1:
+                s = fms[0].s
+                s.fmx, s.fmy, _ = fast.force(s.x + s.vx * half, s.y + s.vy * half, 0.0, s.magvol)
+            elif fast is not None:
+                f = fast.forces(
+                    [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
+                    [m.magvol for m in fms],
+                    self._interact,
+                    self._icut,
+                )
+                for m, fi in zip(fms, f, strict=True):
+                    m.fmx, m.fmy = fi[0], fi[1]
+            else:
+                pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
+                vol = np.array([m.magvol for m in fms])
+                if self._interact:
+                    f = self.field_model.marble_forces(
+                        pts, vol, interactions=True, cutoff_m=self._icut
+                    ).tolist()
+                else:
+                    f = self.field_model.marble_forces(pts, vol).tolist()
+                for m, fi in zip(fms, f, strict=True):
+                    m.fmx, m.fmy = fi[0], fi[1]
+        # ---- capillary attraction between pairs
+        n = len(marbles)
+        if capillary and n > 1:
+            for m in marbles:
+                m.fcx = m.fcy = 0.0
+            if self._cap_on:
+                self._capillary(marbles, half)
+        # ---- disturbance (Ornstein-Uhlenbeck, exact discretisation)
+        if self._dist_std > 0.0 and n:
+            a = math.exp(-dt / self._dist_tau)
+            s = self._dist_std * math.sqrt(-math.expm1(-2.0 * dt / self._dist_tau))
+            e = self.rng.standard_normal(2 * n).tolist()
+            for i, m in enumerate(marbles):
+                m.fdx = m.fdx * a + s * e[2 * i]
+                m.fdy = m.fdy * a + s * e[2 * i + 1]
+    def _kinematics_py(self, dt: float) -> None:
+        marbles = self._marbles
+        # ---- exact drag + inertia for the constant force; pymunk gets the mean velocity
+        fast_io = _FAST_BODY_IO
+        for m in marbles:
+            s = m.s
+            if s.dt_cache != dt:
+                kdt = s.c / s.mass * dt
+                s.decay = math.exp(-kdt)
+                s.meanfac = -math.expm1(-kdt) / kdt
+                s.dt_cache = dt
+            c = s.c
+            vix = (s.fmx + s.fcx + s.fdx + s.fex) / c
+            viy = (s.fmy + s.fcy + s.fdy + s.fey) / c
+            dx, dy = s.vx - vix, s.vy - viy
+            vex = vix + dx * s.decay
+            vey = viy + dy * s.decay
+            s.vmx = vmx = vix + dx * s.meanfac
+            s.vmy = vmy = viy + dy * s.meanfac
+            # pymunk moves the body by v dt with the velocity it is given; give it v_end (what
+            # contacts and joints must act on) and pre-shift the position so that the step's
+            # displacement is the exact v_mean dt.
+            pos = (s.px + (vmx - vex) * dt * _TO_E, s.py + (vmy - vey) * dt * _TO_E)
+            vel = (vex * _TO_E, vey * _TO_E)
+            if fast_io:
+                cpb = m.cpb
+                _cp_set_pos(cpb, pos)
+                _cp_set_vel(cpb, vel)
+            else:
+                m.body.position = pos
+                m.body.velocity = vel
+        self._space.step(dt)
+        hw, hl = self.half_width_m, self.half_length_m
+        tol = 2.0 * COLLISION_SLOP_M
+        needle = self._needle_shape is not None
+        tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
+        housings = self._housings
+        for m in marbles:
+            s = m.s
+            old_x = s.x
+            if fast_io:
+                cpb = m.cpb
+                v = _cp_get_vel(cpb)
+                vx, vy = v.x, v.y
+                q = _cp_get_pos(cpb)
+                s.px, s.py = q.x, q.y
+            else:
+                vx, vy = m.body.velocity
+                s.px, s.py = m.body.position
+            s.vx, s.vy = vx * _FROM_E, vy * _FROM_E
+            s.x, s.y = s.px * _FROM_E, s.py * _FROM_E
+            # hard-wall guard: a marble so fast that it crossed a wall (or the needle tip) in
+            # one step, where pymunk cannot see the contact, is put back against it.
+            r = s.radius
+            x, y = s.x, s.y
+            if (
+                abs(x) > hl - r + tol
+                or abs(y) > hw - r + tol
+                or (
+                    needle
+                    and old_x < tip
+                    and abs(y) < r
+                    and x > tip - math.sqrt(r * r - y * y) + tol
+                )
+            ):
+                self._guard(m, old_x, tip if needle else None)
+            if housings and not s.captured:
+                self._check_capture(m)
+    def _after(self, dt: float, t_end: float) -> None:
+        """Bookkeeping after the engine's step: bonds, captures, the needle."""
+        if self._joints:
+            self._check_detach(dt, t_end)
+        if self._touch:
+            self._attach(t_end)
+        if self._captures:
+            self._report_captures(t_end)
+        if self._needle_shape is not None:
+            self._needle_update(dt, t_end)
+    def _guard(self, m: _Marble, old_x: float, tip: float | None) -> None:
+        hw, hl, r = self.half_width_m, self.half_length_m, m.radius
+        x, y, vx, vy = m.x, m.y, m.vx, m.vy
+        if x > hl - r:
+            x, vx = hl - r, min(vx, 0.0)
+        elif x < -(hl - r):
+            x, vx = -(hl - r), max(vx, 0.0)
+        if y > hw - r:
+            y, vy = hw - r, min(vy, 0.0)
+        elif y < -(hw - r):
+            y, vy = -(hw - r), max(vy, 0.0)
+        if tip is not None and old_x < tip and abs(y) < r:
+            lim = tip - math.sqrt(r * r - y * y)
+            if x > lim:
+                x, vx = lim, min(vx, 0.0)
+        m.x, m.y, m.vx, m.vy = x, y, vx, vy
+        m.body.position = (x * _TO_E, y * _TO_E)
+        m.body.velocity = (vx * _TO_E, vy * _TO_E)
+        m.px, m.py = m.body.position
+    def _check_capture(self, m: _Marble) -> None:
+        h = self.params.magnets.housing_half_m
+        s = m.s
+        reach = s.radius + 2.0 * COLLISION_SLOP_M
+        x, y = s.x, s.y
+        for px, py in self._magnet_xy:
+            dx = max(abs(x - px) - h, 0.0)
+            dy = max(abs(y - py) - h, 0.0)
+            if dx * dx + dy * dy <= reach * reach:
+                m.captured = True
+                self._captures.append(m.id)
+                return
+    def _capillary(self, marbles: list[_Marble], half: float) -> None:
+        cut = self._cutoff
+        lc = self._lc
+        pk = self._cap_k
+        joints = self._joints
+        px = [m.x + m.vx * half for m in marbles]
+        py = [m.y + m.vy * half for m in marbles]
+        for i, j in near_pairs(px, cut):
+            mi, mj = marbles[i], marbles[j]
+            dx, dy = px[j] - px[i], py[j] - py[i]
+            d = math.sqrt(dx * dx + dy * dy)  # not hypot: the kernel computes the same
+            if d >= cut or d <= 0.0:
+                continue
+            key = (mi.id, mj.id) if mi.id < mj.id else (mj.id, mi.id)
+            if key in joints:
+                continue
+            ri, rj = mi.radius, mj.radius
+            f = pk * ri**3 * rj**3 * mi.sigma * mj.sigma * float(k1(d / lc)) / d
+            mi.fcx += f * dx
+            mi.fcy += f * dy
+            mj.fcx -= f * dx
+            mj.fcy -= f * dy
+    def _capture_due(self) -> None:
+        cam = self.camera
+        tol = self._frame_tol
+        if cam.next_frame_time_s > self._t + tol:
+            self._frame_t = cam.next_frame_time_s
+            return
+        # frames are taken on the step grid: a frame time inside a step gets the state at the
+        # end of that step; with a whole number of steps per frame this is exact.
+        ms = self._marbles
+        ids = [m.id for m in ms]
+        xs = [m.s.x for m in ms]
+        ys = [m.s.y for m in ms]
+        while cam.next_frame_time_s <= self._t + tol:
+            cam.capture(ids, xs, ys)
+        self._frame_t = cam.next_frame_time_s
