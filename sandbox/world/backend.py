@@ -12,6 +12,7 @@ from sandbox.physics import (
 )
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
+from sandbox.world.forces import BUILTIN
 from sandbox.world.kernel import ffi as _kffi
 from sandbox.world.state import WorldState
 from sandbox.world.stepper import _FAST_BODY_IO
@@ -57,9 +58,16 @@ class CompiledBackendMixin(WorldState):
             (self.field_model is not None and bool(fms) and not self._mag_in_c)
             or (len(ms) > 1 and not self._cap_in_c)
             or self._dist_std > 0.0
+            or bool(self._plugins)
+        )
+        # the registry's effects the kernel does not do for this world run in Python around it
+        in_c = {"fm_force": self._mag_in_c, "fm_capillary": self._cap_in_c}
+        self._fx_around_c = tuple(
+            f.apply for f in BUILTIN if f.apply is not None and not in_c.get(f.c_twin or "", False)
         )
         self._kernel_bonds()
         self._kdirty = True  # new bodies: pymunk's own step checks them once
+
     def _kernel_bonds(self) -> None:
         """Tell the kernel which pairs are held by a bond (no capillary force between them)."""
         if self._klib is None:
@@ -74,6 +82,7 @@ class CompiledBackendMixin(WorldState):
                 flags[i * n + j] = 1
         self._kbonded = _kffi.new("unsigned char[]", bytes(flags))
         self._kw.bonded = self._kbonded
+
     def _kernel_refresh(self) -> None:
         """Whether the next steps can go to the kernel without any Python around them."""
         self._kfast = (
@@ -83,6 +92,7 @@ class CompiledBackendMixin(WorldState):
             and len(self._marbles) <= 1
             and self._needle_shape is None
         )
+
     def _kernel_setup(self, kernel: str | None) -> None:
         lib = _kernel.resolve(kernel)
         ptr = _kernel.pymunk_pointers() if lib is not None else None
@@ -131,10 +141,12 @@ class CompiledBackendMixin(WorldState):
         kw.slop2 = 2.0 * COLLISION_SLOP_M
         kw.to_e, kw.from_e = _TO_E, _FROM_E
         self._kernel_bind()
+
     @staticmethod
     def _kaddr(obj: Any) -> int:
         """Address of a pymunk object's C struct (see :mod:`sandbox.world.engine_adapter`)."""
         return engine_adapter.c_address(obj)
+
     @property
     def kernel(self) -> str:
         """``"c"`` when the compiled kernel steps this world, else ``"python"``."""

@@ -101,6 +101,8 @@ class _Marble:
         "penetrated",
         "extracting",
         "t_pen",
+        "ext_x",
+        "ext_y",
     )
 
     def __init__(self) -> None:
@@ -113,6 +115,7 @@ class _Marble:
         self.penetrated = False
         self.extracting = False
         self.t_pen = math.nan
+        self.ext_x = self.ext_y = 0.0  # set_external_force's force, N (fex holds the sum)
 
     @property
     def captured(self) -> bool:
@@ -167,12 +170,14 @@ class MarblesMixin(WorldState):
                 hint="contacts need dt <= 0.01 s and <= 0.1 m/c",
             )
         return dt
+
     def dt_max_s(self) -> float:
         """Largest allowed physics step in s: ``min(0.01, 0.1 * min m/c)`` over the marbles."""
         b = DT_MAX_S
         for m in self._marbles:
             b = min(b, DT_RELAX_FRACTION * m.mass / m.c)
         return b
+
     def _add_marble(
         self,
         kind: str,
@@ -284,6 +289,7 @@ class MarblesMixin(WorldState):
             self._fms.append(m)
         self._kernel_bind()
         return m.id
+
     def add_ferrofluid_marble(
         self,
         x_m: float,
@@ -303,6 +309,7 @@ class MarblesMixin(WorldState):
         return self._add_marble(
             FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s, vy_m_s, overrides
         )
+
     def add_liquid_marble(
         self,
         x_m: float,
@@ -316,11 +323,13 @@ class MarblesMixin(WorldState):
         return self._add_marble(
             LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s, vy_m_s, overrides
         )
+
     def set_external_force(self, marble_id: int, fx_n: float, fy_n: float = 0.0) -> None:
         """Apply a constant extra force (N) to a marble from now on (0, 0 to remove)."""
         m = self._marble(marble_id)
-        m.fex = check_finite("fx_n", fx_n, "N")
-        m.fey = check_finite("fy_n", fy_n, "N")
+        m.fex = m.ext_x = check_finite("fx_n", fx_n, "N")
+        m.fey = m.ext_y = check_finite("fy_n", fy_n, "N")
+
     def _marble(self, marble_id: int) -> _Marble:
         try:
             return self._by_id[marble_id]
@@ -328,6 +337,7 @@ class MarblesMixin(WorldState):
             raise ParameterError(
                 "marble_id", marble_id, "", f"one of {sorted(self._by_id)}"
             ) from None
+
     def _set_marble_volume(self, m: _Marble, v: float) -> None:
         m.set_volume(v)
         m.body.mass = m.mass / M_UNIT_KG
@@ -336,16 +346,20 @@ class MarblesMixin(WorldState):
             if m.id in key:
                 a, b = self._by_id[key[0]], self._by_id[key[1]]
                 j.max = (a.radius + b.radius) * _TO_E
+
     @property
     def marble_ids(self) -> list[int]:
         """Ids of all marbles in creation order."""
         return [m.id for m in self._marbles]
+
     def kinds(self) -> list[str]:
         """Kind of each marble (``"ferrofluid"`` or ``"liquid"``), in id order."""
         return [m.kind for m in self._marbles]
+
     def true_x_m(self) -> np.ndarray:
         """True x of every marble in id order, m."""
         return np.array([m.x for m in self._marbles])
+
     def state(self) -> dict[str, Any]:
         """True state, arrays in id order (SI units in the keys)."""
         ms = self._marbles

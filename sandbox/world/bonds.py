@@ -26,6 +26,7 @@ class BondsMixin(WorldState):
         ma, mb = self._by_shape.get(a), self._by_shape.get(b)
         if ma is not None and mb is not None:
             self._touch.append((min(ma.id, mb.id), max(ma.id, mb.id)))
+
     def _attach(self, t: float) -> None:
         if self.params.capillary.attach:
             for key in self._touch:
@@ -41,6 +42,7 @@ class BondsMixin(WorldState):
                 self.events.append(Event(t, "attach", {"ids": key}))
                 self._kernel_bonds()
         self._touch.clear()
+
     def _check_detach(self, dt: float, t: float) -> None:
         alpha = -math.expm1(-dt / FORCE_FILTER_TAU_S)
         for key, j in list(self._joints.items()):

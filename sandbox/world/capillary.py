@@ -1,6 +1,8 @@
 """Capillary laws of the floating marbles: Cheerios attraction and Washburn uptake.
 
-Plain functions of SI floats, so the world's hot loop and the tests use the same formulas.
+Plain functions of SI floats: the formulas as written in the literature. The step's hot loop
+(:mod:`sandbox.world.forces.capillary`, with its prefactor resolved once) is checked against
+them by the force registry's parity test; the needle's uptake calls :func:`washburn_volume_m3`.
 
 Cheerios law (Vella and Mahadevan, Am. J. Phys. 73 (2005) 817; physics notes), for two floating
 spheres of radii ``R1``, ``R2`` whose centres are ``l`` apart::

@@ -30,6 +30,7 @@ class NeedleMixin(WorldState):
         x0, x1 = nd.tip_x_m, nd.tip_x_m + nd.length_m
         cx = min(max(x, x0), x1)
         return math.hypot(x - cx, y) - nd.tip_radius_m
+
     def add_needle(self) -> None:
         """Add the microneedle (``params.needle``): tip at ``tip_x_m``, pointing to -x."""
         if self._needle_shape is not None:
@@ -61,16 +62,19 @@ class NeedleMixin(WorldState):
         self._space.add(seg)
         self._needle_shape = seg
         self._kernel_bind()
+
     @property
     def has_needle(self) -> bool:
         """True once :meth:`add_needle` was called."""
         return self._needle_shape is not None
+
     def _on_needle_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         for s in arb.shapes:
             m = self._by_shape.get(s)
             if m is not None:
                 j = arb.total_impulse
                 m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / self._cur_dt
+
     def _needle_update(self, dt: float, t: float) -> None:
         nd = self.params.needle
         alpha = -math.expm1(-dt / FORCE_FILTER_TAU_S)

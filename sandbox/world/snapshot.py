@@ -39,6 +39,7 @@ class SnapshotMixin(WorldState):
             "events_popped": self._events_popped,
             "last_act": self._last_act,
         }
+
     def restore(self, snap: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot` of this world.
 

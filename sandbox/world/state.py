@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from sandbox.world.bodies import Event, _Marble
     from sandbox.world.camera import CameraModel
     from sandbox.world.fastfield import FastDipoleForce
-    from sandbox.world.forces.registry import Force
+    from sandbox.world.forces.registry import Apply, Force
 
 
 class FieldModelLike(Protocol):
@@ -73,6 +73,9 @@ class WorldState:
     _dist_std: float
     _dist_tau: float
     _plugins: tuple[Force, ...]  # forces registered from outside (sandbox.world.forces)
+    _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
+    _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
+    _fx_around_c: tuple[Apply, ...]  # those the compiled kernel does not do for this world
     # time: t = _t_anchor + _n_since * dt_s keeps the step grid exact
     _t_anchor: float
     _n_since: int

@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-from scipy.special import k1
-
 from sandbox.errors import ParameterError, check_finite
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import Event, _Marble
-from sandbox.world.fastfield import at_magnet_error, near_pairs
+from sandbox.world.fastfield import at_magnet_error
+from sandbox.world.forces.drag import step_factors as drag_step_factors
+from sandbox.world.forces.registry import Apply, apply_plugins
 from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _FROM_E,
@@ -36,6 +35,7 @@ class StepperMixin(WorldState):
     def t_s(self) -> float:
         """Simulated time in s."""
         return self._t
+
     def step(self, dt_s: float | None = None) -> None:
         """One physics step of ``dt_s`` (default ``sim.dt_s``)."""
         if dt_s is None:
@@ -57,6 +57,7 @@ class StepperMixin(WorldState):
         self.n_steps += 1
         if self._frame_t <= self._t + self._frame_tol:  # _capture_due's test, cached
             self._capture_due()
+
     def advance_to(self, t_s: float) -> None:
         """Step until plant time ``t_s``.
 
@@ -77,6 +78,7 @@ class StepperMixin(WorldState):
         rest = t_s - self._t
         if rest > tol:
             self.step(rest)
+
     def _kernel_run(self, t_end: float) -> None:
         """Whole steps in one kernel call, up to ``t_end`` or the next camera frame.
 
@@ -116,6 +118,7 @@ class StepperMixin(WorldState):
         if flags & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
         self._capture_due()
+
     def _kernel_flags(self, r: int, dt: float) -> None:
         if r & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
@@ -126,10 +129,12 @@ class StepperMixin(WorldState):
                     self._captures.append(m.id)
             if self._kfast:  # otherwise _after reports them
                 self._report_captures(self._t + dt)
+
     def _report_captures(self, t_end: float) -> None:
         for i in self._captures:
             self.events.append(Event(t_end, "captured", {"id": i}))
         self._captures.clear()
+
     def _step(self, dt: float) -> None:
         lib = self._klib
         if lib is None:
@@ -137,7 +142,7 @@ class StepperMixin(WorldState):
             return
         self._cur_dt = dt
         if self._py_forces:
-            self._forces_py(dt, magnetic=not self._mag_in_c, capillary=not self._cap_in_c)
+            self._forces_py(dt, self._fx_around_c)
         if self._kdirty:
             r = lib.fm_pre(self._kw, dt)
             if r:
@@ -151,64 +156,22 @@ class StepperMixin(WorldState):
         if r:
             self._kernel_flags(r, dt)
         self._after(dt, self._t + dt)
+
     def _step_py(self, dt: float) -> None:
         self._cur_dt = dt
-        self._forces_py(dt, magnetic=True, capillary=True)
+        self._forces_py(dt, self._fx_all)
         self._kinematics_py(dt)
         self._after(dt, self._t + dt)
         self.actuators.advance(dt)
-    def _forces_py(self, dt: float, magnetic: bool, capillary: bool) -> None:
-        marbles = self._marbles
+
+    def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
+        """The registry's effects on the Python side (all, or those the kernel does not do)."""
         half = 0.5 * dt
-        act = self.actuators
-        # ---- magnetic force (one call for all ferrofluid marbles)
-        fms = self._fms
-        if magnetic and self.field_model is not None and fms:
-            key = (act.current_a, act.angles_deg)
-            fast = self._fast
-            if key != self._last_act:
-                self.field_model.set_actuators(act.current_a, act.angles_deg)
-                if fast is not None:
-                    fast.set_actuators(act.current_a, act.angles_deg)
-                self._last_act = key
-            if fast is not None and len(fms) == 1:
-                s = fms[0].s
-                s.fmx, s.fmy, _ = fast.force(s.x + s.vx * half, s.y + s.vy * half, 0.0, s.magvol)
-            elif fast is not None:
-                f = fast.forces(
-                    [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
-                    [m.magvol for m in fms],
-                    self._interact,
-                    self._icut,
-                )
-                for m, fi in zip(fms, f, strict=True):
-                    m.fmx, m.fmy = fi[0], fi[1]
-            else:
-                pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
-                vol = np.array([m.magvol for m in fms])
-                if self._interact:
-                    f = self.field_model.marble_forces(
-                        pts, vol, interactions=True, cutoff_m=self._icut
-                    ).tolist()
-                else:
-                    f = self.field_model.marble_forces(pts, vol).tolist()
-                for m, fi in zip(fms, f, strict=True):
-                    m.fmx, m.fmy = fi[0], fi[1]
-        # ---- capillary attraction between pairs
-        n = len(marbles)
-        if capillary and n > 1:
-            for m in marbles:
-                m.fcx = m.fcy = 0.0
-            if self._cap_on:
-                self._capillary(marbles, half)
-        # ---- disturbance (Ornstein-Uhlenbeck, exact discretisation)
-        if self._dist_std > 0.0 and n:
-            a = math.exp(-dt / self._dist_tau)
-            s = self._dist_std * math.sqrt(-math.expm1(-2.0 * dt / self._dist_tau))
-            e = self.rng.standard_normal(2 * n).tolist()
-            for i, m in enumerate(marbles):
-                m.fdx = m.fdx * a + s * e[2 * i]
-                m.fdy = m.fdy * a + s * e[2 * i + 1]
+        for apply in effects:
+            apply(self, dt, half)  # type: ignore[arg-type]  # self is the World
+        if self._plugins:
+            apply_plugins(self, dt, self._plugins)  # type: ignore[arg-type]
+
     def _kinematics_py(self, dt: float) -> None:
         marbles = self._marbles
         # ---- exact drag + inertia for the constant force; pymunk gets the mean velocity
@@ -216,9 +179,7 @@ class StepperMixin(WorldState):
         for m in marbles:
             s = m.s
             if s.dt_cache != dt:
-                kdt = s.c / s.mass * dt
-                s.decay = math.exp(-kdt)
-                s.meanfac = -math.expm1(-kdt) / kdt
+                s.decay, s.meanfac = drag_step_factors(s.c, s.mass, dt)
                 s.dt_cache = dt
             c = s.c
             vix = (s.fmx + s.fcx + s.fdx + s.fex) / c
@@ -277,6 +238,7 @@ class StepperMixin(WorldState):
                 self._guard(m, old_x, tip if needle else None)
             if housings and not s.captured:
                 self._check_capture(m)
+
     def _after(self, dt: float, t_end: float) -> None:
         """Bookkeeping after the engine's step: bonds, captures, the needle."""
         if self._joints:
@@ -287,6 +249,7 @@ class StepperMixin(WorldState):
             self._report_captures(t_end)
         if self._needle_shape is not None:
             self._needle_update(dt, t_end)
+
     def _guard(self, m: _Marble, old_x: float, tip: float | None) -> None:
         hw, hl, r = self.half_width_m, self.half_length_m, m.radius
         x, y, vx, vy = m.x, m.y, m.vx, m.vy
@@ -306,6 +269,7 @@ class StepperMixin(WorldState):
         m.body.position = (x * _TO_E, y * _TO_E)
         m.body.velocity = (vx * _TO_E, vy * _TO_E)
         m.px, m.py = m.body.position
+
     def _check_capture(self, m: _Marble) -> None:
         h = self.params.magnets.housing_half_m
         s = m.s
@@ -318,28 +282,7 @@ class StepperMixin(WorldState):
                 m.captured = True
                 self._captures.append(m.id)
                 return
-    def _capillary(self, marbles: list[_Marble], half: float) -> None:
-        cut = self._cutoff
-        lc = self._lc
-        pk = self._cap_k
-        joints = self._joints
-        px = [m.x + m.vx * half for m in marbles]
-        py = [m.y + m.vy * half for m in marbles]
-        for i, j in near_pairs(px, cut):
-            mi, mj = marbles[i], marbles[j]
-            dx, dy = px[j] - px[i], py[j] - py[i]
-            d = math.sqrt(dx * dx + dy * dy)  # not hypot: the kernel computes the same
-            if d >= cut or d <= 0.0:
-                continue
-            key = (mi.id, mj.id) if mi.id < mj.id else (mj.id, mi.id)
-            if key in joints:
-                continue
-            ri, rj = mi.radius, mj.radius
-            f = pk * ri**3 * rj**3 * mi.sigma * mj.sigma * float(k1(d / lc)) / d
-            mi.fcx += f * dx
-            mi.fcy += f * dy
-            mj.fcx -= f * dx
-            mj.fcy -= f * dy
+
     def _capture_due(self) -> None:
         cam = self.camera
         tol = self._frame_tol

@@ -113,7 +113,7 @@ from sandbox.control.plant import Measurement
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
-from sandbox.world import engine_adapter
+from sandbox.world import engine_adapter, forces
 from sandbox.world.actuators import Actuators
 from sandbox.world.backend import CompiledBackendMixin
 from sandbox.world.bodies import FERROFLUID, LIQUID, Event, MarblesMixin, _Marble
@@ -260,6 +260,11 @@ class World(
         self.events: list[Event] = []
         self._events_popped = 0
         self._space = self._make_space()
+        # the force registry: built-in effects in order, then forces registered from outside
+        self._fx_all = tuple(f.apply for f in forces.BUILTIN if f.apply is not None)
+        self._fx_around_c = self._fx_all
+        self._plugins = forces.plugins()
+        self._plugin_forces: dict[str, np.ndarray] = {}
         self._kernel_setup(kernel)
 
     # ================================================================== construction
@@ -383,9 +388,11 @@ class World(
             "magnetic": np.array([(m.fmx, m.fmy) for m in ms]).reshape(-1, 2),
             "capillary": np.array([(m.fcx, m.fcy) for m in ms]).reshape(-1, 2),
             "disturbance": np.array([(m.fdx, m.fdy) for m in ms]).reshape(-1, 2),
-            "external": np.array([(m.fex, m.fey) for m in ms]).reshape(-1, 2),
+            "external": np.array([(m.ext_x, m.ext_y) for m in ms]).reshape(-1, 2),
             "drag": np.array([(-m.c * m.vmx, -m.c * m.vmy) for m in ms]).reshape(-1, 2),
         }
+        for name, f in self._plugin_forces.items():  # registered forces, by name
+            out[name] = np.asarray(f, float).reshape(-1, 2)
         return out
 
     def pop_events(self) -> list[Event]:

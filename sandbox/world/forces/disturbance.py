@@ -1,0 +1,64 @@
+"""Random disturbance: a seeded Ornstein-Uhlenbeck force on every marble (both axes).
+
+Exact discretisation of ``dF = -F dt / tau + sigma sqrt(2 / tau) dW``: per step
+``F <- F a + s e`` with ``a = exp(-dt / tau)``, ``s = sigma sqrt(1 - exp(-2 dt / tau))`` and
+``e`` standard normal draws from the run's one generator (two per marble, x then y). Python
+only (the generator is numpy's): with it on, the kernel steps with this Python around it.
+
+Parameters: ``disturbance.force_std_n`` (sigma, N; 0 = off), ``disturbance.correlation_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sandbox.world.forces._worlds import setup3_world
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
+
+if TYPE_CHECKING:
+    from sandbox.world.world import World
+
+
+def apply(world: World, dt: float, half: float) -> None:
+    """Advance each marble's disturbance ``fd`` by one step (draws ``2 n`` normals)."""
+    marbles = world._marbles
+    n = len(marbles)
+    if world._dist_std > 0.0 and n:
+        a = math.exp(-dt / world._dist_tau)
+        s = world._dist_std * math.sqrt(-math.expm1(-2.0 * dt / world._dist_tau))
+        e = world.rng.standard_normal(2 * n).tolist()
+        for i, m in enumerate(marbles):
+            m.fdx = m.fdx * a + s * e[2 * i]
+            m.fdy = m.fdy * a + s * e[2 * i + 1]
+
+
+def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
+    """The same update from the generator's state before the step, in numpy."""
+    d = world.params.disturbance
+    bg = type(world.rng.bit_generator)()
+    bg.state = before["rng_state"]
+    e = np.random.Generator(bg).standard_normal((len(ctx.ids), 2))
+    a = np.exp(-ctx.dt_s / d.correlation_s)
+    s = d.force_std_n * np.sqrt(1.0 - np.exp(-2.0 * ctx.dt_s / d.correlation_s))
+    return np.asarray(before["forces"]["disturbance"], float) * a + s * e
+
+
+def _world(kernel: str) -> World:
+    kv = {"disturbance.force_std_n": 2e-7, "disturbance.correlation_s": 0.5}
+    return setup3_world(kernel, (0.006, 0.012), **kv)
+
+
+FORCE = BuiltinForce(
+    name="disturbance",
+    slot="disturbance",
+    module=__name__,
+    params=("disturbance.force_std_n", "disturbance.correlation_s"),
+    c_twin=None,
+    apply=apply,
+    reference=reference,
+    parity_world=_world,
+    rtol=1e-12,
+)

@@ -1,0 +1,87 @@
+"""Magnetic force of the field model on each ferrofluid marble (Eq 3, full vector model).
+
+``F = (chi_eff V / mu0) J^T B`` at the predicted mid-step position, with the actual actuator
+values. The definition is :meth:`sandbox.magnetics.model.FieldModel.marble_forces` (numpy:
+Langevin law, finite loops, magpylib magnets); the hot path uses its plain-float twin
+(:mod:`sandbox.world.fastfield`, point dipoles + uniform coil + linear law) when it applies,
+and the compiled kernel's ``fm_force`` (``kernel.c``) does the same arithmetic in C.
+
+Parameters: ``marble.chi``, ``marble.demagnetisation``, ``marble.magnetisation``, the
+``magnets.*`` and ``coil.*`` blocks (through the field model).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sandbox.world.forces._worlds import setup3_world
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
+
+if TYPE_CHECKING:
+    from sandbox.world.world import World
+
+
+def apply(world: World, dt: float, half: float) -> None:
+    """Write every ferrofluid marble's magnetic force (and the induced pair force) into ``fm``."""
+    fms = world._fms
+    fm = world.field_model
+    if fm is None or not fms:
+        return
+    act = world.actuators
+    key = (act.current_a, act.angles_deg)
+    fast = world._fast
+    if key != world._last_act:
+        fm.set_actuators(act.current_a, act.angles_deg)
+        if fast is not None:
+            fast.set_actuators(act.current_a, act.angles_deg)
+        world._last_act = key
+    if fast is not None and len(fms) == 1:
+        s = fms[0].s
+        s.fmx, s.fmy, _ = fast.force(s.x + s.vx * half, s.y + s.vy * half, 0.0, s.magvol)
+    elif fast is not None:
+        f = fast.forces(
+            [(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms],
+            [m.magvol for m in fms],
+            world._interact,
+            world._icut,
+        )
+        for m, fi in zip(fms, f, strict=True):
+            m.fmx, m.fmy = fi[0], fi[1]
+    else:
+        pts = np.array([(m.x + m.vx * half, m.y + m.vy * half, 0.0) for m in fms])
+        vol = np.array([m.magvol for m in fms])
+        if world._interact:
+            g = fm.marble_forces(pts, vol, interactions=True, cutoff_m=world._icut).tolist()
+        else:
+            g = fm.marble_forces(pts, vol).tolist()
+        for m, fi in zip(fms, g, strict=True):
+            m.fmx, m.fmy = fi[0], fi[1]
+
+
+def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
+    """The numpy field model at the step's mid-point positions, (n, 2) in N (no pair force)."""
+    fm = world.field_model
+    assert fm is not None
+    fm.set_actuators(ctx.coil_current_a, ctx.magnet_angles_deg)
+    ms = world._marbles
+    pts = np.column_stack([ctx.x_m, ctx.y_m, np.zeros(len(ms))])
+    vol = np.array([m.magvol for m in ms])
+    return np.asarray(fm.marble_forces(pts, vol), float)[:, :2]
+
+
+def _world(kernel: str) -> World:
+    return setup3_world(kernel, (0.01,), **{"sim.marble_interaction": False})
+
+
+FORCE = BuiltinForce(
+    name="magnetic",
+    slot="magnetic",
+    module=__name__,
+    params=("marble.chi", "marble.demagnetisation", "marble.magnetisation", "magnets.*", "coil.*"),
+    c_twin="fm_force",
+    apply=apply,
+    reference=reference,
+    parity_world=_world,
+)

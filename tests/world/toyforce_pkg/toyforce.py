@@ -1,0 +1,37 @@
+"""A force defined outside the sandbox package (no sandbox file edited): a spring to x = 0.
+
+``F = -k (x, y)`` on every marble. With drag ``c`` and mass ``m`` a marble released at rest at
+x0 is a damped oscillator (overdamped for ``k < c^2 / (4 m)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sandbox.params import default_params, override
+from sandbox.world import World
+from sandbox.world.forces import ForceContext
+
+
+@dataclass(frozen=True)
+class SpringToOrigin:
+    """The toy force's parameter block and definition in one."""
+
+    k_n_per_m: float = 2e-6  # spring constant, N/m
+    name: str = "spring_to_origin"
+
+    def forces_n(self, ctx: ForceContext) -> np.ndarray:
+        return -self.k_n_per_m * np.column_stack([ctx.x_m, ctx.y_m])
+
+
+def toy_world(kernel: str) -> World:
+    """One ferrofluid marble at x = 1 cm, no field, no noise."""
+    p = override(
+        default_params(),
+        {"capillary.enabled": False, "camera.noise_std_m": 0.0, "camera.pixel_size_m": 0.0},
+    )
+    w = World(p, kernel=kernel)
+    w.add_ferrofluid_marble(0.01, 0.0)
+    return w
