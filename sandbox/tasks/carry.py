@@ -24,6 +24,7 @@ from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "carry"
 DESCRIPTION = "Fig 10: Setup 3, an FM fetches, pulls, pushes and dispenses a liquid marble"
@@ -136,11 +137,4 @@ def build(params: Params) -> Scenario:
     )
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=10)  # also ``python -m sandbox.tasks.carry``

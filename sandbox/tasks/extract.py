@@ -22,6 +22,7 @@ from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "extract"
 DESCRIPTION = "Fig 11: Setup 3, bring the FM to a needle, press it on, extract the core"
@@ -135,11 +136,4 @@ def build(params: Params) -> Scenario:
     )
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=11)  # also ``python -m sandbox.tasks.extract``

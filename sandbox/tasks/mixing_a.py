@@ -17,6 +17,7 @@ from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
 from sandbox.tasks import setup1
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "mixing-a"
 DESCRIPTION = "Fig 9a: Setup 1, 6 s oscillation while the centre moves 0 -> 2 cm over 20 s"
@@ -68,11 +69,4 @@ def build(params: Params, title: str = "Mixing, Setup 1 (Fig 9a)") -> Scenario:
     )
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=9.1)  # also ``python -m sandbox.tasks.mixing_a``

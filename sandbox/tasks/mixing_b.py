@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from sandbox.params import Params, p
 from sandbox.tasks import mixing_a
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "mixing-b"
 DESCRIPTION = "Fig 9b: Setup 1, 5 s oscillation while the centre moves 2 -> -1 cm over 30 s"
@@ -41,11 +42,4 @@ def build(params: Params) -> Scenario:
     return mixing_a.build(params, "Mixing, Setup 1 (Fig 9b)")
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=9.2)  # also ``python -m sandbox.tasks.mixing_b``

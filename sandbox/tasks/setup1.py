@@ -1,8 +1,8 @@
 """Setup 1 (Fig 5): coil current with a fixed magnet; x_d = 3 sin(2 pi t / 50) cm for 50 s.
 
-This module is the template for a scenario: copy it, change ``TaskParams``, ``make_world``
-and ``build``, and register the name in ``sandbox/tasks/__init__.py`` (or run it directly with
-``python -m`` on your module).
+This module is the template for a scenario: copy it (into this package or your own), change
+``NAME``, ``TaskParams``, ``make_world`` and ``build``; its last line ``register(__name__)``
+registers it (see :mod:`sandbox.tasks.registry` for scenarios in your own package).
 
 Run it with ``sandbox run setup1`` or ``python -m sandbox.tasks.setup1 [--set key=value]``.
 """
@@ -17,6 +17,7 @@ from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "setup1"
 DESCRIPTION = "Fig 5: Setup 1, coil current with a fixed magnet, x_d = 3 sin(2 pi t/50) cm, 50 s"
@@ -64,12 +65,4 @@ def build(params: Params, setup: int = SETUP, title: str = "Setup 1 (Fig 5)") ->
     )
 
 
-def main(argv=None) -> int:
-    """``python -m sandbox.tasks.setup1 [options]`` (the options of ``sandbox run``)."""
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=5)  # also ``python -m sandbox.tasks.setup1``

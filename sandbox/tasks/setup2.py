@@ -9,6 +9,7 @@ from __future__ import annotations
 from sandbox.params import Params
 from sandbox.tasks import setup1
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "setup2"
 DESCRIPTION = "Fig 6: Setup 2, one rotating magnet at fixed current, x_d = 3 sin(2 pi t/50) cm"
@@ -28,11 +29,4 @@ def build(params: Params) -> Scenario:
     return setup1.build(params, SETUP, "Setup 2 (Fig 6)")
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=6)  # also ``python -m sandbox.tasks.setup2``

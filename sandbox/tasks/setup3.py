@@ -8,6 +8,7 @@ from __future__ import annotations
 from sandbox.params import Params
 from sandbox.tasks import setup1
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "setup3"
 DESCRIPTION = "Fig 7: Setup 3, two rotating magnets, repulsion only, x_d = 3 sin(2 pi t/50) cm"
@@ -26,11 +27,4 @@ def build(params: Params) -> Scenario:
     return setup1.build(params, SETUP, "Setup 3 (Fig 7)")
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=7)  # also ``python -m sandbox.tasks.setup3``

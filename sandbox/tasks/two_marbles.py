@@ -15,6 +15,7 @@ from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, override, p
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "two-marbles"
 DESCRIPTION = "Fig 8: two FMs on the trajectories of Eq 19 with two rotating magnets (Eq 16-18)"
@@ -60,11 +61,4 @@ def build(params: Params) -> Scenario:
     )
 
 
-def main(argv=None) -> int:
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=8)  # also ``python -m sandbox.tasks.two_marbles``

@@ -57,13 +57,6 @@ def test_another_seed_gives_another_run(tmp_path):
     assert [r["x0_meas_m"] for r in r1.rows] != [r["x0_meas_m"] for r in r2.rows]
 
 
-def test_task_module_entry_point(tmp_path, capsys):
-    from sandbox.tasks import setup3
-
-    assert setup3.main(["--out", str(tmp_path / "s3"), "--duration", "1", "--no-plots"]) == 0
-    assert "setup3: MAE" in capsys.readouterr().out
-
-
 def test_list_prints_every_scenario(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out.splitlines()

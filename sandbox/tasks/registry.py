@@ -1,0 +1,151 @@
+"""The scenario registry: scenarios register themselves, wherever they live.
+
+A scenario is a module meeting :class:`ScenarioModule` that ends with ::
+
+    register(__name__, order=5)
+
+That one line registers it and, when the module is run as ``python -m package.module``,
+runs it with the options of ``sandbox run`` (so it needs no ``main()`` of its own).
+
+Where scenarios come from, on first use of the registry:
+
+* the modules of the ``sandbox.tasks`` package (each registers itself on import);
+* entry points of the group ``fm_sandbox.scenarios`` (``name = "package.module"``) of any
+  installed distribution: a user's own package shows up in ``sandbox list``;
+* ``FM_SANDBOX_SCENARIOS``: comma-separated module names (no install needed).
+
+``sandbox list`` orders them by ``order`` (the paper's figure number for the built-in ones),
+then by registration.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import pkgutil
+import sys
+from collections.abc import Iterator, Mapping
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+from sandbox.errors import ConfigError
+
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.tasks.base import Scenario
+
+ENTRY_POINT_GROUP = "fm_sandbox.scenarios"
+ENV_VAR = "FM_SANDBOX_SCENARIOS"
+
+
+@runtime_checkable
+class ScenarioModule(Protocol):
+    """What a scenario module provides (see ``sandbox/tasks/setup1.py``, the template)."""
+
+    NAME: str
+    DESCRIPTION: str
+
+    def default_params(self) -> Params: ...
+
+    def make_world(self, params: Params) -> Any: ...
+
+    def build(self, params: Params) -> Scenario: ...
+
+
+_registered: dict[str, tuple[float, int, ModuleType]] = {}
+_discovered = False
+
+
+def register(module_name: str, order: float = math.inf) -> ModuleType:
+    """Register the scenario module ``module_name`` (call it at the module's end).
+
+    Parameters
+    ----------
+    module_name : str
+        The module's ``__name__``.
+    order : float
+        Sort key for ``sandbox list`` (the built-in scenarios use their figure number).
+
+    Returns
+    -------
+    module
+        The module. When it is ``__main__`` (``python -m``), it runs ``sandbox run NAME``
+        with the command-line options and exits.
+    """
+    mod = sys.modules[module_name]
+    if not isinstance(mod, ScenarioModule):
+        raise ConfigError(
+            f"scenario module {module_name}: needs NAME, DESCRIPTION, default_params, "
+            "make_world and build"
+        )
+    if module_name == "__main__":
+        from sandbox.cli import main  # the script entry: the CLI is the caller here
+
+        raise SystemExit(main(["run", mod.NAME, *sys.argv[1:]]))
+    prev = _registered.get(mod.NAME)
+    if prev is not None and prev[2].__name__ != module_name:
+        raise ConfigError(
+            f"scenario {mod.NAME!r} is registered twice ({prev[2].__name__}, {module_name})"
+        )
+    _registered[mod.NAME] = (float(order), prev[1] if prev else len(_registered), mod)
+    return mod
+
+
+def _import(name: str, where: str) -> None:
+    try:
+        importlib.import_module(name)
+    except ImportError as e:
+        raise ConfigError(f"scenario module {name!r} ({where}) cannot be imported: {e}") from None
+
+
+def discover() -> None:
+    """Import the built-in scenario modules, the entry points and ``FM_SANDBOX_SCENARIOS``."""
+    global _discovered
+    if _discovered:
+        return
+    _discovered = True
+    import sandbox.tasks as pkg
+
+    for info in pkgutil.iter_modules(pkg.__path__):
+        if not info.name.startswith("_"):
+            importlib.import_module(f"{pkg.__name__}.{info.name}")
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        _import(ep.value.split(":")[0], f"entry point {ep.name} of {ENTRY_POINT_GROUP}")
+    for name in filter(None, (s.strip() for s in os.environ.get(ENV_VAR, "").split(","))):
+        _import(name, ENV_VAR)
+
+
+def names() -> list[str]:
+    """Registered scenario names in ``sandbox list`` order."""
+    discover()
+    return [k for k, _ in sorted(_registered.items(), key=lambda kv: kv[1][:2])]
+
+
+def get(name: str) -> ModuleType:
+    """The scenario module of ``name``; ConfigError listing the names if unknown."""
+    known = names()
+    if name not in _registered:
+        raise ConfigError(f"unknown scenario {name!r}: choose from {', '.join(known)}")
+    return _registered[name][2]
+
+
+class _Scenarios(Mapping[str, ModuleType]):
+    """Name -> scenario module, discovered on first use."""
+
+    def __getitem__(self, name: str) -> ModuleType:
+        return get(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(names())
+
+    def __len__(self) -> int:
+        return len(names())
+
+    def __contains__(self, name: object) -> bool:
+        return name in names()
+
+
+SCENARIOS: Mapping[str, ModuleType] = _Scenarios()
