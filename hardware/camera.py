@@ -31,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, Self, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 import cv2
 import numpy as np
@@ -431,7 +431,7 @@ class SyntheticCamera(_SourceBase):
         if img.ndim not in (2, 3):
             raise ParameterError("render(t_s).shape", img.shape, "", "(H, W) or (H, W, C)")
         if self.blur_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), self.blur_px)
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), self.blur_px), dtype=np.float32)
         if self.lighting_gradient != 0:
             img *= self._gain_map(img.shape)
         if self.noise_std > 0:
@@ -695,7 +695,9 @@ def open_source(
         If the camera or stream cannot be opened.
     """
     s = str(spec).strip()
-    cam_kw = dict(width=width, height=height, fps=fps, exposure=exposure, clock=clock)
+    cam_kw: dict[str, Any] = dict(
+        width=width, height=height, fps=fps, exposure=exposure, clock=clock
+    )
     if s.isdigit():
         return OpenCVCamera(int(s), **cam_kw)
     low = s.lower()

@@ -137,7 +137,8 @@ def make_trackers(params: Any, calibration: Any, image_shape: tuple[int, ...],
             continue
         r_m = sphere_radius_m(marble.volume_m3)
         area = math.pi * (r_m / px) ** 2
-        out.append(Tracker(n, strip=strip, polarity=pol, min_area_px=max(4.0, 0.3 * area),
+        out.append(Tracker(n, strip=strip, polarity="dark" if pol == "dark" else "light",
+                           min_area_px=max(4.0, 0.3 * area),
                            max_area_px=max(20.0, 3.0 * area),
                            min_contrast=30.0 if pol == "dark" else 12.0))
     return out
@@ -350,12 +351,11 @@ def _cmd_calibrate_camera(args: argparse.Namespace) -> int:
     from sandbox.errors import check_range
 
     spacing = check_range("--spacing-m", args.spacing_m, "m", 0.0, 1.0, lo_open=True)
-    strip = None
+    strip: tuple[int, int] | None = None
     if args.strip:
         try:
-            strip = tuple(int(s) for s in args.strip.split(","))
-            if len(strip) != 2:
-                raise ValueError
+            y0, y1 = (int(s) for s in args.strip.split(","))
+            strip = (y0, y1)
         except ValueError:
             raise ConfigError(f"--strip {args.strip!r}: expected Y0,Y1 (rows)") from None
     with open_source(args.camera) as cam:

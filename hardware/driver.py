@@ -20,7 +20,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 import serial
 
@@ -235,7 +235,7 @@ class RigDriver:
     def __enter__(self) -> RigDriver:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         # Leave the rig safe whatever happened: ZERO then DISABLE, each tried even if the
         # other fails. The firmware watchdog covers the case where neither gets through.
         failures: list[BaseException] = []
@@ -488,10 +488,11 @@ class RigDriver:
         )
 
     def _refusal(self, verb: str, args: tuple[str, ...], reply: Err) -> str:
-        hint = {
+        hints: dict[int, str] = {
             ErrorCode.NOT_ENABLED: " (send ENABLE; a watchdog trip disables the rig)",
             ErrorCode.THERMAL_LIMIT: " (coil I^2 t budget used up; wait for it to cool)",
-        }.get(reply.code, "")
+        }
+        hint = hints.get(reply.code, "")
         cmd = " ".join((verb, *args))
         return f"rig refused '{cmd}': ERR {reply.code} {reply.name}{hint}"
 

@@ -50,7 +50,7 @@ import time
 import tty
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -248,7 +248,7 @@ class _Log:
         self.w = csv.writer(self.fh, lineterminator="\n") if self.fh else None
         if self.w:
             self.w.writerow(self.FIELDS)
-            self.fh.flush()
+            self.flush()
 
     def row(self, t_s: float, event: str, line: str, emu: FirmwareEmulator,
             world_t_s: float) -> None:
@@ -259,7 +259,11 @@ class _Log:
                          f"{s['target_current_a']:.3f}", f"{s['angle1_deg']:.1f}",
                          f"{s['angle2_deg']:.1f}", int(s["enabled"]), int(s["wdt"]),
                          f"{world_t_s:.6f}"])
-        self.fh.flush()
+        self.flush()
+
+    def flush(self) -> None:
+        if self.fh is not None:
+            self.fh.flush()
 
     def close(self) -> None:
         if self.fh:
@@ -314,7 +318,8 @@ class Emulator:
         self.n_servos = min(scenario_n_angles(module.build(params)), self.n_magnets)
         self.t_boot = clock()
         self.fw = FirmwareEmulator(now_s=0.0)
-        self.link_dev = FaultyLink(_ProtocolRewrite(self.fw, options.protocol), seed=options.seed)
+        rewrite = cast(FirmwareEmulator, _ProtocolRewrite(self.fw, options.protocol))  # duck-typed
+        self.link_dev = FaultyLink(rewrite, seed=options.seed)
         self.serial = TcpLink(options.tcp_port) if options.tcp_port is not None else PtyLink()
         self.camera_server = TcpFrameServer("127.0.0.1", 0)
         w, h = IMAGE_SIZE_PX

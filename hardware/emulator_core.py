@@ -458,6 +458,7 @@ class FirmwareEmulator:
             ma = _parse_fixed(args[0], 3)
             if not self._check_current(seq, ma) or not self._may_drive(seq, ma):
                 return
+            assert ma is not None  # _check_current refused None
             self._target_ma = ma
             self._ack(seq)
         elif verb == "SETA":

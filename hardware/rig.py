@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -107,7 +107,7 @@ class RigPlant:
         frame_timeout_s: float = 0.05,
         camera_lost_s: float = 2.0,
         max_link_errors: int = 5,
-        initial_x_m: Sequence[float] | None = None,
+        initial_x_m: Sequence[float] | np.ndarray | None = None,
     ):
         self.driver = driver
         self.camera = camera
@@ -320,7 +320,7 @@ class RigPlant:
         def __enter__(self) -> None:
             return None
 
-        def __exit__(self, exc_type, exc, tb) -> bool:
+        def __exit__(self, exc_type, exc, tb) -> Literal[False]:
             if exc_type is None:
                 return False
             if issubclass(exc_type, KeyboardInterrupt):
@@ -388,7 +388,7 @@ class RigPlant:
     def __enter__(self) -> RigPlant:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is None:
             reason = "normal"
         elif issubclass(exc_type, KeyboardInterrupt):

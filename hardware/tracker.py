@@ -229,6 +229,7 @@ class _Segmenter:
                     "background.shape", self.background.shape, "px", f"{g.shape} like the frames"
                 )
             d = self._subtract(g, self.background, self._diff)
+            assert self.threshold is not None  # method "background" always has one
             thr = float(self.threshold)
             cv2.threshold(d, thr, 255, cv2.THRESH_BINARY, dst=b)
         else:
@@ -238,9 +239,10 @@ class _Segmenter:
                 thr = float(self.threshold)
                 cv2.threshold(g, thr, 255, kind, dst=b)
             else:
-                thr = _auto_threshold(g, dark, self.min_contrast)
-                if thr is None:  # no contrast: no marble
+                auto = _auto_threshold(g, dark, self.min_contrast)
+                if auto is None:  # no contrast: no marble
                     return b, math.nan, []
+                thr = auto
                 cv2.threshold(g, thr, 255, kind, dst=b)
         if self._kernel is not None:
             cv2.morphologyEx(b, cv2.MORPH_OPEN, self._kernel, dst=self._open)
@@ -746,10 +748,12 @@ class CameraCalibration:
         if self.homography is not None:
             out = _apply_h(np.linalg.inv(np.asarray(self.homography)), pts)
         else:
+            ay = self.ay_m_per_px
+            assert ay is not None  # __post_init__ sets it
             out = np.column_stack(
                 [
                     (pts[:, 0] - self.bx_m) / self.ax_m_per_px,
-                    (pts[:, 1] - self.by_m) / self.ay_m_per_px,
+                    (pts[:, 1] - self.by_m) / ay,
                 ]
             )
         return out.reshape(p.shape)

@@ -209,13 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     try:
         from hardware.cli import add_hw_parser
     except ImportError:  # pragma: no cover - hardware is part of the same distribution
-        add_hw_parser = None
+        add_hw_parser = None  # type: ignore[assignment]
     if add_hw_parser is not None:
         add_hw_parser(sub)
     try:
         from sandbox.sweep.cli import add_sweep_parsers
     except ImportError:
-        add_sweep_parsers = None
+        add_sweep_parsers = None  # type: ignore[assignment]
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
     return ap

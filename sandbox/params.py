@@ -27,6 +27,7 @@ import difflib
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -648,7 +649,7 @@ def describe(params: Params) -> list[dict[str, Any]]:
     rows = []
     for b, blk in _blocks(params).items():
         for f in fields(blk):
-            m = f.metadata or {}
+            m: Mapping[str, Any] = f.metadata or {}
             allowed = ""
             if m.get("choices"):
                 allowed = "one of " + ", ".join(m["choices"])
@@ -721,7 +722,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
         if fname not in fdefs:
             near = difflib.get_close_matches(key, keys, n=4, cutoff=0.5)
             raise UnknownParameterError(key, near)
-        unit = (fdefs[fname].metadata or {}).get("unit", "")
+        meta: Mapping[str, Any] = fdefs[fname].metadata or {}
+        unit = meta.get("unit", "")
         changes.setdefault(bname, {})[fname] = _coerce(key, raw, getattr(blk, fname), unit)
     new = {}
     for bname, ch in changes.items():

@@ -19,7 +19,11 @@ def _plt():
 
 
 def plot_forcemap(
-    fmap, magnets_x_m: Sequence[float], housing_half_m: float, path: Path, title: str = ""
+    fmap: Any,
+    magnets_x_m: Sequence[float] | np.ndarray,
+    housing_half_m: float,
+    path: Path,
+    title: str = "",
 ) -> None:
     """Contour of |F| (log scale) like Fig 7d, magnets drawn, zero-force points marked."""
     plt = _plt()

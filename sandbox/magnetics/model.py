@@ -172,7 +172,7 @@ def build_field_model(params, setup: int) -> FieldModel:
     """Full vector model of Setup 1, 2 or 3 from a :class:`sandbox.params.Params` tree."""
     c = params.coil
     if c.model == "uniform":
-        coil = UniformCoil(c.k_t_per_a)
+        coil: UniformCoil | HelmholtzPair = UniformCoil(c.k_t_per_a)
     else:
         coil = HelmholtzPair(c.loop_radius_m, c.turns)
     mk = params.marble

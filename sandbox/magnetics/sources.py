@@ -130,7 +130,7 @@ class HelmholtzPair:
         """Field in T at points (n, 3), summed over the two loops."""
         i = self.current_a if current_a is None else current_a
         ni = self.turns * i
-        h = self.spacing_m / 2
+        h = (self.radius_m if self.spacing_m is None else self.spacing_m) / 2
         return loop_field(points_m, self.radius_m, h, ni) + loop_field(
             points_m, self.radius_m, -h, ni
         )

@@ -41,7 +41,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -148,7 +148,7 @@ def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
         from sandbox.sweep.spec import check_keys
 
         check_keys([key], valid_keys(params), "--uncertain")
-    m = fdefs[fname].metadata or {}
+    m: Mapping[str, Any] = fdefs[fname].metadata or {}
     value = getattr(blk, fname)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(key, value, m.get("unit", ""), "a number to perturb")
@@ -195,7 +195,7 @@ def is_lost(row: dict[str, Any]) -> bool:
     return isinstance(err, (int, float)) and err > LOST_MAX_ERROR_MM
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def _stats(values: Sequence[float | None]) -> dict[str, float]:
     a = np.asarray([v for v in values if isinstance(v, (int, float)) and math.isfinite(v)], float)
     if a.size == 0:
         return {k: float("nan") for k in STATS}

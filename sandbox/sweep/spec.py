@@ -255,7 +255,7 @@ def build_runs(
         dict(zip([k for k, _ in grids], combo, strict=True))
         for combo in itertools.product(*[v for _, v in grids])
     ]
-    runs = []
+    runs: list[RunSpec] = []
     for point in points:
         for draw in draws:
             for s in range(seed_base, seed_base + n_seeds):

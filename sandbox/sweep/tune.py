@@ -29,7 +29,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +76,7 @@ def _box(params, key: str, user: tuple[float, float] | None) -> tuple[float, flo
 
     bname, _, fname = key.partition(".")
     blk = getattr(params, bname)
-    meta = {f.name: f.metadata for f in fields(blk)}[fname] or {}
+    meta: Mapping[str, Any] = {f.name: f.metadata for f in fields(blk)}[fname] or {}
     default = getattr(blk, fname)
     if isinstance(default, bool) or not isinstance(default, (int, float)):
         raise ConfigError(f"tune: {key} is not a number")
@@ -159,7 +159,7 @@ def tune(
     memo: dict[tuple[float, ...], float] = {}
     runs_used = 0
 
-    def to_values(x: Sequence[float]) -> dict[str, float]:
+    def to_values(x: Sequence[float] | np.ndarray) -> dict[str, float]:
         v = {}
         for k, xi, (sign, lo, hi) in zip(keys, x, boxes, strict=True):
             v[k] = float(sign * 10.0 ** float(np.clip(xi, lo, hi)))
@@ -177,7 +177,7 @@ def tune(
 
     def evaluate_many(points: list[dict[str, float]]) -> list[float]:
         nonlocal runs_used
-        tasks = []
+        tasks: list[RunTask] = []
         for values in points:
             e = len(evals) + len(tasks) // n_seeds
             for s in range(seed_base, seed_base + n_seeds):

@@ -22,7 +22,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -37,6 +36,7 @@ from sandbox.control.metrics import (
 from sandbox.control.plant import Plant
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, parse_set, to_dict
+from sandbox.tasks.registry import ScenarioModule
 
 
 class ProgressBar:
@@ -70,7 +70,7 @@ class ProgressBar:
 
 
 def resolve_params(
-    module: ModuleType,
+    module: ScenarioModule,
     config: str | None = None,
     sets=(),
     seed: int | None = None,
@@ -139,7 +139,7 @@ class _Imaging:
         self.times = sorted(float(t) for t in times_s)
         self.render = _renderer(plant)
         self.video = video and self.render is not None
-        self.writer = None
+        self.writer: Any = None  # cv2.VideoWriter once the first frame is drawn
         self.written: list[Path] = []
 
     def _frame(self, tick: Tick) -> np.ndarray:
@@ -167,9 +167,8 @@ class _Imaging:
 
                 h, w = img.shape[:2]
                 fps = 1.0 / max(self.period_s, 1e-6)
-                self.writer = cv2.VideoWriter(
-                    str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h)
-                )
+                fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+                self.writer = cv2.VideoWriter(str(self.out_dir / "video.mp4"), fourcc, fps, (w, h))
             self.writer.write(img)
 
     period_s = 1 / 30
@@ -181,7 +180,7 @@ class _Imaging:
 
 
 def run_scenario(
-    module: ModuleType,
+    module: ScenarioModule,
     params: Params,
     out_dir: str | Path,
     *,

@@ -107,6 +107,7 @@ class CompiledBackendMixin(WorldState):
             return
         self._kstep, self._krun = lib.fm_step, lib.fm_run
         kw = self._kw = _kffi.new("fm_world *")
+        assert ptr is not None  # lib is None without pymunk's pointers (above)
         for name, addr in ptr.items():
             setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
         kw.space = _kffi.cast("void *", self._kaddr(self._space))

@@ -75,6 +75,22 @@ _HOT = (
 )
 
 
+class _Hot:
+    """A float field of the marble's struct ``s``, read and written as a marble attribute."""
+
+    __slots__ = ("name",)
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> float:
+        v: float = getattr(obj.s, self.name)
+        return v
+
+    def __set__(self, obj: Any, value: float) -> None:
+        setattr(obj.s, self.name, value)
+
+
 class _Marble:
     """Per-marble state (SI floats) plus its pymunk body and shape.
 
@@ -104,6 +120,53 @@ class _Marble:
         "ext_x",
         "ext_y",
     )
+
+    # the slots (types for readers and mypy; units SI)
+    id: int
+    kind: str  # FERROFLUID or LIQUID
+    body: pymunk.Body
+    shape: pymunk.Circle
+    cpb: Any  # the body's Chipmunk handle (engine_adapter.body_handle) or None
+    s: Any  # the cffi struct fm_marble (kernel.c) holding the hot fields
+    volume: float  # m^3
+    volume0: float  # m^3, at creation
+    density: float  # kg/m^3
+    beta: float
+    viscosity: float  # Pa s
+    chi_eff: float
+    mag_scale: float  # chi_eff / chi_eff of params.marble
+    needle_raw: float  # N, this step's needle contact force
+    needle_force: float  # N, filtered
+    penetrated: bool
+    extracting: bool
+    t_pen: float  # s
+    ext_x: float  # N
+    ext_y: float  # N
+    # the hot fields: descriptors over ``s`` (engine units for px, py)
+    x = _Hot()
+    y = _Hot()
+    px = _Hot()
+    py = _Hot()
+    vx = _Hot()
+    vy = _Hot()
+    vmx = _Hot()
+    vmy = _Hot()
+    fmx = _Hot()
+    fmy = _Hot()
+    fcx = _Hot()
+    fcy = _Hot()
+    fdx = _Hot()
+    fdy = _Hot()
+    fex = _Hot()
+    fey = _Hot()
+    c = _Hot()
+    mass = _Hot()
+    radius = _Hot()
+    magvol = _Hot()
+    decay = _Hot()
+    meanfac = _Hot()
+    dt_cache = _Hot()
+    sigma = _Hot()
 
     def __init__(self) -> None:
         self.s = _kffi.new("fm_marble *")
@@ -135,18 +198,7 @@ class _Marble:
         s.dt_cache = -1.0
 
 
-def _hot_property(name: str) -> property:
-    def get(self: _Marble) -> float:
-        return getattr(self.s, name)
-
-    def put(self: _Marble, v: float) -> None:
-        setattr(self.s, name, v)
-
-    return property(get, put)
-
-
-for _name in _HOT:
-    setattr(_Marble, _name, _hot_property(_name))
+assert all(isinstance(_Marble.__dict__[k], _Hot) for k in _HOT)
 _MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape", "cpb", "s")) + (
     *_HOT,
     "captured",

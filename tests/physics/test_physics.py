@@ -19,9 +19,9 @@ def test_mu0_is_the_exact_pre_2019_value_and_close_to_codata() -> None:
 
 def test_one_mu0_everywhere() -> None:
     from sandbox.magnetics import fields, force
-    from sandbox.world import fastfield, world
+    from sandbox.world import backend, fastfield
 
-    for mod in (fields, force, fastfield, world):
+    for mod in (fields, force, fastfield, backend):
         assert mod.MU0 is physics.MU0
 
 
