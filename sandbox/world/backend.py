@@ -63,7 +63,9 @@ class CompiledBackendMixin(WorldState):
         # the registry's effects the kernel does not do for this world run in Python around it
         in_c = {"fm_force": self._mag_in_c, "fm_capillary": self._cap_in_c}
         self._fx_around_c = tuple(
-            f.apply for f in BUILTIN if f.apply is not None and not in_c.get(f.c_twin or "", False)
+            f.apply
+            for f in BUILTIN
+            if f.apply is not None and f.wanted(self) and not in_c.get(f.c_twin or "", False)  # type: ignore[arg-type]
         )
         self._kernel_bonds()
         self._kdirty = True  # new bodies: pymunk's own step checks them once

@@ -261,7 +261,9 @@ class World(
         self._events_popped = 0
         self._space = self._make_space()
         # the force registry: built-in effects in order, then forces registered from outside
-        self._fx_all = tuple(f.apply for f in forces.BUILTIN if f.apply is not None)
+        self._fx_all = tuple(
+            f.apply for f in forces.BUILTIN if f.apply is not None and f.wanted(self)
+        )
         self._fx_around_c = self._fx_all
         self._plugins = forces.plugins()
         self._plugin_forces: dict[str, np.ndarray] = {}

@@ -61,4 +61,5 @@ FORCE = BuiltinForce(
     reference=reference,
     parity_world=_world,
     rtol=1e-12,
+    wanted=lambda world: world._dist_std > 0.0,
 )

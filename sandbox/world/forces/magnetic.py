@@ -84,4 +84,5 @@ FORCE = BuiltinForce(
     apply=apply,
     reference=reference,
     parity_world=_world,
+    wanted=lambda world: world.field_model is not None,
 )

@@ -119,6 +119,9 @@ class BuiltinForce:
         ``parity_world(kernel) -> World`` with this effect active, for ``"c"`` and ``"python"``.
     rtol, atol_n : float
         How close the reference must be (the hot path and the reference differ in rounding).
+    wanted : callable
+        ``wanted(world) -> bool``: whether the effect can act in this world at all (fixed
+        for its lifetime: parameters, field model); a world skips the others' ``apply``.
     """
 
     name: str
@@ -131,6 +134,7 @@ class BuiltinForce:
     parity_world: Callable[[str], World]
     rtol: float = 1e-9
     atol_n: float = 1e-18
+    wanted: Callable[[World], bool] = lambda world: True
 
 
 _PLUGINS: dict[str, Force] = {}
