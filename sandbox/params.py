@@ -493,6 +493,20 @@ class Needle(Block):
     wetting_angle_deg: float = p(
         20.0, "deg", "contact angle of ferrofluid on glass", "physics notes", 0.0, 89.0
     )
+    finite_capacity: bool = p(
+        False,
+        "",
+        "the needle holds pi a^2 length (a = washburn_radius_m); uptake stops when full",
+        "off: an ideal sink (issue 17 item 9 turns it on in the rig preset)",
+    )
+    prefill_m3: float = p(
+        0.0,
+        "m^3",
+        "liquid already in the needle before penetration (finite capacity)",
+        "an empty needle",
+        0.0,
+        1e-3,
+    )
 
 
 @dataclass(frozen=True)
@@ -594,6 +608,241 @@ class Sim(Block):
     )
 
 
+# ---------------------------------------------------------------- rig-like plant (issue 17)
+# Each effect a real pool and rig add: off (or idealised) by default, switched on together by
+# the ``rig`` preset (sandbox/presets/rig.toml). Sources are in each field's metadata.
+
+
+@dataclass(frozen=True)
+class DragLaw(Block):
+    """Which drag law multiplies the paper's ``6 pi beta R mu`` (Eq 2)."""
+
+    _prefix = "drag"
+    law: str = p(
+        "stokes",
+        "",
+        "drag law in the marble's Reynolds number Re = rho_w |v| 2R / mu: stokes (Eq 2), "
+        "oseen c (1 + 3 Re / 16), or schiller_naumann c (1 + 0.15 Re^0.687); beta multiplies all",
+        "Oseen 1910 (Re < 1); Schiller and Naumann 1933 (Clift, Grace and Weber 1978, "
+        "Table 5.2, Re < 800); the paper uses Stokes",
+        choices=("stokes", "oseen", "schiller_naumann"),
+    )
+
+
+@dataclass(frozen=True)
+class Walls(Block):
+    """Capillary forces between a floating marble and the channel walls (menisci)."""
+
+    _prefix = "walls"
+    enabled: bool = p(False, "", "marble-wall capillary force (menisci)", "off: idealised walls")
+    contact_angle_deg: float = p(
+        70.0,
+        "deg",
+        "contact angle of water on the wall (sets the wall's own meniscus height)",
+        "PMMA 68-75 deg (e.g. Ma et al., Langmuir 23 (2007) 2153); 90 deg = no wall meniscus",
+        0.0,
+        180.0,
+    )
+    image: bool = p(
+        True,
+        "",
+        "add the marble's mirror image (the wall keeps its contact angle: same-sign image)",
+        "Kralchevsky and Nagayama, Adv. Colloid Interface Sci. 85 (2000) 145, image method",
+    )
+    scale: float = p(
+        1.0,
+        "1",
+        "multiplier on the wall law (1 = the literature law, unscaled)",
+        "the law as published; no measured figure for this channel",
+        0.0,
+        10.0,
+    )
+    cutoff_m: float = p(
+        0.011,
+        "m",
+        "wall distance beyond which the force is dropped",
+        "about 4 capillary lengths, as capillary.cutoff_m",
+        0.0,
+        1.0,
+        True,
+    )
+
+
+@dataclass(frozen=True)
+class SurfaceFlow(Block):
+    """Surface ripple as a correlated flow field of the water, felt by every marble where it is."""
+
+    _prefix = "flow"
+    speed_std_m_s: float = p(
+        0.0,
+        "m/s",
+        "standard deviation of the surface velocity per axis (0 = still water)",
+        "off by default; rig preset 0.2 mm/s: an estimate of residual surface drift in an "
+        "open dish (no measured figure for this pool)",
+        0.0,
+        0.1,
+    )
+    correlation_length_m: float = p(
+        0.02,
+        "m",
+        "spatial correlation length (Gaussian covariance)",
+        "chosen: a few capillary lengths, shorter than the channel",
+        0.0,
+        1.0,
+        True,
+    )
+    correlation_s: float = p(
+        2.0, "s", "correlation time of the flow (OU modes)", "chosen", 0.0, 1000.0, True
+    )
+    modes: int = p(
+        32,
+        "1",
+        "random Fourier modes per axis (covariance exact in the mean over the modes)",
+        "chosen: 32 modes give the Gaussian covariance within a few percent",
+        1,
+        4096,
+    )
+
+
+@dataclass(frozen=True)
+class ActuatorErrors(Block):
+    """Actuators as a rig has them: quantisation, deadband, backlash, ripple, noise, heating."""
+
+    _prefix = "actuators"
+    drive: str = p(
+        "servo",
+        "",
+        "what turns a magnet: a hobby servo, or a stepper motor (angles on its step grid)",
+        "rig notes: hobby servo",
+        choices=("servo", "stepper"),
+    )
+    servo_resolution_deg: float = p(
+        0.0,
+        "deg",
+        "servo angle resolution (commands rounded to it; 0 = ideal)",
+        "rig preset 0.18 deg: 1 us of a 1000 us pulse span over 180 deg",
+        0.0,
+        45.0,
+    )
+    servo_deadband_deg: float = p(
+        0.0,
+        "deg",
+        "servo deadband: a new command within it of the current target is ignored",
+        "rig preset 0.9 deg: 5 us deadband of a standard analogue servo (datasheet, e.g. "
+        "Hitec HS-422) over 1000 us per 180 deg",
+        0.0,
+        45.0,
+    )
+    servo_backlash_deg: float = p(
+        0.0,
+        "deg",
+        "gear backlash: the magnet lags the servo by half of it after a reversal",
+        "rig preset 1 deg: plastic-gear hobby servo, order of magnitude",
+        0.0,
+        45.0,
+    )
+    stepper_steps_per_rev: int = p(
+        200, "1", "full steps per revolution (stepper drive)", "1.8 deg hybrid stepper", 1, 100000
+    )
+    stepper_microsteps: int = p(
+        16, "1", "microsteps per full step (stepper drive)", "A4988/DRV8825 up to 16/32", 1, 256
+    )
+    dac_bits: int = p(
+        0,
+        "1",
+        "coil driver DAC resolution over +-coil.max_current_a (0 = ideal)",
+        "rig preset 12 bit: a common microcontroller DAC / PWM resolution",
+        0,
+        32,
+    )
+    ripple_a: float = p(
+        0.0,
+        "A",
+        "amplitude of the coil current ripple (sinusoid at ripple_hz)",
+        "rig preset 5 mA: a linear driver fed from a rectified supply, order of magnitude",
+        0.0,
+        10.0,
+    )
+    ripple_hz: float = p(
+        100.0, "Hz", "ripple frequency", "twice 50 Hz mains (full-wave rectified)", 0.0, 1e6, True
+    )
+    noise_std_a: float = p(
+        0.0,
+        "A",
+        "white noise on the coil current per physics step (1 sigma)",
+        "rig preset 2 mA, order of magnitude of a driver's current noise",
+        0.0,
+        10.0,
+    )
+    thermal: bool = p(
+        False, "", "coil resistance rises with its temperature (I^2 R heating)", "off: ideal"
+    )
+    tempco_per_k: float = p(
+        0.00393,
+        "1/K",
+        "temperature coefficient of the winding's resistance",
+        "copper at 20 C (CRC Handbook)",
+        0.0,
+        0.1,
+    )
+    thermal_resistance_k_per_w: float = p(
+        2.0,
+        "K/W",
+        "coil-to-ambient thermal resistance (steady rise = P R_th)",
+        "chosen: an open-air coil pair of a few hundred grams",
+        0.0,
+        1e4,
+        True,
+    )
+    thermal_time_constant_s: float = p(
+        600.0,
+        "s",
+        "thermal time constant of the coil",
+        "chosen: minutes for a coil of a few hundred grams of copper",
+        0.0,
+        1e7,
+        True,
+    )
+    driver_mode: str = p(
+        "current",
+        "",
+        "current-mode driver (the current follows the command) or voltage-mode "
+        "(V = I_cmd R_20, the current falls as R rises)",
+        "both are common lab drivers",
+        choices=("current", "voltage"),
+    )
+
+
+@dataclass(frozen=True)
+class Placement(Block):
+    """Placement errors of the rig: where the magnets and the channel really are."""
+
+    _prefix = "placement"
+    magnet_offset_x_m: float = p(
+        0.0, "m", "every magnet's offset along x from its nominal place", "rig preset 1 mm "
+        "(hand placement against a ruler)", -0.05, 0.05,
+    )
+    magnet_offset_y_m: float = p(
+        0.0, "m", "every magnet's offset along y", "rig preset 1 mm", -0.05, 0.05
+    )
+    magnet_tilt_deg: float = p(
+        0.0,
+        "deg",
+        "tilt of every magnet's moment out of the water plane",
+        "rig preset 2 deg (a mount printed or cut by hand)",
+        -45.0,
+        45.0,
+    )
+    channel_angle_deg: float = p(
+        0.0,
+        "deg",
+        "angle between the channel's normal and the coil axis (the coil field tilts in x-z)",
+        "rig preset 1 deg (a dish levelled by eye)",
+        -45.0,
+        45.0,
+    )
+
+
 BLOCKS: dict[str, type] = {
     "marble": FerrofluidMarble,
     "liquid": LiquidMarble,
@@ -606,6 +855,12 @@ BLOCKS: dict[str, type] = {
     "control": Control,
     "disturbance": Disturbance,
     "sim": Sim,
+    # rig-like plant (issue 17)
+    "drag": DragLaw,
+    "walls": Walls,
+    "flow": SurfaceFlow,
+    "actuators": ActuatorErrors,
+    "placement": Placement,
 }
 
 
@@ -624,6 +879,12 @@ class Params:
     control: Control = field(default_factory=Control)
     disturbance: Disturbance = field(default_factory=Disturbance)
     sim: Sim = field(default_factory=Sim)
+    # rig-like plant (issue 17)
+    drag: DragLaw = field(default_factory=DragLaw)
+    walls: Walls = field(default_factory=Walls)
+    flow: SurfaceFlow = field(default_factory=SurfaceFlow)
+    actuators: ActuatorErrors = field(default_factory=ActuatorErrors)
+    placement: Placement = field(default_factory=Placement)
     task: Any = None
 
 

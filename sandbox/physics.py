@@ -65,3 +65,37 @@ def drag_coefficient_n_s_per_m(beta: float, radius_m: float, viscosity_pa_s: flo
 def capillary_length_m(surface_tension_n_m: float, water_density_kg_m3: float) -> float:
     """Capillary length ``Lc = sqrt(gamma / (rho g))`` in m."""
     return math.sqrt(surface_tension_n_m / (water_density_kg_m3 * G_M_S2))
+
+
+# ---------------------------------------------------------------- drag laws (issue 17)
+DRAG_LAWS = ("stokes", "oseen", "schiller_naumann")
+
+
+def reynolds_number(speed_m_s: float, radius_m: float, viscosity_pa_s: float,
+                    water_density_kg_m3: float) -> float:
+    """Particle Reynolds number ``Re = rho_w |v| 2R / mu`` (on the diameter, dimensionless)."""
+    return water_density_kg_m3 * abs(speed_m_s) * 2.0 * radius_m / viscosity_pa_s
+
+
+def drag_correction(law: str, reynolds: float) -> float:
+    """Factor on the Stokes drag ``6 pi beta R mu`` of a sphere at Reynolds number ``Re``.
+
+    ``stokes``: 1; ``oseen``: ``1 + 3 Re / 16`` (Oseen 1910, first order, Re on the diameter);
+    ``schiller_naumann``: ``1 + 0.15 Re^0.687`` (Schiller and Naumann 1933, Re < 800; Clift,
+    Grace and Weber, Bubbles, Drops and Particles, 1978). The paper's beta still multiplies
+    (it stands for the partial immersion; see ``docs/fidelity.md``).
+
+    Examples
+    --------
+    >>> round(drag_correction("oseen", 11.0), 3)
+    3.062
+    >>> round(drag_correction("schiller_naumann", 11.0), 2)
+    1.78
+    """
+    if law == "stokes" or reynolds <= 0.0:
+        return 1.0
+    if law == "oseen":
+        return 1.0 + 3.0 * reynolds / 16.0
+    if law == "schiller_naumann":
+        return 1.0 + 0.15 * reynolds**0.687
+    raise ValueError(f"drag law {law!r}: one of {', '.join(DRAG_LAWS)}")

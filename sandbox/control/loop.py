@@ -217,4 +217,7 @@ def _row(
     row["reason"] = res.reason
     row["frame_valid"] = bool(tick.measurement.valid)
     row["events"] = ";".join(e.kind for e in tick.events)
+    sim = plant.simulated
+    if sim is not None:
+        row.update(sim.log_columns())  # plant extras (issue 17: Reynolds numbers)
     return row

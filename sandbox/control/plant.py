@@ -115,6 +115,10 @@ class SimulatedPlant(Plant, Protocol):
         """Who does the per-step arithmetic: ``"c"`` or ``"python"`` (same bits)."""
         ...
 
+    def log_columns(self) -> dict[str, float]:
+        """Extra plant columns for the log (e.g. ``re0``, the Reynolds number); may be empty."""
+        ...
+
     def true_x_m(self) -> np.ndarray:
         """True x of every marble in id order, m, shape (n_marbles,)."""
         ...

@@ -59,6 +59,8 @@ class CompiledBackendMixin(WorldState):
             or (len(ms) > 1 and not self._cap_in_c)
             or self._dist_std > 0.0
             or bool(self._plugins)
+            # the registry's Python-only effects (drag law, walls, flow) when on
+            or any(f.apply is not None and f.c_twin is None and f.wanted(self) for f in BUILTIN)  # type: ignore[arg-type]
         )
         # the registry's effects the kernel does not do for this world run in Python around it
         in_c = {"fm_force": self._mag_in_c, "fm_capillary": self._cap_in_c}

@@ -39,6 +39,10 @@ __all__ = [
     "cheerios_prefactor_n",
     "sigma",
     "washburn_volume_m3",
+    "capillary_charge_m",
+    "wall_meniscus_height_m",
+    "wall_energy_j",
+    "wall_force_n",
 ]
 
 
@@ -117,3 +121,48 @@ def washburn_volume_m3(
         / (2.0 * viscosity_pa_s)
     )
     return math.pi * a * a * math.sqrt(l2)
+
+
+# ---------------------------------------------------------------- walls (issue 17)
+def capillary_charge_m(radius_m: float, sigma_: float, capillary_length: float) -> float:
+    """The marble's capillary charge ``Q = R^3 Sigma / Lc^2`` in m (Q > 0: it sinks in)."""
+    return radius_m**3 * sigma_ / capillary_length**2
+
+
+def wall_meniscus_height_m(contact_angle_deg: float, capillary_length: float) -> float:
+    """Height of a vertical wall's own meniscus at the wall, m (> 0 rises: hydrophilic).
+
+    ``h0 = Lc sqrt(2 (1 - sin theta))``, signed by ``cos theta`` (e.g. de Gennes, Brochard-
+    Wyart and Quere, Capillarity and Wetting Phenomena, 2004, section 1.3); the profile is
+    ``h0 exp(-s / Lc)`` (linearised).
+    """
+    th = math.radians(contact_angle_deg)
+    return math.copysign(capillary_length * math.sqrt(2.0 * (1.0 - math.sin(th))), math.cos(th))
+
+
+def wall_energy_j(s_m: float, q_m: float, h0_m: float, surface_tension_n_m: float,
+                  capillary_length: float, image: bool = True) -> float:
+    """Capillary energy of a marble of charge ``Q`` at distance ``s`` from a vertical wall, J.
+
+    Linear superposition (Kralchevsky and Nagayama 2000; Vella and Mahadevan 2005): the marble
+    in the wall's meniscus ``E = 2 pi gamma Q h0 exp(-s / Lc)`` (a sinking marble, Q > 0, is
+    pushed down a rising meniscus: away from a hydrophilic wall), and, for a wall that keeps its
+    contact angle, the interaction with its mirror image at ``2 s``, half the pair energy:
+    ``-pi gamma Q^2 K0(2 s / Lc)`` (always attractive).
+    """
+    from scipy.special import k0
+
+    e = 2.0 * math.pi * surface_tension_n_m * q_m * h0_m * math.exp(-s_m / capillary_length)
+    if image:
+        e -= math.pi * surface_tension_n_m * q_m * q_m * float(k0(2.0 * s_m / capillary_length))
+    return e
+
+
+def wall_force_n(s_m: float, q_m: float, h0_m: float, surface_tension_n_m: float,
+                 capillary_length: float, image: bool = True) -> float:
+    """``-dE/ds`` of :func:`wall_energy_j`: force along the wall's normal, N (> 0: away)."""
+    lc = capillary_length
+    f = 2.0 * math.pi * surface_tension_n_m * q_m * h0_m * math.exp(-s_m / lc) / lc
+    if image:
+        f -= 2.0 * math.pi * surface_tension_n_m * q_m * q_m * float(k1(2.0 * s_m / lc)) / lc
+    return f

@@ -38,6 +38,8 @@ class SnapshotMixin(WorldState):
             "n_events": len(self.events),
             "events_popped": self._events_popped,
             "last_act": self._last_act,
+            "flow": copy.deepcopy(self._flow),  # surface-flow field (issue 17), or None
+            "re": dict(self._re),
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
@@ -84,6 +86,8 @@ class SnapshotMixin(WorldState):
         self.camera.restore(s["camera"])
         self._frame_t = self.camera.next_frame_time_s
         self.rng.bit_generator.state = copy.deepcopy(s["rng"])
+        self._flow = copy.deepcopy(s.get("flow"))
+        self._re = dict(s.get("re", {}))
         del self.events[s["n_events"] :]
         self._events_popped = min(s["events_popped"], len(self.events))
         self._last_act = None

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from sandbox.world.bodies import Event, _Marble
     from sandbox.world.camera import CameraModel
     from sandbox.world.fastfield import FastDipoleForce
+    from sandbox.world.flow import FlowField
     from sandbox.world.forces.registry import Apply, Force
 
 
@@ -76,6 +77,15 @@ class WorldState:
     _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
     _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
     _fx_around_c: tuple[Apply, ...]  # those the compiled kernel does not do for this world
+    # rig-like effects (issue 17): resolved once
+    _drag_law: str
+    _re: dict[int, float]  # each marble's Reynolds number of the last step (drag law on)
+    _walls_on: bool
+    _flow_std: float
+    _flow: FlowField | None
+    _rig_forces: dict[str, np.ndarray]  # this step's walls/flow forces, (n, 2) in N
+    _rig_sum: bool  # some of them are on
+    _act_py: bool  # the actuators step in Python (per-step non-idealities on)
     # time: t = _t_anchor + _n_since * dt_s keeps the step grid exact
     _t_anchor: float
     _n_since: int

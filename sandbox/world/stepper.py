@@ -169,7 +169,7 @@ class StepperMixin(WorldState):
         half = 0.5 * dt
         for apply in effects:
             apply(self, dt, half)  # type: ignore[arg-type]  # self is the World
-        if self._plugins:
+        if self._plugins or self._rig_sum:
             apply_plugins(self, dt, self._plugins)  # type: ignore[arg-type]
 
     def _kinematics_py(self, dt: float) -> None:

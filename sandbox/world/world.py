@@ -237,6 +237,14 @@ class World(
         # disturbance
         self._dist_std = p.disturbance.force_std_n
         self._dist_tau = p.disturbance.correlation_s
+        # rig-like effects (issue 17)
+        self._drag_law = p.drag.law
+        self._re: dict[int, float] = {}
+        self._walls_on = bool(p.walls.enabled) and p.walls.scale > 0.0
+        self._flow_std = p.flow.speed_std_m_s
+        self._flow = None
+        self._rig_forces: dict[str, np.ndarray] = {}
+        self._rig_sum = self._walls_on or self._flow_std > 0.0
         # time
         self._t_anchor = 0.0
         self._n_since = 0
@@ -396,6 +404,13 @@ class World(
         for name, f in self._plugin_forces.items():  # registered forces, by name
             out[name] = np.asarray(f, float).reshape(-1, 2)
         return out
+
+    def log_columns(self) -> dict[str, float]:
+        """Extra per-tick log columns of the plant: ``re<i>`` (each marble's Reynolds number,
+        in id order) when ``drag.law`` is not Stokes; empty otherwise."""
+        if self._drag_law == "stokes":
+            return {}
+        return {f"re{i}": float(self._re.get(m, 0.0)) for i, m in enumerate(self.marble_ids)}
 
     def pop_events(self) -> list[Event]:
         """Events since the last call."""

@@ -7,6 +7,9 @@ entry              module                     C twin          parameters
 ``pair_induced``   :mod:`.pair_induced`       ``fm_pairs``    ``sim.marble_interaction`` ...
 ``capillary``      :mod:`.capillary`          ``fm_capillary``  ``capillary.*``
 ``disturbance``    :mod:`.disturbance`        (Python)        ``disturbance.*``
+``drag_law``       :mod:`.drag_law`           (Python)        ``drag.law``
+``walls``          :mod:`.walls`              (Python)        ``walls.*``
+``flow``           :mod:`.flow`               (Python)        ``flow.*``
 ``drag``           :mod:`.drag`               ``fm_pre``      ``marble.beta`` ...
 =================  =========================  ==============  ===============================
 
@@ -16,7 +19,16 @@ A new effect from any package: an object with ``name`` and ``forces_n(ctx)`` pas
 
 from __future__ import annotations
 
-from sandbox.world.forces import capillary, disturbance, drag, magnetic, pair_induced
+from sandbox.world.forces import (
+    capillary,
+    disturbance,
+    drag,
+    drag_law,
+    flow,
+    magnetic,
+    pair_induced,
+    walls,
+)
 from sandbox.world.forces.registry import (
     BuiltinForce,
     Force,
@@ -37,6 +49,11 @@ BUILTIN: tuple[BuiltinForce, ...] = (
     pair_induced.FORCE,
     capillary.FORCE,
     disturbance.FORCE,
+    # rig-like effects (issue 17): Python only, off by default (after the disturbance: its
+    # draws keep their place in the generator's sequence)
+    drag_law.FORCE,
+    walls.FORCE,
+    flow.FORCE,
     drag.FORCE,
 )
 

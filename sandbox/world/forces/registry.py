@@ -223,6 +223,9 @@ def apply_plugins(world: World, dt_s: float, forces: Sequence[Force]) -> None:
     n = len(ctx.ids)
     total = np.zeros((n, 2))
     last: dict[str, Any] = {}
+    for name, fi in world._rig_forces.items():  # built-in Python-only effects (walls, flow)
+        last[name] = fi
+        total += fi
     for f in forces:
         fi = np.asarray(f.forces_n(ctx), float).reshape(n, 2)
         last[f.name] = fi

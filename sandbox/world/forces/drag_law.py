@@ -1,0 +1,84 @@
+"""Reynolds-number drag law: ``c = 6 pi beta R mu f(Re)`` with ``Re = rho_w |v| 2R / mu``.
+
+``f`` is :func:`sandbox.physics.drag_correction` (Stokes 1, Oseen ``1 + 3 Re / 16``,
+Schiller-Naumann ``1 + 0.15 Re^0.687``); the paper's beta still multiplies. Not a summed
+force: before each step this entry sets each marble's drag coefficient from its speed at the
+start of the step, and the stepper's exact integration (:mod:`.drag`) uses it for the step (the
+law is explicit in ``c`` only, first order in ``dt``; the relaxation time ``m / c`` is about
+0.2-0.6 s against a 3.3 ms step). Python only: with a law other than Stokes the compiled kernel
+steps one by one with this Python around it. ``World.log_columns()`` gives each marble's
+``Re`` (``re<i>`` in ``log.csv``).
+
+Parameters: ``drag.law``, ``marble.beta``, ``marble.viscosity_pa_s``,
+``channel.water_density_kg_m3``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sandbox.physics import drag_coefficient_n_s_per_m, drag_correction, reynolds_number
+from sandbox.world.forces._worlds import setup3_world
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
+
+if TYPE_CHECKING:
+    from sandbox.world.world import World
+
+
+def apply(world: World, dt: float, half: float) -> None:
+    """Set every marble's drag coefficient for this step from its Reynolds number."""
+    law = world._drag_law
+    rho = world.params.channel.water_density_kg_m3
+    re = world._re
+    for m in world._marbles:
+        s = m.s
+        r = reynolds_number(math.hypot(s.vx, s.vy), s.radius, m.viscosity, rho)
+        c = drag_coefficient_n_s_per_m(m.beta, s.radius, m.viscosity) * drag_correction(law, r)
+        re[m.id] = r
+        if c != s.c:
+            s.c = c
+            s.dt_cache = -1.0
+
+
+def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
+    """``-c v_mean`` with ``c`` from the law at the start velocity (closed forms), (n, 2) N."""
+    p = world.params
+    f = world.forces()
+    total = f["magnetic"] + f["capillary"] + f["disturbance"] + f["external"]
+    for name in world._plugin_forces:
+        total = total + f[name]
+    out = np.zeros((len(ctx.ids), 2))
+    for i, m in enumerate(world._marbles):
+        v = math.hypot(ctx.vx_m_s[i], ctx.vy_m_s[i])
+        re = p.channel.water_density_kg_m3 * v * 2.0 * ctx.radius_m[i] / m.viscosity
+        law = p.drag.law
+        fac = {"stokes": 1.0, "oseen": 1.0 + 3.0 * re / 16.0}.get(law, 1.0 + 0.15 * re**0.687)
+        c = 6.0 * math.pi * m.beta * ctx.radius_m[i] * m.viscosity * fac
+        k = c / ctx.mass_kg[i] * ctx.dt_s
+        v0 = np.array([ctx.vx_m_s[i], ctx.vy_m_s[i]])
+        vinf = total[i] / c
+        out[i] = -c * (vinf + (v0 - vinf) * (1.0 - math.exp(-k)) / k)
+    return out
+
+
+def _world(kernel: str) -> World:
+    w = setup3_world(kernel, (0.01,), **{"drag.law": "schiller_naumann"})
+    w.set_external_force(w.marble_ids[0], 4e-6, -1e-7)  # fast: Re of a few
+    return w
+
+
+FORCE = BuiltinForce(
+    name="drag_law",
+    slot="drag",
+    module=__name__,
+    params=("drag.law", "marble.beta", "marble.viscosity_pa_s", "channel.water_density_kg_m3"),
+    c_twin=None,
+    apply=apply,
+    reference=reference,
+    parity_world=_world,
+    rtol=1e-9,
+    wanted=lambda world: world._drag_law != "stokes",
+)

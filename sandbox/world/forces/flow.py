@@ -1,0 +1,78 @@
+"""Surface flow: the drag of the moving water, ``c u(x, y, t)``, on every marble where it is.
+
+``u`` is one correlated field over the channel (:class:`sandbox.world.flow.FlowField`), advanced
+once per step (``4 N`` draws from the run's generator, after the disturbance's) and evaluated
+at each marble's mid-step position; ``c`` is the marble's drag coefficient of this step (after
+the drag law). Python only.
+
+Parameters: ``flow.speed_std_m_s`` (0 = off), ``flow.correlation_length_m``,
+``flow.correlation_s``, ``flow.modes``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sandbox.world.flow import FlowField
+from sandbox.world.forces._worlds import setup3_world
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
+
+if TYPE_CHECKING:
+    from sandbox.world.world import World
+
+
+def apply(world: World, dt: float, half: float) -> None:
+    """Advance the field by one step and write ``c u`` at each marble into ``flow``."""
+    fl = world._flow
+    if fl is None:
+        f = world.params.flow
+        fl = world._flow = FlowField(
+            f.speed_std_m_s, f.correlation_length_m, f.correlation_s, f.modes, world.rng
+        )
+    fl.advance(dt, world.rng)
+    ms = world._marbles
+    if not ms:
+        world._rig_forces["flow"] = np.zeros((0, 2))
+        return
+    x = np.array([m.x + m.vx * half for m in ms])
+    y = np.array([m.y + m.vy * half for m in ms])
+    c = np.array([m.c for m in ms])[:, None]
+    world._rig_forces["flow"] = c * fl.velocity_m_s(x, y)
+
+
+def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
+    """The mode sum written out term by term in plain floats, times ``c``, (n, 2) N."""
+    fl = world._flow
+    assert fl is not None
+    out = np.zeros((len(ctx.ids), 2))
+    for i, m in enumerate(world._marbles):
+        for ax in range(2):
+            u = 0.0
+            for j in range(fl.n):
+                ph = fl.k[ax, j, 0] * ctx.x_m[i] + fl.k[ax, j, 1] * ctx.y_m[i]
+                u += fl.amp[ax, j, 0] * math.cos(ph) + fl.amp[ax, j, 1] * math.sin(ph)
+            out[i, ax] = m.c * fl.std / math.sqrt(fl.n) * u
+    return out
+
+
+def _world(kernel: str) -> World:
+    kv = {"flow.speed_std_m_s": 2e-4, "flow.modes": 8}
+    return setup3_world(kernel, (0.006, 0.012), **kv)
+
+
+FORCE = BuiltinForce(
+    name="flow",
+    slot="flow",
+    module=__name__,
+    params=("flow.*",),
+    c_twin=None,
+    apply=apply,
+    reference=reference,
+    parity_world=_world,
+    rtol=1e-9,
+    atol_n=1e-18,
+    wanted=lambda world: world._flow_std > 0.0,
+)

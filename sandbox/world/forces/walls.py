@@ -1,0 +1,112 @@
+"""Menisci at the walls: capillary force between each marble and the four channel walls.
+
+For each wall at distance ``s < walls.cutoff_m`` from a marble's centre, the force along the
+wall's normal is :func:`sandbox.world.capillary.wall_force_n` (the marble's capillary charge
+``Q = R^3 Sigma / Lc^2`` in the wall's own meniscus of height
+:func:`~sandbox.world.capillary.wall_meniscus_height_m`, plus its mirror image), times
+``walls.scale``. Walls are treated as infinite planes (corners and the housings are ignored).
+With the defaults of the rig preset (a PMMA wall, 70 deg) a floating ferrofluid marble
+(``Q > 0``: it sinks into the surface) is pushed away from each side wall, so it is held on the
+centre line; a hydrophobic wall (> 90 deg) would pull it to the wall. Python only.
+
+Parameters: ``walls.*``, ``channel.surface_tension_n_m``, ``channel.water_density_kg_m3``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sandbox.world.capillary import (
+    capillary_charge_m,
+    wall_energy_j,
+    wall_force_n,
+    wall_meniscus_height_m,
+)
+from sandbox.world.forces._worlds import setup3_world
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
+
+if TYPE_CHECKING:
+    from sandbox.world.world import World
+
+
+def _walls(world: World, x: float, y: float) -> list[tuple[float, float, float]]:
+    """``(s, nx, ny)`` for each wall within the cut-off: distance and the unit normal away."""
+    hw, hl, cut = world.half_width_m, world.half_length_m, world.params.walls.cutoff_m
+    out = []
+    for s, nx, ny in (
+        (hw - y, 0.0, -1.0),
+        (hw + y, 0.0, 1.0),
+        (hl - x, -1.0, 0.0),
+        (hl + x, 1.0, 0.0),
+    ):
+        if 0.0 < s < cut:
+            out.append((s, nx, ny))
+    return out
+
+
+def _consts(world: World) -> tuple[float, float, float, bool]:
+    wp, ch = world.params.walls, world.params.channel
+    return (
+        wall_meniscus_height_m(wp.contact_angle_deg, world._lc),
+        ch.surface_tension_n_m,
+        wp.scale,
+        bool(wp.image),
+    )
+
+
+def apply(world: World, dt: float, half: float) -> None:
+    """This step's wall force on every marble at its mid-step position, into ``walls``."""
+    h0, gamma, scale, image = _consts(world)
+    lc = world._lc
+    out = np.zeros((len(world._marbles), 2))
+    for i, m in enumerate(world._marbles):
+        s_ = m.s
+        q = capillary_charge_m(s_.radius, s_.sigma, lc)
+        for s, nx, ny in _walls(world, s_.x + s_.vx * half, s_.y + s_.vy * half):
+            f = scale * wall_force_n(s, q, h0, gamma, lc, image)
+            out[i, 0] += f * nx
+            out[i, 1] += f * ny
+    world._rig_forces["walls"] = out
+
+
+def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
+    """``-grad E`` by central differences of :func:`wall_energy_j` (independent of the force)."""
+    h0, gamma, scale, image = _consts(world)
+    lc = world._lc
+    out = np.zeros((len(ctx.ids), 2))
+    eps = 1e-7
+    for i, m in enumerate(world._marbles):
+        q = capillary_charge_m(ctx.radius_m[i], m.sigma, lc)
+
+        def energy(x: float, y: float, q: float = q) -> float:
+            return sum(
+                scale * wall_energy_j(s, q, h0, gamma, lc, image) for s, _, _ in _walls(world, x, y)
+            )
+
+        x, y = ctx.x_m[i], ctx.y_m[i]
+        out[i, 0] = -(energy(x + eps, y) - energy(x - eps, y)) / (2 * eps)
+        out[i, 1] = -(energy(x, y + eps) - energy(x, y - eps)) / (2 * eps)
+    return out
+
+
+def _world(kernel: str) -> World:
+    # two marbles off the centre line, one near an end wall
+    w = setup3_world(kernel, (0.0, 0.0875), **{"walls.enabled": True})
+    return w
+
+
+FORCE = BuiltinForce(
+    name="walls",
+    slot="walls",
+    module=__name__,
+    params=("walls.*", "channel.surface_tension_n_m", "channel.water_density_kg_m3"),
+    c_twin=None,
+    apply=apply,
+    reference=reference,
+    parity_world=_world,
+    rtol=1e-5,
+    atol_n=1e-12,
+    wanted=lambda world: world._walls_on,
+)
