@@ -74,6 +74,7 @@ class ExtractSupervisor:
         self.contact_at: float | None = None
         self.completed_at: float | None = None
         self.penetrated_at: float | None = None
+        self.full_at: float | None = None  # the needle filled up (needle.finite_capacity)
 
     def __call__(self, tick: Tick) -> ActuationResult | None:
         for e in tick.events:
@@ -81,6 +82,8 @@ class ExtractSupervisor:
                 self.penetrated_at = e.t_s
             if e.kind == "extraction_complete" and self.completed_at is None:
                 self.completed_at = e.t_s
+            if e.kind == "needle_full" and self.full_at is None:
+                self.full_at = e.t_s
         x = tick.measurement.x_m
         if self.contact_at is None and len(x) and np.isfinite(x[0]):
             if x[0] + self.r >= self.tip - self.tol:
@@ -96,6 +99,8 @@ class ExtractSupervisor:
     def stop(self, tick: Tick) -> str:
         if self.completed_at is not None and tick.t_s >= self.completed_at + 1.0:
             return "extraction_complete"
+        if self.full_at is not None and tick.t_s >= self.full_at + 1.0:
+            return "needle_full"
         return ""
 
 
@@ -109,6 +114,7 @@ def build(params: Params) -> Scenario:
             "contact_at_s": sup.contact_at if sup.contact_at is not None else math.nan,
             "penetration_at_s": sup.penetrated_at if sup.penetrated_at is not None else math.nan,
             "completed_at_s": sup.completed_at if sup.completed_at is not None else math.nan,
+            "needle_full_at_s": sup.full_at if sup.full_at is not None else math.nan,
         }
         sim = plant.simulated
         if sim is not None:  # the simulated world knows the volumes

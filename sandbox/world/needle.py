@@ -53,6 +53,15 @@ class NeedleMixin(WorldState):
                     f"a tip clear of marble {m.id}",
                     hint=f"the needle would be inside marble {m.id}",
                 )
+        if nd.finite_capacity and nd.prefill_m3 >= self.needle_capacity_m3:
+            raise ParameterError(
+                "needle.prefill_m3",
+                nd.prefill_m3,
+                "m^3",
+                f"[0, {self.needle_capacity_m3:.4g}) (pi washburn_radius_m^2 length_m)",
+                hint="the needle is full before penetration",
+            )
+        self.needle_volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
         x0 = nd.tip_x_m * _TO_E
         x1 = (nd.tip_x_m + nd.length_m) * _TO_E
         seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
@@ -62,6 +71,15 @@ class NeedleMixin(WorldState):
         self._space.add(seg)
         self._needle_shape = seg
         self._kernel_bind()
+
+    @property
+    def needle_capacity_m3(self) -> float:
+        """What the needle holds, m^3: ``pi a^2 length`` (``a = needle.washburn_radius_m``, its
+        bore); infinite unless ``needle.finite_capacity``."""
+        nd = self.params.needle
+        if not nd.finite_capacity:
+            return math.inf
+        return math.pi * nd.washburn_radius_m**2 * nd.length_m
 
     @property
     def has_needle(self) -> bool:
@@ -106,8 +124,26 @@ class NeedleMixin(WorldState):
                 )
                 dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
             dv = min(dv, 0.999 * m.volume)
+            room = self.needle_capacity_m3 - self.needle_volume_m3  # inf without a capacity
+            full = dv >= room
+            if full:
+                dv = room
             self._set_marble_volume(m, m.volume - dv)
             self.needle_volume_m3 += dv
+            if full:
+                m.extracting = False
+                self.events.append(
+                    Event(
+                        t,
+                        "needle_full",
+                        {
+                            "id": m.id,
+                            "volume_m3": m.volume,
+                            "needle_volume_m3": self.needle_volume_m3,
+                        },
+                    )
+                )
+                continue
             if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
                 m.extracting = False
                 self.events.append(
