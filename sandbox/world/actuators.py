@@ -12,6 +12,21 @@ Energy, accumulated per actuator (keys ``"coil"``, ``"magnet1"``, ``"magnet2"``.
 - each rotating magnet: ``servo_hold_w * dt`` plus ``servo_move_j_per_deg * |d angle|``.
   A fixed magnet (Setup 1) has no servo and uses no energy: pass ``rotating``.
 
+Non-idealities of a real rig (the ``actuators`` block, issue 17; all off by default):
+
+- at the command (no cost per step, the compiled kernel keeps its fast path): the coil DAC
+  rounds the current to ``2 I_max / 2^bits``; a servo rounds the angle to its resolution and
+  ignores a new command within its deadband of the current target; a stepper drive rounds to
+  ``360 / (steps_per_rev microsteps)`` deg; gear backlash is a play operator of width ``b``
+  on the angle (after a reversal the magnet sits ``b / 2`` behind the servo; the take-up time
+  ``b / rate``, ms, is neglected);
+- per physics step (the actuators then advance in Python, the kernel steps one by one): the
+  coil current ripple ``A sin(2 pi f t)`` and white noise (``noise_std_a`` per step, from the
+  run's generator) ride on the driver's current; with ``thermal`` the winding's temperature
+  rise ``theta`` follows ``tau_th dtheta/dt = P R_th - theta`` (exact step for the step's
+  ``P = I^2 R``), ``R = R_20 (1 + alpha theta)``, ``L / R`` follows; a voltage-mode driver
+  sets ``V = I_cmd R_20`` so its current settles at ``I_cmd R_20 / R``.
+
 Examples
 --------
 >>> from sandbox.params import default_params
@@ -71,6 +86,7 @@ class Actuators:
         rotating: Sequence[bool] | None = None,
         resistance_ohm: float | None = None,
         initial: ActuatorCommand | None = None,
+        rng: Any = None,
     ):
         c, m = params.coil, params.magnets
         self.n_magnets = int(n_magnets)
@@ -104,10 +120,12 @@ class Actuators:
         a.servo_rate = float(m.servo_rate_deg_s)
         a.servo_hold = float(m.servo_hold_w)
         a.servo_move = float(m.servo_move_j_per_deg)
+        self._setup_errors(getattr(params, "actuators", None), rng)
         if initial is not None:
             self.command(initial)
             self.current_a = self.commanded_current_a
             self.angles_deg = self.commanded_angles_deg
+            self._clean = self.current_a
 
     # ------------------------------------------------------------------ state
     current_a = _struct_field("current", "Actual coil current in A.", settable=True)
@@ -146,16 +164,124 @@ class Actuators:
         An empty ``magnet_angles_deg`` keeps the previous angle commands.
         """
         i_c = check_finite("coil_current_a", cmd.coil_current_a, "A")
-        self.commanded_current_a = min(max(i_c, -self.max_current_a), self.max_current_a)
+        i_c = min(max(i_c, -self.max_current_a), self.max_current_a)
+        if self._dac_lsb > 0.0:
+            i_c = min(max(round(i_c / self._dac_lsb) * self._dac_lsb, -self.max_current_a),
+                      self.max_current_a)
+        self.commanded_current_a = i_c
         angles = tuple(cmd.magnet_angles_deg)
         if angles:
             if len(angles) != self.n_magnets:
                 raise ParameterError(
                     "magnet_angles_deg", angles, "deg", f"{self.n_magnets} angle(s), one per magnet"
                 )
-            self.commanded_angles_deg = tuple(
+            angles = tuple(
                 check_finite(f"magnet{k + 1}_angle_deg", a, "deg") for k, a in enumerate(angles)
             )
+            if self._angle_errors:
+                angles = self._shape_angles(angles)
+            self.commanded_angles_deg = angles
+
+    # ------------------------------------------------------------------ non-idealities
+    def _setup_errors(self, e: Any, rng: Any) -> None:
+        """Resolve the ``actuators`` block (issue 17) once."""
+        self._rng = rng
+        self._dac_lsb = 0.0
+        self._res_deg = self._dead_deg = self._backlash_deg = 0.0
+        self._ripple_a = self._noise_a = 0.0
+        self._ripple_hz = 100.0
+        self._thermal = False
+        self._voltage_mode = False
+        if e is not None:
+            if e.dac_bits > 0:
+                self._dac_lsb = 2.0 * self.max_current_a / 2.0**e.dac_bits
+            if e.drive == "stepper":
+                self._res_deg = 360.0 / (e.stepper_steps_per_rev * e.stepper_microsteps)
+            else:
+                self._res_deg = float(e.servo_resolution_deg)
+                self._dead_deg = float(e.servo_deadband_deg)
+            self._backlash_deg = float(e.servo_backlash_deg)
+            self._ripple_a, self._ripple_hz = float(e.ripple_a), float(e.ripple_hz)
+            self._noise_a = float(e.noise_std_a)
+            self._thermal = bool(e.thermal)
+            self._voltage_mode = self._thermal and e.driver_mode == "voltage"
+            self._alpha = float(e.tempco_per_k)
+            self._r_th = float(e.thermal_resistance_k_per_w)
+            self._tau_th = float(e.thermal_time_constant_s)
+        self._angle_errors = self._res_deg > 0.0 or self._dead_deg > 0.0 or self._backlash_deg > 0
+        self._servo_target: list[float | None] = [None] * self.n_magnets
+        self._out_target: list[float | None] = [None] * self.n_magnets
+        #: the actuators must advance in Python every step (ripple, noise, heating)
+        self.per_step = self._ripple_a > 0.0 or self._noise_a > 0.0 or self._thermal
+        if self._noise_a > 0.0 and rng is None:
+            raise ParameterError("actuators.noise_std_a", self._noise_a, "A",
+                                 "0 without the run's generator")
+        self._r20 = float(self.struct.resistance)
+        self._theta = 0.0  # winding temperature rise, K
+        self._clean = 0.0  # the driver's current without ripple and noise, A
+        self._t = 0.0  # actuator time for the ripple, s
+
+    def _shape_angles(self, angles: Sequence[float]) -> tuple[float, ...]:
+        """Resolution, deadband, backlash: the angle the magnet is driven to, per magnet."""
+        out = []
+        for k, a in enumerate(angles):
+            if self._res_deg > 0.0:
+                a = round(a / self._res_deg) * self._res_deg
+            prev = self._servo_target[k]
+            if prev is not None and abs(a - prev) <= self._dead_deg:
+                a = prev  # inside the deadband: the servo does not react
+            self._servo_target[k] = a
+            o = self._out_target[k]
+            h = 0.5 * self._backlash_deg
+            if o is None or h == 0.0:
+                o = a
+            elif a > o + h:
+                o = a - h
+            elif a < o - h:
+                o = a + h
+            self._out_target[k] = o
+            out.append(o)
+        return tuple(out)
+
+    @property
+    def coil_temperature_rise_k(self) -> float:
+        """Winding temperature above ambient, K (0 unless ``actuators.thermal``)."""
+        return self._theta
+
+    def _advance_per_step(self, dt_s: float) -> None:
+        """:meth:`advance` with ripple, noise and heating (Python only; see the module doc)."""
+        st = self.struct
+        i0 = self._clean
+        r = self._r20 * (1.0 + self._alpha * self._theta) if self._thermal else self._r20
+        ic = st.commanded * (self._r20 / r) if self._voltage_mode else st.commanded
+        tau = self.inductance_h / r
+        if i0 != ic:
+            target = ic + (i0 - ic) * math.exp(-dt_s / tau) if tau > 0.0 else ic
+            step = st.slew * dt_s
+            d = min(max(target - i0, -step), step)
+            i1 = i0 + d
+            if (ic - i1) * (ic - i0) < 0.0:
+                i1 = ic
+        else:
+            i1 = i0
+        i_seen0 = st.current
+        self._t += dt_s
+        off = 0.0
+        if self._ripple_a > 0.0:
+            off += self._ripple_a * math.sin(2.0 * math.pi * self._ripple_hz * self._t)
+        if self._noise_a > 0.0:
+            off += self._noise_a * float(self._rng.standard_normal())
+        i_seen1 = i1 + off
+        p_mean = r * (i_seen0 * i_seen0 + i_seen0 * i_seen1 + i_seen1 * i_seen1) / 3.0
+        st.e_coil += p_mean * dt_s
+        if self._thermal:
+            ss = p_mean * self._r_th
+            self._theta = ss + (self._theta - ss) * math.exp(-dt_s / self._tau_th)
+            st.resistance = self._r20 * (1.0 + self._alpha * self._theta)
+            st.tau = self.inductance_h / st.resistance
+        self._clean = i1
+        st.current = i_seen1
+        self._advance_servos(dt_s)
 
     # ------------------------------------------------------------------ dynamics
     def advance(self, dt_s: float) -> None:
@@ -163,6 +289,9 @@ class Actuators:
 
         ``fm_actuators`` in ``sandbox/world/kernel.c`` is the same arithmetic in C.
         """
+        if self.per_step:
+            self._advance_per_step(dt_s)
+            return
         st = self.struct
         i0 = st.current
         ic = st.commanded
@@ -184,6 +313,10 @@ class Actuators:
         else:
             i1 = i0
         st.e_coil += st.resistance * dt_s * (i0 * i0 + i0 * i1 + i1 * i1) / 3.0
+        self._advance_servos(dt_s)
+
+    def _advance_servos(self, dt_s: float) -> None:
+        st = self.struct
         n = self.n_magnets
         if n:
             ang, com, e = self._angles, self._commanded, self._e_mag
@@ -241,6 +374,8 @@ class Actuators:
             ac=self.commanded_angles_deg,
             a=self.angles_deg,
             e=self._energy(),
+            errors=(self._theta, self._clean, self._t, tuple(self._servo_target),
+                    tuple(self._out_target), self.struct.resistance, self.struct.tau),
         )
 
     def restore(self, s: dict[str, Any]) -> None:
@@ -250,3 +385,8 @@ class Actuators:
         self.struct.e_coil = s["e"]["coil"]
         for k, key in enumerate(self._keys):
             self._e_mag[k] = s["e"][key]
+        if "errors" in s:
+            th, cl, t, st_, ot, r, tau = s["errors"]
+            self._theta, self._clean, self._t = th, cl, t
+            self._servo_target, self._out_target = list(st_), list(ot)
+            self.struct.resistance, self.struct.tau = r, tau

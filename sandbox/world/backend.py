@@ -93,6 +93,7 @@ class CompiledBackendMixin(WorldState):
             self._klib is not None
             and not self._kdirty
             and not self._py_forces
+            and not self._act_py
             and len(self._marbles) <= 1
             and self._needle_shape is None
         )

@@ -143,12 +143,14 @@ class StepperMixin(WorldState):
         self._cur_dt = dt
         if self._py_forces:
             self._forces_py(dt, self._fx_around_c)
-        if self._kdirty:
+        if self._kdirty or self._act_py:
             r = lib.fm_pre(self._kw, dt)
             if r:
                 self._kernel_flags(r, dt)
             self._space.step(dt)
-            r = lib.fm_post(self._kw, dt, 1)
+            r = lib.fm_post(self._kw, dt, 0 if self._act_py else 1)
+            if self._act_py:  # actuator non-idealities step in Python (actuators.py)
+                self.actuators.advance(dt)
             self._kdirty = False
             self._kernel_refresh()
         else:

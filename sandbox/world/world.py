@@ -223,7 +223,10 @@ class World(
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
         self._magnet_xy = [(float(q[0]), float(q[1])) for q in self.magnet_positions_m]
-        self.actuators = Actuators(p, n_mag, rotating_magnets, resistance_ohm, initial_command)
+        self.actuators = Actuators(
+            p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng
+        )
+        self._act_py = self.actuators.per_step  # ripple, noise, heating: Python every step
         self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
         self._frame_t = self.camera.next_frame_time_s  # when the next frame is due, s
         self._frame_tol = 1e-6 * self.dt_s
