@@ -19,7 +19,13 @@ from sandbox.magnetics.force import (
     induced_moments,
     marble_force,
 )
-from sandbox.magnetics.sources import HelmholtzPair, PointDipole, UniformCoil, moment_vector
+from sandbox.magnetics.sources import (
+    HelmholtzPair,
+    PointDipole,
+    TiltedCoil,
+    UniformCoil,
+    moment_vector,
+)
 
 SETUPS = (1, 2, 3)
 
@@ -149,6 +155,42 @@ class FieldModel:
         return f
 
 
+class PlacedFieldModel(FieldModel):
+    """A :class:`FieldModel` whose magnets' moments are tilted out of their plane of rotation.
+
+    With tilt ``tau`` a magnet at angle ``theta`` has ``m = |m| (sin tau, -cos tau sin theta,
+    cos tau cos theta)`` (its rotation axis is tilted by ``tau`` about y): a placement error of
+    the rig (``placement.magnet_tilt_deg``). Always the numpy path (no plain-float twin).
+    """
+
+    def __init__(self, magnets, coil, material, magnet_backend=None, tilt_deg: float = 0.0):
+        self.tilt_deg = float(tilt_deg)
+        super().__init__(magnets, coil, material, magnet_backend)
+        self._moments = self._tilted()
+
+    def _tilted(self) -> np.ndarray:
+        st, ct = np.sin(np.radians(self.tilt_deg)), np.cos(np.radians(self.tilt_deg))
+        out = []
+        for m in self.magnets:
+            v = moment_vector(m.moment_a_m2, m.angle_deg)
+            out.append((st * m.moment_a_m2, ct * v[1], ct * v[2]))
+        return np.array(out, float).reshape(-1, 3)
+
+    def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float] = ()) -> None:
+        super().set_actuators(coil_current_a, magnet_angles_deg)
+        self._moments = self._tilted()
+
+
+def _placed(params, magnets: list[PointDipole]) -> list[PointDipole]:
+    """The plant's magnets moved by ``placement.magnet_offset_*`` (the controller's maps keep
+    the nominal layout of :func:`magnet_layout`: the rig's placement error)."""
+    pl = getattr(params, "placement", None)
+    if pl is None or (pl.magnet_offset_x_m == 0.0 and pl.magnet_offset_y_m == 0.0):
+        return magnets
+    off = np.array([pl.magnet_offset_x_m, pl.magnet_offset_y_m, 0.0])
+    return [PointDipole(m.position_m + off, m.moment_a_m2, m.angle_deg) for m in magnets]
+
+
 def magnet_layout(params, setup: int) -> list[PointDipole]:
     """The permanent magnets of a setup, at rest angle 0 deg.
 
@@ -171,13 +213,22 @@ def magnet_layout(params, setup: int) -> list[PointDipole]:
 def build_field_model(params, setup: int) -> FieldModel:
     """Full vector model of Setup 1, 2 or 3 from a :class:`sandbox.params.Params` tree."""
     c = params.coil
-    if c.model == "uniform":
-        coil: UniformCoil | HelmholtzPair = UniformCoil(c.k_t_per_a)
+    pl = getattr(params, "placement", None)
+    tilt = pl.magnet_tilt_deg if pl is not None else 0.0
+    chan = pl.channel_angle_deg if pl is not None else 0.0
+    if c.model == "uniform" and chan != 0.0:
+        coil: UniformCoil | HelmholtzPair = TiltedCoil(c.k_t_per_a, angle_deg=chan)
+    elif c.model == "uniform":
+        coil = UniformCoil(c.k_t_per_a)
     else:
+        if chan != 0.0:
+            raise ParameterError(
+                "placement.channel_angle_deg", chan, "deg", "0 with coil.model = loops"
+            )
         coil = HelmholtzPair(c.loop_radius_m, c.turns)
     mk = params.marble
     material = MarbleMaterial(mk.chi, mk.demagnetisation, mk.magnetisation, mk.saturation_t)
-    magnets = magnet_layout(params, setup)
+    magnets = _placed(params, magnet_layout(params, setup))
     backend = None
     if params.magnets.model == "cylinder":
         from sandbox.magnetics.magpylib_backend import CylinderBackend
@@ -186,4 +237,6 @@ def build_field_model(params, setup: int) -> FieldModel:
         # a half-moment magnet (Setup 3) is half as long, at the same polarisation
         lengths = [params.magnets.length_m * m.moment_a_m2 / full for m in magnets]
         backend = CylinderBackend([params.magnets.diameter_m] * len(magnets), lengths)
+    if tilt != 0.0:
+        return PlacedFieldModel(magnets, coil, material, backend, tilt_deg=tilt)
     return FieldModel(magnets, coil, material, backend)

@@ -88,6 +88,23 @@ class UniformCoil:
 
 
 @dataclass
+class TiltedCoil(UniformCoil):
+    """The uniform coil field with the channel tilted against the coil axis by ``angle_deg``
+    in the x-z plane: ``B = k I (sin a, 0, cos a)`` in the channel's frame
+    (``placement.channel_angle_deg``, a placement error of the rig)."""
+
+    angle_deg: float = 0.0
+
+    def field(self, points_m: np.ndarray) -> np.ndarray:
+        """Field in T at ``points_m`` (n, 3)."""
+        a = math.radians(self.angle_deg)
+        out = np.zeros((np.shape(points_m)[0], 3))
+        out[:, 0] = self.k_t_per_a * self.current_a * math.sin(a)
+        out[:, 2] = self.k_t_per_a * self.current_a * math.cos(a)
+        return out
+
+
+@dataclass
 class HelmholtzPair:
     """A finite Helmholtz pair: two coaxial loops at z = +-spacing/2 around the workspace.
 
