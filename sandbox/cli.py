@@ -124,6 +124,11 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--seed", type=int, help="seed of the run's random generator")
     ap.add_argument("--config", help="TOML or JSON file of parameters (e.g. a run's params.json)")
     ap.add_argument(
+        "--preset",
+        help="shipped parameter preset, applied before --config and --set (e.g. rig: "
+        "every rig-like effect on; docs/fidelity.md)",
+    )
+    ap.add_argument(
         "--set",
         action="append",
         default=[],

@@ -75,9 +75,15 @@ def resolve_params(
     sets=(),
     seed: int | None = None,
     duration_s: float | None = None,
+    preset: str | None = None,
 ) -> Params:
-    """The scenario's defaults, then the config file, then ``--set``, ``--seed``, ``--duration``."""
+    """The scenario's defaults, then the preset (:mod:`sandbox.presets`), the config file,
+    ``--set``, ``--seed``, ``--duration``."""
     params = module.default_params()
+    if preset:
+        from sandbox.presets import load as load_preset
+
+        params = override(params, load_preset(preset))
     if config:
         flat = load_file(config)
         scen = flat.pop("__scenario", None)
@@ -324,7 +330,9 @@ def run_from_args(args) -> int:
     from sandbox.tasks import get
 
     module = get(args.name)
-    params = resolve_params(module, args.config, args.set, args.seed, args.duration)
+    params = resolve_params(
+        module, args.config, args.set, args.seed, args.duration, preset=args.preset
+    )
     out = Path(args.out) if args.out else default_out_dir(module.NAME)
     try:
         r = run_scenario(
