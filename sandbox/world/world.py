@@ -227,7 +227,12 @@ class World(
             p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng
         )
         self._act_py = self.actuators.per_step  # ripple, noise, heating: Python every step
-        self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
+        if p.camera.model == "rendered":  # issue 17: rendered frames, the rig's tracker
+            from sandbox.world.camera_rendered import RenderedCameraModel
+
+            self.camera = RenderedCameraModel(p.camera, self.rng, self, prefill=camera_prefill)
+        else:
+            self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
         self._frame_t = self.camera.next_frame_time_s  # when the next frame is due, s
         self._frame_tol = 1e-6 * self.dt_s
         # capillarity

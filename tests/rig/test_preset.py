@@ -24,6 +24,10 @@ SWITCHES = (
     "placement.magnet_tilt_deg",
     "placement.channel_angle_deg",
     "needle.finite_capacity",
+    "camera.model",
+    "camera.exposure_s",
+    "camera.jitter_std_s",
+    "camera.drop_prob",
 )
 
 
