@@ -22,7 +22,6 @@ from sandbox.magnetics.force import (
 from sandbox.magnetics.sources import (
     HelmholtzPair,
     PointDipole,
-    TiltedCoil,
     UniformCoil,
     moment_vector,
 )
@@ -41,6 +40,10 @@ class FieldModel:
         The coil model.
     material : MarbleMaterial
         Magnetic law of the marbles' ferrofluid.
+    tilt_deg : float
+        Tilt of every magnet's moment out of its plane of rotation (a placement error,
+        ``placement.magnet_tilt_deg``): ``m = |m| (sin tau, -cos tau sin theta,
+        cos tau cos theta)``; 0 is the paper's layout.
 
     Examples
     --------
@@ -58,14 +61,27 @@ class FieldModel:
         coil: UniformCoil | HelmholtzPair,
         material: MarbleMaterial,
         magnet_backend=None,
+        tilt_deg: float = 0.0,
     ):
         self.magnets = list(magnets)
+        self.tilt_deg = float(tilt_deg)
         # None: the closed-form dipoles; else e.g. magpylib_backend.CylinderBackend
         self.magnet_backend = magnet_backend
         self.coil = coil
         self.material = material
         self.magnet_positions_m = np.array([m.position_m for m in self.magnets]).reshape(-1, 3)
         self._moments = np.array([m.moment_vector for m in self.magnets]).reshape(-1, 3)
+        if self.tilt_deg != 0.0:
+            self._moments = self._tilted()
+
+    def _tilted(self) -> np.ndarray:
+        """The moments with the tilt (see the class docstring), (n, 3) in A m^2."""
+        st, ct = np.sin(np.radians(self.tilt_deg)), np.cos(np.radians(self.tilt_deg))
+        out = [
+            (st * m.moment_a_m2, ct * v[1], ct * v[2])
+            for m, v in ((m, moment_vector(m.moment_a_m2, m.angle_deg)) for m in self.magnets)
+        ]
+        return np.array(out, float).reshape(-1, 3)
 
     @property
     def n_magnets(self) -> int:
@@ -80,6 +96,8 @@ class FieldModel:
         self._moments = np.array(
             [moment_vector(m.moment_a_m2, m.angle_deg) for m in self.magnets]
         ).reshape(-1, 3)
+        if self.tilt_deg != 0.0:
+            self._moments = self._tilted()
 
     def field_and_gradient(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Total field (n, 3) in T and Jacobian (n, 3, 3) in T/m at ``points_m`` (n, 3)."""
@@ -155,32 +173,6 @@ class FieldModel:
         return f
 
 
-class PlacedFieldModel(FieldModel):
-    """A :class:`FieldModel` whose magnets' moments are tilted out of their plane of rotation.
-
-    With tilt ``tau`` a magnet at angle ``theta`` has ``m = |m| (sin tau, -cos tau sin theta,
-    cos tau cos theta)`` (its rotation axis is tilted by ``tau`` about y): a placement error of
-    the rig (``placement.magnet_tilt_deg``). Always the numpy path (no plain-float twin).
-    """
-
-    def __init__(self, magnets, coil, material, magnet_backend=None, tilt_deg: float = 0.0):
-        self.tilt_deg = float(tilt_deg)
-        super().__init__(magnets, coil, material, magnet_backend)
-        self._moments = self._tilted()
-
-    def _tilted(self) -> np.ndarray:
-        st, ct = np.sin(np.radians(self.tilt_deg)), np.cos(np.radians(self.tilt_deg))
-        out = []
-        for m in self.magnets:
-            v = moment_vector(m.moment_a_m2, m.angle_deg)
-            out.append((st * m.moment_a_m2, ct * v[1], ct * v[2]))
-        return np.array(out, float).reshape(-1, 3)
-
-    def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float] = ()) -> None:
-        super().set_actuators(coil_current_a, magnet_angles_deg)
-        self._moments = self._tilted()
-
-
 def _placed(params, magnets: list[PointDipole]) -> list[PointDipole]:
     """The plant's magnets moved by ``placement.magnet_offset_*`` (the controller's maps keep
     the nominal layout of :func:`magnet_layout`: the rig's placement error)."""
@@ -216,10 +208,8 @@ def build_field_model(params, setup: int) -> FieldModel:
     pl = getattr(params, "placement", None)
     tilt = pl.magnet_tilt_deg if pl is not None else 0.0
     chan = pl.channel_angle_deg if pl is not None else 0.0
-    if c.model == "uniform" and chan != 0.0:
-        coil: UniformCoil | HelmholtzPair = TiltedCoil(c.k_t_per_a, angle_deg=chan)
-    elif c.model == "uniform":
-        coil = UniformCoil(c.k_t_per_a)
+    if c.model == "uniform":
+        coil: UniformCoil | HelmholtzPair = UniformCoil(c.k_t_per_a, angle_deg=chan)
     else:
         if chan != 0.0:
             raise ParameterError(
@@ -237,6 +227,4 @@ def build_field_model(params, setup: int) -> FieldModel:
         # a half-moment magnet (Setup 3) is half as long, at the same polarisation
         lengths = [params.magnets.length_m * m.moment_a_m2 / full for m in magnets]
         backend = CylinderBackend([params.magnets.diameter_m] * len(magnets), lengths)
-    if tilt != 0.0:
-        return PlacedFieldModel(magnets, coil, material, backend, tilt_deg=tilt)
-    return FieldModel(magnets, coil, material, backend)
+    return FieldModel(magnets, coil, material, backend, tilt_deg=tilt)

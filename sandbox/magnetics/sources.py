@@ -75,33 +75,25 @@ class UniformCoil:
 
     k_t_per_a: float = 1.817e-3
     current_a: float = 0.0
+    #: the channel's tilt against the coil axis in the x-z plane, deg (a placement error,
+    #: ``placement.channel_angle_deg``): ``B = k I (sin a, 0, cos a)`` in the channel's frame
+    angle_deg: float = 0.0
 
     def field(self, points_m: np.ndarray) -> np.ndarray:
-        """Field in T at ``points_m`` (n, 3): ``(0, 0, k I)`` everywhere."""
+        """Field in T at ``points_m`` (n, 3): ``(0, 0, k I)`` everywhere (tilted by
+        ``angle_deg``)."""
         out = np.zeros((np.shape(points_m)[0], 3))
+        if self.angle_deg != 0.0:
+            a = math.radians(self.angle_deg)
+            out[:, 0] = self.k_t_per_a * self.current_a * math.sin(a)
+            out[:, 2] = self.k_t_per_a * self.current_a * math.cos(a)
+            return out
         out[:, 2] = self.k_t_per_a * self.current_a
         return out
 
     def gradient(self, points_m: np.ndarray) -> np.ndarray:
         """Zero Jacobian, shape (n, 3, 3): the paper's assumption."""
         return np.zeros((np.shape(points_m)[0], 3, 3))
-
-
-@dataclass
-class TiltedCoil(UniformCoil):
-    """The uniform coil field with the channel tilted against the coil axis by ``angle_deg``
-    in the x-z plane: ``B = k I (sin a, 0, cos a)`` in the channel's frame
-    (``placement.channel_angle_deg``, a placement error of the rig)."""
-
-    angle_deg: float = 0.0
-
-    def field(self, points_m: np.ndarray) -> np.ndarray:
-        """Field in T at ``points_m`` (n, 3)."""
-        a = math.radians(self.angle_deg)
-        out = np.zeros((np.shape(points_m)[0], 3))
-        out[:, 0] = self.k_t_per_a * self.current_a * math.sin(a)
-        out[:, 2] = self.k_t_per_a * self.current_a * math.cos(a)
-        return out
 
 
 @dataclass

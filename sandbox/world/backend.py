@@ -131,6 +131,9 @@ class CompiledBackendMixin(WorldState):
         if fast is not None:
             kw.k_t_per_a = fast.k_t_per_a
             kw.chi_eff = fast.chi_eff
+            kw.placed = 1 if fast.placed else 0
+            kw.tilt_s, kw.tilt_c = fast.tilt_s, fast.tilt_c
+            kw.coil_sx, kw.coil_cz = fast.coil_sx, fast.coil_cz
         kw.mu0 = MU0
         kw.interact = 1 if self._interact else 0
         kw.icut = self._icut

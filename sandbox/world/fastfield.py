@@ -33,18 +33,37 @@ class FastDipoleForce:
         self.angles = [float(m.angle_deg) for m in field_model.magnets]
         self.k_t_per_a = float(field_model.coil.k_t_per_a)
         self.chi_eff = float(field_model.material.chi_eff)
-        self.bz = self.k_t_per_a * float(field_model.coil.current_a)
+        # placement errors (issue 17): magnet tilt, channel angle to the coil axis; the
+        # default (both 0) keeps the original arithmetic (and the golden bits)
+        tau = math.radians(float(field_model.tilt_deg))
+        ca = math.radians(float(field_model.coil.angle_deg))
+        self.placed = tau != 0.0 or ca != 0.0
+        self.tilt_s, self.tilt_c = math.sin(tau), math.cos(tau)
+        self.coil_sx, self.coil_cz = math.sin(ca), math.cos(ca)
+        self.bx = 0.0
+        self._coil(float(field_model.coil.current_a))
         self._moments()
+
+    def _coil(self, current_a: float) -> None:
+        self.bz = self.k_t_per_a * current_a
+        if self.placed:  # kernel.c fm_force: the same two products
+            b0 = self.bz
+            self.bx = b0 * self.coil_sx
+            self.bz = b0 * self.coil_cz
 
     def _moments(self) -> None:
         self.moments = []
         for mag, a in zip(self.magnitudes, self.angles, strict=True):
             t = math.radians(a)
-            self.moments.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
+            if self.placed:  # kernel.c fm_pre
+                mc = mag * self.tilt_c
+                self.moments.append((mag * self.tilt_s, -mc * math.sin(t), mc * math.cos(t)))
+            else:
+                self.moments.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
 
     def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None:
         """Same meaning as ``FieldModel.set_actuators``."""
-        self.bz = self.k_t_per_a * float(coil_current_a)
+        self._coil(float(coil_current_a))
         for k, a in enumerate(magnet_angles_deg):
             if k < len(self.angles):
                 self.angles[k] = float(a)
@@ -107,7 +126,7 @@ class FastDipoleForce:
         self, x: float, y: float, z: float, volume_m3: float
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Force (N) and total field (T) at a marble."""
-        bx = by = 0.0
+        bx, by = self.bx, 0.0
         bz = self.bz
         j00 = j01 = j02 = j11 = j12 = j22 = 0.0
         c0 = MU0 / (4.0 * math.pi)

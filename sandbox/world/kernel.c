@@ -45,6 +45,8 @@ typedef struct {
     double *mag_strength; /* (n_mag,), A m^2 */
     double *moments;      /* (n_mag, 3) scratch */
     double k_t_per_a, chi_eff, mu0;
+    int placed;                       /* placement errors on (FastDipoleForce.placed) */
+    double tilt_s, tilt_c, coil_sx, coil_cz; /* sin/cos of the magnet tilt, channel angle */
     double icut;             /* induced marble-marble force cut-off, m */
     double cap_k, cap_cut, lc; /* capillary prefactor, cut-off (m), capillary length (m) */
     fm_k1_fn k1;             /* scipy.special.cython_special.k1: the Python path's K1 */
@@ -65,6 +67,11 @@ static int fm_force(const fm_world *w, double x, double y, double volume, double
 {
     const double pi = 3.141592653589793;
     double bx = 0.0, by = 0.0, bz = w->k_t_per_a * w->act->current;
+    if (w->placed) {
+        double b0 = bz;
+        bx = b0 * w->coil_sx;
+        bz = b0 * w->coil_cz;
+    }
     double j00 = 0.0, j01 = 0.0, j02 = 0.0, j11 = 0.0, j12 = 0.0, j22 = 0.0;
     double c0 = w->mu0 / (4.0 * pi);
     double z = 0.0;
@@ -186,9 +193,16 @@ int fm_pre(fm_world *w, double dt)
         for (int k = 0; k < w->n_mag; k++) {
             double t = w->act->angles[k] * (pi / 180.0);
             double mag = w->mag_strength[k];
-            w->moments[3 * k] = 0.0;
-            w->moments[3 * k + 1] = -mag * sin(t);
-            w->moments[3 * k + 2] = mag * cos(t);
+            if (w->placed) {
+                double mc = mag * w->tilt_c;
+                w->moments[3 * k] = mag * w->tilt_s;
+                w->moments[3 * k + 1] = -mc * sin(t);
+                w->moments[3 * k + 2] = mc * cos(t);
+            } else {
+                w->moments[3 * k] = 0.0;
+                w->moments[3 * k + 1] = -mag * sin(t);
+                w->moments[3 * k + 2] = mag * cos(t);
+            }
         }
         int nf = 0;
         for (int i = 0; i < w->n; i++)

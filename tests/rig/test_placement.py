@@ -43,7 +43,6 @@ def test_tilted_magnet_is_the_superposition_of_two_dipoles() -> None:
     p = params(**{"placement.magnet_tilt_deg": tau})
     f = build_field_model(p, 1)
     f.set_actuators(0.0, (25.0,))
-    assert fast_kernel_for(f) is None
     mag = p.magnets.moment_a_m2
     pos = np.array([-p.magnets.distance_m, 0.0, 0.0])
     th = math.radians(25.0)
@@ -69,3 +68,40 @@ def test_channel_angle_tilts_the_coil_field() -> None:
     fx1 = f1.marble_forces(PTS, np.full(3, 1.4e-8))[:, 0]
     assert np.all(np.abs(fx1 - fx0) > 1e-3 * np.abs(fx0))
     assert fx1 == pytest.approx(fx0, rel=0.2)
+
+
+PLACED = {
+    "placement.magnet_offset_x_m": 0.001,
+    "placement.magnet_offset_y_m": 0.001,
+    "placement.magnet_tilt_deg": 2.0,
+    "placement.channel_angle_deg": 1.0,
+}
+
+
+def test_the_fast_twin_matches_the_numpy_model_with_placement_errors() -> None:
+    f = build_field_model(params(**PLACED), 3)
+    f.set_actuators(1.3, (40.0, 150.0))
+    fast = fast_kernel_for(f)
+    assert fast is not None and fast.placed
+    fast.set_actuators(1.3, (40.0, 150.0))
+    want = f.marble_forces(PTS, np.full(3, 1.4e-8))
+    got = np.array([fast.force(*p, 1.4e-8) for p in PTS])
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-20)
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler")
+def test_placement_errors_same_bits_on_the_kernel_and_in_python() -> None:
+    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.world.world import World
+    from tests.world._world_helpers import quiet
+
+    out = {}
+    for k in ("c", "python"):
+        p = quiet(**PLACED)
+        w = World(p, build_field_model(p, 3), kernel=k)
+        w.add_ferrofluid_marble(0.01)
+        w.apply(ActuatorCommand(1.2, (35.0, 140.0)))
+        w.advance_to(2.0)
+        out[k] = w.state()["x_m"].copy(), w.state()["y_m"].copy()
+    assert np.array_equal(out["c"][0], out["python"][0])
+    assert np.array_equal(out["c"][1], out["python"][1])
