@@ -50,6 +50,7 @@ class RenderedCameraModel(CameraModel):
         self._trackers: list[Any] | None = None
         self._kinds: tuple[str, ...] = ()
         self._view: tuple[float, float] | None = None
+        self._grey_bg: np.ndarray | None = None
         self.n_dropped = 0
         self.n_lost = 0  # frames where the tracker missed a marble that was there
 
@@ -81,15 +82,21 @@ class RenderedCameraModel(CameraModel):
         a, b, vc = self._mapping()
         assert self._view is not None
         bg = rd._background(self.world, w, h, self._view)
+        # only the channel strip changes from frame to frame (and only it is tracked): draw,
+        # smear, blur and add noise there; the rest is the static background in grey
+        y0, y1 = self._strip(a, vc, h)
+        if self._grey_bg is None or self._grey_bg.shape != (h, w):
+            self._grey_bg = cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY)
         t_exp = float(self.cam.exposure_s)
         speed_px = float(np.max(np.hypot(vx, vy), initial=0.0)) * t_exp * a
         n_sub = 1 if t_exp <= 0.0 else max(2, min(16, int(math.ceil(speed_px * 2)) + 1))
-        acc = np.zeros((h, w), np.float32)
+        acc = np.zeros((y1 - y0, w), np.float32)
+        vs = vc - y0  # row of y = 0 in the strip
         for j in range(n_sub):
             tau = 0.0 if n_sub == 1 else t_exp * j / (n_sub - 1)
-            img = bg.copy()
+            img = bg[y0:y1].copy()
             for xi, yi, vxi, vyi, ri, k in zip(x, y, vx, vy, r, kinds, strict=True):
-                u, v = a * (xi - vxi * tau) + b, vc - a * (yi - vyi * tau)
+                u, v = a * (xi - vxi * tau) + b, vs - a * (yi - vyi * tau)
                 c, rr = (rd._fx(u), rd._fx(v)), rd._fx(ri * a)
                 if k == "ferrofluid":
                     cv2.circle(img, c, rr, rd.FM_COLOUR, -1, cv2.LINE_AA, rd.SHIFT)
@@ -107,7 +114,18 @@ class RenderedCameraModel(CameraModel):
                 acc.shape, dtype=np.float32
             )
         np.clip(acc, 0.0, 255.0, out=acc)
-        return np.rint(acc).astype(np.uint8)
+        out = self._grey_bg.copy()
+        out[y0:y1] = np.rint(acc).astype(np.uint8)
+        return out
+
+    def _strip(self, a: float, vc: float, h: int) -> tuple[int, int]:
+        """Rows of the channel strip plus a margin of two marble radii and the blur, px."""
+        p = self.world.params
+        half = p.channel.width_m / 2.0 + 2.0 * p.marble.radius_m
+        m = int(math.ceil(3.0 * float(self.cam.optics_blur_px))) + 2
+        y0 = max(0, int(math.floor(vc - a * half)) - m)
+        y1 = min(h, int(math.ceil(vc + a * half)) + 1 + m)
+        return y0, y1
 
     # ------------------------------------------------------------------ tracking
     def _calibration(self) -> Any:
