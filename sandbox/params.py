@@ -470,7 +470,13 @@ class Needle(Block):
         True,
     )
     mode: str = p(
-        "constant", "", "uptake law after penetration", "issue 3", choices=("constant", "washburn")
+        "constant",
+        "",
+        "uptake law after penetration: constant rate, Washburn in the bore, Washburn in a "
+        "bore tapering from tip_radius_m to washburn_radius_m over length_m, or Poiseuille "
+        "flow driven by a pump",
+        "issue 3; tapered and poiseuille: physics notes (issue 17 item 9)",
+        choices=("constant", "washburn", "tapered", "poiseuille"),
     )
     rate_m3_s: float = p(
         0.5e-9,
@@ -493,10 +499,20 @@ class Needle(Block):
     wetting_angle_deg: float = p(
         20.0, "deg", "contact angle of ferrofluid on glass", "physics notes", 0.0, 89.0
     )
+    pump_pressure_pa: float = p(
+        1000.0,
+        "Pa",
+        "pressure difference of the pump (mode poiseuille): Q = pi a^4 dP / (8 mu length)",
+        "physics notes (Poiseuille with a pump); 1 kPa an estimate for a syringe pump",
+        0.0,
+        1e6,
+        True,
+    )
     finite_capacity: bool = p(
         False,
         "",
-        "the needle holds pi a^2 length (a = washburn_radius_m); uptake stops when full",
+        "the needle holds its bore volume (pi a^2 length, a = washburn_radius_m; the cone's "
+        "volume in mode tapered); uptake stops when full",
         "off: an ideal sink (issue 17 item 9 turns it on in the rig preset)",
     )
     prefill_m3: float = p(

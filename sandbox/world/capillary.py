@@ -40,6 +40,10 @@ __all__ = [
     "sigma",
     "washburn_volume_m3",
     "capillary_charge_m",
+    "tapered_fill_rate_m2_s",
+    "tapered_volume_m3",
+    "tapered_length_m",
+    "poiseuille_rate_m3_s",
     "wall_meniscus_height_m",
     "wall_energy_j",
     "wall_force_n",
@@ -140,8 +144,14 @@ def wall_meniscus_height_m(contact_angle_deg: float, capillary_length: float) ->
     return math.copysign(capillary_length * math.sqrt(2.0 * (1.0 - math.sin(th))), math.cos(th))
 
 
-def wall_energy_j(s_m: float, q_m: float, h0_m: float, surface_tension_n_m: float,
-                  capillary_length: float, image: bool = True) -> float:
+def wall_energy_j(
+    s_m: float,
+    q_m: float,
+    h0_m: float,
+    surface_tension_n_m: float,
+    capillary_length: float,
+    image: bool = True,
+) -> float:
     """Capillary energy of a marble of charge ``Q`` at distance ``s`` from a vertical wall, J.
 
     Linear superposition (Kralchevsky and Nagayama 2000; Vella and Mahadevan 2005): the marble
@@ -158,11 +168,68 @@ def wall_energy_j(s_m: float, q_m: float, h0_m: float, surface_tension_n_m: floa
     return e
 
 
-def wall_force_n(s_m: float, q_m: float, h0_m: float, surface_tension_n_m: float,
-                 capillary_length: float, image: bool = True) -> float:
+def wall_force_n(
+    s_m: float,
+    q_m: float,
+    h0_m: float,
+    surface_tension_n_m: float,
+    capillary_length: float,
+    image: bool = True,
+) -> float:
     """``-dE/ds`` of :func:`wall_energy_j`: force along the wall's normal, N (> 0: away)."""
     lc = capillary_length
     f = 2.0 * math.pi * surface_tension_n_m * q_m * h0_m * math.exp(-s_m / lc) / lc
     if image:
         f -= 2.0 * math.pi * surface_tension_n_m * q_m * q_m * float(k1(2.0 * s_m / lc)) / lc
     return f
+
+
+# ---------------------------------------------------------------- needle laws (issue 17)
+def tapered_volume_m3(l_m: float, tip_radius_m: float, taper: float) -> float:
+    """Volume of a conical bore ``a(l) = a0 + k l`` filled to ``l``, m^3 (``k = taper``).
+
+    ``pi l (a^2 + a a0 + a0^2) / 3`` (the frustum; ``pi a0^2 l`` for ``k = 0``).
+    """
+    a0 = tip_radius_m
+    a = a0 + taper * l_m
+    return math.pi * l_m * (a * a + a * a0 + a0 * a0) / 3.0
+
+
+def tapered_length_m(volume_m3: float, tip_radius_m: float, taper: float) -> float:
+    """Inverse of :func:`tapered_volume_m3`: the filled length of a volume, m."""
+    a0 = tip_radius_m
+    if taper == 0.0:
+        return volume_m3 / (math.pi * a0 * a0)
+    a = (a0**3 + 3.0 * taper * volume_m3 / math.pi) ** (1.0 / 3.0)
+    return (a - a0) / taper
+
+
+def tapered_fill_rate_m2_s(
+    l_m: float,
+    tip_radius_m: float,
+    taper: float,
+    surface_tension_n_m: float,
+    wetting_angle_deg: float,
+    viscosity_pa_s: float,
+) -> float:
+    """``d(l^2)/dt`` of capillary uptake into a conical bore, m^2/s.
+
+    Lubrication flow in the filled length (resistance ``int 8 mu / (pi a^4) ds``) driven by the
+    capillary pressure ``2 gamma cos(theta) / a(l)`` at the meniscus:
+    ``d(l^2)/dt = 3 gamma cos(theta) a0^3 / (2 mu (a^2 + a a0 + a0^2))``, finite at ``l = 0``
+    and the Washburn law ``gamma a0 cos(theta) / (2 mu)`` for ``k = 0`` (physics notes:
+    the uptake slows as the meniscus enters the wider shank).
+    """
+    a0 = tip_radius_m
+    a = a0 + taper * l_m
+    c = math.cos(math.radians(wetting_angle_deg))
+    return (
+        3.0 * surface_tension_n_m * c * a0**3 / (2.0 * viscosity_pa_s * (a * a + a * a0 + a0 * a0))
+    )
+
+
+def poiseuille_rate_m3_s(
+    bore_radius_m: float, pressure_pa: float, viscosity_pa_s: float, length_m: float
+) -> float:
+    """Pump-driven Poiseuille flow ``pi a^4 dP / (8 mu L)`` through the bore, m^3/s."""
+    return math.pi * bore_radius_m**4 * pressure_pa / (8.0 * viscosity_pa_s * length_m)

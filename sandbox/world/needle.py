@@ -11,7 +11,13 @@ import pymunk
 
 from sandbox.errors import ParameterError
 from sandbox.world.bodies import Event
-from sandbox.world.capillary import washburn_volume_m3
+from sandbox.world.capillary import (
+    poiseuille_rate_m3_s,
+    tapered_fill_rate_m2_s,
+    tapered_length_m,
+    tapered_volume_m3,
+    washburn_volume_m3,
+)
 from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _NEEDLE,
@@ -79,7 +85,38 @@ class NeedleMixin(WorldState):
         nd = self.params.needle
         if not nd.finite_capacity:
             return math.inf
+        if nd.mode == "tapered":
+            return tapered_volume_m3(nd.length_m, nd.tip_radius_m, self._needle_taper())
         return math.pi * nd.washburn_radius_m**2 * nd.length_m
+
+    def _needle_taper(self) -> float:
+        """``k = (a_bore - a_tip) / length`` of the tapered bore (mode tapered)."""
+        nd = self.params.needle
+        return (nd.washburn_radius_m - nd.tip_radius_m) / nd.length_m
+
+    def _tapered_dv(self, dt: float, viscosity: float) -> float:
+        """Volume taken up over ``dt`` by the conical bore from its present fill (RK4 in l^2)."""
+        nd = self.params.needle
+        k = self._needle_taper()
+        args = (
+            nd.tip_radius_m,
+            k,
+            self.params.channel.surface_tension_n_m,
+            nd.wetting_angle_deg,
+            viscosity,
+        )
+        v0 = self.needle_volume_m3
+        s = tapered_length_m(v0, nd.tip_radius_m, k) ** 2
+
+        def g(s_: float) -> float:
+            return tapered_fill_rate_m2_s(math.sqrt(max(s_, 0.0)), *args)
+
+        k1 = g(s)
+        k2 = g(s + 0.5 * dt * k1)
+        k3 = g(s + 0.5 * dt * k2)
+        k4 = g(s + dt * k3)
+        s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        return tapered_volume_m3(math.sqrt(s1), nd.tip_radius_m, k) - v0
 
     @property
     def has_needle(self) -> bool:
@@ -115,6 +152,15 @@ class NeedleMixin(WorldState):
             tau = (t - dt) - m.t_pen  # time since penetration at the start of this step
             if nd.mode == "constant":
                 dv = nd.rate_m3_s * dt
+            elif nd.mode == "tapered":
+                dv = self._tapered_dv(dt, m.viscosity)
+            elif nd.mode == "poiseuille":
+                dv = (
+                    poiseuille_rate_m3_s(
+                        nd.washburn_radius_m, nd.pump_pressure_pa, m.viscosity, nd.length_m
+                    )
+                    * dt
+                )
             else:
                 args = (
                     nd.washburn_radius_m,
