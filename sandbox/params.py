@@ -549,6 +549,176 @@ class Control(Block):
         1.0,
         True,
     )
+    # --- controllers beyond PI + FF (issue 16; sandbox/control/, docs/controllers.md) ---
+    kind: str = p(
+        "pi_ff",
+        "",
+        "controller: pi_ff, pid, lqi, smc, mpc, or a user class as package.module:Class",
+        "paper Eq 14 (pi_ff); issue 16",
+    )
+    map: str = p(
+        "paper",
+        "",
+        "actuation map: the paper's simplified model, the full on-axis model (the magnet's own "
+        "field included, closed form), or the full vector model solved numerically",
+        "paper Eq 8-18; issue 16",
+        choices=("paper", "axis", "vector"),
+    )
+    kd_per_c: float = p(
+        -1.0,
+        "1",
+        "pid: kd = kd_per_c * c (N s/m) on the estimated velocity error; negative",
+        "chosen: about critical damping with kp = -6c (tuned, docs/controllers.md)",
+        -1e4,
+        0.0,
+    )
+    lqi_x_max_m: float = p(
+        2e-4,
+        "m",
+        "lqi: position error that costs as much as lqi_f_max_n of force (Bryson's rule)",
+        "chosen: the camera noise, 0.2 mm (tuned, docs/controllers.md)",
+        0.0,
+        1.0,
+        True,
+    )
+    lqi_v_max_m_s: float = p(
+        2e-3,
+        "m/s",
+        "lqi: velocity error scale (Bryson's rule)",
+        "chosen: about half the peak speed of Eq 15",
+        0.0,
+        10.0,
+        True,
+    )
+    lqi_int_max_m_s: float = p(
+        2e-4,
+        "m s",
+        "lqi: scale of the integrated position error (Bryson's rule)",
+        "chosen",
+        0.0,
+        10.0,
+        True,
+    )
+    lqi_f_max_n: float = p(
+        1e-7,
+        "N",
+        "lqi: feedback force scale (Bryson's rule)",
+        "chosen: about the control forces of Eq 15",
+        0.0,
+        1.0,
+        True,
+    )
+    smc_lambda_per_s: float = p(
+        2.0,
+        "1/s",
+        "smc: slope of the sliding surface s = de/dt + lambda e",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1e3,
+        True,
+    )
+    smc_gain_n: float = p(
+        2e-7,
+        "N",
+        "smc: switching gain K of -K sat(s / phi)",
+        "chosen: a few times the unmodelled force of Setup 2",
+        0.0,
+        1.0,
+        True,
+    )
+    smc_boundary_m_s: float = p(
+        1e-3,
+        "m/s",
+        "smc: boundary layer phi (linear inside, no chattering)",
+        "chosen: a few times the velocity noise of the estimate",
+        0.0,
+        10.0,
+        True,
+    )
+    mpc_horizon_steps: int = p(
+        15,
+        "1",
+        "mpc: prediction horizon in control ticks (60 keeps the solve well inside 33 ms)",
+        "chosen: 0.5 s at 30 fps, about the closed-loop time constant",
+        1,
+        60,
+    )
+    mpc_x_scale_m: float = p(
+        2e-4,
+        "m",
+        "mpc: position error scale of the cost",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1.0,
+        True,
+    )
+    mpc_f_scale_n: float = p(
+        3e-7,
+        "N",
+        "mpc: scale of the force's departure from the feed-forward in the cost",
+        "chosen",
+        0.0,
+        1.0,
+        True,
+    )
+    mpc_df_scale_n: float = p(
+        1e-7,
+        "N",
+        "mpc: scale of the force change per tick in the cost",
+        "chosen",
+        0.0,
+        1.0,
+        True,
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from sandbox.control.controller import check_kind
+
+        check_kind(self.kind)
+
+
+@dataclass(frozen=True)
+class Observer(Block):
+    """State observer in front of the controller (issue 16, ``sandbox/control/observer.py``)."""
+
+    _prefix = "observer"
+    kind: str = p(
+        "auto",
+        "",
+        "none: the raw (latent, noisy) camera position; kalman: a Kalman filter on the marble "
+        "model with latency compensation (noise from camera.noise_std_m and pixel_size_m); "
+        "auto: kalman for pid/lqi/smc/mpc, none for pi_ff and user classes",
+        "issue 16",
+        choices=("auto", "none", "kalman"),
+    )
+    force_std_n: float = p(
+        3e-8,
+        "N",
+        "kalman: unmodelled force, white, standard deviation per tick",
+        "chosen: about the ripple and map errors (tuned, docs/controllers.md)",
+        0.0,
+        1e-3,
+    )
+    bias: bool = p(
+        True, "", "kalman: estimate a slowly varying force bias (the maps' model error)", "issue 16"
+    )
+    bias_rate_n_sqrt_s: float = p(
+        5e-8,
+        "N/s^0.5",
+        "kalman: random-walk rate of the force bias",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1e-3,
+    )
+    velocity_filter_s: float = p(
+        0.1,
+        "s",
+        "none: time constant of the low-pass on the finite-difference velocity (state feedback)",
+        "chosen: three frames",
+        0.0,
+        10.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -599,6 +769,7 @@ BLOCKS: dict[str, type] = {
     "needle": Needle,
     "camera": Camera,
     "control": Control,
+    "observer": Observer,
     "disturbance": Disturbance,
     "sim": Sim,
 }
@@ -617,6 +788,7 @@ class Params:
     needle: Needle = field(default_factory=Needle)
     camera: Camera = field(default_factory=Camera)
     control: Control = field(default_factory=Control)
+    observer: Observer = field(default_factory=Observer)
     disturbance: Disturbance = field(default_factory=Disturbance)
     sim: Sim = field(default_factory=Sim)
     task: Any = None

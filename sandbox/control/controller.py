@@ -1,4 +1,15 @@
-"""The PI + feed-forward controller of Eq 14, discrete, with anti-windup.
+"""The controller interface, the registry of controllers, and the PI + feed-forward of Eq 14.
+
+:class:`Controller` is the contract the loop runner (``sandbox.control.loop.run_loop``) relies
+on: ``reset``, ``update(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2)`` returning the desired force(s)
+in N (or a :class:`ForceRequest` with a note for the log, or an ``ActuationResult`` when the
+controller commands the actuators itself), and ``saturation(desired, achieved, saturated)``,
+the feedback of what the actuator could deliver. :func:`build_controller` makes the
+controller named by ``control.kind`` (``pi_ff``, ``pid``, ``lqi``, ``smc``, ``mpc``, or a
+user's class given as ``package.module:Class``), with the observer of ``observer.kind`` in
+front of it; every task module builds its controller through it.
+
+The PI + feed-forward of Eq 14, discrete, with anti-windup:
 
 ``F_des = kp (x - x_d) + ki int (x - x_d) dt + C xd' + m xd''``
 
@@ -22,11 +33,61 @@ Examples
 
 from __future__ import annotations
 
+import importlib
+import inspect
 import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sandbox.errors import ParameterError, check_finite
+from sandbox.errors import ConfigError, ParameterError, check_finite
+
+if TYPE_CHECKING:
+    from sandbox.magnetics.commands import ActuationResult
+
+
+@dataclass(frozen=True)
+class ForceRequest:
+    """Desired forces with a note for the log (e.g. why an MPC fell back on this tick).
+
+    Attributes
+    ----------
+    force_n : numpy.ndarray, shape (n,)
+        Desired force on each controlled marble, in N.
+    note : str
+        Appended to the log row's ``reason`` (empty: nothing to say).
+    """
+
+    force_n: np.ndarray
+    note: str = ""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the loop runner needs from a controller (sim and rig alike; no clock inside).
+
+    Time is an argument: ``t_s`` is the run time of the tick in s. Positions are arrays, one
+    entry per controlled marble, in m (``x_m`` is the camera's measurement, with its latency
+    and noise). The reference ``x_d_m, v_d_m_s, a_d_m_s2`` is the desired position, velocity
+    and acceleration at ``t_s``.
+    """
+
+    def reset(self) -> None:
+        """Forget all state (integrals, estimates, the last time)."""
+        ...
+
+    def update(
+        self, t_s: float, x_m: Any, x_d_m: Any, v_d_m_s: Any, a_d_m_s2: Any
+    ) -> np.ndarray | ForceRequest | ActuationResult:
+        """Desired force(s) in N, shape (n,); or a ForceRequest; or an actuator command."""
+        ...
+
+    def saturation(self, desired_n: Any, achieved_n: Any, saturated: bool = True) -> None:
+        """What the actuator delivered on this tick: the force asked for and the force the
+        (clipped) command gives by the map's model, in N, shape (n,)."""
+        ...
 
 
 def _vec(a) -> np.ndarray:
@@ -163,3 +224,154 @@ def gains_from_params(params, n: int = 1) -> PIFeedForward:
         anti_windup=ctl.anti_windup,
         integral_limit_n=ctl.integral_limit_n,
     )
+
+
+# --- the registry ---------------------------------------------------------------------------
+
+ControllerFactory = Callable[..., Controller]
+
+
+def _pi_ff(params, *, n: int, actuation_map=None, trajectories=()) -> Controller:
+    return gains_from_params(params, n)
+
+
+def _lazy(module: str, name: str) -> ControllerFactory:
+    def factory(params, *, n: int, actuation_map=None, trajectories=()) -> Controller:
+        fn = getattr(importlib.import_module(module), name)
+        return fn(params, n=n, actuation_map=actuation_map, trajectories=trajectories)
+
+    factory.__name__ = name
+    return factory
+
+
+#: ``control.kind`` -> factory ``(params, *, n, actuation_map, trajectories) -> Controller``.
+#: Register your own with :func:`register`, or name a class as ``package.module:Class``.
+CONTROLLERS: dict[str, ControllerFactory] = {
+    "pi_ff": _pi_ff,
+    "pid": _lazy("sandbox.control.statefb", "pid_from_params"),
+    "lqi": _lazy("sandbox.control.statefb", "lqi_from_params"),
+    "smc": _lazy("sandbox.control.statefb", "smc_from_params"),
+    # MPC_PLACEHOLDER
+}
+
+
+def register(kind: str, factory: ControllerFactory) -> None:
+    """Add a controller kind (``factory(params, *, n, actuation_map, trajectories)``)."""
+    if not kind or ":" in kind:
+        raise ParameterError("control.kind", kind, "", "a name without ':'")
+    CONTROLLERS[kind] = factory
+
+
+def _allowed() -> str:
+    return ", ".join(CONTROLLERS) + " or package.module:Class"
+
+
+def check_kind(kind: str) -> None:
+    """Raise ParameterError unless ``kind`` is registered or looks like ``module:Class``."""
+    if kind in CONTROLLERS:
+        return
+    mod, sep, attr = str(kind).partition(":")
+    if not sep or not mod.strip() or not attr.strip():
+        raise ParameterError("control.kind", kind, "", _allowed())
+
+
+_METHODS = ("reset", "update", "saturation")
+
+
+def check_controller(obj: Any, what: str) -> Controller:
+    """``obj`` if it meets the :class:`Controller` protocol, else a one-line ConfigError."""
+    missing = [m for m in _METHODS if not callable(getattr(type(obj), m, None))]
+    if missing or not isinstance(obj, Controller):
+        raise ConfigError(
+            f"control.kind = {what!r}: {type(obj).__name__} does not meet the Controller "
+            f"protocol (missing {', '.join(missing) or 'methods'}; needs reset(), "
+            "update(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2), saturation(desired_n, achieved_n, "
+            "saturated); see docs/controllers.md)"
+        )
+    try:
+        inspect.signature(type(obj).update).bind(obj, 0.0, [0.0], [0.0], [0.0], [0.0])
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"control.kind = {what!r}: {type(obj).__name__}.update must take "
+            "(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2)"
+        ) from None
+    return obj
+
+
+def load_user_controller(kind: str, params, *, n: int, actuation_map, trajectories) -> Controller:
+    """Import ``package.module:Class`` and build it.
+
+    The class (or factory function) is called as ``Class(params, n=n,
+    actuation_map=actuation_map, trajectories=trajectories)`` when its signature takes
+    ``params``, else as ``Class()``; the object must meet :class:`Controller`.
+    """
+    mod_name, _, attr = kind.partition(":")
+    try:
+        mod = importlib.import_module(mod_name.strip())
+    except ImportError as e:
+        raise ConfigError(f"control.kind = {kind!r}: cannot import {mod_name!r} ({e})") from None
+    obj: Any = mod
+    for part in attr.strip().split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise ConfigError(f"control.kind = {kind!r}: {mod_name!r} has no {attr!r}")
+    if not callable(obj):
+        raise ConfigError(f"control.kind = {kind!r}: {attr!r} is not a class or function")
+    try:
+        sig = inspect.signature(obj)
+    except (TypeError, ValueError):
+        sig = None
+    try:
+        if sig is not None and "params" in sig.parameters:
+            inst = obj(params, n=n, actuation_map=actuation_map, trajectories=trajectories)
+        else:
+            inst = obj()
+    except TypeError as e:
+        raise ConfigError(
+            f"control.kind = {kind!r}: cannot build {attr} ({str(e).splitlines()[0]}); it is "
+            "called as Class(params, n=..., actuation_map=..., trajectories=...) or Class()"
+        ) from None
+    return check_controller(inst, kind)
+
+
+def build_controller(
+    params,
+    n: int = 1,
+    *,
+    actuation_map: Any = None,
+    trajectories: Sequence[Any] = (),
+) -> Controller:
+    """The controller of a run: ``control.kind`` with ``observer.kind`` in front of it.
+
+    Parameters
+    ----------
+    params : Params
+        The nominal parameter tree (the controller believes in its marble and layout).
+    n : int
+        Number of controlled marbles.
+    actuation_map : optional
+        The run's map (model-based controllers use its force range and model).
+    trajectories : sequence of Trajectory
+        One per marble (controllers with preview, e.g. MPC, read the future reference).
+
+    With the defaults (``pi_ff``, observer ``none``) this is exactly :func:`gains_from_params`.
+    """
+    kind = params.control.kind
+    check_kind(kind)
+    if kind == "pi_ff":
+        ctl = gains_from_params(params, n)
+    elif kind in CONTROLLERS:
+        # state feedback and registered kinds build their own observer from the same params
+        return CONTROLLERS[kind](
+            params, n=n, actuation_map=actuation_map, trajectories=trajectories
+        )
+    else:
+        ctl = load_user_controller(
+            kind, params, n=n, actuation_map=actuation_map, trajectories=trajectories
+        )
+    from sandbox.control.observer import Observed, observer_from_params, resolved_kind
+
+    if resolved_kind(params, state_feedback=False) == "none":
+        return ctl
+
+    return Observed(ctl, observer_from_params(params, n, actuation_map))

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from sandbox.control.controller import Controller, ForceRequest
 from sandbox.control.plant import Measurement, Plant
 from sandbox.control.trajectories import Trajectory
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
@@ -90,7 +91,7 @@ def safe_command(last: ActuatorCommand) -> ActuatorCommand:
 
 def run_loop(
     plant: Plant,
-    controller: Any,
+    controller: Controller,
     actuation_map: Any,
     trajectories: Sequence[Trajectory],
     *,
@@ -108,9 +109,10 @@ def run_loop(
     ----------
     plant : Plant
         The world or the rig.
-    controller : PIFeedForward
-        Any object with ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired,
-        achieved, saturated)``.
+    controller : Controller
+        See :class:`sandbox.control.controller.Controller`: ``update`` returns the desired
+        forces (or a ForceRequest, whose note goes to the row's ``reason``, or an
+        ActuationResult that bypasses the map), ``saturation`` gets what was delivered.
     actuation_map : Setup1Map, Setup2Map, Setup3Map or TwoMarbleMap
         Desired forces and measured positions to commands.
     trajectories : sequence of Trajectory
@@ -150,9 +152,21 @@ def run_loop(
             valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
             if valid:
                 missing = 0
-                f_des = controller.update(t - t0, x, x_d, v_d, a_d)
-                res = actuation_map.command(f_des, x)
-                controller.saturation(f_des, res.force_n, res.saturated)
+                out_c = controller.update(t - t0, x, x_d, v_d, a_d)
+                if isinstance(out_c, ActuationResult):  # the controller drives the actuators
+                    res = out_c
+                    f_des = np.asarray(res.force_n, float)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                else:
+                    note = ""
+                    if isinstance(out_c, ForceRequest):
+                        out_c, note = out_c.force_n, out_c.note
+                    f_des = out_c
+                    res = actuation_map.command(f_des, x)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                    if note:  # e.g. an MPC that fell back on this tick says why
+                        reason = f"{res.reason};{note}" if res.reason else note
+                        res = ActuationResult(res.command, res.saturated, res.force_n, reason)
             else:
                 missing += 1
                 f_des = np.full(len(ctl), np.nan)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sandbox.control.controller import gains_from_params
+from sandbox.control.controller import build_controller
 from sandbox.control.loop import Tick
 from sandbox.control.metrics import column
 from sandbox.control.trajectories import Sine
@@ -121,10 +121,12 @@ def carry_metrics(rows, events, plant, t_dispense_s: float) -> dict:
 def build(params: Params) -> Scenario:
     t = params.task
     sup = CarrySupervisor(params)
+    amap = build_actuation_map(params, 3)
+    trajs = [Sine(t.amplitude_m, t.period_s)]
     return Scenario(
-        controller=gains_from_params(params, n=1),
-        actuation_map=build_actuation_map(params, 3),
-        trajectories=[Sine(t.amplitude_m, t.period_s)],
+        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
+        actuation_map=amap,
+        trajectories=trajs,
         controlled=[0],
         duration_s=t.duration_s,
         title="Carrying a liquid marble, Setup 3 (Fig 10)",

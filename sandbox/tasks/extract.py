@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sandbox.control.controller import gains_from_params
+from sandbox.control.controller import build_controller
 from sandbox.control.loop import Tick
 from sandbox.control.trajectories import Ramp
 from sandbox.magnetics.actuation import build_actuation_map
@@ -119,10 +119,12 @@ def build(params: Params) -> Scenario:
             out["extracted_fraction"] = math.nan
         return out
 
+    amap = build_actuation_map(params, 3)
+    trajs = [Ramp(0.0, target, 0.0, t.approach_s)]
     return Scenario(
-        controller=gains_from_params(params, n=1),
-        actuation_map=build_actuation_map(params, 3),
-        trajectories=[Ramp(0.0, target, 0.0, t.approach_s)],
+        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
+        actuation_map=amap,
+        trajectories=trajs,
         controlled=[0],
         duration_s=t.duration_s,
         title="Sample extraction with a microneedle, Setup 3 (Fig 11)",

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import gains_from_params
+from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import moving_centre_sine
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
@@ -57,10 +57,12 @@ def make_world(params: Params):
 def build(params: Params, title: str = "Mixing, Setup 1 (Fig 9a)") -> Scenario:
     t = params.task
     traj = moving_centre_sine(t.centre0_m, t.centre1_m, t.move_s, t.amplitude_m, t.period_s)
+    amap = build_actuation_map(params, 1)
+    trajs = [traj]
     return Scenario(
-        controller=gains_from_params(params, n=1),
-        actuation_map=build_actuation_map(params, 1),
-        trajectories=[traj],
+        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
+        actuation_map=amap,
+        trajectories=trajs,
         controlled=[0],
         duration_s=t.duration_s,
         title=title,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import gains_from_params
+from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import Sine
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.model import build_field_model
@@ -53,10 +53,12 @@ def make_world(params: Params, setup: int = SETUP):
 def build(params: Params, setup: int = SETUP, title: str = "Setup 1 (Fig 5)") -> Scenario:
     """Controller (Eq 14), actuation map (Eq 8 + 13) and trajectory (Eq 15)."""
     t = params.task
+    amap = build_actuation_map(params, setup)
+    trajs = [Sine(t.amplitude_m, t.period_s)]
     return Scenario(
-        controller=gains_from_params(params, n=1),
-        actuation_map=build_actuation_map(params, setup),
-        trajectories=[Sine(t.amplitude_m, t.period_s)],
+        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
+        actuation_map=amap,
+        trajectories=trajs,
         controlled=[0],
         duration_s=t.duration_s,
         title=title,

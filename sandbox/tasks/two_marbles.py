@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import gains_from_params
+from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import eq19
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.model import build_field_model
@@ -48,10 +48,12 @@ def make_world(params: Params):
 
 def build(params: Params) -> Scenario:
     """Two PI + FF controllers (one array controller) and the two-marble map."""
+    amap = build_actuation_map(params, "two-marbles")
+    trajs = list(eq19())
     return Scenario(
-        controller=gains_from_params(params, n=2),
-        actuation_map=build_actuation_map(params, "two-marbles"),
-        trajectories=list(eq19()),
+        controller=build_controller(params, 2, actuation_map=amap, trajectories=trajs),
+        actuation_map=amap,
+        trajectories=trajs,
         controlled=[0, 1],
         duration_s=params.task.duration_s,
         title="Two marbles, Setup 3 (Fig 8)",

@@ -1,0 +1,321 @@
+"""State observers in front of a controller: the raw measurement, or a Kalman filter.
+
+The marble's model along the channel (Eq 1, 2): ``m dv/dt = F + d - c v``, ``dx/dt = v``,
+with ``F`` the force the actuation map says it commanded (the input), ``c`` the drag
+coefficient and ``d`` an unknown, slowly varying force (the map's model error, ripples). The
+camera reports ``x`` of the frame exposed ``latency_s`` before the tick, with white noise and
+pixel quantisation.
+
+:class:`MarbleKalman` filters at the exposure times and then predicts, with the forces
+applied since, across the latency to the tick's time (latency compensation). The process is
+discretised exactly (matrix exponential), so the filter is right at any tick spacing. The
+measurement variance comes from the camera: ``noise_std_m^2 + pixel_size_m^2 / 12``.
+
+:class:`RawObserver` (``observer.kind = none``) passes the measurement through and estimates
+the velocity by a low-passed finite difference, for state-feedback controllers that need one.
+
+Both take time as an argument (no clock inside) and work on arrays, one entry per marble.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from scipy.linalg import expm
+
+from sandbox.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An observer's estimate at the tick's time.
+
+    Attributes
+    ----------
+    x_m, v_m_s, bias_n : numpy.ndarray, shape (n,)
+        Position (m), velocity (m/s) and estimated unmodelled force (N) of each marble.
+    """
+
+    x_m: np.ndarray
+    v_m_s: np.ndarray
+    bias_n: np.ndarray
+
+
+@runtime_checkable
+class Observer(Protocol):
+    """What a controller needs from an observer."""
+
+    def reset(self) -> None:
+        """Forget the estimate and the input history."""
+        ...
+
+    def update(self, t_s: float, x_meas_m: Any) -> Estimate:
+        """Take the measurement of the tick at ``t_s`` (s); return the estimate at ``t_s``."""
+        ...
+
+    def input(self, force_n: Any) -> None:
+        """The force (N, shape (n,)) applied from the last update's time on."""
+        ...
+
+
+def discrete_model(
+    mass_kg: float, drag_n_s_per_m: float, dt_s: float, bias: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of the marble's model over ``dt_s``.
+
+    State ``[x, v]`` or ``[x, v, d]`` (with the force bias ``d``), input the force in N.
+
+    Returns
+    -------
+    Phi : numpy.ndarray, shape (k, k)
+    Gamma : numpy.ndarray, shape (k,)
+        ``z(t + dt) = Phi z(t) + Gamma F`` for ``F`` held over the interval.
+    """
+    k = 3 if bias else 2
+    a = np.zeros((k + 1, k + 1))
+    a[0, 1] = 1.0
+    if mass_kg > 0:
+        a[1, 1] = -drag_n_s_per_m / mass_kg
+        a[1, k] = 1.0 / mass_kg
+        if bias:
+            a[1, 2] = 1.0 / mass_kg
+        e = expm(a * dt_s)
+        return e[:k, :k], e[:k, k]
+    # massless limit (overdamped): v = (F + d) / c, x integrates it
+    phi, gam = np.eye(k), np.zeros(k)
+    if drag_n_s_per_m > 0:
+        gam[0] = dt_s / drag_n_s_per_m
+        if bias:
+            phi[0, 2] = dt_s / drag_n_s_per_m
+    return phi, gam
+
+
+class RawObserver:
+    """The measurement as it is, the velocity from a low-passed finite difference.
+
+    Parameters
+    ----------
+    filter_s : float
+        Time constant of the first-order low-pass on the difference quotient, in s (0: none).
+    """
+
+    def __init__(self, filter_s: float = 0.1):
+        if not (filter_s >= 0 and math.isfinite(filter_s)):
+            raise ParameterError("observer.velocity_filter_s", filter_s, "s", ">= 0")
+        self.filter_s = float(filter_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t: float | None = None
+        self._x = np.zeros(0)
+        self._v = np.zeros(0)
+
+    def update(self, t_s: float, x_meas_m: Any) -> Estimate:
+        x = np.atleast_1d(np.asarray(x_meas_m, float))
+        if self._t is None or self._x.shape != x.shape:
+            self._v = np.zeros_like(x)
+        else:
+            dt = t_s - self._t
+            if dt > 0:
+                raw = (x - self._x) / dt
+                w = dt / (self.filter_s + dt)
+                self._v = self._v + w * (raw - self._v)
+        self._t, self._x = t_s, x.copy()
+        return Estimate(x, self._v.copy(), np.zeros_like(x))
+
+    def input(self, force_n: Any) -> None:
+        return None
+
+
+class MarbleKalman:
+    """Kalman filter on ``[x, v, d]`` per marble with latency compensation.
+
+    Parameters
+    ----------
+    mass_kg, drag_n_s_per_m : float
+        The nominal marble's mass (kg) and drag coefficient ``c`` (N s/m).
+    meas_var_m2 : float
+        Variance of a position measurement, m^2.
+    latency_s : float
+        Time from exposure to the tick that sees the frame, s (``latency_frames / fps``).
+    force_std_n : float
+        Unmodelled force, white, held over each tick: its standard deviation in N.
+    bias : bool
+        Estimate the force bias ``d`` (random walk).
+    bias_rate_n_sqrt_s : float
+        Random-walk rate of ``d`` in N/sqrt(s).
+    """
+
+    def __init__(
+        self,
+        mass_kg: float,
+        drag_n_s_per_m: float,
+        meas_var_m2: float,
+        latency_s: float = 0.0,
+        force_std_n: float = 3e-8,
+        bias: bool = True,
+        bias_rate_n_sqrt_s: float = 5e-8,
+    ):
+        for name, v, unit in (
+            ("marble.mass_kg", mass_kg, "kg"),
+            ("marble.drag_n_s_per_m", drag_n_s_per_m, "N s/m"),
+            ("observer measurement variance", meas_var_m2, "m^2"),
+            ("observer latency", latency_s, "s"),
+            ("observer.force_std_n", force_std_n, "N"),
+            ("observer.bias_rate_n_sqrt_s", bias_rate_n_sqrt_s, "N/s^0.5"),
+        ):
+            if not (v >= 0 and math.isfinite(v)):
+                raise ParameterError(name, v, unit, ">= 0 and finite")
+        self.m, self.c = float(mass_kg), float(drag_n_s_per_m)
+        # a noise-free camera would make the update singular; keep a floor (1 um^2)
+        self.r = max(float(meas_var_m2), 1e-12)
+        self.latency_s = float(latency_s)
+        self.q_f = float(force_std_n) ** 2
+        self.bias = bool(bias)
+        self.q_b = float(bias_rate_n_sqrt_s) ** 2
+        self.k = 3 if bias else 2
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self._z = np.zeros((0, self.k))
+        self._p = np.zeros((self.k, self.k))
+        self._tau: float | None = None  # exposure time of the filtered state
+        self._inputs: list[tuple[float, np.ndarray]] = []  # (start time, force), in order
+        self._t_last: float | None = None
+
+    def _step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = round(dt, 12)
+        got = self._cache.get(key)
+        if got is None:
+            phi, gam = discrete_model(self.m, self.c, dt, self.bias)
+            q = self.q_f * np.outer(gam, gam)
+            if self.bias:
+                q[2, 2] += self.q_b * dt
+            got = (phi, gam, q)
+            if len(self._cache) < 64:
+                self._cache[key] = got
+        return got
+
+    def _force(self, t: float, n: int) -> np.ndarray:
+        f = np.zeros(n)
+        for t0, u in self._inputs:
+            if t0 <= t + 1e-12:
+                f = u
+            else:
+                break
+        return f
+
+    def _segments(self, t0: float, t1: float) -> list[tuple[float, float]]:
+        """Sub-intervals of [t0, t1] over which the input is constant."""
+        cuts = [t0] + [ti for ti, _ in self._inputs if t0 + 1e-12 < ti < t1 - 1e-12] + [t1]
+        return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b - a > 1e-12]
+
+    def _propagate(self, z: np.ndarray, p: np.ndarray | None, t0: float, t1: float):
+        n = len(z)
+        for a, b in self._segments(t0, t1):
+            phi, gam, q = self._step(b - a)
+            z = z @ phi.T + np.outer(self._force(a, n), gam)
+            if p is not None:
+                p = phi @ p @ phi.T + q
+        return z, p
+
+    def update(self, t_s: float, x_meas_m: Any) -> Estimate:
+        x = np.atleast_1d(np.asarray(x_meas_m, float))
+        tau = t_s - self.latency_s
+        if self._t_last is not None and t_s < self._t_last:
+            raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
+        if self._tau is None or self._z.shape[0] != len(x):
+            self._z = np.zeros((len(x), self.k))
+            self._z[:, 0] = x
+            self._p = np.diag([self.r, (2e-3) ** 2, (3e-7) ** 2][: self.k])
+        else:
+            self._z, self._p = self._propagate(self._z, self._p, self._tau, tau)
+            s = self._p[0, 0] + self.r
+            gain = self._p[:, 0] / s
+            self._z = self._z + np.outer(x - self._z[:, 0], gain)
+            self._p = self._p - np.outer(gain, gain) * s
+            self._p = 0.5 * (self._p + self._p.T)
+        self._tau, self._t_last = tau, t_s
+        # forces applied before the exposure are no longer needed (keep the one in force)
+        while len(self._inputs) > 1 and self._inputs[1][0] <= tau + 1e-12:
+            self._inputs.pop(0)
+        z_now, _ = self._propagate(self._z, None, tau, t_s)
+        d = z_now[:, 2] if self.bias else np.zeros(len(x))
+        return Estimate(z_now[:, 0].copy(), z_now[:, 1].copy(), d.copy())
+
+    def input(self, force_n: Any) -> None:
+        if self._t_last is None:
+            return
+        f = np.nan_to_num(np.atleast_1d(np.asarray(force_n, float)), nan=0.0)
+        if self._inputs and abs(self._inputs[-1][0] - self._t_last) < 1e-12:
+            self._inputs[-1] = (self._t_last, f)
+        else:
+            self._inputs.append((self._t_last, f))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance of the filtered state at the last exposure, shape (k, k)."""
+        return self._p.copy()
+
+
+def measurement_variance(params) -> float:
+    """Camera position variance in m^2: white noise plus uniform pixel quantisation."""
+    cam = params.camera
+    return cam.noise_std_m**2 + cam.pixel_size_m**2 / 12.0
+
+
+def resolved_kind(params, state_feedback: bool) -> str:
+    """``observer.kind`` with ``auto`` resolved: kalman for state feedback, else none."""
+    k = params.observer.kind
+    if k == "auto":
+        return "kalman" if state_feedback else "none"
+    return k
+
+
+def observer_from_params(params, n: int = 1, actuation_map: Any = None, state_feedback=False):
+    """The observer of ``observer.kind`` for the nominal marble and camera."""
+    ob, mk, cam = params.observer, params.marble, params.camera
+    if resolved_kind(params, state_feedback) == "kalman":
+        return MarbleKalman(
+            mk.mass_kg,
+            mk.drag_n_s_per_m,
+            measurement_variance(params),
+            latency_s=cam.latency_frames / cam.fps,
+            force_std_n=ob.force_std_n,
+            bias=ob.bias,
+            bias_rate_n_sqrt_s=ob.bias_rate_n_sqrt_s,
+        )
+    return RawObserver(ob.velocity_filter_s)
+
+
+class Observed:
+    """A controller that sees the observer's position estimate instead of the measurement.
+
+    Parameters
+    ----------
+    inner : Controller
+        Any controller (e.g. :class:`~sandbox.control.controller.PIFeedForward`).
+    observer : Observer
+        Gets the measurement and, through :meth:`saturation`, the force the map delivered.
+    """
+
+    def __init__(self, inner: Any, observer: Observer):
+        self.inner, self.observer = inner, observer
+        self.estimate: Estimate | None = None
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.observer.reset()
+        self.estimate = None
+
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2):
+        self.estimate = self.observer.update(t_s, x_m)
+        return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2)
+
+    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
+        self.inner.saturation(desired_n, achieved_n, saturated)
+        self.observer.input(achieved_n)

@@ -1,0 +1,236 @@
+"""State-feedback controllers on the observer's estimate: PID, LQI, sliding mode.
+
+Every one sees ``(x, v, d)`` from its observer (:mod:`sandbox.control.observer`; a Kalman
+filter with latency compensation by default, ``observer.kind = auto``) and adds the
+feed-forward of Eq 14, ``C xd' + m xd''``, and the estimated bias ``-d`` to its feedback. The
+sign convention is Eq 14's: the error is ``e = x - x_d``. They work on arrays (one entry per
+controlled marble; the two-marble map turns the forces into the two magnets' angles, Eq 16-18)
+and take time as an argument.
+
+* :class:`PID`: ``kp e + ki int e + kd (v - xd')``, conditional-integration anti-windup.
+* :class:`LQI`: the discrete LQR of ``[int e, e, e']`` on the nominal marble's model (mass,
+  drag, one control period), weights by Bryson's rule (``control.lqi_*``).
+* :class:`SlidingMode`: ``s = e' + lambda e``; the equivalent control of the marble's model
+  plus ``-K sat(s / phi)`` (a boundary layer of width ``phi``, no chattering).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from sandbox.control.observer import Observer, discrete_model, observer_from_params
+from sandbox.errors import ParameterError
+
+
+def _vec(a) -> np.ndarray:
+    return np.atleast_1d(np.asarray(a, float))
+
+
+class StateFeedback:
+    """Shared machinery: observer, feed-forward, bias compensation, anti-windup integral.
+
+    Parameters
+    ----------
+    observer : Observer
+    mass_kg, drag_n_s_per_m : float
+        The nominal marble's mass (kg) and drag coefficient (N s/m).
+    compensate_bias : bool
+        Subtract the observer's force-bias estimate.
+    integral_limit_n : float
+        Clamp on the integral's force contribution, N.
+    """
+
+    uses_integral = True
+
+    def __init__(
+        self,
+        observer: Observer,
+        mass_kg: float,
+        drag_n_s_per_m: float,
+        *,
+        compensate_bias: bool = True,
+        integral_limit_n: float = math.inf,
+    ):
+        self.observer = observer
+        self.m, self.c = float(mass_kg), float(drag_n_s_per_m)
+        self.compensate_bias = compensate_bias
+        self.integral_limit_n = float(integral_limit_n)
+        self.ki_eff = np.zeros(1)  # force per (m s) of the integral, for anti-windup
+        self.reset()
+
+    def reset(self) -> None:
+        self.observer.reset()
+        self.integral = np.zeros(0)
+        self._t_prev: float | None = None
+        self._excess = np.zeros(0)
+        self.estimate = None
+
+    def _integrate(self, t_s: float, e: np.ndarray) -> None:
+        if self.integral.shape != e.shape:
+            self.integral = np.zeros_like(e)
+            self._excess = np.zeros_like(e)
+        if self._t_prev is not None:
+            dt = t_s - self._t_prev
+            if dt < 0:
+                raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_prev:g}")
+            step = e * dt
+            if self._excess.shape == e.shape:
+                deeper = (self.ki_eff * step) * self._excess > 0
+                step = np.where(deeper, 0.0, step)
+            self.integral = self.integral + step
+            if math.isfinite(self.integral_limit_n):
+                with np.errstate(divide="ignore"):
+                    lim = np.where(
+                        self.ki_eff != 0, self.integral_limit_n / np.abs(self.ki_eff), np.inf
+                    )
+                self.integral = np.clip(self.integral, -lim, lim)
+        self._t_prev = t_s
+
+    def law(self, t_s: float, e: np.ndarray, de: np.ndarray) -> np.ndarray:
+        """Feedback force (N) from the error, its rate and ``self.integral``."""
+        raise NotImplementedError
+
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
+        est = self.observer.update(t_s, x_m)
+        self.estimate = est
+        x_d, v_d, a_d = _vec(x_d_m), _vec(v_d_m_s), _vec(a_d_m_s2)
+        e = est.x_m - x_d
+        de = est.v_m_s - v_d
+        if self.uses_integral:
+            self._integrate(t_s, e)
+        f = self.law(t_s, e, de) + self.c * v_d + self.m * a_d
+        if self.compensate_bias:
+            f = f - est.bias_n
+        return f
+
+    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
+        d = _vec(desired_n)
+        a = _vec(achieved_n)
+        self.observer.input(a)
+        if not saturated:
+            self._excess = np.zeros_like(d)
+            return
+        ex = d - a
+        self._excess = np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0)
+
+
+class PID(StateFeedback):
+    """``F = kp e + ki int e + kd e' + C xd' + m xd'' - d`` (gains <= 0: N/m, N/(m s), N s/m)."""
+
+    def __init__(self, kp: float, ki: float, kd: float, observer: Observer, mass_kg, drag, **kw):
+        for name, v, unit in (
+            ("control.kp", kp, "N/m"),
+            ("control.ki", ki, "N/(m s)"),
+            ("control.kd", kd, "N s/m"),
+        ):
+            if not (v <= 0 and math.isfinite(v)):
+                raise ParameterError(name, v, unit, "<= 0 (error is x - x_d)")
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        super().__init__(observer, mass_kg, drag, **kw)
+        self.ki_eff = np.array([self.ki])
+
+    def law(self, t_s, e, de):
+        return self.kp * e + self.ki * self.integral + self.kd * de
+
+
+def lqi_gains(
+    mass_kg: float,
+    drag_n_s_per_m: float,
+    period_s: float,
+    q_int: float,
+    q_pos: float,
+    q_vel: float,
+    r: float,
+) -> np.ndarray:
+    """Discrete LQR gains ``[k_int, k_pos, k_vel]`` for ``[int e, e, e']`` (u = -K z).
+
+    The model is the marble's over one control period (exact zero-order hold) with the
+    integrator ``int e += e dt``; weights ``Q = diag(q_int, q_pos, q_vel)``, ``R = r``.
+    """
+    phi2, gam2 = discrete_model(mass_kg, drag_n_s_per_m, period_s, bias=False)
+    a = np.zeros((3, 3))
+    a[0, 0], a[0, 1] = 1.0, period_s
+    a[1:, 1:] = phi2
+    b = np.zeros((3, 1))
+    b[1:, 0] = gam2
+    q = np.diag([q_int, q_pos, q_vel])
+    rr = np.array([[r]])
+    p = solve_discrete_are(a, b, q, rr)
+    k = np.linalg.solve(rr + b.T @ p @ b, b.T @ p @ a)
+    return k[0]
+
+
+class LQI(StateFeedback):
+    """LQR with integral action on the linearised (here linear) marble model."""
+
+    def __init__(self, gains: np.ndarray, observer: Observer, mass_kg, drag, **kw):
+        self.k_int, self.k_pos, self.k_vel = (float(g) for g in gains)
+        super().__init__(observer, mass_kg, drag, **kw)
+        self.ki_eff = np.array([-self.k_int])
+
+    def law(self, t_s, e, de):
+        return -(self.k_int * self.integral + self.k_pos * e + self.k_vel * de)
+
+
+class SlidingMode(StateFeedback):
+    """``F = C xd' + m xd'' + (c - m lambda) e' - d - K sat((e' + lambda e) / phi)``."""
+
+    uses_integral = False
+
+    def __init__(
+        self, lam: float, gain_n: float, boundary_m_s: float, observer, mass_kg, drag, **kw
+    ):
+        self.lam, self.gain, self.phi = float(lam), float(gain_n), float(boundary_m_s)
+        super().__init__(observer, mass_kg, drag, **kw)
+
+    def law(self, t_s, e, de):
+        s = de + self.lam * e
+        return (self.c - self.m * self.lam) * de - self.gain * np.clip(s / self.phi, -1.0, 1.0)
+
+
+def _common(params, n: int, actuation_map: Any) -> tuple[Observer, float, float]:
+    mk = params.marble
+    obs = observer_from_params(params, n, actuation_map, state_feedback=True)
+    return obs, mk.mass_kg, mk.drag_n_s_per_m
+
+
+def pid_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> PID:
+    """``control.kind = pid``: gains ``kp_per_c, ki_per_c, kd_per_c`` times ``c``."""
+    obs, m, c = _common(params, n, actuation_map)
+    ctl = params.control
+    return PID(
+        ctl.kp_per_c * c,
+        ctl.ki_per_c * c,
+        ctl.kd_per_c * c,
+        obs,
+        m,
+        c,
+        integral_limit_n=ctl.integral_limit_n,
+    )
+
+
+def lqi_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> LQI:
+    """``control.kind = lqi``: Bryson weights ``1/x_max^2`` from ``control.lqi_*``."""
+    obs, m, c = _common(params, n, actuation_map)
+    ctl = params.control
+    k = lqi_gains(
+        m,
+        c,
+        1.0 / params.camera.fps,
+        1.0 / ctl.lqi_int_max_m_s**2,
+        1.0 / ctl.lqi_x_max_m**2,
+        1.0 / ctl.lqi_v_max_m_s**2,
+        1.0 / ctl.lqi_f_max_n**2,
+    )
+    return LQI(k, obs, m, c, integral_limit_n=ctl.integral_limit_n)
+
+
+def smc_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> SlidingMode:
+    """``control.kind = smc``: ``smc_lambda_per_s``, ``smc_gain_n``, ``smc_boundary_m_s``."""
+    obs, m, c = _common(params, n, actuation_map)
+    ctl = params.control
+    return SlidingMode(ctl.smc_lambda_per_s, ctl.smc_gain_n, ctl.smc_boundary_m_s, obs, m, c)
