@@ -13,6 +13,14 @@ Corrections to the printed equations (see ``docs/parameters.md``):
 * Eq 8: the magnet's own field in its equatorial plane is ``mu0 |m| / (4 pi r^3)`` (printed 2 pi).
 * Eq 12: solved again from Eq 11 (the printed form swaps ``r1`` and ``r2``).
 
+Model-aware option (``control.map``, issue 16): ``paper`` is the above; ``axis`` inverts the
+full on-axis model, the magnet's own field included (:func:`axis_force`, a closed form on the
+channel axis; linear in the turned magnet's cosine when the other one is held at 0 deg, a
+2x2 Newton solve for the two-marble map); ``vector`` corrects the ``axis`` solution with the
+full vector field model (:class:`sandbox.magnetics.model.FieldModel` of the nominal
+parameters, so a cylinder or Langevin nominal model is inverted too) by a fixed-point
+iteration on the requested force.
+
 Sign conventions: forces are along +x; a magnet repels the marble when ``B_H + B_PM > 0``
 (Fig 1b). Magnet 1 is on the left (x < 0) and pushes towards +x; magnet 2 is on the right.
 """
@@ -20,7 +28,8 @@ Sign conventions: forces are along +x; a magnet repels the marble when ``B_H + B
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,6 +46,101 @@ def _prefactor(chi_eff: float, volume_m3: float, moment_a_m2: float) -> float:
 
 def _as1(a) -> np.ndarray:
     return np.atleast_1d(np.asarray(a, float))
+
+
+MAP_MODELS = ("paper", "axis", "vector")
+
+
+def axis_force(
+    x_m,
+    magnet_x_m,
+    moments_a_m2,
+    angles_deg,
+    b_h_t: float,
+    chi_eff: float,
+    volume_m3: float,
+) -> np.ndarray:
+    """Force along x (N) on marbles on the channel axis: the full dipole model, closed form.
+
+    On the axis (y = z = 0) every magnet's moment is perpendicular to the line to the marble,
+    so its field there is ``-mu0 m_j / (4 pi r_j^3)`` and Eq 3 reduces to
+
+    ``F = sum_j 3 chi_eff V |m_j| s_j / (4 pi r_j^4) (B_H cos t_j
+    - mu0 / (4 pi) sum_l |m_l| cos(t_j - t_l) / r_l^3)``
+
+    with ``s_j = sign(x - x_j)`` and ``r_j = |x - x_j|``. The ``l = j`` term is the magnet's
+    own field (always attracting), ``l != j`` the other magnet's; the paper's maps keep only
+    ``B_H cos t_j``.
+
+    Parameters
+    ----------
+    x_m : array_like, shape (n,)
+        Marble positions in m.
+    magnet_x_m, moments_a_m2, angles_deg : array_like, shape (k,)
+        Each magnet's x (m), moment (A m^2) and angle about x (deg, 0 = +z).
+    b_h_t : float
+        The coil field B_H in T.
+    chi_eff, volume_m3 : float
+        The marble's effective susceptibility and volume (m^3).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+    """
+    x = _as1(x_m)[:, None]
+    xm = _as1(magnet_x_m)[None, :]
+    mom = _as1(moments_a_m2)
+    th = np.radians(_as1(angles_deg))
+    rs = x - xm
+    r = np.maximum(np.abs(rs), R_MIN_M)
+    sgn = np.where(rs >= 0, 1.0, -1.0)
+    k = MU0 / (4 * math.pi)
+    cos_jl = np.cos(th[:, None] - th[None, :])  # (k, k)
+    own = k * (mom[None, None, :] * cos_jl[None, :, :] / r[:, None, :] ** 3).sum(axis=2)
+    b_dot = b_h_t * np.cos(th)[None, :] - own  # (n, k): m_hat_j . B at the marble
+    pref = 3.0 * chi_eff * volume_m3 * mom[None, :] / (4 * math.pi) * sgn / r**4
+    return (pref * b_dot).sum(axis=1)
+
+
+def _vector_force_fn(field_model, volume_m3: float):
+    """``(command, x) -> F_x`` on the axis from the full vector model (nominal parameters)."""
+
+    def fx(command: ActuatorCommand, x_m) -> np.ndarray:
+        x = _as1(x_m)
+        n_mag = field_model.n_magnets
+        angles = list(command.magnet_angles_deg) + [0.0] * (n_mag - len(command.magnet_angles_deg))
+        field_model.set_actuators(command.coil_current_a, angles[:n_mag])
+        pts = np.zeros((len(x), 3))
+        pts[:, 0] = x
+        return field_model.marble_forces(pts, np.full(len(x), volume_m3))[:, 0]
+
+    return fx
+
+
+def _refine_vector(map_, f_des: np.ndarray, x: np.ndarray, first: ActuationResult, iters=4):
+    """Fixed-point correction of the requested force so the vector model gives ``f_des``."""
+    fx = map_.vector_force
+    res = first
+    req = f_des.copy()
+    for _ in range(iters):
+        try:
+            got = fx(res.command, x)
+        except Exception:  # at a magnet: keep the on-axis answer
+            return res
+        err = f_des - got
+        if np.all(np.abs(err) <= 1e-4 * np.maximum(np.abs(f_des), 1e-9)) or res.saturated:
+            break
+        req = req + err
+        res = map_._command_axis(req, x)
+    force = fx(res.command, x)
+    return ActuationResult(res.command, res.saturated, force, res.reason)
+
+
+def _check_model(model: str) -> None:
+    if model not in MAP_MODELS:
+        from sandbox.errors import ParameterError
+
+        raise ParameterError("control.map", model, "", "one of " + ", ".join(MAP_MODELS))
 
 
 @dataclass
@@ -63,6 +167,11 @@ class Setup1Map:
     magnet_x_m: float
     k_t_per_a: float
     max_current_a: float
+    model: str = "paper"
+    vector_force: Callable | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_model(self.model)
 
     def _geom(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         rs = x - self.magnet_x_m
@@ -73,8 +182,16 @@ class Setup1Map:
 
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) this map's model predicts for ``command`` at positions ``x_m``."""
+        if self.model == "vector" and self.vector_force is not None:
+            return self.vector_force(command, x_m)
         r, sign, _ = self._geom(_as1(x_m))
         return self._force(command, r, sign)
+
+    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
+        """Least and greatest force (N, shape (n,)) the current limit allows at ``x_m``."""
+        a = self.force(ActuatorCommand(-self.max_current_a, ()), x_m)
+        b = self.force(ActuatorCommand(self.max_current_a, ()), x_m)
+        return np.minimum(a, b), np.maximum(a, b)
 
     def _force(self, command: ActuatorCommand, r: np.ndarray, sign: np.ndarray) -> np.ndarray:
         b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * r**3)
@@ -82,7 +199,17 @@ class Setup1Map:
         return sign * _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * b / r**4
 
     def command(self, f_des_n, x_m) -> ActuationResult:
-        """Coil current for the desired force (first marble), clipped to +-max_current_a."""
+        """Coil current for the desired force (first marble), clipped to +-max_current_a.
+
+        Eq 8 is already the full on-axis model (Setup 1 keeps the magnet's own field), so
+        ``axis`` is ``paper`` here; ``vector`` refines it on the full vector model.
+        """
+        res = self._command_axis(f_des_n, x_m)
+        if self.model == "vector" and self.vector_force is not None:
+            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
+        return res
+
+    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
         x = _as1(x_m)[:1]
         r, sign, singular = self._geom(x)
@@ -114,9 +241,26 @@ class Setup2Map:
     current_a: float
     angle_min_deg: float = 0.0
     angle_max_deg: float = 180.0
+    model: str = "paper"
+    vector_force: Callable | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_model(self.model)
 
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Force along x (N) predicted by Eq 10's model."""
+        """Force along x (N) predicted by this map's model (Eq 10, on-axis or vector)."""
+        if self.model == "vector" and self.vector_force is not None:
+            return self.vector_force(command, x_m)
+        if self.model != "paper":
+            return axis_force(
+                x_m,
+                [self.magnet_x_m],
+                [self.moment_a_m2],
+                command.magnet_angles_deg[:1],
+                self.b_h_t,
+                self.chi_eff,
+                self.volume_m3,
+            )
         x = _as1(x_m)
         rs = x - self.magnet_x_m
         r = np.maximum(np.abs(rs), R_MIN_M)
@@ -124,8 +268,53 @@ class Setup2Map:
         a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
         return np.where(rs >= 0, 1.0, -1.0) * a * self.b_h_t * c / r**4
 
+    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
+        """Least and greatest force (N, shape (n,)) the angle range allows at ``x_m``."""
+        a = self.force(ActuatorCommand(self.current_a, (self.angle_min_deg,)), x_m)
+        b = self.force(ActuatorCommand(self.current_a, (self.angle_max_deg,)), x_m)
+        return np.minimum(a, b), np.maximum(a, b)
+
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Magnet angle (deg) for the desired force on the first marble."""
+        if self.model == "paper":
+            return self._command_paper(f_des_n, x_m)
+        res = self._command_axis(f_des_n, x_m)
+        if self.model == "vector" and self.vector_force is not None:
+            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
+        return res
+
+    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
+        """On the axis the force is linear in cos(theta): ``F = F(90 deg) + cos * slope``."""
+        f = float(_as1(f_des_n)[0])
+        x = _as1(x_m)[:1]
+        rs = float(x[0] - self.magnet_x_m)
+        f90 = float(self._axis(90.0, x)[0])
+        slope = float(self._axis(0.0, x)[0]) - f90
+        singular = abs(rs) < R_MIN_M or slope == 0.0
+        c = (f - f90) / slope if slope else 0.0
+        return self._finish(c, x, singular)
+
+    def _axis(self, theta_deg: float, x: np.ndarray) -> np.ndarray:
+        return axis_force(
+            x,
+            [self.magnet_x_m],
+            [self.moment_a_m2],
+            [theta_deg],
+            self.b_h_t,
+            self.chi_eff,
+            self.volume_m3,
+        )
+
+    def _finish(self, c: float, x: np.ndarray, singular: bool) -> ActuationResult:
+        c_lo = math.cos(math.radians(self.angle_max_deg))
+        c_hi = math.cos(math.radians(self.angle_min_deg))
+        cc = min(max(c, c_lo), c_hi) if math.isfinite(c) else 0.0
+        cmd = ActuatorCommand(self.current_a, (math.degrees(math.acos(cc)),))
+        sat = singular or cc != c
+        reason = "singular" if singular else ("angle_limit" if cc != c else "")
+        return ActuationResult(cmd, sat, self.force(cmd, x), reason)
+
+    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
         x = _as1(x_m)[:1]
         rs = float(x[0] - self.magnet_x_m)
@@ -165,6 +354,11 @@ class Setup3Map:
     current_a: float
     angle_min_deg: float = 0.0
     angle_max_deg: float = 90.0
+    model: str = "paper"
+    vector_force: Callable | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_model(self.model)
 
     def _r(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         r1 = x - self.magnet1_x_m
@@ -179,8 +373,71 @@ class Setup3Map:
 
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) predicted by Eq 11."""
+        if self.model == "vector" and self.vector_force is not None:
+            return self.vector_force(command, x_m)
+        if self.model != "paper":
+            return self._axis(command.magnet_angles_deg[:2], x_m)
         r1, r2, _ = self._r(_as1(x_m))
         return self._force(command, r1, r2)
+
+    def _axis(self, angles_deg, x_m) -> np.ndarray:
+        return axis_force(
+            x_m,
+            [self.magnet1_x_m, self.magnet2_x_m],
+            [self.moment_a_m2] * 2,
+            angles_deg,
+            self.b_h_t,
+            self.chi_eff,
+            self.volume_m3,
+        )
+
+    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
+        """Least and greatest force (N, shape (n,)) over the corners of the angle box."""
+        lo, hi = self.angle_min_deg, self.angle_max_deg
+        fs = np.array(
+            [
+                self.force(ActuatorCommand(self.current_a, a), x_m)
+                for a in ((lo, hi), (hi, lo), (lo, lo), (hi, hi))
+            ]
+        )
+        return fs.min(axis=0), fs.max(axis=0)
+
+    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
+        """Eq 12's choice (hold the magnet that pushes the desired way at angle_min), then
+        solve the full on-axis model for the other magnet's cosine."""
+        f = float(_as1(f_des_n)[0])
+        x = _as1(x_m)[:1]
+        _, _, singular = self._r(x)
+        lo, hi = self.angle_min_deg, self.angle_max_deg
+        c_lo, c_hi = math.cos(math.radians(hi)), math.cos(math.radians(lo))
+        f0 = float(self._axis((lo, lo), x)[0])
+        free = 1 if f >= f0 else 0  # index of the magnet that turns
+
+        def g(c: float) -> float:
+            ang = [lo, lo]
+            ang[free] = math.degrees(math.acos(min(max(c, -1.0), 1.0)))
+            return float(self._axis(ang, x)[0])
+
+        fa, fb = g(c_lo), g(c_hi)
+        c = c_lo + (f - fa) * (c_hi - c_lo) / (fb - fa) if fb != fa else c_hi
+        if lo != 0.0 and math.isfinite(c):  # not exactly linear then: two secant steps
+            for _ in range(2):
+                cc = min(max(c, c_lo), c_hi)
+                gc = g(cc)
+                c2 = cc + 1e-3 * (c_hi - c_lo)
+                dg = (g(c2) - gc) / (c2 - cc)
+                if dg == 0:
+                    break
+                c = cc + (f - gc) / dg
+        if not math.isfinite(c):
+            c, singular = c_hi, True
+        cc = min(max(c, c_lo), c_hi)
+        clipped = cc != c
+        ang = [lo, lo]
+        ang[free] = math.degrees(math.acos(cc))
+        cmd = ActuatorCommand(self.current_a, (ang[0], ang[1]))
+        reason = "singular" if singular else ("angle_limit" if clipped else "")
+        return ActuationResult(cmd, singular or clipped, self.force(cmd, x), reason)
 
     def _force(self, command: ActuatorCommand, r1, r2) -> np.ndarray:
         c1, c2 = (math.cos(math.radians(t)) for t in command.magnet_angles_deg[:2])
@@ -188,6 +445,14 @@ class Setup3Map:
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles (deg) of both magnets for the desired force on the first marble."""
+        if self.model == "paper":
+            return self._command_paper(f_des_n, x_m)
+        res = self._command_axis(f_des_n, x_m)
+        if self.model == "vector" and self.vector_force is not None:
+            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
+        return res
+
+    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
         x = _as1(x_m)[:1]
         r1a, r2a, singular = self._r(x)
@@ -238,6 +503,40 @@ class TwoMarbleMap:
     angle_min_deg: float = 0.0
     angle_max_deg: float = 180.0
     max_condition: float = 1e6
+    model: str = "paper"
+    vector_force: Callable | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_model(self.model)
+
+    def _axis(self, cosines, x_m) -> np.ndarray:
+        c = np.clip(np.asarray(cosines, float), -1.0, 1.0)
+        return axis_force(
+            _as1(x_m)[:2],
+            [self.magnet1_x_m, self.magnet2_x_m],
+            [self.moment_a_m2] * 2,
+            np.degrees(np.arccos(c)),
+            self.b_h_t,
+            self.chi_eff,
+            self.volume_m3,
+        )
+
+    def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
+        """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
+
+        The paper's model is linear (``f0 = 0``, Eq 17); the on-axis model is linearised at
+        ``cosines`` (default: both magnets at 90 deg).
+        """
+        if self.model == "paper":
+            return np.zeros(2), self.matrix(x_m)
+        c0 = np.zeros(2) if cosines is None else np.asarray(cosines, float)
+        f0 = self._axis(c0, x_m)
+        jac = np.empty((2, 2))
+        for j in range(2):
+            dc = np.zeros(2)
+            dc[j] = 1e-3 if c0[j] < 0.999 else -1e-3
+            jac[:, j] = (self._axis(c0 + dc, x_m) - f0) / dc[j]
+        return f0 - jac @ c0, jac
 
     def matrix(self, x_m) -> np.ndarray:
         """The 2x2 matrix R of Eq 17 (N per unit cosine) at marble positions ``x_m`` (2,)."""
@@ -252,12 +551,53 @@ class TwoMarbleMap:
         return m
 
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Forces (2,) in N predicted by Eq 16."""
+        """Forces (2,) in N predicted by this map's model (Eq 16, on-axis or vector)."""
         c = np.cos(np.radians(np.asarray(command.magnet_angles_deg[:2], float)))
+        if self.model == "vector" and self.vector_force is not None:
+            return self.vector_force(command, _as1(x_m)[:2])
+        if self.model != "paper":
+            return self._axis(c, x_m)
         return self.matrix(x_m) @ c
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles of both magnets for the desired forces on both marbles."""
+        res = self._command_paper(f_des_n, x_m)
+        if self.model == "paper":
+            return res
+        res = self._command_axis(f_des_n, x_m, res)
+        if self.model == "vector" and self.vector_force is not None:
+            return _refine_vector(self, _as1(f_des_n)[:2], _as1(x_m)[:2], res)
+        return res
+
+    def _command_axis(self, f_des_n, x_m, start: ActuationResult | None = None):
+        """Projected Newton on the on-axis model in the cosines, from the paper's solution."""
+        f = _as1(f_des_n)[:2]
+        x = _as1(x_m)[:2]
+        if start is None:
+            start = self._command_paper(f, x)
+        if start.reason == "singular":
+            return start
+        c_lo = math.cos(math.radians(self.angle_max_deg))
+        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c = np.cos(np.radians(np.asarray(start.command.magnet_angles_deg[:2], float)))
+        want = c.copy()
+        for _ in range(8):
+            f0, jac = self.force_matrix(x, c)
+            try:
+                want = np.linalg.solve(jac, f - f0)
+            except np.linalg.LinAlgError:
+                break
+            c_new = np.clip(want, c_lo, c_hi)
+            if np.max(np.abs(c_new - c)) < 1e-9:
+                c = c_new
+                break
+            c = c_new
+        clipped = bool(np.any(np.abs(want - c) > 1e-9))
+        theta = tuple(float(t) for t in np.degrees(np.arccos(c)))
+        cmd = ActuatorCommand(self.current_a, theta)
+        return ActuationResult(cmd, clipped, self.force(cmd, x), "angle_limit" if clipped else "")
+
+    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = _as1(f_des_n)[:2]
         x = _as1(x_m)[:2]
         singular = any(
@@ -310,16 +650,40 @@ def build_actuation_map(
     mk, c = params.marble, params.coil
     chi, vol = mk.chi_eff, mk.volume_m3
     b_h = c.k_t_per_a * c.fixed_current_a
+    model = params.control.map
+    vf = None
+    if model == "vector" and setup in (1, 2, 3, "two-marbles"):
+        from sandbox.magnetics.model import build_field_model
+
+        vf = _vector_force_fn(
+            build_field_model(params, 3 if setup == "two-marbles" else setup), vol
+        )
     if setup == 1:
         (mag,) = magnet_layout(params, 1)
         return Setup1Map(
-            chi, vol, mag.moment_a_m2, float(mag.position_m[0]), c.k_t_per_a, c.max_current_a
+            chi,
+            vol,
+            mag.moment_a_m2,
+            float(mag.position_m[0]),
+            c.k_t_per_a,
+            c.max_current_a,
+            model,
+            vf,
         )
     if setup == 2:
         (mag,) = magnet_layout(params, 2)
         lo, hi = angle_range_deg or (0.0, 180.0)
         return Setup2Map(
-            chi, vol, mag.moment_a_m2, float(mag.position_m[0]), b_h, c.fixed_current_a, lo, hi
+            chi,
+            vol,
+            mag.moment_a_m2,
+            float(mag.position_m[0]),
+            b_h,
+            c.fixed_current_a,
+            lo,
+            hi,
+            model,
+            vf,
         )
     two_magnets = {3: (Setup3Map, (0.0, 90.0)), "two-marbles": (TwoMarbleMap, (0.0, 180.0))}
     if setup in two_magnets:
@@ -327,7 +691,9 @@ def build_actuation_map(
         lo, hi = angle_range_deg or default_range
         m1, m2 = magnet_layout(params, 3)
         x1, x2 = float(m1.position_m[0]), float(m2.position_m[0])
-        return cls(chi, vol, m1.moment_a_m2, x1, x2, b_h, c.fixed_current_a, lo, hi)
+        amap = cls(chi, vol, m1.moment_a_m2, x1, x2, b_h, c.fixed_current_a, lo, hi)
+        amap.model, amap.vector_force = model, vf
+        return amap
     from sandbox.errors import ParameterError
 
     raise ParameterError("setup", setup, "", "one of 1, 2, 3, two-marbles")
