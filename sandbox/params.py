@@ -573,25 +573,25 @@ class Control(Block):
         0.0,
     )
     lqi_x_max_m: float = p(
-        2e-4,
+        1e-3,
         "m",
         "lqi: position error that costs as much as lqi_f_max_n of force (Bryson's rule)",
-        "chosen: the camera noise, 0.2 mm (tuned, docs/controllers.md)",
+        "chosen: tuned on setup2, two-marbles and mixing-a (docs/controllers.md)",
         0.0,
         1.0,
         True,
     )
     lqi_v_max_m_s: float = p(
-        2e-3,
+        5e-3,
         "m/s",
         "lqi: velocity error scale (Bryson's rule)",
-        "chosen: about half the peak speed of Eq 15",
+        "chosen: about the peak speed of Eq 15",
         0.0,
         10.0,
         True,
     )
     lqi_int_max_m_s: float = p(
-        2e-4,
+        2e-3,
         "m s",
         "lqi: scale of the integrated position error (Bryson's rule)",
         "chosen",
@@ -644,7 +644,7 @@ class Control(Block):
         60,
     )
     mpc_x_scale_m: float = p(
-        2e-4,
+        5e-4,
         "m",
         "mpc: position error scale of the cost",
         "chosen (tuned, docs/controllers.md)",
@@ -662,7 +662,7 @@ class Control(Block):
         True,
     )
     mpc_df_scale_n: float = p(
-        1e-7,
+        3e-8,
         "N",
         "mpc: scale of the force change per tick in the cost",
         "chosen",

@@ -251,7 +251,7 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "pid": _lazy("sandbox.control.statefb", "pid_from_params"),
     "lqi": _lazy("sandbox.control.statefb", "lqi_from_params"),
     "smc": _lazy("sandbox.control.statefb", "smc_from_params"),
-    # MPC_PLACEHOLDER
+    "mpc": _lazy("sandbox.control.mpc", "mpc_from_params"),
 }
 
 

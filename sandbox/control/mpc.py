@@ -1,0 +1,250 @@
+"""Model predictive control over a horizon, with the actuator limits as reachable forces.
+
+Each tick the controller takes the observer's estimate ``(x, v, d)`` (Kalman filter with
+latency compensation by default), reads the reference over the next ``N`` ticks from the
+trajectories (preview), and solves
+
+``min sum_k ((x_k - x_d,k) / x_s)^2 + ((F_k - F_ff,k) / f_s)^2 + ((F_k - F_k-1) / df_s)^2``
+
+over the forces ``F_0 .. F_N-1`` (held over each tick) subject to the marble's model (mass,
+drag, the estimated bias ``d`` as a constant force; exact zero-order hold) and to
+``F_k`` in the force range the actuation map can reach **at the predicted position** ``x_k``
+(``force_bounds`` of the map's own model: the paper's or the model-aware one). For the two
+marbles (Eq 16-18) the decision variables are the magnets' cosines ``C_k`` in their box, with
+``F_k = f0_k + R_k C_k`` at the predicted positions, so the shared field is planned as one.
+
+The problem is a linear least-squares problem with box bounds only, solved exactly by
+``scipy.optimize.lsq_linear`` (bounded-variable least squares): no QP solver is needed for
+box constraints, so the sandbox adds no dependency (OSQP would be the choice with general
+linear constraints). The bounds use the positions predicted by the previous tick's plan
+(the reference on the first tick), which keeps the problem convex.
+
+If the solve fails or returns something non-finite, the tick falls back to a safe command
+(feed-forward plus a PD on the estimate, clipped to the reachable range) and the note
+``mpc_fallback:<why>`` goes to the log's ``reason`` column.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from sandbox.control.controller import ForceRequest
+from sandbox.control.observer import Observer, discrete_model, observer_from_params
+from sandbox.errors import ParameterError
+
+
+def _vec(a) -> np.ndarray:
+    return np.atleast_1d(np.asarray(a, float))
+
+
+class MPC:
+    """Receding-horizon controller for one or two marbles.
+
+    Parameters
+    ----------
+    observer : Observer
+    mass_kg, drag_n_s_per_m : float
+        The nominal marble's model.
+    period_s : float
+        Control period (the camera's frame period), s.
+    horizon : int
+        Ticks predicted (>= 1).
+    x_scale_m, f_scale_n, df_scale_n : float
+        Cost scales: position error (m), departure from the feed-forward (N), force change
+        per tick (N).
+    actuation_map : map with ``force_bounds`` (one marble) or ``force_matrix`` (two)
+    trajectories : sequence of Trajectory
+        One per marble; ``None`` entries fall back to a constant-acceleration extrapolation.
+    n : int
+        Number of controlled marbles (1, or 2 with the two-marble map).
+    """
+
+    def __init__(
+        self,
+        observer: Observer,
+        mass_kg: float,
+        drag_n_s_per_m: float,
+        period_s: float,
+        horizon: int,
+        x_scale_m: float,
+        f_scale_n: float,
+        df_scale_n: float,
+        actuation_map: Any,
+        trajectories: Sequence[Any] = (),
+        n: int = 1,
+        max_iter: int = 50,
+    ):
+        if not (isinstance(horizon, int) and 1 <= horizon <= 60):
+            raise ParameterError(
+                "control.mpc_horizon_steps",
+                horizon,
+                "1",
+                "[1, 60] (longer does not solve in a tick)",
+            )
+        for name, v, unit in (
+            ("control.mpc_x_scale_m", x_scale_m, "m"),
+            ("control.mpc_f_scale_n", f_scale_n, "N"),
+            ("control.mpc_df_scale_n", df_scale_n, "N"),
+            ("camera period", period_s, "s"),
+        ):
+            if not (v > 0 and math.isfinite(v)):
+                raise ParameterError(name, v, unit, "> 0")
+        self.observer = observer
+        self.m, self.c, self.T, self.N = float(mass_kg), float(drag_n_s_per_m), period_s, horizon
+        self.xs, self.fs, self.dfs = x_scale_m, f_scale_n, df_scale_n
+        self.map = actuation_map
+        self.two = n == 2
+        self.n = n
+        self.trajectories = list(trajectories)
+        self.max_iter = max_iter
+        phi, gam = discrete_model(self.m, self.c, period_s, bias=False)
+        # x_k (k = 1..N) = P[k-1] @ z0 + sum_j G[k-1, j] (F_j + d)
+        pw = np.eye(2)
+        self._P = np.empty((horizon, 2))
+        g = np.empty(horizon)
+        for k in range(horizon):
+            g[k] = (pw @ gam)[0]  # effect on x_{k+1} of F_{0} ... shifted below
+            pw = phi @ pw
+            self._P[k] = pw[0]
+        self._G = np.zeros((horizon, horizon))
+        for k in range(horizon):
+            self._G[k, : k + 1] = g[k::-1]
+        self._D = np.eye(horizon) - np.eye(horizon, k=-1)
+        self.reset()
+
+    def reset(self) -> None:
+        self.observer.reset()
+        self._x_pred: np.ndarray | None = None
+        self._f_last = np.zeros(self.n)
+        self._u_prev: np.ndarray | None = None
+        self.estimate = None
+        self.fallbacks = 0
+
+    # -- references ------------------------------------------------------------------------
+    def _refs(self, t_s: float, x_d, v_d, a_d) -> tuple[np.ndarray, np.ndarray]:
+        """Desired x at ticks 1..N (n, N) and feed-forward at ticks 0..N-1 (n, N)."""
+        ks = np.arange(self.N + 1)
+        xr = np.empty((self.n, self.N + 1))
+        ff = np.empty((self.n, self.N + 1))
+        for i in range(self.n):
+            tr = self.trajectories[i] if i < len(self.trajectories) else None
+            if tr is not None:
+                vals = np.array([tr(t_s + k * self.T) for k in ks])
+                xr[i], vv, aa = vals[:, 0], vals[:, 1], vals[:, 2]
+            else:
+                tau = ks * self.T
+                xr[i] = x_d[i] + v_d[i] * tau + 0.5 * a_d[i] * tau**2
+                vv, aa = v_d[i] + a_d[i] * tau, np.full(len(ks), a_d[i])
+            ff[i] = self.c * vv + self.m * aa
+        return xr[:, 1:], ff[:, :-1]
+
+    # -- the problem -----------------------------------------------------------------------
+    def _solve(self, est, xr: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Forces at tick 0 (n,) and the predicted positions (n, N)."""
+        N = self.N
+        xp = self._x_pred if self._x_pred is not None else xr
+        z0 = np.stack([est.x_m, est.v_m_s], axis=1)  # (n, 2)
+        free = z0 @ self._P.T + est.bias_n[:, None] * self._G.sum(axis=1)[None, :]  # (n, N)
+        if not self.two:
+            lo, hi = self.map.force_bounds(xp[0])
+            lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+            G, D = self._G, self._D
+            a = np.vstack([G / self.xs, np.eye(N) / self.fs, D / self.dfs])
+            d0 = np.zeros(N)
+            d0[0] = self._f_last[0]
+            b = np.concatenate([(xr[0] - free[0]) / self.xs, ff[0] / self.fs, d0 / self.dfs])
+            sol = lsq_linear(a, b, bounds=(lo, hi), method="bvls", max_iter=self.max_iter)
+            if sol.status < 1 and sol.status != 0:
+                raise RuntimeError(f"status {sol.status}")
+            f = sol.x[None, :]
+        else:
+            # decision: cosines C_k (2 per tick); F_i,k = f0_i,k + R_k[i] . C_k
+            c_lo = math.cos(math.radians(self.map.angle_max_deg))
+            c_hi = math.cos(math.radians(self.map.angle_min_deg))
+            f0 = np.empty((2, N))
+            M = np.zeros((2, N, 2 * N))
+            c_lin = self._u_prev
+            for k in range(N):
+                ck = None if c_lin is None else c_lin[2 * k : 2 * k + 2]
+                off, R = self.map.force_matrix(xp[:, k], ck)
+                f0[:, k] = off
+                M[:, k, 2 * k : 2 * k + 2] = R
+            rows, rhs = [], []
+            for i in range(2):
+                rows += [self._G @ M[i] / self.xs, M[i] / self.fs, self._D @ M[i] / self.dfs]
+                d0 = np.zeros(N)
+                d0[0] = self._f_last[i]
+                rhs += [
+                    (xr[i] - free[i] - self._G @ f0[i]) / self.xs,
+                    (ff[i] - f0[i]) / self.fs,
+                    (d0 - self._D @ f0[i]) / self.dfs,
+                ]
+            sol = lsq_linear(
+                np.vstack(rows),
+                np.concatenate(rhs),
+                bounds=(np.full(2 * N, c_lo), np.full(2 * N, c_hi)),
+                method="bvls",
+                max_iter=self.max_iter,
+            )
+            u = sol.x
+            self._u_prev = np.concatenate([u[2:], u[-2:]])
+            f = f0 + np.einsum("ikj,j->ik", M, u)
+        if not np.all(np.isfinite(f)):
+            raise FloatingPointError("non-finite plan")
+        x_plan = free + f @ self._G.T
+        return f[:, 0], x_plan
+
+    def _fallback(self, est, ff: np.ndarray, x_d: np.ndarray, v_d: np.ndarray) -> np.ndarray:
+        # feed-forward + a PD at about -6c / -1c, clipped to what the map can reach here
+        f = ff[:, 0] - est.bias_n - 6 * self.c * (est.x_m - x_d) - self.c * (est.v_m_s - v_d)
+        if not self.two:
+            lo, hi = self.map.force_bounds(est.x_m)
+            f = np.clip(f, lo, hi)
+        return np.nan_to_num(f, nan=0.0)
+
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2):
+        est = self.observer.update(t_s, x_m)
+        self.estimate = est
+        x_d, v_d, a_d = _vec(x_d_m), _vec(v_d_m_s), _vec(a_d_m_s2)
+        xr, ff = self._refs(t_s, x_d, v_d, a_d)
+        try:
+            f, plan = self._solve(est, xr, ff)
+        except Exception as e:  # the tick must go on: safe command, say why in the log
+            self.fallbacks += 1
+            self._x_pred = None
+            self._u_prev = None
+            why = type(e).__name__ + (f" {e}" if str(e) else "")
+            return ForceRequest(self._fallback(est, ff, x_d, v_d), f"mpc_fallback:{why[:60]}")
+        # the plan's positions, shifted one tick, bound the next tick's forces
+        self._x_pred = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
+        return f
+
+    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
+        a = np.nan_to_num(_vec(achieved_n), nan=0.0)
+        self.observer.input(a)
+        self._f_last = a
+
+
+def mpc_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> MPC:
+    """``control.kind = mpc`` with the ``control.mpc_*`` settings and its observer."""
+    if actuation_map is None:
+        raise ParameterError("control.kind", "mpc", "", "a scenario with an actuation map")
+    mk, ctl = params.marble, params.control
+    return MPC(
+        observer_from_params(params, n, actuation_map, state_feedback=True),
+        mk.mass_kg,
+        mk.drag_n_s_per_m,
+        1.0 / params.camera.fps,
+        ctl.mpc_horizon_steps,
+        ctl.mpc_x_scale_m,
+        ctl.mpc_f_scale_n,
+        ctl.mpc_df_scale_n,
+        actuation_map,
+        trajectories,
+        n=n,
+    )
