@@ -218,6 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_sweep_parsers = None
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
+    from sandbox.control.bench import add_bench_parser  # issue 16: bench-controllers
+
+    add_bench_parser(sub)
     return ap
 
 
