@@ -130,6 +130,35 @@ class RawObserver:
         return None
 
 
+_ZERO3 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def _ab3(a, b):
+    return tuple(
+        tuple(a[r][0] * b[0][c] + a[r][1] * b[1][c] + a[r][2] * b[2][c] for c in range(3))
+        for r in range(3)
+    )
+
+
+def _abt3(a, b):
+    return tuple(
+        tuple(a[r][0] * b[c][0] + a[r][1] * b[c][1] + a[r][2] * b[c][2] for c in range(3))
+        for r in range(3)
+    )
+
+
+def _add3(a, b):
+    return tuple(tuple(a[r][c] + b[r][c] for c in range(3)) for r in range(3))
+
+
+def _close3(a, b, rel: float = 1e-9) -> bool:
+    return all(
+        abs(a[r][c] - b[r][c]) <= rel * (abs(a[r][r] * a[c][c]) ** 0.5 + 1e-300)
+        for r in range(3)
+        for c in range(3)
+    )
+
+
 class MarbleKalman:
     """Kalman filter on ``[x, v, d]`` per marble with latency compensation.
 
@@ -180,28 +209,40 @@ class MarbleKalman:
         self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.reset()
 
+    # The arithmetic is on Python floats, unrolled for the three states (without the bias
+    # its row and column stay zero): for a 3-state filter numpy's per-call overhead would
+    # dominate the per-tick budget. Once the covariance has converged for a tick spacing it is
+    # frozen (steady-state gain) until the spacing changes (a missing frame).
     def reset(self) -> None:
-        self._z = np.zeros((0, self.k))
-        self._p = np.zeros((self.k, self.k))
+        self._z: list[tuple[float, float, float]] = []  # filtered state at the exposure time
+        self._p = _ZERO3
         self._tau: float | None = None  # exposure time of the filtered state
-        self._inputs: list[tuple[float, np.ndarray]] = []  # (start time, force), in order
+        self._inputs: list[tuple[float, list[float]]] = []  # (start time, force), in order
         self._t_last: float | None = None
+        self._steady: tuple[float, tuple[float, float, float]] | None = None  # (dt, gain)
+        self._p_post = _ZERO3
 
-    def _step(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step(self, dt: float):
         key = round(dt, 12)
         got = self._cache.get(key)
         if got is None:
+            phi3, gam3, q3 = np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3))
             phi, gam = discrete_model(self.m, self.c, dt, self.bias)
-            q = self.q_f * np.outer(gam, gam)
+            phi3[: self.k, : self.k], gam3[: self.k] = phi, gam
+            q3[: self.k, : self.k] = self.q_f * np.outer(gam, gam)
             if self.bias:
-                q[2, 2] += self.q_b * dt
-            got = (phi, gam, q)
+                q3[2, 2] += self.q_b * dt
+            got = (
+                tuple(map(tuple, phi3.tolist())),
+                tuple(gam3.tolist()),
+                tuple(map(tuple, q3.tolist())),
+            )
             if len(self._cache) < 64:
                 self._cache[key] = got
         return got
 
-    def _force(self, t: float, n: int) -> np.ndarray:
-        f = np.zeros(n)
+    def _force(self, t: float, n: int) -> list[float]:
+        f = [0.0] * n
         for t0, u in self._inputs:
             if t0 <= t + 1e-12:
                 f = u
@@ -214,43 +255,81 @@ class MarbleKalman:
         cuts = [t0] + [ti for ti, _ in self._inputs if t0 + 1e-12 < ti < t1 - 1e-12] + [t1]
         return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b - a > 1e-12]
 
-    def _propagate(self, z: np.ndarray, p: np.ndarray | None, t0: float, t1: float):
-        n = len(z)
-        for a, b in self._segments(t0, t1):
+    def _propagate(self, zs, t0: float, t1: float, with_p: bool):
+        n = len(zs)
+        segs = self._segments(t0, t1)
+        for a, b in segs:
             phi, gam, q = self._step(b - a)
-            z = z @ phi.T + np.outer(self._force(a, n), gam)
-            if p is not None:
-                p = phi @ p @ phi.T + q
-        return z, p
+            (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = phi
+            g0, g1, g2 = gam
+            zs = [
+                (
+                    p00 * z0 + p01 * z1 + p02 * z2 + g0 * fi,
+                    p10 * z0 + p11 * z1 + p12 * z2 + g1 * fi,
+                    p20 * z0 + p21 * z1 + p22 * z2 + g2 * fi,
+                )
+                for (z0, z1, z2), fi in zip(zs, self._force(a, n), strict=True)
+            ]
+            if with_p:
+                self._p = _add3(_abt3(_ab3(phi, self._p), phi), q)
+        return zs, segs
 
     def update(self, t_s: float, x_meas_m: Any) -> Estimate:
-        x = np.atleast_1d(np.asarray(x_meas_m, float))
+        xs = [float(v) for v in np.atleast_1d(np.asarray(x_meas_m, float))]
         tau = t_s - self.latency_s
         if self._t_last is not None and t_s < self._t_last:
             raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
-        if self._tau is None or self._z.shape[0] != len(x):
-            self._z = np.zeros((len(x), self.k))
-            self._z[:, 0] = x
-            self._p = np.diag([self.r, (2e-3) ** 2, (3e-7) ** 2][: self.k])
+        if self._tau is None or len(self._z) != len(xs):
+            self._z = [(x, 0.0, 0.0) for x in xs]
+            self._p = ((self.r, 0.0, 0.0), (0.0, 2e-3**2, 0.0), (0.0, 0.0, (3e-7) ** 2 * self.bias))
+            self._steady = None
         else:
-            self._z, self._p = self._propagate(self._z, self._p, self._tau, tau)
-            s = self._p[0, 0] + self.r
-            gain = self._p[:, 0] / s
-            self._z = self._z + np.outer(x - self._z[:, 0], gain)
-            self._p = self._p - np.outer(gain, gain) * s
-            self._p = 0.5 * (self._p + self._p.T)
+            dt = tau - self._tau
+            st = self._steady
+            steady = st is not None and abs(st[0] - dt) < 1e-12
+            self._z, segs = self._propagate(self._z, self._tau, tau, not steady)
+            if steady:
+                k0, k1, k2 = st[1]
+            else:
+                p = self._p
+                s = p[0][0] + self.r
+                k0, k1, k2 = p[0][0] / s, p[1][0] / s, p[2][0] / s
+                new = (
+                    (p[0][0] - k0 * k0 * s, p[0][1] - k0 * k1 * s, p[0][2] - k0 * k2 * s),
+                    (p[1][0] - k1 * k0 * s, p[1][1] - k1 * k1 * s, p[1][2] - k1 * k2 * s),
+                    (p[2][0] - k2 * k0 * s, p[2][1] - k2 * k1 * s, p[2][2] - k2 * k2 * s),
+                )
+                new = tuple(
+                    tuple(0.5 * (new[r][c] + new[c][r]) for c in range(3)) for r in range(3)
+                )
+                # converged for this spacing (one input segment): freeze the gain
+                if len(segs) == 1 and _close3(new, self._p_post):
+                    self._steady = (dt, (k0, k1, k2))
+                else:
+                    self._steady = None
+                self._p = self._p_post = new
+            self._z = [
+                (z0 + k0 * (x - z0), z1 + k1 * (x - z0), z2 + k2 * (x - z0))
+                for (z0, z1, z2), x in zip(self._z, xs, strict=True)
+            ]
         self._tau, self._t_last = tau, t_s
         # forces applied before the exposure are no longer needed (keep the one in force)
         while len(self._inputs) > 1 and self._inputs[1][0] <= tau + 1e-12:
             self._inputs.pop(0)
-        z_now, _ = self._propagate(self._z, None, tau, t_s)
-        d = z_now[:, 2] if self.bias else np.zeros(len(x))
-        return Estimate(z_now[:, 0].copy(), z_now[:, 1].copy(), d.copy())
+        now, _ = self._propagate(self._z, tau, t_s, False)
+        return Estimate(
+            np.array([z[0] for z in now]),
+            np.array([z[1] for z in now]),
+            np.array([z[2] for z in now]),
+        )
 
     def input(self, force_n: Any) -> None:
         if self._t_last is None:
             return
-        f = np.nan_to_num(np.atleast_1d(np.asarray(force_n, float)), nan=0.0)
+        f = [
+            v if math.isfinite(v) else 0.0
+            for v in (float(u) for u in np.atleast_1d(np.asarray(force_n, float)))
+        ]
         if self._inputs and abs(self._inputs[-1][0] - self._t_last) < 1e-12:
             self._inputs[-1] = (self._t_last, f)
         else:
@@ -259,7 +338,7 @@ class MarbleKalman:
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of the filtered state at the last exposure, shape (k, k)."""
-        return self._p.copy()
+        return np.array(self._p)[: self.k, : self.k]
 
 
 def measurement_variance(params) -> float:

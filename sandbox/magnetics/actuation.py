@@ -102,6 +102,31 @@ def axis_force(
     return (pref * b_dot).sum(axis=1)
 
 
+def axis_force_1(x_m: float, magnets, b_h_t: float, chi_eff: float, volume_m3: float) -> float:
+    """:func:`axis_force` at one position, on floats: the maps' fast path (parity-tested).
+
+    ``magnets`` is a sequence of ``(x_j in m, |m_j| in A m^2, cos t_j, sin t_j)``.
+    """
+    k = MU0 / (4 * math.pi)
+    pre = 3.0 * chi_eff * volume_m3 / (4 * math.pi)
+    geo = []
+    for xj, mj, cj, sj in magnets:
+        d = x_m - xj
+        geo.append((1.0 if d >= 0 else -1.0, max(abs(d), R_MIN_M), mj, cj, sj))
+    f = 0.0
+    for sg, r, mj, cj, sj in geo:
+        own = 0.0
+        for _, rl, ml, cl, sl in geo:
+            own += ml * (cj * cl + sj * sl) / (rl * rl * rl)
+        f += pre * mj * sg / (r * r * r * r) * (b_h_t * cj - k * own)
+    return f
+
+
+def _cs(theta_deg: float) -> tuple[float, float]:
+    t = math.radians(theta_deg)
+    return math.cos(t), math.sin(t)
+
+
 def _vector_force_fn(field_model, volume_m3: float):
     """``(command, x) -> F_x`` on the axis from the full vector model (nominal parameters)."""
 
@@ -288,31 +313,22 @@ class Setup2Map:
         f = float(_as1(f_des_n)[0])
         x = _as1(x_m)[:1]
         rs = float(x[0] - self.magnet_x_m)
-        f90 = float(self._axis(90.0, x)[0])
-        slope = float(self._axis(0.0, x)[0]) - f90
+        f90 = self._axis1(0.0, 1.0, float(x[0]))
+        slope = self._axis1(1.0, 0.0, float(x[0])) - f90
         singular = abs(rs) < R_MIN_M or slope == 0.0
         c = (f - f90) / slope if slope else 0.0
-        return self._finish(c, x, singular)
-
-    def _axis(self, theta_deg: float, x: np.ndarray) -> np.ndarray:
-        return axis_force(
-            x,
-            [self.magnet_x_m],
-            [self.moment_a_m2],
-            [theta_deg],
-            self.b_h_t,
-            self.chi_eff,
-            self.volume_m3,
-        )
-
-    def _finish(self, c: float, x: np.ndarray, singular: bool) -> ActuationResult:
         c_lo = math.cos(math.radians(self.angle_max_deg))
         c_hi = math.cos(math.radians(self.angle_min_deg))
         cc = min(max(c, c_lo), c_hi) if math.isfinite(c) else 0.0
         cmd = ActuatorCommand(self.current_a, (math.degrees(math.acos(cc)),))
         sat = singular or cc != c
         reason = "singular" if singular else ("angle_limit" if cc != c else "")
-        return ActuationResult(cmd, sat, self.force(cmd, x), reason)
+        force = np.array([self._axis1(cc, math.sqrt(max(1.0 - cc * cc, 0.0)), float(x[0]))])
+        return ActuationResult(cmd, sat, force, reason)
+
+    def _axis1(self, cos_t: float, sin_t: float, x: float) -> float:
+        mags = ((self.magnet_x_m, self.moment_a_m2, cos_t, sin_t),)
+        return axis_force_1(x, mags, self.b_h_t, self.chi_eff, self.volume_m3)
 
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
@@ -410,13 +426,16 @@ class Setup3Map:
         _, _, singular = self._r(x)
         lo, hi = self.angle_min_deg, self.angle_max_deg
         c_lo, c_hi = math.cos(math.radians(hi)), math.cos(math.radians(lo))
-        f0 = float(self._axis((lo, lo), x)[0])
+        xf = float(x[0])
+        held = _cs(lo)
+        f0 = self._axis1((held, held), xf)
         free = 1 if f >= f0 else 0  # index of the magnet that turns
 
         def g(c: float) -> float:
-            ang = [lo, lo]
-            ang[free] = math.degrees(math.acos(min(max(c, -1.0), 1.0)))
-            return float(self._axis(ang, x)[0])
+            c = min(max(c, -1.0), 1.0)
+            cs = [held, held]
+            cs[free] = (c, math.sqrt(max(1.0 - c * c, 0.0)))
+            return self._axis1(cs, xf)
 
         fa, fb = g(c_lo), g(c_hi)
         c = c_lo + (f - fa) * (c_hi - c_lo) / (fb - fa) if fb != fa else c_hi
@@ -437,7 +456,15 @@ class Setup3Map:
         ang[free] = math.degrees(math.acos(cc))
         cmd = ActuatorCommand(self.current_a, (ang[0], ang[1]))
         reason = "singular" if singular else ("angle_limit" if clipped else "")
-        return ActuationResult(cmd, singular or clipped, self.force(cmd, x), reason)
+        return ActuationResult(cmd, singular or clipped, np.array([g(cc)]), reason)
+
+    def _axis1(self, cs, x: float) -> float:
+        (c1, s1), (c2, s2) = cs
+        mags = (
+            (self.magnet1_x_m, self.moment_a_m2, c1, s1),
+            (self.magnet2_x_m, self.moment_a_m2, c2, s2),
+        )
+        return axis_force_1(x, mags, self.b_h_t, self.chi_eff, self.volume_m3)
 
     def _force(self, command: ActuatorCommand, r1, r2) -> np.ndarray:
         c1, c2 = (math.cos(math.radians(t)) for t in command.magnet_angles_deg[:2])
@@ -510,16 +537,45 @@ class TwoMarbleMap:
         _check_model(self.model)
 
     def _axis(self, cosines, x_m) -> np.ndarray:
-        c = np.clip(np.asarray(cosines, float), -1.0, 1.0)
-        return axis_force(
-            _as1(x_m)[:2],
-            [self.magnet1_x_m, self.magnet2_x_m],
-            [self.moment_a_m2] * 2,
-            np.degrees(np.arccos(c)),
-            self.b_h_t,
-            self.chi_eff,
-            self.volume_m3,
+        c1, c2 = (min(max(float(c), -1.0), 1.0) for c in cosines[:2])
+        mags = (
+            (self.magnet1_x_m, self.moment_a_m2, c1, math.sqrt(1.0 - c1 * c1)),
+            (self.magnet2_x_m, self.moment_a_m2, c2, math.sqrt(1.0 - c2 * c2)),
         )
+        return np.array(
+            [
+                axis_force_1(float(x), mags, self.b_h_t, self.chi_eff, self.volume_m3)
+                for x in _as1(x_m)[:2]
+            ]
+        )
+
+    def _axis_terms(self, x: np.ndarray):
+        """On the axis ``F = R C + f_self + w cos(t1 - t2)`` (Eq 16 plus the magnets' fields).
+
+        ``R`` (Eq 17, lists) and ``f_self`` (each magnet's own field, always attracting) and
+        ``w`` (the other magnet's field) depend only on the positions; ``cos(t1 - t2) = c1 c2
+        + s1 s2`` with ``s = sqrt(1 - c^2)`` (angles in [0, 180] deg).
+        """
+        k = MU0 / (4 * math.pi)
+        mom = self.moment_a_m2
+        pre = 3.0 * self.chi_eff * self.volume_m3 * mom / (4 * math.pi)
+        rr, fs, ws = [], [], []
+        for xi in x.tolist():
+            d1, d2 = xi - self.magnet1_x_m, xi - self.magnet2_x_m
+            r1, r2 = max(abs(d1), R_MIN_M), max(abs(d2), R_MIN_M)
+            p1 = pre * (1.0 if d1 >= 0 else -1.0) / r1**4
+            p2 = pre * (1.0 if d2 >= 0 else -1.0) / r2**4
+            rr.append((self.b_h_t * p1, self.b_h_t * p2))
+            fs.append(-k * mom * (p1 / r1**3 + p2 / r2**3))
+            ws.append(-k * mom * (p1 / r2**3 + p2 / r1**3))
+        return rr, fs, ws
+
+    @staticmethod
+    def _gamma(c1: float, c2: float) -> tuple[float, float, float]:
+        """``cos(t1 - t2)`` and its derivatives in c1, c2 (sines floored at 1e-9)."""
+        s1 = max(math.sqrt(max(1.0 - c1 * c1, 0.0)), 1e-9)
+        s2 = max(math.sqrt(max(1.0 - c2 * c2, 0.0)), 1e-9)
+        return c1 * c2 + s1 * s2, c2 - s2 * c1 / s1, c1 - s1 * c2 / s2
 
     def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
         """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
@@ -529,14 +585,14 @@ class TwoMarbleMap:
         """
         if self.model == "paper":
             return np.zeros(2), self.matrix(x_m)
-        c0 = np.zeros(2) if cosines is None else np.asarray(cosines, float)
-        f0 = self._axis(c0, x_m)
-        jac = np.empty((2, 2))
-        for j in range(2):
-            dc = np.zeros(2)
-            dc[j] = 1e-3 if c0[j] < 0.999 else -1e-3
-            jac[:, j] = (self._axis(c0 + dc, x_m) - f0) / dc[j]
-        return f0 - jac @ c0, jac
+        c1, c2 = (0.0, 0.0) if cosines is None else (float(cosines[0]), float(cosines[1]))
+        rr, fs, ws = self._axis_terms(_as1(x_m)[:2])
+        g, g1, g2 = self._gamma(c1, c2)
+        jac = np.array([[r[0] + w * g1, r[1] + w * g2] for r, w in zip(rr, ws, strict=True)])
+        f_at = np.array(
+            [r[0] * c1 + r[1] * c2 + f + w * g for r, f, w in zip(rr, fs, ws, strict=True)]
+        )
+        return f_at - jac @ np.array([c1, c2]), jac
 
     def matrix(self, x_m) -> np.ndarray:
         """The 2x2 matrix R of Eq 17 (N per unit cosine) at marble positions ``x_m`` (2,)."""
@@ -579,23 +635,36 @@ class TwoMarbleMap:
             return start
         c_lo = math.cos(math.radians(self.angle_max_deg))
         c_hi = math.cos(math.radians(self.angle_min_deg))
-        c = np.cos(np.radians(np.asarray(start.command.magnet_angles_deg[:2], float)))
-        want = c.copy()
-        for _ in range(8):
-            f0, jac = self.force_matrix(x, c)
-            try:
-                want = np.linalg.solve(jac, f - f0)
-            except np.linalg.LinAlgError:
+        c1, c2 = (math.cos(math.radians(t)) for t in start.command.magnet_angles_deg[:2])
+        rr, fs, ws = self._axis_terms(x)
+        (ra, rb), (rc, rd) = rr
+        f1, f2 = float(f[0]), float(f[1])
+        want1, want2 = c1, c2
+        for _ in range(12):
+            g, g1, g2 = self._gamma(c1, c2)
+            e1 = f1 - (ra * c1 + rb * c2 + fs[0] + ws[0] * g)
+            e2 = f2 - (rc * c1 + rd * c2 + fs[1] + ws[1] * g)
+            j11, j12 = ra + ws[0] * g1, rb + ws[0] * g2
+            j21, j22 = rc + ws[1] * g1, rd + ws[1] * g2
+            det = j11 * j22 - j12 * j21
+            if det == 0.0 or not math.isfinite(det):
                 break
-            c_new = np.clip(want, c_lo, c_hi)
-            if np.max(np.abs(c_new - c)) < 1e-9:
-                c = c_new
+            d1 = (j22 * e1 - j12 * e2) / det
+            d2 = (j11 * e2 - j21 * e1) / det
+            want1, want2 = c1 + d1, c2 + d2
+            n1, n2 = min(max(want1, c_lo), c_hi), min(max(want2, c_lo), c_hi)
+            done = abs(n1 - c1) < 1e-12 and abs(n2 - c2) < 1e-12
+            c1, c2 = n1, n2
+            if done:
                 break
-            c = c_new
-        clipped = bool(np.any(np.abs(want - c) > 1e-9))
-        theta = tuple(float(t) for t in np.degrees(np.arccos(c)))
+        clipped = abs(want1 - c1) > 1e-9 or abs(want2 - c2) > 1e-9
+        theta = (math.degrees(math.acos(c1)), math.degrees(math.acos(c2)))
         cmd = ActuatorCommand(self.current_a, theta)
-        return ActuationResult(cmd, clipped, self.force(cmd, x), "angle_limit" if clipped else "")
+        g = self._gamma(c1, c2)[0]
+        force = np.array(
+            [ra * c1 + rb * c2 + fs[0] + ws[0] * g, rc * c1 + rd * c2 + fs[1] + ws[1] * g]
+        )
+        return ActuationResult(cmd, clipped, force, "angle_limit" if clipped else "")
 
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = _as1(f_des_n)[:2]

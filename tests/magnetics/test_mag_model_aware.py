@@ -105,3 +105,20 @@ def test_unknown_map_model_is_a_parameter_error():
 
     with pytest.raises(ParameterError, match="control.map"):
         override(default_params(), {"control.map": "exact"})
+
+
+def test_scalar_fast_path_matches_the_vectorised_reference():
+    from sandbox.magnetics.actuation import axis_force_1
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        k = int(rng.integers(1, 3))
+        xm = rng.uniform(-0.1, 0.1, k)
+        mom = rng.uniform(0.5, 3.0, k)
+        ang = rng.uniform(0, 180, k)
+        x = float(rng.uniform(-0.08, 0.08))
+        b = float(rng.uniform(-3e-3, 3e-3))
+        mags = [(a, m, np.cos(np.radians(t)), np.sin(np.radians(t)))
+                for a, m, t in zip(xm, mom, ang, strict=True)]
+        ref = axis_force([x], xm, mom, ang, b, 1.0, 1.4e-8)[0]
+        assert axis_force_1(x, mags, b, 1.0, 1.4e-8) == pytest.approx(ref, rel=1e-12, abs=1e-20)
