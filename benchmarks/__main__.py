@@ -49,6 +49,9 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
         res["tracker"] = {"skipped": str(e)}
     res["render"] = bench_render.run(r, frames=3 if quick else 200)
     res["tick"] = bench_tick.run(r, ticks=20 if quick else 2000)
+    from benchmarks import bench_controllers  # issue 16
+
+    res["controllers"] = bench_controllers.run(1 if quick else 3, ticks=5 if quick else 600)
     if with_sweep:
         try:
             sweep = importlib.import_module("benchmarks.bench_sweep")
@@ -220,6 +223,11 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
     if "sweep" in res:
         for k, v in res["sweep"].items():
             rows.append(["sweep", k, str(v), "", "-"])
+    from benchmarks.bench_controllers import target_us  # issue 16
+
+    for k, v in res.get("controllers", {}).items():
+        t = target_us(k)
+        rows.append(_row("16", f"tick {k.replace('_us', '')}, us", v, ".1f", f"<= {t:g}", v <= t))
     return rows
 
 

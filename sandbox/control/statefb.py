@@ -27,6 +27,8 @@ from sandbox.errors import ParameterError
 
 
 def _vec(a) -> np.ndarray:
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
+        return a
     return np.atleast_1d(np.asarray(a, float))
 
 
@@ -78,17 +80,21 @@ class StateFeedback:
             if dt < 0:
                 raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_prev:g}")
             step = e * dt
-            if self._excess.shape == e.shape:
-                deeper = (self.ki_eff * step) * self._excess > 0
-                step = np.where(deeper, 0.0, step)
+            if self._excess.shape == e.shape and self._excess.any():
+                # integrating would push the request further past what the actuator delivers
+                step = np.where((self.ki_eff * step) * self._excess > 0, 0.0, step)
             self.integral = self.integral + step
-            if math.isfinite(self.integral_limit_n):
-                with np.errstate(divide="ignore"):
-                    lim = np.where(
-                        self.ki_eff != 0, self.integral_limit_n / np.abs(self.ki_eff), np.inf
-                    )
-                self.integral = np.clip(self.integral, -lim, lim)
+            lim = self._limit()
+            if lim is not None:
+                self.integral = np.minimum(np.maximum(self.integral, -lim), lim)
         self._t_prev = t_s
+
+    def _limit(self) -> float | None:
+        """``integral_limit_n / |ki|`` in m s (None: no clamp), for the current gain."""
+        ki = float(self.ki_eff[0])
+        if not math.isfinite(self.integral_limit_n) or ki == 0.0:
+            return None
+        return self.integral_limit_n / abs(ki)
 
     def law(self, t_s: float, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         """Feedback force (N) from the error, its rate and ``self.integral``."""
@@ -112,7 +118,8 @@ class StateFeedback:
         a = _vec(achieved_n)
         self.observer.input(a)
         if not saturated:
-            self._excess = np.zeros_like(d)
+            if self._excess.shape != d.shape or self._excess.any():
+                self._excess = np.zeros_like(d)
             return
         ex = d - a
         self._excess = np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0)
