@@ -316,6 +316,21 @@ def markdown(summary: Sequence[dict[str, Any]], title: str) -> str:
 
 def plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
     """MAE p50 (whisker to p95) per controller, one panel per condition, scenarios grouped."""
+    return _plot(summary, path)
+
+
+def load_summary(path: str | Path) -> list[dict[str, Any]]:
+    """Read a ``summary.csv`` back (numbers as floats)."""
+    with Path(path).open() as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        for k, v in r.items():
+            if k not in ("scenario", "condition", "controller"):
+                r[k] = float(v)
+    return rows
+
+
+def _plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
     from sandbox.plots import _plt
 
     plt = _plt()
@@ -323,7 +338,7 @@ def plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
     scen = list(dict.fromkeys(s["scenario"] for s in summary))
     ctls = list(dict.fromkeys(s["controller"] for s in summary))
     fig, axes = plt.subplots(
-        len(conds), 1, figsize=(max(8, 1.6 * len(scen) + 4), 2.8 * len(conds)), squeeze=False
+        len(conds), 1, figsize=(max(8, 1.6 * len(scen) + 4), 2.8 * len(conds) + 0.6), squeeze=False
     )
     w = 0.8 / max(len(ctls), 1)
     for ax, cond in zip(axes[:, 0], conds, strict=True):
@@ -343,14 +358,16 @@ def plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
                 lo.append(0.0)
                 hi.append(max(s["mae_p95_mm"] - y, 0.0) if s else 0.0)
             xs = np.arange(len(scen)) + (j - (len(ctls) - 1) / 2) * w
-            ax.bar(xs, ys, w, yerr=[lo, hi], label=ctl, capsize=2)
+            color = plt.cm.tab20(j % 20)
+            ax.bar(xs, ys, w, yerr=[lo, hi], label=ctl, capsize=2, color=color)
         ax.set_yscale("log")
         ax.set_xticks(np.arange(len(scen)), scen)
         ax.set_ylabel("MAE (mm)")
         ax.set_title(cond)
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0, 0].legend(ncol=min(len(ctls), 6), fontsize=7)
-    fig.tight_layout()
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="upper center", ncol=min(len(ctls), 6), fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.55 / fig.get_size_inches()[1]))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -571,11 +571,13 @@ class TwoMarbleMap:
         return rr, fs, ws
 
     @staticmethod
-    def _gamma(c1: float, c2: float) -> tuple[float, float, float]:
-        """``cos(t1 - t2)`` and its derivatives in c1, c2 (sines floored at 1e-9)."""
-        s1 = max(math.sqrt(max(1.0 - c1 * c1, 0.0)), 1e-9)
-        s2 = max(math.sqrt(max(1.0 - c2 * c2, 0.0)), 1e-9)
-        return c1 * c2 + s1 * s2, c2 - s2 * c1 / s1, c1 - s1 * c2 / s2
+    def _gamma(c1: float, c2: float, floor: float = 1e-9) -> tuple[float, float, float]:
+        """``cos(t1 - t2)`` and its derivatives in c1, c2 (sines floored at ``floor`` in the
+        derivatives: they are singular at 0 and 180 deg)."""
+        s1 = math.sqrt(max(1.0 - c1 * c1, 0.0))
+        s2 = math.sqrt(max(1.0 - c2 * c2, 0.0))
+        f1, f2 = max(s1, floor), max(s2, floor)
+        return c1 * c2 + s1 * s2, c2 - s2 * c1 / f1, c1 - s1 * c2 / f2
 
     def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
         """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
@@ -587,7 +589,9 @@ class TwoMarbleMap:
             return np.zeros(2), self.matrix(x_m)
         c1, c2 = (0.0, 0.0) if cosines is None else (float(cosines[0]), float(cosines[1]))
         rr, fs, ws = self._axis_terms(_as1(x_m)[:2])
-        g, g1, g2 = self._gamma(c1, c2)
+        # a plan over many ticks wants the slope over a range, not the tangent at the
+        # singular ends: sines floored at 0.2 in the derivatives
+        g, g1, g2 = self._gamma(c1, c2, 0.2)
         jac = np.array([[r[0] + w * g1, r[1] + w * g2] for r, w in zip(rr, ws, strict=True)])
         f_at = np.array(
             [r[0] * c1 + r[1] * c2 + f + w * g for r, f, w in zip(rr, fs, ws, strict=True)]
