@@ -37,6 +37,8 @@ from sandbox.control.controller import ForceRequest
 from sandbox.control.observer import Observer, discrete_model, observer_from_params
 from sandbox.errors import ParameterError
 
+MAX_HORIZON = {1: 60, 2: 25}  # ticks, by number of marbles
+
 
 def _vec(a) -> np.ndarray:
     return np.atleast_1d(np.asarray(a, float))
@@ -79,12 +81,16 @@ class MPC:
         n: int = 1,
         max_iter: int = 50,
     ):
-        if not (isinstance(horizon, int) and 1 <= horizon <= 60):
+        # measured (benchmarks/bench_controllers.py, docs/controllers.md): one marble at 60
+        # ticks solves in about 2 ms; two marbles (twice the variables) jump past a 33 ms
+        # tick beyond about 25
+        hmax = MAX_HORIZON[min(n, 2)]
+        if not (isinstance(horizon, int) and 1 <= horizon <= hmax):
             raise ParameterError(
                 "control.mpc_horizon_steps",
                 horizon,
                 "1",
-                "[1, 60] (longer does not solve in a tick)",
+                f"[1, {hmax}] for {n} marble(s) (longer does not solve within a tick)",
             )
         for name, v, unit in (
             ("control.mpc_x_scale_m", x_scale_m, "m"),

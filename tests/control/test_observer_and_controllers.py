@@ -188,3 +188,13 @@ def test_kalman_lowers_setup1_error_under_half_a_mm_of_camera_noise(tmp_path):
                            duration_s=25.0)
         res[kind] = run_scenario(setup1, p, tmp_path / kind, plots=False).metrics["mae_mm"]
     assert res["kalman"] < 0.95 * res["none"]
+
+
+def test_mpc_horizon_that_cannot_be_solved_in_a_tick_is_a_one_line_error(capsys):
+    from sandbox.cli import main
+
+    rc = main(["run", "two-marbles", "--set", "control.kind=mpc", "--set",
+               "control.mpc_horizon_steps=40", "--duration", "1", "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "control.mpc_horizon_steps" in err[0] and "25" in err[0]
