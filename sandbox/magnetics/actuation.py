@@ -621,10 +621,9 @@ class TwoMarbleMap:
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles of both magnets for the desired forces on both marbles."""
-        res = self._command_paper(f_des_n, x_m)
         if self.model == "paper":
-            return res
-        res = self._command_axis(f_des_n, x_m, res)
+            return self._command_paper(f_des_n, x_m)
+        res = self._command_axis(f_des_n, x_m)
         if self.model == "vector" and self.vector_force is not None:
             return _refine_vector(self, _as1(f_des_n)[:2], _as1(x_m)[:2], res)
         return res
@@ -633,16 +632,30 @@ class TwoMarbleMap:
         """Projected Newton on the on-axis model in the cosines, from the paper's solution."""
         f = _as1(f_des_n)[:2]
         x = _as1(x_m)[:2]
-        if start is None:
-            start = self._command_paper(f, x)
-        if start.reason == "singular":
-            return start
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
-        c1, c2 = (math.cos(math.radians(t)) for t in start.command.magnet_angles_deg[:2])
         rr, fs, ws = self._axis_terms(x)
         (ra, rb), (rc, rd) = rr
         f1, f2 = float(f[0]), float(f[1])
+        c_lo = math.cos(math.radians(self.angle_max_deg))
+        c_hi = math.cos(math.radians(self.angle_min_deg))
+        if start is None:
+            # the start: Eq 18 with the magnets' own attraction moved to the right-hand
+            # side (near-singular geometry, or a marble at a magnet, goes the paper's way)
+            det0 = ra * rd - rb * rc
+            frob2 = ra * ra + rb * rb + rc * rc + rd * rd
+            near = any(
+                v - self.magnet1_x_m < R_MIN_M or self.magnet2_x_m - v < R_MIN_M
+                for v in x.tolist()
+            )
+            if near or not (abs(det0) > 0 and frob2 < 0.5 * self.max_condition * abs(det0)):
+                return self._command_paper(f, x)
+            # ... and the other magnet's field with cos(t1 - t2) = 1 (the angles are close)
+            b1, b2 = f1 - fs[0] - ws[0], f2 - fs[1] - ws[1]
+            c1 = min(max((rd * b1 - rb * b2) / det0, c_lo), c_hi)
+            c2 = min(max((ra * b2 - rc * b1) / det0, c_lo), c_hi)
+        else:
+            if start.reason == "singular":
+                return start
+            c1, c2 = (math.cos(math.radians(t)) for t in start.command.magnet_angles_deg[:2])
         want1, want2 = c1, c2
         for _ in range(12):
             g, g1, g2 = self._gamma(c1, c2)
