@@ -134,3 +134,19 @@ def test_force_request_note_reaches_the_log():
     res = run_loop(setup1.make_world(p), Noted(), build_actuation_map(p, 1), [Sine(0.0, 1.0)],
                    duration_s=0.1, period_s=1 / 30)
     assert all("fallback:test" in r["reason"] for r in res.rows)
+
+
+@pytest.mark.parametrize("kind", ["lqi", "mpc"])
+def test_every_scenario_runs_with_the_new_controllers(kind, tmp_path):
+    import json
+
+    from sandbox.tasks import SCENARIOS
+
+    for name in SCENARIOS:
+        out = tmp_path / name
+        rc = main(["run", name, "--set", f"control.kind={kind}", "--set", "control.map=axis",
+                   "--duration", "1.0", "--out", str(out), "--quiet", "--no-plots",
+                   "--screenshots", ""])
+        assert rc == 0, name
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["mae_mm"] is not None and m["mae_mm"] < 5.0, name
