@@ -638,7 +638,8 @@ class Control(Block):
     mpc_horizon_steps: int = p(
         15,
         "1",
-        "mpc: prediction horizon in control ticks (60 keeps the solve well inside 33 ms)",
+        "mpc: prediction horizon in control ticks (two marbles: at most 25, longer does not "
+        "solve within a tick)",
         "chosen: 0.5 s at 30 fps, about the closed-loop time constant",
         1,
         60,
