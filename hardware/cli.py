@@ -89,7 +89,7 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
                    help="probability that a frame is dropped (after ENABLE; 1: no frames)")
     s.add_argument("--speed", type=float, default=1.0, help="world time per real second")
-    s.add_argument("--protocol", type=int, default=None, help=argparse.SUPPRESS)
+    s.add_argument("--protocol", default=None, help=argparse.SUPPRESS)  # tests: any text
     s.set_defaults(func=_cmd_emulate)
 
     s = hsub.add_parser("calibrate-camera",

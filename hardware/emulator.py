@@ -57,7 +57,7 @@ import numpy as np
 
 from hardware.camera import Frame, SyntheticCamera, TcpFrameServer
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
-from hardware.protocol import PROTOCOL_VERSION, LineParser, crc8
+from hardware.protocol import CRC_DIGITS, PROTOCOL_VERSION, LineParser, crc16
 from hardware.tracker import CameraCalibration
 from sandbox.errors import HardwareError, check_range
 from sandbox.magnetics.commands import ActuatorCommand
@@ -83,7 +83,7 @@ class EmulatorOptions:
     disconnect_at_s: float | None = None
     drop_frames: float = 0.0
     speed: float = 1.0
-    protocol: int = PROTOCOL_VERSION
+    protocol: int | str = PROTOCOL_VERSION
     seed: int = 0
     noise_std: float = 2.0
     blur_px: float = 0.7
@@ -214,19 +214,20 @@ class TcpLink:
 class _ProtocolRewrite:
     """Wraps a FirmwareEmulator so that it announces another protocol version (tests)."""
 
-    def __init__(self, emu: FirmwareEmulator, protocol: int):
-        self.emu, self.protocol = emu, int(protocol)
+    def __init__(self, emu: FirmwareEmulator, protocol: int | str):
+        self.emu, self.protocol = emu, str(protocol)
 
     def _fix(self, out: bytes) -> bytes:
-        if self.protocol == PROTOCOL_VERSION or b"proto=" not in out:
+        if self.protocol == str(PROTOCOL_VERSION) or b"proto=" not in out:
             return out
         lines = []
         for line in out.split(b"\n"):
-            if b"proto=" in line and len(line) > 3 and line[-3:-2] == b"*":
-                body = line[:-3].replace(
-                    b"proto=%d" % PROTOCOL_VERSION, b"proto=%d" % self.protocol
+            k = CRC_DIGITS + 1
+            if b"proto=" in line and len(line) > k and line[-k:-k + 1] == b"*":
+                body = line[:-k].replace(
+                    b"proto=%d" % PROTOCOL_VERSION, b"proto=%s" % self.protocol.encode()
                 )
-                line = body + b"*%02X" % crc8(body)
+                line = body + b"*%04X" % crc16(body)
             lines.append(line)
         return b"\n".join(lines)
 

@@ -12,9 +12,9 @@ Examples
 --------
 >>> emu = FirmwareEmulator()
 >>> emu.tick(0.0)
-b'READY fmrig 1.0.0 proto=1 reset=power*76\\n'
->>> emu.feed(b"1 ENABLE*2C\\n") + emu.feed(b"2 SETI 1.000*BF\\n")
-b'1 OK*92\\n2 OK 0.000 90.0 90.0*E2\\n'
+b'READY fmrig 2.0.0 proto=2 reset=power therm=0.000*0228\\n'
+>>> emu.feed(b"1 ENABLE*9233\\n") + emu.feed(b"2 SETI 1.000*CC26\\n")
+b'1 OK*BC06\\n2 OK 0.000 1.000 90.0 90.0*06D4\\n'
 >>> _ = emu.tick(0.010)  # 20 A/s slew limit: 0.2 A after 10 ms
 >>> emu.current_a
 0.2
@@ -27,14 +27,20 @@ import random
 from collections import deque
 from dataclasses import dataclass
 
-from hardware.protocol import PROTOCOL_VERSION, RESET_CAUSES, VERBS, ErrorCode, crc8
+from hardware.protocol import CRC_DIGITS, PROTOCOL_VERSION, RESET_CAUSES, VERBS, ErrorCode, crc16
 from sandbox.errors import ParameterError, check_range
 
 FW_NAME = "fmrig"
-FW_VERSION = "1.0.0"
+FW_VERSION = "2.0.0"
 RX_MAX = 64  # bytes of a line without '\n'; mirrors rig::RX_MAX
 TX_CAP = 256  # bytes of queued output; mirrors rig::TX_CAP
 MAX_TOKENS = 6
+RX_PER_LOOP = 64  # received bytes handled per firmware loop() iteration; mirrors rig::RX_PER_LOOP
+THERMAL_AT_RESET = ("retained", "lost", "cold")
+"""What a reset does to the I^2 t state: ``retained`` (the firmware's .noinit copy was valid:
+external, watchdog or software reset), ``lost`` (its checksum failed, as after power-on: the
+budget is taken as used up and the coil cools down first), ``cold`` (a known-cold coil: a
+fresh emulator, the host tests)."""
 U32 = 0xFFFFFFFF
 SAT = 999_999_999  # fixed-point magnitudes saturate here (always out of range)
 
@@ -175,6 +181,9 @@ class FirmwareEmulator:
         ``tick`` or ``feed``.
     now_ms : int, optional
         Boot time as a raw 32-bit ``millis()`` value (overrides ``now_s``; test vectors).
+    thermal : str
+        The coil's I^2 t state at this first boot, one of :data:`THERMAL_AT_RESET`
+        (default ``cold``: nothing has heated it yet).
     """
 
     def __init__(
@@ -184,8 +193,14 @@ class FirmwareEmulator:
         reset_cause: str = "power",
         now_s: float = 0.0,
         now_ms: int | None = None,
+        thermal: str = "cold",
     ):
         self.config = config or FirmwareConfig()
+        self.on_rx_line = None
+        """Called as ``on_rx_line(line_bytes)`` for every line the firmware received (after
+        any fault injection in front of it), for the emulator's log."""
+        self._used = 0
+        self._thermal = False
         c = self.config
         self._limit_ma = round(c.current_limit_a * 1000)
         self._slew = int(c.slew_a_per_s)  # mA per ms == A per s
@@ -196,32 +211,49 @@ class FirmwareEmulator:
         self._cont_ma = round(c.current_cont_a * 1000)
         self._budget = round(c.thermal_budget_a2s * 1e9)  # mA^2 ms
         self._release = round(c.thermal_budget_a2s * c.thermal_release_frac * 1e9)
-        self.reset(now_s=now_s, now_ms=now_ms, reset_cause=reset_cause)
+        self.reset(now_s=now_s, now_ms=now_ms, reset_cause=reset_cause, thermal=thermal)
 
     # ----------------------------------------------------------------- public API
     def reset(
-        self, *, now_s: float = 0.0, now_ms: int | None = None, reset_cause: str = "software"
+        self,
+        *,
+        now_s: float = 0.0,
+        now_ms: int | None = None,
+        reset_cause: str = "software",
+        thermal: str = "retained",
     ) -> None:
-        """Reboot: every state back to its boot value, banner queued."""
+        """Reboot: every state back to its boot value except the I^2 t budget, banner queued.
+
+        ``thermal`` (one of :data:`THERMAL_AT_RESET`): by default the budget survives the
+        reset as in the firmware's checksummed .noinit copy.
+        """
         if reset_cause not in RESET_CAUSES:
             raise ParameterError("reset_cause", reset_cause, "", ", ".join(RESET_CAUSES))
+        if thermal not in THERMAL_AT_RESET:
+            raise ParameterError("thermal", thermal, "", ", ".join(THERMAL_AT_RESET))
         ms = ms_from_s(now_s) if now_ms is None else now_ms & U32
         self.reset_cause = reset_cause
         self._boot_ms = self._now_ms = self._last_tick_ms = self._last_ok_ms = ms
         self._enabled = False
         self._wdt = False
-        self._thermal = False
         self._rx_error = False
         self._tx_overflow = False
         self._target_ma = 0
         self._actual_ma = 0
         self._angle = [self._ainit, self._ainit]
-        self._used = 0
+        if thermal == "cold":
+            self._used, self._thermal = 0, False
+        elif thermal == "lost":  # unknown: assume a hot coil, let it cool down
+            self._used, self._thermal = self._budget, True
+        # "retained": _used and _thermal as they were
         self._rx = bytearray()
         self._rx_overflow = False
         self._rx_bad_char = False
         self._tx = bytearray()
-        self._emit(f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause}")
+        self._emit(
+            f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause} "
+            f"therm={_fmt_fixed(self._used * 1000 // self._budget, 3)}"
+        )
 
     def tick(self, now_s: float) -> bytes:
         """Advance to ``now_s`` (the caller's monotonic clock, s); return output bytes."""
@@ -233,10 +265,17 @@ class FirmwareEmulator:
         return self._take()
 
     def feed(self, data: bytes) -> bytes:
-        """Bytes from the host, processed at the time of the last tick; return output bytes."""
+        """Bytes from the host, processed at the time of the last tick; return output bytes.
+
+        The output is taken after every byte, as the firmware flushes it, so the 256-byte
+        output limit applies to what one byte produces, never to a whole host write.
+        """
+        out = bytearray()
         for b in data:
             self._feed_byte(b)
-        return self._take()
+            if self._tx:
+                out += self._take()
+        return bytes(out)
 
     @property
     def current_a(self) -> float:
@@ -347,6 +386,8 @@ class FirmwareEmulator:
                 self._rx_error = True
                 self._emit_err(None, ErrorCode.LINE_TOO_LONG)
             elif self._rx:
+                if self.on_rx_line is not None:
+                    self.on_rx_line(bytes(self._rx))
                 self._handle_line(bytes(self._rx), self._rx_bad_char)
             self._rx.clear()
             self._rx_overflow = False
@@ -371,17 +412,18 @@ class FirmwareEmulator:
             if v is not None and v <= 65535:
                 seq = v
         n = len(line)
+        k = CRC_DIGITS
         if (
             bad_char
-            or n < 3
-            or line[n - 3] != 0x2A
-            or any(c not in b"0123456789ABCDEF" for c in line[n - 2 :])
+            or n < k + 1
+            or line[n - k - 1] != 0x2A
+            or any(c not in b"0123456789ABCDEF" for c in line[n - k :])
         ):
             self._rx_error = True
             self._emit_err(seq, ErrorCode.BAD_FRAME)
             return
-        body = line[: n - 3]
-        if crc8(body) != int(line[n - 2 :], 16):
+        body = line[: n - k - 1]
+        if crc16(body) != int(line[n - k :], 16):
             self._rx_error = True
             self._emit_err(seq, ErrorCode.BAD_CHECKSUM)
             return
@@ -395,13 +437,18 @@ class FirmwareEmulator:
             return
         self._dispatch(seq, tokens[1], tokens[2:])
 
-    def _ok(self, seq: int, values: str = "") -> None:
+    def _ok(self, seq: int, values: str = "") -> bool:
         self._last_ok_ms = self._now_ms  # only executed commands feed the watchdog
-        self._emit(f"{seq} OK {values}" if values else f"{seq} OK")
+        return self._emit(f"{seq} OK {values}" if values else f"{seq} OK")
 
     def _ack(self, seq: int) -> None:
+        # applied and target current and both angles: the host checks them against its command
         a1, a2 = self._angle
-        self._ok(seq, f"{_fmt_fixed(self._actual_ma, 3)} {_fmt_fixed(a1, 1)} {_fmt_fixed(a2, 1)}")
+        self._ok(
+            seq,
+            f"{_fmt_fixed(self._actual_ma, 3)} {_fmt_fixed(self._target_ma, 3)} "
+            f"{_fmt_fixed(a1, 1)} {_fmt_fixed(a2, 1)}",
+        )
 
     def _check_current(self, seq: int, ma: int | None) -> bool:
         if ma is None:
@@ -433,7 +480,7 @@ class FirmwareEmulator:
         elif verb == "PING":
             self._ok(seq)
         elif verb == "STATUS":
-            self._ok(
+            emitted = self._ok(
                 seq,
                 f"i={_fmt_fixed(self._actual_ma, 3)} it={_fmt_fixed(self._target_ma, 3)} "
                 f"a1={_fmt_fixed(self._angle[0], 1)} a2={_fmt_fixed(self._angle[1], 1)} "
@@ -441,8 +488,9 @@ class FirmwareEmulator:
                 f"therm={_fmt_fixed(self._used * 1000 // self._budget, 3)} "
                 f"flags={self.flags} up={(self._now_ms - self._boot_ms) & U32}",
             )
-            self._rx_error = False  # reported once, then cleared
-            self._tx_overflow = False
+            if emitted:  # reported once, then cleared; a dropped STATUS reported nothing
+                self._rx_error = False
+                self._tx_overflow = False
         elif verb == "ENABLE":
             self._enabled = True
             self._wdt = False
@@ -499,13 +547,14 @@ class FirmwareEmulator:
         return True
 
     # ------------------------------------------------------------------ output
-    def _emit(self, body: str) -> None:
+    def _emit(self, body: str) -> bool:
         raw = body.encode("ascii")
-        line = raw + b"*%02X\n" % crc8(raw)
+        line = raw + b"*%04X\n" % crc16(raw)
         if len(self._tx) + len(line) > TX_CAP:
             self._tx_overflow = True  # drop the whole line, never half of one
-            return
+            return False
         self._tx += line
+        return True
 
     def _emit_err(self, seq: int | None, code: ErrorCode) -> None:
         self._emit(f"{'!' if seq is None else seq} ERR {int(code)} {code.name}")

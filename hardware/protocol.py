@@ -1,19 +1,22 @@
 """Line protocol between the host and the rig firmware (see ``hardware/PROTOCOL.md``).
 
-Every line is ASCII, ``\\n`` terminated, and ends in ``*XX``: two uppercase hex digits of a
-CRC-8 (polynomial 0x07, init 0x00, no reflection, no final xor; "CRC-8/SMBUS") over every
-byte before the ``*``. This module only frames and parses; it has no I/O and no clock.
+Every line is ASCII, ``\\n`` terminated, and ends in ``*XXXX``: four uppercase hex digits of
+a CRC-16/CCITT-FALSE (polynomial 0x1021, init 0xFFFF, no reflection, no final xor) over every
+byte before the ``*``. Protocol 1 had a CRC-8 that let 0.28 % of single-byte deletions
+through; a CRC-16 detects every error burst up to 16 bits, so every single-byte deletion or
+substitution of a frame (the tests try all of them on recorded traffic). This module only
+frames and parses; it has no I/O and no clock.
 
 Examples
 --------
 >>> encode_command(7, "SETI", "-0.350")
-b'7 SETI -0.350*24\\n'
->>> decode_line(b"7 OK 0.000 90.0 90.0*7E")
-Ok(seq=7, values=('0.000', '90.0', '90.0'))
+b'7 SETI -0.350*8D90\\n'
+>>> decode_line(b"7 OK 0.000 -0.350 90.0 90.0*9589")
+Ok(seq=7, values=('0.000', '-0.350', '90.0', '90.0'))
 >>> parser = LineParser()
->>> parser.feed(b"garbage\\n7 OK*E")
+>>> parser.feed(b"garbage\\n7 OK*9B")
 []
->>> parser.feed(b"6\\n")
+>>> parser.feed(b"9F\\n")
 [Ok(seq=7, values=())]
 >>> parser.bad_frame
 1
@@ -25,8 +28,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-PROTOCOL_VERSION = 1
-"""Protocol version the host speaks; the banner and HELLO report the firmware's."""
+PROTOCOL_VERSION = 2
+"""Protocol version the host speaks; the banner and HELLO report the firmware's.
+
+2: CRC-16 (``*XXXX``) instead of CRC-8, and actuation acks carry the target current too
+(``<seq> OK <applied_a> <target_a> <angle1_deg> <angle2_deg>``) so the host can check that
+the values applied are the values it sent."""
+
+CRC_DIGITS = 4
+"""Hex digits of the checksum after ``*``."""
 
 SEQ_MODULO = 65536
 """Sequence numbers are decimal 0..65535 and wrap to 0."""
@@ -65,24 +75,24 @@ class ProtocolError(ValueError):
         super().__init__(f"{kind}: {line[:80]!r}")
 
 
-def crc8(data: bytes) -> int:
-    """CRC-8/SMBUS of ``data`` (poly 0x07, init 0, no reflection, no xor-out).
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``data`` (poly 0x1021, init 0xFFFF, no reflection, no xor-out).
 
-    >>> hex(crc8(b"123456789"))
-    '0xf4'
+    >>> hex(crc16(b"123456789"))
+    '0x29b1'
     """
-    crc = 0
+    crc = 0xFFFF
     for byte in data:
-        crc ^= byte
+        crc ^= byte << 8
         for _ in range(8):
-            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
     return crc
 
 
 def encode_line(body: str) -> bytes:
-    """Append ``*XX`` and ``\\n`` to a message body (ASCII, without terminator)."""
+    """Append ``*XXXX`` and ``\\n`` to a message body (ASCII, without terminator)."""
     raw = body.encode("ascii")
-    return raw + b"*%02X\n" % crc8(raw)
+    return raw + b"*%04X\n" % crc16(raw)
 
 
 def next_seq(seq: int) -> int:
@@ -142,7 +152,7 @@ class Banner:
 
     fw_name: str
     fw_version: str
-    protocol: int
+    protocol: int | str  # the text of ``proto=`` when it is not a number
     reset_cause: str
     raw: str = field(default="", compare=False, repr=False)
 
@@ -177,13 +187,13 @@ def decode_line(line: bytes) -> Message:
     if line.endswith(b"\r"):
         line = line[:-1]
     star = line.rfind(b"*")
-    if star < 0 or star != len(line) - 3:
+    if star < 0 or star != len(line) - 1 - CRC_DIGITS:
         raise ProtocolError("no_checksum", line)
     hex_digits = line[star + 1 :]
     if any(c not in b"0123456789ABCDEF" for c in hex_digits):
         raise ProtocolError("no_checksum", line)
     body = line[:star]
-    if crc8(body) != int(hex_digits, 16):
+    if crc16(body) != int(hex_digits, 16):
         raise ProtocolError("bad_checksum", line)
     if any(c < 0x20 or c > 0x7E for c in body):
         raise ProtocolError("malformed", line)
@@ -199,7 +209,10 @@ def _decode_tokens(tokens: list[str], text: str) -> Message:
     head = tokens[0]
     if head == "READY":
         kv = dict(t.split("=", 1) for t in tokens[3:] if "=" in t)
-        return Banner(tokens[1], tokens[2], int(kv["proto"]), kv.get("reset", "?"), raw=text)
+        # an unreadable version is still a banner (the host then names what it got)
+        proto = kv.get("proto", "?")
+        protocol: int | str = int(proto) if proto.isascii() and proto.isdigit() else proto
+        return Banner(tokens[1], tokens[2], protocol, kv.get("reset", "?"), raw=text)
     if head == "!":
         if tokens[1] == "ERR":
             return Err(None, int(tokens[2]), tokens[3] if len(tokens) > 3 else "", raw=text)

@@ -1,5 +1,9 @@
 """Turn ``hardware/testvectors/protocol_vectors.json`` into ``build/vectors.inc`` for test_core.
 
+A step's optional ``"reboot": {"cause": ..., "thermal": "retained" | "lost"}`` reboots the
+core at that step's time with its retained thermal copy (``lost``: the copy's checksum broken,
+as after power-on) before the step's tick.
+
 Run by the Makefile: ``python3 gen_vectors.py ../testvectors/protocol_vectors.json
 build/vectors.inc``. Plain standard library, so any python3 works. Strings become C literals
 with octal escapes (rx bytes are latin-1); state values become integers in the core's units
@@ -61,8 +65,15 @@ def main(src: str, dst: str) -> None:
                     fields.append(str(round(float(state[key]) * scale)))
                 else:
                     fields.append("UNCHECKED")
+            reboot = step.get("reboot")
+            if reboot is None:
+                rb = "-1, false"
+            else:
+                rb = f"(int)rig::ResetCause::{CAUSES[reboot['cause']]}, "
+                rb += "true" if reboot.get("thermal", "retained") == "lost" else "false"
             lines.append(
-                f"  {{{step['t_ms']}u, {rx}, {rx_len}, {c_string(expect)}, {', '.join(fields)}}},"
+                f"  {{{step['t_ms']}u, {rx}, {rx_len}, {c_string(expect)}, {', '.join(fields)}, "
+                f"{rb}}},"
             )
         lines.append("};")
         cause = CAUSES[case.get("reset", "power")]

@@ -93,14 +93,31 @@ const char* error_name(ErrorCode code) {
   }
 }
 
-uint8_t crc8(const uint8_t* data, size_t n) {
-  uint8_t crc = 0;
+uint16_t crc16(const uint8_t* data, size_t n) {
+  uint16_t crc = 0xFFFF;
   for (size_t i = 0; i < n; ++i) {
-    crc ^= data[i];
-    for (int b = 0; b < 8; ++b) crc = (crc & 0x80) ? (uint8_t)((crc << 1) ^ 0x07) : (uint8_t)(crc << 1);
+    crc ^= (uint16_t)((uint16_t)data[i] << 8);
+    for (int b = 0; b < 8; ++b)
+      crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
   }
   return crc;
 }
+
+namespace {
+
+constexpr uint32_t RETAINED_MAGIC = 0x464D5254UL;  // "FMRT"
+
+// The checksum over the fields' bytes in a fixed order (no struct padding involved).
+uint16_t retained_check(const Retained& r) {
+  uint8_t b[13];
+  for (int i = 0; i < 4; ++i) b[i] = (uint8_t)(r.magic >> (8 * i));
+  uint64_t u = (uint64_t)r.used;
+  for (int i = 0; i < 8; ++i) b[4 + i] = (uint8_t)(u >> (8 * i));
+  b[12] = r.thermal;
+  return crc16(b, sizeof b);
+}
+
+}  // namespace
 
 // A bounded text builder (no printf: AVR's has no 64-bit and costs flash).
 struct Core::Line {
@@ -160,7 +177,14 @@ Core::Core(const Config& cfg) : cfg_(cfg) {
   clear_output();
 }
 
-void Core::begin(uint32_t now_ms, ResetCause cause) {
+void Core::retain(Retained* out) const {
+  out->magic = RETAINED_MAGIC;
+  out->used = used_;
+  out->thermal = thermal_ ? 1 : 0;
+  out->check = retained_check(*out);
+}
+
+void Core::begin(uint32_t now_ms, ResetCause cause, const Retained* retained) {
   cause_ = cause;
   boot_ms_ = now_ms_ = last_tick_ms_ = last_ok_ms_ = now_ms;
   enabled_ = wdt_ = thermal_ = false;
@@ -168,12 +192,24 @@ void Core::begin(uint32_t now_ms, ResetCause cause) {
   target_ma_ = actual_ma_ = 0;
   angle_[0] = angle_[1] = cfg_.angle_init_ddeg;
   used_ = 0;
+  if (retained) {
+    bool valid = retained->magic == RETAINED_MAGIC && retained->check == retained_check(*retained) &&
+                 retained->used >= 0 && retained->used <= cfg_.thermal_budget && retained->thermal <= 1;
+    if (valid) {
+      used_ = retained->used;
+      thermal_ = retained->thermal != 0;
+    } else {  // unknown (power-on garbage): assume a hot coil and let it cool down
+      used_ = cfg_.thermal_budget;
+      thermal_ = true;
+    }
+  }
   rx_len_ = 0;
   rx_overflow_ = rx_bad_char_ = false;
   clear_output();
   Line l;
   l.str("READY ").str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
   l.str(" reset=").str(reset_cause_name(cause));
+  l.str(" therm=").fixed(used_ * 1000 / cfg_.thermal_budget, 3);
   emit(l);
 }
 
@@ -254,14 +290,18 @@ void Core::handle_line() {
     if (parse_uint(rx_, (size_t)(sp - rx_), &v) && v <= 65535) seq = v;
   }
   size_t n = rx_len_;
-  if (rx_bad_char_ || n < 3 || rx_[n - 3] != '*' || !is_hex_upper(rx_[n - 2]) ||
-      !is_hex_upper(rx_[n - 1])) {
+  bool framed = !rx_bad_char_ && n >= CRC_DIGITS + 1 && rx_[n - CRC_DIGITS - 1] == '*';
+  uint16_t want = 0;
+  for (size_t i = n - CRC_DIGITS; framed && i < n; ++i) {
+    framed = is_hex_upper(rx_[i]);
+    want = (uint16_t)(want * 16 + (framed ? hex_value(rx_[i]) : 0));
+  }
+  if (!framed) {
     rx_error_ = true;
     emit_err(seq, ERR_BAD_FRAME);
     return;
   }
-  uint8_t want = (uint8_t)(hex_value(rx_[n - 2]) * 16 + hex_value(rx_[n - 1]));
-  if (crc8((const uint8_t*)rx_, n - 3) != want) {
+  if (crc16((const uint8_t*)rx_, n - CRC_DIGITS - 1) != want) {
     rx_error_ = true;
     emit_err(seq, ERR_BAD_CHECKSUM);
     return;
@@ -272,7 +312,7 @@ void Core::handle_line() {
     return;
   }
   // Tokenise the body in place on spaces (runs of spaces count as one).
-  rx_[n - 3] = '\0';
+  rx_[n - CRC_DIGITS - 1] = '\0';
   char* tokens[MAX_TOKENS];
   int ntok = 0, extra = 0;
   char* p = rx_;
@@ -403,25 +443,28 @@ void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args)
       l.str(" en=").u64(enabled_ ? 1 : 0).str(" wdt=").u64(wdt_ ? 1 : 0);
       l.str(" therm=").fixed(used_ * 1000 / cfg_.thermal_budget, 3);
       l.str(" flags=").u64(flags()).str(" up=").u64(uptime_ms());
-      ok(seq, &l);
-      rx_error_ = false;  // reported once, then cleared
-      tx_overflow_ = false;
+      if (ok(seq, &l)) {  // reported once, then cleared; a dropped STATUS reported nothing
+        rx_error_ = false;
+        tx_overflow_ = false;
+      }
       break;
     }
   }
 }
 
-void Core::ok(int32_t seq, const Line* values) {
+bool Core::ok(int32_t seq, const Line* values) {
   last_ok_ms_ = now_ms_;  // only executed commands feed the watchdog
   Line l;
   l.i64(seq).str(" OK");
   if (values) l.ch(' ').str(values->buf);
-  emit(l);
+  return emit(l);
 }
 
+// Applied and target current and both angles: the host checks them against what it sent.
 void Core::ack(int32_t seq) {
   Line v;
-  v.fixed(actual_ma_, 3).ch(' ').fixed(angle_[0], 1).ch(' ').fixed(angle_[1], 1);
+  v.fixed(actual_ma_, 3).ch(' ').fixed(target_ma_, 3).ch(' ');
+  v.fixed(angle_[0], 1).ch(' ').fixed(angle_[1], 1);
   ok(seq, &v);
 }
 
@@ -436,21 +479,21 @@ void Core::emit_err(int32_t seq, ErrorCode code) {
   emit(l);
 }
 
-void Core::emit(const Line& line) {
+bool Core::emit(const Line& line) {
   static const char hex[] = "0123456789ABCDEF";
-  uint8_t crc = crc8((const uint8_t*)line.buf, line.len);
-  size_t need = line.len + 4;  // "*XX\n"
+  uint16_t crc = crc16((const uint8_t*)line.buf, line.len);
+  size_t need = line.len + CRC_DIGITS + 2;  // "*XXXX\n"
   if (line.overflow || tx_len_ + need > TX_CAP) {
     tx_overflow_ = true;  // drop the whole line, never half of one
-    return;
+    return false;
   }
   memcpy(tx_ + tx_len_, line.buf, line.len);
   tx_len_ += line.len;
   tx_[tx_len_++] = '*';
-  tx_[tx_len_++] = hex[crc >> 4];
-  tx_[tx_len_++] = hex[crc & 0x0F];
+  for (int shift = 12; shift >= 0; shift -= 4) tx_[tx_len_++] = hex[(crc >> shift) & 0x0F];
   tx_[tx_len_++] = '\n';
   tx_[tx_len_] = '\0';
+  return true;
 }
 
 }  // namespace rig

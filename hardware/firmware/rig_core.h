@@ -15,13 +15,18 @@
 
 namespace rig {
 
-constexpr int PROTOCOL_VERSION = 1;
+constexpr int PROTOCOL_VERSION = 2;
 constexpr const char* FW_NAME = "fmrig";
-constexpr const char* FW_VERSION = "1.0.0";
+constexpr const char* FW_VERSION = "2.0.0";
 constexpr size_t RX_MAX = 64;     // longest accepted line, bytes, without '\n'
 constexpr size_t TX_CAP = 256;    // queued output bytes; a line that does not fit is dropped
 constexpr size_t LINE_MAX = 120;  // longest line the core emits (STATUS is about 90)
 constexpr int MAX_TOKENS = 6;     // "<seq> SET i a1 a2" is 5 tokens
+constexpr size_t CRC_DIGITS = 4;  // "*XXXX": CRC-16/CCITT-FALSE in uppercase hex
+// Received bytes handled per loop() iteration at most, so a flood of input can never starve
+// tick() (watchdog, slew, I^2 t) or the hardware watchdog reset: 64 bytes take 5.6 ms at
+// 115200 baud, and the UART buffer holds 64 more.
+constexpr size_t RX_PER_LOOP = 64;
 
 enum class ResetCause : uint8_t { Power, External, Watchdog, Brownout, Software };
 const char* reset_cause_name(ResetCause cause);
@@ -57,14 +62,30 @@ struct Config {
   int64_t thermal_release = 2000000000LL;  // trip clears at 50 % of the budget
 };
 
-uint8_t crc8(const uint8_t* data, size_t n);
+uint16_t crc16(const uint8_t* data, size_t n);
+
+// Thermal state kept across a reset in RAM the C runtime does not clear (.noinit on AVR):
+// an external (DTR), watchdog or software reset must not hand a hot coil a fresh I^2 t
+// budget. The checksum tells a valid copy from power-on garbage; without a valid copy the
+// core assumes the budget is used up, so the coil cools down (1.39 s at the defaults) before
+// any non-zero current is accepted. Time spent in reset is not credited as cooling.
+struct Retained {
+  uint32_t magic;
+  int64_t used;     // mA^2 ms
+  uint8_t thermal;  // trip active
+  uint16_t check;   // crc16 over the bytes above
+};
 
 class Core {
  public:
   explicit Core(const Config& cfg = Config());
 
-  // Boot: reset every state and queue the READY banner.
-  void begin(uint32_t now_ms, ResetCause cause);
+  // Boot: reset every state and queue the READY banner. With `retained` (the firmware always
+  // passes its .noinit copy) the I^2 t state is restored from it when its checksum holds,
+  // else the budget is taken as used up; nullptr is a known-cold coil (host tests).
+  void begin(uint32_t now_ms, ResetCause cause, const Retained* retained = nullptr);
+  // Copy the thermal state out for the next boot (call after every tick and line).
+  void retain(Retained* out) const;
   // Advance time: watchdog, slew limiter, I^2 t. Call at least every few ms.
   void tick(uint32_t now_ms);
   // One received byte; a complete line is handled at the time of the last tick().
@@ -91,9 +112,9 @@ class Core {
   void dispatch(int32_t seq, const char* verb, int nargs, char* const* args);
   bool may_drive(int32_t seq, int32_t ma);
   void force_zero();
-  void ok(int32_t seq, const Line* values);
+  bool ok(int32_t seq, const Line* values);
   void ack(int32_t seq);
-  void emit(const Line& line);
+  bool emit(const Line& line);
   void emit_err(int32_t seq, ErrorCode code);
 
   Config cfg_;

@@ -37,6 +37,11 @@ Servo servo1, servo2;
 
 }  // namespace
 
+// The I^2 t state across resets: .noinit is not cleared by the C runtime, so an external
+// (DTR auto-reset when the host opens the port), watchdog or software reset finds the last
+// copy; after power-on it is garbage, its checksum fails and the core assumes a hot coil.
+rig::Retained retained __attribute__((section(".noinit")));
+
 // MCUSR survives the reset only until someone clears it; read it before main() (.init3) and
 // disable the hardware watchdog, or a watchdog reset would repeat forever (the timer stays
 // armed at its shortest period after a watchdog reset). Optiboot clears MCUSR itself and
@@ -86,7 +91,8 @@ void setup() {
   pinMode(PWM_PIN, OUTPUT);
   analogWrite(PWM_PIN, 0);
   Serial.begin(115200);
-  core.begin(millis(), reset_cause());
+  core.begin(millis(), reset_cause(), &retained);
+  core.retain(&retained);
   apply_servo(servo1, core.angle_ddeg(1));  // set the pulse before attach: no jump
   apply_servo(servo2, core.angle_ddeg(2));
   servo1.attach(SERVO1_PIN, SERVO_MIN_US, SERVO_MAX_US);
@@ -100,11 +106,15 @@ void setup() {
 void loop() {
   wdt_reset();
   core.tick(millis());
+  core.retain(&retained);
   flush_output();  // "! WDT" / "! THERMAL"
-  while (Serial.available() > 0) {
+  // Bounded: a flood of input must not starve tick() and wdt_reset(); the rest waits in the
+  // UART buffer for the next iteration (or is lost there, which the protocol detects).
+  for (size_t n = 0; n < rig::RX_PER_LOOP && Serial.available() > 0; ++n) {
     core.feed_byte((uint8_t)Serial.read());
     flush_output();  // one line at a time keeps the output buffer small
   }
+  core.retain(&retained);
   apply_current(core.current_ma());
   apply_servo(servo1, core.angle_ddeg(1));
   apply_servo(servo2, core.angle_ddeg(2));

@@ -23,6 +23,8 @@ struct Step {
   size_t rx_len;
   const char* expect;  // every expected line, each '\n' terminated
   int32_t current_ma, target_ma, angle1_ddeg, angle2_ddeg, enabled, wdt, thermal;
+  int reboot_cause;     // -1: none; else reboot (a rig::ResetCause) before this step's tick
+  bool retained_lost;  // the reboot finds the retained thermal copy corrupted
 };
 
 struct Case {
@@ -50,22 +52,53 @@ int hex_nibble(int c) {
   return -1;
 }
 
+// The firmware flushes its output after every received byte (rig_firmware.ino), so the
+// runners collect it byte by byte too: the output limit applies to what one byte produces.
+struct Collected {
+  char buf[8192];
+  size_t len = 0;
+  void take(rig::Core& core) {
+    for (size_t i = 0; i < core.output_len() && len + 1 < sizeof buf; ++i) buf[len++] = core.output()[i];
+    buf[len] = '\0';
+    core.clear_output();
+  }
+};
+
+void reboot(rig::Core& core, uint32_t t, rig::ResetCause cause, bool lost) {
+  rig::Retained r;
+  core.retain(&r);
+  if (lost) r.check ^= 0x5A5A;
+  core.begin(t, cause, &r);
+}
+
 int replay() {
   rig::Core core;
   core.begin(0, rig::ResetCause::Power);
   static char buf[4096];
+  static Collected out;
   while (fgets(buf, sizeof buf, stdin)) {
     char* p = buf;
-    uint32_t t = (uint32_t)strtoul(p, &p, 10);
-    core.tick(t);
-    while (*p == ' ') ++p;
-    while (hex_nibble(p[0]) >= 0 && hex_nibble(p[1]) >= 0) {
-      core.feed_byte((uint8_t)(hex_nibble(p[0]) * 16 + hex_nibble(p[1])));
-      p += 2;
+    out.len = 0;
+    if (*p == 'R') {  // "R <t_ms> <cause 0..4> <lost 0/1>": reboot with the retained copy
+      ++p;
+      uint32_t t = (uint32_t)strtoul(p, &p, 10);
+      int cause = (int)strtol(p, &p, 10);
+      int lost = (int)strtol(p, &p, 10);
+      reboot(core, t, (rig::ResetCause)cause, lost != 0);
+      out.take(core);
+    } else {
+      uint32_t t = (uint32_t)strtoul(p, &p, 10);
+      core.tick(t);
+      out.take(core);
+      while (*p == ' ') ++p;
+      while (hex_nibble(p[0]) >= 0 && hex_nibble(p[1]) >= 0) {
+        core.feed_byte((uint8_t)(hex_nibble(p[0]) * 16 + hex_nibble(p[1])));
+        out.take(core);
+        p += 2;
+      }
     }
-    if (core.output_len() == 0) printf("-");
-    for (size_t i = 0; i < core.output_len(); ++i) printf("%02x", (uint8_t)core.output()[i]);
-    core.clear_output();
+    if (out.len == 0) printf("-");
+    for (size_t i = 0; i < out.len; ++i) printf("%02x", (uint8_t)out.buf[i]);
     printf(" %ld %ld %ld %ld %d %d %d %" PRId64 "\n", (long)core.current_ma(),
            (long)core.target_ma(), (long)core.angle_ddeg(1), (long)core.angle_ddeg(2),
            core.enabled() ? 1 : 0, core.watchdog_tripped() ? 1 : 0,
@@ -85,15 +118,25 @@ int main(int argc, char** argv) {
     core.begin(c.boot_ms, c.cause);
     for (size_t i = 0; i < c.n_steps; ++i, ++n_steps) {
       const Step& s = c.steps[i];
+      static Collected out;
+      out.len = 0;
+      out.buf[0] = '\0';
+      if (s.reboot_cause >= 0) {
+        reboot(core, s.t_ms, (rig::ResetCause)s.reboot_cause, s.retained_lost);
+        out.take(core);
+      }
       core.tick(s.t_ms);
-      for (size_t k = 0; s.rx && k < s.rx_len; ++k) core.feed_byte((uint8_t)s.rx[k]);
+      out.take(core);
+      for (size_t k = 0; s.rx && k < s.rx_len; ++k) {
+        core.feed_byte((uint8_t)s.rx[k]);
+        out.take(core);
+      }
       size_t want_len = strlen(s.expect);
-      if (core.output_len() != want_len || memcmp(core.output(), s.expect, want_len) != 0) {
+      if (out.len != want_len || memcmp(out.buf, s.expect, want_len) != 0) {
         printf("FAIL %s step %zu (t=%lu ms):\n  got:      [%s]\n  expected: [%s]\n", c.name, i,
-               (unsigned long)s.t_ms, core.output(), s.expect);
+               (unsigned long)s.t_ms, out.buf, s.expect);
         ++failures;
       }
-      core.clear_output();
       check(c, i, "current_ma", s.current_ma, core.current_ma());
       check(c, i, "target_ma", s.target_ma, core.target_ma());
       check(c, i, "angle1_ddeg", s.angle1_ddeg, core.angle_ddeg(1));

@@ -28,7 +28,12 @@ def run_python_case(case: dict) -> list[str]:
     emu = FirmwareEmulator(reset_cause=case.get("reset", "power"), now_ms=case.get("boot_ms", 0))
     problems = []
     for k, step in enumerate(case["steps"]):
-        out = emu.tick_ms(step["t_ms"])
+        out = b""
+        if "reboot" in step:
+            rb = step["reboot"]
+            emu.reset(now_ms=step["t_ms"], reset_cause=rb["cause"],
+                      thermal=rb.get("thermal", "retained"))
+        out += emu.tick_ms(step["t_ms"])
         if "rx" in step:
             out += emu.feed(step["rx"].encode("latin-1"))
         got = out.decode("latin-1").splitlines()
@@ -45,7 +50,7 @@ def test_vectors_cover_the_required_behaviours():
     text = VECTORS.read_text()
     for needle in (
         "READY fmrig",
-        "OK fmrig 1.0.0 proto=1",
+        "OK fmrig 2.0.0 proto=2",
         "1 ENABLE*",
         "ERR 4 OUT_OF_RANGE",
         "ERR 1 BAD_CHECKSUM",
@@ -61,6 +66,8 @@ def test_vectors_cover_the_required_behaviours():
         "watchdog_trip_at_250_ms",
         "slew_limit_20_a_per_s",
         "thermal_trip_and_cool_down",
+        "thermal_budget_survives_a_reset",
+        "thermal_state_lost_at_power_on_cools_down_first",
     } <= names
 
 
@@ -188,7 +195,7 @@ def test_cpp_core_equals_python_emulator_on_random_traffic(core_exe, seed):
 # ---------------------------------------------------------------- emulator extras
 def test_emulator_exposes_applied_outputs_in_si():
     emu = FirmwareEmulator(now_s=10.0)
-    assert emu.tick(10.0).startswith(b"READY fmrig 1.0.0 proto=1 reset=power*")
+    assert emu.tick(10.0).startswith(b"READY fmrig 2.0.0 proto=2 reset=power therm=0.000*")
     emu.feed(encode_command(1, "ENABLE"))
     emu.feed(encode_command(2, "SET", "-1.000", "12.5", "170.0"))
     emu.tick(10.025)
@@ -206,7 +213,7 @@ def test_emulator_config_is_validated_and_used():
     emu = FirmwareEmulator(FirmwareConfig(current_limit_a=1.0, slew_a_per_s=5, watchdog_s=1.0))
     emu.tick(0.0)
     assert emu.feed(encode_command(1, "HELLO")) == encode_line(
-        "1 OK fmrig 1.0.0 proto=1 imax=1.000 slew=5.000 wdt_ms=1000"
+        "1 OK fmrig 2.0.0 proto=2 imax=1.000 slew=5.000 wdt_ms=1000"
     )
     emu.feed(encode_command(2, "ENABLE"))
     assert b"ERR 4" in emu.feed(encode_command(3, "SETI", "1.5"))
