@@ -153,10 +153,14 @@ def initial_positions(scenario: Any) -> np.ndarray:
 
 class _RigScenario:
     """The scenario module, with a stop hook that zeroes the rig right after the last tick
-    (before metrics and plots are written) instead of leaving it to the watchdog."""
+    (before metrics and plots are written) instead of leaving it to the watchdog, and that
+    makes a safe stop when the :class:`~hardware.rig.RunawayGuard` sees a runaway."""
 
-    def __init__(self, module: Any, rig: Any, period_s: float):
+    def __init__(self, module: Any, rig: Any, period_s: float, guard: Any = None):
+        from hardware.rig import RunawayGuard
+
         self._module, self._rig, self._period = module, rig, period_s
+        self._guard = RunawayGuard() if guard is None else guard
         self.NAME = module.NAME
 
     def __getattr__(self, name: str) -> Any:
@@ -167,7 +171,19 @@ class _RigScenario:
         n_ticks = int(round(sc.duration_s / self._period))
         inner = sc.stop
 
+        ctl = list(sc.controlled)
+
         def stop(tick: Any) -> str:
+            meas = tick.measurement
+            if meas.valid:
+                x = np.asarray(meas.x_m, float)[ctl]
+                force = np.asarray(tick.result.force_n, float).reshape(-1)
+                if force.size != len(ctl):
+                    force = np.asarray(tick.f_des_n, float).reshape(-1)
+                runaway = self._guard.update(float(tick.t_s), x, tick.x_d_m, force)
+                if runaway:
+                    self._rig.zero_now(f"safe stop: {runaway}")
+                    return f"safe stop: {runaway}"
             why = inner(tick) if inner is not None else ""
             if why or tick.k >= n_ticks:
                 self._rig.zero_now(f"stopped: {why}" if why else "completed")
@@ -177,7 +193,10 @@ class _RigScenario:
         return sc
 
 
-def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any]) -> None:
+def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any],
+                    top: dict[str, Any]) -> None:
+    """Add the ``hardware`` section to metrics.json (or write a minimal one); ``top`` (status,
+    interrupted, error) overrides the runner's values, which cannot know how the rig ended."""
     from sandbox.tasks.runner import jsonable
 
     p = out / "metrics.json"
@@ -185,13 +204,58 @@ def _write_hardware(out: Path, section: dict[str, Any], base: dict[str, Any]) ->
         metrics = json.loads(p.read_text())
     except (OSError, ValueError):
         metrics = dict(base)
+    metrics.update(top)
     metrics["hardware"] = section
     out.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(jsonable(metrics), indent=2))
 
 
-def _sigterm(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise KeyboardInterrupt
+class _Signalled(KeyboardInterrupt):
+    """SIGTERM or SIGHUP: ends a run exactly like Ctrl-C (zero, metrics, partial log)."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+_STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
+_received: list[str] = []  # names of the stop signals received during this run
+
+
+def _on_signal(signum, frame):  # noqa: ARG001 - signal handler signature
+    _received.append(signal.Signals(signum).name)
+    raise _Signalled(signum)
+
+
+def _check_calibration_fits(calibration: Any, image_shape: tuple[int, ...],
+                            x0_m: np.ndarray, where: str) -> None:
+    """The marbles' start points must land inside the camera image (a scale off by a power
+    of ten, or an offset from another rig, puts them outside)."""
+    x = x0_m[np.isfinite(x0_m)]
+    if x.size == 0:
+        return
+    px = np.asarray(calibration.to_px(np.column_stack([x, np.zeros_like(x)])), float)
+    h, w = int(image_shape[0]), int(image_shape[1])
+    inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    if not inside.all():
+        u, v = px[~inside][0]
+        raise ConfigError(
+            f"calibration file {where!r}: a start point maps to pixel ({u:.0f}, {v:.0f}), "
+            f"outside the {w}x{h} camera image (wrong scale or offset for this camera?)"
+        )
+
+
+def _count_rows(log: Path) -> int:
+    """Data rows in a log.csv (0 if missing or empty)."""
+    try:
+        with log.open() as fh:
+            return max(sum(1 for _ in fh) - 1, 0)
+    except OSError:
+        return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -241,11 +305,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         frame = camera.read(args.camera_timeout)
         if frame is None:
             raise HardwareError(f"camera {args.camera}: no frame within {args.camera_timeout:g} s")
+        _check_calibration_fits(calibration, frame.image.shape, initial_positions(scenario),
+                                str(calib_path))
         trackers = make_trackers(params, calibration, frame.image.shape,
                                  scenario.n_marbles - n_light, n_light)
         rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
                        n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
-                       initial_x_m=initial_positions(scenario))
+                       initial_x_m=initial_positions(scenario),
+                       period_s=1.0 / params.camera.fps)
         rig.prime(frame)
     except BaseException:
         for obj in (camera, driver, trace_fh):
@@ -258,8 +325,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else default_out_dir(module.NAME)
     out.mkdir(parents=True, exist_ok=True)
-    old_term = signal.signal(signal.SIGTERM, _sigterm)
-    status, error, result = 0, None, None
+    _received.clear()
+    old_handlers = {sig: signal.signal(sig, _on_signal) for sig in _STOP_SIGNALS}
+    status, error, result, signame = 0, None, None, "SIGINT"
     try:
         with rig:
             rig.start()  # phase-locks time zero to the camera (may wait a frame), then
@@ -276,7 +344,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         status = 130
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        signame = _received[0] if _received else "SIGINT"
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         if trace_fh is not None:
             trace_fh.close()
         try:
@@ -284,6 +354,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except OSError:
             pass
         s = rig.safe_stop
+        safe_stopped = status == 0 and rig.exit_reason.startswith("safe stop")
+        if safe_stopped:
+            status, error = 1, rig.exit_reason
+        run_status = ("interrupted" if status == 130 else "safe_stop" if safe_stopped
+                      else "failed" if status == 1 else "completed")
         section = {
             "port": args.port,
             "camera": args.camera,
@@ -298,15 +373,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
             "exit_reason": rig.exit_reason or ("interrupted" if status == 130 else "normal"),
             "safe_stop": dict(s),
             "error": error,
+            "signal": signame if status == 130 else None,
         }
-        _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed,
-                                       "interrupted": status != 0, "error": error})
+        top = {"status": run_status, "interrupted": status == 130, "error": error}
+        _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed, **top},
+                        top)
     zero = "coils zeroed" if s.get("zero_sent") else "zeroing tried, not confirmed"
+    log = out / "log.csv"
+    rows = _count_rows(log)
+    where = (f"partial log ({rows} ticks) and metrics in {out}" if rows
+             else f"no tick was logged; metrics in {out}")
     if status == 1:
-        print(f"sandbox: error: {error} ({zero}; partial log in {out})", file=sys.stderr)
+        print(f"sandbox: error: {error} ({zero}; {where})", file=sys.stderr)
         return 1
     if status == 130:
-        print(f"interrupted: {zero}; partial log and metrics in {out}", file=sys.stderr)
+        print(f"interrupted by {signame}: {zero}; {where}", file=sys.stderr)
         return 130
     if not args.quiet and result is not None:
         m = result.metrics

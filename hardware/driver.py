@@ -44,6 +44,12 @@ from sandbox.errors import HardwareError, ParameterError, check_range
 TraceFn = Callable[[float, str, str], None]
 
 
+class LinkError(HardwareError):
+    """The link failed a command: no reply after every retry, or acknowledgements that did
+    not match what was sent (a line damaged in a way its checksum did not show). The caller's
+    policy decides (RigPlant tolerates a few in a row, then ends the run)."""
+
+
 class RigError(HardwareError):
     """The firmware answered ``ERR``: ``code`` is the :class:`ErrorCode`, ``verb`` the command."""
 
@@ -57,13 +63,15 @@ class Ack:
     """Outputs the firmware reported when it accepted an actuation command.
 
     ``current_a`` is the current applied at that moment (the slew limiter moves it towards
-    the new set-point afterwards); ``t_s`` is the host clock when the reply arrived.
+    ``target_current_a`` afterwards); ``t_s`` is the host clock when the reply arrived. The
+    driver has checked the target and the angles against the command it sent.
     """
 
     current_a: float
     angle1_deg: float
     angle2_deg: float
     t_s: float
+    target_current_a: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,54 @@ class FirmwareInfo:
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _milli(text: str) -> int:
+    """A wire number with 3 decimals (A) as an integer in mA, as the firmware holds it."""
+    return round(float(text) * 1000)
+
+
+def _deci(text: str) -> int:
+    """A wire number with 1 decimal (deg) as an integer in 0.1 deg."""
+    return round(float(text) * 10)
+
+
+def port_users(port: str) -> list[str]:
+    """Other processes that have the device ``port`` open (Linux /proc; [] where the OS
+    cannot tell, or for URLs). Programs that open a port without locking it are only found
+    this way: the exclusive open succeeds, and their reads steal the rig's replies."""
+    import os
+
+    proc = "/proc"
+    try:
+        target = os.path.realpath(port)
+        if not target.startswith("/dev/") or not os.path.isdir(proc):
+            return []
+        me = os.getpid()
+        found = []
+        for pid in os.listdir(proc):
+            if not pid.isdigit() or int(pid) == me:
+                continue
+            fd_dir = f"{proc}/{pid}/fd"
+            try:
+                fds = os.listdir(fd_dir)
+            except OSError:
+                continue
+            for fd in fds:
+                try:
+                    if os.path.realpath(f"{fd_dir}/{fd}") == target:
+                        try:
+                            with open(f"{proc}/{pid}/comm") as fh:
+                                name = fh.read().strip()
+                        except OSError:
+                            name = "?"
+                        found.append(f"pid {pid} ({name})")
+                        break
+                except OSError:
+                    continue
+        return found
+    except OSError:
+        return []
 
 
 def open_port(
@@ -215,6 +271,8 @@ class RigDriver:
         """Unsolicited lines seen (``! WDT``, ``! THERMAL``, ``! ERR ...``)."""
         self.stale_replies = 0
         """Replies whose seq matched no waiting command (late answers to timed-out tries)."""
+        self.ack_mismatches = 0
+        """Acknowledgements whose values differed from the command sent (each one resent)."""
 
     # ------------------------------------------------------------ lifecycle
     @classmethod
@@ -275,6 +333,12 @@ class RigDriver:
                     return msg
                 self._note(msg)
             if self._clock() >= deadline:
+                users = port_users(self.port_name)
+                if users:
+                    raise HardwareError(
+                        f"port {self.port_name} is busy: also open in {', '.join(users)} "
+                        "(close it there; it does not lock the port)"
+                    )
                 raise HardwareError(
                     f"no READY banner from {self.port_name} within {self.banner_timeout_s:g} s "
                     "(wrong port, firmware not flashed, or the board did not reset on open)"
@@ -317,29 +381,32 @@ class RigDriver:
 
     def zero(self) -> Ack:
         """The safe state: current to 0 at once (no slew), servos hold, outputs stay enabled."""
-        return self._ack(self._command("ZERO"))
+        return self._ack(self._command("ZERO", expect=(0, 0, None, None)))
 
     def set_current(self, current_a: float) -> Ack:
         """Coil current set-point, A (the firmware slews towards it at its slew limit)."""
-        i = self._check_current(current_a)
-        return self._ack(self._command("SETI", format_current_a(i)))
+        i = format_current_a(self._check_current(current_a))
+        return self._ack(self._command("SETI", i, expect=(None, _milli(i), None, None)))
 
     def set_angle(self, idx: int, angle_deg: float) -> Ack:
         """Servo angle of magnet ``idx`` (1 or 2), degrees."""
         if idx not in (1, 2) or isinstance(idx, bool):
             raise ParameterError("idx", idx, "", "1 or 2")
-        a = self._check_angle(f"angle{idx}_deg", angle_deg)
-        return self._ack(self._command("SETA", str(idx), format_angle_deg(a)))
+        a = format_angle_deg(self._check_angle(f"angle{idx}_deg", angle_deg))
+        want: list[int | None] = [None, None, None, None]
+        want[1 + idx] = _deci(a)
+        return self._ack(self._command("SETA", str(idx), a, expect=tuple(want)))
 
     def set_all(self, current_a: float, angles_deg: Sequence[float]) -> Ack:
         """Current and both angles in one line (one call per control tick)."""
         i = self._check_current(current_a)
         if len(angles_deg) != 2:
             raise ParameterError("angles_deg", tuple(angles_deg), "deg", "two angles")
-        a1 = self._check_angle("angle1_deg", angles_deg[0])
-        a2 = self._check_angle("angle2_deg", angles_deg[1])
+        a1 = format_angle_deg(self._check_angle("angle1_deg", angles_deg[0]))
+        a2 = format_angle_deg(self._check_angle("angle2_deg", angles_deg[1]))
+        si = format_current_a(i)
         return self._ack(
-            self._command("SET", format_current_a(i), format_angle_deg(a1), format_angle_deg(a2))
+            self._command("SET", si, a1, a2, expect=(None, _milli(si), _deci(a1), _deci(a2)))
         )
 
     def status(self) -> dict[str, Any]:
@@ -384,9 +451,10 @@ class RigDriver:
             self._read_some()
 
     # ------------------------------------------------------------ internals
-    def _check_protocol(self, proto: int) -> None:
+    def _check_protocol(self, proto: int | str) -> None:
         if proto != self.expected_protocol:
-            raise HardwareError(f"firmware protocol {proto}, host needs {self.expected_protocol}")
+            shown = proto if isinstance(proto, int) else repr(proto)
+            raise HardwareError(f"firmware protocol {shown}, host needs {self.expected_protocol}")
 
     def _check_current(self, current_a: float) -> float:
         lim = self.current_limit_a
@@ -397,13 +465,20 @@ class RigDriver:
         return check_range(name, angle_deg, "deg", lo, hi)
 
     def _ack(self, reply: Ok) -> Ack:
+        i, it, a1, a2 = (float(x) for x in reply.values)  # checked by _ack_matches
+        return Ack(i, a1, a2, self._clock(), it)
+
+    @staticmethod
+    def _ack_matches(reply: Ok, expect: tuple[int | None, ...]) -> bool:
+        """The ack has 4 numbers and each expected one (mA, mA, 0.1 deg, 0.1 deg) matches."""
+        if len(reply.values) != 4:
+            return False
         try:
-            i, a1, a2 = (float(x) for x in reply.values)
+            got = (_milli(reply.values[0]), _milli(reply.values[1]),
+                   _deci(reply.values[2]), _deci(reply.values[3]))
         except ValueError:
-            raise HardwareError(
-                f"unreadable reply from {self.port_name}: {reply.raw or reply.values}"
-            ) from None
-        return Ack(i, a1, a2, self._clock())
+            return False
+        return all(w is None or w == g for w, g in zip(expect, got, strict=True))
 
     def _trace_rx(self, raw: bytes, _msg: Message | None) -> None:
         self._emit_trace("rx", raw.decode("latin-1").rstrip("\r"))
@@ -460,8 +535,10 @@ class RigDriver:
             self.stale_replies += 1
         # Command: our own line echoed back (loop://); ignore it.
 
-    def _command(self, verb: str, *args: str) -> Ok:
+    def _command(self, verb: str, *args: str, expect: tuple[int | None, ...] | None = None) -> Ok:
+        """Send with retries; ``expect`` (actuation): the ack's values must match it."""
         attempts = 1 + self.retries
+        mismatched = 0
         for _ in range(attempts):
             self._seq = next_seq(self._seq)
             seq = self._seq
@@ -480,9 +557,20 @@ class RigDriver:
             ):
                 continue  # lost or damaged on the way: send again with a new seq
             if isinstance(reply, Ok):
+                if expect is not None and not self._ack_matches(reply, expect):
+                    # applied values differ from the command: damaged on the way in a way the
+                    # checksum missed. Send again (a new seq sets the right values).
+                    self.ack_mismatches += 1
+                    mismatched += 1
+                    continue
                 return reply
             raise RigError(self._refusal(verb, args, reply), reply.code, verb)
-        raise HardwareError(
+        if mismatched:
+            raise LinkError(
+                f"acknowledgements of {verb} from {self.port_name} did not match the command "
+                f"in {mismatched} of {attempts} attempts"
+            )
+        raise LinkError(
             f"no reply to {verb} from {self.port_name} after {attempts} attempts "
             f"of {self.reply_timeout_s:g} s"
         )

@@ -5,10 +5,13 @@ actuation map and trajectories that drive the simulated world:
 
 * ``t_s`` -- seconds since :meth:`RigPlant.start` on the monotonic clock;
 * ``advance_to(t_s)`` -- sleeps until the absolute deadline ``t0 + t_s``; a deadline already
-  passed is counted as an overrun and the loop goes on at once (never a burst to catch up);
-* ``measure()`` -- the newest camera frame (waiting up to ``frame_timeout_s`` for one) through
-  the tracker (predictions = the last positions) and the pixel-to-metre calibration;
-  ``valid=False`` when no new frame came since the last call;
+  passed is counted as an overrun and the loop goes on at once; a whole period or more late,
+  the loop skips to the newest due tick (counted in ``skipped_ticks``), so lateness never
+  accumulates;
+* ``measure()`` -- the newest camera frame (waiting up to ``frame_timeout_s`` for one, but
+  never past the end of the tick's period) through the tracker (predictions = the last
+  positions) and the pixel-to-metre calibration; ``valid=False`` when no new frame came since
+  the last call;
 * ``apply(cmd)`` -- host clamps (current within the driver's limit, angles within its range),
   then one ``SET`` line; the firmware's acknowledgement is kept as the actual state;
 * ``actuator_state()`` -- from the last acknowledgement, with the world's keys
@@ -34,12 +37,17 @@ from typing import Any
 
 import numpy as np
 
+from hardware.driver import LinkError
 from hardware.realtime import DeadlineClock
 from sandbox.control.plant import Measurement
 from sandbox.errors import HardwareError, ParameterError
 from sandbox.magnetics.commands import ActuatorCommand
 
-__all__ = ["RigPlant", "scenario_n_angles"]
+__all__ = ["RigPlant", "RunawayGuard", "scenario_n_angles"]
+
+FRAME_WAIT_RESERVE = 0.25
+"""Fraction of a period kept free at the end of a tick for tracking and the SET round trip:
+``measure`` stops waiting for a frame at ``deadline + (1 - FRAME_WAIT_RESERVE) * period``."""
 
 
 def scenario_n_angles(scenario: Any) -> int:
@@ -86,6 +94,9 @@ class RigPlant:
         Where each marble is expected on the first frame (NaN: anywhere), m; gives the
         tracker the scenario's identities (e.g. the trajectories' start points). Without it
         the first frame numbers the marbles by increasing x.
+    period_s : float, optional
+        The control period, s (``1 / camera.fps``): bounds the frame wait and counts skipped
+        ticks. Default: the difference of the first two ``advance_to`` times.
     """
 
     def __init__(
@@ -103,6 +114,7 @@ class RigPlant:
         camera_lost_s: float = 2.0,
         max_link_errors: int = 5,
         initial_x_m: Sequence[float] | None = None,
+        period_s: float | None = None,
     ):
         self.driver = driver
         self.camera = camera
@@ -128,6 +140,11 @@ class RigPlant:
         self.frame_timeout_s = float(frame_timeout_s)
         self.camera_lost_s = float(camera_lost_s)
         self.max_link_errors = int(max_link_errors)
+        self.period_s = None if period_s is None else float(period_s)
+        self._deadline: float | None = None  # time of the tick being run, s since start
+        self.skipped_ticks = 0
+        self.lateness: list[tuple[float, float]] = []
+        """(tick time, how late ``advance_to`` found it), s, for every tick asked for."""
         # counters
         self.missed_frames = 0
         self.reconnects = 0  # the host never reconnects mid-run: a lost port ends the run
@@ -198,9 +215,22 @@ class RigPlant:
         self._dc.start()
 
     def advance_to(self, t_s: float) -> None:
-        """Wait until ``t0 + t_s`` (absolute deadline; late -> overrun, no catching up)."""
+        """Wait until ``t0 + t_s`` (absolute deadline; late -> overrun, no catching up).
+
+        A whole period or more late, the loop runner skips to the newest due tick; the
+        skipped ones are counted here.
+        """
         with self._guard("advance_to"):
-            self._dc.wait_until(t_s)
+            t_s = float(t_s)
+            if self.period_s is None and self._deadline is not None and t_s > self._deadline:
+                self.period_s = t_s - self._deadline
+            late = self._dc.wait_until(t_s)
+            self.lateness.append((t_s, late))
+            self._deadline = t_s
+            if self.period_s and late >= self.period_s:
+                n = int(math.floor(late / self.period_s))
+                self.skipped_ticks += n
+                self._deadline = t_s + n * self.period_s
 
     def measure(self) -> Measurement:
         """Newest frame -> tracker -> calibration (see the module docstring)."""
@@ -211,7 +241,11 @@ class RigPlant:
         self.ticks += 1
         frame = self.camera.read(0.0)
         if frame is None and self._pending is None:
-            frame = self.camera.read(self.frame_timeout_s)
+            wait = self.frame_timeout_s
+            if self.period_s and self._deadline is not None:  # never past the tick's period
+                end = self._deadline + (1.0 - FRAME_WAIT_RESERVE) * self.period_s
+                wait = min(wait, max(0.0, end - self._dc.t_s))
+            frame = self.camera.read(wait)
         if frame is None:
             frame = self._pending
         self._pending = None
@@ -270,11 +304,9 @@ class RigPlant:
         i, angles = self._clamp(command)
         try:
             ack = self.driver.set_all(i, angles)
-        except HardwareError as exc:
-            if not str(exc).startswith("no reply"):
-                raise
-            # damaged in both attempts: keep going on the last acknowledgement; the firmware
-            # watchdog still guards the coils
+        except LinkError as exc:
+            # no reply, or acks that did not match, in every attempt: keep going on the last
+            # acknowledgement for a few ticks; the firmware watchdog still guards the coils
             self.link_errors += 1
             self._consecutive_link_errors += 1
             if self._consecutive_link_errors >= self.max_link_errors:
@@ -392,6 +424,8 @@ class RigPlant:
         return {
             "ticks": self.ticks,
             "overruns": self.overruns,
+            "skipped_ticks": self.skipped_ticks,
+            "ack_mismatches": int(getattr(drv, "ack_mismatches", 0)),
             "max_late_s": self.max_late_s,
             "missed_frames": self.missed_frames,
             "reconnects": self.reconnects,
@@ -400,3 +434,62 @@ class RigPlant:
             "bad_lines_received": int(getattr(drv, "bad_lines_received", 0)),
             "firmware_events": [getattr(e, "raw", str(e)) for e in getattr(drv, "events", [])],
         }
+
+
+class RunawayGuard:
+    """Host-side runaway detection: the marble runs away while pushed back.
+
+    A sign error anywhere between the camera and the coils (a calibration with a flipped
+    scale, a camera turned round, a coil wired the other way) turns the feedback positive:
+    the controller pushes the marble towards its set-point and it moves away, faster and
+    faster, at full current. Each tick, for every controlled marble with a valid position:
+    it counts as *running away* when it moved away from its set-point since the last valid
+    tick (at least ``min_speed_m_s``) while the commanded force pointed towards the
+    set-point. ``min_ticks`` such ticks in a row, covering at least ``min_travel_m`` and ending
+    at least ``min_error_m`` from the set-point, is a runaway. An overshoot also moves away
+    against the force, but it is braked within a few ticks and a fraction of a millimetre.
+
+    Parameters
+    ----------
+    min_ticks : int
+        Consecutive running-away ticks, at 30 fps 8 ticks = 0.27 s.
+    min_travel_m, min_error_m, min_speed_m_s : float
+        Distance run away (m), distance from the set-point (m), speed away (m/s).
+    """
+
+    def __init__(self, min_ticks: int = 8, min_travel_m: float = 2e-3,
+                 min_error_m: float = 3e-3, min_speed_m_s: float = 2e-3):
+        self.min_ticks = int(min_ticks)
+        self.min_travel_m = float(min_travel_m)
+        self.min_error_m = float(min_error_m)
+        self.min_speed_m_s = float(min_speed_m_s)
+        self._last: dict[int, tuple[float, float]] = {}
+        self._run: dict[int, tuple[int, float]] = {}
+
+    def update(self, t_s: float, x_m: Sequence[float], x_d_m: Sequence[float],
+               force_n: Sequence[float]) -> str:
+        """One tick (positions and set-points in m, forces in N, one per controlled marble);
+        returns "" or a one-line reason."""
+        for j, (x, xd, f) in enumerate(zip(x_m, x_d_m, force_n, strict=False)):
+            x, xd, f = float(x), float(xd), float(f)
+            if not (math.isfinite(x) and math.isfinite(xd)):
+                continue
+            last = self._last.get(j)
+            self._last[j] = (t_s, x)
+            if last is None or t_s <= last[0]:
+                continue
+            e = x - xd
+            v = (x - last[1]) / (t_s - last[0])
+            away = v * e > 0 and abs(v) >= self.min_speed_m_s
+            towards = math.isfinite(f) and f * e < 0
+            n, travel = self._run.get(j, (0, 0.0))
+            if away and towards:
+                n, travel = n + 1, travel + abs(x - last[1])
+            else:
+                n, travel = 0, 0.0
+            self._run[j] = (n, travel)
+            if n >= self.min_ticks and travel >= self.min_travel_m and abs(e) >= self.min_error_m:
+                return (f"runaway: marble {j} moved {travel * 1e3:.1f} mm away from its set-point "
+                        f"in {n} ticks while pushed towards it ({abs(e) * 1e3:.1f} mm off); "
+                        "check the camera calibration's sign and the coil wiring")
+        return ""

@@ -653,6 +653,10 @@ def find_marks(
 
 _CAL_KIND = "fm-camera-calibration"
 _CAL_VERSION = 1
+CAL_SCALE_RANGE_M_PER_PX = (1e-6, 1e-3)
+"""Plausible pixel size of a calibration file, m/px: 1 um to 1 mm per pixel (a 3 mm marble
+from 3000 px down to 3 px). A scale outside is a unit error (mm or px/m written as m/px),
+not a camera."""
 
 
 @dataclass(frozen=True)
@@ -780,9 +784,17 @@ class CameraCalibration:
             raise ConfigError(f"calibration file {str(p)!r}: {msg}") from None
         if not isinstance(d, dict):
             raise ConfigError(f"calibration file {str(p)!r}: expected a JSON object")
-        if d.get("kind", _CAL_KIND) != _CAL_KIND:
+        if d.get("kind") != _CAL_KIND:
+            got = f"kind {d['kind']!r}" if "kind" in d else "no 'kind'"
             raise ConfigError(
-                f"calibration file {str(p)!r}: kind {d.get('kind')!r} is not {_CAL_KIND!r}"
+                f"calibration file {str(p)!r}: {got}, expected kind {_CAL_KIND!r} "
+                "(written by `sandbox hw calibrate-camera`)"
+            )
+        version = d.get("version")
+        if isinstance(version, bool) or version != _CAL_VERSION:
+            got = f"version {version!r}" if "version" in d else "no 'version'"
+            raise ConfigError(
+                f"calibration file {str(p)!r}: {got}, this program reads version {_CAL_VERSION}"
             )
         if "ax_m_per_px" not in d:
             raise ConfigError(f"calibration file {str(p)!r}: missing key 'ax_m_per_px'")
@@ -810,9 +822,20 @@ class CameraCalibration:
         if unknown:
             raise ConfigError(f"calibration file {str(p)!r}: unknown keys {sorted(unknown)}")
         try:
-            return cls(**kw)  # type: ignore[arg-type]
+            cal = cls(**kw)  # type: ignore[arg-type]
         except (ParameterError, TypeError, ValueError) as exc:
             raise ConfigError(f"calibration file {str(p)!r}: {exc}") from None
+        lo, hi = CAL_SCALE_RANGE_M_PER_PX
+        scales = [("ax_m_per_px", abs(cal.ax_m_per_px))]
+        if cal.homography is None:
+            scales.append(("ay_m_per_px", abs(float(cal.ay_m_per_px or 0.0))))
+        for key, v in scales:
+            if not lo <= v <= hi:
+                raise ConfigError(
+                    f"calibration file {str(p)!r}: |{key}| = {v:.3g} m/px, allowed "
+                    f"{lo:g}..{hi:g} m/px (1 um to 1 mm per pixel)"
+                )
+        return cal
 
 
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -7,6 +7,12 @@ reads no clock: tick times are ``t0 + k * period`` and the plant is asked to rea
 
 Missing frames: a tick without a new frame holds the previous command; two in a row send the
 safe command (coil current 0, magnets held where they are) until frames come back.
+
+Late ticks: a plant on a wall clock (the rig) can be past a tick's time when it is asked to
+reach it. When it is a whole period or more behind, the loop skips to the newest tick that
+is due (its time is on the grid, at or before the plant's clock) instead of running the
+missed ones in a burst; ``LoopResult.skipped_ticks`` counts them. A simulated world always
+lands on the tick's time, so it never skips.
 """
 
 from __future__ import annotations
@@ -81,6 +87,7 @@ class LoopResult:
     interrupted: bool = False
     stopped_by: str = ""
     events: list[Any] = field(default_factory=list)
+    skipped_ticks: int = 0
 
 
 def safe_command(last: ActuatorCommand) -> ActuatorCommand:
@@ -138,10 +145,18 @@ def run_loop(
     out = LoopResult()
     last_cmd: ActuatorCommand | None = None
     missing = 0
+    k = -1
     try:
-        for k in range(n_ticks + 1):
+        while k < n_ticks:
+            k += 1
             t = t0 + k * period_s
             plant.advance_to(t)
+            behind = plant.t_s - t
+            if behind >= period_s:  # late by a period or more: skip the missed ticks
+                due = min(k + int(math.floor(behind / period_s)), n_ticks)
+                out.skipped_ticks += due - k
+                k = due
+                t = t0 + k * period_s
             meas = plant.measure()
             refs = np.array([tr(t - t0) for tr in trajectories]).reshape(-1, 3)
             x_d, v_d, a_d = refs[:, 0], refs[:, 1], refs[:, 2]

@@ -248,8 +248,9 @@ def run_scenario(
             partial = {
                 "scenario": module.NAME,
                 "seed": params.sim.seed,
+                "status": "failed",
                 "error": msg,
-                "interrupted": True,
+                "interrupted": False,
                 "ticks": len(sink_rows),
                 "sim_s": sink_rows[-1]["t_s"] if sink_rows else 0.0,
                 **tracking(sink_rows, scenario.controlled)[0],
@@ -288,8 +289,11 @@ def run_scenario(
         # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
         "kernel": getattr(plant, "kernel", "rig"),
         "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
+        "status": "interrupted" if res.interrupted else "completed",
         "interrupted": res.interrupted,
+        "error": None,
         "stopped_by": res.stopped_by,
+        "skipped_ticks": res.skipped_ticks,
     }
     if scenario.metrics is not None:
         metrics.update(scenario.metrics(rows, res.events, plant))

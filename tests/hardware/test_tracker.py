@@ -286,17 +286,30 @@ def test_fit_marks_rejects_degenerate_input(pixels, positions):
         fit_marks(pixels, positions)
 
 
+_CAL = '{"kind": "fm-camera-calibration", "version": 1, '
+
+
 @pytest.mark.parametrize(
     ("content", "fragment"),
     [
         (None, "not found"),
         ("{not json", "not valid JSON at line 1"),
         ("[1, 2]", "JSON object"),
-        ('{"bx_m": 0.0}', "missing key 'ax_m_per_px'"),
-        ('{"ax_m_per_px": "big"}', "ax_m_per_px"),
-        ('{"ax_m_per_px": 0.0}', "ax_m_per_px"),
-        ('{"ax_m_per_px": 1e-5, "colour": 1}', "unknown keys"),
-        ('{"ax_m_per_px": 1e-5, "homography": [[1, 0], [0, 1]]}', "homography"),
+        (_CAL + '"bx_m": 0.0}', "missing key 'ax_m_per_px'"),
+        (_CAL + '"ax_m_per_px": "big"}', "ax_m_per_px"),
+        (_CAL + '"ax_m_per_px": 0.0}', "ax_m_per_px"),
+        (_CAL + '"ax_m_per_px": 1e-5, "colour": 1}', "unknown keys"),
+        (_CAL + '"ax_m_per_px": 1e-5, "homography": [[1, 0], [0, 1]]}', "homography"),
+        # issue 18: no kind, a future version, an absurd or a non-finite scale
+        ('{"version": 1, "ax_m_per_px": 1e-4}', "no 'kind'"),
+        ('{"kind": "fm-forcemap", "version": 1, "ax_m_per_px": 1e-4}', "kind 'fm-forcemap'"),
+        ('{"kind": "fm-camera-calibration", "ax_m_per_px": 1e-4}', "no 'version'"),
+        ('{"kind": "fm-camera-calibration", "version": 99, "ax_m_per_px": 1e-4}', "version 99"),
+        (_CAL + '"ax_m_per_px": 1e300}', "allowed 1e-06..0.001 m/px"),
+        (_CAL + '"ax_m_per_px": 1e-4, "ay_m_per_px": 2.0}', "|ay_m_per_px| = 2 m/px"),
+        (_CAL + '"ax_m_per_px": 1e-9}', "allowed 1e-06..0.001 m/px"),
+        (_CAL + '"ax_m_per_px": Infinity}', "not a finite number"),
+        (_CAL + '"ax_m_per_px": NaN}', "not a finite number"),
     ],
 )
 def test_bad_calibration_file_raises_config_error(tmp_path, content, fragment):
