@@ -20,7 +20,7 @@ from hardware.protocol import (
     LineParser,
     Ok,
     ProtocolError,
-    crc8,
+    crc16,
     decode_line,
     encode_command,
     encode_line,
@@ -28,12 +28,12 @@ from hardware.protocol import (
 )
 
 
-def test_crc8_check_value_and_known_lines():
-    # 0xF4 is the published check value of CRC-8/SMBUS over "123456789".
-    assert crc8(b"123456789") == 0xF4
-    assert crc8(b"") == 0
-    assert encode_command(7, "SETI", "-0.350") == b"7 SETI -0.350*24\n"
-    assert encode_line("! WDT") == b"! WDT*%02X\n" % crc8(b"! WDT")
+def test_crc16_check_value_and_known_lines():
+    # 0x29B1 is the published check value of CRC-16/CCITT-FALSE over "123456789".
+    assert crc16(b"123456789") == 0x29B1
+    assert crc16(b"") == 0xFFFF
+    assert encode_command(7, "SETI", "-0.350") == b"7 SETI -0.350*8D90\n"
+    assert encode_line("! WDT") == b"! WDT*%04X\n" % crc16(b"! WDT")
 
 
 def test_doctests_of_protocol_and_emulator():
@@ -57,7 +57,9 @@ def test_seq_wraps_and_is_range_checked():
         ("3 ERR 4 OUT_OF_RANGE", Err(3, 4, "OUT_OF_RANGE")),
         ("! ERR 8 BAD_FRAME", Err(None, 8, "BAD_FRAME")),
         ("! WDT", Event("WDT")),
-        ("READY fmrig 1.0.0 proto=1 reset=watchdog", Banner("fmrig", "1.0.0", 1, "watchdog")),
+        ("READY fmrig 2.0.0 proto=2 reset=watchdog therm=0.000",
+         Banner("fmrig", "2.0.0", 2, "watchdog")),
+        ("READY fmrig 2.0.0 proto=x reset=power", Banner("fmrig", "2.0.0", "x", "power")),
         ("65535 SET 1.000 90.0 0.0", Command(65535, "SET", ("1.000", "90.0", "0.0"))),
     ],
 )
@@ -71,9 +73,10 @@ def test_decode_each_kind(body, expected):
     ("line", "kind"),
     [
         (b"1 OK", "no_checksum"),
-        (b"1 OK*e6", "no_checksum"),  # lowercase hex is not the format
-        (b"1 OK*E", "no_checksum"),
-        (b"1 OK*E7", "bad_checksum"),
+        (b"1 OK*bc06", "no_checksum"),  # lowercase hex is not the format
+        (b"1 OK*BC0", "no_checksum"),
+        (b"1 OK*E7", "no_checksum"),  # protocol 1's CRC-8 is not a frame any more
+        (b"1 OK*BC07", "bad_checksum"),
         (encode_line("99999 OK").rstrip(b"\n"), "malformed"),  # seq > 65535
         (encode_line("1").rstrip(b"\n"), "malformed"),
         (encode_line("READY fmrig").rstrip(b"\n"), "malformed"),
@@ -92,7 +95,7 @@ def test_parser_partial_lines_crlf_and_counters():
     assert p.buffered == 4
     assert p.feed(line[4:]) == [Ok(5, ("1.000", "90.0", "90.0"))]
     assert p.feed(encode_line("6 OK")[:-1] + b"\r\n") == [Ok(6)]
-    assert p.feed(b"1 OK*00\nno star\n\n") == []
+    assert p.feed(b"1 OK*0000\nno star\n\n") == []
     assert (p.bad_checksum, p.no_checksum, p.empty, p.lines_ok) == (1, 1, 1, 2)
 
 
@@ -130,8 +133,8 @@ def valid_lines(draw) -> tuple[bytes, object]:
         return encode_line(f"{seq} ERR {code} SOME_NAME"), Err(seq, code, "SOME_NAME")
     if kind == "event":
         return encode_line("! WDT"), Event("WDT")
-    return encode_line("READY fmrig 1.0.0 proto=1 reset=power"), Banner(
-        "fmrig", "1.0.0", 1, "power"
+    return encode_line("READY fmrig 2.0.0 proto=2 reset=power"), Banner(
+        "fmrig", "2.0.0", 2, "power"
     )
 
 
@@ -186,9 +189,87 @@ def test_fuzz_single_bit_flip_is_detected(line, pos, bit):
     raw[pos] ^= 1 << bit
     p = LineParser()
     out = p.feed(bytes(raw) + encode_line("1 OK"))
-    # CRC-8 catches every single-bit error: the damaged line never decodes as anything.
+    # CRC-16 catches every single-bit error: the damaged line never decodes as anything.
     if raw.count(b"\n") == 1:
         assert out == [Ok(1)]
     else:  # the flip made a '\n': the halves are dropped, the next line still arrives
         assert out[-1] == Ok(1)
         assert line[1] not in out[:-1]
+
+
+# ---------------------------------------------------------------- issue 18: deletions
+def _recorded_frames() -> list[bytes]:
+    """Every intact frame of the shared test vectors (commands the host sent, replies and
+    banners the firmware sent), plus full-length actuation lines."""
+    import json
+    from pathlib import Path
+
+    vectors = Path(__file__).resolve().parents[2] / "hardware" / "testvectors"
+    cases = json.loads((vectors / "protocol_vectors.json").read_text())
+    frames = set()
+    for case in cases:
+        for step in case["steps"]:
+            lines = step["expect"] + step.get("rx", "").split("\n")
+            for line in lines:
+                raw = line.encode("latin-1").rstrip(b"\r")
+                try:
+                    decode_line(raw)
+                except ProtocolError:
+                    continue
+                frames.add(raw)
+    for seq, args in ((65535, ("-1.999", "179.9", "0.1")), (12, ("0.956", "12.7", "127.0"))):
+        frames.add(encode_command(seq, "SET", *args).rstrip(b"\n"))
+    return sorted(frames)
+
+
+FRAMES = _recorded_frames()
+
+
+def _accepted(raw: bytes) -> bool:
+    try:
+        decode_line(raw)
+    except ProtocolError:
+        return False
+    return True
+
+
+def test_no_single_byte_deletion_or_substitution_of_a_recorded_frame_is_accepted():
+    """Protocol 1's CRC-8 let 0.28 % of deletions through (``12.7`` -> ``127.0`` deg). Every
+    deletion and every substitution (all 255 other byte values, at every position) of every
+    recorded frame must fail the host's check (substitutions on every 4th frame, for time)."""
+    assert len(FRAMES) > 100
+    n_del = n_sub = 0
+    bad = []
+    for k, raw in enumerate(FRAMES):
+        for i in range(len(raw)):
+            n_del += 1
+            if _accepted(raw[:i] + raw[i + 1 :]):
+                bad.append(("delete", raw, i))
+            for b in range(256 if k % 4 == 0 else 0):
+                if b == raw[i]:
+                    continue
+                n_sub += 1
+                if _accepted(raw[:i] + bytes([b]) + raw[i + 1 :]):
+                    bad.append(("substitute", raw, i, b))
+    print(f"{len(FRAMES)} frames: {n_del} deletions, {n_sub} substitutions, {len(bad)} accepted")
+    assert bad == []
+    assert n_del > 2000 and n_sub > 250_000
+
+
+def test_the_firmware_applies_no_damaged_command():
+    """The same on the device side: a damaged command line is never answered OK."""
+    from hardware.emulator_core import FirmwareEmulator
+
+    cmds = [f for f in FRAMES if isinstance(decode_line(f), Command)]
+    assert len(cmds) > 30
+    emu = FirmwareEmulator()
+    emu.tick_ms(0)
+    emu.feed(encode_command(1, "ENABLE"))
+    applied = 0
+    for raw in cmds:
+        for i in range(len(raw)):
+            for damaged in (raw[:i] + raw[i + 1 :], raw[:i] + bytes([raw[i] ^ 0x01]) + raw[i + 1 :]):
+                out = emu.feed(damaged + b"\n")
+                applied += b" OK" in out
+        emu.feed(encode_command(2, "ENABLE"))  # feeds the watchdog (time stands still anyway)
+    assert applied == 0
