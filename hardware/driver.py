@@ -271,6 +271,7 @@ class RigDriver:
         """Unsolicited lines seen (``! WDT``, ``! THERMAL``, ``! ERR ...``)."""
         self.stale_replies = 0
         """Replies whose seq matched no waiting command (late answers to timed-out tries)."""
+        self._foreign_banner: str | None = None
         self.ack_mismatches = 0
         """Acknowledgements whose values differed from the command sent (each one resent)."""
 
@@ -325,6 +326,14 @@ class RigDriver:
         """
         deadline = self._clock() + self.banner_timeout_s
         while True:
+            if self._foreign_banner is not None:
+                shown = self._foreign_banner
+                shown = shown if shown.isdigit() else repr(shown)
+                raise HardwareError(
+                    f"firmware protocol {shown}, host needs {self.expected_protocol} "
+                    "(its READY line is not in this protocol's framing: flash the firmware "
+                    "from this version)"
+                )
             while self._inbox:
                 msg = self._inbox.popleft()
                 if isinstance(msg, Banner):
@@ -480,7 +489,14 @@ class RigDriver:
             return False
         return all(w is None or w == g for w, g in zip(expect, got, strict=True))
 
-    def _trace_rx(self, raw: bytes, _msg: Message | None) -> None:
+    def _trace_rx(self, raw: bytes, msg: Message | None) -> None:
+        if msg is None and raw.startswith(b"READY ") and self.banner is None:
+            # a banner this host cannot check: another protocol's framing (protocol 1 had
+            # a CRC-8, "*XX"), or a damaged line. Name the version if the line states one.
+            proto = next((t[6:] for t in raw.split() if t.startswith(b"proto=")), b"")
+            proto = proto.split(b"*")[0].decode("latin-1")
+            if proto and proto != str(self.expected_protocol):
+                self._foreign_banner = proto
         self._emit_trace("rx", raw.decode("latin-1").rstrip("\r"))
 
     def _emit_trace(self, direction: str, line: str) -> None:

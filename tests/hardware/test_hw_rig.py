@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hardware.camera import Frame
-from hardware.driver import RigDriver
+from hardware.driver import LinkError, RigDriver
 from hardware.emulator_core import FirmwareEmulator
 from hardware.rig import RigPlant, scenario_n_angles
 from hardware.tracker import CameraCalibration, TrackResult
@@ -50,7 +50,7 @@ class FakeDriver:
         if self.fail == "lost" and (verb == "SET" or not self.fail_set_only):
             raise HardwareError("lost port fake://: write failed: [Errno 5] Input/output error")
         if self.fail == "noreply" and verb == "SET":
-            raise HardwareError("no reply to SET from fake:// after 3 attempts of 0.05 s")
+            raise LinkError("no reply to SET from fake:// after 3 attempts of 0.05 s")
 
     def set_all(self, current_a, angles):
         self._do("SET", current_a, tuple(angles))
