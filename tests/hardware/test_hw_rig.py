@@ -339,3 +339,200 @@ def test_every_scenario_runs_on_a_rig_plant(name, tmp_path, hw):
     assert rig.safe_stop["zero_sent"] and rig.exit_reason == "completed"
     assert port.device.current_a == 0.0 and not port.device.enabled
     assert drv.last_sent.split()[1].startswith("ZERO*")
+
+
+# ------------------------------------------------------------------ issue 18: the real-time loop
+
+
+class FrameClockCamera:
+    """A camera whose frames exist only at k / fps on the clock: reading waits for the next
+    one (advancing the fake clock) up to the timeout, as a real camera blocks."""
+
+    def __init__(self, clock, fps=30.0, offset_s=0.002):
+        self.clock, self.fps, self.offset = clock, fps, offset_s
+        self.last = None
+
+    def _t(self, n):
+        return n / self.fps + self.offset
+
+    def read(self, timeout_s):
+        now = self.clock()
+        newest = math.floor((now - self.offset) * self.fps + 1e-9)
+        if self.last is None or newest > self.last:
+            self.last = newest
+            return Frame(self._t(newest), np.array([[50.0]]), newest)
+        t_next = self._t(self.last + 1)
+        if t_next <= now + timeout_s:
+            self.clock.t_s = max(now, t_next)
+            self.last += 1
+            return Frame(t_next, np.array([[50.0]]), self.last)
+        self.clock.t_s = now + timeout_s
+        return None
+
+    def close(self):
+        pass
+
+
+def _rig_on_emulator(hw, reply_delay_s=0.0):
+    from hardware.emulator_core import FaultyLink
+
+    clock = hw.FakeClock(10.0)
+    link = FaultyLink(FirmwareEmulator(now_s=clock()), reply_delay_s=reply_delay_s)
+    port = hw.EmulatorPort(link, clock)
+    drv = RigDriver(port, clock=clock, reply_timeout_s=0.05, retries=2)
+    drv.wait_banner()
+    drv.hello()
+    cam = FrameClockCamera(clock)
+    rig = RigPlant(drv, cam, FakeTracker(), CAL, n_marbles=1, n_angles=2, clock=clock,
+                   sleep=clock.advance, frame_timeout_s=1.5 / 30, period_s=1 / 30)
+    return rig, drv, link, clock
+
+
+@pytest.mark.parametrize("delay_s", [0.035, 0.045])
+def test_loop_recovers_within_a_second_after_a_delay_fault(hw, delay_s):
+    """A reply delay longer than the 33 ms period from 1 s to 3 s (35 ms: the issue's case,
+    which used to build up 9.5 s of lateness): the loop skips the ticks it cannot make
+    instead of falling further and further behind, and once the fault ends the ticks are on
+    time again (lateness under one period) within one second."""
+    period = 1 / 30
+    rig, drv, link, clock = _rig_on_emulator(hw)
+
+    def fault(tick):
+        link.reply_delay_s = delay_s if 1.0 <= tick.t_s < 3.0 else 0.0
+
+    with rig:
+        drv.enable()
+        rig.start()
+        res = run_loop(rig, Ctl(), ConstMap(), [lambda t: (0.0, 0.0, 0.0)], duration_s=6.0,
+                       period_s=period, supervisor=fault)
+    late = np.array(rig.lateness)
+    # every tick of the fault takes the delay: (delay - period) of lateness per tick, a skip
+    # each time it adds up to a period
+    assert res.skipped_ticks >= int(2.0 / delay_s * (delay_s - period) / period)
+    assert rig.skipped_ticks == res.skipped_ticks
+    assert len(res.rows) + res.skipped_ticks == 181
+    t_rows = np.array([r["t_s"] for r in res.rows])
+    assert np.all(np.diff(t_rows) > 0)
+    during = late[(late[:, 0] >= 1.0) & (late[:, 0] < 3.0), 1]
+    assert during.max() > period  # the fault did make ticks late...
+    assert late[:, 1].max() < 2 * period  # ...but lateness never accumulated
+    bad_after = late[(late[:, 0] >= 3.0) & (late[:, 1] >= period), 0]
+    recovery_s = (bad_after.max() - 3.0) if bad_after.size else 0.0
+    print(f"skipped {res.skipped_ticks} ticks, max lateness {late[:, 1].max() * 1e3:.1f} ms, "
+          f"back under one period {recovery_s:.3f} s after the fault ended")
+    assert recovery_s < 1.0
+    assert np.all(late[late[:, 0] >= 4.0, 1] < period)
+    assert not link.emulator.watchdog_tripped  # the coil stayed driven throughout
+
+
+def test_measure_never_waits_past_its_tick():
+    rig, drv, cam, clock = make(frame_timeout_s=0.05, period_s=1 / 30)
+    rig.start()
+    rig.measure()
+    cam.default_u = None  # no frames: every read uses its whole timeout
+    for k in range(1, 6):
+        rig.advance_to(k / 30)
+        t_deadline = clock.t
+        rig.measure()
+        assert clock.t - t_deadline <= 0.75 / 30 + 1e-9  # never the whole 50 ms frame timeout
+
+
+class PushPlant:
+    """A marble on a line pushed by the commanded current (1 A -> 20 mm/s^2 along +x),
+    measured through a camera whose scale may be sign-flipped."""
+
+    def __init__(self, sign=1.0, x0=0.002):
+        self.t, self.x, self.v, self.i, self.sign = 0.0, x0, 0.0, 0.0, sign
+
+    @property
+    def t_s(self):
+        return self.t
+
+    def advance_to(self, t):
+        dt = t - self.t
+        self.v += 0.02 * self.i * dt - 2.0 * self.v * dt  # drag
+        self.x += self.v * dt
+        self.t = t
+
+    def measure(self):
+        from sandbox.control.plant import Measurement
+
+        return Measurement(self.t, np.array([self.sign * self.x]), True, np.zeros(1))
+
+    def apply(self, cmd):
+        self.i = float(cmd.coil_current_a)
+
+    def actuator_state(self):
+        return {"coil_current_a": self.i}
+
+
+class PDMap:
+    """Force = current (N per A, sign as in the plant); saturates at 2 A."""
+
+    def command(self, f, x):
+        i = float(np.clip(f[0], -2.0, 2.0))
+        return ActuationResult(ActuatorCommand(i, ()), abs(f[0]) > 2.0, np.array([i]))
+
+
+class PD:
+    def __init__(self):
+        self.last = None
+
+    def update(self, t, x, xd, vd, ad):
+        v = 0.0 if self.last is None else (x[0] - self.last[1]) / max(t - self.last[0], 1e-9)
+        self.last = (t, x[0])
+        return np.array([-400.0 * (x[0] - xd[0]) - 60.0 * v])
+
+    def saturation(self, a, b, saturated=True):
+        pass
+
+
+def _guarded_run(sign):
+    from hardware.rig import RunawayGuard
+
+    plant, guard, seen = PushPlant(sign), RunawayGuard(), {}
+
+    def stop(tick):
+        why = guard.update(tick.t_s, np.asarray(tick.measurement.x_m), tick.x_d_m,
+                           tick.result.force_n)
+        if why:
+            seen["t"] = tick.t_s
+        return why
+
+    res = run_loop(plant, PD(), PDMap(), [lambda t: (0.0, 0.0, 0.0)], duration_s=10.0,
+                   period_s=1 / 30, stop=stop)
+    return res, seen
+
+
+def test_runaway_with_a_sign_flipped_calibration_is_stopped():
+    """Same controller and plant; only the camera's sign differs. The correct one settles
+    and never trips the guard; the flipped one pushes the marble away at full current and
+    is stopped within a second, long before the 1.56 s of 2 A the thermal budget allows."""
+    ok, seen_ok = _guarded_run(+1.0)
+    assert ok.stopped_by == "" and len(ok.rows) == 301
+    assert abs(ok.rows[-1]["x0_meas_m"]) < 2e-4  # it did settle on the set-point
+    bad, seen = _guarded_run(-1.0)
+    assert bad.stopped_by.startswith("runaway: marble 0 moved")
+    assert seen["t"] < 1.0
+    currents = [abs(r["cmd_coil_current_a"]) for r in bad.rows]
+    assert max(currents) == 2.0  # it was a real runaway at the limit
+
+
+def test_runaway_guard_stays_silent_on_simulated_scenario_runs(tmp_path):
+    """Every scenario's own controller on the simulated world, with the guard in the loop as
+    on the rig: overshoots and lags never look like a runaway."""
+    from hardware.cli import _RigScenario
+    from sandbox.tasks import SCENARIOS, get
+    from sandbox.tasks.runner import resolve_params, run_scenario
+
+    class NoRig:
+        def zero_now(self, reason):
+            self.reason = reason
+
+    for name in SCENARIOS:
+        module = get(name)
+        params = resolve_params(module, duration_s=20.0)
+        rig = NoRig()
+        r = run_scenario(_RigScenario(module, rig, 1 / params.camera.fps), params,
+                         tmp_path / name, plots=False)
+        assert not r.metrics["stopped_by"].startswith("safe stop"), (name, r.metrics["stopped_by"])
