@@ -36,6 +36,8 @@ RX_MAX = 64  # bytes of a line without '\n'; mirrors rig::RX_MAX
 TX_CAP = 256  # bytes of queued output; mirrors rig::TX_CAP
 MAX_TOKENS = 6
 RX_PER_LOOP = 64  # received bytes handled per firmware loop() iteration; mirrors rig::RX_PER_LOOP
+FRAME_ERRORS_PER_TICK = 2  # replies about damaged lines between ticks; mirrors rig::
+_FRAME_ERRORS = (ErrorCode.BAD_CHECKSUM, ErrorCode.LINE_TOO_LONG, ErrorCode.BAD_FRAME)
 THERMAL_AT_RESET = ("retained", "lost", "cold")
 """What a reset does to the I^2 t state: ``retained`` (the firmware's .noinit copy was valid:
 external, watchdog or software reset), ``lost`` (its checksum failed, as after power-on: the
@@ -249,6 +251,7 @@ class FirmwareEmulator:
         self._rx = bytearray()
         self._rx_overflow = False
         self._rx_bad_char = False
+        self._frame_errors = 0
         self._tx = bytearray()
         self._emit(
             f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause} "
@@ -352,6 +355,7 @@ class FirmwareEmulator:
         dt = (now - self._last_tick_ms) & U32
         self._last_tick_ms = now
         self._now_ms = now
+        self._frame_errors = 0
         # Watchdog first, so a long gap never slews the coil up before it trips.
         if self._enabled and ((now - self._last_ok_ms) & U32) >= self._wdt_ms:
             self._enabled = False
@@ -557,6 +561,10 @@ class FirmwareEmulator:
         return True
 
     def _emit_err(self, seq: int | None, code: ErrorCode) -> None:
+        if code in _FRAME_ERRORS:  # a flood of garbage: stay quiet until the next tick
+            if self._frame_errors >= FRAME_ERRORS_PER_TICK:
+                return
+            self._frame_errors += 1
         self._emit(f"{'!' if seq is None else seq} ERR {int(code)} {code.name}")
 
     def _take(self) -> bytes:

@@ -205,6 +205,7 @@ void Core::begin(uint32_t now_ms, ResetCause cause, const Retained* retained) {
   }
   rx_len_ = 0;
   rx_overflow_ = rx_bad_char_ = false;
+  frame_errors_ = 0;
   clear_output();
   Line l;
   l.str("READY ").str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
@@ -223,6 +224,7 @@ void Core::force_zero() { target_ma_ = actual_ma_ = 0; }
 void Core::tick(uint32_t now_ms) {
   uint32_t dt = now_ms - last_tick_ms_;  // unsigned: correct across the 49-day wrap
   last_tick_ms_ = now_ms_ = now_ms;
+  frame_errors_ = 0;
   // Watchdog first, so a long gap never slews the coil up before it trips.
   if (enabled_ && (uint32_t)(now_ms - last_ok_ms_) >= cfg_.watchdog_ms) {
     enabled_ = false;
@@ -469,6 +471,10 @@ void Core::ack(int32_t seq) {
 }
 
 void Core::emit_err(int32_t seq, ErrorCode code) {
+  if (code == ERR_BAD_CHECKSUM || code == ERR_LINE_TOO_LONG || code == ERR_BAD_FRAME) {
+    if (frame_errors_ >= FRAME_ERRORS_PER_TICK) return;  // a flood: stay quiet until the tick
+    ++frame_errors_;
+  }
   Line l;
   if (seq < 0) {
     l.ch('!');

@@ -27,6 +27,11 @@ constexpr size_t CRC_DIGITS = 4;  // "*XXXX": CRC-16/CCITT-FALSE in uppercase he
 // tick() (watchdog, slew, I^2 t) or the hardware watchdog reset: 64 bytes take 5.6 ms at
 // 115200 baud, and the UART buffer holds 64 more.
 constexpr size_t RX_PER_LOOP = 64;
+// Replies about damaged lines (ERR 1, 7, 8) between two ticks at most; more are dropped
+// (flag 4 is still set). Garbage then cannot make the firmware write many times the bytes
+// it receives ("x\n" -> a 25-byte "! ERR 8 BAD_FRAME"), so Serial.write never blocks the
+// loop; the host sends one line at a time and never needs more.
+constexpr int FRAME_ERRORS_PER_TICK = 2;
 
 enum class ResetCause : uint8_t { Power, External, Watchdog, Brownout, Software };
 const char* reset_cause_name(ResetCause cause);
@@ -128,6 +133,7 @@ class Core {
   char rx_[RX_MAX + 1];
   size_t rx_len_ = 0;
   bool rx_overflow_ = false, rx_bad_char_ = false;
+  int frame_errors_ = 0;  // replies about damaged lines since the last tick
   char tx_[TX_CAP + 1];
   size_t tx_len_ = 0;
 };

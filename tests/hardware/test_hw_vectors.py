@@ -251,3 +251,136 @@ def test_emulator_output_parses_with_the_host_parser():
     msgs = p.feed(emu.tick(0) + emu.feed(encode_command(5, "PING") + b"garbage\n"))
     assert msgs[1] == Ok(5)
     assert p.bad_frame == 0 and len(msgs) == 3  # banner, OK, "! ERR 8 BAD_FRAME"
+
+
+# ---------------------------------------------------------------- issue 18: reset, flood
+def _replay_cpp(core_exe, lines: list[str]) -> list[str]:
+    res = subprocess.run([str(core_exe), "--replay"], input="".join(x + "\n" for x in lines),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    return res.stdout.splitlines()
+
+
+def _py_state(emu: FirmwareEmulator, out: bytes) -> str:
+    return (f"{out.hex() or '-'} {round(emu.current_a * 1000)} "
+            f"{round(emu.target_current_a * 1000)} {round(emu.angles_deg[0] * 10)} "
+            f"{round(emu.angles_deg[1] * 10)} {int(emu.enabled)} {int(emu.watchdog_tripped)} "
+            f"{int(emu.thermal_tripped)} {emu._used}")
+
+
+def _reopening_host() -> list[tuple[str, int, bytes]]:
+    """The issue's case: a host that reopens the port (DTR reset) every 1.2 s and drives
+    2.0 A in between, for 7.8 s. ("R", t, b"") is a reset, ("T", t, data) a loop pass."""
+    script: list[tuple[str, int, bytes]] = []
+    for k in range(7):
+        t0 = 100 + 1200 * k
+        script.append(("R", t0, b""))
+        script.append(("T", t0 + 5, encode_command(1, "ENABLE") + encode_command(2, "SETI", "2")))
+        for j, t in enumerate(range(t0 + 55, t0 + 1200, 50)):
+            script.append(("T", t, encode_command(3 + j, "SETI", "2")))
+    return script
+
+
+def _run_py(script, thermal="retained"):
+    emu = FirmwareEmulator()
+    lines = []
+    for kind, t, data in script:
+        if kind == "R":
+            emu.reset(now_ms=t, reset_cause="external", thermal=thermal)
+            out = emu.tick_ms(t)
+        else:
+            out = emu.tick_ms(t) + emu.feed(data)
+        lines.append(_py_state(emu, out))
+    return lines
+
+
+def _driven_ms(lines, script) -> int:
+    """ms at >= 1.9 A before the first "! THERMAL"."""
+    total, t_prev = 0, None
+    for (_, t, _), line in zip(script, lines, strict=True):
+        out = bytes.fromhex(line.split()[0]) if line[0] != "-" else b""
+        if b"! THERMAL" in out:
+            return total
+        if t_prev is not None and int(line.split()[1]) >= 1900:
+            total += t - t_prev
+        t_prev = t
+    return -1
+
+
+def test_thermal_budget_survives_resets():
+    """6.2 s at 2.0 A within 7.8 s used to pass without a trip because every reset gave a
+    fresh budget. Kept across resets, the trip comes after the budget's 1.56 s (plus the
+    rectangle rule's overestimate), and no reset clears it."""
+    script = _reopening_host()
+    py = _run_py(script)
+    driven = _driven_ms(py, script)
+    print(f"2.0 A for {driven} ms before the first ! THERMAL, across resets every 1.2 s")
+    assert 1400 <= driven <= 1600  # 4.0 / (4.0 - 1.2^2) = 1.5625 s
+    text = b"".join(bytes.fromhex(x.split()[0]) for x in py if x[0] != "-")
+    import re
+
+    therms = [float(x) for x in re.findall(rb"reset=external therm=([0-9.]+)", text)]
+    assert len(therms) == 7 and therms[0] == 0.0 and max(therms) > 0.5  # banners tell
+    assert b"ERR 6 THERMAL_LIMIT" in text
+    # the old behaviour, for contrast: a budget that restarts at every boot never trips
+    cold = _run_py(script, thermal="cold")
+    assert _driven_ms(cold, script) == -1
+
+
+@needs_gxx
+def test_cpp_core_keeps_the_thermal_budget_across_resets_like_the_emulator(core_exe):
+    script = _reopening_host()
+    lines = [f"R {t} 1 0" if kind == "R" else f"{t} {data.hex()}" for kind, t, data in script]
+    assert _replay_cpp(core_exe, lines) == _run_py(script)
+    # a retained copy with a broken checksum (power-on garbage): hot, as the emulator's "lost"
+    lost = [f"R {t} 1 1" if kind == "R" else f"{t} {data.hex()}" for kind, t, data in script]
+    assert _replay_cpp(core_exe, lost) == _run_py(script, thermal="lost")
+
+
+def _flood(seed: int, n_loops: int) -> list[tuple[int, bytes]]:
+    """The firmware loop under a flood at the full 115200 baud: every pass ticks, then takes
+    the RX_PER_LOOP = 64 bytes that arrived meanwhile (64 x 86.8 us = 5.6 ms). The host's
+    ENABLE and SETI come first; then nothing but garbage, half of it newlines."""
+    from hardware.emulator_core import RX_PER_LOOP
+
+    rng = random.Random(seed)
+    loops = [(0, encode_command(1, "ENABLE") + encode_command(2, "SETI", "1.5"))]
+    t_us = 0
+    for _ in range(n_loops):
+        t_us += RX_PER_LOOP * 868 // 10
+        data = bytes(rng.choice([10, 10, 10, 42, 48, 65, 32, rng.randrange(256)])
+                     for _ in range(RX_PER_LOOP))
+        loops.append((t_us // 1000, data))
+    return loops
+
+
+def test_the_core_under_a_flood_of_garbage():
+    """A flood must not keep the coil driven: the watchdog trips 250 ms after the last valid
+    command as without it, and the output stays bounded (never more than the two error lines
+    per pass the core allows), so writing it cannot stall the loop."""
+    loops = _flood(1, 200)
+    emu = FirmwareEmulator()
+    emu.tick_ms(0)
+    outs = []
+    t_trip = None
+    for t, data in loops:
+        out = emu.tick_ms(t) + emu.feed(data)
+        outs.append(out)
+        if t_trip is None and b"! WDT" in out:
+            t_trip = t
+    assert t_trip is not None and 250 <= t_trip < 256, t_trip
+    assert not emu.enabled and emu.current_a == 0.0
+    assert max(len(o) for o in outs) <= 2 * len("! ERR 7 LINE_TOO_LONG*XXXX\n") + 12
+    assert sum(o.count(b"BAD_FRAME") for o in outs) > 100  # it was answering the flood
+    # and a good command after the flood is understood at once
+    emu.tick_ms(loops[-1][0] + 6)
+    assert emu.feed(b"\n" + encode_command(9, "PING")).endswith(encode_line("9 OK"))
+
+
+@needs_gxx
+def test_cpp_core_equals_python_emulator_under_a_flood(core_exe):
+    loops = _flood(2, 400)
+    cpp = _replay_cpp(core_exe, [f"{t} {d.hex()}" for t, d in loops])
+    emu = FirmwareEmulator()
+    py = [_py_state(emu, emu.tick_ms(t) + emu.feed(d)) for t, d in loops]
+    assert cpp == py
