@@ -249,6 +249,17 @@ def _check_calibration_fits(calibration: Any, image_shape: tuple[int, ...],
         )
 
 
+def _check_cool(status: dict[str, Any]) -> None:
+    """Refuse to start while the coil's I^2 t trip is active (it survives resets): the run
+    would be refused its first non-zero current."""
+    if status.get("thermal_tripped"):
+        used = float(status.get("thermal_budget_used", 1.0))
+        # defaults: cools from the budget (4 A^2 s) at 1.44 A^2 s per s to release at 50 %
+        wait = max(0.0, (used - 0.5) * 4.0 / 1.44)
+        raise HardwareError(f"coil still cooling down (thermal budget {used:.0%} used, trip "
+                            f"active); try again in {wait + 0.5:.0f} s")
+
+
 def _count_rows(log: Path) -> int:
     """Data rows in a log.csv (0 if missing or empty)."""
     try:
@@ -294,6 +305,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             driver.wait_banner()
             info = driver.hello()
+            _check_cool(driver.status())
         except HardwareError as exc:
             raise _where(args.port, exc) from None
         try:

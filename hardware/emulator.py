@@ -7,10 +7,12 @@ One single-threaded real-time loop on the monotonic clock:
   :class:`~hardware.emulator_core.FaultyLink` into a
   :class:`~hardware.emulator_core.FirmwareEmulator`: banner, watchdog, clamps, slew, error
   replies, exactly the firmware's state machine. Like an Arduino, the device reboots (and sends
-  its ``READY`` banner again) when a host opens the port; a host that disappears (pty closed,
-  EOF) leaves it running, and its watchdog zeroes the current.
-* **world** -- the scenario's ``make_world(params)``, frozen until the first ``ENABLE`` (the
-  marble is "placed" when the run starts), then advanced in real time (times ``--speed``) on
+  its ``READY`` banner again) when a host opens the port, keeping only its I^2 t budget (as
+  the firmware's checksummed .noinit copy does); a host that disappears (pty closed, EOF)
+  leaves it running, and its watchdog zeroes the current.
+* **world** -- the scenario's ``make_world(params)``, made afresh for every host connection
+  and frozen until its first ``ENABLE`` (the marble is "placed" when the run starts), then
+  advanced in real time (times ``--speed``) on
   its step grid, with ``world.apply(ActuatorCommand(current_a, angles))`` from the firmware's
   *applied* outputs after slew, clamps and watchdog. The servo angles reach the world once
   the host has commanded them (until then the world keeps its own start angles).
@@ -22,9 +24,10 @@ One single-threaded real-time loop on the monotonic clock:
 
 Faults (``--drop-bytes``, ``--corrupt-bytes``, ``--delay-ms``, ``--drop-frames``,
 ``--stall-at``, ``--disconnect-at``) act from the first ``ENABLE`` on, so the host's pre-flight
-handshake is clean; times are seconds after that ``ENABLE``. ``--stall-at S``: the camera
-stops delivering frames at S. ``--disconnect-at S``: the port is closed (a USB unplug) and the
-emulator exits.
+handshake is clean; times are seconds after that ``ENABLE``; a new host connection starts
+clean again. ``--stall-at S``: the camera stops delivering frames at S. ``--disconnect-at S``:
+the port is closed (a USB unplug); the firmware side goes on until its watchdog has zeroed
+the coil (logged), then the emulator exits.
 
 When ready it prints, flushed::
 
@@ -32,8 +35,9 @@ When ready it prints, flushed::
     CAMERA tcp://127.0.0.1:M
     CALIB /tmp/.../camera_calibration.json
 
-``--log FILE``: a CSV row for every command line received (``rx``) and every change of the
-applied outputs (``state``), with boots and host connections, flushed per row.
+``--log FILE``: a CSV row for every line the firmware received (``rx``: after the fault
+injection, the bytes as the firmware saw them) and every change of the applied outputs
+(``state``), with boots and host connections, flushed per row.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ import numpy as np
 
 from hardware.camera import Frame, SyntheticCamera, TcpFrameServer
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
-from hardware.protocol import CRC_DIGITS, PROTOCOL_VERSION, LineParser, crc16
+from hardware.protocol import CRC_DIGITS, PROTOCOL_VERSION, ProtocolError, crc16, decode_line
 from hardware.tracker import CameraCalibration
 from sandbox.errors import HardwareError, check_range
 from sandbox.magnetics.commands import ActuatorCommand
@@ -302,6 +306,7 @@ class Emulator:
         self.params = params
         self.clock = clock
         self.out = out or sys.stdout
+        self.module = module
         self.world = module.make_world(params)
         from hardware.rig import scenario_n_angles
 
@@ -315,6 +320,7 @@ class Emulator:
         self.n_servos = min(scenario_n_angles(module.build(params)), self.n_magnets)
         self.t_boot = clock()
         self.fw = FirmwareEmulator(now_s=0.0)
+        self.fw.on_rx_line = self._on_rx_line
         self.link_dev = FaultyLink(_ProtocolRewrite(self.fw, options.protocol), seed=options.seed)
         self.serial = TcpLink(options.tcp_port) if options.tcp_port is not None else PtyLink()
         self.camera_server = TcpFrameServer("127.0.0.1", 0)
@@ -337,8 +343,9 @@ class Emulator:
         self.faults_on = False
         self.stop = False
         self.disconnected = False
-        self._parser = LineParser()
+        self._stop_after: float | None = None
         self._last_state: tuple | None = None
+        self._now = 0.0
 
     # -------------------------------------------------------------- pieces
     def _render(self, t_s: float) -> np.ndarray:
@@ -369,25 +376,50 @@ class Emulator:
             self._last_state = key
             self.log.row(now, event, line, self.fw, self.world.t_s)
 
-    def _enable_faults(self) -> None:
+    def _enable_faults(self, on: bool = True) -> None:
         o = self.opt
         link = self.link_dev
-        link.rx_drop_prob = link.tx_drop_prob = o.drop_bytes
-        link.rx_corrupt_prob = link.tx_corrupt_prob = o.corrupt_bytes
-        link.reply_delay_s = o.delay_s
-        self.faults_on = True
+        link.rx_drop_prob = link.tx_drop_prob = o.drop_bytes if on else 0.0
+        link.rx_corrupt_prob = link.tx_corrupt_prob = o.corrupt_bytes if on else 0.0
+        link.reply_delay_s = o.delay_s if on else 0.0
+        self.faults_on = on
+
+    def _on_rx_line(self, line: bytes) -> None:
+        """A line as the firmware received it (after the link's faults)."""
+        text = line.decode("latin-1")
+        self._log_state(self._now, "rx", text)
+        try:
+            msg = decode_line(line)
+        except ProtocolError:
+            return
+        if getattr(msg, "verb", "") in ("SET", "SETA"):
+            self.angles_commanded = True
+
+    def _new_host(self, now: float) -> None:
+        """A host opened the port: the board resets (after BOOT_DELAY_S) and the pool is set
+        up afresh, as when a rig is re-armed for a run; the coil's heat stays."""
+        self.reboot_at = now + BOOT_DELAY_S
+        self._log_state(now, "host_connect")
+        if self.world_t0 is not None:
+            self.world = self.module.make_world(self.params)
+            self.world_t0 = None
+            self.angles_commanded = False
+            self._enable_faults(False)
 
     # -------------------------------------------------------------- loop
     def step(self) -> float:
         """One pass of the loop; returns the time until the next frame, s."""
-        now = self.t()
-        present, data = self.serial.poll()
+        now = self._now = self.t()
+        if self._stop_after is not None and now >= self._stop_after:
+            self._log_state(now, "exit_after_disconnect")
+            self.stop = True
+            return 0.0
+        present, data = (False, b"") if self.disconnected else self.serial.poll()
         if data.startswith(b"\x00NEW"):
             data = data[4:]
             self.host_present = False  # a new TCP host: treat as a fresh connection
         if present and not self.host_present:
-            self.reboot_at = now + BOOT_DELAY_S
-            self._log_state(now, "host_connect")
+            self._new_host(now)
         elif not present and self.host_present:
             self._log_state(now, "host_gone")
         self.host_present = present
@@ -398,11 +430,7 @@ class Emulator:
             self._log_state(now, "boot", "reset=external")
         out += self.link_dev.tick(now)
         if data:
-            for msg in self._parser.feed(data):
-                self._log_state(now, "rx", getattr(msg, "raw", ""))
-                if getattr(msg, "verb", "") in ("SET", "SETA"):
-                    self.angles_commanded = True
-            out += self.link_dev.feed(data)
+            out += self.link_dev.feed(data)  # rx rows are logged as the firmware gets them
         if present and self.reboot_at is None:
             self.serial.write(out)
         # the world starts with the first ENABLE
@@ -413,12 +441,14 @@ class Emulator:
         self._log_state(now)
         if self.world_t0 is not None:
             run_t = now - self.world_t0
-            if self.opt.disconnect_at_s is not None and run_t >= self.opt.disconnect_at_s:
+            if (self.opt.disconnect_at_s is not None and not self.disconnected
+                    and run_t >= self.opt.disconnect_at_s):
+                # unplugged: the host side is gone, the firmware keeps running on until its
+                # watchdog has zeroed the coil (logged), then the emulator exits
                 self._log_state(now, "disconnect")
                 self.serial.close()
                 self.disconnected = True
-                self.stop = True
-                return 0.0
+                self._stop_after = now + max(4 * self.fw.config.watchdog_s, 0.5)
             angles = self._world_angles0
             if self.angles_commanded:
                 k = self.n_servos

@@ -99,7 +99,9 @@ def test_host_limits_raise_before_anything_is_sent(make, clock, call, name):
 
 
 def test_timeout_retries_with_a_new_seq(make, clock):
-    port, drv = make([(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b"2 OK*27DA\n")], clock, retries=1)
+    port, drv = make(
+        [(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b"2 OK*27DA\n")], clock, retries=1
+    )
     drv.ping()
     assert clock() >= 0.2  # the first attempt waited its full timeout
     assert drv.last_sent == "2 PING*428F"
@@ -107,7 +109,9 @@ def test_timeout_retries_with_a_new_seq(make, clock):
 
 
 def test_late_reply_to_an_old_seq_is_ignored(make, clock):
-    port, drv = make([(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b"1 OK*BC06\n2 OK*27DA\n")], clock)
+    port, drv = make(
+        [(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b"1 OK*BC06\n2 OK*27DA\n")], clock
+    )
     drv.ping()
     assert drv.stale_replies == 1  # "1 OK" came too late and was not taken for "2 OK"
     port.assert_done()
@@ -115,7 +119,10 @@ def test_late_reply_to_an_old_seq_is_ignored(make, clock):
 
 def test_damaged_line_reply_triggers_an_immediate_retry(make, clock):
     port, drv = make(
-        [(b"1 PING*8C6F\n", encode_line("1 ERR 1 BAD_CHECKSUM")), (b"2 PING*428F\n", b"2 OK*27DA\n")],
+        [
+            (b"1 PING*8C6F\n", encode_line("1 ERR 1 BAD_CHECKSUM")),
+            (b"2 PING*428F\n", b"2 OK*27DA\n"),
+        ],
         clock,
     )
     drv.ping()
@@ -125,7 +132,9 @@ def test_damaged_line_reply_triggers_an_immediate_retry(make, clock):
 
 def test_no_reply_raises_after_all_attempts(make, clock):
     port, drv = make(
-        [(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b""), (b"3 PING*072F\n", b"")], clock, retries=2
+        [(b"1 PING*8C6F\n", b""), (b"2 PING*428F\n", b""), (b"3 PING*072F\n", b"")],
+        clock,
+        retries=2,
     )
     with pytest.raises(HardwareError, match=r"^no reply to PING from scripted:// after 3 "):
         drv.ping()
@@ -381,7 +390,8 @@ def test_acks_that_never_match_are_a_link_error(make, clock):
     pairs = []
     for seq in (1, 2, 3):
         body = b"%d SETI 0.560" % seq
-        pairs.append((body + b"*%04X\n" % crc16(body), encode_line(f"{seq} OK 0.000 0.056 90.0 90.0")))
+        reply = encode_line(f"{seq} OK 0.000 0.056 90.0 90.0")  # 0.56 read as 0.056
+        pairs.append((body + b"*%04X\n" % crc16(body), reply))
     port, drv = make(pairs, clock)
     with pytest.raises(LinkError, match="did not match the command in 3 of 3 attempts"):
         drv.set_current(0.56)

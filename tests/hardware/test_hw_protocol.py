@@ -268,7 +268,8 @@ def test_the_firmware_applies_no_damaged_command():
     applied = 0
     for raw in cmds:
         for i in range(len(raw)):
-            for damaged in (raw[:i] + raw[i + 1 :], raw[:i] + bytes([raw[i] ^ 0x01]) + raw[i + 1 :]):
+            flipped = raw[:i] + bytes([raw[i] ^ 0x01]) + raw[i + 1 :]
+            for damaged in (raw[:i] + raw[i + 1 :], flipped):
                 out = emu.feed(damaged + b"\n")
                 applied += b" OK" in out
         emu.feed(encode_command(2, "ENABLE"))  # feeds the watchdog (time stands still anyway)
