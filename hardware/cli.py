@@ -342,8 +342,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     status, error, result, signame = 0, None, None, "SIGINT"
     try:
         with rig:
-            rig.start()  # phase-locks time zero to the camera (may wait a frame), then
-            driver.enable()  # ENABLE, so the watchdog never sees that wait
+            # phase-locks time zero to the camera (may wait a frame); ENABLE goes out at the
+            # first tick, so neither that wait nor the runner's set-up meets the watchdog
+            rig.start(enable=driver.enable)
             try:
                 result = run_scenario(_RigScenario(module, rig, 1.0 / params.camera.fps),
                                       params, out, plant=rig, plots=not args.no_plots,
@@ -380,6 +381,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                          "watchdog_s": info.watchdog_s,
                          "reset_cause": driver.banner.reset_cause if driver.banner else None},
             **rig.counters(),
+            # the loop's own count when it finished (the plant's misses a last skip)
+            **({"skipped_ticks": int(result.metrics["skipped_ticks"])}
+               if result is not None and "skipped_ticks" in result.metrics else {}),
             "zero_sent": bool(s.get("zero_sent")),
             "zero_attempted": bool(s.get("zero_attempted")),
             "exit_reason": rig.exit_reason or ("interrupted" if status == 130 else "normal"),

@@ -142,6 +142,7 @@ class RigPlant:
         self.max_link_errors = int(max_link_errors)
         self.period_s = None if period_s is None else float(period_s)
         self._deadline: float | None = None  # time of the tick being run, s since start
+        self._enable: Callable[[], Any] | None = None
         self.skipped_ticks = 0
         self.lateness: list[tuple[float, float]] = []
         """(tick time, how late ``advance_to`` found it), s, for every tick asked for."""
@@ -198,11 +199,16 @@ class RigPlant:
         self._last_frame_wall = float(self._clock())
         return frame
 
-    def start(self, sync_timeout_s: float = 1.0) -> None:
+    def start(self, sync_timeout_s: float = 1.0, enable: Callable[[], Any] | None = None
+              ) -> None:
         """Time zero: just after a fresh frame arrives, so deadlines fall after frames.
 
         Reads the driver's current state (ZERO's acknowledgement) for the held angles.
+        ``enable`` (e.g. ``driver.enable``) is called at the first tick, right before its first
+        command, so whatever the caller does between start and the loop (the runner writes
+        files, builds the scenario) never runs into the firmware's 250 ms watchdog.
         """
+        self._enable = enable
         try:
             self._ack = self.driver.zero()
             self._angles_held = [self._ack.angle1_deg, self._ack.angle2_deg]
@@ -225,6 +231,9 @@ class RigPlant:
             if self.period_s is None and self._deadline is not None and t_s > self._deadline:
                 self.period_s = t_s - self._deadline
             late = self._dc.wait_until(t_s)
+            if self._enable is not None:
+                enable, self._enable = self._enable, None
+                enable()
             self.lateness.append((t_s, late))
             self._deadline = t_s
             if self.period_s and late >= self.period_s:

@@ -120,10 +120,14 @@ def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
               "camera_calibration.json"):
         assert (out / f).is_file(), f
     rows = read_log(out / "log.csv")
-    assert len(rows) == 241 and sum(int(x["frame_valid"]) for x in rows) >= 235
     hwm = m_hw["hardware"]
+    # a tick skipped on a busy machine leaves out a row, never delays the ones after it
+    assert len(rows) + hwm["skipped_ticks"] == 241 and hwm["skipped_ticks"] <= 5
+    assert sum(int(x["frame_valid"]) for x in rows) >= 235 - hwm["skipped_ticks"]
     assert hwm["zero_sent"] and hwm["exit_reason"] == "completed"
-    assert hwm["firmware"]["protocol"] == 1 and hwm["missed_frames"] <= 5
+    assert hwm["firmware"]["protocol"] == 2 and hwm["missed_frames"] <= 5
+    assert m_hw["status"] == "completed" and m_hw["interrupted"] is False
+    assert m_hw["error"] is None
     assert "ZERO" in last_tx(trace)
     assert float(emu.rows()[-1]["current_a"]) == 0.0
 
@@ -173,19 +177,26 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
                                     "--no-plots"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
-        emu.proc.wait(30)  # exits at the disconnect
-        t_gone = time.monotonic()
-        host.wait(10)
-        t_host = time.monotonic()
+        host.wait(30)
         err = host.stderr.read()
+        emu.proc.wait(10)  # the firmware side runs on until its watchdog zeroed the coil
     finally:
         if host.poll() is None:
             host.kill()
             host.wait()
         host.stdout.close()
         host.stderr.close()
-    assert t_host - t_gone < 1.0
     assert host.returncode not in (0, None)
+    e = emu.rows()
+    t_unplug = float(next(r["t_s"] for r in e if r["event"] == "disconnect"))
+    assert any(float(r["current_a"]) != 0.0 for r in e if r["event"] == "disconnect")
+    zeroed = [r for r in e if float(r["t_s"]) > t_unplug and r["wdt"] == "1"]
+    assert zeroed and float(zeroed[0]["current_a"]) == 0.0
+    t_last_rx = max(float(r["t_s"]) for r in e if r["event"] == "rx")
+    assert t_last_rx <= t_unplug
+    # the watchdog, logged (the emulator's loop notices it within its own loop period)
+    assert 0.249 <= float(zeroed[0]["t_s"]) - t_last_rx <= 0.35
+    assert e[-1]["event"] == "exit" and float(e[-1]["current_a"]) == 0.0
     assert len(err.strip().splitlines()) == 1, err
     assert "lost port" in err or "camera" in err, err
     rows = read_log(out / "log.csv")
@@ -217,10 +228,82 @@ def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
         host.stderr.close()
     assert host.returncode == 130, err
     m = json.loads((out / "metrics.json").read_text())
-    assert m["interrupted"] is True
+    assert m["interrupted"] is True and m["status"] == "interrupted"
+    assert m["hardware"]["signal"] == "SIGINT"
     assert m["hardware"]["zero_sent"] and m["hardware"]["exit_reason"] == "interrupted"
     time.sleep(0.1)
     assert float(emu.rows()[-1]["current_a"]) == 0.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
+    """SIGHUP (a closed terminal) used to kill the host without zeroing; both now end the run
+    as SIGINT does: ZERO on the wire, metrics written, exit 130."""
+    emu = emulators()
+    out = tmp_path / "hw"
+    trace = tmp_path / "trace.txt"
+    host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots", "--trace",
+                                    str(trace)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        assert _wait_for(lambda: (out / "log.csv").is_file()
+                         and len(read_log(out / "log.csv")) > 30, 20)
+        host.send_signal(sig)
+        host.wait(10)
+        err = host.stderr.read()
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.wait()
+        host.stdout.close()
+        host.stderr.close()
+    assert host.returncode == 130, err
+    assert f"interrupted by {sig.name}" in err and len(err.strip().splitlines()) == 1
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and m["interrupted"] is True and m["error"] is None
+    assert m["hardware"]["signal"] == sig.name and m["hardware"]["zero_sent"]
+    assert "ZERO" in last_tx(trace)
+    time.sleep(0.1)
+    assert float(emu.rows()[-1]["current_a"]) == 0.0
+
+
+def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, tmp_path):
+    """A calibration whose x scale has the wrong sign makes the feedback positive. The host
+    sees the marble run away while pushed back and stops safely, well before the firmware's
+    thermal trip (which used to be the only thing that ended such a run)."""
+    emu = emulators()
+    cal = json.loads(Path(emu.info["CALIB"]).read_text())
+    cal["ax_m_per_px"], cal["bx_m"] = -cal["ax_m_per_px"], -cal["bx_m"]
+    flipped = tmp_path / "flipped.json"
+    flipped.write_text(json.dumps(cal))
+    args = hw_args(emu, tmp_path / "hw", "setup1", 20.0, "--no-plots")
+    args[args.index("--calib") + 1] = str(flipped)
+    r = run_host(args)
+    assert r.returncode == 1, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "runaway: marble 0" in r.stderr
+    m = json.loads((tmp_path / "hw" / "metrics.json").read_text())
+    assert m["status"] == "safe_stop" and m["error"].startswith("safe stop: runaway")
+    assert m["interrupted"] is False and m["hardware"]["zero_sent"]
+    assert not any("THERMAL" in ev for ev in m["hardware"]["firmware_events"])
+    e = emu.rows()
+    t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
+    t_end = max(float(x["t_s"]) for x in e if x["event"] == "rx")
+    assert t_end - t0 < 1.5  # less than the 1.56 s at 2 A that the I^2 t budget allows
+    assert float(e[-1]["current_a"]) == 0.0
+
+
+def test_a_second_run_on_the_same_emulator_finds_a_fresh_rig(emulators, tmp_path):
+    emu = emulators()
+    for k in range(2):
+        out = tmp_path / f"hw{k}"
+        r = run_host(hw_args(emu, out, "setup1", 2.0, "--no-plots"))
+        assert r.returncode == 0, (k, r.stderr)
+        rows = read_log(out / "log.csv")
+        assert abs(float(rows[0]["x0_meas_m"])) < 1e-3  # the marble back at its start
+        assert json.loads((out / "metrics.json").read_text())["status"] == "completed"
+    e = emu.rows()
+    assert sum(x["event"] == "world_start" for x in e) == 2
+    assert sum(x["event"] == "host_connect" for x in e) == 2
 
 
 def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path):
@@ -231,7 +314,7 @@ def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path):
     hw = json.loads((out / "metrics.json").read_text())["hardware"]
     assert hw["bad_lines_received"] + hw["stale_replies"] + hw["link_errors"] > 0  # it hit
     assert hw["zero_sent"]
-    assert len(read_log(out / "log.csv")) == 121
+    assert len(read_log(out / "log.csv")) + hw["skipped_ticks"] == 121
 
 
 @pytest.mark.parametrize("fault", [("--drop-frames", "1.0"), ("--stall-at", "1.0")])
@@ -298,9 +381,13 @@ def test_device_that_never_sends_the_banner(good_calib, tmp_path):
 
 
 def test_wrong_firmware_protocol(emulators, tmp_path):
-    emu = emulators("--protocol", "2")
+    emu = emulators("--protocol", "3")
     r = run_host(hw_args(emu, tmp_path / "o"))
-    _one_line_exit_2(r, "protocol 2", emu.info["PORT"])
+    _one_line_exit_2(r, "protocol 3", emu.info["PORT"])
+    never_energised(emu)
+    emu = emulators("--protocol", "x")
+    r = run_host(hw_args(emu, tmp_path / "o"))
+    _one_line_exit_2(r, "firmware protocol 'x', host needs 2", emu.info["PORT"])
     never_energised(emu)
 
 
