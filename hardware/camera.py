@@ -159,8 +159,21 @@ class _LatestFrame:
 
 
 def _open_capture(device: int | str, api: int) -> cv2.VideoCapture:
-    """Open a ``cv2.VideoCapture`` (a seam for tests, which replace it with a fake)."""
-    return cv2.VideoCapture(device, api)
+    """Open a ``cv2.VideoCapture`` (a seam for tests, which replace it with a fake).
+
+    OpenCV's own warnings ("can't open camera by index") are silenced while it opens: a
+    failure is reported once, as one line, by the caller.
+    """
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    old = None
+    if log is not None:
+        old = log.getLogLevel()
+        log.setLogLevel(log.LOG_LEVEL_ERROR)
+    try:
+        return cv2.VideoCapture(device, api)
+    finally:
+        if log is not None and old is not None:
+            log.setLogLevel(old)
 
 
 class OpenCVCamera(_SourceBase):
@@ -214,7 +227,10 @@ class OpenCVCamera(_SourceBase):
         self._cap = _open_capture(device, api)
         if self._cap is None or not self._cap.isOpened():
             self._release()
-            raise HardwareError(f"camera {device!r} cannot be opened")
+            where = (f" (/dev/video{device}: no such device)"
+                     if isinstance(device, int) and sys.platform.startswith("linux")
+                     and not os.path.exists(f"/dev/video{device}") else "")
+            raise HardwareError(f"camera {device!r} cannot be opened{where}")
         settings: list[tuple[str, int, float]] = []
         if width is not None:
             settings.append(("width", cv2.CAP_PROP_FRAME_WIDTH, int(width)))

@@ -382,3 +382,19 @@ def test_frame_is_immutable():
     f = Frame(0.0, np.zeros((2, 2), np.uint8), 0)
     with pytest.raises(AttributeError):
         f.t_s = 1.0  # type: ignore[misc]
+
+
+def test_missing_camera_number_is_one_line_without_opencv_warnings(capfd):
+    """``--camera 99`` used to print OpenCV's own warnings as extra lines before the error."""
+    import os
+
+    from hardware.camera import OpenCVCamera
+    from sandbox.errors import HardwareError
+
+    if os.path.exists("/dev/video99"):
+        pytest.skip("this machine has a /dev/video99")
+    with pytest.raises(HardwareError, match=r"camera 99 cannot be opened") as info:
+        OpenCVCamera(99)
+    assert "\n" not in str(info.value)
+    captured = capfd.readouterr()
+    assert "WARN" not in captured.err and captured.err.strip() == "", captured.err
