@@ -165,6 +165,7 @@ def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
     assert any(float(r["current_a"]) != 0.0 for r in rows if float(r["t_s"]) <= t_last_rx)
     after = [r for r in rows if float(r["t_s"]) > t_last_rx and r["event"] == "state"]
     t_zero = min(float(r["t_s"]) for r in after if float(r["current_a"]) == 0.0)
+    print(f"killed host: 0 A {1e3 * (t_zero - t_last_rx):.0f} ms after the last command")
     assert t_zero - t_last_rx <= 0.3
     assert float(rows[-1]["current_a"]) == 0.0
 
@@ -195,8 +196,10 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
     t_last_rx = max(float(r["t_s"]) for r in e if r["event"] == "rx")
     assert t_last_rx <= t_unplug
     # the watchdog, logged (the emulator's loop notices it within its own loop period)
+    print(f"unplugged: watchdog zeroed {1e3 * (float(zeroed[0]['t_s']) - t_last_rx):.0f} ms "
+          "after the last command")
     assert 0.249 <= float(zeroed[0]["t_s"]) - t_last_rx <= 0.35
-    assert e[-1]["event"] == "exit" and float(e[-1]["current_a"]) == 0.0
+    assert e[-1]["event"] == "exit" and float(e[-1]["current_a"]) == 0.0, e[-3:]
     assert len(err.strip().splitlines()) == 1, err
     assert "lost port" in err or "camera" in err, err
     rows = read_log(out / "log.csv")
@@ -288,6 +291,7 @@ def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, t
     e = emu.rows()
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_end = max(float(x["t_s"]) for x in e if x["event"] == "rx")
+    print(f"sign-flipped calibration: safe stop {t_end - t0:.2f} s after ENABLE")
     assert t_end - t0 < 1.5  # less than the 1.56 s at 2 A that the I^2 t budget allows
     assert float(e[-1]["current_a"]) == 0.0
 
