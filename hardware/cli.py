@@ -382,8 +382,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                          "reset_cause": driver.banner.reset_cause if driver.banner else None},
             **rig.counters(),
             # the loop's own count when it finished (the plant's misses a last skip)
-            **({"skipped_ticks": int(result.metrics["skipped_ticks"])}
-               if result is not None and "skipped_ticks" in result.metrics else {}),
+            **({"skipped_ticks": int(result.metrics.get("skipped_ticks", 0))}
+               if result is not None else {}),
             "zero_sent": bool(s.get("zero_sent")),
             "zero_attempted": bool(s.get("zero_attempted")),
             "exit_reason": rig.exit_reason or ("interrupted" if status == 130 else "normal"),

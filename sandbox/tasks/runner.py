@@ -289,12 +289,11 @@ def run_scenario(
         # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
         "kernel": getattr(plant, "kernel", "rig"),
         "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
-        "status": "interrupted" if res.interrupted else "completed",
         "interrupted": res.interrupted,
-        "error": None,
         "stopped_by": res.stopped_by,
-        "skipped_ticks": res.skipped_ticks,
     }
+    if res.skipped_ticks:  # a plant on a wall clock (the rig) fell a period behind
+        metrics["skipped_ticks"] = res.skipped_ticks
     if scenario.metrics is not None:
         metrics.update(scenario.metrics(rows, res.events, plant))
     (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
