@@ -384,3 +384,40 @@ def test_cpp_core_equals_python_emulator_under_a_flood(core_exe):
     emu = FirmwareEmulator()
     py = [_py_state(emu, emu.tick_ms(t) + emu.feed(d)) for t, d in loops]
     assert cpp == py
+
+
+def test_flag_8_survives_a_dropped_status(monkeypatch):
+    """When the STATUS reply is itself the line that does not fit, nothing was reported, so
+    the overflow flag must still be set for the next STATUS."""
+    import hardware.emulator_core as core
+
+    emu = FirmwareEmulator()
+    emu.tick_ms(0)
+    monkeypatch.setattr(core, "TX_CAP", 40)  # too small for a STATUS reply
+    assert emu.feed(encode_command(1, "STATUS")) == b""
+    assert emu.flags & core.FLAG_TX_OVERFLOW
+    monkeypatch.setattr(core, "TX_CAP", 256)
+    assert b"flags=8 " in emu.feed(encode_command(2, "STATUS"))
+    assert b"flags=0 " in emu.feed(encode_command(3, "STATUS"))  # reported once, then cleared
+
+
+def test_output_limit_applies_per_byte_not_per_host_write():
+    """The firmware flushes after every byte; one host write of many lines is answered whole."""
+    emu = FirmwareEmulator()
+    emu.tick_ms(0)
+    burst = b"".join(encode_command(k, "STATUS") for k in range(1, 9))  # 8 x ~90 bytes out
+    out = emu.feed(burst)
+    assert out.count(b" OK i=") == 8 and not emu.flags & 8
+
+
+def test_the_firmware_logs_what_it_received_not_what_was_sent():
+    seen = []
+    emu = FirmwareEmulator()
+    emu.on_rx_line = seen.append
+    link = FaultyLink(emu, rx_corrupt_prob=0.2, seed=5)
+    link.tick(0.0)
+    sent = [encode_command(k, "SETI", "0.500") for k in range(1, 30)]
+    for line in sent:
+        link.feed(line)
+    assert seen and all(not s.endswith(b"\n") for s in seen)
+    assert any(s + b"\n" not in sent for s in seen)  # damaged lines logged as they arrived
