@@ -43,6 +43,14 @@ from sandbox.errors import HardwareError, ParameterError, check_range
 
 TraceFn = Callable[[float, str, str], None]
 
+try:  # pyserial's POSIX flush() calls tcdrain, whose error is not an OSError
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (
+        serial.SerialException, OSError, termios.error)
+except ImportError:  # pragma: no cover - Windows
+    _PORT_ERRORS = (serial.SerialException, OSError)
+
 
 class LinkError(HardwareError):
     """The link failed a command: no reply after every retry, or acknowledgements that did
@@ -510,6 +518,8 @@ class RigDriver:
             self._trace.flush()
 
     def _lost(self, exc: BaseException | str) -> HardwareError:
+        if not isinstance(exc, str | OSError) and len(exc.args) == 2:  # termios.error
+            exc = f"[Errno {exc.args[0]}] {exc.args[1]}"
         text = exc if isinstance(exc, str) else _one_line(exc)
         return HardwareError(f"lost port {self.port_name}: {text}")
 
@@ -520,7 +530,7 @@ class RigDriver:
             flush = getattr(self.port, "flush", None)
             if flush is not None:
                 flush()
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise self._lost(exc) from None
 
     def _read_some(self) -> None:
@@ -528,7 +538,7 @@ class RigDriver:
         try:
             waiting = self.port.in_waiting
             data = self.port.read(waiting if waiting > 0 else 1)
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise self._lost(exc) from None
         if waiting > 0 and not data:
             raise self._lost("port reports data waiting but read returned none (unplugged?)")

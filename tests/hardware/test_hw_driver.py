@@ -448,3 +448,18 @@ def test_port_open_in_a_program_that_does_not_lock_it_is_busy(clock, tmp_path):
         os.close(master)
         os.close(slave)
     assert port_users(path) == []
+
+
+def test_tcdrain_error_of_an_unplugged_pty_is_a_lost_port(make, clock):
+    """pyserial's flush() raises termios.error (not an OSError) once the device side is gone:
+    it must end as the one-line "lost port", not a traceback."""
+    termios = pytest.importorskip("termios")
+    port, drv = make([], clock)
+
+    def flush():
+        raise termios.error(5, "Input/output error")
+
+    port.write = lambda data: len(data)
+    port.flush = flush
+    with pytest.raises(HardwareError, match=r"^lost port scripted://: \[Errno 5\] Input/output"):
+        drv.ping()
