@@ -76,5 +76,6 @@ def test_firmware_compiles_without_warnings_and_fits_the_uno(tmp_path):
     sec = {m.group(1): int(m.group(2)) for m in re.finditer(r"^\.(\w+)\s+(\d+)", size, re.M)}
     flash = sec.get("text", 0) + sec.get("data", 0)
     ram = sec.get("data", 0) + sec.get("bss", 0)
+    print(f"firmware for the Uno: {flash} bytes of flash, {ram} bytes of RAM")
     assert flash < 32256 - 2048  # Uno flash less the Optiboot bootloader, with margin
     assert ram < 2048 - 512  # leave the stack at least 512 bytes of the 2 kB
