@@ -3,8 +3,10 @@
 Every line is ASCII, ``\\n`` terminated, and ends in ``*XXXX``: four uppercase hex digits of
 a CRC-16/CCITT-FALSE (polynomial 0x1021, init 0xFFFF, no reflection, no final xor) over every
 byte before the ``*``. Protocol 1 had a CRC-8 that let 0.28 % of single-byte deletions
-through; a CRC-16 detects every error burst up to 16 bits, so every single-byte deletion or
-substitution of a frame (the tests try all of them on recorded traffic). This module only
+through; a CRC-16 detects every error burst up to 16 bits (so every single-byte
+substitution), and a deletion passes with a probability of about 2^-16 (none of the recorded
+frames' deletions does; the tests try them all). What slips through is caught by the host
+comparing each acknowledgement with its command (:mod:`hardware.driver`). This module only
 frames and parses; it has no I/O and no clock.
 
 Examples

@@ -536,3 +536,12 @@ def test_runaway_guard_stays_silent_on_simulated_scenario_runs(tmp_path):
         r = run_scenario(_RigScenario(module, rig, 1 / params.camera.fps), params,
                          tmp_path / name, plots=False)
         assert not r.metrics["stopped_by"].startswith("safe stop"), (name, r.metrics["stopped_by"])
+
+
+def test_preflight_refuses_a_coil_still_in_its_thermal_trip():
+    from hardware.cli import _check_cool
+
+    _check_cool({"thermal_tripped": False, "thermal_budget_used": 0.9})  # hot but allowed
+    with pytest.raises(HardwareError, match=r"coil still cooling down \(thermal budget 90% "
+                                            r"used, trip active\); try again in 2 s"):
+        _check_cool({"thermal_tripped": True, "thermal_budget_used": 0.9})
