@@ -382,9 +382,13 @@ class RigDriver:
         self.info = info
         return info
 
-    def enable(self) -> None:
-        """Turn the outputs on (also clears a latched watchdog trip)."""
-        self._command("ENABLE")
+    def enable(self, reply_timeout_s: float | None = None) -> None:
+        """Turn the outputs on (also clears a latched watchdog trip).
+
+        ``reply_timeout_s`` overrides the per-attempt timeout (nothing is driven yet, so a
+        slow first answer can be waited for).
+        """
+        self._command("ENABLE", timeout_s=reply_timeout_s)
 
     def disable(self) -> None:
         """Current to 0 at once and outputs off; servos hold."""
@@ -561,9 +565,11 @@ class RigDriver:
             self.stale_replies += 1
         # Command: our own line echoed back (loop://); ignore it.
 
-    def _command(self, verb: str, *args: str, expect: tuple[int | None, ...] | None = None) -> Ok:
+    def _command(self, verb: str, *args: str, expect: tuple[int | None, ...] | None = None,
+                 timeout_s: float | None = None) -> Ok:
         """Send with retries; ``expect`` (actuation): the ack's values must match it."""
         attempts = 1 + self.retries
+        timeout = self.reply_timeout_s if timeout_s is None else float(timeout_s)
         mismatched = 0
         for _ in range(attempts):
             self._seq = next_seq(self._seq)
@@ -576,7 +582,7 @@ class RigDriver:
             elif verb in ("SETI", "SET"):
                 self.zero_sent = False
             self._write(line)
-            reply = self._await(seq, self._clock() + self.reply_timeout_s)
+            reply = self._await(seq, self._clock() + timeout)
             if reply is None or (
                 isinstance(reply, Err)
                 and reply.code in (ErrorCode.BAD_CHECKSUM, ErrorCode.BAD_FRAME)
@@ -598,7 +604,7 @@ class RigDriver:
             )
         raise LinkError(
             f"no reply to {verb} from {self.port_name} after {attempts} attempts "
-            f"of {self.reply_timeout_s:g} s"
+            f"of {timeout:g} s"
         )
 
     def _refusal(self, verb: str, args: tuple[str, ...], reply: Err) -> str:

@@ -300,7 +300,7 @@ def test_a_second_run_on_the_same_emulator_finds_a_fresh_rig(emulators, tmp_path
     emu = emulators()
     for k in range(2):
         out = tmp_path / f"hw{k}"
-        r = run_host(hw_args(emu, out, "setup1", 2.0, "--no-plots"))
+        r = run_host(hw_args(emu, out, "setup1", 1.0, "--no-plots"))
         assert r.returncode == 0, (k, r.stderr)
         rows = read_log(out / "log.csv")
         assert abs(float(rows[0]["x0_meas_m"])) < 1e-3  # the marble back at its start
@@ -388,11 +388,7 @@ def test_wrong_firmware_protocol(emulators, tmp_path):
     emu = emulators("--protocol", "3")
     r = run_host(hw_args(emu, tmp_path / "o"))
     _one_line_exit_2(r, "protocol 3", emu.info["PORT"])
-    never_energised(emu)
-    emu = emulators("--protocol", "x")
-    r = run_host(hw_args(emu, tmp_path / "o"))
-    _one_line_exit_2(r, "firmware protocol 'x', host needs 2", emu.info["PORT"])
-    never_energised(emu)
+    never_energised(emu)  # (an unreadable proto=x: test_hw_driver.py)
 
 
 def test_camera_that_cannot_be_opened_and_bad_calibration(emulators, tmp_path):
