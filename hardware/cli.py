@@ -249,6 +249,14 @@ def _check_calibration_fits(calibration: Any, image_shape: tuple[int, ...],
         )
 
 
+def _say(line: str) -> None:
+    """One line on stderr; a terminal that is gone (SIGHUP) is not an error any more."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except OSError:
+        pass
+
+
 def _check_cool(status: dict[str, Any]) -> None:
     """Refuse to start while the coil's I^2 t trip is active (it survives resets): the run
     would be refused its first non-zero current."""
@@ -400,10 +408,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     where = (f"partial log ({rows} ticks) and metrics in {out}" if rows
              else f"no tick was logged; metrics in {out}")
     if status == 1:
-        print(f"sandbox: error: {error} ({zero}; {where})", file=sys.stderr)
+        _say(f"sandbox: error: {error} ({zero}; {where})")
         return 1
     if status == 130:
-        print(f"interrupted by {signame}: {zero}; {where}", file=sys.stderr)
+        _say(f"interrupted by {signame}: {zero}; {where}")  # after SIGHUP there may be no tty
         return 130
     if not args.quiet and result is not None:
         m = result.metrics
