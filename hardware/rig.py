@@ -475,8 +475,9 @@ class RunawayGuard:
         self._last: dict[int, tuple[float, float]] = {}
         self._run: dict[int, tuple[int, float]] = {}
 
-    def update(self, t_s: float, x_m: Sequence[float], x_d_m: Sequence[float],
-               force_n: Sequence[float]) -> str:
+    def update(self, t_s: float, x_m: Sequence[float] | np.ndarray,
+               x_d_m: Sequence[float] | np.ndarray, force_n: Sequence[float] | np.ndarray
+               ) -> str:
         """One tick (positions and set-points in m, forces in N, one per controlled marble);
         returns "" or a one-line reason."""
         for j, (x, xd, f) in enumerate(zip(x_m, x_d_m, force_n, strict=False)):
