@@ -280,6 +280,8 @@ class RigDriver:
         self.stale_replies = 0
         """Replies whose seq matched no waiting command (late answers to timed-out tries)."""
         self._foreign_banner: str | None = None
+        self.damaged_replies = 0
+        """Damaged lines that arrived while a reply was awaited (each resent at once)."""
         self.ack_mismatches = 0
         """Acknowledgements whose values differed from the command sent (each one resent)."""
 
@@ -616,6 +618,9 @@ class RigDriver:
         return f"rig refused '{cmd}': ERR {reply.code} {reply.name}{hint}"
 
     def _await(self, seq: int, deadline: float) -> Ok | Err | None:
+        """The reply to ``seq``, or None at the deadline or as soon as a damaged line arrives
+        (most likely that reply: resending at once beats waiting out the timeout)."""
+        damaged = self._parser.bad_checksum + self._parser.no_checksum + self._parser.malformed
         while True:
             while self._inbox:
                 msg = self._inbox.popleft()
@@ -624,6 +629,11 @@ class RigDriver:
                 if isinstance(msg, Command):
                     continue
                 self._note(msg)
+            now_damaged = (self._parser.bad_checksum + self._parser.no_checksum
+                           + self._parser.malformed)
+            if now_damaged > damaged:
+                self.damaged_replies += 1
+                return None
             if self._clock() >= deadline:
                 return None
             self._read_some()

@@ -435,6 +435,7 @@ class RigPlant:
             "overruns": self.overruns,
             "skipped_ticks": self.skipped_ticks,
             "ack_mismatches": int(getattr(drv, "ack_mismatches", 0)),
+            "damaged_replies": int(getattr(drv, "damaged_replies", 0)),
             "max_late_s": self.max_late_s,
             "missed_frames": self.missed_frames,
             "reconnects": self.reconnects,

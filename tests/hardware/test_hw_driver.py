@@ -463,3 +463,15 @@ def test_tcdrain_error_of_an_unplugged_pty_is_a_lost_port(make, clock):
     port.flush = flush
     with pytest.raises(HardwareError, match=r"^lost port scripted://: \[Errno 5\] Input/output"):
         drv.ping()
+
+
+def test_damaged_reply_is_resent_at_once_not_after_the_timeout(make, clock):
+    """A reply that arrives damaged (bad checksum) would otherwise cost the whole reply
+    timeout; the driver resends as soon as it sees it."""
+    bad = bytearray(encode_line("1 OK"))
+    bad[0] ^= 0x04
+    port, drv = make([(b"1 PING*8C6F\n", bytes(bad)), (b"2 PING*428F\n", b"2 OK*27DA\n")], clock)
+    drv.ping()
+    assert clock() < 0.05  # well under the 0.2 s reply timeout
+    assert drv.damaged_replies == 1
+    port.assert_done()
