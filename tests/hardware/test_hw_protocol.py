@@ -274,3 +274,32 @@ def test_the_firmware_applies_no_damaged_command():
                 applied += b" OK" in out
         emu.feed(encode_command(2, "ENABLE"))  # feeds the watchdog (time stands still anyway)
     assert applied == 0
+
+
+def test_the_deletion_test_would_catch_protocol_1():
+    """The same deletions under protocol 1's CRC-8 framing (``*XX``): some pass, as the
+    adversarial client found (0.28 %), so the test above can fail."""
+
+    def crc8(data: bytes) -> int:  # CRC-8/SMBUS, protocol 1
+        crc = 0
+        for byte in data:
+            crc ^= byte
+            for _ in range(8):
+                crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        return crc
+
+    def accepted_v1(raw: bytes) -> bool:
+        star = raw.rfind(b"*")
+        if star != len(raw) - 3 or any(c not in b"0123456789ABCDEF" for c in raw[star + 1 :]):
+            return False
+        return crc8(raw[:star]) == int(raw[star + 1 :], 16)
+
+    n = accepted = 0
+    for raw in FRAMES:
+        body = raw[: raw.rindex(b"*")]
+        v1 = body + b"*%02X" % crc8(body)
+        for i in range(len(v1)):
+            n += 1
+            accepted += accepted_v1(v1[:i] + v1[i + 1 :])
+    print(f"protocol 1 framing: {accepted} of {n} single-byte deletions accepted")
+    assert 0.001 < accepted / n < 0.01
