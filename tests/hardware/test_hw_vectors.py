@@ -354,11 +354,22 @@ def _flood(seed: int, n_loops: int) -> list[tuple[int, bytes]]:
     return loops
 
 
-def test_the_core_under_a_flood_of_garbage():
+def _flood_out(loops) -> list[bytes]:
+    emu = FirmwareEmulator()
+    emu.tick_ms(0)
+    return [emu.tick_ms(t) + emu.feed(data) for t, data in loops]
+
+
+def test_the_core_under_a_flood_of_garbage(monkeypatch):
     """A flood must not keep the coil driven: the watchdog trips 250 ms after the last valid
     command as without it, and the output stays bounded (never more than the two error lines
     per pass the core allows), so writing it cannot stall the loop."""
+    import hardware.emulator_core as core
+
     loops = _flood(1, 200)
+    with monkeypatch.context() as m:  # without the limit, garbage is answered line by line
+        m.setattr(core, "FRAME_ERRORS_PER_TICK", 10**6)
+        assert max(len(o) for o in _flood_out(loops)) > 300
     emu = FirmwareEmulator()
     emu.tick_ms(0)
     outs = []
