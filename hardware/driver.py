@@ -174,14 +174,24 @@ def open_port(
     """
     try:
         try:
-            return serial.serial_for_url(
+            port = serial.serial_for_url(
                 url_or_path, baudrate=baudrate, timeout=timeout_s, exclusive=True
             )
         except (TypeError, ValueError) as exc:
             if "exclusive" not in str(exc):
                 raise
             # Backends without locking (Windows) reject the keyword: open without it.
-            return serial.serial_for_url(url_or_path, baudrate=baudrate, timeout=timeout_s)
+            port = serial.serial_for_url(url_or_path, baudrate=baudrate, timeout=timeout_s)
+        # the lock only keeps out programs that lock too: one that opened the device without
+        # locking it would read the rig's replies; where the OS tells (/proc), say so now
+        users = port_users(url_or_path)
+        if users:
+            port.close()
+            raise HardwareError(
+                f"cannot open port {url_or_path}: busy (also open in {', '.join(users)}, "
+                "which does not lock it; close it there)"
+            )
+        return port
     except (serial.SerialException, OSError, ValueError) as exc:
         text = _one_line(exc)
         errno = getattr(exc, "errno", None)

@@ -7,6 +7,7 @@ import os
 import time
 
 import pytest
+import serial
 
 from hardware.driver import Ack, RigDriver, RigError, open_port
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
@@ -437,10 +438,15 @@ def test_port_open_in_a_program_that_does_not_lock_it_is_busy(clock, tmp_path):
         while not port_users(path) and time.monotonic() < deadline:
             time.sleep(0.02)
         assert port_users(path), "the holder never opened the port"
-        drv = RigDriver(open_port(path), banner_timeout_s=0.2)
+        with pytest.raises(HardwareError, match=rf"^cannot open port {path}: busy \(also open "
+                                                r"in pid \d+ \(python"):
+            open_port(path)  # at once, not after the banner timeout
+        # opened before the other program came: the banner timeout names it
+        port = serial.serial_for_url(path, timeout=0.01)
+        drv = RigDriver(port, banner_timeout_s=0.2)
         with pytest.raises(HardwareError, match=rf"port {path} is busy: also open in pid "):
             drv.wait_banner()
-        drv.port.close()
+        port.close()
     finally:
         holder.kill()
         holder.wait()
