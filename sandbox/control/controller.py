@@ -369,9 +369,8 @@ def build_controller(
         ctl = load_user_controller(
             kind, params, n=n, actuation_map=actuation_map, trajectories=trajectories
         )
-    from sandbox.control.observer import Observed, observer_from_params, resolved_kind
-
-    if resolved_kind(params, state_feedback=False) == "none":
+    if params.observer.kind in ("none", "auto"):  # auto is none for pi_ff and user classes
         return ctl
+    from sandbox.control.observer import Observed, observer_from_params
 
     return Observed(ctl, observer_from_params(params, n, actuation_map))
