@@ -1,0 +1,403 @@
+"""A policy as a controller: any callable ``observation -> action`` in the control loop.
+
+The Gymnasium environment (:mod:`sandbox.gym`) and the loop runner share the two pieces here,
+so a policy trained on the environment meets the very same observation and the very same
+action decoding when it runs as the controller of ``sandbox run NAME --policy module:attr``
+or ``sandbox hw run NAME --policy module:attr``:
+
+* :class:`StateEncoder` -- the ``state`` observation (float32) from what a controller sees on a
+  tick (time, measured positions of the controlled marbles, the reference and its derivatives)
+  plus the last action;
+* :class:`ActionDecoder` -- a normalised action in ``[-1, 1]`` to desired forces in N
+  (``force`` mode, through the scenario's actuation map) or to an actuator command
+  (``actuators`` mode: coil current and magnet angles).
+
+:class:`PolicyController` has the controller interface :func:`sandbox.control.loop.run_loop`
+uses today (``update(t_s, x, x_d, v_d, a_d) -> F``, ``saturation(...)``, ``reset()``). In
+``actuators`` mode the loop's actuation map is replaced by :class:`DirectActuation`, which
+hands on the command the policy chose. :func:`with_policy` wraps a scenario module so that
+``build`` returns the scenario with the policy in place of its controller; everything else
+(supervisor, stop, safety path, logs) is the scenario's own.
+
+A policy is called with a float32 array of shape ``(n_obs,)`` and may return an array of
+shape ``(n_action,)`` or a tuple whose first item is that array (Stable-Baselines3's
+``model.predict``). A returned action of the wrong shape, not finite, or outside ``[-1, 1]``
+raises :class:`~sandbox.errors.ParameterError` before any command is made from it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sandbox.errors import ConfigError, ParameterError
+from sandbox.magnetics.actuation import Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+
+ACTION_MODES = ("force", "actuators")
+OBS_BOUND = 10.0  # every state observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
+ANGLE_RANGE_DEG = (0.0, 180.0)  # actuators mode: the magnets' full turn
+
+
+Policy = Callable[[np.ndarray], Any]
+
+
+# ----------------------------------------------------------------------------- observation
+
+
+@dataclass(frozen=True)
+class StateEncoder:
+    """The ``state`` observation: float32, shape ``(5 n + n_action + 1,)``.
+
+    For each controlled marble ``j`` (in the scenario's order), five entries::
+
+        x_j / L,  (x_j - x_d_j) / E,  x_d_j / L,  v_d_j T / L,  a_d_j T^2 / L
+
+    then the last action (normalised, ``n_action`` entries, zeros after a reset), then
+    ``t / duration``. ``x`` is the measured position (m), ``L = length_scale_m`` (the channel's
+    half length), ``E = error_scale_m``, ``T = time_scale_s``. Every entry is clipped to
+    ``[-10, 10]``; :attr:`scale` gives the SI value of one unit of each entry (``names``
+    says which).
+
+    Parameters
+    ----------
+    n_controlled : int
+        Controlled marbles.
+    n_action : int
+        Length of the action vector.
+    length_scale_m, error_scale_m : float
+        ``L`` and ``E`` in m.
+    duration_s : float
+        Episode length in s.
+    time_scale_s : float
+        ``T`` in s.
+    """
+
+    n_controlled: int
+    n_action: int
+    length_scale_m: float
+    duration_s: float
+    error_scale_m: float = 0.005
+    time_scale_s: float = 1.0
+
+    @property
+    def size(self) -> int:
+        """Length of the observation vector."""
+        return 5 * self.n_controlled + self.n_action + 1
+
+    def names(self) -> list[str]:
+        """Name (with its unit) of each entry."""
+        out: list[str] = []
+        for j in range(self.n_controlled):
+            out += [f"x{j}_m", f"err{j}_m", f"xd{j}_m", f"vd{j}_m_s", f"ad{j}_m_s2"]
+        out += [f"action{k}" for k in range(self.n_action)]
+        return [*out, "t_frac"]
+
+    @property
+    def scale(self) -> np.ndarray:
+        """SI value of one unit of each entry (m, m/s, m/s^2, 1), shape ``(size,)``."""
+        L, T = self.length_scale_m, self.time_scale_s
+        per = [L, self.error_scale_m, L, L / T, L / T**2]
+        s = per * self.n_controlled + [1.0] * self.n_action + [self.duration_s]
+        return np.asarray(s, float)
+
+    def encode(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, last_action) -> np.ndarray:
+        """The observation at time ``t_s`` (s since the start) from SI arrays of shape (n,)."""
+        n = self.n_controlled
+        x = np.asarray(x_m, float).reshape(n)
+        xd = np.asarray(x_d_m, float).reshape(n)
+        vd = np.asarray(v_d_m_s, float).reshape(n)
+        ad = np.asarray(a_d_m_s2, float).reshape(n)
+        L, T, E = self.length_scale_m, self.time_scale_s, self.error_scale_m
+        per = np.empty((n, 5))
+        per[:, 0] = x / L
+        per[:, 1] = (x - xd) / E
+        per[:, 2] = xd / L
+        per[:, 3] = vd * (T / L)
+        per[:, 4] = ad * (T * T / L)
+        obs = np.empty(self.size, np.float32)
+        obs[: 5 * n] = per.reshape(-1)
+        obs[5 * n : 5 * n + self.n_action] = last_action
+        obs[-1] = t_s / self.duration_s if self.duration_s > 0 else 0.0
+        np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+        return obs
+
+
+# ----------------------------------------------------------------------------- action
+
+
+def _map_angles(amap: Any) -> int:
+    """Magnet angles the map commands (Setup 1's magnet is fixed: none)."""
+    if isinstance(amap, Setup1Map):
+        return 0
+    if isinstance(amap, Setup2Map):
+        return 1
+    if isinstance(amap, (Setup3Map, TwoMarbleMap)):
+        return 2
+    raise ConfigError(
+        f"actuation map {type(amap).__name__}: the policy adapter knows Setup1Map, Setup2Map, "
+        "Setup3Map and TwoMarbleMap"
+    )
+
+
+def reachable_force_n(amap: Any, x_m: Sequence[float]) -> np.ndarray:
+    """Largest ``|force|`` per marble (N) the map's own model gives at positions ``x_m``.
+
+    The maximum over the corners of the map's actuator range (coil current +-limit for
+    Setup 1; each angle at its two limits for the others).
+    """
+    x = np.asarray(x_m, float).reshape(-1)
+    if isinstance(amap, Setup1Map):
+        cmds = [ActuatorCommand(s * amap.max_current_a, ()) for s in (-1.0, 1.0)]
+    else:
+        lo, hi = amap.angle_min_deg, amap.angle_max_deg
+        n = _map_angles(amap)
+        ends = (lo, hi)
+        corners = [(a,) for a in ends] if n == 1 else [(a, b) for a in ends for b in ends]
+        cmds = [ActuatorCommand(amap.current_a, c) for c in corners]
+    f = np.array([np.abs(np.asarray(amap.force(c, x), float)) for c in cmds])
+    return f.max(axis=0)
+
+
+@dataclass(frozen=True)
+class ActionDecoder:
+    """A normalised action in ``[-1, 1]^n_action`` to forces or an actuator command.
+
+    ``force`` mode: ``F_des_j = a_j * force_scale_n[j]`` (N), one entry per controlled
+    marble; the scenario's actuation map turns it into a command (and clips it).
+    ``actuators`` mode: ``a_0`` is the coil current over ``+-max_current_a`` and
+    ``a_k`` (k >= 1) the angle of magnet k, ``angle = lo + (a_k + 1) / 2 (hi - lo)`` over
+    ``angle_range_deg``.
+    """
+
+    mode: str
+    n_action: int
+    force_scale_n: np.ndarray
+    max_current_a: float
+    n_angles: int
+    angle_range_deg: tuple[float, float] = ANGLE_RANGE_DEG
+
+    def check(self, action: Any, what: str = "action") -> np.ndarray:
+        """The action as a float array of shape ``(n_action,)``; ParameterError if it is not
+        one, has a non-finite entry, or leaves ``[-1, 1]``."""
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            want = f"an array of shape ({self.n_action},)"
+            raise ParameterError(what, action, "1", want) from None
+        if a.shape != (self.n_action,):
+            if a.size == self.n_action and a.ndim <= 2 and max(a.shape, default=1) == a.size:
+                a = a.reshape(self.n_action)  # (1, n) from a batched predict
+            else:
+                raise ParameterError(
+                    f"{what} shape", a.shape, "", f"({self.n_action},) for {self.mode} mode"
+                )
+        if not np.all(np.isfinite(a)):
+            raise ParameterError(what, a.tolist(), "1", "finite entries in [-1, 1]")
+        if np.any(np.abs(a) > 1.0):
+            raise ParameterError(what, a.tolist(), "1", "entries in [-1, 1]")
+        return a
+
+    def force_n(self, a: np.ndarray) -> np.ndarray:
+        """Desired forces in N (``force`` mode)."""
+        return a * self.force_scale_n
+
+    def command(self, a: np.ndarray) -> ActuatorCommand:
+        """Actuator command (``actuators`` mode)."""
+        lo, hi = self.angle_range_deg
+        angles = tuple(lo + (float(v) + 1.0) * 0.5 * (hi - lo) for v in a[1 : 1 + self.n_angles])
+        return ActuatorCommand(float(a[0]) * self.max_current_a, angles)
+
+
+def make_decoder(mode: str, amap: Any, x0_m: Sequence[float], max_current_a: float,
+                 n_controlled: int) -> ActionDecoder:
+    """The decoder of ``mode`` for a scenario's map, force scale taken at its start ``x0_m``."""
+    if mode not in ACTION_MODES:
+        raise ParameterError("action_mode", mode, "", "one of " + ", ".join(ACTION_MODES))
+    n_angles = _map_angles(amap)
+    scale = reachable_force_n(amap, x0_m)[:n_controlled]
+    n_action = n_controlled if mode == "force" else 1 + n_angles
+    return ActionDecoder(mode, n_action, scale, float(max_current_a), n_angles)
+
+
+# ----------------------------------------------------------------------------- controller
+
+
+class DirectActuation:
+    """An actuation map that hands on the command the policy chose (``actuators`` mode).
+
+    ``force`` predicts with the scenario's own map, so the loop's log and anti-windup see
+    the model's force of that command.
+    """
+
+    def __init__(self, inner: Any, controller: PolicyController):
+        self.inner, self.controller = inner, controller
+
+    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        return self.inner.force(command, x_m)
+
+    def command(self, f_des_n, x_m) -> ActuationResult:
+        cmd = self.controller.last_command
+        if cmd is None:  # asked before the policy acted (e.g. a pre-flight probe): all off
+            cmd = ActuatorCommand(0.0, tuple([90.0] * self.controller.decoder.n_angles))
+        return ActuationResult(cmd, False, np.asarray(self.inner.force(cmd, x_m), float), "")
+
+
+class PolicyController:
+    """A callable ``obs -> action`` behind the loop's controller interface.
+
+    Parameters
+    ----------
+    policy : callable
+        ``policy(obs) -> action`` (or ``-> (action, state)``).
+    encoder : StateEncoder
+    decoder : ActionDecoder
+
+    ``update`` builds the observation, calls the policy, checks its action and returns the
+    desired forces in N (``force`` mode) or the forces the scenario's map predicts for the
+    chosen command (``actuators`` mode, where :class:`DirectActuation` sends the command).
+    """
+
+    def __init__(self, policy: Policy, encoder: StateEncoder, decoder: ActionDecoder):
+        self.policy, self.encoder, self.decoder = policy, encoder, decoder
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last action."""
+        self.last_action = np.zeros(self.decoder.n_action, np.float32)
+        self.last_command: ActuatorCommand | None = None
+
+    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
+        """Nothing to wind up."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's checked action for ``obs``."""
+        out = self.policy(obs)
+        if isinstance(out, tuple):
+            out = out[0]
+        return self.decoder.check(out, "policy action")
+
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
+        obs = self.encoder.encode(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2, self.last_action)
+        a = self.act(obs)
+        self.last_action = a.astype(np.float32)
+        n = self.encoder.n_controlled
+        if self.decoder.mode == "force":
+            return self.decoder.force_n(a)
+        self.last_command = self.decoder.command(a)
+        return np.full(n, np.nan)
+
+
+# ----------------------------------------------------------------------------- wiring
+
+
+def trajectory_start(scenario: Any) -> np.ndarray:
+    """x of each controlled marble's reference at t = 0, m."""
+    return np.array([float(tr(0.0)[0]) for tr in scenario.trajectories])
+
+
+def for_scenario(policy: Policy, scenario: Any, params: Any, mode: str = "force",
+                 error_scale_m: float = 0.005) -> PolicyController:
+    """The :class:`PolicyController` of ``scenario`` (a :class:`~sandbox.tasks.base.Scenario`)
+    with the encoder and decoder the environment uses for it."""
+    n = len(scenario.controlled)
+    dec = make_decoder(mode, scenario.actuation_map, trajectory_start(scenario),
+                       params.coil.max_current_a, n)
+    enc = StateEncoder(n, dec.n_action, params.channel.half_length_m, scenario.duration_s,
+                       error_scale_m)
+    return PolicyController(policy, enc, dec)
+
+
+def install(scenario: Any, policy: Policy, params: Any, mode: str = "force") -> Any:
+    """Put the policy in place of the scenario's controller (in place; returns it)."""
+    ctl = for_scenario(policy, scenario, params, mode)
+    if mode == "actuators":
+        scenario.actuation_map = DirectActuation(scenario.actuation_map, ctl)
+    scenario.controller = ctl
+    return scenario
+
+
+class PolicyScenario:
+    """A scenario module whose ``build`` returns the scenario driven by ``policy``."""
+
+    def __init__(self, module: Any, policy: Policy, mode: str = "force"):
+        if mode not in ACTION_MODES:
+            raise ParameterError("--policy-action", mode, "", "one of " + ", ".join(ACTION_MODES))
+        self._module, self._policy, self._mode = module, policy, mode
+        self.NAME = module.NAME
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+    def build(self, params: Any) -> Any:
+        return install(self._module.build(params), self._policy, params, self._mode)
+
+
+def load_policy(spec: str) -> Policy:
+    """``module:attr`` or ``path/to/file.py:attr`` -> the callable it names.
+
+    Raises
+    ------
+    ConfigError
+        The spec is malformed, the module cannot be imported, or the attribute is missing
+        or not callable.
+    """
+    mod_name, sep, attr = spec.rpartition(":")
+    if not sep or not mod_name or not attr:
+        raise ConfigError(f"--policy {spec!r}: expected module:attr or file.py:attr")
+    try:
+        if mod_name.endswith(".py"):
+            path = Path(mod_name)
+            if not path.is_file():
+                raise ConfigError(f"--policy {spec!r}: file {mod_name} not found")
+            s = importlib.util.spec_from_file_location(f"_fm_policy_{path.stem}", path)
+            if s is None or s.loader is None:
+                raise ConfigError(f"--policy {spec!r}: cannot load {mod_name}")
+            module = importlib.util.module_from_spec(s)
+            sys.modules[s.name] = module
+            s.loader.exec_module(module)
+        else:
+            module = importlib.import_module(mod_name)
+    except ConfigError:
+        raise
+    except Exception as exc:  # an import error of the user's module, whatever it is
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        raise ConfigError(f"--policy {spec!r}: cannot import {mod_name}: {msg}") from None
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"--policy {spec!r}: {mod_name} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ConfigError(f"--policy {spec!r}: {attr} is not callable (obs -> action)")
+    return obj
+
+
+def with_policy(module: Any, spec: str | None, mode: str = "force") -> Any:
+    """``module`` itself when ``spec`` is None, else a :class:`PolicyScenario` for it."""
+    if spec is None:
+        return module
+    return PolicyScenario(module, load_policy(spec), mode)
+
+
+__all__ = [
+    "ACTION_MODES",
+    "ActionDecoder",
+    "DirectActuation",
+    "PolicyController",
+    "PolicyScenario",
+    "StateEncoder",
+    "for_scenario",
+    "install",
+    "load_policy",
+    "make_decoder",
+    "reachable_force_n",
+    "with_policy",
+]

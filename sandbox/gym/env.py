@@ -1,0 +1,542 @@
+"""The environment: one scenario, one plant (the simulated pool or the rig), one tick a step.
+
+See :class:`MarbleEnv` for the spaces, the reward, the end of an episode and the options.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sandbox.control.loop import Tick, safe_command
+from sandbox.control.plant import Measurement, Plant
+from sandbox.control.policy import (
+    ACTION_MODES,
+    OBS_BOUND,
+    ActionDecoder,
+    StateEncoder,
+    make_decoder,
+    trajectory_start,
+)
+from sandbox.errors import ConfigError, ParameterError
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.params import Params, override, valid_keys
+
+OBS_MODES = ("state", "pixels")
+PLANTS = ("sim", "rig")
+
+
+class ParamSampler(Protocol):
+    """Domain randomisation: plant parameter overrides drawn from the episode's generator.
+
+    ``sampler(rng) -> {"marble.beta": 1.2, ...}`` (dotted keys of ``sandbox params``, SI
+    values). :class:`RangeSampler` is the one for ``randomize={key: (lo, hi)}``; a sampler
+    built from a system-identification fit (``from_fit=...``) has the same interface.
+    """
+
+    def __call__(self, rng: np.random.Generator) -> dict[str, float]: ...
+
+
+class RangeSampler:
+    """Each key drawn uniformly from its ``(lo, hi)`` range, in sorted key order.
+
+    Raises
+    ------
+    ParameterError (a ValueError)
+        An unknown key (the message lists the nearest valid ones), a key that is not a float
+        parameter, a range that is not two finite numbers with ``lo <= hi``, or an end
+        outside the parameter's own allowed range.
+    """
+
+    def __init__(self, ranges: Mapping[str, Sequence[float]], params: Params):
+        self.ranges: dict[str, tuple[float, float]] = {}
+        keys = set(valid_keys(params))
+        for key in sorted(ranges):
+            rng = ranges[key]
+            if key not in keys:
+                override(params, {key: 0.0})  # raises UnknownParameterError with the near keys
+            if key == "sim.seed":
+                raise ParameterError("randomize key", key, "", "a plant parameter (not sim.seed)")
+            block, _, name = key.partition(".")
+            current = getattr(getattr(params, block), name)
+            if isinstance(current, bool) or not isinstance(current, float):
+                raise ParameterError(
+                    f"randomize[{key!r}]", current, "", "a float parameter (see `sandbox params`)"
+                )
+            try:
+                lo, hi = (float(v) for v in rng)
+            except (TypeError, ValueError):
+                raise ParameterError(f"randomize[{key!r}]", rng, "", "a pair (lo, hi)") from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ParameterError(f"randomize[{key!r}]", rng, "", "finite (lo, hi), lo <= hi")
+            override(params, {key: lo})  # each end inside the parameter's own range
+            override(params, {key: hi})
+            self.ranges[key] = (lo, hi)
+
+    def __call__(self, rng: np.random.Generator) -> dict[str, float]:
+        return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.ranges.items()}
+
+
+def sampler_from_fit(path: str) -> ParamSampler:
+    """The hook for a system-identification fit (``fitted.toml``).
+
+    ``sandbox.identify.fit_sampler(path) -> ParamSampler`` is the contract; until that module
+    exists this raises ConfigError.
+    """
+    try:
+        from sandbox.identify import fit_sampler  # type: ignore[import-not-found]
+    except ImportError:
+        raise ConfigError(
+            f"from_fit={path!r}: needs sandbox.identify.fit_sampler (the system-identification "
+            "issue), which is not installed; use randomize={key: (lo, hi)} instead"
+        ) from None
+    return fit_sampler(path)
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+class Backend(Protocol):
+    """Where an episode runs: makes its plant and reports what only it knows."""
+
+    def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant: ...
+
+    def true_x_m(self, plant: Plant) -> np.ndarray: ...
+
+    def pop_events(self, plant: Plant) -> list[Any]: ...
+
+    def info(self, plant: Plant) -> dict[str, Any]: ...
+
+    def energy_j(self, plant: Plant) -> float: ...
+
+    def frame_rgb(self, plant: Plant, overlays: Mapping[str, Any], size: tuple[int, int]
+                  ) -> np.ndarray: ...
+
+    def end_episode(self, plant: Plant | None, reason: str) -> None: ...
+
+    def close(self, plant: Plant | None, reason: str) -> None: ...
+
+
+class SimBackend:
+    """The simulated pool: a fresh :class:`~sandbox.world.World` every episode."""
+
+    def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant:
+        return module.make_world(params)
+
+    def true_x_m(self, plant: Any) -> np.ndarray:
+        return plant.true_x_m()
+
+    def pop_events(self, plant: Any) -> list[Any]:
+        return plant.pop_events()
+
+    def info(self, plant: Any) -> dict[str, Any]:
+        st = plant.state()
+        return {
+            "true_state": {
+                k: (np.array(v) if isinstance(v, np.ndarray) else v)
+                for k, v in st.items()
+                if k in ("t_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "volume_m3", "radius_m",
+                         "needle_volume_m3")
+            }
+        }
+
+    def energy_j(self, plant: Any) -> float:
+        return float(plant.energy_j()["total"])
+
+    def frame_rgb(self, plant: Any, overlays: Mapping[str, Any], size: tuple[int, int]
+                  ) -> np.ndarray:
+        import cv2
+
+        from sandbox.world.render import render
+
+        return cv2.cvtColor(render(plant, size[0], size[1], overlays=overlays), cv2.COLOR_BGR2RGB)
+
+    def end_episode(self, plant: Plant | None, reason: str) -> None:
+        return None
+
+    def close(self, plant: Plant | None, reason: str) -> None:
+        return None
+
+
+# ----------------------------------------------------------------------------- environment
+
+
+class MarbleEnv(gym.Env):
+    """A scenario of the sandbox as a Gymnasium environment (``fm_sandbox/<Name>-v0``).
+
+    One step is one control tick (one camera frame, ``1 / camera.fps`` s); an episode is the
+    scenario's duration (``duration_s`` to change it), ``round(duration / period)`` steps.
+
+    Spaces
+    ------
+    action (``action_mode``)
+        ``"force"``: ``Box(-1, 1, (n_controlled,))``, the desired force on each controlled
+        marble as a fraction of the largest force the scenario's actuation map reaches at the
+        trajectory's start (``force_scale_n``); the map turns it into a command and clips it.
+        ``"actuators"``: ``Box(-1, 1, (1 + n_angles,))``: coil current over
+        ``+-coil.max_current_a``, then each magnet angle over 0..180 deg
+        (``angle = 90 (a + 1)``). An action outside the box, of the wrong shape or with NaN
+        raises ParameterError (a ValueError) before any command is made.
+    observation (``obs_mode``)
+        ``"state"``: ``Box(-10, 10, (5 n + n_action + 1,), float32)``, see
+        :class:`sandbox.control.policy.StateEncoder` (``obs_names`` and ``obs_scale`` give
+        each entry's meaning and its SI value per unit). ``"pixels"``: the rendered pool with
+        the set-points drawn, downscaled to ``pixel_shape`` (H, W), RGB ``uint8``
+        ``Box(0, 255, (H, W, 3))``.
+
+    Reward
+    ------
+    ``r = -(tracking_weight * e_mm + energy_weight * dE_j + action_change_weight * |a - a'|^2)``
+    with ``e_mm`` the RMS over the controlled marbles of true x (measured on the rig) minus
+    x_d after the step, in mm; ``dE_j`` the actuator energy used during the step, in J;
+    ``a'`` the previous action (zeros after a reset).
+
+    End of an episode
+    -----------------
+    ``terminated``: a marble captured by a magnet (event ``captured``), a controlled marble at
+    the end of the channel (``|x| > half_length - radius - exit_margin_m``), or the task's
+    own stop (``dispensed``, ``extraction_complete``); ``info["end"]`` says which.
+    ``truncated``: the duration reached.
+
+    Info
+    ----
+    ``t_s``, ``x_meas_m``, ``x_d_m``, ``frame_valid``, ``command`` (the applied set-points),
+    ``saturated``, ``supervised`` (the task's supervisor replaced the command: dispense,
+    press), ``events`` (dicts with ``t_s``, ``kind``, ...), ``error_mm``, ``energy_j``,
+    ``true_state`` (simulation: the world's state).
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name (``sandbox list``).
+    action_mode, obs_mode : str
+        See above.
+    render_mode : {None, "rgb_array"}
+        ``render()`` returns the renderer's frame (RGB, ``render_size`` W x H) on the
+        simulated pool, the last camera frame on the rig.
+    params : Params, optional
+        The nominal parameter tree (default: the scenario's defaults); the controller side
+        (actuation map, trajectories) always uses it.
+    overrides : dict, optional
+        Dotted keys on top of ``params`` (``{"marble.beta": 2.0}``).
+    duration_s : float, optional
+        Episode length in s.
+    randomize : dict or ParamSampler, optional
+        Plant parameters drawn per reset: ``{"marble.beta": (0.7, 1.5), ...}`` (uniform) or a
+        sampler. Only the plant sees them.
+    from_fit : str, optional
+        A system-identification fit to draw the plant from (see :func:`sampler_from_fit`).
+    tracking_weight, energy_weight, action_change_weight : float
+        Reward weights (per mm, per J, per unit action change squared).
+    use_supervisor : bool
+        Keep the scenario's own task logic (carry's dispense, extract's press), which
+        overrides the action when it acts. Default True.
+    exit_margin_m : float
+        See "End of an episode".
+    pixel_shape : (int, int)
+        (H, W) of the pixel observation.
+    render_size : (int, int)
+        (W, H) of ``render()``.
+    plant : {"sim", "rig"}
+        ``"rig"``: the real rig (or its emulator) in real time, with ``port``, ``camera``,
+        ``calib`` and ``rig_options`` (see :mod:`sandbox.gym.rig`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        scenario: str = "setup1",
+        *,
+        action_mode: str = "force",
+        obs_mode: str = "state",
+        render_mode: str | None = None,
+        params: Params | None = None,
+        overrides: Mapping[str, Any] | None = None,
+        duration_s: float | None = None,
+        randomize: Mapping[str, Sequence[float]] | ParamSampler | None = None,
+        from_fit: str | None = None,
+        tracking_weight: float = 1.0,
+        energy_weight: float = 0.0,
+        action_change_weight: float = 0.0,
+        use_supervisor: bool = True,
+        exit_margin_m: float = 1e-3,
+        pixel_shape: tuple[int, int] = (32, 256),
+        render_size: tuple[int, int] = (1280, 360),
+        plant: str = "sim",
+        port: str | None = None,
+        camera: str | None = None,
+        calib: str | None = None,
+        rig_options: Mapping[str, Any] | None = None,
+        backend: Backend | None = None,
+    ):
+        from sandbox.tasks import get
+
+        self.module = get(scenario)  # ConfigError (unknown scenario) lists the names
+        if action_mode not in ACTION_MODES:
+            raise ParameterError("action_mode", action_mode, "", "one of force, actuators")
+        if obs_mode not in OBS_MODES:
+            raise ParameterError("obs_mode", obs_mode, "", "one of state, pixels")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError("render_mode", render_mode, "", "None or rgb_array")
+        if plant not in PLANTS:
+            raise ParameterError("plant", plant, "", "one of sim, rig")
+        for name, w in (("tracking_weight", tracking_weight), ("energy_weight", energy_weight),
+                        ("action_change_weight", action_change_weight)):
+            if not (math.isfinite(float(w)) and float(w) >= 0.0):
+                raise ParameterError(name, w, "", ">= 0")
+        self.scenario_name = self.module.NAME
+        self.action_mode, self.obs_mode, self.render_mode = action_mode, obs_mode, render_mode
+        base = params if params is not None else self.module.default_params()
+        if overrides:
+            base = override(base, dict(overrides))
+        if duration_s is not None:
+            base = override(base, {"task.duration_s": duration_s})
+        self.params = base
+        if randomize is not None and from_fit is not None:
+            raise ConfigError("randomize and from_fit: give one of them")
+        self.sampler: ParamSampler | None
+        if isinstance(randomize, Mapping):
+            self.sampler = RangeSampler(randomize, base)
+        elif randomize is not None:
+            self.sampler = randomize
+        elif from_fit is not None:
+            self.sampler = sampler_from_fit(from_fit)
+        else:
+            self.sampler = None
+        self.weights = (float(tracking_weight), float(energy_weight), float(action_change_weight))
+        self.use_supervisor = bool(use_supervisor)
+        self.exit_margin_m = float(exit_margin_m)
+        self.period_s = 1.0 / base.camera.fps
+        self.metadata = {**self.metadata, "render_fps": base.camera.fps}
+
+        sc = self.module.build(base)  # the nominal scenario: spaces and scales from it
+        self.controlled = list(sc.controlled)
+        self.n_controlled = len(self.controlled)
+        self.n_marbles = int(sc.n_marbles)
+        self.duration_s = float(sc.duration_s)
+        self.n_ticks = max(1, int(round(self.duration_s / self.period_s)))
+        self.decoder: ActionDecoder = make_decoder(
+            action_mode, sc.actuation_map, trajectory_start(sc), base.coil.max_current_a,
+            self.n_controlled,
+        )
+        self.force_scale_n = self.decoder.force_scale_n.copy()
+        self.encoder = StateEncoder(self.n_controlled, self.decoder.n_action,
+                                    base.channel.half_length_m, self.duration_s)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.decoder.n_action,), np.float32)
+        if obs_mode == "state":
+            self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.encoder.size,),
+                                                np.float32)
+        else:
+            h, w = (int(v) for v in pixel_shape)
+            if h < 4 or w < 4:
+                raise ParameterError("pixel_shape", pixel_shape, "px", "(H, W), each >= 4")
+            self.observation_space = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        self.pixel_shape = tuple(int(v) for v in pixel_shape)
+        self.render_size = tuple(int(v) for v in render_size)
+        self.obs_names = self.encoder.names() if obs_mode == "state" else []
+        self.obs_scale = self.encoder.scale if obs_mode == "state" else np.zeros(0)
+
+        if backend is not None:
+            self.backend: Backend = backend
+        elif plant == "rig":
+            if obs_mode == "pixels":
+                raise ConfigError("obs_mode='pixels' on the rig is not supported yet; use state")
+            from sandbox.gym.rig import RigBackend
+
+            self.backend = RigBackend(self.module, base, sc, port=port, camera=camera,
+                                      calib=calib, options=rig_options)
+        else:
+            self.backend = SimBackend()
+        self.plant_kind = plant
+        self._plant: Plant | None = None
+        self._scenario: Any = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if self._plant is not None:
+            self.backend.end_episode(self._plant, "reset")
+        rng = self.np_random
+        overrides: dict[str, Any] = {}
+        if self.sampler is not None:
+            overrides.update(self.sampler(rng))
+        if options and "overrides" in options:
+            overrides.update(dict(options["overrides"]))
+        overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
+        self.plant_params = override(self.params, overrides)
+        self._scenario = self.module.build(self.params)  # fresh task logic, nominal model
+        self._plant = self.backend.new_plant(self.module, self.plant_params, self._scenario)
+        p = self._plant
+        self._t0 = p.t_s
+        self._k = 0
+        self._last_action = np.zeros(self.decoder.n_action, np.float32)
+        self._last_cmd: ActuatorCommand | None = None
+        self._missing = 0
+        self._x_hold = trajectory_start(self._scenario)
+        self._energy0 = self.backend.energy_j(p)
+        self._done = False
+        self._observe()
+        return self._obs(), self._info(events=[], reward_parts=None)
+
+    def step(self, action):
+        if self._plant is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if self._done:
+            raise gym.error.ResetNeeded("the episode has ended: call reset()")
+        try:
+            return self._step(action)
+        except BaseException:
+            self.backend.end_episode(self._plant, "exception")  # the rig: coils off at once
+            self._done = True
+            raise
+
+    def _step(self, action):
+        a = self.decoder.check(action)  # before anything reaches a plant
+        p, sc = self._plant, self._scenario
+        x, valid = self._x, self._valid
+        if valid:
+            self._missing = 0
+            if self.decoder.mode == "force":
+                f_des = self.decoder.force_n(a)
+                res = sc.actuation_map.command(f_des, x)
+            else:
+                cmd = self.decoder.command(a)
+                f_des = np.full(self.n_controlled, np.nan)
+                res = ActuationResult(cmd, False, np.asarray(sc.actuation_map.force(cmd, x)), "")
+        else:  # as the loop runner: hold one tick, then the safe command
+            self._missing += 1
+            f_des = np.full(self.n_controlled, np.nan)
+            hold = self._last_cmd if self._last_cmd is not None else ActuatorCommand()
+            cmd = hold if self._missing < 2 else safe_command(hold)
+            res = ActuationResult(cmd, False, np.full(self.n_controlled, np.nan),
+                                  "hold" if self._missing < 2 else "no_frames")
+        tick = Tick(self._k, self._t_rel, self._meas, self._refs[:, 0], f_des, res,
+                    self._events, p)
+        supervised = False
+        if self.use_supervisor and sc.supervisor is not None:
+            new = sc.supervisor(tick)
+            if new is not None:
+                res = tick.result = new
+                supervised = True
+        p.apply(res.command)
+        self._last_cmd = res.command
+        stop = sc.stop(tick) if sc.stop is not None else ""
+        prev_action = self._last_action
+        self._last_action = a.astype(np.float32)
+        self._k += 1
+        self._observe()
+        events = self._events
+        x_true = self.backend.true_x_m(p)
+        xc = np.asarray(x_true, float)[self.controlled] if len(x_true) else self._x
+        err_mm = float(np.sqrt(np.mean((xc - self._refs[:, 0]) ** 2)) * 1e3)
+        if not math.isfinite(err_mm):
+            err_mm = float(np.sqrt(np.mean((self._x - self._refs[:, 0]) ** 2)) * 1e3)
+        e_now = self.backend.energy_j(p)
+        d_e = e_now - self._energy0
+        self._energy0 = e_now
+        du2 = float(np.sum((self._last_action - prev_action) ** 2, dtype=float))
+        w_e, w_j, w_u = self.weights
+        reward = -(w_e * err_mm + w_j * d_e + w_u * du2)
+        end = ""
+        if any(ev["kind"] == "captured" for ev in events):
+            end = "captured"
+        elif self._left_channel(xc):
+            end = "left_channel"
+        elif stop:
+            end = stop
+        terminated = bool(end)
+        truncated = (not terminated) and self._k >= self.n_ticks
+        if truncated:
+            end = "duration"
+        self._done = terminated or truncated
+        if self._done:
+            self.backend.end_episode(p, end)
+        info = self._info(events, (err_mm, d_e, du2), res=res, supervised=supervised, end=end)
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None or self._plant is None:
+            return None
+        return self.backend.frame_rgb(self._plant, self._overlays(text=True), self.render_size)
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        self.backend.close(self._plant, "closed")
+        self._plant = None
+
+    # ------------------------------------------------------------------ internals
+    def _observe(self) -> None:
+        """Reach tick ``k``, take the measurement and the events (as the loop runner)."""
+        p, sc = self._plant, self._scenario
+        t = self._t0 + self._k * self.period_s
+        p.advance_to(t)
+        meas: Measurement = p.measure()
+        self._t_rel = t - self._t0
+        refs = np.array([tr(self._t_rel) for tr in sc.trajectories], float).reshape(-1, 3)
+        x_all = np.asarray(meas.x_m, float)
+        x = x_all[self.controlled] if x_all.size else np.full(self.n_controlled, np.nan)
+        self._valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
+        if np.all(np.isfinite(x)):
+            self._x_hold = x
+        self._x = x if self._valid else self._x_hold
+        self._meas, self._refs, self._x_all = meas, refs, x_all
+        self._events = [_event_dict(e) for e in self.backend.pop_events(p)]
+
+    def _left_channel(self, x: np.ndarray) -> bool:
+        r = self.params.marble.radius_m
+        lim = self.params.channel.half_length_m - r - self.exit_margin_m
+        return bool(np.any(np.abs(x) > lim))
+
+    def _obs(self) -> np.ndarray:
+        if self.obs_mode == "state":
+            r = self._refs
+            return self.encoder.encode(self._t_rel, self._x, r[:, 0], r[:, 1], r[:, 2],
+                                       self._last_action)
+        import cv2
+
+        h, w = self.pixel_shape
+        big = self.backend.frame_rgb(self._plant, self._overlays(text=False), (4 * w, 4 * h))
+        return np.ascontiguousarray(cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA))
+
+    def _overlays(self, text: bool) -> dict[str, Any]:
+        xd = {int(i): float(v) for i, v in zip(self.controlled, self._refs[:, 0], strict=True)}
+        return {"x_d_m": xd, "text": text}
+
+    def _info(self, events, reward_parts, res: ActuationResult | None = None,
+              supervised: bool = False, end: str = "") -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "t_s": float(self._t_rel),
+            "x_meas_m": np.array(self._x_all, float),
+            "x_d_m": np.array(self._refs[:, 0], float),
+            "frame_valid": bool(self._valid),
+            "events": [dict(e) for e in events],
+            **self.backend.info(self._plant),
+        }
+        if res is not None:
+            info["command"] = res.command.as_dict()
+            info["saturated"] = bool(res.saturated)
+            info["supervised"] = supervised
+        if reward_parts is not None:
+            info["error_mm"], info["energy_j"], info["action_change"] = (
+                float(v) for v in reward_parts
+            )
+        if end:
+            info["end"] = end
+        return info
+
+
+def _event_dict(e: Any) -> dict[str, Any]:
+    d: dict[str, Any] = {"t_s": float(e.t_s), "kind": str(e.kind)}
+    for k, v in (getattr(e, "data", None) or {}).items():
+        d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+    return d
+
