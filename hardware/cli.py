@@ -65,6 +65,9 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--baud", type=int, default=115200)
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    from sandbox.cli import add_policy_arguments
+
+    add_policy_arguments(s)  # --policy: a callable obs -> action as the controller
     s.set_defaults(func=_cmd_run)
 
     s = hsub.add_parser("emulate", help="a rig emulator (firmware + simulated pool + camera)")
@@ -199,10 +202,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from hardware.driver import RigDriver
     from hardware.rig import RigPlant, scenario_n_angles
     from hardware.tracker import CameraCalibration
+    from sandbox.control.policy import with_policy
     from sandbox.tasks import get
     from sandbox.tasks.runner import default_out_dir, resolve_params, run_scenario
 
-    module = get(args.name)
+    module = with_policy(get(args.name), args.policy, args.policy_action)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
     scenario = module.build(params)  # never touches the plant
     n_light = args.light_marbles

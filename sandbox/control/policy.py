@@ -364,6 +364,8 @@ def load_policy(spec: str) -> Policy:
             sys.modules[s.name] = module
             s.loader.exec_module(module)
         else:
+            if "" not in sys.path and str(Path.cwd()) not in sys.path:
+                sys.path.insert(0, str(Path.cwd()))  # as `python -m`: the user's own modules
             module = importlib.import_module(mod_name)
     except ConfigError:
         raise

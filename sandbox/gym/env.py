@@ -106,7 +106,7 @@ class Backend(Protocol):
 
     def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant: ...
 
-    def true_x_m(self, plant: Plant) -> np.ndarray: ...
+    def true_x_m(self, plant: Plant, meas: Measurement) -> np.ndarray: ...
 
     def pop_events(self, plant: Plant) -> list[Any]: ...
 
@@ -128,7 +128,7 @@ class SimBackend:
     def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant:
         return module.make_world(params)
 
-    def true_x_m(self, plant: Any) -> np.ndarray:
+    def true_x_m(self, plant: Any, meas: Measurement) -> np.ndarray:
         return plant.true_x_m()
 
     def pop_events(self, plant: Any) -> list[Any]:
@@ -356,13 +356,25 @@ class MarbleEnv(gym.Env):
         self.plant_kind = plant
         self._plant: Plant | None = None
         self._scenario: Any = None
+        self._done = True
         self._closed = False
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError("reset() on a closed environment")
         if self._plant is not None:
             self.backend.end_episode(self._plant, "reset")
+        try:
+            return self._reset(options)
+        except BaseException:
+            if self._plant is not None:
+                self.backend.end_episode(self._plant, "exception")
+            self._done = True
+            raise
+
+    def _reset(self, options: dict[str, Any] | None):
         rng = self.np_random
         overrides: dict[str, Any] = {}
         if self.sampler is not None:
@@ -372,6 +384,7 @@ class MarbleEnv(gym.Env):
         overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
         self.plant_params = override(self.params, overrides)
         self._scenario = self.module.build(self.params)  # fresh task logic, nominal model
+        self._plant = None
         self._plant = self.backend.new_plant(self.module, self.plant_params, self._scenario)
         p = self._plant
         self._t0 = p.t_s
@@ -433,7 +446,7 @@ class MarbleEnv(gym.Env):
         self._k += 1
         self._observe()
         events = self._events
-        x_true = self.backend.true_x_m(p)
+        x_true = self.backend.true_x_m(p, self._meas)
         xc = np.asarray(x_true, float)[self.controlled] if len(x_true) else self._x
         err_mm = float(np.sqrt(np.mean((xc - self._refs[:, 0]) ** 2)) * 1e3)
         if not math.isfinite(err_mm):

@@ -320,9 +320,10 @@ def parse_times(spec: str | None) -> tuple[float, ...] | None:
 
 def run_from_args(args) -> int:
     """``sandbox run NAME ...``: resolve, run, print a summary."""
+    from sandbox.control.policy import with_policy
     from sandbox.tasks import get
 
-    module = get(args.name)
+    module = with_policy(get(args.name), args.policy, args.policy_action)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
     out = Path(args.out) if args.out else default_out_dir(module.NAME)
     try:
