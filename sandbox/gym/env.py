@@ -431,7 +431,7 @@ class MarbleEnv(gym.Env):
             res = ActuationResult(cmd, False, np.full(self.n_controlled, np.nan),
                                   "hold" if self._missing < 2 else "no_frames")
         tick = Tick(self._k, self._t_rel, self._meas, self._refs[:, 0], f_des, res,
-                    self._events, p)
+                    self._raw_events, p)
         supervised = False
         if self.use_supervisor and sc.supervisor is not None:
             new = sc.supervisor(tick)
@@ -502,7 +502,8 @@ class MarbleEnv(gym.Env):
             self._x_hold = x
         self._x = x if self._valid else self._x_hold
         self._meas, self._refs, self._x_all = meas, refs, x_all
-        self._events = [_event_dict(e) for e in self.backend.pop_events(p)]
+        self._raw_events = self.backend.pop_events(p)  # the supervisor's (Event objects)
+        self._events = [_event_dict(e) for e in self._raw_events]
 
     def _left_channel(self, x: np.ndarray) -> bool:
         r = self.params.marble.radius_m

@@ -1,0 +1,327 @@
+"""The Gymnasium environments: API conformance, determinism, parity with the loop runner,
+rewards, episode ends, domain randomisation, vector envs and bad input."""
+
+from __future__ import annotations
+
+import math
+import tempfile
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import sandbox.gym  # noqa: E402
+from sandbox.control.policy import PolicyScenario  # noqa: E402
+from sandbox.errors import ParameterError  # noqa: E402
+from sandbox.params import override  # noqa: E402
+from sandbox.tasks import get  # noqa: E402
+from sandbox.tasks.runner import run_scenario  # noqa: E402
+
+IDS = list(sandbox.gym.ENV_IDS)
+SETUP1 = "fm_sandbox/Setup1-v0"
+
+
+def make(env_id=SETUP1, **kw):
+    kw.setdefault("duration_s", 2.0)
+    return gym.make(env_id, **kw)
+
+
+@pytest.mark.parametrize("obs_mode", ["state", "pixels"])
+@pytest.mark.parametrize("action_mode", ["force", "actuators"])
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env_passes_for_every_id_and_mode(env_id, action_mode, obs_mode):
+    env = make(env_id, action_mode=action_mode, obs_mode=obs_mode, render_mode="rgb_array",
+               duration_s=1.0)
+    check_env(env.unwrapped)  # warnings are errors in this suite
+    env.close()
+
+
+def test_every_scenario_has_an_id():
+    from sandbox.tasks import SCENARIOS
+
+    assert sorted(sandbox.gym.ENV_IDS.values()) == sorted(SCENARIOS)
+
+
+def _rollout(env, seed, actions):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    xs = [info["true_state"]["x_m"]]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(obs)
+        xs.append(info["true_state"]["x_m"])
+        if term or trunc:
+            break
+    return np.array(out), np.array(xs)
+
+
+def test_same_seed_and_actions_give_the_same_bits_and_another_seed_does_not():
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1, 1, (40, 1)).astype(np.float32)
+    env = make(randomize={"marble.beta": (0.7, 1.5)})
+    o1, x1 = _rollout(env, 11, actions)
+    _rollout(env, 99, actions[:5])  # something else in between
+    o2, x2 = _rollout(env, 11, actions)
+    o3, _ = _rollout(env, 12, actions)
+    assert np.array_equal(o1, o2) and np.array_equal(x1, x2)
+    assert o1.dtype == np.float32 and o1.shape == (41, 7)
+    assert not np.array_equal(o1, o3)  # camera noise and beta come from the seed
+
+
+def _policy(n):
+    def pol(obs):
+        return np.clip(np.full(n, -0.8 * obs[1] + 0.3 * math.sin(7 * obs[-1])), -1, 1)
+
+    return pol
+
+
+@pytest.mark.parametrize(
+    "name,mode", [("setup1", "force"), ("setup3", "actuators"), ("two-marbles", "force"),
+                  ("carry", "force")]
+)
+def test_the_env_and_the_loop_runner_with_the_same_policy_give_the_same_trajectory(name, mode):
+    env_id = next(k for k, v in sandbox.gym.ENV_IDS.items() if v == name)
+    env = make(env_id, action_mode=mode, duration_s=2.0)
+    u = env.unwrapped
+    pol = _policy(u.action_space.shape[0])
+    obs, info = env.reset(seed=5)
+    xs = [info["true_state"]["x_m"]]
+    while True:
+        obs, _, term, trunc, info = env.step(pol(obs))
+        xs.append(info["true_state"]["x_m"])
+        if term or trunc:
+            break
+    p = override(u.params, {"sim.seed": u.plant_params.sim.seed})
+    with tempfile.TemporaryDirectory() as d:
+        res = run_scenario(PolicyScenario(get(name), pol, mode), p, d, plots=False)
+    xr = np.array([[row[f"x{i}_true_m"] for i in range(u.n_marbles)] for row in res.rows])
+    assert len(xr) == len(xs) == u.n_ticks + 1
+    assert np.array_equal(xr, np.array(xs))  # bit for bit
+
+
+def test_an_episode_is_the_duration_in_ticks_and_truncates_once():
+    env = make(duration_s=1.0)
+    env.reset(seed=0)
+    flags = []
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        flags.append((term, trunc))
+        if term or trunc:
+            break
+    assert len(flags) == 30 and flags[-1] == (False, True) and info["end"] == "duration"
+    assert math.isclose(info["t_s"], 1.0)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(1, np.float32))
+
+
+def test_reward_is_minus_the_tracking_error_plus_the_weighted_energy_and_action_change():
+    env = make(energy_weight=100.0, action_change_weight=0.5)
+    env.reset(seed=3)
+    a_prev = np.zeros(1)
+    for a in (0.2, -0.4, 0.9):
+        _, r, _, _, info = env.step(np.array([a], np.float32))
+        err = abs(info["true_state"]["x_m"][0] - info["x_d_m"][0]) * 1e3
+        assert math.isclose(info["error_mm"], err, rel_tol=1e-12)
+        assert info["energy_j"] > 0
+        assert math.isclose(info["action_change"], float((np.float32(a) - a_prev[0]) ** 2),
+                            rel_tol=1e-6)
+        want = -(err + 100.0 * info["energy_j"] + 0.5 * info["action_change"])
+        assert math.isclose(r, want, rel_tol=1e-9)
+        a_prev = np.array([np.float32(a)])
+
+
+def test_the_force_action_is_a_fraction_of_the_map_reach_and_the_map_clips_it():
+    env = make()
+    u = env.unwrapped
+    env.reset(seed=0)
+    amap = u._scenario.actuation_map
+    _, _, _, _, info = env.step(np.ones(1, np.float32))  # the most the map reaches at x0
+    i_full = info["command"]["coil_current_a"]
+    assert math.isclose(abs(i_full), u.params.coil.max_current_a, rel_tol=2e-2)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.full(1, 0.25, np.float32))
+    assert 0 < abs(info["command"]["coil_current_a"]) < abs(i_full)
+    assert u.force_scale_n[0] == np.max(np.abs([amap.force(c, [0.0]) for c in (
+        sandbox.gym.env.ActuatorCommand(-2.0, ()), sandbox.gym.env.ActuatorCommand(2.0, ()))]))
+
+
+def test_the_actuators_action_maps_to_current_and_angles():
+    env = make("fm_sandbox/Setup3-v0", action_mode="actuators")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.5, -1.0, 0.0], np.float32))
+    c = info["command"]
+    assert c["coil_current_a"] == 0.5 * env.unwrapped.params.coil.max_current_a
+    assert (c["magnet1_angle_deg"], c["magnet2_angle_deg"]) == (0.0, 90.0)
+
+
+def test_pushing_at_full_force_ends_the_episode_at_the_magnet_or_the_channel_end():
+    ends = {}
+    for a in (-1.0, 1.0):
+        env = make(duration_s=60.0)
+        env.reset(seed=0)
+        while True:
+            _, _, term, trunc, info = env.step(np.array([a], np.float32))
+            if term or trunc:
+                break
+        assert term and not trunc
+        ends[a] = (info["end"], info["true_state"]["x_m"][0])
+    assert ends[-1.0][0] in ("captured", "left_channel") and ends[-1.0][1] < -0.08
+    assert ends[1.0][0] == "left_channel" and ends[1.0][1] > 0.08
+
+
+def test_extract_ends_on_the_task_own_success():
+    env = make("fm_sandbox/Extract-v0", duration_s=90.0)
+    obs, _ = env.reset(seed=0)
+    kinds = []
+    while True:  # a P controller on the observation, the supervisor presses and extracts
+        a = np.clip(np.array([-0.3 * obs[1] + 0.5 * obs[3]], np.float32), -1, 1)
+        obs, _, term, trunc, info = env.step(a)
+        kinds += [e["kind"] for e in info["events"]]
+        if term or trunc:
+            break
+    assert term and info["end"] == "extraction_complete", info.get("end")
+    assert "penetrate" in kinds and "extraction_complete" in kinds
+
+
+def test_randomisation_draws_the_plant_per_reset_and_leaves_the_controller_nominal():
+    env = make(randomize={"marble.beta": (0.7, 1.5), "marble.volume_m3": (1.2e-8, 1.6e-8)})
+    u = env.unwrapped
+    betas = []
+    for s in range(5):
+        env.reset(seed=s)
+        b = u.plant_params.marble.beta
+        assert 0.7 <= b <= 1.5
+        assert 1.2e-8 <= u.plant_params.marble.volume_m3 <= 1.6e-8
+        assert u._scenario.actuation_map.volume_m3 == u.params.marble.volume_m3  # nominal
+        betas.append(b)
+    assert len(set(betas)) == 5 and u.params.marble.beta == 1.0
+    env.reset(seed=2)
+    assert u.plant_params.marble.beta == betas[2]
+
+
+@pytest.mark.parametrize(
+    "randomize,match",
+    [
+        ({"marble.betta": (0.7, 1.5)}, "did you mean marble.beta"),
+        ({"marble.beta": (1.5, 0.7)}, "lo <= hi"),
+        ({"marble.beta": (0.7, math.nan)}, "finite"),
+        ({"marble.beta": (-1.0, 1.0)}, "marble.beta"),
+        ({"marble.beta": 3.0}, "pair"),
+        ({"camera.latency_frames": (0, 2)}, "float parameter"),
+        ({"sim.seed": (0.0, 1.0)}, "not sim.seed"),
+    ],
+)
+def test_a_bad_randomisation_is_a_clear_value_error(randomize, match):
+    with pytest.raises(ValueError, match=match):
+        make(randomize=randomize)
+
+
+def test_from_fit_without_the_identification_module_is_a_clear_error():
+    from sandbox.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="fit_sampler"):
+        make(from_fit="fitted.toml")
+
+
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"action_mode": "torque"}, "action_mode = 'torque'.*force, actuators"),
+        ({"obs_mode": "rgb"}, "obs_mode = 'rgb'.*state, pixels"),
+        ({"render_mode": "human"}, "render_mode"),
+        ({"plant": "real"}, "plant = 'real'"),
+        ({"energy_weight": -1.0}, "energy_weight"),
+    ],
+)
+def test_unknown_modes_are_clear_value_errors(kw, match):
+    with pytest.raises(ValueError, match=match):
+        sandbox.gym.MarbleEnv("setup1", **kw)  # make() would wrap render_mode="human"
+    if "render_mode" not in kw:
+        with pytest.raises(ValueError, match=match):
+            make(**kw)
+
+
+def test_an_unknown_id_is_a_gymnasium_error():
+    with pytest.raises(gym.error.Error, match="Setup9"):
+        gym.make("fm_sandbox/Setup9-v0")
+
+
+@pytest.mark.parametrize(
+    "action,match",
+    [
+        (np.array([1.5], np.float32), r"entries in \[-1, 1\]"),
+        (np.array([np.nan], np.float32), "finite"),
+        (np.array([0.1, 0.2], np.float32), r"shape.*\(1,\)"),
+        ("left", "shape"),
+    ],
+)
+def test_a_bad_action_is_rejected_before_the_plant_sees_it(action, match):
+    env = make()
+    u = env.unwrapped
+    env.reset(seed=0)
+    env.step(np.array([0.3], np.float32))
+    plant = u._plant
+    applied = []
+    apply = plant.apply
+    plant.apply = lambda c: (applied.append(c), apply(c))
+    t, state = plant.t_s, plant.actuator_state()
+    with pytest.raises(ParameterError, match=match):
+        env.step(action)
+    assert applied == [] and plant.t_s == t and plant.actuator_state() == state
+
+
+def test_pixels_show_the_marble_where_it_is():
+    env = make(obs_mode="pixels")
+    env.reset(seed=0)
+    for _ in range(20):
+        obs, _, _, _, info = env.step(np.array([0.8], np.float32))
+    h, w, _ = obs.shape
+    from sandbox.world.render import default_view_m, pixel_mapping
+
+    a, b = pixel_mapping(w, h, default_view_m(env.unwrapped._plant))
+    band = obs[h // 2 - 1 : h // 2 + 2].sum(axis=(0, 2)).astype(float)  # the channel's rows
+    lo, hi = (int(a * s * 0.08 + b) for s in (-1, 1))  # inside the channel, off the magnets
+    u = lo + int(np.argmin(band[lo:hi]))
+    x = info["true_state"]["x_m"][0]
+    assert abs(x) > 0.002 and abs(u - (a * x + b)) <= 1.5
+
+
+def test_render_returns_the_renderer_frame():
+    env = make(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (360, 1280, 3) and img.dtype == np.uint8
+    plain = make()
+    plain.reset(seed=0)
+    assert plain.render() is None
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_vector_envs_step_like_the_single_envs(mode):
+    n, steps = 3, 5
+    cls = gym.vector.SyncVectorEnv if mode == "sync" else gym.vector.AsyncVectorEnv
+    venv = cls([lambda: make(duration_s=1.0) for _ in range(n)])
+    try:
+        obs, _ = venv.reset(seed=40)
+        acts = np.linspace(-0.5, 0.5, n * steps, dtype=np.float32).reshape(steps, n, 1)
+        vobs = [obs]
+        for k in range(steps):
+            obs, *_ = venv.step(acts[k])
+            vobs.append(obs)
+    finally:
+        venv.close()
+    for i in range(n):
+        single, _ = _rollout(make(duration_s=1.0), 40 + i, acts[:, i])
+        assert np.array_equal(np.array(vobs)[:, i], single)
+
+
+def test_make_vec_with_eight_envs_runs():
+    venv = gym.make_vec(SETUP1, num_envs=8, vectorization_mode="sync", duration_s=0.5)
+    obs, _ = venv.reset(seed=0)
+    for _ in range(20):  # past the end: autoreset
+        obs, r, term, trunc, _ = venv.step(np.zeros((8, 1), np.float32))
+    assert obs.shape == (8, 7) and np.all(np.isfinite(r))
+    venv.close()
