@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -111,23 +112,17 @@ class StateEncoder:
     def encode(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, last_action) -> np.ndarray:
         """The observation at time ``t_s`` (s since the start) from SI arrays of shape (n,)."""
         n = self.n_controlled
-        x = np.asarray(x_m, float).reshape(n)
-        xd = np.asarray(x_d_m, float).reshape(n)
-        vd = np.asarray(v_d_m_s, float).reshape(n)
-        ad = np.asarray(a_d_m_s2, float).reshape(n)
-        L, T, E = self.length_scale_m, self.time_scale_s, self.error_scale_m
-        per = np.empty((n, 5))
-        per[:, 0] = x / L
-        per[:, 1] = (x - xd) / E
-        per[:, 2] = xd / L
-        per[:, 3] = vd * (T / L)
-        per[:, 4] = ad * (T * T / L)
-        obs = np.empty(self.size, np.float32)
-        obs[: 5 * n] = per.reshape(-1)
-        obs[5 * n : 5 * n + self.n_action] = last_action
-        obs[-1] = t_s / self.duration_s if self.duration_s > 0 else 0.0
-        np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
-        return obs
+        # plain floats: n is 1 or 2, where numpy's per-call cost would dominate
+        cols = [np.asarray(v, float).reshape(n).tolist() for v in (x_m, x_d_m, v_d_m_s, a_d_m_s2)]
+        iL, iE = 1.0 / self.length_scale_m, 1.0 / self.error_scale_m
+        tl, ttl = self.time_scale_s * iL, self.time_scale_s**2 * iL
+        vals: list[float] = []
+        for x, xd, vd, ad in zip(*cols, strict=True):
+            vals += (x * iL, (x - xd) * iE, xd * iL, vd * tl, ad * ttl)
+        vals += np.asarray(last_action, float).reshape(self.n_action).tolist()
+        vals.append(t_s / self.duration_s if self.duration_s > 0 else 0.0)
+        b = OBS_BOUND
+        return np.array([b if v > b else (-b if v < -b else v) for v in vals], np.float32)
 
 
 # ----------------------------------------------------------------------------- action
@@ -199,10 +194,11 @@ class ActionDecoder:
                 raise ParameterError(
                     f"{what} shape", a.shape, "", f"({self.n_action},) for {self.mode} mode"
                 )
-        if not np.all(np.isfinite(a)):
-            raise ParameterError(what, a.tolist(), "1", "finite entries in [-1, 1]")
-        if np.any(np.abs(a) > 1.0):
-            raise ParameterError(what, a.tolist(), "1", "entries in [-1, 1]")
+        vals = a.tolist()
+        if not all(-1.0 <= v <= 1.0 for v in vals):  # False for NaN too
+            if not all(math.isfinite(v) for v in vals):
+                raise ParameterError(what, vals, "1", "finite entries in [-1, 1]")
+            raise ParameterError(what, vals, "1", "entries in [-1, 1]")
         return a
 
     def force_n(self, a: np.ndarray) -> np.ndarray:

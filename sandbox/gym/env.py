@@ -135,15 +135,8 @@ class SimBackend:
         return plant.pop_events()
 
     def info(self, plant: Any) -> dict[str, Any]:
-        st = plant.state()
-        return {
-            "true_state": {
-                k: (np.array(v) if isinstance(v, np.ndarray) else v)
-                for k, v in st.items()
-                if k in ("t_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "volume_m3", "radius_m",
-                         "needle_volume_m3")
-            }
-        }
+        st = plant.state()  # fresh arrays on every call
+        return {"true_state": {k: st[k] for k in _TRUE_STATE}}
 
     def energy_j(self, plant: Any) -> float:
         return float(plant.energy_j()["total"])
@@ -312,6 +305,7 @@ class MarbleEnv(gym.Env):
         self.weights = (float(tracking_weight), float(energy_weight), float(action_change_weight))
         self.use_supervisor = bool(use_supervisor)
         self.exit_margin_m = float(exit_margin_m)
+        self._exit_x_m = base.channel.half_length_m - base.marble.radius_m - self.exit_margin_m
         self.period_s = 1.0 / base.camera.fps
         self.metadata = {**self.metadata, "render_fps": base.camera.fps}
 
@@ -448,13 +442,15 @@ class MarbleEnv(gym.Env):
         events = self._events
         x_true = self.backend.true_x_m(p, self._meas)
         xc = np.asarray(x_true, float)[self.controlled] if len(x_true) else self._x
-        err_mm = float(np.sqrt(np.mean((xc - self._refs[:, 0]) ** 2)) * 1e3)
-        if not math.isfinite(err_mm):
-            err_mm = float(np.sqrt(np.mean((self._x - self._refs[:, 0]) ** 2)) * 1e3)
+        xd = self._refs[:, 0].tolist()
+        err_mm = _rms_mm(xc.tolist(), xd)
+        if not math.isfinite(err_mm):  # the rig lost the marble: the held position
+            err_mm = _rms_mm(self._x.tolist(), xd)
         e_now = self.backend.energy_j(p)
         d_e = e_now - self._energy0
         self._energy0 = e_now
-        du2 = float(np.sum((self._last_action - prev_action) ** 2, dtype=float))
+        du2 = sum((float(u) - float(v)) ** 2 for u, v in zip(self._last_action.tolist(),
+                                                              prev_action.tolist(), strict=True))
         w_e, w_j, w_u = self.weights
         reward = -(w_e * err_mm + w_j * d_e + w_u * du2)
         end = ""
@@ -497,8 +493,9 @@ class MarbleEnv(gym.Env):
         refs = np.array([tr(self._t_rel) for tr in sc.trajectories], float).reshape(-1, 3)
         x_all = np.asarray(meas.x_m, float)
         x = x_all[self.controlled] if x_all.size else np.full(self.n_controlled, np.nan)
-        self._valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
-        if np.all(np.isfinite(x)):
+        finite = all(math.isfinite(v) for v in x.tolist())  # plain floats: n is 1 or 2
+        self._valid = bool(meas.valid) and finite
+        if finite:
             self._x_hold = x
         self._x = x if self._valid else self._x_hold
         self._meas, self._refs, self._x_all = meas, refs, x_all
@@ -506,9 +503,8 @@ class MarbleEnv(gym.Env):
         self._events = [_event_dict(e) for e in self._raw_events]
 
     def _left_channel(self, x: np.ndarray) -> bool:
-        r = self.params.marble.radius_m
-        lim = self.params.channel.half_length_m - r - self.exit_margin_m
-        return bool(np.any(np.abs(x) > lim))
+        lim = self._exit_x_m
+        return any(abs(v) > lim for v in x.tolist())
 
     def _obs(self) -> np.ndarray:
         if self.obs_mode == "state":
@@ -546,6 +542,15 @@ class MarbleEnv(gym.Env):
         if end:
             info["end"] = end
         return info
+
+
+_TRUE_STATE = ("t_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "volume_m3", "radius_m",
+               "needle_volume_m3")
+
+
+def _rms_mm(x: list[float], xd: list[float]) -> float:
+    """RMS of ``x - xd`` in mm."""
+    return math.sqrt(sum((a - b) ** 2 for a, b in zip(x, xd, strict=True)) / len(x)) * 1e3
 
 
 def _event_dict(e: Any) -> dict[str, Any]:
