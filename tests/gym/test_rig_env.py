@@ -1,0 +1,142 @@
+"""The environment on the rig, against ``sandbox hw emulate`` on a pseudo-terminal (real time,
+short episodes): episodes, zeroing, an invalid action that never reaches the coils, and
+``sandbox hw run --policy``."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+import sandbox.gym  # noqa: E402, F401
+from sandbox.errors import ParameterError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+POLICIES = ROOT / "tests" / "gym" / "_policies.py"
+
+
+class Emulator:
+    """``sandbox hw emulate`` as a subprocess; ``info`` has its PORT, CAMERA and CALIB."""
+
+    def __init__(self, tmp: Path, seed: int = 3):
+        self.log = tmp / "emu.csv"
+        cmd = [sys.executable, "-m", "sandbox", "hw", "emulate", "--seed", str(seed),
+               "--log", str(self.log), "--calib-out", str(tmp / "calib.json")]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=ENV, cwd=tmp)
+        self.info: dict[str, str] = {}
+        lines: list[str] = []
+        threading.Thread(target=lambda: lines.extend(self.proc.stdout), daemon=True).start()
+        deadline = time.monotonic() + 30
+        while len(self.info) < 3 and time.monotonic() < deadline and self.proc.poll() is None:
+            for line in list(lines):
+                k, _, v = line.strip().partition(" ")
+                self.info[k] = v
+            time.sleep(0.02)
+        assert set(self.info) >= {"PORT", "CAMERA", "CALIB"}, self.proc.stderr.read()
+
+    def received(self) -> list[dict[str, str]]:
+        with open(self.log) as fh:
+            return [r for r in csv.DictReader(fh) if r["event"] == "rx"]
+
+    def rows(self) -> list[dict[str, str]]:
+        with open(self.log) as fh:
+            return list(csv.DictReader(fh))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    emu = Emulator(tmp_path)
+    yield emu
+    emu.stop()
+
+
+def verbs(rx):
+    return [r["line"].split()[1] for r in rx]
+
+
+def track(obs):
+    return np.clip(np.array([-0.6 * obs[1] + 0.5 * obs[3]], np.float32), -1, 1)
+
+
+def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(emulator):
+    env = gym.make("fm_sandbox/Setup1-v0", plant="rig", port=emulator.info["PORT"],
+                   camera=emulator.info["CAMERA"], calib=emulator.info["CALIB"],
+                   duration_s=1.0, render_mode="rgb_array")
+    try:
+        obs, info = env.reset(seed=0)
+        assert obs.shape == (7,) and "rig" in info
+        n, errs = 0, []
+        while True:
+            obs, r, term, trunc, info = env.step(track(obs))
+            n += 1
+            errs.append(info["error_mm"])
+            if term or trunc:
+                break
+        assert (n, trunc, info["end"]) == (30, True, "duration")
+        assert info["rig"]["missed_frames"] <= 3 and max(errs) < 10.0
+        assert env.render().shape == (360, 1280, 3)
+        v = verbs(emulator.received())
+        assert v.count("SET") == 30 and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
+
+        env.reset(seed=1)  # a second episode on the same port: ZERO, ENABLE again
+        for _ in range(3):
+            env.step(np.array([0.2], np.float32))
+        for bad in (np.array([np.nan], np.float32), np.array([2.0], np.float32)):
+            with pytest.raises(ParameterError):
+                env.step(bad)
+            with pytest.raises(gym.error.ResetNeeded):
+                env.step(np.array([0.2], np.float32))
+            env.reset(seed=2)
+    finally:
+        env.close()
+    rx = emulator.received()
+    v = verbs(rx)
+    assert v.count("SET") == 33  # only the valid actions were ever sent
+    assert not any("nan" in r["line"].lower() for r in rx)
+    assert v[-3:] == ["ZERO", "DISABLE", "ZERO"]
+    time.sleep(0.1)
+    assert float(emulator.rows()[-1]["current_a"]) == 0.0
+
+
+def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
+    from sandbox.cli import main
+
+    base = ["hw", "run", "setup1", "--port", emulator.info["PORT"], "--camera",
+            emulator.info["CAMERA"], "--calib", emulator.info["CALIB"], "--duration", "1",
+            "--quiet", "--no-plots"]
+    rc = main([*base, "--out", str(tmp_path / "ok"), "--policy", f"{POLICIES}:track"])
+    assert rc == 0, capsys.readouterr().err
+    import json
+
+    m = json.loads((tmp_path / "ok" / "metrics.json").read_text())
+    assert m["hardware"]["zero_sent"] and np.isfinite(m["mae_mm"])
+    n_set = verbs(emulator.received()).count("SET")
+    assert n_set == 31  # the loop runner's ticks 0..30
+
+    rc = main([*base, "--out", str(tmp_path / "bad"), "--policy", f"{POLICIES}:nan_action"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "policy action" in err and len(err.strip().splitlines()) == 1
+    v = verbs(emulator.received())
+    assert v.count("SET") == n_set and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
