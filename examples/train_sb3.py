@@ -1,0 +1,100 @@
+"""Train a policy for Setup 1 with Stable-Baselines3 (PPO) and run it as the controller.
+
+Needs the ``sb3`` extra (``pip install -e ".[sb3]"``: Gymnasium, Stable-Baselines3, PyTorch);
+not run in CI. Usage::
+
+    python examples/train_sb3.py --steps 200000 --out runs/ppo_setup1
+    PPO_MODEL=runs/ppo_setup1/model.zip sandbox run setup1 --policy examples/train_sb3.py:policy
+
+The environment is ``fm_sandbox/Setup1-v0`` in ``force`` mode on the ``state`` observation,
+with a faster sine than Fig 5 (period 10 s) and 10 s episodes, and the plant's friction factor
+drawn per episode (``marble.beta`` in 0.7..1.5) so the policy does not fit one marble. Four
+environments in a ``SyncVectorEnv`` (``--envs``).
+
+What it reached: this script was NOT run for this commit (no PyTorch on the machine it was
+written on); the environment itself is checked by ``tests/gym`` (and a numpy-only training
+there, ``tests/gym/test_learning.py``, shows the return improving). Record here what a run
+reaches (mean episode return and the MAE of ``sandbox run setup1 --policy ...``) when it is run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+
+ENV_KW = {
+    "duration_s": 10.0,
+    "overrides": {"task.period_s": 10.0, "task.amplitude_m": 0.02},
+    "randomize": {"marble.beta": (0.7, 1.5)},
+}
+
+
+def train(steps: int, out: Path, n_envs: int, seed: int) -> Path:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    import sandbox.gym  # noqa: F401
+
+    venv = VecMonitor(make_vec_env("fm_sandbox/Setup1-v0", n_envs=n_envs, seed=seed,
+                                   env_kwargs=ENV_KW))
+    model = PPO("MlpPolicy", venv, n_steps=300, batch_size=300, gamma=0.98, seed=seed,
+                verbose=1)
+    model.learn(total_timesteps=steps)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "model.zip"
+    model.save(path)
+    return path
+
+
+def evaluate(path: Path, episodes: int = 5) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    import sandbox.gym  # noqa: F401
+
+    model = PPO.load(path)
+    env = gym.make("fm_sandbox/Setup1-v0", **ENV_KW)
+    rets = []
+    for s in range(episodes):
+        obs, _ = env.reset(seed=10_000 + s)
+        total, done = 0.0, False
+        while not done:
+            a, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, _ = env.step(a)
+            total += r
+            done = term or trunc
+        rets.append(total)
+    return float(np.mean(rets))
+
+
+_MODEL = None
+
+
+def policy(obs: np.ndarray) -> np.ndarray:
+    """``--policy examples/train_sb3.py:policy``: the saved model (``$PPO_MODEL``)."""
+    global _MODEL
+    if _MODEL is None:
+        from stable_baselines3 import PPO
+
+        _MODEL = PPO.load(os.environ.get("PPO_MODEL", "runs/ppo_setup1/model.zip"))
+    action, _ = _MODEL.predict(obs, deterministic=True)
+    return action
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--envs", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/ppo_setup1")
+    args = ap.parse_args()
+    path = train(args.steps, Path(args.out), args.envs, args.seed)
+    print(f"saved {path}; mean return over 5 evaluation episodes: {evaluate(path):.1f}")
+
+
+if __name__ == "__main__":
+    main()
