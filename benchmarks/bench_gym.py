@@ -8,6 +8,8 @@ from the environment's time. Target: <= 100 us. ``python -m benchmarks.bench_gym
 
 from __future__ import annotations
 
+import statistics
+import time
 from typing import Any
 
 import numpy as np
@@ -17,13 +19,26 @@ from benchmarks import median_time_s
 PERIOD_S = 1.0 / 30.0
 
 
+def median_cpu_s(fn, repeats: int) -> float:
+    """Median process CPU time of ``fn()`` in s (less sensitive than the wall clock to other
+    processes sharing the cores; the per-step figures are single-threaded)."""
+    fn()
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
+
+
 def _actions(n: int, dim: int = 1) -> np.ndarray:
     t = np.arange(n) * PERIOD_S
     return (0.3 * np.sin(2 * np.pi * t / 5.0)).astype(np.float32).reshape(n, 1).repeat(dim, 1)
 
 
 def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
-    """Median figures over ``repeats``: us per step (env, bare plant, overhead), steps/s."""
+    """Median figures over ``repeats``: us per step (env, bare plant, overhead; CPU time),
+    steps/s (wall clock; the vector of 8 counts every sub-environment's step)."""
     import gymnasium as gym
 
     import sandbox.gym  # noqa: F401
@@ -42,6 +57,14 @@ def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
     from sandbox.magnetics.commands import ActuatorCommand
 
     commands = [ActuatorCommand(i, ()) for i in cmds]
+    u = env.unwrapped
+    amap = u._scenario.actuation_map
+    f_x = [(u.decoder.force_n(a), np.array([0.01 * np.sin(0.01 * k)])) for k, a in enumerate(acts)]
+
+    def map_loop() -> None:
+        for f, x in f_x:
+            amap.command(f, x)
+
     params = env.unwrapped.plant_params
 
     def env_loop() -> None:
@@ -62,16 +85,20 @@ def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
     def reset_only() -> None:
         env.reset(seed=0)
 
-    t_env = median_time_s(env_loop, repeats)
-    t_plant = median_time_s(plant_loop, repeats)
-    t_reset = median_time_s(reset_only, repeats)
+    t_env = median_cpu_s(env_loop, repeats)
+    t_plant = median_cpu_s(plant_loop, repeats)
+    t_reset = median_cpu_s(reset_only, repeats)
+    t_world = median_cpu_s(lambda: setup1.make_world(params), repeats)
     out = {
         "env_step_us": (t_env - t_reset) / steps * 1e6,
-        "plant_tick_us": (t_plant - t_reset) / steps * 1e6,
+        "plant_tick_us": (t_plant - t_world) / steps * 1e6,
         "reset_ms": t_reset * 1e3,
     }
     out["overhead_us"] = out["env_step_us"] - out["plant_tick_us"]
-    out["steps_per_s_1env"] = steps / t_env
+    # of which the scenario's actuation map (the paper's map, which the loop runner runs too)
+    out["actuation_map_us"] = median_cpu_s(map_loop, repeats) / steps * 1e6
+    out["overhead_without_map_us"] = out["overhead_us"] - out["actuation_map_us"]
+    out["steps_per_s_1env"] = steps / median_time_s(env_loop, repeats)
     env.close()
 
     n = 8
