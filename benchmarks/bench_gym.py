@@ -36,7 +36,8 @@ def _actions(n: int, dim: int = 1) -> np.ndarray:
     return (0.3 * np.sin(2 * np.pi * t / 5.0)).astype(np.float32).reshape(n, 1).repeat(dim, 1)
 
 
-def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
+def run(repeats: int = 5, steps: int = 1500, n_vec: int = 8, with_async: bool = True
+        ) -> dict[str, Any]:
     """Median figures over ``repeats``: us per step (env, bare plant, overhead; CPU time),
     steps/s (wall clock; the vector of 8 counts every sub-environment's step)."""
     import gymnasium as gym
@@ -101,7 +102,7 @@ def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
     out["steps_per_s_1env"] = steps / median_time_s(env_loop, repeats)
     env.close()
 
-    n = 8
+    n = n_vec
     venv = gym.make_vec("fm_sandbox/Setup1-v0", num_envs=n, vectorization_mode="sync",
                         duration_s=dur + 1.0)
     vacts = np.repeat(acts[:, None, :], n, axis=1)
@@ -113,8 +114,10 @@ def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
             venv.step(vacts[k])
 
     t_vec = median_time_s(vec_loop, repeats)
-    out["steps_per_s_sync8"] = n * vsteps / t_vec
+    out[f"steps_per_s_sync{n}"] = n * vsteps / t_vec
     venv.close()
+    if not with_async:
+        return out
     try:
         avenv = gym.make_vec("fm_sandbox/Setup1-v0", num_envs=n, vectorization_mode="async",
                              duration_s=dur + 1.0)
@@ -125,10 +128,10 @@ def run(repeats: int = 5, steps: int = 1500) -> dict[str, Any]:
                 avenv.step(vacts[k])
 
         t_avec = median_time_s(avec_loop, repeats)
-        out["steps_per_s_async8"] = n * vsteps / t_avec
+        out[f"steps_per_s_async{n}"] = n * vsteps / t_avec
         avenv.close()
     except OSError as e:  # no processes allowed
-        out["steps_per_s_async8"] = f"skipped: {e}"
+        out[f"steps_per_s_async{n}"] = f"skipped: {e}"
     return out
 
 

@@ -1,0 +1,21 @@
+"""benchmarks/bench_gym.py runs on a tiny case (no timing assertions)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("gymnasium")
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # benchmarks/ is not installed
+
+from benchmarks import bench_gym  # noqa: E402
+
+
+def test_bench_gym_runs_on_a_tiny_case():
+    out = bench_gym.run(repeats=1, steps=8, n_vec=2, with_async=False)
+    for key in ("env_step_us", "plant_tick_us", "overhead_us", "actuation_map_us",
+                "steps_per_s_1env", "steps_per_s_sync2"):
+        assert key in out
+    assert out["env_step_us"] > 0 and out["steps_per_s_1env"] > 0
