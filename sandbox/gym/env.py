@@ -104,6 +104,9 @@ def sampler_from_fit(path: str) -> ParamSampler:
 class Backend(Protocol):
     """Where an episode runs: makes its plant and reports what only it knows."""
 
+    stop_on_bad_action: bool
+    """End the episode (and make the plant safe) when an action is rejected."""
+
     def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant: ...
 
     def true_x_m(self, plant: Plant, meas: Measurement) -> np.ndarray: ...
@@ -124,6 +127,8 @@ class Backend(Protocol):
 
 class SimBackend:
     """The simulated pool: a fresh :class:`~sandbox.world.World` every episode."""
+
+    stop_on_bad_action = False
 
     def new_plant(self, module: Any, params: Params, scenario: Any) -> Plant:
         return module.make_world(params)
@@ -174,7 +179,9 @@ class MarbleEnv(gym.Env):
         ``"actuators"``: ``Box(-1, 1, (1 + n_angles,))``: coil current over
         ``+-coil.max_current_a``, then each magnet angle over 0..180 deg
         (``angle = 90 (a + 1)``). An action outside the box, of the wrong shape or with NaN
-        raises ParameterError (a ValueError) before any command is made.
+        raises ParameterError (a ValueError) before any command is made; on the simulated
+        pool the episode goes on as if the call had not happened, on the rig the coils are
+        zeroed and the episode is over (``reset`` to go on).
     observation (``obs_mode``)
         ``"state"``: ``Box(-10, 10, (5 n + n_action + 1,), float32)``, see
         :class:`sandbox.control.policy.StateEncoder` (``obs_names`` and ``obs_scale`` give
@@ -268,9 +275,11 @@ class MarbleEnv(gym.Env):
         rig_options: Mapping[str, Any] | None = None,
         backend: Backend | None = None,
     ):
-        from sandbox.tasks import get
+        from sandbox.tasks import SCENARIOS, get
 
-        self.module = get(scenario)  # ConfigError (unknown scenario) lists the names
+        if scenario not in SCENARIOS:
+            raise ParameterError("scenario", scenario, "", "one of " + ", ".join(SCENARIOS))
+        self.module = get(scenario)
         if action_mode not in ACTION_MODES:
             raise ParameterError("action_mode", action_mode, "", "one of force, actuators")
         if obs_mode not in OBS_MODES:
@@ -398,14 +407,22 @@ class MarbleEnv(gym.Env):
         if self._done:
             raise gym.error.ResetNeeded("the episode has ended: call reset()")
         try:
-            return self._step(action)
+            a = self.decoder.check(action)  # before anything reaches a plant
+        except ParameterError:
+            if self.backend.stop_on_bad_action:  # the rig: coils off, the episode is over
+                self._abort("invalid action")
+            raise  # the simulated pool: nothing happened, the episode goes on
+        try:
+            return self._step(a)
         except BaseException:
-            self.backend.end_episode(self._plant, "exception")  # the rig: coils off at once
-            self._done = True
+            self._abort("exception")
             raise
 
-    def _step(self, action):
-        a = self.decoder.check(action)  # before anything reaches a plant
+    def _abort(self, reason: str) -> None:
+        self.backend.end_episode(self._plant, reason)  # the rig: coils off at once
+        self._done = True
+
+    def _step(self, a: np.ndarray):
         p, sc = self._plant, self._scenario
         x, valid = self._x, self._valid
         if valid:

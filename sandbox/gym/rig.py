@@ -51,6 +51,8 @@ class _KeepLast:
 class RigBackend:
     """Opens the rig once; a :class:`~hardware.rig.RigPlant` per episode (see the module)."""
 
+    stop_on_bad_action = True
+
     def __init__(self, module: Any, params: Any, scenario: Any, *, port: str | None,
                  camera: str | None, calib: str | None,
                  options: Mapping[str, Any] | None = None):

@@ -244,9 +244,11 @@ def test_unknown_modes_are_clear_value_errors(kw, match):
             make(**kw)
 
 
-def test_an_unknown_id_is_a_gymnasium_error():
+def test_an_unknown_id_or_scenario_is_a_clear_error():
     with pytest.raises(gym.error.Error, match="Setup9"):
         gym.make("fm_sandbox/Setup9-v0")
+    with pytest.raises(ValueError, match="scenario = 'setup9'.*setup1, setup2"):
+        sandbox.gym.MarbleEnv("setup9")
 
 
 @pytest.mark.parametrize(
@@ -271,6 +273,8 @@ def test_a_bad_action_is_rejected_before_the_plant_sees_it(action, match):
     with pytest.raises(ParameterError, match=match):
         env.step(action)
     assert applied == [] and plant.t_s == t and plant.actuator_state() == state
+    env.step(np.array([0.3], np.float32))  # nothing happened: the episode goes on
+    assert len(applied) == 1
 
 
 def test_pixels_show_the_marble_where_it_is():
