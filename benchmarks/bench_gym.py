@@ -8,7 +8,6 @@ from the environment's time. Target: <= 100 us. ``python -m benchmarks.bench_gym
 
 from __future__ import annotations
 
-import statistics
 import time
 from typing import Any
 
@@ -19,16 +18,19 @@ from benchmarks import median_time_s
 PERIOD_S = 1.0 / 30.0
 
 
-def median_cpu_s(fn, repeats: int) -> float:
-    """Median process CPU time of ``fn()`` in s (less sensitive than the wall clock to other
-    processes sharing the cores; the per-step figures are single-threaded)."""
+def best_cpu_s(fn, repeats: int) -> float:
+    """Least process CPU time of ``fn()`` over ``repeats`` calls, in s.
+
+    CPU time, and the least of several (as ``timeit``), because the figures are
+    single-threaded and other processes on the cores only ever add to them.
+    """
     fn()
     times = []
     for _ in range(max(1, repeats)):
         t0 = time.process_time()
         fn()
         times.append(time.process_time() - t0)
-    return statistics.median(times)
+    return min(times)
 
 
 def _actions(n: int, dim: int = 1) -> np.ndarray:
@@ -86,10 +88,10 @@ def run(repeats: int = 5, steps: int = 1500, n_vec: int = 8, with_async: bool = 
     def reset_only() -> None:
         env.reset(seed=0)
 
-    t_env = median_cpu_s(env_loop, repeats)
-    t_plant = median_cpu_s(plant_loop, repeats)
-    t_reset = median_cpu_s(reset_only, repeats)
-    t_world = median_cpu_s(lambda: setup1.make_world(params), repeats)
+    t_env = best_cpu_s(env_loop, repeats)
+    t_plant = best_cpu_s(plant_loop, repeats)
+    t_reset = best_cpu_s(reset_only, repeats)
+    t_world = best_cpu_s(lambda: setup1.make_world(params), repeats)
     out = {
         "env_step_us": (t_env - t_reset) / steps * 1e6,
         "plant_tick_us": (t_plant - t_world) / steps * 1e6,
@@ -97,7 +99,7 @@ def run(repeats: int = 5, steps: int = 1500, n_vec: int = 8, with_async: bool = 
     }
     out["overhead_us"] = out["env_step_us"] - out["plant_tick_us"]
     # of which the scenario's actuation map (the paper's map, which the loop runner runs too)
-    out["actuation_map_us"] = median_cpu_s(map_loop, repeats) / steps * 1e6
+    out["actuation_map_us"] = best_cpu_s(map_loop, repeats) / steps * 1e6
     out["overhead_without_map_us"] = out["overhead_us"] - out["actuation_map_us"]
     out["steps_per_s_1env"] = steps / median_time_s(env_loop, repeats)
     env.close()

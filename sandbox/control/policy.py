@@ -53,6 +53,13 @@ Policy = Callable[[np.ndarray], Any]
 # ----------------------------------------------------------------------------- observation
 
 
+def _floats(v: Any, n: int) -> list[float]:
+    """``v`` as a list of ``n`` Python floats (a 1-d array of length n is taken as it is)."""
+    if type(v) is np.ndarray and v.shape == (n,):
+        return v.tolist()
+    return np.asarray(v, float).reshape(n).tolist()
+
+
 @dataclass(frozen=True)
 class StateEncoder:
     """The ``state`` observation: float32, shape ``(5 n + n_action + 1,)``.
@@ -113,13 +120,13 @@ class StateEncoder:
         """The observation at time ``t_s`` (s since the start) from SI arrays of shape (n,)."""
         n = self.n_controlled
         # plain floats: n is 1 or 2, where numpy's per-call cost would dominate
-        cols = [np.asarray(v, float).reshape(n).tolist() for v in (x_m, x_d_m, v_d_m_s, a_d_m_s2)]
+        cols = [_floats(v, n) for v in (x_m, x_d_m, v_d_m_s, a_d_m_s2)]
         iL, iE = 1.0 / self.length_scale_m, 1.0 / self.error_scale_m
         tl, ttl = self.time_scale_s * iL, self.time_scale_s**2 * iL
         vals: list[float] = []
         for x, xd, vd, ad in zip(*cols, strict=True):
             vals += (x * iL, (x - xd) * iE, xd * iL, vd * tl, ad * ttl)
-        vals += np.asarray(last_action, float).reshape(self.n_action).tolist()
+        vals += _floats(last_action, self.n_action)
         vals.append(t_s / self.duration_s if self.duration_s > 0 else 0.0)
         b = OBS_BOUND
         return np.array([b if v > b else (-b if v < -b else v) for v in vals], np.float32)

@@ -508,7 +508,7 @@ class MarbleEnv(gym.Env):
         meas: Measurement = p.measure()
         self._t_rel = t - self._t0
         refs = np.array([tr(self._t_rel) for tr in sc.trajectories], float).reshape(-1, 3)
-        x_all = np.asarray(meas.x_m, float)
+        x_all = np.asarray(meas.x_m, dtype=float)
         x = x_all[self.controlled] if x_all.size else np.full(self.n_controlled, np.nan)
         finite = all(math.isfinite(v) for v in x.tolist())  # plain floats: n is 1 or 2
         self._valid = bool(meas.valid) and finite
@@ -540,14 +540,12 @@ class MarbleEnv(gym.Env):
 
     def _info(self, events, reward_parts, res: ActuationResult | None = None,
               supervised: bool = False, end: str = "") -> dict[str, Any]:
-        info: dict[str, Any] = {
-            "t_s": float(self._t_rel),
-            "x_meas_m": np.array(self._x_all, float),
-            "x_d_m": np.array(self._refs[:, 0], float),
-            "frame_valid": bool(self._valid),
-            "events": [dict(e) for e in events],
-            **self.backend.info(self._plant),
-        }
+        info: dict[str, Any] = self.backend.info(self._plant)  # a fresh dict every call
+        info["t_s"] = float(self._t_rel)
+        info["x_meas_m"] = self._x_all.copy()
+        info["x_d_m"] = self._refs[:, 0].copy()
+        info["frame_valid"] = self._valid
+        info["events"] = [dict(e) for e in events] if events else []
         if res is not None:
             info["command"] = res.command.as_dict()
             info["saturated"] = bool(res.saturated)
