@@ -35,8 +35,8 @@ class ParamSampler(Protocol):
     """Domain randomisation: plant parameter overrides drawn from the episode's generator.
 
     ``sampler(rng) -> {"marble.beta": 1.2, ...}`` (dotted keys of ``sandbox params``, SI
-    values). :class:`RangeSampler` is the one for ``randomize={key: (lo, hi)}``; a sampler
-    built from a system-identification fit (``from_fit=...``) has the same interface.
+    values). :class:`RangeSampler` is the one for ``randomize={key: (lo, hi)}``,
+    :class:`FitSampler` the one for ``from_fit="fitted.toml"``.
     """
 
     def __call__(self, rng: np.random.Generator) -> dict[str, float]: ...
@@ -82,20 +82,57 @@ class RangeSampler:
         return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.ranges.items()}
 
 
-def sampler_from_fit(path: str) -> ParamSampler:
-    """The hook for a system-identification fit (``fitted.toml``).
+class FitSampler:
+    """Plant parameters drawn from a system-identification fit (``sandbox fit``'s
+    ``fitted.toml``): the log parameters from the multivariate normal of the fit's estimate
+    and covariance (positive draws, correlations kept; a set outside a parameter's allowed
+    range is drawn again), on top of the fit's other plant values.
 
-    ``sandbox.identify.fit_sampler(path) -> ParamSampler`` is the contract; until that module
-    exists this raises ConfigError.
+    Parameters
+    ----------
+    posterior : sandbox.identify.posterior.FitPosterior
+        ``keys``, ``mean_log`` (P,), ``cov_log`` (P, P) and ``fixed`` (every value in the
+        file; ``task.*``, ``control.*`` and ``sim.*`` keys and keys this scenario does not
+        have are left out: the fit is of the plant).
+    params : Params
+        The nominal tree the draws are checked against.
     """
+
+    def __init__(self, posterior: Any, params: Params):
+        self.params = params
+        self.keys = tuple(str(k) for k in posterior.keys)
+        self.mean_log = np.asarray(posterior.mean_log, float)
+        self.cov_log = np.asarray(posterior.cov_log, float)
+        known = set(valid_keys(params))
+        self.fixed = {
+            k: v for k, v in dict(posterior.fixed).items()
+            if k in known and k not in self.keys and not k.startswith(("task.", "control.", "sim."))
+        }
+        override(params, self.fixed)  # a fit of another layout is an error now, not per reset
+
+    def __call__(self, rng: np.random.Generator) -> dict[str, float]:
+        for _ in range(1000):
+            z = rng.multivariate_normal(self.mean_log, self.cov_log, method="cholesky")
+            d = {k: float(math.exp(v)) for k, v in zip(self.keys, z.tolist(), strict=True)}
+            try:
+                override(self.params, {**self.fixed, **d})
+                break
+            except ParameterError:
+                continue
+        return {**self.fixed, **d}
+
+
+def sampler_from_fit(path: str, params: Params) -> ParamSampler:
+    """A :class:`FitSampler` from ``fitted.toml`` (``sandbox.identify.posterior.load_fit``);
+    ConfigError when the system-identification module is not installed."""
     try:
-        from sandbox.identify import fit_sampler  # type: ignore[import-not-found]
+        from sandbox.identify.posterior import load_fit  # type: ignore[import-not-found]
     except ImportError:
         raise ConfigError(
-            f"from_fit={path!r}: needs sandbox.identify.fit_sampler (the system-identification "
-            "issue), which is not installed; use randomize={key: (lo, hi)} instead"
+            f"from_fit={path!r}: needs sandbox.identify (the system-identification issue's "
+            "load_fit), which is not installed; use randomize={key: (lo, hi)} instead"
         ) from None
-    return fit_sampler(path)
+    return FitSampler(load_fit(path), params)
 
 
 # ----------------------------------------------------------------------------- backends
@@ -230,7 +267,7 @@ class MarbleEnv(gym.Env):
         Plant parameters drawn per reset: ``{"marble.beta": (0.7, 1.5), ...}`` (uniform) or a
         sampler. Only the plant sees them.
     from_fit : str, optional
-        A system-identification fit to draw the plant from (see :func:`sampler_from_fit`).
+        A ``fitted.toml`` of ``sandbox fit`` to draw the plant from (:class:`FitSampler`).
     tracking_weight, energy_weight, action_change_weight : float
         Reward weights (per mm, per J, per unit action change squared).
     use_supervisor : bool
@@ -308,7 +345,7 @@ class MarbleEnv(gym.Env):
         elif randomize is not None:
             self.sampler = randomize
         elif from_fit is not None:
-            self.sampler = sampler_from_fit(from_fit)
+            self.sampler = sampler_from_fit(from_fit, base)
         else:
             self.sampler = None
         self.weights = (float(tracking_weight), float(energy_weight), float(action_change_weight))

@@ -219,11 +219,41 @@ def test_a_bad_randomisation_is_a_clear_value_error(randomize, match):
         make(randomize=randomize)
 
 
-def test_from_fit_without_the_identification_module_is_a_clear_error():
+def test_from_fit_without_the_identification_module_is_a_clear_error(monkeypatch):
+    import sys
+
     from sandbox.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="fit_sampler"):
+    monkeypatch.setitem(sys.modules, "sandbox.identify.posterior", None)  # not installed
+    with pytest.raises(ConfigError, match="sandbox.identify"):
         make(from_fit="fitted.toml")
+
+
+def test_from_fit_draws_the_plant_from_the_fit_estimate_and_covariance(monkeypatch):
+    import sys
+    import types
+
+    mean = np.log([1.2, 1.8e-3])
+    cov = np.array([[0.01, 0.008], [0.008, 0.01]])  # strongly correlated
+    post = types.SimpleNamespace(
+        keys=("marble.beta", "coil.k_t_per_a"), mean_log=mean, cov_log=cov,
+        fixed={"marble.viscosity_pa_s": 1.1e-3, "task.duration_s": 7.0, "marble.beta": 1.2},
+    )
+    fake = types.ModuleType("sandbox.identify.posterior")
+    fake.load_fit = lambda path: post
+    monkeypatch.setitem(sys.modules, "sandbox.identify.posterior", fake)
+    env = make(from_fit="fitted.toml")
+    u = env.unwrapped
+    draws = []
+    for s in range(200):
+        env.reset(seed=s)
+        pp = u.plant_params
+        assert pp.marble.viscosity_pa_s == 1.1e-3 and pp.task.duration_s == 2.0
+        draws.append((pp.marble.beta, pp.coil.k_t_per_a))
+    z = np.log(np.array(draws))
+    assert np.allclose(z.mean(axis=0), mean, atol=0.03)
+    assert np.corrcoef(z.T)[0, 1] > 0.6
+    assert u.params.marble.beta == 1.0  # the controller side stays nominal
 
 
 @pytest.mark.parametrize(
