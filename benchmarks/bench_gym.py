@@ -38,9 +38,9 @@ def _actions(n: int, dim: int = 1) -> np.ndarray:
     return (0.3 * np.sin(2 * np.pi * t / 5.0)).astype(np.float32).reshape(n, 1).repeat(dim, 1)
 
 
-def run(repeats: int = 5, steps: int = 1500, n_vec: int = 8, with_async: bool = True
+def run(repeats: int = 15, steps: int = 600, n_vec: int = 8, with_async: bool = True
         ) -> dict[str, Any]:
-    """Median figures over ``repeats``: us per step (env, bare plant, overhead; CPU time),
+    """Figures over ``repeats``: us per step (env, bare plant, overhead; least CPU time),
     steps/s (wall clock; the vector of 8 counts every sub-environment's step)."""
     import gymnasium as gym
 
