@@ -342,8 +342,11 @@ class MarbleEnv(gym.Env):
         self.sampler: ParamSampler | None
         if isinstance(randomize, Mapping):
             self.sampler = RangeSampler(randomize, base)
-        elif randomize is not None:
+        elif callable(randomize):
             self.sampler = randomize
+        elif randomize is not None:
+            raise ParameterError("randomize", randomize, "",
+                                 "{key: (lo, hi)} or a callable rng -> {key: value}")
         elif from_fit is not None:
             self.sampler = sampler_from_fit(from_fit, base)
         else:

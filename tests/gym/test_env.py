@@ -212,6 +212,7 @@ def test_randomisation_draws_the_plant_per_reset_and_leaves_the_controller_nomin
         ({"marble.beta": 3.0}, "pair"),
         ({"camera.latency_frames": (0, 2)}, "float parameter"),
         ({"sim.seed": (0.0, 1.0)}, "not sim.seed"),
+        ([("marble.beta", 0.7, 1.5)], "or a callable"),
     ],
 )
 def test_a_bad_randomisation_is_a_clear_value_error(randomize, match):
