@@ -224,7 +224,7 @@ class MarbleEnv(gym.Env):
         :class:`sandbox.control.policy.StateEncoder` (``obs_names`` and ``obs_scale`` give
         each entry's meaning and its SI value per unit). ``"pixels"``: the rendered pool with
         the set-points drawn, downscaled to ``pixel_shape`` (H, W), RGB ``uint8``
-        ``Box(0, 255, (H, W, 3))``.
+        ``Box(0, 255, (H, W, 3))``; on the rig, the camera frame warped onto the same view.
 
     Reward
     ------
@@ -388,8 +388,6 @@ class MarbleEnv(gym.Env):
         if backend is not None:
             self.backend: Backend = backend
         elif plant == "rig":
-            if obs_mode == "pixels":
-                raise ConfigError("obs_mode='pixels' on the rig is not supported yet; use state")
             from sandbox.gym.rig import RigBackend
 
             self.backend = RigBackend(self.module, base, sc, port=port, camera=camera,

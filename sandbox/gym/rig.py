@@ -11,7 +11,8 @@ from it, so it never reaches the coils.
 Real time: ``step`` waits for the tick's deadline (``RigPlant.advance_to``); call it at least
 every firmware watchdog period (250 ms) during an episode, or the firmware zeroes the coils on
 its own. There is no true state on the rig: ``info`` has the rig's counters instead, the
-reward uses the measured positions, and the energy is the coil's ``R I^2`` only.
+reward uses the measured positions, and the energy is the coil's ``R I^2`` only. The pixel
+observation is the camera frame warped through the calibration onto the simulator's view.
 
 ``rig_options``: ``baud`` (115200), ``banner_timeout_s`` (3), ``camera_timeout_s`` (3),
 ``light_marbles`` (default: as ``hw run``), ``trace`` (a file for every serial line).
@@ -104,6 +105,9 @@ class RigBackend:
         except BaseException:
             self._release()
             raise
+        from sandbox.world.render import default_view_m
+
+        self.view_m = default_view_m(module.make_world(params))  # the simulator's view
         self.rig: Any = None
         self._energy = 0.0
         self._t_energy = 0.0
@@ -149,14 +153,40 @@ class RigBackend:
 
     def frame_rgb(self, plant: Any, overlays: Mapping[str, Any], size: tuple[int, int]
                   ) -> np.ndarray:
+        """The last camera frame, RGB, at ``size`` (W, H).
+
+        ``render()`` (overlays with ``text``) gets the whole frame resized; the pixel
+        observation gets the frame warped through the calibration onto the simulator's view
+        (the same metres per pixel and centre as ``sandbox.world.render``), with the
+        set-points drawn as the renderer draws them, so the two look alike.
+        """
         import cv2
 
+        w, h = int(size[0]), int(size[1])
         f = self.camera.last if self.camera is not None else None
         if f is None:
-            return np.zeros((size[1], size[0], 3), np.uint8)
+            return np.zeros((h, w, 3), np.uint8)
         img = np.asarray(f.image)
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB if img.ndim == 2 else cv2.COLOR_BGR2RGB)
-        return cv2.resize(img, (size[0], size[1]), interpolation=cv2.INTER_AREA)
+        if overlays.get("text"):
+            return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        from sandbox.world.render import DESIRED, pixel_mapping
+
+        a, b = pixel_mapping(w, h, self.view_m)
+        vc = (h - 1) / 2.0
+        out_px = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0]], np.float32)
+        metres = np.column_stack([(out_px[:, 0] - b) / a, (vc - out_px[:, 1]) / a])
+        cam_px = np.asarray(self.calibration.to_px(metres), np.float32).reshape(3, 2)
+        m = cv2.getAffineTransform(cam_px, out_px)
+        out = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        hw = self.params.channel.width_m / 2.0 * a
+        for x in dict(overlays.get("x_d_m") or {}).values():
+            u = int(round(a * float(x) + b))
+            for v0, v1 in ((vc - hw - 6, vc - hw - 1), (vc + hw + 1, vc + hw + 6)):
+                cv2.line(out, (u, int(round(v0))), (u, int(round(v1))), DESIRED[::-1], 2,
+                         cv2.LINE_AA)
+        return out
 
     def end_episode(self, plant: Any, reason: str) -> None:
         if plant is not None:

@@ -45,9 +45,9 @@ class Emulator:
             time.sleep(0.02)
         assert set(self.info) >= {"PORT", "CAMERA", "CALIB"}, self.proc.stderr.read()
 
-    def received(self) -> list[dict[str, str]]:
+    def received(self, since: int = 0) -> list[dict[str, str]]:
         with open(self.log) as fh:
-            return [r for r in csv.DictReader(fh) if r["event"] == "rx"]
+            return [r for r in csv.DictReader(fh) if r["event"] == "rx"][since:]
 
     def rows(self) -> list[dict[str, str]]:
         with open(self.log) as fh:
@@ -65,9 +65,11 @@ class Emulator:
         self.proc.stderr.close()
 
 
-@pytest.fixture
-def emulator(tmp_path):
-    emu = Emulator(tmp_path)
+@pytest.fixture(scope="module")
+def emulator(tmp_path_factory):
+    """One emulator for the module (a reconnect boots it again, as an Arduino); each test
+    looks only at the lines it caused (``since``)."""
+    emu = Emulator(tmp_path_factory.mktemp("emu"))
     yield emu
     emu.stop()
 
@@ -81,6 +83,7 @@ def track(obs):
 
 
 def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(emulator):
+    n0 = len(emulator.received())
     env = gym.make("fm_sandbox/Setup1-v0", plant="rig", port=emulator.info["PORT"],
                    camera=emulator.info["CAMERA"], calib=emulator.info["CALIB"],
                    duration_s=1.0, render_mode="rgb_array")
@@ -97,7 +100,7 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
         assert (n, trunc, info["end"]) == (30, True, "duration")
         assert info["rig"]["missed_frames"] <= 3 and max(errs) < 10.0
         assert env.render().shape == (360, 1280, 3)
-        v = verbs(emulator.received())
+        v = verbs(emulator.received(n0))
         assert v.count("SET") == 30 and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
 
         env.reset(seed=1)  # a second episode on the same port: ZERO, ENABLE again
@@ -111,7 +114,7 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
             env.reset(seed=2)
     finally:
         env.close()
-    rx = emulator.received()
+    rx = emulator.received(n0)
     v = verbs(rx)
     assert v.count("SET") == 33  # only the valid actions were ever sent
     assert not any("nan" in r["line"].lower() for r in rx)
@@ -120,9 +123,33 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
     assert float(emulator.rows()[-1]["current_a"]) == 0.0
 
 
+def test_pixels_on_the_rig_show_the_marble_where_the_simulator_would_draw_it(emulator):
+    from sandbox.world.render import pixel_mapping
+
+    env = gym.make("fm_sandbox/Setup1-v0", plant="rig", port=emulator.info["PORT"],
+                   camera=emulator.info["CAMERA"], calib=emulator.info["CALIB"],
+                   duration_s=1.0, obs_mode="pixels")
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(28):
+            obs, _, _, _, info = env.step(np.array([1.0], np.float32))
+        assert obs.shape == (32, 256, 3) and obs.dtype == np.uint8
+        h, w, _ = obs.shape
+        a, b = pixel_mapping(w, h, env.unwrapped.backend.view_m)
+        band = obs[h // 2 - 1 : h // 2 + 2].sum(axis=(0, 2)).astype(float)
+        lo, hi = (int(a * s * 0.08 + b) for s in (-1, 1))
+        u = lo + int(np.argmin(band[lo:hi]))
+        x = info["x_meas_m"][0]
+        assert abs(x) > 0.002 and abs(u - (a * x + b)) <= 2.0
+    finally:
+        env.close()
+    assert verbs(emulator.received())[-3:] == ["ZERO", "DISABLE", "ZERO"]
+
+
 def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
     from sandbox.cli import main
 
+    n0 = len(emulator.received())
     base = ["hw", "run", "setup1", "--port", emulator.info["PORT"], "--camera",
             emulator.info["CAMERA"], "--calib", emulator.info["CALIB"], "--duration", "1",
             "--quiet", "--no-plots"]
@@ -132,11 +159,11 @@ def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
 
     m = json.loads((tmp_path / "ok" / "metrics.json").read_text())
     assert m["hardware"]["zero_sent"] and np.isfinite(m["mae_mm"])
-    n_set = verbs(emulator.received()).count("SET")
+    n_set = verbs(emulator.received(n0)).count("SET")
     assert n_set == 31  # the loop runner's ticks 0..30
 
     rc = main([*base, "--out", str(tmp_path / "bad"), "--policy", f"{POLICIES}:nan_action"])
     err = capsys.readouterr().err
     assert rc == 2 and "policy action" in err and len(err.strip().splitlines()) == 1
-    v = verbs(emulator.received())
+    v = verbs(emulator.received(n0))
     assert v.count("SET") == n_set and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
