@@ -139,16 +139,9 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--video", action="store_true", help="also write video.mp4")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-    add_policy_arguments(ap)
+    from sandbox.control.policy import add_policy_arguments
 
-
-def add_policy_arguments(ap: argparse.ArgumentParser) -> None:
-    """``--policy module:attr`` and ``--policy-action`` (``sandbox run`` and ``hw run``)."""
-    ap.add_argument("--policy", default=None, metavar="MODULE:ATTR",
-                    help="a callable obs -> action (module:attr or file.py:attr) as the "
-                    "controller; the observation and action of sandbox.gym's state mode")
-    ap.add_argument("--policy-action", choices=("force", "actuators"), default="force",
-                    help="what the policy's action means (default: force)")
+    add_policy_arguments(ap)  # --policy module:attr, --policy-action
 
 
 def build_parser() -> argparse.ArgumentParser:

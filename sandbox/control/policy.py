@@ -385,6 +385,16 @@ def load_policy(spec: str) -> Policy:
     return obj
 
 
+def add_policy_arguments(ap: Any) -> None:
+    """``--policy module:attr`` and ``--policy-action`` on an argparse parser (``sandbox run``
+    and ``sandbox hw run`` share them)."""
+    ap.add_argument("--policy", default=None, metavar="MODULE:ATTR",
+                    help="a callable obs -> action (module:attr or file.py:attr) as the "
+                    "controller; the observation and action of sandbox.gym's state mode")
+    ap.add_argument("--policy-action", choices=ACTION_MODES, default="force",
+                    help="what the policy's action means (default: force)")
+
+
 def with_policy(module: Any, spec: str | None, mode: str = "force") -> Any:
     """``module`` itself when ``spec`` is None, else a :class:`PolicyScenario` for it."""
     if spec is None:
@@ -399,6 +409,7 @@ __all__ = [
     "PolicyController",
     "PolicyScenario",
     "StateEncoder",
+    "add_policy_arguments",
     "for_scenario",
     "install",
     "load_policy",

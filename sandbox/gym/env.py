@@ -401,7 +401,12 @@ class MarbleEnv(gym.Env):
         self._closed = False
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: a fresh plant (parameters drawn if randomised), the first frame.
+
+        ``options={"overrides": {key: value}}`` sets plant parameters for this episode.
+        """
         super().reset(seed=seed)
         if self._closed:
             raise gym.error.ClosedEnvironmentError("reset() on a closed environment")
@@ -415,7 +420,7 @@ class MarbleEnv(gym.Env):
             self._done = True
             raise
 
-    def _reset(self, options: dict[str, Any] | None):
+    def _reset(self, options: dict[str, Any] | None) -> tuple[np.ndarray, dict[str, Any]]:
         rng = self.np_random
         overrides: dict[str, Any] = {}
         if self.sampler is not None:
@@ -439,7 +444,8 @@ class MarbleEnv(gym.Env):
         self._observe()
         return self._obs(), self._info(events=[], reward_parts=None)
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One control tick with ``action`` (see the class docstring)."""
         if self._plant is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._done:
@@ -460,7 +466,7 @@ class MarbleEnv(gym.Env):
         self.backend.end_episode(self._plant, reason)  # the rig: coils off at once
         self._done = True
 
-    def _step(self, a: np.ndarray):
+    def _step(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         p, sc = self._plant, self._scenario
         x, valid = self._x, self._valid
         if valid:
@@ -525,12 +531,14 @@ class MarbleEnv(gym.Env):
         info = self._info(events, (err_mm, d_e, du2), res=res, supervised=supervised, end=end)
         return self._obs(), float(reward), terminated, truncated, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """The renderer's frame (RGB, ``render_size``) with ``render_mode="rgb_array"``."""
         if self.render_mode is None or self._plant is None:
             return None
         return self.backend.frame_rgb(self._plant, self._overlays(text=True), self.render_size)
 
-    def close(self):
+    def close(self) -> None:
+        """Release the plant; on the rig the coils are zeroed first (idempotent)."""
         if self._closed:
             return
         self._closed = True
