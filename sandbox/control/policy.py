@@ -31,12 +31,13 @@ import importlib
 import importlib.util
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from sandbox.errors import ConfigError, ParameterError
 from sandbox.magnetics.actuation import Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
@@ -149,7 +150,7 @@ def _map_angles(amap: Any) -> int:
     )
 
 
-def reachable_force_n(amap: Any, x_m: Sequence[float]) -> np.ndarray:
+def reachable_force_n(amap: Any, x_m: npt.ArrayLike) -> np.ndarray:
     """Largest ``|force|`` per marble (N) the map's own model gives at positions ``x_m``.
 
     The maximum over the corners of the map's actuator range (coil current +-limit for
@@ -219,7 +220,7 @@ class ActionDecoder:
         return ActuatorCommand(float(a[0]) * self.max_current_a, angles)
 
 
-def make_decoder(mode: str, amap: Any, x0_m: Sequence[float], max_current_a: float,
+def make_decoder(mode: str, amap: Any, x0_m: npt.ArrayLike, max_current_a: float,
                  n_controlled: int) -> ActionDecoder:
     """The decoder of ``mode`` for a scenario's map, force scale taken at its start ``x0_m``."""
     if mode not in ACTION_MODES:

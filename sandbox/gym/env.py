@@ -380,8 +380,8 @@ class MarbleEnv(gym.Env):
             if h < 4 or w < 4:
                 raise ParameterError("pixel_shape", pixel_shape, "px", "(H, W), each >= 4")
             self.observation_space = spaces.Box(0, 255, (h, w, 3), np.uint8)
-        self.pixel_shape = tuple(int(v) for v in pixel_shape)
-        self.render_size = tuple(int(v) for v in render_size)
+        self.pixel_shape: tuple[int, int] = (int(pixel_shape[0]), int(pixel_shape[1]))
+        self.render_size: tuple[int, int] = (int(render_size[0]), int(render_size[1]))
         self.obs_names = self.encoder.names() if obs_mode == "state" else []
         self.obs_scale = self.encoder.scale if obs_mode == "state" else np.zeros(0)
 
@@ -462,12 +462,18 @@ class MarbleEnv(gym.Env):
             self._abort("exception")
             raise
 
+    def _live(self) -> Plant:
+        """The episode's plant (ResetNeeded before the first reset)."""
+        if self._plant is None:
+            raise gym.error.ResetNeeded("call reset() first")
+        return self._plant
+
     def _abort(self, reason: str) -> None:
         self.backend.end_episode(self._plant, reason)  # the rig: coils off at once
         self._done = True
 
     def _step(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        p, sc = self._plant, self._scenario
+        p, sc = self._live(), self._scenario
         x, valid = self._x, self._valid
         if valid:
             self._missing = 0
@@ -531,7 +537,7 @@ class MarbleEnv(gym.Env):
         info = self._info(events, (err_mm, d_e, du2), res=res, supervised=supervised, end=end)
         return self._obs(), float(reward), terminated, truncated, info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """The renderer's frame (RGB, ``render_size``) with ``render_mode="rgb_array"``."""
         if self.render_mode is None or self._plant is None:
             return None
@@ -548,7 +554,7 @@ class MarbleEnv(gym.Env):
     # ------------------------------------------------------------------ internals
     def _observe(self) -> None:
         """Reach tick ``k``, take the measurement and the events (as the loop runner)."""
-        p, sc = self._plant, self._scenario
+        p, sc = self._live(), self._scenario
         t = self._t0 + self._k * self.period_s
         p.advance_to(t)
         meas: Measurement = p.measure()
@@ -577,7 +583,7 @@ class MarbleEnv(gym.Env):
         import cv2
 
         h, w = self.pixel_shape
-        big = self.backend.frame_rgb(self._plant, self._overlays(text=False), (4 * w, 4 * h))
+        big = self.backend.frame_rgb(self._live(), self._overlays(text=False), (4 * w, 4 * h))
         return np.ascontiguousarray(cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA))
 
     def _overlays(self, text: bool) -> dict[str, Any]:
@@ -586,7 +592,7 @@ class MarbleEnv(gym.Env):
 
     def _info(self, events, reward_parts, res: ActuationResult | None = None,
               supervised: bool = False, end: str = "") -> dict[str, Any]:
-        info: dict[str, Any] = self.backend.info(self._plant)  # a fresh dict every call
+        info: dict[str, Any] = self.backend.info(self._live())  # a fresh dict every call
         info["t_s"] = float(self._t_rel)
         info["x_meas_m"] = self._x_all.copy()
         info["x_d_m"] = self._refs[:, 0].copy()

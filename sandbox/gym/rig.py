@@ -124,7 +124,7 @@ class RigBackend:
         rig = RigPlant(self.driver, self.camera, self._make_trackers(), self.calibration,
                        n_marbles=scenario.n_marbles, n_angles=scenario_n_angles(scenario),
                        frame_timeout_s=1.5 / params.camera.fps,
-                       initial_x_m=initial_positions(scenario))
+                       initial_x_m=initial_positions(scenario).tolist())
         self.rig = rig
         try:
             rig.start()  # time zero just after a frame, then ENABLE (as `hw run`)
