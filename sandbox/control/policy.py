@@ -329,19 +329,32 @@ def install(scenario: Any, policy: Policy, params: Any, mode: str = "force") -> 
 
 
 class PolicyScenario:
-    """A scenario module whose ``build`` returns the scenario driven by ``policy``."""
+    """A scenario module whose ``build`` returns the scenario driven by ``policy``.
 
-    def __init__(self, module: Any, policy: Policy, mode: str = "force"):
+    ``label`` (the ``--policy`` spec) goes to ``metrics.json`` as ``policy``, with
+    ``policy_action``.
+    """
+
+    def __init__(self, module: Any, policy: Policy, mode: str = "force", label: str = ""):
         if mode not in ACTION_MODES:
             raise ParameterError("--policy-action", mode, "", "one of " + ", ".join(ACTION_MODES))
         self._module, self._policy, self._mode = module, policy, mode
+        self.label = label or getattr(policy, "__name__", type(policy).__name__)
         self.NAME = module.NAME
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._module, name)
 
     def build(self, params: Any) -> Any:
-        return install(self._module.build(params), self._policy, params, self._mode)
+        sc = install(self._module.build(params), self._policy, params, self._mode)
+        inner = sc.metrics
+        tag = {"policy": self.label, "policy_action": self._mode}
+
+        def metrics(rows: Any, events: Any, plant: Any) -> dict[str, Any]:
+            return {**(inner(rows, events, plant) if inner is not None else {}), **tag}
+
+        sc.metrics = metrics
+        return sc
 
 
 def load_policy(spec: str) -> Policy:
@@ -400,7 +413,7 @@ def with_policy(module: Any, spec: str | None, mode: str = "force") -> Any:
     """``module`` itself when ``spec`` is None, else a :class:`PolicyScenario` for it."""
     if spec is None:
         return module
-    return PolicyScenario(module, load_policy(spec), mode)
+    return PolicyScenario(module, load_policy(spec), mode, label=spec)
 
 
 __all__ = [

@@ -26,6 +26,7 @@ def test_a_policy_drives_the_run_and_changes_the_trajectory(tmp_path):
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     log = (tmp_path / "out" / "log.csv").read_text()
     assert np.isfinite(m["mae_mm"]) and m["mae_mm"] < 10.0
+    assert (m["policy"], m["policy_action"]) == (f"{POLICIES}:track", "force")
     assert run(tmp_path, "--seed", "4") == 0  # the scenario's own PI controller
     assert (tmp_path / "out" / "log.csv").read_text() != log
 
