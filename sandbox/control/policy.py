@@ -187,17 +187,18 @@ class ActionDecoder:
     n_angles: int
     angle_range_deg: tuple[float, float] = ANGLE_RANGE_DEG
 
-    def check(self, action: Any, what: str = "action") -> np.ndarray:
+    def check(self, action: Any, what: str = "action", batched_ok: bool = False) -> np.ndarray:
         """The action as a float array of shape ``(n_action,)``; ParameterError if it is not
-        one, has a non-finite entry, or leaves ``[-1, 1]``."""
+        one, has a non-finite entry, or leaves ``[-1, 1]``. ``batched_ok`` also takes a
+        batch of one, shape ``(1, n_action)`` (a policy's ``predict`` on one observation)."""
         try:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):
             want = f"an array of shape ({self.n_action},)"
             raise ParameterError(what, action, "1", want) from None
         if a.shape != (self.n_action,):
-            if a.size == self.n_action and a.ndim <= 2 and max(a.shape, default=1) == a.size:
-                a = a.reshape(self.n_action)  # (1, n) from a batched predict
+            if batched_ok and a.shape == (1, self.n_action):
+                a = a.reshape(self.n_action)
             else:
                 raise ParameterError(
                     f"{what} shape", a.shape, "", f"({self.n_action},) for {self.mode} mode"
@@ -265,8 +266,8 @@ class PolicyController:
     decoder : ActionDecoder
 
     ``update`` builds the observation, calls the policy, checks its action and returns the
-    desired forces in N (``force`` mode) or the forces the scenario's map predicts for the
-    chosen command (``actuators`` mode, where :class:`DirectActuation` sends the command).
+    desired forces in N (``force`` mode), or NaN (no force asked: ``actuators`` mode, where
+    :class:`DirectActuation` sends the chosen command in the map's place).
     """
 
     def __init__(self, policy: Policy, encoder: StateEncoder, decoder: ActionDecoder):
@@ -286,7 +287,7 @@ class PolicyController:
         out = self.policy(obs)
         if isinstance(out, tuple):
             out = out[0]
-        return self.decoder.check(out, "policy action")
+        return self.decoder.check(out, "policy action", batched_ok=True)
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
         obs = self.encoder.encode(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2, self.last_action)

@@ -288,6 +288,7 @@ def test_an_unknown_id_or_scenario_is_a_clear_error():
         (np.array([1.5], np.float32), r"entries in \[-1, 1\]"),
         (np.array([np.nan], np.float32), "finite"),
         (np.array([0.1, 0.2], np.float32), r"shape.*\(1,\)"),
+        (np.array([[0.1]], np.float32), r"shape.*\(1,\)"),
         ("left", "shape"),
     ],
 )
