@@ -20,3 +20,8 @@ def nan_action(obs: np.ndarray) -> np.ndarray:
 
 
 not_callable = 3
+
+
+def actuators3(obs: np.ndarray) -> np.ndarray:
+    """Actuators mode on Setup 3: a fixed current, magnet 1 at 0 deg, magnet 2 at 45 deg."""
+    return np.array([0.5, -1.0, -0.5], np.float32)

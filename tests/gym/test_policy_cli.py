@@ -74,3 +74,17 @@ def test_the_state_encoder_scales_are_the_documented_si_values():
     assert np.allclose(si, [0.009, 0.005, 0.004, 0.018, 0.009, 0.5, 2.5], rtol=1e-6)
     far = enc.encode(0.0, [0.5], [0.0], [0.0], [0.0], [0.0])
     assert far.max() == 10.0  # clipped to the box
+
+
+def test_actuators_mode_sends_the_decoded_command_on_setup3(tmp_path):
+    spec = f"{POLICIES}:actuators3"
+    assert main(["run", "setup3", "--duration", "1", "--quiet", "--no-plots", "--out",
+                 str(tmp_path / "out"), "--policy", spec, "--policy-action", "actuators"]) == 0
+    import csv
+
+    with open(tmp_path / "out" / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 31
+    for r in rows:
+        assert float(r["cmd_coil_current_a"]) == 1.0  # 0.5 of the 2 A limit
+        assert (float(r["cmd_magnet1_angle_deg"]), float(r["cmd_magnet2_angle_deg"])) == (0.0, 45.0)
