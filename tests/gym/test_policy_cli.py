@@ -63,7 +63,7 @@ def test_a_nan_action_stops_the_run_before_the_command(tmp_path, capsys):
     assert run(tmp_path, "--policy", f"{POLICIES}:nan_action") == 2
     assert "policy action" in capsys.readouterr().err
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert m["interrupted"] and m["ticks"] == 0
+    assert m["ticks"] == 0 and "policy action" in m["error"]  # no tick was logged
 
 
 def test_the_state_encoder_scales_are_the_documented_si_values():
