@@ -150,6 +150,8 @@ class Backend(Protocol):
 
     def pop_events(self, plant: Plant) -> list[Any]: ...
 
+    def apply(self, plant: Plant, command: ActuatorCommand) -> None: ...
+
     def info(self, plant: Plant) -> dict[str, Any]: ...
 
     def energy_j(self, plant: Plant) -> float: ...
@@ -175,6 +177,9 @@ class SimBackend:
 
     def pop_events(self, plant: Any) -> list[Any]:
         return plant.pop_events()
+
+    def apply(self, plant: Plant, command: ActuatorCommand) -> None:
+        plant.apply(command)
 
     def info(self, plant: Any) -> dict[str, Any]:
         st = plant.state()  # fresh arrays on every call
@@ -499,7 +504,7 @@ class MarbleEnv(gym.Env):
             if new is not None:
                 res = tick.result = new
                 supervised = True
-        p.apply(res.command)
+        self.backend.apply(p, res.command)
         self._last_cmd = res.command
         stop = sc.stop(tick) if sc.stop is not None else ""
         prev_action = self._last_action

@@ -3,10 +3,10 @@
 The same pre-flight as ``sandbox hw run`` (calibration file, port, boot banner, protocol,
 camera and its first frame) happens in the constructor, before the coils are ever enabled.
 Each episode is a fresh :class:`hardware.rig.RigPlant` on the same port and camera: time zero
-phase-locked to the camera, then ENABLE. The coils are zeroed (ZERO, DISABLE, ZERO) at the
-end of every episode, on ``reset`` of a running one, on ``close`` and on any exception in
-``reset`` or ``step`` -- an invalid action among them: it is rejected before a command is made
-from it, so it never reaches the coils.
+phase-locked to the camera at ``reset``, ENABLE right before the episode's first command.
+The coils are zeroed (ZERO, DISABLE, ZERO) at the end of every episode, on ``reset`` of a
+running one, on ``close`` and on any exception in ``reset`` or ``step`` -- an invalid action
+among them: it is rejected before a command is made from it, so it never reaches the coils.
 
 Real time: ``step`` waits for the tick's deadline (``RigPlant.advance_to``); call it at least
 every firmware watchdog period (250 ms) during an episode, or the firmware zeroes the coils on
@@ -109,6 +109,7 @@ class RigBackend:
 
         self.view_m = default_view_m(module.make_world(params))  # the simulator's view
         self.rig: Any = None
+        self._enable_pending = False
         self._energy = 0.0
         self._t_energy = 0.0
 
@@ -127,13 +128,21 @@ class RigBackend:
                        initial_x_m=initial_positions(scenario).tolist())
         self.rig = rig
         try:
-            rig.start()  # time zero just after a frame, then ENABLE (as `hw run`)
-            self.driver.enable()
+            rig.start()  # time zero just after a frame
         except BaseException:
             rig.zero_now("error during reset")
             raise
+        # ENABLE goes out right before the episode's first command (apply), so the time the
+        # caller takes between reset() and its first step() never meets the firmware watchdog
+        self._enable_pending = True
         self._energy, self._t_energy = 0.0, rig.t_s
         return rig
+
+    def apply(self, plant: Any, command: Any) -> None:
+        if self._enable_pending:
+            self._enable_pending = False
+            self.driver.enable()
+        plant.apply(command)
 
     def true_x_m(self, plant: Any, meas: Measurement) -> np.ndarray:
         return np.asarray(meas.x_m, float)
