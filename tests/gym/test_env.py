@@ -39,10 +39,13 @@ def test_check_env_passes_for_every_id_and_mode(env_id, action_mode, obs_mode):
     env.close()
 
 
-def test_every_scenario_has_an_id():
+def test_every_experiment_of_the_paper_has_an_id():
     from sandbox.tasks import SCENARIOS
 
-    assert sorted(sandbox.gym.ENV_IDS.values()) == sorted(SCENARIOS)
+    paper = {"setup1", "setup2", "setup3", "two-marbles", "mixing-a", "mixing-b", "carry",
+             "extract"}
+    assert set(sandbox.gym.ENV_IDS.values()) == paper and paper <= set(SCENARIOS)
+    assert all(env_id in gym.registry for env_id in sandbox.gym.ENV_IDS)
 
 
 def _rollout(env, seed, actions):
