@@ -65,7 +65,7 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--baud", type=int, default=115200)
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-    from sandbox.control.policy import add_policy_arguments
+    from sandbox.control.policy_args import add_policy_arguments
 
     add_policy_arguments(s)  # --policy: a callable obs -> action as the controller
     s.set_defaults(func=_cmd_run)

@@ -139,7 +139,7 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--video", action="store_true", help="also write video.mp4")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-    from sandbox.control.policy import add_policy_arguments
+    from sandbox.control.policy_args import add_policy_arguments
 
     add_policy_arguments(ap)  # --policy module:attr, --policy-action
 

@@ -39,11 +39,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sandbox.control.policy_args import ACTION_MODES, add_policy_arguments
 from sandbox.errors import ConfigError, ParameterError
 from sandbox.magnetics.actuation import Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 
-ACTION_MODES = ("force", "actuators")
 OBS_BOUND = 10.0  # every state observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
 ANGLE_RANGE_DEG = (0.0, 180.0)  # actuators mode: the magnets' full turn
 
@@ -398,16 +398,6 @@ def load_policy(spec: str) -> Policy:
     if not callable(obj):
         raise ConfigError(f"--policy {spec!r}: {attr} is not callable (obs -> action)")
     return obj
-
-
-def add_policy_arguments(ap: Any) -> None:
-    """``--policy module:attr`` and ``--policy-action`` on an argparse parser (``sandbox run``
-    and ``sandbox hw run`` share them)."""
-    ap.add_argument("--policy", default=None, metavar="MODULE:ATTR",
-                    help="a callable obs -> action (module:attr or file.py:attr) as the "
-                    "controller; the observation and action of sandbox.gym's state mode")
-    ap.add_argument("--policy-action", choices=ACTION_MODES, default="force",
-                    help="what the policy's action means (default: force)")
 
 
 def with_policy(module: Any, spec: str | None, mode: str = "force") -> Any:
