@@ -443,6 +443,7 @@ class MarbleEnv(gym.Env):
         self._last_action = np.zeros(self.decoder.n_action, np.float32)
         self._last_cmd: ActuatorCommand | None = None
         self._missing = 0
+        self.skipped_ticks = 0
         self._x_hold = trajectory_start(self._scenario)
         self._energy0 = self.backend.energy_j(p)
         self._done = False
@@ -562,6 +563,12 @@ class MarbleEnv(gym.Env):
         p, sc = self._live(), self._scenario
         t = self._t0 + self._k * self.period_s
         p.advance_to(t)
+        behind = p.t_s - t
+        if behind >= self.period_s:  # the rig, a period or more late: as the loop runner,
+            due = min(self._k + int(math.floor(behind / self.period_s)), self.n_ticks)
+            self.skipped_ticks += due - self._k  # skip to the newest due tick, no burst
+            self._k = due
+            t = self._t0 + due * self.period_s
         meas: Measurement = p.measure()
         self._t_rel = t - self._t0
         refs = np.array([tr(self._t_rel) for tr in sc.trajectories], float).reshape(-1, 3)
@@ -602,6 +609,7 @@ class MarbleEnv(gym.Env):
         info["x_meas_m"] = self._x_all.copy()
         info["x_d_m"] = self._refs[:, 0].copy()
         info["frame_valid"] = self._valid
+        info["skipped_ticks"] = self.skipped_ticks
         info["events"] = [dict(e) for e in events] if events else []
         if res is not None:
             info["command"] = res.command.as_dict()
