@@ -81,7 +81,7 @@ class LoopResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     interrupted: bool = False
     stopped_by: str = ""
-    events: list[Any] = field(default_factory=list)
+    events: list[PlantEvent] = field(default_factory=list)
 
 
 def safe_command(last: ActuatorCommand) -> ActuatorCommand:

@@ -33,7 +33,7 @@ from sandbox.control.metrics import (
     saturated_fraction,
     tracking,
 )
-from sandbox.control.plant import Plant
+from sandbox.control.plant import Plant, PlantEvent
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, parse_set, to_dict
 from sandbox.tasks.registry import ScenarioModule
@@ -100,12 +100,12 @@ class RunResult:
     out_dir: Path
     metrics: dict[str, Any]
     rows: list[dict[str, Any]]
-    events: list[Any]
+    events: list[PlantEvent]
 
 
-def _event_dict(e: Any) -> dict[str, Any]:
-    d = {"t": float(e.t_s), "kind": e.kind}
-    for k, v in (getattr(e, "data", None) or {}).items():
+def _event_dict(e: PlantEvent) -> dict[str, Any]:
+    d: dict[str, Any] = {"t": float(e.t_s), "kind": e.kind}
+    for k, v in (e.data or {}).items():
         d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
     return d
 
