@@ -38,6 +38,10 @@ from sandbox.errors import ConfigError
 from sandbox.world import engine_adapter
 
 SOURCE = Path(__file__).with_name("kernel.c")
+# the forces' C twins, beside their Python definitions; kernel.c #includes them
+FORCE_SOURCES = tuple(
+    SOURCE.parent / "forces" / f"{n}.c" for n in ("magnetic", "pair_induced", "capillary")
+)
 
 
 def _cdef_block(src: str) -> str:
@@ -91,7 +95,7 @@ def cache_key(compiler: str) -> str:
 
     abi = sysconfig.get_config_var("SOABI") or sys.implementation.cache_tag or "py"
     machine = f"{sys.platform}-{platform.machine() or 'unknown'}"
-    src = SOURCE.read_bytes()
+    src = b"".join(p.read_bytes() for p in (SOURCE, *FORCE_SOURCES))
     h = hashlib.sha256(src + " ".join((compiler, *CFLAGS)).encode()).hexdigest()[:16]
     return f"{h}-{machine}-{abi}-pymunk{engine_adapter.PYMUNK}".replace("/", "_")
 

@@ -86,12 +86,18 @@ class _null:
 def test_every_builtin_declares_module_params_and_a_twin_or_none() -> None:
     names = [f.name for f in forces.BUILTIN]
     assert len(set(names)) == len(names)
-    kernel_c = (Path(forces.__file__).parent.parent / "kernel.c").read_text()
+    here = Path(forces.__file__).parent
     for f in forces.BUILTIN:
         assert f.module.startswith("sandbox.world.forces.")
         assert f.params
-        if f.c_twin is not None:
-            assert f"{f.c_twin}(" in kernel_c, f"{f.name}: no {f.c_twin} in kernel.c"
+        if f.c_twin is None:
+            continue
+        # the twin lives beside the definition (drag's is part of the step, in kernel.c)
+        twin = here / (f.module.rsplit(".", 1)[1] + ".c")
+        src = twin if twin.exists() else here.parent / "kernel.c"
+        assert f"{f.c_twin}(" in src.read_text(), f"{f.name}: no {f.c_twin} in {src.name}"
+        if twin.exists():
+            assert f'#include "forces/{twin.name}"' in (here.parent / "kernel.c").read_text()
 
 
 def test_registration_rejects_taken_names_and_non_forces() -> None:

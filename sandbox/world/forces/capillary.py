@@ -4,7 +4,8 @@
 2005), not applied between a pair a bond holds (the bond stands for it). The hot loop below is
 the one definition the step uses (with the prefactor ``scale 2 pi gamma / Lc^5`` resolved once,
 ``World._cap_k``); :func:`sandbox.world.capillary.cheerios_force_n` is the formula as written in
-the literature, its reference. The kernel's twin is ``fm_capillary`` (scipy's own compiled K1).
+the literature, its reference. The kernel's twin is ``fm_capillary`` (``capillary.c`` beside
+this module; scipy's own compiled K1).
 
 Parameters: the ``capillary`` block (``enabled``, ``scale``, ``cutoff_m``, contact angles) and
 ``channel.surface_tension_n_m``, ``channel.water_density_kg_m3``.

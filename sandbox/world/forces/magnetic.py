@@ -4,7 +4,8 @@
 values. The definition is :meth:`sandbox.magnetics.model.FieldModel.marble_forces` (numpy:
 Langevin law, finite loops, magpylib magnets); the hot path uses its plain-float twin
 (:mod:`sandbox.world.fastfield`, point dipoles + uniform coil + linear law) when it applies,
-and the compiled kernel's ``fm_force`` (``kernel.c``) does the same arithmetic in C.
+and the compiled kernel's ``fm_force`` (``magnetic.c`` beside this module, compiled into
+``kernel.c``) does the same arithmetic in C.
 
 Parameters: ``marble.chi``, ``marble.demagnetisation``, ``marble.magnetisation``, the
 ``magnets.*`` and ``coil.*`` blocks (through the field model).

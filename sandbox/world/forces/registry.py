@@ -5,7 +5,8 @@ Two kinds of entry:
 * **built-in effects** (:class:`BuiltinForce`): magnetic, induced marble-marble, capillary,
   disturbance, drag. Each lives in its own module of this package with its one hot-path
   definition, its parameters, the independent reference it is checked against and, where the
-  compiled kernel computes it too, the name of its C twin in ``sandbox/world/kernel.c``. They
+  compiled kernel computes it too, the name of its C twin (a ``.c`` file beside the module,
+  ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). They
   write their per-marble slot of the shared struct (``fm*``, ``fc*``, ``fd*``) in the order of
   :data:`BUILTIN`, so the step's arithmetic (and every trajectory) is the same bits as before
   the registry existed.
@@ -105,7 +106,8 @@ class BuiltinForce:
     params : tuple of str
         Its parameters (dotted names in :class:`sandbox.params.Params`).
     c_twin : str or None
-        The function of ``kernel.c`` that computes the same bits, or None (Python only).
+        The C function (in ``<module>.c`` beside it, or ``kernel.c``) computing the same bits,
+        or None (Python only).
     apply : callable or None
         ``apply(world, dt_s, half_dt_s)`` writes the effect into the marbles' slot; None when
         another entry's evaluation produces it (induced pair force inside the magnetic call)
