@@ -1,7 +1,7 @@
 """The simulated plant: pymunk world, actuator dynamics, camera model, rendering.
 
 SI units at every public boundary; the engine's units (mm, mg, s) stay inside
-:mod:`sandbox.world.world`.
+:mod:`sandbox.world` (:mod:`sandbox.world.units`).
 """
 
 from sandbox.world.actuators import Actuators

@@ -20,8 +20,16 @@ impulse      mg mm / s    ``IMPULSE_UNIT_N_S = 1e-9`` N s
 
 so a 1.5 mm marble of 17 mg has engine size and mass of order 1-10 and pymunk's contact
 defaults fit it (``collision_slop`` is set to 0.02 mm, ``COLLISION_SLOP_M``). The conversion
-happens only in this module (bodies are created, read and written here); no engine value
-leaves it.
+factors are in :mod:`sandbox.world.units` and are used only inside :mod:`sandbox.world`
+(bodies are created, read and written there); no engine value leaves the package.
+
+Modules
+-------
+:class:`World` is the facade; each concept is one module (see ``docs/architecture.md``):
+:mod:`~sandbox.world.state` declares every attribute, :mod:`~sandbox.world.bodies`,
+:mod:`~sandbox.world.bonds`, :mod:`~sandbox.world.needle`, :mod:`~sandbox.world.stepper`,
+:mod:`~sandbox.world.backend` and :mod:`~sandbox.world.snapshot` are its parts, and every
+force is an entry of the registry :mod:`sandbox.world.forces`.
 
 Integration
 -----------
