@@ -5,8 +5,10 @@ benchmarks, hardware) imports from here, so a formula cannot drift between copie
 
 ``MU0`` is the pre-2019 exact value ``4 pi 1e-7`` T m / A, built from ``scipy.constants.pi``.
 ``scipy.constants.mu_0`` (CODATA, ``MU0_CODATA``) differs from it by about 5e-10 relative,
-far below every parameter's uncertainty; switching would still change every trajectory in
-its last bits, which the golden-log test forbids, so the choice is kept and written here.
+far below every parameter's uncertainty; switching would still change every trajectory
+(measured, seed 0: setup1 by 8e-12 m, carry by 6e-12 m, and two-marbles by 48 um, where a
+camera pixel rounds the other way and the closed loop follows), which the golden-log test
+forbids, so the choice is kept and written here.
 
 Examples
 --------
