@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -42,6 +42,11 @@ from hardware.realtime import DeadlineClock
 from sandbox.control.plant import Measurement
 from sandbox.errors import HardwareError, ParameterError
 from sandbox.magnetics.commands import ActuatorCommand
+
+if TYPE_CHECKING:  # hints only: the plant takes any objects with these interfaces
+    from hardware.camera import FrameSource
+    from hardware.driver import RigDriver
+    from hardware.tracker import CameraCalibration, Tracker
 
 __all__ = ["RigPlant", "RunawayGuard", "scenario_n_angles"]
 
@@ -101,10 +106,10 @@ class RigPlant:
 
     def __init__(
         self,
-        driver: Any,
-        camera: Any,
-        tracker: Any,
-        calibration: Any,
+        driver: RigDriver,
+        camera: FrameSource,
+        tracker: Tracker | Sequence[Tracker],
+        calibration: CameraCalibration,
         *,
         n_marbles: int,
         n_angles: int | None = None,
@@ -113,7 +118,7 @@ class RigPlant:
         frame_timeout_s: float = 0.05,
         camera_lost_s: float = 2.0,
         max_link_errors: int = 5,
-        initial_x_m: Sequence[float] | None = None,
+        initial_x_m: Sequence[float] | np.ndarray | None = None,
         period_s: float | None = None,
     ):
         self.driver = driver
@@ -327,6 +332,15 @@ class RigPlant:
         self._ack = ack
         self._angles_held = [angles[0], angles[1]]
 
+    def pop_events(self) -> list[Any]:
+        """Plant events since the last call: the rig reports none (its faults raise)."""
+        return []
+
+    @property
+    def simulated(self) -> None:
+        """The rig has no simulation side (no truth, energy or rendering of its own)."""
+        return None
+
     def actuator_state(self) -> dict[str, float]:
         """From the last acknowledgement: ``coil_current_a``, ``magnet1_angle_deg``..."""
         ack = self._ack
@@ -347,7 +361,7 @@ class RigPlant:
         def __enter__(self) -> None:
             return None
 
-        def __exit__(self, exc_type, exc, tb) -> bool:
+        def __exit__(self, exc_type, exc, tb) -> Literal[False]:
             if exc_type is None:
                 return False
             if issubclass(exc_type, KeyboardInterrupt):
@@ -415,7 +429,7 @@ class RigPlant:
     def __enter__(self) -> RigPlant:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is None:
             reason = "normal"
         elif issubclass(exc_type, KeyboardInterrupt):

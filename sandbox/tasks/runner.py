@@ -19,10 +19,12 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
+
+import numpy as np
 
 from sandbox.control.loop import CsvLog, Tick, run_loop
 from sandbox.control.metrics import (
@@ -31,8 +33,10 @@ from sandbox.control.metrics import (
     saturated_fraction,
     tracking,
 )
+from sandbox.control.plant import Plant, PlantEvent
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, parse_set, to_dict
+from sandbox.tasks.registry import ScenarioModule
 
 
 class ProgressBar:
@@ -66,7 +70,7 @@ class ProgressBar:
 
 
 def resolve_params(
-    module: ModuleType,
+    module: ScenarioModule,
     config: str | None = None,
     sets=(),
     seed: int | None = None,
@@ -96,12 +100,12 @@ class RunResult:
     out_dir: Path
     metrics: dict[str, Any]
     rows: list[dict[str, Any]]
-    events: list[Any]
+    events: list[PlantEvent]
 
 
-def _event_dict(e: Any) -> dict[str, Any]:
-    d = {"t": float(e.t_s), "kind": e.kind}
-    for k, v in (getattr(e, "data", None) or {}).items():
+def _event_dict(e: PlantEvent) -> dict[str, Any]:
+    d: dict[str, Any] = {"t": float(e.t_s), "kind": e.kind}
+    for k, v in (e.data or {}).items():
         d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
     return d
 
@@ -119,17 +123,12 @@ def jsonable(x: Any) -> Any:
     return x
 
 
-def _renderer(plant):
+def _renderer(plant: Plant) -> Callable[[dict[str, Any]], np.ndarray] | None:
     """A function ``overlays -> BGR image`` for the plant, or None if it cannot draw itself."""
-    if hasattr(plant, "render"):
-        return lambda ov: plant.render(overlays=ov)
-    from sandbox.world import World
-
-    if isinstance(plant, World):
-        from sandbox.world.render import render
-
-        return lambda ov: render(plant, overlays=ov)
-    return None
+    sim = plant.simulated
+    if sim is None:
+        return None
+    return lambda ov: sim.render(overlays=ov)
 
 
 class _Imaging:
@@ -140,12 +139,14 @@ class _Imaging:
         self.times = sorted(float(t) for t in times_s)
         self.render = _renderer(plant)
         self.video = video and self.render is not None
-        self.writer = None
+        self.writer: Any = None  # cv2.VideoWriter once the first frame is drawn
         self.written: list[Path] = []
 
-    def _frame(self, tick: Tick):
+    def _frame(self, tick: Tick) -> np.ndarray:
         x_d = {int(i): float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)}
-        return self.render({"x_d_m": x_d, "forces": True, "text": True})
+        draw = _renderer(tick.plant)  # the tick's plant: what the supervisor saw
+        assert draw is not None  # only called when the plant can draw itself
+        return draw({"x_d_m": x_d, "forces": True, "text": True})
 
     def __call__(self, tick: Tick) -> None:
         if self.render is None:
@@ -166,9 +167,8 @@ class _Imaging:
 
                 h, w = img.shape[:2]
                 fps = 1.0 / max(self.period_s, 1e-6)
-                self.writer = cv2.VideoWriter(
-                    str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h)
-                )
+                fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+                self.writer = cv2.VideoWriter(str(self.out_dir / "video.mp4"), fourcc, fps, (w, h))
             self.writer.write(img)
 
     period_s = 1 / 30
@@ -180,11 +180,11 @@ class _Imaging:
 
 
 def run_scenario(
-    module: ModuleType,
+    module: ScenarioModule,
     params: Params,
     out_dir: str | Path,
     *,
-    plant: Any = None,
+    plant: Plant | None = None,
     screenshots_s=None,
     video: bool = False,
     plots: bool = True,
@@ -263,8 +263,9 @@ def run_scenario(
     wall = clock() - t_wall
     rows = res.rows
     summary, per = tracking(rows, scenario.controlled)
-    if hasattr(plant, "energy_j"):
-        energy = dict(plant.energy_j())
+    sim = plant.simulated
+    if sim is not None:
+        energy = dict(sim.energy_j())
     else:
         energy = energy_from_rows(
             rows,
@@ -287,8 +288,8 @@ def run_scenario(
         "wall_s": wall,
         "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
         # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
-        "kernel": getattr(plant, "kernel", "rig"),
-        "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
+        "kernel": sim.kernel if sim is not None else "rig",
+        "captured": any(e.kind == "captured" for e in res.events),
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }
