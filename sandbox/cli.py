@@ -13,13 +13,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sandbox.errors import ParameterError, SandboxError
+from sandbox.errors import ConfigError, ParameterError, SandboxError
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
     from sandbox.params import default_params, describe, to_dict
 
-    p = default_params()
+    if args.scenario:
+        from sandbox.tasks import get
+
+        p = get(args.scenario).default_params()  # the scenario's defaults and its task.* keys
+    else:
+        p = default_params()
     if args.json:
         print(json.dumps(to_dict(p), indent=2))
         return 0
@@ -45,21 +50,36 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         from sandbox.params import parse_set
 
         p = override(p, dict(parse_set(s) for s in args.set))
+    from sandbox.checks import check_layout, output_file
+    from sandbox.errors import check_range
+
+    check_layout(p)
+    for opt, n in (("--nx", args.nx), ("--ny", args.ny)):
+        if not 2 <= n <= 2001:
+            raise ParameterError(opt, n, "", "[2, 2001] grid points")
+    check_range("--y-half-m", args.y_half_m, "m", 0.0, 1.0, lo_open=True)
+    if args.png:
+        _check_image_suffix(args.png, "--png")
     model = build_field_model(p, args.setup)
     n_mag = model.n_magnets
     theta = list(args.theta) if args.theta else [0.0] * n_mag
     if len(theta) != n_mag:
-        raise ParameterError("--theta", theta, "deg", f"{n_mag} angle(s) for Setup {args.setup}")
+        given = ", ".join(f"{t:g}" for t in theta)
+        raise ConfigError(
+            f"--theta {given}: Setup {args.setup} takes {n_mag} angle{'s' if n_mag > 1 else ''} "
+            f"in deg, one per magnet, got {len(theta)}"
+        )
     current = (
         args.current
         if args.current is not None
         else (1.0 if args.setup == 1 else p.coil.fixed_current_a)
     )
-    from sandbox.errors import check_range
-
     check_range("--current", current, "A", -p.coil.max_current_a, p.coil.max_current_a)
     for t in theta:
         check_range("--theta", t, "deg", 0.0, 180.0)
+    output_file(args.out, "--out")
+    if args.png:
+        output_file(args.png, "--png")
     model.set_actuators(current, theta)
     lim = p.magnets.distance_m - p.magnets.housing_half_m - p.marble.radius_m
     x0 = -lim
@@ -68,7 +88,6 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         model, p.marble.volume_m3, (x0, x1), (-args.y_half_m, args.y_half_m), nx=args.nx, ny=args.ny
     )
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fmap.write_csv(out)
     print(f"wrote {out} ({len(fmap.x_m) * len(fmap.y_m)} points)")
     for x, stable in fmap.zeros:
@@ -88,6 +107,19 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         print(f"wrote {args.png}")
     _ = np
     return 0
+
+
+def _check_image_suffix(path: str, option: str) -> None:
+    """One line if matplotlib cannot write an image of that suffix (checked before the work)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    kinds = FigureCanvasAgg.get_supported_filetypes()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in kinds:
+        raise ConfigError(
+            f"{option} {path!r}: unknown image type {suffix or '(none)'!r}; "
+            f"use one of {', '.join('.' + k for k in sorted(kinds))}"
+        )
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -119,7 +151,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     """The options shared by ``sandbox run`` and ``python -m sandbox.tasks.NAME``."""
-    ap.add_argument("--out", help="output folder (default runs/NAME-<timestamp>/)")
+    ap.add_argument(
+        "--out", help="output folder, new or empty (default: a new runs/NAME-<timestamp>/)"
+    )
+    ap.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="clear an existing run folder given as --out first (else it is refused)",
+    )
     ap.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
     ap.add_argument("--seed", type=int, help="seed of the run's random generator")
     ap.add_argument("--config", help="TOML or JSON file of parameters (e.g. a run's params.json)")
@@ -141,8 +180,38 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``sandbox`` command."""
+def _task_keys_help(name: str | None) -> str:
+    """The epilog of ``sandbox run NAME --help``: the scenario's ``task.*`` keys, or a pointer."""
+    from sandbox.tasks import SCENARIOS
+
+    if name not in SCENARIOS:
+        return (
+            "Each scenario has its own task.* parameters: `sandbox run NAME --help` or "
+            "`sandbox params --scenario NAME` lists them."
+        )
+    from sandbox.params import describe
+
+    rows = [r for r in describe(SCENARIOS[name].default_params()) if r["key"].startswith("task.")]
+    w = max((len(r["key"]) for r in rows), default=0)
+    lines = [f"parameters of {name} (set with --set task.KEY=VALUE):"]
+    for r in rows:
+        unit = r["unit"] if r["unit"] not in ("", "1") else ""
+        lines.append(f"  {r['key']:<{w}}  {r['value']!r} {unit}  {r['allowed']}  {r['doc']}")
+    lines.append(f"every parameter: `sandbox params --scenario {name}`")
+    return "\n".join(lines)
+
+
+def _version() -> str:
+    from sandbox import __version__
+
+    return f"sandbox (fm-sandbox) {__version__}"
+
+
+def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of the ``sandbox`` command.
+
+    ``scenario``: the name given to ``sandbox run``, whose ``task.*`` keys ``--help`` lists.
+    """
     ap = argparse.ArgumentParser(
         prog="sandbox",
         description="Closed-loop control of ferrofluid marbles: the paper's setups and "
@@ -150,10 +219,14 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Start with `sandbox list` and `sandbox run setup1`; "
         "`sandbox COMMAND --help` for more.",
     )
+    ap.add_argument("--version", action="version", version=_version())
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("params", help="print every default parameter with its unit and range")
     s.add_argument("--json", action="store_true", help="as JSON")
+    s.add_argument(
+        "--scenario", metavar="NAME", help="that scenario's defaults, with its task.* keys"
+    )
     s.set_defaults(func=_cmd_params)
 
     s = sub.add_parser("forcemap", help="force on the marble over the workspace (Fig 7d)")
@@ -185,7 +258,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("kernel", help="build the compiled step kernel and say which is in use")
     s.set_defaults(func=_cmd_kernel)
 
-    s = sub.add_parser("run", help="run a scenario and write its log, metrics, plots")
+    s = sub.add_parser(
+        "run",
+        help="run a scenario and write its log, metrics, plots",
+        epilog=_task_keys_help(scenario),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     s.add_argument("name", help="scenario name (see `sandbox list`)")
     add_run_arguments(s)
     s.set_defaults(func=_cmd_run)
@@ -223,13 +301,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 run failed, 2 bad input)."""
-    ap = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # `sandbox run NAME --help` lists NAME's task.* keys
+    name = argv[1] if len(argv) > 1 and argv[0] == "run" else None
+    ap = build_parser(name)
     args = ap.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except SandboxError as e:
         print(f"sandbox: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        # a file that failed after the up-front checks (disk full, folder removed): one line
+        print(f"sandbox: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("sandbox: interrupted", file=sys.stderr)
         return 130

@@ -756,9 +756,11 @@ def load_file(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"config {path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config {path}: not a text file (TOML or JSON in UTF-8)") from None
     try:
         if path.suffix.lower() == ".toml":
             data = tomllib.loads(text)

@@ -67,6 +67,68 @@ def _check_base(module, base: dict[str, Any], config: str | None, duration: floa
     return override(params, base) if base else params
 
 
+#: The parameter blocks ``sandbox tune`` may tune: the controller's (fitting the plant's
+#: parameters to data is ``sandbox fit``).
+TUNABLE_BLOCKS = ("control",)
+
+
+def _check_grid_values(module, params, grids) -> None:
+    """Every grid value must be a valid value of its key (type, range, layout), up front."""
+    from sandbox.checks import check_layout
+    from sandbox.params import override
+
+    for key, values in grids:
+        for v in values:
+            check_layout(override(params, {key: v}))
+
+
+def _metric_names(module, params) -> list[str] | None:
+    """The columns a run of ``module`` adds to results.csv (from a one-tick run), or None.
+
+    None when the probe itself fails: the sweep then runs and reports its failures per run.
+    """
+    import tempfile
+
+    from sandbox.params import override
+    from sandbox.sweep.sweep import flatten_metrics
+    from sandbox.tasks.runner import run_scenario
+
+    one_tick = override(params, {"task.duration_s": 1.0 / params.camera.fps})
+    try:
+        with tempfile.TemporaryDirectory(prefix="sweep-probe-") as tmp:
+            res = run_scenario(module, one_tick, tmp, plots=False, screenshots_s=())
+    except Exception:  # noqa: BLE001 - the probe only serves a better message
+        return None
+    return sorted(flatten_metrics(res.metrics))
+
+
+def _check_metric(module, params, metric: str) -> None:
+    import difflib
+
+    names = _metric_names(module, params)
+    if names is not None and metric not in names:
+        near = difflib.get_close_matches(metric, names, n=3, cutoff=0.5)
+        hint = f"did you mean {', '.join(near)}?" if near else f"e.g. {', '.join(names[:6])}"
+        raise ConfigError(f"--metric {metric!r}: {module.NAME} runs report no such metric ({hint})")
+
+
+def _check_workers(args) -> None:
+    """``--workers`` within [1, max(64, 8 x CPUs)] (the executor itself starts later)."""
+    import os
+
+    hi = max(64, 8 * (os.cpu_count() or 1))
+    if args.workers is not None and not 1 <= args.workers <= hi:
+        raise ConfigError(f"--workers {args.workers}: allowed 1 .. {hi} worker processes")
+
+
+def _out_dir(args) -> Path:
+    """``--out`` created and writable, after every other check (one line, exit 2, if not)."""
+    from sandbox.checks import output_dir
+
+    _check_workers(args)
+    return output_dir(args.out, "--out")
+
+
 def _executor(args):
     from sandbox.sweep.executors import make_executor
 
@@ -103,12 +165,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     base = _sets(args)
     keys = [k for k, _ in grids] + [s.key for s in samples]
     check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
-    _check_base(module, base, args.config, args.duration)
+    params = _check_base(module, base, args.config, args.duration)
+    _check_grid_values(module, params, grids)
     runs = build_runs(grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed)
+    _check_workers(args)
+    _check_metric(module, params, args.metric)
     spec = dict(scenario=module.NAME, grid=args.grid, sample=args.sample, samples=args.samples,
                 sample_seed=args.sample_seed, seeds=args.seeds, seed_base=args.seed_base,
                 set=args.set, config=args.config, duration_s=args.duration, n_runs=len(runs))
-    out = Path(args.out)
+    out = _out_dir(args)
 
     def go(ex, bar):
         return run_sweep(module.NAME, runs, out, ex, base=base, duration_s=args.duration,
@@ -192,9 +257,10 @@ def cmd_robust(args: argparse.Namespace) -> int:
         check_keys([s.key for s in specs] + list(base), valid_keys(module.default_params()),
                    "robust")
         _check_base(module, base, None, args.duration)
+    out = _out_dir(args)
 
     def go(ex, bar):
-        return robust(names, specs, args.runs, Path(args.out), ex, base=base,
+        return robust(names, specs, args.runs, out, ex, base=base,
                       duration_s=args.duration, seed_base=args.seed_base,
                       sample_seed=args.sample_seed, run_dirs=args.run_dirs,
                       resume=args.resume, plot=not args.no_plot, progress=bar)
@@ -204,9 +270,9 @@ def cmd_robust(args: argparse.Namespace) -> int:
         for s in res["summary"]:
             lf = s["lost_fraction"]
             print(f"{s['scenario']}: {s['runs']} runs, {s['failed']} failed, lost "
-                  f"{lf * 100:.0f} %, MAE {s['mae_mm_p50']:.3g} mm "
+                  f"{lf * 100:.0f} %, MAE p50 {s['mae_mm_p50']:.3g} mm "
                   f"(p5 {s['mae_mm_p5']:.3g}, p95 {s['mae_mm_p95']:.3g}), "
-                  f"energy {s['energy_j_p50']:.3g} J")
+                  f"energy p50 {s['energy_j_p50']:.3g} J")
         print("wrote " + ", ".join(str(p) for p in res["files"]))
     return 0
 
@@ -224,9 +290,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
     keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
     bounds = parse_bounds(args.bounds)
     check_keys(keys + list(bounds), valid_keys(module.default_params()), "tune")
+    for k in keys + list(bounds):
+        if k.partition(".")[0] not in TUNABLE_BLOCKS:
+            raise ConfigError(
+                f"tune --params {k}: tune adjusts controller parameters "
+                f"({', '.join(b + '.*' for b in TUNABLE_BLOCKS)}); {k} belongs to the plant or "
+                "the task (fit the plant to measured data with `sandbox fit`)"
+            )
+    out = _out_dir(args)
 
     def go(ex, bar):
-        return tune(module.NAME, keys, Path(args.out), ex, objective=args.objective,
+        return tune(module.NAME, keys, out, ex, objective=args.objective,
                     energy_weight=args.energy_weight, budget=args.budget, n_seeds=args.seeds,
                     seed_base=args.seed_base, base=base, duration_s=args.duration,
                     bounds=bounds, resume=args.resume, progress=bar)

@@ -26,6 +26,17 @@ def parse_periods(spec: str) -> list[float]:
     return out
 
 
+def run_params(setup: int, period_s: float, seed: int, cycles: float, sets=(),
+               min_duration_s: float = 50.0, amplitude_m: float = 0.01):
+    """The resolved parameters of one compare run (Setup ``setup`` at ``period_s``)."""
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params
+
+    duration = max(cycles * period_s, min_duration_s)
+    sets_run = [*sets, f"task.period_s={period_s}", f"task.amplitude_m={amplitude_m}"]
+    return resolve_params(get(f"setup{setup}"), None, sets_run, seed, duration)
+
+
 def compare(
     periods,
     out_dir: Path,
@@ -42,15 +53,13 @@ def compare(
     period (the drag at the peak speed exceeds what the actuators can give).
     """
     from sandbox.tasks import get
-    from sandbox.tasks.runner import resolve_params, run_scenario
+    from sandbox.tasks.runner import run_scenario
 
     table = []
     for period in periods:
         for setup in (1, 2, 3):
             mod = get(f"setup{setup}")
-            duration = max(cycles * period, min_duration_s)
-            sets_run = [*sets, f"task.period_s={period}", f"task.amplitude_m={amplitude_m}"]
-            params = resolve_params(mod, None, sets_run, seed, duration)
+            params = run_params(setup, period, seed, cycles, sets, min_duration_s, amplitude_m)
             r = run_scenario(mod, params, out_dir / f"setup{setup}-T{period:g}s", plots=False)
             m = r.metrics
             table.append(
@@ -99,14 +108,20 @@ def markdown(table: list[dict]) -> str:
 
 def run_compare(args) -> int:
     """The ``sandbox compare`` command."""
+    from sandbox.checks import output_dir
+    from sandbox.errors import check_range
     from sandbox.plots import plot_compare
     from sandbox.tasks.runner import default_out_dir
 
     for s in args.set:
         parse_set(s)
     periods = parse_periods(args.periods)
-    out = Path(args.out) if args.out else default_out_dir("compare")
-    out.mkdir(parents=True, exist_ok=True)
+    check_range("--cycles", args.cycles, "", 0.0, 1e3, lo_open=True)
+    for setup in (1, 2, 3):  # every input checked before the first run and the folder
+        for period in periods:
+            run_params(setup, period, args.seed, args.cycles, args.set,
+                       amplitude_m=args.amplitude_m)
+    out = output_dir(args.out) if args.out else default_out_dir("compare")
     table = compare(
         periods,
         out,

@@ -24,6 +24,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from sandbox.checks import check_layout, fresh_run_dir, screenshot_times, unique_run_dir
 from sandbox.control.loop import CsvLog, Tick, run_loop
 from sandbox.control.metrics import (
     actuator_ranges,
@@ -86,6 +87,7 @@ def resolve_params(
         params = override(params, {"sim.seed": seed})
     if duration_s is not None:
         params = override(params, {"task.duration_s": duration_s})
+    check_layout(params)  # no magnet or housing inside the channel
     return params
 
 
@@ -102,7 +104,9 @@ class RunResult:
 def _event_dict(e: Any) -> dict[str, Any]:
     d = {"t": float(e.t_s), "kind": e.kind}
     for k, v in (getattr(e, "data", None) or {}).items():
-        d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+        # marble ids (a tuple) become a JSON list; other non-scalars their text
+        d[k] = (jsonable(list(v)) if isinstance(v, (tuple, list))
+                else v if isinstance(v, (int, float, str, bool)) or v is None else str(v))
     return d
 
 
@@ -304,18 +308,17 @@ def run_scenario(
 
 
 def default_out_dir(name: str) -> Path:
-    """``runs/NAME-<timestamp>/`` (wall clock: this is the command-line side)."""
-    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    """A new folder ``runs/NAME-<timestamp>[-k]/``, created here so no other run can take it.
+
+    Two runs started in the same second get different folders (see
+    :func:`sandbox.checks.unique_run_dir`); wall clock: this is the command-line side.
+    """
+    return unique_run_dir(name)
 
 
-def parse_times(spec: str | None) -> tuple[float, ...] | None:
-    """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk."""
-    if spec is None:
-        return None
-    try:
-        return tuple(float(s) for s in spec.split(",") if s.strip())
-    except ValueError:
-        raise ConfigError(f"--screenshots {spec!r}: expected times in s like 10,18,35") from None
+def parse_times(spec: str | None, duration_s: float = math.inf) -> tuple[float, ...] | None:
+    """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk, negative or late times."""
+    return screenshot_times(spec, duration_s)
 
 
 def run_from_args(args) -> int:
@@ -324,13 +327,19 @@ def run_from_args(args) -> int:
 
     module = get(args.name)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
-    out = Path(args.out) if args.out else default_out_dir(module.NAME)
+    fps = params.camera.fps
+    shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
+    # every input is checked before the folder is made; a run folder never mixes two runs
+    if args.out:
+        out = fresh_run_dir(args.out, args.overwrite)
+    else:
+        out = default_out_dir(module.NAME)
     try:
         r = run_scenario(
             module,
             params,
             out,
-            screenshots_s=parse_times(args.screenshots),
+            screenshots_s=shots,
             video=args.video,
             plots=not args.no_plots,
             quiet=args.quiet,
@@ -341,8 +350,12 @@ def run_from_args(args) -> int:
     if not args.quiet:
         m = r.metrics
         acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())
+        cap = [e for e in m["events"] if e["kind"] == "captured"]
+        # a capture first: the MAE of a run that lost its marble is not a tracking figure
+        who = f"marble {cap[0]['id']} " if cap and "id" in cap[0] else ""
+        lost = f"CAPTURED ({who}at t = {cap[0]['t']:.2f} s), " if cap else ""
         print(
-            f"{module.NAME}: MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
+            f"{module.NAME}: {lost}MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
             f"max {m['max_error_mm']:.3f} mm, energy {m['energy_j']:.3g} J, {acts}, "
             f"saturated {m['saturated_fraction'] * 100:.1f} %, "
             f"{m['realtime_factor']:.1f}x real time (kernel: {m['kernel']})"

@@ -1,0 +1,191 @@
+"""Checks of what a command is asked to do, made before any work starts.
+
+Each check raises :class:`~sandbox.errors.ConfigError` or
+:class:`~sandbox.errors.ParameterError` with a one-line message, so the command line prints it
+and exits with status 2 instead of failing half-way with a traceback:
+
+* output folders and files: creatable and writable (:func:`output_dir`, :func:`output_file`);
+* run folders: never shared by two runs (:func:`unique_run_dir` for the default
+  ``runs/NAME-<time>/``, :func:`fresh_run_dir` for an explicit ``--out``);
+* screenshot times: finite, >= 0 and within the run (:func:`screenshot_times`);
+* the layout: no magnet or magnet housing inside the channel (:func:`check_layout`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from sandbox.errors import ConfigError, ParameterError
+
+#: Files that mark a folder as a run folder (written by ``sandbox run``, ``hw run``).
+RUN_FILES = ("params.json", "metrics.json", "log.csv")
+
+
+def _why(e: OSError) -> str:
+    return e.strerror or type(e).__name__
+
+
+def output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Create the folder ``path`` (with its parents) and check that files can be written in it.
+
+    Returns the path. Raises :class:`ConfigError` naming ``option`` if ``path`` is an existing
+    file, cannot be created, or is read-only (checked by writing a probe file, which also works
+    where permission bits do not apply, e.g. for root on a read-only file system).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{option} {str(p)!r}: is an existing file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{option} {str(p)!r}: cannot create the folder ({_why(e)})") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"{option} {str(p)!r}: cannot write in the folder ({_why(e)})") from None
+    return p
+
+
+def output_file(path: str | Path, option: str = "--out") -> Path:
+    """Check that the file ``path`` can be written (its folder is created if needed).
+
+    An existing file is overwritten later by the command; an existing folder of that name, or
+    a read-only existing file, is refused.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{option} {str(p)!r}: is a folder; give a file name")
+    try:
+        output_dir(p.parent, option)
+    except ConfigError as e:
+        raise ConfigError(f"{option} {str(p)!r}: cannot write the file there ({e})") from None
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"{option} {str(p)!r}: the file is read-only")
+    return p
+
+
+def is_run_dir(path: str | Path) -> bool:
+    """True if ``path`` holds any of the files a run writes (:data:`RUN_FILES`)."""
+    p = Path(path)
+    return any((p / f).is_file() for f in RUN_FILES)
+
+
+def fresh_run_dir(path: str | Path, overwrite: bool = False, option: str = "--out") -> Path:
+    """An explicit run folder: new or empty; or, with ``overwrite``, an old run folder, cleared.
+
+    A run folder never mixes two runs: an existing non-empty folder is refused unless
+    ``overwrite``, which deletes its contents first (no stale screenshots from an earlier run).
+    ``overwrite`` clears only a folder that holds a run's files (:func:`is_run_dir`), so a
+    mistyped ``--out`` cannot wipe an unrelated folder.
+    """
+    p = Path(path)
+    if p.is_dir() and any(p.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                f"{option} {str(p)!r}: folder exists and is not empty (a run folder holds one "
+                "run): give a new --out, or --overwrite to clear it"
+            )
+        if not is_run_dir(p):
+            raise ConfigError(
+                f"{option} {str(p)!r}: --overwrite clears only a run folder (with params.json, "
+                "metrics.json or log.csv) and this folder has none; give a new --out"
+            )
+        try:
+            for child in p.iterdir():
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child)
+                else:
+                    child.unlink()
+        except OSError as e:
+            raise ConfigError(f"{option} {str(p)!r}: cannot clear the folder ({_why(e)})") from None
+    return output_dir(p, option)
+
+
+def unique_run_dir(
+    name: str,
+    root: str | Path = "runs",
+    clock: Callable[[], time.struct_time] = time.localtime,
+) -> Path:
+    """Create and return a new folder ``root/NAME-<YYYYmmdd-HHMMSS>[-k]/``.
+
+    The folder is created here with an exclusive ``mkdir``: two runs started in the same
+    second (or at the same moment from two processes) get ``...-HHMMSS`` and ``...-HHMMSS-2``.
+    ``clock`` gives the local time (the wall clock: this is the command-line side).
+    """
+    r = Path(root)
+    try:
+        r.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"output folder {str(r)!r}: cannot create it ({_why(e)})") from None
+    stamp = time.strftime("%Y%m%d-%H%M%S", clock())
+    for k in range(1, 10_000):
+        p = r / (f"{name}-{stamp}" if k == 1 else f"{name}-{stamp}-{k}")
+        try:
+            p.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise ConfigError(f"output folder {str(p)!r}: cannot create it ({_why(e)})") from None
+        return output_dir(p, "output folder")
+    raise ConfigError(f"output folder {str(r)!r}: no free name for {name}-{stamp}")
+
+
+def screenshot_times(
+    spec: str | None, duration_s: float, option: str = "--screenshots"
+) -> tuple[float, ...] | None:
+    """``"10,18,35"`` -> (10.0, 18.0, 35.0), each finite and in ``[0, duration_s]`` s.
+
+    None stays None (the scenario's own times); ``""`` means no screenshots. An empty item
+    (``1,,2``), a negative time, a time beyond the run or a non-number is a one-line error.
+    """
+    if spec is None:
+        return None
+    if not spec.strip():
+        return ()
+    out = []
+    for item in spec.split(","):
+        s = item.strip()
+        if not s:
+            raise ConfigError(f"{option} {spec!r}: empty item; expected times in s like 10,18,35")
+        try:
+            t = float(s)
+        except ValueError:
+            raise ConfigError(
+                f"{option} {spec!r}: {s!r} is not a number; expected times in s like 10,18,35"
+            ) from None
+        if not math.isfinite(t) or t < 0.0 or t > duration_s + 1e-9:
+            raise ParameterError(
+                option, t, "s", f"[0, {duration_s:g}]", hint="within the run's duration"
+            )
+        out.append(t)
+    return tuple(out)
+
+
+def check_layout(params: Any) -> None:
+    """Refuse a layout that puts a magnet or its housing inside the channel.
+
+    The magnets sit on the channel axis at ``x = -/+ magnets.distance_m`` with a square
+    housing of half size ``magnets.housing_half_m``; the channel runs over
+    ``|x| <= channel.half_length_m``. The housing must stay outside it (touching the end wall
+    is the default layout): ``distance_m - housing_half_m >= half_length_m``.
+    """
+    mg, ch = params.magnets, params.channel
+    need = ch.half_length_m + mg.housing_half_m
+    if mg.distance_m < need * (1 - 1e-12):
+        raise ParameterError(
+            "magnets.distance_m",
+            mg.distance_m,
+            "m",
+            f">= channel.half_length_m + magnets.housing_half_m = {need:g}",
+            hint="a magnet or its housing would sit inside the channel; "
+            "shorten channel.half_length_m to bring the magnets closer",
+        )
