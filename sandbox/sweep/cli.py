@@ -72,14 +72,42 @@ def _check_base(module, base: dict[str, Any], config: str | None, duration: floa
 TUNABLE_BLOCKS = ("control",)
 
 
-def _check_grid_values(module, params, grids) -> None:
-    """Every grid value must be a valid value of its key (type, range, layout), up front."""
+def _check_grid_values(module, params, grids, samples=()) -> None:
+    """Every grid value, and the ends of each sampled range, must be a valid value of its key
+    (type, range, layout): checked up front, not found out by every run failing."""
+    import math
+
     from sandbox.checks import check_layout
+    from sandbox.errors import ParameterError
     from sandbox.params import override
 
     for key, values in grids:
         for v in values:
             check_layout(override(params, {key: v}))
+    for smp in samples:
+        block, _, name = smp.key.partition(".")
+        current = getattr(getattr(params, block), name)
+        if isinstance(current, int) and not isinstance(current, bool):
+            raise ConfigError(
+                f"--sample {smp.key}: a whole number (default {current}) cannot be drawn from "
+                f"{smp.dist}(); sweep it with --grid {smp.key}=V1,V2,..."
+            )
+        a, b = smp.args
+        # a normal draw can land anywhere: only its mean is checked
+        ends = ((a, a),) if smp.dist == "normal" else ((a, b), (b, a))
+        for end, towards in ends:
+            try:
+                check_layout(override(params, {smp.key: end}))
+            except ParameterError:
+                # an open end of the allowed range is never drawn: a value just inside it is
+                # fine, else the message names the end itself
+                try:
+                    check_layout(override(params, {smp.key: math.nextafter(end, towards)}))
+                except ParameterError:
+                    pass
+                else:
+                    continue
+                raise
 
 
 def _metric_names(module, params) -> list[str] | None:
@@ -166,7 +194,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     keys = [k for k, _ in grids] + [s.key for s in samples]
     check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
     params = _check_base(module, base, args.config, args.duration)
-    _check_grid_values(module, params, grids)
+    _check_grid_values(module, params, grids, samples)
     runs = build_runs(grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed)
     _check_workers(args)
     _check_metric(module, params, args.metric)

@@ -259,8 +259,12 @@ def read_results(path: str | Path) -> list[dict[str, Any]]:
         p = p / "results.csv"
     if not p.exists():
         raise ConfigError(f"{p}: no results table (run `sandbox sweep ... --out DIR` first)")
-    with p.open(newline="") as fh:
-        return [{k: parse_cell(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            return [{k: parse_cell(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        why = e.strerror if isinstance(e, OSError) else "not a results table (CSV text)"
+        raise ConfigError(f"{p}: cannot be read ({why})") from None
 
 
 def write_parquet(path: str | Path, rows: list[dict[str, Any]]) -> Path | None:
