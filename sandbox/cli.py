@@ -36,11 +36,53 @@ def _cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_forcemap(args: argparse.Namespace) -> int:
-    import numpy as np
+def forcemap_actuators(p, setup: int, current_a: float | None, theta_deg=None):
+    """The field model of ``setup`` with its actuators set, checked: ``(model, I in A, deg)``.
 
-    from sandbox.magnetics.forcemap import force_map
+    Defaults: 1 A in Setup 1, the fixed current otherwise; every magnet at 0 deg.
+    """
+    from sandbox.checks import check_layout
+    from sandbox.errors import check_range
     from sandbox.magnetics.model import build_field_model
+
+    check_layout(p)
+    model = build_field_model(p, setup)
+    n_mag = model.n_magnets
+    theta = list(theta_deg) if theta_deg else [0.0] * n_mag
+    if len(theta) != n_mag:
+        given = ", ".join(f"{t:g}" for t in theta)
+        raise ConfigError(
+            f"--theta {given}: Setup {setup} takes {n_mag} angle{'s' if n_mag > 1 else ''} "
+            f"in deg, one per magnet, got {len(theta)}"
+        )
+    current = current_a if current_a is not None else (
+        1.0 if setup == 1 else p.coil.fixed_current_a
+    )
+    check_range("--current", current, "A", -p.coil.max_current_a, p.coil.max_current_a)
+    for t in theta:
+        check_range("--theta", t, "deg", 0.0, 180.0)
+    model.set_actuators(current, theta)
+    return model, current, theta
+
+
+def setup_force_map(
+    p, setup: int, current_a: float | None = None, theta_deg=None,
+    nx: int = 241, ny: int = 41, y_half_m: float = 0.01,
+):
+    """``(model, ForceMap)`` of ``sandbox forcemap``: the axis between the magnet housings
+    (Setup 3) or from the magnet's housing to the far channel end (Setups 1, 2)."""
+    from sandbox.magnetics.forcemap import force_map
+
+    model, _, _ = forcemap_actuators(p, setup, current_a, theta_deg)
+    lim = p.magnets.distance_m - p.magnets.housing_half_m - p.marble.radius_m
+    x1 = lim if setup == 3 else min(lim, p.channel.half_length_m - p.marble.radius_m)
+    fmap = force_map(model, p.marble.volume_m3, (-lim, x1), (-y_half_m, y_half_m), nx=nx, ny=ny)
+    return model, fmap
+
+
+def _cmd_forcemap(args: argparse.Namespace) -> int:
+    from sandbox.checks import output_file
+    from sandbox.errors import check_range
     from sandbox.params import default_params, load_file, override
 
     p = default_params()
@@ -50,43 +92,17 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         from sandbox.params import parse_set
 
         p = override(p, dict(parse_set(s) for s in args.set))
-    from sandbox.checks import check_layout, output_file
-    from sandbox.errors import check_range
-
-    check_layout(p)
     for opt, n in (("--nx", args.nx), ("--ny", args.ny)):
         if not 2 <= n <= 2001:
             raise ParameterError(opt, n, "", "[2, 2001] grid points")
     check_range("--y-half-m", args.y_half_m, "m", 0.0, 1.0, lo_open=True)
     if args.png:
         _check_image_suffix(args.png, "--png")
-    model = build_field_model(p, args.setup)
-    n_mag = model.n_magnets
-    theta = list(args.theta) if args.theta else [0.0] * n_mag
-    if len(theta) != n_mag:
-        given = ", ".join(f"{t:g}" for t in theta)
-        raise ConfigError(
-            f"--theta {given}: Setup {args.setup} takes {n_mag} angle{'s' if n_mag > 1 else ''} "
-            f"in deg, one per magnet, got {len(theta)}"
-        )
-    current = (
-        args.current
-        if args.current is not None
-        else (1.0 if args.setup == 1 else p.coil.fixed_current_a)
-    )
-    check_range("--current", current, "A", -p.coil.max_current_a, p.coil.max_current_a)
-    for t in theta:
-        check_range("--theta", t, "deg", 0.0, 180.0)
+    _, current, theta = forcemap_actuators(p, args.setup, args.current, args.theta)
     output_file(args.out, "--out")
     if args.png:
         output_file(args.png, "--png")
-    model.set_actuators(current, theta)
-    lim = p.magnets.distance_m - p.magnets.housing_half_m - p.marble.radius_m
-    x0 = -lim
-    x1 = lim if args.setup == 3 else min(lim, p.channel.half_length_m - p.marble.radius_m)
-    fmap = force_map(
-        model, p.marble.volume_m3, (x0, x1), (-args.y_half_m, args.y_half_m), nx=args.nx, ny=args.ny
-    )
+    model, fmap = setup_force_map(p, args.setup, current, theta, args.nx, args.ny, args.y_half_m)
     out = Path(args.out)
     fmap.write_csv(out)
     print(f"wrote {out} ({len(fmap.x_m) * len(fmap.y_m)} points)")
@@ -105,7 +121,6 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
             fmap, model.magnet_positions_m[:, 0], p.magnets.housing_half_m, Path(args.png), title
         )
         print(f"wrote {args.png}")
-    _ = np
     return 0
 
 
@@ -296,6 +311,9 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
         add_sweep_parsers = None
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
+    from sandbox.reproduce import add_reproduce_parser
+
+    add_reproduce_parser(sub)
     return ap
 
 

@@ -93,7 +93,8 @@ Every default of the sandbox, with its unit and where it comes from. Generated b
 `python -m sandbox.docgen` from the metadata in `sandbox/params.py` (a test checks this file
 is current). `sandbox params` prints the same list; override any of them with
 `--set key=value` or a TOML/JSON file (`--config`). Scenarios add their own `task.*` block
-(`sandbox run NAME --help`, and `params.json` of any run, list them).
+(`sandbox run NAME --help`, `sandbox params --scenario NAME` and the `params.json` of any run
+list them).
 
 Units: SI everywhere (m, kg, s, A, T, N, J); angles in degrees about the channel axis x, with
 0 deg the magnet moment along +z (Eq 9); "1" marks a dimensionless number.

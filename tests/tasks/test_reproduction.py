@@ -8,14 +8,19 @@ from sandbox.tasks.runner import resolve_params, run_scenario
 _cache: dict = {}
 
 
-def run(name, tmp_path_factory, **sets):
+def run_result(name, tmp_path_factory, **sets):
+    """The seeded run (seed 0, defaults + ``sets``) of ``name``, once per session."""
     key = (name, tuple(sorted(sets.items())))
     if key not in _cache:
         mod = get(name)
         params = resolve_params(mod, sets=[f"{k}={v}" for k, v in sets.items()], seed=0)
         out = tmp_path_factory.mktemp(name)
-        _cache[key] = run_scenario(mod, params, out, plots=False, screenshots_s=()).metrics
+        _cache[key] = run_scenario(mod, params, out, plots=False, screenshots_s=())
     return _cache[key]
+
+
+def run(name, tmp_path_factory, **sets):
+    return run_result(name, tmp_path_factory, **sets).metrics
 
 
 def within(value, paper, frac=0.25):
@@ -81,3 +86,47 @@ def test_setup1_tracks_best_at_high_frequency(tmp_path):
     assert by[1]["mae_mm"] < 0.5 * min(by[2]["mae_mm"], by[3]["mae_mm"])
     assert by[1]["energy_j"] < min(by[2]["energy_j"], by[3]["energy_j"])
     assert "| 6 |" in markdown(table)
+
+
+REGENERATE = "regenerate with: sandbox reproduce --out runs/reproduce --write-docs"
+
+
+def test_docs_reproduction_is_generated_from_its_figures():
+    """docs/reproduction.md is exactly the generator's text for docs/reproduction.json."""
+    from sandbox.reproduce import DOC, FIGURES, load_figures, reproduction_markdown
+
+    assert DOC.read_text() == reproduction_markdown(load_figures(FIGURES)), REGENERATE
+
+
+def test_seeded_runs_give_the_documented_figures(tmp_path_factory):
+    """The scenario and force-map figures of the document, recomputed from seeded runs (the
+    same runs as the tests above), print the same as the stored ones. The compare and robust
+    figures are checked through the stored figures only (minutes of runs)."""
+    from sandbox.reproduce import (
+        SCENARIO_NAMES,
+        feasibility_figures,
+        forcemap_figures,
+        load_figures,
+        reproduction_markdown,
+        scenario_figures,
+    )
+
+    stored = load_figures()
+    fresh = scenario_figures({n: run_result(n, tmp_path_factory) for n in SCENARIO_NAMES})
+    fresh |= feasibility_figures() | forcemap_figures()
+    assert set(fresh) <= set(stored), sorted(set(fresh) - set(stored))
+    assert reproduction_markdown(stored | fresh) == reproduction_markdown(stored), REGENERATE
+
+
+def test_reproduction_markdown_prints_the_figures():
+    """The generator puts each figure where the document says it is (not a copy of a file)."""
+    from sandbox.reproduce import load_figures, reproduction_markdown
+
+    f = load_figures()
+    f2 = f | {"setup1.mae_mm": 0.4711, "setup1.coil_current_a.p2": -0.8581,
+              "carry.fm_mae_carrying_mm": 0.1679, "robust.c.setup3.mae_mm_p95": 12.34}
+    text = " ".join(reproduction_markdown(f2).split())  # line breaks as spaces
+    assert "| MAE 0.471 mm (max" in text
+    assert "2nd-98th percentile -0.86 .." in text
+    assert "FM MAE 0.168 mm over the same span" in text
+    assert "p95 12.3 mm against" in text
