@@ -332,6 +332,8 @@ def run_from_args(args) -> int:
     # every input is checked before the folder is made; a run folder never mixes two runs
     if args.out:
         out = fresh_run_dir(args.out, args.overwrite)
+    elif args.overwrite:
+        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
     else:
         out = default_out_dir(module.NAME)
     try:

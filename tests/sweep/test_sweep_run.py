@@ -81,20 +81,31 @@ def test_resume_drops_a_line_cut_by_a_crash(tmp_path):
         r.run_id for r in runs)
 
 
-def test_value_out_of_range_is_a_failed_run(tmp_path, capsys):
+def test_value_out_of_range_is_refused_before_any_run(tmp_path, capsys):
+    """The CLI checks every grid value up front (issue 18): one line, exit 2, nothing run."""
     out = tmp_path / "s"
-    rc = main(["sweep", "setup1", "--grid", "marble.chi=1,1000,1.5", *SHORT, "--workers", "1",
-               "--out", str(out)])
-    assert rc == 0
+    for grid, needle in (("marble.chi=1,1000,1.5", "marble.chi = 1000.0 is invalid: allowed "
+                          "[0, 100]"), ("beta=a,b", "marble.beta = 'a' is invalid")):
+        rc = main(["sweep", "setup1", "--grid", grid, *SHORT, "--workers", "1",
+                   "--out", str(out)])
+        assert rc == 2
+        assert needle in capsys.readouterr().err
+        assert not out.exists()
+
+
+def test_value_out_of_range_is_a_failed_run(tmp_path):
+    """In the library a run whose value is refused is a failed row; the others run."""
+    out = tmp_path / "s"
+    runs = build_runs([parse_grid("marble.chi=1,1000,1.5")])
+    res = run_sweep("setup1", runs, out, InProcessExecutor(), duration_s=1.0)
     rows = read_table(out / "results.csv")
-    assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok"] and res.n_failed == 1
     bad = rows[1]
     assert bad["error"] == "marble.chi = 1000.0 is invalid: allowed [0, 100]"
     assert bad["mae_mm"] == ""
     assert float(rows[2]["mae_mm"]) > 0
     # per-run folders for the runs that ran
     assert (out / "runs" / rows[0]["run_id"] / "metrics.json").exists()
-    assert "1 failed" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("spec, words", [

@@ -58,6 +58,7 @@ def one_line_error(capsys):
         (["tune", "setup1", "--params", "beta", "--out", "t"], "sandbox fit"),
         (["tune", "setup1", "--params", "kp,task.period_s", "--out", "t"], "control.*"),
         (["params", "--scenario", "nosuch"], "unknown scenario"),
+        (["run", "setup1", "--overwrite"], "--overwrite needs --out"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys, tmp_path, monkeypatch):
