@@ -55,6 +55,31 @@ def output_dir(path: str | Path, option: str = "--out") -> Path:
     return p
 
 
+def writable_dir(path: str | Path, option: str = "--out") -> Path:
+    """Check, without creating anything, that the folder ``path`` exists and is writable or
+    can be created (its nearest existing ancestor is a writable folder).
+
+    For commands whose library code creates the folder itself later (sweep, robust, tune,
+    compare): a refused input leaves no empty folder behind.
+    """
+    p = Path(path)
+    if p.exists():
+        return output_dir(p, option)
+    anc = p.parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ConfigError(f"{option} {str(p)!r}: cannot create the folder (Not a directory: "
+            f"{str(anc)!r} is a file)")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=anc)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"{option} {str(p)!r}: cannot create the folder ({_why(e)})") from None
+    return p
+
+
 def output_file(path: str | Path, option: str = "--out") -> Path:
     """Check that the file ``path`` can be written (its folder is created if needed).
 

@@ -150,11 +150,11 @@ def _check_workers(args) -> None:
 
 
 def _out_dir(args) -> Path:
-    """``--out`` created and writable, after every other check (one line, exit 2, if not)."""
-    from sandbox.checks import output_dir
+    """``--out`` writable or creatable (one line, exit 2, if not); nothing is created here."""
+    from sandbox.checks import writable_dir
 
     _check_workers(args)
-    return output_dir(args.out, "--out")
+    return writable_dir(args.out, "--out")
 
 
 def _executor(args):

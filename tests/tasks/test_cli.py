@@ -59,6 +59,9 @@ def one_line_error(capsys):
         (["tune", "setup1", "--params", "kp,task.period_s", "--out", "t"], "control.*"),
         (["params", "--scenario", "nosuch"], "unknown scenario"),
         (["run", "setup1", "--overwrite"], "--overwrite needs --out"),
+        (["robust", "setup1", "--out", "r/deeper"], "--uncertain"),
+        (["robust", "setup1", "--uncertain", "beta=5%", "--runs", "0", "--out", "r"], "--runs 0"),
+        (["tune", "setup1", "--budget", "1", "--seeds", "2", "--out", "t"], "--budget 1"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys, tmp_path, monkeypatch):
