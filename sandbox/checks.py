@@ -4,7 +4,8 @@ Each check raises :class:`~sandbox.errors.ConfigError` or
 :class:`~sandbox.errors.ParameterError` with a one-line message, so the command line prints it
 and exits with status 2 instead of failing half-way with a traceback:
 
-* output folders and files: creatable and writable (:func:`output_dir`, :func:`output_file`);
+* output folders and files: creatable and writable (:func:`output_dir` creates the folder,
+  :func:`writable_dir` only checks, :func:`output_file`);
 * run folders: never shared by two runs (:func:`unique_run_dir` for the default
   ``runs/NAME-<time>/``, :func:`fresh_run_dir` for an explicit ``--out``);
 * screenshot times: finite, >= 0 and within the run (:func:`screenshot_times`);

@@ -12,8 +12,14 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sandbox.errors import ConfigError, ParameterError, SandboxError
+
+if TYPE_CHECKING:
+    from sandbox.magnetics.forcemap import ForceMap
+    from sandbox.magnetics.model import FieldModel
+    from sandbox.params import Params
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
@@ -36,10 +42,14 @@ def _cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def forcemap_actuators(p, setup: int, current_a: float | None, theta_deg=None):
-    """The field model of ``setup`` with its actuators set, checked: ``(model, I in A, deg)``.
+def forcemap_actuators(
+    p: Params, setup: int, current_a: float | None, theta_deg: Sequence[float] | None = None
+) -> tuple[FieldModel, float, list[float]]:
+    """The field model of ``setup`` with its actuators set, checked.
 
-    Defaults: 1 A in Setup 1, the fixed current otherwise; every magnet at 0 deg.
+    Returns ``(model, current in A, magnet angles in deg)``. Defaults: 1 A in Setup 1, the
+    fixed current otherwise; every magnet at 0 deg. One-line errors for a wrong angle count,
+    a current or angle out of range, or a magnet inside the channel.
     """
     from sandbox.checks import check_layout
     from sandbox.errors import check_range
@@ -66,11 +76,13 @@ def forcemap_actuators(p, setup: int, current_a: float | None, theta_deg=None):
 
 
 def setup_force_map(
-    p, setup: int, current_a: float | None = None, theta_deg=None,
+    p: Params, setup: int, current_a: float | None = None,
+    theta_deg: Sequence[float] | None = None,
     nx: int = 241, ny: int = 41, y_half_m: float = 0.01,
-):
-    """``(model, ForceMap)`` of ``sandbox forcemap``: the axis between the magnet housings
-    (Setup 3) or from the magnet's housing to the far channel end (Setups 1, 2)."""
+) -> tuple[FieldModel, ForceMap]:
+    """``(model, map)`` of ``sandbox forcemap``: ``nx`` x ``ny`` points, x between the magnet
+    housings (Setup 3) or from the magnet's housing to the far channel end (Setups 1, 2),
+    ``|y| <= y_half_m`` (m)."""
     from sandbox.magnetics.forcemap import force_map
 
     model, _, _ = forcemap_actuators(p, setup, current_a, theta_deg)
