@@ -110,6 +110,7 @@ def fresh_run_dir(path: str | Path, overwrite: bool = False, option: str = "--ou
 
     A run folder never mixes two runs: an existing non-empty folder is refused unless
     ``overwrite``, which deletes its contents first (no stale screenshots from an earlier run).
+    The folder is claimed by creating its ``params.json`` exclusively (the run then writes it).
     ``overwrite`` clears only a folder that holds a run's files (:func:`is_run_dir`), so a
     mistyped ``--out`` cannot wipe an unrelated folder.
     """
@@ -133,7 +134,15 @@ def fresh_run_dir(path: str | Path, overwrite: bool = False, option: str = "--ou
                     child.unlink()
         except OSError as e:
             raise ConfigError(f"{option} {str(p)!r}: cannot clear the folder ({_why(e)})") from None
-    return output_dir(p, option)
+    output_dir(p, option)
+    # claim the folder: of two runs started at once with the same --out, one gets it
+    try:
+        os.close(os.open(p / RUN_FILES[0], os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+    except FileExistsError:
+        raise ConfigError(f"{option} {str(p)!r}: another run has just started in it") from None
+    except OSError as e:
+        raise ConfigError(f"{option} {str(p)!r}: cannot write in the folder ({_why(e)})") from None
+    return p
 
 
 def unique_run_dir(

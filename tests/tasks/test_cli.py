@@ -194,6 +194,27 @@ def test_unique_run_dir_from_many_threads(tmp_path):
     assert len(set(got)) == 32 and all(p.is_dir() for p in got)
 
 
+def test_one_explicit_out_from_many_threads(tmp_path):
+    """Runs started at once with the same empty --out: exactly one gets the folder."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sandbox.checks import fresh_run_dir
+    from sandbox.errors import ConfigError
+
+    out = tmp_path / "o"
+    out.mkdir()
+
+    def claim(_):
+        try:
+            return fresh_run_dir(out)
+        except ConfigError:
+            return None
+
+    with ThreadPoolExecutor(8) as ex:
+        got = list(ex.map(claim, range(16)))
+    assert sum(g is not None for g in got) == 1
+
+
 def test_existing_out_is_refused_unless_overwrite(tmp_path, capsys):
     out = tmp_path / "o"
     base = ["run", "setup1", "--duration", "1", "--quiet", "--no-plots", "--out", str(out)]
