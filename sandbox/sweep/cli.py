@@ -83,7 +83,10 @@ def _check_grid_values(module, params, grids, samples=()) -> None:
 
     for key, values in grids:
         for v in values:
-            check_layout(override(params, {key: v}))
+            try:
+                check_layout(override(params, {key: v}))
+            except ParameterError as e:
+                raise ConfigError(f"--grid {key}: {e}") from None
     for smp in samples:
         block, _, name = smp.key.partition(".")
         current = getattr(getattr(params, block), name)
