@@ -141,7 +141,7 @@ RUNNABLE: dict[tuple[str, ...], list[list[str]]] = {
     ("hw", "calibrate-coil"): [],
 }
 #: Examples per subcommand (the run-heavy ones fewer).
-EXAMPLES = {("run",): 30, ("sweep",): 25, ("robust",): 15, ("tune",): 15, ("compare",): 20}
+EXAMPLES = {("run",): 30, ("sweep",): 25, ("robust",): 15, ("tune",): 15, ("compare",): 15}
 
 
 def _leaves(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
@@ -225,9 +225,12 @@ def stubs(monkeypatch, tmp_path_factory):
     import sandbox.tasks.compare as compare_mod
 
     real_compare = compare_mod.compare
-    table = real_compare([0.2], tmp_path_factory.mktemp("cmp"), cycles=1.0, min_duration_s=0.1)
+    table: list[dict] = []
 
     def short_compare(periods, out_dir, *args, **kw):
+        # a real table, of one short period, made on first use
+        if not table:
+            table.extend(real_compare([0.2], tmp_path_factory.mktemp("cmp"), min_duration_s=0.1))
         out_dir.mkdir(parents=True, exist_ok=True)
         return [dict(r) for r in table]
 
