@@ -211,7 +211,7 @@ def _task_keys_help(name: str | None) -> str:
     """The epilog of ``sandbox run NAME --help``: the scenario's ``task.*`` keys, or a pointer."""
     from sandbox.tasks import SCENARIOS
 
-    if name not in SCENARIOS:
+    if name is None or name not in SCENARIOS:
         return (
             "Each scenario has its own task.* parameters: `sandbox run NAME --help` or "
             "`sandbox params --scenario NAME` lists them."
