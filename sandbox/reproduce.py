@@ -443,7 +443,8 @@ def load_figures(path: str | Path = FIGURES) -> dict[str, Any]:
 def add_reproduce_parser(sub) -> None:
     """Add ``reproduce`` to the ``sandbox`` subparsers."""
     s = sub.add_parser("reproduce", help="rerun the paper's claims, write docs/reproduction.md")
-    s.add_argument("--out", required=True, help="folder for the runs and the generated files")
+    s.add_argument("--out", required=True,
+                   help="folder for reproduction.md and .json (the runs go in a temporary folder)")
     s.add_argument("--only", default=",".join(SECTIONS), metavar="SECTIONS",
                    help=f"sections to rerun, comma separated (default all: {','.join(SECTIONS)}); "
                    "the others keep their figures from docs/reproduction.json")
