@@ -99,6 +99,20 @@ def output_file(path: str | Path, option: str = "--out") -> Path:
     return p
 
 
+def image_file(path: str | Path, option: str = "--png") -> Path:
+    """Check that matplotlib can write an image of that suffix there (before the work)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    kinds = FigureCanvasAgg.get_supported_filetypes()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in kinds:
+        raise ConfigError(
+            f"{option} {str(path)!r}: unknown image type {suffix or '(none)'!r}; "
+            f"use one of {', '.join('.' + k for k in sorted(kinds))}"
+        )
+    return output_file(path, option)
+
+
 def is_run_dir(path: str | Path) -> bool:
     """True if ``path`` holds any of the files a run writes (:data:`RUN_FILES`)."""
     p = Path(path)

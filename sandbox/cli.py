@@ -93,7 +93,7 @@ def setup_force_map(
 
 
 def _cmd_forcemap(args: argparse.Namespace) -> int:
-    from sandbox.checks import output_file
+    from sandbox.checks import image_file, output_file
     from sandbox.errors import check_range
     from sandbox.params import default_params, load_file, override
 
@@ -108,12 +108,10 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         if not 2 <= n <= 2001:
             raise ParameterError(opt, n, "", "[2, 2001] grid points")
     check_range("--y-half-m", args.y_half_m, "m", 0.0, 1.0, lo_open=True)
-    if args.png:
-        _check_image_suffix(args.png, "--png")
     _, current, theta = forcemap_actuators(p, args.setup, args.current, args.theta)
     output_file(args.out, "--out")
     if args.png:
-        output_file(args.png, "--png")
+        image_file(args.png, "--png")
     model, fmap = setup_force_map(p, args.setup, current, theta, args.nx, args.ny, args.y_half_m)
     out = Path(args.out)
     fmap.write_csv(out)
@@ -134,19 +132,6 @@ def _cmd_forcemap(args: argparse.Namespace) -> int:
         )
         print(f"wrote {args.png}")
     return 0
-
-
-def _check_image_suffix(path: str, option: str) -> None:
-    """One line if matplotlib cannot write an image of that suffix (checked before the work)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    kinds = FigureCanvasAgg.get_supported_filetypes()
-    suffix = Path(path).suffix.lower().lstrip(".")
-    if suffix not in kinds:
-        raise ConfigError(
-            f"{option} {path!r}: unknown image type {suffix or '(none)'!r}; "
-            f"use one of {', '.join('.' + k for k in sorted(kinds))}"
-        )
 
 
 def _cmd_list(args: argparse.Namespace) -> int:

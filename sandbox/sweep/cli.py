@@ -240,6 +240,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_sweep_plot(args: argparse.Namespace) -> int:
     """``sandbox sweep-plot DIR --x KEY [--y KEY] --metric M``."""
+    from sandbox.checks import image_file
     from sandbox.sweep.spec import resolve_key
     from sandbox.sweep.sweep import plot_sweep, read_results
 
@@ -247,6 +248,7 @@ def cmd_sweep_plot(args: argparse.Namespace) -> int:
     name = f"sweep_{args.metric}_{resolve_key(args.x)}" + (
         f"_{resolve_key(args.y)}" if args.y else "")
     path = Path(args.png) if args.png else Path(args.dir) / f"{name}.png"
+    image_file(path, "--png")
     plot_sweep(rows, args.x, args.metric, path, args.y)
     print(f"wrote {path}")
     return 0

@@ -112,13 +112,14 @@ SKIP = {"--scheduler"}
 #: Options drawn most of the time, so that some examples get past the "nothing to do" checks.
 LIKELY = {
     ("sweep",): ["--grid", "--out"],
-    ("robust",): ["--uncertain", "--out", "--setups"],
+    ("robust",): ["--uncertain", "--out"],
     ("tune",): ["--out"],
     ("sweep-plot",): ["--x"],
     ("hw", "calibrate-camera"): ["--spacing-m"],
 }
 #: Positionals by their dest: scenario names, folders, data files.
-POSITIONALS = {"name": SCENARIOS, "scenario": SCENARIOS, "dir": PATHS, "data": PATHS}
+POSITIONALS = {"name": SCENARIOS, "scenario": SCENARIOS, "data": PATHS,
+               "dir": ["sweepdir", "sweepdir", "afile", "noise.toml", "empty.csv", ".", "x/y"]}
 
 #: Subcommands fuzzed end to end, with options appended when the example lacks them (short
 #: runs, one worker). Others: up to argument parsing only (see the module docstring).
