@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ConfigError, HardwareError
+from sandbox.physics import sphere_radius_m
 
 LIGHT_MARBLES = {"carry": 1}
 """Scenarios with light (white, non-magnetic) marbles, tracked by a second, light tracker
@@ -137,9 +138,10 @@ def make_trackers(params: Any, calibration: Any, image_shape: tuple[int, ...],
     for n, pol, marble in ((n_dark, "dark", params.marble), (n_light, "light", params.liquid)):
         if n <= 0:
             continue
-        r_m = (3.0 * marble.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+        r_m = sphere_radius_m(marble.volume_m3)
         area = math.pi * (r_m / px) ** 2
-        out.append(Tracker(n, strip=strip, polarity=pol, min_area_px=max(4.0, 0.3 * area),
+        out.append(Tracker(n, strip=strip, polarity="dark" if pol == "dark" else "light",
+                           min_area_px=max(4.0, 0.3 * area),
                            max_area_px=max(20.0, 3.0 * area),
                            min_contrast=30.0 if pol == "dark" else 12.0))
     return out
@@ -458,12 +460,11 @@ def _cmd_calibrate_camera(args: argparse.Namespace) -> int:
     from sandbox.errors import check_range
 
     spacing = check_range("--spacing-m", args.spacing_m, "m", 0.0, 1.0, lo_open=True)
-    strip = None
+    strip: tuple[int, int] | None = None
     if args.strip:
         try:
-            strip = tuple(int(s) for s in args.strip.split(","))
-            if len(strip) != 2:
-                raise ValueError
+            y0, y1 = (int(s) for s in args.strip.split(","))
+            strip = (y0, y1)
         except ValueError:
             raise ConfigError(f"--strip {args.strip!r}: expected Y0,Y1 (rows)") from None
     with open_source(args.camera) as cam:

@@ -20,7 +20,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 import serial
 
@@ -314,7 +314,7 @@ class RigDriver:
     def __enter__(self) -> RigDriver:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         # Leave the rig safe whatever happened: ZERO then DISABLE, each tried even if the
         # other fails. The firmware watchdog covers the case where neither gets through.
         failures: list[BaseException] = []
@@ -517,8 +517,8 @@ class RigDriver:
         if msg is None and raw.startswith(b"READY ") and self.banner is None:
             # a banner this host cannot check: another protocol's framing (protocol 1 had
             # a CRC-8, "*XX"), or a damaged line. Name the version if the line states one.
-            proto = next((t[6:] for t in raw.split() if t.startswith(b"proto=")), b"")
-            proto = proto.split(b"*")[0].decode("latin-1")
+            token = next((t[6:] for t in raw.split() if t.startswith(b"proto=")), b"")
+            proto = token.split(b"*")[0].decode("latin-1")
             if proto and proto != str(self.expected_protocol):
                 self._foreign_banner = proto
         self._emit_trace("rx", raw.decode("latin-1").rstrip("\r"))
@@ -620,10 +620,11 @@ class RigDriver:
         )
 
     def _refusal(self, verb: str, args: tuple[str, ...], reply: Err) -> str:
-        hint = {
+        hints: dict[int, str] = {
             ErrorCode.NOT_ENABLED: " (send ENABLE; a watchdog trip disables the rig)",
             ErrorCode.THERMAL_LIMIT: " (coil I^2 t budget used up; wait for it to cool)",
-        }.get(reply.code, "")
+        }
+        hint = hints.get(reply.code, "")
         cmd = " ".join((verb, *args))
         return f"rig refused '{cmd}': ERR {reply.code} {reply.name}{hint}"
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from hardware.protocol import CRC_DIGITS, PROTOCOL_VERSION, RESET_CAUSES, VERBS, ErrorCode, crc16
@@ -198,7 +199,7 @@ class FirmwareEmulator:
         thermal: str = "cold",
     ):
         self.config = config or FirmwareConfig()
-        self.on_rx_line = None
+        self.on_rx_line: Callable[[bytes], None] | None = None
         """Called as ``on_rx_line(line_bytes)`` for every line the firmware received (after
         any fault injection in front of it), for the emulator's log."""
         self._used = 0
@@ -510,6 +511,7 @@ class FirmwareEmulator:
             ma = _parse_fixed(args[0], 3)
             if not self._check_current(seq, ma) or not self._may_drive(seq, ma):
                 return
+            assert ma is not None  # _check_current refused None
             self._target_ma = ma
             self._ack(seq)
         elif verb == "SETA":
