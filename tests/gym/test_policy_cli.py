@@ -16,9 +16,9 @@ from sandbox.errors import ConfigError
 POLICIES = Path(__file__).resolve().parent / "_policies.py"
 
 
-def run(tmp_path, *extra):
+def run(tmp_path, *extra, out="out"):
     return main(["run", "setup1", "--duration", "2", "--quiet", "--no-plots",
-                 "--out", str(tmp_path / "out"), *extra])
+                 "--out", str(tmp_path / out), *extra])
 
 
 def test_a_policy_drives_the_run_and_changes_the_trajectory(tmp_path):
@@ -27,8 +27,8 @@ def test_a_policy_drives_the_run_and_changes_the_trajectory(tmp_path):
     log = (tmp_path / "out" / "log.csv").read_text()
     assert np.isfinite(m["mae_mm"]) and m["mae_mm"] < 10.0
     assert (m["policy"], m["policy_action"]) == (f"{POLICIES}:track", "force")
-    assert run(tmp_path, "--seed", "4") == 0  # the scenario's own PI controller
-    assert (tmp_path / "out" / "log.csv").read_text() != log
+    assert run(tmp_path, "--seed", "4", out="pi") == 0  # the scenario's own PI controller
+    assert (tmp_path / "pi" / "log.csv").read_text() != log
 
 
 def test_an_sb3_style_predict_runs_in_actuators_mode(tmp_path):
