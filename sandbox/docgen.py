@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sandbox.magnetics.fields import MU0
 from sandbox.magnetics.model import build_field_model
 from sandbox.magnetics.sources import HelmholtzPair
 from sandbox.params import default_params, describe
+from sandbox.physics import MU0
 
 
 def _force(params, setup: int, x_m: float, current_a: float, angles) -> float:
@@ -93,7 +93,8 @@ Every default of the sandbox, with its unit and where it comes from. Generated b
 `python -m sandbox.docgen` from the metadata in `sandbox/params.py` (a test checks this file
 is current). `sandbox params` prints the same list; override any of them with
 `--set key=value` or a TOML/JSON file (`--config`). Scenarios add their own `task.*` block
-(`sandbox run NAME --help`, and `params.json` of any run, list them).
+(`sandbox run NAME --help`, `sandbox params --scenario NAME` and the `params.json` of any run
+list them).
 
 Units: SI everywhere (m, kg, s, A, T, N, J); angles in degrees about the channel axis x, with
 0 deg the magnet moment along +z (Eq 9); "1" marks a dimensionless number.

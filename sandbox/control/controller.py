@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sandbox.errors import ConfigError, ParameterError, check_finite
 
@@ -79,12 +80,14 @@ class Controller(Protocol):
         ...
 
     def update(
-        self, t_s: float, x_m: Any, x_d_m: Any, v_d_m_s: Any, a_d_m_s2: Any
+        self, t_s: float, x_m: ArrayLike, x_d_m: ArrayLike, v_d_m_s: ArrayLike, a_d_m_s2: ArrayLike
     ) -> np.ndarray | ForceRequest | ActuationResult:
         """Desired force(s) in N, shape (n,); or a ForceRequest; or an actuator command."""
         ...
 
-    def saturation(self, desired_n: Any, achieved_n: Any, saturated: bool = True) -> None:
+    def saturation(
+        self, desired_n: np.ndarray, achieved_n: np.ndarray, saturated: bool = True
+    ) -> None:
         """What the actuator delivered on this tick: the force asked for and the force the
         (clipped) command gives by the map's model, in N, shape (n,)."""
         ...
@@ -358,6 +361,7 @@ def build_controller(
     """
     kind = params.control.kind
     check_kind(kind)
+    ctl: Controller
     if kind == "pi_ff":
         ctl = gains_from_params(params, n)
     elif kind in CONTROLLERS:

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from sandbox.control.controller import ForceRequest
-from sandbox.control.observer import Observer, discrete_model, observer_from_params
+from sandbox.control.observer import Estimate, Observer, discrete_model, observer_from_params
 from sandbox.errors import ParameterError
 
 MAX_HORIZON = {1: 60, 2: 25}  # ticks, by number of marbles
@@ -128,7 +128,7 @@ class MPC:
         self._x_pred: np.ndarray | None = None
         self._f_last = np.zeros(self.n)
         self._u_prev: np.ndarray | None = None
-        self.estimate = None
+        self.estimate: Estimate | None = None
         self.fallbacks = 0
 
     # -- references ------------------------------------------------------------------------

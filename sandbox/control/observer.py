@@ -206,7 +206,7 @@ class MarbleKalman:
         self.bias = bool(bias)
         self.q_b = float(bias_rate_n_sqrt_s) ** 2
         self.k = 3 if bias else 2
-        self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cache: dict[float, Any] = {}  # dt -> (Phi, Gamma, Q) as nested float tuples
         self.reset()
 
     # The arithmetic is on Python floats, unrolled for the three states (without the bias
@@ -288,7 +288,7 @@ class MarbleKalman:
             st = self._steady
             steady = st is not None and abs(st[0] - dt) < 1e-12
             self._z, segs = self._propagate(self._z, self._tau, tau, not steady)
-            if steady:
+            if steady and st is not None:
                 k0, k1, k2 = st[1]
             else:
                 p = self._p
@@ -299,7 +299,7 @@ class MarbleKalman:
                     (p[1][0] - k1 * k0 * s, p[1][1] - k1 * k1 * s, p[1][2] - k1 * k2 * s),
                     (p[2][0] - k2 * k0 * s, p[2][1] - k2 * k1 * s, p[2][2] - k2 * k2 * s),
                 )
-                new = tuple(
+                new = tuple(  # type: ignore[assignment]
                     tuple(0.5 * (new[r][c] + new[c][r]) for c in range(3)) for r in range(3)
                 )
                 # converged for this spacing (one input segment): freeze the gain

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from sandbox.control.observer import Observer, discrete_model, observer_from_params
+from sandbox.control.observer import Estimate, Observer, discrete_model, observer_from_params
 from sandbox.errors import ParameterError
 
 
@@ -69,7 +69,7 @@ class StateFeedback:
         self.integral = np.zeros(0)
         self._t_prev: float | None = None
         self._excess = np.zeros(0)
-        self.estimate = None
+        self.estimate: Estimate | None = None
 
     def _integrate(self, t_s: float, e: np.ndarray) -> None:
         if self.integral.shape != e.shape:

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
-from sandbox.magnetics.fields import MU0
+from sandbox.physics import MU0
 
 R_MIN_M = 1e-4  # closer than this to a magnet the maps treat the geometry as singular
 
@@ -742,7 +742,7 @@ def build_actuation_map(
         from sandbox.magnetics.model import build_field_model
 
         vf = _vector_force_fn(
-            build_field_model(params, 3 if setup == "two-marbles" else setup), vol
+            build_field_model(params, 3 if setup == "two-marbles" else int(setup)), vol
         )
     if setup == 1:
         (mag,) = magnet_layout(params, 1)

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
-from sandbox.magnetics.fields import MU0, loop_field, numerical_gradient
+from sandbox.magnetics.fields import loop_field, numerical_gradient
+from sandbox.physics import MU0
 
 
 def moment_from_cylinder(remanence_t: float, diameter_m: float, length_m: float) -> float:
@@ -129,7 +130,7 @@ class HelmholtzPair:
         """Field in T at points (n, 3), summed over the two loops."""
         i = self.current_a if current_a is None else current_a
         ni = self.turns * i
-        h = self.spacing_m / 2
+        h = (self.radius_m if self.spacing_m is None else self.spacing_m) / 2
         return loop_field(points_m, self.radius_m, h, ni) + loop_field(
             points_m, self.radius_m, -h, ni
         )

@@ -19,11 +19,14 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
+import numpy as np
+
+from sandbox.checks import check_layout, fresh_run_dir, screenshot_times, unique_run_dir
 from sandbox.control.loop import CsvLog, Tick, run_loop
 from sandbox.control.metrics import (
     actuator_ranges,
@@ -31,8 +34,10 @@ from sandbox.control.metrics import (
     saturated_fraction,
     tracking,
 )
+from sandbox.control.plant import Plant, PlantEvent
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, parse_set, to_dict
+from sandbox.tasks.registry import ScenarioModule
 
 
 class ProgressBar:
@@ -66,7 +71,7 @@ class ProgressBar:
 
 
 def resolve_params(
-    module: ModuleType,
+    module: ScenarioModule,
     config: str | None = None,
     sets=(),
     seed: int | None = None,
@@ -86,6 +91,7 @@ def resolve_params(
         params = override(params, {"sim.seed": seed})
     if duration_s is not None:
         params = override(params, {"task.duration_s": duration_s})
+    check_layout(params)  # no magnet or housing inside the channel
     return params
 
 
@@ -96,13 +102,15 @@ class RunResult:
     out_dir: Path
     metrics: dict[str, Any]
     rows: list[dict[str, Any]]
-    events: list[Any]
+    events: list[PlantEvent]
 
 
-def _event_dict(e: Any) -> dict[str, Any]:
-    d = {"t": float(e.t_s), "kind": e.kind}
-    for k, v in (getattr(e, "data", None) or {}).items():
-        d[k] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+def _event_dict(e: PlantEvent) -> dict[str, Any]:
+    d: dict[str, Any] = {"t": float(e.t_s), "kind": e.kind}
+    for k, v in (e.data or {}).items():
+        # marble ids (a tuple) become a JSON list; other non-scalars their text
+        d[k] = (jsonable(list(v)) if isinstance(v, (tuple, list))
+                else v if isinstance(v, (int, float, str, bool)) or v is None else str(v))
     return d
 
 
@@ -119,17 +127,12 @@ def jsonable(x: Any) -> Any:
     return x
 
 
-def _renderer(plant):
+def _renderer(plant: Plant) -> Callable[[dict[str, Any]], np.ndarray] | None:
     """A function ``overlays -> BGR image`` for the plant, or None if it cannot draw itself."""
-    if hasattr(plant, "render"):
-        return lambda ov: plant.render(overlays=ov)
-    from sandbox.world import World
-
-    if isinstance(plant, World):
-        from sandbox.world.render import render
-
-        return lambda ov: render(plant, overlays=ov)
-    return None
+    sim = plant.simulated
+    if sim is None:
+        return None
+    return lambda ov: sim.render(overlays=ov)
 
 
 class _Imaging:
@@ -140,12 +143,14 @@ class _Imaging:
         self.times = sorted(float(t) for t in times_s)
         self.render = _renderer(plant)
         self.video = video and self.render is not None
-        self.writer = None
+        self.writer: Any = None  # cv2.VideoWriter once the first frame is drawn
         self.written: list[Path] = []
 
-    def _frame(self, tick: Tick):
+    def _frame(self, tick: Tick) -> np.ndarray:
         x_d = {int(i): float(x) for i, x in zip(self.scenario.controlled, tick.x_d_m, strict=False)}
-        return self.render({"x_d_m": x_d, "forces": True, "text": True})
+        draw = _renderer(tick.plant)  # the tick's plant: what the supervisor saw
+        assert draw is not None  # only called when the plant can draw itself
+        return draw({"x_d_m": x_d, "forces": True, "text": True})
 
     def __call__(self, tick: Tick) -> None:
         if self.render is None:
@@ -166,9 +171,8 @@ class _Imaging:
 
                 h, w = img.shape[:2]
                 fps = 1.0 / max(self.period_s, 1e-6)
-                self.writer = cv2.VideoWriter(
-                    str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h)
-                )
+                fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+                self.writer = cv2.VideoWriter(str(self.out_dir / "video.mp4"), fourcc, fps, (w, h))
             self.writer.write(img)
 
     period_s = 1 / 30
@@ -180,11 +184,11 @@ class _Imaging:
 
 
 def run_scenario(
-    module: ModuleType,
+    module: ScenarioModule,
     params: Params,
     out_dir: str | Path,
     *,
-    plant: Any = None,
+    plant: Plant | None = None,
     screenshots_s=None,
     video: bool = False,
     plots: bool = True,
@@ -263,8 +267,9 @@ def run_scenario(
     wall = clock() - t_wall
     rows = res.rows
     summary, per = tracking(rows, scenario.controlled)
-    if hasattr(plant, "energy_j"):
-        energy = dict(plant.energy_j())
+    sim = plant.simulated
+    if sim is not None:
+        energy = dict(sim.energy_j())
     else:
         energy = energy_from_rows(
             rows,
@@ -287,8 +292,8 @@ def run_scenario(
         "wall_s": wall,
         "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
         # who did the per-step arithmetic ("c" or "python", same bits): wall_s depends on it
-        "kernel": getattr(plant, "kernel", "rig"),
-        "captured": any(getattr(e, "kind", "") == "captured" for e in res.events),
+        "kernel": sim.kernel if sim is not None else "rig",
+        "captured": any(e.kind == "captured" for e in res.events),
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }
@@ -307,33 +312,41 @@ def run_scenario(
 
 
 def default_out_dir(name: str) -> Path:
-    """``runs/NAME-<timestamp>/`` (wall clock: this is the command-line side)."""
-    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    """A new folder ``runs/NAME-<timestamp>[-k]/``, created here so no other run can take it.
+
+    Two runs started in the same second get different folders (see
+    :func:`sandbox.checks.unique_run_dir`); wall clock: this is the command-line side.
+    """
+    return unique_run_dir(name)
 
 
-def parse_times(spec: str | None) -> tuple[float, ...] | None:
-    """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk."""
-    if spec is None:
-        return None
-    try:
-        return tuple(float(s) for s in spec.split(",") if s.strip())
-    except ValueError:
-        raise ConfigError(f"--screenshots {spec!r}: expected times in s like 10,18,35") from None
+def parse_times(spec: str | None, duration_s: float = math.inf) -> tuple[float, ...] | None:
+    """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk, negative or late times."""
+    return screenshot_times(spec, duration_s)
 
 
 def run_from_args(args) -> int:
     """``sandbox run NAME ...``: resolve, run, print a summary."""
+    from sandbox.control.policy import with_policy
     from sandbox.tasks import get
 
-    module = get(args.name)
+    module = with_policy(get(args.name), args.policy, args.policy_action)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
-    out = Path(args.out) if args.out else default_out_dir(module.NAME)
+    fps = params.camera.fps
+    shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
+    # every input is checked before the folder is made; a run folder never mixes two runs
+    if args.out:
+        out = fresh_run_dir(args.out, args.overwrite)
+    elif args.overwrite:
+        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
+    else:
+        out = default_out_dir(module.NAME)
     try:
         r = run_scenario(
             module,
             params,
             out,
-            screenshots_s=parse_times(args.screenshots),
+            screenshots_s=shots,
             video=args.video,
             plots=not args.no_plots,
             quiet=args.quiet,
@@ -344,8 +357,12 @@ def run_from_args(args) -> int:
     if not args.quiet:
         m = r.metrics
         acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())
+        cap = [e for e in m["events"] if e["kind"] == "captured"]
+        # a capture first: the MAE of a run that lost its marble is not a tracking figure
+        who = f"marble {cap[0]['id']} " if cap and "id" in cap[0] else ""
+        lost = f"CAPTURED ({who}at t = {cap[0]['t']:.2f} s), " if cap else ""
         print(
-            f"{module.NAME}: MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
+            f"{module.NAME}: {lost}MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
             f"max {m['max_error_mm']:.3f} mm, energy {m['energy_j']:.3g} J, {acts}, "
             f"saturated {m['saturated_fraction'] * 100:.1f} %, "
             f"{m['realtime_factor']:.1f}x real time (kernel: {m['kernel']})"
