@@ -218,6 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_sweep_parsers = None
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
+    from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
+
+    add_fit_parser(sub)
     return ap
 
 

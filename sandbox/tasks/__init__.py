@@ -17,6 +17,7 @@ _MODULES = {
     "mixing-b": "mixing_b",
     "carry": "carry",
     "extract": "extract",
+    "identify": "identify",
 }
 
 

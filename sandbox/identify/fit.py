@@ -1,0 +1,588 @@
+"""Grey-box estimation of plant parameters from logged runs, by segment-wise shooting.
+
+Formulation
+-----------
+The open-loop plant is unstable (``(dF/dx) / c`` up to 0.8 /s), so a whole run cannot be
+replayed from its first state: model and rig part for reasons that are not model errors. Each
+run is cut into segments of ``segment_s`` (default 4 s, about three open-loop e-folding
+times); every segment starts from its own position and velocity, estimated together with the
+plant parameters, and is replayed through the logged actuator values
+(:mod:`sandbox.identify.replay`). The residuals are the measured positions minus the replayed
+ones, ``latency_frames`` ticks earlier (the camera delivers old frames). Longer segments carry
+more information on drag (a free velocity per short segment soaks it up), shorter ones are
+safer against an unstable, mis-modelled plant.
+
+Continuous parameters are estimated in log space (scale-free, positive) with
+``scipy.optimize.least_squares`` (trust-region reflective) inside bounds taken from the
+parameter's allowed range (and at most a factor 20 from the base value); the Jacobian is by
+forward differences, all variants integrated in one vectorised pass. The latency, a whole
+number of frames, is profiled: the fit is repeated for each candidate and the lowest cost wins.
+
+Identifiability
+---------------
+Along the channel ``m x'' = F - c x'`` with ``F = (chi_eff V / mu0)(M^2 g_mm + M k I g_mc)``:
+a trajectory determines only ``c / m``, ``chi_eff M^2 / rho`` and ``chi_eff M k / rho``
+(``rho`` the density; the volume cancels from ``F / m``). When more keys are asked for than
+these combinations can separate, the keys that add no rank are held at their base values
+(in the order chi, volume, density, viscosity, moment, k, beta: the first to go are those
+that enter only through the products) and the report gives the identifiable combinations.
+
+Uncertainty: standard errors from the Jacobian at the optimum, ``s^2 (J^T J)^{-1}`` with the
+residual variance ``s^2``; 95 % intervals ``exp(log p +- 1.96 se)``; optionally a segment
+bootstrap (segments resampled with replacement, refitted).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from sandbox.errors import ConfigError, UnknownParameterError
+from sandbox.identify.replay import (
+    LATENCY_KEY,
+    PLANT_KEYS,
+    PlantScalars,
+    Replayer,
+    RunData,
+    _get,
+)
+from sandbox.params import Params, describe, override, valid_keys
+
+Z95 = 1.959963984540054
+FD_STEP = 1e-6  # relative step of the finite-difference Jacobian (log parameters)
+STATE_STEP_M = 1e-7  # position step for the segment states, m
+STATE_STEP_M_S = 1e-7  # velocity step, m/s
+# held at the base value first when the products cannot be separated
+PIN_ORDER = (
+    "marble.chi",
+    "marble.volume_m3",
+    "marble.density_kg_m3",
+    "marble.viscosity_pa_s",
+    "magnets.moment_a_m2",
+    "coil.k_t_per_a",
+    "marble.beta",
+)
+CORR_WARN = 0.98
+REL_SE_WARN = 0.2
+
+
+def resolve_fit_keys(spec: str, params: Params) -> tuple[list[str], bool]:
+    """``"beta,k,latency"`` -> (continuous dotted keys, whether latency is profiled).
+
+    Raises UnknownParameterError for an unknown key, ConfigError for a key that does not
+    affect the replayed plant.
+    """
+    from sandbox.sweep.spec import ALIASES, resolve_key
+
+    keys: list[str] = []
+    latency = False
+    valid = valid_keys(params)
+    for raw in spec.split(","):
+        if not raw.strip():
+            continue
+        key = resolve_key(raw)
+        if key not in valid:
+            import difflib
+
+            near = difflib.get_close_matches(key, valid + list(ALIASES), n=4, cutoff=0.5)
+            raise UnknownParameterError(key, near)
+        if key == LATENCY_KEY:
+            latency = True
+            continue
+        if key not in PLANT_KEYS:
+            short = ", ".join(sorted({k for k, v in ALIASES.items() if v in PLANT_KEYS}))
+            raise ConfigError(
+                f"fit: {key} does not affect the plant replayed from the log (fit plant keys: "
+                f"{short}, latency, or any of {', '.join(PLANT_KEYS)})"
+            )
+        if key in keys:
+            raise ConfigError(f"fit: {key} is named twice in --fit")
+        keys.append(key)
+    if not keys and not latency:
+        raise ConfigError("fit: --fit names no parameter (e.g. --fit beta,moment,k,latency)")
+    return keys, latency
+
+
+# ----------------------------------------------------------------------------- structure
+
+
+def combinations(params: Params) -> dict[str, float]:
+    """The quantities a trajectory determines (besides the actuator and geometry keys).
+
+    ``drag_rate_1_s`` = c / m; ``self_force`` = chi_eff M^2 / rho (A^2 m^4 per kg/m^3);
+    ``coil_force`` = chi_eff M k / rho (A m^2 T/A per kg/m^3).
+    """
+    s = PlantScalars.of(params)
+    mk = params.marble
+    rho = mk.density_kg_m3
+    m = params.magnets.moment_a_m2
+    return {
+        "drag_rate_1_s": s.drag_n_s_per_m / s.mass_kg,
+        "self_force": mk.chi_eff * m * m / rho,
+        "coil_force": mk.chi_eff * m * params.coil.k_t_per_a / rho,
+    }
+
+
+COMBO_TEXT = {
+    "drag_rate_1_s": "c/m = 9 beta mu / (2 rho R^2) (1/s)",
+    "self_force": "chi_eff moment^2 / density",
+    "coil_force": "chi_eff moment k / density",
+}
+
+
+def _structure(params: Params, keys: list[str]) -> np.ndarray:
+    """d log(combination or key) / d log(key), shape (n_quantities, n_keys)."""
+    from sandbox.identify.replay import ACTUATOR_KEYS, GEOMETRY_KEYS
+
+    def phi(p: Params) -> np.ndarray:
+        c = combinations(p)
+        own = [math.log(float(_get(p, k))) for k in ACTUATOR_KEYS + GEOMETRY_KEYS]
+        return np.array([math.log(v) for v in c.values()] + own)
+
+    base = phi(params)
+    cols = []
+    for k in keys:
+        v = float(_get(params, k))
+        q = override(params, {k: v * math.exp(1e-6)})
+        cols.append((phi(q) - base) / 1e-6)
+    return np.array(cols).T if cols else np.zeros((len(base), 0))
+
+
+def choose_identifiable(params: Params, keys: list[str]) -> tuple[list[str], list[str]]:
+    """Split ``keys`` into (fitted, held at base) so that the fitted ones are separable."""
+    E = _structure(params, keys)
+    order = sorted(
+        range(len(keys)),
+        key=lambda i: -PIN_ORDER.index(keys[i]) if keys[i] in PIN_ORDER else -len(PIN_ORDER),
+    )
+    kept: list[int] = []
+    for i in order:
+        trial = kept + [i]
+        if np.linalg.matrix_rank(E[:, trial], tol=1e-6) == len(trial):
+            kept = trial
+    fitted = [keys[i] for i in range(len(keys)) if i in kept]
+    pinned = [keys[i] for i in range(len(keys)) if i not in kept]
+    return fitted, pinned
+
+
+# ----------------------------------------------------------------------------- problem
+
+
+@dataclass
+class _RunSeg:
+    run: RunData
+    rep: Replayer
+    starts: np.ndarray  # first tick of each segment
+    n_ticks: int
+
+
+def _bounds(params: Params, key: str) -> tuple[float, float]:
+    meta = {r["key"]: r for r in describe(params)}
+    from dataclasses import fields
+
+    b, _, f = key.partition(".")
+    fd = {x.name: x for x in fields(getattr(params, b))}[f]
+    lo, hi = fd.metadata.get("lo"), fd.metadata.get("hi")
+    v = float(_get(params, key))
+    lo_v = v / 20.0 if lo is None else max(float(lo), v / 20.0)
+    hi_v = v * 20.0 if hi is None else min(float(hi), v * 20.0)
+    if lo_v <= 0.0:
+        lo_v = v / 20.0
+    _ = meta
+    return math.log(lo_v), math.log(hi_v)
+
+
+class Problem:
+    """The least-squares problem of one latency over one or more runs."""
+
+    def __init__(
+        self,
+        runs: list[RunData],
+        base: Params,
+        keys: list[str],
+        segment_s: float,
+        latency: int,
+        max_latency: int,
+        reps: list[Replayer] | None = None,
+    ):
+        self.base = base
+        self.keys = keys
+        self.latency = latency
+        self.segs: list[_RunSeg] = []
+        for i, run in enumerate(runs):
+            rep = reps[i] if reps is not None else Replayer(run)
+            n_tick = int(round(segment_s / run.period_s))
+            usable = len(run.t_s) - 1 - max_latency  # ticks 1 .. n-1-max_latency
+            n_seg = usable // max(n_tick, 1)
+            if n_tick < 3 or n_seg < 1:
+                raise ConfigError(
+                    f"fit: {run.path} is too short: {run.duration_s:.3g} s of log for segments "
+                    f"of {segment_s:g} s (--segment-s)"
+                )
+            starts = 1 + n_tick * np.arange(n_seg)
+            self.segs.append(_RunSeg(run, rep, starts, n_tick))
+        self.n_states = sum(2 * len(s.starts) for s in self.segs)
+        self.sigma = max(base.camera.noise_std_m, base.camera.pixel_size_m / math.sqrt(12), 1e-5)
+        self.weights = [np.ones(len(s.starts)) for s in self.segs]
+        self.anchor: int | None = None  # only the first ``anchor`` ticks count (validation)
+        self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
+
+    # ---- parameters
+    def params_at(self, theta: np.ndarray) -> Params:
+        vals: dict[str, Any] = {
+            k: float(math.exp(t)) for k, t in zip(self.keys, theta, strict=True)
+        }
+        return override(self.base, vals) if vals else self.base
+
+    def theta0(self) -> np.ndarray:
+        return np.array([math.log(float(_get(self.base, k))) for k in self.keys])
+
+    def meas(self, s: _RunSeg) -> np.ndarray:
+        """Measured positions matched to each segment's ticks, shape (S, n_ticks)."""
+        idx = s.starts[:, None] + np.arange(s.n_ticks)[None, :] + self.latency
+        return s.run.x_meas_m[idx]
+
+    def initial_states(self) -> np.ndarray:
+        """Segment states from a local quadratic fit of the measurements (mm, mm/s)."""
+        out = []
+        for s in self.segs:
+            y = self.meas(s)
+            n = min(s.n_ticks, 15)
+            tt = np.arange(n) * s.run.period_s
+            for row in y:
+                ok = np.isfinite(row[:n])
+                if ok.sum() >= 3:
+                    c = np.polyfit(tt[ok], row[:n][ok], 2)
+                    out += [c[2] * 1e3, c[1] * 1e3]
+                else:
+                    out += [float(np.nanmean(row)) * 1e3 if np.isfinite(row).any() else 0.0, 0.0]
+        return np.array(out)
+
+    # ---- residuals and Jacobian
+    def _eval(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = z.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1], self._cache[2]
+        P = len(self.keys)
+        theta = z[:P]
+        nominal = self.params_at(theta)
+        trees = [nominal] + [self.params_at(theta + FD_STEP * np.eye(P)[i]) for i in range(P)]
+        res_parts, jac_rows = [], []
+        off = P
+        for s, w in zip(self.segs, self.weights, strict=True):
+            S = len(s.starts)
+            st = z[off : off + 2 * S].reshape(S, 2)
+            x0 = st[:, 0] * 1e-3
+            v0 = st[:, 1] * 1e-3
+            variants = [s.rep.variant(p) for p in trees] + [s.rep.variant(nominal)] * 2
+            V = len(variants)
+            X0 = np.repeat(x0[None], V, 0)
+            V0 = np.repeat(v0[None], V, 0)
+            X0[P + 1] += STATE_STEP_M
+            V0[P + 2] += STATE_STEP_M_S
+            pred = s.rep.integrate(variants, s.starts, s.n_ticks, X0, V0)
+            y = self.meas(s)
+            ok = np.isfinite(y)
+            if self.anchor is not None:
+                ok[:, self.anchor :] = False
+            sw = np.sqrt(w)[:, None] * ok / self.sigma
+            r = np.where(ok, pred[0] - np.nan_to_num(y), 0.0) * sw
+            jp = [((pred[1 + i] - pred[0]) / FD_STEP * sw).ravel() for i in range(P)]
+            jx = (pred[P + 1] - pred[0]) / STATE_STEP_M * sw * 1e-3  # per mm
+            jv = (pred[P + 2] - pred[0]) / STATE_STEP_M_S * sw * 1e-3  # per mm/s
+            n = S * s.n_ticks
+            J = np.zeros((n, len(z)))
+            for i in range(P):
+                J[:, i] = jp[i]
+            rows = np.arange(n).reshape(S, s.n_ticks)
+            for k in range(S):
+                J[rows[k], off + 2 * k] = jx[k]
+                J[rows[k], off + 2 * k + 1] = jv[k]
+            res_parts.append(r.ravel())
+            jac_rows.append(J)
+            off += 2 * S
+        r = np.concatenate(res_parts)
+        J = np.vstack(jac_rows)
+        self._cache = (key, r, J)
+        return r, J
+
+    def fun(self, z: np.ndarray) -> np.ndarray:
+        return self._eval(z)[0]
+
+    def jac(self, z: np.ndarray) -> np.ndarray:
+        return self._eval(z)[1]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = [(_bounds(self.base, k))[0] for k in self.keys] + [-np.inf] * self.n_states
+        hi = [(_bounds(self.base, k))[1] for k in self.keys] + [np.inf] * self.n_states
+        return np.array(lo), np.array(hi)
+
+    def solve(self, z0: np.ndarray | None = None, max_nfev: int = 100):
+        if z0 is None:
+            z0 = np.concatenate([self.theta0(), self.initial_states()])
+        lo, hi = self.bounds()
+        z0 = np.clip(z0, lo + 1e-9, hi - 1e-9)
+        return least_squares(
+            self.fun,
+            z0,
+            jac=self.jac,
+            bounds=(lo, hi),
+            method="trf",
+            x_scale="jac",
+            max_nfev=max_nfev,
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+        )
+
+    def segment_rows(self) -> list[np.ndarray]:
+        """Residual row indices of every segment, over all runs in order."""
+        out, off = [], 0
+        for s in self.segs:
+            for _ in range(len(s.starts)):
+                out.append(np.arange(off, off + s.n_ticks))
+                off += s.n_ticks
+        return out
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclass
+class FitResult:
+    """What ``sandbox fit`` reports (values in SI, keys dotted)."""
+
+    keys: list[str]
+    pinned: list[str]
+    estimate: dict[str, float]
+    base: dict[str, float]
+    se: dict[str, float]
+    ci95: dict[str, tuple[float, float]]
+    corr: np.ndarray
+    cov_log: np.ndarray
+    theta: np.ndarray
+    latency_frames: int
+    latency_profile: dict[int, float]
+    latency_fitted: bool
+    combos: dict[str, dict[str, float]]
+    residual_rms_m: float
+    sigma_m: float
+    n_residuals: int
+    cost: float
+    wall_s: float
+    warnings: list[str] = field(default_factory=list)
+    bootstrap: dict[str, Any] | None = None
+    fitted_params: Params | None = None
+    problem: Problem | None = None
+    z: np.ndarray | None = None
+
+
+def _covariance(prob: Problem, z: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    r, J = prob._eval(z)
+    n = int(np.count_nonzero(r))
+    dof = max(n - len(z), 1)
+    s2 = float(r @ r) / dof
+    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    tol = sv[0] * 1e-12 if sv.size else 0.0
+    inv = np.where(sv > tol, 1.0 / np.maximum(sv, tol) ** 2, 0.0)
+    cov = (Vt.T * inv) @ Vt * s2
+    return cov, s2, r
+
+
+def fit_runs(
+    runs: list[RunData],
+    base: Params,
+    keys: list[str],
+    fit_latency: bool,
+    *,
+    segment_s: float = 4.0,
+    latency_range: tuple[int, int] | None = None,
+    bootstrap: int = 0,
+    seed: int = 0,
+    clock=time.perf_counter,
+) -> FitResult:
+    """Fit ``keys`` (and the latency when ``fit_latency``) to ``runs``; see the module doc."""
+    t_wall = clock()
+    fitted, pinned = choose_identifiable(base, keys)
+    warnings: list[str] = []
+    if pinned:
+        warnings.append(
+            f"not separately identifiable: {', '.join(pinned)} held at the base value(s) "
+            f"{', '.join(f'{_get(base, k):.6g}' for k in pinned)}; chi, volume and moment enter "
+            "only as chi_eff*moment^2/density and chi_eff*moment*k/density (and the volume "
+            "with beta as c/m): the estimates of the other keys are conditional on them, "
+            "the combinations below are what the data determine"
+        )
+    L0 = int(base.camera.latency_frames)
+    if fit_latency:
+        lo, hi = latency_range if latency_range else (0, max(L0 + 3, 5))
+        cands = list(range(max(lo, 0), hi + 1))
+    else:
+        cands = [L0]
+    max_l = max(cands)
+    reps = [Replayer(r) for r in runs]
+    profile: dict[int, float] = {}
+    best = None
+    z_prev = None
+    for L in sorted(cands, key=lambda v: abs(v - L0)):
+        prob = Problem(runs, base, fitted, segment_s, L, max_l, reps)
+        sol = prob.solve(z_prev)
+        profile[L] = float(2.0 * sol.cost)
+        if best is None or sol.cost < best[1].cost:
+            best = (prob, sol)
+        if z_prev is None:
+            z_prev = sol.x
+    assert best is not None
+    prob, sol = best
+    L = prob.latency
+    if fit_latency and len(cands) > 1 and L in (min(cands), max(cands)) and L != 0:
+        warnings.append(
+            f"latency {L} frames is at the edge of the profiled range {min(cands)}..{max(cands)}: "
+            "widen it with --latency-range"
+        )
+    z = sol.x
+    cov, s2, r = _covariance(prob, z)
+    P = len(fitted)
+    cov_t = cov[:P, :P]
+    theta = z[:P]
+    est = {k: float(math.exp(t)) for k, t in zip(fitted, theta, strict=True)}
+    se_log = np.sqrt(np.maximum(np.diag(cov_t), 0.0)) if P else np.zeros(0)
+    se = {k: est[k] * float(se_log[i]) for i, k in enumerate(fitted)}
+    ci = {
+        k: (
+            float(math.exp(theta[i] - Z95 * se_log[i])),
+            float(math.exp(theta[i] + Z95 * se_log[i])),
+        )
+        for i, k in enumerate(fitted)
+    }
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sqrt(np.diag(cov_t))
+        corr = cov_t / np.outer(d, d) if P else np.zeros((0, 0))
+    lo_b, hi_b = prob.bounds()
+    for i, k in enumerate(fitted):
+        if theta[i] - lo_b[i] < 1e-4 or hi_b[i] - theta[i] < 1e-4:
+            warnings.append(
+                f"{k} = {est[k]:.6g} is at its bound [{math.exp(lo_b[i]):.6g}, "
+                f"{math.exp(hi_b[i]):.6g}]: the estimate is not interior and its interval is "
+                "not meaningful (a model error, or a base value far off)"
+            )
+        elif se_log[i] > REL_SE_WARN:
+            warnings.append(
+                f"{k} is poorly identified by these runs: relative standard error "
+                f"{se_log[i] * 100:.0f} % (the run does not excite it enough: longer runs, larger "
+                "amplitudes, or more components in the identify experiment)"
+            )
+    for i in range(P):
+        for j in range(i + 1, P):
+            if abs(corr[i, j]) > CORR_WARN:
+                warnings.append(
+                    f"{fitted[i]} and {fitted[j]} are correlated (r = {corr[i, j]:+.3f}): "
+                    "the runs do not excite them separately"
+                )
+    fitted_params = override(prob.params_at(theta), {LATENCY_KEY: L})
+    # the identifiable combinations with delta-method errors
+    combos = {}
+    E = _structure(fitted_params, fitted)[:3]
+    cvals = combinations(fitted_params)
+    true_base = combinations(base)
+    for j, (name, v) in enumerate(cvals.items()):
+        if P and np.any(np.abs(E[j]) > 1e-9):
+            s_log = float(math.sqrt(max(E[j] @ cov_t @ E[j], 0.0)))
+            combos[name] = {
+                "value": v,
+                "se": v * s_log,
+                "lo95": v * math.exp(-Z95 * s_log),
+                "hi95": v * math.exp(Z95 * s_log),
+                "base": true_base[name],
+            }
+    boot = None
+    if bootstrap > 0:
+        boot = _bootstrap(prob, z, fitted, bootstrap, seed)
+    rms = float(math.sqrt(float(r @ r) / max(np.count_nonzero(r), 1))) * prob.sigma
+    return FitResult(
+        keys=fitted,
+        pinned=pinned,
+        estimate=est,
+        base={k: float(_get(base, k)) for k in keys},
+        se=se,
+        ci95=ci,
+        corr=corr,
+        cov_log=cov_t,
+        theta=theta,
+        latency_frames=L,
+        latency_profile=profile,
+        latency_fitted=fit_latency,
+        combos=combos,
+        residual_rms_m=rms,
+        sigma_m=math.sqrt(s2) * prob.sigma,
+        n_residuals=int(np.count_nonzero(r)),
+        cost=float(2 * sol.cost),
+        wall_s=clock() - t_wall,
+        warnings=warnings,
+        bootstrap=boot,
+        fitted_params=fitted_params,
+        problem=prob,
+        z=z,
+    )
+
+
+def _bootstrap(prob: Problem, z: np.ndarray, keys: list[str], n: int, seed: int) -> dict:
+    """Segment bootstrap: resample segments with replacement, refit, percentile intervals."""
+    rng = np.random.default_rng(seed)
+    sizes = [len(s.starts) for s in prob.segs]
+    total = sum(sizes)
+    draws = []
+    for _ in range(n):
+        pick = rng.integers(0, total, total)
+        counts = np.bincount(pick, minlength=total).astype(float)
+        off = 0
+        for i, sz in enumerate(sizes):
+            prob.weights[i] = counts[off : off + sz]
+            off += sz
+        prob._cache = None
+        sol = prob.solve(z, max_nfev=30)
+        draws.append(np.exp(sol.x[: len(keys)]))
+    for i, sz in enumerate(sizes):
+        prob.weights[i] = np.ones(sz)
+    prob._cache = None
+    a = np.array(draws)
+    return {
+        "n": n,
+        "se": {k: float(np.std(a[:, i], ddof=1)) for i, k in enumerate(keys)},
+        "ci95": {
+            k: (float(np.percentile(a[:, i], 2.5)), float(np.percentile(a[:, i], 97.5)))
+            for i, k in enumerate(keys)
+        },
+    }
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def replay_error(
+    run: RunData, params: Params, segment_s: float = 4.0, anchor_s: float = 0.5
+) -> dict[str, float]:
+    """Prediction error of ``params`` on a held-out run.
+
+    Each segment's state is fitted to its first ``anchor_s`` of measurements only (the
+    parameters fixed); the segment is then replayed open loop and compared with the rest.
+    Returns RMS and mean absolute error in m over the predicted part of every segment.
+    """
+    L = int(params.camera.latency_frames)
+    prob = Problem([run], params, [], segment_s, L, L)
+    n_anchor = max(3, int(round(anchor_s / run.period_s)))
+    prob.anchor = n_anchor
+    sol = prob.solve()
+    prob.anchor = None
+    prob._cache = None
+    r, _ = prob._eval(sol.x)
+    s = prob.segs[0]
+    r = r.reshape(len(s.starts), s.n_ticks)[:, n_anchor:] * prob.sigma
+    ok = np.isfinite(prob.meas(s)[:, n_anchor:])
+    e = r[ok]
+    return {"rms_m": float(np.sqrt(np.mean(e**2))), "mae_m": float(np.mean(np.abs(e)))}

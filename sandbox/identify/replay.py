@@ -1,0 +1,499 @@
+"""Fast replay of a logged run through the plant model, for system identification.
+
+What is replayed
+----------------
+A run's ``log.csv`` holds, per control tick ``t_k``, the *applied* actuator values at the
+tick's start (``act_*``), the commands sent then (``cmd_*``) and the measured position
+(``x0_meas_m``). Inside a tick the actuators move towards the command with the world's own
+dynamics (:class:`sandbox.world.actuators.Actuators`: the coil's L/R lag and slew limit, the
+servo rate), re-anchored at every tick to the logged actual values. The marble then obeys the
+world's integration (``sandbox/world/world.py``, Integration): per physics step ``sim.dt_s``,
+the force at the predicted mid-step position, exact exponential drag over the step.
+
+Why not step the world (pymunk)
+-------------------------------
+A fit integrates the run hundreds of times, for many parameter values and segments at once.
+This module integrates the marble's ODE along the channel axis, vectorised over segments and
+parameter variants. The force is the world's: :func:`sandbox.magnetics.force.marble_force`
+on the fields of :func:`sandbox.magnetics.fields.dipole_field_and_gradient`. Eq 3 is bilinear
+in the sources, ``F = (chi_eff V / mu0) J B`` with ``B = sum_p a_p B_p`` and ``J = sum_p a_p
+J_p`` for unit sources ``p`` (the y and z moment of each magnet, the coil's unit field), so
+``F_x = (chi_eff V / mu0) sum_pq a_p a_q G_pq(x)`` with ``G_pq = [J_p B_q]_x`` tabulated once
+on a 10 um grid along the axis (linear interpolation: relative error below 1e-6 outside 7 cm
+of a magnet). On the axis the transverse force is zero, so the marble stays at ``y = 0``, as
+in the world. ``tests/identify`` checks the replay against the world's trajectory.
+
+Scope: one ferrofluid marble in Setup 1, 2 or 3, point-dipole magnets, the uniform coil and
+the linear magnetisation (the defaults); walls and captures are not modelled (the identify
+experiment stays clear of them).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sandbox.errors import ConfigError
+from sandbox.magnetics.fields import MU0, dipole_field_and_gradient
+from sandbox.magnetics.force import MarbleMaterial, marble_force
+from sandbox.magnetics.model import magnet_layout
+from sandbox.magnetics.sources import UniformCoil
+from sandbox.params import Params, load_file, override
+
+GRID_STEP_M = 1e-5  # spacing of the force tables along the channel, m
+GRID_MARGIN_M = 0.01  # tables reach this far beyond the measured positions, m
+
+# scenarios with one ferrofluid marble whose setup is known
+_SETUP_OF = {"setup1": 1, "setup2": 2, "setup3": 3, "mixing-a": 1, "mixing-b": 1}
+
+
+def setup_of(scenario: str, params: Params) -> int:
+    """The magnetic setup (1, 2, 3) of a run; ConfigError for a scenario the fit cannot use."""
+    if scenario == "identify":
+        return int(params.task.setup)
+    if scenario in _SETUP_OF:
+        return _SETUP_OF[scenario]
+    ok = ", ".join(["identify", *_SETUP_OF])
+    raise ConfigError(
+        f"fit: scenario {scenario!r} is not supported (one ferrofluid marble in Setup 1-3: {ok})"
+    )
+
+
+def n_magnets(setup: int) -> int:
+    """Permanent magnets of a setup."""
+    return 2 if setup == 3 else 1
+
+
+@dataclass
+class RunData:
+    """One run's log and parameters, as the fit needs them.
+
+    Attributes
+    ----------
+    path : Path
+        The run directory.
+    scenario : str
+    params : Params
+        The run's resolved parameters (``params.json``), with any base config applied.
+    setup : int
+    t_s : numpy.ndarray, shape (n,)
+        Tick times in s.
+    x_meas_m : numpy.ndarray, shape (n,)
+        Measured position of marble 0 in m (NaN where no frame).
+    x_true_m : numpy.ndarray, shape (n,)
+        True position where the log has it (simulation), else NaN.
+    act : numpy.ndarray, shape (n, 1 + n_magnets)
+        Applied coil current (A) and magnet angles (deg) at each tick's start.
+    cmd : numpy.ndarray, shape (n, 1 + n_magnets)
+        Commands sent at each tick.
+    """
+
+    path: Path
+    scenario: str
+    params: Params
+    setup: int
+    t_s: np.ndarray
+    x_meas_m: np.ndarray
+    x_true_m: np.ndarray
+    act: np.ndarray
+    cmd: np.ndarray
+
+    @property
+    def period_s(self) -> float:
+        """Control period in s (one camera frame)."""
+        return 1.0 / self.params.camera.fps
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0]) if len(self.t_s) > 1 else 0.0
+
+
+def _col(rows: list[dict[str, str]], key: str) -> np.ndarray:
+    out = np.empty(len(rows))
+    for i, r in enumerate(rows):
+        v = r.get(key, "")
+        try:
+            out[i] = float(v) if v not in ("", None) else math.nan
+        except ValueError:
+            out[i] = math.nan
+    return out
+
+
+def load_run(run_dir: str | Path, base: dict[str, Any] | None = None) -> RunData:
+    """Read ``log.csv`` and ``params.json`` of a run; ConfigError (one line) on bad input.
+
+    ``base`` (flat dotted keys) is applied over the run's parameters, e.g. a ``--config`` file.
+    """
+    from sandbox.tasks import get
+
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise ConfigError(f"fit: {d} is not a run directory")
+    for f in ("log.csv", "params.json"):
+        if not (d / f).is_file():
+            raise ConfigError(f"fit: {d} has no {f} (a run directory of `sandbox run` or `hw run`)")
+    try:
+        meta = json.loads((d / "params.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"fit: {d / 'params.json'} does not parse: {e}") from None
+    scenario = meta.get("scenario") if isinstance(meta, dict) else None
+    if not isinstance(scenario, str):
+        raise ConfigError(f"fit: {d / 'params.json'} names no scenario")
+    module = get(scenario)
+    flat = load_file(d / "params.json")
+    params = override(
+        module.default_params(), {k: v for k, v in flat.items() if not k.startswith("__")}
+    )
+    if base:
+        params = override(params, {k: v for k, v in base.items() if not k.startswith("__")})
+    setup = setup_of(scenario, params)
+    with (d / "log.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise ConfigError(f"fit: {d / 'log.csv'} has no rows")
+    cols = set(rows[0])
+    nm = n_magnets(setup)
+    need = ["t_s", "x0_meas_m", "act_coil_current_a", "cmd_coil_current_a"]
+    need += [f"act_magnet{k + 1}_angle_deg" for k in range(nm)]
+    missing = [c for c in need if c not in cols]
+    extra_mag = f"act_magnet{nm + 1}_angle_deg" in cols
+    if missing or extra_mag or "x1_meas_m" in cols:
+        what = f"missing {', '.join(missing)}" if missing else "columns of another setup"
+        raise ConfigError(
+            f"fit: {d / 'log.csv'} is not a log of {scenario} (Setup {setup}, one marble): {what}"
+        )
+    t = _col(rows, "t_s")
+    period = 1.0 / params.camera.fps
+    if len(t) > 2:
+        dt = float(np.median(np.diff(t)))
+        if not math.isclose(dt, period, rel_tol=1e-3):
+            raise ConfigError(
+                f"fit: {d / 'log.csv'} ticks every {dt:.6g} s, but its params say camera.fps = "
+                f"{params.camera.fps:g} (1/{period:.6g} s): log and params.json do not belong "
+                "together"
+            )
+    act = np.column_stack(
+        [_col(rows, "act_coil_current_a")]
+        + [_col(rows, f"act_magnet{k + 1}_angle_deg") for k in range(nm)]
+    )
+    # a command without angles (Setup 1's fixed magnet) keeps them where they are
+    cmd = np.column_stack(
+        [_col(rows, "cmd_coil_current_a")]
+        + [
+            _col(rows, f"cmd_magnet{k + 1}_angle_deg")
+            if f"cmd_magnet{k + 1}_angle_deg" in cols
+            else act[:, 1 + k]
+            for k in range(nm)
+        ]
+    )
+    x_meas = _col(rows, "x0_meas_m")
+    if "frame_valid" in cols:
+        x_meas[_col(rows, "frame_valid") == 0] = math.nan
+    x_true = _col(rows, "x0_true_m") if "x0_true_m" in cols else np.full(len(rows), math.nan)
+    if not np.all(np.isfinite(act)) or not np.all(np.isfinite(cmd)):
+        raise ConfigError(f"fit: {d / 'log.csv'} has non-numeric actuator values")
+    return RunData(d, scenario, params, setup, t, x_meas, x_true, act, cmd)
+
+
+# ----------------------------------------------------------------------------- force tables
+
+
+@dataclass(frozen=True)
+class ForceTable:
+    """``G_pq(x) = [J_p B_q]_x`` on the channel axis for unit sources, shape (n_grid, n_terms).
+
+    Terms: first every magnet-magnet pair (p, q) of unit moment components (y, z of each
+    magnet), then every magnet component with the coil's unit field ``(0, 0, 1)`` T.
+    """
+
+    x0_m: float
+    step_m: float
+    table: np.ndarray
+    n_comp: int
+
+    @property
+    def n_mm(self) -> int:
+        return self.n_comp * self.n_comp
+
+
+def force_table(params: Params, setup: int, x_lo_m: float, x_hi_m: float) -> ForceTable:
+    """Tabulate the unit-source force terms of ``setup`` over ``[x_lo_m, x_hi_m]``."""
+    mags = magnet_layout(params, setup)
+    n = int(math.ceil((x_hi_m - x_lo_m) / GRID_STEP_M)) + 2
+    x = x_lo_m + GRID_STEP_M * np.arange(n)
+    pts = np.column_stack([x, np.zeros(n), np.zeros(n)])
+    unit = MarbleMaterial(chi=1.0, demagnetisation=False)  # chi_eff = 1: F = (V / mu0) J B
+    fields = []
+    for mag in mags:
+        for e in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
+            B, J = dipole_field_and_gradient(pts, mag.position_m[None], np.array([e]))
+            fields.append((B, J))
+    coil = UniformCoil(1.0, 1.0)
+    b_coil = coil.field(pts)  # (0, 0, 1) T: its gradient is zero, so it never appears as J
+    vol = np.full(n, MU0)
+    cols = []
+    for _, Jp in fields:
+        for Bq, _ in fields:
+            cols.append(marble_force(Bq, Jp, vol, unit)[:, 0])
+    for _, Jp in fields:
+        cols.append(marble_force(b_coil, Jp, vol, unit)[:, 0])
+    return ForceTable(float(x[0]), GRID_STEP_M, np.column_stack(cols), len(fields))
+
+
+def source_weights(params: Params, setup: int, current_a: np.ndarray, angles_deg: np.ndarray):
+    """Per-sample weights of the table terms for actuator values, moment scale left out.
+
+    ``current_a`` shape (...,), ``angles_deg`` shape (..., n_magnets). Returns ``w_mm`` (...,
+    n_comp^2) and ``w_mc`` (..., n_comp) so that ``F_x = chi_eff V / mu0 (M^2 w_mm . G_mm +
+    M k w_mc . G_mc)`` with ``M = magnets.moment_a_m2`` and ``k = coil.k_t_per_a``.
+    """
+    mags = magnet_layout(params, setup)
+    rel = [m.moment_a_m2 / params.magnets.moment_a_m2 for m in mags]
+    comps = []
+    for j, r in enumerate(rel):
+        th = np.radians(angles_deg[..., j])
+        comps += [-r * np.sin(th), r * np.cos(th)]  # moment (0, -sin, cos) per unit M
+    a = np.stack(comps, axis=-1)
+    w_mm = (a[..., :, None] * a[..., None, :]).reshape(*a.shape[:-1], -1)
+    w_mc = a * np.asarray(current_a)[..., None]
+    return w_mm, w_mc
+
+
+def actuator_substeps(params: Params, act: np.ndarray, cmd: np.ndarray, n_sub: int):
+    """Actual actuator values at the start of each physics step of each tick.
+
+    Re-anchored at every tick to the logged values ``act[k]``, moving towards ``cmd[k]`` with
+    :class:`sandbox.world.actuators.Actuators` (the world's one definition). Returns current
+    (n_ticks, n_sub) in A and angles (n_ticks, n_sub, n_magnets) in deg.
+    """
+    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.world.actuators import Actuators
+
+    n, nm = act.shape[0], act.shape[1] - 1
+    dt = params.sim.dt_s
+    a = Actuators(params, nm)
+    cur = np.empty((n, n_sub))
+    ang = np.empty((n, n_sub, nm))
+    for k in range(n):
+        a.current_a = float(act[k, 0])
+        a.angles_deg = [float(v) for v in act[k, 1:]]
+        a.command(ActuatorCommand(float(cmd[k, 0]), tuple(float(v) for v in cmd[k, 1:])))
+        for j in range(n_sub):
+            cur[k, j] = a.current_a
+            ang[k, j] = a.angles_deg
+            a.advance(dt)
+    return cur, ang
+
+
+# ----------------------------------------------------------------------------- plant scalars
+
+ACTUATOR_KEYS = (
+    "coil.inductance_h",
+    "coil.resistance_ohm",
+    "coil.slew_a_per_s",
+    "coil.max_current_a",
+    "magnets.servo_rate_deg_s",
+)
+GEOMETRY_KEYS = ("magnets.distance_m",)
+SCALAR_KEYS = (
+    "marble.beta",
+    "marble.viscosity_pa_s",
+    "marble.volume_m3",
+    "marble.density_kg_m3",
+    "marble.chi",
+    "magnets.moment_a_m2",
+    "coil.k_t_per_a",
+)
+LATENCY_KEY = "camera.latency_frames"
+PLANT_KEYS = SCALAR_KEYS + ACTUATOR_KEYS + GEOMETRY_KEYS
+
+
+@dataclass(frozen=True)
+class PlantScalars:
+    """The numbers the replay needs from a parameter tree (SI)."""
+
+    mass_kg: float
+    drag_n_s_per_m: float
+    mm_scale: float  # chi_eff V M^2 / mu0, N per table unit
+    mc_scale: float  # chi_eff V M k / mu0
+
+    @staticmethod
+    def of(params: Params) -> PlantScalars:
+        mk = params.marble
+        cv = mk.chi_eff * mk.volume_m3 / MU0
+        m = params.magnets.moment_a_m2
+        return PlantScalars(
+            mk.mass_kg, mk.drag_n_s_per_m, cv * m * m, cv * m * params.coil.k_t_per_a
+        )
+
+
+def check_supported(params: Params) -> None:
+    """ConfigError if the plant model is one the replay does not cover."""
+    bad = []
+    if params.coil.model != "uniform":
+        bad.append("coil.model = loops")
+    if params.magnets.model != "dipole":
+        bad.append("magnets.model = cylinder")
+    if params.marble.magnetisation != "linear":
+        bad.append("marble.magnetisation = langevin")
+    if params.disturbance.force_std_n > 0:
+        bad.append("disturbance.force_std_n > 0")
+    if bad:
+        raise ConfigError(
+            "fit: the replay covers point-dipole magnets, the uniform coil and the linear law "
+            f"without disturbance; this run has {', '.join(bad)}"
+        )
+
+
+# ----------------------------------------------------------------------------- integration
+
+
+@dataclass
+class Variant:
+    """One parameter tree being replayed (the nominal or a perturbed one)."""
+
+    params: Params
+    scalars: PlantScalars
+    table: ForceTable
+    w_mm: np.ndarray  # (n_ticks, n_sub, n_comp^2)
+    w_mc: np.ndarray  # (n_ticks, n_sub, n_comp)
+
+
+class Replayer:
+    """Builds the tables of a run once and integrates segments for many parameter trees.
+
+    Parameters
+    ----------
+    run : RunData
+    """
+
+    def __init__(self, run: RunData):
+        self.run = run
+        p = run.params
+        check_supported(p)
+        self.dt_s = float(p.sim.dt_s)
+        self.n_sub = int(round(run.period_s / self.dt_s))
+        if not math.isclose(self.n_sub * self.dt_s, run.period_s, rel_tol=1e-9):
+            raise ConfigError(
+                f"fit: the control period {run.period_s:.6g} s is not a whole number of "
+                f"physics steps sim.dt_s = {self.dt_s:.6g} s"
+            )
+        xm = run.x_meas_m[np.isfinite(run.x_meas_m)]
+        if xm.size == 0:
+            raise ConfigError(f"fit: {run.path / 'log.csv'} has no measured positions")
+        lim = p.channel.half_length_m
+        self.x_lo = max(float(xm.min()) - GRID_MARGIN_M, -lim)
+        self.x_hi = min(float(xm.max()) + GRID_MARGIN_M, lim)
+        self._tables: dict[tuple, ForceTable] = {}
+        self._acts: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def variant(self, params: Params) -> Variant:
+        """Tables and weights for ``params`` (cached by geometry and actuator keys)."""
+        gkey = (params.magnets.distance_m,)
+        if gkey not in self._tables:
+            self._tables[gkey] = force_table(params, self.run.setup, self.x_lo, self.x_hi)
+        akey = tuple(_get(params, k) for k in ACTUATOR_KEYS) + gkey
+        if akey not in self._acts:
+            cur, ang = actuator_substeps(params, self.run.act, self.run.cmd, self.n_sub)
+            self._acts[akey] = source_weights(params, self.run.setup, cur, ang)
+        w_mm, w_mc = self._acts[akey]
+        return Variant(params, PlantScalars.of(params), self._tables[gkey], w_mm, w_mc)
+
+    def integrate(
+        self,
+        variants: list[Variant],
+        starts: np.ndarray,
+        n_ticks: int,
+        x0: np.ndarray,
+        v0: np.ndarray,
+    ) -> np.ndarray:
+        """Positions at the tick times of segments, for every variant at once.
+
+        Parameters
+        ----------
+        variants : list of Variant, length V
+        starts : numpy.ndarray of int, shape (S,)
+            First tick of each segment.
+        n_ticks : int
+            Ticks per segment (all segments the same length).
+        x0, v0 : numpy.ndarray, shape (V, S)
+            State at each segment's first tick, m and m/s.
+
+        Returns
+        -------
+        numpy.ndarray, shape (V, S, n_ticks)
+            Position at ticks ``starts[s] + 0 .. n_ticks - 1`` in m (index 0 is ``x0``).
+        """
+        V, S = x0.shape
+        dt, half = self.dt_s, 0.5 * self.dt_s
+        mass = np.array([v.scalars.mass_kg for v in variants])[:, None]
+        c = np.array([v.scalars.drag_n_s_per_m for v in variants])[:, None]
+        s_mm = np.array([v.scalars.mm_scale for v in variants])[:, None]
+        s_mc = np.array([v.scalars.mc_scale for v in variants])[:, None]
+        kdt = c / mass * dt
+        decay = np.exp(-kdt)
+        meanfac = -np.expm1(-kdt) / kdt
+        tabs = {id(v.table): v.table for v in variants}
+        same_table = len(tabs) == 1
+        t0 = variants[0].table
+        nmm = t0.n_mm
+        same_w = all(v.w_mm is variants[0].w_mm for v in variants)
+        if same_table:
+            T = t0.table[None]
+            tix = np.zeros((V, 1), int)
+        else:
+            T = np.stack([v.table.table for v in variants])
+            tix = np.arange(V)[:, None]
+        if same_w:
+            Wmm = variants[0].w_mm[None]
+            Wmc = variants[0].w_mc[None]
+        else:
+            Wmm = np.stack([v.w_mm for v in variants])
+            Wmc = np.stack([v.w_mc for v in variants])
+        g0, h = t0.x0_m, t0.step_m
+        gmax = T.shape[1] - 2
+        x = x0.astype(float).copy()
+        v = v0.astype(float).copy()
+        out = np.empty((V, S, n_ticks))
+        starts = np.asarray(starts, int)
+        for k in range(n_ticks):
+            out[:, :, k] = x
+            if k == n_ticks - 1:
+                break
+            ticks = starts + k
+            wmm_k = Wmm[:, ticks]  # (1|V, S, n_sub, nmm)
+            wmc_k = Wmc[:, ticks]
+            for j in range(self.n_sub):
+                u = (x + v * half - g0) / h
+                i = np.clip(np.floor(u).astype(int), 0, gmax)
+                f = (u - i)[..., None]
+                a = T[tix, i]
+                g = a + f * (T[tix, i + 1] - a)
+                F = s_mm * np.einsum(
+                    "vst,vst->vs", g[..., :nmm], np.broadcast_to(wmm_k[:, :, j], (V, S, nmm))
+                ) + s_mc * np.einsum(
+                    "vst,vst->vs",
+                    g[..., nmm:],
+                    np.broadcast_to(wmc_k[:, :, j], (V, S, g.shape[-1] - nmm)),
+                )
+                vinf = F / c
+                d = v - vinf
+                x = x + dt * (vinf + d * meanfac)
+                v = vinf + d * decay
+        return out
+
+
+def _get(params: Params, key: str) -> Any:
+    b, _, f = key.partition(".")
+    return getattr(getattr(params, b), f)
+
+
+def with_values(params: Params, values: dict[str, Any]) -> Params:
+    """``override`` for already-typed values (the fit's trial parameters)."""
+    return override(params, values)
