@@ -98,13 +98,31 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     module = get(args.scenario)
     grids = [parse_grid(g) for g in args.grid]
     samples = [parse_sample(s) for s in args.sample]
-    if not grids and not samples and args.seeds == 1:
+    post = None
+    if args.sample_from_fit:  # plant values drawn from a fit's estimate and covariance
+        from sandbox.identify.posterior import load_fit
+
+        if samples:
+            raise ConfigError("sweep: give --sample-from-fit or --sample, not both")
+        post = load_fit(args.sample_from_fit)
+    if not grids and not samples and post is None and args.seeds == 1:
         raise ConfigError("sweep: nothing to sweep; give --grid, --sample or --seeds N")
     base = _sets(args)
-    keys = [k for k, _ in grids] + [s.key for s in samples]
+    keys = [k for k, _ in grids] + [s.key for s in samples] + list(post.keys if post else [])
     check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
     _check_base(module, base, args.config, args.duration)
-    runs = build_runs(grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed)
+    if post is not None:
+        from sandbox.identify.posterior import sweep_runs
+
+        n = 10 if args.samples is None else args.samples
+        fixed = {k: v for k, v in post.fixed.items() if k not in post.keys}
+        base = {**fixed, **base}
+        draws = post.draw(n, args.sample_seed, _check_base(module, base, args.config, None))
+        runs = sweep_runs(grids, draws, args.seeds, args.seed_base)
+    else:
+        runs = build_runs(
+            grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed
+        )
     spec = dict(scenario=module.NAME, grid=args.grid, sample=args.sample, samples=args.samples,
                 sample_seed=args.sample_seed, seeds=args.seeds, seed_base=args.seed_base,
                 set=args.set, config=args.config, duration_s=args.duration, n_runs=len(runs))
@@ -187,6 +205,17 @@ def cmd_robust(args: argparse.Namespace) -> int:
     names = _scenarios(args)
     specs = [parse_uncertain(u) for u in args.uncertain]
     base = _sets(args)
+    draws, title = None, None
+    if args.from_fit:  # plant drawn from a fit's estimate and covariance (issue 12)
+        from sandbox.identify.posterior import load_fit
+
+        if specs:
+            raise ConfigError("robust: give --from-fit or --uncertain, not both")
+        post = load_fit(args.from_fit)
+        base = {**post.fixed, **base}  # the controller believes the fitted twin
+        nominal = get(names[0]).default_params()
+        draws = post.draw(args.runs, args.sample_seed, nominal)
+        title = f"plant drawn from the fit {args.from_fit} ({', '.join(post.keys)})"
     for n in names:
         module = get(n)
         check_keys([s.key for s in specs] + list(base), valid_keys(module.default_params()),
@@ -197,7 +226,8 @@ def cmd_robust(args: argparse.Namespace) -> int:
         return robust(names, specs, args.runs, Path(args.out), ex, base=base,
                       duration_s=args.duration, seed_base=args.seed_base,
                       sample_seed=args.sample_seed, run_dirs=args.run_dirs,
-                      resume=args.resume, plot=not args.no_plot, progress=bar)
+                      resume=args.resume, plot=not args.no_plot, progress=bar,
+                      draws=draws, title=title)
 
     res = _run_with_executor(args, "robust", go)
     if not args.quiet:
@@ -280,6 +310,9 @@ def add_sweep_parsers(sub) -> None:
                    help="keep no per-run folder (only results.csv)")
     s.add_argument("--max-runs", type=int, default=None,
                    help="stop after this many new runs (finish later with --resume)")
+    s.add_argument("--sample-from-fit", default=None, metavar="FITTED.toml",
+                   help="draw the fitted keys from a `sandbox fit` estimate and covariance "
+                   "(--samples draws)")
     _add_exec(s)
     s.set_defaults(func=cmd_sweep)
 
@@ -301,6 +334,9 @@ def add_sweep_parsers(sub) -> None:
     s.add_argument("--sample-seed", type=int, default=0, help="seed of the perturbations")
     s.add_argument("--run-dirs", action="store_true", help="keep each run's folder")
     s.add_argument("--no-plot", action="store_true", help="skip robust.png")
+    s.add_argument("--from-fit", default=None, metavar="FITTED.toml",
+                   help="plant drawn from a `sandbox fit` estimate and covariance; the "
+                   "controller uses the estimate")
     _add_exec(s)
     s.set_defaults(func=cmd_robust)
 

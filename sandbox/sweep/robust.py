@@ -308,8 +308,13 @@ def robust(
     resume: bool = False,
     plot: bool = True,
     progress: Callable[[int, int, int, int], None] | None = None,
+    draws: Sequence[dict[str, Any]] | None = None,
+    title: str | None = None,
 ) -> dict[str, Any]:
     """Run the Monte Carlo on every scenario with the same perturbations; write the reports.
+
+    ``draws`` (e.g. from a fit's estimate and covariance, ``--from-fit``) are used as the
+    perturbations instead of drawing from ``specs``.
 
     Returns ``{"summary": [...], "rows": [...], "files": [...]}``.
     """
@@ -317,10 +322,11 @@ def robust(
     from sandbox.sweep.spec import check_keys
     from sandbox.tasks import get
 
-    if not specs:
+    if not specs and draws is None:
         raise ConfigError("robust: give at least one --uncertain KEY=SPEC (e.g. beta=20%)")
     out = Path(out_dir)
-    keys = [s.key for s in specs]
+    keys = [s.key for s in specs] if draws is None else list(draws[0]) if draws else []
+    given = draws
     draws = None
     for name in scenarios:
         module = get(name)
@@ -328,6 +334,9 @@ def robust(
         check_keys(keys + list(base or {}), valid_keys(nominal), "robust")
         if base:
             nominal = override(nominal, base)
+        if given is not None:
+            draws = list(given)
+            continue
         d = draw_perturbations(nominal, specs, n_runs, sample_seed)
         draws = d if draws is None else draws  # the first scenario's nominal sets the draws
     draws = draws or []
@@ -357,9 +366,9 @@ def robust(
         w.writeheader()
         w.writerows(summary)
     files.append(p)
-    unc = ", ".join(f"{s.key} {_describe(s)}" for s in specs)
+    unc = title or ", ".join(f"{s.key} {_describe(s)}" for s in specs)
     p = out / "robust.md"
-    p.write_text(markdown(summary, f"Robustness: {n_runs} runs, {unc}"))
+    p.write_text(markdown(summary, f"Robustness: {len(draws)} runs, {unc}"))
     files.append(p)
     if plot:
         files.append(plot_robust(res.rows, scenarios, out / "robust.png"))

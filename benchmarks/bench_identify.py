@@ -1,0 +1,138 @@
+"""``python -m benchmarks.bench_identify [--seeds 20] [--setup 1] [--out DIR]``: the fit's figures.
+
+For each seed: one 60 s ``identify`` run whose world has planted plant values (the controller
+and ``params.json`` keep the nominal ones, as on a rig), then ``fit`` of
+beta, chi, moment, k and latency from the nominal base. Reports per identifiable quantity the
+error against the planted value and whether the 95 % interval covers it, whether the latency
+came out exact, the fit's wall time, and the replay error on a held-out run (the next seed's
+run) with nominal and fitted parameters. Writes ``DIR/identify.json`` and ``DIR/identify.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+from sandbox.identify.fit import combinations, fit_runs, replay_error, resolve_fit_keys
+from sandbox.identify.replay import load_run
+from sandbox.params import override
+from sandbox.tasks import identify
+from sandbox.tasks.runner import run_scenario
+
+PLANTED = {
+    "marble.beta": 1.7,
+    "marble.chi": 2.1,
+    "magnets.moment_a_m2": 3.0,
+    "coil.k_t_per_a": 1.9e-3,
+    "camera.latency_frames": 2,
+}
+FIT = "beta,chi,moment,k,latency"
+
+
+def record(out: Path, setup: int, seed: int, duration_s: float = 60.0) -> Path:
+    """One identify run: nominal controller, planted world."""
+    nom = override(
+        identify.default_params(),
+        {"task.setup": setup, "sim.seed": seed, "task.duration_s": duration_s},
+    )
+    run_scenario(identify, nom, out, plant=identify.make_world(override(nom, PLANTED)), plots=False)
+    return out
+
+
+def one(tmp: Path, setup: int, seed: int) -> dict:
+    a = record(tmp / f"s{seed}", setup, seed)
+    b = record(tmp / f"h{seed}", setup, seed + 1000)
+    run = load_run(a)
+    keys, lat = resolve_fit_keys(FIT, run.params)
+    t0 = time.perf_counter()
+    res = fit_runs([run], run.params, keys, lat)
+    wall = time.perf_counter() - t0
+    truth = combinations(override(run.params, PLANTED))
+    row = {"seed": seed, "wall_s": wall, "latency": res.latency_frames,
+           "latency_exact": res.latency_frames == PLANTED["camera.latency_frames"]}
+    for name, c in res.combos.items():
+        row[f"{name}_err_pct"] = (c["value"] / truth[name] - 1.0) * 100.0
+        row[f"{name}_rel_se_pct"] = c["se"] / c["value"] * 100.0
+        row[f"{name}_covered"] = bool(c["lo95"] <= truth[name] <= c["hi95"])
+    lo, hi = res.ci95["marble.beta"]
+    row["beta_err_pct"] = (res.estimate["marble.beta"] / PLANTED["marble.beta"] - 1) * 100
+    row["beta_covered"] = bool(lo <= PLANTED["marble.beta"] <= hi)
+    held = load_run(b)
+    fit_p = override(held.params, {**res.estimate, "camera.latency_frames": res.latency_frames})
+    held_fit = load_run(b, {**res.estimate, "camera.latency_frames": res.latency_frames})
+    e_nom = replay_error(held, held.params)["rms_m"]
+    e_fit = replay_error(held_fit, fit_p)["rms_m"]
+    row.update(replay_nominal_mm=e_nom * 1e3, replay_fitted_mm=e_fit * 1e3, ratio=e_nom / e_fit)
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    n = len(rows)
+    out = {"n": n, "latency_exact": sum(r["latency_exact"] for r in rows)}
+    for name in ("drag_rate_1_s", "self_force", "coil_force"):
+        errs = [abs(r[f"{name}_err_pct"]) for r in rows]
+        out[name] = {
+            "max_abs_err_pct": max(errs),
+            "median_abs_err_pct": sorted(errs)[n // 2],
+            "within_3pct": sum(e <= 3.0 for e in errs),
+            "covered": sum(r[f"{name}_covered"] for r in rows),
+        }
+    out["beta_covered"] = sum(r["beta_covered"] for r in rows)
+    out["wall_s_max"] = max(r["wall_s"] for r in rows)
+    out["wall_s_median"] = sorted(r["wall_s"] for r in rows)[n // 2]
+    out["ratio_min"] = min(r["ratio"] for r in rows)
+    out["ratio_median"] = sorted(r["ratio"] for r in rows)[n // 2]
+    return out
+
+
+def markdown(s: dict, setup: int) -> str:
+    n = s["n"]
+    lines = [
+        f"Setup {setup}, {n} seeds, planted {PLANTED}, fit `{FIT}` from the nominal base.",
+        "",
+        "| quantity | max abs error | median | within 3 % | 95 % interval covers |",
+        "|---|---|---|---|---|",
+    ]
+    for name in ("drag_rate_1_s", "self_force", "coil_force"):
+        q = s[name]
+        lines.append(
+            f"| {name} | {q['max_abs_err_pct']:.2f} % | {q['median_abs_err_pct']:.2f} % | "
+            f"{q['within_3pct']}/{n} | {q['covered']}/{n} |"
+        )
+    lines += [
+        "",
+        f"latency exact: {s['latency_exact']}/{n}; fit wall time median {s['wall_s_median']:.1f} s,"
+        f" max {s['wall_s_max']:.1f} s; held-out replay error ratio nominal/fitted: median "
+        f"{s['ratio_median']:.1f}x, min {s['ratio_min']:.1f}x",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_identify")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--setup", type=int, default=1, choices=(1, 2, 3))
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    args = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(args.seeds):
+            rows.append(one(Path(tmp), args.setup, seed))
+            print(json.dumps(rows[-1]), flush=True)
+    s = summarise(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"identify_setup{args.setup}.json").write_text(
+        json.dumps({"rows": rows, "summary": s}, indent=2)
+    )
+    md = markdown(s, args.setup)
+    (out / f"identify_setup{args.setup}.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
