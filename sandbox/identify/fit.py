@@ -388,9 +388,15 @@ def _covariance(prob: Problem, z: np.ndarray) -> tuple[np.ndarray, float, np.nda
     dof = max(n - len(z), 1)
     s2 = float(r @ r) / dof
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    tol = sv[0] * 1e-12 if sv.size else 0.0
+    tol = sv[0] * 1e-9 if sv.size else 0.0
     inv = np.where(sv > tol, 1.0 / np.maximum(sv, tol) ** 2, 0.0)
     cov = (Vt.T * inv) @ Vt * s2
+    # a direction the data do not see at all has no finite variance: say so, not 0
+    null = Vt[sv <= tol]
+    for i in range(prob_keys := len(prob.keys)):
+        if null.size and np.any(np.abs(null[:, i]) > 1e-3):
+            cov[i, :prob_keys] = cov[:prob_keys, i] = np.nan
+            cov[i, i] = np.inf
     return cov, s2, r
 
 
@@ -470,6 +476,11 @@ def fit_runs(
                 f"{k} = {est[k]:.6g} is at its bound [{math.exp(lo_b[i]):.6g}, "
                 f"{math.exp(hi_b[i]):.6g}]: the estimate is not interior and its interval is "
                 "not meaningful (a model error, or a base value far off)"
+            )
+        elif not math.isfinite(se_log[i]):
+            warnings.append(
+                f"{k} is not excited by these runs at all (the residuals do not depend on it): "
+                "its estimate is the start value and has no interval"
             )
         elif se_log[i] > REL_SE_WARN:
             warnings.append(

@@ -397,9 +397,13 @@ class Replayer:
         """Tables and weights for ``params`` (cached by geometry and actuator keys)."""
         gkey = (params.magnets.distance_m,)
         if gkey not in self._tables:
+            if len(self._tables) > 64:
+                self._tables.clear()
             self._tables[gkey] = force_table(params, self.run.setup, self.x_lo, self.x_hi)
         akey = tuple(_get(params, k) for k in ACTUATOR_KEYS) + gkey
         if akey not in self._acts:
+            if len(self._acts) > 64:  # fitting an actuator key makes a new entry per trial
+                self._acts.clear()
             cur, ang = actuator_substeps(params, self.run.act, self.run.cmd, self.n_sub)
             self._acts[akey] = source_weights(params, self.run.setup, cur, ang)
         w_mm, w_mc = self._acts[akey]

@@ -205,3 +205,17 @@ def test_bad_input_is_one_line_exit_2(runs, tmp_path, capsys, make, args, needle
     assert rc == 2
     assert needle in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_warnings_for_an_unexcited_key_and_an_estimate_at_its_bound(runs):
+    run = load_run(runs["s1b"])
+    base = override(run.params, {"camera.latency_frames": 2})
+    # Setup 1's magnet never turns: the servo rate does not enter the residuals at all
+    res = fit_runs([run], base, ["marble.beta", "magnets.servo_rate_deg_s"], False)
+    assert math.isinf(res.se["magnets.servo_rate_deg_s"])
+    assert any("not excited by these runs at all" in w for w in res.warnings)
+    assert math.isfinite(res.se["marble.beta"])
+    # a base value 40x too small: the bound (base x 20) stops the estimate
+    low = override(base, {"marble.beta": 1.7 / 40})
+    res = fit_runs([run], low, list(PLANT), False)
+    assert any("marble.beta" in w and "at its bound" in w for w in res.warnings)
