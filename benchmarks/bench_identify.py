@@ -51,8 +51,12 @@ def one(tmp: Path, setup: int, seed: int) -> dict:
     res = fit_runs([run], run.params, keys, lat)
     wall = time.perf_counter() - t0
     truth = combinations(override(run.params, PLANTED))
-    row = {"seed": seed, "wall_s": wall, "latency": res.latency_frames,
-           "latency_exact": res.latency_frames == PLANTED["camera.latency_frames"]}
+    row = {
+        "seed": seed,
+        "wall_s": wall,
+        "latency": res.latency_frames,
+        "latency_exact": res.latency_frames == PLANTED["camera.latency_frames"],
+    }
     for name, c in res.combos.items():
         row[f"{name}_err_pct"] = (c["value"] / truth[name] - 1.0) * 100.0
         row[f"{name}_rel_se_pct"] = c["se"] / c["value"] * 100.0

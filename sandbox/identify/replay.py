@@ -160,7 +160,8 @@ def load_run(run_dir: str | Path, base: dict[str, Any] | None = None) -> RunData
     cols = set(rows[0])
     nm = n_magnets(setup)
     need = ["t_s", "x0_meas_m", "act_coil_current_a", "cmd_coil_current_a"]
-    need += [f"act_magnet{k + 1}_angle_deg" for k in range(nm)]
+    if setup != 1:  # Setup 1's fixed magnet may have no angle column (the rig has no servo)
+        need += [f"act_magnet{k + 1}_angle_deg" for k in range(nm)]
     missing = [c for c in need if c not in cols]
     extra_mag = f"act_magnet{nm + 1}_angle_deg" in cols
     if missing or extra_mag or "x1_meas_m" in cols:
@@ -180,7 +181,12 @@ def load_run(run_dir: str | Path, base: dict[str, Any] | None = None) -> RunData
             )
     act = np.column_stack(
         [_col(rows, "act_coil_current_a")]
-        + [_col(rows, f"act_magnet{k + 1}_angle_deg") for k in range(nm)]
+        + [
+            _col(rows, f"act_magnet{k + 1}_angle_deg")
+            if f"act_magnet{k + 1}_angle_deg" in cols
+            else np.zeros(len(rows))  # the fixed magnet at its rest angle, 0 deg
+            for k in range(nm)
+        ]
     )
     # a command without angles (Setup 1's fixed magnet) keeps them where they are
     cmd = np.column_stack(

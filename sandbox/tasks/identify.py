@@ -33,8 +33,8 @@ told apart from one run: drag, and the two force scales.
   frame of delay is a phase of 0.14 rad at 4.2 rad/s, which drag and inertia cannot mimic at
   all four frequencies at once.
 
-Safe region: the centre ``task.center_m`` (default 0) and the summed amplitudes (18.1 mm in
-Setup 1, times 0.7 in Setup 2 and 0.4 in Setup 3) keep the marble at least 7 cm from the
+Safe region: the centre ``task.center_m`` (default 0) and the summed amplitudes (18.1 mm
+times 0.7 in Setups 1 and 2, times 0.4 in Setup 3) keep the marble at least 7 cm from the
 magnets, outside the crossover distance (4.5 cm at 2 A for the default magnet). With the
 default plant a few % of the ticks touch an actuator limit (``saturated_fraction`` in
 ``metrics.json``); the fit replays the applied values, so saturation costs excitation, not
@@ -58,9 +58,11 @@ NAME = "identify"
 DESCRIPTION = "system identification: closed-loop multi-sine of x_d in a safe region, 60 s"
 
 SAFE_MARGIN_M = 0.07  # closest approach to any magnet centre the design allows, m
-# Setups 2 and 3 have less force in the middle of the channel (repulsion only in Setup 3):
-# smaller amplitudes keep their actuators off the limits most of the time
-SETUP_SCALE = {1: 1.0, 2: 0.7, 3: 0.4}
+# Setup 1: 0.7 keeps the coil's I^2 t within the rig firmware's thermal budget (1.2 A
+# continuous + 4 A^2 s; 1.0 trips it after about 12 s with beta = 1.7). Setups 2 and 3 have
+# less force in the middle of the channel (repulsion only in Setup 3): smaller amplitudes keep
+# their actuators off the limits most of the time.
+SETUP_SCALE = {1: 0.7, 2: 0.7, 3: 0.4}
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,13 @@ class TaskParams(Block):
     duration_s: float = p(60.0, "s", "run length", "issue 12: one 60 s run", 0.0, 1e5, True)
     center_m: float = p(0.0, "m", "centre of the excitation", "workspace centre", -0.03, 0.03)
     scale: float = p(
-        1.0, "1", "multiplier on every amplitude", "1: 12 + 4 + 1.5 mm", 0.0, 2.0, True
+        1.0,
+        "1",
+        "multiplier on every amplitude",
+        "1: 12 + 4 + 1.5 + 0.6 mm times the setup's factor (SETUP_SCALE)",
+        0.0,
+        2.0,
+        True,
     )
     amp1_m: float = p(0.012, "m", "amplitude of the slow component", "chosen", 0.0, 0.03)
     period1_s: float = p(30.0, "s", "period of the slow component", "chosen", 0.1, 1e4)
