@@ -132,6 +132,7 @@ def report_dict(res, validation: dict[str, Any]) -> dict[str, Any]:
         "correlation": np.asarray(res.corr).tolist(),
         "latency_frames": res.latency_frames,
         "latency_fitted": res.latency_fitted,
+        "latency_fraction_frames": res.latency_fraction,
         "latency_profile_cost": {str(k): v for k, v in sorted(res.latency_profile.items())},
         "identifiable_combinations": res.combos,
         "residual_rms_m": res.residual_rms_m,
@@ -163,6 +164,9 @@ def print_report(res, validation: dict[str, Any], out=sys.stdout) -> None:
     for k in res.pinned:
         print(f"{k:<{w}}  {res.base[k]:>11.5g} {'(held)':>11}", file=out)
     lat = "profiled" if res.latency_fitted else "base"
+    if res.latency_fraction is not None:
+        tot = res.latency_frames + res.latency_fraction
+        lat += f", with a fraction: {tot:.2f} frames in all"
     prof = ", ".join(f"{k}: {v:.1f}" for k, v in sorted(res.latency_profile.items()))
     print(f"{'camera.latency_frames':<{w}}  {res.latency_frames} ({lat}; cost {prof})", file=out)
     if res.combos:

@@ -209,10 +209,15 @@ class Problem:
         latency: int,
         max_latency: int,
         reps: list[Replayer] | None = None,
+        frac: bool = False,
     ):
         self.base = base
         self.keys = keys
         self.latency = latency
+        # fractional latency: one more unknown, the delay beyond ``latency`` frames in frames
+        # (-0.5 .. 0.5), last in the parameter vector; for a rig whose frames do not arrive on
+        # the tick grid
+        self.frac = frac
         self.segs: list[_RunSeg] = []
         for i, run in enumerate(runs):
             rep = reps[i] if reps is not None else Replayer(run)
@@ -226,7 +231,7 @@ class Problem:
                 )
             starts = 1 + n_tick * np.arange(n_seg)
             self.segs.append(_RunSeg(run, rep, starts, n_tick))
-        self.n_states = sum(2 * len(s.starts) for s in self.segs)
+        self.n_states = sum(2 * len(s.starts) for s in self.segs) + (1 if frac else 0)
         self.sigma = max(base.camera.noise_std_m, base.camera.pixel_size_m / math.sqrt(12), 1e-5)
         self.weights = [np.ones(len(s.starts)) for s in self.segs]
         self.anchor: int | None = None  # only the first ``anchor`` ticks count (validation)
@@ -261,6 +266,8 @@ class Problem:
                     out += [c[2] * 1e3, c[1] * 1e3]
                 else:
                     out += [float(np.nanmean(row)) * 1e3 if np.isfinite(row).any() else 0.0, 0.0]
+        if self.frac:
+            out.append(0.0)
         return np.array(out)
 
     # ---- residuals and Jacobian
@@ -285,9 +292,20 @@ class Problem:
             V0 = np.repeat(v0[None], V, 0)
             X0[P + 1] += STATE_STEP_M
             V0[P + 2] += STATE_STEP_M_S
-            pred = s.rep.integrate(variants, s.starts, s.n_ticks, X0, V0)
             y = self.meas(s)
             ok = np.isfinite(y)
+            if self.frac:
+                f = float(z[-1])
+                xs, vs = s.rep.integrate(variants, s.starts, s.n_ticks, X0, V0, substeps=True)
+                ns = s.rep.n_sub
+                pos = np.clip((np.arange(s.n_ticks) - f) * ns, 0, xs.shape[-1] - 1)
+                lo = np.minimum(np.floor(pos).astype(int), xs.shape[-1] - 2)
+                wf = pos - lo
+                pred = xs[..., lo] * (1 - wf) + xs[..., lo + 1] * wf
+                dpred_df = -(vs[0][..., lo] * (1 - wf) + vs[0][..., lo + 1] * wf) * s.run.period_s
+                ok[:, 0] = ok[:, -1] = False  # the delayed sample may lie outside the segment
+            else:
+                pred = s.rep.integrate(variants, s.starts, s.n_ticks, X0, V0)
             if self.anchor is not None:
                 ok[:, self.anchor :] = False
             sw = np.sqrt(w)[:, None] * ok / self.sigma
@@ -303,6 +321,8 @@ class Problem:
             for k in range(S):
                 J[rows[k], off + 2 * k] = jx[k]
                 J[rows[k], off + 2 * k + 1] = jv[k]
+            if self.frac:
+                J[:, -1] = (dpred_df * sw).ravel()
             res_parts.append(r.ravel())
             jac_rows.append(J)
             off += 2 * S
@@ -320,6 +340,8 @@ class Problem:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo = [(_bounds(self.base, k))[0] for k in self.keys] + [-np.inf] * self.n_states
         hi = [(_bounds(self.base, k))[1] for k in self.keys] + [np.inf] * self.n_states
+        if self.frac:
+            lo[-1], hi[-1] = -0.5, 0.5
         return np.array(lo), np.array(hi)
 
     def solve(self, z0: np.ndarray | None = None, max_nfev: int = 100):
@@ -369,6 +391,7 @@ class FitResult:
     latency_frames: int
     latency_profile: dict[int, float]
     latency_fitted: bool
+    latency_fraction: float | None
     combos: dict[str, dict[str, float]]
     residual_rms_m: float
     sigma_m: float
@@ -410,6 +433,7 @@ def fit_runs(
     latency_range: tuple[int, int] | None = None,
     bootstrap: int = 0,
     seed: int = 0,
+    fractional_latency: bool | None = None,
     clock=time.perf_counter,
 ) -> FitResult:
     """Fit ``keys`` (and the latency when ``fit_latency``) to ``runs``; see the module doc."""
@@ -432,11 +456,13 @@ def fit_runs(
         cands = [L0]
     max_l = max(cands)
     reps = [Replayer(r) for r in runs]
+    if fractional_latency is None:  # a rig's frames do not arrive on the tick grid
+        fractional_latency = fit_latency and any(r.from_rig for r in runs)
     profile: dict[int, float] = {}
     best = None
     z_prev = None
     for L in sorted(cands, key=lambda v: abs(v - L0)):
-        prob = Problem(runs, base, fitted, segment_s, L, max_l, reps)
+        prob = Problem(runs, base, fitted, segment_s, L, max_l, reps, fractional_latency)
         sol = prob.solve(z_prev)
         profile[L] = float(2.0 * sol.cost)
         if best is None or sol.cost < best[1].cost:
@@ -528,6 +554,7 @@ def fit_runs(
         latency_frames=L,
         latency_profile=profile,
         latency_fitted=fit_latency,
+        latency_fraction=float(z[-1]) if prob.frac else None,
         combos=combos,
         residual_rms_m=rms,
         sigma_m=math.sqrt(s2) * prob.sigma,

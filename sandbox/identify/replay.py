@@ -110,6 +110,11 @@ class RunData:
         return 1.0 / self.params.camera.fps
 
     @property
+    def from_rig(self) -> bool:
+        """True when the log has no true positions (a rig, or the emulator through the rig)."""
+        return not bool(np.isfinite(self.x_true_m).any())
+
+    @property
     def duration_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0]) if len(self.t_s) > 1 else 0.0
 
@@ -422,7 +427,8 @@ class Replayer:
         n_ticks: int,
         x0: np.ndarray,
         v0: np.ndarray,
-    ) -> np.ndarray:
+        substeps: bool = False,
+    ):
         """Positions at the tick times of segments, for every variant at once.
 
         Parameters
@@ -435,10 +441,15 @@ class Replayer:
         x0, v0 : numpy.ndarray, shape (V, S)
             State at each segment's first tick, m and m/s.
 
+        substeps : bool
+            Also return position and velocity at every physics step.
+
         Returns
         -------
         numpy.ndarray, shape (V, S, n_ticks)
             Position at ticks ``starts[s] + 0 .. n_ticks - 1`` in m (index 0 is ``x0``).
+            With ``substeps``: ``(x, v)``, each (V, S, (n_ticks - 1) * n_sub + 1), at the
+            start of every physics step (m, m/s).
         """
         V, S = x0.shape
         dt, half = self.dt_s, 0.5 * self.dt_s
@@ -471,15 +482,22 @@ class Replayer:
         x = x0.astype(float).copy()
         v = v0.astype(float).copy()
         out = np.empty((V, S, n_ticks))
+        n_all = (n_ticks - 1) * self.n_sub + 1
+        xs = np.empty((V, S, n_all)) if substeps else None
+        vs = np.empty((V, S, n_all)) if substeps else None
         starts = np.asarray(starts, int)
         for k in range(n_ticks):
             out[:, :, k] = x
             if k == n_ticks - 1:
+                if substeps:
+                    xs[:, :, -1], vs[:, :, -1] = x, v
                 break
             ticks = starts + k
             wmm_k = Wmm[:, ticks]  # (1|V, S, n_sub, nmm)
             wmc_k = Wmc[:, ticks]
             for j in range(self.n_sub):
+                if substeps:
+                    xs[:, :, k * self.n_sub + j], vs[:, :, k * self.n_sub + j] = x, v
                 u = (x + v * half - g0) / h
                 i = np.clip(np.floor(u).astype(int), 0, gmax)
                 f = (u - i)[..., None]
@@ -496,6 +514,8 @@ class Replayer:
                 d = v - vinf
                 x = x + dt * (vinf + d * meanfac)
                 v = vinf + d * decay
+        if substeps:
+            return xs, vs
         return out
 
 

@@ -219,3 +219,16 @@ def test_warnings_for_an_unexcited_key_and_an_estimate_at_its_bound(runs):
     low = override(base, {"marble.beta": 1.7 / 40})
     res = fit_runs([run], low, list(PLANT), False)
     assert any("marble.beta" in w and "at its bound" in w for w in res.warnings)
+
+
+def test_fractional_latency_finds_a_whole_frame_delay(runs):
+    """The rig's sub-frame delay term: on a simulated run (whole frames) it comes out ~0."""
+    run = load_run(runs["s1"])
+    assert not run.from_rig
+    res = fit_runs(
+        [run], run.params, list(PLANT), True, latency_range=(1, 3), fractional_latency=True
+    )
+    total = res.latency_frames + res.latency_fraction
+    assert total == pytest.approx(2.0, abs=0.2)
+    for k, v in PLANT.items():
+        assert abs(res.estimate[k] - v) < 4 * res.se[k]
