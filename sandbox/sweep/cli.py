@@ -250,6 +250,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     module = get(args.scenario)
     base = _sets(args)
+    if args.config:  # e.g. a fit's fitted.toml: tune in the calibrated twin (issue 12)
+        from sandbox.params import load_file
+
+        base = {**{k: v for k, v in load_file(args.config).items() if not k.startswith("__")},
+                **base}
     _check_base(module, base, None, args.duration)
     keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
     bounds = parse_bounds(args.bounds)
@@ -350,5 +355,7 @@ def add_sweep_parsers(sub) -> None:
     s.add_argument("--seeds", type=int, default=2, help="seeds per evaluation (default 2)")
     s.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI",
                    help="search range (default 1.5 decades around the default)")
+    s.add_argument("--config", help="TOML or JSON parameters applied before --set "
+                   "(e.g. a fit's fitted.toml)")
     _add_exec(s)
     s.set_defaults(func=cmd_tune)
