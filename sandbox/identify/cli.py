@@ -256,7 +256,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     """``sandbox fit``."""
     from sandbox.identify.fit import fit_runs, replay_error, resolve_fit_keys
     from sandbox.identify.replay import load_run
-    from sandbox.params import load_file, override, parse_set
+    from sandbox.params import load_file, parse_set
 
     if args.segment_s <= 0 or not math.isfinite(args.segment_s):
         raise ConfigError(f"--segment-s {args.segment_s!r}: allowed > 0 s")
@@ -287,8 +287,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
     validation: dict[str, Any] = {}
     for d in args.validate:
         held = load_run(d, base)
-        nom_p = held.params
-        fit_p = override(nom_p, {**res.estimate, "camera.latency_frames": res.latency_frames})
         held_fit = load_run(
             d,
             {
@@ -297,8 +295,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                 "camera.latency_frames": res.latency_frames,
             },
         )
-        e_nom = replay_error(held, nom_p, args.segment_s)
-        e_fit = replay_error(held_fit, fit_p, args.segment_s)
+        e_nom = replay_error(held, held.params, args.segment_s)
+        e_fit = replay_error(held_fit, held_fit.params, args.segment_s)
         validation[str(d)] = {
             "nominal": e_nom,
             "fitted": e_fit,

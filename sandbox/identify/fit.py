@@ -51,7 +51,7 @@ from sandbox.identify.replay import (
     RunData,
     _get,
 )
-from sandbox.params import Params, describe, override, valid_keys
+from sandbox.params import Params, override, valid_keys
 
 Z95 = 1.959963984540054
 FD_STEP = 1e-6  # relative step of the finite-difference Jacobian (log parameters)
@@ -182,7 +182,7 @@ class _RunSeg:
 
 
 def _bounds(params: Params, key: str) -> tuple[float, float]:
-    meta = {r["key"]: r for r in describe(params)}
+    """Log bounds: the parameter's allowed range, within a factor 20 of the base value."""
     from dataclasses import fields
 
     b, _, f = key.partition(".")
@@ -193,7 +193,6 @@ def _bounds(params: Params, key: str) -> tuple[float, float]:
     hi_v = v * 20.0 if hi is None else min(float(hi), v * 20.0)
     if lo_v <= 0.0:
         lo_v = v / 20.0
-    _ = meta
     return math.log(lo_v), math.log(hi_v)
 
 
@@ -405,6 +404,11 @@ class FitResult:
     z: np.ndarray | None = None
 
 
+def _exp(x: float) -> float:
+    """exp without overflow (an interval of a barely identified key can be huge)."""
+    return math.exp(x) if x < 700 else math.inf
+
+
 def _covariance(prob: Problem, z: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     r, J = prob._eval(z)
     n = int(np.count_nonzero(r))
@@ -487,8 +491,8 @@ def fit_runs(
     se = {k: est[k] * float(se_log[i]) for i, k in enumerate(fitted)}
     ci = {
         k: (
-            float(math.exp(theta[i] - Z95 * se_log[i])),
-            float(math.exp(theta[i] + Z95 * se_log[i])),
+            float(_exp(theta[i] - Z95 * se_log[i])),
+            float(_exp(theta[i] + Z95 * se_log[i])),
         )
         for i, k in enumerate(fitted)
     }
@@ -533,8 +537,8 @@ def fit_runs(
             combos[name] = {
                 "value": v,
                 "se": v * s_log,
-                "lo95": v * math.exp(-Z95 * s_log),
-                "hi95": v * math.exp(Z95 * s_log),
+                "lo95": v * _exp(-Z95 * s_log),
+                "hi95": v * _exp(Z95 * s_log),
                 "base": true_base[name],
             }
     boot = None
