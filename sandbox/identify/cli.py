@@ -99,7 +99,7 @@ def fitted_toml(res, runs: list[str]) -> str:
     for k in res.pinned:
         b, _, f = k.partition(".")
         blocks.setdefault(b, {})[f] = res.base[k]
-        notes[k] = "held at the base value: not separately identifiable"
+        notes[k] = "held at the base value: not identifiable from these runs"
     b, _, f = "camera.latency_frames".partition(".")
     blocks.setdefault(b, {})[f] = int(res.latency_frames)
     notes["camera.latency_frames"] = "profiled" if res.latency_fitted else "not fitted (base)"

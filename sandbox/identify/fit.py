@@ -462,6 +462,21 @@ def fit_runs(
     reps = [Replayer(r) for r in runs]
     if fractional_latency is None:  # a rig's frames do not arrive on the tick grid
         fractional_latency = fit_latency and any(r.from_rig for r in runs)
+    # a key the residuals do not depend on at all is not fitted (it would only cost time)
+    unseen: list[str] = []
+    if fitted:
+        probe = Problem(runs, base, fitted, segment_s, L0 if L0 <= max_l else max_l, max_l, reps)
+        J = probe.jac(np.concatenate([probe.theta0(), probe.initial_states()]))
+        norms = np.linalg.norm(J[:, : len(fitted)], axis=0)
+        unseen = [
+            k for k, n in zip(fitted, norms, strict=True) if n <= 1e-9 * max(norms.max(), 1e-300)
+        ]
+        if unseen:
+            fitted = [k for k in fitted if k not in unseen]
+            warnings.append(
+                f"{', '.join(unseen)}: not excited by these runs at all (the residuals do not "
+                "depend on it); held at the base value, no interval"
+            )
     profile: dict[int, float] = {}
     best = None
     z_prev = None
@@ -489,6 +504,7 @@ def fit_runs(
     est = {k: float(math.exp(t)) for k, t in zip(fitted, theta, strict=True)}
     se_log = np.sqrt(np.maximum(np.diag(cov_t), 0.0)) if P else np.zeros(0)
     se = {k: est[k] * float(se_log[i]) for i, k in enumerate(fitted)}
+    se.update({k: math.inf for k in unseen})
     ci = {
         k: (
             float(_exp(theta[i] - Z95 * se_log[i])),
@@ -547,7 +563,7 @@ def fit_runs(
     rms = float(math.sqrt(float(r @ r) / max(np.count_nonzero(r), 1))) * prob.sigma
     return FitResult(
         keys=fitted,
-        pinned=pinned,
+        pinned=pinned + unseen,
         estimate=est,
         base={k: float(_get(base, k)) for k in keys},
         se=se,

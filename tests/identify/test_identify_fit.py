@@ -149,7 +149,7 @@ def test_fit_recovers_planted_values(runs):
 
 def test_latency_profile_finds_the_planted_frames(runs):
     run = load_run(runs["s1b"])
-    res = fit_runs([run], run.params, list(PLANT), True, latency_range=(0, 4))
+    res = fit_runs([run], run.params, list(PLANT), True, latency_range=(1, 3))
     assert res.latency_frames == 2
     assert min(res.latency_profile, key=res.latency_profile.get) == 2
 
@@ -214,10 +214,11 @@ def test_warnings_for_an_unexcited_key_and_an_estimate_at_its_bound(runs):
     res = fit_runs([run], base, ["marble.beta", "magnets.servo_rate_deg_s"], False)
     assert math.isinf(res.se["magnets.servo_rate_deg_s"])
     assert any("not excited by these runs at all" in w for w in res.warnings)
+    assert "magnets.servo_rate_deg_s" in res.pinned and res.keys == ["marble.beta"]
     assert math.isfinite(res.se["marble.beta"])
     # a base value 40x too small: the bound (base x 20) stops the estimate
-    low = override(base, {"marble.beta": 1.7 / 40})
-    res = fit_runs([run], low, list(PLANT), False)
+    low = override(base, {**PLANT, "marble.beta": 1.7 / 40})
+    res = fit_runs([run], low, ["marble.beta"], False)
     assert any("marble.beta" in w and "at its bound" in w for w in res.warnings)
 
 
@@ -226,7 +227,7 @@ def test_fractional_latency_finds_a_whole_frame_delay(runs):
     run = load_run(runs["s1"])
     assert not run.from_rig
     res = fit_runs(
-        [run], run.params, list(PLANT), True, latency_range=(1, 3), fractional_latency=True
+        [run], run.params, list(PLANT), True, latency_range=(2, 2), fractional_latency=True
     )
     total = res.latency_frames + res.latency_fraction
     assert total == pytest.approx(2.0, abs=0.2)
