@@ -67,9 +67,15 @@ def one(tmp: Path, setup: int, seed: int) -> dict:
     held = load_run(b)
     fit_p = override(held.params, {**res.estimate, "camera.latency_frames": res.latency_frames})
     held_fit = load_run(b, {**res.estimate, "camera.latency_frames": res.latency_frames})
-    e_nom = replay_error(held, held.params)["rms_m"]
-    e_fit = replay_error(held_fit, fit_p)["rms_m"]
-    row.update(replay_nominal_mm=e_nom * 1e3, replay_fitted_mm=e_fit * 1e3, ratio=e_nom / e_fit)
+    a, b = replay_error(held, held.params), replay_error(held_fit, fit_p)
+    row.update(
+        replay_nominal_mm=a["rms_m"] * 1e3,
+        replay_fitted_mm=b["rms_m"] * 1e3,
+        ratio=a["rms_m"] / b["rms_m"],
+        replay_true_nominal_mm=a["rms_true_m"] * 1e3,
+        replay_true_fitted_mm=b["rms_true_m"] * 1e3,
+        ratio_true=a["rms_true_m"] / b["rms_true_m"],
+    )
     return row
 
 
@@ -87,8 +93,16 @@ def summarise(rows: list[dict]) -> dict:
     out["beta_covered"] = sum(r["beta_covered"] for r in rows)
     out["wall_s_max"] = max(r["wall_s"] for r in rows)
     out["wall_s_median"] = sorted(r["wall_s"] for r in rows)[n // 2]
-    out["ratio_min"] = min(r["ratio"] for r in rows)
-    out["ratio_median"] = sorted(r["ratio"] for r in rows)[n // 2]
+    for key in (
+        "ratio",
+        "ratio_true",
+        "replay_nominal_mm",
+        "replay_fitted_mm",
+        "replay_true_nominal_mm",
+        "replay_true_fitted_mm",
+    ):
+        out[f"{key}_min"] = min(r[key] for r in rows)
+        out[f"{key}_median"] = sorted(r[key] for r in rows)[n // 2]
     return out
 
 
@@ -109,8 +123,15 @@ def markdown(s: dict, setup: int) -> str:
     lines += [
         "",
         f"latency exact: {s['latency_exact']}/{n}; fit wall time median {s['wall_s_median']:.1f} s,"
-        f" max {s['wall_s_max']:.1f} s; held-out replay error ratio nominal/fitted: median "
-        f"{s['ratio_median']:.1f}x, min {s['ratio_min']:.1f}x",
+        f" max {s['wall_s_max']:.1f} s",
+        "",
+        "held-out run (seed + 1000), replay RMS error, median over seeds (ratio min):",
+        f"against the measurements: nominal {s['replay_nominal_mm_median']:.3f} mm, fitted "
+        f"{s['replay_fitted_mm_median']:.3f} mm, ratio {s['ratio_median']:.1f}x "
+        f"(min {s['ratio_min']:.1f}x);",
+        f"against the true positions: nominal {s['replay_true_nominal_mm_median']:.3f} mm, "
+        f"fitted {s['replay_true_fitted_mm_median']:.3f} mm, ratio "
+        f"{s['ratio_true_median']:.1f}x (min {s['ratio_true_min']:.1f}x)",
     ]
     return "\n".join(lines) + "\n"
 

@@ -191,11 +191,17 @@ def print_report(res, validation: dict[str, Any], out=sys.stdout) -> None:
                 f"  {k:<{w}} se {res.bootstrap['se'][k]:.3g}, 95 % [{lo:.5g}, {hi:.5g}]", file=out
             )
     for name, v in validation.items():
-        print(
-            f"validation {name}: replay RMS nominal {v['nominal']['rms_m'] * 1e3:.3f} mm, "
-            f"fitted {v['fitted']['rms_m'] * 1e3:.3f} mm ({v['ratio']:.1f}x)",
-            file=out,
+        txt = (
+            f"validation {name}: replay RMS against the measurements: nominal "
+            f"{v['nominal']['rms_m'] * 1e3:.3f} mm, fitted {v['fitted']['rms_m'] * 1e3:.3f} mm "
+            f"({v['ratio']:.1f}x)"
         )
+        if "ratio_true" in v:
+            txt += (
+                f"; against the true positions: nominal {v['nominal']['rms_true_m'] * 1e3:.3f}"
+                f" mm, fitted {v['fitted']['rms_true_m'] * 1e3:.3f} mm ({v['ratio_true']:.1f}x)"
+            )
+        print(txt, file=out)
 
 
 def plot_fit(res, path: Path) -> Path:
@@ -297,11 +303,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
         )
         e_nom = replay_error(held, held.params, args.segment_s)
         e_fit = replay_error(held_fit, held_fit.params, args.segment_s)
-        validation[str(d)] = {
+        v = {
             "nominal": e_nom,
             "fitted": e_fit,
             "ratio": e_nom["rms_m"] / max(e_fit["rms_m"], 1e-15),
         }
+        if "rms_true_m" in e_nom and "rms_true_m" in e_fit:
+            v["ratio_true"] = e_nom["rms_true_m"] / max(e_fit["rms_true_m"], 1e-15)
+        validation[str(d)] = v
     out = Path(args.out) if args.out else runs[0].path / "fitted.toml"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(fitted_toml(res, [str(d) for d in args.runs]))

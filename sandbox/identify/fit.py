@@ -629,7 +629,10 @@ def replay_error(
 
     Each segment's state is fitted to its first ``anchor_s`` of measurements only (the
     parameters fixed); the segment is then replayed open loop and compared with the rest.
-    Returns RMS and mean absolute error in m over the predicted part of every segment.
+    Returns RMS and mean absolute error in m over the predicted part of every segment
+    against the measurements (``rms_m``, ``mae_m``: they include the camera noise, a floor
+    both parameter sets share) and, for a simulated log, against the true positions
+    (``rms_true_m``, ``mae_true_m``: the model error alone).
     """
     L = int(params.camera.latency_frames)
     prob = Problem([run], params, [], segment_s, L, L)
@@ -643,4 +646,15 @@ def replay_error(
     r = r.reshape(len(s.starts), s.n_ticks)[:, n_anchor:] * prob.sigma
     ok = np.isfinite(prob.meas(s)[:, n_anchor:])
     e = r[ok]
-    return {"rms_m": float(np.sqrt(np.mean(e**2))), "mae_m": float(np.mean(np.abs(e)))}
+    out = {"rms_m": float(np.sqrt(np.mean(e**2))), "mae_m": float(np.mean(np.abs(e)))}
+    idx = s.starts[:, None] + np.arange(s.n_ticks)[None, :]
+    xt = run.x_true_m[idx][:, n_anchor:]
+    if np.isfinite(xt).all():
+        S = len(s.starts)
+        st = sol.x[: 2 * S].reshape(S, 2) * 1e-3
+        var = s.rep.variant(params)
+        pred = s.rep.integrate([var], s.starts, s.n_ticks, st[None, :, 0], st[None, :, 1])[0]
+        d = (pred[:, n_anchor:] - xt).ravel()
+        out["rms_true_m"] = float(np.sqrt(np.mean(d**2)))
+        out["mae_true_m"] = float(np.mean(np.abs(d)))
+    return out
