@@ -1,4 +1,4 @@
-"""``python -m benchmarks.bench_identify [--seeds 20] [--setup 1] [--out DIR]``: the fit's figures.
+"""``python -m benchmarks.bench_identify [--seeds 20] [--setup 1] [--plant K=V]``: fit figures.
 
 For each seed: one 60 s ``identify`` run whose world has planted plant values (the controller
 and ``params.json`` keep the nominal ones, as on a rig), then ``fit`` of
@@ -32,38 +32,40 @@ PLANTED = {
 FIT = "beta,chi,moment,k,latency"
 
 
-def record(out: Path, setup: int, seed: int, duration_s: float = 60.0) -> Path:
+def record(out: Path, setup: int, seed: int, duration_s: float = 60.0, planted=None) -> Path:
     """One identify run: nominal controller, planted world."""
+    planted = PLANTED if planted is None else planted
     nom = override(
         identify.default_params(),
         {"task.setup": setup, "sim.seed": seed, "task.duration_s": duration_s},
     )
-    run_scenario(identify, nom, out, plant=identify.make_world(override(nom, PLANTED)), plots=False)
+    run_scenario(identify, nom, out, plant=identify.make_world(override(nom, planted)), plots=False)
     return out
 
 
-def one(tmp: Path, setup: int, seed: int) -> dict:
-    a = record(tmp / f"s{seed}", setup, seed)
-    b = record(tmp / f"h{seed}", setup, seed + 1000)
+def one(tmp: Path, setup: int, seed: int, planted=None) -> dict:
+    planted = PLANTED if planted is None else planted
+    a = record(tmp / f"s{seed}", setup, seed, planted=planted)
+    b = record(tmp / f"h{seed}", setup, seed + 1000, planted=planted)
     run = load_run(a)
     keys, lat = resolve_fit_keys(FIT, run.params)
     t0 = time.perf_counter()
     res = fit_runs([run], run.params, keys, lat)
     wall = time.perf_counter() - t0
-    truth = combinations(override(run.params, PLANTED))
+    truth = combinations(override(run.params, planted))
     row = {
         "seed": seed,
         "wall_s": wall,
         "latency": res.latency_frames,
-        "latency_exact": res.latency_frames == PLANTED["camera.latency_frames"],
+        "latency_exact": res.latency_frames == planted["camera.latency_frames"],
     }
     for name, c in res.combos.items():
         row[f"{name}_err_pct"] = (c["value"] / truth[name] - 1.0) * 100.0
         row[f"{name}_rel_se_pct"] = c["se"] / c["value"] * 100.0
         row[f"{name}_covered"] = bool(c["lo95"] <= truth[name] <= c["hi95"])
     lo, hi = res.ci95["marble.beta"]
-    row["beta_err_pct"] = (res.estimate["marble.beta"] / PLANTED["marble.beta"] - 1) * 100
-    row["beta_covered"] = bool(lo <= PLANTED["marble.beta"] <= hi)
+    row["beta_err_pct"] = (res.estimate["marble.beta"] / planted["marble.beta"] - 1) * 100
+    row["beta_covered"] = bool(lo <= planted["marble.beta"] <= hi)
     held = load_run(b)
     fit_p = override(held.params, {**res.estimate, "camera.latency_frames": res.latency_frames})
     held_fit = load_run(b, {**res.estimate, "camera.latency_frames": res.latency_frames})
@@ -106,10 +108,11 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
-def markdown(s: dict, setup: int) -> str:
+def markdown(s: dict, setup: int, planted=None) -> str:
     n = s["n"]
     lines = [
-        f"Setup {setup}, {n} seeds, planted {PLANTED}, fit `{FIT}` from the nominal base.",
+        f"Setup {setup}, {n} seeds, planted {planted or PLANTED}, fit `{FIT}` from the nominal "
+        "base.",
         "",
         "| quantity | max abs error | median | within 3 % | 95 % interval covers |",
         "|---|---|---|---|---|",
@@ -140,21 +143,34 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_identify")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--setup", type=int, default=1, choices=(1, 2, 3))
+    ap.add_argument("--seed-base", type=int, default=0)
+    ap.add_argument(
+        "--plant",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="planted values (default: the issue's set); all five keys",
+    )
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     args = ap.parse_args(argv)
+    planted = dict(PLANTED)
+    for kv in args.plant:
+        k, _, v = kv.partition("=")
+        planted[k] = int(v) if k == "camera.latency_frames" else float(v)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in range(args.seeds):
-            rows.append(one(Path(tmp), args.setup, seed))
+        for seed in range(args.seed_base, args.seed_base + args.seeds):
+            rows.append(one(Path(tmp), args.setup, seed, planted))
             print(json.dumps(rows[-1]), flush=True)
     s = summarise(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"identify_setup{args.setup}.json").write_text(
+    name = f"identify_setup{args.setup}" + ("_planted" if args.plant else "")
+    (out / f"{name}.json").write_text(
         json.dumps({"rows": rows, "summary": s}, indent=2)
     )
-    md = markdown(s, args.setup)
-    (out / f"identify_setup{args.setup}.md").write_text(md)
+    md = markdown(s, args.setup, planted)
+    (out / f"{name}.md").write_text(md)
     print(md)
     return 0
 
