@@ -343,7 +343,7 @@ class Problem:
             lo[-1], hi[-1] = -0.5, 0.5
         return np.array(lo), np.array(hi)
 
-    def solve(self, z0: np.ndarray | None = None, max_nfev: int = 100):
+    def solve(self, z0: np.ndarray | None = None, max_nfev: int = 100, tol: float = 1e-10):
         if z0 is None:
             z0 = np.concatenate([self.theta0(), self.initial_states()])
         lo, hi = self.bounds()
@@ -356,9 +356,9 @@ class Problem:
             method="trf",
             x_scale="jac",
             max_nfev=max_nfev,
-            xtol=1e-10,
-            ftol=1e-10,
-            gtol=1e-10,
+            xtol=tol,
+            ftol=tol,
+            gtol=tol,
         )
 
     def segment_rows(self) -> list[np.ndarray]:
@@ -560,6 +560,12 @@ def fit_runs(
     boot = None
     if bootstrap > 0:
         boot = _bootstrap(prob, z, fitted, bootstrap, seed)
+        n_seg = sum(len(sg.starts) for sg in prob.segs)
+        if n_seg < 8:
+            warnings.append(
+                f"segment bootstrap over only {n_seg} segments: its intervals are not reliable "
+                "(longer or more runs, or shorter --segment-s)"
+            )
     rms = float(math.sqrt(float(r @ r) / max(np.count_nonzero(r), 1))) * prob.sigma
     return FitResult(
         keys=fitted,
@@ -603,7 +609,8 @@ def _bootstrap(prob: Problem, z: np.ndarray, keys: list[str], n: int, seed: int)
             prob.weights[i] = counts[off : off + sz]
             off += sz
         prob._cache = None
-        sol = prob.solve(z, max_nfev=30)
+        # a resample moves the optimum by about one se: a few Gauss-Newton steps reach it
+        sol = prob.solve(z, max_nfev=40, tol=1e-8)
         draws.append(np.exp(sol.x[: len(keys)]))
     for i, sz in enumerate(sizes):
         prob.weights[i] = np.ones(sz)

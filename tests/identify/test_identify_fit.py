@@ -165,6 +165,8 @@ def test_fit_setup3_two_runs_and_fitted_toml(runs, tmp_path):
             "beta,moment,k",
             "--set",
             "camera.latency_frames=2",
+            "--bootstrap",
+            "2",
             "--out",
             str(out),
             "--no-plots",
@@ -181,6 +183,12 @@ def test_fit_setup3_two_runs_and_fitted_toml(runs, tmp_path):
     rep = json.loads((tmp_path / "f" / "fit.json").read_text())
     se = rep["se"]["coil.k_t_per_a"]
     assert abs(p.coil.k_t_per_a - 1.9e-3) < 4 * se
+    # the segment bootstrap: resampled refits scatter about the estimate
+    b = rep["bootstrap"]
+    assert b["n"] == 2
+    assert any("bootstrap over only 4 segments" in w for w in rep["warnings"])
+    lo, hi = b["ci95"]["marble.beta"]
+    assert 0 < b["se"]["marble.beta"] and lo < hi
 
 
 @pytest.mark.parametrize(
