@@ -27,13 +27,18 @@ import difflib
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, describe_range
-
-MU0 = 4e-7 * math.pi  # vacuum permeability in T m / A (the 2019 SI value differs by 1e-10)
+from sandbox.physics import MU0 as MU0  # re-exported: older code imports it from here
+from sandbox.physics import (
+    drag_coefficient_n_s_per_m,
+    effective_susceptibility,
+    sphere_radius_m,
+)
 
 
 def p(
@@ -170,7 +175,7 @@ class FerrofluidMarble(Block):
     @property
     def radius_m(self) -> float:
         """Radius of the spherical marble in m."""
-        return round((3.0 * self.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0), 15)
+        return round(sphere_radius_m(self.volume_m3), 15)
 
     @property
     def mass_kg(self) -> float:
@@ -180,12 +185,12 @@ class FerrofluidMarble(Block):
     @property
     def chi_eff(self) -> float:
         """Effective susceptibility (demagnetising factor 1/3 when switched on)."""
-        return 3.0 * self.chi / (3.0 + self.chi) if self.demagnetisation else self.chi
+        return effective_susceptibility(self.chi, self.demagnetisation)
 
     @property
     def drag_n_s_per_m(self) -> float:
         """Drag coefficient c = 6 pi beta R mu of Eq 2, in N s / m."""
-        return 6.0 * math.pi * self.beta * self.radius_m * self.viscosity_pa_s
+        return drag_coefficient_n_s_per_m(self.beta, self.radius_m, self.viscosity_pa_s)
 
 
 @dataclass(frozen=True)
@@ -644,7 +649,7 @@ def describe(params: Params) -> list[dict[str, Any]]:
     rows = []
     for b, blk in _blocks(params).items():
         for f in fields(blk):
-            m = f.metadata or {}
+            m: Mapping[str, Any] = f.metadata or {}
             allowed = ""
             if m.get("choices"):
                 allowed = "one of " + ", ".join(m["choices"])
@@ -717,7 +722,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
         if fname not in fdefs:
             near = difflib.get_close_matches(key, keys, n=4, cutoff=0.5)
             raise UnknownParameterError(key, near)
-        unit = (fdefs[fname].metadata or {}).get("unit", "")
+        meta: Mapping[str, Any] = fdefs[fname].metadata or {}
+        unit = meta.get("unit", "")
         changes.setdefault(bname, {})[fname] = _coerce(key, raw, getattr(blk, fname), unit)
     new = {}
     for bname, ch in changes.items():
@@ -756,9 +762,11 @@ def load_file(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"config {path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config {path}: not a text file (TOML or JSON in UTF-8)") from None
     try:
         if path.suffix.lower() == ".toml":
             data = tomllib.loads(text)

@@ -53,6 +53,7 @@ from sandbox.errors import ParameterError
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
+from sandbox.tasks.registry import register
 
 NAME = "identify"
 DESCRIPTION = "system identification: closed-loop multi-sine of x_d in a safe region, 60 s"
@@ -200,12 +201,4 @@ def build(params: Params) -> Scenario:
     )
 
 
-def main(argv=None) -> int:
-    """``python -m sandbox.tasks.identify [options]`` (the options of ``sandbox run``)."""
-    from sandbox.tasks.cli import task_main
-
-    return task_main(NAME, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register(__name__, order=20)  # also ``python -m sandbox.tasks.identify``

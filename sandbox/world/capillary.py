@@ -1,6 +1,8 @@
 """Capillary laws of the floating marbles: Cheerios attraction and Washburn uptake.
 
-Plain functions of SI floats, so the world's hot loop and the tests use the same formulas.
+Plain functions of SI floats: the formulas as written in the literature. The step's hot loop
+(:mod:`sandbox.world.forces.capillary`, with its prefactor resolved once) is checked against
+them by the force registry's parity test; the needle's uptake calls :func:`washburn_volume_m3`.
 
 Cheerios law (Vella and Mahadevan, Am. J. Phys. 73 (2005) 817; physics notes), for two floating
 spheres of radii ``R1``, ``R2`` whose centres are ``l`` apart::
@@ -28,12 +30,16 @@ import math
 
 from scipy.special import k1
 
-G_M_S2 = 9.80665  # standard gravity, m/s^2
+from sandbox.physics import G_M_S2, capillary_length_m
 
-
-def capillary_length_m(surface_tension_n_m: float, water_density_kg_m3: float) -> float:
-    """Capillary length ``Lc = sqrt(gamma / (rho g))`` in m."""
-    return math.sqrt(surface_tension_n_m / (water_density_kg_m3 * G_M_S2))
+__all__ = [
+    "G_M_S2",
+    "capillary_length_m",
+    "cheerios_force_n",
+    "cheerios_prefactor_n",
+    "sigma",
+    "washburn_volume_m3",
+]
 
 
 def sigma(density_ratio: float, contact_angle_deg: float) -> float:
