@@ -566,7 +566,8 @@ def fit_runs(
                 f"segment bootstrap over only {n_seg} segments: its intervals are not reliable "
                 "(longer or more runs, or shorter --segment-s)"
             )
-    rms = float(math.sqrt(float(r @ r) / max(np.count_nonzero(r), 1))) * prob.sigma
+    n_nz = max(int(np.count_nonzero(r)), 1)
+    rms = math.sqrt(float(r @ r) / n_nz) * prob.sigma
     return FitResult(
         keys=fitted,
         pinned=pinned + unseen,

@@ -90,7 +90,7 @@ def load_fit(path: str | Path) -> FitPosterior:
     return FitPosterior(keys, mean, (cov + cov.T) / 2, fixed)
 
 
-def sweep_runs(grids, draws: list[dict[str, float]], n_seeds: int, seed_base: int) -> list:
+def sweep_runs(grids, draws: list[dict[str, float]], n_seeds: int, seed_base: int) -> list[Any]:
     """Sweep run specs: grid points x posterior draws x seeds (as ``build_runs`` nests them)."""
     import itertools
 
@@ -102,7 +102,7 @@ def sweep_runs(grids, draws: list[dict[str, float]], n_seeds: int, seed_base: in
         dict(zip([k for k, _ in grids], combo, strict=True))
         for combo in itertools.product(*[v for _, v in grids])
     ]
-    runs = []
+    runs: list[RunSpec] = []
     for point in points:
         for draw in draws:
             for s in range(seed_base, seed_base + n_seeds):

@@ -483,8 +483,9 @@ class Replayer:
         v = v0.astype(float).copy()
         out = np.empty((V, S, n_ticks))
         n_all = (n_ticks - 1) * self.n_sub + 1
-        xs = np.empty((V, S, n_all)) if substeps else None
-        vs = np.empty((V, S, n_all)) if substeps else None
+        # (a 0-length buffer when not asked for: the loop writes only with ``substeps``)
+        xs = np.empty((V, S, n_all if substeps else 0))
+        vs = np.empty((V, S, n_all if substeps else 0))
         starts = np.asarray(starts, int)
         for k in range(n_ticks):
             out[:, :, k] = x
