@@ -327,9 +327,10 @@ def parse_times(spec: str | None, duration_s: float = math.inf) -> tuple[float, 
 
 def run_from_args(args) -> int:
     """``sandbox run NAME ...``: resolve, run, print a summary."""
+    from sandbox.control.policy import with_policy
     from sandbox.tasks import get
 
-    module = get(args.name)
+    module = with_policy(get(args.name), args.policy, args.policy_action)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
     fps = params.camera.fps
     shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
