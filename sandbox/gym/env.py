@@ -123,15 +123,9 @@ class FitSampler:
 
 
 def sampler_from_fit(path: str, params: Params) -> ParamSampler:
-    """A :class:`FitSampler` from ``fitted.toml`` (``sandbox.identify.posterior.load_fit``);
-    ConfigError when the system-identification module is not installed."""
-    try:
-        from sandbox.identify.posterior import load_fit  # type: ignore[import-not-found]
-    except ImportError:
-        raise ConfigError(
-            f"from_fit={path!r}: needs sandbox.identify (the system-identification issue's "
-            "load_fit), which is not installed; use randomize={key: (lo, hi)} instead"
-        ) from None
+    """A :class:`FitSampler` from ``fitted.toml`` (``sandbox.identify.posterior.load_fit``)."""
+    from sandbox.identify.posterior import load_fit
+
     return FitSampler(load_fit(path), params)
 
 

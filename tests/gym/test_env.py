@@ -223,16 +223,6 @@ def test_a_bad_randomisation_is_a_clear_value_error(randomize, match):
         make(randomize=randomize)
 
 
-def test_from_fit_without_the_identification_module_is_a_clear_error(monkeypatch):
-    import sys
-
-    from sandbox.errors import ConfigError
-
-    monkeypatch.setitem(sys.modules, "sandbox.identify.posterior", None)  # not installed
-    with pytest.raises(ConfigError, match="sandbox.identify"):
-        make(from_fit="fitted.toml")
-
-
 def test_from_fit_draws_the_plant_from_the_fit_estimate_and_covariance(monkeypatch):
     import sys
     import types
