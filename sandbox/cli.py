@@ -317,6 +317,9 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     from sandbox.reproduce import add_reproduce_parser
 
     add_reproduce_parser(sub)
+    from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
+
+    add_fit_parser(sub)
     return ap
 
 
