@@ -7,6 +7,12 @@ reads no clock: tick times are ``t0 + k * period`` and the plant is asked to rea
 
 Missing frames: a tick without a new frame holds the previous command; two in a row send the
 safe command (coil current 0, magnets held where they are) until frames come back.
+
+Late ticks: a plant on a wall clock (the rig) can be past a tick's time when it is asked to
+reach it. When it is a whole period or more behind, the loop skips to the newest tick that
+is due (its time is on the grid, at or before the plant's clock) instead of running the
+missed ones in a burst; ``LoopResult.skipped_ticks`` counts them. A simulated world always
+lands on the tick's time, so it never skips.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.control.controller import Controller
+from sandbox.control.controller import Controller, ForceRequest
 from sandbox.control.plant import ActuationMap, Measurement, Plant, PlantEvent
 from sandbox.control.trajectories import Trajectory
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
@@ -81,7 +87,8 @@ class LoopResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     interrupted: bool = False
     stopped_by: str = ""
-    events: list[Any] = field(default_factory=list)
+    events: list[PlantEvent] = field(default_factory=list)
+    skipped_ticks: int = 0
 
 
 def safe_command(last: ActuatorCommand) -> ActuatorCommand:
@@ -110,8 +117,9 @@ def run_loop(
     plant : Plant
         The world or the rig.
     controller : Controller
-        ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired, achieved,
-        saturated)`` (e.g. PIFeedForward).
+        See :class:`sandbox.control.controller.Controller`: ``update`` returns the desired
+        forces (or a ForceRequest, whose note goes to the row's ``reason``, or an
+        ActuationResult that bypasses the map), ``saturation`` gets what was delivered.
     actuation_map : ActuationMap
         Desired forces and measured positions to commands (Setup1Map ... TwoMarbleMap).
     trajectories : sequence of Trajectory
@@ -140,10 +148,18 @@ def run_loop(
     sim = plant.simulated  # the truth for the log, or None on the rig
     last_cmd: ActuatorCommand | None = None
     missing = 0
+    k = -1
     try:
-        for k in range(n_ticks + 1):
+        while k < n_ticks:
+            k += 1
             t = t0 + k * period_s
             plant.advance_to(t)
+            behind = plant.t_s - t
+            if behind >= period_s:  # late by a period or more: skip the missed ticks
+                due = min(k + int(math.floor(behind / period_s)), n_ticks)
+                out.skipped_ticks += due - k
+                k = due
+                t = t0 + k * period_s
             meas = plant.measure()
             refs = np.array([tr(t - t0) for tr in trajectories]).reshape(-1, 3)
             x_d, v_d, a_d = refs[:, 0], refs[:, 1], refs[:, 2]
@@ -152,9 +168,22 @@ def run_loop(
             valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
             if valid:
                 missing = 0
-                f_des = controller.update(t - t0, x, x_d, v_d, a_d)
-                res = actuation_map.command(f_des, x)
-                controller.saturation(f_des, res.force_n, res.saturated)
+                out_c = controller.update(t - t0, x, x_d, v_d, a_d)
+                if isinstance(out_c, ActuationResult):  # the controller drives the actuators
+                    res = out_c
+                    f_des = np.asarray(res.force_n, float)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                else:
+                    note = ""
+                    if isinstance(out_c, ForceRequest):
+                        f_des, note = out_c.force_n, out_c.note
+                    else:
+                        f_des = out_c
+                    res = actuation_map.command(f_des, x)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                    if note:  # e.g. an MPC that fell back on this tick says why
+                        reason = f"{res.reason};{note}" if res.reason else note
+                        res = ActuationResult(res.command, res.saturated, res.force_n, reason)
             else:
                 missing += 1
                 f_des = np.full(len(ctl), np.nan)
