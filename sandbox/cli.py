@@ -189,6 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name", help="scenario name (see `sandbox list`)")
     add_run_arguments(s)
     s.set_defaults(func=_cmd_run)
+    # the browser viewer: `sandbox view` and `run --live/--pace` (argparse only at import)
+    from sandbox.view.cli import add_live_arguments, add_view_parser
+
+    add_live_arguments(s, pace=True)
+    add_view_parser(sub)
 
     s = sub.add_parser("compare", help="Setups 1-3 on the same sine at several periods")
     s.add_argument("--periods", default="50,25,12.5,6", help="periods in s, comma separated")

@@ -190,10 +190,13 @@ def run_scenario(
     plots: bool = True,
     quiet: bool = True,
     clock=time.perf_counter,
+    live: Any = None,
 ) -> RunResult:
     """Run ``module``'s scenario with ``params`` on ``plant`` (default: its simulated world).
 
-    Returns the metrics (also written to ``metrics.json``) and the log rows.
+    Returns the metrics (also written to ``metrics.json``) and the log rows. ``live`` (a
+    :class:`sandbox.view.live.LiveHook`, ``--live``) gets every row and, while a page
+    watches, frames; None changes nothing.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -210,12 +213,20 @@ def run_scenario(
     imaging = _Imaging(plant, scenario, out, shots, video)
     imaging.period_s = period
     task_sup = scenario.supervisor
+    if live is not None:  # --live: the page's frames from the plant's renderer unless given
+        live.feed.scenario, live.feed.n_marbles = module.NAME, scenario.n_marbles
+        live.feed.controlled = list(scenario.controlled)
+        if live.framer is None and imaging.render is not None:
+            live.framer = imaging._frame
+        live.feed.start()
 
     def supervisor(tick: Tick):
         res = task_sup(tick) if task_sup is not None else None
         if res is not None:
             tick.result = res
         imaging(tick)
+        if live is not None:
+            live.on_tick(tick)
         return res
 
     bar = ProgressBar(module.NAME, enabled=not quiet)
@@ -227,6 +238,8 @@ def run_scenario(
         def sink(row: dict[str, Any]) -> None:
             sink_rows.append(row)
             log(row)
+            if live is not None:
+                live.on_row(row)
 
         try:
             res = run_loop(
@@ -242,6 +255,8 @@ def run_scenario(
                 progress=bar,
                 stop=scenario.stop,
             )
+            if live is not None:
+                live.feed.state = "stopping" if res.interrupted else "writing"
         except Exception as e:
             # the log is already on disk; leave a metrics.json that says what happened
             msg = str(e).splitlines()[0] if str(e) else type(e).__name__
@@ -291,6 +306,8 @@ def run_scenario(
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }
+    if live is not None and res.interrupted and live.feed.stop_reason:
+        metrics["stopped_by"] = live.feed.stop_reason  # the page's Stop (a Ctrl-C)
     if scenario.metrics is not None:
         metrics.update(scenario.metrics(rows, res.events, plant))
     (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
@@ -325,6 +342,10 @@ def run_from_args(args) -> int:
     module = get(args.name)
     params = resolve_params(module, args.config, args.set, args.seed, args.duration)
     out = Path(args.out) if args.out else default_out_dir(module.NAME)
+    from sandbox.view.cli import start_live  # --live/--pace (argparse only until used)
+
+    session = start_live(args, name=module.NAME)
+    state = "failed"
     try:
         r = run_scenario(
             module,
@@ -334,10 +355,18 @@ def run_from_args(args) -> int:
             video=args.video,
             plots=not args.no_plots,
             quiet=args.quiet,
+            live=session.hook if session is not None else None,
         )
+        state = "finished"
     except KeyboardInterrupt:
-        print(f"interrupted: partial log and metrics in {out}", file=sys.stderr)
+        state = "stopped"
+        viewer = session is not None and session.stopped_from_viewer
+        who = "stopped from the viewer" if viewer else "interrupted"
+        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
         return 130
+    finally:
+        if session is not None:
+            session.close(state, {"out": str(out)})
     if not args.quiet:
         m = r.metrics
         acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())

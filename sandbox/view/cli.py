@@ -1,0 +1,121 @@
+"""``sandbox view RUN_DIR [RUN_DIR2]`` and the ``--live``/``--pace`` options of the run commands.
+
+Only argparse at import time: the server (aiohttp) is imported when a page is served, and a
+missing ``[view]`` extra is a one-line error (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from typing import Any
+
+from sandbox.errors import ConfigError, check_range
+
+DEFAULT_PORT = 8765
+ALL_INTERFACES = ("0.0.0.0", "::", "")
+
+
+def _host_warning(host: str) -> None:
+    if host in ALL_INTERFACES or not (host.startswith("127.") or host in ("localhost", "::1")):
+        from sandbox.view.live import warn
+
+        warn(f"the viewer listens on {host or 'all interfaces'}: anyone who can reach this "
+             "machine can watch, and anyone with the printed URL (its token) can stop the run")
+
+
+def add_view_parser(sub: Any) -> None:
+    """Register ``sandbox view`` on the ``sandbox`` command's subparsers."""
+    s = sub.add_parser("view", help="replay run folders in the browser (prints the URL)")
+    s.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                   help="a run folder (log.csv, params.json); two for side by side")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1; 0.0.0.0 warns)")
+    s.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"TCP port (default {DEFAULT_PORT}; 0: any free port)")
+    s.set_defaults(func=cmd_view)
+
+
+def add_live_arguments(ap: argparse.ArgumentParser, pace: bool) -> None:
+    """``--live`` (and ``--pace`` in simulation) with the page's ``--host``/``--view-port``."""
+    g = ap.add_argument_group("live view (the [view] extra)")
+    g.add_argument("--live", action="store_true",
+                   help="serve a page that shows the run as it goes, with a Stop button")
+    if pace:
+        g.add_argument("--pace", type=float, default=None, metavar="F",
+                       help="simulated s per wall-clock s (1.0: real time; default: as fast "
+                       "as it goes)")
+    g.add_argument("--host", default="127.0.0.1",
+                   help="address of the live page (default 127.0.0.1; 0.0.0.0 warns)")
+    g.add_argument("--view-port", type=int, default=DEFAULT_PORT,
+                   help=f"TCP port of the live page (default {DEFAULT_PORT}; 0: any)")
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """``sandbox view``: load the runs, serve until Ctrl-C."""
+    from sandbox.view import require_server
+    from sandbox.view.rundir import RunDir
+
+    if len(args.run_dirs) > 2:
+        raise ConfigError(f"RUN_DIR: got {len(args.run_dirs)} folders, allowed 1 or 2")
+    runs = [RunDir(p) for p in args.run_dirs]
+    require_server()
+    from sandbox.view.server import Viewer
+
+    _host_warning(args.host)
+    viewer = Viewer(runs, host=args.host, port=args.port).start()
+    print(f"viewing {', '.join(str(r.path) for r in runs)} at {viewer.url}", flush=True)
+    print("Ctrl-C to stop", file=sys.stderr, flush=True)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
+    return 0
+
+
+class LiveSession:
+    """The feed, the hook and the server of one ``--live`` run (see :func:`start_live`)."""
+
+    def __init__(self, feed: Any, hook: Any, viewer: Any):
+        self.feed, self.hook, self.viewer = feed, hook, viewer
+
+    @property
+    def stopped_from_viewer(self) -> bool:
+        return bool(self.feed.stop_reason)
+
+    def close(self, state: str, final: dict[str, Any] | None = None,
+              linger_s: float = 0.5) -> None:
+        """The run is over: tell the page (``finished``/``stopped``/``failed``), stop serving."""
+        self.feed.end(state, final)
+        self.viewer.stop(linger_s if self.feed.viewers else 0.0)
+
+
+def start_live(args: argparse.Namespace, *, name: str, rig: bool = False,
+               framer: Any = None) -> LiveSession | None:
+    """With ``--live``: bind the page's port, start serving, print the URL; else None.
+
+    Raises :class:`ConfigError` (exit 2, before the run starts) for a missing extra, a port
+    in use or a bad ``--pace``.
+    """
+    pace = getattr(args, "pace", None)
+    if pace is not None:
+        check_range("--pace", pace, "", 0.0, 1e6, lo_open=True)
+        if not args.live:
+            raise ConfigError("--pace: only with --live (a paced run is for watching)")
+    if not args.live:
+        return None
+    from sandbox.view import require_server
+
+    require_server()
+    from sandbox.view.live import LiveFeed, LiveHook
+    from sandbox.view.server import Viewer
+
+    _host_warning(args.host)
+    # the run fills in its controlled marbles and marble count (run_scenario)
+    feed = LiveFeed(name=name, scenario=name, controlled=[0], n_marbles=1, rig=rig)
+    viewer = Viewer(feed=feed, host=args.host, port=args.view_port).start()
+    print(f"live view: {viewer.url}", flush=True)
+    return LiveSession(feed, LiveHook(feed, pace=pace, framer=framer), viewer)

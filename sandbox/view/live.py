@@ -1,0 +1,276 @@
+"""The run's side of ``--live``: a feed the control loop writes into without waiting.
+
+The loop thread calls :meth:`LiveHook.on_tick` (after the task supervisor, before the
+command is applied) and :meth:`LiveHook.on_row` (after the row is logged). Both only append
+to a list or replace one slot, so a browser that is slow or gone never slows the loop: the
+server thread sends the newest frame when a page is ready for one and skips the rest
+(frames are dropped for the viewer, never for the controller). A frame is only made while a
+page is connected, and at most ``frame_hz`` per wall-clock second; in simulation it is
+rendered in the loop thread (the world's state is only valid there), on the rig it is a
+reference to the camera image plus the tracked positions, drawn and encoded by the server.
+
+``--pace F`` makes a simulated run take ``t_s / F`` of wall time (1.0: real time) by sleeping
+after each row; without it nothing waits. This module and the runner are the command-line
+side of a run: they read the wall clock, the controllers and the loop do not.
+
+Stop from the page is Ctrl-C: :meth:`LiveFeed.request_stop` sends SIGINT to the main thread
+(interrupting a sleep at once, as a terminal's Ctrl-C does), so the loop, the rig's safe stop
+and the output files take exactly the Ctrl-C path; the feed remembers that it was the
+viewer (``stopped_by = "viewer_stop"`` in ``metrics.json``).
+"""
+
+from __future__ import annotations
+
+import secrets
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+VIEWER_STOP = "viewer_stop"
+"""``stopped_by`` (and the rig's ``exit_reason``) of a run stopped from the page."""
+
+
+@dataclass
+class LiveFrame:
+    """One frame for the page: tick, time and the image (or how to draw it)."""
+
+    seq: int
+    k: int
+    t_s: float
+    wall_s: float
+    """Wall-clock time (``time.time()``, s since the epoch) of the tick that made it."""
+    image: Any
+    """BGR uint8 ``(H, W, 3)`` array, or a callable returning one (drawn by the server)."""
+
+
+@dataclass
+class LiveFeed:
+    """What a run shares with the viewer's server thread.
+
+    Written by the loop thread (rows, frames, status) and read by the server thread; each
+    write is one list append or one attribute store, atomic under the GIL.
+    """
+
+    name: str
+    scenario: str
+    controlled: list[int]
+    n_marbles: int
+    token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
+    frame_hz: float = 30.0
+    rig: bool = False
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    frame: LiveFrame | None = None
+    viewers: int = 0
+    state: str = "starting"
+    """``starting``, ``running``, ``finished``, ``stopped`` or ``failed``."""
+    stop_reason: str = ""
+    stop_wall_s: float | None = None
+    safe_state: Callable[[], dict[str, Any]] | None = None
+    """The rig's safe-stop record (``zero_sent``, ``current_after_a``...), polled by the page."""
+    final: dict[str, Any] = field(default_factory=dict)
+    wall_clock: Callable[[], float] = time.time
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    _seq: int = 0
+    _main_ident: int | None = None
+
+    @property
+    def running(self) -> bool:
+        return self.state == "running"
+
+    def start(self) -> None:
+        """The run's loop is about to start (called from the main thread)."""
+        self._main_ident = threading.main_thread().ident
+        self.state = "running"
+
+    def end(self, state: str, final: dict[str, Any] | None = None) -> None:
+        """The loop is over: ``finished``, ``stopped`` or ``failed``, with a summary."""
+        if final:
+            self.final = dict(final)
+        self.state = state
+
+    def push_row(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+
+    def wants_frame(self, last_wall_s: float, now_s: float) -> bool:
+        """A page is connected and the last frame is at least ``1 / frame_hz`` old."""
+        return self.viewers > 0 and now_s - last_wall_s >= 1.0 / self.frame_hz
+
+    def push_frame(self, k: int, t_s: float, wall_s: float, image: Any) -> None:
+        self._seq += 1
+        self.frame = LiveFrame(self._seq, int(k), float(t_s), float(wall_s), image)
+
+    def request_stop(self, reason: str = VIEWER_STOP) -> bool:
+        """Stop the run as Ctrl-C does (once); False if it is not running or already stopping.
+
+        Called from the server thread.
+        """
+        with self._lock:
+            if not self.running or self.stop_reason:
+                return False
+            self.stop_reason = reason
+            self.stop_wall_s = self.wall_clock()
+        ident = self._main_ident or threading.main_thread().ident
+        if hasattr(signal, "pthread_kill") and ident is not None:
+            signal.pthread_kill(ident, signal.SIGINT)
+        else:  # pragma: no cover - Windows: same KeyboardInterrupt, at the next bytecode
+            import _thread
+
+            _thread.interrupt_main()
+        return True
+
+    def status(self) -> dict[str, Any]:
+        """For the page: run state, stop request and (on the rig) the zeroing's acknowledgement."""
+        out: dict[str, Any] = {
+            "state": self.state,
+            "ticks": len(self.rows),
+            "stop_reason": self.stop_reason,
+            "stop_wall_ms": None if self.stop_wall_s is None else self.stop_wall_s * 1e3,
+            "viewers": self.viewers,
+        }
+        if self.safe_state is not None:
+            s = dict(self.safe_state())
+            out["zero_sent"] = bool(s.get("zero_sent"))
+            out["zero_attempted"] = bool(s.get("zero_attempted"))
+            out["current_after_a"] = s.get("current_after_a")
+            out["safe_reason"] = s.get("reason")
+        if self.final:
+            out["final"] = self.final
+        return out
+
+
+class LiveHook:
+    """Hooks of :func:`sandbox.tasks.runner.run_scenario` for a live run.
+
+    Parameters
+    ----------
+    feed : LiveFeed
+        Where rows and frames go.
+    pace : float, optional
+        Simulated seconds per wall-clock second (1.0: real time); None: as fast as it goes.
+    framer : callable, optional
+        ``framer(tick) -> image or callable``; the runner sets one from the plant's renderer
+        when it can draw itself, ``sandbox hw run`` one from the camera.
+    clock : callable
+        Wall clock for the pacing and the frame rate, s (``time.perf_counter``).
+    sleep : callable
+        ``sleep(dt_s)``.
+    """
+
+    def __init__(self, feed: LiveFeed, pace: float | None = None,
+                 framer: Callable[[Any], Any] | None = None,
+                 clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.feed, self.pace, self.framer = feed, pace, framer
+        self.clock, self.sleep = clock, sleep
+        self._t0_wall: float | None = None
+        self._last_frame = -1e9
+
+    def on_tick(self, tick: Any) -> None:
+        """A frame for the page when one is wanted (cheap otherwise)."""
+        if self.framer is None:
+            return
+        now = self.clock()
+        if not self.feed.wants_frame(self._last_frame, now):
+            return
+        self._last_frame = now
+        img = self.framer(tick)
+        if img is not None:
+            self.feed.push_frame(tick.k, tick.t_s, self.feed.wall_clock(), img)
+
+    def on_row(self, row: dict[str, Any]) -> None:
+        """Share the row; with ``pace``, wait until its time has come on the wall clock."""
+        self.feed.push_row(row)
+        if self.pace is None:
+            return
+        now = self.clock()
+        if self._t0_wall is None:
+            self._t0_wall = now - float(row["t_s"]) / self.pace
+        rest = self._t0_wall + float(row["t_s"]) / self.pace - now
+        if rest > 0:
+            self.sleep(rest)
+
+
+def camera_framer(camera_tap: Any, calibration: Any, controlled: list[int]) -> Callable:
+    """``framer`` for the rig: the newest camera frame with the tracker's overlay.
+
+    Returns a callable per tick that the server thread runs (the loop only stores the
+    image reference and the positions).
+    """
+
+    def framer(tick: Any) -> Any:
+        frame = camera_tap.last
+        if frame is None:
+            return None
+        img = frame.image
+        x = np.asarray(tick.measurement.x_m, float)
+        y = np.asarray(getattr(tick.measurement, "y_m", np.zeros_like(x)), float)
+        if y.shape != x.shape:
+            y = np.zeros_like(x)
+        xd = np.asarray(tick.x_d_m, float)
+        valid = bool(tick.measurement.valid)
+        text = f"t = {tick.t_s:6.2f} s" + ("" if valid else "  (no new frame)")
+        return lambda: draw_tracker_overlay(img, calibration, x, y, xd, controlled, text)
+
+    return framer
+
+
+def draw_tracker_overlay(image: np.ndarray, calibration: Any, x_m: np.ndarray, y_m: np.ndarray,
+                         xd_m: np.ndarray, controlled: list[int], text: str) -> np.ndarray:
+    """A copy of the camera image (gray or BGR) with the tracked marbles circled, their ids,
+    green ticks at the desired x of the controlled ones and a line of text."""
+    import cv2
+
+    img = image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    img = img.copy()
+    pts = np.column_stack([np.nan_to_num(x_m), np.nan_to_num(y_m)])
+    px = np.asarray(calibration.to_px(pts), float).reshape(-1, 2)
+    r = max(4, int(round(0.012 * img.shape[1])))
+    for i, (u, v) in enumerate(px.tolist()):
+        if not (np.isfinite(x_m[i]) and np.isfinite(u) and np.isfinite(v)):
+            continue
+        cv2.circle(img, (int(round(u)), int(round(v))), r, (0, 0, 255), 1, cv2.LINE_AA)
+        cv2.putText(img, str(i), (int(u) + r, int(v) - r), cv2.FONT_HERSHEY_PLAIN, 1.0,
+                    (0, 0, 255), 1, cv2.LINE_8)
+    if len(xd_m):
+        dpts = np.column_stack([np.nan_to_num(xd_m), np.zeros(len(xd_m))])
+        dpx = np.asarray(calibration.to_px(dpts), float).reshape(-1, 2)
+        for j, (u, v) in enumerate(dpx.tolist()):
+            if j < len(xd_m) and np.isfinite(xd_m[j]) and np.isfinite(u):
+                cv2.line(img, (int(round(u)), int(v) - 2 * r), (int(round(u)), int(v) - r),
+                         (0, 160, 0), 2, cv2.LINE_AA)
+    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_PLAIN, 1.0, (0, 0, 255), 1, cv2.LINE_8)
+    return img
+
+
+class CameraTap:
+    """Wraps the rig's frame source and keeps the newest frame read (for the live view).
+
+    Everything else goes to the wrapped source unchanged.
+    """
+
+    def __init__(self, source: Any):
+        self._source = source
+        self.last: Any = None
+
+    def read(self, timeout_s: float | None = None) -> Any:
+        frame = self._source.read(timeout_s) if timeout_s is not None else self._source.read()
+        if frame is not None:
+            self.last = frame
+        return frame
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._source, name)
+
+    def close(self) -> None:
+        self._source.close()
+
+
+def warn(msg: str) -> None:
+    """One warning line on stderr."""
+    print(f"sandbox: warning: {msg}", file=sys.stderr, flush=True)

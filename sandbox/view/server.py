@@ -1,0 +1,300 @@
+"""The viewer's web server (aiohttp, the ``[view]`` extra), run in a thread of its own.
+
+Routes (all on ``127.0.0.1`` unless ``--host`` says otherwise):
+
+* ``GET /`` the page; ``GET /static/...`` its script and style (shipped in the package);
+* ``GET /api/info`` mode (``replay`` or ``live``) and each run's summary and metrics;
+* ``GET /api/run/{i}/series`` a replayed run's log columns and events;
+* ``GET /api/run/{i}/frame?t=S`` the pool of run ``i`` at ``S`` s, PNG;
+* ``GET /ws`` a live run's rows, frames (JPEG) and status as they come;
+* ``POST /api/stop?token=T`` stop the live run (403 without the run's token).
+
+The socket is bound in the caller's thread, so a port in use is a one-line
+:class:`~sandbox.errors.ConfigError` before anything runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import errno
+import hmac
+import json
+import math
+import socket
+import threading
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from sandbox.errors import ConfigError
+from sandbox.view.live import LiveFeed
+from sandbox.view.rundir import RunDir
+
+STATIC = Path(str(resources.files("sandbox.view") / "static"))
+
+POLL_S = 0.01
+"""How often a live page's sender looks for new rows and frames, s."""
+
+MAX_ROWS_PER_MESSAGE = 2000
+LIVE_COLUMNS_SKIP = ("reason", "events")
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if hasattr(v, "item"):
+        return _clean(v.item())
+    return v
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port``; :class:`ConfigError` when it cannot be had."""
+    if not 0 <= int(port) <= 65535:
+        raise ConfigError(f"--port {port}: allowed 0..65535 (0: any free port)")
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise ConfigError(f"--host {host}: {exc.strerror}") from None
+    family = infos[0][0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(infos[0][4])
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise ConfigError(f"--port {port}: in use on {host} (pick another, 0: any)") from None
+        raise ConfigError(f"--host {host} --port {port}: {exc.strerror}") from None
+    sock.listen(16)
+    sock.setblocking(False)
+    return sock
+
+
+class Viewer:
+    """The page's server for replayed runs and/or one live feed.
+
+    Parameters
+    ----------
+    runs : list of RunDir
+        Runs to replay (``sandbox view``); empty for a live run.
+    feed : LiveFeed, optional
+        The live run (``--live``).
+    host, port : str, int
+        Where to listen (port 0: any free port).
+    """
+
+    def __init__(self, runs: list[RunDir] | None = None, feed: LiveFeed | None = None,
+                 host: str = "127.0.0.1", port: int = 0):
+        self.runs = list(runs or [])
+        self.feed = feed
+        self.host = host
+        self.sock = bind(host, port)
+        self.port = int(self.sock.getsockname()[1])
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._runner: web.AppRunner | None = None
+        self._jpeg: tuple[int, str] = (0, "")
+        self._stopping = False
+        self.error: BaseException | None = None
+
+    @property
+    def url(self) -> str:
+        """The page's address, with the Stop token of a live run."""
+        host = self.host if self.host not in ("0.0.0.0", "::", "") else "127.0.0.1"
+        if ":" in host:
+            host = f"[{host}]"
+        q = f"?token={self.feed.token}" if self.feed is not None else ""
+        return f"http://{host}:{self.port}/{q}"
+
+    # ------------------------------------------------------------ thread
+    def start(self) -> Viewer:
+        """Serve from a daemon thread; returns once the server accepts connections."""
+        self._thread = threading.Thread(target=self._serve, name="sandbox-view", daemon=True)
+        self._thread.start()
+        self._ready.wait(10)
+        if self.error is not None:
+            raise ConfigError(f"viewer: {self.error}")
+        return self
+
+    def _serve(self) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        asyncio.set_event_loop(loop)
+        try:
+            loop.run_until_complete(self._setup())
+        except Exception as exc:  # reported by start()
+            self.error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            loop.run_forever()
+        finally:
+            loop.run_until_complete(self._cleanup())
+            loop.close()
+
+    async def _setup(self) -> None:
+        app = web.Application()
+        app.add_routes([
+            web.get("/", self._index),
+            web.get("/static/{name}", self._static),
+            web.get("/api/info", self._info),
+            web.get("/api/run/{i}/series", self._series),
+            web.get("/api/run/{i}/frame", self._frame),
+            web.post("/api/stop", self._stop),
+            web.get("/ws", self._ws),
+        ])
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        await self._runner.setup()
+        await web.SockSite(self._runner, self.sock).start()
+
+    async def _cleanup(self) -> None:
+        if self._runner is not None:
+            await self._runner.cleanup()
+
+    def stop(self, linger_s: float = 0.0) -> None:
+        """Let pages get the last status for ``linger_s``, then stop serving."""
+        if self._loop is None or self._thread is None:
+            return
+        if linger_s > 0:
+            self._thread.join(linger_s)
+        self._stopping = True
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(5)
+
+    # ------------------------------------------------------------ handlers
+    async def _index(self, request: web.Request) -> web.Response:
+        return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+    async def _static(self, request: web.Request) -> web.StreamResponse:
+        name = request.match_info["name"]
+        p = STATIC / name
+        if "/" in name or name.startswith(".") or not p.is_file():
+            raise web.HTTPNotFound()
+        return web.FileResponse(p)
+
+    def _run(self, request: web.Request) -> RunDir:
+        try:
+            return self.runs[int(request.match_info["i"])]
+        except (ValueError, IndexError):
+            raise web.HTTPNotFound(text="no such run") from None
+
+    async def _info(self, request: web.Request) -> web.Response:
+        loop = asyncio.get_running_loop()
+        runs = [await loop.run_in_executor(None, r.summary) for r in self.runs]
+        info: dict[str, Any] = {"mode": "live" if self.feed is not None else "replay",
+                                "runs": runs}
+        if self.feed is not None:
+            f = self.feed
+            info["live"] = {"name": f.name, "scenario": f.scenario, "controlled": f.controlled,
+                            "n_marbles": f.n_marbles, "rig": f.rig, "status": f.status()}
+        return web.json_response(info, dumps=lambda o: json.dumps(o, allow_nan=False))
+
+    async def _series(self, request: web.Request) -> web.Response:
+        run = self._run(request)
+        loop = asyncio.get_running_loop()
+        body = await loop.run_in_executor(
+            None, lambda: json.dumps({"series": run.series(), "events": run.events()},
+                                     allow_nan=False))
+        return web.Response(text=body, content_type="application/json")
+
+    async def _frame(self, request: web.Request) -> web.Response:
+        run = self._run(request)
+        try:
+            t = float(request.query.get("t", "0"))
+        except ValueError:
+            raise web.HTTPBadRequest(text="t: expected a time in s") from None
+        if not math.isfinite(t):
+            raise web.HTTPBadRequest(text="t: expected a finite time in s")
+        loop = asyncio.get_running_loop()
+        png = await loop.run_in_executor(None, run.frame_png, t)
+        k = run.index_at(t)
+        return web.Response(body=png, content_type="image/png",
+                            headers={"X-Frame-T": repr(float(run.t_s[k])),
+                                     "Cache-Control": "no-store"})
+
+    async def _stop(self, request: web.Request) -> web.Response:
+        feed = self.feed
+        token = request.query.get("token") or request.headers.get("X-Token", "")
+        if feed is None or not hmac.compare_digest(token.encode(), feed.token.encode()):
+            return web.json_response({"error": "forbidden: this action needs the run's token"},
+                                     status=403)
+        if not feed.request_stop():
+            return web.json_response({"error": f"not running ({feed.state})",
+                                      "status": feed.status()}, status=409)
+        return web.json_response({"stopping": True, "status": feed.status()})
+
+    # ------------------------------------------------------------ live
+    def _encoded(self, fr: Any) -> str:
+        """The frame as base64 JPEG, encoded once for every page."""
+        if self._jpeg[0] == fr.seq:
+            return self._jpeg[1]
+        import cv2
+
+        img = fr.image() if callable(fr.image) else fr.image
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        data = base64.b64encode(buf.tobytes()).decode() if ok else ""
+        self._jpeg = (fr.seq, data)
+        return data
+
+    async def _ws(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=None, max_msg_size=1 << 20)
+        await ws.prepare(request)
+        feed = self.feed
+        if feed is None:
+            await ws.close()
+            return ws
+        feed.viewers += 1
+        reader = asyncio.ensure_future(self._drain(ws))
+        loop = asyncio.get_running_loop()
+        try:
+            sent_rows, sent_frame, sent_status = 0, 0, None
+            columns: list[str] | None = None
+            while not ws.closed and not reader.done() and not self._stopping:
+                n = len(feed.rows)
+                if n > sent_rows:
+                    if columns is None:
+                        columns = [c for c in feed.rows[0] if c not in LIVE_COLUMNS_SKIP]
+                        await ws.send_str(json.dumps({"type": "columns", "columns": columns}))
+                    hi = min(n, sent_rows + MAX_ROWS_PER_MESSAGE)
+                    batch = [[_clean(r.get(c)) for c in columns] for r in feed.rows[sent_rows:hi]]
+                    events = [(r["t_s"], r["events"]) for r in feed.rows[sent_rows:hi]
+                              if r.get("events")]
+                    sent_rows = hi
+                    await ws.send_str(json.dumps({"type": "rows", "rows": batch,
+                                                  "events": events}, allow_nan=False))
+                fr = feed.frame
+                if fr is not None and fr.seq != sent_frame:
+                    sent_frame = fr.seq
+                    data = await loop.run_in_executor(None, self._encoded, fr)
+                    if data:
+                        await ws.send_str(json.dumps({"type": "frame", "k": fr.k, "t_s": fr.t_s,
+                                                      "wall_ms": fr.wall_s * 1e3,
+                                                      "jpeg": data}))
+                st = feed.status()
+                if st != sent_status:
+                    sent_status = st
+                    await ws.send_str(json.dumps({"type": "status", **st}, default=str))
+                if sent_rows >= len(feed.rows):
+                    await asyncio.sleep(POLL_S)
+        except (ConnectionResetError, RuntimeError, asyncio.CancelledError):
+            pass  # the page went away: nothing in the run changes
+        finally:
+            feed.viewers -= 1
+            reader.cancel()
+            if not ws.closed:
+                await ws.close()
+        return ws
+
+    @staticmethod
+    async def _drain(ws: web.WebSocketResponse) -> None:
+        """Read (and ignore) what the page sends, so a close is noticed."""
+        async for msg in ws:
+            if msg.type in (WSMsgType.CLOSE, WSMsgType.ERROR):
+                break

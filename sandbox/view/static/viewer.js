@@ -1,0 +1,390 @@
+// fm-sandbox viewer: replay run folders or watch a live run. No library, no network but
+// this page's own server: plots are drawn on <canvas> here.
+"use strict";
+
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+const EVENT_COLOURS = {
+  attach: "#1565c0", detach: "#6a1b9a", penetrate: "#ef6c00", captured: "#2e7d32",
+  extraction_complete: "#00838f", "safe stop": "#c62828", stop: "#c62828",
+};
+const LINE_COLOURS = ["#222222", "#1e88e5", "#8e24aa", "#43a047", "#f4511e", "#6d4c41"];
+const RUN_DASH = [[], [7, 4]];
+
+const V = {
+  mode: "replay", runs: [], cursor: 0, tmax: 1, follow: true, dirty: true,
+  stats: { latencies: [], frames: 0, rows: 0, stopClickMs: null, ackMs: null, status: null },
+};
+window.viewer = V;
+window.viewerStats = V.stats;
+
+const $ = (id) => document.getElementById(id);
+
+// ------------------------------------------------------------------ plots
+function has(run, col) {
+  const a = run.series[col];
+  return a && a.some((v) => v !== null);
+}
+function marbles(run) {
+  const n = run.summary.n_marbles || 0;
+  return Array.from({ length: n }, (_, i) => i);
+}
+function posCol(run, i) {
+  return has(run, `x${i}_true_m`) ? `x${i}_true_m` : `x${i}_meas_m`;
+}
+const PLOTS = [
+  { id: "plot-position", title: "position x (mm); dotted: desired", lines: (run) => [
+    ...marbles(run).map((i) => ({ col: posCol(run, i), k: 1e3, label: `x${i}`, c: i })),
+    ...run.summary.controlled.map((i) => ({ col: `xd${i}_m`, k: 1e3, label: `x_d${i}`, c: i, dot: true })),
+  ] },
+  { id: "plot-error", title: "error x - x_d (mm)", lines: (run) =>
+    run.summary.controlled.map((i) => ({ col: `err${i}_m`, k: 1e3, label: `err${i}`, c: i })) },
+  { id: "plot-current", title: "coil current (A); dotted: commanded", lines: (run) => [
+    { col: "act_coil_current_a", k: 1, label: "I", c: 4 },
+    { col: "cmd_coil_current_a", k: 1, label: "I cmd", c: 4, dot: true },
+  ] },
+  { id: "plot-angles", title: "magnet angles (deg)", lines: (run) =>
+    Object.keys(run.series).filter((c) => /^act_magnet\d+_angle_deg$/.test(c))
+      .map((c, j) => ({ col: c, k: 1, label: c.slice(4, 11), c: j + 1 })) },
+  { id: "plot-forces", title: "desired force (uN)", lines: (run) =>
+    run.summary.controlled.map((i) => ({ col: `fdes${i}_n`, k: 1e6, label: `F_des${i}`, c: i })) },
+];
+
+function niceTicks(lo, hi, n) {
+  const span = hi - lo || 1;
+  const step0 = span / n;
+  const mag = Math.pow(10, Math.floor(Math.log10(step0)));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= step0) || step0;
+  const out = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + 1e-9 * span; v += step) out.push(v);
+  return out;
+}
+
+function drawPlot(p) {
+  const cv = $(p.id);
+  const ctx = cv.getContext("2d");
+  const W = cv.width, H = cv.height, L = 52, R = 8, T = 18, B = 22;
+  ctx.clearRect(0, 0, W, H);
+  const tmax = V.tmax > 0 ? V.tmax : 1;
+  let lo = Infinity, hi = -Infinity;
+  const sets = [];
+  V.runs.forEach((run, r) => {
+    for (const ln of p.lines(run)) {
+      const ys = run.series[ln.col];
+      const ts = run.series.t_s;
+      if (!ys || !ts) continue;
+      for (const v of ys) if (v !== null) { lo = Math.min(lo, v * ln.k); hi = Math.max(hi, v * ln.k); }
+      sets.push({ ln, ys, ts, r });
+    }
+  });
+  if (!isFinite(lo)) { lo = -1; hi = 1; }
+  if (hi - lo < 1e-12) { lo -= 1; hi += 1; }
+  const pad = 0.06 * (hi - lo); lo -= pad; hi += pad;
+  const X = (t) => L + (W - L - R) * (t / tmax);
+  const Y = (v) => T + (H - T - B) * (1 - (v - lo) / (hi - lo));
+  // axes and ticks
+  ctx.strokeStyle = "#bbb"; ctx.fillStyle = "#555"; ctx.font = "11px sans-serif"; ctx.lineWidth = 1;
+  ctx.strokeRect(L, T, W - L - R, H - T - B);
+  ctx.textAlign = "right"; ctx.textBaseline = "middle";
+  for (const v of niceTicks(lo, hi, 4)) {
+    ctx.fillText(Math.abs(v) < 1e-12 ? "0" : +v.toPrecision(4), L - 4, Y(v));
+    ctx.beginPath(); ctx.moveTo(L, Y(v)); ctx.lineTo(L + 4, Y(v)); ctx.stroke();
+  }
+  ctx.textAlign = "center"; ctx.textBaseline = "top";
+  for (const t of niceTicks(0, tmax, 6)) ctx.fillText(`${+t.toPrecision(4)}`, X(t), H - B + 3);
+  ctx.textAlign = "left"; ctx.fillStyle = "#222"; ctx.fillText(p.title + "  vs t (s)", L + 4, 3);
+  // event markers (behind the lines)
+  const marked = [];
+  V.runs.forEach((run, r) => {
+    for (const e of run.events) {
+      const col = EVENT_COLOURS[e.kind] || "#777";
+      const x = Math.round(X(e.t)) + 0.5;
+      ctx.strokeStyle = col; ctx.lineWidth = 1; ctx.setLineDash(r ? [2, 2] : [4, 3]);
+      ctx.beginPath(); ctx.moveTo(x, T); ctx.lineTo(x, H - B); ctx.stroke();
+      ctx.setLineDash([]); ctx.fillStyle = col; ctx.textAlign = "center";
+      ctx.fillText(e.kind[0].toUpperCase(), x, T + 1);
+      marked.push(`${e.kind}@${e.t.toFixed(3)}`);
+    }
+  });
+  cv.dataset.events = marked.join(" ");
+  // lines
+  for (const { ln, ys, ts, r } of sets) {
+    ctx.strokeStyle = LINE_COLOURS[ln.c % LINE_COLOURS.length];
+    ctx.globalAlpha = r ? 0.75 : 1;
+    ctx.lineWidth = ln.dot ? 1 : 1.4;
+    ctx.setLineDash(ln.dot ? [2, 3] : RUN_DASH[r % 2]);
+    ctx.beginPath();
+    let pen = false;
+    const step = Math.max(1, Math.floor(ts.length / (2 * (W - L - R))));
+    for (let j = 0; j < ts.length; j += step) {
+      const v = ys[j];
+      if (v === null || ts[j] === null) { pen = false; continue; }
+      const x = X(ts[j]), y = Y(v * ln.k);
+      if (pen) ctx.lineTo(x, y); else { ctx.moveTo(x, y); pen = true; }
+    }
+    ctx.stroke();
+    ctx.setLineDash([]); ctx.globalAlpha = 1;
+  }
+  // time cursor
+  const cx = Math.round(X(V.cursor)) + 0.5;
+  ctx.strokeStyle = "#e53935"; ctx.lineWidth = 1.5;
+  ctx.beginPath(); ctx.moveTo(cx, T); ctx.lineTo(cx, H - B); ctx.stroke();
+  cv.dataset.cursorX = String(cx);
+  cv.dataset.tmax = String(tmax);
+  cv.dataset.left = String(L); cv.dataset.right = String(W - R);
+}
+
+function drawLegend() {
+  const parts = [];
+  V.runs.forEach((run, r) => parts.push(`<span>${r ? "dashed" : "solid"}: <b>${esc(run.summary.name)}</b> (${esc(run.summary.scenario)}${run.summary.rig ? ", rig" : ""})</span>`));
+  for (const [k, c] of Object.entries(EVENT_COLOURS)) parts.push(`<span style="color:${c}">| ${k}</span>`);
+  $("legend").innerHTML = parts.join("");
+}
+
+function redraw() {
+  V.dirty = false;
+  for (const p of PLOTS) drawPlot(p);
+  $("tcur").textContent = `t = ${V.cursor.toFixed(2)} s`;
+  const cur = $("cursor");
+  cur.max = String(V.tmax);
+  if (document.activeElement !== cur) cur.value = String(V.cursor);
+  readout();
+}
+function scheduleRedraw() {
+  if (V.dirty) return;
+  V.dirty = true;
+  setTimeout(redraw, 100); // plots at <= 10 Hz, whatever the row rate
+}
+
+function readout() {
+  const parts = [];
+  V.runs.forEach((run, r) => {
+    const ts = run.series.t_s;
+    if (!ts || !ts.length) return;
+    const k = indexAt(ts, V.cursor);
+    const bits = marbles(run).map((i) => {
+      const v = run.series[posCol(run, i)];
+      return `x${i} ${v && v[k] !== null ? (v[k] * 1e3).toFixed(2) : "-"} mm`;
+    });
+    parts.push(`${V.runs.length > 1 ? `[${r + 1}] ` : ""}${bits.join(", ")}`);
+  });
+  $("readout").textContent = parts.join("   ");
+}
+
+function indexAt(ts, t) {
+  let lo = 0, hi = ts.length - 1;
+  if (hi < 0 || t < ts[0]) return 0;
+  while (lo < hi) { const m = (lo + hi + 1) >> 1; if (ts[m] <= t + 1e-9) lo = m; else hi = m - 1; }
+  return lo;
+}
+
+function esc(s) {
+  return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
+}
+
+// ------------------------------------------------------------------ side panels
+function drawEvents() {
+  const items = [];
+  V.runs.forEach((run, r) => run.events.forEach((e) => items.push({ ...e, r })));
+  items.sort((a, b) => a.t - b.t);
+  $("events").innerHTML = items.map((e) =>
+    `<li data-kind="${esc(e.kind)}" data-t="${e.t}" data-run="${e.r}" style="color:${EVENT_COLOURS[e.kind] || "#444"}">` +
+    `${e.t.toFixed(2)} s  ${esc(e.kind)}${e.detail ? ` (${esc(e.detail)})` : ""}${V.runs.length > 1 ? ` [${e.r + 1}]` : ""}</li>`).join("");
+}
+
+function flat(obj, prefix, out) {
+  for (const [k, v] of Object.entries(obj || {})) {
+    if (v !== null && typeof v === "object" && !Array.isArray(v)) {
+      if (k === "hardware" || k === "safe_stop" || k === "firmware") flat(v, `${prefix}${k}.`, out);
+    } else if (!Array.isArray(v)) out[prefix + k] = v;
+  }
+  return out;
+}
+function fmt(v) {
+  if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toPrecision(4);
+  return v === null ? "-" : esc(v);
+}
+function drawMetrics() {
+  const cols = V.runs.map((run) => flat(run.summary.metrics || {}, "", {}));
+  const keys = [...new Set(cols.flatMap((c) => Object.keys(c)))];
+  const head = `<tr><th>metric</th>${V.runs.map((r) => `<th>${esc(r.summary.name)}</th>`).join("")}</tr>`;
+  $("metrics").innerHTML = head + keys.map((k) =>
+    `<tr data-key="${esc(k)}"><td>${esc(k)}</td>${cols.map((c) => `<td>${k in c ? fmt(c[k]) : ""}</td>`).join("")}</tr>`).join("");
+}
+
+// ------------------------------------------------------------------ pool frames (replay)
+function requestFrame(r) {
+  const img = $(`pool${r}`);
+  const run = V.runs[r];
+  if (!img || !run || V.mode !== "replay") return;
+  const t = Math.min(V.cursor, run.summary.t_end_s);
+  if (img.dataset.loading === "1") { img.dataset.pending = String(t); return; }
+  img.dataset.loading = "1";
+  fetch(`/api/run/${r}/frame?t=${t}`).then((resp) => {
+    const ft = resp.headers.get("X-Frame-T");
+    return resp.blob().then((b) => ({ b, ft }));
+  }).then(({ b, ft }) => {
+    const url = URL.createObjectURL(b);
+    img.onload = () => {
+      URL.revokeObjectURL(url);
+      img.dataset.t = ft; img.dataset.requested = String(t);
+      img.dataset.loading = "0";
+      const p = img.dataset.pending;
+      if (p !== undefined && p !== "" && Number(p) !== t) { img.dataset.pending = ""; requestFrame(r); }
+    };
+    img.src = url;
+  }).catch(() => { img.dataset.loading = "0"; });
+}
+
+function setCursor(t) {
+  V.cursor = Math.max(0, Math.min(V.tmax, t));
+  if (V.mode === "replay") V.runs.forEach((_, r) => requestFrame(r));
+  else { V.follow = V.cursor >= V.tmax - 1e-6; $("follow").checked = V.follow; }
+  redraw();
+}
+
+function makePools() {
+  $("pools").innerHTML = V.runs.map((run, r) =>
+    `<figure><figcaption>${esc(run.summary.name)} — ${esc(run.summary.scenario)}${run.summary.rig ? " (rig" + (run.summary.recorded_frames ? ", camera frames)" : ", re-rendered from the log)") : ""}</figcaption>` +
+    `<img class="pool" id="pool${r}" alt="pool of ${esc(run.summary.name)}"></figure>`).join("");
+}
+
+// ------------------------------------------------------------------ live
+function liveRun(info) {
+  const L = info.live;
+  V.runs = [{ summary: { name: L.name, scenario: L.scenario, controlled: L.controlled, n_marbles: L.n_marbles, rig: L.rig, metrics: {}, t_end_s: 0 }, series: {}, events: [] }];
+  V.columns = null;
+  makePools();
+  $("stop").hidden = false;
+  $("followbox").hidden = false;
+  $("play").hidden = true;
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
+  ws.onmessage = (ev) => onLive(JSON.parse(ev.data));
+  ws.onclose = () => {
+    const st = $("status");
+    if (!/finished|stopped|failed/.test(st.textContent)) st.textContent += " (disconnected)";
+    else st.textContent += " · run over";
+    $("stop").disabled = true;
+  };
+  status(L.status);
+}
+
+function onLive(m) {
+  const run = V.runs[0];
+  if (m.type === "columns") {
+    V.columns = m.columns;
+    for (const c of m.columns) run.series[c] = [];
+  } else if (m.type === "rows") {
+    const cols = V.columns;
+    for (const row of m.rows) for (let j = 0; j < cols.length; j++) run.series[cols[j]].push(row[j]);
+    for (const [t, kinds] of m.events) for (const kind of kinds.split(";")) if (kind) run.events.push({ t, kind, detail: "" });
+    if (m.events.length) drawEvents();
+    V.stats.rows += m.rows.length;
+    const ts = run.series.t_s;
+    if (ts.length) {
+      V.tmax = Math.max(ts[ts.length - 1], 1e-3);
+      run.summary.t_end_s = ts[ts.length - 1];
+      if (V.follow) V.cursor = V.tmax;
+    }
+    scheduleRedraw();
+  } else if (m.type === "frame") {
+    const img = $("pool0");
+    img.onload = () => {
+      V.stats.latencies.push(Date.now() - m.wall_ms);
+      V.stats.frames += 1;
+      img.dataset.k = String(m.k); img.dataset.t = String(m.t_s);
+    };
+    img.src = `data:image/jpeg;base64,${m.jpeg}`;
+  } else if (m.type === "status") {
+    status(m);
+  }
+}
+
+function status(s) {
+  if (!s) return;
+  V.stats.status = s;
+  const el = $("status");
+  let txt = s.state;
+  if (s.stop_reason) txt += ` (stop requested from the viewer)`;
+  txt += ` · ${s.ticks} ticks · ${s.viewers} page(s)`;
+  el.textContent = txt;
+  el.className = `status ${s.state}`;
+  if (s.state !== "running") $("stop").disabled = true;
+  if (s.zero_sent) {
+    if (V.stats.ackMs === null) V.stats.ackMs = Date.now();
+    const i = typeof s.current_after_a === "number" ? s.current_after_a.toFixed(3) : "?";
+    $("ack").textContent = `rig acknowledged zeroing: coil current ${i} A (${s.safe_reason || ""})`;
+  } else if (s.zero_attempted) {
+    $("ack").textContent = "zeroing tried, not acknowledged by the rig";
+  }
+  if (s.final) {
+    V.runs[0].summary.metrics = s.final;
+    drawMetrics();
+  }
+}
+
+function stop() {
+  V.stats.stopClickMs = Date.now();
+  $("stop").disabled = true;
+  fetch(`/api/stop?token=${encodeURIComponent(TOKEN)}`, { method: "POST" })
+    .then((r) => r.json().then((j) => ({ code: r.status, j })))
+    .then(({ code, j }) => {
+      V.stats.stopCode = code;
+      if (code !== 200) { $("ack").textContent = `Stop refused (${code}): ${j.error || ""}`; $("stop").disabled = code === 409; }
+      else $("ack").textContent = "stop sent: waiting for the rig to zero the coils…";
+    });
+}
+
+// ------------------------------------------------------------------ start
+async function init() {
+  const info = await (await fetch("/api/info")).json();
+  V.mode = info.mode;
+  $("mode").textContent = info.mode === "live" ? "live" : "replay";
+  if (info.mode === "live") {
+    liveRun(info);
+    $("title").textContent = `${info.live.scenario}${info.live.rig ? " on the rig" : ""}`;
+  } else {
+    for (let r = 0; r < info.runs.length; r++) {
+      const d = await (await fetch(`/api/run/${r}/series`)).json();
+      V.runs.push({ summary: info.runs[r], series: d.series, events: d.events });
+    }
+    V.tmax = Math.max(1e-3, ...V.runs.map((r) => r.summary.t_end_s));
+    $("title").textContent = V.runs.map((r) => r.summary.name).join("  vs  ");
+    $("status").textContent = `${V.runs.length} run(s)`;
+    makePools();
+    V.runs.forEach((_, r) => requestFrame(r));
+  }
+  $("cursor").step = String(1 / 30);
+  drawLegend(); drawEvents(); drawMetrics(); redraw();
+  V.ready = true;
+}
+
+$("cursor").addEventListener("input", (e) => setCursor(Number(e.target.value)));
+$("stop").addEventListener("click", stop);
+$("follow").addEventListener("change", (e) => { V.follow = e.target.checked; if (V.follow) setCursor(V.tmax); });
+$("events").addEventListener("click", (e) => { const li = e.target.closest("li"); if (li) setCursor(Number(li.dataset.t)); });
+for (const p of PLOTS) {
+  $(p.id).addEventListener("click", (e) => {
+    const cv = e.currentTarget, rect = cv.getBoundingClientRect();
+    const x = (e.clientX - rect.left) * (cv.width / rect.width);
+    const L = Number(cv.dataset.left), R = Number(cv.dataset.right);
+    setCursor(((x - L) / (R - L)) * V.tmax);
+  });
+}
+let playing = null;
+$("play").addEventListener("click", () => {
+  if (playing) { clearInterval(playing); playing = null; $("play").textContent = "Play"; return; }
+  $("play").textContent = "Pause";
+  let last = performance.now();
+  playing = setInterval(() => {
+    const now = performance.now();
+    setCursor(V.cursor + (now - last) / 1000);
+    last = now;
+    if (V.cursor >= V.tmax) $("play").click();
+  }, 100);
+});
+document.addEventListener("keydown", (e) => {
+  if (e.target.tagName === "INPUT" && e.target.type === "range") return;
+  if (e.key === "ArrowRight") setCursor(V.cursor + 1 / 30);
+  if (e.key === "ArrowLeft") setCursor(V.cursor - 1 / 30);
+});
+init();
