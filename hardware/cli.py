@@ -65,6 +65,9 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--baud", type=int, default=115200)
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    from sandbox.view.cli import add_live_arguments  # --live: the browser viewer
+
+    add_live_arguments(s, pace=False)
     s.set_defaults(func=_cmd_run)
 
     s = hsub.add_parser("emulate", help="a rig emulator (firmware + simulated pool + camera)")
@@ -217,7 +220,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # ---- pre-flight: everything that can fail, before the coils are enabled
     trace_fh = None
-    driver = camera = None
+    driver = camera = session = None
     try:
         if args.trace:
             try:
@@ -243,10 +246,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise HardwareError(f"camera {args.camera}: no frame within {args.camera_timeout:g} s")
         trackers = make_trackers(params, calibration, frame.image.shape,
                                  scenario.n_marbles - n_light, n_light)
+        if args.live:  # the page shows the frames the rig reads
+            from sandbox.view.live import CameraTap
+
+            camera = CameraTap(camera)
         rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
                        n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
                        initial_x_m=initial_positions(scenario))
         rig.prime(frame)
+        from sandbox.view.cli import start_rig_live  # --live (None without)
+
+        session = start_rig_live(args, module.NAME, rig, camera, calibration, scenario)
     except BaseException:
         for obj in (camera, driver, trace_fh):
             if obj is not None:
@@ -267,7 +277,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             try:
                 result = run_scenario(_RigScenario(module, rig, 1.0 / params.camera.fps),
                                       params, out, plant=rig, plots=not args.no_plots,
-                                      quiet=args.quiet)
+                                      quiet=args.quiet, live=session and session.hook)
             except KeyboardInterrupt:
                 status = 130
                 rig.zero_now("interrupted")
@@ -299,8 +309,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             "safe_stop": dict(s),
             "error": error,
         }
+        if session is not None:  # a Stop from the page: recorded as such
+            session.rig_exit(section)
         _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed,
                                        "interrupted": status != 0, "error": error})
+        if session is not None:
+            session.close("stopped" if status else "finished", section)
     zero = "coils zeroed" if s.get("zero_sent") else "zeroing tried, not confirmed"
     if status == 1:
         print(f"sandbox: error: {error} ({zero}; partial log in {out})", file=sys.stderr)

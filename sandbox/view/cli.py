@@ -86,6 +86,15 @@ class LiveSession:
     def stopped_from_viewer(self) -> bool:
         return bool(self.feed.stop_reason)
 
+    def rig_exit(self, section: dict[str, Any]) -> None:
+        """In a rig run's ``hardware`` metrics: ``exit_reason = "viewer_stop"`` after a Stop
+        from the page (the safe stop's own record keeps the Ctrl-C path's reason)."""
+        from sandbox.view.live import VIEWER_STOP
+
+        if self.stopped_from_viewer:
+            section["exit_reason"] = VIEWER_STOP
+            section["stopped_from_viewer"] = True
+
     def close(self, state: str, final: dict[str, Any] | None = None,
               linger_s: float = 0.5) -> None:
         """The run is over: tell the page (``finished``/``stopped``/``failed``), stop serving."""
@@ -119,3 +128,18 @@ def start_live(args: argparse.Namespace, *, name: str, rig: bool = False,
     viewer = Viewer(feed=feed, host=args.host, port=args.view_port).start()
     print(f"live view: {viewer.url}", flush=True)
     return LiveSession(feed, LiveHook(feed, pace=pace, framer=framer), viewer)
+
+
+def start_rig_live(args: argparse.Namespace, name: str, rig: Any, camera: Any,
+                   calibration: Any, scenario: Any) -> LiveSession | None:
+    """``sandbox hw run --live``: :func:`start_live` with the camera frame and the tracker's
+    overlay as the page's frames, and the rig's safe-stop record as its status."""
+    if not args.live:
+        return None
+    from sandbox.view.live import camera_framer
+
+    session = start_live(args, name=name, rig=True,
+                         framer=camera_framer(camera, calibration, list(scenario.controlled)))
+    if session is not None:
+        session.feed.safe_state = lambda: rig.safe_stop
+    return session

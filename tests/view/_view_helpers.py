@@ -1,0 +1,91 @@
+"""Helpers of the viewer tests: the sandbox command as a subprocess, JavaScript polling."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+URL_RE = re.compile(r"(http://\S+)")
+
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync",
+                  "--force-device-scale-factor=1", "--window-size=1400,1200")
+
+
+def sandbox_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sandbox", *args]
+
+
+class Proc:
+    """A subprocess whose stdout and stderr lines are collected by threads."""
+
+    def __init__(self, args: list[str], cwd: Path | None = None):
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=ENV, cwd=cwd)
+        self.out: list[str] = []
+        self.err: list[str] = []
+        self._pumps = [threading.Thread(target=self._pump, args=(stream, sink), daemon=True)
+                       for stream, sink in ((self.proc.stdout, self.out),
+                                            (self.proc.stderr, self.err))]
+        for th in self._pumps:
+            th.start()
+
+    @staticmethod
+    def _pump(stream, sink) -> None:
+        for line in stream:
+            sink.append(line)
+
+    def wait_line(self, pattern: str, timeout_s: float = 30.0) -> str:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in list(self.out):
+                if rx.search(line):
+                    return line
+            if self.proc.poll() is not None:
+                time.sleep(0.1)
+                for line in list(self.out):
+                    if rx.search(line):
+                        return line
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no line matching {pattern!r}; stdout {''.join(self.out)!r} "
+                             f"stderr {''.join(self.err)!r}")
+
+    def url(self, timeout_s: float = 30.0) -> str:
+        m = URL_RE.search(self.wait_line(r"http://", timeout_s))
+        assert m
+        return m.group(1)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for th in self._pumps:
+            th.join(5)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+def wait_js(drv, expr: str, timeout_s: float = 20.0):
+    """Poll a JavaScript expression until it is truthy; returns its value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = drv.execute_script(f"return ({expr});")
+        if v:
+            return v
+        time.sleep(0.03)
+    raise AssertionError(f"timed out waiting for {expr}")

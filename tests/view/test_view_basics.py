@@ -1,0 +1,185 @@
+"""The viewer without a browser: run folders read back, pool frames, the live feed, the Stop
+token, bad input (one line, exit 2)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+from _view_helpers import ENV, sandbox_cmd
+
+from sandbox.errors import ConfigError
+
+
+def dark_centroid_px(img: np.ndarray) -> tuple[float, float]:
+    """Centroid of the ferrofluid marble's dark pixels below the text line, (u, v) px."""
+    m = img.max(axis=2) < 60
+    m[:30] = False  # the text line at the top is dark too
+    v, u = np.nonzero(m)
+    assert u.size > 20
+    return float(u.mean()), float(v.mean())
+
+
+def test_frame_rerendered_from_the_log_puts_the_marble_where_the_run_had_it(carry_run):
+    from sandbox.view.rundir import RunDir
+
+    run = RunDir(carry_run)
+    shot = cv2.imread(str(carry_run / "screenshot_18s.png"))
+    img = run.frame(18.0)
+    assert img.shape == shot.shape
+    u_shot, v_shot = dark_centroid_px(shot)
+    u, v = dark_centroid_px(img)
+    assert abs(u - u_shot) < 0.5 and abs(v - v_shot) < 1.0
+    # and it moves with the log: 1 mm of the marble's x is a * 1 mm pixels
+    from sandbox.world.render import default_view_m, pixel_mapping
+
+    world, _ = run._template_world()
+    a, _ = pixel_mapping(img.shape[1], img.shape[0], default_view_m(world))
+    k0, k1 = run.index_at(5.0), run.index_at(15.0)
+    dx_m = run.data["x0_true_m"][k1] - run.data["x0_true_m"][k0]
+    du = dark_centroid_px(run.frame(15.0))[0] - dark_centroid_px(run.frame(5.0))[0]
+    assert du == pytest.approx(a * dx_m, abs=0.5)
+
+
+def test_series_events_and_summary(carry_run):
+    from sandbox.view.rundir import RunDir
+
+    run = RunDir(carry_run)
+    m = json.loads((carry_run / "metrics.json").read_text())
+    with open(carry_run / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    s = run.series()
+    assert len(s["t_s"]) == len(rows) == run.summary()["n_ticks"]
+    assert s["x0_true_m"][100] == float(rows[100]["x0_true_m"])
+    ev = run.events()
+    att = [e for e in ev if e["kind"] == "attach"]
+    assert len(att) == 1 and att[0]["t"] == pytest.approx(m["attached_at_s"])
+    assert run.controlled == [0] and run.n_marbles == 2
+    assert run.index_at(-1.0) == 0 and run.index_at(1e9) == len(rows) - 1
+
+
+def test_not_a_run_dir_is_a_one_line_error(tmp_path):
+    from sandbox.view.rundir import RunDir
+
+    with pytest.raises(ConfigError, match="not a folder"):
+        RunDir(tmp_path / "nope")
+    with pytest.raises(ConfigError, match="not a run directory"):
+        RunDir(tmp_path)
+    r = subprocess.run(sandbox_cmd("view", str(tmp_path)), capture_output=True, text=True,
+                       env=ENV, timeout=60)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "not a run directory" in r.stderr
+
+
+def test_port_in_use_and_missing_extra(carry_run, monkeypatch, capsys):
+    from sandbox.cli import main
+
+    pytest.importorskip("aiohttp")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        assert main(["view", str(carry_run), "--port", str(port)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--port {port}: in use" in err[0]
+        assert main(["run", "setup1", "--live", "--view-port", str(port), "--duration", "1",
+                     "--out", str(carry_run.parent / "x"), "--quiet"]) == 2
+        assert "in use" in capsys.readouterr().err
+        assert not (carry_run.parent / "x").exists()  # nothing ran
+    monkeypatch.setitem(sys.modules, "aiohttp", None)  # the [view] extra is not installed
+    assert main(["view", str(carry_run), "--port", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[view] extra" in err[0]
+    assert main(["run", "setup1", "--pace", "1", "--duration", "1", "--quiet"]) == 2
+    assert "--pace: only with --live" in capsys.readouterr().err
+
+
+def test_live_hook_drops_frames_for_the_viewer_never_rows():
+    from types import SimpleNamespace
+
+    from sandbox.view.live import LiveFeed, LiveHook
+
+    feed = LiveFeed(name="x", scenario="x", controlled=[0], n_marbles=1, frame_hz=10.0)
+    now = [0.0]
+    slept: list[float] = []
+    made: list[int] = []
+
+    def framer(tick):
+        made.append(tick.k)
+        return np.zeros((2, 2, 3), np.uint8)
+
+    hook = LiveHook(feed, pace=2.0, framer=framer, clock=lambda: now[0],
+                    sleep=lambda dt: (slept.append(dt), now.__setitem__(0, now[0] + dt)))
+    for k in range(60):  # 2 s of ticks at 30 Hz, at pace 2: 1 s of wall time
+        tick = SimpleNamespace(k=k, t_s=k / 30)
+        if k == 30:
+            feed.viewers = 1  # a page connects half way
+        hook.on_tick(tick)
+        hook.on_row({"t_s": k / 30})
+    assert len(feed.rows) == 60
+    assert now[0] == pytest.approx(59 / 30 / 2.0)  # paced: t_s / pace of wall time
+    assert made and min(made) >= 30  # no frame is made while nobody watches
+    assert 4 <= len(made) <= 6  # ~0.5 s at <= 10 frames per wall second
+    assert feed.frame is not None and feed.frame.k == made[-1]
+
+
+def test_live_sim_stop_needs_the_token_then_stops_like_ctrl_c(tmp_path, procs):
+    pytest.importorskip("aiohttp")
+    out = tmp_path / "run"
+    p = procs(sandbox_cmd("run", "setup1", "--duration", "600", "--live", "--pace", "2",
+                          "--view-port", "0", "--out", str(out), "--quiet", "--no-plots"))
+    url = p.url()
+    base, _, token = url.partition("/?token=")
+    assert len(token) >= 20
+
+    def post(path: str) -> int:
+        try:
+            with urllib.request.urlopen(urllib.request.Request(base + path, method="POST"),
+                                        timeout=10) as r:
+                return r.status
+        except urllib.error.HTTPError as e:
+            return e.code
+
+    assert post("/api/stop") == 403
+    assert post("/api/stop?token=" + "x" * len(token)) == 403
+    def status() -> dict:
+        with urllib.request.urlopen(base + "/api/info", timeout=10) as r:
+            info = json.loads(r.read())
+        assert info["mode"] == "live"
+        return info["live"]["status"]
+
+    deadline = time.monotonic() + 30
+    while status()["state"] != "running" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    ticks = status()["ticks"]
+    time.sleep(0.3)
+    assert p.proc.poll() is None and status()["ticks"] > ticks  # refused: the run goes on
+    assert post("/api/stop?token=" + token) == 200
+    assert p.proc.wait(20) == 130
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and m["stopped_by"] == "viewer_stop"
+    with open(out / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert len(rows) > ticks and np.all(np.diff(t) > 0)
+    assert all(None not in r.values() for r in rows)  # every row complete
+    assert "stopped from the viewer" in "".join(p.err)
+
+
+def test_all_interfaces_warns(carry_run, procs):
+    pytest.importorskip("aiohttp")
+    p = procs(sandbox_cmd("view", str(carry_run), "--host", "0.0.0.0", "--port", "0"))
+    url = p.url()
+    assert url.startswith("http://127.0.0.1:")
+    assert any("warning" in line and "0.0.0.0" in line for line in p.err)
+    with urllib.request.urlopen(url + "api/info", timeout=10) as r:
+        assert json.loads(r.read())["mode"] == "replay"
