@@ -123,9 +123,10 @@ def _renderer(plant):
     """A function ``overlays -> BGR image`` for the plant, or None if it cannot draw itself."""
     if hasattr(plant, "render"):
         return lambda ov: plant.render(overlays=ov)
-    from sandbox.world import World
-
-    if isinstance(plant, World):
+    # not imported yet: the plant is no World (and a rig run does not pay ~0.1 s of imports
+    # between ENABLE and its first command, which the firmware's 250 ms watchdog counts)
+    world_mod = sys.modules.get("sandbox.world")
+    if world_mod is not None and isinstance(plant, world_mod.World):
         from sandbox.world.render import render
 
         return lambda ov: render(plant, overlays=ov)

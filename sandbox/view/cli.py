@@ -96,10 +96,11 @@ class LiveSession:
             section["stopped_from_viewer"] = True
 
     def close(self, state: str, final: dict[str, Any] | None = None,
-              linger_s: float = 0.5) -> None:
-        """The run is over: tell the page (``finished``/``stopped``/``failed``), stop serving."""
+              linger_s: float = 2.0) -> None:
+        """The run is over: tell the pages (``finished``/``stopped``/``failed``), and stop
+        serving once they have it (``linger_s`` at most)."""
         self.feed.end(state, final)
-        self.viewer.stop(linger_s if self.feed.viewers else 0.0)
+        self.viewer.stop(linger_s)
 
 
 def start_live(args: argparse.Namespace, *, name: str, rig: bool = False,

@@ -21,8 +21,11 @@ import errno
 import hmac
 import json
 import math
+import operator
+import re
 import socket
 import threading
+import time
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -42,14 +45,17 @@ MAX_ROWS_PER_MESSAGE = 2000
 LIVE_COLUMNS_SKIP = ("reason", "events")
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if hasattr(v, "item"):
-        return _clean(v.item())
-    return v
+def _rows_message(rows: list[dict[str, Any]], pick: Any) -> str:
+    """Rows as ``{"type": "rows", "rows": [[values in column order]...], "events": [...]}``.
+
+    C-speed on purpose (itemgetter, the json encoder): this thread shares the GIL with the
+    control loop. Non-finite floats become null (the page's JSON has no NaN).
+    """
+    body = json.dumps([pick(r) for r in rows])
+    if "N" in body or "I" in body:
+        body = re.sub(r"NaN|-?Infinity", "null", body)  # numbers only: no strings in it
+    events = [(r["t_s"], r["events"]) for r in rows if r.get("events")]
+    return f'{{"type": "rows", "rows": {body}, "events": {json.dumps(events)}}}'
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -150,7 +156,9 @@ class Viewer:
             web.post("/api/stop", self._stop),
             web.get("/ws", self._ws),
         ])
-        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        # a page that stopped reading must not hold the shutdown up
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False,
+                                     shutdown_timeout=0.5)
         await self._runner.setup()
         await web.SockSite(self._runner, self.sock).start()
 
@@ -159,11 +167,15 @@ class Viewer:
             await self._runner.cleanup()
 
     def stop(self, linger_s: float = 0.0) -> None:
-        """Let pages get the last status for ``linger_s``, then stop serving."""
+        """Stop serving, once every page got the run's last status (waiting ``linger_s`` at
+        most)."""
         if self._loop is None or self._thread is None:
             return
-        if linger_s > 0:
-            self._thread.join(linger_s)
+        deadline = time.monotonic() + linger_s
+        while self.feed is not None and time.monotonic() < deadline:
+            if self.feed.viewers <= 0:  # each page leaves once it has the last status
+                break
+            time.sleep(0.01)
         self._stopping = True
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(5)
@@ -256,19 +268,18 @@ class Viewer:
         try:
             sent_rows, sent_frame, sent_status = 0, 0, None
             columns: list[str] | None = None
+            pick: Any = None
             while not ws.closed and not reader.done() and not self._stopping:
                 n = len(feed.rows)
                 if n > sent_rows:
                     if columns is None:
                         columns = [c for c in feed.rows[0] if c not in LIVE_COLUMNS_SKIP]
+                        pick = operator.itemgetter(*columns)
                         await ws.send_str(json.dumps({"type": "columns", "columns": columns}))
                     hi = min(n, sent_rows + MAX_ROWS_PER_MESSAGE)
-                    batch = [[_clean(r.get(c)) for c in columns] for r in feed.rows[sent_rows:hi]]
-                    events = [(r["t_s"], r["events"]) for r in feed.rows[sent_rows:hi]
-                              if r.get("events")]
+                    chunk = feed.rows[sent_rows:hi]
                     sent_rows = hi
-                    await ws.send_str(json.dumps({"type": "rows", "rows": batch,
-                                                  "events": events}, allow_nan=False))
+                    await ws.send_str(_rows_message(chunk, pick))
                 fr = feed.frame
                 if fr is not None and fr.seq != sent_frame:
                     sent_frame = fr.seq
@@ -281,6 +292,8 @@ class Viewer:
                 if st != sent_status:
                     sent_status = st
                     await ws.send_str(json.dumps({"type": "status", **st}, default=str))
+                    if st["state"] in ("finished", "stopped", "failed"):
+                        break  # the run is over: nothing more will come
                 if sent_rows >= len(feed.rows):
                     await asyncio.sleep(POLL_S)
         except (ConnectionResetError, RuntimeError, asyncio.CancelledError):

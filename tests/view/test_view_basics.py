@@ -183,3 +183,67 @@ def test_all_interfaces_warns(carry_run, procs):
     assert any("warning" in line and "0.0.0.0" in line for line in p.err)
     with urllib.request.urlopen(url + "api/info", timeout=10) as r:
         assert json.loads(r.read())["mode"] == "replay"
+
+
+def test_a_page_that_never_reads_does_not_hold_up_the_run_or_other_pages(tmp_path):
+    """A stalled page (its socket never read) fills its buffers; the run still logs every
+    tick, and a second page still gets the rows and the final status."""
+    pytest.importorskip("aiohttp")
+    import asyncio
+    import base64
+    import os
+    import threading
+
+    import aiohttp
+
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params, run_scenario
+    from sandbox.view.live import LiveFeed, LiveHook
+    from sandbox.view.server import Viewer
+
+    feed = LiveFeed(name="carry", scenario="carry", controlled=[0], n_marbles=2,
+                    frame_hz=200.0)
+    viewer = Viewer(feed=feed, port=0).start()
+    stalled = socket.create_connection(("127.0.0.1", viewer.port))
+    stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    key = base64.b64encode(os.urandom(16)).decode()
+    stalled.sendall(f"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: "
+                    f"Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+                    .encode())
+    got = {"rows": 0, "frames": 0, "final": None}
+
+    async def page():
+        async with aiohttp.ClientSession() as s, s.ws_connect(
+                f"ws://127.0.0.1:{viewer.port}/ws") as ws:
+            async for msg in ws:
+                m = json.loads(msg.data)
+                if m["type"] == "rows":
+                    got["rows"] += len(m["rows"])
+                elif m["type"] == "frame":
+                    got["frames"] += 1
+                elif m["type"] == "status" and m["state"] == "finished":
+                    got["final"] = m
+
+    th = threading.Thread(target=lambda: asyncio.run(page()), daemon=True)
+    th.start()
+    deadline = time.monotonic() + 20
+    while feed.viewers < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert feed.viewers == 2
+    module = get("carry")
+    params = resolve_params(module, duration_s=20.0)
+    hook = LiveHook(feed)
+    r = run_scenario(module, params, tmp_path / "run", plots=False, screenshots_s=(),
+                     live=hook)
+    feed.end("finished")
+    deadline = time.monotonic() + 20
+    while got["final"] is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    t_stop = time.monotonic()
+    viewer.stop(0.5)
+    print(f"viewer stopped in {time.monotonic() - t_stop:.2f} s")
+    stalled.close()
+    th.join(5)
+    assert len(r.rows) == 601 == len(feed.rows)  # every tick, whatever the pages do
+    assert got["rows"] == 601 and got["final"] is not None
+    assert 0 < got["frames"] <= feed.frame.seq  # frames are dropped for the viewer

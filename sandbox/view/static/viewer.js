@@ -152,7 +152,7 @@ function redraw() {
 function scheduleRedraw() {
   if (V.dirty) return;
   V.dirty = true;
-  setTimeout(redraw, 100); // plots at <= 10 Hz, whatever the row rate
+  setTimeout(redraw, 200); // plots at <= 5 Hz, whatever the row rate (the cursor moves smoothly enough)
 }
 
 function readout() {

@@ -1,0 +1,224 @@
+"""The viewer in a real browser (headless Chromium through Selenium).
+
+* ``sandbox view`` on a finished carry run: the attach is marked, moving the time cursor
+  changes the plots and the pool frame, and the frame is the renderer's at that time;
+* ``sandbox hw run setup1 --live`` against the emulator: positions and frames arrive, Stop
+  without the token is refused and the run goes on, the Stop button zeroes the coils within
+  300 ms (the emulator's log), the log is intact, the metrics say why it stopped, and the
+  loop kept its deadlines with the page attached.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import statistics
+import time
+import urllib.error
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+from _view_helpers import sandbox_cmd, wait_js
+
+pytest.importorskip("aiohttp")
+By = pytest.importorskip("selenium.webdriver.common.by").By
+ActionChains = pytest.importorskip("selenium.webdriver.common.action_chains").ActionChains
+
+ATTACH_BGR = (192, 101, 21)  # the page's colour of attach markers, #1565c0
+
+
+def _dark_u(img: np.ndarray) -> float:
+    m = img.max(axis=2) < 60
+    m[:30] = False
+    return float(np.nonzero(m)[1].mean())
+
+
+def _shot(el) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(el.screenshot_as_png, np.uint8), cv2.IMREAD_COLOR)
+
+
+def _plot_x(drv, canvas_id: str, t_s: float) -> float:
+    d = drv.execute_script(
+        "const c = document.getElementById(arguments[0]);"
+        "return [Number(c.dataset.left), Number(c.dataset.right), Number(c.dataset.tmax)];",
+        canvas_id)
+    return d[0] + (d[1] - d[0]) * t_s / d[2]
+
+
+def test_replay_cursor_moves_the_frame_and_plots_and_attach_is_marked(browser, carry_run,
+                                                                      procs):
+    from sandbox.view.rundir import RunDir
+
+    m = json.loads((carry_run / "metrics.json").read_text())
+    t_att = m["attached_at_s"]
+    p = procs(sandbox_cmd("view", str(carry_run), "--port", "0"))
+    browser.get(p.url())
+    wait_js(browser, "window.viewer && window.viewer.ready")
+    img = browser.find_element(By.ID, "pool0")
+    wait_js(browser, "document.getElementById('pool0').dataset.loading === '0'")
+    first = _shot(img)
+
+    # the attach: listed, and a marker of its colour on the plot at its time
+    li = browser.find_element(By.CSS_SELECTOR, '#events li[data-kind="attach"]')
+    assert float(li.get_attribute("data-t")) == pytest.approx(t_att)
+    cv = browser.find_element(By.ID, "plot-position")
+    assert f"attach@{t_att:.3f}" in cv.get_attribute("data-events")
+    x_att = int(round(_plot_x(browser, "plot-position", t_att)))
+    column = browser.execute_script(
+        "const c = document.getElementById('plot-position');"
+        "return Array.from(c.getContext('2d').getImageData(arguments[0], 0, 1, c.height).data);",
+        x_att)
+    rgba = np.array(column).reshape(-1, 4)
+    hits = np.all(np.abs(rgba[:, :3] - np.array(ATTACH_BGR[::-1])) < 40, axis=1)
+    assert hits.sum() > 40  # a dashed vertical line over the plot's height
+
+    # move the cursor: click the plot near t = 18 s
+    before = cv.get_attribute("data-cursor-x"), browser.execute_script(
+        "return document.getElementById('plot-error').toDataURL();")
+    dx = _plot_x(browser, "plot-position", 18.0) - cv.size["width"] / 2
+    ActionChains(browser).move_to_element_with_offset(cv, int(round(dx)), 0).click().perform()
+    t_cur = wait_js(browser, "window.viewer.cursor > 0 && window.viewer.cursor")
+    assert t_cur == pytest.approx(18.0, abs=0.1)
+    wait_js(browser, "(() => { const i = document.getElementById('pool0');"
+                     " return i.dataset.loading === '0' &&"
+                     " Number(i.dataset.requested) === window.viewer.cursor; })()")
+    after = cv.get_attribute("data-cursor-x"), browser.execute_script(
+        "return document.getElementById('plot-error').toDataURL();")
+    assert float(after[0]) - float(before[0]) == pytest.approx(
+        _plot_x(browser, "plot-position", t_cur) - _plot_x(browser, "plot-position", 0.0),
+        abs=1.0)
+    assert after[1] != before[1]  # the other plots' cursors moved too
+    assert browser.find_element(By.ID, "tcur").text == f"t = {t_cur:.2f} s"
+
+    # the pool frame on the page is the renderer's at the frame's time, and the marble has
+    # moved to where the run's own screenshot at 18 s has it
+    t_frame = float(img.get_attribute("data-t"))
+    run = RunDir(carry_run)
+    assert t_frame == pytest.approx(float(run.t_s[run.index_at(t_cur)]))
+    shown = _shot(img)
+    want = run.frame(t_frame)
+    assert shown.shape == want.shape
+    assert np.abs(shown.astype(int) - want.astype(int)).mean() < 1.0
+    shot18 = cv2.imread(str(carry_run / "screenshot_18s.png"))
+    assert _dark_u(shown) == pytest.approx(_dark_u(shot18), abs=1.5)
+    assert _dark_u(shown) - _dark_u(first) > 100  # ~19 mm to the right of the start
+
+
+def _emulator(procs, tmp_path):
+    e = procs(sandbox_cmd("hw", "emulate", "--seed", "7", "--log", str(tmp_path / "emu.csv"),
+                          "--calib-out", str(tmp_path / "calib.json")), cwd=tmp_path)
+    info = {}
+    for key in ("PORT", "CAMERA", "CALIB"):
+        info[key] = e.wait_line(rf"^{key} ").split(None, 1)[1].strip()
+    return info
+
+
+def _post(url: str) -> int:
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, method="POST"), timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
+def _hw_args(emu: dict[str, str], out, duration_s: float, *extra: str) -> list[str]:
+    return sandbox_cmd("hw", "run", "setup1", "--port", emu["PORT"], "--camera",
+                       emu["CAMERA"], "--calib", emu["CALIB"], "--duration", str(duration_s),
+                       "--out", str(out), "--quiet", "--no-plots", *extra)
+
+
+def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tmp_path):
+    emu = _emulator(procs, tmp_path)
+    out = tmp_path / "hw"
+    host = procs(_hw_args(emu, out, 60.0, "--live", "--view-port", "0",
+                          "--trace", str(tmp_path / "trace.txt")))
+    url = host.url()
+    base = url.split("/?token=")[0]
+
+    def ticks_now() -> int:
+        try:
+            with urllib.request.urlopen(base + "/api/info", timeout=10) as r:
+                st = json.loads(r.read())["live"]["status"]
+        except urllib.error.URLError:
+            host.proc.wait(10)
+            raise AssertionError("the run ended: " + "".join(host.err)) from None
+        assert st["state"] in ("starting", "running"), (st, "".join(host.err))
+        return st["ticks"]
+
+    # an operator opens the page once the run goes (not while the coils are being enabled)
+    deadline = time.monotonic() + 30
+    while ticks_now() < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    browser.get(url)
+    wait_js(browser, "window.viewer && window.viewer.ready")
+    # positions and frames arrive
+    try:
+        wait_js(browser, "window.viewerStats.rows > 30 && window.viewerStats.frames > 10", 30)
+    except AssertionError:
+        stats = browser.execute_script("return JSON.stringify(window.viewerStats);")
+        raise AssertionError(f"page {stats[:500]}; host {''.join(host.err)}") from None
+    assert "x0 " in browser.find_element(By.ID, "readout").text
+    assert browser.find_element(By.ID, "pool0").get_attribute("data-k")
+
+    # Stop without the token: refused, the run goes on
+    ticks = browser.execute_script("return window.viewerStats.status.ticks;")
+    assert _post(base + "/api/stop") == 403
+    assert _post(base + "/api/stop?token=wrong") == 403
+    wait_js(browser, f"window.viewerStats.status.ticks > {ticks + 15}")
+    assert host.proc.poll() is None
+
+    # the page keeps up: frames within 100 ms of their tick
+    time.sleep(1.0)
+    lat = browser.execute_script("return window.viewerStats.latencies;")
+    med, p95 = statistics.median(lat), float(np.percentile(lat, 95))
+    print(f"frame latency tick -> page: median {med:.1f} ms, p95 {p95:.1f} ms, "
+          f"max {max(lat):.1f} ms over {len(lat)} frames")
+    assert med <= 100.0
+
+    # Stop: the coils are at 0 within 300 ms of the click, the page shows the acknowledgement
+    button = browser.find_element(By.ID, "stop")
+    t_click = time.monotonic()
+    button.click()
+    assert host.proc.wait(20) == 130
+    wait_js(browser, "document.getElementById('ack').textContent.includes('acknowledged')")
+    with open(tmp_path / "emu.csv") as fh:
+        e_rows = list(csv.DictReader(fh))
+    # the emulator logs time since its boot: map it to this clock through the host's trace
+    # (time.monotonic) of the same lines; the smallest difference is the offset plus the
+    # least transfer delay, so the mapped times are early by at most that delay (< 2 ms)
+    sent = {}
+    for ln in (tmp_path / "trace.txt").read_text().splitlines():
+        t_s, direction, line = ln.split(" ", 2)
+        if direction == "tx":
+            sent.setdefault(line.split("*")[0], float(t_s))  # without the checksum
+    offset = min(float(r["t_s"]) - sent[r["line"]] for r in e_rows
+                 if r["event"] == "rx" and r["line"] in sent)
+    t_mono = [float(r["t_s"]) - offset for r in e_rows]
+    assert any(float(r["current_a"]) != 0.0 for r, t in zip(e_rows, t_mono, strict=True)
+               if t < t_click)  # it was energised
+    t_zero = min(t for r, t in zip(e_rows, t_mono, strict=True)
+                 if t >= t_click and float(r["current_a"]) == 0.0)
+    print(f"coil current 0 in the emulator {1e3 * (t_zero - t_click):.0f} ms after the click")
+    assert t_zero - t_click <= 0.3
+    assert float(e_rows[-1]["current_a"]) == 0.0
+
+    # the log is intact and the metrics say why it stopped
+    with open(out / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert len(rows) > ticks + 15 and np.all(np.diff(t) > 0)
+    assert all(None not in r.values() for r in rows)
+    m = json.loads((out / "metrics.json").read_text())
+    hw = m["hardware"]
+    assert m["interrupted"] is True and m["stopped_by"] == "viewer_stop"
+    assert hw["exit_reason"] == "viewer_stop" and hw["zero_sent"]
+    assert hw["safe_stop"]["current_after_a"] == 0.0
+    # the loop's timing with the page attached: overruns are counted as without --live
+    # (their number on a shared machine is the machine's: compare with and without --live
+    # in `python -m benchmarks.bench_live --rig`); the watchdog never tripped (exit 130 by
+    # the Stop, not a rig error) and every tick is in the log
+    print(f"rig loop with --live and a page: {hw['overruns']} overruns in {hw['ticks']} ticks "
+          f"(max late {1e3 * hw['max_late_s']:.1f} ms)")
+    assert isinstance(hw["overruns"], int) and abs(hw["ticks"] - len(rows)) <= 1
