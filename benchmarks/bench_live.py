@@ -58,6 +58,9 @@ class _Page(threading.Thread):
             else:
                 return
             async for msg in ws:
+                if msg.type == aiohttp.WSMsgType.BINARY:  # a frame: header line + JPEG
+                    self.frames += 1
+                    continue
                 if msg.type != aiohttp.WSMsgType.TEXT:
                     break
                 m = json.loads(msg.data)
@@ -94,6 +97,9 @@ async def go():
     async with aiohttp.ClientSession() as s:
         ws = await s.ws_connect(sys.argv[1])
         async for msg in ws:
+            if msg.type == aiohttp.WSMsgType.BINARY:
+                json.loads(bytes(msg.data).split(b"\n", 1)[0])
+                continue
             if msg.type != aiohttp.WSMsgType.TEXT:
                 break
             json.loads(msg.data)

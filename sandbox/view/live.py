@@ -32,6 +32,10 @@ from typing import Any
 
 import numpy as np
 
+FRAME_BUDGET = 0.03
+"""Most of the loop's wall time spent making frames for the page (a render in simulation):
+after a frame that took ``c`` s the next comes ``c / FRAME_BUDGET`` s later at the earliest."""
+
 VIEWER_STOP = "viewer_stop"
 """``stopped_by`` (and the rig's ``exit_reason``) of a run stopped from the page."""
 
@@ -171,16 +175,19 @@ class LiveHook:
         self.clock, self.sleep = clock, sleep
         self._t0_wall: float | None = None
         self._last_frame = -1e9
+        self._gap_s = 0.0  # from the cost of the last frame (FRAME_BUDGET)
 
     def on_tick(self, tick: Any) -> None:
         """A frame for the page when one is wanted (cheap otherwise)."""
         if self.framer is None:
             return
         now = self.clock()
-        if not self.feed.wants_frame(self._last_frame, now):
+        if now - self._last_frame < self._gap_s or not self.feed.wants_frame(
+                self._last_frame, now):
             return
         self._last_frame = now
         img = self.framer(tick)
+        self._gap_s = (self.clock() - now) / FRAME_BUDGET
         if img is not None:
             self.feed.push_frame(tick.k, tick.t_s, self.feed.wall_clock(), img)
 

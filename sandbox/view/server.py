@@ -6,7 +6,8 @@ Routes (all on ``127.0.0.1`` unless ``--host`` says otherwise):
 * ``GET /api/info`` mode (``replay`` or ``live``) and each run's summary and metrics;
 * ``GET /api/run/{i}/series`` a replayed run's log columns and events;
 * ``GET /api/run/{i}/frame?t=S`` the pool of run ``i`` at ``S`` s, PNG;
-* ``GET /ws`` a live run's rows, frames (JPEG) and status as they come;
+* ``GET /ws`` a live run's rows and status (JSON text messages) and frames (binary: a
+  JSON header line, then the JPEG) as they come;
 * ``POST /api/stop?token=T`` stop the live run (403 without the run's token).
 
 The socket is bound in the caller's thread, so a port in use is a one-line
@@ -16,7 +17,6 @@ The socket is bound in the caller's thread, so a port in use is a one-line
 from __future__ import annotations
 
 import asyncio
-import base64
 import errno
 import hmac
 import json
@@ -38,7 +38,7 @@ from sandbox.view.rundir import RunDir
 
 STATIC = Path(str(resources.files("sandbox.view") / "static"))
 
-POLL_S = 0.01
+POLL_S = 0.02
 """How often a live page's sender looks for new rows and frames, s."""
 
 MAX_ROWS_PER_MESSAGE = 2000
@@ -105,7 +105,7 @@ class Viewer:
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._runner: web.AppRunner | None = None
-        self._jpeg: tuple[int, str] = (0, "")
+        self._jpeg: tuple[int, bytes] = (0, b"")
         self._stopping = False
         self.error: BaseException | None = None
 
@@ -243,15 +243,18 @@ class Viewer:
         return web.json_response({"stopping": True, "status": feed.status()})
 
     # ------------------------------------------------------------ live
-    def _encoded(self, fr: Any) -> str:
-        """The frame as base64 JPEG, encoded once for every page."""
+    def _encoded(self, fr: Any) -> bytes:
+        """The frame as one binary message, encoded once for every page: a JSON header
+        (tick, time, wall time), a newline, the JPEG bytes."""
         if self._jpeg[0] == fr.seq:
             return self._jpeg[1]
         import cv2
 
         img = fr.image() if callable(fr.image) else fr.image
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
-        data = base64.b64encode(buf.tobytes()).decode() if ok else ""
+        head = json.dumps({"type": "frame", "k": fr.k, "t_s": fr.t_s,
+                           "wall_ms": fr.wall_s * 1e3}).encode()
+        data = head + b"\n" + buf.tobytes() if ok else b""
         self._jpeg = (fr.seq, data)
         return data
 
@@ -285,9 +288,7 @@ class Viewer:
                     sent_frame = fr.seq
                     data = await loop.run_in_executor(None, self._encoded, fr)
                     if data:
-                        await ws.send_str(json.dumps({"type": "frame", "k": fr.k, "t_s": fr.t_s,
-                                                      "wall_ms": fr.wall_s * 1e3,
-                                                      "jpeg": data}))
+                        await ws.send_bytes(data)
                 st = feed.status()
                 if st != sent_status:
                     sent_status = st

@@ -216,7 +216,11 @@ def test_a_page_that_never_reads_does_not_hold_up_the_run_or_other_pages(tmp_pat
         async with aiohttp.ClientSession() as s, s.ws_connect(
                 f"ws://127.0.0.1:{viewer.port}/ws") as ws:
             async for msg in ws:
-                m = json.loads(msg.data)
+                if msg.type == aiohttp.WSMsgType.BINARY:
+                    m = json.loads(bytes(msg.data).split(b"\n", 1)[0])
+                    assert bytes(msg.data).split(b"\n", 1)[1][:2] == b"\xff\xd8"  # JPEG
+                else:
+                    m = json.loads(msg.data)
                 if m["type"] == "rows":
                     got["rows"] += len(m["rows"])
                 elif m["type"] == "frame":

@@ -258,7 +258,15 @@ function liveRun(info) {
   $("followbox").hidden = false;
   $("play").hidden = true;
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
-  ws.onmessage = (ev) => onLive(JSON.parse(ev.data));
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = (ev) => {
+    if (typeof ev.data === "string") { onLive(JSON.parse(ev.data)); return; }
+    const bytes = new Uint8Array(ev.data);   // a frame: JSON header, newline, JPEG
+    const nl = bytes.indexOf(10);
+    const head = JSON.parse(new TextDecoder().decode(bytes.subarray(0, nl)));
+    head.jpeg = new Blob([bytes.subarray(nl + 1)], { type: "image/jpeg" });
+    onLive(head);
+  };
   ws.onclose = () => {
     const st = $("status");
     if (!/finished|stopped|failed/.test(st.textContent)) st.textContent += " (disconnected)";
@@ -288,12 +296,14 @@ function onLive(m) {
     scheduleRedraw();
   } else if (m.type === "frame") {
     const img = $("pool0");
+    const url = URL.createObjectURL(m.jpeg);
     img.onload = () => {
+      URL.revokeObjectURL(url);
       V.stats.latencies.push(Date.now() - m.wall_ms);
       V.stats.frames += 1;
       img.dataset.k = String(m.k); img.dataset.t = String(m.t_s);
     };
-    img.src = `data:image/jpeg;base64,${m.jpeg}`;
+    img.src = url;
   } else if (m.type === "status") {
     status(m);
   }
