@@ -177,22 +177,29 @@ def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tm
           f"max {max(lat):.1f} ms over {len(lat)} frames")
     assert med <= 100.0
 
-    # Stop: the coils are at 0 within 300 ms of the click, the page shows the acknowledgement
+    # Stop: the coils are at 0 within 300 ms of the click, the page shows the acknowledgement.
+    # The click's time is the page's (its handler's Date.now()): WebDriver's own dispatch of
+    # a click takes up to a few hundred ms on a loaded machine and is no part of the viewer.
     button = browser.find_element(By.ID, "stop")
-    t_click = time.monotonic()
+    t_webdriver = time.monotonic()
     button.click()
     assert host.proc.wait(20) == 130
     wait_js(browser, "document.getElementById('ack').textContent.includes('acknowledged')")
+    epoch = time.time() - time.monotonic()
+    st = browser.execute_script("return window.viewerStats;")
+    t_click = st["stopClickMs"] / 1e3 - epoch
+    assert t_click >= t_webdriver - 0.05
     with open(tmp_path / "emu.csv") as fh:
         e_rows = list(csv.DictReader(fh))
     # the emulator logs time since its boot: map it to this clock through the host's trace
     # (time.monotonic) of the same lines; the smallest difference is the offset plus the
     # least transfer delay, so the mapped times are early by at most that delay (< 2 ms)
-    sent = {}
+    sent, sent_all = {}, []
     for ln in (tmp_path / "trace.txt").read_text().splitlines():
         t_s, direction, line = ln.split(" ", 2)
         if direction == "tx":
             sent.setdefault(line.split("*")[0], float(t_s))  # without the checksum
+            sent_all.append((line.split("*")[0], float(t_s)))
     offset = min(float(r["t_s"]) - sent[r["line"]] for r in e_rows
                  if r["event"] == "rx" and r["line"] in sent)
     t_mono = [float(r["t_s"]) - offset for r in e_rows]
@@ -200,7 +207,15 @@ def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tm
                if t < t_click)  # it was energised
     t_zero = min(t for r, t in zip(e_rows, t_mono, strict=True)
                  if t >= t_click and float(r["current_a"]) == 0.0)
-    print(f"coil current 0 in the emulator {1e3 * (t_zero - t_click):.0f} ms after the click")
+    # where the time went: WebDriver's click, server, host's ZERO on the wire, emulator at 0 A
+    t_server = st["status"]["stop_wall_ms"] / 1e3 - epoch if st["status"]["stop_wall_ms"] \
+        else float("nan")
+    t_zero_tx = min((t for line, t in sent_all if line.split(" ", 1)[-1].startswith("ZERO")
+                     and t >= t_click), default=float("nan"))
+    print(f"coil current 0 in the emulator {1e3 * (t_zero - t_click):.0f} ms after the click "
+          f"(WebDriver's click took {1e3 * (t_click - t_webdriver):.0f} ms; server "
+          f"+{1e3 * (t_server - t_click):.0f} ms, ZERO sent +{1e3 * (t_zero_tx - t_click):.0f} "
+          f"ms)")
     assert t_zero - t_click <= 0.3
     assert float(e_rows[-1]["current_a"]) == 0.0
 

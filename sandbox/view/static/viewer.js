@@ -340,7 +340,7 @@ function stop() {
     .then(({ code, j }) => {
       V.stats.stopCode = code;
       if (code !== 200) { $("ack").textContent = `Stop refused (${code}): ${j.error || ""}`; $("stop").disabled = code === 409; }
-      else $("ack").textContent = "stop sent: waiting for the rig to zero the coils…";
+      else if (V.stats.ackMs === null) $("ack").textContent = "stop sent: waiting for the rig to zero the coils…";
     });
 }
 
