@@ -58,6 +58,13 @@ def _rows_message(rows: list[dict[str, Any]], pick: Any) -> str:
     return f'{{"type": "rows", "rows": {body}, "events": {json.dumps(events)}}}'
 
 
+def _warm_encoder() -> None:
+    import cv2
+    import numpy as np
+
+    cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+
+
 def bind(host: str, port: int) -> socket.socket:
     """A listening TCP socket on ``host:port``; :class:`ConfigError` when it cannot be had."""
     if not 0 <= int(port) <= 65535:
@@ -157,6 +164,8 @@ class Viewer:
             web.get("/ws", self._ws),
         ])
         # a page that stopped reading must not hold the shutdown up
+        if self.feed is not None:  # the encoder's first call and its worker thread now,
+            await asyncio.get_running_loop().run_in_executor(None, _warm_encoder)  # not mid-run
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False,
                                      shutdown_timeout=0.5)
         await self._runner.setup()
