@@ -252,7 +252,10 @@ def draw_tracker_overlay(image: np.ndarray, calibration: Any, x_m: np.ndarray, y
             if j < len(xd_m) and np.isfinite(xd_m[j]) and np.isfinite(u):
                 cv2.line(img, (int(round(u)), int(v) - 2 * r), (int(round(u)), int(v) - r),
                          (0, 160, 0), 2, cv2.LINE_AA)
-    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_PLAIN, 1.0, (0, 0, 255), 1, cv2.LINE_8)
+    # top right: the camera's own picture may have text at the top left
+    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_PLAIN, 1.0, 1)
+    cv2.putText(img, text, (max(6, img.shape[1] - tw - 8), 16), cv2.FONT_HERSHEY_PLAIN, 1.0,
+                (0, 0, 255), 1, cv2.LINE_8)
     return img
 
 

@@ -251,3 +251,31 @@ def test_a_page_that_never_reads_does_not_hold_up_the_run_or_other_pages(tmp_pat
     assert len(r.rows) == 601 == len(feed.rows)  # every tick, whatever the pages do
     assert got["rows"] == 601 and got["final"] is not None
     assert 0 < got["frames"] <= feed.frame.seq  # frames are dropped for the viewer
+
+
+def test_rig_overlay_circles_the_tracked_marbles_where_the_calibration_puts_them():
+    from hardware.emulator import calibration_for
+    from sandbox.view.live import draw_tracker_overlay
+
+    w, h = 640, 180
+    cal = calibration_for(w, h, (-0.05, 0.05))
+    img = np.full((h, w), 200, np.uint8)  # a grey camera frame
+    x = np.array([-0.02, 0.015])
+    out = draw_tracker_overlay(img, cal, x, np.zeros(2), np.array([0.01]), [0], "t = 1.00 s")
+    assert out.shape == (h, w, 3) and img.max() == 200  # drawn on a copy
+    red = (out[:, :, 2] > 180) & (out[:, :, 1] < 80)
+    red[:30] = False  # the text line
+    px = np.asarray(cal.to_px(np.column_stack([x, np.zeros(2)])), float)
+    r = 8  # the ring's radius at this width (1.2 % of it); the id label sits above it
+    for u, v in px:
+        j0, i0 = int(round(u)) - r - 2, int(round(v)) - r + 1
+        near = red[i0:int(round(v)) + r + 2, j0:int(round(u)) + r + 3]
+        vs, us = np.nonzero(near)
+        assert us.size > 20
+        assert us.mean() + j0 == pytest.approx(u, abs=1.0)  # a ring around the marble
+        assert vs.mean() + i0 == pytest.approx(v, abs=1.5)
+        assert not near[r - 3:r + 1, r:r + 4].any()  # ... and not on it
+    green = (out[:, :, 1] > 120) & (out[:, :, 0] < 80) & (out[:, :, 2] < 80)
+    ug = np.nonzero(green)[1]
+    u_d = float(np.asarray(cal.to_px(np.array([[0.01, 0.0]])))[0, 0])
+    assert ug.size and abs(ug.mean() - u_d) < 1.5  # the desired-x tick

@@ -242,9 +242,15 @@ function setCursor(t) {
   redraw();
 }
 
+function poolCaption(run) {
+  const s = run.summary;
+  if (V.mode === "live") return s.rig ? " (the rig's camera, tracker overlay: circles, desired-x ticks)" : " (the simulated pool)";
+  if (!s.rig) return " (re-rendered from the log)";
+  return s.recorded_frames ? " (rig, camera frames)" : " (rig, re-rendered from the log)";
+}
 function makePools() {
   $("pools").innerHTML = V.runs.map((run, r) =>
-    `<figure><figcaption>${esc(run.summary.name)} — ${esc(run.summary.scenario)}${run.summary.rig ? " (rig" + (run.summary.recorded_frames ? ", camera frames)" : ", re-rendered from the log)") : ""}</figcaption>` +
+    `<figure><figcaption>${esc(run.summary.name)} — ${esc(run.summary.scenario)}${poolCaption(run)}</figcaption>` +
     `<img class="pool" id="pool${r}" alt="pool of ${esc(run.summary.name)}"></figure>`).join("");
 }
 
@@ -320,7 +326,11 @@ function status(s) {
   el.className = `status ${s.state}`;
   if (s.state !== "running") $("stop").disabled = true;
   if (s.zero_sent) {
-    if (V.stats.ackMs === null) V.stats.ackMs = Date.now();
+    if (V.stats.ackMs === null) {
+      V.stats.ackMs = Date.now();
+      V.runs[0].events.push({ t: V.tmax, kind: "safe stop", detail: `coils zeroed: ${s.safe_reason || ""}` });
+      drawEvents(); scheduleRedraw();
+    }
     const i = typeof s.current_after_a === "number" ? s.current_after_a.toFixed(3) : "?";
     $("ack").textContent = `rig acknowledged zeroing: coil current ${i} A (${s.safe_reason || ""})`;
   } else if (s.zero_attempted) {
