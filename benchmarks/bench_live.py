@@ -180,6 +180,9 @@ def bench_rig(repeats: int, duration_s: float) -> dict[str, Any]:
                                  info["CAMERA"], "--calib", info["CALIB"], "--duration",
                                  str(duration_s), "--quiet", "--no-plots", "--out", str(out)],
                                 case)
+                except RuntimeError as exc:  # e.g. the watchdog tripped on a loaded machine
+                    print(f"rig [{case}] failed: {exc}", file=sys.stderr)
+                    continue
                 finally:
                     e.terminate()
                     e.wait(10)
@@ -188,7 +191,7 @@ def bench_rig(repeats: int, duration_s: float) -> dict[str, Any]:
                 res[case].append({"overruns": hw["overruns"], "ticks": hw["ticks"],
                                   "max_late_ms": 1e3 * hw["max_late_s"]})
     return {"runs": res, "overruns_median": {
-        c: statistics.median(x["overruns"] for x in v) for c, v in res.items()}}
+        c: statistics.median(x["overruns"] for x in v) for c, v in res.items() if v}}
 
 
 def main(argv: list[str] | None = None) -> int:

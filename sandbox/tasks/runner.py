@@ -256,9 +256,9 @@ def run_scenario(
                 progress=bar,
                 stop=scenario.stop,
             )
-            if live is not None:
-                live.feed.state = "stopping" if res.interrupted else "writing"
         except Exception as e:
+            if live is not None:
+                live.feed.state = "writing"
             # the log is already on disk; leave a metrics.json that says what happened
             msg = str(e).splitlines()[0] if str(e) else type(e).__name__
             partial = {
@@ -273,6 +273,8 @@ def run_scenario(
             (out / "metrics.json").write_text(json.dumps(jsonable(partial), indent=2))
             raise
         finally:
+            if live is not None:  # the loop is over: a Stop from the page is refused from now
+                live.feed.state = "stopping" if live.feed.stop_reason else "writing"
             bar.close()
             imaging.close()
     wall = clock() - t_wall

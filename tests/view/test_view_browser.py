@@ -129,28 +129,52 @@ def _hw_args(emu: dict[str, str], out, duration_s: float, *extra: str) -> list[s
                        "--out", str(out), "--quiet", "--no-plots", *extra)
 
 
-def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tmp_path):
-    emu = _emulator(procs, tmp_path)
-    out = tmp_path / "hw"
-    host = procs(_hw_args(emu, out, 60.0, "--live", "--view-port", "0",
-                          "--trace", str(tmp_path / "trace.txt")))
-    url = host.url()
-    base = url.split("/?token=")[0]
+def _start_live_rig(procs, tmp_path):
+    """Emulator + ``hw run setup1 --live``, running at least 5 ticks; the page's URL.
 
-    def ticks_now() -> int:
+    On a machine loaded far beyond its 2 cores the rig link can fail while starting (a late
+    reply to HELLO or ENABLE, the firmware's 250 ms watchdog before the first command),
+    before any page is open and with or without --live; such a start is tried once more.
+    Any failure after the run started is a failure."""
+    for attempt in range(2):
+        d = tmp_path / f"try{attempt}"
+        d.mkdir()
+        emu = _emulator(procs, d)
+        out = d / "hw"
+        host = procs(_hw_args(emu, out, 60.0, "--live", "--view-port", "0",
+                              "--trace", str(d / "trace.txt")))
         try:
-            with urllib.request.urlopen(base + "/api/info", timeout=10) as r:
-                st = json.loads(r.read())["live"]["status"]
-        except urllib.error.URLError:
-            host.proc.wait(10)
-            raise AssertionError("the run ended: " + "".join(host.err)) from None
-        assert st["state"] in ("starting", "running"), (st, "".join(host.err))
-        return st["ticks"]
+            url = host.url()
+        except AssertionError:  # the pre-flight failed (HELLO, banner...)
+            if attempt == 0:
+                continue
+            raise
+        base = url.split("/?token=")[0]
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(base + "/api/info", timeout=10) as r:
+                    st = json.loads(r.read())["live"]["status"]
+            except (urllib.error.URLError, ConnectionError):
+                st = {"state": "ended", "ticks": 0}
+            if st["state"] not in ("starting", "running"):
+                host.proc.wait(10)
+                err = "".join(host.err)
+                if attempt == 0 and st["ticks"] < 5:
+                    break  # a start-up failure of the link under overload: once more
+                raise AssertionError(f"the run ended: {st} {err}")
+            if st["ticks"] >= 5:
+                return d, host, url, base
+            time.sleep(0.05)
+        else:
+            raise AssertionError("the run did not start: " + "".join(host.err))
+    raise AssertionError("the run did not start twice: " + "".join(host.err))
 
+
+def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tmp_path):
     # an operator opens the page once the run goes (not while the coils are being enabled)
-    deadline = time.monotonic() + 30
-    while ticks_now() < 5 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    tmp_path, host, url, base = _start_live_rig(procs, tmp_path)
+    out = tmp_path / "hw"
     browser.get(url)
     wait_js(browser, "window.viewer && window.viewer.ready")
     # positions and frames arrive
