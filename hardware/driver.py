@@ -43,6 +43,20 @@ from sandbox.errors import HardwareError, ParameterError, check_range
 
 TraceFn = Callable[[float, str, str], None]
 
+try:  # pyserial's POSIX flush() calls tcdrain, whose error is not an OSError
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (
+        serial.SerialException, OSError, termios.error)
+except ImportError:  # pragma: no cover - Windows
+    _PORT_ERRORS = (serial.SerialException, OSError)
+
+
+class LinkError(HardwareError):
+    """The link failed a command: no reply after every retry, or acknowledgements that did
+    not match what was sent (a line damaged in a way its checksum did not show). The caller's
+    policy decides (RigPlant tolerates a few in a row, then ends the run)."""
+
 
 class RigError(HardwareError):
     """The firmware answered ``ERR``: ``code`` is the :class:`ErrorCode`, ``verb`` the command."""
@@ -57,13 +71,15 @@ class Ack:
     """Outputs the firmware reported when it accepted an actuation command.
 
     ``current_a`` is the current applied at that moment (the slew limiter moves it towards
-    the new set-point afterwards); ``t_s`` is the host clock when the reply arrived.
+    ``target_current_a`` afterwards); ``t_s`` is the host clock when the reply arrived. The
+    driver has checked the target and the angles against the command it sent.
     """
 
     current_a: float
     angle1_deg: float
     angle2_deg: float
     t_s: float
+    target_current_a: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -80,6 +96,54 @@ class FirmwareInfo:
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _milli(text: str) -> int:
+    """A wire number with 3 decimals (A) as an integer in mA, as the firmware holds it."""
+    return round(float(text) * 1000)
+
+
+def _deci(text: str) -> int:
+    """A wire number with 1 decimal (deg) as an integer in 0.1 deg."""
+    return round(float(text) * 10)
+
+
+def port_users(port: str) -> list[str]:
+    """Other processes that have the device ``port`` open (Linux /proc; [] where the OS
+    cannot tell, or for URLs). Programs that open a port without locking it are only found
+    this way: the exclusive open succeeds, and their reads steal the rig's replies."""
+    import os
+
+    proc = "/proc"
+    try:
+        target = os.path.realpath(port)
+        if not target.startswith("/dev/") or not os.path.isdir(proc):
+            return []
+        me = os.getpid()
+        found = []
+        for pid in os.listdir(proc):
+            if not pid.isdigit() or int(pid) == me:
+                continue
+            fd_dir = f"{proc}/{pid}/fd"
+            try:
+                fds = os.listdir(fd_dir)
+            except OSError:
+                continue
+            for fd in fds:
+                try:
+                    if os.path.realpath(f"{fd_dir}/{fd}") == target:
+                        try:
+                            with open(f"{proc}/{pid}/comm") as fh:
+                                name = fh.read().strip()
+                        except OSError:
+                            name = "?"
+                        found.append(f"pid {pid} ({name})")
+                        break
+                except OSError:
+                    continue
+        return found
+    except OSError:
+        return []
 
 
 def open_port(
@@ -110,14 +174,24 @@ def open_port(
     """
     try:
         try:
-            return serial.serial_for_url(
+            port = serial.serial_for_url(
                 url_or_path, baudrate=baudrate, timeout=timeout_s, exclusive=True
             )
         except (TypeError, ValueError) as exc:
             if "exclusive" not in str(exc):
                 raise
             # Backends without locking (Windows) reject the keyword: open without it.
-            return serial.serial_for_url(url_or_path, baudrate=baudrate, timeout=timeout_s)
+            port = serial.serial_for_url(url_or_path, baudrate=baudrate, timeout=timeout_s)
+        # the lock only keeps out programs that lock too: one that opened the device without
+        # locking it would read the rig's replies; where the OS tells (/proc), say so now
+        users = port_users(url_or_path)
+        if users:
+            port.close()
+            raise HardwareError(
+                f"cannot open port {url_or_path}: busy (also open in {', '.join(users)}, "
+                "which does not lock it; close it there)"
+            )
+        return port
     except (serial.SerialException, OSError, ValueError) as exc:
         text = _one_line(exc)
         errno = getattr(exc, "errno", None)
@@ -215,6 +289,11 @@ class RigDriver:
         """Unsolicited lines seen (``! WDT``, ``! THERMAL``, ``! ERR ...``)."""
         self.stale_replies = 0
         """Replies whose seq matched no waiting command (late answers to timed-out tries)."""
+        self._foreign_banner: str | None = None
+        self.damaged_replies = 0
+        """Damaged lines that arrived while a reply was awaited (each resent at once)."""
+        self.ack_mismatches = 0
+        """Acknowledgements whose values differed from the command sent (each one resent)."""
 
     # ------------------------------------------------------------ lifecycle
     @classmethod
@@ -267,6 +346,14 @@ class RigDriver:
         """
         deadline = self._clock() + self.banner_timeout_s
         while True:
+            if self._foreign_banner is not None:
+                shown = self._foreign_banner
+                shown = shown if shown.isdigit() else repr(shown)
+                raise HardwareError(
+                    f"firmware protocol {shown}, host needs {self.expected_protocol} "
+                    "(its READY line is not in this protocol's framing: flash the firmware "
+                    "from this version)"
+                )
             while self._inbox:
                 msg = self._inbox.popleft()
                 if isinstance(msg, Banner):
@@ -275,6 +362,12 @@ class RigDriver:
                     return msg
                 self._note(msg)
             if self._clock() >= deadline:
+                users = port_users(self.port_name)
+                if users:
+                    raise HardwareError(
+                        f"port {self.port_name} is busy: also open in {', '.join(users)} "
+                        "(close it there; it does not lock the port)"
+                    )
                 raise HardwareError(
                     f"no READY banner from {self.port_name} within {self.banner_timeout_s:g} s "
                     "(wrong port, firmware not flashed, or the board did not reset on open)"
@@ -301,9 +394,13 @@ class RigDriver:
         self.info = info
         return info
 
-    def enable(self) -> None:
-        """Turn the outputs on (also clears a latched watchdog trip)."""
-        self._command("ENABLE")
+    def enable(self, reply_timeout_s: float | None = None) -> None:
+        """Turn the outputs on (also clears a latched watchdog trip).
+
+        ``reply_timeout_s`` overrides the per-attempt timeout (nothing is driven yet, so a
+        slow first answer can be waited for).
+        """
+        self._command("ENABLE", timeout_s=reply_timeout_s)
 
     def disable(self) -> None:
         """Current to 0 at once and outputs off; servos hold."""
@@ -317,29 +414,32 @@ class RigDriver:
 
     def zero(self) -> Ack:
         """The safe state: current to 0 at once (no slew), servos hold, outputs stay enabled."""
-        return self._ack(self._command("ZERO"))
+        return self._ack(self._command("ZERO", expect=(0, 0, None, None)))
 
     def set_current(self, current_a: float) -> Ack:
         """Coil current set-point, A (the firmware slews towards it at its slew limit)."""
-        i = self._check_current(current_a)
-        return self._ack(self._command("SETI", format_current_a(i)))
+        i = format_current_a(self._check_current(current_a))
+        return self._ack(self._command("SETI", i, expect=(None, _milli(i), None, None)))
 
     def set_angle(self, idx: int, angle_deg: float) -> Ack:
         """Servo angle of magnet ``idx`` (1 or 2), degrees."""
         if idx not in (1, 2) or isinstance(idx, bool):
             raise ParameterError("idx", idx, "", "1 or 2")
-        a = self._check_angle(f"angle{idx}_deg", angle_deg)
-        return self._ack(self._command("SETA", str(idx), format_angle_deg(a)))
+        a = format_angle_deg(self._check_angle(f"angle{idx}_deg", angle_deg))
+        want: list[int | None] = [None, None, None, None]
+        want[1 + idx] = _deci(a)
+        return self._ack(self._command("SETA", str(idx), a, expect=tuple(want)))
 
     def set_all(self, current_a: float, angles_deg: Sequence[float]) -> Ack:
         """Current and both angles in one line (one call per control tick)."""
         i = self._check_current(current_a)
         if len(angles_deg) != 2:
             raise ParameterError("angles_deg", tuple(angles_deg), "deg", "two angles")
-        a1 = self._check_angle("angle1_deg", angles_deg[0])
-        a2 = self._check_angle("angle2_deg", angles_deg[1])
+        a1 = format_angle_deg(self._check_angle("angle1_deg", angles_deg[0]))
+        a2 = format_angle_deg(self._check_angle("angle2_deg", angles_deg[1]))
+        si = format_current_a(i)
         return self._ack(
-            self._command("SET", format_current_a(i), format_angle_deg(a1), format_angle_deg(a2))
+            self._command("SET", si, a1, a2, expect=(None, _milli(si), _deci(a1), _deci(a2)))
         )
 
     def status(self) -> dict[str, Any]:
@@ -384,9 +484,10 @@ class RigDriver:
             self._read_some()
 
     # ------------------------------------------------------------ internals
-    def _check_protocol(self, proto: int) -> None:
+    def _check_protocol(self, proto: int | str) -> None:
         if proto != self.expected_protocol:
-            raise HardwareError(f"firmware protocol {proto}, host needs {self.expected_protocol}")
+            shown = proto if isinstance(proto, int) else repr(proto)
+            raise HardwareError(f"firmware protocol {shown}, host needs {self.expected_protocol}")
 
     def _check_current(self, current_a: float) -> float:
         lim = self.current_limit_a
@@ -397,15 +498,29 @@ class RigDriver:
         return check_range(name, angle_deg, "deg", lo, hi)
 
     def _ack(self, reply: Ok) -> Ack:
-        try:
-            i, a1, a2 = (float(x) for x in reply.values)
-        except ValueError:
-            raise HardwareError(
-                f"unreadable reply from {self.port_name}: {reply.raw or reply.values}"
-            ) from None
-        return Ack(i, a1, a2, self._clock())
+        i, it, a1, a2 = (float(x) for x in reply.values)  # checked by _ack_matches
+        return Ack(i, a1, a2, self._clock(), it)
 
-    def _trace_rx(self, raw: bytes, _msg: Message | None) -> None:
+    @staticmethod
+    def _ack_matches(reply: Ok, expect: tuple[int | None, ...]) -> bool:
+        """The ack has 4 numbers and each expected one (mA, mA, 0.1 deg, 0.1 deg) matches."""
+        if len(reply.values) != 4:
+            return False
+        try:
+            got = (_milli(reply.values[0]), _milli(reply.values[1]),
+                   _deci(reply.values[2]), _deci(reply.values[3]))
+        except ValueError:
+            return False
+        return all(w is None or w == g for w, g in zip(expect, got, strict=True))
+
+    def _trace_rx(self, raw: bytes, msg: Message | None) -> None:
+        if msg is None and raw.startswith(b"READY ") and self.banner is None:
+            # a banner this host cannot check: another protocol's framing (protocol 1 had
+            # a CRC-8, "*XX"), or a damaged line. Name the version if the line states one.
+            proto = next((t[6:] for t in raw.split() if t.startswith(b"proto=")), b"")
+            proto = proto.split(b"*")[0].decode("latin-1")
+            if proto and proto != str(self.expected_protocol):
+                self._foreign_banner = proto
         self._emit_trace("rx", raw.decode("latin-1").rstrip("\r"))
 
     def _emit_trace(self, direction: str, line: str) -> None:
@@ -419,6 +534,8 @@ class RigDriver:
             self._trace.flush()
 
     def _lost(self, exc: BaseException | str) -> HardwareError:
+        if not isinstance(exc, str | OSError) and len(exc.args) == 2:  # termios.error
+            exc = f"[Errno {exc.args[0]}] {exc.args[1]}"
         text = exc if isinstance(exc, str) else _one_line(exc)
         return HardwareError(f"lost port {self.port_name}: {text}")
 
@@ -429,7 +546,7 @@ class RigDriver:
             flush = getattr(self.port, "flush", None)
             if flush is not None:
                 flush()
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise self._lost(exc) from None
 
     def _read_some(self) -> None:
@@ -437,7 +554,7 @@ class RigDriver:
         try:
             waiting = self.port.in_waiting
             data = self.port.read(waiting if waiting > 0 else 1)
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise self._lost(exc) from None
         if waiting > 0 and not data:
             raise self._lost("port reports data waiting but read returned none (unplugged?)")
@@ -460,8 +577,12 @@ class RigDriver:
             self.stale_replies += 1
         # Command: our own line echoed back (loop://); ignore it.
 
-    def _command(self, verb: str, *args: str) -> Ok:
+    def _command(self, verb: str, *args: str, expect: tuple[int | None, ...] | None = None,
+                 timeout_s: float | None = None) -> Ok:
+        """Send with retries; ``expect`` (actuation): the ack's values must match it."""
         attempts = 1 + self.retries
+        timeout = self.reply_timeout_s if timeout_s is None else float(timeout_s)
+        mismatched = 0
         for _ in range(attempts):
             self._seq = next_seq(self._seq)
             seq = self._seq
@@ -473,18 +594,29 @@ class RigDriver:
             elif verb in ("SETI", "SET"):
                 self.zero_sent = False
             self._write(line)
-            reply = self._await(seq, self._clock() + self.reply_timeout_s)
+            reply = self._await(seq, self._clock() + timeout)
             if reply is None or (
                 isinstance(reply, Err)
                 and reply.code in (ErrorCode.BAD_CHECKSUM, ErrorCode.BAD_FRAME)
             ):
                 continue  # lost or damaged on the way: send again with a new seq
             if isinstance(reply, Ok):
+                if expect is not None and not self._ack_matches(reply, expect):
+                    # applied values differ from the command: damaged on the way in a way the
+                    # checksum missed. Send again (a new seq sets the right values).
+                    self.ack_mismatches += 1
+                    mismatched += 1
+                    continue
                 return reply
             raise RigError(self._refusal(verb, args, reply), reply.code, verb)
-        raise HardwareError(
+        if mismatched:
+            raise LinkError(
+                f"acknowledgements of {verb} from {self.port_name} did not match the command "
+                f"in {mismatched} of {attempts} attempts"
+            )
+        raise LinkError(
             f"no reply to {verb} from {self.port_name} after {attempts} attempts "
-            f"of {self.reply_timeout_s:g} s"
+            f"of {timeout:g} s"
         )
 
     def _refusal(self, verb: str, args: tuple[str, ...], reply: Err) -> str:
@@ -496,6 +628,9 @@ class RigDriver:
         return f"rig refused '{cmd}': ERR {reply.code} {reply.name}{hint}"
 
     def _await(self, seq: int, deadline: float) -> Ok | Err | None:
+        """The reply to ``seq``, or None at the deadline or as soon as a damaged line arrives
+        (most likely that reply: resending at once beats waiting out the timeout)."""
+        damaged = self._parser.bad_checksum + self._parser.no_checksum + self._parser.malformed
         while True:
             while self._inbox:
                 msg = self._inbox.popleft()
@@ -504,6 +639,11 @@ class RigDriver:
                 if isinstance(msg, Command):
                     continue
                 self._note(msg)
+            now_damaged = (self._parser.bad_checksum + self._parser.no_checksum
+                           + self._parser.malformed)
+            if now_damaged > damaged:
+                self.damaged_replies += 1
+                return None
             if self._clock() >= deadline:
                 return None
             self._read_some()

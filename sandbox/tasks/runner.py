@@ -264,8 +264,9 @@ def run_scenario(
             partial = {
                 "scenario": module.NAME,
                 "seed": params.sim.seed,
+                "status": "failed",
                 "error": msg,
-                "interrupted": True,
+                "interrupted": False,
                 "ticks": len(sink_rows),
                 "sim_s": sink_rows[-1]["t_s"] if sink_rows else 0.0,
                 **tracking(sink_rows, scenario.controlled)[0],
@@ -311,6 +312,8 @@ def run_scenario(
     }
     if live is not None and res.interrupted and live.feed.stop_reason:
         metrics["stopped_by"] = live.feed.stop_reason  # the page's Stop (a Ctrl-C)
+    if res.skipped_ticks:  # a plant on a wall clock (the rig) fell a period behind
+        metrics["skipped_ticks"] = res.skipped_ticks
     if scenario.metrics is not None:
         metrics.update(scenario.metrics(rows, res.events, plant))
     (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
