@@ -224,8 +224,8 @@ def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, tm
         if direction == "tx":
             sent.setdefault(line.split("*")[0], float(t_s))  # without the checksum
             sent_all.append((line.split("*")[0], float(t_s)))
-    offset = min(float(r["t_s"]) - sent[r["line"]] for r in e_rows
-                 if r["event"] == "rx" and r["line"] in sent)
+    offset = min(float(r["t_s"]) - sent[r["line"].split("*")[0]] for r in e_rows
+                 if r["event"] == "rx" and r["line"].split("*")[0] in sent)
     t_mono = [float(r["t_s"]) - offset for r in e_rows]
     assert any(float(r["current_a"]) != 0.0 for r, t in zip(e_rows, t_mono, strict=True)
                if t < t_click)  # it was energised
