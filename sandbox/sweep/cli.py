@@ -67,6 +67,99 @@ def _check_base(module, base: dict[str, Any], config: str | None, duration: floa
     return override(params, base) if base else params
 
 
+#: The parameter blocks ``sandbox tune`` may tune: the controller's (fitting the plant's
+#: parameters to data is ``sandbox fit``).
+TUNABLE_BLOCKS = ("control",)
+
+
+def _check_grid_values(module, params, grids, samples=()) -> None:
+    """Every grid value, and the ends of each sampled range, must be a valid value of its key
+    (type, range, layout): checked up front, not found out by every run failing."""
+    import math
+
+    from sandbox.checks import check_layout
+    from sandbox.errors import ParameterError
+    from sandbox.params import override
+
+    for key, values in grids:
+        for v in values:
+            try:
+                check_layout(override(params, {key: v}))
+            except ParameterError as e:
+                raise ConfigError(f"--grid {key}: {e}") from None
+    for smp in samples:
+        block, _, name = smp.key.partition(".")
+        current = getattr(getattr(params, block), name)
+        if isinstance(current, int) and not isinstance(current, bool):
+            raise ConfigError(
+                f"--sample {smp.key}: a whole number (default {current}) cannot be drawn from "
+                f"{smp.dist}(); sweep it with --grid {smp.key}=V1,V2,..."
+            )
+        a, b = smp.args
+        # a normal draw can land anywhere: only its mean is checked
+        ends = ((a, a),) if smp.dist == "normal" else ((a, b), (b, a))
+        for end, towards in ends:
+            try:
+                check_layout(override(params, {smp.key: end}))
+            except ParameterError:
+                # an open end of the allowed range is never drawn: a value just inside it is
+                # fine, else the message names the end itself
+                try:
+                    check_layout(override(params, {smp.key: math.nextafter(end, towards)}))
+                except ParameterError:
+                    pass
+                else:
+                    continue
+                raise
+
+
+def _metric_names(module, params) -> list[str] | None:
+    """The columns a run of ``module`` adds to results.csv (from a one-tick run), or None.
+
+    None when the probe itself fails: the sweep then runs and reports its failures per run.
+    """
+    import tempfile
+
+    from sandbox.params import override
+    from sandbox.sweep.sweep import flatten_metrics
+    from sandbox.tasks.runner import run_scenario
+
+    one_tick = override(params, {"task.duration_s": 1.0 / params.camera.fps})
+    try:
+        with tempfile.TemporaryDirectory(prefix="sweep-probe-") as tmp:
+            res = run_scenario(module, one_tick, tmp, plots=False, screenshots_s=())
+    except Exception:  # noqa: BLE001 - the probe only serves a better message
+        return None
+    return sorted(flatten_metrics(res.metrics))
+
+
+def _check_metric(module, params, metric: str) -> None:
+    import difflib
+
+    names = _metric_names(module, params)
+    if names is not None and metric not in names:
+        near = difflib.get_close_matches(metric, names, n=3, cutoff=0.5)
+        hint = f"did you mean {', '.join(near)}?" if near else f"e.g. {', '.join(names[:6])}"
+        raise ConfigError(f"--metric {metric!r}: {module.NAME} runs report no such metric ({hint})")
+
+
+def _check_workers(args) -> None:
+    """``--workers`` within [1, max(64, 8 x CPUs)] (the executor itself starts later)."""
+    import os
+
+    hi = max(64, 8 * (os.cpu_count() or 1))
+    if args.workers is not None and not 1 <= args.workers <= hi:
+        raise ConfigError(f"--workers {args.workers}: allowed 1 .. {hi} worker processes")
+
+
+def _out_dir(args) -> Path:
+    """``--out`` writable or creatable (one line, exit 2, if not); nothing is created here."""
+    from sandbox.checks import writable_dir
+
+    _check_workers(args)
+    return writable_dir(args.out, "--out")
+
+
 def _executor(args):
     from sandbox.sweep.executors import make_executor
 
@@ -98,17 +191,38 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     module = get(args.scenario)
     grids = [parse_grid(g) for g in args.grid]
     samples = [parse_sample(s) for s in args.sample]
-    if not grids and not samples and args.seeds == 1:
+    post = None
+    if args.sample_from_fit:  # plant values drawn from a fit's estimate and covariance
+        from sandbox.identify.posterior import load_fit
+
+        if samples:
+            raise ConfigError("sweep: give --sample-from-fit or --sample, not both")
+        post = load_fit(args.sample_from_fit)
+    if not grids and not samples and post is None and args.seeds == 1:
         raise ConfigError("sweep: nothing to sweep; give --grid, --sample or --seeds N")
     base = _sets(args)
-    keys = [k for k, _ in grids] + [s.key for s in samples]
+    keys = [k for k, _ in grids] + [s.key for s in samples] + list(post.keys if post else [])
     check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
-    _check_base(module, base, args.config, args.duration)
-    runs = build_runs(grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed)
+    params = _check_base(module, base, args.config, args.duration)
+    _check_grid_values(module, params, grids, samples)
+    if post is not None:
+        from sandbox.identify.posterior import sweep_runs
+
+        n = 10 if args.samples is None else args.samples
+        fixed = {k: v for k, v in post.fixed.items() if k not in post.keys}
+        base = {**fixed, **base}
+        draws = post.draw(n, args.sample_seed, _check_base(module, base, args.config, None))
+        runs = sweep_runs(grids, draws, args.seeds, args.seed_base)
+    else:
+        runs = build_runs(
+            grids, samples, args.samples, args.seeds, args.seed_base, args.sample_seed
+        )
+    _check_workers(args)
+    _check_metric(module, params, args.metric)
     spec = dict(scenario=module.NAME, grid=args.grid, sample=args.sample, samples=args.samples,
                 sample_seed=args.sample_seed, seeds=args.seeds, seed_base=args.seed_base,
                 set=args.set, config=args.config, duration_s=args.duration, n_runs=len(runs))
-    out = Path(args.out)
+    out = _out_dir(args)
 
     def go(ex, bar):
         return run_sweep(module.NAME, runs, out, ex, base=base, duration_s=args.duration,
@@ -144,6 +258,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_sweep_plot(args: argparse.Namespace) -> int:
     """``sandbox sweep-plot DIR --x KEY [--y KEY] --metric M``."""
+    from sandbox.checks import image_file
     from sandbox.sweep.spec import resolve_key
     from sandbox.sweep.sweep import plot_sweep, read_results
 
@@ -151,6 +266,7 @@ def cmd_sweep_plot(args: argparse.Namespace) -> int:
     name = f"sweep_{args.metric}_{resolve_key(args.x)}" + (
         f"_{resolve_key(args.y)}" if args.y else "")
     path = Path(args.png) if args.png else Path(args.dir) / f"{name}.png"
+    image_file(path, "--png")
     plot_sweep(rows, args.x, args.metric, path, args.y)
     print(f"wrote {path}")
     return 0
@@ -187,26 +303,39 @@ def cmd_robust(args: argparse.Namespace) -> int:
     names = _scenarios(args)
     specs = [parse_uncertain(u) for u in args.uncertain]
     base = _sets(args)
+    draws, title = None, None
+    if args.from_fit:  # plant drawn from a fit's estimate and covariance (issue 12)
+        from sandbox.identify.posterior import load_fit
+
+        if specs:
+            raise ConfigError("robust: give --from-fit or --uncertain, not both")
+        post = load_fit(args.from_fit)
+        base = {**post.fixed, **base}  # the controller believes the fitted twin
+        nominal = get(names[0]).default_params()
+        draws = post.draw(args.runs, args.sample_seed, nominal)
+        title = f"plant drawn from the fit {args.from_fit} ({', '.join(post.keys)})"
     for n in names:
         module = get(n)
         check_keys([s.key for s in specs] + list(base), valid_keys(module.default_params()),
                    "robust")
         _check_base(module, base, None, args.duration)
+    out = _out_dir(args)
 
     def go(ex, bar):
-        return robust(names, specs, args.runs, Path(args.out), ex, base=base,
+        return robust(names, specs, args.runs, out, ex, base=base,
                       duration_s=args.duration, seed_base=args.seed_base,
                       sample_seed=args.sample_seed, run_dirs=args.run_dirs,
-                      resume=args.resume, plot=not args.no_plot, progress=bar)
+                      resume=args.resume, plot=not args.no_plot, progress=bar,
+                      draws=draws, title=title)
 
     res = _run_with_executor(args, "robust", go)
     if not args.quiet:
         for s in res["summary"]:
             lf = s["lost_fraction"]
             print(f"{s['scenario']}: {s['runs']} runs, {s['failed']} failed, lost "
-                  f"{lf * 100:.0f} %, MAE {s['mae_mm_p50']:.3g} mm "
+                  f"{lf * 100:.0f} %, MAE p50 {s['mae_mm_p50']:.3g} mm "
                   f"(p5 {s['mae_mm_p5']:.3g}, p95 {s['mae_mm_p95']:.3g}), "
-                  f"energy {s['energy_j_p50']:.3g} J")
+                  f"energy p50 {s['energy_j_p50']:.3g} J")
         print("wrote " + ", ".join(str(p) for p in res["files"]))
     return 0
 
@@ -220,13 +349,26 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     module = get(args.scenario)
     base = _sets(args)
+    if args.config:  # e.g. a fit's fitted.toml: tune in the calibrated twin (issue 12)
+        from sandbox.params import load_file
+
+        base = {**{k: v for k, v in load_file(args.config).items() if not k.startswith("__")},
+                **base}
     _check_base(module, base, None, args.duration)
     keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
     bounds = parse_bounds(args.bounds)
     check_keys(keys + list(bounds), valid_keys(module.default_params()), "tune")
+    for k in keys + list(bounds):
+        if k.partition(".")[0] not in TUNABLE_BLOCKS:
+            raise ConfigError(
+                f"tune --params {k}: tune adjusts controller parameters "
+                f"({', '.join(b + '.*' for b in TUNABLE_BLOCKS)}); {k} belongs to the plant or "
+                "the task (fit the plant to measured data with `sandbox fit`)"
+            )
+    out = _out_dir(args)
 
     def go(ex, bar):
-        return tune(module.NAME, keys, Path(args.out), ex, objective=args.objective,
+        return tune(module.NAME, keys, out, ex, objective=args.objective,
                     energy_weight=args.energy_weight, budget=args.budget, n_seeds=args.seeds,
                     seed_base=args.seed_base, base=base, duration_s=args.duration,
                     bounds=bounds, resume=args.resume, progress=bar)
@@ -280,6 +422,9 @@ def add_sweep_parsers(sub) -> None:
                    help="keep no per-run folder (only results.csv)")
     s.add_argument("--max-runs", type=int, default=None,
                    help="stop after this many new runs (finish later with --resume)")
+    s.add_argument("--sample-from-fit", default=None, metavar="FITTED.toml",
+                   help="draw the fitted keys from a `sandbox fit` estimate and covariance "
+                   "(--samples draws)")
     _add_exec(s)
     s.set_defaults(func=cmd_sweep)
 
@@ -301,6 +446,9 @@ def add_sweep_parsers(sub) -> None:
     s.add_argument("--sample-seed", type=int, default=0, help="seed of the perturbations")
     s.add_argument("--run-dirs", action="store_true", help="keep each run's folder")
     s.add_argument("--no-plot", action="store_true", help="skip robust.png")
+    s.add_argument("--from-fit", default=None, metavar="FITTED.toml",
+                   help="plant drawn from a `sandbox fit` estimate and covariance; the "
+                   "controller uses the estimate")
     _add_exec(s)
     s.set_defaults(func=cmd_robust)
 
@@ -314,5 +462,7 @@ def add_sweep_parsers(sub) -> None:
     s.add_argument("--seeds", type=int, default=2, help="seeds per evaluation (default 2)")
     s.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI",
                    help="search range (default 1.5 decades around the default)")
+    s.add_argument("--config", help="TOML or JSON parameters applied before --set "
+                   "(e.g. a fit's fitted.toml)")
     _add_exec(s)
     s.set_defaults(func=cmd_tune)

@@ -465,6 +465,13 @@ class PushPlant:
     def actuator_state(self):
         return {"coil_current_a": self.i}
 
+    def pop_events(self):
+        return []
+
+    @property
+    def simulated(self):
+        return None  # a stand-in for a rig: no truth to log
+
 
 class PDMap:
     """Force = current (N per A, sign as in the plant); saturates at 2 A."""

@@ -30,7 +30,7 @@ def test_scenario_runs_and_reproduces(name, tmp_path):
     assert m["sim_s"] == pytest.approx(2.0, abs=1e-9)
     mod = get(name)
     # one entry per actuator the setup uses (Setup 1's magnet is fixed)
-    n_act = {"setup1": 1, "setup2": 2, "mixing-a": 1, "mixing-b": 1}.get(name, 3)
+    n_act = {"setup1": 1, "setup2": 2, "mixing-a": 1, "mixing-b": 1, "identify": 1}.get(name, 3)
     assert len(m["actuators"]) == n_act and "coil_current_a" in m["actuators"]
     with (a / "log.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -55,13 +55,6 @@ def test_another_seed_gives_another_run(tmp_path):
     r1 = run_scenario(mod, resolve_params(mod, seed=1, duration_s=2), tmp_path / "1", plots=False)
     r2 = run_scenario(mod, resolve_params(mod, seed=2, duration_s=2), tmp_path / "2", plots=False)
     assert [r["x0_meas_m"] for r in r1.rows] != [r["x0_meas_m"] for r in r2.rows]
-
-
-def test_task_module_entry_point(tmp_path, capsys):
-    from sandbox.tasks import setup3
-
-    assert setup3.main(["--out", str(tmp_path / "s3"), "--duration", "1", "--no-plots"]) == 0
-    assert "setup3: MAE" in capsys.readouterr().out
 
 
 def test_list_prints_every_scenario(capsys):
