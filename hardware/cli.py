@@ -69,6 +69,9 @@ def add_hw_parser(sub: Any) -> None:
     from sandbox.control.policy_args import add_policy_arguments
 
     add_policy_arguments(s)  # --policy: a callable obs -> action as the controller
+    from sandbox.view.cli import add_live_arguments  # --live: the browser viewer
+
+    add_live_arguments(s, pace=False)
     s.set_defaults(func=_cmd_run)
 
     s = hsub.add_parser("emulate", help="a rig emulator (firmware + simulated pool + camera)")
@@ -306,7 +309,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # ---- pre-flight: everything that can fail, before the coils are enabled
     trace_fh = None
-    driver = camera = None
+    driver = camera = session = None
     try:
         if args.trace:
             try:
@@ -335,11 +338,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                 str(calib_path))
         trackers = make_trackers(params, calibration, frame.image.shape,
                                  scenario.n_marbles - n_light, n_light)
+        if args.live:  # the page shows the frames the rig reads
+            from sandbox.view.live import CameraTap
+
+            camera = CameraTap(camera)
         rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
                        n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
                        initial_x_m=initial_positions(scenario),
                        period_s=1.0 / params.camera.fps)
         rig.prime(frame)
+        from sandbox.view.cli import start_rig_live  # --live (None without)
+
+        session = start_rig_live(args, module.NAME, rig, camera, calibration, scenario)
     except BaseException:
         for obj in (camera, driver, trace_fh):
             if obj is not None:
@@ -362,7 +372,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             try:
                 result = run_scenario(_RigScenario(module, rig, 1.0 / params.camera.fps),
                                       params, out, plant=rig, plots=not args.no_plots,
-                                      quiet=args.quiet)
+                                      quiet=args.quiet, live=session and session.hook)
             except KeyboardInterrupt:
                 status = 130
                 rig.zero_now("interrupted")
@@ -405,9 +415,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             "error": error,
             "signal": signame if status == 130 else None,
         }
+        if session is not None:  # a Stop from the page: recorded as such
+            session.rig_exit(section)
         top = {"status": run_status, "interrupted": status == 130, "error": error}
         _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed, **top},
                         top)
+        if session is not None:
+            session.close("stopped" if status else "finished", section)
     zero = "coils zeroed" if s.get("zero_sent") else "zeroing tried, not confirmed"
     log = out / "log.csv"
     rows = _count_rows(log)

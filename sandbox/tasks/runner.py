@@ -200,10 +200,13 @@ def run_scenario(
     plots: bool = True,
     quiet: bool = True,
     clock=time.perf_counter,
+    live: Any = None,
 ) -> RunResult:
     """Run ``module``'s scenario with ``params`` on ``plant`` (default: its simulated world).
 
-    Returns the metrics (also written to ``metrics.json``) and the log rows.
+    Returns the metrics (also written to ``metrics.json``) and the log rows. ``live`` (a
+    :class:`sandbox.view.live.LiveHook`, ``--live``) gets every row and, while a page
+    watches, frames; None changes nothing.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -220,12 +223,20 @@ def run_scenario(
     imaging = _Imaging(plant, scenario, out, shots, video)
     imaging.period_s = period
     task_sup = scenario.supervisor
+    if live is not None:  # --live: the page's frames from the plant's renderer unless given
+        live.feed.scenario, live.feed.n_marbles = module.NAME, scenario.n_marbles
+        live.feed.controlled = list(scenario.controlled)
+        if live.framer is None and imaging.render is not None:
+            live.framer = imaging._frame
+        live.feed.start()
 
     def supervisor(tick: Tick):
         res = task_sup(tick) if task_sup is not None else None
         if res is not None:
             tick.result = res
         imaging(tick)
+        if live is not None:
+            live.on_tick(tick)
         return res
 
     bar = ProgressBar(module.NAME, enabled=not quiet)
@@ -237,6 +248,8 @@ def run_scenario(
         def sink(row: dict[str, Any]) -> None:
             sink_rows.append(row)
             log(row)
+            if live is not None:
+                live.on_row(row)
 
         try:
             res = run_loop(
@@ -253,6 +266,8 @@ def run_scenario(
                 stop=scenario.stop,
             )
         except Exception as e:
+            if live is not None:
+                live.feed.state = "writing"
             # the log is already on disk; leave a metrics.json that says what happened
             msg = str(e).splitlines()[0] if str(e) else type(e).__name__
             partial = {
@@ -268,6 +283,8 @@ def run_scenario(
             (out / "metrics.json").write_text(json.dumps(jsonable(partial), indent=2))
             raise
         finally:
+            if live is not None:  # the loop is over: a Stop from the page is refused from now
+                live.feed.state = "stopping" if live.feed.stop_reason else "writing"
             bar.close()
             imaging.close()
     wall = clock() - t_wall
@@ -303,6 +320,8 @@ def run_scenario(
         "interrupted": res.interrupted,
         "stopped_by": res.stopped_by,
     }
+    if live is not None and res.interrupted and live.feed.stop_reason:
+        metrics["stopped_by"] = live.feed.stop_reason  # the page's Stop (a Ctrl-C)
     if res.skipped_ticks:  # a plant on a wall clock (the rig) fell a period behind
         metrics["skipped_ticks"] = res.skipped_ticks
     if scenario.metrics is not None:
@@ -342,6 +361,10 @@ def run_from_args(args) -> int:
     )
     fps = params.camera.fps
     shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
+    from sandbox.view.cli import start_live  # --live/--pace (argparse only until used)
+
+    session = start_live(args, name=module.NAME)  # port in use etc.: before the folder is made
+    state = "failed"
     # every input is checked before the folder is made; a run folder never mixes two runs
     if args.out:
         out = fresh_run_dir(args.out, args.overwrite)
@@ -358,10 +381,18 @@ def run_from_args(args) -> int:
             video=args.video,
             plots=not args.no_plots,
             quiet=args.quiet,
+            live=session.hook if session is not None else None,
         )
+        state = "finished"
     except KeyboardInterrupt:
-        print(f"interrupted: partial log and metrics in {out}", file=sys.stderr)
+        state = "stopped"
+        viewer = session is not None and session.stopped_from_viewer
+        who = "stopped from the viewer" if viewer else "interrupted"
+        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
         return 130
+    finally:
+        if session is not None:
+            session.close(state, {"out": str(out)})
     if not args.quiet:
         m = r.metrics
         acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())
