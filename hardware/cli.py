@@ -52,6 +52,8 @@ def add_hw_parser(sub: Any) -> None:
                    help=f"camera calibration JSON (default ./{DEFAULT_CALIBRATION})")
     s.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
     s.add_argument("--out", help="output folder (default runs/NAME-<timestamp>/)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="clear an existing run folder given as --out (refused otherwise)")
     s.add_argument("--seed", type=int, help="seed (recorded; the rig itself is not seeded)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one parameter (repeatable); see `sandbox params`")
@@ -285,11 +287,19 @@ def _count_rows(log: Path) -> int:
         return 0
 
 
+def _refuse_used_out(out: Path) -> None:
+    """ConfigError when ``out`` is a non-empty folder (the same rule as ``sandbox run``)."""
+    if out.is_dir() and any(out.iterdir()):
+        raise ConfigError(f"--out {str(out)!r}: folder exists and is not empty (a run folder "
+                          "holds one run): give a new --out, or --overwrite to clear it")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from hardware.camera import open_source
     from hardware.driver import RigDriver
     from hardware.rig import RigPlant, scenario_n_angles
     from hardware.tracker import CameraCalibration
+    from sandbox.checks import fresh_run_dir
     from sandbox.control.policy import with_policy
     from sandbox.tasks import get
     from sandbox.tasks.runner import default_out_dir, resolve_params, run_scenario
@@ -306,6 +316,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     n_angles = scenario_n_angles(scenario)
     calib_path = Path(args.calib or DEFAULT_CALIBRATION)
     calibration = CameraCalibration.load(calib_path)  # ConfigError names the file
+    if args.out and not args.overwrite:
+        _refuse_used_out(Path(args.out))  # before the port is opened: a run folder holds one run
 
     # ---- pre-flight: everything that can fail, before the coils are enabled
     trace_fh = None
@@ -359,8 +371,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     pass
         raise
 
-    out = Path(args.out) if args.out else default_out_dir(module.NAME)
-    out.mkdir(parents=True, exist_ok=True)
+    out = (fresh_run_dir(args.out, args.overwrite) if args.out
+           else default_out_dir(module.NAME))
     _received.clear()
     old_handlers = {sig: signal.signal(sig, _on_signal) for sig in _STOP_SIGNALS}
     status, error, result, signame = 0, None, None, "SIGINT"

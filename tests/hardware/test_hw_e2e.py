@@ -369,6 +369,22 @@ def test_port_that_does_not_exist(good_calib, tmp_path):
     _one_line_exit_2(r, "/dev/ttyNOPE9", "no such device")
 
 
+def test_used_out_folder_is_refused_before_the_port_is_opened(good_calib, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "log.csv").write_text("t_s\n0.0\n")  # an earlier run's log
+    # the port does not exist: the folder check must come first, so this says "--out"
+    r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                  "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
+                  "--out", str(out)])
+    _one_line_exit_2(r, "--out", "not empty", "--overwrite")
+    assert (out / "log.csv").read_text() == "t_s\n0.0\n"  # nothing lost
+    r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                  "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
+                  "--out", str(out), "--overwrite"])
+    _one_line_exit_2(r, "/dev/ttyNOPE9")  # past the folder check: the port fails first
+
+
 def test_device_that_never_sends_the_banner(good_calib, tmp_path):
     import tty
 
