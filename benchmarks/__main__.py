@@ -49,6 +49,9 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
         res["tracker"] = {"skipped": str(e)}
     res["render"] = bench_render.run(r, frames=3 if quick else 200)
     res["tick"] = bench_tick.run(r, ticks=20 if quick else 2000)
+    from benchmarks import bench_plain  # issue 15: the plain scalar script, in one run
+
+    res["plain"] = bench_plain.run(r, duration_s=0.5 if quick else 50.0)
     if with_sweep:
         try:
             sweep = importlib.import_module("benchmarks.bench_sweep")
@@ -162,9 +165,7 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
             None,
         )
     )
-    rows.append(
-        _row("2", "Python path / bare Space.step", st["ratio_python"], ".1f", "", None)
-    )
+    rows.append(_row("2", "Python path / bare Space.step", st["ratio_python"], ".1f", "", None))
     sc = res["scaling"]
     for d, t in sc["duration_wall_s"].items():
         rows.append(_row("3", f"setup1 for {d} s, wall s", t, ".3f", "", None))
@@ -217,10 +218,33 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         rows.append(
             _row("6", f"control tick {k.replace('_us', '')}, us", v, ".1f", "<= 50", v <= 50.0)
         )
+    if "plain" in res:
+        rows += plain_rows(res["plain"])
     if "sweep" in res:
         for k, v in res["sweep"].items():
             rows.append(["sweep", k, str(v), "", "-"])
     return rows
+
+
+def plain_rows(pl: dict[str, Any]) -> list[list[str]]:
+    """Issue 15's rows: the sandbox against the plain scalar script (benchmarks/plain.py)."""
+    f = [
+        ("plain scalar script realtime factor, in-process", pl["plain_realtime_factor"], "", None),
+        ("sandbox run setup1 realtime factor, in-process", pl["run_realtime_factor"], "", None),
+        ("run_loop only (no files) realtime factor", pl["loop_realtime_factor"], "", None),
+        ("sandbox run / plain, wall", pl["run_over_plain_wall"], ">= 3", None),
+        (
+            "sandbox run / plain, CPU",
+            pl["run_over_plain_cpu"],
+            ">= 3",
+            pl["run_over_plain_cpu"] >= 3.0,
+        ),
+        ("plain.py whole process, s", pl["process_plain_s"], "", None),
+        ("sandbox run setup1 --no-plots whole process, s", pl["process_run_s"], "", None),
+        ("whole process plain / sandbox", pl["process_run_over_plain"], "", None),
+        ("load average (1 min) during the run", pl["load_1min"], "", None),
+    ]
+    return [_row("7", w, v, ".2f", t, ok) for w, v, t, ok in f]
 
 
 def markdown(data: dict[str, Any]) -> str:
