@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,26 +45,49 @@ Supervisor = Callable[[Tick], ActuationResult | None]
 
 
 class CsvLog:
-    """A CSV sink that writes a header on the first row and flushes every row.
+    """A CSV sink that writes a header on the first row and flushes on a time basis.
+
+    Rows are written to the file's buffer as they come and the file is flushed when
+    ``flush_s`` has passed since the last flush (at least once a second by default), on
+    :meth:`flush` and when the caller closes the file (``with open(...)``: also on Ctrl-C
+    and on an exception). A run killed outright loses at most the last ``flush_s``.
 
     Parameters
     ----------
     fh : text file
         Open for writing; the caller owns it.
+    flush_s : float
+        Longest time between flushes, in s of ``clock`` (0: every row).
+    clock : callable
+        Monotonic seconds (the log's own timing; the loop never reads it).
     """
 
-    def __init__(self, fh: io.TextIOBase):
+    def __init__(
+        self, fh: io.TextIOBase, flush_s: float = 1.0, clock: Callable[[], float] = time.monotonic
+    ):
         self.fh = fh
-        self._w: csv.DictWriter | None = None
+        self.flush_s = float(flush_s)
+        self._clock = clock
+        self._w: Any = None
+        self._fields: list[str] = []
+        self._next_flush = 0.0
 
     def __call__(self, row: dict[str, Any]) -> None:
         if self._w is None:
-            self._w = csv.DictWriter(
-                self.fh, fieldnames=list(row), extrasaction="ignore", lineterminator="\n"
-            )
-            self._w.writeheader()
-        self._w.writerow({k: _fmt(v) for k, v in row.items()})
+            self._fields = list(row)
+            self._w = csv.writer(self.fh, lineterminator="\n")
+            self._w.writerow(self._fields)
+        # as csv.DictWriter(extrasaction="ignore", restval=""): the first row's columns
+        self._w.writerow([_fmt(row.get(k, "")) for k in self._fields])
+        now = self._clock()
+        if now >= self._next_flush:
+            self.fh.flush()
+            self._next_flush = now + self.flush_s
+
+    def flush(self) -> None:
+        """Write everything buffered to the file now."""
         self.fh.flush()
+        self._next_flush = self._clock() + self.flush_s
 
 
 def _fmt(v: Any) -> Any:
