@@ -296,3 +296,11 @@ int fm_run(fm_world *w, double dt, int n)
     }
     return n << 8;
 }
+
+/* Issue 15 (ensembles): step many independent worlds in one call, n[i] steps of world i, each
+   exactly as fm_run would (out[i] is fm_run's result for world i). */
+void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out)
+{
+    for (int i = 0; i < m; i++)
+        out[i] = fm_run(ws[i], dt, n[i]);
+}

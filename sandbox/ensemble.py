@@ -1,0 +1,512 @@
+"""Ensembles (issue 15): N runs of one scenario in lockstep in one process.
+
+Each member is a world of its own (the same geometry; its own plant parameters, seed and
+reference) with its own controller parameters. One tick of the ensemble is one tick of every
+member, as :func:`sandbox.control.loop.run_loop` would do it for that member alone:
+
+* physics: the members' steps up to the tick go to the compiled kernel in **one call**
+  (``fm_run_many`` in ``sandbox/world/kernel.c``: a loop over the members' world structs);
+  a member whose next step needs Python (its first step, a capture, no compiler) takes that
+  step through its own :meth:`World.step`;
+* control: the PI + feed-forward controller and Setup 1's actuation map run on ``(N,)``
+  arrays (:class:`VectorPI`, :func:`_setup1_command`); other maps are called member by
+  member (the same objects a single run uses);
+* the camera frames, the trajectories and the actuators stay per member (each member draws
+  its camera noise from its own generator, in the order a single run does).
+
+Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
+(``tests/test_ensemble.py`` checks a sample of members against single runs); ``wall_s``
+and ``realtime_factor`` are the ensemble's wall time shared out over its members.
+
+Supported: scenarios without task logic (no supervisor, no early stop, no task metrics) and
+one marble: ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b``. ``carry`` and
+``extract`` (dispense, needle, early stop), ``two-marbles`` (two marbles, capillary bonds) and
+``compare`` are refused with a one-line error.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sandbox.control.controller import PIFeedForward
+from sandbox.errors import ConfigError
+from sandbox.magnetics.actuation import R_MIN_M, Setup1Map, _prefactor
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.params import Params
+from sandbox.physics import MU0
+
+SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
+
+
+def check_supported(name: str) -> None:
+    """Raise :class:`ConfigError` (one line) unless scenario ``name`` can run as an ensemble."""
+    if name not in SUPPORTED:
+        raise ConfigError(
+            f"--ensemble: scenario {name!r} has task logic or several marbles; "
+            f"ensembles run {', '.join(SUPPORTED)}"
+        )
+
+
+class VectorPI:
+    """:class:`PIFeedForward` over N members at once, the same floating-point operations.
+
+    Built from the members' own controllers (one marble each); gains, feed-forward model,
+    flags and the integral clamp may differ between members.
+    """
+
+    def __init__(self, ctls: Sequence[PIFeedForward]):
+        self.kp = np.array([float(c.kp[0]) for c in ctls])
+        self.ki = np.array([float(c.ki[0]) for c in ctls])
+        self.c = np.array([c.c for c in ctls], float)
+        self.m = np.array([c.m for c in ctls], float)
+        self.ff = np.array([c.feedforward for c in ctls], bool)
+        self.aw = np.array([c.anti_windup for c in ctls], bool)
+        lim = np.array([c.integral_limit_n for c in ctls], float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b = np.where(self.ki != 0, lim / np.abs(self.ki), np.inf)
+        # a member without a (finite) clamp is not clipped: min/max with inf is the identity
+        self.lim = np.where(np.isfinite(lim), b, np.inf)
+        n = len(ctls)
+        self.integral = np.zeros(n)
+        self.excess = np.zeros(n)
+        self.t_prev = np.full(n, np.nan)
+
+    def update(self, t_s: float, x, x_d, v_d, a_d, mask: np.ndarray) -> np.ndarray:
+        """Forces (N,) in N; members outside ``mask`` (no valid frame) keep their state."""
+        e = x - x_d
+        has = ~np.isnan(self.t_prev)
+        dt = t_s - self.t_prev
+        step = e * dt
+        deeper = (self.ki * step) * self.excess > 0
+        step = np.where(self.aw & deeper, 0.0, step)
+        integ = self.integral + step
+        integ = np.minimum(np.maximum(integ, -self.lim), self.lim)
+        integ = np.where(has, integ, self.integral)
+        self.integral = np.where(mask, integ, self.integral)
+        self.t_prev = np.where(mask, t_s, self.t_prev)
+        f = self.kp * e + self.ki * self.integral
+        f = np.where(self.ff, f + self.c * v_d + self.m * a_d, f)
+        return f
+
+    def saturation(self, desired, achieved, saturated: np.ndarray, mask: np.ndarray) -> None:
+        ex = desired - achieved
+        new = np.where(saturated, np.where(np.abs(ex) > 1e-9 * np.abs(desired), ex, 0.0), 0.0)
+        self.excess = np.where(mask, new, self.excess)
+
+
+def _setup1_command(maps: Sequence[Setup1Map], cache: dict[str, Any], f, x):
+    """:meth:`Setup1Map.command` for every member: currents, saturated flags, forces, reasons.
+
+    The scalar part of the map (``r**4`` and ``r**3`` of one numpy scalar) is repeated with
+    Python floats (numpy's vector ``power`` rounds differently from its scalar one); the
+    achieved force is the map's own array expression, the same bits for (1,) and (N,).
+    """
+    if not cache:
+        cache["xm"] = np.array([m.magnet_x_m for m in maps])
+        cache["a"] = [_prefactor(m.chi_eff, m.volume_m3, m.moment_a_m2) for m in maps]
+        cache["a_arr"] = np.array(cache["a"])
+        cache["mom"] = [m.moment_a_m2 for m in maps]
+        cache["mom_arr"] = np.array(cache["mom"])
+        cache["k"] = [m.k_t_per_a for m in maps]
+        cache["k_arr"] = np.array(cache["k"])
+        cache["imax"] = [m.max_current_a for m in maps]
+    rs = x - cache["xm"]
+    singular = np.abs(rs) < R_MIN_M
+    r = np.maximum(np.abs(rs), R_MIN_M)
+    sign = np.where(rs >= 0, 1.0, -1.0)
+    cur, sat, reasons = [], [], []
+    pi4 = 4 * math.pi
+    for j, (sg, fj, rj, a, mom, k, imax, sj) in enumerate(
+        zip(
+            sign.tolist(),
+            f.tolist(),
+            r.tolist(),
+            cache["a"],
+            cache["mom"],
+            cache["k"],
+            cache["imax"],
+            singular.tolist(),
+        )
+    ):
+        b_h = sg * fj * rj**4 / a + MU0 * mom / (pi4 * rj**3)
+        i = b_h / k
+        if not math.isfinite(i):
+            i, sj = 0.0, True
+        c = min(max(i, -imax), imax)
+        cur.append(c)
+        sat.append(bool(sj or c != i))
+        reasons.append("singular" if sj else ("current_limit" if c != i else ""))
+    cur_a = np.array(cur)
+    b_pm = MU0 * cache["mom_arr"] / (4 * math.pi * r**3)
+    b = cache["k_arr"] * cur_a - b_pm
+    force = sign * cache["a_arr"] * b / r**4
+    return cur_a, np.array(sat, bool), force, reasons
+
+
+@dataclass
+class MemberResult:
+    """One member's outcome: its metrics (as ``metrics.json``) or the error that ended it."""
+
+    metrics: dict[str, Any] = field(default_factory=dict)
+    error: str = ""
+
+
+class Ensemble:
+    """N members of one scenario, run in lockstep (see the module docstring).
+
+    Parameters
+    ----------
+    module : ScenarioModule
+        The scenario (one of :data:`SUPPORTED`).
+    params : sequence of Params
+        Each member's parameters (controller, reference, duration).
+    plant_params : sequence of Params or None, optional
+        Each member's plant parameters (default: its ``params``): a randomised plant under a
+        nominal controller.
+    """
+
+    def __init__(
+        self,
+        module: Any,
+        params: Sequence[Params],
+        plant_params: Sequence[Params | None] | None = None,
+    ):
+        check_supported(module.NAME)
+        if not params:
+            raise ConfigError("ensemble: no members")
+        self.module = module
+        self.params = list(params)
+        pp = list(plant_params) if plant_params is not None else [None] * len(self.params)
+        self.worlds = [module.make_world(q if q is not None else p) for p, q in zip(params, pp)]
+        self.scenarios = [module.build(p) for p in self.params]
+        for sc in self.scenarios:
+            if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
+                raise ConfigError(f"ensemble: scenario {module.NAME!r} has task logic")
+        periods = {1.0 / p.camera.fps for p in self.params}
+        durations = {sc.duration_s for sc in self.scenarios}
+        if len(periods) != 1 or len(durations) != 1:
+            raise ConfigError("ensemble: members must share camera.fps and task.duration_s")
+        self.period_s = periods.pop()
+        self.duration_s = durations.pop()
+
+    def run(self) -> list[MemberResult]:
+        """Run every member to the end; their metrics, in member order."""
+        t_wall = time.perf_counter()
+        ws = self.worlds
+        n = len(ws)
+        scs = self.scenarios
+        ctls = [sc.controller for sc in scs]
+        maps = [sc.actuation_map for sc in scs]
+        vec_pi = all(type(c) is PIFeedForward and c.kp.size == 1 for c in ctls)
+        pi = VectorPI(ctls) if vec_pi else None  # type: ignore[arg-type]
+        vec_map = all(type(m) is Setup1Map for m in maps)
+        map_cache: dict[str, Any] = {}
+        trajs = [sc.trajectories[0] for sc in scs]
+        shared_traj = all(tr == trajs[0] for tr in trajs)
+        n_ticks = int(round(self.duration_s / self.period_s))
+        alive = np.ones(n, bool)
+        errors = [""] * n
+        cols = _Columns(n, n_ticks + 1)
+        events: list[list[Any]] = [[] for _ in range(n)]
+        lib = next((w._klib for w in ws if w._klib is not None), None)
+        ffi = None
+        if lib is not None:
+            from sandbox.world.kernel import ffi
+        t0s = [w.t_s for w in ws]
+        if len(set(t0s)) != 1:
+            raise ConfigError("ensemble: members must start at the same time")
+        t0 = t0s[0]
+        ticks_done = 0
+        for k in range(n_ticks + 1):
+            t = t0 + k * self.period_s
+            self._advance(t, alive, errors, lib, ffi)
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            meas = [ws[i].measure() for i in idx]
+            if shared_traj:
+                r0 = trajs[0](t - t0)
+                xd = np.full(n, r0[0])
+                vd = np.full(n, r0[1])
+                ad = np.full(n, r0[2])
+            else:
+                refs = np.array([trajs[i](t - t0) for i in range(n)])
+                xd, vd, ad = refs[:, 0], refs[:, 1], refs[:, 2]
+            x = np.full(n, np.nan)
+            valid = np.zeros(n, bool)
+            for j, i in enumerate(idx):
+                m = meas[j]
+                xm = m.x_m
+                x[i] = xm[0] if xm.size else np.nan
+                valid[i] = bool(m.valid) and math.isfinite(x[i])
+            f_des, cur, sat, force, reasons, cmds = self._control(
+                t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
+            )
+            for i in idx:
+                w = ws[i]
+                ev = w.pop_events()
+                cmd = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
+                try:
+                    w.apply(cmd)
+                except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
+                    alive[i] = False
+                    errors[i] = _one_line(e)
+                    continue
+                events[i].extend(ev)
+                cols.put(k, i, w, x[i], xd[i], cmd, bool(sat[i]), bool(valid[i]))
+            cols.t[k] = t - t0
+            ticks_done = k + 1
+        wall = (time.perf_counter() - t_wall) / n
+        return [
+            self._result(i, cols, ticks_done, events[i], wall, errors[i]) for i in range(n)
+        ]
+
+    # ------------------------------------------------------------------ one tick
+    def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
+        """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
+        ws = self.worlds
+        pending = [i for i in np.flatnonzero(alive)]
+        while pending:
+            batch, ks = [], []
+            nxt = []
+            for i in pending:
+                w = ws[i]
+                dt = w.dt_s
+                tol = 1e-6 * dt
+                if not (w._t + dt <= t_s + tol):
+                    rest = t_s - w._t
+                    if rest > tol:
+                        try:
+                            w.step(rest)
+                        except Exception as e:  # noqa: BLE001
+                            alive[i] = False
+                            errors[i] = _one_line(e)
+                    continue
+                if w._kfast:
+                    batch.append(i)
+                    ks.append(_steps_in_run(w, t_s + tol))
+                else:
+                    try:
+                        w.step()
+                    except Exception as e:  # noqa: BLE001
+                        alive[i] = False
+                        errors[i] = _one_line(e)
+                        continue
+                nxt.append(i)
+            if batch:
+                m = len(batch)
+                arr = ffi.new("fm_world *[]", [ws[i]._kw for i in batch])
+                kn = ffi.new("int[]", ks)
+                out = ffi.new("int[]", m)
+                lib.fm_run_many(arr, m, ws[batch[0]].dt_s, kn, out)
+                for j, i in enumerate(batch):
+                    try:
+                        _after_run(ws[i], out[j])
+                    except Exception as e:  # noqa: BLE001
+                        alive[i] = False
+                        errors[i] = _one_line(e)
+                        if i in nxt:
+                            nxt.remove(i)
+            pending = nxt
+
+    def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, cache):
+        n = len(maps)
+        ok = valid & alive
+        cmds: list[ActuatorCommand] | None = None
+        if pi is not None:
+            f = pi.update(t, x, xd, vd, ad, ok)
+        else:
+            f = np.full(n, np.nan)
+            for i in np.flatnonzero(ok):
+                f[i] = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])[0]
+        if vec_map and np.all(ok[alive]):
+            cur, sat, force, reasons = _setup1_command(maps, cache, np.where(ok, f, 0.0), np.where(ok, x, 0.0))
+        else:
+            cur = np.zeros(n)
+            sat = np.zeros(n, bool)
+            force = np.full(n, np.nan)
+            reasons = [""] * n
+            cmds = [ActuatorCommand() for _ in range(n)]
+            for i in np.flatnonzero(alive):
+                if ok[i]:
+                    res = maps[i].command(f[i : i + 1], x[i : i + 1])
+                else:
+                    res = self._hold(i)
+                cmds[i] = res.command
+                cur[i] = res.command.coil_current_a
+                sat[i] = res.saturated
+                force[i] = res.force_n[0]
+                reasons[i] = res.reason
+        if pi is not None:
+            pi.saturation(f, force, sat, ok)
+        else:
+            for i in np.flatnonzero(ok):
+                ctls[i].saturation(f[i : i + 1], force[i : i + 1], bool(sat[i]))
+        f = np.where(ok, f, np.nan)
+        return f, cur, sat, force, reasons, cmds
+
+    def _hold(self, i: int) -> ActuationResult:  # pragma: no cover - prefilled camera
+        raise ConfigError("ensemble: a member had no camera frame (camera prefill is needed)")
+
+    def _result(self, i, cols, ticks, events, wall, error) -> MemberResult:
+        if error:
+            return MemberResult(error=error)
+        from sandbox.tasks.runner import _event_dict
+
+        w = self.worlds[i]
+        sc = self.scenarios[i]
+        p = self.params[i]
+        c = cols.member(i, ticks)
+        summary, per = _tracking(c, sc.controlled)
+        energy = dict(w.energy_j())
+        sim_s = float(c["t_s"][-1]) if ticks else 0.0
+        metrics: dict[str, Any] = {
+            "scenario": self.module.NAME,
+            "seed": p.sim.seed,
+            **summary,
+            "marbles": per,
+            "energy_j": energy.get("total", float("nan")),
+            "energy_by_actuator_j": {k: v for k, v in energy.items() if k != "total"},
+            "actuators": _actuator_ranges(c),
+            "saturated_fraction": float(np.mean(c["saturated"])) if ticks else math.nan,
+            "events": [_event_dict(e) for e in events],
+            "sim_s": sim_s,
+            "wall_s": wall,
+            "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
+            "kernel": w.kernel,
+            "captured": any(e.kind == "captured" for e in events),
+            "interrupted": False,
+            "stopped_by": "",
+        }
+        return MemberResult(metrics)
+
+
+def _one_line(e: BaseException) -> str:
+    s = str(e).splitlines()[0] if str(e) else type(e).__name__
+    return s[:300]
+
+
+def _steps_in_run(w: Any, t_end: float) -> int:
+    """The steps :meth:`StepperMixin._kernel_run` would give the kernel (same predicates)."""
+    dt, a, n0 = w.dt_s, w._t_anchor, w._n_since
+
+    def fits(k: int) -> bool:
+        return a + (n0 + k - 1) * dt + dt <= t_end
+
+    nf, ftol = w._frame_t, w._frame_tol
+
+    def due(j: int) -> bool:
+        return nf <= a + (n0 + j) * dt + ftol
+
+    k = max(int((t_end - a) / dt) - n0, 1)
+    while fits(k + 1):
+        k += 1
+    while k > 1 and not fits(k):
+        k -= 1
+    j = max(int((nf - a) / dt) - n0, 1)
+    while j > 1 and due(j - 1):
+        j -= 1
+    while not due(j):
+        j += 1
+    return min(k, j)
+
+
+def _after_run(w: Any, r: int) -> None:
+    """The bookkeeping of :meth:`StepperMixin._kernel_run` after the kernel's call."""
+    from sandbox.world import kernel as _kernel
+    from sandbox.world.fastfield import at_magnet_error
+
+    dt, a, n0 = w.dt_s, w._t_anchor, w._n_since
+    taken, flags = r >> 8, r & 0xFF
+    w._n_since = n0 + taken
+    w.n_steps += taken
+    if flags & _kernel.FM_CAPTURED:
+        w._t = a + (w._n_since - 1) * dt
+        w._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
+    w._t = a + w._n_since * dt
+    if flags & _kernel.FM_AT_MAGNET:
+        raise at_magnet_error()
+    w._capture_due()
+
+
+class _Columns:
+    """The log columns the metrics need, (ticks, N) arrays filled tick by tick."""
+
+    def __init__(self, n: int, ticks: int):
+        self.t = np.zeros(ticks)
+        self.x_true = np.full((ticks, n), np.nan)
+        self.x_meas = np.full((ticks, n), np.nan)
+        self.xd = np.full((ticks, n), np.nan)
+        self.sat = np.zeros((ticks, n), bool)
+        self.cmd: list[list[dict[str, float]]] = [[] for _ in range(n)]
+
+    def put(self, k, i, w, x_meas, xd, cmd, sat, valid) -> None:
+        self.x_true[k, i] = w._marbles[0].s.x
+        self.x_meas[k, i] = x_meas
+        self.xd[k, i] = xd
+        self.sat[k, i] = sat
+        self.cmd[i].append(cmd.as_dict())
+
+    def member(self, i: int, ticks: int) -> dict[str, Any]:
+        xt = self.x_true[:ticks, i].copy()
+        xd = self.xd[:ticks, i].copy()
+        cmd = self.cmd[i]
+        keys = list(cmd[0]) if cmd else []
+        return {
+            "t_s": self.t[:ticks].copy(),
+            "err": xt - xd,
+            "x_meas": self.x_meas[:ticks, i].copy(),
+            "xd": xd,
+            "saturated": self.sat[:ticks, i].copy(),
+            "cmd": {k: np.array([float(d.get(k, math.nan)) for d in cmd]) for k in keys},
+        }
+
+
+def _stats(e: np.ndarray) -> dict[str, float]:
+    from sandbox.control.metrics import _stats as stats
+
+    return stats(e)
+
+
+def _tracking(c: dict[str, Any], controlled: Sequence[int]):
+    """:func:`sandbox.control.metrics.tracking` on the columns (no supervised ticks)."""
+    keep = c["t_s"] >= 0.0
+    per: dict[str, dict[str, float]] = {}
+    errs = []
+    for i in controlled:
+        e = c["err"][keep]
+        e = e[np.isfinite(e)]
+        errs.append(e)
+        per[str(i)] = _stats(e)
+        em = (c["x_meas"] - c["xd"])[keep]
+        em = em[np.isfinite(em)]
+        per[str(i)]["mae_measured_mm"] = float(np.mean(np.abs(em)) * 1e3) if em.size else math.nan
+    allerr = np.concatenate(errs) if errs else np.zeros(0)
+    return _stats(allerr), per
+
+
+def _actuator_ranges(c: dict[str, Any]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for key, v in c["cmd"].items():
+        v = v[np.isfinite(v)]
+        if v.size:
+            out[key] = {
+                "min": float(v.min()),
+                "max": float(v.max()),
+                "p2": float(np.percentile(v, 2)),
+                "p98": float(np.percentile(v, 98)),
+            }
+    return out
+
+
+def run_ensemble(
+    module: Any, params: Sequence[Params], plant_params: Sequence[Params | None] | None = None
+) -> list[MemberResult]:
+    """Build and run an :class:`Ensemble`; per-member results in order."""
+    return Ensemble(module, params, plant_params).run()
