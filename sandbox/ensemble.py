@@ -122,17 +122,16 @@ def _setup1_command(maps: Sequence[Setup1Map], cache: dict[str, Any], f, x):
     sign = np.where(rs >= 0, 1.0, -1.0)
     cur, sat, reasons = [], [], []
     pi4 = 4 * math.pi
-    for j, (sg, fj, rj, a, mom, k, imax, sj) in enumerate(
-        zip(
-            sign.tolist(),
-            f.tolist(),
-            r.tolist(),
-            cache["a"],
-            cache["mom"],
-            cache["k"],
-            cache["imax"],
-            singular.tolist(),
-        )
+    for sg, fj, rj, a, mom, k, imax, sj in zip(
+        sign.tolist(),
+        f.tolist(),
+        r.tolist(),
+        cache["a"],
+        cache["mom"],
+        cache["k"],
+        cache["imax"],
+        singular.tolist(),
+        strict=True,
     ):
         b_h = sg * fj * rj**4 / a + MU0 * mom / (pi4 * rj**3)
         i = b_h / k
@@ -183,7 +182,9 @@ class Ensemble:
         self.module = module
         self.params = list(params)
         pp = list(plant_params) if plant_params is not None else [None] * len(self.params)
-        self.worlds = [module.make_world(q if q is not None else p) for p, q in zip(params, pp)]
+        self.worlds = [
+            module.make_world(q if q is not None else p) for p, q in zip(params, pp, strict=True)
+        ]
         self.scenarios = [module.build(p) for p in self.params]
         for sc in self.scenarios:
             if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
@@ -263,9 +264,7 @@ class Ensemble:
             cols.t[k] = t - t0
             ticks_done = k + 1
         wall = (time.perf_counter() - t_wall) / n
-        return [
-            self._result(i, cols, ticks_done, events[i], wall, errors[i]) for i in range(n)
-        ]
+        return [self._result(i, cols, ticks_done, events[i], wall, errors[i]) for i in range(n)]
 
     # ------------------------------------------------------------------ one tick
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
@@ -324,9 +323,13 @@ class Ensemble:
         else:
             f = np.full(n, np.nan)
             for i in np.flatnonzero(ok):
-                f[i] = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])[0]
+                f[i] = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])[
+                    0
+                ]
         if vec_map and np.all(ok[alive]):
-            cur, sat, force, reasons = _setup1_command(maps, cache, np.where(ok, f, 0.0), np.where(ok, x, 0.0))
+            cur, sat, force, reasons = _setup1_command(
+                maps, cache, np.where(ok, f, 0.0), np.where(ok, x, 0.0)
+            )
         else:
             cur = np.zeros(n)
             sat = np.zeros(n, bool)

@@ -68,9 +68,10 @@ def _check_base(module, base: dict[str, Any], config: str | None, duration: floa
 
 
 def _executor(args):
+    from sandbox.sweep.ensemble import wrap
     from sandbox.sweep.executors import make_executor
 
-    return make_executor(args.workers, args.scheduler)
+    return wrap(make_executor(args.workers, args.scheduler), getattr(args, "ensemble", None))
 
 
 def _run_with_executor(args, label: str, fn):
@@ -252,6 +253,9 @@ def _add_exec(s: argparse.ArgumentParser) -> None:
     s.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on Dask: tcp://host:8786 (existing scheduler) or 'local' "
                    "(a LocalCluster); needs pip install 'fm-sandbox[cluster]'")
+    s.add_argument("--ensemble", type=int, default=None, metavar="N",
+                   help="run N runs at a time in lockstep in one process (issue 15; "
+                   "setup1/2/3, mixing-a/b); one ensemble is one task of the pool or Dask")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--resume", action="store_true",
                    help="continue: skip the runs already in DIR/results.csv")

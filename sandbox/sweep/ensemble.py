@@ -1,0 +1,136 @@
+"""Sweeps, robustness and tuning on ensembles (issue 15): ``--ensemble N``.
+
+:class:`EnsembleExecutor` wraps any executor (in-process, local pool, Dask): asked to map
+:func:`sandbox.sweep.sweep.execute_run` over run tasks, it groups them by N into ensembles
+(:mod:`sandbox.ensemble`) and maps :func:`execute_ensemble` over the groups instead, so an
+ensemble is one task of the pool or of Dask. Each run's row is the one ``execute_run`` would
+give (the same ``results.csv``; ``wall_s`` is the ensemble's wall time per member). A scenario
+the ensemble does not run is refused before any run starts; a group whose members cannot
+share an ensemble (different ``camera.fps`` or duration) falls back to single runs.
+
+With per-run folders, each member's folder gets ``params.json`` and ``metrics.json``;
+``log.csv`` is not written by an ensemble (rerun one member with ``sandbox run`` for its log).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from sandbox.errors import ConfigError
+
+
+def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
+    """Run ``tasks`` (RunTasks of one scenario) as one ensemble; their table rows, in order."""
+    from sandbox.ensemble import Ensemble
+    from sandbox.params import to_dict
+    from sandbox.sweep.sweep import _params_for, execute_run, flatten_metrics, one_line
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import jsonable
+
+    rows: list[dict[str, Any]] = []
+    members: list[int] = []
+    params, plants = [], []
+    for j, task in enumerate(tasks):
+        row: dict[str, Any] = {
+            "run_id": task.run_id,
+            "index": task.index,
+            "scenario": task.scenario,
+        }
+        row.update(task.values)
+        row.update(task.plant)
+        row.update(seed=task.seed, status="ok", error="")
+        rows.append(row)
+        try:
+            module = get(task.scenario)
+            p, q = _params_for(module, task)
+        except Exception as e:  # noqa: BLE001 - a failed run is a row, not a crash
+            row.update(status="failed", error=one_line(e))
+            continue
+        members.append(j)
+        params.append(p)
+        plants.append(q)
+    if not members:
+        return rows
+    module = get(tasks[members[0]].scenario)
+    try:
+        ens = Ensemble(module, params, plants)
+    except ConfigError:
+        return [execute_run(t) for t in tasks]  # members that cannot share one ensemble
+    for j, res in zip(members, ens.run(), strict=True):
+        row, task = rows[j], tasks[j]
+        if res.error:
+            row.update(status="failed", error=res.error)
+            continue
+        row.update(flatten_metrics(res.metrics))
+        if task.out_dir is not None:
+            out = Path(task.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            p = params[members.index(j)]
+            (out / "params.json").write_text(
+                json.dumps(
+                    {"scenario": module.NAME, "seed": p.sim.seed, "params": to_dict(p)}, indent=2
+                )
+            )
+            (out / "metrics.json").write_text(json.dumps(jsonable(res.metrics), indent=2))
+    return rows
+
+
+class EnsembleExecutor:
+    """An executor that runs :func:`execute_run` tasks ``size`` at a time as ensembles.
+
+    Parameters
+    ----------
+    inner : executor
+        Where the ensembles run (``map_unordered``); one ensemble is one of its items.
+    size : int
+        Members per ensemble (>= 1).
+    """
+
+    def __init__(self, inner: Any, size: int):
+        if size < 1:
+            raise ConfigError(f"--ensemble {size}: need at least 1 member")
+        self.inner = inner
+        self.size = int(size)
+        self.workers = getattr(inner, "workers", 1)
+        self.name = f"{inner.name}, ensembles of {size}"
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        from sandbox.sweep.sweep import execute_run
+
+        if fn is not execute_run:
+            yield from self.inner.map_unordered(fn, items)
+            return
+        tasks = list(items)
+        from sandbox.ensemble import check_supported
+
+        for name in sorted({t.scenario for t in tasks}):
+            check_supported(name)  # refused before any run starts
+        # one group per scenario (robust runs several side by side), N members each
+        groups: list[list[Any]] = []
+        by: dict[str, list[Any]] = {}
+        for t in tasks:
+            by.setdefault(t.scenario, []).append(t)
+        for ts in by.values():
+            groups += [ts[i : i + self.size] for i in range(0, len(ts), self.size)]
+        for rows in self.inner.map_unordered(execute_ensemble, groups):
+            yield from rows
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def __enter__(self):
+        self.inner.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.inner.__exit__(*exc)
+
+
+def wrap(executor: Any, size: int | None) -> Any:
+    """``executor`` itself (``size`` None or 1), or wrapped in ensembles of ``size``."""
+    if size is None or size == 1:
+        return executor
+    return EnsembleExecutor(executor, size)

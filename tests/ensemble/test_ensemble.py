@@ -1,0 +1,120 @@
+"""Ensembles (issue 15): each member's metrics are those of the same run alone, bit for bit."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from sandbox.control.controller import PIFeedForward
+from sandbox.ensemble import Ensemble, VectorPI, _setup1_command, check_supported
+from sandbox.errors import ConfigError
+from sandbox.magnetics.actuation import Setup1Map
+from sandbox.params import override
+from sandbox.tasks import get
+from sandbox.tasks.runner import jsonable, run_scenario
+
+MACHINE = {"wall_s", "realtime_factor"}  # wall-clock columns differ by nature
+
+
+def _alone(module, p, q, tmp_path, i):
+    plant = module.make_world(q)
+    res = run_scenario(module, p, tmp_path / f"m{i}", plant=plant, plots=False, screenshots_s=())
+    return {k: v for k, v in jsonable(res.metrics).items() if k not in MACHINE}
+
+
+@pytest.mark.parametrize(
+    ("name", "duration"), [("setup1", 3.0), ("setup2", 1.5), ("setup3", 1.5), ("mixing-b", 1.5)]
+)
+def test_members_match_single_runs_bit_for_bit(name, duration, tmp_path):
+    module = get(name)
+    base = override(module.default_params(), {"task.duration_s": duration})
+    n = 12
+    ps = [override(base, {"sim.seed": s, "control.kp_per_c": -2.0 - 0.1 * s}) for s in range(n)]
+    # a randomised plant under each member's controller; member 5 with a near-singular start
+    qs = [
+        override(
+            p, {"marble.volume_m3": 1.2e-8 * (1 + 0.05 * s), "coil.k_t_per_a": 1.8e-3 - 1e-5 * s}
+        )
+        for s, p in enumerate(ps)
+    ]
+    res = Ensemble(module, ps, qs).run()
+    assert len(res) == n
+    for i in (0, 5, n - 1):  # a sample of members, each run alone
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == _alone(module, ps[i], qs[i], tmp_path, i)
+    maes = [r.metrics["mae_mm"] for r in res]
+    assert len(set(maes)) == n  # the members really differ
+
+
+def test_vector_pi_is_the_scalar_controller_with_saturation():
+    rng = np.random.default_rng(3)
+    n = 7
+    ctls = [
+        PIFeedForward(-2e-5 * (1 + i), -1e-5 * (1 + i), 2.8e-5, 1.7e-5, integral_limit_n=lim)
+        for i, lim in enumerate([1e-6, np.inf, 1e-7, 1e-6, 1e-6, 2e-7, np.inf])
+    ]
+    vec = VectorPI(ctls)
+    for k in range(40):
+        t = k / 30.0
+        x, xd = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        vd, ad = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        mask = rng.random(n) > 0.2
+        fv = vec.update(t, x, xd, vd, ad, mask)
+        ach = fv * rng.uniform(0.5, 1.0, n)
+        sat = rng.random(n) > 0.5
+        vec.saturation(fv, ach, sat, mask)
+        for i in np.flatnonzero(mask):
+            fs = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])
+            assert fs[0] == fv[i]
+            ctls[i].saturation(fs, ach[i : i + 1], bool(sat[i]))
+        assert np.array_equal(vec.integral[mask], [c.integral[0] for c in np.array(ctls)[mask]])
+
+
+def test_vector_setup1_map_is_the_scalar_map():
+    rng = np.random.default_rng(4)
+    maps = [Setup1Map(1.0, 1.4e-8 * (1 + 0.1 * i), 3.25, -0.1, 1.8e-3, 2.0) for i in range(50)]
+    f = rng.normal(0, 2e-6, 50)
+    x = rng.uniform(-0.08, 0.08, 50)
+    x[3] = -0.1  # on the magnet: singular
+    f[7] = 1e-3  # far beyond the current limit
+    cur, sat, force, reasons = _setup1_command(maps, {}, f, x)
+    for i, m in enumerate(maps):
+        r = m.command(f[i : i + 1], x[i : i + 1])
+        assert r.command.coil_current_a == cur[i]
+        assert r.saturated == sat[i] and r.reason == reasons[i]
+        assert r.force_n[0] == force[i] or (np.isnan(r.force_n[0]) and np.isnan(force[i]))
+    assert reasons[3] == "singular" and reasons[7] == "current_limit"
+
+
+def test_scenarios_with_task_logic_are_refused():
+    check_supported("setup1")
+    for name in ("carry", "extract", "two-marbles"):
+        with pytest.raises(ConfigError, match="ensembles run setup1"):
+            check_supported(name)
+
+
+def test_sweep_with_ensembles_gives_the_same_results_csv(tmp_path):
+    from sandbox.cli import main
+
+    common = ["sweep", "setup1", "--seeds", "5", "--duration", "1", "--workers", "1", "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    assert main([*common, "--out", str(tmp_path / "b"), "--ensemble", "3"]) == 0
+    a = list(csv.DictReader((tmp_path / "a" / "results.csv").read_text().splitlines()))
+    b = list(csv.DictReader((tmp_path / "b" / "results.csv").read_text().splitlines()))
+    assert list(a[0]) == list(b[0]) and len(a) == len(b) == 5
+    bb = {r["run_id"]: r for r in b}
+    for r in a:
+        diff = {c for c in r if r[c] != bb[r["run_id"]][c]}
+        assert diff <= MACHINE
+    assert (tmp_path / "b" / "runs" / a[0]["run_id"] / "metrics.json").exists()
+
+
+def test_sweep_ensemble_refuses_carry_before_running(tmp_path, capsys):
+    from sandbox.cli import main
+
+    rc = main(["sweep", "carry", "--seeds", "2", "--ensemble", "2", "--out", str(tmp_path / "c")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "ensembles run setup1" in err and len(err.strip().splitlines()) == 1
