@@ -189,6 +189,8 @@ class Ensemble:
         for sc in self.scenarios:
             if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
                 raise ConfigError(f"ensemble: scenario {module.NAME!r} has task logic")
+        if len({w.dt_s for w in self.worlds}) != 1:
+            raise ConfigError("ensemble: members must share sim.dt_s")
         periods = {1.0 / p.camera.fps for p in self.params}
         durations = {sc.duration_s for sc in self.scenarios}
         if len(periods) != 1 or len(durations) != 1:
@@ -213,12 +215,16 @@ class Ensemble:
         n_ticks = int(round(self.duration_s / self.period_s))
         alive = np.ones(n, bool)
         errors = [""] * n
-        cols = _Columns(n, n_ticks + 1)
+        cols = _Columns(n, n_ticks + 1, vec_map)
         events: list[list[Any]] = [[] for _ in range(n)]
         lib = next((w._klib for w in ws if w._klib is not None), None)
         ffi = None
         if lib is not None:
             from sandbox.world.kernel import ffi
+        self._cams = [w.camera for w in ws]
+        if all(w._dist_std == 0.0 for w in ws):  # the camera is the generator's only user
+            for cam in self._cams:
+                cam.rng = _BlockNormal(cam.rng)
         t0s = [w.t_s for w in ws]
         if len(set(t0s)) != 1:
             raise ConfigError("ensemble: members must start at the same time")
@@ -230,7 +236,7 @@ class Ensemble:
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
-            meas = [ws[i].measure() for i in idx]
+            x, valid = self._measure(idx)
             if shared_traj:
                 r0 = trajs[0](t - t0)
                 xd = np.full(n, r0[0])
@@ -239,34 +245,81 @@ class Ensemble:
             else:
                 refs = np.array([trajs[i](t - t0) for i in range(n)])
                 xd, vd, ad = refs[:, 0], refs[:, 1], refs[:, 2]
-            x = np.full(n, np.nan)
-            valid = np.zeros(n, bool)
-            for j, i in enumerate(idx):
-                m = meas[j]
-                xm = m.x_m
-                x[i] = xm[0] if xm.size else np.nan
-                valid[i] = bool(m.valid) and math.isfinite(x[i])
             f_des, cur, sat, force, reasons, cmds = self._control(
                 t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
             )
-            for i in idx:
-                w = ws[i]
-                ev = w.pop_events()
-                cmd = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
-                try:
-                    w.apply(cmd)
-                except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
-                    alive[i] = False
-                    errors[i] = _one_line(e)
-                    continue
-                events[i].extend(ev)
-                cols.put(k, i, w, x[i], xd[i], cmd, bool(sat[i]), bool(valid[i]))
+            if cols.cur is not None:
+                cols.cur[k] = cur
+            if cmds is None:  # Setup 1's map: the coil current only (Actuators.command inline)
+                for i in idx:
+                    w = ws[i]
+                    if len(w.events) != w._events_popped:
+                        events[i].extend(w.pop_events())
+                    a = w.actuators
+                    lim = a.max_current_a
+                    a.commanded_current_a = min(max(float(cur[i]), -lim), lim)
+            else:
+                for i in idx:
+                    w = ws[i]
+                    ev = w.pop_events()
+                    try:
+                        w.apply(cmds[i])
+                    except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
+                        alive[i] = False
+                        errors[i] = _one_line(e)
+                        continue
+                    events[i].extend(ev)
+                    if cols.cur is None:
+                        cols.cmd[i].append(cmds[i].as_dict())
+            cols.x_true[k, idx] = [ws[i]._marbles[0].s.x for i in idx]
+            cols.x_meas[k] = x
+            cols.xd[k] = xd
+            cols.sat[k] = sat
             cols.t[k] = t - t0
             ticks_done = k + 1
         wall = (time.perf_counter() - t_wall) / n
         return [self._result(i, cols, ticks_done, events[i], wall, errors[i]) for i in range(n)]
 
     # ------------------------------------------------------------------ one tick
+    def _measure(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each member's measured x of its delivered frame (:meth:`World.measure`, one marble).
+
+        :class:`~sandbox.world.camera.Frame`'s arithmetic on (N,) arrays: noise times its
+        standard deviation, added, quantised with ``np.round`` (the same bits elementwise).
+        """
+        n = len(self.worlds)
+        xt = np.full(n, np.nan)
+        e = np.zeros(n)
+        std = np.zeros(n)
+        pix = np.zeros(n)
+        has_e = np.zeros(n, bool)
+        got = np.zeros(n, bool)
+        for i in idx:
+            w = self.worlds[i]
+            if w._frame_t <= w._t + w._frame_tol:
+                w._capture_due()
+            cam = self._cams[i]
+            fr = cam._frames
+            if len(fr) < cam.latency_frames + 1:
+                continue
+            f = fr[0]
+            if not f._xt:
+                continue
+            got[i] = True
+            xt[i] = f._xt[0]
+            if f._e is not None:
+                has_e[i] = True
+                e[i] = f._e[0]
+                std[i] = f._std
+            pix[i] = f._p
+        x = np.where(has_e, xt + e * std, xt)
+        q = pix > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xq = np.round(x / np.where(q, pix, 1.0)) * pix
+        x = np.where(q, xq, x)
+        valid = got & np.isfinite(x)
+        return x, valid
+
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
         """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
         ws = self.worlds
@@ -274,6 +327,8 @@ class Ensemble:
         while pending:
             batch, ks = [], []
             nxt = []
+            last_key: tuple[float, ...] | None = None
+            last_k = 0
             for i in pending:
                 w = ws[i]
                 dt = w.dt_s
@@ -289,7 +344,11 @@ class Ensemble:
                     continue
                 if w._kfast:
                     batch.append(i)
-                    ks.append(_steps_in_run(w, t_s + tol))
+                    # members in lockstep share the state the step count depends on
+                    key = (dt, w._t_anchor, w._n_since, w._frame_t, w._frame_tol)
+                    if key != last_key:
+                        last_key, last_k = key, _steps_in_run(w, t_s + tol)
+                    ks.append(last_k)
                 else:
                     try:
                         w.step()
@@ -304,9 +363,26 @@ class Ensemble:
                 kn = ffi.new("int[]", ks)
                 out = ffi.new("int[]", m)
                 lib.fm_run_many(arr, m, ws[batch[0]].dt_s, kn, out)
-                for j, i in enumerate(batch):
+                for i, r in zip(batch, ffi.unpack(out, m), strict=True):
+                    w = ws[i]
+                    if not (r & 0xFF) and len(w._marbles) == 1:
+                        # _after_run without flags, and one marble's frame (_capture_due)
+                        w._n_since += r >> 8
+                        w.n_steps += r >> 8
+                        t_w = w._t = w._t_anchor + w._n_since * w.dt_s
+                        cam = w.camera
+                        lim = t_w + w._frame_tol
+                        if cam.next_index / cam.fps <= lim and cam.next_index > 0:
+                            ms = w._marbles[0]
+                            ids, xt, yt = (ms.id,), [ms.s.x], [ms.s.y]
+                            frames = cam._frames
+                            while cam.next_index / cam.fps <= lim:
+                                frames.append(cam._expose(cam.next_index, ids, xt, yt))
+                                cam.next_index += 1
+                        w._frame_t = cam.next_index / cam.fps
+                        continue
                     try:
-                        _after_run(ws[i], out[j])
+                        _after_run(w, r)
                     except Exception as e:  # noqa: BLE001
                         alive[i] = False
                         errors[i] = _one_line(e)
@@ -438,36 +514,60 @@ def _after_run(w: Any, r: int) -> None:
     w._capture_due()
 
 
+class _BlockNormal:
+    """A camera's noise draws from the run's generator, a block at a time.
+
+    ``standard_normal(2)`` k times gives the same numbers as ``standard_normal(2 k)`` once
+    (numpy's Generator keeps no state between calls besides the bit generator's), so while the
+    camera is the generator's only user (no disturbance) its frames get the same noise.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096):
+        self.rng, self.block = rng, block
+        self.buf = np.zeros(0)
+        self.pos = 0
+
+    def standard_normal(self, size: int) -> np.ndarray:
+        n = int(size)
+        if self.pos + n > self.buf.size:
+            rest = self.buf[self.pos :]
+            self.buf = np.concatenate([rest, self.rng.standard_normal(max(self.block, n))])
+            self.pos = 0
+        out = self.buf[self.pos : self.pos + n]
+        self.pos += n
+        return out
+
+
 class _Columns:
     """The log columns the metrics need, (ticks, N) arrays filled tick by tick."""
 
-    def __init__(self, n: int, ticks: int):
+    def __init__(self, n: int, ticks: int, vector_cmd: bool):
         self.t = np.zeros(ticks)
         self.x_true = np.full((ticks, n), np.nan)
         self.x_meas = np.full((ticks, n), np.nan)
         self.xd = np.full((ticks, n), np.nan)
         self.sat = np.zeros((ticks, n), bool)
+        # Setup 1's map commands the coil current only: one column; others: as_dict per tick
+        self.cur = np.full((ticks, n), np.nan) if vector_cmd else None
+        self.vector_cmd = vector_cmd
         self.cmd: list[list[dict[str, float]]] = [[] for _ in range(n)]
-
-    def put(self, k, i, w, x_meas, xd, cmd, sat, valid) -> None:
-        self.x_true[k, i] = w._marbles[0].s.x
-        self.x_meas[k, i] = x_meas
-        self.xd[k, i] = xd
-        self.sat[k, i] = sat
-        self.cmd[i].append(cmd.as_dict())
 
     def member(self, i: int, ticks: int) -> dict[str, Any]:
         xt = self.x_true[:ticks, i].copy()
         xd = self.xd[:ticks, i].copy()
-        cmd = self.cmd[i]
-        keys = list(cmd[0]) if cmd else []
+        if self.cur is not None:
+            cmds = {"coil_current_a": self.cur[:ticks, i].copy()}
+        else:
+            cmd = self.cmd[i]
+            keys = list(cmd[0]) if cmd else []
+            cmds = {k: np.array([float(d.get(k, math.nan)) for d in cmd]) for k in keys}
         return {
             "t_s": self.t[:ticks].copy(),
             "err": xt - xd,
             "x_meas": self.x_meas[:ticks, i].copy(),
             "xd": xd,
             "saturated": self.sat[:ticks, i].copy(),
-            "cmd": {k: np.array([float(d.get(k, math.nan)) for d in cmd]) for k in keys},
+            "cmd": cmds,
         }
 
 
