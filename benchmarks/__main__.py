@@ -52,6 +52,9 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
     from benchmarks import bench_plain  # issue 15: the plain scalar script, in one run
 
     res["plain"] = bench_plain.run(r, duration_s=0.5 if quick else 50.0)
+    from benchmarks import bench_ensemble  # issue 15: cost per member-step against N
+
+    res["ensemble"] = bench_ensemble.run(quick=quick)
     if with_sweep:
         try:
             sweep = importlib.import_module("benchmarks.bench_sweep")
@@ -220,6 +223,19 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         )
     if "plain" in res:
         rows += plain_rows(res["plain"])
+    if "ensemble" in res:
+        en = res["ensemble"]
+        for n, us in en["wall_us"].items():
+            rows.append(
+                _row(
+                    "8",
+                    f"ensemble N={n}: us per member-step, wall (CPU {en['cpu_us'][n]:.2f})",
+                    us,
+                    ".2f",
+                    "",
+                    None,
+                )
+            )
     if "sweep" in res:
         for k, v in res["sweep"].items():
             rows.append(["sweep", k, str(v), "", "-"])

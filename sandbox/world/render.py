@@ -32,10 +32,22 @@ from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 
 from sandbox.errors import ParameterError
+
+
+class _LazyCv2:
+    """OpenCV, imported when the first frame is drawn (about 0.1 s of every run's start-up)."""
+
+    def __getattr__(self, name: str) -> Any:
+        import cv2 as _cv2
+
+        globals()["cv2"] = _cv2
+        return getattr(_cv2, name)
+
+
+cv2: Any = _LazyCv2()
 
 SHIFT = 4
 _S = 1 << SHIFT
