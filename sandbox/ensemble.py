@@ -207,7 +207,7 @@ class Ensemble:
         ctls = [sc.controller for sc in scs]
         maps = [sc.actuation_map for sc in scs]
         vec_pi = all(type(c) is PIFeedForward and c.kp.size == 1 for c in ctls)
-        pi = VectorPI(ctls) if vec_pi else None  # type: ignore[arg-type]
+        pi = VectorPI(ctls) if vec_pi else None
         vec_map = all(type(m) is Setup1Map for m in maps)
         map_cache: dict[str, Any] = {}
         trajs = [sc.trajectories[0] for sc in scs]
