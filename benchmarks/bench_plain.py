@@ -42,12 +42,13 @@ def _timed(fn, repeats: int) -> tuple[float, float]:
     return float(np.median(walls)), float(np.median(cpus))
 
 
-def _process_s(cmd: list[str], repeats: int) -> float:
-    """Median wall time of a whole process (start to exit), s."""
+def _process_s(cmd, repeats: int) -> float:
+    """Median wall time of a whole process (start to exit), s; ``cmd(k)`` is the k-th argv."""
     times = []
-    for _ in range(max(1, repeats)):
+    for k in range(max(1, repeats)):
+        argv = cmd(k)
         t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(argv, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 
@@ -71,9 +72,11 @@ def run(repeats: int = 5, duration_s: float = 50.0) -> dict[str, Any]:
     loop_w, loop_c = _timed(lambda: run_sandbox(base), repeats)
     py = sys.executable
     out_dir = os.path.join(tmp, "proc")
-    proc_plain = _process_s([py, "benchmarks/plain.py", str(duration_s)], max(1, repeats // 2))
+    proc_plain = _process_s(
+        lambda k: [py, "benchmarks/plain.py", str(duration_s)], max(1, repeats // 2)
+    )
     proc_run = _process_s(
-        [
+        lambda k: [
             py,
             "-m",
             "sandbox",
@@ -82,7 +85,7 @@ def run(repeats: int = 5, duration_s: float = 50.0) -> dict[str, Any]:
             "--no-plots",
             "--quiet",
             "--out",
-            out_dir,
+            f"{out_dir}{k}",
             "--duration",
             str(duration_s),
         ],
