@@ -83,8 +83,13 @@ class CsvLog:
             self._fields = list(row)
             self._w = csv.writer(self.fh, lineterminator="\n")
             self._w.writerow(self._fields)
-        # as csv.DictWriter(extrasaction="ignore", restval=""): the first row's columns
-        self._w.writerow([_fmt(row.get(k, "")) for k in self._fields])
+        # as csv.DictWriter(extrasaction="ignore", restval=""): the first row's columns; the
+        # csv module writes a float as str(v), which is _fmt's repr / nan / inf: only other
+        # types go through _fmt
+        get = row.get
+        self._w.writerow(
+            [v if type(v) in _PLAIN else _fmt(v) for v in [get(k, "") for k in self._fields]]
+        )
         now = self._clock()
         if now >= self._next_flush:
             self.fh.flush()
@@ -94,6 +99,9 @@ class CsvLog:
         """Write everything buffered to the file now."""
         self.fh.flush()
         self._next_flush = self._clock() + self.flush_s
+
+
+_PLAIN = frozenset({float, str, int})  # written by csv exactly as _fmt would give them
 
 
 def _fmt(v: Any) -> Any:
