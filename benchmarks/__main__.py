@@ -55,6 +55,9 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
     from benchmarks import bench_ensemble  # issue 15: cost per member-step against N
 
     res["ensemble"] = bench_ensemble.run(quick=quick)
+    from benchmarks import bench_controllers  # issue 16
+
+    res["controllers"] = bench_controllers.run(1 if quick else 3, ticks=5 if quick else 600)
     if with_sweep:
         try:
             sweep = importlib.import_module("benchmarks.bench_sweep")
@@ -239,6 +242,11 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
     if "sweep" in res:
         for k, v in res["sweep"].items():
             rows.append(["sweep", k, str(v), "", "-"])
+    from benchmarks.bench_controllers import target_us  # issue 16
+
+    for k, v in res.get("controllers", {}).items():
+        t = target_us(k)
+        rows.append(_row("16", f"tick {k.replace('_us', '')}, us", v, ".1f", f"<= {t:g}", v <= t))
     return rows
 
 

@@ -311,9 +311,15 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
         add_sweep_parsers = None  # type: ignore[assignment]
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
+    from sandbox.control.bench import add_bench_parser  # issue 16: bench-controllers
+
+    add_bench_parser(sub)
     from sandbox.reproduce import add_reproduce_parser
 
     add_reproduce_parser(sub)
+    from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
+
+    add_fit_parser(sub)
     return ap
 
 

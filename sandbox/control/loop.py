@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.control.controller import Controller
+from sandbox.control.controller import Controller, ForceRequest
 from sandbox.control.plant import ActuationMap, Measurement, Plant, PlantEvent
 from sandbox.control.trajectories import Trajectory
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
@@ -149,8 +149,9 @@ def run_loop(
     plant : Plant
         The world or the rig.
     controller : Controller
-        ``update(t_s, x, x_d, v_d, a_d) -> F`` and ``saturation(desired, achieved,
-        saturated)`` (e.g. PIFeedForward).
+        See :class:`sandbox.control.controller.Controller`: ``update`` returns the desired
+        forces (or a ForceRequest, whose note goes to the row's ``reason``, or an
+        ActuationResult that bypasses the map), ``saturation`` gets what was delivered.
     actuation_map : ActuationMap
         Desired forces and measured positions to commands (Setup1Map ... TwoMarbleMap).
     trajectories : sequence of Trajectory
@@ -199,9 +200,22 @@ def run_loop(
             valid = bool(meas.valid) and bool(np.all(np.isfinite(x)))
             if valid:
                 missing = 0
-                f_des = controller.update(t - t0, x, x_d, v_d, a_d)
-                res = actuation_map.command(f_des, x)
-                controller.saturation(f_des, res.force_n, res.saturated)
+                out_c = controller.update(t - t0, x, x_d, v_d, a_d)
+                if isinstance(out_c, ActuationResult):  # the controller drives the actuators
+                    res = out_c
+                    f_des = np.asarray(res.force_n, float)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                else:
+                    note = ""
+                    if isinstance(out_c, ForceRequest):
+                        f_des, note = out_c.force_n, out_c.note
+                    else:
+                        f_des = out_c
+                    res = actuation_map.command(f_des, x)
+                    controller.saturation(f_des, res.force_n, res.saturated)
+                    if note:  # e.g. an MPC that fell back on this tick says why
+                        reason = f"{res.reason};{note}" if res.reason else note
+                        res = ActuationResult(res.command, res.saturated, res.force_n, reason)
             else:
                 missing += 1
                 f_des = np.full(len(ctl), np.nan)

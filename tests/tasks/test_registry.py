@@ -13,7 +13,10 @@ from sandbox.errors import ConfigError
 from sandbox.tasks import SCENARIOS, get, registry
 
 USER = Path(__file__).with_name("user_pkg")
-BUILTIN = ["setup1", "setup2", "setup3", "two-marbles", "mixing-a", "mixing-b", "carry", "extract"]
+BUILTIN = [
+    "setup1", "setup2", "setup3", "two-marbles", "mixing-a", "mixing-b", "carry", "extract",
+    "identify",
+]
 
 
 def _sandbox(args: list[str], **env: str) -> subprocess.CompletedProcess[str]:
