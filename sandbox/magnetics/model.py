@@ -19,7 +19,12 @@ from sandbox.magnetics.force import (
     induced_moments,
     marble_force,
 )
-from sandbox.magnetics.sources import HelmholtzPair, PointDipole, UniformCoil, moment_vector
+from sandbox.magnetics.sources import (
+    HelmholtzPair,
+    PointDipole,
+    UniformCoil,
+    moment_vector,
+)
 
 SETUPS = (1, 2, 3)
 
@@ -35,6 +40,10 @@ class FieldModel:
         The coil model.
     material : MarbleMaterial
         Magnetic law of the marbles' ferrofluid.
+    tilt_deg : float
+        Tilt of every magnet's moment out of its plane of rotation (a placement error,
+        ``placement.magnet_tilt_deg``): ``m = |m| (sin tau, -cos tau sin theta,
+        cos tau cos theta)``; 0 is the paper's layout.
 
     Examples
     --------
@@ -52,14 +61,27 @@ class FieldModel:
         coil: UniformCoil | HelmholtzPair,
         material: MarbleMaterial,
         magnet_backend=None,
+        tilt_deg: float = 0.0,
     ):
         self.magnets = list(magnets)
+        self.tilt_deg = float(tilt_deg)
         # None: the closed-form dipoles; else e.g. magpylib_backend.CylinderBackend
         self.magnet_backend = magnet_backend
         self.coil = coil
         self.material = material
         self.magnet_positions_m = np.array([m.position_m for m in self.magnets]).reshape(-1, 3)
         self._moments = np.array([m.moment_vector for m in self.magnets]).reshape(-1, 3)
+        if self.tilt_deg != 0.0:
+            self._moments = self._tilted()
+
+    def _tilted(self) -> np.ndarray:
+        """The moments with the tilt (see the class docstring), (n, 3) in A m^2."""
+        st, ct = np.sin(np.radians(self.tilt_deg)), np.cos(np.radians(self.tilt_deg))
+        out = [
+            (st * m.moment_a_m2, ct * v[1], ct * v[2])
+            for m, v in ((m, moment_vector(m.moment_a_m2, m.angle_deg)) for m in self.magnets)
+        ]
+        return np.array(out, float).reshape(-1, 3)
 
     @property
     def n_magnets(self) -> int:
@@ -74,6 +96,8 @@ class FieldModel:
         self._moments = np.array(
             [moment_vector(m.moment_a_m2, m.angle_deg) for m in self.magnets]
         ).reshape(-1, 3)
+        if self.tilt_deg != 0.0:
+            self._moments = self._tilted()
 
     def field_and_gradient(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Total field (n, 3) in T and Jacobian (n, 3, 3) in T/m at ``points_m`` (n, 3)."""
@@ -149,6 +173,16 @@ class FieldModel:
         return f
 
 
+def _placed(params, magnets: list[PointDipole]) -> list[PointDipole]:
+    """The plant's magnets moved by ``placement.magnet_offset_*`` (the controller's maps keep
+    the nominal layout of :func:`magnet_layout`: the rig's placement error)."""
+    pl = getattr(params, "placement", None)
+    if pl is None or (pl.magnet_offset_x_m == 0.0 and pl.magnet_offset_y_m == 0.0):
+        return magnets
+    off = np.array([pl.magnet_offset_x_m, pl.magnet_offset_y_m, 0.0])
+    return [PointDipole(m.position_m + off, m.moment_a_m2, m.angle_deg) for m in magnets]
+
+
 def magnet_layout(params, setup: int) -> list[PointDipole]:
     """The permanent magnets of a setup, at rest angle 0 deg.
 
@@ -171,13 +205,20 @@ def magnet_layout(params, setup: int) -> list[PointDipole]:
 def build_field_model(params, setup: int) -> FieldModel:
     """Full vector model of Setup 1, 2 or 3 from a :class:`sandbox.params.Params` tree."""
     c = params.coil
+    pl = getattr(params, "placement", None)
+    tilt = pl.magnet_tilt_deg if pl is not None else 0.0
+    chan = pl.channel_angle_deg if pl is not None else 0.0
     if c.model == "uniform":
-        coil: UniformCoil | HelmholtzPair = UniformCoil(c.k_t_per_a)
+        coil: UniformCoil | HelmholtzPair = UniformCoil(c.k_t_per_a, angle_deg=chan)
     else:
+        if chan != 0.0:
+            raise ParameterError(
+                "placement.channel_angle_deg", chan, "deg", "0 with coil.model = loops"
+            )
         coil = HelmholtzPair(c.loop_radius_m, c.turns)
     mk = params.marble
     material = MarbleMaterial(mk.chi, mk.demagnetisation, mk.magnetisation, mk.saturation_t)
-    magnets = magnet_layout(params, setup)
+    magnets = _placed(params, magnet_layout(params, setup))
     backend = None
     if params.magnets.model == "cylinder":
         from sandbox.magnetics.magpylib_backend import CylinderBackend
@@ -186,4 +227,4 @@ def build_field_model(params, setup: int) -> FieldModel:
         # a half-moment magnet (Setup 3) is half as long, at the same polarisation
         lengths = [params.magnets.length_m * m.moment_a_m2 / full for m in magnets]
         backend = CylinderBackend([params.magnets.diameter_m] * len(magnets), lengths)
-    return FieldModel(magnets, coil, material, backend)
+    return FieldModel(magnets, coil, material, backend, tilt_deg=tilt)

@@ -76,9 +76,15 @@ def resolve_params(
     sets=(),
     seed: int | None = None,
     duration_s: float | None = None,
+    preset: str | None = None,
 ) -> Params:
-    """The scenario's defaults, then the config file, then ``--set``, ``--seed``, ``--duration``."""
+    """The scenario's defaults, then the preset (:mod:`sandbox.presets`), the config file,
+    ``--set``, ``--seed``, ``--duration``."""
     params = module.default_params()
+    if preset:
+        from sandbox.presets import load as load_preset
+
+        params = override(params, load_preset(preset))
     if config:
         flat = load_file(config)
         scen = flat.pop("__scenario", None)
@@ -331,7 +337,9 @@ def run_from_args(args) -> int:
     from sandbox.tasks import get
 
     module = with_policy(get(args.name), args.policy, args.policy_action)
-    params = resolve_params(module, args.config, args.set, args.seed, args.duration)
+    params = resolve_params(
+        module, args.config, args.set, args.seed, args.duration, preset=args.preset
+    )
     fps = params.camera.fps
     shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
     # every input is checked before the folder is made; a run folder never mixes two runs

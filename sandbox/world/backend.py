@@ -59,6 +59,8 @@ class CompiledBackendMixin(WorldState):
             or (len(ms) > 1 and not self._cap_in_c)
             or self._dist_std > 0.0
             or bool(self._plugins)
+            # the registry's Python-only effects (drag law, walls, flow) when on
+            or any(f.apply is not None and f.c_twin is None and f.wanted(self) for f in BUILTIN)  # type: ignore[arg-type]
         )
         # the registry's effects the kernel does not do for this world run in Python around it
         in_c = {"fm_force": self._mag_in_c, "fm_capillary": self._cap_in_c}
@@ -91,6 +93,7 @@ class CompiledBackendMixin(WorldState):
             self._klib is not None
             and not self._kdirty
             and not self._py_forces
+            and not self._act_py
             and len(self._marbles) <= 1
             and self._needle_shape is None
         )
@@ -128,6 +131,9 @@ class CompiledBackendMixin(WorldState):
         if fast is not None:
             kw.k_t_per_a = fast.k_t_per_a
             kw.chi_eff = fast.chi_eff
+            kw.placed = 1 if fast.placed else 0
+            kw.tilt_s, kw.tilt_c = fast.tilt_s, fast.tilt_c
+            kw.coil_sx, kw.coil_cz = fast.coil_sx, fast.coil_cz
         kw.mu0 = MU0
         kw.interact = 1 if self._interact else 0
         kw.icut = self._icut

@@ -45,6 +45,8 @@ typedef struct {
     double *mag_strength; /* (n_mag,), A m^2 */
     double *moments;      /* (n_mag, 3) scratch */
     double k_t_per_a, chi_eff, mu0;
+    int placed;                       /* placement errors on (FastDipoleForce.placed) */
+    double tilt_s, tilt_c, coil_sx, coil_cz; /* sin/cos of the magnet tilt, channel angle */
     double icut;             /* induced marble-marble force cut-off, m */
     double cap_k, cap_cut, lc; /* capillary prefactor, cut-off (m), capillary length (m) */
     fm_k1_fn k1;             /* scipy.special.cython_special.k1: the Python path's K1 */
@@ -76,9 +78,16 @@ int fm_pre(fm_world *w, double dt)
         for (int k = 0; k < w->n_mag; k++) {
             double t = w->act->angles[k] * (pi / 180.0);
             double mag = w->mag_strength[k];
-            w->moments[3 * k] = 0.0;
-            w->moments[3 * k + 1] = -mag * sin(t);
-            w->moments[3 * k + 2] = mag * cos(t);
+            if (w->placed) {
+                double mc = mag * w->tilt_c;
+                w->moments[3 * k] = mag * w->tilt_s;
+                w->moments[3 * k + 1] = -mc * sin(t);
+                w->moments[3 * k + 2] = mc * cos(t);
+            } else {
+                w->moments[3 * k] = 0.0;
+                w->moments[3 * k + 1] = -mag * sin(t);
+                w->moments[3 * k + 2] = mag * cos(t);
+            }
         }
         int nf = 0;
         for (int i = 0; i < w->n; i++)

@@ -11,7 +11,13 @@ import pymunk
 
 from sandbox.errors import ParameterError
 from sandbox.world.bodies import Event
-from sandbox.world.capillary import washburn_volume_m3
+from sandbox.world.capillary import (
+    poiseuille_rate_m3_s,
+    tapered_fill_rate_m2_s,
+    tapered_length_m,
+    tapered_volume_m3,
+    washburn_volume_m3,
+)
 from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _NEEDLE,
@@ -53,6 +59,15 @@ class NeedleMixin(WorldState):
                     f"a tip clear of marble {m.id}",
                     hint=f"the needle would be inside marble {m.id}",
                 )
+        if nd.finite_capacity and nd.prefill_m3 >= self.needle_capacity_m3:
+            raise ParameterError(
+                "needle.prefill_m3",
+                nd.prefill_m3,
+                "m^3",
+                f"[0, {self.needle_capacity_m3:.4g}) (pi washburn_radius_m^2 length_m)",
+                hint="the needle is full before penetration",
+            )
+        self.needle_volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
         x0 = nd.tip_x_m * _TO_E
         x1 = (nd.tip_x_m + nd.length_m) * _TO_E
         seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
@@ -62,6 +77,46 @@ class NeedleMixin(WorldState):
         self._space.add(seg)
         self._needle_shape = seg
         self._kernel_bind()
+
+    @property
+    def needle_capacity_m3(self) -> float:
+        """What the needle holds, m^3: ``pi a^2 length`` (``a = needle.washburn_radius_m``, its
+        bore); infinite unless ``needle.finite_capacity``."""
+        nd = self.params.needle
+        if not nd.finite_capacity:
+            return math.inf
+        if nd.mode == "tapered":
+            return tapered_volume_m3(nd.length_m, nd.tip_radius_m, self._needle_taper())
+        return math.pi * nd.washburn_radius_m**2 * nd.length_m
+
+    def _needle_taper(self) -> float:
+        """``k = (a_bore - a_tip) / length`` of the tapered bore (mode tapered)."""
+        nd = self.params.needle
+        return (nd.washburn_radius_m - nd.tip_radius_m) / nd.length_m
+
+    def _tapered_dv(self, dt: float, viscosity: float) -> float:
+        """Volume taken up over ``dt`` by the conical bore from its present fill (RK4 in l^2)."""
+        nd = self.params.needle
+        k = self._needle_taper()
+        args = (
+            nd.tip_radius_m,
+            k,
+            self.params.channel.surface_tension_n_m,
+            nd.wetting_angle_deg,
+            viscosity,
+        )
+        v0 = self.needle_volume_m3
+        s = tapered_length_m(v0, nd.tip_radius_m, k) ** 2
+
+        def g(s_: float) -> float:
+            return tapered_fill_rate_m2_s(math.sqrt(max(s_, 0.0)), *args)
+
+        k1 = g(s)
+        k2 = g(s + 0.5 * dt * k1)
+        k3 = g(s + 0.5 * dt * k2)
+        k4 = g(s + dt * k3)
+        s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        return tapered_volume_m3(math.sqrt(s1), nd.tip_radius_m, k) - v0
 
     @property
     def has_needle(self) -> bool:
@@ -97,6 +152,15 @@ class NeedleMixin(WorldState):
             tau = (t - dt) - m.t_pen  # time since penetration at the start of this step
             if nd.mode == "constant":
                 dv = nd.rate_m3_s * dt
+            elif nd.mode == "tapered":
+                dv = self._tapered_dv(dt, m.viscosity)
+            elif nd.mode == "poiseuille":
+                dv = (
+                    poiseuille_rate_m3_s(
+                        nd.washburn_radius_m, nd.pump_pressure_pa, m.viscosity, nd.length_m
+                    )
+                    * dt
+                )
             else:
                 args = (
                     nd.washburn_radius_m,
@@ -106,8 +170,26 @@ class NeedleMixin(WorldState):
                 )
                 dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
             dv = min(dv, 0.999 * m.volume)
+            room = self.needle_capacity_m3 - self.needle_volume_m3  # inf without a capacity
+            full = dv >= room
+            if full:
+                dv = room
             self._set_marble_volume(m, m.volume - dv)
             self.needle_volume_m3 += dv
+            if full:
+                m.extracting = False
+                self.events.append(
+                    Event(
+                        t,
+                        "needle_full",
+                        {
+                            "id": m.id,
+                            "volume_m3": m.volume,
+                            "needle_volume_m3": self.needle_volume_m3,
+                        },
+                    )
+                )
+                continue
             if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
                 m.extracting = False
                 self.events.append(

@@ -231,8 +231,16 @@ class World(
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
         self._magnet_xy = [(float(q[0]), float(q[1])) for q in self.magnet_positions_m]
-        self.actuators = Actuators(p, n_mag, rotating_magnets, resistance_ohm, initial_command)
-        self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
+        self.actuators = Actuators(
+            p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng
+        )
+        self._act_py = self.actuators.per_step  # ripple, noise, heating: Python every step
+        if p.camera.model == "rendered":  # issue 17: rendered frames, the rig's tracker
+            from sandbox.world.camera_rendered import RenderedCameraModel
+
+            self.camera = RenderedCameraModel(p.camera, self.rng, self, prefill=camera_prefill)
+        else:
+            self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
         self._frame_t = self.camera.next_frame_time_s  # when the next frame is due, s
         self._frame_tol = 1e-6 * self.dt_s
         # capillarity
@@ -245,6 +253,14 @@ class World(
         # disturbance
         self._dist_std = p.disturbance.force_std_n
         self._dist_tau = p.disturbance.correlation_s
+        # rig-like effects (issue 17)
+        self._drag_law = p.drag.law
+        self._re: dict[int, float] = {}
+        self._walls_on = bool(p.walls.enabled) and p.walls.scale > 0.0
+        self._flow_std = p.flow.speed_std_m_s
+        self._flow = None
+        self._rig_forces: dict[str, np.ndarray] = {}
+        self._rig_sum = self._walls_on or self._flow_std > 0.0
         # time
         self._t_anchor = 0.0
         self._n_since = 0
@@ -404,6 +420,13 @@ class World(
         for name, f in self._plugin_forces.items():  # registered forces, by name
             out[name] = np.asarray(f, float).reshape(-1, 2)
         return out
+
+    def log_columns(self) -> dict[str, float]:
+        """Extra per-tick log columns of the plant: ``re<i>`` (each marble's Reynolds number,
+        in id order) when ``drag.law`` is not Stokes; empty otherwise."""
+        if self._drag_law == "stokes":
+            return {}
+        return {f"re{i}": float(self._re.get(m, 0.0)) for i, m in enumerate(self.marble_ids)}
 
     def pop_events(self) -> list[Event]:
         """Events since the last call."""

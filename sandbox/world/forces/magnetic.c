@@ -6,6 +6,11 @@ static int fm_force(const fm_world *w, double x, double y, double volume, double
 {
     const double pi = 3.141592653589793;
     double bx = 0.0, by = 0.0, bz = w->k_t_per_a * w->act->current;
+    if (w->placed) { /* placement errors (issue 17): the coil field tilted in x-z */
+        double b0 = bz;
+        bx = b0 * w->coil_sx;
+        bz = b0 * w->coil_cz;
+    }
     double j00 = 0.0, j01 = 0.0, j02 = 0.0, j11 = 0.0, j12 = 0.0, j22 = 0.0;
     double c0 = w->mu0 / (4.0 * pi);
     double z = 0.0;
