@@ -49,6 +49,12 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
         res["tracker"] = {"skipped": str(e)}
     res["render"] = bench_render.run(r, frames=3 if quick else 200)
     res["tick"] = bench_tick.run(r, ticks=20 if quick else 2000)
+    from benchmarks import bench_plain  # issue 15: the plain scalar script, in one run
+
+    res["plain"] = bench_plain.run(r, duration_s=0.5 if quick else 50.0)
+    from benchmarks import bench_ensemble  # issue 15: cost per member-step against N
+
+    res["ensemble"] = bench_ensemble.run(quick=quick)
     from benchmarks import bench_controllers  # issue 16
 
     res["controllers"] = bench_controllers.run(1 if quick else 3, ticks=5 if quick else 600)
@@ -165,9 +171,7 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
             None,
         )
     )
-    rows.append(
-        _row("2", "Python path / bare Space.step", st["ratio_python"], ".1f", "", None)
-    )
+    rows.append(_row("2", "Python path / bare Space.step", st["ratio_python"], ".1f", "", None))
     sc = res["scaling"]
     for d, t in sc["duration_wall_s"].items():
         rows.append(_row("3", f"setup1 for {d} s, wall s", t, ".3f", "", None))
@@ -220,6 +224,21 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         rows.append(
             _row("6", f"control tick {k.replace('_us', '')}, us", v, ".1f", "<= 50", v <= 50.0)
         )
+    if "plain" in res:
+        rows += plain_rows(res["plain"])
+    if "ensemble" in res:
+        en = res["ensemble"]
+        for n, us in en["wall_us"].items():
+            rows.append(
+                _row(
+                    "8",
+                    f"ensemble N={n}: us per member-step, wall (CPU {en['cpu_us'][n]:.2f})",
+                    us,
+                    ".2f",
+                    "",
+                    None,
+                )
+            )
     if "sweep" in res:
         for k, v in res["sweep"].items():
             rows.append(["sweep", k, str(v), "", "-"])
@@ -229,6 +248,27 @@ def table_rows(data: dict[str, Any]) -> list[list[str]]:
         t = target_us(k)
         rows.append(_row("16", f"tick {k.replace('_us', '')}, us", v, ".1f", f"<= {t:g}", v <= t))
     return rows
+
+
+def plain_rows(pl: dict[str, Any]) -> list[list[str]]:
+    """Issue 15's rows: the sandbox against the plain scalar script (benchmarks/plain.py)."""
+    f = [
+        ("plain scalar script realtime factor, in-process", pl["plain_realtime_factor"], "", None),
+        ("sandbox run setup1 realtime factor, in-process", pl["run_realtime_factor"], "", None),
+        ("run_loop only (no files) realtime factor", pl["loop_realtime_factor"], "", None),
+        ("sandbox run / plain, wall", pl["run_over_plain_wall"], ">= 3", None),
+        (
+            "sandbox run / plain, CPU",
+            pl["run_over_plain_cpu"],
+            ">= 3",
+            pl["run_over_plain_cpu"] >= 3.0,
+        ),
+        ("plain.py whole process, s", pl["process_plain_s"], "", None),
+        ("sandbox run setup1 --no-plots whole process, s", pl["process_run_s"], "", None),
+        ("whole process plain / sandbox", pl["process_run_over_plain"], "", None),
+        ("load average (1 min) during the run", pl["load_1min"], "", None),
+    ]
+    return [_row("7", w, v, ".2f", t, ok) for w, v, t, ok in f]
 
 
 def markdown(data: dict[str, Any]) -> str:
