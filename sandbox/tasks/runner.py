@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -336,6 +338,10 @@ def run_scenario(
     return RunResult(out, metrics, rows, res.events)
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001 - handler signature
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def default_out_dir(name: str) -> Path:
     """A new folder ``runs/NAME-<timestamp>[-k]/``, created here so no other run can take it.
 
@@ -372,6 +378,11 @@ def run_from_args(args) -> int:
         raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
     else:
         out = default_out_dir(module.NAME)
+    # SIGTERM and SIGHUP end a run as Ctrl-C does: the loop's interruption path flushes the
+    # buffered log and writes the metrics (the default action would lose up to a second of log)
+    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    main = threading.current_thread() is threading.main_thread()  # handlers need the main thread
+    old_handlers = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
     try:
         r = run_scenario(
             module,
@@ -391,6 +402,8 @@ def run_from_args(args) -> int:
         print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
         return 130
     finally:
+        for sig, old in old_handlers.items():
+            signal.signal(sig, old)
         if session is not None:
             session.close(state, {"out": str(out)})
     if not args.quiet:

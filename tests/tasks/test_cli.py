@@ -370,3 +370,34 @@ def test_video_has_one_frame_per_tick(tmp_path):
     finally:
         cap.release()
     assert ok and frame.shape[2] == 3 and n == 31
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o"
+    # a 50 s run, slowed by a video so the signal lands mid-run
+    p = subprocess.Popen([sys.executable, "-m", "sandbox", "run", "setup1", "--out", str(out),
+                          "--quiet", "--no-plots", "--video", "--seed", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and p.poll() is None:
+        log = out / "log.csv"  # buffered: it appears at the first flush (within a second)
+        if log.exists() and log.stat().st_size > 0:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, p.communicate()
+    p.send_signal(getattr(signal, sig))
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    with (out / "log.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and rows
+    # every tick the loop ran is in the log: the buffer was flushed on the signal
+    assert m["sim_s"] == pytest.approx(float(rows[-1]["t_s"]))
+    assert float(rows[-1]["t_s"]) < 50.0
