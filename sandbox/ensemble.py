@@ -347,7 +347,7 @@ class Ensemble:
                     # members in lockstep share the state the step count depends on
                     key = (dt, w._t_anchor, w._n_since, w._frame_t, w._frame_tol)
                     if key != last_key:
-                        last_key, last_k = key, _steps_in_run(w, t_s + tol)
+                        last_key, last_k = key, w._steps_in_run(t_s + tol)
                     ks.append(last_k)
                 else:
                     try:
@@ -469,31 +469,6 @@ class Ensemble:
 def _one_line(e: BaseException) -> str:
     s = str(e).splitlines()[0] if str(e) else type(e).__name__
     return s[:300]
-
-
-def _steps_in_run(w: Any, t_end: float) -> int:
-    """The steps :meth:`StepperMixin._kernel_run` would give the kernel (same predicates)."""
-    dt, a, n0 = w.dt_s, w._t_anchor, w._n_since
-
-    def fits(k: int) -> bool:
-        return a + (n0 + k - 1) * dt + dt <= t_end
-
-    nf, ftol = w._frame_t, w._frame_tol
-
-    def due(j: int) -> bool:
-        return nf <= a + (n0 + j) * dt + ftol
-
-    k = max(int((t_end - a) / dt) - n0, 1)
-    while fits(k + 1):
-        k += 1
-    while k > 1 and not fits(k):
-        k -= 1
-    j = max(int((nf - a) / dt) - n0, 1)
-    while j > 1 and due(j - 1):
-        j -= 1
-    while not due(j):
-        j += 1
-    return min(k, j)
 
 
 def _after_run(w: Any, r: int) -> None:

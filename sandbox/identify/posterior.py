@@ -92,21 +92,8 @@ def load_fit(path: str | Path) -> FitPosterior:
 
 def sweep_runs(grids, draws: list[dict[str, float]], n_seeds: int, seed_base: int) -> list[Any]:
     """Sweep run specs: grid points x posterior draws x seeds (as ``build_runs`` nests them)."""
-    import itertools
-
-    from sandbox.sweep.spec import RunSpec, make_run_id
+    from sandbox.sweep.spec import expand_runs
 
     if n_seeds < 1:
         raise ConfigError(f"--seeds {n_seeds}: need at least 1")
-    points = [
-        dict(zip([k for k, _ in grids], combo, strict=True))
-        for combo in itertools.product(*[v for _, v in grids])
-    ]
-    runs: list[RunSpec] = []
-    for point in points:
-        for draw in draws:
-            for s in range(seed_base, seed_base + n_seeds):
-                values = {**point, **draw}
-                i = len(runs)
-                runs.append(RunSpec(i, make_run_id(i, values, s), values, s))
-    return runs
+    return list(expand_runs(grids, draws, n_seeds, seed_base))

@@ -251,6 +251,16 @@ def build_runs(
         if n_samples is not None:
             raise ConfigError("--samples needs at least one --sample key=dist(a,b)")
         draws = [{}]
+    return expand_runs(grids, draws, n_seeds, seed_base)
+
+
+def expand_runs(
+    grids: Sequence[tuple[str, Sequence[Any]]],
+    draws: Sequence[dict[str, Any]],
+    n_seeds: int,
+    seed_base: int,
+) -> list[RunSpec]:
+    """Grid points x draws x seeds, in that nesting order, numbered from 0."""
     points = [
         dict(zip([k for k, _ in grids], combo, strict=True))
         for combo in itertools.product(*[v for _, v in grids])

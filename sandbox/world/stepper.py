@@ -86,6 +86,23 @@ class StepperMixin(WorldState):
         taken after the same step).
         """
         dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
+        r = self._krun(self._kw, dt, self._steps_in_run(t_end))
+        taken, flags = r >> 8, r & 0xFF
+        self._n_since = n0 + taken
+        self.n_steps += taken
+        if flags & _kernel.FM_CAPTURED:
+            # reported at the end of the step that raised it, as the Python path does
+            self._t = a + (self._n_since - 1) * dt
+            self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
+        self._t = a + self._n_since * dt
+        if flags & _kernel.FM_AT_MAGNET:
+            raise at_magnet_error()
+        self._capture_due()
+
+    def _steps_in_run(self, t_end: float) -> int:
+        """How many whole steps :meth:`_kernel_run` gives the kernel: up to ``t_end`` or the
+        step after which the next camera frame is due, whichever comes first."""
+        dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
 
         # the predicates of the step-by-step loop, with the same float expressions
         def fits(k: int) -> bool:  # advance_to would take step k
@@ -106,18 +123,7 @@ class StepperMixin(WorldState):
             j -= 1
         while not due(j):
             j += 1
-        r = self._krun(self._kw, dt, min(k, j))
-        taken, flags = r >> 8, r & 0xFF
-        self._n_since = n0 + taken
-        self.n_steps += taken
-        if flags & _kernel.FM_CAPTURED:
-            # reported at the end of the step that raised it, as the Python path does
-            self._t = a + (self._n_since - 1) * dt
-            self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
-        self._t = a + self._n_since * dt
-        if flags & _kernel.FM_AT_MAGNET:
-            raise at_magnet_error()
-        self._capture_due()
+        return min(k, j)
 
     def _kernel_flags(self, r: int, dt: float) -> None:
         if r & _kernel.FM_AT_MAGNET:
