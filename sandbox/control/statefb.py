@@ -22,14 +22,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from sandbox.control.controller import _vec
 from sandbox.control.observer import Estimate, Observer, discrete_model, observer_from_params
 from sandbox.errors import ParameterError
-
-
-def _vec(a) -> np.ndarray:
-    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
-        return a
-    return np.atleast_1d(np.asarray(a, float))
 
 
 class StateFeedback:

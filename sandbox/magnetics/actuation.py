@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -161,6 +162,18 @@ def _refine_vector(map_, f_des: np.ndarray, x: np.ndarray, first: ActuationResul
     return ActuationResult(res.command, res.saturated, force, res.reason)
 
 
+def _by_model(map_: Any, f_des_n: Any, x_m: Any, n: int, paper: Any = None) -> ActuationResult:
+    """A map's command by its ``model``: ``paper`` (its simplified inverse, where it has one of
+    its own), ``axis`` (the full on-axis model) or ``vector`` (axis, refined on the vector
+    model) for the first ``n`` marbles."""
+    if map_.model == "paper" and paper is not None:
+        return paper(f_des_n, x_m)
+    res = map_._command_axis(f_des_n, x_m)
+    if map_.model == "vector" and map_.vector_force is not None:
+        return _refine_vector(map_, _as1(f_des_n)[:n], _as1(x_m)[:n], res)
+    return res
+
+
 def _check_model(model: str) -> None:
     if model not in MAP_MODELS:
         from sandbox.errors import ParameterError
@@ -229,10 +242,7 @@ class Setup1Map:
         Eq 8 is already the full on-axis model (Setup 1 keeps the magnet's own field), so
         ``axis`` is ``paper`` here; ``vector`` refines it on the full vector model.
         """
-        res = self._command_axis(f_des_n, x_m)
-        if self.model == "vector" and self.vector_force is not None:
-            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
-        return res
+        return _by_model(self, f_des_n, x_m, 1)
 
     def _command_axis(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
@@ -301,12 +311,7 @@ class Setup2Map:
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Magnet angle (deg) for the desired force on the first marble."""
-        if self.model == "paper":
-            return self._command_paper(f_des_n, x_m)
-        res = self._command_axis(f_des_n, x_m)
-        if self.model == "vector" and self.vector_force is not None:
-            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
-        return res
+        return _by_model(self, f_des_n, x_m, 1, paper=self._command_paper)
 
     def _command_axis(self, f_des_n, x_m) -> ActuationResult:
         """On the axis the force is linear in cos(theta): ``F = F(90 deg) + cos * slope``."""
@@ -472,12 +477,7 @@ class Setup3Map:
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles (deg) of both magnets for the desired force on the first marble."""
-        if self.model == "paper":
-            return self._command_paper(f_des_n, x_m)
-        res = self._command_axis(f_des_n, x_m)
-        if self.model == "vector" and self.vector_force is not None:
-            return _refine_vector(self, _as1(f_des_n)[:1], _as1(x_m)[:1], res)
-        return res
+        return _by_model(self, f_des_n, x_m, 1, paper=self._command_paper)
 
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
         f = float(_as1(f_des_n)[0])
@@ -621,12 +621,7 @@ class TwoMarbleMap:
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles of both magnets for the desired forces on both marbles."""
-        if self.model == "paper":
-            return self._command_paper(f_des_n, x_m)
-        res = self._command_axis(f_des_n, x_m)
-        if self.model == "vector" and self.vector_force is not None:
-            return _refine_vector(self, _as1(f_des_n)[:2], _as1(x_m)[:2], res)
-        return res
+        return _by_model(self, f_des_n, x_m, 2, paper=self._command_paper)
 
     def _command_axis(self, f_des_n, x_m, start: ActuationResult | None = None):
         """Projected Newton on the on-axis model in the cosines, from the paper's solution."""
