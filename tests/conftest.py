@@ -1,6 +1,12 @@
 """Opt-in real-rig tests: ``pytest --rig-port /dev/ttyACM0`` (skipped without it)."""
 
+import sys
+from pathlib import Path
+
 import pytest
+
+# shared test helpers (tests/emulated_rig.py) import by name from every test folder
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def pytest_addoption(parser):

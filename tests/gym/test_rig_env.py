@@ -4,72 +4,26 @@ short episodes): episodes, zeroing, an invalid action that never reaches the coi
 
 from __future__ import annotations
 
-import csv
-import os
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 gym = pytest.importorskip("gymnasium")
 
+from emulated_rig import ROOT, Emulator  # noqa: E402 - tests/ is on sys.path (conftest)
+
 import sandbox.gym  # noqa: E402, F401
 from sandbox.errors import ParameterError  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 POLICIES = ROOT / "tests" / "gym" / "_policies.py"
-
-
-class Emulator:
-    """``sandbox hw emulate`` as a subprocess; ``info`` has its PORT, CAMERA and CALIB."""
-
-    def __init__(self, tmp: Path, seed: int = 3):
-        self.log = tmp / "emu.csv"
-        cmd = [sys.executable, "-m", "sandbox", "hw", "emulate", "--seed", str(seed),
-               "--log", str(self.log), "--calib-out", str(tmp / "calib.json")]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=ENV, cwd=tmp)
-        self.info: dict[str, str] = {}
-        lines: list[str] = []
-        threading.Thread(target=lambda: lines.extend(self.proc.stdout), daemon=True).start()
-        deadline = time.monotonic() + 30
-        while len(self.info) < 3 and time.monotonic() < deadline and self.proc.poll() is None:
-            for line in list(lines):
-                k, _, v = line.strip().partition(" ")
-                self.info[k] = v
-            time.sleep(0.02)
-        assert set(self.info) >= {"PORT", "CAMERA", "CALIB"}, self.proc.stderr.read()
-
-    def received(self, since: int = 0) -> list[dict[str, str]]:
-        with open(self.log) as fh:
-            return [r for r in csv.DictReader(fh) if r["event"] == "rx"][since:]
-
-    def rows(self) -> list[dict[str, str]]:
-        with open(self.log) as fh:
-            return list(csv.DictReader(fh))
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc.stdout.close()
-        self.proc.stderr.close()
 
 
 @pytest.fixture(scope="module")
 def emulator(tmp_path_factory):
     """One emulator for the module (a reconnect boots it again, as an Arduino); each test
     looks only at the lines it caused (``since``)."""
-    emu = Emulator(tmp_path_factory.mktemp("emu"))
+    emu = Emulator(tmp_path_factory.mktemp("emu"), seed=3)
     yield emu
     emu.stop()
 

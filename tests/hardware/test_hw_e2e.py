@@ -15,51 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-
-
-class Emulator:
-    def __init__(self, tmp: Path, *extra: str, seed: int = 7):
-        self.log = tmp / f"emu-{time.monotonic_ns()}.csv"
-        cmd = [sys.executable, "-m", "sandbox", "hw", "emulate", "--seed", str(seed),
-               "--log", str(self.log), "--calib-out", str(tmp / "calib.json"), *extra]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=ENV, cwd=tmp)
-        self.info: dict[str, str] = {}
-        lines: list[str] = []
-
-        def reader():
-            for line in self.proc.stdout:
-                lines.append(line)
-
-        th = threading.Thread(target=reader, daemon=True)
-        th.start()
-        deadline = time.monotonic() + 30
-        while len(self.info) < 3 and time.monotonic() < deadline:
-            for line in list(lines):
-                k, _, v = line.strip().partition(" ")
-                self.info[k] = v
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        assert set(self.info) >= {"PORT", "CAMERA", "CALIB"}, self.proc.stderr.read()
-
-    def rows(self) -> list[dict[str, str]]:
-        with open(self.log) as fh:
-            return list(csv.DictReader(fh))
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc.stdout.close()
-        self.proc.stderr.close()
+from emulated_rig import ENV, Emulator  # tests/ is on sys.path (tests/conftest.py)
 
 
 @pytest.fixture
