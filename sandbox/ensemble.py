@@ -53,10 +53,11 @@ import numpy as np
 
 from sandbox.control.controller import PIFeedForward
 from sandbox.errors import ConfigError
-from sandbox.magnetics.actuation import R_MIN_M, Setup1Map, _pow, _prefactor
+from sandbox.magnetics.actuation import REASONS, Setup1Map
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.params import Params
-from sandbox.physics import MU0
+from sandbox.world.actuators import clip_current_a
+from sandbox.world.camera import measured_m
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
 
@@ -78,101 +79,6 @@ def check_supported(name: str) -> None:
         raise ConfigError(
             f"--ensemble: scenario {name!r}: {why}; ensembles run {', '.join(SUPPORTED)}"
         )
-
-
-class VectorPI:
-    """:class:`PIFeedForward` over N members at once, the same floating-point operations.
-
-    Built from the members' own controllers (one marble each); gains, feed-forward model,
-    flags and the integral clamp may differ between members.
-    """
-
-    def __init__(self, ctls: Sequence[PIFeedForward]):
-        self.kp = np.array([float(c.kp[0]) for c in ctls])
-        self.ki = np.array([float(c.ki[0]) for c in ctls])
-        self.c = np.array([c.c for c in ctls], float)
-        self.m = np.array([c.m for c in ctls], float)
-        self.ff = np.array([c.feedforward for c in ctls], bool)
-        self.aw = np.array([c.anti_windup for c in ctls], bool)
-        lim = np.array([c.integral_limit_n for c in ctls], float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            b = np.where(self.ki != 0, lim / np.abs(self.ki), np.inf)
-        # a member without a (finite) clamp is not clipped: min/max with inf is the identity
-        self.lim = np.where(np.isfinite(lim), b, np.inf)
-        n = len(ctls)
-        self.integral = np.zeros(n)
-        self.excess = np.zeros(n)
-        self.t_prev = np.full(n, np.nan)
-
-    def update(self, t_s: float, x, x_d, v_d, a_d, mask: np.ndarray) -> np.ndarray:
-        """Forces (N,) in N; members outside ``mask`` (no valid frame) keep their state."""
-        e = x - x_d
-        has = ~np.isnan(self.t_prev)
-        dt = t_s - self.t_prev
-        step = e * dt
-        deeper = (self.ki * step) * self.excess > 0
-        step = np.where(self.aw & deeper, 0.0, step)
-        integ = self.integral + step
-        integ = np.minimum(np.maximum(integ, -self.lim), self.lim)
-        integ = np.where(has, integ, self.integral)
-        self.integral = np.where(mask, integ, self.integral)
-        self.t_prev = np.where(mask, t_s, self.t_prev)
-        f = self.kp * e + self.ki * self.integral
-        f = np.where(self.ff, f + self.c * v_d + self.m * a_d, f)
-        return f
-
-    def saturation(self, desired, achieved, saturated: np.ndarray, mask: np.ndarray) -> None:
-        ex = desired - achieved
-        new = np.where(saturated, np.where(np.abs(ex) > 1e-9 * np.abs(desired), ex, 0.0), 0.0)
-        self.excess = np.where(mask, new, self.excess)
-
-
-def _setup1_command(maps: Sequence[Setup1Map], cache: dict[str, Any], f, x):
-    """:meth:`Setup1Map.command` for every member: currents, saturated flags, forces, reasons.
-
-    The scalar part of the map is repeated with Python floats; the achieved force is the map's
-    own array expression (powers through libm, ``actuation._pow``), the same bits for (1,)
-    and (N,) and on every CPU.
-    """
-    if not cache:
-        cache["xm"] = np.array([m.magnet_x_m for m in maps])
-        cache["a"] = [_prefactor(m.chi_eff, m.volume_m3, m.moment_a_m2) for m in maps]
-        cache["a_arr"] = np.array(cache["a"])
-        cache["mom"] = [m.moment_a_m2 for m in maps]
-        cache["mom_arr"] = np.array(cache["mom"])
-        cache["k"] = [m.k_t_per_a for m in maps]
-        cache["k_arr"] = np.array(cache["k"])
-        cache["imax"] = [m.max_current_a for m in maps]
-    rs = x - cache["xm"]
-    singular = np.abs(rs) < R_MIN_M
-    r = np.maximum(np.abs(rs), R_MIN_M)
-    sign = np.where(rs >= 0, 1.0, -1.0)
-    cur, sat, reasons = [], [], []
-    pi4 = 4 * math.pi
-    for sg, fj, rj, a, mom, k, imax, sj in zip(
-        sign.tolist(),
-        f.tolist(),
-        r.tolist(),
-        cache["a"],
-        cache["mom"],
-        cache["k"],
-        cache["imax"],
-        singular.tolist(),
-        strict=True,
-    ):
-        b_h = sg * fj * rj**4 / a + MU0 * mom / (pi4 * rj**3)
-        i = b_h / k
-        if not math.isfinite(i):
-            i, sj = 0.0, True
-        c = min(max(i, -imax), imax)
-        cur.append(c)
-        sat.append(bool(sj or c != i))
-        reasons.append("singular" if sj else ("current_limit" if c != i else ""))
-    cur_a = np.array(cur)
-    b_pm = MU0 * cache["mom_arr"] / (4 * math.pi * _pow(r, 3))
-    b = cache["k_arr"] * cur_a - b_pm
-    force = sign * cache["a_arr"] * b / _pow(r, 4)
-    return cur_a, np.array(sat, bool), force, reasons
 
 
 @dataclass
@@ -302,13 +208,13 @@ class Ensemble:
         scs = self.scenarios
         ctls = [sc.controller for sc in scs]
         maps = [sc.actuation_map for sc in scs]
-        vec_pi = all(
-            type(c) is PIFeedForward and c.kp.size == 1 and not c.anti_windup_rounding
-            for c in ctls
-        )
-        pi = VectorPI(ctls) if vec_pi else None
-        vec_map = all(type(m) is Setup1Map for m in maps)
-        map_cache: dict[str, Any] = {}
+        # one controller and one map for every member where the kind stacks (array-first:
+        # the objects a single run uses); else each member's own, member by member
+        pi = (PIFeedForward.stack(ctls)
+              if all(type(c) is PIFeedForward and c.kp.size == 1 for c in ctls) else None)
+        vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
+                      for m in maps)
+        map_cache = Setup1Map.stack(maps) if vec_map else None
         trajs = [sc.trajectories[0] for sc in scs]
         shared_traj = all(tr == trajs[0] for tr in trajs)
         n_ticks = int(round(self.duration_s / self.period_s))
@@ -446,11 +352,7 @@ class Ensemble:
                 e[i] = f._e[0]
                 std[i] = f._std
             pix[i] = f._p
-        x = np.where(has_e, xt + e * std, xt)
-        q = pix > 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xq = np.round(x / np.where(q, pix, 1.0)) * pix
-        x = np.where(q, xq, x)
+        x = measured_m(xt, e, np.where(has_e, std, 0.0), pix)
         valid = got & np.isfinite(x)
         return x, valid
 
@@ -524,12 +426,12 @@ class Ensemble:
                             nxt.remove(i)
             pending = nxt
 
-    def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, cache):
+    def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
         n = len(maps)
         ok = valid & alive
         cmds: list[ActuatorCommand] | None = None
         if pi is not None:
-            f = pi.update(t, x, xd, vd, ad, ok)
+            f = pi.update(t, np.where(ok, x, 0.0), xd, vd, ad, active=ok)
         else:
             f = np.full(n, np.nan)
             for i in np.flatnonzero(ok):
@@ -537,9 +439,9 @@ class Ensemble:
                     0
                 ]
         if vec_map and np.all(ok[alive]):
-            cur, sat, force, reasons = _setup1_command(
-                maps, cache, np.where(ok, f, 0.0), np.where(ok, x, 0.0)
-            )
+            cur, sat, force, code = stacked.command_many(np.where(ok, f, 0.0),
+                                                         np.where(ok, x, 0.0))
+            reasons = [REASONS[c] for c in code.tolist()]
         else:
             cur = np.zeros(n)
             sat = np.zeros(n, bool)
@@ -557,7 +459,7 @@ class Ensemble:
                 force[i] = res.force_n[0]
                 reasons[i] = res.reason
         if pi is not None:
-            pi.saturation(f, force, sat, ok)
+            pi.saturation(f, force, sat, active=ok)
         else:
             for i in np.flatnonzero(ok):
                 ctls[i].saturation(f[i : i + 1], force[i : i + 1], bool(sat[i]))
@@ -702,8 +604,7 @@ def _actuator_ranges(c: dict[str, Any]) -> dict[str, dict[str, float]]:
 
 
 # ---------------------------------------------------------------------------- the lean loop
-_REASONS = ("", "singular", "current_limit")  # lockstep.c's reason codes
-_LS_MAGNET, _LS_NOFRAME, _LS_PYTHON = 1, 2, 3  # lockstep.c's status codes; 3: a Python step
+_LS_MAGNET, _LS_NOFRAME, _LS_PYTHON = 1, 2, 3  # lockstep.c's status codes; 2, 3: Python's
 
 
 def _tick_plan(w: Any, n_ticks: int, period_s: float) -> list[int] | None:
@@ -800,8 +701,6 @@ def lockstep_refusal(ens: Ensemble) -> str:
         c, m = sc.controller, sc.actuation_map
         if type(c) is not PIFeedForward or c.kp.size != 1 or c.ki.size != 1:
             return "not the PI + feed-forward controller"
-        if c.anti_windup_rounding:
-            return "the pre-85776bb anti-windup (control.anti_windup_rounding)"
         if type(m) is not Setup1Map or (m.model == "vector" and m.vector_force is not None):
             return "not Setup 1's map"
     w0 = ens.worlds[0]
@@ -843,10 +742,12 @@ class _Lockstep:
             refs = np.array([[tr(t) for tr in trajs] for t in self.t_rel.tolist()], float)
             xd, vd, ad = (np.ascontiguousarray(refs[:, :, j]) for j in range(3))
         self.xd, self.vd, self.ad = xd, vd, ad
-        ctls = [sc.controller for sc in scs]
-        self.pi = VectorPI(ctls)
+        # the tick's objects, one for all members: the controllers and maps a single run uses
+        self.pi = PIFeedForward.stack([sc.controller for sc in scs])
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
+        self.map = Setup1Map.stack(maps)
+        self.act_max = np.array([w.actuators.max_current_a for w in ws], float)
         cams = [w.camera for w in ws]
         lat = cams[0].latency_frames
         self.lat = lat
@@ -868,15 +769,13 @@ class _Lockstep:
         self.logs = logs
         self.y_true = np.full((t_n, n), np.nan)
         self.fdes = np.full((t_n, n), np.nan)
-        if logs:
-            self.act_cur = np.full((t_n, n), np.nan)
-            self.act_ang = np.full((t_n, n), np.nan)
-            self.reason = np.zeros((t_n, n), np.uint8)
+        self.act_cur = np.full((t_n, n), np.nan)
+        self.act_ang = np.full((t_n, n), np.nan)
+        self.reason = np.zeros((t_n, n), np.int8)
         self.status = np.zeros(n, np.intc)
         self.end_tick = np.full(n, -1, np.intc)
         self.cap_tick = np.full(n, -1, np.intc)
         self.cap_step = np.zeros(n, np.intc)
-        self.need_force = np.zeros(n, np.uint8)
         self.pos = np.zeros(n, np.intc)
         steps = np.array(plan, np.intc)
         self.steps = steps  # the kernel's (tick 1 one short when the worlds are fresh)
@@ -886,57 +785,69 @@ class _Lockstep:
         self._fresh_done = False
         self.first_events: dict[int, list[Any]] = {}
         self.py_errors: dict[int, BaseException] = {}
-        consts = {
-            "xm": [m.magnet_x_m for m in maps],
-            "a": [_prefactor(m.chi_eff, m.volume_m3, m.moment_a_m2) for m in maps],
-            "mom": [m.moment_a_m2 for m in maps],
-            "k": [m.k_t_per_a for m in maps],
-            "imax": [m.max_current_a for m in maps],
-            "act_max": [w.actuators.max_current_a for w in ws],
-        }
         self._keep: list[Any] = []
         e = self.e = ffi.new("fm_lockstep *")
-        e.n, e.latency = n, lat
+        e.n = n
         self._wsarr = ffi.new("fm_world *[]", [w._kw for w in ws])
         e.ws = self._wsarr
-        e.dt, e.mu0, e.r_min = w0.dt_s, MU0, R_MIN_M
-        e.ref_shared = 1 if self.shared else 0
-        pi = self.pi
+        e.dt = w0.dt_s
         ftypes = dict(ffi.typeof("fm_lockstep").fields)
         arrays: list[tuple[str, np.ndarray]] = [
-            ("steps", steps), ("t_rel", self.t_rel), ("xd", xd), ("vd", vd), ("ad", ad),
-            ("kp", pi.kp), ("ki", pi.ki), ("c", pi.c), ("m", pi.m), ("lim", pi.lim),
-            ("ff", pi.ff.view(np.uint8)), ("aw", pi.aw.view(np.uint8)),
-            ("integral", pi.integral), ("excess", pi.excess), ("t_prev", pi.t_prev),
-            *((k, np.array(v, float)) for k, v in consts.items()),
-            ("noise", self.noise), ("std", self.std), ("pix", self.pix),
-            ("x_true", cols.x_true), ("y_true", self.y_true), ("x_meas", cols.x_meas),
-            ("cur", cols.cur), ("sat", self.sat8), ("fdes", self.fdes),
+            ("steps", steps), ("x_true", cols.x_true), ("y_true", self.y_true),
+            ("act_cur", self.act_cur), ("act_ang", self.act_ang),
             ("status", self.status), ("end_tick", self.end_tick), ("cap_tick", self.cap_tick),
-            ("cap_step", self.cap_step), ("need_force", self.need_force), ("pos", self.pos),
+            ("cap_step", self.cap_step),
         ]
-        if logs:
-            arrays += [("act_cur", self.act_cur), ("act_ang", self.act_ang),
-                       ("reason", self.reason)]
         for name, arr in arrays:
             assert arr.flags.c_contiguous and arr.size >= 1
             self._keep.append(arr)  # the struct holds pointers into these
             setattr(e, name, ffi.from_buffer(ftypes[name].type.item.cname + "[]", arr))
+        self._cmd = np.zeros(n)
+        self._cmd_c = ffi.from_buffer("double[]", self._cmd)
         self.done = 0
 
     def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done."""
         end = self.T if upto is None else min(upto, self.T)
-        lib, e = self.lib, self.e
         while self.done < end:
-            if self.done == 1 and self.dirty and not self._fresh_done:
+            k = self.done
+            if k == 1 and self.dirty and not self._fresh_done:
+                # a fresh world takes its first step through Python (World.step) after tick 0
                 self._first_steps()
-            # a fresh world takes its first step through Python (World.step) after tick 0
-            stop = 1 if (self.done == 0 and self.dirty) else end
-            while lib.fm_lockstep_run(e, stop):
-                self._saturated()
-            self.done = stop
+            self.lib.fm_lockstep_plant(self.e, k)
+            self._tick(k)
+            self.done = k + 1
         return self.done
+
+    def _tick(self, k: int) -> None:
+        """Tick ``k`` of every running member, as run_loop's tick of each alone: the frame
+        delivered (latency, noise, pixels), the controller, the map, its saturation back to
+        the controller, the actuators' set-points."""
+        cols = self.cols
+        assert cols.cur is not None
+        run = self.status == 0
+        x = measured_m(cols.x_true[max(k - self.lat, 0)], self.noise[k], self.std, self.pix)
+        cols.x_meas[k] = np.where(run, x, cols.x_meas[k])
+        lost = run & ~np.isfinite(x)
+        if lost.any():
+            self.status[lost] = _LS_NOFRAME
+            self.end_tick[lost] = k
+            run = run & ~lost
+        self.pos[run] = k + 1
+        if not run.any():
+            return
+        ref = k if self.shared else (k, slice(None))
+        x0 = np.where(run, x, 0.0)  # an ended member's entries are not used
+        f = self.pi.update(float(self.t_rel[k]), x0, self.xd[ref], self.vd[ref],
+                           self.ad[ref], active=run)
+        cur, sat, force, reason = self.map.command_many(np.where(run, f, 0.0), x0)
+        self.pi.saturation(f, force, sat, active=run)
+        self.fdes[k] = np.where(run, f, np.nan)
+        cols.cur[k] = np.where(run, cur, np.nan)
+        self.sat8[k] = sat & run
+        self.reason[k] = np.where(run, reason, 0)
+        self._cmd[:] = clip_current_a(cur, self.act_max)
+        self.lib.fm_lockstep_command(self.e, self._cmd_c)
 
     def _first_steps(self) -> None:
         """World.step of each fresh member (the first step of tick 1); the kernel does the rest
@@ -951,25 +862,12 @@ class _Lockstep:
             except Exception as e:  # noqa: BLE001 - at a magnet: this member ends
                 self.status[i] = _LS_PYTHON
                 self.end_tick[i] = 1
+                self.pos[i] = 1
                 self.py_errors[i] = e
                 continue
             if len(w.events) != w._events_popped:  # captured on its first step
                 self.first_events[i] = w.pop_events()
                 self.cap_tick[i] = -2  # reported by Python, not by the kernel
-
-    def _saturated(self) -> None:
-        """PIFeedForward.saturation of the members that saturated on their last tick."""
-        cols, pi = self.cols, self.pi
-        assert cols.cur is not None
-        for i in np.flatnonzero(self.need_force):
-            k = int(self.pos[i]) - 1
-            m = self.maps[i]
-            r, sign, _ = m._geom(np.array([cols.x_meas[k, i]]))
-            ach = m._force(ActuatorCommand(float(cols.cur[k, i]), ()), r, sign)
-            d = np.array([self.fdes[k, i]])
-            ex = d - ach
-            pi.excess[i] = np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0)[0]
-            self.need_force[i] = 0
 
     def sync_clock(self, i: int, ticks: int) -> None:
         """Member ``i``'s world clock after ``ticks`` ticks (what its own advance_to leaves)."""
@@ -1134,7 +1032,7 @@ class _LogColumns:
             ("act_coil_current_a", tl(ls.act_cur[sl])),
             *((f"act_magnet{j + 1}_angle_deg", tl(ls.act_ang[sl])) for j in range(n_mag)),
             ("saturated", tl(ls.sat8[sl])),
-            ("reason", [_REASONS[c] for c in ls.reason[sl].tolist()]),
+            ("reason", [REASONS[c] for c in ls.reason[sl].tolist()]),
             ("frame_valid", [1] * n),
             ("events", ev),
             ("supervised", [0] * n),

@@ -101,7 +101,12 @@ def _vec(a) -> np.ndarray:
 
 
 class PIFeedForward:
-    """Discrete PI + feed-forward of Eq 14.
+    """Discrete PI + feed-forward of Eq 14, array-first.
+
+    One entry per controlled marble; an ensemble stacks its members' controllers into one
+    (:meth:`stack`: shape ``(N * n,)``, each parameter per entry), so a single run and an
+    ensemble of ten thousand run the same arithmetic, elementwise IEEE operations that give
+    the same bits for any N.
 
     Parameters
     ----------
@@ -109,18 +114,18 @@ class PIFeedForward:
         Proportional gain in N/m (negative, see the sign convention).
     ki : float or array_like
         Integral gain in N/(m s) (negative).
-    drag_n_s_per_m : float
+    drag_n_s_per_m : float or array_like
         ``C`` of the feed-forward, N s/m.
-    mass_kg : float
+    mass_kg : float or array_like
         ``m`` of the feed-forward, kg.
-    feedforward : bool
+    feedforward : bool or array_like of bool
         Include ``C xd' + m xd''``.
-    anti_windup : bool
+    anti_windup : bool or array_like of bool
         Conditional integration: while the actuator saturates, the integral is not allowed
         to grow in the direction that deepens the saturation.
-    integral_limit_n : float
+    integral_limit_n : float or array_like
         Clamp on ``|ki * integral|`` in N (``inf`` for none).
-    anti_windup_rounding : bool
+    anti_windup_rounding : bool or array_like of bool
         The anti-windup of runs written before 85776bb: every difference between the desired
         and the achieved force counts as saturation, rounding-level ones on unsaturated ticks
         too. Only for replaying such a ``params.json``.
@@ -130,13 +135,13 @@ class PIFeedForward:
         self,
         kp: float | np.ndarray,
         ki: float | np.ndarray,
-        drag_n_s_per_m: float,
-        mass_kg: float,
+        drag_n_s_per_m: float | np.ndarray,
+        mass_kg: float | np.ndarray,
         *,
-        feedforward: bool = True,
-        anti_windup: bool = True,
-        integral_limit_n: float = np.inf,
-        anti_windup_rounding: bool = False,
+        feedforward: bool | np.ndarray = True,
+        anti_windup: bool | np.ndarray = True,
+        integral_limit_n: float | np.ndarray = np.inf,
+        anti_windup_rounding: bool | np.ndarray = False,
     ):
         kp_a, ki_a = np.atleast_1d(np.asarray(kp, float)), np.atleast_1d(np.asarray(ki, float))
         if np.any(kp_a > 0) or not np.all(np.isfinite(kp_a)):
@@ -144,22 +149,56 @@ class PIFeedForward:
         if np.any(ki_a > 0) or not np.all(np.isfinite(ki_a)):
             raise ParameterError("control.ki", ki, "N/(m s)", "<= 0 (error is x - x_d)")
         self.kp, self.ki = kp_a, ki_a
-        self.c = check_finite("drag_n_s_per_m", drag_n_s_per_m, "N s/m")
-        self.m = check_finite("mass_kg", mass_kg, "kg")
-        self.feedforward = feedforward
-        self.anti_windup = anti_windup
-        self.integral_limit_n = float(integral_limit_n)
-        self.anti_windup_rounding = bool(anti_windup_rounding)
+        self.c = _finite("drag_n_s_per_m", drag_n_s_per_m, "N s/m")
+        self.m = _finite("mass_kg", mass_kg, "kg")
+        self.feedforward = _flag(feedforward)
+        self.anti_windup = _flag(anti_windup)
+        lim = np.asarray(integral_limit_n, float)
+        if np.any(np.isnan(lim)) or np.any(lim < 0):
+            raise ParameterError("control.integral_limit_n", integral_limit_n, "N", ">= 0")
+        self.integral_limit_n = float(lim) if lim.ndim == 0 else lim
+        # |integral| <= limit / |ki| (inf where ki = 0 or no limit: min/max with inf is exact)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self._bound = np.where(self.ki != 0, lim / np.abs(self.ki), np.inf)
+        self.anti_windup_rounding = _flag(anti_windup_rounding)
         self.reset()
+
+    @classmethod
+    def stack(cls, ctls: Sequence[PIFeedForward]) -> PIFeedForward:
+        """One controller for the members ``ctls`` (each with its own gains, model, flags and
+        clamp), entries in member order: what each would do alone, entry by entry."""
+        if not ctls:
+            raise ConfigError("PIFeedForward.stack: no controllers")
+        sizes = [c.kp.size for c in ctls]
+
+        def per(attr: str) -> np.ndarray:
+            return np.concatenate(
+                [np.broadcast_to(np.asarray(getattr(c, attr)), (s,)) for c, s in
+                 zip(ctls, sizes, strict=True)]
+            )
+
+        return cls(
+            per("kp"), per("ki"), per("c"), per("m"),
+            feedforward=per("feedforward"), anti_windup=per("anti_windup"),
+            integral_limit_n=per("integral_limit_n"),
+            anti_windup_rounding=per("anti_windup_rounding"),
+        )
 
     def reset(self) -> None:
         """Forget the integral and the last time."""
         self.integral = np.zeros(0)
-        self._t_prev: float | None = None
+        self._t_prev = np.zeros(0)  # per entry: NaN before its first tick
+        self._t_last: float | None = None
         self._excess = np.zeros(0)  # desired - achieved force of the last tick (anti-windup)
 
+    def _shape(self, e: np.ndarray) -> None:
+        if self.integral.shape != e.shape:
+            self.integral = np.zeros_like(e)
+            self._excess = np.zeros_like(e)
+            self._t_prev = np.full(e.shape, np.nan)
+
     def saturation(
-        self, desired_n: np.ndarray, achieved_n: np.ndarray, saturated: bool = True
+        self, desired_n, achieved_n, saturated: bool | np.ndarray = True, active=None
     ) -> None:
         """Tell the controller what the actuator could deliver on the last tick.
 
@@ -167,57 +206,58 @@ class PIFeedForward:
         ----------
         desired_n, achieved_n : array_like, shape (n,)
             The force asked for and the force the (clipped) command gives, in N.
-        saturated : bool
+        saturated : bool or array_like of bool, shape (n,)
             Whether the actuation map clipped. When it did not, the two forces differ only by
             rounding, and that difference must not steer the integral: it is ignored.
+        active : array_like of bool, shape (n,), optional
+            Entries that ticked (an ensemble's members without a frame keep their state).
         """
-        if self.anti_windup_rounding:  # runs before 85776bb: every difference counted
-            self._excess = np.asarray(desired_n, float) - np.asarray(achieved_n, float)
-            return
-        if not saturated:
-            self._excess = np.zeros_like(np.asarray(desired_n, float))
-            return
         d = np.asarray(desired_n, float)
         ex = d - np.asarray(achieved_n, float)
         # differences at the rounding level are not saturation either
-        self._excess = np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0)
+        new = np.where(saturated, np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0), 0.0)
+        new = np.where(self.anti_windup_rounding, ex, new)  # runs before 85776bb: every one
+        self._excess = new if active is None else np.where(active, new, self._excess)
 
-    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
-        """Desired force(s) in N at time ``t_s`` from measured and desired states (arrays)."""
-        x = _vec(x_m)
-        e = x - _vec(x_d_m)
-        if self.integral.shape != e.shape:
-            self.integral = np.zeros_like(e)
-            self._excess = np.zeros_like(e)
-        if self._t_prev is not None:
-            dt = t_s - self._t_prev
-            if dt < 0:
-                raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_prev:g}")
-            step = e * dt
-            if self.anti_windup and self._excess.shape == e.shape:
-                # integrating would push the request further past what the actuator delivers
-                deeper = (self.ki * step) * self._excess > 0
-                step = np.where(deeper, 0.0, step)
-            self.integral = self.integral + step
-            if math.isfinite(self.integral_limit_n):
-                lim = self._integral_bound()
-                self.integral = np.minimum(np.maximum(self.integral, -lim), lim)
-        self._t_prev = t_s
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, active=None) -> np.ndarray:
+        """Desired force(s) in N, shape (n,), at time ``t_s`` (s) from the measured and desired
+        states (arrays, shape (n,) or broadcastable); entries outside ``active`` (a bool
+        array, default all) keep their integral and last time."""
+        e = _vec(x_m) - _vec(x_d_m)
+        self._shape(e)
+        if self._t_last is not None and t_s < self._t_last:
+            raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
+        self._t_last = t_s
+        step = e * (t_s - self._t_prev)
+        # integrating would push the request further past what the actuator delivers
+        deeper = self.anti_windup & ((self.ki * step) * self._excess > 0)
+        step = np.where(deeper, 0.0, step)
+        integ = np.minimum(np.maximum(self.integral + step, -self._bound), self._bound)
+        integ = np.where(np.isnan(self._t_prev), self.integral, integ)  # the first tick
+        if active is None:
+            self.integral = integ
+            self._t_prev = np.full(e.shape, float(t_s))
+        else:
+            self.integral = np.where(active, integ, self.integral)
+            self._t_prev = np.where(active, float(t_s), self._t_prev)
         f = self.kp * e + self.ki * self.integral
-        if self.feedforward:
-            f = f + self.c * np.atleast_1d(v_d_m_s) + self.m * np.atleast_1d(a_d_m_s2)
-        return f
+        ff = (f + self.c * _vec(v_d_m_s)) + self.m * _vec(a_d_m_s2)
+        return np.where(self.feedforward, ff, f)
 
-    def _integral_bound(self) -> np.ndarray:
-        """``integral_limit_n / |ki|`` (inf where ki = 0), cached for the current gains."""
-        key = (self.ki, self.integral_limit_n)
-        cached = getattr(self, "_bound_cache", None)
-        if cached is None or cached[0][0] is not key[0] or cached[0][1] != key[1]:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lim = np.where(self.ki != 0, self.integral_limit_n / np.abs(self.ki), np.inf)
-            self._bound_cache = (key, lim)
-            return lim
-        return cached[1]
+
+def _finite(name: str, v, unit: str) -> float | np.ndarray:
+    """``v`` as a float (or a float array), finite, else a one-line ParameterError."""
+    a = np.asarray(v, float)
+    if a.ndim == 0:
+        return check_finite(name, float(a), unit)
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(name, v, unit, "finite")
+    return a
+
+
+def _flag(v) -> bool | np.ndarray:
+    a = np.asarray(v, bool)
+    return bool(a) if a.ndim == 0 else a
 
 
 def gains_from_params(params, n: int = 1) -> PIFeedForward:

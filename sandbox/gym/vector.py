@@ -11,8 +11,9 @@ is the work of a step:
 
 * the physics: every member's world goes to its next frame in one call of the compiled
   kernel (:class:`sandbox.ensemble.WorldBatch`, ``fm_run_many``);
-* Setup 1's actuation map (force mode) for all members at once (the ensemble's
-  ``_setup1_command``, the map's arithmetic on (N,) arrays); other maps member by member;
+* Setup 1's actuation map (force mode) for all members at once (the members' maps stacked,
+  :meth:`Setup1Map.command_many`: the single map's own arithmetic on (N,) arrays); other maps
+  member by member;
 * the infos are merged as ``SyncVectorEnv`` merges them (``VectorEnv._add_info``).
 
 A member whose step cannot be batched (no valid frame this tick: the hold / safe-command path)
@@ -43,10 +44,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from sandbox.ensemble import SUPPORTED, WorldBatch, _setup1_command
+from sandbox.ensemble import SUPPORTED, WorldBatch
 from sandbox.errors import ConfigError, ParameterError, SandboxError
 from sandbox.gym.env import MarbleEnv
-from sandbox.magnetics.actuation import Setup1Map
+from sandbox.magnetics.actuation import REASONS, Setup1Map
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 
 
@@ -258,14 +259,17 @@ class MarbleVectorEnv(VectorEnv):
         maps = [envs[i]._scenario.actuation_map for i in fast]
         if not all(type(m) is Setup1Map and m.model != "vector" for m in maps):
             return None
-        cache = self._map_cache.setdefault(",".join(map(str, fast)), {})
+        key = ",".join(map(str, fast))
+        stacked = self._map_cache.get(key)
+        if stacked is None:  # the members' maps as one (array-first: the same arithmetic)
+            stacked = self._map_cache[key] = Setup1Map.stack(maps)
         a0 = acts[:, 0]
         # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits)
         f = np.array([a0[i] * envs[i].decoder.force_scale_n[0] for i in fast], float)
         x = np.array([envs[i]._x[0] for i in fast], float)
-        cur, sat, force, reasons = _setup1_command(maps, cache, f, x)
-        return [ActuationResult(ActuatorCommand(c, ()), s, force[j : j + 1].copy(), r)
-                for j, (c, s, r) in enumerate(zip(cur.tolist(), sat.tolist(), reasons,
+        cur, sat, force, code = stacked.command_many(f, x)
+        return [ActuationResult(ActuatorCommand(c, ()), s, force[j : j + 1].copy(), REASONS[r])
+                for j, (c, s, r) in enumerate(zip(cur.tolist(), sat.tolist(), code.tolist(),
                                                    strict=True))]
 
 

@@ -71,6 +71,9 @@ def _cos(a) -> np.ndarray:
 
 MAP_MODELS = ("paper", "axis", "vector")
 
+#: :meth:`Setup1Map.command_many`'s reason codes
+REASONS = ("", "singular", "current_limit")
+
 
 def axis_force(
     x_m,
@@ -450,9 +453,64 @@ class Setup1Map:
         return np.minimum(a, b), np.maximum(a, b)
 
     def _force(self, command: ActuatorCommand, r: np.ndarray, sign: np.ndarray) -> np.ndarray:
-        b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * _pow(r, 3))
-        b = self.k_t_per_a * command.coil_current_a - b_pm
-        return sign * _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * b / _pow(r, 4)
+        return self._force_of(command.coil_current_a, _pow(r, 3), _pow(r, 4), sign)
+
+    def _force_of(self, current_a, r3, r4, sign) -> np.ndarray:
+        """Eq 8's force (N) for coil current(s) ``current_a`` (A) at ``r**3``, ``r**4``."""
+        b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * r3)
+        b = self.k_t_per_a * current_a - b_pm
+        return sign * _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * b / r4
+
+    @classmethod
+    def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
+        """One map for an ensemble's members (one marble each), every parameter an (N,) array
+        in member order, for :meth:`command_many`. Only the on-axis model (``paper`` /
+        ``axis``: the same inverse here) stacks."""
+        if not maps or any(m.model == "vector" and m.vector_force is not None for m in maps):
+            raise ValueError("Setup1Map.stack: the maps must be on-axis (control.map paper/axis)")
+
+        def per(attr: str) -> np.ndarray:
+            return np.array([float(getattr(m, attr)) for m in maps])
+
+        return cls(per("chi_eff"), per("volume_m3"), per("moment_a_m2"), per("magnet_x_m"),
+                   per("k_t_per_a"), per("max_current_a"), model="axis")
+
+    def command_many(self, f_des_n, x_m) -> tuple[np.ndarray, ...]:
+        """The on-axis inverse for N members at once (or one run: N = 1).
+
+        Parameters
+        ----------
+        f_des_n, x_m : numpy.ndarray, shape (N,)
+            Each member's desired force (N) and measured position (m); the map's parameters
+            are floats or (N,) arrays (:meth:`stack`).
+
+        Returns
+        -------
+        current_a : numpy.ndarray, shape (N,)
+            The clipped coil currents, A.
+        saturated : numpy.ndarray of bool, shape (N,)
+        force_n : numpy.ndarray, shape (N,)
+            The force the clipped current gives by this model, N.
+        reason : numpy.ndarray of int8, shape (N,)
+            0 none, 1 singular (at the magnet, or no finite current), 2 current limit
+            (:data:`REASONS`).
+        """
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            rs = x_m - self.magnet_x_m
+            singular = np.abs(rs) < R_MIN_M
+            r = np.maximum(np.abs(rs), R_MIN_M)
+            sign = np.where(rs >= 0, 1.0, -1.0)
+            r3, r4 = _pow(r, 3), _pow(r, 4)
+            a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
+            b_h = sign * f_des_n * r4 / a + MU0 * self.moment_a_m2 / (4 * math.pi * r3)
+            i = b_h / self.k_t_per_a
+            bad = ~np.isfinite(i)
+            i = np.where(bad, 0.0, i)
+            singular = singular | bad
+            cur = np.minimum(np.maximum(i, -self.max_current_a), self.max_current_a)
+            clipped = cur != i
+            reason = np.where(singular, 1, np.where(clipped, 2, 0)).astype(np.int8)
+            return cur, singular | clipped, self._force_of(cur, r3, r4, sign), reason
 
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Coil current for the desired force (first marble), clipped to +-max_current_a.
@@ -463,20 +521,10 @@ class Setup1Map:
         return _by_model(self, f_des_n, x_m, 1)
 
     def _command_axis(self, f_des_n, x_m) -> ActuationResult:
-        f = float(_as1(f_des_n)[0])
-        x = _as1(x_m)[:1]
-        r, sign, singular = self._geom(x)
-        a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
-        r0 = float(r[0])
-        b_h = float(sign[0]) * f * r0**4 / a + MU0 * self.moment_a_m2 / (4 * math.pi * r0**3)
-        i = float(b_h / self.k_t_per_a)
-        if not math.isfinite(i):
-            i, singular = 0.0, True
-        clipped = min(max(i, -self.max_current_a), self.max_current_a)
-        cmd = ActuatorCommand(clipped, ())  # the magnet is fixed at 0 deg: no angle command
-        sat = bool(singular or clipped != i)
-        reason = "singular" if singular else ("current_limit" if clipped != i else "")
-        return ActuationResult(cmd, sat, self._force(cmd, r, sign), reason)
+        cur, sat, force, reason = self.command_many(_as1(f_des_n)[:1], _as1(x_m)[:1])
+        # the magnet is fixed at 0 deg: no angle command
+        return ActuationResult(ActuatorCommand(float(cur[0]), ()), bool(sat[0]), force,
+                               REASONS[int(reason[0])])
 
     def _command_langevin(self, f_des_n, x_m) -> ActuationResult | None:
         """The on-axis inverse with the Langevin law (:class:`LangevinLaw`): on the axis the

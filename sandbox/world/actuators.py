@@ -45,6 +45,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from sandbox.errors import ParameterError, check_finite, check_range
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.world.kernel import ffi as _kffi
@@ -61,6 +63,12 @@ def _struct_field(name: str, doc: str, settable: bool = False) -> property:
 
     return property(get, put if settable else None, doc=doc)
 
+
+
+def clip_current_a(current_a, max_current_a):
+    """The coil set-point(s) the actuator takes: ``current_a`` (A) clipped to
+    ``+-max_current_a`` (A); floats or arrays (an ensemble's members), the same bits."""
+    return np.minimum(np.maximum(current_a, -max_current_a), max_current_a)
 
 class Actuators:
     """Coil driver and servos: commanded values, actual values, energy.
@@ -163,8 +171,8 @@ class Actuators:
 
         An empty ``magnet_angles_deg`` keeps the previous angle commands.
         """
-        i_c = check_finite("coil_current_a", cmd.coil_current_a, "A")
-        i_c = min(max(i_c, -self.max_current_a), self.max_current_a)
+        i_c = float(clip_current_a(check_finite("coil_current_a", cmd.coil_current_a, "A"),
+                                   self.max_current_a))
         if self._dac_lsb > 0.0:
             i_c = min(max(round(i_c / self._dac_lsb) * self._dac_lsb, -self.max_current_a),
                       self.max_current_a)

@@ -28,6 +28,24 @@ import numpy as np
 from sandbox.control.plant import Measurement
 
 
+def measured_m(true_m, noise, noise_std_m, pixel_size_m):
+    """What the camera measures of true position(s) ``true_m`` (m): ``true_m + noise *
+    noise_std_m`` (no noise when ``noise`` is None), rounded to whole pixels where
+    ``pixel_size_m > 0``.
+
+    Array-first: a frame's marbles (``(n,)``, one std and pixel size) or an ensemble's
+    members (``(N,)``, each its own std and pixel size) alike, elementwise IEEE operations
+    (``np.round`` is round-half-even, as C's ``rint``): the same bits for any shape.
+    """
+    x = true_m if noise is None else true_m + noise * noise_std_m
+    q = np.asarray(pixel_size_m) > 0.0
+    if not q.any():
+        return x
+    with np.errstate(invalid="ignore"):
+        xq = np.round(x / np.where(q, pixel_size_m, 1.0)) * pixel_size_m
+    return xq if q.all() else np.where(q, xq, x)
+
+
 class Frame:
     """One exposure: its index, time, marble ids and true and measured positions (m).
 
@@ -58,16 +76,10 @@ class Frame:
         if self._arrays is None:
             xt = np.array(self._xt, float)
             yt = np.array(self._yt, float)
-            x, y = xt, yt
             n = xt.size
-            if self._e is not None:
-                e = self._e * self._std
-                x = x + e[:n]
-                y = y + e[n:]
-            p = self._p
-            if p > 0.0:
-                x = np.round(x / p) * p
-                y = np.round(y / p) * p
+            e = self._e
+            x = measured_m(xt, None if e is None else e[:n], self._std, self._p)
+            y = measured_m(yt, None if e is None else e[n:], self._std, self._p)
             for a in (xt, yt, x, y):
                 a.flags.writeable = False
             self._arrays = (xt, yt, x, y)

@@ -42,7 +42,7 @@ SOURCE = Path(__file__).with_name("kernel.c")
 FORCE_SOURCES = tuple(
     SOURCE.parent / "forces" / f"{n}.c" for n in ("magnetic", "pair_induced", "capillary")
 )
-LOCKSTEP_SOURCE = SOURCE.with_name("lockstep.c")  # issue 15: the ensemble's lean loop
+LOCKSTEP_SOURCE = SOURCE.with_name("lockstep.c")  # the plant part of the ensemble's lean loop
 FORCE_SOURCES += (LOCKSTEP_SOURCE,)  # hashed with kernel.c, which #includes it too
 
 
@@ -61,7 +61,8 @@ int fm_post(fm_world *w, double dt, int actuators);
 int fm_step(fm_world *w, double dt);
 int fm_run(fm_world *w, double dt, int n);
 void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out);
-int fm_lockstep_run(fm_lockstep *e, int k1);
+void fm_lockstep_plant(fm_lockstep *e, int kk);
+void fm_lockstep_command(fm_lockstep *e, const double *current_a);
 """
 
 FM_CAPTURED = 1  # a marble reached a magnet housing in this step

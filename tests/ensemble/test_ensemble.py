@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from sandbox.control.controller import PIFeedForward
-from sandbox.ensemble import Ensemble, VectorPI, _setup1_command, check_supported
+from sandbox.ensemble import Ensemble, check_supported
 from sandbox.errors import ConfigError
-from sandbox.magnetics.actuation import Setup1Map
+from sandbox.magnetics.actuation import REASONS, Setup1Map
 from sandbox.params import override
 from sandbox.tasks import get
 from sandbox.tasks.runner import jsonable, run_scenario
@@ -106,23 +106,23 @@ def test_member_log_after_the_run_needs_the_lean_loop():
         ens.run()
 
 
-def test_vector_pi_is_the_scalar_controller_with_saturation():
+def test_stacked_pi_is_each_members_controller_with_saturation():
     rng = np.random.default_rng(3)
     n = 7
     ctls = [
         PIFeedForward(-2e-5 * (1 + i), -1e-5 * (1 + i), 2.8e-5, 1.7e-5, integral_limit_n=lim)
         for i, lim in enumerate([1e-6, np.inf, 1e-7, 1e-6, 1e-6, 2e-7, np.inf])
     ]
-    vec = VectorPI(ctls)
+    vec = PIFeedForward.stack(ctls)  # the members' controllers as one, entry by entry
     for k in range(40):
         t = k / 30.0
         x, xd = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
         vd, ad = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
         mask = rng.random(n) > 0.2
-        fv = vec.update(t, x, xd, vd, ad, mask)
+        fv = vec.update(t, x, xd, vd, ad, active=mask)
         ach = fv * rng.uniform(0.5, 1.0, n)
         sat = rng.random(n) > 0.5
-        vec.saturation(fv, ach, sat, mask)
+        vec.saturation(fv, ach, sat, active=mask)
         for i in np.flatnonzero(mask):
             fs = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])
             assert fs[0] == fv[i]
@@ -130,14 +130,15 @@ def test_vector_pi_is_the_scalar_controller_with_saturation():
         assert np.array_equal(vec.integral[mask], [c.integral[0] for c in np.array(ctls)[mask]])
 
 
-def test_vector_setup1_map_is_the_scalar_map():
+def test_stacked_setup1_map_is_each_members_map():
     rng = np.random.default_rng(4)
     maps = [Setup1Map(1.0, 1.4e-8 * (1 + 0.1 * i), 3.25, -0.1, 1.8e-3, 2.0) for i in range(50)]
     f = rng.normal(0, 2e-6, 50)
     x = rng.uniform(-0.08, 0.08, 50)
     x[3] = -0.1  # on the magnet: singular
     f[7] = 1e-3  # far beyond the current limit
-    cur, sat, force, reasons = _setup1_command(maps, {}, f, x)
+    cur, sat, force, code = Setup1Map.stack(maps).command_many(f, x)
+    reasons = [REASONS[c] for c in code.tolist()]
     for i, m in enumerate(maps):
         r = m.command(f[i : i + 1], x[i : i + 1])
         assert r.command.coil_current_a == cur[i]
