@@ -316,7 +316,8 @@ class Ensemble:
         self.last = ls
         wall = (time.perf_counter() - t_wall) / len(self.worlds)
         return [
-            self._result(i, ls.cols, ls.ticks_of(i), events[i], wall, errors[i], ranges)
+            self._result(i, ls.cols, ls.ticks_of(i), events[i], wall, errors[i], ranges,
+                         lean=True)
             for i in range(len(self.worlds))
         ]
 
@@ -469,7 +470,8 @@ class Ensemble:
     def _hold(self, i: int) -> ActuationResult:  # pragma: no cover - prefilled camera
         raise ConfigError("ensemble: a member had no camera frame (camera prefill is needed)")
 
-    def _result(self, i, cols, ticks, events, wall, error, ranges=None) -> MemberResult:
+    def _result(self, i, cols, ticks, events, wall, error, ranges=None,
+                lean: bool = False) -> MemberResult:
         if error:
             return MemberResult(error=error)
         from sandbox.tasks.runner import _event_dict
@@ -494,7 +496,9 @@ class Ensemble:
             "sim_s": sim_s,
             "wall_s": wall,
             "realtime_factor": sim_s / wall if wall > 0 else float("inf"),
-            "kernel": w.kernel,
+            # the path taken: the lean loop (plant steps in C, ticks array-first), else the
+            # world's own steps ("c", "c+python", "python")
+            "kernel": "lean" if lean else w.kernel,
             "captured": any(e.kind == "captured" for e in events),
             "interrupted": False,
             "stopped_by": "",
@@ -742,6 +746,9 @@ class _Lockstep:
             refs = np.array([[tr(t) for tr in trajs] for t in self.t_rel.tolist()], float)
             xd, vd, ad = (np.ascontiguousarray(refs[:, :, j]) for j in range(3))
         self.xd, self.vd, self.ad = xd, vd, ad
+        # the references as (T, n) rows: each tick hands the controller (n,) arrays
+        self.refs_n = [np.ascontiguousarray(np.broadcast_to(r[:, None], (t_n, n)))
+                       if self.shared else r for r in (xd, vd, ad)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
         self.pi = PIFeedForward.stack([sc.controller for sc in scs])
         maps = [sc.actuation_map for sc in scs]
@@ -825,27 +832,41 @@ class _Lockstep:
         the controller, the actuators' set-points."""
         cols = self.cols
         assert cols.cur is not None
-        run = self.status == 0
+        status = self.status
+        everyone = not status.any()  # the usual tick: no member has ended (no masks)
         x = measured_m(cols.x_true[max(k - self.lat, 0)], self.noise[k], self.std, self.pix)
-        cols.x_meas[k] = np.where(run, x, cols.x_meas[k])
-        lost = run & ~np.isfinite(x)
-        if lost.any():
-            self.status[lost] = _LS_NOFRAME
-            self.end_tick[lost] = k
-            run = run & ~lost
-        self.pos[run] = k + 1
-        if not run.any():
-            return
-        ref = k if self.shared else (k, slice(None))
-        x0 = np.where(run, x, 0.0)  # an ended member's entries are not used
-        f = self.pi.update(float(self.t_rel[k]), x0, self.xd[ref], self.vd[ref],
-                           self.ad[ref], active=run)
-        cur, sat, force, reason = self.map.command_many(np.where(run, f, 0.0), x0)
+        if everyone and math.isfinite(x.sum()):
+            run = None
+            cols.x_meas[k] = x
+            self.pos[:] = k + 1
+        else:
+            run = status == 0
+            cols.x_meas[k, run] = x[run]
+            lost = run & ~np.isfinite(x)
+            if lost.any():
+                status[lost] = _LS_NOFRAME
+                self.end_tick[lost] = k
+                run &= ~lost
+            self.pos[run] = k + 1
+            if not run.any():
+                return
+            x = np.where(run, x, 0.0)  # an ended member's entries are not used
+        xd, vd, ad = self.refs_n
+        f = self.pi.update(self.t_rel[k], x, xd[k], vd[k], ad[k], active=run)
+        if run is not None:
+            f = np.where(run, f, 0.0)
+        cur, sat, force, reason = self.map.command_many(f, x)
         self.pi.saturation(f, force, sat, active=run)
-        self.fdes[k] = np.where(run, f, np.nan)
-        cols.cur[k] = np.where(run, cur, np.nan)
-        self.sat8[k] = sat & run
-        self.reason[k] = np.where(run, reason, 0)
+        if run is None:
+            self.fdes[k] = f
+            cols.cur[k] = cur
+            self.sat8[k] = sat
+            self.reason[k] = reason
+        else:
+            self.fdes[k, run] = f[run]
+            cols.cur[k, run] = cur[run]
+            self.sat8[k, run] = sat[run]
+            self.reason[k, run] = reason[run]
         self._cmd[:] = clip_current_a(cur, self.act_max)
         self.lib.fm_lockstep_command(self.e, self._cmd_c)
 

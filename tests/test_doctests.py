@@ -27,7 +27,8 @@ def _modules() -> list[str]:
     for pkg in PACKAGES:
         names.append(pkg.__name__)
         for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
-            if info.name.rsplit(".", 1)[-1] != "__main__":
+            # _fmkernel: the prebuilt step kernel, a plain C library (cffi), not a module
+            if info.name.rsplit(".", 1)[-1] not in ("__main__", "_fmkernel"):
                 names.append(info.name)
     return sorted(names)
 

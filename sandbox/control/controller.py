@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sandbox.errors import ConfigError, ParameterError, check_finite
+from sandbox.jit import Kernel, entries
 
 if TYPE_CHECKING:
     from sandbox.magnetics.commands import ActuationResult
@@ -191,11 +192,19 @@ class PIFeedForward:
         self._t_last: float | None = None
         self._excess = np.zeros(0)  # desired - achieved force of the last tick (anti-windup)
 
-    def _shape(self, e: np.ndarray) -> None:
-        if self.integral.shape != e.shape:
-            self.integral = np.zeros_like(e)
-            self._excess = np.zeros_like(e)
-            self._t_prev = np.full(e.shape, np.nan)
+    def _shape(self, n: int) -> None:
+        if self.integral.shape != (n,):
+            self.integral = np.zeros(n)
+            self._excess = np.zeros(n)
+            self._t_prev = np.full(n, np.nan)
+            # every parameter as an (n,) array, for the kernels
+            self._p = tuple(
+                entries(v, n, dtype)
+                for v, dtype in ((self.kp, float), (self.ki, float), (self.c, float),
+                                 (self.m, float), (self.feedforward, bool),
+                                 (self.anti_windup, bool), (self._bound, float),
+                                 (self.anti_windup_rounding, bool))
+            )
 
     def saturation(
         self, desired_n, achieved_n, saturated: bool | np.ndarray = True, active=None
@@ -212,37 +221,84 @@ class PIFeedForward:
         active : array_like of bool, shape (n,), optional
             Entries that ticked (an ensemble's members without a frame keep their state).
         """
-        d = np.asarray(desired_n, float)
-        ex = d - np.asarray(achieved_n, float)
-        # differences at the rounding level are not saturation either
-        new = np.where(saturated, np.where(np.abs(ex) > 1e-9 * np.abs(d), ex, 0.0), 0.0)
-        new = np.where(self.anti_windup_rounding, ex, new)  # runs before 85776bb: every one
-        self._excess = new if active is None else np.where(active, new, self._excess)
+        d = _vec(desired_n)
+        n = d.shape[0]
+        self._shape(n)
+        _PI_SATURATION(n, d, _vec(achieved_n), _mask(saturated, n), _mask(active, n),
+                       self._p[7], self._excess)
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, active=None) -> np.ndarray:
         """Desired force(s) in N, shape (n,), at time ``t_s`` (s) from the measured and desired
         states (arrays, shape (n,) or broadcastable); entries outside ``active`` (a bool
         array, default all) keep their integral and last time."""
-        e = _vec(x_m) - _vec(x_d_m)
-        self._shape(e)
+        x = _vec(x_m)
+        n = x.shape[0]
+        self._shape(n)
         if self._t_last is not None and t_s < self._t_last:
             raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
         self._t_last = t_s
-        step = e * (t_s - self._t_prev)
-        # integrating would push the request further past what the actuator delivers
-        deeper = self.anti_windup & ((self.ki * step) * self._excess > 0)
-        step = np.where(deeper, 0.0, step)
-        integ = np.minimum(np.maximum(self.integral + step, -self._bound), self._bound)
-        integ = np.where(np.isnan(self._t_prev), self.integral, integ)  # the first tick
-        if active is None:
-            self.integral = integ
-            self._t_prev = np.full(e.shape, float(t_s))
-        else:
-            self.integral = np.where(active, integ, self.integral)
-            self._t_prev = np.where(active, float(t_s), self._t_prev)
-        f = self.kp * e + self.ki * self.integral
-        ff = (f + self.c * _vec(v_d_m_s)) + self.m * _vec(a_d_m_s2)
-        return np.where(self.feedforward, ff, f)
+        f = np.empty(n)
+        _PI_TICK(n, float(t_s), x, _per(x_d_m, n), _per(v_d_m_s, n), _per(a_d_m_s2, n),
+                 _mask(active, n), *self._p[:7], self.integral, self._t_prev, self._excess, f)
+        return f
+
+
+def _pi_tick(t, x, xd, vd, ad, active, kp, ki, c, m, ff, aw, bound, integral, t_prev,
+             excess, f):
+    """:meth:`PIFeedForward.update`'s tick for every entry (the one definition; see
+    :mod:`sandbox.jit`): the integral and the last time of the active entries move on, every
+    entry's force goes to ``f``."""
+    for i in range(x.shape[0]):
+        e = x[i] - xd[i]
+        if active[i]:
+            if not math.isnan(t_prev[i]):
+                step = e * (t - t_prev[i])
+                # integrating would push the request further past what the actuator delivers
+                if aw[i] and (ki[i] * step) * excess[i] > 0.0:
+                    step = 0.0
+                g = integral[i] + step
+                b = bound[i]  # |integral| <= limit / |ki|; NaN stays NaN, as in np.maximum
+                g = -b if -b > g else g
+                g = b if b < g else g
+                integral[i] = g
+            t_prev[i] = t
+        v = kp[i] * e + ki[i] * integral[i]
+        if ff[i]:
+            v = (v + c[i] * vd[i]) + m[i] * ad[i]
+        f[i] = v
+
+
+def _pi_saturation(d, a, saturated, active, rounding, excess):
+    """:meth:`PIFeedForward.saturation` for every active entry: the excess the anti-windup
+    reads on the next tick."""
+    for i in range(d.shape[0]):
+        if active[i]:
+            ex = d[i] - a[i]
+            if rounding[i]:  # runs before 85776bb: every difference counted
+                excess[i] = ex
+            elif saturated[i] and abs(ex) > 1e-9 * abs(d[i]):
+                excess[i] = ex
+            else:  # not saturated, or a rounding-level difference: not saturation either
+                excess[i] = 0.0
+
+
+_PI_TICK = Kernel(_pi_tick)
+_PI_SATURATION = Kernel(_pi_saturation)
+
+
+def _per(v, n: int) -> np.ndarray:
+    """``v`` (a number or an (n,) array) as an (n,) float array."""
+    return entries(v, n)
+
+
+def _mask(v, n: int) -> np.ndarray:
+    """A bool mask (None: every entry) as an (n,) bool array."""
+    if v is None or v is True:
+        return _ALL[n] if n in _ALL else _ALL.setdefault(n, np.ones(n, bool))
+    return entries(v, n, bool)
+
+
+_ALL: dict[int, np.ndarray] = {}
 
 
 def _finite(name: str, v, unit: str) -> float | np.ndarray:

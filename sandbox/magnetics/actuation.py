@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from sandbox.jit import Kernel, entries
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.physics import MU0
 
@@ -418,12 +419,13 @@ class Setup1Map:
     1.0
     """
 
-    chi_eff: float
-    volume_m3: float
-    moment_a_m2: float
-    magnet_x_m: float
-    k_t_per_a: float
-    max_current_a: float
+    # floats for one run; (N,) arrays for an ensemble's members (:meth:`stack`)
+    chi_eff: Any
+    volume_m3: Any
+    moment_a_m2: Any
+    magnet_x_m: Any
+    k_t_per_a: Any
+    max_current_a: Any
     model: str = "paper"
     vector_force: Callable | None = field(default=None, repr=False, compare=False)
     law: LangevinLaw | None = field(default=None, repr=False, compare=False)
@@ -432,19 +434,12 @@ class Setup1Map:
     def __post_init__(self) -> None:
         _check_model(self.model)
 
-    def _geom(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        rs = x - self.magnet_x_m
-        singular = bool(np.any(np.abs(rs) < R_MIN_M))
-        r = np.maximum(np.abs(rs), R_MIN_M)
-        sign = np.where(rs >= 0, 1.0, -1.0)
-        return r, sign, singular
-
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) this map's model predicts for ``command`` at positions ``x_m``."""
         if self.model == "vector" and self.vector_force is not None:
             return self.vector_force(command, x_m)
-        r, sign, _ = self._geom(_as1(x_m))
-        return self._force(command, r, sign)
+        x = _as1(x_m)
+        return self.force_many(np.broadcast_to(float(command.coil_current_a), x.shape), x)
 
     def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
         """Least and greatest force (N, shape (n,)) the current limit allows at ``x_m``."""
@@ -452,14 +447,13 @@ class Setup1Map:
         b = self.force(ActuatorCommand(self.max_current_a, ()), x_m)
         return np.minimum(a, b), np.maximum(a, b)
 
-    def _force(self, command: ActuatorCommand, r: np.ndarray, sign: np.ndarray) -> np.ndarray:
-        return self._force_of(command.coil_current_a, _pow(r, 3), _pow(r, 4), sign)
+    def command(self, f_des_n, x_m) -> ActuationResult:
+        """Coil current for the desired force (first marble), clipped to +-max_current_a.
 
-    def _force_of(self, current_a, r3, r4, sign) -> np.ndarray:
-        """Eq 8's force (N) for coil current(s) ``current_a`` (A) at ``r**3``, ``r**4``."""
-        b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * r3)
-        b = self.k_t_per_a * current_a - b_pm
-        return sign * _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * b / r4
+        Eq 8 is already the full on-axis model (Setup 1 keeps the magnet's own field), so
+        ``axis`` is ``paper`` here; ``vector`` refines it on the full vector model.
+        """
+        return _by_model(self, f_des_n, x_m, 1)
 
     @classmethod
     def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
@@ -474,6 +468,33 @@ class Setup1Map:
 
         return cls(per("chi_eff"), per("volume_m3"), per("moment_a_m2"), per("magnet_x_m"),
                    per("k_t_per_a"), per("max_current_a"), model="axis")
+
+    def _per(self, n: int) -> tuple[np.ndarray, ...]:
+        """The parameters the kernels read, each an (n,) array (cached for the last n and
+        parameter values)."""
+        key = (self.magnet_x_m, self.chi_eff, self.volume_m3, self.moment_a_m2,
+               self.k_t_per_a, self.max_current_a)
+        c = self.__dict__.get("_per_cache")
+        if c is not None and c[0] == n and all(
+            a is b or (type(a) is float and a == b) for a, b in zip(c[1], key, strict=True)
+        ):
+            return c[2]
+        per = tuple(entries(v, n) for v in (
+            self.magnet_x_m, _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
+            self.moment_a_m2, self.k_t_per_a, self.max_current_a))
+        self.__dict__["_per_cache"] = (n, key, per)
+        return per
+
+    def force_many(self, current_a, x_m) -> np.ndarray:
+        """Eq 8's force (N, shape (N,)) for coil currents ``current_a`` (A) at positions
+        ``x_m`` (m), entry by entry (an ensemble's members: the parameters may be (N,))."""
+        x = _as1(x_m)
+        n = x.shape[0]
+        xm, a, mom, k, _ = self._per(n)
+        out = np.empty(n)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP1_FORCE(n, entries(current_a, n), x, xm, a, mom, k, out)
+        return out
 
     def command_many(self, f_des_n, x_m) -> tuple[np.ndarray, ...]:
         """The on-axis inverse for N members at once (or one run: N = 1).
@@ -495,30 +516,15 @@ class Setup1Map:
             0 none, 1 singular (at the magnet, or no finite current), 2 current limit
             (:data:`REASONS`).
         """
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            rs = x_m - self.magnet_x_m
-            singular = np.abs(rs) < R_MIN_M
-            r = np.maximum(np.abs(rs), R_MIN_M)
-            sign = np.where(rs >= 0, 1.0, -1.0)
-            r3, r4 = _pow(r, 3), _pow(r, 4)
-            a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
-            b_h = sign * f_des_n * r4 / a + MU0 * self.moment_a_m2 / (4 * math.pi * r3)
-            i = b_h / self.k_t_per_a
-            bad = ~np.isfinite(i)
-            i = np.where(bad, 0.0, i)
-            singular = singular | bad
-            cur = np.minimum(np.maximum(i, -self.max_current_a), self.max_current_a)
-            clipped = cur != i
-            reason = np.where(singular, 1, np.where(clipped, 2, 0)).astype(np.int8)
-            return cur, singular | clipped, self._force_of(cur, r3, r4, sign), reason
-
-    def command(self, f_des_n, x_m) -> ActuationResult:
-        """Coil current for the desired force (first marble), clipped to +-max_current_a.
-
-        Eq 8 is already the full on-axis model (Setup 1 keeps the magnet's own field), so
-        ``axis`` is ``paper`` here; ``vector`` refines it on the full vector model.
-        """
-        return _by_model(self, f_des_n, x_m, 1)
+        x = _as1(x_m)
+        n = x.shape[0]
+        xm, a, mom, k, imax = self._per(n)
+        cur, force = np.empty(n), np.empty(n)
+        sat, reason = np.empty(n, bool), np.empty(n, np.int8)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP1_COMMAND(n, entries(f_des_n, n), x, xm, a, mom, k, imax, cur, sat, reason)
+            _SETUP1_FORCE(n, cur, x, xm, a, mom, k, force)
+        return cur, sat, force, reason
 
     def _command_axis(self, f_des_n, x_m) -> ActuationResult:
         cur, sat, force, reason = self.command_many(_as1(f_des_n)[:1], _as1(x_m)[:1])
@@ -580,6 +586,44 @@ class Setup1Map:
         reason = "singular" if singular else ("current_limit" if clipped != i else "")
         return ActuationResult(cmd, sat, np.array([sign * a * b * rho / r4]), reason)
 
+
+
+def _setup1_command(f, x, xm, a, mom, k, imax, cur, sat, reason):
+    """Setup 1's on-axis inverse (Eq 8 with Eq 13) for every entry (the one definition; see
+    :mod:`sandbox.jit`): ``B_H = s F r^4 / a + mu0 |m| / (4 pi r^3)``, ``I = B_H / k``
+    clipped to +-imax; reason 1 singular, 2 current limit."""
+    for i in range(x.shape[0]):
+        rs = x[i] - xm[i]
+        d = abs(rs)
+        r = R_MIN_M if R_MIN_M > d else d
+        sign = 1.0 if rs >= 0 else -1.0
+        singular = d < R_MIN_M
+        b_h = sign * f[i] * math.pow(r, 4.0) / a[i] + MU0 * mom[i] / (
+            4 * math.pi * math.pow(r, 3.0))
+        c = b_h / k[i]
+        if not math.isfinite(c):
+            c, singular = 0.0, True
+        lim = imax[i]
+        cl = -lim if -lim > c else c
+        cl = lim if lim < cl else cl
+        cur[i] = cl
+        sat[i] = singular or cl != c
+        reason[i] = 1 if singular else (2 if cl != c else 0)
+
+
+def _setup1_force(cur, x, xm, a, mom, k, out):
+    """Eq 8's force for every entry: ``F = s a (k I - mu0 |m| / (4 pi r^3)) / r^4``."""
+    for i in range(x.shape[0]):
+        rs = x[i] - xm[i]
+        d = abs(rs)
+        r = R_MIN_M if R_MIN_M > d else d
+        sign = 1.0 if rs >= 0 else -1.0
+        b = k[i] * cur[i] - MU0 * mom[i] / (4 * math.pi * math.pow(r, 3.0))
+        out[i] = sign * a[i] * b / math.pow(r, 4.0)
+
+
+_SETUP1_COMMAND = Kernel(_setup1_command)
+_SETUP1_FORCE = Kernel(_setup1_force)
 
 @dataclass
 class Setup2Map:

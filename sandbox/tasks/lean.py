@@ -149,7 +149,7 @@ def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clo
     if err is not None:  # what run_scenario leaves when the loop raises
         write_failed_metrics(out, module, params, rows, scenario.controlled, err)
         raise err
-    metrics = ens._result(0, ls.cols, written, events[0], wall, "").metrics
+    metrics = ens._result(0, ls.cols, written, events[0], wall, "", lean=True).metrics
     if interrupted:
         metrics.update(interrupted=True, stopped_by="interrupted", **run_status(True))
         if live is not None and live.feed.stop_reason:

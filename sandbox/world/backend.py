@@ -202,5 +202,10 @@ class CompiledBackendMixin(WorldState):
 
     @property
     def kernel(self) -> str:
-        """``"c"`` when the compiled kernel steps this world, else ``"python"``."""
-        return "c" if self._klib is not None else "python"
+        """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
+        1 % of them through Python: a fresh world's first step, a short last one),
+        ``"c+python"`` (more: Python forces, actuator errors, several marbles on the Python
+        side), ``"python"`` (no compiled kernel)."""
+        if self._klib is None:
+            return "python"
+        return "c" if self.n_steps_py <= 0.01 * max(self.n_steps, 1) else "c+python"

@@ -26,24 +26,40 @@ from typing import Any
 import numpy as np
 
 from sandbox.control.plant import Measurement
+from sandbox.jit import Kernel, entries
 
 
-def measured_m(true_m, noise, noise_std_m, pixel_size_m):
-    """What the camera measures of true position(s) ``true_m`` (m): ``true_m + noise *
-    noise_std_m`` (no noise when ``noise`` is None), rounded to whole pixels where
-    ``pixel_size_m > 0``.
+def measured_m(true_m, noise, noise_std_m, pixel_size_m) -> np.ndarray:
+    """What the camera measures of true position(s) ``true_m`` (m, shape (n,)): ``true_m +
+    noise * noise_std_m`` (no noise when ``noise`` is None or the std is 0), rounded to whole
+    pixels where ``pixel_size_m > 0``.
 
-    Array-first: a frame's marbles (``(n,)``, one std and pixel size) or an ensemble's
-    members (``(N,)``, each its own std and pixel size) alike, elementwise IEEE operations
-    (``np.round`` is round-half-even, as C's ``rint``): the same bits for any shape.
+    A frame's marbles (one std and pixel size) or an ensemble's members (``(N,)``, each its
+    own) alike: the kernel :func:`_measured` entry by entry, the same bits for any N.
     """
-    x = true_m if noise is None else true_m + noise * noise_std_m
-    q = np.asarray(pixel_size_m) > 0.0
-    if not q.any():
-        return x
-    with np.errstate(invalid="ignore"):
-        xq = np.round(x / np.where(q, pixel_size_m, 1.0)) * pixel_size_m
-    return xq if q.all() else np.where(q, xq, x)
+    xt = np.asarray(true_m, float)
+    n = xt.shape[0]
+    out = np.empty(n)
+    if noise is None:
+        noise, noise_std_m = _ZEROS, 0.0
+    _MEASURED(n, xt, entries(noise, n), entries(noise_std_m, n), entries(pixel_size_m, n), out)
+    return out
+
+
+def _measured(xt, e, std, pix, out):
+    """:func:`measured_m` for every entry (the one definition; see :mod:`sandbox.jit`)."""
+    for i in range(xt.shape[0]):
+        v = xt[i]
+        if std[i] > 0.0:
+            v = v + e[i] * std[i]
+        p = pix[i]
+        if p > 0.0:
+            v = np.rint(v / p) * p  # round half to even, as np.round and C's rint
+        out[i] = v
+
+
+_MEASURED = Kernel(_measured)
+_ZEROS = np.zeros(1)
 
 
 class Frame:

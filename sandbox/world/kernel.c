@@ -348,3 +348,10 @@ void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out)
 
 /* Issue 15: the lean closed loop of an ensemble (fm_lockstep_run), in its own file. */
 #include "lockstep.c"
+
+/* Issue 25: the hash of these sources, compiled in by the package's build (setup.py) so
+ * that kernel.py takes a prebuilt library only when it is built from its own sources. */
+#ifndef FM_SOURCE_HASH
+#define FM_SOURCE_HASH ""
+#endif
+const char *fm_source_hash(void) { return FM_SOURCE_HASH; }

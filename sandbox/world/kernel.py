@@ -63,6 +63,7 @@ int fm_run(fm_world *w, double dt, int n);
 void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out);
 void fm_lockstep_plant(fm_lockstep *e, int kk);
 void fm_lockstep_command(fm_lockstep *e, const double *current_a);
+const char *fm_source_hash(void);
 """
 
 FM_CAPTURED = 1  # a marble reached a magnet housing in this step
@@ -103,6 +104,7 @@ def cache_key(compiler: str) -> str:
     machine = f"{sys.platform}-{platform.machine() or 'unknown'}"
     src = b"".join(p.read_bytes() for p in (SOURCE, *FORCE_SOURCES))
     h = hashlib.sha256(src + " ".join((compiler, *CFLAGS)).encode()).hexdigest()[:16]
+    # (source_hash() is the sources alone: the prebuilt library's check)
     return f"{h}-{machine}-{abi}-pymunk{engine_adapter.PYMUNK}".replace("/", "_")
 
 
@@ -135,10 +137,37 @@ def _build() -> Path:
     return out
 
 
+def source_hash() -> str:
+    """sha256 of the kernel's sources, 16 hex digits (the package build's, ``setup.py``)."""
+    src = b"".join(p.read_bytes() for p in (SOURCE, *FORCE_SOURCES))
+    return hashlib.sha256(src).hexdigest()[:16]
+
+
+def prebuilt() -> Any:
+    """The library the package's build compiled (``sandbox/world/_fmkernel*.so``, issue 25:
+    no compiler needed at run time), or None when there is none or it was built from other
+    sources (an edited checkout: then the first-use build makes the current one)."""
+    want = source_hash()
+    for path in sorted(SOURCE.parent.glob("_fmkernel*.so")):
+        try:
+            lib = ffi.dlopen(str(path))
+        except OSError:
+            continue
+        if ffi.string(lib.fm_source_hash()).decode() == want:
+            _status.update(kernel="c", detail=f"prebuilt {path}")
+            return lib
+        ffi.dlclose(lib)
+    return None
+
+
 def load() -> Any:
-    """The compiled kernel's cffi library, or None (then :func:`status` says why)."""
+    """The compiled kernel's cffi library, or None (then :func:`status` says why): the
+    package's prebuilt one, else one built at first use with the machine's C compiler."""
     global _lib
     if _lib is not None or _status:
+        return _lib
+    _lib = prebuilt()
+    if _lib is not None:
         return _lib
     try:
         path = _build()
@@ -190,5 +219,8 @@ def main() -> int:
     e = engine_adapter.status()
     print(f"engine: pymunk {e['pymunk']}, scipy {e['scipy']}, fast body I/O {e['fast_body_io']}"
           + (f"; fallbacks: {e['fallbacks']}" if e["fallbacks"] else ""))
+    from sandbox import jit
+
+    print(f"ticks: {jit.status()} (ensembles of >= {jit.THRESHOLD} members; fewer: Python)")
     return 0
 

@@ -92,6 +92,7 @@ class WorldState:
     _n_since: int
     _t: float
     n_steps: int
+    n_steps_py: int
     _cur_dt: float
     # bodies
     _space: pymunk.Space

@@ -146,6 +146,7 @@ class StepperMixin(WorldState):
         self._captures.clear()
 
     def _step(self, dt: float) -> None:
+        self.n_steps_py += 1
         lib = self._klib
         if lib is None:
             self._step_py(dt)

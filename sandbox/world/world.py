@@ -274,6 +274,7 @@ class World(
         self._n_since = 0
         self._t = 0.0
         self.n_steps = 0
+        self.n_steps_py = 0  # steps that took Python (not the kernel's whole step)
         # bodies
         self._marbles: list[_Marble] = []
         self._by_id: dict[int, _Marble] = {}

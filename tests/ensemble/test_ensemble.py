@@ -15,7 +15,7 @@ from sandbox.params import override
 from sandbox.tasks import get
 from sandbox.tasks.runner import jsonable, run_scenario
 
-MACHINE = {"wall_s", "realtime_factor"}  # wall-clock columns differ by nature
+MACHINE = {"wall_s", "realtime_factor", "kernel"}  # the machine and the path taken
 
 
 def _alone(module, p, q, tmp_path, i):

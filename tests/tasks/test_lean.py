@@ -11,7 +11,7 @@ from sandbox.ensemble import Ensemble, lockstep_refusal
 from sandbox.tasks import get
 from sandbox.tasks.runner import resolve_params, run_scenario
 
-MACHINE = ("wall_s", "realtime_factor")
+MACHINE = ("wall_s", "realtime_factor", "kernel")  # kernel: the path taken
 
 
 def _both(tmp_path, sets, duration, shots=()):
@@ -37,7 +37,7 @@ def _both(tmp_path, sets, duration, shots=()):
 def test_lean_run_writes_the_same_bytes(tmp_path, sets, duration, what):
     out = _both(tmp_path, sets, duration, shots=(0.0, 0.4) if not what else ())
     (rl, dl), (rr, dr) = out[True], out[False]
-    assert rl.metrics["kernel"] == "c"
+    assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] == "c"
     assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
     ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
     for k in MACHINE:

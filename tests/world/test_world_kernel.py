@@ -7,7 +7,10 @@ guard, capture, marble at a magnet, snapshot/restore, explicit dt).
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -82,6 +85,7 @@ def test_kernel_status_and_choice(monkeypatch):
 def test_no_compiler_falls_back_to_python(monkeypatch, tmp_path):
     monkeypatch.setattr(kmod, "_lib", None)
     monkeypatch.setattr(kmod, "_status", {})
+    monkeypatch.setattr(kmod, "prebuilt", lambda: None)  # an install without the prebuilt one
     monkeypatch.setenv("CC", "no-such-compiler-here")
     monkeypatch.setenv("FM_SANDBOX_CACHE", str(tmp_path))
     assert kmod.status()["kernel"] == "python"
@@ -111,7 +115,10 @@ def test_scenarios_identical_on_both_paths(name, duration, tmp_path, monkeypatch
         p = resolve_params(mod, seed=3, duration_s=duration)
         r = run_scenario(mod, p, tmp_path / kernel, plots=False, screenshots_s=())
         m = dict(r.metrics)
-        assert m.pop("kernel") == kernel
+        # the path taken: setup1's lean loop, a world's whole steps in C (or partly Python)
+        want = {"python": {"python"}, "c": {"lean"} if name == "setup1" else
+                {"lean", "c", "c+python"}}
+        assert m.pop("kernel") in want[kernel]
         for k in ("wall_s", "realtime_factor"):
             m.pop(k)
         res[kernel] = (r.rows, m)
@@ -312,4 +319,36 @@ def test_cli_kernel_reports_the_build(capsys):
 
     assert main(["kernel"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("kernel: c (") and "fmkernel-" in out
+    assert out.startswith("kernel: c (") and "fmkernel" in out
+    assert "\nticks: " in out  # the ensembles' tick path (sandbox.jit)
+
+
+def _prebuilt_or_skip() -> None:
+    if not list(kmod.SOURCE.parent.glob("_fmkernel*.so")):
+        # CI installs the package (pip install -e .), which builds it: there it must exist
+        assert not os.environ.get("CI"), "the package build made no prebuilt kernel"
+        pytest.skip("no prebuilt kernel in this checkout (pip install -e . builds it)")
+
+
+def test_without_a_compiler_the_prebuilt_kernel_is_taken(tmp_path):
+    """Issue 25: no C compiler on PATH (CC=/bin/false, PATH without cc or gcc) and an empty
+    cache: the world still steps in C, on the library the package's build made, and says so."""
+    _prebuilt_or_skip()
+    env = {"HOME": str(tmp_path), "PATH": str(tmp_path / "nothing"), "CC": "/bin/false",
+           "FM_SANDBOX_CACHE": str(tmp_path / "cache")}
+    code = ("import shutil; from sandbox.world import kernel; from sandbox.tasks import get;"
+            "from sandbox.world.world import World; m = get('setup1');"
+            "w = m.make_world(m.default_params());"
+            "print(shutil.which('cc'), shutil.which('gcc'), w.kernel, kernel.status()['detail'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out[:3] == ["None", "None", "c"], out
+    assert out[3] == "prebuilt" and "_fmkernel" in out[4]
+    assert not (tmp_path / "cache").exists()  # nothing was built
+
+
+def test_a_prebuilt_kernel_of_other_sources_is_not_taken(monkeypatch):
+    _prebuilt_or_skip()
+    assert kmod.prebuilt() is not None
+    monkeypatch.setattr(kmod, "source_hash", lambda: "0123456789abcdef")  # an edited kernel.c
+    assert kmod.prebuilt() is None

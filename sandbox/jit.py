@@ -1,0 +1,120 @@
+"""The tick kernels' compiled path: numba's ``njit`` over the same Python source (issue 25).
+
+A tick kernel is a plain Python function that loops over an ensemble's entries with scalar
+float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.magnetics.actuation.
+_setup1_tick``, ``sandbox.world.camera._measured_tick``). That source is the one definition:
+
+* uncompiled, it is the reference and the fast path for a single run (N = 1: about 1 us a
+  call, against about 16 us for the same tick as numpy array operations);
+* compiled by numba (``pip install 'fm-sandbox[fast]'``; numba's wheels bring LLVM, no C
+  compiler is needed), it is the path of an ensemble from :data:`THRESHOLD` entries on (N =
+  250: about 1 us a call against 300 us uncompiled and 17 us as numpy).
+
+numba compiles without ``fastmath`` (no reassociation, no FMA contraction), and the kernels
+use only ``+ - * /``, comparisons and libm's ``pow`` (``math.pow``, which LLVM leaves a call
+without fast-math flags): both paths give the same bits, which ``tests/control/
+test_jit_parity.py`` checks entry by entry.
+
+``FM_SANDBOX_JIT=python`` in the environment keeps every kernel uncompiled (``auto``, the
+default, compiles when numba is installed and N >= THRESHOLD).
+
+Examples
+--------
+>>> def double(x, out):
+...     for i in range(x.shape[0]):
+...         out[i] = 2.0 * x[i]
+>>> k = Kernel(double)
+>>> import numpy as np
+>>> out = np.zeros(3)
+>>> k(3, np.arange(3.0), out)
+>>> out.tolist()
+[0.0, 2.0, 4.0]
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any
+
+#: entries from which an ensemble's tick takes the compiled kernel (below it the Python
+#: loop is as fast: numba's call costs about 1 us, the loop about 1.2 us an entry)
+THRESHOLD = 8
+
+_numba: Any = None
+_why = ""
+
+
+def _load() -> Any:
+    """numba's module, or None (with the reason in :func:`status`)."""
+    global _numba, _why
+    if _numba is None and not _why:
+        if os.environ.get("FM_SANDBOX_JIT", "auto") == "python":
+            _why = "FM_SANDBOX_JIT=python"
+        else:
+            try:
+                import numba
+            except ImportError:
+                _why = "numba not installed (pip install 'fm-sandbox[fast]')"
+            else:
+                _numba = numba
+    return _numba
+
+
+def status() -> str:
+    """``numba X.Y`` when ensembles' ticks compile, else why not (one line)."""
+    nb = _load()
+    return f"numba {nb.__version__}" if nb is not None else _why
+
+
+class Kernel:
+    """A tick kernel: ``kernel(n, *args)`` runs the Python source for ``n < THRESHOLD``
+    entries, numba's compilation of it from there on (when numba is there).
+
+    Parameters
+    ----------
+    fn : callable
+        The kernel's Python source: loops over arrays, scalar arithmetic, results written
+        into output arrays given as arguments (no return value, no Python objects).
+    """
+
+    def __init__(self, fn: Callable[..., None]):
+        self.py = fn
+        self._compiled: Callable[..., None] | None = None
+        self.__doc__ = fn.__doc__
+        self.__name__ = fn.__name__
+
+    def compiled(self) -> Callable[..., None] | None:
+        """The numba-compiled kernel (compiled on first use, cached on disk), or None."""
+        if self._compiled is None:
+            nb = _load()
+            if nb is None:
+                return None
+            self._compiled = nb.njit(cache=True, fastmath=False, error_model="numpy")(self.py)
+        return self._compiled
+
+    def __call__(self, n: int, *args: Any) -> None:
+        if n >= THRESHOLD:
+            c = self.compiled()
+            if c is not None:
+                c(*args)
+                return
+        self.py(*args)
+
+
+def path(n: int) -> str:
+    """The tick path an ensemble of ``n`` members takes: ``numba`` or ``python``."""
+    return "numba" if n >= THRESHOLD and _load() is not None else "python"
+
+
+def entries(v: Any, n: int, dtype: type = float) -> Any:
+    """``v`` (a number, a (1,) or an (n,) array) as an (n,) array for a kernel: as it is when
+    it already is one, else filled (``np.broadcast_to`` costs 15 us a call; this 1 us)."""
+    import numpy as np
+
+    if type(v) is np.ndarray and v.shape == (n,) and v.dtype == dtype:
+        return v
+    a: Any = np.asarray(v, dtype)
+    if a.ndim == 0 or a.size == 1:
+        return np.full(n, a.reshape(()), dtype)
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)))
