@@ -81,6 +81,27 @@ def check_supported(name: str) -> None:
         )
 
 
+def batching_note(module: Any, params: Params) -> str:
+    """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
+    line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
+    and :func:`lockstep_refusal`'s (the caller prints it: never silently slower)."""
+    if module.NAME not in SUPPORTED:
+        why = REFUSED.get(module.NAME, "not a one-marble closed loop without task logic")
+        return f"{module.NAME} runs member by member ({why})"
+    sc = module.build(params)
+    parts = []
+    if type(sc.controller) is not PIFeedForward:
+        parts.append(f"the controller (control.kind {params.control.kind!r}, observer "
+                     f"{params.observer.kind!r})")
+    m = sc.actuation_map
+    if type(m) is not Setup1Map or (m.model == "vector" and m.vector_force is not None):
+        parts.append(f"the actuation map ({type(m).__name__}, control.map {m.model!r})")
+    if not parts:
+        return ""
+    return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
+            "(the physics is batched)")
+
+
 @dataclass
 class MemberResult:
     """One member's outcome: its metrics (as ``metrics.json``) or the error that ended it."""

@@ -5,8 +5,10 @@
 (:mod:`sandbox.ensemble`) and maps :func:`execute_ensemble` over the groups instead, so an
 ensemble is one task of the pool or of Dask. Each run's row is the one ``execute_run`` would
 give (the same ``results.csv``; ``wall_s`` is the ensemble's wall time per member). A scenario
-the ensemble does not run is refused before any run starts; a group whose members cannot
-share an ensemble (different ``camera.fps`` or duration) falls back to single runs.
+the ensemble cannot run (task logic, two marbles: :data:`sandbox.ensemble.REFUSED`) runs
+member by member, and what is not batched is said in one line on stderr
+(:func:`sandbox.ensemble.batching_note`); a group whose members cannot share an ensemble
+(different ``camera.fps`` or duration) falls back to single runs.
 
 With per-run folders, each member's folder gets ``params.json``, ``log.csv`` and
 ``metrics.json``, the bytes its run alone writes (but for ``wall_s`` and
@@ -16,6 +18,7 @@ With per-run folders, each member's folder gets ``params.json``, ``log.csv`` and
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -115,17 +118,25 @@ class EnsembleExecutor:
             yield from self.inner.map_unordered(fn, items)
             return
         tasks = list(items)
-        from sandbox.ensemble import check_supported
+        from sandbox.ensemble import SUPPORTED
 
-        for name in sorted({t.scenario for t in tasks}):
-            check_supported(name)  # refused before any run starts
-        # one group per scenario (robust runs several side by side), N members each
+        # one group per scenario (robust runs several side by side), N members each; a
+        # scenario the ensemble cannot run goes member by member, and says so (one line)
         groups: list[list[Any]] = []
         by: dict[str, list[Any]] = {}
+        single: list[Any] = []
         for t in tasks:
-            by.setdefault(t.scenario, []).append(t)
+            (by.setdefault(t.scenario, []) if t.scenario in SUPPORTED else single).append(t)
+        for name in sorted({t.scenario for t in tasks}):
+            note = _note(next(t for t in tasks if t.scenario == name))
+            if note:
+                print(f"--ensemble: {note}", file=sys.stderr)
         for ts in by.values():
             groups += [ts[i : i + self.size] for i in range(0, len(ts), self.size)]
+        if single:
+            yield from self.inner.map_unordered(execute_run, single)
+        if not groups:
+            return
         from sandbox.sweep.executors import DaskExecutor
 
         if isinstance(self.inner, DaskExecutor):  # one ensemble, one Dask task
@@ -144,6 +155,19 @@ class EnsembleExecutor:
 
     def __exit__(self, *exc) -> None:
         self.inner.__exit__(*exc)
+
+
+def _note(task: Any) -> str:
+    """:func:`sandbox.ensemble.batching_note` for a task's scenario and parameters."""
+    from sandbox.ensemble import batching_note
+    from sandbox.sweep.sweep import _params_for, one_line
+    from sandbox.tasks import get
+
+    try:
+        module = get(task.scenario)
+        return batching_note(module, _params_for(module, task)[0])
+    except Exception as e:  # noqa: BLE001 - the runs themselves report a bad task
+        return f"{task.scenario}: cannot tell what is batched ({one_line(e)})"
 
 
 def wrap(executor: Any, size: int | None) -> Any:

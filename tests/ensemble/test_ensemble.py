@@ -195,10 +195,31 @@ def test_dask_ensembles_give_the_local_pools_results_csv(tmp_path):
     assert len({r["mae_mm"] for r in a}) == 6  # the plants differ
 
 
-def test_sweep_ensemble_refuses_carry_before_running(tmp_path, capsys):
+def test_sweep_ensemble_of_carry_runs_member_by_member_and_says_so(tmp_path, capsys):
+    """Issue 25: a scenario the ensemble cannot batch is not refused: its runs go one by one,
+    with one line saying so, and give the rows they give without --ensemble."""
     from sandbox.cli import main
 
-    rc = main(["sweep", "carry", "--seeds", "2", "--ensemble", "2", "--out", str(tmp_path / "c")])
-    assert rc == 2
-    err = capsys.readouterr().err
-    assert "ensembles run setup1" in err and len(err.strip().splitlines()) == 1
+    common = ["sweep", "carry", "--seeds", "2", "--duration", "0.5", "--workers", "1",
+              "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    assert main([*common, "--out", str(tmp_path / "b"), "--ensemble", "2"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("--ensemble")]
+    assert len(err) == 1 and "carry runs member by member (task logic" in err[0]
+    a = list(csv.DictReader((tmp_path / "a" / "results.csv").read_text().splitlines()))
+    b = list(csv.DictReader((tmp_path / "b" / "results.csv").read_text().splitlines()))
+    assert len(a) == len(b) == 2
+    bb = {r["run_id"]: r for r in b}
+    for r in a:
+        assert {c for c in r if r[c] != bb[r["run_id"]][c]} <= MACHINE
+
+
+def test_what_an_ensemble_does_member_by_member_is_said():
+    from sandbox.ensemble import batching_note
+
+    assert batching_note(get("setup1"), get("setup1").default_params()) == ""
+    m2 = get("setup2")
+    assert "the actuation map (Setup2Map" in batching_note(m2, m2.default_params())
+    p = override(get("setup1").default_params(), {"control.kind": "pid"})
+    assert "the controller (control.kind 'pid'" in batching_note(get("setup1"), p)
