@@ -1,42 +1,48 @@
-"""Ensembles (issue 15): N runs of one scenario in lockstep in one process.
+"""Ensembles (issues 15, 25): N runs of one scenario in lockstep in one process.
 
 Each member is a world of its own (the same geometry; its own plant parameters, seed and
 reference) with its own controller parameters. One tick of the ensemble is one tick of every
-member, as :func:`sandbox.control.loop.run_loop` would do it for that member alone.
+member, as :func:`sandbox.control.loop.run_loop` would do it for that member alone, and with
+the same objects (issue 25: no hand-written twin of a controller, map or camera here):
 
-The lean loop (Setup 1's closed loop: ``setup1``, and any one-marble PIFeedForward +
-Setup1Map run on the plain camera model) runs wholly in C, ``fm_lockstep_run`` in
-``sandbox/world/lockstep.c`` (:class:`_Lockstep`): physics, the camera's frame and noise
-(drawn beforehand from each member's generator, as its frames would draw it), controller, map
-and actuator command, for every member, a chunk of ticks per call. Python computes only the
-achieved force of a saturated tick (through libm on floats, `actuation._pow`, as the map does)
-and the bookkeeping at the end. A captured member is recorded and goes on in C; a member that
-fails (at a magnet) ends there without holding the others. The same loop runs single
-``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
-(``logs=True``, :meth:`Ensemble.member_log`).
+* the members' controllers stacked into one :class:`~sandbox.control.controller.
+  PIFeedForward` (:meth:`~sandbox.control.controller.PIFeedForward.stack`: per-entry gains,
+  model, flags and clamp; an ``active`` mask for members without a frame), their maps into
+  one :class:`~sandbox.magnetics.actuation.Setup1Map` (:meth:`~sandbox.magnetics.actuation.
+  Setup1Map.stack`, :meth:`~sandbox.magnetics.actuation.Setup1Map.command_many`), the
+  camera's measurement :func:`sandbox.world.camera.measured_m`: tick kernels that loop over
+  entries, the Python source for a run alone and numba's compilation of it for an ensemble
+  (:mod:`sandbox.jit`);
+* other controller kinds and maps are each member's own object, called member by member
+  (:func:`batching_note` says so in one line).
+
+The lean loop (:class:`_Lockstep`; Setup 1's closed loop: ``setup1``, ``mixing-a/b`` and any
+one-marble PIFeedForward + Setup1Map run on the plain camera model): the plant's part of a
+tick is one C call for every member (``fm_lockstep_plant`` in ``sandbox/world/lockstep.c``:
+the steps, a capture recorded, the marble's state read into the tick's columns; the camera
+noise is drawn beforehand from each member's generator, as its frames would draw it), then the
+tick's objects above on ``(N,)`` arrays, then the set-points back in one call. A captured
+member is recorded and goes on; a member that fails (at a magnet) ends there without holding
+the others. The same loop runs single ``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`)
+and writes members' ``log.csv`` (``logs=True``, :meth:`Ensemble.member_log`).
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
-
-* physics: the members' steps up to the tick go to the compiled kernel in **one call**
-  (``fm_run_many`` in ``sandbox/world/kernel.c``: a loop over the members' world structs);
-  a member whose next step needs Python (its first step, a capture, no compiler) takes that
-  step through its own :meth:`World.step`;
-* control: the PI + feed-forward controller and Setup 1's actuation map run on ``(N,)``
-  arrays (:class:`VectorPI`, :func:`_setup1_command`); other maps are called member by
-  member (the same objects a single run uses);
-* the camera frames, the trajectories and the actuators stay per member (each member draws
-  its camera noise from its own generator, in the order a single run does).
+the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); a
+member whose next step needs Python (its first step, a capture, no compiled kernel) takes that
+step through its own :meth:`World.step`; the camera frames, the trajectories and the
+actuators stay per member.
 
 Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
 (``tests/ensemble/test_ensemble.py`` checks a sample of members against single runs on
-run_loop's path, and member logs byte for byte); ``wall_s``
-and ``realtime_factor`` are the ensemble's wall time shared out over its members.
+run_loop's path, and member logs byte for byte); ``wall_s`` and ``realtime_factor`` are the
+ensemble's wall time shared out over its members, ``kernel`` is the path taken (``lean`` on
+the lean loop).
 
-Supported: scenarios without task logic (no supervisor, no early stop, no task metrics) and
-one marble: ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b``. The others are
-refused with a one-line reason (:data:`REFUSED`): ``carry``, ``extract`` and ``identify`` run
-task logic in Python on every tick; ``two-marbles`` steps in Python (its capillary bonds; the
-kernel batches one-marble worlds only), so a lockstep ensemble would gain nothing.
+Batched: scenarios without task logic (no supervisor, no early stop, no task metrics) and one
+marble: ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b``. The others
+(:data:`REFUSED`: ``carry``, ``extract`` and ``identify`` run task logic in Python on every
+tick; ``two-marbles`` steps in Python) are not batched: ``--ensemble`` runs them member by
+member and says so (:mod:`sandbox.sweep.ensemble`); :class:`Ensemble` itself refuses them.
 """
 
 from __future__ import annotations
@@ -698,7 +704,7 @@ class _Clock:
 
 
 def lockstep_refusal(ens: Ensemble) -> str:
-    """Why ``ens`` cannot run on the lean loop (``sandbox/world/lockstep.c``), or ``""``.
+    """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
     The lean loop is Setup 1's closed loop (PIFeedForward, Setup1Map on its on-axis model) on
     one marble whose world steps wholly in C (no Python forces or actuator errors, no
@@ -740,11 +746,13 @@ def lockstep_refusal(ens: Ensemble) -> str:
 
 
 class _Lockstep:
-    """An ensemble on ``fm_lockstep_run``: the whole closed loop in C, ticks in chunks.
+    """An ensemble on the lean loop: each tick, the plant of every member in one C call
+    (``fm_lockstep_plant``), the tick's objects on ``(N,)`` arrays (:meth:`_tick`), the
+    set-points back in one call (``fm_lockstep_command``).
 
-    Python is left the set-up (references, camera noise drawn from each member's generator
-    as its frames would draw it), the achieved force of a saturated tick (the map's own
-    code), and the bookkeeping at the end (the worlds' clocks, camera buffers, events).
+    Set up once: the references, the camera noise drawn from each member's generator as its
+    frames would draw it; at the end, the bookkeeping (the worlds' clocks, camera buffers,
+    events).
     """
 
     def __init__(self, ens: Ensemble, plan: list[int], logs: bool):

@@ -1,9 +1,10 @@
-"""A single run on the ensemble's lean loop (issue 15): ``sandbox run setup1`` in C.
+"""A single run on the ensemble's lean loop (issues 15, 25): ``sandbox run setup1``.
 
 :func:`run_lean` is :func:`sandbox.tasks.runner.run_scenario` for a run the lean loop of
 :mod:`sandbox.ensemble` takes (a simulated Setup 1 closed loop: see
-:func:`sandbox.ensemble.lockstep_refusal`), as an ensemble of one: the whole loop runs in C a
-chunk of ticks at a time, and Python writes the chunk's rows. The outputs are those of
+:func:`sandbox.ensemble.lockstep_refusal`), as an ensemble of one: the plant steps in C, the
+tick is the same controller, map and camera objects as run_loop's (their Python kernels, N =
+1), a chunk of ticks at a time, and Python writes the chunk's rows. The outputs are those of
 :func:`~sandbox.control.loop.run_loop`'s path byte for byte (``log.csv``, ``params.json``,
 the screenshots, the plots; ``metrics.json`` bar ``wall_s`` and ``realtime_factor``):
 ``tests/tasks/test_lean.py`` compares them. The log is written as it goes: each chunk's rows
