@@ -133,6 +133,11 @@ class EnsembleExecutor:
                 print(f"--ensemble: {note}", file=sys.stderr)
         for ts in by.values():
             groups += [ts[i : i + self.size] for i in range(0, len(ts), self.size)]
+        from sandbox import jit
+
+        if groups and self.size >= jit.THRESHOLD and jit.path(self.size) == "python":
+            print(f"--ensemble: the ticks run as Python, not compiled ({jit.status()})",
+                  file=sys.stderr)
         if single:
             yield from self.inner.map_unordered(execute_run, single)
         if not groups:
