@@ -41,9 +41,8 @@ class StateFeedback:
         Clamp on the integral's force contribution, N.
 
     The per-tick arithmetic is on Python floats, one entry per marble (for one or two
-    marbles numpy's per-call overhead would dominate the tick): each law's ``law1`` does the
-    IEEE operations of its array form ``law`` (the reference, parity-tested bit for bit in
-    ``tests/control/test_fast_paths.py``) in the same order.
+    marbles numpy's per-call overhead would dominate the tick): each law is one ``law1``
+    (its closed form is checked bit for bit in ``tests/control/test_fast_paths.py``).
     """
 
     uses_integral = True
@@ -105,12 +104,9 @@ class StateFeedback:
             return None
         return self.integral_limit_n / abs(ki)
 
-    def law(self, t_s: float, e: np.ndarray, de: np.ndarray) -> np.ndarray:
-        """Feedback force (N) from the error, its rate and ``self.integral`` (arrays)."""
-        raise NotImplementedError
-
     def law1(self, e: float, de: float, integral: float) -> float:
-        """:meth:`law` for one marble, on floats (the same operations)."""
+        """Feedback force (N) of one marble from its error (m), error rate (m/s) and integral
+        (m s), on floats."""
         raise NotImplementedError
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
@@ -166,9 +162,6 @@ class PID(StateFeedback):
         super().__init__(observer, mass_kg, drag, **kw)
         self.ki_eff = np.array([self.ki])
 
-    def law(self, t_s, e, de):
-        return self.kp * e + self.ki * self.integral + self.kd * de
-
     def law1(self, e, de, integral):
         return self.kp * e + self.ki * integral + self.kd * de
 
@@ -208,9 +201,6 @@ class LQI(StateFeedback):
         super().__init__(observer, mass_kg, drag, **kw)
         self.ki_eff = np.array([-self.k_int])
 
-    def law(self, t_s, e, de):
-        return -(self.k_int * self.integral + self.k_pos * e + self.k_vel * de)
-
     def law1(self, e, de, integral):
         return -(self.k_int * integral + self.k_pos * e + self.k_vel * de)
 
@@ -225,10 +215,6 @@ class SlidingMode(StateFeedback):
     ):
         self.lam, self.gain, self.phi = float(lam), float(gain_n), float(boundary_m_s)
         super().__init__(observer, mass_kg, drag, **kw)
-
-    def law(self, t_s, e, de):
-        s = de + self.lam * e
-        return (self.c - self.m * self.lam) * de - self.gain * np.clip(s / self.phi, -1.0, 1.0)
 
     def law1(self, e, de, integral):
         s = de + self.lam * e

@@ -94,7 +94,7 @@ def _est(x, v, d):
 
 
 @pytest.mark.parametrize("kind", ["pid", "lqi", "smc"])
-def test_state_feedback_float_laws_are_the_array_laws_bit_for_bit(kind):
+def test_state_feedback_laws_are_their_closed_forms_bit_for_bit(kind):
     m, c = 2.0e-5, 1.1e-4
     rng = np.random.default_rng(7)
     for _ in range(300):
@@ -113,7 +113,15 @@ def test_state_feedback_float_laws_are_the_array_laws_bit_for_bit(kind):
         ctl.saturation(f0, f0 * 0.5, True)  # anti-windup active on the next step
         f = ctl.update(0.5, x, xd, vd, ad)
         e, de = x - xd, v - vd
-        want = ctl.law(0.5, e, de) + c * vd + m * ad - d
+        # each law's closed form (statefb's docstrings), on arrays
+        if kind == "pid":
+            fb = ctl.kp * e + ctl.ki * ctl.integral + ctl.kd * de
+        elif kind == "lqi":
+            fb = -(ctl.k_int * ctl.integral + ctl.k_pos * e + ctl.k_vel * de)
+        else:
+            s = de + ctl.lam * e
+            fb = (ctl.c - ctl.m * ctl.lam) * de - ctl.gain * np.clip(s / ctl.phi, -1.0, 1.0)
+        want = fb + c * vd + m * ad - d
         assert _bits(f) == _bits(want)
 
 
