@@ -52,6 +52,9 @@ def _load() -> Any:
         if os.environ.get("FM_SANDBOX_JIT", "auto") == "python":
             _why = "FM_SANDBOX_JIT=python"
         else:
+            # Intel's SVML (when icc_rt is installed) would vectorise math.pow with its own
+            # last bits: off, so the compiled loops call libm's pow as the Python source does
+            os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
             try:
                 import numba
             except ImportError:
@@ -105,6 +108,16 @@ class Kernel:
 def path(n: int) -> str:
     """The tick path an ensemble of ``n`` members takes: ``numba`` or ``python``."""
     return "numba" if n >= THRESHOLD and _load() is not None else "python"
+
+
+def as_vector(a: Any) -> Any:
+    """``a`` (a number or array_like) as a 1-D float64 array: ``np.atleast_1d(np.asarray(a,
+    float))``, without its cost when ``a`` already is one (the kernels' and maps' inputs)."""
+    import numpy as np
+
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
+        return a
+    return np.atleast_1d(np.asarray(a, float))
 
 
 def entries(v: Any, n: int, dtype: type = float) -> Any:

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sandbox.errors import ConfigError, ParameterError, check_finite
-from sandbox.jit import Kernel, entries
+from sandbox.jit import Kernel, as_vector, entries
 
 if TYPE_CHECKING:
     from sandbox.magnetics.commands import ActuationResult
@@ -94,11 +94,7 @@ class Controller(Protocol):
         ...
 
 
-def _vec(a) -> np.ndarray:
-    """``np.atleast_1d(np.asarray(a, float))`` without its overhead for a float vector."""
-    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
-        return a
-    return np.atleast_1d(np.asarray(a, float))
+_vec = as_vector  # the one float-vector helper (sandbox.jit)
 
 
 class PIFeedForward:

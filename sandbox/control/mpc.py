@@ -45,12 +45,12 @@ from sandbox import detlinalg as dl
 from sandbox.control.controller import ForceRequest
 from sandbox.control.observer import Estimate, Observer, discrete_model, observer_from_params
 from sandbox.errors import ParameterError
+from sandbox.jit import as_vector
 
 MAX_HORIZON = {1: 60, 2: 25}  # ticks, by number of marbles
 
 
-def _vec(a) -> np.ndarray:
-    return np.atleast_1d(np.asarray(a, float))
+_vec = as_vector  # the one float-vector helper (sandbox.jit)
 
 
 class MPC:

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.jit import Kernel, entries
+from sandbox.jit import Kernel, as_vector, entries
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.physics import MU0
 
@@ -49,11 +49,7 @@ def _prefactor(chi_eff: float, volume_m3: float, moment_a_m2: float) -> float:
     return 3.0 * chi_eff * volume_m3 * moment_a_m2 / (4.0 * math.pi)
 
 
-def _as1(a) -> np.ndarray:
-    """``a`` as a float vector (a float64 vector as it is: the maps' inputs usually are)."""
-    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
-        return a
-    return np.atleast_1d(np.asarray(a, float))
+_as1 = as_vector  # the one float-vector helper (sandbox.jit)
 
 
 def _pow(a, n: int) -> np.ndarray:

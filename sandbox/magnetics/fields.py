@@ -6,8 +6,8 @@ divergence-free fields here ``J`` is symmetric and traceless.
 
 The point-dipole formulas are the paper's Eq 6 (field) and Eq 4 (gradient), written for a
 general moment vector. At the dipole's own position the field is singular: contributions from
-points closer than ``R_MIN_M`` are set to zero on purpose (as magpylib does), and callers that
-must not silently accept this (the force on a marble) check for it and raise.
+points closer than ``DIPOLE_R_MIN_M`` are set to zero on purpose (as magpylib does), and
+callers that must not silently accept this (the force on a marble) check for it and raise.
 """
 
 from __future__ import annotations
@@ -16,7 +16,9 @@ import numpy as np
 
 from sandbox.physics import MU0
 
-R_MIN_M = 1e-9  # distance below which a dipole contributes nothing (singular point)
+# distance below which a dipole contributes nothing (its singular point); not the maps'
+# actuation.R_MIN_M (1e-4 m), below which they call the geometry singular
+DIPOLE_R_MIN_M = 1e-9
 
 
 def dipole_field_and_gradient(
@@ -52,7 +54,7 @@ def dipole_field_and_gradient(
     d = points_m[:, None, :] - np.asarray(positions_m, float)[None, :, :]  # (n, k, 3)
     r = np.sqrt(np.einsum("nkc,nkc->nk", d, d))
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_r = np.where(r > R_MIN_M, 1.0 / r, 0.0)
+        inv_r = np.where(r > DIPOLE_R_MIN_M, 1.0 / r, 0.0)
     u = d * inv_r[..., None]
     m = np.asarray(moments_a_m2, float)[None, :, :]
     mu = np.einsum("nkc,nkc->nk", u, np.broadcast_to(m, u.shape))
