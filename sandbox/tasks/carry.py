@@ -158,34 +158,64 @@ def make_world(params: Params):
     return world
 
 
-class CarrySupervisor:
-    """Switches from tracking to the dispense command; stops once the release has settled.
+class Dispense:
+    """The dispense, one definition for the carry scenario and a protocol's ``dispense`` step.
 
-    The release is the first detach event at or after the dispense (on a plant without
-    events, the rig: the first tick the measured surface gap exceeds ``dispensed_gap_m``).
-    The run stops ``settle_s`` after it (``"dispensed"``), or at once if the pair attaches
-    again (``"reattached"``); with ``settle_s = 0`` it stops at the gap (format 1).
+    From ``t_start_s`` on, the magnets turn to ``angles_deg`` (default: the left one to 180 deg,
+    attracting, the right one to 0 deg), which pulls the FM (measurement index ``fm``) away
+    from the liquid marble (index ``lm``, on the FM's ``side``: +1 right, -1 left). The release
+    is the first detach event of the pair at or after ``t_start_s`` (on a plant without events,
+    the rig: the first tick the measured surface gap exceeds ``gap_m``). :meth:`stop` says
+    ``"dispensed"`` ``settle_s`` after it, ``"reattached"`` at once if the pair attaches again;
+    with ``settle_s = 0`` it says ``"dispensed"`` at the gap (format 1).
+
+    Parameters
+    ----------
+    t_start_s : float
+        When the dispense command starts, s.
+    current_a : float
+        The coil's fixed current, A.
+    gap_m, settle_s : float
+        Released surface gap (m) and the settle time after the release (s).
+    radii_m : float
+        The two marbles' radii added, m.
+    fm, lm : int
+        Measurement indices of the FM and the liquid marble.
+    side : float
+        +1 when the liquid marble is to the FM's right, -1 to its left.
+    angles_deg : tuple of float
+        The magnet angles of the dispense command, deg.
     """
 
-    def __init__(self, params: Params):
-        self.t_dispense = dispense_time_s(params)
-        self.current_a = params.coil.fixed_current_a
-        self.gap_m = params.task.dispensed_gap_m
-        self.settle_s = params.task.settle_s
-        self.radii_m = _radii_m(params)
+    def __init__(self, t_start_s: float, current_a: float, gap_m: float, settle_s: float,
+                 radii_m: float, fm: int = 0, lm: int = 1, side: float = 1.0,
+                 angles_deg: tuple[float, float] = (180.0, 0.0)):
+        self.t_dispense = t_start_s
+        self.current_a = current_a
+        self.gap_m = gap_m
+        self.settle_s = settle_s
+        self.radii_m = radii_m
+        self.fm, self.lm, self.side = fm, lm, side
+        self.angles_deg = angles_deg
+        self.pair = (min(fm, lm), max(fm, lm))
         self.t_release: float | None = None
 
-    def __call__(self, tick: Tick) -> ActuationResult | None:
-        if tick.t_s < self.t_dispense - 1e-9:
-            return None
-        cmd = ActuatorCommand(self.current_a, (180.0, 0.0))
+    def command(self) -> ActuationResult:
+        """The dispense command (both magnets turned, the fixed current)."""
+        cmd = ActuatorCommand(self.current_a, self.angles_deg)
         return ActuationResult(cmd, False, np.full(1, np.nan), "dispense")
 
     def _apart(self, tick: Tick) -> bool:
         x = tick.measurement.x_m
+        i, j = self.fm, self.lm
         return bool(
-            len(x) > 1 and np.all(np.isfinite(x[:2])) and x[1] - x[0] - self.radii_m > self.gap_m
+            len(x) > max(i, j) and math.isfinite(x[i]) and math.isfinite(x[j])
+            and (x[j] - x[i]) * self.side - self.radii_m > self.gap_m
         )
+
+    def _ours(self, e) -> bool:
+        ids = (e.data or {}).get("ids")
+        return ids is None or tuple(ids) == self.pair
 
     def stop(self, tick: Tick) -> str:
         if tick.t_s < self.t_dispense:
@@ -194,14 +224,42 @@ class CarrySupervisor:
             return "dispensed" if self._apart(tick) else ""
         for e in tick.events:
             if e.kind == "detach" and self.t_release is None and e.t_s >= self.t_dispense:
-                self.t_release = e.t_s
-            elif e.kind == "attach" and self.t_release is not None:
+                if self._ours(e):
+                    self.t_release = e.t_s
+            elif e.kind == "attach" and self.t_release is not None and self._ours(e):
                 return "reattached"
         if self.t_release is None and not tick.events and self._apart(tick):
             self.t_release = tick.t_s  # no detach event (the rig): the gap says it
         if self.t_release is not None and tick.t_s >= self.t_release + self.settle_s - 1e-9:
             return "dispensed"
         return ""
+
+
+class CarrySupervisor:
+    """Switches from tracking to the dispense command; stops once the release has settled.
+
+    The dispense is :class:`Dispense` (marbles 0 and 1) from :func:`dispense_time_s` on.
+    """
+
+    def __init__(self, params: Params):
+        t = params.task
+        self.dispense = Dispense(dispense_time_s(params), params.coil.fixed_current_a,
+                                 t.dispensed_gap_m, t.settle_s, _radii_m(params))
+        self.t_dispense = self.dispense.t_dispense
+        self.radii_m = self.dispense.radii_m
+
+    @property
+    def t_release(self) -> float | None:
+        """When the pair parted (s), or None."""
+        return self.dispense.t_release
+
+    def __call__(self, tick: Tick) -> ActuationResult | None:
+        if tick.t_s < self.t_dispense - 1e-9:
+            return None
+        return self.dispense.command()
+
+    def stop(self, tick: Tick) -> str:
+        return self.dispense.stop(tick)
 
 
 @dataclass(frozen=True)

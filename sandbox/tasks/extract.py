@@ -74,9 +74,14 @@ def make_world(params: Params):
 
 
 class ExtractSupervisor:
-    """Approach under control, then press with the largest force towards the needle."""
+    """Approach under control, then press with the largest force towards the needle.
 
-    def __init__(self, params: Params):
+    One definition for the extract scenario and a protocol's ``extract`` step: ``index`` is
+    the FM's place in the measurement (0 in the scenario).
+    """
+
+    def __init__(self, params: Params, index: int = 0):
+        self.index = index
         self.tip = params.needle.tip_x_m
         self.r = params.marble.radius_m
         self.tol = params.task.contact_tol_m
@@ -95,8 +100,9 @@ class ExtractSupervisor:
             if e.kind == "needle_full" and self.full_at is None:
                 self.full_at = e.t_s
         x = tick.measurement.x_m
-        if self.contact_at is None and len(x) and np.isfinite(x[0]):
-            if x[0] + self.r >= self.tip - self.tol:
+        i = self.index
+        if self.contact_at is None and len(x) > i and np.isfinite(x[i]):
+            if x[i] + self.r >= self.tip - self.tol:
                 self.contact_at = tick.t_s
         if self.contact_at is None:
             return None
