@@ -335,6 +335,9 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
 
     add_fit_parser(sub)
+    from sandbox.protocol.cli import add_protocol_parser  # issue 28: protocols
+
+    add_protocol_parser(sub)
     return ap
 
 

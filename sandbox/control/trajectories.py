@@ -97,6 +97,41 @@ class Ramp:
 
 
 @dataclass(frozen=True)
+class Smooth:
+    """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s`` with a half-cosine speed profile (no
+    jump in speed at either end: peak speed ``pi/2`` times the mean), held outside.
+
+    Examples
+    --------
+    >>> x, v, a = Smooth(0.0, 0.01, 0.0, 10.0)(5.0)
+    >>> round(x, 12), round(v * 1e3, 6)
+    (0.005, 1.570796)
+    """
+
+    x0_m: float
+    x1_m: float
+    t0_s: float
+    t1_s: float
+
+    def __post_init__(self) -> None:
+        if not self.t1_s > self.t0_s:
+            raise ParameterError("t1_s", self.t1_s, "s", f"> t0_s = {self.t0_s:g}")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        if t_s <= self.t0_s:
+            return (self.x0_m, 0.0, 0.0)
+        if t_s >= self.t1_s:
+            return (self.x1_m, 0.0, 0.0)
+        d, T = self.x1_m - self.x0_m, self.t1_s - self.t0_s
+        ph = math.pi * (t_s - self.t0_s) / T
+        return (
+            self.x0_m + 0.5 * d * (1.0 - math.cos(ph)),
+            0.5 * d * math.pi / T * math.sin(ph),
+            0.5 * d * (math.pi / T) ** 2 * math.cos(ph),
+        )
+
+
+@dataclass(frozen=True)
 class Steps:
     """Piecewise-constant set-points: ``values_m[i]`` from ``times_s[i]`` on.
 

@@ -77,14 +77,15 @@ class ExtractSupervisor:
     """Approach under control, then press with the largest force towards the needle.
 
     One definition for the extract scenario and a protocol's ``extract`` step: ``index`` is
-    the FM's place in the measurement (0 in the scenario).
+    the FM's place in the measurement (0 in the scenario), ``contact_tol_m`` (m) replaces
+    ``task.contact_tol_m``.
     """
 
-    def __init__(self, params: Params, index: int = 0):
+    def __init__(self, params: Params, index: int = 0, contact_tol_m: float | None = None):
         self.index = index
         self.tip = params.needle.tip_x_m
         self.r = params.marble.radius_m
-        self.tol = params.task.contact_tol_m
+        self.tol = params.task.contact_tol_m if contact_tol_m is None else contact_tol_m
         self.current_a = params.coil.fixed_current_a
         self.contact_at: float | None = None
         self.completed_at: float | None = None

@@ -1,0 +1,116 @@
+"""``sandbox protocol check FILE`` and ``sandbox protocol run FILE`` (argument parsing, files)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+
+def add_protocol_parser(sub: Any) -> None:
+    """The ``protocol`` command and its ``check`` and ``run`` subcommands."""
+    from sandbox.argtypes import SEED_MAX, whole
+
+    s = sub.add_parser("protocol", help="multi-marble experiments written as data: check, run "
+                       "(docs/protocols.md)")
+    ps = s.add_subparsers(dest="protocol_command", required=True, metavar="SUBCOMMAND")
+    c = ps.add_parser("check", help="schema and physical check: table, plan.json, timeline.png")
+    c.add_argument("file", help="protocol TOML file")
+    c.add_argument("--out", help="folder for plan.json and timeline.png (default: beside FILE, "
+                   "FILE-check/)")
+    c.add_argument("--preset", help="parameter preset (e.g. rig) before the protocol's [params]")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--no-plots", action="store_true")
+    c.set_defaults(func=_cmd_check)
+    r = ps.add_parser("run", help="run it in simulation; writes the run folder as sandbox run")
+    r.add_argument("file", help="protocol TOML file")
+    r.add_argument("--out", help="output folder, new or empty (default: runs/protocol-<time>/)")
+    r.add_argument("--overwrite", action="store_true", help="clear an existing --out first")
+    r.add_argument("--seed", type=whole(0, SEED_MAX), help="seed of the run's random generator")
+    r.add_argument("--preset", help="parameter preset (e.g. rig)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--no-plots", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=_cmd_run)
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
+    from sandbox.params import parse_set
+    from sandbox.protocol import Protocol
+
+    sets = dict(parse_set(x) for x in args.set)
+    proto = Protocol.load(args.file)
+    if args.preset:
+        proto.doc["preset"] = args.preset
+    parsed = proto.check(sets)
+    return proto, parsed, sets
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from sandbox.checks import output_dir
+    from sandbox.protocol.check import build_plan, plot_timeline, table, write_plan
+    from sandbox.protocol.runtime import protocol_params
+
+    _, parsed, sets = _load(args)
+    params = protocol_params(parsed, sets)
+    out = Path(args.out) if args.out else Path(args.file).with_name(Path(args.file).stem + "-check")
+    output_dir(out, "--out")
+    pl = build_plan(parsed, params)
+    print(table(pl))
+    write_plan(pl, out / "plan.json")
+    wrote = "plan.json"
+    if not args.no_plots:
+        plot_timeline(pl, out / "timeline.png")
+        wrote += ", timeline.png"
+    print(f"wrote {out}/ ({wrote})")
+    return 1 if pl["verdict"] == "fail" else 0
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sandbox.checks import fresh_run_dir, release_run_dir, unique_run_dir
+    from sandbox.errors import ConfigError
+    from sandbox.protocol.runtime import protocol_params, run_protocol
+
+    proto, parsed, sets = _load(args)
+    params = protocol_params(parsed, sets, args.seed)
+    if args.out:
+        out = fresh_run_dir(args.out, args.overwrite)
+    elif args.overwrite:
+        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
+    else:
+        out = unique_run_dir(f"protocol-{parsed.name}")
+    (out / "protocol.toml").write_text(proto.to_toml())
+    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    main = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
+    try:
+        r = run_protocol(parsed, params, out, plots=not args.no_plots, quiet=args.quiet,
+                         source=args.file)
+    except KeyboardInterrupt:
+        print(f"interrupted: partial log and metrics in {out}", file=sys.stderr)
+        return 130
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        release_run_dir(out)
+    m = r.metrics
+    pr = m["protocol"]
+    if not args.quiet:
+        for st in pr["steps"]:
+            t0 = "-" if st["t_start_s"] is None else f"{st['t_start_s']:.2f}"
+            t1 = "-" if st["t_end_s"] is None else f"{st['t_end_s']:.2f}"
+            err = f" MAE {st['mae_mm']:.3f} mm" if "mae_mm" in st else ""
+            why = f": {st['reason']}" if st["reason"] else ""
+            print(f"step {st['step']:<5} {st['kind']:<9} {st['status']:<8} {t0:>8} .. {t1:>8} s"
+                  f"{err}{why}")
+        print(f"protocol {pr['name']}: {pr['status'].upper()} ({pr['n_done']}/{pr['n_steps']} "
+              f"steps), MAE {m['mae_mm']:.3f} mm, {m['sim_s']:.1f} s simulated")
+        print(f"wrote {out}/ (log.csv, metrics.json, params.json, protocol.toml, plots)")
+    return 0 if m.get("status") == "completed" else 1

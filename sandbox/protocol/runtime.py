@@ -1,0 +1,608 @@
+"""Running a protocol: its steps as one supervisor of the ordinary closed loop.
+
+Nothing here steps the plant or computes a command on its own: a protocol becomes a
+:class:`~sandbox.tasks.base.Scenario` (the setup's controller and actuation map, one set-point
+per ferrofluid marble, and :class:`Sequencer` as its supervisor, stop and metrics) run by the
+scenario runner (:func:`sandbox.tasks.runner.run_scenario`, i.e. ``run_loop``), which writes
+the run folder as ``sandbox run`` does. The steps' task logic is the scenarios' own: a
+``dispense`` is :class:`sandbox.tasks.carry.Dispense`, an ``extract`` presses with
+:class:`sandbox.tasks.extract.ExtractSupervisor`.
+
+Per-step events (``step_started``, ``step_done``, ``step_failed`` with its ``reason``,
+``step_skipped``) are added to the tick's events, so they are in ``log.csv``'s ``events``
+column and ``metrics.json``'s ``events`` at the tick they happened; ``metrics.json`` also has
+``protocol``: the status of every step with its times, tracking error and success.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sandbox.control.loop import Tick
+from sandbox.control.trajectories import Constant, Trajectory
+from sandbox.magnetics.commands import ActuationResult
+from sandbox.params import Block, Params, p
+from sandbox.protocol import plan
+from sandbox.protocol.schema import Parsed, Step
+
+#: Measured distance to the tip that counts as contact, m (the extract scenario's default).
+CONTACT_TOL_M = 0.5e-3
+
+
+@dataclass(frozen=True)
+class TaskParams(Block):
+    """``task.*`` of a protocol run."""
+
+    _prefix = "task"
+    duration_s: float = p(
+        3600.0, "s", "longest run (a protocol ends with its last step)",
+        "chosen: the sum of the steps' timeouts, at most this", 0.0, 1e6, True,
+    )
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """A protocol event (a :class:`~sandbox.control.plant.PlantEvent`)."""
+
+    t_s: float
+    kind: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+class Setpoint:
+    """The set-point of one controlled marble: the current step's path (absolute time)."""
+
+    def __init__(self, x0_m: float):
+        self.traj: Trajectory = Constant(x0_m)
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        return self.traj(t_s)
+
+
+def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
+                    seed: int | None = None) -> Params:
+    """The parameter tree a protocol runs with: defaults, preset, the protocol's controller
+    and ``[params]``, its first marbles' volumes, two FMs' gains, ``sets``, ``seed``."""
+    from sandbox.params import override
+    from sandbox.protocol.schema import resolve_params
+
+    extra: dict[str, Any] = {}
+    fms = parsed.ferrofluid
+    if fms[0].volume_m3 is not None:
+        extra["marble.volume_m3"] = fms[0].volume_m3
+    lms = [m for m in parsed.marbles if m.kind == "liquid"]
+    if lms and lms[0].volume_m3 is not None:
+        extra["liquid.volume_m3"] = lms[0].volume_m3
+    if len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
+        from sandbox.tasks import two_marbles
+
+        tm = two_marbles.default_params().control
+        extra.update({"control.kp_per_c": tm.kp_per_c, "control.ki_per_c": tm.ki_per_c})
+    params = resolve_params({**extra, **parsed.params}, parsed.setup, parsed.preset,
+                            parsed.controller, sets)
+    s = seed if seed is not None else parsed.seed
+    if s is not None:
+        params = override(params, {"sim.seed": s})
+    return params
+
+
+def map_setup(parsed: Parsed) -> int | str:
+    """The actuation map's setup: ``"two-marbles"`` for two FMs in Setup 3."""
+    return "two-marbles" if len(parsed.ferrofluid) == 2 else parsed.setup
+
+
+def make_world(parsed: Parsed, params: Params) -> Any:
+    """The simulated plant: the setup's magnets, the marbles in declared order, the needle."""
+    from sandbox.magnetics.model import build_field_model
+    from sandbox.world import World
+
+    rotating = (False,) if parsed.setup == 1 else None
+    world = World(params, field_model=build_field_model(params, parsed.setup),
+                  rotating_magnets=rotating)
+    firsts: dict[str, bool] = {}
+    for m in parsed.marbles:
+        kw = {}
+        if m.volume_m3 is not None and firsts.get(m.kind):
+            kw["volume_m3"] = m.volume_m3  # the first of each kind set the tree's volume
+        firsts[m.kind] = True
+        if m.kind == "ferrofluid":
+            world.add_ferrofluid_marble(m.x_m, **kw)
+        else:
+            world.add_liquid_marble(m.x_m, **kw)
+    if parsed.needles:
+        world.add_needle()
+    return world
+
+
+class _Env:
+    """What the steps share: marble indices, radii, set-points, bonds, the parameters."""
+
+    def __init__(self, parsed: Parsed, params: Params):
+        from sandbox.physics import sphere_radius_m
+
+        self.parsed, self.params = parsed, params
+        self.index = {m.id: i for i, m in enumerate(parsed.marbles)}
+        self.fms = [m.id for m in parsed.ferrofluid]
+        self.slot = {mid: j for j, mid in enumerate(self.fms)}
+        self.controlled = [self.index[m] for m in self.fms]
+        self.radius = {}
+        for m in parsed.marbles:
+            v = m.volume_m3 or (params.marble.volume_m3 if m.kind == "ferrofluid"
+                                else params.liquid.volume_m3)
+            self.radius[m.id] = sphere_radius_m(v)
+        self.setpoints = [Setpoint(parsed.marble(mid).x_m) for mid in self.fms]
+        self.bonds: set[tuple[int, int]] = set()
+
+    def pair(self, a: str, b: str) -> tuple[int, int]:
+        i, j = self.index[a], self.index[b]
+        return (min(i, j), max(i, j))
+
+    def x(self, tick: Tick, mid: str) -> float:
+        xs = tick.measurement.x_m
+        i = self.index[mid]
+        return float(xs[i]) if len(xs) > i else math.nan
+
+    def contact_m(self, fm: str, target: str, x_fm: float, x_target: float) -> float:
+        side = 1.0 if x_target >= x_fm else -1.0
+        return x_target - side * (self.radius[fm] + self.radius[target])
+
+    def needle_target_m(self, fm: str) -> float:
+        return self.params.needle.tip_x_m - self.radius[fm]
+
+
+class _Active:
+    """A single step while it runs."""
+
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
+        self.env, self.step, self.attempt = env, step, attempt
+        self.t0 = tick.t_s
+        self.helper: Any = None
+        a, k = step.args, step.kind
+        mid = step.marble
+        if mid is None:  # hold / wait for every FM
+            self.seg = None
+            for sp in env.setpoints:
+                sp.traj = Constant(sp(self.t0)[0])
+            self.timeout = a.get("duration_s", 0.0) + 1.0 if "event" not in a else 60.0
+            if "duration_s" in a:
+                self.t_end = self.t0 + a["duration_s"]
+            else:
+                self.t_end = math.inf
+        else:
+            sp = env.setpoints[env.slot[mid]]
+            x0 = sp(self.t0)[0]
+            contact = None
+            if k == "fetch":
+                tgt = a["target"]
+                contact = env.contact_m(mid, tgt, x0, env.x(tick, tgt))
+            needle = env.needle_target_m(mid) if k == "extract" else None
+            self.seg = plan.segment(step, x0, self.t0, contact, needle)
+            sp.traj = self.seg.traj
+            self.t_end = self.seg.t_end_s
+            self.timeout = plan.default_timeout_s(step, self.seg, self.t0,
+                                                  a.get("settle_s", plan.SETTLE_S))
+        if step.timeout_s is not None:
+            self.timeout = step.timeout_s
+        self.deadline = self.t0 + self.timeout
+        self.cargo: tuple[int, int] | None = None
+        carries = k in ("carry", "push", "dispense") or (k == "mix" and "cargo" in a)
+        if mid is not None and carries:
+            self.cargo = env.pair(mid, a["cargo"])
+        if k == "dispense" and mid is not None:
+            from sandbox.tasks.carry import Dispense
+
+            i, j = env.index[mid], env.index[a["cargo"]]
+            side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
+            angles = (180.0, 0.0) if side > 0 else (0.0, 180.0)
+            self.helper = Dispense(self.t0, env.params.coil.fixed_current_a,
+                                   a.get("gap_m", plan.GAP_M), a.get("settle_s", plan.SETTLE_S),
+                                   env.radius[mid] + env.radius[a["cargo"]], i, j, side, angles)
+        if k == "extract" and mid is not None:
+            from sandbox.tasks.extract import ExtractSupervisor
+
+            self.helper = ExtractSupervisor(env.params, env.index[mid],
+                                            a.get("contact_tol_m", CONTACT_TOL_M))
+            self.v_needle0 = _needle_volume(tick)
+        self.result: dict[str, Any] = {}
+
+    def update(self, tick: Tick) -> tuple[str, ActuationResult | None]:
+        """``("running" | "done" | "failed:<reason>", command or None)``."""
+        env, step, a, k = self.env, self.step, self.step.args, self.step.kind
+        t = tick.t_s
+        if self.cargo is not None and self.cargo not in env.bonds and k != "dispense":
+            return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
+        if k == "dispense":
+            cmd = self.helper.command()
+            why = self.helper.stop(tick)  # notes the release first (a detach on this tick)
+            if self.cargo not in env.bonds and self.helper.t_release is None:
+                return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
+            if why == "dispensed":
+                self.result["released_at_s"] = self.helper.t_release
+                return "done", cmd
+            if why == "reattached":
+                return "failed:the cargo re-attached after its release", cmd
+            return self._timeout(t, "not released"), cmd
+        if k == "extract":
+            cmd = self.helper(tick)
+            why = self.helper.stop(tick)
+            until = a.get("until", "either")
+            vol = _needle_volume(tick) - self.v_needle0
+            self.result["extracted_m3"] = vol
+            if "volume_m3" in a and vol >= a["volume_m3"]:
+                return "done", cmd
+            if why == "extraction_complete" and until in ("either", "complete"):
+                return "done", cmd
+            if why == "needle_full" and until in ("either", "full"):
+                return "done", cmd
+            if why:
+                return f"failed:{why.replace('_', ' ')} before {until}", cmd
+            return self._timeout(t, "no contact" if self.helper.contact_at is None
+                                 else "extraction not finished"), cmd
+        if k == "fetch":
+            if env.pair(step.marble, a["target"]) in env.bonds:  # type: ignore[arg-type]
+                self.result["attached_at_s"] = t
+                return "done", None
+            return self._timeout(t, f"{a['target']!r} not attached"), None
+        if k == "wait" and "event" in a:
+            if any(e.kind == a["event"] for e in tick.events):
+                return "done", None
+            return self._timeout(t, f"no {a['event']} event"), None
+        if t >= self.t_end - 1e-9:
+            if k in ("move", "carry", "push") and "to_m" in a:
+                err = env.x(tick, step.marble) - a["to_m"]  # type: ignore[arg-type]
+                if not abs(err) <= a.get("tol_m", plan.TOL_M):
+                    return self._timeout(t, f"{step.marble!r} {err * 1e3:+.2f} mm from to_m "
+                                         f"(tol_m {a.get('tol_m', plan.TOL_M) * 1e3:g} mm)"), None
+            return "done", None
+        return self._timeout(t, "not finished"), None
+
+    def _timeout(self, t: float, why: str) -> str:
+        if t >= self.deadline - 1e-9:
+            return f"failed:timeout after {self.timeout:g} s ({why})"
+        return "running"
+
+
+def _needle_volume(tick: Tick) -> float:
+    sim = tick.plant.simulated
+    if sim is None:
+        return math.nan
+    return float(sim.state().get("needle_volume_m3", 0.0))
+
+
+class _Parallel:
+    """A parallel block: its sub-steps at once, done when all are done."""
+
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
+        self.step, self.t0 = step, tick.t_s
+        self.subs = [_Active(env, s, tick, attempt) for s in step.steps]
+        self.state = ["running"] * len(self.subs)
+        self.timeout = step.timeout_s if step.timeout_s is not None else max(
+            s.timeout for s in self.subs)
+        self.deadline = self.t0 + self.timeout
+        self.result: dict[str, Any] = {}
+
+    def update(self, tick: Tick) -> tuple[str, ActuationResult | None]:
+        for i, s in enumerate(self.subs):
+            if self.state[i] == "running":
+                self.state[i], _ = s.update(tick)
+                if self.state[i] != "running":
+                    self.result[s.step.label] = {"status": self.state[i], "t_s": tick.t_s,
+                                                 **s.result}
+        for i, st in enumerate(self.state):
+            if st.startswith("failed:"):
+                return f"failed:step {self.subs[i].step.label}: {st[7:]}", None
+        if all(st == "done" for st in self.state):
+            return "done", None
+        if tick.t_s >= self.deadline - 1e-9:
+            return f"failed:timeout after {self.timeout:g} s", None
+        return "running", None
+
+
+class Sequencer:
+    """The protocol's steps in order: the loop's supervisor, its stop and its metrics.
+
+    Each tick it notes the plant's attach/detach events (which pairs are bonded), lets the
+    running step decide (running, done, failed) and may replace the command (dispense,
+    press); a finished step starts the next on the same tick, from the set-point where the
+    last one left it. ``on_failure``: ``abort`` ends the run (``stopped_by`` ``step_failed``),
+    ``skip`` goes on, ``retry N`` starts the step again up to N times.
+    """
+
+    def __init__(self, parsed: Parsed, params: Params):
+        self.parsed = parsed
+        self.env = _Env(parsed, params)
+        self.i = 0  # index of the current step
+        self.active: _Active | _Parallel | None = None
+        self.attempt = 0
+        self.ended = ""
+        self.records: list[dict[str, Any]] = [
+            {"step": s.label, "kind": s.kind, "name": s.name, "marbles": s.marbles(),
+             "status": "not_run", "reason": "", "attempts": 0, "t_start_s": None,
+             "t_end_s": None}
+            for s in parsed.steps
+        ]
+        self.step_events: list[StepEvent] = []
+
+    @property
+    def trajectories(self) -> list[Setpoint]:
+        return self.env.setpoints
+
+    @property
+    def current(self) -> str:
+        """The label of the step running now ("" when none)."""
+        return self.parsed.steps[self.i].label if self.active is not None else ""
+
+    def _emit(self, tick: Tick, kind: str, **data: Any) -> None:
+        e = StepEvent(tick.t_s, kind, data)
+        tick.events.append(e)  # into the row's events and the run's event list
+        self.step_events.append(e)
+
+    def _start(self, tick: Tick) -> None:
+        step = self.parsed.steps[self.i]
+        cls = _Parallel if step.kind == "parallel" else _Active
+        self.active = cls(self.env, step, tick, self.attempt)
+        rec = self.records[self.i]
+        rec["attempts"] = self.attempt + 1
+        if rec["t_start_s"] is None:
+            rec["t_start_s"] = tick.t_s
+        rec["status"] = "running"
+        self._emit(tick, "step_started", step=step.label, do=step.kind,
+                   attempt=self.attempt + 1)
+
+    def __call__(self, tick: Tick) -> ActuationResult | None:
+        for e in tick.events:
+            ids = (e.data or {}).get("ids")
+            if ids is not None and e.kind == "attach":
+                self.env.bonds.add(tuple(ids))
+            elif ids is not None and e.kind == "detach":
+                self.env.bonds.discard(tuple(ids))
+        if self.ended:
+            return None
+        if self.active is None:
+            self._start(tick)
+        cmd = None
+        for _ in range(len(self.parsed.steps) + 10):  # steps that end on the tick they start
+            assert self.active is not None
+            state, cmd = self.active.update(tick)
+            if state == "running":
+                return cmd
+            if not self._finish(tick, state):
+                return cmd
+            if self.ended:
+                return cmd
+            self._start(tick)
+        return cmd
+
+    def _finish(self, tick: Tick, state: str) -> bool:
+        """Record the end of the current step; True if another step starts now."""
+        step, rec = self.parsed.steps[self.i], self.records[self.i]
+        assert self.active is not None
+        rec["t_end_s"] = tick.t_s
+        rec.update(self.active.result)
+        if state == "done":
+            rec["status"], rec["reason"] = "done", ""
+            self._emit(tick, "step_done", step=step.label, do=step.kind)
+        else:
+            why = state[len("failed:"):]
+            rec["reason"] = why
+            self._emit(tick, "step_failed", step=step.label, do=step.kind, reason=why)
+            if step.on_failure == "retry" and self.attempt < step.retries:
+                self.attempt += 1
+                rec["status"] = "retrying"
+                self._start(tick)
+                return False
+            if step.on_failure == "skip":
+                rec["status"] = "skipped"
+                self._emit(tick, "step_skipped", step=step.label, do=step.kind)
+            else:
+                rec["status"] = "failed"
+                self.active = None
+                self.ended = "step_failed"
+                return False
+        self.active, self.attempt = None, 0
+        self.i += 1
+        if self.i >= len(self.parsed.steps):
+            self.ended = "protocol_done"
+            return False
+        return True
+
+    def stop(self, tick: Tick) -> str:
+        return self.ended
+
+    def metrics(self, rows: list[dict[str, Any]], events: Any, plant: Any) -> dict[str, Any]:
+        """``protocol``: every step's record with its tracking error; the run's status."""
+        t = np.array([r["t_s"] for r in rows]) if rows else np.zeros(0)
+        recs = []
+        for s, rec in zip(self.parsed.steps, self.records, strict=True):
+            r = dict(rec)
+            if r["status"] == "running":
+                r["status"], r["reason"] = "interrupted", "the run stopped in this step"
+                r["t_end_s"] = float(t[-1]) if len(t) else None
+            if r["t_start_s"] is not None and r["t_end_s"] is not None:
+                r["duration_s"] = r["t_end_s"] - r["t_start_s"]
+                r.update(self._tracking(rows, t, s, r["t_start_s"], r["t_end_s"]))
+            else:
+                r["duration_s"] = None
+            r["success"] = r["status"] == "done"
+            recs.append(r)
+        failed = next((r for r in recs if r["status"] == "failed"), None)
+        stopped = next((r for r in recs if r["status"] == "interrupted"), None)
+        status = ("failed" if failed else "interrupted" if stopped
+                  else "completed" if self.ended == "protocol_done" else "incomplete")
+        out: dict[str, Any] = {
+            "protocol": {
+                "name": self.parsed.name,
+                "setup": self.parsed.setup,
+                "status": status,
+                "current_step": stopped["step"] if stopped else None,
+                "steps": recs,
+                "n_done": sum(r["status"] == "done" for r in recs),
+                "n_steps": len(recs),
+            },
+            "step_events": [{"t": e.t_s, "kind": e.kind, **e.data} for e in self.step_events],
+        }
+        att = [e.t_s for e in events if e.kind == "attach"]
+        out["attached_at_s"] = att[0] if att else math.nan
+        ex = [r for r in recs if r["kind"] == "extract" and "extracted_m3" in r]
+        if ex:
+            v0 = self.env.params.marble.volume_m3
+            out["extracted_fraction"] = ex[-1]["extracted_m3"] / v0
+        if failed:
+            out["status"] = "failed"
+            out["error"] = f"step {failed['step']} ({failed['kind']}): {failed['reason']}"
+        elif status == "incomplete":  # the run's duration ended first
+            out["status"] = "failed"
+            out["error"] = "the run's duration (task.duration_s) ended before the last step"
+        return out
+
+    def _tracking(self, rows, t, step: Step, t0: float, t1: float) -> dict[str, Any]:
+        fms = [m for m in step.marbles() if m in self.env.slot]
+        sel = (t >= t0) & (t <= t1)
+        if not fms or not sel.any():
+            return {}
+        errs = []
+        for m in fms:
+            col = f"err{self.env.index[m]}_m"
+            e = np.array([rows[k].get(col, math.nan) for k in np.flatnonzero(sel)], float)
+            errs.append(np.abs(e[np.isfinite(e)]))
+        e = np.concatenate(errs) if errs else np.zeros(0)
+        if not len(e):
+            return {}
+        return {"mae_mm": float(e.mean() * 1e3), "max_error_mm": float(e.max() * 1e3)}
+
+
+def planned_duration_s(parsed: Parsed, params: Params) -> float:
+    """The run's longest duration: the sum of the steps' timeouts (capped at
+    ``task.duration_s``), s."""
+    from sandbox.protocol.check import build_plan
+
+    pl = build_plan(parsed, params)
+    return min(sum(r["timeout_s"] * (1 + r.get("retries", 0)) for r in pl["steps"]) + 1.0,
+               params.task.duration_s)
+
+
+class ProtocolModule:
+    """A protocol seen as a scenario module (``NAME``, ``default_params``, ``make_world``,
+    ``build``), so the scenario runner runs it and writes its run folder."""
+
+    DESCRIPTION = "a protocol (sandbox protocol run)"
+
+    def __init__(self, parsed: Parsed, params: Params, source: str = ""):
+        self.parsed, self.params, self.source = parsed, params, source
+        self.NAME = "protocol"
+        self.sequencer: Sequencer | None = None
+
+    def default_params(self) -> Params:
+        return self.params
+
+    def make_world(self, params: Params) -> Any:
+        return make_world(self.parsed, params)
+
+    def build(self, params: Params) -> Any:
+        from sandbox.control.controller import build_controller
+        from sandbox.magnetics.actuation import build_actuation_map
+        from sandbox.tasks.base import Scenario
+
+        seq = self.sequencer = Sequencer(self.parsed, params)
+        amap = build_actuation_map(params, map_setup(self.parsed))
+        trajs = seq.trajectories
+        n = len(trajs)
+        ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
+        kinds = {s.controller for s in _flat(self.parsed.steps) if s.controller}
+        if kinds:
+            ctl = Switching(params, n, amap, trajs, ctl, seq)
+        return Scenario(
+            controller=ctl,
+            actuation_map=amap,
+            trajectories=trajs,
+            controlled=seq.env.controlled,
+            duration_s=planned_duration_s(self.parsed, params),
+            title=f"Protocol {self.parsed.name}, Setup {self.parsed.setup}",
+            supervisor=seq,
+            stop=seq.stop,
+            metrics=seq.metrics,
+            screenshots_s=(),
+            n_marbles=len(self.parsed.marbles),
+        )
+
+
+def _flat(steps: tuple[Step, ...]) -> list[Step]:
+    return [x for s in steps for x in ((s, *s.steps) if s.kind == "parallel" else (s,))]
+
+
+class Switching:
+    """The run's controller, or a step's own (``controller = "lqr"``) while that step runs;
+    each kind is built once from the run's parameters with ``control.kind`` set."""
+
+    def __init__(self, params: Params, n: int, amap: Any, trajs: Any, base: Any,
+                 seq: Sequencer):
+        self.params, self.n, self.amap, self.trajs = params, n, amap, trajs
+        self.base, self.seq = base, seq
+        self.built: dict[str, Any] = {}
+
+    def _now(self) -> Any:
+        seq = self.seq
+        if seq.active is None:
+            return self.base
+        kind = seq.parsed.steps[seq.i].controller
+        if not kind:
+            return self.base
+        if kind not in self.built:
+            from sandbox.control.controller import build_controller
+            from sandbox.params import override
+
+            p2 = override(self.params, {"control.kind": kind})
+            self.built[kind] = build_controller(p2, self.n, actuation_map=self.amap,
+                                                trajectories=self.trajs)
+        return self.built[kind]
+
+    def reset(self) -> None:
+        self.base.reset()
+        for c in self.built.values():
+            c.reset()
+
+    def update(self, t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2):
+        self._cur = self._now()
+        return self._cur.update(t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2)
+
+    def saturation(self, f_des_n, f_achieved_n, saturated):
+        return getattr(self, "_cur", self.base).saturation(f_des_n, f_achieved_n, saturated)
+
+
+def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: bool = True,
+                 quiet: bool = True, plant: Any = None, source: str = "") -> Any:
+    """Run a checked protocol; returns the runner's :class:`~sandbox.tasks.runner.RunResult`.
+
+    Writes ``out_dir`` as ``sandbox run`` does (``params.json``, ``log.csv``, ``metrics.json``
+    with ``protocol`` and ``step_events``, plots) plus ``protocol.toml`` (the document run)
+    and ``timeline.png`` (planned and run positions). Ctrl-C: the runner writes the metrics
+    (the step it was in) and the log to that tick, then raises KeyboardInterrupt.
+    """
+    from sandbox.tasks.runner import run_scenario
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    module = ProtocolModule(parsed, params, source)
+    try:
+        res = run_scenario(module, params, out, plant=plant, plots=plots, quiet=quiet,
+                           screenshots_s=(), lean=False)
+    finally:
+        if plots:
+            _timeline(parsed, params, out)
+    return res
+
+
+def _timeline(parsed: Parsed, params: Params, out: Path) -> None:
+    """``timeline.png``: the plan with what ran over it (when a log exists)."""
+    from sandbox.protocol.check import build_plan, plot_timeline
+
+    try:
+        pl = build_plan(parsed, params)
+        plot_timeline(pl, out / "timeline.png", log=out / "log.csv")
+    except (OSError, ValueError):  # a plot is not worth losing the run's outcome for
+        pass
