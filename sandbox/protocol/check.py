@@ -349,7 +349,7 @@ class _Planner:
     def extract_s(self, s: Step) -> float:
         nd = self.params.needle
         vol = s.args.get("volume_m3", self.vol[s.marble])  # type: ignore[index]
-        if nd.mode == "rate":
+        if nd.mode == "constant":
             return vol / nd.rate_m3_s
         return plan.EXTRACT_S
 
@@ -401,7 +401,7 @@ class _Planner:
 
         lo_f, hi_f = 1e-3, 1.0
         if ratio(scaled(lo_f)) >= OK_MARGIN:
-            for _ in range(30):
+            for _ in range(14):  # the factor to 0.05 %
                 mid = math.sqrt(lo_f * hi_f)
                 if ratio(scaled(mid)) >= OK_MARGIN:
                     lo_f = mid
