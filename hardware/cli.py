@@ -49,7 +49,9 @@ def add_hw_parser(sub: Any) -> None:
     hsub = hw.add_subparsers(dest="hw_command", required=True, metavar="HWCOMMAND")
 
     s = hsub.add_parser("run", help="run a scenario on the rig (same outputs as `sandbox run`)")
-    s.add_argument("name", help="scenario name (see `sandbox list`)")
+    s.add_argument("name", nargs="?", help="scenario name (see `sandbox list`)")
+    s.add_argument("--protocol", metavar="FILE", help="run this protocol (docs/protocols.md) "
+                   "instead of a scenario; it must pass `sandbox protocol check`")
     s.add_argument("--port", required=True,
                    help="serial port or pyserial URL: /dev/ttyACM0, COM3, socket://HOST:PORT")
     s.add_argument("--camera", required=True,
@@ -109,6 +111,9 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
                    help="probability that a frame is dropped (after ENABLE; 1: no frames)")
     s.add_argument("--speed", type=float, default=1.0, help="world time per real second")
+    s.add_argument("--protocol-file", metavar="FILE", default=None,
+                   help="simulate this protocol's world (its marbles, needle) instead of a "
+                   "scenario's")
     s.add_argument("--protocol", default=None, help=argparse.SUPPRESS)  # tests: any text
     s.set_defaults(func=_cmd_emulate)
 
@@ -417,13 +422,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from sandbox.tasks import get
     from sandbox.tasks.runner import default_out_dir, resolve_params, run_scenario
 
-    module = with_policy(get(args.name), args.policy, args.policy_action, args.policy_obs,
-                         args.policy_pixels)
-    params = resolve_params(module, args.config, args.set, args.seed, args.duration)
+    if args.protocol is not None:  # issue 28: checked (schema and physics) before the port
+        if args.name or args.config or args.duration is not None or args.policy:
+            raise ConfigError("hw run --protocol FILE: no scenario NAME, --config, --duration "
+                              "or --policy with it (the protocol says them)")
+        from sandbox.protocol.runtime import rig_module
+
+        module: Any
+        module, params = rig_module(args.protocol, args.set, args.seed)
+    elif not args.name:
+        raise ConfigError("hw run: give a scenario NAME (see `sandbox list`) or --protocol FILE")
+    else:
+        module = with_policy(get(args.name), args.policy, args.policy_action, args.policy_obs,
+                             args.policy_pixels)
+        params = resolve_params(module, args.config, args.set, args.seed, args.duration)
     scenario = module.build(params)  # never touches the plant
     n_light = args.light_marbles
     if n_light is None:
-        n_light = LIGHT_MARBLES.get(module.NAME, 0)
+        n_light = getattr(module, "N_LIGHT", LIGHT_MARBLES.get(module.NAME, 0))
     if not 0 <= n_light < scenario.n_marbles:
         raise ConfigError(f"--light-marbles {n_light}: allowed 0..{scenario.n_marbles - 1} "
                           f"for {module.NAME}")
@@ -541,6 +557,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
             no_tracking = untracked(result.rows, scenario.controlled, result.metrics)
             if no_tracking:
                 status, error = 1, no_tracking
+        proto = (result.metrics.get("protocol") if result is not None else None) or {}
+        if status == 0 and result is not None and proto.get("status") not in (None,
+                                                                               "completed"):
+            status, error = 1, result.metrics.get("error")  # a protocol's step failed
         run_status = ("interrupted" if status == 130 else "safe_stop" if safe_stopped
                       else "no_tracking" if no_tracking
                       else "failed" if status == 1 else "completed")
@@ -614,8 +634,14 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
     from sandbox.tasks import get
     from sandbox.tasks.runner import resolve_params
 
-    module = get(args.scenario)
-    params = resolve_params(module, args.config, args.set, args.seed)
+    if args.protocol_file is not None:
+        from sandbox.protocol.runtime import rig_module
+
+        module: Any
+        module, params = rig_module(args.protocol_file, args.set, args.seed, check=False)
+    else:
+        module = get(args.scenario)
+        params = resolve_params(module, args.config, args.set, args.seed)
     for path, option in ((args.log, "--log"), (args.calib_out, "--calib-out")):
         if path:  # a folder, or a path under a file: one line, exit 2, before serving
             output_file(path, option)

@@ -34,6 +34,13 @@ def add_protocol_parser(sub: Any) -> None:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--runs", type=whole(1, 100000), help="success under uncertainty: this many "
+                   "runs on perturbed plants (with --uncertain), one after the other")
+    r.add_argument("--uncertain", action="append", default=[], metavar="KEY=SPEC",
+                   help="as sandbox robust: 20%% (normal), ±20%% (uniform), mean:std, "
+                   "dist(a,b); repeatable")
+    r.add_argument("--sample-seed", type=whole(0, SEED_MAX), default=0,
+                   help="seed of the perturbations' generator")
     r.set_defaults(func=_cmd_run)
 
 
@@ -80,6 +87,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     proto, parsed, sets = _load(args)
     params = protocol_params(parsed, sets, args.seed)
+    if args.uncertain and not args.runs:
+        raise ConfigError("--uncertain needs --runs N (the number of perturbed runs)")
+    specs = []
+    if args.runs:
+        from sandbox.sweep.robust import draw_perturbations, parse_uncertain
+
+        specs = [parse_uncertain(u) for u in args.uncertain]
+        draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
     if args.out:
         out = fresh_run_dir(args.out, args.overwrite)
     elif args.overwrite:
@@ -87,6 +102,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         out = unique_run_dir(f"protocol-{parsed.name}")
     (out / "protocol.toml").write_text(proto.to_toml())
+    if args.runs:
+        return _success(args, parsed, params, out, specs)
     stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
     main = threading.current_thread() is threading.main_thread()
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
@@ -114,3 +131,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"steps), MAE {m['mae_mm']:.3f} mm, {m['sim_s']:.1f} s simulated")
         print(f"wrote {out}/ (log.csv, metrics.json, params.json, protocol.toml, plots)")
     return 0 if m.get("status") == "completed" else 1
+
+
+def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list) -> int:
+    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side."""
+    import time
+
+    from sandbox.checks import release_run_dir
+    from sandbox.protocol.success import markdown, success_runs
+    from sandbox.tasks.runner import ProgressBar
+
+    bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
+    t0 = time.perf_counter()
+    try:
+        s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
+        return 130
+    finally:
+        bar.close()
+        release_run_dir(out)
+    wall = time.perf_counter() - t0
+    if not args.quiet:
+        print(markdown(s), end="")
+        print(f"{args.runs} runs in {wall:.1f} s wall; wrote {out}/ (success.json, success.md, "
+              "runs.csv, run-NNNN/)")
+    return 0

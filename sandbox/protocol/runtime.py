@@ -495,6 +495,7 @@ class ProtocolModule:
     def __init__(self, parsed: Parsed, params: Params, source: str = ""):
         self.parsed, self.params, self.source = parsed, params, source
         self.NAME = "protocol"
+        self.N_LIGHT = sum(m.kind == "liquid" for m in parsed.marbles)  # the rig's trackers
         self.sequencer: Sequencer | None = None
 
     def default_params(self) -> Params:
@@ -572,6 +573,40 @@ class Switching:
 
     def saturation(self, f_des_n, f_achieved_n, saturated):
         return getattr(self, "_cur", self.base).saturation(f_des_n, f_achieved_n, saturated)
+
+
+def rig_module(path: str, sets: Any = (), seed: int | None = None,
+               check: bool = True) -> tuple[ProtocolModule, Params]:
+    """A protocol file as the scenario module ``sandbox hw run --protocol`` runs (and the
+    emulator simulates), with its parameters; one-line errors before the port is opened.
+
+    On the rig the tracker reports the dark (ferrofluid) marbles first, so they must be
+    declared first; with ``check`` a protocol the physical check fails is refused.
+    """
+    from sandbox.errors import ConfigError
+    from sandbox.params import parse_set
+    from sandbox.protocol.schema import Protocol
+
+    kv = dict(parse_set(x) for x in sets)
+    proto = Protocol.load(path)
+    parsed = proto.check(kv)
+    kinds = [m.kind for m in parsed.marbles]
+    if kinds != sorted(kinds):  # "ferrofluid" < "liquid"
+        raise ConfigError(f"protocol {path}: on the rig the camera reports the ferrofluid "
+                          "marbles first: declare them before the liquid ones")
+    params = protocol_params(parsed, kv, seed)
+    if check:
+        from sandbox.protocol.check import build_plan
+
+        bad = [r for r in build_plan(parsed, params)["steps"] if r["verdict"] == "fail"]
+        if bad:
+            r = bad[0]
+            raise ConfigError(f"protocol {path}: the check predicts step {r['step']} "
+                              f"({r['kind']}) to fail ({r['reason']}): not run on the rig "
+                              f"(sandbox protocol check {path})")
+    module = ProtocolModule(parsed, params, path)
+    module.N_LIGHT = kinds.count("liquid")
+    return module, params
 
 
 def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: bool = True,

@@ -1,0 +1,92 @@
+"""Success under uncertainty: a protocol run many times on perturbed plants.
+
+``sandbox protocol run FILE --runs N --uncertain beta=20% ...`` draws N perturbed plants as
+``sandbox robust`` does (:func:`sandbox.sweep.robust.draw_perturbations`: one generator seeded
+by ``--sample-seed``, the controller kept nominal: the plant is made from the perturbed tree,
+the controller and map from the nominal one) and runs the protocol on each, member by member
+(one run after the other, in this process), run ``i`` with seed ``seed + i``. It writes
+``success.json`` and ``success.md`` (the success rate of every step and of the whole
+protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
+own folder ``run-NNNN/`` holds its ``metrics.json`` and ``log.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from sandbox.params import Params, override
+from sandbox.protocol.schema import Parsed
+
+
+def _reason_key(reason: str) -> str:
+    """A failure's reason with its figures blanked, so alike failures count together."""
+    return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
+
+
+def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
+                 sample_seed: int = 0, progress: Any = None) -> dict[str, Any]:
+    """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written)."""
+    from sandbox.protocol.runtime import make_world, run_protocol
+    from sandbox.sweep.robust import draw_perturbations
+
+    draws = draw_perturbations(params, specs, n_runs, sample_seed)
+    base = params.sim.seed
+    rows = []
+    per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
+    reasons: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
+    for i, d in enumerate(draws):
+        nominal = override(params, {"sim.seed": base + i})
+        plant = make_world(parsed, override(nominal, d))
+        r = run_protocol(parsed, nominal, out / f"run-{i:04d}", plots=False, plant=plant)
+        pr = r.metrics["protocol"]
+        row: dict[str, Any] = {"run": i, "seed": base + i, **d, "status": pr["status"],
+                               "mae_mm": r.metrics.get("mae_mm")}
+        for st in pr["steps"]:
+            per_step[st["step"]][st["status"]] += 1
+            if st["status"] in ("failed", "skipped", "interrupted"):
+                reasons[st["step"]][_reason_key(st["reason"])] += 1
+            row[f"step{st['step']}"] = st["status"]
+        rows.append(row)
+        if progress is not None:
+            progress((i + 1) / n_runs)
+    n = len(rows)
+    summary = {
+        "protocol": parsed.name,
+        "runs": n,
+        "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
+        "sample_seed": sample_seed,
+        "seed_base": base,
+        "executed": "member by member (one run after the other)",
+        "success_rate": sum(r["status"] == "completed" for r in rows) / n,
+        "steps": [
+            {"step": s.label, "do": s.kind,
+             "success_rate": per_step[s.label]["done"] / n,
+             "statuses": dict(per_step[s.label]),
+             "failure_reasons": dict(reasons[s.label].most_common())}
+            for s in parsed.steps
+        ],
+    }
+    (out / "success.json").write_text(json.dumps(summary, indent=2))
+    (out / "success.md").write_text(markdown(summary))
+    with (out / "runs.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return summary
+
+
+def markdown(s: dict[str, Any]) -> str:
+    """The summary as a Markdown table."""
+    lines = [f"# {s['protocol']}: {s['runs']} runs, {', '.join(s['uncertain'])}", "",
+             f"Whole protocol: **{s['success_rate'] * 100:.1f} %** completed "
+             f"({s['executed']}).", "", "| step | do | success | failures (reason: count) |",
+             "|---|---|---|---|"]
+    for st in s["steps"]:
+        why = "; ".join(f"{k}: {v}" for k, v in st["failure_reasons"].items()) or "-"
+        lines.append(f"| {st['step']} | {st['do']} | {st['success_rate'] * 100:.1f} % | {why} |")
+    return "\n".join(lines) + "\n"
