@@ -8,3 +8,11 @@ All public quantities are SI; the unit is in the name or the docstring.
 """
 
 __version__ = "0.1.0"
+
+
+def run(what, **kw):
+    """Run a scenario or a protocol from Python; its result in memory (see
+    :func:`sandbox.notebook.run`: ``seed``, ``set``, ``out``, ``preset``)."""
+    from sandbox.notebook import run as _run
+
+    return _run(what, **kw)

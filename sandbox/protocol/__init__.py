@@ -22,8 +22,8 @@ def load(path: str | Path) -> Protocol:
 
 
 def check(protocol: Protocol, sets: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The physical check's plan (see :mod:`sandbox.protocol.check`)."""
-    from sandbox.protocol.check import build_plan
+    """The physical check's plan (see :mod:`sandbox.protocol.physcheck`)."""
+    from sandbox.protocol.physcheck import build_plan
     from sandbox.protocol.runtime import protocol_params
 
     parsed = protocol.check(sets)

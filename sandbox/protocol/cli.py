@@ -58,7 +58,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from sandbox.checks import output_dir
-    from sandbox.protocol.check import build_plan, plot_timeline, table, write_plan
+    from sandbox.protocol.physcheck import build_plan, plot_timeline, table, write_plan
     from sandbox.protocol.runtime import protocol_params
 
     _, parsed, sets = _load(args)

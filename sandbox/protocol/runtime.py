@@ -479,7 +479,7 @@ class Sequencer:
 def planned_duration_s(parsed: Parsed, params: Params) -> float:
     """The run's longest duration: the sum of the steps' timeouts (capped at
     ``task.duration_s``), s."""
-    from sandbox.protocol.check import build_plan
+    from sandbox.protocol.physcheck import build_plan
 
     pl = build_plan(parsed, params)
     return min(sum(r["timeout_s"] * (1 + r.get("retries", 0)) for r in pl["steps"]) + 1.0,
@@ -596,7 +596,7 @@ def rig_module(path: str, sets: Any = (), seed: int | None = None,
                           "marbles first: declare them before the liquid ones")
     params = protocol_params(parsed, kv, seed)
     if check:
-        from sandbox.protocol.check import build_plan
+        from sandbox.protocol.physcheck import build_plan
 
         bad = [r for r in build_plan(parsed, params)["steps"] if r["verdict"] == "fail"]
         if bad:
@@ -634,7 +634,7 @@ def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: 
 
 def _timeline(parsed: Parsed, params: Params, out: Path) -> None:
     """``timeline.png``: the plan with what ran over it (when a log exists)."""
-    from sandbox.protocol.check import build_plan, plot_timeline
+    from sandbox.protocol.physcheck import build_plan, plot_timeline
 
     try:
         pl = build_plan(parsed, params)

@@ -12,7 +12,7 @@ import pytest
 
 from sandbox.cli import main
 from sandbox.protocol import Protocol, ProtocolError
-from sandbox.protocol.check import build_plan, table
+from sandbox.protocol.physcheck import build_plan, table
 from sandbox.protocol.runtime import make_world, protocol_params, run_protocol
 
 EX = Path(__file__).resolve().parents[2] / "examples" / "protocols"

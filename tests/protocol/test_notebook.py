@@ -1,0 +1,60 @@
+"""``sandbox.run(...)``: the result in memory, the same run as the command line."""
+
+from __future__ import annotations
+
+import json
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sandbox
+from sandbox.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_scenario_run_in_memory_is_the_command_lines_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", None)  # TMPDIR is read again
+    r = sandbox.run("setup1", seed=3, set={"task.duration_s": 1.0})
+    assert r.out is None and not any((tmp_path / "tmp").iterdir())  # nothing left on disk
+    assert main(["run", "setup1", "--seed", "3", "--duration", "1", "--out",
+                 str(tmp_path / "cli"), "--no-plots", "--quiet"]) == 0
+    m = json.loads((tmp_path / "cli" / "metrics.json").read_text())
+    assert r.metrics["mae_mm"] == m["mae_mm"] and r.params.sim.seed == 3
+    assert isinstance(r.log["t_s"], np.ndarray) and len(r.log["t_s"]) == 31
+    assert r.log["x0_true_m"].dtype == float and r.plot() is not None
+
+
+def test_a_protocol_run_in_memory_keeps_its_folder_only_when_asked(tmp_path):
+    p = ROOT / "examples" / "protocols" / "parallel_two_carries.toml"
+    r = sandbox.run(p, seed=0, out=tmp_path / "kept")
+    assert r.out == tmp_path / "kept" and (r.out / "log.csv").is_file()
+    assert r.metrics["protocol"]["status"] == "completed" and len(r.steps) == 2
+    assert [e["kind"] for e in r.events].count("attach") == 2
+
+
+def test_the_example_compares_two_protocols_and_plots_them(tmp_path):
+    mod = runpy.run_path(str(ROOT / "examples" / "compare_protocols.py"))
+    out = mod["main"](str(tmp_path / "cmp.png"))
+    slow, fast = out["carry-1mm-s"], out["carry-2mm-s"]
+    assert slow["status"] == fast["status"] == "completed"
+    assert fast["margin"] < slow["margin"] and fast["carry_mae_mm"] > slow["carry_mae_mm"]
+    assert (tmp_path / "cmp.png").stat().st_size > 1000
+
+
+def test_to_pandas_says_what_to_install_without_pandas():
+    pytest.importorskip("sandbox")
+    r = sandbox.notebook.Result({"t_s": np.zeros(2)}, {}, None, [])
+    try:
+        import pandas  # noqa: F401
+    except ImportError:
+        with pytest.raises(sandbox.errors.ConfigError, match="pip install pandas"):
+            r.to_pandas()
+    else:
+        assert list(r.to_pandas().columns) == ["t_s"]
