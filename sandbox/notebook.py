@@ -142,7 +142,7 @@ def run(what: Any, *, seed: int | None = None, set: dict[str, Any] | None = None
             parsed = proto.check(sets)
             params = protocol_params(parsed, sets, seed)
             res = run_protocol(parsed, params, folder, plots=out is not None,
-                               source=proto.source)
+                               source=proto.source, document=proto.to_toml())
             title = f"Protocol {parsed.name}"
         else:
             from sandbox.checks import check_layout

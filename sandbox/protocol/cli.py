@@ -41,6 +41,9 @@ def add_protocol_parser(sub: Any) -> None:
                    "dist(a,b); repeatable")
     r.add_argument("--sample-seed", type=whole(0, SEED_MAX), default=0,
                    help="seed of the perturbations' generator")
+    from sandbox.view.cli import add_live_arguments  # --live/--pace: the browser viewer
+
+    add_live_arguments(r, pace=True)
     r.set_defaults(func=_cmd_run)
 
 
@@ -95,27 +98,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         specs = [parse_uncertain(u) for u in args.uncertain]
         draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
+    if args.runs and args.live:
+        raise ConfigError("--live: one run at a time (not with --runs)")
+    from sandbox.view.cli import start_live  # --live (None without): before the folder
+
+    session = start_live(args, name=f"protocol-{parsed.name}")
     if args.out:
         out = fresh_run_dir(args.out, args.overwrite)
     elif args.overwrite:
         raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
     else:
         out = unique_run_dir(f"protocol-{parsed.name}")
-    (out / "protocol.toml").write_text(proto.to_toml())
     if args.runs:
+        (out / "protocol.toml").write_text(proto.to_toml())
         return _success(args, parsed, params, out, specs)
     stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
     main = threading.current_thread() is threading.main_thread()
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
+    state = "failed"
     try:
         r = run_protocol(parsed, params, out, plots=not args.no_plots, quiet=args.quiet,
-                         source=args.file)
+                         source=args.file, live=session.hook if session is not None else None,
+                         document=proto.to_toml())
+        state = "finished"
     except KeyboardInterrupt:
-        print(f"interrupted: partial log and metrics in {out}", file=sys.stderr)
+        state = "stopped"
+        viewer = session is not None and session.stopped_from_viewer
+        who = "stopped from the viewer" if viewer else "interrupted"
+        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
         return 130
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+        if session is not None:
+            session.close(state, {"out": str(out)})
         release_run_dir(out)
     m = r.metrics
     pr = m["protocol"]

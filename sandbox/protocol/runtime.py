@@ -609,23 +609,44 @@ def rig_module(path: str, sets: Any = (), seed: int | None = None,
     return module, params
 
 
+def run_dir_module(path: str | Path) -> tuple[ProtocolModule, Params]:
+    """The protocol and parameters of a protocol's run folder (its ``protocol.toml`` and
+    ``params.json``): what ``sandbox view DIR`` re-renders the run's frames from."""
+    from sandbox.errors import ConfigError
+    from sandbox.params import load_file, override
+    from sandbox.protocol.schema import Protocol
+
+    d = Path(path)
+    if not (d / "protocol.toml").is_file():
+        raise ConfigError(f"run directory {d}: a protocol's run without protocol.toml")
+    parsed = Protocol.load(d / "protocol.toml").check()
+    flat = {k: v for k, v in load_file(d / "params.json").items() if not k.startswith("__")}
+    params = override(protocol_params(parsed), flat)
+    return ProtocolModule(parsed, params, str(d / "protocol.toml")), params
+
+
 def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: bool = True,
-                 quiet: bool = True, plant: Any = None, source: str = "") -> Any:
+                 quiet: bool = True, plant: Any = None, source: str = "",
+                 live: Any = None, document: str | None = None) -> Any:
     """Run a checked protocol; returns the runner's :class:`~sandbox.tasks.runner.RunResult`.
 
     Writes ``out_dir`` as ``sandbox run`` does (``params.json``, ``log.csv``, ``metrics.json``
     with ``protocol`` and ``step_events``, plots) plus ``protocol.toml`` (the document run)
     and ``timeline.png`` (planned and run positions). Ctrl-C: the runner writes the metrics
-    (the step it was in) and the log to that tick, then raises KeyboardInterrupt.
+    (the step it was in) and the log to that tick, then raises KeyboardInterrupt. ``live``:
+    the viewer's hook (``--live``), as for ``sandbox run``. ``document``: the protocol's TOML
+    text, written to ``protocol.toml`` first (``sandbox view DIR`` needs it).
     """
     from sandbox.tasks.runner import run_scenario
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if document is not None:
+        (out / "protocol.toml").write_text(document)
     module = ProtocolModule(parsed, params, source)
     try:
         res = run_scenario(module, params, out, plant=plant, plots=plots, quiet=quiet,
-                           screenshots_s=(), lean=False)
+                           screenshots_s=(), lean=False, live=live)
     finally:
         if plots:
             _timeline(parsed, params, out)

@@ -238,8 +238,13 @@ class RunDir:
             from sandbox.tasks import get
             from sandbox.tasks.runner import resolve_params
 
-            self._module = get(self.scenario)
-            self._params = resolve_params(self._module, str(self.path / "params.json"))
+            if self.scenario == "protocol":  # a protocol's run: its world from protocol.toml
+                from sandbox.protocol.runtime import run_dir_module
+
+                self._module, self._params = run_dir_module(self.path)
+            else:
+                self._module = get(self.scenario)
+                self._params = resolve_params(self._module, str(self.path / "params.json"))
             self._world = self._module.make_world(self._params)
             self._template = self._world.state()
         assert self._template is not None

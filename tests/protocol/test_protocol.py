@@ -250,3 +250,20 @@ def test_a_changed_document_is_checked_again():
     with pytest.raises(ProtocolError, match=r"to_m = 'far' is invalid"):
         Protocol.from_dict(doc)
     assert "verdict" in table(build_plan(p.check(), protocol_params(p.check())))
+
+
+def test_a_protocol_run_watched_live_and_viewed_afterwards(tmp_path, capsys):
+    """``--live`` runs it with the viewer's hook; ``sandbox view DIR`` re-renders its frames
+    from ``protocol.toml`` (four marbles where the log has them)."""
+    pytest.importorskip("aiohttp")
+    from sandbox.view.rundir import RunDir
+
+    out = tmp_path / "live"
+    assert main(["protocol", "run", str(EX / "parallel_two_carries.toml"), "--live",
+                 "--view-port", "0", "--out", str(out), "--no-plots", "--quiet"]) == 0
+    assert "live view: http://127.0.0.1:" in capsys.readouterr().out
+    assert (out / "protocol.toml").is_file()
+    rd = RunDir(out)
+    world, _ = rd._template_world()
+    assert len(world.true_x_m()) == 4
+    assert rd.frame(5.0).shape == (360, 1280, 3)
