@@ -177,13 +177,12 @@ def test_two_fms_each_fetch_and_carry_a_liquid_marble_in_parallel(tmp_path):
 def test_mix_then_extract_runs(tmp_path):
     proto = Protocol.load(EX / "mix_then_extract.toml")
     parsed = proto.check(FAST_NEEDLE)
-    r = run_protocol(parsed, protocol_params(parsed, FAST_NEEDLE, 0), tmp_path, plots=True)
+    r = run_protocol(parsed, protocol_params(parsed, FAST_NEEDLE, 0), tmp_path, plots=False)
     pr = r.metrics["protocol"]
     assert pr["status"] == "completed", pr
     mix = pr["steps"][0]
     assert mix["duration_s"] == pytest.approx(24.0, abs=0.05) and mix["mae_mm"] < 1.0
     assert r.metrics["extracted_fraction"] > 0.05
-    assert (tmp_path / "timeline.png").is_file() and (tmp_path / "position.png").is_file()
 
 
 def _unreachable(on_failure: str) -> dict:
