@@ -19,8 +19,8 @@ def add_protocol_parser(sub: Any) -> None:
     ps = s.add_subparsers(dest="protocol_command", required=True, metavar="SUBCOMMAND")
     c = ps.add_parser("check", help="schema and physical check: table, plan.json, timeline.png")
     c.add_argument("file", help="protocol TOML file")
-    c.add_argument("--out", help="folder for plan.json and timeline.png (default: beside FILE, "
-                   "FILE-check/)")
+    c.add_argument("--out", help="folder for plan.json and timeline.png (default: a new "
+                   "runs/check-NAME-<timestamp>/)")
     c.add_argument("--preset", help="parameter preset (e.g. rig) before the protocol's [params]")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     c.add_argument("--no-plots", action="store_true")
@@ -60,14 +60,18 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from sandbox.checks import output_dir
+    from sandbox.checks import output_dir, release_run_dir, unique_run_dir
     from sandbox.protocol.physcheck import build_plan, plot_timeline, table, write_plan
     from sandbox.protocol.runtime import protocol_params
 
     _, parsed, sets = _load(args)
     params = protocol_params(parsed, sets)
-    out = Path(args.out) if args.out else Path(args.file).with_name(Path(args.file).stem + "-check")
-    output_dir(out, "--out")
+    if args.out:
+        out = Path(args.out)
+        output_dir(out, "--out")
+    else:  # generated output goes under runs/, never beside the protocol file
+        out = unique_run_dir(f"check-{parsed.name}")
+        release_run_dir(out)
     pl = build_plan(parsed, params)
     print(table(pl))
     write_plan(pl, out / "plan.json")
