@@ -277,7 +277,7 @@ class _Planner:
         reason, change = "", ""
         k = mg["k"]
         if mg["capture"]:
-            verdict = "fail"
+            verdict, rec["margin"] = "fail", 0.0
             xc = mg["capture_x_m"]
             lo, hi = self.holdable()
             reason = (f"x = {xc * 100:.2f} cm is inside a magnet's capture range: no actuator "

@@ -108,6 +108,19 @@ def test_check_rejects_the_fast_mix_with_the_force_and_a_feasible_amplitude(tmp_
     assert build_plan(p2.check(), protocol_params(p2.check()))["steps"][0]["verdict"] != "fail"
 
 
+def test_check_finds_the_setup_1_magnets_capture_range():
+    """Setup 1's fixed magnet at -10 cm outpulls the coil within about 4.5 cm of it (the
+    crossover distance): a move there fails, naming where the marble can be held."""
+    p = Protocol(setup=1).ferrofluid("fm", x_m=0.0)
+    p.step("move", marble="fm", to_m=-0.08, speed_m_s=0.001)
+    st = build_plan(p.check(), protocol_params(p.check()))["steps"][0]
+    assert st["verdict"] == "fail" and st["margin"] == 0.0 and "capture range" in st["reason"]
+    lo = float(st["change"].split("x = ")[1].split()[0])
+    assert -6.0 < lo < -5.0  # cm
+    p.doc["steps"][0]["to_m"] = -0.05  # outside it: fine
+    assert build_plan(p.check(), protocol_params(p.check()))["steps"][0]["verdict"] == "ok"
+
+
 def test_check_compares_the_needle_capacity_with_the_volume_asked():
     doc = {"setup": 3, "marbles": [{"id": "fm", "kind": "ferrofluid", "x_m": 0.0}],
            "needles": [{"id": "n", "tip_x_m": 0.04, "length_m": 0.01}],
@@ -266,3 +279,30 @@ def test_a_protocol_run_watched_live_and_viewed_afterwards(tmp_path, capsys):
     world, _ = rd._template_world()
     assert len(world.true_x_m()) == 4
     assert rd.frame(5.0).shape == (360, 1280, 3)
+
+
+def test_the_shared_dispense_works_for_a_cargo_on_the_left_and_ignores_other_pairs():
+    """carry.Dispense (the scenario's and the protocol step's): the release of its own pair
+    only, on either side of the FM."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from sandbox.tasks.carry import Dispense
+
+    d = Dispense(1.0, 1.5, gap_m=0.004, settle_s=2.0, radii_m=0.003, fm=2, lm=1, side=-1.0,
+                 angles_deg=(0.0, 180.0))
+    assert d.command().command.magnet_angles_deg == (0.0, 180.0)
+
+    def tick(t, events=(), x=(0.0, -0.01, -0.005)):
+        return SimpleNamespace(t_s=t, events=list(events), measurement=SimpleNamespace(
+            x_m=np.array(x)))
+
+    other = SimpleNamespace(t_s=1.5, kind="detach", data={"ids": (0, 3)})
+    assert d.stop(tick(1.5, [other])) == "" and d.t_release is None
+    ours = SimpleNamespace(t_s=2.0, kind="detach", data={"ids": (1, 2)})
+    assert d.stop(tick(2.0, [ours])) == "" and d.t_release == 2.0
+    assert d.stop(tick(4.0)) == "dispensed"
+    d2 = Dispense(0.0, 1.5, 0.004, 1.0, 0.003, fm=2, lm=1, side=-1.0)
+    assert d2.stop(tick(0.5, x=(0.0, -0.0125, -0.005))) == ""  # gap 4.5 mm: apart (rig)
+    assert d2.t_release == 0.5
