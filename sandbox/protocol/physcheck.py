@@ -293,10 +293,13 @@ class _Planner:
                 reason = (f"needs {abs(mg['need_n']) * 1e6:.3g} uN at {where}, the setup gives "
                           f"at most {abs(mg['avail_n']) * 1e6:.3g} uN that way")
             change = self.nearest_change(step, segs, x0, t0)
-        elif "condition_max" in mg and mg["condition_max"] > COND_TIGHT:
-            verdict = "tight" if verdict == "ok" else verdict
+        if "condition_max" in mg:  # Eq 16-18 along both paths
+            near = mg["condition_max"] > COND_TIGHT
+            if near and verdict == "ok":
+                verdict = "tight"
             rec["notes"].append(f"two-marble map condition number up to "
-                                f"{mg['condition_max']:.3g} (the marbles near each other)")
+                                f"{mg['condition_max']:.3g}"
+                                + (" (the marbles near each other)" if near else ""))
         # per-kind checks (the world's figures)
         for fm, (s, seg) in segs.items():
             v, why, ch = self.kind_check(s, fm, seg)
@@ -364,40 +367,54 @@ class _Planner:
         return float(xs[ok].min()), float(xs[ok].max())
 
     def nearest_change(self, step: Step, segs: dict, x0: dict, t0: float) -> str:
-        """The nearest feasible change: slower (duration, period), smaller amplitude, or
-        another setup."""
-        if step.kind == "parallel" or not segs:
-            return "slower paths (longer duration_s) or the marbles farther apart"
-        ((fm, (s, seg)),) = segs.items()
-        a = dict(s.args)
+        """The nearest feasible change: every path of the step slower (speed, duration,
+        period) or a smaller amplitude by one factor, found by bisection on this check; else
+        another setup; else where the marble can be held."""
+        if not segs:
+            return "slower paths (longer duration_s)"
+        subs = {fm: s for fm, (s, _) in segs.items()}
+        keys = ("amplitude_m", "period_s", "speed_m_s", "duration_s", "approach_s")
 
-        def ratio(args: dict[str, Any], setup: int | None = None) -> float:
-            s2 = Step(s.kind, s.label, s.marble, args)
-            contact = None
-            if s.kind == "fetch":
-                contact = self.env.contact_m(fm, a["target"], x0[fm], self.x[a["target"]])
-            sg = plan.segment(s2, x0[fm], t0, contact,
-                              self.env.needle_target_m(fm) if s.kind == "extract" else None)
-            end = sg.t_end_s if math.isfinite(sg.t_end_s) else t0 + 60.0
+        def ratio(args: dict[str, dict[str, Any]], setup: int | None = None) -> float:
+            trs = {}
+            end = t0
+            for fm, s in subs.items():
+                s2 = Step(s.kind, s.label, s.marble, args[fm])
+                contact = None
+                if s.kind == "fetch":
+                    contact = self.env.contact_m(fm, s.args["target"], x0[fm],
+                                                 self.x[s.args["target"]])
+                sg = plan.segment(s2, x0[fm], t0, contact,
+                                  self.env.needle_target_m(fm) if s.kind == "extract" else None)
+                trs[fm] = sg.traj
+                end = max(end, sg.t_end_s if math.isfinite(sg.t_end_s) else t0 + 60.0)
             ts = np.linspace(t0, max(end, t0 + 1e-6), 400)
-            arr = np.array([sg.traj(float(t)) for t in ts])
-            c, m = self._cm(fm)
-            return self.margin({fm: m * arr[:, 2] + c * arr[:, 1]}, {fm: arr[:, 0]},
-                               setup)["ratio"]
+            need, xs = {}, {}
+            for fm in self.env.fms:
+                if fm in trs:
+                    arr = np.array([trs[fm](float(t)) for t in ts])
+                else:
+                    arr = np.column_stack([np.full(len(ts), x0[fm]), np.zeros((len(ts), 2))])
+                c, m = self._cm(fm)
+                need[fm], xs[fm] = m * arr[:, 2] + c * arr[:, 1], arr[:, 0]
+            return self.margin(need, xs, setup)["ratio"]
 
-        def scaled(f: float) -> dict[str, Any]:
-            b = dict(a)
-            if s.kind == "mix":
-                b["amplitude_m"] = a["amplitude_m"] * f
-            elif a.get("shape") == "sine":
-                b["period_s"] = a["period_s"] / f
-            elif "speed_m_s" in a:
-                b["speed_m_s"] = a["speed_m_s"] * f
-            elif "duration_s" in a:
-                b["duration_s"] = a["duration_s"] / f
-            elif "approach_s" in a:
-                b["approach_s"] = a["approach_s"] / f
-            return b
+        def scaled(f: float) -> dict[str, dict[str, Any]]:
+            out = {}
+            for fm, s in subs.items():
+                a, b = s.args, dict(s.args)
+                if s.kind == "mix":
+                    b["amplitude_m"] = a["amplitude_m"] * f
+                elif a.get("shape") == "sine":
+                    b["period_s"] = a["period_s"] / f
+                elif "speed_m_s" in a:
+                    b["speed_m_s"] = a["speed_m_s"] * f
+                elif "duration_s" in a:
+                    b["duration_s"] = a["duration_s"] / f
+                elif "approach_s" in a:
+                    b["approach_s"] = a["approach_s"] / f
+                out[fm] = b
+            return out
 
         lo_f, hi_f = 1e-3, 1.0
         if ratio(scaled(lo_f)) >= OK_MARGIN:
@@ -407,18 +424,27 @@ class _Planner:
                     lo_f = mid
                 else:
                     hi_f = mid
-            b = scaled(lo_f)
-            key = next(k for k in ("amplitude_m", "period_s", "speed_m_s", "duration_s",
-                                   "approach_s") if k in b and b[k] != a.get(k))
-            op = "<=" if key in ("amplitude_m", "speed_m_s") else ">="
-            unit = {"amplitude_m": "m", "period_s": "s", "speed_m_s": "m/s", "duration_s": "s",
-                    "approach_s": "s"}[key]
-            return f"{key} {op} {b[key]:.4g} {unit}"
+            changes = []
+            for fm, b in scaled(lo_f).items():
+                a = subs[fm].args
+                key = next((k for k in keys if k in b and b[k] != a.get(k)), None)
+                if key is None:
+                    continue
+                op = "<=" if key in ("amplitude_m", "speed_m_s") else ">="
+                unit = {"amplitude_m": "m", "period_s": "s", "speed_m_s": "m/s",
+                        "duration_s": "s", "approach_s": "s"}[key]
+                pre = f"step {subs[fm].label}: " if step.kind == "parallel" else ""
+                changes.append(f"{pre}{key} {op} {b[key]:.4g} {unit}")
+            if changes:
+                return ", ".join(changes)
+        if step.kind == "parallel":
+            return "the marbles farther apart (no slower paths fit)"
         others = []
+        plain = {fm: dict(s.args) for fm, s in subs.items()}
         for setup in (1, 2, 3):
             if setup == self.parsed.setup:
                 continue
-            r = ratio(a, setup)
+            r = ratio(plain, setup)
             if r >= OK_MARGIN:
                 others.append(f"Setup {setup} (margin {r:.2g})")
         if others:
