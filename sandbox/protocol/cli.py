@@ -41,6 +41,8 @@ def add_protocol_parser(sub: Any) -> None:
                    "dist(a,b); repeatable")
     r.add_argument("--sample-seed", type=whole(0, SEED_MAX), default=0,
                    help="seed of the perturbations' generator")
+    r.add_argument("--workers", type=whole(1, 256), default=1,
+                   help="with --runs: run the members in this many processes")
     from sandbox.view.cli import add_live_arguments  # --live/--pace: the browser viewer
 
     add_live_arguments(r, pace=True)
@@ -94,8 +96,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     proto, parsed, sets = _load(args)
     params = protocol_params(parsed, sets, args.seed)
-    if args.uncertain and not args.runs:
-        raise ConfigError("--uncertain needs --runs N (the number of perturbed runs)")
+    if (args.uncertain or args.workers > 1) and not args.runs:
+        raise ConfigError("--uncertain and --workers need --runs N (the number of perturbed "
+                          "runs)")
     specs = []
     if args.runs:
         from sandbox.sweep.robust import draw_perturbations, parse_uncertain
@@ -164,7 +167,8 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
     try:
-        s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar)
+        s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
+                         args.workers)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -4,7 +4,8 @@
 ``sandbox robust`` does (:func:`sandbox.sweep.robust.draw_perturbations`: one generator seeded
 by ``--sample-seed``, the controller kept nominal: the plant is made from the perturbed tree,
 the controller and map from the nominal one) and runs the protocol on each, member by member
-(one run after the other, in this process), run ``i`` with seed ``seed + i``. It writes
+(one run after the other, in this process, or spread over ``--workers`` processes), run
+``i`` with seed ``seed + i``. It writes
 ``success.json`` and ``success.md`` (the success rate of every step and of the whole
 protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
 own folder ``run-NNNN/`` holds its ``metrics.json`` and ``log.csv``.
@@ -28,10 +29,25 @@ def _reason_key(reason: str) -> str:
     return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
 
 
-def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
-                 sample_seed: int = 0, progress: Any = None) -> dict[str, Any]:
-    """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written)."""
+def _member(parsed: Parsed, params: Params, folder: Path, i: int,
+            d: dict[str, Any]) -> dict[str, Any]:
+    """Run ``i``: the nominal controller (seed ``sim.seed + i``), the plant perturbed by ``d``;
+    its ``metrics.json`` (what the summary needs)."""
     from sandbox.protocol.runtime import make_world, run_protocol
+
+    nominal = override(params, {"sim.seed": params.sim.seed + i})
+    plant = make_world(parsed, override(nominal, d))
+    return run_protocol(parsed, nominal, folder, plots=False, plant=plant).metrics
+
+
+def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
+                 sample_seed: int = 0, progress: Any = None,
+                 workers: int = 1) -> dict[str, Any]:
+    """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written).
+
+    ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
+    not depend on where it ran, so the summary is the same.
+    """
     from sandbox.sweep.robust import draw_perturbations
 
     draws = draw_perturbations(params, specs, n_runs, sample_seed)
@@ -39,21 +55,37 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     rows = []
     per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
     reasons: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
-    for i, d in enumerate(draws):
-        nominal = override(params, {"sim.seed": base + i})
-        plant = make_world(parsed, override(nominal, d))
-        r = run_protocol(parsed, nominal, out / f"run-{i:04d}", plots=False, plant=plant)
-        pr = r.metrics["protocol"]
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        futures = [pool.submit(_member, parsed, params, out / f"run-{i:04d}", i, d)
+                   for i, d in enumerate(draws)]
+        results = (f.result() for f in futures)
+    else:
+        pool = None
+        results = (_member(parsed, params, out / f"run-{i:04d}", i, d)
+                   for i, d in enumerate(draws))
+    try:
+        metrics = []
+        for m in results:
+            metrics.append(m)
+            if progress is not None:
+                progress(len(metrics) / n_runs)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    for i, (d, m) in enumerate(zip(draws, metrics, strict=True)):
+        pr = m["protocol"]
         row: dict[str, Any] = {"run": i, "seed": base + i, **d, "status": pr["status"],
-                               "mae_mm": r.metrics.get("mae_mm")}
+                               "mae_mm": m.get("mae_mm")}
         for st in pr["steps"]:
             per_step[st["step"]][st["status"]] += 1
             if st["status"] in ("failed", "skipped", "interrupted"):
                 reasons[st["step"]][_reason_key(st["reason"])] += 1
             row[f"step{st['step']}"] = st["status"]
         rows.append(row)
-        if progress is not None:
-            progress((i + 1) / n_runs)
     n = len(rows)
     summary = {
         "protocol": parsed.name,
@@ -61,7 +93,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
         "sample_seed": sample_seed,
         "seed_base": base,
-        "executed": "member by member (one run after the other)",
+        "executed": ("member by member (one run after the other)" if workers <= 1 else
+                     f"member by member in {workers} worker processes"),
         "success_rate": sum(r["status"] == "completed" for r in rows) / n,
         "steps": [
             {"step": s.label, "do": s.kind,

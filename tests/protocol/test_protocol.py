@@ -306,3 +306,20 @@ def test_the_shared_dispense_works_for_a_cargo_on_the_left_and_ignores_other_pai
     d2 = Dispense(0.0, 1.5, 0.004, 1.0, 0.003, fm=2, lm=1, side=-1.0)
     assert d2.stop(tick(0.5, x=(0.0, -0.0125, -0.005))) == ""  # gap 4.5 mm: apart (rig)
     assert d2.t_release == 0.5
+
+
+def test_success_rates_count_each_steps_failures(tmp_path):
+    from sandbox.protocol.success import success_runs
+    from sandbox.sweep.robust import parse_uncertain
+
+    parsed = Protocol.from_dict(_unreachable("abort")).check()
+    params = protocol_params(parsed, seed=0)
+    specs = [parse_uncertain("beta=20%")]
+    s1 = success_runs(parsed, params, tmp_path / "w1", specs, 3)
+    assert s1["success_rate"] == 0.0 and s1["runs"] == 3
+    first, second = s1["steps"]
+    assert first["success_rate"] == 0.0 and first["statuses"] == {"failed": 3}
+    assert first["failure_reasons"] == {"timeout after # s ('lm' not attached)": 3}
+    assert second["statuses"] == {"not_run": 3}
+    assert (tmp_path / "w1" / "run-0002" / "metrics.json").is_file()
+    assert "| 1 | fetch | 0.0 % |" in (tmp_path / "w1" / "success.md").read_text()
