@@ -73,7 +73,6 @@ NEEDLE_KEYS = ("id", "tip_x_m", "length_m", "tip_radius_m", "pull_length_m", "ca
                "capillary_id_m", "mode", "prefill_m3", "finite_capacity")
 TOP_KEYS = ("name", "description", "setup", "preset", "seed", "controller", "params", "marbles",
             "needles", "steps")
-CONTROLLERS = ("pi_ff", "lqr", "lqi", "mpc")
 _ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]{0,31}$")
 
 
@@ -184,6 +183,20 @@ class _Where:
             raise self.fail(where, f"{key} = {v!r} is invalid: allowed one of {', '.join(allowed)}")
         return v
 
+    def controller(self, where: str, v: Any) -> str:
+        """A ``control.kind`` (the controller registry's own check)."""
+        from sandbox.control.controller import CONTROLLERS, check_kind
+        from sandbox.errors import ParameterError
+
+        try:
+            if not isinstance(v, str):
+                raise ParameterError("controller", v)
+            check_kind(v)
+        except ParameterError:
+            raise self.fail(where, f"controller = {v!r} is invalid: allowed one of "
+                            f"{', '.join(CONTROLLERS)} or package.module:Class") from None
+        return v
+
     def keys(self, where: str, d: dict[str, Any], allowed: tuple[str, ...], what: str) -> None:
         import difflib
 
@@ -248,7 +261,7 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
             raise w.fail("", f"seed = {seed!r} is invalid: allowed an integer in [0, {SEED_MAX}]")
     controller = doc.get("controller")
     if controller is not None:
-        w.choice("", "controller", controller, CONTROLLERS)
+        w.controller("", controller)
     raw_params = doc.get("params", {})
     if not isinstance(raw_params, dict):
         raise w.fail("", "params must be a table of dotted parameter keys (see sandbox params)")
@@ -409,7 +422,7 @@ class _StepCtx:
         on_failure, retries = self.failure(where, s.get("on_failure", "abort"))
         controller = s.get("controller")
         if controller is not None:
-            w.choice(where, "controller", controller, CONTROLLERS)
+            w.controller(where, controller)
         args = {k: v for k, v in s.items() if k not in COMMON}
         if kind == "parallel":
             return self.parallel(s, label, where, timeout, on_failure, retries, name)

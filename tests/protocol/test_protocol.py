@@ -54,6 +54,8 @@ BAD = [
      "step 1 (parallel): Setup 1 cannot steer two marbles at once"),
     (_step(do="hold", marble="fm", duration_s=1.0, on_failure="retry 99"),
      "on_failure = 'retry 99' is invalid"),
+    (_step(do="hold", marble="fm", duration_s=1.0, controller="lqr"),
+     "step 1 (hold): controller = 'lqr' is invalid: allowed one of pi_ff, pid"),
     (_doc(marbles=[{"id": "fm", "kind": "ferrofluid", "x_m": 0.095}]),
      "marble 'fm': x_m = 0.095 m is invalid: allowed [-0.0885, 0.0885] m"),
 ]
@@ -323,3 +325,34 @@ def test_success_rates_count_each_steps_failures(tmp_path):
     assert second["statuses"] == {"not_run": 3}
     assert (tmp_path / "w1" / "run-0002" / "metrics.json").is_file()
     assert "| 1 | fetch | 0.0 % |" in (tmp_path / "w1" / "success.md").read_text()
+
+
+def test_a_step_may_run_its_own_controller(tmp_path):
+    """``controller = "pid"`` on one step: that step's ticks are the PID's, the others the
+    run's PI + FF (the same set-point, other commands)."""
+    from sandbox.protocol.runtime import Switching
+
+    steps = [{"do": "move", "marble": "fm", "to_m": 0.004, "speed_m_s": 0.002, "tol_m": 0.003},
+             {"do": "move", "marble": "fm", "to_m": 0.0, "speed_m_s": 0.002, "tol_m": 0.003}]
+    runs = {}
+    for kind in (None, "pid"):
+        doc = _doc(steps=copy.deepcopy(steps))
+        if kind:
+            doc["steps"][1]["controller"] = kind
+        parsed = Protocol.from_dict(doc).check()
+        r = run_protocol(parsed, protocol_params(parsed, seed=0), tmp_path / str(kind),
+                         plots=False)
+        assert r.metrics["status"] == "completed"
+        runs[kind] = r
+    from sandbox.protocol.runtime import ProtocolModule
+
+    parsed = Protocol.from_dict(_doc(steps=[dict(steps[0], controller="pid")])).check()
+    mod = ProtocolModule(parsed, protocol_params(parsed))
+    assert isinstance(mod.build(mod.params).controller, Switching)
+    t2 = runs[None].metrics["protocol"]["steps"][1]["t_start_s"]
+    a = [r["fdes0_n"] for r in runs[None].rows if r["t_s"] < t2]
+    b = [r["fdes0_n"] for r in runs["pid"].rows if r["t_s"] < t2]
+    assert a == b  # the first step: the same controller, the same bits
+    a2 = [r["fdes0_n"] for r in runs[None].rows if r["t_s"] > t2 + 0.1][:30]
+    b2 = [r["fdes0_n"] for r in runs["pid"].rows if r["t_s"] > t2 + 0.1][:30]
+    assert a2 != b2
