@@ -131,6 +131,30 @@ class _Planner:
             t += dt
         return math.nan, path
 
+    def first_attach(self, t0: float, t1: float) -> tuple[float, tuple[str, str] | None]:
+        """The first (FM, liquid marble) pair the attraction closes with every FM holding:
+        its time (s) and ids, bonded in the plan; (NaN, None) if none before ``t1``."""
+        from sandbox.control.trajectories import Constant
+
+        best: tuple[float, tuple[str, str] | None, list] = (math.inf, None, [])
+        for fm in self.env.fms:
+            if fm in self.bonds:
+                continue
+            for lm in (m for m, k in self.kind.items() if k == "liquid"):
+                if lm in self.bonds.values():
+                    continue
+                t, path = self.attach_time(fm, lm, Constant(self.x[fm]), t0, t1)
+                if math.isfinite(t) and t < best[0]:
+                    best = (t, (fm, lm), path)
+        t, pair, path = best
+        if pair is None:
+            return math.nan, None
+        self.paths[pair[1]].extend(path)
+        if path:
+            self.x[pair[1]] = path[-1][1]
+        self.bonds[pair[0]] = pair[1]
+        return t, pair
+
     # --- the world's own figures (needle capacity, pull-off), made once, never stepped
     def world(self) -> Any:
         if self._world is None:
@@ -249,10 +273,19 @@ class _Planner:
                 t_m = min(t_m, seg.t_event_s)
             t_motion = max(t_motion, t_m)
             ends.append(self._end_of(s, seg, t_m))
-        if not segs:  # hold/wait for every marble
+        if not segs or (step.kind == "wait" and "event" in step.args):  # every FM holds
             a = step.args
             ends.append(t0 + a["duration_s"] if "duration_s" in a else t0)
-            if "event" in a:
+            if a.get("event") == "attach":  # which free pair the attraction closes first
+                t_att, pair = self.first_attach(t0, t0 + (step.timeout_s or 60.0))
+                if pair is None:
+                    problems.append("no pair is expected to attach within the timeout (the "
+                                    "marbles are beyond the attraction's reach)")
+                else:
+                    ends.append(t_att)
+                    rec["notes"].append(f"{pair[1]!r} planned to attach to {pair[0]!r} at "
+                                        f"{t_att:.1f} s")
+            elif "event" in a:
                 rec["notes"].append(f"ends on the first {a['event']} event (<= timeout)")
         t_end = max(ends) if ends else t0
         # force along the motion: every FM (a marble without a step holds)
@@ -542,9 +575,11 @@ def table(pl: dict[str, Any]) -> str:
         mg = r["margin"]
         mgs = ">100" if mg > 100 else f"{mg:.2f}"
         dur = f"{r['duration_s']:.1f}" + ("*" if r["event_bound"] else "")
-        lines.append(f"{r['step']:<6} {r['kind']:<9} {','.join(r['marbles'])[:14]:<14} "
-                     f"{r['t_start_s']:>8.1f} {r['t_end_s']:>8.1f} {x0 * 1e3:>7.1f} "
-                     f"{x1 * 1e3:>7.1f} {dur:>7} {mgs:>7}  {r['verdict']}")
+        x0s = "-" if math.isnan(x0) else f"{x0 * 1e3:.1f}"
+        x1s = "-" if math.isnan(x1) else f"{x1 * 1e3:.1f}"
+        lines.append(f"{r['step']:<6} {r['kind']:<9} {','.join(r['marbles'])[:14] or 'all':<14} "
+                     f"{r['t_start_s']:>8.1f} {r['t_end_s']:>8.1f} {x0s:>7} "
+                     f"{x1s:>7} {dur:>7} {mgs:>7}  {r['verdict']}")
         if r["reason"]:
             lines.append(f"       reason: {r['reason']}")
         if r["change"]:

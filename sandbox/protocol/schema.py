@@ -68,9 +68,13 @@ RANGES: dict[str, tuple[str, float, float, bool, bool]] = {
 #: Positions, checked against the channel (its half length less the marble's radius).
 POSITIONS = ("to_m", "centre_to_m")
 MARBLE_KEYS = ("id", "kind", "x_m", "volume_m3", "label")
-#: A needle's keys: ``id``, ``tip_x_m`` and the geometry of ``params.needle``.
-NEEDLE_KEYS = ("id", "tip_x_m", "length_m", "tip_radius_m", "pull_length_m", "capillary_od_m",
-               "capillary_id_m", "mode", "prefill_m3", "finite_capacity")
+def _needle_keys() -> tuple[str, ...]:
+    """A needle's keys: ``id`` and every ``needle.*`` parameter (its geometry and uptake)."""
+    from dataclasses import fields
+
+    from sandbox.params import default_params
+
+    return ("id", *(f.name for f in fields(default_params().needle) if not f.name.startswith("_")))
 TOP_KEYS = ("name", "description", "setup", "preset", "seed", "controller", "params", "marbles",
             "needles", "steps")
 _ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]{0,31}$")
@@ -310,7 +314,7 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
         where = f"needle {i}"
         if not isinstance(n, dict):
             raise w.fail(where, "must be a table with id, tip_x_m")
-        w.keys(where, n, NEEDLE_KEYS, "a needle")
+        w.keys(where, n, _needle_keys(), "a needle")
         nid = n.get("id")
         if not isinstance(nid, str) or not _ID.match(nid):
             raise w.fail(where, f"id = {nid!r} is invalid: allowed a name of letters, digits, _ -")

@@ -356,3 +356,17 @@ def test_a_step_may_run_its_own_controller(tmp_path):
     a2 = [r["fdes0_n"] for r in runs[None].rows if r["t_s"] > t2 + 0.1][:30]
     b2 = [r["fdes0_n"] for r in runs["pid"].rows if r["t_s"] > t2 + 0.1][:30]
     assert a2 != b2
+
+
+def test_the_check_plans_an_attach_awaited_by_a_wait_step():
+    """A liquid marble within the attraction's reach attaches while the FM holds: the check
+    bonds the pair at the planned time, so a carry after it is not refused."""
+    p = Protocol(setup=3).ferrofluid("fm", x_m=0.0).liquid("lm", x_m=-0.012)
+    p.step("wait", event="attach", timeout_s=30)
+    p.step("carry", marble="fm", cargo="lm", to_m=-0.01, speed_m_s=0.0005)
+    wait, carry = build_plan(p.check(), protocol_params(p.check()))["steps"]
+    assert 0.0 < wait["t_end_s"] < 5.0 and "planned to attach" in wait["notes"][0]
+    assert carry["verdict"] != "fail"
+    p.doc["marbles"][1]["x_m"] = -0.06  # beyond the cut-off (4 cm): it never comes
+    wait, carry = build_plan(p.check(), protocol_params(p.check()))["steps"]
+    assert wait["verdict"] == "fail" and "no pair is expected to attach" in wait["reason"]
