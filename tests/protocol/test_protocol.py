@@ -108,6 +108,15 @@ def test_check_rejects_the_fast_mix_with_the_force_and_a_feasible_amplitude(tmp_
     doc["steps"][0]["amplitude_m"] = amp
     p2 = Protocol.from_dict(doc)
     assert build_plan(p2.check(), protocol_params(p2.check()))["steps"][0]["verdict"] != "fail"
+    # and the run agrees: the rejected mix saturates the coil, the suggested one does not
+    runs = {}
+    for name, proto in (("rejected", Protocol.load(f)), ("suggested", p2)):
+        parsed = proto.check()
+        runs[name] = run_protocol(parsed, protocol_params(parsed, seed=0), tmp_path / name,
+                                  plots=False).metrics
+    assert runs["rejected"]["saturated_fraction"] > 0.3
+    assert runs["suggested"]["saturated_fraction"] < 0.05
+    assert runs["suggested"]["max_error_mm"] < runs["rejected"]["max_error_mm"] / 3
 
 
 def test_check_finds_the_setup_1_magnets_capture_range():
