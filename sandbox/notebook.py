@@ -5,6 +5,7 @@
     r.metrics["mae_mm"], r.events, r.params.marble.beta
     r.plot()                                  # position and set-point against time
     r.to_pandas()                             # when pandas is installed
+    sandbox.run("carry", out="runs/c").render(18.0)   # the pool at 18 s (a kept folder)
 
 The run goes through the same runner as ``sandbox run`` / ``sandbox protocol run`` (the same
 bits). With ``out=None`` the runner's files go to a temporary folder that is removed when the
@@ -59,6 +60,17 @@ class Result:
 
             raise ConfigError("Result.to_pandas needs pandas: pip install pandas") from None
         return pd.DataFrame(self.log)
+
+    def render(self, t_s: float, width_px: int = 1280, height_px: int = 360) -> np.ndarray:
+        """The pool at the last tick at or before ``t_s`` (s), a BGR uint8 image, re-rendered
+        from the run folder as ``sandbox view`` does; needs ``out`` (the folder kept)."""
+        if self.out is None:
+            from sandbox.errors import ConfigError
+
+            raise ConfigError("Result.render needs the run folder: sandbox.run(..., out=DIR)")
+        from sandbox.view.rundir import RunDir
+
+        return RunDir(self.out).frame(t_s, width_px, height_px)
 
     def plot(self, ax: Any = None) -> Any:
         """Every marble's position and each set-point against time (cm); returns the axes."""

@@ -37,6 +37,9 @@ def test_a_protocol_run_in_memory_keeps_its_folder_only_when_asked(tmp_path):
     assert r.out == tmp_path / "kept" and (r.out / "log.csv").is_file()
     assert r.metrics["protocol"]["status"] == "completed" and len(r.steps) == 2
     assert [e["kind"] for e in r.events].count("attach") == 2
+    assert r.render(5.0).shape == (360, 1280, 3)  # from the kept folder
+    with pytest.raises(sandbox.errors.ConfigError, match="needs the run folder"):
+        sandbox.notebook.Result({}, {}, None, []).render(1.0)
 
 
 def test_the_example_compares_two_protocols_and_plots_them(tmp_path):
