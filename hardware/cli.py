@@ -587,6 +587,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if session is not None:  # a Stop from the page: recorded as such
             session.rig_exit(section)
         top = {"status": run_status, "interrupted": status == 130, "error": error}
+        if (result is None and status != 130  # Ctrl-C: the runner wrote the steps already
+                and getattr(module, "sequencer", None) is not None):
+            from sandbox.protocol.runtime import steps_record  # a protocol: the step it was in
+
+            top["protocol"] = steps_record(module)
         _write_hardware(out, section, {"scenario": module.NAME, "seed": params.sim.seed, **top},
                         top)
         if session is not None:

@@ -575,6 +575,35 @@ class Switching:
         return getattr(self, "_cur", self.base).saturation(f_des_n, f_achieved_n, saturated)
 
 
+def steps_record(module: Any) -> dict[str, Any] | None:
+    """The ``protocol`` section of a run its loop did not finish (an exception, a rig fault):
+    the steps done, the step it was in (``interrupted``), the rest ``not_run``."""
+    seq = getattr(module, "sequencer", None)
+    if seq is None:
+        return None
+    pr = seq.metrics([], [], None)["protocol"]
+    if pr["status"] in ("interrupted", "incomplete"):
+        pr["status"] = "failed"
+    return pr
+
+
+def add_steps_record(module: Any, metrics_path: Path) -> None:
+    """Add :func:`steps_record` to a ``metrics.json`` already written (nothing is lost)."""
+    import json
+
+    from sandbox.tasks.runner import jsonable
+
+    pr = steps_record(module)
+    if pr is None:
+        return
+    try:
+        m = json.loads(metrics_path.read_text())
+    except (OSError, ValueError):
+        m = {}
+    m["protocol"] = pr
+    metrics_path.write_text(json.dumps(jsonable(m), indent=2))
+
+
 def rig_module(path: str, sets: Any = (), seed: int | None = None,
                check: bool = True) -> tuple[ProtocolModule, Params]:
     """A protocol file as the scenario module ``sandbox hw run --protocol`` runs (and the
@@ -647,6 +676,9 @@ def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: 
     try:
         res = run_scenario(module, params, out, plant=plant, plots=plots, quiet=quiet,
                            screenshots_s=(), lean=False, live=live)
+    except Exception:  # the runner wrote metrics.json without the steps: add where it was
+        add_steps_record(module, out / "metrics.json")
+        raise
     finally:
         if plots:
             _timeline(parsed, params, out)

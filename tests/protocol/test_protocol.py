@@ -379,3 +379,30 @@ def test_the_check_plans_an_attach_awaited_by_a_wait_step():
     p.doc["marbles"][1]["x_m"] = -0.06  # beyond the cut-off (4 cm): it never comes
     wait, carry = build_plan(p.check(), protocol_params(p.check()))["steps"]
     assert wait["verdict"] == "fail" and "no pair is expected to attach" in wait["reason"]
+
+
+def test_a_protocol_ended_by_an_exception_records_the_step_it_was_in(tmp_path):
+    """A fault mid-run (here the plant raises, as a lost rig link does): metrics.json says
+    failed with the error, the protocol's steps done and the one it was in; the log is kept."""
+    doc = _doc(steps=[{"do": "hold", "marble": "fm", "duration_s": 0.5},
+                      {"do": "hold", "marble": "fm", "duration_s": 2.0}])
+    parsed = Protocol.from_dict(doc).check()
+    params = protocol_params(parsed, seed=0)
+    world = make_world(parsed, params)
+    advance = world.advance_to
+
+    def fault_at_1s(t_s):
+        if t_s > 1.0:
+            raise RuntimeError("link lost")
+        advance(t_s)
+
+    world.advance_to = fault_at_1s
+    with pytest.raises(RuntimeError):
+        run_protocol(parsed, params, tmp_path, plant=world, plots=False)
+    m = _metrics(tmp_path)
+    assert m["status"] == "failed" and "link lost" in m["error"]
+    pr = m["protocol"]
+    assert pr["status"] == "failed" and pr["current_step"] == "2"
+    assert [x["status"] for x in pr["steps"]] == ["done", "interrupted"]
+    with open(tmp_path / "log.csv", newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 31  # 0..1 s
