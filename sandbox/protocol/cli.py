@@ -1,0 +1,183 @@
+"""``sandbox protocol check FILE`` and ``sandbox protocol run FILE`` (argument parsing, files)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+
+def add_protocol_parser(sub: Any) -> None:
+    """The ``protocol`` command and its ``check`` and ``run`` subcommands."""
+    from sandbox.argtypes import SEED_MAX, whole
+
+    s = sub.add_parser("protocol", help="multi-marble experiments written as data: check, run "
+                       "(docs/protocols.md)")
+    ps = s.add_subparsers(dest="protocol_command", required=True, metavar="SUBCOMMAND")
+    c = ps.add_parser("check", help="schema and physical check: table, plan.json, timeline.png")
+    c.add_argument("file", help="protocol TOML file")
+    c.add_argument("--out", help="folder for plan.json and timeline.png (default: a new "
+                   "runs/check-NAME-<timestamp>/)")
+    c.add_argument("--preset", help="parameter preset (e.g. rig) before the protocol's [params]")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--no-plots", action="store_true")
+    c.set_defaults(func=_cmd_check)
+    r = ps.add_parser("run", help="run it in simulation; writes the run folder as sandbox run")
+    r.add_argument("file", help="protocol TOML file")
+    r.add_argument("--out", help="output folder, new or empty (default: runs/protocol-<time>/)")
+    r.add_argument("--overwrite", action="store_true", help="clear an existing --out first")
+    r.add_argument("--seed", type=whole(0, SEED_MAX), help="seed of the run's random generator")
+    r.add_argument("--preset", help="parameter preset (e.g. rig)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--no-plots", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    r.add_argument("--runs", type=whole(1, 100000), help="success under uncertainty: this many "
+                   "runs on perturbed plants (with --uncertain), one after the other")
+    r.add_argument("--uncertain", action="append", default=[], metavar="KEY=SPEC",
+                   help="as sandbox robust: 20%% (normal), ±20%% (uniform), mean:std, "
+                   "dist(a,b); repeatable")
+    r.add_argument("--sample-seed", type=whole(0, SEED_MAX), default=0,
+                   help="seed of the perturbations' generator")
+    r.add_argument("--workers", type=whole(1, 256), default=1,
+                   help="with --runs: run the members in this many processes")
+    from sandbox.view.cli import add_live_arguments  # --live/--pace: the browser viewer
+
+    add_live_arguments(r, pace=True)
+    r.set_defaults(func=_cmd_run)
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
+    from sandbox.params import parse_set
+    from sandbox.protocol import Protocol
+
+    sets = dict(parse_set(x) for x in args.set)
+    proto = Protocol.load(args.file)
+    if args.preset:
+        proto.doc["preset"] = args.preset
+    parsed = proto.check(sets)
+    return proto, parsed, sets
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from sandbox.checks import output_dir, release_run_dir, unique_run_dir
+    from sandbox.protocol.physcheck import build_plan, plot_timeline, table, write_plan
+    from sandbox.protocol.runtime import protocol_params
+
+    _, parsed, sets = _load(args)
+    params = protocol_params(parsed, sets)
+    if args.out:
+        out = Path(args.out)
+        output_dir(out, "--out")
+    else:  # generated output goes under runs/, never beside the protocol file
+        out = unique_run_dir(f"check-{parsed.name}")
+        release_run_dir(out)
+    pl = build_plan(parsed, params)
+    print(table(pl))
+    write_plan(pl, out / "plan.json")
+    wrote = "plan.json"
+    if not args.no_plots:
+        plot_timeline(pl, out / "timeline.png")
+        wrote += ", timeline.png"
+    print(f"wrote {out}/ ({wrote})")
+    return 1 if pl["verdict"] == "fail" else 0
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sandbox.checks import fresh_run_dir, release_run_dir, unique_run_dir
+    from sandbox.errors import ConfigError
+    from sandbox.protocol.runtime import protocol_params, run_protocol
+
+    proto, parsed, sets = _load(args)
+    params = protocol_params(parsed, sets, args.seed)
+    if (args.uncertain or args.workers > 1) and not args.runs:
+        raise ConfigError("--uncertain and --workers need --runs N (the number of perturbed "
+                          "runs)")
+    specs = []
+    if args.runs:
+        from sandbox.sweep.robust import draw_perturbations, parse_uncertain
+
+        specs = [parse_uncertain(u) for u in args.uncertain]
+        draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
+    if args.runs and args.live:
+        raise ConfigError("--live: one run at a time (not with --runs)")
+    from sandbox.view.cli import start_live  # --live (None without): before the folder
+
+    session = start_live(args, name=f"protocol-{parsed.name}")
+    if args.out:
+        out = fresh_run_dir(args.out, args.overwrite)
+    elif args.overwrite:
+        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
+    else:
+        out = unique_run_dir(f"protocol-{parsed.name}")
+    if args.runs:
+        (out / "protocol.toml").write_text(proto.to_toml())
+        return _success(args, parsed, params, out, specs)
+    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    main = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
+    state = "failed"
+    try:
+        r = run_protocol(parsed, params, out, plots=not args.no_plots, quiet=args.quiet,
+                         source=args.file, live=session.hook if session is not None else None,
+                         document=proto.to_toml())
+        state = "finished"
+    except KeyboardInterrupt:
+        state = "stopped"
+        viewer = session is not None and session.stopped_from_viewer
+        who = "stopped from the viewer" if viewer else "interrupted"
+        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
+        return 130
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if session is not None:
+            session.close(state, {"out": str(out)})
+        release_run_dir(out)
+    m = r.metrics
+    pr = m["protocol"]
+    if not args.quiet:
+        for st in pr["steps"]:
+            t0 = "-" if st["t_start_s"] is None else f"{st['t_start_s']:.2f}"
+            t1 = "-" if st["t_end_s"] is None else f"{st['t_end_s']:.2f}"
+            err = f" MAE {st['mae_mm']:.3f} mm" if "mae_mm" in st else ""
+            why = f": {st['reason']}" if st["reason"] else ""
+            print(f"step {st['step']:<5} {st['kind']:<9} {st['status']:<8} {t0:>8} .. {t1:>8} s"
+                  f"{err}{why}")
+        print(f"protocol {pr['name']}: {pr['status'].upper()} ({pr['n_done']}/{pr['n_steps']} "
+              f"steps), MAE {m['mae_mm']:.3f} mm, {m['sim_s']:.1f} s simulated")
+        print(f"wrote {out}/ (log.csv, metrics.json, params.json, protocol.toml, plots)")
+    return 0 if m.get("status") == "completed" else 1
+
+
+def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list) -> int:
+    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side."""
+    import time
+
+    from sandbox.checks import release_run_dir
+    from sandbox.protocol.success import markdown, success_runs
+    from sandbox.tasks.runner import ProgressBar
+
+    bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
+    t0 = time.perf_counter()
+    try:
+        s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
+                         args.workers)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
+        return 130
+    finally:
+        bar.close()
+        release_run_dir(out)
+    wall = time.perf_counter() - t0
+    if not args.quiet:
+        print(markdown(s), end="")
+        print(f"{args.runs} runs in {wall:.1f} s wall; wrote {out}/ (success.json, success.md, "
+              "runs.csv, run-NNNN/)")
+    return 0
