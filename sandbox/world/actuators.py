@@ -67,7 +67,10 @@ def _struct_field(name: str, doc: str, settable: bool = False) -> property:
 
 def clip_current_a(current_a, max_current_a):
     """The coil set-point(s) the actuator takes: ``current_a`` (A) clipped to
-    ``+-max_current_a`` (A); floats or arrays (an ensemble's members), the same bits."""
+    ``+-max_current_a`` (A); floats or arrays (an ensemble's members), the same bits (a float
+    takes Python's min/max: numpy's costs 1.5 us a call on every tick)."""
+    if type(current_a) is float:
+        return min(max(current_a, -max_current_a), max_current_a)
     return np.minimum(np.maximum(current_a, -max_current_a), max_current_a)
 
 class Actuators:
@@ -171,8 +174,8 @@ class Actuators:
 
         An empty ``magnet_angles_deg`` keeps the previous angle commands.
         """
-        i_c = float(clip_current_a(check_finite("coil_current_a", cmd.coil_current_a, "A"),
-                                   self.max_current_a))
+        i_c = clip_current_a(check_finite("coil_current_a", cmd.coil_current_a, "A"),
+                             self.max_current_a)
         if self._dac_lsb > 0.0:
             i_c = min(max(round(i_c / self._dac_lsb) * self._dac_lsb, -self.max_current_a),
                       self.max_current_a)
