@@ -19,16 +19,22 @@ class ActuatorCommand:
         Angle of each permanent magnet about the channel axis x, in degrees
         (Eq 9: 0 deg is the moment along +z). Empty when the setup has no rotating magnet;
         fixed magnets are listed too so the tuple always has one entry per magnet.
+    coil_currents_a : tuple of float
+        Currents of an array's small coils in A (:mod:`sandbox.arrays`), one per coil; empty
+        for the paper's setups (and the world, which simulates none).
     """
 
     coil_current_a: float = 0.0
     magnet_angles_deg: tuple[float, ...] = ()
+    coil_currents_a: tuple[float, ...] = ()
 
     def as_dict(self) -> dict[str, float]:
         """Flat mapping with the unit in each key (``coil_current_a``, ``magnet1_angle_deg``...)."""
         out = {"coil_current_a": float(self.coil_current_a)}
         for i, a in enumerate(self.magnet_angles_deg):
             out[f"magnet{i + 1}_angle_deg"] = float(a)
+        for i, a in enumerate(self.coil_currents_a):
+            out[f"coil{i + 1}_current_a"] = float(a)
         return out
 
 

@@ -1,0 +1,500 @@
+"""Force allocation for N marbles: actuator states within their limits that give the wanted
+forces, each tick (an :class:`~sandbox.control.plant.ActuationMap`).
+
+:class:`ArrayMap` solves, at the measured marble positions,
+
+    min  sum_i ((F_i(u) - f_i) / f_s)^2  +  w_slew sum_k ((u_k - u_prev,k) / S_k)^2
+                                           +  w_home sum_k ((u_k - h_k) / S_k)^2
+    s.t. lo_k <= u_k <= hi_k  and  |u_k - u_prev,k| <= rate_k * period
+
+with ``S_k`` half the range of state k and ``h_k`` its home: 0 A for a current (the coil
+energy ``I^2 R``), the middle of the range for an angle (which keeps a redundant array away
+from its limits: without it the solution drifts along the null space into a corner where it
+saturates). Solved by Levenberg-Marquardt, warm-started from the last tick's command, each
+step a box-constrained quadratic programme (:func:`sandbox.detlinalg.box_qp`).
+
+``F_i`` is the full vector model of the layout's point dipoles, coil pair and small coils
+with the marble's nominal linear ``chi_eff`` (Eq 3; the marbles on the channel axis, as
+every map assumes); it is quadratic in the actuators' features (:mod:`sandbox.arrays.basis`).
+A rotating magnet on the channel axis whose range lies in [0, 180] deg (or [-180, 0]) is
+solved in its cosine, as Eq 16-18 are (there its force is linear in the cosine but for the
+small, even sine terms); any other in its angle (beside the channel the sine acts to first
+order, and the cosine's square-root singularity at 0 and 180 deg would stall the solver).
+When the warm start ends saturated the solve is repeated from the middle of every range (a
+start at a stationary point, such as an on-axis magnet at 0 deg, cannot move by itself), and
+the better answer kept.
+
+Everything on this path is Python floats and ``math``: no numpy ufunc, no BLAS/LAPACK, so the
+same bits on every CPU. The result (:class:`ArrayResult`) says per marble how much of the
+wanted force could not be met and which limit was in the way.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sandbox.arrays.basis import dipole_basis, loop_basis
+from sandbox.arrays.layout import Layout
+from sandbox.detlinalg import box_qp, cholesky_solve
+from sandbox.errors import check_range
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.physics import MU0
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ArrayResult(ActuationResult):
+    """An :class:`ActuationResult` with the per-marble saturation report.
+
+    Attributes
+    ----------
+    shortfall_n : tuple of float
+        Wanted minus achieved force (the map's model) per marble, N.
+    saturated_marbles : tuple of int
+        Indices of the marbles whose force could not be met (beyond the tolerance).
+    iterations : int
+        Levenberg-Marquardt steps taken this tick.
+    """
+
+    shortfall_n: tuple[float, ...] = ()
+    saturated_marbles: tuple[int, ...] = ()
+    iterations: int = 0
+
+
+@dataclass
+class _Var:
+    kind: str  # "cos", "angle" (magnets), "current" (coil pair or small coil)
+    lo: float
+    hi: float
+    rate: float  # per second, in the variable's angle/current units (deg/s or A/s)
+    index: int  # magnet index, or small-coil index (-1: the coil pair)
+    sign: float = 1.0  # the sine's sign on a cosine-solved magnet
+    scale: float = 1.0
+    home: float = 0.0  # the state the secondary objective pulls towards
+
+
+@dataclass
+class ArrayMap:
+    """Force allocation over a :class:`~sandbox.arrays.layout.Layout` (module docstring).
+
+    Parameters
+    ----------
+    layout : Layout
+        The nominal actuators (positions, moments, limits).
+    chi_eff : float
+        The marbles' nominal effective susceptibility (linear law).
+    volume_m3 : float
+        The marbles' nominal ferrofluid volume, m^3.
+    period_s : float
+        Control period, s: the slew limit per tick is ``rate * period_s``.
+    force_scale_n : float
+        Force that counts as one unit in the least squares, N.
+    slew_weight, home_weight : float
+        Weights of the secondary objectives (movement per tick, and distance from home: the
+        coil current, the angle from mid-range, in units of the half range); small, so they
+        choose among exact solutions.
+    max_iter : int
+        Levenberg-Marquardt steps per tick at most.
+    rel_tol : float
+        A marble is saturated when ``|shortfall| > rel_tol |f| + rel_tol force_scale_n``.
+    """
+
+    layout: Layout
+    chi_eff: float
+    volume_m3: float
+    period_s: float = 1.0 / 30.0
+    force_scale_n: float = 1e-7
+    slew_weight: float = 1e-7
+    home_weight: float = 1e-6
+    max_iter: int = 10
+    rel_tol: float = 1e-3
+    _vars: list[_Var] = field(default_factory=list, repr=False)
+    _u: list[float] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        check_range("period_s", self.period_s, "s", 0.0, None, lo_open=True)
+        check_range("force_scale_n", self.force_scale_n, "N", 0.0, None, lo_open=True)
+        self.pre = self.chi_eff * self.volume_m3 / MU0
+        L = self.layout
+        self._vars = []
+        for k, m in enumerate(L.magnets):
+            if not m.rotating:
+                continue
+            lo, hi = m.angle_min_deg, m.angle_max_deg
+            on_axis = m.position_m[1] == 0.0 and m.position_m[2] == 0.0
+            if on_axis and (0.0 <= lo and hi <= 180.0 or -180.0 <= lo and hi <= 0.0):
+                sign = 1.0 if hi > 0.0 else -1.0
+                c_lo, c_hi = math.cos(hi * _DEG), math.cos(lo * _DEG)
+                if sign < 0:
+                    c_lo, c_hi = math.cos(lo * _DEG), math.cos(hi * _DEG)
+                self._vars.append(_Var("cos", c_lo, c_hi, m.rate_deg_s, k, sign,
+                                       max(0.5 * (c_hi - c_lo), 1e-9), 0.5 * (c_lo + c_hi)))
+            else:
+                self._vars.append(_Var("angle", lo, hi, m.rate_deg_s, k, 1.0,
+                                       max(0.5 * (hi - lo), 1e-9), 0.5 * (lo + hi)))
+        h = L.helmholtz
+        if h is not None and h.controlled:
+            s = max(0.5 * (h.current_max_a - h.current_min_a), 1e-9)
+            home = min(max(0.0, h.current_min_a), h.current_max_a)
+            self._vars.append(_Var("current", h.current_min_a, h.current_max_a,
+                                   h.slew_a_per_s, -1, 1.0, s, home))
+        for j, c in enumerate(L.coils):
+            self._vars.append(_Var("current", -c.current_max_a, c.current_max_a,
+                                   c.slew_a_per_s, j, 1.0, c.current_max_a, 0.0))
+        self._kinds = [{"cos": 0, "angle": 1}.get(v.kind, 2) for v in self._vars]
+        self._signs = [v.sign for v in self._vars]
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the layout's rest state (the warm start of the first tick)."""
+        L = self.layout
+        u = []
+        for v in self._vars:
+            if v.kind == "cos":
+                u.append(min(max(math.cos(L.magnets[v.index].angle_deg * _DEG), v.lo), v.hi))
+            elif v.kind == "angle":
+                u.append(min(max(L.magnets[v.index].angle_deg, v.lo), v.hi))
+            elif v.index < 0:
+                assert L.helmholtz is not None
+                u.append(min(max(L.helmholtz.current_a, v.lo), v.hi))
+            else:
+                u.append(0.0)
+        self._u = u
+
+    @property
+    def n_states(self) -> int:
+        """Number of actuator states the map solves for."""
+        return len(self._vars)
+
+    # ------------------------------------------------------------------ the model
+    def _features(self, u: list[float]) -> list[float]:
+        """Feature values: ``(cos, sin)`` per solved magnet, the current per coil."""
+        w: list[float] = []
+        for v, x in zip(self._vars, u, strict=True):
+            if v.kind == "cos":
+                w += [x, v.sign * math.sqrt(max(1.0 - x * x, 0.0))]
+            elif v.kind == "angle":
+                w += [math.cos(x * _DEG), math.sin(x * _DEG)]
+            else:
+                w.append(x)
+        return w
+
+    def _basis(self, x_m: list[float]):
+        """Per marble ``(b0, d0, betas, deltas)``: the fixed field and its x-derivative (T,
+        T/m) and one ``(beta, delta)`` per feature, at ``(x, 0, 0)``."""
+        L = self.layout
+        h = L.helmholtz
+        out = []
+        for x in x_m:
+            b0 = [0.0, 0.0, 0.0]
+            d0 = [0.0, 0.0, 0.0]
+            if h is not None and not h.controlled:
+                k = h.k_t_per_a * h.current_a
+                if h.angle_deg != 0.0:
+                    b0[0] += k * math.sin(h.angle_deg * _DEG)
+                    b0[2] += k * math.cos(h.angle_deg * _DEG)
+                else:
+                    b0[2] += k
+            for m in L.magnets:
+                if m.rotating:
+                    continue
+                by, dby, bz, dbz = dipole_basis(x, 0.0, 0.0, *m.position_m)
+                c, s = math.cos(m.angle_deg * _DEG), math.sin(m.angle_deg * _DEG)
+                mc, ms = m.moment_a_m2 * c, -m.moment_a_m2 * s
+                for a in range(3):
+                    b0[a] += mc * bz[a] + ms * by[a]
+                    d0[a] += mc * dbz[a] + ms * dby[a]
+            betas: list[tuple[float, float, float]] = []
+            deltas: list[tuple[float, float, float]] = []
+            for v in self._vars:
+                if v.kind in ("cos", "angle"):
+                    m = L.magnets[v.index]
+                    by, dby, bz, dbz = dipole_basis(x, 0.0, 0.0, *m.position_m)
+                    M = m.moment_a_m2
+                    betas += [(M * bz[0], M * bz[1], M * bz[2]),
+                              (-M * by[0], -M * by[1], -M * by[2])]
+                    deltas += [(M * dbz[0], M * dbz[1], M * dbz[2]),
+                               (-M * dby[0], -M * dby[1], -M * dby[2])]
+                elif v.index < 0:
+                    assert h is not None
+                    a_ = h.angle_deg * _DEG
+                    betas.append((h.k_t_per_a * math.sin(a_), 0.0, h.k_t_per_a * math.cos(a_)))
+                    deltas.append((0.0, 0.0, 0.0))
+                else:
+                    cl = L.coils[v.index]
+                    b, d = loop_basis(x, 0.0, 0.0, cl.position_m[0], cl.position_m[1],
+                                      cl.position_m[2], cl.radius_m, cl.turns)
+                    betas.append(b)
+                    deltas.append(d)
+            feats = [(be[0], be[1], be[2], de[0], de[1], de[2])
+                     for be, de in zip(betas, deltas, strict=True)]
+            out.append((tuple(b0), tuple(d0), feats))
+        return out
+
+    def _eval(self, basis, u: list[float], jac: bool):
+        """Forces (N) per marble and, with ``jac``, dF_i/du_k (N per variable unit)."""
+        w = self._features(u)
+        pre = self.pre
+        forces: list[float] = []
+        jrows: list[list[float]] = []
+        kinds = self._kinds
+        for b0, d0, feats in basis:
+            B0, B1, B2 = b0
+            D0, D1, D2 = d0
+            for wf, (e0, e1, e2, h0, h1, h2) in zip(w, feats, strict=True):
+                B0 += wf * e0
+                B1 += wf * e1
+                B2 += wf * e2
+                D0 += wf * h0
+                D1 += wf * h1
+                D2 += wf * h2
+            forces.append(pre * (B0 * D0 + B1 * D1 + B2 * D2))
+            if not jac:
+                continue
+            g = [pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
+                 for e0, e1, e2, h0, h1, h2 in feats]
+            row = []
+            f = 0
+            for kind, sign, x in zip(kinds, self._signs, u, strict=True):
+                if kind == 0:  # cosine
+                    s = math.sqrt(max(1.0 - x * x, 0.0))
+                    row.append(g[f] - g[f + 1] * sign * x / max(s, 1e-6))
+                    f += 2
+                elif kind == 1:  # angle, deg
+                    row.append((-g[f] * w[f + 1] + g[f + 1] * w[f]) * _DEG)
+                    f += 2
+                else:
+                    row.append(g[f])
+                    f += 1
+            jrows.append(row)
+        return forces, jrows
+
+    def _to_command(self, u: list[float]) -> ActuatorCommand:
+        L = self.layout
+        angles = [m.angle_deg for m in L.magnets]
+        current = L.helmholtz.current_a if L.helmholtz is not None else 0.0
+        coils = [0.0] * len(L.coils)
+        for v, x in zip(self._vars, u, strict=True):
+            if v.kind == "cos":
+                angles[v.index] = v.sign * math.degrees(math.acos(min(max(x, -1.0), 1.0)))
+            elif v.kind == "angle":
+                angles[v.index] = x
+            elif v.index < 0:
+                current = x
+            else:
+                coils[v.index] = x
+        return ActuatorCommand(float(current), tuple(angles), tuple(coils))
+
+    def _from_command(self, command: ActuatorCommand) -> list[float]:
+        u = []
+        for v in self._vars:
+            if v.kind == "cos":
+                u.append(math.cos(float(command.magnet_angles_deg[v.index]) * _DEG))
+            elif v.kind == "angle":
+                u.append(float(command.magnet_angles_deg[v.index]))
+            elif v.index < 0:
+                u.append(float(command.coil_current_a))
+            else:
+                u.append(float(command.coil_currents_a[v.index]))
+        return u
+
+    # ------------------------------------------------------------------ the protocol
+    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Force along x (N) per marble that this map's model predicts for ``command``."""
+        xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
+        return np.array(self._eval(self._basis(xs), self._from_command(command), False)[0])
+
+    def jacobian(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """``dF_i / d u_k`` at ``command`` (N per unit of each state in :meth:`state_names`'
+        order: per unit cosine, degree or ampere), shape (n_marbles, n_states)."""
+        xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
+        return np.array(self._eval(self._basis(xs), self._from_command(command), True)[1])
+
+    def state_names(self) -> list[str]:
+        """What each solved state is (``magnet1_cos``, ``magnet3_angle_deg``, ...)."""
+        L = self.layout
+        out = []
+        for v in self._vars:
+            if v.kind == "cos":
+                out.append(f"{L.magnets[v.index].name}_cos")
+            elif v.kind == "angle":
+                out.append(f"{L.magnets[v.index].name}_angle_deg")
+            elif v.index < 0:
+                assert L.helmholtz is not None
+                out.append(f"{L.helmholtz.name}_current_a")
+            else:
+                out.append(f"{L.coils[v.index].name}_current_a")
+        return out
+
+    def state_bounds(self) -> tuple[list[float], list[float], list[float]]:
+        """``(lo, hi, half range)`` of each solved state (the static limits)."""
+        return ([v.lo for v in self._vars], [v.hi for v in self._vars],
+                [v.scale for v in self._vars])
+
+    def _tick_box(self, u_prev: list[float]) -> tuple[list[float], list[float]]:
+        """Static limits intersected with what the slew rates reach in one period."""
+        lo, hi = [], []
+        for v, x in zip(self._vars, u_prev, strict=True):
+            step = v.rate * self.period_s
+            if v.kind == "cos":
+                th = math.degrees(math.acos(min(max(x, -1.0), 1.0)))
+                a_lo = max(th - step, 0.0)
+                a_hi = min(th + step, 180.0)
+                c_a, c_b = math.cos(a_hi * _DEG), math.cos(a_lo * _DEG)
+                lo.append(max(v.lo, c_a))
+                hi.append(min(v.hi, c_b))
+            else:
+                lo.append(max(v.lo, x - step))
+                hi.append(min(v.hi, x + step))
+            if lo[-1] > hi[-1]:  # a start outside the limits: back in at the nearest
+                lo[-1] = hi[-1] = min(max(x, v.lo), v.hi)
+        return lo, hi
+
+    def command(self, f_des_n, x_m) -> ArrayResult:
+        """Actuator states for the wanted forces ``f_des_n`` (N, one per marble) at the measured
+        ``x_m`` (m): warm-started from the last tick's command (module docstring)."""
+        f = [float(v) for v in np.asarray(f_des_n, float).ravel().tolist()]
+        xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
+        u_prev = list(self._u)
+        if not all(math.isfinite(v) for v in f + xs) or len(f) != len(xs):
+            cmd = self._to_command(u_prev)
+            return ArrayResult(cmd, True, np.full(len(xs), np.nan), "nonfinite",
+                               tuple(math.nan for _ in xs), tuple(range(len(xs))), 0)
+        basis = self._basis(xs)
+        u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev)
+        sat = self._short(f, forces)[1]
+        if sat:
+            mid = [min(max(0.5 * (v.lo + v.hi), a), b)
+                   for v, a, b in zip(self._vars, lo, hi, strict=True)]
+            alt = self._solve(f, basis, u_prev, mid, 4 * self.max_iter)
+            iters += alt[2]
+            if alt[5] < c:
+                u, forces = alt[0], alt[1]
+        self._u = u
+        short, sat = self._short(f, forces)
+        reason = ""
+        if sat:
+            reason = self._reason(u, lo, hi)
+        return ArrayResult(self._to_command(u), bool(sat), np.array(forces), reason, short, sat,
+                           iters)
+
+    def _short(self, f: list[float], forces: list[float]):
+        short = tuple(fi - gi for fi, gi in zip(f, forces, strict=True))
+        sat = tuple(i for i, (fi, s) in enumerate(zip(f, short, strict=True))
+                    if abs(s) > self.rel_tol * (abs(fi) + self.force_scale_n))
+        return short, sat
+
+    def _reason(self, u: list[float], lo: list[float], hi: list[float]) -> str:
+        kinds = []
+        for v, x, a, b in zip(self._vars, u, lo, hi, strict=True):
+            tol = 1e-9 * v.scale
+            at_lim = x <= v.lo + tol or x >= v.hi - tol
+            at_tick = x <= a + tol or x >= b - tol
+            if at_lim:
+                kinds.append("current_limit" if v.kind == "current" else "angle_limit")
+            elif at_tick:
+                kinds.append("slew")
+        if not kinds:
+            return "unreachable"
+        return "+".join(sorted(set(kinds)))
+
+    def _solve(self, f: list[float], basis, u_prev: list[float], u_start: list[float],
+               max_iter: int | None = None):
+        lo, hi = self._tick_box(u_prev)
+        vs = self._vars
+        n = len(vs)
+        sc = [v.scale for v in vs]
+        fs = self.force_scale_n
+        ws, wh = self.slew_weight, self.home_weight
+        home = [v.home / v.scale for v in vs]
+        u = [min(max(x, a), b) for x, a, b in zip(u_start, lo, hi, strict=True)]
+
+        def cost(uu: list[float], forces: list[float]) -> float:
+            c = 0.0
+            for fi, gi in zip(f, forces, strict=True):
+                r = (gi - fi) / fs
+                c += r * r
+            for k in range(n):
+                d = (uu[k] - u_prev[k]) / sc[k]
+                e = uu[k] / sc[k] - home[k]
+                c += ws * d * d + wh * e * e
+            return c
+
+        forces, jac = self._eval(basis, u, True)
+        c0 = cost(u, forces)
+        lam = -1.0
+        iters = 0
+        for _ in range(self.max_iter if max_iter is None else max_iter):
+            iters += 1
+            # scaled Jacobian and residuals: x_k = u_k / S_k, r_i = (F_i - f_i) / f_s
+            js = [[row[k] * sc[k] / fs for k in range(n)] for row in jac]
+            r = [(gi - fi) / fs for fi, gi in zip(f, forces, strict=True)]
+            hmat = [[0.0] * n for _ in range(n)]
+            g = [0.0] * n
+            for row, ri in zip(js, r, strict=True):
+                for a in range(n):
+                    ra = row[a]
+                    if ra == 0.0:
+                        continue
+                    g[a] -= ra * ri
+                    ha = hmat[a]
+                    for b in range(a, n):
+                        ha[b] += ra * row[b]
+            for a in range(n):
+                for b in range(a):
+                    hmat[a][b] = hmat[b][a]
+            if lam < 0.0:
+                lam = 1e-12 * max(max(hmat[a][a] for a in range(n)), 1e-12)
+            xk = [u[k] / sc[k] for k in range(n)]
+            xp = [u_prev[k] / sc[k] for k in range(n)]
+            for a in range(n):
+                g[a] -= ws * (xk[a] - xp[a]) + wh * (xk[a] - home[a])
+            dlo = [lo[k] / sc[k] - xk[k] for k in range(n)]
+            dhi = [hi[k] / sc[k] - xk[k] for k in range(n)]
+            improved = small = False
+            while lam < 1e12:
+                hl = [list(rw) for rw in hmat]
+                for a in range(n):
+                    hl[a][a] += ws + wh + lam
+                try:
+                    # most ticks: the unconstrained step stays in the box (one factor, no
+                    # active-set bookkeeping); else the box QP
+                    step = cholesky_solve(hl, g)
+                    if any(not dlo[k] <= step[k] <= dhi[k] for k in range(n)):
+                        step = box_qp(hl, g, dlo, dhi)[0]
+                except ArithmeticError:
+                    lam *= 10.0
+                    continue
+                un = [min(max(u[k] + step[k] * sc[k], lo[k]), hi[k]) for k in range(n)]
+                fn, jn = self._eval(basis, un, True)
+                cn = cost(un, fn)
+                if cn < c0:
+                    improved = True
+                    # done when every force is met to 1/20 of the saturation tolerance: the
+                    # secondary objectives go on converging over the next ticks (warm start)
+                    small = (max(abs(s) for s in step) < 1e-8 or c0 - cn < 1e-14 * (1.0 + c0)
+                             or all(abs(a - b) <= 0.05 * self.rel_tol * (abs(b) + fs)
+                                    for a, b in zip(fn, f, strict=True)))
+                    u, forces, jac, c0 = un, fn, jn, cn
+                    lam = max(lam * 0.1, 1e-15)
+                    break
+                lam *= 10.0
+            if not improved or small:
+                break
+        return u, forces, iters, lo, hi, c0
+
+
+def array_map_for(layout: Layout, params: Any, **kw: Any) -> ArrayMap:
+    """An :class:`ArrayMap` with the nominal marble of ``params`` and the control period of
+    ``params.camera`` (the loop's tick)."""
+    period = kw.pop("period_s", None)
+    if period is None:
+        period = 1.0 / float(params.camera.fps)
+    return ArrayMap(layout, float(params.marble.chi_eff), float(params.marble.volume_m3),
+                    period, **kw)

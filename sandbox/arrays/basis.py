@@ -1,0 +1,99 @@
+"""Per-actuator field bases at the marbles, on Python floats (the allocator's model).
+
+The force on a marble along the channel is ``F_x = (chi V / mu0) sum_a B_a dB_a/dx``
+(Eq 3 with the curl-free Jacobian's symmetry). Every actuator's field is linear in a few
+*features* of its state: a magnet of moment ``M (0, -sin theta, cos theta)`` in
+``(cos theta, sin theta)``, a coil in its current. So per marble and tick the allocator
+needs, for each feature, the field ``beta`` (T) and its x-derivative ``delta`` (T/m) at the
+marble: :func:`dipole_basis` and :func:`loop_basis` give them with ``math`` and plain
+arithmetic only (no numpy ufunc, no BLAS: the same bits on every CPU). They are twins of
+:func:`sandbox.magnetics.fields.dipole_field_and_gradient` and
+:func:`~sandbox.magnetics.fields.loop_field`, checked against them in
+``tests/arrays/test_allocation.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sandbox.physics import MU0
+
+Vec3 = tuple[float, float, float]
+_K = MU0 / (4.0 * math.pi)
+
+
+def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float
+                 ) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+    """Field and x-derivative at ``(x, y, z)`` (m) of unit dipoles at ``(px, py, pz)`` (m)
+    along +y and +z: ``(B_y, dB_y/dx, B_z, dB_z/dx)``, each a 3-vector in T (per A m^2) and
+    T/m (per A m^2).
+
+    ``B = mu0/(4 pi r^3) (3 u (m . u) - m)``; ``dB_a/dx = 3 mu0/(4 pi r^4) [m_a u_x + u_a m_x
+    + (m . u)(delta_ax - 5 u_a u_x)]`` (Eq 4, 6). Returns zeros closer than 1e-9 m.
+    """
+    dx, dy, dz = x - px, y - py, z - pz
+    r2 = dx * dx + dy * dy + dz * dz
+    if r2 < 1e-18:
+        zero = (0.0, 0.0, 0.0)
+        return zero, zero, zero, zero
+    r = math.sqrt(r2)
+    ux, uy, uz = dx / r, dy / r, dz / r
+    c3 = _K / (r2 * r)
+    c4 = 3.0 * _K / (r2 * r2)
+    # m = e_y: m . u = uy
+    by = (c3 * 3.0 * ux * uy, c3 * (3.0 * uy * uy - 1.0), c3 * 3.0 * uz * uy)
+    g = c4 * uy
+    dby = (g * (1.0 - 5.0 * ux * ux), c4 * ux + g * (-5.0 * uy * ux), g * (-5.0 * uz * ux))
+    # m = e_z: m . u = uz
+    bz = (c3 * 3.0 * ux * uz, c3 * 3.0 * uy * uz, c3 * (3.0 * uz * uz - 1.0))
+    g = c4 * uz
+    dbz = (g * (1.0 - 5.0 * ux * ux), g * (-5.0 * uy * ux), c4 * ux + g * (-5.0 * uz * ux))
+    return by, dby, bz, dbz
+
+
+def ellipke(m: float) -> tuple[float, float]:
+    """Complete elliptic integrals ``K(m), E(m)`` (parameter ``m = k^2`` in [0, 1)) by the
+    arithmetic-geometric mean, on floats."""
+    a, b = 1.0, math.sqrt(1.0 - m)
+    c2sum = 0.5 * m  # sum of 2^(n-1) c_n^2 from n = 0, c_0^2 = m
+    w = 0.5
+    for _ in range(40):
+        c = 0.5 * (a - b)
+        a, b = 0.5 * (a + b), math.sqrt(a * b)
+        w *= 2.0
+        c2sum += w * c * c
+        if abs(c) <= 1e-17 * a:
+            break
+    k = math.pi / (2.0 * a)
+    return k, k * (1.0 - c2sum)
+
+
+def loop_point(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
+               ni: float) -> Vec3:
+    """Field (T) at ``(x, y, z)`` of a circular loop of radius ``a`` (m) centred at
+    ``(cx, cy, cz)``, axis along z, ``ni`` ampere-turns (the elliptic-integral form of
+    :func:`~sandbox.magnetics.fields.loop_field`)."""
+    px, py, dz = x - cx, y - cy, z - cz
+    rho = math.sqrt(px * px + py * py)
+    q = (a + rho) * (a + rho) + dz * dz
+    m = min(max(4.0 * a * rho / q, 0.0), 1.0 - 1e-15)
+    kk, ee = ellipke(m)
+    den = (a - rho) * (a - rho) + dz * dz
+    c = MU0 * ni / (2.0 * math.pi * math.sqrt(q))
+    bz = c * (kk + (a * a - rho * rho - dz * dz) / den * ee)
+    if rho < 1e-9 * a:
+        return 0.0, 0.0, bz
+    brho = c * dz / rho * (-kk + (a * a + rho * rho + dz * dz) / den * ee)
+    return brho * px / rho, brho * py / rho, bz
+
+
+def loop_basis(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
+               turns: float) -> tuple[Vec3, Vec3]:
+    """Field per ampere (T/A) and its x-derivative (central differences, step 1e-5 a; T/(A m))
+    of a loop of ``turns`` at ``(x, y, z)``."""
+    h = 1e-5 * a
+    b = loop_point(x, y, z, cx, cy, cz, a, turns)
+    bp = loop_point(x + h, y, z, cx, cy, cz, a, turns)
+    bm = loop_point(x - h, y, z, cx, cy, cz, a, turns)
+    inv = 1.0 / (2.0 * h)
+    return b, ((bp[0] - bm[0]) * inv, (bp[1] - bm[1]) * inv, (bp[2] - bm[2]) * inv)
