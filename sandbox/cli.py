@@ -335,6 +335,9 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
 
     add_fit_parser(sub)
+    from sandbox.arrays.cli import add_array_parser  # actuator arrays (issue 29)
+
+    add_array_parser(sub)
     return ap
 
 
