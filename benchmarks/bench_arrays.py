@@ -29,8 +29,8 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
     iters = []
     for k in range(ticks):
         t = k * PERIOD_S
-        x = [-0.05 + 0.01 * math.sin(2 * math.pi * t / 40), 0.01 * math.sin(2 * math.pi * t / 30),
-             0.05 + 0.01 * math.sin(2 * math.pi * t / 50)]
+        x = [-0.04 + 0.01 * math.sin(2 * math.pi * t / 40), 0.01 * math.sin(2 * math.pi * t / 30),
+             0.04 + 0.01 * math.sin(2 * math.pi * t / 50)]
         f = [1e-7 * math.sin(0.7 * t + j) for j in range(3)]
         t0 = time.perf_counter()
         r = amap.command(f, x)

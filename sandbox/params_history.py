@@ -195,6 +195,17 @@ FORMATS: dict[int, dict[str, Any]] = {
                 "task.scale": 1.0,
                 "task.setup": 1,
             },
+            # issue 29: born in format 3 (no older file has it); its own keys at
+            # their defaults, so every format has a record of them
+            "three-marbles": {
+                "control.ki_per_c": -2.0,
+                "control.kp_per_c": -5.0,
+                "needle.tip_x_m": 0.04,
+                "task.amplitude_m": 0.01,
+                "task.duration_s": 60.0,
+                "task.layout": "three-marbles",
+                "task.spacing_m": 0.04,
+            },
         },
     },
     2: {
@@ -408,6 +419,16 @@ FORMATS: dict[int, dict[str, Any]] = {
                 "task.ramp_s": 4.0,
                 "task.scale": 1.0,
                 "task.setup": 1,
+            },
+            # issue 29: born in format 3 (no older file has it); its own keys at
+            # their defaults, so every format has a record of them
+            "three-marbles": {
+                "control.ki_per_c": -2.0,
+                "control.kp_per_c": -5.0,
+                "task.amplitude_m": 0.01,
+                "task.duration_s": 60.0,
+                "task.layout": "three-marbles",
+                "task.spacing_m": 0.04,
             },
         },
     },
@@ -631,6 +652,16 @@ FORMATS: dict[int, dict[str, Any]] = {
                 "task.ramp_s": 4.0,
                 "task.scale": 1.0,
                 "task.setup": 1,
+            },
+            # issue 29: born in format 3 (no older file has it); its own keys at
+            # their defaults, so every format has a record of them
+            "three-marbles": {
+                "control.ki_per_c": -2.0,
+                "control.kp_per_c": -5.0,
+                "task.amplitude_m": 0.01,
+                "task.duration_s": 60.0,
+                "task.layout": "three-marbles",
+                "task.spacing_m": 0.04,
             },
         },
     },

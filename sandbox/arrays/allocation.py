@@ -14,8 +14,9 @@ saturates). Solved by Levenberg-Marquardt, warm-started from the last tick's com
 step a box-constrained quadratic programme (:func:`sandbox.detlinalg.box_qp`).
 
 ``F_i`` is the full vector model of the layout's point dipoles, coil pair and small coils
-with the marble's nominal linear ``chi_eff`` (Eq 3; the marbles on the channel axis, as
-every map assumes); it is quadratic in the actuators' features (:mod:`sandbox.arrays.basis`).
+with the marble's nominal ``chi_eff`` (Eq 3), times the nominal Langevin law's
+``chi(|B|) / chi_eff`` when the marble's magnetisation is Langevin (as the plant's; the
+marbles on the channel axis, as every map assumes); it is quadratic in the actuators' features (:mod:`sandbox.arrays.basis`).
 A rotating magnet on the channel axis whose range lies in [0, 180] deg (or [-180, 0]) is
 solved in its cosine, as Eq 16-18 are (there its force is linear in the cosine but for the
 small, even sine terms); any other in its angle (beside the channel the sine acts to first
@@ -113,6 +114,13 @@ class ArrayMap:
     home_weight: float = 1e-6
     max_iter: int = 10
     rel_tol: float = 1e-3
+    #: the marbles' magnetisation law (:class:`~sandbox.magnetics.actuation.LangevinLaw`, the
+    #: secant ``chi(|B|) / chi_eff``); None: linear
+    law: Any = None
+    #: None: the marbles on the channel axis; else the distance from the axis at which a
+    #: wall stops a marble, m (``channel.width_m / 2`` minus its radius): see ``_wall_sides``
+    wall_y_m: float | None = None
+    _sides: list[float] = field(default_factory=list, repr=False)
     _vars: list[_Var] = field(default_factory=list, repr=False)
     _u: list[float] = field(default_factory=list, repr=False)
 
@@ -166,6 +174,7 @@ class ArrayMap:
             else:
                 u.append(0.0)
         self._u = u
+        self._sides = []
 
     @property
     def n_states(self) -> int:
@@ -185,13 +194,15 @@ class ArrayMap:
                 w.append(x)
         return w
 
-    def _basis(self, x_m: list[float]):
-        """Per marble ``(b0, d0, betas, deltas)``: the fixed field and its x-derivative (T,
-        T/m) and one ``(beta, delta)`` per feature, at ``(x, 0, 0)``."""
+    def _basis(self, x_m: list[float], y_m: list[float] | None = None, axis: int = 0):
+        """Per marble ``(b0, d0, feats)``: the fixed field and its derivative along ``axis``
+        (0: x, 1: y; T, T/m) and one ``(beta, delta)`` per feature, at ``(x, y, 0)`` (y = 0
+        unless given)."""
         L = self.layout
         h = L.helmholtz
         out = []
-        for x in x_m:
+        ys = [0.0] * len(x_m) if y_m is None else y_m
+        for x, y in zip(x_m, ys, strict=True):
             b0 = [0.0, 0.0, 0.0]
             d0 = [0.0, 0.0, 0.0]
             if h is not None and not h.controlled:
@@ -204,7 +215,7 @@ class ArrayMap:
             for m in L.magnets:
                 if m.rotating:
                     continue
-                by, dby, bz, dbz = dipole_basis(x, 0.0, 0.0, *m.position_m)
+                by, dby, bz, dbz = dipole_basis(x, y, 0.0, *m.position_m, axis)
                 c, s = math.cos(m.angle_deg * _DEG), math.sin(m.angle_deg * _DEG)
                 mc, ms = m.moment_a_m2 * c, -m.moment_a_m2 * s
                 for a in range(3):
@@ -215,7 +226,7 @@ class ArrayMap:
             for v in self._vars:
                 if v.kind in ("cos", "angle"):
                     m = L.magnets[v.index]
-                    by, dby, bz, dbz = dipole_basis(x, 0.0, 0.0, *m.position_m)
+                    by, dby, bz, dbz = dipole_basis(x, y, 0.0, *m.position_m, axis)
                     M = m.moment_a_m2
                     betas += [(M * bz[0], M * bz[1], M * bz[2]),
                               (-M * by[0], -M * by[1], -M * by[2])]
@@ -228,8 +239,8 @@ class ArrayMap:
                     deltas.append((0.0, 0.0, 0.0))
                 else:
                     cl = L.coils[v.index]
-                    b, d = loop_basis(x, 0.0, 0.0, cl.position_m[0], cl.position_m[1],
-                                      cl.position_m[2], cl.radius_m, cl.turns)
+                    b, d = loop_basis(x, y, 0.0, cl.position_m[0], cl.position_m[1],
+                                      cl.position_m[2], cl.radius_m, cl.turns, axis)
                     betas.append(b)
                     deltas.append(d)
             feats = [(be[0], be[1], be[2], de[0], de[1], de[2])
@@ -244,6 +255,7 @@ class ArrayMap:
         forces: list[float] = []
         jrows: list[list[float]] = []
         kinds = self._kinds
+        law = self.law
         for b0, d0, feats in basis:
             B0, B1, B2 = b0
             D0, D1, D2 = d0
@@ -254,11 +266,24 @@ class ArrayMap:
                 D0 += wf * h0
                 D1 += wf * h1
                 D2 += wf * h2
-            forces.append(pre * (B0 * D0 + B1 * D1 + B2 * D2))
-            if not jac:
-                continue
-            g = [pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
-                 for e0, e1, e2, h0, h1, h2 in feats]
+            flin = pre * (B0 * D0 + B1 * D1 + B2 * D2)
+            if law is None:
+                forces.append(flin)
+                if not jac:
+                    continue
+                g = [pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
+                     for e0, e1, e2, h0, h1, h2 in feats]
+            else:
+                # Langevin: F = rho(|B|) F_lin, dF/dw = rho dF_lin/dw + F_lin rho' (B . beta)/|B|
+                bm = math.sqrt(B0 * B0 + B1 * B1 + B2 * B2)
+                rho, drho = law.ratio(bm)
+                forces.append(rho * flin)
+                if not jac:
+                    continue
+                q = flin * drho / bm if bm > 0.0 else 0.0
+                g = [rho * pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
+                     + q * (B0 * e0 + B1 * e1 + B2 * e2)
+                     for e0, e1, e2, h0, h1, h2 in feats]
             row = []
             f = 0
             for kind, sign, x in zip(kinds, self._signs, u, strict=True):
@@ -308,13 +333,15 @@ class ArrayMap:
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) per marble that this map's model predicts for ``command``."""
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        return np.array(self._eval(self._basis(xs), self._from_command(command), False)[0])
+        return np.array(self._eval(self._basis(xs, self._ys(xs)), self._from_command(command),
+                                   False)[0])
 
     def jacobian(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """``dF_i / d u_k`` at ``command`` (N per unit of each state in :meth:`state_names`'
         order: per unit cosine, degree or ampere), shape (n_marbles, n_states)."""
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        return np.array(self._eval(self._basis(xs), self._from_command(command), True)[1])
+        return np.array(self._eval(self._basis(xs, self._ys(xs)), self._from_command(command),
+                                   True)[1])
 
     def state_names(self) -> list[str]:
         """What each solved state is (``magnet1_cos``, ``magnet3_angle_deg``, ...)."""
@@ -366,7 +393,7 @@ class ArrayMap:
             cmd = self._to_command(u_prev)
             return ArrayResult(cmd, True, np.full(len(xs), np.nan), "nonfinite",
                                tuple(math.nan for _ in xs), tuple(range(len(xs))), 0)
-        basis = self._basis(xs)
+        basis = self._basis(xs, self._wall_sides(xs, u_prev))
         u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev)
         sat = self._short(f, forces)[1]
         if sat:
@@ -383,6 +410,34 @@ class ArrayMap:
             reason = self._reason(u, lo, hi)
         return ArrayResult(self._to_command(u), bool(sat), np.array(forces), reason, short, sat,
                            iters)
+
+    def _ys(self, xs: list[float]) -> list[float] | None:
+        """Where the map takes the marbles across the channel: on the axis, or at the wall the
+        last tick's lateral force pressed them to."""
+        if self.wall_y_m is None:
+            return None
+        sides = self._sides if len(self._sides) == len(xs) else [0.0] * len(xs)
+        return [s * self.wall_y_m for s in sides]
+
+    def _wall_sides(self, xs: list[float], u: list[float]) -> list[float] | None:
+        """With ``wall_y_m``: the marbles' y for this tick, m. A lateral magnet presses a
+        marble against one wall (micronewtons across, against tenths of one along), and its
+        x force there differs from the axis': the side is the one the lateral force of the
+        state ``u`` pushes the marble to, kept while that force still presses it there."""
+        if self.wall_y_m is None:
+            return None
+        n = len(xs)
+        if len(self._sides) != n:
+            self._sides = [0.0] * n
+        ys = [s * self.wall_y_m for s in self._sides]
+        fy = self._eval(self._basis(xs, ys, axis=1), u, False)[0]
+        tiny = 1e-3 * self.force_scale_n
+        for i in range(n):
+            if fy[i] > tiny:
+                self._sides[i] = 1.0
+            elif fy[i] < -tiny:
+                self._sides[i] = -1.0
+        return [s * self.wall_y_m for s in self._sides]
 
     def _short(self, f: list[float], forces: list[float]):
         short = tuple(fi - gi for fi, gi in zip(f, forces, strict=True))
@@ -491,10 +546,23 @@ class ArrayMap:
 
 
 def array_map_for(layout: Layout, params: Any, **kw: Any) -> ArrayMap:
-    """An :class:`ArrayMap` with the nominal marble of ``params`` and the control period of
-    ``params.camera`` (the loop's tick)."""
+    """An :class:`ArrayMap` with the nominal marble of ``params`` (its volume, ``chi_eff``
+    and magnetisation law: Langevin by default, as the plant's) and the control period of
+    ``params.camera`` (the loop's tick). ``law=None`` forces the linear law."""
+    from sandbox.magnetics.actuation import LangevinLaw
+    from sandbox.magnetics.force import MarbleMaterial
+
     period = kw.pop("period_s", None)
     if period is None:
         period = 1.0 / float(params.camera.fps)
-    return ArrayMap(layout, float(params.marble.chi_eff), float(params.marble.volume_m3),
-                    period, **kw)
+    mk = params.marble
+    if "law" not in kw:
+        kw["law"] = LangevinLaw.of(MarbleMaterial(mk.chi, mk.demagnetisation, mk.magnetisation,
+                                                  mk.saturation_t))
+    if "wall_y_m" not in kw:
+        r = (3.0 * float(mk.volume_m3) / (4.0 * math.pi)) ** (1.0 / 3.0)
+        gap = 0.5 * float(params.channel.width_m) - r
+        # a layout with magnets off the axis presses the marbles to a wall (see _wall_sides)
+        off = any(m.position_m[1] != 0.0 or m.position_m[2] != 0.0 for m in layout.magnets)
+        kw["wall_y_m"] = gap if (off or layout.coils) and gap > 0.0 else None
+    return ArrayMap(layout, float(mk.chi_eff), float(mk.volume_m3), period, **kw)

@@ -22,14 +22,14 @@ Vec3 = tuple[float, float, float]
 _K = MU0 / (4.0 * math.pi)
 
 
-def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float
-                 ) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-    """Field and x-derivative at ``(x, y, z)`` (m) of unit dipoles at ``(px, py, pz)`` (m)
-    along +y and +z: ``(B_y, dB_y/dx, B_z, dB_z/dx)``, each a 3-vector in T (per A m^2) and
-    T/m (per A m^2).
+def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float,
+                 axis: int = 0) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+    """Field and derivative along ``axis`` (0: x, 1: y) at ``(x, y, z)`` (m) of unit dipoles
+    at ``(px, py, pz)`` (m) along +y and +z: ``(B_y, dB_y/dx_axis, B_z, dB_z/dx_axis)``, each
+    a 3-vector in T (per A m^2) and T/m (per A m^2).
 
-    ``B = mu0/(4 pi r^3) (3 u (m . u) - m)``; ``dB_a/dx = 3 mu0/(4 pi r^4) [m_a u_x + u_a m_x
-    + (m . u)(delta_ax - 5 u_a u_x)]`` (Eq 4, 6). Returns zeros closer than 1e-9 m.
+    ``B = mu0/(4 pi r^3) (3 u (m . u) - m)``; ``dB_a/dx_b = 3 mu0/(4 pi r^4) [m_a u_b + u_a m_b
+    + (m . u)(delta_ab - 5 u_a u_b)]`` (Eq 4, 6). Returns zeros closer than 1e-9 m.
     """
     dx, dy, dz = x - px, y - py, z - pz
     r2 = dx * dx + dy * dy + dz * dz
@@ -37,18 +37,20 @@ def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float
         zero = (0.0, 0.0, 0.0)
         return zero, zero, zero, zero
     r = math.sqrt(r2)
-    ux, uy, uz = dx / r, dy / r, dz / r
+    u = (dx / r, dy / r, dz / r)
+    ux, uy, uz = u
+    ub = u[axis]
     c3 = _K / (r2 * r)
     c4 = 3.0 * _K / (r2 * r2)
     # m = e_y: m . u = uy
     by = (c3 * 3.0 * ux * uy, c3 * (3.0 * uy * uy - 1.0), c3 * 3.0 * uz * uy)
-    g = c4 * uy
-    dby = (g * (1.0 - 5.0 * ux * ux), c4 * ux + g * (-5.0 * uy * ux), g * (-5.0 * uz * ux))
+    dby = tuple(c4 * ((a == 1) * ub + u[a] * (axis == 1) + uy * ((a == axis) - 5.0 * u[a] * ub))
+                for a in range(3))
     # m = e_z: m . u = uz
     bz = (c3 * 3.0 * ux * uz, c3 * 3.0 * uy * uz, c3 * (3.0 * uz * uz - 1.0))
-    g = c4 * uz
-    dbz = (g * (1.0 - 5.0 * ux * ux), g * (-5.0 * uy * ux), c4 * ux + g * (-5.0 * uz * ux))
-    return by, dby, bz, dbz
+    dbz = tuple(c4 * ((a == 2) * ub + u[a] * (axis == 2) + uz * ((a == axis) - 5.0 * u[a] * ub))
+                for a in range(3))
+    return by, dby, bz, dbz  # type: ignore[return-value]
 
 
 def ellipke(m: float) -> tuple[float, float]:
@@ -88,12 +90,13 @@ def loop_point(x: float, y: float, z: float, cx: float, cy: float, cz: float, a:
 
 
 def loop_basis(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
-               turns: float) -> tuple[Vec3, Vec3]:
-    """Field per ampere (T/A) and its x-derivative (central differences, step 1e-5 a; T/(A m))
-    of a loop of ``turns`` at ``(x, y, z)``."""
+               turns: float, axis: int = 0) -> tuple[Vec3, Vec3]:
+    """Field per ampere (T/A) and its derivative along ``axis`` (0: x, 1: y; central
+    differences, step 1e-5 a; T/(A m)) of a loop of ``turns`` at ``(x, y, z)``."""
     h = 1e-5 * a
+    hx, hy = (h, 0.0) if axis == 0 else (0.0, h)
     b = loop_point(x, y, z, cx, cy, cz, a, turns)
-    bp = loop_point(x + h, y, z, cx, cy, cz, a, turns)
-    bm = loop_point(x - h, y, z, cx, cy, cz, a, turns)
+    bp = loop_point(x + hx, y + hy, z, cx, cy, cz, a, turns)
+    bm = loop_point(x - hx, y - hy, z, cx, cy, cz, a, turns)
     inv = 1.0 / (2.0 * h)
     return b, ((bp[0] - bm[0]) * inv, (bp[1] - bm[1]) * inv, (bp[2] - bm[2]) * inv)

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.arrays.allocation import ArrayMap
+from sandbox.arrays.allocation import array_map_for
 from sandbox.arrays.layout import Layout, Magnet, check_layout
 from sandbox.errors import ParameterError, check_range
 
@@ -82,8 +82,7 @@ class Analyser:
         self.capture_m = check_range("--capture-m", capture_m, "m", 0.0, 1.0)
         self.need_n = check_range("--need-n", need_n, "N", 0.0, 1.0)
         self.max_condition = float(max_condition)
-        self.amap = ArrayMap(layout, float(mk.chi_eff), float(mk.volume_m3), period_s=1e3,
-                             max_iter=12)
+        self.amap = array_map_for(layout, params, period_s=1e3, max_iter=12)
         lo, hi, sc = self.amap.state_bounds()
         self.lo, self.hi, self.sc = np.array(lo), np.array(hi), np.array(sc)
 

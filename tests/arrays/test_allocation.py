@@ -38,7 +38,7 @@ def test_meets_the_protocol_and_setup3_two_marbles_agrees_with_eq16_18():
     # solution is inside the limits
     p = override(default_params(), {"control.map": "axis"})
     tm = build_actuation_map(p, "two-marbles")
-    am = array_map_for(layout_from_setup(p, "two-marbles"), p, period_s=100.0)
+    am = array_map_for(layout_from_setup(p, "two-marbles"), p, period_s=100.0, law=None)
     assert isinstance(am, ActuationMap)
     for x, f in (((0.03, -0.025), (1e-7, -5e-8)), ((0.045, -0.02), (-2e-7, 1e-7))):
         am.reset()

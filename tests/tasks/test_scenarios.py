@@ -30,7 +30,8 @@ def test_scenario_runs_and_reproduces(name, tmp_path):
     assert m["sim_s"] == pytest.approx(2.0, abs=1e-9)
     mod = get(name)
     # one entry per actuator the setup uses (Setup 1's magnet is fixed)
-    n_act = {"setup1": 1, "setup2": 2, "mixing-a": 1, "mixing-b": 1, "identify": 1}.get(name, 3)
+    n_act = {"setup1": 1, "setup2": 2, "mixing-a": 1, "mixing-b": 1, "identify": 1,
+             "three-marbles": 6}.get(name, 3)
     assert len(m["actuators"]) == n_act and "coil_current_a" in m["actuators"]
     with (a / "log.csv").open() as fh:
         rows = list(csv.DictReader(fh))
