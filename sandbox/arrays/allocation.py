@@ -15,12 +15,14 @@ step a box-constrained quadratic programme (:func:`sandbox.detlinalg.box_qp`).
 
 ``F_i`` is the full vector model of the layout's point dipoles, coil pair and small coils
 with the marble's nominal ``chi_eff`` (Eq 3), times the nominal Langevin law's
-``chi(|B|) / chi_eff`` when the marble's magnetisation is Langevin (as the plant's; the
-marbles on the channel axis, as every map assumes); it is quadratic in the actuators' features (:mod:`sandbox.arrays.basis`).
-A rotating magnet on the channel axis whose range lies in [0, 180] deg (or [-180, 0]) is
-solved in its cosine, as Eq 16-18 are (there its force is linear in the cosine but for the
-small, even sine terms); any other in its angle (beside the channel the sine acts to first
-order, and the cosine's square-root singularity at 0 and 180 deg would stall the solver).
+``chi(|B|) / chi_eff`` when the marble's magnetisation is Langevin (as the plant's). The
+marbles sit on the channel axis, as every map assumes, or (``wall_y_m``, the default when a
+magnet is off the axis) at the wall their lateral force presses them to. ``F_i`` is
+quadratic in the actuators' features (:mod:`sandbox.arrays.basis`). A rotating magnet on
+the channel axis whose range lies in [0, 180] deg (or [-180, 0]) is solved in its cosine, as
+Eq 16-18 are (there its force is linear in the cosine but for the small, even sine terms);
+any other in its angle (beside the channel the sine acts to first order, and the cosine's
+square-root singularity at 0 and 180 deg would stall the solver).
 When the warm start ends saturated the solve is repeated from the middle of every range (a
 start at a stationary point, such as an on-axis magnet at 0 deg, cannot move by itself), and
 the better answer kept.
