@@ -345,6 +345,31 @@ class ArrayMap:
         return np.array(self._eval(self._basis(xs, self._ys(xs)), self._from_command(command),
                                    True)[1])
 
+    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
+        """Least and greatest force (N, one per point of ``x_m``) over the corners of the
+        actuators' box (all of them up to 6 states; beyond, each state at either limit with
+        the others at home, and all at one limit), each point on its own: what the other
+        marbles need is not taken into account (model-based controllers' force range)."""
+        import itertools
+
+        xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
+        basis = self._basis(xs, self._ys(xs))
+        vs = self._vars
+        if len(vs) <= 6:
+            corners = [list(c) for c in itertools.product(*((v.lo, v.hi) for v in vs))]
+        else:
+            home = [min(max(v.home, v.lo), v.hi) for v in vs]
+            corners = [[v.lo for v in vs], [v.hi for v in vs]]
+            for k, v in enumerate(vs):
+                for b in (v.lo, v.hi):
+                    c = list(home)
+                    c[k] = b
+                    corners.append(c)
+        fs = [self._eval(basis, c, False)[0] for c in corners]
+        lo = [min(f[i] for f in fs) for i in range(len(xs))]
+        hi = [max(f[i] for f in fs) for i in range(len(xs))]
+        return np.array(lo), np.array(hi)
+
     def state_names(self) -> list[str]:
         """What each solved state is (``magnet1_cos``, ``magnet3_angle_deg``, ...)."""
         L = self.layout

@@ -74,7 +74,11 @@ def make_world(params: Params):
 def build(params: Params) -> Scenario:
     """Three PI + FF controllers (one array controller) and the array's force allocation."""
     from sandbox.arrays.allocation import array_map_for
+    from sandbox.errors import ParameterError
 
+    if params.control.kind == "mpc":  # its plan is written for one or two marbles
+        raise ParameterError("control.kind", "mpc", "", "pi_ff, pid, lqi or smc with three "
+                             "marbles (mpc plans for one or two)")
     amap = array_map_for(layout_of(params), params)
     trajs = trajectories(params)
     return Scenario(

@@ -147,6 +147,9 @@ def test_every_scenario_runs_with_the_new_controllers(kind, tmp_path):
         rc = main(["run", name, "--set", f"control.kind={kind}", "--set", "control.map=axis",
                    "--duration", "1.0", "--out", str(out), "--quiet", "--no-plots",
                    "--screenshots", ""])
+        if kind == "mpc" and name == "three-marbles":  # mpc plans for one or two marbles
+            assert rc == 2, name
+            continue
         assert rc == 0, name
         m = json.loads((out / "metrics.json").read_text())
         assert m["mae_mm"] is not None and m["mae_mm"] < 5.0, name
