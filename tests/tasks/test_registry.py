@@ -15,7 +15,7 @@ from sandbox.tasks import SCENARIOS, get, registry
 USER = Path(__file__).with_name("user_pkg")
 BUILTIN = [
     "setup1", "setup2", "setup3", "two-marbles", "mixing-a", "mixing-b", "carry", "extract",
-    "identify",
+    "identify", "three-marbles",
 ]
 
 
