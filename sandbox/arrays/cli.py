@@ -47,6 +47,33 @@ def add_array_parser(sub: Any) -> None:
     m.add_argument("--out", default=None, help="output folder (default runs/array-map-LAYOUT)")
     m.set_defaults(func=_cmd_map)
 
+    d = asub.add_parser("design", help="move chosen magnets along x to maximise the worst-case "
+                        "independent force over a scenario's trajectories (docs/arrays.md)")
+    common(d)
+    d.add_argument("--move", required=True, metavar="NAME[,NAME...]",
+                   help="the magnets to move (names in the layout)")
+    d.add_argument("--x-range-m", type=float, nargs=2, required=True, metavar=("LO", "HI"),
+                   help="the range of x each moved magnet may take, m")
+    g = d.add_mutually_exclusive_group(required=True)
+    g.add_argument("--scenario", help="take the configurations from this scenario's "
+                   "trajectories (e.g. three-marbles)")
+    g.add_argument("--hold", help="one fixed configuration: x of each marble in m, comma "
+                   "separated (--hold=-0.01,0.01 when it starts with a minus)")
+    d.add_argument("--samples", type=whole(2, 2000), default=25,
+                   help="times sampled over the scenario's duration (default 25)")
+    d.add_argument("--grid", type=whole(3, 401), default=21,
+                   help="grid points of the first scan per magnet (default 21)")
+    d.add_argument("--refine", type=whole(0, 10), default=3,
+                   help="halvings of the grid step around the best (default 3)")
+    d.add_argument("--objective", choices=("allocator", "linear"), default="allocator",
+                   help="the margin maximised: what the allocator reaches (default) or the "
+                   "map's linearised estimate")
+    d.add_argument("--probe-n", type=number(0.0, 1e-3, "N", lo_open=True), default=3e-7,
+                   help="force asked of each marble alone (allocator objective; the margin "
+                   "is capped there), N (default 3e-7)")
+    d.add_argument("--out", required=True, help="the designed layout (.toml)")
+    d.set_defaults(func=_cmd_design)
+
 
 def _params(args: argparse.Namespace):
     from sandbox.params import default_params, override, parse_set
@@ -112,4 +139,42 @@ def _cmd_map(args: argparse.Namespace) -> int:
         print(f"  {k:{width}s}  {v}")
     (out / "summary.json").write_text(json.dumps(dict(rows), indent=2) + "\n")
     print(f"wrote {out / 'table.csv'}, {out / 'summary.json'}")
+    return 0
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from sandbox.arrays.design import design, trajectory_configs
+    from sandbox.arrays.layout import dump_layout
+    from sandbox.checks import output_file
+    from sandbox.errors import ParameterError
+
+    p = _params(args)
+    lay = _layout(args, p)
+    out = output_file(args.out, "--out")
+    if args.scenario:
+        from sandbox.tasks import get
+
+        sp = get(args.scenario).default_params()
+        configs = trajectory_configs(args.scenario, sp, args.samples)
+    else:
+        try:
+            configs = [[float(v) for v in args.hold.split(",")]]
+        except ValueError:
+            raise ParameterError("--hold", args.hold, "m", "comma-separated numbers") from None
+    if len(configs[0]) != args.marbles:
+        raise ParameterError("--marbles", args.marbles, "",
+                             f"{len(configs[0])} (the configurations' marbles)")
+    move = [s.strip() for s in args.move.split(",") if s.strip()]
+    kw = {"probe_n": args.probe_n} if args.objective == "allocator" else {}
+    res = design(lay, p, configs, move, tuple(args.x_range_m), args.grid, args.refine,
+                 args.objective, **kw)
+    out.write_text(f"# designed by sandbox array design from {lay.name!r}: worst-case margin "
+                   f"{res.margin_before_n * 1e9:.2f} -> {res.margin_after_n * 1e9:.2f} nN\n"
+                   + dump_layout(res.layout))
+    print(f"worst-case independent force over {len(configs)} configuration(s): "
+          f"{res.margin_before_n * 1e9:.2f} nN -> {res.margin_after_n * 1e9:.2f} nN "
+          f"({res.evaluations} evaluations)")
+    for k, v in res.positions_m.items():
+        print(f"  {k}: x = {v * 100:.3f} cm")
+    print(f"wrote {out}; map it with `sandbox array map {out} --marbles {args.marbles}`")
     return 0
