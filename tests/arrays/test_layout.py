@@ -57,6 +57,11 @@ def test_layout_files_are_the_default_setups(setup):
     _same_fields(lay.field_model(p), build_field_model(p, setup), setup)
 
 
+def test_two_marbles_file_is_the_two_marble_layout():
+    p = default_params()
+    assert load_layout("two-marbles") == layout_from_setup(p, "two-marbles")
+
+
 def test_small_coil_field_is_the_loop_field():
     p = default_params()
     lay = layout_from_dict({
