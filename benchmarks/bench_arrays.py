@@ -27,6 +27,7 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
     times = []
     sat = 0
     iters = []
+    cpu0 = time.process_time()
     for k in range(ticks):
         t = k * PERIOD_S
         x = [-0.04 + 0.01 * math.sin(2 * math.pi * t / 40), 0.01 * math.sin(2 * math.pi * t / 30),
@@ -37,8 +38,10 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
         times.append(time.perf_counter() - t0)
         sat += r.saturated
         iters.append(r.iterations)
+    cpu = (time.process_time() - cpu0) / ticks
     times.sort()
     return {
+        "cpu_mean_us": cpu * 1e6,  # CPU time: less inflated than wall time on a loaded machine
         "marbles": 3, "actuators": amap.n_states,
         "median_us": statistics.median(times) * 1e6,
         "p90_us": times[int(0.9 * len(times))] * 1e6,
@@ -54,9 +57,10 @@ def array_map(n: int = 100) -> dict[str, Any]:
     p = default_params()
     from sandbox.arrays.layout import layout_from_setup
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     pair_map(layout_from_setup(p, "two-marbles"), p, n)
-    return {"grid": f"{n}x{n}", "wall_s": time.perf_counter() - t0}
+    return {"grid": f"{n}x{n}", "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0}
 
 
 def run(repeats: int = 1, quick: bool = False) -> dict[str, Any]:

@@ -196,17 +196,18 @@ class ArrayMap:
                 w.append(x)
         return w
 
-    def _basis(self, x_m: list[float], y_m: list[float] | None = None, axis: int = 0):
-        """Per marble ``(b0, d0, feats)``: the fixed field and its derivative along ``axis``
-        (0: x, 1: y; T, T/m) and one ``(beta, delta)`` per feature, at ``(x, y, 0)`` (y = 0
-        unless given)."""
+    def _basis(self, x_m: list[float], y_m: list[float] | None = None):
+        """Per marble ``(b0, d0x, d0y, feats_x, feats_y)`` at ``(x, y, 0)`` (y = 0 unless
+        given): the fixed field (T) and its x- and y-derivatives (T/m), and per feature its
+        ``(beta, dbeta/dx)`` and ``(beta, dbeta/dy)`` as 6-tuples."""
         L = self.layout
         h = L.helmholtz
         out = []
         ys = [0.0] * len(x_m) if y_m is None else y_m
         for x, y in zip(x_m, ys, strict=True):
             b0 = [0.0, 0.0, 0.0]
-            d0 = [0.0, 0.0, 0.0]
+            dx0 = [0.0, 0.0, 0.0]
+            dy0 = [0.0, 0.0, 0.0]
             if h is not None and not h.controlled:
                 k = h.k_t_per_a * h.current_a
                 if h.angle_deg != 0.0:
@@ -217,48 +218,73 @@ class ArrayMap:
             for m in L.magnets:
                 if m.rotating:
                     continue
-                by, dby, bz, dbz = dipole_basis(x, y, 0.0, *m.position_m, axis)
+                by, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, *m.position_m)
                 c, s = math.cos(m.angle_deg * _DEG), math.sin(m.angle_deg * _DEG)
                 mc, ms = m.moment_a_m2 * c, -m.moment_a_m2 * s
                 for a in range(3):
                     b0[a] += mc * bz[a] + ms * by[a]
-                    d0[a] += mc * dbz[a] + ms * dby[a]
-            betas: list[tuple[float, float, float]] = []
-            deltas: list[tuple[float, float, float]] = []
+                    dx0[a] += mc * bzx[a] + ms * byx[a]
+                    dy0[a] += mc * bzy[a] + ms * byy[a]
+            fx: list[tuple[float, ...]] = []
+            fy: list[tuple[float, ...]] = []
             for v in self._vars:
                 if v.kind in ("cos", "angle"):
                     m = L.magnets[v.index]
-                    by, dby, bz, dbz = dipole_basis(x, y, 0.0, *m.position_m, axis)
+                    by, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, *m.position_m)
                     M = m.moment_a_m2
-                    betas += [(M * bz[0], M * bz[1], M * bz[2]),
-                              (-M * by[0], -M * by[1], -M * by[2])]
-                    deltas += [(M * dbz[0], M * dbz[1], M * dbz[2]),
-                               (-M * dby[0], -M * dby[1], -M * dby[2])]
+                    # features cos (moment +z) and sin (moment -y)
+                    for bb, dd, ee, sg in ((bz, bzx, bzy, M), (by, byx, byy, -M)):
+                        fx.append((sg * bb[0], sg * bb[1], sg * bb[2],
+                                   sg * dd[0], sg * dd[1], sg * dd[2]))
+                        fy.append((sg * bb[0], sg * bb[1], sg * bb[2],
+                                   sg * ee[0], sg * ee[1], sg * ee[2]))
                 elif v.index < 0:
                     assert h is not None
                     a_ = h.angle_deg * _DEG
-                    betas.append((h.k_t_per_a * math.sin(a_), 0.0, h.k_t_per_a * math.cos(a_)))
-                    deltas.append((0.0, 0.0, 0.0))
+                    kk = (h.k_t_per_a * math.sin(a_), 0.0, h.k_t_per_a * math.cos(a_))
+                    fx.append((*kk, 0.0, 0.0, 0.0))
+                    fy.append((*kk, 0.0, 0.0, 0.0))
                 else:
                     cl = L.coils[v.index]
-                    b, d = loop_basis(x, y, 0.0, cl.position_m[0], cl.position_m[1],
-                                      cl.position_m[2], cl.radius_m, cl.turns, axis)
-                    betas.append(b)
-                    deltas.append(d)
-            feats = [(be[0], be[1], be[2], de[0], de[1], de[2])
-                     for be, de in zip(betas, deltas, strict=True)]
-            out.append((tuple(b0), tuple(d0), feats))
+                    bb, dd, ee = loop_basis(x, y, 0.0, cl.position_m[0], cl.position_m[1],
+                                            cl.position_m[2], cl.radius_m, cl.turns)
+                    fx.append((*bb, *dd))
+                    fy.append((*bb, *ee))
+            out.append((tuple(b0), tuple(dx0), tuple(dy0), fx, fy))
         return out
 
-    def _eval(self, basis, u: list[float], jac: bool):
-        """Forces (N) per marble and, with ``jac``, dF_i/du_k (N per variable unit)."""
+    def _rho(self, basis, u: list[float]) -> list[float] | None:
+        """The Langevin law's ``chi(|B|) / chi_eff`` per marble at state ``u`` (None: linear).
+        A tick holds it at its warm start's value (it changes by far less than the force's
+        tolerance over one tick's change of |B|, and costs a root-find per call)."""
+        if self.law is None:
+            return None
+        w = self._features(u)
+        out = []
+        for b0, _dx, _dy, feats, _fy in basis:
+            B0, B1, B2 = b0
+            for wf, ft in zip(w, feats, strict=True):
+                B0 += wf * ft[0]
+                B1 += wf * ft[1]
+                B2 += wf * ft[2]
+            out.append(self.law.ratio(math.sqrt(B0 * B0 + B1 * B1 + B2 * B2))[0])
+        return out
+
+    def _eval(self, basis, u: list[float], jac: bool, axis: int = 0,
+              rho: list[float] | None = None):
+        """Forces (N) per marble along x (``axis`` 0) or y (1) and, with ``jac``, dF_i/du_k
+        (N per variable unit); ``rho`` the law's ratio per marble (default: at ``u``)."""
         w = self._features(u)
         pre = self.pre
         forces: list[float] = []
         jrows: list[list[float]] = []
         kinds = self._kinds
-        law = self.law
-        for b0, d0, feats in basis:
+        if rho is None:
+            rho = self._rho(basis, u)
+        for m_i, entry in enumerate(basis):
+            b0 = entry[0]
+            d0 = entry[1 + axis]
+            feats = entry[3 + axis]
             B0, B1, B2 = b0
             D0, D1, D2 = d0
             for wf, (e0, e1, e2, h0, h1, h2) in zip(w, feats, strict=True):
@@ -268,24 +294,12 @@ class ArrayMap:
                 D0 += wf * h0
                 D1 += wf * h1
                 D2 += wf * h2
-            flin = pre * (B0 * D0 + B1 * D1 + B2 * D2)
-            if law is None:
-                forces.append(flin)
-                if not jac:
-                    continue
-                g = [pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
-                     for e0, e1, e2, h0, h1, h2 in feats]
-            else:
-                # Langevin: F = rho(|B|) F_lin, dF/dw = rho dF_lin/dw + F_lin rho' (B . beta)/|B|
-                bm = math.sqrt(B0 * B0 + B1 * B1 + B2 * B2)
-                rho, drho = law.ratio(bm)
-                forces.append(rho * flin)
-                if not jac:
-                    continue
-                q = flin * drho / bm if bm > 0.0 else 0.0
-                g = [rho * pre * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
-                     + q * (B0 * e0 + B1 * e1 + B2 * e2)
-                     for e0, e1, e2, h0, h1, h2 in feats]
+            k = pre if rho is None else pre * rho[m_i]
+            forces.append(k * (B0 * D0 + B1 * D1 + B2 * D2))
+            if not jac:
+                continue
+            g = [k * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
+                 for e0, e1, e2, h0, h1, h2 in feats]
             row = []
             f = 0
             for kind, sign, x in zip(kinds, self._signs, u, strict=True):
@@ -420,13 +434,14 @@ class ArrayMap:
             cmd = self._to_command(u_prev)
             return ArrayResult(cmd, True, np.full(len(xs), np.nan), "nonfinite",
                                tuple(math.nan for _ in xs), tuple(range(len(xs))), 0)
-        basis = self._basis(xs, self._wall_sides(xs, u_prev))
-        u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev)
+        basis = self._wall_basis(xs, u_prev)
+        rho = self._rho(basis, u_prev)
+        u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev, rho=rho)
         sat = self._short(f, forces)[1]
         if sat:
             mid = [min(max(0.5 * (v.lo + v.hi), a), b)
                    for v, a, b in zip(self._vars, lo, hi, strict=True)]
-            alt = self._solve(f, basis, u_prev, mid, 4 * self.max_iter)
+            alt = self._solve(f, basis, u_prev, mid, 4 * self.max_iter, rho=rho)
             iters += alt[2]
             if alt[5] < c:
                 u, forces = alt[0], alt[1]
@@ -446,25 +461,26 @@ class ArrayMap:
         sides = self._sides if len(self._sides) == len(xs) else [0.0] * len(xs)
         return [s * self.wall_y_m for s in sides]
 
-    def _wall_sides(self, xs: list[float], u: list[float]) -> list[float] | None:
-        """With ``wall_y_m``: the marbles' y for this tick, m. A lateral magnet presses a
-        marble against one wall (micronewtons across, against tenths of one along), and its
-        x force there differs from the axis': the side is the one the lateral force of the
-        state ``u`` pushes the marble to, kept while that force still presses it there."""
+    def _wall_basis(self, xs: list[float], u: list[float]):
+        """The basis at the marbles' y for this tick (:meth:`_basis`). With ``wall_y_m`` a
+        lateral magnet presses a marble against one wall (micronewtons across, against
+        tenths of one along) and its x force there differs from the axis': the side is the one
+        the lateral force of the state ``u`` pushes the marble to, kept while that force
+        still presses it there."""
         if self.wall_y_m is None:
-            return None
+            return self._basis(xs)
         n = len(xs)
         if len(self._sides) != n:
             self._sides = [0.0] * n
-        ys = [s * self.wall_y_m for s in self._sides]
-        fy = self._eval(self._basis(xs, ys, axis=1), u, False)[0]
+        basis = self._basis(xs, [s * self.wall_y_m for s in self._sides])
+        fy = self._eval(basis, u, False, axis=1)[0]
         tiny = 1e-3 * self.force_scale_n
-        for i in range(n):
-            if fy[i] > tiny:
-                self._sides[i] = 1.0
-            elif fy[i] < -tiny:
-                self._sides[i] = -1.0
-        return [s * self.wall_y_m for s in self._sides]
+        new = [1.0 if v > tiny else (-1.0 if v < -tiny else s)
+               for v, s in zip(fy, self._sides, strict=True)]
+        if new != self._sides:
+            self._sides = new
+            basis = self._basis(xs, [s * self.wall_y_m for s in new])
+        return basis
 
     def _short(self, f: list[float], forces: list[float]):
         short = tuple(fi - gi for fi, gi in zip(f, forces, strict=True))
@@ -487,7 +503,7 @@ class ArrayMap:
         return "+".join(sorted(set(kinds)))
 
     def _solve(self, f: list[float], basis, u_prev: list[float], u_start: list[float],
-               max_iter: int | None = None):
+               max_iter: int | None = None, rho: list[float] | None = None):
         lo, hi = self._tick_box(u_prev)
         vs = self._vars
         n = len(vs)
@@ -508,7 +524,7 @@ class ArrayMap:
                 c += ws * d * d + wh * e * e
             return c
 
-        forces, jac = self._eval(basis, u, True)
+        forces, jac = self._eval(basis, u, True, 0, rho)
         c0 = cost(u, forces)
         lam = -1.0
         iters = 0
@@ -554,7 +570,7 @@ class ArrayMap:
                     lam *= 10.0
                     continue
                 un = [min(max(u[k] + step[k] * sc[k], lo[k]), hi[k]) for k in range(n)]
-                fn, jn = self._eval(basis, un, True)
+                fn, jn = self._eval(basis, un, True, 0, rho)
                 cn = cost(un, fn)
                 if cn < c0:
                     improved = True

@@ -22,11 +22,11 @@ Vec3 = tuple[float, float, float]
 _K = MU0 / (4.0 * math.pi)
 
 
-def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float,
-                 axis: int = 0) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-    """Field and derivative along ``axis`` (0: x, 1: y) at ``(x, y, z)`` (m) of unit dipoles
-    at ``(px, py, pz)`` (m) along +y and +z: ``(B_y, dB_y/dx_axis, B_z, dB_z/dx_axis)``, each
-    a 3-vector in T (per A m^2) and T/m (per A m^2).
+def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float
+                 ) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3, Vec3]:
+    """Field and its x- and y-derivatives at ``(x, y, z)`` (m) of unit dipoles at
+    ``(px, py, pz)`` (m) along +y and +z: ``(B_y, dB_y/dx, dB_y/dy, B_z, dB_z/dx, dB_z/dy)``,
+    each a 3-vector in T (per A m^2) or T/m (per A m^2).
 
     ``B = mu0/(4 pi r^3) (3 u (m . u) - m)``; ``dB_a/dx_b = 3 mu0/(4 pi r^4) [m_a u_b + u_a m_b
     + (m . u)(delta_ab - 5 u_a u_b)]`` (Eq 4, 6). Returns zeros closer than 1e-9 m.
@@ -35,22 +35,25 @@ def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float,
     r2 = dx * dx + dy * dy + dz * dz
     if r2 < 1e-18:
         zero = (0.0, 0.0, 0.0)
-        return zero, zero, zero, zero
+        return zero, zero, zero, zero, zero, zero
     r = math.sqrt(r2)
-    u = (dx / r, dy / r, dz / r)
-    ux, uy, uz = u
-    ub = u[axis]
+    ux, uy, uz = dx / r, dy / r, dz / r
     c3 = _K / (r2 * r)
     c4 = 3.0 * _K / (r2 * r2)
-    # m = e_y: m . u = uy
+    # 5 u_a u_b, the products the derivatives share
+    xx, xy, xz = 5.0 * ux * ux, 5.0 * ux * uy, 5.0 * ux * uz
+    yy, yz = 5.0 * uy * uy, 5.0 * uy * uz
+    # m = e_y (m . u = uy)
     by = (c3 * 3.0 * ux * uy, c3 * (3.0 * uy * uy - 1.0), c3 * 3.0 * uz * uy)
-    dby = tuple(c4 * ((a == 1) * ub + u[a] * (axis == 1) + uy * ((a == axis) - 5.0 * u[a] * ub))
-                for a in range(3))
-    # m = e_z: m . u = uz
+    g = c4 * uy
+    dby_dx = (g * (1.0 - xx), c4 * ux - g * xy, -g * xz)
+    dby_dy = (c4 * ux - g * xy, 2.0 * c4 * uy + g * (1.0 - yy), c4 * uz - g * yz)
+    # m = e_z (m . u = uz)
     bz = (c3 * 3.0 * ux * uz, c3 * 3.0 * uy * uz, c3 * (3.0 * uz * uz - 1.0))
-    dbz = tuple(c4 * ((a == 2) * ub + u[a] * (axis == 2) + uz * ((a == axis) - 5.0 * u[a] * ub))
-                for a in range(3))
-    return by, dby, bz, dbz  # type: ignore[return-value]
+    g = c4 * uz
+    dbz_dx = (g * (1.0 - xx), -g * xy, c4 * ux - g * xz)
+    dbz_dy = (-g * xy, g * (1.0 - yy), c4 * uy - g * yz)
+    return by, dby_dx, dby_dy, bz, dbz_dx, dbz_dy
 
 
 def ellipke(m: float) -> tuple[float, float]:
@@ -90,13 +93,15 @@ def loop_point(x: float, y: float, z: float, cx: float, cy: float, cz: float, a:
 
 
 def loop_basis(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
-               turns: float, axis: int = 0) -> tuple[Vec3, Vec3]:
-    """Field per ampere (T/A) and its derivative along ``axis`` (0: x, 1: y; central
-    differences, step 1e-5 a; T/(A m)) of a loop of ``turns`` at ``(x, y, z)``."""
+               turns: float) -> tuple[Vec3, Vec3, Vec3]:
+    """Field per ampere (T/A) and its x- and y-derivatives (central differences, step
+    1e-5 a; T/(A m)) of a loop of ``turns`` at ``(x, y, z)``."""
     h = 1e-5 * a
-    hx, hy = (h, 0.0) if axis == 0 else (0.0, h)
-    b = loop_point(x, y, z, cx, cy, cz, a, turns)
-    bp = loop_point(x + hx, y + hy, z, cx, cy, cz, a, turns)
-    bm = loop_point(x - hx, y - hy, z, cx, cy, cz, a, turns)
     inv = 1.0 / (2.0 * h)
-    return b, ((bp[0] - bm[0]) * inv, (bp[1] - bm[1]) * inv, (bp[2] - bm[2]) * inv)
+    b = loop_point(x, y, z, cx, cy, cz, a, turns)
+    out = [b]
+    for hx, hy in ((h, 0.0), (0.0, h)):
+        bp = loop_point(x + hx, y + hy, z, cx, cy, cz, a, turns)
+        bm = loop_point(x - hx, y - hy, z, cx, cy, cz, a, turns)
+        out.append(((bp[0] - bm[0]) * inv, (bp[1] - bm[1]) * inv, (bp[2] - bm[2]) * inv))
+    return out[0], out[1], out[2]

@@ -18,18 +18,22 @@ from sandbox.params import default_params, override
 def test_bases_are_the_numpy_fields():
     pt = np.array([[0.013, 0.0007, 0.0]])
     pos = np.array([[-0.02, 0.03, -0.004]])
-    by, dby, bz, dbz = dipole_basis(*pt[0], *pos[0])
-    for m, b, d in (((0, 1.0, 0), by, dby), ((0, 0, 1.0), bz, dbz)):
+    by, byx, byy, bz, bzx, bzy = dipole_basis(*pt[0], *pos[0])
+    for m, b, dx, dy in (((0, 1.0, 0), by, byx, byy), ((0, 0, 1.0), bz, bzx, bzy)):
         B, J = dipole_field_and_gradient(pt, pos, np.array([m]))
         assert np.allclose(b, B[0], rtol=1e-13, atol=0)
-        assert np.allclose(d, J[0][:, 0], rtol=1e-12, atol=1e-12 * np.abs(J).max())
-    b, d = loop_basis(0.013, 0.0007, 0.0, 0.01, 0.001, -0.004, 0.003, 150)
+        tol = 1e-12 * np.abs(J).max()
+        assert np.allclose(dx, J[0][:, 0], rtol=1e-12, atol=tol)
+        assert np.allclose(dy, J[0][:, 1], rtol=1e-12, atol=tol)
+    b, dx, dy = loop_basis(0.013, 0.0007, 0.0, 0.01, 0.001, -0.004, 0.003, 150)
 
     def f(p):
         return loop_field(p - np.array([0.01, 0.001, 0.0]), 0.003, -0.004, 150.0)
 
     assert np.allclose(b, f(pt)[0], rtol=1e-12, atol=0)
-    assert np.allclose(d, numerical_gradient(f, pt, 3e-8)[0][:, 0], rtol=1e-6)
+    J = numerical_gradient(f, pt, 3e-8)[0]
+    assert np.allclose(dx, J[:, 0], rtol=1e-6)
+    assert np.allclose(dy, J[:, 1], rtol=1e-6)
 
 
 def test_meets_the_protocol_and_setup3_two_marbles_agrees_with_eq16_18():
