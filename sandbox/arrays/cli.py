@@ -142,8 +142,21 @@ def _cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def trajectory_configs(scenario: str, samples: int) -> list[list[float]]:
+    """Marble positions of ``scenario``'s trajectories (its defaults) at ``samples`` times
+    over its duration, m (here, in the CLI layer: the arrays package sits below the tasks)."""
+    import numpy as np
+
+    from sandbox.tasks import get
+
+    mod = get(scenario)
+    sc = mod.build(mod.default_params())
+    ts = np.linspace(0.0, float(sc.duration_s), int(samples))
+    return [[float(tr(float(t))[0]) for tr in sc.trajectories] for t in ts]
+
+
 def _cmd_design(args: argparse.Namespace) -> int:
-    from sandbox.arrays.design import design, trajectory_configs
+    from sandbox.arrays.design import design
     from sandbox.arrays.layout import dump_layout
     from sandbox.checks import output_file
     from sandbox.errors import ParameterError
@@ -152,10 +165,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     lay = _layout(args, p)
     out = output_file(args.out, "--out")
     if args.scenario:
-        from sandbox.tasks import get
-
-        sp = get(args.scenario).default_params()
-        configs = trajectory_configs(args.scenario, sp, args.samples)
+        configs = trajectory_configs(args.scenario, args.samples)
     else:
         try:
             configs = [[float(v) for v in args.hold.split(",")]]

@@ -101,18 +101,6 @@ def allocator_margin_n(layout: Layout, params: Any, configs: Sequence[Sequence[f
     return float(worst)
 
 
-def trajectory_configs(scenario: str, params: Any, samples: int) -> list[list[float]]:
-    """Marble positions of ``scenario``'s trajectories at ``samples`` times over its
-    duration (m)."""
-    from sandbox.tasks import get
-
-    mod = get(scenario)
-    p = mod.default_params() if params is None else params
-    sc = mod.build(p)
-    ts = np.linspace(0.0, float(sc.duration_s), int(samples))
-    return [[float(tr(float(t))[0]) for tr in sc.trajectories] for t in ts]
-
-
 def _moved(layout: Layout, xs: dict[str, float]) -> Layout:
     mags = tuple(replace(m, position_m=(xs[m.name], m.position_m[1], m.position_m[2]))
                  if m.name in xs else m for m in layout.magnets)
