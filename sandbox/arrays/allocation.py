@@ -123,6 +123,7 @@ class ArrayMap:
     #: wall stops a marble, m (``channel.width_m / 2`` minus its radius): see ``_wall_sides``
     wall_y_m: float | None = None
     _sides: list[float] = field(default_factory=list, repr=False)
+    _rho_cache: list[tuple[float, float, float]] = field(default_factory=list, repr=False)
     _vars: list[_Var] = field(default_factory=list, repr=False)
     _u: list[float] = field(default_factory=list, repr=False)
 
@@ -177,6 +178,7 @@ class ArrayMap:
                 u.append(0.0)
         self._u = u
         self._sides = []
+        self._rho_cache = []
 
     @property
     def n_states(self) -> int:
@@ -256,18 +258,31 @@ class ArrayMap:
     def _rho(self, basis, u: list[float]) -> list[float] | None:
         """The Langevin law's ``chi(|B|) / chi_eff`` per marble at state ``u`` (None: linear).
         A tick holds it at its warm start's value (it changes by far less than the force's
-        tolerance over one tick's change of |B|, and costs a root-find per call)."""
+        tolerance over one tick's change of |B|). Per marble the last root-find's value and
+        slope are kept: within 1e-3 of that |B| the first-order step from it is used (its
+        error, about (1e-3)^2 of the ratio's curvature, is below 1e-7), else a new
+        root-find."""
         if self.law is None:
             return None
         w = self._features(u)
         out = []
-        for b0, _dx, _dy, feats, _fy in basis:
+        cache = self._rho_cache
+        if len(cache) != len(basis):
+            cache[:] = [(-1.0, 1.0, 0.0)] * len(basis)
+        for i, (b0, _dx, _dy, feats, _fy) in enumerate(basis):
             B0, B1, B2 = b0
             for wf, ft in zip(w, feats, strict=True):
                 B0 += wf * ft[0]
                 B1 += wf * ft[1]
                 B2 += wf * ft[2]
-            out.append(self.law.ratio(math.sqrt(B0 * B0 + B1 * B1 + B2 * B2))[0])
+            bm = math.sqrt(B0 * B0 + B1 * B1 + B2 * B2)
+            b_at, r_at, d_at = cache[i]
+            if abs(bm - b_at) <= 1e-3 * b_at:
+                out.append(r_at + d_at * (bm - b_at))
+            else:
+                r_at, d_at = self.law.ratio(bm)
+                cache[i] = (bm, r_at, d_at)
+                out.append(r_at)
         return out
 
     def _eval(self, basis, u: list[float], jac: bool, axis: int = 0,
@@ -473,7 +488,8 @@ class ArrayMap:
         if len(self._sides) != n:
             self._sides = [0.0] * n
         basis = self._basis(xs, [s * self.wall_y_m for s in self._sides])
-        fy = self._eval(basis, u, False, axis=1)[0]
+        # only the sign matters: the law's ratio (> 0) is left out (a root-find per marble)
+        fy = self._eval(basis, u, False, axis=1, rho=[1.0] * n)[0]
         tiny = 1e-3 * self.force_scale_n
         new = [1.0 if v > tiny else (-1.0 if v < -tiny else s)
                for v, s in zip(fy, self._sides, strict=True)]
