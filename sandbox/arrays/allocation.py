@@ -255,17 +255,27 @@ class ArrayMap:
             out.append((tuple(b0), tuple(dx0), tuple(dy0), fx, fy))
         return out
 
-    def _rho(self, basis, u: list[float]) -> list[float] | None:
+    def _rho(self, basis, u: list[float], cached: bool = False) -> list[float] | None:
         """The Langevin law's ``chi(|B|) / chi_eff`` per marble at state ``u`` (None: linear).
         A tick holds it at its warm start's value (it changes by far less than the force's
         tolerance over one tick's change of |B|). Per marble the last root-find's value and
         slope are kept: within 1e-3 of that |B| the first-order step from it is used (its
         error, about (1e-3)^2 of the ratio's curvature, is below 1e-7), else a new
-        root-find."""
+        root-find (``cached``: the ticks' path; the queries ``force`` and ``force_bounds``
+        root-find every time and leave the cache alone)."""
         if self.law is None:
             return None
         w = self._features(u)
         out = []
+        if not cached:
+            for b0, _dx, _dy, feats, _fy in basis:
+                B0, B1, B2 = b0
+                for wf, ft in zip(w, feats, strict=True):
+                    B0 += wf * ft[0]
+                    B1 += wf * ft[1]
+                    B2 += wf * ft[2]
+                out.append(self.law.ratio(math.sqrt(B0 * B0 + B1 * B1 + B2 * B2))[0])
+            return out
         cache = self._rho_cache
         if len(cache) != len(basis):
             cache[:] = [(-1.0, 1.0, 0.0)] * len(basis)
@@ -450,7 +460,7 @@ class ArrayMap:
             return ArrayResult(cmd, True, np.full(len(xs), np.nan), "nonfinite",
                                tuple(math.nan for _ in xs), tuple(range(len(xs))), 0)
         basis = self._wall_basis(xs, u_prev)
-        rho = self._rho(basis, u_prev)
+        rho = self._rho(basis, u_prev, cached=True)
         u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev, rho=rho)
         sat = self._short(f, forces)[1]
         if sat:
