@@ -338,6 +338,10 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     from sandbox.protocol.cli import add_protocol_parser  # issue 28: protocols
 
     add_protocol_parser(sub)
+
+    from sandbox.arrays.cli import add_array_parser  # actuator arrays (issue 29)
+
+    add_array_parser(sub)
     return ap
 
 
