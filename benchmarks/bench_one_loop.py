@@ -19,7 +19,8 @@
    whose lean loop ran controller, map and camera in C) the same measured there.
 3. **Whole processes**: ``sandbox run setup1 --no-plots --quiet`` against the plain scalar
    script (``benchmarks/plain.py``), alternating, median of 5 (and ``--old``'s).
-4. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
+4. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``.
+5. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
    wall and CPU (children included).
 """
 
@@ -214,6 +215,27 @@ def processes(old: str | None, repeats: int = 5) -> dict[str, Any]:
     return out
 
 
+def kinds(members: int = 50, duration_s: float = 10.0) -> dict[str, float]:
+    """CPU ms per setup1 run of ``duration_s`` in an ensemble of ``members``, per controller
+    kind (and PI + FF with the Kalman observer)."""
+    from sandbox.ensemble import Ensemble
+    from sandbox.params import override
+    from sandbox.tasks import get
+
+    m = get("setup1")
+    out: dict[str, float] = {}
+    for kind, extra in (("pi_ff", {}), ("pi_ff+kalman", {"observer.kind": "kalman"}),
+                        ("pid", {"control.kind": "pid"}), ("lqi", {"control.kind": "lqi"}),
+                        ("smc", {"control.kind": "smc"}), ("mpc", {"control.kind": "mpc"})):
+        base = override(m.default_params(), {"task.duration_s": duration_s, **extra})
+        ps = [override(base, {"sim.seed": s}) for s in range(members)]
+        Ensemble(m, ps[:8]).run()  # warm
+        t = time.process_time()
+        Ensemble(m, ps).run()
+        out[kind] = (time.process_time() - t) / members * 1e3
+    return out
+
+
 def monte_carlo(runs: int) -> dict[str, Any]:
     """``sandbox robust setup1 ... --runs RUNS --ensemble 250``: wall and CPU s."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -233,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_one_loop")
     ap.add_argument("--old", help="a checkout of main before issue 25, for the old figures")
     ap.add_argument("--mc", type=int, default=0, help="also the robust Monte Carlo of N runs")
-    ap.add_argument("--only", choices=("kernels", "ensemble", "processes", "mc"))
+    ap.add_argument("--only", choices=("kernels", "ensemble", "processes", "mc", "kinds"))
     a = ap.parse_args(argv)
     res: dict[str, Any] = {}
     if a.only in (None, "kernels"):
@@ -242,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         res["ensemble_ms_cpu_per_run"] = ensemble(a.old)
     if a.only in (None, "processes"):
         res["whole_process_s"] = processes(a.old)
+    if a.only in (None, "kinds"):
+        res["kinds_ms_cpu_per_10s_run"] = kinds()
     if a.mc and a.only in (None, "mc"):
         res["monte_carlo"] = monte_carlo(a.mc)
     print(json.dumps(res, indent=2))
