@@ -59,7 +59,7 @@ import numpy as np
 
 from sandbox.control.controller import PIFeedForward
 from sandbox.errors import ConfigError
-from sandbox.magnetics.actuation import REASONS, Setup1Map
+from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
@@ -87,6 +87,14 @@ def check_supported(name: str) -> None:
         )
 
 
+def _stacks(m: Any) -> bool:
+    """Whether map ``m`` has a stacked kernel (the lean loop's): Setup 1's on-axis map, Setup
+    2's or 3's paper map."""
+    if type(m) is Setup1Map:
+        return not (m.model == "vector" and m.vector_force is not None)
+    return type(m) in (Setup2Map, Setup3Map) and m.model == "paper"
+
+
 def batching_note(module: Any, params: Params) -> str:
     """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
     line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
@@ -100,7 +108,7 @@ def batching_note(module: Any, params: Params) -> str:
         parts.append(f"the controller (control.kind {params.control.kind!r}, observer "
                      f"{params.observer.kind!r})")
     m = sc.actuation_map
-    if type(m) is not Setup1Map or (m.model == "vector" and m.vector_force is not None):
+    if not _stacks(m):
         parts.append(f"the actuation map ({type(m).__name__}, control.map {m.model!r})")
     if not parts:
         return ""
@@ -327,19 +335,25 @@ class Ensemble:
     def _run_lean(self, ls: _Lockstep, t_wall: float) -> list[MemberResult]:
         ls.run()
         events, errors = ls.finish()
-        # the coil current's ranges of every member in one call: np.percentile along an axis
+        # the commands' ranges of every member in one call: np.percentile along an axis
         # is the same partition and interpolation column by column (the same bits)
-        ranges = None
-        cur = ls.cols.cur
+        ranges: list[dict[str, Any]] | None = None
+        cur, ang = ls.cols.cur, ls.cols.ang
         assert cur is not None
-        if ls.done and not ls.status.any() and np.isfinite(cur[: ls.done]).all():
-            c = cur[: ls.done]
-            lo, hi = c.min(axis=0).tolist(), c.max(axis=0).tolist()
-            p2, p98 = np.percentile(c, [2, 98], axis=0).tolist()
-            ranges = [
-                {"coil_current_a": {"min": a, "max": b, "p2": x, "p98": y}}
-                for a, b, x, y in zip(lo, hi, p2, p98, strict=True)
-            ]
+        cols = [("coil_current_a", cur)] + [
+            (f"magnet{j + 1}_angle_deg", ang[:, :, j]) for j in range(ls.n_ang)
+        ] if ang is not None else [("coil_current_a", cur)]
+        if ls.done and not ls.status.any() and all(
+            np.isfinite(c[: ls.done]).all() for _, c in cols
+        ):
+            per: list[dict[str, Any]] = [{} for _ in range(len(self.worlds))]
+            for key, col in cols:
+                c = col[: ls.done]
+                lo, hi = c.min(axis=0).tolist(), c.max(axis=0).tolist()
+                p2, p98 = np.percentile(c, [2, 98], axis=0).tolist()
+                for r, a, b, x, y in zip(per, lo, hi, p2, p98, strict=True):
+                    r[key] = {"min": a, "max": b, "p2": x, "p98": y}
+            ranges = per
         self.last = ls
         wall = (time.perf_counter() - t_wall) / len(self.worlds)
         return [
@@ -567,7 +581,7 @@ class _BlockNormal:
 class _Columns:
     """The log columns the metrics need, (ticks, N) arrays filled tick by tick."""
 
-    def __init__(self, n: int, ticks: int, vector_cmd: bool):
+    def __init__(self, n: int, ticks: int, vector_cmd: bool, n_ang: int = 0):
         self.t = np.zeros(ticks)
         self.x_true = np.full((ticks, n), np.nan)
         self.x_meas = np.full((ticks, n), np.nan)
@@ -576,6 +590,8 @@ class _Columns:
         # Setup 1's map commands the coil current only: one column; others: as_dict per tick
         self.cur = np.full((ticks, n), np.nan) if vector_cmd else None
         self.vector_cmd = vector_cmd
+        # the lean loop's angle commands (Setups 2 and 3): (ticks, N, magnets commanded)
+        self.ang = np.full((ticks, n, n_ang), np.nan) if n_ang else None
         self.cmd: list[list[dict[str, float]]] = [[] for _ in range(n)]
 
     def member(self, i: int, ticks: int) -> dict[str, Any]:
@@ -583,6 +599,9 @@ class _Columns:
         xd = self.xd[:ticks, i].copy()
         if self.cur is not None:
             cmds = {"coil_current_a": self.cur[:ticks, i].copy()}
+            for j in range(0 if self.ang is None else self.ang.shape[2]):
+                assert self.ang is not None
+                cmds[f"magnet{j + 1}_angle_deg"] = self.ang[:ticks, i, j].copy()
         else:
             cmd = self.cmd[i]
             keys = list(cmd[0]) if cmd else []
@@ -719,8 +738,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
     for w in ens.worlds:
         if w._klib is None or w._py_forces or w._act_py or w._needle_shape is not None:
             return "a member's steps need Python"
-        if len(w._marbles) != 1 or w.actuators.n_magnets > 1:
-            return "not one marble and at most one magnet"
+        if len(w._marbles) != 1 or w.actuators.n_magnets > 2:
+            return "not one marble and at most two magnets"
         cam = w.camera
         if type(cam) is not CameraModel or not cam.prefill or cam.next_index or cam._frames:
             return "not the plain camera model from its first frame"
@@ -732,8 +751,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
         c, m = sc.controller, sc.actuation_map
         if type(c) is not PIFeedForward or c.kp.size != 1 or c.ki.size != 1:
             return "not the PI + feed-forward controller"
-        if type(m) is not Setup1Map or (m.model == "vector" and m.vector_force is not None):
-            return "not Setup 1's map"
+        if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
+            return "not Setup 1's on-axis map or Setup 2's or 3's paper map, the same for all"
     w0 = ens.worlds[0]
     key = (w0.dt_s, w0._t_anchor, w0._n_since, w0._t, w0._frame_tol, w0.camera.fps,
            w0.camera.latency_frames)
@@ -782,7 +801,10 @@ class _Lockstep:
         self.pi = PIFeedForward.stack([sc.controller for sc in scs])
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
-        self.map = Setup1Map.stack(maps)
+        self.map = type(maps[0]).stack(maps)
+        # the angles the map commands: none (Setup 1's fixed magnet), one or two magnets
+        self.n_ang = {Setup1Map: 0, Setup2Map: 1, Setup3Map: 2}[type(maps[0])]
+        self.n_mag = max(ws[0].actuators.n_magnets, 1)
         self.act_max = np.array([w.actuators.max_current_a for w in ws], float)
         cams = [w.camera for w in ws]
         lat = cams[0].latency_frames
@@ -797,7 +819,7 @@ class _Lockstep:
                 d = c.rng.standard_normal(2 * (lat + t_n))
                 self.noise[:, i] = d[0 : 2 * t_n : 2]
                 self.draws[i] = d
-        self.cols = cols = _Columns(n, t_n, True)
+        self.cols = cols = _Columns(n, t_n, True, self.n_ang)
         assert cols.cur is not None
         cols.t[:] = self.t_rel
         cols.xd[:] = xd[:, None] if self.shared else xd
@@ -806,7 +828,7 @@ class _Lockstep:
         self.y_true = np.full((t_n, n), np.nan)
         self.fdes = np.full((t_n, n), np.nan)
         self.act_cur = np.full((t_n, n), np.nan)
-        self.act_ang = np.full((t_n, n), np.nan)
+        self.act_ang = np.full((t_n, n, self.n_mag), np.nan)
         self.reason = np.zeros((t_n, n), np.int8)
         self.status = np.zeros(n, np.intc)
         self.end_tick = np.full(n, -1, np.intc)
@@ -823,7 +845,7 @@ class _Lockstep:
         self.py_errors: dict[int, BaseException] = {}
         self._keep: list[Any] = []
         e = self.e = ffi.new("fm_lockstep *")
-        e.n = n
+        e.n, e.n_mag = n, self.n_mag
         self._wsarr = ffi.new("fm_world *[]", [w._kw for w in ws])
         e.ws = self._wsarr
         e.dt = w0.dt_s
@@ -840,6 +862,8 @@ class _Lockstep:
             setattr(e, name, ffi.from_buffer(ftypes[name].type.item.cname + "[]", arr))
         self._cmd = np.zeros(n)
         self._cmd_c = ffi.from_buffer("double[]", self._cmd)
+        self._ang = np.zeros((n, max(self.n_ang, 1)))
+        self._ang_c = ffi.from_buffer("double[]", self._ang)
         self.done = 0
 
     def run(self, upto: int | None = None) -> int:
@@ -884,20 +908,27 @@ class _Lockstep:
         f = self.pi.update(self.t_rel[k], x, xd[k], vd[k], ad[k], active=run)
         if run is not None:
             f = np.where(run, f, 0.0)
-        cur, sat, force, reason = self.map.command_many(f, x)
+        cur, ang, sat, force, reason = self.map.command_batch(f, x)
         self.pi.saturation(f, force, sat, active=run)
         if run is None:
             self.fdes[k] = f
             cols.cur[k] = cur
             self.sat8[k] = sat
             self.reason[k] = reason
+            if ang is not None and cols.ang is not None:
+                cols.ang[k] = ang
         else:
             self.fdes[k, run] = f[run]
             cols.cur[k, run] = cur[run]
             self.sat8[k, run] = sat[run]
             self.reason[k, run] = reason[run]
+            if ang is not None and cols.ang is not None:
+                cols.ang[k, run] = ang[run]
+        # Actuators.command: the current clipped to the coil's limit, the angles as they are
         self._cmd[:] = clip_current_a(cur, self.act_max)
-        self.lib.fm_lockstep_command(self.e, self._cmd_c)
+        if ang is not None:
+            self._ang[:] = ang
+        self.lib.fm_lockstep_command(self.e, self._cmd_c, self._ang_c, self.n_ang)
 
     def _first_steps(self) -> None:
         """World.step of each fresh member (the first step of tick 1); the kernel does the rest
@@ -1079,8 +1110,11 @@ class _LogColumns:
             ("err0_m", tl(xt - xd)),
             ("fdes0_n", tl(ls.fdes[sl])),
             ("cmd_coil_current_a", tl(cols.cur[sl])),
+            *((f"cmd_magnet{j + 1}_angle_deg", tl(cols.ang[start:stop, i, j]))
+              for j in range(ls.n_ang) if cols.ang is not None),
             ("act_coil_current_a", tl(ls.act_cur[sl])),
-            *((f"act_magnet{j + 1}_angle_deg", tl(ls.act_ang[sl])) for j in range(n_mag)),
+            *((f"act_magnet{j + 1}_angle_deg", tl(ls.act_ang[start:stop, i, j]))
+              for j in range(n_mag)),
             ("saturated", tl(ls.sat8[sl])),
             ("reason", [REASONS[c] for c in ls.reason[sl].tolist()]),
             ("frame_valid", [1] * n),

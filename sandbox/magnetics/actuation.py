@@ -69,7 +69,7 @@ def _cos(a) -> np.ndarray:
 MAP_MODELS = ("paper", "axis", "vector")
 
 #: :meth:`Setup1Map.command_many`'s reason codes
-REASONS = ("", "singular", "current_limit")
+REASONS = ("", "singular", "current_limit", "angle_limit")
 
 
 def axis_force(
@@ -522,6 +522,12 @@ class Setup1Map:
             _SETUP1_FORCE(n, cur, x, xm, a, mom, k, force)
         return cur, sat, force, reason
 
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """:meth:`command_many` in the form the maps share: ``(current_a, angles_deg (None:
+        no angle command), saturated, force_n, reason)``."""
+        cur, sat, force, reason = self.command_many(f_des_n, x_m)
+        return cur, None, sat, force, reason
+
     def _command_axis(self, f_des_n, x_m) -> ActuationResult:
         cur, sat, force, reason = self.command_many(_as1(f_des_n)[:1], _as1(x_m)[:1])
         # the magnet is fixed at 0 deg: no angle command
@@ -660,11 +666,12 @@ class Setup2Map:
                 self.volume_m3,
             )
         x = _as1(x_m)
-        rs = x - self.magnet_x_m
-        r = np.maximum(np.abs(rs), R_MIN_M)
-        c = math.cos(math.radians(command.magnet_angles_deg[0]))
-        a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
-        return np.where(rs >= 0, 1.0, -1.0) * a * self.b_h_t * c / _pow(r, 4)
+        n = x.shape[0]
+        xm, a, bh, _, _ = self._per(n)
+        out = np.empty(n)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP2_FORCE(n, entries(float(command.magnet_angles_deg[0]), n), x, xm, a, bh, out)
+        return out
 
     def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
         """Least and greatest force (N, shape (n,)) the angle range allows at ``x_m``."""
@@ -736,26 +743,101 @@ class Setup2Map:
         reason = "singular" if singular else ("angle_limit" if clipped else "")
         return ActuationResult(cmd, sat, np.array([force]), reason)
 
+    def _per(self, n: int) -> tuple[np.ndarray, ...]:
+        """The kernels' parameters as (n,) arrays: magnet x, prefactor, B_H, the cosine range."""
+        return _per_cached(self, n, (
+            self.magnet_x_m, _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
+            self.b_h_t, _cos_deg(self.angle_max_deg), _cos_deg(self.angle_min_deg)))
+
+    @classmethod
+    def stack(cls, maps: list[Setup2Map]) -> Setup2Map:
+        """One map for an ensemble's members, every parameter an (N,) array (the paper's
+        model only: :meth:`command_batch`)."""
+        if not maps or any(m.model != "paper" for m in maps):
+            raise ValueError("Setup2Map.stack: the maps must be the paper's (control.map paper)")
+        per: list[Any] = [np.array([float(getattr(m, k)) for m in maps]) for k in (
+            "chi_eff", "volume_m3", "moment_a_m2", "magnet_x_m", "b_h_t", "current_a",
+            "angle_min_deg", "angle_max_deg")]
+        return cls(*per)
+
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """Eq 10 inverted for N members: ``(current_a (N,), angles_deg (N, 1), saturated,
+        force_n, reason)`` (reason codes of :data:`REASONS`)."""
+        x = _as1(x_m)
+        n = x.shape[0]
+        xm, a, bh, c_lo, c_hi = self._per(n)
+        ang, force = np.empty((n, 1)), np.empty(n)
+        sat, reason = np.empty(n, bool), np.empty(n, np.int8)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP2_COMMAND(n, entries(_as1(f_des_n), n), x, xm, a, bh, c_lo, c_hi, ang, sat,
+                            reason)
+            _SETUP2_FORCE(n, ang[:, 0], x, xm, a, bh, force)
+        return entries(self.current_a, n), ang, sat, force, reason
+
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        f = float(_as1(f_des_n)[0])
-        x = _as1(x_m)[:1]
-        rs = float(x[0] - self.magnet_x_m)
-        singular = abs(rs) < R_MIN_M or self.b_h_t == 0.0
-        r = max(abs(rs), R_MIN_M)
-        a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
-        c = (1.0 if rs >= 0 else -1.0) * f * r**4 / (a * self.b_h_t) if self.b_h_t else 0.0
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
-        cc = min(max(c, c_lo), c_hi) if math.isfinite(c) else 0.0
-        theta = math.degrees(math.acos(cc))
-        cmd = ActuatorCommand(self.current_a, (theta,))
-        sat = singular or cc != c
-        reason = "singular" if singular else ("angle_limit" if cc != c else "")
-        # self.force(cmd, x) at one position, on floats (the same libm pow as _pow)
-        r4 = r**4
-        ct = math.cos(math.radians(theta))
-        force = np.array([(1.0 if rs >= 0 else -1.0) * a * self.b_h_t * ct / r4])
-        return ActuationResult(cmd, sat, force, reason)
+        cur, ang, sat, force, reason = self.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
+        return ActuationResult(ActuatorCommand(float(cur[0]), (float(ang[0, 0]),)),
+                               bool(sat[0]), force, REASONS[int(reason[0])])
+
+
+def _cos_deg(deg) -> Any:
+    """``cos(radians(deg))`` of a float or each entry of an array (libm's cos)."""
+    if isinstance(deg, np.ndarray):
+        return np.array([math.cos(math.radians(v)) for v in deg.tolist()])
+    return math.cos(math.radians(deg))
+
+
+def _per_cached(m: Any, n: int, vals: tuple[Any, ...]) -> tuple[np.ndarray, ...]:
+    """``vals`` as (n,) arrays, cached on the map for the last n and values (floats by value,
+    arrays by identity)."""
+    c = m.__dict__.get("_per_cache")
+    if c is not None and c[0] == n and all(
+        a is b or (type(a) is float and a == b) for a, b in zip(c[1], vals, strict=True)
+    ):
+        return c[2]
+    per = tuple(entries(v, n) for v in vals)
+    m.__dict__["_per_cache"] = (n, vals, per)
+    return per
+
+
+# degrees <-> radians as math.degrees / math.radians compute them (x * (180 / pi)), written
+# out so that numba's compilation does the same single multiplication
+_TO_DEG = 180.0 / math.pi
+_TO_RAD = math.pi / 180.0
+
+
+def _setup2_command(f, x, xm, a, bh, c_lo, c_hi, ang, sat, reason):
+    """Setup 2's paper inverse (Eq 10) for every entry (the one definition; see
+    :mod:`sandbox.jit`): ``cos t = s F r^4 / (a B_H)`` clipped to the angle range."""
+    for i in range(x.shape[0]):
+        rs = x[i] - xm[i]
+        d = abs(rs)
+        singular = d < R_MIN_M or bh[i] == 0.0
+        r = R_MIN_M if R_MIN_M > d else d
+        c = (1.0 if rs >= 0 else -1.0) * f[i] * math.pow(r, 4.0) / (a[i] * bh[i]) \
+            if bh[i] != 0.0 else 0.0
+        if math.isfinite(c):
+            cc = c_lo[i] if c_lo[i] > c else c
+            cc = c_hi[i] if c_hi[i] < cc else cc
+        else:
+            cc = 0.0
+        ang[i, 0] = math.acos(cc) * _TO_DEG
+        sat[i] = singular or cc != c
+        reason[i] = 1 if singular else (3 if cc != c else 0)
+
+
+def _setup2_force(theta, x, xm, a, bh, out):
+    """Eq 10's force for every entry: ``F = s a B_H cos t / r^4``."""
+    for i in range(x.shape[0]):
+        rs = x[i] - xm[i]
+        d = abs(rs)
+        r = R_MIN_M if R_MIN_M > d else d
+        ct = math.cos(theta[i] * _TO_RAD)
+        out[i] = (1.0 if rs >= 0 else -1.0) * a[i] * bh[i] * ct / math.pow(r, 4.0)
+
+
+_SETUP2_COMMAND = Kernel(_setup2_command)
+_SETUP2_FORCE = Kernel(_setup2_force)
 
 
 def _turned(at, held: tuple[float, float], free: int):
@@ -801,12 +883,6 @@ class Setup3Map:
     def __post_init__(self) -> None:
         _check_model(self.model)
 
-    def _r(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        r1 = x - self.magnet1_x_m
-        r2 = self.magnet2_x_m - x
-        singular = bool(np.any(r1 < R_MIN_M) or np.any(r2 < R_MIN_M))
-        return np.maximum(r1, R_MIN_M), np.maximum(r2, R_MIN_M), singular
-
     @property
     def a(self) -> float:
         """``A`` of Eq 11 in N m^4."""
@@ -818,8 +894,14 @@ class Setup3Map:
             return self.vector_force(command, x_m)
         if self.model != "paper":
             return self._axis(command.magnet_angles_deg[:2], x_m)
-        r1, r2, _ = self._r(_as1(x_m))
-        return self._force(command, r1, r2)
+        x = _as1(x_m)
+        n = x.shape[0]
+        out = np.empty(n)
+        ang = np.empty((n, 2))
+        ang[:] = [float(t) for t in command.magnet_angles_deg[:2]]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP3_FORCE(n, ang, x, *self._per(n)[:3], out)
+        return out
 
     def _axis(self, angles_deg, x_m) -> np.ndarray:
         return axis_force(
@@ -942,50 +1024,92 @@ class Setup3Map:
         reason = "singular" if singular else ("angle_limit" if clipped else "")
         return ActuationResult(cmd, singular or clipped, np.array([force]), reason)
 
-    def _force(self, command: ActuatorCommand, r1, r2) -> np.ndarray:
-        c1, c2 = (math.cos(math.radians(t)) for t in command.magnet_angles_deg[:2])
-        return self.a * (c1 / _pow(r1, 4) - c2 / _pow(r2, 4))
-
-    def _force1(self, command: ActuatorCommand, r1: float, r2: float) -> np.ndarray:
-        """:meth:`_force` at one position (floats; the same libm pow as :func:`_pow`)."""
-        c1, c2 = (math.cos(math.radians(t)) for t in command.magnet_angles_deg[:2])
-        q1, q2 = r1**4, r2**4
-        return np.array([self.a * (c1 / q1 - c2 / q2)])
-
     def command(self, f_des_n, x_m) -> ActuationResult:
         """Angles (deg) of both magnets for the desired force on the first marble."""
         return _by_model(self, f_des_n, x_m, 1, paper=self._command_paper)
 
+    def _per(self, n: int) -> tuple[np.ndarray, ...]:
+        """The kernels' parameters as (n,) arrays: the magnets' x, ``A``, the cosine range."""
+        return _per_cached(self, n, (
+            self.magnet1_x_m, self.magnet2_x_m, self.a, _cos_deg(self.angle_max_deg),
+            _cos_deg(self.angle_min_deg)))
+
+    @classmethod
+    def stack(cls, maps: list[Setup3Map]) -> Setup3Map:
+        """One map for an ensemble's members, every parameter an (N,) array (the paper's
+        model only: :meth:`command_batch`)."""
+        if not maps or any(m.model != "paper" for m in maps):
+            raise ValueError("Setup3Map.stack: the maps must be the paper's (control.map paper)")
+        per: list[Any] = [np.array([float(getattr(m, k)) for m in maps]) for k in (
+            "chi_eff", "volume_m3", "moment_a_m2", "magnet1_x_m", "magnet2_x_m", "b_h_t",
+            "current_a", "angle_min_deg", "angle_max_deg")]
+        return cls(*per)
+
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """Eq 11-12 inverted for N members: ``(current_a (N,), angles_deg (N, 2), saturated,
+        force_n, reason)`` (reason codes of :data:`REASONS`)."""
+        x = _as1(x_m)
+        n = x.shape[0]
+        x1, x2, a, c_lo, c_hi = self._per(n)
+        ang, force = np.empty((n, 2)), np.empty(n)
+        sat, reason = np.empty(n, bool), np.empty(n, np.int8)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            _SETUP3_COMMAND(n, entries(_as1(f_des_n), n), x, x1, x2, a, c_lo, c_hi, ang, sat,
+                            reason)
+            _SETUP3_FORCE(n, ang, x, x1, x2, a, force)
+        return entries(self.current_a, n), ang, sat, force, reason
+
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        f = float(_as1(f_des_n)[0])
-        xf = float(_as1(x_m)[0])
-        d1, d2 = xf - self.magnet1_x_m, self.magnet2_x_m - xf
+        cur, ang, sat, force, reason = self.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
+        cmd = ActuatorCommand(float(cur[0]), (float(ang[0, 0]), float(ang[0, 1])))
+        return ActuationResult(cmd, bool(sat[0]), force, REASONS[int(reason[0])])
+
+
+def _setup3_command(f, x, x1, x2, a, c_lo, c_hi, ang, sat, reason):
+    """Setup 3's paper inverse (Eq 11, 12) for every entry (the one definition; see
+    :mod:`sandbox.jit`): one magnet held at the range's largest cosine, the other's cosine
+    solved and clipped."""
+    for i in range(x.shape[0]):
+        d1, d2 = x[i] - x1[i], x2[i] - x[i]
         singular = d1 < R_MIN_M or d2 < R_MIN_M
-        r1, r2 = max(d1, R_MIN_M), max(d2, R_MIN_M)
-        a = self.a
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
-        if a == 0.0:
-            c1 = c2 = c_hi
+        r1 = R_MIN_M if R_MIN_M > d1 else d1
+        r2 = R_MIN_M if R_MIN_M > d2 else d2
+        ai, lo, hi = a[i], c_lo[i], c_hi[i]
+        if ai == 0.0:
+            c1 = c2 = c_req = hi
             singular = True
-            c_req = c_hi
-        elif f / a >= 1 / r1**4 - 1 / r2**4:
-            c1 = c_hi
-            c_req = (c1 / r1**4 - f / a) * r2**4
-            c2 = min(max(c_req, c_lo), c_hi)
+        elif f[i] / ai >= 1 / math.pow(r1, 4.0) - 1 / math.pow(r2, 4.0):
+            c1 = hi
+            c_req = (c1 / math.pow(r1, 4.0) - f[i] / ai) * math.pow(r2, 4.0)
+            c2 = lo if lo > c_req else c_req
+            c2 = hi if hi < c2 else c2
         else:
-            c2 = c_hi
-            c_req = (f / a + c2 / r2**4) * r1**4
-            c1 = min(max(c_req, c_lo), c_hi)
+            c2 = hi
+            c_req = (f[i] / ai + c2 / math.pow(r2, 4.0)) * math.pow(r1, 4.0)
+            c1 = lo if lo > c_req else c_req
+            c1 = hi if hi < c1 else c1
         if not math.isfinite(c_req):
-            c1 = c2 = c_hi
-        clipped = not (c_lo <= c_req <= c_hi)
-        cmd = ActuatorCommand(
-            self.current_a, (math.degrees(math.acos(c1)), math.degrees(math.acos(c2)))
-        )
-        sat = singular or clipped
-        reason = "singular" if singular else ("angle_limit" if clipped else "")
-        return ActuationResult(cmd, sat, self._force1(cmd, r1, r2), reason)
+            c1 = c2 = hi
+        clipped = not (lo <= c_req <= hi)
+        ang[i, 0] = math.acos(c1) * _TO_DEG
+        ang[i, 1] = math.acos(c2) * _TO_DEG
+        sat[i] = singular or clipped
+        reason[i] = 1 if singular else (3 if clipped else 0)
+
+
+def _setup3_force(ang, x, x1, x2, a, out):
+    """Eq 11's force for every entry: ``F = A (cos t1 / r1^4 - cos t2 / r2^4)``."""
+    for i in range(x.shape[0]):
+        d1, d2 = x[i] - x1[i], x2[i] - x[i]
+        r1 = R_MIN_M if R_MIN_M > d1 else d1
+        r2 = R_MIN_M if R_MIN_M > d2 else d2
+        c1 = math.cos(ang[i, 0] * _TO_RAD)
+        c2 = math.cos(ang[i, 1] * _TO_RAD)
+        out[i] = a[i] * (c1 / math.pow(r1, 4.0) - c2 / math.pow(r2, 4.0))
+
+
+_SETUP3_COMMAND = Kernel(_setup3_command)
+_SETUP3_FORCE = Kernel(_setup3_force)
 
 
 @dataclass

@@ -14,10 +14,11 @@
 /* cdef: begin */
 typedef struct {
     int n;
+    int n_mag;                 /* magnets per world (act_ang's last axis) */
     fm_world **ws;
     double dt;
     const int *steps;          /* (T,) physics steps before tick k */
-    /* columns (T, n) */
+    /* columns (T, n); act_ang (T, n, n_mag) */
     double *x_true, *y_true, *act_cur, *act_ang;
     /* per member (n,) */
     int *status;       /* 0 running, 1 at a magnet (ended), 2 no finite measurement (ended) */
@@ -30,7 +31,7 @@ typedef struct {
 #define FM_LS_MAGNET 1
 
 /* Tick kk's plant part for every running member: plant.advance_to, then the marble's x, y,
- * the coil current and the first magnet's angle into the columns. */
+ * the coil current and the magnets' angles into the columns. */
 void fm_lockstep_plant(fm_lockstep *e, int kk)
 {
     const int n = e->n;
@@ -67,14 +68,22 @@ void fm_lockstep_plant(fm_lockstep *e, int kk)
         if (e->act_cur)
             e->act_cur[at] = w->act->current;
         if (e->act_ang)
-            e->act_ang[at] = w->act->n_mag > 0 ? w->act->angles[0] : 0.0;
+            for (int j = 0; j < e->n_mag; j++)
+                e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
     }
 }
 
-/* Actuators.command's coil set-point of every running member (already clipped). */
-void fm_lockstep_command(fm_lockstep *e, const double *current_a)
+/* Actuators.command's set-points of every running member: the coil current (already
+ * clipped) and, when n_ang > 0, the first n_ang magnets' angles (deg, (n, n_ang)). */
+void fm_lockstep_command(fm_lockstep *e, const double *current_a, const double *angles_deg,
+                         int n_ang)
 {
-    for (int i = 0; i < e->n; i++)
-        if (e->status[i] == 0)
-            e->ws[i]->act->commanded = current_a[i];
+    for (int i = 0; i < e->n; i++) {
+        if (e->status[i] != 0)
+            continue;
+        fm_act *a = e->ws[i]->act;
+        a->commanded = current_a[i];
+        for (int j = 0; j < n_ang; j++)
+            a->commanded_angles[j] = angles_deg[(long)i * n_ang + j];
+    }
 }

@@ -129,3 +129,43 @@ def test_an_ensemble_on_compiled_ticks_is_the_ensemble_on_python_ticks(monkeypat
     for a, b in zip(fast, slow, strict=True):
         assert {k: v for k, v in a.metrics.items() if k not in drop} == {
             k: v for k, v in b.metrics.items() if k not in drop}
+
+
+def test_setup2_and_setup3_kernels_compiled_are_the_python_source():
+    def make2():
+        r = np.random.default_rng(6)
+        x = r.uniform(-0.09, 0.09, N)
+        x[0], x[1] = -0.1, np.nan  # on the magnet; no measurement
+        f = r.normal(0, 2e-6, N)
+        f[2] = 1e-3  # beyond the angle range
+        bh = np.full(N, 3e-3)
+        bh[3] = 0.0  # no coil field: singular
+        return (f, x, np.full(N, -0.1), np.full(N, 2e-9), bh, np.full(N, -1.0),
+                np.full(N, 1.0), np.zeros((N, 1)), np.zeros(N, bool), np.zeros(N, np.int8))
+
+    a, b = _both(act._SETUP2_COMMAND, make2)
+    for u, v in zip(a[-3:], b[-3:], strict=True):
+        assert _same(u, v)
+    assert {1, 3} <= set(a[-1].tolist())
+    f1, f2 = np.zeros(N), np.zeros(N)
+    act._SETUP2_FORCE.py(a[-3][:, 0], *a[1:5], f1)
+    act._SETUP2_FORCE.compiled()(a[-3][:, 0], *a[1:5], f2)
+    assert _same(f1, f2)
+
+    def make3():
+        r = np.random.default_rng(7)
+        x = r.uniform(-0.09, 0.09, N)
+        x[0] = 0.1  # on magnet 2
+        f = r.normal(0, 2e-6, N)
+        f[1] = -1e-3
+        return (f, x, np.full(N, -0.1), np.full(N, 0.1), np.full(N, 2e-9 * 3e-3),
+                np.full(N, 0.0), np.full(N, 1.0), np.zeros((N, 2)), np.zeros(N, bool),
+                np.zeros(N, np.int8))
+
+    a, b = _both(act._SETUP3_COMMAND, make3)
+    for u, v in zip(a[-3:], b[-3:], strict=True):
+        assert _same(u, v)
+    f1, f2 = np.zeros(N), np.zeros(N)
+    act._SETUP3_FORCE.py(a[-3], a[1], a[2], a[3], a[4], f1)
+    act._SETUP3_FORCE.compiled()(a[-3], a[1], a[2], a[3], a[4], f2)
+    assert _same(f1, f2)

@@ -100,7 +100,8 @@ def test_a_coil_dac_rounds_the_members_current_as_alone(tmp_path):
 
 def test_member_log_after_the_run_needs_the_lean_loop():
     module = get("setup2")
-    ens = Ensemble(module, [override(module.default_params(), {"task.duration_s": 0.2})], logs=True)
+    p = override(module.default_params(), {"task.duration_s": 0.2, "control.map": "axis"})
+    ens = Ensemble(module, [p], logs=True)
     assert "map" in ens.lean_refusal()
     with pytest.raises(ConfigError, match="lean loop"):
         ens.run()
@@ -220,6 +221,8 @@ def test_what_an_ensemble_does_member_by_member_is_said():
 
     assert batching_note(get("setup1"), get("setup1").default_params()) == ""
     m2 = get("setup2")
-    assert "the actuation map (Setup2Map" in batching_note(m2, m2.default_params())
+    assert batching_note(m2, m2.default_params()) == ""  # the paper's map stacks
+    p2 = override(m2.default_params(), {"control.map": "axis"})
+    assert "the actuation map (Setup2Map, control.map 'axis')" in batching_note(m2, p2)
     p = override(get("setup1").default_params(), {"control.kind": "pid"})
     assert "the controller (control.kind 'pid'" in batching_note(get("setup1"), p)

@@ -14,8 +14,8 @@ from sandbox.tasks.runner import resolve_params, run_scenario
 MACHINE = ("wall_s", "realtime_factor", "kernel")  # kernel: the path taken
 
 
-def _both(tmp_path, sets, duration, shots=()):
-    m = get("setup1")
+def _both(tmp_path, sets, duration, shots=(), name="setup1"):
+    m = get(name)
     p = resolve_params(m, sets=sets, duration_s=duration)
     out = {}
     for lean in (True, False):
@@ -54,6 +54,33 @@ def test_lean_run_writes_the_same_bytes(tmp_path, sets, duration, what):
         assert len(list(dl.glob("*.png"))) == 2
 
 
+@pytest.mark.parametrize(
+    ("name", "sets", "duration"),
+    [
+        ("setup2", (), 6.0),
+        ("setup2", ("task.amplitude_m=0.06",), 6.0),  # the angle limit clips
+        ("setup3", (), 6.0),
+        ("setup3", ("task.x0_m=-0.06", "sim.seed=2"), 4.0),
+    ],
+)
+def test_setups_2_and_3_on_the_lean_loop_write_the_same_bytes(tmp_path, name, sets, duration):
+    """Issue 25: Setup 2's and 3's paper maps have stacked kernels, so their runs take the
+    lean loop too (angle commands, one or two magnets): the same log, metrics and plots."""
+    out = _both(tmp_path, sets, duration, name=name)
+    (rl, dl), (rr, dr) = out[True], out[False]
+    assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] != "lean"
+    assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
+    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
+    for k in MACHINE:
+        ml.pop(k), mr.pop(k)
+    assert ml == mr and list(ml["actuators"]) == list(mr["actuators"])
+    header = (dl / "log.csv").read_text().splitlines()[0]
+    assert "cmd_magnet1_angle_deg" in header
+    assert ("cmd_magnet2_angle_deg" in header) == (name == "setup3")
+    if "task.amplitude_m=0.06" in sets:
+        assert ml["saturated_fraction"] > 0 and "angle_limit" in (dl / "log.csv").read_text()
+
+
 def test_the_lean_loop_is_taken_only_where_it_holds():
     m = get("setup1")
     ok = Ensemble(m, [resolve_params(m, duration_s=0.1)])
@@ -61,7 +88,9 @@ def test_the_lean_loop_is_taken_only_where_it_holds():
     dist = Ensemble(m, [resolve_params(m, sets=["disturbance.force_std_n=1e-7"], duration_s=0.1)])
     assert lockstep_refusal(dist) != ""  # the disturbance steps in Python
     s2 = get("setup2")
-    assert "map" in lockstep_refusal(Ensemble(s2, [resolve_params(s2, duration_s=0.1)]))
+    assert lockstep_refusal(Ensemble(s2, [resolve_params(s2, duration_s=0.1)])) == ""
+    axis = resolve_params(s2, sets=["control.map=axis"], duration_s=0.1)
+    assert "map" in lockstep_refusal(Ensemble(s2, [axis]))
     # a control period that is not the frame period: no plan, run_loop's path
     odd = Ensemble(m, [resolve_params(m, sets=["sim.dt_s=0.007"], duration_s=0.2)])
     assert odd.lockstep() is None
