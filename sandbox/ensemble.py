@@ -8,16 +8,15 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
 * the members' controllers stacked into one :class:`~sandbox.control.controller.
   PIFeedForward` (:meth:`~sandbox.control.controller.PIFeedForward.stack`: per-entry gains,
   model, flags and clamp; an ``active`` mask for members without a frame), their maps into
-  one :class:`~sandbox.magnetics.actuation.Setup1Map` (:meth:`~sandbox.magnetics.actuation.
-  Setup1Map.stack`, :meth:`~sandbox.magnetics.actuation.Setup1Map.command_many`), the
-  camera's measurement :func:`sandbox.world.camera.measured_m`: tick kernels that loop over
-  entries, the Python source for a run alone and numba's compilation of it for an ensemble
-  (:mod:`sandbox.jit`);
+  one map of their class (``stack`` and ``command_batch`` of Setup 1's on-axis map and of
+  Setup 2's and 3's paper maps), the camera's measurement
+  :func:`sandbox.world.camera.measured_m`: tick kernels that loop over entries, the Python
+  source for a run alone and numba's compilation of it for an ensemble (:mod:`sandbox.jit`);
 * other controller kinds and maps are each member's own object, called member by member
   (:func:`batching_note` says so in one line).
 
-The lean loop (:class:`_Lockstep`; Setup 1's closed loop: ``setup1``, ``mixing-a/b`` and any
-one-marble PIFeedForward + Setup1Map run on the plain camera model): the plant's part of a
+The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
+one-marble PIFeedForward run with a stacking map on the plain camera model): the plant's part of a
 tick is one C call for every member (``fm_lockstep_plant`` in ``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
 noise is drawn beforehand from each member's generator, as its frames would draw it), then the
@@ -725,8 +724,8 @@ class _Clock:
 def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
-    The lean loop is Setup 1's closed loop (PIFeedForward, Setup1Map on its on-axis model) on
-    one marble whose world steps wholly in C (no Python forces or actuator errors, no
+    The lean loop is a PI + feed-forward closed loop with a map that stacks (Setup 1's on-axis
+    map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly in C (no Python forces or actuator errors, no
     disturbance, the plain camera model with prefill, no DAC), one kernel run and one frame
     per tick.
     """
