@@ -725,9 +725,9 @@ def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
     The lean loop is a PI + feed-forward closed loop with a map that stacks (Setup 1's on-axis
-    map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly in C (no Python forces or actuator errors, no
-    disturbance, the plain camera model with prefill, no DAC), one kernel run and one frame
-    per tick.
+    map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
+    in C (no Python forces or actuator errors, no disturbance, the plain camera model with
+    prefill, no DAC), one kernel run and one frame per tick.
     """
     from sandbox.world.camera import CameraModel
 
