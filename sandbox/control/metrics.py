@@ -1,21 +1,56 @@
-"""Tracking, actuator and energy metrics of a run, computed from the log rows."""
+"""Tracking, actuator and energy metrics of a run, computed from the log rows.
+
+Every function takes the rows as a list of dicts (the loop's rows) or as columns: a mapping
+of column name to a 1-D float array of one value per row (booleans 0/1; the live viewer's
+running copy of the log, :class:`sandbox.view.live.LiveMetrics`). Both give the same bits:
+the columnar path only skips making the arrays from dicts.
+"""
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeAlias
 
 import numpy as np
 
+Rows: TypeAlias = Sequence[dict[str, Any]] | Mapping[str, np.ndarray]
+"""A run's log rows: one dict per tick, or one array per column (same length)."""
 
-def column(rows: Sequence[dict[str, Any]], key: str) -> np.ndarray:
+
+def _n_rows(rows: Rows) -> int:
+    if isinstance(rows, Mapping):
+        return len(rows["t_s"]) if "t_s" in rows else len(next(iter(rows.values()), ()))
+    return len(rows)
+
+
+def _keys(rows: Rows) -> list[str]:
+    """The log's columns (the first row's keys), [] without rows."""
+    if isinstance(rows, Mapping):
+        return list(rows) if _n_rows(rows) else []
+    return list(rows[0]) if rows else []
+
+
+def column(rows: Rows, key: str) -> np.ndarray:
     """One log column as a float array (NaN where missing)."""
+    if isinstance(rows, Mapping):
+        if key in rows:
+            return np.array(rows[key], dtype=float)
+        return np.full(_n_rows(rows), math.nan)
     return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
 
 
-def tracking(rows: Sequence[dict[str, Any]], controlled: Sequence[int], skip_s: float = 0.0):
+def _flag(rows: Rows, key: str) -> np.ndarray:
+    """A boolean log column (``supervised``, ``saturated``), False where missing."""
+    if isinstance(rows, Mapping):
+        if key not in rows:
+            return np.zeros(_n_rows(rows), dtype=bool)
+        return np.asarray(rows[key], dtype=float) != 0
+    return np.array([bool(r.get(key, False)) for r in rows], dtype=bool)
+
+
+def tracking(rows: Rows, controlled: Sequence[int], skip_s: float = 0.0):
     """MAE, RMSE and max |error| in mm over the controlled marbles, and per marble.
 
     The error is the true position minus the desired one where the plant knows the truth
@@ -25,7 +60,7 @@ def tracking(rows: Sequence[dict[str, Any]], controlled: Sequence[int], skip_s: 
     dispense of ``carry``, the press of ``extract``), where there is nothing to track.
     """
     t = column(rows, "t_s")
-    sup = np.array([bool(r.get("supervised", False)) for r in rows], dtype=bool)
+    sup = _flag(rows, "supervised")
     keep = (t >= skip_s) & ~sup
     per: dict[str, dict[str, float]] = {}
     errs = []
@@ -54,7 +89,7 @@ def _stats(e: np.ndarray) -> dict[str, float]:
 _ACT = re.compile(r"^act_(.+)$")
 
 
-def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
+def actuator_ranges(rows: Rows) -> dict[str, dict[str, float]]:
     """``{"coil_current_a": {"min": .., "max": .., "p2": .., "p98": ..}, ...}``.
 
     From the *commanded* values (what the controller asked for, as the paper plots). ``p2``
@@ -62,9 +97,7 @@ def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float
     the paper describes Setup 2's angle, without the odd saturated tick.
     """
     out: dict[str, dict[str, float]] = {}
-    if not rows:
-        return out
-    for key in rows[0]:
+    for key in _keys(rows):
         if key.startswith("cmd_"):
             v = column(rows, key)
             v = v[np.isfinite(v)]
@@ -79,7 +112,7 @@ def actuator_ranges(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float
 
 
 def energy_from_rows(
-    rows: Sequence[dict[str, Any]], resistance_ohm: float, hold_w: float, move_j_per_deg: float
+    rows: Rows, resistance_ohm: float, hold_w: float, move_j_per_deg: float
 ) -> dict[str, float]:
     """Energy estimate from the actual actuator values at the tick rate, in J.
 
@@ -89,10 +122,11 @@ def energy_from_rows(
     t = column(rows, "t_s")
     dt = np.diff(t, prepend=t[0]) if t.size else t
     out: dict[str, float] = {}
-    if rows and "act_coil_current_a" in rows[0]:
+    keys = _keys(rows)
+    if "act_coil_current_a" in keys:
         i = column(rows, "act_coil_current_a")
         out["coil"] = float(np.nansum(i * i * resistance_ohm * dt))
-    for key in rows[0] if rows else []:
+    for key in keys:
         m = re.match(r"act_(magnet\d+)_angle_deg", key)
         if m:
             a = column(rows, key)
@@ -104,7 +138,7 @@ def energy_from_rows(
     return out
 
 
-def saturated_fraction(rows: Sequence[dict[str, Any]]) -> float:
+def saturated_fraction(rows: Rows) -> float:
     """Fraction of the controlled ticks on which the actuation map saturated."""
-    sat = [bool(r.get("saturated")) for r in rows if not r.get("supervised", False)]
-    return float(np.mean(sat)) if sat else math.nan
+    sat = _flag(rows, "saturated")[~_flag(rows, "supervised")]
+    return float(np.mean(sat)) if sat.size else math.nan

@@ -203,6 +203,135 @@ class RowLog(Sequence[dict[str, Any]]):
         return np.ascontiguousarray(body, dtype="<f8"), events
 
 
+METRICS_EVERY_S = 0.5
+"""A live page's metrics are computed at most this often, s (its plots redraw at 2 Hz)."""
+
+METRICS_BUDGET = 0.02
+"""Most of the server's wall time spent on the live metrics: after a computation that took
+``c`` s the next comes ``c / METRICS_BUDGET`` s later at the earliest (its thread shares the
+GIL with the control loop)."""
+
+_TEXT_COLUMNS = ("reason", "events")
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float as None (strict JSON, as the page's other data)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+class LiveMetrics:
+    """A live run's metrics over the rows so far, computed by :mod:`sandbox.control.metrics`
+    (the one definition that ``metrics.json`` uses) and pushed to the page by the server.
+
+    The rows' numeric columns are copied once, incrementally, into growing arrays (only
+    the rows that came since the last call, at C speed: :meth:`RowLog.values`); each
+    computation then hands the functions those columns (their columnar path: the same bits
+    as on the rows' dicts). One object serves every page: :meth:`latest` recomputes at most
+    every ``METRICS_EVERY_S`` and within ``METRICS_BUDGET`` of the wall time.
+
+    Parameters
+    ----------
+    feed : LiveFeed
+        The run (rows, controlled marbles).
+    energy_model : callable
+        ``energy_model() -> {"resistance_ohm", "servo_hold_w", "servo_move_j_per_deg"}`` or
+        None (no ``params.json`` yet): the energy estimate from the rows, as on the rig
+        (:func:`~sandbox.control.metrics.energy_from_rows`).
+    clock : callable
+        Wall clock for the rate, s.
+    """
+
+    def __init__(self, feed: LiveFeed, energy_model: Callable[[], dict[str, float] | None],
+                 clock: Callable[[], float] = time.perf_counter):
+        self.feed, self.energy_model, self.clock = feed, energy_model, clock
+        self._cols: list[str] | None = None
+        self._buf: np.ndarray | None = None
+        self._n = 0
+        self._lock = threading.Lock()
+        self._at = -math.inf
+        self._gap_s = METRICS_EVERY_S
+        self.result: dict[str, Any] | None = None
+        self.rows = 0
+        """Rows that :attr:`result` is over."""
+        self.cost_s = 0.0
+        """Wall time spent computing so far, s (benchmarks)."""
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The rows so far as columns (``{name: float array}``, views of the buffer)."""
+        n = len(self.feed.rows)
+        if self._cols is None:
+            if not n:
+                return {}
+            self._cols = [c for c in self.feed.rows.keys() if c not in _TEXT_COLUMNS]
+        cap = 0 if self._buf is None else self._buf.shape[1]
+        if n > cap:  # the capacity doubles: the copy is amortised O(1) per row
+            buf = np.empty((len(self._cols), max(2 * cap, n, 1024)))
+            if self._buf is not None:
+                buf[:, :self._n] = self._buf[:, :self._n]
+            self._buf = buf
+        assert self._buf is not None
+        if n > self._n:
+            body, _ = self.feed.rows.values(self._n, n, self._cols)
+            self._buf[:, self._n:n] = body.T
+            self._n = n
+        return {c: self._buf[j, :self._n] for j, c in enumerate(self._cols)}
+
+    def compute(self) -> dict[str, Any] | None:
+        """The metrics over every row so far (None before the first row), JSON-safe:
+        ``live_rows``, ``live_t_s``, ``mae_mm``, ``rmse_mm``, ``max_error_mm``, ``marbles``
+        (per controlled marble, as ``metrics.json``), ``energy_estimate_j`` and
+        ``energy_estimate_by_actuator_j`` (with an energy model), ``actuators`` (min, max,
+        p2, p98 of the commanded values) and ``saturated_fraction``."""
+        from sandbox.control.metrics import (
+            actuator_ranges,
+            energy_from_rows,
+            saturated_fraction,
+            tracking,
+        )
+
+        with self._lock:
+            t0 = self.clock()
+            cols = self.columns()
+            n = self._n
+            if not n:
+                return None
+            if self.result is not None and n == self.rows:
+                return self.result
+            summary, per = tracking(cols, self.feed.controlled)
+            out: dict[str, Any] = {"live_rows": n, "live_t_s": float(cols["t_s"][-1]),
+                                   **summary, "marbles": per}
+            em = self.energy_model()
+            if em is not None:
+                e = energy_from_rows(cols, em["resistance_ohm"], em["servo_hold_w"],
+                                     em["servo_move_j_per_deg"])
+                out["energy_estimate_j"] = e.pop("total")
+                out["energy_estimate_by_actuator_j"] = e
+            out["actuators"] = actuator_ranges(cols)
+            out["saturated_fraction"] = saturated_fraction(cols)
+            self.result, self.rows = json_safe(out), n
+            cost = self.clock() - t0
+            self.cost_s += cost
+            self._at = t0
+            self._gap_s = max(METRICS_EVERY_S, cost / METRICS_BUDGET)
+            return self.result
+
+    def due(self) -> bool:
+        """The last computation is older than the rate and the budget allow."""
+        return self.clock() - self._at >= self._gap_s
+
+    def latest(self, force: bool = False) -> dict[str, Any] | None:
+        """:meth:`compute` when due (or ``force``: the run's last rows), else the last result."""
+        if force or self.due():
+            return self.compute()
+        return self.result
+
+
 @dataclass
 class LiveFrame:
     """One frame for the page: tick, time and the image (or how to draw it)."""

@@ -2,7 +2,8 @@
 
 A run directory is what :func:`sandbox.tasks.runner.run_scenario` (``sandbox run``) or
 ``sandbox hw run`` wrote: ``params.json``, ``log.csv`` (one row per control tick) and
-``metrics.json`` (missing or partial when the run was cut short).
+``metrics.json`` (missing or partial when the run was cut short); a protocol run
+(``sandbox protocol``) also ``plan.json`` (:func:`read_plan`; docs/viewer.md has its schema).
 
 Pool frames at any time are re-rendered from the log and the parameters with the same
 renderer as the run's screenshots (:func:`sandbox.world.render.render`): the scenario's world
@@ -32,6 +33,71 @@ STRING_COLUMNS = ("reason", "events")
 """Log columns that are text, not numbers."""
 
 EVENT_KINDS = ("attach", "detach", "penetrate", "captured", "extraction_complete")
+
+PLAN_FILE = "plan.json"
+"""A protocol run's plan in its folder (docs/viewer.md, "A protocol run's plan")."""
+
+STEP_EVENTS = ("step_started", "step_done", "step_failed")
+"""A protocol's per-step events (in ``metrics.json`` with the step's ``index``)."""
+
+
+def _finite(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what}: expected a finite number in s or m, got {v!r}")
+    return float(v)
+
+
+def read_plan(folder: str | Path) -> tuple[dict[str, Any] | None, str]:
+    """A protocol run's ``plan.json``, checked against the schema of docs/viewer.md.
+
+    Returns ``(plan, "")``; ``(None, "")`` when the folder has no plan (an ordinary run);
+    ``(None, why)`` when the file is there but unreadable or not the schema (the page says
+    why and shows the rest of the run). The plan returned has its steps in time order and
+    every number as a float::
+
+        {"steps": [{"index": int, "kind": str, "marbles": [str], "start_s": s, "end_s": s}],
+         "marbles": {"<id>": {"t_s": [s...], "x_m": [m...]}}}
+    """
+    from sandbox.errors import parse_tree, read_text_file
+
+    path = Path(folder) / PLAN_FILE
+    if not path.exists():
+        return None, ""
+    try:
+        raw = parse_tree(read_text_file(path, PLAN_FILE), "json", PLAN_FILE)
+        if not isinstance(raw, dict) or not isinstance(raw.get("steps"), list):
+            raise ValueError("expected an object with a list 'steps'")
+        steps = []
+        for j, st in enumerate(raw["steps"]):
+            if not isinstance(st, dict):
+                raise ValueError(f"steps[{j}]: expected an object")
+            idx = st.get("index", j)
+            if isinstance(idx, bool) or not isinstance(idx, int):
+                raise ValueError(f"steps[{j}].index: expected an integer, got {idx!r}")
+            marbles = st.get("marbles", [])
+            if not isinstance(marbles, list):
+                raise ValueError(f"steps[{j}].marbles: expected a list of marble ids")
+            a = _finite(st.get("start_s"), f"steps[{j}].start_s")
+            b = _finite(st.get("end_s"), f"steps[{j}].end_s")
+            if b < a:
+                raise ValueError(f"steps[{j}]: end_s {b} s is before start_s {a} s")
+            steps.append({"index": idx, "kind": str(st.get("kind", "")),
+                          "marbles": [str(m) for m in marbles], "start_s": a, "end_s": b})
+        steps.sort(key=lambda st: (st["start_s"], st["index"]))
+        marbles_out: dict[str, dict[str, list[float]]] = {}
+        for mid, tr in (raw.get("marbles") or {}).items():
+            if not isinstance(tr, dict):
+                raise ValueError(f"marbles.{mid}: expected an object with t_s and x_m")
+            ts, xs = tr.get("t_s", []), tr.get("x_m", [])
+            if not isinstance(ts, list) or not isinstance(xs, list) or len(ts) != len(xs):
+                raise ValueError(f"marbles.{mid}: t_s and x_m must be lists of one length")
+            marbles_out[str(mid)] = {"t_s": [_finite(v, f"marbles.{mid}.t_s") for v in ts],
+                                     "x_m": [_finite(v, f"marbles.{mid}.x_m") for v in xs]}
+    except ConfigError as exc:
+        return None, str(exc)
+    except (ValueError, AttributeError, TypeError) as exc:
+        return None, f"{PLAN_FILE}: {exc}"
+    return {"steps": steps, "marbles": marbles_out}, ""
 
 
 def _num(s: str) -> float:
@@ -126,6 +192,7 @@ class RunDir:
         self._world: Any = None
         self._template: dict[str, Any] | None = None
         self._frames = self._recorded_frames()
+        self.plan, self.plan_problem = read_plan(self.path)
 
     # ------------------------------------------------------------ log
     def _read_log(self) -> tuple[list[str], dict[str, np.ndarray], dict[str, list[str]]]:
@@ -180,7 +247,11 @@ class RunDir:
         if isinstance(mev, list):
             for e in mev:
                 detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("t", "kind"))
-                out.append({"t": float(e["t"]), "kind": str(e["kind"]), "detail": detail})
+                ev = {"t": float(e["t"]), "kind": str(e["kind"]), "detail": detail}
+                step = e.get("index", e.get("step"))
+                if ev["kind"] in STEP_EVENTS and isinstance(step, int):
+                    ev["step"] = step  # the plan's step index (the page's current step)
+                out.append(ev)
         else:
             for t, cell in zip(self.t_s.tolist(), self.text.get("events", []), strict=False):
                 for kind in filter(None, cell.split(";")):

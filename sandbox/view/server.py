@@ -7,8 +7,9 @@ Routes (all on ``127.0.0.1`` unless ``--host`` says otherwise):
 * ``GET /api/info`` mode (``replay`` or ``live``) and each run's summary and metrics;
 * ``GET /api/run/{i}/series`` a replayed run's log columns and events;
 * ``GET /api/run/{i}/frame?t=S`` the pool of run ``i`` at ``S`` s, PNG;
-* ``GET /ws`` a live run's status (JSON text messages), rows (binary: a JSON header line,
-  then float64 values) and frames (binary: a JSON header line, then the JPEG) as they come;
+* ``GET /ws`` a live run's status and its metrics over the rows so far (JSON text
+  messages), rows (binary: a JSON header line, then float64 values) and frames (binary: a
+  JSON header line, then the JPEG) as they come;
 * ``GET /api/live/frame?t=S`` a live run's pool at ``S`` s, for scrubbing back: the recorded
   camera frame at or before ``S`` on the rig (JPEG), else re-rendered from the rows so far (PNG);
 * ``POST /api/stop`` stop the live run: 403 without the run's token (``X-Token`` header or
@@ -44,8 +45,8 @@ from typing import Any
 from aiohttp import WSMsgType, web
 
 from sandbox.errors import ConfigError
-from sandbox.view.live import UNPACED_ROWS_EVERY_S, LiveFeed
-from sandbox.view.rundir import RunDir
+from sandbox.view.live import UNPACED_ROWS_EVERY_S, LiveFeed, LiveMetrics
+from sandbox.view.rundir import RunDir, read_plan
 
 STATIC = Path(str(resources.files("sandbox.view") / "static"))
 
@@ -190,6 +191,7 @@ class Viewer:
         self._history: Any = None  # LiveRun over the feed, made at the first scrub
         self.error: BaseException | None = None
         self._energy: dict[str, float] | None = None
+        self._metrics = LiveMetrics(feed, self._energy_model) if feed is not None else None
         self.refused = 0
         """Requests refused for their Host, Origin or token so far (each logged, see
         ``MAX_REFUSALS_LOGGED``)."""
@@ -403,7 +405,8 @@ class Viewer:
         run = self._run(request)
         loop = asyncio.get_running_loop()
         body = await loop.run_in_executor(
-            None, lambda: json.dumps({"series": run.series(), "events": run.events()},
+            None, lambda: json.dumps({"series": run.series(), "events": run.events(),
+                                      "plan": run.plan, "plan_problem": run.plan_problem},
                                      allow_nan=False))
         return web.Response(text=body, content_type="application/json")
 
@@ -473,7 +476,7 @@ class Viewer:
 
     def _energy_model(self) -> dict[str, float] | None:
         """The run's coil resistance (ohm) and servo model (W held, J per deg moved) from its
-        ``params.json``, for the page's running energy estimate; None when not there."""
+        ``params.json``, for the live metrics' energy estimate; None when not there."""
         if self._energy is None and self.feed is not None and self.feed.run_dir is not None:
             try:
                 p = json.loads((self.feed.run_dir / "params.json").read_text())["params"]
@@ -499,6 +502,8 @@ class Viewer:
         loop = asyncio.get_running_loop()
         try:
             sent_rows, sent_frame, sent_status, sent_ticks = 0, 0, None, -1
+            sent_metrics = 0
+            lm = self._metrics
             status_at = -math.inf
             rows_at = -math.inf
             columns: list[str] | None = None
@@ -512,9 +517,12 @@ class Viewer:
                     rows_at = now
                     if columns is None:
                         columns = [c for c in feed.rows.keys() if c not in LIVE_COLUMNS_SKIP]
+                        plan, plan_problem = (
+                            await loop.run_in_executor(None, read_plan, feed.run_dir)
+                            if feed.run_dir is not None else (None, ""))
                         await ws.send_str(json.dumps({
                             "type": "columns", "columns": columns,
-                            "energy_model": self._energy_model(),
+                            "plan": plan, "plan_problem": plan_problem,
                             # the run's facts as the runner set them (after --live-wait)
                             "controlled": feed.controlled, "n_marbles": feed.n_marbles,
                             "scenario": feed.scenario}))
@@ -522,6 +530,23 @@ class Viewer:
                     msg = _rows_message(feed.rows, sent_rows, hi, columns)
                     sent_rows = hi
                     await ws.send_bytes(msg)
+                # the metrics over the rows so far (sandbox.control.metrics, in a worker
+                # thread, at a bounded rate); over every row once the loop is over
+                over = not feed.running and sent_rows >= len(feed.rows)
+                if lm is not None and sent_rows > sent_metrics and (
+                        over or lm.due() or lm.rows > sent_metrics):
+                    try:
+                        m = await loop.run_in_executor(None, lm.latest, over)
+                    except Exception as exc:  # noqa: BLE001 - the page keeps everything else
+                        from sandbox.view.live import warn
+
+                        warn(f"viewer: live metrics failed, no more sent: {exc}")
+                        lm = None
+                        m = None
+                    if m is not None and m["live_rows"] != sent_metrics:
+                        sent_metrics = m["live_rows"]
+                        await ws.send_str(json.dumps({"type": "metrics", "metrics": m},
+                                                     allow_nan=False))
                 fr = feed.frame
                 if fr is not None and fr.seq != sent_frame:
                     sent_frame = fr.seq
@@ -529,9 +554,10 @@ class Viewer:
                     if data:
                         await ws.send_bytes(data)
                 st = feed.status()
-                if st["state"] in ("finished", "stopped", "failed") and sent_rows < len(
-                        feed.rows):
-                    continue  # rows logged while this frame was sent: those before the end
+                if st["state"] in ("finished", "stopped", "failed") and (
+                        sent_rows < len(feed.rows)
+                        or (lm is not None and sent_metrics < len(feed.rows))):
+                    continue  # rows (and their metrics) logged meanwhile: before the end
                 moved = {**st, "ticks": None} != sent_status  # more than the tick count
                 if moved or (now - status_at >= STATUS_EVERY_S and st["ticks"] != sent_ticks):
                     sent_status, sent_ticks, status_at = {**st, "ticks": None}, st["ticks"], now

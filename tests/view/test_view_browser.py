@@ -292,6 +292,9 @@ def test_a_page_opened_during_live_wait_stops_the_run_and_shows_every_state(brow
     wait_js(browser, "window.viewer && window.viewer.ready")
     wait_js(browser, "window.viewerStats.status.state === 'running' && "
                      "window.viewerStats.rows > 10", 30)
+    # the metrics while the run goes: pushed by the server, shown in the table
+    wait_js(browser, "window.viewerStats.liveMetrics && window.viewerStats.liveMetrics.live_rows"
+                     " > 0 && document.querySelector('#metrics tr[data-key=\"mae_mm\"]')", 30)
     stop = browser.find_element(By.ID, "stop")
     assert stop.is_displayed() and stop.is_enabled()
     assert p.proc.poll() is None
@@ -327,8 +330,8 @@ def test_a_page_opened_during_live_wait_stops_the_run_and_shows_every_state(brow
     # the metrics table is the run's metrics.json, nested entries included
     m = json.loads((out / "metrics.json").read_text())
     wait_js(browser, "document.querySelector('#metrics tr[data-key=\"marbles.0.mae_mm\"]')")
-    # the live figures, over every row the page got, are the run's own
-    live = browser.execute_script("liveMetrics(); return window.viewerStats.liveMetrics;")
+    # the live figures the server pushed last, over every row, are the run's own
+    live = browser.execute_script("return window.viewerStats.liveMetrics;")
     browser.get("about:blank")
     assert p.proc.wait(20) == 130
     assert m["interrupted"] is True and m["stopped_by"] == "viewer_stop"
@@ -337,13 +340,11 @@ def test_a_page_opened_during_live_wait_stops_the_run_and_shows_every_state(brow
     with open(out / "log.csv") as fh:
         rows = [{k: float(v) if k not in ("reason", "events") else v for k, v in r.items()}
                 for r in csv.DictReader(fh)]
-    assert live["live: rows so far"] == len(rows)
-    for k in ("mae_mm", "rmse_mm", "max_error_mm"):
-        assert live[k] == pytest.approx(m[k], rel=1e-9)
-        assert live["marbles"]["0"][k] == pytest.approx(m["marbles"]["0"][k], rel=1e-9)
-    for name, r in m["actuators"].items():
-        assert live["actuators"][name]["min"] == r["min"]
-        assert live["actuators"][name]["max"] == r["max"]
+    assert live["live_rows"] == len(rows)
+    for k in ("mae_mm", "rmse_mm", "max_error_mm"):  # sandbox.control.metrics, both
+        assert live[k] == m[k]
+        assert live["marbles"]["0"][k] == m["marbles"]["0"][k]
+    assert live["actuators"] == m["actuators"]
     pj = json.loads((out / "params.json").read_text())["params"]
     e = energy_from_rows(rows, pj["coil"]["resistance_ohm"], pj["magnets"]["servo_hold_w"],
                          pj["magnets"]["servo_move_j_per_deg"])
@@ -661,3 +662,122 @@ def test_hw_live_with_a_browser_attached_adds_no_overruns(browser, procs, tmp_pa
     pytest.skip(f"the machine could not keep the rig's time for a comparison (load average "
                 f"{load:.1f} on {os.cpu_count()} cores; overruns without/with --live and a "
                 f"page: {seen})")
+
+
+# ---------------------------------------------------------------- a protocol run's plan
+PLAN = {"steps": [{"index": 0, "kind": "move", "marbles": ["0"], "start_s": 0.0, "end_s": 5.0},
+                  {"index": 1, "kind": "hold", "marbles": ["0"], "start_s": 5.0, "end_s": 10.0},
+                  {"index": 2, "kind": "carry", "marbles": ["0", "1"], "start_s": 10.0,
+                   "end_s": 20.0}],
+        "marbles": {"0": {"t_s": [0.0, 5.0, 20.0], "x_m": [-0.03, 0.0, 0.01]}}}
+
+
+def _current(drv, t_s: float) -> list:
+    drv.execute_script("setCursor(arguments[0]);", t_s)
+    return drv.execute_script("return window.viewerStats.currentSteps;")
+
+
+def test_a_protocol_runs_plan_and_current_step_in_a_replay(browser, carry_run, tmp_path):
+    """A hand-made plan.json and step events in metrics.json: the steps are listed, the
+    current one follows the time cursor by the events (a failed step is marked, the step
+    after it never started); a run without the file shows no plan, a broken file says why."""
+    import shutil
+
+    from sandbox.view.rundir import RunDir
+    from sandbox.view.server import Viewer
+
+    run = tmp_path / "protocol"
+    shutil.copytree(carry_run, run)
+    (run / "plan.json").write_text(json.dumps(PLAN))
+    m = json.loads((run / "metrics.json").read_text())
+    m["events"] += [{"t": 0.5, "kind": "step_started", "index": 0},
+                    {"t": 5.0, "kind": "step_done", "index": 0},
+                    {"t": 5.0, "kind": "step_started", "index": 1},
+                    {"t": 12.0, "kind": "step_failed", "index": 1, "why": "marble lost"}]
+    (run / "metrics.json").write_text(json.dumps(m))
+    broken = tmp_path / "broken"
+    shutil.copytree(carry_run, broken)
+    (broken / "plan.json").write_text('{"steps": [{"index": 0, "start_s": 1}]}')
+    viewer = Viewer(runs=[RunDir(run), RunDir(carry_run)], port=0).start()
+    try:
+        browser.get(viewer.url)
+        wait_js(browser, "window.viewer && window.viewer.ready")
+        assert browser.find_element(By.ID, "planbox").is_displayed()
+        items = browser.find_elements(By.CSS_SELECTOR, "#plan li")
+        assert [li.get_attribute("data-index") for li in items] == ["0", "1", "2"]
+        assert "carry (0, 1) 10.00–20.00 s" in items[2].text
+        assert _current(browser, 0.2) == [[], []]  # before step_started
+        assert _current(browser, 3.0) == [[0], []]
+        assert "step 0 move of 3" in browser.find_element(By.ID, "step").text
+        assert _current(browser, 7.0) == [[1], []]
+        assert _current(browser, 15.0) == [[], []]  # step 1 failed: nothing runs after it
+        wait_js(browser, "document.querySelector('#plan li[data-index=\"1\"]')"
+                         ".dataset.state === 'failed'")
+        assert browser.find_element(By.CSS_SELECTOR, '#plan li[data-index="0"]') \
+            .get_attribute("data-state") == "done"
+        assert not browser.find_element(By.ID, "step").is_displayed()
+        # a click on a step moves the cursor to its planned start
+        browser.find_element(By.CSS_SELECTOR, '#plan li[data-index="1"]').click()
+        assert browser.execute_script("return window.viewer.cursor;") == pytest.approx(5.0)
+    finally:
+        viewer.stop()
+    for runs in ([RunDir(carry_run)], [RunDir(broken)]):
+        viewer = Viewer(runs=runs, port=0).start()
+        try:
+            browser.get(viewer.url)
+            wait_js(browser, "window.viewer && window.viewer.ready")
+            box = browser.find_element(By.ID, "planbox")
+            if runs[0].path == carry_run:  # no plan.json: nothing about a plan
+                assert not box.is_displayed()
+            else:
+                assert box.is_displayed()
+                note = browser.find_element(By.ID, "plannote").text
+                assert "plan not shown" in note and "steps[0].end_s" in note, note
+        finally:
+            viewer.stop()
+
+
+def test_a_live_protocol_run_shows_its_plan_and_the_step_it_is_in(browser, carry_run,
+                                                                 tmp_path):
+    """Live: the plan from the run folder, the current step from the logged step events
+    (the log's events column: the k-th step_started is the plan's k-th step)."""
+    import shutil
+
+    from sandbox.view.live import LiveFeed
+    from sandbox.view.rundir import RunDir
+    from sandbox.view.server import Viewer
+
+    d = tmp_path / "live"
+    d.mkdir()
+    shutil.copy(carry_run / "params.json", d / "params.json")
+    (d / "plan.json").write_text(json.dumps(PLAN))
+    src = RunDir(carry_run)
+    feed = LiveFeed(name="live", scenario="carry", controlled=[0], n_marbles=2)
+    feed.run_dir, feed.state = d, "running"
+    viewer = Viewer(feed=feed, port=0).start()
+
+    def push(a: int, b: int, events: dict[int, str]) -> None:
+        for k in range(a, b):
+            row = {c: float(v[k]) for c, v in src.data.items()}
+            feed.push_row({**row, "reason": "", "events": events.get(k, "")})
+        feed.wake()
+
+    try:
+        browser.get(viewer.url)
+        wait_js(browser, "window.viewer && window.viewer.ready")
+        push(0, 90, {15: "step_started"})  # to 3 s; step 0 from 0.5 s
+        wait_js(browser, "window.viewerStats.rows >= 90 && window.viewerStats.currentSteps"
+                         " && window.viewerStats.currentSteps[0].length === 1")
+        assert browser.execute_script("return window.viewerStats.currentSteps;") == [[0]]
+        assert [li.get_attribute("data-index")
+                for li in browser.find_elements(By.CSS_SELECTOR, "#plan li")] == ["0", "1", "2"]
+        push(90, 240, {150: "step_done;step_started"})  # to 8 s: step 1 from 5 s
+        wait_js(browser, "window.viewerStats.rows >= 240 && "
+                         "window.viewerStats.currentSteps[0][0] === 1")
+        assert "step 1 hold of 3" in browser.find_element(By.ID, "step").text
+        assert browser.find_element(By.CSS_SELECTOR, '#plan li[data-index="0"]') \
+            .get_attribute("data-state") == "done"
+    finally:
+        feed.end("finished")
+        browser.get("about:blank")
+        viewer.stop(1.0)

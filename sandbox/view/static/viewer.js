@@ -360,7 +360,6 @@ function colourise(root) {
 function redraw() {
   V.dirty = false;
   const t0 = performance.now();
-  if (V.mode === "live" && !V.final) liveMetrics();
   if (V.dataChanged) {  // new rows (live): the charts' data, the shown range kept if zoomed
     V.dataChanged = false;
     const [a, b] = xRange();
@@ -375,6 +374,7 @@ function redraw() {
   cur.max = String(V.tmax);
   if (document.activeElement !== cur) cur.value = String(V.cursor);
   readout();
+  drawPlan();
   // uPlot draws in a microtask queued meanwhile: measured after it
   queueMicrotask(() => { V.redrawMs = performance.now() - t0; });
 }
@@ -425,6 +425,59 @@ function drawEvents() {
   colourise($("events"));
 }
 
+// ------------------------------------------------------------------ a protocol run's plan
+// plan.json (docs/viewer.md): the steps, each with its planned start and end; the page marks
+// the current step at the time cursor. A run that logged step events (step_started,
+// step_done, step_failed) is shown by them: a step is running from its step_started, done or
+// failed from its step_done/step_failed (the step's index from metrics.json, else the k-th
+// step_started is the plan's k-th step in time order). A run without them is shown by the
+// plan's times.
+function stepProgress(run, t) {
+  const steps = run.plan ? run.plan.steps : [];
+  const st = steps.map(() => "");
+  const pos = (idx) => steps.findIndex((s) => s.index === idx);
+  let started = 0, last = -1, any = false;
+  for (const e of [...run.events].sort((a, b) => a.t - b.t)) {
+    if (!e.kind.startsWith("step_")) continue;
+    any = true;
+    if (e.t > t + 1e-9) continue;
+    let j = typeof e.step === "number" ? pos(e.step) : -1;
+    if (e.kind === "step_started") { if (j < 0) j = started; started += 1; last = j; }
+    else if (j < 0) j = last;
+    if (j < 0 || j >= steps.length) continue;
+    st[j] = e.kind === "step_started" ? "running" : e.kind === "step_done" ? "done" : "failed";
+  }
+  if (!any) steps.forEach((s, j) => { st[j] = t < s.start_s - 1e-9 ? "" : t < s.end_s ? "running" : "past"; });
+  return st;
+}
+function drawPlan() {
+  const withPlan = V.runs.map((run, r) => ({ run, r })).filter(({ run }) => run.plan || run.planProblem);
+  $("planbox").hidden = !withPlan.length;
+  $("step").hidden = true;
+  if (!withPlan.length) return;
+  const two = V.runs.length > 1;
+  $("plannote").textContent = withPlan.filter(({ run }) => run.planProblem)
+    .map(({ run, r }) => `${two ? `[${r + 1}] ` : ""}plan not shown: ${run.planProblem}`).join("; ");
+  const items = [];
+  for (const { run, r } of withPlan) {
+    if (!run.plan) continue;
+    const st = stepProgress(run, V.cursor);
+    run.plan.steps.forEach((s, j) => items.push(
+      `<li data-run="${r}" data-index="${s.index}" data-t="${s.start_s}" data-state="${st[j]}"` +
+      `${st[j] === "running" ? ' class="current"' : ""}>${two ? `[${r + 1}] ` : ""}` +
+      `${s.index}. ${esc(s.kind)}${s.marbles.length ? ` (${s.marbles.map(esc).join(", ")})` : ""} ` +
+      `${s.start_s.toFixed(2)}–${s.end_s.toFixed(2)} s${st[j] && st[j] !== "running" ? ` · ${st[j]}` : ""}</li>`));
+    const cur = run.plan.steps.filter((_, j) => st[j] === "running");
+    if (cur.length) {
+      $("step").hidden = false;
+      $("step").textContent = `${two ? `[${r + 1}] ` : ""}step ${cur.map((s) => `${s.index} ${s.kind}`).join(", ")} of ${run.plan.steps.length}`;
+    }
+  }
+  V.stats.currentSteps = V.runs.map((run) => run.plan ? run.plan.steps.filter((_, j) => stepProgress(run, V.cursor)[j] === "running").map((s) => s.index) : []);
+  const html = items.join("");
+  if ($("plan").dataset.html !== html) { $("plan").innerHTML = html; $("plan").dataset.html = html; }
+}
+
 // every scalar of the metrics, nested ones as "marbles.0.mae_mm" (lists, e.g. events, are
 // in the events panel)
 function flat(obj, prefix, out) {
@@ -435,63 +488,13 @@ function flat(obj, prefix, out) {
   return out;
 }
 
-// A live run's figures from the rows the page has, updated with the plots: MAE, RMSE and
-// max |error| (mm) per controlled marble and over all of them, by the rule of
-// sandbox.control.metrics.tracking (ticks under task logic, "supervised", and missing errors
-// left out); the commanded actuators' ranges; the energy estimated from the rows as on the rig
-// (sandbox.control.metrics.energy_from_rows: coil I^2 R dt, servos held and moved). When the
-// run is over the table shows its metrics.json instead.
-function liveMetrics() {
-  const run = V.runs[0], S = run.series, ts = S.t_s;
-  if (!ts || !ts.length || !V.columns) return;
-  const A = V.acc || (V.acc = {
-    k: 0, m: {}, act: {}, e: {}, prev: {},
-    cmd: V.columns.filter((c) => c.startsWith("cmd_")),
-    servo: V.columns.filter((c) => /^act_magnet\d+_angle_deg$/.test(c)),
-  });
-  const sup = S.supervised, em = V.energyModel, I = S.act_coil_current_a;
-  const ctl = run.summary.controlled;
-  for (; A.k < ts.length; A.k++) {
-    const k = A.k, dt = k ? ts[k] - ts[k - 1] : 0;
-    if (!(sup && sup[k])) {
-      for (const i of ctl) {
-        const col = S[`err${i}_m`], e = col ? col[k] : null;
-        if (e === null || e === undefined) continue;
-        const m = A.m[i] || (A.m[i] = { n: 0, abs: 0, sq: 0, max: 0 });
-        m.n += 1; m.abs += Math.abs(e); m.sq += e * e; m.max = Math.max(m.max, Math.abs(e));
-      }
-    }
-    for (const c of A.cmd) {
-      const v = S[c][k];
-      if (v === null) continue;
-      const r = A.act[c.slice(4)] || (A.act[c.slice(4)] = { min: v, max: v });
-      r.min = Math.min(r.min, v); r.max = Math.max(r.max, v);
-    }
-    if (em) {
-      if (I && I[k] !== null) A.e.coil = (A.e.coil || 0) + I[k] * I[k] * em.resistance_ohm * dt;
-      for (const c of A.servo) {
-        const a = S[c][k], p = A.prev[c], name = c.slice(4, -10);
-        const moved = a !== null && p !== undefined && p !== null ? Math.abs(a - p) : 0;
-        A.e[name] = (A.e[name] || 0) + em.servo_hold_w * dt + em.servo_move_j_per_deg * moved;
-        if (a !== null) A.prev[c] = a;
-      }
-    }
-  }
-  const stats = (m) => m && m.n ? { mae_mm: 1e3 * m.abs / m.n, rmse_mm: 1e3 * Math.sqrt(m.sq / m.n), max_error_mm: 1e3 * m.max } : { mae_mm: null, rmse_mm: null, max_error_mm: null };
-  const all = { n: 0, abs: 0, sq: 0, max: 0 };
-  const marbles = {};
-  for (const i of ctl) {
-    const m = A.m[i];
-    marbles[i] = stats(m);
-    if (m) { all.n += m.n; all.abs += m.abs; all.sq += m.sq; all.max = Math.max(all.max, m.max); }
-  }
-  const energy = Object.values(A.e).reduce((a, b) => a + b, 0);
-  run.summary.metrics = {
-    "live: rows so far": ts.length, "live: t_s": ts[ts.length - 1], ...stats(all), marbles,
-    ...(em ? { energy_estimate_j: energy, energy_estimate_by_actuator_j: { ...A.e } } : {}),
-    actuators: A.act,
-  };
-  V.stats.liveMetrics = run.summary.metrics;
+// A live run's metrics come from the server (sandbox.control.metrics over the rows so far,
+// the rules of metrics.json: "metrics" messages); when the run is over the table shows its
+// metrics.json instead.
+function liveMetrics(m) {
+  if (V.final) return;
+  V.runs[0].summary.metrics = m;
+  V.stats.liveMetrics = m;
   drawMetrics();
 }
 function fmt(v) {
@@ -616,8 +619,8 @@ function onLive(m) {
   if (m.type === "columns") {
     V.columns = m.columns;
     $("conn").textContent = "";
-    run.series = {}; run.events = []; run.scaled = {}; V.acc = null;
-    V.energyModel = m.energy_model || null;
+    run.series = {}; run.events = []; run.scaled = {};
+    run.plan = m.plan || null; run.planProblem = m.plan_problem || "";
     // the run's facts as the runner set them (a page loaded during --live-wait had the defaults)
     for (const k of ["controlled", "n_marbles", "scenario"]) if (m[k] !== undefined) run.summary[k] = m[k];
     for (const c of m.columns) run.series[c] = [];
@@ -651,6 +654,8 @@ function onLive(m) {
     // machine) shows fewer frames, never none (a new src would abort the decoding one)
     if (V.decoding) { V.nextFrame = m; V.stats.skipped = (V.stats.skipped || 0) + 1; return; }
     showFrame(m);
+  } else if (m.type === "metrics") {
+    liveMetrics(m.metrics);
   } else if (m.type === "status") {
     status(m);
   }
@@ -807,7 +812,7 @@ async function init() {
   } else {
     for (let r = 0; r < info.runs.length; r++) {
       const d = await (await fetch(`/api/run/${r}/series`)).json();
-      V.runs.push({ summary: info.runs[r], series: d.series, events: d.events });
+      V.runs.push({ summary: info.runs[r], series: d.series, events: d.events, plan: d.plan || null, planProblem: d.plan_problem || "" });
     }
     V.tmax = Math.max(1e-3, ...V.runs.map((r) => r.summary.t_end_s));
     $("title").textContent = V.runs.map((r) => r.summary.name).join("  vs  ");
@@ -837,6 +842,7 @@ $("follow").addEventListener("change", (e) => {
   V.follow = false; requestFrame(0); redraw();         // hold here; the run goes on
 });
 $("events").addEventListener("click", (e) => { const li = e.target.closest("li"); if (li) setCursor(Number(li.dataset.t)); });
+$("plan").addEventListener("click", (e) => { const li = e.target.closest("li"); if (li) setCursor(Number(li.dataset.t)); });
 $("zoomreset").addEventListener("click", () => setZoom(null));
 // the plots follow the page's width (two per row from 900 px)
 new ResizeObserver(() => {
