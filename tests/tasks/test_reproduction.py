@@ -1,22 +1,13 @@
 """The paper's claims, checked on seeded full-length runs (see docs/reproduction.md)."""
 
 import pytest
-
-from sandbox.tasks import get
-from sandbox.tasks.runner import resolve_params, run_scenario
-
-_cache: dict = {}
+from seeded_runs import seeded_run  # tests/ is on sys.path (tests/conftest.py)
 
 
 def run_result(name, tmp_path_factory, **sets):
-    """The seeded run (seed 0, defaults + ``sets``) of ``name``, once per session."""
-    key = (name, tuple(sorted(sets.items())))
-    if key not in _cache:
-        mod = get(name)
-        params = resolve_params(mod, sets=[f"{k}={v}" for k, v in sets.items()], seed=0)
-        out = tmp_path_factory.mktemp(name)
-        _cache[key] = run_scenario(mod, params, out, plots=False, screenshots_s=())
-    return _cache[key]
+    """The seeded run (seed 0, defaults + ``sets``) of ``name``, once per session (shared with
+    the golden checksums: tests/seeded_runs.py)."""
+    return seeded_run(name, 0, tuple(f"{k}={v}" for k, v in sorted(sets.items())))
 
 
 def run(name, tmp_path_factory, **sets):

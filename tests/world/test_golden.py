@@ -22,6 +22,9 @@ from pathlib import Path
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ (also as a script)
+from seeded_runs import seeded_run  # noqa: E402
+
 GOLDEN = Path(__file__).with_name("golden_checksums.json")
 SEEDS = (0, 1)
 
@@ -34,14 +37,18 @@ def _scenario_names() -> list[str]:
 
 def checksum(name: str, seed: int, config: str | None = None) -> dict[str, object]:
     """Run ``name`` at ``seed`` as ``sandbox run`` does (``--config config`` if given); hash the
-    truth and actuator columns."""
+    truth and actuator columns. A run with the defaults is the session's shared one
+    (tests/seeded_runs.py: the same run the other tests read)."""
     from sandbox.tasks import get
     from sandbox.tasks.runner import resolve_params, run_scenario
 
-    module = get(name)
-    params = resolve_params(module, config=config, seed=seed)
-    with tempfile.TemporaryDirectory() as d:
-        res = run_scenario(module, params, d, screenshots_s=(), plots=False, quiet=True)
+    if config is None:
+        res = seeded_run(name, seed)
+    else:
+        module = get(name)
+        params = resolve_params(module, config=config, seed=seed)
+        with tempfile.TemporaryDirectory() as d:
+            res = run_scenario(module, params, d, screenshots_s=(), plots=False, quiet=True)
     rows = res.rows
     cols = sorted(k for k in rows[0] if (k.startswith("x") and k.endswith("_true_m"))
                   or k.startswith("act_"))

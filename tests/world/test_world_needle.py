@@ -189,14 +189,10 @@ def test_a_pipette_too_small_for_the_core_stops_full():
     assert w.state()["needle_volume_m3"] == pytest.approx(cap, rel=1e-12)
 
 
-def test_default_extract_takes_up_the_whole_core(tmp_path):
-    from sandbox.tasks import get
-    from sandbox.tasks.runner import resolve_params, run_scenario
+def test_default_extract_takes_up_the_whole_core():
+    from seeded_runs import seeded_run  # the session's seeded run (tests/seeded_runs.py)
 
-    module = get("extract")
-    res = run_scenario(module, resolve_params(module, seed=0), str(tmp_path), screenshots_s=(),
-                       plots=False, quiet=True)
-    m = res.metrics
+    m = seeded_run("extract", 0).metrics
     assert m["outcome"] == "extraction_complete"
     assert m["stopped_by"] == "extraction_complete"
     assert m["extracted_fraction"] >= 0.99
