@@ -43,7 +43,8 @@ def collect(quick: bool = False, repeats: int = 5, with_sweep: bool = False) -> 
     try:
         bench_tracker = importlib.import_module("benchmarks.bench_tracker")
         res["tracker"] = (
-            bench_tracker.run(r, frames_per_repeat=3) if quick else bench_tracker.run(r)
+            bench_tracker.run(r, frames_per_repeat=3, n_distinct=2) if quick
+            else bench_tracker.run(r)
         )
     except ImportError as e:  # the tracker needs OpenCV and the hardware package
         res["tracker"] = {"skipped": str(e)}

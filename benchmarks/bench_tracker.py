@@ -20,7 +20,8 @@ RADIUS_PX = 8
 N_DISTINCT = 16
 
 
-def _frames(shape: tuple[int, int], n_marbles: int, rng: np.random.Generator) -> list[np.ndarray]:
+def _frames(shape: tuple[int, int], n_marbles: int, rng: np.random.Generator,
+            n_distinct: int = N_DISTINCT) -> list[np.ndarray]:
     h, w = shape
 
     def render(t_s: float) -> np.ndarray:
@@ -33,10 +34,11 @@ def _frames(shape: tuple[int, int], n_marbles: int, rng: np.random.Generator) ->
         return img
 
     cam = SyntheticCamera(render, fps=30.0, rng=rng)
-    return [cam.read().image for _ in range(N_DISTINCT)]
+    return [cam.read().image for _ in range(n_distinct)]
 
 
-def run(repeats: int = 5, frames_per_repeat: int = 300) -> dict[str, float]:
+def run(repeats: int = 5, frames_per_repeat: int = 300,
+        n_distinct: int = N_DISTINCT) -> dict[str, float]:
     """Median ms per ``Tracker.track`` call for each frame size and marble count.
 
     Parameters
@@ -45,6 +47,9 @@ def run(repeats: int = 5, frames_per_repeat: int = 300) -> dict[str, float]:
         Timed repetitions per case; the median is reported.
     frames_per_repeat : int
         Frames tracked in each repetition.
+    n_distinct : int
+        Distinct frames rendered per case (the synthetic camera's noise and blur take most of
+        a quick run: ``python -m benchmarks --quick`` renders 2).
 
     Returns
     -------
@@ -55,7 +60,7 @@ def run(repeats: int = 5, frames_per_repeat: int = 300) -> dict[str, float]:
     rng = np.random.default_rng(0)
     out: dict[str, float] = {}
     for shape, n in CASES:
-        frames = _frames(shape, n, rng)
+        frames = _frames(shape, n, rng, n_distinct)
         tracker = Tracker(n, min_area_px=30, max_area_px=2000)
         for f in frames:  # warm up buffers and caches
             tracker.track(f)
@@ -63,7 +68,7 @@ def run(repeats: int = 5, frames_per_repeat: int = 300) -> dict[str, float]:
         for _ in range(repeats):
             t0 = time.perf_counter()
             for k in range(frames_per_repeat):
-                res = tracker.track(frames[k % N_DISTINCT])
+                res = tracker.track(frames[k % len(frames)])
             times.append((time.perf_counter() - t0) / frames_per_repeat * 1e3)
             if not res.found.all():
                 raise RuntimeError(f"benchmark frames lost a marble ({shape}, {n})")
