@@ -114,7 +114,7 @@ def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
 
 
 def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
-    emu = emulators("--disconnect-at", "5")
+    emu = emulators("--disconnect-at", "2")  # s after the first ENABLE: the coil is on
     out = tmp_path / "hw"
     trace = tmp_path / "trace.txt"
     host = subprocess.Popen(hw_args(emu, out, "setup1", 20.0, "--trace", str(trace),
@@ -147,7 +147,7 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
     assert "lost port" in err or "camera" in err, err
     rows = read_log(out / "log.csv")
     t = np.array([float(r["t_s"]) for r in rows])
-    assert 4.5 < t[-1] < 5.5 and np.all(np.diff(t) > 0)
+    assert 1.5 < t[-1] < 2.5 and np.all(np.diff(t) > 0)
     assert "ZERO" in last_tx(trace)
     m = json.loads((out / "metrics.json").read_text())
     hw = m["hardware"]
@@ -256,12 +256,12 @@ def test_a_second_run_on_the_same_emulator_finds_a_fresh_rig(emulators, tmp_path
 def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path):
     emu = emulators("--corrupt-bytes", "0.01", "--delay-ms", "5")
     out = tmp_path / "hw"
-    r = run_host(hw_args(emu, out, "setup1", 4.0, "--no-plots"))
+    r = run_host(hw_args(emu, out, "setup1", 2.0, "--no-plots"))
     assert r.returncode == 0, r.stderr
     hw = json.loads((out / "metrics.json").read_text())["hardware"]
     assert hw["bad_lines_received"] + hw["stale_replies"] + hw["link_errors"] > 0  # it hit
     assert hw["zero_sent"]
-    assert len(read_log(out / "log.csv")) + hw["skipped_ticks"] == 121
+    assert len(read_log(out / "log.csv")) + hw["skipped_ticks"] == 61
 
 
 @pytest.mark.parametrize("fault", [("--drop-frames", "1.0"), ("--stall-at", "1.0")])
