@@ -41,7 +41,6 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from sandbox.errors import (
     ConfigError,
@@ -447,6 +446,11 @@ class Tracker:
         self.polarity = self._seg.polarity
         self.method = self._seg.method
         self.strip = self._seg.strip
+        # here, before any frame, not at the module's import: scipy.optimize takes 0.3-0.8 s
+        # to import, and the emulator and the calibration commands use this module without it
+        from scipy.optimize import linear_sum_assignment
+
+        self._lsa = linear_sum_assignment
         self.reset()
 
     def reset(self) -> None:
@@ -591,7 +595,7 @@ class Tracker:
             cost[known] = d
         # unknown marbles take any blob, preferring large ones (tiny tie-break)
         cost[~known] = _NO_REF_COST - areas[None, :] * 1e-3
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = self._lsa(cost)
         out = [-1] * n
         for r, c in zip(rows, cols, strict=True):
             if known[r] and cost[r, c] > self.max_jump_px:

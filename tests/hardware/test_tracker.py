@@ -320,3 +320,17 @@ def test_bad_calibration_file_raises_config_error(tmp_path, content, fragment):
         CameraCalibration.load(path)
     msg = str(err.value)
     assert fragment in msg and "cal.json" in msg and "\n" not in msg
+
+
+def test_the_emulator_and_the_calibration_do_not_import_scipy_optimize():
+    """Only a Tracker needs the assignment (scipy.optimize, 0.3-0.8 s to import): the
+    emulator and the command line start without it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, hardware.emulator, hardware.cli, hardware.tracker\n"
+            "assert 'scipy.optimize' not in sys.modules\n"
+            "hardware.tracker.Tracker(2)\n"
+            "assert 'scipy.optimize' in sys.modules\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
