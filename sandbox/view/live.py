@@ -206,13 +206,15 @@ class RowLog(Sequence[dict[str, Any]]):
 METRICS_EVERY_S = 0.5
 """A live page's metrics are computed at most this often, s (its plots redraw at 2 Hz)."""
 
-METRICS_BUDGET = 0.02
+UNPACED_METRICS_EVERY_S = 2.0
+"""The same for a run without ``--pace`` (it goes hundreds of times faster than real time:
+its metrics are over ever more rows, and the page cannot follow them anyway)."""
+
+METRICS_BUDGET = 0.01
 """Most of the server's wall time spent on the live metrics: after a computation that took
 ``c`` s the next comes ``c / METRICS_BUDGET`` s later at the earliest (its thread shares the
-GIL with the control loop)."""
-
-_TEXT_COLUMNS = ("reason", "events")
-
+GIL with the control loop; a computation is O(rows so far): 5 ms over 216 000 rows alone,
+up to 50 ms beside a fast run)."""
 
 def json_safe(obj: Any) -> Any:
     """``obj`` with every non-finite float as None (strict JSON, as the page's other data)."""
@@ -226,19 +228,23 @@ def json_safe(obj: Any) -> Any:
 
 
 class LiveMetrics:
-    """A live run's metrics over the rows so far, computed by :mod:`sandbox.control.metrics`
-    (the one definition that ``metrics.json`` uses) and pushed to the page by the server.
+    """A live run's metrics over the rows its pages got, computed by
+    :mod:`sandbox.control.metrics` (the one definition that ``metrics.json`` uses) and pushed
+    to the pages by the server.
 
-    The rows' numeric columns are copied once, incrementally, into growing arrays (only
-    the rows that came since the last call, at C speed: :meth:`RowLog.values`); each
-    computation then hands the functions those columns (their columnar path: the same bits
-    as on the rows' dicts). One object serves every page: :meth:`latest` recomputes at most
-    every ``METRICS_EVERY_S`` and within ``METRICS_BUDGET`` of the wall time.
+    The server hands over the float64 values of each rows message it made for a page
+    (:meth:`offer`, kept by reference: no row is read from the loop's log a second time for
+    the metrics); a computation appends them, once and in order, to growing column arrays
+    and hands the functions those columns (their columnar path: the same bits as on the
+    rows' dicts).
+    One object serves every page: :meth:`latest` recomputes at most every
+    ``METRICS_EVERY_S`` (``UNPACED_METRICS_EVERY_S`` without ``--pace``) and within
+    ``METRICS_BUDGET`` of the wall time.
 
     Parameters
     ----------
     feed : LiveFeed
-        The run (rows, controlled marbles).
+        The run (its controlled marbles).
     energy_model : callable
         ``energy_model() -> {"resistance_ohm", "servo_hold_w", "servo_move_j_per_deg"}`` or
         None (no ``params.json`` yet): the energy estimate from the rows, as on the rig
@@ -251,9 +257,12 @@ class LiveMetrics:
                  clock: Callable[[], float] = time.perf_counter):
         self.feed, self.energy_model, self.clock = feed, energy_model, clock
         self._cols: list[str] | None = None
-        self._buf: np.ndarray | None = None
+        self._buf: np.ndarray | None = None  # (columns, capacity); rows 0.._n filled
         self._n = 0
-        self._lock = threading.Lock()
+        self._pending: list[np.ndarray] = []  # offered, not yet in the buffer
+        self._offered = 0
+        self._lock = threading.Lock()  # the pending list (offers from the event loop)
+        self._computing = threading.Lock()  # one computation at a time (worker threads)
         self._at = -math.inf
         self._gap_s = METRICS_EVERY_S
         self.result: dict[str, Any] | None = None
@@ -262,28 +271,45 @@ class LiveMetrics:
         self.cost_s = 0.0
         """Wall time spent computing so far, s (benchmarks)."""
 
+    def offer(self, a: int, columns: list[str], values: np.ndarray) -> None:
+        """Rows ``a:a + len(values)`` (``values``: ``(n, len(columns))`` float64, as sent to a
+        page); kept, by reference, when they are the next rows (another page's resend is
+        ignored). They are copied into the columns only by the next computation."""
+        with self._lock:
+            if a != self._offered or not len(values):
+                return
+            if self._cols is None:
+                self._cols = list(columns)
+            elif list(columns) != self._cols:
+                return
+            self._pending.append(values)
+            self._offered += len(values)
+
     def columns(self) -> dict[str, np.ndarray]:
-        """The rows so far as columns (``{name: float array}``, views of the buffer)."""
-        n = len(self.feed.rows)
+        """The rows offered so far as columns (``{name: float array}``), views of the buffer
+        (the next call writes past them, or into a new buffer)."""
+        with self._lock:
+            pending, self._pending = self._pending, []
         if self._cols is None:
-            if not n:
-                return {}
-            self._cols = [c for c in self.feed.rows.keys() if c not in _TEXT_COLUMNS]
-        cap = 0 if self._buf is None else self._buf.shape[1]
-        if n > cap:  # the capacity doubles: the copy is amortised O(1) per row
-            buf = np.empty((len(self._cols), max(2 * cap, n, 1024)))
-            if self._buf is not None:
-                buf[:, :self._n] = self._buf[:, :self._n]
-            self._buf = buf
-        assert self._buf is not None
-        if n > self._n:
-            body, _ = self.feed.rows.values(self._n, n, self._cols)
-            self._buf[:, self._n:n] = body.T
-            self._n = n
+            return {}
+        if pending:
+            n = self._n + sum(len(v) for v in pending)
+            cap = 0 if self._buf is None else self._buf.shape[1]
+            if n > cap:  # the capacity doubles: the copy is amortised O(1) per row
+                buf = np.empty((len(self._cols), max(2 * cap, n, 1024)))
+                if self._buf is not None:
+                    buf[:, :self._n] = self._buf[:, :self._n]
+                self._buf = buf
+            assert self._buf is not None
+            for v in pending:
+                self._buf[:, self._n:self._n + len(v)] = np.asarray(v, dtype=float).T
+                self._n += len(v)
+        if self._buf is None:
+            return {}
         return {c: self._buf[j, :self._n] for j, c in enumerate(self._cols)}
 
     def compute(self) -> dict[str, Any] | None:
-        """The metrics over every row so far (None before the first row), JSON-safe:
+        """The metrics over every row offered so far (None before the first), JSON-safe:
         ``live_rows``, ``live_t_s``, ``mae_mm``, ``rmse_mm``, ``max_error_mm``, ``marbles``
         (per controlled marble, as ``metrics.json``), ``energy_estimate_j`` and
         ``energy_estimate_by_actuator_j`` (with an energy model), ``actuators`` (min, max,
@@ -295,10 +321,10 @@ class LiveMetrics:
             tracking,
         )
 
-        with self._lock:
+        with self._computing:
             t0 = self.clock()
             cols = self.columns()
-            n = self._n
+            n = len(cols["t_s"]) if "t_s" in cols else 0
             if not n:
                 return None
             if self.result is not None and n == self.rows:
@@ -318,7 +344,8 @@ class LiveMetrics:
             cost = self.clock() - t0
             self.cost_s += cost
             self._at = t0
-            self._gap_s = max(METRICS_EVERY_S, cost / METRICS_BUDGET)
+            every = UNPACED_METRICS_EVERY_S if self.feed.unpaced else METRICS_EVERY_S
+            self._gap_s = max(every, cost / METRICS_BUDGET)
             return self.result
 
     def due(self) -> bool:
@@ -326,7 +353,7 @@ class LiveMetrics:
         return self.clock() - self._at >= self._gap_s
 
     def latest(self, force: bool = False) -> dict[str, Any] | None:
-        """:meth:`compute` when due (or ``force``: the run's last rows), else the last result."""
+        """:meth:`compute` when due (or ``force``), else the last result."""
         if force or self.due():
             return self.compute()
         return self.result

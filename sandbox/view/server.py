@@ -106,18 +106,18 @@ def split_host(value: str) -> tuple[str, int | None]:
         return name, -1
 
 
-def _rows_message(rows: Any, a: int, b: int, columns: list[str]) -> bytes:
+def _rows_message(rows: Any, a: int, b: int, columns: list[str]) -> tuple[bytes, Any]:
     """Rows ``a:b`` of the feed's :class:`~sandbox.view.live.RowLog` as one binary message:
     a JSON header line ``{"type": "rows", "n": N, "events": [[t_s, "kind;kind"]...]}``, a
     newline, then ``N x len(columns)`` float64 values (little endian, row-major, in the
-    columns' order; booleans 0/1).
+    columns' order; booleans 0/1); and those values as an array (the live metrics' copy).
 
     C-speed on purpose (itemgetter or the lean loop's columns, one numpy conversion, no float
     formatting): this thread shares the GIL with the control loop.
     """
     body, events = rows.values(a, b, columns)
     head = json.dumps({"type": "rows", "n": int(body.shape[0]), "events": events}).encode()
-    return head + b"\n" + body.tobytes()
+    return head + b"\n" + body.tobytes(), body
 
 
 def _warm_encoder() -> None:
@@ -527,16 +527,18 @@ class Viewer:
                             "controlled": feed.controlled, "n_marbles": feed.n_marbles,
                             "scenario": feed.scenario}))
                     hi = min(n, sent_rows + int(MAX_ROWS_PER_MESSAGE * every / ROWS_EVERY_S))
-                    msg = _rows_message(feed.rows, sent_rows, hi, columns)
+                    msg, body = _rows_message(feed.rows, sent_rows, hi, columns)
+                    if lm is not None:  # the values just made, not made again for it
+                        lm.offer(sent_rows, columns, body)
                     sent_rows = hi
                     await ws.send_bytes(msg)
                 # the metrics over the rows so far (sandbox.control.metrics, in a worker
-                # thread, at a bounded rate); over every row once the loop is over
-                over = not feed.running and sent_rows >= len(feed.rows)
-                if lm is not None and sent_rows > sent_metrics and (
-                        over or lm.due() or lm.rows > sent_metrics):
+                # thread, at a bounded rate, while the run goes: at its end the page shows
+                # its metrics.json)
+                if lm is not None and feed.running and sent_rows > sent_metrics and (
+                        lm.due() or lm.rows > sent_metrics):
                     try:
-                        m = await loop.run_in_executor(None, lm.latest, over)
+                        m = await loop.run_in_executor(None, lm.latest)
                     except Exception as exc:  # noqa: BLE001 - the page keeps everything else
                         from sandbox.view.live import warn
 
@@ -554,10 +556,9 @@ class Viewer:
                     if data:
                         await ws.send_bytes(data)
                 st = feed.status()
-                if st["state"] in ("finished", "stopped", "failed") and (
-                        sent_rows < len(feed.rows)
-                        or (lm is not None and sent_metrics < len(feed.rows))):
-                    continue  # rows (and their metrics) logged meanwhile: before the end
+                if st["state"] in ("finished", "stopped", "failed") and sent_rows < len(
+                        feed.rows):
+                    continue  # rows logged while this frame was sent: those before the end
                 moved = {**st, "ticks": None} != sent_status  # more than the tick count
                 if moved or (now - status_at >= STATUS_EVERY_S and st["ticks"] != sent_ticks):
                     sent_status, sent_ticks, status_at = {**st, "ticks": None}, st["ticks"], now

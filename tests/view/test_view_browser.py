@@ -330,21 +330,26 @@ def test_a_page_opened_during_live_wait_stops_the_run_and_shows_every_state(brow
     # the metrics table is the run's metrics.json, nested entries included
     m = json.loads((out / "metrics.json").read_text())
     wait_js(browser, "document.querySelector('#metrics tr[data-key=\"marbles.0.mae_mm\"]')")
-    # the live figures the server pushed last, over every row, are the run's own
+    # the live figures the server pushed last are sandbox.control.metrics over those rows
     live = browser.execute_script("return window.viewerStats.liveMetrics;")
     browser.get("about:blank")
     assert p.proc.wait(20) == 130
     assert m["interrupted"] is True and m["stopped_by"] == "viewer_stop"
-    from sandbox.control.metrics import energy_from_rows
+    from sandbox.control.metrics import actuator_ranges, energy_from_rows, tracking
 
     with open(out / "log.csv") as fh:
         rows = [{k: float(v) if k not in ("reason", "events") else v for k, v in r.items()}
                 for r in csv.DictReader(fh)]
-    assert live["live_rows"] == len(rows)
-    for k in ("mae_mm", "rmse_mm", "max_error_mm"):  # sandbox.control.metrics, both
-        assert live[k] == m[k]
-        assert live["marbles"]["0"][k] == m["marbles"]["0"][k]
-    assert live["actuators"] == m["actuators"]
+    n = live["live_rows"]
+    assert 0 < n <= len(rows)
+    rows = rows[:n]
+    assert live["live_t_s"] == rows[-1]["t_s"]
+    summary, per = tracking(rows, [0])  # over log.csv's digits: equal to 1e-9
+    for k in ("mae_mm", "rmse_mm", "max_error_mm"):
+        assert live[k] == pytest.approx(summary[k], rel=1e-9)
+        assert live["marbles"]["0"][k] == pytest.approx(per["0"][k], rel=1e-9)
+    for name, r in actuator_ranges(rows).items():
+        assert live["actuators"][name] == pytest.approx(r, rel=1e-9)
     pj = json.loads((out / "params.json").read_text())["params"]
     e = energy_from_rows(rows, pj["coil"]["resistance_ohm"], pj["magnets"]["servo_hold_w"],
                          pj["magnets"]["servo_move_j_per_deg"])

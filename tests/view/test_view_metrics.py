@@ -64,31 +64,41 @@ def test_the_metrics_on_columns_are_those_on_the_rows_bit_for_bit(setup3_rows):
 
 
 def test_live_metrics_follow_the_rows_as_they_come(setup3_rows):
-    """Incremental copy of the columns, at any row count, equals the functions on the rows
-    so far; the rate is bounded (a clock that does not move: no recomputation)."""
+    """The rows messages' values offered in pieces (past the buffer's first capacity, 1024
+    rows), at any row count, give the functions on the rows so far; a resend (another
+    page's) is ignored; the rate is bounded (a clock that does not move: no recomputation)."""
     feed = LiveFeed(name="setup3", scenario="setup3", controlled=[0], n_marbles=1)
     em = {"resistance_ohm": 2.5, "servo_hold_w": 0.3, "servo_move_j_per_deg": 2e-3}
     now = [0.0]
     lm = LiveMetrics(feed, lambda: em, clock=lambda: now[0])
     assert lm.latest() is None
-    rows = setup3_rows
-    for n in (1, 7, 50, 1100, len(rows)):  # past the buffer's first capacity (1024)
-        while len(feed.rows) < min(n, len(rows)):
-            feed.push_row(rows[len(feed.rows)])
-        n = len(feed.rows)
+    rows = setup3_rows + [dict(setup3_rows[-1], t_s=setup3_rows[-1]["t_s"] + k / 30)
+                          for k in range(1, 1000)]
+    for r in rows:
+        feed.push_row(r)
+    cols = [c for c in feed.rows.keys() if c not in ("reason", "events")]
+
+    def offer(a: int, b: int) -> None:
+        lm.offer(a, cols, feed.rows.values(a, b, cols)[0])
+
+    done = 0
+    for n in (1, 7, 50, 1100, 1150):
+        offer(done, n)
+        offer(0, 3)  # a second page from the start: ignored
+        done = n
         got = lm.latest(force=True)
         assert got == _expected(rows[:n], [0], em), n
         json.dumps(got, allow_nan=False)
-    feed.push_row(dict(rows[-1], t_s=rows[-1]["t_s"] + 1 / 30))
-    assert lm.latest()["live_rows"] == len(rows)  # not due: the last result
+    offer(done, done + 5)
+    assert lm.latest()["live_rows"] == 1150  # not due: the last result
     now[0] += 0.5
-    assert lm.latest()["live_rows"] == len(rows) + 1
+    assert lm.latest()["live_rows"] == 1155
 
 
 def test_the_page_is_pushed_the_metrics_of_sandbox_control_metrics_over_its_rows(tmp_path):
     """A paced live run with a websocket client: every metrics message is the functions of
     sandbox.control.metrics on the run's first ``live_rows`` rows (the energy estimated with
-    the run's params.json), some came while the run went, the last is over every row."""
+    the run's params.json), several came while the run went, each over more rows."""
     aiohttp = pytest.importorskip("aiohttp")
     from sandbox.view.server import Viewer
 
@@ -129,9 +139,6 @@ def test_the_page_is_pushed_the_metrics_of_sandbox_control_metrics_over_its_rows
           "servo_move_j_per_deg": pj["magnets"]["servo_move_j_per_deg"]}
     for m in got:
         assert m == _expected(r.rows[:m["live_rows"]], [0], em)
-    assert got[-1]["live_rows"] == len(r.rows) == 301
-    assert len(got) >= 2 and got[0]["live_rows"] < len(r.rows)  # pushed while it ran
+    assert len(r.rows) == 301 and len(got) >= 2  # at most every 0.5 s of the 1.25 s
     assert [m["live_rows"] for m in got] == sorted({m["live_rows"] for m in got})
-    # and the run's own metrics.json has the same tracking figures (the one definition)
-    mj = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert got[-1]["mae_mm"] == mj["mae_mm"] and got[-1]["marbles"]["0"] == mj["marbles"]["0"]
+    assert got[-1]["live_rows"] <= len(r.rows) and got[-1]["live_rows"] > 30
