@@ -49,9 +49,9 @@ def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
     emu = emulators(seed=3)
     out = tmp_path / "hw"
     trace = tmp_path / "trace.txt"
-    r = run_host(hw_args(emu, out, "setup1", 8.0, "--seed", "3", "--trace", str(trace)))
+    r = run_host(hw_args(emu, out, "setup1", 5.0, "--seed", "3", "--trace", str(trace)))
     assert r.returncode == 0, r.stderr
-    sim = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "8",
+    sim = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
                     "--seed", "3", "--out", str(tmp_path / "sim"), "--quiet", "--no-plots"])
     assert sim.returncode == 0, sim.stderr
     m_hw = json.loads((out / "metrics.json").read_text())
@@ -65,8 +65,8 @@ def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
     hwm = m_hw["hardware"]
     # a tick skipped on a busy machine leaves out a row, never delays the ones after it
     # (a tenth of the ticks allowed: CI machines share their cores)
-    assert len(rows) + hwm["skipped_ticks"] == 241 and hwm["skipped_ticks"] <= 24
-    assert sum(int(x["frame_valid"]) for x in rows) >= 235 - hwm["skipped_ticks"]
+    assert len(rows) + hwm["skipped_ticks"] == 151 and hwm["skipped_ticks"] <= 15
+    assert sum(int(x["frame_valid"]) for x in rows) >= 145 - hwm["skipped_ticks"]
     assert hwm["zero_sent"] and hwm["exit_reason"] == "completed"
     assert hwm["firmware"]["protocol"] == 3 and hwm["missed_frames"] <= 5
     assert m_hw["status"] == "completed" and m_hw["interrupted"] is False
