@@ -1077,10 +1077,13 @@ class Walls(Block):
         10.0,
     )
     cutoff_m: float = p(
-        0.011,
+        0.046,
         "m",
         "wall distance beyond which the force is dropped",
-        "about 4 capillary lengths, as capillary.cutoff_m",
+        "derived (issue 27 item 4, as capillary.cutoff_m for item 3): the meniscus push it "
+        "drops, 2.5 pN on the FM at 46 mm, moves the least-dragged marble at most 0.08 mm in "
+        "the 900 s extract run; the format-3 11 mm dropped 0.99 uN (35 mm/s) and set the rig "
+        "preset's carry result",
         0.0,
         1.0,
         True,

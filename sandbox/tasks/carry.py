@@ -15,12 +15,14 @@ contact (9.25 uN for the default marbles, the unscaled law), and pulling the FM 
 only about half its force on the bond, so the magnets must pull with about 19-20 uN. They reach
 that only within about 3.5 cm of the left magnet (x < -6.5 cm); within |x| <= 3 cm they give
 at most 0.3-0.8 uN. The FM is then captured by that magnet, and the liquid marble, released at
-about 0.09 m/s and pulled after the FM by the attraction's tail, is drawn back to it. Issue
-27 item 4 (``dispense_held``: one detach, no re-attach, at rest 4 capillary lengths from the
-FM) is met by no dispense with these actuators: where the bond can break, no setting can keep
-the FM off the magnet, and the captured FM draws the liquid marble back (docs/fidelity.md,
-"Capillarity and the carry's dispense", has the figures and the bound). ``move_to_dispense``
-off dispenses where the pair is at ``dispense_s`` (format 1).
+about 0.09 m/s and thrown after the FM by its attraction, is drawn back to it on the idealised
+plant. Issue 27 item 4 (``dispense_held``: one detach, no re-attach, at rest in the water 4
+capillary lengths from the FM) is met where the channel's end wall has its meniscus (the rig
+preset): the FM is captured against that wall, whose rising meniscus pushes the liquid marble
+off harder than the FM pulls it. Without menisci no dispense with these actuators holds: where
+the bond can break, no setting can keep the FM off the magnet (docs/fidelity.md, "Capillarity
+and the carry's dispense", has the figures and the bound). ``move_to_dispense`` off dispenses
+where the pair is at ``dispense_s`` (format 1).
 """
 
 from __future__ import annotations
@@ -221,8 +223,20 @@ def _at(t: np.ndarray, x: np.ndarray, t_s: float) -> float:
 #: Issue 27 item 4: a dispensed liquid marble ends at least this many capillary lengths
 #: (surface gap) from the FM, about where the attraction has fallen to 1 % of its contact value
 MIN_GAP_LC = 4.0
-#: ... and at rest: below this speed (m/s) it closes less than 2 mm on the FM over settle_s
+#: ... and at rest: closing on the FM below this speed (m/s), relative to the water, it closes
+#: less than 2 mm on the FM over settle_s (moving away, or with the surface flow, is not being
+#: drawn back: the rig preset's flow alone moves a marble at 0.2 mm/s)
 REST_SPEED_M_S = 1e-4
+
+
+def _water_speed_m_s(plant, index: int) -> float:
+    """The surface flow's x-velocity at marble ``index`` now, m/s (0 without flow or on a
+    plant that does not know it, the rig)."""
+    sim = getattr(plant, "simulated", None)
+    if sim is None or not hasattr(sim, "surface_flow_m_s"):
+        return 0.0
+    u = sim.surface_flow_m_s()
+    return float(u[index, 0]) if len(u) > index else 0.0
 
 
 def carry_metrics(
@@ -258,10 +272,12 @@ def carry_metrics(
     ``lm_coast_drift_m`` is how far it would coast from ``lm_release_speed_m_s`` under its drag
     law alone (:func:`sandbox.physics.coast_distance_m`; needs ``params``), so the drift beyond
     it is the attraction's. ``lm_end_gap_m`` is the surface gap to the FM at the end (in
-    capillary lengths ``lm_end_gap_lc``); ``n_detach_after_dispense``; ``dispense_held``: one
-    detach after the dispense command, no re-attach, and the liquid marble at rest
-    (``|lm_end_speed_m_s| <`` :data:`REST_SPEED_M_S`) at least :data:`MIN_GAP_LC` capillary
-    lengths from the FM.
+    capillary lengths ``lm_end_gap_lc``); ``n_detach_after_dispense``;
+    ``lm_end_closing_speed_m_s``: its end speed towards the FM relative to the water (less the
+    surface flow there at the end, ``lm_end_water_speed_m_s``, from ``plant`` when it knows
+    it); ``dispense_held``: one detach after the dispense command, no re-attach, and the liquid
+    marble at rest in the water, not closing on the FM (``lm_end_closing_speed_m_s <``
+    :data:`REST_SPEED_M_S`), at least :data:`MIN_GAP_LC` capillary lengths from it.
     """
     t = column(rows, "t_s")
     use = "true" if np.isfinite(column(rows, "x0_true_m")).any() else "meas"
@@ -320,12 +336,16 @@ def carry_metrics(
                 ch.water_density_kg_m3, params.drag.law,
             )
     n_after = sum(1 for e in events if e.kind == "detach" and e.t_s >= t_dispense_s)
+    water = _water_speed_m_s(plant, 1) if rel is not None and not reattached else 0.0
+    closing = math.nan
+    if math.isfinite(end_v) and math.isfinite(end_gap):  # the FM is on its left
+        closing = -(end_v - water)
     held = bool(
         rel is not None
         and n_after == 1
         and not reattached
         and end_gap >= MIN_GAP_LC * lc
-        and abs(end_v) < REST_SPEED_M_S
+        and closing < REST_SPEED_M_S
     )
     cap = [e.t_s for e in events if e.kind == "captured"]
     outcome = "not_released" if rel is None else ("reattached" if reattached else "dispensed")
@@ -359,6 +379,8 @@ def carry_metrics(
         "lm_coast_drift_m": coast,
         "lm_end_gap_m": end_gap,
         "lm_end_gap_lc": end_gap / lc,
+        "lm_end_water_speed_m_s": water,
+        "lm_end_closing_speed_m_s": closing,
         "n_detach_after_dispense": n_after,
         "dispense_held": held,
     }

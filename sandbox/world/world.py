@@ -430,6 +430,16 @@ class World(
             out[name] = np.asarray(f, float).reshape(-1, 2)
         return out
 
+    def surface_flow_m_s(self) -> np.ndarray:
+        """The water's surface velocity (``flow.*``) at each marble now, (n, 2) in m/s, id
+        order: zeros without surface flow (a marble moving with it is at rest in the water)."""
+        ms = self._marbles
+        if self._flow is None or not ms:
+            return np.zeros((len(ms), 2))
+        return self._flow.velocity_m_s(
+            np.array([m.x for m in ms]), np.array([m.y for m in ms])
+        )
+
     def log_columns(self) -> dict[str, float]:
         """Extra per-tick log columns of the plant: ``re<i>`` (each marble's Reynolds number,
         in id order) when ``drag.law`` is not Stokes; empty otherwise."""

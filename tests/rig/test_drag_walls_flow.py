@@ -91,6 +91,40 @@ def test_wall_menisci_centre_a_heavy_marble_in_a_hydrophilic_channel() -> None:
     assert float(w.state()["y_m"][0]) == 0.2e-3
 
 
+def _wall_cut_drift_bound_m(p) -> float:
+    """Upper bound (m) on how far the meniscus force the wall cut-off drops moves a marble:
+    the larger of the FM's and the liquid marble's wall force at ``walls.cutoff_m`` over the
+    least drag (Stokes, ``beta`` 1), at terminal speed for 600 s (or the run, if longer)."""
+    mk, lq, ch, wl = p.marble, p.liquid, p.channel, p.walls
+    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+    h0 = wall_meniscus_height_m(wl.contact_angle_deg, lc)
+    r_l = (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    rho = ch.water_density_kg_m3
+    qs = (capillary_charge_m(mk.radius_m, sigma(mk.density_kg_m3 / rho, mk.contact_angle_deg), lc),
+          capillary_charge_m(r_l, sigma(lq.density_kg_m3 / rho, lq.contact_angle_deg), lc))
+    f = max(abs(wl.scale * wall_force_n(wl.cutoff_m, q, h0, ch.surface_tension_n_m, lc,
+                                        wl.image)) for q in qs)
+    c = min(mk.drag_n_s_per_m, 6 * math.pi * lq.beta * r_l * lq.viscosity_pa_s)
+    t = p.task.duration_s + getattr(p.task, "settle_s", 0.0) if p.task is not None else 600.0
+    return f / c * max(t, 600.0)
+
+
+@pytest.mark.parametrize("name", ["setup1", "carry", "extract"])
+def test_the_wall_cut_off_drops_nothing_that_moves_a_marble_a_tenth_of_a_mm(name) -> None:
+    """Issue 27 item 4 (as item 3 for the pair law): with the rig preset's walls, the meniscus
+    push beyond ``walls.cutoff_m`` (46 mm) moves no marble 0.1 mm over the run. The format-3
+    cut-off, 11 mm, dropped 0.99 uN from the FM (35 mm/s), and parked the carry's liquid marble
+    on the jump, 11.0 mm from the end wall."""
+    from sandbox.params import override
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params
+
+    p = resolve_params(get(name), seed=0, preset="rig")
+    assert p.walls.enabled
+    assert _wall_cut_drift_bound_m(p) < 1e-4
+    assert _wall_cut_drift_bound_m(override(p, {"walls.cutoff_m": 0.011})) > 1.0
+
+
 def test_flow_field_covariance_is_the_exact_mode_sum() -> None:
     rng = np.random.default_rng(3)
     f = FlowField(1e-3, 0.01, 0.05, 16, rng)

@@ -3,9 +3,10 @@
 The pair is held by its own Cheerios attraction at contact (the unscaled law, 9.25 uN); the
 bond breaks once, where the magnets pull the FM hard enough, and it breaks when its tension
 does (``capillary.bond_filter_s``). What the liquid marble does after the release is measured
-(``lm_drift_after_release_m``). Issue 27 item 4's criteria (``dispense_held``) are not reached
-by this plant's actuators (docs/fidelity.md, "Capillarity and the carry's dispense"), which the
-strict xfail records with the bound behind it.
+(``lm_drift_after_release_m``). Issue 27 item 4's criteria (``dispense_held``) are met on the rig
+preset, where the end wall's meniscus pushes the liquid marble off the captured FM, and not by
+the idealised plant (no menisci), which the strict xfail records with the bound behind it
+(docs/fidelity.md, "Capillarity and the carry's dispense").
 """
 
 from __future__ import annotations
@@ -120,20 +121,79 @@ def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_
     assert m["capture_expected"]  # the FM is at the left magnet after the release, by design
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 27 item 4 is not reached by this plant's actuators: the bond breaks only "
-    "where every actuator setting draws the FM into the left magnet, and the captured FM draws "
-    "the liquid marble back (docs/fidelity.md, 'Capillarity and the carry's dispense')",
+@pytest.mark.parametrize(
+    "preset",
+    [
+        pytest.param(None, marks=pytest.mark.xfail(
+            strict=True,
+            reason="issue 27 item 4 is not reached by the idealised plant: the bond breaks only "
+            "where every actuator setting draws the FM into the left magnet, the escaping FM's "
+            "attraction throws the liquid marble after it, and without wall menisci nothing "
+            "pushes it off the captured FM (docs/fidelity.md, 'Capillarity and the carry's "
+            "dispense')",
+        )),
+        "rig",
+    ],
 )
-@pytest.mark.parametrize("preset", [None, "rig"])
 def test_issue_27_dispense_stays_dispensed(preset, tmp_path):
     """One detach after the dispense command, no re-attach in settle_s, the liquid marble at
-    rest at least 4 capillary lengths (surface gap) from the FM (``dispense_held``)."""
+    rest in the water (not closing on the FM) at least 4 capillary lengths (surface gap) from
+    it (``dispense_held``). On the rig preset the end wall's meniscus pushes it off the FM
+    captured beside that wall (seeds 0-9: 6.8-8.2 Lc); with the format-3 11 mm wall cut-off it
+    was parked on the cut-off's jump at 2.4 Lc."""
     mod = get("carry")
     p = resolve_params(mod, seed=0, preset=preset)
     m = run_scenario(mod, p, tmp_path, plots=False, screenshots_s=()).metrics
     assert m["dispense_held"], {k: m[k] for k in m if k.startswith("lm_")}
+    assert m["n_detach_after_dispense"] == 1 and m["lm_end_gap_lc"] > 6.0
+
+
+def test_the_end_walls_meniscus_outpushes_the_captured_fms_pull_on_the_liquid_marble():
+    """Why the rig preset's dispense holds (issue 27 item 4): the FM captured at the left magnet
+    lies against the end wall (PMMA, 70 deg, a rising meniscus), and the liquid marble, heavy
+    for the interface (Q > 0), is pushed down that meniscus harder than the FM pulls it at
+    every centre distance beyond 3.5 mm (the model's laws: the wall's own meniscus with the
+    marble's image, the open-water pair law). Released at rest at the break, with Stokes drag
+    (0.5 s relaxation time), it re-attaches without the walls and is pushed away with them."""
+    from sandbox.world.capillary import (
+        capillary_charge_m,
+        capillary_length_m,
+        cheerios_force_n,
+        sigma,
+        wall_force_n,
+        wall_meniscus_height_m,
+    )
+
+    p = resolve_params(get("carry"), seed=0, preset="rig")
+    ch, mk, lq = p.channel, p.marble, p.liquid
+    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
+    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    q2, h0 = capillary_charge_m(r2, s2, lc), wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
+    for l_m in np.linspace(3.5e-3, 0.03, 50):  # the FM's centre r1 from the wall
+        push = wall_force_n(l_m + r1, q2, h0, ch.surface_tension_n_m, lc)
+        pull = cheerios_force_n(l_m, r1, r2, s1, s2, ch.surface_tension_n_m, lc)
+        assert push > pull > 0.0
+    assert wall_force_n(r1 + r1 + r2, q2, h0, ch.surface_tension_n_m, lc) < cheerios_force_n(
+        r1 + r2, r1, r2, s1, s2, ch.surface_tension_n_m, lc)  # at contact the pair still holds
+    ends = {}
+    for walls in (False, True):
+        q = override(resolve_params(get("carry"), seed=0), {"walls.enabled": walls})
+        cmd = ActuatorCommand(q.coil.fixed_current_a, (180.0, 0.0))
+        w = World(q, field_model=build_field_model(q, 3), initial_command=cmd)
+        w.add_ferrofluid_marble(-0.07)
+        w.add_liquid_marble(-0.07 + 2 * q.marble.radius_m + 1e-6)
+        events: list = []
+        while w.t_s < q.task.settle_s and not any(e.kind == "attach" for e in events):
+            w.advance_to(w.t_s + 1 / 30)
+            events += w.pop_events()
+        ends[walls] = ([e.kind for e in events], w.state())
+    assert ends[False][0] == ["captured", "attach"]
+    kinds, st = ends[True]
+    assert kinds == ["captured"]
+    gap = st["x_m"][1] - st["x_m"][0] - 2 * q.marble.radius_m
+    assert gap > 6 * lc  # 20 mm: where the captured FM's pull moves it under 0.1 mm/s
 
 
 def test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break():
@@ -242,8 +302,9 @@ def test_the_2_mm_needs_a_drag_at_which_the_fm_cannot_carry_the_liquid_marble(tm
 
 def test_dispense_held_needs_one_detach_no_reattach_a_wide_gap_and_rest():
     """The issue 27 item 4 figures on a made-up log: the liquid marble released at 0.02 m/s
-    stops 20 mm (7.4 Lc) from the FM; a creep of 1 mm/s at the end, a gap of 3 Lc or a second
-    detach each fail it. The coasting figure is Stokes' m v / c."""
+    stops 20 mm (7.4 Lc) from the FM; a creep towards it of 1 mm/s at the end (relative to
+    the water), a gap of 3 Lc or a second detach each fail it. The coasting figure is Stokes'
+    m v / c."""
     from types import SimpleNamespace
 
     from sandbox.tasks.carry import carry_metrics
@@ -252,7 +313,7 @@ def test_dispense_held_needs_one_detach_no_reattach_a_wide_gap_and_rest():
     r = p.marble.radius_m + (3 * p.liquid.volume_m3 / (4 * math.pi)) ** (1 / 3)
     t = np.arange(0.0, 30.0, 1 / 30)
 
-    def metrics(gap_m, creep_m_s=0.0, n_detach=1):
+    def metrics(gap_m, creep_m_s=0.0, n_detach=1, water_m_s=None):
         x_fm = np.full_like(t, -0.0885)
         x_lm = -0.0885 + r + gap_m + creep_m_s * (t - 30.0)
         rows = [{"t_s": a, "x0_true_m": b, "x1_true_m": c, "x0_meas_m": b, "x1_meas_m": c}
@@ -260,7 +321,9 @@ def test_dispense_held_needs_one_detach_no_reattach_a_wide_gap_and_rest():
         ev = [SimpleNamespace(t_s=5.0 + k, kind="detach",
                               data={"x_m": [-0.07, x_lm[0]], "vx_m_s": [-0.1, -0.02]})
               for k in range(n_detach)]
-        return carry_metrics(rows, ev, None, 4.0, params=p)
+        plant = None if water_m_s is None else SimpleNamespace(simulated=SimpleNamespace(
+            surface_flow_m_s=lambda: np.array([[0.0, 0.0], [water_m_s, 0.0]])))
+        return carry_metrics(rows, ev, plant, 4.0, params=p)
 
     m2 = p.liquid.density_kg_m3 * p.liquid.volume_m3
     c2 = 6 * math.pi * p.liquid.beta * (r - p.marble.radius_m) * p.liquid.viscosity_pa_s
@@ -270,5 +333,11 @@ def test_dispense_held_needs_one_detach_no_reattach_a_wide_gap_and_rest():
     assert ok["lm_coast_drift_m"] == pytest.approx(0.02 * m2 / c2, rel=1e-9)
     assert ok["lm_carried_x_m"] == pytest.approx(-0.0885 + r + 0.020)
     assert not metrics(0.020, creep_m_s=-1e-3)["dispense_held"]
+    # moving away, or with the water, is not being drawn back (the rig preset's surface flow)
+    assert metrics(0.020, creep_m_s=1e-3)["dispense_held"]
+    with_water = metrics(0.020, creep_m_s=-1e-3, water_m_s=-1e-3)
+    assert with_water["dispense_held"] and with_water["lm_end_closing_speed_m_s"] == (
+        pytest.approx(0.0, abs=1e-9))
+    assert not metrics(0.020, creep_m_s=-1e-3, water_m_s=1e-3)["dispense_held"]
     assert not metrics(3 * 2.712e-3)["dispense_held"]
     assert not metrics(0.020, n_detach=2)["dispense_held"]
