@@ -300,8 +300,9 @@ def reproduction_markdown(f: dict[str, Any]) -> str:
          f"is captured by the magnet at {g('carry.captured_at_s', '.2f')} s (by design) and "
          + ("the liquid marble is drawn back to it, re-attaching "
             if f.get("carry.outcome") == "reattached" else "the liquid marble ends ")
-         + f"{g('carry.nm_drift_mm', '.1f')} mm from its release: no dispense with these "
-         "actuators stays dispensed (issue 27; docs/fidelity.md: why)",
+         + f"{g('carry.nm_drift_mm', '.1f')} mm from its release: without wall menisci (this "
+         "idealised plant) no dispense with these actuators stays dispensed; on the rig preset "
+         "the end wall's meniscus pushes it off the FM (issue 27; docs/fidelity.md: why)",
          "`sandbox run carry`"),
         ("Extract: needle penetrates, core extracted (Fig 11)", "all ferrofluid extracted",
          f"contact {g('extract.contact_at_s', '.2f')} s, penetration "

@@ -196,6 +196,46 @@ def test_the_end_walls_meniscus_outpushes_the_captured_fms_pull_on_the_liquid_ma
     assert gap > 6 * lc  # 20 mm: where the captured FM's pull moves it under 0.1 mm/s
 
 
+def test_with_the_pairs_images_in_the_walls_the_fm_would_outpull_the_end_wall():
+    """The caveat on the rig preset's held dispense (docs/fidelity.md): the wall law mirrors
+    each marble in its nearest wall but the pair law is the open-water one. Mirroring the FM
+    as the wall law mirrors a marble (walls that keep their contact angle: images at y = +-n w
+    in the two side walls and behind the end wall) makes its pull on the liquid marble 2.5 to
+    6.5 times the open-water law at 4-20 mm, and 1.9-2.2 times the end wall's push there."""
+    from scipy.special import k1
+
+    from sandbox.world.capillary import (
+        capillary_charge_m,
+        capillary_length_m,
+        cheerios_prefactor_n,
+        sigma,
+        wall_force_n,
+        wall_meniscus_height_m,
+    )
+
+    p = resolve_params(get("carry"), seed=0, preset="rig")
+    ch, mk, lq = p.channel, p.marble, p.liquid
+    g, w = ch.surface_tension_n_m, ch.width_m
+    lc = capillary_length_m(g, ch.water_density_kg_m3)
+    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
+    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    pre = cheerios_prefactor_n(r1, r2, s1, s2, g, lc)
+    h0 = wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
+    q2 = capillary_charge_m(r2, s2, lc)
+
+    def pull_x(dx, dy):
+        d = math.hypot(dx, dy)
+        return pre * float(k1(d / lc)) * dx / d
+
+    for l_m, ratio in ((4e-3, 2.5), (10e-3, 4.4), (20e-3, 6.5)):
+        open_water = pull_x(l_m, 0.0)
+        images = sum(pull_x(l_m, n * w) + pull_x(l_m + 2 * r1, n * w) for n in range(-300, 301))
+        push = wall_force_n(l_m + r1, q2, h0, g, lc)
+        assert images / open_water == pytest.approx(ratio, rel=0.03)
+        assert 1.9 < images / push < 2.3 and push > open_water
+
+
 def test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break():
     """Why no dispense design with these actuators holds (issue 27 item 4): the bond needs
     ``(m1 + m2) / m2`` times its pull-off on the FM (2.2 x 9.25 uN). Over the coil's whole range
