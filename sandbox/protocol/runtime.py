@@ -673,6 +673,7 @@ def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: 
     if document is not None:
         (out / "protocol.toml").write_text(document)
     module = ProtocolModule(parsed, params, source)
+    write_run_plan(parsed, params, out)  # before the run: the live page reads it
     try:
         res = run_scenario(module, params, out, plant=plant, plots=plots, quiet=quiet,
                            screenshots_s=(), lean=False, live=live)
@@ -683,6 +684,27 @@ def run_protocol(parsed: Parsed, params: Params, out_dir: str | Path, *, plots: 
         if plots:
             _timeline(parsed, params, out)
     return res
+
+
+def write_run_plan(parsed: Parsed, params: Params, out: Path) -> None:
+    """The run folder's ``plan.json`` in the viewer's schema (docs/viewer.md: ``steps`` with
+    ``index``, ``kind``, ``marbles``, ``start_s``, ``end_s``; ``marbles`` with each planned
+    path ``t_s``, ``x_m``), the physical check's full plan under ``check``; the viewer shows
+    it with the current step. A plan that cannot be built is left out (the run goes on)."""
+    import json
+
+    from sandbox.protocol.physcheck import build_plan
+    from sandbox.tasks.runner import jsonable
+
+    try:
+        pl = build_plan(parsed, params)
+    except (OSError, ValueError):
+        return
+    steps = [{"index": j + 1, "kind": str(r["kind"]), "marbles": list(r["marbles"]),
+              "start_s": float(r["t_start_s"]), "end_s": float(r["t_end_s"])}
+             for j, r in enumerate(pl["steps"])]
+    doc = {"steps": steps, "marbles": pl["paths"], "check": pl}
+    (out / "plan.json").write_text(json.dumps(jsonable(doc), indent=2))
 
 
 def _timeline(parsed: Parsed, params: Params, out: Path) -> None:

@@ -196,6 +196,14 @@ def test_two_fms_each_fetch_and_carry_a_liquid_marble_in_parallel(tmp_path):
     last = r.rows[-1]
     assert last["x1_true_m"] - last["x0_true_m"] > 0 > last["x3_true_m"] - last["x2_true_m"]
     assert abs(last["x0_true_m"] - 0.015) < 3e-3 and abs(last["x2_true_m"] + 0.015) < 3e-3
+    # the run folder's plan.json is the viewer's plan (docs/viewer.md): its steps and paths
+    from sandbox.view.rundir import read_plan
+
+    plan, why = read_plan(tmp_path)
+    assert why == "" and plan is not None
+    assert [(s["index"], s["kind"]) for s in plan["steps"]] == [(1, "parallel"), (2, "parallel")]
+    assert plan["steps"][0]["end_s"] == plan["steps"][1]["start_s"] > 0
+    assert set(plan["marbles"]) == {"fm_a", "lm_a", "fm_b", "lm_b"}
 
 
 def test_mix_then_extract_runs(tmp_path):
