@@ -277,6 +277,27 @@ def test_plots_legends_linked_zoom_hover_export_colours_and_a_1280_layout(browse
     assert browser.execute_script("return Object.keys(window.viewer.charts).length;") == 4
 
 
+def test_a_fast_stop_whose_stopping_snapshot_was_overtaken_still_shows_stopping(browser,
+                                                                                 carry_run,
+                                                                                 procs):
+    """The server sends snapshots: when the run ends before the snapshot of its stopping
+    phase goes out, the page gets running, then stopped with the Stop's reason. The stopping
+    phase happened (the Stop was accepted), so the timeline shows it, Stop disabled."""
+    p = procs(sandbox_cmd("view", str(carry_run), "--port", "0"))
+    browser.get(p.url())
+    wait_js(browser, "window.viewer && window.viewer.ready")
+    base = {"ticks": 10, "viewers": 1, "alarms": [], "stop_wall_ms": None}
+    browser.execute_script(
+        "viewer.applyStatus(arguments[0]); viewer.applyStatus(arguments[1]);",
+        {**base, "state": "running", "stop_reason": "", "stoppable": True},
+        {**base, "state": "stopped", "stop_reason": "viewer", "stoppable": False,
+         "stop_wall_ms": 1.0})
+    timeline = browser.execute_script("return window.viewer.timeline;")
+    assert [t.split(" (")[0] for t in timeline[-3:]] == ["running", "stopping", "stopped"], timeline
+    states = dict(browser.execute_script("return window.viewerStats.stopButton;"))
+    assert states == {"running": True, "stopping": False, "stopped": False}, states
+
+
 def test_a_page_opened_during_live_wait_stops_the_run_and_shows_every_state(browser, procs,
                                                                             tmp_path):
     """The documented way to start a run: the page opened while the run waits for it. Stop

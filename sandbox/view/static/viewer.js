@@ -19,6 +19,9 @@ const V = {
 };
 window.viewer = V;
 window.viewerStats = V.stats;
+// the page's handler of the run's status messages, reachable for the browser tests (a
+// sequence of snapshots the websocket may deliver, made deterministic)
+V.applyStatus = (s) => status(s);
 
 const $ = (id) => document.getElementById(id);
 
@@ -724,6 +727,15 @@ function status(s) {
   V.stats.status = s;
   const rig = V.runs[0] && V.runs[0].summary.rig;
   const phase = phaseOf(s);
+  if (OVER.includes(phase) && s.stop_reason && V.phase !== "stopping" && V.phase !== phase) {
+    // a fast stop: the server's snapshot of the stopping phase was overtaken by the run's end
+    // (the status says a Stop was accepted, at stop_wall_ms): the phase happened, show it as
+    // it was, Stop disabled
+    V.phase = "stopping";
+    timeline(`${PHASE_TEXT.stopping} (Stop from the viewer)`, "stopping");
+    V.stats.stopButton = V.stats.stopButton || [];
+    if (!V.stats.stopButton.some(([p]) => p === "stopping")) V.stats.stopButton.push(["stopping", false]);
+  }
   if (phase !== V.phase) {
     V.phase = phase;
     let text = PHASE_TEXT[phase] || phase;
