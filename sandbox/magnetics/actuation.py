@@ -466,20 +466,10 @@ class Setup1Map:
                    per("k_t_per_a"), per("max_current_a"), model="axis")
 
     def _per(self, n: int) -> tuple[np.ndarray, ...]:
-        """The parameters the kernels read, each an (n,) array (cached for the last n and
-        parameter values)."""
-        key = (self.magnet_x_m, self.chi_eff, self.volume_m3, self.moment_a_m2,
-               self.k_t_per_a, self.max_current_a)
-        c = self.__dict__.get("_per_cache")
-        if c is not None and c[0] == n and all(
-            a is b or (type(a) is float and a == b) for a, b in zip(c[1], key, strict=True)
-        ):
-            return c[2]
-        per = tuple(entries(v, n) for v in (
+        """The kernels' parameters as (n,) arrays: magnet x, prefactor, moment, k, I_max."""
+        return _per_cached(self, n, (
             self.magnet_x_m, _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
             self.moment_a_m2, self.k_t_per_a, self.max_current_a))
-        self.__dict__["_per_cache"] = (n, key, per)
-        return per
 
     def force_many(self, current_a, x_m) -> np.ndarray:
         """Eq 8's force (N, shape (N,)) for coil currents ``current_a`` (A) at positions
