@@ -37,6 +37,8 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 #: entries from which an ensemble's tick takes the compiled kernel (below it the Python
 #: loop is as fast: numba's call costs about 1 us, the loop about 1.2 us an entry)
 THRESHOLD = 8
@@ -113,8 +115,6 @@ def path(n: int) -> str:
 def as_vector(a: Any) -> Any:
     """``a`` (a number or array_like) as a 1-D float64 array: ``np.atleast_1d(np.asarray(a,
     float))``, without its cost when ``a`` already is one (the kernels' and maps' inputs)."""
-    import numpy as np
-
     if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
         return a
     return np.atleast_1d(np.asarray(a, float))
@@ -123,8 +123,6 @@ def as_vector(a: Any) -> Any:
 def entries(v: Any, n: int, dtype: type = float) -> Any:
     """``v`` (a number, a (1,) or an (n,) array) as an (n,) array for a kernel: as it is when
     it already is one, else filled (``np.broadcast_to`` costs 15 us a call; this 1 us)."""
-    import numpy as np
-
     if type(v) is np.ndarray and v.shape == (n,) and v.dtype == dtype:
         return v
     a: Any = np.asarray(v, dtype)

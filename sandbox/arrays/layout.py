@@ -31,8 +31,8 @@ import numpy as np
 
 from sandbox.errors import ConfigError, ParameterError, check_finite, check_range
 from sandbox.magnetics.fields import loop_field, numerical_gradient
-from sandbox.magnetics.force import MarbleMaterial, marble_force
-from sandbox.magnetics.model import FieldModel
+from sandbox.magnetics.force import MarbleMaterial
+from sandbox.magnetics.model import FieldModel, marble_forces_of
 from sandbox.magnetics.sources import HelmholtzPair, PointDipole, UniformCoil
 
 LAYOUT_DIR = Path(__file__).with_name("layouts")
@@ -263,19 +263,14 @@ class ArrayFieldModel:
             J = J + numerical_gradient(f, pts, 1e-5 * c.radius_m)
         return B, J
 
+    def check_points(self, points_m: np.ndarray) -> None:
+        """As :meth:`FieldModel.check_points` (the magnets' singular points)."""
+        self.base.check_points(points_m)
+
     def marble_forces(self, points_m, volumes_m3, interactions: bool = False,
                       cutoff_m: float = math.inf) -> np.ndarray:
-        """Eq 3 on each marble (N, shape (n, 3)); the marble-marble force is the base's."""
-        from sandbox.magnetics.force import dipole_dipole_forces, induced_moments
-
-        pts = np.atleast_2d(np.asarray(points_m, float))
-        self.base.check_points(pts)
-        vol = np.asarray(volumes_m3, float).reshape(-1)
-        B, J = self.field_and_gradient(pts)
-        f = marble_force(B, J, vol, self.material)
-        if interactions and len(pts) > 1:
-            f = f + dipole_dipole_forces(pts, induced_moments(B, vol, self.material), cutoff_m)
-        return f
+        """Eq 3 on each marble (N, shape (n, 3)), :func:`marble_forces_of` on this model."""
+        return marble_forces_of(self, points_m, volumes_m3, interactions, cutoff_m)
 
 
 # ---------------------------------------------------------------------- the paper's setups

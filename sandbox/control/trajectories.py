@@ -75,8 +75,9 @@ class Constant:
 
 
 @dataclass(frozen=True)
-class Ramp:
-    """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s`` at constant speed, held outside."""
+class _Move:
+    """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s``, held outside; the subclass's
+    :meth:`_between` is the path inside."""
 
     x0_m: float
     x1_m: float
@@ -92,12 +93,23 @@ class Ramp:
             return (self.x0_m, 0.0, 0.0)
         if t_s >= self.t1_s:
             return (self.x1_m, 0.0, 0.0)
+        return self._between(t_s)
+
+    def _between(self, t_s: float) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Ramp(_Move):
+    """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s`` at constant speed, held outside."""
+
+    def _between(self, t_s: float) -> tuple[float, float, float]:
         v = (self.x1_m - self.x0_m) / (self.t1_s - self.t0_s)
         return (self.x0_m + v * (t_s - self.t0_s), v, 0.0)
 
 
 @dataclass(frozen=True)
-class Smooth:
+class Smooth(_Move):
     """From ``x0_m`` at ``t0_s`` to ``x1_m`` at ``t1_s`` with a half-cosine speed profile (no
     jump in speed at either end: peak speed ``pi/2`` times the mean), held outside.
 
@@ -108,20 +120,7 @@ class Smooth:
     (0.005, 1.570796)
     """
 
-    x0_m: float
-    x1_m: float
-    t0_s: float
-    t1_s: float
-
-    def __post_init__(self) -> None:
-        if not self.t1_s > self.t0_s:
-            raise ParameterError("t1_s", self.t1_s, "s", f"> t0_s = {self.t0_s:g}")
-
-    def __call__(self, t_s: float) -> tuple[float, float, float]:
-        if t_s <= self.t0_s:
-            return (self.x0_m, 0.0, 0.0)
-        if t_s >= self.t1_s:
-            return (self.x1_m, 0.0, 0.0)
+    def _between(self, t_s: float) -> tuple[float, float, float]:
         d, T = self.x1_m - self.x0_m, self.t1_s - self.t0_s
         ph = math.pi * (t_s - self.t0_s) / T
         return (

@@ -30,6 +30,7 @@ Sign conventions: forces are along +x; a magnet repels the marble when ``B_H + B
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -458,12 +459,7 @@ class Setup1Map:
         ``axis``: the same inverse here) stacks."""
         if not maps or any(m.model == "vector" and m.vector_force is not None for m in maps):
             raise ValueError("Setup1Map.stack: the maps must be on-axis (control.map paper/axis)")
-
-        def per(attr: str) -> np.ndarray:
-            return np.array([float(getattr(m, attr)) for m in maps])
-
-        return cls(per("chi_eff"), per("volume_m3"), per("moment_a_m2"), per("magnet_x_m"),
-                   per("k_t_per_a"), per("max_current_a"), model="axis")
+        return _stacked(cls, maps, model="axis")
 
     def _per(self, n: int) -> tuple[np.ndarray, ...]:
         """The kernels' parameters as (n,) arrays: magnet x, prefactor, moment, k, I_max."""
@@ -659,8 +655,9 @@ class Setup2Map:
         n = x.shape[0]
         xm, a, bh, _, _ = self._per(n)
         out = np.empty(n)
+        ang = np.full((n, 1), float(command.magnet_angles_deg[0]))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            _SETUP2_FORCE(n, entries(float(command.magnet_angles_deg[0]), n), x, xm, a, bh, out)
+            _SETUP2_FORCE(n, ang, x, xm, a, bh, out)
         return out
 
     def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
@@ -745,29 +742,15 @@ class Setup2Map:
         model only: :meth:`command_batch`)."""
         if not maps or any(m.model != "paper" for m in maps):
             raise ValueError("Setup2Map.stack: the maps must be the paper's (control.map paper)")
-        per: list[Any] = [np.array([float(getattr(m, k)) for m in maps]) for k in (
-            "chi_eff", "volume_m3", "moment_a_m2", "magnet_x_m", "b_h_t", "current_a",
-            "angle_min_deg", "angle_max_deg")]
-        return cls(*per)
+        return _stacked(cls, maps)
 
     def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
         """Eq 10 inverted for N members: ``(current_a (N,), angles_deg (N, 1), saturated,
         force_n, reason)`` (reason codes of :data:`REASONS`)."""
-        x = _as1(x_m)
-        n = x.shape[0]
-        xm, a, bh, c_lo, c_hi = self._per(n)
-        ang, force = np.empty((n, 1)), np.empty(n)
-        sat, reason = np.empty(n, bool), np.empty(n, np.int8)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            _SETUP2_COMMAND(n, entries(_as1(f_des_n), n), x, xm, a, bh, c_lo, c_hi, ang, sat,
-                            reason)
-            _SETUP2_FORCE(n, ang[:, 0], x, xm, a, bh, force)
-        return entries(self.current_a, n), ang, sat, force, reason
+        return _angle_batch(self, 1, _SETUP2_COMMAND, _SETUP2_FORCE, f_des_n, x_m)
 
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        cur, ang, sat, force, reason = self.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
-        return ActuationResult(ActuatorCommand(float(cur[0]), (float(ang[0, 0]),)),
-                               bool(sat[0]), force, REASONS[int(reason[0])])
+        return _paper_result(self, f_des_n, x_m)
 
 
 def _cos_deg(deg) -> Any:
@@ -788,6 +771,40 @@ def _per_cached(m: Any, n: int, vals: tuple[Any, ...]) -> tuple[np.ndarray, ...]
     per = tuple(entries(v, n) for v in vals)
     m.__dict__["_per_cache"] = (n, vals, per)
     return per
+
+
+def _stacked(cls: Any, maps: list[Any], **kw: Any) -> Any:
+    """One map of class ``cls`` for an ensemble's members: each of its parameters (the
+    dataclass fields before ``model``) an (N,) array in member order."""
+    names = []
+    for f in dataclasses.fields(cls):
+        if f.name == "model":
+            break
+        names.append(f.name)
+    per: list[Any] = [np.array([float(getattr(m, k)) for m in maps]) for k in names]
+    return cls(*per, **kw)
+
+
+def _angle_batch(m: Any, n_ang: int, command: Kernel, force: Kernel, f_des_n,
+                 x_m) -> tuple[Any, ...]:
+    """A turned-magnet map's ``command_batch`` (Setups 2 and 3): its command kernel on
+    ``m._per(n)``, then its force kernel on the angles (the first three parameters)."""
+    x = _as1(x_m)
+    n = x.shape[0]
+    per = m._per(n)
+    ang, out = np.empty((n, n_ang)), np.empty(n)
+    sat, reason = np.empty(n, bool), np.empty(n, np.int8)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        command(n, entries(_as1(f_des_n), n), x, *per, ang, sat, reason)
+        force(n, ang, x, *per[:3], out)
+    return entries(m.current_a, n), ang, sat, out, reason
+
+
+def _paper_result(m: Any, f_des_n, x_m) -> ActuationResult:
+    """``command_batch`` of one run (the first marble) as an :class:`ActuationResult`."""
+    cur, ang, sat, force, reason = m.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
+    cmd = ActuatorCommand(float(cur[0]), tuple(float(v) for v in ang[0]))
+    return ActuationResult(cmd, bool(sat[0]), force, REASONS[int(reason[0])])
 
 
 # degrees <-> radians as math.degrees / math.radians compute them (x * (180 / pi)), written
@@ -816,13 +833,13 @@ def _setup2_command(f, x, xm, a, bh, c_lo, c_hi, ang, sat, reason):
         reason[i] = 1 if singular else (3 if cc != c else 0)
 
 
-def _setup2_force(theta, x, xm, a, bh, out):
-    """Eq 10's force for every entry: ``F = s a B_H cos t / r^4``."""
+def _setup2_force(ang, x, xm, a, bh, out):
+    """Eq 10's force for every entry: ``F = s a B_H cos t / r^4`` (``ang``: (N, 1) deg)."""
     for i in range(x.shape[0]):
         rs = x[i] - xm[i]
         d = abs(rs)
         r = R_MIN_M if R_MIN_M > d else d
-        ct = math.cos(theta[i] * _TO_RAD)
+        ct = math.cos(ang[i, 0] * _TO_RAD)
         out[i] = (1.0 if rs >= 0 else -1.0) * a[i] * bh[i] * ct / math.pow(r, 4.0)
 
 
@@ -1030,29 +1047,15 @@ class Setup3Map:
         model only: :meth:`command_batch`)."""
         if not maps or any(m.model != "paper" for m in maps):
             raise ValueError("Setup3Map.stack: the maps must be the paper's (control.map paper)")
-        per: list[Any] = [np.array([float(getattr(m, k)) for m in maps]) for k in (
-            "chi_eff", "volume_m3", "moment_a_m2", "magnet1_x_m", "magnet2_x_m", "b_h_t",
-            "current_a", "angle_min_deg", "angle_max_deg")]
-        return cls(*per)
+        return _stacked(cls, maps)
 
     def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
         """Eq 11-12 inverted for N members: ``(current_a (N,), angles_deg (N, 2), saturated,
         force_n, reason)`` (reason codes of :data:`REASONS`)."""
-        x = _as1(x_m)
-        n = x.shape[0]
-        x1, x2, a, c_lo, c_hi = self._per(n)
-        ang, force = np.empty((n, 2)), np.empty(n)
-        sat, reason = np.empty(n, bool), np.empty(n, np.int8)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            _SETUP3_COMMAND(n, entries(_as1(f_des_n), n), x, x1, x2, a, c_lo, c_hi, ang, sat,
-                            reason)
-            _SETUP3_FORCE(n, ang, x, x1, x2, a, force)
-        return entries(self.current_a, n), ang, sat, force, reason
+        return _angle_batch(self, 2, _SETUP3_COMMAND, _SETUP3_FORCE, f_des_n, x_m)
 
     def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        cur, ang, sat, force, reason = self.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
-        cmd = ActuatorCommand(float(cur[0]), (float(ang[0, 0]), float(ang[0, 1])))
-        return ActuationResult(cmd, bool(sat[0]), force, REASONS[int(reason[0])])
+        return _paper_result(self, f_des_n, x_m)
 
 
 def _setup3_command(f, x, x1, x2, a, c_lo, c_hi, ang, sat, reason):

@@ -8,7 +8,7 @@ on each ferrofluid marble. :func:`build_field_model` lays out the paper's three 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -179,14 +179,21 @@ class FieldModel:
         numpy.ndarray, shape (n, 3)
             Force in N.
         """
-        pts = np.atleast_2d(np.asarray(points_m, float))
-        self.check_points(pts)
-        vol = np.asarray(volumes_m3, float).reshape(-1)
-        B, J = self.field_and_gradient(pts)
-        f = marble_force(B, J, vol, self.material)
-        if interactions and len(pts) > 1:
-            f = f + dipole_dipole_forces(pts, induced_moments(B, vol, self.material), cutoff_m)
-        return f
+        return marble_forces_of(self, points_m, volumes_m3, interactions, cutoff_m)
+
+
+def marble_forces_of(model: Any, points_m, volumes_m3, interactions: bool = False,
+                     cutoff_m: float = np.inf) -> np.ndarray:
+    """:meth:`FieldModel.marble_forces` of any model with ``check_points``,
+    ``field_and_gradient`` and ``material`` (an actuator array's model too), N, (n, 3)."""
+    pts = np.atleast_2d(np.asarray(points_m, float))
+    model.check_points(pts)
+    vol = np.asarray(volumes_m3, float).reshape(-1)
+    B, J = model.field_and_gradient(pts)
+    f = marble_force(B, J, vol, model.material)
+    if interactions and len(pts) > 1:
+        f = f + dipole_dipole_forces(pts, induced_moments(B, vol, model.material), cutoff_m)
+    return f
 
 
 def _placed(params, magnets: list[PointDipole]) -> list[PointDipole]:

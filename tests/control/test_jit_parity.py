@@ -148,8 +148,8 @@ def test_setup2_and_setup3_kernels_compiled_are_the_python_source():
         assert _same(u, v)
     assert {1, 3} <= set(a[-1].tolist())
     f1, f2 = np.zeros(N), np.zeros(N)
-    act._SETUP2_FORCE.py(a[-3][:, 0], *a[1:5], f1)
-    act._SETUP2_FORCE.compiled()(a[-3][:, 0], *a[1:5], f2)
+    act._SETUP2_FORCE.py(a[-3], *a[1:5], f1)
+    act._SETUP2_FORCE.compiled()(a[-3], *a[1:5], f2)
     assert _same(f1, f2)
 
     def make3():
