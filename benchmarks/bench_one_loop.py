@@ -19,8 +19,9 @@
    whose lean loop ran controller, map and camera in C) the same measured there.
 3. **Whole processes**: ``sandbox run setup1 --no-plots --quiet`` against the plain scalar
    script (``benchmarks/plain.py``), alternating, median of 5 (and ``--old``'s).
-4. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``.
-5. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
+4. **Setups 1-3 in ensembles of 250**: CPU per 50-s run (``--only setups``, and ``--old``'s).
+5. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``.
+6. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
    wall and CPU (children included).
 """
 
@@ -186,6 +187,35 @@ def ensemble(old: str | None) -> dict[str, Any]:
     return out
 
 
+_SETUPS = """
+import time, json
+from sandbox.tasks import get
+from sandbox.params import override
+from sandbox.ensemble import Ensemble
+out = {}
+for name in ("setup1", "setup2", "setup3"):
+    m = get(name)
+    ps = [override(m.default_params(), {"sim.seed": s}) for s in range(250)]
+    Ensemble(m, ps[:8]).run()  # warm
+    best = 1e9
+    for _ in range(2):
+        t = time.process_time(); Ensemble(m, ps).run(); best = min(best, time.process_time() - t)
+    out[name] = best / 250 * 1e3
+print(json.dumps(out))
+"""
+
+
+def setups(old: str | None) -> dict[str, Any]:
+    """CPU ms per 50-s run of setup1, setup2 and setup3 in ensembles of 250 (and ``--old``'s)."""
+    out: dict[str, Any] = {}
+    cases = [("now", {}, ROOT)] + ([("old", {"PYTHONPATH": old}, Path(old))] if old else [])
+    for name, env, cwd in cases:
+        r = subprocess.run([sys.executable, "-c", _SETUPS], capture_output=True, text=True,
+                           cwd=cwd, env={**os.environ, **env}, check=True)
+        out[name] = json.loads(r.stdout)
+    return out
+
+
 def processes(old: str | None, repeats: int = 5) -> dict[str, Any]:
     """Median whole-process wall s: the plain script and ``sandbox run setup1``."""
     runs = {
@@ -255,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_one_loop")
     ap.add_argument("--old", help="a checkout of main before issue 25, for the old figures")
     ap.add_argument("--mc", type=int, default=0, help="also the robust Monte Carlo of N runs")
-    ap.add_argument("--only", choices=("kernels", "ensemble", "processes", "mc", "kinds"))
+    ap.add_argument("--only", choices=("kernels", "ensemble", "processes", "mc", "kinds",
+                                           "setups"))
     a = ap.parse_args(argv)
     res: dict[str, Any] = {}
     if a.only in (None, "kernels"):
@@ -264,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
         res["ensemble_ms_cpu_per_run"] = ensemble(a.old)
     if a.only in (None, "processes"):
         res["whole_process_s"] = processes(a.old)
+    if a.only in (None, "setups"):
+        res["setups_ms_cpu_per_run"] = setups(a.old)
     if a.only in (None, "kinds"):
         res["kinds_ms_cpu_per_10s_run"] = kinds()
     if a.mc and a.only in (None, "mc"):
