@@ -660,7 +660,7 @@ def _tick_plan(w: Any, n_ticks: int, period_s: float) -> list[int] | None:
     """Physics steps before each tick, or None unless every tick is one kernel run ending
     with exactly the tick's camera frame (frame k at tick k: the frame period is the control
     period, a whole number of steps). The predicates are the world's own
-    (:meth:`World.advance_to`, :meth:`StepperMixin._steps_in_run`, ``_capture_due``)."""
+    (:meth:`World.advance_to`, :func:`sandbox.world.stepper.steps_in_run`, ``_capture_due``)."""
     key = (w.dt_s, w._t_anchor, w._n_since, w._t, w._frame_tol, w.camera.fps,
            w.camera.next_index, n_ticks, period_s)
     if key not in _PLANS:
@@ -674,7 +674,7 @@ _PLANS: dict[tuple[float | int, ...], tuple[int, ...] | None] = {}
 
 
 def _make_plan(w: Any, n_ticks: int, period_s: float) -> tuple[int, ...] | None:
-    from sandbox.world.stepper import StepperMixin
+    from sandbox.world.stepper import steps_in_run
 
     dt = w.dt_s
     tol = 1e-6 * dt
@@ -690,7 +690,7 @@ def _make_plan(w: Any, n_ticks: int, period_s: float) -> tuple[int, ...] | None:
         total = 0
         while t_cur + dt <= t + tol:
             clock._frame_t = nxt / fps
-            m = StepperMixin._steps_in_run(clock, t + tol)  # type: ignore[arg-type]
+            m = steps_in_run(dt, clock._t_anchor, clock._n_since, clock._frame_t, ftol, t + tol)
             clock._n_since += m
             total += m
             t_cur = clock._t_anchor + clock._n_since * dt
@@ -712,7 +712,7 @@ def _make_plan(w: Any, n_ticks: int, period_s: float) -> tuple[int, ...] | None:
 
 @dataclass
 class _Clock:
-    """The time keeping :meth:`StepperMixin._steps_in_run` reads (members in lockstep)."""
+    """The time keeping :func:`sandbox.world.stepper.steps_in_run` reads (members in lockstep)."""
 
     dt_s: float
     _t_anchor: float

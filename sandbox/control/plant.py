@@ -15,39 +15,30 @@ Three declared interfaces, no probing:
 
 The loop reads truth only through ``plant.simulated`` (None on the rig), so a plant declares
 what it is instead of being asked with ``hasattr``.
+
+:class:`Measurement` (what a camera reports) is defined in :mod:`sandbox.world.measurement`,
+below the world that makes it, and re-exported here (control sits above the world).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.world.measurement import Measurement
 
-
-@dataclass(frozen=True)
-class Measurement:
-    """What the camera reports for one frame.
-
-    Attributes
-    ----------
-    t_s : float
-        Exposure time of the frame, in s (plant clock).
-    x_m : numpy.ndarray, shape (n_marbles,)
-        Measured x of each tracked marble along the channel, in m; NaN where not found.
-    valid : bool
-        False when no new frame arrived (the loop then holds, then zeroes, its output).
-    y_m : numpy.ndarray, shape (n_marbles,)
-        Measured y across the channel, in m (NaN where unknown).
-    """
-
-    t_s: float
-    x_m: np.ndarray
-    valid: bool = True
-    y_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+__all__ = [
+    "ActuationMap",
+    "ActuationResult",
+    "ActuatorCommand",
+    "Measurement",
+    "Plant",
+    "PlantEvent",
+    "SimulatedPlant",
+]
 
 
 @runtime_checkable

@@ -1,10 +1,13 @@
-"""The compiled backend: binding the world's structs to ``kernel.c`` (:mod:`sandbox.world.kernel`)
-and deciding when whole runs of steps can go to C without Python in between.
+"""The backend part of the world: the compiled kernel, or none (the Python path).
+
+Binding the world's structs to ``kernel.c`` (:mod:`sandbox.world.kernel`) and deciding when
+whole runs of steps can go to C without Python in between.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from sandbox.errors import ConfigError
 from sandbox.physics import (
@@ -14,7 +17,6 @@ from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.forces import BUILTIN
 from sandbox.world.kernel import ffi as _kffi
-from sandbox.world.state import WorldState
 from sandbox.world.stepper import _FAST_BODY_IO
 from sandbox.world.units import (
     _FROM_E,
@@ -30,142 +32,207 @@ _KERNEL_FN_TYPES = {  # the kernel's pointer types (kernel.c) for pymunk's funct
     "get_vel": "fm_get_vect_fn",
 }
 
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.forces.registry import Apply
+    from sandbox.world.parts import ActuatorsLike, BodiesView, BondsView, NeedleView
 
 
-class CompiledBackendMixin(WorldState):
-    """The compiled backend of :class:`sandbox.world.world.World`."""
+class Backend:
+    """Who does a step's arithmetic: the compiled kernel (``lib`` set) or Python (``lib`` None).
 
-    def _kernel_bind(self) -> None:
+    Parameters
+    ----------
+    params : Params
+    bodies, bonds, needle, actuators
+        The parts whose structs the kernel binds (:mod:`sandbox.world.parts`).
+    space : pymunk.Space
+        The pool (the kernel steps it through pymunk's own functions).
+    magnet_positions_m : numpy.ndarray
+        ``(n_magnets, 3)``, m.
+    half_width_m, half_length_m, housing_half_x_m : float
+        The channel's and a housing's half extents, m.
+    forces : dict
+        The force settings the kernel's C twins need, resolved once by the world:
+        ``fast`` (:class:`~sandbox.world.fastfield.FastDipoleForce` or None), ``interact``,
+        ``icut`` (m), ``cap_on``, ``cap_k``, ``cutoff`` (m), ``lc`` (m), ``dist_std`` (N),
+        ``plugins``, ``has_field``.
+    wanted : callable
+        ``wanted(force)``: the registry entry is on for this world (the world asks the entry).
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        bodies: BodiesView,
+        bonds: BondsView,
+        needle: NeedleView,
+        actuators: ActuatorsLike,
+        magnet_positions_m: Any,
+        half_width_m: float,
+        half_length_m: float,
+        housing_half_x_m: float,
+        forces: dict[str, Any],
+        wanted: Callable[[Any], bool],
+    ) -> None:
+        self.params = params
+        self.bodies = bodies
+        self.bonds = bonds
+        self.needle = needle
+        self.actuators = actuators
+        self.magnet_positions_m = magnet_positions_m
+        self.half_width_m = half_width_m
+        self.half_length_m = half_length_m
+        self.housing_half_x_m = housing_half_x_m
+        self.cfg = forces
+        self.wanted = wanted
+        self.act_py = actuators.per_step
+        self.lib: Any = None
+        self.kw: Any = None  # the cffi fm_world
+        self.kstep: Any = None
+        self.krun: Any = None
+        self.fast = False  # the next steps go to the kernel without Python around them
+        self.dirty = False  # new bodies: pymunk's own step checks them once
+        self.mag_in_c = False
+        self.cap_in_c = False
+        self.py_forces = True  # some force is evaluated in Python
+        self.fx_around_c: tuple[Apply, ...] = ()  # the registry's effects the kernel does not do
+        self._k1_done = False  # scipy's K1 looked up for the kernel (with a second marble)
+        self._keep: dict[str, Any] = {}  # cffi arrays the kernel points into, kept alive
+
+    def bind(self) -> None:
         """(Re)build the compiled kernel's view of the world after a change of structure."""
-        self._kfast = False
-        lib = self._klib
+        self.fast = False
+        lib = self.lib
         if lib is None:
             return
-        kw = self._kw
-        ms = self._marbles
-        self._karr = _kffi.new("fm_marble *[]", max(len(ms), 1))
+        kw = self.kw
+        ms = self.bodies.marbles
+        self._keep["marbles"] = _kffi.new("fm_marble *[]", max(len(ms), 1))
         for i, m in enumerate(ms):
-            m.s.body = _kffi.cast("void *", self._kaddr(m.body))
-            self._karr[i] = m.s
+            m.s.body = _kffi.cast("void *", engine_adapter.c_address(m.body))
+            self._keep["marbles"][i] = m.s
         kw.n = len(ms)
-        kw.marbles = self._karr
+        kw.marbles = self._keep["marbles"]
         if len(ms) > 1 and not self._k1_done:
-            self._kernel_k1()
-        fms = self._fms
-        self._mag_in_c = self._fast is not None
-        kw.mag_in_c = 1 if self._mag_in_c else 0
-        kw.needle = 1 if self._needle_shape is not None else 0
+            self._k1()
+        fms = self.bodies.fms
+        self.mag_in_c = self.cfg["fast"] is not None
+        kw.mag_in_c = 1 if self.mag_in_c else 0
+        kw.needle = 1 if self.needle.present else 0
         kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
-        self._py_forces = (
-            (self.field_model is not None and bool(fms) and not self._mag_in_c)
-            or (len(ms) > 1 and not self._cap_in_c)
-            or self._dist_std > 0.0
-            or bool(self._plugins)
+        self.py_forces = (
+            (self.cfg["has_field"] and bool(fms) and not self.mag_in_c)
+            or (len(ms) > 1 and not self.cap_in_c)
+            or self.cfg["dist_std"] > 0.0
+            or bool(self.cfg["plugins"])
             # the registry's Python-only effects (drag law, walls, flow) when on
-            or any(f.apply is not None and f.c_twin is None and f.wanted(self) for f in BUILTIN)  # type: ignore[arg-type]
+            or any(f.apply is not None and f.c_twin is None and self.wanted(f) for f in BUILTIN)
         )
         # the registry's effects the kernel does not do for this world run in Python around it
-        in_c = {"fm_force": self._mag_in_c, "fm_capillary": self._cap_in_c}
-        self._fx_around_c = tuple(
+        in_c = {"fm_force": self.mag_in_c, "fm_capillary": self.cap_in_c}
+        self.fx_around_c = tuple(
             f.apply
             for f in BUILTIN
-            if f.apply is not None and f.wanted(self) and not in_c.get(f.c_twin or "", False)  # type: ignore[arg-type]
+            if f.apply is not None and self.wanted(f) and not in_c.get(f.c_twin or "", False)
         )
-        self._kernel_bonds()
-        self._kdirty = True  # new bodies: pymunk's own step checks them once
+        self.bind_bonds()
+        self.dirty = True  # new bodies: pymunk's own step checks them once
 
-    def _kernel_bonds(self) -> None:
+    def bind_bonds(self) -> None:
         """Tell the kernel which pairs are held by a bond (no capillary force between them)."""
-        if self._klib is None:
+        if self.lib is None:
             return
-        ms = self._marbles
+        ms = self.bodies.marbles
         n = len(ms)
         flags = bytearray(max(n * n, 1))
-        if self._joints:
+        if self.bonds.joints:
             pos = {m.id: k for k, m in enumerate(ms)}
-            for a, b in self._joints:
+            for a, b in self.bonds.joints:
                 i, j = sorted((pos[a], pos[b]))
                 flags[i * n + j] = 1
-        self._kbonded = _kffi.new("unsigned char[]", bytes(flags))
-        self._kw.bonded = self._kbonded
+        self._keep["bonded"] = _kffi.new("unsigned char[]", bytes(flags))
+        self.kw.bonded = self._keep["bonded"]
 
-    def _kernel_refresh(self) -> None:
+    def refresh(self) -> None:
         """Whether the next steps can go to the kernel without any Python around them."""
-        self._kfast = (
-            self._klib is not None
-            and not self._kdirty
-            and not self._py_forces
-            and not self._act_py
-            and len(self._marbles) <= 1
-            and self._needle_shape is None
+        self.fast = (
+            self.lib is not None
+            and not self.dirty
+            and not self.py_forces
+            and not self.act_py
+            and len(self.bodies.marbles) <= 1
+            and not self.needle.present
         )
 
-    def _kernel_setup(self, kernel: str | None) -> None:
+    def setup(self, kernel: str | None) -> None:
+        """Choose the kernel (``"auto"``, ``"c"``, ``"python"``; :func:`kernel.resolve`) and
+        bind the world's structs to it."""
         lib = _kernel.resolve(kernel)
         ptr = _kernel.pymunk_pointers() if lib is not None else None
         if lib is not None and (ptr is None or not _FAST_BODY_IO):
             if kernel == "c":  # pragma: no cover - another pymunk layout
                 raise ConfigError("kernel = 'c': this pymunk's layout is not supported")
             lib = None
-        self._klib = lib
-        self._kfast = self._kdirty = self._mag_in_c = self._cap_in_c = False
-        self._py_forces = True
+        self.lib = lib
+        self.fast = self.dirty = self.mag_in_c = self.cap_in_c = False
+        self.py_forces = True
         if lib is None:
             return
-        self._kstep, self._krun = lib.fm_step, lib.fm_run
-        kw = self._kw = _kffi.new("fm_world *")
+        self.kstep, self.krun = lib.fm_step, lib.fm_run
+        kw = self.kw = _kffi.new("fm_world *")
         assert ptr is not None  # lib is None without pymunk's pointers (above)
         for name, addr in ptr.items():
             setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
-        kw.space = _kffi.cast("void *", self._kaddr(self._space))
+        kw.space = _kffi.cast("void *", engine_adapter.c_address(self.bodies.space))
         kw.act = self.actuators.struct
         n_mag = len(self.magnet_positions_m)
         kw.n_mag = n_mag
         pos = [float(c) for c in self.magnet_positions_m.ravel()]
-        self._kmag = _kffi.new("double[]", pos or [0.0])
-        kw.mag_pos = self._kmag
-        self._kmom = _kffi.new("double[]", max(3 * n_mag, 1))
-        kw.moments = self._kmom
-        fast = self._fast
+        self._keep["mag"] = _kffi.new("double[]", pos or [0.0])
+        kw.mag_pos = self._keep["mag"]
+        self._keep["mom"] = _kffi.new("double[]", max(3 * n_mag, 1))
+        kw.moments = self._keep["mom"]
+        fast = self.cfg["fast"]
         strength = fast.magnitudes if fast is not None else [0.0] * n_mag
-        self._kstr = _kffi.new("double[]", list(strength) or [0.0])
-        kw.mag_strength = self._kstr
+        self._keep["str"] = _kffi.new("double[]", list(strength) or [0.0])
+        kw.mag_strength = self._keep["str"]
         if fast is not None:
             kw.k_t_per_a = fast.k_t_per_a
             kw.chi_eff = fast.chi_eff
             kw.placed = 1 if fast.placed else 0
             kw.tilt_s, kw.tilt_c = fast.tilt_s, fast.tilt_c
             kw.coil_sx, kw.coil_cz = fast.coil_sx, fast.coil_cz
-            self._kernel_field_paths(kw, fast)
+            self._field_paths(kw, fast)
         kw.mu0 = MU0
-        kw.interact = 1 if self._interact else 0
-        kw.icut = self._icut
+        kw.interact = 1 if self.cfg["interact"] else 0
+        kw.icut = self.cfg["icut"]
         # scipy's K1 is looked up when a second marble comes (_kernel_k1): a one-marble run
         # does not load scipy.special (start-up, issue 15). Off, fm_capillary writes zeros
         # without calling it, as the Python path does.
-        self._k1_done = not self._cap_on
-        self._cap_in_c = True  # unless the lookup fails
-        kw.cap_in_c = 1 if not self._cap_on else 0
-        kw.cap_on = 1 if self._cap_on else 0
-        kw.cap_k, kw.cap_cut, kw.lc = self._cap_k, self._cutoff, self._lc
+        self._k1_done = not self.cfg["cap_on"]
+        self.cap_in_c = True  # unless the lookup fails
+        kw.cap_in_c = 1 if not self.cfg["cap_on"] else 0
+        kw.cap_on = 1 if self.cfg["cap_on"] else 0
+        kw.cap_k, kw.cap_cut, kw.lc = self.cfg["cap_k"], self.cfg["cutoff"], self.cfg["lc"]
         kw.hw, kw.hl = self.half_width_m, self.half_length_m
         kw.tol = 2.0 * COLLISION_SLOP_M
         kw.housing_half = self.params.magnets.housing_half_m
-        kw.housing_half_x = self._housing_half_x
+        kw.housing_half_x = self.housing_half_x_m
         kw.slop2 = 2.0 * COLLISION_SLOP_M
         kw.to_e, kw.from_e = _TO_E, _FROM_E
-        self._kernel_bind()
+        self.bind()
 
-    def _kernel_k1(self) -> None:
+    def _k1(self) -> None:
         """Hand the kernel scipy's K1 for the capillary force (None: it stays in Python)."""
         self._k1_done = True
         k1_addr = _kernel.scipy_k1_pointer()
-        self._cap_in_c = k1_addr is not None
-        if self._cap_in_c:
-            self._kw.k1 = _kffi.cast("fm_k1_fn", k1_addr)
-        self._kw.cap_in_c = 1 if self._cap_in_c else 0
+        self.cap_in_c = k1_addr is not None
+        if self.cap_in_c:
+            self.kw.k1 = _kffi.cast("fm_k1_fn", k1_addr)
+        self.kw.cap_in_c = 1 if self.cap_in_c else 0
 
-    def _kernel_field_paths(self, kw: Any, fast: Any) -> None:
+    def _field_paths(self, kw: Any, fast: Any) -> None:
         """The Langevin law and the tabulated cylinder / loop fields of ``fast`` for the kernel
         (issue 17 item 4; the arrays are kept alive on the world)."""
         kw.langevin = 1 if fast.langevin else 0
@@ -193,19 +260,13 @@ class CompiledBackendMixin(WorldState):
             kw.loop_n, kw.loop_ns = len(fast.loop_f), len(fast.loop_fs)
             kw.loop_k2 = fast.loop_k2
             keep += [f, fs]
-        self._kfield = keep
+        self._keep["field"] = keep
 
-    @staticmethod
-    def _kaddr(obj: Any) -> int:
-        """Address of a pymunk object's C struct (see :mod:`sandbox.world.engine_adapter`)."""
-        return engine_adapter.c_address(obj)
-
-    @property
-    def kernel(self) -> str:
+    def path(self, n_steps: int, n_steps_py: int) -> str:
         """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
         1 % of them through Python: a fresh world's first step, a short last one),
         ``"c+python"`` (more: Python forces, actuator errors, several marbles on the Python
         side), ``"python"`` (no compiled kernel)."""
-        if self._klib is None:
+        if self.lib is None:
             return "python"
-        return "c" if self.n_steps_py <= 0.01 * max(self.n_steps, 1) else "c+python"
+        return "c" if n_steps_py <= 0.01 * max(n_steps, 1) else "c+python"

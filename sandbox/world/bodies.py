@@ -1,13 +1,19 @@
-"""Marbles: the per-marble state (a cffi struct shared with the kernel), adding and
-validating marbles, volume changes, and the true-state reports.
+"""The bodies part of the world: the per-marble state (a cffi struct shared with the kernel),
+the pool they float in (walls, housings), adding and validating marbles, volume changes, the
+marbles' true state; and the world's event log (:class:`Events`).
+
+:class:`Bodies` owns the marbles and the pymunk space; the other parts reach them through
+:class:`sandbox.world.parts.BodiesView` (``marbles``, ``by_id``, ``by_shape``, ``space``,
+``set_volume``) and it asks them only what :class:`sandbox.world.parts.Clearance` declares.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pymunk
@@ -21,14 +27,20 @@ from sandbox.physics import (
 from sandbox.world import engine_adapter
 from sandbox.world.capillary import sigma
 from sandbox.world.kernel import ffi as _kffi
-from sandbox.world.state import WorldState
 from sandbox.world.units import (
+    _HOUSING,
     _MARBLE,
     _TO_E,
+    _WALL,
+    COLLISION_SLOP_M,
     DT_MAX_S,
     DT_RELAX_FRACTION,
     M_UNIT_KG,
 )
+
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.parts import Clearance
 
 FERROFLUID = "ferrofluid"
 LIQUID = "liquid"
@@ -205,32 +217,145 @@ _MARBLE_STATE = tuple(k for k in _Marble.__slots__ if k not in ("body", "shape",
 )
 
 
-class MarblesMixin(WorldState):
-    """Marbles of :class:`sandbox.world.world.World`."""
+def check_dt(dt: float, bound: float) -> float:
+    """``dt`` (s) as a float in ``(0, bound]``, else :class:`ParameterError` on ``sim.dt_s``."""
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise ParameterError("sim.dt_s", dt, "s", f"(0, {bound:g}]") from None
+    if not (math.isfinite(dt) and 0.0 < dt <= bound * (1.0 + 1e-12)):
+        raise ParameterError(
+            "sim.dt_s",
+            dt,
+            "s",
+            f"(0, {bound:g}]",
+            hint="contacts need dt <= 0.01 s and <= 0.1 m/c",
+        )
+    return dt
 
-    def _check_dt(self, dt: float, bound: float) -> float:
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise ParameterError("sim.dt_s", dt, "s", f"(0, {bound:g}]") from None
-        if not (math.isfinite(dt) and 0.0 < dt <= bound * (1.0 + 1e-12)):
-            raise ParameterError(
-                "sim.dt_s",
-                dt,
-                "s",
-                f"(0, {bound:g}]",
-                hint="contacts need dt <= 0.01 s and <= 0.1 m/c",
-            )
-        return dt
+
+class Events:
+    """The world's event log: every part appends through :meth:`emit`, the plant pops."""
+
+    __slots__ = ("log", "popped")
+
+    def __init__(self) -> None:
+        self.log: list[Event] = []
+        self.popped = 0  # how many :meth:`pop` has handed out
+
+    def emit(self, t_s: float, kind: str, data: dict[str, Any]) -> None:
+        """Record event ``kind`` at ``t_s`` (s) with its figures ``data``."""
+        self.log.append(Event(t_s, kind, data))
+
+    def pop(self) -> list[Event]:
+        """Events since the last call."""
+        new = self.log[self.popped :]
+        self.popped = len(self.log)
+        return new
+
+
+def make_pool(
+    params: Params,
+    half_width_m: float,
+    half_length_m: float,
+    housing_half_x_m: float,
+    magnet_positions_m: Any,
+) -> tuple[pymunk.Space, list[tuple[int, pymunk.Poly]]]:
+    """The pymunk space of the pool: no gravity, the four walls, a static box per magnet
+    housing (half sizes ``housing_half_x_m`` along x, ``magnets.housing_half_m`` across)."""
+    s = pymunk.Space()
+    s.gravity = (0.0, 0.0)
+    s.damping = 1.0
+    s.collision_slop = COLLISION_SLOP_M * _TO_E
+    sb = s.static_body
+    hw, hl = half_width_m * _TO_E, half_length_m * _TO_E
+    walls = [
+        pymunk.Segment(sb, (-hl, -hw), (hl, -hw), 0.0),
+        pymunk.Segment(sb, (-hl, hw), (hl, hw), 0.0),
+        pymunk.Segment(sb, (-hl, -hw), (-hl, hw), 0.0),
+        pymunk.Segment(sb, (hl, -hw), (hl, hw), 0.0),
+    ]
+    for w in walls:
+        w.collision_type = _WALL
+        w.friction = 0.0
+        w.elasticity = 0.0
+    s.add(*walls)
+    h = params.magnets.housing_half_m * _TO_E
+    hx = housing_half_x_m * _TO_E  # the tilted mount's section (checks.housing_half_x_m)
+    housings = []
+    for k, pos in enumerate(magnet_positions_m):
+        cx, cy = pos[0] * _TO_E, pos[1] * _TO_E
+        box = pymunk.Poly(
+            sb, [(cx - hx, cy - h), (cx + hx, cy - h), (cx + hx, cy + h), (cx - hx, cy + h)]
+        )
+        box.collision_type = _HOUSING
+        box.friction = 0.0
+        box.elasticity = 0.0
+        housings.append((k, box))
+        s.add(box)
+    return s, housings
+
+
+def _nothing(*_: Any) -> None:
+    """The default listener: nobody to tell."""
+
+
+class Bodies:
+    """The marbles of a world and the space they move in.
+
+    Parameters
+    ----------
+    params : Params
+    space : pymunk.Space
+        The pool (:func:`make_pool`).
+    rng : numpy.random.Generator
+        The run's generator (a new marble's first disturbance sample).
+    half_width_m, half_length_m : float
+        The channel's half extents, m.
+    dt_s : float
+        The physics step, s (a new marble must allow it).
+    disturbance_std_n : float
+        ``disturbance.force_std_n``: a new marble starts with a sample of it, N.
+
+    The world wires three listeners: ``clearance`` (is a point clear of the needle),
+    ``on_resize(marble)`` (after a volume change; the bonds resize their joints) and
+    ``on_change()`` (after a marble was added; the backend rebinds).
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        space: pymunk.Space,
+        rng: np.random.Generator,
+        half_width_m: float,
+        half_length_m: float,
+        dt_s: float,
+        disturbance_std_n: float,
+    ) -> None:
+        self.params = params
+        self.space = space
+        self.rng = rng
+        self.half_width_m = half_width_m
+        self.half_length_m = half_length_m
+        self.dt_s = dt_s
+        self.disturbance_std_n = disturbance_std_n
+        self.marbles: list[_Marble] = []  # creation (id) order
+        self.by_id: dict[int, _Marble] = {}
+        self.by_shape: dict[pymunk.Shape, _Marble] = {}
+        self.fms: list[_Marble] = []  # the ferrofluid ones
+        self.next_id = 0
+        self.clearance: Clearance | None = None
+        self.on_resize: Callable[[_Marble], None] = _nothing
+        self.on_change: Callable[[], None] = _nothing
 
     def dt_max_s(self) -> float:
         """Largest allowed physics step in s: ``min(0.01, 0.1 * min m/c)`` over the marbles."""
         b = DT_MAX_S
-        for m in self._marbles:
+        for m in self.marbles:
             b = min(b, DT_RELAX_FRACTION * m.mass / m.c)
         return b
 
-    def _add_marble(
+    def add(
         self,
         kind: str,
         block: Any,
@@ -241,6 +366,8 @@ class MarblesMixin(WorldState):
         vy_m_s: float,
         overrides: dict[str, Any],
     ) -> int:
+        """Add a marble of ``kind`` from parameter ``block`` (named ``prefix``) with
+        ``overrides``, at ``(x_m, y_m)`` moving at ``(vx_m_s, vy_m_s)``; returns its id."""
         names = {f.name for f in dataclasses.fields(block)}
         for k in overrides:
             if k not in names:
@@ -297,7 +424,7 @@ class MarblesMixin(WorldState):
                 f"[{-(hl - r):.6g}, {hl - r:.6g}]",
                 hint="marble outside the channel",
             )
-        for o in self._marbles:
+        for o in self.marbles:
             d = math.hypot(o.x - x, o.y - y)
             if d < o.radius + r - eps:
                 raise ParameterError(
@@ -307,7 +434,8 @@ class MarblesMixin(WorldState):
                     f"a centre >= {o.radius + r:.6g} from marble {o.id}",
                     hint=f"overlaps marble {o.id} at x = {o.x:.6g} m",
                 )
-        if self._needle_shape is not None and self._needle_dist(x, y) < r:
+        cl = self.clearance
+        if cl is not None and cl.present and cl.dist_m(x, y) < r:
             raise ParameterError(
                 "x_m",
                 x_m,
@@ -316,9 +444,9 @@ class MarblesMixin(WorldState):
                 hint="the needle would be inside the marble",
             )
         bound = min(self.dt_max_s(), DT_RELAX_FRACTION * m.mass / m.c)
-        self._check_dt(self.dt_s, bound)
-        m.id = self._next_id
-        self._next_id += 1
+        check_dt(self.dt_s, bound)
+        m.id = self.next_id
+        self.next_id += 1
         body = pymunk.Body(m.mass / M_UNIT_KG, math.inf)
         body.position = (x * _TO_E, y * _TO_E)
         body.velocity = (vx * _TO_E, vy * _TO_E)
@@ -326,97 +454,54 @@ class MarblesMixin(WorldState):
         shape.collision_type = _MARBLE
         shape.friction = 0.0
         shape.elasticity = 0.0
-        self._space.add(body, shape)
+        self.space.add(body, shape)
         m.body, m.shape = body, shape
         m.cpb = engine_adapter.body_handle(body)
         m.x, m.y, m.vx, m.vy = x, y, vx, vy
         m.px, m.py = body.position
-        if self._dist_std > 0.0:
+        std = self.disturbance_std_n
+        if std > 0.0:
             e = self.rng.standard_normal(2)
-            m.fdx, m.fdy = float(e[0]) * self._dist_std, float(e[1]) * self._dist_std
-        self._marbles.append(m)
-        self._by_id[m.id] = m
-        self._by_shape[shape] = m
+            m.fdx, m.fdy = float(e[0]) * std, float(e[1]) * std
+        self.marbles.append(m)
+        self.by_id[m.id] = m
+        self.by_shape[shape] = m
         if kind == FERROFLUID:
-            self._fms.append(m)
-        self._kernel_bind()
+            self.fms.append(m)
+        self.on_change()
         return m.id
-
-    def add_ferrofluid_marble(
-        self,
-        x_m: float,
-        y_m: float = 0.0,
-        *,
-        vx_m_s: float = 0.0,
-        vy_m_s: float = 0.0,
-        **overrides: Any,
-    ) -> int:
-        """Add a ferrofluid marble at ``(x_m, y_m)``; returns its id.
-
-        ``overrides`` replace fields of ``params.marble`` for this marble (``volume_m3``,
-        ``density_kg_m3``, ``chi``, ``beta``, ``viscosity_pa_s``, ``contact_angle_deg``...),
-        checked against the same ranges. The magnetic force uses the magnetic volume
-        ``V chi_eff / chi_eff(params.marble)``, exact for the linear law.
-        """
-        return self._add_marble(
-            FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s, vy_m_s, overrides
-        )
-
-    def add_liquid_marble(
-        self,
-        x_m: float,
-        y_m: float = 0.0,
-        *,
-        vx_m_s: float = 0.0,
-        vy_m_s: float = 0.0,
-        **overrides: Any,
-    ) -> int:
-        """Add a non-magnetic liquid marble (``params.liquid``, overridable); returns its id."""
-        return self._add_marble(
-            LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s, vy_m_s, overrides
-        )
 
     def set_external_force(self, marble_id: int, fx_n: float, fy_n: float = 0.0) -> None:
         """Apply a constant extra force (N) to a marble from now on (0, 0 to remove)."""
-        m = self._marble(marble_id)
+        m = self.marble(marble_id)
         m.fex = m.ext_x = check_finite("fx_n", fx_n, "N")
         m.fey = m.ext_y = check_finite("fy_n", fy_n, "N")
 
-    def _marble(self, marble_id: int) -> _Marble:
+    def marble(self, marble_id: int) -> _Marble:
+        """The marble of id ``marble_id`` (a :class:`ParameterError` naming the ids if none)."""
         try:
-            return self._by_id[marble_id]
+            return self.by_id[marble_id]
         except KeyError:
             raise ParameterError(
-                "marble_id", marble_id, "", f"one of {sorted(self._by_id)}"
+                "marble_id", marble_id, "", f"one of {sorted(self.by_id)}"
             ) from None
 
-    def _set_marble_volume(self, m: _Marble, v: float) -> None:
+    def set_volume(self, m: _Marble, v: float) -> None:
+        """Marble ``m`` now holds ``v`` m^3: its radius, mass, drag, body and shape follow."""
         m.set_volume(v)
         m.body.mass = m.mass / M_UNIT_KG
         m.shape.unsafe_set_radius(m.radius * _TO_E)
-        for key, j in self._joints.items():
-            if m.id in key:
-                a, b = self._by_id[key[0]], self._by_id[key[1]]
-                j.max = (a.radius + b.radius) * _TO_E
+        self.on_resize(m)
 
     @property
-    def marble_ids(self) -> list[int]:
+    def ids(self) -> list[int]:
         """Ids of all marbles in creation order."""
-        return [m.id for m in self._marbles]
-
-    def kinds(self) -> list[str]:
-        """Kind of each marble (``"ferrofluid"`` or ``"liquid"``), in id order."""
-        return [m.kind for m in self._marbles]
-
-    def true_x_m(self) -> np.ndarray:
-        """True x of every marble in id order, m."""
-        return np.array([m.x for m in self._marbles])
+        return [m.id for m in self.marbles]
 
     def state(self) -> dict[str, Any]:
-        """True state, arrays in id order (SI units in the keys)."""
-        ms = self._marbles
+        """The marbles' true state, arrays in id order (SI units in the keys)."""
+        ms = self.marbles
         return {
-            "t_s": self._t,
             "id": np.array([m.id for m in ms], int),
             "kind": [m.kind for m in ms],
             "x_m": np.array([m.x for m in ms]),
@@ -426,9 +511,40 @@ class MarblesMixin(WorldState):
             "volume_m3": np.array([m.volume for m in ms]),
             "radius_m": np.array([m.radius for m in ms]),
             "mass_kg": np.array([m.mass for m in ms]),
-            "needle_volume_m3": self.needle_volume_m3,
             "needle_force_n": np.array([m.needle_force for m in ms]),
             "penetrated": np.array([m.penetrated for m in ms], bool),
-            "attached": sorted(self._joints),
-            "bond_tension_n": [self._tension[k] for k in sorted(self._joints)],
         }
+
+    def snapshot(self) -> dict[str, Any]:
+        """The marbles as plain values (see :meth:`restore`)."""
+        return {
+            "marbles": {m.id: {k: getattr(m, k) for k in _MARBLE_STATE} for m in self.marbles},
+            "order": [m.id for m in self.marbles],
+            "next_id": self.next_id,
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Back to :meth:`snapshot` ``snap``: later marbles leave the space, the others get
+        their values, bodies and shapes back."""
+        keep = set(snap["order"])
+        for m in list(self.marbles):
+            if m.id not in keep:
+                self.space.remove(m.body, m.shape)
+                del self.by_id[m.id]
+                del self.by_shape[m.shape]
+        self.marbles[:] = [self.by_id[i] for i in snap["order"]]
+        self.fms[:] = [m for m in self.marbles if m.kind == FERROFLUID]
+        self.next_id = snap["next_id"]
+        for i, vals in snap["marbles"].items():
+            m = self.by_id[i]
+            for k, v in vals.items():
+                setattr(m, k, v)
+            m.body.mass = m.mass / M_UNIT_KG
+            m.shape.unsafe_set_radius(m.radius * _TO_E)
+            m.body.position = (m.px, m.py)
+            m.body.velocity = (m.vx * _TO_E, m.vy * _TO_E)
+
+    def reindex(self) -> None:
+        """Tell the space the marbles' shapes moved (after a restore)."""
+        for m in self.marbles:
+            self.space.reindex_shapes_for_body(m.body)

@@ -1,5 +1,6 @@
-"""Bonds: two marbles that touch are joined by a pull-only SlideJoint; the bond's
-filtered tension breaks it above the pair's pull-off (see :mod:`sandbox.world.world`).
+"""The bonds part of the world: two marbles that touch are joined by a pull-only
+SlideJoint; the bond's filtered tension breaks it above the pair's pull-off (see
+:mod:`sandbox.world.world`).
 
 The pull-off (``capillary.pull_off_model``): ``contact`` is the pair's own Cheerios attraction
 at contact, ``scale F(R1 + R2)`` (:func:`pull_off_n`), plus ``capillary.pull_off_n``; ``fixed``
@@ -19,79 +20,132 @@ and how fast the released marble starts.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import pymunk
 
-from sandbox.world.bodies import Event, _Marble
+from sandbox.world.bodies import _Marble
 from sandbox.world.capillary import cheerios_force_n
-from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _FROM_E,
     _TO_E,
     IMPULSE_UNIT_N_S,
 )
 
-
-def pull_off_n(world: WorldState, a: _Marble, b: _Marble) -> float:
-    """Tension in N above which the bond between marbles ``a`` and ``b`` breaks."""
-    cp = world.params.capillary
-    if cp.pull_off_model == "fixed":
-        return cp.pull_off_n
-    contact = cp.scale * cheerios_force_n(
-        a.radius + b.radius,
-        a.radius,
-        b.radius,
-        a.sigma,
-        b.sigma,
-        world.params.channel.surface_tension_n_m,
-        world._lc,
-    )
-    return contact + cp.pull_off_n
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.parts import BodiesView, EventSink
 
 
-class BondsMixin(WorldState):
-    """Bonds of :class:`sandbox.world.world.World`."""
+def pull_off_n(world: Any, a: _Marble, b: _Marble) -> float:
+    """Tension in N above which the bond between marbles ``a`` and ``b`` of ``world`` (a
+    :class:`~sandbox.world.world.World`) breaks: :meth:`Bonds.pull_off_n`."""
+    return float(world.bonds.pull_off_n(a, b))
 
-    def _on_marble_begin(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+
+class Bonds:
+    """The bonds between touching marbles.
+
+    Parameters
+    ----------
+    params : Params
+    capillary_length_m : float
+        The water's capillary length (the Cheerios law of the pull-off), m.
+    bodies : BodiesView
+        The marbles (ids, shapes, bodies) and the space the joints live in.
+    events : EventSink
+        Where ``attach`` and ``detach`` go.
+    on_change : callable
+        Called after a bond was made or broken (the backend's view of the held pairs).
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        capillary_length_m: float,
+        bodies: BodiesView,
+        events: EventSink,
+        on_change: Callable[[], None],
+    ) -> None:
+        self.params = params
+        self.lc = capillary_length_m
+        self.bodies = bodies
+        self.events = events
+        self.on_change = on_change
+        self.joints: dict[tuple[int, int], pymunk.SlideJoint] = {}  # (id, id) ascending
+        self.tension: dict[tuple[int, int], float] = {}  # filtered tension, N
+        self.pull_offs: dict[tuple[int, int], float] = {}  # each bond's pull-off, N
+        self.touch: list[tuple[int, int]] = []  # contacts begun this step
+
+    def pull_off_n(self, a: _Marble, b: _Marble) -> float:
+        """Tension in N above which the bond between marbles ``a`` and ``b`` breaks."""
+        cp = self.params.capillary
+        if cp.pull_off_model == "fixed":
+            return cp.pull_off_n
+        contact = cp.scale * cheerios_force_n(
+            a.radius + b.radius,
+            a.radius,
+            b.radius,
+            a.sigma,
+            b.sigma,
+            self.params.channel.surface_tension_n_m,
+            self.lc,
+        )
+        return contact + cp.pull_off_n
+
+    def on_begin(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        """pymunk's callback when two marbles begin to touch."""
         a, b = arb.shapes
-        ma, mb = self._by_shape.get(a), self._by_shape.get(b)
+        by_shape = self.bodies.by_shape
+        ma, mb = by_shape.get(a), by_shape.get(b)
         if ma is not None and mb is not None:
-            self._touch.append((min(ma.id, mb.id), max(ma.id, mb.id)))
+            self.touch.append((min(ma.id, mb.id), max(ma.id, mb.id)))
 
-    def _attach(self, t: float) -> None:
+    def after_step(self, dt: float, t_end: float) -> None:
+        """After the engine's step of ``dt`` (s) ending at ``t_end``: break, then make bonds."""
+        if self.joints:
+            self.check_detach(dt, t_end)
+        if self.touch:
+            self.attach(t_end)
+
+    def attach(self, t: float) -> None:
+        """Join the pairs that began to touch (``capillary.attach``)."""
         if self.params.capillary.attach:
-            for key in self._touch:
-                if key in self._joints:
+            by_id = self.bodies.by_id
+            for key in self.touch:
+                if key in self.joints:
                     continue
-                a, b = self._by_id[key[0]], self._by_id[key[1]]
+                a, b = by_id[key[0]], by_id[key[1]]
                 d = a.radius + b.radius
                 j = pymunk.SlideJoint(a.body, b.body, (0.0, 0.0), (0.0, 0.0), 0.0, d * _TO_E)
                 j.collide_bodies = True
-                self._space.add(j)
-                self._joints[key] = j
-                self._tension[key] = 0.0
-                self._pull_offs[key] = pull_off_n(self, a, b)
-                self.events.append(Event(t, "attach", {"ids": key}))
-                self._kernel_bonds()
-        self._touch.clear()
+                self.bodies.space.add(j)
+                self.joints[key] = j
+                self.tension[key] = 0.0
+                self.pull_offs[key] = self.pull_off_n(a, b)
+                self.events.emit(t, "attach", {"ids": key})
+                self.on_change()
+        self.touch.clear()
 
-    def _check_detach(self, dt: float, t: float) -> None:
+    def check_detach(self, dt: float, t: float) -> None:
+        """Filter each bond's tension over the step ``dt`` (s); break those above pull-off."""
         tau = self.params.capillary.bond_filter_s
         alpha = -math.expm1(-dt / tau) if tau > 0.0 else 1.0
-        for key, j in list(self._joints.items()):
-            f = self._tension[key]
+        by_id = self.bodies.by_id
+        for key, j in list(self.joints.items()):
+            f = self.tension[key]
             f += (j.impulse * IMPULSE_UNIT_N_S / dt - f) * alpha
-            self._tension[key] = f
-            limit = self._pull_offs.get(key)
+            self.tension[key] = f
+            limit = self.pull_offs.get(key)
             if limit is None:  # after a restore: the same formula, the same figure
-                limit = pull_off_n(self, self._by_id[key[0]], self._by_id[key[1]])
-                self._pull_offs[key] = limit
+                limit = self.pull_off_n(by_id[key[0]], by_id[key[1]])
+                self.pull_offs[key] = limit
             if f > limit:
-                self._space.remove(j)
-                del self._joints[key]
-                del self._tension[key]
-                self._pull_offs.pop(key, None)
+                self.bodies.space.remove(j)
+                del self.joints[key]
+                del self.tension[key]
+                self.pull_offs.pop(key, None)
                 ba, bb = j.a, j.b  # the joint's bodies are those of ids[0], ids[1]
                 data = {
                     "ids": key,
@@ -101,5 +155,41 @@ class BondsMixin(WorldState):
                     "y_m": [ba.position.y * _FROM_E, bb.position.y * _FROM_E],
                     "vx_m_s": [ba.velocity.x * _FROM_E, bb.velocity.x * _FROM_E],
                 }
-                self.events.append(Event(t, "detach", data))
-                self._kernel_bonds()
+                self.events.emit(t, "detach", data)
+                self.on_change()
+
+    def resize(self, m: _Marble) -> None:
+        """Marble ``m`` changed size: its joints' length is the pair's new contact distance."""
+        by_id = self.bodies.by_id
+        for key, j in self.joints.items():
+            if m.id in key:
+                a, b = by_id[key[0]], by_id[key[1]]
+                j.max = (a.radius + b.radius) * _TO_E
+
+    def state(self) -> dict[str, Any]:
+        """The held pairs (``attached``, sorted) and their tensions in N."""
+        return {
+            "attached": sorted(self.joints),
+            "bond_tension_n": [self.tension[k] for k in sorted(self.joints)],
+        }
+
+    def snapshot(self) -> list[tuple[tuple[int, int], float, float]]:
+        """Each bond as (pair, joint length in engine units, tension in N)."""
+        return [(k, self.joints[k].max, self.tension[k]) for k in sorted(self.joints)]
+
+    def restore(self, joints: list[tuple[tuple[int, int], float, float]]) -> None:
+        """Back to a :meth:`snapshot`: the bonds then, their pull-offs recomputed when next
+        needed, no contact pending."""
+        space, by_id = self.bodies.space, self.bodies.by_id
+        for j in self.joints.values():
+            space.remove(j)
+        self.joints.clear()
+        self.tension.clear()
+        self.pull_offs.clear()
+        for key, dmax, ten in joints:
+            a, b = by_id[key[0]], by_id[key[1]]
+            j = pymunk.SlideJoint(a.body, b.body, (0.0, 0.0), (0.0, 0.0), 0.0, dmax)
+            space.add(j)
+            self.joints[key] = j
+            self.tension[key] = ten
+        self.touch.clear()

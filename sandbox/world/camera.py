@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.control.plant import Measurement
 from sandbox.jit import Kernel, entries
+from sandbox.world.measurement import Measurement
 
 
 def measured_m(true_m, noise, noise_std_m, pixel_size_m) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""The microneedle: contact, penetration above the shell's threshold, uptake of the core,
-extraction complete or needle full (see :mod:`sandbox.world.world`).
+"""The needle part of the world, the microneedle: contact, penetration above the shell's
+threshold, uptake of the core, extraction complete or needle full (see
+:mod:`sandbox.world.world`).
 
 The default needle is the paper's pulled pipette (``needle.mode = pipette``): its bore is a
 cone from the tip radius ``a0`` to the capillary's bore ``A = capillary_id_m / 2`` over the
@@ -17,12 +18,12 @@ Laplace pressure following its shrinking radius within the step.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import pymunk
 
 from sandbox.errors import ParameterError
-from sandbox.world.bodies import Event
 from sandbox.world.capillary import (
     pipette_fill_rate_m2_s,
     pipette_length_m,
@@ -33,7 +34,6 @@ from sandbox.world.capillary import (
     tapered_volume_m3,
     washburn_volume_m3,
 )
-from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _NEEDLE,
     _TO_E,
@@ -42,19 +42,68 @@ from sandbox.world.units import (
     IMPULSE_UNIT_N_S,
 )
 
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.parts import BodiesView, EventSink, StepClock
 
-class NeedleMixin(WorldState):
-    """The microneedle of :class:`sandbox.world.world.World`."""
 
-    def _needle_dist(self, x: float, y: float) -> float:
+class Needle:
+    """The microneedle (absent until :meth:`add`).
+
+    Parameters
+    ----------
+    params : Params
+    half_length_m : float
+        The channel's half length, m (the tip must be inside).
+    bodies : BodiesView
+        The marbles it touches and takes up, the space its shape lives in.
+    events : EventSink
+        Where ``penetrate``, ``needle_full`` and ``extraction_complete`` go.
+    on_change : callable
+        Called once the needle is in the pool (the backend rebinds).
+
+    ``clock`` (a :class:`~sandbox.world.parts.StepClock`, the stepper) is wired by the world:
+    the contact callback turns an impulse into a force over the step under way.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        half_length_m: float,
+        bodies: BodiesView,
+        events: EventSink,
+        on_change: Callable[[], None],
+    ) -> None:
+        self.params = params
+        self.half_length_m = half_length_m
+        self.bodies = bodies
+        self.events = events
+        self.on_change = on_change
+        self.clock: StepClock | None = None
+        self.shape: pymunk.Segment | None = None
+        self.volume_m3 = 0.0  # what it holds, m^3
+
+    @property
+    def present(self) -> bool:
+        """True once :meth:`add` was called."""
+        return self.shape is not None
+
+    @property
+    def tip_x_m(self) -> float:
+        """Where the tip's front is, m: ``needle.tip_x_m - needle.tip_radius_m``."""
+        nd = self.params.needle
+        return nd.tip_x_m - nd.tip_radius_m
+
+    def dist_m(self, x: float, y: float) -> float:
+        """Distance in m from ``(x, y)`` to the needle's surface (negative inside)."""
         nd = self.params.needle
         x0, x1 = nd.tip_x_m, nd.tip_x_m + nd.length_m
         cx = min(max(x, x0), x1)
         return math.hypot(x - cx, y) - nd.tip_radius_m
 
-    def add_needle(self) -> None:
+    def add(self) -> None:
         """Add the microneedle (``params.needle``): tip at ``tip_x_m``, pointing to -x."""
-        if self._needle_shape is not None:
+        if self.shape is not None:
             return
         nd = self.params.needle
         if abs(nd.tip_x_m) >= self.half_length_m:
@@ -81,8 +130,8 @@ class NeedleMixin(WorldState):
                 f"(0, {nd.capillary_od_m:g}) (below needle.capillary_od_m)",
                 hint="the bore must be narrower than the glass",
             )
-        for m in self._marbles:
-            if self._needle_dist(m.x, m.y) < m.radius:
+        for m in self.bodies.marbles:
+            if self.dist_m(m.x, m.y) < m.radius:
                 raise ParameterError(
                     "needle.tip_x_m",
                     nd.tip_x_m,
@@ -90,12 +139,12 @@ class NeedleMixin(WorldState):
                     f"a tip clear of marble {m.id}",
                     hint=f"the needle would be inside marble {m.id}",
                 )
-        if nd.finite_capacity and nd.prefill_m3 >= self.needle_capacity_m3:
+        if nd.finite_capacity and nd.prefill_m3 >= self.capacity_m3:
             raise ParameterError(
                 "needle.prefill_m3",
                 nd.prefill_m3,
                 "m^3",
-                f"[0, {self.needle_capacity_m3:.4g}) ("
+                f"[0, {self.capacity_m3:.4g}) ("
                 + (
                     "the taper over pull_length_m and the capillary's bore to length_m"
                     if nd.mode == "pipette"
@@ -106,19 +155,20 @@ class NeedleMixin(WorldState):
                 + ")",
                 hint="the needle is full before penetration",
             )
-        self.needle_volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
+        self.volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
         x0 = nd.tip_x_m * _TO_E
         x1 = (nd.tip_x_m + nd.length_m) * _TO_E
-        seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
+        space = self.bodies.space
+        seg = pymunk.Segment(space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
         seg.collision_type = _NEEDLE
         seg.friction = 0.0
         seg.elasticity = 0.0
-        self._space.add(seg)
-        self._needle_shape = seg
-        self._kernel_bind()
+        space.add(seg)
+        self.shape = seg
+        self.on_change()
 
     @property
-    def needle_capacity_m3(self) -> float:
+    def capacity_m3(self) -> float:
         """What the needle holds, m^3: the pulled pipette's taper and capillary (mode pipette),
         the cone (tapered), else ``pi a^2 length`` (``a = needle.washburn_radius_m``);
         infinite unless ``needle.finite_capacity``."""
@@ -149,7 +199,7 @@ class NeedleMixin(WorldState):
             nd.wetting_angle_deg,
             viscosity,
         )
-        v0 = self.needle_volume_m3
+        v0 = self.volume_m3
         s = tapered_length_m(v0, nd.tip_radius_m, k) ** 2
 
         def g(s_: float) -> float:
@@ -172,7 +222,7 @@ class NeedleMixin(WorldState):
         a0, big, lp = nd.tip_radius_m, 0.5 * nd.capillary_id_m, nd.pull_length_m
         gamma, mu = nd.liquid_surface_tension_n_m, nd.liquid_viscosity_pa_s
         th = nd.wetting_angle_deg
-        v0 = self.needle_volume_m3
+        v0 = self.volume_m3
         s = pipette_length_m(v0, a0, big, lp) ** 2
         floor = 1e-3 * marble_volume_m3
 
@@ -189,22 +239,23 @@ class NeedleMixin(WorldState):
         s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
         return pipette_volume_m3(math.sqrt(s1), a0, big, lp) - v0
 
-    @property
-    def has_needle(self) -> bool:
-        """True once :meth:`add_needle` was called."""
-        return self._needle_shape is not None
-
-    def _on_needle_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+    def on_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        """pymunk's callback after a marble-needle contact was solved: its force, N."""
+        assert self.clock is not None  # wired by the world before any step
+        dt = self.clock.cur_dt
+        by_shape = self.bodies.by_shape
         for s in arb.shapes:
-            m = self._by_shape.get(s)
+            m = by_shape.get(s)
             if m is not None:
                 j = arb.total_impulse
-                m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / self._cur_dt
+                m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / dt
 
-    def _needle_update(self, dt: float, t: float) -> None:
+    def update(self, dt: float, t: float) -> None:
+        """After a step of ``dt`` (s) ending at ``t``: filter the contact forces, penetrate,
+        take the cores up."""
         nd = self.params.needle
         alpha = -math.expm1(-dt / FORCE_FILTER_TAU_S)
-        for m in self._marbles:
+        for m in self.bodies.marbles:
             if not m.penetrated:
                 if m.needle_raw != 0.0 or m.needle_force != 0.0:
                     m.needle_force += (m.needle_raw - m.needle_force) * alpha
@@ -213,9 +264,7 @@ class NeedleMixin(WorldState):
                         m.penetrated = True
                         m.extracting = True
                         m.t_pen = t
-                        self.events.append(
-                            Event(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
-                        )
+                        self.events.emit(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
                 continue
             m.needle_raw = 0.0
             if not m.extracting:
@@ -243,36 +292,24 @@ class NeedleMixin(WorldState):
                 )
                 dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
             dv = min(dv, 0.999 * m.volume)
-            room = self.needle_capacity_m3 - self.needle_volume_m3  # inf without a capacity
+            room = self.capacity_m3 - self.volume_m3  # inf without a capacity
             full = dv >= room
             if full:
                 dv = room
-            self._set_marble_volume(m, m.volume - dv)
-            self.needle_volume_m3 += dv
+            self.bodies.set_volume(m, m.volume - dv)
+            self.volume_m3 += dv
             if full:
                 m.extracting = False
-                self.events.append(
-                    Event(
-                        t,
-                        "needle_full",
-                        {
-                            "id": m.id,
-                            "volume_m3": m.volume,
-                            "needle_volume_m3": self.needle_volume_m3,
-                        },
-                    )
+                self.events.emit(
+                    t,
+                    "needle_full",
+                    {"id": m.id, "volume_m3": m.volume, "needle_volume_m3": self.volume_m3},
                 )
                 continue
             if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
                 m.extracting = False
-                self.events.append(
-                    Event(
-                        t,
-                        "extraction_complete",
-                        {
-                            "id": m.id,
-                            "volume_m3": m.volume,
-                            "needle_volume_m3": self.needle_volume_m3,
-                        },
-                    )
+                self.events.emit(
+                    t,
+                    "extraction_complete",
+                    {"id": m.id, "volume_m3": m.volume, "needle_volume_m3": self.volume_m3},
                 )

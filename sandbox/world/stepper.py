@@ -1,25 +1,38 @@
-"""The step loop: time keeping, one step (forces, exact drag, pymunk, read-back, guard,
-capture), the batched kernel runs, camera frames. Two backends give the same bits: the
-Python path here and the compiled kernel (:mod:`sandbox.world.backend`).
+"""The stepper part of the world: time keeping, one step (forces, exact drag, pymunk,
+read-back, guard, capture), the batched kernel runs, camera frames. Two backends give the
+same bits: the Python path here and the compiled kernel (:class:`sandbox.world.backend.Backend`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 from sandbox.errors import ParameterError, check_finite
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
-from sandbox.world.bodies import Event, _Marble
+from sandbox.world.bodies import _Marble, check_dt
 from sandbox.world.fastfield import at_magnet_error
 from sandbox.world.forces.drag import step_factors as drag_step_factors
-from sandbox.world.forces.registry import Apply, apply_plugins
-from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _FROM_E,
     _TO_E,
     COLLISION_SLOP_M,
 )
+
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.backend import Backend
+    from sandbox.world.forces.registry import Apply
+    from sandbox.world.parts import (
+        ActuatorsLike,
+        BodiesView,
+        BondsView,
+        CameraLike,
+        EventSink,
+        NeedleView,
+    )
 
 _BODY_IO = engine_adapter.body_io()
 _FAST_BODY_IO = _BODY_IO is not None
@@ -27,36 +40,130 @@ if _BODY_IO is not None:
     _cp_set_pos, _cp_set_vel, _cp_get_pos, _cp_get_vel = _BODY_IO
 
 
+def steps_in_run(
+    dt: float, a: float, n0: int, nf: float, ftol: float, t_end: float
+) -> int:
+    """How many whole steps of ``dt`` (s) a kernel run takes from time ``a + n0 dt`` (s):
+    up to ``t_end`` or the step after which the frame due at ``nf`` (s, tolerance ``ftol``)
+    is taken, whichever comes first; the predicates of the step-by-step loop, with the same
+    float expressions (:meth:`Stepper.advance_to`; the ensemble's lockstep uses it too)."""
 
-class StepperMixin(WorldState):
-    """The step loop of :class:`sandbox.world.world.World`."""
+    def fits(k: int) -> bool:  # advance_to would take step k
+        return a + (n0 + k - 1) * dt + dt <= t_end
+
+    def due(j: int) -> bool:  # a frame is due after step j
+        return nf <= a + (n0 + j) * dt + ftol
+
+    k = max(int((t_end - a) / dt) - n0, 1)
+    while fits(k + 1):
+        k += 1
+    while k > 1 and not fits(k):
+        k -= 1
+    j = max(int((nf - a) / dt) - n0, 1)
+    while j > 1 and due(j - 1):
+        j -= 1
+    while not due(j):
+        j += 1
+    return min(k, j)
+
+
+class Stepper:
+    """Time and the step loop of a world.
+
+    Parameters
+    ----------
+    dt_s : float
+        The physics step, s.
+    params : Params
+    bodies, bonds, needle, actuators, camera, events
+        The parts a step moves and reads (as :mod:`sandbox.world.parts` declares them).
+    backend : Backend
+        Who does the step's arithmetic (the compiled kernel, or none: Python).
+    forces : callable
+        ``forces(dt, effects)``: the force registry's effects on the Python side (the world's).
+    fx_all : tuple
+        Every built-in effect in order (the Python path applies all of them).
+    half_width_m, half_length_m : float
+        The channel's half extents, m (the hard-wall guard).
+    magnet_xy : sequence of (float, float)
+        The magnets' positions in the plane, m (the capture test).
+    housing_half_x_m : float
+        A housing's half extent along x at the water plane, m.
+    """
+
+    def __init__(
+        self,
+        dt_s: float,
+        params: Params,
+        bodies: BodiesView,
+        bonds: BondsView,
+        needle: NeedleView,
+        actuators: ActuatorsLike,
+        camera: CameraLike,
+        events: EventSink,
+        backend: Backend,
+        forces: Callable[[float, tuple[Apply, ...]], None],
+        fx_all: tuple[Apply, ...],
+        half_width_m: float,
+        half_length_m: float,
+        magnet_xy: Sequence[tuple[float, float]],
+        housing_half_x_m: float,
+    ) -> None:
+        self.dt_s = dt_s
+        self.params = params
+        self.bodies = bodies
+        self.bonds = bonds
+        self.needle = needle
+        self.actuators = actuators
+        self.camera = camera
+        self.events = events
+        self.backend = backend
+        self.forces = forces
+        self.fx_all = fx_all
+        self.half_width_m = half_width_m
+        self.half_length_m = half_length_m
+        self.magnet_xy = list(magnet_xy)
+        self.housing_half_x_m = housing_half_x_m
+        self.act_py = actuators.per_step  # ripple, noise, heating: Python every step
+        # time: t = t_anchor + n_since * dt_s keeps the step grid exact
+        self.t_anchor = 0.0
+        self.n_since = 0
+        self.t = 0.0
+        self.n_steps = 0
+        self.n_steps_py = 0  # steps that took Python (not the kernel's whole step)
+        self.cur_dt = dt_s  # the step under way, s (the needle's contact callback)
+        self.frame_t = camera.next_frame_time_s  # when the next camera frame is due, s
+        self.frame_tol = 1e-6 * dt_s
+        self.captures: list[int] = []  # captured this step, not yet reported
+
 
     @property
     def t_s(self) -> float:
         """Simulated time in s."""
-        return self._t
+        return self.t
 
     def step(self, dt_s: float | None = None) -> None:
         """One physics step of ``dt_s`` (default ``sim.dt_s``)."""
         if dt_s is None:
             dt = self.dt_s
-            if self._kfast:
-                r = self._kstep(self._kw, dt)
+            b = self.backend
+            if b.fast:
+                r = b.kstep(b.kw, dt)
                 if r:
-                    self._kernel_flags(r, dt)
+                    self.kernel_flags(r, dt)
             else:
                 self._step(dt)
-            self._n_since += 1
-            self._t = self._t_anchor + self._n_since * dt
+            self.n_since += 1
+            self.t = self.t_anchor + self.n_since * dt
         else:
-            dt = self._check_dt(dt_s, self.dt_max_s())
+            dt = check_dt(dt_s, self.bodies.dt_max_s())
             self._step(dt)
-            self._t_anchor = self._t + dt
-            self._n_since = 0
-            self._t = self._t_anchor
+            self.t_anchor = self.t + dt
+            self.n_since = 0
+            self.t = self.t_anchor
         self.n_steps += 1
-        if self._frame_t <= self._t + self._frame_tol:  # _capture_due's test, cached
-            self._capture_due()
+        if self.frame_t <= self.t + self.frame_tol:  # _capture_due's test, cached
+            self.capture_due()
 
     def advance_to(self, t_s: float) -> None:
         """Step until plant time ``t_s``.
@@ -68,125 +175,100 @@ class StepperMixin(WorldState):
         t_s = check_finite("t_s", t_s, "s")
         dt = self.dt_s
         tol = 1e-6 * dt
-        if t_s < self._t - tol:
-            raise ParameterError("t_s", t_s, "s", f">= current time {self._t:.9g}")
-        while self._t + dt <= t_s + tol:
-            if self._kfast:
-                self._kernel_run(t_s + tol)
+        if t_s < self.t - tol:
+            raise ParameterError("t_s", t_s, "s", f">= current time {self.t:.9g}")
+        while self.t + dt <= t_s + tol:
+            if self.backend.fast:
+                self.kernel_run(t_s + tol)
             else:
                 self.step()
-        rest = t_s - self._t
+        rest = t_s - self.t
         if rest > tol:
             self.step(rest)
 
-    def _kernel_run(self, t_end: float) -> None:
+    def kernel_run(self, t_end: float) -> None:
         """Whole steps in one kernel call, up to ``t_end`` or the next camera frame.
 
         The same steps as calling :meth:`step` in a loop (time on the same grid, the frame
         taken after the same step).
         """
-        self._after_kernel_run(self._krun(self._kw, self.dt_s, self._steps_in_run(t_end)))
+        b = self.backend
+        self.after_kernel_run(b.krun(b.kw, self.dt_s, self.steps_in_run(t_end)))
 
-    def _after_kernel_run(self, r: int) -> None:
+    def after_kernel_run(self, r: int) -> None:
         """Time, step count, captures and the at-magnet error from a kernel call's result
         ``r`` (steps taken << 8 | flags); the ensemble's ``fm_run_many`` members use it too."""
-        dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
+        dt, a, n0 = self.dt_s, self.t_anchor, self.n_since
         taken, flags = r >> 8, r & 0xFF
-        self._n_since = n0 + taken
+        self.n_since = n0 + taken
         self.n_steps += taken
         if flags & _kernel.FM_CAPTURED:
             # reported at the end of the step that raised it, as the Python path does
-            self._t = a + (self._n_since - 1) * dt
-            self._kernel_flags(flags & _kernel.FM_CAPTURED, dt)
-        self._t = a + self._n_since * dt
+            self.t = a + (self.n_since - 1) * dt
+            self.kernel_flags(flags & _kernel.FM_CAPTURED, dt)
+        self.t = a + self.n_since * dt
         if flags & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
-        self._capture_due()
+        self.capture_due()
 
-    def _steps_in_run(self, t_end: float) -> int:
-        """How many whole steps :meth:`_kernel_run` gives the kernel: up to ``t_end`` or the
+    def steps_in_run(self, t_end: float) -> int:
+        """How many whole steps :meth:`kernel_run` gives the kernel: up to ``t_end`` or the
         step after which the next camera frame is due, whichever comes first."""
-        dt, a, n0 = self.dt_s, self._t_anchor, self._n_since
+        return steps_in_run(
+            self.dt_s, self.t_anchor, self.n_since, self.frame_t, self.frame_tol, t_end
+        )
 
-        # the predicates of the step-by-step loop, with the same float expressions
-        def fits(k: int) -> bool:  # advance_to would take step k
-            return a + (n0 + k - 1) * dt + dt <= t_end
-
-        nf, ftol = self._frame_t, self._frame_tol
-
-        def due(j: int) -> bool:  # a frame is due after step j
-            return nf <= a + (n0 + j) * dt + ftol
-
-        k = max(int((t_end - a) / dt) - n0, 1)
-        while fits(k + 1):
-            k += 1
-        while k > 1 and not fits(k):
-            k -= 1
-        j = max(int((nf - a) / dt) - n0, 1)
-        while j > 1 and due(j - 1):
-            j -= 1
-        while not due(j):
-            j += 1
-        return min(k, j)
-
-    def _kernel_flags(self, r: int, dt: float) -> None:
+    def kernel_flags(self, r: int, dt: float) -> None:
         if r & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
         if r & _kernel.FM_CAPTURED:
-            for m in self._marbles:
+            for m in self.bodies.marbles:
                 if m.s.captured == _kernel.CAPTURED_NEW:
                     m.s.captured = 1
-                    self._captures.append(m.id)
-            if self._kfast:  # otherwise _after reports them
-                self._report_captures(self._t + dt)
+                    self.captures.append(m.id)
+            if self.backend.fast:  # otherwise _after reports them
+                self.report_captures(self.t + dt)
 
-    def _report_captures(self, t_end: float) -> None:
-        for i in self._captures:
-            self.events.append(Event(t_end, "captured", {"id": i}))
-        self._captures.clear()
+    def report_captures(self, t_end: float) -> None:
+        for i in self.captures:
+            self.events.emit(t_end, "captured", {"id": i})
+        self.captures.clear()
 
     def _step(self, dt: float) -> None:
         self.n_steps_py += 1
-        lib = self._klib
+        b = self.backend
+        lib = b.lib
         if lib is None:
             self._step_py(dt)
             return
-        self._cur_dt = dt
-        if self._py_forces:
-            self._forces_py(dt, self._fx_around_c)
-        if self._kdirty or self._act_py:
-            r = lib.fm_pre(self._kw, dt)
+        self.cur_dt = dt
+        if b.py_forces:
+            self.forces(dt, b.fx_around_c)
+        if b.dirty or self.act_py:
+            r = lib.fm_pre(b.kw, dt)
             if r:
-                self._kernel_flags(r, dt)
-            self._space.step(dt)
-            r = lib.fm_post(self._kw, dt, 0 if self._act_py else 1)
-            if self._act_py:  # actuator non-idealities step in Python (actuators.py)
+                self.kernel_flags(r, dt)
+            self.bodies.space.step(dt)
+            r = lib.fm_post(b.kw, dt, 0 if self.act_py else 1)
+            if self.act_py:  # actuator non-idealities step in Python (actuators.py)
                 self.actuators.advance(dt)
-            self._kdirty = False
-            self._kernel_refresh()
+            b.dirty = False
+            b.refresh()
         else:
-            r = self._kstep(self._kw, dt)
+            r = b.kstep(b.kw, dt)
         if r:
-            self._kernel_flags(r, dt)
-        self._after(dt, self._t + dt)
+            self.kernel_flags(r, dt)
+        self._after(dt, self.t + dt)
 
     def _step_py(self, dt: float) -> None:
-        self._cur_dt = dt
-        self._forces_py(dt, self._fx_all)
+        self.cur_dt = dt
+        self.forces(dt, self.fx_all)
         self._kinematics_py(dt)
-        self._after(dt, self._t + dt)
+        self._after(dt, self.t + dt)
         self.actuators.advance(dt)
 
-    def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
-        """The registry's effects on the Python side (all, or those the kernel does not do)."""
-        half = 0.5 * dt
-        for apply in effects:
-            apply(self, dt, half)  # type: ignore[arg-type]  # self is the World
-        if self._plugins or self._rig_sum:
-            apply_plugins(self, dt, self._plugins)  # type: ignore[arg-type]
-
     def _kinematics_py(self, dt: float) -> None:
-        marbles = self._marbles
+        marbles = self.bodies.marbles
         # ---- exact drag + inertia for the constant force; pymunk gets the mean velocity
         fast_io = _FAST_BODY_IO
         for m in marbles:
@@ -214,12 +296,12 @@ class StepperMixin(WorldState):
             else:
                 m.body.position = pos
                 m.body.velocity = vel
-        self._space.step(dt)
+        self.bodies.space.step(dt)
         hw, hl = self.half_width_m, self.half_length_m
         tol = 2.0 * COLLISION_SLOP_M
-        needle = self._needle_shape is not None
-        tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
-        housings = self._housings
+        needle = self.needle.present
+        tip = self.needle.tip_x_m
+        housings = bool(self.magnet_xy)
         for m in marbles:
             s = m.s
             old_x = s.x
@@ -254,14 +336,11 @@ class StepperMixin(WorldState):
 
     def _after(self, dt: float, t_end: float) -> None:
         """Bookkeeping after the engine's step: bonds, captures, the needle."""
-        if self._joints:
-            self._check_detach(dt, t_end)
-        if self._touch:
-            self._attach(t_end)
-        if self._captures:
-            self._report_captures(t_end)
-        if self._needle_shape is not None:
-            self._needle_update(dt, t_end)
+        self.bonds.after_step(dt, t_end)
+        if self.captures:
+            self.report_captures(t_end)
+        if self.needle.present:
+            self.needle.update(dt, t_end)
 
     def _guard(self, m: _Marble, old_x: float, tip: float | None) -> None:
         hw, hl, r = self.half_width_m, self.half_length_m, m.radius
@@ -285,30 +364,30 @@ class StepperMixin(WorldState):
 
     def _check_capture(self, m: _Marble) -> None:
         h = self.params.magnets.housing_half_m
-        hx = self._housing_half_x
+        hx = self.housing_half_x_m
         s = m.s
         reach = s.radius + 2.0 * COLLISION_SLOP_M
         x, y = s.x, s.y
-        for px, py in self._magnet_xy:
+        for px, py in self.magnet_xy:
             dx = max(abs(x - px) - hx, 0.0)
             dy = max(abs(y - py) - h, 0.0)
             if dx * dx + dy * dy <= reach * reach:
                 m.captured = True
-                self._captures.append(m.id)
+                self.captures.append(m.id)
                 return
 
-    def _capture_due(self) -> None:
+    def capture_due(self) -> None:
         cam = self.camera
-        tol = self._frame_tol
-        if cam.next_frame_time_s > self._t + tol:
-            self._frame_t = cam.next_frame_time_s
+        tol = self.frame_tol
+        if cam.next_frame_time_s > self.t + tol:
+            self.frame_t = cam.next_frame_time_s
             return
         # frames are taken on the step grid: a frame time inside a step gets the state at the
         # end of that step; with a whole number of steps per frame this is exact.
-        ms = self._marbles
+        ms = self.bodies.marbles
         ids = [m.id for m in ms]
         xs = [m.s.x for m in ms]
         ys = [m.s.y for m in ms]
-        while cam.next_frame_time_s <= self._t + tol:
+        while cam.next_frame_time_s <= self.t + tol:
             cam.capture(ids, xs, ys)
-        self._frame_t = cam.next_frame_time_s
+        self.frame_t = cam.next_frame_time_s

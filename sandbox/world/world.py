@@ -25,11 +25,15 @@ factors are in :mod:`sandbox.world.units` and are used only inside :mod:`sandbox
 
 Modules
 -------
-:class:`World` is the facade; each concept is one module (see ``docs/architecture.md``):
-:mod:`~sandbox.world.state` declares every attribute, :mod:`~sandbox.world.bodies`,
-:mod:`~sandbox.world.bonds`, :mod:`~sandbox.world.needle`, :mod:`~sandbox.world.stepper`,
-:mod:`~sandbox.world.backend` and :mod:`~sandbox.world.snapshot` are its parts, and every
-force is an entry of the registry :mod:`sandbox.world.forces`.
+:class:`World` is the facade over parts that own their state (see ``docs/architecture.md``):
+``bodies`` (:class:`~sandbox.world.bodies.Bodies`: the marbles and the pool's space),
+``event_log`` (:class:`~sandbox.world.bodies.Events`), ``bonds``
+(:class:`~sandbox.world.bonds.Bonds`), ``needle`` (:class:`~sandbox.world.needle.Needle`),
+``actuators`` (:class:`~sandbox.world.actuators.Actuators`), ``camera``
+(:class:`~sandbox.world.camera.CameraModel`), ``stepper``
+(:class:`~sandbox.world.stepper.Stepper`) and its ``backend``
+(:class:`~sandbox.world.backend.Backend`). What each needs of the others is declared in
+:mod:`sandbox.world.parts`; every force is an entry of the registry :mod:`sandbox.world.forces`.
 
 Integration
 -----------
@@ -115,35 +119,34 @@ True
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pymunk
 
 from sandbox.checks import channel_half_length_m, housing_half_x_m
-from sandbox.control.plant import Measurement
 from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces
+from sandbox.world import snapshot as _snapshot
 from sandbox.world.actuators import Actuators
-from sandbox.world.backend import CompiledBackendMixin
-from sandbox.world.bodies import FERROFLUID, LIQUID, Event, MarblesMixin, _Marble
-from sandbox.world.bonds import BondsMixin
+from sandbox.world.aliases import LegacyNames
+from sandbox.world.backend import Backend
+from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
+from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
 from sandbox.world.fastfield import fast_kernel_for
-from sandbox.world.needle import NeedleMixin
-from sandbox.world.snapshot import SnapshotMixin
-from sandbox.world.state import FieldModelLike
-from sandbox.world.stepper import StepperMixin
+from sandbox.world.forces.registry import Apply, apply_plugins
+from sandbox.world.measurement import Measurement
+from sandbox.world.needle import Needle
+from sandbox.world.parts import FieldModelLike
+from sandbox.world.stepper import Stepper
 from sandbox.world.units import (
-    _HOUSING,
     _MARBLE,
     _NEEDLE,
-    _TO_E,
-    _WALL,
     COLLISION_SLOP_M,
     DT_MAX_S,
     F_UNIT_N,
@@ -151,6 +154,11 @@ from sandbox.world.units import (
     L_UNIT_M,
     M_UNIT_KG,
 )
+
+if TYPE_CHECKING:
+    from sandbox.world.fastfield import FastDipoleForce
+    from sandbox.world.flow import FlowField
+    from sandbox.world.forces.registry import Force
 
 __all__ = [
     "COLLISION_SLOP_M",
@@ -166,9 +174,7 @@ __all__ = [
 ]
 
 
-class World(
-    MarblesMixin, BondsMixin, NeedleMixin, StepperMixin, CompiledBackendMixin, SnapshotMixin
-):
+class World(LegacyNames):
     """The simulated plant (see the module docstring for units, integration and events).
 
     Parameters
@@ -199,7 +205,33 @@ class World(
         Who does the per-step arithmetic: the compiled kernel (:mod:`sandbox.world.kernel`),
         the Python path, or ``"auto"`` (``FM_SANDBOX_KERNEL`` if set, else C when a compiler
         is there). Both give the same bits; C is several times faster.
+
+    The parts are attributes: ``bodies``, ``event_log``, ``bonds``, ``needle``,
+    ``actuators``, ``camera``, ``stepper``, ``backend`` (see the module docstring).
     """
+
+    # the forces' settings, resolved once, and their state (sandbox.world.forces reads them)
+    field_model: FieldModelLike | None
+    _interact: bool
+    _icut: float  # m
+    _fast: FastDipoleForce | None
+    _lc: float  # capillary length, m
+    _cap_on: bool
+    _cap_k: float
+    _cutoff: float  # m
+    _dist_std: float  # N
+    _dist_tau: float  # s
+    _drag_law: str
+    _re: dict[int, float]  # each marble's Reynolds number of the last step (drag law on)
+    _walls_on: bool
+    _flow_std: float  # m/s
+    _flow: FlowField | None
+    _rig_forces: dict[str, np.ndarray]  # this step's walls/flow forces, (n, 2) in N
+    _rig_sum: bool  # some of them are on
+    _last_act: tuple[float, tuple[float, ...]] | None
+    _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
+    _plugins: tuple[Force, ...]  # forces registered from outside
+    _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
 
     def __init__(
         self,
@@ -223,11 +255,11 @@ class World(
             rng if rng is not None else np.random.default_rng(p.sim.seed if seed is None else seed)
         )
         self.dt_s = float(p.sim.dt_s)
-        self._check_dt(self.dt_s, DT_MAX_S)
+        check_dt(self.dt_s, DT_MAX_S)
         self.half_width_m = p.channel.width_m / 2.0
         # the ends at the housings' faces that placement errors move (issue 27 item 2)
         self.half_length_m = channel_half_length_m(p)[0]
-        self._housing_half_x = housing_half_x_m(p)
+        housing_hx = housing_half_x_m(p)
         self._interact = bool(p.sim.marble_interaction)
         self._icut = float(p.sim.interaction_cutoff_m)
         self._fast = fast_kernel_for(field_model) if (fast_field and field_model) else None
@@ -238,150 +270,246 @@ class World(
         else:
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
-        self._magnet_xy = [(float(q[0]), float(q[1])) for q in self.magnet_positions_m]
         self.actuators = Actuators(
             p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng
         )
-        self._act_py = self.actuators.per_step  # ripple, noise, heating: Python every step
-        if p.camera.model == "rendered":  # issue 17: rendered frames, the rig's tracker
-            from sandbox.world.camera_rendered import RenderedCameraModel
-
-            self.camera = RenderedCameraModel(p.camera, self.rng, self, prefill=camera_prefill)
-        else:
-            self.camera = CameraModel(p.camera, self.rng, prefill=camera_prefill)
-        self._frame_t = self.camera.next_frame_time_s  # when the next frame is due, s
-        self._frame_tol = 1e-6 * self.dt_s
+        self.camera = self._make_camera(camera_prefill)
         # capillarity
         cp, ch = p.capillary, p.channel
         self._lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
         self._cap_on = bool(cp.enabled) and cp.scale > 0.0
         self._cap_k = cp.scale * 2.0 * math.pi * ch.surface_tension_n_m / self._lc**5
         self._cutoff = cp.cutoff_m
-        self._pull_offs: dict[tuple[int, int], float] = {}
         # disturbance
         self._dist_std = p.disturbance.force_std_n
         self._dist_tau = p.disturbance.correlation_s
         # rig-like effects (issue 17)
         self._drag_law = p.drag.law
-        self._re: dict[int, float] = {}
+        self._re = {}
         self._walls_on = bool(p.walls.enabled) and p.walls.scale > 0.0
         self._flow_std = p.flow.speed_std_m_s
         self._flow = None
-        self._rig_forces: dict[str, np.ndarray] = {}
+        self._rig_forces = {}
         self._rig_sum = self._walls_on or self._flow_std > 0.0
-        # time
-        self._t_anchor = 0.0
-        self._n_since = 0
-        self._t = 0.0
-        self.n_steps = 0
-        self.n_steps_py = 0  # steps that took Python (not the kernel's whole step)
-        # bodies
-        self._marbles: list[_Marble] = []
-        self._by_id: dict[int, _Marble] = {}
-        self._by_shape: dict[pymunk.Shape, _Marble] = {}
-        self._fms: list[_Marble] = []
-        self._next_id = 0
-        self._joints: dict[tuple[int, int], pymunk.SlideJoint] = {}
-        self._tension: dict[tuple[int, int], float] = {}
-        self._touch: list[tuple[int, int]] = []
-        self._captures: list[int] = []
-        self._needle_shape: pymunk.Segment | None = None
-        self.needle_volume_m3 = 0.0
-        self._needle_contacts: list[tuple[_Marble, float]] = []
-        self._cur_dt = self.dt_s
-        self._last_act: tuple | None = None
-        self.events: list[Event] = []
-        self._events_popped = 0
-        self._space = self._make_space()
+        self._last_act = None
+        # the parts: each owns its state; the world wires what one tells another
+        hw, hl = self.half_width_m, self.half_length_m
+        space, _ = make_pool(p, hw, hl, housing_hx, self.magnet_positions_m)
+        self.event_log = Events()
+        self.bodies = Bodies(p, space, self.rng, hw, hl, self.dt_s, self._dist_std)
+        self.bonds = Bonds(p, self._lc, self.bodies, self.event_log, on_change=_later)
+        self.needle = Needle(p, hl, self.bodies, self.event_log, on_change=_later)
+        self.bodies.clearance = self.needle
+        self.bodies.on_resize = self.bonds.resize
+        space.on_collision(_MARBLE, _MARBLE, begin=self.bonds.on_begin)
+        space.on_collision(_MARBLE, _NEEDLE, post_solve=self.needle.on_post)
         # the force registry: built-in effects in order, then forces registered from outside
         self._fx_all = tuple(
             f.apply for f in forces.BUILTIN if f.apply is not None and f.wanted(self)
         )
-        self._fx_around_c = self._fx_all
         self._plugins = forces.plugins()
-        self._plugin_forces: dict[str, np.ndarray] = {}
-        self._kernel_setup(kernel)
+        self._plugin_forces = {}
+        self.backend = Backend(
+            p,
+            self.bodies,
+            self.bonds,
+            self.needle,
+            self.actuators,
+            self.magnet_positions_m,
+            hw,
+            hl,
+            housing_hx,
+            forces={
+                "fast": self._fast,
+                "interact": self._interact,
+                "icut": self._icut,
+                "cap_on": self._cap_on,
+                "cap_k": self._cap_k,
+                "cutoff": self._cutoff,
+                "lc": self._lc,
+                "dist_std": self._dist_std,
+                "plugins": self._plugins,
+                "has_field": field_model is not None,
+            },
+            wanted=lambda f: bool(f.wanted(self)),
+        )
+        self.bodies.on_change = self.needle.on_change = self.backend.bind
+        self.bonds.on_change = self.backend.bind_bonds
+        self.stepper = Stepper(
+            self.dt_s,
+            p,
+            self.bodies,
+            self.bonds,
+            self.needle,
+            self.actuators,
+            self.camera,
+            self.event_log,
+            self.backend,
+            self._forces_py,
+            self._fx_all,
+            hw,
+            hl,
+            [(float(q[0]), float(q[1])) for q in self.magnet_positions_m],
+            housing_hx,
+        )
+        self.needle.clock = self.stepper
+        self.backend.setup(kernel)
 
-    # ================================================================== construction
-    def _make_space(self) -> pymunk.Space:
-        s = pymunk.Space()
-        s.gravity = (0.0, 0.0)
-        s.damping = 1.0
-        s.collision_slop = COLLISION_SLOP_M * _TO_E
-        sb = s.static_body
-        hw, hl = self.half_width_m * _TO_E, self.half_length_m * _TO_E
-        walls = [
-            pymunk.Segment(sb, (-hl, -hw), (hl, -hw), 0.0),
-            pymunk.Segment(sb, (-hl, hw), (hl, hw), 0.0),
-            pymunk.Segment(sb, (-hl, -hw), (-hl, hw), 0.0),
-            pymunk.Segment(sb, (hl, -hw), (hl, hw), 0.0),
-        ]
-        for w in walls:
-            w.collision_type = _WALL
-            w.friction = 0.0
-            w.elasticity = 0.0
-        s.add(*walls)
-        h = self.params.magnets.housing_half_m * _TO_E
-        hx = self._housing_half_x * _TO_E  # the tilted mount's section (checks.housing_half_x_m)
-        self._housings = []
-        for k, pos in enumerate(self.magnet_positions_m):
-            cx, cy = pos[0] * _TO_E, pos[1] * _TO_E
-            box = pymunk.Poly(
-                sb, [(cx - hx, cy - h), (cx + hx, cy - h), (cx + hx, cy + h), (cx - hx, cy + h)]
-            )
-            box.collision_type = _HOUSING
-            box.friction = 0.0
-            box.elasticity = 0.0
-            self._housings.append((k, box))
-            s.add(box)
-        s.on_collision(_MARBLE, _MARBLE, begin=self._on_marble_begin)
-        s.on_collision(_MARBLE, _NEEDLE, post_solve=self._on_needle_post)
-        return s
+    def _make_camera(self, prefill: bool) -> CameraModel:
+        p = self.params
+        if p.camera.model == "rendered":  # issue 17: rendered frames, the rig's tracker
+            from sandbox.world.camera_rendered import RenderedCameraModel
 
+            return RenderedCameraModel(p.camera, self.rng, self, prefill=prefill)
+        return CameraModel(p.camera, self.rng, prefill=prefill)
 
+    def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
+        """The registry's effects on the Python side (all, or those the kernel does not do)."""
+        half = 0.5 * dt
+        for apply in effects:
+            apply(self, dt, half)
+        if self._plugins or self._rig_sum:
+            apply_plugins(self, dt, self._plugins)
 
+    # ================================================================== marbles
+    def add_ferrofluid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
+        """Add a ferrofluid marble at ``(x_m, y_m)``; returns its id.
 
+        ``overrides`` replace fields of ``params.marble`` for this marble (``volume_m3``,
+        ``density_kg_m3``, ``chi``, ``beta``, ``viscosity_pa_s``, ``contact_angle_deg``...),
+        checked against the same ranges. The magnetic force uses the magnetic volume
+        ``V chi_eff / chi_eff(params.marble)``, exact for the linear law.
+        """
+        return self.bodies.add(
+            FERROFLUID, self.params.marble, "marble", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
 
+    def add_liquid_marble(
+        self,
+        x_m: float,
+        y_m: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        **overrides: Any,
+    ) -> int:
+        """Add a non-magnetic liquid marble (``params.liquid``, overridable); returns its id."""
+        return self.bodies.add(
+            LIQUID, self.params.liquid, "liquid", x_m, y_m, vx_m_s, vy_m_s, overrides
+        )
 
+    def set_external_force(self, marble_id: int, fx_n: float, fy_n: float = 0.0) -> None:
+        """Apply a constant extra force (N) to a marble from now on (0, 0 to remove)."""
+        self.bodies.set_external_force(marble_id, fx_n, fy_n)
 
+    @property
+    def marble_ids(self) -> list[int]:
+        """Ids of all marbles in creation order."""
+        return self.bodies.ids
 
+    def kinds(self) -> list[str]:
+        """Kind of each marble (``"ferrofluid"`` or ``"liquid"``), in id order."""
+        return [m.kind for m in self.bodies.marbles]
 
+    def true_x_m(self) -> np.ndarray:
+        """True x of every marble in id order, m."""
+        return np.array([m.x for m in self.bodies.marbles])
 
+    def dt_max_s(self) -> float:
+        """Largest allowed physics step in s: ``min(0.01, 0.1 * min m/c)`` over the marbles."""
+        return self.bodies.dt_max_s()
 
-    # ================================================================== callbacks
+    def state(self) -> dict[str, Any]:
+        """True state, arrays in id order (SI units in the keys)."""
+        b = self.bodies.state()
+        return {
+            "t_s": self.stepper.t,
+            **{k: b[k] for k in ("id", "kind", "x_m", "y_m", "vx_m_s", "vy_m_s")},
+            **{k: b[k] for k in ("volume_m3", "radius_m", "mass_kg")},
+            "needle_volume_m3": self.needle.volume_m3,
+            "needle_force_n": b["needle_force_n"],
+            "penetrated": b["penetrated"],
+            **self.bonds.state(),
+        }
 
+    # ================================================================== needle
+    def add_needle(self) -> None:
+        """Add the microneedle (``params.needle``): tip at ``tip_x_m``, pointing to -x."""
+        self.needle.add()
 
-    # ================================================================== stepping
+    @property
+    def has_needle(self) -> bool:
+        """True once :meth:`add_needle` was called."""
+        return self.needle.present
 
+    @property
+    def needle_capacity_m3(self) -> float:
+        """What the needle holds, m^3 (:attr:`Needle.capacity_m3
+        <sandbox.world.needle.Needle.capacity_m3>`; infinite unless ``needle.finite_capacity``)."""
+        return self.needle.capacity_m3
 
+    @property
+    def needle_volume_m3(self) -> float:
+        """What the needle has taken up (plus its prefill), m^3."""
+        return self.needle.volume_m3
 
+    @needle_volume_m3.setter
+    def needle_volume_m3(self, v: float) -> None:
+        self.needle.volume_m3 = v
 
+    # ================================================================== time
+    @property
+    def t_s(self) -> float:
+        """Simulated time in s."""
+        return self.stepper.t
 
+    def step(self, dt_s: float | None = None) -> None:
+        """One physics step of ``dt_s`` (default ``sim.dt_s``)."""
+        self.stepper.step(dt_s)
 
-    # ------------------------------------------------------------------ kernel binding
+    def advance_to(self, t_s: float) -> None:
+        """Step until plant time ``t_s``.
 
+        Full steps of ``sim.dt_s`` are taken while they fit; a shorter last step lands on
+        ``t_s`` exactly. A control period that is a whole number of steps (the default 1/30 s
+        is 10 steps of 1/300 s) never needs one, so time stays on the step grid.
+        """
+        self.stepper.advance_to(t_s)
 
+    @property
+    def n_steps(self) -> int:
+        """Physics steps taken."""
+        return self.stepper.n_steps
 
+    @n_steps.setter
+    def n_steps(self, n: int) -> None:
+        self.stepper.n_steps = n
 
+    @property
+    def n_steps_py(self) -> int:
+        """Steps that took Python (not the kernel's whole step)."""
+        return self.stepper.n_steps_py
 
-
-
-
-
-
-
-
-
-
-
-
-
-
+    @property
+    def kernel(self) -> str:
+        """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
+        1 % of them through Python: a fresh world's first step, a short last one),
+        ``"c+python"`` (more: Python forces, actuator errors, several marbles on the Python
+        side), ``"python"`` (no compiled kernel)."""
+        return self.backend.path(self.stepper.n_steps, self.stepper.n_steps_py)
 
     # ================================================================== plant interface
     def measure(self) -> Measurement:
         """The camera's delivered frame (latency, noise, quantisation), marbles in id order."""
-        self._capture_due()
+        self.stepper.capture_due()
         return self.camera.measurement(self.marble_ids)
 
     def apply(self, command: ActuatorCommand) -> None:
@@ -408,10 +536,6 @@ class World(
         return render(self, overlays=overlays, **kwargs)
 
     # ================================================================== reports
-
-
-
-
     def forces(self) -> dict[str, np.ndarray]:
         """Forces of the last step per marble, (n, 2) arrays in N, id order.
 
@@ -419,7 +543,7 @@ class World(
         mid-step positions) and ``drag`` (``-c v_mean``, the mean drag over the step; contact
         and joint forces are not included).
         """
-        ms = self._marbles
+        ms = self.bodies.marbles
         out = {
             "magnetic": np.array([(m.fmx, m.fmy) for m in ms]).reshape(-1, 2),
             "capillary": np.array([(m.fcx, m.fcy) for m in ms]).reshape(-1, 2),
@@ -434,7 +558,7 @@ class World(
     def surface_flow_m_s(self) -> np.ndarray:
         """The water's surface velocity (``flow.*``) at each marble now, (n, 2) in m/s, id
         order: zeros without surface flow (a marble moving with it is at rest in the water)."""
-        ms = self._marbles
+        ms = self.bodies.marbles
         if self._flow is None or not ms:
             return np.zeros((len(ms), 2))
         return self._flow.velocity_m_s(
@@ -450,9 +574,12 @@ class World(
 
     def pop_events(self) -> list[Event]:
         """Events since the last call."""
-        new = self.events[self._events_popped :]
-        self._events_popped = len(self.events)
-        return new
+        return self.event_log.pop()
+
+    @property
+    def events(self) -> list[Event]:
+        """Every event so far, in order (:meth:`pop_events` hands out the new ones)."""
+        return self.event_log.log
 
     def geometry(self) -> dict[str, Any]:
         """Static geometry in m, for the renderer."""
@@ -467,7 +594,33 @@ class World(
         }
 
     # ================================================================== snapshots
+    def snapshot(self) -> dict[str, Any]:
+        """The world's state as plain values (not the pymunk space): see :meth:`restore`."""
+        return _snapshot.snapshot(self)
 
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot` of this world.
+
+        Marbles added after the snapshot are removed. The trajectory that follows is
+        bit-identical to the original when no contact was active at the snapshot; with
+        contacts, pymunk's warm-start impulses are not restored and it agrees to solver
+        tolerance.
+        """
+        _snapshot.restore(self, snap)
+
+    def forces_snapshot(self) -> dict[str, Any]:
+        """The forces' own state as plain values (for :meth:`snapshot`)."""
+        return {
+            "last_act": self._last_act,
+            "flow": copy.deepcopy(self._flow),  # surface-flow field (issue 17), or None
+            "re": dict(self._re),
+        }
+
+    def forces_restore(self, snap: dict[str, Any]) -> None:
+        """Back to the forces' state of a :meth:`snapshot`."""
+        self._flow = copy.deepcopy(snap.get("flow"))
+        self._re = dict(snap.get("re", {}))
+        self._last_act = None
 
     @classmethod
     def for_setup(cls, params: Params, setup: int, **kwargs: Any) -> World:
@@ -475,3 +628,7 @@ class World(
         from sandbox.magnetics.model import build_field_model
 
         return cls(params, build_field_model(params, setup), **kwargs)
+
+
+def _later() -> None:
+    """A listener until the backend exists (nothing changes before it is wired)."""
