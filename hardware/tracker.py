@@ -37,7 +37,7 @@ import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -1026,3 +1026,24 @@ def fit_marks(
         by = -ay * float(np.mean(px[:, 1])) if px.ndim == 2 else 0.0
     rms = float(np.sqrt(np.mean(res2)))
     return CameraCalibration(ax, bx, ay, by, residual_rms_m=rms, n_marks=k)
+
+
+class RenderedTracking:
+    """The rig's tracking for the sandbox's rendered camera (``camera.model = rendered``):
+    entry point ``rig`` of group ``fm_sandbox.trackers``, what
+    :class:`sandbox.world.camera_rendered.TrackerKit` declares (the world does not import
+    ``hardware``)."""
+
+    @staticmethod
+    def calibration(ax_m_per_px: float, bx_m: float, ay_m_per_px: float, by_m: float) -> Any:
+        """A :class:`CameraCalibration` of the render's exact pixel mapping (no residual)."""
+        return CameraCalibration(ax_m_per_px, bx_m, ay_m_per_px, by_m, residual_rms_m=0.0,
+                                 n_marks=0)
+
+    @staticmethod
+    def trackers(params: Any, calibration: Any, image_shape: tuple[int, ...], n_dark: int,
+                 n_light: int) -> list[Any]:
+        """``hardware.cli.make_trackers``: the trackers ``sandbox hw run`` uses."""
+        from hardware.cli import make_trackers
+
+        return make_trackers(params, calibration, image_shape, n_dark, n_light)

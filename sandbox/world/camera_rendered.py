@@ -14,20 +14,69 @@ Frame-time jitter moves each exposure to ``t_k + delta``, ``delta ~ N(0, jitter_
 (``camera.drop_prob``) has NaN positions, so the loop holds its command as for a missing
 frame on the rig. Every random number comes from the run's generator.
 
-``hardware`` sits above the world in the layers: it is imported here only when this model is
-chosen (the adapter for an optional part, as `sandbox.sweep.executors` is for Dask).
+``hardware`` sits above the world in the layers, so the world does not import it: the tracker
+comes from a small registry (:func:`register_tracker`), which the installed package fills
+through its entry point ``fm_sandbox.trackers`` (``rig = "hardware.tracker:RenderedTracking"``,
+in ``pyproject.toml``; looked up the first time a rendered camera tracks). Any object with the
+two methods of :class:`TrackerKit` will do.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
 
+from sandbox.errors import ConfigError
 from sandbox.world.camera import CameraModel, Frame
+
+ENTRY_POINT_GROUP = "fm_sandbox.trackers"
+
+
+class TrackerKit(Protocol):
+    """What the rendered camera needs of a tracker (the rig's: ``hardware.tracker``)."""
+
+    def calibration(self, ax_m_per_px: float, bx_m: float, ay_m_per_px: float, by_m: float) -> Any:
+        """The pixel-to-metre map ``x = ax u + bx``, ``y = ay v + by`` (``to_px``, ``to_m``,
+        ``pixel_size_m``)."""
+        ...
+
+    def trackers(
+        self, params: Any, calibration: Any, image_shape: tuple[int, ...], n_dark: int, n_light: int
+    ) -> list[Any]:
+        """One tracker per marble kind present (dark ferrofluid, light liquid), each with
+        ``track(image, predicted_px)`` returning ``positions_px`` and ``found``."""
+        ...
+
+
+_tracker: TrackerKit | None = None
+
+
+def register_tracker(kit: TrackerKit | None) -> None:
+    """Use ``kit`` for every rendered camera from now on (None: back to the entry point)."""
+    global _tracker
+    _tracker = kit
+
+
+def tracker_kit() -> TrackerKit:
+    """The registered tracker, else the one of entry point group ``fm_sandbox.trackers``."""
+    global _tracker
+    if _tracker is None:
+        from importlib.metadata import entry_points
+
+        eps = sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name)
+        if not eps:
+            raise ConfigError(
+                "camera.model = rendered: no tracker registered (install fm-sandbox with its"
+                f" entry point {ENTRY_POINT_GROUP}, or call"
+                " sandbox.world.camera_rendered.register_tracker)"
+            )
+        kit = eps[0].load()
+        _tracker = kit() if isinstance(kit, type) else kit
+    return _tracker
 
 
 class RenderedCameraModel(CameraModel):
@@ -129,19 +178,17 @@ class RenderedCameraModel(CameraModel):
 
     # ------------------------------------------------------------------ tracking
     def _calibration(self) -> Any:
-        from hardware.tracker import CameraCalibration
-
         a, b, vc = self._mapping()
-        return CameraCalibration(1.0 / a, -b / a, -1.0 / a, vc / a, residual_rms_m=0.0, n_marks=0)
+        return tracker_kit().calibration(1.0 / a, -b / a, -1.0 / a, vc / a)
 
     def _make_trackers(self, kinds: tuple[str, ...]) -> None:
-        from hardware.cli import make_trackers
-
         w, h = self.size
         n_dark = sum(k == "ferrofluid" for k in kinds)
         n_light = len(kinds) - n_dark
         self._cal = self._calibration()
-        self._trackers = make_trackers(self.world.params, self._cal, (h, w), n_dark, n_light)
+        self._trackers = tracker_kit().trackers(
+            self.world.params, self._cal, (h, w), n_dark, n_light
+        )
         self._kinds = kinds
         self._first = True
 
