@@ -11,6 +11,7 @@ callers keep working unchanged; a caller moving to the part's own attribute (``w
 
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -58,13 +59,12 @@ _ALIASES = {
 
 
 def _alias(part: str, attr: str) -> property:
-    def get(self: Any) -> Any:
-        return getattr(getattr(self, part), attr)
-
     def put(self: Any, v: Any) -> None:
         setattr(getattr(self, part), attr, v)
 
-    return property(get, put, doc=f"Alias of ``{part}.{attr}`` (see :mod:`sandbox.world.aliases`).")
+    # attrgetter reads the dotted path in C: the ensemble's lockstep reads these every tick
+    doc = f"Alias of ``{part}.{attr}`` (see :mod:`sandbox.world.aliases`)."
+    return property(attrgetter(f"{part}.{attr}"), put, doc=doc)
 
 
 class LegacyNames:

@@ -130,7 +130,7 @@ class RenderedCameraModel(CameraModel):
         w, h = self.size
         a, b, vc = self._mapping()
         assert self._view is not None
-        bg = rd._background(self.world, w, h, self._view)
+        bg = rd.background(self.world, w, h, self._view)
         # only the channel strip changes from frame to frame (and only it is tracked): draw,
         # smear, blur and add noise there; the rest is the static background in grey
         y0, y1 = self._strip(a, vc, h)
@@ -146,7 +146,7 @@ class RenderedCameraModel(CameraModel):
             img = bg[y0:y1].copy()
             for xi, yi, vxi, vyi, ri, k in zip(x, y, vx, vy, r, kinds, strict=True):
                 u, v = a * (xi - vxi * tau) + b, vs - a * (yi - vyi * tau)
-                c, rr = (rd._fx(u), rd._fx(v)), rd._fx(ri * a)
+                c, rr = (rd.fixed_px(u), rd.fixed_px(v)), rd.fixed_px(ri * a)
                 if k == "ferrofluid":
                     cv2.circle(img, c, rr, rd.FM_COLOUR, -1, cv2.LINE_AA, rd.SHIFT)
                 else:

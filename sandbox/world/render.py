@@ -116,11 +116,14 @@ def world_to_px(
     return a * np.asarray(x_m) + b, (height_px - 1) / 2.0 - a * np.asarray(y_m)
 
 
-def _fx(u: float) -> int:
+def fixed_px(u: float) -> int:
+    """Pixel coordinate ``u`` in OpenCV's fixed point (``SHIFT`` fractional bits)."""
     return int(round(u * _S))
 
 
-def _background(world: Any, w: int, h: int, view: tuple[float, float]) -> np.ndarray:
+def background(world: Any, w: int, h: int, view: tuple[float, float]) -> np.ndarray:
+    """The static pool of ``world`` (channel, magnets, needle) as a ``(h, w, 3)`` BGR image
+    of ``view`` (m), cached per geometry: do not draw on it, copy it."""
     g = world.geometry()
     key = (
         w,
@@ -141,7 +144,7 @@ def _background(world: Any, w: int, h: int, view: tuple[float, float]) -> np.nda
     vc = (h - 1) / 2.0
 
     def px(x: float, y: float) -> tuple[int, int]:
-        return _fx(a * x + b), _fx(vc - a * y)
+        return fixed_px(a * x + b), fixed_px(vc - a * y)
 
     img = np.empty((h, w, 3), np.uint8)
     img[:] = WATER
@@ -210,7 +213,7 @@ def render(
     """
     w, h = int(width_px), int(height_px)
     view = default_view_m(world) if view_m is None else (float(view_m[0]), float(view_m[1]))
-    img = _background(world, w, h, view).copy()
+    img = background(world, w, h, view).copy()
     a, b = pixel_mapping(w, h, view)
     vc = (h - 1) / 2.0
     # magnets: moment projected on the plane (arrow along y) and its z part (dot or cross)
@@ -225,8 +228,8 @@ def render(
         if abs(my) > 1e-3:
             cv2.arrowedLine(
                 img,
-                (_fx(cu), _fx(cv + L * my)),
-                (_fx(cu), _fx(cv - L * my)),
+                (fixed_px(cu), fixed_px(cv + L * my)),
+                (fixed_px(cu), fixed_px(cv - L * my)),
                 MAGNET_ARROW,
                 2,
                 cv2.LINE_AA,
@@ -234,12 +237,13 @@ def render(
                 0.3,
             )
         rz = max(2.0, 0.35 * hh * a * abs(mz))
-        cv2.circle(img, (_fx(cu), _fx(cv)), _fx(rz), MAGNET_ARROW, 1, cv2.LINE_AA, SHIFT)
+        c = (fixed_px(cu), fixed_px(cv))
+        cv2.circle(img, c, fixed_px(rz), MAGNET_ARROW, 1, cv2.LINE_AA, SHIFT)
         if mz > 1e-3:
             cv2.circle(
                 img,
-                (_fx(cu), _fx(cv)),
-                _fx(max(1.0, 0.3 * rz)),
+                (fixed_px(cu), fixed_px(cv)),
+                fixed_px(max(1.0, 0.3 * rz)),
                 MAGNET_ARROW,
                 -1,
                 cv2.LINE_AA,
@@ -249,8 +253,8 @@ def render(
             d = rz * 0.7
             cv2.line(
                 img,
-                (_fx(cu - d), _fx(cv - d)),
-                (_fx(cu + d), _fx(cv + d)),
+                (fixed_px(cu - d), fixed_px(cv - d)),
+                (fixed_px(cu + d), fixed_px(cv + d)),
                 MAGNET_ARROW,
                 1,
                 cv2.LINE_AA,
@@ -258,8 +262,8 @@ def render(
             )
             cv2.line(
                 img,
-                (_fx(cu - d), _fx(cv + d)),
-                (_fx(cu + d), _fx(cv - d)),
+                (fixed_px(cu - d), fixed_px(cv + d)),
+                (fixed_px(cu + d), fixed_px(cv - d)),
                 MAGNET_ARROW,
                 1,
                 cv2.LINE_AA,
@@ -281,7 +285,7 @@ def render(
     us = a * xs + b
     vs = vc - a * ys
     for u, v, r, kind in zip(us.tolist(), vs.tolist(), rs.tolist(), kinds, strict=True):
-        c, rr = (_fx(u), _fx(v)), _fx(r * a)
+        c, rr = (fixed_px(u), fixed_px(v)), fixed_px(r * a)
         if kind == "ferrofluid":
             cv2.circle(img, c, rr, FM_COLOUR, -1, cv2.LINE_AA, SHIFT)
         else:
@@ -317,8 +321,8 @@ def _overlays(
             u = a * float(x) + b
             cv2.line(
                 img,
-                (_fx(u), _fx(vc - hw - 6)),
-                (_fx(u), _fx(vc - hw - 1)),
+                (fixed_px(u), fixed_px(vc - hw - 6)),
+                (fixed_px(u), fixed_px(vc - hw - 1)),
                 DESIRED,
                 2,
                 cv2.LINE_AA,
@@ -326,8 +330,8 @@ def _overlays(
             )
             cv2.line(
                 img,
-                (_fx(u), _fx(vc + hw + 1)),
-                (_fx(u), _fx(vc + hw + 6)),
+                (fixed_px(u), fixed_px(vc + hw + 1)),
+                (fixed_px(u), fixed_px(vc + hw + 6)),
                 DESIRED,
                 2,
                 cv2.LINE_AA,
@@ -349,8 +353,8 @@ def _overlays(
                     continue
                 cv2.arrowedLine(
                     img,
-                    (_fx(u), _fx(v)),
-                    (_fx(u + du), _fx(v + dv)),
+                    (fixed_px(u), fixed_px(v)),
+                    (fixed_px(u + du), fixed_px(v + dv)),
                     col,
                     1,
                     cv2.LINE_AA,

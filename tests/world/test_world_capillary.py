@@ -130,7 +130,7 @@ def test_pull_off_exceeds_the_free_attraction_for_the_default_pair():
         w = World(p)
         a = w.add_ferrofluid_marble(-0.02)
         b = w.add_liquid_marble(0.02)
-        ma, mb = w._by_id[a], w._by_id[b]
+        ma, mb = w.bodies.by_id[a], w.bodies.by_id[b]
         mk, lq = p.marble, p.liquid
         contact = _contact_attraction_n(
             p, ma.radius, mb.radius, mk.density_kg_m3, lq.density_kg_m3,
