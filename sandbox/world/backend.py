@@ -7,6 +7,7 @@ whole runs of steps can go to C without Python in between.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from sandbox.errors import ConfigError
@@ -38,6 +39,22 @@ if TYPE_CHECKING:
     from sandbox.world.parts import ActuatorsLike, BodiesView, BondsView, NeedleView
 
 
+@dataclass(frozen=True)
+class KernelForces:
+    """The force settings the kernel's C twins need, resolved once by the world."""
+
+    fast: Any  # the field model's plain-float twin (FastDipoleForce) or None
+    interact: bool  # sim.marble_interaction
+    icut: float  # sim.interaction_cutoff_m, m
+    cap_on: bool  # capillarity on
+    cap_k: float  # the Cheerios law's prefactor
+    cutoff: float  # capillary.cutoff_m, m
+    lc: float  # capillary length, m
+    dist_std: float  # disturbance.force_std_n, N
+    plugins: tuple[Any, ...]  # forces registered from outside (Python only)
+    has_field: bool  # a field model is there
+
+
 class Backend:
     """Who does a step's arithmetic: the compiled kernel (``lib`` set) or Python (``lib`` None).
 
@@ -52,11 +69,8 @@ class Backend:
         ``(n_magnets, 3)``, m.
     half_width_m, half_length_m, housing_half_x_m : float
         The channel's and a housing's half extents, m.
-    forces : dict
-        The force settings the kernel's C twins need, resolved once by the world:
-        ``fast`` (:class:`~sandbox.world.fastfield.FastDipoleForce` or None), ``interact``,
-        ``icut`` (m), ``cap_on``, ``cap_k``, ``cutoff`` (m), ``lc`` (m), ``dist_std`` (N),
-        ``plugins``, ``has_field``.
+    forces : KernelForces
+        The force settings the kernel's C twins need, resolved once by the world.
     wanted : callable
         ``wanted(force)``: the registry entry is on for this world (the world asks the entry).
     """
@@ -72,7 +86,7 @@ class Backend:
         half_width_m: float,
         half_length_m: float,
         housing_half_x_m: float,
-        forces: dict[str, Any],
+        forces: KernelForces,
         wanted: Callable[[Any], bool],
     ) -> None:
         self.params = params
@@ -117,15 +131,15 @@ class Backend:
         if len(ms) > 1 and not self._k1_done:
             self._k1()
         fms = self.bodies.fms
-        self.mag_in_c = self.cfg["fast"] is not None
+        self.mag_in_c = self.cfg.fast is not None
         kw.mag_in_c = 1 if self.mag_in_c else 0
         kw.needle = 1 if self.needle.present else 0
         kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
         self.py_forces = (
-            (self.cfg["has_field"] and bool(fms) and not self.mag_in_c)
+            (self.cfg.has_field and bool(fms) and not self.mag_in_c)
             or (len(ms) > 1 and not self.cap_in_c)
-            or self.cfg["dist_std"] > 0.0
-            or bool(self.cfg["plugins"])
+            or self.cfg.dist_std > 0.0
+            or bool(self.cfg.plugins)
             # the registry's Python-only effects (drag law, walls, flow) when on
             or any(f.apply is not None and f.c_twin is None and self.wanted(f) for f in BUILTIN)
         )
@@ -193,7 +207,7 @@ class Backend:
         kw.mag_pos = self._keep["mag"]
         self._keep["mom"] = _kffi.new("double[]", max(3 * n_mag, 1))
         kw.moments = self._keep["mom"]
-        fast = self.cfg["fast"]
+        fast = self.cfg.fast
         strength = fast.magnitudes if fast is not None else [0.0] * n_mag
         self._keep["str"] = _kffi.new("double[]", list(strength) or [0.0])
         kw.mag_strength = self._keep["str"]
@@ -205,16 +219,16 @@ class Backend:
             kw.coil_sx, kw.coil_cz = fast.coil_sx, fast.coil_cz
             self._field_paths(kw, fast)
         kw.mu0 = MU0
-        kw.interact = 1 if self.cfg["interact"] else 0
-        kw.icut = self.cfg["icut"]
+        kw.interact = 1 if self.cfg.interact else 0
+        kw.icut = self.cfg.icut
         # scipy's K1 is looked up when a second marble comes (_kernel_k1): a one-marble run
         # does not load scipy.special (start-up, issue 15). Off, fm_capillary writes zeros
         # without calling it, as the Python path does.
-        self._k1_done = not self.cfg["cap_on"]
+        self._k1_done = not self.cfg.cap_on
         self.cap_in_c = True  # unless the lookup fails
-        kw.cap_in_c = 1 if not self.cfg["cap_on"] else 0
-        kw.cap_on = 1 if self.cfg["cap_on"] else 0
-        kw.cap_k, kw.cap_cut, kw.lc = self.cfg["cap_k"], self.cfg["cutoff"], self.cfg["lc"]
+        kw.cap_in_c = 1 if not self.cfg.cap_on else 0
+        kw.cap_on = 1 if self.cfg.cap_on else 0
+        kw.cap_k, kw.cap_cut, kw.lc = self.cfg.cap_k, self.cfg.cutoff, self.cfg.lc
         kw.hw, kw.hl = self.half_width_m, self.half_length_m
         kw.tol = 2.0 * COLLISION_SLOP_M
         kw.housing_half = self.params.magnets.housing_half_m

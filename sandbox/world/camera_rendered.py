@@ -52,6 +52,19 @@ class TrackerKit(Protocol):
         ...
 
 
+class Scene(Protocol):
+    """What the rendered camera looks at: the world's public side (params, truth, geometry)."""
+
+    params: Any
+
+    @property
+    def marble_ids(self) -> list[int]: ...
+
+    def state(self) -> dict[str, Any]: ...
+
+    def geometry(self) -> dict[str, Any]: ...
+
+
 _tracker: TrackerKit | None = None
 
 
@@ -86,12 +99,14 @@ class RenderedCameraModel(CameraModel):
     ----------
     camera : sandbox.params.Camera
     rng : numpy.random.Generator
-    world : World
-        The world it looks at (geometry, marbles, velocities).
+    world : Scene
+        The world it looks at (geometry, marbles, velocities), through its public side.
     prefill : bool
     """
 
-    def __init__(self, camera: Any, rng: np.random.Generator, world: Any, prefill: bool = True):
+    def __init__(
+        self, camera: Any, rng: np.random.Generator, world: Scene, prefill: bool = True
+    ):
         super().__init__(camera, rng, prefill=prefill)
         self.world = world
         self.cam = camera

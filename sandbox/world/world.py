@@ -134,7 +134,7 @@ from sandbox.world import engine_adapter, forces
 from sandbox.world import snapshot as _snapshot
 from sandbox.world.actuators import Actuators
 from sandbox.world.aliases import LegacyNames
-from sandbox.world.backend import Backend
+from sandbox.world.backend import Backend, KernelForces
 from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
 from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
@@ -319,18 +319,18 @@ class World(LegacyNames):
             hw,
             hl,
             housing_hx,
-            forces={
-                "fast": self._fast,
-                "interact": self._interact,
-                "icut": self._icut,
-                "cap_on": self._cap_on,
-                "cap_k": self._cap_k,
-                "cutoff": self._cutoff,
-                "lc": self._lc,
-                "dist_std": self._dist_std,
-                "plugins": self._plugins,
-                "has_field": field_model is not None,
-            },
+            KernelForces(
+                fast=self._fast,
+                interact=self._interact,
+                icut=self._icut,
+                cap_on=self._cap_on,
+                cap_k=self._cap_k,
+                cutoff=self._cutoff,
+                lc=self._lc,
+                dist_std=self._dist_std,
+                plugins=self._plugins,
+                has_field=field_model is not None,
+            ),
             wanted=lambda f: bool(f.wanted(self)),
         )
         self.bodies.on_change = self.needle.on_change = self.backend.bind
