@@ -16,8 +16,9 @@ Three declared interfaces, no probing:
 The loop reads truth only through ``plant.simulated`` (None on the rig), so a plant declares
 what it is instead of being asked with ``hasattr``.
 
-:class:`Measurement` (what a camera reports) is defined in :mod:`sandbox.world.measurement`,
-below the world that makes it, and re-exported here (control sits above the world).
+:class:`Measurement` (what a camera reports) is defined in :mod:`sandbox.magnetics.commands`
+beside :class:`ActuatorCommand`, below the world that makes it, and re-exported here
+(control sits above the world).
 """
 
 from __future__ import annotations
@@ -27,8 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
-from sandbox.world.measurement import Measurement
+from sandbox.magnetics.commands import ActuationResult, ActuatorCommand, Measurement
 
 __all__ = [
     "ActuationMap",

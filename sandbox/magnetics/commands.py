@@ -1,4 +1,9 @@
-"""Actuator commands: what an actuation map produces and a plant (world or rig) applies."""
+"""The plant's inputs and outputs: actuator commands (what an actuation map produces and a
+plant, world or rig, applies) and camera measurements (what the plant reports back).
+
+:class:`Measurement` lives here, below the world and the control layer, so that the world
+(which makes them) does not import :mod:`sandbox.control.plant` (which re-exports it).
+"""
 
 from __future__ import annotations
 
@@ -61,3 +66,25 @@ class ActuationResult:
     saturated: bool
     force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     reason: str = ""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the camera reports for one frame.
+
+    Attributes
+    ----------
+    t_s : float
+        Exposure time of the frame, in s (plant clock).
+    x_m : numpy.ndarray, shape (n_marbles,)
+        Measured x of each tracked marble along the channel, in m; NaN where not found.
+    valid : bool
+        False when no new frame arrived (the loop then holds, then zeroes, its output).
+    y_m : numpy.ndarray, shape (n_marbles,)
+        Measured y across the channel, in m (NaN where unknown).
+    """
+
+    t_s: float
+    x_m: np.ndarray
+    valid: bool = True
+    y_m: np.ndarray = field(default_factory=lambda: np.zeros(0))

@@ -127,7 +127,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sandbox.checks import channel_half_length_m, housing_half_x_m
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.commands import ActuatorCommand, Measurement
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces
@@ -140,7 +140,6 @@ from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
 from sandbox.world.fastfield import fast_kernel_for
 from sandbox.world.forces.registry import Apply, apply_plugins
-from sandbox.world.measurement import Measurement
 from sandbox.world.needle import Needle
 from sandbox.world.parts import FieldModelLike
 from sandbox.world.stepper import Stepper
