@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sandbox.errors import ConfigError
+from sandbox.errors import ConfigError, ParameterError
 from sandbox.world import World
 from sandbox.world import camera_rendered as cr
 from tests.world._world_helpers import quiet
@@ -145,3 +145,38 @@ def test_no_tracker_anywhere_is_one_line_naming_the_camera_model(monkeypatch) ->
     with pytest.raises(ConfigError, match="camera.model = rendered: no tracker") as e:
         w.advance_to(0.1)
     assert "\n" not in str(e.value)
+
+
+def test_bonds_and_needle_work_on_bodies_alone_without_a_world() -> None:
+    """The parts are usable apart: Bodies, Bonds and Needle wired by hand, as World does."""
+    from sandbox.checks import channel_half_length_m
+    from sandbox.physics import capillary_length_m
+    from sandbox.world.bodies import Bodies, Events, make_pool
+    from sandbox.world.bonds import Bonds
+    from sandbox.world.needle import Needle
+
+    p = quiet(**{"capillary.enabled": True})
+    hw, hl = p.channel.width_m / 2.0, channel_half_length_m(p)[0]
+    space, _ = make_pool(p, hw, hl, 0.0, np.zeros((0, 3)))
+    bodies = Bodies(p, space, np.random.default_rng(0), hw, hl, p.sim.dt_s, 0.0)
+    ev = Events()
+    changes = []
+    lc = capillary_length_m(p.channel.surface_tension_n_m, p.channel.water_density_kg_m3)
+    bonds = Bonds(p, lc, bodies, ev, on_change=lambda: changes.append("bonds"))
+    needle = Needle(p, hl, bodies, ev, on_change=lambda: changes.append("needle"))
+    bodies.clearance, bodies.on_resize = needle, bonds.resize
+    a = bodies.add("ferrofluid", p.marble, "marble", 0.0, 0.0, 0.0, 0.0, {})
+    b = bodies.add("liquid", p.liquid, "liquid", 0.003, 0.0, 0.0, 0.0, {})
+    bonds.touch.append((a, b))  # what pymunk's begin callback records
+    bonds.after_step(p.sim.dt_s, 0.01)
+    assert list(bonds.joints) == [(a, b)] and [e.kind for e in ev.pop()] == ["attach"]
+    assert changes == ["bonds"]
+    r0 = bodies.by_id[a].radius
+    bodies.set_volume(bodies.by_id[a], 0.5 * bodies.by_id[a].volume)  # the joint follows
+    ma, mb = bodies.by_id[a], bodies.by_id[b]
+    assert bonds.joints[(a, b)].max * 1e-3 == pytest.approx(ma.radius + mb.radius)
+    assert bodies.by_id[a].radius < r0
+    bodies.by_id[b].x = p.needle.tip_x_m  # a marble where the tip would go
+    with pytest.raises(ParameterError, match="inside marble 1"):  # the needle asks the bodies
+        needle.add()
+    assert not needle.present and changes == ["bonds"]
