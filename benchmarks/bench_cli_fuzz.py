@@ -388,9 +388,9 @@ def stubs() -> Iterator[None]:
     from matplotlib.figure import Figure
 
     import hardware.emulator
-    import sandbox.reproduce
+    import sandbox.cli.reproduce
     import sandbox.tasks.compare as compare_mod
-    import sandbox.view.cli as view_cli
+    import sandbox.cli.view as view_cli
 
     real_compare = compare_mod.compare
     table: list[dict] = []
@@ -420,7 +420,7 @@ def stubs() -> Iterator[None]:
         # the viewer serves until Ctrl-C: it binds its port, then returns
         stack.enter_context(mock.patch.object(view_cli, "threading", threading_ns))
         # reproduce's sections run for minutes: none is computed (its checks all run)
-        stack.enter_context(mock.patch.object(sandbox.reproduce, "collect",
+        stack.enter_context(mock.patch.object(sandbox.cli.reproduce, "collect",
                                               lambda *a, **k: {}))
         yield
 

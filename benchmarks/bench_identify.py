@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sandbox.identify.cli import validate
+from sandbox.cli.fit import validate
 from sandbox.identify.fit import combinations, fit_runs, resolve_fit_keys
 from sandbox.identify.replay import load_run
 from sandbox.params import override

@@ -182,7 +182,7 @@ def _sim_once(module: Any, params: Any, live: bool, page: str,
     import gc
 
     from sandbox.tasks.runner import run_scenario
-    from sandbox.view.cli import wait_for_page
+    from sandbox.cli.view import wait_for_page
     from sandbox.view.live import LiveFeed, LiveHook
 
     hook = viewer = client = None

@@ -42,13 +42,13 @@ class RigBackend:
                  camera: str | None, calib: str | None,
                  options: Mapping[str, Any] | None = None):
         from hardware.camera import open_source
-        from hardware.cli import (
+        from hardware.driver import RigDriver
+        from hardware.session import (
             DEFAULT_CALIBRATION,
             LIGHT_MARBLES,
             check_calibration,
             make_trackers,
         )
-        from hardware.driver import RigDriver
         from hardware.tracker import CameraCalibration
 
         opts = dict(options or {})
@@ -107,8 +107,8 @@ class RigBackend:
 
     # ------------------------------------------------------------------ Backend
     def new_plant(self, module: Any, params: Any, scenario: Any) -> Any:
-        from hardware.cli import initial_positions
         from hardware.rig import RigPlant, scenario_n_angles
+        from hardware.session import initial_positions
 
         if self.driver is None:
             raise HardwareError("the rig environment is closed")

@@ -5,7 +5,7 @@
 * :mod:`sandbox.sweep.executors`: in-process, local process pool, Dask (lazily imported);
 * :mod:`sandbox.sweep.robust`: plant perturbed, controller nominal (``sandbox robust``);
 * :mod:`sandbox.sweep.tune`: controller gains by optimisation (``sandbox tune``);
-* :mod:`sandbox.sweep.cli`: the ``sweep``, ``sweep-plot``, ``robust`` and ``tune`` commands.
+* :mod:`sandbox.cli.sweep`: the ``sweep``, ``sweep-plot``, ``robust`` and ``tune`` commands.
 
 Nothing here imports Dask, pyarrow or matplotlib at import time.
 """

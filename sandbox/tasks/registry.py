@@ -83,9 +83,9 @@ def register(module_name: str, order: float = math.inf) -> ModuleType:
             "make_world and build"
         )
     if module_name == "__main__":
-        from sandbox.cli import main  # the script entry: the CLI is the caller here
-
-        raise SystemExit(main(["run", mod.NAME, *sys.argv[1:]]))
+        # the script entry: the CLI is the caller, found through its declared entry point
+        # (the tasks layer does not import the CLI above it)
+        raise SystemExit(_cli_main()(["run", mod.NAME, *sys.argv[1:]]))
     prev = _registered.get(mod.NAME)
     if prev is not None and prev[2].__name__ != module_name:
         raise ConfigError(
@@ -93,6 +93,16 @@ def register(module_name: str, order: float = math.inf) -> ModuleType:
         )
     _registered[mod.NAME] = (float(order), prev[1] if prev else len(_registered), mod)
     return mod
+
+
+def _cli_main() -> Any:
+    """The ``sandbox`` command's ``main`` (the ``console_scripts`` entry point)."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="console_scripts", name="sandbox"):
+        return ep.load()
+    raise ConfigError("python -m sandbox.tasks.NAME: the sandbox package is not installed "
+                      "(pip install -e .); use `sandbox run NAME`")
 
 
 def _import(name: str, where: str) -> None:

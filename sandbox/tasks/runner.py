@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,8 +33,6 @@ import numpy as np
 
 from sandbox.checks import (
     check_layout,
-    fresh_run_dir,
-    release_run_dir,
     screenshot_times,
     unique_run_dir,
 )
@@ -409,10 +405,6 @@ def run_scenario(
     return RunResult(out, metrics, rows, res.events)
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001 - handler signature
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
 def default_out_dir(name: str) -> Path:
     """A new folder ``runs/NAME-<timestamp>[-k]/``, created here so no other run can take it
     (its lock held by this process: :func:`sandbox.checks.lock_run_dir`).
@@ -426,78 +418,3 @@ def default_out_dir(name: str) -> Path:
 def parse_times(spec: str | None, duration_s: float = math.inf) -> tuple[float, ...] | None:
     """``"10,18,35"`` -> (10.0, 18.0, 35.0); ConfigError on junk, negative or late times."""
     return screenshot_times(spec, duration_s)
-
-
-def run_from_args(args) -> int:
-    """``sandbox run NAME ...``: resolve, run, print a summary."""
-    from sandbox.control.policy import with_policy
-    from sandbox.tasks import get
-
-    module = with_policy(get(args.name), args.policy, args.policy_action, args.policy_obs,
-                         args.policy_pixels)
-    params = resolve_params(
-        module, args.config, args.set, args.seed, args.duration, preset=args.preset
-    )
-    fps = params.camera.fps
-    shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick
-    layout = check_layout(params)  # placement errors that move the channel's ends: one line
-    if layout and not args.quiet:
-        print(layout)
-    from sandbox.view.cli import start_live  # --live/--pace (argparse only until used)
-
-    session = start_live(args, name=module.NAME)  # port in use etc.: before the folder is made
-    state = "failed"
-    # every input is checked before the folder is made; a run folder never mixes two runs
-    if args.out:
-        out = fresh_run_dir(args.out, args.overwrite)
-    elif args.overwrite:
-        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
-    else:
-        out = default_out_dir(module.NAME)
-    # SIGTERM and SIGHUP end a run as Ctrl-C does: the loop's interruption path flushes the
-    # buffered log and writes the metrics (the default action would lose up to a second of log)
-    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    main = threading.current_thread() is threading.main_thread()  # handlers need the main thread
-    old_handlers = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
-    try:
-        r = run_scenario(
-            module,
-            params,
-            out,
-            screenshots_s=shots,
-            video=args.video,
-            plots=not args.no_plots,
-            quiet=args.quiet,
-            live=session.hook if session is not None else None,
-        )
-        state = "finished"
-    except KeyboardInterrupt:
-        state = "stopped"
-        viewer = session is not None and session.stopped_from_viewer
-        who = "stopped from the viewer" if viewer else "interrupted"
-        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
-        return 130
-    finally:
-        for sig, old in old_handlers.items():
-            signal.signal(sig, old)
-        if session is not None:
-            session.close(state, {"out": str(out)})
-        release_run_dir(out)  # the folder's lock (the OS drops it too if this process dies)
-    if not args.quiet:
-        m = r.metrics
-        acts = ", ".join(f"{k} {v['min']:.3g}..{v['max']:.3g}" for k, v in m["actuators"].items())
-        cap = [e for e in m["events"] if e["kind"] == "captured"]
-        # a capture first: the MAE of a run that lost its marble is not a tracking figure
-        who = f"marble {cap[0]['id']} " if cap and "id" in cap[0] else ""
-        lost = f"CAPTURED ({who}at t = {cap[0]['t']:.2f} s), " if cap else ""
-        if cap and m.get("capture_expected"):  # a task that sends the marble to a magnet
-            done = m.get("outcome_text") or str(m.get("outcome", "done")).upper()
-            lost = f"{done} ({who}at the magnet from t = {cap[0]['t']:.2f} s, by design), "
-        print(
-            f"{module.NAME}: {lost}MAE {m['mae_mm']:.3f} mm, RMSE {m['rmse_mm']:.3f} mm, "
-            f"max {m['max_error_mm']:.3f} mm, energy {m['energy_j']:.3g} J, {acts}, "
-            f"saturated {m['saturated_fraction'] * 100:.1f} %, "
-            f"{m['realtime_factor']:.1f}x real time (kernel: {m['kernel']})"
-        )
-        print(f"wrote {out}/ (log.csv, metrics.json, params.json, plots)")
-    return 0

@@ -8,7 +8,7 @@
   controller), pacing for ``--pace``, and the Stop request (the same SIGINT as Ctrl-C).
   No optional dependency.
 * :mod:`sandbox.view.server` serves the page (aiohttp, the ``[view]`` extra) from a thread.
-* :mod:`sandbox.view.cli` is ``sandbox view`` and the ``--live``/``--pace`` options.
+* :mod:`sandbox.cli.view` is ``sandbox view`` and the ``--live``/``--pace`` options.
 
 See ``docs/viewer.md``.
 """

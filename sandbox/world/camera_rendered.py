@@ -135,7 +135,7 @@ class RenderedCameraModel(CameraModel):
         return CameraCalibration(1.0 / a, -b / a, -1.0 / a, vc / a, residual_rms_m=0.0, n_marks=0)
 
     def _make_trackers(self, kinds: tuple[str, ...]) -> None:
-        from hardware.cli import make_trackers
+        from hardware.session import make_trackers
 
         w, h = self.size
         n_dark = sum(k == "ferrofluid" for k in kinds)

@@ -36,7 +36,7 @@ def test_bench_bad_input_is_one_line(tmp_path, capsys):
 def test_the_bench_has_pi_ff_behind_the_kalman_observer(tmp_path):
     """Issue 24: without this row the table credited the new laws with what the observer
     alone gives PI + FF."""
-    from sandbox.control.bench import CONTROLLER_SETS, build_tasks
+    from sandbox.cli.bench import CONTROLLER_SETS, build_tasks
     from sandbox.control.controller import build_controller
     from sandbox.control.observer import MarbleKalman, Observed
     from sandbox.params import default_params, override

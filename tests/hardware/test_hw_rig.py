@@ -291,8 +291,9 @@ def test_lost_port_records_the_zeroing_attempt():
 def test_every_scenario_runs_on_a_rig_plant(name, tmp_path, hw):
     """The real driver on an in-process firmware emulator, frames rendered from the
     scenario's world (static), the CLI's trackers: a short run with the runner."""
-    from hardware.cli import LIGHT_MARBLES, _RigScenario, initial_positions, make_trackers
+    from hardware.cli import _RigScenario
     from hardware.emulator import calibration_for
+    from hardware.session import LIGHT_MARBLES, initial_positions, make_trackers
     from sandbox.tasks import get
     from sandbox.tasks.runner import resolve_params, run_scenario
     from sandbox.world.render import default_view_m, render

@@ -285,7 +285,7 @@ def test_fractional_latency_finds_a_whole_frame_delay(runs):
     total = res.latency_frames + res.latency_fraction
     assert total == pytest.approx(2.0, abs=0.2)
     # fitted.toml carries the sub-frame part (issue 27 item 6), not only the whole frames
-    from sandbox.identify.cli import fitted_toml
+    from sandbox.cli.fit import fitted_toml
 
     toml = fitted_toml(res, ["run"])
     assert f"latency_fraction_frames = {res.latency_fraction!r}" in toml
@@ -385,7 +385,7 @@ def test_validate_replays_a_held_out_run_at_its_own_delay(runs):
     """Issue 27 item 6: with a rig fit's sub-frame delay (here a made-up 0.4 frame) the
     held-out run is replayed at the delay it has itself (a simulated run: whole frames, ~0),
     estimated with the fitted parameters, not at the fitted run's."""
-    from sandbox.identify.cli import validate
+    from sandbox.cli.fit import validate
 
     held = load_run(runs["s1b"])
     planted = load_run(runs["s1b"], {**PLANT, "camera.latency_frames": 2})

@@ -173,7 +173,7 @@ class _Tty(io.StringIO):
 
 
 def test_progress_bar_on_a_terminal_only():
-    from sandbox.sweep.cli import SweepProgress
+    from sandbox.cli.sweep import SweepProgress
 
     t = iter([0.0, 10.0, 20.0])
     s = _Tty()

@@ -92,7 +92,7 @@ REGENERATE = "regenerate with: sandbox reproduce --out runs/reproduce --write-do
 
 def test_docs_reproduction_is_generated_from_its_figures():
     """docs/reproduction.md is exactly the generator's text for docs/reproduction.json."""
-    from sandbox.reproduce import DOC, FIGURES, load_figures, reproduction_markdown
+    from sandbox.cli.reproduce import DOC, FIGURES, load_figures, reproduction_markdown
 
     assert DOC.read_text() == reproduction_markdown(load_figures(FIGURES)), REGENERATE
 
@@ -101,7 +101,7 @@ def test_seeded_runs_give_the_documented_figures(tmp_path_factory):
     """The scenario and force-map figures of the document, recomputed from seeded runs (the
     same runs as the tests above), print the same as the stored ones. The compare and robust
     figures are checked through the stored figures only (minutes of runs)."""
-    from sandbox.reproduce import (
+    from sandbox.cli.reproduce import (
         SCENARIO_NAMES,
         feasibility_figures,
         forcemap_figures,
@@ -119,7 +119,7 @@ def test_seeded_runs_give_the_documented_figures(tmp_path_factory):
 
 def test_reproduction_markdown_prints_the_figures():
     """The generator puts each figure where the document says it is (not a copy of a file)."""
-    from sandbox.reproduce import load_figures, reproduction_markdown
+    from sandbox.cli.reproduce import load_figures, reproduction_markdown
 
     f = load_figures()
     f2 = f | {"setup1.mae_mm": 0.4711, "setup1.coil_current_a.p2": -0.8581,

@@ -452,7 +452,7 @@ def test_live_wait_holds_the_run_until_a_page_connects(tmp_path, procs):
 def test_live_wait_starts_when_the_page_is_ready_or_a_client_settled():
     from types import SimpleNamespace
 
-    from sandbox.view.cli import PAGE_SETTLE_S, wait_for_page
+    from sandbox.cli.view import PAGE_SETTLE_S, wait_for_page
 
     now = [0.0]
 
@@ -501,7 +501,7 @@ def test_how_a_run_ended_is_shown_as_alarms_and_states(tmp_path):
     has an error ends ``failed`` whatever the caller said; a viewer Stop is no alarm."""
     from types import SimpleNamespace
 
-    from sandbox.view.cli import LiveSession
+    from sandbox.cli.view import LiveSession
     from sandbox.view.live import LiveFeed, alarm_kind
 
     assert alarm_kind("safe stop: runaway: marble 0 moved 12.0 mm away") == "runaway guard"

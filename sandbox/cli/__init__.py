@@ -155,7 +155,7 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sandbox.tasks.runner import run_from_args
+    from sandbox.cli.run import run_from_args
 
     return run_from_args(args)
 
@@ -293,7 +293,7 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     add_run_arguments(s)
     s.set_defaults(func=_cmd_run)
     # the browser viewer: `sandbox view` and `run --live/--pace` (argparse only at import)
-    from sandbox.view.cli import add_live_arguments, add_view_parser
+    from sandbox.cli.view import add_live_arguments, add_view_parser
 
     add_live_arguments(s, pace=True)
     add_view_parser(sub)
@@ -321,25 +321,25 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     if add_hw_parser is not None:
         add_hw_parser(sub)
     try:
-        from sandbox.sweep.cli import add_sweep_parsers
+        from sandbox.cli.sweep import add_sweep_parsers
     except ImportError:
         add_sweep_parsers = None  # type: ignore[assignment]
     if add_sweep_parsers is not None:
         add_sweep_parsers(sub)
-    from sandbox.control.bench import add_bench_parser  # issue 16: bench-controllers
+    from sandbox.cli.bench import add_bench_parser  # issue 16: bench-controllers
 
     add_bench_parser(sub)
-    from sandbox.reproduce import add_reproduce_parser
+    from sandbox.cli.reproduce import add_reproduce_parser
 
     add_reproduce_parser(sub)
-    from sandbox.identify.cli import add_fit_parser  # system identification (issue 12)
+    from sandbox.cli.fit import add_fit_parser  # system identification (issue 12)
 
     add_fit_parser(sub)
-    from sandbox.protocol.cli import add_protocol_parser  # issue 28: protocols
+    from sandbox.cli.protocol import add_protocol_parser  # issue 28: protocols
 
     add_protocol_parser(sub)
 
-    from sandbox.arrays.cli import add_array_parser  # actuator arrays (issue 29)
+    from sandbox.cli.array import add_array_parser  # actuator arrays (issue 29)
 
     add_array_parser(sub)
     return ap

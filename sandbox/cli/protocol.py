@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +41,7 @@ def add_protocol_parser(sub: Any) -> None:
                    help="seed of the perturbations' generator")
     r.add_argument("--workers", type=whole(1, 256), default=1,
                    help="with --runs: run the members in this many processes")
-    from sandbox.view.cli import add_live_arguments  # --live/--pace: the browser viewer
+    from sandbox.cli.view import add_live_arguments  # --live/--pace: the browser viewer
 
     add_live_arguments(r, pace=True)
     r.set_defaults(func=_cmd_run)
@@ -85,12 +83,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 1 if pl["verdict"] == "fail" else 0
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sandbox.checks import fresh_run_dir, release_run_dir, unique_run_dir
+    from sandbox.checks import unique_run_dir
     from sandbox.errors import ConfigError
     from sandbox.protocol.runtime import protocol_params, run_protocol
 
@@ -107,39 +101,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
     if args.runs and args.live:
         raise ConfigError("--live: one run at a time (not with --runs)")
-    from sandbox.view.cli import start_live  # --live (None without): before the folder
+    from sandbox.cli.run import out_folder, run_in_folder
+    from sandbox.cli.view import start_live  # --live (None without): before the folder
 
     session = start_live(args, name=f"protocol-{parsed.name}")
-    if args.out:
-        out = fresh_run_dir(args.out, args.overwrite)
-    elif args.overwrite:
-        raise ConfigError("--overwrite needs --out DIR (a default run folder is always new)")
-    else:
-        out = unique_run_dir(f"protocol-{parsed.name}")
+    out = out_folder(args, lambda: unique_run_dir(f"protocol-{parsed.name}"))
     if args.runs:
         (out / "protocol.toml").write_text(proto.to_toml())
         return _success(args, parsed, params, out, specs)
-    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    main = threading.current_thread() is threading.main_thread()
-    old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
-    state = "failed"
-    try:
-        r = run_protocol(parsed, params, out, plots=not args.no_plots, quiet=args.quiet,
-                         source=args.file, live=session.hook if session is not None else None,
-                         document=proto.to_toml())
-        state = "finished"
-    except KeyboardInterrupt:
-        state = "stopped"
-        viewer = session is not None and session.stopped_from_viewer
-        who = "stopped from the viewer" if viewer else "interrupted"
-        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
+    r = run_in_folder(out, session, lambda: run_protocol(
+        parsed, params, out, plots=not args.no_plots, quiet=args.quiet, source=args.file,
+        live=session.hook if session is not None else None, document=proto.to_toml()))
+    if r is None:
         return 130
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-        if session is not None:
-            session.close(state, {"out": str(out)})
-        release_run_dir(out)
     m = r.metrics
     pr = m["protocol"]
     if not args.quiet:
