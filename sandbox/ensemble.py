@@ -41,7 +41,7 @@ Batched: scenarios without task logic (no supervisor, no early stop, no task met
 marble: ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b``. The others
 (:data:`REFUSED`: ``carry``, ``extract`` and ``identify`` run task logic in Python on every
 tick; ``two-marbles`` steps in Python) are not batched: ``--ensemble`` runs them member by
-member and says so (:mod:`sandbox.sweep.ensemble`); :class:`Ensemble` itself refuses them.
+member and says so (:mod:`sandbox.sweep.batched_executor`); :class:`Ensemble` itself refuses them.
 """
 
 from __future__ import annotations

@@ -198,7 +198,7 @@ def print_report(res, validation: dict[str, Any], out=None) -> None:
     prof = ", ".join(f"{k}: {v:.1f}" for k, v in sorted(res.latency_profile.items()))
     print(f"{'camera.latency_frames':<{w}}  {res.latency_frames} ({lat}; cost {prof})", file=out)
     if res.combos:
-        from sandbox.identify.fit import COMBO_TEXT
+        from sandbox.sysid.fit import COMBO_TEXT
 
         print("identifiable combinations:", file=out)
         for name, c in res.combos.items():
@@ -297,7 +297,7 @@ def validate(
     ``fraction`` (a rig fit's sub-frame delay) says the delay is the run's timing's: the
     held-out run is then replayed at its own delay, estimated with the fitted parameters
     (``own_delay_frames``), not at the fitted run's."""
-    from sandbox.identify.fit import own_delay_frames, replay_error
+    from sandbox.sysid.fit import own_delay_frames, replay_error
 
     e_nom = replay_error(held, held.params, segment_s, anchor_s)
     own = None
@@ -343,8 +343,8 @@ def _scenario_of(run_dir: str) -> str | None:
 
 def _cmd_fit_carry(args: argparse.Namespace, base: dict[str, Any]) -> int:
     """``sandbox fit`` on a carry run: ``liquid.beta`` and ``capillary.scale`` from the liquid
-    marble's motion after the release (:mod:`sandbox.identify.carry`)."""
-    from sandbox.identify import carry
+    marble's motion after the release (:mod:`sandbox.sysid.carry`)."""
+    from sandbox.sysid import carry
 
     short = {"beta": "liquid.beta", "scale": "capillary.scale"}
     want = {short.get(k.strip(), k.strip()) for k in args.fit.split(",") if k.strip()}
@@ -376,8 +376,8 @@ def _cmd_fit_carry(args: argparse.Namespace, base: dict[str, Any]) -> int:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """``sandbox fit``."""
-    from sandbox.identify.fit import fit_runs, resolve_fit_keys
-    from sandbox.identify.replay import load_run
+    from sandbox.sysid.fit import fit_runs, resolve_fit_keys
+    from sandbox.sysid.replay import load_run
     from sandbox.params import load_file, parse_set
 
     if not 0 < args.segment_s <= MAX_SEGMENT_S:  # library callers: argparse checks the CLI

@@ -161,7 +161,7 @@ def _out_dir(args) -> Path:
 
 
 def _executor(args):
-    from sandbox.sweep.ensemble import wrap
+    from sandbox.sweep.batched_executor import wrap
     from sandbox.sweep.executors import make_executor
 
     return wrap(make_executor(args.workers, args.scheduler), getattr(args, "ensemble", None))
@@ -203,7 +203,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     if samples or args.sample_from_fit else 1, args.seeds)
     post = None
     if args.sample_from_fit:  # plant values drawn from a fit's estimate and covariance
-        from sandbox.identify.posterior import load_fit
+        from sandbox.sysid.posterior import load_fit
 
         if samples:
             raise ConfigError("sweep: give --sample-from-fit or --sample, not both")
@@ -216,7 +216,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     params = _check_base(module, base, args.config, args.duration)
     _check_grid_values(module, params, grids, samples)
     if post is not None:
-        from sandbox.identify.posterior import sweep_runs
+        from sandbox.sysid.posterior import sweep_runs
 
         n = 10 if args.samples is None else args.samples
         fixed = {k: v for k, v in post.fixed.items() if k not in post.keys}
@@ -315,7 +315,7 @@ def cmd_robust(args: argparse.Namespace) -> int:
     base = _sets(args)
     draws, title = None, None
     if args.from_fit:  # plant drawn from a fit's estimate and covariance (issue 12)
-        from sandbox.identify.posterior import load_fit
+        from sandbox.sysid.posterior import load_fit
 
         if specs:
             raise ConfigError("robust: give --from-fit or --uncertain, not both")

@@ -93,7 +93,7 @@ class FitSampler:
 
     Parameters
     ----------
-    posterior : sandbox.identify.posterior.FitPosterior
+    posterior : sandbox.sysid.posterior.FitPosterior
         ``keys``, ``mean_log`` (P,), ``cov_log`` (P, P) and ``fixed`` (every value in the
         file; ``task.*``, ``control.*`` and ``sim.*`` keys and keys this scenario does not
         have are left out: the fit is of the plant).
@@ -126,8 +126,8 @@ class FitSampler:
 
 
 def sampler_from_fit(path: str, params: Params) -> ParamSampler:
-    """A :class:`FitSampler` from ``fitted.toml`` (``sandbox.identify.posterior.load_fit``)."""
-    from sandbox.identify.posterior import load_fit
+    """A :class:`FitSampler` from ``fitted.toml`` (``sandbox.sysid.posterior.load_fit``)."""
+    from sandbox.sysid.posterior import load_fit
 
     return FitSampler(load_fit(path), params)
 

@@ -236,9 +236,9 @@ def test_from_fit_draws_the_plant_from_the_fit_estimate_and_covariance(monkeypat
         keys=("marble.beta", "coil.k_t_per_a"), mean_log=mean, cov_log=cov,
         fixed={"marble.viscosity_pa_s": 1.1e-3, "task.duration_s": 7.0, "marble.beta": 1.2},
     )
-    fake = types.ModuleType("sandbox.identify.posterior")
+    fake = types.ModuleType("sandbox.sysid.posterior")
     fake.load_fit = lambda path: post
-    monkeypatch.setitem(sys.modules, "sandbox.identify.posterior", fake)
+    monkeypatch.setitem(sys.modules, "sandbox.sysid.posterior", fake)
     env = make(from_fit="fitted.toml")
     u = env.unwrapped
     draws = []

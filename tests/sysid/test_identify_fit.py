@@ -10,13 +10,13 @@ import pytest
 
 from sandbox.cli import main
 from sandbox.control.loop import run_loop
-from sandbox.identify.fit import (
+from sandbox.sysid.fit import (
     choose_identifiable,
     combinations,
     fit_runs,
     resolve_fit_keys,
 )
-from sandbox.identify.replay import Replayer, RunData, load_run
+from sandbox.sysid.replay import Replayer, RunData, load_run
 from sandbox.params import override
 from sandbox.tasks import identify
 from sandbox.tasks.runner import resolve_params, run_scenario

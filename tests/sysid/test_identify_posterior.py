@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sandbox.cli import main
-from sandbox.identify.posterior import load_fit
+from sandbox.sysid.posterior import load_fit
 from sandbox.params import default_params
 
 TOML = """

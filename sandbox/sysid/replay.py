@@ -21,7 +21,7 @@ J_p`` for unit sources ``p`` (the y and z moment of each magnet, the coil's unit
 ``F_x = (chi_eff V / mu0) sum_pq a_p a_q G_pq(x)`` with ``G_pq = [J_p B_q]_x`` tabulated once
 on a 10 um grid along the axis (linear interpolation: relative error below 1e-6 outside 7 cm
 of a magnet). On the axis the transverse force is zero, so the marble stays at ``y = 0``, as
-in the world. ``tests/identify`` checks the replay against the world's trajectory.
+in the world. ``tests/sysid`` checks the replay against the world's trajectory.
 
 Magnetisation: the run's own law (``marble.magnetisation`` in its ``params.json``). For the
 linear law ``chi_eff`` is a constant. For the Langevin law the secant susceptibility depends on

@@ -7,7 +7,7 @@ replayed from its first state: model and rig part for reasons that are not model
 run is cut into segments of ``segment_s`` (default 4 s, about three open-loop e-folding
 times); every segment starts from its own position and velocity, estimated together with the
 plant parameters, and is replayed through the logged actuator values
-(:mod:`sandbox.identify.replay`). The residuals are the measured positions minus the replayed
+(:mod:`sandbox.sysid.replay`). The residuals are the measured positions minus the replayed
 ones, ``latency_frames`` ticks earlier (the camera delivers old frames). Longer segments carry
 more information on drag (a free velocity per short segment soaks it up), shorter ones are
 safer against an unstable, mis-modelled plant.
@@ -43,7 +43,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sandbox.errors import ConfigError, UnknownParameterError
-from sandbox.identify.replay import (
+from sandbox.sysid.replay import (
     LATENCY_KEY,
     PLANT_KEYS,
     PlantScalars,
@@ -140,7 +140,7 @@ COMBO_TEXT = {
 
 def _structure(params: Params, keys: list[str]) -> np.ndarray:
     """d log(combination or key) / d log(key), shape (n_quantities, n_keys)."""
-    from sandbox.identify.replay import ACTUATOR_KEYS, GEOMETRY_KEYS
+    from sandbox.sysid.replay import ACTUATOR_KEYS, GEOMETRY_KEYS
 
     def phi(p: Params) -> np.ndarray:
         c = combinations(p)
