@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.control.controller import PIFeedForward
+from sandbox.control.metrics import actuator_ranges, tracking
 from sandbox.errors import ConfigError
 from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
@@ -520,7 +521,8 @@ class Ensemble:
         sc = self.scenarios[i]
         p = self.params[i]
         c = cols.member(i, ticks)
-        summary, per = _tracking(c, sc.controlled)
+        log = _log_columns(c, sc.controlled)
+        summary, per = tracking(log, sc.controlled)
         energy = dict(w.energy_j())
         sim_s = float(c["t_s"][-1]) if ticks else 0.0
         metrics: dict[str, Any] = {
@@ -530,7 +532,7 @@ class Ensemble:
             "marbles": per,
             "energy_j": energy.get("total", float("nan")),
             "energy_by_actuator_j": {k: v for k, v in energy.items() if k != "total"},
-            "actuators": _actuator_ranges(c) if ranges is None else ranges[i],
+            "actuators": actuator_ranges(log) if ranges is None else ranges[i],
             "saturated_fraction": float(np.mean(c["saturated"])) if ticks else math.nan,
             "events": [_event_dict(e) for e in events],
             "sim_s": sim_s,
@@ -615,41 +617,15 @@ class _Columns:
         }
 
 
-def _stats(e: np.ndarray) -> dict[str, float]:
-    from sandbox.control.metrics import _stats as stats
-
-    return stats(e)
-
-
-def _tracking(c: dict[str, Any], controlled: Sequence[int]):
-    """:func:`sandbox.control.metrics.tracking` on the columns (no supervised ticks)."""
-    keep = c["t_s"] >= 0.0
-    per: dict[str, dict[str, float]] = {}
-    errs = []
+def _log_columns(c: dict[str, Any], controlled: Sequence[int]) -> dict[str, np.ndarray]:
+    """A member's columns under the log's names, for :mod:`sandbox.control.metrics` (which
+    takes columns as well as rows): its one marble's under each controlled index."""
+    cols: dict[str, np.ndarray] = {"t_s": c["t_s"]}
     for i in controlled:
-        e = c["err"][keep]
-        e = e[np.isfinite(e)]
-        errs.append(e)
-        per[str(i)] = _stats(e)
-        em = (c["x_meas"] - c["xd"])[keep]
-        em = em[np.isfinite(em)]
-        per[str(i)]["mae_measured_mm"] = float(np.mean(np.abs(em)) * 1e3) if em.size else math.nan
-    allerr = np.concatenate(errs) if errs else np.zeros(0)
-    return _stats(allerr), per
-
-
-def _actuator_ranges(c: dict[str, Any]) -> dict[str, dict[str, float]]:
-    out: dict[str, dict[str, float]] = {}
+        cols[f"err{i}_m"], cols[f"x{i}_meas_m"], cols[f"xd{i}_m"] = c["err"], c["x_meas"], c["xd"]
     for key, v in c["cmd"].items():
-        v = v[np.isfinite(v)]
-        if v.size:
-            out[key] = {
-                "min": float(v.min()),
-                "max": float(v.max()),
-                "p2": float(np.percentile(v, 2)),
-                "p98": float(np.percentile(v, 98)),
-            }
-    return out
+        cols[f"cmd_{key}"] = v
+    return cols
 
 
 # ---------------------------------------------------------------------------- the lean loop
