@@ -192,6 +192,14 @@ def add_run_arguments(ap: argparse.ArgumentParser) -> None:
         help="override one parameter (repeatable); see `sandbox params`",
     )
     ap.add_argument(
+        "--force",
+        action="append",
+        default=[],
+        metavar="NAME[=MODULE:CLASS]",
+        help="add a force (repeatable): NAME=package.module:Class, or NAME of an installed one "
+        "(entry points fm_sandbox.forces); its parameters by --set forces.NAME.KEY=VALUE",
+    )
+    ap.add_argument(
         "--screenshots",
         default=None,
         metavar="T1,T2,...",

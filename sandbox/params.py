@@ -1312,6 +1312,9 @@ class Params:
     actuators: ActuatorErrors = field(default_factory=ActuatorErrors)
     placement: Placement = field(default_factory=Placement)
     task: Any = None
+    # forces chosen in the config (``[forces.NAME] impl = "pkg.mod:Class"`` and the force's own
+    # parameters); validated and filled by sandbox.world.forces (which knows each declaration)
+    forces: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def default_params(task: Any = None) -> Params:
@@ -1402,7 +1405,14 @@ def override(params: Params, values: dict[str, Any]) -> Params:
     blocks = _blocks(params)
     changes: dict[str, dict[str, Any]] = {}
     keys = valid_keys(params)
+    table = {k: dict(v) for k, v in params.forces.items()}
     for key, raw in values.items():
+        if key.startswith("forces."):  # forces.NAME.KEY: checked by sandbox.world.forces
+            _, name, fkey = key.split(".", 2) if key.count(".") >= 2 else (key, "", "")
+            if not name or not fkey:
+                raise UnknownParameterError(key, ["forces.NAME.impl", "forces.NAME.KEY"])
+            table.setdefault(name, {})[fkey] = raw
+            continue
         bname, _, fname = key.partition(".")
         blk = blocks.get(bname)
         fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
@@ -1415,6 +1425,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
     new = {}
     for bname, ch in changes.items():
         new[bname] = dataclasses.replace(blocks[bname], **ch)
+    if table != params.forces:
+        new["forces"] = table
     return dataclasses.replace(params, **new)
 
 
@@ -1426,6 +1438,8 @@ def to_dict(params: Params) -> dict[str, dict[str, Any]]:
             f.name: (list(v) if isinstance(v := getattr(blk, f.name), tuple) else v)
             for f in fields(blk)
         }
+    if params.forces:  # only when some are chosen: other runs' params.json stay as they were
+        out["forces"] = {n: dict(v) for n, v in params.forces.items()}
     return out
 
 

@@ -90,9 +90,13 @@ def resolve_params(
     seed: int | None = None,
     duration_s: float | None = None,
     preset: str | None = None,
+    forces=(),
 ) -> Params:
     """The scenario's defaults, then the preset (:mod:`sandbox.presets`), the config file,
-    ``--set``, ``--seed``, ``--duration``."""
+    ``--force``, ``--set``, ``--seed``, ``--duration``; the forces' own parameters checked and
+    filled (:func:`sandbox.world.forces.resolve_config`, what ``params.json`` records)."""
+    from sandbox.world.forces import resolve_config, with_cli_forces
+
     params = module.default_params()
     if preset:
         from sandbox.presets import load as load_preset
@@ -104,12 +108,14 @@ def resolve_params(
         if scen is not None and scen != module.NAME:
             raise ConfigError(f"config {config}: written by scenario {scen!r}, not {module.NAME!r}")
         params = override(params, {k: v for k, v in flat.items() if not k.startswith("__")})
+    params = with_cli_forces(params, forces)
     if sets:
         params = override(params, dict(parse_set(s) for s in sets))
     if seed is not None:
         params = override(params, {"sim.seed": seed})
     if duration_s is not None:
         params = override(params, {"task.duration_s": duration_s})
+    params = resolve_config(params)
     check_layout(params)  # no magnet or housing inside the channel
     return params
 
@@ -436,7 +442,8 @@ def run_from_args(args) -> int:
     module = with_policy(get(args.name), args.policy, args.policy_action, args.policy_obs,
                          args.policy_pixels)
     params = resolve_params(
-        module, args.config, args.set, args.seed, args.duration, preset=args.preset
+        module, args.config, args.set, args.seed, args.duration, preset=args.preset,
+        forces=getattr(args, "force", ()) or (),
     )
     fps = params.camera.fps
     shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick

@@ -298,7 +298,8 @@ class World(
             f.apply for f in forces.BUILTIN if f.apply is not None and f.wanted(self)
         )
         self._fx_around_c = self._fx_all
-        self._plugins = forces.plugins()
+        # registered forces, then those of the config ([forces.NAME], checked: one line if not)
+        self._plugins = forces.plugins() + forces.configured(p)
         self._plugin_forces: dict[str, np.ndarray] = {}
         self._kernel_setup(kernel)
 

@@ -1,14 +1,17 @@
-"""The force registry: one parity test over every entry, and a force added from outside.
+"""The force registry: one parity test over every entry, and forces added from outside.
 
-For each entry of :func:`sandbox.world.forces.all_forces` (built-in effects and anything
-registered), a small world that exercises it runs on the compiled kernel and on the Python
-path: the entry's slot of ``World.forces()`` must be the same bits on both, and must agree
-with the entry's independent reference at every step.
+For each entry of :func:`sandbox.world.forces.all_forces` (built-in effects, registered forces,
+installed ones) and the toy force of ``toyforce_pkg``, a small world that exercises it runs on
+the compiled kernel and on the Python path: the entry's slot of ``World.forces()`` must be the
+same bits on both (a force's ``compiled`` twin included), and must agree with the entry's
+independent reference (or, without one, be exactly ``forces_n(ctx)``) at every step.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -16,8 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sandbox.world import forces
+from sandbox.errors import ConfigError, ParameterError, UnknownParameterError
+from sandbox.params import default_params, load_file, override, params_document
+from sandbox.world import World, forces
 from sandbox.world.forces import registry
+from sandbox.world.forces._worlds import setup3_world
 
 HAVE_CC = shutil.which("cc") is not None
 STEPS = 40
@@ -25,15 +31,23 @@ STEPS = 40
 sys.path.insert(0, str(Path(__file__).with_name("toyforce_pkg")))
 from toyforce import SpringToOrigin, toy_world  # noqa: E402  (a package outside sandbox)
 
+TOY = "toyforce:SpringToOrigin"
+
 
 def _entries():
-    out = [pytest.param(f, id=f.name) for f in forces.BUILTIN]
-    out.append(pytest.param(SpringToOrigin(), id="toy:spring_to_origin"))
+    out = [pytest.param(f, id=f.name) for f in forces.all_forces()]
+    if not any(getattr(f, "name", None) == "spring_to_origin" for f in forces.all_forces()):
+        out.append(pytest.param(SpringToOrigin(), id="toy:spring_to_origin"))
     return out
 
 
 def _kernels():
     return ("c", "python") if HAVE_CC else ("python",)
+
+
+def _plugin_world(entry, kernel: str):
+    make = getattr(entry, "parity_world", None)
+    return make(kernel) if make is not None else setup3_world(kernel, (0.006, 0.012))
 
 
 def _run(entry, kernel: str):
@@ -43,11 +57,12 @@ def _run(entry, kernel: str):
         slot = entry.slot
         ref = entry.reference
     else:
-        w = toy_world(kernel)
+        w = _plugin_world(entry, kernel)
         slot = entry.name
+        own = getattr(entry, "reference", None)  # an independent definition, if it has one
 
         def ref(world, ctx, before):
-            return entry.forces_n(ctx)
+            return own(ctx) if own is not None else entry.forces_n(ctx)
 
     assert w.kernel == kernel
     got, want = [], []
@@ -63,7 +78,10 @@ def _run(entry, kernel: str):
 @pytest.mark.parametrize("entry", _entries())
 def test_every_force_same_bits_on_both_paths_and_matches_its_reference(entry) -> None:
     runs = {}
-    with registry.registered(entry) if not isinstance(entry, forces.BuiltinForce) else _null():
+    plugin = not isinstance(entry, forces.BuiltinForce)
+    with registry.registered(entry) if plugin and entry.name not in dict(
+        (f.name, f) for f in registry.plugins()
+    ) else _null():
         for kernel in _kernels():
             runs[kernel] = _run(entry, kernel)
     got, want = runs["python"]
@@ -100,7 +118,7 @@ def test_every_builtin_declares_module_params_and_a_twin_or_none() -> None:
             assert f'#include "forces/{twin.name}"' in (here.parent / "kernel.c").read_text()
 
 
-def test_registration_rejects_taken_names_and_non_forces() -> None:
+def test_registration_rejects_taken_names_and_non_forces_but_not_a_reload() -> None:
     class Bad:
         name = "magnetic"
 
@@ -111,3 +129,112 @@ def test_registration_rejects_taken_names_and_non_forces() -> None:
         registry.register(Bad())
     with pytest.raises(TypeError, match="forces_n"):
         registry.register(object())  # type: ignore[arg-type]
+
+    class Other:
+        name = "spring_to_origin"
+
+        def forces_n(self, ctx):
+            return np.zeros((len(ctx.ids), 2))
+
+    with registry.registered(SpringToOrigin()):
+        registry.register(SpringToOrigin(k_n_per_m=1e-6))  # the module reloaded: replaced
+        assert registry.plugins()[-1].k_n_per_m == 1e-6
+        with pytest.raises(ValueError, match="already registered .*toyforce:SpringToOrigin"):
+            registry.register(Other())
+
+
+# ------------------------------------------------------------------ forces in the config
+
+
+def _toy_params(**kv) -> object:
+    return override(default_params(), {"forces.toy.impl": TOY, **kv})
+
+
+def test_a_configured_force_is_checked_filled_and_replays_from_params_json(tmp_path) -> None:
+    p = forces.resolve_config(_toy_params(**{"forces.toy.k_n_per_m": "3e-6"}))
+    assert p.forces == {"toy": {"impl": TOY, "k_n_per_m": 3e-6}}
+    f = tmp_path / "params.json"
+    f.write_text(json.dumps(params_document(p, "setup1")))
+    flat = {k: v for k, v in load_file(f).items() if not k.startswith("__")}
+    again = override(default_params(), flat)
+    assert again.forces == p.forces  # --config brings the force back, parameters and all
+
+    w = World.for_setup(again, 3, kernel="python")  # the world picks its forces from params
+    w.add_ferrofluid_marble(0.01, 0.0)
+    ctx = registry.context(w, w.dt_s)
+    w.step()
+    want = SpringToOrigin(k_n_per_m=3e-6).forces_n(ctx)
+    assert np.any(want != 0.0)
+    np.testing.assert_array_equal(w.forces()["toy"], want)
+
+
+def test_an_old_params_json_has_no_forces_and_a_run_without_forces_writes_none() -> None:
+    assert default_params().forces == {}
+    assert "forces" not in params_document(default_params(), "setup1")["params"]
+
+
+@pytest.mark.parametrize(
+    ("kv", "err", "match"),
+    [
+        ({"forces.toy.k_n_per_m": "soft"}, ParameterError, r"forces\.toy\.k_n_per_m = 'soft'"),
+        ({"forces.toy.k": 1.0}, UnknownParameterError, r"forces\.toy\.k_n_per_m"),
+        ({"forces.toy.impl": "toyforce:Nope"}, ConfigError, "toyforce has no Nope"),
+        ({"forces.toy.impl": "no_such_module_x:F"}, ConfigError, "cannot import no_such_module_x"),
+        ({"forces.toy.impl": "toyforce"}, ConfigError, "package.module:Class"),
+        ({"forces.magnetic.impl": TOY}, ConfigError, "forces.magnetic: .*built-in"),
+        ({"forces.wind.x": 1}, ConfigError, "forces.wind: no impl given"),
+    ],
+)
+def test_a_bad_force_table_is_one_line_naming_the_force(kv, err, match) -> None:
+    p = override(default_params(), {"forces.toy.impl": TOY, **kv} if "toy" in str(kv) else kv)
+    with pytest.raises(err, match=match) as e:
+        forces.resolve_config(p)
+    assert "\n" not in str(e.value)
+
+
+def test_a_block_force_is_range_checked_under_its_table_name() -> None:
+    with pytest.raises(ParameterError, match=r"forces\.w\.force_n = 1\.0 N is invalid: allowed"):
+        forces.resolve_config(
+            override(default_params(), {"forces.w.impl": "toyforce:Wind", "forces.w.force_n": 1.0})
+        )
+
+
+def test_cli_forces_and_installed_forces_by_name(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "installed", lambda: {"spring": TOY})
+    p = forces.with_cli_forces(default_params(), ["spring", f"toy2={TOY}"])
+    p = forces.resolve_config(p)
+    assert p.forces == {
+        "spring": {"impl": TOY, "k_n_per_m": 2e-6},
+        "toy2": {"impl": TOY, "k_n_per_m": 2e-6},
+    }
+    assert any(getattr(f, "name", "") == "spring" for f in forces.all_forces())
+    with pytest.raises(ConfigError, match="--force"):
+        forces.with_cli_forces(default_params(), ["=x:y"])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Broken:
+    mode: str = "raise"
+    name: str = "broken"
+
+    def forces_n(self, ctx):
+        if self.mode == "raise":
+            raise RuntimeError("boom\nsecond line")
+        if self.mode == "shape":
+            return np.zeros(2 * len(ctx.ids))
+        return np.full((len(ctx.ids), 2), np.inf)
+
+
+@pytest.mark.parametrize(
+    ("mode", "match"),
+    [
+        ("raise", r"force 'broken' raised at t = 0 s: RuntimeError: boom$"),
+        ("shape", r"force 'broken' returned shape \(2,\) at t = 0 s: expected \(1, 2\)"),
+        ("inf", r"force 'broken' returned a non-finite value at t = 0 s \(marble id 0\)"),
+    ],
+)
+def test_a_failing_force_is_one_line_naming_it(mode, match) -> None:
+    with registry.registered(_Broken(mode)):
+        w = toy_world("python")
+    with pytest.raises(forces.ForceError, match=match):
+        w.step()

@@ -30,16 +30,23 @@ from sandbox.world.forces import (
     walls,
 )
 from sandbox.world.forces.registry import (
+    ENTRY_POINT_GROUP,
     BuiltinForce,
     Force,
     ForceContext,
+    ForceError,
     all_forces,
     apply_plugins,
+    configured,
     context,
+    evaluate,
+    installed,
     plugins,
     register,
     registered,
+    resolve_config,
     unregister,
+    with_cli_forces,
 )
 
 # evaluation order of the built-in effects (the disturbance draws last: same generator
@@ -59,14 +66,21 @@ BUILTIN: tuple[BuiltinForce, ...] = (
 
 __all__ = [
     "BUILTIN",
+    "ENTRY_POINT_GROUP",
     "BuiltinForce",
     "Force",
     "ForceContext",
+    "ForceError",
     "all_forces",
     "apply_plugins",
+    "configured",
     "context",
+    "evaluate",
+    "installed",
     "plugins",
     "register",
     "registered",
+    "resolve_config",
     "unregister",
+    "with_cli_forces",
 ]

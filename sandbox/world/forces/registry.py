@@ -24,13 +24,21 @@ is therefore also registering its check.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Sequence
+import dataclasses
+import difflib
+import importlib
+import math
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from sandbox.errors import ConfigError, ParameterError, SandboxError, UnknownParameterError
+from sandbox.params import _coerce
+
 if TYPE_CHECKING:
+    from sandbox.params import Params
     from sandbox.world.world import World
 
 
@@ -141,22 +149,53 @@ class BuiltinForce:
 
 _PLUGINS: dict[str, Force] = {}
 
+#: The entry-point group through which an installed package offers forces by name
+#: (``wind = "mypkg.wind:Wind"``), as ``fm_sandbox.scenarios`` offers scenarios.
+ENTRY_POINT_GROUP = "fm_sandbox.forces"
+
+#: Names a force cannot take: the slots of ``World.forces()`` the world fills itself.
+RESERVED = ("magnetic", "capillary", "disturbance", "external", "drag")
+
+
+class ForceError(SandboxError):
+    """A force failed on a step: it raised, or returned a wrong shape or a non-finite value.
+
+    One line naming the force (the CLI prints it and exits with status 2; the run's log so far
+    is kept, its ``metrics.json`` says ``failed`` with this line).
+    """
+
+
+def _impl_key(force: object) -> str:
+    """``module:qualname`` of what implements ``force`` (its class, or itself if a class)."""
+    cls = force if isinstance(force, type) else type(force)
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def _check_name(name: str) -> None:
+    if name in RESERVED or name in builtin_names():
+        raise ValueError(f"force name {name!r} is already registered (a built-in entry)")
+
 
 def register(force: Force) -> Force:
     """Register ``force`` for worlds made from now on; returns it (usable as a decorator).
 
+    Registering the same implementation (``module:qualname``) under its name again replaces
+    the old one: a reloaded module registers again without an error.
+
     Raises
     ------
     ValueError
-        The name is taken (by a built-in effect or another registered force).
+        The name is a built-in entry's, or another implementation's.
     TypeError
         ``force`` has no ``name`` and ``forces_n(ctx)``.
     """
     if not isinstance(force, Force):
         raise TypeError(f"{force!r}: a force needs a name and forces_n(ctx) -> (n, 2) array in N")
     name = str(force.name)
-    if name in _PLUGINS or name in builtin_names() or name == "external":
-        raise ValueError(f"force name {name!r} is already registered")
+    _check_name(name)
+    old = _PLUGINS.get(name)
+    if old is not None and _impl_key(old) != _impl_key(force):
+        raise ValueError(f"force name {name!r} is already registered (by {_impl_key(old)})")
     _PLUGINS[name] = force
     return force
 
@@ -176,6 +215,188 @@ def registered(force: Force) -> Iterator[Force]:
         unregister(force.name)
 
 
+# ------------------------------------------------------------------ forces in the config
+
+
+class _Named:
+    """A configured force under its table's name (``[forces.NAME]``), the object's own
+    attributes (``reference``, ``parity_world``...) passed through."""
+
+    def __init__(self, name: str, impl: str, force: Any):
+        self.name, self.impl, self.force = name, impl, force
+        self.forces_n = force.forces_n
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self.force, attr)
+
+    def __repr__(self) -> str:
+        return f"<force {self.name!r} = {self.impl}>"
+
+
+def installed() -> dict[str, str]:
+    """Forces offered by installed packages: entry point name -> ``"module:attr"``."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def load_impl(name: str, spec: str) -> Any:
+    """The object ``"package.module:Class"`` names (a class, or a force object).
+
+    Raises
+    ------
+    ConfigError
+        Not of that form, not importable, or no such attribute (one line naming the force).
+    """
+    where = f"forces.{name}.impl = {spec!r}"
+    mod, sep, attr = str(spec).partition(":")
+    if not sep or not mod.strip() or not attr.strip():
+        raise ConfigError(f"{where}: expected 'package.module:Class'")
+    try:
+        obj: Any = importlib.import_module(mod.strip())
+    except Exception as e:  # any import failure is the user's module's: one line
+        raise ConfigError(f"{where}: cannot import {mod.strip()} ({_first_line(e)})") from None
+    for part in attr.strip().split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"{where}: {mod.strip()} has no {attr.strip()}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    first = " ".join(text.splitlines()[0].split()) if text else ""
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
+def _declared(impl: Any) -> dict[str, dataclasses.Field[Any]]:
+    """The parameters a force class declares: its dataclass fields but ``name``."""
+    if isinstance(impl, type) and dataclasses.is_dataclass(impl):
+        return {f.name: f for f in dataclasses.fields(impl) if f.name != "name" and f.init}
+    return {}
+
+
+def _build(name: str, raw: Mapping[str, Any]) -> tuple[str, Any, dict[str, Any]]:
+    """``(impl spec, force object, its every parameter)`` of ``[forces.NAME]``, validated."""
+    if not name.replace("_", "a").isalnum() or not name[:1].isalpha():
+        raise ConfigError(f"forces.{name}: a force's name is letters, digits, _ (a letter first)")
+    try:
+        _check_name(name)
+    except ValueError as e:
+        raise ConfigError(f"forces.{name}: {e}") from None
+    if name in _PLUGINS:
+        raise ConfigError(f"forces.{name}: a registered force has this name")
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"forces.{name}: expected a table (impl = 'package.module:Class', ...)")
+    spec = raw.get("impl")
+    if spec is None:
+        offered = installed()
+        if name not in offered:
+            have = ", ".join(sorted(offered)) or "none installed"
+            raise ConfigError(
+                f"forces.{name}: no impl given and no installed force of that name "
+                f"(entry points {ENTRY_POINT_GROUP}: {have})"
+            )
+        spec = offered[name]
+    if not isinstance(spec, str):
+        raise ConfigError(f"forces.{name}.impl = {spec!r}: expected 'package.module:Class'")
+    impl = load_impl(name, spec)
+    decl = _declared(impl)
+    given = {k: v for k, v in raw.items() if k != "impl"}
+    for k in given:
+        if k not in decl:
+            near = difflib.get_close_matches(k, list(decl), n=4, cutoff=0.5)
+            raise UnknownParameterError(
+                f"forces.{name}.{k}", [f"forces.{name}.{n}" for n in near] or
+                [f"forces.{name}.{n}" for n in decl][:4]
+            )
+    values: dict[str, Any] = {}
+    for k, f in decl.items():
+        unit = str(dict(f.metadata or {}).get("unit", ""))
+        if f.default is not dataclasses.MISSING:
+            current = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            current = f.default_factory()
+        else:
+            current = None
+        if k not in given:
+            if current is None:
+                raise ParameterError(f"forces.{name}.{k}", None, unit, "a value (no default)")
+            values[k] = current
+        else:
+            values[k] = _coerce(f"forces.{name}.{k}", given[k], current, unit)
+    try:
+        if isinstance(impl, type):
+            kw = dict(values)
+            if dataclasses.is_dataclass(impl) and any(
+                f.name == "name" and f.init for f in dataclasses.fields(impl)
+            ):
+                kw["name"] = name  # reported under its table's name
+            force = impl(**kw)
+        else:
+            if values:
+                raise ConfigError(f"forces.{name}: {spec} is an object, it takes no parameters")
+            force = impl
+    except ParameterError as e:  # the block's own range check: name it under the table
+        raise ParameterError(f"forces.{name}.{e.name}", e.value, e.unit, e.allowed) from None
+    except SandboxError:
+        raise
+    except Exception as e:
+        raise ConfigError(f"forces.{name} = {spec}: cannot be made ({_first_line(e)})") from None
+    if not callable(getattr(force, "forces_n", None)):
+        raise ConfigError(f"forces.{name} = {spec}: has no forces_n(ctx) -> (n, 2) array in N")
+    plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in values.items()}
+    return spec, force, plain
+
+
+def resolve_config(params: Params) -> Params:
+    """``params`` with its ``forces`` table checked and every force's parameters filled.
+
+    Each ``[forces.NAME]`` entry: ``impl = "package.module:Class"`` (or none: the installed
+    force of that name, :data:`ENTRY_POINT_GROUP`) and the class's own parameters (its
+    dataclass fields; a :class:`sandbox.params.Block` checks units and ranges). The result is
+    what ``params.json`` records, so ``--config`` replays the run with its forces.
+
+    Raises
+    ------
+    ConfigError, ParameterError
+        One line naming the force (and the parameter, its unit and range).
+    """
+    if not params.forces:
+        return params
+    table = {}
+    for name, raw in params.forces.items():
+        spec, _, values = _build(name, raw)
+        table[name] = {"impl": spec, **values}
+    return dataclasses.replace(params, forces=table)
+
+
+def configured(params: Params) -> tuple[Force, ...]:
+    """The force objects of ``params.forces`` (see :func:`resolve_config`), in table order."""
+    out = []
+    for name, raw in params.forces.items():
+        spec, force, _ = _build(name, raw)
+        out.append(_Named(name, spec, force))
+    return tuple(out)
+
+
+def with_cli_forces(params: Params, specs: Sequence[str]) -> Params:
+    """``--force NAME=package.module:Class`` (or ``--force NAME``: the installed force of that
+    name) added to ``params.forces``; its parameters then by ``--set forces.NAME.KEY=V``."""
+    if not specs:
+        return params
+    table = {k: dict(v) for k, v in params.forces.items()}
+    for s in specs:
+        name, sep, spec = str(s).partition("=")
+        name = name.strip()
+        if not name:
+            raise ConfigError(f"--force {s!r}: expected NAME=package.module:Class or NAME")
+        entry = table.setdefault(name, {})
+        if sep:
+            entry["impl"] = spec.strip()
+    return dataclasses.replace(params, forces=table)
+
+
 def plugins() -> tuple[Force, ...]:
     """The registered (non-built-in) forces, in registration order."""
     return tuple(_PLUGINS.values())
@@ -193,8 +414,15 @@ def builtin_names() -> tuple[str, ...]:
 
 
 def all_forces() -> tuple[BuiltinForce | Force, ...]:
-    """Every entry: built-in effects, then the registered forces."""
-    return (*builtin(), *plugins())
+    """Every entry: built-in effects, the registered forces, then the installed ones
+    (:data:`ENTRY_POINT_GROUP`, with their default parameters)."""
+    offered = {n: {"impl": v} for n, v in installed().items() if n not in _PLUGINS}
+    return (*builtin(), *plugins(), *(_configured_one(n, raw) for n, raw in offered.items()))
+
+
+def _configured_one(name: str, raw: Mapping[str, Any]) -> Force:
+    spec, force, _ = _build(name, raw)
+    return _Named(name, spec, force)
 
 
 def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: float) -> float:
@@ -238,6 +466,41 @@ def context(world: World, dt_s: float) -> ForceContext:
     )
 
 
+def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndarray:
+    """``force.forces_n(ctx)`` as an (n, 2) float array in N, checked.
+
+    With ``compiled`` (the world runs the C kernel) a force's optional ``compiled(ctx)``, its
+    compiled implementation (numba, cffi...), is called instead; the parity test checks that it
+    gives the same bits as ``forces_n``.
+
+    Raises
+    ------
+    ForceError
+        The force raised, or returned another shape or a non-finite value: one line naming it.
+    """
+    n = len(ctx.ids)
+    fn = (getattr(force, "compiled", None) if compiled else None) or force.forces_n
+    try:
+        out = np.asarray(fn(ctx), dtype=float)
+    except SandboxError as e:
+        raise ForceError(f"force {force.name!r} at t = {ctx.t_s:.6g} s: {e}") from e
+    except Exception as e:  # the force's own failure, whatever it is: one line naming it
+        at = f"force {force.name!r} raised at t = {ctx.t_s:.6g} s"
+        raise ForceError(f"{at}: {_first_line(e)}") from e
+    if out.shape != (n, 2):
+        raise ForceError(
+            f"force {force.name!r} returned shape {out.shape} at t = {ctx.t_s:.6g} s: expected "
+            f"({n}, 2), one (fx, fy) in N per marble"
+        )
+    if not np.isfinite(out).all():
+        bad = [ctx.ids[i] for i in range(n) if not all(math.isfinite(v) for v in out[i])]
+        raise ForceError(
+            f"force {force.name!r} returned a non-finite value at t = {ctx.t_s:.6g} s "
+            f"(marble id {', '.join(map(str, bad))})"
+        )
+    return out
+
+
 def apply_plugins(world: World, dt_s: float, forces: Sequence[Force]) -> None:
     """Sum the registered forces into each marble's force (beside its external force)."""
     ctx = context(world, dt_s)
@@ -247,8 +510,9 @@ def apply_plugins(world: World, dt_s: float, forces: Sequence[Force]) -> None:
     for name, fi in world._rig_forces.items():  # built-in Python-only effects (walls, flow)
         last[name] = fi
         total += fi
+    in_c = world.kernel != "python"
     for f in forces:
-        fi = np.asarray(f.forces_n(ctx), float).reshape(n, 2)
+        fi = evaluate(f, ctx, in_c)
         last[f.name] = fi
         total += fi
     world._plugin_forces = last

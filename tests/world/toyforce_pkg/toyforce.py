@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sandbox.params import default_params, override
+from sandbox.params import Block, default_params, override, p
 from sandbox.world import World
 from sandbox.world.forces import ForceContext
 
@@ -35,3 +35,15 @@ def toy_world(kernel: str) -> World:
     w = World(p, kernel=kernel)
     w.add_ferrofluid_marble(0.01, 0.0)
     return w
+
+
+@dataclass(frozen=True)
+class Wind(Block):
+    """A uniform push along x: a force whose parameter block is checked like any block."""
+
+    force_n: float = p(1e-7, "N", "push along x on every marble", "test", lo=-1e-5, hi=1e-5)
+
+    def forces_n(self, ctx: ForceContext) -> np.ndarray:
+        out = np.zeros((len(ctx.ids), 2))
+        out[:, 0] = self.force_n
+        return out
