@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from sandbox.world.camera import CameraModel
     from sandbox.world.fastfield import FastDipoleForce
     from sandbox.world.flow import FlowField
-    from sandbox.world.forces.registry import Apply, Force
+    from sandbox.world.forces.registry import Apply, Force, ForceContext
 
 
 class FieldModelLike(Protocol):
@@ -76,6 +76,7 @@ class WorldState:
     _dist_tau: float
     _plugins: tuple[Force, ...]  # forces registered from outside (sandbox.world.forces)
     _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
+    _fctx: ForceContext  # what every force sees on a step (sandbox.world.forces)
     _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
     _fx_around_c: tuple[Apply, ...]  # those the compiled kernel does not do for this world
     # rig-like effects (issue 17): resolved once

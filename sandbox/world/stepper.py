@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from sandbox.errors import ParameterError, check_finite
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import Event, _Marble
 from sandbox.world.fastfield import at_magnet_error
+from sandbox.world.flow import FlowField
+from sandbox.world.forces import BUILTIN
 from sandbox.world.forces.drag import step_factors as drag_step_factors
-from sandbox.world.forces.registry import Apply, apply_plugins
+from sandbox.world.forces.registry import Apply, ForceContext, evaluate
 from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _FROM_E,
@@ -26,6 +30,36 @@ _FAST_BODY_IO = _BODY_IO is not None
 if _BODY_IO is not None:
     _cp_set_pos, _cp_set_vel, _cp_get_pos, _cp_get_vel = _BODY_IO
 
+
+
+# each built-in effect's slot, by its step function (the world writes what it returns there)
+_SLOT = {f.apply: f.slot for f in BUILTIN if f.apply is not None}
+
+
+class _EffectState:
+    """The built-in effects' state the world keeps (and snapshots): what the forces' context
+    (:class:`~sandbox.world.forces.ForceContext`) hands them as ``state``."""
+
+    __slots__ = ("_w",)
+
+    def __init__(self, world: WorldState):
+        self._w = world
+
+    @property
+    def last_act(self) -> tuple[float, tuple[float, ...]] | None:
+        return self._w._last_act
+
+    @last_act.setter
+    def last_act(self, v: tuple[float, tuple[float, ...]] | None) -> None:
+        self._w._last_act = v
+
+    @property
+    def flow(self) -> FlowField | None:
+        return self._w._flow
+
+    @flow.setter
+    def flow(self, v: FlowField | None) -> None:
+        self._w._flow = v
 
 
 class StepperMixin(WorldState):
@@ -177,13 +211,74 @@ class StepperMixin(WorldState):
         self._after(dt, self._t + dt)
         self.actuators.advance(dt)
 
+    def _new_force_context(self) -> ForceContext:
+        """This world's :class:`~sandbox.world.forces.ForceContext` (its per-world entries)."""
+        return ForceContext(
+            self.params, self.field_model, self._fast, self.actuators, self.half_length_m,
+            self.half_width_m, self.rng, _EffectState(self),
+        )
+
+    def force_context(self, dt_s: float) -> ForceContext:
+        """The context the forces see on this world's next step of ``dt_s``, its arrays made
+        now (see :class:`~sandbox.world.forces.ForceContext`)."""
+        ctx = self._new_force_context()
+        ctx.cache = self._fctx.cache
+        ctx.begin_step(self._t, dt_s, list(self._marbles), list(self._fms), dict(self._joints))
+        return ctx.freeze()
+
     def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
-        """The registry's effects on the Python side (all, or those the kernel does not do)."""
-        half = 0.5 * dt
+        """The registry's effects on the Python side (all, or those the kernel does not do):
+        each a function of the step's context; the world writes what it returns."""
+        ctx = self._fctx
+        ctx.begin_step(self._t, dt, self._marbles, self._fms, self._joints)
         for apply in effects:
-            apply(self, dt, half)  # type: ignore[arg-type]  # self is the World
+            out = apply(ctx)
+            if out is None:
+                continue
+            slot = _SLOT[apply]
+            if slot == "magnetic":
+                for m, f in zip(self._fms, out, strict=True):
+                    s = m.s
+                    s.fmx, s.fmy = f[0], f[1]
+            elif slot == "capillary":
+                for m, f in zip(self._marbles, out, strict=True):
+                    s = m.s
+                    s.fcx, s.fcy = f[0], f[1]
+            elif slot == "disturbance":
+                for m, f in zip(self._marbles, out, strict=True):
+                    s = m.s
+                    s.fdx, s.fdy = f[0], f[1]
+            elif slot == "drag":  # the drag law: this step's coefficients
+                re = self._re
+                for m, (c, r) in zip(self._marbles, out, strict=True):
+                    re[m.id] = r
+                    s = m.s
+                    if c != s.c:
+                        s.c = c
+                        s.dt_cache = -1.0
+            else:  # walls, flow: summed with the registered forces
+                self._rig_forces[slot] = out
         if self._plugins or self._rig_sum:
-            apply_plugins(self, dt, self._plugins)  # type: ignore[arg-type]
+            self._sum_beside_external(ctx)
+
+    def _sum_beside_external(self, ctx: ForceContext) -> None:
+        """Sum walls, flow and the registered forces (each checked: :func:`~sandbox.world.
+        forces.evaluate`) into each marble's force, beside its external force."""
+        n = len(self._marbles)
+        total = np.zeros((n, 2))
+        last: dict[str, np.ndarray] = {}
+        for name, fi in self._rig_forces.items():
+            last[name] = fi
+            total += fi
+        in_c = self._klib is not None
+        for f in self._plugins:
+            fi = evaluate(f, ctx, in_c)
+            last[f.name] = fi
+            total += fi
+        self._plugin_forces = last
+        for m, (fx, fy) in zip(self._marbles, total.tolist(), strict=True):
+            m.fex = m.ext_x + fx
+            m.fey = m.ext_y + fy
 
     def _kinematics_py(self, dt: float) -> None:
         marbles = self._marbles

@@ -115,7 +115,6 @@ True
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -254,8 +253,8 @@ class World(
         # capillarity
         cp, ch = p.capillary, p.channel
         self._lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-        self._cap_on = bool(cp.enabled) and cp.scale > 0.0
-        self._cap_k = cp.scale * 2.0 * math.pi * ch.surface_tension_n_m / self._lc**5
+        self._cap_on = forces.capillary.on(p)
+        self._cap_k = forces.capillary.prefactor(p, self._lc)
         self._cutoff = cp.cutoff_m
         self._pull_offs: dict[tuple[int, int], float] = {}
         # disturbance
@@ -264,7 +263,7 @@ class World(
         # rig-like effects (issue 17)
         self._drag_law = p.drag.law
         self._re: dict[int, float] = {}
-        self._walls_on = bool(p.walls.enabled) and p.walls.scale > 0.0
+        self._walls_on = forces.walls.on(p)
         self._flow_std = p.flow.speed_std_m_s
         self._flow = None
         self._rig_forces: dict[str, np.ndarray] = {}
@@ -300,6 +299,7 @@ class World(
         self._fx_around_c = self._fx_all
         # registered forces, then those of the config ([forces.NAME], checked: one line if not)
         self._plugins = forces.plugins() + forces.configured(p)
+        self._fctx = self._new_force_context()  # what every force sees (ForceContext)
         self._plugin_forces: dict[str, np.ndarray] = {}
         self._kernel_setup(kernel)
 

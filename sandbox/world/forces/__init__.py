@@ -13,8 +13,12 @@ entry              module                     C twin          parameters
 ``drag``           :mod:`.drag`               ``fm_pre``      ``marble.beta`` ...
 =================  =========================  ==============  ===============================
 
-A new effect from any package: an object with ``name`` and ``forces_n(ctx)`` passed to
-:func:`register` (see ``docs/architecture.md``, "Add a force").
+Every entry is a function of one declared context (:class:`ForceContext`): the built-ins'
+``apply(ctx)``, a registered or configured force's ``forces_n(ctx)``. A new effect from any
+package: an object with ``name`` and ``forces_n(ctx)``, chosen in the config
+(``[forces.NAME] impl = "pkg.mod:Class"``), with ``--force NAME=pkg.mod:Class``, through the
+entry-point group ``fm_sandbox.forces`` or :func:`register` (see ``docs/architecture.md``,
+"Add a force").
 """
 
 from __future__ import annotations
@@ -32,11 +36,11 @@ from sandbox.world.forces import (
 from sandbox.world.forces.registry import (
     ENTRY_POINT_GROUP,
     BuiltinForce,
+    EffectState,
     Force,
     ForceContext,
     ForceError,
     all_forces,
-    apply_plugins,
     configured,
     context,
     evaluate,
@@ -70,9 +74,9 @@ __all__ = [
     "BuiltinForce",
     "Force",
     "ForceContext",
+    "EffectState",
     "ForceError",
     "all_forces",
-    "apply_plugins",
     "configured",
     "context",
     "evaluate",

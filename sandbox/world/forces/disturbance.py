@@ -22,17 +22,22 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """Advance each marble's disturbance ``fd`` by one step (draws ``2 n`` normals)."""
-    marbles = world._marbles
+def apply(ctx: ForceContext) -> list[tuple[float, float]] | None:
+    """Each marble's disturbance advanced by one step, ``(fx, fy)`` in N from its last value
+    ``(fdx, fdy)`` (draws ``2 n`` normals); None when off or without marbles."""
+    marbles = ctx.marbles
     n = len(marbles)
-    if world._dist_std > 0.0 and n:
-        a = math.exp(-dt / world._dist_tau)
-        s = world._dist_std * math.sqrt(-math.expm1(-2.0 * dt / world._dist_tau))
-        e = world.rng.standard_normal(2 * n).tolist()
-        for i, m in enumerate(marbles):
-            m.fdx = m.fdx * a + s * e[2 * i]
-            m.fdy = m.fdy * a + s * e[2 * i + 1]
+    d = ctx.params.disturbance
+    std = d.force_std_n
+    if std > 0.0 and n:
+        dt, tau = ctx.dt_s, d.correlation_s
+        a = math.exp(-dt / tau)
+        s = std * math.sqrt(-math.expm1(-2.0 * dt / tau))
+        e = ctx.rng.standard_normal(2 * n).tolist()
+        return [
+            (m.fdx * a + s * e[2 * i], m.fdy * a + s * e[2 * i + 1]) for i, m in enumerate(marbles)
+        ]
+    return None
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
@@ -61,5 +66,5 @@ FORCE = BuiltinForce(
     reference=reference,
     parity_world=_world,
     rtol=1e-12,
-    wanted=lambda world: world._dist_std > 0.0,
+    wanted=lambda world: world.params.disturbance.force_std_n > 0.0,
 )

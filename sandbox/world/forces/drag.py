@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sandbox.world.forces._worlds import setup3_world
-from sandbox.world.forces.registry import BuiltinForce, ForceContext
+from sandbox.world.forces.registry import RESERVED, BuiltinForce, ForceContext
 
 if TYPE_CHECKING:
     from sandbox.world.world import World
@@ -35,9 +35,9 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
     """``-c v_mean`` from the closed form, with the step's summed force, (n, 2) in N."""
     f = world.forces()
     total = f["magnetic"] + f["capillary"] + f["disturbance"] + f["external"]
-    for name in world._plugin_forces:  # registered forces act beside the external force
+    for name in [k for k in f if k not in RESERVED]:  # walls, flow, registered: beside ext.
         total = total + f[name]
-    c = np.array([m.c for m in world._marbles])[:, None]
+    c = np.array([m.c for m in ctx.marbles])[:, None]
     k = c / ctx.mass_kg[:, None]
     v0 = np.column_stack([ctx.vx_m_s, ctx.vy_m_s])
     v_inf = total / c

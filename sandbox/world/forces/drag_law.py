@@ -22,25 +22,26 @@ import numpy as np
 
 from sandbox.physics import drag_coefficient_n_s_per_m, drag_correction, reynolds_number
 from sandbox.world.forces._worlds import setup3_world
-from sandbox.world.forces.registry import BuiltinForce, ForceContext
+from sandbox.world.forces.registry import RESERVED, BuiltinForce, ForceContext
 
 if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """Set every marble's drag coefficient for this step from its Reynolds number."""
-    law = world._drag_law
-    rho = world.params.channel.water_density_kg_m3
-    re = world._re
-    for m in world._marbles:
+def apply(ctx: ForceContext) -> list[tuple[float, float]]:
+    """Each marble's drag coefficient for this step from its Reynolds number at the start of
+    the step: ``(c, Re)`` per marble (N s/m, 1)."""
+    p = ctx.params
+    law = p.drag.law
+    rho = p.channel.water_density_kg_m3
+    out = []
+    for m in ctx.marbles:
         s = m.s
         r = reynolds_number(math.hypot(s.vx, s.vy), s.radius, m.viscosity, rho)
-        c = drag_coefficient_n_s_per_m(m.beta, s.radius, m.viscosity) * drag_correction(law, r)
-        re[m.id] = r
-        if c != s.c:
-            s.c = c
-            s.dt_cache = -1.0
+        out.append(
+            (drag_coefficient_n_s_per_m(m.beta, s.radius, m.viscosity) * drag_correction(law, r), r)
+        )
+    return out
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
@@ -48,10 +49,10 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
     p = world.params
     f = world.forces()
     total = f["magnetic"] + f["capillary"] + f["disturbance"] + f["external"]
-    for name in world._plugin_forces:
+    for name in [k for k in f if k not in RESERVED]:  # walls, flow, registered: beside ext.
         total = total + f[name]
     out = np.zeros((len(ctx.ids), 2))
-    for i, m in enumerate(world._marbles):
+    for i, m in enumerate(ctx.marbles):
         v = math.hypot(ctx.vx_m_s[i], ctx.vy_m_s[i])
         re = p.channel.water_density_kg_m3 * v * 2.0 * ctx.radius_m[i] / m.viscosity
         law = p.drag.law
@@ -80,5 +81,5 @@ FORCE = BuiltinForce(
     reference=reference,
     parity_world=_world,
     rtol=1e-9,
-    wanted=lambda world: world._drag_law != "stokes",
+    wanted=lambda world: world.params.drag.law != "stokes",
 )

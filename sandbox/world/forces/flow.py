@@ -24,31 +24,32 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """Advance the field by one step and write ``c u`` at each marble into ``flow``."""
-    fl = world._flow
+def apply(ctx: ForceContext) -> np.ndarray:
+    """Advance the field by one step; ``c u`` at each marble, (n, 2) in N."""
+    st = ctx.state
+    fl = st.flow
     if fl is None:
-        f = world.params.flow
-        fl = world._flow = FlowField(
-            f.speed_std_m_s, f.correlation_length_m, f.correlation_s, f.modes, world.rng
+        f = ctx.params.flow
+        fl = st.flow = FlowField(
+            f.speed_std_m_s, f.correlation_length_m, f.correlation_s, f.modes, ctx.rng
         )
-    fl.advance(dt, world.rng)
-    ms = world._marbles
+    fl.advance(ctx.dt_s, ctx.rng)
+    ms = ctx.marbles
     if not ms:
-        world._rig_forces["flow"] = np.zeros((0, 2))
-        return
-    x = np.array([mid_x_m(world, m.x, m.vx, m.radius, half) for m in ms])
+        return np.zeros((0, 2))
+    half, lim = ctx.half_s, ctx.half_length_m
+    x = np.array([mid_x_m(lim, m.x, m.vx, m.radius, half) for m in ms])
     y = np.array([m.y + m.vy * half for m in ms])
     c = np.array([m.c for m in ms])[:, None]
-    world._rig_forces["flow"] = c * fl.velocity_m_s(x, y)
+    return c * fl.velocity_m_s(x, y)
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
     """The mode sum written out term by term in plain floats, times ``c``, (n, 2) N."""
-    fl = world._flow
+    fl = ctx.state.flow  # the field as this step advanced it
     assert fl is not None
     out = np.zeros((len(ctx.ids), 2))
-    for i, m in enumerate(world._marbles):
+    for i, m in enumerate(ctx.marbles):
         for ax in range(2):
             u = 0.0
             for j in range(fl.n):
@@ -74,5 +75,5 @@ FORCE = BuiltinForce(
     parity_world=_world,
     rtol=1e-9,
     atol_n=1e-18,
-    wanted=lambda world: world._flow_std > 0.0,
+    wanted=lambda world: world.params.flow.speed_std_m_s > 0.0,
 )

@@ -27,44 +27,41 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """Write every ferrofluid marble's magnetic force (and the induced pair force) into ``fm``."""
-    fms = world._fms
-    fm = world.field_model
+def apply(ctx: ForceContext) -> Any:
+    """Every ferrofluid marble's magnetic force (and the induced pair force): one ``(fx, fy)``
+    in N per ferrofluid marble, or None (no field model, no ferrofluid marble)."""
+    fms = ctx.ferrofluid
+    fm = ctx.field_model
     if fm is None or not fms:
-        return
-    act = world.actuators
+        return None
+    act = ctx.actuators
     key = (act.current_a, act.angles_deg)
-    fast = world._fast
-    if key != world._last_act:
+    fast = ctx.fast
+    st = ctx.state
+    if key != st.last_act:
         fm.set_actuators(act.current_a, act.angles_deg)
         if fast is not None:
             fast.set_actuators(act.current_a, act.angles_deg)
-        world._last_act = key
+        st.last_act = key
+    half, lim = ctx.half_s, ctx.half_length_m
     if fast is not None and len(fms) == 1:
         s = fms[0].s
-        px = mid_x_m(world, s.x, s.vx, s.radius, half)
-        s.fmx, s.fmy, _ = fast.force(px, s.y + s.vy * half, 0.0, s.magvol)
-    elif fast is not None:
-        f = fast.forces(
-            [(mid_x_m(world, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms],
+        px = mid_x_m(lim, s.x, s.vx, s.radius, half)
+        return (fast.force(px, s.y + s.vy * half, 0.0, s.magvol),)
+    sim = ctx.params.sim
+    if fast is not None:
+        return fast.forces(
+            [(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms],
             [m.magvol for m in fms],
-            world._interact,
-            world._icut,
+            bool(sim.marble_interaction),
+            float(sim.interaction_cutoff_m),
         )
-        for m, fi in zip(fms, f, strict=True):
-            m.fmx, m.fmy = fi[0], fi[1]
-    else:
-        pts = np.array(
-            [(mid_x_m(world, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms]
-        )
-        vol = np.array([m.magvol for m in fms])
-        if world._interact:
-            g = fm.marble_forces(pts, vol, interactions=True, cutoff_m=world._icut).tolist()
-        else:
-            g = fm.marble_forces(pts, vol).tolist()
-        for m, fi in zip(fms, g, strict=True):
-            m.fmx, m.fmy = fi[0], fi[1]
+    pts = np.array([(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms])
+    vol = np.array([m.magvol for m in fms])
+    if sim.marble_interaction:
+        cut = float(sim.interaction_cutoff_m)
+        return fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut).tolist()
+    return fm.marble_forces(pts, vol).tolist()
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
@@ -72,7 +69,7 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
     fm = world.field_model
     assert fm is not None
     fm.set_actuators(ctx.coil_current_a, ctx.magnet_angles_deg)
-    ms = world._marbles
+    ms = ctx.marbles
     pts = np.column_stack([ctx.x_m, ctx.y_m, np.zeros(len(ms))])
     vol = np.array([m.magvol for m in ms])
     return np.asarray(fm.marble_forces(pts, vol), float)[:, :2]

@@ -28,10 +28,11 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
     fm = world.field_model
     assert fm is not None
     fm.set_actuators(ctx.coil_current_a, ctx.magnet_angles_deg)
-    ms = world._marbles
+    ms = ctx.marbles
     pts = np.column_stack([ctx.x_m, ctx.y_m, np.zeros(len(ms))])
     vol = np.array([m.magvol for m in ms])
-    f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=world._icut)
+    cut = float(ctx.params.sim.interaction_cutoff_m)
+    f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
     return np.asarray(f, float)[:, :2]
 
 

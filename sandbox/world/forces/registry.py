@@ -39,46 +39,136 @@ from sandbox.params import _coerce
 
 if TYPE_CHECKING:
     from sandbox.params import Params
+    from sandbox.world.flow import FlowField
     from sandbox.world.world import World
 
 
-@dataclass(frozen=True)
-class ForceContext:
-    """What a force sees on one step; arrays in the world's marble order, shape (n,).
+class EffectState(Protocol):
+    """The effects' state a world keeps from step to step (and in its snapshots)."""
 
-    Attributes
-    ----------
-    t_s, dt_s : float
-        Start of the step and its length, s.
-    ids : tuple of int
-        Marble ids.
-    kinds : tuple of str
-        ``"ferrofluid"`` or ``"liquid"``.
-    x_m, y_m : numpy.ndarray
-        Predicted mid-step positions ``x + v dt / 2``, m (where every force is evaluated).
-    vx_m_s, vy_m_s : numpy.ndarray
-        Velocities at the start of the step, m/s.
-    radius_m, volume_m3, mass_kg : numpy.ndarray
-        Current marble radius (m), volume (m^3), mass (kg).
-    coil_current_a : float
-        Actual coil current, A.
-    magnet_angles_deg : tuple of float
-        Actual magnet angles, deg.
+    last_act: tuple[float, tuple[float, ...]] | None  # actuators the field model was set to
+    flow: FlowField | None  # the surface-flow field (made on its first step)
+
+
+class ForceContext:
+    """What every force sees on a step, built-in or registered: one declared context, SI units.
+
+    The world makes one per world (:meth:`begin_step` sets the step's entries); a force reads
+    it and returns its values, it does not write it (the built-ins' state in :attr:`state` and
+    the built-in disturbance's and flow's draws from :attr:`rng` excepted).
+
+    Per world (fixed for its lifetime)
+    ----------------------------------
+    params : sandbox.params.Params
+        The run's parameters (a force's own constants come from them; :attr:`cache` keeps
+        each force's resolved constants, by the force's key).
+    field_model, fast
+        The field model (or None) and its plain-float twin (or None).
+    actuators : sandbox.world.actuators.Actuators
+        The actual actuator values (``current_a`` in A, ``angles_deg`` in deg).
+    half_length_m, half_width_m : float
+        The channel's half extents, m.
+    rng : numpy.random.Generator
+        The run's one generator. A registered force draws nothing from it (it would shift
+        every other effect's random numbers).
+    state : EffectState
+        The built-in effects' state the world keeps.
+
+    Per step
+    --------
+    t_s, dt_s, half_s : float
+        Start of the step, its length and half its length, s.
+    marbles : sequence
+        The marbles in the world's order: records with ``id``, ``kind``, ``x``, ``y`` (m),
+        ``vx``, ``vy`` (m/s, start of the step), ``radius`` (m), ``volume`` (m^3), ``mass``
+        (kg), ``magvol`` (m^3, the magnetised volume), ``sigma`` (capillary charge factor),
+        ``c`` (N s/m, this step's drag coefficient), ``fdx``, ``fdy`` (N, the last step's
+        disturbance); ``s`` is the same record as the kernel's struct. Read only.
+    ferrofluid : sequence
+        The ferrofluid marbles among them.
+    bonded : container of (int, int)
+        The id pairs ``(lo, hi)`` a bond holds.
+
+    Arrays (n,) in the marbles' order, made on first use in a step: ``x_m``, ``y_m`` (the
+    predicted mid-step positions ``x + v dt / 2``, :func:`mid_x_m`; where every force is
+    evaluated), ``vx_m_s``, ``vy_m_s``, ``radius_m``, ``volume_m3``, ``mass_kg``; tuples
+    ``ids``, ``kinds``; ``coil_current_a`` (A) and ``magnet_angles_deg`` (deg).
     """
 
-    t_s: float
-    dt_s: float
-    ids: tuple[int, ...]
-    kinds: tuple[str, ...]
-    x_m: np.ndarray
-    y_m: np.ndarray
-    vx_m_s: np.ndarray
-    vy_m_s: np.ndarray
-    radius_m: np.ndarray
-    volume_m3: np.ndarray
-    mass_kg: np.ndarray
-    coil_current_a: float
-    magnet_angles_deg: tuple[float, ...]
+    def __init__(
+        self,
+        params: Params,
+        field_model: Any,
+        fast: Any,
+        actuators: Any,
+        half_length_m: float,
+        half_width_m: float,
+        rng: np.random.Generator,
+        state: EffectState,
+    ):
+        self.params, self.field_model, self.fast = params, field_model, fast
+        self.actuators = actuators
+        self.half_length_m, self.half_width_m = half_length_m, half_width_m
+        self.rng, self.state = rng, state
+        self.cache: dict[str, Any] = {}
+        self.t_s = self.dt_s = self.half_s = 0.0
+        self.marbles: Sequence[Any] = ()
+        self.ferrofluid: Sequence[Any] = ()
+        self.bonded: Any = ()
+        self._views: dict[str, Any] = {}
+
+    def begin_step(
+        self, t_s: float, dt_s: float, marbles: Sequence[Any], ferrofluid: Sequence[Any],
+        bonded: Any,
+    ) -> None:
+        """The entries of a step of ``dt_s`` from ``t_s`` (the arrays are made again)."""
+        self.t_s, self.dt_s, self.half_s = t_s, dt_s, 0.5 * dt_s
+        self.marbles, self.ferrofluid, self.bonded = marbles, ferrofluid, bonded
+        self._views = {}
+
+    def freeze(self) -> ForceContext:
+        """Make every array now (a context kept past the step keeps the step's values)."""
+        for k in _VIEWS:
+            getattr(self, k)
+        return self
+
+    def _view(self, key: str) -> Any:
+        v = self._views.get(key)
+        if v is None:
+            v = self._views[key] = _VIEWS[key](self)
+        return v
+
+    ids = property(lambda self: self._view("ids"))
+    kinds = property(lambda self: self._view("kinds"))
+    x_m = property(lambda self: self._view("x_m"))
+    y_m = property(lambda self: self._view("y_m"))
+    vx_m_s = property(lambda self: self._view("vx_m_s"))
+    vy_m_s = property(lambda self: self._view("vy_m_s"))
+    radius_m = property(lambda self: self._view("radius_m"))
+    volume_m3 = property(lambda self: self._view("volume_m3"))
+    mass_kg = property(lambda self: self._view("mass_kg"))
+    coil_current_a = property(lambda self: self._view("coil_current_a"))
+    magnet_angles_deg = property(lambda self: self._view("magnet_angles_deg"))
+
+
+def _mid_xs(ctx: ForceContext) -> np.ndarray:
+    lim, h = ctx.half_length_m, ctx.half_s
+    return np.array([mid_x_m(lim, m.x, m.vx, m.radius, h) for m in ctx.marbles], float)
+
+
+_VIEWS: dict[str, Callable[[ForceContext], Any]] = {
+    "ids": lambda c: tuple(m.id for m in c.marbles),
+    "kinds": lambda c: tuple(m.kind for m in c.marbles),
+    "x_m": _mid_xs,
+    "y_m": lambda c: np.array([m.y + m.vy * c.half_s for m in c.marbles], float),
+    "vx_m_s": lambda c: np.array([m.vx for m in c.marbles], float),
+    "vy_m_s": lambda c: np.array([m.vy for m in c.marbles], float),
+    "radius_m": lambda c: np.array([m.radius for m in c.marbles], float),
+    "volume_m3": lambda c: np.array([m.volume for m in c.marbles], float),
+    "mass_kg": lambda c: np.array([m.mass for m in c.marbles], float),
+    "coil_current_a": lambda c: float(c.actuators.current_a),
+    "magnet_angles_deg": lambda c: tuple(float(a) for a in c.actuators.angles_deg),
+}
 
 
 @runtime_checkable
@@ -95,7 +185,9 @@ class Force(Protocol):
     def forces_n(self, ctx: ForceContext) -> np.ndarray: ...
 
 
-Apply = Callable[["World", float, float], None]
+#: A built-in effect's step: ``apply(ctx)`` -> its values for the world to write into its slot
+#: (None: nothing this step). See :class:`BuiltinForce`.
+Apply = Callable[[ForceContext], Any]
 Reference = Callable[["World", ForceContext, dict[str, Any]], np.ndarray]
 
 
@@ -117,9 +209,14 @@ class BuiltinForce:
         The C function (in ``<module>.c`` beside it, or ``kernel.c``) computing the same bits,
         or None (Python only).
     apply : callable or None
-        ``apply(world, dt_s, half_dt_s)`` writes the effect into the marbles' slot; None when
-        another entry's evaluation produces it (induced pair force inside the magnetic call)
-        or it is not a summed force (drag, integrated exactly by the stepper).
+        ``apply(ctx)``: a function of the step's :class:`ForceContext` returning the effect's
+        values, which the world writes into the slot (None: nothing this step). ``magnetic``:
+        one ``(fx, fy)`` N per ferrofluid marble; ``capillary``, ``disturbance``: one
+        ``(fx, fy)`` N per marble; ``walls``, ``flow``: an (n, 2) array in N (summed beside
+        the external force); ``drag_law``: one ``(c, Re)`` per marble (drag coefficient N s/m,
+        Reynolds number). None when another entry's evaluation produces it (induced pair
+        force inside the magnetic call) or it is not a summed force (drag, integrated exactly
+        by the stepper).
     reference : callable
         ``reference(world_after_step, ctx_before_step, before) -> (n, 2)`` in N, from the
         independent definition (numpy field model, the Cheerios law of
@@ -425,7 +522,9 @@ def _configured_one(name: str, raw: Mapping[str, Any]) -> Force:
     return _Named(name, spec, force)
 
 
-def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: float) -> float:
+def mid_x_m(
+    half_length_m: float, x_m: float, vx_m_s: float, radius_m: float, half_s: float
+) -> float:
     """x of a marble's force-evaluation point this step, m: the predicted mid-step
     ``x + vx dt / 2``, clamped to where its centre can be, ``|x| <= half_length_m - radius``.
 
@@ -435,7 +534,7 @@ def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: fl
     flips sign and throws the marble back (issue 27 item 2). Across the channel (3.6 mm, the
     field nearly uniform) the point is not clamped. The kernel's twin is ``fm_mid_x``.
     """
-    lim = world.half_length_m - radius_m
+    lim = half_length_m - radius_m
     px = x_m + vx_m_s * half_s
     if px > lim:
         return lim
@@ -445,25 +544,8 @@ def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: fl
 
 
 def context(world: World, dt_s: float) -> ForceContext:
-    """The :class:`ForceContext` of ``world``'s next step of ``dt_s``."""
-    ms = world._marbles
-    half = 0.5 * dt_s
-    act = world.actuators
-    return ForceContext(
-        t_s=world.t_s,
-        dt_s=dt_s,
-        ids=tuple(m.id for m in ms),
-        kinds=tuple(m.kind for m in ms),
-        x_m=np.array([mid_x_m(world, m.x, m.vx, m.radius, half) for m in ms], float),
-        y_m=np.array([m.y + m.vy * half for m in ms], float),
-        vx_m_s=np.array([m.vx for m in ms], float),
-        vy_m_s=np.array([m.vy for m in ms], float),
-        radius_m=np.array([m.radius for m in ms], float),
-        volume_m3=np.array([m.volume for m in ms], float),
-        mass_kg=np.array([m.mass for m in ms], float),
-        coil_current_a=float(act.current_a),
-        magnet_angles_deg=tuple(float(a) for a in act.angles_deg),
-    )
+    """The :class:`ForceContext` of ``world``'s next step of ``dt_s``, its arrays made now."""
+    return world.force_context(dt_s)
 
 
 def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndarray:
@@ -499,23 +581,3 @@ def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndar
             f"(marble id {', '.join(map(str, bad))})"
         )
     return out
-
-
-def apply_plugins(world: World, dt_s: float, forces: Sequence[Force]) -> None:
-    """Sum the registered forces into each marble's force (beside its external force)."""
-    ctx = context(world, dt_s)
-    n = len(ctx.ids)
-    total = np.zeros((n, 2))
-    last: dict[str, Any] = {}
-    for name, fi in world._rig_forces.items():  # built-in Python-only effects (walls, flow)
-        last[name] = fi
-        total += fi
-    in_c = world.kernel != "python"
-    for f in forces:
-        fi = evaluate(f, ctx, in_c)
-        last[f.name] = fi
-        total += fi
-    world._plugin_forces = last
-    for m, (fx, fy) in zip(world._marbles, total.tolist(), strict=True):
-        m.fex = m.ext_x + fx
-        m.fey = m.ext_y + fy

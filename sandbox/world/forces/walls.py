@@ -20,6 +20,7 @@ import numpy as np
 
 from sandbox.world.capillary import (
     capillary_charge_m,
+    capillary_length_m,
     wall_energy_j,
     wall_force_n,
     wall_meniscus_height_m,
@@ -28,12 +29,18 @@ from sandbox.world.forces._worlds import setup3_world
 from sandbox.world.forces.registry import BuiltinForce, ForceContext, mid_x_m
 
 if TYPE_CHECKING:
+    from sandbox.params import Params
     from sandbox.world.world import World
 
 
-def _walls(world: World, x: float, y: float) -> list[tuple[float, float, float]]:
+def on(params: Params) -> bool:
+    """Whether the walls' menisci act at all (``walls.enabled``, ``scale > 0``)."""
+    return bool(params.walls.enabled) and params.walls.scale > 0.0
+
+
+def _walls(ctx: ForceContext, x: float, y: float) -> list[tuple[float, float, float]]:
     """``(s, nx, ny)`` for each wall within the cut-off: distance and the unit normal away."""
-    hw, hl, cut = world.half_width_m, world.half_length_m, world.params.walls.cutoff_m
+    hw, hl, cut = ctx.half_width_m, ctx.half_length_m, ctx.params.walls.cutoff_m
     out = []
     for s, nx, ny in (
         (hw - y, 0.0, -1.0),
@@ -46,44 +53,49 @@ def _walls(world: World, x: float, y: float) -> list[tuple[float, float, float]]
     return out
 
 
-def _consts(world: World) -> tuple[float, float, float, bool]:
-    wp, ch = world.params.walls, world.params.channel
-    return (
-        wall_meniscus_height_m(wp.contact_angle_deg, world._lc),
-        ch.surface_tension_n_m,
-        wp.scale,
-        bool(wp.image),
-    )
+def _consts(ctx: ForceContext) -> tuple[float, float, float, bool, float]:
+    """``(h0, gamma, scale, image, Lc)`` of this world, resolved once."""
+    c = ctx.cache.get(__name__)
+    if c is None:
+        wp, ch = ctx.params.walls, ctx.params.channel
+        lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+        c = ctx.cache[__name__] = (
+            wall_meniscus_height_m(wp.contact_angle_deg, lc),
+            ch.surface_tension_n_m,
+            wp.scale,
+            bool(wp.image),
+            lc,
+        )
+    return c
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """This step's wall force on every marble at its mid-step position, into ``walls``."""
-    h0, gamma, scale, image = _consts(world)
-    lc = world._lc
-    out = np.zeros((len(world._marbles), 2))
-    for i, m in enumerate(world._marbles):
+def apply(ctx: ForceContext) -> np.ndarray:
+    """This step's wall force on every marble at its mid-step position, (n, 2) in N."""
+    h0, gamma, scale, image, lc = _consts(ctx)
+    half, lim = ctx.half_s, ctx.half_length_m
+    out = np.zeros((len(ctx.marbles), 2))
+    for i, m in enumerate(ctx.marbles):
         s_ = m.s
         q = capillary_charge_m(s_.radius, s_.sigma, lc)
-        px = mid_x_m(world, s_.x, s_.vx, s_.radius, half)
-        for s, nx, ny in _walls(world, px, s_.y + s_.vy * half):
+        px = mid_x_m(lim, s_.x, s_.vx, s_.radius, half)
+        for s, nx, ny in _walls(ctx, px, s_.y + s_.vy * half):
             f = scale * wall_force_n(s, q, h0, gamma, lc, image)
             out[i, 0] += f * nx
             out[i, 1] += f * ny
-    world._rig_forces["walls"] = out
+    return out
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
     """``-grad E`` by central differences of :func:`wall_energy_j` (independent of the force)."""
-    h0, gamma, scale, image = _consts(world)
-    lc = world._lc
+    h0, gamma, scale, image, lc = _consts(ctx)
     out = np.zeros((len(ctx.ids), 2))
     eps = 1e-7
-    for i, m in enumerate(world._marbles):
+    for i, m in enumerate(ctx.marbles):
         q = capillary_charge_m(ctx.radius_m[i], m.sigma, lc)
 
         def energy(x: float, y: float, q: float = q) -> float:
             return sum(
-                scale * wall_energy_j(s, q, h0, gamma, lc, image) for s, _, _ in _walls(world, x, y)
+                scale * wall_energy_j(s, q, h0, gamma, lc, image) for s, _, _ in _walls(ctx, x, y)
             )
 
         x, y = ctx.x_m[i], ctx.y_m[i]
@@ -109,5 +121,5 @@ FORCE = BuiltinForce(
     parity_world=_world,
     rtol=1e-5,
     atol_n=1e-12,
-    wanted=lambda world: world._walls_on,
+    wanted=lambda world: on(world.params),
 )
