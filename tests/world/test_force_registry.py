@@ -34,6 +34,12 @@ from toyforce import SpringToOrigin, toy_world  # noqa: E402  (a package outside
 TOY = "toyforce:SpringToOrigin"
 
 
+def test_the_toy_is_offered_through_the_entry_point_group() -> None:
+    # toyforce_pkg/toyforce-0.1.dist-info declares it, as an installed package would
+    assert forces.installed()["spring_to_origin"] == TOY
+    assert "spring_to_origin" in [f.name for f in forces.all_forces()]
+
+
 def _entries():
     out = [pytest.param(f, id=f.name) for f in forces.all_forces()]
     if not any(getattr(f, "name", None) == "spring_to_origin" for f in forces.all_forces()):
@@ -215,9 +221,12 @@ def test_cli_forces_and_installed_forces_by_name(monkeypatch) -> None:
 @dataclasses.dataclass(frozen=True)
 class _Broken:
     mode: str = "raise"
+    t_s: float = 0.0  # fails from this time on, s
     name: str = "broken"
 
     def forces_n(self, ctx):
+        if ctx.t_s < self.t_s - 1e-9:
+            return np.zeros((len(ctx.ids), 2))
         if self.mode == "raise":
             raise RuntimeError("boom\nsecond line")
         if self.mode == "shape":
@@ -238,3 +247,42 @@ def test_a_failing_force_is_one_line_naming_it(mode, match) -> None:
         w = toy_world("python")
     with pytest.raises(forces.ForceError, match=match):
         w.step()
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="needs the compiled kernel")
+def test_a_compiled_twin_that_differs_is_caught() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Off(SpringToOrigin):
+        name: str = "off_by_an_ulp"
+
+        def compiled(self, ctx):
+            return np.nextafter(self.forces_n(ctx), np.inf)
+
+    f = Off()
+    with registry.registered(f):
+        c, _ = _run(f, "c")
+        py, _ = _run(f, "python")
+    assert not np.array_equal(c, py)
+
+
+def test_a_run_whose_force_fails_exits_2_naming_it_and_keeps_its_log(tmp_path, capsys) -> None:
+    from sandbox.cli import main
+
+    out = tmp_path / "run"
+    rc = main([
+        "run", "setup1", "--duration", "0.3", "--quiet", "--no-plots", "--out", str(out),
+        "--force", f"broken={__name__}:_Broken", "--set", "forces.broken.mode=shape",
+        "--set", "forces.broken.t_s=0.2",
+    ])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert err == [
+        "sandbox: error: force 'broken' returned shape (2,) at t = 0.2 s: expected (1, 2), "
+        "one (fx, fy) in N per marble"
+    ]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and metrics["error"] == err[0].split(": ", 2)[2]
+    rows = (out / "log.csv").read_text().splitlines()
+    assert len(rows) > 2  # the ticks before the failure are on disk
+    recorded = json.loads((out / "params.json").read_text())["params"]["forces"]
+    assert recorded == {"broken": {"impl": f"{__name__}:_Broken", "mode": "shape", "t_s": 0.2}}

@@ -25,6 +25,12 @@ class SpringToOrigin:
     def forces_n(self, ctx: ForceContext) -> np.ndarray:
         return -self.k_n_per_m * np.column_stack([ctx.x_m, ctx.y_m])
 
+    def compiled(self, ctx: ForceContext) -> list[tuple[float, float]]:
+        """Its "compiled" twin (plain floats standing in for numba or cffi), used when the world
+        runs the C kernel; the parity test checks it gives the bits of :meth:`forces_n`."""
+        k = self.k_n_per_m
+        return [(-k * x, -k * y) for x, y in zip(ctx.x_m.tolist(), ctx.y_m.tolist(), strict=True)]
+
 
 def toy_world(kernel: str) -> World:
     """One ferrofluid marble at x = 1 cm, no field, no noise."""
