@@ -418,7 +418,8 @@ class World(
 
         Keys: ``magnetic``, ``capillary``, ``disturbance``, ``external`` (as applied, at the
         mid-step positions) and ``drag`` (``-c v_mean``, the mean drag over the step; contact
-        and joint forces are not included).
+        and joint forces are not included); ``walls`` and ``flow`` when on, and each
+        registered or configured force under its name (:mod:`sandbox.world.forces`).
         """
         ms = self._marbles
         out = {

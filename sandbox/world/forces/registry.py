@@ -1,24 +1,30 @@
-"""The force registry: every effect that acts on the marbles, one entry each.
+"""The force registry: every effect that acts on the marbles, one entry each, one interface.
 
-Two kinds of entry:
+Every entry is a function of one declared context, :class:`ForceContext` (SI units): the
+parameters, field model, actuators and channel of the world, and per step the marbles' records,
+the bonded pairs and, made on first use, arrays over the marbles (mid-step positions,
+velocities, radii, volumes, masses). Two kinds of entry:
 
 * **built-in effects** (:class:`BuiltinForce`): magnetic, induced marble-marble, capillary,
-  disturbance, drag. Each lives in its own module of this package with its one hot-path
-  definition, its parameters, the independent reference it is checked against and, where the
+  disturbance, drag law, walls, flow, drag. Each lives in its own module of this package with
+  its one hot-path definition ``apply(ctx)`` (scalar loops: the same bits as the compiled
+  kernel), its parameters, the independent reference it is checked against and, where the
   compiled kernel computes it too, the name of its C twin (a ``.c`` file beside the module,
-  ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). They
-  write their per-marble slot of the shared struct (``fm*``, ``fc*``, ``fd*``) in the order of
-  :data:`BUILTIN`, so the step's arithmetic (and every trajectory) is the same bits as before
-  the registry existed.
-* **registered forces** (:class:`Force`, :func:`register`): anything else, from any package,
-  without editing the sandbox. A world made while a force is registered sums it, at the
-  predicted mid-step positions, into the force the exact drag integration sees (beside the
-  external force), on both backends; the compiled kernel then runs step by step with that
-  Python around it. ``World.forces()`` reports it under its name.
+  ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). The world writes
+  what ``apply`` returns into the entry's slot of the shared struct (``fm*``, ``fc*``,
+  ``fd*``...) in the order of :data:`BUILTIN`.
+* **forces from outside** (:class:`Force`: ``name`` and ``forces_n(ctx) -> (n, 2)`` in N,
+  optionally ``compiled(ctx)``, ``reference(ctx)``, ``parity_world(kernel)``): chosen in the
+  config (``[forces.NAME] impl = "pkg.mod:Class"`` and the class's own parameters:
+  :func:`resolve_config`), on the command line (``--force``: :func:`with_cli_forces`), offered
+  by installed packages (entry points :data:`ENTRY_POINT_GROUP`: :func:`installed`) or
+  registered from Python (:func:`register`). A world sums them, checked (:func:`evaluate`),
+  at the predicted mid-step positions into the force the exact drag integration sees (beside
+  the external force), on both backends; ``World.forces()`` reports each under its name.
 
 ``tests/world/test_force_registry.py`` is one parity test parametrised over :func:`all_forces`:
-compiled against Python bit for bit, and each entry against its reference. Registering a force
-is therefore also registering its check.
+compiled against Python bit for bit, and each entry against its reference. Registering or
+installing a force is therefore also registering its check.
 """
 
 from __future__ import annotations
