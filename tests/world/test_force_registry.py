@@ -286,3 +286,16 @@ def test_a_run_whose_force_fails_exits_2_naming_it_and_keeps_its_log(tmp_path, c
     assert len(rows) > 2  # the ticks before the failure are on disk
     recorded = json.loads((out / "params.json").read_text())["params"]["forces"]
     assert recorded == {"broken": {"impl": f"{__name__}:_Broken", "mode": "shape", "t_s": 0.2}}
+
+
+def test_config_replays_a_run_with_its_forces(tmp_path) -> None:
+    from sandbox.cli import main
+
+    base = ["run", "setup1", "--duration", "0.5", "--quiet", "--no-plots", "--seed", "3"]
+    a, b, none = tmp_path / "a", tmp_path / "b", tmp_path / "none"
+    force = ["--force", "wind=toyforce:Wind", "--set", "forces.wind.force_n=3e-7"]
+    assert main([*base, "--out", str(a), *force]) == 0
+    assert main([*base, "--out", str(b), "--config", str(a / "params.json")]) == 0
+    assert main([*base, "--out", str(none)]) == 0
+    assert (a / "log.csv").read_bytes() == (b / "log.csv").read_bytes()
+    assert (a / "log.csv").read_bytes() != (none / "log.csv").read_bytes()  # the force acted
