@@ -179,10 +179,17 @@ _VIEWS: dict[str, Callable[[ForceContext], Any]] = {
 
 @runtime_checkable
 class Force(Protocol):
-    """A force registered from outside: ``name`` and ``forces_n(ctx) -> (n, 2)`` array in N.
+    """A force from outside: ``name`` and ``forces_n(ctx) -> (n, 2)`` array in N, one row per
+    marble of ``ctx.marbles``.
 
     It must be a function of ``ctx`` only (no clock; draw no random numbers, or the run's one
-    generator sequence would change for every other effect).
+    generator sequence would change for every other effect). Optional members, used when
+    present: ``compiled(ctx)`` (a compiled implementation of the same values, called when the
+    world runs the C kernel; the parity test checks it is the same bits), ``reference(ctx)``
+    (an independent definition the parity test compares with), ``parity_world(kernel)`` (a
+    small world that exercises it), ``rtol``/``atol_n`` (the reference's tolerance). A
+    dataclass's fields (but ``name``) are its parameters in the config
+    (``[forces.NAME]``); a :class:`sandbox.params.Block` checks their units and ranges.
     """
 
     @property
