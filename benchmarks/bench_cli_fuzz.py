@@ -389,8 +389,8 @@ def stubs() -> Iterator[None]:
 
     import hardware.emulator
     import sandbox.cli.reproduce
-    import sandbox.tasks.compare as compare_mod
     import sandbox.cli.view as view_cli
+    import sandbox.tasks.compare as compare_mod
 
     real_compare = compare_mod.compare
     table: list[dict] = []

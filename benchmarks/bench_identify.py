@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 from sandbox.cli.fit import validate
+from sandbox.params import override
 from sandbox.sysid.fit import combinations, fit_runs, resolve_fit_keys
 from sandbox.sysid.replay import load_run
-from sandbox.params import override
 from sandbox.tasks import identify
 from sandbox.tasks.runner import run_scenario
 

@@ -181,8 +181,8 @@ def _sim_once(module: Any, params: Any, live: bool, page: str,
     as well) over the run."""
     import gc
 
-    from sandbox.tasks.runner import run_scenario
     from sandbox.cli.view import wait_for_page
+    from sandbox.tasks.runner import run_scenario
     from sandbox.view.live import LiveFeed, LiveHook
 
     hook = viewer = client = None

@@ -376,9 +376,9 @@ def _cmd_fit_carry(args: argparse.Namespace, base: dict[str, Any]) -> int:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """``sandbox fit``."""
+    from sandbox.params import load_file, parse_set
     from sandbox.sysid.fit import fit_runs, resolve_fit_keys
     from sandbox.sysid.replay import load_run
-    from sandbox.params import load_file, parse_set
 
     if not 0 < args.segment_s <= MAX_SEGMENT_S:  # library callers: argparse checks the CLI
         raise ConfigError(f"--segment-s {args.segment_s!r}: allowed (0, {MAX_SEGMENT_S:g}] s")

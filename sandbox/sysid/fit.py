@@ -43,6 +43,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sandbox.errors import ConfigError, UnknownParameterError
+from sandbox.params import Params, override, valid_keys
 from sandbox.sysid.replay import (
     LATENCY_KEY,
     PLANT_KEYS,
@@ -51,7 +52,6 @@ from sandbox.sysid.replay import (
     RunData,
     _get,
 )
-from sandbox.params import Params, override, valid_keys
 
 Z95 = 1.959963984540054
 CHI2_95_1 = 3.841458820694124  # 95 % point of chi-square with one degree of freedom
