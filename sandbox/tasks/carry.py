@@ -19,10 +19,13 @@ about 0.09 m/s and thrown after the FM by its attraction, is drawn back to it on
 plant. Issue 27 item 4 (``dispense_held``: one detach, no re-attach, at rest in the water 4
 capillary lengths from the FM) is met where the channel's end wall has its meniscus (the rig
 preset): the FM is captured against that wall, whose rising meniscus pushes the liquid marble
-off harder than the FM pulls it. Without menisci no dispense with these actuators holds: where
-the bond can break, no setting can keep the FM off the magnet (docs/fidelity.md, "Capillarity
-and the carry's dispense", has the figures and the bound). ``move_to_dispense`` off dispenses
-where the pair is at ``dispense_s`` (format 1).
+off harder than the FM pulls it. Without menisci no dispense with these actuators holds, the
+paper's or any other (so there is no second one to choose): where the bond can break, no setting
+can keep the FM off the magnet, and even released at rest there with the strongest pull switched
+in no time, the liquid marble is thrown after the escaping FM to within 7 mm of it, short of
+the 4 capillary lengths (docs/fidelity.md, "Capillarity and the carry's dispense", has the
+figures and the bound). ``move_to_dispense`` off dispenses where the pair is at ``dispense_s``
+(format 1).
 """
 
 from __future__ import annotations

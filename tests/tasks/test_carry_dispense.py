@@ -5,8 +5,10 @@ bond breaks once, where the magnets pull the FM hard enough, and it breaks when 
 does (``capillary.bond_filter_s``). What the liquid marble does after the release is measured
 (``lm_drift_after_release_m``). Issue 27 item 4's criteria (``dispense_held``) are met on the rig
 preset, where the end wall's meniscus pushes the liquid marble off the captured FM, and not by
-the idealised plant (no menisci), which the strict xfail records with the bound behind it
-(docs/fidelity.md, "Capillarity and the carry's dispense").
+the idealised plant (no menisci), which the strict xfail records with the bound behind it: no
+dispense with these actuators, however switched, keeps the liquid marble 4 capillary lengths off
+there (docs/fidelity.md, "Capillarity and the carry's dispense"). All ten seeds on both plants:
+``python -m benchmarks.bench_dispense``.
 """
 
 from __future__ import annotations
@@ -126,11 +128,12 @@ def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_
     [
         pytest.param(None, marks=pytest.mark.xfail(
             strict=True,
-            reason="issue 27 item 4 is not reached by the idealised plant: the bond breaks only "
-            "where every actuator setting draws the FM into the left magnet, the escaping FM's "
-            "attraction throws the liquid marble after it, and without wall menisci nothing "
-            "pushes it off the captured FM (docs/fidelity.md, 'Capillarity and the carry's "
-            "dispense')",
+            reason="issue 27 item 4 is not reached by the idealised plant, by the paper's "
+            "dispense or any other: the bond breaks only where every actuator setting draws the "
+            "FM into the left magnet, the escaping FM's attraction throws the liquid marble "
+            "after it, and without wall menisci nothing pushes it off the captured FM "
+            "(test_no_dispense_design_keeps_the_liquid_marble_4_capillary_lengths_off_on_the_"
+            "default_plant; docs/fidelity.md, 'Capillarity and the carry's dispense')",
         )),
         "rig",
     ],
@@ -381,3 +384,63 @@ def test_dispense_held_needs_one_detach_no_reattach_a_wide_gap_and_rest():
     assert not metrics(0.020, creep_m_s=-1e-3, water_m_s=1e-3)["dispense_held"]
     assert not metrics(3 * 2.712e-3)["dispense_held"]
     assert not metrics(0.020, n_detach=2)["dispense_held"]
+
+
+def test_no_dispense_design_keeps_the_liquid_marble_4_capillary_lengths_off_on_the_default_plant():
+    """The bound for any dispense with these actuators (issue 27 item 4, the idealised plant):
+    the pair at rest in contact anywhere in the break zone (the most favourable release: no
+    speed towards the magnet), and at every x the strongest pull to the left that any coil
+    current and magnet angles give (switching in no time, faster than the coil's 20 A/s or the
+    servos' 300 deg/s allow): the FM leaves as fast as it can and the liquid marble feels only
+    the pair law. When the FM reaches the housing the liquid marble is already moving towards
+    it, and the Stokes coasting from that speed alone (the attraction only adds to it) leaves
+    it nearer than 4 capillary lengths (10.8 mm): 7.0 mm at best (released at -7.3 cm), -8.2 mm
+    (drawn into contact) from the zone's edge at -6.45 cm. (With 8 times the drag, or a tenth
+    of the attraction, both unsourced, it would stop 8-30 mm off.) Parking the FM short of the
+    housing does not help: to leave 4 Lc it must go at least 11 mm further left than the break,
+    into the zone where no setting pushes it back
+    (``test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break``); and breaking
+    the bond while the pair moves right (the liquid marble leaving away from the FM) would need
+    the FM moving right inside that zone."""
+    from sandbox.world.capillary import capillary_length_m, cheerios_force_n, sigma
+
+    p = resolve_params(get("carry"), seed=0)
+    assert p.drag.law == "stokes" and not p.walls.enabled
+    ch, mk, lq = p.channel, p.marble, p.liquid
+    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
+    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+
+    def pull(l_m):
+        return p.capillary.scale * cheerios_force_n(
+            max(l_m, r1 + r2), r1, r2, s1, s2, ch.surface_tension_n_m, lc)
+
+    m1, c1 = mk.mass_kg, mk.drag_n_s_per_m
+    m2 = lq.density_kg_m3 * lq.volume_m3
+    c2 = 6 * math.pi * lq.beta * r2 * lq.viscosity_pa_s
+    need = pull(r1 + r2) * (m1 + m2) / m2  # 20.4 uN on the FM breaks the bond
+    x_cap = -p.magnets.distance_m + p.magnets.housing_half_m + r1  # the FM at the housing
+    fm = build_field_model(p, 3)
+    xs = np.arange(x_cap, -0.055, 0.0005)
+    pts, vol = np.c_[xs, 0 * xs, 0 * xs], np.full(len(xs), mk.volume_m3)
+    left = np.full(len(xs), np.inf)
+    for cur in np.linspace(-p.coil.max_current_a, p.coil.max_current_a, 5):
+        for a1 in range(0, 360, 30):
+            for a2 in range(0, 360, 30):
+                fm.set_actuators(float(cur), (float(a1), float(a2)))
+                left = np.minimum(left, fm.marble_forces(pts, vol)[:, 0])
+    edge = xs[left < -need].max()
+    assert -0.066 < edge < -0.064
+    gaps = []
+    for x_b in (edge, -0.066, -0.068, -0.070, -0.073, -0.076, -0.080):
+        x1, x2, v1, v2, dt = x_b, x_b + r1 + r2, 0.0, 0.0, 2e-5
+        while x1 > x_cap:  # semi-implicit Euler to the FM's capture
+            a = pull(x2 - x1)
+            v1 += dt * (float(np.interp(x1, xs, left)) + a - c1 * v1) / m1
+            v2 += dt * (-a - c2 * v2) / m2
+            x1, x2 = x1 + dt * v1, x2 + dt * v2
+        assert v2 < 0  # the liquid marble follows the FM
+        gaps.append(x2 - x_cap - r1 - r2 + m2 * v2 / c2)  # at most this far when it stops
+    assert max(gaps) < 0.7 * 4 * lc, [round(g * 1e3, 1) for g in gaps]
+    assert gaps[0] < 0  # from the zone's edge it is drawn into contact
