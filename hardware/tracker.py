@@ -1043,7 +1043,7 @@ class RenderedTracking:
     @staticmethod
     def trackers(params: Any, calibration: Any, image_shape: tuple[int, ...], n_dark: int,
                  n_light: int) -> list[Any]:
-        """``hardware.cli.make_trackers``: the trackers ``sandbox hw run`` uses."""
-        from hardware.cli import make_trackers
+        """``hardware.session.make_trackers``: the trackers ``sandbox hw run`` uses."""
+        from hardware.session import make_trackers
 
         return make_trackers(params, calibration, image_shape, n_dark, n_light)

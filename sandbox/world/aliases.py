@@ -48,6 +48,9 @@ _ALIASES = {
     "_capture_due": ("stepper", "capture_due"),
     "_steps_in_run": ("stepper", "steps_in_run"),
     "_after_kernel_run": ("stepper", "after_kernel_run"),
+    # the forces' state
+    "_flow": ("force_state", "flow"),
+    "_last_act": ("force_state", "last_act"),
     # the backend
     "_klib": ("backend", "lib"),
     "_kw": ("backend", "kw"),
@@ -101,6 +104,8 @@ class LegacyNames:
         _kdirty: bool
         _py_forces: bool
         _fx_around_c: tuple[Any, ...]
+        _flow: Any
+        _last_act: tuple[float, tuple[float, ...]] | None
 
         def _capture_due(self) -> None: ...
 

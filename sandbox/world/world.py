@@ -120,7 +120,6 @@ True
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -139,7 +138,7 @@ from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, chec
 from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
 from sandbox.world.fastfield import fast_kernel_for
-from sandbox.world.forces.registry import Apply, apply_plugins
+from sandbox.world.forces.registry import Apply, ForceContext, evaluate
 from sandbox.world.needle import Needle
 from sandbox.world.parts import FieldModelLike
 from sandbox.world.stepper import Stepper
@@ -171,6 +170,21 @@ __all__ = [
     "FieldModelLike",
     "World",
 ]
+
+
+# each built-in effect's slot, by its step function (the world writes what it returns there)
+_SLOT = {f.apply: f.slot for f in forces.BUILTIN if f.apply is not None}
+
+
+class EffectState:
+    """The built-in effects' state the world keeps (and snapshots): what the forces' context
+    (:class:`~sandbox.world.forces.ForceContext`) hands them as ``state``."""
+
+    __slots__ = ("flow", "last_act")
+
+    def __init__(self) -> None:
+        self.last_act: tuple[float, tuple[float, ...]] | None = None  # the magnetic force's key
+        self.flow: FlowField | None = None  # the surface-flow field (issue 17), drawn when due
 
 
 class World(LegacyNames):
@@ -209,8 +223,10 @@ class World(LegacyNames):
     ``actuators``, ``camera``, ``stepper``, ``backend`` (see the module docstring).
     """
 
+    params: Params
     # the forces' settings, resolved once, and their state (sandbox.world.forces reads them)
     field_model: FieldModelLike | None
+    force_state: EffectState
     _interact: bool
     _icut: float  # m
     _fast: FastDipoleForce | None
@@ -224,13 +240,12 @@ class World(LegacyNames):
     _re: dict[int, float]  # each marble's Reynolds number of the last step (drag law on)
     _walls_on: bool
     _flow_std: float  # m/s
-    _flow: FlowField | None
     _rig_forces: dict[str, np.ndarray]  # this step's walls/flow forces, (n, 2) in N
     _rig_sum: bool  # some of them are on
-    _last_act: tuple[float, tuple[float, ...]] | None
     _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
     _plugins: tuple[Force, ...]  # forces registered from outside
     _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
+    _fctx: ForceContext  # what every force sees on a step (sandbox.world.forces)
 
     def __init__(
         self,
@@ -276,8 +291,8 @@ class World(LegacyNames):
         # capillarity
         cp, ch = p.capillary, p.channel
         self._lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-        self._cap_on = bool(cp.enabled) and cp.scale > 0.0
-        self._cap_k = cp.scale * 2.0 * math.pi * ch.surface_tension_n_m / self._lc**5
+        self._cap_on = forces.capillary.on(p)
+        self._cap_k = forces.capillary.prefactor(p, self._lc)
         self._cutoff = cp.cutoff_m
         # disturbance
         self._dist_std = p.disturbance.force_std_n
@@ -285,12 +300,11 @@ class World(LegacyNames):
         # rig-like effects (issue 17)
         self._drag_law = p.drag.law
         self._re = {}
-        self._walls_on = bool(p.walls.enabled) and p.walls.scale > 0.0
+        self._walls_on = forces.walls.on(p)
         self._flow_std = p.flow.speed_std_m_s
-        self._flow = None
         self._rig_forces = {}
         self._rig_sum = self._walls_on or self._flow_std > 0.0
-        self._last_act = None
+        self.force_state = EffectState()
         # the parts: each owns its state; the world wires what one tells another
         hw, hl = self.half_width_m, self.half_length_m
         space, _ = make_pool(p, hw, hl, housing_hx, self.magnet_positions_m)
@@ -306,7 +320,9 @@ class World(LegacyNames):
         self._fx_all = tuple(
             f.apply for f in forces.BUILTIN if f.apply is not None and f.wanted(self)
         )
-        self._plugins = forces.plugins()
+        # registered forces, then those of the config ([forces.NAME], checked: one line if not)
+        self._plugins = forces.plugins() + forces.configured(p)
+        self._fctx = self._new_force_context()  # what every force sees (ForceContext)
         self._plugin_forces = {}
         self.backend = Backend(
             p,
@@ -362,13 +378,75 @@ class World(LegacyNames):
             return RenderedCameraModel(p.camera, self.rng, self, prefill=prefill)
         return CameraModel(p.camera, self.rng, prefill=prefill)
 
+    def _new_force_context(self) -> ForceContext:
+        """This world's :class:`~sandbox.world.forces.ForceContext` (its per-world entries)."""
+        return ForceContext(
+            self.params, self.field_model, self._fast, self.actuators, self.half_length_m,
+            self.half_width_m, self.rng, self.force_state,
+        )
+
+    def force_context(self, dt_s: float) -> ForceContext:
+        """The context the forces see on this world's next step of ``dt_s``, its arrays made
+        now (see :class:`~sandbox.world.forces.ForceContext`)."""
+        ctx = self._new_force_context()
+        ctx.cache = self._fctx.cache
+        b = self.bodies
+        ctx.begin_step(self.stepper.t, dt_s, list(b.marbles), list(b.fms), dict(self.bonds.joints))
+        return ctx.freeze()
+
     def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
-        """The registry's effects on the Python side (all, or those the kernel does not do)."""
-        half = 0.5 * dt
+        """The registry's effects on the Python side (all, or those the kernel does not do):
+        each a function of the step's context; the world writes what it returns."""
+        ctx = self._fctx
+        ctx.begin_step(self.stepper.t, dt, self.bodies.marbles, self.bodies.fms, self.bonds.joints)
         for apply in effects:
-            apply(self, dt, half)
+            out = apply(ctx)
+            if out is None:
+                continue
+            slot = _SLOT[apply]
+            if slot == "magnetic":
+                for m, f in zip(self.bodies.fms, out, strict=True):
+                    s = m.s
+                    s.fmx, s.fmy = f[0], f[1]
+            elif slot == "capillary":
+                for m, f in zip(self.bodies.marbles, out, strict=True):
+                    s = m.s
+                    s.fcx, s.fcy = f[0], f[1]
+            elif slot == "disturbance":
+                for m, f in zip(self.bodies.marbles, out, strict=True):
+                    s = m.s
+                    s.fdx, s.fdy = f[0], f[1]
+            elif slot == "drag":  # the drag law: this step's coefficients
+                re = self._re
+                for m, (c, r) in zip(self.bodies.marbles, out, strict=True):
+                    re[m.id] = r
+                    s = m.s
+                    if c != s.c:
+                        s.c = c
+                        s.dt_cache = -1.0
+            else:  # walls, flow: summed with the registered forces
+                self._rig_forces[slot] = out
         if self._plugins or self._rig_sum:
-            apply_plugins(self, dt, self._plugins)
+            self._sum_beside_external(ctx)
+
+    def _sum_beside_external(self, ctx: ForceContext) -> None:
+        """Sum walls, flow and the registered forces (each checked: :func:`~sandbox.world.
+        forces.evaluate`) into each marble's force, beside its external force."""
+        n = len(self.bodies.marbles)
+        total = np.zeros((n, 2))
+        last: dict[str, np.ndarray] = {}
+        for name, fi in self._rig_forces.items():
+            last[name] = fi
+            total += fi
+        in_c = self.backend.lib is not None
+        for f in self._plugins:
+            fi = evaluate(f, ctx, in_c)
+            last[f.name] = fi
+            total += fi
+        self._plugin_forces = last
+        for m, (fx, fy) in zip(self.bodies.marbles, total.tolist(), strict=True):
+            m.fex = m.ext_x + fx
+            m.fey = m.ext_y + fy
 
     # ================================================================== marbles
     def add_ferrofluid_marble(
@@ -540,7 +618,8 @@ class World(LegacyNames):
 
         Keys: ``magnetic``, ``capillary``, ``disturbance``, ``external`` (as applied, at the
         mid-step positions) and ``drag`` (``-c v_mean``, the mean drag over the step; contact
-        and joint forces are not included).
+        and joint forces are not included); ``walls`` and ``flow`` when on, and each
+        registered or configured force under its name (:mod:`sandbox.world.forces`).
         """
         ms = self.bodies.marbles
         out = {
@@ -558,9 +637,9 @@ class World(LegacyNames):
         """The water's surface velocity (``flow.*``) at each marble now, (n, 2) in m/s, id
         order: zeros without surface flow (a marble moving with it is at rest in the water)."""
         ms = self.bodies.marbles
-        if self._flow is None or not ms:
+        if self.force_state.flow is None or not ms:
             return np.zeros((len(ms), 2))
-        return self._flow.velocity_m_s(
+        return self.force_state.flow.velocity_m_s(
             np.array([m.x for m in ms]), np.array([m.y for m in ms])
         )
 
@@ -610,16 +689,16 @@ class World(LegacyNames):
     def forces_snapshot(self) -> dict[str, Any]:
         """The forces' own state as plain values (for :meth:`snapshot`)."""
         return {
-            "last_act": self._last_act,
-            "flow": copy.deepcopy(self._flow),  # surface-flow field (issue 17), or None
+            "last_act": self.force_state.last_act,
+            "flow": copy.deepcopy(self.force_state.flow),  # surface-flow field (issue 17), or None
             "re": dict(self._re),
         }
 
     def forces_restore(self, snap: dict[str, Any]) -> None:
         """Back to the forces' state of a :meth:`snapshot`."""
-        self._flow = copy.deepcopy(snap.get("flow"))
+        self.force_state.flow = copy.deepcopy(snap.get("flow"))
         self._re = dict(snap.get("re", {}))
-        self._last_act = None
+        self.force_state.last_act = None
 
     @classmethod
     def for_setup(cls, params: Params, setup: int, **kwargs: Any) -> World:

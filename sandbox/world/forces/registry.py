@@ -1,84 +1,195 @@
-"""The force registry: every effect that acts on the marbles, one entry each.
+"""The force registry: every effect that acts on the marbles, one entry each, one interface.
 
-Two kinds of entry:
+Every entry is a function of one declared context, :class:`ForceContext` (SI units): the
+parameters, field model, actuators and channel of the world, and per step the marbles' records,
+the bonded pairs and, made on first use, arrays over the marbles (mid-step positions,
+velocities, radii, volumes, masses). Two kinds of entry:
 
 * **built-in effects** (:class:`BuiltinForce`): magnetic, induced marble-marble, capillary,
-  disturbance, drag. Each lives in its own module of this package with its one hot-path
-  definition, its parameters, the independent reference it is checked against and, where the
+  disturbance, drag law, walls, flow, drag. Each lives in its own module of this package with
+  its one hot-path definition ``apply(ctx)`` (scalar loops: the same bits as the compiled
+  kernel), its parameters, the independent reference it is checked against and, where the
   compiled kernel computes it too, the name of its C twin (a ``.c`` file beside the module,
-  ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). They
-  write their per-marble slot of the shared struct (``fm*``, ``fc*``, ``fd*``) in the order of
-  :data:`BUILTIN`, so the step's arithmetic (and every trajectory) is the same bits as before
-  the registry existed.
-* **registered forces** (:class:`Force`, :func:`register`): anything else, from any package,
-  without editing the sandbox. A world made while a force is registered sums it, at the
-  predicted mid-step positions, into the force the exact drag integration sees (beside the
-  external force), on both backends; the compiled kernel then runs step by step with that
-  Python around it. ``World.forces()`` reports it under its name.
+  ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). The world writes
+  what ``apply`` returns into the entry's slot of the shared struct (``fm*``, ``fc*``,
+  ``fd*``...) in the order of :data:`BUILTIN`.
+* **forces from outside** (:class:`Force`: ``name`` and ``forces_n(ctx) -> (n, 2)`` in N,
+  optionally ``compiled(ctx)``, ``reference(ctx)``, ``parity_world(kernel)``): chosen in the
+  config (``[forces.NAME] impl = "pkg.mod:Class"`` and the class's own parameters:
+  :func:`resolve_config`), on the command line (``--force``: :func:`with_cli_forces`), offered
+  by installed packages (entry points :data:`ENTRY_POINT_GROUP`: :func:`installed`) or
+  registered from Python (:func:`register`). A world sums them, checked (:func:`evaluate`),
+  at the predicted mid-step positions into the force the exact drag integration sees (beside
+  the external force), on both backends; ``World.forces()`` reports each under its name.
 
 ``tests/world/test_force_registry.py`` is one parity test parametrised over :func:`all_forces`:
-compiled against Python bit for bit, and each entry against its reference. Registering a force
-is therefore also registering its check.
+compiled against Python bit for bit, and each entry against its reference. Registering or
+installing a force is therefore also registering its check.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Sequence
+import dataclasses
+import difflib
+import importlib
+import math
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from sandbox.errors import ConfigError, ParameterError, SandboxError, UnknownParameterError
+from sandbox.params import _coerce
+
 if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.flow import FlowField
     from sandbox.world.world import World
 
 
-@dataclass(frozen=True)
-class ForceContext:
-    """What a force sees on one step; arrays in the world's marble order, shape (n,).
+class EffectState(Protocol):
+    """The effects' state a world keeps from step to step (and in its snapshots)."""
 
-    Attributes
-    ----------
-    t_s, dt_s : float
-        Start of the step and its length, s.
-    ids : tuple of int
-        Marble ids.
-    kinds : tuple of str
-        ``"ferrofluid"`` or ``"liquid"``.
-    x_m, y_m : numpy.ndarray
-        Predicted mid-step positions ``x + v dt / 2``, m (where every force is evaluated).
-    vx_m_s, vy_m_s : numpy.ndarray
-        Velocities at the start of the step, m/s.
-    radius_m, volume_m3, mass_kg : numpy.ndarray
-        Current marble radius (m), volume (m^3), mass (kg).
-    coil_current_a : float
-        Actual coil current, A.
-    magnet_angles_deg : tuple of float
-        Actual magnet angles, deg.
+    last_act: tuple[float, tuple[float, ...]] | None  # actuators the field model was set to
+    flow: FlowField | None  # the surface-flow field (made on its first step)
+
+
+class ForceContext:
+    """What every force sees on a step, built-in or registered: one declared context, SI units.
+
+    The world makes one per world (:meth:`begin_step` sets the step's entries); a force reads
+    it and returns its values, it does not write it (the built-ins' state in :attr:`state` and
+    the built-in disturbance's and flow's draws from :attr:`rng` excepted).
+
+    Per world (fixed for its lifetime)
+    ----------------------------------
+    params : sandbox.params.Params
+        The run's parameters (a force's own constants come from them; :attr:`cache` keeps
+        each force's resolved constants, by the force's key).
+    field_model, fast
+        The field model (or None) and its plain-float twin (or None).
+    actuators : sandbox.world.actuators.Actuators
+        The actual actuator values (``current_a`` in A, ``angles_deg`` in deg).
+    half_length_m, half_width_m : float
+        The channel's half extents, m.
+    rng : numpy.random.Generator
+        The run's one generator. A registered force draws nothing from it (it would shift
+        every other effect's random numbers).
+    state : EffectState
+        The built-in effects' state the world keeps.
+
+    Per step
+    --------
+    t_s, dt_s, half_s : float
+        Start of the step, its length and half its length, s.
+    marbles : sequence
+        The marbles in the world's order: records with ``id``, ``kind``, ``x``, ``y`` (m),
+        ``vx``, ``vy`` (m/s, start of the step), ``radius`` (m), ``volume`` (m^3), ``mass``
+        (kg), ``magvol`` (m^3, the magnetised volume), ``sigma`` (capillary charge factor),
+        ``c`` (N s/m, this step's drag coefficient), ``fdx``, ``fdy`` (N, the last step's
+        disturbance); ``s`` is the same record as the kernel's struct. Read only.
+    ferrofluid : sequence
+        The ferrofluid marbles among them.
+    bonded : container of (int, int)
+        The id pairs ``(lo, hi)`` a bond holds.
+
+    Arrays (n,) in the marbles' order, made on first use in a step: ``x_m``, ``y_m`` (the
+    predicted mid-step positions ``x + v dt / 2``, :func:`mid_x_m`; where every force is
+    evaluated), ``vx_m_s``, ``vy_m_s``, ``radius_m``, ``volume_m3``, ``mass_kg``; tuples
+    ``ids``, ``kinds``; ``coil_current_a`` (A) and ``magnet_angles_deg`` (deg).
     """
 
-    t_s: float
-    dt_s: float
-    ids: tuple[int, ...]
-    kinds: tuple[str, ...]
-    x_m: np.ndarray
-    y_m: np.ndarray
-    vx_m_s: np.ndarray
-    vy_m_s: np.ndarray
-    radius_m: np.ndarray
-    volume_m3: np.ndarray
-    mass_kg: np.ndarray
-    coil_current_a: float
-    magnet_angles_deg: tuple[float, ...]
+    def __init__(
+        self,
+        params: Params,
+        field_model: Any,
+        fast: Any,
+        actuators: Any,
+        half_length_m: float,
+        half_width_m: float,
+        rng: np.random.Generator,
+        state: EffectState,
+    ):
+        self.params, self.field_model, self.fast = params, field_model, fast
+        self.actuators = actuators
+        self.half_length_m, self.half_width_m = half_length_m, half_width_m
+        self.rng, self.state = rng, state
+        self.cache: dict[str, Any] = {}
+        self.t_s = self.dt_s = self.half_s = 0.0
+        self.marbles: Sequence[Any] = ()
+        self.ferrofluid: Sequence[Any] = ()
+        self.bonded: Any = ()
+        self._views: dict[str, Any] = {}
+
+    def begin_step(
+        self, t_s: float, dt_s: float, marbles: Sequence[Any], ferrofluid: Sequence[Any],
+        bonded: Any,
+    ) -> None:
+        """The entries of a step of ``dt_s`` from ``t_s`` (the arrays are made again)."""
+        self.t_s, self.dt_s, self.half_s = t_s, dt_s, 0.5 * dt_s
+        self.marbles, self.ferrofluid, self.bonded = marbles, ferrofluid, bonded
+        self._views = {}
+
+    def freeze(self) -> ForceContext:
+        """Make every array now (a context kept past the step keeps the step's values)."""
+        for k in _VIEWS:
+            getattr(self, k)
+        return self
+
+    def _view(self, key: str) -> Any:
+        v = self._views.get(key)
+        if v is None:
+            v = self._views[key] = _VIEWS[key](self)
+        return v
+
+    ids = property(lambda self: self._view("ids"))
+    kinds = property(lambda self: self._view("kinds"))
+    x_m = property(lambda self: self._view("x_m"))
+    y_m = property(lambda self: self._view("y_m"))
+    vx_m_s = property(lambda self: self._view("vx_m_s"))
+    vy_m_s = property(lambda self: self._view("vy_m_s"))
+    radius_m = property(lambda self: self._view("radius_m"))
+    volume_m3 = property(lambda self: self._view("volume_m3"))
+    mass_kg = property(lambda self: self._view("mass_kg"))
+    coil_current_a = property(lambda self: self._view("coil_current_a"))
+    magnet_angles_deg = property(lambda self: self._view("magnet_angles_deg"))
+
+
+def _mid_xs(ctx: ForceContext) -> np.ndarray:
+    lim, h = ctx.half_length_m, ctx.half_s
+    return np.array([mid_x_m(lim, m.x, m.vx, m.radius, h) for m in ctx.marbles], float)
+
+
+_VIEWS: dict[str, Callable[[ForceContext], Any]] = {
+    "ids": lambda c: tuple(m.id for m in c.marbles),
+    "kinds": lambda c: tuple(m.kind for m in c.marbles),
+    "x_m": _mid_xs,
+    "y_m": lambda c: np.array([m.y + m.vy * c.half_s for m in c.marbles], float),
+    "vx_m_s": lambda c: np.array([m.vx for m in c.marbles], float),
+    "vy_m_s": lambda c: np.array([m.vy for m in c.marbles], float),
+    "radius_m": lambda c: np.array([m.radius for m in c.marbles], float),
+    "volume_m3": lambda c: np.array([m.volume for m in c.marbles], float),
+    "mass_kg": lambda c: np.array([m.mass for m in c.marbles], float),
+    "coil_current_a": lambda c: float(c.actuators.current_a),
+    "magnet_angles_deg": lambda c: tuple(float(a) for a in c.actuators.angles_deg),
+}
 
 
 @runtime_checkable
 class Force(Protocol):
-    """A force registered from outside: ``name`` and ``forces_n(ctx) -> (n, 2)`` array in N.
+    """A force from outside: ``name`` and ``forces_n(ctx) -> (n, 2)`` array in N, one row per
+    marble of ``ctx.marbles``.
 
     It must be a function of ``ctx`` only (no clock; draw no random numbers, or the run's one
-    generator sequence would change for every other effect).
+    generator sequence would change for every other effect). Optional members, used when
+    present: ``compiled(ctx)`` (a compiled implementation of the same values, called when the
+    world runs the C kernel; the parity test checks it is the same bits), ``reference(ctx)``
+    (an independent definition the parity test compares with), ``parity_world(kernel)`` (a
+    small world that exercises it), ``rtol``/``atol_n`` (the reference's tolerance). A
+    dataclass's fields (but ``name``) are its parameters in the config
+    (``[forces.NAME]``); a :class:`sandbox.params.Block` checks their units and ranges.
     """
 
     @property
@@ -87,7 +198,9 @@ class Force(Protocol):
     def forces_n(self, ctx: ForceContext) -> np.ndarray: ...
 
 
-Apply = Callable[["World", float, float], None]
+#: A built-in effect's step: ``apply(ctx)`` -> its values for the world to write into its slot
+#: (None: nothing this step). See :class:`BuiltinForce`.
+Apply = Callable[[ForceContext], Any]
 Reference = Callable[["World", ForceContext, dict[str, Any]], np.ndarray]
 
 
@@ -109,9 +222,14 @@ class BuiltinForce:
         The C function (in ``<module>.c`` beside it, or ``kernel.c``) computing the same bits,
         or None (Python only).
     apply : callable or None
-        ``apply(world, dt_s, half_dt_s)`` writes the effect into the marbles' slot; None when
-        another entry's evaluation produces it (induced pair force inside the magnetic call)
-        or it is not a summed force (drag, integrated exactly by the stepper).
+        ``apply(ctx)``: a function of the step's :class:`ForceContext` returning the effect's
+        values, which the world writes into the slot (None: nothing this step). ``magnetic``:
+        one ``(fx, fy)`` N per ferrofluid marble; ``capillary``, ``disturbance``: one
+        ``(fx, fy)`` N per marble; ``walls``, ``flow``: an (n, 2) array in N (summed beside
+        the external force); ``drag_law``: one ``(c, Re)`` per marble (drag coefficient N s/m,
+        Reynolds number). None when another entry's evaluation produces it (induced pair
+        force inside the magnetic call) or it is not a summed force (drag, integrated exactly
+        by the stepper).
     reference : callable
         ``reference(world_after_step, ctx_before_step, before) -> (n, 2)`` in N, from the
         independent definition (numpy field model, the Cheerios law of
@@ -141,22 +259,53 @@ class BuiltinForce:
 
 _PLUGINS: dict[str, Force] = {}
 
+#: The entry-point group through which an installed package offers forces by name
+#: (``wind = "mypkg.wind:Wind"``), as ``fm_sandbox.scenarios`` offers scenarios.
+ENTRY_POINT_GROUP = "fm_sandbox.forces"
+
+#: Names a force cannot take: the slots of ``World.forces()`` the world fills itself.
+RESERVED = ("magnetic", "capillary", "disturbance", "external", "drag")
+
+
+class ForceError(SandboxError):
+    """A force failed on a step: it raised, or returned a wrong shape or a non-finite value.
+
+    One line naming the force (the CLI prints it and exits with status 2; the run's log so far
+    is kept, its ``metrics.json`` says ``failed`` with this line).
+    """
+
+
+def _impl_key(force: object) -> str:
+    """``module:qualname`` of what implements ``force`` (its class, or itself if a class)."""
+    cls = force if isinstance(force, type) else type(force)
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def _check_name(name: str) -> None:
+    if name in RESERVED or name in builtin_names():
+        raise ValueError(f"force name {name!r} is already registered (a built-in entry)")
+
 
 def register(force: Force) -> Force:
     """Register ``force`` for worlds made from now on; returns it (usable as a decorator).
 
+    Registering the same implementation (``module:qualname``) under its name again replaces
+    the old one: a reloaded module registers again without an error.
+
     Raises
     ------
     ValueError
-        The name is taken (by a built-in effect or another registered force).
+        The name is a built-in entry's, or another implementation's.
     TypeError
         ``force`` has no ``name`` and ``forces_n(ctx)``.
     """
     if not isinstance(force, Force):
         raise TypeError(f"{force!r}: a force needs a name and forces_n(ctx) -> (n, 2) array in N")
     name = str(force.name)
-    if name in _PLUGINS or name in builtin_names() or name == "external":
-        raise ValueError(f"force name {name!r} is already registered")
+    _check_name(name)
+    old = _PLUGINS.get(name)
+    if old is not None and _impl_key(old) != _impl_key(force):
+        raise ValueError(f"force name {name!r} is already registered (by {_impl_key(old)})")
     _PLUGINS[name] = force
     return force
 
@@ -176,6 +325,188 @@ def registered(force: Force) -> Iterator[Force]:
         unregister(force.name)
 
 
+# ------------------------------------------------------------------ forces in the config
+
+
+class _Named:
+    """A configured force under its table's name (``[forces.NAME]``), the object's own
+    attributes (``reference``, ``parity_world``...) passed through."""
+
+    def __init__(self, name: str, impl: str, force: Any):
+        self.name, self.impl, self.force = name, impl, force
+        self.forces_n = force.forces_n
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self.force, attr)
+
+    def __repr__(self) -> str:
+        return f"<force {self.name!r} = {self.impl}>"
+
+
+def installed() -> dict[str, str]:
+    """Forces offered by installed packages: entry point name -> ``"module:attr"``."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def load_impl(name: str, spec: str) -> Any:
+    """The object ``"package.module:Class"`` names (a class, or a force object).
+
+    Raises
+    ------
+    ConfigError
+        Not of that form, not importable, or no such attribute (one line naming the force).
+    """
+    where = f"forces.{name}.impl = {spec!r}"
+    mod, sep, attr = str(spec).partition(":")
+    if not sep or not mod.strip() or not attr.strip():
+        raise ConfigError(f"{where}: expected 'package.module:Class'")
+    try:
+        obj: Any = importlib.import_module(mod.strip())
+    except Exception as e:  # any import failure is the user's module's: one line
+        raise ConfigError(f"{where}: cannot import {mod.strip()} ({_first_line(e)})") from None
+    for part in attr.strip().split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"{where}: {mod.strip()} has no {attr.strip()}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    first = " ".join(text.splitlines()[0].split()) if text else ""
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
+def _declared(impl: Any) -> dict[str, dataclasses.Field[Any]]:
+    """The parameters a force class declares: its dataclass fields but ``name``."""
+    if isinstance(impl, type) and dataclasses.is_dataclass(impl):
+        return {f.name: f for f in dataclasses.fields(impl) if f.name != "name" and f.init}
+    return {}
+
+
+def _build(name: str, raw: Mapping[str, Any]) -> tuple[str, Any, dict[str, Any]]:
+    """``(impl spec, force object, its every parameter)`` of ``[forces.NAME]``, validated."""
+    if not name.replace("_", "a").isalnum() or not name[:1].isalpha():
+        raise ConfigError(f"forces.{name}: a force's name is letters, digits, _ (a letter first)")
+    try:
+        _check_name(name)
+    except ValueError as e:
+        raise ConfigError(f"forces.{name}: {e}") from None
+    if name in _PLUGINS:
+        raise ConfigError(f"forces.{name}: a registered force has this name")
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"forces.{name}: expected a table (impl = 'package.module:Class', ...)")
+    spec = raw.get("impl")
+    if spec is None:
+        offered = installed()
+        if name not in offered:
+            have = ", ".join(sorted(offered)) or "none installed"
+            raise ConfigError(
+                f"forces.{name}: no impl given and no installed force of that name "
+                f"(entry points {ENTRY_POINT_GROUP}: {have})"
+            )
+        spec = offered[name]
+    if not isinstance(spec, str):
+        raise ConfigError(f"forces.{name}.impl = {spec!r}: expected 'package.module:Class'")
+    impl = load_impl(name, spec)
+    decl = _declared(impl)
+    given = {k: v for k, v in raw.items() if k != "impl"}
+    for k in given:
+        if k not in decl:
+            near = difflib.get_close_matches(k, list(decl), n=4, cutoff=0.5)
+            raise UnknownParameterError(
+                f"forces.{name}.{k}", [f"forces.{name}.{n}" for n in near] or
+                [f"forces.{name}.{n}" for n in decl][:4]
+            )
+    values: dict[str, Any] = {}
+    for k, f in decl.items():
+        unit = str(dict(f.metadata or {}).get("unit", ""))
+        if f.default is not dataclasses.MISSING:
+            current = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            current = f.default_factory()
+        else:
+            current = None
+        if k not in given:
+            if current is None:
+                raise ParameterError(f"forces.{name}.{k}", None, unit, "a value (no default)")
+            values[k] = current
+        else:
+            values[k] = _coerce(f"forces.{name}.{k}", given[k], current, unit)
+    try:
+        if isinstance(impl, type):
+            kw = dict(values)
+            if dataclasses.is_dataclass(impl) and any(
+                f.name == "name" and f.init for f in dataclasses.fields(impl)
+            ):
+                kw["name"] = name  # reported under its table's name
+            force = impl(**kw)
+        else:
+            if values:
+                raise ConfigError(f"forces.{name}: {spec} is an object, it takes no parameters")
+            force = impl
+    except ParameterError as e:  # the block's own range check: name it under the table
+        raise ParameterError(f"forces.{name}.{e.name}", e.value, e.unit, e.allowed) from None
+    except SandboxError:
+        raise
+    except Exception as e:
+        raise ConfigError(f"forces.{name} = {spec}: cannot be made ({_first_line(e)})") from None
+    if not callable(getattr(force, "forces_n", None)):
+        raise ConfigError(f"forces.{name} = {spec}: has no forces_n(ctx) -> (n, 2) array in N")
+    plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in values.items()}
+    return spec, force, plain
+
+
+def resolve_config(params: Params) -> Params:
+    """``params`` with its ``forces`` table checked and every force's parameters filled.
+
+    Each ``[forces.NAME]`` entry: ``impl = "package.module:Class"`` (or none: the installed
+    force of that name, :data:`ENTRY_POINT_GROUP`) and the class's own parameters (its
+    dataclass fields; a :class:`sandbox.params.Block` checks units and ranges). The result is
+    what ``params.json`` records, so ``--config`` replays the run with its forces.
+
+    Raises
+    ------
+    ConfigError, ParameterError
+        One line naming the force (and the parameter, its unit and range).
+    """
+    if not params.forces:
+        return params
+    table = {}
+    for name, raw in params.forces.items():
+        spec, _, values = _build(name, raw)
+        table[name] = {"impl": spec, **values}
+    return dataclasses.replace(params, forces=table)
+
+
+def configured(params: Params) -> tuple[Force, ...]:
+    """The force objects of ``params.forces`` (see :func:`resolve_config`), in table order."""
+    out = []
+    for name, raw in params.forces.items():
+        spec, force, _ = _build(name, raw)
+        out.append(_Named(name, spec, force))
+    return tuple(out)
+
+
+def with_cli_forces(params: Params, specs: Sequence[str]) -> Params:
+    """``--force NAME=package.module:Class`` (or ``--force NAME``: the installed force of that
+    name) added to ``params.forces``; its parameters then by ``--set forces.NAME.KEY=V``."""
+    if not specs:
+        return params
+    table = {k: dict(v) for k, v in params.forces.items()}
+    for s in specs:
+        name, sep, spec = str(s).partition("=")
+        name = name.strip()
+        if not name:
+            raise ConfigError(f"--force {s!r}: expected NAME=package.module:Class or NAME")
+        entry = table.setdefault(name, {})
+        if sep:
+            entry["impl"] = spec.strip()
+    return dataclasses.replace(params, forces=table)
+
+
 def plugins() -> tuple[Force, ...]:
     """The registered (non-built-in) forces, in registration order."""
     return tuple(_PLUGINS.values())
@@ -193,11 +524,20 @@ def builtin_names() -> tuple[str, ...]:
 
 
 def all_forces() -> tuple[BuiltinForce | Force, ...]:
-    """Every entry: built-in effects, then the registered forces."""
-    return (*builtin(), *plugins())
+    """Every entry: built-in effects, the registered forces, then the installed ones
+    (:data:`ENTRY_POINT_GROUP`, with their default parameters)."""
+    offered = {n: {"impl": v} for n, v in installed().items() if n not in _PLUGINS}
+    return (*builtin(), *plugins(), *(_configured_one(n, raw) for n, raw in offered.items()))
 
 
-def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: float) -> float:
+def _configured_one(name: str, raw: Mapping[str, Any]) -> Force:
+    spec, force, _ = _build(name, raw)
+    return _Named(name, spec, force)
+
+
+def mid_x_m(
+    half_length_m: float, x_m: float, vx_m_s: float, radius_m: float, half_s: float
+) -> float:
     """x of a marble's force-evaluation point this step, m: the predicted mid-step
     ``x + vx dt / 2``, clamped to where its centre can be, ``|x| <= half_length_m - radius``.
 
@@ -207,7 +547,7 @@ def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: fl
     flips sign and throws the marble back (issue 27 item 2). Across the channel (3.6 mm, the
     field nearly uniform) the point is not clamped. The kernel's twin is ``fm_mid_x``.
     """
-    lim = world.half_length_m - radius_m
+    lim = half_length_m - radius_m
     px = x_m + vx_m_s * half_s
     if px > lim:
         return lim
@@ -217,41 +557,40 @@ def mid_x_m(world: World, x_m: float, vx_m_s: float, radius_m: float, half_s: fl
 
 
 def context(world: World, dt_s: float) -> ForceContext:
-    """The :class:`ForceContext` of ``world``'s next step of ``dt_s``."""
-    ms = world._marbles
-    half = 0.5 * dt_s
-    act = world.actuators
-    return ForceContext(
-        t_s=world.t_s,
-        dt_s=dt_s,
-        ids=tuple(m.id for m in ms),
-        kinds=tuple(m.kind for m in ms),
-        x_m=np.array([mid_x_m(world, m.x, m.vx, m.radius, half) for m in ms], float),
-        y_m=np.array([m.y + m.vy * half for m in ms], float),
-        vx_m_s=np.array([m.vx for m in ms], float),
-        vy_m_s=np.array([m.vy for m in ms], float),
-        radius_m=np.array([m.radius for m in ms], float),
-        volume_m3=np.array([m.volume for m in ms], float),
-        mass_kg=np.array([m.mass for m in ms], float),
-        coil_current_a=float(act.current_a),
-        magnet_angles_deg=tuple(float(a) for a in act.angles_deg),
-    )
+    """The :class:`ForceContext` of ``world``'s next step of ``dt_s``, its arrays made now."""
+    return world.force_context(dt_s)
 
 
-def apply_plugins(world: World, dt_s: float, forces: Sequence[Force]) -> None:
-    """Sum the registered forces into each marble's force (beside its external force)."""
-    ctx = context(world, dt_s)
+def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndarray:
+    """``force.forces_n(ctx)`` as an (n, 2) float array in N, checked.
+
+    With ``compiled`` (the world runs the C kernel) a force's optional ``compiled(ctx)``, its
+    compiled implementation (numba, cffi...), is called instead; the parity test checks that it
+    gives the same bits as ``forces_n``.
+
+    Raises
+    ------
+    ForceError
+        The force raised, or returned another shape or a non-finite value: one line naming it.
+    """
     n = len(ctx.ids)
-    total = np.zeros((n, 2))
-    last: dict[str, Any] = {}
-    for name, fi in world._rig_forces.items():  # built-in Python-only effects (walls, flow)
-        last[name] = fi
-        total += fi
-    for f in forces:
-        fi = np.asarray(f.forces_n(ctx), float).reshape(n, 2)
-        last[f.name] = fi
-        total += fi
-    world._plugin_forces = last
-    for m, (fx, fy) in zip(world._marbles, total.tolist(), strict=True):
-        m.fex = m.ext_x + fx
-        m.fey = m.ext_y + fy
+    fn = (getattr(force, "compiled", None) if compiled else None) or force.forces_n
+    try:
+        out = np.asarray(fn(ctx), dtype=float)
+    except SandboxError as e:
+        raise ForceError(f"force {force.name!r} at t = {ctx.t_s:.6g} s: {e}") from e
+    except Exception as e:  # the force's own failure, whatever it is: one line naming it
+        at = f"force {force.name!r} raised at t = {ctx.t_s:.6g} s"
+        raise ForceError(f"{at}: {_first_line(e)}") from e
+    if out.shape != (n, 2):
+        raise ForceError(
+            f"force {force.name!r} returned shape {out.shape} at t = {ctx.t_s:.6g} s: expected "
+            f"({n}, 2), one (fx, fy) in N per marble"
+        )
+    if not np.isfinite(out).all():
+        bad = [ctx.ids[i] for i in range(n) if not all(math.isfinite(v) for v in out[i])]
+        raise ForceError(
+            f"force {force.name!r} returned a non-finite value at t = {ctx.t_s:.6g} s "
+            f"(marble id {', '.join(map(str, bad))})"
+        )
+    return out
