@@ -67,7 +67,8 @@ class Frame:
 
     ``x_true_m``, ``y_true_m``, ``x_m`` and ``y_m`` are (n,) arrays in the order of ``ids``,
     read-only. The noise is drawn when the frame is exposed; the arrays are made when first
-    read (a frame costs a few us at exposure, whether or not anyone looks at it).
+    read (a frame costs a few us at exposure, whether or not anyone looks at it). With
+    ``measured`` (the rendered camera's tracker positions, m) they are those instead.
     """
 
     __slots__ = ("index", "t_s", "ids", "_xt", "_yt", "_e", "_std", "_p", "_arrays")
@@ -82,11 +83,18 @@ class Frame:
         noise: np.ndarray | None,
         noise_std_m: float,
         pixel_size_m: float,
+        *,
+        measured: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.index, self.t_s, self.ids = index, t_s, ids
         self._xt, self._yt = x_true, y_true
         self._e, self._std, self._p = noise, noise_std_m, pixel_size_m
         self._arrays: tuple[np.ndarray, ...] | None = None
+        if measured is not None:  # a tracker's positions (the rendered camera), m
+            arrays = tuple(np.array(a, float) for a in (x_true, y_true, *measured))
+            for a in arrays:
+                a.flags.writeable = False
+            self._arrays = arrays
 
     def _make(self) -> tuple[np.ndarray, ...]:
         if self._arrays is None:

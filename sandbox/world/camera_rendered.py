@@ -249,14 +249,10 @@ class RenderedCameraModel(CameraModel):
             d = float(self.cam.jitter_std_s) * float(self.rng.standard_normal())
             x, y = x + vx * d, y + vy * d
         dropped = self.cam.drop_prob > 0.0 and bool(self.rng.random() < self.cam.drop_prob)
-        f = Frame(index, index / self.fps, ids, xt, yt, None, 0.0, 0.0)
         xt_a, yt_a = np.array(xt, float), np.array(yt, float)
         if dropped or not len(ids):
             self.n_dropped += int(dropped)
             xm, ym = np.full(len(ids), np.nan), np.full(len(ids), np.nan)
         else:
             xm, ym = self._measure(self.image(x, y, vx, vy, r, kinds), kinds, xt_a, yt_a)
-        for arr in (xt_a, yt_a, xm, ym):
-            arr.flags.writeable = False
-        f._arrays = (xt_a, yt_a, xm, ym)
-        return f
+        return Frame(index, index / self.fps, ids, xt, yt, None, 0.0, 0.0, measured=(xm, ym))

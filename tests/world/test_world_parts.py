@@ -15,7 +15,8 @@ from sandbox.world import camera_rendered as cr
 from tests.world._world_helpers import quiet
 
 WORLD = Path(__file__).resolve().parents[2] / "sandbox" / "world"
-PARTS = ("bodies", "bonds", "needle", "stepper", "backend", "snapshot", "world", "camera")
+PARTS = ("bodies", "bonds", "needle", "stepper", "backend", "snapshot", "world", "camera",
+         "camera_rendered", "render")
 
 
 @pytest.mark.parametrize("name", PARTS)
