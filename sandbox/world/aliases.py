@@ -1,11 +1,11 @@
 """The world's old private names, each an alias of the part that now owns the state.
 
 Before issue 26 the world was one object of mixins, and code outside the parts read (and
-wrote) its private attributes: the built-in forces (``world._marbles``, ``world._joints``...:
-until they take a declared force context), the ensemble's lockstep (``sandbox/ensemble.py``:
-the clock, the frame schedule, the kernel's struct), the protocol check and the gym
-(``_marbles``, ``_lc``) and a few tests. Each name below forwards to its owner, so those
-callers keep working unchanged; a caller moving to the part's own attribute (``w.bodies.marbles``,
+wrote) its private attributes. The built-in forces no longer do (they see a declared
+``ForceContext``); the ensemble's lockstep still does (``sandbox/ensemble.py``: the clock, the
+frame schedule, the kernel's struct), and so do the protocol check and the gym (``_marbles``)
+and a few tests. Each name below forwards to its owner, so those callers keep
+working unchanged; a caller moving to the part's own attribute (``w.bodies.marbles``,
 ``w.stepper.t``...) needs no alias. Nothing in the parts uses these.
 """
 
@@ -27,20 +27,14 @@ if TYPE_CHECKING:
 _ALIASES = {
     # bodies
     "_marbles": ("bodies", "marbles"),
-    "_fms": ("bodies", "fms"),
     "_by_id": ("bodies", "by_id"),
-    "_by_shape": ("bodies", "by_shape"),
-    "_space": ("bodies", "space"),
-    # bonds, needle, events
-    "_joints": ("bonds", "joints"),
-    "_tension": ("bonds", "tension"),
+    # needle, events
     "_needle_shape": ("needle", "shape"),
     "_events_popped": ("event_log", "popped"),
     # the stepper: time, frames, captures
     "_t": ("stepper", "t"),
     "_t_anchor": ("stepper", "t_anchor"),
     "_n_since": ("stepper", "n_since"),
-    "_cur_dt": ("stepper", "cur_dt"),
     "_frame_t": ("stepper", "frame_t"),
     "_frame_tol": ("stepper", "frame_tol"),
     "_magnet_xy": ("stepper", "magnet_xy"),
@@ -50,14 +44,12 @@ _ALIASES = {
     "_after_kernel_run": ("stepper", "after_kernel_run"),
     # the forces' state
     "_flow": ("force_state", "flow"),
-    "_last_act": ("force_state", "last_act"),
     # the backend
     "_klib": ("backend", "lib"),
     "_kw": ("backend", "kw"),
     "_kfast": ("backend", "fast"),
     "_kdirty": ("backend", "dirty"),
     "_py_forces": ("backend", "py_forces"),
-    "_fx_around_c": ("backend", "fx_around_c"),
 }
 
 
@@ -82,18 +74,12 @@ class LegacyNames:
         backend: Backend
 
         _marbles: list[_Marble]
-        _fms: list[_Marble]
         _by_id: dict[int, _Marble]
-        _by_shape: dict[Any, _Marble]
-        _space: pymunk.Space
-        _joints: dict[tuple[int, int], pymunk.SlideJoint]
-        _tension: dict[tuple[int, int], float]
         _needle_shape: pymunk.Segment | None
         _events_popped: int
         _t: float
         _t_anchor: float
         _n_since: int
-        _cur_dt: float
         _frame_t: float
         _frame_tol: float
         _magnet_xy: list[tuple[float, float]]
@@ -103,9 +89,7 @@ class LegacyNames:
         _kfast: bool
         _kdirty: bool
         _py_forces: bool
-        _fx_around_c: tuple[Any, ...]
         _flow: Any
-        _last_act: tuple[float, tuple[float, ...]] | None
 
         def _capture_due(self) -> None: ...
 

@@ -63,7 +63,7 @@ def test_each_part_owns_its_state_and_the_old_names_forward_to_it() -> None:
     w.advance_to(0.5)
     assert w.bonds.joints and sorted(w.bonds.joints) == w.state()["attached"]
     assert w.bodies.marbles[0].id == a and w._marbles is w.bodies.marbles
-    assert w._joints is w.bonds.joints and w._t == w.stepper.t == w.t_s
+    assert w._t == w.stepper.t == w.t_s
     assert [e.kind for e in w.events] == ["attach"] and w.events is w.event_log.log
     assert [e.kind for e in w.pop_events()] == ["attach"] and w._events_popped == 1
     w._n_since = w.stepper.n_since  # the ensemble writes through the old names
