@@ -24,6 +24,7 @@ from typing import Any, Literal, TextIO
 
 import serial
 
+from hardware.commands import LIMIT_DEFAULTS, REPLIES, Flag, command
 from hardware.protocol import (
     PROTOCOL_VERSION,
     Banner,
@@ -35,8 +36,6 @@ from hardware.protocol import (
     Message,
     Ok,
     encode_command,
-    format_angle_deg,
-    format_current_a,
     next_seq,
 )
 from sandbox.errors import HardwareError, ParameterError, check_range
@@ -102,16 +101,6 @@ class FirmwareInfo:
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
-
-
-def _milli(text: str) -> int:
-    """A wire number with 3 decimals (A) as an integer in mA, as the firmware holds it."""
-    return round(float(text) * 1000)
-
-
-def _deci(text: str) -> int:
-    """A wire number with 1 decimal (deg) as an integer in 0.1 deg."""
-    return round(float(text) * 10)
 
 
 def port_users(port: str) -> list[str]:
@@ -286,8 +275,9 @@ class RigDriver:
         reply_timeout_s: float = 0.2,
         retries: int = 2,
         expected_protocol: int = PROTOCOL_VERSION,
-        current_limit_a: float = 2.0,
-        angle_range_deg: tuple[float, float] = (0.0, 180.0),
+        current_limit_a: float = LIMIT_DEFAULTS["current_limit_a"],
+        angle_range_deg: tuple[float, float] = (
+            LIMIT_DEFAULTS["angle_min_deg"], LIMIT_DEFAULTS["angle_max_deg"]),
         trace: TraceFn | TextIO | None = None,
         clock: Callable[[], float] = time.monotonic,
         poll_s: float = 0.005,
@@ -416,21 +406,38 @@ class RigDriver:
                 )
             self._read_some()
 
+    def call(self, verb: str, *, timeout_s: float | None = None, attempts: int | None = None,
+             **values: float) -> dict[str, Any]:
+        """Send the command ``verb`` of :data:`hardware.commands.COMMANDS` and read its reply.
+
+        The arguments (SI, by the table's names) are checked against their ranges with the
+        host's limits (``current_limit_a``, ``angle_range_deg``) and formatted as the table
+        says; an actuation command's ack is checked against what was sent (the table's
+        ``echo`` fields). Returns the reply's fields by name, in SI.
+
+        Raises
+        ------
+        ParameterError
+            An argument outside its range (nothing is sent).
+        RigError, LinkError, HardwareError
+            The firmware refused, the link failed, or the reply was unreadable.
+        """
+        cmd = command(verb)
+        lo, hi = self.angle_range_deg
+        limits = {"current_limit_a": self.current_limit_a, "angle_min_deg": lo,
+                  "angle_max_deg": hi}
+        args = cmd.encode(values, limits)
+        expect = cmd.expected_ack(args) if cmd.reply == "ack" else None
+        reply = self._command(verb, *args, expect=expect, timeout_s=timeout_s, attempts=attempts)
+        try:
+            return cmd.reply_layout.parse(reply.values)
+        except ValueError:
+            raise HardwareError(
+                f"unreadable {verb} reply from {self.port_name}: {reply.values}") from None
+
     def hello(self) -> FirmwareInfo:
         """Ask the firmware who it is; lowers ``current_limit_a`` to the firmware's limit."""
-        v = self._command("HELLO").values
-        try:
-            kv = dict(t.split("=", 1) for t in v[2:])
-            info = FirmwareInfo(
-                v[0],
-                v[1],
-                int(kv["proto"]),
-                float(kv["imax"]),
-                float(kv["slew"]),
-                int(kv["wdt_ms"]) / 1000.0,
-            )
-        except (IndexError, KeyError, ValueError):
-            raise HardwareError(f"unreadable HELLO reply from {self.port_name}: {v}") from None
+        info = FirmwareInfo(**self.call("HELLO"))
         self._check_protocol(info.protocol)
         self.current_limit_a = min(self.current_limit_a, info.current_limit_a)
         self.info = info
@@ -442,76 +449,54 @@ class RigDriver:
         ``reply_timeout_s`` overrides the per-attempt timeout (nothing is driven yet, so a
         slow first answer can be waited for).
         """
-        self._command("ENABLE", timeout_s=reply_timeout_s)
+        self.call("ENABLE", timeout_s=reply_timeout_s)
 
     def disable(self) -> None:
         """Current to 0 at once and outputs off; servos hold (a safety command: up to
         :data:`SAFE_ATTEMPTS` attempts)."""
-        self._command("DISABLE", attempts=SAFE_ATTEMPTS)
+        self.call("DISABLE", attempts=SAFE_ATTEMPTS)
 
     def ping(self) -> float:
         """Round trip; feeds the firmware watchdog. Returns the round-trip time, s."""
         t0 = self._clock()
-        self._command("PING")
+        self.call("PING")
         return self._clock() - t0
 
     def zero(self) -> Ack:
         """The safe state: current to 0 at once (no slew), servos hold, outputs stay enabled
         (a safety command: up to :data:`SAFE_ATTEMPTS` attempts)."""
-        return self._ack(self._command("ZERO", expect=(0, 0, None, None),
-                                       attempts=SAFE_ATTEMPTS))
+        return self._ack(self.call("ZERO", attempts=SAFE_ATTEMPTS))
 
     def set_current(self, current_a: float) -> Ack:
         """Coil current set-point, A (the firmware slews towards it at its slew limit)."""
-        i = format_current_a(self._check_current(current_a))
-        return self._ack(self._command("SETI", i, expect=(None, _milli(i), None, None)))
+        return self._ack(self.call("SETI", current_a=current_a))
 
     def set_angle(self, idx: int, angle_deg: float) -> Ack:
         """Servo angle of magnet ``idx`` (1 or 2), degrees."""
-        if idx not in (1, 2) or isinstance(idx, bool):
-            raise ParameterError("idx", idx, "", "1 or 2")
-        a = format_angle_deg(self._check_angle(f"angle{idx}_deg", angle_deg))
-        want: list[int | None] = [None, None, None, None]
-        want[1 + idx] = _deci(a)
-        return self._ack(self._command("SETA", str(idx), a, expect=tuple(want)))
+        return self._ack(self.call("SETA", idx=idx, angle_deg=angle_deg))
 
     def set_all(self, current_a: float, angles_deg: Sequence[float]) -> Ack:
-        """Current and both angles in one line (one call per control tick)."""
-        i = self._check_current(current_a)
+        """Current (A) and both angles (deg) in one line (one call per control tick)."""
         if len(angles_deg) != 2:
             raise ParameterError("angles_deg", tuple(angles_deg), "deg", "two angles")
-        a1 = format_angle_deg(self._check_angle("angle1_deg", angles_deg[0]))
-        a2 = format_angle_deg(self._check_angle("angle2_deg", angles_deg[1]))
-        si = format_current_a(i)
-        return self._ack(
-            self._command("SET", si, a1, a2, expect=(None, _milli(si), _deci(a1), _deci(a2)))
-        )
+        return self._ack(self.call("SET", current_a=current_a, angle1_deg=angles_deg[0],
+                                   angle2_deg=angles_deg[1]))
 
     def status(self) -> dict[str, Any]:
         """Telemetry: applied and target current (A), angles (deg), safety state.
 
         Keys: ``current_a, target_current_a, angle1_deg, angle2_deg, enabled,
         watchdog_tripped, thermal_tripped, thermal_budget_used`` (fraction 0..1), ``flags``,
-        ``uptime_s``.
+        ``uptime_s`` (the STATUS fields of :mod:`hardware.commands`, plus ``thermal_tripped``
+        from the flags).
         """
-        v = self._command("STATUS").values
-        try:
-            kv = dict(t.split("=", 1) for t in v)
-            flags = int(kv["flags"])
-            return {
-                "current_a": float(kv["i"]),
-                "target_current_a": float(kv["it"]),
-                "angle1_deg": float(kv["a1"]),
-                "angle2_deg": float(kv["a2"]),
-                "enabled": kv["en"] == "1",
-                "watchdog_tripped": kv["wdt"] == "1",
-                "thermal_tripped": bool(flags & 2),
-                "thermal_budget_used": float(kv["therm"]),
-                "flags": flags,
-                "uptime_s": int(kv["up"]) / 1000.0,
-            }
-        except (KeyError, ValueError):
-            raise HardwareError(f"unreadable STATUS reply from {self.port_name}: {v}") from None
+        fields = self.call("STATUS")
+        out: dict[str, Any] = {}
+        for name, value in fields.items():
+            if name == "thermal_budget_used":
+                out["thermal_tripped"] = bool(fields["flags"] & Flag.THERMAL)
+            out[name] = value
+        return out
 
     def read_events(self, timeout_s: float = 0.0) -> list[Event]:
         """Read what has arrived for up to ``timeout_s`` (returns early once an event came).
@@ -534,29 +519,22 @@ class RigDriver:
             shown = proto if isinstance(proto, int) else repr(proto)
             raise HardwareError(f"firmware protocol {shown}, host needs {self.expected_protocol}")
 
-    def _check_current(self, current_a: float) -> float:
-        lim = self.current_limit_a
-        return check_range("current_a", current_a, "A", -lim, lim)
-
-    def _check_angle(self, name: str, angle_deg: float) -> float:
-        lo, hi = self.angle_range_deg
-        return check_range(name, angle_deg, "deg", lo, hi)
-
-    def _ack(self, reply: Ok) -> Ack:
-        i, it, a1, a2 = (float(x) for x in reply.values)  # checked by _ack_matches
-        return Ack(i, a1, a2, self._clock(), it)
+    def _ack(self, fields: dict[str, Any]) -> Ack:
+        return Ack(fields["current_a"], fields["angle1_deg"], fields["angle2_deg"],
+                   self._clock(), fields["target_current_a"])
 
     @staticmethod
-    def _ack_matches(reply: Ok, expect: tuple[int | None, ...]) -> bool:
-        """The ack has 4 numbers and each expected one (mA, mA, 0.1 deg, 0.1 deg) matches."""
-        if len(reply.values) != 4:
+    def _ack_matches(reply: Ok, expect: dict[str, int]) -> bool:
+        """The ack has the table's fields and each expected one matches, in the firmware's
+        units (mA, 0.1 deg)."""
+        ack = REPLIES["ack"]
+        if len(reply.values) != len(ack.fields):
             return False
         try:
-            got = (_milli(reply.values[0]), _milli(reply.values[1]),
-                   _deci(reply.values[2]), _deci(reply.values[3]))
+            got = {f.name: f.to_fw(v) for f, v in zip(ack.fields, reply.values, strict=True)}
         except ValueError:
             return False
-        return all(w is None or w == g for w, g in zip(expect, got, strict=True))
+        return all(got[name] == want for name, want in expect.items())
 
     def _trace_rx(self, raw: bytes, msg: Message | None) -> None:
         if msg is None and raw.startswith(b"READY ") and self.banner is None:
@@ -622,7 +600,7 @@ class RigDriver:
             self.stale_replies += 1
         # Command: our own line echoed back (loop://); ignore it.
 
-    def _command(self, verb: str, *args: str, expect: tuple[int | None, ...] | None = None,
+    def _command(self, verb: str, *args: str, expect: dict[str, int] | None = None,
                  timeout_s: float | None = None, attempts: int | None = None) -> Ok:
         """Send with retries; ``expect`` (actuation): the ack's values must match it;
         ``attempts`` (the safety commands) overrides ``1 + retries`` when larger."""
@@ -637,7 +615,7 @@ class RigDriver:
             self.sent.append(self.last_sent)
             if verb == "ZERO":
                 self.zero_sent = True
-            elif verb in ("SETI", "SET"):
+            elif command(verb).current_arg:
                 self.zero_sent = False
             self._write(line)
             reply = self._await(seq, self._clock() + timeout)

@@ -28,12 +28,12 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from hardware.commands import BY_VERB, LIMIT_DEFAULTS, Command, Flag, format_fixed
 from hardware.protocol import (
     CRC_DIGITS,
     PROTOCOL_VERSION,
     RESET_CAUSES,
     TRAILER,
-    VERBS,
     ErrorCode,
     crc16,
     frame,
@@ -44,7 +44,6 @@ FW_NAME = "fmrig"
 FW_VERSION = "3.0.0"
 RX_MAX = 64  # bytes of a line without '\n'; mirrors rig::RX_MAX
 TX_CAP = 256  # bytes of queued output; mirrors rig::TX_CAP
-MAX_TOKENS = 6
 RX_PER_LOOP = 64  # received bytes handled per firmware loop() iteration; mirrors rig::RX_PER_LOOP
 FRAME_ERRORS_PER_TICK = 2  # replies about damaged lines between ticks; mirrors rig::
 _FRAME_ERRORS = (ErrorCode.BAD_CHECKSUM, ErrorCode.LINE_TOO_LONG, ErrorCode.BAD_FRAME)
@@ -56,10 +55,10 @@ fresh emulator, the host tests)."""
 U32 = 0xFFFFFFFF
 SAT = 999_999_999  # fixed-point magnitudes saturate here (always out of range)
 
-FLAG_WDT = 1
-FLAG_THERMAL = 2
-FLAG_RX_ERROR = 4
-FLAG_TX_OVERFLOW = 8
+FLAG_WDT = Flag.WDT
+FLAG_THERMAL = Flag.THERMAL
+FLAG_RX_ERROR = Flag.RX_ERROR
+FLAG_TX_OVERFLOW = Flag.TX_OVERFLOW
 
 
 @dataclass(frozen=True)
@@ -88,10 +87,10 @@ class FirmwareConfig:
         A thermal trip clears when the used budget falls to this fraction.
     """
 
-    current_limit_a: float = 2.0
+    current_limit_a: float = LIMIT_DEFAULTS["current_limit_a"]
     slew_a_per_s: float = 20.0
-    angle_min_deg: float = 0.0
-    angle_max_deg: float = 180.0
+    angle_min_deg: float = LIMIT_DEFAULTS["angle_min_deg"]
+    angle_max_deg: float = LIMIT_DEFAULTS["angle_max_deg"]
     angle_init_deg: float = 90.0
     watchdog_s: float = 0.25
     current_cont_a: float = 1.6
@@ -190,13 +189,6 @@ def _parse_uint(tok: str) -> int | None:
     return int(tok)
 
 
-def _fmt_fixed(value: int, decimals: int) -> str:
-    sign = "-" if value < 0 else ""
-    mag = abs(value)
-    scale = 10**decimals
-    return f"{sign}{mag // scale}.{mag % scale:0{decimals}d}"
-
-
 class FirmwareEmulator:
     """The rig firmware's protocol and safety state machine (a port of ``rig_core.cpp``).
 
@@ -241,6 +233,11 @@ class FirmwareEmulator:
         self._cont_ma = round(c.current_cont_a * 1000)
         self._budget = round(c.thermal_budget_a2s * 1e9)  # mA^2 ms
         self._release = round(c.thermal_budget_a2s * c.thermal_release_frac * 1e9)
+        limits_fw = {"current_limit_a": self._limit_ma, "angle_min_deg": self._amin,
+                     "angle_max_deg": self._amax}
+        # every argument's range in the firmware's units, from the command table
+        self._bounds = {verb: [a.bounds_fw(limits_fw) for a in cmd.args]
+                        for verb, cmd in BY_VERB.items()}
         self.reset(now_s=now_s, now_ms=now_ms, reset_cause=reset_cause, thermal=thermal)
 
     # ----------------------------------------------------------------- public API
@@ -283,7 +280,7 @@ class FirmwareEmulator:
         self._tx = bytearray()
         self._emit(
             f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause} "
-            f"therm={_fmt_fixed(self._used * 1000 // self._budget, 3)}"
+            f"therm={format_fixed(self._used * 1000 // self._budget, 3)}"
         )
 
     def tick(self, now_s: float) -> bytes:
@@ -475,104 +472,94 @@ class FirmwareEmulator:
         self._last_ok_ms = self._now_ms  # only executed commands feed the watchdog
         return self._emit(f"{seq} OK {values}" if values else f"{seq} OK")
 
-    def _ack(self, seq: int) -> None:
-        # applied and target current and both angles: the host checks them against its command
-        a1, a2 = self._angle
-        self._ok(
-            seq,
-            f"{_fmt_fixed(self._actual_ma, 3)} {_fmt_fixed(self._target_ma, 3)} "
-            f"{_fmt_fixed(a1, 1)} {_fmt_fixed(a2, 1)}",
-        )
+    def _sources(self) -> dict[str, int | str]:
+        """Every value a reply reports (the table's ``Field.source``), in firmware units."""
+        return {
+            "fw_name": FW_NAME,
+            "fw_version": FW_VERSION,
+            "protocol": PROTOCOL_VERSION,
+            "current_limit_ma": self._limit_ma,
+            "slew_ma_per_s": self._slew * 1000,
+            "watchdog_ms": self._wdt_ms,
+            "actual_ma": self._actual_ma,
+            "target_ma": self._target_ma,
+            "angle1_ddeg": self._angle[0],
+            "angle2_ddeg": self._angle[1],
+            "enabled": int(self._enabled),
+            "wdt": int(self._wdt),
+            "therm_permille": self._used * 1000 // self._budget,
+            "flags": self.flags,
+            "uptime_ms": (self._now_ms - self._boot_ms) & U32,
+        }
 
-    def _check_current(self, seq: int, ma: int | None) -> bool:
-        if ma is None:
-            self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
-            return False
-        if abs(ma) > self._limit_ma:
-            self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
-            return False
-        return True
-
-    def _angle_ok(self, ddeg: int) -> bool:
-        return self._amin <= ddeg <= self._amax
+    def _reply(self, seq: int, cmd: Command) -> bool:
+        """``<seq> OK`` with the command's reply fields; False if the line was dropped."""
+        return self._ok(seq, cmd.reply_layout.format(self._sources()))
 
     def _dispatch(self, seq: int, verb: str, args: list[str]) -> None:
-        nargs = {"SETI": 1, "SETA": 2, "SET": 3}.get(verb, 0)
-        if verb not in VERBS:
+        # look-up, argument count, parsing and ranges come from the command table
+        cmd = BY_VERB.get(verb)
+        if cmd is None:
             self._emit_err(seq, ErrorCode.UNKNOWN_COMMAND)
             return
-        if len(args) != nargs:
+        if len(args) != len(cmd.args):
             self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
             return
-        if verb == "HELLO":
-            self._ok(
-                seq,
-                f"{FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} "
-                f"imax={_fmt_fixed(self._limit_ma, 3)} slew={_fmt_fixed(self._slew * 1000, 3)} "
-                f"wdt_ms={self._wdt_ms}",
-            )
-        elif verb == "PING":
-            self._ok(seq)
-        elif verb == "STATUS":
-            emitted = self._ok(
-                seq,
-                f"i={_fmt_fixed(self._actual_ma, 3)} it={_fmt_fixed(self._target_ma, 3)} "
-                f"a1={_fmt_fixed(self._angle[0], 1)} a2={_fmt_fixed(self._angle[1], 1)} "
-                f"en={int(self._enabled)} wdt={int(self._wdt)} "
-                f"therm={_fmt_fixed(self._used * 1000 // self._budget, 3)} "
-                f"flags={self.flags} up={(self._now_ms - self._boot_ms) & U32}",
-            )
-            if emitted:  # reported once, then cleared; a dropped STATUS reported nothing
-                self._rx_error = False
-                self._tx_overflow = False
-        elif verb == "ENABLE":
-            self._enabled = True
-            self._wdt = False
-            self._ok(seq)
-        elif verb == "DISABLE":
-            self._enabled = False
-            self._force_zero()
-            self._ok(seq)
-        elif verb == "ZERO":
-            self._force_zero()
-            self._ack(seq)
-        elif verb == "SETI":
-            ma = _parse_fixed(args[0], 3)
-            if not self._check_current(seq, ma) or not self._may_drive(seq, ma):
-                return
-            assert ma is not None  # _check_current refused None
-            self._target_ma = ma
-            self._ack(seq)
-        elif verb == "SETA":
-            idx = _parse_uint(args[0])
-            ddeg = _parse_fixed(args[1], 1)
-            if idx is None or ddeg is None:
+        values: dict[str, int] = {}
+        for spec, tok in zip(cmd.args, args, strict=True):
+            v = _parse_uint(tok) if spec.decimals is None else _parse_fixed(tok, spec.decimals)
+            if v is None:
                 self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
                 return
-            if idx not in (1, 2) or not self._angle_ok(ddeg):
+            values[spec.name] = v
+        for spec, (lo, hi) in zip(cmd.args, self._bounds[verb], strict=True):
+            if not lo <= values[spec.name] <= hi:
                 self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
                 return
-            if not self._may_drive(seq, 0):
-                return
-            self._angle[idx - 1] = ddeg
-            self._ack(seq)
-        else:  # SET
-            ma = _parse_fixed(args[0], 3)
-            d1 = _parse_fixed(args[1], 1)
-            d2 = _parse_fixed(args[2], 1)
-            if ma is None or d1 is None or d2 is None:
-                self._emit_err(seq, ErrorCode.BAD_ARGUMENT)
-                return
-            if abs(ma) > self._limit_ma or not self._angle_ok(d1) or not self._angle_ok(d2):
-                self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
-                return
-            if not self._may_drive(seq, ma):
-                return
-            self._target_ma = ma
-            self._angle = [d1, d2]
-            self._ack(seq)
+        if cmd.needs_enable and not self._may_drive(seq, values.get(cmd.current_arg, 0)):
+            return
+        getattr(self, f"_on_{verb.lower()}")(seq, cmd, values)
 
-    def _may_drive(self, seq: int, ma: int | None) -> bool:
+    # one handler per command of the table: arguments parsed and checked, firmware units
+    def _on_hello(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._reply(seq, cmd)
+
+    def _on_ping(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._reply(seq, cmd)
+
+    def _on_status(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        if self._reply(seq, cmd):  # reported once, then cleared; a dropped STATUS reported nothing
+            self._rx_error = False
+            self._tx_overflow = False
+
+    def _on_enable(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._enabled = True
+        self._wdt = False
+        self._reply(seq, cmd)
+
+    def _on_disable(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._enabled = False
+        self._force_zero()
+        self._reply(seq, cmd)
+
+    def _on_zero(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._force_zero()
+        self._reply(seq, cmd)
+
+    def _on_seti(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._target_ma = v["current_a"]
+        self._reply(seq, cmd)
+
+    def _on_seta(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._angle[v["idx"] - 1] = v["angle_deg"]
+        self._reply(seq, cmd)
+
+    def _on_set(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._target_ma = v["current_a"]
+        self._angle = [v["angle1_deg"], v["angle2_deg"]]
+        self._reply(seq, cmd)
+
+    def _may_drive(self, seq: int, ma: int) -> bool:
         if not self._enabled:
             self._emit_err(seq, ErrorCode.NOT_ENABLED)
             return False

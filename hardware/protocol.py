@@ -30,7 +30,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import IntEnum
+
+# the commands and their error codes are declared in hardware.commands (re-exported here);
+# this module only frames and parses lines
+from hardware.commands import VERBS as VERBS
+from hardware.commands import ErrorCode as ErrorCode
 
 PROTOCOL_VERSION = 3
 """Protocol version the host speaks; the banner and HELLO report the firmware's.
@@ -60,23 +64,6 @@ HOST_MAX_LINE = 160
 
 RESET_CAUSES = ("power", "external", "watchdog", "brownout", "software")
 """Values of ``reset=`` in the boot banner."""
-
-VERBS = ("HELLO", "ENABLE", "DISABLE", "SETI", "SETA", "SET", "ZERO", "PING", "STATUS")
-"""Commands the firmware understands."""
-
-
-class ErrorCode(IntEnum):
-    """Numbered error codes of ``ERR`` replies; the name is sent after the number."""
-
-    BAD_CHECKSUM = 1
-    UNKNOWN_COMMAND = 2
-    BAD_ARGUMENT = 3
-    OUT_OF_RANGE = 4
-    NOT_ENABLED = 5
-    THERMAL_LIMIT = 6
-    LINE_TOO_LONG = 7
-    BAD_FRAME = 8
-
 
 class ProtocolError(ValueError):
     """A line that cannot be decoded (the parser counts and drops these; never user-facing)."""
@@ -137,16 +124,6 @@ def encode_command(seq: int, verb: str, *args: str) -> bytes:
     if not 0 <= seq < SEQ_MODULO:
         raise ValueError(f"seq {seq} outside 0..65535")
     return encode_line(" ".join((str(seq), verb, *args)))
-
-
-def format_current_a(current_a: float) -> str:
-    """Current as sent on the wire: A with 3 decimals (the firmware works in mA)."""
-    return f"{current_a + 0.0:.3f}"
-
-
-def format_angle_deg(angle_deg: float) -> str:
-    """Angle as sent on the wire: degrees with 1 decimal (the firmware works in 0.1 deg)."""
-    return f"{angle_deg + 0.0:.1f}"
 
 
 @dataclass(frozen=True)

@@ -66,8 +66,6 @@ bool parse_uint(const char* tok, size_t len, int32_t* out) {
   return true;
 }
 
-int32_t abs32(int32_t v) { return v < 0 ? -v : v; }
-
 }  // namespace
 
 const char* reset_cause_name(ResetCause cause) {
@@ -81,16 +79,7 @@ const char* reset_cause_name(ResetCause cause) {
 }
 
 const char* error_name(ErrorCode code) {
-  switch (code) {
-    case ERR_BAD_CHECKSUM: return "BAD_CHECKSUM";
-    case ERR_UNKNOWN_COMMAND: return "UNKNOWN_COMMAND";
-    case ERR_BAD_ARGUMENT: return "BAD_ARGUMENT";
-    case ERR_OUT_OF_RANGE: return "OUT_OF_RANGE";
-    case ERR_NOT_ENABLED: return "NOT_ENABLED";
-    case ERR_THERMAL_LIMIT: return "THERMAL_LIMIT";
-    case ERR_LINE_TOO_LONG: return "LINE_TOO_LONG";
-    default: return "BAD_FRAME";
-  }
+  return code >= 1 && code <= ERR_BAD_FRAME ? ERROR_NAMES[code] : ERROR_NAMES[ERR_BAD_FRAME];
 }
 
 uint16_t crc16(const uint8_t* data, size_t n) {
@@ -355,109 +344,114 @@ bool Core::may_drive(int32_t seq, int32_t ma) {
   return true;
 }
 
+int32_t Core::limit(uint8_t which) const {
+  switch ((Limit)which) {
+    case LIM_CURRENT_LIMIT_A: return cfg_.current_limit_ma;
+    case LIM_ANGLE_MIN_DEG: return cfg_.angle_min_ddeg;
+    case LIM_ANGLE_MAX_DEG: return cfg_.angle_max_ddeg;
+    case LIM_NONE: break;
+  }
+  return 0;
+}
+
+int32_t Core::bound(const Bound& b) const {
+  return b.limit == LIM_NONE ? b.value : b.sign * limit(b.limit);
+}
+
+// Every value a reply reports (rig_commands.h's Source), in the core's units.
+int64_t Core::source_value(Source s) const {
+  switch (s) {
+    case SRC_FW_NAME:
+    case SRC_FW_VERSION: return 0;  // text: source_text
+    case SRC_PROTOCOL: return PROTOCOL_VERSION;
+    case SRC_CURRENT_LIMIT_MA: return cfg_.current_limit_ma;
+    case SRC_SLEW_MA_PER_S: return (int64_t)cfg_.slew_ma_per_ms * 1000;
+    case SRC_WATCHDOG_MS: return cfg_.watchdog_ms;
+    case SRC_ACTUAL_MA: return actual_ma_;
+    case SRC_TARGET_MA: return target_ma_;
+    case SRC_ANGLE1_DDEG: return angle_[0];
+    case SRC_ANGLE2_DDEG: return angle_[1];
+    case SRC_ENABLED: return enabled_ ? 1 : 0;
+    case SRC_WDT: return wdt_ ? 1 : 0;
+    case SRC_THERM_PERMILLE: return used_ * 1000 / cfg_.thermal_budget;
+    case SRC_FLAGS: return flags();
+    case SRC_UPTIME_MS: return uptime_ms();
+  }
+  return 0;
+}
+
+const char* Core::source_text(Source s) const { return s == SRC_FW_NAME ? FW_NAME : FW_VERSION; }
+
+// Look-up, argument count, parsing and ranges come from the generated table (rig_commands.h);
+// what each command does is the switch below.
 void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args) {
-  static const char* const verbs[] = {"HELLO", "ENABLE", "DISABLE", "SETI", "SETA",
-                                      "SET",   "ZERO",   "PING",    "STATUS"};
-  static const int want_args[] = {0, 0, 0, 1, 2, 3, 0, 0, 0};
   int v = -1;
-  for (int i = 0; i < 9; ++i) {
-    if (strcmp(verb, verbs[i]) == 0) v = i;
+  for (int i = 0; i < VERB_COUNT; ++i) {
+    if (strcmp(verb, COMMANDS[i].verb) == 0) v = i;
   }
   if (v < 0) {
     emit_err(seq, ERR_UNKNOWN_COMMAND);
     return;
   }
-  if (nargs != want_args[v]) {
+  const CommandSpec& cmd = COMMANDS[v];
+  if (nargs != cmd.nargs) {
     emit_err(seq, ERR_BAD_ARGUMENT);
     return;
   }
-  Line l;
-  switch (v) {
-    case 0:  // HELLO
-      l.str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
-      l.str(" imax=").fixed(cfg_.current_limit_ma, 3);
-      l.str(" slew=").fixed((int64_t)cfg_.slew_ma_per_ms * 1000, 3);
-      l.str(" wdt_ms=").u64(cfg_.watchdog_ms);
-      ok(seq, &l);
+  int32_t val[MAX_ARGS] = {0};
+  for (int i = 0; i < nargs; ++i) {
+    const ArgSpec& a = ARGS[cmd.first_arg + i];
+    bool good = a.kind == ARG_INDEX ? parse_uint(args[i], strlen(args[i]), &val[i])
+                                    : parse_fixed(args[i], a.decimals, &val[i]);
+    if (!good) {
+      emit_err(seq, ERR_BAD_ARGUMENT);
+      return;
+    }
+  }
+  for (int i = 0; i < nargs; ++i) {
+    const ArgSpec& a = ARGS[cmd.first_arg + i];
+    if (val[i] < bound(a.lo) || val[i] > bound(a.hi)) {
+      emit_err(seq, ERR_OUT_OF_RANGE);
+      return;
+    }
+  }
+  if (cmd.needs_enable && !may_drive(seq, cmd.current_arg >= 0 ? val[cmd.current_arg] : 0)) {
+    return;
+  }
+  switch ((Verb)v) {
+    case VERB_HELLO:
+    case VERB_PING:
+    case VERB_STATUS:
       break;
-    case 1:  // ENABLE
+    case VERB_ENABLE:
       enabled_ = true;
       wdt_ = false;
-      ok(seq, nullptr);
       break;
-    case 2:  // DISABLE
+    case VERB_DISABLE:
       enabled_ = false;
       force_zero();
-      ok(seq, nullptr);
       break;
-    case 3: {  // SETI
-      int32_t ma;
-      if (!parse_fixed(args[0], 3, &ma)) {
-        emit_err(seq, ERR_BAD_ARGUMENT);
-        return;
-      }
-      if (abs32(ma) > cfg_.current_limit_ma) {
-        emit_err(seq, ERR_OUT_OF_RANGE);
-        return;
-      }
-      if (!may_drive(seq, ma)) return;
-      target_ma_ = ma;
-      ack(seq);
-      break;
-    }
-    case 4: {  // SETA
-      int32_t idx, dd;
-      if (!parse_uint(args[0], strlen(args[0]), &idx) || !parse_fixed(args[1], 1, &dd)) {
-        emit_err(seq, ERR_BAD_ARGUMENT);
-        return;
-      }
-      if ((idx != 1 && idx != 2) || dd < cfg_.angle_min_ddeg || dd > cfg_.angle_max_ddeg) {
-        emit_err(seq, ERR_OUT_OF_RANGE);
-        return;
-      }
-      if (!may_drive(seq, 0)) return;
-      angle_[idx - 1] = dd;
-      ack(seq);
-      break;
-    }
-    case 5: {  // SET
-      int32_t ma, d1, d2;
-      if (!parse_fixed(args[0], 3, &ma) || !parse_fixed(args[1], 1, &d1) ||
-          !parse_fixed(args[2], 1, &d2)) {
-        emit_err(seq, ERR_BAD_ARGUMENT);
-        return;
-      }
-      if (abs32(ma) > cfg_.current_limit_ma || d1 < cfg_.angle_min_ddeg ||
-          d1 > cfg_.angle_max_ddeg || d2 < cfg_.angle_min_ddeg || d2 > cfg_.angle_max_ddeg) {
-        emit_err(seq, ERR_OUT_OF_RANGE);
-        return;
-      }
-      if (!may_drive(seq, ma)) return;
-      target_ma_ = ma;
-      angle_[0] = d1;
-      angle_[1] = d2;
-      ack(seq);
-      break;
-    }
-    case 6:  // ZERO: always allowed, immediate (not slewed), servos hold
+    case VERB_ZERO:  // always allowed, immediate (not slewed), servos hold
       force_zero();
-      ack(seq);
       break;
-    case 7:  // PING
-      ok(seq, nullptr);
+    case VERB_SETI:
+      target_ma_ = val[SETI_ARG_CURRENT_A];
       break;
-    default: {  // STATUS
-      l.str("i=").fixed(actual_ma_, 3).str(" it=").fixed(target_ma_, 3);
-      l.str(" a1=").fixed(angle_[0], 1).str(" a2=").fixed(angle_[1], 1);
-      l.str(" en=").u64(enabled_ ? 1 : 0).str(" wdt=").u64(wdt_ ? 1 : 0);
-      l.str(" therm=").fixed(used_ * 1000 / cfg_.thermal_budget, 3);
-      l.str(" flags=").u64(flags()).str(" up=").u64(uptime_ms());
-      if (ok(seq, &l)) {  // reported once, then cleared; a dropped STATUS reported nothing
-        rx_error_ = false;
-        tx_overflow_ = false;
-      }
+    case VERB_SETA:
+      angle_[val[SETA_ARG_IDX] - 1] = val[SETA_ARG_ANGLE_DEG];
       break;
-    }
+    case VERB_SET:
+      target_ma_ = val[SET_ARG_CURRENT_A];
+      angle_[0] = val[SET_ARG_ANGLE1_DEG];
+      angle_[1] = val[SET_ARG_ANGLE2_DEG];
+      break;
+    case VERB_COUNT:
+      return;
+  }
+  bool sent = reply(seq, cmd.reply);
+  if (v == VERB_STATUS && sent) {  // reported once, then cleared; a dropped STATUS reported nothing
+    rx_error_ = false;
+    tx_overflow_ = false;
   }
 }
 
@@ -469,12 +463,24 @@ bool Core::ok(int32_t seq, const Line* values) {
   return emit(l);
 }
 
-// Applied and target current and both angles: the host checks them against what it sent.
-void Core::ack(int32_t seq) {
-  Line v;
-  v.fixed(actual_ma_, 3).ch(' ').fixed(target_ma_, 3).ch(' ');
-  v.fixed(angle_[0], 1).ch(' ').fixed(angle_[1], 1);
-  ok(seq, &v);
+// "<seq> OK" and the reply's fields as the table lays them out.
+bool Core::reply(int32_t seq, uint8_t reply_id) {
+  const ReplySpec& r = REPLIES[reply_id];
+  Line l;
+  for (uint8_t i = 0; i < r.n; ++i) {
+    const FieldSpec& f = r.fields[i];
+    if (i) l.ch(' ');
+    if (f.key[0]) l.str(f.key).ch('=');
+    Source src = (Source)f.source;
+    if (f.kind == FIELD_TEXT) {
+      l.str(source_text(src));
+    } else if (f.kind == FIELD_FIXED) {
+      l.fixed(source_value(src), f.decimals);
+    } else {
+      l.i64(source_value(src));
+    }
+  }
+  return ok(seq, r.n ? &l : nullptr);
 }
 
 void Core::emit_err(int32_t seq, ErrorCode code) {

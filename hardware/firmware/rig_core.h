@@ -13,6 +13,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "rig_commands.h"  // the command table, generated from hardware/commands.py
+
 namespace rig {
 
 constexpr int PROTOCOL_VERSION = 3;
@@ -21,7 +23,8 @@ constexpr const char* FW_VERSION = "3.0.0";
 constexpr size_t RX_MAX = 64;     // longest accepted line, bytes, without '\n'
 constexpr size_t TX_CAP = 256;    // queued output bytes; a line that does not fit is dropped
 constexpr size_t LINE_MAX = 120;  // longest line the core emits (STATUS is about 90)
-constexpr int MAX_TOKENS = 6;     // "<seq> SET i a1 a2" is 5 tokens
+constexpr int MAX_TOKENS = MAX_ARGS + 3;  // "<seq> SET i a1 a2" is 5 tokens; one more tells
+                                          // a line with too many
 constexpr size_t LEN_DIGITS = 2;  // "*LL": the body's length in uppercase hex
 constexpr size_t CRC_DIGITS = 4;  // "XXXX": CRC-16/CCITT-FALSE of "<body>*LL", uppercase hex
 constexpr size_t TRAILER = 1 + LEN_DIGITS + CRC_DIGITS;  // "*LLXXXX"
@@ -38,30 +41,13 @@ constexpr int FRAME_ERRORS_PER_TICK = 2;
 enum class ResetCause : uint8_t { Power, External, Watchdog, Brownout, Software };
 const char* reset_cause_name(ResetCause cause);
 
-enum ErrorCode : uint8_t {
-  ERR_BAD_CHECKSUM = 1,
-  ERR_UNKNOWN_COMMAND = 2,
-  ERR_BAD_ARGUMENT = 3,
-  ERR_OUT_OF_RANGE = 4,
-  ERR_NOT_ENABLED = 5,
-  ERR_THERMAL_LIMIT = 6,
-  ERR_LINE_TOO_LONG = 7,
-  ERR_BAD_FRAME = 8,
-};
 const char* error_name(ErrorCode code);
 
-enum Flag : uint8_t {
-  FLAG_WDT = 1,          // command watchdog tripped (latched until ENABLE)
-  FLAG_THERMAL = 2,      // I^2 t budget exhausted (until it cools to the release level)
-  FLAG_RX_ERROR = 4,     // a framing/checksum error since the last STATUS
-  FLAG_TX_OVERFLOW = 8,  // an output line was dropped since the last STATUS
-};
-
 struct Config {
-  int32_t current_limit_ma = 2000;         // |I| accepted, mA
+  int32_t current_limit_ma = DEFAULT_CURRENT_LIMIT_MA;  // |I| accepted, mA (2000)
   int32_t slew_ma_per_ms = 20;             // 20 mA/ms = 20 A/s
-  int32_t angle_min_ddeg = 0;              // 0.0 deg
-  int32_t angle_max_ddeg = 1800;           // 180.0 deg
+  int32_t angle_min_ddeg = DEFAULT_ANGLE_MIN_DDEG;      // 0.0 deg
+  int32_t angle_max_ddeg = DEFAULT_ANGLE_MAX_DDEG;      // 180.0 deg
   int32_t angle_init_ddeg = 900;           // 90.0 deg (Servo library centre)
   uint32_t watchdog_ms = 250;              // no OK-answered command this long -> trip
   int32_t current_cont_ma = 1600;          // continuous coil rating, mA (Setups 2/3 hold 1.5 A)
@@ -117,10 +103,14 @@ class Core {
 
   void handle_line();
   void dispatch(int32_t seq, const char* verb, int nargs, char* const* args);
+  int32_t limit(uint8_t which) const;
+  int32_t bound(const Bound& b) const;
+  int64_t source_value(Source s) const;
+  const char* source_text(Source s) const;
   bool may_drive(int32_t seq, int32_t ma);
   void force_zero();
   bool ok(int32_t seq, const Line* values);
-  void ack(int32_t seq);
+  bool reply(int32_t seq, uint8_t reply_id);
   bool emit(const Line& line);
   void emit_err(int32_t seq, ErrorCode code);
 
