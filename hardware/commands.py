@@ -663,35 +663,53 @@ def protocol_tables(commands: tuple[Command, ...] = COMMANDS) -> str:
         "",
         "## Commands",
         "",
-        "Ranges are the firmware's defaults (`rig::Config`, `FirmwareConfig`; the host driver"
-        " checks the same ranges before sending). `ERR` lists the errors a command itself can",
-        "answer (besides 1, 2, 7 and 8 about the line).",
+        "Ranges are the firmware's defaults (`rig::Config`, `FirmwareConfig`); the host driver",
+        "checks the same ranges, with its own limits, before sending. ERR lists the errors a",
+        "command itself can answer (besides 1, 2, 7 and 8, about the line).",
         "",
-        "| command | needs ENABLE | arguments | reply values | ERR | what it does |",
-        "|---------|:---:|-----------|--------------|-----|--------------|",
+        "| command | needs ENABLE | arguments | reply | ERR | what it does |",
+        "|---------|:---:|-----------|-------|-----|--------------|",
     ]
     for c in commands:
         usage = " ".join([c.verb, *[f"<{a.name}>" for a in c.args]])
         args = "; ".join(f"`{a.name}` {_range_text(a)}" for a in c.args) or "none"
-        r = c.reply_layout
-        if r.name == "ack":
-            reply = "ack"
-        elif r.fields:
-            reply = " ".join(f"`{f.key}=<{f.unit or f.kind}>`" if f.key else f"`<{f.name}>`"
-                             for f in r.fields)
-        else:
-            reply = "none"
         errs = ", ".join(str(int(e)) for e in c.errors)
-        out.append(f"| `{usage}` | {'yes' if c.needs_enable else 'no'} | {args} | {reply} | "
+        out.append(f"| `{usage}` | {'yes' if c.needs_enable else 'no'} | {args} | {c.reply} | "
                    f"{errs} | {c.doc} |")
+    out += ["", "Replies, after `<seq> OK` (values in SI units on the host):", ""]
+    for r in REPLIES.values():
+        if not r.fields:
+            out.append(f"* `{r.name}`: nothing.")
+            continue
+        parts = []
+        for f in r.fields:
+            what = f"<{f.name}>"
+            parts.append(f"{f.key}={what}" if f.key else what)
+        units = "; ".join(f"{f.name}: {_field_unit(f)}" for f in r.fields if _field_unit(f))
+        out.append(f"* `{r.name}`: `{' '.join(parts)}` ({units}).")
     out += ["", END]
     return "\n".join(out)
+
+
+def _field_unit(f: Field) -> str:
+    if f.kind == "fixed":
+        unit = "fraction" if f.unit == "1" else f.unit
+        return f"{unit} with {f.decimals} decimal{'s' if f.decimals > 1 else ''}"
+    if f.kind == "flag":
+        return "0 or 1"
+    if f.kind == "int" and f.per_si != 1:
+        return f"integer in 1/{f.per_si} {f.unit}"
+    return ""
 
 
 def splice(text: str, tables: str) -> str:
     """``text`` (PROTOCOL.md) with the part between the markers replaced by ``tables``."""
     start, end = text.index(BEGIN), text.index(END) + len(END)
     return text[:start] + tables + text[end:]
+
+
+def _shown(path: Path) -> str:
+    return str(path.relative_to(ROOT.parent)) if path.is_relative_to(ROOT.parent) else str(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -709,10 +727,10 @@ def main(argv: list[str] | None = None) -> int:
     if ns.write:
         for p in stale:
             p.write_text(want[p], encoding="utf-8")
-            print(f"wrote {p.relative_to(ROOT.parent)}")
+            print(f"wrote {_shown(p)}")
         return 0
     for p in stale:
-        print(f"{p.relative_to(ROOT.parent)} differs from hardware/commands.py "
+        print(f"{_shown(p)} differs from hardware/commands.py "
               "(run python -m hardware.commands --write)")
     return 1 if stale else 0
 

@@ -70,6 +70,7 @@ import cv2
 import numpy as np
 
 from hardware.camera import Frame, SyntheticCamera, TcpFrameServer
+from hardware.commands import BY_VERB
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
 from hardware.protocol import PROTOCOL_VERSION, TRAILER, ProtocolError, decode_line, frame
 from hardware.tracker import CameraCalibration
@@ -437,7 +438,8 @@ class Emulator:
             msg = decode_line(line)
         except ProtocolError:
             return
-        if getattr(msg, "verb", "") in ("SET", "SETA"):
+        cmd = BY_VERB.get(getattr(msg, "verb", ""))
+        if cmd is not None and any(a.unit == "deg" for a in cmd.args):  # SET, SETA
             self.angles_commanded = True
 
     def _new_host(self, now: float) -> None:

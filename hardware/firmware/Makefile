@@ -1,4 +1,5 @@
-# Host build and test of the firmware core (no Arduino toolchain needed).
+# Host build and test of the firmware core (no Arduino toolchain needed). rig_commands.h is
+# generated from hardware/commands.py: `python -m hardware.commands --write` after editing it.
 #   make -C hardware/firmware          # build and run build/test_core
 #   make -C hardware/firmware clean
 # Equivalent by hand:
@@ -20,7 +21,7 @@ $(BUILD)/vectors.inc: $(VECTORS) gen_vectors.py
 	@mkdir -p $(BUILD)
 	$(PYTHON) gen_vectors.py $(VECTORS) $@
 
-$(BUILD)/test_core: rig_core.cpp rig_core.h test_core.cpp $(BUILD)/vectors.inc
+$(BUILD)/test_core: rig_core.cpp rig_core.h rig_commands.h test_core.cpp $(BUILD)/vectors.inc
 	$(CXX) $(CXXFLAGS) -I$(BUILD) -I. rig_core.cpp test_core.cpp -o $@
 
 clean:

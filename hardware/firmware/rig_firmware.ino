@@ -3,8 +3,10 @@
 // Everything that decides anything (protocol, watchdog, clamps, slew, I^2 t) is in
 // rig_core.cpp, which is unit-tested on the host; this file only moves bytes and drives pins.
 // The Arduino tools want a sketch folder named like the sketch and compile every .cpp in it
-// (test_core.cpp has its own main()), so build from a copy of just the three files:
-//   mkdir -p /tmp/rig_firmware && cp rig_firmware.ino rig_core.h rig_core.cpp /tmp/rig_firmware
+// (test_core.cpp has its own main()), so build from a copy of just these four files
+// (rig_commands.h is generated from hardware/commands.py, the command table):
+//   mkdir -p /tmp/rig_firmware
+//   cp rig_firmware.ino rig_core.h rig_core.cpp rig_commands.h /tmp/rig_firmware
 //   arduino-cli compile --fqbn arduino:avr:uno /tmp/rig_firmware
 //
 // Wiring (edit the pin constants to match the rig):

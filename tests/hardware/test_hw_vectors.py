@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from hardware.commands import COMMANDS
 from hardware.emulator_core import FaultyLink, FirmwareConfig, FirmwareEmulator
 from hardware.protocol import VERBS, LineParser, Ok, encode_command, encode_line
 from sandbox.errors import ParameterError
@@ -136,7 +137,7 @@ def _random_script(seed: int, n: int) -> list[tuple[int, bytes]]:
     steps = []
     nums = ["0", "1", "-1", "2.0", "2.001", "-2", "0.0005", "179.96", "180", "45.25", "-0.04",
             "1e3", "abc", "", ".5", "7.", "99999999999", "1.2.3", "+0.3"]  # fmt: skip
-    nargs = {"SETI": 1, "SETA": 2, "SET": 3}
+    nargs = {c.verb: len(c.args) for c in COMMANDS}
     for i in range(n):
         if i == n // 2:  # a sustained 2 A burst, so the I^2 t trip is compared as well
             steps.append((t, encode_command(60000, "ENABLE") + encode_command(60001, "SETI", "2")))
