@@ -541,13 +541,34 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         "",
         "#include <stdint.h>",
         "",
+        "// The tables live in flash on the AVR (RAM is 2 kB there): read them with rig::flash().",
+        "#if defined(__AVR__)",
+        "#include <avr/pgmspace.h>",
+        "#include <string.h>",
+        "#define RIG_FLASH PROGMEM",
+        "#else",
+        "#define RIG_FLASH",
+        "#endif",
+        "",
         "namespace rig {",
+        "",
+        "// A copy of a table entry (from flash on the AVR).",
+        "template <class T>",
+        "T flash(const T& entry) {",
+        "#if defined(__AVR__)",
+        "  T out;",
+        "  memcpy_P(&out, &entry, sizeof out);",
+        "  return out;",
+        "#else",
+        "  return entry;",
+        "#endif",
+        "}",
         "",
         "enum ErrorCode : uint8_t {",
         *[f"  ERR_{e.name} = {int(e)}," for e in ErrorCode],
         "};",
         "",
-        "constexpr const char* ERROR_NAMES[] = {",
+        "constexpr const char* ERROR_NAMES[] RIG_FLASH = {",
         '    "",',
         *[f'    "{e.name}",' for e in ErrorCode],
         "};",
@@ -609,7 +630,7 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
     for c in commands:
         for i, a in enumerate(c.args):
             out.append(f"constexpr int {c.verb}_ARG_{a.name.upper()} = {i};")
-    out += ["", "constexpr ArgSpec ARGS[] = {"]
+    out += ["", "constexpr ArgSpec ARGS[] RIG_FLASH = {"]
     first: list[int] = []
     n = 0
     for c in commands:
@@ -619,7 +640,7 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
             out.append(f"    {{{kind}, {a.decimals or 0}, {_c_bound(a.lo, a.per_unit)}, "
                        f"{_c_bound(a.hi, a.per_unit)}}},  // {c.verb} {a.name}")
             n += 1
-    out += ["};", "", "constexpr CommandSpec COMMANDS[VERB_COUNT] = {"]
+    out += ["};", "", "constexpr CommandSpec COMMANDS[VERB_COUNT] RIG_FLASH = {"]
     for c, k in zip(commands, first, strict=True):
         current = next((i for i, a in enumerate(c.args) if a.name == c.current_arg), -1)
         out.append(f"    {{\"{c.verb}\", {k}, {len(c.args)}, {str(c.needs_enable).lower()}, "
@@ -628,12 +649,12 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
     for r in replies.values():
         if not r.fields:
             continue
-        out.append(f"constexpr FieldSpec {r.name.upper()}_FIELDS[] = {{")
+        out.append(f"constexpr FieldSpec {r.name.upper()}_FIELDS[] RIG_FLASH = {{")
         for f in r.fields:
             out.append(f"    {{\"{f.key}\", FIELD_{f.kind.upper()}, {f.decimals}, "
                        f"SRC_{f.source.upper()}}},")
         out.append("};")
-    out.append("constexpr ReplySpec REPLIES[] = {")
+    out.append("constexpr ReplySpec REPLIES[] RIG_FLASH = {")
     for r in replies.values():
         if r.fields:
             out.append(f"    {{{r.name.upper()}_FIELDS, {len(r.fields)}}},")

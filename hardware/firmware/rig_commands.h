@@ -5,7 +5,28 @@
 
 #include <stdint.h>
 
+// The tables live in flash on the AVR (RAM is 2 kB there): read them with rig::flash().
+#if defined(__AVR__)
+#include <avr/pgmspace.h>
+#include <string.h>
+#define RIG_FLASH PROGMEM
+#else
+#define RIG_FLASH
+#endif
+
 namespace rig {
+
+// A copy of a table entry (from flash on the AVR).
+template <class T>
+T flash(const T& entry) {
+#if defined(__AVR__)
+  T out;
+  memcpy_P(&out, &entry, sizeof out);
+  return out;
+#else
+  return entry;
+#endif
+}
 
 enum ErrorCode : uint8_t {
   ERR_BAD_CHECKSUM = 1,
@@ -18,7 +39,7 @@ enum ErrorCode : uint8_t {
   ERR_BAD_FRAME = 8,
 };
 
-constexpr const char* ERROR_NAMES[] = {
+constexpr const char* ERROR_NAMES[] RIG_FLASH = {
     "",
     "BAD_CHECKSUM",
     "UNKNOWN_COMMAND",
@@ -116,7 +137,7 @@ constexpr int SET_ARG_CURRENT_A = 0;
 constexpr int SET_ARG_ANGLE1_DEG = 1;
 constexpr int SET_ARG_ANGLE2_DEG = 2;
 
-constexpr ArgSpec ARGS[] = {
+constexpr ArgSpec ARGS[] RIG_FLASH = {
     {ARG_FIXED, 3, {LIM_CURRENT_LIMIT_A, -1, 0}, {LIM_CURRENT_LIMIT_A, 1, 0}},  // SETI current_a
     {ARG_INDEX, 0, {LIM_NONE, 1, 1}, {LIM_NONE, 1, 2}},  // SETA idx
     {ARG_FIXED, 1, {LIM_ANGLE_MIN_DEG, 1, 0}, {LIM_ANGLE_MAX_DEG, 1, 0}},  // SETA angle_deg
@@ -125,7 +146,7 @@ constexpr ArgSpec ARGS[] = {
     {ARG_FIXED, 1, {LIM_ANGLE_MIN_DEG, 1, 0}, {LIM_ANGLE_MAX_DEG, 1, 0}},  // SET angle2_deg
 };
 
-constexpr CommandSpec COMMANDS[VERB_COUNT] = {
+constexpr CommandSpec COMMANDS[VERB_COUNT] RIG_FLASH = {
     {"HELLO", 0, 0, false, -1, REPLY_HELLO},
     {"ENABLE", 0, 0, false, -1, REPLY_NONE},
     {"DISABLE", 0, 0, false, -1, REPLY_NONE},
@@ -137,13 +158,13 @@ constexpr CommandSpec COMMANDS[VERB_COUNT] = {
     {"STATUS", 6, 0, false, -1, REPLY_STATUS},
 };
 
-constexpr FieldSpec ACK_FIELDS[] = {
+constexpr FieldSpec ACK_FIELDS[] RIG_FLASH = {
     {"", FIELD_FIXED, 3, SRC_ACTUAL_MA},
     {"", FIELD_FIXED, 3, SRC_TARGET_MA},
     {"", FIELD_FIXED, 1, SRC_ANGLE1_DDEG},
     {"", FIELD_FIXED, 1, SRC_ANGLE2_DDEG},
 };
-constexpr FieldSpec HELLO_FIELDS[] = {
+constexpr FieldSpec HELLO_FIELDS[] RIG_FLASH = {
     {"", FIELD_TEXT, 0, SRC_FW_NAME},
     {"", FIELD_TEXT, 0, SRC_FW_VERSION},
     {"proto", FIELD_INT, 0, SRC_PROTOCOL},
@@ -151,7 +172,7 @@ constexpr FieldSpec HELLO_FIELDS[] = {
     {"slew", FIELD_FIXED, 3, SRC_SLEW_MA_PER_S},
     {"wdt_ms", FIELD_INT, 0, SRC_WATCHDOG_MS},
 };
-constexpr FieldSpec STATUS_FIELDS[] = {
+constexpr FieldSpec STATUS_FIELDS[] RIG_FLASH = {
     {"i", FIELD_FIXED, 3, SRC_ACTUAL_MA},
     {"it", FIELD_FIXED, 3, SRC_TARGET_MA},
     {"a1", FIELD_FIXED, 1, SRC_ANGLE1_DDEG},
@@ -162,7 +183,7 @@ constexpr FieldSpec STATUS_FIELDS[] = {
     {"flags", FIELD_INT, 0, SRC_FLAGS},
     {"up", FIELD_INT, 0, SRC_UPTIME_MS},
 };
-constexpr ReplySpec REPLIES[] = {
+constexpr ReplySpec REPLIES[] RIG_FLASH = {
     {nullptr, 0},
     {ACK_FIELDS, 4},
     {HELLO_FIELDS, 6},

@@ -79,7 +79,7 @@ const char* reset_cause_name(ResetCause cause) {
 }
 
 const char* error_name(ErrorCode code) {
-  return code >= 1 && code <= ERR_BAD_FRAME ? ERROR_NAMES[code] : ERROR_NAMES[ERR_BAD_FRAME];
+  return flash(ERROR_NAMES[code >= 1 && code <= ERR_BAD_FRAME ? code : ERR_BAD_FRAME]);
 }
 
 uint16_t crc16(const uint8_t* data, size_t n) {
@@ -387,20 +387,20 @@ const char* Core::source_text(Source s) const { return s == SRC_FW_NAME ? FW_NAM
 void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args) {
   int v = -1;
   for (int i = 0; i < VERB_COUNT; ++i) {
-    if (strcmp(verb, COMMANDS[i].verb) == 0) v = i;
+    if (strcmp(verb, flash(COMMANDS[i]).verb) == 0) v = i;
   }
   if (v < 0) {
     emit_err(seq, ERR_UNKNOWN_COMMAND);
     return;
   }
-  const CommandSpec& cmd = COMMANDS[v];
+  const CommandSpec cmd = flash(COMMANDS[v]);
   if (nargs != cmd.nargs) {
     emit_err(seq, ERR_BAD_ARGUMENT);
     return;
   }
   int32_t val[MAX_ARGS] = {0};
   for (int i = 0; i < nargs; ++i) {
-    const ArgSpec& a = ARGS[cmd.first_arg + i];
+    const ArgSpec a = flash(ARGS[cmd.first_arg + i]);
     bool good = a.kind == ARG_INDEX ? parse_uint(args[i], strlen(args[i]), &val[i])
                                     : parse_fixed(args[i], a.decimals, &val[i]);
     if (!good) {
@@ -409,7 +409,7 @@ void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args)
     }
   }
   for (int i = 0; i < nargs; ++i) {
-    const ArgSpec& a = ARGS[cmd.first_arg + i];
+    const ArgSpec a = flash(ARGS[cmd.first_arg + i]);
     if (val[i] < bound(a.lo) || val[i] > bound(a.hi)) {
       emit_err(seq, ERR_OUT_OF_RANGE);
       return;
@@ -465,10 +465,10 @@ bool Core::ok(int32_t seq, const Line* values) {
 
 // "<seq> OK" and the reply's fields as the table lays them out.
 bool Core::reply(int32_t seq, uint8_t reply_id) {
-  const ReplySpec& r = REPLIES[reply_id];
+  const ReplySpec r = flash(REPLIES[reply_id]);
   Line l;
   for (uint8_t i = 0; i < r.n; ++i) {
-    const FieldSpec& f = r.fields[i];
+    const FieldSpec f = flash(r.fields[i]);
     if (i) l.ch(' ');
     if (f.key[0]) l.str(f.key).ch('=');
     Source src = (Source)f.source;
