@@ -40,7 +40,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 from typing import Any, Literal
@@ -77,10 +77,18 @@ ERROR_MEANINGS: dict[ErrorCode, str] = {
 class Flag(IntEnum):
     """Bits of STATUS ``flags=``."""
 
-    WDT = 1  # command watchdog tripped (latched until ENABLE)
-    THERMAL = 2  # I^2 t budget exhausted (until it cools to the release level)
-    RX_ERROR = 4  # a framing/checksum error since the last STATUS
-    TX_OVERFLOW = 8  # an output line was dropped since the last STATUS
+    WDT = 1
+    THERMAL = 2
+    RX_ERROR = 4
+    TX_OVERFLOW = 8
+
+
+FLAG_MEANINGS: dict[Flag, str] = {
+    Flag.WDT: "command watchdog tripped (latched until ENABLE)",
+    Flag.THERMAL: "I^2 t budget exhausted (until it cools to the release level)",
+    Flag.RX_ERROR: "a framing/checksum error since the last STATUS",
+    Flag.TX_OVERFLOW: "an output line was dropped since the last STATUS",
+}
 
 
 @dataclass(frozen=True)
@@ -385,7 +393,7 @@ class Command:
     reply: str = "none"
     needs_enable: bool = False
     current_arg: str = ""
-    ack_fixed: tuple[tuple[str, float], ...] = field(default=())
+    ack_fixed: tuple[tuple[str, float], ...] = ()
 
     @property
     def reply_layout(self) -> Reply:
@@ -574,7 +582,7 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         "};",
         "",
         "enum Flag : uint8_t {",
-        *[f"  FLAG_{b.name} = {int(b)}," for b in Flag],
+        *[f"  FLAG_{b.name} = {int(b)},  // {FLAG_MEANINGS[b]}" for b in Flag],
         "};",
         "",
         "// Default limits, in the firmware's units (rig::Config starts from them).",
@@ -624,6 +632,16 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         "  const FieldSpec* fields;",
         "  uint8_t n;",
         "};",
+        "",
+        "// A limit's value in the firmware's units (C: rig::Config).",
+        "template <class C>",
+        "int32_t limit_value(const C& cfg, uint8_t which) {",
+        "  switch ((Limit)which) {",
+        *[f"    case LIM_{lim.name.upper()}: return cfg.{lim.cpp};" for lim in limits],
+        "    case LIM_NONE: break;",
+        "  }",
+        "  return 0;",
+        "}",
         "",
         "// Index of each argument in its command's parsed values.",
     ]

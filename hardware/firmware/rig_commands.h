@@ -52,10 +52,10 @@ constexpr const char* ERROR_NAMES[] RIG_FLASH = {
 };
 
 enum Flag : uint8_t {
-  FLAG_WDT = 1,
-  FLAG_THERMAL = 2,
-  FLAG_RX_ERROR = 4,
-  FLAG_TX_OVERFLOW = 8,
+  FLAG_WDT = 1,  // command watchdog tripped (latched until ENABLE)
+  FLAG_THERMAL = 2,  // I^2 t budget exhausted (until it cools to the release level)
+  FLAG_RX_ERROR = 4,  // a framing/checksum error since the last STATUS
+  FLAG_TX_OVERFLOW = 8,  // an output line was dropped since the last STATUS
 };
 
 // Default limits, in the firmware's units (rig::Config starts from them).
@@ -128,6 +128,18 @@ struct ReplySpec {
   const FieldSpec* fields;
   uint8_t n;
 };
+
+// A limit's value in the firmware's units (C: rig::Config).
+template <class C>
+int32_t limit_value(const C& cfg, uint8_t which) {
+  switch ((Limit)which) {
+    case LIM_CURRENT_LIMIT_A: return cfg.current_limit_ma;
+    case LIM_ANGLE_MIN_DEG: return cfg.angle_min_ddeg;
+    case LIM_ANGLE_MAX_DEG: return cfg.angle_max_ddeg;
+    case LIM_NONE: break;
+  }
+  return 0;
+}
 
 // Index of each argument in its command's parsed values.
 constexpr int SETI_ARG_CURRENT_A = 0;

@@ -344,18 +344,8 @@ bool Core::may_drive(int32_t seq, int32_t ma) {
   return true;
 }
 
-int32_t Core::limit(uint8_t which) const {
-  switch ((Limit)which) {
-    case LIM_CURRENT_LIMIT_A: return cfg_.current_limit_ma;
-    case LIM_ANGLE_MIN_DEG: return cfg_.angle_min_ddeg;
-    case LIM_ANGLE_MAX_DEG: return cfg_.angle_max_ddeg;
-    case LIM_NONE: break;
-  }
-  return 0;
-}
-
 int32_t Core::bound(const Bound& b) const {
-  return b.limit == LIM_NONE ? b.value : b.sign * limit(b.limit);
+  return b.limit == LIM_NONE ? b.value : b.sign * limit_value(cfg_, b.limit);
 }
 
 // Every value a reply reports (rig_commands.h's Source), in the core's units.

@@ -103,7 +103,6 @@ class Core {
 
   void handle_line();
   void dispatch(int32_t seq, const char* verb, int nargs, char* const* args);
-  int32_t limit(uint8_t which) const;
   int32_t bound(const Bound& b) const;
   int64_t source_value(Source s) const;
   const char* source_text(Source s) const;
