@@ -7,7 +7,17 @@ Layers (each imports only from those above it in this list):
 All public quantities are SI; the unit is in the name or the docstring.
 """
 
-__version__ = "0.1.0"
+from sandbox import params as _params
+from sandbox._version import __version__ as __version__
+
+
+def _register_parameter_blocks() -> None:
+    """Import every module that owns a parameter block, so each registers it (sandbox.params
+    runs this the first time a block is needed: it cannot import its owners, above it)."""
+    import sandbox.blocks  # noqa: F401
+
+
+_params.add_block_loader(_register_parameter_blocks)
 
 
 def run(what, **kw):

@@ -480,3 +480,180 @@ def build_controller(
     from sandbox.control.observer import Observed, observer_from_params
 
     return Observed(ctl, observer_from_params(params, n, actuation_map))
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``control.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("control")
+@dataclass(frozen=True)
+class Control(Block):
+    """PI + feed-forward controller of Eq 14 (gains in units of the drag coefficient c)."""
+
+    kp_per_c: float = p(
+        -2.0,
+        "1/s",
+        "kp = kp_per_c * c (N/m); negative: e = x - x_d",
+        "physics notes reference set kp = -2c",
+        -1e4,
+        0.0,
+    )
+    ki_per_c: float = p(
+        -1.0,
+        "1/s^2",
+        "ki = ki_per_c * c (N/(m s)); negative",
+        "physics notes reference set ki = -c",
+        -1e4,
+        0.0,
+    )
+    feedforward: bool = p(True, "", "add C xd' + m xd'' (Eq 14)", "paper Eq 14")
+    anti_windup: bool = p(True, "", "freeze the integral while the actuator saturates", "issue 4")
+    anti_windup_rounding: bool = p(
+        False,
+        "",
+        "let the anti-windup see every desired-achieved difference, rounding and unsaturated "
+        "ticks too (runs written before 85776bb did; replays only)",
+        "85776bb",
+    )
+    integral_limit_n: float = p(
+        1e-6,
+        "N",
+        "clamp on |ki * integral|",
+        "chosen: ~the largest force of the layout",
+        0.0,
+        1.0,
+        True,
+    )
+    # --- controllers beyond PI + FF (issue 16; sandbox/control/, docs/controllers.md) ---
+    kind: str = p(
+        "pi_ff",
+        "",
+        "controller: pi_ff, pid, lqi, smc, mpc, or a user class as package.module:Class",
+        "paper Eq 14 (pi_ff); issue 16",
+    )
+    map: str = p(
+        "paper",
+        "",
+        "actuation map: the paper's simplified model, the full on-axis model (the magnet's own "
+        "field included, closed form), or the full vector model solved numerically",
+        "paper Eq 8-18; issue 16",
+        choices=("paper", "axis", "vector"),
+    )
+    kd_per_c: float = p(
+        -1.0,
+        "1",
+        "pid: kd = kd_per_c * c (N s/m) on the estimated velocity error; negative",
+        "chosen: about critical damping with kp = -6c (tuned, docs/controllers.md)",
+        -1e4,
+        0.0,
+    )
+    lqi_x_max_m: float = p(
+        1e-3,
+        "m",
+        "lqi: position error that costs as much as lqi_f_max_n of force (Bryson's rule)",
+        "chosen: tuned on setup2, two-marbles and mixing-a (docs/controllers.md)",
+        0.0,
+        1.0,
+        True,
+    )
+    lqi_v_max_m_s: float = p(
+        5e-3,
+        "m/s",
+        "lqi: velocity error scale (Bryson's rule)",
+        "chosen: about the peak speed of Eq 15",
+        0.0,
+        10.0,
+        True,
+    )
+    lqi_int_max_m_s: float = p(
+        2e-3,
+        "m s",
+        "lqi: scale of the integrated position error (Bryson's rule)",
+        "chosen",
+        0.0,
+        10.0,
+        True,
+    )
+    lqi_f_max_n: float = p(
+        1e-7,
+        "N",
+        "lqi: feedback force scale (Bryson's rule)",
+        "chosen: about the control forces of Eq 15",
+        0.0,
+        1.0,
+        True,
+    )
+    smc_lambda_per_s: float = p(
+        2.0,
+        "1/s",
+        "smc: slope of the sliding surface s = de/dt + lambda e",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1e3,
+        True,
+    )
+    smc_gain_n: float = p(
+        2e-7,
+        "N",
+        "smc: switching gain K of -K sat(s / phi)",
+        "chosen: a few times the unmodelled force of Setup 2",
+        0.0,
+        1.0,
+        True,
+    )
+    smc_boundary_m_s: float = p(
+        1e-3,
+        "m/s",
+        "smc: boundary layer phi (linear inside, no chattering)",
+        "chosen: a few times the velocity noise of the estimate",
+        0.0,
+        10.0,
+        True,
+    )
+    mpc_horizon_steps: int = p(
+        15,
+        "1",
+        "mpc: prediction horizon in control ticks (two marbles: at most 25, longer does not "
+        "solve within a tick)",
+        "chosen: 0.5 s at 30 fps, about the closed-loop time constant",
+        1,
+        60,
+    )
+    mpc_x_scale_m: float = p(
+        5e-4,
+        "m",
+        "mpc: position error scale of the cost",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1.0,
+        True,
+    )
+    mpc_f_scale_n: float = p(
+        3e-7,
+        "N",
+        "mpc: scale of the force's departure from the feed-forward in the cost",
+        "chosen",
+        0.0,
+        1.0,
+        True,
+    )
+    mpc_df_scale_n: float = p(
+        3e-8,
+        "N",
+        "mpc: scale of the force change per tick in the cost",
+        "chosen",
+        0.0,
+        1.0,
+        True,
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_kind(self.kind)

@@ -408,3 +408,56 @@ class Observed:
     def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
         self.inner.saturation(desired_n, achieved_n, saturated)
         self.observer.input(achieved_n)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``observer.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("observer")
+@dataclass(frozen=True)
+class ObserverBlock(Block):
+    """State observer in front of the controller (issue 16, ``sandbox/control/observer.py``)."""
+
+    kind: str = p(
+        "auto",
+        "",
+        "none: the raw (latent, noisy) camera position; kalman: a Kalman filter on the marble "
+        "model with latency compensation (noise from camera.noise_std_m and pixel_size_m); "
+        "auto: kalman for pid/lqi/smc/mpc, none for pi_ff and user classes",
+        "issue 16",
+        choices=("auto", "none", "kalman"),
+    )
+    force_std_n: float = p(
+        3e-8,
+        "N",
+        "kalman: unmodelled force, white, standard deviation per tick",
+        "chosen: about the ripple and map errors (tuned, docs/controllers.md)",
+        0.0,
+        1e-3,
+    )
+    bias: bool = p(
+        True, "", "kalman: estimate a slowly varying force bias (the maps' model error)", "issue 16"
+    )
+    bias_rate_n_sqrt_s: float = p(
+        5e-8,
+        "N/s^0.5",
+        "kalman: random-walk rate of the force bias",
+        "chosen (tuned, docs/controllers.md)",
+        0.0,
+        1e-3,
+    )
+    velocity_filter_s: float = p(
+        0.1,
+        "s",
+        "none: time constant of the low-pass on the finite-difference velocity (state feedback)",
+        "chosen: three frames",
+        0.0,
+        10.0,
+    )

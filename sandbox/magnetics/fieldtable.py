@@ -291,3 +291,56 @@ def loop_table(spec: TableSpec, coil, tol: float = 1e-15, max_degree: int = 200)
 def spec_dict(spec: TableSpec) -> dict:
     """The spec as a plain dict (for reports)."""
     return asdict(spec)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``field_table.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("field_table")
+@dataclass(frozen=True)
+class FieldTable(Block):
+    """Tabulated exact fields: the fast path of ``magnets.model = cylinder`` and
+    ``coil.model = loops`` (issue 17; :mod:`sandbox.magnetics.fieldtable`)."""
+
+    mode: str = p(
+        "tabulated",
+        "",
+        "finite cylinder / loop fields: interpolated from tables made at set-up (C kernel), "
+        "or evaluated directly every step (numpy, the reference)",
+        "issue 17: the tables agree with the direct fields to 1e-4 in force over "
+        "-5 cm <= x <= 5 cm and 1e-3 up to the housings (tests/magnetics/test_mag_fieldtable.py)",
+        choices=("tabulated", "direct"),
+    )
+    half_length_m: float = p(
+        0.09,
+        "m",
+        "the tables cover -L <= x <= L for this L; at least channel.half_length_m",
+        "chosen: the default channel",
+        0.0,
+        10.0,
+        True,
+    )
+    half_width_m: float = p(
+        1.8e-3,
+        "m",
+        "the tables cover -W <= y <= W for this W; at least channel.width_m / 2",
+        "chosen: the default channel",
+        0.0,
+        1.0,
+        True,
+    )
+    step_rel: float = p(
+        0.01,
+        "1",
+        "magnet table step in ln(rho) and z/rho (a fraction of the distance from the magnet)",
+        "chosen: cubic interpolation error about (step)^4, 1e-6 in force at 1.5 mm from a housing",
+        1e-4,
+        0.1,
+    )

@@ -265,3 +265,202 @@ def _table_spec(params, finite: bool):
     spec = TableSpec(ft.half_length_m, ft.half_width_m, ft.step_rel)
     check_cover(spec, params.channel.half_length_m, params.channel.width_m / 2)
     return spec
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``coil.*``, ``magnets.*`` and ``placement.*`` parameter blocks of the tree, declared beside
+# the code that reads them; sandbox.params assembles the tree from its registry
+# (docs/architecture.md, "Parameters: blocks beside their owners"). The imports are here so that the
+# section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("coil")
+@dataclass(frozen=True)
+class Coil(Block):
+    """Helmholtz coils: calibration, limits, electrical model, optional finite-loop geometry."""
+
+    k_t_per_a: float = p(
+        1.817e-3,
+        "T/A",
+        "calibration B = k I along z in the workspace",
+        "paper Eq 13 (1.817 mT/A, R^2 = 0.9771)",
+        0.0,
+        1.0,
+        True,
+    )
+    max_current_a: float = p(
+        2.0,
+        "A",
+        "current limit of the driver (+-)",
+        "chosen: above the paper's -1 .. +1.2 A range",
+        0.0,
+        50.0,
+        True,
+    )
+    fixed_current_a: float = p(
+        1.5, "A", "constant current in Setups 2 and 3", "physics notes reference set", -50.0, 50.0
+    )
+    resistance_ohm: float = p(
+        2.0,
+        "ohm",
+        "resistance of the coil pair (energy I^2 R)",
+        "chosen: about 2 x 200 turns of 1 mm copper at R = 10 cm",
+        0.0,
+        1e3,
+        True,
+    )
+    inductance_h: float = p(
+        0.01,
+        "H",
+        "inductance; current lags its command with L/R",
+        "chosen: L/R = 5 ms, fast against the 33 ms camera period",
+        0.0,
+        10.0,
+    )
+    slew_a_per_s: float = p(
+        20.0,
+        "A/s",
+        "slew-rate limit of the current driver",
+        "chosen: a typical linear driver; matches the firmware default",
+        0.0,
+        1e4,
+        True,
+    )
+    model: str = p(
+        "uniform",
+        "",
+        "plant coil model: uniform field k I, or finite loops",
+        "uniform is the paper's assumption",
+        choices=("uniform", "loops"),
+    )
+    loop_radius_m: float = p(
+        0.50,
+        "m",
+        "radius of each coil of the pair (loops model; Helmholtz spacing = radius)",
+        "chosen large against the workspace (issue 17 item 4): at 1.5 A the coil's own "
+        "gradient pulls the marble 0.29 nN at x = 5 cm (0.3 % of the ~100 nN control forces; "
+        "236 nN with R = 0.10 m) and B_z falls 0.05 % at the channel ends (43 % with 0.10 m)",
+        0.0,
+        10.0,
+        True,
+    )
+    turns: int = p(
+        1010,
+        "1",
+        "turns per coil (loops model)",
+        "chosen so 0.7155 mu0 N / R = 1.8163 mT/A, coil.k_t_per_a to 0.04 % (physics notes)",
+        1,
+        100000,
+    )
+
+
+@register_block("magnets")
+@dataclass(frozen=True)
+class Magnets(Block):
+    """The permanent magnet(s) in the water plane, beside the channel ends."""
+
+    moment_a_m2: float = p(
+        3.25,
+        "A m^2",
+        "moment of the Setup 1/2 magnet; Setup 3 uses two of half",
+        "physics notes: about a 20 x 10 mm N42 cylinder",
+        0.0,
+        1e3,
+        True,
+    )
+    distance_m: float = p(
+        0.10,
+        "m",
+        "distance of each magnet from the workspace centre",
+        "physics notes: 6 cm captured the marble, 10 cm works",
+        0.0,
+        10.0,
+        True,
+    )
+    housing_half_m: float = p(
+        0.01,
+        "m",
+        "half size of the magnet housing (an obstacle)",
+        "chosen: a 20 mm magnet in its mount",
+        0.0,
+        1.0,
+        True,
+    )
+    servo_rate_deg_s: float = p(
+        300.0, "deg/s", "servo slew rate", "chosen: hobby servo 60 deg / 0.2 s", 0.0, 1e5, True
+    )
+    servo_hold_w: float = p(
+        0.05,
+        "W",
+        "servo power while holding (energy model)",
+        "chosen: about 10 mA at 5 V",
+        0.0,
+        100.0,
+    )
+    servo_move_j_per_deg: float = p(
+        2e-4,
+        "J/deg",
+        "servo energy per degree turned",
+        "chosen: 1 W at 300 deg/s under load, order of magnitude",
+        0.0,
+        1.0,
+    )
+    model: str = p(
+        "dipole",
+        "",
+        "plant magnet model: point dipole or finite cylinder (both closed forms)",
+        "the paper's Eq 4 and 6 are the dipole; the cylinder: Derby & Olbert, AJP 78 (2010) 229",
+        choices=("dipole", "cylinder"),
+    )
+    diameter_m: float = p(
+        0.02,
+        "m",
+        "cylinder diameter (cylinder model; the moment fixes the polarisation)",
+        "physics notes: a 20 x 10 mm N42 cylinder gives about 3.25 A m^2",
+        0.0,
+        1.0,
+        True,
+    )
+    length_m: float = p(
+        0.01,
+        "m",
+        "cylinder length along the moment (Setup 3's half-moment magnets are half as long)",
+        "physics notes",
+        0.0,
+        1.0,
+        True,
+    )
+
+
+@register_block("placement")
+@dataclass(frozen=True)
+class Placement(Block):
+    """Placement errors of the rig: where the magnets and the channel really are."""
+
+    magnet_offset_x_m: float = p(
+        0.0, "m", "every magnet's offset along x from its nominal place", "rig preset 1 mm "
+        "(hand placement against a ruler)", -0.05, 0.05,
+    )
+    magnet_offset_y_m: float = p(
+        0.0, "m", "every magnet's offset along y", "rig preset 1 mm", -0.05, 0.05
+    )
+    magnet_tilt_deg: float = p(
+        0.0,
+        "deg",
+        "tilt of every magnet's moment out of the water plane",
+        "rig preset 2 deg (a mount printed or cut by hand)",
+        -45.0,
+        45.0,
+    )
+    channel_angle_deg: float = p(
+        0.0,
+        "deg",
+        "angle between the channel's normal and the coil axis (the coil field tilts in x-z)",
+        "rig preset 1 deg (a dish levelled by eye)",
+        -45.0,
+        45.0,
+    )

@@ -401,3 +401,122 @@ class Actuators:
             self._theta, self._clean, self._t = th, cl, t
             self._servo_target, self._out_target = list(st_), list(ot)
             self.struct.resistance, self.struct.tau = r, tau
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``actuators.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("actuators")
+@dataclass(frozen=True)
+class ActuatorErrors(Block):
+    """Actuators as a rig has them: quantisation, deadband, backlash, ripple, noise, heating."""
+
+    drive: str = p(
+        "servo",
+        "",
+        "what turns a magnet: a hobby servo, or a stepper motor (angles on its step grid)",
+        "rig notes: hobby servo",
+        choices=("servo", "stepper"),
+    )
+    servo_resolution_deg: float = p(
+        0.0,
+        "deg",
+        "servo angle resolution (commands rounded to it; 0 = ideal)",
+        "rig preset 0.18 deg: 1 us of a 1000 us pulse span over 180 deg",
+        0.0,
+        45.0,
+    )
+    servo_deadband_deg: float = p(
+        0.0,
+        "deg",
+        "servo deadband: a new command within it of the current target is ignored",
+        "rig preset 0.9 deg: 5 us deadband of a standard analogue servo (datasheet, e.g. "
+        "Hitec HS-422) over 1000 us per 180 deg",
+        0.0,
+        45.0,
+    )
+    servo_backlash_deg: float = p(
+        0.0,
+        "deg",
+        "gear backlash: the magnet lags the servo by half of it after a reversal",
+        "rig preset 1 deg: plastic-gear hobby servo, order of magnitude",
+        0.0,
+        45.0,
+    )
+    stepper_steps_per_rev: int = p(
+        200, "1", "full steps per revolution (stepper drive)", "1.8 deg hybrid stepper", 1, 100000
+    )
+    stepper_microsteps: int = p(
+        16, "1", "microsteps per full step (stepper drive)", "A4988/DRV8825 up to 16/32", 1, 256
+    )
+    dac_bits: int = p(
+        0,
+        "1",
+        "coil driver DAC resolution over +-coil.max_current_a (0 = ideal)",
+        "rig preset 12 bit: a common microcontroller DAC / PWM resolution",
+        0,
+        32,
+    )
+    ripple_a: float = p(
+        0.0,
+        "A",
+        "amplitude of the coil current ripple (sinusoid at ripple_hz)",
+        "rig preset 5 mA: a linear driver fed from a rectified supply, order of magnitude",
+        0.0,
+        10.0,
+    )
+    ripple_hz: float = p(
+        100.0, "Hz", "ripple frequency", "twice 50 Hz mains (full-wave rectified)", 0.0, 1e6, True
+    )
+    noise_std_a: float = p(
+        0.0,
+        "A",
+        "white noise on the coil current per physics step (1 sigma)",
+        "rig preset 2 mA, order of magnitude of a driver's current noise",
+        0.0,
+        10.0,
+    )
+    thermal: bool = p(
+        False, "", "coil resistance rises with its temperature (I^2 R heating)", "off: ideal"
+    )
+    tempco_per_k: float = p(
+        0.00393,
+        "1/K",
+        "temperature coefficient of the winding's resistance",
+        "copper at 20 C (CRC Handbook)",
+        0.0,
+        0.1,
+    )
+    thermal_resistance_k_per_w: float = p(
+        2.0,
+        "K/W",
+        "coil-to-ambient thermal resistance (steady rise = P R_th)",
+        "chosen: an open-air coil pair of a few hundred grams",
+        0.0,
+        1e4,
+        True,
+    )
+    thermal_time_constant_s: float = p(
+        600.0,
+        "s",
+        "thermal time constant of the coil",
+        "chosen: minutes for a coil of a few hundred grams of copper",
+        0.0,
+        1e7,
+        True,
+    )
+    driver_mode: str = p(
+        "current",
+        "",
+        "current-mode driver (the current follows the command) or voltage-mode "
+        "(V = I_cmd R_20, the current falls as R rises)",
+        "both are common lab drivers",
+        choices=("current", "voltage"),
+    )

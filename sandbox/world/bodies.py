@@ -432,3 +432,144 @@ class MarblesMixin(WorldState):
             "attached": sorted(self._joints),
             "bond_tension_n": [self._tension[k] for k in sorted(self._joints)],
         }
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``marble.*`` and ``liquid.*`` parameter blocks of the tree, declared beside the code that
+# reads them; sandbox.params assembles the tree from its registry (docs/architecture.md,
+# "Parameters: blocks beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+from math import pi  # noqa: E402
+
+from sandbox import physics  # noqa: E402
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("marble")
+@dataclass(frozen=True)
+class FerrofluidMarble(Block):
+    """The ferrofluid marble (FM): a ferrofluid droplet coated in hydrophobic powder."""
+
+    volume_m3: float = p(
+        4.0 / 3.0 * pi * 1.5e-3**3,
+        "m^3",
+        "liquid volume of the marble (14.1 uL, radius 1.5 mm)",
+        "physics notes, reference parameter set (R = 1.5 mm)",
+        0.0,
+        1e-6,
+        True,
+    )
+    density_kg_m3: float = p(
+        1200.0,
+        "kg/m^3",
+        "density of the ferrofluid core",
+        "physics notes: EMG 70x datasheets 1100-1290",
+        100.0,
+        20000.0,
+    )
+    chi: float = p(
+        1.5,
+        "1",
+        "intrinsic SI volume susceptibility chi0 of the ferrofluid",
+        "EMG 707 datasheet 1.51 (physics notes); gives chi_eff = 1.0",
+        0.0,
+        100.0,
+    )
+    demagnetisation: bool = p(
+        True, "", "use chi_eff = 3 chi / (3 + chi) for a sphere", "physics notes, Eq 3 check"
+    )
+    magnetisation: str = p(
+        "langevin",
+        "",
+        "Langevin saturation M = Ms L(3 chi0 H_in / Ms) with the sphere's demagnetisation "
+        "(H_in = H0 - M/3, solved self-consistently; chi_eff at low field), or linear "
+        "M = chi_eff H0",
+        "Rosensweig, Ferrohydrodynamics (1985) ch. 2 (Langevin law of a dilute ferrofluid); "
+        "sphere factor N = 1/3; physics notes: M/M_linear 0.99 at 2 mT, 0.92 at 5 mT, 0.75 at "
+        "10 mT, 0.47 at 20 mT with EMG 707's chi0 and Ms; issue 17 item 4 (on by default, "
+        "linear overstates the force 19.5x at 0.21 T near a magnet)",
+        choices=("linear", "langevin"),
+    )
+    saturation_t: float = p(
+        0.011,
+        "T",
+        "saturation magnetisation mu0 Ms (Langevin law)",
+        "EMG 707 datasheet 11 mT (physics notes)",
+        0.0,
+        2.0,
+        True,
+    )
+    beta: float = p(
+        1.0,
+        "1",
+        "friction correction factor of Eq 2",
+        "physics notes reference set; measured values vary (Ooi 2016)",
+        0.0,
+        1e4,
+        True,
+    )
+    viscosity_pa_s: float = p(
+        1.0e-3,
+        "Pa s",
+        "dynamic viscosity mu of Eq 2",
+        "water, 1.0 mPa s (physics notes)",
+        0.0,
+        10.0,
+        True,
+    )
+    contact_angle_deg: float = p(
+        150.0,
+        "deg",
+        "apparent contact angle with the water (capillarity)",
+        "physics notes, Cheerios figures (theta = 150 deg)",
+        90.0,
+        180.0,
+    )
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the spherical marble in m."""
+        return round(physics.sphere_radius_m(self.volume_m3), 15)
+
+    @property
+    def mass_kg(self) -> float:
+        """Mass in kg."""
+        return self.density_kg_m3 * self.volume_m3
+
+    @property
+    def chi_eff(self) -> float:
+        """Effective susceptibility (demagnetising factor 1/3 when switched on)."""
+        return physics.effective_susceptibility(self.chi, self.demagnetisation)
+
+    @property
+    def drag_n_s_per_m(self) -> float:
+        """Drag coefficient c = 6 pi beta R mu of Eq 2, in N s / m."""
+        return physics.drag_coefficient_n_s_per_m(self.beta, self.radius_m, self.viscosity_pa_s)
+
+
+@register_block("liquid")
+@dataclass(frozen=True)
+class LiquidMarble(Block):
+    """A non-magnetic liquid marble (water in PTFE powder) for the carry task."""
+
+    volume_m3: float = p(
+        4.0 / 3.0 * pi * 1.5e-3**3,
+        "m^3",
+        "volume (14.1 uL, R = 1.5 mm)",
+        "chosen equal to the FM, as in Fig 10a",
+        0.0,
+        1e-6,
+        True,
+    )
+    density_kg_m3: float = p(998.0, "kg/m^3", "density (water core)", "water", 100.0, 20000.0)
+    beta: float = p(1.0, "1", "friction correction factor", "same as the FM", 0.0, 1e4, True)
+    viscosity_pa_s: float = p(1.0e-3, "Pa s", "viscosity in Eq 2", "water", 0.0, 10.0, True)
+    contact_angle_deg: float = p(
+        150.0,
+        "deg",
+        "apparent contact angle with the water",
+        "physics notes (PTFE-coated marble)",
+        90.0,
+        180.0,
+    )

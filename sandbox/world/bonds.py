@@ -103,3 +103,79 @@ class BondsMixin(WorldState):
                 }
                 self.events.append(Event(t, "detach", data))
                 self._kernel_bonds()
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``capillary.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("capillary")
+@dataclass(frozen=True)
+class Capillary(Block):
+    """Capillary attraction (Cheerios law) and attachment of touching marbles."""
+
+    enabled: bool = p(True, "", "capillary attraction between floating marbles", "physics notes")
+    scale: float = p(
+        1.0,
+        "1",
+        "multiplier on the Cheerios law",
+        "1: the law of Vella and Mahadevan (2005) with each marble's own radius, density and "
+        "contact angle, unscaled (9.25 uN at contact for the default pair); no measured "
+        "figure for powder-coated marbles is known that would scale it",
+        0.0,
+        10.0,
+    )
+    cutoff_m: float = p(
+        0.04,
+        "m",
+        "range beyond which the attraction is dropped",
+        "derived (issue 27 item 3): what the cut drops must move no floating marble 0.1 mm in a "
+        "run. For the strongest default pair (two FMs) F(4 cm) = 2.9e-12 N (K1(14.7)), which "
+        "moves the least-dragged marble (Stokes, beta 1, c = 2.8e-5 N s/m) at most "
+        "F T / c = 0.06 mm in 600 s (0.01 mm in the carry's 110 s). Format <= 3: 0.016 (6 Lc), "
+        "whose dropped 33 nN moved a marble 1.2 mm/s and set the carry's result "
+        "(tests/world/test_world_capillary.py checks the bound for every scenario)",
+        0.0,
+        1.0,
+        True,
+    )
+    attach: bool = p(True, "", "touching marbles stick until pulled apart", "issue 3")
+    # issue 17 item 3: the bond stands for the attraction at contact, so the pull-off is it
+    pull_off_model: str = p(
+        "contact",
+        "",
+        "contact: a bond breaks when its tension exceeds the pair's own Cheerios attraction at "
+        "contact (R1 + R2), plus pull_off_n; fixed: at pull_off_n alone",
+        "contact: two touching floating marbles are held only by their menisci (Vella and "
+        "Mahadevan 2005), so a pull above the attraction at contact separates them for good "
+        "(the law falls with distance); fixed is the format-1 behaviour",
+        choices=("contact", "fixed"),
+    )
+    pull_off_n: float = p(
+        0.0,
+        "N",
+        "pull-apart force that breaks an attachment (fixed), or adhesion of the powder shells "
+        "added to the attraction at contact (contact)",
+        "0 in contact mode: no measured adhesion of PTFE-coated marbles beyond their menisci",
+        0.0,
+        1.0,
+    )
+    # issue 17 item 3: the bond breaks when its tension does, not 0.2 s later
+    bond_filter_s: float = p(
+        0.01,
+        "s",
+        "low-pass time constant of the bond tension compared with the pull-off (0: unfiltered)",
+        "numerical: three 3.3 ms steps. It rejects the one-step jerk of taking up the contact "
+        "slack (a step pull of 98 % of the pull-off does not break the bond; unfiltered, 90 % "
+        "does and the pair snaps back), and the bond breaks within about 10 ms of its tension "
+        "crossing the pull-off. Format 1 used the needle's 0.2 s, which broke the carry's "
+        "bond 0.07 s late, at 4.8 times the pull-off (here 1.14) and 0.17 instead of 0.09 m/s",
+        0.0,
+        1.0,
+    )

@@ -216,3 +216,87 @@ class CameraModel:
         """Return to a :meth:`snapshot`."""
         self.next_index = s["next_index"]
         self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``camera.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("camera")
+@dataclass(frozen=True)
+class Camera(Block):
+    """The camera model: what the controller sees."""
+
+    fps: float = p(30.0, "1/s", "frame rate (the control rate)", "issue 3 default", 1.0, 10000.0)
+    latency_frames: int = p(
+        1,
+        "1",
+        "frames between exposure and the controller seeing it",
+        "physics notes reference model",
+        0,
+        100,
+    )
+    pixel_size_m: float = p(
+        1.0e-4,
+        "m",
+        "pixel size on the water (positions are quantised)",
+        "chosen: 640 px over 64 mm",
+        0.0,
+        1e-2,
+    )
+    noise_std_m: float = p(
+        0.2e-3, "m", "Gaussian position noise (1 sigma)", "physics notes reference model", 0.0, 1e-2
+    )
+    # rendered camera (issue 17): the world renders each frame and hardware/'s tracker
+    # measures it (noise_std_m and pixel_size_m are then not used)
+    model: str = p(
+        "ideal",
+        "",
+        "ideal: truth + Gaussian noise + quantisation; rendered: an image per frame, "
+        "measured by the rig's tracker",
+        "ideal is the physics notes' reference model",
+        choices=("ideal", "rendered"),
+    )
+    image_width_px: int = p(
+        1024, "px", "rendered image width (the whole channel)", "the emulator's 1024 x 128", 16,
+        8192,
+    )
+    image_height_px: int = p(128, "px", "rendered image height", "the emulator's", 16, 8192)
+    image_noise_std: float = p(
+        3.0, "grey levels", "sensor noise of the rendered image", "the emulator's default",
+        0.0, 100.0,
+    )
+    optics_blur_px: float = p(
+        0.8, "px", "optical blur (Gaussian sigma)", "the emulator's default", 0.0, 20.0
+    )
+    exposure_s: float = p(
+        0.0,
+        "s",
+        "exposure time: a moving marble is smeared over v t_exp (0 = instantaneous)",
+        "rig preset 10 ms: a webcam's auto exposure indoors (1/100 s)",
+        0.0,
+        1.0,
+    )
+    jitter_std_s: float = p(
+        0.0,
+        "s",
+        "frame-time jitter: each exposure happens at t_k + N(0, jitter) (1 sigma)",
+        "rig preset 2 ms: USB webcam frame timing, order of magnitude",
+        0.0,
+        0.1,
+    )
+    drop_prob: float = p(
+        0.0,
+        "1",
+        "probability that a frame is dropped (the loop holds its command)",
+        "rig preset 1 %: estimate",
+        0.0,
+        1.0,
+        hi_open=True,
+    )

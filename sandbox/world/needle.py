@@ -276,3 +276,198 @@ class NeedleMixin(WorldState):
                         },
                     )
                 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``needle.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+from math import pi  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("needle")
+@dataclass(frozen=True)
+class Needle(Block):
+    """The microneedle for the extract task (a static segment along x, tip towards -x).
+
+    The default is the paper's (section 3.3.3): a pipette pulled (Sutter P-97) from
+    borosilicate capillary glass of 1.6 mm outer diameter to a 20-50 um tip, which takes up
+    the whole core. Its bore is a cone from ``tip_radius_m`` to the capillary's bore
+    ``capillary_id_m / 2`` over ``pull_length_m``, then the capillary's straight bore up to
+    ``length_m``; what it holds follows from that geometry (``mode = pipette``).
+    """
+
+    tip_x_m: float = p(
+        0.04,
+        "m",
+        "x of the needle tip",
+        "chosen: the right magnet at 180 deg presses the marble on with 1.34 uN there, above "
+        "the penetration threshold; closer to it the approach runs inside its capture range",
+        -10.0,
+        10.0,
+    )
+    length_m: float = p(
+        0.05,
+        "m",
+        "length of the needle from its tip (mode pipette: the taper plus the capillary beyond)",
+        "half a 10 cm capillary (the standard length of pipette glass, e.g. Sutter's BF150-86-10"
+        "): the P-97 pulls one capillary into two pipettes",
+        0.0,
+        1.0,
+        True,
+    )
+    tip_radius_m: float = p(
+        15e-6, "m", "inner radius of the tip", "paper: tip diameter 20-50 um", 0.0, 1e-2, True
+    )
+    # issue 27 item 1: the pulled pipette's geometry
+    pull_length_m: float = p(
+        6e-3,
+        "m",
+        "length of the taper from the tip to the capillary's full bore (mode pipette)",
+        "chosen within the few-mm tapers a P-97 gives 20-50 um tips (Sutter's pipette cookbook: "
+        "short tapers of about 3-8 mm); the uptake time grows about in proportion to it",
+        0.0,
+        1.0,
+        True,
+    )
+    capillary_od_m: float = p(
+        1.6e-3,
+        "m",
+        "outer diameter of the capillary the pipette is pulled from (the tip keeps its ratio "
+        "to capillary_id_m)",
+        "paper, section 3.3.3: capillary glass of 1.6 mm outer diameter",
+        0.0,
+        0.1,
+        True,
+    )
+    capillary_id_m: float = p(
+        0.86e-3,
+        "m",
+        "inner diameter of the capillary: the bore beyond the taper (mode pipette)",
+        "supplier catalogue: Sutter Instrument borosilicate standard wall BF150-86-10, 0.86 mm "
+        "ID (1.5 mm OD); the paper's 1.6 mm OD glass is not specified further, and the physics "
+        "notes give 0.86-1.2 mm ID for 1.5-1.6 mm OD (the smallest bore: 5.8 uL per cm)",
+        0.0,
+        0.1,
+        True,
+    )
+    liquid_viscosity_pa_s: float = p(
+        5e-3,
+        "Pa s",
+        "viscosity of the ferrofluid core in the uptake (mode pipette)",
+        "Ferrotec EMG 70x datasheets: below 5 mPa s (physics notes); the bound, so the uptake "
+        "time is an upper estimate (it scales with the viscosity)",
+        0.0,
+        10.0,
+        True,
+    )
+    liquid_surface_tension_n_m: float = p(
+        0.072,
+        "N/m",
+        "surface tension of the ferrofluid core: capillary and Laplace pressures of the uptake, "
+        "the penetration threshold (mode pipette, penetration_model laplace)",
+        "water's 72 mN/m (physics notes): the EMG datasheets give none for the water-based "
+        "fluid; a surfactant lowers it, which slows the uptake and lowers the threshold in "
+        "proportion",
+        0.0,
+        1.0,
+        True,
+    )
+    penetration_model: str = p(
+        "laplace",
+        "",
+        "laplace: the tip breaks through when it presses harder than the core's Laplace "
+        "pressure 2 gamma / R over its end face pi r_o^2 (r_o = tip_radius_m capillary_od_m / "
+        "capillary_id_m); fixed: at penetration_n",
+        "laplace, derived: a liquid marble is a drop of effective surface tension about the "
+        "liquid's (Aussillous and Quere 2006), so a flat tip indents it once its pressure "
+        "exceeds the core's, and the wetting glass then draws the liquid through the shell; "
+        "0.24 uN for the defaults. No measured value exists (physics notes); fixed is the "
+        "format-1/2 behaviour",
+        choices=("laplace", "fixed"),
+    )
+    penetration_n: float = p(
+        1.0e-6,
+        "N",
+        "contact force that breaks the powder shell (penetration_model fixed)",
+        "chosen below the maximum pressing force at the tip; the wetting "
+        "bound 2 pi a gamma is 4.5-11 uN (physics notes)",
+        0.0,
+        1.0,
+        True,
+    )
+    mode: str = p(
+        "pipette",
+        "",
+        "uptake law after penetration: the pulled pipette (tapered-bore Washburn law, cone "
+        "then capillary, with the core's Laplace pressure), constant rate, Washburn in the "
+        "bore washburn_radius_m, Washburn in a bore tapering from tip_radius_m to "
+        "washburn_radius_m over length_m, or Poiseuille flow driven by a pump",
+        "pipette: issue 27 (the paper's needle, section 3.3.3); the others issue 3 and physics "
+        "notes (issue 17 item 9)",
+        choices=("pipette", "constant", "washburn", "tapered", "poiseuille"),
+    )
+    rate_m3_s: float = p(
+        0.5e-9,
+        "m^3/s",
+        "constant uptake rate (0.5 uL/s, mode constant)",
+        "chosen: a 14 uL core in about 30 s",
+        0.0,
+        1e-3,
+        True,
+    )
+    washburn_radius_m: float = p(
+        0.1e-3,
+        "m",
+        "effective bore radius for the Washburn law (modes washburn, tapered, poiseuille, "
+        "constant's capacity)",
+        "chosen: the shank, not the 15 um tip (which would take days)",
+        0.0,
+        1e-2,
+        True,
+    )
+    wetting_angle_deg: float = p(
+        20.0, "deg", "contact angle of ferrofluid on glass", "physics notes", 0.0, 89.0
+    )
+    pump_pressure_pa: float = p(
+        1000.0,
+        "Pa",
+        "pressure difference of the pump (mode poiseuille): Q = pi a^4 dP / (8 mu length)",
+        "physics notes (Poiseuille with a pump); 1 kPa an estimate for a syringe pump",
+        0.0,
+        1e6,
+        True,
+    )
+    finite_capacity: bool = p(
+        True,
+        "",
+        "the needle holds its bore volume (mode pipette: the cone plus the capillary; "
+        "tapered: the cone from tip_radius_m to washburn_radius_m; otherwise pi a^2 length, "
+        "a = washburn_radius_m); uptake stops when full",
+        "on: the paper's pipette holds 26.8 uL (1.2 uL in the taper), the 14.1 uL core fits; "
+        "a 2 cm needle of 100 um bore holds 0.63 uL (issue 17 item 9); off is an ideal sink",
+    )
+    prefill_m3: float = p(
+        0.0,
+        "m^3",
+        "liquid already in the needle before penetration (finite capacity)",
+        "an empty needle",
+        0.0,
+        1e-3,
+    )
+
+    @property
+    def tip_outer_radius_m(self) -> float:
+        """Outer radius of the tip, m: a pulled pipette keeps its capillary's OD/ID ratio."""
+        return self.tip_radius_m * self.capillary_od_m / self.capillary_id_m
+
+    def penetration_threshold_n(self, marble_radius_m: float) -> float:
+        """The pressing force that breaks the shell of a marble of this radius, N."""
+        if self.penetration_model == "fixed":
+            return self.penetration_n
+        laplace_pa = 2.0 * self.liquid_surface_tension_n_m / marble_radius_m
+        return laplace_pa * pi * self.tip_outer_radius_m**2

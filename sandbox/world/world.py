@@ -475,3 +475,67 @@ class World(
         from sandbox.magnetics.model import build_field_model
 
         return cls(params, build_field_model(params, setup), **kwargs)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``channel.*`` and ``sim.*`` parameter blocks of the tree, declared beside the code that reads
+# them; sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters:
+# blocks beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("channel")
+@dataclass(frozen=True)
+class Channel(Block):
+    """The water pool: a straight channel along x, seen from above."""
+
+    width_m: float = p(
+        3.6e-3,
+        "m",
+        "channel width (a little over a marble diameter)",
+        "chosen: 1.2 x the default marble diameter",
+        0.0,
+        1.0,
+        True,
+    )
+    half_length_m: float = p(
+        0.09,
+        "m",
+        "channel runs from -L to +L; end walls there",
+        "chosen: up to the magnet housings at 10 cm - 1 cm",
+        0.0,
+        10.0,
+        True,
+    )
+    surface_tension_n_m: float = p(
+        0.072, "N/m", "water surface tension", "physics notes", 0.0, 1.0, True
+    )
+    water_density_kg_m3: float = p(998.0, "kg/m^3", "water density", "physics notes", 100.0, 2e4)
+
+
+@register_block("sim")
+@dataclass(frozen=True)
+class Sim(Block):
+    """Simulation settings."""
+
+    dt_s: float = p(
+        1.0 / 300.0, "s", "physics time step", "chosen: 10 steps a camera frame", 0.0, 0.05, True
+    )
+    seed: int = p(0, "1", "seed of the run's one random generator", "", 0, 2**63 - 1)
+    marble_interaction: bool = p(
+        True, "", "induced dipole-dipole force between FMs", "physics notes"
+    )
+    interaction_cutoff_m: float = p(
+        0.2,
+        "m",
+        "range beyond which the induced dipole-dipole force between FMs is dropped",
+        "chosen: longer than the default channel, so no pair is cut there; the force falls as "
+        "d^-4 and is < 5e-4 of the magnet's force at 2 A beyond 4 cm (0.04 keeps the cost "
+        "near-linear in the number of FMs along a long channel)",
+        0.0,
+        10.0,
+        True,
+    )

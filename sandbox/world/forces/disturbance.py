@@ -63,3 +63,26 @@ FORCE = BuiltinForce(
     rtol=1e-12,
     wanted=lambda world: world._dist_std > 0.0,
 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``disturbance.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("disturbance")
+@dataclass(frozen=True)
+class Disturbance(Block):
+    """Seeded random force (surface ripples), low-pass filtered white noise."""
+
+    force_std_n: float = p(
+        0.0, "N", "standard deviation of the ripple force per axis", "off by default", 0.0, 1e-3
+    )
+    correlation_s: float = p(
+        0.5, "s", "correlation time of the ripple force", "chosen", 0.0, 100.0, True
+    )

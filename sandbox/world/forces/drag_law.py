@@ -82,3 +82,29 @@ FORCE = BuiltinForce(
     rtol=1e-9,
     wanted=lambda world: world._drag_law != "stokes",
 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``drag.*`` parameter block of the tree, declared beside the code that reads it; sandbox.params
+# assembles the tree from its registry (docs/architecture.md, "Parameters: blocks beside their
+# owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("drag")
+@dataclass(frozen=True)
+class DragLaw(Block):
+    """Which drag law multiplies the paper's ``6 pi beta R mu`` (Eq 2)."""
+
+    law: str = p(
+        "stokes",
+        "",
+        "drag law in the marble's Reynolds number Re = rho_w |v| 2R / mu: stokes (Eq 2), "
+        "oseen c (1 + 3 Re / 16), or schiller_naumann c (1 + 0.15 Re^0.687); beta multiplies all",
+        "Oseen 1910 (Re < 1); Schiller and Naumann 1933 (Clift, Grace and Weber 1978, "
+        "Table 5.2, Re < 800); the paper uses Stokes",
+        choices=("stokes", "oseen", "schiller_naumann"),
+    )

@@ -76,3 +76,49 @@ FORCE = BuiltinForce(
     atol_n=1e-18,
     wanted=lambda world: world._flow_std > 0.0,
 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``flow.*`` parameter block of the tree, declared beside the code that reads it; sandbox.params
+# assembles the tree from its registry (docs/architecture.md, "Parameters: blocks beside their
+# owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("flow")
+@dataclass(frozen=True)
+class SurfaceFlow(Block):
+    """Surface ripple as a correlated flow field of the water, felt by every marble where it is."""
+
+    speed_std_m_s: float = p(
+        0.0,
+        "m/s",
+        "standard deviation of the surface velocity per axis (0 = still water)",
+        "off by default; rig preset 0.2 mm/s: an estimate of residual surface drift in an "
+        "open dish (no measured figure for this pool)",
+        0.0,
+        0.1,
+    )
+    correlation_length_m: float = p(
+        0.02,
+        "m",
+        "spatial correlation length (Gaussian covariance)",
+        "chosen: a few capillary lengths, shorter than the channel",
+        0.0,
+        1.0,
+        True,
+    )
+    correlation_s: float = p(
+        2.0, "s", "correlation time of the flow (OU modes)", "chosen", 0.0, 1000.0, True
+    )
+    modes: int = p(
+        32,
+        "1",
+        "random Fourier modes per axis (covariance exact in the mean over the modes)",
+        "chosen: 32 modes give the Gaussian covariance within a few percent",
+        1,
+        4096,
+    )

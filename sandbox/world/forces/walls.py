@@ -111,3 +111,55 @@ FORCE = BuiltinForce(
     atol_n=1e-12,
     wanted=lambda world: world._walls_on,
 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``walls.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("walls")
+@dataclass(frozen=True)
+class Walls(Block):
+    """Capillary forces between a floating marble and the channel walls (menisci)."""
+
+    enabled: bool = p(False, "", "marble-wall capillary force (menisci)", "off: idealised walls")
+    contact_angle_deg: float = p(
+        70.0,
+        "deg",
+        "contact angle of water on the wall (sets the wall's own meniscus height)",
+        "PMMA 68-75 deg (e.g. Ma et al., Langmuir 23 (2007) 2153); 90 deg = no wall meniscus",
+        0.0,
+        180.0,
+    )
+    image: bool = p(
+        True,
+        "",
+        "add the marble's mirror image (the wall keeps its contact angle: same-sign image)",
+        "Kralchevsky and Nagayama, Adv. Colloid Interface Sci. 85 (2000) 145, image method",
+    )
+    scale: float = p(
+        1.0,
+        "1",
+        "multiplier on the wall law (1 = the literature law, unscaled)",
+        "the law as published; no measured figure for this channel",
+        0.0,
+        10.0,
+    )
+    cutoff_m: float = p(
+        0.046,
+        "m",
+        "wall distance beyond which the force is dropped",
+        "derived (issue 27 item 4, as capillary.cutoff_m for item 3): the meniscus push it "
+        "drops, 2.5 pN on the FM at 46 mm, moves the least-dragged marble at most 0.08 mm in "
+        "the 900 s extract run; the format-3 11 mm dropped 0.99 uN (35 mm/s) and set the rig "
+        "preset's carry result",
+        0.0,
+        1.0,
+        True,
+    )
