@@ -199,15 +199,16 @@ def block_classes() -> dict[str, type[Block]]:
 
 def _block(name: str) -> Any:
     """A :class:`Params` field whose default is block ``name``'s class from the registry."""
-    return field(default_factory=lambda: block_class(name)())
+    return field(default_factory=lambda: block_class(name)(), metadata={"block": name})
 
 
 @dataclass(frozen=True)
 class Params:
     """Every parameter of a run. ``task`` is the scenario's own block (or None).
 
-    The fields name the blocks, in the tree's order, with their types for the type checker;
-    each block's class is its owner's, taken from the registry (:func:`block_class`).
+    The fields up to ``placement`` name the blocks, in the tree's order, with their types for
+    the type checker; each block's class is its owner's, taken from the registry
+    (:func:`block_class`).
     """
 
     marble: FerrofluidMarble = _block("marble")
@@ -231,10 +232,14 @@ class Params:
     actuators: ActuatorErrors = _block("actuators")
     placement: Placement = _block("placement")
     task: Any = None
+    # forces chosen in the config (``[forces.NAME] impl = "pkg.mod:Class"`` and the force's own
+    # parameters); validated and filled by sandbox.world.forces (which knows each declaration)
+    forces: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-#: The blocks' names, in the tree's order (``task``, the scenario's, is not one of them).
-BLOCK_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Params) if f.name != "task")
+#: The blocks' names, in the tree's order (``task``, the scenario's, and the ``forces`` table
+#: are not registered blocks).
+BLOCK_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Params) if "block" in f.metadata)
 
 #: The one class whose name here changed when it moved to its owner (which has a Protocol
 #: ``Observer``): ``sandbox.params.Observer`` still names it.
@@ -345,7 +350,14 @@ def override(params: Params, values: dict[str, Any]) -> Params:
     blocks = _blocks(params)
     changes: dict[str, dict[str, Any]] = {}
     keys = valid_keys(params)
+    table = {k: dict(v) for k, v in params.forces.items()}
     for key, raw in values.items():
+        if key.startswith("forces."):  # forces.NAME.KEY: checked by sandbox.world.forces
+            _, name, fkey = key.split(".", 2) if key.count(".") >= 2 else (key, "", "")
+            if not name or not fkey:
+                raise UnknownParameterError(key, ["forces.NAME.impl", "forces.NAME.KEY"])
+            table.setdefault(name, {})[fkey] = raw
+            continue
         bname, _, fname = key.partition(".")
         blk = blocks.get(bname)
         fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
@@ -358,6 +370,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
     new = {}
     for bname, ch in changes.items():
         new[bname] = dataclasses.replace(blocks[bname], **ch)
+    if table != params.forces:
+        new["forces"] = table
     return dataclasses.replace(params, **new)
 
 
@@ -369,6 +383,8 @@ def to_dict(params: Params) -> dict[str, dict[str, Any]]:
             f.name: (list(v) if isinstance(v := getattr(blk, f.name), tuple) else v)
             for f in fields(blk)
         }
+    if params.forces:  # only when some are chosen: other runs' params.json stay as they were
+        out["forces"] = {n: dict(v) for n, v in params.forces.items()}
     return out
 
 

@@ -23,7 +23,7 @@ def test_every_block_of_the_tree_is_registered_by_the_owner_the_index_names():
     table = dict(re.findall(r"^``(\w+)``\s+:mod:`([\w.]+)`", sandbox.blocks.__doc__ or "", re.M))
     owners = {name: cls.__module__ for name, cls in block_classes().items()}
     assert list(owners) == list(P.BLOCK_NAMES) == [
-        f.name for f in dataclasses.fields(Params) if f.name != "task"
+        f.name for f in dataclasses.fields(Params) if f.name not in ("task", "forces")
     ]
     assert owners == table
     imported = set(re.findall(r"^import ([\w.]+)", Path(sandbox.blocks.__file__).read_text(), re.M))
