@@ -69,7 +69,12 @@ def import_graph(mods: dict[str, Path]) -> dict[str, set[str]]:
                     parts = name.split(".")[: None if is_pkg else -1]
                     parts = parts[: len(parts) - (n.level - 1)]
                     base = ".".join([*parts, base] if base else parts)
-                targets = [f"{base}.{a.name}" for a in n.names] + [base]
+                # `from pkg import mod` imports pkg.mod (and runs pkg/__init__, which every
+                # import of pkg.x does: not an edge); `from pkg import name` imports pkg
+                subs = [f"{base}.{a.name}" for a in n.names]
+                targets = [t for t in subs if t in mods] or [base]
+                if len(targets) < len(subs):
+                    targets.append(base)
             else:
                 targets = [a.name for a in n.names]
             for t in targets:

@@ -235,7 +235,7 @@ def _task_keys_help(name: str | None) -> str:
 
 
 def _version() -> str:
-    from sandbox import __version__
+    from sandbox._version import __version__
 
     return f"sandbox (fm-sandbox) {__version__}"
 
