@@ -20,14 +20,18 @@ Both take time as an argument (no clock inside) and work on arrays, one entry pe
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from sandbox.detlinalg import expm
-from sandbox.errors import ParameterError
+from sandbox.errors import ConfigError, ParameterError
+from sandbox.jit import Kernel, entries
+from sandbox.jit import as_vector as _vec
 
 
 @dataclass(frozen=True)
@@ -97,45 +101,105 @@ def discrete_model(
 class RawObserver:
     """The measurement as it is, the velocity from a low-passed finite difference.
 
+    Array-first (issue 25): one entry per marble; an ensemble stacks its members' observers
+    into one (:meth:`stack`, a filter time constant per entry) and the tick is one kernel
+    (:func:`_raw_tick`) for a single run and for N members.
+
     Parameters
     ----------
-    filter_s : float
+    filter_s : float or array_like
         Time constant of the first-order low-pass on the difference quotient, in s (0: none).
     """
 
-    def __init__(self, filter_s: float = 0.1):
-        if not (filter_s >= 0 and math.isfinite(filter_s)):
+    def __init__(self, filter_s: float | np.ndarray = 0.1):
+        a = np.asarray(filter_s, float)
+        if not (np.all(a >= 0) and np.all(np.isfinite(a))):
             raise ParameterError("observer.velocity_filter_s", filter_s, "s", ">= 0")
-        self.filter_s = float(filter_s)
+        self.filter_s = float(a) if a.ndim == 0 else a
         self.reset()
 
+    @classmethod
+    def stack(cls, obs: Sequence[RawObserver]) -> RawObserver:
+        """One observer for the members ``obs`` (one entry each), entries in member order."""
+        return cls(np.array([float(o.filter_s) for o in obs]))
+
     def reset(self) -> None:
-        self._t: float | None = None
+        self._started = np.zeros(0, bool)
+        self._t = np.zeros(0)
         self._x = np.zeros(0)
         self._v = np.zeros(0)
 
-    def update(self, t_s: float, x_meas_m: Any) -> Estimate:
-        x = np.atleast_1d(np.asarray(x_meas_m, float))
-        if self._t is None or self._x.shape != x.shape:
-            self._v = np.zeros_like(x)
-        else:
-            dt = t_s - self._t
-            if dt > 0:
-                raw = (x - self._x) / dt
-                w = dt / (self.filter_s + dt)
-                self._v = self._v + w * (raw - self._v)
-        self._t, self._x = t_s, x.copy()
-        return Estimate(x, self._v.copy(), np.zeros_like(x))
+    def update(self, t_s: float, x_meas_m: Any, active: Any = None) -> Estimate:
+        """The estimate at ``t_s`` (s) from the measurement (m, shape (n,)); entries outside
+        ``active`` (a bool array, default all) keep their state."""
+        x = np.array(x_meas_m, float, ndmin=1)
+        n = x.shape[0]
+        if self._started.shape != (n,):
+            self._started = np.zeros(n, bool)
+            self._t, self._x, self._v = np.zeros(n), np.zeros(n), np.zeros(n)
+            self._filt = entries(self.filter_s, n)
+        v = np.empty(n)
+        _RAW_TICK(n, float(t_s), x, _all(active, n), self._filt, self._started, self._t,
+                  self._x, self._v, v)
+        return Estimate(x, v, np.zeros(n))
 
     def input(self, force_n: Any) -> None:
         return None
 
 
-def _floats(a: Any) -> list[float]:
-    """A vector (array_like, shape (n,)) as a list of Python floats (fast for float64)."""
-    if type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64:
-        return a.tolist()
-    return [float(v) for v in np.atleast_1d(np.asarray(a, float))]
+def _raw_tick(t, x, active, filt, started, t_prev, x_prev, v, v_out):
+    """:meth:`RawObserver.update` for every entry (the one definition; see
+    :mod:`sandbox.jit`): the low-passed difference quotient of the active entries moves on,
+    every entry's velocity goes to ``v_out``."""
+    for i in range(x.shape[0]):
+        if active[i]:
+            if not started[i]:
+                v[i] = 0.0
+                started[i] = True
+            else:
+                dt = t - t_prev[i]
+                if dt > 0:
+                    raw = (x[i] - x_prev[i]) / dt
+                    w = dt / (filt[i] + dt)
+                    v[i] = v[i] + w * (raw - v[i])
+            t_prev[i] = t
+            x_prev[i] = x[i]
+        v_out[i] = v[i]
+
+
+def _kf_predict(pg, f, z, out):
+    """:class:`MarbleKalman`'s prediction over one input segment for every entry: ``out =
+    Phi z + Gamma f`` (``pg``: Phi's 9 entries row by row, then Gamma's 3; ``out`` may be
+    ``z``)."""
+    p00, p01, p02, p10, p11, p12 = pg[0], pg[1], pg[2], pg[3], pg[4], pg[5]
+    p20, p21, p22, g0, g1, g2 = pg[6], pg[7], pg[8], pg[9], pg[10], pg[11]
+    for i in range(z.shape[0]):
+        z0, z1, z2, fi = z[i, 0], z[i, 1], z[i, 2], f[i]
+        out[i, 0] = p00 * z0 + p01 * z1 + p02 * z2 + g0 * fi
+        out[i, 1] = p10 * z0 + p11 * z1 + p12 * z2 + g1 * fi
+        out[i, 2] = p20 * z0 + p21 * z1 + p22 * z2 + g2 * fi
+
+
+def _kf_correct(k, x, z):
+    """:class:`MarbleKalman`'s measurement update for every entry, gain ``k`` (3,)."""
+    k0, k1, k2 = k[0], k[1], k[2]
+    for i in range(z.shape[0]):
+        z0 = z[i, 0]
+        z[i, 0] = z0 + k0 * (x[i] - z0)
+        z[i, 1] = z[i, 1] + k1 * (x[i] - z0)
+        z[i, 2] = z[i, 2] + k2 * (x[i] - z0)
+
+
+_RAW_TICK = Kernel(_raw_tick)
+_KF_PREDICT = Kernel(_kf_predict)
+_KF_CORRECT = Kernel(_kf_correct)
+
+
+def _all(active: Any, n: int) -> np.ndarray:
+    """A bool mask (None: every entry) as an (n,) bool array."""
+    if active is None:
+        return np.ones(n, bool)
+    return entries(active, n, bool)
 
 
 _ZERO3 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -214,18 +278,37 @@ class MarbleKalman:
         self.bias = bool(bias)
         self.q_b = float(bias_rate_n_sqrt_s) ** 2
         self.k = 3 if bias else 2
-        self._cache: dict[float, Any] = {}  # dt -> (Phi, Gamma, Q) as nested float tuples
+        self._cache: dict[float, Any] = {}  # dt -> (Phi, Gamma, Q) as float tuples, [Phi Gamma]
         self.reset()
 
-    # The arithmetic is on Python floats, unrolled for the three states (without the bias
-    # its row and column stay zero): for a 3-state filter numpy's per-call overhead would
-    # dominate the per-tick budget. Once the covariance has converged for a tick spacing it is
-    # frozen (steady-state gain) until the spacing changes (a missing frame).
+    def _key(self) -> tuple[float, ...]:
+        return (self.m, self.c, self.r, self.latency_s, self.q_f, float(self.bias), self.q_b)
+
+    @classmethod
+    def stack(cls, obs: Sequence[MarbleKalman]) -> MarbleKalman:
+        """One filter for the members ``obs`` (one entry each, entries in member order).
+
+        The covariance and the gain depend only on the model and the tick times, which
+        members in lockstep share: the members must have the same filter parameters (else a
+        one-line ConfigError); each entry's state is its own."""
+        keys = {o._key() for o in obs}
+        if len(keys) != 1:
+            raise ConfigError("MarbleKalman.stack: members' filter parameters differ")
+        one = copy.copy(obs[0])  # its parameters as they are (no round trip through sqrt)
+        one._cache = {}
+        one.reset()
+        return one
+
+    # The covariance (shared by every entry: it depends only on the tick times) is on Python
+    # floats, unrolled for the three states (without the bias its row and column stay zero);
+    # once it has converged for a tick spacing it is frozen (steady-state gain) until the
+    # spacing changes (a missing frame). Each entry's state moves in the kernels
+    # _kf_predict and _kf_correct (sandbox.jit: compiled for an ensemble's N entries).
     def reset(self) -> None:
-        self._z: list[tuple[float, float, float]] = []  # filtered state at the exposure time
+        self._z = np.zeros((0, 3))  # filtered state [x, v, d] at the exposure time, per entry
         self._p = _ZERO3
         self._tau: float | None = None  # exposure time of the filtered state
-        self._inputs: list[tuple[float, list[float]]] = []  # (start time, force), in order
+        self._inputs: list[tuple[float, np.ndarray]] = []  # (start time, force), in order
         self._t_last: float | None = None
         self._steady: tuple[float, tuple[float, float, float]] | None = None  # (dt, gain)
         self._p_post = _ZERO3
@@ -244,13 +327,14 @@ class MarbleKalman:
                 tuple(map(tuple, phi3.tolist())),
                 tuple(gam3.tolist()),
                 tuple(map(tuple, q3.tolist())),
+                np.concatenate([phi3.ravel(), gam3]),
             )
             if len(self._cache) < 64:
                 self._cache[key] = got
         return got
 
-    def _force(self, t: float, n: int) -> list[float]:
-        f = [0.0] * n
+    def _force(self, t: float, n: int) -> np.ndarray:
+        f = np.zeros(n)
         lim = t + 1e-12
         for t0, u in self._inputs:
             if t0 <= lim:
@@ -268,39 +352,37 @@ class MarbleKalman:
         cuts = [t0, *inner, t1]
         return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b - a > 1e-12]
 
-    def _propagate(self, zs, t0: float, t1: float, with_p: bool):
-        n = len(zs)
+    def _propagate(self, z: np.ndarray, t0: float, t1: float, with_p: bool):
+        """``z`` (n, 3) predicted from ``t0`` to ``t1`` in place; the input segments."""
+        n = z.shape[0]
         segs = self._segments(t0, t1)
         for a, b in segs:
-            phi, gam, q = self._step(b - a)
-            (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = phi
-            g0, g1, g2 = gam
-            zs = [
-                (
-                    p00 * z0 + p01 * z1 + p02 * z2 + g0 * fi,
-                    p10 * z0 + p11 * z1 + p12 * z2 + g1 * fi,
-                    p20 * z0 + p21 * z1 + p22 * z2 + g2 * fi,
-                )
-                for (z0, z1, z2), fi in zip(zs, self._force(a, n), strict=True)
-            ]
+            phi, _gam, q, pg = self._step(b - a)
+            _KF_PREDICT(n, pg, self._force(a, n), z, z)
             if with_p:
                 self._p = _add3(_abt3(_ab3(phi, self._p), phi), q)
-        return zs, segs
+        return segs
 
-    def update(self, t_s: float, x_meas_m: Any) -> Estimate:
-        xs = _floats(x_meas_m)
+    def update(self, t_s: float, x_meas_m: Any, active: Any = None) -> Estimate:
+        """The estimate at ``t_s`` (s) from the measurement (m, shape (n,)) of the frame
+        exposed ``latency_s`` before. Every entry moves on (the filter's tick times are
+        shared): ``active`` is accepted for the stacked controllers' call and not used, an
+        ensemble's ended members' entries are carried along unread."""
+        xs = np.array(x_meas_m, float, ndmin=1)
+        n = xs.shape[0]
         tau = t_s - self.latency_s
         if self._t_last is not None and t_s < self._t_last:
             raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
-        if self._tau is None or len(self._z) != len(xs):
-            self._z = [(x, 0.0, 0.0) for x in xs]
+        if self._tau is None or self._z.shape[0] != n:
+            self._z = np.zeros((n, 3))
+            self._z[:, 0] = xs
             self._p = ((self.r, 0.0, 0.0), (0.0, 2e-3**2, 0.0), (0.0, 0.0, (3e-7) ** 2 * self.bias))
             self._steady = None
         else:
             dt = tau - self._tau
             st = self._steady
             steady = st is not None and abs(st[0] - dt) < 1e-12
-            self._z, segs = self._propagate(self._z, self._tau, tau, not steady)
+            segs = self._propagate(self._z, self._tau, tau, not steady)
             if steady and st is not None:
                 k0, k1, k2 = st[1]
             else:
@@ -321,25 +403,20 @@ class MarbleKalman:
                 else:
                     self._steady = None
                 self._p = self._p_post = new
-            self._z = [
-                (z0 + k0 * (x - z0), z1 + k1 * (x - z0), z2 + k2 * (x - z0))
-                for (z0, z1, z2), x in zip(self._z, xs, strict=True)
-            ]
+            _KF_CORRECT(n, np.array((k0, k1, k2)), xs, self._z)
         self._tau, self._t_last = tau, t_s
         # forces applied before the exposure are no longer needed (keep the one in force)
         while len(self._inputs) > 1 and self._inputs[1][0] <= tau + 1e-12:
             self._inputs.pop(0)
-        now, _ = self._propagate(self._z, tau, t_s, False)
-        return Estimate(
-            np.array([z[0] for z in now]),
-            np.array([z[1] for z in now]),
-            np.array([z[2] for z in now]),
-        )
+        now = self._z.copy()
+        self._propagate(now, tau, t_s, False)
+        return Estimate(now[:, 0].copy(), now[:, 1].copy(), now[:, 2].copy())
 
     def input(self, force_n: Any) -> None:
         if self._t_last is None:
             return
-        f = [v if math.isfinite(v) else 0.0 for v in _floats(force_n)]
+        a = _vec(force_n)
+        f = np.where(np.isfinite(a), a, 0.0)
         if self._inputs and abs(self._inputs[-1][0] - self._t_last) < 1e-12:
             self._inputs[-1] = (self._t_last, f)
         else:
@@ -381,6 +458,17 @@ def observer_from_params(params, n: int = 1, actuation_map: Any = None, state_fe
     return RawObserver(ob.velocity_filter_s)
 
 
+def stack_observers(obs: Sequence[Any]) -> Any:
+    """One observer for an ensemble's members (one entry each): :meth:`RawObserver.stack` or
+    :meth:`MarbleKalman.stack`; a one-line ConfigError for any other mix."""
+    kinds = {type(o) for o in obs}
+    if kinds == {RawObserver}:
+        return RawObserver.stack(obs)
+    if kinds == {MarbleKalman}:
+        return MarbleKalman.stack(obs)
+    raise ConfigError(f"stack_observers: cannot stack {sorted(k.__name__ for k in kinds)}")
+
+
 class Observed:
     """A controller that sees the observer's position estimate instead of the measurement.
 
@@ -396,15 +484,28 @@ class Observed:
         self.inner, self.observer = inner, observer
         self.estimate: Estimate | None = None
 
+    @classmethod
+    def stack(cls, ctls: Sequence[Observed]) -> Observed:
+        """One for an ensemble's members: their inner controllers stacked (``type(inner).
+        stack``), their observers too (:func:`stack_observers`)."""
+        inner = [c.inner for c in ctls]
+        return cls(type(inner[0]).stack(inner), stack_observers([c.observer for c in ctls]))
+
     def reset(self) -> None:
         self.inner.reset()
         self.observer.reset()
         self.estimate = None
 
-    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2):
-        self.estimate = self.observer.update(t_s, x_m)
-        return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2)
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, active=None):
+        if active is None:  # (a user's observer or controller need not take ``active``)
+            self.estimate = self.observer.update(t_s, x_m)
+            return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2)
+        self.estimate = self.observer.update(t_s, x_m, active=active)
+        return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2, active=active)
 
-    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
-        self.inner.saturation(desired_n, achieved_n, saturated)
+    def saturation(self, desired_n, achieved_n, saturated=True, active=None) -> None:
+        if active is None:
+            self.inner.saturation(desired_n, achieved_n, saturated)
+        else:
+            self.inner.saturation(desired_n, achieved_n, saturated, active=active)
         self.observer.input(achieved_n)

@@ -17,14 +17,22 @@ and take time as an argument.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from sandbox import detlinalg as dl
-from sandbox.control.controller import _vec
-from sandbox.control.observer import Estimate, Observer, discrete_model, observer_from_params
-from sandbox.errors import ParameterError
+from sandbox.control.controller import _PI_SATURATION, _mask, _per, _vec
+from sandbox.control.observer import (
+    Estimate,
+    Observer,
+    discrete_model,
+    observer_from_params,
+    stack_observers,
+)
+from sandbox.errors import ConfigError, ParameterError
+from sandbox.jit import Kernel, entries
 
 
 class StateFeedback:
@@ -40,12 +48,16 @@ class StateFeedback:
     integral_limit_n : float
         Clamp on the integral's force contribution, N.
 
-    The per-tick arithmetic is on Python floats, one entry per marble (for one or two
-    marbles numpy's per-call overhead would dominate the tick): each law is one ``law1``
-    (its closed form is checked bit for bit in ``tests/control/test_fast_paths.py``).
+    Array-first (issue 25): one entry per marble; the tick of every law is one kernel
+    (:func:`_sf_tick`, its law chosen per entry by ``LAW``), the Python source for a run
+    alone and numba's compilation of it for an ensemble (:mod:`sandbox.jit`). An ensemble
+    stacks its members' controllers into one (:meth:`stack`: per-entry law, gains, model and
+    clamp, their observers stacked), the single object being N = 1 of it. Each law's closed
+    form is checked bit for bit in ``tests/control/test_fast_paths.py``.
     """
 
     uses_integral = True
+    LAW = -1  # the kernel's law: 0 PID, 1 LQI, 2 sliding mode
 
     def __init__(
         self,
@@ -61,94 +73,144 @@ class StateFeedback:
         self.compensate_bias = compensate_bias
         self.integral_limit_n = float(integral_limit_n)
         self.ki_eff = np.zeros(1)  # force per (m s) of the integral, for anti-windup
+        self._stacked: tuple[np.ndarray, ...] | None = None
         self.reset()
+
+    def _gains(self) -> tuple[float, float, float]:
+        """The law's three gains as the kernel reads them (``g0, g1, g2``)."""
+        raise NotImplementedError
+
+    def _entry(self) -> tuple[float, ...]:
+        """This controller's per-entry parameters, in :func:`_sf_tick`'s order."""
+        ki = float(self.ki_eff[0])
+        lim = self.integral_limit_n
+        # |integral| <= limit / |ki| (no clamp: inf, and min/max with inf are exact)
+        bound = lim / abs(ki) if math.isfinite(lim) and ki != 0.0 else math.inf
+        return (float(self.LAW), *self._gains(), self.c, self.m, ki, bound,
+                float(self.uses_integral), float(self.compensate_bias))
+
+    @classmethod
+    def stack(cls, ctls: Sequence[StateFeedback]) -> StateFeedback:
+        """One controller for the members ``ctls`` (PID, LQI or sliding mode, one entry each;
+        their observers stacked by :func:`~sandbox.control.observer.stack_observers`): what
+        each would do alone, entry by entry."""
+        if not ctls:
+            raise ConfigError("StateFeedback.stack: no controllers")
+        one = StateFeedback.__new__(StateFeedback)
+        one.observer = stack_observers([c.observer for c in ctls])
+        cols = np.array([c._entry() for c in ctls], float).T
+        one._stacked = tuple(np.ascontiguousarray(col) for col in cols)
+        one.uses_integral = bool(cols[8].any())
+        one.reset()
+        return one
 
     def reset(self) -> None:
         self.observer.reset()
-        self._int: list[float] = []
-        self._t_prev: float | None = None
-        self._exc: list[float] = []  # desired - achieved force of the last tick (anti-windup)
+        self._n = -1
+        self._t_last: float | None = None
         self.estimate: Estimate | None = None
+
+    def _shape(self, n: int) -> None:
+        if self._n != n:
+            self._n = n
+            self._int = np.zeros(n)
+            self._exc = np.zeros(n)  # desired - achieved force of the last tick (anti-windup)
+            self._started = np.zeros(n, bool)
+            self._t_prev = np.zeros(n)
+            per = self._stacked if self._stacked is not None else self._entry()
+            law, g0, g1, g2, c, m, ki, bound, integ, comp = per
+            self._p = (entries(law, n, np.int64), entries(g0, n), entries(g1, n),
+                       entries(g2, n), entries(c, n), entries(m, n), entries(ki, n),
+                       entries(bound, n), entries(integ, n, bool), entries(comp, n, bool))
 
     @property
     def integral(self) -> np.ndarray:
         """The integral of the error, m s, shape (n,)."""
-        return np.array(self._int, float)
+        return self._int.copy() if self._n >= 0 else np.zeros(0)
 
-    def _integrate(self, t_s: float, e: list[float]) -> None:
-        n = len(e)
-        if len(self._int) != n:
-            self._int = [0.0] * n
-            self._exc = [0.0] * n
-        if self._t_prev is not None:
-            dt = t_s - self._t_prev
-            if dt < 0:
-                raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_prev:g}")
-            step = [ei * dt for ei in e]
-            exc = self._exc
-            if len(exc) == n and any(exc):
-                # integrating would push the request further past what the actuator delivers
-                ki = float(self.ki_eff[0])
-                step = [0.0 if (ki * s) * x > 0 else s for s, x in zip(step, exc, strict=True)]
-            integ = [a + s for a, s in zip(self._int, step, strict=True)]
-            lim = self._limit()
-            if lim is not None:
-                integ = [min(max(v, -lim), lim) for v in integ]
-            self._int = integ
-        self._t_prev = t_s
-
-    def _limit(self) -> float | None:
-        """``integral_limit_n / |ki|`` in m s (None: no clamp), for the current gain."""
-        ki = float(self.ki_eff[0])
-        if not math.isfinite(self.integral_limit_n) or ki == 0.0:
-            return None
-        return self.integral_limit_n / abs(ki)
-
-    def law1(self, e: float, de: float, integral: float) -> float:
-        """Feedback force (N) of one marble from its error (m), error rate (m/s) and integral
-        (m s), on floats."""
-        raise NotImplementedError
-
-    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2) -> np.ndarray:
-        est = self.observer.update(t_s, x_m)
+    def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, active=None) -> np.ndarray:
+        """Desired force(s) in N, shape (n,), at ``t_s`` (s) from the measured position (m)
+        through the observer and the reference; entries outside ``active`` (a bool array,
+        default all) keep their integral."""
+        if active is None:
+            est = self.observer.update(t_s, x_m)
+        else:
+            est = self.observer.update(t_s, x_m, active=active)
         self.estimate = est
-        x_d, v_d, a_d = _floats(x_d_m), _floats(v_d_m_s), _floats(a_d_m_s2)
-        xe, ve = est.x_m.tolist(), est.v_m_s.tolist()
-        e = [a - b for a, b in zip(xe, x_d, strict=True)]
-        de = [a - b for a, b in zip(ve, v_d, strict=True)]
+        xe = _vec(est.x_m)
+        n = xe.shape[0]
+        self._shape(n)
         if self.uses_integral:
-            self._integrate(t_s, e)
-        integ = self._int if self.uses_integral else [0.0] * len(e)
-        c, m, law1 = self.c, self.m, self.law1
-        f = [
-            law1(ei, dei, ii) + c * vi + m * ai
-            for ei, dei, ii, vi, ai in zip(e, de, integ, v_d, a_d, strict=True)
-        ]
-        if self.compensate_bias:
-            f = [fi - bi for fi, bi in zip(f, est.bias_n.tolist(), strict=True)]
-        return np.array(f)
+            if self._t_last is not None and t_s < self._t_last:
+                raise ParameterError("t_s", t_s, "s", f">= previous tick {self._t_last:g}")
+            self._t_last = t_s
+        f = np.empty(n)
+        _SF_TICK(n, float(t_s), xe, _vec(est.v_m_s), _vec(est.bias_n), _per(x_d_m, n),
+                 _per(v_d_m_s, n), _per(a_d_m_s2, n), _mask(active, n), *self._p, self._int,
+                 self._started, self._t_prev, self._exc, f)
+        return f
 
-    def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
+    def saturation(self, desired_n, achieved_n, saturated=True, active=None) -> None:
+        """What the actuator delivered (N, shape (n,)): to the observer as its input, and
+        the excess of a saturated tick to the anti-windup (rounding-level ones ignored)."""
         a = _vec(achieved_n)
         self.observer.input(a)
-        if not saturated:
-            if any(self._exc) or len(self._exc) != len(a):
-                self._exc = [0.0] * len(a)
-            return
-        d = _floats(desired_n)
-        self._exc = [
-            (di - ai) if abs(di - ai) > 1e-9 * abs(di) else 0.0
-            for di, ai in zip(d, a.tolist(), strict=True)
-        ]
+        d = _vec(desired_n)
+        n = d.shape[0]
+        self._shape(n)
+        _PI_SATURATION(n, d, a, _mask(saturated, n), _mask(active, n), _NO[n] if n in _NO
+                       else _NO.setdefault(n, np.zeros(n, bool)), self._exc)
 
 
-def _floats(a) -> list[float]:
-    """A vector (array_like, shape (n,)) as a list of Python floats."""
-    return _vec(a).tolist()
+_NO: dict[int, np.ndarray] = {}  # PIFeedForward's "anti-windup rounding" flag: never here
+
+
+def _sf_tick(t, xe, ve, be, xd, vd, ad, active, law, g0, g1, g2, c, m, ki, bound, integ_on,
+             comp, integral, started, t_prev, excess, f):
+    """:meth:`StateFeedback.update`'s tick for every entry after its observer (the one
+    definition of PID, LQI and sliding mode; see :mod:`sandbox.jit`): the integral of the
+    active entries moves on, every entry's force goes to ``f``."""
+    for i in range(xe.shape[0]):
+        e = xe[i] - xd[i]
+        de = ve[i] - vd[i]
+        g = 0.0
+        if integ_on[i]:
+            if active[i]:
+                if started[i]:
+                    step = e * (t - t_prev[i])
+                    # integrating would push the request further past what the actuator gives
+                    if (ki[i] * step) * excess[i] > 0:
+                        step = 0.0
+                    g = integral[i] + step
+                    b = bound[i]
+                    g = -b if -b > g else g
+                    g = b if b < g else g
+                    integral[i] = g
+                started[i] = True
+                t_prev[i] = t
+            g = integral[i]
+        if law[i] == 0:  # PID: kp e + ki int e + kd e'
+            fb = g0[i] * e + g1[i] * g + g2[i] * de
+        elif law[i] == 1:  # LQI: -(k_int int e + k_pos e + k_vel e')
+            fb = -(g0[i] * g + g1[i] * e + g2[i] * de)
+        else:  # sliding mode: (c - m lambda) e' - K sat((e' + lambda e) / phi)
+            s = (de + g0[i] * e) / g2[i]
+            s = -1.0 if -1.0 > s else s
+            s = 1.0 if 1.0 < s else s
+            fb = (c[i] - m[i] * g0[i]) * de - g1[i] * s
+        v = fb + c[i] * vd[i] + m[i] * ad[i]
+        if comp[i]:
+            v = v - be[i]
+        f[i] = v
+
+
+_SF_TICK = Kernel(_sf_tick)
 
 
 class PID(StateFeedback):
     """``F = kp e + ki int e + kd e' + C xd' + m xd'' - d`` (gains <= 0: N/m, N/(m s), N s/m)."""
+
+    LAW = 0
 
     def __init__(self, kp: float, ki: float, kd: float, observer: Observer, mass_kg, drag, **kw):
         for name, v, unit in (
@@ -162,8 +224,8 @@ class PID(StateFeedback):
         super().__init__(observer, mass_kg, drag, **kw)
         self.ki_eff = np.array([self.ki])
 
-    def law1(self, e, de, integral):
-        return self.kp * e + self.ki * integral + self.kd * de
+    def _gains(self):
+        return self.kp, self.ki, self.kd
 
 
 def lqi_gains(
@@ -196,19 +258,22 @@ def lqi_gains(
 class LQI(StateFeedback):
     """LQR with integral action on the linearised (here linear) marble model."""
 
+    LAW = 1
+
     def __init__(self, gains: np.ndarray, observer: Observer, mass_kg, drag, **kw):
         self.k_int, self.k_pos, self.k_vel = (float(g) for g in gains)
         super().__init__(observer, mass_kg, drag, **kw)
         self.ki_eff = np.array([-self.k_int])
 
-    def law1(self, e, de, integral):
-        return -(self.k_int * integral + self.k_pos * e + self.k_vel * de)
+    def _gains(self):
+        return self.k_int, self.k_pos, self.k_vel
 
 
 class SlidingMode(StateFeedback):
     """``F = C xd' + m xd'' + (c - m lambda) e' - d - K sat((e' + lambda e) / phi)``."""
 
     uses_integral = False
+    LAW = 2
 
     def __init__(
         self, lam: float, gain_n: float, boundary_m_s: float, observer, mass_kg, drag, **kw
@@ -216,9 +281,8 @@ class SlidingMode(StateFeedback):
         self.lam, self.gain, self.phi = float(lam), float(gain_n), float(boundary_m_s)
         super().__init__(observer, mass_kg, drag, **kw)
 
-    def law1(self, e, de, integral):
-        s = de + self.lam * e
-        return (self.c - self.m * self.lam) * de - self.gain * min(max(s / self.phi, -1.0), 1.0)
+    def _gains(self):
+        return self.lam, self.gain, self.phi
 
 
 def _common(params, n: int, actuation_map: Any) -> tuple[Observer, float, float]:
