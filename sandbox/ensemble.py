@@ -95,6 +95,36 @@ def _stacks(m: Any) -> bool:
     return type(m) in (Setup2Map, Setup3Map) and m.model == "paper"
 
 
+def stack_controllers(ctls: Sequence[Any]) -> Any:
+    """One controller for an ensemble's members (one entry each) when their kind stacks, else
+    None: PI + FF (:meth:`PIFeedForward.stack`), PID / LQI / sliding mode on a raw or Kalman
+    observer (:meth:`~sandbox.control.statefb.StateFeedback.stack`), PI + FF behind an
+    observer (:meth:`~sandbox.control.observer.Observed.stack`). The others (MPC, a user's
+    class, members whose observers differ) run member by member."""
+    kinds = {type(c) for c in ctls}
+    if kinds == {PIFeedForward}:
+        if all(c.kp.size == 1 and c.ki.size == 1 for c in ctls):
+            return PIFeedForward.stack(ctls)
+        return None
+    from sandbox.control.observer import MarbleKalman, Observed, RawObserver
+    from sandbox.control.statefb import LQI, PID, SlidingMode, StateFeedback
+
+    obs = {type(c.observer) for c in ctls if hasattr(c, "observer")}
+    if len(obs) != 1 or not obs <= {RawObserver, MarbleKalman}:
+        return None
+    try:
+        if kinds <= {PID, LQI, SlidingMode}:
+            return StateFeedback.stack(ctls)
+        if kinds == {Observed} and all(
+            type(c.inner) is PIFeedForward and c.inner.kp.size == 1 and c.inner.ki.size == 1
+            for c in ctls
+        ):
+            return Observed.stack(ctls)
+    except ConfigError:  # e.g. Kalman filters with different parameters
+        return None
+    return None
+
+
 def batching_note(module: Any, params: Params) -> str:
     """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
     line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
@@ -104,7 +134,7 @@ def batching_note(module: Any, params: Params) -> str:
         return f"{module.NAME} runs member by member ({why})"
     sc = module.build(params)
     parts = []
-    if type(sc.controller) is not PIFeedForward:
+    if stack_controllers([sc.controller]) is None:
         parts.append(f"the controller (control.kind {params.control.kind!r}, observer "
                      f"{params.observer.kind!r})")
     m = sc.actuation_map
@@ -245,8 +275,7 @@ class Ensemble:
         maps = [sc.actuation_map for sc in scs]
         # one controller and one map for every member where the kind stacks (array-first:
         # the objects a single run uses); else each member's own, member by member
-        pi = (PIFeedForward.stack(ctls)
-              if all(type(c) is PIFeedForward and c.kp.size == 1 for c in ctls) else None)
+        pi = stack_controllers(ctls)
         vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
                       for m in maps)
         map_cache = Setup1Map.stack(maps) if vec_map else None
@@ -722,10 +751,10 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "disturbance or coil DAC"
         if len(w.events) != w._events_popped:
             return "pending events"
+    if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
+        return "a controller kind that does not stack (MPC, a user's class, mixed observers)"
     for sc in ens.scenarios:
-        c, m = sc.controller, sc.actuation_map
-        if type(c) is not PIFeedForward or c.kp.size != 1 or c.ki.size != 1:
-            return "not the PI + feed-forward controller"
+        m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
             return "not Setup 1's on-axis map or Setup 2's or 3's paper map, the same for all"
     w0 = ens.worlds[0]
@@ -773,7 +802,7 @@ class _Lockstep:
         self.refs_n = [np.ascontiguousarray(np.broadcast_to(r[:, None], (t_n, n)))
                        if self.shared else r for r in (xd, vd, ad)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
-        self.pi = PIFeedForward.stack([sc.controller for sc in scs])
+        self.pi = stack_controllers([sc.controller for sc in scs])
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
         self.map = type(maps[0]).stack(maps)

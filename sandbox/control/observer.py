@@ -500,7 +500,8 @@ class Observed:
         if active is None:  # (a user's observer or controller need not take ``active``)
             self.estimate = self.observer.update(t_s, x_m)
             return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2)
-        self.estimate = self.observer.update(t_s, x_m, active=active)
+        stacked: Any = self.observer  # (stack_observers' kinds take ``active``)
+        self.estimate = stacked.update(t_s, x_m, active=active)
         return self.inner.update(t_s, self.estimate.x_m, x_d_m, v_d_m_s, a_d_m_s2, active=active)
 
     def saturation(self, desired_n, achieved_n, saturated=True, active=None) -> None:

@@ -135,7 +135,8 @@ class StateFeedback:
         if active is None:
             est = self.observer.update(t_s, x_m)
         else:
-            est = self.observer.update(t_s, x_m, active=active)
+            stacked: Any = self.observer  # (stack_observers' kinds take ``active``)
+            est = stacked.update(t_s, x_m, active=active)
         self.estimate = est
         xe = _vec(est.x_m)
         n = xe.shape[0]

@@ -13,6 +13,8 @@ import pytest
 
 from sandbox import jit
 from sandbox.control import controller as ctl
+from sandbox.control import observer as obs
+from sandbox.control import statefb as sf
 from sandbox.magnetics import actuation as act
 from sandbox.world import camera as cam
 
@@ -109,6 +111,82 @@ def test_camera_kernel_compiled_is_the_python_source():
     a, b = _both(cam._MEASURED, make)
     assert _same(a[-1], b[-1])
     assert a[-1][7] == 2e-4
+
+
+def test_state_feedback_tick_compiled_is_the_python_source():
+    """PID, LQI and sliding mode mixed over the entries (the law is per entry), the integral
+    clamped or not, anti-windup excess of either sign, masked and first-tick entries."""
+
+    def make():
+        r = np.random.default_rng(8)
+        xe = r.normal(0, 0.01, N)
+        xe[3] = np.nan
+        law = r.integers(0, 3, N).astype(np.int64)
+        g0 = np.where(law == 0, -r.uniform(1e-5, 1e-4, N), r.uniform(1e-6, 1e-5, N))
+        g1 = np.where(law == 0, -r.uniform(1e-6, 1e-5, N), r.uniform(1e-6, 2e-4, N))
+        g2 = np.where(law == 2, r.uniform(1e-4, 1e-2, N), r.uniform(1e-6, 1e-4, N))
+        bound = np.where(r.random(N) > 0.5, 1e-3, np.inf)
+        return (0.5, xe, r.normal(0, 0.01, N), r.normal(0, 1e-8, N), r.normal(0, 0.01, N),
+                r.normal(0, 0.01, N), r.normal(0, 0.01, N), r.random(N) > 0.2, law, g0, g1,
+                g2, r.uniform(1e-5, 1e-4, N), r.uniform(1e-5, 1e-4, N),
+                r.normal(0, 1e-5, N), bound, law != 2, r.random(N) > 0.3,
+                r.normal(0, 1e-3, N), r.random(N) > 0.2, np.full(N, 0.4),
+                r.normal(0, 1e-6, N), np.zeros(N))
+
+    a, b = _both(sf._SF_TICK, make)
+    for u, v in zip(a[1:], b[1:], strict=True):
+        assert _same(np.asarray(u), np.asarray(v))
+    assert np.isnan(a[-1][3]) and not np.isnan(a[-1]).all()
+
+
+def test_observer_kernels_compiled_are_the_python_source():
+    def raw():
+        r = np.random.default_rng(9)
+        x = r.normal(0, 0.01, N)
+        x[2] = np.nan
+        t_prev = np.where(r.random(N) > 0.2, 0.4, 0.5)  # dt = 0 on some: v unchanged
+        return (0.5, x, r.random(N) > 0.2, r.uniform(0, 0.2, N), r.random(N) > 0.3, t_prev,
+                r.normal(0, 0.01, N), r.normal(0, 0.1, N), np.zeros(N))
+
+    a, b = _both(obs._RAW_TICK, raw)
+    for u, v in zip(a[4:], b[4:], strict=True):
+        assert _same(u, v)
+
+    def pred():
+        r = np.random.default_rng(10)
+        z = r.normal(0, 0.01, (N, 3))
+        z[1, 2] = np.inf
+        return r.normal(0, 1, 12), r.normal(0, 1e-6, N), z, np.zeros((N, 3))
+
+    a, b = _both(obs._KF_PREDICT, pred)
+    assert _same(a[-1], b[-1])
+
+    def corr():
+        r = np.random.default_rng(11)
+        return r.uniform(0, 1, 3), r.normal(0, 0.01, N), r.normal(0, 0.01, (N, 3))
+
+    a, b = _both(obs._KF_CORRECT, corr)
+    assert _same(a[-1], b[-1])
+
+
+@pytest.mark.parametrize("sets", [{"control.kind": "lqi"},
+                                  {"control.kind": "smc", "observer.kind": "none"}])
+def test_state_feedback_ensemble_on_compiled_ticks_is_on_python_ticks(monkeypatch, sets):
+    from sandbox.ensemble import Ensemble
+    from sandbox.params import override
+    from sandbox.tasks import get
+
+    module = get("setup1")
+    base = override(module.default_params(), {"task.duration_s": 1.0, **sets})
+    ps = [override(base, {"sim.seed": s}) for s in range(jit.THRESHOLD)]
+    fast = Ensemble(module, ps).run()
+    monkeypatch.setattr(jit, "THRESHOLD", 10**9)
+    slow = Ensemble(module, ps).run()
+    drop = {"wall_s", "realtime_factor"}
+    assert fast[0].metrics["kernel"] == "lean"
+    for a, b in zip(fast, slow, strict=True):
+        assert {k: v for k, v in a.metrics.items() if k not in drop} == {
+            k: v for k, v in b.metrics.items() if k not in drop}
 
 
 def test_an_ensemble_on_compiled_ticks_is_the_ensemble_on_python_ticks(monkeypatch):

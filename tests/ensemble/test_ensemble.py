@@ -51,6 +51,57 @@ def test_members_match_single_runs_bit_for_bit(name, duration, tmp_path):
     assert len(set(maes)) == n  # the members really differ
 
 
+# issue 25: every kind that stacks, on the lean loop (12 members: numba's compiled ticks when
+# it is installed), each member with its own gains or filter; the reference is run_loop's
+KINDS = {
+    "pid": ({"control.kind": "pid"}, lambda s: {"control.kd_per_c": -1.0 - 0.1 * s}),
+    "lqi": ({"control.kind": "lqi"}, lambda s: {"control.lqi_x_max_m": 1e-3 * (1 + 0.1 * s)}),
+    "smc": ({"control.kind": "smc", "camera.latency_frames": 2},
+            lambda s: {"control.smc_gain_n": 2e-7 * (1 + 0.2 * s)}),
+    "pid+raw": ({"control.kind": "pid", "observer.kind": "none"},
+                lambda s: {"observer.velocity_filter_s": 0.05 * (1 + s)}),
+    "pi_ff+kalman": ({"observer.kind": "kalman", "camera.latency_frames": 3},
+                     lambda s: {"control.kp_per_c": -2.0 - 0.1 * s}),
+}
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_members_of_every_stacking_kind_match_single_runs_bit_for_bit(kind, tmp_path):
+    module = get("setup1")
+    sets, per = KINDS[kind]
+    base = override(module.default_params(), {"task.duration_s": 2.0, **sets})
+    n = 12
+    ps = [override(base, {"sim.seed": s, "coil.max_current_a": 0.3 + 0.1 * s, **per(s)})
+          for s in range(n)]
+    qs = [override(p, {"marble.volume_m3": 1.2e-8 * (1 + 0.05 * s)}) for s, p in enumerate(ps)]
+    ens = Ensemble(module, ps, qs, logs=True)
+    assert ens.lean_refusal() == ""  # batched: no member by member
+    res = ens.run()
+    for i in (0, 7, n - 1):
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == _alone(module, ps[i], qs[i], tmp_path, i)
+        ens.member_log(i, tmp_path / f"e{i}.csv")
+        alone = (tmp_path / f"m{i}" / "log.csv").read_bytes()
+        assert (tmp_path / f"e{i}.csv").read_bytes() == alone
+    assert len({r.metrics["mae_mm"] for r in res}) == n
+    assert any(r.metrics["saturated_fraction"] > 0 for r in res)  # the anti-windup's part
+
+
+def test_state_feedback_on_the_per_tick_path_is_each_members_run(tmp_path):
+    """A coil DAC keeps an ensemble off the lean loop; its per-tick path stacks the kinds
+    too (mixed laws in one stack)."""
+    module = get("setup1")
+    base = override(module.default_params(), {"task.duration_s": 1.0, "actuators.dac_bits": 8})
+    ps = [override(base, {"sim.seed": s, "control.kind": k})
+          for s, k in enumerate(["pid", "lqi", "smc", "lqi"])]
+    ens = Ensemble(module, ps)
+    assert "DAC" in ens.lean_refusal()
+    res = ens.run()
+    for i in (1, 2):
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == _alone(module, ps[i], ps[i], tmp_path, i)
+
+
 def test_member_logs_are_the_single_runs_bytes(tmp_path):
     module = get("setup1")
     base = override(module.default_params(), {"task.duration_s": 4.0})
@@ -224,5 +275,8 @@ def test_what_an_ensemble_does_member_by_member_is_said():
     assert batching_note(m2, m2.default_params()) == ""  # the paper's map stacks
     p2 = override(m2.default_params(), {"control.map": "axis"})
     assert "the actuation map (Setup2Map, control.map 'axis')" in batching_note(m2, p2)
-    p = override(get("setup1").default_params(), {"control.kind": "pid"})
-    assert "the controller (control.kind 'pid'" in batching_note(get("setup1"), p)
+    for kind in ("pid", "lqi", "smc"):  # issue 25: the state-feedback kinds stack
+        p = override(get("setup1").default_params(), {"control.kind": kind})
+        assert batching_note(get("setup1"), p) == ""
+    p = override(get("setup1").default_params(), {"control.kind": "mpc"})
+    assert "the controller (control.kind 'mpc'" in batching_note(get("setup1"), p)

@@ -81,6 +81,32 @@ def test_setups_2_and_3_on_the_lean_loop_write_the_same_bytes(tmp_path, name, se
         assert ml["saturated_fraction"] > 0 and "angle_limit" in (dl / "log.csv").read_text()
 
 
+@pytest.mark.parametrize(
+    ("name", "sets"),
+    [
+        ("setup1", ("control.kind=pid", "coil.max_current_a=0.9")),
+        ("setup1", ("control.kind=lqi", "camera.latency_frames=3")),
+        ("setup1", ("control.kind=smc", "observer.kind=none")),
+        ("setup1", ("observer.kind=kalman",)),
+        ("setup2", ("control.kind=lqi",)),
+        ("setup3", ("control.kind=pid", "observer.kind=none")),
+    ],
+)
+def test_every_stacking_kind_on_the_lean_loop_writes_the_same_bytes(tmp_path, name, sets):
+    """Issue 25: PID, LQI and sliding mode (raw or Kalman observer) and PI + FF behind an
+    observer are tick kernels too: their single runs take the lean loop, same bytes."""
+    out = _both(tmp_path, sets, 4.0, name=name)
+    (rl, dl), (rr, dr) = out[True], out[False]
+    assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] != "lean"
+    assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
+    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
+    for k in MACHINE:
+        ml.pop(k), mr.pop(k)
+    assert ml == mr
+    if "coil.max_current_a=0.9" in sets:
+        assert 0.0 < ml["saturated_fraction"] < 1.0
+
+
 def test_the_lean_loop_is_taken_only_where_it_holds():
     m = get("setup1")
     ok = Ensemble(m, [resolve_params(m, duration_s=0.1)])
@@ -92,6 +118,8 @@ def test_the_lean_loop_is_taken_only_where_it_holds():
     axis = resolve_params(s2, sets=["control.map=axis"], duration_s=0.1)
     assert "map" in lockstep_refusal(Ensemble(s2, [axis]))
     # a control period that is not the frame period: no plan, run_loop's path
+    mpc = Ensemble(m, [resolve_params(m, sets=["control.kind=mpc"], duration_s=0.1)])
+    assert "controller" in lockstep_refusal(mpc)  # MPC keeps per-member Python state
     odd = Ensemble(m, [resolve_params(m, sets=["sim.dt_s=0.007"], duration_s=0.2)])
     assert odd.lockstep() is None
 
