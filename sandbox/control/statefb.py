@@ -16,6 +16,7 @@ and take time as an argument.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -245,6 +246,14 @@ def lqi_gains(
     The Riccati equation and the gain are solved by :mod:`sandbox.detlinalg` (plain floats,
     the same bits on every CPU; it agrees with ``scipy.linalg.solve_discrete_are``).
     """
+    return np.array(_lqi_gains(float(mass_kg), float(drag_n_s_per_m), float(period_s),
+                               float(q_int), float(q_pos), float(q_vel), float(r)))
+
+
+@functools.lru_cache(maxsize=256)
+def _lqi_gains(mass_kg, drag_n_s_per_m, period_s, q_int, q_pos, q_vel, r) -> tuple[float, ...]:
+    # cached: an ensemble's members share their nominal model, and the Riccati solve on
+    # plain floats takes milliseconds (a pure function of its floats: the same bits)
     phi2, gam2 = discrete_model(mass_kg, drag_n_s_per_m, period_s, bias=False)
     a = np.zeros((3, 3))
     a[0, 0], a[0, 1] = 1.0, period_s
@@ -253,7 +262,7 @@ def lqi_gains(
     b[1:, 0] = gam2
     q = [[q_int, 0.0, 0.0], [0.0, q_pos, 0.0], [0.0, 0.0, q_vel]]
     k = dl.dlqr_gain(a.tolist(), b.tolist(), q, [[float(r)]])
-    return np.array(k[0])
+    return tuple(float(v) for v in k[0])
 
 
 class LQI(StateFeedback):
