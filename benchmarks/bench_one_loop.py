@@ -20,7 +20,8 @@
 3. **Whole processes**: ``sandbox run setup1 --no-plots --quiet`` against the plain scalar
    script (``benchmarks/plain.py``), alternating, median of 5 (and ``--old``'s).
 4. **Setups 1-3 in ensembles of 250**: CPU per 50-s run (``--only setups``, and ``--old``'s).
-5. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``.
+5. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``
+   (best of 3; MPC once).
 6. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
    wall and CPU (children included).
 """
@@ -245,9 +246,10 @@ def processes(old: str | None, repeats: int = 5) -> dict[str, Any]:
     return out
 
 
-def kinds(members: int = 50, duration_s: float = 10.0) -> dict[str, float]:
+def kinds(members: int = 50, duration_s: float = 10.0, repeats: int = 3) -> dict[str, float]:
     """CPU ms per setup1 run of ``duration_s`` in an ensemble of ``members``, per controller
-    kind (and PI + FF with the Kalman observer)."""
+    kind (and PI + FF with the Kalman observer, PID on the raw observer), best of
+    ``repeats`` (building the members included: it is part of a run's cost)."""
     from sandbox.ensemble import Ensemble
     from sandbox.params import override
     from sandbox.tasks import get
@@ -255,14 +257,19 @@ def kinds(members: int = 50, duration_s: float = 10.0) -> dict[str, float]:
     m = get("setup1")
     out: dict[str, float] = {}
     for kind, extra in (("pi_ff", {}), ("pi_ff+kalman", {"observer.kind": "kalman"}),
-                        ("pid", {"control.kind": "pid"}), ("lqi", {"control.kind": "lqi"}),
-                        ("smc", {"control.kind": "smc"}), ("mpc", {"control.kind": "mpc"})):
+                        ("pid", {"control.kind": "pid"}),
+                        ("pid+raw", {"control.kind": "pid", "observer.kind": "none"}),
+                        ("lqi", {"control.kind": "lqi"}), ("smc", {"control.kind": "smc"}),
+                        ("mpc", {"control.kind": "mpc"})):
         base = override(m.default_params(), {"task.duration_s": duration_s, **extra})
         ps = [override(base, {"sim.seed": s}) for s in range(members)]
-        Ensemble(m, ps[:8]).run()  # warm
-        t = time.process_time()
-        Ensemble(m, ps).run()
-        out[kind] = (time.process_time() - t) / members * 1e3
+        Ensemble(m, ps[:8]).run()  # warm (numba's cache, imports)
+        best = math.inf
+        for _ in range(repeats if kind != "mpc" else 1):
+            t = time.process_time()
+            Ensemble(m, ps).run()
+            best = min(best, time.process_time() - t)
+        out[kind] = best / members * 1e3
     return out
 
 

@@ -5,19 +5,23 @@ reference) with its own controller parameters. One tick of the ensemble is one t
 member, as :func:`sandbox.control.loop.run_loop` would do it for that member alone, and with
 the same objects (issue 25: no hand-written twin of a controller, map or camera here):
 
-* the members' controllers stacked into one :class:`~sandbox.control.controller.
-  PIFeedForward` (:meth:`~sandbox.control.controller.PIFeedForward.stack`: per-entry gains,
-  model, flags and clamp; an ``active`` mask for members without a frame), their maps into
+* the members' controllers stacked into one (:func:`stack_controllers`: :meth:`~sandbox.
+  control.controller.PIFeedForward.stack`, per-entry gains, model, flags and clamp, an
+  ``active`` mask for members without a frame; PID, LQI and sliding mode on a raw or Kalman
+  observer, :meth:`~sandbox.control.statefb.StateFeedback.stack`, the observers stacked too;
+  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`), their maps into
   one map of their class (``stack`` and ``command_batch`` of Setup 1's on-axis map and of
   Setup 2's and 3's paper maps), the camera's measurement
   :func:`sandbox.world.camera.measured_m`: tick kernels that loop over entries, the Python
   source for a run alone and numba's compilation of it for an ensemble (:mod:`sandbox.jit`);
-* other controller kinds and maps are each member's own object, called member by member
-  (:func:`batching_note` says so in one line).
+* other controller kinds (MPC, a user's class, members whose Kalman filters differ) and maps
+  are each member's own object, called member by member (:func:`batching_note` says so in
+  one line).
 
 The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
-one-marble PIFeedForward run with a stacking map on the plain camera model): the plant's part of a
-tick is one C call for every member (``fm_lockstep_plant`` in ``sandbox/world/lockstep.c``:
+one-marble run whose controllers stack, with a stacking map on the plain camera model): the
+plant's part of a tick is one C call for every member (``fm_lockstep_plant`` in
+``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
 noise is drawn beforehand from each member's generator, as its frames would draw it), then the
 tick's objects above on ``(N,)`` arrays, then the set-points back in one call. A captured
@@ -729,7 +733,8 @@ class _Clock:
 def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
-    The lean loop is a PI + feed-forward closed loop with a map that stacks (Setup 1's on-axis
+    The lean loop is a closed loop whose controllers stack (:func:`stack_controllers`) with a
+    map that stacks (Setup 1's on-axis
     map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
     in C (no Python forces or actuator errors, no disturbance, the plain camera model with
     prefill, no DAC), one kernel run and one frame per tick.

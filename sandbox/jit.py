@@ -1,8 +1,10 @@
 """The tick kernels' compiled path: numba's ``njit`` over the same Python source (issue 25).
 
 A tick kernel is a plain Python function that loops over an ensemble's entries with scalar
-float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.magnetics.actuation.
-_setup1_tick``, ``sandbox.world.camera._measured_tick``). That source is the one definition:
+float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.control.statefb.
+_sf_tick``, ``sandbox.control.observer._raw_tick`` / ``_kf_predict`` / ``_kf_correct``,
+``sandbox.magnetics.actuation._setup1_command``, ``sandbox.world.camera._measured``). That
+source is the one definition:
 
 * uncompiled, it is the reference and the fast path for a single run (N = 1: about 1 us a
   call, against about 16 us for the same tick as numpy array operations);

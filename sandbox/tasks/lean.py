@@ -3,8 +3,9 @@
 :func:`run_lean` is :func:`sandbox.tasks.runner.run_scenario` for a run the lean loop of
 :mod:`sandbox.ensemble` takes (a simulated Setup 1 closed loop: see
 :func:`sandbox.ensemble.lockstep_refusal`), as an ensemble of one: the plant steps in C, the
-tick is the same controller, map and camera objects as run_loop's (their Python kernels, N =
-1), a chunk of ticks at a time, and Python writes the chunk's rows. The outputs are those of
+tick is the same controller (PI + FF, PID, LQI, sliding mode, their observers), map and
+camera objects as run_loop's (their Python kernels, N = 1), a chunk of ticks at a time, and
+Python writes the chunk's rows. The outputs are those of
 :func:`~sandbox.control.loop.run_loop`'s path byte for byte (``log.csv``, ``params.json``,
 the screenshots, the plots; ``metrics.json`` bar ``wall_s`` and ``realtime_factor``):
 ``tests/tasks/test_lean.py`` compares them. The log is written as it goes: each chunk's rows
