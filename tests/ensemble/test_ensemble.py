@@ -182,6 +182,43 @@ def test_stacked_pi_is_each_members_controller_with_saturation():
         assert np.array_equal(vec.integral[mask], [c.integral[0] for c in np.array(ctls)[mask]])
 
 
+def test_stacked_state_feedback_is_each_members_controller_with_saturation():
+    """Issue 25: PID, LQI and sliding mode mixed in one stack (raw observers, each its own
+    filter), masked entries keeping their state: entry by entry what each does alone."""
+    from sandbox.control.observer import RawObserver
+    from sandbox.control.statefb import LQI, PID, SlidingMode, StateFeedback
+
+    rng = np.random.default_rng(5)
+    m, c = 1.7e-5, 2.8e-5
+    ctls = []
+    for i in range(9):
+        ob = RawObserver(0.05 * (i % 3))
+        if i % 3 == 0:
+            ctls.append(PID(-6 * c, -c * (1 + i), -c, ob, m, c, integral_limit_n=2e-7 * (i + 1)))
+        elif i % 3 == 1:
+            ctls.append(LQI(np.array([1e-5, 2e-4, 5e-5]) * (1 + 0.1 * i), ob, m, c))
+        else:
+            ctls.append(SlidingMode(2.0 + i, 2e-7, 1e-3, ob, m, c))
+    vec = StateFeedback.stack(ctls)
+    n = len(ctls)
+    for k in range(40):
+        t = k / 30.0
+        x, xd = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        vd, ad = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        mask = rng.random(n) > 0.2
+        fv = vec.update(t, x, xd, vd, ad, active=mask)
+        ach = fv * rng.uniform(0.5, 1.0, n)
+        sat = rng.random(n) > 0.5
+        vec.saturation(fv, ach, sat, active=mask)
+        for i in np.flatnonzero(mask):
+            fs = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])
+            assert fs[0] == fv[i]
+            ctls[i].saturation(fs, ach[i : i + 1], bool(sat[i]))
+        assert np.array_equal(vec.integral[mask], [ctls[i].integral[0]
+                                                    for i in np.flatnonzero(mask)])
+    assert np.any(vec.integral != 0.0)
+
+
 def test_stacked_setup1_map_is_each_members_map():
     rng = np.random.default_rng(4)
     maps = [Setup1Map(1.0, 1.4e-8 * (1 + 0.1 * i), 3.25, -0.1, 1.8e-3, 2.0) for i in range(50)]
