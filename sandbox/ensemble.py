@@ -14,7 +14,7 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
   Setup 2's and 3's paper maps), the camera's measurement
   :func:`sandbox.world.camera.measured_m`: tick kernels that loop over entries, the Python
   source for a run alone and numba's compilation of it for an ensemble (:mod:`sandbox.jit`);
-* other controller kinds (MPC, a user's class, members whose Kalman filters differ) and maps
+* other controller kinds (MPC, a user's class, members on different observer kinds) and maps
   are each member's own object, called member by member (:func:`batching_note` says so in
   one line).
 
@@ -104,7 +104,7 @@ def stack_controllers(ctls: Sequence[Any]) -> Any:
     None: PI + FF (:meth:`PIFeedForward.stack`), PID / LQI / sliding mode on a raw or Kalman
     observer (:meth:`~sandbox.control.statefb.StateFeedback.stack`), PI + FF behind an
     observer (:meth:`~sandbox.control.observer.Observed.stack`). The others (MPC, a user's
-    class, members whose observers differ) run member by member."""
+    class, members on different observer kinds) run member by member."""
     kinds = {type(c) for c in ctls}
     if kinds == {PIFeedForward}:
         if all(c.kp.size == 1 and c.ki.size == 1 for c in ctls):
@@ -124,7 +124,7 @@ def stack_controllers(ctls: Sequence[Any]) -> Any:
             for c in ctls
         ):
             return Observed.stack(ctls)
-    except ConfigError:  # e.g. Kalman filters with different parameters
+    except ConfigError:  # (a stack that cannot be made: member by member)
         return None
     return None
 
@@ -757,7 +757,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if len(w.events) != w._events_popped:
             return "pending events"
     if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
-        return "a controller kind that does not stack (MPC, a user's class, mixed observers)"
+        return "a controller kind that does not stack (MPC, a user's class, mixed observer kinds)"
     for sc in ens.scenarios:
         m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):

@@ -460,13 +460,47 @@ def observer_from_params(params, n: int = 1, actuation_map: Any = None, state_fe
 
 def stack_observers(obs: Sequence[Any]) -> Any:
     """One observer for an ensemble's members (one entry each): :meth:`RawObserver.stack` or
-    :meth:`MarbleKalman.stack`; a one-line ConfigError for any other mix."""
+    :meth:`MarbleKalman.stack` (one per parameter set when they differ); a one-line
+    ConfigError for any other mix."""
     kinds = {type(o) for o in obs}
     if kinds == {RawObserver}:
         return RawObserver.stack(obs)
     if kinds == {MarbleKalman}:
-        return MarbleKalman.stack(obs)
+        if len({o._key() for o in obs}) == 1:
+            return MarbleKalman.stack(obs)
+        return _KalmanGroups(obs)
     raise ConfigError(f"stack_observers: cannot stack {sorted(k.__name__ for k in kinds)}")
+
+
+class _KalmanGroups:
+    """Stacked Kalman filters of members whose filter parameters differ (e.g. a sweep over
+    the nominal mass): one :meth:`MarbleKalman.stack` per parameter set over its members'
+    entries (its covariance is that set's), the estimates gathered in member order."""
+
+    def __init__(self, obs: Sequence[MarbleKalman]):
+        groups: dict[tuple[float, ...], list[int]] = {}
+        for i, o in enumerate(obs):
+            groups.setdefault(o._key(), []).append(i)
+        self.n = len(obs)
+        self.parts = [(np.array(idx), MarbleKalman.stack([obs[i] for i in idx]))
+                      for idx in groups.values()]
+
+    def reset(self) -> None:
+        for _, o in self.parts:
+            o.reset()
+
+    def update(self, t_s: float, x_meas_m: Any, active: Any = None) -> Estimate:
+        x = np.array(x_meas_m, float, ndmin=1)
+        xe, ve, be = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+        for idx, o in self.parts:
+            est = o.update(t_s, x[idx])
+            xe[idx], ve[idx], be[idx] = est.x_m, est.v_m_s, est.bias_n
+        return Estimate(xe, ve, be)
+
+    def input(self, force_n: Any) -> None:
+        a = _vec(force_n)
+        for idx, o in self.parts:
+            o.input(a[idx])
 
 
 class Observed:

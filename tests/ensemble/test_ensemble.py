@@ -62,6 +62,12 @@ KINDS = {
                 lambda s: {"observer.velocity_filter_s": 0.05 * (1 + s)}),
     "pi_ff+kalman": ({"observer.kind": "kalman", "camera.latency_frames": 3},
                      lambda s: {"control.kp_per_c": -2.0 - 0.1 * s}),
+    # Kalman filters that differ (three sets): one stacked filter per set
+    "pid+kalmans": ({"control.kind": "pid"},
+                    lambda s: {"observer.force_std_n": 3e-8 * (1 + s % 3)}),
+    # a nominal model per member: LQI gains and Kalman filter each its own
+    "lqi+models": ({"control.kind": "lqi"},
+                   lambda s: {"marble.density_kg_m3": 1500.0 * (1 + 0.03 * s)}),
 }
 
 
