@@ -51,6 +51,63 @@ def test_members_match_single_runs_bit_for_bit(name, duration, tmp_path):
     assert len(set(maes)) == n  # the members really differ
 
 
+# issue 25: every kind that stacks, on the lean loop (12 members: numba's compiled ticks when
+# it is installed), each member with its own gains or filter; the reference is run_loop's
+KINDS = {
+    "pid": ({"control.kind": "pid"}, lambda s: {"control.kd_per_c": -1.0 - 0.1 * s}),
+    "lqi": ({"control.kind": "lqi"}, lambda s: {"control.lqi_x_max_m": 1e-3 * (1 + 0.1 * s)}),
+    "smc": ({"control.kind": "smc", "camera.latency_frames": 2},
+            lambda s: {"control.smc_gain_n": 2e-7 * (1 + 0.2 * s)}),
+    "pid+raw": ({"control.kind": "pid", "observer.kind": "none"},
+                lambda s: {"observer.velocity_filter_s": 0.05 * (1 + s)}),
+    "pi_ff+kalman": ({"observer.kind": "kalman", "camera.latency_frames": 3},
+                     lambda s: {"control.kp_per_c": -2.0 - 0.1 * s}),
+    # Kalman filters that differ (three sets): one stacked filter per set
+    "pid+kalmans": ({"control.kind": "pid"},
+                    lambda s: {"observer.force_std_n": 3e-8 * (1 + s % 3)}),
+    # a nominal model per member: LQI gains and Kalman filter each its own
+    "lqi+models": ({"control.kind": "lqi"},
+                   lambda s: {"marble.density_kg_m3": 1500.0 * (1 + 0.03 * s)}),
+}
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_members_of_every_stacking_kind_match_single_runs_bit_for_bit(kind, tmp_path):
+    module = get("setup1")
+    sets, per = KINDS[kind]
+    base = override(module.default_params(), {"task.duration_s": 2.0, **sets})
+    n = 12
+    ps = [override(base, {"sim.seed": s, "coil.max_current_a": 0.3 + 0.1 * s, **per(s)})
+          for s in range(n)]
+    qs = [override(p, {"marble.volume_m3": 1.2e-8 * (1 + 0.05 * s)}) for s, p in enumerate(ps)]
+    ens = Ensemble(module, ps, qs, logs=True)
+    assert ens.lean_refusal() == ""  # batched: no member by member
+    res = ens.run()
+    for i in (0, 7, n - 1):
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == _alone(module, ps[i], qs[i], tmp_path, i)
+        ens.member_log(i, tmp_path / f"e{i}.csv")
+        alone = (tmp_path / f"m{i}" / "log.csv").read_bytes()
+        assert (tmp_path / f"e{i}.csv").read_bytes() == alone
+    assert len({r.metrics["mae_mm"] for r in res}) == n
+    assert any(r.metrics["saturated_fraction"] > 0 for r in res)  # the anti-windup's part
+
+
+def test_state_feedback_on_the_per_tick_path_is_each_members_run(tmp_path):
+    """A coil DAC keeps an ensemble off the lean loop; its per-tick path stacks the kinds
+    too (mixed laws in one stack)."""
+    module = get("setup1")
+    base = override(module.default_params(), {"task.duration_s": 1.0, "actuators.dac_bits": 8})
+    ps = [override(base, {"sim.seed": s, "control.kind": k})
+          for s, k in enumerate(["pid", "lqi", "smc", "lqi"])]
+    ens = Ensemble(module, ps)
+    assert "DAC" in ens.lean_refusal()
+    res = ens.run()
+    for i in (1, 2):
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == _alone(module, ps[i], ps[i], tmp_path, i)
+
+
 def test_member_logs_are_the_single_runs_bytes(tmp_path):
     module = get("setup1")
     base = override(module.default_params(), {"task.duration_s": 4.0})
@@ -129,6 +186,43 @@ def test_stacked_pi_is_each_members_controller_with_saturation():
             assert fs[0] == fv[i]
             ctls[i].saturation(fs, ach[i : i + 1], bool(sat[i]))
         assert np.array_equal(vec.integral[mask], [c.integral[0] for c in np.array(ctls)[mask]])
+
+
+def test_stacked_state_feedback_is_each_members_controller_with_saturation():
+    """Issue 25: PID, LQI and sliding mode mixed in one stack (raw observers, each its own
+    filter), masked entries keeping their state: entry by entry what each does alone."""
+    from sandbox.control.observer import RawObserver
+    from sandbox.control.statefb import LQI, PID, SlidingMode, StateFeedback
+
+    rng = np.random.default_rng(5)
+    m, c = 1.7e-5, 2.8e-5
+    ctls = []
+    for i in range(9):
+        ob = RawObserver(0.05 * (i % 3))
+        if i % 3 == 0:
+            ctls.append(PID(-6 * c, -c * (1 + i), -c, ob, m, c, integral_limit_n=2e-7 * (i + 1)))
+        elif i % 3 == 1:
+            ctls.append(LQI(np.array([1e-5, 2e-4, 5e-5]) * (1 + 0.1 * i), ob, m, c))
+        else:
+            ctls.append(SlidingMode(2.0 + i, 2e-7, 1e-3, ob, m, c))
+    vec = StateFeedback.stack(ctls)
+    n = len(ctls)
+    for k in range(40):
+        t = k / 30.0
+        x, xd = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        vd, ad = rng.normal(0, 0.01, n), rng.normal(0, 0.01, n)
+        mask = rng.random(n) > 0.2
+        fv = vec.update(t, x, xd, vd, ad, active=mask)
+        ach = fv * rng.uniform(0.5, 1.0, n)
+        sat = rng.random(n) > 0.5
+        vec.saturation(fv, ach, sat, active=mask)
+        for i in np.flatnonzero(mask):
+            fs = ctls[i].update(t, x[i : i + 1], xd[i : i + 1], vd[i : i + 1], ad[i : i + 1])
+            assert fs[0] == fv[i]
+            ctls[i].saturation(fs, ach[i : i + 1], bool(sat[i]))
+        assert np.array_equal(vec.integral[mask], [ctls[i].integral[0]
+                                                    for i in np.flatnonzero(mask)])
+    assert np.any(vec.integral != 0.0)
 
 
 def test_stacked_setup1_map_is_each_members_map():
@@ -224,5 +318,8 @@ def test_what_an_ensemble_does_member_by_member_is_said():
     assert batching_note(m2, m2.default_params()) == ""  # the paper's map stacks
     p2 = override(m2.default_params(), {"control.map": "axis"})
     assert "the actuation map (Setup2Map, control.map 'axis')" in batching_note(m2, p2)
-    p = override(get("setup1").default_params(), {"control.kind": "pid"})
-    assert "the controller (control.kind 'pid'" in batching_note(get("setup1"), p)
+    for kind in ("pid", "lqi", "smc"):  # issue 25: the state-feedback kinds stack
+        p = override(get("setup1").default_params(), {"control.kind": kind})
+        assert batching_note(get("setup1"), p) == ""
+    p = override(get("setup1").default_params(), {"control.kind": "mpc"})
+    assert "the controller (control.kind 'mpc'" in batching_note(get("setup1"), p)
