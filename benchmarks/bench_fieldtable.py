@@ -62,9 +62,9 @@ def setup_times(over: dict[str, Any], setup: int) -> tuple[float, float, float]:
     import os
 
     from sandbox.magnetics import fieldtable
+    from sandbox.magnetics.fastfield import fast_kernel_for
     from sandbox.magnetics.model import build_field_model
     from sandbox.params import default_params, override
-    from sandbox.world.fastfield import fast_kernel_for
 
     p = override(default_params(), over)
     out = []
@@ -89,9 +89,9 @@ def setup_times(over: dict[str, Any], setup: int) -> tuple[float, float, float]:
 
 def accuracy(over: dict[str, Any], setup: int, states: int = 40, n: int = 50) -> dict[str, float]:
     """Largest relative force error, tabulated against direct, inside 5 cm and beyond."""
+    from sandbox.magnetics.fastfield import fast_kernel_for
     from sandbox.magnetics.model import build_field_model
     from sandbox.params import default_params, override
-    from sandbox.world.fastfield import fast_kernel_for
 
     p = override(default_params(), over)
     fm = build_field_model(p, setup)

@@ -959,9 +959,9 @@ class _Lockstep:
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
+        from sandbox.magnetics.fastfield import at_magnet_error
         from sandbox.world.bodies import Event
         from sandbox.world.camera import Frame
-        from sandbox.world.fastfield import at_magnet_error
 
         ws = self.ens.worlds
         events: list[list[Any]] = [[] for _ in ws]
@@ -1015,7 +1015,7 @@ class _Lockstep:
 
     def error_of(self, i: int) -> BaseException | None:
         """The exception member ``i``'s run alone would have raised, or None."""
-        from sandbox.world.fastfield import at_magnet_error
+        from sandbox.magnetics.fastfield import at_magnet_error
 
         st = int(self.status[i])
         if st == _LS_MAGNET:

@@ -173,12 +173,12 @@ def _vector_force_fn(field_model, volume_m3: float):
     """``(command, x) -> F_x`` on the axis from the full vector model (nominal parameters).
 
     When the world has a plain-float twin of ``FieldModel.marble_forces`` for the nominal
-    model (:func:`sandbox.world.fastfield.fast_kernel_for`, parity-tested against it) it
+    model (:func:`sandbox.magnetics.fastfield.fast_kernel_for`, parity-tested against it) it
     evaluates the same formulas at a fraction of the cost: the map runs it up to five times
     a tick. It is the one import from the world layer here, made lazily; any other model
     goes through ``marble_forces`` itself.
     """
-    from sandbox.world.fastfield import fast_kernel_for
+    from sandbox.magnetics.fastfield import fast_kernel_for
 
     fast = fast_kernel_for(field_model)
     n_mag = field_model.n_magnets
@@ -209,7 +209,7 @@ class LangevinLaw:
     """The nominal marble's Langevin law: ``chi(|B|) / chi_eff`` and its slope, for the
     vector map's on-axis inverse.
 
-    ``chi(|B|)`` is :func:`sandbox.world.fastfield.langevin_chi` (the vector model's own
+    ``chi(|B|)`` is :func:`sandbox.magnetics.fastfield.langevin_chi` (the vector model's own
     secant susceptibility, with the same parameters), so the Langevin-aware on-axis force
     ``chi(|B|) / chi_eff * axis_force`` is the point-dipole vector model on the axis, not an
     approximation of it. The slope is only a Newton step's (its error slows the solve, it
@@ -228,7 +228,7 @@ class LangevinLaw:
     """
 
     def __init__(self, chi0: float, sat_t: float, demag_c: float, chi_eff: float):
-        from sandbox.world.fastfield import langevin, langevin_chi
+        from sandbox.magnetics.fastfield import langevin, langevin_chi
 
         self.chi0, self.sat_t, self.demag_c, self.chi_eff = chi0, sat_t, demag_c, chi_eff
         self._l, self._chi = langevin, langevin_chi

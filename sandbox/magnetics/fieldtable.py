@@ -4,7 +4,7 @@ The direct finite-size models (``magnets.model = cylinder``, :mod:`sandbox.magne
 and ``coil.model = loops``, both through elliptic integrals) cost tens of microseconds per
 point in numpy; a step needs one point per marble. Both fields are fixed shapes that the
 actuator state only turns and scales, so they are tabulated once at set-up and interpolated in
-the step (:mod:`sandbox.world.fastfield` in plain floats, ``forces/magnetic.c`` in C, the same
+the step (:mod:`sandbox.magnetics.fastfield` in plain floats, ``forces/magnetic.c`` in C, the same
 arithmetic):
 
 - **Cylinder magnet**: its field is axisymmetric about its own axis, so one 2D table in the
@@ -25,9 +25,10 @@ arithmetic):
   ``dB_z/dx = 2 x dB_z/ds`` (= ``dB_x/dz``) exactly to rounding.
 
 A table is keyed by its geometry and grid and kept for the process (the newest
-:data:`MEMO_SIZE`) and on disk in the kernel's cache directory (``fieldtables/``, about
-0.4 MB a cylinder geometry, the newest :data:`DISK_SIZE` kept; delete the folder to clear
-it), so a sweep or an ensemble pays the set-up once per geometry.
+:data:`MEMO_SIZE`) and on disk in the package's cache directory
+(:func:`sandbox.cbuild.cache_dir`, ``fieldtables/``, about 0.4 MB a cylinder geometry, the
+newest :data:`DISK_SIZE` kept; delete the folder to clear it), so a sweep or an
+ensemble pays the set-up once per geometry.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sandbox.cbuild import cache_dir
 from sandbox.errors import ParameterError
 from sandbox.magnetics.cylinder import cylinder_derivatives, cylinder_field
 
@@ -128,8 +130,9 @@ def magnet_ranges(
     """``(rho_min, rho_max, w_max)`` the magnet at ``position_m`` needs over the grid, at
     every angle theta about x and the tilt ``tilt_deg`` (``placement.magnet_tilt_deg``).
 
-    The magnet's frame is ``R = R_x(theta) R_y(tau)`` (:func:`sandbox.world.fastfield._cylinder`):
-    an offset ``d = (dx, dy, 0)`` has ``z' = d . n`` along the axis
+    The magnet's frame is ``R = R_x(theta) R_y(tau)``
+    (:func:`sandbox.magnetics.fastfield._cylinder`): an offset ``d = (dx, dy, 0)`` has
+    ``z' = d . n`` along the axis
     ``n = (sin tau, -cos tau sin theta, cos tau cos theta)`` and ``rho' = |d x n|``, with
     ``rho'^2 = |d|^2 - z'^2``. Over theta, ``|z'|`` is largest at ``theta = +-90 deg`` (the
     axis in the water plane): ``|dx| sin|tau| + |dy| cos tau``, and then
@@ -167,8 +170,6 @@ def magnet_ranges(
 
 
 def _cache_dir() -> Path:
-    from sandbox.world.kernel import cache_dir
-
     return cache_dir() / "fieldtables"
 
 

@@ -34,6 +34,7 @@ from typing import Any
 
 import cffi
 
+from sandbox.cbuild import cache_dir as cache_dir  # the one cache directory (re-exported)
 from sandbox.errors import ConfigError
 from sandbox.world import engine_adapter
 
@@ -80,15 +81,6 @@ ffi.cdef(FUNCS)
 
 _lib: Any = None
 _status: dict[str, str] = {}
-
-
-def cache_dir() -> Path:
-    """Where the compiled kernel is kept."""
-    env = os.environ.get("FM_SANDBOX_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "fm-sandbox"
 
 
 def cache_key(compiler: str) -> str:

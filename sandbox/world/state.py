@@ -17,11 +17,11 @@ import numpy as np
 import pymunk
 
 if TYPE_CHECKING:
+    from sandbox.magnetics.fastfield import FastDipoleForce
     from sandbox.params import Params
     from sandbox.world.actuators import Actuators
     from sandbox.world.bodies import Event, _Marble
     from sandbox.world.camera import CameraModel
-    from sandbox.world.fastfield import FastDipoleForce
     from sandbox.world.flow import FlowField
     from sandbox.world.forces.registry import Apply, Force
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 import math
 
 from sandbox.errors import ParameterError, check_finite
+from sandbox.magnetics.fastfield import at_magnet_error
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import Event, _Marble
-from sandbox.world.fastfield import at_magnet_error
 from sandbox.world.forces.drag import step_factors as drag_step_factors
 from sandbox.world.forces.registry import Apply, apply_plugins
 from sandbox.world.state import WorldState

@@ -125,6 +125,7 @@ import pymunk
 from sandbox.checks import channel_half_length_m, housing_half_x_m
 from sandbox.control.plant import Measurement
 from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces
@@ -133,7 +134,6 @@ from sandbox.world.backend import CompiledBackendMixin
 from sandbox.world.bodies import FERROFLUID, LIQUID, Event, MarblesMixin, _Marble
 from sandbox.world.bonds import BondsMixin
 from sandbox.world.camera import CameraModel
-from sandbox.world.fastfield import fast_kernel_for
 from sandbox.world.needle import NeedleMixin
 from sandbox.world.snapshot import SnapshotMixin
 from sandbox.world.state import FieldModelLike
@@ -192,7 +192,7 @@ class World(
     camera_prefill : bool
         See :class:`sandbox.world.camera.CameraModel`.
     fast_field : bool
-        Use the plain-float twin of the field model's force (:mod:`sandbox.world.fastfield`)
+        Use the plain-float twin of the field model's force (:mod:`sandbox.magnetics.fastfield`)
         when it applies (point dipoles, uniform coil, linear law); it agrees to rounding and
         is ~10-30 times cheaper per step.
     kernel : {"auto", "c", "python"}

@@ -14,9 +14,9 @@ from sandbox.arrays.layout import (
     load_layout,
 )
 from sandbox.errors import ParameterError
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import default_params, override
-from sandbox.world.fastfield import fast_kernel_for
 
 PTS = np.array([[x, y, 0.0] for x in np.linspace(-0.085, 0.085, 9) for y in (-0.0015, 0.0)])
 ANGLES = {1: [(0.0,)], 2: [(0.0,), (37.0,), (151.0,)], 3: [(0.0, 0.0), (20.0, 77.0)]}

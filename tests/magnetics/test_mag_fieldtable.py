@@ -16,10 +16,10 @@ import pytest
 
 from sandbox.errors import ParameterError
 from sandbox.magnetics import fieldtable
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.magnetics.force import MarbleMaterial
 from sandbox.magnetics.model import FieldModel, build_field_model
 from sandbox.params import default_params, override
-from sandbox.world.fastfield import fast_kernel_for
 
 VOL = 1.4137e-8  # m^3, the default marble
 

@@ -18,8 +18,8 @@ def test_mu0_is_the_exact_pre_2019_value_and_close_to_codata() -> None:
 
 
 def test_one_mu0_everywhere() -> None:
-    from sandbox.magnetics import fields, force
-    from sandbox.world import backend, fastfield
+    from sandbox.magnetics import fastfield, fields, force
+    from sandbox.world import backend
 
     for mod in (fields, force, fastfield, backend):
         assert mod.MU0 is physics.MU0

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.magnetics.model import FieldModel, build_field_model
 from sandbox.physics import MU0
-from sandbox.world.fastfield import fast_kernel_for
 from tests.world._world_helpers import params
 
 PTS = np.array([[0.0, 0.0, 0.0], [0.03, 0.001, 0.0], [-0.05, -0.0015, 0.0]])

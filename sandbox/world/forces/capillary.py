@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sandbox.magnetics.fastfield import near_pairs
 from sandbox.world.capillary import cheerios_force_n, k1
-from sandbox.world.fastfield import near_pairs
 from sandbox.world.forces._worlds import setup3_world
 from sandbox.world.forces.registry import BuiltinForce, ForceContext, mid_x_m
 

@@ -1,5 +1,5 @@
 /* The C twin of sandbox/world/forces/magnetic.py (its plain-float form,
- * sandbox/world/fastfield.py, operation for operation): included by sandbox/world/kernel.c,
+ * sandbox/magnetics/fastfield.py, operation for operation): included by sandbox/world/kernel.c,
  * which declares fm_world and fm_table. */
 
 /* fastfield.langevin: L(x) = coth x - 1/x and L'(x), x >= 0 */

@@ -5,7 +5,7 @@
 values (``chi`` the secant susceptibility of the Langevin law, or ``chi_eff``). The definition
 is :meth:`sandbox.magnetics.model.FieldModel.marble_forces` (numpy: Langevin law, finite
 loops, finite cylinder magnets); the hot path uses its plain-float twin
-(:mod:`sandbox.world.fastfield`: point dipoles or tabulated cylinders, uniform coil or
+(:mod:`sandbox.magnetics.fastfield`: point dipoles or tabulated cylinders, uniform coil or
 tabulated loops, linear or Langevin law) unless ``field_table.mode = direct`` asks for the
 direct finite fields, and the compiled kernel's ``fm_force`` (``magnetic.c`` beside this
 module, compiled into ``kernel.c``) does the same arithmetic in C.

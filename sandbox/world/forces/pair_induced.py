@@ -3,7 +3,7 @@
 Each marble's induced moment ``m_i = chi_eff V_i B(x_i) / mu0`` acts on the others
 (``3 mu0 / (4 pi d^4) [...]``, :func:`sandbox.magnetics.force.dipole_dipole_forces`), within
 ``sim.interaction_cutoff_m``. It is evaluated in the same call as the magnetic force (one
-field evaluation gives both, summed in the order of :mod:`sandbox.world.fastfield`), so it has
+field evaluation gives both, summed in the order of :mod:`sandbox.magnetics.fastfield`), so it has
 no ``apply`` of its own and shares the ``magnetic`` slot; the kernel's twin is ``fm_pairs``
 (``pair_induced.c`` beside this module).
 

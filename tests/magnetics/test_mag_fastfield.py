@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _world_helpers import params
 
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.magnetics.model import build_field_model
-from sandbox.world.fastfield import fast_kernel_for
+from sandbox.params import default_params, override
+
+
+def params(**kv):
+    """Default parameters with dotted overrides."""
+    p = default_params()
+    return override(p, kv) if kv else p
 
 
 @pytest.mark.parametrize("setup", [1, 2, 3])
@@ -75,8 +81,8 @@ def test_world_two_marbles_fast_equals_numpy_path():
 
 @pytest.mark.parametrize("demag", [True, False])
 def test_langevin_chi_matches_the_numpy_reference(demag):
+    from sandbox.magnetics.fastfield import langevin_chi
     from sandbox.magnetics.force import langevin_susceptibility
-    from sandbox.world.fastfield import langevin_chi
 
     b = np.geomspace(1e-7, 2.0, 200)
     ref = langevin_susceptibility(b, 1.5, 0.011, demag)
@@ -85,8 +91,8 @@ def test_langevin_chi_matches_the_numpy_reference(demag):
 
 
 def test_langevin_limits():
+    from sandbox.magnetics.fastfield import langevin, langevin_chi
     from sandbox.physics import effective_susceptibility
-    from sandbox.world.fastfield import langevin, langevin_chi
 
     # linear limit: chi -> chi_eff as B -> 0; from L(x) = x/3 - x^3/45 and x + c L(x) = h,
     # chi / chi_eff = 1 - x^2 / (15 (1 + c/3)) to leading order
