@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sandbox.magnetics.fields import equatorial_radius_m
 from sandbox.magnetics.model import build_field_model
 from sandbox.magnetics.sources import HelmholtzPair
 from sandbox.params import default_params, describe
-from sandbox.physics import MU0
 
 
 def _force(params, setup: int, x_m: float, current_a: float, angles) -> float:
@@ -52,8 +52,8 @@ def feasibility(params=None, n: int = 101) -> dict[str, float]:
         "need_n": mk.drag_n_s_per_m * amp * w + mk.mass_kg * amp * w * w,
         "drag_n": mk.drag_n_s_per_m * amp * w,
         "inertia_n": mk.mass_kg * amp * w * w,
-        "r_star_imax_m": (MU0 * mg.moment_a_m2 / (4 * math.pi * c.k_t_per_a * c.max_current_a))
-        ** (1 / 3),
+        # where the magnet's own field is what the coil gives at full current
+        "r_star_imax_m": equatorial_radius_m(mg.moment_a_m2, c.k_t_per_a * c.max_current_a),
         "r_near_m": mg.distance_m - amp,
         "s2_at90_near_n": _force(p, 2, -amp, c.fixed_current_a, [90.0]),
     }

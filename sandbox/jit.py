@@ -15,6 +15,11 @@ use only ``+ - * /``, comparisons and libm's ``pow`` (``math.pow``, which LLVM l
 without fast-math flags): both paths give the same bits, which ``tests/control/
 test_jit_parity.py`` checks entry by entry.
 
+A named scalar formula that kernels share with the rest of the code (the magnet's own field,
+:func:`sandbox.magnetics.fields.equatorial_field_t`) is marked :func:`scalar`: the Python
+source calls it as it is, the compiled kernel calls numba's compilation of it (one
+definition, the same bits).
+
 ``FM_SANDBOX_JIT=python`` in the environment keeps every kernel uncompiled (``auto``, the
 default, compiles when numba is installed and N >= THRESHOLD).
 
@@ -34,6 +39,7 @@ Examples
 from __future__ import annotations
 
 import os
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -95,7 +101,7 @@ class Kernel:
             nb = _load()
             if nb is None:
                 return None
-            self._compiled = nb.njit(cache=True, fastmath=False, error_model="numpy")(self.py)
+            self._compiled = _njit(nb, self.py, cache=True)
         return self._compiled
 
     def __call__(self, n: int, *args: Any) -> None:
@@ -105,6 +111,29 @@ class Kernel:
                 c(*args)
                 return
         self.py(*args)
+
+
+def scalar(fn: Callable[..., float]) -> Callable[..., float]:
+    """Mark ``fn`` (a plain function of floats: ``+ - * /``, comparisons, ``math.pow``) as a
+    named formula that kernels may call; a compiled kernel calls numba's compilation of it."""
+    fn.__dict__["jit_scalar"] = True
+    return fn
+
+
+def _njit(nb: Any, fn: Callable[..., Any], cache: bool = False) -> Any:
+    """numba's ``njit`` of ``fn`` (no fast-math), the :func:`scalar` functions it calls
+    replaced by their own compilations (numba cannot call a plain Python function)."""
+    names = [k for k in fn.__code__.co_names
+             if getattr(fn.__globals__.get(k), "jit_scalar", False)]
+    if names:
+        glb = dict(fn.__globals__)
+        for k in names:
+            glb[k] = _njit(nb, glb[k])
+        new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__,
+                                 fn.__closure__)
+        new.__qualname__, new.__module__, new.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+        fn = new
+    return nb.njit(cache=cache, fastmath=False, error_model="numpy")(fn)
 
 
 def path(n: int) -> str:

@@ -1,28 +1,43 @@
-"""The controllers' actuation maps: the paper's simplified models, dimensionally corrected.
+"""The controllers' actuation maps: each setup's geometry times an inversion model.
 
 Each map turns desired forces along x (N) and measured marble positions (m) into actuator
-commands, clips them to the actuator limits and says when it did. They model only what the
-paper models (marble on the channel axis, in each magnet's equatorial plane; Setups 2 and 3
-also neglect the magnet's own field, ``B = B_H``), so the gap to the full vector plant of
-:mod:`sandbox.magnetics.model` is real and shows in the results.
+commands, clips them to the actuator limits and says when it did. A map is two objects
+combined by one rule (:class:`GeometryTimesInverse`):
 
-Corrections to the printed equations (see ``docs/parameters.md``):
+* the setup's **geometry** (:class:`Setup1Geometry`, :class:`Setup2Geometry`,
+  :class:`Setup3Geometry`, :class:`TwoMarbleGeometry`): its parameters, what turns, and the
+  closed forms of its models (``solve_paper``, ``solve_axis``, ``solve_langevin``,
+  ``force_paper``, ``force_axis``; the paper models' tick kernels);
+* the **inverse** (:mod:`sandbox.magnetics.inverses`, chosen by ``control.map``): ``paper``,
+  ``axis`` or ``vector`` (the nominal vector model, :class:`~sandbox.magnetics.inverses.
+  VectorInverse`), which decides which of the geometry's closed forms answer and how the
+  vector model refines them.
+
+``Setup1Map`` ... ``TwoMarbleMap`` are the geometries with the fields ``model`` and ``vector``
+and the rule's :meth:`~GeometryTimesInverse.command` / :meth:`~GeometryTimesInverse.force`.
+The formulas they share are named once in :mod:`sandbox.magnetics.onaxis` (the distances'
+floor :data:`R_MIN_M`, the prefactor, the on-axis force, the Langevin law) and
+:func:`sandbox.magnetics.fields.equatorial_field_t` (the magnet's own field on the axis).
+
+The paper's models cover only what the paper models (marble on the channel axis, in each
+magnet's equatorial plane; Setups 2 and 3 also neglect the magnet's own field, ``B = B_H``),
+so the gap to the full vector plant of :mod:`sandbox.magnetics.model` is real and shows in
+the results. Corrections to the printed equations (see ``docs/parameters.md``):
 
 * Eq 7/8/10/11/12/16: the printed prefactor ``3 mu0 chi ...`` has units T^2/m; deriving from
   Eq 3 gives ``3 chi_eff V |m| (...) / (4 pi r^4)``: ``mu0`` stands where ``V`` belongs.
 * Eq 8: the magnet's own field in its equatorial plane is ``mu0 |m| / (4 pi r^3)`` (printed 2 pi).
 * Eq 12: solved again from Eq 11 (the printed form swaps ``r1`` and ``r2``).
 
-Model-aware option (``control.map``, issue 16): ``paper`` is the above; ``axis`` inverts the
-full on-axis model, the magnet's own field included (:func:`axis_force`, a closed form on the
-channel axis; linear in the turned magnet's cosine when the other one is held at 0 deg, a
-2x2 Newton solve for the two-marble map); ``vector`` inverts the full vector field model
-(:class:`sandbox.magnetics.model.FieldModel` of the nominal parameters, so a cylinder or
-Langevin nominal model is inverted too). With the Langevin law it starts from the on-axis
-inverse with the law's ``chi(|B|)`` (:class:`LangevinLaw`; on the axis ``|B|`` has a closed
-form too), which for point dipoles and the uniform coil *is* the vector model on the axis
-(:func:`axis_is_exact`: no field evaluation then); otherwise, or for any other nominal model,
-a fixed-point iteration on the requested force corrects the start on the vector model.
+``axis`` inverts the full on-axis model, the magnet's own field included (:func:`axis_force`,
+a closed form on the channel axis; linear in the turned magnet's cosine when the other one is
+held at 0 deg, a 2x2 Newton solve for the two-marble map); ``vector`` inverts the full vector
+field model (:class:`sandbox.magnetics.model.FieldModel` of the nominal parameters, so a
+cylinder or Langevin nominal model is inverted too). With the Langevin law it starts from the
+on-axis inverse with the law's ``chi(|B|)`` (:class:`LangevinLaw`; on the axis ``|B|`` has a
+closed form too), which for point dipoles and the uniform coil *is* the vector model on the
+axis (:func:`axis_is_exact`: no field evaluation then); otherwise, or for any other nominal
+model, a fixed-point iteration on the requested force corrects the start on the vector model.
 
 Sign conventions: forces are along +x; a magnet repels the marble when ``B_H + B_PM > 0``
 (Fig 1b). Magnet 1 is on the left (x < 0) and pushes towards +x; magnet 2 is on the right.
@@ -32,445 +47,147 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from sandbox.jit import Kernel, as_vector, entries
 from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
-from sandbox.physics import MU0
+from sandbox.magnetics.fields import equatorial_field_t
+from sandbox.magnetics.inverses import (
+    MAP_MODELS,
+    PAPER,
+    AxisInverse,
+    PaperInverse,
+    VectorInverse,
+    check_model,
+    inverse_of,
+    vector_force_fn,
+)
+from sandbox.magnetics.onaxis import (
+    R_MIN_M,
+    LangevinLaw,
+    axis_force,
+    axis_force_1,
+    axis_force_at,
+    axis_is_exact,
+    cos_sin,
+    floored_m,
+    newton1,
+    prefactor,
+    svd2,
+)
 
-R_MIN_M = 1e-4  # closer than this to a magnet the maps treat the geometry as singular
+__all__ = [
+    "MAP_MODELS", "R_MIN_M", "REASONS", "ActuationMap", "GeometryTimesInverse", "LangevinLaw",
+    "Setup1Geometry", "Setup1Map", "Setup2Geometry", "Setup2Map", "Setup3Geometry",
+    "Setup3Map", "TwoMarbleGeometry", "TwoMarbleMap", "axis_force", "axis_force_1",
+    "axis_force_at", "axis_is_exact", "build_actuation_map",
+]
 
-
-def _prefactor(chi_eff: float, volume_m3: float, moment_a_m2: float) -> float:
-    """``3 chi_eff V |m| / (4 pi)`` in m^3 * A m^2 (times T / m^4 gives N)."""
-    return 3.0 * chi_eff * volume_m3 * moment_a_m2 / (4.0 * math.pi)
-
-
-_as1 = as_vector  # the one float-vector helper (sandbox.jit)
-
-
-def _pow(a, n: int) -> np.ndarray:
-    """``a ** n`` elementwise on Python floats (libm's ``pow``, as Python's ``**``), not
-    numpy's ``power``, whose AVX-512 kernel gives other last bits than its AVX2 one: the
-    maps' forces are on the trajectory's path (MPC's bounds, the Kalman filter's input)."""
-    arr = np.asarray(a, float)
-    return np.array([v**n for v in arr.ravel().tolist()]).reshape(arr.shape)
-
-
-def _cos(a) -> np.ndarray:
-    """``cos`` elementwise on Python floats (libm), for the reason of :func:`_pow`."""
-    arr = np.asarray(a, float)
-    return np.array([math.cos(v) for v in arr.ravel().tolist()]).reshape(arr.shape)
-
-
-MAP_MODELS = ("paper", "axis", "vector")
-
-#: :meth:`Setup1Map.command_many`'s reason codes
+#: :meth:`Setup1Geometry.command_many`'s reason codes
 REASONS = ("", "singular", "current_limit", "angle_limit")
 
 
-def axis_force(
-    x_m,
-    magnet_x_m,
-    moments_a_m2,
-    angles_deg,
-    b_h_t: float,
-    chi_eff: float,
-    volume_m3: float,
-) -> np.ndarray:
-    """Force along x (N) on marbles on the channel axis: the full dipole model, closed form.
+class GeometryTimesInverse:
+    """The one rule that makes a map of a setup's geometry and an inversion model.
 
-    On the axis (y = z = 0) every magnet's moment is perpendicular to the line to the marble,
-    so its field there is ``-mu0 m_j / (4 pi r_j^3)`` and Eq 3 reduces to
-
-    ``F = sum_j 3 chi_eff V |m_j| s_j / (4 pi r_j^4) (B_H cos t_j
-    - mu0 / (4 pi) sum_l |m_l| cos(t_j - t_l) / r_l^3)``
-
-    with ``s_j = sign(x - x_j)`` and ``r_j = |x - x_j|``. The ``l = j`` term is the magnet's
-    own field (always attracting), ``l != j`` the other magnet's; the paper's maps keep only
-    ``B_H cos t_j``.
-
-    Parameters
-    ----------
-    x_m : array_like, shape (n,)
-        Marble positions in m.
-    magnet_x_m, moments_a_m2, angles_deg : array_like, shape (k,)
-        Each magnet's x (m), moment (A m^2) and angle about x (deg, 0 = +z).
-    b_h_t : float
-        The coil field B_H in T.
-    chi_eff, volume_m3 : float
-        The marble's effective susceptibility and volume (m^3).
-
-    Returns
-    -------
-    numpy.ndarray, shape (n,)
-    """
-    x = _as1(x_m)[:, None]
-    xm = _as1(magnet_x_m)[None, :]
-    mom = _as1(moments_a_m2)
-    th = np.radians(_as1(angles_deg))
-    rs = x - xm
-    r = np.maximum(np.abs(rs), R_MIN_M)
-    sgn = np.where(rs >= 0, 1.0, -1.0)
-    k = MU0 / (4 * math.pi)
-    cos_jl = _cos(th[:, None] - th[None, :])  # (k, k)
-    own = k * (mom[None, None, :] * cos_jl[None, :, :] / _pow(r, 3)[:, None, :]).sum(axis=2)
-    b_dot = b_h_t * _cos(th)[None, :] - own  # (n, k): m_hat_j . B at the marble
-    pref = 3.0 * chi_eff * volume_m3 * mom[None, :] / (4 * math.pi) * sgn / _pow(r, 4)
-    return (pref * b_dot).sum(axis=1)
-
-
-def axis_force_1(x_m: float, magnets, b_h_t: float, chi_eff: float, volume_m3: float) -> float:
-    """:func:`axis_force` at one position, on floats: the maps' fast path (parity-tested).
-
-    ``magnets`` is a sequence of ``(x_j in m, |m_j| in A m^2, cos t_j, sin t_j)``.
-    """
-    at = axis_force_at(x_m, [(xj, mj) for xj, mj, _, _ in magnets], b_h_t, chi_eff, volume_m3)
-    return at([(cj, sj) for _, _, cj, sj in magnets])
-
-
-def axis_force_at(
-    x_m: float, magnets, b_h_t: float, chi_eff: float, volume_m3: float
-) -> Callable[[Any], float]:
-    """:func:`axis_force_1` at a fixed position as a function of the magnets' angles.
-
-    ``magnets`` is a sequence of ``(x_j in m, |m_j| in A m^2)``; the returned function takes
-    ``[(cos t_j, sin t_j), ...]`` and gives the force in N. The geometry is computed once
-    (a map's solver evaluates several angles at one position), the arithmetic is
-    :func:`axis_force_1`'s, operation for operation.
-    """
-    k = MU0 / (4 * math.pi)
-    pre = 3.0 * chi_eff * volume_m3 / (4 * math.pi)
-    amp, own_w = [], []
-    for xj, mj in magnets:
-        d = x_m - xj
-        r = max(abs(d), R_MIN_M)
-        amp.append(pre * mj * (1.0 if d >= 0 else -1.0) / (r * r * r * r))
-        own_w.append((mj, r * r * r))
-
-    def force(cs) -> float:
-        f = 0.0
-        for aj, (cj, sj) in zip(amp, cs, strict=True):
-            own = 0.0
-            for (ml, rl3), (cl, sl) in zip(own_w, cs, strict=True):
-                own += ml * (cj * cl + sj * sl) / rl3
-            f += aj * (b_h_t * cj - k * own)
-        return f
-
-    return force
-
-
-def _cs(theta_deg: float) -> tuple[float, float]:
-    t = math.radians(theta_deg)
-    return math.cos(t), math.sin(t)
-
-
-def _vector_force_fn(field_model, volume_m3: float):
-    """``(command, x) -> F_x`` on the axis from the full vector model (nominal parameters).
-
-    When the world has a plain-float twin of ``FieldModel.marble_forces`` for the nominal
-    model (:func:`sandbox.magnetics.fastfield.fast_kernel_for`, parity-tested against it) it
-    evaluates the same formulas at a fraction of the cost: the map runs it up to five times
-    a tick. It is the one import from the world layer here, made lazily; any other model
-    goes through ``marble_forces`` itself.
-    """
-    from sandbox.magnetics.fastfield import fast_kernel_for
-
-    fast = fast_kernel_for(field_model)
-    n_mag = field_model.n_magnets
-
-    def angles_of(command: ActuatorCommand) -> list[float]:
-        angles = list(command.magnet_angles_deg) + [0.0] * (n_mag - len(command.magnet_angles_deg))
-        return angles[:n_mag]
-
-    if fast is not None:
-
-        def fx_fast(command: ActuatorCommand, x_m) -> np.ndarray:
-            fast.set_actuators(command.coil_current_a, angles_of(command))
-            return np.array([fast.force(v, 0.0, 0.0, volume_m3)[0] for v in _as1(x_m).tolist()])
-
-        return fx_fast
-
-    def fx(command: ActuatorCommand, x_m) -> np.ndarray:
-        x = _as1(x_m)
-        field_model.set_actuators(command.coil_current_a, angles_of(command))
-        pts = np.zeros((len(x), 3))
-        pts[:, 0] = x
-        return field_model.marble_forces(pts, np.full(len(x), volume_m3))[:, 0]
-
-    return fx
-
-
-class LangevinLaw:
-    """The nominal marble's Langevin law: ``chi(|B|) / chi_eff`` and its slope, for the
-    vector map's on-axis inverse.
-
-    ``chi(|B|)`` is :func:`sandbox.magnetics.fastfield.langevin_chi` (the vector model's own
-    secant susceptibility, with the same parameters), so the Langevin-aware on-axis force
-    ``chi(|B|) / chi_eff * axis_force`` is the point-dipole vector model on the axis, not an
-    approximation of it. The slope is only a Newton step's (its error slows the solve, it
-    does not move the answer).
-
-    Parameters
-    ----------
-    chi0 : float
-        Initial susceptibility of the fluid.
-    sat_t : float
-        Saturation magnetisation ``mu0 Ms`` in T.
-    demag_c : float
-        ``3 chi0 N`` (``chi0`` with the sphere's demagnetisation, 0 without).
-    chi_eff : float
-        The low-field effective susceptibility the maps' closed forms use.
+    A map class is its geometry (``Setup1Geometry`` ...: the parameters and the closed forms
+    of its models) with two fields more: ``model`` (``control.map``: paper, axis or vector)
+    and ``vector`` (the nominal vector model, :class:`~sandbox.magnetics.inverses.
+    VectorInverse`, None unless ``model`` is vector). Its :meth:`command` and :meth:`force`
+    are the inverse's, applied to the geometry; nothing else chooses by the model.
     """
 
-    def __init__(self, chi0: float, sat_t: float, demag_c: float, chi_eff: float):
-        from sandbox.magnetics.fastfield import langevin, langevin_chi
+    model: str
+    vector: VectorInverse | None
 
-        self.chi0, self.sat_t, self.demag_c, self.chi_eff = chi0, sat_t, demag_c, chi_eff
-        self._l, self._chi = langevin, langevin_chi
+    @property
+    def inverse(self) -> PaperInverse | AxisInverse | VectorInverse:
+        """The inversion model of ``model`` (:func:`~sandbox.magnetics.inverses.inverse_of`)."""
+        return inverse_of(self.model, self.vector)
 
-    @classmethod
-    def of(cls, material) -> LangevinLaw | None:
-        """The law of a :class:`sandbox.magnetics.force.MarbleMaterial` (None: linear)."""
-        if material.magnetisation != "langevin":
-            return None
-        chi0 = float(material.chi)
-        demag_c = chi0 if material.demagnetisation else 0.0
-        return cls(chi0, float(material.saturation_t), demag_c, float(material.chi_eff))
+    def command(self, f_des_n, x_m) -> ActuationResult:
+        """Actuator command for the desired forces (N) at the measured positions (m), by
+        this map's model, clipped to the actuator limits (see :attr:`inverse`)."""
+        geom: Any = self  # a map class is its geometry too
+        return inverse_of(self.model, self.vector).command(geom, f_des_n, x_m)
 
-    def ratio(self, b_t: float) -> tuple[float, float]:
-        """``chi(|B|) / chi_eff`` and its derivative in ``|B|`` (1/T) at ``|B| = b_t`` T."""
-        chi = self._chi(b_t, self.chi0, self.sat_t, self.demag_c)
-        h = 3.0 * self.chi0 * b_t / self.sat_t
-        if h < 1e-9:  # the low-field limit: flat
-            return chi / self.chi_eff, 0.0
-        # chi = 3 chi0 L(x) / h with x + c L(x) = h: dchi/dh = 3 chi0 (L'(x) x_h / h - L / h^2)
-        lx = chi * h / (3.0 * self.chi0)
-        dl = self._l(h - self.demag_c * lx)[1]
-        dchi_dh = 3.0 * self.chi0 * (dl / (1.0 + self.demag_c * dl) / h - lx / (h * h))
-        return chi / self.chi_eff, dchi_dh * 3.0 * self.chi0 / self.sat_t / self.chi_eff
+    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Force along x (N) this map's model predicts for ``command`` at positions ``x_m``."""
+        geom: Any = self
+        return inverse_of(self.model, self.vector).force(geom, command, geom.positions(x_m))
 
+    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
+        """Least and greatest force (N, shape (n,)) over the actuator limits' corners
+        (the geometry's ``limit_commands``) at ``x_m``."""
+        geom: Any = self
+        fs = np.array([self.force(c, x_m) for c in geom.limit_commands()])
+        return fs.min(axis=0), fs.max(axis=0)
 
-def _start(map_, f_des_n, x_m) -> ActuationResult:
-    """The vector map's inverse for one refinement step: the Langevin-aware on-axis inverse
-    when the nominal law is Langevin and it has an answer, else the on-axis one."""
-    res = map_._command_langevin(f_des_n, x_m) if map_.law is not None else None
-    return map_._command_axis(f_des_n, x_m) if res is None else res
+    # what the maps carried before the inverse was an object of its own
+    @property
+    def vector_force(self) -> Any:
+        """The nominal vector model's ``(command, x) -> F_x``, or None."""
+        return None if self.vector is None else self.vector.force_fn
 
+    @property
+    def law(self) -> LangevinLaw | None:
+        """The nominal marble's Langevin law, or None (linear, or no vector model)."""
+        return None if self.vector is None else self.vector.law
 
-def _refine_vector(
-    map_,
-    f_des: np.ndarray,
-    x: np.ndarray,
-    first: ActuationResult,
-    iters=4,
-    tol: float = 1e-4,
-    solve: Callable | None = None,
-):
-    """Fixed-point correction of the requested force so the vector model gives ``f_des``.
-
-    Stops when every force is within ``tol`` (relative) of ``f_des`` or the command
-    saturates. ``solve`` is the map's inverse that each step re-solves with (default
-    :func:`_start`). It runs only for nominal models the on-axis closed form does not
-    match exactly (:func:`axis_is_exact`), usually one evaluation from the Langevin-aware
-    start; :func:`_refine_vector_ref`, the linear on-axis start, is the reference
-    (``tests/control/test_vector_map.py``).
-    """
-    fx = map_.vector_force
-    res = first
-    req = f_des.copy()
-    got = None
-    if solve is None:
-        solve = lambda f, xx: _start(map_, f, xx)  # noqa: E731
-    for _ in range(iters):
-        try:
-            got = fx(res.command, x)
-        except Exception:  # at a magnet: keep the on-axis answer
-            return res
-        err = f_des - got
-        if res.saturated or all(
-            abs(e) <= tol * max(abs(fd), 1e-9)
-            for e, fd in zip(err.tolist(), f_des.tolist(), strict=True)
-        ):
-            break
-        req = req + err
-        res = solve(req, x)
-        got = None
-    # the force of the final command (already evaluated when the loop stopped on it)
-    force = fx(res.command, x) if got is None else got
-    return ActuationResult(res.command, res.saturated, force, res.reason)
-
-
-def _refine_vector_ref(map_, f_des_n, x_m, iters=4, tol: float = 1e-4) -> ActuationResult:
-    """The vector map the first way: the fixed point on the vector model from the linear
-    on-axis inverse (with the defaults, what the map did before the Langevin-aware start, bit
-    for bit); the reference of that start, and the map's answer where the start has none."""
-    n = 2 if isinstance(map_, TwoMarbleMap) else 1
-    f, x = _as1(f_des_n)[:n], _as1(x_m)[:n]
-    return _refine_vector(map_, f, x, map_._command_axis(f, x), iters, tol, map_._command_axis)
-
-
-def _newton1(
-    law: LangevinLaw,
-    f: float,
-    c: float,
-    c_lo: float,
-    c_hi: float,
-    flin: Callable[[float], tuple[float, float]],
-    b2: Callable[[float], tuple[float, float]],
-    iters: int = 12,
-) -> tuple[tuple[float, bool], float] | None:
-    """Projected Newton for ``rho(|B(c)|) F_lin(c) = f`` in one cosine ``c`` on
-    ``[c_lo, c_hi]``, from ``c`` (the linear solution).
-
-    ``flin(c)`` gives the linear law's on-axis force (N) and its slope, ``b2(c)`` ``|B|^2``
-    (T^2) at the marble and its slope. Returns ``((c, clipped), force in N at c)``: the root
-    to 1e-12 of the force, or the limit Newton's step pushes past; None if neither is
-    reached (a flat or non-finite slope, no convergence).
-    """
-    cc = min(max(c, c_lo), c_hi)
-    for _ in range(iters):
-        fl, dfl = flin(cc)
-        q, dq = b2(cc)
-        b = math.sqrt(q) if q > 0.0 else 0.0
-        rho, drho = law.ratio(b)
-        force = rho * fl
-        e = f - force
-        if not abs(e) > max(1e-12 * max(abs(f), abs(force)), 1e-24):
-            return (cc, False), force
-        df = rho * dfl + (fl * drho * dq / (2.0 * b) if b > 0.0 else 0.0)
-        if df == 0.0 or not math.isfinite(df):
-            return None
-        want = cc + e / df
-        n = min(max(want, c_lo), c_hi)
-        if n == cc:  # at a limit and pushed past it
-            return (cc, True), force
-        cc = n
-    return None
-
-
-def axis_is_exact(field_model) -> bool:
-    """Whether the on-axis closed form, with the model's magnetisation law, *is*
-    ``field_model``'s force on the channel axis: point dipoles on the axis (y = z = 0), the
-    uniform coil along z, no placement error (magnet tilt, channel angle). Then on the axis
-    every moment is perpendicular to the line to the marble and ``F = chi(|B|) V / mu0 J^T B``
-    reduces to :func:`axis_force` times ``chi(|B|) / chi_eff``, exactly (checked against the
-    plain-float vector model in ``tests/control/test_vector_map.py``)."""
-    from sandbox.magnetics.model import FieldModel
-    from sandbox.magnetics.sources import UniformCoil
-
-    if type(field_model) is not FieldModel or field_model.magnet_backend is not None:
-        return False
-    coil = field_model.coil
-    if type(coil) is not UniformCoil or float(coil.angle_deg) != 0.0:
-        return False
-    if float(field_model.tilt_deg) != 0.0:
-        return False
-    return all(float(m.position_m[1]) == 0.0 and float(m.position_m[2]) == 0.0
-               for m in field_model.magnets)  # fmt: skip
-
-
-def _by_model(map_: Any, f_des_n: Any, x_m: Any, n: int, paper: Any = None) -> ActuationResult:
-    """A map's command by its ``model``: ``paper`` (its simplified inverse, where it has one of
-    its own), ``axis`` (the full on-axis model) or ``vector`` (the on-axis model with the
-    nominal magnetisation law, refined on the vector model unless that is exact; where it
-    has no answer, the reference :func:`_refine_vector_ref`) for the first ``n`` marbles."""
-    if map_.model == "paper" and paper is not None:
-        return paper(f_des_n, x_m)
-    if map_.model == "vector" and map_.vector_force is not None:
-        first = map_._command_langevin(f_des_n, x_m) if map_.law is not None else None
-        if first is None or first.reason == "singular":
-            return _refine_vector_ref(map_, f_des_n, x_m)
-        if map_.axis_exact:  # the closed form is the vector model here: nothing to refine
-            return first
-        return _refine_vector(map_, _as1(f_des_n)[:n], _as1(x_m)[:n], first)
-    return map_._command_axis(f_des_n, x_m)
-
-
-def _check_model(model: str) -> None:
-    if model not in MAP_MODELS:
-        from sandbox.errors import ParameterError
-
-        raise ParameterError("control.map", model, "", "one of " + ", ".join(MAP_MODELS))
+    @property
+    def axis_exact(self) -> bool:
+        """Whether the on-axis closed form is the nominal vector model."""
+        return self.vector is not None and self.vector.exact
 
 
 @dataclass
-class Setup1Map:
-    """Setup 1 (Eq 8 with Eq 13): coil current from the desired force, magnet fixed at 0 deg.
+class Setup1Geometry:
+    """Setup 1's geometry (Eq 8 with Eq 13): one magnet fixed at 0 deg, the coil current turns.
 
     ``F = 3 chi_eff V |m| (B_H - mu0 |m| / (4 pi r^3)) / (4 pi r^4)`` with ``r = |x - x_m|``,
-    pushing away from the magnet when positive; ``I = B_H / k``.
-
-    Examples
-    --------
-    >>> m = Setup1Map(chi_eff=1.0, volume_m3=1.4137e-8, moment_a_m2=3.25, magnet_x_m=-0.1,
-    ...               k_t_per_a=1.817e-3, max_current_a=2.0)
-    >>> r = m.command([1e-7], [0.0])
-    >>> round(r.command.coil_current_a, 4), r.saturated
-    (0.6806, False)
-    >>> round(float(m.force(r.command, [0.0])[0]) * 1e7, 9)  # its own model gives it back
-    1.0
+    pushing away from the magnet when positive; ``I = B_H / k``. Eq 8 keeps the magnet's own
+    field: the paper's model is the on-axis one here (``solve_paper`` is None).
     """
 
-    # floats for one run; (N,) arrays for an ensemble's members (:meth:`stack`)
+    # floats for one run; (N,) arrays for an ensemble's members (:meth:`Setup1Map.stack`)
     chi_eff: Any
     volume_m3: Any
     moment_a_m2: Any
     magnet_x_m: Any
     k_t_per_a: Any
     max_current_a: Any
-    model: str = "paper"
-    vector_force: Callable | None = field(default=None, repr=False, compare=False)
-    law: LangevinLaw | None = field(default=None, repr=False, compare=False)
-    axis_exact: bool = field(default=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        _check_model(self.model)
+    n_marbles: ClassVar[int] = 1
+    solve_paper: ClassVar[None] = None
 
-    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Force along x (N) this map's model predicts for ``command`` at positions ``x_m``."""
-        if self.model == "vector" and self.vector_force is not None:
-            return self.vector_force(command, x_m)
-        x = _as1(x_m)
+    def positions(self, x_m) -> Any:
+        """The marble positions a force is asked at (all of them)."""
+        return x_m
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the actuator limits (the current's)."""
+        return (ActuatorCommand(-self.max_current_a, ()), ActuatorCommand(self.max_current_a, ()))
+
+    def force_axis(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Eq 8's force (N) for ``command`` at positions ``x_m`` (the on-axis model)."""
+        x = as_vector(x_m)
         return self.force_many(np.broadcast_to(float(command.coil_current_a), x.shape), x)
 
-    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
-        """Least and greatest force (N, shape (n,)) the current limit allows at ``x_m``."""
-        a = self.force(ActuatorCommand(-self.max_current_a, ()), x_m)
-        b = self.force(ActuatorCommand(self.max_current_a, ()), x_m)
-        return np.minimum(a, b), np.maximum(a, b)
-
-    def command(self, f_des_n, x_m) -> ActuationResult:
-        """Coil current for the desired force (first marble), clipped to +-max_current_a.
-
-        Eq 8 is already the full on-axis model (Setup 1 keeps the magnet's own field), so
-        ``axis`` is ``paper`` here; ``vector`` refines it on the full vector model.
-        """
-        return _by_model(self, f_des_n, x_m, 1)
-
-    @classmethod
-    def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
-        """One map for an ensemble's members (one marble each), every parameter an (N,) array
-        in member order, for :meth:`command_many`. Only the on-axis model (``paper`` /
-        ``axis``: the same inverse here) stacks."""
-        if not maps or any(m.model == "vector" and m.vector_force is not None for m in maps):
-            raise ValueError("Setup1Map.stack: the maps must be on-axis (control.map paper/axis)")
-        return _stacked(cls, maps, model="axis")
+    force_paper = force_axis
 
     def _per(self, n: int) -> tuple[np.ndarray, ...]:
         """The kernels' parameters as (n,) arrays: magnet x, prefactor, moment, k, I_max."""
         return _per_cached(self, n, (
-            self.magnet_x_m, _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
+            self.magnet_x_m, prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
             self.moment_a_m2, self.k_t_per_a, self.max_current_a))
 
     def force_many(self, current_a, x_m) -> np.ndarray:
         """Eq 8's force (N, shape (N,)) for coil currents ``current_a`` (A) at positions
         ``x_m`` (m), entry by entry (an ensemble's members: the parameters may be (N,))."""
-        x = _as1(x_m)
+        x = as_vector(x_m)
         n = x.shape[0]
         xm, a, mom, k, _ = self._per(n)
         out = np.empty(n)
@@ -498,7 +215,7 @@ class Setup1Map:
             0 none, 1 singular (at the magnet, or no finite current), 2 current limit
             (:data:`REASONS`).
         """
-        x = _as1(x_m)
+        x = as_vector(x_m)
         n = x.shape[0]
         xm, a, mom, k, imax = self._per(n)
         cur, force = np.empty(n), np.empty(n)
@@ -514,26 +231,25 @@ class Setup1Map:
         cur, sat, force, reason = self.command_many(f_des_n, x_m)
         return cur, None, sat, force, reason
 
-    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
-        cur, sat, force, reason = self.command_many(_as1(f_des_n)[:1], _as1(x_m)[:1])
+    def solve_axis(self, f_des_n, x_m) -> ActuationResult:
+        """Coil current for the desired force (first marble), clipped to +-max_current_a."""
+        cur, sat, force, reason = self.command_many(as_vector(f_des_n)[:1], as_vector(x_m)[:1])
         # the magnet is fixed at 0 deg: no angle command
         return ActuationResult(ActuatorCommand(float(cur[0]), ()), bool(sat[0]), force,
                                REASONS[int(reason[0])])
 
-    def _command_langevin(self, f_des_n, x_m) -> ActuationResult | None:
+    def solve_langevin(self, law: LangevinLaw, f_des_n, x_m) -> ActuationResult | None:
         """The on-axis inverse with the Langevin law (:class:`LangevinLaw`): on the axis the
         field is ``B = k I - mu0 |m| / (4 pi r^3)`` along z and ``F = s a B rho(|B|) / r^4``,
         so Newton's method on ``B rho(|B|)`` (increasing) gives B, then I."""
-        law = self.law
-        assert law is not None
-        f = float(_as1(f_des_n)[0])
-        d = float(_as1(x_m)[0]) - self.magnet_x_m
+        f = float(as_vector(f_des_n)[0])
+        d = float(as_vector(x_m)[0]) - self.magnet_x_m
         singular = abs(d) < R_MIN_M
-        r = max(abs(d), R_MIN_M)
+        r = floored_m(abs(d))
         sign = 1.0 if d >= 0 else -1.0
         r4 = r * r * r * r
-        a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
-        b_pm = MU0 * self.moment_a_m2 / (4 * math.pi * r * r * r)
+        a = prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2)
+        b_pm = equatorial_field_t(self.moment_a_m2, r)
         target = sign * f * r4 / a  # = B rho(|B|)
         # B rho(|B|) is increasing but bounded (the fluid saturates): beyond what the current
         # limit reaches, Newton's slope vanishes (issue 24: a division by zero). The reachable
@@ -575,6 +291,36 @@ class Setup1Map:
         return ActuationResult(cmd, sat, np.array([sign * a * b * rho / r4]), reason)
 
 
+@dataclass
+class Setup1Map(GeometryTimesInverse, Setup1Geometry):
+    """Setup 1's map: its geometry (:class:`Setup1Geometry`) times an inverse (``model``).
+
+    Examples
+    --------
+    >>> m = Setup1Map(chi_eff=1.0, volume_m3=1.4137e-8, moment_a_m2=3.25, magnet_x_m=-0.1,
+    ...               k_t_per_a=1.817e-3, max_current_a=2.0)
+    >>> r = m.command([1e-7], [0.0])
+    >>> round(r.command.coil_current_a, 4), r.saturated
+    (0.6806, False)
+    >>> round(float(m.force(r.command, [0.0])[0]) * 1e7, 9)  # its own model gives it back
+    1.0
+    """
+
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
+
+    @classmethod
+    def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
+        """One map for an ensemble's members (one marble each), every parameter an (N,) array
+        in member order, for :meth:`command_many`. Only the on-axis model (``paper`` /
+        ``axis``: the same inverse here) stacks."""
+        if not maps or any(m.model == "vector" and m.vector is not None for m in maps):
+            raise ValueError("Setup1Map.stack: the maps must be on-axis (control.map paper/axis)")
+        return _stacked(cls, maps, model="axis")
+
 
 def _setup1_command(f, x, xm, a, mom, k, imax, cur, sat, reason):
     """Setup 1's on-axis inverse (Eq 8 with Eq 13) for every entry (the one definition; see
@@ -586,8 +332,7 @@ def _setup1_command(f, x, xm, a, mom, k, imax, cur, sat, reason):
         r = R_MIN_M if R_MIN_M > d else d
         sign = 1.0 if rs >= 0 else -1.0
         singular = d < R_MIN_M
-        b_h = sign * f[i] * math.pow(r, 4.0) / a[i] + MU0 * mom[i] / (
-            4 * math.pi * math.pow(r, 3.0))
+        b_h = sign * f[i] * math.pow(r, 4.0) / a[i] + equatorial_field_t(mom[i], r)
         c = b_h / k[i]
         if not math.isfinite(c):
             c, singular = 0.0, True
@@ -606,7 +351,7 @@ def _setup1_force(cur, x, xm, a, mom, k, out):
         d = abs(rs)
         r = R_MIN_M if R_MIN_M > d else d
         sign = 1.0 if rs >= 0 else -1.0
-        b = k[i] * cur[i] - MU0 * mom[i] / (4 * math.pi * math.pow(r, 3.0))
+        b = k[i] * cur[i] - equatorial_field_t(mom[i], r)
         out[i] = sign * a[i] * b / math.pow(r, 4.0)
 
 
@@ -614,11 +359,12 @@ _SETUP1_COMMAND = Kernel(_setup1_command)
 _SETUP1_FORCE = Kernel(_setup1_force)
 
 @dataclass
-class Setup2Map:
-    """Setup 2 (Eq 10): magnet angle from the desired force at a fixed coil current.
+class Setup2Geometry:
+    """Setup 2's geometry (Eq 10): one magnet that turns, the coil at a fixed current.
 
-    ``cos theta = F 4 pi r^4 / (3 chi_eff V |m| B_H)`` in the paper's approximation ``B = B_H``;
-    the angle is clipped to ``[angle_min_deg, angle_max_deg]``.
+    The paper's model (``B = B_H`` at the marble): ``cos theta = F 4 pi r^4 / (3 chi_eff V |m|
+    B_H)``; on the axis the magnet's own field adds a term, and the force stays linear in
+    ``cos theta``. The angle is clipped to ``[angle_min_deg, angle_max_deg]``.
     """
 
     chi_eff: float
@@ -629,29 +375,25 @@ class Setup2Map:
     current_a: float
     angle_min_deg: float = 0.0
     angle_max_deg: float = 180.0
-    model: str = "paper"
-    vector_force: Callable | None = field(default=None, repr=False, compare=False)
-    law: LangevinLaw | None = field(default=None, repr=False, compare=False)
-    axis_exact: bool = field(default=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        _check_model(self.model)
+    n_marbles: ClassVar[int] = 1
 
-    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Force along x (N) predicted by this map's model (Eq 10, on-axis or vector)."""
-        if self.model == "vector" and self.vector_force is not None:
-            return self.vector_force(command, x_m)
-        if self.model != "paper":
-            return axis_force(
-                x_m,
-                [self.magnet_x_m],
-                [self.moment_a_m2],
-                command.magnet_angles_deg[:1],
-                self.b_h_t,
-                self.chi_eff,
-                self.volume_m3,
-            )
-        x = _as1(x_m)
+    def positions(self, x_m) -> Any:
+        """The marble positions a force is asked at (all of them)."""
+        return x_m
+
+    def cos_range(self) -> tuple[float, float]:
+        """``(cos angle_max, cos angle_min)``: the cosines' range."""
+        return _cos_range(self.angle_min_deg, self.angle_max_deg)
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the actuator limits (the angle range's ends)."""
+        return (ActuatorCommand(self.current_a, (self.angle_min_deg,)),
+                ActuatorCommand(self.current_a, (self.angle_max_deg,)))
+
+    def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Eq 10's force (N) for ``command`` at positions ``x_m``."""
+        x = as_vector(x_m)
         n = x.shape[0]
         xm, a, bh, _, _ = self._per(n)
         out = np.empty(n)
@@ -660,34 +402,29 @@ class Setup2Map:
             _SETUP2_FORCE(n, ang, x, xm, a, bh, out)
         return out
 
-    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
-        """Least and greatest force (N, shape (n,)) the angle range allows at ``x_m``."""
-        a = self.force(ActuatorCommand(self.current_a, (self.angle_min_deg,)), x_m)
-        b = self.force(ActuatorCommand(self.current_a, (self.angle_max_deg,)), x_m)
-        return np.minimum(a, b), np.maximum(a, b)
+    def force_axis(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """The on-axis model's force (N), the magnet's own field included."""
+        return axis_force(x_m, [self.magnet_x_m], [self.moment_a_m2],
+                          command.magnet_angles_deg[:1], self.b_h_t, self.chi_eff,
+                          self.volume_m3)  # fmt: skip
 
-    def command(self, f_des_n, x_m) -> ActuationResult:
-        """Magnet angle (deg) for the desired force on the first marble."""
-        return _by_model(self, f_des_n, x_m, 1, paper=self._command_paper)
-
-    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
-        """On the axis the force is linear in cos(theta): ``F = F(90 deg) + cos * slope``."""
-        f = float(_as1(f_des_n)[0])
-        x = _as1(x_m)[:1]
-        rs = float(x[0] - self.magnet_x_m)
-        at = axis_force_at(
-            float(x[0]),
-            ((self.magnet_x_m, self.moment_a_m2),),
-            self.b_h_t,
-            self.chi_eff,
-            self.volume_m3,
-        )
+    def _axis_line(self, f_des_n, x_m):
+        """On the axis the force is linear in cos(theta), ``F = F(90 deg) + cos * slope``:
+        the desired force, the position's distance to the magnet, ``F(90 deg)``, the slope
+        and the on-axis force of the magnet's (cos, sin)."""
+        f = float(as_vector(f_des_n)[0])
+        xf = float(as_vector(x_m)[0])
+        at = axis_force_at(xf, ((self.magnet_x_m, self.moment_a_m2),), self.b_h_t,
+                           self.chi_eff, self.volume_m3)  # fmt: skip
         f90 = at(((0.0, 1.0),))
-        slope = at(((1.0, 0.0),)) - f90
+        return f, xf - self.magnet_x_m, f90, at(((1.0, 0.0),)) - f90, at
+
+    def solve_axis(self, f_des_n, x_m) -> ActuationResult:
+        """Magnet angle (deg) for the desired force on the first marble, on the axis model."""
+        f, rs, f90, slope, at = self._axis_line(f_des_n, x_m)
         singular = abs(rs) < R_MIN_M or slope == 0.0
         c = (f - f90) / slope if slope else 0.0
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c_lo, c_hi = self.cos_range()
         cc = min(max(c, c_lo), c_hi) if math.isfinite(c) else 0.0
         cmd = ActuatorCommand(self.current_a, (math.degrees(math.acos(cc)),))
         sat = singular or cc != c
@@ -695,30 +432,19 @@ class Setup2Map:
         force = np.array([at(((cc, math.sqrt(max(1.0 - cc * cc, 0.0))),))])
         return ActuationResult(cmd, sat, force, reason)
 
-    def _command_langevin(self, f_des_n, x_m) -> ActuationResult | None:
-        """:meth:`_command_axis` with the Langevin law (:class:`LangevinLaw`): on the axis
+    def solve_langevin(self, law: LangevinLaw, f_des_n, x_m) -> ActuationResult | None:
+        """:meth:`solve_axis` with the Langevin law (:class:`LangevinLaw`): on the axis
         ``F = rho(|B|) (F(90 deg) + c slope)`` with ``|B|^2 = B_H^2 - 2 B_H b_m c + b_m^2``,
         ``b_m = mu0 |m| / (4 pi r^3)``; projected Newton in ``c`` from the linear solution."""
-        law = self.law
-        assert law is not None
-        f = float(_as1(f_des_n)[0])
-        xf = float(_as1(x_m)[0])
-        rs = xf - self.magnet_x_m
-        at = axis_force_at(
-            xf, ((self.magnet_x_m, self.moment_a_m2),), self.b_h_t, self.chi_eff, self.volume_m3
-        )
-        f90 = at(((0.0, 1.0),))
-        slope = at(((1.0, 0.0),)) - f90
+        f, rs, f90, slope, _ = self._axis_line(f_des_n, x_m)
         singular = abs(rs) < R_MIN_M or slope == 0.0
-        r = max(abs(rs), R_MIN_M)
-        bm = MU0 * self.moment_a_m2 / (4 * math.pi * r * r * r)
+        bm = equatorial_field_t(self.moment_a_m2, floored_m(abs(rs)))
         bh = self.b_h_t
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c_lo, c_hi = self.cos_range()
         c = (f - f90) / slope if slope else 0.0
         if not math.isfinite(c):
             c = 0.0
-        sol = _newton1(
+        sol = newton1(
             law, f, c, c_lo, c_hi, lambda v: (f90 + v * slope, slope),
             lambda v: (bh * bh - 2.0 * bh * bm * v + bm * bm, -2.0 * bh * bm),
         )  # fmt: skip
@@ -730,11 +456,31 @@ class Setup2Map:
         reason = "singular" if singular else ("angle_limit" if clipped else "")
         return ActuationResult(cmd, sat, np.array([force]), reason)
 
+    def solve_paper(self, f_des_n, x_m) -> ActuationResult:
+        """Eq 10 inverted for the first marble (its kernel, :meth:`command_batch`)."""
+        return _paper_result(self, f_des_n, x_m)
+
     def _per(self, n: int) -> tuple[np.ndarray, ...]:
         """The kernels' parameters as (n,) arrays: magnet x, prefactor, B_H, the cosine range."""
         return _per_cached(self, n, (
-            self.magnet_x_m, _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
+            self.magnet_x_m, prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2),
             self.b_h_t, _cos_deg(self.angle_max_deg), _cos_deg(self.angle_min_deg)))
+
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """Eq 10 inverted for N members: ``(current_a (N,), angles_deg (N, 1), saturated,
+        force_n, reason)`` (reason codes of :data:`REASONS`)."""
+        return _angle_batch(self, 1, _SETUP2_COMMAND, _SETUP2_FORCE, f_des_n, x_m)
+
+
+@dataclass
+class Setup2Map(GeometryTimesInverse, Setup2Geometry):
+    """Setup 2's map: its geometry (:class:`Setup2Geometry`) times an inverse (``model``)."""
+
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
 
     @classmethod
     def stack(cls, maps: list[Setup2Map]) -> Setup2Map:
@@ -744,13 +490,15 @@ class Setup2Map:
             raise ValueError("Setup2Map.stack: the maps must be the paper's (control.map paper)")
         return _stacked(cls, maps)
 
-    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
-        """Eq 10 inverted for N members: ``(current_a (N,), angles_deg (N, 1), saturated,
-        force_n, reason)`` (reason codes of :data:`REASONS`)."""
-        return _angle_batch(self, 1, _SETUP2_COMMAND, _SETUP2_FORCE, f_des_n, x_m)
 
-    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        return _paper_result(self, f_des_n, x_m)
+def _cos_range(lo_deg: float, hi_deg: float) -> tuple[float, float]:
+    """``(cos hi, cos lo)`` of an angle range in degrees: its cosines' range."""
+    return math.cos(math.radians(hi_deg)), math.cos(math.radians(lo_deg))
+
+
+def _corners(current_a: float, lo: float, hi: float) -> tuple[ActuatorCommand, ...]:
+    """Two magnets' commands at the corners of the angle box ``[lo, hi]^2`` (deg)."""
+    return tuple(ActuatorCommand(current_a, a) for a in ((lo, hi), (hi, lo), (lo, lo), (hi, hi)))
 
 
 def _cos_deg(deg) -> Any:
@@ -789,20 +537,20 @@ def _angle_batch(m: Any, n_ang: int, command: Kernel, force: Kernel, f_des_n,
                  x_m) -> tuple[Any, ...]:
     """A turned-magnet map's ``command_batch`` (Setups 2 and 3): its command kernel on
     ``m._per(n)``, then its force kernel on the angles (the first three parameters)."""
-    x = _as1(x_m)
+    x = as_vector(x_m)
     n = x.shape[0]
     per = m._per(n)
     ang, out = np.empty((n, n_ang)), np.empty(n)
     sat, reason = np.empty(n, bool), np.empty(n, np.int8)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        command(n, entries(_as1(f_des_n), n), x, *per, ang, sat, reason)
+        command(n, entries(as_vector(f_des_n), n), x, *per, ang, sat, reason)
         force(n, ang, x, *per[:3], out)
     return entries(m.current_a, n), ang, sat, out, reason
 
 
 def _paper_result(m: Any, f_des_n, x_m) -> ActuationResult:
     """``command_batch`` of one run (the first marble) as an :class:`ActuationResult`."""
-    cur, ang, sat, force, reason = m.command_batch(_as1(f_des_n)[:1], _as1(x_m)[:1])
+    cur, ang, sat, force, reason = m.command_batch(as_vector(f_des_n)[:1], as_vector(x_m)[:1])
     cmd = ActuatorCommand(float(cur[0]), tuple(float(v) for v in ang[0]))
     return ActuationResult(cmd, bool(sat[0]), force, REASONS[int(reason[0])])
 
@@ -861,13 +609,14 @@ def _turned(at, held: tuple[float, float], free: int):
 
 
 @dataclass
-class Setup3Map:
-    """Setup 3 (Eq 11, 12): two magnets, one held at 0 deg, the other turned.
+class Setup3Geometry:
+    """Setup 3's geometry (Eq 11, 12): two magnets, one held at ``angle_min_deg``, the other
+    turned, the coil at a fixed current.
 
-    ``F = A (cos t1 / r1^4 - cos t2 / r2^4)``, ``A = 3 chi_eff V |m| B_H / (4 pi)``, with
-    ``r1 = x - x1`` (magnet 1, left) and ``r2 = x2 - x`` (magnet 2, right). With both at 0 deg
-    the force is ``F0 = A (1/r1^4 - 1/r2^4)``; for ``F >= F0`` magnet 1 stays at 0 deg and
-    ``cos t2 = (1/r1^4 - F/A) r2^4``, else magnet 2 stays at 0 deg and
+    The paper's model: ``F = A (cos t1 / r1^4 - cos t2 / r2^4)``, ``A = 3 chi_eff V |m| B_H /
+    (4 pi)``, with ``r1 = x - x1`` (magnet 1, left) and ``r2 = x2 - x`` (magnet 2, right).
+    With both at 0 deg the force is ``F0 = A (1/r1^4 - 1/r2^4)``; for ``F >= F0`` magnet 1
+    stays at 0 deg and ``cos t2 = (1/r1^4 - F/A) r2^4``, else magnet 2 stays at 0 deg and
     ``cos t1 = (F/A + 1/r2^4) r1^4`` (for a marble at the centre, F0 = 0 and this is the
     paper's choice by the sign of F). Angles clipped to ``[angle_min_deg, angle_max_deg]``
     (default 0..90: repulsion only, the paper's design).
@@ -882,26 +631,29 @@ class Setup3Map:
     current_a: float
     angle_min_deg: float = 0.0
     angle_max_deg: float = 90.0
-    model: str = "paper"
-    vector_force: Callable | None = field(default=None, repr=False, compare=False)
-    law: LangevinLaw | None = field(default=None, repr=False, compare=False)
-    axis_exact: bool = field(default=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        _check_model(self.model)
+    n_marbles: ClassVar[int] = 1
 
     @property
     def a(self) -> float:
         """``A`` of Eq 11 in N m^4."""
-        return _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
+        return prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
 
-    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Force along x (N) predicted by Eq 11."""
-        if self.model == "vector" and self.vector_force is not None:
-            return self.vector_force(command, x_m)
-        if self.model != "paper":
-            return self._axis(command.magnet_angles_deg[:2], x_m)
-        x = _as1(x_m)
+    def positions(self, x_m) -> Any:
+        """The marble positions a force is asked at (all of them)."""
+        return x_m
+
+    def cos_range(self) -> tuple[float, float]:
+        """``(cos angle_max, cos angle_min)``: the cosines' range."""
+        return _cos_range(self.angle_min_deg, self.angle_max_deg)
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the corners of the angle box."""
+        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
+
+    def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Eq 11's force (N) for ``command`` at positions ``x_m``."""
+        x = as_vector(x_m)
         n = x.shape[0]
         out = np.empty(n)
         ang = np.empty((n, 2))
@@ -910,48 +662,27 @@ class Setup3Map:
             _SETUP3_FORCE(n, ang, x, *self._per(n)[:3], out)
         return out
 
-    def _axis(self, angles_deg, x_m) -> np.ndarray:
-        return axis_force(
-            x_m,
-            [self.magnet1_x_m, self.magnet2_x_m],
-            [self.moment_a_m2] * 2,
-            angles_deg,
-            self.b_h_t,
-            self.chi_eff,
-            self.volume_m3,
-        )
-
-    def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
-        """Least and greatest force (N, shape (n,)) over the corners of the angle box."""
-        lo, hi = self.angle_min_deg, self.angle_max_deg
-        fs = np.array(
-            [
-                self.force(ActuatorCommand(self.current_a, a), x_m)
-                for a in ((lo, hi), (hi, lo), (lo, lo), (hi, hi))
-            ]
-        )
-        return fs.min(axis=0), fs.max(axis=0)
+    def force_axis(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """The on-axis model's force (N), both magnets' own fields included."""
+        return axis_force(x_m, [self.magnet1_x_m, self.magnet2_x_m], [self.moment_a_m2] * 2,
+                          command.magnet_angles_deg[:2], self.b_h_t, self.chi_eff,
+                          self.volume_m3)  # fmt: skip
 
     def _axis_problem(self, f_des_n, x_m):
         """What both on-axis inverses start from: the desired force (N), the position (m),
         its distances to the two magnets (m), the angle box and its cosines, the held
         magnet's (cos, sin) and the full on-axis force of a pair of (cos, sin)."""
-        f = float(_as1(f_des_n)[0])
-        xf = float(_as1(x_m)[0])
+        f = float(as_vector(f_des_n)[0])
+        xf = float(as_vector(x_m)[0])
         d1, d2 = xf - self.magnet1_x_m, self.magnet2_x_m - xf
         lo, hi = self.angle_min_deg, self.angle_max_deg
-        c_lo, c_hi = math.cos(math.radians(hi)), math.cos(math.radians(lo))
+        c_lo, c_hi = self.cos_range()
         mom = self.moment_a_m2
-        at = axis_force_at(
-            xf,
-            ((self.magnet1_x_m, mom), (self.magnet2_x_m, mom)),
-            self.b_h_t,
-            self.chi_eff,
-            self.volume_m3,
-        )
-        return f, d1, d2, lo, hi, c_lo, c_hi, _cs(lo), at
+        at = axis_force_at(xf, ((self.magnet1_x_m, mom), (self.magnet2_x_m, mom)), self.b_h_t,
+                           self.chi_eff, self.volume_m3)  # fmt: skip
+        return f, d1, d2, lo, hi, c_lo, c_hi, cos_sin(lo), at
 
-    def _command_axis(self, f_des_n, x_m) -> ActuationResult:
+    def solve_axis(self, f_des_n, x_m) -> ActuationResult:
         """Eq 12's choice (hold the magnet that pushes the desired way at angle_min), then
         solve the full on-axis model for the other magnet's cosine."""
         f, d1, d2, lo, hi, c_lo, c_hi, held, at = self._axis_problem(f_des_n, x_m)
@@ -982,18 +713,15 @@ class Setup3Map:
         reason = "singular" if singular else ("angle_limit" if clipped else "")
         return ActuationResult(cmd, singular or clipped, np.array([g(cc)]), reason)
 
-    def _command_langevin(self, f_des_n, x_m) -> ActuationResult | None:
-        """:meth:`_command_axis` with the Langevin law (:class:`LangevinLaw`): the same choice
+    def solve_langevin(self, law: LangevinLaw, f_des_n, x_m) -> ActuationResult | None:
+        """:meth:`solve_axis` with the Langevin law (:class:`LangevinLaw`): the same choice
         of the held magnet (on the Langevin force), then projected Newton for the turned
         magnet's cosine on ``rho(|B|) F_axis``, from the linear solution."""
-        law = self.law
-        assert law is not None
         f, d1, d2, lo, hi, c_lo, c_hi, held, at = self._axis_problem(f_des_n, x_m)
         singular = d1 < R_MIN_M or d2 < R_MIN_M
         mom = self.moment_a_m2
-        k = MU0 / (4 * math.pi)
-        r1, r2 = max(abs(d1), R_MIN_M), max(abs(d2), R_MIN_M)
-        bms = (k * mom / (r1 * r1 * r1), k * mom / (r2 * r2 * r2))
+        bms = (equatorial_field_t(mom, floored_m(abs(d1))),
+               equatorial_field_t(mom, floored_m(abs(d2))))
         bh = self.b_h_t
 
         def b2_of(free: int, c: float) -> tuple[float, float]:
@@ -1021,7 +749,7 @@ class Setup3Map:
             h = 1e-6
             return g(c), (g(c + h) - g(c - h)) / (2 * h)
 
-        sol = _newton1(law, f, c, c_lo, c_hi, flin, lambda v: b2_of(free, v))
+        sol = newton1(law, f, c, c_lo, c_hi, flin, lambda v: b2_of(free, v))
         if sol is None:
             return None
         (cc, clipped), force = sol
@@ -1031,15 +759,31 @@ class Setup3Map:
         reason = "singular" if singular else ("angle_limit" if clipped else "")
         return ActuationResult(cmd, singular or clipped, np.array([force]), reason)
 
-    def command(self, f_des_n, x_m) -> ActuationResult:
-        """Angles (deg) of both magnets for the desired force on the first marble."""
-        return _by_model(self, f_des_n, x_m, 1, paper=self._command_paper)
+    def solve_paper(self, f_des_n, x_m) -> ActuationResult:
+        """Eq 11-12 inverted for the first marble (its kernel, :meth:`command_batch`)."""
+        return _paper_result(self, f_des_n, x_m)
 
     def _per(self, n: int) -> tuple[np.ndarray, ...]:
         """The kernels' parameters as (n,) arrays: the magnets' x, ``A``, the cosine range."""
         return _per_cached(self, n, (
             self.magnet1_x_m, self.magnet2_x_m, self.a, _cos_deg(self.angle_max_deg),
             _cos_deg(self.angle_min_deg)))
+
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """Eq 11-12 inverted for N members: ``(current_a (N,), angles_deg (N, 2), saturated,
+        force_n, reason)`` (reason codes of :data:`REASONS`)."""
+        return _angle_batch(self, 2, _SETUP3_COMMAND, _SETUP3_FORCE, f_des_n, x_m)
+
+
+@dataclass
+class Setup3Map(GeometryTimesInverse, Setup3Geometry):
+    """Setup 3's map: its geometry (:class:`Setup3Geometry`) times an inverse (``model``)."""
+
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
 
     @classmethod
     def stack(cls, maps: list[Setup3Map]) -> Setup3Map:
@@ -1048,14 +792,6 @@ class Setup3Map:
         if not maps or any(m.model != "paper" for m in maps):
             raise ValueError("Setup3Map.stack: the maps must be the paper's (control.map paper)")
         return _stacked(cls, maps)
-
-    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
-        """Eq 11-12 inverted for N members: ``(current_a (N,), angles_deg (N, 2), saturated,
-        force_n, reason)`` (reason codes of :data:`REASONS`)."""
-        return _angle_batch(self, 2, _SETUP3_COMMAND, _SETUP3_FORCE, f_des_n, x_m)
-
-    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
-        return _paper_result(self, f_des_n, x_m)
 
 
 def _setup3_command(f, x, x1, x2, a, c_lo, c_hi, ang, sat, reason):
@@ -1106,7 +842,7 @@ _SETUP3_FORCE = Kernel(_setup3_force)
 
 
 @dataclass
-class TwoMarbleMap:
+class TwoMarbleGeometry:
     """Two marbles, two magnets (Eq 16-18): ``F = R C``, ``C = R^-1 F_des``, ``C = cos theta``.
 
     ``R[i, j] = A s_j / r_ij^4`` with ``s = (+1, -1)`` (magnet 1 left pushes +x, magnet 2 right
@@ -1125,13 +861,30 @@ class TwoMarbleMap:
     angle_min_deg: float = 0.0
     angle_max_deg: float = 180.0
     max_condition: float = 1e6
-    model: str = "paper"
-    vector_force: Callable | None = field(default=None, repr=False, compare=False)
-    law: LangevinLaw | None = field(default=None, repr=False, compare=False)
-    axis_exact: bool = field(default=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        _check_model(self.model)
+    n_marbles: ClassVar[int] = 2
+
+    def positions(self, x_m) -> Any:
+        """The marble positions a force is asked at: the first two."""
+        return as_vector(x_m)[:2]
+
+    def cos_range(self) -> tuple[float, float]:
+        """``(cos angle_max, cos angle_min)``: the cosines' range."""
+        return _cos_range(self.angle_min_deg, self.angle_max_deg)
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the corners of the angle box."""
+        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
+
+    def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """Eq 16's forces (2,) in N: ``R C``."""
+        c = [math.cos(math.radians(float(t))) for t in command.magnet_angles_deg[:2]]
+        return np.array([r0 * c[0] + r1 * c[1] for r0, r1 in self._rows(as_vector(x_m)[:2])])
+
+    def force_axis(self, command: ActuatorCommand, x_m) -> np.ndarray:
+        """The on-axis model's forces (2,) in N, the magnets' own fields included."""
+        c = [math.cos(math.radians(float(t))) for t in command.magnet_angles_deg[:2]]
+        return self._axis(c, x_m)
 
     def _axis(self, cosines, x_m) -> np.ndarray:
         c1, c2 = (min(max(float(c), -1.0), 1.0) for c in cosines[:2])
@@ -1142,7 +895,7 @@ class TwoMarbleMap:
         return np.array(
             [
                 axis_force_1(float(x), mags, self.b_h_t, self.chi_eff, self.volume_m3)
-                for x in _as1(x_m)[:2]
+                for x in as_vector(x_m)[:2]
             ]
         )
 
@@ -1153,18 +906,18 @@ class TwoMarbleMap:
         ``w`` (the other magnet's field) depend only on the positions; ``cos(t1 - t2) = c1 c2
         + s1 s2`` with ``s = sqrt(1 - c^2)`` (angles in [0, 180] deg).
         """
-        k = MU0 / (4 * math.pi)
         mom = self.moment_a_m2
-        pre = 3.0 * self.chi_eff * self.volume_m3 * mom / (4 * math.pi)
+        pre = prefactor(self.chi_eff, self.volume_m3, mom)
         rr, fs, ws = [], [], []
         for xi in x.tolist():
             d1, d2 = xi - self.magnet1_x_m, xi - self.magnet2_x_m
-            r1, r2 = max(abs(d1), R_MIN_M), max(abs(d2), R_MIN_M)
+            r1, r2 = floored_m(abs(d1)), floored_m(abs(d2))
             p1 = pre * (1.0 if d1 >= 0 else -1.0) / r1**4
             p2 = pre * (1.0 if d2 >= 0 else -1.0) / r2**4
+            b1, b2 = equatorial_field_t(mom, r1), equatorial_field_t(mom, r2)
             rr.append((self.b_h_t * p1, self.b_h_t * p2))
-            fs.append(-k * mom * (p1 / r1**3 + p2 / r2**3))
-            ws.append(-k * mom * (p1 / r2**3 + p2 / r1**3))
+            fs.append(-(p1 * b1 + p2 * b2))
+            ws.append(-(p1 * b2 + p2 * b1))
         return rr, fs, ws
 
     @staticmethod
@@ -1176,16 +929,11 @@ class TwoMarbleMap:
         f1, f2 = max(s1, floor), max(s2, floor)
         return c1 * c2 + s1 * s2, c2 - s2 * c1 / f1, c1 - s1 * c2 / f2
 
-    def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
-        """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
-
-        The paper's model is linear (``f0 = 0``, Eq 17); the on-axis model is linearised at
-        ``cosines`` (default: both magnets at 90 deg).
-        """
-        if self.model == "paper":
-            return np.zeros(2), self.matrix(x_m)
+    def axis_force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
+        """The on-axis model linearised at ``cosines`` (default: both magnets at 90 deg):
+        ``F ~ f0 + R C``, the offset (2,) in N and R (2, 2) in N per cosine."""
         c1, c2 = (0.0, 0.0) if cosines is None else (float(cosines[0]), float(cosines[1]))
-        rr, fs, ws = self._axis_terms(_as1(x_m)[:2])
+        rr, fs, ws = self._axis_terms(as_vector(x_m)[:2])
         # a plan over many ticks wants the slope over a range, not the tangent at the
         # singular ends: sines floored at 0.2 in the derivatives
         g, g1, g2 = self._gamma(c1, c2, 0.2)
@@ -1202,39 +950,25 @@ class TwoMarbleMap:
     def _rows(self, x) -> list[tuple[float, float]]:
         """The rows of R (Eq 17) on floats: ``A / r1^4`` and ``-A / r2^4`` per marble, with
         the distances to the magnets floored at ``R_MIN_M``."""
-        a = _prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
+        a = prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
         rows = []
-        for xi in _as1(x).tolist():
-            r1 = max(xi - self.magnet1_x_m, R_MIN_M)
-            r2 = max(self.magnet2_x_m - xi, R_MIN_M)
+        for xi in as_vector(x).tolist():
+            r1 = floored_m(xi - self.magnet1_x_m)
+            r2 = floored_m(self.magnet2_x_m - xi)
             q1, q2 = r1 * r1, r2 * r2
             rows.append(((1.0 / (q1 * q1)) * a, (-1.0 / (q2 * q2)) * a))
         return rows
 
     def matrix(self, x_m) -> np.ndarray:
         """The 2x2 matrix R of Eq 17 (N per unit cosine) at marble positions ``x_m`` (2,)."""
-        return np.array(self._rows(_as1(x_m)[:2]), dtype=float).reshape(-1, 2)
-
-    def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
-        """Forces (2,) in N predicted by this map's model (Eq 16, on-axis or vector)."""
-        c = [math.cos(math.radians(float(t))) for t in command.magnet_angles_deg[:2]]
-        if self.model == "vector" and self.vector_force is not None:
-            return self.vector_force(command, _as1(x_m)[:2])
-        if self.model != "paper":
-            return self._axis(c, x_m)
-        return np.array([r0 * c[0] + r1 * c[1] for r0, r1 in self._rows(_as1(x_m)[:2])])
-
-    def command(self, f_des_n, x_m) -> ActuationResult:
-        """Angles of both magnets for the desired forces on both marbles."""
-        return _by_model(self, f_des_n, x_m, 2, paper=self._command_paper)
+        return np.array(self._rows(as_vector(x_m)[:2]), dtype=float).reshape(-1, 2)
 
     def _axis_start(self, f1: float, f2: float, x: np.ndarray, rr, fs, ws):
         """Eq 18 with the magnets' own attraction moved to the right-hand side, and the other
         magnet's field with ``cos(t1 - t2) = 1`` (the angles are close): the clipped cosines,
         or None for near-singular geometry or a marble at a magnet (the paper's way then)."""
         (ra, rb), (rc, rd) = rr
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c_lo, c_hi = self.cos_range()
         det0 = ra * rd - rb * rc
         frob2 = ra * ra + rb * rb + rc * rc + rd * rd
         near = any(
@@ -1251,8 +985,7 @@ class TwoMarbleMap:
         """Projected Newton on the on-axis model (linear law) in the cosines from ``c1, c2``:
         ``(c1, c2, clipped)``."""
         (ra, rb), (rc, rd) = rr
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c_lo, c_hi = self.cos_range()
         want1, want2 = c1, c2
         for _ in range(12):
             g, g1, g2 = self._gamma(c1, c2)
@@ -1273,22 +1006,18 @@ class TwoMarbleMap:
                 break
         return c1, c2, abs(want1 - c1) > 1e-9 or abs(want2 - c2) > 1e-9
 
-    def _command_axis(self, f_des_n, x_m, start: ActuationResult | None = None):
-        """Projected Newton on the on-axis model in the cosines, from the paper's solution."""
-        f = _as1(f_des_n)[:2]
-        x = _as1(x_m)[:2]
+    def solve_axis(self, f_des_n, x_m) -> ActuationResult:
+        """Projected Newton on the on-axis model in the cosines, from Eq 18 with the magnets'
+        own fields on the right-hand side (the paper's answer where that has none)."""
+        f = as_vector(f_des_n)[:2]
+        x = as_vector(x_m)[:2]
         rr, fs, ws = self._axis_terms(x)
         (ra, rb), (rc, rd) = rr
         f1, f2 = float(f[0]), float(f[1])
-        if start is None:
-            cs = self._axis_start(f1, f2, x, rr, fs, ws)
-            if cs is None:
-                return self._command_paper(f, x)
-            c1, c2 = cs
-        else:
-            if start.reason == "singular":
-                return start
-            c1, c2 = (math.cos(math.radians(t)) for t in start.command.magnet_angles_deg[:2])
+        cs = self._axis_start(f1, f2, x, rr, fs, ws)
+        if cs is None:
+            return self.solve_paper(f, x)
+        c1, c2 = cs
         c1, c2, clipped = self._axis_newton(f1, f2, rr, fs, ws, c1, c2)
         theta = (math.degrees(math.acos(c1)), math.degrees(math.acos(c2)))
         cmd = ActuatorCommand(self.current_a, theta)
@@ -1298,16 +1027,14 @@ class TwoMarbleMap:
         )
         return ActuationResult(cmd, clipped, force, "angle_limit" if clipped else "")
 
-    def _command_langevin(self, f_des_n, x_m) -> ActuationResult | None:
-        """:meth:`_command_axis` with the Langevin law (:class:`LangevinLaw`): Newton on
+    def solve_langevin(self, law: LangevinLaw, f_des_n, x_m) -> ActuationResult | None:
+        """:meth:`solve_axis` with the Langevin law (:class:`LangevinLaw`): Newton on
         ``F_i = rho(|B_i|) F_axis,i`` in both cosines, from the linear solution; None where
         that has no interior answer (a cosine at its limit, singular geometry, no
         convergence): with two cosines the clipped answer depends on the path, so the vector
-        map then keeps the reference's (:func:`_refine_vector_ref`)."""
-        law = self.law
-        assert law is not None
-        f = _as1(f_des_n)[:2]
-        x = _as1(x_m)[:2]
+        map then keeps the reference's (:func:`~sandbox.magnetics.inverses.refine_vector_ref`)."""
+        f = as_vector(f_des_n)[:2]
+        x = as_vector(x_m)[:2]
         if len(x) != 2 or len(f) != 2:
             return None
         f1, f2 = float(f[0]), float(f[1])
@@ -1318,16 +1045,14 @@ class TwoMarbleMap:
         c1, c2, clipped = self._axis_newton(f1, f2, rr, fs, ws, cs[0], cs[1])
         if clipped:
             return None
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
-        k = MU0 / (4 * math.pi)
+        c_lo, c_hi = self.cos_range()
         mom, bh = self.moment_a_m2, self.b_h_t
         xa, xb = x.tolist()
-        ra_, rb_ = (max(abs(v - self.magnet1_x_m), R_MIN_M) for v in (xa, xb))
-        sa_, sb_ = (max(abs(v - self.magnet2_x_m), R_MIN_M) for v in (xa, xb))
+        ra_, rb_ = (floored_m(abs(v - self.magnet1_x_m)) for v in (xa, xb))
+        sa_, sb_ = (floored_m(abs(v - self.magnet2_x_m)) for v in (xa, xb))
         # mu0 |m| / (4 pi r^3) of magnet 1 and 2 at marbles a and b
-        b1a, b1b = k * mom / (ra_ * ra_ * ra_), k * mom / (rb_ * rb_ * rb_)
-        b2a, b2b = k * mom / (sa_ * sa_ * sa_), k * mom / (sb_ * sb_ * sb_)
+        b1a, b1b = equatorial_field_t(mom, ra_), equatorial_field_t(mom, rb_)
+        b2a, b2b = equatorial_field_t(mom, sa_), equatorial_field_t(mom, sb_)
         (p1a, p2a), (p1b, p2b) = rr
         fsa, fsb = fs
         wa, wb = ws
@@ -1370,7 +1095,7 @@ class TwoMarbleMap:
                                                math.degrees(math.acos(c2))))  # fmt: skip
         return ActuationResult(cmd, False, np.array([fa, fb]), "")
 
-    def _command_paper(self, f_des_n, x_m) -> ActuationResult:
+    def solve_paper(self, f_des_n, x_m) -> ActuationResult:
         """Eq 18 for two marbles, ``C = R^-1 F_des``, on Python floats.
 
         The 2x2 system is solved in closed form (Cramer's rule; its conditioning from the
@@ -1380,8 +1105,8 @@ class TwoMarbleMap:
         used (what ``lstsq`` with ``rcond = 1 / max_condition`` gives) and the result is
         flagged ``singular``, as it is for a marble closer than ``R_MIN_M`` to a magnet.
         """
-        f = _as1(f_des_n)[:2]
-        x = _as1(x_m)[:2]
+        f = as_vector(f_des_n)[:2]
+        x = as_vector(x_m)[:2]
         f0, f1 = float(f[0]), float(f[1])
         (r00, r01), (r10, r11) = self._rows(x)
         singular = any(
@@ -1391,7 +1116,7 @@ class TwoMarbleMap:
         if not all(math.isfinite(v) for v in (r00, r01, r10, r11)):
             singular = True
         else:
-            s_max, s_min, v0, v1 = _svd2(r00, r01, r10, r11)
+            s_max, s_min, v0, v1 = svd2(r00, r01, r10, r11)
             if s_min * self.max_condition < s_max or s_max == 0.0:
                 singular = True
                 if s_max > 0.0:  # rank 1: c = v1 (u1 . f) / s1 with u1 = R v1 / s1
@@ -1404,8 +1129,7 @@ class TwoMarbleMap:
         finite = math.isfinite(c0) and math.isfinite(c1)
         c0, c1 = (c0, c1) if finite else (c0 if math.isfinite(c0) else 0.0,
                                           c1 if math.isfinite(c1) else 0.0)  # fmt: skip
-        c_lo = math.cos(math.radians(self.angle_max_deg))
-        c_hi = math.cos(math.radians(self.angle_min_deg))
+        c_lo, c_hi = self.cos_range()
         cc0, cc1 = min(max(c0, c_lo), c_hi), min(max(c1, c_lo), c_hi)
         clipped = cc0 != c0 or cc1 != c1 or not finite
         theta = (math.degrees(math.acos(cc0)), math.degrees(math.acos(cc1)))
@@ -1416,40 +1140,25 @@ class TwoMarbleMap:
         return ActuationResult(cmd, singular or clipped, force, reason)
 
 
-def _svd2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, float]:
-    """Singular values of ``[[a, b], [c, d]]`` and the unit right singular vector of the
-    larger, in closed form on floats (no LAPACK: the same bits on every CPU).
+@dataclass
+class TwoMarbleMap(GeometryTimesInverse, TwoMarbleGeometry):
+    """The two-marble map: its geometry (:class:`TwoMarbleGeometry`) times an inverse."""
 
-    ``s_max^2, s_min^2`` are the eigenvalues of ``M = R^T R``: with ``F = |R|_F^2`` and
-    ``D = |det R|``, ``s_max^2 = (F + sqrt(F^2 - 4 D^2)) / 2`` and ``s_min = D / s_max``
-    (cancellation-free).
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
 
-    Returns
-    -------
-    tuple of float
-        ``(s_max, s_min, v0, v1)``: the singular values (in R's units) and the unit vector.
+    def __post_init__(self) -> None:
+        check_model(self.model)
 
-    Examples
-    --------
-    >>> _svd2(3.0, 0.0, 0.0, 2.0)
-    (3.0, 2.0, 1.0, 0.0)
-    """
-    m00, m01, m11 = a * a + c * c, a * b + c * d, b * b + d * d
-    frob2 = m00 + m11
-    det = abs(a * d - b * c)
-    disc = math.sqrt(max((m00 - m11) * (m00 - m11) + 4.0 * m01 * m01, 0.0))
-    s_max = math.sqrt(0.5 * (frob2 + disc))
-    s_min = det / s_max if s_max > 0.0 else 0.0
-    lam = s_max * s_max
-    # (m01, lam - m00) and (lam - m11, m01) are both eigenvectors of lam: take the longer
-    p0, p1 = m01, lam - m00
-    q0, q1 = lam - m11, m01
-    if p0 * p0 + p1 * p1 < q0 * q0 + q1 * q1:
-        p0, p1 = q0, q1
-    n = math.sqrt(p0 * p0 + p1 * p1)
-    if n == 0.0:  # M is a multiple of the identity: every direction is singular
-        return s_max, s_min, 1.0, 0.0
-    return s_max, s_min, p0 / n, p1 / n
+    def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
+        """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
+
+        The paper's model is linear (``f0 = 0``, Eq 17); the on-axis and vector models use the
+        on-axis model linearised at ``cosines`` (:meth:`axis_force_matrix`).
+        """
+        if self.inverse is PAPER:
+            return np.zeros(2), self.matrix(x_m)
+        return self.axis_force_matrix(x_m, cosines)
 
 
 ActuationMap = Setup1Map | Setup2Map | Setup3Map | TwoMarbleMap
@@ -1469,47 +1178,22 @@ def build_actuation_map(
     chi, vol = mk.chi_eff, mk.volume_m3
     b_h = c.k_t_per_a * c.fixed_current_a
     model = params.control.map
-    vf = None
-    law = None
-    exact = False
+    vector = None
     if model == "vector" and setup in (1, 2, 3, "two-marbles"):
         from sandbox.magnetics.model import build_field_model
 
         fm = build_field_model(params, 3 if setup == "two-marbles" else int(setup))
-        vf = _vector_force_fn(fm, vol)
-        law = LangevinLaw.of(fm.material)
-        exact = axis_is_exact(fm)
+        vector = VectorInverse(vector_force_fn(fm, vol), LangevinLaw.of(fm.material),
+                               axis_is_exact(fm))
     if setup == 1:
         (mag,) = magnet_layout(params, 1)
-        return Setup1Map(
-            chi,
-            vol,
-            mag.moment_a_m2,
-            float(mag.position_m[0]),
-            c.k_t_per_a,
-            c.max_current_a,
-            model,
-            vf,
-            law,
-            exact,
-        )
+        return Setup1Map(chi, vol, mag.moment_a_m2, float(mag.position_m[0]), c.k_t_per_a,
+                         c.max_current_a, model, vector)
     if setup == 2:
         (mag,) = magnet_layout(params, 2)
         lo, hi = angle_range_deg or (0.0, 180.0)
-        return Setup2Map(
-            chi,
-            vol,
-            mag.moment_a_m2,
-            float(mag.position_m[0]),
-            b_h,
-            c.fixed_current_a,
-            lo,
-            hi,
-            model,
-            vf,
-            law,
-            exact,
-        )
+        return Setup2Map(chi, vol, mag.moment_a_m2, float(mag.position_m[0]), b_h,
+                         c.fixed_current_a, lo, hi, model, vector)
     two_magnets = {3: (Setup3Map, (0.0, 90.0)), "two-marbles": (TwoMarbleMap, (0.0, 180.0))}
     if setup in two_magnets:
         cls, default_range = two_magnets[setup]
@@ -1517,7 +1201,8 @@ def build_actuation_map(
         m1, m2 = magnet_layout(params, 3)
         x1, x2 = float(m1.position_m[0]), float(m2.position_m[0])
         amap = cls(chi, vol, m1.moment_a_m2, x1, x2, b_h, c.fixed_current_a, lo, hi)
-        amap.model, amap.vector_force, amap.law, amap.axis_exact = model, vf, law, exact
+        amap.model, amap.vector = model, vector
+        check_model(model)
         return amap
     from sandbox.errors import ParameterError
 

@@ -12,13 +12,47 @@ callers that must not silently accept this (the force on a marble) check for it 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from sandbox.jit import scalar
 from sandbox.physics import MU0
 
 # distance below which a dipole contributes nothing (its singular point); not the maps'
-# actuation.R_MIN_M (1e-4 m), below which they call the geometry singular
+# onaxis.R_MIN_M (1e-4 m), below which they call the geometry singular
 DIPOLE_R_MIN_M = 1e-9
+
+
+@scalar
+def equatorial_field_t(moment_a_m2: float, r_m: float) -> float:
+    """The magnet's own field on the channel axis: ``mu0 |m| / (4 pi r^3)`` in T.
+
+    The magnitude of a point dipole's field at distance ``r_m`` (m) in its equatorial plane
+    (the marble on the channel axis, every magnet's moment perpendicular to the axis; Eq 8
+    prints ``2 pi``, the value on the dipole's own axis). It points against the moment. The
+    one definition: the maps' kernels call it (compiled too, :func:`sandbox.jit.scalar`),
+    so do their on-axis and Langevin inverses and the docs' figures. ``math.pow(r, 3.0)``, as
+    the kernels always had it: the golden runs' bits.
+
+    Examples
+    --------
+    >>> round(equatorial_field_t(3.25, 0.1) * 1e6, 3)  # uT, 10 cm from the paper's magnet
+    325.0
+    """
+    return MU0 * moment_a_m2 / (4.0 * math.pi * math.pow(r_m, 3.0))
+
+
+def equatorial_radius_m(moment_a_m2: float, b_t: float) -> float:
+    """The distance (m) at which :func:`equatorial_field_t` is ``b_t`` (T): its inverse,
+    ``(mu0 |m| / (4 pi B))^(1/3)``.
+
+    Examples
+    --------
+    >>> round(equatorial_radius_m(3.25, equatorial_field_t(3.25, 0.02)), 12)
+    0.02
+    """
+    return (MU0 * moment_a_m2 / (4.0 * math.pi * b_t)) ** (1.0 / 3.0)
 
 
 def dipole_field_and_gradient(

@@ -201,7 +201,7 @@ class _Planner:
                     "avail_n": float(hi[k] if f[k] >= 0 else lo[k]) if len(f) else 0.0,
                     "capture": bool(capture.any()),
                     "capture_x_m": float(x[int(np.argmax(capture))]) if capture.any() else None}
-        from sandbox.magnetics.actuation import _svd2
+        from sandbox.magnetics.onaxis import svd2
 
         a, b = self.env.fms
         n = len(need[a])
@@ -212,7 +212,7 @@ class _Planner:
             f0, r = self.amap.force_matrix(xx)
             (r00, r01), (r10, r11) = r.tolist()
             det = r00 * r11 - r01 * r10
-            s_max, s_min, _, _ = _svd2(r00, r01, r10, r11)
+            s_max, s_min, _, _ = svd2(r00, r01, r10, r11)
             cond[k] = s_max / s_min if s_min > 0 else math.inf
             if det == 0.0:
                 ratio[k] = 0.0

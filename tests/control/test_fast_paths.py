@@ -13,8 +13,9 @@ import pytest
 
 from sandbox.control.observer import Estimate
 from sandbox.control.statefb import LQI, PID, SlidingMode
-from sandbox.magnetics.actuation import _vector_force_fn, build_actuation_map
+from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.inverses import vector_force_fn
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import default_params, override
 
@@ -46,7 +47,7 @@ def test_two_marble_paper_map_is_an_independent_lapack_solve():
         if at_magnet:
             x[rng.integers(2)] = x1 + 1e-5
         f = rng.normal(size=2) * 10 ** rng.uniform(-9, -5)
-        res = amap._command_paper(f, x)
+        res = amap.solve_paper(f, x)
         R = amap.matrix(x)
         ill = np.linalg.cond(R) > amap.max_condition
         c = np.linalg.lstsq(R, f, rcond=1.0 / amap.max_condition)[0] if ill else (
@@ -130,7 +131,7 @@ def test_vector_map_plain_float_field_matches_the_field_model(setup):
     p = override(default_params(), {"control.map": "vector"})
     fm = build_field_model(p, setup)
     vol = p.marble.volume_m3
-    fast = _vector_force_fn(fm, vol)
+    fast = vector_force_fn(fm, vol)
     assert fast.__name__ == "fx_fast"  # the default nominal model has the plain-float twin
     ref_fm = build_field_model(p, setup)
     rng = np.random.default_rng(3)

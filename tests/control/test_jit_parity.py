@@ -14,6 +14,7 @@ import pytest
 from sandbox import jit
 from sandbox.control import controller as ctl
 from sandbox.magnetics import actuation as act
+from sandbox.magnetics.onaxis import prefactor
 from sandbox.world import camera as cam
 
 pytestmark = pytest.mark.skipif(jit._load() is None, reason=jit.status() or "numba missing")
@@ -80,7 +81,7 @@ def test_setup1_map_kernels_compiled_are_the_python_source():
         f[2] = 1e-3  # beyond the current limit
         f[3] = np.inf
         xm = np.full(N, -0.1)
-        a = act._prefactor(1.0, 1.4e-8 * (1 + 0.1 * r.random(N)), 3.25)
+        a = prefactor(1.0, 1.4e-8 * (1 + 0.1 * r.random(N)), 3.25)
         return (f, x, xm, a, np.full(N, 3.25), np.full(N, 1.8e-3), np.full(N, 2.0),
                 np.zeros(N), np.zeros(N, bool), np.zeros(N, np.int8))
 

@@ -4,7 +4,7 @@
 vector model by a fixed point (about three field evaluations a tick with the Langevin law);
 now it starts from the on-axis inverse with the Langevin law, which for the default nominal
 model (point dipoles, uniform coil) *is* the vector model on the axis. The reference
-(``_refine_vector_ref``) is the old way; iterated to 1e-13 it is the exact inverse.
+(``refine_vector_ref``) is the old way; iterated to 1e-13 it is the exact inverse.
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ import pytest
 
 from sandbox.magnetics.actuation import (
     LangevinLaw,
-    _refine_vector_ref,
     axis_is_exact,
     build_actuation_map,
 )
 from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.inverses import refine_vector_ref
 from sandbox.magnetics.model import build_field_model
 from sandbox.params import default_params, override
 
@@ -58,13 +58,13 @@ def test_langevin_start_is_the_reference_map(setup):
         if r.saturated:
             # at the limits: the command the map gave before, to the last bit in 2D (the
             # reference's own path) and the same limit in 1D
-            old = _refine_vector_ref(m, f, x)
+            old = refine_vector_ref(m, m.vector_force, f, x)
             assert old.saturated
             np.testing.assert_array_equal(_cmd(r), _cmd(old))
             np.testing.assert_allclose(r.force_n, old.force_n, rtol=1e-10, atol=1e-22)
             n_sat += 1
             continue
-        exact = _refine_vector_ref(m, f, x, iters=50, tol=1e-13)
+        exact = refine_vector_ref(m, m.vector_force, f, x, iters=50, tol=1e-13)
         assert not exact.saturated
         np.testing.assert_allclose(_cmd(r), _cmd(exact), rtol=0, atol=1e-8)  # deg, A
         # the force is the vector model's and the desired one
@@ -80,7 +80,7 @@ def test_the_langevin_axis_closed_form_is_the_vector_model_on_the_axis(setup):
     rng = np.random.default_rng(5)
     checked = 0
     for x, f in _cases(m, setup, rng, 40):
-        r = m._command_langevin(f, x)
+        r = m.solve_langevin(m.law, f, x)
         if r is None:
             continue
         np.testing.assert_allclose(r.force_n, m.vector_force(r.command, x), rtol=1e-10)
@@ -118,7 +118,7 @@ def test_a_placement_error_is_refined_on_the_vector_model():
         assert not r.saturated
         got = m.vector_force(r.command, [x])[0]
         assert got == pytest.approx(f, rel=1e-4) and r.force_n[0] == got
-        start = m._command_langevin([f], [x])
+        start = m.solve_langevin(m.law, [f], [x])
         assert start is not None
         gaps.append(abs(m.vector_force(start.command, [x])[0] / f - 1.0))
     assert max(gaps) > 1e-4  # the start alone would miss: the refinement did the rest
