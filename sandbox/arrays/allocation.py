@@ -116,7 +116,7 @@ class ArrayMap:
     home_weight: float = 1e-6
     max_iter: int = 10
     rel_tol: float = 1e-3
-    #: the marbles' magnetisation law (:class:`~sandbox.magnetics.actuation.LangevinLaw`, the
+    #: the marbles' magnetisation law (:class:`~sandbox.magnetics.onaxis.LangevinLaw`, the
     #: secant ``chi(|B|) / chi_eff``); None: linear
     law: Any = None
     #: None: the marbles on the channel axis; else the distance from the axis at which a

@@ -1099,8 +1099,8 @@ class TwoMarbleGeometry:
         """Eq 18 for two marbles, ``C = R^-1 F_des``, on Python floats.
 
         The 2x2 system is solved in closed form (Cramer's rule; its conditioning from the
-        closed-form singular values of R, :func:`_svd2`), not by LAPACK, whose kernels give
-        different last bits on different CPUs. Where R is near singular (cond_2 R above
+        closed-form singular values of R, :func:`~sandbox.magnetics.onaxis.svd2`), not by
+        LAPACK, whose kernels give different last bits on different CPUs. Where R is near singular (cond_2 R above
         ``max_condition``, both marbles at the same x) the truncated least-squares answer is
         used (what ``lstsq`` with ``rcond = 1 / max_condition`` gives) and the result is
         flagged ``singular``, as it is for a marble closer than ``R_MIN_M`` to a magnet.

@@ -310,3 +310,62 @@ def test_setup3_map_gap_to_full_model(params, rng):
             )
         )
         assert f_full - f_map == pytest.approx(gap, rel=1e-7, abs=1e-9 * abs(f_map))
+
+
+def test_the_magnets_own_field_on_the_axis_is_the_dipole_field_there():
+    """The one named formula (fields.equatorial_field_t) against the general dipole field:
+    on the channel axis a magnet's moment is perpendicular to the line to the marble."""
+    from sandbox.magnetics.fields import (
+        dipole_field_and_gradient,
+        equatorial_field_t,
+        equatorial_radius_m,
+    )
+
+    for r in (0.004, 0.03, 0.1):
+        B, _ = dipole_field_and_gradient(np.array([[r, 0.0, 0.0]]), np.zeros((1, 3)),
+                                         np.array([[0.0, 0.0, 3.25]]))
+        assert B[0, 2] == pytest.approx(-equatorial_field_t(3.25, r), rel=1e-12)
+        assert abs(B[0, 0]) < 1e-15 and abs(B[0, 1]) < 1e-15
+        assert equatorial_radius_m(3.25, equatorial_field_t(3.25, r)) == pytest.approx(r, rel=1e-12)
+
+
+def test_setup1_without_current_is_the_magnets_own_attraction(params):
+    """Eq 8 at I = 0: only the magnet's own field, pulling the marble towards the magnet."""
+    from sandbox.magnetics.fields import equatorial_field_t
+    from sandbox.magnetics.onaxis import prefactor
+
+    m = build_actuation_map(params, 1)
+    for x in (-0.08, -0.03, 0.02):
+        r = x - m.magnet_x_m
+        got = float(m.force(ActuatorCommand(0.0, ()), [x])[0])
+        want = -prefactor(m.chi_eff, m.volume_m3, m.moment_a_m2) * equatorial_field_t(
+            m.moment_a_m2, r) / r**4
+        assert got == pytest.approx(want, rel=1e-12) and got < 0.0
+
+
+@pytest.mark.parametrize("setup", [1, 2, 3, "two-marbles"])
+@pytest.mark.parametrize("model", ["paper", "axis", "vector"])
+def test_every_map_is_its_geometry_times_its_inverse(params, setup, model):
+    """The one rule: a map's command and force are its inverse's applied to its geometry, and
+    changing the model changes only the inverse (the geometry's fields stay)."""
+    import dataclasses
+
+    from sandbox.magnetics.inverses import AXIS, PAPER, VectorInverse, inverse_of
+
+    m = build_actuation_map(override(params, {"control.map": model}), setup)
+    inv = m.inverse
+    assert inv is inverse_of(model, m.vector)
+    assert isinstance(inv, VectorInverse) == (model == "vector")
+    two = setup == "two-marbles"
+    f = np.array([3e-8, -2e-8]) if two else np.array([3e-8])
+    x = np.array([-0.01, 0.012]) if two else np.array([0.004])
+    res = m.command(f, x)
+    again = inv.command(m, f, x)
+    assert res.command == again.command and res.reason == again.reason
+    np.testing.assert_array_equal(m.force(res.command, x), inv.force(m, res.command, x))
+    for other, want in (("paper", PAPER), ("axis", AXIS)):
+        o = dataclasses.replace(m, model=other)
+        assert o.inverse is want
+        assert o.command(f, x).command == want.command(m, f, x).command
+        for name in ("chi_eff", "volume_m3", "moment_a_m2"):
+            assert getattr(o, name) == getattr(m, name)
