@@ -1100,10 +1100,11 @@ class TwoMarbleGeometry:
 
         The 2x2 system is solved in closed form (Cramer's rule; its conditioning from the
         closed-form singular values of R, :func:`~sandbox.magnetics.onaxis.svd2`), not by
-        LAPACK, whose kernels give different last bits on different CPUs. Where R is near singular (cond_2 R above
-        ``max_condition``, both marbles at the same x) the truncated least-squares answer is
-        used (what ``lstsq`` with ``rcond = 1 / max_condition`` gives) and the result is
-        flagged ``singular``, as it is for a marble closer than ``R_MIN_M`` to a magnet.
+        LAPACK, whose kernels give different last bits on different CPUs. Where R is near
+        singular (cond_2 R above ``max_condition``, both marbles at the same x) the truncated
+        least-squares answer is used (what ``lstsq`` with ``rcond = 1 / max_condition``
+        gives) and the result is flagged ``singular``, as it is for a marble closer than
+        ``R_MIN_M`` to a magnet.
         """
         f = as_vector(f_des_n)[:2]
         x = as_vector(x_m)[:2]
