@@ -947,6 +947,11 @@ class TwoMarbleGeometry:
         ]
         return np.array(off), jac
 
+    def _at_a_magnet(self, x: np.ndarray) -> bool:
+        """Whether a marble is closer than ``R_MIN_M`` to a magnet (or beyond it)."""
+        return any(v - self.magnet1_x_m < R_MIN_M or self.magnet2_x_m - v < R_MIN_M
+                   for v in x.tolist())  # fmt: skip
+
     def _rows(self, x) -> list[tuple[float, float]]:
         """The rows of R (Eq 17) on floats: ``A / r1^4`` and ``-A / r2^4`` per marble, with
         the distances to the magnets floored at ``R_MIN_M``."""
@@ -971,9 +976,7 @@ class TwoMarbleGeometry:
         c_lo, c_hi = self.cos_range()
         det0 = ra * rd - rb * rc
         frob2 = ra * ra + rb * rb + rc * rc + rd * rd
-        near = any(
-            v - self.magnet1_x_m < R_MIN_M or self.magnet2_x_m - v < R_MIN_M for v in x.tolist()
-        )
+        near = self._at_a_magnet(x)
         if near or not (abs(det0) > 0 and frob2 < 0.5 * self.max_condition * abs(det0)):
             return None
         b1, b2 = f1 - fs[0] - ws[0], f2 - fs[1] - ws[1]
@@ -1110,9 +1113,7 @@ class TwoMarbleGeometry:
         x = as_vector(x_m)[:2]
         f0, f1 = float(f[0]), float(f[1])
         (r00, r01), (r10, r11) = self._rows(x)
-        singular = any(
-            v - self.magnet1_x_m < R_MIN_M or self.magnet2_x_m - v < R_MIN_M for v in x.tolist()
-        )
+        singular = self._at_a_magnet(x)
         c0 = c1 = 0.0
         if not all(math.isfinite(v) for v in (r00, r01, r10, r11)):
             singular = True
