@@ -38,6 +38,8 @@ Examples
 
 from __future__ import annotations
 
+import hashlib
+import marshal
 import os
 import types
 from collections.abc import Callable
@@ -127,11 +129,15 @@ def _njit(nb: Any, fn: Callable[..., Any], cache: bool = False) -> Any:
              if getattr(fn.__globals__.get(k), "jit_scalar", False)]
     if names:
         glb = dict(fn.__globals__)
+        # numba's disk cache checks only the kernel's own file: the helpers' code goes into
+        # the cached name, so that a changed helper compiles anew instead of loading stale code
+        tag = hashlib.sha256(b"".join(marshal.dumps(glb[k].__code__) for k in names))
         for k in names:
             glb[k] = _njit(nb, glb[k])
         new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__,
                                  fn.__closure__)
-        new.__qualname__, new.__module__, new.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+        new.__qualname__ = f"{fn.__qualname__}_{tag.hexdigest()[:12]}"
+        new.__module__, new.__doc__ = fn.__module__, fn.__doc__
         fn = new
     return nb.njit(cache=cache, fastmath=False, error_model="numpy")(fn)
 
