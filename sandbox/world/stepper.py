@@ -10,10 +10,10 @@ import math
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite
+from sandbox.magnetics.fastfield import at_magnet_error
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import Event, _Marble
-from sandbox.world.fastfield import at_magnet_error
 from sandbox.world.flow import FlowField
 from sandbox.world.forces import BUILTIN
 from sandbox.world.forces.drag import step_factors as drag_step_factors
