@@ -5,19 +5,23 @@ reference) with its own controller parameters. One tick of the ensemble is one t
 member, as :func:`sandbox.control.loop.run_loop` would do it for that member alone, and with
 the same objects (issue 25: no hand-written twin of a controller, map or camera here):
 
-* the members' controllers stacked into one :class:`~sandbox.control.controller.
-  PIFeedForward` (:meth:`~sandbox.control.controller.PIFeedForward.stack`: per-entry gains,
-  model, flags and clamp; an ``active`` mask for members without a frame), their maps into
+* the members' controllers stacked into one (:func:`stack_controllers`: :meth:`~sandbox.
+  control.controller.PIFeedForward.stack`, per-entry gains, model, flags and clamp, an
+  ``active`` mask for members without a frame; PID, LQI and sliding mode on a raw or Kalman
+  observer, :meth:`~sandbox.control.statefb.StateFeedback.stack`, the observers stacked too;
+  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`), their maps into
   one map of their class (``stack`` and ``command_batch`` of Setup 1's on-axis map and of
   Setup 2's and 3's paper maps), the camera's measurement
   :func:`sandbox.world.camera.measured_m`: tick kernels that loop over entries, the Python
   source for a run alone and numba's compilation of it for an ensemble (:mod:`sandbox.jit`);
-* other controller kinds and maps are each member's own object, called member by member
-  (:func:`batching_note` says so in one line).
+* other controller kinds (MPC, a user's class, members on different observer kinds) and maps
+  are each member's own object, called member by member (:func:`batching_note` says so in
+  one line).
 
 The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
-one-marble PIFeedForward run with a stacking map on the plain camera model): the plant's part of a
-tick is one C call for every member (``fm_lockstep_plant`` in ``sandbox/world/lockstep.c``:
+one-marble run whose controllers stack, with a stacking map on the plain camera model): the
+plant's part of a tick is one C call for every member (``fm_lockstep_plant`` in
+``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
 noise is drawn beforehand from each member's generator, as its frames would draw it), then the
 tick's objects above on ``(N,)`` arrays, then the set-points back in one call. A captured
@@ -95,6 +99,36 @@ def _stacks(m: Any) -> bool:
     return type(m) in (Setup2Map, Setup3Map) and m.model == "paper"
 
 
+def stack_controllers(ctls: Sequence[Any]) -> Any:
+    """One controller for an ensemble's members (one entry each) when their kind stacks, else
+    None: PI + FF (:meth:`PIFeedForward.stack`), PID / LQI / sliding mode on a raw or Kalman
+    observer (:meth:`~sandbox.control.statefb.StateFeedback.stack`), PI + FF behind an
+    observer (:meth:`~sandbox.control.observer.Observed.stack`). The others (MPC, a user's
+    class, members on different observer kinds) run member by member."""
+    kinds = {type(c) for c in ctls}
+    if kinds == {PIFeedForward}:
+        if all(c.kp.size == 1 and c.ki.size == 1 for c in ctls):
+            return PIFeedForward.stack(ctls)
+        return None
+    from sandbox.control.observer import MarbleKalman, Observed, RawObserver
+    from sandbox.control.statefb import LQI, PID, SlidingMode, StateFeedback
+
+    obs = {type(c.observer) for c in ctls if hasattr(c, "observer")}
+    if len(obs) != 1 or not obs <= {RawObserver, MarbleKalman}:
+        return None
+    try:
+        if kinds <= {PID, LQI, SlidingMode}:
+            return StateFeedback.stack(ctls)
+        if kinds == {Observed} and all(
+            type(c.inner) is PIFeedForward and c.inner.kp.size == 1 and c.inner.ki.size == 1
+            for c in ctls
+        ):
+            return Observed.stack(ctls)
+    except ConfigError:  # (a stack that cannot be made: member by member)
+        return None
+    return None
+
+
 def batching_note(module: Any, params: Params) -> str:
     """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
     line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
@@ -104,7 +138,7 @@ def batching_note(module: Any, params: Params) -> str:
         return f"{module.NAME} runs member by member ({why})"
     sc = module.build(params)
     parts = []
-    if type(sc.controller) is not PIFeedForward:
+    if stack_controllers([sc.controller]) is None:
         parts.append(f"the controller (control.kind {params.control.kind!r}, observer "
                      f"{params.observer.kind!r})")
     m = sc.actuation_map
@@ -245,8 +279,7 @@ class Ensemble:
         maps = [sc.actuation_map for sc in scs]
         # one controller and one map for every member where the kind stacks (array-first:
         # the objects a single run uses); else each member's own, member by member
-        pi = (PIFeedForward.stack(ctls)
-              if all(type(c) is PIFeedForward and c.kp.size == 1 for c in ctls) else None)
+        pi = stack_controllers(ctls)
         vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
                       for m in maps)
         map_cache = Setup1Map.stack(maps) if vec_map else None
@@ -700,7 +733,8 @@ class _Clock:
 def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
-    The lean loop is a PI + feed-forward closed loop with a map that stacks (Setup 1's on-axis
+    The lean loop is a closed loop whose controllers stack (:func:`stack_controllers`) with a
+    map that stacks (Setup 1's on-axis
     map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
     in C (no Python forces or actuator errors, no disturbance, the plain camera model with
     prefill, no DAC), one kernel run and one frame per tick.
@@ -722,10 +756,10 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "disturbance or coil DAC"
         if len(w.events) != w._events_popped:
             return "pending events"
+    if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
+        return "a controller kind that does not stack (MPC, a user's class, mixed observer kinds)"
     for sc in ens.scenarios:
-        c, m = sc.controller, sc.actuation_map
-        if type(c) is not PIFeedForward or c.kp.size != 1 or c.ki.size != 1:
-            return "not the PI + feed-forward controller"
+        m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
             return "not Setup 1's on-axis map or Setup 2's or 3's paper map, the same for all"
     w0 = ens.worlds[0]
@@ -773,7 +807,7 @@ class _Lockstep:
         self.refs_n = [np.ascontiguousarray(np.broadcast_to(r[:, None], (t_n, n)))
                        if self.shared else r for r in (xd, vd, ad)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
-        self.pi = PIFeedForward.stack([sc.controller for sc in scs])
+        self.pi = stack_controllers([sc.controller for sc in scs])
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
         self.map = type(maps[0]).stack(maps)
@@ -935,9 +969,9 @@ class _Lockstep:
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
+        from sandbox.magnetics.fastfield import at_magnet_error
         from sandbox.world.bodies import Event
         from sandbox.world.camera import Frame
-        from sandbox.world.fastfield import at_magnet_error
 
         ws = self.ens.worlds
         events: list[list[Any]] = [[] for _ in ws]
@@ -991,7 +1025,7 @@ class _Lockstep:
 
     def error_of(self, i: int) -> BaseException | None:
         """The exception member ``i``'s run alone would have raised, or None."""
-        from sandbox.world.fastfield import at_magnet_error
+        from sandbox.magnetics.fastfield import at_magnet_error
 
         st = int(self.status[i])
         if st == _LS_MAGNET:

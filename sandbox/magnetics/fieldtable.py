@@ -4,7 +4,7 @@ The direct finite-size models (``magnets.model = cylinder``, :mod:`sandbox.magne
 and ``coil.model = loops``, both through elliptic integrals) cost tens of microseconds per
 point in numpy; a step needs one point per marble. Both fields are fixed shapes that the
 actuator state only turns and scales, so they are tabulated once at set-up and interpolated in
-the step (:mod:`sandbox.world.fastfield` in plain floats, ``forces/magnetic.c`` in C, the same
+the step (:mod:`sandbox.magnetics.fastfield` in plain floats, ``forces/magnetic.c`` in C, the same
 arithmetic):
 
 - **Cylinder magnet**: its field is axisymmetric about its own axis, so one 2D table in the
@@ -25,9 +25,10 @@ arithmetic):
   ``dB_z/dx = 2 x dB_z/ds`` (= ``dB_x/dz``) exactly to rounding.
 
 A table is keyed by its geometry and grid and kept for the process (the newest
-:data:`MEMO_SIZE`) and on disk in the kernel's cache directory (``fieldtables/``, about
-0.4 MB a cylinder geometry, the newest :data:`DISK_SIZE` kept; delete the folder to clear
-it), so a sweep or an ensemble pays the set-up once per geometry.
+:data:`MEMO_SIZE`) and on disk in the package's cache directory
+(:func:`sandbox.cbuild.cache_dir`, ``fieldtables/``, about 0.4 MB a cylinder geometry, the
+newest :data:`DISK_SIZE` kept; delete the folder to clear it), so a sweep or an
+ensemble pays the set-up once per geometry.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sandbox.cbuild import cache_dir
 from sandbox.errors import ParameterError
 from sandbox.magnetics.cylinder import cylinder_derivatives, cylinder_field
 
@@ -128,8 +130,9 @@ def magnet_ranges(
     """``(rho_min, rho_max, w_max)`` the magnet at ``position_m`` needs over the grid, at
     every angle theta about x and the tilt ``tilt_deg`` (``placement.magnet_tilt_deg``).
 
-    The magnet's frame is ``R = R_x(theta) R_y(tau)`` (:func:`sandbox.world.fastfield._cylinder`):
-    an offset ``d = (dx, dy, 0)`` has ``z' = d . n`` along the axis
+    The magnet's frame is ``R = R_x(theta) R_y(tau)``
+    (:func:`sandbox.magnetics.fastfield._cylinder`): an offset ``d = (dx, dy, 0)`` has
+    ``z' = d . n`` along the axis
     ``n = (sin tau, -cos tau sin theta, cos tau cos theta)`` and ``rho' = |d x n|``, with
     ``rho'^2 = |d|^2 - z'^2``. Over theta, ``|z'|`` is largest at ``theta = +-90 deg`` (the
     axis in the water plane): ``|dx| sin|tau| + |dy| cos tau``, and then
@@ -167,8 +170,6 @@ def magnet_ranges(
 
 
 def _cache_dir() -> Path:
-    from sandbox.world.kernel import cache_dir
-
     return cache_dir() / "fieldtables"
 
 
@@ -291,3 +292,56 @@ def loop_table(spec: TableSpec, coil, tol: float = 1e-15, max_degree: int = 200)
 def spec_dict(spec: TableSpec) -> dict:
     """The spec as a plain dict (for reports)."""
     return asdict(spec)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``field_table.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("field_table")
+@dataclass(frozen=True)
+class FieldTable(Block):
+    """Tabulated exact fields: the fast path of ``magnets.model = cylinder`` and
+    ``coil.model = loops`` (issue 17; :mod:`sandbox.magnetics.fieldtable`)."""
+
+    mode: str = p(
+        "tabulated",
+        "",
+        "finite cylinder / loop fields: interpolated from tables made at set-up (C kernel), "
+        "or evaluated directly every step (numpy, the reference)",
+        "issue 17: the tables agree with the direct fields to 1e-4 in force over "
+        "-5 cm <= x <= 5 cm and 1e-3 up to the housings (tests/magnetics/test_mag_fieldtable.py)",
+        choices=("tabulated", "direct"),
+    )
+    half_length_m: float = p(
+        0.09,
+        "m",
+        "the tables cover -L <= x <= L for this L; at least channel.half_length_m",
+        "chosen: the default channel",
+        0.0,
+        10.0,
+        True,
+    )
+    half_width_m: float = p(
+        1.8e-3,
+        "m",
+        "the tables cover -W <= y <= W for this W; at least channel.width_m / 2",
+        "chosen: the default channel",
+        0.0,
+        1.0,
+        True,
+    )
+    step_rel: float = p(
+        0.01,
+        "1",
+        "magnet table step in ln(rho) and z/rho (a fraction of the distance from the magnet)",
+        "chosen: cubic interpolation error about (step)^4, 1e-6 in force at 1.5 mm from a housing",
+        1e-4,
+        0.1,
+    )

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from sandbox.world.backend import Backend
     from sandbox.world.bodies import Bodies, Events, _Marble
     from sandbox.world.bonds import Bonds
-    from sandbox.world.needle import Needle
+    from sandbox.world.needle import Microneedle
     from sandbox.world.stepper import Stepper
 
 #: old name -> (part, attribute): read and written through
@@ -68,7 +68,7 @@ class LegacyNames:
     if TYPE_CHECKING:
         bodies: Bodies
         bonds: Bonds
-        needle: Needle
+        needle: Microneedle
         event_log: Events
         stepper: Stepper
         backend: Backend

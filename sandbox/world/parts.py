@@ -3,7 +3,7 @@
 :class:`sandbox.world.world.World` is a facade over parts that own their state:
 :class:`~sandbox.world.bodies.Bodies` (the marbles and the pool's space),
 :class:`~sandbox.world.bodies.Events` (the event log), :class:`~sandbox.world.bonds.Bonds`,
-:class:`~sandbox.world.needle.Needle`, :class:`~sandbox.world.actuators.Actuators`, the camera
+:class:`~sandbox.world.needle.Microneedle`, :class:`~sandbox.world.actuators.Actuators`, the camera
 (:class:`~sandbox.world.camera.CameraModel`), :class:`~sandbox.world.stepper.Stepper` and its
 :class:`~sandbox.world.backend.Backend` (the compiled kernel, or none: the Python path). A part
 holds the others only as these protocols (or as a callable the world wires), so what crosses
@@ -87,7 +87,7 @@ class BondsView(Protocol):
 
 
 class NeedleView(Protocol):
-    """What the stepper and the backend use of :class:`~sandbox.world.needle.Needle`."""
+    """What the stepper and the backend use of :class:`~sandbox.world.needle.Microneedle`."""
 
     @property
     def present(self) -> bool: ...

@@ -10,10 +10,10 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 from sandbox.errors import ParameterError, check_finite
+from sandbox.magnetics.fastfield import at_magnet_error
 from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import _Marble, check_dt
-from sandbox.world.fastfield import at_magnet_error
 from sandbox.world.forces.drag import step_factors as drag_step_factors
 from sandbox.world.units import (
     _FROM_E,

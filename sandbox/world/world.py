@@ -28,7 +28,7 @@ Modules
 :class:`World` is the facade over parts that own their state (see ``docs/architecture.md``):
 ``bodies`` (:class:`~sandbox.world.bodies.Bodies`: the marbles and the pool's space),
 ``event_log`` (:class:`~sandbox.world.bodies.Events`), ``bonds``
-(:class:`~sandbox.world.bonds.Bonds`), ``needle`` (:class:`~sandbox.world.needle.Needle`),
+(:class:`~sandbox.world.bonds.Bonds`), ``needle`` (:class:`~sandbox.world.needle.Microneedle`),
 ``actuators`` (:class:`~sandbox.world.actuators.Actuators`), ``camera``
 (:class:`~sandbox.world.camera.CameraModel`), ``stepper``
 (:class:`~sandbox.world.stepper.Stepper`) and its ``backend``
@@ -127,6 +127,7 @@ import numpy as np
 
 from sandbox.checks import channel_half_length_m, housing_half_x_m
 from sandbox.magnetics.commands import ActuatorCommand, Measurement
+from sandbox.magnetics.fastfield import fast_kernel_for
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces
@@ -137,9 +138,8 @@ from sandbox.world.backend import Backend, KernelForces
 from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
 from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
-from sandbox.world.fastfield import fast_kernel_for
 from sandbox.world.forces.registry import Apply, ForceContext, evaluate
-from sandbox.world.needle import Needle
+from sandbox.world.needle import Microneedle
 from sandbox.world.parts import FieldModelLike
 from sandbox.world.stepper import Stepper
 from sandbox.world.units import (
@@ -154,7 +154,7 @@ from sandbox.world.units import (
 )
 
 if TYPE_CHECKING:
-    from sandbox.world.fastfield import FastDipoleForce
+    from sandbox.magnetics.fastfield import FastDipoleForce
     from sandbox.world.flow import FlowField
     from sandbox.world.forces.registry import Force
 
@@ -211,7 +211,7 @@ class World(LegacyNames):
     camera_prefill : bool
         See :class:`sandbox.world.camera.CameraModel`.
     fast_field : bool
-        Use the plain-float twin of the field model's force (:mod:`sandbox.world.fastfield`)
+        Use the plain-float twin of the field model's force (:mod:`sandbox.magnetics.fastfield`)
         when it applies (point dipoles, uniform coil, linear law); it agrees to rounding and
         is ~10-30 times cheaper per step.
     kernel : {"auto", "c", "python"}
@@ -311,7 +311,7 @@ class World(LegacyNames):
         self.event_log = Events()
         self.bodies = Bodies(p, space, self.rng, hw, hl, self.dt_s, self._dist_std)
         self.bonds = Bonds(p, self._lc, self.bodies, self.event_log, on_change=_later)
-        self.needle = Needle(p, hl, self.bodies, self.event_log, on_change=_later)
+        self.needle = Microneedle(p, hl, self.bodies, self.event_log, on_change=_later)
         self.bodies.clearance = self.needle
         self.bodies.on_resize = self.bonds.resize
         space.on_collision(_MARBLE, _MARBLE, begin=self.bonds.on_begin)
@@ -529,8 +529,9 @@ class World(LegacyNames):
 
     @property
     def needle_capacity_m3(self) -> float:
-        """What the needle holds, m^3 (:attr:`Needle.capacity_m3
-        <sandbox.world.needle.Needle.capacity_m3>`; infinite unless ``needle.finite_capacity``)."""
+        """What the needle holds, m^3 (:attr:`Microneedle.capacity_m3
+        <sandbox.world.needle.Microneedle.capacity_m3>`; infinite unless
+        ``needle.finite_capacity``)."""
         return self.needle.capacity_m3
 
     @property
@@ -710,3 +711,67 @@ class World(LegacyNames):
 
 def _later() -> None:
     """A listener until the backend exists (nothing changes before it is wired)."""
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``channel.*`` and ``sim.*`` parameter blocks of the tree, declared beside the code that reads
+# them; sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters:
+# blocks beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("channel")
+@dataclass(frozen=True)
+class Channel(Block):
+    """The water pool: a straight channel along x, seen from above."""
+
+    width_m: float = p(
+        3.6e-3,
+        "m",
+        "channel width (a little over a marble diameter)",
+        "chosen: 1.2 x the default marble diameter",
+        0.0,
+        1.0,
+        True,
+    )
+    half_length_m: float = p(
+        0.09,
+        "m",
+        "channel runs from -L to +L; end walls there",
+        "chosen: up to the magnet housings at 10 cm - 1 cm",
+        0.0,
+        10.0,
+        True,
+    )
+    surface_tension_n_m: float = p(
+        0.072, "N/m", "water surface tension", "physics notes", 0.0, 1.0, True
+    )
+    water_density_kg_m3: float = p(998.0, "kg/m^3", "water density", "physics notes", 100.0, 2e4)
+
+
+@register_block("sim")
+@dataclass(frozen=True)
+class Sim(Block):
+    """Simulation settings."""
+
+    dt_s: float = p(
+        1.0 / 300.0, "s", "physics time step", "chosen: 10 steps a camera frame", 0.0, 0.05, True
+    )
+    seed: int = p(0, "1", "seed of the run's one random generator", "", 0, 2**63 - 1)
+    marble_interaction: bool = p(
+        True, "", "induced dipole-dipole force between FMs", "physics notes"
+    )
+    interaction_cutoff_m: float = p(
+        0.2,
+        "m",
+        "range beyond which the induced dipole-dipole force between FMs is dropped",
+        "chosen: longer than the default channel, so no pair is cut there; the force falls as "
+        "d^-4 and is < 5e-4 of the magnet's force at 2 A beyond 4 cm (0.04 keeps the cost "
+        "near-linear in the number of FMs along a long channel)",
+        0.0,
+        10.0,
+        True,
+    )

@@ -154,7 +154,7 @@ def test_bonds_and_needle_work_on_bodies_alone_without_a_world() -> None:
     from sandbox.physics import capillary_length_m
     from sandbox.world.bodies import Bodies, Events, make_pool
     from sandbox.world.bonds import Bonds
-    from sandbox.world.needle import Needle
+    from sandbox.world.needle import Microneedle
 
     p = quiet(**{"capillary.enabled": True})
     hw, hl = p.channel.width_m / 2.0, channel_half_length_m(p)[0]
@@ -164,7 +164,7 @@ def test_bonds_and_needle_work_on_bodies_alone_without_a_world() -> None:
     changes = []
     lc = capillary_length_m(p.channel.surface_tension_n_m, p.channel.water_density_kg_m3)
     bonds = Bonds(p, lc, bodies, ev, on_change=lambda: changes.append("bonds"))
-    needle = Needle(p, hl, bodies, ev, on_change=lambda: changes.append("needle"))
+    needle = Microneedle(p, hl, bodies, ev, on_change=lambda: changes.append("needle"))
     bodies.clearance, bodies.on_resize = needle, bonds.resize
     a = bodies.add("ferrofluid", p.marble, "marble", 0.0, 0.0, 0.0, 0.0, {})
     b = bodies.add("liquid", p.liquid, "liquid", 0.003, 0.0, 0.0, 0.0, {})
