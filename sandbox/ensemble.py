@@ -222,7 +222,7 @@ class Ensemble:
         if why:
             return why
         plan = self._plan()
-        if plan is None or (self.worlds[0]._kdirty and (len(plan) < 2 or plan[1] < 2)):
+        if plan is None or (self.worlds[0].backend.dirty and (len(plan) < 2 or plan[1] < 2)):
             # a fresh world takes its first step in Python, apart from the frame
             return "the control ticks are not whole kernel runs ending on the camera's frames"
         return ""
@@ -290,12 +290,12 @@ class Ensemble:
         errors = [""] * n
         cols = _Columns(n, n_ticks + 1, vec_map)
         events: list[list[Any]] = [[] for _ in range(n)]
-        lib = next((w._klib for w in ws if w._klib is not None), None)
+        lib = next((w.backend.lib for w in ws if w.backend.lib is not None), None)
         ffi = None
         if lib is not None:
             from sandbox.world.kernel import ffi
         self._cams = [w.camera for w in ws]
-        if all(w._dist_std == 0.0 for w in ws):  # the camera is the generator's only user
+        if all(w.disturbance_std_n == 0.0 for w in ws):  # the camera is the generator's only user
             for cam in self._cams:
                 cam.rng = _BlockNormal(cam.rng)
         t0s = [w.t_s for w in ws]
@@ -327,11 +327,11 @@ class Ensemble:
             if cmds is None:  # Setup 1's map: the coil current only (Actuators.command inline)
                 for i in idx:
                     w = ws[i]
-                    if len(w.events) != w._events_popped:
+                    if len(w.events) != w.event_log.popped:
                         now[i] = w.pop_events()
                         events[i].extend(now[i])
                     a = w.actuators
-                    if a._dac_lsb != 0.0:  # the DAC's rounding: Actuators.command itself
+                    if a.dac_lsb_a != 0.0:  # the DAC's rounding: Actuators.command itself
                         w.apply(ActuatorCommand(float(cur[i]), ()))
                         continue
                     lim = a.max_current_a
@@ -356,7 +356,7 @@ class Ensemble:
                         cmd = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
                         logs.row(i, k, t - t0, ws[i], x[i], xd[i], f_des[i], cmd, bool(sat[i]),
                                  force[i], reasons[i], now.get(i, []))
-            cols.x_true[k, idx] = [ws[i]._marbles[0].s.x for i in idx]
+            cols.x_true[k, idx] = [ws[i].bodies.marbles[0].s.x for i in idx]
             cols.x_meas[k] = x
             cols.xd[k] = xd
             cols.sat[k] = sat
@@ -411,22 +411,22 @@ class Ensemble:
         got = np.zeros(n, bool)
         for i in idx:
             w = self.worlds[i]
-            if w._frame_t <= w._t + w._frame_tol:
-                w._capture_due()
+            if w.stepper.frame_t <= w.stepper.t + w.stepper.frame_tol:
+                w.stepper.capture_due()
             cam = self._cams[i]
-            fr = cam._frames
+            fr = cam.frames
             if len(fr) < cam.latency_frames + 1:
                 continue
             f = fr[0]
-            if not f._xt:
+            if not f.x_true_list_m:
                 continue
             got[i] = True
-            xt[i] = f._xt[0]
-            if f._e is not None:
+            xt[i] = f.x_true_list_m[0]
+            if f.noise is not None:
                 has_e[i] = True
-                e[i] = f._e[0]
-                std[i] = f._std
-            pix[i] = f._p
+                e[i] = f.noise[0]
+                std[i] = f.sigma_m
+            pix[i] = f.pixel_m
         x = measured_m(xt, e, np.where(has_e, std, 0.0), pix)
         valid = got & np.isfinite(x)
         return x, valid
@@ -444,8 +444,8 @@ class Ensemble:
                 w = ws[i]
                 dt = w.dt_s
                 tol = 1e-6 * dt
-                if not (w._t + dt <= t_s + tol):
-                    rest = t_s - w._t
+                if not (w.stepper.t + dt <= t_s + tol):
+                    rest = t_s - w.stepper.t
                     if rest > tol:
                         try:
                             w.step(rest)
@@ -453,12 +453,13 @@ class Ensemble:
                             alive[i] = False
                             errors[i] = _one_line(e)
                     continue
-                if w._kfast:
+                if w.backend.fast:
                     batch.append(i)
                     # members in lockstep share the state the step count depends on
-                    key = (dt, w._t_anchor, w._n_since, w._frame_t, w._frame_tol)
+                    st = w.stepper
+                    key = (dt, st.t_anchor, st.n_since, st.frame_t, st.frame_tol)
                     if key != last_key:
-                        last_key, last_k = key, w._steps_in_run(t_s + tol)
+                        last_key, last_k = key, w.stepper.steps_in_run(t_s + tol)
                     ks.append(last_k)
                 else:
                     try:
@@ -470,30 +471,30 @@ class Ensemble:
                 nxt.append(i)
             if batch:
                 m = len(batch)
-                arr = ffi.new("fm_world *[]", [ws[i]._kw for i in batch])
+                arr = ffi.new("fm_world *[]", [ws[i].backend.kw for i in batch])
                 kn = ffi.new("int[]", ks)
                 out = ffi.new("int[]", m)
                 lib.fm_run_many(arr, m, ws[batch[0]].dt_s, kn, out)
                 for i, r in zip(batch, ffi.unpack(out, m), strict=True):
                     w = ws[i]
-                    if not (r & 0xFF) and len(w._marbles) == 1:
+                    if not (r & 0xFF) and len(w.bodies.marbles) == 1:
                         # _after_kernel_run without flags, and one marble's frame (_capture_due)
-                        w._n_since += r >> 8
+                        w.stepper.n_since += r >> 8
                         w.n_steps += r >> 8
-                        t_w = w._t = w._t_anchor + w._n_since * w.dt_s
+                        t_w = w.stepper.t = w.stepper.t_anchor + w.stepper.n_since * w.dt_s
                         cam = w.camera
-                        lim = t_w + w._frame_tol
+                        lim = t_w + w.stepper.frame_tol
                         if cam.next_index / cam.fps <= lim and cam.next_index > 0:
-                            ms = w._marbles[0]
+                            ms = w.bodies.marbles[0]
                             ids, xt, yt = (ms.id,), [ms.s.x], [ms.s.y]
-                            frames = cam._frames
+                            frames = cam.frames
                             while cam.next_index / cam.fps <= lim:
-                                frames.append(cam._expose(cam.next_index, ids, xt, yt))
+                                frames.append(cam.expose(cam.next_index, ids, xt, yt))
                                 cam.next_index += 1
-                        w._frame_t = cam.next_index / cam.fps
+                        w.stepper.frame_t = cam.next_index / cam.fps
                         continue
                     try:
-                        w._after_kernel_run(r)
+                        w.stepper.after_kernel_run(r)
                     except Exception as e:  # noqa: BLE001
                         alive[i] = False
                         errors[i] = _one_line(e)
@@ -670,7 +671,8 @@ def _tick_plan(w: Any, n_ticks: int, period_s: float) -> list[int] | None:
     with exactly the tick's camera frame (frame k at tick k: the frame period is the control
     period, a whole number of steps). The predicates are the world's own
     (:meth:`World.advance_to`, :func:`sandbox.world.stepper.steps_in_run`, ``_capture_due``)."""
-    key = (w.dt_s, w._t_anchor, w._n_since, w._t, w._frame_tol, w.camera.fps,
+    st = w.stepper
+    key = (w.dt_s, st.t_anchor, st.n_since, st.t, st.frame_tol, w.camera.fps,
            w.camera.next_index, n_ticks, period_s)
     if key not in _PLANS:
         _PLANS.clear()  # one entry: a process runs one kind of run at a time
@@ -687,10 +689,10 @@ def _make_plan(w: Any, n_ticks: int, period_s: float) -> tuple[int, ...] | None:
 
     dt = w.dt_s
     tol = 1e-6 * dt
-    ftol = w._frame_tol
+    ftol = w.stepper.frame_tol
     fps = w.camera.fps
-    clock = _Clock(dt, w._t_anchor, w._n_since, ftol)
-    t_cur = w._t
+    clock = _Clock(dt, w.stepper.t_anchor, w.stepper.n_since, ftol)
+    t_cur = w.stepper.t
     nxt = w.camera.next_index
     t0 = w.t_s
     plan = []
@@ -698,11 +700,11 @@ def _make_plan(w: Any, n_ticks: int, period_s: float) -> tuple[int, ...] | None:
         t = t0 + k * period_s
         total = 0
         while t_cur + dt <= t + tol:
-            clock._frame_t = nxt / fps
-            m = steps_in_run(dt, clock._t_anchor, clock._n_since, clock._frame_t, ftol, t + tol)
-            clock._n_since += m
+            clock.frame_t = nxt / fps
+            m = steps_in_run(dt, clock.t_anchor, clock.n_since, clock.frame_t, ftol, t + tol)
+            clock.n_since += m
             total += m
-            t_cur = clock._t_anchor + clock._n_since * dt
+            t_cur = clock.t_anchor + clock.n_since * dt
             due = 0
             while nxt / fps <= t_cur + ftol:
                 nxt += 1
@@ -724,10 +726,10 @@ class _Clock:
     """The time keeping :func:`sandbox.world.stepper.steps_in_run` reads (members in lockstep)."""
 
     dt_s: float
-    _t_anchor: float
-    _n_since: int
-    _frame_tol: float
-    _frame_t: float = 0.0
+    t_anchor: float
+    n_since: int
+    frame_tol: float
+    frame_t: float = 0.0
 
 
 def lockstep_refusal(ens: Ensemble) -> str:
@@ -741,20 +743,21 @@ def lockstep_refusal(ens: Ensemble) -> str:
     """
     from sandbox.world.camera import CameraModel
 
-    dirty = {bool(w._kdirty) for w in ens.worlds}
+    dirty = {bool(w.backend.dirty) for w in ens.worlds}
     if len(dirty) != 1:
         return "members not in lockstep"
     for w in ens.worlds:
-        if w._klib is None or w._py_forces or w._act_py or w._needle_shape is not None:
+        if (w.backend.lib is None or w.backend.py_forces or w.stepper.act_py
+                or w.needle.shape is not None):
             return "a member's steps need Python"
-        if len(w._marbles) != 1 or w.actuators.n_magnets > 2:
+        if len(w.bodies.marbles) != 1 or w.actuators.n_magnets > 2:
             return "not one marble and at most two magnets"
         cam = w.camera
-        if type(cam) is not CameraModel or not cam.prefill or cam.next_index or cam._frames:
+        if type(cam) is not CameraModel or not cam.prefill or cam.next_index or cam.frames:
             return "not the plain camera model from its first frame"
-        if w._dist_std != 0.0 or w.actuators._dac_lsb != 0.0:
+        if w.disturbance_std_n != 0.0 or w.actuators.dac_lsb_a != 0.0:
             return "disturbance or coil DAC"
-        if len(w.events) != w._events_popped:
+        if len(w.events) != w.event_log.popped:
             return "pending events"
     if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
         return "a controller kind that does not stack (MPC, a user's class, mixed observer kinds)"
@@ -762,13 +765,15 @@ def lockstep_refusal(ens: Ensemble) -> str:
         m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
             return "not Setup 1's on-axis map or Setup 2's or 3's paper map, the same for all"
-    w0 = ens.worlds[0]
-    key = (w0.dt_s, w0._t_anchor, w0._n_since, w0._t, w0._frame_tol, w0.camera.fps,
-           w0.camera.latency_frames)
+
+    def clock_key(w: Any) -> tuple[Any, ...]:
+        st = w.stepper
+        return (w.dt_s, st.t_anchor, st.n_since, st.t, st.frame_tol, w.camera.fps,
+                w.camera.latency_frames)
+
+    key = clock_key(ens.worlds[0])
     for w in ens.worlds:
-        k = (w.dt_s, w._t_anchor, w._n_since, w._t, w._frame_tol, w.camera.fps,
-             w.camera.latency_frames)
-        if k != key:
+        if clock_key(w) != key:
             return "members not in lockstep"
     return ""
 
@@ -791,7 +796,7 @@ class _Lockstep:
         n, t_n = len(ws), len(plan)
         self.n, self.T = n, t_n
         w0 = ws[0]
-        self.lib = w0._klib
+        self.lib = w0.backend.lib
         self.t0 = w0.t_s
         self.t_rel = np.array([(self.t0 + k * ens.period_s) - self.t0 for k in range(t_n)])
         trajs = [sc.trajectories[0] for sc in scs]
@@ -847,15 +852,15 @@ class _Lockstep:
         steps = np.array(plan, np.intc)
         self.steps = steps  # the kernel's (tick 1 one short when the worlds are fresh)
         self.cum = [0, *itertools.accumulate(plan)]  # steps before tick k
-        self.start = [(w._t_anchor, w._n_since, w.n_steps) for w in ws]
-        self.dirty = bool(w0._kdirty)
+        self.start = [(w.stepper.t_anchor, w.stepper.n_since, w.n_steps) for w in ws]
+        self.dirty = bool(w0.backend.dirty)
         self._fresh_done = False
         self.first_events: dict[int, list[Any]] = {}
         self.py_errors: dict[int, BaseException] = {}
         self._keep: list[Any] = []
         e = self.e = ffi.new("fm_lockstep *")
         e.n, e.n_mag = n, self.n_mag
-        self._wsarr = ffi.new("fm_world *[]", [w._kw for w in ws])
+        self._wsarr = ffi.new("fm_world *[]", [w.backend.kw for w in ws])
         e.ws = self._wsarr
         e.dt = w0.dt_s
         ftypes = dict(ffi.typeof("fm_lockstep").fields)
@@ -955,7 +960,7 @@ class _Lockstep:
                 self.pos[i] = 1
                 self.py_errors[i] = e
                 continue
-            if len(w.events) != w._events_popped:  # captured on its first step
+            if len(w.events) != w.event_log.popped:  # captured on its first step
                 self.first_events[i] = w.pop_events()
                 self.cap_tick[i] = -2  # reported by Python, not by the kernel
 
@@ -963,9 +968,9 @@ class _Lockstep:
         """Member ``i``'s world clock after ``ticks`` ticks (what its own advance_to leaves)."""
         w = self.ens.worlds[i]
         a, n0, s0 = self.start[i]
-        w._n_since = n0 + self.cum[ticks]
+        w.stepper.n_since = n0 + self.cum[ticks]
         w.n_steps = s0 + self.cum[ticks]
-        w._t = a + w._n_since * w.dt_s
+        w.stepper.t = a + w.stepper.n_since * w.dt_s
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
@@ -989,9 +994,9 @@ class _Lockstep:
                 # the kernel's count within tick 1 starts after a fresh world's Python step
                 n_cap = n0 + self.cum[k] + int(self.cap_step[i]) + (self.dirty and k == 1)
                 dt = w.dt_s
-                ev = Event((a + (n_cap - 1) * dt) + dt, "captured", {"id": w._marbles[0].id})
+                ev = Event((a + (n_cap - 1) * dt) + dt, "captured", {"id": w.bodies.marbles[0].id})
                 w.events.append(ev)
-                w._events_popped = len(w.events)
+                w.event_log.popped = len(w.events)
                 events[i].append(ev)
             if st == _LS_MAGNET:
                 errors[i] = _one_line(at_magnet_error())
@@ -1005,13 +1010,13 @@ class _Lockstep:
             # the camera as its own frames would leave it (the last latency + 1 frames)
             cam = w.camera
             cam.next_index = ticks
-            w._frame_t = cam.next_index / cam.fps
-            mid = w._marbles[0].id
+            w.stepper.frame_t = cam.next_index / cam.fps
+            mid = w.bodies.marbles[0].id
             d = self.draws[i]
             for j in range(ticks - 1 - lat, ticks):
                 kk = max(j, 0)
                 e = None if d is None else d[2 * (j + lat) : 2 * (j + lat) + 2].copy()
-                cam._frames.append(
+                cam.frames.append(
                     Frame(j, j / cam.fps, (mid,), [float(cols.x_true[kk, i])],
                           [float(self.y_true[kk, i])], e, cam.noise_std_m, cam.pixel_size_m)
                 )
@@ -1190,7 +1195,7 @@ class WorldBatch(Ensemble):
         ws = self.worlds
         n = len(ws)
         errors = [""] * n
-        lib = next((ws[i]._klib for i in idx if ws[i]._klib is not None), None)
+        lib = next((ws[i].backend.lib for i in idx if ws[i].backend.lib is not None), None)
         ffi = None
         if lib is not None:
             from sandbox.world.kernel import ffi

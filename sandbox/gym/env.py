@@ -696,7 +696,7 @@ def true_state(world: Any) -> dict[str, Any]:
     ``World.state`` builds fifteen entries a step; ``info`` wants these eight (parity:
     ``tests/gym/test_env.py``).
     """
-    ms = world._marbles
+    ms = world.bodies.marbles
     vals: list[float] = []
     for m in ms:
         vals += (m.x, m.y, m.vx, m.vy, m.volume, m.radius)

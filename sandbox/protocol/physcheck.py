@@ -110,7 +110,7 @@ class _Planner:
         from sandbox.world.capillary import cheerios_force_n
 
         w = self.world()
-        mb = dict(zip((m.id for m in self.parsed.marbles), w._marbles, strict=True))
+        mb = dict(zip((m.id for m in self.parsed.marbles), w.bodies.marbles, strict=True))
         a, b = mb[fm], mb[lm]
         cp, ch = self.params.capillary, self.params.channel
         c_lm, _ = _drag_mass(self.params, "liquid", self.vol[lm])
@@ -125,7 +125,7 @@ class _Planner:
                 return t, path
             if cp.enabled and d < cp.cutoff_m:
                 f = cp.scale * cheerios_force_n(d, a.radius, b.radius, a.sigma, b.sigma,
-                                                ch.surface_tension_n_m, w._lc)
+                                                ch.surface_tension_n_m, w.capillary_length_m)
                 x_lm -= math.copysign(min(f / c_lm * dt, d - a.radius - b.radius), x_lm - xf)
             path.append((t, x_lm))
             t += dt
@@ -518,7 +518,7 @@ class _Planner:
 
         lm = s.args["cargo"]
         w = self.world()
-        mb = {m.id: mk for m, mk in zip(self.parsed.marbles, w._marbles, strict=True)}
+        mb = {m.id: mk for m, mk in zip(self.parsed.marbles, w.bodies.marbles, strict=True)}
         # the bond at contact, the pair's own pull-off (the world's formula)
         limit = pull_off_n(w, mb[fm], mb[lm])
         side = 1.0 if self.x[lm] >= self.x[fm] else -1.0

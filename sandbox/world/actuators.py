@@ -151,6 +151,11 @@ class Actuators:
     servo_move_j_per_deg = _struct_field("servo_move", "Servo energy per degree turned, J/deg.")
 
     @property
+    def dac_lsb_a(self) -> float:
+        """The coil driver's current step, A (0: a continuous current)."""
+        return self._dac_lsb
+
+    @property
     def angles_deg(self) -> tuple[float, ...]:
         """Actual magnet angles in deg."""
         return tuple(self._angles[0 : self.n_magnets])

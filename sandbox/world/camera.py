@@ -69,9 +69,15 @@ class Frame:
     read-only. The noise is drawn when the frame is exposed; the arrays are made when first
     read (a frame costs a few us at exposure, whether or not anyone looks at it). With
     ``measured`` (the rendered camera's tracker positions, m) they are those instead.
+
+    What the arrays are made from is public, read-only by convention (the ensemble's lean
+    loop reads it without making the arrays): ``x_true_list_m``, ``y_true_list_m`` (the true
+    positions as given, m), ``noise`` (the standard normal draws, x's then y's, or None),
+    ``sigma_m`` (the noise's standard deviation, m) and ``pixel_m`` (the pixel size, m).
     """
 
-    __slots__ = ("index", "t_s", "ids", "_xt", "_yt", "_e", "_std", "_p", "_arrays")
+    __slots__ = ("index", "t_s", "ids", "x_true_list_m", "y_true_list_m", "noise", "sigma_m",
+                 "pixel_m", "_arrays")
 
     def __init__(
         self,
@@ -87,8 +93,8 @@ class Frame:
         measured: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.index, self.t_s, self.ids = index, t_s, ids
-        self._xt, self._yt = x_true, y_true
-        self._e, self._std, self._p = noise, noise_std_m, pixel_size_m
+        self.x_true_list_m, self.y_true_list_m = x_true, y_true
+        self.noise, self.sigma_m, self.pixel_m = noise, noise_std_m, pixel_size_m
         self._arrays: tuple[np.ndarray, ...] | None = None
         if measured is not None:  # a tracker's positions (the rendered camera), m
             arrays = tuple(np.array(a, float) for a in (x_true, y_true, *measured))
@@ -98,12 +104,12 @@ class Frame:
 
     def _make(self) -> tuple[np.ndarray, ...]:
         if self._arrays is None:
-            xt = np.array(self._xt, float)
-            yt = np.array(self._yt, float)
+            xt = np.array(self.x_true_list_m, float)
+            yt = np.array(self.y_true_list_m, float)
             n = xt.size
-            e = self._e
-            x = measured_m(xt, None if e is None else e[:n], self._std, self._p)
-            y = measured_m(yt, None if e is None else e[n:], self._std, self._p)
+            e = self.noise
+            x = measured_m(xt, None if e is None else e[:n], self.sigma_m, self.pixel_m)
+            y = measured_m(yt, None if e is None else e[n:], self.sigma_m, self.pixel_m)
             for a in (xt, yt, x, y):
                 a.flags.writeable = False
             self._arrays = (xt, yt, x, y)
@@ -151,7 +157,7 @@ class CameraModel:
         self.rng = rng
         self.prefill = prefill
         self.next_index = 0
-        self._frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        self.frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
 
     @property
     def next_frame_time_s(self) -> float:
@@ -162,7 +168,9 @@ class CameraModel:
         """Exposure time of frame ``index``, in s."""
         return index / self.fps
 
-    def _expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+    def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+        """Exposure ``index`` of the marbles ``ids`` at true ``xt``, ``yt`` (m); its noise is
+        drawn now, from the run's generator. Does not queue it (:meth:`capture` does)."""
         n = len(xt)
         e = None
         if self.noise_std_m > 0.0 and n:
@@ -176,23 +184,23 @@ class CameraModel:
         ids = tuple(ids)
         if self.next_index == 0 and self.prefill:
             for k in range(-self.latency_frames, 0):
-                self._frames.append(self._expose(k, ids, xt, yt))
-        f = self._expose(self.next_index, ids, xt, yt)
-        self._frames.append(f)
+                self.frames.append(self.expose(k, ids, xt, yt))
+        f = self.expose(self.next_index, ids, xt, yt)
+        self.frames.append(f)
         self.next_index += 1
         return f
 
     @property
     def newest(self) -> Frame | None:
         """The newest exposure (not yet delivered when ``latency_frames > 0``)."""
-        return self._frames[-1] if self._frames else None
+        return self.frames[-1] if self.frames else None
 
     @property
     def delivered(self) -> Frame | None:
         """The frame the controller sees now (exposed ``latency_frames`` frames ago)."""
-        if len(self._frames) < self.latency_frames + 1:
+        if len(self.frames) < self.latency_frames + 1:
             return None
-        return self._frames[0]
+        return self.frames[0]
 
     def measurement(self, ids: Sequence[int]) -> Measurement:
         """The delivered frame as a :class:`~sandbox.control.plant.Measurement`.
@@ -218,12 +226,12 @@ class CameraModel:
 
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (frames are immutable, so a shallow copy suffices)."""
-        return dict(next_index=self.next_index, frames=list(self._frames))
+        return dict(next_index=self.next_index, frames=list(self.frames))
 
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
         self.next_index = s["next_index"]
-        self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+        self.frames = deque(s["frames"], maxlen=self.latency_frames + 1)
 
 
 # -- parameter block (sandbox.params registry) -----------------------------------------------

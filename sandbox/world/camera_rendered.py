@@ -235,7 +235,7 @@ class RenderedCameraModel(CameraModel):
         return xm, ym
 
     # ------------------------------------------------------------------ frames
-    def _expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+    def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
         w = self.world
         st = w.state()
         pos = {i: k for k, i in enumerate(w.marble_ids)}

@@ -133,7 +133,6 @@ from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces
 from sandbox.world import snapshot as _snapshot
 from sandbox.world.actuators import Actuators
-from sandbox.world.aliases import LegacyNames
 from sandbox.world.backend import Backend, KernelForces
 from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
 from sandbox.world.bonds import Bonds
@@ -187,7 +186,7 @@ class EffectState:
         self.flow: FlowField | None = None  # the surface-flow field (issue 17), drawn when due
 
 
-class World(LegacyNames):
+class World:
     """The simulated plant (see the module docstring for units, integration and events).
 
     Parameters
@@ -486,6 +485,16 @@ class World(LegacyNames):
     def set_external_force(self, marble_id: int, fx_n: float, fy_n: float = 0.0) -> None:
         """Apply a constant extra force (N) to a marble from now on (0, 0 to remove)."""
         self.bodies.set_external_force(marble_id, fx_n, fy_n)
+
+    @property
+    def capillary_length_m(self) -> float:
+        """The water's capillary length ``sqrt(gamma / (rho g))``, m."""
+        return self._lc
+
+    @property
+    def disturbance_std_n(self) -> float:
+        """Standard deviation of the random disturbance force per step, N (0: none)."""
+        return self._dist_std
 
     @property
     def marble_ids(self) -> list[int]:

@@ -132,7 +132,7 @@ def test_one_batched_physics_call_per_step(monkeypatch):
     for _ in range(10):
         v.step(np.zeros((8, 1), np.float32))
     assert calls == [8] * 10  # all eight members in one call each tick
-    assert all(w._kfast for w in v._batch.worlds)  # and those calls went to the C kernel
+    assert all(w.backend.fast for w in v._batch.worlds)  # and those calls went to the C kernel
 
 
 def test_the_autoreset_step_ignores_the_action_and_returns_the_reset_observation():

@@ -157,7 +157,7 @@ def test_flow_moves_a_free_marble_with_the_water_and_restores_bit_for_bit() -> N
     w.advance_to(1.5)
     assert np.array_equal(w.state()["x_m"], a)
     # a marble in a near-frozen flow moves at the water's speed (m / c = 0.6 s << tau)
-    fl = w._flow
+    fl = w.force_state.flow
     assert fl is not None
     u = fl.velocity_m_s(w.state()["x_m"], w.state()["y_m"])[0, 0]
     assert float(w.state()["vx_m_s"][0]) == pytest.approx(u, rel=0.05)

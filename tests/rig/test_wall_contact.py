@@ -44,11 +44,11 @@ def _throw(world, marble_id, side, gap, speed):
     x = side * (world.half_length_m - m["radius"] - gap)
     m.update(x=x, px=x * _TO_E, vx=side * speed, y=0.0, py=0.0, vy=0.0)
     world.restore(thrown)
-    i = [k for k, mm in enumerate(world._marbles) if mm.id == marble_id][0]
+    i = [k for k, mm in enumerate(world.bodies.marbles) if mm.id == marble_id][0]
     touched, back = False, 0.0
     for _ in range(60):
         world.step()
-        s = world._marbles[i].s
+        s = world.bodies.marbles[i].s
         g = world.half_length_m - s.radius - side * s.x
         touched = touched or g <= 1e-6
         if not back and g >= gap and side * s.vx < 0.0:
@@ -65,8 +65,8 @@ def test_no_marble_leaves_an_end_faster_than_it_arrived(name):
         p = resolve_params(mod, seed=seed, preset="rig")
         p = override(p, {"camera.model": "ideal"})  # the frames do not touch the contact
         world = mod.make_world(p)
-        magnet_sides = {1 if x > 0 else -1 for x, _ in world._magnet_xy}
-        for mid, ferro in [(m.id, m.kind == FERROFLUID) for m in world._marbles]:
+        magnet_sides = {1 if x > 0 else -1 for x, _ in world.stepper.magnet_xy}
+        for mid, ferro in [(m.id, m.kind == FERROFLUID) for m in world.bodies.marbles]:
             for side in (-1, 1):
                 if side > 0 and world.has_needle:
                     continue  # the needle runs to the right end (tip at 4 cm, 5 cm long)

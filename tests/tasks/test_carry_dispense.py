@@ -73,7 +73,7 @@ def test_the_bond_breaks_when_its_tension_crosses_the_pull_off(law):
     kinds = [e.kind for e in events]
     assert kinds[:3] == ["attach", "detach", "captured"], kinds  # the FM then hits the magnet
     det = events[1]
-    limit = pull_off_n(w, w._by_id[a], w._by_id[b])
+    limit = pull_off_n(w, w.bodies.by_id[a], w.bodies.by_id[b])
     assert det.data["pull_off_n"] == limit == pytest.approx(9.247e-6, rel=1e-3)
     x_fm, v = det.data["x_m"][0], det.data["vx_m_s"][0]
     gap = det.data["x_m"][1] - x_fm  # at contact, within the joint's give under 9 uN

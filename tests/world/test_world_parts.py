@@ -55,19 +55,19 @@ def test_the_facade_keeps_its_public_api() -> None:
         assert hasattr(w, attr), attr
 
 
-def test_each_part_owns_its_state_and_the_old_names_forward_to_it() -> None:
+def test_each_part_owns_its_state_and_the_facade_keeps_no_copy() -> None:
     w = World(quiet(**{"capillary.enabled": True}), kernel="python")
     a = w.add_ferrofluid_marble(0.0)
     b = w.add_liquid_marble(0.0035)
     w.set_external_force(b, -2e-7)
     w.advance_to(0.5)
     assert w.bonds.joints and sorted(w.bonds.joints) == w.state()["attached"]
-    assert w.bodies.marbles[0].id == a and w._marbles is w.bodies.marbles
-    assert w._t == w.stepper.t == w.t_s
+    assert w.bodies.marbles[0].id == a
+    assert w.stepper.t == w.t_s
     assert [e.kind for e in w.events] == ["attach"] and w.events is w.event_log.log
-    assert [e.kind for e in w.pop_events()] == ["attach"] and w._events_popped == 1
-    w._n_since = w.stepper.n_since  # the ensemble writes through the old names
-    assert "_marbles" not in vars(w) and "_t" not in vars(w)  # no second copy on the facade
+    assert [e.kind for e in w.pop_events()] == ["attach"] and w.event_log.popped == 1
+    # the old private names are gone: every reader goes through the part
+    assert not any(hasattr(w, n) for n in ("_marbles", "_t", "_n_since", "_kw", "_klib"))
 
 
 def test_restore_puts_every_part_back() -> None:
