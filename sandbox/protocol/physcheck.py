@@ -107,7 +107,7 @@ class _Planner:
         """When the liquid marble ``lm`` touches ``fm`` following ``traj``: the free liquid
         marble drawn by the pair's Cheerios attraction (the world's formula, its cut-off),
         overdamped; s (NaN if not within ``t1``) and its planned path."""
-        from sandbox.world.capillary import cheerios_force_n
+        from sandbox.world.capillary_law import cheerios_force_n
 
         w = self.world()
         mb = dict(zip((m.id for m in self.parsed.marbles), w.bodies.marbles, strict=True))

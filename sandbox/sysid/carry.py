@@ -6,7 +6,7 @@ strength: the pull-off is the same law at contact) draws it after the FM. Along 
 
     m2 x2'' = -c2 f(Re) x2' - scale F(x2 - x1),   c2 = 6 pi beta R2 mu
 
-with ``F`` the law (:func:`sandbox.world.capillary.cheerios_force_n`, positive = attracting),
+with ``F`` the law (:func:`sandbox.world.capillary_law.cheerios_force_n`, positive = attracting),
 ``f`` the run's drag law and ``x1`` the FM's logged path (monotone cubic through the log). The
 fit replays this from the release (the first detach at or after the dispense, ``metrics.json``)
 to the first re-attach (less ``END_MARGIN_S``) or the run's end, with the release position and
@@ -36,7 +36,7 @@ from scipy.optimize import least_squares
 from sandbox.errors import ConfigError, SandboxError
 from sandbox.params import Params, load_file, override
 from sandbox.physics import capillary_length_m, drag_correction, reynolds_number
-from sandbox.world.capillary import cheerios_force_n, sigma
+from sandbox.world.capillary_law import cheerios_force_n, sigma
 
 KEYS = ("liquid.beta", "capillary.scale")
 #: frames where the liquid marble is closer to the FM than this many capillary lengths (surface

@@ -6,7 +6,7 @@ SI units at every public boundary; the engine's units (mm, mg, s) stay inside
 
 from sandbox.world.actuators import Actuators
 from sandbox.world.camera import CameraModel, Frame
-from sandbox.world.capillary import (
+from sandbox.world.capillary_law import (
     capillary_length_m,
     cheerios_force_n,
     sigma,

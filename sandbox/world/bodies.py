@@ -25,7 +25,7 @@ from sandbox.physics import (
     sphere_radius_m,
 )
 from sandbox.world import engine_adapter
-from sandbox.world.capillary import sigma
+from sandbox.world.capillary_law import sigma
 from sandbox.world.kernel import ffi as _kffi
 from sandbox.world.units import (
     _HOUSING,

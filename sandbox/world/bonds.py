@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import pymunk
 
 from sandbox.world.bodies import _Marble
-from sandbox.world.capillary import cheerios_force_n
+from sandbox.world.capillary_law import cheerios_force_n
 from sandbox.world.units import (
     _FROM_E,
     _TO_E,

@@ -5,8 +5,8 @@ threshold, uptake of the core, extraction complete or needle full (see
 The default needle is the paper's pulled pipette (``needle.mode = pipette``): its bore is a
 cone from the tip radius ``a0`` to the capillary's bore ``A = capillary_id_m / 2`` over the
 pull length ``lp``, then the straight capillary up to ``length_m``. It holds
-:func:`~sandbox.world.capillary.pipette_volume_m3` of its length, and takes the core up by the
-tapered-bore Lucas-Washburn law (:func:`~sandbox.world.capillary.pipette_fill_rate_m2_s`):
+:func:`~sandbox.world.capillary_law.pipette_volume_m3` of its length, and takes the core up by the
+tapered-bore Lucas-Washburn law (:func:`~sandbox.world.capillary_law.pipette_fill_rate_m2_s`):
 the filled column ``l`` is in Poiseuille flow, ``Q = dP / R(l)``, with
 ``R(l) = int_0^l 8 mu / (pi a(s)^4) ds`` (cone plus cylinder) and
 ``dP = 2 gamma cos(theta) / a(l) + 2 gamma / R_marble`` (the meniscus' capillary pressure and
@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import pymunk
 
 from sandbox.errors import ParameterError
-from sandbox.world.capillary import (
+from sandbox.world.capillary_law import (
     pipette_fill_rate_m2_s,
     pipette_length_m,
     pipette_volume_m3,

@@ -154,7 +154,7 @@ from sandbox.world.units import (
 
 if TYPE_CHECKING:
     from sandbox.magnetics.fastfield import FastDipoleForce
-    from sandbox.world.flow import FlowField
+    from sandbox.world.flow_field import FlowField
     from sandbox.world.forces.registry import Force
 
 __all__ = [

@@ -9,7 +9,7 @@ import pytest
 from scipy.optimize import brentq
 
 from sandbox.physics import drag_correction, reynolds_number
-from sandbox.world.capillary import (
+from sandbox.world.capillary_law import (
     capillary_charge_m,
     capillary_length_m,
     cheerios_force_n,
@@ -17,7 +17,7 @@ from sandbox.world.capillary import (
     wall_force_n,
     wall_meniscus_height_m,
 )
-from sandbox.world.flow import FlowField
+from sandbox.world.flow_field import FlowField
 from sandbox.world.world import World
 from tests.world._world_helpers import quiet
 

@@ -73,7 +73,7 @@ def test_full_before_penetration_is_one_line(tmp_path, capsys) -> None:
 def test_tapered_law_without_taper_is_washburn_and_with_it_solves_the_lubrication_ode() -> None:
     from scipy.integrate import quad, solve_ivp
 
-    from sandbox.world.capillary import (
+    from sandbox.world.capillary_law import (
         tapered_fill_rate_m2_s,
         tapered_length_m,
         tapered_volume_m3,

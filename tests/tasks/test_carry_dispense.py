@@ -158,7 +158,7 @@ def test_the_end_walls_meniscus_outpushes_the_captured_fms_pull_on_the_liquid_ma
     every centre distance beyond 3.5 mm (the model's laws: the wall's own meniscus with the
     marble's image, the open-water pair law). Released at rest at the break, with Stokes drag
     (0.5 s relaxation time), it re-attaches without the walls and is pushed away with them."""
-    from sandbox.world.capillary import (
+    from sandbox.world.capillary_law import (
         capillary_charge_m,
         capillary_length_m,
         cheerios_force_n,
@@ -207,7 +207,7 @@ def test_with_the_pairs_images_in_the_walls_the_fm_would_outpull_the_end_wall():
     6.5 times the open-water law at 4-20 mm, and 1.9-2.2 times the end wall's push there."""
     from scipy.special import k1
 
-    from sandbox.world.capillary import (
+    from sandbox.world.capillary_law import (
         capillary_charge_m,
         capillary_length_m,
         cheerios_prefactor_n,
@@ -402,7 +402,7 @@ def test_no_dispense_design_keeps_the_liquid_marble_4_capillary_lengths_off_on_t
     (``test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break``); and breaking
     the bond while the pair moves right (the liquid marble leaving away from the FM) would need
     the FM moving right inside that zone."""
-    from sandbox.world.capillary import capillary_length_m, cheerios_force_n, sigma
+    from sandbox.world.capillary_law import capillary_length_m, cheerios_force_n, sigma
 
     p = resolve_params(get("carry"), seed=0)
     assert p.drag.law == "stokes" and not p.walls.enabled

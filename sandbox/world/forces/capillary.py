@@ -3,7 +3,7 @@
 ``F(l) = 2 pi gamma Q1 Q2 K1(l / Lc) / Lc`` along the line of centres (Vella and Mahadevan
 2005), not applied between a pair a bond holds (the bond stands for it). The hot loop below is
 the one definition the step uses (with the prefactor ``scale 2 pi gamma / Lc^5``, :func:`prefactor`,
-resolved once); :func:`sandbox.world.capillary.cheerios_force_n` is the formula as written in
+resolved once); :func:`sandbox.world.capillary_law.cheerios_force_n` is the formula as written in
 the literature, its reference. The kernel's twin is ``fm_capillary`` (``capillary.c`` beside
 this module; scipy's own compiled K1).
 
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sandbox.magnetics.fastfield import near_pairs
-from sandbox.world.capillary import capillary_length_m, cheerios_force_n, k1
+from sandbox.world.capillary_law import capillary_length_m, cheerios_force_n, k1
 from sandbox.world.forces._worlds import setup3_world
 from sandbox.world.forces.registry import BuiltinForce, ForceContext, mid_x_m
 
@@ -85,7 +85,7 @@ def apply(ctx: ForceContext) -> list[list[float]] | None:
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """Pairwise :func:`~sandbox.world.capillary.cheerios_force_n`, (n, 2) in N."""
+    """Pairwise :func:`~sandbox.world.capillary_law.cheerios_force_n`, (n, 2) in N."""
     ms = ctx.marbles
     ch, cp = ctx.params.channel, ctx.params.capillary
     lc = _consts(ctx)[2]

@@ -1,7 +1,7 @@
 """Surface flow: the drag of the moving water, ``c u(x, y, t)``, on every marble where it is.
 
-``u`` is one correlated field over the channel (:class:`sandbox.world.flow.FlowField`), advanced
-once per step (``4 N`` draws from the run's generator, after the disturbance's) and evaluated
+``u`` is one correlated field over the channel (:class:`sandbox.world.flow_field.FlowField`),
+advanced once per step (``4 N`` draws from the run's generator, after the disturbance's) and evaluated
 at each marble's mid-step position; ``c`` is the marble's drag coefficient of this step (after
 the drag law). Python only.
 
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sandbox.world.flow import FlowField
+from sandbox.world.flow_field import FlowField
 from sandbox.world.forces._worlds import setup3_world
 from sandbox.world.forces.registry import BuiltinForce, ForceContext, mid_x_m
 

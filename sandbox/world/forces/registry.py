@@ -45,7 +45,7 @@ from sandbox.params import _coerce
 
 if TYPE_CHECKING:
     from sandbox.params import Params
-    from sandbox.world.flow import FlowField
+    from sandbox.world.flow_field import FlowField
     from sandbox.world.world import World
 
 
@@ -233,7 +233,7 @@ class BuiltinForce:
     reference : callable
         ``reference(world_after_step, ctx_before_step, before) -> (n, 2)`` in N, from the
         independent definition (numpy field model, the Cheerios law of
-        :mod:`sandbox.world.capillary`...); ``before`` holds ``"forces"`` (``World.forces()``)
+        :mod:`sandbox.world.capillary_law`...); ``before`` holds ``"forces"`` (``World.forces()``)
         and ``"rng_state"`` (the generator's state) from before the step.
     parity_world : callable
         ``parity_world(kernel) -> World`` with this effect active, for ``"c"`` and ``"python"``.

@@ -1,9 +1,9 @@
 """Menisci at the walls: capillary force between each marble and the four channel walls.
 
 For each wall at distance ``s < walls.cutoff_m`` from a marble's centre, the force along the
-wall's normal is :func:`sandbox.world.capillary.wall_force_n` (the marble's capillary charge
+wall's normal is :func:`sandbox.world.capillary_law.wall_force_n` (the marble's capillary charge
 ``Q = R^3 Sigma / Lc^2`` in the wall's own meniscus of height
-:func:`~sandbox.world.capillary.wall_meniscus_height_m`, plus its mirror image), times
+:func:`~sandbox.world.capillary_law.wall_meniscus_height_m`, plus its mirror image), times
 ``walls.scale``. Walls are treated as infinite planes (corners and the housings are ignored).
 With the defaults of the rig preset (a PMMA wall, 70 deg) a floating ferrofluid marble
 (``Q > 0``: it sinks into the surface) is pushed away from each side wall, so it is held on the
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sandbox.world.capillary import (
+from sandbox.world.capillary_law import (
     capillary_charge_m,
     capillary_length_m,
     wall_energy_j,
