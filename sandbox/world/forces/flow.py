@@ -1,9 +1,9 @@
 """Surface flow: the drag of the moving water, ``c u(x, y, t)``, on every marble where it is.
 
 ``u`` is one correlated field over the channel (:class:`sandbox.world.flow_field.FlowField`),
-advanced once per step (``4 N`` draws from the run's generator, after the disturbance's) and evaluated
-at each marble's mid-step position; ``c`` is the marble's drag coefficient of this step (after
-the drag law). Python only.
+advanced once per step (``4 N`` draws from the run's generator, after the disturbance's) and
+evaluated at each marble's mid-step position; ``c`` is the marble's drag coefficient of this
+step (after the drag law). Python only.
 
 Parameters: ``flow.speed_std_m_s`` (0 = off), ``flow.correlation_length_m``,
 ``flow.correlation_s``, ``flow.modes``.
