@@ -16,14 +16,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
 
 from sandbox.cli.fit import validate
-from sandbox.sysid.fit import combinations, fit_runs, resolve_fit_keys
-from sandbox.sysid.replay import load_run
 from sandbox.params import override
+from sandbox.sysid.fit import Z95, combinations, fit_runs, resolve_fit_keys
+from sandbox.sysid.replay import load_run
 from sandbox.tasks import identify
 from sandbox.tasks.runner import run_scenario
 
@@ -61,6 +62,24 @@ def _fit_timed(run_dir: Path, planted: dict):
     return run, res, wall, combinations(override(run.params, planted))
 
 
+def _combo_rows(res, truth: dict) -> dict:
+    """Per identifiable combination: the error against the planted value, the reported and
+    the white-noise relative se, the interval's relative half-width (the larger side) and
+    whether it covers the planted value."""
+    row: dict = {"interval": res.interval}
+    for name, c in res.combos.items():
+        v = c["value"]
+        row[f"{name}_err_pct"] = (v / truth[name] - 1.0) * 100.0
+        row[f"{name}_rel_se_pct"] = c["se"] / v * 100.0
+        row[f"{name}_rel_se_white_pct"] = c["se_white"] / v * 100.0
+        row[f"{name}_halfwidth_pct"] = max(c["hi95"] / v - 1.0, 1.0 - c["lo95"] / v) * 100.0
+        row[f"{name}_covered"] = bool(c["lo95"] <= truth[name] <= c["hi95"])
+        # what the white-noise interval exp(log v +- 1.96 se_white) would have said
+        err_log = abs(math.log(v / truth[name]))
+        row[f"{name}_covered_white"] = bool(err_log <= Z95 * c["se_white"] / v)
+    return row
+
+
 def one(tmp: Path, setup: int, seed: int, planted=None, base=None) -> dict:
     planted = PLANTED if planted is None else planted
     a = record(tmp / f"s{seed}", setup, seed, planted=planted, base=base)
@@ -72,10 +91,7 @@ def one(tmp: Path, setup: int, seed: int, planted=None, base=None) -> dict:
         "latency": res.latency_frames,
         "latency_exact": res.latency_frames == planted["camera.latency_frames"],
     }
-    for name, c in res.combos.items():
-        row[f"{name}_err_pct"] = (c["value"] / truth[name] - 1.0) * 100.0
-        row[f"{name}_rel_se_pct"] = c["se"] / c["value"] * 100.0
-        row[f"{name}_covered"] = bool(c["lo95"] <= truth[name] <= c["hi95"])
+    row.update(_combo_rows(res, truth))
     lo, hi = res.ci95["marble.beta"]
     row["beta_err_pct"] = (res.estimate["marble.beta"] / planted["marble.beta"] - 1) * 100
     row["beta_covered"] = bool(lo <= planted["marble.beta"] <= hi)
@@ -154,21 +170,7 @@ def emulator_one(
     planted = PLANTED if planted is None else planted
     a = tmp / f"emu-s{seed}"
     counters = _emulated_run(a, setup, seed, planted, duration_s, base)
-    run, res, wall, truth = _fit_timed(a, planted)
-    row = {
-        "seed": seed,
-        "emulator": True,
-        "duration_s": float(run.duration_s),
-        "wall_s": wall,
-        "latency": res.latency_frames,
-        "latency_fraction": res.latency_fraction,
-        "latency_exact": res.latency_frames == planted["camera.latency_frames"],
-        "host_counters": counters,
-    }
-    for name, c in res.combos.items():
-        row[f"{name}_err_pct"] = (c["value"] / truth[name] - 1.0) * 100.0
-        row[f"{name}_rel_se_pct"] = c["se"] / c["value"] * 100.0
-        row[f"{name}_covered"] = bool(c["lo95"] <= truth[name] <= c["hi95"])
+    row, res = emulator_fit(a, seed, planted, counters)
     if held_out:
         b = tmp / f"emu-h{seed}"
         _emulated_run(b, setup, seed + 1000, planted, duration_s, base)
@@ -187,17 +189,67 @@ def emulator_one(
     return row
 
 
-def summarise(rows: list[dict]) -> dict:
+def emulator_fit(a: Path, seed: int, planted: dict, counters: dict | None = None):
+    """The fit of one recorded ``hw run identify`` log against the planted values: its row
+    and the fit."""
+    run, res, wall, truth = _fit_timed(a, planted)
+    if counters is None:  # a kept log: the host's counters from its metrics.json
+        hw = json.loads((a / "metrics.json").read_text()).get("hardware", {})
+        counters = {k: hw.get(k) for k in ("overruns", "missed_frames", "link_errors",
+                                           "skipped_ticks")}  # fmt: skip
+    row = {
+        "seed": seed,
+        "emulator": True,
+        "duration_s": float(run.duration_s),
+        "wall_s": wall,
+        "latency": res.latency_frames,
+        "latency_fraction": res.latency_fraction,
+        "latency_exact": res.latency_frames == planted["camera.latency_frames"],
+        "host_counters": counters,
+    }
+    row.update(_combo_rows(res, truth))
+    return row, res
+
+
+COMBOS = ("drag_rate_1_s", "self_force", "coil_force")
+
+
+def coverage(rows: list[dict]) -> dict:
+    """Per combination over the rows: the error's size, how many intervals cover the planted
+    value (the fit's and the white-noise ones), the median relative se of each and the median
+    relative half-width of the fit's 95 % interval."""
     n = len(rows)
-    out = {"n": n, "latency_exact": sum(r["latency_exact"] for r in rows)}
-    for name in ("drag_rate_1_s", "self_force", "coil_force"):
+    out = {}
+    for name in COMBOS:
         errs = [abs(r[f"{name}_err_pct"]) for r in rows]
         out[name] = {
             "max_abs_err_pct": max(errs),
             "median_abs_err_pct": sorted(errs)[n // 2],
+            "rms_err_pct": math.sqrt(sum(e * e for e in errs) / n),
             "within_3pct": sum(e <= 3.0 for e in errs),
             "covered": sum(r[f"{name}_covered"] for r in rows),
+            "covered_white": sum(r[f"{name}_covered_white"] for r in rows),
+            "rel_se_median_pct": sorted(r[f"{name}_rel_se_pct"] for r in rows)[n // 2],
+            "rel_se_white_median_pct": sorted(r[f"{name}_rel_se_white_pct"] for r in rows)[n // 2],
+            "halfwidth_median_pct": sorted(r[f"{name}_halfwidth_pct"] for r in rows)[n // 2],
         }
+    return out
+
+
+def coverage_text(c: dict, n: int) -> str:
+    return "\n".join(
+        f"{name}: rms error {q['rms_err_pct']:.3f} %, 95 % intervals cover {q['covered']}/{n} "
+        f"(rel se median {q['rel_se_median_pct']:.3f} %, half-width {q['halfwidth_median_pct']:.3f}"
+        f" %); white-noise intervals {q['covered_white']}/{n} (rel se median "
+        f"{q['rel_se_white_median_pct']:.3f} %)"
+        for name, q in c.items()
+    )
+
+
+def summarise(rows: list[dict]) -> dict:
+    n = len(rows)
+    out = {"n": n, "latency_exact": sum(r["latency_exact"] for r in rows)}
+    out.update(coverage(rows))
     out["beta_covered"] = sum(r["beta_covered"] for r in rows)
     out["wall_s_max"] = max(r["wall_s"] for r in rows)
     out["wall_s_median"] = sorted(r["wall_s"] for r in rows)[n // 2]
@@ -236,6 +288,8 @@ def markdown(s: dict, setup: int, planted=None) -> str:
             f"{q['within_3pct']}/{n} | {q['covered']}/{n} |"
         )
     lines += [
+        "",
+        coverage_text({name: s[name] for name in COMBOS}, n),
         "",
         f"latency exact: {s['latency_exact']}/{n}; fit wall time median {s['wall_s_median']:.1f} s,"
         f" max {s['wall_s_max']:.1f} s",
@@ -285,6 +339,14 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--duration", type=float, default=60.0, help="run length, s (--emulator)")
     ap.add_argument("--keep", default=None, help="keep the runs in this folder (--emulator)")
+    ap.add_argument(
+        "--refit",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="--emulator: fit the emu-s<seed> logs a --keep folder holds instead of recording "
+        "(no held-out run; the planted values must be the recording's)",
+    )
     args = ap.parse_args(argv)
     planted = dict(PLANTED)
     for kv in args.plant:
@@ -316,16 +378,28 @@ def main(argv=None) -> int:
 
 def _main_emulator(args, planted: dict, base: dict) -> int:
     rows = []
-    with tempfile.TemporaryDirectory() as tmpd:
-        tmp = Path(args.keep) if args.keep else Path(tmpd)
-        tmp.mkdir(parents=True, exist_ok=True)
-        for seed in range(args.seed_base, args.seed_base + args.seeds):
-            rows.append(emulator_one(tmp, args.setup, seed, planted, args.duration, base=base))
+    if args.refit:
+        logs = sorted(
+            (d for f in args.refit for d in Path(f).glob("emu-s*") if (d / "log.csv").is_file()),
+            key=lambda d: int(d.name[len("emu-s"):]),
+        )
+        for d in logs:
+            rows.append(emulator_fit(d, int(d.name[len("emu-s"):]), planted)[0])
             print(json.dumps(rows[-1]), flush=True)
+    else:
+        with tempfile.TemporaryDirectory() as tmpd:
+            tmp = Path(args.keep) if args.keep else Path(tmpd)
+            tmp.mkdir(parents=True, exist_ok=True)
+            for seed in range(args.seed_base, args.seed_base + args.seeds):
+                rows.append(emulator_one(tmp, args.setup, seed, planted, args.duration, base))
+                print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = f"identify_emulator_setup{args.setup}" + "".join(f"_{v}" for v in base.values())
-    (out / f"{name}.json").write_text(json.dumps({"rows": rows, "planted": planted}, indent=2))
+    cov = coverage(rows) if rows else {}
+    (out / f"{name}.json").write_text(
+        json.dumps({"rows": rows, "planted": planted, "coverage": cov}, indent=2)
+    )
     for r in rows:
         print(
             f"seed {r['seed']}: c/m {r['drag_rate_1_s_err_pct']:+.2f} %, chi_eff M^2 "
@@ -337,6 +411,10 @@ def _main_emulator(args, planted: dict, base: dict) -> int:
                 else ""
             )
         )
+    if rows:
+        n = len(rows)
+        print(f"{n} runs; latency exact {sum(r['latency_exact'] for r in rows)}/{n}")
+        print(coverage_text(cov, n))
     return 0
 
 

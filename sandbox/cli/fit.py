@@ -110,7 +110,7 @@ def fitted_toml(res, runs: list[str]) -> str:
         b, _, f = k.partition(".")
         blocks.setdefault(b, {})[f] = res.estimate[k]
         lo, hi = res.ci95[k]
-        notes[k] = f"+- {res.se[k]:.3g} (1 se), 95 % [{lo:.6g}, {hi:.6g}]"
+        notes[k] = f"+- {res.se[k]:.3g} (1 se, {res.interval}), 95 % [{lo:.6g}, {hi:.6g}]"
         if k == "marble.beta" and res.beta_assumes:
             notes[k] += "; " + _assumes_text(res.beta_assumes)
     for k in res.pinned:
@@ -152,6 +152,9 @@ def report_dict(res, validation: dict[str, Any]) -> dict[str, Any]:
         "estimate": res.estimate,
         "base": res.base,
         "se": res.se,
+        "se_white": res.se_white,
+        "interval": res.interval,
+        "interval_quantile": res.interval_quantile,
         "ci95": {k: list(v) for k, v in res.ci95.items()},
         "correlation": np.asarray(res.corr).tolist(),
         "beta_assumes": res.beta_assumes,
@@ -189,6 +192,15 @@ def print_report(res, validation: dict[str, Any], out=None) -> None:
         )
     for k in res.pinned:
         print(f"{k:<{w}}  {res.base[k]:>11.5g} {'(held)':>11}", file=out)
+    if res.keys:
+        ratio = ", ".join(
+            f"{res.se[k] / res.se_white[k]:.2g}" if res.se_white[k] > 0 else "-" for k in res.keys
+        )
+        print(
+            f"se and intervals: {res.interval} (quantile {res.interval_quantile:.3g}); "
+            f"se / white-noise se: {ratio}",
+            file=out,
+        )
     if res.beta_assumes:
         print(f"marble.beta is {_assumes_text(res.beta_assumes)}", file=out)
     lat = "profiled" if res.latency_fitted else "base"
@@ -376,9 +388,9 @@ def _cmd_fit_carry(args: argparse.Namespace, base: dict[str, Any]) -> int:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """``sandbox fit``."""
+    from sandbox.params import load_file, parse_set
     from sandbox.sysid.fit import fit_runs, resolve_fit_keys
     from sandbox.sysid.replay import load_run
-    from sandbox.params import load_file, parse_set
 
     if not 0 < args.segment_s <= MAX_SEGMENT_S:  # library callers: argparse checks the CLI
         raise ConfigError(f"--segment-s {args.segment_s!r}: allowed (0, {MAX_SEGMENT_S:g}] s")

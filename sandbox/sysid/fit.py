@@ -27,9 +27,12 @@ these combinations can separate, the keys that add no rank are held at their bas
 (in the order chi, volume, density, viscosity, moment, k, beta: the first to go are those
 that enter only through the products) and the report gives the identifiable combinations.
 
-Uncertainty: standard errors from the Jacobian at the optimum, ``s^2 (J^T J)^{-1}`` with the
-residual variance ``s^2``; 95 % intervals ``exp(log p +- 1.96 se)``; optionally a segment
-bootstrap (segments resampled with replacement, refitted).
+Uncertainty: the segment sandwich (:func:`segment_sandwich`: residuals may be correlated and
+of changing variance within a segment, as a rig's timing jitter makes them; segments are
+independent), 95 % intervals ``exp(log p +- t se)`` with Student's ``t`` on ``G - 1`` degrees
+of freedom for ``G`` segments; with fewer than ``SANDWICH_MIN_SEGMENTS`` segments the
+white-noise ``s^2 (J^T J)^{-1}`` and 1.96, with a warning. Optionally a segment bootstrap
+(segments resampled with replacement, refitted).
 """
 
 from __future__ import annotations
@@ -41,8 +44,10 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import t as student_t
 
 from sandbox.errors import ConfigError, UnknownParameterError
+from sandbox.params import Params, override, valid_keys
 from sandbox.sysid.replay import (
     LATENCY_KEY,
     PLANT_KEYS,
@@ -51,7 +56,6 @@ from sandbox.sysid.replay import (
     RunData,
     _get,
 )
-from sandbox.params import Params, override, valid_keys
 
 Z95 = 1.959963984540054
 CHI2_95_1 = 3.841458820694124  # 95 % point of chi-square with one degree of freedom
@@ -72,6 +76,9 @@ CORR_WARN = 0.98
 RIG_LATE_WARN = 0.02  # warn when more than this fraction of a rig run's ticks were late
 FRAC_RANGE = 0.75  # the sub-frame delay of a rig log is fitted within +- this, frames
 REL_SE_WARN = 0.2
+# fewest segments for the segment sandwich (with fewer, or not more than the parameters + 1,
+# its variance is too noisy or singular: the white-noise covariance is used, with a warning)
+SANDWICH_MIN_SEGMENTS = 6
 
 
 def resolve_fit_keys(spec: str, params: Params) -> tuple[list[str], bool]:
@@ -391,6 +398,11 @@ class FitResult:
     estimate: dict[str, float]
     base: dict[str, float]
     se: dict[str, float]
+    #: the white-noise standard errors (``s^2 (J^T J)^-1``), for comparison with ``se``
+    se_white: dict[str, float]
+    #: how ``se`` and the intervals were made, and the quantile the intervals use
+    interval: str
+    interval_quantile: float
     ci95: dict[str, tuple[float, float]]
     corr: np.ndarray
     cov_log: np.ndarray
@@ -420,7 +432,36 @@ def _exp(x: float) -> float:
     return math.exp(x) if x < 700 else math.inf
 
 
+def segment_sandwich(J: np.ndarray, r: np.ndarray, segments: list[np.ndarray]) -> np.ndarray:
+    """Covariance robust to residuals correlated within a segment (a cluster sandwich).
+
+    ``(J^T J)^+ (sum_g J_g^T r_g r_g^T J_g) (J^T J)^+ G / (G - 1)`` over the ``G`` segments
+    (``segments``: each one's residual rows), in the units of ``r`` (weighted residuals) and of
+    the columns of ``J``. It assumes nothing about the residuals inside a segment (their
+    variance may change along it, they may be correlated over all of it) and only that
+    different segments are independent. Why: through the rig path the residuals are not the
+    camera's white noise alone. A frame exposed or a command applied a little off its time
+    (the rig's timing jitter: the emulator's world advances on its physics-step grid, the host
+    answers each frame late by a varying amount) puts an error ``v(t) * dt`` on the position
+    and a force impulse on the marble that the plant carries on for about ``m / c`` (0.36 s,
+    11 frames): through the emulator the residuals' autocorrelation is 0.3 at 1-5 frames and
+    gone by 20, and ``s^2 (J^T J)^-1`` is 2-3.5 times too small (issue 27 item 6). A segment's
+    own state is fitted, so its score in those directions is zero and the sandwich is the
+    fixed-effects cluster estimator (Cameron & Miller 2015, small-sample factor ``G/(G-1)``).
+    """
+    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    tol = sv[0] * 1e-9 if sv.size else 0.0
+    inv = np.where(sv > tol, 1.0 / np.maximum(sv, tol) ** 2, 0.0)
+    bread = (Vt.T * inv) @ Vt
+    scores = np.array([J[rows].T @ r[rows] for rows in segments])
+    G = len(segments)
+    meat = scores.T @ scores * (G / max(G - 1, 1))
+    return bread @ meat @ bread
+
+
 def _covariance(prob: Problem, z: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """The white-noise covariance ``s^2 (J^T J)^-1`` of ``z``, the residual variance ``s^2``
+    (in units of ``prob.sigma^2``) and the weighted residuals."""
     r, J = prob._eval(z)
     n = int(np.count_nonzero(r))
     dof = max(n - len(z), 1)
@@ -529,6 +570,27 @@ def fit_runs(
         )
     z = sol.x
     cov, s2, r = _covariance(prob, z)
+    cov_white = cov
+    n_seg = sum(len(sg.starts) for sg in prob.segs)
+    if n_seg >= max(SANDWICH_MIN_SEGMENTS, len(fitted) + 2):
+        # the intervals: the segment sandwich, with Student's t on G - 1 degrees of freedom
+        # (the few-clusters correction: its variance is estimated from G segment scores)
+        r_w, J_w = prob._eval(z)
+        cov = segment_sandwich(J_w, r_w, prob.segment_rows())
+        unseen_dir = ~np.isfinite(np.diag(cov_white))
+        cov[unseen_dir, :] = cov_white[unseen_dir, :]
+        cov[:, unseen_dir] = cov_white[:, unseen_dir]
+        quantile = float(student_t.ppf(0.975, n_seg - 1))
+        interval = f"segment sandwich over {n_seg} segments, t({n_seg - 1})"
+    else:
+        quantile = Z95
+        interval = "white residuals (s^2 (J^T J)^-1), normal"
+        warnings.append(
+            f"only {n_seg} segment(s): the intervals assume white residuals (s^2 (J^T J)^-1); "
+            f"residuals correlated by a rig's timing make them too narrow (2-3.5x through the "
+            f"emulator); with at least {max(SANDWICH_MIN_SEGMENTS, len(fitted) + 2)} segments "
+            "the fit uses the segment sandwich (a longer run or a shorter --segment-s)"
+        )
     others = [v for k, v in profile.items() if k != prob.latency]
     if fit_latency and others and s2 > 0.0:
         # the profile's cost is the residuals' sum of squares: its rise over the best, in units
@@ -548,10 +610,14 @@ def fit_runs(
     se_log = np.sqrt(np.maximum(np.diag(cov_t), 0.0)) if P else np.zeros(0)
     se = {k: est[k] * float(se_log[i]) for i, k in enumerate(fitted)}
     se.update({k: math.inf for k in unseen})
+    cov_wt = cov_white[:P, :P]
+    se_white = {
+        k: est[k] * float(math.sqrt(max(cov_wt[i, i], 0.0))) for i, k in enumerate(fitted)
+    }
     ci = {
         k: (
-            float(_exp(theta[i] - Z95 * se_log[i])),
-            float(_exp(theta[i] + Z95 * se_log[i])),
+            float(_exp(theta[i] - quantile * se_log[i])),
+            float(_exp(theta[i] + quantile * se_log[i])),
         )
         for i, k in enumerate(fitted)
     }
@@ -596,14 +662,14 @@ def fit_runs(
             combos[name] = {
                 "value": v,
                 "se": v * s_log,
-                "lo95": v * _exp(-Z95 * s_log),
-                "hi95": v * _exp(Z95 * s_log),
+                "lo95": v * _exp(-quantile * s_log),
+                "hi95": v * _exp(quantile * s_log),
                 "base": true_base[name],
+                "se_white": v * float(math.sqrt(max(E[j] @ cov_wt @ E[j], 0.0))),
             }
     boot = None
     if bootstrap > 0:
         boot = _bootstrap(prob, z, fitted, bootstrap, seed)
-        n_seg = sum(len(sg.starts) for sg in prob.segs)
         if n_seg < 8:
             warnings.append(
                 f"segment bootstrap over only {n_seg} segments: its intervals are not reliable "
@@ -623,6 +689,9 @@ def fit_runs(
         estimate=est,
         base={k: float(_get(base, k)) for k in keys},
         se=se,
+        se_white=se_white,
+        interval=interval,
+        interval_quantile=quantile,
         ci95=ci,
         corr=corr,
         cov_log=cov_t,

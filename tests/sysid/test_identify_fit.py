@@ -10,6 +10,7 @@ import pytest
 
 from sandbox.cli import main
 from sandbox.control.loop import run_loop
+from sandbox.params import override
 from sandbox.sysid.fit import (
     choose_identifiable,
     combinations,
@@ -17,7 +18,6 @@ from sandbox.sysid.fit import (
     resolve_fit_keys,
 )
 from sandbox.sysid.replay import Replayer, RunData, load_run
-from sandbox.params import override
 from sandbox.tasks import identify
 from sandbox.tasks.runner import resolve_params, run_scenario
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from sandbox.cli import main
-from sandbox.sysid.posterior import load_fit
 from sandbox.params import default_params
+from sandbox.sysid.posterior import load_fit
 
 TOML = """
 [marble]
