@@ -340,6 +340,11 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="run length, s (--emulator)")
     ap.add_argument("--keep", default=None, help="keep the runs in this folder (--emulator)")
     ap.add_argument(
+        "--no-held-out",
+        action="store_true",
+        help="--emulator: record and fit one run per seed, no held-out run (half the time)",
+    )
+    ap.add_argument(
         "--refit",
         action="append",
         default=[],
@@ -391,7 +396,11 @@ def _main_emulator(args, planted: dict, base: dict) -> int:
             tmp = Path(args.keep) if args.keep else Path(tmpd)
             tmp.mkdir(parents=True, exist_ok=True)
             for seed in range(args.seed_base, args.seed_base + args.seeds):
-                rows.append(emulator_one(tmp, args.setup, seed, planted, args.duration, base))
+                rows.append(
+                    emulator_one(
+                        tmp, args.setup, seed, planted, args.duration, not args.no_held_out, base
+                    )
+                )
                 print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
