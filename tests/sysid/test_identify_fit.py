@@ -12,6 +12,7 @@ from sandbox.cli import main
 from sandbox.control.loop import run_loop
 from sandbox.params import override
 from sandbox.sysid.fit import (
+    Z95,
     choose_identifiable,
     combinations,
     fit_runs,
@@ -155,6 +156,34 @@ def test_fit_recovers_planted_values(runs):
         assert abs(est - v) < 4 * se + 1e-12, (k, est, se)
         assert se / v < 0.03
     assert res.residual_rms_m == pytest.approx(2.0e-4, rel=0.1)  # the camera noise
+    # 24 s in 4 s segments is 5 segments: too few for the segment sandwich; the white-noise
+    # intervals, and the fit says so
+    assert res.interval.startswith("white residuals") and res.interval_quantile == Z95
+    assert any(w.startswith("only 5 segment(s): the intervals assume white") for w in res.warnings)
+    # in 3 s segments (7): the sandwich, its t(6) quantile in the intervals; on the camera's
+    # white noise its se are near the white-noise ones
+    res7 = fit_runs([run], base, keys, lat, segment_s=3.0)
+    assert res7.interval == "segment sandwich over 7 segments, t(6)"
+    assert res7.interval_quantile == pytest.approx(2.4469, abs=1e-4)
+    est, se = res7.estimate["marble.beta"], res7.se["marble.beta"]
+    lo_t = est * math.exp(-2.4469 * se / est)
+    assert res7.ci95["marble.beta"][0] == pytest.approx(lo_t, rel=1e-4)
+    for k, v in PLANT.items():
+        assert 0.4 < res7.se[k] / res7.se_white[k] < 2.5
+        assert abs(res7.estimate[k] - v) < 4 * res7.se[k]
+    # beta is conditional on the volume, density and viscosity (the run gives c/m)
+    assert res.beta_assumes == {
+        k: float(getattr(run.params.marble, k.split(".")[1]))
+        for k in ("marble.volume_m3", "marble.density_kg_m3", "marble.viscosity_pa_s")
+    }
+    import io
+
+    from sandbox.cli.fit import print_report
+
+    buf = io.StringIO()
+    print_report(res, {}, out=buf)
+    assert "marble.beta is for marble.volume_m3 = " in buf.getvalue()
+    assert "se and intervals: white residuals" in buf.getvalue()
 
 
 def test_latency_profile_finds_the_planted_frames(runs):
