@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -194,7 +195,10 @@ def print_report(res, validation: dict[str, Any], out=None) -> None:
         print(f"{k:<{w}}  {res.base[k]:>11.5g} {'(held)':>11}", file=out)
     if res.keys:
         ratio = ", ".join(
-            f"{res.se[k] / res.se_white[k]:.2g}" if res.se_white[k] > 0 else "-" for k in res.keys
+            f"{res.se[k] / res.se_white[k]:.2g}"
+            if 0 < res.se_white[k] < math.inf and math.isfinite(res.se[k])
+            else "-"
+            for k in res.keys
         )
         print(
             f"se and intervals: {res.interval} (quantile {res.interval_quantile:.3g}); "
