@@ -1,8 +1,10 @@
 """The tick kernels' compiled path: numba's ``njit`` over the same Python source (issue 25).
 
 A tick kernel is a plain Python function that loops over an ensemble's entries with scalar
-float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.magnetics.actuation.
-_setup1_tick``, ``sandbox.world.camera._measured_tick``). That source is the one definition:
+float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.control.statefb.
+_sf_tick``, ``sandbox.control.observer._raw_tick`` / ``_kf_predict`` / ``_kf_correct``,
+``sandbox.magnetics.actuation._setup1_command``, ``sandbox.world.camera._measured``). That
+source is the one definition:
 
 * uncompiled, it is the reference and the fast path for a single run (N = 1: about 1 us a
   call, against about 16 us for the same tick as numpy array operations);
@@ -14,6 +16,11 @@ numba compiles without ``fastmath`` (no reassociation, no FMA contraction), and 
 use only ``+ - * /``, comparisons and libm's ``pow`` (``math.pow``, which LLVM leaves a call
 without fast-math flags): both paths give the same bits, which ``tests/control/
 test_jit_parity.py`` checks entry by entry.
+
+A named scalar formula that kernels share with the rest of the code (the magnet's own field,
+:func:`sandbox.magnetics.fields.equatorial_field_t`) is marked :func:`scalar`: the Python
+source calls it as it is, the compiled kernel calls numba's compilation of it (one
+definition, the same bits).
 
 ``FM_SANDBOX_JIT=python`` in the environment keeps every kernel uncompiled (``auto``, the
 default, compiles when numba is installed and N >= THRESHOLD).
@@ -33,7 +40,10 @@ Examples
 
 from __future__ import annotations
 
+import hashlib
+import marshal
 import os
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -95,7 +105,7 @@ class Kernel:
             nb = _load()
             if nb is None:
                 return None
-            self._compiled = nb.njit(cache=True, fastmath=False, error_model="numpy")(self.py)
+            self._compiled = _njit(nb, self.py, cache=True)
         return self._compiled
 
     def __call__(self, n: int, *args: Any) -> None:
@@ -105,6 +115,33 @@ class Kernel:
                 c(*args)
                 return
         self.py(*args)
+
+
+def scalar(fn: Callable[..., float]) -> Callable[..., float]:
+    """Mark ``fn`` (a plain function of floats: ``+ - * /``, comparisons, ``math.pow``) as a
+    named formula that kernels may call; a compiled kernel calls numba's compilation of it."""
+    fn.__dict__["jit_scalar"] = True
+    return fn
+
+
+def _njit(nb: Any, fn: Callable[..., Any], cache: bool = False) -> Any:
+    """numba's ``njit`` of ``fn`` (no fast-math), the :func:`scalar` functions it calls
+    replaced by their own compilations (numba cannot call a plain Python function)."""
+    names = [k for k in fn.__code__.co_names
+             if getattr(fn.__globals__.get(k), "jit_scalar", False)]
+    if names:
+        glb = dict(fn.__globals__)
+        # numba's disk cache checks only the kernel's own file: the helpers' code goes into
+        # the cached name, so that a changed helper compiles anew instead of loading stale code
+        tag = hashlib.sha256(b"".join(marshal.dumps(glb[k].__code__) for k in names))
+        for k in names:
+            glb[k] = _njit(nb, glb[k])
+        new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__,
+                                 fn.__closure__)
+        new.__qualname__ = f"{fn.__qualname__}_{tag.hexdigest()[:12]}"
+        new.__module__, new.__doc__ = fn.__module__, fn.__doc__
+        fn = new
+    return nb.njit(cache=cache, fastmath=False, error_model="numpy")(fn)
 
 
 def path(n: int) -> str:

@@ -81,7 +81,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     module = with_policy(get(args.name), args.policy, args.policy_action, args.policy_obs,
                          args.policy_pixels)
     params = resolve_params(
-        module, args.config, args.set, args.seed, args.duration, preset=args.preset
+        module, args.config, args.set, args.seed, args.duration, preset=args.preset,
+        forces=args.force,
     )
     fps = params.camera.fps
     shots = parse_times(args.screenshots, round(params.task.duration_s * fps) / fps)  # last tick

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.control.plant import Measurement
 from sandbox.jit import Kernel, entries
+from sandbox.magnetics.commands import Measurement
 
 
 def measured_m(true_m, noise, noise_std_m, pixel_size_m) -> np.ndarray:
@@ -67,10 +67,17 @@ class Frame:
 
     ``x_true_m``, ``y_true_m``, ``x_m`` and ``y_m`` are (n,) arrays in the order of ``ids``,
     read-only. The noise is drawn when the frame is exposed; the arrays are made when first
-    read (a frame costs a few us at exposure, whether or not anyone looks at it).
+    read (a frame costs a few us at exposure, whether or not anyone looks at it). With
+    ``measured`` (the rendered camera's tracker positions, m) they are those instead.
+
+    What the arrays are made from is public, read-only by convention (the ensemble's lean
+    loop reads it without making the arrays): ``x_true_list_m``, ``y_true_list_m`` (the true
+    positions as given, m), ``noise`` (the standard normal draws, x's then y's, or None),
+    ``sigma_m`` (the noise's standard deviation, m) and ``pixel_m`` (the pixel size, m).
     """
 
-    __slots__ = ("index", "t_s", "ids", "_xt", "_yt", "_e", "_std", "_p", "_arrays")
+    __slots__ = ("index", "t_s", "ids", "x_true_list_m", "y_true_list_m", "noise", "sigma_m",
+                 "pixel_m", "_arrays")
 
     def __init__(
         self,
@@ -82,20 +89,27 @@ class Frame:
         noise: np.ndarray | None,
         noise_std_m: float,
         pixel_size_m: float,
+        *,
+        measured: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.index, self.t_s, self.ids = index, t_s, ids
-        self._xt, self._yt = x_true, y_true
-        self._e, self._std, self._p = noise, noise_std_m, pixel_size_m
+        self.x_true_list_m, self.y_true_list_m = x_true, y_true
+        self.noise, self.sigma_m, self.pixel_m = noise, noise_std_m, pixel_size_m
         self._arrays: tuple[np.ndarray, ...] | None = None
+        if measured is not None:  # a tracker's positions (the rendered camera), m
+            arrays = tuple(np.array(a, float) for a in (x_true, y_true, *measured))
+            for a in arrays:
+                a.flags.writeable = False
+            self._arrays = arrays
 
     def _make(self) -> tuple[np.ndarray, ...]:
         if self._arrays is None:
-            xt = np.array(self._xt, float)
-            yt = np.array(self._yt, float)
+            xt = np.array(self.x_true_list_m, float)
+            yt = np.array(self.y_true_list_m, float)
             n = xt.size
-            e = self._e
-            x = measured_m(xt, None if e is None else e[:n], self._std, self._p)
-            y = measured_m(yt, None if e is None else e[n:], self._std, self._p)
+            e = self.noise
+            x = measured_m(xt, None if e is None else e[:n], self.sigma_m, self.pixel_m)
+            y = measured_m(yt, None if e is None else e[n:], self.sigma_m, self.pixel_m)
             for a in (xt, yt, x, y):
                 a.flags.writeable = False
             self._arrays = (xt, yt, x, y)
@@ -143,7 +157,7 @@ class CameraModel:
         self.rng = rng
         self.prefill = prefill
         self.next_index = 0
-        self._frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        self.frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
 
     @property
     def next_frame_time_s(self) -> float:
@@ -154,7 +168,9 @@ class CameraModel:
         """Exposure time of frame ``index``, in s."""
         return index / self.fps
 
-    def _expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+    def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
+        """Exposure ``index`` of the marbles ``ids`` at true ``xt``, ``yt`` (m); its noise is
+        drawn now, from the run's generator. Does not queue it (:meth:`capture` does)."""
         n = len(xt)
         e = None
         if self.noise_std_m > 0.0 and n:
@@ -168,23 +184,23 @@ class CameraModel:
         ids = tuple(ids)
         if self.next_index == 0 and self.prefill:
             for k in range(-self.latency_frames, 0):
-                self._frames.append(self._expose(k, ids, xt, yt))
-        f = self._expose(self.next_index, ids, xt, yt)
-        self._frames.append(f)
+                self.frames.append(self.expose(k, ids, xt, yt))
+        f = self.expose(self.next_index, ids, xt, yt)
+        self.frames.append(f)
         self.next_index += 1
         return f
 
     @property
     def newest(self) -> Frame | None:
         """The newest exposure (not yet delivered when ``latency_frames > 0``)."""
-        return self._frames[-1] if self._frames else None
+        return self.frames[-1] if self.frames else None
 
     @property
     def delivered(self) -> Frame | None:
         """The frame the controller sees now (exposed ``latency_frames`` frames ago)."""
-        if len(self._frames) < self.latency_frames + 1:
+        if len(self.frames) < self.latency_frames + 1:
             return None
-        return self._frames[0]
+        return self.frames[0]
 
     def measurement(self, ids: Sequence[int]) -> Measurement:
         """The delivered frame as a :class:`~sandbox.control.plant.Measurement`.
@@ -210,9 +226,93 @@ class CameraModel:
 
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (frames are immutable, so a shallow copy suffices)."""
-        return dict(next_index=self.next_index, frames=list(self._frames))
+        return dict(next_index=self.next_index, frames=list(self.frames))
 
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
         self.next_index = s["next_index"]
-        self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+        self.frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``camera.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("camera")
+@dataclass(frozen=True)
+class Camera(Block):
+    """The camera model: what the controller sees."""
+
+    fps: float = p(30.0, "1/s", "frame rate (the control rate)", "issue 3 default", 1.0, 10000.0)
+    latency_frames: int = p(
+        1,
+        "1",
+        "frames between exposure and the controller seeing it",
+        "physics notes reference model",
+        0,
+        100,
+    )
+    pixel_size_m: float = p(
+        1.0e-4,
+        "m",
+        "pixel size on the water (positions are quantised)",
+        "chosen: 640 px over 64 mm",
+        0.0,
+        1e-2,
+    )
+    noise_std_m: float = p(
+        0.2e-3, "m", "Gaussian position noise (1 sigma)", "physics notes reference model", 0.0, 1e-2
+    )
+    # rendered camera (issue 17): the world renders each frame and hardware/'s tracker
+    # measures it (noise_std_m and pixel_size_m are then not used)
+    model: str = p(
+        "ideal",
+        "",
+        "ideal: truth + Gaussian noise + quantisation; rendered: an image per frame, "
+        "measured by the rig's tracker",
+        "ideal is the physics notes' reference model",
+        choices=("ideal", "rendered"),
+    )
+    image_width_px: int = p(
+        1024, "px", "rendered image width (the whole channel)", "the emulator's 1024 x 128", 16,
+        8192,
+    )
+    image_height_px: int = p(128, "px", "rendered image height", "the emulator's", 16, 8192)
+    image_noise_std: float = p(
+        3.0, "grey levels", "sensor noise of the rendered image", "the emulator's default",
+        0.0, 100.0,
+    )
+    optics_blur_px: float = p(
+        0.8, "px", "optical blur (Gaussian sigma)", "the emulator's default", 0.0, 20.0
+    )
+    exposure_s: float = p(
+        0.0,
+        "s",
+        "exposure time: a moving marble is smeared over v t_exp (0 = instantaneous)",
+        "rig preset 10 ms: a webcam's auto exposure indoors (1/100 s)",
+        0.0,
+        1.0,
+    )
+    jitter_std_s: float = p(
+        0.0,
+        "s",
+        "frame-time jitter: each exposure happens at t_k + N(0, jitter) (1 sigma)",
+        "rig preset 2 ms: USB webcam frame timing, order of magnitude",
+        0.0,
+        0.1,
+    )
+    drop_prob: float = p(
+        0.0,
+        "1",
+        "probability that a frame is dropped (the loop holds its command)",
+        "rig preset 1 %: estimate",
+        0.0,
+        1.0,
+        hi_open=True,
+    )

@@ -1,5 +1,6 @@
-"""The microneedle: contact, penetration above the shell's threshold, uptake of the core,
-extraction complete or needle full (see :mod:`sandbox.world.world`).
+"""The needle part of the world, the microneedle: contact, penetration above the shell's
+threshold, uptake of the core, extraction complete or needle full (see
+:mod:`sandbox.world.world`).
 
 The default needle is the paper's pulled pipette (``needle.mode = pipette``): its bore is a
 cone from the tip radius ``a0`` to the capillary's bore ``A = capillary_id_m / 2`` over the
@@ -17,12 +18,12 @@ Laplace pressure following its shrinking radius within the step.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import pymunk
 
 from sandbox.errors import ParameterError
-from sandbox.world.bodies import Event
 from sandbox.world.capillary import (
     pipette_fill_rate_m2_s,
     pipette_length_m,
@@ -33,7 +34,6 @@ from sandbox.world.capillary import (
     tapered_volume_m3,
     washburn_volume_m3,
 )
-from sandbox.world.state import WorldState
 from sandbox.world.units import (
     _NEEDLE,
     _TO_E,
@@ -42,19 +42,69 @@ from sandbox.world.units import (
     IMPULSE_UNIT_N_S,
 )
 
+if TYPE_CHECKING:
+    from sandbox.params import Params
+    from sandbox.world.parts import BodiesView, EventSink, StepClock
 
-class NeedleMixin(WorldState):
-    """The microneedle of :class:`sandbox.world.world.World`."""
 
-    def _needle_dist(self, x: float, y: float) -> float:
+class Microneedle:
+    """The microneedle, the world's needle part (absent until :meth:`add`; its parameters
+    are the block :class:`Needle`).
+
+    Parameters
+    ----------
+    params : Params
+    half_length_m : float
+        The channel's half length, m (the tip must be inside).
+    bodies : BodiesView
+        The marbles it touches and takes up, the space its shape lives in.
+    events : EventSink
+        Where ``penetrate``, ``needle_full`` and ``extraction_complete`` go.
+    on_change : callable
+        Called once the needle is in the pool (the backend rebinds).
+
+    ``clock`` (a :class:`~sandbox.world.parts.StepClock`, the stepper) is wired by the world:
+    the contact callback turns an impulse into a force over the step under way.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        half_length_m: float,
+        bodies: BodiesView,
+        events: EventSink,
+        on_change: Callable[[], None],
+    ) -> None:
+        self.params = params
+        self.half_length_m = half_length_m
+        self.bodies = bodies
+        self.events = events
+        self.on_change = on_change
+        self.clock: StepClock | None = None
+        self.shape: pymunk.Segment | None = None
+        self.volume_m3 = 0.0  # what it holds, m^3
+
+    @property
+    def present(self) -> bool:
+        """True once :meth:`add` was called."""
+        return self.shape is not None
+
+    @property
+    def tip_x_m(self) -> float:
+        """Where the tip's front is, m: ``needle.tip_x_m - needle.tip_radius_m``."""
+        nd = self.params.needle
+        return nd.tip_x_m - nd.tip_radius_m
+
+    def dist_m(self, x: float, y: float) -> float:
+        """Distance in m from ``(x, y)`` to the needle's surface (negative inside)."""
         nd = self.params.needle
         x0, x1 = nd.tip_x_m, nd.tip_x_m + nd.length_m
         cx = min(max(x, x0), x1)
         return math.hypot(x - cx, y) - nd.tip_radius_m
 
-    def add_needle(self) -> None:
+    def add(self) -> None:
         """Add the microneedle (``params.needle``): tip at ``tip_x_m``, pointing to -x."""
-        if self._needle_shape is not None:
+        if self.shape is not None:
             return
         nd = self.params.needle
         if abs(nd.tip_x_m) >= self.half_length_m:
@@ -81,8 +131,8 @@ class NeedleMixin(WorldState):
                 f"(0, {nd.capillary_od_m:g}) (below needle.capillary_od_m)",
                 hint="the bore must be narrower than the glass",
             )
-        for m in self._marbles:
-            if self._needle_dist(m.x, m.y) < m.radius:
+        for m in self.bodies.marbles:
+            if self.dist_m(m.x, m.y) < m.radius:
                 raise ParameterError(
                     "needle.tip_x_m",
                     nd.tip_x_m,
@@ -90,12 +140,12 @@ class NeedleMixin(WorldState):
                     f"a tip clear of marble {m.id}",
                     hint=f"the needle would be inside marble {m.id}",
                 )
-        if nd.finite_capacity and nd.prefill_m3 >= self.needle_capacity_m3:
+        if nd.finite_capacity and nd.prefill_m3 >= self.capacity_m3:
             raise ParameterError(
                 "needle.prefill_m3",
                 nd.prefill_m3,
                 "m^3",
-                f"[0, {self.needle_capacity_m3:.4g}) ("
+                f"[0, {self.capacity_m3:.4g}) ("
                 + (
                     "the taper over pull_length_m and the capillary's bore to length_m"
                     if nd.mode == "pipette"
@@ -106,19 +156,20 @@ class NeedleMixin(WorldState):
                 + ")",
                 hint="the needle is full before penetration",
             )
-        self.needle_volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
+        self.volume_m3 = nd.prefill_m3 if nd.finite_capacity else 0.0
         x0 = nd.tip_x_m * _TO_E
         x1 = (nd.tip_x_m + nd.length_m) * _TO_E
-        seg = pymunk.Segment(self._space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
+        space = self.bodies.space
+        seg = pymunk.Segment(space.static_body, (x0, 0.0), (x1, 0.0), nd.tip_radius_m * _TO_E)
         seg.collision_type = _NEEDLE
         seg.friction = 0.0
         seg.elasticity = 0.0
-        self._space.add(seg)
-        self._needle_shape = seg
-        self._kernel_bind()
+        space.add(seg)
+        self.shape = seg
+        self.on_change()
 
     @property
-    def needle_capacity_m3(self) -> float:
+    def capacity_m3(self) -> float:
         """What the needle holds, m^3: the pulled pipette's taper and capillary (mode pipette),
         the cone (tapered), else ``pi a^2 length`` (``a = needle.washburn_radius_m``);
         infinite unless ``needle.finite_capacity``."""
@@ -149,7 +200,7 @@ class NeedleMixin(WorldState):
             nd.wetting_angle_deg,
             viscosity,
         )
-        v0 = self.needle_volume_m3
+        v0 = self.volume_m3
         s = tapered_length_m(v0, nd.tip_radius_m, k) ** 2
 
         def g(s_: float) -> float:
@@ -172,7 +223,7 @@ class NeedleMixin(WorldState):
         a0, big, lp = nd.tip_radius_m, 0.5 * nd.capillary_id_m, nd.pull_length_m
         gamma, mu = nd.liquid_surface_tension_n_m, nd.liquid_viscosity_pa_s
         th = nd.wetting_angle_deg
-        v0 = self.needle_volume_m3
+        v0 = self.volume_m3
         s = pipette_length_m(v0, a0, big, lp) ** 2
         floor = 1e-3 * marble_volume_m3
 
@@ -189,22 +240,23 @@ class NeedleMixin(WorldState):
         s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
         return pipette_volume_m3(math.sqrt(s1), a0, big, lp) - v0
 
-    @property
-    def has_needle(self) -> bool:
-        """True once :meth:`add_needle` was called."""
-        return self._needle_shape is not None
-
-    def _on_needle_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+    def on_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        """pymunk's callback after a marble-needle contact was solved: its force, N."""
+        assert self.clock is not None  # wired by the world before any step
+        dt = self.clock.cur_dt
+        by_shape = self.bodies.by_shape
         for s in arb.shapes:
-            m = self._by_shape.get(s)
+            m = by_shape.get(s)
             if m is not None:
                 j = arb.total_impulse
-                m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / self._cur_dt
+                m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / dt
 
-    def _needle_update(self, dt: float, t: float) -> None:
+    def update(self, dt: float, t: float) -> None:
+        """After a step of ``dt`` (s) ending at ``t``: filter the contact forces, penetrate,
+        take the cores up."""
         nd = self.params.needle
         alpha = -math.expm1(-dt / FORCE_FILTER_TAU_S)
-        for m in self._marbles:
+        for m in self.bodies.marbles:
             if not m.penetrated:
                 if m.needle_raw != 0.0 or m.needle_force != 0.0:
                     m.needle_force += (m.needle_raw - m.needle_force) * alpha
@@ -213,9 +265,7 @@ class NeedleMixin(WorldState):
                         m.penetrated = True
                         m.extracting = True
                         m.t_pen = t
-                        self.events.append(
-                            Event(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
-                        )
+                        self.events.emit(t, "penetrate", {"id": m.id, "force_n": m.needle_force})
                 continue
             m.needle_raw = 0.0
             if not m.extracting:
@@ -243,36 +293,219 @@ class NeedleMixin(WorldState):
                 )
                 dv = washburn_volume_m3(tau + dt, *args) - washburn_volume_m3(tau, *args)
             dv = min(dv, 0.999 * m.volume)
-            room = self.needle_capacity_m3 - self.needle_volume_m3  # inf without a capacity
+            room = self.capacity_m3 - self.volume_m3  # inf without a capacity
             full = dv >= room
             if full:
                 dv = room
-            self._set_marble_volume(m, m.volume - dv)
-            self.needle_volume_m3 += dv
+            self.bodies.set_volume(m, m.volume - dv)
+            self.volume_m3 += dv
             if full:
                 m.extracting = False
-                self.events.append(
-                    Event(
-                        t,
-                        "needle_full",
-                        {
-                            "id": m.id,
-                            "volume_m3": m.volume,
-                            "needle_volume_m3": self.needle_volume_m3,
-                        },
-                    )
+                self.events.emit(
+                    t,
+                    "needle_full",
+                    {"id": m.id, "volume_m3": m.volume, "needle_volume_m3": self.volume_m3},
                 )
                 continue
             if m.volume < EXTRACTION_DONE_FRACTION * m.volume0:
                 m.extracting = False
-                self.events.append(
-                    Event(
-                        t,
-                        "extraction_complete",
-                        {
-                            "id": m.id,
-                            "volume_m3": m.volume,
-                            "needle_volume_m3": self.needle_volume_m3,
-                        },
-                    )
+                self.events.emit(
+                    t,
+                    "extraction_complete",
+                    {"id": m.id, "volume_m3": m.volume, "needle_volume_m3": self.volume_m3},
                 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``needle.*`` parameter block of the tree, declared beside the code that reads it;
+# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
+# beside their owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+from math import pi  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("needle")
+@dataclass(frozen=True)
+class Needle(Block):
+    """The microneedle for the extract task (a static segment along x, tip towards -x).
+
+    The default is the paper's (section 3.3.3): a pipette pulled (Sutter P-97) from
+    borosilicate capillary glass of 1.6 mm outer diameter to a 20-50 um tip, which takes up
+    the whole core. Its bore is a cone from ``tip_radius_m`` to the capillary's bore
+    ``capillary_id_m / 2`` over ``pull_length_m``, then the capillary's straight bore up to
+    ``length_m``; what it holds follows from that geometry (``mode = pipette``).
+    """
+
+    tip_x_m: float = p(
+        0.04,
+        "m",
+        "x of the needle tip",
+        "chosen: the right magnet at 180 deg presses the marble on with 1.34 uN there, above "
+        "the penetration threshold; closer to it the approach runs inside its capture range",
+        -10.0,
+        10.0,
+    )
+    length_m: float = p(
+        0.05,
+        "m",
+        "length of the needle from its tip (mode pipette: the taper plus the capillary beyond)",
+        "half a 10 cm capillary (the standard length of pipette glass, e.g. Sutter's BF150-86-10"
+        "): the P-97 pulls one capillary into two pipettes",
+        0.0,
+        1.0,
+        True,
+    )
+    tip_radius_m: float = p(
+        15e-6, "m", "inner radius of the tip", "paper: tip diameter 20-50 um", 0.0, 1e-2, True
+    )
+    # issue 27 item 1: the pulled pipette's geometry
+    pull_length_m: float = p(
+        6e-3,
+        "m",
+        "length of the taper from the tip to the capillary's full bore (mode pipette)",
+        "chosen within the few-mm tapers a P-97 gives 20-50 um tips (Sutter's pipette cookbook: "
+        "short tapers of about 3-8 mm); the uptake time grows about in proportion to it",
+        0.0,
+        1.0,
+        True,
+    )
+    capillary_od_m: float = p(
+        1.6e-3,
+        "m",
+        "outer diameter of the capillary the pipette is pulled from (the tip keeps its ratio "
+        "to capillary_id_m)",
+        "paper, section 3.3.3: capillary glass of 1.6 mm outer diameter",
+        0.0,
+        0.1,
+        True,
+    )
+    capillary_id_m: float = p(
+        0.86e-3,
+        "m",
+        "inner diameter of the capillary: the bore beyond the taper (mode pipette)",
+        "supplier catalogue: Sutter Instrument borosilicate standard wall BF150-86-10, 0.86 mm "
+        "ID (1.5 mm OD); the paper's 1.6 mm OD glass is not specified further, and the physics "
+        "notes give 0.86-1.2 mm ID for 1.5-1.6 mm OD (the smallest bore: 5.8 uL per cm)",
+        0.0,
+        0.1,
+        True,
+    )
+    liquid_viscosity_pa_s: float = p(
+        5e-3,
+        "Pa s",
+        "viscosity of the ferrofluid core in the uptake (mode pipette)",
+        "Ferrotec EMG 70x datasheets: below 5 mPa s (physics notes); the bound, so the uptake "
+        "time is an upper estimate (it scales with the viscosity)",
+        0.0,
+        10.0,
+        True,
+    )
+    liquid_surface_tension_n_m: float = p(
+        0.072,
+        "N/m",
+        "surface tension of the ferrofluid core: capillary and Laplace pressures of the uptake, "
+        "the penetration threshold (mode pipette, penetration_model laplace)",
+        "water's 72 mN/m (physics notes): the EMG datasheets give none for the water-based "
+        "fluid; a surfactant lowers it, which slows the uptake and lowers the threshold in "
+        "proportion",
+        0.0,
+        1.0,
+        True,
+    )
+    penetration_model: str = p(
+        "laplace",
+        "",
+        "laplace: the tip breaks through when it presses harder than the core's Laplace "
+        "pressure 2 gamma / R over its end face pi r_o^2 (r_o = tip_radius_m capillary_od_m / "
+        "capillary_id_m); fixed: at penetration_n",
+        "laplace, derived: a liquid marble is a drop of effective surface tension about the "
+        "liquid's (Aussillous and Quere 2006), so a flat tip indents it once its pressure "
+        "exceeds the core's, and the wetting glass then draws the liquid through the shell; "
+        "0.24 uN for the defaults. No measured value exists (physics notes); fixed is the "
+        "format-1/2 behaviour",
+        choices=("laplace", "fixed"),
+    )
+    penetration_n: float = p(
+        1.0e-6,
+        "N",
+        "contact force that breaks the powder shell (penetration_model fixed)",
+        "chosen below the maximum pressing force at the tip; the wetting "
+        "bound 2 pi a gamma is 4.5-11 uN (physics notes)",
+        0.0,
+        1.0,
+        True,
+    )
+    mode: str = p(
+        "pipette",
+        "",
+        "uptake law after penetration: the pulled pipette (tapered-bore Washburn law, cone "
+        "then capillary, with the core's Laplace pressure), constant rate, Washburn in the "
+        "bore washburn_radius_m, Washburn in a bore tapering from tip_radius_m to "
+        "washburn_radius_m over length_m, or Poiseuille flow driven by a pump",
+        "pipette: issue 27 (the paper's needle, section 3.3.3); the others issue 3 and physics "
+        "notes (issue 17 item 9)",
+        choices=("pipette", "constant", "washburn", "tapered", "poiseuille"),
+    )
+    rate_m3_s: float = p(
+        0.5e-9,
+        "m^3/s",
+        "constant uptake rate (0.5 uL/s, mode constant)",
+        "chosen: a 14 uL core in about 30 s",
+        0.0,
+        1e-3,
+        True,
+    )
+    washburn_radius_m: float = p(
+        0.1e-3,
+        "m",
+        "effective bore radius for the Washburn law (modes washburn, tapered, poiseuille, "
+        "constant's capacity)",
+        "chosen: the shank, not the 15 um tip (which would take days)",
+        0.0,
+        1e-2,
+        True,
+    )
+    wetting_angle_deg: float = p(
+        20.0, "deg", "contact angle of ferrofluid on glass", "physics notes", 0.0, 89.0
+    )
+    pump_pressure_pa: float = p(
+        1000.0,
+        "Pa",
+        "pressure difference of the pump (mode poiseuille): Q = pi a^4 dP / (8 mu length)",
+        "physics notes (Poiseuille with a pump); 1 kPa an estimate for a syringe pump",
+        0.0,
+        1e6,
+        True,
+    )
+    finite_capacity: bool = p(
+        True,
+        "",
+        "the needle holds its bore volume (mode pipette: the cone plus the capillary; "
+        "tapered: the cone from tip_radius_m to washburn_radius_m; otherwise pi a^2 length, "
+        "a = washburn_radius_m); uptake stops when full",
+        "on: the paper's pipette holds 26.8 uL (1.2 uL in the taper), the 14.1 uL core fits; "
+        "a 2 cm needle of 100 um bore holds 0.63 uL (issue 17 item 9); off is an ideal sink",
+    )
+    prefill_m3: float = p(
+        0.0,
+        "m^3",
+        "liquid already in the needle before penetration (finite capacity)",
+        "an empty needle",
+        0.0,
+        1e-3,
+    )
+
+    @property
+    def tip_outer_radius_m(self) -> float:
+        """Outer radius of the tip, m: a pulled pipette keeps its capillary's OD/ID ratio."""
+        return self.tip_radius_m * self.capillary_od_m / self.capillary_id_m
+
+    def penetration_threshold_n(self, marble_radius_m: float) -> float:
+        """The pressing force that breaks the shell of a marble of this radius, N."""
+        if self.penetration_model == "fixed":
+            return self.penetration_n
+        laplace_pa = 2.0 * self.liquid_surface_tension_n_m / marble_radius_m
+        return laplace_pa * pi * self.tip_outer_radius_m**2

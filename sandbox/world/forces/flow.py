@@ -24,31 +24,32 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(world: World, dt: float, half: float) -> None:
-    """Advance the field by one step and write ``c u`` at each marble into ``flow``."""
-    fl = world._flow
+def apply(ctx: ForceContext) -> np.ndarray:
+    """Advance the field by one step; ``c u`` at each marble, (n, 2) in N."""
+    st = ctx.state
+    fl = st.flow
     if fl is None:
-        f = world.params.flow
-        fl = world._flow = FlowField(
-            f.speed_std_m_s, f.correlation_length_m, f.correlation_s, f.modes, world.rng
+        f = ctx.params.flow
+        fl = st.flow = FlowField(
+            f.speed_std_m_s, f.correlation_length_m, f.correlation_s, f.modes, ctx.rng
         )
-    fl.advance(dt, world.rng)
-    ms = world._marbles
+    fl.advance(ctx.dt_s, ctx.rng)
+    ms = ctx.marbles
     if not ms:
-        world._rig_forces["flow"] = np.zeros((0, 2))
-        return
-    x = np.array([mid_x_m(world, m.x, m.vx, m.radius, half) for m in ms])
+        return np.zeros((0, 2))
+    half, lim = ctx.half_s, ctx.half_length_m
+    x = np.array([mid_x_m(lim, m.x, m.vx, m.radius, half) for m in ms])
     y = np.array([m.y + m.vy * half for m in ms])
     c = np.array([m.c for m in ms])[:, None]
-    world._rig_forces["flow"] = c * fl.velocity_m_s(x, y)
+    return c * fl.velocity_m_s(x, y)
 
 
 def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
     """The mode sum written out term by term in plain floats, times ``c``, (n, 2) N."""
-    fl = world._flow
+    fl = ctx.state.flow  # the field as this step advanced it
     assert fl is not None
     out = np.zeros((len(ctx.ids), 2))
-    for i, m in enumerate(world._marbles):
+    for i, m in enumerate(ctx.marbles):
         for ax in range(2):
             u = 0.0
             for j in range(fl.n):
@@ -74,5 +75,51 @@ FORCE = BuiltinForce(
     parity_world=_world,
     rtol=1e-9,
     atol_n=1e-18,
-    wanted=lambda world: world._flow_std > 0.0,
+    wanted=lambda world: world.params.flow.speed_std_m_s > 0.0,
 )
+
+
+# -- parameter block (sandbox.params registry) -----------------------------------------------
+# The ``flow.*`` parameter block of the tree, declared beside the code that reads it; sandbox.params
+# assembles the tree from its registry (docs/architecture.md, "Parameters: blocks beside their
+# owners"). The imports are here so that the section stands alone.
+
+from dataclasses import dataclass  # noqa: E402
+
+from sandbox.params import Block, p, register_block  # noqa: E402
+
+
+@register_block("flow")
+@dataclass(frozen=True)
+class SurfaceFlow(Block):
+    """Surface ripple as a correlated flow field of the water, felt by every marble where it is."""
+
+    speed_std_m_s: float = p(
+        0.0,
+        "m/s",
+        "standard deviation of the surface velocity per axis (0 = still water)",
+        "off by default; rig preset 0.2 mm/s: an estimate of residual surface drift in an "
+        "open dish (no measured figure for this pool)",
+        0.0,
+        0.1,
+    )
+    correlation_length_m: float = p(
+        0.02,
+        "m",
+        "spatial correlation length (Gaussian covariance)",
+        "chosen: a few capillary lengths, shorter than the channel",
+        0.0,
+        1.0,
+        True,
+    )
+    correlation_s: float = p(
+        2.0, "s", "correlation time of the flow (OU modes)", "chosen", 0.0, 1000.0, True
+    )
+    modes: int = p(
+        32,
+        "1",
+        "random Fourier modes per axis (covariance exact in the mean over the modes)",
+        "chosen: 32 modes give the Gaussian covariance within a few percent",
+        1,
+        4096,
+    )

@@ -3,7 +3,7 @@
 Each marble's induced moment ``m_i = chi_eff V_i B(x_i) / mu0`` acts on the others
 (``3 mu0 / (4 pi d^4) [...]``, :func:`sandbox.magnetics.force.dipole_dipole_forces`), within
 ``sim.interaction_cutoff_m``. It is evaluated in the same call as the magnetic force (one
-field evaluation gives both, summed in the order of :mod:`sandbox.world.fastfield`), so it has
+field evaluation gives both, summed in the order of :mod:`sandbox.magnetics.fastfield`), so it has
 no ``apply`` of its own and shares the ``magnetic`` slot; the kernel's twin is ``fm_pairs``
 (``pair_induced.c`` beside this module).
 
@@ -28,10 +28,11 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
     fm = world.field_model
     assert fm is not None
     fm.set_actuators(ctx.coil_current_a, ctx.magnet_angles_deg)
-    ms = world._marbles
+    ms = ctx.marbles
     pts = np.column_stack([ctx.x_m, ctx.y_m, np.zeros(len(ms))])
     vol = np.array([m.magvol for m in ms])
-    f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=world._icut)
+    cut = float(ctx.params.sim.interaction_cutoff_m)
+    f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
     return np.asarray(f, float)[:, :2]
 
 

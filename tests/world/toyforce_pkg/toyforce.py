@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sandbox.params import default_params, override
+from sandbox.params import Block, default_params, override, p
 from sandbox.world import World
 from sandbox.world.forces import ForceContext
 
@@ -25,6 +25,12 @@ class SpringToOrigin:
     def forces_n(self, ctx: ForceContext) -> np.ndarray:
         return -self.k_n_per_m * np.column_stack([ctx.x_m, ctx.y_m])
 
+    def compiled(self, ctx: ForceContext) -> list[tuple[float, float]]:
+        """Its "compiled" twin (plain floats standing in for numba or cffi), used when the world
+        runs the C kernel; the parity test checks it gives the bits of :meth:`forces_n`."""
+        k = self.k_n_per_m
+        return [(-k * x, -k * y) for x, y in zip(ctx.x_m.tolist(), ctx.y_m.tolist(), strict=True)]
+
 
 def toy_world(kernel: str) -> World:
     """One ferrofluid marble at x = 1 cm, no field, no noise."""
@@ -35,3 +41,15 @@ def toy_world(kernel: str) -> World:
     w = World(p, kernel=kernel)
     w.add_ferrofluid_marble(0.01, 0.0)
     return w
+
+
+@dataclass(frozen=True)
+class Wind(Block):
+    """A uniform push along x: a force whose parameter block is checked like any block."""
+
+    force_n: float = p(1e-7, "N", "push along x on every marble", "test", lo=-1e-5, hi=1e-5)
+
+    def forces_n(self, ctx: ForceContext) -> np.ndarray:
+        out = np.zeros((len(ctx.ids), 2))
+        out[:, 0] = self.force_n
+        return out
