@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,7 @@ def fitted_toml(res, runs: list[str]) -> str:
         b, _, f = k.partition(".")
         blocks.setdefault(b, {})[f] = res.estimate[k]
         lo, hi = res.ci95[k]
-        notes[k] = f"+- {res.se[k]:.3g} (1 se), 95 % [{lo:.6g}, {hi:.6g}]"
+        notes[k] = f"+- {res.se[k]:.3g} (1 se, {res.interval}), 95 % [{lo:.6g}, {hi:.6g}]"
         if k == "marble.beta" and res.beta_assumes:
             notes[k] += "; " + _assumes_text(res.beta_assumes)
     for k in res.pinned:
@@ -152,6 +153,9 @@ def report_dict(res, validation: dict[str, Any]) -> dict[str, Any]:
         "estimate": res.estimate,
         "base": res.base,
         "se": res.se,
+        "se_white": res.se_white,
+        "interval": res.interval,
+        "interval_quantile": res.interval_quantile,
         "ci95": {k: list(v) for k, v in res.ci95.items()},
         "correlation": np.asarray(res.corr).tolist(),
         "beta_assumes": res.beta_assumes,
@@ -189,6 +193,18 @@ def print_report(res, validation: dict[str, Any], out=None) -> None:
         )
     for k in res.pinned:
         print(f"{k:<{w}}  {res.base[k]:>11.5g} {'(held)':>11}", file=out)
+    if res.keys:
+        ratio = ", ".join(
+            f"{res.se[k] / res.se_white[k]:.2g}"
+            if 0 < res.se_white[k] < math.inf and math.isfinite(res.se[k])
+            else "-"
+            for k in res.keys
+        )
+        print(
+            f"se and intervals: {res.interval} (quantile {res.interval_quantile:.3g}); "
+            f"se / white-noise se: {ratio}",
+            file=out,
+        )
     if res.beta_assumes:
         print(f"marble.beta is {_assumes_text(res.beta_assumes)}", file=out)
     lat = "profiled" if res.latency_fitted else "base"
