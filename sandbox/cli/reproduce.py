@@ -48,7 +48,7 @@ ROBUST_CASES: dict[str, dict[str, Any]] = {  # ripple force as written on the co
     "b": {"uncertain": ("beta=20%",), "force_std_n": "1e-7"},
     "c": {"uncertain": ("beta=20%",), "force_std_n": "3e-7"},
 }
-DOC = Path(__file__).resolve().parent.parent / "docs" / "reproduction.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "reproduction.md"
 FIGURES = DOC.with_suffix(".json")
 
 
