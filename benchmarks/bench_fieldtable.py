@@ -130,8 +130,8 @@ STEP_MODELS = {
 def step_costs(repeats: int = 3) -> dict[str, float]:
     """CPU microseconds per physics step of a one-marble Setup 2 world on the kernel (best of
     ``repeats``; 20 s simulated, 1 s for the direct model)."""
-    from sandbox.magnetics.commands import ActuatorCommand
     from sandbox.magnetics.model import build_field_model
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.params import default_params, override
     from sandbox.world import World
 

@@ -113,7 +113,7 @@ def overhead(repeats: int = 15, steps: int = 600) -> dict[str, Any]:
 
     import sandbox.gym  # noqa: F401
     from sandbox.gym.env import SimBackend
-    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.tasks import setup1
 
     class TimedBackend(SimBackend):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from benchmarks import median_time_s
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.tasks import setup1
 from sandbox.world.render import render
 

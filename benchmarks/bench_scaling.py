@@ -16,8 +16,8 @@ import numpy as np
 
 from benchmarks import median_time_s
 from benchmarks.bench_realtime import run_sandbox
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params, override
 from sandbox.tasks import setup1
 from sandbox.world import World

@@ -15,8 +15,8 @@ from typing import Any
 import pymunk
 
 from benchmarks import median_time_s
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.tasks import setup1
 from sandbox.world.kernel import status as kernel_status
 from sandbox.world.world import COLLISION_SLOP_M, L_UNIT_M, M_UNIT_KG, World

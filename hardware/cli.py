@@ -546,7 +546,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_emulate(args: argparse.Namespace) -> int:
     from hardware.emulator import EmulatorOptions, run_emulator
-    from hardware.protocol import PROTOCOL_VERSION
+    from hardware.line_protocol import PROTOCOL_VERSION
     from sandbox.checks import output_file
     from sandbox.tasks import get
     from sandbox.tasks.runner import resolve_params

@@ -25,7 +25,7 @@ from typing import Any, Literal, TextIO
 import serial
 
 from hardware.commands import LIMIT_DEFAULTS, REPLIES, Flag, command
-from hardware.protocol import (
+from hardware.line_protocol import (
     PROTOCOL_VERSION,
     Banner,
     Command,

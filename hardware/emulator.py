@@ -72,10 +72,10 @@ import numpy as np
 from hardware.camera import Frame, SyntheticCamera, TcpFrameServer
 from hardware.commands import BY_VERB
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
-from hardware.protocol import PROTOCOL_VERSION, TRAILER, ProtocolError, decode_line, frame
+from hardware.line_protocol import PROTOCOL_VERSION, TRAILER, ProtocolError, decode_line, frame
 from hardware.tracker import CameraCalibration
 from sandbox.errors import HardwareError, check_range
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.plant_io import ActuatorCommand
 
 BOOT_DELAY_S = 0.2
 """Time from a host opening the port to the banner (an Arduino bootloader takes 1-2 s)."""

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from hardware.commands import BY_VERB, LIMIT_DEFAULTS, Command, Flag, format_fixed
-from hardware.protocol import (
+from hardware.line_protocol import (
     CRC_DIGITS,
     PROTOCOL_VERSION,
     RESET_CAUSES,

@@ -41,7 +41,7 @@ from hardware.driver import LinkError
 from hardware.realtime import DeadlineClock
 from sandbox.control.plant import Measurement
 from sandbox.errors import HardwareError, ParameterError, check_range
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.plant_io import ActuatorCommand
 
 if TYPE_CHECKING:  # hints only: the plant takes any objects with these interfaces
     from hardware.camera import FrameSource

@@ -64,7 +64,7 @@ from sandbox.control.controller import PIFeedForward
 from sandbox.control.metrics import actuator_ranges, tracking
 from sandbox.errors import ConfigError
 from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m

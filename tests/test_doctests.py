@@ -68,6 +68,7 @@ def test_the_walk_finds_the_modules_with_examples() -> None:
             continue
         if any(t.examples for t in doctest.DocTestFinder().find(mod, name)):
             with_examples.append(name)
-    for known in ("sandbox.magnetics.actuation", "hardware.protocol", "hardware.emulator_core"):
+    known_ones = ("sandbox.magnetics.actuation", "hardware.line_protocol", "hardware.emulator_core")
+    for known in known_ones:
         assert known in with_examples
     assert len(with_examples) >= 20

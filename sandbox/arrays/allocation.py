@@ -44,7 +44,7 @@ from sandbox.arrays.basis import dipole_basis, loop_basis
 from sandbox.arrays.layout import Layout
 from sandbox.detlinalg import box_qp, cholesky_solve
 from sandbox.errors import check_range
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.physics import MU0
 
 _DEG = math.pi / 180.0

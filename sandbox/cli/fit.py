@@ -359,8 +359,8 @@ def _scenario_of(run_dir: str) -> str | None:
 
 def _cmd_fit_carry(args: argparse.Namespace, base: dict[str, Any]) -> int:
     """``sandbox fit`` on a carry run: ``liquid.beta`` and ``capillary.scale`` from the liquid
-    marble's motion after the release (:mod:`sandbox.sysid.carry`)."""
-    from sandbox.sysid import carry
+    marble's motion after the release (:mod:`sandbox.sysid.carry_fit`)."""
+    from sandbox.sysid import carry_fit as carry
 
     short = {"beta": "liquid.beta", "scale": "capillary.scale"}
     want = {short.get(k.strip(), k.strip()) for k in args.fit.split(",") if k.strip()}

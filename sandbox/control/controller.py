@@ -47,7 +47,7 @@ from sandbox.errors import ConfigError, ParameterError, check_finite
 from sandbox.jit import Kernel, as_vector, entries
 
 if TYPE_CHECKING:
-    from sandbox.magnetics.commands import ActuationResult
+    from sandbox.magnetics.plant_io import ActuationResult
 
 
 @dataclass(frozen=True)

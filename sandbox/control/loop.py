@@ -31,7 +31,7 @@ import numpy as np
 from sandbox.control.controller import Controller, ForceRequest
 from sandbox.control.plant import ActuationMap, Measurement, Plant, PlantEvent
 from sandbox.control.trajectories import Trajectory
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 
 @dataclass

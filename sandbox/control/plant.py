@@ -16,7 +16,7 @@ Three declared interfaces, no probing:
 The loop reads truth only through ``plant.simulated`` (None on the rig), so a plant declares
 what it is instead of being asked with ``hasattr``.
 
-:class:`Measurement` (what a camera reports) is defined in :mod:`sandbox.magnetics.commands`
+:class:`Measurement` (what a camera reports) is defined in :mod:`sandbox.magnetics.plant_io`
 beside :class:`ActuatorCommand`, below the world that makes it, and re-exported here
 (control sits above the world).
 """
@@ -28,7 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand, Measurement
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand, Measurement
 
 __all__ = [
     "ActuationMap",

@@ -42,7 +42,7 @@ import numpy.typing as npt
 from sandbox.control.policy_args import ACTION_MODES, OBS_MODES, add_policy_arguments
 from sandbox.errors import ConfigError, ParameterError
 from sandbox.magnetics.actuation import Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 OBS_BOUND = 10.0  # every state observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
 ANGLE_RANGE_DEG = (0.0, 180.0)  # actuators mode: the magnets' full turn

@@ -27,7 +27,7 @@ from sandbox.control.policy import (
     trajectory_start,
 )
 from sandbox.errors import ConfigError, ParameterError
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params, override, valid_keys
 
 OBS_MODES = ("state", "pixels")
@@ -284,7 +284,7 @@ class MarbleEnv(gym.Env):
         (W, H) of ``render()``.
     plant : {"sim", "rig"}
         ``"rig"``: the real rig (or its emulator) in real time, with ``port``, ``camera``,
-        ``calib`` and ``rig_options`` (see :mod:`sandbox.gym.rig`).
+        ``calib`` and ``rig_options`` (see :mod:`sandbox.gym.rig_backend`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -396,7 +396,7 @@ class MarbleEnv(gym.Env):
         if backend is not None:
             self.backend: Backend = backend
         elif plant == "rig":
-            from sandbox.gym.rig import RigBackend
+            from sandbox.gym.rig_backend import RigBackend
 
             self.backend = RigBackend(self.module, base, sc, port=port, camera=camera,
                                       calib=calib, options=rig_options)

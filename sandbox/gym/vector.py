@@ -48,7 +48,7 @@ from sandbox.ensemble import SUPPORTED, WorldBatch
 from sandbox.errors import ConfigError, ParameterError, SandboxError
 from sandbox.gym.env import MarbleEnv
 from sandbox.magnetics.actuation import REASONS, Setup1Map
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 
 class MarbleVectorEnv(VectorEnv):

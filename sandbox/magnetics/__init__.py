@@ -11,7 +11,6 @@ from sandbox.magnetics.actuation import (
     TwoMarbleMap,
     build_actuation_map,
 )
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.fields import dipole_field_and_gradient, loop_field, numerical_gradient
 from sandbox.magnetics.force import (
     MarbleMaterial,
@@ -22,6 +21,7 @@ from sandbox.magnetics.force import (
     marble_force,
 )
 from sandbox.magnetics.model import FieldModel, build_field_model, magnet_layout
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.magnetics.sources import (
     HelmholtzPair,
     PointDipole,

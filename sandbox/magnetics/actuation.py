@@ -53,7 +53,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sandbox.jit import Kernel, as_vector, entries
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.fields import equatorial_field_t
 from sandbox.magnetics.inverses import (
     MAP_MODELS,
@@ -78,6 +77,7 @@ from sandbox.magnetics.onaxis import (
     prefactor,
     svd2,
 )
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 __all__ = [
     "MAP_MODELS", "R_MIN_M", "REASONS", "ActuationMap", "GeometryTimesInverse", "LangevinLaw",

@@ -29,8 +29,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from sandbox.jit import as_vector
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.onaxis import LangevinLaw
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 MAP_MODELS = ("paper", "axis", "vector")
 

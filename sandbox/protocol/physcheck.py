@@ -513,7 +513,7 @@ class _Planner:
         return ("ok", "", "")
 
     def dispense_check(self, s: Step, fm: str) -> tuple[str, str, str]:
-        from sandbox.magnetics.commands import ActuatorCommand
+        from sandbox.magnetics.plant_io import ActuatorCommand
         from sandbox.world.bonds import pull_off_n
 
         lm = s.args["cargo"]

@@ -25,7 +25,7 @@ import numpy as np
 
 from sandbox.control.loop import Tick
 from sandbox.control.trajectories import Constant, Trajectory
-from sandbox.magnetics.commands import ActuationResult
+from sandbox.magnetics.plant_io import ActuationResult
 from sandbox.params import Block, Params, p
 from sandbox.protocol import plan
 from sandbox.protocol.schema import Parsed, Step

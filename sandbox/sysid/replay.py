@@ -349,7 +349,7 @@ def actuator_substeps(params: Params, act: np.ndarray, cmd: np.ndarray, n_sub: i
     :class:`sandbox.world.actuators.Actuators` (the world's one definition). Returns current
     (n_ticks, n_sub) in A and angles (n_ticks, n_sub, n_magnets) in deg.
     """
-    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.world.actuators import Actuators
 
     n, nm = act.shape[0], act.shape[1] - 1

@@ -40,8 +40,8 @@ from sandbox.control.loop import Tick
 from sandbox.control.metrics import column
 from sandbox.control.trajectories import Piecewise, Ramp, Sine
 from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Block, Params, p
 from sandbox.physics import capillary_length_m, coast_distance_m
 from sandbox.tasks.base import Scenario

@@ -22,8 +22,8 @@ from sandbox.control.loop import Tick
 from sandbox.control.plant import Plant
 from sandbox.control.trajectories import Ramp
 from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
 from sandbox.tasks.registry import register

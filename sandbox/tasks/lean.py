@@ -77,7 +77,7 @@ def run_lean(
 def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clock, live):
     from sandbox.control.loop import Tick
     from sandbox.control.plant import Measurement
-    from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
     from sandbox.tasks.runner import (
         ProgressBar,
         RunResult,

@@ -30,7 +30,7 @@ Non-idealities of a real rig (the ``actuators`` block, issue 17; all off by defa
 Examples
 --------
 >>> from sandbox.params import default_params
->>> from sandbox.magnetics.commands import ActuatorCommand
+>>> from sandbox.magnetics.plant_io import ActuatorCommand
 >>> a = Actuators(default_params(), n_magnets=1)
 >>> a.command(ActuatorCommand(1.0, (0.0,)))
 >>> for _ in range(1000):
@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.world.kernel import ffi as _kffi
 
 

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.jit import Kernel, entries
-from sandbox.magnetics.commands import Measurement
+from sandbox.magnetics.plant_io import Measurement
 
 
 def measured_m(true_m, noise, noise_std_m, pixel_size_m) -> np.ndarray:

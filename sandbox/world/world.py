@@ -126,8 +126,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sandbox.checks import channel_half_length_m, housing_half_x_m
-from sandbox.magnetics.commands import ActuatorCommand, Measurement
 from sandbox.magnetics.fastfield import fast_kernel_for
+from sandbox.magnetics.plant_io import ActuatorCommand, Measurement
 from sandbox.params import Params, default_params
 from sandbox.physics import capillary_length_m
 from sandbox.world import engine_adapter, forces

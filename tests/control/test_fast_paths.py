@@ -14,9 +14,9 @@ import pytest
 from sandbox.control.observer import Estimate
 from sandbox.control.statefb import LQI, PID, SlidingMode
 from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.inverses import vector_force_fn
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params, override
 
 

@@ -17,9 +17,9 @@ from sandbox.magnetics.actuation import (
     axis_is_exact,
     build_actuation_map,
 )
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.inverses import refine_vector_ref
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params, override
 
 SETUPS = (1, 2, 3, "two-marbles")

@@ -179,7 +179,7 @@ def test_guard_still_stops_a_sign_error_with_the_coasting_allowance():
 def test_guard_judges_the_two_marble_map_with_the_magnets_own_fields():
     from hardware.cli import guard_force_map
     from sandbox.magnetics.actuation import build_actuation_map
-    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.params import default_params
 
     paper = build_actuation_map(default_params(), "two-marbles")

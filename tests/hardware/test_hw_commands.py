@@ -31,8 +31,8 @@ from hardware.commands import (
 )
 from hardware.driver import RigDriver
 from hardware.emulator_core import FirmwareConfig, FirmwareEmulator, _parse_fixed, _parse_uint
-from hardware.protocol import Command as CommandLine
-from hardware.protocol import Err, Ok, ProtocolError, decode_line
+from hardware.line_protocol import Command as CommandLine
+from hardware.line_protocol import Err, Ok, ProtocolError, decode_line
 from sandbox.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -137,7 +137,7 @@ def test_the_emulator_follows_the_table(monkeypatch):
 
 
 def _line(seq: int, verb: str, *args: str) -> bytes:
-    from hardware.protocol import encode_command
+    from hardware.line_protocol import encode_command
 
     return encode_command(seq, verb, *args)
 

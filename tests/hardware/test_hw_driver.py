@@ -11,7 +11,7 @@ import serial
 
 from hardware.driver import Ack, RigDriver, RigError, open_port
 from hardware.emulator_core import FaultyLink, FirmwareEmulator
-from hardware.protocol import encode_line
+from hardware.line_protocol import encode_line
 from sandbox.errors import HardwareError, ParameterError
 
 BANNER = b"READY fmrig 3.0.0 proto=3 reset=power therm=0.000*311CAC\n"

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hardware.protocol import (
+from hardware.line_protocol import (
     HOST_MAX_LINE,
     VERBS,
     Banner,
@@ -322,7 +322,7 @@ def test_a_deleted_byte_never_passes_the_frame_check():
     deletion of every such line) fail on the host and are never answered OK by the
     firmware, before any command is applied."""
     from hardware.emulator_core import FirmwareEmulator
-    from hardware.protocol import frame
+    from hardware.line_protocol import frame
 
     hits = _deletions_passing_crc16_alone(3)
     assert len(hits) == 3, "no deletion passing CRC-16 alone: the search cannot show the gap"

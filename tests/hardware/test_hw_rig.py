@@ -15,7 +15,7 @@ from hardware.rig import RigPlant, scenario_n_angles
 from hardware.tracker import CameraCalibration, TrackResult
 from sandbox.control.loop import run_loop
 from sandbox.errors import HardwareError
-from sandbox.magnetics.commands import ActuationResult, ActuatorCommand
+from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
 
 class FakeClock:

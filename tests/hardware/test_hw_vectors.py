@@ -13,7 +13,7 @@ import pytest
 
 from hardware.commands import COMMANDS
 from hardware.emulator_core import FaultyLink, FirmwareConfig, FirmwareEmulator
-from hardware.protocol import VERBS, LineParser, Ok, encode_command, encode_line
+from hardware.line_protocol import VERBS, LineParser, Ok, encode_command, encode_line
 from sandbox.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from hardware.driver import RigDriver
-from hardware.protocol import PROTOCOL_VERSION
+from hardware.line_protocol import PROTOCOL_VERSION
 
 pytestmark = pytest.mark.rig
 

@@ -60,7 +60,7 @@ def test_fast_kernel_with_marble_interactions(interactions):
 
 
 def test_world_two_marbles_fast_equals_numpy_path():
-    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.world import World
 
     out = []

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from sandbox.magnetics.actuation import axis_force, build_actuation_map
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params as _default_params
 from sandbox.params import override
 

@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.world.actuators import Actuators
 from sandbox.world.world import World
 from tests.world._world_helpers import params, quiet

@@ -8,8 +8,8 @@ import math
 import pytest
 
 from sandbox.errors import ParameterError
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.world import World
 from tests.world._world_helpers import quiet
 

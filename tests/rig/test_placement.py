@@ -91,7 +91,7 @@ def test_the_fast_twin_matches_the_numpy_model_with_placement_errors() -> None:
 
 @pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler")
 def test_placement_errors_same_bits_on_the_kernel_and_in_python() -> None:
-    from sandbox.magnetics.commands import ActuatorCommand
+    from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.world.world import World
     from tests.world._world_helpers import quiet
 

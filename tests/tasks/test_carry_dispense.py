@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from test_reproduction import run_result
 
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import override
 from sandbox.tasks import get
 from sandbox.tasks.runner import resolve_params, run_scenario

@@ -9,8 +9,8 @@ import pytest
 from _world_helpers import quiet
 from scipy.integrate import solve_ivp
 
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.physics import MU0
 from sandbox.world import World
 from sandbox.world.world import COLLISION_SLOP_M

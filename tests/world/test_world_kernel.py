@@ -17,8 +17,8 @@ import pytest
 from _world_helpers import params
 
 from sandbox.errors import ConfigError
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.tasks import get
 from sandbox.tasks.runner import resolve_params, run_scenario
 from sandbox.world import World

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from _world_helpers import quiet
 
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.world import World, washburn_volume_m3
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from _world_helpers import quiet
 
-from sandbox.magnetics.commands import ActuatorCommand
 from sandbox.magnetics.model import build_field_model
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.world import World, pixel_mapping, render, world_to_px
 
 

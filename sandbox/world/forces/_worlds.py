@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sandbox.magnetics.commands import ActuatorCommand
+from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params, override
 
 
