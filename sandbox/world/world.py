@@ -137,7 +137,7 @@ from sandbox.world.backend import Backend, KernelForces
 from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
 from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
-from sandbox.world.forces.registry import Apply, ForceContext, evaluate
+from sandbox.world.forces.registry import Apply, ForceContext, evaluate, register_world
 from sandbox.world.needle import Microneedle
 from sandbox.world.parts import FieldModelLike
 from sandbox.world.stepper import Stepper
@@ -716,6 +716,9 @@ class World:
         from sandbox.magnetics.model import build_field_model
 
         return cls(params, build_field_model(params, setup), **kwargs)
+
+
+register_world(World)  # the entries' parity worlds are Worlds (forces/_worlds.py)
 
 
 def _later() -> None:

@@ -49,6 +49,7 @@ from sandbox.world.forces.registry import (
     register,
     registered,
     resolve_config,
+    set_builtin,
     unregister,
     with_cli_forces,
 )
@@ -67,6 +68,7 @@ BUILTIN: tuple[BuiltinForce, ...] = (
     flow.FORCE,
     drag.FORCE,
 )
+set_builtin(BUILTIN)
 
 __all__ = [
     "BUILTIN",

@@ -6,6 +6,7 @@ from typing import Any
 
 from sandbox.magnetics.plant_io import ActuatorCommand
 from sandbox.params import default_params, override
+from sandbox.world.forces.registry import world_class
 
 
 def quiet_params(**kv: Any) -> Any:
@@ -21,9 +22,7 @@ def quiet_params(**kv: Any) -> Any:
 
 def setup3_world(kernel: str, xs: tuple[float, ...] = (0.01,), **kv: Any) -> Any:
     """Setup 3 (two rotating magnets and the coil), ferrofluid marbles at ``xs`` (m)."""
-    from sandbox.world.world import World
-
-    w = World.for_setup(
+    w = world_class().for_setup(
         quiet_params(**kv),
         3,
         kernel=kernel,

@@ -512,11 +512,18 @@ def plugins() -> tuple[Force, ...]:
     return tuple(_PLUGINS.values())
 
 
+_BUILTIN: list[BuiltinForce] = []  # set once by the package (sandbox/world/forces/__init__.py)
+
+
+def set_builtin(entries: Sequence[BuiltinForce]) -> None:
+    """The package hands the registry its built-in entries (the entries' modules import the
+    registry, so the registry does not import them)."""
+    _BUILTIN[:] = list(entries)
+
+
 def builtin() -> tuple[BuiltinForce, ...]:
     """The built-in effects in evaluation order (see :data:`sandbox.world.forces.BUILTIN`)."""
-    from sandbox.world.forces import BUILTIN
-
-    return BUILTIN
+    return tuple(_BUILTIN)
 
 
 def builtin_names() -> tuple[str, ...]:
@@ -554,6 +561,22 @@ def mid_x_m(
     if px < -lim:
         return -lim
     return px
+
+
+_WORLD: list[type] = []  # the World class, registered by sandbox.world.world when it is made
+
+
+def register_world(cls: type) -> None:
+    """The world registers its class here, so the entries' parity worlds can be built without
+    the forces importing the world (which imports them)."""
+    _WORLD[:] = [cls]
+
+
+def world_class() -> Any:
+    """The registered World class (``sandbox.world`` imported: every World user has)."""
+    if not _WORLD:
+        raise RuntimeError("sandbox.world.forces: no World registered (import sandbox.world)")
+    return _WORLD[0]
 
 
 def context(world: World, dt_s: float) -> ForceContext:
