@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import runpy
 from pathlib import Path
 
 import numpy as np
@@ -42,13 +41,28 @@ def test_a_protocol_run_in_memory_keeps_its_folder_only_when_asked(tmp_path):
         sandbox.notebook.Result({}, {}, None, []).render(1.0)
 
 
-def test_the_example_compares_two_protocols_and_plots_them(tmp_path):
-    mod = runpy.run_path(str(ROOT / "examples" / "compare_protocols.py"))
-    out = mod["main"](str(tmp_path / "cmp.png"))
-    slow, fast = out["carry-1mm-s"], out["carry-2mm-s"]
+def run_notebook(path: Path) -> dict:
+    """Execute a notebook's code cells in order in one namespace, as a kernel would (in this
+    process: no Jupyter kernel needed); the namespace at the end."""
+    nbformat = pytest.importorskip("nbformat")  # the [notebook] extra
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    ns: dict = {"__name__": "__main__"}
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            exec(compile(cell.source, f"{path.name}[cell {i}]", "exec"), ns)  # noqa: S102
+    return ns
+
+
+def test_the_example_notebook_compares_two_protocols_and_plots_them(tmp_path, capsys):
+    ns = run_notebook(ROOT / "examples" / "compare_protocols.ipynb")
+    slow, fast = ns["out"]["carry-1mm-s"], ns["out"]["carry-2mm-s"]
     assert slow["status"] == fast["status"] == "completed"
     assert fast["margin"] < slow["margin"] and fast["carry_mae_mm"] > slow["carry_mae_mm"]
+    assert "carry-2mm-s: check" in capsys.readouterr().out
+    ns["fig"].savefig(tmp_path / "cmp.png")
     assert (tmp_path / "cmp.png").stat().st_size > 1000
+    assert len(ns["fig"].axes) == 2
 
 
 def test_to_pandas_says_what_to_install_without_pandas():
