@@ -9,7 +9,18 @@ actuator columns those runs gave (the same hash as ``test_golden.py``):
 * ``legacy/format1-8184bb3/``: format 1, main at 8184bb3 (before the rig-like plant, the
   controllers' registry and the needle capacity: 65 to 68 parameters fewer; no identify
   scenario yet). Hashes from that commit's own ``sandbox run NAME --seed 0 --no-plots`` log;
-* ``legacy/format2/``: format 2, main at 478aed1 (the landing of 2026-12-15).
+* ``legacy/format2/``: format 2, main at 478aed1 (the landing of 2026-12-15);
+* ``legacy/format1-8c9919a/``: format 1, main at 8c9919a, two commits before 85776bb
+  changed the anti-windup (the file takes ``control.anti_windup_rounding`` true, the old law).
+  Hashes from that commit's own ``sandbox run NAME --seed 0 --no-plots`` with numpy's AVX-512
+  dispatch off (``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL"``, ``OPENBLAS_CORETYPE=SkylakeX``):
+  its maps took ``r**3``/``r**4`` of numpy arrays, which numpy computes with its AVX-512 (SVML)
+  ``pow`` where the CPU has it, 1 ulp off libm's in about 5 % of cases, and the old law steers
+  the integral on the sign of a rounding-level difference. Without AVX-512 those powers are
+  libm's, as in today's maps (0815eb5), and every scenario but two-marbles replays to the bit.
+  Its run on an AVX-512 CPU was that CPU's bits only (setup1 0.047 mm from the libm run).
+  two-marbles is not here: 8c9919a solved its 2x2 system with LAPACK; today's closed form
+  (13cb6e1) replays it within 0.29 mm (the old law makes a last-bit change grow).
 
 New parameters or new defaults must not move these runs: a key a file lacks takes the value its
 writer's version had, from :mod:`sandbox.params_history`, which must know every parameter of
@@ -43,7 +54,8 @@ LEGACY = Path(__file__).with_name("legacy")
 
 
 #: each recorded folder and the format its files have
-FOLDERS = {LEGACY: 1, LEGACY / "format1-8184bb3": 1, LEGACY / "format2": 2}
+FOLDERS = {LEGACY: 1, LEGACY / "format1-8184bb3": 1, LEGACY / "format2": 2,
+           LEGACY / "format1-8c9919a": 1}
 
 
 def _cases() -> list[tuple[str, str]]:
@@ -178,6 +190,9 @@ def test_a_row_recorded_after_the_fact_applies_only_to_older_writers() -> None:
     # 06fcf69's format-1 files (after 85776bb) and 8184bb3's: the new law, bit for bit above
     for f in (LEGACY / "setup1.params.json", LEGACY / "format1-8184bb3" / "setup1.params.json"):
         assert load_file(f)[key] is False
+    # 8c9919a's (before 85776bb): the old law, which their bit-for-bit replay above needs
+    for f in (LEGACY / "format1-8c9919a").glob("*.params.json"):
+        assert load_file(f)[key] is True, f
     first = set(H.FORMATS[1]["values"]["*"])  # a writer with only the first writer's keys
     assert H.record(1, "setup1", None, first)[key] is True
     early = first | {"sim.interaction_cutoff_m"}  # schema 1: still before 85776bb
