@@ -22,10 +22,11 @@ def names() -> list[str]:
 
 def preset_path(name: str) -> Path:
     """The TOML file of preset ``name``; ConfigError (one line) for an unknown name."""
-    p = _DIR / f"{name}.toml"
-    if not p.is_file():
-        raise ConfigError(f"--preset {name!r}: unknown preset (one of {', '.join(names())})")
-    return p
+    known = names()
+    if name not in known:  # a name from the list, never a path (a 300-character one: no OSError)
+        shown = name if len(name) <= 60 else name[:57] + "..."
+        raise ConfigError(f"--preset {shown!r}: unknown preset (one of {', '.join(known)})")
+    return _DIR / f"{name}.toml"
 
 
 def load(name: str) -> dict[str, Any]:

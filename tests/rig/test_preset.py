@@ -49,6 +49,11 @@ def test_unknown_or_broken_preset_is_one_line(tmp_path, capsys) -> None:
     assert main(["run", "setup1", "--preset", "nope", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown preset" in err[0] and "rig" in err[0]
+    # a name too long for the file system is still an unknown name (was an OSError, exit 1)
+    long_name = "9" * 300 + ".toml"
+    assert main(["run", "setup1", "--preset", long_name, "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown preset" in err[0] and len(err[0]) < 200
     bad = tmp_path / "bad.toml"
     bad.write_text("[drag\nlaw = 1\n")
     with pytest.raises(ConfigError, match="does not parse"):
