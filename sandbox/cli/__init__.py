@@ -8,6 +8,7 @@ status is 2 (never a traceback).
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
@@ -353,6 +354,14 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     return ap
 
 
+def _short(e: OSError) -> str:
+    """The error's line with an over-long file name cut to 80 characters."""
+    if e.filename is not None and len(str(e.filename)) > 80:
+        name = str(e.filename)
+        return f"{e.strerror}: {name[:40]}...{name[-37:]!s} ({len(name)} characters)"
+    return str(e)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 run failed, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -376,9 +385,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         return 141
     except OSError as e:
-        # a file that failed after the up-front checks (disk full, folder removed): one line
-        print(f"sandbox: error: {e}", file=sys.stderr)
-        return 1
+        # a file that failed after the up-front checks (disk full, folder removed): one line;
+        # a name too long for the file system is bad input wherever it is met (status 2)
+        print(f"sandbox: error: {_short(e)}", file=sys.stderr)
+        return 2 if e.errno == errno.ENAMETOOLONG else 1
     except KeyboardInterrupt:
         print("sandbox: interrupted", file=sys.stderr)
         return 130

@@ -171,3 +171,13 @@ def test_a_run_folder_with_a_fifo_for_metrics_loads_in_the_viewer(files):
     r = subprocess.run([sys.executable, "-c", code, str(files / "run")], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "{}", r.stderr[-2000:]
+
+
+def test_a_file_name_too_long_for_the_file_system_is_bad_input(tmp_path, capsys):
+    """Found by the 2,000-case fuzz: `array map` with a 400-character layout name was an
+    OSError (ENAMETOOLONG) through the generic file-failure path, exit 1."""
+    from sandbox.cli import main
+
+    assert main(["array", "map", str(tmp_path / ("9" * 400)), "--marbles", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "File name too long" in err[0] and len(err[0]) < 200
