@@ -56,7 +56,6 @@ from sandbox.jit import Kernel, as_vector, entries
 from sandbox.magnetics.fields import equatorial_field_t
 from sandbox.magnetics.inverses import (
     MAP_MODELS,
-    PAPER,
     AxisInverse,
     PaperInverse,
     VectorInverse,
@@ -1158,9 +1157,8 @@ class TwoMarbleMap(GeometryTimesInverse, TwoMarbleGeometry):
         The paper's model is linear (``f0 = 0``, Eq 17); the on-axis and vector models use the
         on-axis model linearised at ``cosines`` (:meth:`axis_force_matrix`).
         """
-        if self.inverse is PAPER:
-            return np.zeros(2), self.matrix(x_m)
-        return self.axis_force_matrix(x_m, cosines)
+        geom: Any = self  # the map is its geometry too
+        return self.inverse.force_matrix(geom, x_m, cosines)
 
 
 ActuationMap = Setup1Map | Setup2Map | Setup3Map | TwoMarbleMap

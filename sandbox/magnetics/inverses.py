@@ -51,10 +51,25 @@ class Geometry(Protocol):
     def force_axis(self, command: ActuatorCommand, x_m: Any) -> np.ndarray: ...
 
 
+class LinearGeometry(Geometry, Protocol):
+    """A geometry whose force is linear in its actuators' cosines (the two-marble map's):
+    what a planner (MPC) linearises with :meth:`PaperInverse.force_matrix` and the others."""
+
+    def matrix(self, x_m: Any) -> np.ndarray: ...
+
+    def axis_force_matrix(self, x_m: Any,
+                          cosines: Any = None) -> tuple[np.ndarray, np.ndarray]: ...
+
+
 class PaperInverse:
     """The paper's model: the geometry's own simplified inverse, else its on-axis one."""
 
     name = "paper"
+
+    def force_matrix(self, geom: LinearGeometry, x_m: Any,
+                     cosines: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``F ~ f0 + R C``: the paper's model is linear, ``f0 = 0`` (Eq 17)."""
+        return np.zeros(geom.n_marbles), geom.matrix(x_m)
 
     def command(self, geom: Geometry, f_des_n: Any, x_m: Any) -> ActuationResult:
         solve = geom.solve_paper
@@ -74,6 +89,11 @@ class AxisInverse:
 
     def force(self, geom: Geometry, command: ActuatorCommand, x_m: Any) -> np.ndarray:
         return geom.force_axis(command, x_m)
+
+    def force_matrix(self, geom: LinearGeometry, x_m: Any,
+                     cosines: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``F ~ f0 + R C``: the on-axis model linearised at ``cosines``."""
+        return geom.axis_force_matrix(x_m, cosines)
 
 
 PAPER = PaperInverse()
@@ -115,6 +135,12 @@ class VectorInverse:
 
     def force(self, geom: Geometry, command: ActuatorCommand, x_m: Any) -> np.ndarray:
         return self.force_fn(command, x_m)
+
+    def force_matrix(self, geom: LinearGeometry, x_m: Any,
+                     cosines: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``F ~ f0 + R C``: the on-axis model linearised at ``cosines`` (a planner's model;
+        the vector model's own force is :meth:`force`)."""
+        return geom.axis_force_matrix(x_m, cosines)
 
 
 def inverse_of(model: str, vector: VectorInverse | None) -> PaperInverse | AxisInverse | \
