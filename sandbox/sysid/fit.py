@@ -459,6 +459,44 @@ def segment_sandwich(J: np.ndarray, r: np.ndarray, segments: list[np.ndarray]) -
     return bread @ meat @ bread
 
 
+def latency_rise_t(r_other: np.ndarray, r_best: np.ndarray, segments: list[np.ndarray]) -> float:
+    """How much worse another latency fits than the best, robust to correlated residuals.
+
+    The segments' differences of sums of squares ``d_g = |r_other,g|^2 - |r_best,g|^2`` are
+    treated as G independent draws (residuals may be correlated within a segment, not across
+    segments, as for :func:`segment_sandwich`); the statistic is their mean over its standard
+    error, ``t = mean(d) / (sd(d) / sqrt(G))``, to be compared with Student's t on G - 1
+    degrees of freedom. White residuals give the likelihood-ratio test's verdict; correlated
+    ones no longer make a latency look determined when it is not.
+
+    Parameters
+    ----------
+    r_other, r_best : ndarray, shape (M,)
+        Weighted residuals (dimensionless) of the two latencies' fits, same rows.
+    segments : list of ndarray
+        Row indices of each segment (:meth:`Problem.segment_rows`), G >= 2 of them.
+
+    Returns
+    -------
+    float
+        The t statistic; ``inf`` when every segment's difference is the same positive value.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> seg = [np.array([0, 1]), np.array([2, 3]), np.array([4, 5])]
+    >>> latency_rise_t(np.array([1., 1, 2, 0, 1, 1]), np.zeros(6), seg)  # d = 2, 4, 2
+    4.0
+    """
+    d = np.array([math.fsum(r_other[g] ** 2) - math.fsum(r_best[g] ** 2) for g in segments])
+    G = len(d)
+    mean = math.fsum(d) / G
+    var = math.fsum((d - mean) ** 2) / (G - 1)
+    if var <= 0.0:
+        return math.inf if mean > 0.0 else (0.0 if mean == 0.0 else -math.inf)
+    return mean / math.sqrt(var / G)
+
+
 def _covariance(prob: Problem, z: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """The white-noise covariance ``s^2 (J^T J)^-1`` of ``z``, the residual variance ``s^2``
     (in units of ``prob.sigma^2``) and the weighted residuals."""
@@ -545,12 +583,16 @@ def fit_runs(
                 "depend on it); held at the base value, no interval"
             )
     profile: dict[int, float] = {}
+    resid: dict[int, np.ndarray] = {}  # each latency's weighted residuals at its solution
+    delay: dict[int, float] = {}  # and its whole delay in frames (with a fitted fraction)
     best = None
     z_prev = None
     for L in sorted(cands, key=lambda v: abs(v - L0)):
         prob = Problem(runs, base, fitted, segment_s, L, max_l, reps, fractional_latency)
         sol = prob.solve(z_prev)
         profile[L] = float(2.0 * sol.cost)
+        resid[L] = np.asarray(sol.fun)
+        delay[L] = L + (float(sol.x[-1]) if prob._frac_free else 0.0)
         if best is None or sol.cost < best[1].cost:
             best = (prob, sol)
         if z_prev is None:
@@ -591,18 +633,37 @@ def fit_runs(
             f"emulator); with at least {max(SANDWICH_MIN_SEGMENTS, len(fitted) + 2)} segments "
             "the fit uses the segment sandwich (a longer run or a shorter --segment-s)"
         )
-    others = [v for k, v in profile.items() if k != prob.latency]
+    # the latencies to compare with: a delay at least half a frame from the best one (with a
+    # fitted fraction, a neighbour's range overlaps the best's, and its fit may end at the
+    # same delay: equal costs that say nothing about how well the delay is determined)
+    others = [k for k in profile if k != prob.latency
+              and abs(delay[k] - delay[prob.latency]) >= 0.5]
     if fit_latency and others and s2 > 0.0:
-        # the profile's cost is the residuals' sum of squares: its rise over the best, in units
-        # of the residual variance, is the likelihood-ratio statistic of the latency
-        rise = (min(others) - profile[prob.latency]) / s2
-        if rise < CHI2_95_1:
-            warnings.append(
-                f"latency profile is flat: the next-best latency costs only {rise:.2g} residual "
-                f"variances more (< {CHI2_95_1:.2f}, the 95 % level), so these runs do not "
-                f"determine the latency ({L} frames reported): excite faster or fix it with "
-                "--set camera.latency_frames"
-            )
+        runner_up = min(others, key=lambda k: profile[k])
+        if n_seg >= max(SANDWICH_MIN_SEGMENTS, len(fitted) + 2):
+            # residuals correlated within a segment (a rig's timing) make the white statistic
+            # below too large: compare the two latencies segment by segment instead
+            t_stat = latency_rise_t(resid[runner_up], resid[prob.latency], prob.segment_rows())
+            t_crit = float(student_t.ppf(0.95, n_seg - 1))
+            if t_stat < t_crit:
+                warnings.append(
+                    f"latency profile is flat: over {n_seg} segments the next-best latency "
+                    f"({delay[runner_up]:.3g} frames) fits worse by only t = {t_stat:.2g} (< {t_crit:.2f}, "
+                    f"the one-sided 95 % level of t({n_seg - 1})), so these runs do not "
+                    f"determine the latency ({L} frames reported): excite faster or fix it with "
+                    "--set camera.latency_frames"
+                )
+        else:
+            # the profile's cost is the residuals' sum of squares: its rise over the best, in
+            # units of the residual variance, is the likelihood-ratio statistic of the latency
+            rise = (profile[runner_up] - profile[prob.latency]) / s2
+            if rise < CHI2_95_1:
+                warnings.append(
+                    f"latency profile is flat: the next-best latency costs only {rise:.2g} "
+                    f"residual variances more (< {CHI2_95_1:.2f}, the 95 % level), so these runs "
+                    f"do not determine the latency ({L} frames reported): excite faster or fix "
+                    "it with --set camera.latency_frames"
+                )
     P = len(fitted)
     cov_t = cov[:P, :P]
     theta = z[:P]
