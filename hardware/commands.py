@@ -125,14 +125,72 @@ LIMITS: tuple[Limit, ...] = (
     Limit("current_limit_a", "A", 2.0, "current_limit_ma", 1000),
     Limit("angle_min_deg", "deg", 0.0, "angle_min_ddeg", 10),
     Limit("angle_max_deg", "deg", 180.0, "angle_max_ddeg", 10),
+    # the channels this firmware drives (the paper's layout by default: 2 servos, 1 coil);
+    # a build sets them up to its board's maxima (BOARDS), the protocol's at most 8 each
+    Limit("n_servos", "", 2, "n_servos", 1),
+    Limit("n_coils", "", 1, "n_coils", 1),
 )
 """Limits the argument ranges refer to."""
+
+MAX_SERVOS = 8
+"""Servo channels the protocol addresses at most (``SETA``/``SETV`` indices 1..8)."""
+
+MAX_COILS = 8
+"""Coil channels the protocol addresses at most (``SETC``/``STATC`` channels 1..8)."""
+
+
+@dataclass(frozen=True)
+class Board:
+    """A board the firmware builds for, and the channels its pins can drive.
+
+    Attributes
+    ----------
+    name : str
+        Reported by ``CAPS`` (``board=``).
+    macro : str
+        The compiler's define for its MCU (``__AVR_ATmega328P__``); "" for the host build.
+    max_servos, max_coils : int
+        Servo and coil channels its pins allow: each coil channel takes a PWM pin off the
+        Servo library's timer and a direction pin (one enable pin is shared), each servo one
+        digital pin.
+    pins : str
+        Where the channels go (the firmware sketch's pin tables follow it).
+    """
+
+    name: str
+    macro: str
+    max_servos: int
+    max_coils: int
+    pins: str
+
+
+BOARDS: tuple[Board, ...] = (
+    Board("uno", "__AVR_ATmega328P__", 8, 4,
+          "coil PWM 3, 5, 6, 11 (Timer2/Timer0; the Servo library takes Timer1, so 9 and 10 "
+          "lose PWM), DIR 4, 2, 8, 12, EN 7; servos 9, 10, A0-A5"),
+    Board("mega2560", "__AVR_ATmega2560__", 8, 8,
+          "coil PWM 3, 5, 6, 2, 8, 9, 10, 11 (the Servo library takes Timer5), DIR 4, 22-28, "
+          "EN 7; servos 30-37"),
+    Board("host", "", MAX_SERVOS, MAX_COILS, "none (the host build of the unit tests)"),
+)
+"""The boards and their limits (the firmware's ``BOARD_MAX_SERVOS``/``BOARD_MAX_COILS``)."""
+
+BY_BOARD: dict[str, Board] = {b.name: b for b in BOARDS}
+"""The boards by name."""
 
 LIMIT_DEFAULTS: dict[str, float] = {lim.name: lim.default for lim in LIMITS}
 """Default value of every limit, SI, by name."""
 
 Bound = float | str
-"""A range end: a number (SI), or a limit's name, ``-name`` for its negative."""
+"""A range end: a number (SI), or a limit's name, ``-name`` for its negative, ``name-2`` for
+the limit less a whole number."""
+
+
+def bound_parts(bound: str) -> tuple[str, int, int]:
+    """``-name``, ``name`` or ``name-K`` as (limit name, sign, offset)."""
+    sign = -1 if bound.startswith("-") else 1
+    name, _, off = bound.lstrip("-").partition("-")
+    return name, sign, -int(off) if off else 0
 
 
 @dataclass(frozen=True)
@@ -194,7 +252,8 @@ class Arg:
 
         def one(b: Bound) -> int:
             if isinstance(b, str):
-                return -limits_fw[b[1:]] if b.startswith("-") else limits_fw[b]
+                name, sign, off = bound_parts(b)
+                return sign * limits_fw[name] + off * self.per_unit
             return round(b * self.per_unit)
 
         return one(self.lo), one(self.hi)
@@ -214,7 +273,8 @@ def format_fixed(value: int, decimals: int) -> str:
 
 def _resolve(bound: Bound, limits: Mapping[str, float]) -> float:
     if isinstance(bound, str):
-        return -float(limits[bound[1:]]) if bound.startswith("-") else float(limits[bound])
+        name, sign, off = bound_parts(bound)
+        return sign * float(limits[name]) + off
     return float(bound)
 
 
@@ -359,6 +419,45 @@ REPLIES: dict[str, Reply] = {
                 Field("up", "uptime_s", "int", "uptime_ms", 0, "s", 1000),
             ),
         ),
+        # the N-channel commands (issue 29): the channel or first servo they addressed,
+        # then its values
+        Reply(
+            "coil",
+            (
+                Field("", "channel", "int", "sel_coil"),
+                Field("", "current_a", "fixed", "coil_actual_ma", 3, "A"),
+                Field("", "target_current_a", "fixed", "coil_target_ma", 3, "A"),
+            ),
+        ),
+        Reply(
+            "servos",
+            (
+                Field("", "first", "int", "sel_servo"),
+                Field("", "angle_a_deg", "fixed", "servo_a_ddeg", 1, "deg"),
+                Field("", "angle_b_deg", "fixed", "servo_b_ddeg", 1, "deg"),
+                Field("", "angle_c_deg", "fixed", "servo_c_ddeg", 1, "deg"),
+            ),
+        ),
+        Reply(
+            "coilstatus",
+            (
+                Field("c", "channel", "int", "sel_coil"),
+                Field("i", "current_a", "fixed", "coil_actual_ma", 3, "A"),
+                Field("it", "target_current_a", "fixed", "coil_target_ma", 3, "A"),
+                Field("therm", "thermal_budget_used", "fixed", "coil_therm_permille", 3, "1"),
+                Field("trip", "thermal_tripped", "flag", "coil_thermal"),
+            ),
+        ),
+        Reply(
+            "caps",
+            (
+                Field("board", "board", "text", "board"),
+                Field("servos", "n_servos", "int", "n_servos"),
+                Field("coils", "n_coils", "int", "n_coils"),
+                Field("maxs", "board_max_servos", "int", "board_max_servos"),
+                Field("maxc", "board_max_coils", "int", "board_max_coils"),
+            ),
+        ),
     )
 }
 """Every reply layout, by name."""
@@ -382,7 +481,9 @@ class Command:
         Answered ``ERR 5 NOT_ENABLED`` while the outputs are off.
     current_arg : str
         The argument that sets the coil current ("" for none): refused with
-        ``ERR 6 THERMAL_LIMIT`` when non-zero during a thermal trip.
+        ``ERR 6 THERMAL_LIMIT`` when non-zero during that coil channel's thermal trip.
+    channel_arg : str
+        The argument naming the coil channel that ``current_arg`` drives ("" for channel 1).
     ack_fixed : tuple of (field name, SI value)
         Ack fields that must have this value once the command was applied (ZERO: 0 A).
     """
@@ -393,6 +494,7 @@ class Command:
     reply: str = "none"
     needs_enable: bool = False
     current_arg: str = ""
+    channel_arg: str = ""
     ack_fixed: tuple[tuple[str, float], ...] = ()
 
     @property
@@ -443,7 +545,7 @@ class Command:
         """Ack fields (by name, in the firmware's units) the reply must carry once applied."""
         names = {a.name: int(w) for a, w in zip(self.args, wire_args, strict=True)
                  if a.decimals is None}
-        ack = REPLIES["ack"]
+        ack = self.reply_layout
         want = {name: round(value * 10 ** ack.field(name).decimals)
                 for name, value in self.ack_fixed}
         for a, w in zip(self.args, wire_args, strict=True):
@@ -473,7 +575,7 @@ COMMANDS: tuple[Command, ...] = (
     ),
     Command(
         "SETA", "magnet `idx` to an angle",
-        (Arg("idx", "", None, 1, 2),
+        (Arg("idx", "", None, 1, "n_servos"),
          _angle("angle_deg", label="angle{idx}_deg", echo="angle{idx}_deg")),
         reply="ack", needs_enable=True,
     ),
@@ -490,6 +592,25 @@ COMMANDS: tuple[Command, ...] = (
     ),
     Command("PING", "round trip; feeds the watchdog"),
     Command("STATUS", "telemetry", reply="status"),
+    # issue 29: up to MAX_SERVOS servos and MAX_COILS coil channels, as many as the build
+    # drives (n_servos, n_coils); the commands above address coil 1 and servos 1 and 2
+    Command("CAPS", "the channels this firmware drives and its board's maxima", reply="caps"),
+    Command(
+        "SETC", "coil `channel`'s current set-point (slewed towards; its own I^2 t budget)",
+        (Arg("channel", "", None, 1, "n_coils", echo="channel"),
+         _current("current_a", echo="target_current_a")),
+        reply="coil", needs_enable=True, current_arg="current_a", channel_arg="channel",
+    ),
+    Command(
+        "SETV", "servos `first` .. `first` + 2 to three angles at once; all-or-nothing",
+        (Arg("first", "", None, 1, "n_servos-2", echo="first"),
+         _angle("angle_a_deg", echo="angle_a_deg"),
+         _angle("angle_b_deg", echo="angle_b_deg"),
+         _angle("angle_c_deg", echo="angle_c_deg")),
+        reply="servos", needs_enable=True,
+    ),
+    Command("STATC", "coil `channel`'s telemetry (its thermal budget)",
+            (Arg("channel", "", None, 1, "n_coils"),), reply="coilstatus"),
 )
 """Every command the firmware understands, in the order of its table."""
 
@@ -527,8 +648,8 @@ END = "<!-- END generated -->"
 
 def _c_bound(b: Bound, per_unit: int) -> str:
     if isinstance(b, str):
-        sign = -1 if b.startswith("-") else 1
-        return f"{{LIM_{b.lstrip('-').upper()}, {sign}, 0}}"
+        name, sign, off = bound_parts(b)
+        return f"{{LIM_{name.upper()}, {sign}, {off * per_unit}}}"
     return f"{{LIM_NONE, 1, {round(b * per_unit)}}}"
 
 
@@ -588,6 +709,11 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         "// Default limits, in the firmware's units (rig::Config starts from them).",
         *[f"constexpr int32_t DEFAULT_{lim.cpp.upper()} = {lim.default_fw};" for lim in limits],
         "",
+        "// Channels the protocol addresses at most, and those the board's pins allow.",
+        f"constexpr int PROTOCOL_MAX_SERVOS = {MAX_SERVOS};",
+        f"constexpr int PROTOCOL_MAX_COILS = {MAX_COILS};",
+        *_board_lines(),
+        "",
         "enum Verb : uint8_t {",
         *[f"  VERB_{c.verb}," for c in commands],
         "  VERB_COUNT",
@@ -601,7 +727,7 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         *[f"  SRC_{s.upper()}," for s in srcs],
         "};",
         "",
-        "// A range end: a limit (times sign) or, with LIM_NONE, the constant.",
+        "// A range end: sign * limit + value, or with LIM_NONE the value.",
         "struct Bound {",
         "  uint8_t limit;  // Limit",
         "  int8_t sign;",
@@ -619,7 +745,8 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
         "  uint8_t nargs;",
         "  bool needs_enable;    // ERR 5 while disabled",
         "  int8_t current_arg;   // the argument setting the coil current (-1: none): ERR 6 if",
-        "                        // non-zero during a thermal trip",
+        "                        // non-zero during that coil's thermal trip",
+        "  int8_t channel_arg;   // the argument naming that coil channel (-1: channel 1)",
         "  uint8_t reply;        // ReplyId",
         "};",
         "struct FieldSpec {",
@@ -661,8 +788,9 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
     out += ["};", "", "constexpr CommandSpec COMMANDS[VERB_COUNT] RIG_FLASH = {"]
     for c, k in zip(commands, first, strict=True):
         current = next((i for i, a in enumerate(c.args) if a.name == c.current_arg), -1)
+        chan = next((i for i, a in enumerate(c.args) if a.name == c.channel_arg), -1)
         out.append(f"    {{\"{c.verb}\", {k}, {len(c.args)}, {str(c.needs_enable).lower()}, "
-                   f"{current}, REPLY_{c.reply.upper()}}},")
+                   f"{current}, {chan}, REPLY_{c.reply.upper()}}},")
     out += ["};", ""]
     for r in replies.values():
         if not r.fields:
@@ -682,8 +810,23 @@ def cpp_header(commands: tuple[Command, ...] = COMMANDS,
     return "\n".join(out)
 
 
+def _board_lines(boards: tuple[Board, ...] = BOARDS) -> list[str]:
+    out = []
+    for k, b in enumerate(boards):
+        cond = (f"#{'el' if k else ''}if defined({b.macro})" if b.macro else "#else")
+        out += [cond,
+                f"#define RIG_BOARD_NAME \"{b.name}\"  // {b.pins}",
+                f"constexpr int BOARD_MAX_SERVOS = {b.max_servos};",
+                f"constexpr int BOARD_MAX_COILS = {b.max_coils};"]
+    return [*out, "#endif"]
+
+
 def _range_text(a: Arg) -> str:
     lo, hi = a.bounds(LIMIT_DEFAULTS)
+    if a.decimals is None and isinstance(a.hi, str):
+        name, _, off = bound_parts(a.hi)
+        top = f"`{name}`" + (f" {off:+d}".replace("+", "+ ").replace("-", "- ") if off else "")
+        return f"{lo:g}..{top} ({lo:g}..{hi:g} by default), plain digits"
     if a.decimals is None:
         return f"`{lo:g}` or `{hi:g}`, plain digits" if hi == lo + 1 else f"{lo:g}..{hi:g}"
     return f"[{lo:g}, {hi:g}] {a.unit}, {a.decimals} decimal{'s' if a.decimals > 1 else ''}"
@@ -725,7 +868,7 @@ def protocol_tables(commands: tuple[Command, ...] = COMMANDS) -> str:
             what = f"<{f.name}>"
             parts.append(f"{f.key}={what}" if f.key else what)
         units = "; ".join(f"{f.name}: {_field_unit(f)}" for f in r.fields if _field_unit(f))
-        out.append(f"* `{r.name}`: `{' '.join(parts)}` ({units}).")
+        out.append(f"* `{r.name}`: `{' '.join(parts)}`" + (f" ({units})." if units else "."))
     out += ["", END]
     return "\n".join(out)
 

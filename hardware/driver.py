@@ -88,6 +88,52 @@ class Ack:
 
 
 @dataclass(frozen=True)
+class ChannelAck:
+    """Outputs of every channel the firmware reported for one :meth:`RigDriver.set_channels`
+    (issue 29): coil channels 1..n and servos 1..m, as the acks of its lines said.
+
+    ``currents_a`` are the currents applied at those moments, ``target_currents_a`` the
+    set-points (checked against the command), ``angles_deg`` the servo angles; ``t_s`` the
+    host clock when the last reply arrived.
+    """
+
+    currents_a: tuple[float, ...]
+    target_currents_a: tuple[float, ...]
+    angles_deg: tuple[float, ...]
+    t_s: float
+
+    @property
+    def current_a(self) -> float:
+        """Coil channel 1's applied current, A (as :class:`Ack`)."""
+        return self.currents_a[0]
+
+    @property
+    def target_current_a(self) -> float:
+        return self.target_currents_a[0]
+
+    @property
+    def angle1_deg(self) -> float:
+        return self.angles_deg[0]
+
+    @property
+    def angle2_deg(self) -> float:
+        return self.angles_deg[1]
+
+
+def servo_groups(n_servos: int) -> list[int]:
+    """The first servo of each ``SETV`` line that, after ``SET`` (servos 1 and 2), covers
+    servos 3..n_servos: groups of three from 3, the last one moved back to end at n_servos
+    (a servo in two groups gets the same angle twice).
+
+    >>> servo_groups(2), servo_groups(3), servo_groups(5), servo_groups(8)
+    ([], [1], [3], [3, 6])
+    """
+    if n_servos <= 2:
+        return []
+    return [min(k, n_servos - 2) for k in range(3, n_servos + 1, 3)]
+
+
+@dataclass(frozen=True)
 class FirmwareInfo:
     """What HELLO reports."""
 
@@ -296,6 +342,11 @@ class RigDriver:
         check_range("angle_range_deg[0]", lo, "deg", 0, 360)
         check_range("angle_range_deg[1]", hi, "deg", lo, 360)
         self.angle_range_deg = (lo, hi)
+        self.n_servos = int(LIMIT_DEFAULTS["n_servos"])
+        """Servo channels of the firmware (protocol 3's 2 until :meth:`caps` asks)."""
+        self.n_coils = int(LIMIT_DEFAULTS["n_coils"])
+        """Coil channels of the firmware (1 until :meth:`caps` asks)."""
+        self.board: str | None = None
         self._clock = clock
         self._trace = trace
         self.port_name = str(
@@ -425,9 +476,10 @@ class RigDriver:
         cmd = command(verb)
         lo, hi = self.angle_range_deg
         limits = {"current_limit_a": self.current_limit_a, "angle_min_deg": lo,
-                  "angle_max_deg": hi}
+                  "angle_max_deg": hi, "n_servos": self.n_servos, "n_coils": self.n_coils}
         args = cmd.encode(values, limits)
-        expect = cmd.expected_ack(args) if cmd.reply == "ack" else None
+        expect = (cmd.expected_ack(args) if cmd.ack_fixed or any(a.echo for a in cmd.args)
+                  else None)
         reply = self._command(verb, *args, expect=expect, timeout_s=timeout_s, attempts=attempts)
         try:
             return cmd.reply_layout.parse(reply.values)
@@ -482,6 +534,62 @@ class RigDriver:
         return self._ack(self.call("SET", current_a=current_a, angle1_deg=angles_deg[0],
                                    angle2_deg=angles_deg[1]))
 
+    def caps(self) -> dict[str, Any]:
+        """The channels the firmware drives and its board's maxima (CAPS); sets
+        :attr:`n_servos`, :attr:`n_coils` and :attr:`board`. Keys: ``board, n_servos,
+        n_coils, board_max_servos, board_max_coils``."""
+        fields = self.call("CAPS")
+        self.n_servos, self.n_coils = int(fields["n_servos"]), int(fields["n_coils"])
+        self.board = str(fields["board"])
+        return fields
+
+    def set_coil(self, channel: int, current_a: float) -> dict[str, Any]:
+        """Coil ``channel``'s (1..n_coils) current set-point, A (SETC; slewed towards, its
+        own I^2 t budget). Returns ``channel, current_a, target_current_a``."""
+        return self.call("SETC", channel=channel, current_a=current_a)
+
+    def set_servos(self, first: int, angles_deg: Sequence[float]) -> dict[str, Any]:
+        """Servos ``first`` .. ``first + 2`` to three angles, deg (SETV, all-or-nothing).
+        Returns ``first, angle_a_deg, angle_b_deg, angle_c_deg``."""
+        if len(angles_deg) != 3:
+            raise ParameterError("angles_deg", tuple(angles_deg), "deg", "three angles")
+        a, b, c = (float(x) for x in angles_deg)
+        return self.call("SETV", first=first, angle_a_deg=a, angle_b_deg=b, angle_c_deg=c)
+
+    def coil_status(self, channel: int) -> dict[str, Any]:
+        """Coil ``channel``'s telemetry (STATC): ``channel, current_a, target_current_a,
+        thermal_budget_used`` (fraction), ``thermal_tripped``."""
+        return self.call("STATC", channel=channel)
+
+    def set_channels(self, currents_a: Sequence[float], angles_deg: Sequence[float]
+                     ) -> ChannelAck:
+        """Every channel's set-point for one control tick: ``currents_a`` one per coil
+        channel (1..n_coils, A), ``angles_deg`` one per servo (1..n_servos, deg).
+
+        One ``SET`` (coil 1, servos 1 and 2), then ``SETV`` for servos 3.. (:func:`servo_groups`)
+        and ``SETC`` for coils 2..; each line's ack is checked against it. Coils first-class
+        with the paper's single coil: with one coil and two servos it is exactly one ``SET``.
+        """
+        cur = [float(i) for i in currents_a]
+        ang = [float(a) for a in angles_deg]
+        if len(cur) != self.n_coils:
+            raise ParameterError("currents_a", len(cur), "channels", f"{self.n_coils}")
+        if len(ang) != self.n_servos:
+            raise ParameterError("angles_deg", len(ang), "servos", f"{self.n_servos}")
+        held = [*ang, *([90.0] * max(0, 2 - len(ang)))]  # SET carries two angles
+        first = self.call("SET", current_a=cur[0], angle1_deg=held[0], angle2_deg=held[1])
+        got_a = list(held)
+        got_a[0], got_a[1] = first["angle1_deg"], first["angle2_deg"]
+        for k in servo_groups(self.n_servos):
+            r = self.set_servos(k, ang[k - 1 : k + 2])
+            got_a[k - 1 : k + 2] = [r["angle_a_deg"], r["angle_b_deg"], r["angle_c_deg"]]
+        got_i, got_t = [first["current_a"]], [first["target_current_a"]]
+        for ch in range(2, self.n_coils + 1):
+            r = self.set_coil(ch, cur[ch - 1])
+            got_i.append(r["current_a"])
+            got_t.append(r["target_current_a"])
+        return ChannelAck(tuple(got_i), tuple(got_t), tuple(got_a[: len(ang)]), self._clock())
+
     def status(self) -> dict[str, Any]:
         """Telemetry: applied and target current (A), angles (deg), safety state.
 
@@ -524,10 +632,10 @@ class RigDriver:
                    self._clock(), fields["target_current_a"])
 
     @staticmethod
-    def _ack_matches(reply: Ok, expect: dict[str, int]) -> bool:
-        """The ack has the table's fields and each expected one matches, in the firmware's
-        units (mA, 0.1 deg)."""
-        ack = REPLIES["ack"]
+    def _ack_matches(reply: Ok, expect: dict[str, int], layout: str = "ack") -> bool:
+        """The ack has the table's fields (of its reply ``layout``) and each expected one
+        matches, in the firmware's units (mA, 0.1 deg)."""
+        ack = REPLIES[layout]
         if len(reply.values) != len(ack.fields):
             return False
         try:
@@ -625,7 +733,8 @@ class RigDriver:
             ):
                 continue  # lost or damaged on the way: send again with a new seq
             if isinstance(reply, Ok):
-                if expect is not None and not self._ack_matches(reply, expect):
+                if expect is not None and not self._ack_matches(reply, expect,
+                                                                command(verb).reply):
                     # applied values differ from the command: damaged on the way in a way the
                     # checksum missed. Send again (a new seq sets the right values).
                     self.ack_mismatches += 1

@@ -28,7 +28,16 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from hardware.commands import BY_VERB, LIMIT_DEFAULTS, Command, Flag, format_fixed
+from hardware.commands import (
+    BY_BOARD,
+    BY_VERB,
+    LIMIT_DEFAULTS,
+    MAX_COILS,
+    MAX_SERVOS,
+    Command,
+    Flag,
+    format_fixed,
+)
 from hardware.line_protocol import (
     CRC_DIGITS,
     PROTOCOL_VERSION,
@@ -85,6 +94,15 @@ class FirmwareConfig:
         I^2 t budget above the continuous rating, A^2 s.
     thermal_release_frac : float
         A thermal trip clears when the used budget falls to this fraction.
+    n_servos : int
+        Servo channels driven (``SETA``/``SETV`` indices 1..n_servos), at most the board's.
+    n_coils : int
+        Coil channels driven (``SETC``/``STATC`` channels 1..n_coils), each with its own
+        set-point, slew limiter and I^2 t budget (the thermal settings above, per channel);
+        at least 1, at most the board's.
+    board : str
+        The board the firmware is built for (:data:`hardware.commands.BOARDS`: its pins bound
+        the counts); ``host`` (the unit tests' build) drives up to the protocol's 8 and 8.
     """
 
     current_limit_a: float = LIMIT_DEFAULTS["current_limit_a"]
@@ -96,8 +114,20 @@ class FirmwareConfig:
     current_cont_a: float = 1.6
     thermal_budget_a2s: float = 4.0
     thermal_release_frac: float = 0.5
+    n_servos: int = int(LIMIT_DEFAULTS["n_servos"])
+    n_coils: int = int(LIMIT_DEFAULTS["n_coils"])
+    board: str = "host"
 
     def __post_init__(self) -> None:
+        if self.board not in BY_BOARD:
+            raise ParameterError("board", self.board, "", ", ".join(BY_BOARD))
+        b = BY_BOARD[self.board]
+        for name, n, top in (("n_servos", self.n_servos, min(b.max_servos, MAX_SERVOS)),
+                             ("n_coils", self.n_coils, min(b.max_coils, MAX_COILS))):
+            lo = 0 if name == "n_servos" else 1
+            if not isinstance(n, int) or isinstance(n, bool) or not lo <= n <= top:
+                raise ParameterError(name, n, "", f"an integer in [{lo}, {top}] "
+                                     f"(board {self.board})")
         check_range("current_limit_a", self.current_limit_a, "A", 0, 100, lo_open=True)
         check_range("slew_a_per_s", self.slew_a_per_s, "A/s", 1, 10_000)
         if self.slew_a_per_s != int(self.slew_a_per_s):
@@ -221,9 +251,12 @@ class FirmwareEmulator:
         self.on_rx_line: Callable[[bytes], None] | None = None
         """Called as ``on_rx_line(line_bytes)`` for every line the firmware received (after
         any fault injection in front of it), for the emulator's log."""
-        self._used = 0
-        self._thermal = False
         c = self.config
+        self._n_servos = int(c.n_servos)
+        self._n_coils = int(c.n_coils)
+        # per coil channel: I^2 t used (mA^2 ms) and trip; channel 1 first
+        self._used_ch = [0] * self._n_coils
+        self._thermal_ch = [False] * self._n_coils
         self._limit_ma = round(c.current_limit_a * 1000)
         self._slew = int(c.slew_a_per_s)  # mA per ms == A per s
         self._amin = round(c.angle_min_deg * 10)
@@ -234,7 +267,8 @@ class FirmwareEmulator:
         self._budget = round(c.thermal_budget_a2s * 1e9)  # mA^2 ms
         self._release = round(c.thermal_budget_a2s * c.thermal_release_frac * 1e9)
         limits_fw = {"current_limit_a": self._limit_ma, "angle_min_deg": self._amin,
-                     "angle_max_deg": self._amax}
+                     "angle_max_deg": self._amax, "n_servos": self._n_servos,
+                     "n_coils": self._n_coils}
         # every argument's range in the firmware's units, from the command table
         self._bounds = {verb: [a.bounds_fw(limits_fw) for a in cmd.args]
                         for verb, cmd in BY_VERB.items()}
@@ -265,14 +299,17 @@ class FirmwareEmulator:
         self._wdt = False
         self._rx_error = False
         self._tx_overflow = False
-        self._target_ma = 0
-        self._actual_ma = 0
-        self._angle = [self._ainit, self._ainit]
+        self._target_ch = [0] * self._n_coils
+        self._actual_ch = [0] * self._n_coils
+        self._angle = [self._ainit] * max(self._n_servos, 2)  # SET/ack address servos 1, 2
+        self._sel_coil = self._sel_servo = 1
         if thermal == "cold":
-            self._used, self._thermal = 0, False
+            self._used_ch = [0] * self._n_coils
+            self._thermal_ch = [False] * self._n_coils
         elif thermal == "lost":  # unknown: assume a hot coil, let it cool down
-            self._used, self._thermal = self._budget, True
-        # "retained": _used and _thermal as they were
+            self._used_ch = [self._budget] * self._n_coils
+            self._thermal_ch = [True] * self._n_coils
+        # "retained": every channel's sum and trip as they were
         self._rx = bytearray()
         self._rx_overflow = False
         self._rx_bad_char = False
@@ -280,8 +317,8 @@ class FirmwareEmulator:
         self._tx = bytearray()
         self._emit(
             f"READY {FW_NAME} {FW_VERSION} proto={PROTOCOL_VERSION} reset={reset_cause} "
-            f"therm={format_fixed(self._used * 1000 // self._budget, 3)}"
-        )
+            f"therm={format_fixed(max(self._used_ch) * 1000 // self._budget, 3)}"
+        )  # the hottest coil's
 
     def tick(self, now_s: float) -> bytes:
         """Advance to ``now_s`` (the caller's monotonic clock, s); return output bytes."""
@@ -305,20 +342,60 @@ class FirmwareEmulator:
                 out += self._take()
         return bytes(out)
 
+    # coil channel 1 (the paper's coil pair) under the names protocol 3 had for the one coil
+    @property
+    def _actual_ma(self) -> int:
+        return self._actual_ch[0]
+
+    @property
+    def _target_ma(self) -> int:
+        return self._target_ch[0]
+
+    @property
+    def _used(self) -> int:
+        return self._used_ch[0]
+
+    @property
+    def _thermal(self) -> bool:
+        return any(self._thermal_ch)
+
     @property
     def current_a(self) -> float:
-        """Current applied to the coils now (after slew, clamps, watchdog, thermal), A."""
-        return self._actual_ma / 1000.0
+        """Current applied to coil channel 1 now (after slew, clamps, watchdog, thermal), A."""
+        return self._actual_ch[0] / 1000.0
 
     @property
     def target_current_a(self) -> float:
-        """Current set-point the slew limiter is moving towards, A."""
-        return self._target_ma / 1000.0
+        """Coil channel 1's set-point the slew limiter is moving towards, A."""
+        return self._target_ch[0] / 1000.0
 
     @property
-    def angles_deg(self) -> tuple[float, float]:
-        """Servo angles of magnets 1 and 2, degrees."""
-        return (self._angle[0] / 10.0, self._angle[1] / 10.0)
+    def currents_a(self) -> tuple[float, ...]:
+        """Current applied to every coil channel (1..n_coils), A."""
+        return tuple(ma / 1000.0 for ma in self._actual_ch)
+
+    @property
+    def angles_deg(self) -> tuple[float, ...]:
+        """Servo angles of servos 1..n_servos (at least 1 and 2), degrees."""
+        return tuple(a / 10.0 for a in self._angle)
+
+    @property
+    def n_servos(self) -> int:
+        """Servo channels this firmware drives."""
+        return self._n_servos
+
+    @property
+    def n_coils(self) -> int:
+        """Coil channels this firmware drives."""
+        return self._n_coils
+
+    def channel_thermal_used(self, channel: int) -> float:
+        """Fraction of coil ``channel``'s (1..n_coils) I^2 t budget in use, 0..1."""
+        return self._used_ch[channel - 1] / self._budget
+
+    def channel_thermal_tripped(self, channel: int) -> bool:
+        """True while coil ``channel``'s I^2 t budget is exhausted."""
+        return self._thermal_ch[channel - 1]
 
     @property
     def enabled(self) -> bool:
@@ -372,9 +449,9 @@ class FirmwareEmulator:
         }
 
     # ------------------------------------------------------------ state machine
-    def _force_zero(self) -> None:
-        self._target_ma = 0
-        self._actual_ma = 0
+    def _force_zero(self) -> None:  # every coil channel
+        self._target_ch = [0] * self._n_coils
+        self._actual_ch = [0] * self._n_coils
 
     def _tick(self, now: int) -> None:
         dt = (now - self._last_tick_ms) & U32
@@ -389,23 +466,30 @@ class FirmwareEmulator:
             self._emit("! WDT")
         if not self._enabled:
             self._force_zero()
+        for k in range(self._n_coils):
+            self._tick_coil(k, dt)
+
+    def _tick_coil(self, k: int, dt: int) -> None:
+        """Coil channel ``k + 1``'s slew limiter and I^2 t budget (each channel its own)."""
         step = self._slew * dt
-        if self._actual_ma < self._target_ma:
-            self._actual_ma = min(self._target_ma, self._actual_ma + step)
-        elif self._actual_ma > self._target_ma:
-            self._actual_ma = max(self._target_ma, self._actual_ma - step)
+        actual, target = self._actual_ch[k], self._target_ch[k]
+        if actual < target:
+            actual = min(target, actual + step)
+        elif actual > target:
+            actual = max(target, actual - step)
+        self._actual_ch[k] = actual
         # I^2 t with the value at the end of the interval (overestimates while ramping up).
-        self._used += (self._actual_ma**2 - self._cont_ma**2) * dt
-        self._used = max(self._used, 0)
-        if not self._thermal and self._used >= self._budget:
-            self._used = self._budget
-            self._thermal = True
-            self._force_zero()
-            self._emit("! THERMAL")
-        elif self._thermal:
-            self._used = min(self._used, self._budget)
-            if self._used <= self._release:
-                self._thermal = False
+        used = max(self._used_ch[k] + (actual**2 - self._cont_ma**2) * dt, 0)
+        if not self._thermal_ch[k] and used >= self._budget:
+            used = self._budget
+            self._thermal_ch[k] = True
+            self._actual_ch[k] = self._target_ch[k] = 0  # this channel only
+            self._emit("! THERMAL" if k == 0 else f"! THERMAL {k + 1}")
+        elif self._thermal_ch[k]:
+            used = min(used, self._budget)
+            if used <= self._release:
+                self._thermal_ch[k] = False
+        self._used_ch[k] = used
 
     def _feed_byte(self, b: int) -> None:
         if b == 0x0D:  # '\r' is ignored anywhere so CRLF terminals work
@@ -474,6 +558,7 @@ class FirmwareEmulator:
 
     def _sources(self) -> dict[str, int | str]:
         """Every value a reply reports (the table's ``Field.source``), in firmware units."""
+        c, sv = self._sel_coil, self._sel_servo
         return {
             "fw_name": FW_NAME,
             "fw_version": FW_VERSION,
@@ -481,15 +566,30 @@ class FirmwareEmulator:
             "current_limit_ma": self._limit_ma,
             "slew_ma_per_s": self._slew * 1000,
             "watchdog_ms": self._wdt_ms,
-            "actual_ma": self._actual_ma,
-            "target_ma": self._target_ma,
+            "actual_ma": self._actual_ch[0],
+            "target_ma": self._target_ch[0],
             "angle1_ddeg": self._angle[0],
             "angle2_ddeg": self._angle[1],
             "enabled": int(self._enabled),
             "wdt": int(self._wdt),
-            "therm_permille": self._used * 1000 // self._budget,
+            "therm_permille": self._used_ch[0] * 1000 // self._budget,
             "flags": self.flags,
             "uptime_ms": (self._now_ms - self._boot_ms) & U32,
+            # the channel / first servo the last N-channel command addressed
+            "sel_coil": c,
+            "coil_actual_ma": self._actual_ch[c - 1],
+            "coil_target_ma": self._target_ch[c - 1],
+            "coil_therm_permille": self._used_ch[c - 1] * 1000 // self._budget,
+            "coil_thermal": int(self._thermal_ch[c - 1]),
+            "sel_servo": sv,
+            "servo_a_ddeg": self._angle[sv - 1],
+            "servo_b_ddeg": self._angle[sv] if sv < len(self._angle) else self._angle[0],
+            "servo_c_ddeg": self._angle[sv + 1] if sv + 1 < len(self._angle) else self._angle[0],
+            "board": self.config.board,
+            "n_servos": self._n_servos,
+            "n_coils": self._n_coils,
+            "board_max_servos": BY_BOARD[self.config.board].max_servos,
+            "board_max_coils": BY_BOARD[self.config.board].max_coils,
         }
 
     def _reply(self, seq: int, cmd: Command) -> bool:
@@ -516,7 +616,9 @@ class FirmwareEmulator:
             if not lo <= values[spec.name] <= hi:
                 self._emit_err(seq, ErrorCode.OUT_OF_RANGE)
                 return
-        if cmd.needs_enable and not self._may_drive(seq, values.get(cmd.current_arg, 0)):
+        channel = values.get(cmd.channel_arg, 1)
+        if cmd.needs_enable and not self._may_drive(seq, channel,
+                                                    values.get(cmd.current_arg, 0)):
             return
         getattr(self, f"_on_{verb.lower()}")(seq, cmd, values)
 
@@ -547,7 +649,7 @@ class FirmwareEmulator:
         self._reply(seq, cmd)
 
     def _on_seti(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
-        self._target_ma = v["current_a"]
+        self._target_ch[0] = v["current_a"]
         self._reply(seq, cmd)
 
     def _on_seta(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
@@ -555,15 +657,32 @@ class FirmwareEmulator:
         self._reply(seq, cmd)
 
     def _on_set(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
-        self._target_ma = v["current_a"]
-        self._angle = [v["angle1_deg"], v["angle2_deg"]]
+        self._target_ch[0] = v["current_a"]
+        self._angle[0], self._angle[1] = v["angle1_deg"], v["angle2_deg"]
         self._reply(seq, cmd)
 
-    def _may_drive(self, seq: int, ma: int) -> bool:
+    def _on_caps(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._reply(seq, cmd)
+
+    def _on_setc(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._sel_coil = v["channel"]
+        self._target_ch[self._sel_coil - 1] = v["current_a"]
+        self._reply(seq, cmd)
+
+    def _on_setv(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        k = self._sel_servo = v["first"]
+        self._angle[k - 1 : k + 2] = [v["angle_a_deg"], v["angle_b_deg"], v["angle_c_deg"]]
+        self._reply(seq, cmd)
+
+    def _on_statc(self, seq: int, cmd: Command, v: dict[str, int]) -> None:
+        self._sel_coil = v["channel"]
+        self._reply(seq, cmd)
+
+    def _may_drive(self, seq: int, channel: int, ma: int) -> bool:
         if not self._enabled:
             self._emit_err(seq, ErrorCode.NOT_ENABLED)
             return False
-        if self._thermal and ma:
+        if self._thermal_ch[channel - 1] and ma:
             self._emit_err(seq, ErrorCode.THERMAL_LIMIT)
             return False
         return True

@@ -97,12 +97,15 @@ namespace {
 constexpr uint32_t RETAINED_MAGIC = 0x464D5254UL;  // "FMRT"
 
 // The checksum over the fields' bytes in a fixed order (no struct padding involved).
+// (per coil channel: its sum, then its trip flag)
 uint16_t retained_check(const Retained& r) {
-  uint8_t b[13];
+  uint8_t b[4 + 9 * COIL_CAP];
   for (int i = 0; i < 4; ++i) b[i] = (uint8_t)(r.magic >> (8 * i));
-  uint64_t u = (uint64_t)r.used;
-  for (int i = 0; i < 8; ++i) b[4 + i] = (uint8_t)(u >> (8 * i));
-  b[12] = r.thermal;
+  for (int c = 0; c < COIL_CAP; ++c) {
+    uint64_t u = (uint64_t)r.used[c];
+    for (int i = 0; i < 8; ++i) b[4 + 9 * c + i] = (uint8_t)(u >> (8 * i));
+    b[4 + 9 * c + 8] = r.thermal[c];
+  }
   return crc16(b, sizeof b);
 }
 
@@ -160,6 +163,12 @@ struct Core::Line {
 };
 
 Core::Core(const Config& cfg) : cfg_(cfg) {
+  // a count beyond this build's arrays is clamped to them (the AVR build sizes them to
+  // RIG_N_SERVOS / RIG_N_COILS, which the static_asserts hold within the board's pins)
+  if (cfg_.n_servos < 0) cfg_.n_servos = 0;
+  if (cfg_.n_servos > SERVO_CAP) cfg_.n_servos = SERVO_CAP;
+  if (cfg_.n_coils < 1) cfg_.n_coils = 1;
+  if (cfg_.n_coils > COIL_CAP) cfg_.n_coils = COIL_CAP;
   rx_[0] = '\0';
   tx_[0] = '\0';
   begin(0, ResetCause::Power);
@@ -168,28 +177,35 @@ Core::Core(const Config& cfg) : cfg_(cfg) {
 
 void Core::retain(Retained* out) const {
   out->magic = RETAINED_MAGIC;
-  out->used = used_;
-  out->thermal = thermal_ ? 1 : 0;
+  for (int c = 0; c < COIL_CAP; ++c) {
+    out->used[c] = coils_[c].used;
+    out->thermal[c] = coils_[c].thermal ? 1 : 0;
+  }
   out->check = retained_check(*out);
 }
 
 void Core::begin(uint32_t now_ms, ResetCause cause, const Retained* retained) {
   cause_ = cause;
   boot_ms_ = now_ms_ = last_tick_ms_ = last_ok_ms_ = now_ms;
-  enabled_ = wdt_ = thermal_ = false;
+  enabled_ = wdt_ = false;
   rx_error_ = tx_overflow_ = false;
-  target_ma_ = actual_ma_ = 0;
-  angle_[0] = angle_[1] = cfg_.angle_init_ddeg;
-  used_ = 0;
+  for (int i = 0; i < SERVO_CAP; ++i) angle_[i] = cfg_.angle_init_ddeg;
+  for (int c = 0; c < COIL_CAP; ++c) coils_[c] = Coil();
+  sel_coil_ = sel_servo_ = 1;
   if (retained) {
-    bool valid = retained->magic == RETAINED_MAGIC && retained->check == retained_check(*retained) &&
-                 retained->used >= 0 && retained->used <= cfg_.thermal_budget && retained->thermal <= 1;
-    if (valid) {
-      used_ = retained->used;
-      thermal_ = retained->thermal != 0;
-    } else {  // unknown (power-on garbage): assume a hot coil and let it cool down
-      used_ = cfg_.thermal_budget;
-      thermal_ = true;
+    bool valid = retained->magic == RETAINED_MAGIC && retained->check == retained_check(*retained);
+    for (int c = 0; c < COIL_CAP; ++c) {
+      valid = valid && retained->used[c] >= 0 && retained->used[c] <= cfg_.thermal_budget &&
+              retained->thermal[c] <= 1;
+    }
+    for (int c = 0; c < cfg_.n_coils; ++c) {
+      if (valid) {
+        coils_[c].used = retained->used[c];
+        coils_[c].thermal = retained->thermal[c] != 0;
+      } else {  // unknown (power-on garbage): assume a hot coil and let it cool down
+        coils_[c].used = cfg_.thermal_budget;
+        coils_[c].thermal = true;
+      }
     }
   }
   rx_len_ = 0;
@@ -199,16 +215,33 @@ void Core::begin(uint32_t now_ms, ResetCause cause, const Retained* retained) {
   Line l;
   l.str("READY ").str(FW_NAME).ch(' ').str(FW_VERSION).str(" proto=").i64(PROTOCOL_VERSION);
   l.str(" reset=").str(reset_cause_name(cause));
-  l.str(" therm=").fixed(used_ * 1000 / cfg_.thermal_budget, 3);
+  l.str(" therm=").fixed(max_used() * 1000 / cfg_.thermal_budget, 3);  // the hottest coil
   emit(l);
 }
 
+bool Core::any_thermal() const {
+  for (int c = 0; c < cfg_.n_coils; ++c) {
+    if (coils_[c].thermal) return true;
+  }
+  return false;
+}
+
+int64_t Core::max_used() const {
+  int64_t m = 0;
+  for (int c = 0; c < cfg_.n_coils; ++c) {
+    if (coils_[c].used > m) m = coils_[c].used;
+  }
+  return m;
+}
+
 uint8_t Core::flags() const {
-  return (uint8_t)((wdt_ ? FLAG_WDT : 0) | (thermal_ ? FLAG_THERMAL : 0) |
+  return (uint8_t)((wdt_ ? FLAG_WDT : 0) | (any_thermal() ? FLAG_THERMAL : 0) |
                    (rx_error_ ? FLAG_RX_ERROR : 0) | (tx_overflow_ ? FLAG_TX_OVERFLOW : 0));
 }
 
-void Core::force_zero() { target_ma_ = actual_ma_ = 0; }
+void Core::force_zero() {  // every coil channel
+  for (int c = 0; c < COIL_CAP; ++c) coils_[c].target_ma = coils_[c].actual_ma = 0;
+}
 
 void Core::tick(uint32_t now_ms) {
   uint32_t dt = now_ms - last_tick_ms_;  // unsigned: correct across the 49-day wrap
@@ -223,28 +256,36 @@ void Core::tick(uint32_t now_ms) {
     emit(l.str("! WDT"));
   }
   if (!enabled_) force_zero();
+  for (int ch = 1; ch <= cfg_.n_coils; ++ch) tick_coil(ch, dt);
+}
+
+// One coil channel's slew limiter and I^2 t budget (each channel its own).
+void Core::tick_coil(int ch, uint32_t dt) {
+  Coil& k = coils_[ch - 1];
   int64_t step = (int64_t)cfg_.slew_ma_per_ms * dt;
-  if (actual_ma_ < target_ma_) {
-    int64_t v = (int64_t)actual_ma_ + step;
-    actual_ma_ = v > target_ma_ ? target_ma_ : (int32_t)v;
-  } else if (actual_ma_ > target_ma_) {
-    int64_t v = (int64_t)actual_ma_ - step;
-    actual_ma_ = v < target_ma_ ? target_ma_ : (int32_t)v;
+  if (k.actual_ma < k.target_ma) {
+    int64_t v = (int64_t)k.actual_ma + step;
+    k.actual_ma = v > k.target_ma ? k.target_ma : (int32_t)v;
+  } else if (k.actual_ma > k.target_ma) {
+    int64_t v = (int64_t)k.actual_ma - step;
+    k.actual_ma = v < k.target_ma ? k.target_ma : (int32_t)v;
   }
   // I^2 t with the value at the end of the interval (overestimates while ramping up).
-  int64_t i2 = (int64_t)actual_ma_ * actual_ma_;
+  int64_t i2 = (int64_t)k.actual_ma * k.actual_ma;
   int64_t c2 = (int64_t)cfg_.current_cont_ma * cfg_.current_cont_ma;
-  used_ += (i2 - c2) * (int64_t)dt;
-  if (used_ < 0) used_ = 0;
-  if (!thermal_ && used_ >= cfg_.thermal_budget) {
-    used_ = cfg_.thermal_budget;
-    thermal_ = true;
-    force_zero();
+  k.used += (i2 - c2) * (int64_t)dt;
+  if (k.used < 0) k.used = 0;
+  if (!k.thermal && k.used >= cfg_.thermal_budget) {
+    k.used = cfg_.thermal_budget;
+    k.thermal = true;
+    k.target_ma = k.actual_ma = 0;  // this channel only
     Line l;
-    emit(l.str("! THERMAL"));
-  } else if (thermal_) {
-    if (used_ > cfg_.thermal_budget) used_ = cfg_.thermal_budget;
-    if (used_ <= cfg_.thermal_release) thermal_ = false;
+    l.str("! THERMAL");
+    if (ch > 1) l.ch(' ').i64(ch);  // coil 1's event keeps protocol 3's bytes
+    emit(l);
+  } else if (k.thermal) {
+    if (k.used > cfg_.thermal_budget) k.used = cfg_.thermal_budget;
+    if (k.used <= cfg_.thermal_release) k.thermal = false;
   }
 }
 
@@ -332,12 +373,12 @@ void Core::handle_line() {
   dispatch(seq, tokens[1], extra ? 99 : ntok - 2, tokens + 2);
 }
 
-bool Core::may_drive(int32_t seq, int32_t ma) {
+bool Core::may_drive(int32_t seq, int ch, int32_t ma) {
   if (!enabled_) {
     emit_err(seq, ERR_NOT_ENABLED);
     return false;
   }
-  if (thermal_ && ma != 0) {
+  if (coil(ch).thermal && ma != 0) {
     emit_err(seq, ERR_THERMAL_LIMIT);
     return false;
   }
@@ -345,7 +386,7 @@ bool Core::may_drive(int32_t seq, int32_t ma) {
 }
 
 int32_t Core::bound(const Bound& b) const {
-  return b.limit == LIM_NONE ? b.value : b.sign * limit_value(cfg_, b.limit);
+  return b.limit == LIM_NONE ? b.value : b.sign * limit_value(cfg_, b.limit) + b.value;
 }
 
 // Every value a reply reports (rig_commands.h's Source), in the core's units.
@@ -357,20 +398,36 @@ int64_t Core::source_value(Source s) const {
     case SRC_CURRENT_LIMIT_MA: return cfg_.current_limit_ma;
     case SRC_SLEW_MA_PER_S: return (int64_t)cfg_.slew_ma_per_ms * 1000;
     case SRC_WATCHDOG_MS: return cfg_.watchdog_ms;
-    case SRC_ACTUAL_MA: return actual_ma_;
-    case SRC_TARGET_MA: return target_ma_;
+    case SRC_ACTUAL_MA: return coils_[0].actual_ma;
+    case SRC_TARGET_MA: return coils_[0].target_ma;
     case SRC_ANGLE1_DDEG: return angle_[0];
     case SRC_ANGLE2_DDEG: return angle_[1];
     case SRC_ENABLED: return enabled_ ? 1 : 0;
     case SRC_WDT: return wdt_ ? 1 : 0;
-    case SRC_THERM_PERMILLE: return used_ * 1000 / cfg_.thermal_budget;
+    case SRC_THERM_PERMILLE: return coils_[0].used * 1000 / cfg_.thermal_budget;
     case SRC_FLAGS: return flags();
     case SRC_UPTIME_MS: return uptime_ms();
+    case SRC_SEL_COIL: return sel_coil_;
+    case SRC_COIL_ACTUAL_MA: return coil(sel_coil_).actual_ma;
+    case SRC_COIL_TARGET_MA: return coil(sel_coil_).target_ma;
+    case SRC_SEL_SERVO: return sel_servo_;
+    case SRC_SERVO_A_DDEG: return angle_ddeg(sel_servo_);
+    case SRC_SERVO_B_DDEG: return angle_ddeg(sel_servo_ + 1);
+    case SRC_SERVO_C_DDEG: return angle_ddeg(sel_servo_ + 2);
+    case SRC_COIL_THERM_PERMILLE: return coil(sel_coil_).used * 1000 / cfg_.thermal_budget;
+    case SRC_COIL_THERMAL: return coil(sel_coil_).thermal ? 1 : 0;
+    case SRC_BOARD: return 0;  // text: source_text
+    case SRC_N_SERVOS: return cfg_.n_servos;
+    case SRC_N_COILS: return cfg_.n_coils;
+    case SRC_BOARD_MAX_SERVOS: return BOARD_MAX_SERVOS;
+    case SRC_BOARD_MAX_COILS: return BOARD_MAX_COILS;
   }
   return 0;
 }
 
-const char* Core::source_text(Source s) const { return s == SRC_FW_NAME ? FW_NAME : FW_VERSION; }
+const char* Core::source_text(Source s) const {
+  return s == SRC_FW_NAME ? FW_NAME : s == SRC_BOARD ? RIG_BOARD_NAME : FW_VERSION;
+}
 
 // Look-up, argument count, parsing and ranges come from the generated table (rig_commands.h);
 // what each command does is the switch below.
@@ -405,7 +462,8 @@ void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args)
       return;
     }
   }
-  if (cmd.needs_enable && !may_drive(seq, cmd.current_arg >= 0 ? val[cmd.current_arg] : 0)) {
+  int ch = cmd.channel_arg >= 0 ? val[cmd.channel_arg] : 1;
+  if (cmd.needs_enable && !may_drive(seq, ch, cmd.current_arg >= 0 ? val[cmd.current_arg] : 0)) {
     return;
   }
   switch ((Verb)v) {
@@ -425,15 +483,30 @@ void Core::dispatch(int32_t seq, const char* verb, int nargs, char* const* args)
       force_zero();
       break;
     case VERB_SETI:
-      target_ma_ = val[SETI_ARG_CURRENT_A];
+      coils_[0].target_ma = val[SETI_ARG_CURRENT_A];
       break;
     case VERB_SETA:
       angle_[val[SETA_ARG_IDX] - 1] = val[SETA_ARG_ANGLE_DEG];
       break;
     case VERB_SET:
-      target_ma_ = val[SET_ARG_CURRENT_A];
+      coils_[0].target_ma = val[SET_ARG_CURRENT_A];
       angle_[0] = val[SET_ARG_ANGLE1_DEG];
       angle_[1] = val[SET_ARG_ANGLE2_DEG];
+      break;
+    case VERB_CAPS:
+      break;
+    case VERB_SETC:
+      sel_coil_ = val[SETC_ARG_CHANNEL];
+      coils_[sel_coil_ - 1].target_ma = val[SETC_ARG_CURRENT_A];
+      break;
+    case VERB_SETV:
+      sel_servo_ = val[SETV_ARG_FIRST];
+      angle_[sel_servo_ - 1] = val[SETV_ARG_ANGLE_A_DEG];
+      angle_[sel_servo_] = val[SETV_ARG_ANGLE_B_DEG];
+      angle_[sel_servo_ + 1] = val[SETV_ARG_ANGLE_C_DEG];
+      break;
+    case VERB_STATC:
+      sel_coil_ = val[STATC_ARG_CHANNEL];
       break;
     case VERB_COUNT:
       return;

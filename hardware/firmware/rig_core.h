@@ -7,7 +7,14 @@
 //
 // Use: Core core; core.begin(millis(), cause); then every loop: core.tick(millis()),
 // core.feed_byte(b) for each received byte, write core.output() and core.clear_output(),
-// and apply core.current_ma() / core.angle_ddeg(i) to the hardware.
+// and apply core.current_ma(ch) / core.angle_ddeg(i) to the hardware.
+//
+// Channels (issue 29): cfg.n_servos servos and cfg.n_coils coil channels, up to the
+// protocol's 8 each and the board's pins (BOARD_MAX_*, rig_commands.h). Each coil channel has
+// its own set-point, slew limiter and I^2 t budget; the command watchdog, ZERO and DISABLE
+// zero every channel. The build's counts are RIG_N_SERVOS / RIG_N_COILS (default: the
+// paper's layout, 2 servos and 1 coil); the AVR build sizes its arrays to them, the host
+// build to the protocol's maxima so the unit tests can run any count.
 #pragma once
 
 #include <stddef.h>
@@ -38,6 +45,24 @@ constexpr size_t RX_PER_LOOP = 64;
 // loop; the host sends one line at a time and never needs more.
 constexpr int FRAME_ERRORS_PER_TICK = 2;
 
+#ifndef RIG_N_SERVOS
+#define RIG_N_SERVOS 2
+#endif
+#ifndef RIG_N_COILS
+#define RIG_N_COILS 1
+#endif
+static_assert(RIG_N_SERVOS >= 0 && RIG_N_SERVOS <= BOARD_MAX_SERVOS,
+              "RIG_N_SERVOS: more servos than this board's pins allow (BOARD_MAX_SERVOS)");
+static_assert(RIG_N_COILS >= 1 && RIG_N_COILS <= BOARD_MAX_COILS,
+              "RIG_N_COILS: 1 .. the coil channels this board's pins allow (BOARD_MAX_COILS)");
+#if defined(__AVR__)
+constexpr int SERVO_CAP = RIG_N_SERVOS > 2 ? RIG_N_SERVOS : 2;  // SET/ack address servos 1, 2
+constexpr int COIL_CAP = RIG_N_COILS;
+#else
+constexpr int SERVO_CAP = PROTOCOL_MAX_SERVOS;  // host tests: any count up to the protocol's
+constexpr int COIL_CAP = PROTOCOL_MAX_COILS;
+#endif
+
 enum class ResetCause : uint8_t { Power, External, Watchdog, Brownout, Software };
 const char* reset_cause_name(ResetCause cause);
 
@@ -53,6 +78,8 @@ struct Config {
   int32_t current_cont_ma = 1600;          // continuous coil rating, mA (Setups 2/3 hold 1.5 A)
   int64_t thermal_budget = 4000000000LL;   // 4 A^2 s above the continuous rating
   int64_t thermal_release = 2000000000LL;  // trip clears at 50 % of the budget
+  int32_t n_servos = DEFAULT_N_SERVOS;      // servo channels driven (<= SERVO_CAP)
+  int32_t n_coils = DEFAULT_N_COILS;        // coil channels driven, each its own I^2 t (<= COIL_CAP)
 };
 
 uint16_t crc16(const uint8_t* data, size_t n);
@@ -64,9 +91,9 @@ uint16_t crc16(const uint8_t* data, size_t n);
 // any non-zero current is accepted. Time spent in reset is not credited as cooling.
 struct Retained {
   uint32_t magic;
-  int64_t used;     // mA^2 ms
-  uint8_t thermal;  // trip active
-  uint16_t check;   // crc16 over the bytes above
+  int64_t used[COIL_CAP];     // mA^2 ms, per coil channel
+  uint8_t thermal[COIL_CAP];  // trip active, per coil channel
+  uint16_t check;             // crc16 over the bytes above
 };
 
 class Core {
@@ -88,25 +115,39 @@ class Core {
   size_t output_len() const { return tx_len_; }
   void clear_output() { tx_len_ = 0; tx_[0] = '\0'; }
 
-  int32_t current_ma() const { return actual_ma_; }  // applied (after all limits)
-  int32_t target_ma() const { return target_ma_; }
-  int32_t angle_ddeg(int idx) const { return angle_[idx == 2 ? 1 : 0]; }  // idx 1 or 2
+  // coil channel ch (1..n_coils; default 1): applied (after all limits) and set-point
+  int32_t current_ma(int ch = 1) const { return coil(ch).actual_ma; }
+  int32_t target_ma(int ch = 1) const { return coil(ch).target_ma; }
+  int32_t angle_ddeg(int idx) const {  // servo idx 1..n_servos
+    return angle_[idx >= 1 && idx <= SERVO_CAP ? idx - 1 : 0];
+  }
+  int n_servos() const { return cfg_.n_servos; }
+  int n_coils() const { return cfg_.n_coils; }
   bool enabled() const { return enabled_; }
   bool watchdog_tripped() const { return wdt_; }
-  bool thermal_tripped() const { return thermal_; }
-  int64_t thermal_used() const { return used_; }
+  bool thermal_tripped(int ch = 1) const { return coil(ch).thermal; }
+  bool any_thermal() const;
+  int64_t thermal_used(int ch = 1) const { return coil(ch).used; }
   uint8_t flags() const;
   uint32_t uptime_ms() const { return now_ms_ - boot_ms_; }
 
  private:
   struct Line;  // an output line being built
+  struct Coil {   // one coil channel: set-point, slew, I^2 t
+    int32_t target_ma = 0, actual_ma = 0;
+    int64_t used = 0;  // mA^2 ms above the continuous rating
+    bool thermal = false;
+  };
+  const Coil& coil(int ch) const { return coils_[ch >= 1 && ch <= COIL_CAP ? ch - 1 : 0]; }
+  int64_t max_used() const;
+  void tick_coil(int ch, uint32_t dt);
 
   void handle_line();
   void dispatch(int32_t seq, const char* verb, int nargs, char* const* args);
   int32_t bound(const Bound& b) const;
   int64_t source_value(Source s) const;
   const char* source_text(Source s) const;
-  bool may_drive(int32_t seq, int32_t ma);
+  bool may_drive(int32_t seq, int ch, int32_t ma);
   void force_zero();
   bool ok(int32_t seq, const Line* values);
   bool reply(int32_t seq, uint8_t reply_id);
@@ -116,11 +157,11 @@ class Core {
   Config cfg_;
   ResetCause cause_ = ResetCause::Power;
   uint32_t boot_ms_ = 0, now_ms_ = 0, last_tick_ms_ = 0, last_ok_ms_ = 0;
-  bool enabled_ = false, wdt_ = false, thermal_ = false;
+  bool enabled_ = false, wdt_ = false;
   bool rx_error_ = false, tx_overflow_ = false;
-  int32_t target_ma_ = 0, actual_ma_ = 0;
-  int32_t angle_[2] = {900, 900};
-  int64_t used_ = 0;
+  Coil coils_[COIL_CAP];
+  int32_t angle_[SERVO_CAP];
+  int sel_coil_ = 1, sel_servo_ = 1;  // the channel / first servo the last command addressed
   char rx_[RX_MAX + 1];
   size_t rx_len_ = 0;
   bool rx_overflow_ = false, rx_bad_char_ = false;

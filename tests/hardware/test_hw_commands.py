@@ -73,7 +73,7 @@ def test_a_changed_table_makes_the_generated_files_stale(tmp_path, monkeypatch, 
     # --check reports a checked-in file edited by hand (here: a range in the header)
     header = tmp_path / "rig_commands.h"
     header.write_text(commands.HEADER.read_text().replace(
-        "{LIM_NONE, 1, 2}}", "{LIM_NONE, 1, 3}}"))
+        "{LIM_N_SERVOS, 1, 0}}", "{LIM_N_SERVOS, 1, 1}}"))  # SETA idx <= n_servos
     monkeypatch.setattr(commands, "HEADER", header)
     assert commands.main(["--check"]) == 1
     assert "differs from hardware/commands.py" in capsys.readouterr().out
@@ -146,8 +146,8 @@ def _line(seq: int, verb: str, *args: str) -> bytes:
 class _EmulatorPort:
     """A port with the emulator behind it (time stands still)."""
 
-    def __init__(self) -> None:
-        self.emu = FirmwareEmulator()
+    def __init__(self, config: FirmwareConfig | None = None) -> None:
+        self.emu = FirmwareEmulator(config)
         self._out = bytearray(self.emu.tick_ms(0))
         self.verbs: list[str] = []
 
@@ -184,7 +184,16 @@ def test_the_driver_sends_every_command_of_the_table():
                         "thermal_budget_used", "flags", "uptime_s"]
     assert drv.zero().target_current_a == 0.0
     drv.disable()
-    assert set(port.verbs) == set(VERBS)  # a command added to the table needs a method
+    # the N-channel commands (issue 29), on a firmware with 5 servos and 3 coil channels
+    many = _EmulatorPort(FirmwareConfig(n_servos=5, n_coils=3))
+    drv5 = RigDriver(many, clock=lambda: 0.0)
+    drv5.wait_banner()
+    assert drv5.caps()["n_servos"] == 5 and (drv5.n_servos, drv5.n_coils) == (5, 3)
+    drv5.enable()
+    assert drv5.set_coil(3, 0.4)["target_current_a"] == 0.4
+    assert drv5.set_servos(3, (10.0, 20.0, 30.0))["angle_c_deg"] == 30.0
+    assert drv5.coil_status(3)["target_current_a"] == 0.4
+    assert set(port.verbs) | set(many.verbs) == set(VERBS)  # a command added needs a method
     assert drv.ack_mismatches == 0 and drv.bad_lines_received == 0
 
 

@@ -148,7 +148,10 @@ def _random_script(seed: int, n: int) -> list[tuple[int, bytes]]:
         r = rng.random()
         seq = (seq + 1) % 65536
         if r < 0.7:
-            verb = rng.choice(VERBS + ("ENABLE", "SETI", "SETI", "SET", "SET", "FOO"))
+            # protocol 3's verbs (the N-channel ones of issue 29 are in test_hw_channels.py),
+            # so each seed's script stays the one whose coverage is asserted below
+            verb = rng.choice(VERBS[: VERBS.index("CAPS")]
+                              + ("ENABLE", "SETI", "SETI", "SET", "SET", "FOO"))
             k = nargs.get(verb, 0) if rng.random() < 0.85 else rng.randrange(5)
             pool = nums if rng.random() < 0.3 else ["2.0", "-2", "1.5", "90", "0", "1"]
             args = [rng.choice(pool) for _ in range(k)]
