@@ -57,6 +57,10 @@ def add_hw_parser(sub: Any) -> None:
                    help="camera: device number, /dev/videoN, file:VIDEO, rtsp://..., tcp://HOST:PORT")
     s.add_argument("--calib", default=None,
                    help=f"camera calibration JSON (default ./{DEFAULT_CALIBRATION})")
+    s.add_argument("--rig", default=None, metavar="FILE",
+                   help="the rig's calibration file (TOML): each actuator's channel, limits "
+                   "and calibration, the board (default: the layout's actuators on servo "
+                   "channels 1.. and coil channel 1; docs/arrays.md, 'The rig')")
     s.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")
     s.add_argument("--out", help="output folder (default runs/NAME-<timestamp>/)")
     s.add_argument("--overwrite", action="store_true",
@@ -110,6 +114,9 @@ def add_hw_parser(sub: Any) -> None:
     s.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
                    help="probability that a frame is dropped (after ENABLE; 1: no frames)")
     s.add_argument("--speed", type=float, default=1.0, help="world time per real second")
+    s.add_argument("--rig", default=None, metavar="FILE",
+                   help="the rig's calibration file the emulated rig is wired by (as for "
+                   "`hw run --rig`: channels, servo offsets, coil constants)")
     s.add_argument("--protocol-file", metavar="FILE", default=None,
                    help="simulate this protocol's world (its marbles, needle) instead of a "
                    "scenario's")
@@ -263,6 +270,35 @@ def _say(line: str) -> None:
         pass
 
 
+def _rig_layout(module: Any, params: Any, n_angles: int, path: str | None) -> Any:
+    """The rig's channels for the scenario: the ``--rig`` file's, else the default wiring
+    (:mod:`hardware.rig_layout`); ParameterError/ConfigError (exit 2) on bad input."""
+    from hardware.rig_layout import default_rig_layout, load_rig_layout, scenario_actuators
+
+    acts = scenario_actuators(module, params, n_angles)
+    return load_rig_layout(path, acts) if path else default_rig_layout(acts)
+
+
+def _check_channels(driver: Any, rig_layout: Any, port: str) -> None:
+    """Ask the firmware its channels (CAPS) and refuse, before ENABLE, a layout it cannot
+    drive (one line naming the actuator and the key, exit 2)."""
+    from hardware.driver import RigError
+    from hardware.line_protocol import ErrorCode
+
+    try:
+        driver.caps()
+    except RigError as exc:
+        if exc.code != ErrorCode.UNKNOWN_COMMAND:
+            raise
+        raise ConfigError(
+            f"rig on {port}: its firmware drives protocol 3's 2 servos and 1 coil only (no "
+            f"CAPS); this layout needs {rig_layout.n_servo_channels} servo and "
+            f"{rig_layout.n_coil_channels} coil channels: flash this version's firmware built "
+            f"with -DRIG_N_SERVOS={rig_layout.n_servo_channels} "
+            f"-DRIG_N_COILS={rig_layout.n_coil_channels}") from None
+    rig_layout.check_firmware(driver.n_servos, driver.n_coils, port)
+
+
 def _check_cool(status: dict[str, Any]) -> None:
     """Refuse to start while the coil's I^2 t trip is active (it survives resets): the run
     would be refused its first non-zero current."""
@@ -356,6 +392,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--light-marbles {n_light}: allowed 0..{scenario.n_marbles - 1} "
                           f"for {module.NAME}")
     n_angles = scenario_n_angles(scenario)
+    # issue 29: each actuator's channel, limits and calibration; refused in one line (exit 2)
+    # before the port is opened
+    rig_layout = _rig_layout(module, params, n_angles, args.rig)
     calib_path = Path(args.calib or DEFAULT_CALIBRATION)
     calibration = CameraCalibration.load(calib_path)  # ConfigError names the file
     if args.out:  # before the port is opened: a run folder holds one run
@@ -376,6 +415,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             driver.wait_banner()
             info = driver.hello()
+            if rig_layout.needs_caps:  # more than protocol 3's two servos and one coil
+                _check_channels(driver, rig_layout, args.port)
             _check_cool(driver.status())
         except HardwareError as exc:
             raise _where(args.port, exc) from None
@@ -408,7 +449,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rig = RigPlant(driver, camera, trackers, calibration, n_marbles=scenario.n_marbles,
                        n_angles=n_angles, frame_timeout_s=1.5 / params.camera.fps,
                        initial_x_m=initial_positions(scenario),
-                       period_s=1.0 / params.camera.fps)
+                       period_s=1.0 / params.camera.fps,
+                       # protocol 3's path (one SET, host clamps) unless a file or the
+                       # layout's channel count asks for the per-actuator one
+                       rig_layout=rig_layout if args.rig or rig_layout.needs_caps else None)
         rig.prime(frame)
         from sandbox.cli.view import start_rig_live  # --live (None without)
 
@@ -568,7 +612,7 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
         delay_s=args.delay_ms / 1000.0, stall_at_s=args.stall_at, freeze_at_s=args.freeze_at,
         disconnect_at_s=args.disconnect_at, drop_frames=args.drop_frames, speed=args.speed,
         protocol=PROTOCOL_VERSION if args.protocol is None else args.protocol,
-        seed=int(params.sim.seed),
+        seed=int(params.sim.seed), rig=args.rig,
     )
     return run_emulator(module, params, opt)
 

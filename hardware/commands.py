@@ -548,8 +548,10 @@ class Command:
         ack = self.reply_layout
         want = {name: round(value * 10 ** ack.field(name).decimals)
                 for name, value in self.ack_fixed}
+        fields = {f.name for f in ack.fields}
         for a, w in zip(self.args, wire_args, strict=True):
-            if a.echo:
+            # (SETA 3..8: the ack carries servos 1 and 2 only; SETV's acks its three)
+            if a.echo and a.echo.format(**names) in fields:
                 want[a.echo.format(**names)] = a.to_fw(w)
         return want
 

@@ -71,7 +71,7 @@ import numpy as np
 
 from hardware.camera import Frame, SyntheticCamera, TcpFrameServer
 from hardware.commands import BY_VERB
-from hardware.emulator_core import FaultyLink, FirmwareEmulator
+from hardware.emulator_core import FaultyLink, FirmwareConfig, FirmwareEmulator
 from hardware.line_protocol import PROTOCOL_VERSION, TRAILER, ProtocolError, decode_line, frame
 from hardware.tracker import CameraCalibration
 from sandbox.errors import HardwareError, check_range
@@ -101,6 +101,7 @@ class EmulatorOptions:
     speed: float = 1.0
     protocol: int | str = PROTOCOL_VERSION
     seed: int = 0
+    rig: str | None = None
     noise_std: float = 2.0
     blur_px: float = 0.7
     lighting_gradient: float = 0.05
@@ -358,9 +359,24 @@ class Emulator:
         )
         self.n_magnets = len(self._world_angles0)
         # servos the host drives; the other magnets are fixed and keep the world's angles
-        self.n_servos = min(scenario_n_angles(module.build(params)), self.n_magnets)
+        n_angles = scenario_n_angles(module.build(params))
+        self.n_servos = min(n_angles, self.n_magnets)
+        # issue 29: the emulated rig is wired as the rig file says (each actuator's channel
+        # and calibration: the world gets each magnet's own angle, the coil its own current)
+        self.rig_layout = None
+        n_fw_servos, n_fw_coils = max(2, self.n_servos), 1
+        if options.rig:
+            from hardware.rig_layout import load_rig_layout, scenario_actuators
+
+            self.rig_layout = load_rig_layout(options.rig,
+                                              scenario_actuators(module, params, n_angles))
+            n_fw_servos = max(n_fw_servos, self.rig_layout.n_servo_channels)
+            n_fw_coils = self.rig_layout.n_coil_channels
+        board = "uno" if n_fw_servos <= 8 and n_fw_coils <= 4 else "mega2560"
+        self.firmware_config = FirmwareConfig(n_servos=n_fw_servos, n_coils=n_fw_coils,
+                                              board=board)
         self.t_boot = clock()
-        self.fw = FirmwareEmulator(now_s=0.0)
+        self.fw = FirmwareEmulator(self.firmware_config, now_s=0.0)
         self.fw.on_rx_line = self._on_rx_line
         rewrite = cast(FirmwareEmulator, _ProtocolRewrite(self.fw, options.protocol))  # duck-typed
         self.link_dev = FaultyLink(rewrite, seed=options.seed)
@@ -505,10 +521,18 @@ class Emulator:
                 self.disconnected = True
                 self._stop_after = now + max(4 * self.fw.config.watchdog_s, 0.5)
             angles = self._world_angles0
-            if self.angles_commanded:
+            current = self.fw.current_a
+            if self.rig_layout is not None:
+                st = self.rig_layout.actuator_state(self.fw.currents_a, self.fw.angles_deg,
+                                                    angles)
+                current = st["coil_current_a"]
+                if self.angles_commanded:
+                    angles = tuple(st[f"magnet{k + 1}_angle_deg"]
+                                   for k in range(self.n_magnets))
+            elif self.angles_commanded:
                 k = self.n_servos
                 angles = tuple(self.fw.angles_deg[:k]) + tuple(angles[k:])
-            self.world.apply(ActuatorCommand(self.fw.current_a, angles))
+            self.world.apply(ActuatorCommand(current, angles))
             dt = self.world.dt_s
             target = math.floor(self.opt.speed * run_t / dt + 1e-9) * dt
             if target > self.world.t_s:

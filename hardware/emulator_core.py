@@ -434,7 +434,7 @@ class FirmwareEmulator:
 
     def state(self) -> dict[str, float | bool | int]:
         """Snapshot of the applied outputs and safety state (SI units)."""
-        a1, a2 = self.angles_deg
+        a1, a2 = self.angles_deg[:2]
         return {
             "current_a": self.current_a,
             "target_current_a": self.target_current_a,

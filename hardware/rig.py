@@ -13,7 +13,10 @@ actuation map and trajectories that drive the simulated world:
   positions) and the pixel-to-metre calibration; ``valid=False`` when no new frame came since
   the last call;
 * ``apply(cmd)`` -- host clamps (current within the driver's limit, angles within its range),
-  then one ``SET`` line; the firmware's acknowledgement is kept as the actual state;
+  then one ``SET`` line; the firmware's acknowledgement is kept as the actual state. With a
+  rig layout (:mod:`hardware.rig_layout`, issue 29) every actuator goes to its own channel
+  through its own limits and calibration: ``SET`` and, for servos 3.. and coils 2..,
+  ``SETV``/``SETC`` lines (:meth:`~hardware.driver.RigDriver.set_channels`);
 * ``actuator_state()`` -- from the last acknowledgement, with the world's keys
   (``coil_current_a``, ``magnet1_angle_deg``...).
 
@@ -102,6 +105,10 @@ class RigPlant:
     period_s : float, optional
         The control period, s (``1 / camera.fps``): bounds the frame wait and counts skipped
         ticks. Default: the difference of the first two ``advance_to`` times.
+    rig_layout : hardware.rig_layout.RigLayout, optional
+        Which actuator is on which channel, with each one's limits and calibration (the rig's
+        calibration file). None: protocol 3's wiring, at most two magnets on servos 1 and 2
+        and the coil on channel 1, one ``SET`` per tick.
     """
 
     def __init__(
@@ -120,7 +127,10 @@ class RigPlant:
         max_link_errors: int = 5,
         initial_x_m: Sequence[float] | np.ndarray | None = None,
         period_s: float | None = None,
+        rig_layout: Any = None,
     ):
+        self.rig_layout = rig_layout
+        self._commanded_deg: tuple[float, ...] = ()
         self.driver = driver
         self.camera = camera
         self.trackers = list(tracker) if isinstance(tracker, Sequence) else [tracker]
@@ -232,7 +242,7 @@ class RigPlant:
         """
         self._enable = enable
         try:
-            self._ack = self.driver.zero()
+            self._ack = self._as_channels(self.driver.zero())
             self._angles_held = [self._ack.angle1_deg, self._ack.angle2_deg]
         except AttributeError:  # pragma: no cover - a driver without zero()
             pass
@@ -338,7 +348,29 @@ class RigPlant:
             out[k] = min(max(a, lo), hi) if math.isfinite(a) else out[k]
         return i, (out[0], out[1])
 
+    def _as_channels(self, ack: Any) -> Any:
+        """With a rig layout: an :class:`~hardware.driver.Ack` (ZERO's, coil 1 and servos 1,
+        2 only) as a :class:`~hardware.driver.ChannelAck`, the other channels as last known
+        (unused servos at the firmware's boot angle)."""
+        if self.rig_layout is None or ack is None or hasattr(ack, "angles_deg"):
+            return ack
+        from hardware.driver import ChannelAck
+        from hardware.rig_layout import SERVO_HOME_DEG
+
+        drv = self.driver
+        n_s, n_c = int(getattr(drv, "n_servos", 2)), int(getattr(drv, "n_coils", 1))
+        last = self._ack if hasattr(self._ack, "angles_deg") else None
+        angles = list(last.angles_deg) if last is not None else [SERVO_HOME_DEG] * n_s
+        angles += [SERVO_HOME_DEG] * (n_s - len(angles))
+        angles[0], angles[1] = ack.angle1_deg, ack.angle2_deg
+        cur = [float(ack.current_a)] + [0.0] * (n_c - 1)  # ZERO zeroes every channel
+        tgt = [float(ack.target_current_a)] + [0.0] * (n_c - 1)
+        return ChannelAck(tuple(cur), tuple(tgt), tuple(angles[:n_s]), ack.t_s)
+
     def _apply(self, command: ActuatorCommand) -> None:
+        if self.rig_layout is not None:
+            self._apply_channels(command)
+            return
         i, angles = self._clamp(command)
         try:
             ack = self.driver.set_all(i, angles)
@@ -356,6 +388,33 @@ class RigPlant:
         self._ack = ack
         self._angles_held = [angles[0], angles[1]]
 
+    def _apply_channels(self, command: ActuatorCommand) -> None:
+        """Every actuator to its channel, through its own limits and calibration."""
+        drv = self.driver
+        n_s, n_c = int(drv.n_servos), int(drv.n_coils)
+        held = list(self._ack.angles_deg) if hasattr(self._ack, "angles_deg") else []
+        currents, angles = self.rig_layout.channel_values(command, held, n_s, n_c)
+        lim = float(drv.current_limit_a)
+        lo, hi = drv.angle_range_deg
+        currents = [min(max(i, -lim), lim) for i in currents]
+        angles = [min(max(a, lo), hi) for a in angles]
+        self._commanded_deg = tuple(float(a) for a in command.magnet_angles_deg)
+        if self._infer_angles:
+            self.n_angles = max(self.n_angles or 0, len(self._commanded_deg))
+        try:
+            ack = drv.set_channels(currents, angles)
+        except LinkError as exc:
+            self.link_errors += 1
+            self._consecutive_link_errors += 1
+            if self._consecutive_link_errors >= self.max_link_errors:
+                raise HardwareError(
+                    f"{_one_line(exc)} ({self._consecutive_link_errors} commands in a row)"
+                ) from None
+            return
+        self._consecutive_link_errors = 0
+        self._ack = ack
+        self._angles_held = [ack.angle1_deg, ack.angle2_deg]
+
     def pop_events(self) -> list[Any]:
         """Plant events since the last call: the rig reports none (its faults raise)."""
         return []
@@ -368,6 +427,12 @@ class RigPlant:
     def actuator_state(self) -> dict[str, float]:
         """From the last acknowledgement: ``coil_current_a``, ``magnet1_angle_deg``..."""
         ack = self._ack
+        if self.rig_layout is not None and hasattr(ack, "angles_deg"):
+            st = self.rig_layout.actuator_state(ack.currents_a, ack.angles_deg,
+                                                self._commanded_deg)
+            n = self.n_angles if self.n_angles is not None else self.rig_layout.n_magnets
+            return {k: v for k, v in st.items()
+                    if not k.startswith("magnet") or int(k[6:].split("_")[0]) <= n}
         out = {"coil_current_a": float(ack.current_a) if ack is not None else 0.0}
         n = self.n_angles or 0
         vals = (
@@ -426,7 +491,7 @@ class RigPlant:
             if step == "zero":
                 s["zero_sent"] = True
                 s["current_after_a"] = float(getattr(r, "current_a", 0.0))
-                self._ack = r
+                self._ack = self._as_channels(r)
             else:
                 s["disabled"] = True
         s.setdefault("disabled", False)
