@@ -299,6 +299,17 @@ def _check_channels(driver: Any, rig_layout: Any, port: str) -> None:
     rig_layout.check_firmware(driver.n_servos, driver.n_coils, port)
 
 
+def _hottest_coil(driver: Any, status: dict[str, Any]) -> dict[str, Any]:
+    """STATUS with ``thermal_budget_used`` of the hottest coil channel (STATC for channels
+    2.. when the firmware drives more than one): a run waits for every coil to cool."""
+    n = int(getattr(driver, "n_coils", 1))
+    if n <= 1:
+        return status
+    used = [float(status.get("thermal_budget_used", 0.0))]
+    used += [float(driver.coil_status(ch)["thermal_budget_used"]) for ch in range(2, n + 1)]
+    return {**status, "thermal_budget_used": max(used)}
+
+
 def _check_cool(status: dict[str, Any]) -> None:
     """Refuse to start while the coil's I^2 t trip is active (it survives resets): the run
     would be refused its first non-zero current."""
@@ -417,7 +428,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             info = driver.hello()
             if rig_layout.needs_caps:  # more than protocol 3's two servos and one coil
                 _check_channels(driver, rig_layout, args.port)
-            _check_cool(driver.status())
+            _check_cool(_hottest_coil(driver, driver.status()))
         except HardwareError as exc:
             raise _where(args.port, exc) from None
         try:
@@ -528,6 +539,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
                          "protocol": info.protocol, "current_limit_a": info.current_limit_a,
                          "watchdog_s": info.watchdog_s,
                          "reset_cause": driver.banner.reset_cause if driver.banner else None},
+            # issue 29: the channels it drives (CAPS; protocol 3's 2 and 1 when not asked)
+            "channels": {"board": driver.board, "n_servos": driver.n_servos,
+                         "n_coils": driver.n_coils, "rig_file": args.rig,
+                         "servos": {sv.actuator: sv.channel for sv in rig_layout.servos},
+                         "coils": {c.actuator: c.channel for c in rig_layout.coils}},
             **rig.counters(),
             "host_tick_us": compute_summary_us(rig.compute_s),  # measurement to command
             # the loop's own count when it finished (the plant's misses a last skip)

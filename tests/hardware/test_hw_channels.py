@@ -339,6 +339,30 @@ def test_a_firmware_with_fewer_channels_is_refused_before_enable(monkeypatch):
     assert not any(b"ENABLE" in ln for ln in port.lines + old.lines)
 
 
+def test_a_run_waits_for_every_coil_to_cool():
+    """Coil 3 tripped, coil 1 cold: the pre-flight reads the hottest coil (STATC) and refuses
+    to start, naming the wait."""
+    from hardware.cli import _check_cool, _hottest_coil
+    from sandbox.errors import HardwareError
+
+    emu = FirmwareEmulator(FirmwareConfig(n_servos=5, n_coils=3))
+    port = _Port(emu)
+    drv = RigDriver(port, clock=lambda: 0.0)
+    drv.wait_banner()
+    drv.caps()
+    drv.enable()
+    drv.set_coil(3, 2.0)
+    for k in range(1, 300):
+        port._out += emu.tick_ms(10 * k)
+        drv.ping()
+    status = drv.status()
+    assert status["thermal_tripped"] and status["thermal_budget_used"] == 0.0  # coil 1's
+    hot = _hottest_coil(drv, status)
+    assert hot["thermal_budget_used"] > 0.5
+    with pytest.raises(HardwareError, match="coil still cooling down"):
+        _check_cool(hot)
+
+
 def test_the_runaway_guard_judges_each_marble():
     """Marble 2 of three runs away while pushed back (a sign error on its actuators); the
     others track: the guard names marble 2."""
@@ -374,6 +398,9 @@ def test_hw_run_three_marbles_on_the_emulator(emulators, tmp_path):
     assert sum(" SETV 3 " in ln for ln in tx) >= 30  # 2 s at 30 Hz
     assert " ZERO*" in tx[-1]
     assert m["hardware"]["safe_stop"]["zero_sent"] is True
+    ch = m["hardware"]["channels"]
+    assert (ch["board"], ch["n_servos"], ch["n_coils"]) == ("uno", 5, 1)
+    assert ch["servos"] == {"left": 1, "right": 2, "side1": 3, "side2": 4, "side3": 5}
     # the emulated world moved its three side magnets (servos 3-5), not only 1 and 2
     rows = (out / "log.csv").read_text().splitlines()
     head = rows[0].split(",")
