@@ -356,7 +356,7 @@ class FirmwareEmulator:
         return self._used_ch[0]
 
     @property
-    def _thermal(self) -> bool:
+    def _thermal(self) -> bool:  # any channel (flag 2)
         return any(self._thermal_ch)
 
     @property
@@ -409,8 +409,9 @@ class FirmwareEmulator:
 
     @property
     def thermal_tripped(self) -> bool:
-        """True while the I^2 t budget is exhausted (until it cools to the release level)."""
-        return self._thermal
+        """True while coil 1's I^2 t budget is exhausted (until it cools to the release
+        level), as ``rig::Core::thermal_tripped()``; STATUS flag 2 is any channel's."""
+        return self._thermal_ch[0]
 
     @property
     def thermal_used(self) -> float:
@@ -442,7 +443,7 @@ class FirmwareEmulator:
             "angle2_deg": a2,
             "enabled": self._enabled,
             "wdt": self._wdt,
-            "thermal_tripped": self._thermal,
+            "thermal_tripped": self._thermal_ch[0],
             "thermal_used": self.thermal_used,
             "flags": self.flags,
             "uptime_s": self.uptime_s,

@@ -1,8 +1,10 @@
 """Turn ``hardware/testvectors/protocol_vectors.json`` into ``build/vectors.inc`` for test_core.
 
-A step's optional ``"reboot": {"cause": ..., "thermal": "retained" | "lost"}`` reboots the
-core at that step's time with its retained thermal copy (``lost``: the copy's checksum broken,
-as after power-on) before the step's tick.
+A case's optional ``"n_servos"`` and ``"n_coils"`` (default 2 and 1, protocol 3's) set the
+channels the core drives (issue 29). A step's optional
+``"reboot": {"cause": ..., "thermal": "retained" | "lost"}`` reboots the core at that step's
+time with its retained thermal copy (``lost``: the copy's checksum broken, as after power-on)
+before the step's tick.
 
 Run by the Makefile: ``python3 gen_vectors.py ../testvectors/protocol_vectors.json
 build/vectors.inc``. Plain standard library, so any python3 works. Strings become C literals
@@ -79,7 +81,8 @@ def main(src: str, dst: str) -> None:
         cause = CAUSES[case.get("reset", "power")]
         names.append(
             f"  {{{c_string(case['name'])}, {case.get('boot_ms', 0)}u, rig::ResetCause::{cause}, "
-            f"case{ci}_steps, sizeof(case{ci}_steps) / sizeof(Step)}},"
+            f"case{ci}_steps, sizeof(case{ci}_steps) / sizeof(Step), "
+            f"{case.get('n_servos', 2)}, {case.get('n_coils', 1)}}},"
         )
     lines += ["", "static const Case cases[] = {", *names, "};", ""]
     with open(dst, "w", encoding="ascii") as f:

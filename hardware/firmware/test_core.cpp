@@ -38,6 +38,7 @@ struct Case {
   rig::ResetCause cause;
   const Step* steps;
   size_t n_steps;
+  int n_servos, n_coils;  // the channels the core drives (protocol 3's 2 and 1 by default)
 };
 
 #include "vectors.inc"
@@ -259,7 +260,10 @@ int main(int argc, char** argv) {
   size_t n_cases = sizeof(cases) / sizeof(cases[0]), n_steps = 0;
   for (size_t ci = 0; ci < n_cases; ++ci) {
     const Case& c = cases[ci];
-    rig::Core core(vector_config());
+    rig::Config cfg = vector_config();
+    cfg.n_servos = c.n_servos;
+    cfg.n_coils = c.n_coils;
+    rig::Core core(cfg);
     core.begin(c.boot_ms, c.cause);
     for (size_t i = 0; i < c.n_steps; ++i, ++n_steps) {
       const Step& s = c.steps[i];

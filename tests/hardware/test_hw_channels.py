@@ -61,6 +61,19 @@ def test_the_n_channel_commands_exact_bytes():
     assert emu.currents_a == (0.0, 0.0, 0.0)  # ZERO: every channel
 
 
+def test_the_vectors_hold_the_n_channel_cases():
+    """Both runners (test_hw_vectors.py, test_core.cpp) run them; here: they are there and
+    show what they are for."""
+    cases = {c["name"]: c for c in json.loads(
+        (ROOT / "hardware" / "testvectors" / "protocol_vectors.json").read_text())}
+    text = json.dumps([c for n, c in cases.items() if n.startswith("n_channels_")])
+    for needle in ("OK board=host servos=5 coils=3", "! THERMAL 2*", "ERR 6 THERMAL_LIMIT",
+                   "c=4 i=0.000 it=0.000", "reset=external therm=0.954", "SETV 6 10.0 20.0"):
+        assert needle in text, needle
+    assert (cases["n_channels_watchdog_zeroes_every_coil"]["n_servos"],
+            cases["n_channels_watchdog_zeroes_every_coil"]["n_coils"]) == (8, 4)
+
+
 def test_protocol_3_bytes_are_unchanged_on_an_n_channel_firmware():
     """The paper's commands answer the same bytes whatever the channel counts (old hosts and
     logs work); with protocol 3's counts the new commands' channels are out of range."""

@@ -226,10 +226,12 @@ def check_vectors(cases: list[dict], cmds: tuple[Command, ...] = COMMANDS) -> li
     limits) ERR 4, and an OK reply must have the command's reply layout; every ERR's name
     must be its code's. Returns the disagreements."""
     by_verb = {c.verb: c for c in cmds}
-    limits_fw = {lim.name: lim.default_fw for lim in LIMITS}
     problems: list[str] = []
     checked = 0
     for case in cases:
+        limits_fw = {lim.name: lim.default_fw for lim in LIMITS}
+        limits_fw["n_servos"] = case.get("n_servos", limits_fw["n_servos"])  # issue 29's cases
+        limits_fw["n_coils"] = case.get("n_coils", limits_fw["n_coils"])
         for k, step in enumerate(case["steps"]):
             replies = []
             for text in step["expect"]:

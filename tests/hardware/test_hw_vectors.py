@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import shutil
@@ -29,7 +30,9 @@ needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not installed: C++ core 
 
 def run_python_case(case: dict) -> list[str]:
     """Run one case on FirmwareEmulator; return a list of mismatch descriptions."""
-    emu = FirmwareEmulator(VECTOR_CONFIG, reset_cause=case.get("reset", "power"),
+    config = dataclasses.replace(VECTOR_CONFIG, n_servos=case.get("n_servos", 2),
+                                 n_coils=case.get("n_coils", 1))  # issue 29's cases
+    emu = FirmwareEmulator(config, reset_cause=case.get("reset", "power"),
                            now_ms=case.get("boot_ms", 0))
     problems = []
     for k, step in enumerate(case["steps"]):
