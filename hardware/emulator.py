@@ -284,7 +284,9 @@ class _Log:
     """The ``--log`` CSV, flushed per row."""
 
     FIELDS = ("t_s", "event", "line", "current_a", "target_current_a", "angle1_deg",
-              "angle2_deg", "enabled", "wdt", "world_t_s")
+              "angle2_deg", "enabled", "wdt", "world_t_s", "currents_a", "angles_deg")
+    """(``currents_a``, ``angles_deg``: every coil channel's and servo's, space-separated,
+    issue 29; the columns before them are coil 1's and servos 1 and 2's)"""
 
     def __init__(self, path: str | None):
         self.fh = open(path, "w", newline="") if path else None  # noqa: SIM115 - long-lived
@@ -301,7 +303,8 @@ class _Log:
         self.w.writerow([f"{t_s:.6f}", event, line, f"{s['current_a']:.3f}",
                          f"{s['target_current_a']:.3f}", f"{s['angle1_deg']:.1f}",
                          f"{s['angle2_deg']:.1f}", int(s["enabled"]), int(s["wdt"]),
-                         f"{world_t_s:.6f}"])
+                         f"{world_t_s:.6f}", " ".join(f"{i:.3f}" for i in emu.currents_a),
+                         " ".join(f"{a:.1f}" for a in emu.angles_deg)])
         self.flush()
 
     def flush(self) -> None:
@@ -433,7 +436,7 @@ class Emulator:
     def _log_state(self, now: float, event: str = "state", line: str = "") -> None:
         s = self.fw.state()
         key = (s["current_a"], s["target_current_a"], s["angle1_deg"], s["angle2_deg"],
-               s["enabled"], s["wdt"])
+               s["enabled"], s["wdt"], self.fw.currents_a, self.fw.angles_deg)
         if event != "state" or key != self._last_state:
             self._last_state = key
             self.log.row(now, event, line, self.fw, self.world.t_s)

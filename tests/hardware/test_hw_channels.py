@@ -419,4 +419,7 @@ def test_hw_run_three_marbles_on_the_emulator(emulators, tmp_path):
     head = rows[0].split(",")
     last = dict(zip(head, rows[-1].split(","), strict=True))
     assert any(abs(float(last[f"act_magnet{k}_angle_deg"])) > 1.0 for k in (3, 4, 5))
+    applied = [r["angles_deg"].split() for r in emu.rows() if r["event"] == "state"]
+    assert {len(a) for a in applied} == {5}
+    assert len({tuple(a[2:]) for a in applied}) > 10  # servos 3-5 as the firmware applied them
     assert LIMIT_DEFAULTS["n_servos"] == 2  # the paper's layout stays the firmware default
