@@ -26,8 +26,15 @@ the steps, a capture recorded, the marble's state read into the tick's columns; 
 noise is drawn beforehand from each member's generator, as its frames would draw it), then the
 tick's objects above on ``(N,)`` arrays, then the set-points back in one call. A captured
 member is recorded and goes on; a member that fails (at a magnet) ends there without holding
-the others. The same loop runs single ``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`)
-and writes members' ``log.csv`` (``logs=True``, :meth:`Ensemble.member_log`).
+the others. With added forces (:mod:`sandbox.world.forces`: registered or configured, the same
+for every member) the plant steps one step at a time (``fm_lockstep_steps``) and each force is
+called once a step for every running member, on one context with a leading members axis
+(``fm_lockstep_state`` reads the marbles' state, ``fm_lockstep_external`` writes the summed
+force beside the external force): a member whose own call fails ends with that error; a force
+declared ``per_member`` sends the ensemble to the per-tick path, member by member
+(:func:`forces_refusal`, :func:`batching_note` say so). The same loop runs single
+``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
+(``logs=True``, :meth:`Ensemble.member_log`).
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); a
@@ -144,10 +151,22 @@ def batching_note(module: Any, params: Params) -> str:
     m = sc.actuation_map
     if not _stacks(m):
         parts.append(f"the actuation map ({type(m).__name__}, control.map {m.model!r})")
+    from sandbox.world.forces.registry import configured, is_per_member, plugins
+
+    added = plugins() + configured(params)
+    per = [f.name for f in added if is_per_member(f)]
+    if per:  # the physics itself goes member by member
+        names = ", ".join(repr(n) for n in per)
+        note = (f"{module.NAME}: the force {names} is per member (per_member = True): the "
+                "members' steps run member by member")
+        return note + (f"; so do {' and '.join(parts)}" if parts else "")
     if not parts:
         return ""
+    physics = ("the physics is batched" if not added else
+               "the physics steps member by member too, the added forces with it: only the "
+               "lean loop batches them")
     return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
-            "(the physics is batched)")
+            f"({physics})")
 
 
 @dataclass
@@ -732,14 +751,35 @@ class _Clock:
     frame_t: float = 0.0
 
 
+def forces_refusal(worlds: Sequence[Any]) -> str:
+    """Why the members' added forces (:mod:`sandbox.world.forces`: registered or configured)
+    cannot be called once for all of them on a step, or ``""``: a force declared per member
+    (``per_member = True``), or members whose forces differ (names, implementations,
+    parameters)."""
+    from sandbox.world.forces.registry import batch_key, is_per_member
+
+    first = worlds[0].added_forces
+    for f in first:
+        if is_per_member(f):
+            return (f"the force {f.name!r} is per member (per_member = True): the members' "
+                    "steps run member by member")
+    keys = [batch_key(f) for f in first]
+    for w in worlds[1:]:
+        if [batch_key(f) for f in w.added_forces] != keys:
+            return "the members' added forces differ (names, implementations or parameters)"
+    return ""
+
+
 def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
     The lean loop is a closed loop whose controllers stack (:func:`stack_controllers`) with a
     map that stacks (Setup 1's on-axis
     map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
-    in C (no Python forces or actuator errors, no disturbance, the plain camera model with
-    prefill, no DAC), one kernel run and one frame per tick.
+    in C (no Python built-in forces or actuator errors, no disturbance, the plain camera model
+    with prefill, no DAC), one kernel run and one frame per tick; or, with added forces that
+    are the same for every member and none per member (:func:`forces_refusal`), one kernel
+    step at a time with the forces called once for all members in between.
     """
     from sandbox.world.camera import CameraModel
 
@@ -747,7 +787,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
     if len(dirty) != 1:
         return "members not in lockstep"
     for w in ens.worlds:
-        if (w.backend.lib is None or w.backend.py_forces or w.stepper.act_py
+        if (w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py
                 or w.needle.shape is not None):
             return "a member's steps need Python"
         if len(w.bodies.marbles) != 1 or w.actuators.n_magnets > 2:
@@ -759,6 +799,9 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "disturbance or coil DAC"
         if len(w.events) != w.event_log.popped:
             return "pending events"
+    why = forces_refusal(ens.worlds)  # the added forces: one call a step for every member
+    if why:
+        return why
     if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
         return "a controller kind that does not stack (MPC, a user's class, mixed observer kinds)"
     for sc in ens.scenarios:
@@ -879,6 +922,105 @@ class _Lockstep:
         self._ang = np.zeros((n, max(self.n_ang, 1)))
         self._ang_c = ffi.from_buffer("double[]", self._ang)
         self.done = 0
+        # the added forces (registered or configured: the same for every member, none per
+        # member, lockstep_refusal): one call a step for all running members (_plant_forces)
+        self.forces = tuple(w0.added_forces)
+        if self.forces:
+            self._init_forces()
+
+    def _init_forces(self) -> None:
+        """What a step's batched force context needs beyond the marbles' state (fixed for the
+        run: one marble per member, its radius, volume, mass and external force)."""
+        ws, ffi = self.ens.worlds, self.ffi
+        w0 = ws[0]
+        ms = [w.bodies.marbles[0] for w in ws]
+        self.f_ids, self.f_kinds = tuple(w0.marble_ids), tuple(w0.kinds())
+        self.f_radius = np.array([[m.radius for m in ms]], float).T
+        self.f_volume = np.array([[m.volume for m in ms]], float).T
+        self.f_mass = np.array([[m.mass for m in ms]], float).T
+        self.f_ext = np.array([(m.ext_x, m.ext_y) for m in ms], float)
+        self.f_params = [w.params for w in ws]
+        self.f_n_mag = w0.actuators.n_magnets
+        self.f_state = np.zeros((self.n, 5 + self.n_mag))
+        self._f_state_c = ffi.from_buffer("double[]", self.f_state)
+        self.f_fe = np.zeros((self.n, 2))
+        self._f_fe_c = ffi.from_buffer("double[]", self.f_fe)
+        self.f_last: dict[str, np.ndarray] = {f.name: np.zeros((self.n, 1, 2)) for f in self.forces}
+        self.f_dt = w0.dt_s
+        self.f_hl, self.f_hw = w0.half_length_m, w0.half_width_m
+
+    def _plant_forces(self, k: int) -> None:
+        """Tick ``k``'s plant part with the added forces: a step at a time, the forces called
+        once for every running member at the step's start (as each member's own step calls
+        them: :meth:`World._sum_beside_external`), then that step of every member in C."""
+        steps = int(self.steps[k])
+        if steps == 0:
+            self.lib.fm_lockstep_steps(self.e, k, 0, 0)
+            return
+        a, n0, _ = self.start[0]  # the members' clocks are one (lockstep_refusal)
+        before = self.cum[k] + (1 if self.dirty and k == 1 else 0)  # a fresh world's 1st step
+        dt = self.f_dt
+        for j in range(steps):
+            if not self._forces_at(k, a + (n0 + before + j) * dt):
+                return  # every member has ended
+            self.lib.fm_lockstep_steps(self.e, k, j, 1)
+
+    def _forces_at(self, k: int, t_s: float) -> bool:
+        """The added forces at step start ``t_s`` (s) for every running member, written beside
+        their external force; a member whose force fails ends there (as its run alone ends
+        with that error). False when no member runs."""
+        from sandbox.world.forces.registry import ForceError, batch_context, evaluate, summed
+
+        status = self.status
+        run = np.flatnonzero(status == 0)
+        if run.size == 0:
+            return False
+        every = run.size == self.n
+        self.lib.fm_lockstep_state(self.e, self._f_state_c)
+        st = self.f_state if every else self.f_state[run]
+
+        def ctx_of(rows: Any, st: np.ndarray) -> Any:
+            return batch_context(
+                t_s, self.f_dt, self.f_hl, self.f_hw, self.f_ids, self.f_kinds,
+                [self.f_params[i] for i in rows], st[:, 0:1], st[:, 1:2], st[:, 2:3],
+                st[:, 3:4], self.f_radius[rows], self.f_volume[rows], self.f_mass[rows],
+                st[:, 4], st[:, 5 : 5 + self.f_n_mag],
+            )
+
+        try:
+            ctx = ctx_of(run, st)
+            vals = [evaluate(f, ctx, True) for f in self.forces]
+        except ForceError:
+            # which members' own calls fail: those end with their error, the rest go on
+            vals = [np.zeros((run.size, 1, 2)) for _ in self.forces]
+            keep = np.ones(run.size, bool)
+            for r, i in enumerate(run.tolist()):
+                one = ctx_of([i], st[r : r + 1])
+                try:
+                    for v, f in zip(vals, self.forces, strict=True):
+                        v[r] = evaluate(f, one, True)[0]
+                except ForceError as e:
+                    status[i] = _LS_PYTHON
+                    self.end_tick[i] = k
+                    self.py_errors[i] = e
+                    keep[r] = False
+            if not keep.all():
+                run, st = run[keep], st[keep]
+                vals = [v[keep] for v in vals]
+                if run.size == 0:
+                    return False
+                every = False
+        total = summed(vals, run.size, 1)[:, 0, :]
+        if every:
+            np.add(self.f_ext, total, out=self.f_fe)
+            for f, v in zip(self.forces, vals, strict=True):
+                self.f_last[f.name] = v
+        else:
+            self.f_fe[run] = self.f_ext[run] + total
+            for f, v in zip(self.forces, vals, strict=True):
+                self.f_last[f.name][run] = v
+        self.lib.fm_lockstep_external(self.e, self._f_fe_c)
+        return True
 
     def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done."""
@@ -888,7 +1030,10 @@ class _Lockstep:
             if k == 1 and self.dirty and not self._fresh_done:
                 # a fresh world takes its first step through Python (World.step) after tick 0
                 self._first_steps()
-            self.lib.fm_lockstep_plant(self.e, k)
+            if self.forces:
+                self._plant_forces(k)
+            else:
+                self.lib.fm_lockstep_plant(self.e, k)
             self._tick(k)
             self.done = k + 1
         return self.done
@@ -987,6 +1132,8 @@ class _Lockstep:
             st = int(self.status[i])
             ticks = self.ticks_of(i)
             self.sync_clock(i, ticks)
+            if self.forces and self.done > 1:  # World.forces() reports the last step's values
+                w.record_forces({name: v[i] for name, v in self.f_last.items()})
             events[i].extend(self.first_events.get(i, ()))
             k = int(self.cap_tick[i])
             if k >= 0:

@@ -110,6 +110,7 @@ class Backend:
         self.mag_in_c = False
         self.cap_in_c = False
         self.py_forces = True  # some force is evaluated in Python
+        self.py_builtin = True  # ... a built-in one (py_forces without the added forces)
         self.fx_around_c: tuple[Apply, ...] = ()  # the registry's effects the kernel does not do
         self._k1_done = False  # scipy's K1 looked up for the kernel (with a second marble)
         self._keep: dict[str, Any] = {}  # cffi arrays the kernel points into, kept alive
@@ -135,20 +136,20 @@ class Backend:
         kw.mag_in_c = 1 if self.mag_in_c else 0
         kw.needle = 1 if self.needle.present else 0
         kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m
-        self.py_forces = (
+        self.py_builtin = (
             (self.cfg.has_field and bool(fms) and not self.mag_in_c)
             or (len(ms) > 1 and not self.cap_in_c)
             or self.cfg.dist_std > 0.0
-            or bool(self.cfg.plugins)
             # the registry's Python-only effects (drag law, walls, flow) when on
-            or any(f.apply is not None and f.c_twin is None and self.wanted(f) for f in BUILTIN)
+            or any(f.evaluated and f.c_twin is None and self.wanted(f) for f in BUILTIN)
         )
+        self.py_forces = self.py_builtin or bool(self.cfg.plugins)
         # the registry's effects the kernel does not do for this world run in Python around it
         in_c = {"fm_force": self.mag_in_c, "fm_capillary": self.cap_in_c}
         self.fx_around_c = tuple(
-            f.apply
+            f.forces_n
             for f in BUILTIN
-            if f.apply is not None and self.wanted(f) and not in_c.get(f.c_twin or "", False)
+            if f.evaluated and self.wanted(f) and not in_c.get(f.c_twin or "", False)
         )
         self.bind_bonds()
         self.dirty = True  # new bodies: pymunk's own step checks them once
@@ -190,7 +191,7 @@ class Backend:
             lib = None
         self.lib = lib
         self.fast = self.dirty = self.mag_in_c = self.cap_in_c = False
-        self.py_forces = True
+        self.py_forces = self.py_builtin = True
         if lib is None:
             return
         self.kstep, self.krun = lib.fm_step, lib.fm_run

@@ -63,6 +63,9 @@ int fm_step(fm_world *w, double dt);
 int fm_run(fm_world *w, double dt, int n);
 void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out);
 void fm_lockstep_plant(fm_lockstep *e, int kk);
+void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count);
+void fm_lockstep_state(fm_lockstep *e, double *out);
+void fm_lockstep_external(fm_lockstep *e, const double *fe);
 void fm_lockstep_command(fm_lockstep *e, const double *current_a, const double *angles_deg,
                          int n_ang);
 const char *fm_source_hash(void);

@@ -30,16 +30,19 @@ typedef struct {
 
 #define FM_LS_MAGNET 1
 
-/* Tick kk's plant part for every running member: plant.advance_to, then the marble's x, y,
- * the coil current and the magnets' angles into the columns. */
-void fm_lockstep_plant(fm_lockstep *e, int kk)
+/* Steps done .. done + count - 1 of tick kk for every running member (fm_run; a capture is
+ * recorded and the steps go on); when they are the tick's last (done + count == steps[kk]),
+ * the marble's x, y, the coil current and the magnets' angles into the columns. Called with
+ * the whole tick (fm_lockstep_plant), or a step at a time when Python forces act between the
+ * steps (the added forces of sandbox/world/forces, batched over the members). */
+void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count)
 {
     const int n = e->n;
     for (int i = 0; i < n; i++) {
         if (e->status[i] != 0)
             continue;
         fm_world *w = e->ws[i];
-        int left = e->steps[kk];
+        int left = count;
         int ended = 0;
         while (left > 0) {
             int r = fm_run(w, e->dt, left);
@@ -56,10 +59,10 @@ void fm_lockstep_plant(fm_lockstep *e, int kk)
                 if (mb->captured == FM_CAPTURED_NEW)
                     mb->captured = 1;
                 e->cap_tick[i] = kk;
-                e->cap_step[i] = e->steps[kk] - left;
+                e->cap_step[i] = done + count - left;
             }
         }
-        if (ended)
+        if (ended || done + count != e->steps[kk])
             continue;
         const long at = (long)kk * n + i;
         e->x_true[at] = w->marbles[0]->x;
@@ -70,6 +73,48 @@ void fm_lockstep_plant(fm_lockstep *e, int kk)
         if (e->act_ang)
             for (int j = 0; j < e->n_mag; j++)
                 e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
+    }
+}
+
+/* Tick kk's plant part for every running member: plant.advance_to, then the marble's x, y,
+ * the coil current and the magnets' angles into the columns. */
+void fm_lockstep_plant(fm_lockstep *e, int kk)
+{
+    fm_lockstep_steps(e, kk, 0, e->steps[kk]);
+}
+
+/* What the added forces of every running member see at the start of its next step (one
+ * marble): out (n, 5 + n_mag) = x, y (m), vx, vy (m/s), the actual coil current (A), the
+ * magnets' actual angles (deg). An ended member's row is not written. */
+void fm_lockstep_state(fm_lockstep *e, double *out)
+{
+    const int k = 5 + e->n_mag;
+    for (int i = 0; i < e->n; i++) {
+        if (e->status[i] != 0)
+            continue;
+        const fm_world *w = e->ws[i];
+        const fm_marble *m = w->marbles[0];
+        double *o = out + (long)i * k;
+        o[0] = m->x;
+        o[1] = m->y;
+        o[2] = m->vx;
+        o[3] = m->vy;
+        o[4] = w->act->current;
+        for (int j = 0; j < e->n_mag; j++)
+            o[5 + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
+    }
+}
+
+/* Every running member's external force beside the added forces, (n, 2) N: the marble's
+ * fex, fey (what World._sum_beside_external writes on a world's own step). */
+void fm_lockstep_external(fm_lockstep *e, const double *fe)
+{
+    for (int i = 0; i < e->n; i++) {
+        if (e->status[i] != 0)
+            continue;
+        fm_marble *m = e->ws[i]->marbles[0];
+        m->fex = fe[2L * i];
+        m->fey = fe[2L * i + 1];
     }
 }
 

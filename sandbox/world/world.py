@@ -137,7 +137,13 @@ from sandbox.world.backend import Backend, KernelForces
 from sandbox.world.bodies import FERROFLUID, LIQUID, Bodies, Event, Events, check_dt, make_pool
 from sandbox.world.bonds import Bonds
 from sandbox.world.camera import CameraModel
-from sandbox.world.forces.registry import Apply, ForceContext, evaluate, register_world
+from sandbox.world.forces.registry import (
+    Apply,
+    ForceContext,
+    evaluate,
+    register_world,
+    summed,
+)
 from sandbox.world.needle import Microneedle
 from sandbox.world.parts import FieldModelLike
 from sandbox.world.stepper import Stepper
@@ -172,7 +178,7 @@ __all__ = [
 
 
 # each built-in effect's slot, by its step function (the world writes what it returns there)
-_SLOT = {f.apply: f.slot for f in forces.BUILTIN if f.apply is not None}
+_SLOT = {f.forces_n: f.slot for f in forces.BUILTIN if f.evaluated}
 
 
 class EffectState:
@@ -316,9 +322,7 @@ class World:
         space.on_collision(_MARBLE, _MARBLE, begin=self.bonds.on_begin)
         space.on_collision(_MARBLE, _NEEDLE, post_solve=self.needle.on_post)
         # the force registry: built-in effects in order, then forces registered from outside
-        self._fx_all = tuple(
-            f.apply for f in forces.BUILTIN if f.apply is not None and f.wanted(self)
-        )
+        self._fx_all = tuple(f.forces_n for f in forces.BUILTIN if f.evaluated and f.wanted(self))
         # registered forces, then those of the config ([forces.NAME], checked: one line if not)
         self._plugins = forces.plugins() + forces.configured(p)
         self._fctx = self._new_force_context()  # what every force sees (ForceContext)
@@ -385,26 +389,39 @@ class World:
         )
 
     def force_context(self, dt_s: float) -> ForceContext:
-        """The context the forces see on this world's next step of ``dt_s``, its arrays made
-        now (see :class:`~sandbox.world.forces.ForceContext`)."""
+        """The context the forces see on this world's next step of ``dt_s``, frozen now: its
+        arrays, the generator's state and :meth:`forces` (see
+        :class:`~sandbox.world.forces.ForceContext`)."""
         ctx = self._new_force_context()
         ctx.cache = self._fctx.cache
         b = self.bodies
         ctx.begin_step(self.stepper.t, dt_s, list(b.marbles), list(b.fms), dict(self.bonds.joints))
+        ctx.previous = self.forces()
         return ctx.freeze()
+
+    @property
+    def added_forces(self) -> tuple[Force, ...]:
+        """The forces from outside this world sums (registered, then configured), in order."""
+        return self._plugins
+
+    def record_forces(self, values: dict[str, np.ndarray]) -> None:
+        """What the added forces gave on the last step, (n, 2) N by name, when someone else
+        evaluated them for this world (the ensemble's lean loop): :meth:`forces` reports it."""
+        self._plugin_forces = {k: np.asarray(v, float).reshape(-1, 2) for k, v in values.items()}
 
     def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
         """The registry's effects on the Python side (all, or those the kernel does not do):
         each a function of the step's context; the world writes what it returns."""
         ctx = self._fctx
         ctx.begin_step(self.stepper.t, dt, self.bodies.marbles, self.bodies.fms, self.bonds.joints)
-        for apply in effects:
-            out = apply(ctx)
+        for forces_n in effects:
+            out = forces_n(ctx)
             if out is None:
                 continue
-            slot = _SLOT[apply]
+            slot = _SLOT[forces_n]
+            out = out[0]  # the world's one member
             if slot == "magnetic":
-                for m, f in zip(self.bodies.fms, out, strict=True):
+                for m, f in zip(self.bodies.marbles, out, strict=True):
                     s = m.s
                     s.fmx, s.fmy = f[0], f[1]
             elif slot == "capillary":
@@ -432,17 +449,14 @@ class World:
         """Sum walls, flow and the registered forces (each checked: :func:`~sandbox.world.
         forces.evaluate`) into each marble's force, beside its external force."""
         n = len(self.bodies.marbles)
-        total = np.zeros((n, 2))
         last: dict[str, np.ndarray] = {}
         for name, fi in self._rig_forces.items():
-            last[name] = fi
-            total += fi
+            last[name] = np.asarray(fi, float)[None]  # (1, n, 2)
         in_c = self.backend.lib is not None
         for f in self._plugins:
-            fi = evaluate(f, ctx, in_c)
-            last[f.name] = fi
-            total += fi
-        self._plugin_forces = last
+            last[f.name] = evaluate(f, ctx, in_c)
+        total = summed(list(last.values()), 1, n)[0]
+        self._plugin_forces = {k: v[0] for k, v in last.items()}
         for m, (fx, fy) in zip(self.bodies.marbles, total.tolist(), strict=True):
             m.fex = m.ext_x + fx
             m.fey = m.ext_y + fy

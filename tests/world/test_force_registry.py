@@ -9,7 +9,6 @@ independent reference (or, without one, be exactly ``forces_n(ctx)``) at every s
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import shutil
@@ -51,34 +50,45 @@ def _kernels():
     return ("c", "python") if HAVE_CC else ("python",)
 
 
-def _plugin_world(entry, kernel: str):
+def _world(entry, kernel: str):
     make = getattr(entry, "parity_world", None)
     return make(kernel) if make is not None else setup3_world(kernel, (0.006, 0.012))
 
 
 def _run(entry, kernel: str):
-    """Per step: the slot as applied and the entry's reference for the same step."""
-    if isinstance(entry, forces.BuiltinForce):
-        w = entry.parity_world(kernel)
-        slot = entry.slot
-        ref = entry.reference
-    else:
-        w = _plugin_world(entry, kernel)
-        slot = entry.name
-        own = getattr(entry, "reference", None)  # an independent definition, if it has one
-
-        def ref(world, ctx, before):
-            return own(ctx) if own is not None else entry.forces_n(ctx)
-
+    """Per step: the slot as applied and the entry's reference for the same step (one code
+    path for every entry: the built-ins and the forces from outside share the interface)."""
+    w = _world(entry, kernel)
+    slot = getattr(entry, "slot", entry.name)
+    ref = getattr(entry, "reference", None) or entry.forces_n  # independent, if it has one
     assert w.kernel == kernel
     got, want = [], []
     for _ in range(STEPS):
         ctx = registry.context(w, w.dt_s)
-        before = {"forces": w.forces(), "rng_state": copy.deepcopy(w.rng.bit_generator.state)}
         w.step()
         got.append(w.forces()[slot].copy())
-        want.append(np.asarray(ref(w, ctx, before), float))
+        out = np.asarray(ref(ctx.with_applied(w.forces())), float)
+        assert out.shape == (1, ctx.n, 2)
+        want.append(out[0])
     return np.array(got), np.array(want)
+
+
+def _batched_rows(entry):
+    """A vectorised force called once on three members in different states: each row must
+    be the bits of that member's own call."""
+    w = _world(entry, "python")
+    ctxs = []
+    for k in range(3):
+        for _ in range(5 * k + 1):
+            w.step()
+        ctxs.append(registry.context(w, w.dt_s))
+    for c in ctxs:
+        c.t_s = ctxs[0].t_s  # the members of a batch step in lockstep
+    batch = registry.stack_contexts(ctxs)
+    assert batch.members == 3 and batch.x_m.shape == (3, ctxs[0].n)
+    rows = registry.evaluate(entry, batch)
+    alone = [registry.evaluate(entry, c) for c in ctxs]
+    return rows, np.concatenate(alone)
 
 
 @pytest.mark.parametrize("entry", _entries())
@@ -90,6 +100,9 @@ def test_every_force_same_bits_on_both_paths_and_matches_its_reference(entry) ->
     ) else _null():
         for kernel in _kernels():
             runs[kernel] = _run(entry, kernel)
+        if not registry.is_per_member(entry):
+            rows, alone = _batched_rows(entry)
+            assert np.array_equal(rows, alone), "a batched call is not each member's own"
     got, want = runs["python"]
     assert np.any(got != 0.0), "the parity world does not exercise this force"
     rtol = getattr(entry, "rtol", 0.0)
@@ -97,6 +110,13 @@ def test_every_force_same_bits_on_both_paths_and_matches_its_reference(entry) ->
     np.testing.assert_allclose(got, want, rtol=rtol, atol=atol)
     if "c" in runs:
         assert np.array_equal(runs["c"][0], got), "compiled kernel and Python path differ"
+
+
+def test_every_entry_implements_the_one_interface() -> None:
+    for f in forces.all_forces():
+        assert isinstance(f, forces.Force), f
+    assert all(f.per_member for f in forces.BUILTIN)
+    assert not registry.is_per_member(SpringToOrigin())
 
 
 class _null:
@@ -129,7 +149,7 @@ def test_registration_rejects_taken_names_and_non_forces_but_not_a_reload() -> N
         name = "magnetic"
 
         def forces_n(self, ctx):
-            return np.zeros((len(ctx.ids), 2))
+            return np.zeros((ctx.members, ctx.n, 2))
 
     with pytest.raises(ValueError, match="already registered"):
         registry.register(Bad())
@@ -140,7 +160,7 @@ def test_registration_rejects_taken_names_and_non_forces_but_not_a_reload() -> N
         name = "spring_to_origin"
 
         def forces_n(self, ctx):
-            return np.zeros((len(ctx.ids), 2))
+            return np.zeros((ctx.members, ctx.n, 2))
 
     with registry.registered(SpringToOrigin()):
         registry.register(SpringToOrigin(k_n_per_m=1e-6))  # the module reloaded: replaced
@@ -171,7 +191,7 @@ def test_a_configured_force_is_checked_filled_and_replays_from_params_json(tmp_p
     w.step()
     want = SpringToOrigin(k_n_per_m=3e-6).forces_n(ctx)
     assert np.any(want != 0.0)
-    np.testing.assert_array_equal(w.forces()["toy"], want)
+    np.testing.assert_array_equal(w.forces()["toy"], want[0])
 
 
 def test_an_old_params_json_has_no_forces_and_a_run_without_forces_writes_none() -> None:
@@ -226,19 +246,19 @@ class _Broken:
 
     def forces_n(self, ctx):
         if ctx.t_s < self.t_s - 1e-9:
-            return np.zeros((len(ctx.ids), 2))
+            return np.zeros((ctx.members, ctx.n, 2))
         if self.mode == "raise":
             raise RuntimeError("boom\nsecond line")
         if self.mode == "shape":
-            return np.zeros(2 * len(ctx.ids))
-        return np.full((len(ctx.ids), 2), np.inf)
+            return np.zeros(2 * ctx.n)
+        return np.full((ctx.members, ctx.n, 2), np.inf)
 
 
 @pytest.mark.parametrize(
     ("mode", "match"),
     [
         ("raise", r"force 'broken' raised at t = 0 s: RuntimeError: boom$"),
-        ("shape", r"force 'broken' returned shape \(2,\) at t = 0 s: expected \(1, 2\)"),
+        ("shape", r"force 'broken' returned shape \(2,\) at t = 0 s: expected \(1, 1, 2\)"),
         ("inf", r"force 'broken' returned a non-finite value at t = 0 s \(marble id 0\)"),
     ],
 )
@@ -277,8 +297,8 @@ def test_a_run_whose_force_fails_exits_2_naming_it_and_keeps_its_log(tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2
     assert err == [
-        "sandbox: error: force 'broken' returned shape (2,) at t = 0.2 s: expected (1, 2), "
-        "one (fx, fy) in N per marble"
+        "sandbox: error: force 'broken' returned shape (2,) at t = 0.2 s: expected (1, 1, 2), "
+        "one (fx, fy) in N per member and marble"
     ]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "failed" and metrics["error"] == err[0].split(": ", 2)[2]

@@ -13,9 +13,11 @@ entry              module                     C twin          parameters
 ``drag``           :mod:`.drag`               ``fm_pre``      ``marble.beta`` ...
 =================  =========================  ==============  ===============================
 
-Every entry is a function of one declared context (:class:`ForceContext`): the built-ins'
-``apply(ctx)``, a registered or configured force's ``forces_n(ctx)``. A new effect from any
-package: an object with ``name`` and ``forces_n(ctx)``, chosen in the config
+Every entry implements one interface, :class:`Force`: ``name`` and ``forces_n(ctx)``, a
+function of one declared context (:class:`ForceContext`, SI units, a leading members axis)
+returning ``(members, n, 2)`` values, with an optional ``reference(ctx)``, ``compiled(ctx)``,
+``parity_world(kernel)`` and ``per_member`` (the built-ins are per member). A new effect from
+any package: an object with ``name`` and ``forces_n(ctx)``, chosen in the config
 (``[forces.NAME] impl = "pkg.mod:Class"``), with ``--force NAME=pkg.mod:Class``, through the
 entry-point group ``fm_sandbox.forces`` or :func:`register` (see ``docs/architecture.md``,
 "Add a force").
@@ -40,7 +42,9 @@ from sandbox.world.forces.registry import (
     Force,
     ForceContext,
     ForceError,
+    PerMemberError,
     all_forces,
+    batch_context,
     configured,
     context,
     evaluate,
@@ -78,7 +82,9 @@ __all__ = [
     "ForceContext",
     "EffectState",
     "ForceError",
+    "PerMemberError",
     "all_forces",
+    "batch_context",
     "configured",
     "context",
     "evaluate",

@@ -14,7 +14,7 @@ Parameters: the ``capillary`` block (``enabled``, ``scale``, ``cutoff_m``, conta
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -50,8 +50,8 @@ def _consts(ctx: ForceContext) -> tuple[bool, float, float, float]:
     return c
 
 
-def apply(ctx: ForceContext) -> list[list[float]] | None:
-    """Each marble's capillary force, ``[fx, fy]`` in N (None with fewer than two marbles:
+def forces_n(ctx: ForceContext) -> list[list[list[float]]] | None:
+    """Each marble's capillary force, ``(1, n, 2)`` in N (None with fewer than two marbles:
     the last values stay)."""
     marbles = ctx.marbles
     n = len(marbles)
@@ -60,7 +60,7 @@ def apply(ctx: ForceContext) -> list[list[float]] | None:
     out = [[0.0, 0.0] for _ in range(n)]
     cap_on, cut, lc, pk = _consts(ctx)
     if not cap_on:
-        return out
+        return [out]
     joints = ctx.bonded
     half, lim = ctx.half_s, ctx.half_length_m
     px = [mid_x_m(lim, m.x, m.vx, m.radius, half) for m in marbles]
@@ -81,18 +81,19 @@ def apply(ctx: ForceContext) -> list[list[float]] | None:
         oi[1] += f * dy
         oj[0] -= f * dx
         oj[1] -= f * dy
-    return out
+    return [out]
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """Pairwise :func:`~sandbox.world.capillary_law.cheerios_force_n`, (n, 2) in N."""
+def reference(ctx: ForceContext) -> np.ndarray:
+    """Pairwise :func:`~sandbox.world.capillary_law.cheerios_force_n`, (1, n, 2) in N."""
     ms = ctx.marbles
     ch, cp = ctx.params.channel, ctx.params.capillary
     lc = _consts(ctx)[2]
+    xs, ys = ctx.x_m[0], ctx.y_m[0]
     out = np.zeros((len(ms), 2))
     for i in range(len(ms)):
         for j in range(i + 1, len(ms)):
-            dx, dy = ctx.x_m[j] - ctx.x_m[i], ctx.y_m[j] - ctx.y_m[i]
+            dx, dy = xs[j] - xs[i], ys[j] - ys[i]
             d = math.hypot(dx, dy)
             key = tuple(sorted((ms[i].id, ms[j].id)))
             if d >= cp.cutoff_m or key in ctx.bonded:
@@ -103,7 +104,7 @@ def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.nda
             )
             out[i] += f * np.array([dx, dy]) / d
             out[j] -= f * np.array([dx, dy]) / d
-    return out
+    return out[None]
 
 
 def _world(kernel: str) -> World:
@@ -122,7 +123,7 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("capillary.*", "channel.surface_tension_n_m", "channel.water_density_kg_m3"),
     c_twin="fm_capillary",
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     rtol=1e-9,

@@ -11,7 +11,7 @@ Parameters: ``disturbance.force_std_n`` (sigma, N; 0 = off), ``disturbance.corre
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,8 +22,8 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(ctx: ForceContext) -> list[tuple[float, float]] | None:
-    """Each marble's disturbance advanced by one step, ``(fx, fy)`` in N from its last value
+def forces_n(ctx: ForceContext) -> list[list[tuple[float, float]]] | None:
+    """Each marble's disturbance advanced by one step, ``(1, n, 2)`` in N from its last value
     ``(fdx, fdy)`` (draws ``2 n`` normals); None when off or without marbles."""
     marbles = ctx.marbles
     n = len(marbles)
@@ -34,21 +34,21 @@ def apply(ctx: ForceContext) -> list[tuple[float, float]] | None:
         a = math.exp(-dt / tau)
         s = std * math.sqrt(-math.expm1(-2.0 * dt / tau))
         e = ctx.rng.standard_normal(2 * n).tolist()
-        return [
+        return [[
             (m.fdx * a + s * e[2 * i], m.fdy * a + s * e[2 * i + 1]) for i, m in enumerate(marbles)
-        ]
+        ]]
     return None
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """The same update from the generator's state before the step, in numpy."""
-    d = world.params.disturbance
-    bg = type(world.rng.bit_generator)()
-    bg.state = before["rng_state"]
-    e = np.random.Generator(bg).standard_normal((len(ctx.ids), 2))
+def reference(ctx: ForceContext) -> np.ndarray:
+    """The same update from the generator's state before the step, in numpy, (1, n, 2) N."""
+    d = ctx.params.disturbance
+    bg = type(ctx.rng.bit_generator)()
+    bg.state = ctx.rng_state
+    e = np.random.Generator(bg).standard_normal((ctx.n, 2))
     a = np.exp(-ctx.dt_s / d.correlation_s)
     s = d.force_std_n * np.sqrt(1.0 - np.exp(-2.0 * ctx.dt_s / d.correlation_s))
-    return np.asarray(before["forces"]["disturbance"], float) * a + s * e
+    return (np.asarray(ctx.previous["disturbance"], float) * a + s * e)[None]
 
 
 def _world(kernel: str) -> World:
@@ -62,7 +62,7 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("disturbance.force_std_n", "disturbance.correlation_s"),
     c_twin=None,
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     rtol=1e-12,

@@ -14,12 +14,12 @@ Parameters: ``marble.beta``, ``marble.viscosity_pa_s`` (and ``liquid.*``), the m
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sandbox.world.forces._worlds import setup3_world
-from sandbox.world.forces.registry import RESERVED, BuiltinForce, ForceContext
+from sandbox.world.forces.registry import RESERVED, BuiltinForce, ForceContext, not_evaluated
 
 if TYPE_CHECKING:
     from sandbox.world.world import World
@@ -31,19 +31,25 @@ def step_factors(c_n_s_per_m: float, mass_kg: float, dt_s: float) -> tuple[float
     return math.exp(-kdt), -math.expm1(-kdt) / kdt
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """``-c v_mean`` from the closed form, with the step's summed force, (n, 2) in N."""
-    f = world.forces()
-    total = f["magnetic"] + f["capillary"] + f["disturbance"] + f["external"]
-    for name in [k for k in f if k not in RESERVED]:  # walls, flow, registered: beside ext.
-        total = total + f[name]
+def summed_applied(applied: dict[str, np.ndarray]) -> np.ndarray:
+    """The step's summed force from its slots as applied (``World.forces()``), (n, 2) N."""
+    a = applied
+    total = a["magnetic"] + a["capillary"] + a["disturbance"] + a["external"]
+    for name in [k for k in applied if k not in RESERVED]:  # walls, flow, others: beside ext.
+        total = total + applied[name]
+    return total
+
+
+def reference(ctx: ForceContext) -> np.ndarray:
+    """``-c v_mean`` from the closed form, with the step's summed force, (1, n, 2) in N."""
+    total = summed_applied(ctx.applied)
     c = np.array([m.c for m in ctx.marbles])[:, None]
-    k = c / ctx.mass_kg[:, None]
-    v0 = np.column_stack([ctx.vx_m_s, ctx.vy_m_s])
+    k = c / ctx.mass_kg[0][:, None]
+    v0 = np.column_stack([ctx.vx_m_s[0], ctx.vy_m_s[0]])
     v_inf = total / c
     kdt = k * ctx.dt_s
     v_mean = v_inf + (v0 - v_inf) * (1.0 - np.exp(-kdt)) / kdt
-    return -c * v_mean
+    return (-c * v_mean)[None]
 
 
 def _world(kernel: str) -> World:
@@ -58,7 +64,7 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("marble.beta", "marble.viscosity_pa_s", "liquid.beta", "liquid.viscosity_pa_s"),
     c_twin="fm_pre",
-    apply=None,
+    forces_n=not_evaluated,
     reference=reference,
     parity_world=_world,
     rtol=1e-8,

@@ -16,21 +16,22 @@ Parameters: ``drag.law``, ``marble.beta``, ``marble.viscosity_pa_s``,
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sandbox.physics import drag_coefficient_n_s_per_m, drag_correction, reynolds_number
 from sandbox.world.forces._worlds import setup3_world
-from sandbox.world.forces.registry import RESERVED, BuiltinForce, ForceContext
+from sandbox.world.forces.drag import summed_applied
+from sandbox.world.forces.registry import BuiltinForce, ForceContext
 
 if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(ctx: ForceContext) -> list[tuple[float, float]]:
+def forces_n(ctx: ForceContext) -> list[list[tuple[float, float]]]:
     """Each marble's drag coefficient for this step from its Reynolds number at the start of
-    the step: ``(c, Re)`` per marble (N s/m, 1)."""
+    the step: ``(1, n, 2)``, ``(c, Re)`` per marble (N s/m, 1; :attr:`BuiltinForce.columns`)."""
     p = ctx.params
     law = p.drag.law
     rho = p.channel.water_density_kg_m3
@@ -41,28 +42,27 @@ def apply(ctx: ForceContext) -> list[tuple[float, float]]:
         out.append(
             (drag_coefficient_n_s_per_m(m.beta, s.radius, m.viscosity) * drag_correction(law, r), r)
         )
-    return out
+    return [out]
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """``-c v_mean`` with ``c`` from the law at the start velocity (closed forms), (n, 2) N."""
-    p = world.params
-    f = world.forces()
-    total = f["magnetic"] + f["capillary"] + f["disturbance"] + f["external"]
-    for name in [k for k in f if k not in RESERVED]:  # walls, flow, registered: beside ext.
-        total = total + f[name]
-    out = np.zeros((len(ctx.ids), 2))
+def reference(ctx: ForceContext) -> np.ndarray:
+    """``-c v_mean`` with ``c`` from the law at the start velocity (closed forms), (1, n, 2) N,
+    for the step's summed force (the slots as applied, ``ctx.applied``)."""
+    p = ctx.params
+    total = summed_applied(ctx.applied)
+    out = np.zeros((ctx.n, 2))
+    vx, vy, r, mass = ctx.vx_m_s[0], ctx.vy_m_s[0], ctx.radius_m[0], ctx.mass_kg[0]
     for i, m in enumerate(ctx.marbles):
-        v = math.hypot(ctx.vx_m_s[i], ctx.vy_m_s[i])
-        re = p.channel.water_density_kg_m3 * v * 2.0 * ctx.radius_m[i] / m.viscosity
+        v = math.hypot(vx[i], vy[i])
+        re = p.channel.water_density_kg_m3 * v * 2.0 * r[i] / m.viscosity
         law = p.drag.law
         fac = {"stokes": 1.0, "oseen": 1.0 + 3.0 * re / 16.0}.get(law, 1.0 + 0.15 * re**0.687)
-        c = 6.0 * math.pi * m.beta * ctx.radius_m[i] * m.viscosity * fac
-        k = c / ctx.mass_kg[i] * ctx.dt_s
-        v0 = np.array([ctx.vx_m_s[i], ctx.vy_m_s[i]])
+        c = 6.0 * math.pi * m.beta * r[i] * m.viscosity * fac
+        k = c / mass[i] * ctx.dt_s
+        v0 = np.array([vx[i], vy[i]])
         vinf = total[i] / c
         out[i] = -c * (vinf + (v0 - vinf) * (1.0 - math.exp(-k)) / k)
-    return out
+    return out[None]
 
 
 def _world(kernel: str) -> World:
@@ -77,11 +77,12 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("drag.law", "marble.beta", "marble.viscosity_pa_s", "channel.water_density_kg_m3"),
     c_twin=None,
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     rtol=1e-9,
     wanted=lambda world: world.params.drag.law != "stokes",
+    columns=("c_n_s_per_m", "re"),
 )
 
 

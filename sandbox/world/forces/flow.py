@@ -12,7 +12,7 @@ Parameters: ``flow.speed_std_m_s`` (0 = off), ``flow.correlation_length_m``,
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,8 +24,8 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(ctx: ForceContext) -> np.ndarray:
-    """Advance the field by one step; ``c u`` at each marble, (n, 2) in N."""
+def forces_n(ctx: ForceContext) -> np.ndarray:
+    """Advance the field by one step; ``c u`` at each marble, (1, n, 2) in N."""
     st = ctx.state
     fl = st.flow
     if fl is None:
@@ -36,27 +36,28 @@ def apply(ctx: ForceContext) -> np.ndarray:
     fl.advance(ctx.dt_s, ctx.rng)
     ms = ctx.marbles
     if not ms:
-        return np.zeros((0, 2))
+        return np.zeros((1, 0, 2))
     half, lim = ctx.half_s, ctx.half_length_m
     x = np.array([mid_x_m(lim, m.x, m.vx, m.radius, half) for m in ms])
     y = np.array([m.y + m.vy * half for m in ms])
     c = np.array([m.c for m in ms])[:, None]
-    return c * fl.velocity_m_s(x, y)
+    return (c * fl.velocity_m_s(x, y))[None]
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """The mode sum written out term by term in plain floats, times ``c``, (n, 2) N."""
+def reference(ctx: ForceContext) -> np.ndarray:
+    """The mode sum written out term by term in plain floats, times ``c``, (1, n, 2) N."""
     fl = ctx.state.flow  # the field as this step advanced it
     assert fl is not None
-    out = np.zeros((len(ctx.ids), 2))
+    out = np.zeros((ctx.n, 2))
+    xs, ys = ctx.x_m[0], ctx.y_m[0]
     for i, m in enumerate(ctx.marbles):
         for ax in range(2):
             u = 0.0
             for j in range(fl.n):
-                ph = fl.k[ax, j, 0] * ctx.x_m[i] + fl.k[ax, j, 1] * ctx.y_m[i]
+                ph = fl.k[ax, j, 0] * xs[i] + fl.k[ax, j, 1] * ys[i]
                 u += fl.amp[ax, j, 0] * math.cos(ph) + fl.amp[ax, j, 1] * math.sin(ph)
             out[i, ax] = m.c * fl.std / math.sqrt(fl.n) * u
-    return out
+    return out[None]
 
 
 def _world(kernel: str) -> World:
@@ -70,7 +71,7 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("flow.*",),
     c_twin=None,
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     rtol=1e-9,

@@ -27,9 +27,10 @@ if TYPE_CHECKING:
     from sandbox.world.world import World
 
 
-def apply(ctx: ForceContext) -> Any:
-    """Every ferrofluid marble's magnetic force (and the induced pair force): one ``(fx, fy)``
-    in N per ferrofluid marble, or None (no field model, no ferrofluid marble)."""
+def forces_n(ctx: ForceContext) -> Any:
+    """Every ferrofluid marble's magnetic force (and the induced pair force), ``(1, n, 2)``:
+    ``(fx, fy)`` in N per marble, zero on a liquid marble; None (no field model, no
+    ferrofluid marble)."""
     fms = ctx.ferrofluid
     fm = ctx.field_model
     if fm is None or not fms:
@@ -47,32 +48,54 @@ def apply(ctx: ForceContext) -> Any:
     if fast is not None and len(fms) == 1:
         s = fms[0].s
         px = mid_x_m(lim, s.x, s.vx, s.radius, half)
-        return (fast.force(px, s.y + s.vy * half, 0.0, s.magvol),)
+        return _per_marble(ctx, (fast.force(px, s.y + s.vy * half, 0.0, s.magvol),))
     sim = ctx.params.sim
     if fast is not None:
-        return fast.forces(
+        return _per_marble(ctx, fast.forces(
             [(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms],
             [m.magvol for m in fms],
             bool(sim.marble_interaction),
             float(sim.interaction_cutoff_m),
-        )
+        ))
     pts = np.array([(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms])
     vol = np.array([m.magvol for m in fms])
     if sim.marble_interaction:
         cut = float(sim.interaction_cutoff_m)
-        return fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut).tolist()
-    return fm.marble_forces(pts, vol).tolist()
+        f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
+        return _per_marble(ctx, f.tolist())
+    return _per_marble(ctx, fm.marble_forces(pts, vol).tolist())
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """The numpy field model at the step's mid-point positions, (n, 2) in N (no pair force)."""
-    fm = world.field_model
-    assert fm is not None
-    fm.set_actuators(ctx.coil_current_a, ctx.magnet_angles_deg)
+def _per_marble(ctx: ForceContext, per_fm: Any) -> list[Any]:
+    """The ferrofluid marbles' values as one member's rows over every marble (zero on a
+    liquid marble)."""
     ms = ctx.marbles
-    pts = np.column_stack([ctx.x_m, ctx.y_m, np.zeros(len(ms))])
+    if len(per_fm) == len(ms):
+        return [per_fm]
+    it = iter(per_fm)
+    return [[next(it) if m.s.ferro else (0.0, 0.0) for m in ms]]
+
+
+def field_forces(ctx: ForceContext, interactions: bool) -> np.ndarray:
+    """The numpy field model at the step's mid-point positions, ``(1, n, 2)`` in N (with the
+    induced pair terms when ``interactions``): the magnetic entries' reference."""
+    fm = ctx.field_model
+    assert fm is not None
+    fm.set_actuators(float(ctx.coil_current_a[0]), tuple(ctx.magnet_angles_deg[0].tolist()))
+    ms = ctx.marbles
+    pts = np.column_stack([ctx.x_m[0], ctx.y_m[0], np.zeros(len(ms))])
     vol = np.array([m.magvol for m in ms])
-    return np.asarray(fm.marble_forces(pts, vol), float)[:, :2]
+    if interactions:
+        cut = float(ctx.params.sim.interaction_cutoff_m)
+        f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
+    else:
+        f = fm.marble_forces(pts, vol)
+    return np.asarray(f, float)[None, :, :2]
+
+
+def reference(ctx: ForceContext) -> np.ndarray:
+    """The numpy field model at the step's mid-point positions, (1, n, 2) in N (no pair force)."""
+    return field_forces(ctx, interactions=False)
 
 
 def _world(kernel: str) -> World:
@@ -93,7 +116,7 @@ FORCE = BuiltinForce(
         "field_table.*",
     ),
     c_twin="fm_force",
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     wanted=lambda world: world.field_model is not None,

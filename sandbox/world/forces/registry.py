@@ -1,21 +1,22 @@
 """The force registry: every effect that acts on the marbles, one entry each, one interface.
 
-Every entry is a function of one declared context, :class:`ForceContext` (SI units): the
-parameters, field model, actuators and channel of the world, and per step the marbles' records,
-the bonded pairs and, made on first use, arrays over the marbles (mid-step positions,
-velocities, radii, volumes, masses). Two kinds of entry:
+Every entry is a :class:`Force`: ``name`` and ``forces_n(ctx)``, a function of one declared
+context, :class:`ForceContext` (SI units, a leading members axis: a world's own step is
+``members = 1``, an ensemble's lean loop hands a force all its members at once), returning
+``(members, n, 2)`` values; optionally ``compiled(ctx)`` (a compiled implementation the parity
+test checks bit for bit), ``reference(ctx)`` (an independent definition), ``parity_world(kernel)``
+and ``per_member`` (True: called with one-member contexts only). Two kinds of entry implement it:
 
-* **built-in effects** (:class:`BuiltinForce`): magnetic, induced marble-marble, capillary,
-  disturbance, drag law, walls, flow, drag. Each lives in its own module of this package with
-  its one hot-path definition ``apply(ctx)`` (scalar loops: the same bits as the compiled
-  kernel), its parameters, the independent reference it is checked against and, where the
-  compiled kernel computes it too, the name of its C twin (a ``.c`` file beside the module,
+* **built-in effects** (:class:`BuiltinForce`, ``per_member = True``): magnetic, induced
+  marble-marble, capillary, disturbance, drag law, walls, flow, drag. Each lives in its own
+  module of this package with its one hot-path definition ``forces_n(ctx)`` (scalar loops: the
+  same bits as the compiled kernel), its parameters, its reference and, where the compiled
+  kernel computes it too, the name of its C twin (a ``.c`` file beside the module,
   ``#include``d by ``sandbox/world/kernel.c``; drag's is the step itself). The world writes
-  what ``apply`` returns into the entry's slot of the shared struct (``fm*``, ``fc*``,
+  what ``forces_n`` returns into the entry's slot of the shared struct (``fm*``, ``fc*``,
   ``fd*``...) in the order of :data:`BUILTIN`.
-* **forces from outside** (:class:`Force`: ``name`` and ``forces_n(ctx) -> (n, 2)`` in N,
-  optionally ``compiled(ctx)``, ``reference(ctx)``, ``parity_world(kernel)``): chosen in the
-  config (``[forces.NAME] impl = "pkg.mod:Class"`` and the class's own parameters:
+* **forces from outside** (usually vectorised over members and marbles): chosen in the config
+  (``[forces.NAME] impl = "pkg.mod:Class"`` and the class's own parameters:
   :func:`resolve_config`), on the command line (``--force``: :func:`with_cli_forces`), offered
   by installed packages (entry points :data:`ENTRY_POINT_GROUP`: :func:`installed`) or
   registered from Python (:func:`register`). A world sums them, checked (:func:`evaluate`),
@@ -23,17 +24,18 @@ velocities, radii, volumes, masses). Two kinds of entry:
   the external force), on both backends; ``World.forces()`` reports each under its name.
 
 ``tests/world/test_force_registry.py`` is one parity test parametrised over :func:`all_forces`:
-compiled against Python bit for bit, and each entry against its reference. Registering or
-installing a force is therefore also registering its check.
+compiled against Python bit for bit, each entry against its reference, and a vectorised force's
+batched rows against each member's own call. Registering or installing a force is therefore
+also registering its check.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import difflib
 import importlib
-import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -57,33 +59,48 @@ class EffectState(Protocol):
 
 
 class ForceContext:
-    """What every force sees on a step, built-in or registered: one declared context, SI units.
+    """What every force sees on a step, built-in or not: one declared context, SI units, with a
+    leading members axis (a world's own context is ``members = 1``; an ensemble's lean loop
+    hands a force one context of all its members, ``members = N``).
 
-    The world makes one per world (:meth:`begin_step` sets the step's entries); a force reads
-    it and returns its values, it does not write it (the built-ins' state in :attr:`state` and
-    the built-in disturbance's and flow's draws from :attr:`rng` excepted).
+    A force reads it and returns its values, it does not write it (the built-ins' state in
+    :attr:`state` and the built-in disturbance's and flow's draws from :attr:`rng` excepted).
 
-    Per world (fixed for its lifetime)
-    ----------------------------------
+    Every member
+    ------------
+    members : int
+        The leading axis of every array below (1 for a world's own step).
+    t_s, dt_s, half_s : float
+        Start of the step, its length and half its length, s (the members step in lockstep).
+    half_length_m, half_width_m : float
+        The channel's half extents, m.
+    ids, kinds : tuple
+        The marbles' ids and kinds, in the world's order (the members have the same marbles).
+    n : int
+        Marbles per member.
+    member_params : tuple of sandbox.params.Params
+        Each member's parameters (a vectorised force's own constants are its own fields).
+
+    Arrays, made on first use in a step, shape ``(members, n)``: ``x0_m``, ``y0_m`` (m, the
+    positions at the start of the step), ``x_m``, ``y_m`` (m, the
+    predicted mid-step positions ``x + v dt / 2`` where every force is evaluated, x clamped as
+    :func:`mid_x_m` says), ``vx_m_s``, ``vy_m_s`` (m/s, start of the step), ``radius_m`` (m),
+    ``volume_m3`` (m^3), ``mass_kg`` (kg); ``coil_current_a`` ``(members,)`` (A, the actual
+    current) and ``magnet_angles_deg`` ``(members, n_magnets)`` (deg, actual).
+
+    One member's world (``members = 1`` only)
+    -----------------------------------------
     params : sandbox.params.Params
-        The run's parameters (a force's own constants come from them; :attr:`cache` keeps
-        each force's resolved constants, by the force's key).
+        The run's parameters (:attr:`cache` keeps each force's resolved constants, by its key).
     field_model, fast
         The field model (or None) and its plain-float twin (or None).
     actuators : sandbox.world.actuators.Actuators
         The actual actuator values (``current_a`` in A, ``angles_deg`` in deg).
-    half_length_m, half_width_m : float
-        The channel's half extents, m.
     rng : numpy.random.Generator
-        The run's one generator. A registered force draws nothing from it (it would shift
+        The run's one generator. A force from outside draws nothing from it (it would shift
         every other effect's random numbers).
     state : EffectState
         The built-in effects' state the world keeps.
-
-    Per step
-    --------
-    t_s, dt_s, half_s : float
-        Start of the step, its length and half its length, s.
     marbles : sequence
         The marbles in the world's order: records with ``id``, ``kind``, ``x``, ``y`` (m),
         ``vx``, ``vy`` (m/s, start of the step), ``radius`` (m), ``volume`` (m^3), ``mass``
@@ -95,11 +112,20 @@ class ForceContext:
     bonded : container of (int, int)
         The id pairs ``(lo, hi)`` a bond holds.
 
-    Arrays (n,) in the marbles' order, made on first use in a step: ``x_m``, ``y_m`` (the
-    predicted mid-step positions ``x + v dt / 2``, :func:`mid_x_m`; where every force is
-    evaluated), ``vx_m_s``, ``vy_m_s``, ``radius_m``, ``volume_m3``, ``mass_kg``; tuples
-    ``ids``, ``kinds``; ``coil_current_a`` (A) and ``magnet_angles_deg`` (deg).
+    A batched context has none of these: a force that reads one declares ``per_member = True``
+    (see :class:`Force`); reading one raises :class:`PerMemberError`.
+
+    For references (a frozen context, :meth:`freeze`, made by :func:`context`)
+    ---------------------------------------------------------------------------
+    rng_state : dict
+        The generator's state when the context was made (the step's draws follow from it).
+    previous : dict of str to ndarray
+        ``World.forces()`` before the step, (n, 2) per slot, N.
+    applied : dict of str to ndarray
+        ``World.forces()`` after the step (the slots as applied), set by :meth:`with_applied`.
     """
+
+    members = 1
 
     def __init__(
         self,
@@ -116,11 +142,15 @@ class ForceContext:
         self.actuators = actuators
         self.half_length_m, self.half_width_m = half_length_m, half_width_m
         self.rng, self.state = rng, state
+        self.member_params: tuple[Params, ...] = (params,)
         self.cache: dict[str, Any] = {}
         self.t_s = self.dt_s = self.half_s = 0.0
         self.marbles: Sequence[Any] = ()
         self.ferrofluid: Sequence[Any] = ()
         self.bonded: Any = ()
+        self.rng_state: dict[str, Any] = {}
+        self.previous: dict[str, np.ndarray] = {}
+        self.applied: dict[str, np.ndarray] = {}
         self._views: dict[str, Any] = {}
 
     def begin_step(
@@ -133,10 +163,23 @@ class ForceContext:
         self._views = {}
 
     def freeze(self) -> ForceContext:
-        """Make every array now (a context kept past the step keeps the step's values)."""
+        """Make every array now (a context kept past the step keeps the step's values) and
+        record the generator's state."""
         for k in _VIEWS:
             getattr(self, k)
+        self.rng_state = dict(copy.deepcopy(dict(self.rng.bit_generator.state)))
         return self
+
+    def with_applied(self, applied: Mapping[str, np.ndarray]) -> ForceContext:
+        """This (frozen) context with the step's slots as applied (``World.forces()`` after
+        the step): what a reference that checks a step's outcome reads (drag)."""
+        self.applied = {k: np.asarray(v, float) for k, v in applied.items()}
+        return self
+
+    @property
+    def n(self) -> int:
+        """Marbles per member."""
+        return len(self.ids)
 
     def _view(self, key: str) -> Any:
         v = self._views.get(key)
@@ -145,6 +188,8 @@ class ForceContext:
         return v
 
     ids = property(lambda self: self._view("ids"))
+    x0_m = property(lambda self: self._view("x0_m"))
+    y0_m = property(lambda self: self._view("y0_m"))
     kinds = property(lambda self: self._view("kinds"))
     x_m = property(lambda self: self._view("x_m"))
     y_m = property(lambda self: self._view("y_m"))
@@ -157,63 +202,220 @@ class ForceContext:
     magnet_angles_deg = property(lambda self: self._view("magnet_angles_deg"))
 
 
-def _mid_xs(ctx: ForceContext) -> np.ndarray:
-    lim, h = ctx.half_length_m, ctx.half_s
-    return np.array([mid_x_m(lim, m.x, m.vx, m.radius, h) for m in ctx.marbles], float)
+class PerMemberError(ConfigError):
+    """A force read one member's entry (``params``, ``rng``, ``marbles``...) of a batched
+    context: it must declare ``per_member = True``. One line naming the force's entry."""
+
+
+class _NotInABatch:
+    """A one-member entry in a batched context: reading it is a :class:`PerMemberError`."""
+
+    def __init__(self, entry: str, members: int):
+        self._entry, self._members = entry, members
+
+    def _fail(self, *_: Any) -> Any:
+        raise PerMemberError(
+            f"ctx.{self._entry} is one member's entry and this context holds {self._members} "
+            "members: read the arrays (ctx.x_m ..., ctx.member_params) or declare "
+            "per_member = True"
+        )
+
+    __getattr__ = __getitem__ = __iter__ = __len__ = __bool__ = __contains__ = _fail
+
+
+_ONE_MEMBER = ("params", "field_model", "fast", "actuators", "rng", "state", "marbles",
+               "ferrofluid", "bonded")
+
+
+def batch_context(
+    t_s: float,
+    dt_s: float,
+    half_length_m: float,
+    half_width_m: float,
+    ids: tuple[int, ...],
+    kinds: tuple[str, ...],
+    member_params: Sequence[Params],
+    x0_m: np.ndarray,
+    y0_m: np.ndarray,
+    vx_m_s: np.ndarray,
+    vy_m_s: np.ndarray,
+    radius_m: np.ndarray,
+    volume_m3: np.ndarray,
+    mass_kg: np.ndarray,
+    coil_current_a: np.ndarray,
+    magnet_angles_deg: np.ndarray,
+) -> ForceContext:
+    """A context of ``members`` worlds stepping in lockstep from their start-of-step state
+    (arrays ``(members, n)``: positions m, velocities m/s, radii m, volumes m^3, masses kg;
+    the actual coil current ``(members,)`` A and magnet angles ``(members, n_magnets)`` deg).
+    The mid-step positions are made here, by :func:`mid_xs_m` (the one array definition a
+    world's own context uses too)."""
+    ctx = ForceContext.__new__(ForceContext)
+    m = int(np.shape(x0_m)[0])
+    ctx.members = m
+    for entry in _ONE_MEMBER:
+        setattr(ctx, entry, _NotInABatch(entry, m))
+    ctx.cache = {}
+    ctx.member_params = tuple(member_params)
+    ctx.t_s, ctx.dt_s, ctx.half_s = t_s, dt_s, 0.5 * dt_s
+    ctx.half_length_m, ctx.half_width_m = half_length_m, half_width_m
+    ctx.rng_state, ctx.previous, ctx.applied = {}, {}, {}
+    half = ctx.half_s
+    ctx._views = {
+        "ids": tuple(ids),
+        "kinds": tuple(kinds),
+        "x0_m": x0_m,
+        "y0_m": y0_m,
+        "x_m": mid_xs_m(half_length_m, x0_m, vx_m_s, radius_m, half),
+        "y_m": y0_m + vy_m_s * half,
+        "vx_m_s": vx_m_s,
+        "vy_m_s": vy_m_s,
+        "radius_m": radius_m,
+        "volume_m3": volume_m3,
+        "mass_kg": mass_kg,
+        "coil_current_a": coil_current_a,
+        "magnet_angles_deg": magnet_angles_deg,
+    }
+    return ctx
+
+
+def stack_contexts(ctxs: Sequence[ForceContext]) -> ForceContext:
+    """One batched context of several frozen one-member contexts of the same step (the
+    parity test's check that a vectorised force's rows are each member's own values)."""
+    c0 = ctxs[0]
+
+    def cat(key: str) -> np.ndarray:
+        return np.concatenate([np.asarray(getattr(c, key), float) for c in ctxs], axis=0)
+
+    return batch_context(
+        c0.t_s, c0.dt_s, c0.half_length_m, c0.half_width_m, c0.ids, c0.kinds,
+        [c.params for c in ctxs],
+        cat("x0_m"), cat("y0_m"), cat("vx_m_s"), cat("vy_m_s"), cat("radius_m"),
+        cat("volume_m3"), cat("mass_kg"), cat("coil_current_a"), cat("magnet_angles_deg"),
+    )
+
+
+def mid_xs_m(
+    half_length_m: float, x_m: np.ndarray, vx_m_s: np.ndarray, radius_m: np.ndarray,
+    half_s: float,
+) -> np.ndarray:
+    """:func:`mid_x_m` on arrays (any shape), m: the predicted mid-step x clamped to
+    ``|x| <= half_length_m - radius`` (elementwise the same bits as the scalar form)."""
+    lim = half_length_m - radius_m
+    px = x_m + vx_m_s * half_s
+    return np.where(px > lim, lim, np.where(px < -lim, -lim, px))
+
+
+def _one(c: ForceContext, f: Callable[[Any], float]) -> np.ndarray:
+    return np.array([[f(m) for m in c.marbles]], float).reshape(1, -1)
 
 
 _VIEWS: dict[str, Callable[[ForceContext], Any]] = {
     "ids": lambda c: tuple(m.id for m in c.marbles),
     "kinds": lambda c: tuple(m.kind for m in c.marbles),
-    "x_m": _mid_xs,
-    "y_m": lambda c: np.array([m.y + m.vy * c.half_s for m in c.marbles], float),
-    "vx_m_s": lambda c: np.array([m.vx for m in c.marbles], float),
-    "vy_m_s": lambda c: np.array([m.vy for m in c.marbles], float),
-    "radius_m": lambda c: np.array([m.radius for m in c.marbles], float),
-    "volume_m3": lambda c: np.array([m.volume for m in c.marbles], float),
-    "mass_kg": lambda c: np.array([m.mass for m in c.marbles], float),
-    "coil_current_a": lambda c: float(c.actuators.current_a),
-    "magnet_angles_deg": lambda c: tuple(float(a) for a in c.actuators.angles_deg),
+    "x0_m": lambda c: _one(c, lambda m: m.x),
+    "y0_m": lambda c: _one(c, lambda m: m.y),
+    "x_m": lambda c: mid_xs_m(c.half_length_m, c.x0_m, c.vx_m_s, c.radius_m, c.half_s),
+    "y_m": lambda c: c.y0_m + c.vy_m_s * c.half_s,
+    "vx_m_s": lambda c: _one(c, lambda m: m.vx),
+    "vy_m_s": lambda c: _one(c, lambda m: m.vy),
+    "radius_m": lambda c: _one(c, lambda m: m.radius),
+    "volume_m3": lambda c: _one(c, lambda m: m.volume),
+    "mass_kg": lambda c: _one(c, lambda m: m.mass),
+    "coil_current_a": lambda c: np.array([float(c.actuators.current_a)]),
+    "magnet_angles_deg": lambda c: np.array([[float(a) for a in c.actuators.angles_deg]],
+                                            float).reshape(1, -1),
 }
+
+
+#: What a force returns: an array (or nested lists, the built-ins' scalar loops) of shape
+#: ``(ctx.members, ctx.n, 2)``, one row per member and marble, or None (a built-in's "nothing
+#: this step": its slot keeps its values).
+Values = Any
 
 
 @runtime_checkable
 class Force(Protocol):
-    """A force from outside: ``name`` and ``forces_n(ctx) -> (n, 2)`` array in N, one row per
-    marble of ``ctx.marbles``.
+    """One force, built-in or from outside: ``name`` and ``forces_n(ctx)``.
 
-    It must be a function of ``ctx`` only (no clock; draw no random numbers, or the run's one
-    generator sequence would change for every other effect). Optional members, used when
-    present: ``compiled(ctx)`` (a compiled implementation of the same values, called when the
-    world runs the C kernel; the parity test checks it is the same bits), ``reference(ctx)``
-    (an independent definition the parity test compares with), ``parity_world(kernel)`` (a
-    small world that exercises it), ``rtol``/``atol_n`` (the reference's tolerance). A
-    dataclass's fields (but ``name``) are its parameters in the config
-    (``[forces.NAME]``); a :class:`sandbox.params.Block` checks their units and ranges.
+    ``forces_n(ctx)`` is a function of the step's :class:`ForceContext` only, returning an
+    array of shape ``(ctx.members, ctx.n, 2)``: ``(fx, fy)`` in N on each marble of each
+    member at its mid-step position (a built-in entry whose slot is not a force says what its
+    two columns are: :attr:`BuiltinForce.columns`). No clock, and no draws from the run's
+    generator (they would shift every other effect's random numbers; the built-in disturbance
+    and flow, whose draws are their definition, excepted). Row ``i`` must depend on member
+    ``i``'s entries only, so that one call over an ensemble's members gives each member the
+    bits of its run alone.
+
+    Optional members, used when present:
+
+    ``per_member`` (bool, default False)
+        True: the force reads one world's entries (``ctx.params``, ``ctx.marbles``,
+        ``ctx.rng``...) and is only called with ``members = 1`` contexts (every built-in is);
+        an ensemble then steps its members one by one and says so in one line.
+    ``compiled(ctx)``
+        A compiled implementation of the same values (numba, cffi...), called when the world
+        runs the C kernel; the parity test checks it gives the same bits (a built-in's
+        compiled implementation is its C twin, :attr:`BuiltinForce.c_twin`).
+    ``reference(ctx)``
+        An independent definition, the same shape, that the parity test compares with, on a
+        frozen context (:func:`context`: it also holds the generator's state before the step
+        and ``World.forces()`` before and after it).
+    ``parity_world(kernel)``
+        A small world that exercises the force on ``"c"`` and ``"python"``.
+    ``rtol``, ``atol_n``
+        How close the reference must be.
+
+    A dataclass's fields (but ``name``) are its parameters in the config (``[forces.NAME]``);
+    a :class:`sandbox.params.Block` checks their units and ranges.
     """
 
     @property
     def name(self) -> str: ...
 
-    def forces_n(self, ctx: ForceContext) -> np.ndarray: ...
+    def forces_n(self, ctx: ForceContext) -> Values: ...
 
 
-#: A built-in effect's step: ``apply(ctx)`` -> its values for the world to write into its slot
-#: (None: nothing this step). See :class:`BuiltinForce`.
-Apply = Callable[[ForceContext], Any]
-Reference = Callable[["World", ForceContext, dict[str, Any]], np.ndarray]
+#: A force's step: ``forces_n(ctx)`` -> its values (see :class:`Force`).
+Apply = Callable[[ForceContext], Values]
+Reference = Callable[[ForceContext], np.ndarray]
+
+
+def not_evaluated(ctx: ForceContext) -> None:
+    """The ``forces_n`` of a built-in entry another evaluation produces (the induced pair
+    force inside the magnetic call) or that is no summed force (drag, integrated exactly by
+    the stepper): nothing of its own; its reference checks its slot."""
+    return None
 
 
 @dataclass(frozen=True)
 class BuiltinForce:
-    """One built-in effect: where it is defined and how it is checked.
+    """One built-in effect: a :class:`Force` (``name``, ``forces_n``, ``reference``,
+    ``parity_world``, ``rtol``, ``atol_n``, ``per_member = True``) with where it is defined,
+    its slot and how the compiled kernel computes it.
 
     Attributes
     ----------
     name : str
         The entry's name.
+    forces_n : callable
+        ``forces_n(ctx)`` with a one-member context: ``(1, n, 2)`` values (nested lists from
+        the scalar loops: the same bits as the compiled kernel) that the world writes into the
+        slot, or None (nothing this step: the slot keeps its values). ``magnetic``,
+        ``capillary``, ``disturbance``: ``(fx, fy)`` N per marble (the magnetic force zero
+        on a liquid marble; it carries the induced pair force too); ``walls``, ``flow``:
+        ``(fx, fy)`` N, summed beside the external force; ``drag_law``: ``(c, Re)`` per
+        marble (this step's drag coefficient N s/m, Reynolds number 1). :func:`not_evaluated`
+        for ``pair_induced`` and ``drag``.
+    reference : callable
+        ``reference(ctx) -> (1, n, 2)`` in N from the independent definition (numpy field
+        model, the Cheerios law of :mod:`sandbox.world.capillary_law`...), on the frozen
+        context of the step (:func:`context`, its ``applied`` slots set after the step);
+        compared with the slot as applied.
+    parity_world : callable
+        ``parity_world(kernel) -> World`` with this effect active, for ``"c"`` and ``"python"``.
     slot : str
-        The key in ``World.forces()`` it is summed into.
+        The key in ``World.forces()`` it is written into.
     module : str
         The module holding its definition.
     params : tuple of str
@@ -221,40 +423,34 @@ class BuiltinForce:
     c_twin : str or None
         The C function (in ``<module>.c`` beside it, or ``kernel.c``) computing the same bits,
         or None (Python only).
-    apply : callable or None
-        ``apply(ctx)``: a function of the step's :class:`ForceContext` returning the effect's
-        values, which the world writes into the slot (None: nothing this step). ``magnetic``:
-        one ``(fx, fy)`` N per ferrofluid marble; ``capillary``, ``disturbance``: one
-        ``(fx, fy)`` N per marble; ``walls``, ``flow``: an (n, 2) array in N (summed beside
-        the external force); ``drag_law``: one ``(c, Re)`` per marble (drag coefficient N s/m,
-        Reynolds number). None when another entry's evaluation produces it (induced pair
-        force inside the magnetic call) or it is not a summed force (drag, integrated exactly
-        by the stepper).
-    reference : callable
-        ``reference(world_after_step, ctx_before_step, before) -> (n, 2)`` in N, from the
-        independent definition (numpy field model, the Cheerios law of
-        :mod:`sandbox.world.capillary_law`...); ``before`` holds ``"forces"`` (``World.forces()``)
-        and ``"rng_state"`` (the generator's state) from before the step.
-    parity_world : callable
-        ``parity_world(kernel) -> World`` with this effect active, for ``"c"`` and ``"python"``.
     rtol, atol_n : float
         How close the reference must be (the hot path and the reference differ in rounding).
     wanted : callable
         ``wanted(world) -> bool``: whether the effect can act in this world at all (fixed
-        for its lifetime: parameters, field model); a world skips the others' ``apply``.
+        for its lifetime: parameters, field model); a world skips the others.
+    columns : tuple of str
+        What the two values per marble are (``("fx_n", "fy_n")``, the drag law's
+        ``("c_n_s_per_m", "re")``).
     """
 
     name: str
+    forces_n: Apply
+    reference: Reference
+    parity_world: Callable[[str], World]
     slot: str
     module: str
     params: tuple[str, ...]
     c_twin: str | None
-    apply: Apply | None
-    reference: Reference
-    parity_world: Callable[[str], World]
     rtol: float = 1e-9
     atol_n: float = 1e-18
     wanted: Callable[[World], bool] = lambda world: True
+    columns: tuple[str, str] = ("fx_n", "fy_n")
+    per_member: bool = True
+
+    @property
+    def evaluated(self) -> bool:
+        """Whether the world calls :attr:`forces_n` (not :func:`not_evaluated`)."""
+        return self.forces_n is not not_evaluated
 
 
 _PLUGINS: dict[str, Force] = {}
@@ -300,7 +496,9 @@ def register(force: Force) -> Force:
         ``force`` has no ``name`` and ``forces_n(ctx)``.
     """
     if not isinstance(force, Force):
-        raise TypeError(f"{force!r}: a force needs a name and forces_n(ctx) -> (n, 2) array in N")
+        raise TypeError(
+            f"{force!r}: a force needs a name and forces_n(ctx) -> (members, n, 2) array in N"
+        )
     name = str(force.name)
     _check_name(name)
     old = _PLUGINS.get(name)
@@ -332,9 +530,11 @@ class _Named:
     """A configured force under its table's name (``[forces.NAME]``), the object's own
     attributes (``reference``, ``parity_world``...) passed through."""
 
-    def __init__(self, name: str, impl: str, force: Any):
+    def __init__(self, name: str, impl: str, force: Any, values: Mapping[str, Any]):
         self.name, self.impl, self.force = name, impl, force
         self.forces_n = force.forces_n
+        # what makes two members' forces one (an ensemble calls it once for both)
+        self.key = (name, impl, tuple(sorted((k, repr(v)) for k, v in values.items())))
 
     def __getattr__(self, attr: str) -> Any:
         return getattr(self.force, attr)
@@ -454,7 +654,9 @@ def _build(name: str, raw: Mapping[str, Any]) -> tuple[str, Any, dict[str, Any]]
     except Exception as e:
         raise ConfigError(f"forces.{name} = {spec}: cannot be made ({_first_line(e)})") from None
     if not callable(getattr(force, "forces_n", None)):
-        raise ConfigError(f"forces.{name} = {spec}: has no forces_n(ctx) -> (n, 2) array in N")
+        raise ConfigError(
+            f"forces.{name} = {spec}: has no forces_n(ctx) -> (members, n, 2) array in N"
+        )
     plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in values.items()}
     return spec, force, plain
 
@@ -485,8 +687,8 @@ def configured(params: Params) -> tuple[Force, ...]:
     """The force objects of ``params.forces`` (see :func:`resolve_config`), in table order."""
     out = []
     for name, raw in params.forces.items():
-        spec, force, _ = _build(name, raw)
-        out.append(_Named(name, spec, force))
+        spec, force, values = _build(name, raw)
+        out.append(_Named(name, spec, force, values))
     return tuple(out)
 
 
@@ -538,8 +740,8 @@ def all_forces() -> tuple[BuiltinForce | Force, ...]:
 
 
 def _configured_one(name: str, raw: Mapping[str, Any]) -> Force:
-    spec, force, _ = _build(name, raw)
-    return _Named(name, spec, force)
+    spec, force, values = _build(name, raw)
+    return _Named(name, spec, force, values)
 
 
 def mid_x_m(
@@ -580,12 +782,24 @@ def world_class() -> Any:
 
 
 def context(world: World, dt_s: float) -> ForceContext:
-    """The :class:`ForceContext` of ``world``'s next step of ``dt_s``, its arrays made now."""
+    """The frozen :class:`ForceContext` of ``world``'s next step of ``dt_s`` (its arrays, the
+    generator's state and ``World.forces()`` as they are now), for a reference."""
     return world.force_context(dt_s)
 
 
+def batch_key(force: object) -> Any:
+    """What makes the same force in two worlds one force (a configured force: its table's
+    name, implementation and parameters; a registered one: the object itself)."""
+    return getattr(force, "key", None) or ("object", id(force))
+
+
+def is_per_member(force: object) -> bool:
+    """Whether ``force`` is called with one-member contexts only (``per_member = True``)."""
+    return bool(getattr(force, "per_member", False))
+
+
 def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndarray:
-    """``force.forces_n(ctx)`` as an (n, 2) float array in N, checked.
+    """``force.forces_n(ctx)`` as a ``(ctx.members, ctx.n, 2)`` float array in N, checked.
 
     With ``compiled`` (the world runs the C kernel) a force's optional ``compiled(ctx)``, its
     compiled implementation (numba, cffi...), is called instead; the parity test checks that it
@@ -595,25 +809,41 @@ def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndar
     ------
     ForceError
         The force raised, or returned another shape or a non-finite value: one line naming it.
+    PerMemberError
+        A force not declared ``per_member`` read a one-member entry of a batched context.
     """
-    n = len(ctx.ids)
+    n, members = ctx.n, ctx.members
     fn = (getattr(force, "compiled", None) if compiled else None) or force.forces_n
     try:
         out = np.asarray(fn(ctx), dtype=float)
+    except PerMemberError as e:
+        raise PerMemberError(f"force {force.name!r}: {e}") from None
     except SandboxError as e:
         raise ForceError(f"force {force.name!r} at t = {ctx.t_s:.6g} s: {e}") from e
     except Exception as e:  # the force's own failure, whatever it is: one line naming it
         at = f"force {force.name!r} raised at t = {ctx.t_s:.6g} s"
         raise ForceError(f"{at}: {_first_line(e)}") from e
-    if out.shape != (n, 2):
+    if out.shape != (members, n, 2):
         raise ForceError(
             f"force {force.name!r} returned shape {out.shape} at t = {ctx.t_s:.6g} s: expected "
-            f"({n}, 2), one (fx, fy) in N per marble"
+            f"({members}, {n}, 2), one (fx, fy) in N per member and marble"
         )
     if not np.isfinite(out).all():
-        bad = [ctx.ids[i] for i in range(n) if not all(math.isfinite(v) for v in out[i])]
+        ok = np.isfinite(out).all(axis=2)  # (members, n)
+        rows, cols = np.nonzero(~ok)
+        bad = ", ".join(str(ctx.ids[j]) for j in sorted(set(cols.tolist())))
+        who = "" if members == 1 else f"member {int(rows[0])}, "
         raise ForceError(
             f"force {force.name!r} returned a non-finite value at t = {ctx.t_s:.6g} s "
-            f"(marble id {', '.join(map(str, bad))})"
+            f"({who}marble id {bad})"
         )
     return out
+
+
+def summed(values: Sequence[np.ndarray], members: int, n: int) -> np.ndarray:
+    """The forces summed beside the external force, ``(members, n, 2)`` N: zeros, then each
+    force in order (the world's step and the ensemble's lean loop add the same way)."""
+    total = np.zeros((members, n, 2))
+    for v in values:
+        total += v
+    return total

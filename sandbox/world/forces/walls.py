@@ -14,7 +14,7 @@ Parameters: ``walls.*``, ``channel.surface_tension_n_m``, ``channel.water_densit
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -69,8 +69,8 @@ def _consts(ctx: ForceContext) -> tuple[float, float, float, bool, float]:
     return c
 
 
-def apply(ctx: ForceContext) -> np.ndarray:
-    """This step's wall force on every marble at its mid-step position, (n, 2) in N."""
+def forces_n(ctx: ForceContext) -> np.ndarray:
+    """This step's wall force on every marble at its mid-step position, (1, n, 2) in N."""
     h0, gamma, scale, image, lc = _consts(ctx)
     half, lim = ctx.half_s, ctx.half_length_m
     out = np.zeros((len(ctx.marbles), 2))
@@ -82,26 +82,27 @@ def apply(ctx: ForceContext) -> np.ndarray:
             f = scale * wall_force_n(s, q, h0, gamma, lc, image)
             out[i, 0] += f * nx
             out[i, 1] += f * ny
-    return out
+    return out[None]
 
 
-def reference(world: World, ctx: ForceContext, before: dict[str, Any]) -> np.ndarray:
-    """``-grad E`` by central differences of :func:`wall_energy_j` (independent of the force)."""
+def reference(ctx: ForceContext) -> np.ndarray:
+    """``-grad E`` by central differences of :func:`wall_energy_j` (independent of the force),
+    (1, n, 2) in N."""
     h0, gamma, scale, image, lc = _consts(ctx)
-    out = np.zeros((len(ctx.ids), 2))
+    out = np.zeros((ctx.n, 2))
     eps = 1e-7
     for i, m in enumerate(ctx.marbles):
-        q = capillary_charge_m(ctx.radius_m[i], m.sigma, lc)
+        q = capillary_charge_m(ctx.radius_m[0, i], m.sigma, lc)
 
         def energy(x: float, y: float, q: float = q) -> float:
             return sum(
                 scale * wall_energy_j(s, q, h0, gamma, lc, image) for s, _, _ in _walls(ctx, x, y)
             )
 
-        x, y = ctx.x_m[i], ctx.y_m[i]
+        x, y = ctx.x_m[0, i], ctx.y_m[0, i]
         out[i, 0] = -(energy(x + eps, y) - energy(x - eps, y)) / (2 * eps)
         out[i, 1] = -(energy(x, y + eps) - energy(x, y - eps)) / (2 * eps)
-    return out
+    return out[None]
 
 
 def _world(kernel: str) -> World:
@@ -116,7 +117,7 @@ FORCE = BuiltinForce(
     module=__name__,
     params=("walls.*", "channel.surface_tension_n_m", "channel.water_density_kg_m3"),
     c_twin=None,
-    apply=apply,
+    forces_n=forces_n,
     reference=reference,
     parity_world=_world,
     rtol=1e-5,

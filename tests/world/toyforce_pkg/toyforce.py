@@ -23,13 +23,17 @@ class SpringToOrigin:
     name: str = "spring_to_origin"
 
     def forces_n(self, ctx: ForceContext) -> np.ndarray:
-        return -self.k_n_per_m * np.column_stack([ctx.x_m, ctx.y_m])
+        """``(members, n, 2)`` in N: vectorised over the members and the marbles."""
+        return -self.k_n_per_m * np.stack([ctx.x_m, ctx.y_m], axis=-1)
 
-    def compiled(self, ctx: ForceContext) -> list[tuple[float, float]]:
+    def compiled(self, ctx: ForceContext) -> list[list[tuple[float, float]]]:
         """Its "compiled" twin (plain floats standing in for numba or cffi), used when the world
         runs the C kernel; the parity test checks it gives the bits of :meth:`forces_n`."""
         k = self.k_n_per_m
-        return [(-k * x, -k * y) for x, y in zip(ctx.x_m.tolist(), ctx.y_m.tolist(), strict=True)]
+        return [
+            [(-k * x, -k * y) for x, y in zip(xs, ys, strict=True)]
+            for xs, ys in zip(ctx.x_m.tolist(), ctx.y_m.tolist(), strict=True)
+        ]
 
 
 def toy_world(kernel: str) -> World:
@@ -50,6 +54,7 @@ class Wind(Block):
     force_n: float = p(1e-7, "N", "push along x on every marble", "test", lo=-1e-5, hi=1e-5)
 
     def forces_n(self, ctx: ForceContext) -> np.ndarray:
-        out = np.zeros((len(ctx.ids), 2))
-        out[:, 0] = self.force_n
+        """``(members, n, 2)`` in N."""
+        out = np.zeros((ctx.members, ctx.n, 2))
+        out[..., 0] = self.force_n
         return out
