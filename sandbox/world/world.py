@@ -455,8 +455,8 @@ class World:
         in_c = self.backend.lib is not None
         for f in self._plugins:
             last[f.name] = evaluate(f, ctx, in_c)
-        total = summed(list(last.values()), 1, n)[0]
-        self._plugin_forces = {k: v[0] for k, v in last.items()}
+        total = summed(last.values(), 1, n)[0]
+        self._plugin_forces = last  # (1, n, 2) each: forces() reports them as (n, 2)
         for m, (fx, fy) in zip(self.bodies.marbles, total.tolist(), strict=True):
             m.fex = m.ext_x + fx
             m.fey = m.ext_y + fy

@@ -36,7 +36,7 @@ import copy
 import dataclasses
 import difflib
 import importlib
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -306,22 +306,26 @@ def mid_xs_m(
     return np.where(px > lim, lim, np.where(px < -lim, -lim, px))
 
 
-def _one(c: ForceContext, f: Callable[[Any], float]) -> np.ndarray:
-    return np.array([[f(m) for m in c.marbles]], float).reshape(1, -1)
+def _mid_xs(c: ForceContext) -> np.ndarray:
+    lim, h = c.half_length_m, c.half_s
+    return np.array([[mid_x_m(lim, m.x, m.vx, m.radius, h) for m in c.marbles]], float)
 
 
+# a world's own context (one member): each array from the marbles' records, (1, n); the mid-step
+# x by the scalar mid_x_m (the form the built-ins' loops and the kernel's fm_mid_x use; a batched
+# context takes mid_xs_m, the same bits: the parity test compares a batch's rows with these)
 _VIEWS: dict[str, Callable[[ForceContext], Any]] = {
     "ids": lambda c: tuple(m.id for m in c.marbles),
     "kinds": lambda c: tuple(m.kind for m in c.marbles),
-    "x0_m": lambda c: _one(c, lambda m: m.x),
-    "y0_m": lambda c: _one(c, lambda m: m.y),
-    "x_m": lambda c: mid_xs_m(c.half_length_m, c.x0_m, c.vx_m_s, c.radius_m, c.half_s),
-    "y_m": lambda c: c.y0_m + c.vy_m_s * c.half_s,
-    "vx_m_s": lambda c: _one(c, lambda m: m.vx),
-    "vy_m_s": lambda c: _one(c, lambda m: m.vy),
-    "radius_m": lambda c: _one(c, lambda m: m.radius),
-    "volume_m3": lambda c: _one(c, lambda m: m.volume),
-    "mass_kg": lambda c: _one(c, lambda m: m.mass),
+    "x0_m": lambda c: np.array([[m.x for m in c.marbles]], float),
+    "y0_m": lambda c: np.array([[m.y for m in c.marbles]], float),
+    "x_m": _mid_xs,
+    "y_m": lambda c: np.array([[m.y + m.vy * c.half_s for m in c.marbles]], float),
+    "vx_m_s": lambda c: np.array([[m.vx for m in c.marbles]], float),
+    "vy_m_s": lambda c: np.array([[m.vy for m in c.marbles]], float),
+    "radius_m": lambda c: np.array([[m.radius for m in c.marbles]], float),
+    "volume_m3": lambda c: np.array([[m.volume for m in c.marbles]], float),
+    "mass_kg": lambda c: np.array([[m.mass for m in c.marbles]], float),
     "coil_current_a": lambda c: np.array([float(c.actuators.current_a)]),
     "magnet_angles_deg": lambda c: np.array([[float(a) for a in c.actuators.angles_deg]],
                                             float).reshape(1, -1),
@@ -840,7 +844,7 @@ def evaluate(force: Force, ctx: ForceContext, compiled: bool = False) -> np.ndar
     return out
 
 
-def summed(values: Sequence[np.ndarray], members: int, n: int) -> np.ndarray:
+def summed(values: Iterable[np.ndarray], members: int, n: int) -> np.ndarray:
     """The forces summed beside the external force, ``(members, n, 2)`` N: zeros, then each
     force in order (the world's step and the ensemble's lean loop add the same way)."""
     total = np.zeros((members, n, 2))
