@@ -947,6 +947,7 @@ class _Lockstep:
         self._f_fe_c = ffi.from_buffer("double[]", self.f_fe)
         self.f_last: dict[str, np.ndarray] = {f.name: np.zeros((self.n, 1, 2)) for f in self.forces}
         self.f_dt = w0.dt_s
+        self.f_all = np.arange(self.n)
         self.f_hl, self.f_hw = w0.half_length_m, w0.half_width_m
 
     def _plant_forces(self, k: int) -> None:
@@ -972,18 +973,22 @@ class _Lockstep:
         from sandbox.world.forces.registry import ForceError, batch_context, evaluate, summed
 
         status = self.status
-        run = np.flatnonzero(status == 0)
+        every = not status.any()
+        run = self.f_all if every else np.flatnonzero(status == 0)
         if run.size == 0:
             return False
-        every = run.size == self.n
         self.lib.fm_lockstep_state(self.e, self._f_state_c)
         st = self.f_state if every else self.f_state[run]
 
         def ctx_of(rows: Any, st: np.ndarray) -> Any:
+            if len(rows) == self.n:
+                ps, r, v, m = self.f_params, self.f_radius, self.f_volume, self.f_mass
+            else:
+                ps = [self.f_params[i] for i in rows]
+                r, v, m = self.f_radius[rows], self.f_volume[rows], self.f_mass[rows]
             return batch_context(
-                t_s, self.f_dt, self.f_hl, self.f_hw, self.f_ids, self.f_kinds,
-                [self.f_params[i] for i in rows], st[:, 0:1], st[:, 1:2], st[:, 2:3],
-                st[:, 3:4], self.f_radius[rows], self.f_volume[rows], self.f_mass[rows],
+                t_s, self.f_dt, self.f_hl, self.f_hw, self.f_ids, self.f_kinds, ps,
+                st[:, 0:1], st[:, 1:2], st[:, 2:3], st[:, 3:4], r, v, m,
                 st[:, 4], st[:, 5 : 5 + self.f_n_mag],
             )
 
@@ -1116,6 +1121,8 @@ class _Lockstep:
         w.stepper.n_since = n0 + self.cum[ticks]
         w.n_steps = s0 + self.cum[ticks]
         w.stepper.t = a + w.stepper.n_since * w.dt_s
+        if self.forces and self.cum[ticks] > self.dirty:  # a batched step: forces() reports it
+            w.record_forces({name: v[i] for name, v in self.f_last.items()})
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
@@ -1132,8 +1139,6 @@ class _Lockstep:
             st = int(self.status[i])
             ticks = self.ticks_of(i)
             self.sync_clock(i, ticks)
-            if self.forces and self.done > 1:  # World.forces() reports the last step's values
-                w.record_forces({name: v[i] for name, v in self.f_last.items()})
             events[i].extend(self.first_events.get(i, ()))
             k = int(self.cap_tick[i])
             if k >= 0:

@@ -223,6 +223,7 @@ class _NotInABatch:
     __getattr__ = __getitem__ = __iter__ = __len__ = __bool__ = __contains__ = _fail
 
 
+_ABSENT: dict[int, dict[str, _NotInABatch]] = {}  # by members: the stand-ins, made once
 _ONE_MEMBER = ("params", "field_model", "fast", "actuators", "rng", "state", "marbles",
                "ferrofluid", "bonded")
 
@@ -253,8 +254,10 @@ def batch_context(
     ctx = ForceContext.__new__(ForceContext)
     m = int(np.shape(x0_m)[0])
     ctx.members = m
-    for entry in _ONE_MEMBER:
-        setattr(ctx, entry, _NotInABatch(entry, m))
+    absent = _ABSENT.get(m)
+    if absent is None:
+        absent = _ABSENT[m] = {e: _NotInABatch(e, m) for e in _ONE_MEMBER}
+    ctx.__dict__.update(absent)
     ctx.cache = {}
     ctx.member_params = tuple(member_params)
     ctx.t_s, ctx.dt_s, ctx.half_s = t_s, dt_s, 0.5 * dt_s
@@ -302,8 +305,7 @@ def mid_xs_m(
     """:func:`mid_x_m` on arrays (any shape), m: the predicted mid-step x clamped to
     ``|x| <= half_length_m - radius`` (elementwise the same bits as the scalar form)."""
     lim = half_length_m - radius_m
-    px = x_m + vx_m_s * half_s
-    return np.where(px > lim, lim, np.where(px < -lim, -lim, px))
+    return np.minimum(np.maximum(x_m + vx_m_s * half_s, -lim), lim)
 
 
 def _mid_xs(c: ForceContext) -> np.ndarray:
