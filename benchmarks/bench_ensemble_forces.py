@@ -7,8 +7,10 @@ setup1 ensembles of N members (own seeds, ``--duration`` simulated) with a regis
 * ``no_force``: the same ensemble without the force (the lean loop, the whole plant in C);
 * ``force_batched``: with the force, called once a step for every member (the lean loop a
   step at a time: this branch);
-* ``force_member_by_member``: with the force, each member's world stepping alone
-  (``Ensemble(..., lean=False)``: what every ensemble with an added force did before).
+* ``force_per_tick``: with the force on the per-tick path (``Ensemble(..., lean=False)``, the
+  path of maps and controllers that do not stack): the forces batched there too;
+* ``force_member_by_member``: the same force declared ``per_member = True``, so each member's
+  world steps alone (what every ensemble with an added force did before this branch).
 
 Run on another checkout's code (main, say) with ``PYTHONPATH=CHECKOUT python
 benchmarks/bench_ensemble_forces.py``: there the force's context has no members axis, and
@@ -40,6 +42,14 @@ class Spring:
         return -self.k_n_per_m * np.stack([ctx.x_m, ctx.y_m], axis=-1)
 
 
+@dataclass(frozen=True)
+class PerMemberSpring(Spring):
+    """The same force, declared per member (an ensemble then steps its members one by one)."""
+
+    name: str = "bench_spring_per_member"
+    per_member: bool = True
+
+
 def _cpu(make: Any, repeats: int) -> tuple[float, str]:
     best, kernel = float("inf"), ""
     for _ in range(max(1, repeats)):
@@ -62,8 +72,8 @@ def measure(members: int, duration_s: float, repeats: int) -> dict[str, Any]:
     base = override(module.default_params(), {"task.duration_s": duration_s})
     ps = [override(base, {"sim.seed": s}) for s in range(members)]
 
-    def with_force(lean: bool) -> Any:
-        with registered(Spring()):
+    def with_force(lean: bool, force: Any = None) -> Any:
+        with registered(force or Spring()):
             return Ensemble(module, ps, lean=lean)
 
     out: dict[str, Any] = {"members": members, "duration_s": duration_s,
@@ -71,7 +81,8 @@ def measure(members: int, duration_s: float, repeats: int) -> dict[str, Any]:
     for key, make in (
         ("no_force", lambda: Ensemble(module, ps)),
         ("force_batched", lambda: with_force(True)),
-        ("force_member_by_member", lambda: with_force(False)),
+        ("force_per_tick", lambda: with_force(False)),
+        ("force_member_by_member", lambda: with_force(True, PerMemberSpring())),
     ):
         cpu, kernel = _cpu(make, repeats)
         out[key] = {"cpu_s": round(cpu, 3), "cpu_ms_per_member": round(1e3 * cpu / members, 3),

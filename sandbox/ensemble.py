@@ -31,15 +31,17 @@ for every member) the plant steps one step at a time (``fm_lockstep_steps``) and
 called once a step for every running member, on one context with a leading members axis
 (``fm_lockstep_state`` reads the marbles' state, ``fm_lockstep_external`` writes the summed
 force beside the external force): a member whose own call fails ends with that error; a force
-declared ``per_member`` sends the ensemble to the per-tick path, member by member
-(:func:`forces_refusal`, :func:`batching_note` say so). The same loop runs single
+declared ``per_member`` sends the ensemble to the per-tick path, where each member's world
+steps alone (:func:`forces_refusal`, :func:`batching_note` say so). The same loop runs single
 ``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
 (``logs=True``, :meth:`Ensemble.member_log`).
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
-the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); a
-member whose next step needs Python (its first step, a capture, no compiled kernel) takes that
-step through its own :meth:`World.step`; the camera frames, the trajectories and the
+the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
+members whose steps need Python only for their added forces step one step at a time, the
+forces called once for all of them (:meth:`Ensemble._added_forces`); a member whose next step
+needs Python otherwise (its first step, no compiled kernel, Python built-in effects) takes
+that step through its own :meth:`World.step`; the camera frames, the trajectories and the
 actuators stay per member.
 
 Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
@@ -162,11 +164,8 @@ def batching_note(module: Any, params: Params) -> str:
         return note + (f"; so do {' and '.join(parts)}" if parts else "")
     if not parts:
         return ""
-    physics = ("the physics is batched" if not added else
-               "the physics steps member by member too, the added forces with it: only the "
-               "lean loop batches them")
     return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
-            f"({physics})")
+            "(the physics is batched)")
 
 
 @dataclass
@@ -457,6 +456,7 @@ class Ensemble:
         while pending:
             batch, ks = [], []
             nxt = []
+            forced: dict[float, list[int]] = {}  # by step start: members that step with forces
             last_key: tuple[float, ...] | None = None
             last_k = 0
             for i in pending:
@@ -480,6 +480,8 @@ class Ensemble:
                     if key != last_key:
                         last_key, last_k = key, w.stepper.steps_in_run(t_s + tol)
                     ks.append(last_k)
+                elif _forces_only(w):  # one step, its added forces batched with the others'
+                    forced.setdefault(w.stepper.t, []).append(i)
                 else:
                     try:
                         w.step()
@@ -488,6 +490,13 @@ class Ensemble:
                         errors[i] = _one_line(e)
                         continue
                 nxt.append(i)
+            stepped = set()  # the members whose forces were evaluated: one kernel step each
+            for group in forced.values():
+                for i in self._added_forces(group, alive, errors):
+                    batch.append(i)
+                    ks.append(1)
+                    stepped.add(i)
+            nxt = [i for i in nxt if alive[i]]
             if batch:
                 m = len(batch)
                 arr = ffi.new("fm_world *[]", [ws[i].backend.kw for i in batch])
@@ -496,6 +505,17 @@ class Ensemble:
                 lib.fm_run_many(arr, m, ws[batch[0]].dt_s, kn, out)
                 for i, r in zip(batch, ffi.unpack(out, m), strict=True):
                     w = ws[i]
+                    if i in stepped:  # World.step's own step with its forces (Stepper._step)
+                        w.stepper.n_steps_py += 1
+                        if r & 0xFF:
+                            try:
+                                self._flagged_step(w, r & 0xFF)
+                            except Exception as e:  # noqa: BLE001
+                                alive[i] = False
+                                errors[i] = _one_line(e)
+                                if i in nxt:
+                                    nxt.remove(i)
+                            continue
                     if not (r & 0xFF) and len(w.bodies.marbles) == 1:
                         # _after_kernel_run without flags, and one marble's frame (_capture_due)
                         w.stepper.n_since += r >> 8
@@ -520,6 +540,83 @@ class Ensemble:
                         if i in nxt:
                             nxt.remove(i)
             pending = nxt
+
+    def _added_forces(self, group: list[int], alive: np.ndarray, errors: list[str]) -> list[int]:
+        """The added forces of members ``group`` (one marble each, their steps starting at the
+        same time) called once for all of them and written beside each marble's external
+        force, as each world's own step writes them (:meth:`World._sum_beside_external`); the
+        members whose forces differ go through their own step instead. Returns the members
+        ready for their kernel step; one whose force fails ends with that error."""
+        from sandbox.world.forces.registry import ForceError, batch_context, evaluate, summed
+
+        ws = [self.worlds[i] for i in group]
+        key = tuple(id(w) for w in ws)
+        if getattr(self, "_fr_key", None) != key:
+            self._fr_key, self._fr_ok = key, not forces_refusal(ws)
+        if not self._fr_ok:  # (differing forces, or one per member: each world its own step)
+            ready = []
+            for i, w in zip(group, ws, strict=True):
+                try:
+                    w.step()
+                except Exception as e:  # noqa: BLE001
+                    alive[i] = False
+                    errors[i] = _one_line(e)
+            return ready
+        w0 = ws[0]
+        ss = [w.bodies.marbles[0].s for w in ws]
+        state = np.array([(s.x, s.y, s.vx, s.vy, s.radius, s.mass) for s in ss], float)
+        vol = np.array([[w.bodies.marbles[0].volume] for w in ws], float)
+        cur = np.array([w.actuators.current_a for w in ws], float)
+        ang = np.array([w.actuators.angles_deg for w in ws], float).reshape(len(ws), -1)
+        fs = w0.added_forces
+
+        def ctx_of(k: slice) -> Any:
+            st = state[k]
+            return batch_context(
+                w0.stepper.t, w0.dt_s, w0.half_length_m, w0.half_width_m,
+                tuple(w0.marble_ids), tuple(w0.kinds()), [w.params for w in ws[k]],
+                st[:, 0:1], st[:, 1:2], st[:, 2:3], st[:, 3:4], st[:, 4:5], vol[k],
+                st[:, 5:6], cur[k], ang[k],
+            )
+
+        ok = list(range(len(ws)))
+        try:
+            vals = [evaluate(f, ctx_of(slice(None)), True) for f in fs]
+        except ForceError:  # which members' own calls fail: those end, the rest go on
+            vals = [np.zeros((len(ws), 1, 2)) for _ in fs]
+            ok = []
+            for r, i in enumerate(group):
+                try:
+                    for v, f in zip(vals, fs, strict=True):
+                        v[r] = evaluate(f, ctx_of(slice(r, r + 1)), True)[0]
+                    ok.append(r)
+                except ForceError as e:
+                    alive[i] = False
+                    errors[i] = _one_line(e)
+        total = summed(vals, len(ws), 1)[:, 0, :].tolist()
+        for r in ok:
+            m = ws[r].bodies.marbles[0]
+            fx, fy = total[r]
+            m.fex = m.ext_x + fx
+            m.fey = m.ext_y + fy
+            ws[r].record_forces({f.name: v[r] for f, v in zip(fs, vals, strict=True)})
+            ws[r].stepper.cur_dt = w0.dt_s
+        return [group[r] for r in ok]
+
+    @staticmethod
+    def _flagged_step(w: Any, flags: int) -> None:
+        """The rest of a world's own step (:meth:`Stepper._step`, :meth:`Stepper.step`) after
+        a kernel step that raised ``flags`` (a capture, or at a magnet: raises)."""
+        st = w.stepper
+        dt = w.dt_s
+        st.kernel_flags(flags, dt)
+        if st.captures:  # Stepper._after: reported at the end of the step
+            st.report_captures(st.t + dt)
+        st.n_since += 1
+        st.t = st.t_anchor + st.n_since * dt
+        st.n_steps += 1
+        if st.frame_t <= st.t + st.frame_tol:
+            st.capture_due()
 
     def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
         n = len(maps)
@@ -601,6 +698,16 @@ class Ensemble:
             "error": None,
         }
         return MemberResult(metrics)
+
+
+def _forces_only(w: Any) -> bool:
+    """Whether world ``w``'s next step needs Python only for its added forces (otherwise it
+    would go to the kernel whole: :meth:`Backend.refresh`'s predicate without them)."""
+    b = w.backend
+    return bool(
+        w.added_forces and b.lib is not None and not b.dirty and not b.py_builtin
+        and not w.stepper.act_py and len(w.bodies.marbles) == 1 and not w.needle.present
+    )
 
 
 def _one_line(e: BaseException) -> str:

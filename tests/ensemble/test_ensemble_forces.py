@@ -154,3 +154,40 @@ def test_a_vectorised_force_reading_one_members_entry_is_one_line():
     with pytest.raises(ConfigError, match=r"force 'rp': ctx\.params is one member's entry") as e:
         Ensemble(get("setup1"), ps).run()
     assert "\n" not in str(e.value) and "per_member = True" in str(e.value)
+
+
+@pytest.mark.parametrize("name", ["setup2", "setup1"])
+def test_the_per_tick_path_batches_the_forces_too_with_each_members_bytes(name, tmp_path):
+    module = get(name)
+    base = override(module.default_params(), {"task.duration_s": 1.0, **SPRING})
+    ps = [override(base, {"sim.seed": s, "control.kp_per_c": -2.0 - 0.1 * s}) for s in range(3)]
+    f = Counting()
+    with registered(f):
+        ens = Ensemble(module, ps, lean=False)  # the per-tick path (as a map that does not stack)
+    paths = [tmp_path / f"e{i}.csv" for i in range(3)]
+    res = ens.run(log_paths=paths)
+    assert f.calls.count(3) > 0.9 * round(1.0 / ens.worlds[0].dt_s)  # one call for all members
+    for i in (0, 2):
+        with registered(f):
+            plant = module.make_world(ps[i])
+        r = run_scenario(module, ps[i], tmp_path / f"m{i}", plant=plant, plots=False,
+                         screenshots_s=(), lean=False)
+        got = {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE}
+        assert got == {k: v for k, v in jsonable(r.metrics).items() if k not in MACHINE}
+        assert paths[i].read_bytes() == (tmp_path / f"m{i}" / "log.csv").read_bytes()
+
+
+@pytest.mark.parametrize("lean", [True, False])
+def test_a_capture_with_a_force_is_reported_as_alone(lean, tmp_path):
+    module = get("setup1")
+    ps = _members(3, 1.0, **SPRING)
+    ps[1] = override(ps[1], {"task.x0_m": -0.07})  # captured in its second tick, goes on
+    ens = Ensemble(module, ps, lean=lean)
+    assert (ens.lean_refusal() == "") == lean
+    paths = [tmp_path / f"e{i}.csv" for i in range(3)]
+    res = ens.run(log_paths=paths)
+    assert res[1].metrics["captured"] and not res[0].metrics["captured"]
+    for i in (0, 1):
+        assert {k: v for k, v in jsonable(res[i].metrics).items() if k not in MACHINE} == _alone(
+            ps[i], tmp_path, i)
+        assert paths[i].read_bytes() == (tmp_path / f"m{i}" / "log.csv").read_bytes()
