@@ -452,7 +452,7 @@ class Ensemble:
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
         """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
         ws = self.worlds
-        pending = [i for i in np.flatnonzero(alive)]
+        pending = [int(i) for i in np.flatnonzero(alive)]
         while pending:
             batch, ks = [], []
             nxt = []
@@ -481,7 +481,7 @@ class Ensemble:
                         last_key, last_k = key, w.stepper.steps_in_run(t_s + tol)
                     ks.append(last_k)
                 elif _forces_only(w):  # one step, its added forces batched with the others'
-                    forced.setdefault(w.stepper.t, []).append(i)
+                    forced.setdefault(w.stepper.t, []).append(int(i))
                 else:
                     try:
                         w.step()
@@ -492,10 +492,10 @@ class Ensemble:
                 nxt.append(i)
             stepped = set()  # the members whose forces were evaluated: one kernel step each
             for group in forced.values():
-                for i in self._added_forces(group, alive, errors):
-                    batch.append(i)
+                for j in self._added_forces(group, alive, errors):
+                    batch.append(j)
                     ks.append(1)
-                    stepped.add(i)
+                    stepped.add(j)
             nxt = [i for i in nxt if alive[i]]
             if batch:
                 m = len(batch)
@@ -554,7 +554,7 @@ class Ensemble:
         if getattr(self, "_fr_key", None) != key:
             self._fr_key, self._fr_ok = key, not forces_refusal(ws)
         if not self._fr_ok:  # (differing forces, or one per member: each world its own step)
-            ready = []
+            ready: list[int] = []
             for i, w in zip(group, ws, strict=True):
                 try:
                     w.step()
