@@ -249,7 +249,7 @@ class World:
     _rig_sum: bool  # some of them are on
     _fx_all: tuple[Apply, ...]  # the built-in effects' hot paths, in order
     _plugins: tuple[Force, ...]  # forces registered from outside
-    _plugin_forces: dict[str, np.ndarray]  # their last values, (n, 2) in N
+    _plugin_forces: dict[str, np.ndarray]  # their last values, (1, n, 2) or (n, 2) in N
     _fctx: ForceContext  # what every force sees on a step (sandbox.world.forces)
 
     def __init__(
