@@ -407,7 +407,7 @@ class World:
     def record_forces(self, values: dict[str, np.ndarray]) -> None:
         """What the added forces gave on the last step, (n, 2) N by name, when someone else
         evaluated them for this world (the ensemble's lean loop): :meth:`forces` reports it."""
-        self._plugin_forces = {k: np.asarray(v, float).reshape(-1, 2) for k, v in values.items()}
+        self._plugin_forces = values  # (n, 2) or (1, n, 2) arrays: forces() reshapes them
 
     def _forces_py(self, dt: float, effects: tuple[Apply, ...]) -> None:
         """The registry's effects on the Python side (all, or those the kernel does not do):
