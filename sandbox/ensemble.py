@@ -32,7 +32,8 @@ called once a step for every running member, on one context with a leading membe
 (``fm_lockstep_state`` reads the marbles' state, ``fm_lockstep_external`` writes the summed
 force beside the external force): a member whose own call fails ends with that error; a force
 declared ``per_member`` sends the ensemble to the per-tick path, where each member's world
-steps alone (:func:`forces_refusal`, :func:`batching_note` say so). The same loop runs single
+steps alone (:func:`lockstep_refusal`, :func:`batching_note` say so); the batching is
+:mod:`sandbox.world.forces.members`. The same loop runs single
 ``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
 (``logs=True``, :meth:`Ensemble.member_log`).
 
@@ -77,6 +78,7 @@ from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m
+from sandbox.world.forces import members as forces_members
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
 
@@ -480,7 +482,7 @@ class Ensemble:
                     if key != last_key:
                         last_key, last_k = key, w.stepper.steps_in_run(t_s + tol)
                     ks.append(last_k)
-                elif _forces_only(w):  # one step, its added forces batched with the others'
+                elif forces_members.only_for_added_forces(w):  # one step, the forces batched
                     forced.setdefault(w.stepper.t, []).append(int(i))
                 else:
                     try:
@@ -509,7 +511,7 @@ class Ensemble:
                         w.stepper.n_steps_py += 1
                         if r & 0xFF:
                             try:
-                                self._flagged_step(w, r & 0xFF)
+                                forces_members.finish_flagged_step(w, r & 0xFF)
                             except Exception as e:  # noqa: BLE001
                                 alive[i] = False
                                 errors[i] = _one_line(e)
@@ -542,81 +544,27 @@ class Ensemble:
             pending = nxt
 
     def _added_forces(self, group: list[int], alive: np.ndarray, errors: list[str]) -> list[int]:
-        """The added forces of members ``group`` (one marble each, their steps starting at the
-        same time) called once for all of them and written beside each marble's external
-        force, as each world's own step writes them (:meth:`World._sum_beside_external`); the
-        members whose forces differ go through their own step instead. Returns the members
-        ready for their kernel step; one whose force fails ends with that error."""
-        from sandbox.world.forces.registry import ForceError, batch_context, evaluate, summed
-
+        """The added forces of members ``group`` (their steps starting at the same time)
+        called once for all of them (:func:`sandbox.world.forces.members.per_tick_forces`);
+        members whose forces differ take their own step instead. Returns the members ready
+        for their kernel step; one whose force fails ends with that error."""
         ws = [self.worlds[i] for i in group]
         key = tuple(id(w) for w in ws)
         if getattr(self, "_fr_key", None) != key:
-            self._fr_key, self._fr_ok = key, not forces_refusal(ws)
+            self._fr_key, self._fr_ok = key, not forces_members.refusal(ws)
         if not self._fr_ok:  # (differing forces, or one per member: each world its own step)
-            ready: list[int] = []
             for i, w in zip(group, ws, strict=True):
                 try:
                     w.step()
                 except Exception as e:  # noqa: BLE001
                     alive[i] = False
                     errors[i] = _one_line(e)
-            return ready
-        w0 = ws[0]
-        ss = [w.bodies.marbles[0].s for w in ws]
-        state = np.array([(s.x, s.y, s.vx, s.vy, s.radius, s.mass) for s in ss], float)
-        vol = np.array([[w.bodies.marbles[0].volume] for w in ws], float)
-        cur = np.array([w.actuators.current_a for w in ws], float)
-        ang = np.array([w.actuators.angles_deg for w in ws], float).reshape(len(ws), -1)
-        fs = w0.added_forces
-
-        def ctx_of(k: slice) -> Any:
-            st = state[k]
-            return batch_context(
-                w0.stepper.t, w0.dt_s, w0.half_length_m, w0.half_width_m,
-                tuple(w0.marble_ids), tuple(w0.kinds()), [w.params for w in ws[k]],
-                st[:, 0:1], st[:, 1:2], st[:, 2:3], st[:, 3:4], st[:, 4:5], vol[k],
-                st[:, 5:6], cur[k], ang[k],
-            )
-
-        ok = list(range(len(ws)))
-        try:
-            vals = [evaluate(f, ctx_of(slice(None)), True) for f in fs]
-        except ForceError:  # which members' own calls fail: those end, the rest go on
-            vals = [np.zeros((len(ws), 1, 2)) for _ in fs]
-            ok = []
-            for r, i in enumerate(group):
-                try:
-                    for v, f in zip(vals, fs, strict=True):
-                        v[r] = evaluate(f, ctx_of(slice(r, r + 1)), True)[0]
-                    ok.append(r)
-                except ForceError as e:
-                    alive[i] = False
-                    errors[i] = _one_line(e)
-        total = summed(vals, len(ws), 1)[:, 0, :].tolist()
-        for r in ok:
-            m = ws[r].bodies.marbles[0]
-            fx, fy = total[r]
-            m.fex = m.ext_x + fx
-            m.fey = m.ext_y + fy
-            ws[r].record_forces({f.name: v[r] for f, v in zip(fs, vals, strict=True)})
-            ws[r].stepper.cur_dt = w0.dt_s
-        return [group[r] for r in ok]
-
-    @staticmethod
-    def _flagged_step(w: Any, flags: int) -> None:
-        """The rest of a world's own step (:meth:`Stepper._step`, :meth:`Stepper.step`) after
-        a kernel step that raised ``flags`` (a capture, or at a magnet: raises)."""
-        st = w.stepper
-        dt = w.dt_s
-        st.kernel_flags(flags, dt)
-        if st.captures:  # Stepper._after: reported at the end of the step
-            st.report_captures(st.t + dt)
-        st.n_since += 1
-        st.t = st.t_anchor + st.n_since * dt
-        st.n_steps += 1
-        if st.frame_t <= st.t + st.frame_tol:
-            st.capture_due()
+            return []
+        ready, failed = forces_members.per_tick_forces(ws)
+        for r, err in failed.items():
+            alive[group[r]] = False
+            errors[group[r]] = _one_line(err)
+        return [group[r] for r in ready]
 
     def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
         n = len(maps)
@@ -698,16 +646,6 @@ class Ensemble:
             "error": None,
         }
         return MemberResult(metrics)
-
-
-def _forces_only(w: Any) -> bool:
-    """Whether world ``w``'s next step needs Python only for its added forces (otherwise it
-    would go to the kernel whole: :meth:`Backend.refresh`'s predicate without them)."""
-    b = w.backend
-    return bool(
-        w.added_forces and b.lib is not None and not b.dirty and not b.py_builtin
-        and not w.stepper.act_py and len(w.bodies.marbles) == 1 and not w.needle.present
-    )
 
 
 def _one_line(e: BaseException) -> str:
@@ -858,25 +796,6 @@ class _Clock:
     frame_t: float = 0.0
 
 
-def forces_refusal(worlds: Sequence[Any]) -> str:
-    """Why the members' added forces (:mod:`sandbox.world.forces`: registered or configured)
-    cannot be called once for all of them on a step, or ``""``: a force declared per member
-    (``per_member = True``), or members whose forces differ (names, implementations,
-    parameters)."""
-    from sandbox.world.forces.registry import batch_key, is_per_member
-
-    first = worlds[0].added_forces
-    for f in first:
-        if is_per_member(f):
-            return (f"the force {f.name!r} is per member (per_member = True): the members' "
-                    "steps run member by member")
-    keys = [batch_key(f) for f in first]
-    for w in worlds[1:]:
-        if [batch_key(f) for f in w.added_forces] != keys:
-            return "the members' added forces differ (names, implementations or parameters)"
-    return ""
-
-
 def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
@@ -885,7 +804,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
     map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
     in C (no Python built-in forces or actuator errors, no disturbance, the plain camera model
     with prefill, no DAC), one kernel run and one frame per tick; or, with added forces that
-    are the same for every member and none per member (:func:`forces_refusal`), one kernel
+    are the same for every member and none per member (:func:`sandbox.world.forces.members.
+    refusal`), one kernel
     step at a time with the forces called once for all members in between.
     """
     from sandbox.world.camera import CameraModel
@@ -906,7 +826,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "disturbance or coil DAC"
         if len(w.events) != w.event_log.popped:
             return "pending events"
-    why = forces_refusal(ens.worlds)  # the added forces: one call a step for every member
+    why = forces_members.refusal(ens.worlds)  # the added forces: one call a step for all
     if why:
         return why
     if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
@@ -1031,108 +951,31 @@ class _Lockstep:
         self.done = 0
         # the added forces (registered or configured: the same for every member, none per
         # member, lockstep_refusal): one call a step for all running members (_plant_forces)
-        self.forces = tuple(w0.added_forces)
-        if self.forces:
-            self._init_forces()
-
-    def _init_forces(self) -> None:
-        """What a step's batched force context needs beyond the marbles' state (fixed for the
-        run: one marble per member, its radius, volume, mass and external force)."""
-        ws, ffi = self.ens.worlds, self.ffi
-        w0 = ws[0]
-        ms = [w.bodies.marbles[0] for w in ws]
-        self.f_ids, self.f_kinds = tuple(w0.marble_ids), tuple(w0.kinds())
-        self.f_radius = np.array([[m.radius for m in ms]], float).T
-        self.f_volume = np.array([[m.volume for m in ms]], float).T
-        self.f_mass = np.array([[m.mass for m in ms]], float).T
-        self.f_ext = np.array([(m.ext_x, m.ext_y) for m in ms], float)
-        self.f_params = [w.params for w in ws]
-        self.f_n_mag = w0.actuators.n_magnets
-        self.f_state = np.zeros((self.n, 5 + self.n_mag))
-        self._f_state_c = ffi.from_buffer("double[]", self.f_state)
-        self.f_fe = np.zeros((self.n, 2))
-        self._f_fe_c = ffi.from_buffer("double[]", self.f_fe)
-        self.f_last: dict[str, np.ndarray] = {f.name: np.zeros((self.n, 1, 2)) for f in self.forces}
-        self.f_dt = w0.dt_s
-        self.f_all = np.arange(self.n)
-        self.f_hl, self.f_hw = w0.half_length_m, w0.half_width_m
+        self.forces = (
+            forces_members.LockstepForces(ws, self.lib, ffi, e, self.n_mag)
+            if w0.added_forces else None
+        )
 
     def _plant_forces(self, k: int) -> None:
         """Tick ``k``'s plant part with the added forces: a step at a time, the forces called
         once for every running member at the step's start (as each member's own step calls
-        them: :meth:`World._sum_beside_external`), then that step of every member in C."""
+        them), then that step of every member in C. A member whose force fails ends there."""
+        assert self.forces is not None
         steps = int(self.steps[k])
         if steps == 0:
             self.lib.fm_lockstep_steps(self.e, k, 0, 0)
             return
         a, n0, _ = self.start[0]  # the members' clocks are one (lockstep_refusal)
         before = self.cum[k] + (1 if self.dirty and k == 1 else 0)  # a fresh world's 1st step
-        dt = self.f_dt
+        dt = self.forces.dt
         for j in range(steps):
-            if not self._forces_at(k, a + (n0 + before + j) * dt):
-                return  # every member has ended
+            failed = self.forces.at(a + (n0 + before + j) * dt, self.status, _LS_PYTHON)
+            for i, err in failed.items():  # as its run alone ends: before tick k's row
+                self.end_tick[i] = k
+                self.py_errors[i] = err
+            if self.status.all():
+                return
             self.lib.fm_lockstep_steps(self.e, k, j, 1)
-
-    def _forces_at(self, k: int, t_s: float) -> bool:
-        """The added forces at step start ``t_s`` (s) for every running member, written beside
-        their external force; a member whose force fails ends there (as its run alone ends
-        with that error). False when no member runs."""
-        from sandbox.world.forces.registry import ForceError, batch_context, evaluate, summed
-
-        status = self.status
-        every = not status.any()
-        run = self.f_all if every else np.flatnonzero(status == 0)
-        if run.size == 0:
-            return False
-        self.lib.fm_lockstep_state(self.e, self._f_state_c)
-        st = self.f_state if every else self.f_state[run]
-
-        def ctx_of(rows: Any, st: np.ndarray) -> Any:
-            if len(rows) == self.n:
-                ps, r, v, m = self.f_params, self.f_radius, self.f_volume, self.f_mass
-            else:
-                ps = [self.f_params[i] for i in rows]
-                r, v, m = self.f_radius[rows], self.f_volume[rows], self.f_mass[rows]
-            return batch_context(
-                t_s, self.f_dt, self.f_hl, self.f_hw, self.f_ids, self.f_kinds, ps,
-                st[:, 0:1], st[:, 1:2], st[:, 2:3], st[:, 3:4], r, v, m,
-                st[:, 4], st[:, 5 : 5 + self.f_n_mag],
-            )
-
-        try:
-            ctx = ctx_of(run, st)
-            vals = [evaluate(f, ctx, True) for f in self.forces]
-        except ForceError:
-            # which members' own calls fail: those end with their error, the rest go on
-            vals = [np.zeros((run.size, 1, 2)) for _ in self.forces]
-            keep = np.ones(run.size, bool)
-            for r, i in enumerate(run.tolist()):
-                one = ctx_of([i], st[r : r + 1])
-                try:
-                    for v, f in zip(vals, self.forces, strict=True):
-                        v[r] = evaluate(f, one, True)[0]
-                except ForceError as e:
-                    status[i] = _LS_PYTHON
-                    self.end_tick[i] = k
-                    self.py_errors[i] = e
-                    keep[r] = False
-            if not keep.all():
-                run, st = run[keep], st[keep]
-                vals = [v[keep] for v in vals]
-                if run.size == 0:
-                    return False
-                every = False
-        total = summed(vals, run.size, 1)[:, 0, :]
-        if every:
-            np.add(self.f_ext, total, out=self.f_fe)
-            for f, v in zip(self.forces, vals, strict=True):
-                self.f_last[f.name] = v
-        else:
-            self.f_fe[run] = self.f_ext[run] + total
-            for f, v in zip(self.forces, vals, strict=True):
-                self.f_last[f.name][run] = v
-        self.lib.fm_lockstep_external(self.e, self._f_fe_c)
-        return True
 
     def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done."""
@@ -1142,7 +985,7 @@ class _Lockstep:
             if k == 1 and self.dirty and not self._fresh_done:
                 # a fresh world takes its first step through Python (World.step) after tick 0
                 self._first_steps()
-            if self.forces:
+            if self.forces is not None:
                 self._plant_forces(k)
             else:
                 self.lib.fm_lockstep_plant(self.e, k)
@@ -1228,8 +1071,8 @@ class _Lockstep:
         w.stepper.n_since = n0 + self.cum[ticks]
         w.n_steps = s0 + self.cum[ticks]
         w.stepper.t = a + w.stepper.n_since * w.dt_s
-        if self.forces and self.cum[ticks] > self.dirty:  # a batched step: forces() reports it
-            w.record_forces({name: v[i] for name, v in self.f_last.items()})
+        if self.forces is not None and self.cum[ticks] > self.dirty:  # World.forces() reports
+            self.forces.record(w, i)  # the added forces' values of the last batched step
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
