@@ -26,13 +26,23 @@ the steps, a capture recorded, the marble's state read into the tick's columns; 
 noise is drawn beforehand from each member's generator, as its frames would draw it), then the
 tick's objects above on ``(N,)`` arrays, then the set-points back in one call. A captured
 member is recorded and goes on; a member that fails (at a magnet) ends there without holding
-the others. The same loop runs single ``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`)
-and writes members' ``log.csv`` (``logs=True``, :meth:`Ensemble.member_log`).
+the others. With added forces (:mod:`sandbox.world.forces`: registered or configured, the same
+for every member) the plant steps one step at a time (``fm_lockstep_steps``) and each force is
+called once a step for every running member, on one context with a leading members axis
+(``fm_lockstep_state`` reads the marbles' state, ``fm_lockstep_external`` writes the summed
+force beside the external force): a member whose own call fails ends with that error; a force
+declared ``per_member`` sends the ensemble to the per-tick path, where each member's world
+steps alone (:func:`lockstep_refusal`, :func:`batching_note` say so); the batching is
+:mod:`sandbox.world.forces.members`. The same loop runs single
+``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
+(``logs=True``, :meth:`Ensemble.member_log`).
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
-the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); a
-member whose next step needs Python (its first step, a capture, no compiled kernel) takes that
-step through its own :meth:`World.step`; the camera frames, the trajectories and the
+the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
+members whose steps need Python only for their added forces step one step at a time, the
+forces called once for all of them (:meth:`Ensemble._added_forces`); a member whose next step
+needs Python otherwise (its first step, no compiled kernel, Python built-in effects) takes
+that step through its own :meth:`World.step`; the camera frames, the trajectories and the
 actuators stay per member.
 
 Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
@@ -68,6 +78,7 @@ from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m
+from sandbox.world.forces import members as forces_members
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
 
@@ -144,6 +155,15 @@ def batching_note(module: Any, params: Params) -> str:
     m = sc.actuation_map
     if not _stacks(m):
         parts.append(f"the actuation map ({type(m).__name__}, control.map {m.model!r})")
+    from sandbox.world.forces.registry import configured, is_per_member, plugins
+
+    added = plugins() + configured(params)
+    per = [f.name for f in added if is_per_member(f)]
+    if per:  # the physics itself goes member by member
+        names = ", ".join(repr(n) for n in per)
+        note = (f"{module.NAME}: the force {names} is per member (per_member = True): the "
+                "members' steps run member by member")
+        return note + (f"; so do {' and '.join(parts)}" if parts else "")
     if not parts:
         return ""
     return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
@@ -434,10 +454,11 @@ class Ensemble:
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
         """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
         ws = self.worlds
-        pending = [i for i in np.flatnonzero(alive)]
+        pending = [int(i) for i in np.flatnonzero(alive)]
         while pending:
             batch, ks = [], []
             nxt = []
+            forced: dict[float, list[int]] = {}  # by step start: members that step with forces
             last_key: tuple[float, ...] | None = None
             last_k = 0
             for i in pending:
@@ -461,6 +482,8 @@ class Ensemble:
                     if key != last_key:
                         last_key, last_k = key, w.stepper.steps_in_run(t_s + tol)
                     ks.append(last_k)
+                elif forces_members.only_for_added_forces(w):  # one step, the forces batched
+                    forced.setdefault(w.stepper.t, []).append(int(i))
                 else:
                     try:
                         w.step()
@@ -469,6 +492,13 @@ class Ensemble:
                         errors[i] = _one_line(e)
                         continue
                 nxt.append(i)
+            stepped = set()  # the members whose forces were evaluated: one kernel step each
+            for group in forced.values():
+                for j in self._added_forces(group, alive, errors):
+                    batch.append(j)
+                    ks.append(1)
+                    stepped.add(j)
+            nxt = [i for i in nxt if alive[i]]
             if batch:
                 m = len(batch)
                 arr = ffi.new("fm_world *[]", [ws[i].backend.kw for i in batch])
@@ -477,6 +507,17 @@ class Ensemble:
                 lib.fm_run_many(arr, m, ws[batch[0]].dt_s, kn, out)
                 for i, r in zip(batch, ffi.unpack(out, m), strict=True):
                     w = ws[i]
+                    if i in stepped:  # World.step's own step with its forces (Stepper._step)
+                        w.stepper.n_steps_py += 1
+                        if r & 0xFF:
+                            try:
+                                forces_members.finish_flagged_step(w, r & 0xFF)
+                            except Exception as e:  # noqa: BLE001
+                                alive[i] = False
+                                errors[i] = _one_line(e)
+                                if i in nxt:
+                                    nxt.remove(i)
+                            continue
                     if not (r & 0xFF) and len(w.bodies.marbles) == 1:
                         # _after_kernel_run without flags, and one marble's frame (_capture_due)
                         w.stepper.n_since += r >> 8
@@ -501,6 +542,29 @@ class Ensemble:
                         if i in nxt:
                             nxt.remove(i)
             pending = nxt
+
+    def _added_forces(self, group: list[int], alive: np.ndarray, errors: list[str]) -> list[int]:
+        """The added forces of members ``group`` (their steps starting at the same time)
+        called once for all of them (:func:`sandbox.world.forces.members.per_tick_forces`);
+        members whose forces differ take their own step instead. Returns the members ready
+        for their kernel step; one whose force fails ends with that error."""
+        ws = [self.worlds[i] for i in group]
+        key = tuple(id(w) for w in ws)
+        if getattr(self, "_fr_key", None) != key:
+            self._fr_key, self._fr_ok = key, not forces_members.refusal(ws)
+        if not self._fr_ok:  # (differing forces, or one per member: each world its own step)
+            for i, w in zip(group, ws, strict=True):
+                try:
+                    w.step()
+                except Exception as e:  # noqa: BLE001
+                    alive[i] = False
+                    errors[i] = _one_line(e)
+            return []
+        ready, failed = forces_members.per_tick_forces(ws)
+        for r, err in failed.items():
+            alive[group[r]] = False
+            errors[group[r]] = _one_line(err)
+        return [group[r] for r in ready]
 
     def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
         n = len(maps)
@@ -738,8 +802,11 @@ def lockstep_refusal(ens: Ensemble) -> str:
     The lean loop is a closed loop whose controllers stack (:func:`stack_controllers`) with a
     map that stacks (Setup 1's on-axis
     map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
-    in C (no Python forces or actuator errors, no disturbance, the plain camera model with
-    prefill, no DAC), one kernel run and one frame per tick.
+    in C (no Python built-in forces or actuator errors, no disturbance, the plain camera model
+    with prefill, no DAC), one kernel run and one frame per tick; or, with added forces that
+    are the same for every member and none per member (:func:`sandbox.world.forces.members.
+    refusal`), one kernel
+    step at a time with the forces called once for all members in between.
     """
     from sandbox.world.camera import CameraModel
 
@@ -747,7 +814,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
     if len(dirty) != 1:
         return "members not in lockstep"
     for w in ens.worlds:
-        if (w.backend.lib is None or w.backend.py_forces or w.stepper.act_py
+        if (w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py
                 or w.needle.shape is not None):
             return "a member's steps need Python"
         if len(w.bodies.marbles) != 1 or w.actuators.n_magnets > 2:
@@ -759,6 +826,9 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "disturbance or coil DAC"
         if len(w.events) != w.event_log.popped:
             return "pending events"
+    why = forces_members.refusal(ens.worlds)  # the added forces: one call a step for all
+    if why:
+        return why
     if stack_controllers([sc.controller for sc in ens.scenarios]) is None:
         return "a controller kind that does not stack (MPC, a user's class, mixed observer kinds)"
     for sc in ens.scenarios:
@@ -879,6 +949,33 @@ class _Lockstep:
         self._ang = np.zeros((n, max(self.n_ang, 1)))
         self._ang_c = ffi.from_buffer("double[]", self._ang)
         self.done = 0
+        # the added forces (registered or configured: the same for every member, none per
+        # member, lockstep_refusal): one call a step for all running members (_plant_forces)
+        self.forces = (
+            forces_members.LockstepForces(ws, self.lib, ffi, e, self.n_mag)
+            if w0.added_forces else None
+        )
+
+    def _plant_forces(self, k: int) -> None:
+        """Tick ``k``'s plant part with the added forces: a step at a time, the forces called
+        once for every running member at the step's start (as each member's own step calls
+        them), then that step of every member in C. A member whose force fails ends there."""
+        assert self.forces is not None
+        steps = int(self.steps[k])
+        if steps == 0:
+            self.lib.fm_lockstep_steps(self.e, k, 0, 0)
+            return
+        a, n0, _ = self.start[0]  # the members' clocks are one (lockstep_refusal)
+        before = self.cum[k] + (1 if self.dirty and k == 1 else 0)  # a fresh world's 1st step
+        dt = self.forces.dt
+        for j in range(steps):
+            failed = self.forces.at(a + (n0 + before + j) * dt, self.status, _LS_PYTHON)
+            for i, err in failed.items():  # as its run alone ends: before tick k's row
+                self.end_tick[i] = k
+                self.py_errors[i] = err
+            if self.status.all():
+                return
+            self.lib.fm_lockstep_steps(self.e, k, j, 1)
 
     def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done."""
@@ -888,7 +985,10 @@ class _Lockstep:
             if k == 1 and self.dirty and not self._fresh_done:
                 # a fresh world takes its first step through Python (World.step) after tick 0
                 self._first_steps()
-            self.lib.fm_lockstep_plant(self.e, k)
+            if self.forces is not None:
+                self._plant_forces(k)
+            else:
+                self.lib.fm_lockstep_plant(self.e, k)
             self._tick(k)
             self.done = k + 1
         return self.done
@@ -971,6 +1071,8 @@ class _Lockstep:
         w.stepper.n_since = n0 + self.cum[ticks]
         w.n_steps = s0 + self.cum[ticks]
         w.stepper.t = a + w.stepper.n_since * w.dt_s
+        if self.forces is not None and self.cum[ticks] > self.dirty:  # World.forces() reports
+            self.forces.record(w, i)  # the added forces' values of the last batched step
 
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
