@@ -52,19 +52,59 @@ class SweepProgress:
 
 
 def _sets(args) -> dict[str, Any]:
+    """The fixed overrides of every run: ``--force`` (as ``forces.NAME.impl``), then ``--set``."""
     from sandbox.params import parse_set
     from sandbox.sweep.spec import resolve_key
+    from sandbox.world.forces import with_cli_forces
 
-    return {resolve_key(k): v for k, v in (parse_set(s) for s in args.set)}
+    base: dict[str, Any] = {}
+    if getattr(args, "force", None):
+        from sandbox.params import default_params
+
+        added = with_cli_forces(default_params(), args.force).forces
+        for name, entry in added.items():
+            impl = entry.get("impl") or _installed_force(name)
+            base[f"forces.{name}.impl"] = impl
+    base.update({resolve_key(k): v for k, v in (parse_set(s) for s in args.set)})
+    return base
+
+
+def _installed_force(name: str) -> str:
+    """``--force NAME``: the installed force of that name (entry points ``fm_sandbox.forces``)."""
+    from sandbox.world.forces.registry import ENTRY_POINT_GROUP, installed
+
+    have = installed()
+    if name not in have:
+        known = ", ".join(sorted(have)) or "none installed"
+        raise ConfigError(f"--force {name}: no installed force of that name (entry points "
+                          f"{ENTRY_POINT_GROUP}: {known}); give NAME=package.module:Class")
+    return have[name]
 
 
 def _check_base(module, base: dict[str, Any], config: str | None, duration: float | None):
-    """Validate the fixed overrides now (one line, exit 2) rather than in every run."""
+    """Validate the fixed overrides now (one line, exit 2) rather than in every run: the
+    forces among them imported and their parameters checked (``resolve_config``)."""
     from sandbox.params import override
     from sandbox.tasks.runner import resolve_params
+    from sandbox.world.forces import resolve_config
 
     params = resolve_params(module, config, (), None, duration)
-    return override(params, base) if base else params
+    if not base:
+        return params
+    params = override(params, base)
+    return resolve_config(params) if params.forces else params
+
+
+def _valid_keys(module, base: dict[str, Any], config: str | None = None) -> list[str]:
+    """The keys a sweep may set or vary: the scenario's parameters and those of the forces
+    it adds (``--force``, ``--set forces.NAME.impl=...`` or the config's ``[forces.NAME]``)."""
+    from sandbox.params import flatten, valid_keys
+
+    keys = list(valid_keys(module.default_params()))
+    if config or any(k.startswith("forces.") for k in base):
+        params = _check_base(module, base, config, None)
+        keys += [f"forces.{k}" for k in flatten(params.forces)]
+    return keys
 
 
 #: The parameter blocks ``sandbox tune`` may tune: the controller's (fitting the plant's
@@ -184,7 +224,6 @@ def _run_with_executor(args, label: str, fn):
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``sandbox sweep``."""
-    from sandbox.params import valid_keys
     from sandbox.sweep.spec import (
         build_runs,
         check_keys,
@@ -212,7 +251,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("sweep: nothing to sweep; give --grid, --sample or --seeds N")
     base = _sets(args)
     keys = [k for k, _ in grids] + [s.key for s in samples] + list(post.keys if post else [])
-    check_keys(keys + list(base), valid_keys(module.default_params()), "sweep")
+    check_keys(keys + list(base), _valid_keys(module, base, args.config), "sweep")
     params = _check_base(module, base, args.config, args.duration)
     _check_grid_values(module, params, grids, samples)
     if post is not None:
@@ -305,7 +344,6 @@ def _scenarios(args) -> list[str]:
 
 def cmd_robust(args: argparse.Namespace) -> int:
     """``sandbox robust``."""
-    from sandbox.params import valid_keys
     from sandbox.sweep.robust import parse_uncertain, robust
     from sandbox.sweep.spec import check_keys
     from sandbox.tasks import get
@@ -326,8 +364,7 @@ def cmd_robust(args: argparse.Namespace) -> int:
         title = f"plant drawn from the fit {args.from_fit} ({', '.join(post.keys)})"
     for n in names:
         module = get(n)
-        check_keys([s.key for s in specs] + list(base), valid_keys(module.default_params()),
-                   "robust")
+        check_keys([s.key for s in specs] + list(base), _valid_keys(module, base), "robust")
         _check_base(module, base, None, args.duration)
     out = _out_dir(args)
 
@@ -352,7 +389,6 @@ def cmd_robust(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """``sandbox tune``."""
-    from sandbox.params import valid_keys
     from sandbox.sweep.spec import check_keys, resolve_key
     from sandbox.sweep.tune import parse_bounds, tune
     from sandbox.tasks import get
@@ -367,7 +403,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     _check_base(module, base, None, args.duration)
     keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
     bounds = parse_bounds(args.bounds)
-    check_keys(keys + list(bounds), valid_keys(module.default_params()), "tune")
+    check_keys(keys + list(bounds), _valid_keys(module, base), "tune")
     for k in keys + list(bounds):
         if k.partition(".")[0] not in TUNABLE_BLOCKS:
             raise ConfigError(
@@ -412,6 +448,9 @@ def _add_exec(s: argparse.ArgumentParser) -> None:
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--resume", action="store_true",
                    help="continue: skip the runs already in DIR/results.csv")
+    s.add_argument("--force", action="append", default=[], metavar="NAME[=MODULE:CLASS]",
+                   help="add a force to every run (repeatable), as `sandbox run --force`; its "
+                   "parameters by --set forces.NAME.KEY=VALUE")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed override for every run (repeatable)")
     s.add_argument("--duration", type=float, help="run length in s (default: the scenario's)")

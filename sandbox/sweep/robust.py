@@ -41,7 +41,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -141,18 +141,32 @@ def parse_uncertain(expr: str) -> Uncertainty:
 def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
     """``(lo, hi, lo_open, hi_open)`` of a numeric parameter from its metadata."""
     bname, _, fname = key.partition(".")
-    blk = getattr(params, bname, None)
-    fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
-    if fname not in fdefs:
-        from sandbox.params import valid_keys
-        from sandbox.sweep.spec import check_keys
+    if bname == "forces":  # an added force's own parameter (its class declares the range)
+        from sandbox.world.forces.registry import parameter
 
-        check_keys([key], valid_keys(params), "--uncertain")
-    m: Mapping[str, Any] = fdefs[fname].metadata or {}
-    value = getattr(blk, fname)
+        value, m = parameter(params, key)
+    else:
+        blk = getattr(params, bname, None)
+        fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
+        if fname not in fdefs:
+            from sandbox.params import valid_keys
+            from sandbox.sweep.spec import check_keys
+
+            check_keys([key], valid_keys(params), "--uncertain")
+        m = fdefs[fname].metadata or {}
+        value = getattr(blk, fname)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(key, value, m.get("unit", ""), "a number to perturb")
     return m.get("lo"), m.get("hi"), m.get("lo_open", False), m.get("hi_open", False)
+
+
+def _get(params, key: str) -> Any:
+    """The value of a dotted key (a block's field, or ``forces.NAME.KEY``)."""
+    bname, _, fname = key.partition(".")
+    if bname == "forces":
+        name, _, k = fname.partition(".")
+        return params.forces[name][k]
+    return getattr(getattr(params, bname), fname)
 
 
 def draw_perturbations(
@@ -168,8 +182,7 @@ def draw_perturbations(
     info = []
     for s in specs:
         bounds = param_bounds(params, s.key)
-        bname, _, fname = s.key.partition(".")
-        nominal = getattr(getattr(params, bname), fname)
+        nominal = _get(params, s.key)
         info.append((s, bounds, nominal))
     rng = np.random.default_rng(sample_seed)
     out = []
@@ -318,8 +331,7 @@ def robust(
 
     Returns ``{"summary": [...], "rows": [...], "files": [...]}``.
     """
-    from sandbox.params import override, valid_keys
-    from sandbox.sweep.spec import check_keys
+    from sandbox.sweep.spec import with_base
     from sandbox.tasks import get
 
     if not specs and draws is None:
@@ -330,10 +342,7 @@ def robust(
     draws = None
     for name in scenarios:
         module = get(name)
-        nominal = module.default_params()
-        check_keys(keys + list(base or {}), valid_keys(nominal), "robust")
-        if base:
-            nominal = override(nominal, base)
+        nominal = with_base(module.default_params(), base, keys, "robust")
         if given is not None:
             draws = list(given)
             continue

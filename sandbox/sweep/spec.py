@@ -90,6 +90,24 @@ def check_keys(keys: Iterable[str], valid: Sequence[str], what: str = "sweep") -
             raise UnknownParameterError(key, near)
 
 
+def with_base(params: Any, base: dict[str, Any] | None, keys: Iterable[str] = (),
+              what: str = "sweep") -> Any:
+    """``params`` with the fixed overrides ``base`` (``--force``, ``--set``), after checking
+    ``keys`` and ``base``'s own keys against its parameters and those of the forces it adds
+    (whose parameters are then filled and checked: ``resolve_config``)."""
+    from sandbox.params import flatten, override, valid_keys
+
+    out = override(params, base) if base else params
+    forces_keys: list[str] = []
+    if out.forces:
+        from sandbox.world.forces import resolve_config
+
+        out = resolve_config(out)
+        forces_keys = [f"forces.{k}" for k in flatten(out.forces)]
+    check_keys(list(keys) + list(base or {}), list(valid_keys(params)) + forces_keys, what)
+    return out
+
+
 def _number(text: str) -> float | str:
     """A float if ``text`` reads as one, else the stripped string (e.g. ``langevin``)."""
     s = text.strip()

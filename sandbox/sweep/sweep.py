@@ -128,6 +128,10 @@ def _params_for(module, task: RunTask, resolved: dict[Any, Any] | None = None):
     params = override(params, {"sim.seed": task.seed})
     if task.duration_s is not None:
         params = override(params, {"task.duration_s": task.duration_s})
+    if params.forces:  # a force added by the overrides: its parameters filled and checked
+        from sandbox.world.forces import resolve_config
+
+        params = resolve_config(params)
     plant_params = override(params, task.plant) if task.plant else None
     return params, plant_params
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ConfigError
-from sandbox.sweep.spec import check_keys, make_run_id, resolve_key
+from sandbox.sweep.spec import make_run_id, resolve_key, with_base
 from sandbox.sweep.sweep import ResultTable, RunTask, execute_run, leading_columns
 
 PENALTY = 1e3
@@ -124,7 +124,6 @@ def tune(
     """Tune ``keys`` of ``scenario``; write ``tune.json``; return its content."""
     from scipy.optimize import minimize
 
-    from sandbox.params import override, valid_keys
     from sandbox.tasks import get
 
     if objective not in OBJECTIVES:
@@ -140,10 +139,7 @@ def tune(
     if max_evals < 1:
         raise ConfigError(f"--budget {budget}: too small for one evaluation of {n_seeds} seeds")
     module = get(scenario)
-    params = module.default_params()
-    check_keys(keys + list(base or {}) + list(bounds or {}), valid_keys(params), "tune")
-    if base:
-        params = override(params, base)
+    params = with_base(module.default_params(), base, keys + list(bounds or {}), "tune")
     boxes = [_box(params, k, (bounds or {}).get(k)) for k in keys]
     defaults = [getattr(getattr(params, k.split(".")[0]), k.split(".")[1]) for k in keys]
 

@@ -689,6 +689,26 @@ def resolve_config(params: Params) -> Params:
     return dataclasses.replace(params, forces=table)
 
 
+def parameter(params: Params, key: str) -> tuple[Any, Mapping[str, Any]]:
+    """``forces.NAME.KEY``'s value in ``params`` (resolved: :func:`resolve_config`) and its
+    declared metadata (``unit``, ``lo``, ``hi``, ...), for a sweep or a Monte Carlo over it.
+
+    Raises
+    ------
+    UnknownParameterError
+        ``key`` is not a parameter of a force ``params`` adds.
+    """
+    _, name, k = (key.split(".", 2) + ["", ""])[:3]
+    raw = params.forces.get(name)
+    if raw is None or k == "impl" or k not in raw:
+        known = [f"forces.{n}.{p}" for n, r in params.forces.items() for p in r if p != "impl"]
+        near = difflib.get_close_matches(key, known, n=4, cutoff=0.5)
+        raise UnknownParameterError(key, near)
+    decl = _declared(load_impl(name, raw["impl"]))
+    meta = dict(decl[k].metadata or {}) if k in decl else {}
+    return raw[k], meta
+
+
 def configured(params: Params) -> tuple[Force, ...]:
     """The force objects of ``params.forces`` (see :func:`resolve_config`), in table order."""
     out = []
