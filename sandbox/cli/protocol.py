@@ -136,13 +136,15 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
 
     from sandbox.checks import release_run_dir
     from sandbox.protocol.success import markdown, success_runs
+    from sandbox.sweep.robust import draw_perturbations
     from sandbox.tasks.runner import ProgressBar
 
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
     try:
+        draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
         s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
-                         args.workers)
+                         args.workers, draws=draws)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -4,9 +4,16 @@ Nothing here steps the plant or computes a command on its own: a protocol become
 :class:`~sandbox.tasks.base.Scenario` (the setup's controller and actuation map, one set-point
 per ferrofluid marble, and :class:`Sequencer` as its supervisor, stop and metrics) run by the
 scenario runner (:func:`sandbox.tasks.runner.run_scenario`, i.e. ``run_loop``), which writes
-the run folder as ``sandbox run`` does. The steps' task logic is the scenarios' own: a
-``dispense`` is :class:`sandbox.tasks.carry.Dispense`, an ``extract`` presses with
-:class:`sandbox.tasks.extract.ExtractSupervisor`.
+the run folder as ``sandbox run`` does. The steps are the task logic, defined once: the
+``carry`` and ``extract`` scenarios are their protocols (``paper/``) run by
+:func:`build_scenario`; a ``dispense`` is :class:`sandbox.protocol.steps.Dispense`, an
+``extract`` presses with :class:`sandbox.protocol.steps.Press`.
+
+Timing, so that a protocol of timed steps is one continuous path as a scenario's piecewise
+trajectory is: the first step's path is in the set-points before the first tick (its
+feed-forward on that tick), and a step that ends on the clock (its path's end, a hold's
+duration) hands over at its planned end time, not at the tick that notices it; a step that
+ends on an event or a measurement hands over at that tick.
 
 Per-step events (``step_started``, ``step_done``, ``step_failed`` with its ``reason``,
 ``step_skipped``) are added to the tick's events, so they are in ``log.csv``'s ``events``
@@ -158,10 +165,16 @@ class _Env:
 class _Active:
     """A single step while it runs."""
 
-    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int,
+                 t0: float | None = None):
         self.env, self.step, self.attempt = env, step, attempt
-        self.t0 = tick.t_s
+        # the step's start: the tick's time, or where the last step ended on the clock
+        self.t0 = tick.t_s if t0 is None else t0
         self.helper: Any = None
+        self.on_schedule = bool(step.args.get("on_schedule", False))
+        self.end_s: float | None = None  # set when done on the clock: the planned end, s
+        self._late = False  # a tick at or after the planned end has passed without the end
+        self.outcome = ""  # a dispense's or extract's own word for how it ended
         a, k = step.args, step.kind
         mid = step.marble
         if mid is None:  # hold / wait for every FM
@@ -193,8 +206,9 @@ class _Active:
         carries = k in ("carry", "push", "dispense") or (k == "mix" and "cargo" in a)
         if mid is not None and carries:
             self.cargo = env.pair(mid, a["cargo"])
+        self.result: dict[str, Any] = {}
         if k == "dispense" and mid is not None:
-            from sandbox.tasks.carry import Dispense
+            from sandbox.protocol.steps import Dispense
 
             i, j = env.index[mid], env.index[a["cargo"]]
             side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
@@ -202,37 +216,39 @@ class _Active:
             self.helper = Dispense(self.t0, env.params.coil.fixed_current_a,
                                    a.get("gap_m", plan.GAP_M), a.get("settle_s", plan.SETTLE_S),
                                    env.radius[mid] + env.radius[a["cargo"]], i, j, side, angles)
+            self.result["dispense_at_s"] = self.t0
         if k == "extract" and mid is not None:
-            from sandbox.tasks.extract import ExtractSupervisor
+            from sandbox.protocol.steps import Press
 
-            self.helper = ExtractSupervisor(env.params, env.index[mid],
-                                            a.get("contact_tol_m", CONTACT_TOL_M))
+            self.helper = Press(env.params, env.index[mid], a.get("contact_tol_m", CONTACT_TOL_M))
             self.v_needle0 = _needle_volume(tick)
-        self.result: dict[str, Any] = {}
 
     def update(self, tick: Tick) -> tuple[str, ActuationResult | None]:
         """``("running" | "done" | "failed:<reason>", command or None)``."""
         env, step, a, k = self.env, self.step, self.step.args, self.step.kind
         t = tick.t_s
-        if self.cargo is not None and self.cargo not in env.bonds and k != "dispense":
+        lost = self.cargo is not None and self.cargo not in env.bonds
+        if lost and k != "dispense" and not self.on_schedule:
             return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
         if k == "dispense":
             cmd = self.helper.command()
-            why = self.helper.stop(tick)  # notes the release first (a detach on this tick)
-            if self.cargo not in env.bonds and self.helper.t_release is None:
+            why = self.outcome = self.helper.stop(tick)  # notes the release first
+            if self.helper.t_release is not None:
+                self.result["released_at_s"] = self.helper.t_release
+            if lost and self.helper.t_release is None and not self.on_schedule:
                 return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
             if why == "dispensed":
-                self.result["released_at_s"] = self.helper.t_release
                 return "done", cmd
             if why == "reattached":
                 return "failed:the cargo re-attached after its release", cmd
             return self._timeout(t, "not released"), cmd
         if k == "extract":
             cmd = self.helper(tick)
-            why = self.helper.stop(tick)
+            why = self.outcome = self.helper.stop(tick)
             until = a.get("until", "either")
             vol = _needle_volume(tick) - self.v_needle0
             self.result["extracted_m3"] = vol
+            self.result.update(self.helper.times())
             if "volume_m3" in a and vol >= a["volume_m3"]:
                 return "done", cmd
             if why == "extraction_complete" and until in ("either", "complete"):
@@ -247,19 +263,30 @@ class _Active:
             if env.pair(step.marble, a["target"]) in env.bonds:  # type: ignore[arg-type]
                 self.result["attached_at_s"] = t
                 return "done", None
+            if self.on_schedule and t >= self.t_end - 1e-9:  # its path ended unattached
+                return self._on_time(), None
             return self._timeout(t, f"{a['target']!r} not attached"), None
         if k == "wait" and "event" in a:
             if any(e.kind == a["event"] for e in tick.events):
                 return "done", None
             return self._timeout(t, f"no {a['event']} event"), None
         if t >= self.t_end - 1e-9:
-            if k in ("move", "carry", "push") and "to_m" in a:
+            if k in ("move", "carry", "push") and "to_m" in a and not self.on_schedule:
                 err = env.x(tick, step.marble) - a["to_m"]  # type: ignore[arg-type]
                 if not abs(err) <= a.get("tol_m", plan.TOL_M):
+                    self._late = True
                     return self._timeout(t, f"{step.marble!r} {err * 1e3:+.2f} mm from to_m "
                                          f"(tol_m {a.get('tol_m', plan.TOL_M) * 1e3:g} mm)"), None
-            return "done", None
+            return self._on_time(), None
         return self._timeout(t, "not finished"), None
+
+    def _on_time(self) -> str:
+        """Done at the planned end: on its first tick, the next step starts from the planned
+        end time (a sequence of timed steps is then one continuous path, as a scenario's
+        piecewise trajectory); later (it waited for ``tol_m``), from the tick's."""
+        if not self._late and math.isfinite(self.t_end):
+            self.end_s = self.t_end
+        return "done"
 
     def _timeout(self, t: float, why: str) -> str:
         if t >= self.deadline - 1e-9:
@@ -277,9 +304,12 @@ def _needle_volume(tick: Tick) -> float:
 class _Parallel:
     """A parallel block: its sub-steps at once, done when all are done."""
 
-    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
-        self.step, self.t0 = step, tick.t_s
-        self.subs = [_Active(env, s, tick, attempt) for s in step.steps]
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int,
+                 t0: float | None = None):
+        self.step, self.t0 = step, tick.t_s if t0 is None else t0
+        self.end_s: float | None = None  # a block hands over at the tick it ends
+        self.outcome = ""
+        self.subs = [_Active(env, s, tick, attempt, t0) for s in step.steps]
         self.state = ["running"] * len(self.subs)
         self.timeout = step.timeout_s if step.timeout_s is not None else max(
             s.timeout for s in self.subs)
@@ -327,6 +357,27 @@ class Sequencer:
             for s in parsed.steps
         ]
         self.step_events: list[StepEvent] = []
+        self.outcome = ""  # the last dispense's or extract's word: dispensed, reattached, ...
+        self._prime()
+
+    def _prime(self) -> None:
+        """The first step's paths from t = 0 in the set-points before the first tick (from the
+        declared positions), so that tick has the path's set-point and feed-forward (the step
+        itself starts on that tick, from the measurement)."""
+        env = self.env
+        first = self.parsed.steps[0]
+        for s in first.steps if first.kind == "parallel" else (first,):
+            mid = s.marble
+            if mid is None or s.kind in ("hold", "wait", "dispense"):
+                continue
+            sp = env.setpoints[env.slot[mid]]
+            x0 = sp(0.0)[0]
+            contact = None
+            if s.kind == "fetch":
+                tgt = s.args["target"]
+                contact = env.contact_m(mid, tgt, x0, self.parsed.marble(tgt).x_m)
+            needle = env.needle_target_m(mid) if s.kind == "extract" else None
+            sp.traj = plan.segment(s, x0, 0.0, contact, needle).traj
 
     @property
     def trajectories(self) -> list[Setpoint]:
@@ -342,14 +393,14 @@ class Sequencer:
         tick.events.append(e)  # into the row's events and the run's event list
         self.step_events.append(e)
 
-    def _start(self, tick: Tick) -> None:
+    def _start(self, tick: Tick, t0: float | None = None) -> None:
         step = self.parsed.steps[self.i]
         cls = _Parallel if step.kind == "parallel" else _Active
-        self.active = cls(self.env, step, tick, self.attempt)
+        self.active = cls(self.env, step, tick, self.attempt, t0)
         rec = self.records[self.i]
         rec["attempts"] = self.attempt + 1
         if rec["t_start_s"] is None:
-            rec["t_start_s"] = tick.t_s
+            rec["t_start_s"] = self.active.t0
         rec["status"] = "running"
         self._emit(tick, "step_started", step=step.label, do=step.kind,
                    attempt=self.attempt + 1)
@@ -371,19 +422,23 @@ class Sequencer:
             state, cmd = self.active.update(tick)
             if state == "running":
                 return cmd
-            if not self._finish(tick, state):
+            t_end = self.active.end_s if state == "done" else None
+            if not self._finish(tick, state, t_end):
                 return cmd
             if self.ended:
                 return cmd
-            self._start(tick)
+            self._start(tick, t_end)
         return cmd
 
-    def _finish(self, tick: Tick, state: str) -> bool:
-        """Record the end of the current step; True if another step starts now."""
+    def _finish(self, tick: Tick, state: str, t_end: float | None = None) -> bool:
+        """Record the end of the current step (at ``t_end``, s, when it ended on the clock,
+        else at the tick); True if another step starts now."""
         step, rec = self.parsed.steps[self.i], self.records[self.i]
         assert self.active is not None
-        rec["t_end_s"] = tick.t_s
+        rec["t_end_s"] = tick.t_s if t_end is None else t_end
         rec.update(self.active.result)
+        if self.active.outcome:
+            self.outcome = self.active.outcome
         if state == "done":
             rec["status"], rec["reason"] = "done", ""
             self._emit(tick, "step_done", step=step.label, do=step.kind)
@@ -418,8 +473,10 @@ class Sequencer:
         """``protocol``: every step's record with its tracking error; the run's status."""
         t = np.array([r["t_s"] for r in rows]) if rows else np.zeros(0)
         recs = []
-        for s, rec in zip(self.parsed.steps, self.records, strict=True):
+        for j, (s, rec) in enumerate(zip(self.parsed.steps, self.records, strict=True)):
             r = dict(rec)
+            if j == self.i and self.active is not None:  # the step the run ended in
+                r.update(self.active.result)
             if r["status"] == "running":
                 r["status"], r["reason"] = "interrupted", "the run stopped in this step"
                 r["t_end_s"] = float(t[-1]) if len(t) else None
@@ -505,31 +562,69 @@ class ProtocolModule:
         return make_world(self.parsed, params)
 
     def build(self, params: Params) -> Any:
-        from sandbox.control.controller import build_controller
-        from sandbox.magnetics.actuation import build_actuation_map
-        from sandbox.tasks.base import Scenario
+        sc = build_scenario(self.parsed, params)
+        self.sequencer = sc.supervisor
+        return sc
 
-        seq = self.sequencer = Sequencer(self.parsed, params)
-        amap = build_actuation_map(params, map_setup(self.parsed))
-        trajs = seq.trajectories
-        n = len(trajs)
-        ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
-        kinds = {s.controller for s in _flat(self.parsed.steps) if s.controller}
-        if kinds:
-            ctl = Switching(params, n, amap, trajs, ctl, seq)
-        return Scenario(
-            controller=ctl,
-            actuation_map=amap,
-            trajectories=trajs,
-            controlled=seq.env.controlled,
-            duration_s=planned_duration_s(self.parsed, params),
-            title=f"Protocol {self.parsed.name}, Setup {self.parsed.setup}",
-            supervisor=seq,
-            stop=seq.stop,
-            metrics=seq.metrics,
-            screenshots_s=(),
-            n_marbles=len(self.parsed.marbles),
-        )
+
+def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
+    """The :class:`~sandbox.tasks.base.Scenario` that runs ``parsed`` with ``params``: the
+    setup's actuation map and controller (a step's own where it names one), one set-point per
+    FM and a new :class:`Sequencer` as supervisor, stop and metrics (``scenario.supervisor``).
+    ``kw`` replaces the Scenario's fields (a scenario built from its protocol gives its own
+    duration, title, stop, metrics and screenshots)."""
+    from sandbox.control.controller import build_controller
+    from sandbox.magnetics.actuation import build_actuation_map
+    from sandbox.tasks.base import Scenario
+
+    seq = Sequencer(parsed, params)
+    amap = build_actuation_map(params, map_setup(parsed))
+    trajs = seq.trajectories
+    n = len(trajs)
+    ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
+    kinds = {s.controller for s in _flat(parsed.steps) if s.controller}
+    if kinds:
+        ctl = Switching(params, n, amap, trajs, ctl, seq)
+    fields: dict[str, Any] = {
+        "duration_s": planned_duration_s(parsed, params) if "duration_s" not in kw else 0.0,
+        "title": f"Protocol {parsed.name}, Setup {parsed.setup}",
+        "stop": seq.stop, "metrics": seq.metrics, "screenshots_s": (),
+        "n_marbles": len(parsed.marbles),
+    }
+    fields.update(kw)
+    return Scenario(controller=ctl, actuation_map=amap, trajectories=trajs,
+                    controlled=seq.env.controlled, supervisor=seq, **fields)
+
+
+def paper_protocol(name: str) -> dict[str, Any]:
+    """The document of a protocol of ``sandbox/protocol/paper/`` (``name``: its file), the
+    definition of a scenario built from it."""
+    import tomllib
+
+    path = Path(__file__).with_name("paper") / name
+    with path.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+def scheduled_start_s(parsed: Parsed, label: str) -> float:
+    """When step ``label`` is planned to start, s: each step's path from the last one's end
+    (:func:`plan.segment`, the run's), a fetch taken to its path's end (``until_s``), i.e.
+    the schedule of a protocol whose steps keep it (``on_schedule``)."""
+    t = 0.0
+    x = {m.id: m.x_m for m in parsed.ferrofluid}
+    for step in parsed.steps:
+        if step.label == label:
+            return t
+        ends = []
+        for s in step.steps if step.kind == "parallel" else (step,):
+            if s.marble is None or s.marble not in x:
+                ends.append(t + s.args.get("duration_s", 0.0))
+                continue
+            seg = plan.segment(s, x[s.marble], t)
+            x[s.marble] = seg.x_end_m if math.isfinite(seg.x_end_m) else x[s.marble]
+            ends.append(seg.t_end_s if math.isfinite(seg.t_end_s) else t)
+        t = max(ends, default=t)
+    raise KeyError(label)
 
 
 def _flat(steps: tuple[Step, ...]) -> list[Step]:

@@ -22,14 +22,14 @@ from sandbox.errors import ConfigError, describe_range
 KINDS = ("ferrofluid", "liquid")
 #: Every step and the keys it takes besides the common ones (:data:`COMMON`).
 MOTION = ("to_m", "speed_m_s", "duration_s", "shape", "amplitude_m", "period_s", "phase_rad",
-          "clock", "until_s", "tol_m")
+          "clock", "until_s", "tol_m", "on_schedule")
 STEP_KEYS: dict[str, tuple[str, ...]] = {
     "move": MOTION,
     "fetch": ("target", *MOTION),
     "carry": ("cargo", *MOTION),
     "push": ("cargo", *MOTION),
     "hold": ("duration_s",),
-    "dispense": ("cargo", "settle_s", "gap_m"),
+    "dispense": ("cargo", "settle_s", "gap_m", "on_schedule"),
     "mix": ("cargo", "amplitude_m", "frequency_hz", "period_s", "duration_s", "cycles",
             "centre_to_m"),
     "extract": ("needle", "approach_s", "approach_speed_m_s", "until", "volume_m3",
@@ -239,11 +239,14 @@ def resolve_params(doc_params: dict[str, Any], setup: int, preset: str | None,
     return params
 
 
-def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None) -> Parsed:
+def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None,
+          params: Any = None) -> Parsed:
     """Check a protocol document; returns the typed pieces or raises :class:`ProtocolError`.
 
     ``sets``: parameter overrides (``--set``) applied after the document's ``[params]``; the
-    positions are checked against the channel of the resulting tree.
+    positions are checked against the channel of the resulting tree. ``params``: the tree the
+    protocol will run with instead (a scenario built from its protocol, whose parameters are
+    the scenario's): the positions are checked against its channel.
     """
     w = _Where(source)
     if not isinstance(doc, dict):
@@ -332,7 +335,8 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
     if needles:
         needle_params["needle.tip_x_m"] = needles[0].tip_x_m
     try:
-        params = resolve_params({**flat, **needle_params}, setup, preset, controller, sets)
+        if params is None:
+            params = resolve_params({**flat, **needle_params}, setup, preset, controller, sets)
     except ConfigError as e:  # ParameterError is a ValueError, ConfigError a SandboxError
         raise w.fail("params", str(e)) from None
     except ValueError as e:
@@ -507,6 +511,9 @@ class _StepCtx:
                     raise w.fail(where, "to_m (the end position in m) is missing")
                 if ("speed_m_s" in a) == ("duration_s" in a):
                     raise w.fail(where, "give one of speed_m_s (m/s) or duration_s (s)")
+        if "on_schedule" in a and not isinstance(a["on_schedule"], bool):
+            raise w.fail(where, f"on_schedule = {a['on_schedule']!r} is invalid: allowed true or "
+                         "false")
         if kind == "hold" and "duration_s" not in a:
             raise w.fail(where, "duration_s (s) is missing")
         if kind == "dispense" or kind == "extract":
@@ -615,9 +622,9 @@ class Protocol:
         finally:
             self._target = outer
 
-    def check(self, sets: dict[str, Any] | None = None) -> Parsed:
+    def check(self, sets: dict[str, Any] | None = None, params: Any = None) -> Parsed:
         """The schema check (:func:`parse`): the typed protocol, or one-line ProtocolError."""
-        return parse(self.doc, self.source, sets)
+        return parse(self.doc, self.source, sets, params)
 
     def to_toml(self) -> str:
         """The document as TOML text (what :meth:`load` reads back)."""

@@ -1,11 +1,11 @@
 """Success under uncertainty: a protocol run many times on perturbed plants.
 
 ``sandbox protocol run FILE --runs N --uncertain beta=20% ...`` draws N perturbed plants as
-``sandbox robust`` does (:func:`sandbox.sweep.robust.draw_perturbations`: one generator seeded
-by ``--sample-seed``, the controller kept nominal: the plant is made from the perturbed tree,
-the controller and map from the nominal one) and runs the protocol on each, member by member
-(one run after the other, in this process, or spread over ``--workers`` processes), run
-``i`` with seed ``seed + i``. It writes
+``sandbox robust`` does (:func:`sandbox.sweep.robust.draw_perturbations`, called by the CLI:
+one generator seeded by ``--sample-seed``, the controller kept nominal: the plant is made from
+the perturbed tree, the controller and map from the nominal one) and runs the protocol on
+each, member by member (one run after the other, in this process, or spread over
+``--workers`` processes), run ``i`` with seed ``seed + i``. It writes
 ``success.json`` and ``success.md`` (the success rate of every step and of the whole
 protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
 own folder ``run-NNNN/`` holds its ``metrics.json`` and ``log.csv``.
@@ -42,15 +42,15 @@ def _member(parsed: Parsed, params: Params, folder: Path, i: int,
 
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
                  sample_seed: int = 0, progress: Any = None,
-                 workers: int = 1) -> dict[str, Any]:
+                 workers: int = 1, *, draws: list[dict[str, Any]]) -> dict[str, Any]:
     """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written).
 
+    ``draws``: run ``i``'s perturbed parameters (``sandbox.sweep.robust.draw_perturbations``
+    of ``specs`` with ``sample_seed``, drawn by the caller: the sweeps are a layer above).
     ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
     not depend on where it ran, so the summary is the same.
     """
-    from sandbox.sweep.robust import draw_perturbations
-
-    draws = draw_perturbations(params, specs, n_runs, sample_seed)
+    draws = list(draws)[:n_runs]
     base = params.sim.seed
     rows = []
     per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}

@@ -4,11 +4,11 @@ Setup 3. The FM starts at the centre, the non-magnetic liquid marble (water in P
 right. The FM follows ``x_d = 2 sin(2 pi t / 80)`` cm; capillary attraction pulls the two
 together (the attach is a disturbance the controller recovers from), the FM pulls the liquid
 marble while moving left and pushes it between 60 and 70 s. At ``task.dispense_s`` the FM
-carries the pair at the sine's peak speed to ``task.dispense_x_m``, holds it there for
-``HOLD_S``, and then the left magnet turns to 180 deg (attracting) and the right one to 0 deg,
-which pulls the FM away from the liquid marble. The run goes on ``task.settle_s`` after the
-release (the detach), or stops if the pair attaches again, and measures where the liquid
-marble went (``lm_drift_after_release_m``, :func:`carry_metrics`).
+carries the pair at the sine's peak speed to ``task.dispense_x_m``, holds it there for 3 s
+(the protocol's ``hold``), and then the left magnet turns to 180 deg (attracting) and the
+right one to 0 deg, which pulls the FM away from the liquid marble. The run goes on
+``task.settle_s`` after the release (the detach), or stops if the pair attaches again, and
+measures where the liquid marble went (``lm_drift_after_release_m``, :func:`carry_metrics`).
 
 Why the dispense moves (issue 17 item 3): the pair is held by its Cheerios attraction at
 contact (9.25 uN for the default marbles, the unscaled law), and pulling the FM alone puts
@@ -26,6 +26,13 @@ in no time, the liquid marble is thrown after the escaping FM to within 7 mm of 
 the 4 capillary lengths (docs/fidelity.md, "Capillarity and the carry's dispense", has the
 figures and the bound). ``move_to_dispense`` off dispenses where the pair is at ``dispense_s``
 (format 1).
+
+The scenario is its protocol (issue 28): ``sandbox/protocol/paper/carry_fig10.toml`` (the
+example ``examples/protocols/carry_fig10.toml``) with the ``task.*`` parameters put in
+(:func:`protocol`), run by the protocol runtime (:func:`sandbox.protocol.runtime.build_scenario`):
+the fetch, carry, hold and dispense steps are the task logic, defined once there
+(:class:`sandbox.protocol.steps.Dispense`). What is the scenario's own: its parameters, its
+stop reasons and :func:`carry_metrics`.
 """
 
 from __future__ import annotations
@@ -35,13 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sandbox.control.controller import build_controller
-from sandbox.control.loop import Tick
 from sandbox.control.metrics import column
-from sandbox.control.trajectories import Piecewise, Ramp, Sine
-from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.model import build_field_model
-from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Block, Params, p
 from sandbox.physics import capillary_length_m, coast_distance_m
 from sandbox.tasks.base import Scenario
@@ -119,34 +120,49 @@ class TaskParams(Block):
     )
 
 
-#: Hold at ``dispense_x_m`` before the dispense, s (the pair settles on its set-point).
-HOLD_S = 3.0
+#: The protocol this scenario is (``sandbox/protocol/paper/``, also
+#: ``examples/protocols/carry_fig10.toml``): its steps are the task logic.
+PROTOCOL = "carry_fig10.toml"
+
+
+def protocol(params: Params):
+    """The scenario as its protocol: :data:`PROTOCOL` with the ``task.*`` parameters put in.
+
+    The sample starts at ``liquid_x_m``; the fetch and the pull/push follow the sine
+    (``amplitude_m``, ``period_s``) until ``dispense_s``; the carry goes to ``dispense_x_m`` at
+    the sine's peak speed and the hold follows (both left out without ``move_to_dispense``, and
+    the sine's steps with ``dispense_s = 0``); the dispense has ``settle_s`` and
+    ``dispensed_gap_m``. Every step's timeout is the longest the format allows: the run's
+    length is ``task.duration_s``, as for every scenario.
+    """
+    from sandbox.protocol import Protocol
+    from sandbox.protocol.runtime import paper_protocol
+
+    t = params.task
+    doc = paper_protocol(PROTOCOL)
+    doc["marbles"][1]["x_m"] = t.liquid_x_m
+    fetch, pull, to_point, hold, dispense = doc["steps"]
+    for s in (fetch, pull):
+        s.update(amplitude_m=t.amplitude_m, period_s=t.period_s, until_s=t.dispense_s)
+    to_point.update(to_m=t.dispense_x_m, speed_m_s=2.0 * math.pi * t.amplitude_m / t.period_s)
+    dispense.update(settle_s=t.settle_s, gap_m=t.dispensed_gap_m)
+    steps = [fetch, pull] if t.dispense_s > 0.0 else []
+    steps += [to_point, hold] if t.move_to_dispense else []
+    doc["steps"] = [{**s, "timeout_s": 1e5} for s in (*steps, dispense)]
+    return Protocol.from_dict(doc, f"{PROTOCOL} (the carry scenario with its task.* parameters)")
+
+
+def _parsed(params: Params):
+    return protocol(params).check(params=params)
 
 
 def dispense_time_s(params: Params) -> float:
-    """When the dispense command starts, s: ``dispense_s``, or after the carry to the point."""
-    t = params.task
-    if not t.move_to_dispense:
-        return t.dispense_s
-    return t.dispense_s + _carry_s(t) + HOLD_S
+    """When the dispense command starts, s: the protocol's schedule (``dispense_s``, or after
+    the carry to ``dispense_x_m`` and the hold)."""
+    from sandbox.protocol.runtime import scheduled_start_s
 
-
-def _carry_s(t) -> float:
-    """Duration of the carry to ``dispense_x_m`` at the sine's peak speed, s."""
-    x0 = Sine(t.amplitude_m, t.period_s)(t.dispense_s)[0]
-    speed = 2.0 * math.pi * t.amplitude_m / t.period_s
-    return max(abs(t.dispense_x_m - x0) / speed, 1e-3)
-
-
-def trajectory(params: Params):
-    """The FM's set-point: the sine, then (``move_to_dispense``) the carry and hold."""
-    t = params.task
-    sine = Sine(t.amplitude_m, t.period_s)
-    if not t.move_to_dispense:
-        return sine
-    x0 = sine(t.dispense_s)[0]
-    ramp = Ramp(x0, t.dispense_x_m, t.dispense_s, t.dispense_s + _carry_s(t))
-    return Piecewise((0.0, t.dispense_s), (sine, ramp))
+    parsed = _parsed(params)
+    return scheduled_start_s(parsed, parsed.steps[-1].label)
 
 
 def default_params() -> Params:
@@ -155,116 +171,9 @@ def default_params() -> Params:
 
 def make_world(params: Params):
     """Setup 3, the FM at the centre and the liquid marble at ``task.liquid_x_m``."""
-    from sandbox.world import World
+    from sandbox.protocol.runtime import make_world as protocol_world
 
-    world = World(params, field_model=build_field_model(params, 3))
-    world.add_ferrofluid_marble(0.0)
-    world.add_liquid_marble(params.task.liquid_x_m)
-    return world
-
-
-class Dispense:
-    """The dispense, one definition for the carry scenario and a protocol's ``dispense`` step.
-
-    From ``t_start_s`` on, the magnets turn to ``angles_deg`` (default: the left one to 180 deg,
-    attracting, the right one to 0 deg), which pulls the FM (measurement index ``fm``) away
-    from the liquid marble (index ``lm``, on the FM's ``side``: +1 right, -1 left). The release
-    is the first detach event of the pair at or after ``t_start_s`` (on a plant without events,
-    the rig: the first tick the measured surface gap exceeds ``gap_m``). :meth:`stop` says
-    ``"dispensed"`` ``settle_s`` after it, ``"reattached"`` at once if the pair attaches again;
-    with ``settle_s = 0`` it says ``"dispensed"`` at the gap (format 1).
-
-    Parameters
-    ----------
-    t_start_s : float
-        When the dispense command starts, s.
-    current_a : float
-        The coil's fixed current, A.
-    gap_m, settle_s : float
-        Released surface gap (m) and the settle time after the release (s).
-    radii_m : float
-        The two marbles' radii added, m.
-    fm, lm : int
-        Measurement indices of the FM and the liquid marble.
-    side : float
-        +1 when the liquid marble is to the FM's right, -1 to its left.
-    angles_deg : tuple of float
-        The magnet angles of the dispense command, deg.
-    """
-
-    def __init__(self, t_start_s: float, current_a: float, gap_m: float, settle_s: float,
-                 radii_m: float, fm: int = 0, lm: int = 1, side: float = 1.0,
-                 angles_deg: tuple[float, float] = (180.0, 0.0)):
-        self.t_dispense = t_start_s
-        self.current_a = current_a
-        self.gap_m = gap_m
-        self.settle_s = settle_s
-        self.radii_m = radii_m
-        self.fm, self.lm, self.side = fm, lm, side
-        self.angles_deg = angles_deg
-        self.pair = (min(fm, lm), max(fm, lm))
-        self.t_release: float | None = None
-
-    def command(self) -> ActuationResult:
-        """The dispense command (both magnets turned, the fixed current)."""
-        cmd = ActuatorCommand(self.current_a, self.angles_deg)
-        return ActuationResult(cmd, False, np.full(1, np.nan), "dispense")
-
-    def _apart(self, tick: Tick) -> bool:
-        x = tick.measurement.x_m
-        i, j = self.fm, self.lm
-        return bool(
-            len(x) > max(i, j) and math.isfinite(x[i]) and math.isfinite(x[j])
-            and (x[j] - x[i]) * self.side - self.radii_m > self.gap_m
-        )
-
-    def _ours(self, e) -> bool:
-        ids = (e.data or {}).get("ids")
-        return ids is None or tuple(ids) == self.pair
-
-    def stop(self, tick: Tick) -> str:
-        if tick.t_s < self.t_dispense:
-            return ""
-        if self.settle_s <= 0.0:
-            return "dispensed" if self._apart(tick) else ""
-        for e in tick.events:
-            if e.kind == "detach" and self.t_release is None and e.t_s >= self.t_dispense:
-                if self._ours(e):
-                    self.t_release = e.t_s
-            elif e.kind == "attach" and self.t_release is not None and self._ours(e):
-                return "reattached"
-        if self.t_release is None and not tick.events and self._apart(tick):
-            self.t_release = tick.t_s  # no detach event (the rig): the gap says it
-        if self.t_release is not None and tick.t_s >= self.t_release + self.settle_s - 1e-9:
-            return "dispensed"
-        return ""
-
-
-class CarrySupervisor:
-    """Switches from tracking to the dispense command; stops once the release has settled.
-
-    The dispense is :class:`Dispense` (marbles 0 and 1) from :func:`dispense_time_s` on.
-    """
-
-    def __init__(self, params: Params):
-        t = params.task
-        self.dispense = Dispense(dispense_time_s(params), params.coil.fixed_current_a,
-                                 t.dispensed_gap_m, t.settle_s, _radii_m(params))
-        self.t_dispense = self.dispense.t_dispense
-        self.radii_m = self.dispense.radii_m
-
-    @property
-    def t_release(self) -> float | None:
-        """When the pair parted (s), or None."""
-        return self.dispense.t_release
-
-    def __call__(self, tick: Tick) -> ActuationResult | None:
-        if tick.t_s < self.t_dispense - 1e-9:
-            return None
-        return self.dispense.command()
-
-    def stop(self, tick: Tick) -> str:
-        return self.dispense.stop(tick)
+    return protocol_world(_parsed(params), params)
 
 
 @dataclass(frozen=True)
@@ -453,26 +362,33 @@ def _radii_m(params: Params) -> float:
 
 
 def build(params: Params) -> Scenario:
-    t = params.task
-    sup = CarrySupervisor(params)
-    amap = build_actuation_map(params, 3)
-    trajs = [trajectory(params)]
-    t_disp = dispense_time_s(params)
-    return Scenario(
-        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0],
-        duration_s=t.duration_s,
-        title="Carrying a liquid marble, Setup 3 (Fig 10)",
-        supervisor=sup,
-        stop=sup.stop,
-        metrics=lambda rows, events, plant: carry_metrics(
-            rows, events, plant, t_disp, sup.t_release, params
-        ),
-        screenshots_s=(0.0, 10.0, 18.0, 35.0, 65.0, t_disp + 0.5),
-        n_marbles=2,
+    """The protocol (:func:`protocol`) run by the protocol runtime, with the scenario's
+    duration, stop reasons (``dispensed``, ``reattached``) and metrics (:func:`carry_metrics`,
+    plus the steps' record ``protocol``)."""
+    from sandbox.protocol.runtime import build_scenario, scheduled_start_s
+
+    parsed = _parsed(params)
+    t_disp = scheduled_start_s(parsed, parsed.steps[-1].label)
+    box: dict = {}
+
+    def stop(tick) -> str:
+        seq = box["seq"]
+        return (seq.outcome or seq.ended) if seq.stop(tick) else ""
+
+    def metrics(rows, events, plant) -> dict:
+        pm = box["seq"].metrics(rows, events, plant)
+        release = pm["protocol"]["steps"][-1].get("released_at_s")
+        out = carry_metrics(rows, events, plant, t_disp, release, params)
+        out.update(protocol=pm["protocol"], step_events=pm["step_events"])
+        return out
+
+    sc = build_scenario(
+        parsed, params, duration_s=params.task.duration_s,
+        title="Carrying a liquid marble, Setup 3 (Fig 10)", stop=stop, metrics=metrics,
+        screenshots_s=(0.0, 10.0, 18.0, 35.0, 65.0, t_disp + 0.5), n_marbles=2,
     )
+    box["seq"] = sc.supervisor
+    return sc
 
 
 register(__name__, order=10)  # also ``python -m sandbox.tasks.carry``

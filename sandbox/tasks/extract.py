@@ -8,6 +8,11 @@ the needle is full (``needle.finite_capacity``). The default needle is the paper
 pipette (:mod:`sandbox.world.needle`): a 15 um tip, a 6 mm taper to the 0.86 mm bore of
 1.6 mm capillary glass, 5 cm long, holding 26.8 uL; it takes the 14.1 uL core up by the
 tapered-bore Washburn law in about 9 min. ``outcome`` in the metrics says which way it ended.
+
+The scenario is its protocol (issue 28): ``sandbox/protocol/paper/extract_fig11.toml`` (the
+example ``examples/protocols/extract_fig11.toml``), one ``extract`` step, with the scenario's
+parameters (:func:`protocol`), run by the protocol runtime; the approach and the press are
+the step's (:class:`sandbox.protocol.steps.Press`), defined once.
 """
 
 from __future__ import annotations
@@ -15,15 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from sandbox.control.controller import build_controller
-from sandbox.control.loop import Tick
 from sandbox.control.plant import Plant
-from sandbox.control.trajectories import Ramp
-from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.model import build_field_model
-from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Block, Params, p
 from sandbox.tasks.base import Scenario
 from sandbox.tasks.registry import register
@@ -63,84 +60,59 @@ def default_params() -> Params:
     return Params(task=TaskParams())
 
 
+#: The protocol this scenario is (``sandbox/protocol/paper/``, also
+#: ``examples/protocols/extract_fig11.toml``): its ``extract`` step is the task logic.
+PROTOCOL = "extract_fig11.toml"
+
+
+def protocol(params: Params):
+    """The scenario as its protocol: :data:`PROTOCOL` with the needle at ``needle.tip_x_m``
+    and the step's ``approach_s`` and ``contact_tol_m`` from ``task.*`` (its timeout the
+    longest the format allows: the run's length is ``task.duration_s``)."""
+    from sandbox.protocol import Protocol
+    from sandbox.protocol.runtime import paper_protocol
+
+    t = params.task
+    doc = paper_protocol(PROTOCOL)
+    doc["needles"][0]["tip_x_m"] = params.needle.tip_x_m
+    (step,) = doc["steps"]
+    step.update(approach_s=t.approach_s, contact_tol_m=t.contact_tol_m, timeout_s=1e5)
+    return Protocol.from_dict(doc, f"{PROTOCOL} (the extract scenario with its parameters)")
+
+
+def _parsed(params: Params):
+    return protocol(params).check(params=params)
+
+
 def make_world(params: Params):
     """Setup 3, the FM at the centre and the needle at ``needle.tip_x_m``."""
-    from sandbox.world import World
+    from sandbox.protocol.runtime import make_world as protocol_world
 
-    world = World(params, field_model=build_field_model(params, 3))
-    world.add_ferrofluid_marble(0.0)
-    world.add_needle()
-    return world
-
-
-class ExtractSupervisor:
-    """Approach under control, then press with the largest force towards the needle.
-
-    One definition for the extract scenario and a protocol's ``extract`` step: ``index`` is
-    the FM's place in the measurement (0 in the scenario), ``contact_tol_m`` (m) replaces
-    ``task.contact_tol_m``.
-    """
-
-    def __init__(self, params: Params, index: int = 0, contact_tol_m: float | None = None):
-        self.index = index
-        self.tip = params.needle.tip_x_m
-        self.r = params.marble.radius_m
-        self.tol = params.task.contact_tol_m if contact_tol_m is None else contact_tol_m
-        self.current_a = params.coil.fixed_current_a
-        self.contact_at: float | None = None
-        self.completed_at: float | None = None
-        self.penetrated_at: float | None = None
-        self.full_at: float | None = None  # the needle filled up (needle.finite_capacity)
-
-    def __call__(self, tick: Tick) -> ActuationResult | None:
-        for e in tick.events:
-            if e.kind == "penetrate" and self.penetrated_at is None:
-                self.penetrated_at = e.t_s
-            if e.kind == "extraction_complete" and self.completed_at is None:
-                self.completed_at = e.t_s
-            if e.kind == "needle_full" and self.full_at is None:
-                self.full_at = e.t_s
-        x = tick.measurement.x_m
-        i = self.index
-        if self.contact_at is None and len(x) > i and np.isfinite(x[i]):
-            if x[i] + self.r >= self.tip - self.tol:
-                self.contact_at = tick.t_s
-        if self.contact_at is None:
-            return None
-        sign = 1.0 if self.tip > 0 else -1.0  # press towards the needle's side
-        angles = (0.0, 180.0) if sign > 0 else (180.0, 0.0)
-        return ActuationResult(
-            ActuatorCommand(self.current_a, angles), False, np.full(1, np.nan), "press"
-        )
-
-    def stop(self, tick: Tick) -> str:
-        if self.completed_at is not None and tick.t_s >= self.completed_at + 1.0:
-            return "extraction_complete"
-        if self.full_at is not None and tick.t_s >= self.full_at + 1.0:
-            return "needle_full"
-        return ""
+    return protocol_world(_parsed(params), params)
 
 
 def build(params: Params) -> Scenario:
+    """The protocol (:func:`protocol`) run by the protocol runtime, with the scenario's
+    duration, stop reasons (``extraction_complete``, ``needle_full``) and metrics (the
+    extract step's times, ``outcome``, the volumes; plus the steps' record ``protocol``)."""
+    from sandbox.protocol.runtime import build_scenario
+
     t = params.task
-    sup = ExtractSupervisor(params)
-    target = params.needle.tip_x_m - params.marble.radius_m
+    box: dict = {}
+
+    def stop(tick) -> str:
+        seq = box["seq"]
+        return (seq.outcome or seq.ended) if seq.stop(tick) else ""
 
     def metrics(rows, events, plant: Plant) -> dict:
-        out = {
-            "contact_at_s": sup.contact_at if sup.contact_at is not None else math.nan,
-            "penetration_at_s": sup.penetrated_at if sup.penetrated_at is not None else math.nan,
-            "completed_at_s": sup.completed_at if sup.completed_at is not None else math.nan,
-            "needle_full_at_s": sup.full_at if sup.full_at is not None else math.nan,
-            # which way the extraction ended: the core drained, or the needle filled first
-            "outcome": (
-                "extraction_complete"
-                if sup.completed_at is not None
-                else "needle_full"
-                if sup.full_at is not None
-                else "none"
-            ),
-        }
+        pm = box["seq"].metrics(rows, events, plant)
+        step = pm["protocol"]["steps"][0]
+        out = {k: step.get(k, math.nan) for k in
+               ("contact_at_s", "penetration_at_s", "completed_at_s", "needle_full_at_s")}
+        # which way the extraction ended: the core drained, or the needle filled first
+        out["outcome"] = ("extraction_complete" if math.isfinite(out["completed_at_s"])
+                          else "needle_full" if math.isfinite(out["needle_full_at_s"])
+                          else "none")
         full = [e for e in events if e.kind == "needle_full"]
         sim = plant.simulated
         # what the needle holds: the simulated world knows; else what it held when it filled
@@ -157,22 +129,16 @@ def build(params: Params) -> Scenario:
             )
         else:
             out["extracted_fraction"] = math.nan
+        out.update(protocol=pm["protocol"], step_events=pm["step_events"])
         return out
 
-    amap = build_actuation_map(params, 3)
-    trajs = [Ramp(0.0, target, 0.0, t.approach_s)]
-    return Scenario(
-        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0],
-        duration_s=t.duration_s,
-        title="Sample extraction with a microneedle, Setup 3 (Fig 11)",
-        supervisor=sup,
-        stop=sup.stop,
-        metrics=metrics,
-        screenshots_s=(0.0, t.approach_s, t.approach_s + 10.0),
+    sc = build_scenario(
+        _parsed(params), params, duration_s=t.duration_s,
+        title="Sample extraction with a microneedle, Setup 3 (Fig 11)", stop=stop,
+        metrics=metrics, screenshots_s=(0.0, t.approach_s, t.approach_s + 10.0), n_marbles=1,
     )
+    box["seq"] = sc.supervisor
+    return sc
 
 
 register(__name__, order=11)  # also ``python -m sandbox.tasks.extract``

@@ -301,13 +301,13 @@ def test_a_protocol_run_watched_live_and_viewed_afterwards(tmp_path, capsys):
 
 
 def test_the_shared_dispense_works_for_a_cargo_on_the_left_and_ignores_other_pairs():
-    """carry.Dispense (the scenario's and the protocol step's): the release of its own pair
+    """steps.Dispense (the dispense step's, the carry scenario's): the release of its own pair
     only, on either side of the FM."""
     from types import SimpleNamespace
 
     import numpy as np
 
-    from sandbox.tasks.carry import Dispense
+    from sandbox.protocol.steps import Dispense
 
     d = Dispense(1.0, 1.5, gap_m=0.004, settle_s=2.0, radii_m=0.003, fm=2, lm=1, side=-1.0,
                  angles_deg=(0.0, 180.0))
@@ -329,12 +329,13 @@ def test_the_shared_dispense_works_for_a_cargo_on_the_left_and_ignores_other_pai
 
 def test_success_rates_count_each_steps_failures(tmp_path):
     from sandbox.protocol.success import success_runs
-    from sandbox.sweep.robust import parse_uncertain
+    from sandbox.sweep.robust import draw_perturbations, parse_uncertain
 
     parsed = Protocol.from_dict(_unreachable("abort")).check()
     params = protocol_params(parsed, seed=0)
     specs = [parse_uncertain("beta=20%")]
-    s1 = success_runs(parsed, params, tmp_path / "w1", specs, 3)
+    draws = draw_perturbations(params, specs, 3, 0)
+    s1 = success_runs(parsed, params, tmp_path / "w1", specs, 3, draws=draws)
     assert s1["success_rate"] == 0.0 and s1["runs"] == 3
     first, second = s1["steps"]
     assert first["success_rate"] == 0.0 and first["statuses"] == {"failed": 3}

@@ -298,12 +298,13 @@ def test_without_detach_events_the_measured_gap_marks_the_release():
     and the metrics measure the drift from there (measured columns, no truth)."""
     from types import SimpleNamespace
 
-    from sandbox.tasks.carry import CarrySupervisor, carry_metrics
+    from sandbox.protocol.steps import Dispense
+    from sandbox.tasks.carry import _radii_m, carry_metrics, dispense_time_s
 
     p = resolve_params(get("carry"), seed=0)
-    sup = CarrySupervisor(p)
-    t0, r = sup.t_dispense, sup.radii_m
     gap = p.task.dispensed_gap_m
+    sup = Dispense(dispense_time_s(p), p.coil.fixed_current_a, gap, p.task.settle_s, _radii_m(p))
+    t0, r = sup.t_dispense, sup.radii_m
     t = t0 + np.arange(0.0, 30.0, 1 / 30)
     x_fm = np.where(t < t0 + 1.0, -0.05, -0.085)  # the FM leaves at t0 + 1 s
     x_lm = -0.05 + r - 1e-3 * np.clip(t - t0 - 1.0, 0.0, 1.0)  # then moves 1 mm in 1 s
