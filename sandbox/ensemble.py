@@ -79,6 +79,9 @@ REFUSED = {
     "carry": "task logic in Python on every tick (dispense, attach, detach, early stop)",
     "extract": "task logic in Python on every tick (needle, extraction, early stop)",
     "identify": "task logic in Python (its excitation and fit)",
+    # a protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol")
+    "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
+    "positions, each step's end)",
 }
 
 

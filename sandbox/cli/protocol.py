@@ -41,6 +41,10 @@ def add_protocol_parser(sub: Any) -> None:
                    help="seed of the perturbations' generator")
     r.add_argument("--workers", type=whole(1, 256), default=1,
                    help="with --runs: run the members in this many processes")
+    r.add_argument("--ensemble", type=whole(1, 100000), metavar="K",
+                   help="with --runs: K members at a time on the ensemble's batched loop where "
+                   "it can batch the protocol's scenario; else the runs go member by member "
+                   "and a line says so")
     from sandbox.cli.view import add_live_arguments  # --live/--pace: the browser viewer
 
     add_live_arguments(r, pace=True)
@@ -90,9 +94,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     proto, parsed, sets = _load(args)
     params = protocol_params(parsed, sets, args.seed)
-    if (args.uncertain or args.workers > 1) and not args.runs:
-        raise ConfigError("--uncertain and --workers need --runs N (the number of perturbed "
-                          "runs)")
+    if args.ensemble and args.live:
+        raise ConfigError("--ensemble: many runs at once, --live shows one: not together")
+    if (args.uncertain or args.workers > 1 or args.ensemble) and not args.runs:
+        raise ConfigError("--uncertain, --workers and --ensemble need --runs N (the number of "
+                          "perturbed runs)")
     specs = []
     if args.runs:
         from sandbox.sweep.robust import draw_perturbations, parse_uncertain
@@ -139,12 +145,21 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     from sandbox.sweep.robust import draw_perturbations
     from sandbox.tasks.runner import ProgressBar
 
+    batched = ""
+    if args.ensemble:
+        from sandbox.protocol.success import ensemble_refusal
+
+        why = ensemble_refusal(parsed, params)
+        if why:  # the honest status, before the runs: one line
+            print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
+                  "member by member, as without --ensemble", file=sys.stderr)
+            batched = f"--ensemble {args.ensemble} not batched: {why}"
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
     try:
         draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
         s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
-                         args.workers, draws=draws)
+                         args.workers, draws=draws, note=batched)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -42,13 +42,15 @@ def _member(parsed: Parsed, params: Params, folder: Path, i: int,
 
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
                  sample_seed: int = 0, progress: Any = None,
-                 workers: int = 1, *, draws: list[dict[str, Any]]) -> dict[str, Any]:
+                 workers: int = 1, *, draws: list[dict[str, Any]],
+                 note: str = "") -> dict[str, Any]:
     """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written).
 
     ``draws``: run ``i``'s perturbed parameters (``sandbox.sweep.robust.draw_perturbations``
     of ``specs`` with ``sample_seed``, drawn by the caller: the sweeps are a layer above).
     ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
-    not depend on where it ran, so the summary is the same.
+    not depend on where it ran, so the summary is the same. ``note``: added to ``executed``
+    (``--ensemble`` not batched: :func:`ensemble_refusal`).
     """
     draws = list(draws)[:n_runs]
     base = params.sim.seed
@@ -94,7 +96,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         "sample_seed": sample_seed,
         "seed_base": base,
         "executed": ("member by member (one run after the other)" if workers <= 1 else
-                     f"member by member in {workers} worker processes"),
+                     f"member by member in {workers} worker processes")
+        + (f"; {note}" if note else ""),
         "success_rate": sum(r["status"] == "completed" for r in rows) / n,
         "steps": [
             {"step": s.label, "do": s.kind,
@@ -111,6 +114,31 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         w.writeheader()
         w.writerows(rows)
     return summary
+
+
+def ensemble_refusal(parsed: Parsed, params: Params) -> str:
+    """Why the ensemble's batched loop (:mod:`sandbox.ensemble`) cannot run this protocol's
+    members, in the ensemble's own words, or ``""``.
+
+    The ensemble batches scenarios without task logic; a protocol's scenario has the steps'
+    sequencer as its supervisor, stop and metrics on every tick
+    (:class:`~sandbox.protocol.runtime.Sequencer`), so today it refuses every protocol: the
+    ``protocol`` entry of :data:`sandbox.ensemble.REFUSED`.
+    """
+    from sandbox.ensemble import check_supported
+    from sandbox.errors import ConfigError
+    from sandbox.protocol.runtime import ProtocolModule
+
+    module = ProtocolModule(parsed, params)
+    try:
+        check_supported(module.NAME)
+    except ConfigError as e:
+        why = str(e).split(";")[0].split(": ", 2)[-1]  # its reason, without the prefixes
+        return f"the ensemble refuses a protocol's scenario: {why}"
+    sc = module.build(params)  # a scenario the ensemble takes: no task logic (none today)
+    if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
+        return "its steps are task logic on every tick"
+    return ""  # pragma: no cover - no protocol reaches here today
 
 
 def markdown(s: dict[str, Any]) -> str:
