@@ -46,13 +46,17 @@ def _drag_mass(params: Params, kind: str, volume_m3: float) -> tuple[float, floa
 
 class _Planner:
     def __init__(self, parsed: Parsed, params: Params):
-        from sandbox.magnetics.actuation import build_actuation_map
-        from sandbox.protocol.runtime import _Env, map_setup
+        from sandbox.protocol.runtime import _Env, actuation_map, layout_of
 
         self.parsed, self.params = parsed, params
         self.env = _Env(parsed, params)
-        self.amap = build_actuation_map(params, map_setup(parsed))
-        self.two = len(self.env.fms) == 2
+        self.amap = actuation_map(parsed, params)
+        self.array = parsed.layout is not None  # an actuator array's allocation (N FMs)
+        self.two = len(self.env.fms) == 2 and not self.array
+        if self.array:  # the check's own copy, one solve per 0.1 s sample (its slew box)
+            from sandbox.arrays.allocation import array_map_for
+
+            self.check_map = array_map_for(layout_of(parsed, params), params, period_s=DT_S)
         self.vol = {m.id: m.volume_m3 or (params.marble.volume_m3 if m.kind == "ferrofluid"
                                           else params.liquid.volume_m3) for m in parsed.marbles}
         self.kind = {m.id: m.kind for m in parsed.marbles}
@@ -183,6 +187,8 @@ class _Planner:
     def margin(self, need: dict[str, np.ndarray], xs: dict[str, np.ndarray],
                setup: int | None = None) -> dict[str, Any]:
         """Least available/needed force ratio along the samples, the worst point, capture."""
+        if self.array and setup is None:
+            return self.array_margin(need, xs)
         if not self.two:
             (fm,) = need
             f, x = need[fm], xs[fm]
@@ -225,6 +231,45 @@ class _Planner:
         return {"ratio": float(ratio[k]), "k": k, "need_n": float(max(abs(need[a][k]),
                 abs(need[b][k]))), "avail_n": math.nan, "capture": False, "capture_x_m": None,
                 "condition_max": float(cond.max())}
+
+    def array_margin(self, need: dict[str, np.ndarray],
+                     xs: dict[str, np.ndarray]) -> dict[str, Any]:
+        """An actuator array (``layout``): at each sample, every FM's ratio of the force its
+        allocation can give it alone (:meth:`ArrayMap.force_bounds`, over the actuators' box)
+        to the force it needs, the least over the FMs; then capped by the joint solve (the
+        allocation asked for every FM's force at once, :meth:`ArrayMap.command`): 1.5 times
+        the need not met caps it at 1.25 (``tight``), the need itself not met at 0.99
+        (``fail``)."""
+        fms = self.env.fms
+        n = len(need[fms[0]])
+        amap = self.check_map
+        amap.reset()
+        ratio = np.full(n, np.inf)
+        worst = [0] * n
+        capture = np.zeros(n, bool)
+        lo_k, hi_k = np.zeros(n), np.zeros(n)
+        for k in range(n):
+            x = np.array([float(xs[m][k]) for m in fms])
+            f = np.array([float(need[m][k]) for m in fms])
+            lo, hi = amap.force_bounds(x)
+            r = np.full(len(fms), np.inf)
+            r[f > 0] = hi[f > 0] / f[f > 0]
+            r[f < 0] = lo[f < 0] / f[f < 0]
+            capture[k] = bool(((lo > 0) | (hi < 0)).any())
+            j = int(np.argmin(r))
+            worst[k], ratio[k] = j, float(r[j])
+            lo_k[k], hi_k[k] = lo[j], hi[j]
+            if ratio[k] >= 1.0 and amap.command(OK_MARGIN * f, x).saturated:
+                ratio[k] = min(ratio[k], 1.25)
+                if amap.command(f, x).saturated:
+                    ratio[k] = min(ratio[k], 0.99)
+        k = int(np.argmin(ratio)) if n else 0
+        fm = fms[worst[k]] if n else fms[0]
+        f_k = float(need[fm][k]) if n else 0.0
+        return {"ratio": float(ratio[k]) if n else math.inf, "k": k, "need_n": f_k,
+                "avail_n": float(hi_k[k] if f_k >= 0 else lo_k[k]) if n else 0.0,
+                "capture": bool(capture.any()), "worst_marble": fm,
+                "capture_x_m": float(xs[fm][int(np.argmax(capture))]) if capture.any() else None}
 
     # --- one step
     def step(self, step: Step) -> dict[str, Any]:
@@ -312,14 +357,24 @@ class _Planner:
         if mg["capture"]:
             verdict, rec["margin"] = "fail", 0.0
             xc = mg["capture_x_m"]
-            lo, hi = self.holdable()
             reason = (f"x = {xc * 100:.2f} cm is inside a magnet's capture range: no actuator "
                       "setting holds the marble there")
-            change = f"keep the marble within x = {lo * 100:.2f} .. {hi * 100:.2f} cm"
+            if self.array:
+                change = "keep the marbles farther from the array's magnets"
+            else:
+                lo, hi = self.holdable()
+                change = f"keep the marble within x = {lo * 100:.2f} .. {hi * 100:.2f} cm"
         elif verdict == "fail":
-            fm = next(iter(segs), self.env.fms[0])
+            fm = mg.get("worst_marble") or next(iter(segs), self.env.fms[0])
             where = f"x = {xs[fm][k] * 100:.2f} cm, t = {ts[k]:.1f} s"
-            if self.two:
+            if self.array:
+                what = (f"needs {abs(mg['need_n']) * 1e6:.3g} uN" if mg["need_n"] != 0.0
+                        else "held")
+                reason = (f"{fm!r} {what} at {where}: the array's allocation cannot give "
+                          "every marble its force at once"
+                          + (f" (alone it gives at most {abs(mg['avail_n']) * 1e6:.3g} uN that "
+                             "way)" if mg["ratio"] < 0.99 else ""))
+            elif self.two:
                 reason = (f"needs cos(theta) = {1 / max(mg['ratio'], 1e-12):.2f} of a magnet "
                           f"(|cos| <= 1) at {where} (Eq 16-18)")
             else:
@@ -405,6 +460,8 @@ class _Planner:
         another setup; else where the marble can be held."""
         if not segs:
             return "slower paths (longer duration_s)"
+        if self.array:  # each trial is a solve per sample: not searched
+            return "slower paths, or the marbles farther apart and from the array's magnets"
         subs = {fm: s for fm, (s, _) in segs.items()}
         keys = ("amplitude_m", "period_s", "speed_m_s", "duration_s", "approach_s")
 

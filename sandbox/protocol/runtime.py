@@ -85,7 +85,12 @@ def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
     lms = [m for m in parsed.marbles if m.kind == "liquid"]
     if lms and lms[0].volume_m3 is not None:
         extra["liquid.volume_m3"] = lms[0].volume_m3
-    if len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
+    if parsed.layout is not None:  # an array's allocation: the three-marbles scenario's gains
+        from sandbox.tasks import three_marbles
+
+        tm = three_marbles.default_params().control
+        extra.update({"control.kp_per_c": tm.kp_per_c, "control.ki_per_c": tm.ki_per_c})
+    elif len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
         from sandbox.tasks import two_marbles
 
         tm = two_marbles.default_params().control
@@ -99,18 +104,48 @@ def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
 
 
 def map_setup(parsed: Parsed) -> int | str:
-    """The actuation map's setup: ``"two-marbles"`` for two FMs in Setup 3."""
+    """The actuation map's setup: ``"two-marbles"`` for two FMs in Setup 3 (without a layout:
+    an array's map is :func:`actuation_map`'s)."""
     return "two-marbles" if len(parsed.ferrofluid) == 2 else parsed.setup
 
 
+def layout_of(parsed: Parsed, params: Params) -> Any:
+    """The protocol's checked actuator array (``layout``), or None (the setup's magnets)."""
+    if parsed.layout is None:
+        return None
+    from sandbox.arrays.layout import check_layout, load_layout
+
+    return check_layout(load_layout(parsed.layout), params, len(parsed.ferrofluid))
+
+
+def actuation_map(parsed: Parsed, params: Params) -> Any:
+    """The controller's actuation map: the array's allocation (``layout``,
+    :func:`sandbox.arrays.allocation.array_map_for`, N FMs at once), else the setup's (the
+    two-marble map for two FMs in Setup 3)."""
+    lay = layout_of(parsed, params)
+    if lay is not None:
+        from sandbox.arrays.allocation import array_map_for
+
+        return array_map_for(lay, params)
+    from sandbox.magnetics.actuation import build_actuation_map
+
+    return build_actuation_map(params, map_setup(parsed))
+
+
 def make_world(parsed: Parsed, params: Params) -> Any:
-    """The simulated plant: the setup's magnets, the marbles in declared order, the needle."""
+    """The simulated plant: the setup's magnets (or the layout's array), the marbles in
+    declared order, the needle."""
     from sandbox.magnetics.model import build_field_model
     from sandbox.world import World
 
-    rotating = (False,) if parsed.setup == 1 else None
-    world = World(params, field_model=build_field_model(params, parsed.setup),
-                  rotating_magnets=rotating)
+    lay = layout_of(parsed, params)
+    if lay is not None:  # as the three-marbles scenario builds it
+        world = World(params, field_model=lay.field_model(params),
+                      rotating_magnets=lay.rotating_flags)
+    else:
+        rotating = (False,) if parsed.setup == 1 else None
+        world = World(params, field_model=build_field_model(params, parsed.setup),
+                      rotating_magnets=rotating)
     firsts: dict[str, bool] = {}
     for m in parsed.marbles:
         kw = {}
@@ -574,11 +609,10 @@ def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
     ``kw`` replaces the Scenario's fields (a scenario built from its protocol gives its own
     duration, title, stop, metrics and screenshots)."""
     from sandbox.control.controller import build_controller
-    from sandbox.magnetics.actuation import build_actuation_map
     from sandbox.tasks.base import Scenario
 
     seq = Sequencer(parsed, params)
-    amap = build_actuation_map(params, map_setup(parsed))
+    amap = actuation_map(parsed, params)
     trajs = seq.trajectories
     n = len(trajs)
     ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
@@ -714,6 +748,9 @@ def rig_module(path: str, sets: Any = (), seed: int | None = None,
     kv = dict(parse_set(x) for x in sets)
     proto = Protocol.load(path)
     parsed = proto.check(kv)
+    if parsed.layout is not None:
+        raise ConfigError(f"protocol {path}: layout = {parsed.layout!r}: the rig has Setup 3's "
+                          "two magnets, not an actuator array (run it in simulation)")
     kinds = [m.kind for m in parsed.marbles]
     if kinds != sorted(kinds):  # "ferrofluid" < "liquid"
         raise ConfigError(f"protocol {path}: on the rig the camera reports the ferrofluid "

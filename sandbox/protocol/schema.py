@@ -75,8 +75,8 @@ def _needle_keys() -> tuple[str, ...]:
     from sandbox.params import default_params
 
     return ("id", *(f.name for f in fields(default_params().needle) if not f.name.startswith("_")))
-TOP_KEYS = ("name", "description", "setup", "preset", "seed", "controller", "params", "marbles",
-            "needles", "steps")
+TOP_KEYS = ("name", "description", "setup", "layout", "preset", "seed", "controller", "params",
+            "marbles", "needles", "steps")
 _ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]{0,31}$")
 
 
@@ -150,6 +150,7 @@ class Parsed:
     marbles: tuple[Marble, ...]
     needles: tuple[NeedleFixture, ...]
     steps: tuple[Step, ...]
+    layout: str | None = None  # an actuator array (sandbox/arrays/layouts/ or a .toml file)
 
     def marble(self, mid: str) -> Marble:
         return next(m for m in self.marbles if m.id == mid)
@@ -304,10 +305,24 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
     if not fms:
         raise w.fail("", "marbles: at least one ferrofluid marble is needed (the magnets move only "
                      "ferrofluid marbles)")
-    if len(fms) > (2 if setup == 3 else 1):
+    layout = doc.get("layout")
+    steers = 2 if setup == 3 else 1  # ferrofluid marbles the setup steers at once
+    if layout is not None:
+        if not isinstance(layout, str) or not layout:
+            raise w.fail("", f"layout = {layout!r} is invalid: allowed a layout name "
+                         "(sandbox array list) or a .toml file")
+        if setup != 3:
+            raise w.fail("", f"layout = {layout!r}: an actuator array replaces Setup 3's magnets: "
+                         f"allowed with setup = 3 (setup = {setup})")
+        steers = _layout_states(w, layout)
+        if len(fms) > steers:
+            raise w.fail("", f"marbles: layout {layout!r} steers at most {steers} ferrofluid "
+                         f"marbles (its independent actuator states), {len(fms)} declared")
+    elif len(fms) > steers:
         raise w.fail("", f"marbles: Setup {setup} steers {'two' if setup == 3 else 'one'} "
                      f"ferrofluid marble{'s' if setup == 3 else ''}, {len(fms)} declared"
-                     + ("" if setup == 3 else " (Setup 3 steers two, Eq 16-18)"))
+                     + ("" if setup == 3 else " (Setup 3 steers two, Eq 16-18; more with an "
+                                              "actuator array: layout = ...)"))
     # needles
     raw_n = doc.get("needles", [])
     if not isinstance(raw_n, list):
@@ -364,15 +379,27 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
     raw_s = doc.get("steps")
     if not isinstance(raw_s, list) or not raw_s:
         raise w.fail("", "steps: give at least one step ([[steps]] with do = ...)")
-    ctx = _StepCtx(w, setup, {m.id: m for m in marbles}, {n.id: n for n in needles}, half, radius)
+    ctx = _StepCtx(w, setup, {m.id: m for m in marbles}, {n.id: n for n in needles}, half, radius,
+                   layout, steers)
     steps = tuple(ctx.step(s, str(i)) for i, s in enumerate(raw_s, 1))
     return Parsed(
         name=str(doc.get("name", Path(source).stem if source != "<python>" else "protocol")),
         description=str(doc.get("description", "")),
         setup=int(setup), preset=preset, seed=seed, controller=controller,
         params={**flat, **needle_params}, marbles=tuple(marbles), needles=tuple(needles),
-        steps=steps,
+        steps=steps, layout=layout,
     )
+
+
+def _layout_states(w: _Where, layout: str) -> int:
+    """The independent actuator states of array layout ``layout`` (how many marbles its
+    allocation can steer at once); a layout that cannot be read is one line."""
+    from sandbox.arrays.layout import load_layout
+
+    try:
+        return int(load_layout(layout).n_states)
+    except (ConfigError, ValueError) as e:
+        raise w.fail("", f"layout = {layout!r}: {e}") from None
 
 
 def _flatten(d: dict[str, Any], pre: str = "") -> dict[str, Any]:
@@ -394,6 +421,8 @@ class _StepCtx:
     needles: dict[str, NeedleFixture]
     half_m: float
     radius: Any
+    layout: str | None = None
+    steers: int = 1
 
     def ref(self, where: str, key: str, v: Any, kind: str | None) -> str:
         if not isinstance(v, str) or v not in self.marbles:
@@ -463,17 +492,26 @@ class _StepCtx:
 
     def parallel(self, s, label, where, timeout, on_failure, retries, name) -> Step:
         w = self.w
-        if self.setup != 3:
+        if self.steers < 2:
             raise w.fail(where, f"Setup {self.setup} cannot steer two marbles at once: parallel "
-                         "needs setup = 3 (two magnets, Eq 16-18)")
-        if sum(m.kind == "ferrofluid" for m in self.marbles.values()) != 2:
+                         "needs setup = 3 (two magnets, Eq 16-18) or an actuator array "
+                         "(layout = ...)")
+        n_fm = sum(m.kind == "ferrofluid" for m in self.marbles.values())
+        if self.layout is None and n_fm != 2:
             raise w.fail(where, "parallel needs two ferrofluid marbles declared (one per branch)")
         if "marble" in s:
             raise w.fail(where, "unknown key 'marble' for a parallel step: its sub-steps name "
                          "their marbles")
         subs = s.get("steps")
-        if not isinstance(subs, list) or not 1 <= len(subs) <= 2:
-            raise w.fail(where, "steps: give one or two sub-steps ([[steps.steps]]), one per FM")
+        most = min(self.steers, n_fm)
+        what = (f"layout {self.layout!r} steers {self.steers} marbles at once"
+                if self.layout else "Setup 3 steers two marbles at once")
+        if isinstance(subs, list) and len(subs) > most:
+            raise w.fail(where, f"steps: {len(subs)} branches, at most {most} ({what}, "
+                         f"{n_fm} ferrofluid marbles declared): one branch per FM")
+        if not isinstance(subs, list) or not subs:
+            raise w.fail(where, f"steps: give 1 to {most} sub-steps ([[steps.steps]]), one per "
+                         "FM")
         out = tuple(self.step(x, f"{label}.{j}", True) for j, x in enumerate(subs, 1))
         fms = [x.marble for x in out]
         if any(m is None for m in fms) or len(set(fms)) != len(fms):
@@ -518,6 +556,9 @@ class _StepCtx:
             raise w.fail(where, "duration_s (s) is missing")
         if kind == "dispense" or kind == "extract":
             fms = sum(m.kind == "ferrofluid" for m in self.marbles.values())
+            if self.layout is not None:
+                raise w.fail(where, f"{kind} turns Setup 3's two magnets: not with an actuator "
+                             f"array (layout = {self.layout!r})")
             if self.setup != 3 or fms != 1:
                 raise w.fail(where, f"{kind} turns both magnets: it needs setup = 3 with one "
                              f"ferrofluid marble (Setup {self.setup}, {fms} declared)")
