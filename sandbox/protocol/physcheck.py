@@ -578,7 +578,10 @@ class _Planner:
         mb = {m.id: mk for m, mk in zip(self.parsed.marbles, w.bodies.marbles, strict=True)}
         # the bond at contact, the pair's own pull-off (the world's formula)
         limit = pull_off_n(w, mb[fm], mb[lm])
-        side = 1.0 if self.x[lm] >= self.x[fm] else -1.0
+        if "side" in s.args:
+            side = 1.0 if s.args["side"] == "right" else -1.0
+        else:
+            side = 1.0 if self.x[lm] >= self.x[fm] else -1.0
         angles = (180.0, 0.0) if side > 0 else (0.0, 180.0)
         cmd = ActuatorCommand(self.params.coil.fixed_current_a, angles)
         c1, _ = _drag_mass(self.params, "ferrofluid", self.vol[fm])

@@ -246,7 +246,10 @@ class _Active:
             from sandbox.protocol.steps import Dispense
 
             i, j = env.index[mid], env.index[a["cargo"]]
-            side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
+            if "side" in a:  # where the cargo is taken to be (the paper's carry: right)
+                side = 1.0 if a["side"] == "right" else -1.0
+            else:  # measured at the step's start
+                side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
             angles = (180.0, 0.0) if side > 0 else (0.0, 180.0)
             self.helper = Dispense(self.t0, env.params.coil.fixed_current_a,
                                    a.get("gap_m", plan.GAP_M), a.get("settle_s", plan.SETTLE_S),
@@ -393,6 +396,7 @@ class Sequencer:
         ]
         self.step_events: list[StepEvent] = []
         self.outcome = ""  # the last dispense's or extract's word: dispensed, reattached, ...
+        self.duration_s = math.inf  # the run's length (build_scenario sets it), s
         self._prime()
 
     def _prime(self) -> None:
@@ -424,6 +428,9 @@ class Sequencer:
         return self.parsed.steps[self.i].label if self.active is not None else ""
 
     def _emit(self, tick: Tick, kind: str, **data: Any) -> None:
+        from sandbox.protocol.steps import STEP_EVENTS
+
+        assert kind in STEP_EVENTS
         e = StepEvent(tick.t_s, kind, data)
         tick.events.append(e)  # into the row's events and the run's event list
         self.step_events.append(e)
@@ -513,7 +520,12 @@ class Sequencer:
             if j == self.i and self.active is not None:  # the step the run ended in
                 r.update(self.active.result)
             if r["status"] == "running":
-                r["status"], r["reason"] = "interrupted", "the run stopped in this step"
+                whole = len(t) and t[-1] >= self.duration_s - 0.5 / self.env.params.camera.fps
+                if whole:  # the loop ran its whole duration: not a stop (Ctrl-C, an error)
+                    r["status"] = "unfinished"
+                    r["reason"] = "the run's duration (task.duration_s) ended in this step"
+                else:
+                    r["status"], r["reason"] = "interrupted", "the run stopped in this step"
                 r["t_end_s"] = float(t[-1]) if len(t) else None
             if r["t_start_s"] is not None and r["t_end_s"] is not None:
                 r["duration_s"] = r["t_end_s"] - r["t_start_s"]
@@ -524,6 +536,7 @@ class Sequencer:
             recs.append(r)
         failed = next((r for r in recs if r["status"] == "failed"), None)
         stopped = next((r for r in recs if r["status"] == "interrupted"), None)
+        unfinished = next((r for r in recs if r["status"] == "unfinished"), None)
         status = ("failed" if failed else "interrupted" if stopped
                   else "completed" if self.ended == "protocol_done" else "incomplete")
         out: dict[str, Any] = {
@@ -531,7 +544,7 @@ class Sequencer:
                 "name": self.parsed.name,
                 "setup": self.parsed.setup,
                 "status": status,
-                "current_step": stopped["step"] if stopped else None,
+                "current_step": (stopped or unfinished or {}).get("step"),
                 "steps": recs,
                 "n_done": sum(r["status"] == "done" for r in recs),
                 "n_steps": len(recs),
@@ -626,6 +639,7 @@ def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
         "n_marbles": len(parsed.marbles),
     }
     fields.update(kw)
+    seq.duration_s = float(fields["duration_s"])
     return Scenario(controller=ctl, actuation_map=amap, trajectories=trajs,
                     controlled=seq.env.controlled, supervisor=seq, **fields)
 

@@ -29,7 +29,7 @@ STEP_KEYS: dict[str, tuple[str, ...]] = {
     "carry": ("cargo", *MOTION),
     "push": ("cargo", *MOTION),
     "hold": ("duration_s",),
-    "dispense": ("cargo", "settle_s", "gap_m", "on_schedule"),
+    "dispense": ("cargo", "settle_s", "gap_m", "side", "on_schedule"),
     "mix": ("cargo", "amplitude_m", "frequency_hz", "period_s", "duration_s", "cycles",
             "centre_to_m"),
     "extract": ("needle", "approach_s", "approach_speed_m_s", "until", "volume_m3",
@@ -45,12 +45,13 @@ PARALLEL_OK = ("move", "hold", "fetch", "carry", "push", "mix", "wait")
 SHAPES = ("linear", "smooth", "sine")
 CLOCKS = ("step", "protocol")
 UNTIL = ("either", "complete", "full")
+SIDES = ("right", "left")  # a dispense's cargo, to the FM's right or left
 EVENTS = ("attach", "detach", "penetrate", "extraction_complete", "needle_full", "captured")
 #: Numeric keys: unit, low, high, low open, high open.
 RANGES: dict[str, tuple[str, float, float, bool, bool]] = {
     "speed_m_s": ("m/s", 0.0, 0.05, True, False),
     "duration_s": ("s", 0.0, 1e5, True, False),
-    "amplitude_m": ("m", 0.0, 0.08, True, False),
+    "amplitude_m": ("m", 0.0, 0.08, False, False),  # 0: a sine that holds
     "period_s": ("s", 0.1, 1e4, False, False),
     "phase_rad": ("rad", -2 * math.pi, 2 * math.pi, False, False),
     "until_s": ("s", 0.0, 1e5, True, False),
@@ -552,6 +553,8 @@ class _StepCtx:
         if "on_schedule" in a and not isinstance(a["on_schedule"], bool):
             raise w.fail(where, f"on_schedule = {a['on_schedule']!r} is invalid: allowed true or "
                          "false")
+        if kind == "dispense" and "side" in a:
+            w.choice(where, "side", a["side"], SIDES)
         if kind == "hold" and "duration_s" not in a:
             raise w.fail(where, "duration_s (s) is missing")
         if kind == "dispense" or kind == "extract":

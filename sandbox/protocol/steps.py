@@ -17,6 +17,10 @@ from sandbox.control.loop import Tick
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 
+#: The protocol's own events (:class:`sandbox.protocol.runtime.StepEvent`), added to a tick's
+#: events by the sequencer: not the plant's.
+STEP_EVENTS = frozenset({"step_started", "step_done", "step_failed", "step_skipped"})
+
 
 class Dispense:
     """A ``dispense`` step: both magnets turned to pull the FM off its cargo.
@@ -83,13 +87,14 @@ class Dispense:
             return ""
         if self.settle_s <= 0.0:
             return "dispensed" if self._apart(tick) else ""
-        for e in tick.events:
+        events = [e for e in tick.events if e.kind not in STEP_EVENTS]  # the plant's
+        for e in events:
             if e.kind == "detach" and self.t_release is None and e.t_s >= self.t_dispense:
                 if self._ours(e):
                     self.t_release = e.t_s
             elif e.kind == "attach" and self.t_release is not None and self._ours(e):
                 return "reattached"
-        if self.t_release is None and not tick.events and self._apart(tick):
+        if self.t_release is None and not events and self._apart(tick):
             self.t_release = tick.t_s  # no detach event (the rig): the gap says it
         if self.t_release is not None and tick.t_s >= self.t_release + self.settle_s - 1e-9:
             return "dispensed"

@@ -84,7 +84,7 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
                                "mae_mm": m.get("mae_mm")}
         for st in pr["steps"]:
             per_step[st["step"]][st["status"]] += 1
-            if st["status"] in ("failed", "skipped", "interrupted"):
+            if st["status"] in ("failed", "skipped", "interrupted", "unfinished"):
                 reasons[st["step"]][_reason_key(st["reason"])] += 1
             row[f"step{st['step']}"] = st["status"]
         rows.append(row)

@@ -133,3 +133,23 @@ def test_on_schedule_steps_keep_the_schedule_whatever_the_marbles_do(tmp_path):
     assert carry["reason"] == "cargo 'lm' is not attached to 'fm'" and carry["t_end_s"] == 1.0
     with pytest.raises(Exception, match="on_schedule = 'yes' is invalid"):
         Protocol.from_dict(_doc([dict(steps[0], on_schedule="yes")]))
+
+
+def test_the_carrys_old_details_hold_in_its_protocol(tmp_path):
+    """Details of the old state machine the protocol keeps: the dispense pulls towards the left
+    magnet whatever side the liquid marble is on (``side = "right"``), a release taken from the
+    measured gap on the dispense's first tick (the steps' own events on that tick are not the
+    plant's), and a dispense the run's duration ends is ``unfinished``, not interrupted."""
+    carry = get("carry")
+    p = resolve_params(carry, sets=["task.liquid_x_m=-0.03", "task.duration_s=84"], seed=0)
+    r = run_scenario(carry, p, tmp_path / "left", screenshots_s=(), plots=False)
+    disp = [row for row in r.rows if row["t_s"] >= r.metrics["dispense_at_s"]]
+    assert disp and all(row["cmd_magnet1_angle_deg"] == 180.0 for row in disp)
+    last = r.metrics["protocol"]["steps"][-1]
+    assert last["status"] == "unfinished" and "task.duration_s" in last["reason"]
+    p = resolve_params(carry, sets=["task.amplitude_m=0", "task.move_to_dispense=false",
+                                    "task.dispense_s=5", "task.settle_s=1"], seed=0)
+    r = run_scenario(carry, p, tmp_path / "gap", screenshots_s=(), plots=False)
+    assert r.metrics["n_attach"] == 0  # 3.4 cm apart: the gap is open when the dispense starts
+    assert r.metrics["protocol"]["steps"][-1]["released_at_s"] == 5.0
+    assert r.metrics["stopped_by"] == "dispensed" and r.rows[-1]["t_s"] == pytest.approx(6.0)
