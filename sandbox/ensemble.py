@@ -70,6 +70,9 @@ from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
+#: Batched too, not scenarios of the registry: a protocol of timed steps on one FM, its
+#: set-point path replayed before the run (sandbox.protocol.success.timed_schedule).
+BATCHED_PROTOCOLS = ("protocol-timed",)
 
 
 # why the others are refused (one line each; see the module docstring)
@@ -81,13 +84,14 @@ REFUSED = {
     "identify": "task logic in Python (its excitation and fit)",
     # a protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol")
     "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
-    "positions, each step's end)",
+    "positions, each step's end); a protocol of timed steps on one FM is batched "
+    "(protocol-timed)",
 }
 
 
 def check_supported(name: str) -> None:
     """Raise :class:`ConfigError` (one line) unless scenario ``name`` can run as an ensemble."""
-    if name not in SUPPORTED:
+    if name not in SUPPORTED and name not in BATCHED_PROTOCOLS:
         why = REFUSED.get(name, "not a one-marble closed loop without task logic")
         raise ConfigError(
             f"--ensemble: scenario {name!r}: {why}; ensembles run {', '.join(SUPPORTED)}"

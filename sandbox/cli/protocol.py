@@ -159,7 +159,8 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     try:
         draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
         s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
-                         args.workers, draws=draws, note=batched)
+                         args.workers, draws=draws, note=batched,
+                         ensemble=args.ensemble or 0)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -43,21 +43,28 @@ def _member(parsed: Parsed, params: Params, folder: Path, i: int,
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
                  sample_seed: int = 0, progress: Any = None,
                  workers: int = 1, *, draws: list[dict[str, Any]],
-                 note: str = "") -> dict[str, Any]:
+                 note: str = "", ensemble: int = 0) -> dict[str, Any]:
     """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written).
 
     ``draws``: run ``i``'s perturbed parameters (``sandbox.sweep.robust.draw_perturbations``
     of ``specs`` with ``sample_seed``, drawn by the caller: the sweeps are a layer above).
     ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
-    not depend on where it ran, so the summary is the same. ``note``: added to ``executed``
-    (``--ensemble`` not batched: :func:`ensemble_refusal`).
+    not depend on where it ran, so the summary is the same. ``ensemble`` > 0: ``ensemble``
+    members at a time on the ensemble's loop where :func:`ensemble_refusal` allows it (the
+    same summary; each ``run-NNNN/`` then holds only ``metrics.json``). ``note``: added to
+    ``executed`` (``--ensemble`` not batched: :func:`ensemble_refusal`).
     """
     draws = list(draws)[:n_runs]
     base = params.sim.seed
     rows = []
     per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
     reasons: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
-    if workers > 1:
+    sched = timed_schedule(parsed, params) if ensemble > 0 else "no --ensemble"
+    batched = not isinstance(sched, str)
+    if batched:
+        pool = None
+        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, sched))
+    elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -95,7 +102,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
         "sample_seed": sample_seed,
         "seed_base": base,
-        "executed": ("member by member (one run after the other)" if workers <= 1 else
+        "executed": (f"on the ensemble's loop, {ensemble} members at a time" if batched else
+                     "member by member (one run after the other)" if workers <= 1 else
                      f"member by member in {workers} worker processes")
         + (f"; {note}" if note else ""),
         "success_rate": sum(r["status"] == "completed" for r in rows) / n,
@@ -116,29 +124,140 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     return summary
 
 
+#: Steps a batched member may have: they end on the clock alone (no event, no measurement).
+TIMED = ("move", "hold", "wait", "mix")
+
+
+class TickPath:
+    """The set-point path a protocol's run takes, tick by tick, as one trajectory: at tick
+    ``k`` (time ``k * period_s``) the trajectory ``trajs[i]`` with ``starts[i] <= k`` (the
+    sequencer's set-point objects themselves, replayed on the tick grid)."""
+
+    def __init__(self, period_s: float, starts: list[int], trajs: list[Any]):
+        self.period_s, self.starts, self.trajs = period_s, starts, trajs
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        import bisect
+
+        k = int(round(t_s / self.period_s))
+        return self.trajs[bisect.bisect_right(self.starts, k) - 1](t_s)
+
+
+def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | str:
+    """A protocol whose steps all end on the clock, as the ensemble can batch it: its
+    set-point path (:class:`TickPath`), its last tick and the steps' record, from its
+    :class:`~sandbox.protocol.runtime.Sequencer` replayed on the loop's tick grid (nothing
+    it decides then depends on the plant). Else why not (one line).
+
+    Batched: one ferrofluid marble and no other, no needle, every step a ``move`` (a sine, or
+    to ``to_m`` with ``on_schedule``: no ``tol_m`` wait), ``hold``, ``wait`` for a duration or
+    ``mix`` without a cargo, no step's own controller, and the replay completing (no timeout
+    shorter than its step).
+    """
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from sandbox.control.loop import Tick
+    from sandbox.protocol.runtime import Sequencer, _flat, planned_duration_s
+
+    if len(parsed.marbles) != 1 or parsed.needles:
+        return "more than one marble or a needle (the ensemble batches one-marble worlds)"
+    for s in _flat(parsed.steps):
+        a = s.args
+        waits = (s.kind not in TIMED or "event" in a or "cargo" in a or s.controller
+                 or (s.kind == "move" and "to_m" in a and not a.get("on_schedule")))
+        if waits:
+            return (f"step {s.label} ({s.kind}) ends on an event or a measurement, or runs "
+                    "its own controller")
+    seq = Sequencer(parsed, params)
+    period = 1.0 / params.camera.fps
+    n = int(round(planned_duration_s(parsed, params) / period))
+    meas = SimpleNamespace(x_m=np.full(1, np.nan), valid=True)
+    starts: list[int] = []
+    trajs: list[Any] = []
+    k = 0
+    for k in range(n + 1):
+        t = (0.0 + k * period) - 0.0  # the loop's tick time (run_loop: t0 + k * period - t0)
+        cur = seq.trajectories[0].traj
+        if not trajs or trajs[-1] is not cur:
+            starts.append(k)
+            trajs.append(cur)
+        tick = Tick(k, t, meas, np.zeros(1), np.zeros(1), None, [], None)  # type: ignore[arg-type]
+        seq(tick)
+        if seq.stop(tick):
+            break
+    if seq.ended != "protocol_done":
+        return "its steps do not all complete on the clock (a timeout shorter than a step)"
+    return TickPath(period, starts, trajs), k, seq.metrics([], [], None)["protocol"]
+
+
+class _TimedModule:
+    """A batched protocol as the ensemble's scenario module: the world of the protocol, the
+    setup's map and controller, the replayed path, no task logic."""
+
+    NAME = "protocol-timed"
+    DESCRIPTION = "a protocol of timed steps on one FM (batched)"
+
+    def __init__(self, parsed: Parsed, path: Any, last_tick: int):
+        self.parsed, self.path, self.last_tick = parsed, path, last_tick
+
+    def default_params(self) -> Params:  # pragma: no cover - the caller gives them
+        raise NotImplementedError
+
+    def make_world(self, params: Params) -> Any:
+        from sandbox.protocol.runtime import make_world
+
+        return make_world(self.parsed, params)
+
+    def build(self, params: Params) -> Any:
+        from sandbox.protocol.runtime import build_scenario
+
+        sc = build_scenario(self.parsed, params, duration_s=self.last_tick / params.camera.fps)
+        sc.trajectories = [self.path]
+        sc.supervisor = sc.stop = sc.metrics = None
+        return sc
+
+
 def ensemble_refusal(parsed: Parsed, params: Params) -> str:
     """Why the ensemble's batched loop (:mod:`sandbox.ensemble`) cannot run this protocol's
-    members, in the ensemble's own words, or ``""``.
+    members, or ``""`` (:func:`timed_schedule` batches it).
 
     The ensemble batches scenarios without task logic; a protocol's scenario has the steps'
     sequencer as its supervisor, stop and metrics on every tick
-    (:class:`~sandbox.protocol.runtime.Sequencer`), so today it refuses every protocol: the
-    ``protocol`` entry of :data:`sandbox.ensemble.REFUSED`.
+    (:class:`~sandbox.protocol.runtime.Sequencer`), unless every step ends on the clock on one
+    FM: then its path is known before the run (:func:`timed_schedule`).
     """
-    from sandbox.ensemble import check_supported
-    from sandbox.errors import ConfigError
-    from sandbox.protocol.runtime import ProtocolModule
+    why = timed_schedule(parsed, params)
+    if isinstance(why, str):
+        return f"the ensemble refuses a protocol's scenario with task logic: {why}"
+    return ""
 
-    module = ProtocolModule(parsed, params)
-    try:
-        check_supported(module.NAME)
-    except ConfigError as e:
-        why = str(e).split(";")[0].split(": ", 2)[-1]  # its reason, without the prefixes
-        return f"the ensemble refuses a protocol's scenario: {why}"
-    sc = module.build(params)  # a scenario the ensemble takes: no task logic (none today)
-    if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
-        return "its steps are task logic on every tick"
-    return ""  # pragma: no cover - no protocol reaches here today
+
+def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dict[str, Any]],
+                      k: int, sched: Any) -> list[dict[str, Any]]:
+    """The members on the ensemble, ``k`` at a time: each member's ``metrics.json`` (the
+    ensemble's, with the steps' record of the replay) in ``run-NNNN/``."""
+    from sandbox.ensemble import Ensemble
+    from sandbox.tasks.runner import jsonable
+
+    path, last, record = sched  # timed_schedule's
+    module = _TimedModule(parsed, path, last)
+    out_m: list[dict[str, Any]] = []
+    for lo in range(0, len(draws), k):
+        idx = range(lo, min(lo + k, len(draws)))
+        nominal = [override(params, {"sim.seed": params.sim.seed + i}) for i in idx]
+        plants = [override(q, draws[i]) for q, i in zip(nominal, idx, strict=True)]
+        res = Ensemble(module, nominal, plants).run()
+        for i, r in zip(idx, res, strict=True):
+            if r.error:
+                raise RuntimeError(f"run {i}: {r.error}")
+            m = dict(r.metrics, protocol=record, scenario="protocol")
+            folder = out / f"run-{i:04d}"
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))
+            out_m.append(m)
+    return out_m
 
 
 def markdown(s: dict[str, Any]) -> str:

@@ -1,6 +1,7 @@
-"""``sandbox protocol run FILE --runs N --ensemble K`` (issue 28): the ensemble's batched loop
-refuses a protocol's scenario (its steps' sequencer is task logic on every tick), so the runs
-go member by member, a line says so, and the results are those of the run without it."""
+"""``sandbox protocol run FILE --runs N --ensemble K`` (issue 28): a protocol of timed steps on
+one FM runs on the ensemble's loop; any other (its steps' sequencer is task logic on every
+tick) goes member by member and a line says so; either way the results are those of the run
+without ``--ensemble``."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ def test_ensemble_says_it_runs_member_by_member_and_gives_the_same_results(tmp_p
     assert main([*common, "--ensemble", "8", "--out", str(tmp_path / "b")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("--ensemble 8: not batched: the ensemble "
-                                               "refuses a protocol's scenario: task logic")
+                                               "refuses a protocol's scenario with task logic: "
+                                               "more than one marble")
     assert err[0].endswith("the 3 runs go member by member, as without --ensemble")
     a, b = (json.loads((tmp_path / d / "success.json").read_text()) for d in "ab")
     assert b.pop("executed").endswith(err[0].split(": ", 2)[-1].split("; the 3")[0])
@@ -40,3 +42,54 @@ def test_ensemble_says_it_runs_member_by_member_and_gives_the_same_results(tmp_p
     assert a == b
     for name in ("runs.csv", "run-0000/log.csv", "run-0002/log.csv"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+TIMED = """name = "timed"
+setup = 1
+
+[[marbles]]
+id = "fm"
+kind = "ferrofluid"
+x_m = 0.0
+
+[[steps]]
+do = "move"
+marble = "fm"
+to_m = 0.01
+speed_m_s = 0.002
+on_schedule = true
+
+[[steps]]
+do = "mix"
+marble = "fm"
+amplitude_m = 0.002
+period_s = 6.0
+cycles = 1
+
+[[steps]]
+do = "hold"
+duration_s = 0.5
+"""
+
+
+def test_a_protocol_of_timed_steps_on_one_fm_is_batched_with_the_same_results(tmp_path,
+                                                                             capsys):
+    """Its path is the sequencer's, replayed on the tick grid before the run; the members run
+    on the ensemble's lean loop: the same success.json and runs.csv (mae_mm to the bit)."""
+    f = tmp_path / "timed.toml"
+    f.write_text(TIMED)
+    common = ["protocol", "run", str(f), "--runs", "3", "--uncertain", "beta=20%", "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().err.strip() == ""  # batched: nothing to say
+    a, b = (json.loads((tmp_path / d / "success.json").read_text()) for d in "ab")
+    assert b.pop("executed") == "on the ensemble's loop, 2 members at a time"
+    a.pop("executed")
+    assert a == b and a["success_rate"] == 1.0
+    assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
+    m = json.loads((tmp_path / "b" / "run-0002" / "metrics.json").read_text())
+    assert m["kernel"] == "lean" and m["protocol"]["status"] == "completed"
+    # a move that waits for tol_m ends on a measurement: member by member
+    f.write_text(TIMED.replace("on_schedule = true\n", ""))
+    assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "c")]) == 0
+    assert "step 1 (move) ends on an event or a measurement" in capsys.readouterr().err
