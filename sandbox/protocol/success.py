@@ -126,6 +126,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
 
 #: Steps a batched member may have: they end on the clock alone (no event, no measurement).
 TIMED = ("move", "hold", "wait", "mix")
+#: Controller kinds that take the set-point of the tick only (no preview of the path ahead).
+NO_PREVIEW = ("pi_ff", "pid", "lqi", "smc")
 
 
 class TickPath:
@@ -151,8 +153,8 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
 
     Batched: one ferrofluid marble and no other, no needle, every step a ``move`` (a sine, or
     to ``to_m`` with ``on_schedule``: no ``tol_m`` wait), ``hold``, ``wait`` for a duration or
-    ``mix`` without a cargo, no step's own controller, and the replay completing (no timeout
-    shorter than its step).
+    ``mix`` without a cargo, no step's own controller, a controller without preview
+    (:data:`NO_PREVIEW`), and the replay completing (no timeout shorter than its step).
     """
     from types import SimpleNamespace
 
@@ -163,6 +165,9 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
 
     if len(parsed.marbles) != 1 or parsed.needles:
         return "more than one marble or a needle (the ensemble batches one-marble worlds)"
+    if params.control.kind not in NO_PREVIEW:  # it reads the set-points ahead (MPC, a user's)
+        return (f"control.kind {params.control.kind!r} previews the set-point path, which a "
+                "run builds step by step")
     for s in _flat(parsed.steps):
         a = s.args
         waits = (s.kind not in TIMED or "event" in a or "cargo" in a or s.controller

@@ -89,6 +89,13 @@ def test_a_protocol_of_timed_steps_on_one_fm_is_batched_with_the_same_results(tm
     assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
     m = json.loads((tmp_path / "b" / "run-0002" / "metrics.json").read_text())
     assert m["kernel"] == "lean" and m["protocol"]["status"] == "completed"
+    from sandbox.protocol import Protocol
+    from sandbox.protocol.runtime import protocol_params
+    from sandbox.protocol.success import ensemble_refusal
+
+    parsed = Protocol.load(f).check()
+    assert ensemble_refusal(parsed, protocol_params(parsed, {"control.kind": "pid"})) == ""
+    assert "previews" in ensemble_refusal(parsed, protocol_params(parsed, {"control.kind": "mpc"}))
     # a move that waits for tol_m ends on a measurement: member by member
     f.write_text(TIMED.replace("on_schedule = true\n", ""))
     assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "c")]) == 0
