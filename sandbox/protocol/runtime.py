@@ -62,13 +62,31 @@ class StepEvent:
 
 
 class Setpoint:
-    """The set-point of one controlled marble: the current step's path (absolute time)."""
+    """The set-point of one controlled marble: the current step's path (absolute time), then
+    the paths of the steps after it that will start at a known time (``ahead``: the current
+    step ends on the clock), planned as the run will start them: what a controller that
+    previews the path (MPC) sees ahead, as it saw a scenario's piecewise trajectory."""
 
     def __init__(self, x0_m: float):
         self.traj: Trajectory = Constant(x0_m)
+        self.ahead: list[tuple[float, Trajectory]] = []  # (start s, path), in order
 
     def __call__(self, t_s: float) -> tuple[float, float, float]:
+        for t1, tr in reversed(self.ahead):
+            if t_s >= t1:
+                return tr(t_s)
         return self.traj(t_s)
+
+    def snapshot(self) -> Setpoint:
+        """A copy as it is now (the same path objects)."""
+        sp = Setpoint(0.0)
+        sp.traj, sp.ahead = self.traj, list(self.ahead)
+        return sp
+
+    def same(self, other: Setpoint) -> bool:
+        """The same path objects as ``other``."""
+        return self.traj is other.traj and len(self.ahead) == len(other.ahead) and all(
+            a[0] == b[0] and a[1] is b[1] for a, b in zip(self.ahead, other.ahead, strict=True))
 
 
 def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
@@ -215,7 +233,7 @@ class _Active:
         if mid is None:  # hold / wait for every FM
             self.seg = None
             for sp in env.setpoints:
-                sp.traj = Constant(sp(self.t0)[0])
+                sp.traj = Constant(sp.traj(self.t0)[0])
             self.timeout = a.get("duration_s", 0.0) + 1.0 if "event" not in a else 60.0
             if "duration_s" in a:
                 self.t_end = self.t0 + a["duration_s"]
@@ -223,7 +241,7 @@ class _Active:
                 self.t_end = math.inf
         else:
             sp = env.setpoints[env.slot[mid]]
-            x0 = sp(self.t0)[0]
+            x0 = sp.traj(self.t0)[0]  # where the last step's path is (not the plan ahead)
             contact = None
             if k == "fetch":
                 tgt = a["target"]
@@ -318,6 +336,12 @@ class _Active:
             return self._on_time(), None
         return self._timeout(t, "not finished"), None
 
+    @property
+    def clock_end(self) -> float | None:
+        """The planned end (s) when the step surely ends then (its success on the clock: no
+        event, measurement or tol_m wait decides it), else None."""
+        return _clock_end(self.step, self.t_end)
+
     def _on_time(self) -> str:
         """Done at the planned end: on its first tick, the next step starts from the planned
         end time (a sequence of timed steps is then one continuous path, as a scenario's
@@ -330,6 +354,14 @@ class _Active:
         if t >= self.deadline - 1e-9:
             return f"failed:timeout after {self.timeout:g} s ({why})"
         return "running"
+
+
+def _clock_end(step: Step, t_end: float) -> float | None:
+    """``t_end`` (s) if ``step`` ends on the clock when it succeeds, else None."""
+    a, k = step.args, step.kind
+    timed = (k in ("hold", "mix") or (k == "wait" and "event" not in a)
+             or (k in ("move", "carry", "push") and ("to_m" not in a or a.get("on_schedule"))))
+    return t_end if timed and math.isfinite(t_end) else None
 
 
 def _needle_volume(tick: Tick) -> float:
@@ -402,12 +434,15 @@ class Sequencer:
     def _prime(self) -> None:
         """The first step's paths from t = 0 in the set-points before the first tick (from the
         declared positions), so that tick has the path's set-point and feed-forward (the step
-        itself starts on that tick, from the measurement)."""
+        itself starts on that tick, from the measurement); and the steps after it planned
+        ahead where they start on the clock."""
         env = self.env
         first = self.parsed.steps[0]
+        t_end: float = math.inf
         for s in first.steps if first.kind == "parallel" else (first,):
             mid = s.marble
-            if mid is None or s.kind in ("hold", "wait", "dispense"):
+            if mid is None or s.kind in ("wait", "dispense"):
+                t_end = s.args.get("duration_s", math.inf)
                 continue
             sp = env.setpoints[env.slot[mid]]
             x0 = sp(0.0)[0]
@@ -416,7 +451,43 @@ class Sequencer:
                 tgt = s.args["target"]
                 contact = env.contact_m(mid, tgt, x0, self.parsed.marble(tgt).x_m)
             needle = env.needle_target_m(mid) if s.kind == "extract" else None
-            sp.traj = plan.segment(s, x0, 0.0, contact, needle).traj
+            seg = plan.segment(s, x0, 0.0, contact, needle)
+            sp.traj = seg.traj
+            t_end = seg.t_end_s
+        if first.kind != "parallel":
+            self._plan_ahead(0, _clock_end(first, t_end))
+
+    #: How many steps ahead the set-points are planned (a preview is a second or so).
+    AHEAD = 3
+
+    def _plan_ahead(self, i: int, t_end: float | None) -> None:
+        """Plan the steps after step ``i`` into the set-points (:attr:`Setpoint.ahead`) while
+        each starts at a known time (its predecessor ends on the clock, ``t_end``, s) and its
+        path needs no measurement, exactly as the run will start them then."""
+        env = self.env
+        for sp in env.setpoints:
+            sp.ahead = []
+        steps = self.parsed.steps
+        x = {mid: env.setpoints[env.slot[mid]].traj for mid in env.fms}  # the paths now
+        for j in range(i + 1, min(i + 1 + self.AHEAD, len(steps))):
+            s = steps[j]
+            if t_end is None or s.kind == "parallel" or s.kind == "fetch" or s.kind == "dispense":
+                return  # a fetch's contact, a dispense's side: from the measurement
+            if s.marble is None:  # every FM holds
+                for mid in env.fms:
+                    sp = env.setpoints[env.slot[mid]]
+                    held = Constant(x[mid](t_end)[0])
+                    sp.ahead.append((t_end, held))
+                    x[mid] = held
+                t_end = _clock_end(s, t_end + s.args["duration_s"]) if "duration_s" in \
+                    s.args else None
+                continue
+            mid = s.marble
+            needle = env.needle_target_m(mid) if s.kind == "extract" else None
+            seg = plan.segment(s, x[mid](t_end)[0], t_end, None, needle)
+            env.setpoints[env.slot[mid]].ahead.append((t_end, seg.traj))
+            x[mid] = seg.traj
+            t_end = _clock_end(s, seg.t_end_s)
 
     @property
     def trajectories(self) -> list[Setpoint]:
@@ -443,6 +514,8 @@ class Sequencer:
         rec["attempts"] = self.attempt + 1
         if rec["t_start_s"] is None:
             rec["t_start_s"] = self.active.t0
+        ends = None if isinstance(self.active, _Parallel) else self.active.clock_end
+        self._plan_ahead(self.i, ends)
         rec["status"] = "running"
         self._emit(tick, "step_started", step=step.label, do=step.kind,
                    attempt=self.attempt + 1)

@@ -184,10 +184,10 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
     k = 0
     for k in range(n + 1):
         t = (0.0 + k * period) - 0.0  # the loop's tick time (run_loop: t0 + k * period - t0)
-        cur = seq.trajectories[0].traj
-        if not trajs or trajs[-1] is not cur:
+        sp = seq.trajectories[0]
+        if not trajs or not sp.same(trajs[-1]):
             starts.append(k)
-            trajs.append(cur)
+            trajs.append(sp.snapshot())
         tick = Tick(k, t, meas, np.zeros(1), np.zeros(1), None, [], None)  # type: ignore[arg-type]
         seq(tick)
         if seq.stop(tick):
