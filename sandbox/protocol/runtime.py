@@ -4,9 +4,16 @@ Nothing here steps the plant or computes a command on its own: a protocol become
 :class:`~sandbox.tasks.base.Scenario` (the setup's controller and actuation map, one set-point
 per ferrofluid marble, and :class:`Sequencer` as its supervisor, stop and metrics) run by the
 scenario runner (:func:`sandbox.tasks.runner.run_scenario`, i.e. ``run_loop``), which writes
-the run folder as ``sandbox run`` does. The steps' task logic is the scenarios' own: a
-``dispense`` is :class:`sandbox.tasks.carry.Dispense`, an ``extract`` presses with
-:class:`sandbox.tasks.extract.ExtractSupervisor`.
+the run folder as ``sandbox run`` does. The steps are the task logic, defined once: the
+``carry`` and ``extract`` scenarios are their protocols (``paper/``) run by
+:func:`build_scenario`; a ``dispense`` is :class:`sandbox.protocol.steps.Dispense`, an
+``extract`` presses with :class:`sandbox.protocol.steps.Press`.
+
+Timing, so that a protocol of timed steps is one continuous path as a scenario's piecewise
+trajectory is: the first step's path is in the set-points before the first tick (its
+feed-forward on that tick), and a step that ends on the clock (its path's end, a hold's
+duration) hands over at its planned end time, not at the tick that notices it; a step that
+ends on an event or a measurement hands over at that tick.
 
 Per-step events (``step_started``, ``step_done``, ``step_failed`` with its ``reason``,
 ``step_skipped``) are added to the tick's events, so they are in ``log.csv``'s ``events``
@@ -55,13 +62,31 @@ class StepEvent:
 
 
 class Setpoint:
-    """The set-point of one controlled marble: the current step's path (absolute time)."""
+    """The set-point of one controlled marble: the current step's path (absolute time), then
+    the paths of the steps after it that will start at a known time (``ahead``: the current
+    step ends on the clock), planned as the run will start them: what a controller that
+    previews the path (MPC) sees ahead, as it saw a scenario's piecewise trajectory."""
 
     def __init__(self, x0_m: float):
         self.traj: Trajectory = Constant(x0_m)
+        self.ahead: list[tuple[float, Trajectory]] = []  # (start s, path), in order
 
     def __call__(self, t_s: float) -> tuple[float, float, float]:
+        for t1, tr in reversed(self.ahead):
+            if t_s >= t1:
+                return tr(t_s)
         return self.traj(t_s)
+
+    def snapshot(self) -> Setpoint:
+        """A copy as it is now (the same path objects)."""
+        sp = Setpoint(0.0)
+        sp.traj, sp.ahead = self.traj, list(self.ahead)
+        return sp
+
+    def same(self, other: Setpoint) -> bool:
+        """The same path objects as ``other``."""
+        return self.traj is other.traj and len(self.ahead) == len(other.ahead) and all(
+            a[0] == b[0] and a[1] is b[1] for a, b in zip(self.ahead, other.ahead, strict=True))
 
 
 def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
@@ -78,7 +103,12 @@ def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
     lms = [m for m in parsed.marbles if m.kind == "liquid"]
     if lms and lms[0].volume_m3 is not None:
         extra["liquid.volume_m3"] = lms[0].volume_m3
-    if len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
+    if parsed.layout is not None:  # an array's allocation: the three-marbles scenario's gains
+        from sandbox.tasks import three_marbles
+
+        tm = three_marbles.default_params().control
+        extra.update({"control.kp_per_c": tm.kp_per_c, "control.ki_per_c": tm.ki_per_c})
+    elif len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
         from sandbox.tasks import two_marbles
 
         tm = two_marbles.default_params().control
@@ -92,18 +122,48 @@ def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
 
 
 def map_setup(parsed: Parsed) -> int | str:
-    """The actuation map's setup: ``"two-marbles"`` for two FMs in Setup 3."""
+    """The actuation map's setup: ``"two-marbles"`` for two FMs in Setup 3 (without a layout:
+    an array's map is :func:`actuation_map`'s)."""
     return "two-marbles" if len(parsed.ferrofluid) == 2 else parsed.setup
 
 
+def layout_of(parsed: Parsed, params: Params) -> Any:
+    """The protocol's checked actuator array (``layout``), or None (the setup's magnets)."""
+    if parsed.layout is None:
+        return None
+    from sandbox.arrays.layout import check_layout, load_layout
+
+    return check_layout(load_layout(parsed.layout), params, len(parsed.ferrofluid))
+
+
+def actuation_map(parsed: Parsed, params: Params) -> Any:
+    """The controller's actuation map: the array's allocation (``layout``,
+    :func:`sandbox.arrays.allocation.array_map_for`, N FMs at once), else the setup's (the
+    two-marble map for two FMs in Setup 3)."""
+    lay = layout_of(parsed, params)
+    if lay is not None:
+        from sandbox.arrays.allocation import array_map_for
+
+        return array_map_for(lay, params)
+    from sandbox.magnetics.actuation import build_actuation_map
+
+    return build_actuation_map(params, map_setup(parsed))
+
+
 def make_world(parsed: Parsed, params: Params) -> Any:
-    """The simulated plant: the setup's magnets, the marbles in declared order, the needle."""
+    """The simulated plant: the setup's magnets (or the layout's array), the marbles in
+    declared order, the needle."""
     from sandbox.magnetics.model import build_field_model
     from sandbox.world import World
 
-    rotating = (False,) if parsed.setup == 1 else None
-    world = World(params, field_model=build_field_model(params, parsed.setup),
-                  rotating_magnets=rotating)
+    lay = layout_of(parsed, params)
+    if lay is not None:  # as the three-marbles scenario builds it
+        world = World(params, field_model=lay.field_model(params),
+                      rotating_magnets=lay.rotating_flags)
+    else:
+        rotating = (False,) if parsed.setup == 1 else None
+        world = World(params, field_model=build_field_model(params, parsed.setup),
+                      rotating_magnets=rotating)
     firsts: dict[str, bool] = {}
     for m in parsed.marbles:
         kw = {}
@@ -158,16 +218,22 @@ class _Env:
 class _Active:
     """A single step while it runs."""
 
-    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int,
+                 t0: float | None = None):
         self.env, self.step, self.attempt = env, step, attempt
-        self.t0 = tick.t_s
+        # the step's start: the tick's time, or where the last step ended on the clock
+        self.t0 = tick.t_s if t0 is None else t0
         self.helper: Any = None
+        self.on_schedule = bool(step.args.get("on_schedule", False))
+        self.end_s: float | None = None  # set when done on the clock: the planned end, s
+        self._late = False  # a tick at or after the planned end has passed without the end
+        self.outcome = ""  # a dispense's or extract's own word for how it ended
         a, k = step.args, step.kind
         mid = step.marble
         if mid is None:  # hold / wait for every FM
             self.seg = None
             for sp in env.setpoints:
-                sp.traj = Constant(sp(self.t0)[0])
+                sp.traj = Constant(sp.traj(self.t0)[0])
             self.timeout = a.get("duration_s", 0.0) + 1.0 if "event" not in a else 60.0
             if "duration_s" in a:
                 self.t_end = self.t0 + a["duration_s"]
@@ -175,7 +241,7 @@ class _Active:
                 self.t_end = math.inf
         else:
             sp = env.setpoints[env.slot[mid]]
-            x0 = sp(self.t0)[0]
+            x0 = sp.traj(self.t0)[0]  # where the last step's path is (not the plan ahead)
             contact = None
             if k == "fetch":
                 tgt = a["target"]
@@ -193,46 +259,52 @@ class _Active:
         carries = k in ("carry", "push", "dispense") or (k == "mix" and "cargo" in a)
         if mid is not None and carries:
             self.cargo = env.pair(mid, a["cargo"])
+        self.result: dict[str, Any] = {}
         if k == "dispense" and mid is not None:
-            from sandbox.tasks.carry import Dispense
+            from sandbox.protocol.steps import Dispense
 
             i, j = env.index[mid], env.index[a["cargo"]]
-            side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
+            if "side" in a:  # where the cargo is taken to be (the paper's carry: right)
+                side = 1.0 if a["side"] == "right" else -1.0
+            else:  # measured at the step's start
+                side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
             angles = (180.0, 0.0) if side > 0 else (0.0, 180.0)
             self.helper = Dispense(self.t0, env.params.coil.fixed_current_a,
                                    a.get("gap_m", plan.GAP_M), a.get("settle_s", plan.SETTLE_S),
                                    env.radius[mid] + env.radius[a["cargo"]], i, j, side, angles)
+            self.result["dispense_at_s"] = self.t0
         if k == "extract" and mid is not None:
-            from sandbox.tasks.extract import ExtractSupervisor
+            from sandbox.protocol.steps import Press
 
-            self.helper = ExtractSupervisor(env.params, env.index[mid],
-                                            a.get("contact_tol_m", CONTACT_TOL_M))
+            self.helper = Press(env.params, env.index[mid], a.get("contact_tol_m", CONTACT_TOL_M))
             self.v_needle0 = _needle_volume(tick)
-        self.result: dict[str, Any] = {}
 
     def update(self, tick: Tick) -> tuple[str, ActuationResult | None]:
         """``("running" | "done" | "failed:<reason>", command or None)``."""
         env, step, a, k = self.env, self.step, self.step.args, self.step.kind
         t = tick.t_s
-        if self.cargo is not None and self.cargo not in env.bonds and k != "dispense":
+        lost = self.cargo is not None and self.cargo not in env.bonds
+        if lost and k != "dispense" and not self.on_schedule:
             return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
         if k == "dispense":
             cmd = self.helper.command()
-            why = self.helper.stop(tick)  # notes the release first (a detach on this tick)
-            if self.cargo not in env.bonds and self.helper.t_release is None:
+            why = self.outcome = self.helper.stop(tick)  # notes the release first
+            if self.helper.t_release is not None:
+                self.result["released_at_s"] = self.helper.t_release
+            if lost and self.helper.t_release is None and not self.on_schedule:
                 return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None
             if why == "dispensed":
-                self.result["released_at_s"] = self.helper.t_release
                 return "done", cmd
             if why == "reattached":
                 return "failed:the cargo re-attached after its release", cmd
             return self._timeout(t, "not released"), cmd
         if k == "extract":
             cmd = self.helper(tick)
-            why = self.helper.stop(tick)
+            why = self.outcome = self.helper.stop(tick)
             until = a.get("until", "either")
             vol = _needle_volume(tick) - self.v_needle0
             self.result["extracted_m3"] = vol
+            self.result.update(self.helper.times())
             if "volume_m3" in a and vol >= a["volume_m3"]:
                 return "done", cmd
             if why == "extraction_complete" and until in ("either", "complete"):
@@ -247,24 +319,49 @@ class _Active:
             if env.pair(step.marble, a["target"]) in env.bonds:  # type: ignore[arg-type]
                 self.result["attached_at_s"] = t
                 return "done", None
+            if self.on_schedule and t >= self.t_end - 1e-9:  # its path ended unattached
+                return self._on_time(), None
             return self._timeout(t, f"{a['target']!r} not attached"), None
         if k == "wait" and "event" in a:
             if any(e.kind == a["event"] for e in tick.events):
                 return "done", None
             return self._timeout(t, f"no {a['event']} event"), None
         if t >= self.t_end - 1e-9:
-            if k in ("move", "carry", "push") and "to_m" in a:
+            if k in ("move", "carry", "push") and "to_m" in a and not self.on_schedule:
                 err = env.x(tick, step.marble) - a["to_m"]  # type: ignore[arg-type]
                 if not abs(err) <= a.get("tol_m", plan.TOL_M):
+                    self._late = True
                     return self._timeout(t, f"{step.marble!r} {err * 1e3:+.2f} mm from to_m "
                                          f"(tol_m {a.get('tol_m', plan.TOL_M) * 1e3:g} mm)"), None
-            return "done", None
+            return self._on_time(), None
         return self._timeout(t, "not finished"), None
+
+    @property
+    def clock_end(self) -> float | None:
+        """The planned end (s) when the step surely ends then (its success on the clock: no
+        event, measurement or tol_m wait decides it), else None."""
+        return _clock_end(self.step, self.t_end)
+
+    def _on_time(self) -> str:
+        """Done at the planned end: on its first tick, the next step starts from the planned
+        end time (a sequence of timed steps is then one continuous path, as a scenario's
+        piecewise trajectory); later (it waited for ``tol_m``), from the tick's."""
+        if not self._late and math.isfinite(self.t_end):
+            self.end_s = self.t_end
+        return "done"
 
     def _timeout(self, t: float, why: str) -> str:
         if t >= self.deadline - 1e-9:
             return f"failed:timeout after {self.timeout:g} s ({why})"
         return "running"
+
+
+def _clock_end(step: Step, t_end: float) -> float | None:
+    """``t_end`` (s) if ``step`` ends on the clock when it succeeds, else None."""
+    a, k = step.args, step.kind
+    timed = (k in ("hold", "mix") or (k == "wait" and "event" not in a)
+             or (k in ("move", "carry", "push") and ("to_m" not in a or a.get("on_schedule"))))
+    return t_end if timed and math.isfinite(t_end) else None
 
 
 def _needle_volume(tick: Tick) -> float:
@@ -277,9 +374,12 @@ def _needle_volume(tick: Tick) -> float:
 class _Parallel:
     """A parallel block: its sub-steps at once, done when all are done."""
 
-    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int):
-        self.step, self.t0 = step, tick.t_s
-        self.subs = [_Active(env, s, tick, attempt) for s in step.steps]
+    def __init__(self, env: _Env, step: Step, tick: Tick, attempt: int,
+                 t0: float | None = None):
+        self.step, self.t0 = step, tick.t_s if t0 is None else t0
+        self.end_s: float | None = None  # a block hands over at the tick it ends
+        self.outcome = ""
+        self.subs = [_Active(env, s, tick, attempt, t0) for s in step.steps]
         self.state = ["running"] * len(self.subs)
         self.timeout = step.timeout_s if step.timeout_s is not None else max(
             s.timeout for s in self.subs)
@@ -327,6 +427,67 @@ class Sequencer:
             for s in parsed.steps
         ]
         self.step_events: list[StepEvent] = []
+        self.outcome = ""  # the last dispense's or extract's word: dispensed, reattached, ...
+        self.duration_s = math.inf  # the run's length (build_scenario sets it), s
+        self._prime()
+
+    def _prime(self) -> None:
+        """The first step's paths from t = 0 in the set-points before the first tick (from the
+        declared positions), so that tick has the path's set-point and feed-forward (the step
+        itself starts on that tick, from the measurement); and the steps after it planned
+        ahead where they start on the clock."""
+        env = self.env
+        first = self.parsed.steps[0]
+        t_end: float = math.inf
+        for s in first.steps if first.kind == "parallel" else (first,):
+            mid = s.marble
+            if mid is None or s.kind in ("wait", "dispense"):
+                t_end = s.args.get("duration_s", math.inf)
+                continue
+            sp = env.setpoints[env.slot[mid]]
+            x0 = sp(0.0)[0]
+            contact = None
+            if s.kind == "fetch":
+                tgt = s.args["target"]
+                contact = env.contact_m(mid, tgt, x0, self.parsed.marble(tgt).x_m)
+            needle = env.needle_target_m(mid) if s.kind == "extract" else None
+            seg = plan.segment(s, x0, 0.0, contact, needle)
+            sp.traj = seg.traj
+            t_end = seg.t_end_s
+        if first.kind != "parallel":
+            self._plan_ahead(0, _clock_end(first, t_end))
+
+    #: How many steps ahead the set-points are planned (a preview is a second or so).
+    AHEAD = 3
+
+    def _plan_ahead(self, i: int, t_end: float | None) -> None:
+        """Plan the steps after step ``i`` into the set-points (:attr:`Setpoint.ahead`) while
+        each starts at a known time (its predecessor ends on the clock, ``t_end``, s) and its
+        path needs no measurement, exactly as the run will start them then."""
+        env = self.env
+        for sp in env.setpoints:
+            sp.ahead = []
+        steps = self.parsed.steps
+        x = {mid: env.setpoints[env.slot[mid]].traj for mid in env.fms}  # the paths now
+        for j in range(i + 1, min(i + 1 + self.AHEAD, len(steps))):
+            s = steps[j]
+            if t_end is None or s.kind == "parallel" or s.kind == "fetch" or s.kind == "dispense":
+                return  # a fetch's contact, a dispense's side: from the measurement
+            if s.marble is None:  # every FM holds
+                for mid in env.fms:
+                    sp = env.setpoints[env.slot[mid]]
+                    held = Constant(x[mid](t_end)[0])
+                    sp.ahead.append((t_end, held))
+                    x[mid] = held
+                t_end = _clock_end(s, t_end + s.args["duration_s"]) if "duration_s" in \
+                    s.args else None
+                continue
+            mid = s.marble
+            needle = env.needle_target_m(mid) if s.kind == "extract" else None
+            seg = plan.segment(s, x[mid](t_end)[0], t_end, None, needle)
+            env.setpoints[env.slot[mid]].ahead.append((t_end, seg.traj))
+            x[mid] = seg.traj
+            t_end = _clock_end(s, seg.t_end_s)
 
     @property
     def trajectories(self) -> list[Setpoint]:
@@ -338,18 +499,23 @@ class Sequencer:
         return self.parsed.steps[self.i].label if self.active is not None else ""
 
     def _emit(self, tick: Tick, kind: str, **data: Any) -> None:
+        from sandbox.protocol.steps import STEP_EVENTS
+
+        assert kind in STEP_EVENTS
         e = StepEvent(tick.t_s, kind, data)
         tick.events.append(e)  # into the row's events and the run's event list
         self.step_events.append(e)
 
-    def _start(self, tick: Tick) -> None:
+    def _start(self, tick: Tick, t0: float | None = None) -> None:
         step = self.parsed.steps[self.i]
         cls = _Parallel if step.kind == "parallel" else _Active
-        self.active = cls(self.env, step, tick, self.attempt)
+        self.active = cls(self.env, step, tick, self.attempt, t0)
         rec = self.records[self.i]
         rec["attempts"] = self.attempt + 1
         if rec["t_start_s"] is None:
-            rec["t_start_s"] = tick.t_s
+            rec["t_start_s"] = self.active.t0
+        ends = None if isinstance(self.active, _Parallel) else self.active.clock_end
+        self._plan_ahead(self.i, ends)
         rec["status"] = "running"
         self._emit(tick, "step_started", step=step.label, do=step.kind,
                    attempt=self.attempt + 1)
@@ -371,19 +537,23 @@ class Sequencer:
             state, cmd = self.active.update(tick)
             if state == "running":
                 return cmd
-            if not self._finish(tick, state):
+            t_end = self.active.end_s if state == "done" else None
+            if not self._finish(tick, state, t_end):
                 return cmd
             if self.ended:
                 return cmd
-            self._start(tick)
+            self._start(tick, t_end)
         return cmd
 
-    def _finish(self, tick: Tick, state: str) -> bool:
-        """Record the end of the current step; True if another step starts now."""
+    def _finish(self, tick: Tick, state: str, t_end: float | None = None) -> bool:
+        """Record the end of the current step (at ``t_end``, s, when it ended on the clock,
+        else at the tick); True if another step starts now."""
         step, rec = self.parsed.steps[self.i], self.records[self.i]
         assert self.active is not None
-        rec["t_end_s"] = tick.t_s
+        rec["t_end_s"] = tick.t_s if t_end is None else t_end
         rec.update(self.active.result)
+        if self.active.outcome:
+            self.outcome = self.active.outcome
         if state == "done":
             rec["status"], rec["reason"] = "done", ""
             self._emit(tick, "step_done", step=step.label, do=step.kind)
@@ -418,10 +588,17 @@ class Sequencer:
         """``protocol``: every step's record with its tracking error; the run's status."""
         t = np.array([r["t_s"] for r in rows]) if rows else np.zeros(0)
         recs = []
-        for s, rec in zip(self.parsed.steps, self.records, strict=True):
+        for j, (s, rec) in enumerate(zip(self.parsed.steps, self.records, strict=True)):
             r = dict(rec)
+            if j == self.i and self.active is not None:  # the step the run ended in
+                r.update(self.active.result)
             if r["status"] == "running":
-                r["status"], r["reason"] = "interrupted", "the run stopped in this step"
+                whole = len(t) and t[-1] >= self.duration_s - 0.5 / self.env.params.camera.fps
+                if whole:  # the loop ran its whole duration: not a stop (Ctrl-C, an error)
+                    r["status"] = "unfinished"
+                    r["reason"] = "the run's duration (task.duration_s) ended in this step"
+                else:
+                    r["status"], r["reason"] = "interrupted", "the run stopped in this step"
                 r["t_end_s"] = float(t[-1]) if len(t) else None
             if r["t_start_s"] is not None and r["t_end_s"] is not None:
                 r["duration_s"] = r["t_end_s"] - r["t_start_s"]
@@ -432,6 +609,7 @@ class Sequencer:
             recs.append(r)
         failed = next((r for r in recs if r["status"] == "failed"), None)
         stopped = next((r for r in recs if r["status"] == "interrupted"), None)
+        unfinished = next((r for r in recs if r["status"] == "unfinished"), None)
         status = ("failed" if failed else "interrupted" if stopped
                   else "completed" if self.ended == "protocol_done" else "incomplete")
         out: dict[str, Any] = {
@@ -439,7 +617,7 @@ class Sequencer:
                 "name": self.parsed.name,
                 "setup": self.parsed.setup,
                 "status": status,
-                "current_step": stopped["step"] if stopped else None,
+                "current_step": (stopped or unfinished or {}).get("step"),
                 "steps": recs,
                 "n_done": sum(r["status"] == "done" for r in recs),
                 "n_steps": len(recs),
@@ -505,31 +683,69 @@ class ProtocolModule:
         return make_world(self.parsed, params)
 
     def build(self, params: Params) -> Any:
-        from sandbox.control.controller import build_controller
-        from sandbox.magnetics.actuation import build_actuation_map
-        from sandbox.tasks.base import Scenario
+        sc = build_scenario(self.parsed, params)
+        self.sequencer = sc.supervisor
+        return sc
 
-        seq = self.sequencer = Sequencer(self.parsed, params)
-        amap = build_actuation_map(params, map_setup(self.parsed))
-        trajs = seq.trajectories
-        n = len(trajs)
-        ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
-        kinds = {s.controller for s in _flat(self.parsed.steps) if s.controller}
-        if kinds:
-            ctl = Switching(params, n, amap, trajs, ctl, seq)
-        return Scenario(
-            controller=ctl,
-            actuation_map=amap,
-            trajectories=trajs,
-            controlled=seq.env.controlled,
-            duration_s=planned_duration_s(self.parsed, params),
-            title=f"Protocol {self.parsed.name}, Setup {self.parsed.setup}",
-            supervisor=seq,
-            stop=seq.stop,
-            metrics=seq.metrics,
-            screenshots_s=(),
-            n_marbles=len(self.parsed.marbles),
-        )
+
+def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
+    """The :class:`~sandbox.tasks.base.Scenario` that runs ``parsed`` with ``params``: the
+    setup's actuation map and controller (a step's own where it names one), one set-point per
+    FM and a new :class:`Sequencer` as supervisor, stop and metrics (``scenario.supervisor``).
+    ``kw`` replaces the Scenario's fields (a scenario built from its protocol gives its own
+    duration, title, stop, metrics and screenshots)."""
+    from sandbox.control.controller import build_controller
+    from sandbox.tasks.base import Scenario
+
+    seq = Sequencer(parsed, params)
+    amap = actuation_map(parsed, params)
+    trajs = seq.trajectories
+    n = len(trajs)
+    ctl: Any = build_controller(params, n, actuation_map=amap, trajectories=trajs)
+    kinds = {s.controller for s in _flat(parsed.steps) if s.controller}
+    if kinds:
+        ctl = Switching(params, n, amap, trajs, ctl, seq)
+    fields: dict[str, Any] = {
+        "duration_s": planned_duration_s(parsed, params) if "duration_s" not in kw else 0.0,
+        "title": f"Protocol {parsed.name}, Setup {parsed.setup}",
+        "stop": seq.stop, "metrics": seq.metrics, "screenshots_s": (),
+        "n_marbles": len(parsed.marbles),
+    }
+    fields.update(kw)
+    seq.duration_s = float(fields["duration_s"])
+    return Scenario(controller=ctl, actuation_map=amap, trajectories=trajs,
+                    controlled=seq.env.controlled, supervisor=seq, **fields)
+
+
+def paper_protocol(name: str) -> dict[str, Any]:
+    """The document of a protocol of ``sandbox/protocol/paper/`` (``name``: its file), the
+    definition of a scenario built from it."""
+    import tomllib
+
+    path = Path(__file__).with_name("paper") / name
+    with path.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+def scheduled_start_s(parsed: Parsed, label: str) -> float:
+    """When step ``label`` is planned to start, s: each step's path from the last one's end
+    (:func:`plan.segment`, the run's), a fetch taken to its path's end (``until_s``), i.e.
+    the schedule of a protocol whose steps keep it (``on_schedule``)."""
+    t = 0.0
+    x = {m.id: m.x_m for m in parsed.ferrofluid}
+    for step in parsed.steps:
+        if step.label == label:
+            return t
+        ends = []
+        for s in step.steps if step.kind == "parallel" else (step,):
+            if s.marble is None or s.marble not in x:
+                ends.append(t + s.args.get("duration_s", 0.0))
+                continue
+            seg = plan.segment(s, x[s.marble], t)
+            x[s.marble] = seg.x_end_m if math.isfinite(seg.x_end_m) else x[s.marble]
+            ends.append(seg.t_end_s if math.isfinite(seg.t_end_s) else t)
+        t = max(ends, default=t)
+    raise KeyError(label)
 
 
 def _flat(steps: tuple[Step, ...]) -> list[Step]:
@@ -619,6 +835,9 @@ def rig_module(path: str, sets: Any = (), seed: int | None = None,
     kv = dict(parse_set(x) for x in sets)
     proto = Protocol.load(path)
     parsed = proto.check(kv)
+    if parsed.layout is not None:
+        raise ConfigError(f"protocol {path}: layout = {parsed.layout!r}: the rig has Setup 3's "
+                          "two magnets, not an actuator array (run it in simulation)")
     kinds = [m.kind for m in parsed.marbles]
     if kinds != sorted(kinds):  # "ferrofluid" < "liquid"
         raise ConfigError(f"protocol {path}: on the rig the camera reports the ferrofluid "
