@@ -47,31 +47,58 @@ def add_array_parser(sub: Any) -> None:
     m.add_argument("--out", default=None, help="output folder (default runs/array-map-LAYOUT)")
     m.set_defaults(func=_cmd_map)
 
-    d = asub.add_parser("design", help="move chosen magnets along x to maximise the worst-case "
-                        "independent force over a scenario's trajectories (docs/arrays.md)")
+    d = asub.add_parser("design", help="optimise a layout's magnets (x, lateral offset, "
+                        "moments, and the count of one kind within a budget) for the worst-case "
+                        "controllable margin over a scenario's trajectories; writes the layout, "
+                        "its map and the closed-loop tracking (docs/arrays.md)")
     common(d)
-    d.add_argument("--move", required=True, metavar="NAME[,NAME...]",
+    d.add_argument("--move", default="", metavar="NAME[,NAME...]",
                    help="the magnets to move (names in the layout)")
     d.add_argument("--x-range-m", type=float, nargs=2, required=True, metavar=("LO", "HI"),
                    help="the range of x each moved magnet may take, m")
+    d.add_argument("--y-range-m", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="also optimise the lateral offset y of each moved magnet within this "
+                   "signed range, m (default: y kept)")
+    d.add_argument("--moments-a-m2", default=None, metavar="M[,M...]",
+                   help="also choose each moved magnet's moment among these, A m^2")
+    d.add_argument("--kind", default=None, metavar="NAME",
+                   help="with --budget: choose how many copies of this magnet of the layout "
+                   "(its moment, size, limits) to use, and place them")
+    d.add_argument("--budget", type=whole(1, 16), default=None,
+                   help="with --kind: the most actuators the layout may have (magnets, small "
+                   "coils, a controlled coil pair)")
+    d.add_argument("--count-tol", type=number(0.0, 0.99), default=0.01,
+                   help="the fewest copies whose margin is within this fraction of the best "
+                   "count's are chosen (default 0.01)")
     g = d.add_mutually_exclusive_group(required=True)
     g.add_argument("--scenario", help="take the configurations from this scenario's "
-                   "trajectories (e.g. three-marbles)")
+                   "trajectories (e.g. three-marbles); the closed loop is run on them when "
+                   "the scenario takes a layout (task.layout)")
     g.add_argument("--hold", help="one fixed configuration: x of each marble in m, comma "
                    "separated (--hold=-0.01,0.01 when it starts with a minus)")
     d.add_argument("--samples", type=whole(2, 2000), default=25,
                    help="times sampled over the scenario's duration (default 25)")
     d.add_argument("--grid", type=whole(3, 401), default=21,
-                   help="grid points of the first scan per magnet (default 21)")
+                   help="grid points of the first scan per variable (default 21)")
     d.add_argument("--refine", type=whole(0, 10), default=3,
                    help="halvings of the grid step around the best (default 3)")
     d.add_argument("--objective", choices=("allocator", "linear"), default="allocator",
                    help="the margin maximised: what the allocator reaches (default) or the "
                    "map's linearised estimate")
     d.add_argument("--probe-n", type=number(0.0, 1e-3, "N", lo_open=True), default=3e-7,
-                   help="force asked of each marble alone (allocator objective; the margin "
-                   "is capped there), N (default 3e-7)")
-    d.add_argument("--out", required=True, help="the designed layout (.toml)")
+                   help="force asked of the marbles (allocator objective; the margin is "
+                   "capped there), N (default 3e-7)")
+    d.add_argument("--probes", choices=("all", "single"), default="all",
+                   help="each marble alone and every sign combination at once (default), or "
+                   "each marble alone")
+    d.add_argument("--seeds", type=whole(0, 100), default=1,
+                   help="closed-loop runs of the designed layout on the scenario, seeds 0 .. "
+                   "N-1 (default 1; 0: none)")
+    d.add_argument("--map-samples", type=whole(0, 100000), default=200,
+                   help="sampled configurations of the designed layout's map for N >= 3 "
+                   "(default 200; N = 2: a 50 x 50 grid; 0: no map)")
+    d.add_argument("--out", required=True, help="the designed layout (.toml); its map and the "
+                   "tracking go to the folder beside it named FILE-design")
     d.set_defaults(func=_cmd_design)
 
 
@@ -100,15 +127,23 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_map(args: argparse.Namespace) -> int:
-    from sandbox.arrays import mapping
     from sandbox.checks import output_dir
 
     p = _params(args)
     lay = _layout(args, p)
     out = output_dir(Path(args.out) if args.out else Path("runs") / f"array-map-{lay.name}")
-    kw = {"capture_m": args.capture_m, "need_n": args.need_n}
-    if args.marbles == 2:
-        pm = mapping.pair_map(lay, p, args.grid, **kw)
+    _write_map(lay, p, args.marbles, out, args.grid, args.samples, args.seed,
+               {"capture_m": args.capture_m, "need_n": args.need_n})
+    return 0
+
+
+def _write_map(lay, p, marbles: int, out: Path, grid: int, samples: int, seed: int,
+               kw: dict[str, Any]) -> None:
+    """The map of ``lay`` for ``marbles`` marbles into folder ``out`` (``array map``)."""
+    from sandbox.arrays import mapping
+
+    if marbles == 2:
+        pm = mapping.pair_map(lay, p, grid, **kw)
         with open(out / "map.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(mapping.CSV_HEADER_PAIR.split(","))
@@ -117,29 +152,28 @@ def _cmd_map(args: argparse.Namespace) -> int:
         mapping.plot_pair_map(pm, lay, out / "map.png")
         summ = pm.summary()
         (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-        print(f"layout {lay.name!r}, 2 marbles, {args.grid} x {args.grid} grid:")
+        print(f"layout {lay.name!r}, 2 marbles, {grid} x {grid} grid:")
         for k, v in summ.items():
             print(f"  {k:22s} {v:.4g}" if isinstance(v, float) else f"  {k:22s} {v}")
         print(f"wrote {out / 'map.csv'}, {out / 'map.png'}, {out / 'summary.json'}")
-        return 0
-    pts = mapping.sampled_table(lay, p, args.marbles, args.samples, args.seed, **kw)
+        return
+    pts = mapping.sampled_table(lay, p, marbles, samples, seed, **kw)
     with open(out / "table.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        n = args.marbles
+        n = marbles
         w.writerow([f"x{i + 1}_m" for i in range(n)] + [f"fmax{i + 1}_n" for i in range(n)]
                    + ["condition", "reason"])
         for pt in pts:
             w.writerow([f"{v:.9g}" for v in pt.x_m] + [f"{v:.9g}" for v in pt.fmax_n]
                        + [f"{pt.condition:.6g}", pt.reason])
     rows = mapping.table_summary(pts)
-    print(f"layout {lay.name!r}, {args.marbles} marbles, {args.samples} sampled configurations "
-          f"(seed {args.seed}):")
+    print(f"layout {lay.name!r}, {marbles} marbles, {samples} sampled configurations "
+          f"(seed {seed}):")
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:{width}s}  {v}")
     (out / "summary.json").write_text(json.dumps(dict(rows), indent=2) + "\n")
     print(f"wrote {out / 'table.csv'}, {out / 'summary.json'}")
-    return 0
 
 
 def trajectory_configs(scenario: str, samples: int) -> list[list[float]]:
@@ -155,10 +189,34 @@ def trajectory_configs(scenario: str, samples: int) -> list[list[float]]:
     return [[float(tr(float(t))[0]) for tr in sc.trajectories] for t in ts]
 
 
+def track(scenario: str, layout_file: Path, seeds: int, out: Path,
+          sets: list[str] | None = None) -> list[dict[str, Any]]:
+    """The closed loop of ``scenario`` with ``task.layout = layout_file`` for seeds 0 ..
+    ``seeds - 1`` (each run's folder under ``out``): per seed its MAE per marble (mm),
+    capture and status. The scenario must take a layout (``task.layout``)."""
+    from sandbox.errors import ParameterError
+    from sandbox.tasks import get
+    from sandbox.tasks.runner import resolve_params, run_scenario
+
+    mod = get(scenario)
+    if not hasattr(mod.default_params().task, "layout"):
+        raise ParameterError("--scenario", scenario, "", "a scenario that takes a layout "
+                             "(task.layout: three-marbles) for the closed loop, or --seeds 0")
+    rows = []
+    for s in range(seeds):
+        prm = resolve_params(mod, sets=[*(sets or []), f"task.layout={layout_file}"], seed=s)
+        res = run_scenario(mod, prm, out / f"seed{s}", plots=False, screenshots_s=())
+        m = res.metrics
+        per = m.get("marbles", {})
+        rows.append({"seed": s, "status": m.get("status"), "captured": bool(m.get("captured")),
+                     "mae_mm": [float(per[k]["mae_mm"]) for k in sorted(per, key=int)]})
+    return rows
+
+
 def _cmd_design(args: argparse.Namespace) -> int:
     from sandbox.arrays.design import design
     from sandbox.arrays.layout import dump_layout
-    from sandbox.checks import output_file
+    from sandbox.checks import output_dir, output_file
     from sandbox.errors import ParameterError
 
     p = _params(args)
@@ -174,17 +232,61 @@ def _cmd_design(args: argparse.Namespace) -> int:
     if len(configs[0]) != args.marbles:
         raise ParameterError("--marbles", args.marbles, "",
                              f"{len(configs[0])} (the configurations' marbles)")
+    moments = None
+    if args.moments_a_m2 is not None:
+        try:
+            moments = [float(v) for v in args.moments_a_m2.split(",")]
+        except ValueError:
+            raise ParameterError("--moments-a-m2", args.moments_a_m2, "A m^2",
+                                 "comma-separated numbers in (0, 100]") from None
+    if args.scenario and args.seeds:  # refused before the search, not after it
+        from sandbox.tasks import get
+
+        if not hasattr(get(args.scenario).default_params().task, "layout"):
+            raise ParameterError("--scenario", args.scenario, "", "a scenario that takes a "
+                                 "layout (task.layout: three-marbles) for the closed loop, or "
+                                 "--seeds 0")
     move = [s.strip() for s in args.move.split(",") if s.strip()]
-    kw = {"probe_n": args.probe_n} if args.objective == "allocator" else {}
+    kw: dict[str, Any] = ({"probe_n": args.probe_n, "probes": args.probes}
+                          if args.objective == "allocator" else {})
     res = design(lay, p, configs, move, tuple(args.x_range_m), args.grid, args.refine,
-                 args.objective, **kw)
-    out.write_text(f"# designed by sandbox array design from {lay.name!r}: worst-case margin "
-                   f"{res.margin_before_n * 1e9:.2f} -> {res.margin_after_n * 1e9:.2f} nN\n"
-                   + dump_layout(res.layout))
-    print(f"worst-case independent force over {len(configs)} configuration(s): "
+                 args.objective, y_range_m=tuple(args.y_range_m) if args.y_range_m else None,
+                 moments_a_m2=moments, kind=args.kind, budget=args.budget,
+                 count_tol=args.count_tol, **kw)
+    head = (f"# designed by sandbox array design from {lay.name!r}: worst-case margin "
+            f"{res.margin_before_n * 1e9:.2f} -> {res.margin_after_n * 1e9:.2f} nN")
+    if res.count is not None:
+        head += f"; {res.count} x {args.kind!r} of a budget of {args.budget}"
+    out.write_text(head + "\n" + dump_layout(res.layout))
+    print(f"worst-case margin over {len(configs)} configuration(s): "
           f"{res.margin_before_n * 1e9:.2f} nN -> {res.margin_after_n * 1e9:.2f} nN "
           f"({res.evaluations} evaluations)")
-    for k, v in res.positions_m.items():
-        print(f"  {k}: x = {v * 100:.3f} cm")
-    print(f"wrote {out}; map it with `sandbox array map {out} --marbles {args.marbles}`")
+    if res.count is not None:
+        print(f"  count of {args.kind!r}: " + ", ".join(
+            f"{c}: {v * 1e9:.2f} nN" for c, v in res.counts.items())
+              + f" -> {res.count} (the fewest within {args.count_tol:g} of the best)")
+    for k, v in res.values.items():
+        print(f"  {k} = {v:.6g}")
+    print(f"wrote {out}")
+    folder = output_dir(out.with_name(out.stem + "-design"))
+    if args.map_samples:
+        _write_map(res.layout, p, args.marbles, folder, 50, args.map_samples, 0,
+                   {"capture_m": 0.005, "need_n": 1e-8})
+    if args.scenario and args.seeds:
+        rows = track(args.scenario, out, args.seeds, folder, args.set)
+        with open(folder / "tracking.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["seed", "status", "captured"]
+                       + [f"mae{i}_mm" for i in range(args.marbles)])
+            for r in rows:
+                w.writerow([r["seed"], r["status"], r["captured"]]
+                           + [f"{v:.6g}" for v in r["mae_mm"]])
+        print(f"closed loop of {args.scenario} with this layout:")
+        for r in rows:
+            print(f"  seed {r['seed']}: MAE per marble "
+                  + ", ".join(f"{v:.3f}" for v in r["mae_mm"])
+                  + f" mm, {'captured' if r['captured'] else 'no capture'}, {r['status']}")
+        worst = max(max(r["mae_mm"]) for r in rows)
+        print(f"  worst marble MAE {worst:.3f} mm over {len(rows)} seed(s); "
+              f"{sum(r['captured'] for r in rows)} captured; wrote {folder / 'tracking.csv'}")
     return 0
