@@ -79,6 +79,10 @@ REFUSED = {
     "carry": "task logic in Python on every tick (dispense, attach, detach, early stop)",
     "extract": "task logic in Python on every tick (needle, extraction, early stop)",
     "identify": "task logic in Python (its excitation and fit)",
+    # issue 29: the lockstep kernel and its columns are one-marble worlds, and the array's
+    # allocator is a per-member least squares in Python floats (stacking it saves nothing)
+    "three-marbles": "three marbles (the kernel batches one-marble worlds) and the array's "
+    "allocator solves each member's least squares in Python",
 }
 
 
