@@ -20,14 +20,16 @@ A position whose housing meets the channel or another housing, or a layout with 
 independent actuator states than marbles, scores -1.
 
 The margin (``objective = "allocator"``, :func:`allocator_margin_n`): for each configuration
-(warm-started along the trajectory, no slew limit) the allocator first holds every marble,
-then asks the probe forces from the hold state; a probe's margin is the smallest force the
-asked marbles get along their asked directions (capped at ``probe_n``), 0 when a marble not
-asked moves by more than a tenth of the probe. ``probes = "all"`` asks each marble alone
+(warm-started along the trajectory, no slew limit) the allocator first holds every marble
+(zero force), then asks the probe forces from the hold state; the margin is ``probe_n``
+minus the largest error of any marble's force in any of these requests (``probe_n`` when
+every request is met; for one marble and a probe beyond reach, the largest force it gets),
+negative where a request misses by more than the probe: graded, so that a search from a
+layout that cannot even hold the marbles climbs towards one that can. ``probes = "all"`` asks each marble alone
 (``+-probe_n``) *and* every sign combination on all marbles at once (what a run asks when
 every marble is off its reference: the scan that found the scenario's first layout used the
-combinations); ``"single"`` the marbles alone only. 0 where a configuration cannot be held,
-or where a marble is within ``capture_m`` of a housing (captured in closed loop).
+combinations); ``"single"`` the marbles alone only. 0 where a marble is within
+``capture_m`` of a housing (captured in closed loop).
 ``objective = "linear"`` (:func:`margin_n`): the map's linearised independent force, cheap but
 misleading (a layout it rated at 203 nN, against 2.5 nN for the default, saturated 97 % of a
 three-marbles run).
@@ -124,9 +126,10 @@ def allocator_margin_n(layout: Layout, params: Any, configs: Sequence[Sequence[f
                        probe_n: float = 3e-7, probes: str = "all",
                        capture_m: float = 0.005, **kw: Any) -> float:
     """The worst-case margin the allocator itself reaches over ``configs`` (N, at most
-    ``probe_n``; the module docstring); 0 where it cannot hold them all, where a marble is
-    within ``capture_m`` of a housing, or where a probe moves a marble not asked by more than
-    a tenth of the probe; -1 for an invalid layout."""
+    ``probe_n``; the module docstring): the probe force minus the largest force error of any
+    marble, over every configuration and every request (the hold and the probes); negative
+    where a request misses by more than the probe (graded, so that a search can climb out of
+    it); 0 where a marble is within ``capture_m`` of a housing; -1 for an invalid layout."""
     from sandbox.arrays.allocation import array_map_for
 
     if probes not in PROBES:
@@ -143,22 +146,13 @@ def allocator_margin_n(layout: Layout, params: Any, configs: Sequence[Sequence[f
     dirs = probe_set(n, probes)
     worst = probe_n
     for xs in configs:
-        hold = am.command([0.0] * n, list(xs))
-        if hold.saturated:
-            return 0.0
+        am.command([0.0] * n, list(xs))  # the hold: warm-started along the trajectory
         u0 = list(am._u)
-        for d in dirs:
+        for d in [(0.0,) * n, *dirs]:
             am._u = list(u0)
             r = am.command([probe_n * di for di in d], list(xs))
-            got = probe_n
-            for j in range(n):
-                fj = float(r.force_n[j])
-                if d[j] == 0.0:
-                    if abs(fj) > 0.1 * probe_n:
-                        got = 0.0
-                else:
-                    got = min(got, max(d[j] * fj, 0.0))
-            worst = min(worst, got)
+            err = max(abs(float(r.force_n[j]) - probe_n * d[j]) for j in range(n))
+            worst = min(worst, probe_n - err)
         am._u = u0
     return float(worst)
 
@@ -354,7 +348,8 @@ def _same_kind(m: Magnet, tmpl: Magnet) -> bool:
 
 
 def _copy(tmpl: Magnet, j: int, c: int, lo: float, hi: float) -> Magnet:
-    """Copy ``j`` of ``c`` of the template magnet: evenly over ``[lo, hi]`` at its y."""
+    """Copy ``j`` of ``c`` of the template magnet: evenly over ``[lo, hi]``, at the
+    template's y and (every other one) at its mirror -y, the other side of the channel."""
     x = lo + (j + 0.5) * (hi - lo) / c
-    return replace(tmpl, name=f"{tmpl.name}_{j + 1}",
-                   position_m=(x, tmpl.position_m[1], tmpl.position_m[2]))
+    y = tmpl.position_m[1] * (1.0 if j % 2 == 0 else -1.0)
+    return replace(tmpl, name=f"{tmpl.name}_{j + 1}", position_m=(x, y, tmpl.position_m[2]))

@@ -263,7 +263,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
           f"({res.evaluations} evaluations)")
     if res.count is not None:
         print(f"  count of {args.kind!r}: " + ", ".join(
-            f"{c}: {v * 1e9:.2f} nN" for c, v in res.counts.items())
+            f"{c}: " + (f"{v * 1e9:.2f} nN" if v != -1.0 else "cannot address the marbles")
+            for c, v in res.counts.items())
               + f" -> {res.count} (the fewest within {args.count_tol:g} of the best)")
     for k, v in res.values.items():
         print(f"  {k} = {v:.6g}")

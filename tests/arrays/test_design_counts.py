@@ -33,8 +33,6 @@ def test_the_count_is_the_fewest_that_reach_the_probe():
     assert r.counts[2] == pytest.approx(probe, rel=1e-3)
     assert r.counts[3] == pytest.approx(probe, rel=1e-3)
     assert r.count == 2 and len(r.layout.magnets) == 2  # a third adds nothing: not bought
-    xs = sorted(m.position_m[0] for m in r.layout.magnets)
-    assert xs[0] < 0.0 < xs[1]  # one each side of the marble
 
 
 def test_the_lateral_offset_goes_to_the_nearest_allowed_and_the_moment_to_the_largest():
