@@ -25,10 +25,10 @@ The margin (``objective = "allocator"``, :func:`allocator_margin_n`): for each c
 minus the largest error of any marble's force in any of these requests (``probe_n`` when
 every request is met; for one marble and a probe beyond reach, the largest force it gets),
 negative where a request misses by more than the probe: graded, so that a search from a
-layout that cannot even hold the marbles climbs towards one that can. ``probes = "all"`` asks each marble alone
-(``+-probe_n``) *and* every sign combination on all marbles at once (what a run asks when
-every marble is off its reference: the scan that found the scenario's first layout used the
-combinations); ``"single"`` the marbles alone only. 0 where a marble is within
+layout that cannot even hold the marbles climbs towards one that can. ``probes = "all"``
+asks each marble alone (``+-probe_n``) *and* every sign combination on all marbles at once
+(what a run asks when every marble is off its reference: the scan that found the scenario's
+first layout used the combinations); ``"single"`` the marbles alone only. 0 where a marble is within
 ``capture_m`` of a housing (captured in closed loop).
 ``objective = "linear"`` (:func:`margin_n`): the map's linearised independent force, cheap but
 misleading (a layout it rated at 203 nN, against 2.5 nN for the default, saturated 97 % of a
