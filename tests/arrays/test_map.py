@@ -64,7 +64,8 @@ def _bad(tmp_path):
     from pathlib import Path
 
     text = Path(load_layout("three-marbles").source).read_text()
-    bad = text.replace("position_m = [-0.025, 0.03, 0.0]", "position_m = [-0.025, 0.01, 0.0]")
+    bad = text.replace("position_m = [-0.0175, -0.035, 0.0]",
+                       "position_m = [-0.0175, -0.01, 0.0]")
     path = tmp_path / "bad.toml"
     path.write_text(bad)
     return path
