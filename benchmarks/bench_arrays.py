@@ -25,6 +25,7 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
     p = default_params()
     amap = array_map_for(load_layout("three-marbles"), p)
     times = []
+    cpus: list[int] = []  # CPU time per tick, ns: the median less inflated by a shared machine
     sat = 0
     iters = []
     cpu0 = time.process_time()
@@ -33,9 +34,10 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
         x = [-0.04 + 0.01 * math.sin(2 * math.pi * t / 40), 0.01 * math.sin(2 * math.pi * t / 30),
              0.04 + 0.01 * math.sin(2 * math.pi * t / 50)]
         f = [1e-7 * math.sin(0.7 * t + j) for j in range(3)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time_ns()
         r = amap.command(f, x)
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time_ns() - c0)
         sat += r.saturated
         iters.append(r.iterations)
     cpu = (time.process_time() - cpu0) / ticks
@@ -44,6 +46,7 @@ def allocation(ticks: int = 3000) -> dict[str, Any]:
         "cpu_mean_us": cpu * 1e6,  # CPU time: less inflated than wall time on a loaded machine
         "marbles": 3, "actuators": amap.n_states,
         "median_us": statistics.median(times) * 1e6,
+        "cpu_median_us": statistics.median(cpus) * 1e-3,
         "p90_us": times[int(0.9 * len(times))] * 1e6,
         "mean_iterations": sum(iters) / len(iters),
         "saturated_ticks": sat, "ticks": ticks,
