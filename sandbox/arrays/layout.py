@@ -226,6 +226,7 @@ class ArrayFieldModel:
         self.base = base
         self.coils = tuple(coils)
         self.coil_currents_a = [0.0] * len(self.coils)
+        self._live: Any = None
         self.magnet_positions_m = base.magnet_positions_m
         self.material = base.material
 
@@ -245,6 +246,11 @@ class ArrayFieldModel:
             raise ParameterError("coil_currents_a", tuple(cur), "A", f"{len(self.coils)} values")
         self.coil_currents_a = cur
 
+    def bind_actuators(self, actuators: Any) -> None:
+        """Take the coils' currents from ``actuators.coil_currents_a`` (the world's actual
+        values, A) at every evaluation from now on, instead of :meth:`set_coil_currents`."""
+        self._live = actuators
+
     def _coil_field(self, c: Coil, current_a: float):
         def f(p: np.ndarray) -> np.ndarray:
             q = p - np.array([c.position_m[0], c.position_m[1], 0.0])
@@ -255,7 +261,8 @@ class ArrayFieldModel:
         """Total field (n, 3) in T and Jacobian (n, 3, 3) in T/m."""
         pts = np.atleast_2d(np.asarray(points_m, float))
         B, J = self.base.field_and_gradient(pts)
-        for c, i in zip(self.coils, self.coil_currents_a, strict=True):
+        cur = self._live.coil_currents_a if self._live is not None else self.coil_currents_a
+        for c, i in zip(self.coils, cur, strict=True):
             if i == 0.0:
                 continue
             f = self._coil_field(c, i)

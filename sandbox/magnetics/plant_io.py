@@ -26,7 +26,8 @@ class ActuatorCommand:
         fixed magnets are listed too so the tuple always has one entry per magnet.
     coil_currents_a : tuple of float
         Currents of an array's small coils in A (:mod:`sandbox.arrays`), one per coil; empty
-        for the paper's setups (and the world, which simulates none).
+        for the paper's setups (the world's actuators follow them when its field model has
+        small coils; empty keeps the previous ones).
     """
 
     coil_current_a: float = 0.0

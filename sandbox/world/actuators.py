@@ -98,6 +98,7 @@ class Actuators:
         resistance_ohm: float | None = None,
         initial: ActuatorCommand | None = None,
         rng: Any = None,
+        coils: Sequence[Any] = (),
     ):
         c, m = params.coil, params.magnets
         self.n_magnets = int(n_magnets)
@@ -132,6 +133,13 @@ class Actuators:
         a.servo_hold = float(m.servo_hold_w)
         a.servo_move = float(m.servo_move_j_per_deg)
         self._setup_errors(getattr(params, "actuators", None), rng)
+        # an array's small coils (sandbox.arrays.layout.Coil: current_max_a, slew_a_per_s):
+        # each current a state that slews to its command; advanced in Python every step
+        self.coils = tuple(coils)
+        self.coil_currents_a = [0.0] * len(self.coils)
+        self.commanded_coil_currents_a = [0.0] * len(self.coils)
+        if self.coils:
+            self.per_step = True
         if initial is not None:
             self.command(initial)
             self.current_a = self.commanded_current_a
@@ -197,6 +205,14 @@ class Actuators:
             if self._angle_errors:
                 angles = self._shape_angles(angles)
             self.commanded_angles_deg = angles
+        small = tuple(cmd.coil_currents_a)
+        if small:  # empty keeps the previous commands
+            if len(small) != len(self.coils):
+                raise ParameterError("coil_currents_a", small, "A",
+                                     f"{len(self.coils)} current(s), one per small coil")
+            self.commanded_coil_currents_a = [
+                clip_current_a(check_finite(f"coil{k + 1}_current_a", v, "A"), c.current_max_a)
+                for k, (v, c) in enumerate(zip(small, self.coils, strict=True))]
 
     # ------------------------------------------------------------------ non-idealities
     def _setup_errors(self, e: Any, rng: Any) -> None:
@@ -298,6 +314,15 @@ class Actuators:
         self._clean = i1
         st.current = i_seen1
         self._advance_servos(dt_s)
+        if self.coils:
+            self._advance_small_coils(dt_s)
+
+    def _advance_small_coils(self, dt_s: float) -> None:
+        """Each small coil's current one step towards its command at its slew rate."""
+        cur, com = self.coil_currents_a, self.commanded_coil_currents_a
+        for k, c in enumerate(self.coils):
+            step = c.slew_a_per_s * dt_s
+            cur[k] += min(max(com[k] - cur[k], -step), step)
 
     # ------------------------------------------------------------------ dynamics
     def advance(self, dt_s: float) -> None:
@@ -361,6 +386,8 @@ class Actuators:
         out = {"coil_current_a": self.current_a}
         for k, a in enumerate(self.angles_deg):
             out[f"magnet{k + 1}_angle_deg"] = a
+        for k, a in enumerate(self.coil_currents_a):  # small coils (ActuatorCommand's keys)
+            out[f"coil{k + 1}_current_a"] = a
         return out
 
     def commanded(self) -> dict[str, float]:
@@ -368,6 +395,8 @@ class Actuators:
         out = {"coil_current_a": self.commanded_current_a}
         for k, a in enumerate(self.commanded_angles_deg):
             out[f"magnet{k + 1}_angle_deg"] = a
+        for k, a in enumerate(self.commanded_coil_currents_a):
+            out[f"coil{k + 1}_current_a"] = a
         return out
 
     def _energy(self) -> dict[str, float]:
@@ -384,7 +413,10 @@ class Actuators:
 
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (see :meth:`restore`)."""
+        small = ({"small": (tuple(self.commanded_coil_currents_a), tuple(self.coil_currents_a))}
+                 if self.coils else {})
         return dict(
+            **small,
             ic=self.commanded_current_a,
             i=self.current_a,
             ac=self.commanded_angles_deg,
@@ -398,6 +430,9 @@ class Actuators:
         """Return to a :meth:`snapshot`."""
         self.commanded_current_a, self.current_a = s["ic"], s["i"]
         self.commanded_angles_deg, self.angles_deg = s["ac"], s["a"]
+        if "small" in s:
+            self.commanded_coil_currents_a = list(s["small"][0])
+            self.coil_currents_a = list(s["small"][1])
         self.struct.e_coil = s["e"]["coil"]
         for k, key in enumerate(self._keys):
             self._e_mag[k] = s["e"][key]

@@ -284,8 +284,12 @@ class World:
             self.magnet_positions_m = np.zeros((0, 3))
         n_mag = len(self.magnet_positions_m)
         self.actuators = Actuators(
-            p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng
+            p, n_mag, rotating_magnets, resistance_ohm, initial_command, rng=self.rng,
+            coils=getattr(field_model, "coils", ()),
         )
+        bind = getattr(field_model, "bind_actuators", None)  # an array's small coils
+        if bind is not None:
+            bind(self.actuators)
         self.camera = self._make_camera(camera_prefill)
         # capillarity
         cp, ch = p.capillary, p.channel
