@@ -18,7 +18,7 @@ def test_three_marbles_track_their_own_sines(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "completed" and not m["captured"]
     per = [m["marbles"][k]["mae_mm"] for k in ("0", "1", "2")]
-    assert max(per) < 1.0, per  # the 60 s default over seeds 0-9: <= 0.47 mm (docs/arrays.md)
+    assert max(per) < 1.0, per  # the 60 s default over seeds 0-9: <= 0.43 mm (docs/arrays.md)
     assert set(m["actuators"]) >= {f"magnet{k}_angle_deg" for k in range(1, 6)}
 
 
