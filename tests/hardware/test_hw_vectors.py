@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import shutil
@@ -29,7 +30,9 @@ needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not installed: C++ core 
 
 def run_python_case(case: dict) -> list[str]:
     """Run one case on FirmwareEmulator; return a list of mismatch descriptions."""
-    emu = FirmwareEmulator(VECTOR_CONFIG, reset_cause=case.get("reset", "power"),
+    config = dataclasses.replace(VECTOR_CONFIG, n_servos=case.get("n_servos", 2),
+                                 n_coils=case.get("n_coils", 1))  # issue 29's cases
+    emu = FirmwareEmulator(config, reset_cause=case.get("reset", "power"),
                            now_ms=case.get("boot_ms", 0))
     problems = []
     for k, step in enumerate(case["steps"]):
@@ -148,7 +151,10 @@ def _random_script(seed: int, n: int) -> list[tuple[int, bytes]]:
         r = rng.random()
         seq = (seq + 1) % 65536
         if r < 0.7:
-            verb = rng.choice(VERBS + ("ENABLE", "SETI", "SETI", "SET", "SET", "FOO"))
+            # protocol 3's verbs (the N-channel ones of issue 29 are in test_hw_channels.py),
+            # so each seed's script stays the one whose coverage is asserted below
+            verb = rng.choice(VERBS[: VERBS.index("CAPS")]
+                              + ("ENABLE", "SETI", "SETI", "SET", "SET", "FOO"))
             k = nargs.get(verb, 0) if rng.random() < 0.85 else rng.randrange(5)
             pool = nums if rng.random() < 0.3 else ["2.0", "-2", "1.5", "90", "0", "1"]
             args = [rng.choice(pool) for _ in range(k)]
