@@ -192,11 +192,17 @@ def _search(fn, start: dict[str, float], space: _Space, grid: int, refine: int):
     """The coordinate search (module docstring): ``(best, values, evaluations)``."""
     evals = 0
     cur = dict(start)
+    seen: dict[tuple[tuple[str, float], ...], float] = {}
 
     def score(v: dict[str, float]) -> float:
+        # a later sweep re-scans points already scored: the objective is deterministic, so
+        # each distinct point is evaluated once
         nonlocal evals
-        evals += 1
-        return fn(v)
+        key = tuple(sorted(v.items()))
+        if key not in seen:
+            evals += 1
+            seen[key] = fn(v)
+        return seen[key]
 
     before = best = score(cur)
     steps = {k: (b - a) / (grid - 1) for k, (a, b) in space.ranges.items()}
