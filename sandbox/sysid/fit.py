@@ -648,8 +648,9 @@ def fit_runs(
             if t_stat < t_crit:
                 warnings.append(
                     f"latency profile is flat: over {n_seg} segments the next-best latency "
-                    f"({delay[runner_up]:.3g} frames) fits worse by only t = {t_stat:.2g} (< {t_crit:.2f}, "
-                    f"the one-sided 95 % level of t({n_seg - 1})), so these runs do not "
+                    f"({delay[runner_up]:.3g} frames) fits worse by only t = {t_stat:.2g} "
+                    f"(< {t_crit:.2f}, the one-sided 95 % level of t({n_seg - 1})), so these "
+                    "runs do not "
                     f"determine the latency ({L} frames reported): excite faster or fix it with "
                     "--set camera.latency_frames"
                 )
