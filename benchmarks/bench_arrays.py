@@ -23,7 +23,7 @@ PERIOD_S = 1.0 / 30.0
 def allocation(ticks: int = 3000) -> dict[str, Any]:
     """Median and 90th percentile of one allocation (us), and how many ticks saturated."""
     p = default_params()
-    amap = array_map_for(load_layout("three-marbles"), p)
+    amap = array_map_for(load_layout("three-marbles-designed"), p)
     times = []
     cpus: list[int] = []  # CPU time per tick, ns: the median less inflated by a shared machine
     sat = 0

@@ -402,7 +402,7 @@ def layout_from_dict(data: dict[str, Any], source: str = "layout") -> Layout:
 
 def load_layout(path_or_name: str | Path) -> Layout:
     """Read a layout file (TOML), or a built-in layout by name (``setup1``, ``setup2``,
-    ``setup3``, ``two-marbles``, ``three-marbles``, ``three-marbles-scan``: the files in
+    ``setup3``, ``two-marbles``, ``three-marbles``, ``three-marbles-designed``: the files in
     ``sandbox/arrays/layouts/``)."""
     from sandbox.errors import parse_tree, read_text_file
 

@@ -1,7 +1,8 @@
 """Three marbles (issue 29): three FMs on three independent trajectories in one channel,
 steered by an actuator array through the force allocation of :mod:`sandbox.arrays`.
 
-The layout is ``task.layout`` (default ``three-marbles``: ``sandbox/arrays/layouts/``), the
+The layout is ``task.layout`` (default ``three-marbles-designed``, the design tool's; the
+first, ``three-marbles``, found by a scan: ``sandbox/arrays/layouts/``), the
 map :class:`~sandbox.arrays.allocation.ArrayMap` (it meets the ``ActuationMap`` protocol, so
 every ``control.kind`` uses it). Trajectories: ``x_k = c_k + A sin(2 pi t / T_k)`` with
 ``c = (-s, 0, +s)`` (``task.spacing_m``, default 4 cm), ``A = task.amplitude_m`` and
@@ -34,7 +35,7 @@ class TaskParams(Block):
     amplitude_m: float = p(0.01, "m", "amplitude of each marble's sine", "chosen", 0.0, 0.02)
     spacing_m: float = p(0.04, "m", "distance between the sines' centres (-s, 0, +s)",
                          "chosen", 0.01, 0.08)
-    layout: str = p("three-marbles", "", "the actuator layout: a built-in name "
+    layout: str = p("three-marbles-designed", "", "the actuator layout: a built-in name "
                     "(sandbox/arrays/layouts) or a .toml file", "docs/arrays.md")
 
 

@@ -55,7 +55,7 @@ def test_meets_the_protocol_and_setup3_two_marbles_agrees_with_eq16_18():
 
 def _three():
     p = default_params()
-    return p, array_map_for(load_layout("three-marbles"), p)
+    return p, array_map_for(load_layout("three-marbles-designed"), p)
 
 
 def test_three_marbles_within_limits_and_slew_warm_started():

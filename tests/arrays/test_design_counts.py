@@ -64,7 +64,7 @@ def test_cli_design_writes_the_layout_its_map_and_the_closed_loop(tmp_path, caps
     from sandbox.cli import main
 
     out = tmp_path / "d.toml"
-    assert main(["array", "design", "three-marbles", "--marbles", "3", "--move", "side3",
+    assert main(["array", "design", "three-marbles-designed", "--marbles", "3", "--move", "side3",
                  "--x-range-m", "-0.005", "0.005", "--scenario", "three-marbles",
                  "--samples", "3", "--grid", "3", "--refine", "0", "--seeds", "1",
                  "--map-samples", "5", "--out", str(out)]) == 0

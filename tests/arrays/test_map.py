@@ -52,7 +52,7 @@ def test_cli_map_pair_and_table(tmp_path, capsys):
     assert (out / "map.png").stat().st_size > 0
     assert len((out / "map.csv").read_text().splitlines()) == 1 + 36
     out3 = tmp_path / "m3"
-    assert main(["array", "map", "three-marbles", "--marbles", "3", "--samples", "6",
+    assert main(["array", "map", "three-marbles-designed", "--marbles", "3", "--samples", "6",
                  "--out", str(out3)]) == 0
     assert "configurations" in json.loads((out3 / "summary.json").read_text())
     assert main(["array", "check", str(_bad(tmp_path)), "--marbles", "1"]) == 2
@@ -63,7 +63,7 @@ def test_cli_map_pair_and_table(tmp_path, capsys):
 def _bad(tmp_path):
     from pathlib import Path
 
-    text = Path(load_layout("three-marbles").source).read_text()
+    text = Path(load_layout("three-marbles-designed").source).read_text()
     bad = text.replace("position_m = [-0.0175, -0.035, 0.0]",
                        "position_m = [-0.0175, -0.01, 0.0]")
     path = tmp_path / "bad.toml"

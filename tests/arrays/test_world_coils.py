@@ -60,7 +60,7 @@ def test_a_layout_with_a_small_coil_runs_as_the_three_marble_scenario(tmp_path):
     from sandbox.arrays.layout import load_layout
     from sandbox.cli import main
 
-    text = Path(load_layout("three-marbles").source).read_text()
+    text = Path(load_layout("three-marbles-designed").source).read_text()
     f = tmp_path / "coil.toml"
     f.write_text(text + '\n[[coil]]\nname = "c1"\nposition_m = [0.0, 0.0, -0.006]\n'
                  'radius_m = 0.004\nturns = 50\ncurrent_max_a = 0.2\n')

@@ -22,6 +22,11 @@ actuator columns those runs gave (the same hash as ``test_golden.py``):
   two-marbles is not here: 8c9919a solved its 2x2 system with LAPACK; today's closed form
   (13cb6e1) replays it within 0.29 mm (the old law makes a last-bit change grow).
 
+* ``legacy/format3-46f0583/``: format 3, main at 46f0583, ``three-marbles`` (10 s, seed 0)
+  with its first layout, by the name ``three-marbles``; the scenario's default is now the
+  design tool's (``three-marbles-designed``), and the first layout keeps its name so that such
+  a file replays. Hash from that commit's own run.
+
 New parameters or new defaults must not move these runs: a key a file lacks takes the value its
 writer's version had, from :mod:`sandbox.params_history`, which must know every parameter of
 the current tree (:func:`test_every_parameter_is_in_every_format_record`).
@@ -55,7 +60,7 @@ LEGACY = Path(__file__).with_name("legacy")
 
 #: each recorded folder and the format its files have
 FOLDERS = {LEGACY: 1, LEGACY / "format1-8184bb3": 1, LEGACY / "format2": 2,
-           LEGACY / "format1-8c9919a": 1}
+           LEGACY / "format1-8c9919a": 1, LEGACY / "format3-46f0583": 3}
 
 
 def _cases() -> list[tuple[str, str]]:
