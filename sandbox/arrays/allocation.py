@@ -40,10 +40,11 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.arrays.basis import dipole_basis, loop_basis
+from sandbox.arrays.basis import dipole_basis
 from sandbox.arrays.layout import Layout
 from sandbox.detlinalg import box_qp, cholesky_solve
 from sandbox.errors import check_range
+from sandbox.magnetics.loops import loop_basis
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.physics import MU0
 

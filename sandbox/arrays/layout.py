@@ -251,6 +251,12 @@ class ArrayFieldModel:
         values, A) at every evaluation from now on, instead of :meth:`set_coil_currents`."""
         self._live = actuators
 
+    def coil_currents(self) -> list[float]:
+        """The coils' currents now, A, one per coil (the world's actual values once
+        :meth:`bind_actuators` was called)."""
+        return list(self._live.coil_currents_a if self._live is not None
+                    else self.coil_currents_a)
+
     def _coil_field(self, c: Coil, current_a: float):
         def f(p: np.ndarray) -> np.ndarray:
             q = p - np.array([c.position_m[0], c.position_m[1], 0.0])
@@ -402,7 +408,8 @@ def layout_from_dict(data: dict[str, Any], source: str = "layout") -> Layout:
 
 def load_layout(path_or_name: str | Path) -> Layout:
     """Read a layout file (TOML), or a built-in layout by name (``setup1``, ``setup2``,
-    ``setup3``, ``two-marbles``, ``three-marbles``, ``three-marbles-designed``: the files in
+    ``setup3``, ``two-marbles``, ``three-marbles``, ``three-marbles-designed``,
+    ``three-marbles-coil``: the files in
     ``sandbox/arrays/layouts/``)."""
     from sandbox.errors import parse_tree, read_text_file
 

@@ -20,7 +20,7 @@ def add_array_parser(sub: Any) -> None:
     def common(a: argparse.ArgumentParser) -> None:
         a.add_argument("layout", metavar="LAYOUT",
                        help="a layout file (.toml) or a built-in one: setup1, setup2, setup3, "
-                       "two-marbles, three-marbles, three-marbles-designed")
+                       "two-marbles, three-marbles, three-marbles-designed, three-marbles-coil")
         a.add_argument("--marbles", type=whole(1, 16), required=True, help="number of marbles")
         a.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="parameter override (the marble, the channel)")

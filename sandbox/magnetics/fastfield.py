@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from sandbox.errors import ParameterError
+from sandbox.magnetics.loops import loop_basis
 from sandbox.physics import MU0
 
 _THIRD = 1.0 / 3.0
@@ -131,7 +132,15 @@ class FastDipoleForce:
         The loop pair's tabulated field; None: the uniform coil ``k I``.
     """
 
-    def __init__(self, field_model: Any, magnet_tables=None, loop_table=None):
+    def __init__(self, field_model: Any, magnet_tables=None, loop_table=None,
+                 small_coils: SmallCoils | None = None):
+        # an actuator array's small coils (finite loops, axis along z), their currents read
+        # at every evaluation; the world's kernel does not mirror them (``coils`` not empty:
+        # the magnetic force stays in Python, on these plain floats)
+        self.small = small_coils
+        self.coils = ([(tuple(float(v) for v in c.position_m), float(c.radius_m),
+                        float(c.turns)) for c in small_coils.coils]
+                      if small_coils is not None else [])
         self.positions = [tuple(float(c) for c in m.position_m) for m in field_model.magnets]
         self.magnitudes = [float(m.moment_a_m2) for m in field_model.magnets]
         self.angles = [float(m.angle_deg) for m in field_model.magnets]
@@ -196,6 +205,12 @@ class FastDipoleForce:
             if k < len(self.angles):
                 self.angles[k] = float(a)
         self._moments()
+
+    def table_objs_pols(self) -> list[tuple[Any, float]] | None:
+        """The magnet tables it was made with, as ``magnet_tables`` (None: point dipoles)."""
+        if self.tables is None:
+            return None
+        return list(zip(self.table_objs, self.polarisations, strict=True))
 
     def force(self, x: float, y: float, z: float, volume_m3: float) -> tuple[float, float, float]:
         """Force in N on a marble of ferrofluid volume ``volume_m3`` at ``(x, y, z)`` m."""
@@ -306,6 +321,24 @@ class FastDipoleForce:
             gs = 2.0 * i * clenshaw(self.loop_fs, t)
             j02 += gs * x
             j12 += gs * y
+        if self.coils:
+            assert self.small is not None
+            for ((cx, cy, cz), a, turns), i in zip(self.coils, self.small.coil_currents(),
+                                                   strict=True):
+                if i == 0.0:
+                    continue
+                # field per ampere and its x, y derivatives; the Jacobian of a curl- and
+                # divergence-free field is symmetric with a zero trace
+                b, dx_, dy_ = loop_basis(x, y, z, cx, cy, cz, a, turns)
+                bx += i * b[0]
+                by += i * b[1]
+                bz += i * b[2]
+                j00 += i * dx_[0]
+                j01 += i * dx_[1]
+                j02 += i * dx_[2]
+                j11 += i * dy_[1]
+                j12 += i * dy_[2]
+                j22 -= i * (dx_[0] + dy_[1])
         return bx, by, bz, j00, j01, j02, j11, j12, j22
 
     def force_field_chi(
@@ -464,8 +497,22 @@ def near_pairs(xs: Sequence[float], cutoff: float) -> list[tuple[int, int]]:
     return pairs
 
 
+@runtime_checkable
+class SmallCoils(Protocol):
+    """A field model with an actuator array's small coils around a plain ``FieldModel``
+    (``sandbox.arrays.layout.ArrayFieldModel``): what :func:`fast_kernel_for` mirrors."""
+
+    base: Any
+    coils: Sequence[Any]  # each with position_m (3,) in m, radius_m in m, turns
+
+    def coil_currents(self) -> Sequence[float]:
+        """The coils' currents now, A, one per coil."""
+        ...
+
+
 def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
-    """A :class:`FastDipoleForce` if ``field_model`` is a plain ``FieldModel`` it can mirror.
+    """A :class:`FastDipoleForce` if ``field_model`` is a plain ``FieldModel`` it can mirror,
+    or one with small coils (:class:`SmallCoils`) around such a model.
 
     Point dipoles and the uniform coil always; finite cylinders and loops when the model
     carries a ``table_spec`` (``field_table.mode = tabulated``, the default): their tables are
@@ -478,6 +525,12 @@ def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
         from sandbox.magnetics.sources import HelmholtzPair, UniformCoil
     except ImportError:  # pragma: no cover - magnetics always ships with the sandbox
         return None
+    if isinstance(field_model, SmallCoils) and type(field_model.base) is FieldModel:
+        inner = fast_kernel_for(field_model.base)
+        if inner is None:
+            return None
+        return FastDipoleForce(field_model.base, inner.table_objs_pols(), inner.loop,
+                               small_coils=field_model)
     if type(field_model) is not FieldModel:
         return None
     spec = getattr(field_model, "table_spec", None)

@@ -132,7 +132,8 @@ class Backend:
         if len(ms) > 1 and not self._k1_done:
             self._k1()
         fms = self.bodies.fms
-        self.mag_in_c = self.cfg.fast is not None
+        # the kernel mirrors magnets and the coil pair, not an array's small coils
+        self.mag_in_c = self.cfg.fast is not None and not self.cfg.fast.coils
         kw.mag_in_c = 1 if self.mag_in_c else 0
         kw.needle = 1 if self.needle.present else 0
         kw.tip = self.params.needle.tip_x_m - self.params.needle.tip_radius_m

@@ -7,11 +7,12 @@ import math
 import numpy as np
 
 from sandbox.arrays.allocation import ArrayMap, array_map_for
-from sandbox.arrays.basis import dipole_basis, loop_basis
+from sandbox.arrays.basis import dipole_basis
 from sandbox.arrays.layout import layout_from_dict, layout_from_setup, load_layout
 from sandbox.control.plant import ActuationMap
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.magnetics.fields import dipole_field_and_gradient, loop_field, numerical_gradient
+from sandbox.magnetics.loops import loop_basis
 from sandbox.params import default_params, override
 
 

@@ -27,6 +27,12 @@ actuator columns those runs gave (the same hash as ``test_golden.py``):
   design tool's (``three-marbles-designed``), and the first layout keeps its name so that such
   a file replays. Hash from that commit's own run.
 
+* ``legacy/format3-coils/``: not an old run but a pinned one of a path no default scenario
+  takes, an actuator array's small coils (``three-marbles`` with the built-in layout
+  ``three-marbles-coil``, 3 s): its hash, recorded when the coils' field moved to the plain
+  floats of ``sandbox.magnetics.loops``, makes ``.ci/bits`` check that path on every CPU
+  setting (the numpy field model it took before gave three different runs under three).
+
 New parameters or new defaults must not move these runs: a key a file lacks takes the value its
 writer's version had, from :mod:`sandbox.params_history`, which must know every parameter of
 the current tree (:func:`test_every_parameter_is_in_every_format_record`).
@@ -60,7 +66,8 @@ LEGACY = Path(__file__).with_name("legacy")
 
 #: each recorded folder and the format its files have
 FOLDERS = {LEGACY: 1, LEGACY / "format1-8184bb3": 1, LEGACY / "format2": 2,
-           LEGACY / "format1-8c9919a": 1, LEGACY / "format3-46f0583": 3}
+           LEGACY / "format1-8c9919a": 1, LEGACY / "format3-46f0583": 3,
+           LEGACY / "format3-coils": 3}
 
 
 def _cases() -> list[tuple[str, str]]:
