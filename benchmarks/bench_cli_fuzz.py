@@ -194,10 +194,13 @@ FAST: dict[tuple[str, ...], list[list[str]]] = {
     ("fit",): [["--no-plots"]],
     ("hw", "run"): [*SHORT, *LIVE_PORT],
 }
-#: Examples per subcommand in the test suite's few hundred (the run-heavy ones fewer).
-TEST_EXAMPLES = {("run",): 30, ("sweep",): 20, ("robust",): 12, ("tune",): 12,
-                 ("compare",): 10, ("fit",): 15, ("bench-controllers",): 8, ("reproduce",): 8}
-TEST_DEFAULT = 15
+#: Hypothesis examples per subcommand in the test suite's few hundred cases (the run-heavy
+#: ones fewer), on top of :func:`each_option`'s one case per option, which already tries every
+#: option of every subcommand; these vary the positionals, the option mixes and the stray
+#: tokens (``--help``, ``--bogus``...). The benchmark's ``--cases 2000`` runs the rest.
+TEST_EXAMPLES = {("run",): 8, ("sweep",): 6, ("robust",): 4, ("tune",): 4,
+                 ("compare",): 3, ("fit",): 3, ("bench-controllers",): 3, ("reproduce",): 3}
+TEST_DEFAULT = 6
 
 
 def leaves(parser: argparse.ArgumentParser,

@@ -4,7 +4,8 @@ one line on stderr, never a traceback, a hang or another status (issue 24).
 The subcommands and their options are found by walking the argparse parsers
 (:mod:`benchmarks.bench_cli_fuzz`, which also holds the value pools, the stand-ins for the
 pieces that serve or compute for minutes, and the in-process runner with its timeout). Here:
-a few hundred examples, derandomized (the same ones in every run), each at most 20 s;
+a few hundred examples (one per option of each subcommand, then a few hypothesis examples
+each), derandomized (the same ones in every run), each at most 20 s;
 ``python -m benchmarks.bench_cli_fuzz --cases 2000`` runs the larger fuzz.
 """
 
