@@ -26,6 +26,27 @@ class Emulator(EmulatorProcess):
         with open(self.log) as fh:
             return list(csv.DictReader(fh))
 
+    def wait_rows(self, pred, timeout_s: float = 30.0) -> list[dict[str, str]]:
+        """The log's rows once ``pred(rows)`` holds (polled; a generous timeout, for loaded
+        machines): an event to wait on instead of a fixed sleep."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            rows = self.rows()
+            if pred(rows):
+                return rows
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the emulator's log never got there: {rows[-3:]}")
+            time.sleep(0.02)
+
+    def wait_host_gone(self, timeout_s: float = 30.0) -> list[dict[str, str]]:
+        """The log's rows once the emulator saw the last host close the port (all it got
+        from that host is logged by then)."""
+        def gone(rows):
+            events = [r["event"] for r in rows if r["event"] in ("host_connect", "host_gone")]
+            return bool(events) and events[-1] == "host_gone"
+
+        return self.wait_rows(gone, timeout_s)
+
     def received(self, since: int = 0) -> list[dict[str, str]]:
         """The lines the emulated firmware received, from the ``since``-th on."""
         return [r for r in self.rows() if r["event"] == "rx"][since:]

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,23 @@ def hw_args(emu: Emulator, out: Path, name: str = "setup1", duration: float = 3.
 
 def run_host(args, timeout=60):
     return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
+
+
+def run_in_process(args, capsys) -> subprocess.CompletedProcess:
+    """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
+    process: the refusals need no fresh interpreter (its imports cost 1-3 s a run on a loaded
+    machine); the subprocess tests here keep the entry point's exit codes and lines checked."""
+    from sandbox.cli import main
+
+    assert args[:3] == [sys.executable, "-m", "sandbox"], args
+    capsys.readouterr()
+    try:
+        status = main(args[3:])
+    except Exception:  # what the interpreter does with it: its stack on stderr, exit 1
+        traceback.print_exc()
+        status = 1
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, cap.out, cap.err)
 
 
 def read_log(path: Path) -> list[dict[str, str]]:
@@ -45,14 +63,15 @@ def last_tx(trace: Path) -> str:
     return lines[-1].split(" tx ", 1)[1]
 
 
-def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
+def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path, capsys):
     emu = emulators(seed=3)
     out = tmp_path / "hw"
     trace = tmp_path / "trace.txt"
     r = run_host(hw_args(emu, out, "setup1", 5.0, "--seed", "3", "--trace", str(trace)))
     assert r.returncode == 0, r.stderr
-    sim = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
-                    "--seed", "3", "--out", str(tmp_path / "sim"), "--quiet", "--no-plots"])
+    sim = run_in_process([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
+                          "--seed", "3", "--out", str(tmp_path / "sim"), "--quiet",
+                          "--no-plots"], capsys)
     assert sim.returncode == 0, sim.stderr
     m_hw = json.loads((out / "metrics.json").read_text())
     m_sim = json.loads((tmp_path / "sim" / "metrics.json").read_text())
@@ -72,7 +91,7 @@ def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path):
     assert m_hw["status"] == "completed" and m_hw["interrupted"] is False
     assert m_hw["error"] is None
     assert "ZERO" in last_tx(trace)
-    assert float(emu.rows()[-1]["current_a"]) == 0.0
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
 def _wait_for(pred, timeout, step=0.02):
@@ -98,12 +117,17 @@ def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
         assert _wait_for(running, 20)
         host.send_signal(signal.SIGKILL)
         host.wait(5)
-        time.sleep(0.6)
     finally:
         if host.poll() is None:
             host.kill()
             host.wait()
-    rows = emu.rows()
+
+    def zeroed_after_the_last_command(rows):
+        t_rx = max(float(r["t_s"]) for r in rows if r["event"] == "rx")
+        return any(float(r["t_s"]) > t_rx and r["event"] == "state"
+                   and float(r["current_a"]) == 0.0 for r in rows)
+
+    rows = emu.wait_rows(zeroed_after_the_last_command)
     t_last_rx = max(float(r["t_s"]) for r in rows if r["event"] == "rx")
     assert any(float(r["current_a"]) != 0.0 for r in rows if float(r["t_s"]) <= t_last_rx)
     after = [r for r in rows if float(r["t_s"]) > t_last_rx and r["event"] == "state"]
@@ -177,8 +201,7 @@ def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
     assert m["interrupted"] is True and m["status"] == "interrupted"
     assert m["hardware"]["signal"] == "SIGINT"
     assert m["hardware"]["zero_sent"] and m["hardware"]["exit_reason"] == "interrupted"
-    time.sleep(0.1)
-    assert float(emu.rows()[-1]["current_a"]) == 0.0
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
@@ -209,8 +232,7 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
     assert m["status"] == "interrupted" and m["interrupted"] is True and m["error"] is None
     assert m["hardware"]["signal"] == sig.name and m["hardware"]["zero_sent"]
     assert "ZERO" in last_tx(trace)
-    time.sleep(0.1)
-    assert float(emu.rows()[-1]["current_a"]) == 0.0
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
 def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, tmp_path):
@@ -277,11 +299,15 @@ def test_camera_stops_safe_stop(emulators, tmp_path, fault):
     k = int(np.argmin(valid))  # first tick without a frame
     assert valid[k] == 0 and np.all(valid[k:] == 0)
     assert np.all(cmd[k + 1:] == 0.0)  # hold one tick, then the safe command
-    e = emu.rows()
+    e = emu.wait_host_gone()  # all the host sent is logged
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_stop = t0 + (0.0 if fault[0] == "--drop-frames" else 1.0)
-    late = [x for x in e if float(x["t_s"]) > t_stop + 0.3]
-    assert late and all(float(x["current_a"]) == 0.0 for x in late)
+    # the coil's state 0.3 s after the camera stopped (the log has a row per change: the
+    # state then is the last row before) and every one after it: 0 A. (It asked for a row
+    # after t_stop + 0.3 s, which a host that zeroed and closed quicker never leaves.)
+    k_then = max(i for i, x in enumerate(e) if float(x["t_s"]) <= t_stop + 0.3)
+    assert all(float(x["current_a"]) == 0.0 for x in e[k_then:]), e[k_then:]
+    assert any(float(x["current_a"]) != 0.0 for x in e) or fault[0] == "--drop-frames"
 
 
 # ------------------------------------------------------------------ bad input
@@ -311,23 +337,23 @@ def test_port_that_does_not_exist(good_calib, tmp_path):
     _one_line_exit_2(r, "/dev/ttyNOPE9", "no such device")
 
 
-def test_used_out_folder_is_refused_before_the_port_is_opened(good_calib, tmp_path):
+def test_used_out_folder_is_refused_before_the_port_is_opened(good_calib, tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
     (out / "log.csv").write_text("t_s\n0.0\n")  # an earlier run's log
     # the port does not exist: the folder check must come first, so this says "--out"
-    r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
-                  "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
-                  "--out", str(out)])
+    r = run_in_process([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                        "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib",
+                        str(good_calib), "--out", str(out)], capsys)
     _one_line_exit_2(r, "--out", "not empty", "--overwrite")
     assert (out / "log.csv").read_text() == "t_s\n0.0\n"  # nothing lost
-    r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
-                  "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
-                  "--out", str(out), "--overwrite"])
+    r = run_in_process([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                        "/dev/ttyNOPE9", "--camera", "tcp://127.0.0.1:9", "--calib",
+                        str(good_calib), "--out", str(out), "--overwrite"], capsys)
     _one_line_exit_2(r, "/dev/ttyNOPE9")  # past the folder check: the port fails first
 
 
-def test_device_that_never_sends_the_banner(good_calib, tmp_path):
+def test_device_that_never_sends_the_banner(good_calib, tmp_path, capsys):
     import tty
 
     master, slave = os.openpty()
@@ -335,33 +361,34 @@ def test_device_that_never_sends_the_banner(good_calib, tmp_path):
     path = os.ttyname(slave)
     os.close(slave)
     try:
-        r = run_host([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port", path,
-                      "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
-                      "--banner-timeout", "0.5", "--out", str(tmp_path / "o")])
+        r = run_in_process([sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port",
+                            path, "--camera", "tcp://127.0.0.1:9", "--calib", str(good_calib),
+                            "--banner-timeout", "0.5", "--out", str(tmp_path / "o")], capsys)
     finally:
         os.close(master)
     _one_line_exit_2(r, path, "READY")
 
 
-def test_wrong_firmware_protocol(emulators, tmp_path):
+def test_wrong_firmware_protocol(emulators, tmp_path, capsys):
     emu = emulators("--protocol", "2")
-    r = run_host(hw_args(emu, tmp_path / "o"))
+    r = run_in_process(hw_args(emu, tmp_path / "o"), capsys)
     _one_line_exit_2(r, "protocol 2", emu.info["PORT"])
+    emu.wait_host_gone()
     never_energised(emu)  # (an unreadable proto=x: test_hw_driver.py)
 
 
-def test_camera_that_cannot_be_opened_and_bad_calibration(emulators, tmp_path):
+def test_camera_that_cannot_be_opened_and_bad_calibration(emulators, tmp_path, capsys):
     emu = emulators()
     args = hw_args(emu, tmp_path / "o")
     bad_cam = list(args)
     bad_cam[bad_cam.index("--camera") + 1] = "tcp://127.0.0.1:9"
-    _one_line_exit_2(run_host(bad_cam), "tcp://127.0.0.1:9")
+    _one_line_exit_2(run_in_process(bad_cam, capsys), "tcp://127.0.0.1:9")
     bad = tmp_path / "broken.json"
     bad.write_text('{"ax_m_per_px": 1e-4,')
     bad_cal = list(args)
     bad_cal[bad_cal.index("--calib") + 1] = str(bad)
-    _one_line_exit_2(run_host(bad_cal), "broken.json", "not valid JSON")
-    time.sleep(0.3)
+    _one_line_exit_2(run_in_process(bad_cal, capsys), "broken.json", "not valid JSON")
+    emu.wait_host_gone()  # the camera's refusal came after the port (the calibration's before)
     never_energised(emu)
     assert not (tmp_path / "o").exists()
 

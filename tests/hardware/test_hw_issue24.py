@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,30 @@ def hw_args(emu: Emulator, out: Path, duration: float = 3.0, *extra: str) -> lis
 
 def run_host(args, timeout=60):
     return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
+
+
+def run_in_process(args, capsys) -> subprocess.CompletedProcess:
+    """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
+    process: what is refused before the coils, and the simulations, need no fresh interpreter
+    (1-3 s of imports a run on a loaded machine); the rig runs stay subprocesses."""
+    from sandbox.cli import main
+
+    assert args[:3] == [sys.executable, "-m", "sandbox"], args
+    capsys.readouterr()
+    try:
+        status = main(args[3:])
+    except Exception:  # what the interpreter does with it: its stack on stderr, exit 1
+        traceback.print_exc()
+        status = 1
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, cap.out, cap.err)
+
+
+def settle(emu: Emulator, trace: Path) -> None:
+    """After a host run in this process: once its trace shows it talked to the port, wait
+    until the emulator saw it leave (all it got from it is logged then)."""
+    if trace.is_file() and trace.read_text().strip():
+        emu.wait_host_gone()
 
 
 def never_energised(emu: Emulator) -> None:
@@ -44,7 +69,7 @@ def with_calib(emu: Emulator, tmp_path: Path, name: str, **change) -> Path:
 # ------------------------------------------------------------------ item 3: statuses
 
 
-def test_a_policy_that_raises_mid_run_is_a_failed_run(emulators, tmp_path):
+def test_a_policy_that_raises_mid_run_is_a_failed_run(emulators, tmp_path, capsys):
     """It used to end with exit 1 and a traceback, and `"status": "completed", "error":
     null` in metrics.json; `sandbox run` said failed for the same fault."""
     pol = tmp_path / "boom.py"
@@ -64,12 +89,11 @@ def test_a_policy_that_raises_mid_run_is_a_failed_run(emulators, tmp_path):
     assert m["error"] == "RuntimeError: policy bug after 1.5 s"
     assert m["hardware"]["zero_sent"] and m["hardware"]["error"] == m["error"]
     assert 40 <= m["ticks"] <= 46  # the rows logged before the fault
-    time.sleep(0.1)
-    assert float(emu.rows()[-1]["current_a"]) == 0.0
-    # the simulation says the same for the same fault
-    sim = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
-                    "--out", str(tmp_path / "sim"), "--quiet", "--no-plots",
-                    "--policy", f"{pol}:act"])
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
+    # the simulation says the same for the same fault (the policy file is loaded afresh)
+    sim = run_in_process([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
+                          "--out", str(tmp_path / "sim"), "--quiet", "--no-plots",
+                          "--policy", f"{pol}:act"], capsys)
     assert sim.returncode == 1
     ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     assert ms["status"] == "failed" and ms["error"] == m["error"]
@@ -94,14 +118,15 @@ def test_a_run_whose_tracker_never_sees_the_marble_is_no_tracking(emulators, tmp
     assert m["error"].startswith("no tracking: the tracker never found marble 0")
 
 
-def test_simulated_metrics_have_a_top_level_status(tmp_path):
-    r = run_host([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "1",
-                  "--out", str(tmp_path / "a"), "--quiet", "--no-plots"])
+def test_simulated_metrics_have_a_top_level_status(tmp_path, capsys):
+    r = run_in_process([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "1",
+                        "--out", str(tmp_path / "a"), "--quiet", "--no-plots"], capsys)
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert m["status"] == "completed" and m["error"] is None
-    r = run_host([sys.executable, "-m", "sandbox", "run", "extract", "--duration", "1",
-                  "--out", str(tmp_path / "b"), "--quiet", "--no-plots"])  # run_loop's path
+    r = run_in_process([sys.executable, "-m", "sandbox", "run", "extract", "--duration", "1",
+                        "--out", str(tmp_path / "b"), "--quiet", "--no-plots"],
+                       capsys)  # run_loop's path
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "b" / "metrics.json").read_text())["status"] == "completed"
 
@@ -117,22 +142,23 @@ def test_simulated_metrics_have_a_top_level_status(tmp_path):
     ("identity-homography", {"homography": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
      ["1 m/px", "homography"]),
 ])
-def test_an_absurd_homography_is_refused_before_the_coils(emulators, tmp_path, name, change,
-                                                          words):
+def test_an_absurd_homography_is_refused_before_the_coils(emulators, tmp_path, capsys, name,
+                                                          change, words):
     emu = emulators()
-    args = hw_args(emu, tmp_path / "o")
+    args = hw_args(emu, tmp_path / "o", 3.0, "--trace", str(tmp_path / "trace.txt"))
     args[args.index("--calib") + 1] = str(with_calib(emu, tmp_path, name, **change))
-    r = run_host(args)
+    r = run_in_process(args, capsys)
     assert r.returncode == 2, r.stderr
     line = r.stderr.strip()
     assert len(line.splitlines()) == 1 and name in line, line
     for w in words:
         assert w in line, line
-    time.sleep(0.3)
+    settle(emu, tmp_path / "trace.txt")
     never_energised(emu)
 
 
-def test_a_scale_100_times_too_small_is_refused_with_the_channels_range(emulators, tmp_path):
+def test_a_scale_100_times_too_small_is_refused_with_the_channels_range(emulators, tmp_path,
+                                                                       capsys):
     """Scale and offsets all divided by 100 (the start point still maps into the image): the
     channel's 3.6 mm width would cover 1.6 rows. Refused on the first frame, before ENABLE,
     with the range this channel and camera allow."""
@@ -140,14 +166,14 @@ def test_a_scale_100_times_too_small_is_refused_with_the_channels_range(emulator
     cal = json.loads(Path(emu.info["CALIB"]).read_text())
     small = with_calib(emu, tmp_path, "small", **{k: cal[k] / 100 for k in
                                                   ("ax_m_per_px", "bx_m", "ay_m_per_px", "by_m")})
-    args = hw_args(emu, tmp_path / "o")
+    args = hw_args(emu, tmp_path / "o", 3.0, "--trace", str(tmp_path / "trace.txt"))
     args[args.index("--calib") + 1] = str(small)
-    r = run_host(args)
+    r = run_in_process(args, capsys)
     assert r.returncode == 2, r.stderr
     line = r.stderr.strip()
     assert len(line.splitlines()) == 1, line
     assert "2.26 um wide" in line and "allowed" in line and "1024 columns" in line, line
-    time.sleep(0.3)
+    settle(emu, tmp_path / "trace.txt")
     never_energised(emu)
 
 
@@ -199,7 +225,7 @@ def test_kill_9_mid_run_leaves_whole_rows_and_loses_at_most_the_row_in_flight(em
             if host.poll() is None:
                 host.kill()
                 host.wait()
-        time.sleep(0.3)  # the emulator logs what it got
+        emu.wait_host_gone()  # the emulator logged what it got
         text = (out / "log.csv").read_text()
         assert text.endswith("\n"), text[-200:]
         with (out / "log.csv").open() as fh:
