@@ -2,10 +2,14 @@
 exited 1 is one line and exit 2, quickly.
 
 The files are read in a subprocess with a timeout, as a user would meet them (a FIFO blocks
-the process, a MemoryError may kill it); the options, once parsed, in-process."""
+the process, a MemoryError may kill it): ``python -m sandbox`` for a FIFO (the one end-to-end
+case of each entry point), the others in one subprocess that runs each case through
+:func:`sandbox.cli.main` under its own alarm (:data:`BATCH`); the options, once parsed,
+in-process."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -19,6 +23,49 @@ BIG = "9" * 5000  # more digits than Python's int() accepts (4300)
 def _sandbox(argv: list[str], cwd: Path, timeout: float = 60) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "sandbox", *argv], cwd=cwd, timeout=timeout,
                           capture_output=True, text=True, stdin=subprocess.DEVNULL)
+
+
+BATCH = r"""
+import contextlib, io, json, signal, sys, traceback
+from sandbox.cli import main
+
+class Hang(BaseException):
+    pass
+
+def alarm(signum, frame):
+    raise Hang()
+
+signal.signal(signal.SIGALRM, alarm)
+out = []
+for argv in json.load(sys.stdin):
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            signal.setitimer(signal.ITIMER_REAL, 30.0)
+            try:
+                status = main(argv)
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+    except Hang:
+        status = "hang"
+    except BaseException:
+        status = "traceback"
+        err.write(traceback.format_exc())
+    out.append([status, err.getvalue()])
+print(json.dumps(out))
+"""
+"""Runs ``sandbox ARGV`` for each ARGV (JSON on stdin) in one interpreter; prints
+[status, stderr] for each (an exception: "traceback", a case still running after 30 s: "hang")."""
+
+
+def _batch(cases: list[list[str]], cwd: Path) -> dict[tuple[str, ...], subprocess.CompletedProcess]:
+    """``sandbox ARGV`` for each of ``cases``, in one subprocess (:data:`BATCH`), by argv."""
+    r = subprocess.run([sys.executable, "-c", BATCH], cwd=cwd, timeout=60 + 30 * len(cases),
+                       input=json.dumps(cases), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    return {tuple(argv): subprocess.CompletedProcess(argv, status, "", err)
+            for argv, (status, err) in zip(cases, got, strict=True)}
 
 
 def _one_line(r: subprocess.CompletedProcess, *needles: str) -> str:
@@ -50,39 +97,57 @@ FILES = {
 }
 
 
+def _make_files(d: Path) -> Path:
+    for name, text in FILES.items():
+        (d / name).write_text(text)
+    if hasattr(os, "mkfifo"):
+        os.mkfifo(d / "fifo.toml")
+    (d / "afile").write_text("x")
+    os.symlink("/dev/zero", d / "zero.toml")  # endless: a MemoryError once
+    os.symlink("/dev/zero", d / "zero.json")
+    return d
+
+
 @pytest.fixture
 def files(tmp_path):
-    for name, text in FILES.items():
-        (tmp_path / name).write_text(text)
-    if hasattr(os, "mkfifo"):
-        os.mkfifo(tmp_path / "fifo.toml")
-    (tmp_path / "afile").write_text("x")
-    os.symlink("/dev/zero", tmp_path / "zero.toml")  # endless: a MemoryError once
-    os.symlink("/dev/zero", tmp_path / "zero.json")
-    return tmp_path
+    return _make_files(tmp_path)
 
 
-@pytest.mark.parametrize(
-    "name, needle",
-    [
-        ("fifo.toml", "not a regular file"),
-        ("zero.toml", "not a regular file"),
-        ("zero.json", "not a regular file"),
-        ("big-int.toml", "digits"),
-        ("big-int.json", "digits"),
-        ("long-int.toml", "sim.seed has more than 30 digits"),
-        ("deep.json", "nested deeper than 32 levels"),
-        ("deep.toml", "nested deeper than 32 levels"),
-        ("deep-table.toml", "nested deeper than 32 levels"),
-        ("huge.json", "allowed at most 8388608 bytes"),
-    ],
-)
-def test_a_config_that_hung_or_crashed_is_one_line(files, name, needle):
+CONFIG_CASES = [
+    ("fifo.toml", "not a regular file"),
+    ("zero.toml", "not a regular file"),
+    ("zero.json", "not a regular file"),
+    ("big-int.toml", "digits"),
+    ("big-int.json", "digits"),
+    ("long-int.toml", "sim.seed has more than 30 digits"),
+    ("deep.json", "nested deeper than 32 levels"),
+    ("deep.toml", "nested deeper than 32 levels"),
+    ("deep-table.toml", "nested deeper than 32 levels"),
+    ("huge.json", "allowed at most 8388608 bytes"),
+]
+
+
+def _config_argvs(name: str) -> list[list[str]]:
+    return [["run", "setup1", "--duration", "0.1", "--config", name],
+            ["hw", "emulate", "--config", name]]
+
+
+@pytest.fixture(scope="module")
+def config_outcomes(tmp_path_factory):
+    """Every config case but the FIFO's (``python -m sandbox`` below), in one subprocess."""
+    d = _make_files(tmp_path_factory.mktemp("bounds"))
+    cases = [argv for name, _ in CONFIG_CASES if name != "fifo.toml"
+             for argv in _config_argvs(name)]
+    return _batch(cases, d)
+
+
+@pytest.mark.parametrize("name, needle", CONFIG_CASES)
+def test_a_config_that_hung_or_crashed_is_one_line(files, config_outcomes, name, needle):
     if name.startswith("fifo") and not (files / name).exists():
         pytest.skip("no FIFOs here")
-    for argv in (["run", "setup1", "--duration", "0.1", "--config", name],
-                 ["hw", "emulate", "--config", name]):
-        _one_line(_sandbox(argv, files), "config", needle)
+    for argv in _config_argvs(name):
+        r = _sandbox(argv, files) if name == "fifo.toml" else config_outcomes[tuple(argv)]
+        _one_line(r, "config", needle)
 
 
 def test_a_calibration_that_crashed_is_one_line(files):
@@ -95,9 +160,12 @@ def test_a_calibration_that_crashed_is_one_line(files):
     }
     (files / "long.json").write_text('{"kind": "fm-camera-calibration", "version": 1, '
                                      '"ax_m_per_px": 1' + "0" * 131_072 + "}")
-    for what, path in cal.items():
-        r = _sandbox(["hw", "run", "setup1", "--port", "/nonexistent/tty", "--camera", "x",
-                      "--calib", str(path), "--duration", "0.1"], files)
+    argvs = {what: ["hw", "run", "setup1", "--port", "/nonexistent/tty", "--camera", "x",
+                    "--calib", str(path), "--duration", "0.1"] for what, path in cal.items()}
+    # the FIFO through `python -m sandbox`, the others in one subprocess
+    batch = _batch([a for what, a in argvs.items() if what != "fifo"], files)
+    for what, argv in argvs.items():
+        r = _sandbox(argv, files) if what == "fifo" else batch[tuple(argv)]
         _one_line(r, "calibration file")
         assert what  # the case's name, for the report of a failure
 
@@ -146,10 +214,15 @@ def test_bad_inputs_are_one_line_exit_2(files, argv, needle, monkeypatch, capsys
     assert not (files / "sw").exists() and not (files / "r").exists()
 
 
-def test_fit_out_unwritable_is_exit_2_before_the_fit(files):
-    assert _sandbox(["run", "setup1", "--duration", "2", "--quiet", "--no-plots",
-                     "--out", "run"], files).returncode == 0
-    _one_line(_sandbox(["fit", "run", "--fit", "beta", "--out", "afile/fitted.toml"], files),
+def test_fit_out_unwritable_is_exit_2_before_the_fit(files, monkeypatch, capsys):
+    from sandbox.cli import main  # in-process: neither can block once parsed
+
+    monkeypatch.chdir(files)
+    assert main(["run", "setup1", "--duration", "2", "--quiet", "--no-plots",
+                 "--out", "run"]) == 0
+    capsys.readouterr()
+    status = main(["fit", "run", "--fit", "beta", "--out", "afile/fitted.toml"])
+    _one_line(subprocess.CompletedProcess([], status, "", capsys.readouterr().err),
               "--out", "afile/fitted.toml")
 
 
@@ -160,11 +233,14 @@ def test_help_still_prints_the_usage(files):
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
-def test_a_run_folder_with_a_fifo_for_metrics_loads_in_the_viewer(files):
+def test_a_run_folder_with_a_fifo_for_metrics_loads_in_the_viewer(files, monkeypatch):
     """`sandbox view` reads a run folder's metrics.json: a FIFO there used to block it."""
     pytest.importorskip("aiohttp")
-    assert _sandbox(["run", "setup1", "--duration", "0.2", "--quiet", "--no-plots",
-                     "--out", "run"], files).returncode == 0
+    from sandbox.cli import main
+
+    monkeypatch.chdir(files)
+    assert main(["run", "setup1", "--duration", "0.2", "--quiet", "--no-plots",
+                 "--out", "run"]) == 0
     (files / "run" / "metrics.json").unlink()
     os.mkfifo(files / "run" / "metrics.json")
     code = "import sys; from sandbox.view.rundir import RunDir; print(RunDir(sys.argv[1]).metrics)"
