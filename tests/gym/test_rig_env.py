@@ -4,8 +4,6 @@ short episodes): episodes, zeroing, an invalid action that never reaches the coi
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -74,8 +72,7 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
     assert v.count("SET") == 33  # only the valid actions were ever sent
     assert not any("nan" in r["line"].lower() for r in rx)
     assert v[-3:] == ["ZERO", "DISABLE", "ZERO"]
-    time.sleep(0.1)
-    assert float(emulator.rows()[-1]["current_a"]) == 0.0
+    assert float(emulator.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
 def test_pixels_on_the_rig_show_the_marble_where_the_simulator_would_draw_it(emulator):
@@ -114,8 +111,16 @@ def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
 
     m = json.loads((tmp_path / "ok" / "metrics.json").read_text())
     assert m["hardware"]["zero_sent"] and np.isfinite(m["mae_mm"])
-    n_set = verbs(emulator.received(n0)).count("SET")
-    assert n_set == 31  # the loop runner's ticks 0..30
+    rx_ok = emulator.received(n0)
+    n_set = verbs(rx_ok).count("SET")
+    # one SET per logged tick: the loop runner's ticks 0..30 (31 on an idle machine; a tick
+    # late under load is skipped, left out of the log and never sent; a SET resent after a
+    # late reply keeps its sequence number: one tick)
+    n_rows = len((tmp_path / "ok" / "log.csv").read_text().splitlines()) - 1
+    ticks = {r["line"].split()[0] for r, vb in zip(rx_ok, verbs(rx_ok), strict=True)
+             if vb == "SET"}
+    assert 25 <= n_rows <= 31 and len(ticks) == n_rows
+    assert n_rows + m["hardware"]["skipped_ticks"] == 31
 
     rc = main([*base, "--out", str(tmp_path / "bad"), "--policy", f"{POLICIES}:nan_action"])
     err = capsys.readouterr().err
