@@ -31,8 +31,9 @@ def run_host(args, timeout=60):
 
 def run_in_process(args, capsys) -> subprocess.CompletedProcess:
     """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
-    process: the refusals need no fresh interpreter (its imports cost 1-3 s a run on a loaded
-    machine); the subprocess tests here keep the entry point's exit codes and lines checked."""
+    process: the refusals and a few runs need no fresh interpreter (its imports cost 1-3 s a
+    run on a loaded machine); the subprocess tests here keep the entry point's exit codes and
+    lines checked, and the signals."""
     from sandbox.cli import main
 
     assert args[:3] == [sys.executable, "-m", "sandbox"], args
@@ -188,7 +189,7 @@ def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
         assert _wait_for(lambda: (out / "log.csv").is_file()
                          and len(read_log(out / "log.csv")) > 30, 20)
         host.send_signal(signal.SIGINT)
-        host.wait(10)
+        host.wait(60)  # generous: a loaded machine
         err = host.stderr.read()
     finally:
         if host.poll() is None:
@@ -218,7 +219,7 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
         assert _wait_for(lambda: (out / "log.csv").is_file()
                          and len(read_log(out / "log.csv")) > 30, 20)
         host.send_signal(sig)
-        host.wait(10)
+        host.wait(60)  # generous: a loaded machine
         err = host.stderr.read()
     finally:
         if host.poll() is None:
@@ -235,7 +236,8 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
     assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
-def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, tmp_path):
+def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, tmp_path,
+                                                                    capsys):
     """A calibration whose x scale has the wrong sign makes the feedback positive. The host
     sees the marble run away while pushed back and stops safely, well before the firmware's
     thermal trip (which used to be the only thing that ended such a run)."""
@@ -246,14 +248,14 @@ def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, t
     flipped.write_text(json.dumps(cal))
     args = hw_args(emu, tmp_path / "hw", "setup1", 20.0, "--no-plots")
     args[args.index("--calib") + 1] = str(flipped)
-    r = run_host(args)
+    r = run_in_process(args, capsys)  # (a safe stop's exit 1 end to end: camera_stops below)
     assert r.returncode == 1, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "runaway: marble 0" in r.stderr
     m = json.loads((tmp_path / "hw" / "metrics.json").read_text())
     assert m["status"] == "safe_stop" and m["error"].startswith("safe stop: runaway")
     assert m["interrupted"] is False and m["hardware"]["zero_sent"]
     assert not any("THERMAL" in ev for ev in m["hardware"]["firmware_events"])
-    e = emu.rows()
+    e = emu.wait_host_gone()
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_end = max(float(x["t_s"]) for x in e if x["event"] == "rx")
     print(f"sign-flipped calibration: safe stop {t_end - t0:.2f} s after ENABLE")
@@ -261,28 +263,32 @@ def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, t
     assert float(e[-1]["current_a"]) == 0.0
 
 
-def test_a_second_run_on_the_same_emulator_finds_a_fresh_rig(emulators, tmp_path):
+def test_a_second_run_on_the_same_emulator_finds_a_fresh_rig(emulators, tmp_path, capsys):
     emu = emulators()
     for k in range(2):
         out = tmp_path / f"hw{k}"
-        r = run_host(hw_args(emu, out, "setup1", 1.0, "--no-plots"))
+        r = run_in_process(hw_args(emu, out, "setup1", 1.0, "--no-plots"), capsys)
         assert r.returncode == 0, (k, r.stderr)
         rows = read_log(out / "log.csv")
         assert abs(float(rows[0]["x0_meas_m"])) < 1e-3  # the marble back at its start
         assert json.loads((out / "metrics.json").read_text())["status"] == "completed"
-    e = emu.rows()
+    e = emu.wait_host_gone()
     assert sum(x["event"] == "world_start" for x in e) == 2
     assert sum(x["event"] == "host_connect" for x in e) == 2
 
 
-def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path):
+def test_garbage_and_delays_on_the_link_the_run_completes(emulators, tmp_path, capsys):
     emu = emulators("--corrupt-bytes", "0.01", "--delay-ms", "5")
     out = tmp_path / "hw"
-    r = run_host(hw_args(emu, out, "setup1", 2.0, "--no-plots"))
+    r = run_in_process(hw_args(emu, out, "setup1", 2.0, "--no-plots"), capsys)
     assert r.returncode == 0, r.stderr
     hw = json.loads((out / "metrics.json").read_text())["hardware"]
     assert hw["bad_lines_received"] + hw["stale_replies"] + hw["link_errors"] > 0  # it hit
-    assert hw["zero_sent"]
+    # zeroed at the end: the ZERO was the last command tried and the coil is at 0 A (on this
+    # link, slowed further by a loaded machine, its acknowledgement itself may be lost now
+    # and then: zero_sent, "confirmed", is the driver's tests' matter)
+    assert hw["zero_attempted"] and "ZERO" in hw["safe_stop"]["last_command"]
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
     assert len(read_log(out / "log.csv")) + hw["skipped_ticks"] == 61
 
 

@@ -189,7 +189,7 @@ def test_a_frozen_camera_is_a_safe_stop_no_response(emulators, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "safe_stop" and "no response" in m["error"]
     assert not any("THERMAL" in ev for ev in m["hardware"]["firmware_events"])
-    e = emu.rows()
+    e = emu.wait_host_gone()
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_end = max(float(x["t_s"]) for x in e if x["event"] == "rx")
     print(f"frozen camera: safe stop {t_end - t0:.2f} s after ENABLE")
