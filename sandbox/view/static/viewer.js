@@ -251,7 +251,10 @@ function drawOverlay(u, p) {
   ctx.save();
   ctx.font = "11px sans-serif"; ctx.textAlign = "center"; ctx.textBaseline = "top";
   V.runs.forEach((run, r) => {
-    for (const e of run.events) {
+    // a protocol's step events first: the plant's (attach, detach, capture...) on a tick a
+    // step also ends are drawn over them, in their own colours
+    const step = (e) => e.kind.startsWith("step_");
+    for (const e of [...run.events.filter(step), ...run.events.filter((e) => !step(e))]) {
       const col = EVENT_COLOURS[e.kind] || "#777";
       const x = Math.round(u.valToPos(e.t, "x", true)) + 0.5;
       marked.push(`${e.kind}@${e.t.toFixed(3)}`);
