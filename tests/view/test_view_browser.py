@@ -739,6 +739,8 @@ def test_a_protocol_runs_plan_and_current_step_in_a_replay(browser, carry_run, t
     shutil.copytree(carry_run, run)
     (run / "plan.json").write_text(json.dumps(PLAN))
     m = json.loads((run / "metrics.json").read_text())
+    # the carry (its protocol now) logs its own steps: replaced by the hand-made ones
+    m["events"] = [e for e in m["events"] if not e["kind"].startswith("step_")]
     m["events"] += [{"t": 0.5, "kind": "step_started", "index": 0},
                     {"t": 5.0, "kind": "step_done", "index": 0},
                     {"t": 5.0, "kind": "step_started", "index": 1},

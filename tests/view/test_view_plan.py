@@ -55,7 +55,8 @@ def test_the_replay_series_carry_the_plan_and_the_step_events_their_index(carry_
     (run / "metrics.json").write_text(json.dumps(m))
     rd = RunDir(run)
     assert rd.plan == read_plan(run)[0] and rd.plan_problem == ""
-    steps = [e for e in rd.events() if e["kind"].startswith("step_")]
+    # the ones added here (the carry, a protocol now, logs its own, labelled "1", "2"...)
+    steps = [e for e in rd.events() if e["kind"].startswith("step_") and "step" in e]
     assert [(e["t"], e["kind"], e["step"]) for e in steps] == [
         (0.5, "step_started", 0), (5.0, "step_failed", 0)]
     assert "why=lost" in steps[1]["detail"]
