@@ -100,3 +100,17 @@ def test_a_protocol_of_timed_steps_on_one_fm_is_batched_with_the_same_results(tm
     f.write_text(TIMED.replace("on_schedule = true\n", ""))
     assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "c")]) == 0
     assert "step 1 (move) ends on an event or a measurement" in capsys.readouterr().err
+
+
+def test_the_timed_example_runs_alone_and_batched(tmp_path, capsys):
+    """``examples/protocols/timed_mix.toml``, the example of a batched protocol: it checks,
+    runs completed, and two runs under ``--ensemble`` give the runs.csv of two without."""
+    f = str(EX / "timed_mix.toml")
+    assert main(["protocol", "check", f, "--out", str(tmp_path / "c")]) == 0
+    assert main(["protocol", "run", f, "--quiet", "--out", str(tmp_path / "one")]) == 0
+    m = json.loads((tmp_path / "one" / "metrics.json").read_text())
+    assert m["status"] == "completed", m["status"]
+    common = ["protocol", "run", f, "--runs", "2", "--uncertain", "beta=20%", "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
