@@ -372,21 +372,29 @@ class RigPlant:
             self._apply_channels(command)
             return
         i, angles = self._clamp(command)
+        if self._send(lambda: self.driver.set_all(i, angles)) is not None:
+            self._angles_held = [angles[0], angles[1]]
+
+    def _send(self, send: Callable[[], Any]) -> Any:
+        """``send()``'s acknowledgement (kept as the last one), or None after a link error.
+
+        No reply, or acks that did not match, in every attempt: keep going on the last
+        acknowledgement for a few ticks (the firmware watchdog still guards the coils);
+        ``max_link_errors`` commands in a row is a :class:`HardwareError`.
+        """
         try:
-            ack = self.driver.set_all(i, angles)
+            ack = send()
         except LinkError as exc:
-            # no reply, or acks that did not match, in every attempt: keep going on the last
-            # acknowledgement for a few ticks; the firmware watchdog still guards the coils
             self.link_errors += 1
             self._consecutive_link_errors += 1
             if self._consecutive_link_errors >= self.max_link_errors:
                 raise HardwareError(
                     f"{_one_line(exc)} ({self._consecutive_link_errors} commands in a row)"
                 ) from None
-            return
+            return None
         self._consecutive_link_errors = 0
         self._ack = ack
-        self._angles_held = [angles[0], angles[1]]
+        return ack
 
     def _apply_channels(self, command: ActuatorCommand) -> None:
         """Every actuator to its channel, through its own limits and calibration."""
@@ -401,19 +409,9 @@ class RigPlant:
         self._commanded_deg = tuple(float(a) for a in command.magnet_angles_deg)
         if self._infer_angles:
             self.n_angles = max(self.n_angles or 0, len(self._commanded_deg))
-        try:
-            ack = drv.set_channels(currents, angles)
-        except LinkError as exc:
-            self.link_errors += 1
-            self._consecutive_link_errors += 1
-            if self._consecutive_link_errors >= self.max_link_errors:
-                raise HardwareError(
-                    f"{_one_line(exc)} ({self._consecutive_link_errors} commands in a row)"
-                ) from None
-            return
-        self._consecutive_link_errors = 0
-        self._ack = ack
-        self._angles_held = [ack.angle1_deg, ack.angle2_deg]
+        ack = self._send(lambda: drv.set_channels(currents, angles))
+        if ack is not None:
+            self._angles_held = [ack.angle1_deg, ack.angle2_deg]
 
     def pop_events(self) -> list[Any]:
         """Plant events since the last call: the rig reports none (its faults raise)."""

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from firmware_port import FirmwarePort  # tests/ is on sys.path (tests/conftest.py)
 
 import hardware.emulator_core as core
 from hardware.commands import BY_VERB, COMMANDS, LIMIT_DEFAULTS
@@ -189,24 +190,6 @@ def test_cpp_core_equals_python_emulator_with_n_channels(core_exe, seed):
 
 
 # ------------------------------------------------------------------ driver
-class _Port:
-    def __init__(self, emu: FirmwareEmulator):
-        self.emu, self._out, self.lines = emu, bytearray(emu.tick_ms(0)), []
-
-    def write(self, data: bytes) -> int:
-        self.lines.append(data)
-        self._out += self.emu.feed(data)
-        return len(data)
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self._out)
-
-    def read(self, n: int = 1) -> bytes:
-        out, self._out = bytes(self._out[:n]), self._out[n:]
-        return out
-
-
 def test_servo_groups_cover_every_servo_after_set():
     for n in range(0, 9):
         covered = {1, 2}
@@ -217,7 +200,7 @@ def test_servo_groups_cover_every_servo_after_set():
 
 
 def test_the_driver_sends_one_set_and_setv_and_setc_lines_per_tick():
-    port = _Port(FirmwareEmulator(FirmwareConfig(n_servos=5, n_coils=2)))
+    port = FirmwarePort(FirmwareEmulator(FirmwareConfig(n_servos=5, n_coils=2)))
     drv = RigDriver(port, clock=lambda: 0.0)
     drv.wait_banner()
     drv.caps()
@@ -229,7 +212,7 @@ def test_the_driver_sends_one_set_and_setv_and_setc_lines_per_tick():
     assert ack.angles_deg == (0.0, 10.0, 20.0, 30.0, 40.0)
     assert ack.target_currents_a == (1.5, -0.25)
     # protocol 3's counts: exactly the one SET of set_all
-    port3 = _Port(FirmwareEmulator())
+    port3 = FirmwarePort(FirmwareEmulator())
     drv3 = RigDriver(port3, clock=lambda: 0.0)
     drv3.wait_banner()
     drv3.enable()
@@ -336,7 +319,7 @@ def test_a_firmware_with_fewer_channels_is_refused_before_enable(monkeypatch):
 
     _, acts = _acts()
     lay = default_rig_layout(acts)
-    port = _Port(FirmwareEmulator())
+    port = FirmwarePort(FirmwareEmulator())
     drv = RigDriver(port, clock=lambda: 0.0)
     drv.wait_banner()
     with pytest.raises(ParameterError, match=r"^rig\.servo\.side1\.channel = 3 is invalid: "
@@ -344,7 +327,7 @@ def test_a_firmware_with_fewer_channels_is_refused_before_enable(monkeypatch):
                                              r"servos: build it with -DRIG_N_SERVOS=5\)$"):
         _check_channels(drv, lay, "P")
     monkeypatch.setattr(core, "BY_VERB", {c.verb: c for c in COMMANDS if c.verb != "CAPS"})
-    old = _Port(FirmwareEmulator())
+    old = FirmwarePort(FirmwareEmulator())
     drv_old = RigDriver(old, clock=lambda: 0.0)
     drv_old.wait_banner()
     with pytest.raises(ConfigError, match="no CAPS"):
@@ -359,7 +342,7 @@ def test_a_run_waits_for_every_coil_to_cool():
     from sandbox.errors import HardwareError
 
     emu = FirmwareEmulator(FirmwareConfig(n_servos=5, n_coils=3))
-    port = _Port(emu)
+    port = FirmwarePort(emu)
     drv = RigDriver(port, clock=lambda: 0.0)
     drv.wait_banner()
     drv.caps()

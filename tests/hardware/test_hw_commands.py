@@ -15,6 +15,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from firmware_port import FirmwarePort  # tests/ is on sys.path (tests/conftest.py)
 
 import hardware.commands as commands
 import hardware.emulator_core as core
@@ -143,30 +144,8 @@ def _line(seq: int, verb: str, *args: str) -> bytes:
 
 
 # ------------------------------------------------------------------ driver
-class _EmulatorPort:
-    """A port with the emulator behind it (time stands still)."""
-
-    def __init__(self, config: FirmwareConfig | None = None) -> None:
-        self.emu = FirmwareEmulator(config)
-        self._out = bytearray(self.emu.tick_ms(0))
-        self.verbs: list[str] = []
-
-    def write(self, data: bytes) -> int:
-        self.verbs.append(data.split(b"*")[0].split()[1].decode())
-        self._out += self.emu.feed(data)
-        return len(data)
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self._out)
-
-    def read(self, n: int = 1) -> bytes:
-        out, self._out = bytes(self._out[:n]), self._out[n:]
-        return out
-
-
 def test_the_driver_sends_every_command_of_the_table():
-    port = _EmulatorPort()
+    port = FirmwarePort()
     drv = RigDriver(port, clock=lambda: 0.0)
     drv.wait_banner()
     info = drv.hello()
@@ -185,7 +164,7 @@ def test_the_driver_sends_every_command_of_the_table():
     assert drv.zero().target_current_a == 0.0
     drv.disable()
     # the N-channel commands (issue 29), on a firmware with 5 servos and 3 coil channels
-    many = _EmulatorPort(FirmwareConfig(n_servos=5, n_coils=3))
+    many = FirmwarePort(FirmwareEmulator(FirmwareConfig(n_servos=5, n_coils=3)))
     drv5 = RigDriver(many, clock=lambda: 0.0)
     drv5.wait_banner()
     assert drv5.caps()["n_servos"] == 5 and (drv5.n_servos, drv5.n_coils) == (5, 3)
@@ -193,7 +172,7 @@ def test_the_driver_sends_every_command_of_the_table():
     assert drv5.set_coil(3, 0.4)["target_current_a"] == 0.4
     assert drv5.set_servos(3, (10.0, 20.0, 30.0))["angle_c_deg"] == 30.0
     assert drv5.coil_status(3)["target_current_a"] == 0.4
-    assert set(port.verbs) | set(many.verbs) == set(VERBS)  # a command added needs a method
+    assert set(port.verbs()) | set(many.verbs()) == set(VERBS)  # a command added needs a method
     assert drv.ack_mismatches == 0 and drv.bad_lines_received == 0
 
 
@@ -209,7 +188,7 @@ def test_the_driver_checks_and_formats_arguments_from_the_table(monkeypatch):
     # the driver follows the table: with the wider range in the table the host lets 2.5 A
     # through to the firmware (whose own table still refuses it)
     monkeypatch.setattr(commands, "BY_VERB", {c.verb: c for c in WIDER})
-    port = _EmulatorPort()
+    port = FirmwarePort()
     drv = RigDriver(port, clock=lambda: 0.0, retries=0)
     drv.wait_banner()
     drv.enable()
