@@ -81,30 +81,15 @@ def _installed_force(name: str) -> str:
     return have[name]
 
 
-def _check_base(module, base: dict[str, Any], config: str | None, duration: float | None):
-    """Validate the fixed overrides now (one line, exit 2) rather than in every run: the
-    forces among them imported and their parameters checked (``resolve_config``)."""
-    from sandbox.params import override
+def _check_base(module, base: dict[str, Any], config: str | None, duration: float | None,
+                keys=(), what: str = "sweep"):
+    """Validate the fixed overrides now (one line, exit 2) rather than in every run, and
+    ``keys`` (the swept or drawn ones) against the parameters, the added forces' too
+    (:func:`sandbox.sweep.spec.with_base`)."""
+    from sandbox.sweep.spec import with_base
     from sandbox.tasks.runner import resolve_params
-    from sandbox.world.forces import resolve_config
 
-    params = resolve_params(module, config, (), None, duration)
-    if not base:
-        return params
-    params = override(params, base)
-    return resolve_config(params) if params.forces else params
-
-
-def _valid_keys(module, base: dict[str, Any], config: str | None = None) -> list[str]:
-    """The keys a sweep may set or vary: the scenario's parameters and those of the forces
-    it adds (``--force``, ``--set forces.NAME.impl=...`` or the config's ``[forces.NAME]``)."""
-    from sandbox.params import flatten, valid_keys
-
-    keys = list(valid_keys(module.default_params()))
-    if config or any(k.startswith("forces.") for k in base):
-        params = _check_base(module, base, config, None)
-        keys += [f"forces.{k}" for k in flatten(params.forces)]
-    return keys
+    return with_base(resolve_params(module, config, (), None, duration), base, keys, what)
 
 
 #: The parameter blocks ``sandbox tune`` may tune: the controller's (fitting the plant's
@@ -226,7 +211,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """``sandbox sweep``."""
     from sandbox.sweep.spec import (
         build_runs,
-        check_keys,
         check_run_count,
         parse_grid,
         parse_sample,
@@ -251,8 +235,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("sweep: nothing to sweep; give --grid, --sample or --seeds N")
     base = _sets(args)
     keys = [k for k, _ in grids] + [s.key for s in samples] + list(post.keys if post else [])
-    check_keys(keys + list(base), _valid_keys(module, base, args.config), "sweep")
-    params = _check_base(module, base, args.config, args.duration)
+    params = _check_base(module, base, args.config, args.duration, keys, "sweep")
     _check_grid_values(module, params, grids, samples)
     if post is not None:
         from sandbox.sysid.posterior import sweep_runs
@@ -345,7 +328,6 @@ def _scenarios(args) -> list[str]:
 def cmd_robust(args: argparse.Namespace) -> int:
     """``sandbox robust``."""
     from sandbox.sweep.robust import parse_uncertain, robust
-    from sandbox.sweep.spec import check_keys
     from sandbox.tasks import get
 
     names = _scenarios(args)
@@ -364,8 +346,7 @@ def cmd_robust(args: argparse.Namespace) -> int:
         title = f"plant drawn from the fit {args.from_fit} ({', '.join(post.keys)})"
     for n in names:
         module = get(n)
-        check_keys([s.key for s in specs] + list(base), _valid_keys(module, base), "robust")
-        _check_base(module, base, None, args.duration)
+        _check_base(module, base, None, args.duration, [s.key for s in specs], "robust")
     out = _out_dir(args)
 
     def go(ex, bar):
@@ -389,7 +370,7 @@ def cmd_robust(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """``sandbox tune``."""
-    from sandbox.sweep.spec import check_keys, resolve_key
+    from sandbox.sweep.spec import resolve_key
     from sandbox.sweep.tune import parse_bounds, tune
     from sandbox.tasks import get
 
@@ -400,10 +381,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
         base = {**{k: v for k, v in load_file(args.config).items() if not k.startswith("__")},
                 **base}
-    _check_base(module, base, None, args.duration)
     keys = [resolve_key(k) for k in args.params.split(",") if k.strip()]
     bounds = parse_bounds(args.bounds)
-    check_keys(keys + list(bounds), _valid_keys(module, base), "tune")
+    _check_base(module, base, None, args.duration, keys + list(bounds), "tune")
     for k in keys + list(bounds):
         if k.partition(".")[0] not in TUNABLE_BLOCKS:
             raise ConfigError(
