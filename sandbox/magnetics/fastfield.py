@@ -132,15 +132,9 @@ class FastDipoleForce:
         The loop pair's tabulated field; None: the uniform coil ``k I``.
     """
 
-    def __init__(self, field_model: Any, magnet_tables=None, loop_table=None,
-                 small_coils: SmallCoils | None = None):
-        # an actuator array's small coils (finite loops, axis along z), their currents read
-        # at every evaluation; the world's kernel does not mirror them (``coils`` not empty:
-        # the magnetic force stays in Python, on these plain floats)
-        self.small = small_coils
-        self.coils = ([(tuple(float(v) for v in c.position_m), float(c.radius_m),
-                        float(c.turns)) for c in small_coils.coils]
-                      if small_coils is not None else [])
+    def __init__(self, field_model: Any, magnet_tables=None, loop_table=None):
+        self.small: SmallCoils | None = None  # an array's small coils: with_small_coils
+        self.coils: list[tuple[tuple[float, ...], float, float]] = []
         self.positions = [tuple(float(c) for c in m.position_m) for m in field_model.magnets]
         self.magnitudes = [float(m.moment_a_m2) for m in field_model.magnets]
         self.angles = [float(m.angle_deg) for m in field_model.magnets]
@@ -206,11 +200,14 @@ class FastDipoleForce:
                 self.angles[k] = float(a)
         self._moments()
 
-    def table_objs_pols(self) -> list[tuple[Any, float]] | None:
-        """The magnet tables it was made with, as ``magnet_tables`` (None: point dipoles)."""
-        if self.tables is None:
-            return None
-        return list(zip(self.table_objs, self.polarisations, strict=True))
+    def with_small_coils(self, model: SmallCoils) -> FastDipoleForce:
+        """This field plus ``model``'s small coils (finite loops, axis along z), their
+        currents read from it at every evaluation. The world's kernel does not mirror them
+        (``coils`` not empty: the magnetic force stays in Python, on these plain floats)."""
+        self.small = model
+        self.coils = [(tuple(float(v) for v in c.position_m), float(c.radius_m), float(c.turns))
+                      for c in model.coils]
+        return self
 
     def force(self, x: float, y: float, z: float, volume_m3: float) -> tuple[float, float, float]:
         """Force in N on a marble of ferrofluid volume ``volume_m3`` at ``(x, y, z)`` m."""
@@ -527,10 +524,7 @@ def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
         return None
     if isinstance(field_model, SmallCoils) and type(field_model.base) is FieldModel:
         inner = fast_kernel_for(field_model.base)
-        if inner is None:
-            return None
-        return FastDipoleForce(field_model.base, inner.table_objs_pols(), inner.loop,
-                               small_coils=field_model)
+        return None if inner is None else inner.with_small_coils(field_model)
     if type(field_model) is not FieldModel:
         return None
     spec = getattr(field_model, "table_spec", None)
