@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import csv
 import os
+import subprocess
+import sys
 import time
+import traceback
 from pathlib import Path
 
 from hardware.emulator_process import EmulatorProcess
@@ -50,3 +53,26 @@ class Emulator(EmulatorProcess):
     def received(self, since: int = 0) -> list[dict[str, str]]:
         """The lines the emulated firmware received, from the ``since``-th on."""
         return [r for r in self.rows() if r["event"] == "rx"][since:]
+
+
+def run_host(args, timeout=60) -> subprocess.CompletedProcess:
+    """``args`` as a subprocess (the tree on its path), its output captured as text."""
+    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
+
+
+def run_in_process(args, capsys) -> subprocess.CompletedProcess:
+    """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
+    process: what is refused before the coils, and the simulations, need no fresh interpreter
+    (its imports cost 1-3 s a run on a loaded machine); the rig runs and the signals stay
+    subprocesses (:func:`run_host`), which keep the entry point's exit codes checked."""
+    from sandbox.cli import main
+
+    assert args[:3] == [sys.executable, "-m", "sandbox"], args
+    capsys.readouterr()
+    try:
+        status = main(args[3:])
+    except Exception:  # what the interpreter does with it: its stack on stderr, exit 1
+        traceback.print_exc()
+        status = 1
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, cap.out, cap.err)

@@ -11,40 +11,17 @@ import subprocess
 import sys
 import threading
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 import pytest
-from emulated_rig import ENV, Emulator  # tests/ is on sys.path (tests/conftest.py)
+from emulated_rig import ENV, Emulator, run_host, run_in_process  # tests/ is on sys.path
 
 
 def hw_args(emu: Emulator, out: Path, name: str = "setup1", duration: float = 3.0, *extra):
     return [sys.executable, "-m", "sandbox", "hw", "run", name, "--port", emu.info["PORT"],
             "--camera", emu.info["CAMERA"], "--calib", emu.info["CALIB"],
             "--duration", str(duration), "--out", str(out), "--quiet", *extra]
-
-
-def run_host(args, timeout=60):
-    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
-
-
-def run_in_process(args, capsys) -> subprocess.CompletedProcess:
-    """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
-    process: the refusals and a few runs need no fresh interpreter (its imports cost 1-3 s a
-    run on a loaded machine); the subprocess tests here keep the entry point's exit codes and
-    lines checked, and the signals."""
-    from sandbox.cli import main
-
-    assert args[:3] == [sys.executable, "-m", "sandbox"], args
-    capsys.readouterr()
-    try:
-        status = main(args[3:])
-    except Exception:  # what the interpreter does with it: its stack on stderr, exit 1
-        traceback.print_exc()
-        status = 1
-    cap = capsys.readouterr()
-    return subprocess.CompletedProcess(args, status, cap.out, cap.err)
 
 
 def read_log(path: Path) -> list[dict[str, str]]:

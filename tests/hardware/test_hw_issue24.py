@@ -11,38 +11,16 @@ import signal
 import subprocess
 import sys
 import time
-import traceback
 from pathlib import Path
 
 import pytest
-from emulated_rig import ENV, Emulator  # tests/ is on sys.path (tests/conftest.py)
+from emulated_rig import ENV, Emulator, run_host, run_in_process  # tests/ is on sys.path
 
 
 def hw_args(emu: Emulator, out: Path, duration: float = 3.0, *extra: str) -> list[str]:
     return [sys.executable, "-m", "sandbox", "hw", "run", "setup1", "--port", emu.info["PORT"],
             "--camera", emu.info["CAMERA"], "--calib", emu.info["CALIB"],
             "--duration", str(duration), "--out", str(out), "--quiet", "--no-plots", *extra]
-
-
-def run_host(args, timeout=60):
-    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
-
-
-def run_in_process(args, capsys) -> subprocess.CompletedProcess:
-    """``args`` (a ``python -m sandbox ...`` command) through :func:`sandbox.cli.main` in this
-    process: what is refused before the coils, and the simulations, need no fresh interpreter
-    (1-3 s of imports a run on a loaded machine); the rig runs stay subprocesses."""
-    from sandbox.cli import main
-
-    assert args[:3] == [sys.executable, "-m", "sandbox"], args
-    capsys.readouterr()
-    try:
-        status = main(args[3:])
-    except Exception:  # what the interpreter does with it: its stack on stderr, exit 1
-        traceback.print_exc()
-        status = 1
-    cap = capsys.readouterr()
-    return subprocess.CompletedProcess(args, status, cap.out, cap.err)
 
 
 def settle(emu: Emulator, trace: Path) -> None:
