@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -55,15 +56,14 @@ def test_constant_force_terminal_speed_and_time_constant():
     assert v[-1] == pytest.approx(f / c, rel=2e-3)
 
 
-@pytest.mark.parametrize("fast, law", [(True, "langevin"), (False, "langevin"), (True, "linear")])
-def test_setup1_free_marble_matches_solve_ivp(fast, law):
+def _free_marble_reference(law: str) -> tuple[float, Any]:
+    """The independent solve of the free marble in Setup 1's field (x0, the dense solution):
+    one per law, shared by the kernel's and the Python path's test (the Langevin one's
+    bisection on every right-hand side is the slow part)."""
     from sandbox.magnetics.force import langevin_susceptibility
 
     p = quiet(**{"marble.magnetisation": law})
-    fm = build_field_model(p, 1)
-    w = World(p, fm, initial_command=ActuatorCommand(1.0, (0.0,)), fast_field=fast)
     x0 = -0.03
-    w.add_ferrofluid_marble(x0)
     mk = p.marble
     V, m, c, chi = mk.volume_m3, mk.mass_kg, mk.drag_n_s_per_m, mk.chi_eff
     mom, xm, bh = 3.25, -0.1, 1.817e-3 * 1.0
@@ -78,11 +78,24 @@ def test_setup1_free_marble_matches_solve_ivp(fast, law):
 
     sol = solve_ivp(lambda t, s: [s[1], (force(s[0]) - c * s[1]) / m], (0, 10), [x0, 0.0],
                     rtol=1e-10, atol=1e-14, dense_output=True)
-    t, x, _ = _run(w, 10.0, every=0.5)
-    xr = sol.sol(t)[0]
-    assert xr[-1] - x0 > 0.02  # it really moved (repelled, r > r*)
-    np.testing.assert_allclose(x - x0, xr - x0, rtol=1e-3)
-    assert np.all(w.state()["y_m"] == 0.0)
+    return x0, sol
+
+
+@pytest.mark.parametrize("law, paths", [("langevin", (True, False)), ("linear", (True,))])
+def test_setup1_free_marble_matches_solve_ivp(law, paths):
+    """The free marble in Setup 1's field against an independent solve, on the kernel's
+    fast field (True) and the Python path's (False); one reference per law, solved once."""
+    p = quiet(**{"marble.magnetisation": law})
+    fm = build_field_model(p, 1)
+    x0, sol = _free_marble_reference(law)
+    for fast in paths:
+        w = World(p, fm, initial_command=ActuatorCommand(1.0, (0.0,)), fast_field=fast)
+        w.add_ferrofluid_marble(x0)
+        t, x, _ = _run(w, 10.0, every=0.5)
+        xr = sol.sol(t)[0]
+        assert xr[-1] - x0 > 0.02  # it really moved (repelled, r > r*)
+        np.testing.assert_allclose(x - x0, xr - x0, rtol=1e-3, err_msg=f"fast_field={fast}")
+        assert np.all(w.state()["y_m"] == 0.0)
 
 
 def test_walls_hold_y():
