@@ -21,7 +21,7 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
 
 The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
 one-marble run whose controllers stack, with a stacking map on the plain camera model; and
-``two-marbles``, :data:`MULTI_MARBLE`, below): the
+``two-marbles`` and ``three-marbles``, :data:`MULTI_MARBLE`, below): the
 plant's part of a tick is one C call for every member (``fm_lockstep_plant`` in
 ``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
@@ -53,6 +53,17 @@ without ``attach`` a contact changes nothing). A two-marble ensemble the lean lo
 (another controller kind or map model, added forces, ...) is not made (:class:`ConfigError`):
 ``--ensemble`` runs its members one by one and says why in one line (:func:`batching_note`).
 
+Three marbles (``three-marbles``, issue 25 item 3) take the same lean loop: ``n_m`` = 3
+marbles and the layout's five magnets a world, the three PI + FF entries of each member in one
+:meth:`PIFeedForward.stack`, the camera's ``2 n_m`` draws a frame, the same touch rule. The
+array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Marquardt least
+squares in Python floats, warm-started from the member's last tick) is stacked as
+:meth:`ArrayMap.stack <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is
+each member's own :meth:`ArrayMap.command` (the one definition; a single run calls it too),
+member by member: it is most of the tick's cost (about 0.3 ms a member a tick against some
+0.06 ms for the physics), and :func:`batching_note` says so. A layout with small coils (their
+field steps in Python) is refused, member by member.
+
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
 members whose steps need Python only for their added forces step one step at a time, the
@@ -69,9 +80,10 @@ the lean loop).
 
 Batched: scenarios without task logic (no supervisor, no early stop, no task metrics): one
 marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` (:data:`SUPPORTED`), and
-two, ``two-marbles`` on the lean loop only (:data:`MULTI_MARBLE`). The others
-(:data:`REFUSED`: ``carry``, ``extract`` and ``identify`` run task logic in Python on every
-tick; ``three-marbles``' allocator is a least squares per member in Python) are not batched:
+two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
+(:data:`MULTI_MARBLE`; three-marbles' allocator member by member inside the tick,
+:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry``, ``extract`` and
+``identify`` run task logic in Python on every tick) are not batched:
 ``--ensemble`` runs them member by member and says so (:mod:`sandbox.sweep.batched_executor`);
 :class:`Ensemble` itself refuses them.
 """
@@ -101,7 +113,7 @@ from sandbox.world.forces import members as forces_members
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
 #: Batched on the lean loop only (issue 25 item 3): worlds of several marbles (the per-tick
 #: path and the single run's lean path are one-marble); refused there, member by member.
-MULTI_MARBLE = ("two-marbles",)
+MULTI_MARBLE = ("two-marbles", "three-marbles")
 #: Batched too, not scenarios of the registry: a protocol of timed steps on one FM, its
 #: set-point path replayed before the run (sandbox.protocol.success.timed_schedule).
 BATCHED_PROTOCOLS = ("protocol-timed",)
@@ -116,11 +128,14 @@ REFUSED = {
     "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
     "positions, each step's end); a protocol of timed steps on one FM is batched "
     "(protocol-timed)",
-    # issue 29: the lean loop batches worlds of one marble, or two on the two-marble map, and
-    # the array's allocator is a per-member least squares in Python floats (stacking it saves
-    # nothing)
-    "three-marbles": "three marbles (the lean loop batches worlds of one marble, or two on the "
-    "two-marble map) and the array's allocator solves each member's least squares in Python",
+}
+
+#: what of a batched multi-marble scenario still runs member by member inside the lean loop's
+#: tick (said by batching_note)
+MEMBER_BY_MEMBER = {
+    "three-marbles": "the actuator array's allocator (ArrayMap.command: a least squares "
+    "per member in Python floats) runs member by member inside the batched tick (the physics, "
+    "the camera and the controllers are batched)",
 }
 
 
@@ -136,10 +151,23 @@ def check_supported(name: str) -> None:
 
 def _stacks(m: Any) -> bool:
     """Whether map ``m`` has a stacked kernel (the lean loop's): Setup 1's on-axis map, Setup
-    2's or 3's paper map."""
+    2's or 3's paper map, the two-marble paper map, an actuator array's allocation
+    (:class:`~sandbox.arrays.allocation.ArrayMap`, :func:`_is_array_map`)."""
     if type(m) is Setup1Map:
         return not (m.model == "vector" and m.vector_force is not None)
+    if _is_array_map(m):
+        return True
     return type(m) in (Setup2Map, Setup3Map, TwoMarbleMap) and m.model == "paper"
+
+
+def _is_array_map(m: Any) -> bool:
+    """Whether ``m`` is an actuator array's allocation (imported only when a map is not one of
+    the setups': a run without an array does not import :mod:`sandbox.arrays`)."""
+    if type(m) in (Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap):
+        return False
+    from sandbox.arrays.allocation import ArrayMap
+
+    return type(m) is ArrayMap
 
 
 def _fallbacks(ctl: Any) -> dict[int, str]:
@@ -196,7 +224,8 @@ def batching_note(module: Any, params: Params) -> str:
             Ensemble(module, [params])
         except ConfigError as e:
             return f"{module.NAME} runs member by member ({e})"
-        return ""
+        part = MEMBER_BY_MEMBER.get(module.NAME)
+        return f"{module.NAME}: {part}" if part else ""
     if module.NAME not in SUPPORTED:
         why = REFUSED.get(module.NAME, "not a one-marble closed loop without task logic")
         return f"{module.NAME} runs member by member ({why})"
@@ -917,8 +946,9 @@ def lockstep_refusal(ens: Ensemble) -> str:
     """Why ``ens`` cannot run on the lean loop (:class:`_Lockstep`), or ``""``.
 
     The lean loop is a closed loop whose controllers stack (:func:`stack_controllers`) with a
-    map that stacks (Setup 1's on-axis
-    map, Setup 2's or 3's paper map: :func:`_stacks`) on one marble whose world steps wholly
+    map that stacks (Setup 1's on-axis map, Setup 2's or 3's paper map: :func:`_stacks`; two
+    marbles on the two-marble paper map, or an actuator array's marbles on its allocation
+    without small coils) on one marble whose world steps wholly
     in C (no Python built-in forces or actuator errors, no disturbance, the plain camera model
     with prefill, no DAC), one kernel run and one frame per tick; or, with added forces that
     are the same for every member and none per member (:func:`sandbox.world.forces.members.
@@ -935,8 +965,13 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if (w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py
                 or w.needle.shape is not None):
             return "a member's steps need Python"
-        if len(w.bodies.marbles) != nm or w.actuators.n_magnets > 2 or nm not in (1, 2):
-            return "not one marble (or two on the two-marble map) and at most two magnets"
+        array = _is_array_map(ens.scenarios[0].actuation_map)
+        if len(w.bodies.marbles) != nm or not (
+                array or (w.actuators.n_magnets <= 2 and nm in (1, 2))):
+            return ("not one marble (or two on the two-marble map) and at most two magnets, "
+                    "or an actuator array's marbles")
+        if array and w.actuators.coils:  # the lean loop commands the coil pair and magnets
+            return "an actuator array with small coils"
         if nm > 1 and (w.bonds.joints or w.bonds.touch or w.added_forces):
             # a bond's tension is filtered in Python every step; added forces are batched
             # for one-marble worlds (sandbox.world.forces.members)
@@ -958,7 +993,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
             return ("not Setup 1's on-axis map or Setup 2's or 3's or the two-marble paper map, "
                     "the same for all")
-        if (type(m) is TwoMarbleMap) != (nm == 2) or list(sc.controlled) != list(range(nm)):
+        if (((type(m) is TwoMarbleMap) != (nm == 2) and not _is_array_map(m))
+                or list(sc.controlled) != list(range(nm))):
             return "the map's marbles are not the world's"
 
     def clock_key(w: Any) -> tuple[Any, ...]:
@@ -1016,7 +1052,11 @@ class _Lockstep:
         self.maps = maps
         self.map = type(maps[0]).stack(maps)
         # the angles the map commands: none (Setup 1's fixed magnet), one or two magnets
-        self.n_ang = {Setup1Map: 0, Setup2Map: 1, Setup3Map: 2, TwoMarbleMap: 2}[type(maps[0])]
+        # (an actuator array's map: every magnet's, the fixed ones at their angle)
+        self.n_ang = getattr(self.map, "n_angles", None) or {
+            Setup1Map: 0, Setup2Map: 1, Setup3Map: 2, TwoMarbleMap: 2}[type(maps[0])]
+        # the reason codes' strings: REASONS, or the array map's own table (filled as it goes)
+        self.reason_names: Sequence[str] = getattr(self.map, "reasons", REASONS)
         self.n_mag = max(ws[0].actuators.n_magnets, 1)
         self.act_max = np.array([w.actuators.max_current_a for w in ws], float)
         cams = [w.camera for w in ws]
@@ -1445,7 +1485,8 @@ class _LogColumns:
 def _reasons(ls: _Lockstep, i: int, start: int, stop: int) -> list[str]:
     """Member ``i``'s ``reason`` column, rows ``start:stop``: the map's reason and the
     controller's note (as run_loop joins them)."""
-    out = [REASONS[c] for c in ls.reason[start:stop, i].tolist()]
+    names = ls.reason_names
+    out = [names[c] for c in ls.reason[start:stop, i].tolist()]
     for (k, j), note in ls.notes.items():
         if j == i and start <= k < stop:
             r = out[k - start]

@@ -479,6 +479,13 @@ class ArrayMap:
         return ArrayResult(self._to_command(u), bool(sat), np.array(forces), reason, short, sat,
                            iters)
 
+    @classmethod
+    def stack(cls, maps: list[ArrayMap]) -> StackedArrayMap:
+        """One map for an ensemble's members (each its own :class:`ArrayMap`: its layout's
+        solve and its warm start), for the lean loop's tick (:meth:`StackedArrayMap.
+        command_batch`)."""
+        return StackedArrayMap(list(maps))
+
     def _ys(self, xs: list[float]) -> list[float] | None:
         """Where the map takes the marbles across the channel: on the axis, or at the wall the
         last tick's lateral force pressed them to."""
@@ -613,6 +620,60 @@ class ArrayMap:
             if not improved or small:
                 break
         return u, forces, iters, lo, hi, c0
+
+
+class StackedArrayMap:
+    """An ensemble's members' :class:`ArrayMap` as one map of the lean loop's tick
+    (:class:`sandbox.ensemble._Lockstep`): :meth:`command_batch` is each member's
+    :meth:`ArrayMap.command`, the one definition of the allocation (its Levenberg-Marquardt
+    solve in Python floats, warm-started from that member's last tick), member by member.
+
+    ``reasons`` is the table of the ``reason`` codes :meth:`command_batch` returns (the
+    strings :meth:`ArrayMap.command` gives, in the order first seen; ``""`` is code 0).
+    """
+
+    def __init__(self, maps: list[ArrayMap]):
+        if not maps:
+            raise ValueError("ArrayMap.stack: no maps")
+        self.maps = maps
+        self.n_marbles = 0  # set by the first command_batch: entries per member
+        self.n_angles = len(maps[0].layout.magnets)
+        self.reasons: list[str] = [""]
+        self._codes: dict[str, int] = {"": 0}
+
+    def code(self, reason: str) -> int:
+        """The code of ``reason`` in :attr:`reasons` (a new one appended)."""
+        c = self._codes.get(reason)
+        if c is None:
+            c = self._codes[reason] = len(self.reasons)
+            self.reasons.append(reason)
+        return c
+
+    def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
+        """:meth:`ArrayMap.command` of every member: ``f_des_n``, ``x_m`` (N nm,) in member
+        order (member i's marbles at i nm .. i nm + nm - 1); returns ``(coil current_a (N,),
+        magnet angles_deg (N, magnets), saturated (N,), force_n (N nm,), reason (N,))``
+        (codes of :attr:`reasons`)."""
+        n = len(self.maps)
+        f = np.asarray(f_des_n, float).ravel()
+        x = np.asarray(x_m, float).ravel()
+        nm = x.shape[0] // n
+        self.n_marbles = nm
+        cur = np.empty(n)
+        ang = np.empty((n, self.n_angles))
+        sat = np.empty(n, bool)
+        force = np.empty(n * nm)
+        reason = np.empty(n, np.int8)
+        fl, xl = f.tolist(), x.tolist()
+        for i, m in enumerate(self.maps):
+            r = m.command(fl[i * nm:(i + 1) * nm], xl[i * nm:(i + 1) * nm])
+            cmd = r.command
+            cur[i] = cmd.coil_current_a
+            ang[i] = cmd.magnet_angles_deg
+            sat[i] = r.saturated
+            force[i * nm:(i + 1) * nm] = r.force_n
+            reason[i] = self.code(r.reason)
+        return cur, ang, sat, force, reason
 
 
 def array_map_for(layout: Layout, params: Any, **kw: Any) -> ArrayMap:

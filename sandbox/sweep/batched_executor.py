@@ -5,8 +5,8 @@
 (:mod:`sandbox.ensemble`) and maps :func:`execute_ensemble` over the groups instead, so an
 ensemble is one task of the pool or of Dask. Each run's row is the one ``execute_run`` would
 give (the same ``results.csv``; ``wall_s`` is the ensemble's wall time per member). A scenario
-the ensemble cannot run (task logic: :data:`sandbox.ensemble.REFUSED`; two marbles off the
-lean loop) runs member by member, and what is not batched is said in one line on stderr
+the ensemble cannot run (task logic: :data:`sandbox.ensemble.REFUSED`; two or three marbles
+off the lean loop) runs member by member, and what is not batched is said in one line on stderr
 (:func:`sandbox.ensemble.batching_note`); a group whose members cannot share an ensemble
 (different ``camera.fps`` or duration) falls back to single runs.
 

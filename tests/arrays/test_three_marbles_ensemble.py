@@ -1,5 +1,6 @@
-"""``three-marbles`` in the ensemble path (issue 29 item 5): ``--ensemble`` runs it member by
-member, says so in one line, and each member's log is the bytes of its run alone."""
+"""``three-marbles`` in the ensemble path (issue 29 item 5, issue 25 item 3): ``--ensemble``
+batches it on the lean loop, says in one line that the allocator runs member by member, and
+each member's log is the bytes of its run alone."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def test_each_members_log_is_its_run_alone(tmp_path, capsys):
     with EnsembleExecutor(InProcessExecutor(), 2) as ex:
         rows = list(ex.map_unordered(execute_run, _tasks(tmp_path / "ens")))
     err = capsys.readouterr().err
-    assert "three-marbles runs member by member (three marbles" in err
+    assert "three-marbles: the actuator array's allocator" in err  # (the rest is batched)
     assert len(err.strip().splitlines()) == 1
     assert all(r["status"] == "ok" for r in rows)
     for t in _tasks(tmp_path / "alone"):
