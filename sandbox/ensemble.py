@@ -972,6 +972,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
                     "or an actuator array's marbles")
         if array and w.actuators.coils:  # the lean loop commands the coil pair and magnets
             return "an actuator array with small coils"
+        if w.actuators.n_magnets != ens.worlds[0].actuators.n_magnets:
+            return "members with different numbers of magnets"
         if nm > 1 and (w.bonds.joints or w.bonds.touch or w.added_forces):
             # a bond's tension is filtered in Python every step; added forces are batched
             # for one-marble worlds (sandbox.world.forces.members)
