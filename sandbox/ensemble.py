@@ -60,9 +60,9 @@ array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Mar
 squares in Python floats, warm-started from the member's last tick) is stacked as
 :meth:`ArrayMap.stack <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is
 each member's own :meth:`ArrayMap.command` (the one definition; a single run calls it too),
-member by member: it is most of the tick's cost (about 0.3 ms a member a tick against some
-0.06 ms for the physics), and :func:`batching_note` says so. A layout with small coils (their
-field steps in Python) is refused, member by member.
+member by member: it is most of the tick's cost (0.25-0.4 ms a member a tick on the shared
+2-core machine, against 0.02-0.06 ms for the physics), and :func:`batching_note` says so.
+A layout with small coils (their field steps in Python) is refused, member by member.
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
