@@ -26,7 +26,7 @@ each marble's own susceptibility. The tests check it against ``FieldModel.marble
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from sandbox.errors import ParameterError
@@ -142,7 +142,166 @@ def clenshaw(c: Sequence[float], t: float) -> float:
     return t * b1 - b2 + c[0]
 
 
-class FastDipoleForce:
+class ForceLaw:
+    """The marble's law: its secant susceptibility and Eq 3, ``F = (chi V / mu0) J B``, on
+    the field ``B`` (T) and the symmetric Jacobian ``J`` (T/m) at its centre, plain floats
+    (``magnetic.c`` ``fm_force``'s tail). The one definition: :class:`FastDipoleForce` and
+    the array forms (:func:`sandbox.magnetics.force.marble_force`,
+    :meth:`sandbox.magnetics.model.FieldModel.marble_forces`) all call it.
+
+    Parameters
+    ----------
+    material : MarbleMaterial
+        ``chi`` (chi0), ``demagnetisation``, ``magnetisation`` (``linear``: ``chi_eff``;
+        ``langevin``: :func:`langevin_chi`), ``saturation_t`` (T).
+    """
+
+    def __init__(self, material: Any):
+        self.chi_eff = float(material.chi_eff)
+        self.langevin = material.magnetisation == "langevin"
+        self.chi0 = float(material.chi)
+        self.sat_t = float(material.saturation_t)
+        # c = 3 chi0 N of langevin_chi: N = 1/3 for the sphere, 0 without demagnetisation
+        self.demag_c = self.chi0 if material.demagnetisation else 0.0
+
+    def chi(self, b_t: float) -> float:
+        """Secant susceptibility at an external field of ``b_t`` T (dimensionless)."""
+        if self.langevin:
+            return langevin_chi(b_t, self.chi0, self.sat_t, self.demag_c)
+        return self.chi_eff
+
+    def law(
+        self, bj: Sequence[float], volume_m3: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """Force (N), field (T) and susceptibility of a marble of ``volume_m3`` m^3 from
+        ``bj = (bx, by, bz, j00, j01, j02, j11, j12, j22)`` (T, T/m) at its centre."""
+        bx, by, bz, j00, j01, j02, j11, j12, j22 = bj
+        if self.langevin:
+            chi = langevin_chi(math.sqrt(bx * bx + by * by + bz * bz), self.chi0, self.sat_t,
+                               self.demag_c)
+        else:
+            chi = self.chi_eff
+        s = chi * volume_m3 / MU0
+        return (
+            (
+                s * (bx * j00 + by * j01 + bz * j02),
+                s * (bx * j01 + by * j11 + bz * j12),
+                s * (bx * j02 + by * j12 + bz * j22),
+            ),
+            (bx, by, bz),
+            chi,
+        )
+
+
+def moment_of(chi: float, volume_m3: float, b: Sequence[float]) -> tuple[float, float, float]:
+    """A marble's induced moment ``chi V B / mu0``, A m^2 (``magnetic.c`` ``fm_pairs``)."""
+    return (chi / MU0 * volume_m3 * b[0], chi / MU0 * volume_m3 * b[1],
+            chi / MU0 * volume_m3 * b[2])
+
+
+def add_pair_forces(
+    points: Sequence[Sequence[float]],
+    moments: Sequence[Sequence[float]],
+    cutoff_m: float,
+    out: list[list[float]],
+) -> list[list[float]]:
+    """Add the dipole-dipole force between the point dipoles ``moments`` (A m^2) at
+    ``points`` (m) to ``out`` (N, one ``[fx, fy, fz]`` per point) and return it.
+
+    Force on j from i, ``r`` the unit vector from i to j, ``d`` their distance:
+    ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j - 5 (m_i.r)(m_j.r)) r]``
+    (side by side in a common field: ``3 mu0 m1 m2 / (4 pi d^4)``, repulsive). Only pairs
+    closer than ``cutoff_m`` and farther than 1e-12 m interact; they are found by
+    :func:`near_pairs` and summed in the order of the plain double loop over ``i < j``.
+    """
+    c0 = 3.0 * MU0 / (4.0 * math.pi)
+    for i, j in near_pairs([q[0] for q in points], cutoff_m):
+        dx = points[j][0] - points[i][0]
+        dy = points[j][1] - points[i][1]
+        dz = points[j][2] - points[i][2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d <= 1e-12 or d >= cutoff_m:
+            continue
+        ux, uy, uz = dx / d, dy / d, dz / d
+        mi, mj = moments[i], moments[j]
+        a = mi[0] * ux + mi[1] * uy + mi[2] * uz
+        b = mj[0] * ux + mj[1] * uy + mj[2] * uz
+        mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
+        c = c0 / d**4
+        f = [
+            c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
+            for q, u in enumerate((ux, uy, uz))
+        ]
+        for q in range(3):
+            out[j][q] += f[q]
+            out[i][q] -= f[q]
+    return out
+
+
+def forces_of(
+    law: ForceLaw,
+    points: Sequence[Sequence[float]],
+    volumes_m3: Sequence[float],
+    bjs: Iterable[Sequence[float]],
+    interactions: bool = False,
+    cutoff_m: float = math.inf,
+) -> list[list[float]]:
+    """Every marble's force (N, ``[fx, fy, fz]``) from its field and Jacobian ``bjs`` (as
+    :meth:`ForceLaw.law` takes them), the induced pair force added when ``interactions``."""
+    fb = [law.law(bj, v) for bj, v in zip(bjs, volumes_m3, strict=True)]
+    out = [list(f) for f, _, _ in fb]
+    if not interactions or len(out) < 2:
+        return out
+    mom = [moment_of(chi, v, b) for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)]
+    return add_pair_forces(points, mom, cutoff_m, out)
+
+
+def dipoles_at(
+    x: float, y: float, z: float,
+    positions: Sequence[Sequence[float]],
+    moments: Sequence[Sequence[float]],
+    bx: float = 0.0, by: float = 0.0, bz: float = 0.0,
+    r_zero_m: float = -1.0,
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``(bx, by, bz, j00, j01, j02, j11, j12, j22)``: the field (T, added to the given
+    ``bx, by, bz``) and symmetric Jacobian (T/m) of point dipoles ``moments`` (A m^2) at
+    ``positions`` (m), at ``(x, y, z)`` m (Eq 6 and Eq 4; ``magnetic.c`` ``fm_field``):
+    ``B = mu0/(4 pi r^3)(3 u (m.u) - m)``,
+    ``J_ab = 3 mu0/(4 pi r^4)[m_a u_b + u_a m_b + (m.u)(delta_ab - 5 u_a u_b)]``.
+
+    Closer than 1e-6 m to a dipole: :func:`at_magnet_error` (a marble on a magnet), or with
+    ``r_zero_m >= 0`` that dipole contributes nothing within ``r_zero_m`` (the field's own
+    cut-off, :data:`sandbox.magnetics.fields.DIPOLE_R_MIN_M`).
+    """
+    j00 = j01 = j02 = j11 = j12 = j22 = 0.0
+    c0 = MU0 / (4.0 * math.pi)
+    for (px, py, pz), (mx, my, mz) in zip(positions, moments, strict=True):
+        dx, dy, dz = x - px, y - py, z - pz
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if r < 1e-6:
+            if r_zero_m < 0.0:
+                raise at_magnet_error()
+            if r <= r_zero_m:
+                continue
+        inv = 1.0 / r
+        ux, uy, uz = dx * inv, dy * inv, dz * inv
+        mu = mx * ux + my * uy + mz * uz
+        c3 = c0 * inv * inv * inv
+        bx += c3 * (3.0 * ux * mu - mx)
+        by += c3 * (3.0 * uy * mu - my)
+        bz += c3 * (3.0 * uz * mu - mz)
+        c4 = 3.0 * c0 * inv * inv * inv * inv
+        f5 = 5.0 * mu
+        j00 += c4 * (2.0 * mx * ux + mu - f5 * ux * ux)
+        j11 += c4 * (2.0 * my * uy + mu - f5 * uy * uy)
+        j22 += c4 * (2.0 * mz * uz + mu - f5 * uz * uz)
+        j01 += c4 * (mx * uy + ux * my - f5 * ux * uy)
+        j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz)
+        j12 += c4 * (my * uz + uy * mz - f5 * uy * uz)
+    return bx, by, bz, j00, j01, j02, j11, j12, j22
+
+
+class FastDipoleForce(ForceLaw):
     """Plain-float twin of ``FieldModel.marble_forces`` (see the module docstring).
 
     Parameters
@@ -169,13 +328,7 @@ class FastDipoleForce:
             self.loop_f = [float(v) for v in loop_table.f]
             self.loop_fs = [float(v) for v in loop_table.fs]
             self.loop_k2 = 2.0 / float(loop_table.s_max_m2)
-        mat = field_model.material
-        self.chi_eff = float(mat.chi_eff)
-        self.langevin = mat.magnetisation == "langevin"
-        self.chi0 = float(mat.chi)
-        self.sat_t = float(mat.saturation_t)
-        # c = 3 chi0 N of langevin_chi: N = 1/3 for the sphere, 0 without demagnetisation
-        self.demag_c = self.chi0 if mat.demagnetisation else 0.0
+        ForceLaw.__init__(self, field_model.material)
         self.tables = None
         if magnet_tables is not None:
             self.tables = [
@@ -235,7 +388,7 @@ class FastDipoleForce:
 
     def force(self, x: float, y: float, z: float, volume_m3: float) -> tuple[float, float, float]:
         """Force in N on a marble of ferrofluid volume ``volume_m3`` at ``(x, y, z)`` m."""
-        return self.force_field_chi(x, y, z, volume_m3)[0]
+        return self.law(self.field_and_jacobian(x, y, z), volume_m3)[0]
 
     def forces(
         self,
@@ -250,40 +403,8 @@ class FastDipoleForce:
         cost is near-linear in the number of marbles for a short cut-off, and they are summed
         in the order of the plain double loop over ``i < j``.
         """
-        fb = [
-            self.force_field_chi(x, y, z, v)
-            for (x, y, z), v in zip(points, volumes_m3, strict=True)
-        ]
-        out = [list(f) for f, _, _ in fb]
-        n = len(out)
-        if not interactions or n < 2:
-            return out
-        mom = [
-            (chi / MU0 * v * b[0], chi / MU0 * v * b[1], chi / MU0 * v * b[2])
-            for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)
-        ]
-        c0 = 3.0 * MU0 / (4.0 * math.pi)
-        for i, j in near_pairs([q[0] for q in points], cutoff_m):
-            dx = points[j][0] - points[i][0]
-            dy = points[j][1] - points[i][1]
-            dz = points[j][2] - points[i][2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if d <= 1e-12 or d >= cutoff_m:
-                continue
-            ux, uy, uz = dx / d, dy / d, dz / d
-            mi, mj = mom[i], mom[j]
-            a = mi[0] * ux + mi[1] * uy + mi[2] * uz
-            b = mj[0] * ux + mj[1] * uy + mj[2] * uz
-            mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
-            c = c0 / d**4
-            f = [
-                c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
-                for q, u in enumerate((ux, uy, uz))
-            ]
-            for q in range(3):
-                out[j][q] += f[q]
-                out[i][q] -= f[q]
-        return out
+        bjs = [self.field_and_jacobian(x, y, z) for x, y, z in points]
+        return forces_of(self, points, volumes_m3, bjs, interactions, cutoff_m)
 
     def force_and_field(
         self, x: float, y: float, z: float, volume_m3: float
@@ -313,27 +434,8 @@ class FastDipoleForce:
                 j12 += jj[4]
                 j22 += jj[5]
         else:
-            c0 = MU0 / (4.0 * math.pi)
-            for (px, py, pz), (mx, my, mz) in zip(self.positions, self.moments, strict=True):
-                dx, dy, dz = x - px, y - py, z - pz
-                r = math.sqrt(dx * dx + dy * dy + dz * dz)
-                if r < 1e-6:
-                    raise at_magnet_error()
-                inv = 1.0 / r
-                ux, uy, uz = dx * inv, dy * inv, dz * inv
-                mu = mx * ux + my * uy + mz * uz
-                c3 = c0 * inv * inv * inv
-                bx += c3 * (3.0 * ux * mu - mx)
-                by += c3 * (3.0 * uy * mu - my)
-                bz += c3 * (3.0 * uz * mu - mz)
-                c4 = 3.0 * c0 * inv * inv * inv * inv
-                f5 = 5.0 * mu
-                j00 += c4 * (2.0 * mx * ux + mu - f5 * ux * ux)
-                j11 += c4 * (2.0 * my * uy + mu - f5 * uy * uy)
-                j22 += c4 * (2.0 * mz * uz + mu - f5 * uz * uz)
-                j01 += c4 * (mx * uy + ux * my - f5 * ux * uy)
-                j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz)
-                j12 += c4 * (my * uz + uy * mz - f5 * uy * uz)
+            bx, by, bz, j00, j01, j02, j11, j12, j22 = dipoles_at(
+                x, y, z, self.positions, self.moments, bx, by, bz)
         if self.loop is not None:
             # the loop pair in the water plane: B_z(s), dB_z/dx = dB_x/dz = 2 x dB_z/ds
             t = (x * x + y * y) * self.loop_k2 - 1.0
@@ -366,22 +468,7 @@ class FastDipoleForce:
         self, x: float, y: float, z: float, volume_m3: float
     ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
         """Force (N), total field (T) and the marble's secant susceptibility at a marble."""
-        bx, by, bz, j00, j01, j02, j11, j12, j22 = self.field_and_jacobian(x, y, z)
-        if self.langevin:
-            chi = langevin_chi(math.sqrt(bx * bx + by * by + bz * bz), self.chi0, self.sat_t,
-                               self.demag_c)
-        else:
-            chi = self.chi_eff
-        s = chi * volume_m3 / MU0
-        return (
-            (
-                s * (bx * j00 + by * j01 + bz * j02),
-                s * (bx * j01 + by * j11 + bz * j12),
-                s * (bx * j02 + by * j12 + bz * j22),
-            ),
-            (bx, by, bz),
-            chi,
-        )
+        return self.law(self.field_and_jacobian(x, y, z), volume_m3)
 
 
 _FLAT: dict[int, tuple[Any, list[float]]] = {}

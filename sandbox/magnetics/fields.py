@@ -1,13 +1,15 @@
-"""Closed-form fields and field Jacobians, vectorised over points and sources.
+"""Closed-form fields and field Jacobians, over arrays of points and sources.
 
 Conventions: points are ``(n, 3)`` arrays in m; fields are in T; a Jacobian ``J`` has shape
 ``(n, 3, 3)`` with ``J[i, a, b] = dB_a / dx_b`` at point ``i`` (in T/m). For the curl- and
 divergence-free fields here ``J`` is symmetric and traceless.
 
 The point-dipole formulas are the paper's Eq 6 (field) and Eq 4 (gradient), written for a
-general moment vector. At the dipole's own position the field is singular: contributions from
-points closer than ``DIPOLE_R_MIN_M`` are set to zero on purpose (as magpylib does), and
-callers that must not silently accept this (the force on a marble) check for it and raise.
+general moment vector, evaluated point by point by the plain-float definition the world's
+step uses (:func:`sandbox.magnetics.fastfield.dipoles_at`). At the dipole's own position
+the field is singular: contributions from points closer than ``DIPOLE_R_MIN_M`` are set to
+zero on purpose (as magpylib does), and callers that must not silently accept this (the
+force on a marble) check for it and raise.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import math
 import numpy as np
 
 from sandbox.jit import scalar
+from sandbox.magnetics.fastfield import dipoles_at
 from sandbox.physics import MU0
 
 # distance below which a dipole contributes nothing (its singular point); not the maps'
@@ -84,26 +87,26 @@ def dipole_field_and_gradient(
     >>> round(float(B[0, 2]) * 1e6, 6)  # equatorial plane: -mu0 m / (4 pi r^3), in uT
     -100.0
     """
-    points_m = np.asarray(points_m, dtype=float)
-    d = points_m[:, None, :] - np.asarray(positions_m, float)[None, :, :]  # (n, k, 3)
-    r = np.sqrt(np.einsum("nkc,nkc->nk", d, d))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_r = np.where(r > DIPOLE_R_MIN_M, 1.0 / r, 0.0)
-    u = d * inv_r[..., None]
-    m = np.asarray(moments_a_m2, float)[None, :, :]
-    mu = np.einsum("nkc,nkc->nk", u, np.broadcast_to(m, u.shape))
-    c3 = MU0 / (4 * np.pi) * inv_r**3
-    B = np.einsum("nk,nkc->nc", c3, 3.0 * u * mu[..., None] - m)
-    c4 = 3.0 * MU0 / (4 * np.pi) * inv_r**4
-    mm = np.broadcast_to(m, u.shape)
-    eye = np.eye(3)
-    term = (
-        mm[..., :, None] * u[..., None, :]
-        + u[..., :, None] * mm[..., None, :]
-        + mu[..., None, None] * (eye - 5.0 * u[..., :, None] * u[..., None, :])
-    )
-    J = np.einsum("nk,nkab->nab", c4, term)
-    return B, J
+    pos = np.asarray(positions_m, float).reshape(-1, 3).tolist()
+    mom = np.asarray(moments_a_m2, float).reshape(-1, 3).tolist()
+    pts = np.asarray(points_m, float).reshape(-1, 3).tolist()
+    return bj_arrays([dipoles_at(x, y, z, pos, mom, r_zero_m=DIPOLE_R_MIN_M) for x, y, z in pts])
+
+
+def bj_rows(B: np.ndarray, J: np.ndarray) -> list[list[float]]:
+    """Field (n, 3) in T and Jacobian (n, 3, 3) in T/m as the plain-float rows
+    ``(bx, by, bz, j00, j01, j02, j11, j12, j22)`` of :mod:`sandbox.magnetics.fastfield`
+    (the upper triangle: ``J`` is symmetric)."""
+    B = np.asarray(B, float).reshape(-1, 3)
+    J = np.asarray(J, float).reshape(-1, 3, 3)
+    return np.column_stack([B, J[:, 0, 0], J[:, 0, 1], J[:, 0, 2], J[:, 1, 1], J[:, 1, 2],
+                            J[:, 2, 2]]).tolist()
+
+
+def bj_arrays(rows) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`bj_rows`: B (n, 3) in T and the symmetric J (n, 3, 3) in T/m."""
+    a = np.asarray(rows, float).reshape(-1, 9)
+    return a[:, :3].copy(), a[:, [3, 4, 5, 4, 6, 7, 5, 7, 8]].reshape(-1, 3, 3)
 
 
 def loop_field(

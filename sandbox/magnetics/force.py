@@ -12,12 +12,14 @@ Near a magnet the ferrofluid saturates; the Langevin option solves
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from sandbox.errors import check_range
-from sandbox.physics import MU0
+from sandbox.magnetics.fastfield import ForceLaw, add_pair_forces, langevin_chi, moment_of
+from sandbox.magnetics.fields import bj_rows
 from sandbox.physics import effective_susceptibility as _effective_susceptibility
 
 
@@ -56,7 +58,8 @@ class MarbleMaterial:
         b_t = np.asarray(b_t, float)
         if self.magnetisation == "linear":
             return np.full(b_t.shape, self.chi_eff)
-        return langevin_susceptibility(b_t, self.chi, self.saturation_t, self.demagnetisation)
+        law = ForceLaw(self)
+        return np.array([law.chi(abs(b)) for b in b_t.ravel().tolist()], float).reshape(b_t.shape)
 
 
 def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
@@ -73,36 +76,13 @@ def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
 def langevin_susceptibility(
     b_t: np.ndarray, chi0: float, saturation_t: float, demagnetisation: bool = True
 ) -> np.ndarray:
-    """Secant susceptibility ``mu0 M / B0`` of a Langevin sphere in external field ``B0``.
-
-    Solves ``M = Ms L(3 chi0 (H0 - N M) / Ms)`` (N = 1/3, or 0 without demagnetisation) by
-    bisection on ``[0, min(Ms, H0/N)]``, vectorised. Returns shape ``b_t.shape``.
-    """
-    b = np.abs(np.asarray(b_t, float))
-    ms = saturation_t / MU0
-    h0 = b / MU0
-    nd = 1.0 / 3.0 if demagnetisation else 0.0
-    lo = np.zeros_like(h0)
-    hi = np.full_like(h0, ms)
-    if nd > 0:
-        hi = np.minimum(hi, h0 / nd)
-
-    def lang(x: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out = 1.0 / np.tanh(x) - 1.0 / x
-        # below 0.01 the closed form cancels: its series, to 1e-15 there
-        x2 = x * x
-        return np.where(np.abs(x) < 1e-2, x * (1 / 3 - x2 * (1 / 45 - x2 * 2 / 945)), out)
-
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        g = mid - ms * lang(3.0 * chi0 * (h0 - nd * mid) / ms)
-        lo = np.where(g < 0, mid, lo)
-        hi = np.where(g < 0, hi, mid)
-    m = 0.5 * (lo + hi)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        chi = np.where(h0 > 0, m / h0, effective_susceptibility(chi0, demagnetisation))
-    return chi
+    """Secant susceptibility ``mu0 M / B0`` of a Langevin sphere in external fields ``B0``
+    (T, any shape; the same shape back): :func:`sandbox.magnetics.fastfield.langevin_chi`
+    at each (``M = Ms L(3 chi0 (H0 - N M) / Ms)``, N = 1/3, or 0 without demagnetisation)."""
+    b = np.asarray(b_t, float)
+    c = chi0 if demagnetisation else 0.0
+    return np.array([langevin_chi(abs(v), chi0, saturation_t, c) for v in b.ravel().tolist()],
+                    float).reshape(b.shape)
 
 
 def marble_force(
@@ -126,18 +106,22 @@ def marble_force(
     numpy.ndarray, shape (n, 3)
         Force in N.
     """
-    chi = material.susceptibility_at(np.linalg.norm(B_t, axis=1))
-    return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * np.einsum(
-        "nab,nb->na", J_t_per_m, B_t
-    )
+    law = ForceLaw(material)
+    vol = np.asarray(volumes_m3, float).reshape(-1).tolist()
+    rows = bj_rows(B_t, J_t_per_m)
+    return np.array([law.law(bj, v)[0] for bj, v in zip(rows, vol, strict=True)],
+                    float).reshape(-1, 3)
 
 
 def induced_moments(
     B_t: np.ndarray, volumes_m3: np.ndarray, material: MarbleMaterial
 ) -> np.ndarray:
     """Induced dipole moment of each marble, ``chi V B / mu0``, in A m^2, shape (n, 3)."""
-    chi = material.susceptibility_at(np.linalg.norm(B_t, axis=1))
-    return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * B_t
+    law = ForceLaw(material)
+    vol = np.asarray(volumes_m3, float).reshape(-1).tolist()
+    b = np.asarray(B_t, float).reshape(-1, 3).tolist()
+    return np.array([moment_of(law.chi(math.sqrt(x * x + y * y + z * z)), v, (x, y, z))
+                     for (x, y, z), v in zip(b, vol, strict=True)], float).reshape(-1, 3)
 
 
 def dipole_dipole_forces(
@@ -152,26 +136,7 @@ def dipole_dipole_forces(
     Side by side in a common field (m perpendicular to r) this is ``3 mu0 m1 m2 / (4 pi d^4)``,
     repulsive. Coincident points contribute nothing.
     """
-    p = np.asarray(points_m, float)
-    m = np.asarray(moments_a_m2, float)
-    n = p.shape[0]
-    if n < 2:
-        return np.zeros_like(p)
-    d = p[None, :, :] - p[:, None, :]  # d[i, j] = p_j - p_i
-    r = np.linalg.norm(d, axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where((r > 1e-12) & (r < cutoff_m), 1.0 / r, 0.0)
-    u = d * inv[..., None]
-    mi = np.broadcast_to(m[:, None, :], u.shape)
-    mj = np.broadcast_to(m[None, :, :], u.shape)
-    a = np.einsum("ijc,ijc->ij", mi, u)
-    b = np.einsum("ijc,ijc->ij", mj, u)
-    c = np.einsum("ijc,ijc->ij", mi, mj)
-    f = (
-        3
-        * MU0
-        / (4 * np.pi)
-        * inv[..., None] ** 4
-        * (a[..., None] * mj + b[..., None] * mi + c[..., None] * u - 5 * (a * b)[..., None] * u)
-    )
-    return f.sum(axis=0)
+    p = np.asarray(points_m, float).reshape(-1, 3).tolist()
+    m = np.asarray(moments_a_m2, float).reshape(-1, 3).tolist()
+    out = add_pair_forces(p, m, float(cutoff_m), [[0.0, 0.0, 0.0] for _ in p])
+    return np.array(out, float).reshape(-1, 3)

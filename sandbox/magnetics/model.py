@@ -13,13 +13,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from sandbox.errors import ParameterError
-from sandbox.magnetics.fields import dipole_field_and_gradient
-from sandbox.magnetics.force import (
-    MarbleMaterial,
-    dipole_dipole_forces,
-    induced_moments,
-    marble_force,
-)
+from sandbox.magnetics.fastfield import ForceLaw, forces_of
+from sandbox.magnetics.fields import bj_rows, dipole_field_and_gradient
+from sandbox.magnetics.force import MarbleMaterial
 from sandbox.magnetics.sources import (
     HelmholtzPair,
     PointDipole,
@@ -185,15 +181,18 @@ class FieldModel:
 def marble_forces_of(model: Any, points_m, volumes_m3, interactions: bool = False,
                      cutoff_m: float = np.inf) -> np.ndarray:
     """:meth:`FieldModel.marble_forces` of any model with ``check_points``,
-    ``field_and_gradient`` and ``material`` (an actuator array's model too), N, (n, 3)."""
+    ``field_and_gradient`` and ``material`` (an actuator array's model too), N, (n, 3).
+
+    The field and Jacobian come from the model's own (direct) sources; the law and the pair
+    force are the plain-float ones of the world's step (:func:`sandbox.magnetics.fastfield.
+    forces_of`), point by point: one definition of the force, whatever the field model."""
     pts = np.atleast_2d(np.asarray(points_m, float))
     model.check_points(pts)
     vol = np.asarray(volumes_m3, float).reshape(-1)
     B, J = model.field_and_gradient(pts)
-    f = marble_force(B, J, vol, model.material)
-    if interactions and len(pts) > 1:
-        f = f + dipole_dipole_forces(pts, induced_moments(B, vol, model.material), cutoff_m)
-    return f
+    f = forces_of(ForceLaw(model.material), pts.tolist(), vol.tolist(), bj_rows(B, J),
+                  interactions, cutoff_m)
+    return np.array(f, float).reshape(-1, 3)
 
 
 def _placed(params, magnets: list[PointDipole]) -> list[PointDipole]:
