@@ -1,26 +1,29 @@
-"""A scalar fast path of the full vector force, for the world's hot loop.
+"""The magnetic force on a ferrofluid marble in plain floats: its one Python definition.
 
-:meth:`sandbox.magnetics.model.FieldModel.marble_forces` is vectorised numpy: right for many
-points, but a call costs ~100 us, which dominates a one-marble step. This module evaluates
-the same physics with plain floats (and ``sandbox/world/forces/magnetic.c`` repeats it
-operation for operation in C, so both give the same bits):
+``sandbox/world/forces/magnetic.c`` repeats it operation for operation in C (the parity test
+checks the same bits); everything else in Python calls it, the array forms too
+(:meth:`sandbox.magnetics.model.FieldModel.marble_forces`,
+:func:`sandbox.magnetics.force.marble_force`, :func:`sandbox.magnetics.fields.
+dipole_field_and_gradient`... loop over points through it). Plain floats and ``math``: the
+same bits on every CPU, and without numpy's per-call cost for the world's one or few points.
 
 ``F = (chi V / mu0) J^T B``, ``B = B_coil + sum_k B_k``, with
 
-- point-dipole magnets (closed form): ``B_k = mu0/(4 pi r^3)(3 u (m.u) - m)``,
-  ``J_ab = sum_k 3 mu0/(4 pi r^4)[m_a u_b + u_a m_b + (m.u)(delta_ab - 5 u_a u_b)]``, the
-  moments ``|m| (0, -sin theta, cos theta)`` of ``sandbox.magnetics``; or finite cylinder
-  magnets interpolated from their tabulated exact field
+- point-dipole magnets (closed form, :func:`dipoles_at`), the moments
+  ``|m| (sin tau, -cos tau sin theta, cos tau cos theta)`` (:func:`moments_of`); or finite
+  cylinder magnets interpolated from their tabulated exact field
   (:mod:`sandbox.magnetics.fieldtable`, ``magnets.model = cylinder``);
-- the uniform coil ``B = (0, 0, k I)``, or the finite loop pair from its Chebyshev table
-  (``coil.model = loops``);
+- the uniform coil ``B = k I (sin a, 0, cos a)``, or the finite loop pair from its Chebyshev
+  table (``coil.model = loops``); an actuator array's small coils (:mod:`sandbox.magnetics.
+  loops`);
 - the linear law ``chi = chi_eff``, or the Langevin law with demagnetisation (the secant
-  susceptibility ``mu0 |M| / |B|`` of :func:`langevin_chi`, solved by Newton's method;
-  ``marble.magnetisation = langevin``),
+  susceptibility ``mu0 |M| / |B|`` of :func:`langevin_chi`, Newton's method;
+  ``marble.magnetisation = langevin``): :class:`ForceLaw`,
 
-and the induced marble-marble force of ``sandbox.magnetics.force.dipole_dipole_forces`` with
-each marble's own susceptibility. The tests check it against ``FieldModel.marble_forces``
-(to 1e-11 on the closed forms, to the table's accuracy on the tables).
+and the induced marble-marble force with each marble's own susceptibility
+(:func:`add_pair_forces`). The direct finite fields (``field_table.mode = direct``) are
+numpy field sources of :class:`~sandbox.magnetics.model.FieldModel`; its ``marble_forces``
+applies this law to them, so they stay the tables' reference (tests/magnetics).
 """
 
 from __future__ import annotations
@@ -256,6 +259,24 @@ def forces_of(
     return add_pair_forces(points, mom, cutoff_m, out)
 
 
+def moments_of(
+    magnitudes: Sequence[float], angles_deg: Sequence[float], tilt_s: float, tilt_c: float,
+    placed: bool = True,
+) -> list[tuple[float, float, float]]:
+    """The magnets' moments ``|m| (sin tau, -cos tau sin theta, cos tau cos theta)``, A m^2,
+    at ``angles_deg`` theta about x, tilted by tau (``tilt_s, tilt_c`` its sin and cos;
+    ``placed`` False: no placement error, the untilted arithmetic; ``kernel.c`` ``fm_pre``)."""
+    out = []
+    for mag, a in zip(magnitudes, angles_deg, strict=True):
+        t = math.radians(a)
+        if placed:
+            mc = mag * tilt_c
+            out.append((mag * tilt_s, -mc * math.sin(t), mc * math.cos(t)))
+        else:
+            out.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
+    return out
+
+
 def dipoles_at(
     x: float, y: float, z: float,
     positions: Sequence[Sequence[float]],
@@ -302,7 +323,8 @@ def dipoles_at(
 
 
 class FastDipoleForce(ForceLaw):
-    """Plain-float twin of ``FieldModel.marble_forces`` (see the module docstring).
+    """The field model's force in plain floats (see the module docstring): the world's
+    Python path and the reference of the compiled kernel's ``fm_force``.
 
     Parameters
     ----------
@@ -357,17 +379,11 @@ class FastDipoleForce(ForceLaw):
             self.bz = b0 * self.coil_cz
 
     def _moments(self) -> None:
-        self.moments = []
-        self.turns = []
-        for mag, a in zip(self.magnitudes, self.angles, strict=True):
-            t = math.radians(a)
-            if self.tables is not None:  # kernel.c fm_pre: cos, sin of the cylinder's angle
-                self.turns.append((math.cos(t), math.sin(t)))
-            if self.placed:  # kernel.c fm_pre
-                mc = mag * self.tilt_c
-                self.moments.append((mag * self.tilt_s, -mc * math.sin(t), mc * math.cos(t)))
-            else:
-                self.moments.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
+        self.moments = moments_of(self.magnitudes, self.angles, self.tilt_s, self.tilt_c,
+                                  self.placed)
+        # kernel.c fm_pre: cos, sin of each cylinder's angle
+        self.turns = [] if self.tables is None else [
+            (math.cos(math.radians(a)), math.sin(math.radians(a))) for a in self.angles]
 
     def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None:
         """Same meaning as ``FieldModel.set_actuators``."""
@@ -405,13 +421,6 @@ class FastDipoleForce(ForceLaw):
         """
         bjs = [self.field_and_jacobian(x, y, z) for x, y, z in points]
         return forces_of(self, points, volumes_m3, bjs, interactions, cutoff_m)
-
-    def force_and_field(
-        self, x: float, y: float, z: float, volume_m3: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """Force (N) and total field (T) at a marble."""
-        f, b, _ = self.force_field_chi(x, y, z, volume_m3)
-        return f, b
 
     def field_and_jacobian(self, x: float, y: float, z: float) -> tuple[float, ...]:
         """``(bx, by, bz, j00, j01, j02, j11, j12, j22)``: total field (T) and its symmetric
@@ -463,12 +472,6 @@ class FastDipoleForce(ForceLaw):
                 j12 += i * dy_[2]
                 j22 -= i * (dx_[0] + dy_[1])
         return bx, by, bz, j00, j01, j02, j11, j12, j22
-
-    def force_field_chi(
-        self, x: float, y: float, z: float, volume_m3: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
-        """Force (N), total field (T) and the marble's secant susceptibility at a marble."""
-        return self.law(self.field_and_jacobian(x, y, z), volume_m3)
 
 
 _FLAT: dict[int, tuple[Any, list[float]]] = {}
@@ -625,7 +628,7 @@ def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
     Point dipoles and the uniform coil always; finite cylinders and loops when the model
     carries a ``table_spec`` (``field_table.mode = tabulated``, the default): their tables are
     built (or taken from the cache) here. ``field_table.mode = direct`` leaves them to the
-    numpy field model (the reference).
+    field model's own direct sources (``marble_forces``, the tables' reference).
     """
     try:
         from sandbox.magnetics.cylinder import CylinderBackend

@@ -12,14 +12,14 @@ Near a magnet the ferrofluid saturates; the Langevin option solves
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from sandbox.errors import check_range
-from sandbox.magnetics.fastfield import ForceLaw, add_pair_forces, langevin_chi, moment_of
+from sandbox.magnetics.fastfield import ForceLaw, add_pair_forces, langevin_chi
 from sandbox.magnetics.fields import bj_rows
+from sandbox.physics import MU0
 from sandbox.physics import effective_susceptibility as _effective_susceptibility
 
 
@@ -58,8 +58,7 @@ class MarbleMaterial:
         b_t = np.asarray(b_t, float)
         if self.magnetisation == "linear":
             return np.full(b_t.shape, self.chi_eff)
-        law = ForceLaw(self)
-        return np.array([law.chi(abs(b)) for b in b_t.ravel().tolist()], float).reshape(b_t.shape)
+        return langevin_susceptibility(b_t, self.chi, self.saturation_t, self.demagnetisation)
 
 
 def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
@@ -117,11 +116,8 @@ def induced_moments(
     B_t: np.ndarray, volumes_m3: np.ndarray, material: MarbleMaterial
 ) -> np.ndarray:
     """Induced dipole moment of each marble, ``chi V B / mu0``, in A m^2, shape (n, 3)."""
-    law = ForceLaw(material)
-    vol = np.asarray(volumes_m3, float).reshape(-1).tolist()
-    b = np.asarray(B_t, float).reshape(-1, 3).tolist()
-    return np.array([moment_of(law.chi(math.sqrt(x * x + y * y + z * z)), v, (x, y, z))
-                     for (x, y, z), v in zip(b, vol, strict=True)], float).reshape(-1, 3)
+    chi = material.susceptibility_at(np.linalg.norm(B_t, axis=1))
+    return (chi * np.asarray(volumes_m3, float) / MU0)[:, None] * B_t
 
 
 def dipole_dipole_forces(

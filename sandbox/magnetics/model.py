@@ -7,20 +7,20 @@ on each ferrofluid marble. :func:`build_field_model` lays out the paper's three 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
 
 from sandbox.errors import ParameterError
-from sandbox.magnetics.fastfield import ForceLaw, forces_of
+from sandbox.magnetics.fastfield import ForceLaw, forces_of, moments_of
 from sandbox.magnetics.fields import bj_rows, dipole_field_and_gradient
 from sandbox.magnetics.force import MarbleMaterial
 from sandbox.magnetics.sources import (
     HelmholtzPair,
     PointDipole,
     UniformCoil,
-    moment_vector,
 )
 
 SETUPS = (1, 2, 3)
@@ -82,18 +82,15 @@ class FieldModel:
         self.coil = coil
         self.material = material
         self.magnet_positions_m = np.array([m.position_m for m in self.magnets]).reshape(-1, 3)
-        self._moments = np.array([m.moment_vector for m in self.magnets]).reshape(-1, 3)
-        if self.tilt_deg != 0.0:
-            self._moments = self._tilted()
+        self._set_moments()
 
-    def _tilted(self) -> np.ndarray:
-        """The moments with the tilt (see the class docstring), (n, 3) in A m^2."""
-        st, ct = np.sin(np.radians(self.tilt_deg)), np.cos(np.radians(self.tilt_deg))
-        out = [
-            (st * m.moment_a_m2, ct * v[1], ct * v[2])
-            for m, v in ((m, moment_vector(m.moment_a_m2, m.angle_deg)) for m in self.magnets)
-        ]
-        return np.array(out, float).reshape(-1, 3)
+    def _set_moments(self) -> None:
+        """The moments with the tilt (see the class docstring), (n, 3) in A m^2: the
+        arithmetic of the world's step (:func:`sandbox.magnetics.fastfield.moments_of`)."""
+        tau = math.radians(self.tilt_deg)
+        self._moments = np.array(moments_of(
+            [m.moment_a_m2 for m in self.magnets], [m.angle_deg for m in self.magnets],
+            math.sin(tau), math.cos(tau), tau != 0.0), float).reshape(-1, 3)
 
     @property
     def n_magnets(self) -> int:
@@ -105,11 +102,7 @@ class FieldModel:
         self.coil.current_a = float(coil_current_a)
         for mag, a in zip(self.magnets, magnet_angles_deg, strict=False):
             mag.angle_deg = float(a)
-        self._moments = np.array(
-            [moment_vector(m.moment_a_m2, m.angle_deg) for m in self.magnets]
-        ).reshape(-1, 3)
-        if self.tilt_deg != 0.0:
-            self._moments = self._tilted()
+        self._set_moments()
 
     def field_and_gradient(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Total field (n, 3) in T and Jacobian (n, 3, 3) in T/m at ``points_m`` (n, 3)."""

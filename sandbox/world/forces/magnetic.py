@@ -2,13 +2,16 @@
 
 ``F = (chi V / mu0) J^T B`` at the predicted mid-step position (clamped to the channel:
 :func:`~sandbox.world.forces.registry.mid_x_m`), with the actual actuator
-values (``chi`` the secant susceptibility of the Langevin law, or ``chi_eff``). The definition
-is :meth:`sandbox.magnetics.model.FieldModel.marble_forces` (numpy: Langevin law, finite
-loops, finite cylinder magnets); the hot path uses its plain-float twin
-(:mod:`sandbox.magnetics.fastfield`: point dipoles or tabulated cylinders, uniform coil or
-tabulated loops, linear or Langevin law) unless ``field_table.mode = direct`` asks for the
-direct finite fields, and the compiled kernel's ``fm_force`` (``magnetic.c`` beside this
-module, compiled into ``kernel.c``) does the same arithmetic in C.
+values (``chi`` the secant susceptibility of the Langevin law, or ``chi_eff``). Two
+implementations, under the parity test: the plain-float definition
+(:mod:`sandbox.magnetics.fastfield`: the law, the induced pair force and the point-dipole
+field once; :class:`~sandbox.magnetics.fastfield.FastDipoleForce` with tabulated cylinders /
+loops, the world's Python path) and the compiled kernel's ``fm_force`` (``magnetic.c`` beside
+this module, compiled into ``kernel.c``), the same arithmetic, bit for bit. A field model the
+kernel does not mirror (``field_table.mode = direct``: the finite fields evaluated directly;
+a field model of another type) goes through ``field_model.marble_forces``: its own field
+sources, the same plain-float law. The reference is that, with the direct fields
+(:func:`reference`: it checks the tables).
 
 Parameters: ``marble.chi``, ``marble.demagnetisation``, ``marble.magnetisation``, the
 ``magnets.*`` and ``coil.*`` blocks (through the field model).
@@ -59,11 +62,8 @@ def forces_n(ctx: ForceContext) -> Any:
         ))
     pts = np.array([(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms])
     vol = np.array([m.magvol for m in fms])
-    if sim.marble_interaction:
-        cut = float(sim.interaction_cutoff_m)
-        f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
-        return _per_marble(ctx, f.tolist())
-    return _per_marble(ctx, fm.marble_forces(pts, vol).tolist())
+    f = fm.marble_forces(pts, vol, bool(sim.marble_interaction), float(sim.interaction_cutoff_m))
+    return _per_marble(ctx, f.tolist())
 
 
 def _per_marble(ctx: ForceContext, per_fm: Any) -> list[Any]:
@@ -77,24 +77,22 @@ def _per_marble(ctx: ForceContext, per_fm: Any) -> list[Any]:
 
 
 def field_forces(ctx: ForceContext, interactions: bool) -> np.ndarray:
-    """The numpy field model at the step's mid-point positions, ``(1, n, 2)`` in N (with the
-    induced pair terms when ``interactions``): the magnetic entries' reference."""
+    """``field_model.marble_forces`` (its direct fields) at the step's mid-point positions,
+    ``(1, n, 2)`` in N (with the induced pair terms when ``interactions``): the magnetic
+    entries' reference."""
     fm = ctx.field_model
     assert fm is not None
     fm.set_actuators(float(ctx.coil_current_a[0]), tuple(ctx.magnet_angles_deg[0].tolist()))
     ms = ctx.marbles
     pts = np.column_stack([ctx.x_m[0], ctx.y_m[0], np.zeros(len(ms))])
     vol = np.array([m.magvol for m in ms])
-    if interactions:
-        cut = float(ctx.params.sim.interaction_cutoff_m)
-        f = fm.marble_forces(pts, vol, interactions=True, cutoff_m=cut)
-    else:
-        f = fm.marble_forces(pts, vol)
+    f = fm.marble_forces(pts, vol, interactions, float(ctx.params.sim.interaction_cutoff_m))
     return np.asarray(f, float)[None, :, :2]
 
 
 def reference(ctx: ForceContext) -> np.ndarray:
-    """The numpy field model at the step's mid-point positions, (1, n, 2) in N (no pair force)."""
+    """``field_model.marble_forces`` at the step's mid-point positions, (1, n, 2) in N (no pair
+    force)."""
     return field_forces(ctx, interactions=False)
 
 

@@ -1,7 +1,7 @@
 """Induced dipole-dipole force between ferrofluid marbles in a common field.
 
 Each marble's induced moment ``m_i = chi_eff V_i B(x_i) / mu0`` acts on the others
-(``3 mu0 / (4 pi d^4) [...]``, :func:`sandbox.magnetics.force.dipole_dipole_forces`), within
+(``3 mu0 / (4 pi d^4) [...]``, :func:`sandbox.magnetics.fastfield.add_pair_forces`), within
 ``sim.interaction_cutoff_m``. It is evaluated in the same call as the magnetic force (one
 field evaluation gives both, summed in the order of :mod:`sandbox.magnetics.fastfield`), so it has
 no ``forces_n`` of its own and shares the ``magnetic`` slot; the kernel's twin is ``fm_pairs``
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 
 def reference(ctx: ForceContext) -> np.ndarray:
-    """Field-model force with the pair terms, (1, n, 2) in N (numpy, cut-off included)."""
+    """``field_model.marble_forces`` with the pair terms, (1, n, 2) in N (cut-off included)."""
     return field_forces(ctx, interactions=True)
 
 
