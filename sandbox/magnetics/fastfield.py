@@ -167,12 +167,6 @@ class ForceLaw:
         # c = 3 chi0 N of langevin_chi: N = 1/3 for the sphere, 0 without demagnetisation
         self.demag_c = self.chi0 if material.demagnetisation else 0.0
 
-    def chi(self, b_t: float) -> float:
-        """Secant susceptibility at an external field of ``b_t`` T (dimensionless)."""
-        if self.langevin:
-            return langevin_chi(b_t, self.chi0, self.sat_t, self.demag_c)
-        return self.chi_eff
-
     def law(
         self, bj: Sequence[float], volume_m3: float
     ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
@@ -194,12 +188,6 @@ class ForceLaw:
             (bx, by, bz),
             chi,
         )
-
-
-def moment_of(chi: float, volume_m3: float, b: Sequence[float]) -> tuple[float, float, float]:
-    """A marble's induced moment ``chi V B / mu0``, A m^2 (``magnetic.c`` ``fm_pairs``)."""
-    return (chi / MU0 * volume_m3 * b[0], chi / MU0 * volume_m3 * b[1],
-            chi / MU0 * volume_m3 * b[2])
 
 
 def add_pair_forces(
@@ -255,7 +243,9 @@ def forces_of(
     out = [list(f) for f, _, _ in fb]
     if not interactions or len(out) < 2:
         return out
-    mom = [moment_of(chi, v, b) for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)]
+    # each marble's induced moment chi V B / mu0, A m^2 (magnetic.c fm_pairs)
+    mom = [(chi / MU0 * v * b[0], chi / MU0 * v * b[1], chi / MU0 * v * b[2])
+           for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)]
     return add_pair_forces(points, mom, cutoff_m, out)
 
 

@@ -90,23 +90,19 @@ def dipole_field_and_gradient(
     pos = np.asarray(positions_m, float).reshape(-1, 3).tolist()
     mom = np.asarray(moments_a_m2, float).reshape(-1, 3).tolist()
     pts = np.asarray(points_m, float).reshape(-1, 3).tolist()
-    return bj_arrays([dipoles_at(x, y, z, pos, mom, r_zero_m=DIPOLE_R_MIN_M) for x, y, z in pts])
+    a = np.array([dipoles_at(x, y, z, pos, mom, r_zero_m=DIPOLE_R_MIN_M) for x, y, z in pts],
+                 float).reshape(-1, 9)
+    return a[:, :3].copy(), a[:, [3, 4, 5, 4, 6, 7, 5, 7, 8]].reshape(-1, 3, 3)
 
 
 def bj_rows(B: np.ndarray, J: np.ndarray) -> list[list[float]]:
     """Field (n, 3) in T and Jacobian (n, 3, 3) in T/m as the plain-float rows
     ``(bx, by, bz, j00, j01, j02, j11, j12, j22)`` of :mod:`sandbox.magnetics.fastfield`
-    (the upper triangle: ``J`` is symmetric)."""
+    (the upper triangle: ``J`` is symmetric; :func:`dipole_field_and_gradient` the inverse)."""
     B = np.asarray(B, float).reshape(-1, 3)
     J = np.asarray(J, float).reshape(-1, 3, 3)
     return np.column_stack([B, J[:, 0, 0], J[:, 0, 1], J[:, 0, 2], J[:, 1, 1], J[:, 1, 2],
                             J[:, 2, 2]]).tolist()
-
-
-def bj_arrays(rows) -> tuple[np.ndarray, np.ndarray]:
-    """The inverse of :func:`bj_rows`: B (n, 3) in T and the symmetric J (n, 3, 3) in T/m."""
-    a = np.asarray(rows, float).reshape(-1, 9)
-    return a[:, :3].copy(), a[:, [3, 4, 5, 4, 6, 7, 5, 7, 8]].reshape(-1, 3, 3)
 
 
 def loop_field(

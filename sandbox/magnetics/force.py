@@ -8,6 +8,11 @@ factor 1/3 gives ``chi_eff = 3 chi / (3 + chi)``.
 Near a magnet the ferrofluid saturates; the Langevin option solves
 ``M = Ms L(3 chi0 H_in / Ms)`` with ``H_in = H0 - M/3`` self-consistently and uses
 ``F = V |M| (B_hat . grad) B``, which reduces to Eq 3 at low field.
+
+The array functions here are the plain-float definition the world steps with
+(:mod:`sandbox.magnetics.fastfield`: :class:`~sandbox.magnetics.fastfield.ForceLaw`,
+:func:`~sandbox.magnetics.fastfield.langevin_chi`, :func:`~sandbox.magnetics.fastfield.
+add_pair_forces`) applied point by point: one definition of each formula.
 """
 
 from __future__ import annotations
@@ -19,8 +24,7 @@ import numpy as np
 from sandbox.errors import check_range
 from sandbox.magnetics.fastfield import ForceLaw, add_pair_forces, langevin_chi
 from sandbox.magnetics.fields import bj_rows
-from sandbox.physics import MU0
-from sandbox.physics import effective_susceptibility as _effective_susceptibility
+from sandbox.physics import MU0, effective_susceptibility
 
 
 @dataclass(frozen=True)
@@ -59,17 +63,6 @@ class MarbleMaterial:
         if self.magnetisation == "linear":
             return np.full(b_t.shape, self.chi_eff)
         return langevin_susceptibility(b_t, self.chi, self.saturation_t, self.demagnetisation)
-
-
-def effective_susceptibility(chi: float, demagnetisation: bool = True) -> float:
-    """``3 chi / (3 + chi)`` for a sphere (never above 3), or ``chi`` when switched off.
-
-    Examples
-    --------
-    >>> effective_susceptibility(1.5)
-    1.0
-    """
-    return _effective_susceptibility(chi, demagnetisation)
 
 
 def langevin_susceptibility(
