@@ -66,8 +66,8 @@ def langevin_chi(b_t: float, chi0: float, sat_t: float, demag_c: float) -> float
     The left side is increasing and concave in x, so Newton's method from the linear solution
     ``x = h / (1 + c/3)`` (below the root) converges monotonically. Then
     ``mu0 M / B0 = 3 chi0 L(x) / h``; at ``B0 = 0`` the low-field limit ``chi0 / (1 + c/3)``
-    (= ``chi_eff``). Same formulas as
-    :func:`sandbox.magnetics.force.langevin_susceptibility` (the numpy reference, bisection).
+    (= ``chi_eff``). The package's only Langevin law (``langevin_susceptibility`` loops over
+    it; tests/magnetics/test_force_law.py checks it against a bisection on M).
 
     The 1e-15 relative stop is often below what the rounding of ``L(x)`` allows: the iterates
     then wander over a few doubles until one repeats. The step ``x -> x - dx`` depends on x
@@ -566,7 +566,7 @@ def _cylinder(tab, c: float, s: float, tc: float, ts: float, dx: float, dy: floa
 def at_magnet_error() -> ParameterError:
     """The error for a marble on a magnet's centre, where the dipole field diverges."""
     return ParameterError(
-        "marble position", "at a magnet", "m", "at least 1e-06 m from every magnet's centre"
+        "marble position", "at a magnet", "", "at least 1e-06 m from every magnet's centre"
     )
 
 

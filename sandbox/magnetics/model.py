@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from sandbox.errors import ParameterError
-from sandbox.magnetics.fastfield import ForceLaw, forces_of, moments_of
+from sandbox.magnetics.fastfield import ForceLaw, at_magnet_error, forces_of, moments_of
 from sandbox.magnetics.fields import bj_rows, dipole_field_and_gradient
 from sandbox.magnetics.force import MarbleMaterial
 from sandbox.magnetics.sources import (
@@ -136,12 +136,7 @@ class FieldModel:
         if self.n_magnets:
             d = np.linalg.norm(pts[:, None, :] - self.magnet_positions_m[None], axis=2)
             if np.any(d < 1e-6):
-                raise ParameterError(
-                    "marble position",
-                    "at a magnet",
-                    "",
-                    "at least 1e-06 m from every magnet's centre",
-                )
+                raise at_magnet_error()
 
     def marble_forces(
         self,

@@ -93,7 +93,9 @@ class ForceContext:
     params : sandbox.params.Params
         The run's parameters (:attr:`cache` keeps each force's resolved constants, by its key).
     field_model, fast
-        The field model (or None) and its plain-float twin (or None).
+        The field model (or None) and its plain-float force
+        (:class:`~sandbox.magnetics.fastfield.FastDipoleForce`, the C kernel's reference; or
+        None: ``field_model.marble_forces``).
     actuators : sandbox.world.actuators.Actuators
         The actual actuator values (``current_a`` in A, ``angles_deg`` in deg).
     rng : numpy.random.Generator
@@ -414,10 +416,10 @@ class BuiltinForce:
         marble (this step's drag coefficient N s/m, Reynolds number 1). :func:`not_evaluated`
         for ``pair_induced`` and ``drag``.
     reference : callable
-        ``reference(ctx) -> (1, n, 2)`` in N from the independent definition (numpy field
-        model, the Cheerios law of :mod:`sandbox.world.capillary_law`...), on the frozen
-        context of the step (:func:`context`, its ``applied`` slots set after the step);
-        compared with the slot as applied.
+        ``reference(ctx) -> (1, n, 2)`` in N from the independent definition (the field
+        model's direct fields, the Cheerios law of :mod:`sandbox.world.capillary_law`...), on
+        the frozen context of the step (:func:`context`, its ``applied`` slots set after the
+        step); compared with the slot as applied.
     parity_world : callable
         ``parity_world(kernel) -> World`` with this effect active, for ``"c"`` and ``"python"``.
     slot : str
