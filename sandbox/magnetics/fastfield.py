@@ -37,6 +37,7 @@ from sandbox.magnetics.loops import loop_basis
 from sandbox.physics import MU0
 
 _THIRD = 1.0 / 3.0
+_MU0_4PI = MU0 / (4.0 * math.pi)  # the dipoles' mu0 / (4 pi), as magnetic.c computes it
 
 
 def langevin(x: float) -> tuple[float, float]:
@@ -285,7 +286,7 @@ def dipoles_at(
     cut-off, :data:`sandbox.magnetics.fields.DIPOLE_R_MIN_M`).
     """
     j00 = j01 = j02 = j11 = j12 = j22 = 0.0
-    c0 = MU0 / (4.0 * math.pi)
+    c0 = _MU0_4PI
     for (px, py, pz), (mx, my, mz) in zip(positions, moments, strict=True):
         dx, dy, dz = x - px, y - py, z - pz
         r = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -415,10 +416,12 @@ class FastDipoleForce(ForceLaw):
     def field_and_jacobian(self, x: float, y: float, z: float) -> tuple[float, ...]:
         """``(bx, by, bz, j00, j01, j02, j11, j12, j22)``: total field (T) and its symmetric
         Jacobian (T/m) at ``(x, y, z)`` m (``magnetic.c`` ``fm_field``)."""
-        bx, by = self.bx, 0.0
-        bz = self.bz
-        j00 = j01 = j02 = j11 = j12 = j22 = 0.0
-        if self.tables is not None:
+        if self.tables is None:
+            bx, by, bz, j00, j01, j02, j11, j12, j22 = dipoles_at(
+                x, y, z, self.positions, self.moments, self.bx, 0.0, self.bz)
+        else:
+            bx, by, bz = self.bx, 0.0, self.bz
+            j00 = j01 = j02 = j11 = j12 = j22 = 0.0
             for (px, py, pz), (c, s), tab in zip(self.positions, self.turns, self.tables,
                                                  strict=True):
                 dx, dy, dz = x - px, y - py, z - pz
@@ -432,9 +435,6 @@ class FastDipoleForce(ForceLaw):
                 j11 += jj[3]
                 j12 += jj[4]
                 j22 += jj[5]
-        else:
-            bx, by, bz, j00, j01, j02, j11, j12, j22 = dipoles_at(
-                x, y, z, self.positions, self.moments, bx, by, bz)
         if self.loop is not None:
             # the loop pair in the water plane: B_z(s), dB_z/dx = dB_x/dz = 2 x dB_z/ds
             t = (x * x + y * y) * self.loop_k2 - 1.0
