@@ -53,17 +53,12 @@ def forces_n(ctx: ForceContext) -> Any:
         px = mid_x_m(lim, s.x, s.vx, s.radius, half)
         return _per_marble(ctx, (fast.force(px, s.y + s.vy * half, 0.0, s.magvol),))
     sim = ctx.params.sim
+    pts = [(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms]
+    vol = [m.magvol for m in fms]
+    pairs = (bool(sim.marble_interaction), float(sim.interaction_cutoff_m))
     if fast is not None:
-        return _per_marble(ctx, fast.forces(
-            [(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms],
-            [m.magvol for m in fms],
-            bool(sim.marble_interaction),
-            float(sim.interaction_cutoff_m),
-        ))
-    pts = np.array([(mid_x_m(lim, m.x, m.vx, m.radius, half), m.y + m.vy * half, 0.0) for m in fms])
-    vol = np.array([m.magvol for m in fms])
-    f = fm.marble_forces(pts, vol, bool(sim.marble_interaction), float(sim.interaction_cutoff_m))
-    return _per_marble(ctx, f.tolist())
+        return _per_marble(ctx, fast.forces(pts, vol, *pairs))
+    return _per_marble(ctx, fm.marble_forces(np.array(pts), np.array(vol), *pairs).tolist())
 
 
 def _per_marble(ctx: ForceContext, per_fm: Any) -> list[Any]:
