@@ -151,13 +151,9 @@ class ForceLaw:
     the field ``B`` (T) and the symmetric Jacobian ``J`` (T/m) at its centre, plain floats
     (``magnetic.c`` ``fm_force``'s tail). The one definition: :class:`FastDipoleForce` and
     the array forms (:func:`sandbox.magnetics.force.marble_force`,
-    :meth:`sandbox.magnetics.model.FieldModel.marble_forces`) all call it.
-
-    Parameters
-    ----------
-    material : MarbleMaterial
-        ``chi`` (chi0), ``demagnetisation``, ``magnetisation`` (``linear``: ``chi_eff``;
-        ``langevin``: :func:`langevin_chi`), ``saturation_t`` (T).
+    :meth:`sandbox.magnetics.model.FieldModel.marble_forces`) all call it. ``material``: a
+    :class:`~sandbox.magnetics.force.MarbleMaterial` (``linear``: ``chi_eff``; ``langevin``:
+    :func:`langevin_chi` of ``chi``, ``saturation_t`` in T, ``demagnetisation``).
     """
 
     def __init__(self, material: Any):
@@ -204,7 +200,8 @@ def add_pair_forces(
     ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j - 5 (m_i.r)(m_j.r)) r]``
     (side by side in a common field: ``3 mu0 m1 m2 / (4 pi d^4)``, repulsive). Only pairs
     closer than ``cutoff_m`` and farther than 1e-12 m interact; they are found by
-    :func:`near_pairs` and summed in the order of the plain double loop over ``i < j``.
+    :func:`near_pairs` (a sweep along x: near-linear cost for a short cut-off) and summed in
+    the order of the plain double loop over ``i < j``.
     """
     c0 = 3.0 * MU0 / (4.0 * math.pi)
     for i, j in near_pairs([q[0] for q in points], cutoff_m):
@@ -404,12 +401,8 @@ class FastDipoleForce(ForceLaw):
         interactions: bool = False,
         cutoff_m: float = math.inf,
     ) -> list[list[float]]:
-        """Like ``FieldModel.marble_forces`` (lists of floats), induced pair forces included.
-
-        Only pairs closer than ``cutoff_m`` interact; they are found by a sweep along x, so the
-        cost is near-linear in the number of marbles for a short cut-off, and they are summed
-        in the order of the plain double loop over ``i < j``.
-        """
+        """Like ``FieldModel.marble_forces`` (lists of floats): :func:`forces_of` on this
+        field, the induced pair force (:func:`add_pair_forces`) when ``interactions``."""
         bjs = [self.field_and_jacobian(x, y, z) for x, y, z in points]
         return forces_of(self, points, volumes_m3, bjs, interactions, cutoff_m)
 

@@ -116,15 +116,10 @@ def induced_moments(
 def dipole_dipole_forces(
     points_m: np.ndarray, moments_a_m2: np.ndarray, cutoff_m: float = np.inf
 ) -> np.ndarray:
-    """Pairwise force between point dipoles (the induced marble-marble force), shape (n, 3).
-
-    Pairs ``cutoff_m`` (m) or more apart are left out (default: none).
-
-    Force on dipole j from dipole i, with ``r`` the unit vector from i to j:
-    ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j) r - 5 (m_i.r)(m_j.r) r]``.
-    Side by side in a common field (m perpendicular to r) this is ``3 mu0 m1 m2 / (4 pi d^4)``,
-    repulsive. Coincident points contribute nothing.
-    """
+    """Pairwise force between point dipoles (the induced marble-marble force), N, (n, 3):
+    :func:`sandbox.magnetics.fastfield.add_pair_forces` (its formula) on the dipoles at
+    ``points_m`` (m) of ``moments_a_m2`` (A m^2); pairs ``cutoff_m`` (m) or more apart, or
+    coincident, are left out."""
     p = np.asarray(points_m, float).reshape(-1, 3).tolist()
     m = np.asarray(moments_a_m2, float).reshape(-1, 3).tolist()
     out = add_pair_forces(p, m, float(cutoff_m), [[0.0, 0.0, 0.0] for _ in p])

@@ -486,7 +486,7 @@ def _impl_key(force: object) -> str:
 
 
 def _check_name(name: str) -> None:
-    if name in RESERVED or name in builtin_names():
+    if name in RESERVED or name in [f.name for f in builtin()]:
         raise ValueError(f"force name {name!r} is already registered (a built-in entry)")
 
 
@@ -754,10 +754,6 @@ def set_builtin(entries: Sequence[BuiltinForce]) -> None:
 def builtin() -> tuple[BuiltinForce, ...]:
     """The built-in effects in evaluation order (see :data:`sandbox.world.forces.BUILTIN`)."""
     return tuple(_BUILTIN)
-
-
-def builtin_names() -> tuple[str, ...]:
-    return tuple(f.name for f in builtin())
 
 
 def all_forces() -> tuple[BuiltinForce | Force, ...]:
