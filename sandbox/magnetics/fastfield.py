@@ -1,32 +1,35 @@
-"""A scalar fast path of the full vector force, for the world's hot loop.
+"""The magnetic force on a ferrofluid marble in plain floats: its one Python definition.
 
-:meth:`sandbox.magnetics.model.FieldModel.marble_forces` is vectorised numpy: right for many
-points, but a call costs ~100 us, which dominates a one-marble step. This module evaluates
-the same physics with plain floats (and ``sandbox/world/forces/magnetic.c`` repeats it
-operation for operation in C, so both give the same bits):
+``sandbox/world/forces/magnetic.c`` repeats it operation for operation in C (the parity test
+checks the same bits); everything else in Python calls it, the array forms too
+(:meth:`sandbox.magnetics.model.FieldModel.marble_forces`,
+:func:`sandbox.magnetics.force.marble_force`, :func:`sandbox.magnetics.fields.
+dipole_field_and_gradient`... loop over points through it). Plain floats and ``math``: the
+same bits on every CPU, and without numpy's per-call cost for the world's one or few points.
 
 ``F = (chi V / mu0) J^T B``, ``B = B_coil + sum_k B_k``, with
 
-- point-dipole magnets (closed form): ``B_k = mu0/(4 pi r^3)(3 u (m.u) - m)``,
-  ``J_ab = sum_k 3 mu0/(4 pi r^4)[m_a u_b + u_a m_b + (m.u)(delta_ab - 5 u_a u_b)]``, the
-  moments ``|m| (0, -sin theta, cos theta)`` of ``sandbox.magnetics``; or finite cylinder
-  magnets interpolated from their tabulated exact field
+- point-dipole magnets (closed form, :func:`dipoles_at`), the moments
+  ``|m| (sin tau, -cos tau sin theta, cos tau cos theta)`` (:func:`moments_of`); or finite
+  cylinder magnets interpolated from their tabulated exact field
   (:mod:`sandbox.magnetics.fieldtable`, ``magnets.model = cylinder``);
-- the uniform coil ``B = (0, 0, k I)``, or the finite loop pair from its Chebyshev table
-  (``coil.model = loops``);
+- the uniform coil ``B = k I (sin a, 0, cos a)``, or the finite loop pair from its Chebyshev
+  table (``coil.model = loops``); an actuator array's small coils (:mod:`sandbox.magnetics.
+  loops`);
 - the linear law ``chi = chi_eff``, or the Langevin law with demagnetisation (the secant
-  susceptibility ``mu0 |M| / |B|`` of :func:`langevin_chi`, solved by Newton's method;
-  ``marble.magnetisation = langevin``),
+  susceptibility ``mu0 |M| / |B|`` of :func:`langevin_chi`, Newton's method;
+  ``marble.magnetisation = langevin``): :class:`ForceLaw`,
 
-and the induced marble-marble force of ``sandbox.magnetics.force.dipole_dipole_forces`` with
-each marble's own susceptibility. The tests check it against ``FieldModel.marble_forces``
-(to 1e-11 on the closed forms, to the table's accuracy on the tables).
+and the induced marble-marble force with each marble's own susceptibility
+(:func:`add_pair_forces`). The direct finite fields (``field_table.mode = direct``) are
+numpy field sources of :class:`~sandbox.magnetics.model.FieldModel`; its ``marble_forces``
+applies this law to them, so they stay the tables' reference (tests/magnetics).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from sandbox.errors import ParameterError
@@ -34,6 +37,7 @@ from sandbox.magnetics.loops import loop_basis
 from sandbox.physics import MU0
 
 _THIRD = 1.0 / 3.0
+_MU0_4PI = MU0 / (4.0 * math.pi)  # the dipoles' mu0 / (4 pi), as magnetic.c computes it
 
 
 def langevin(x: float) -> tuple[float, float]:
@@ -63,8 +67,8 @@ def langevin_chi(b_t: float, chi0: float, sat_t: float, demag_c: float) -> float
     The left side is increasing and concave in x, so Newton's method from the linear solution
     ``x = h / (1 + c/3)`` (below the root) converges monotonically. Then
     ``mu0 M / B0 = 3 chi0 L(x) / h``; at ``B0 = 0`` the low-field limit ``chi0 / (1 + c/3)``
-    (= ``chi_eff``). Same formulas as
-    :func:`sandbox.magnetics.force.langevin_susceptibility` (the numpy reference, bisection).
+    (= ``chi_eff``). The package's only Langevin law (``langevin_susceptibility`` loops over
+    it; tests/magnetics/test_force_law.py checks it against a bisection on M).
 
     The 1e-15 relative stop is often below what the rounding of ``L(x)`` allows: the iterates
     then wander over a few doubles until one repeats. The step ``x -> x - dx`` depends on x
@@ -142,8 +146,173 @@ def clenshaw(c: Sequence[float], t: float) -> float:
     return t * b1 - b2 + c[0]
 
 
-class FastDipoleForce:
-    """Plain-float twin of ``FieldModel.marble_forces`` (see the module docstring).
+class ForceLaw:
+    """The marble's law: its secant susceptibility and Eq 3, ``F = (chi V / mu0) J B``, on
+    the field ``B`` (T) and the symmetric Jacobian ``J`` (T/m) at its centre, plain floats
+    (``magnetic.c`` ``fm_force``'s tail). The one definition: :class:`FastDipoleForce` and
+    the array forms (:func:`sandbox.magnetics.force.marble_force`,
+    :meth:`sandbox.magnetics.model.FieldModel.marble_forces`) all call it. ``material``: a
+    :class:`~sandbox.magnetics.force.MarbleMaterial` (``linear``: ``chi_eff``; ``langevin``:
+    :func:`langevin_chi` of ``chi``, ``saturation_t`` in T, ``demagnetisation``).
+    """
+
+    def __init__(self, material: Any):
+        self.chi_eff = float(material.chi_eff)
+        self.langevin = material.magnetisation == "langevin"
+        self.chi0 = float(material.chi)
+        self.sat_t = float(material.saturation_t)
+        # c = 3 chi0 N of langevin_chi: N = 1/3 for the sphere, 0 without demagnetisation
+        self.demag_c = self.chi0 if material.demagnetisation else 0.0
+
+    def law(
+        self, bj: Sequence[float], volume_m3: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """Force (N), field (T) and susceptibility of a marble of ``volume_m3`` m^3 from
+        ``bj = (bx, by, bz, j00, j01, j02, j11, j12, j22)`` (T, T/m) at its centre."""
+        bx, by, bz, j00, j01, j02, j11, j12, j22 = bj
+        if self.langevin:
+            chi = langevin_chi(math.sqrt(bx * bx + by * by + bz * bz), self.chi0, self.sat_t,
+                               self.demag_c)
+        else:
+            chi = self.chi_eff
+        s = chi * volume_m3 / MU0
+        return (
+            (
+                s * (bx * j00 + by * j01 + bz * j02),
+                s * (bx * j01 + by * j11 + bz * j12),
+                s * (bx * j02 + by * j12 + bz * j22),
+            ),
+            (bx, by, bz),
+            chi,
+        )
+
+
+def add_pair_forces(
+    points: Sequence[Sequence[float]],
+    moments: Sequence[Sequence[float]],
+    cutoff_m: float,
+    out: list[list[float]],
+) -> list[list[float]]:
+    """Add the dipole-dipole force between the point dipoles ``moments`` (A m^2) at
+    ``points`` (m) to ``out`` (N, one ``[fx, fy, fz]`` per point) and return it.
+
+    Force on j from i, ``r`` the unit vector from i to j, ``d`` their distance:
+    ``3 mu0 / (4 pi d^4) [(m_i.r) m_j + (m_j.r) m_i + (m_i.m_j - 5 (m_i.r)(m_j.r)) r]``
+    (side by side in a common field: ``3 mu0 m1 m2 / (4 pi d^4)``, repulsive). Only pairs
+    closer than ``cutoff_m`` and farther than 1e-12 m interact; they are found by
+    :func:`near_pairs` (a sweep along x: near-linear cost for a short cut-off) and summed in
+    the order of the plain double loop over ``i < j``.
+    """
+    c0 = 3.0 * MU0 / (4.0 * math.pi)
+    for i, j in near_pairs([q[0] for q in points], cutoff_m):
+        dx = points[j][0] - points[i][0]
+        dy = points[j][1] - points[i][1]
+        dz = points[j][2] - points[i][2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d <= 1e-12 or d >= cutoff_m:
+            continue
+        ux, uy, uz = dx / d, dy / d, dz / d
+        mi, mj = moments[i], moments[j]
+        a = mi[0] * ux + mi[1] * uy + mi[2] * uz
+        b = mj[0] * ux + mj[1] * uy + mj[2] * uz
+        mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
+        c = c0 / d**4
+        f = [
+            c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
+            for q, u in enumerate((ux, uy, uz))
+        ]
+        for q in range(3):
+            out[j][q] += f[q]
+            out[i][q] -= f[q]
+    return out
+
+
+def forces_of(
+    law: ForceLaw,
+    points: Sequence[Sequence[float]],
+    volumes_m3: Sequence[float],
+    bjs: Iterable[Sequence[float]],
+    interactions: bool = False,
+    cutoff_m: float = math.inf,
+) -> list[list[float]]:
+    """Every marble's force (N, ``[fx, fy, fz]``) from its field and Jacobian ``bjs`` (as
+    :meth:`ForceLaw.law` takes them), the induced pair force added when ``interactions``."""
+    fb = [law.law(bj, v) for bj, v in zip(bjs, volumes_m3, strict=True)]
+    out = [list(f) for f, _, _ in fb]
+    if not interactions or len(out) < 2:
+        return out
+    # each marble's induced moment chi V B / mu0, A m^2 (magnetic.c fm_pairs)
+    mom = [(chi / MU0 * v * b[0], chi / MU0 * v * b[1], chi / MU0 * v * b[2])
+           for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)]
+    return add_pair_forces(points, mom, cutoff_m, out)
+
+
+def moments_of(
+    magnitudes: Sequence[float], angles_deg: Sequence[float], tilt_s: float, tilt_c: float,
+    placed: bool = True,
+) -> list[tuple[float, float, float]]:
+    """The magnets' moments ``|m| (sin tau, -cos tau sin theta, cos tau cos theta)``, A m^2,
+    at ``angles_deg`` theta about x, tilted by tau (``tilt_s, tilt_c`` its sin and cos;
+    ``placed`` False: no placement error, the untilted arithmetic; ``kernel.c`` ``fm_pre``)."""
+    out = []
+    for mag, a in zip(magnitudes, angles_deg, strict=True):
+        t = math.radians(a)
+        if placed:
+            mc = mag * tilt_c
+            out.append((mag * tilt_s, -mc * math.sin(t), mc * math.cos(t)))
+        else:
+            out.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
+    return out
+
+
+def dipoles_at(
+    x: float, y: float, z: float,
+    positions: Sequence[Sequence[float]],
+    moments: Sequence[Sequence[float]],
+    bx: float = 0.0, by: float = 0.0, bz: float = 0.0,
+    r_zero_m: float = -1.0,
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``(bx, by, bz, j00, j01, j02, j11, j12, j22)``: the field (T, added to the given
+    ``bx, by, bz``) and symmetric Jacobian (T/m) of point dipoles ``moments`` (A m^2) at
+    ``positions`` (m), at ``(x, y, z)`` m (Eq 6 and Eq 4; ``magnetic.c`` ``fm_field``):
+    ``B = mu0/(4 pi r^3)(3 u (m.u) - m)``,
+    ``J_ab = 3 mu0/(4 pi r^4)[m_a u_b + u_a m_b + (m.u)(delta_ab - 5 u_a u_b)]``.
+
+    Closer than 1e-6 m to a dipole: :func:`at_magnet_error` (a marble on a magnet), or with
+    ``r_zero_m >= 0`` that dipole contributes nothing within ``r_zero_m`` (the field's own
+    cut-off, :data:`sandbox.magnetics.fields.DIPOLE_R_MIN_M`).
+    """
+    j00 = j01 = j02 = j11 = j12 = j22 = 0.0
+    c0 = _MU0_4PI
+    for (px, py, pz), (mx, my, mz) in zip(positions, moments, strict=True):
+        dx, dy, dz = x - px, y - py, z - pz
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if r < 1e-6:
+            if r_zero_m < 0.0:
+                raise at_magnet_error()
+            if r <= r_zero_m:
+                continue
+        inv = 1.0 / r
+        ux, uy, uz = dx * inv, dy * inv, dz * inv
+        mu = mx * ux + my * uy + mz * uz
+        c3 = c0 * inv * inv * inv
+        bx += c3 * (3.0 * ux * mu - mx)
+        by += c3 * (3.0 * uy * mu - my)
+        bz += c3 * (3.0 * uz * mu - mz)
+        c4 = 3.0 * c0 * inv * inv * inv * inv
+        f5 = 5.0 * mu
+        j00 += c4 * (2.0 * mx * ux + mu - f5 * ux * ux)
+        j11 += c4 * (2.0 * my * uy + mu - f5 * uy * uy)
+        j22 += c4 * (2.0 * mz * uz + mu - f5 * uz * uz)
+        j01 += c4 * (mx * uy + ux * my - f5 * ux * uy)
+        j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz)
+        j12 += c4 * (my * uz + uy * mz - f5 * uy * uz)
+    return bx, by, bz, j00, j01, j02, j11, j12, j22
+
+
+class FastDipoleForce(ForceLaw):
+    """The field model's force in plain floats (see the module docstring): the world's
+    Python path and the reference of the compiled kernel's ``fm_force``.
 
     Parameters
     ----------
@@ -169,13 +338,7 @@ class FastDipoleForce:
             self.loop_f = [float(v) for v in loop_table.f]
             self.loop_fs = [float(v) for v in loop_table.fs]
             self.loop_k2 = 2.0 / float(loop_table.s_max_m2)
-        mat = field_model.material
-        self.chi_eff = float(mat.chi_eff)
-        self.langevin = mat.magnetisation == "langevin"
-        self.chi0 = float(mat.chi)
-        self.sat_t = float(mat.saturation_t)
-        # c = 3 chi0 N of langevin_chi: N = 1/3 for the sphere, 0 without demagnetisation
-        self.demag_c = self.chi0 if mat.demagnetisation else 0.0
+        ForceLaw.__init__(self, field_model.material)
         self.tables = None
         if magnet_tables is not None:
             self.tables = [
@@ -204,17 +367,11 @@ class FastDipoleForce:
             self.bz = b0 * self.coil_cz
 
     def _moments(self) -> None:
-        self.moments = []
-        self.turns = []
-        for mag, a in zip(self.magnitudes, self.angles, strict=True):
-            t = math.radians(a)
-            if self.tables is not None:  # kernel.c fm_pre: cos, sin of the cylinder's angle
-                self.turns.append((math.cos(t), math.sin(t)))
-            if self.placed:  # kernel.c fm_pre
-                mc = mag * self.tilt_c
-                self.moments.append((mag * self.tilt_s, -mc * math.sin(t), mc * math.cos(t)))
-            else:
-                self.moments.append((0.0, -mag * math.sin(t), mag * math.cos(t)))
+        self.moments = moments_of(self.magnitudes, self.angles, self.tilt_s, self.tilt_c,
+                                  self.placed)
+        # kernel.c fm_pre: cos, sin of each cylinder's angle
+        self.turns = [] if self.tables is None else [
+            (math.cos(math.radians(a)), math.sin(math.radians(a))) for a in self.angles]
 
     def set_actuators(self, coil_current_a: float, magnet_angles_deg: Sequence[float]) -> None:
         """Same meaning as ``FieldModel.set_actuators``."""
@@ -235,7 +392,7 @@ class FastDipoleForce:
 
     def force(self, x: float, y: float, z: float, volume_m3: float) -> tuple[float, float, float]:
         """Force in N on a marble of ferrofluid volume ``volume_m3`` at ``(x, y, z)`` m."""
-        return self.force_field_chi(x, y, z, volume_m3)[0]
+        return self.law(self.field_and_jacobian(x, y, z), volume_m3)[0]
 
     def forces(
         self,
@@ -244,61 +401,20 @@ class FastDipoleForce:
         interactions: bool = False,
         cutoff_m: float = math.inf,
     ) -> list[list[float]]:
-        """Like ``FieldModel.marble_forces`` (lists of floats), induced pair forces included.
-
-        Only pairs closer than ``cutoff_m`` interact; they are found by a sweep along x, so the
-        cost is near-linear in the number of marbles for a short cut-off, and they are summed
-        in the order of the plain double loop over ``i < j``.
-        """
-        fb = [
-            self.force_field_chi(x, y, z, v)
-            for (x, y, z), v in zip(points, volumes_m3, strict=True)
-        ]
-        out = [list(f) for f, _, _ in fb]
-        n = len(out)
-        if not interactions or n < 2:
-            return out
-        mom = [
-            (chi / MU0 * v * b[0], chi / MU0 * v * b[1], chi / MU0 * v * b[2])
-            for v, (_, b, chi) in zip(volumes_m3, fb, strict=True)
-        ]
-        c0 = 3.0 * MU0 / (4.0 * math.pi)
-        for i, j in near_pairs([q[0] for q in points], cutoff_m):
-            dx = points[j][0] - points[i][0]
-            dy = points[j][1] - points[i][1]
-            dz = points[j][2] - points[i][2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if d <= 1e-12 or d >= cutoff_m:
-                continue
-            ux, uy, uz = dx / d, dy / d, dz / d
-            mi, mj = mom[i], mom[j]
-            a = mi[0] * ux + mi[1] * uy + mi[2] * uz
-            b = mj[0] * ux + mj[1] * uy + mj[2] * uz
-            mm = mi[0] * mj[0] + mi[1] * mj[1] + mi[2] * mj[2]
-            c = c0 / d**4
-            f = [
-                c * (a * mj[q] + b * mi[q] + (mm - 5.0 * a * b) * u)
-                for q, u in enumerate((ux, uy, uz))
-            ]
-            for q in range(3):
-                out[j][q] += f[q]
-                out[i][q] -= f[q]
-        return out
-
-    def force_and_field(
-        self, x: float, y: float, z: float, volume_m3: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """Force (N) and total field (T) at a marble."""
-        f, b, _ = self.force_field_chi(x, y, z, volume_m3)
-        return f, b
+        """Like ``FieldModel.marble_forces`` (lists of floats): :func:`forces_of` on this
+        field, the induced pair force (:func:`add_pair_forces`) when ``interactions``."""
+        bjs = [self.field_and_jacobian(x, y, z) for x, y, z in points]
+        return forces_of(self, points, volumes_m3, bjs, interactions, cutoff_m)
 
     def field_and_jacobian(self, x: float, y: float, z: float) -> tuple[float, ...]:
         """``(bx, by, bz, j00, j01, j02, j11, j12, j22)``: total field (T) and its symmetric
         Jacobian (T/m) at ``(x, y, z)`` m (``magnetic.c`` ``fm_field``)."""
-        bx, by = self.bx, 0.0
-        bz = self.bz
-        j00 = j01 = j02 = j11 = j12 = j22 = 0.0
-        if self.tables is not None:
+        if self.tables is None:
+            bx, by, bz, j00, j01, j02, j11, j12, j22 = dipoles_at(
+                x, y, z, self.positions, self.moments, self.bx, 0.0, self.bz)
+        else:
+            bx, by, bz = self.bx, 0.0, self.bz
+            j00 = j01 = j02 = j11 = j12 = j22 = 0.0
             for (px, py, pz), (c, s), tab in zip(self.positions, self.turns, self.tables,
                                                  strict=True):
                 dx, dy, dz = x - px, y - py, z - pz
@@ -312,28 +428,6 @@ class FastDipoleForce:
                 j11 += jj[3]
                 j12 += jj[4]
                 j22 += jj[5]
-        else:
-            c0 = MU0 / (4.0 * math.pi)
-            for (px, py, pz), (mx, my, mz) in zip(self.positions, self.moments, strict=True):
-                dx, dy, dz = x - px, y - py, z - pz
-                r = math.sqrt(dx * dx + dy * dy + dz * dz)
-                if r < 1e-6:
-                    raise at_magnet_error()
-                inv = 1.0 / r
-                ux, uy, uz = dx * inv, dy * inv, dz * inv
-                mu = mx * ux + my * uy + mz * uz
-                c3 = c0 * inv * inv * inv
-                bx += c3 * (3.0 * ux * mu - mx)
-                by += c3 * (3.0 * uy * mu - my)
-                bz += c3 * (3.0 * uz * mu - mz)
-                c4 = 3.0 * c0 * inv * inv * inv * inv
-                f5 = 5.0 * mu
-                j00 += c4 * (2.0 * mx * ux + mu - f5 * ux * ux)
-                j11 += c4 * (2.0 * my * uy + mu - f5 * uy * uy)
-                j22 += c4 * (2.0 * mz * uz + mu - f5 * uz * uz)
-                j01 += c4 * (mx * uy + ux * my - f5 * ux * uy)
-                j02 += c4 * (mx * uz + ux * mz - f5 * ux * uz)
-                j12 += c4 * (my * uz + uy * mz - f5 * uy * uz)
         if self.loop is not None:
             # the loop pair in the water plane: B_z(s), dB_z/dx = dB_x/dz = 2 x dB_z/ds
             t = (x * x + y * y) * self.loop_k2 - 1.0
@@ -361,27 +455,6 @@ class FastDipoleForce:
                 j12 += i * dy_[2]
                 j22 -= i * (dx_[0] + dy_[1])
         return bx, by, bz, j00, j01, j02, j11, j12, j22
-
-    def force_field_chi(
-        self, x: float, y: float, z: float, volume_m3: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
-        """Force (N), total field (T) and the marble's secant susceptibility at a marble."""
-        bx, by, bz, j00, j01, j02, j11, j12, j22 = self.field_and_jacobian(x, y, z)
-        if self.langevin:
-            chi = langevin_chi(math.sqrt(bx * bx + by * by + bz * bz), self.chi0, self.sat_t,
-                               self.demag_c)
-        else:
-            chi = self.chi_eff
-        s = chi * volume_m3 / MU0
-        return (
-            (
-                s * (bx * j00 + by * j01 + bz * j02),
-                s * (bx * j01 + by * j11 + bz * j12),
-                s * (bx * j02 + by * j12 + bz * j22),
-            ),
-            (bx, by, bz),
-            chi,
-        )
 
 
 _FLAT: dict[int, tuple[Any, list[float]]] = {}
@@ -486,7 +559,7 @@ def _cylinder(tab, c: float, s: float, tc: float, ts: float, dx: float, dy: floa
 def at_magnet_error() -> ParameterError:
     """The error for a marble on a magnet's centre, where the dipole field diverges."""
     return ParameterError(
-        "marble position", "at a magnet", "m", "at least 1e-06 m from every magnet's centre"
+        "marble position", "at a magnet", "", "at least 1e-06 m from every magnet's centre"
     )
 
 
@@ -538,7 +611,7 @@ def fast_kernel_for(field_model: Any) -> FastDipoleForce | None:
     Point dipoles and the uniform coil always; finite cylinders and loops when the model
     carries a ``table_spec`` (``field_table.mode = tabulated``, the default): their tables are
     built (or taken from the cache) here. ``field_table.mode = direct`` leaves them to the
-    numpy field model (the reference).
+    field model's own direct sources (``marble_forces``, the tables' reference).
     """
     try:
         from sandbox.magnetics.cylinder import CylinderBackend
