@@ -1,4 +1,5 @@
-"""The plain-float force twin agrees with FieldModel.marble_forces."""
+"""The plain-float force (the definition the C kernel mirrors) against the physics: the
+co-energy's gradient, the Langevin law's limits, the tables it declines."""
 
 from __future__ import annotations
 
@@ -17,22 +18,35 @@ def params(**kv):
 
 
 @pytest.mark.parametrize("setup", [1, 2, 3])
-def test_fast_kernel_matches_field_model(setup):
-    p = params()
+def test_fast_kernel_is_minus_grad_of_the_linear_coenergy(setup):
+    """The plain-float force (the sum over sources, the Jacobian, Eq 3) against a central
+    difference of the linear law's co-energy U = -chi_eff V |B|^2 / (2 mu0), B from the field
+    model alone: no Jacobian and no force law in the reference."""
+    from sandbox.physics import MU0
+
+    p = params(**{"marble.magnetisation": "linear"})
     fm = build_field_model(p, setup)
     fast = fast_kernel_for(fm)
     assert fast is not None
+    chi = p.marble.chi_eff
     rng = np.random.default_rng(1)
-    for _ in range(20):
+    for _ in range(4):
         i = rng.uniform(-2, 2)
         ang = rng.uniform(0, 180, fm.n_magnets)
         fm.set_actuators(i, ang)
         fast.set_actuators(i, ang)
-        pts = np.c_[rng.uniform(-0.085, 0.085, 5), rng.uniform(-3e-4, 3e-4, 5), np.zeros(5)]
-        vol = rng.uniform(1e-9, 2e-8, 5)
-        ref = fm.marble_forces(pts, vol)
-        got = np.array([fast.force(*pt, v) for pt, v in zip(pts, vol, strict=True)])
-        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+        vol = rng.uniform(1e-9, 2e-8)
+
+        def u(q, vol=vol):
+            b = fm.field(q[None])[0]
+            return -chi * vol * float(b @ b) / (2 * MU0)
+
+        for x in rng.uniform(-0.08, 0.08, 3):
+            pt = np.array([x, rng.uniform(-3e-4, 3e-4), 0.0])
+            h = 1e-6
+            grad = np.array([(u(pt + h * e) - u(pt - h * e)) / (2 * h) for e in np.eye(3)])
+            f = np.array(fast.force(*pt, vol))
+            np.testing.assert_allclose(f, -grad, rtol=1e-5, atol=1e-6 * np.abs(f).max())
 
 
 def test_fast_kernel_declines_what_it_cannot_mirror():
@@ -77,17 +91,6 @@ def test_world_two_marbles_fast_equals_numpy_path():
 
 
 # --- the Langevin law of the fast path (issue 17 item 4; the C kernel repeats it bit for bit) --
-
-
-@pytest.mark.parametrize("demag", [True, False])
-def test_langevin_chi_matches_the_numpy_reference(demag):
-    from sandbox.magnetics.fastfield import langevin_chi
-    from sandbox.magnetics.force import langevin_susceptibility
-
-    b = np.geomspace(1e-7, 2.0, 200)
-    ref = langevin_susceptibility(b, 1.5, 0.011, demag)
-    got = np.array([langevin_chi(v, 1.5, 0.011, 1.5 if demag else 0.0) for v in b])
-    np.testing.assert_allclose(got, ref, rtol=1e-10)
 
 
 def test_langevin_limits():
