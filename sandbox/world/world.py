@@ -216,9 +216,10 @@ class World:
     camera_prefill : bool
         See :class:`sandbox.world.camera.CameraModel`.
     fast_field : bool
-        Use the plain-float twin of the field model's force (:mod:`sandbox.magnetics.fastfield`)
-        when it applies (point dipoles, uniform coil, linear law); it agrees to rounding and
-        is ~10-30 times cheaper per step.
+        Use the magnetic force's plain-float definition (:mod:`sandbox.magnetics.fastfield`,
+        which the C kernel mirrors) when it applies (point dipoles or tabulated cylinders,
+        uniform coil or tabulated loops); False: the field model's array form, the same law
+        point by point (and the only one for ``field_table.mode = direct``).
     kernel : {"auto", "c", "python"}
         Who does the per-step arithmetic: the compiled kernel (:mod:`sandbox.world.kernel`),
         the Python path, or ``"auto"`` (``FM_SANDBOX_KERNEL`` if set, else C when a compiler
