@@ -169,10 +169,10 @@ _TICKS = """
 import json, math, statistics, sys, time
 sys.path[:0] = [sys.argv[1], sys.argv[2]]  # the variant's sandbox first, then the benchmarks
 from benchmarks.bench_one_loop import _inputs
-from benchmarks.bench_aot import parity_inputs, parity_outputs, tick_calls
+from benchmarks.bench_aot import _kernels, parity_inputs, parity_outputs, tick_calls
 compiled, repeats = sys.argv[3] == "numba", int(sys.argv[4])
-import sandbox.control.controller as ctl
-out = {"file": ctl.__file__, "kernel_type": type(ctl._PI_TICK.py).__name__}
+k = _kernels(compiled)[1]  # the PI tick: where it comes from, what it is
+out = {"file": sys.modules[k.__module__].__file__, "kernel_type": type(k).__name__}
 out["parity"] = {k: v.tobytes().hex() for k, v in parity_outputs(parity_inputs(), compiled).items()}
 def best(go, n):
     go()
