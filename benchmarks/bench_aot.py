@@ -32,6 +32,10 @@ two ticks on inputs with every branch taken (NaN times, inactive entries, feed-f
 zero noise and pixel size, singular geometry, saturated currents), every output compared
 bit for bit with the Python source's.
 
+On a shared machine one variant's figures move by up to 2x from run to run (CPU time
+included): read the ratios within one run; ``--no-build --build DIR`` measures the copies
+of an earlier run again.
+
 Needs Cython and mypy (``pip install cython mypy``) and a C compiler; without them, one
 line says what is skipped.
 """
@@ -285,7 +289,7 @@ def _copy(dst: Path) -> None:
         shutil.rmtree(dst)
     dst.mkdir(parents=True)
     shutil.copytree(ROOT / "sandbox", dst / "sandbox",
-                    ignore=shutil.ignore_patterns("__pycache__", "*.c.cache"))
+                    ignore=shutil.ignore_patterns("__pycache__"))
 
 
 def _child_cpu() -> float:
