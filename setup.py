@@ -19,7 +19,8 @@ from setuptools import Extension, setup
 
 WORLD = Path(__file__).resolve().parent / "sandbox" / "world"
 SOURCES = [WORLD / "kernel.c", *(WORLD / "forces" / f"{n}.c" for n in
-                                ("magnetic", "pair_induced", "capillary")), WORLD / "lockstep.c"]
+                                ("magnetic", "pair_induced", "capillary")), WORLD / "lockstep.c",
+           WORLD / "engine_skip.c"]
 
 
 def source_hash() -> str:

@@ -214,6 +214,7 @@ class Backend:
         for name, addr in ptr.items():
             setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
         kw.space = _kffi.cast("void *", engine_adapter.c_address(self.bodies.space))
+        kw.skip = self._keep["skip"] = _kernel.engine_skip(self.bodies.space)  # issue 25
         kw.act = self.actuators.struct
         n_mag = len(self.magnet_positions_m)
         kw.n_mag = n_mag

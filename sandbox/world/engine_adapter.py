@@ -185,3 +185,147 @@ def status() -> dict[str, str]:
         "fast_body_io": "yes" if FAST_BODY_IO else "no",
         "fallbacks": "; ".join(_reasons.values()),
     }
+
+
+# ---- issue 25: skipping cpSpaceStep on steps where it would only integrate (engine_skip.c)
+
+# The Chipmunk builds whose private structs engine_skip.c transcribes (pymunk's
+# ``chipmunk_version`` ends in the Munk2D commit): pymunk 7.4.0's. Any other: no skip.
+SKIP_CHIPMUNK = ("47e051689dcd747ad0cc329669d0768767279101",)
+_skip_probe: dict[str, Any] = {}
+
+
+def _chipmunk_commit() -> str:
+    return str(getattr(pymunk, "chipmunk_version", "")).rpartition("-")[2]
+
+
+def _probe_layout(kffi: Any) -> dict[str, int]:
+    """Read a scratch space through engine_skip.c's layout and compare every field the skip
+    touches with pymunk's public getters; raise AssertionError at the first difference.
+    Returns the addresses the skip needs (the BB tree's class, Chipmunk's integrators)."""
+    assert _CP is not None
+    pffi, plib = _CP
+
+    def addr(name: str) -> int:
+        return int(pffi.cast("uintptr_t", pffi.addressof(plib, name)))
+
+    def ptr(cdata: Any) -> int:
+        return int(kffi.cast("uintptr_t", cdata))
+
+    s = pymunk.Space()
+    s.iterations, s.gravity, s.damping = 7, (1.5, -2.5), 0.75
+    s.idle_speed_threshold, s.sleep_time_threshold = 0.125, 3.25
+    s.collision_slop, s.collision_bias, s.collision_persistence = 0.0625, 0.375, 5
+    wall = pymunk.Segment(s.static_body, (-10.0, 0.0), (10.0, 0.0), 0.0)
+    b = pymunk.Body(2.5, 3.5)
+    b.position, b.velocity, b.angle = (1.25, 4.0), (0.25, -0.5), 0.375
+    b.angular_velocity, b.center_of_gravity = 0.0625, (0.03125, -0.015625)
+    c = pymunk.Circle(b, 0.5)
+    c.friction, c.elasticity, c.collision_type = 0.25, 0.125, 3
+    s.add(wall, b, c)
+    s.step(0.01)  # no contact yet
+    sp = kffi.cast("fm_cp_space *", c_address(s))
+    assert (sp.iterations, sp.gravity.x, sp.gravity.y) == (7, 1.5, -2.5)
+    assert (sp.damping, sp.idleSpeedThreshold, sp.sleepTimeThreshold) == (0.75, 0.125, 3.25)
+    assert (sp.collisionSlop, sp.collisionBias, sp.collisionPersistence) == (0.0625, 0.375, 5)
+    assert sp.curr_dt == s.current_time_step == 0.01 and sp.stamp == 1 and sp.locked == 0
+    own = int(pffi.cast("uintptr_t", plib.cpSpaceGetStaticBody(s._space)))
+    assert ptr(sp.staticBody) == own == ptr(kffi.addressof(sp, "_staticBody"))
+    assert sp.dynamicBodies.num == 1 and ptr(sp.dynamicBodies.arr[0]) == c_address(b)
+    assert sp.arbiters.num == 0 and sp.cachedArbiters.entries == 0 and sp.constraints.num == 0
+    assert sp.postStepCallbacks.num == 0 and sp.rousedBodies.num == 0
+    head = sp.contactBuffersHead
+    assert head != kffi.NULL and head.stamp == 1 and head.numContacts == 0
+    cb = kffi.cast("fm_cp_body *", c_address(b))
+    # a new body's integrators are Chipmunk's defaults (cffi's addressof gives its wrapper
+    # of cpBodyUpdatePosition, not the function): they must do what the public ones do
+    fresh = [pymunk.Body(2.5, 3.5) for _ in range(2)]
+    for f in fresh:
+        f.position, f.velocity, f.angle, f.angular_velocity = (0.5, -0.25), (3.0, -1.5), 0.25, 2.0
+        f.force = (0.75, -0.375)
+    ca, cc = (kffi.cast("fm_cp_body *", c_address(f)) for f in fresh)
+    pos_fn, vel_fn = ca.position_func, ca.velocity_func
+    assert ptr(cb.position_func) == ptr(pos_fn) and ptr(cb.velocity_func) == ptr(vel_fn)
+    pos_fn(ca, 0.01)
+    plib.cpBodyUpdatePosition(fresh[1]._body, 0.01)
+    vel_fn(ca, (0.5, -2.0), 0.875, 0.01)
+    plib.cpBodyUpdateVelocity(fresh[1]._body, (0.5, -2.0), 0.875, 0.01)
+    def state(x: Any) -> bytes:  # p .. transform (the fields the integrators write)
+        off = kffi.offsetof("fm_cp_body", "p")
+        end = kffi.offsetof("fm_cp_body", "userData")
+        return bytes(kffi.buffer(kffi.cast("char *", x) + off, end - off))
+
+    assert state(ca) == state(cc) and (ca.v_bias.x, ca.w_bias) == (cc.v_bias.x, cc.w_bias)
+    assert (ca.p.x, ca.p.y, ca.v.x, ca.v.y) == (*fresh[0].position, *fresh[0].velocity)
+    assert (cb.m, cb.m_inv, cb.i, cb.i_inv) == (2.5, 1.0 / 2.5, 3.5, 1.0 / 3.5)
+    assert (cb.cog.x, cb.cog.y) == tuple(b.center_of_gravity)
+    assert (cb.v.x, cb.v.y) == tuple(b.velocity) and (cb.f.x, cb.f.y) == tuple(b.force)
+    assert (cb.a, cb.w, cb.t) == (b.angle, b.angular_velocity, b.torque)
+    assert (cb.ttx, cb.tty) == tuple(b.local_to_world((0.0, 0.0)))
+    assert ptr(cb.space) == c_address(s) and ptr(cb.shapeList) == int(
+        pffi.cast("uintptr_t", c._shape)
+    )
+    assert (cb.v_bias.x, cb.v_bias.y, cb.w_bias) == (0.0, 0.0, 0.0)
+    cs = kffi.cast("fm_cp_shape *", cb.shapeList)
+    assert ptr(cs.body) == c_address(b) and ptr(cs.space) == c_address(s)
+    bb = c.bb
+    assert (cs.bb.l, cs.bb.b, cs.bb.r, cs.bb.t) == (bb.left, bb.bottom, bb.right, bb.top)
+    assert (cs.e, cs.u, cs.type, cs.sensor) == (0.125, 0.25, 3, 0)
+    tree = kffi.cast("fm_cp_tree *", sp.dynamicShapes)
+    stat = kffi.cast("fm_cp_tree *", sp.staticShapes)
+    assert tree.klass == stat.klass and tree.dynamicIndex == kffi.NULL
+    assert tree.staticIndex == sp.staticShapes and stat.dynamicIndex == sp.dynamicShapes
+    assert tree.bbfunc == stat.bbfunc and tree.velocityFunc != kffi.NULL
+    assert tree.leafArray.num == tree.leaves.entries == 1 and tree.root != kffi.NULL
+    leaf = kffi.cast("fm_cp_node *", tree.leafArray.arr[0])
+    assert leaf.obj == kffi.cast("void *", cb.shapeList) and tree.root == leaf
+    assert leaf.bb.l <= cs.bb.l and leaf.bb.r >= cs.bb.r and leaf.stamp < tree.stamp
+    # the circle's fat box reaches the wall's: one pair, owned by the circle's leaf
+    b.position = (1.25, 0.55)
+    s.reindex_shapes_for_body(b)
+    pair = leaf.ownedPairs
+    assert pair != kffi.NULL and pair.b.leaf == leaf and pair.b.next == kffi.NULL
+    assert int(kffi.cast("uintptr_t", pair.a.leaf.obj)) == int(pffi.cast("uintptr_t", wall._shape))
+    # a contact: one arbiter, cached, its contacts in the buffer ring's head
+    b.position, b.velocity = (1.25, 0.45), (0.0, 0.0)
+    s.step(0.01)
+    assert sp.arbiters.num == 1 and sp.cachedArbiters.entries == 1 and sp.stamp == 2
+    assert sp.contactBuffersHead.stamp == 2 and sp.contactBuffersHead.numContacts >= 1
+    assert len(s.shapes) == 2 and sp.locked == 0
+    return {
+        "tree_klass": ptr(tree.klass),
+        "update_position": ptr(pos_fn),
+        "update_velocity": ptr(vel_fn),
+        "cache_bb": addr("cpShapeCacheBB"),
+    }
+
+
+def skip_pointers(kffi: Any) -> dict[str, int] | None:
+    """What ``engine_skip.c`` needs (addresses), or None when this pymunk's layout is not
+    the one it was written for (then every step goes to ``cpSpaceStep``; :func:`status`
+    says why). Checked once a process against a scratch space (:func:`_probe_layout`)."""
+    if "result" in _skip_probe:
+        return _skip_probe["result"]
+    result = None
+    if _CP is None:
+        _reasons.setdefault("skip", "engine step skip off: pymunk internals unavailable")
+    elif _chipmunk_commit() not in SKIP_CHIPMUNK:
+        _reasons["skip"] = (
+            f"engine step skip off: Chipmunk {pymunk.chipmunk_version} is not a layout "
+            "engine_skip.c was written for"
+        )
+    else:
+        try:
+            result = _probe_layout(kffi)
+        except (AssertionError, AttributeError, TypeError) as e:  # pragma: no cover
+            _reasons["skip"] = f"engine step skip off: Chipmunk layout differs ({e!r})"
+    _skip_probe["result"] = result
+    return result
+
+
+def skip_applies(kffi: Any, space: pymunk.Space, klass: int) -> bool:
+    """The space indexes its shapes in Chipmunk's BB trees (not a spatial hash), the
+    skip's requirement."""
+    sp = kffi.cast("fm_cp_space *", c_address(space))
+    tree = kffi.cast("fm_cp_tree *", sp.dynamicShapes)
+    return int(kffi.cast("uintptr_t", tree.klass)) == klass

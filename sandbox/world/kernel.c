@@ -13,6 +13,9 @@
 #include <stdint.h>
 #include <string.h>
 
+/* Issue 25: the engine step's skip (its structs first: fm_world points to one) */
+#include "engine_skip.c"
+
 /* cdef: begin */
 typedef struct { double x, y; } fm_vect;
 typedef void (*fm_space_step_fn)(void *space, double dt);
@@ -75,6 +78,7 @@ typedef struct {
     fm_set_vect_fn set_pos, set_vel;
     fm_get_vect_fn get_pos, get_vel;
     int contact;             /* set by Bonds.on_begin: a marble contact began in this step */
+    fm_skip *skip;           /* cpSpaceStep skipped when it would only integrate (or NULL) */
 } fm_world;
 /* cdef: end */
 
@@ -371,7 +375,7 @@ int fm_step(fm_world *w, double dt)
     int r = fm_pre(w, dt);
     if (r)
         return r;
-    w->space_step(w->space, dt);
+    fm_engine_step(w->skip, w->space, w->space_step, dt);
     r = fm_post(w, dt, 1);
     return w->contact ? r | FM_CONTACT : r;
 }

@@ -45,6 +45,8 @@ FORCE_SOURCES = tuple(
 )
 LOCKSTEP_SOURCE = SOURCE.with_name("lockstep.c")  # the plant part of the ensemble's lean loop
 FORCE_SOURCES += (LOCKSTEP_SOURCE,)  # hashed with kernel.c, which #includes it too
+SKIP_SOURCE = SOURCE.with_name("engine_skip.c")  # the engine step's skip (issue 25)
+FORCE_SOURCES += (SKIP_SOURCE,)
 
 
 def _cdef_block(src: str) -> str:
@@ -80,6 +82,7 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 CHOICES = ("auto", "c", "python")
 
 ffi = cffi.FFI()
+ffi.cdef(_cdef_block(SKIP_SOURCE.read_text()))  # Chipmunk's layout and fm_skip (fm_world's)
 ffi.cdef(CDEF)
 ffi.cdef(_cdef_block(LOCKSTEP_SOURCE.read_text()))  # lockstep.c's struct (issue 15)
 ffi.cdef(FUNCS)
@@ -210,6 +213,36 @@ def scipy_k1_pointer() -> int | None:
     return engine_adapter.scipy_k1_pointer()
 
 
+SKIP_ENV = "FM_SANDBOX_ENGINE_SKIP"  # "0": every step through cpSpaceStep (debugging)
+
+
+def skip_wanted() -> bool:
+    """The engine step skip's switch: ``FM_SANDBOX_ENGINE_SKIP`` = ``1`` (default) or ``0``."""
+    v = os.environ.get(SKIP_ENV, "1")
+    if v not in ("0", "1"):
+        raise ConfigError(f"{SKIP_ENV} = {v!r}: allowed 0 (off), 1 (on)")
+    return v == "1"
+
+
+def engine_skip(space: Any) -> Any:
+    """A world's ``fm_skip`` (``engine_skip.c``: the kernel's step skips pymunk's
+    ``cpSpaceStep`` when it provably would only integrate; the same bits), or ``ffi.NULL``
+    when this pymunk's layout is not the one it was written for or ``space`` indexes its
+    shapes otherwise. ``.on`` is the switch (``FM_SANDBOX_ENGINE_SKIP``); ``.skipped`` and
+    ``.stepped`` count the steps of each kind."""
+    ptr = engine_adapter.skip_pointers(ffi)
+    if ptr is None or not engine_adapter.skip_applies(ffi, space, ptr["tree_klass"]):
+        return ffi.NULL
+    k = ffi.new("fm_skip *")
+    k.on = 1 if skip_wanted() else 0
+    k.boxes = 1
+    k.tree_klass = ffi.cast("void *", ptr["tree_klass"])
+    k.update_position = ffi.cast("fm_cp_position_fn", ptr["update_position"])
+    k.update_velocity = ffi.cast("fm_cp_velocity_fn", ptr["update_velocity"])
+    k.cache_bb = ffi.cast("fm_cp_cache_bb_fn", ptr["cache_bb"])
+    return k
+
+
 def main() -> int:
     """Build the kernel and print what the world will use (``sandbox kernel``)."""
     s = status()
@@ -217,6 +250,9 @@ def main() -> int:
     e = engine_adapter.status()
     print(f"engine: pymunk {e['pymunk']}, scipy {e['scipy']}, fast body I/O {e['fast_body_io']}"
           + (f"; fallbacks: {e['fallbacks']}" if e["fallbacks"] else ""))
+    on = engine_adapter.skip_pointers(ffi) is not None and skip_wanted()
+    print(f"engine step skip: {'on' if on else 'off'} (cpSpaceStep skipped on steps where it "
+          f"would only integrate; {SKIP_ENV}=0 turns it off)")
     from sandbox import jit
 
     print(f"ticks: {jit.status()} (ensembles of >= {jit.THRESHOLD} members; fewer: Python)")
