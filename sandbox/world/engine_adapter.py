@@ -267,6 +267,9 @@ def _probe_layout(kffi: Any) -> dict[str, int]:
     )
     assert (cb.v_bias.x, cb.v_bias.y, cb.w_bias) == (0.0, 0.0, 0.0)
     cs = kffi.cast("fm_cp_shape *", cb.shapeList)
+    cc_ = kffi.cast("fm_cp_circle *", cs)
+    assert cc_.r == c.radius and (cc_.c.x, cc_.c.y) == tuple(c.offset)
+    assert (cc_.tc.x, cc_.tc.y) == tuple(b.local_to_world(c.offset))
     assert ptr(cs.body) == c_address(b) and ptr(cs.space) == c_address(s)
     bb = c.bb
     assert (cs.bb.l, cs.bb.b, cs.bb.r, cs.bb.t) == (bb.left, bb.bottom, bb.right, bb.top)
@@ -297,6 +300,7 @@ def _probe_layout(kffi: Any) -> dict[str, int]:
         "update_position": ptr(pos_fn),
         "update_velocity": ptr(vel_fn),
         "cache_bb": addr("cpShapeCacheBB"),
+        "circle_klass": ptr(cs.klass),
     }
 
 

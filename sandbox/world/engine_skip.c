@@ -3,7 +3,7 @@
  *
  * #included by kernel.c before its own structs (fm_world points to an fm_skip) and hashed
  * with it. The struct block between the "cdef" markers is handed to cffi as is
- * (kernel.py); sandbox.world.engine_adapter.skip_probe checks it field by field against
+ * (kernel.py); sandbox.world.engine_adapter.skip_pointers checks it field by field against
  * pymunk's public getters before a world uses it, and only on the pymunk builds whose
  * Chipmunk sources it was transcribed from (engine_adapter.SKIP_CHIPMUNK).
  *
@@ -17,11 +17,13 @@
  * what fm_skip_step does instead, in the same order of effects:
  *   space->stamp++; space->curr_dt = dt                     -> the same two writes
  *   reset the last step's arbiters (none: arbiters->num 0)  -> required
- *   body->position_func(body, dt) for each dynamic body     -> the same call (the same
- *       function: cpBodyUpdatePosition, required), so the same bits by construction
+ *   body->position_func(body, dt) for each dynamic body     -> cpBodyUpdatePosition's
+ *       arithmetic in its order (fm_cp_update_position; the body must have Chipmunk's
+ *       default integrators, and a turning one goes to Chipmunk's function)
  *   cpSpacePushFreshContactBuffer: rotate the ring           -> the same three writes
  *       (only when the tail is free; a ring that must grow -> the real step)
- *   cpShapeCacheBB on every leaf of the dynamic BB tree      -> the same call, same order
+ *   cpShapeCacheBB on every leaf of the dynamic BB tree      -> the same, same order (a
+ *       circle's cpCircleShapeCacheData written out, any other shape through Chipmunk)
  *   cpBBTreeReindexQuery: LeafUpdate changes nothing while each shape's new box lies in
  *       its leaf's fat box (required); MarkLeaf then tests each leaf's owned pairs, and
  *       cpSpaceCollideShapes returns at once (pair id unchanged) when the two boxes do not
@@ -30,14 +32,18 @@
  *   cpHashSetFilter on the cached arbiters: none (required)
  *   no arbiters, no constraints (required): no prestep, no impulses, no callbacks;
  *       the contact solver's step leaves its (unread) flags as the last step left them
- *   body->velocity_func(body, gravity, pow(damping, dt), dt) -> the same call with
- *       damping 1 (required; pow(1, dt) is exactly 1)
+ *   body->velocity_func(body, gravity, pow(damping, dt), dt) -> cpBodyUpdateVelocity's
+ *       arithmetic in its order with damping 1 (required; pow(1, dt) is exactly 1)
  *   post-step callbacks: none pending (required); the space is not locked (required).
- * A step that fails any requirement goes to cpSpaceStep; the bodies the trial integrated
- * are put back byte for byte first (the shapes' boxes are recomputed by that step from the
+ * Chipmunk is built without FMA contraction (baseline x86-64) and this file with
+ * -ffp-contract=off: the same operations give the same bits. A step that fails any
+ * requirement goes to cpSpaceStep; the body fields the trial integration wrote are put back
+ * byte for byte first (the shapes' boxes are recomputed by that step from the
  * same transforms before anything reads them).
  */
+#include <math.h>
 #include <stdint.h>
+#include <string.h>
 
 /* cdef: begin */
 typedef struct { double x, y; } fm_cp_vect;
@@ -84,6 +90,12 @@ struct fm_cp_shape {             /* cpShape */
     fm_cp_shape *next, *prev;
     uintptr_t hashid;
 };
+
+typedef struct {                 /* cpCircleShape */
+    fm_cp_shape shape;
+    fm_cp_vect c, tc;
+    double r;
+} fm_cp_circle;
 
 typedef struct {                 /* cpHashSet (its head) */
     unsigned int entries, size;
@@ -163,6 +175,7 @@ typedef struct fm_skip {
     fm_cp_position_fn update_position; /* Chipmunk's cpBodyUpdatePosition */
     fm_cp_velocity_fn update_velocity; /* cpBodyUpdateVelocity */
     fm_cp_cache_bb_fn cache_bb;        /* cpShapeCacheBB */
+    const void *circle_klass;          /* a cpCircleShape's class */
     long long skipped, stepped;  /* steps skipped, steps given to cpSpaceStep (when on) */
 } fm_skip;
 /* cdef: end */
@@ -178,6 +191,76 @@ static int fm_bb_contains(fm_cp_bb bb, fm_cp_bb o) /* cpBBContainsBB */
 {
     return bb.l <= o.l && bb.r >= o.r && bb.b <= o.b && bb.t >= o.t;
 }
+
+static int fm_cp_same(double a, double b) /* the same bits */
+{
+    uint64_t ua, ub;
+    memcpy(&ua, &a, sizeof ua);
+    memcpy(&ub, &b, sizeof ub);
+    return ua == ub;
+}
+
+/* cpBodyUpdatePosition (src/cpBody.c), its arithmetic in its order. Its rotation
+ * cpvforangle(a) is the transform's (a, b) when the angle keeps its bits: SetTransform is
+ * the only writer of the transform, always from the body's angle (cpBodySetPosition,
+ * cpBodySetAngle, cpBodyUpdatePosition). A turning body goes to Chipmunk's own function. */
+static void fm_cp_update_position(fm_cp_body *b, double dt)
+{
+    double a = b->a + (b->w + b->w_bias) * dt;
+    if (!fm_cp_same(a, b->a)) {
+        b->position_func(b, dt);
+        return;
+    }
+    double px = b->p.x + (b->v.x + b->v_bias.x) * dt;
+    double py = b->p.y + (b->v.y + b->v_bias.y) * dt;
+    double rx = b->ta, ry = b->tb; /* cos a, sin a */
+    fm_cp_vect c = b->cog;
+    b->p.x = px;
+    b->p.y = py;
+    b->a = a;
+    b->ta = rx;
+    b->tb = ry;
+    b->tc = -ry;
+    b->td = rx;
+    b->ttx = px - (c.x * rx - c.y * ry);
+    b->tty = py - (c.x * ry + c.y * rx);
+    b->v_bias.x = 0.0;
+    b->v_bias.y = 0.0;
+    b->w_bias = 0.0;
+}
+
+/* cpBodyUpdateVelocity (src/cpBody.c), its arithmetic in its order */
+static void fm_cp_update_velocity(fm_cp_body *b, fm_cp_vect g, double damping, double dt)
+{
+    if (b->sleeping_idleTime != INFINITY && b->m == INFINITY)
+        return; /* cpBodyGetType: kinematic */
+    b->v.x = b->v.x * damping + (g.x + b->f.x * b->m_inv) * dt;
+    b->v.y = b->v.y * damping + (g.y + b->f.y * b->m_inv) * dt;
+    b->w = b->w * damping + b->t * b->i_inv * dt;
+    b->f.x = 0.0;
+    b->f.y = 0.0;
+    b->t = 0.0;
+}
+
+/* cpShapeCacheBB: a circle's cpCircleShapeCacheData (cpTransformPoint, cpBBNewForCircle)
+ * here, any other shape through Chipmunk */
+static fm_cp_bb fm_cp_cache_bb(const fm_skip *k, fm_cp_shape *s)
+{
+    if (s->klass != k->circle_klass)
+        return k->cache_bb(s);
+    fm_cp_circle *c = (fm_cp_circle *)s;
+    const fm_cp_body *b = s->body;
+    double x = b->ta * c->c.x + b->tc * c->c.y + b->ttx;
+    double y = b->tb * c->c.x + b->td * c->c.y + b->tty;
+    c->tc.x = x;
+    c->tc.y = y;
+    fm_cp_bb bb = {x - c->r, y - c->r, x + c->r, y + c->r};
+    s->bb = bb;
+    return bb;
+}
+
+/* The body fields cpBodyUpdatePosition writes (put back when the step goes to Chipmunk) */
+typedef struct { fm_cp_vect p; double a, t[6]; fm_cp_vect v_bias; double w_bias; } fm_cp_pos;
 
 /* One engine step of dt: 1 when done here (cpSpaceStep not needed), 0 when the caller must
  * call cpSpaceStep (nothing changed). */
@@ -204,15 +287,20 @@ static int fm_skip_step(fm_skip *k, void *space, double dt)
         if (b->position_func != k->update_position || b->velocity_func != k->update_velocity)
             return 0;
     }
-    fm_cp_body saved[FM_SKIP_MAX_BODIES];
+    fm_cp_pos saved[FM_SKIP_MAX_BODIES];
     for (int i = 0; i < nb; i++) {
         fm_cp_body *b = (fm_cp_body *)bodies->arr[i];
-        saved[i] = *b;
-        b->position_func(b, dt);
+        fm_cp_pos *q = saved + i;
+        q->p = b->p;
+        q->a = b->a;
+        memcpy(q->t, &b->ta, sizeof q->t);
+        q->v_bias = b->v_bias;
+        q->w_bias = b->w_bias;
+        fm_cp_update_position(b, dt);
     }
     fm_cp_array *leaves = tree->leafArray;
     for (int i = 0; i < leaves->num; i++)
-        k->cache_bb((fm_cp_shape *)((fm_cp_node *)leaves->arr[i])->obj);
+        fm_cp_cache_bb(k, (fm_cp_shape *)((fm_cp_node *)leaves->arr[i])->obj);
     int ok = 1;
     if (tree->root && k->boxes) {
         for (int i = 0; ok && i < leaves->num; i++) {
@@ -231,8 +319,15 @@ static int fm_skip_step(fm_skip *k, void *space, double dt)
         }
     }
     if (!ok) {
-        for (int i = 0; i < nb; i++)
-            *(fm_cp_body *)bodies->arr[i] = saved[i];
+        for (int i = 0; i < nb; i++) {
+            fm_cp_body *b = (fm_cp_body *)bodies->arr[i];
+            const fm_cp_pos *q = saved + i;
+            b->p = q->p;
+            b->a = q->a;
+            memcpy(&b->ta, q->t, sizeof q->t);
+            b->v_bias = q->v_bias;
+            b->w_bias = q->w_bias;
+        }
         return 0;
     }
     sp->stamp = stamp;
@@ -246,7 +341,7 @@ static int fm_skip_step(fm_skip *k, void *space, double dt)
     fm_cp_vect g = sp->gravity;
     for (int i = 0; i < nb; i++) {
         fm_cp_body *b = (fm_cp_body *)bodies->arr[i];
-        b->velocity_func(b, g, 1.0, dt);
+        fm_cp_update_velocity(b, g, 1.0, dt);
     }
     return 1;
 }
@@ -263,4 +358,14 @@ static void fm_engine_step(fm_skip *k, void *space, void (*space_step)(void *, d
         k->stepped++;
     }
     space_step(space, dt);
+}
+
+/* For tests/world/test_engine_bypass.py: a skipped step's integration of one body and its
+ * circle's box (against Chipmunk's own functions on any values, not only the pool's). */
+void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g, double damping,
+                       double dt)
+{
+    fm_cp_update_position((fm_cp_body *)body, dt);
+    fm_cp_cache_bb(k, (fm_cp_shape *)circle);
+    fm_cp_update_velocity((fm_cp_body *)body, g, damping, dt);
 }

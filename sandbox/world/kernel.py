@@ -72,6 +72,8 @@ void fm_lockstep_command(fm_lockstep *e, const double *current_a, const double *
                          int n_ang);
 const char *fm_source_hash(void);
 double fm_susceptibility(double b, double chi0, double sat_t, double demag_c);
+void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g, double damping,
+                       double dt);
 """
 
 FM_CAPTURED = 1  # a marble reached a magnet housing in this step
@@ -240,6 +242,7 @@ def engine_skip(space: Any) -> Any:
     k.update_position = ffi.cast("fm_cp_position_fn", ptr["update_position"])
     k.update_velocity = ffi.cast("fm_cp_velocity_fn", ptr["update_velocity"])
     k.cache_bb = ffi.cast("fm_cp_cache_bb_fn", ptr["cache_bb"])
+    k.circle_klass = ffi.cast("void *", ptr["circle_klass"])
     return k
 
 

@@ -149,3 +149,55 @@ def test_a_loosened_rule_moves_bits():
     ref, _, _ = _run(_wall, 20, 0)
     loose, _, _ = _run(_wall, 20, 1, boxes=0)
     assert loose != ref
+
+
+@pytest.mark.parametrize("turning", [False, True])  # turning: Chipmunk's own function
+def test_the_written_out_integration_is_chipmunks_on_any_values(turning):
+    import random
+
+    import pymunk
+    from pymunk._chipmunk_cffi import lib as plib
+
+    f = kmod.ffi
+    lib = kmod.load()
+    k = _wall().backend.kw.skip
+    rnd = random.Random(25)
+
+    def u() -> float:
+        return rnd.uniform(-3.0, 3.0)
+
+    def state(cb, c):
+        cs = f.cast("fm_cp_circle *", _shape(c))
+        return struct.pack("<24d", cb.p.x, cb.p.y, cb.v.x, cb.v.y, cb.f.x, cb.f.y, cb.a, cb.w,
+                           cb.t, cb.ta, cb.tb, cb.tc, cb.td, cb.ttx, cb.tty, cb.v_bias.x,
+                           cb.v_bias.y, cb.w_bias, cs.tc.x, cs.tc.y, cs.shape.bb.l,
+                           cs.shape.bb.b, cs.shape.bb.r, cs.shape.bb.t)
+
+    for _ in range(200):
+        vals = [u() for _ in range(16)]
+        mass, r, dt, damping = rnd.uniform(0.1, 5.0), rnd.uniform(0.1, 2.0), 1 / 300, 0.875
+        g = (u(), u())
+        out = []
+        for own in (False, True):
+            b = pymunk.Body(mass, 3.5)
+            b.position, b.velocity, b.angle = vals[0:2], vals[2:4], vals[4]
+            b.angular_velocity = vals[5] if turning else 0.0
+            b.center_of_gravity, b.force, b.torque = vals[6:8], vals[8:10], vals[10]
+            c = pymunk.Circle(b, r, vals[11:13])
+            cb = f.cast("fm_cp_body *", ea.c_address(b))
+            cb.v_bias.x, cb.v_bias.y = vals[13:15]  # the solver's bias
+            cb.w_bias = vals[15] if turning else 0.0
+            if own:
+                plib.cpBodyUpdatePosition(b._body, dt)
+                plib.cpShapeCacheBB(c._shape)
+                plib.cpBodyUpdateVelocity(b._body, g, damping, dt)
+            else:
+                lib.fm_skip_integrate(k, cb, _shape(c), g, damping, dt)
+            out.append(state(cb, c))
+        assert out[0] == out[1]
+
+
+def _shape(c):
+    from pymunk._chipmunk_cffi import ffi as pffi
+
+    return kmod.ffi.cast("void *", int(pffi.cast("uintptr_t", c._shape)))
