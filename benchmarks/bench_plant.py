@@ -5,12 +5,13 @@
 
 For each setup, an ensemble of ``--members`` 50-s runs (own seeds, the default plant) on the
 lean loop, built apart and run ``--repeats`` times (best of): CPU ms per run, of which the
-plant (``fm_lockstep_plant``: the C step, pymunk's ``cpSpaceStep`` included), the ticks
-(``_Lockstep._tick``: camera, controller, map) and the rest (both timed by wrapping them),
-and the plant's CPU per member-step. ``--gc`` adds the same with Python's garbage collector
-off during the run (what the collector costs). Then the Langevin susceptibility alone
-(``fm_susceptibility``, the C twin, and ``fastfield.langevin_chi``) over fields of 0.1-3 mT
-and 3-100 mT: ns per call.
+plant (``fm_lockstep_plant``: the C step, pymunk's ``cpSpaceStep`` or its skip included),
+the ticks (``_Lockstep._tick``: camera, controller, map) and the rest (both timed by wrapping
+them), the plant's CPU per member-step, and the share of steps whose ``cpSpaceStep`` the
+kernel skipped (``engine_skip.c``; ``FM_SANDBOX_ENGINE_SKIP=0`` measures without it).
+``--gc`` adds the same with Python's garbage collector off during the run (what the
+collector costs). Then the Langevin susceptibility alone (``fm_susceptibility``, the C twin,
+and ``fastfield.langevin_chi``) over fields of 0.1-3 mT and 3-100 mT: ns per call.
 
 Runs against whatever ``sandbox`` is importable (``PYTHONPATH=/path/to/checkout`` for
 another one: the C solve is measured where its checkout exports it).
@@ -49,6 +50,16 @@ def ensemble(name: str, members: int, repeats: int, gc_off: bool) -> dict[str, f
     from sandbox.ensemble import Ensemble
     from sandbox.params import override
     from sandbox.tasks import get
+    from sandbox.world import kernel
+
+    skips: list[Any] = []  # each world's fm_skip (its counters)
+    orig_skip = kernel.engine_skip
+
+    def counted_skip(space: Any) -> Any:
+        k = orig_skip(space)
+        if k != kernel.ffi.NULL:
+            skips.append(k)
+        return k
 
     m = get(name)
     ps = [override(m.default_params(), {"sim.seed": s}) for s in range(members)]
@@ -68,8 +79,10 @@ def ensemble(name: str, members: int, repeats: int, gc_off: bool) -> dict[str, f
     best: dict[str, float] = {}
     ens_mod._Lockstep._tick = timed_tick  # type: ignore[method-assign]
     ens_mod._Lockstep.__init__ = timed_init  # type: ignore[method-assign]
+    kernel.engine_skip = counted_skip
     try:
         for _ in range(repeats):
+            skips.clear()
             e = Ensemble(m, ps)
             plan = e._plan()
             steps = sum(plan) if plan else 0
@@ -81,17 +94,21 @@ def ensemble(name: str, members: int, repeats: int, gc_off: bool) -> dict[str, f
             total = time.process_time() - t
             gc.enable()
             if not best or total < best["total_s"]:
+                skipped = sum(k.skipped for k in skips)
                 best = {"total_s": total, "plant_s": plant_s[0], "tick_s": tick_s[0],
-                        "steps": steps}
+                        "steps": steps,
+                        "skip": skipped / max(skipped + sum(k.stepped for k in skips), 1)}
     finally:
         ens_mod._Lockstep._tick = orig_tick  # type: ignore[method-assign]
         ens_mod._Lockstep.__init__ = orig_init  # type: ignore[method-assign]
+        kernel.engine_skip = orig_skip
     ms = 1e3 / members
     out = {"cpu_ms_per_run": best["total_s"] * ms, "plant_ms_per_run": best["plant_s"] * ms,
            "ticks_ms_per_run": best["tick_s"] * ms,
            "rest_ms_per_run": (best["total_s"] - best["plant_s"] - best["tick_s"]) * ms}
     if best["steps"]:
         out["plant_us_per_member_step"] = best["plant_s"] / (members * best["steps"]) * 1e6
+    out["cpSpaceStep_skipped_fraction"] = best["skip"]
     return out
 
 
