@@ -46,12 +46,20 @@ def _timed(fn, repeats: int) -> tuple[float, float]:
 
 
 def _process_s(cmd, repeats: int) -> float:
-    """Median wall time of a whole process (start to exit), s; ``cmd(k)`` is the k-th argv."""
+    """Median wall time of a whole process (start to exit), s; ``cmd(k)`` is the k-th argv.
+
+    As a user's second run sees it: bytecode written and read (``PYTHONDONTWRITEBYTECODE``
+    dropped from the environment; an untimed first run writes it). With it set and no
+    ``__pycache__`` every run compiles the sandbox's 40,000 lines again (0.1-0.2 s), which
+    the plain script's single file hardly pays: the ratio then says more about the
+    environment than about the code."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    subprocess.run(cmd(-1), cwd=ROOT, check=True, stdout=subprocess.DEVNULL, env=env)
     times = []
     for k in range(max(1, repeats)):
         argv = cmd(k)
         t0 = time.perf_counter()
-        subprocess.run(argv, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(argv, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, env=env)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 

@@ -101,7 +101,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.control.controller import PIFeedForward
-from sandbox.control.metrics import actuator_ranges, tracking
+from sandbox.control.metrics import actuator_ranges, percentiles, tracking
 from sandbox.errors import ConfigError
 from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
@@ -503,8 +503,8 @@ class Ensemble:
     def _run_lean(self, ls: _Lockstep, t_wall: float) -> list[MemberResult]:
         ls.run()
         events, errors = ls.finish()
-        # the commands' ranges of every member in one call: np.percentile along an axis
-        # is the same partition and interpolation column by column (the same bits)
+        # the commands' ranges of every member in one call: percentiles along axis 0 are
+        # the same sort and interpolation column by column (the same bits)
         ranges: list[dict[str, Any]] | None = None
         cur, ang = ls.cols.cur, ls.cols.ang
         assert cur is not None
@@ -518,7 +518,7 @@ class Ensemble:
             for key, col in cols:
                 c = col[: ls.done]
                 lo, hi = c.min(axis=0).tolist(), c.max(axis=0).tolist()
-                p2, p98 = np.percentile(c, [2, 98], axis=0).tolist()
+                p2, p98 = (x.tolist() for x in percentiles(c, (2.0, 98.0)))
                 for r, a, b, x, y in zip(per, lo, hi, p2, p98, strict=True):
                     r[key] = {"min": a, "max": b, "p2": x, "p98": y}
             ranges = per

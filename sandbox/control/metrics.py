@@ -89,6 +89,42 @@ def _stats(e: np.ndarray) -> dict[str, float]:
 _ACT = re.compile(r"^act_(.+)$")
 
 
+def percentiles(v: np.ndarray, ps: Sequence[float]) -> list[Any]:
+    """``np.percentile(v, ps, axis=0)`` (its default ``linear`` method) for finite ``v``, the
+    same bits, without its ``np.unique`` call, which imports ``numpy.ma`` (45 ms: 8 % of a
+    whole ``sandbox run setup1`` process).
+
+    Parameters
+    ----------
+    v : (T,) or (T, M) array
+        Finite values; the percentiles are taken over axis 0.
+    ps : sequence of float
+        Percentiles in [0, 100].
+
+    Returns
+    -------
+    list
+        One value (a NumPy scalar for 1-D ``v``) or (M,) array per percentile.
+    """
+    s = np.sort(v, axis=0)
+    n = s.shape[0]
+    out = []
+    for p in ps:
+        vi = (n - 1) * (p / 100)  # numpy's virtual index for "linear": (n - 1) q
+        if vi >= n - 1:  # numpy takes the last value and its gamma from the index -1
+            lo = hi = n - 1
+            g = vi - -1.0
+        else:
+            lo = math.floor(vi)
+            hi = lo + 1
+            g = vi - lo
+        a, b = s[lo], s[hi]
+        d = b - a
+        # numpy's _lerp: a + d t, or b - d (1 - t) from t = 0.5 on
+        out.append(b - d * (1 - g) if g >= 0.5 else a + d * g)
+    return out
+
+
 def actuator_ranges(rows: Rows) -> dict[str, dict[str, float]]:
     """``{"coil_current_a": {"min": .., "max": .., "p2": .., "p98": ..}, ...}``.
 
@@ -102,11 +138,12 @@ def actuator_ranges(rows: Rows) -> dict[str, dict[str, float]]:
             v = column(rows, key)
             v = v[np.isfinite(v)]
             if v.size:
+                p2, p98 = percentiles(v, (2.0, 98.0))
                 out[key[4:]] = {
                     "min": float(v.min()),
                     "max": float(v.max()),
-                    "p2": float(np.percentile(v, 2)),
-                    "p98": float(np.percentile(v, 98)),
+                    "p2": float(p2),
+                    "p98": float(p98),
                 }
     return out
 
