@@ -1551,10 +1551,11 @@ class WorldBatch(Ensemble):
 
     def advance_together(self, idx: Sequence[int], t_s: float) -> dict[int, str] | None:
         """:meth:`advance` of members ``idx`` to one plant time ``t_s`` (s) when their clocks
-        are one and their steps are wholly the kernel's (``backend.fast``, one marble): the
-        tick's steps in one ``fm_run_many`` call (one step count, worked out once), each
-        world's clock and frames after (:func:`_ran_one_marble`; a member whose run raised a
-        flag by :meth:`Stepper.after_kernel_run`, as :meth:`Ensemble._advance`). Returns
+        are one and their steps are wholly the kernel's (``backend.fast``: one marble, or
+        several while no bond holds): the tick's steps in one ``fm_run_many`` call (one step
+        count, worked out once), each world's clock and frames after (:func:`_after_run`); a
+        member whose run stopped on a flag (a capture, a contact) goes the rest of the way by
+        its own :meth:`World.advance_to`, as a world alone does. Returns
         None, having done nothing, when the members cannot go so (then :meth:`advance`);
         else ``{member: one-line error}``."""
         ws = self.worlds
@@ -1566,7 +1567,7 @@ class WorldBatch(Ensemble):
         key = (dt, st0.t_anchor, st0.n_since, st0.frame_t, st0.frame_tol)
         for w in sel:
             st = w.stepper
-            if (not w.backend.fast or len(w.bodies.marbles) != 1
+            if (not w.backend.fast
                     or (w.dt_s, st.t_anchor, st.n_since, st.frame_t, st.frame_tol) != key):
                 return None
         if not (st0.t + dt <= t_s + tol):
@@ -1582,6 +1583,8 @@ class WorldBatch(Ensemble):
         for i, w, r in zip(idx, sel, res, strict=True):
             try:
                 _after_run(w, r)
+                if r & 0xFF:  # stopped after a flagged step (a capture, a contact's bonds):
+                    w.advance_to(t_s)  # the rest of the way as World.advance_to goes on
             except Exception as e:  # noqa: BLE001
                 errors[int(i)] = _one_line(e)
         return errors

@@ -73,8 +73,9 @@ from sandbox.gym.env import (
 from sandbox.magnetics.actuation import Setup1Map, TwoMarbleMap
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 
-#: Of :data:`sandbox.gym.env.BATCHED`, those whose physics the ensemble batches (one marble).
-_BATCHED_PHYSICS = frozenset(SUPPORTED)
+#: Of :data:`sandbox.gym.env.BATCHED`, those whose physics the ensemble batches (one marble;
+#: two-marbles' worlds on the kernel's whole steps while no bond holds).
+_BATCHED_PHYSICS = frozenset(SUPPORTED) | {"two-marbles"}
 
 
 class MarbleVectorEnv(VectorEnv):

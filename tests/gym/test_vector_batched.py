@@ -125,3 +125,43 @@ def test_eight_copies_take_the_compiled_kernels_with_the_same_bits(kw):
         assert (np.abs(o1) == 10.0).any()
     else:
         assert d1[:, 0, 0].any()
+
+
+def test_two_marbles_touching_in_one_kernel_call_is_the_single_env(monkeypatch):
+    """TwoMarbles' worlds go to the tick in one fm_run_many call while no bond holds; the
+    step in which the marbles touch stops a world's run, and it goes on alone (its bond made,
+    World.advance_to): each copy is still bit for bit its single env."""
+    from sandbox.ensemble import WorldBatch
+    from sandbox.magnetics.model import build_field_model
+    from sandbox.tasks import two_marbles
+    from sandbox.world import World
+
+    def make_world(params):  # the second FM 1 mm from the first: they touch within a second
+        w = World(params, field_model=build_field_model(params, 3))
+        w.add_ferrofluid_marble(0.03)
+        w.add_ferrofluid_marble(0.03 - 2 * params.marble.radius_m - 2e-3)
+        return w
+
+    monkeypatch.setattr(two_marbles, "make_world", make_world)
+    together = []
+    orig = WorldBatch.advance_together
+
+    def spy(self, idx, t_s):
+        def bonded():
+            return any(self.worlds[i].bonds.joints for i in idx)
+
+        before = bonded()
+        out = orig(self, idx, t_s)
+        together.append((before, out is not None, bonded()))
+        return out
+
+    monkeypatch.setattr(WorldBatch, "advance_together", spy)
+    env_id, n, kw = "fm_sandbox/TwoMarbles-v0", 3, {"duration_s": 0.5}
+    acts = np.random.default_rng(5).uniform(-1, 1, (20, n, 2)).astype(np.float32)
+    o1, r1, d1 = batched(env_id, n, 4, acts, **kw)
+    o2, r2, d2 = singles_next_step(env_id, n, 4, acts, **kw)
+    assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
+    # a run in one call stopped on the contact, its world went on alone and made its bond;
+    # a bonded world never runs in the one call
+    assert (False, True, True) in together
+    assert not any(ok for before, ok, _ in together if before)
