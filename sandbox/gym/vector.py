@@ -11,10 +11,10 @@ environment with the same seed and actions (``tests/gym/test_vector.py``,
 ``tests/gym/test_vector_batched.py``); a step of the members with a valid frame is one pass
 over their arrays (:meth:`MarbleVectorEnv._step_many`):
 
-* the physics: the one-marble worlds to their next frame in one call of the compiled kernel
+* the physics: the worlds to their next frame in one call of the compiled kernel
   (:meth:`sandbox.ensemble.WorldBatch.advance_together` when their clocks are one: the step
   count worked out once; else :meth:`~sandbox.ensemble.WorldBatch.advance`, ``fm_run_many``
-  by clock); two-marbles' worlds each their own ``advance_to`` (their steps need Python);
+  by clock); two-marbles' worlds so while no bond holds (a bonded world steps in Python);
 * Setup 1's actuation map (force mode) for all members at once (the members' maps stacked,
   :meth:`Setup1Map.command_many`: the single map's own arithmetic on (N,) arrays) and its
   set-points (:meth:`~sandbox.ensemble.WorldBatch.command_currents`); the two-marble map
