@@ -165,3 +165,15 @@ def test_two_marbles_touching_in_one_kernel_call_is_the_single_env(monkeypatch):
     # a bonded world never runs in the one call
     assert (False, True, True) in together
     assert not any(ok for before, ok, _ in together if before)
+
+
+def test_a_capture_mid_tick_is_the_single_envs_step():
+    """Setup1 pushed into the left magnet: the kernel's run stops at the capture, and the copy
+    still reaches the tick before it is observed (it was observed short of it before)."""
+    env_id, n = "fm_sandbox/Setup1-v0", 3
+    kw = {"duration_s": 3.0, "overrides": {"task.x0_m": -0.07}}
+    acts = -np.ones((60, n, 1), np.float32)
+    o1, r1, d1 = batched(env_id, n, 1, acts, **kw)
+    o2, r2, d2 = singles_next_step(env_id, n, 1, acts, **kw)
+    assert d1[:, :, 0].any()  # captured: terminated
+    assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
