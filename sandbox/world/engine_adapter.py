@@ -311,7 +311,9 @@ def skip_pointers(kffi: Any) -> dict[str, int] | None:
     if "result" in _skip_probe:
         return _skip_probe["result"]
     result = None
-    if _CP is None:
+    if not __debug__:  # python -O strips the probe's asserts: no layout would be checked
+        _reasons["skip"] = "engine step skip off: python -O leaves its layout unchecked"
+    elif _CP is None:
         _reasons.setdefault("skip", "engine step skip off: pymunk internals unavailable")
     elif _chipmunk_commit() not in SKIP_CHIPMUNK:
         _reasons["skip"] = (

@@ -185,7 +185,11 @@ def test_all_interfaces_warns(carry_run, procs):
     p = procs(sandbox_cmd("view", str(carry_run), "--host", "0.0.0.0", "--port", "0"))
     url = p.url()
     assert url.startswith("http://127.0.0.1:")
-    assert any("warning" in line and "0.0.0.0" in line for line in p.err)
+    # stderr has its own pump thread: the warning, written before the URL, may land after it
+    deadline = time.monotonic() + 10.0
+    while not any("warning" in line and "0.0.0.0" in line for line in p.err):
+        assert time.monotonic() < deadline, f"no warning on stderr: {''.join(p.err)!r}"
+        time.sleep(0.02)
     port = url.split(":")[2].split("/")[0]
     line = p.wait_line(r"http://")  # the URLs it really serves, this machine's name too
     assert f"on all interfaces: also http://{socket.gethostname()}:{port}/" in line

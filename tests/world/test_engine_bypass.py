@@ -160,7 +160,8 @@ def test_the_written_out_integration_is_chipmunks_on_any_values(turning):
 
     f = kmod.ffi
     lib = kmod.load()
-    k = _wall().backend.kw.skip
+    world = _wall()  # kept alive: k points into its backend's memory
+    k = world.backend.kw.skip
     rnd = random.Random(25)
 
     def u() -> float:
@@ -195,6 +196,7 @@ def test_the_written_out_integration_is_chipmunks_on_any_values(turning):
                 lib.fm_skip_integrate(k, cb, _shape(c), g, damping, dt)
             out.append(state(cb, c))
         assert out[0] == out[1]
+    assert world.backend.kw.skip == k
 
 
 def _shape(c):
