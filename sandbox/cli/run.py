@@ -61,7 +61,12 @@ def run_in_folder(out: Path, session: Any, run: Callable[[], R]) -> R | None:
         state = "stopped"
         viewer = session is not None and session.stopped_from_viewer
         who = "stopped from the viewer" if viewer else "interrupted"
-        print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
+        if (out / "log.csv").exists() and (out / "metrics.json").exists():
+            print(f"{who}: partial log and metrics in {out}", file=sys.stderr)
+        else:  # stopped while the run was being set up: say what the folder really holds
+            held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+            print(f"{who} before the run's first tick: no log or metrics in {out} (it holds "
+                  f"{', '.join(held) or 'nothing'})", file=sys.stderr)
         return None
     finally:
         for sig, h in old.items():

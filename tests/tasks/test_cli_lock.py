@@ -69,8 +69,8 @@ def test_two_runs_with_overwrite_at_once_never_mix(tmp_path):
     base = [sys.executable, "-m", "sandbox", "run", "two-marbles", "--quiet", "--no-plots",
             "--overwrite", "--out", str(out)]
     assert subprocess.run([*base, "--duration", "0.1"], cwd=tmp_path).returncode == 0
-    # minutes of simulation (the Python loop): still writing when the second run starts
-    a = subprocess.Popen([*base, "--duration", "900", "--seed", "1"], cwd=tmp_path,
+    # an hour simulated: still going when the second run starts (seconds on the lean loop)
+    a = subprocess.Popen([*base, "--duration", "3600", "--seed", "1"], cwd=tmp_path,
                          stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -86,6 +86,9 @@ def test_two_runs_with_overwrite_at_once_never_mix(tmp_path):
         assert a.poll() is None, "the first run ended before the second started"
         assert b.returncode == 2, b.stderr
         assert f"pid {a.pid}" in b.stderr and b.stderr.strip().count("\n") == 0, b.stderr
+        # the first run's loop under way (its t = 0 screenshot), not still being set up
+        while not (out / "screenshot_0s.png").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         a.send_signal(signal.SIGTERM)  # ends as Ctrl-C: partial log, metrics written
         a.communicate(timeout=60)
@@ -100,3 +103,24 @@ def _calibration(tmp_path: Path) -> Path:
     p = tmp_path / "cal.json"
     CameraCalibration(ax_m_per_px=1e-4, bx_m=-0.032, ay_m_per_px=1e-4, by_m=-0.012).save(p)
     return p
+
+
+def test_a_stop_before_the_first_tick_says_nothing_was_recorded(tmp_path, capsys):
+    """Ctrl-C while a run is still being set up: the status says the folder holds no log or
+    metrics (and what it does hold), not "partial log and metrics"."""
+    from sandbox.cli.run import run_in_folder
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "params.json").write_text("{}")
+
+    def stopped_in_setup():
+        raise KeyboardInterrupt
+
+    assert run_in_folder(out, None, stopped_in_setup) is None
+    err = capsys.readouterr().err
+    assert "before the run's first tick: no log or metrics" in err and "params.json" in err
+    (out / "log.csv").write_text("t_s\n")
+    (out / "metrics.json").write_text("{}")
+    assert run_in_folder(out, None, stopped_in_setup) is None
+    assert "interrupted: partial log and metrics in" in capsys.readouterr().err
