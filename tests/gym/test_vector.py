@@ -118,6 +118,16 @@ def _same_info(a, b):
             assert np.array_equal(a[k], b[k], equal_nan=True), k
 
 
+def same_step(v, s, a):
+    """One step of vector envs ``v`` and ``s`` with actions ``a``: obs, rewards and ends equal
+    bit for bit, infos equal (:func:`_same_info`); returns ``v``'s step."""
+    r1, r2 = v.step(a), s.step(a)
+    for x, y in zip(r1[:4], r2[:4], strict=True):
+        assert np.array_equal(x, y)
+    _same_info(r1[4], r2[4])
+    return r1
+
+
 def test_one_batched_physics_call_per_step(monkeypatch):
     calls = []
     orig = Ensemble._advance
@@ -229,10 +239,7 @@ def test_the_other_autoreset_modes_are_sync_vector_envs(mode):
     acts[:, 0] = 1.0
     ended = 0
     for a in acts:
-        r1, r2 = v.step(a), s.step(a)
-        for x, y in zip(r1[:4], r2[:4], strict=True):
-            assert np.array_equal(x, y)
-        _same_info(r1[4], r2[4])
+        r1 = same_step(v, s, a)
         done = r1[2] | r1[3]
         ended += int(done.sum())
         if mode == "SameStep" and done.any():

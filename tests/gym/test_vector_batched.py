@@ -9,7 +9,7 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")
 
-from test_vector import _same_info, batched, singles_next_step  # noqa: E402  (tests/gym on sys.path)
+from test_vector import _same_info, batched, same_step, singles_next_step  # noqa: E402  (tests/gym on sys.path)
 
 import sandbox.gym  # noqa: E402,F401
 from sandbox.gym.env import MarbleEnv, step_outcome  # noqa: E402
@@ -47,10 +47,7 @@ def test_infos_are_sync_vector_envs_also_out_of_step(env_id, kw):
     acts[:, 0] = 1.0
     clipped, ended = False, np.zeros(n, bool)
     for a in acts:
-        r1, r2 = v.step(a), s.step(a)
-        for x, y in zip(r1[:4], r2[:4], strict=True):
-            assert np.array_equal(x, y)
-        _same_info(r1[4], r2[4])
+        r1 = same_step(v, s, a)
         clipped |= any(r1[4]["obs_clipped"])
         ended |= r1[2] | r1[3]
     assert ended.all()

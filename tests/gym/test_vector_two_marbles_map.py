@@ -9,7 +9,7 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")
 
-from test_vector import _same_info  # noqa: E402  (tests/gym on sys.path)
+from test_vector import same_step  # noqa: E402  (tests/gym on sys.path)
 
 import sandbox.gym  # noqa: E402,F401
 from sandbox.gym.vector import MarbleVectorEnv  # noqa: E402
@@ -29,10 +29,7 @@ def test_two_marbles_stacked_map_is_each_copys_own_map():
     acts = np.random.default_rng(4).uniform(-1, 1, (9, n, dim)).astype(np.float32)
     stacked = 0
     for a in acts:
-        r1, r2 = v.step(a), s.step(a)
-        for x, y in zip(r1[:4], r2[:4], strict=True):
-            assert np.array_equal(x, y)
-        _same_info(r1[4], r2[4])
+        same_step(v, s, a)
         stacked += any(m is not None for m in v._map_cache.values())
     assert stacked >= 6  # the members' maps went as one
     v.close()
