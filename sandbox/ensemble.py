@@ -1053,12 +1053,17 @@ class _Lockstep:
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
         self.map = type(maps[0]).stack(maps)
-        # the angles the map commands: none (Setup 1's fixed magnet), one or two magnets
-        # (an actuator array's map: every magnet's, the fixed ones at their angle)
-        self.n_ang = getattr(self.map, "n_angles", None) or {
-            Setup1Map: 0, Setup2Map: 1, Setup3Map: 2, TwoMarbleMap: 2}[type(maps[0])]
-        # the reason codes' strings: REASONS, or the array map's own table (filled as it goes)
-        self.reason_names: Sequence[str] = getattr(self.map, "reasons", REASONS)
+        # the angles the map commands: none (Setup 1's fixed magnet), one or two magnets, an
+        # actuator array's every magnet (the fixed ones at their angle); the reason codes'
+        # strings: REASONS, or the array map's own table (StackedArrayMap.reasons, filled as
+        # it goes)
+        self.reason_names: Sequence[str]
+        if _is_array_map(maps[0]):
+            self.n_ang, self.reason_names = self.map.n_angles, self.map.reasons
+        else:
+            self.n_ang = {Setup1Map: 0, Setup2Map: 1, Setup3Map: 2, TwoMarbleMap: 2}[
+                type(maps[0])]
+            self.reason_names = REASONS
         self.n_mag = max(ws[0].actuators.n_magnets, 1)
         self.act_max = np.array([w.actuators.max_current_a for w in ws], float)
         cams = [w.camera for w in ws]

@@ -636,7 +636,6 @@ class StackedArrayMap:
         if not maps:
             raise ValueError("ArrayMap.stack: no maps")
         self.maps = maps
-        self.n_marbles = 0  # set by the first command_batch: entries per member
         self.n_angles = len(maps[0].layout.magnets)
         self.reasons: list[str] = [""]
         self._codes: dict[str, int] = {"": 0}
@@ -658,7 +657,6 @@ class StackedArrayMap:
         f = np.asarray(f_des_n, float).ravel()
         x = np.asarray(x_m, float).ravel()
         nm = x.shape[0] // n
-        self.n_marbles = nm
         cur = np.empty(n)
         ang = np.empty((n, self.n_angles))
         sat = np.empty(n, bool)
