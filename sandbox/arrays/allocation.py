@@ -27,9 +27,17 @@ When the warm start ends saturated the solve is repeated from the middle of ever
 start at a stationary point, such as an on-axis magnet at 0 deg, cannot move by itself), and
 the better answer kept.
 
-Everything on this path is Python floats and ``math``: no numpy ufunc, no BLAS/LAPACK, so the
-same bits on every CPU. The result (:class:`ArrayResult`) says per marble how much of the
-wanted force could not be met and which limit was in the way.
+The tick is one kernel, ``_alloc_tick`` (:mod:`sandbox.jit`'s pattern): a plain Python
+function that loops over ensemble members with scalar float arithmetic and ``math``
+(``sqrt``, ``cos``, ``sin``, ``acos``, ``tanh`` in the Langevin law: libm, as CPython's
+``math``), with the Cholesky steps and the box QP of :func:`sandbox.detlinalg.box_qp_core`.
+:meth:`ArrayMap.command` runs it for one member in Python (on lists); an ensemble's
+:meth:`StackedArrayMap.command_batch` for all members at once, numba's compilation of the
+same source from :data:`sandbox.jit.THRESHOLD` members on (``tests/arrays/
+test_allocation_kernel.py`` checks the two give the same bits, member by member). No numpy
+ufunc, no BLAS/LAPACK on the path, so the same bits on every CPU. The result
+(:class:`ArrayResult`) says per marble how much of the wanted force could not be met and which
+limit was in the way.
 """
 
 from __future__ import annotations
@@ -42,13 +50,16 @@ import numpy as np
 
 from sandbox.arrays.basis import dipole_basis
 from sandbox.arrays.layout import Layout
-from sandbox.detlinalg import box_qp, cholesky_solve
+from sandbox.detlinalg import _chol_sub, _fsolve, box_qp_core, box_qp_error
 from sandbox.errors import check_range
+from sandbox.jit import Kernel, path, scalar
 from sandbox.magnetics.loops import loop_basis
+from sandbox.magnetics.onaxis import LangevinLaw, langevin_ratio
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.physics import MU0
 
 _DEG = math.pi / 180.0
+_RAD = 180.0 / math.pi  # math.degrees' factor (the same bits)
 
 
 @dataclass(frozen=True)
@@ -124,7 +135,8 @@ class ArrayMap:
     #: wall stops a marble, m (``channel.width_m / 2`` minus its radius): see ``_wall_sides``
     wall_y_m: float | None = None
     _sides: list[float] = field(default_factory=list, repr=False)
-    _rho_cache: list[tuple[float, float, float]] = field(default_factory=list, repr=False)
+    #: the law's cache per marble, flat: the last root-find's |B| (T), ratio and slope (1/T)
+    _rho_cache: list[float] = field(default_factory=list, repr=False)
     _vars: list[_Var] = field(default_factory=list, repr=False)
     _u: list[float] = field(default_factory=list, repr=False)
 
@@ -158,9 +170,55 @@ class ArrayMap:
         for j, c in enumerate(L.coils):
             self._vars.append(_Var("current", -c.current_max_a, c.current_max_a,
                                    c.slew_a_per_s, j, 1.0, c.current_max_a, 0.0))
-        self._kinds = [{"cos": 0, "angle": 1}.get(v.kind, 2) for v in self._vars]
-        self._signs = [v.sign for v in self._vars]
+        self._kind_codes = [{"cos": 0, "angle": 1}.get(v.kind, 2) for v in self._vars]
+        self._sp, self._isp = self._spec()
+        self._nf = _n_feats(len(self._vars), self._isp)
         self.reset()
+
+    def _spec(self) -> tuple[list[float], list[int]]:
+        """This map's float and int rows of the tick kernel (the ``_F_*`` / ``_I_*`` layout)."""
+        L = self.layout
+        h = L.helmholtz
+        law = self.law
+        if law is not None and not isinstance(law, LangevinLaw):
+            raise TypeError(f"ArrayMap: law must be a LangevinLaw or None, got {type(law)!r}")
+        sp = [self.pre, self.force_scale_n, self.slew_weight, self.home_weight, self.rel_tol,
+              0.0 if self.wall_y_m is None else self.wall_y_m,
+              h.k_t_per_a if h is not None else 0.0, h.current_a if h is not None else 0.0,
+              h.angle_deg if h is not None else 0.0,
+              law.chi0 if law is not None else 0.0, law.sat_t if law is not None else 0.0,
+              law.demag_c if law is not None else 0.0, law.chi_eff if law is not None else 0.0]
+        isp = [int(self.wall_y_m is not None), int(h is not None),
+               int(h is not None and h.controlled), int(law is not None), int(self.max_iter)]
+        for v, kind in zip(self._vars, self._kind_codes, strict=True):
+            sp += [v.lo, v.hi, v.rate * self.period_s, v.sign, v.scale, v.home,
+                   v.home / v.scale]
+            isp += [kind, v.index]
+        for m in L.magnets:
+            sp += [*m.position_m, m.moment_a_m2, m.angle_deg]
+        isp += [int(m.rotating) for m in L.magnets]
+        for c in L.coils:
+            sp += [*c.position_m, c.radius_m, c.turns]
+        return [float(v) for v in sp], isp
+
+    def _scratch(self, nm: int, arrays: bool = False) -> tuple[Any, ...]:
+        """The tick kernel's scratch for ``nm`` marbles (lists; numpy arrays for numba)."""
+        nv, nf = len(self._vars), max(self._nf, 1)
+        cols = 6 + 6 * nf
+
+        def z(*shape: int, dtype: type = float) -> Any:
+            if arrays:
+                return np.zeros(shape, dtype)
+            zero = dtype(0)
+            return [zero] * shape[0] if len(shape) == 1 else [[zero] * shape[1]
+                                                              for _ in range(shape[0])]
+
+        lm = (z(nf), z(nf), z(nm, nv), z(nm), z(nm, nv), z(nv), z(nv, nv), z(nv, nv), z(nv),
+              z(nv), z(nv), z(nv), z(nv), z(nm), z(nv, dtype=int), z(nv), z(nv), z(nv),
+              z(nv, nv), z(nv, dtype=int), z(nv, dtype=int), z(2),
+              np.arange(nv) if arrays else list(range(nv)))
+        return (z(nm, cols), z(nm, cols), z(nm), z(nm), z(nm), z(nm), z(nm), z(nv), z(nv), z(nm),
+                z(nv), z(nv), z(nv), z(nm, dtype=int), z(nm), lm)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -177,7 +235,7 @@ class ArrayMap:
                 u.append(min(max(L.helmholtz.current_a, v.lo), v.hi))
             else:
                 u.append(0.0)
-        self._u = u
+        self._u = [float(x) for x in u]
         self._sides = []
         self._rho_cache = []
 
@@ -187,176 +245,37 @@ class ArrayMap:
         return len(self._vars)
 
     # ------------------------------------------------------------------ the model
-    def _features(self, u: list[float]) -> list[float]:
-        """Feature values: ``(cos, sin)`` per solved magnet, the current per coil."""
-        w: list[float] = []
-        for v, x in zip(self._vars, u, strict=True):
-            if v.kind == "cos":
-                w += [x, v.sign * math.sqrt(max(1.0 - x * x, 0.0))]
-            elif v.kind == "angle":
-                w += [math.cos(x * _DEG), math.sin(x * _DEG)]
-            else:
-                w.append(x)
-        return w
+    def _model(self, xs: list[float]) -> tuple[Any, ...]:
+        """The basis rows at the marbles ``xs`` (m; across the channel as :meth:`_ys`) and the
+        scratch of :meth:`_at`."""
+        nm = len(xs)
+        ys = self._ys(xs) or [0.0] * nm
+        s = self._scratch(nm)
+        _basis_rows(len(self._vars), len(self.layout.magnets), self._sp, self._isp, xs, ys, nm,
+                    s[0], s[1])
+        return s
 
-    def _basis(self, x_m: list[float], y_m: list[float] | None = None):
-        """Per marble ``(b0, d0x, d0y, feats_x, feats_y)`` at ``(x, y, 0)`` (y = 0 unless
-        given): the fixed field (T) and its x- and y-derivatives (T/m), and per feature its
-        ``(beta, dbeta/dx)`` and ``(beta, dbeta/dy)`` as 6-tuples."""
-        L = self.layout
-        h = L.helmholtz
-        out = []
-        ys = [0.0] * len(x_m) if y_m is None else y_m
-        for x, y in zip(x_m, ys, strict=True):
-            b0 = [0.0, 0.0, 0.0]
-            dx0 = [0.0, 0.0, 0.0]
-            dy0 = [0.0, 0.0, 0.0]
-            if h is not None and not h.controlled:
-                k = h.k_t_per_a * h.current_a
-                if h.angle_deg != 0.0:
-                    b0[0] += k * math.sin(h.angle_deg * _DEG)
-                    b0[2] += k * math.cos(h.angle_deg * _DEG)
-                else:
-                    b0[2] += k
-            for m in L.magnets:
-                if m.rotating:
-                    continue
-                by, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, *m.position_m)
-                c, s = math.cos(m.angle_deg * _DEG), math.sin(m.angle_deg * _DEG)
-                mc, ms = m.moment_a_m2 * c, -m.moment_a_m2 * s
-                for a in range(3):
-                    b0[a] += mc * bz[a] + ms * by[a]
-                    dx0[a] += mc * bzx[a] + ms * byx[a]
-                    dy0[a] += mc * bzy[a] + ms * byy[a]
-            fx: list[tuple[float, ...]] = []
-            fy: list[tuple[float, ...]] = []
-            for v in self._vars:
-                if v.kind in ("cos", "angle"):
-                    m = L.magnets[v.index]
-                    by, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, *m.position_m)
-                    M = m.moment_a_m2
-                    # features cos (moment +z) and sin (moment -y)
-                    for bb, dd, ee, sg in ((bz, bzx, bzy, M), (by, byx, byy, -M)):
-                        fx.append((sg * bb[0], sg * bb[1], sg * bb[2],
-                                   sg * dd[0], sg * dd[1], sg * dd[2]))
-                        fy.append((sg * bb[0], sg * bb[1], sg * bb[2],
-                                   sg * ee[0], sg * ee[1], sg * ee[2]))
-                elif v.index < 0:
-                    assert h is not None
-                    a_ = h.angle_deg * _DEG
-                    kk = (h.k_t_per_a * math.sin(a_), 0.0, h.k_t_per_a * math.cos(a_))
-                    fx.append((*kk, 0.0, 0.0, 0.0))
-                    fy.append((*kk, 0.0, 0.0, 0.0))
-                else:
-                    cl = L.coils[v.index]
-                    bb, dd, ee = loop_basis(x, y, 0.0, cl.position_m[0], cl.position_m[1],
-                                            cl.position_m[2], cl.radius_m, cl.turns)
-                    fx.append((*bb, *dd))
-                    fy.append((*bb, *ee))
-            out.append((tuple(b0), tuple(dx0), tuple(dy0), fx, fy))
-        return out
+    def _at(self, s: tuple[Any, ...], u: list[float], jac: bool
+            ) -> tuple[list[float], list[list[float]]]:
+        """Forces (N) per marble along x at state ``u`` on the basis ``s`` (:meth:`_model`)
+        and, with ``jac``, dF_i/du_k; the law's ratio root-found at ``u``'s ``|B|``."""
+        nv, nf, sp, isp = len(self._vars), self._nf, self._sp, self._isp
+        bx, w, g, nm = s[0], s[15][0], s[15][1], len(s[2])
+        rho = [1.0] * nm
+        if self.law is not None:
+            bm = [0.0] * nm
+            _features(nv, isp, sp, u, w)
+            _field_mag(nf, nm, bx, w, bm)
+            rho = [langevin_ratio(b, *sp[_F_CHI0:_F_CHIEFF + 1])[0] for b in bm]
+        forces = [0.0] * nm
+        jr = [[0.0] * nv for _ in range(nm)]
+        _feval(nv, nf, nm, isp, sp, bx, u, rho, jac, forces, jr, w, g)
+        return forces, jr
 
-    def _rho(self, basis, u: list[float], cached: bool = False) -> list[float] | None:
-        """The Langevin law's ``chi(|B|) / chi_eff`` per marble at state ``u`` (None: linear).
-        A tick holds it at its warm start's value (it changes by far less than the force's
-        tolerance over one tick's change of |B|). Per marble the last root-find's value and
-        slope are kept: within 1e-3 of that |B| the first-order step from it is used (its
-        error, about (1e-3)^2 of the ratio's curvature, is below 1e-7), else a new
-        root-find (``cached``: the ticks' path; the queries ``force`` and ``force_bounds``
-        root-find every time and leave the cache alone)."""
-        if self.law is None:
-            return None
-        w = self._features(u)
-        out = []
-        if not cached:
-            for b0, _dx, _dy, feats, _fy in basis:
-                B0, B1, B2 = b0
-                for wf, ft in zip(w, feats, strict=True):
-                    B0 += wf * ft[0]
-                    B1 += wf * ft[1]
-                    B2 += wf * ft[2]
-                out.append(self.law.ratio(math.sqrt(B0 * B0 + B1 * B1 + B2 * B2))[0])
-            return out
-        cache = self._rho_cache
-        if len(cache) != len(basis):
-            cache[:] = [(-1.0, 1.0, 0.0)] * len(basis)
-        for i, (b0, _dx, _dy, feats, _fy) in enumerate(basis):
-            B0, B1, B2 = b0
-            for wf, ft in zip(w, feats, strict=True):
-                B0 += wf * ft[0]
-                B1 += wf * ft[1]
-                B2 += wf * ft[2]
-            bm = math.sqrt(B0 * B0 + B1 * B1 + B2 * B2)
-            b_at, r_at, d_at = cache[i]
-            if abs(bm - b_at) <= 1e-3 * b_at:
-                out.append(r_at + d_at * (bm - b_at))
-            else:
-                r_at, d_at = self.law.ratio(bm)
-                cache[i] = (bm, r_at, d_at)
-                out.append(r_at)
-        return out
-
-    def _eval(self, basis, u: list[float], jac: bool, axis: int = 0,
-              rho: list[float] | None = None):
-        """Forces (N) per marble along x (``axis`` 0) or y (1) and, with ``jac``, dF_i/du_k
-        (N per variable unit); ``rho`` the law's ratio per marble (default: at ``u``)."""
-        w = self._features(u)
-        pre = self.pre
-        forces: list[float] = []
-        jrows: list[list[float]] = []
-        kinds = self._kinds
-        if rho is None:
-            rho = self._rho(basis, u)
-        for m_i, entry in enumerate(basis):
-            b0 = entry[0]
-            d0 = entry[1 + axis]
-            feats = entry[3 + axis]
-            B0, B1, B2 = b0
-            D0, D1, D2 = d0
-            for wf, (e0, e1, e2, h0, h1, h2) in zip(w, feats, strict=True):
-                B0 += wf * e0
-                B1 += wf * e1
-                B2 += wf * e2
-                D0 += wf * h0
-                D1 += wf * h1
-                D2 += wf * h2
-            k = pre if rho is None else pre * rho[m_i]
-            forces.append(k * (B0 * D0 + B1 * D1 + B2 * D2))
-            if not jac:
-                continue
-            g = [k * (e0 * D0 + e1 * D1 + e2 * D2 + B0 * h0 + B1 * h1 + B2 * h2)
-                 for e0, e1, e2, h0, h1, h2 in feats]
-            row = []
-            f = 0
-            for kind, sign, x in zip(kinds, self._signs, u, strict=True):
-                if kind == 0:  # cosine
-                    s = math.sqrt(max(1.0 - x * x, 0.0))
-                    row.append(g[f] - g[f + 1] * sign * x / max(s, 1e-6))
-                    f += 2
-                elif kind == 1:  # angle, deg
-                    row.append((-g[f] * w[f + 1] + g[f + 1] * w[f]) * _DEG)
-                    f += 2
-                else:
-                    row.append(g[f])
-                    f += 1
-            jrows.append(row)
-        return forces, jrows
-
-    def _to_command(self, u: list[float]) -> ActuatorCommand:
-        L = self.layout
-        angles = [m.angle_deg for m in L.magnets]
-        current = L.helmholtz.current_a if L.helmholtz is not None else 0.0
-        coils = [0.0] * len(L.coils)
-        for v, x in zip(self._vars, u, strict=True):
-            if v.kind == "cos":
-                angles[v.index] = v.sign * math.degrees(math.acos(min(max(x, -1.0), 1.0)))
-            elif v.kind == "angle":
-                angles[v.index] = x
-            elif v.index < 0:
-                current = x
-            else:
-                coils[v.index] = x
-        return ActuatorCommand(float(current), tuple(angles), tuple(coils))
+    def _to_command(self, out: list[float]) -> ActuatorCommand:
+        """The kernel's command row ``(coil current, magnet angles, small coil currents)``."""
+        nmag = len(self.layout.magnets)
+        return ActuatorCommand(out[0], tuple(out[1:1 + nmag]), tuple(out[1 + nmag:]))
 
     def _from_command(self, command: ActuatorCommand) -> list[float]:
         u = []
@@ -375,15 +294,13 @@ class ArrayMap:
     def force(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Force along x (N) per marble that this map's model predicts for ``command``."""
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        return np.array(self._eval(self._basis(xs, self._ys(xs)), self._from_command(command),
-                                   False)[0])
+        return np.array(self._at(self._model(xs), self._from_command(command), False)[0])
 
     def jacobian(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """``dF_i / d u_k`` at ``command`` (N per unit of each state in :meth:`state_names`'
         order: per unit cosine, degree or ampere), shape (n_marbles, n_states)."""
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        return np.array(self._eval(self._basis(xs, self._ys(xs)), self._from_command(command),
-                                   True)[1])
+        return np.array(self._at(self._model(xs), self._from_command(command), True)[1])
 
     def force_bounds(self, x_m) -> tuple[np.ndarray, np.ndarray]:
         """Least and greatest force (N, one per point of ``x_m``) over the corners of the
@@ -393,7 +310,7 @@ class ArrayMap:
         import itertools
 
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        basis = self._basis(xs, self._ys(xs))
+        basis = self._model(xs)
         vs = self._vars
         if len(vs) <= 6:
             corners = [list(c) for c in itertools.product(*((v.lo, v.hi) for v in vs))]
@@ -405,7 +322,7 @@ class ArrayMap:
                     c = list(home)
                     c[k] = b
                     corners.append(c)
-        fs = [self._eval(basis, c, False)[0] for c in corners]
+        fs = [self._at(basis, [float(x) for x in c], False)[0] for c in corners]
         lo = [min(f[i] for f in fs) for i in range(len(xs))]
         hi = [max(f[i] for f in fs) for i in range(len(xs))]
         return np.array(lo), np.array(hi)
@@ -431,53 +348,35 @@ class ArrayMap:
         return ([v.lo for v in self._vars], [v.hi for v in self._vars],
                 [v.scale for v in self._vars])
 
-    def _tick_box(self, u_prev: list[float]) -> tuple[list[float], list[float]]:
-        """Static limits intersected with what the slew rates reach in one period."""
-        lo, hi = [], []
-        for v, x in zip(self._vars, u_prev, strict=True):
-            step = v.rate * self.period_s
-            if v.kind == "cos":
-                th = math.degrees(math.acos(min(max(x, -1.0), 1.0)))
-                a_lo = max(th - step, 0.0)
-                a_hi = min(th + step, 180.0)
-                c_a, c_b = math.cos(a_hi * _DEG), math.cos(a_lo * _DEG)
-                lo.append(max(v.lo, c_a))
-                hi.append(min(v.hi, c_b))
-            else:
-                lo.append(max(v.lo, x - step))
-                hi.append(min(v.hi, x + step))
-            if lo[-1] > hi[-1]:  # a start outside the limits: back in at the nearest
-                lo[-1] = hi[-1] = min(max(x, v.lo), v.hi)
-        return lo, hi
-
     def command(self, f_des_n, x_m) -> ArrayResult:
         """Actuator states for the wanted forces ``f_des_n`` (N, one per marble) at the measured
-        ``x_m`` (m): warm-started from the last tick's command (module docstring)."""
+        ``x_m`` (m): warm-started from the last tick's command (module docstring; the tick
+        kernel ``_alloc_tick`` with one member, in Python)."""
         f = [float(v) for v in np.asarray(f_des_n, float).ravel().tolist()]
         xs = [float(v) for v in np.asarray(x_m, float).ravel().tolist()]
-        u_prev = list(self._u)
-        if not all(math.isfinite(v) for v in f + xs) or len(f) != len(xs):
-            cmd = self._to_command(u_prev)
-            return ArrayResult(cmd, True, np.full(len(xs), np.nan), "nonfinite",
-                               tuple(math.nan for _ in xs), tuple(range(len(xs))), 0)
-        basis = self._wall_basis(xs, u_prev)
-        rho = self._rho(basis, u_prev, cached=True)
-        u, forces, iters, lo, hi, c = self._solve(f, basis, u_prev, u_prev, rho=rho)
-        sat = self._short(f, forces)[1]
-        if sat:
-            mid = [min(max(0.5 * (v.lo + v.hi), a), b)
-                   for v, a, b in zip(self._vars, lo, hi, strict=True)]
-            alt = self._solve(f, basis, u_prev, mid, 4 * self.max_iter, rho=rho)
-            iters += alt[2]
-            if alt[5] < c:
-                u, forces = alt[0], alt[1]
-        self._u = u
-        short, sat = self._short(f, forces)
-        reason = ""
-        if sat:
-            reason = self._reason(u, lo, hi)
-        return ArrayResult(self._to_command(u), bool(sat), np.array(forces), reason, short, sat,
-                           iters)
+        nm = len(xs)
+        if len(f) != nm:  # the kernel's non-finite answer
+            f = [math.nan] * nm
+        self._fit_state(nm)
+        nv, nmag = len(self._vars), len(self.layout.magnets)
+        out_f, out_s = [[0.0] * nm], [[0.0] * nm]
+        out_sat, out_i = [[0] * nm], [[0, 0, 0, 0]]
+        out_cmd = [[0.0] * (1 + nmag + len(self.layout.coils))]
+        _TICK(1, 1, nm, nv, nmag, [self._sp], [self._isp], f, xs, [self._u], [self._sides],
+              [self._rho_cache], out_f, out_s, out_sat, out_i, out_cmd, self._scratch(nm))
+        sat, bits, iters, err = out_i[0]
+        if err:
+            raise box_qp_error(err, [0.0, 0.0])
+        sat_m = tuple(i for i in range(nm) if out_sat[0][i])
+        return ArrayResult(self._to_command(out_cmd[0]), bool(sat), np.array(out_f[0]),
+                           _reason_of(sat, bits), tuple(out_s[0]), sat_m, iters)
+
+    def _fit_state(self, nm: int) -> None:
+        """The wall sides and the law's cache sized for ``nm`` marbles (fresh when not)."""
+        if len(self._sides) != nm:
+            self._sides = [0.0] * nm
+        if len(self._rho_cache) != 3 * nm:
+            self._rho_cache = [-1.0, 1.0, 0.0] * nm
 
     @classmethod
     def stack(cls, maps: list[ArrayMap]) -> StackedArrayMap:
@@ -494,139 +393,30 @@ class ArrayMap:
         sides = self._sides if len(self._sides) == len(xs) else [0.0] * len(xs)
         return [s * self.wall_y_m for s in sides]
 
-    def _wall_basis(self, xs: list[float], u: list[float]):
-        """The basis at the marbles' y for this tick (:meth:`_basis`). With ``wall_y_m`` a
-        lateral magnet presses a marble against one wall (micronewtons across, against
-        tenths of one along) and its x force there differs from the axis': the side is the one
-        the lateral force of the state ``u`` pushes the marble to, kept while that force
-        still presses it there."""
-        if self.wall_y_m is None:
-            return self._basis(xs)
-        n = len(xs)
-        if len(self._sides) != n:
-            self._sides = [0.0] * n
-        basis = self._basis(xs, [s * self.wall_y_m for s in self._sides])
-        # only the sign matters: the law's ratio (> 0) is left out (a root-find per marble)
-        fy = self._eval(basis, u, False, axis=1, rho=[1.0] * n)[0]
-        tiny = 1e-3 * self.force_scale_n
-        new = [1.0 if v > tiny else (-1.0 if v < -tiny else s)
-               for v, s in zip(fy, self._sides, strict=True)]
-        if new != self._sides:
-            self._sides = new
-            basis = self._basis(xs, [s * self.wall_y_m for s in new])
-        return basis
 
-    def _short(self, f: list[float], forces: list[float]):
-        short = tuple(fi - gi for fi, gi in zip(f, forces, strict=True))
-        sat = tuple(i for i, (fi, s) in enumerate(zip(f, short, strict=True))
-                    if abs(s) > self.rel_tol * (abs(fi) + self.force_scale_n))
-        return short, sat
-
-    def _reason(self, u: list[float], lo: list[float], hi: list[float]) -> str:
-        kinds = []
-        for v, x, a, b in zip(self._vars, u, lo, hi, strict=True):
-            tol = 1e-9 * v.scale
-            at_lim = x <= v.lo + tol or x >= v.hi - tol
-            at_tick = x <= a + tol or x >= b - tol
-            if at_lim:
-                kinds.append("current_limit" if v.kind == "current" else "angle_limit")
-            elif at_tick:
-                kinds.append("slew")
-        if not kinds:
-            return "unreachable"
-        return "+".join(sorted(set(kinds)))
-
-    def _solve(self, f: list[float], basis, u_prev: list[float], u_start: list[float],
-               max_iter: int | None = None, rho: list[float] | None = None):
-        lo, hi = self._tick_box(u_prev)
-        vs = self._vars
-        n = len(vs)
-        sc = [v.scale for v in vs]
-        fs = self.force_scale_n
-        ws, wh = self.slew_weight, self.home_weight
-        home = [v.home / v.scale for v in vs]
-        u = [min(max(x, a), b) for x, a, b in zip(u_start, lo, hi, strict=True)]
-
-        def cost(uu: list[float], forces: list[float]) -> float:
-            c = 0.0
-            for fi, gi in zip(f, forces, strict=True):
-                r = (gi - fi) / fs
-                c += r * r
-            for k in range(n):
-                d = (uu[k] - u_prev[k]) / sc[k]
-                e = uu[k] / sc[k] - home[k]
-                c += ws * d * d + wh * e * e
-            return c
-
-        forces, jac = self._eval(basis, u, True, 0, rho)
-        c0 = cost(u, forces)
-        lam = -1.0
-        iters = 0
-        for _ in range(self.max_iter if max_iter is None else max_iter):
-            iters += 1
-            # scaled Jacobian and residuals: x_k = u_k / S_k, r_i = (F_i - f_i) / f_s
-            js = [[row[k] * sc[k] / fs for k in range(n)] for row in jac]
-            r = [(gi - fi) / fs for fi, gi in zip(f, forces, strict=True)]
-            hmat = [[0.0] * n for _ in range(n)]
-            g = [0.0] * n
-            for row, ri in zip(js, r, strict=True):
-                for a in range(n):
-                    ra = row[a]
-                    if ra == 0.0:
-                        continue
-                    g[a] -= ra * ri
-                    ha = hmat[a]
-                    for b in range(a, n):
-                        ha[b] += ra * row[b]
-            for a in range(n):
-                for b in range(a):
-                    hmat[a][b] = hmat[b][a]
-            if lam < 0.0:
-                lam = 1e-12 * max(max(hmat[a][a] for a in range(n)), 1e-12)
-            xk = [u[k] / sc[k] for k in range(n)]
-            xp = [u_prev[k] / sc[k] for k in range(n)]
-            for a in range(n):
-                g[a] -= ws * (xk[a] - xp[a]) + wh * (xk[a] - home[a])
-            dlo = [lo[k] / sc[k] - xk[k] for k in range(n)]
-            dhi = [hi[k] / sc[k] - xk[k] for k in range(n)]
-            improved = small = False
-            while lam < 1e12:
-                hl = [list(rw) for rw in hmat]
-                for a in range(n):
-                    hl[a][a] += ws + wh + lam
-                try:
-                    # most ticks: the unconstrained step stays in the box (one factor, no
-                    # active-set bookkeeping); else the box QP
-                    step = cholesky_solve(hl, g)
-                    if any(not dlo[k] <= step[k] <= dhi[k] for k in range(n)):
-                        step = box_qp(hl, g, dlo, dhi)[0]
-                except ArithmeticError:
-                    lam *= 10.0
-                    continue
-                un = [min(max(u[k] + step[k] * sc[k], lo[k]), hi[k]) for k in range(n)]
-                fn, jn = self._eval(basis, un, True, 0, rho)
-                cn = cost(un, fn)
-                if cn < c0:
-                    improved = True
-                    # done when every force is met to 1/20 of the saturation tolerance: the
-                    # secondary objectives go on converging over the next ticks (warm start)
-                    small = (max(abs(s) for s in step) < 1e-8 or c0 - cn < 1e-14 * (1.0 + c0)
-                             or all(abs(a - b) <= 0.05 * self.rel_tol * (abs(b) + fs)
-                                    for a, b in zip(fn, f, strict=True)))
-                    u, forces, jac, c0 = un, fn, jn, cn
-                    lam = max(lam * 0.1, 1e-15)
-                    break
-                lam *= 10.0
-            if not improved or small:
-                break
-        return u, forces, iters, lo, hi, c0
+def _reason_of(saturated: int, bits: int) -> str:
+    """The ``reason`` of the kernel's saturated flag and reason bits (the limits that held the
+    saturated member, ``+``-joined in name order; ``unreachable`` when none did)."""
+    if not saturated:
+        return ""
+    if bits & _R_NONFINITE:
+        return "nonfinite"
+    names = [n for b, n in ((_R_ANGLE, "angle_limit"), (_R_CURRENT, "current_limit"),
+                            (_R_SLEW, "slew")) if bits & b]
+    return "+".join(names) if names else "unreachable"
 
 
 class StackedArrayMap:
     """An ensemble's members' :class:`ArrayMap` as one map of the lean loop's tick
-    (:class:`sandbox.ensemble._Lockstep`): :meth:`command_batch` is each member's
-    :meth:`ArrayMap.command`, the one definition of the allocation (its Levenberg-Marquardt
-    solve in Python floats, warm-started from that member's last tick), member by member.
+    (:class:`sandbox.ensemble._Lockstep`): :meth:`command_batch` is the tick kernel
+    ``_alloc_tick`` over all members at once (the one definition of :meth:`ArrayMap.
+    command`; numba's compilation of it from :data:`sandbox.jit.THRESHOLD` members on, its
+    Python source below), each member with its own layout row, settings and warm start.
+
+    The stack takes each member's state (warm start, wall sides, law's cache) when it is made
+    and keeps it from then on (the members' maps are not updated). Members whose layouts
+    differ in their number of states, magnets or coils go member by member (each map's own
+    :meth:`ArrayMap.command`, the same kernel).
 
     ``reasons`` is the table of the ``reason`` codes :meth:`command_batch` returns (the
     strings :meth:`ArrayMap.command` gives, in the order first seen; ``""`` is code 0).
@@ -636,9 +426,16 @@ class StackedArrayMap:
         if not maps:
             raise ValueError("ArrayMap.stack: no maps")
         self.maps = maps
-        self.n_angles = len(maps[0].layout.magnets)
+        m0 = maps[0]
+        self.n_angles = len(m0.layout.magnets)
         self.reasons: list[str] = [""]
         self._codes: dict[str, int] = {"": 0}
+        self._lut = np.full(32, -1, np.int8)  # saturated * 16 + reason bits -> code
+        self._lut[:16] = 0
+        shape = (m0.n_states, len(m0.layout.magnets), len(m0.layout.coils))
+        self.together = all((m.n_states, len(m.layout.magnets), len(m.layout.coils)) == shape
+                            for m in maps)
+        self._nm = -1
 
     def code(self, reason: str) -> int:
         """The code of ``reason`` in :attr:`reasons` (a new one appended)."""
@@ -647,6 +444,36 @@ class StackedArrayMap:
             c = self._codes[reason] = len(self.reasons)
             self.reasons.append(reason)
         return c
+
+    def _setup(self, nm: int) -> None:
+        """The kernel's rows, state and scratch for ``nm`` marbles a member."""
+        ms = self.maps
+        n = len(ms)
+        for m in ms:
+            m._fit_state(nm)
+        self._arrays = arrays = path(n) == "numba"
+        self._rows: tuple[Any, ...]
+        self._state: tuple[Any, ...]
+        self._out: tuple[Any, ...]
+        nv, nmag = ms[0].n_states, self.n_angles
+        ncmd = 1 + nmag + len(ms[0].layout.coils)
+        if arrays:
+            self._rows = (np.array([m._sp for m in ms]), np.array([m._isp for m in ms]))
+            self._state = (np.array([m._u for m in ms]).reshape(n, nv),
+                           np.array([m._sides for m in ms]).reshape(n, nm),
+                           np.array([m._rho_cache for m in ms]).reshape(n, 3 * nm))
+            self._out = (np.zeros((n, nm)), np.zeros((n, nm)), np.zeros((n, nm), int),
+                         np.zeros((n, 4), int), np.zeros((n, ncmd)))
+        else:
+            self._rows = ([m._sp for m in ms], [m._isp for m in ms])
+            self._state = ([list(m._u) for m in ms], [list(m._sides) for m in ms],
+                           [list(m._rho_cache) for m in ms])
+            self._out = ([[0.0] * nm for _ in ms], [[0.0] * nm for _ in ms],
+                         [[0] * nm for _ in ms], [[0] * 4 for _ in ms], [[0.0] * ncmd for _ in ms])
+        # the widest member's scratch (members may differ in their states' kinds)
+        widest = max(ms, key=lambda m: m._nf)
+        self._scr = widest._scratch(nm, arrays)
+        self._nm = nm
 
     def command_batch(self, f_des_n, x_m) -> tuple[Any, ...]:
         """:meth:`ArrayMap.command` of every member: ``f_des_n``, ``x_m`` (N nm,) in member
@@ -657,6 +484,38 @@ class StackedArrayMap:
         f = np.asarray(f_des_n, float).ravel()
         x = np.asarray(x_m, float).ravel()
         nm = x.shape[0] // n
+        if not self.together:
+            return self._one_by_one(f, x, nm)
+        if nm != self._nm:
+            self._setup(nm)
+        nv = self.maps[0].n_states
+        out_f, out_s, out_sat, out_i, out_cmd = self._out
+        if self._arrays:
+            fk, xk = np.ascontiguousarray(f), np.ascontiguousarray(x)
+        else:
+            fk, xk = f.tolist(), x.tolist()
+        _TICK(n, n, nm, nv, self.n_angles, *self._rows, fk, xk, *self._state, *self._out,
+              self._scr)
+        info = np.asarray(out_i).reshape(n, 4)
+        bad = np.flatnonzero(info[:, 3])
+        if bad.size:
+            raise box_qp_error(int(info[bad[0], 3]), [0.0, 0.0])
+        cmd = np.asarray(out_cmd, float).reshape(n, -1)
+        sat = info[:, 0] != 0
+        key = info[:, 0] * 16 + info[:, 1]
+        reason = self._lut[key]
+        if (reason < 0).any():  # a reason not seen yet: codes in the order first seen
+            for i in range(n):
+                k = int(key[i])
+                if self._lut[k] < 0:
+                    self._lut[k] = self.code(_reason_of(int(info[i, 0]), int(info[i, 1])))
+            reason = self._lut[key]
+        return (cmd[:, 0].copy(), cmd[:, 1:1 + self.n_angles].copy(), sat,
+                np.asarray(out_f, float).reshape(n * nm), reason)
+
+    def _one_by_one(self, f: Any, x: Any, nm: int) -> tuple[Any, ...]:
+        """:meth:`command_batch` member by member (layouts of different shapes)."""
+        n = len(self.maps)
         cur = np.empty(n)
         ang = np.empty((n, self.n_angles))
         sat = np.empty(n, bool)
@@ -665,9 +524,8 @@ class StackedArrayMap:
         fl, xl = f.tolist(), x.tolist()
         for i, m in enumerate(self.maps):
             r = m.command(fl[i * nm:(i + 1) * nm], xl[i * nm:(i + 1) * nm])
-            cmd = r.command
-            cur[i] = cmd.coil_current_a
-            ang[i] = cmd.magnet_angles_deg
+            cur[i] = r.command.coil_current_a
+            ang[i] = r.command.magnet_angles_deg
             sat[i] = r.saturated
             force[i * nm:(i + 1) * nm] = r.force_n
             reason[i] = self.code(r.reason)
@@ -695,3 +553,582 @@ def array_map_for(layout: Layout, params: Any, **kw: Any) -> ArrayMap:
         off = any(m.position_m[1] != 0.0 or m.position_m[2] != 0.0 for m in layout.magnets)
         kw["wall_y_m"] = gap if (off or layout.coils) and gap > 0.0 else None
     return ArrayMap(layout, float(mk.chi_eff), float(mk.volume_m3), period, **kw)
+
+
+# ---------------------------------------------------------------------- the tick kernel
+# One member's layout and solver settings as a float row and an int row (ArrayMap._spec): the
+# scalars, then per state (7 floats, 2 ints), per magnet (5 floats, 1 int), per small coil (5).
+_F_PRE, _F_FS, _F_WS, _F_WH, _F_TOL, _F_WALL = 0, 1, 2, 3, 4, 5
+_F_HK, _F_HCUR, _F_HANG, _F_CHI0, _F_SAT, _F_DEMAG, _F_CHIEFF = 6, 7, 8, 9, 10, 11, 12
+_NF = 13  # then per state: lo, hi, step (rate * period), sign, scale, home, home / scale
+_I_WALL, _I_H, _I_HCTRL, _I_LAW, _I_ITER = 0, 1, 2, 3, 4
+_NI = 5  # then per state: kind (0 cos, 1 angle, 2 current), index; per magnet: rotating
+# the reason's bits (ArrayMap._reason_of): which limit held a saturated member
+_R_ANGLE, _R_CURRENT, _R_SLEW, _R_NONFINITE = 1, 2, 4, 8
+
+
+@scalar
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``min(max(v, lo), hi)`` as Python's min and max (the first unless the other wins)."""
+    if lo > v:
+        v = lo
+    if hi < v:
+        v = hi
+    return v
+
+
+@scalar
+def _n_feats(nv: int, isp: Any) -> int:
+    """Features of the states: ``(cos, sin)`` per magnet, the current per coil."""
+    nf = 0
+    for k in range(nv):
+        nf += 2 if isp[_NI + 2 * k] < 2 else 1
+    return nf
+
+
+@scalar
+def _basis_rows(nv: int, nmag: int, sp: Any, isp: Any, xs: Any, ys: Any, nm: int,
+                bx: Any, by: Any) -> None:
+    """Per marble at ``(x, y, 0)`` (m) the fixed field (T) and its x- (``bx``) and
+    y-derivatives (``by``) (T/m), then per feature its ``(beta, dbeta/dx)`` (``bx``) and
+    ``(beta, dbeta/dy)`` (``by``): rows of ``6 + 6 n_features``."""
+    om = _NF + 7 * nv
+    oc = om + 5 * nmag
+    for i in range(nm):
+        x = xs[i]
+        y = ys[i]
+        b0 = 0.0
+        b1 = 0.0
+        b2 = 0.0
+        dx0 = 0.0
+        dx1 = 0.0
+        dx2 = 0.0
+        dy0 = 0.0
+        dy1 = 0.0
+        dy2 = 0.0
+        if isp[_I_H] != 0 and isp[_I_HCTRL] == 0:
+            k = sp[_F_HK] * sp[_F_HCUR]
+            if sp[_F_HANG] != 0.0:
+                b0 += k * math.sin(sp[_F_HANG] * _DEG)
+                b2 += k * math.cos(sp[_F_HANG] * _DEG)
+            else:
+                b2 += k
+        for j in range(nmag):
+            if isp[_NI + 2 * nv + j] != 0:
+                continue
+            o = om + 5 * j
+            by_, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, sp[o], sp[o + 1], sp[o + 2])
+            c = math.cos(sp[o + 4] * _DEG)
+            s = math.sin(sp[o + 4] * _DEG)
+            mc = sp[o + 3] * c
+            ms = -sp[o + 3] * s
+            b0 += mc * bz[0] + ms * by_[0]
+            b1 += mc * bz[1] + ms * by_[1]
+            b2 += mc * bz[2] + ms * by_[2]
+            dx0 += mc * bzx[0] + ms * byx[0]
+            dx1 += mc * bzx[1] + ms * byx[1]
+            dx2 += mc * bzx[2] + ms * byx[2]
+            dy0 += mc * bzy[0] + ms * byy[0]
+            dy1 += mc * bzy[1] + ms * byy[1]
+            dy2 += mc * bzy[2] + ms * byy[2]
+        rx = bx[i]
+        ry = by[i]
+        rx[0] = b0
+        rx[1] = b1
+        rx[2] = b2
+        rx[3] = dx0
+        rx[4] = dx1
+        rx[5] = dx2
+        ry[0] = b0
+        ry[1] = b1
+        ry[2] = b2
+        ry[3] = dy0
+        ry[4] = dy1
+        ry[5] = dy2
+        f = 6
+        for k in range(nv):
+            kind = isp[_NI + 2 * k]
+            idx = isp[_NI + 2 * k + 1]
+            if kind < 2:
+                o = om + 5 * idx
+                by_, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, sp[o], sp[o + 1],
+                                                           sp[o + 2])
+                mm = sp[o + 3]
+                # features cos (moment +z) and sin (moment -y)
+                for a in range(3):
+                    rx[f + a] = mm * bz[a]
+                    ry[f + a] = mm * bz[a]
+                    rx[f + 3 + a] = mm * bzx[a]
+                    ry[f + 3 + a] = mm * bzy[a]
+                f += 6
+                nm_ = -mm
+                for a in range(3):
+                    rx[f + a] = nm_ * by_[a]
+                    ry[f + a] = nm_ * by_[a]
+                    rx[f + 3 + a] = nm_ * byx[a]
+                    ry[f + 3 + a] = nm_ * byy[a]
+                f += 6
+            elif idx < 0:
+                a_ = sp[_F_HANG] * _DEG
+                k0 = sp[_F_HK] * math.sin(a_)
+                k2 = sp[_F_HK] * math.cos(a_)
+                rx[f] = k0
+                ry[f] = k0
+                rx[f + 1] = 0.0
+                ry[f + 1] = 0.0
+                rx[f + 2] = k2
+                ry[f + 2] = k2
+                for a in range(3, 6):
+                    rx[f + a] = 0.0
+                    ry[f + a] = 0.0
+                f += 6
+            else:
+                o = oc + 5 * idx
+                bb, dd, ee = loop_basis(x, y, 0.0, sp[o], sp[o + 1], sp[o + 2], sp[o + 3],
+                                        sp[o + 4])
+                for a in range(3):
+                    rx[f + a] = bb[a]
+                    ry[f + a] = bb[a]
+                    rx[f + 3 + a] = dd[a]
+                    ry[f + 3 + a] = ee[a]
+                f += 6
+
+
+@scalar
+def _features(nv: int, isp: Any, sp: Any, u: Any, w: Any) -> None:
+    """Feature values at state ``u`` into ``w``: ``(cos, sin)`` per magnet, the current per
+    coil."""
+    f = 0
+    for k in range(nv):
+        kind = isp[_NI + 2 * k]
+        x = u[k]
+        if kind == 0:
+            q = 1.0 - x * x
+            if 0.0 > q:
+                q = 0.0
+            w[f] = x
+            w[f + 1] = sp[_NF + 7 * k + 3] * math.sqrt(q)
+            f += 2
+        elif kind == 1:
+            w[f] = math.cos(x * _DEG)
+            w[f + 1] = math.sin(x * _DEG)
+            f += 2
+        else:
+            w[f] = x
+            f += 1
+
+
+@scalar
+def _field_mag(nf: int, nm: int, bx: Any, w: Any, out: Any) -> None:
+    """``|B|`` (T) per marble at the features ``w``."""
+    for i in range(nm):
+        row = bx[i]
+        b0 = row[0]
+        b1 = row[1]
+        b2 = row[2]
+        for q in range(nf):
+            wf = w[q]
+            o = 6 + 6 * q
+            b0 += wf * row[o]
+            b1 += wf * row[o + 1]
+            b2 += wf * row[o + 2]
+        out[i] = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+
+
+@scalar
+def _feval(nv: int, nf: int, nm: int, isp: Any, sp: Any, bas: Any, u: Any, rho: Any,
+           jac: bool, forces: Any, jrows: Any, w: Any, g: Any) -> None:
+    """Forces (N) per marble along the axis of the basis rows ``bas`` at state ``u`` with the
+    law's ratio ``rho`` per marble and, with ``jac``, dF_i/du_k into ``jrows`` (N per state
+    unit: per unit cosine, degree or ampere)."""
+    _features(nv, isp, sp, u, w)
+    pre = sp[_F_PRE]
+    for i in range(nm):
+        row = bas[i]
+        b0 = row[0]
+        b1 = row[1]
+        b2 = row[2]
+        d0 = row[3]
+        d1 = row[4]
+        d2 = row[5]
+        for q in range(nf):
+            wf = w[q]
+            o = 6 + 6 * q
+            b0 += wf * row[o]
+            b1 += wf * row[o + 1]
+            b2 += wf * row[o + 2]
+            d0 += wf * row[o + 3]
+            d1 += wf * row[o + 4]
+            d2 += wf * row[o + 5]
+        k = pre * rho[i]
+        forces[i] = k * (b0 * d0 + b1 * d1 + b2 * d2)
+        if not jac:
+            continue
+        for q in range(nf):
+            o = 6 + 6 * q
+            g[q] = k * (row[o] * d0 + row[o + 1] * d1 + row[o + 2] * d2 + b0 * row[o + 3]
+                        + b1 * row[o + 4] + b2 * row[o + 5])
+        jr = jrows[i]
+        f = 0
+        for v in range(nv):
+            kind = isp[_NI + 2 * v]
+            if kind == 0:  # cosine
+                x = u[v]
+                one = 1.0 - x * x
+                if 0.0 > one:
+                    one = 0.0
+                s = math.sqrt(one)
+                if 1e-6 > s:
+                    s = 1e-6
+                jr[v] = g[f] - g[f + 1] * sp[_NF + 7 * v + 3] * x / s
+                f += 2
+            elif kind == 1:  # angle, deg
+                jr[v] = (-g[f] * w[f + 1] + g[f + 1] * w[f]) * _DEG
+                f += 2
+            else:
+                jr[v] = g[f]
+                f += 1
+
+
+@scalar
+def _tick_box(nv: int, sp: Any, isp: Any, up: Any, lo: Any, hi: Any) -> None:
+    """Static limits intersected with what the slew rates reach in one period from ``up``."""
+    for k in range(nv):
+        o = _NF + 7 * k
+        vlo = sp[o]
+        vhi = sp[o + 1]
+        step = sp[o + 2]
+        x = up[k]
+        if isp[_NI + 2 * k] == 0:
+            th = math.acos(_clip(x, -1.0, 1.0)) * _RAD
+            a_lo = th - step
+            if 0.0 > a_lo:
+                a_lo = 0.0
+            a_hi = th + step
+            if 180.0 < a_hi:
+                a_hi = 180.0
+            c_a = math.cos(a_hi * _DEG)
+            c_b = math.cos(a_lo * _DEG)
+            a = c_a if c_a > vlo else vlo
+            b = c_b if c_b < vhi else vhi
+        else:
+            a = x - step
+            a = a if a > vlo else vlo
+            b = x + step
+            b = b if b < vhi else vhi
+        if a > b:  # a start outside the limits: back in at the nearest
+            a = _clip(x, vlo, vhi)
+            b = a
+        lo[k] = a
+        hi[k] = b
+
+
+@scalar
+def _cost(nv: int, nm: int, sp: Any, fd: Any, forces: Any, uu: Any, up: Any) -> float:
+    """The least squares' objective (module docstring) at ``uu`` with ``forces``."""
+    fs = sp[_F_FS]
+    ws = sp[_F_WS]
+    wh = sp[_F_WH]
+    c = 0.0
+    for i in range(nm):
+        r = (forces[i] - fd[i]) / fs
+        c += r * r
+    for k in range(nv):
+        o = _NF + 7 * k
+        d = (uu[k] - up[k]) / sp[o + 4]
+        e = uu[k] / sp[o + 4] - sp[o + 6]
+        c += ws * d * d + wh * e * e
+    return c
+
+
+@scalar
+def _lm(nv: int, nf: int, nm: int, sp: Any, isp: Any, fd: Any, bx: Any, rho: Any, up: Any,
+        ustart: Any, max_iter: int, u: Any, forces: Any, lo: Any, hi: Any, s: Any) -> Any:
+    """Levenberg-Marquardt from ``ustart`` (clipped into this tick's box ``lo, hi``), the
+    answer in ``u`` and its ``forces``; returns ``(iterations, cost, 0)``, or ``(.., .., 3)``
+    when the box QP finds ``lo > hi`` (a NaN bound)."""
+    (w, g, jac, fn, jn, un, hmat, hl, gv, xk, dlo, dhi, step, r, st, y, z, rhs, low, fr, fx,
+     info, idx) = s
+    fs = sp[_F_FS]
+    ws = sp[_F_WS]
+    wh = sp[_F_WH]
+    tol5 = 0.05 * sp[_F_TOL]
+    _tick_box(nv, sp, isp, up, lo, hi)
+    for k in range(nv):
+        u[k] = _clip(ustart[k], lo[k], hi[k])
+    _feval(nv, nf, nm, isp, sp, bx, u, rho, True, forces, jac, w, g)
+    c0 = _cost(nv, nm, sp, fd, forces, u, up)
+    lam = -1.0
+    iters = 0
+    for _ in range(max_iter):
+        iters += 1
+        # scaled Jacobian and residuals: x_k = u_k / S_k, r_i = (F_i - f_i) / f_s
+        for i in range(nm):
+            r[i] = (forces[i] - fd[i]) / fs
+            ji = jac[i]
+            for k in range(nv):
+                ji[k] = ji[k] * sp[_NF + 7 * k + 4] / fs
+        for a in range(nv):
+            gv[a] = 0.0
+            for b in range(nv):
+                hmat[a][b] = 0.0
+        for i in range(nm):
+            row = jac[i]
+            ri = r[i]
+            for a in range(nv):
+                ra = row[a]
+                if ra == 0.0:
+                    continue
+                gv[a] -= ra * ri
+                ha = hmat[a]
+                for b in range(a, nv):
+                    ha[b] += ra * row[b]
+        for a in range(nv):
+            for b in range(a):
+                hmat[a][b] = hmat[b][a]
+        if lam < 0.0:
+            dmax = hmat[0][0]
+            for a in range(1, nv):
+                if hmat[a][a] > dmax:
+                    dmax = hmat[a][a]
+            if 1e-12 > dmax:
+                dmax = 1e-12
+            lam = 1e-12 * dmax
+        for k in range(nv):
+            o = _NF + 7 * k
+            xk[k] = u[k] / sp[o + 4]
+            xp = up[k] / sp[o + 4]
+            dlo[k] = lo[k] / sp[o + 4] - xk[k]
+            dhi[k] = hi[k] / sp[o + 4] - xk[k]
+            gv[k] -= ws * (xk[k] - xp) + wh * (xk[k] - sp[o + 6])
+        improved = False
+        small = False
+        while lam < 1e12:
+            for a in range(nv):
+                for b in range(nv):
+                    hl[a][b] = hmat[a][b]
+                hl[a][a] += ws + wh + lam
+            # most ticks: the unconstrained step stays in the box (one factor, no active-set
+            # bookkeeping); else the box QP (detlinalg's cholesky_solve and box_qp, in place)
+            if _chol_sub(hl, idx, nv, low, info) >= 0:
+                lam *= 10.0
+                continue
+            for k in range(nv):
+                step[k] = gv[k]
+            _fsolve(low, nv, step)
+            inside = True
+            for k in range(nv):
+                if not (dlo[k] <= step[k] and step[k] <= dhi[k]):
+                    inside = False
+            if not inside:
+                for k in range(nv):
+                    step[k] = 0.0
+                code = box_qp_core(hl, gv, dlo, dhi, step, nv, 10 * nv + 20, hl, False, st,
+                                   y, z, rhs, low, fr, fx, info)
+                if code == 3:
+                    return iters, c0, 3
+                if code == 2:
+                    lam *= 10.0
+                    continue
+            for k in range(nv):
+                un[k] = _clip(u[k] + step[k] * sp[_NF + 7 * k + 4], lo[k], hi[k])
+            _feval(nv, nf, nm, isp, sp, bx, un, rho, True, fn, jn, w, g)
+            cn = _cost(nv, nm, sp, fd, fn, un, up)
+            if cn < c0:
+                improved = True
+                # done when every force is met to 1/20 of the saturation tolerance: the
+                # secondary objectives go on converging over the next ticks (warm start)
+                smax = abs(step[0])
+                for k in range(1, nv):
+                    if abs(step[k]) > smax:
+                        smax = abs(step[k])
+                met = True
+                for i in range(nm):
+                    if not abs(fn[i] - fd[i]) <= tol5 * (abs(fd[i]) + fs):
+                        met = False
+                small = smax < 1e-8 or c0 - cn < 1e-14 * (1.0 + c0) or met
+                for k in range(nv):
+                    u[k] = un[k]
+                for i in range(nm):
+                    forces[i] = fn[i]
+                    for k in range(nv):
+                        jac[i][k] = jn[i][k]
+                c0 = cn
+                lam *= 0.1
+                if 1e-15 > lam:
+                    lam = 1e-15
+                break
+            lam *= 10.0
+        if not improved or small:
+            break
+    return iters, c0, 0
+
+
+@scalar
+def _short(nm: int, sp: Any, fd: Any, forces: Any, short: Any, satm: Any) -> int:
+    """Wanted minus achieved force per marble into ``short``, 1 per saturated marble into
+    ``satm`` (beyond the tolerance); returns how many are."""
+    tol = sp[_F_TOL]
+    fs = sp[_F_FS]
+    n = 0
+    for i in range(nm):
+        d = fd[i] - forces[i]
+        short[i] = d
+        if abs(d) > tol * (abs(fd[i]) + fs):
+            satm[i] = 1
+            n += 1
+        else:
+            satm[i] = 0
+    return n
+
+
+def _alloc_tick(nmem: int, nm: int, nv: int, nmag: int, spec: Any, ispec: Any, f_des: Any,
+                x_m: Any, u_st: Any, sides: Any, cache: Any, out_f: Any, out_s: Any,
+                out_sat: Any, out_i: Any, out_cmd: Any, s: Any) -> None:
+    """The allocator's tick over ``nmem`` members (:meth:`ArrayMap.command`, the one
+    definition; :mod:`sandbox.jit`'s kernel pattern: this source is the single run's path and
+    the reference, numba's compilation of it the ensemble's).
+
+    Member ``m``'s layout and settings are ``spec[m]``, ``ispec[m]`` (:meth:`ArrayMap._spec`);
+    its marbles' wanted forces (N) and positions (m) ``f_des[m nm + i]``, ``x_m[m nm + i]``;
+    its state (updated in place): the warm start ``u_st[m]``, the wall sides ``sides[m]`` and
+    the law's cache ``cache[m]`` (``|B|``, ratio, slope per marble). Out: forces (N, the
+    map's model), shortfalls (N) and saturated flags per marble, ``out_i[m] = (saturated,
+    reason bits, iterations, error)``, ``out_cmd[m] = (coil current, magnet angles in deg,
+    small coil currents)``."""
+    (bx, by, fd, xd, yd, rho, bm, u, u2, f2, lo, hi, mid, satm, short, scr) = s
+    w = scr[0]
+    g = scr[1]
+    for m in range(nmem):
+        sp = spec[m]
+        isp = ispec[m]
+        nf = _n_feats(nv, isp)
+        up = u_st[m]
+        ok = True
+        for i in range(nm):
+            fd[i] = f_des[m * nm + i]
+            xd[i] = x_m[m * nm + i]
+            if not (math.isfinite(fd[i]) and math.isfinite(xd[i])):
+                ok = False
+        if not ok:
+            for i in range(nm):
+                out_f[m][i] = math.nan
+                out_s[m][i] = math.nan
+                out_sat[m][i] = 1
+            out_i[m][0] = 1
+            out_i[m][1] = _R_NONFINITE
+            out_i[m][2] = 0
+            out_i[m][3] = 0
+            _command_of(nv, nmag, sp, isp, up, out_cmd[m])
+            continue
+        sd = sides[m]
+        for i in range(nm):
+            yd[i] = sd[i] * sp[_F_WALL]
+        _basis_rows(nv, nmag, sp, isp, xd, yd, nm, bx, by)
+        if isp[_I_WALL] != 0:
+            # a lateral magnet presses a marble against one wall (micronewtons across, against
+            # tenths of one along) and its x force there differs from the axis': the side is
+            # the one the lateral force of the warm start pushes it to, kept while that force
+            # still presses it there (only the sign matters: the law's ratio is left out)
+            for i in range(nm):
+                rho[i] = 1.0
+            _feval(nv, nf, nm, isp, sp, by, up, rho, False, f2, scr[4], w, g)
+            tiny = 1e-3 * sp[_F_FS]
+            moved = False
+            for i in range(nm):
+                v = f2[i]
+                new = 1.0 if v > tiny else (-1.0 if v < -tiny else sd[i])
+                if new != sd[i]:
+                    moved = True
+                sd[i] = new
+            if moved:
+                for i in range(nm):
+                    yd[i] = sd[i] * sp[_F_WALL]
+                _basis_rows(nv, nmag, sp, isp, xd, yd, nm, bx, by)
+        if isp[_I_LAW] != 0:
+            # the law's ratio held at the warm start's |B| (it changes by far less than the
+            # force's tolerance over one tick); within 1e-3 of the last root-find's |B| the
+            # first-order step from it (its error, about (1e-3)^2 of the curvature, < 1e-7)
+            _features(nv, isp, sp, up, w)
+            _field_mag(nf, nm, bx, w, bm)
+            c = cache[m]
+            for i in range(nm):
+                b_at = c[3 * i]
+                if abs(bm[i] - b_at) <= 1e-3 * b_at:
+                    rho[i] = c[3 * i + 1] + c[3 * i + 2] * (bm[i] - b_at)
+                else:
+                    r_at, d_at = langevin_ratio(bm[i], sp[_F_CHI0], sp[_F_SAT], sp[_F_DEMAG],
+                                                sp[_F_CHIEFF])
+                    c[3 * i] = bm[i]
+                    c[3 * i + 1] = r_at
+                    c[3 * i + 2] = d_at
+                    rho[i] = r_at
+        else:
+            for i in range(nm):
+                rho[i] = 1.0
+        max_iter = isp[_I_ITER]
+        iters, c1, err = _lm(nv, nf, nm, sp, isp, fd, bx, rho, up, up, max_iter, u, f2, lo, hi,
+                             scr)
+        if err == 0 and _short(nm, sp, fd, f2, short, satm) > 0:
+            # saturated from the warm start: again from the middle of every range (a start
+            # at a stationary point, such as an on-axis magnet at 0 deg, cannot move by
+            # itself), the better answer kept
+            for k in range(nv):
+                o = _NF + 7 * k
+                mid[k] = _clip(0.5 * (sp[o] + sp[o + 1]), lo[k], hi[k])
+            it2, c2, err = _lm(nv, nf, nm, sp, isp, fd, bx, rho, up, mid, 4 * max_iter, u2,
+                               out_f[m], lo, hi, scr)
+            iters += it2
+            if c2 < c1:
+                for k in range(nv):
+                    u[k] = u2[k]
+                for i in range(nm):
+                    f2[i] = out_f[m][i]
+        out_i[m][3] = err
+        if err != 0:
+            continue
+        for k in range(nv):
+            up[k] = u[k]
+        of = out_f[m]
+        for i in range(nm):
+            of[i] = f2[i]
+        n_sat = _short(nm, sp, fd, f2, out_s[m], out_sat[m])
+        out_i[m][0] = 1 if n_sat > 0 else 0
+        out_i[m][2] = iters
+        bits = 0
+        if n_sat > 0:
+            for k in range(nv):
+                o = _NF + 7 * k
+                tol = 1e-9 * sp[o + 4]
+                x = u[k]
+                if x <= sp[o] + tol or x >= sp[o + 1] - tol:
+                    bits |= _R_CURRENT if isp[_NI + 2 * k] == 2 else _R_ANGLE
+                elif x <= lo[k] + tol or x >= hi[k] - tol:
+                    bits |= _R_SLEW
+        out_i[m][1] = bits
+        _command_of(nv, nmag, sp, isp, u, out_cmd[m])
+
+
+@scalar
+def _command_of(nv: int, nmag: int, sp: Any, isp: Any, u: Any, out: Any) -> None:
+    """The actuator command of state ``u``: ``(coil current A, magnet angles deg, small coil
+    currents A)`` into ``out``."""
+    om = _NF + 7 * nv
+    out[0] = sp[_F_HCUR] if isp[_I_H] != 0 else 0.0
+    for j in range(nmag):
+        out[1 + j] = sp[om + 5 * j + 4]
+    oc = 1 + nmag
+    for k in range(nv):
+        kind = isp[_NI + 2 * k]
+        idx = isp[_NI + 2 * k + 1]
+        if kind == 0:
+            out[1 + idx] = sp[_NF + 7 * k + 3] * (math.acos(_clip(u[k], -1.0, 1.0)) * _RAD)
+        elif kind == 1:
+            out[1 + idx] = u[k]
+        elif idx < 0:
+            out[0] = u[k]
+        else:
+            out[oc + idx] = u[k]
+
+
+_TICK = Kernel(_alloc_tick)

@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import math
 
+from sandbox.jit import scalar
 from sandbox.physics import MU0
 
 Vec3 = tuple[float, float, float]
 _K = MU0 / (4.0 * math.pi)
 
 
+@scalar
 def dipole_basis(x: float, y: float, z: float, px: float, py: float, pz: float
                  ) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3, Vec3]:
     """Field and its x- and y-derivatives at ``(x, y, z)`` (m) of unit dipoles at

@@ -33,6 +33,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from sandbox.errors import ParameterError
+from sandbox.jit import scalar
 from sandbox.magnetics.loops import loop_basis
 from sandbox.physics import MU0
 
@@ -40,6 +41,7 @@ _THIRD = 1.0 / 3.0
 _MU0_4PI = MU0 / (4.0 * math.pi)  # the dipoles' mu0 / (4 pi), as magnetic.c computes it
 
 
+@scalar
 def langevin(x: float) -> tuple[float, float]:
     """``L(x) = coth x - 1/x`` and ``L'(x)`` for ``x >= 0`` (series below 0.1, where the
     closed form cancels; both to about 1e-15 relative). ``magnetic.c`` ``fm_langevin``."""
@@ -58,6 +60,7 @@ def langevin(x: float) -> tuple[float, float]:
 NEWTON_MAX = 60  # langevin_chi's Newton iterations at most (magnetic.c FM_NEWTON_MAX)
 
 
+@scalar
 def langevin_chi(b_t: float, chi0: float, sat_t: float, demag_c: float) -> float:
     """Secant susceptibility ``mu0 |M| / |B0|`` of a Langevin sphere in an external field.
 
@@ -90,24 +93,25 @@ def langevin_chi(b_t: float, chi0: float, sat_t: float, demag_c: float) -> float
     if h <= 0.0:
         return chi0 / lin
     x = h / lin
-    # evaluated iterate -> its first index (0.0 left out: +0.0 and -0.0 are one key but other
-    # bits; a NaN step always stops first); ls[k] = L of iterate k
-    seen: dict[float, int] = {}
-    ls: list[float] = []
+    # xs[k], ls[k]: iterate k and its L (fixed-size lists, so that numba compiles this source
+    # inside the array allocator's tick kernel, sandbox.arrays.allocation)
+    xs = [0.0] * NEWTON_MAX
+    ls = [0.0] * NEWTON_MAX
     for k in range(NEWTON_MAX):
         lx, dl = langevin(x)
-        if x != 0.0:
-            seen.setdefault(x, k)
-        ls.append(lx)
+        xs[k] = x
+        ls[k] = lx
         dx = (x + demag_c * lx - h) / (1.0 + demag_c * dl)
         xn = x - dx
         if not dx > 1e-15 * xn and not dx < -1e-15 * xn:
             lx = ls[k] if xn == x and x != 0.0 else langevin(xn)[0]
             return 3.0 * chi0 * lx / h
-        if not dx > 1e-12 * xn and not dx < -1e-12 * xn:
-            j = seen.get(xn)
-            if j is not None:
-                return 3.0 * chi0 * ls[j + (NEWTON_MAX - j) % (k + 1 - j)] / h
+        if not dx > 1e-12 * xn and not dx < -1e-12 * xn and xn != 0.0:
+            # the first earlier iterate equal to xn (0.0 never counts: +0.0 and -0.0 compare
+            # equal but are other bits; a NaN step always stops first)
+            for j in range(k + 1):
+                if xs[j] == xn:
+                    return 3.0 * chi0 * ls[j + (NEWTON_MAX - j) % (k + 1 - j)] / h
         x = xn
     return 3.0 * chi0 * langevin(x)[0] / h
 

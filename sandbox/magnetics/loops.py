@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 
+from sandbox.jit import scalar
 from sandbox.physics import MU0
 
 Vec3 = tuple[float, float, float]
 
 
+@scalar
 def ellipke(m: float) -> tuple[float, float]:
     """Complete elliptic integrals ``K(m), E(m)`` (parameter ``m = k^2`` in [0, 1)) by the
     arithmetic-geometric mean, on floats."""
@@ -32,6 +34,7 @@ def ellipke(m: float) -> tuple[float, float]:
     return k, k * (1.0 - c2sum)
 
 
+@scalar
 def loop_point(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
                ni: float) -> Vec3:
     """Field (T) at ``(x, y, z)`` of a circular loop of radius ``a`` (m) centred at
@@ -51,6 +54,7 @@ def loop_point(x: float, y: float, z: float, cx: float, cy: float, cz: float, a:
     return brho * px / rho, brho * py / rho, bz
 
 
+@scalar
 def loop_basis(x: float, y: float, z: float, cx: float, cy: float, cz: float, a: float,
                turns: float) -> tuple[Vec3, Vec3, Vec3]:
     """Field per ampere (T/A) and its x- and y-derivatives (central differences, step

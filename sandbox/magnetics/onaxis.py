@@ -195,16 +195,25 @@ class LangevinLaw:
         return cls(chi0, float(material.saturation_t), demag_c, float(material.chi_eff))
 
     def ratio(self, b_t: float) -> tuple[float, float]:
-        """``chi(|B|) / chi_eff`` and its derivative in ``|B|`` (1/T) at ``|B| = b_t`` T."""
-        chi = langevin_chi(b_t, self.chi0, self.sat_t, self.demag_c)
-        h = 3.0 * self.chi0 * b_t / self.sat_t
-        if h < 1e-9:  # the low-field limit: flat
-            return chi / self.chi_eff, 0.0
-        # chi = 3 chi0 L(x) / h with x + c L(x) = h: dchi/dh = 3 chi0 (L'(x) x_h / h - L / h^2)
-        lx = chi * h / (3.0 * self.chi0)
-        dl = langevin(h - self.demag_c * lx)[1]
-        dchi_dh = 3.0 * self.chi0 * (dl / (1.0 + self.demag_c * dl) / h - lx / (h * h))
-        return chi / self.chi_eff, dchi_dh * 3.0 * self.chi0 / self.sat_t / self.chi_eff
+        """``chi(|B|) / chi_eff`` and its derivative in ``|B|`` (1/T) at ``|B| = b_t`` T
+        (:func:`langevin_ratio`)."""
+        return langevin_ratio(b_t, self.chi0, self.sat_t, self.demag_c, self.chi_eff)
+
+
+@scalar
+def langevin_ratio(b_t: float, chi0: float, sat_t: float, demag_c: float, chi_eff: float
+                   ) -> tuple[float, float]:
+    """:meth:`LangevinLaw.ratio` of a law of these parameters (a scalar formula: the array
+    allocator's tick kernel calls it, :mod:`sandbox.arrays.allocation`)."""
+    chi = langevin_chi(b_t, chi0, sat_t, demag_c)
+    h = 3.0 * chi0 * b_t / sat_t
+    if h < 1e-9:  # the low-field limit: flat
+        return chi / chi_eff, 0.0
+    # chi = 3 chi0 L(x) / h with x + c L(x) = h: dchi/dh = 3 chi0 (L'(x) x_h / h - L / h^2)
+    lx = chi * h / (3.0 * chi0)
+    dl = langevin(h - demag_c * lx)[1]
+    dchi_dh = 3.0 * chi0 * (dl / (1.0 + demag_c * dl) / h - lx / (h * h))
+    return chi / chi_eff, dchi_dh * 3.0 * chi0 / sat_t / chi_eff
 
 
 def newton1(
