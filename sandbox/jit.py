@@ -43,7 +43,6 @@ Examples
 from __future__ import annotations
 
 import hashlib
-import marshal
 import os
 import types
 from collections.abc import Callable
@@ -158,8 +157,23 @@ def _scalar_names(fn: Callable[..., Any]) -> list[str]:
 
 def _code_bytes(fn: Callable[..., Any]) -> bytes:
     """``fn``'s code and that of the :func:`scalar` helpers it calls, transitively."""
-    return marshal.dumps(fn.__code__) + b"".join(
+    return _code_key(fn.__code__) + b"".join(
         _code_bytes(fn.__globals__[k]) for k in _scalar_names(fn))
+
+
+def _code_key(co: types.CodeType) -> bytes:
+    """A code object's bytecode, names and constants, the same in every process (marshal's
+    bytes are not: they differ between code compiled from source and code loaded from a
+    .pyc, which made each kernel compile anew whenever the two alternated)."""
+    parts = [co.co_code, repr((co.co_names, co.co_varnames)).encode()]
+    for c in co.co_consts:
+        if isinstance(c, types.CodeType):
+            parts.append(_code_key(c))
+        elif isinstance(c, frozenset):  # its order follows the strings' hash seed
+            parts.append(repr(sorted(map(repr, c))).encode())
+        else:
+            parts.append(repr(c).encode())
+    return b"".join(parts)
 
 
 def path(n: int) -> str:
