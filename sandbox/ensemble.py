@@ -57,12 +57,12 @@ Three marbles (``three-marbles``, issue 25 item 3) take the same lean loop: ``n_
 marbles and the layout's five magnets a world, the three PI + FF entries of each member in one
 :meth:`PIFeedForward.stack`, the camera's ``2 n_m`` draws a frame, the same touch rule. The
 array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Marquardt least
-squares in Python floats, warm-started from the member's last tick) is stacked as
-:meth:`ArrayMap.stack <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is
-each member's own :meth:`ArrayMap.command` (the one definition; a single run calls it too),
-member by member: it is most of the tick's cost (0.25-0.4 ms a member a tick on the shared
-2-core machine, against 0.02-0.06 ms for the physics), and :func:`batching_note` says so.
-A layout with small coils (their field steps in Python) is refused, member by member.
+squares, warm-started from the member's last tick) is stacked as :meth:`ArrayMap.stack
+<sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is one call of the
+allocator's tick kernel over all members (the one definition, which a single run calls for
+one member; numba's compilation of it from :data:`sandbox.jit.THRESHOLD` members on: about
+16 us a member a tick against 0.25-0.4 ms member by member before). A layout with small
+coils (their field steps in Python) is refused, member by member.
 
 The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
@@ -81,8 +81,7 @@ the lean loop).
 Batched: scenarios without task logic (no supervisor, no early stop, no task metrics): one
 marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
-(:data:`MULTI_MARBLE`; three-marbles' allocator member by member inside the tick,
-:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry``, ``extract`` and
+(:data:`MULTI_MARBLE`). The others (:data:`REFUSED`: ``carry``, ``extract`` and
 ``identify`` run task logic in Python on every tick) are not batched:
 ``--ensemble`` runs them member by member and says so (:mod:`sandbox.sweep.batched_executor`);
 :class:`Ensemble` itself refuses them.
@@ -132,11 +131,9 @@ REFUSED = {
 
 #: what of a batched multi-marble scenario still runs member by member inside the lean loop's
 #: tick (said by batching_note)
-MEMBER_BY_MEMBER = {
-    "three-marbles": "the actuator array's allocator (ArrayMap.command: a least squares "
-    "per member in Python floats) runs member by member inside the batched tick (the physics, "
-    "the camera and the controllers are batched)",
-}
+#: (none since three-marbles' allocator is one kernel over the members, sandbox.arrays.
+#: allocation's _alloc_tick)
+MEMBER_BY_MEMBER: dict[str, str] = {}
 
 
 def check_supported(name: str) -> None:

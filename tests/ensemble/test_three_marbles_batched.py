@@ -1,5 +1,5 @@
 """Issue 25 item 3: ``three-marbles`` ensembles on the lean loop (three marbles, five magnets,
-the array's allocator per member), each member its run alone bit for bit."""
+the array's allocator one kernel over the members), each member its run alone bit for bit."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def test_a_single_three_marble_run_takes_the_lean_loop_with_the_same_bytes(tmp_p
 def test_ensemble_tasks_write_each_runs_files(tmp_path, capsys):
     """``--ensemble``'s executor (robust's tasks: seeds and perturbed plants): each member's
     params.json and log.csv are the bytes of its run alone, metrics.json but for the machine's
-    keys; the note says the allocator goes member by member, the rest is batched."""
+    keys."""
     def tasks(root):
         return [RunTask("three-marbles", f"r{i}", i, seed=i, plant={"marble.volume_m3": v},
                         duration_s=1.0, out_dir=str(root / f"r{i}"))
@@ -80,8 +80,7 @@ def test_ensemble_tasks_write_each_runs_files(tmp_path, capsys):
 
 def test_what_a_three_marble_ensemble_does_member_by_member_is_said():
     p = MODULE.default_params()
-    note = batching_note(MODULE, p)
-    assert note.startswith("three-marbles: the actuator array's allocator") and "batched" in note
+    assert batching_note(MODULE, p) == ""  # all batched: the allocator is one kernel
     # small coils (their field steps in Python): member by member, and why
     note = batching_note(MODULE, override(p, {"task.layout": "three-marbles-coil"}))
     assert note.startswith("three-marbles runs member by member (") and "Python" in note
