@@ -4,7 +4,8 @@ A tick kernel is a plain Python function that loops over an ensemble's entries w
 float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.control.statefb.
 _sf_tick``, ``sandbox.control.observer._raw_tick`` / ``_kf_predict`` / ``_kf_correct``,
 ``sandbox.control.mpc._mpc_tick``, ``sandbox.magnetics.actuation._setup1_command``,
-``sandbox.world.camera._measured``). That source is the one definition:
+``sandbox.world.camera._measured``, the array allocator's ``sandbox.arrays.allocation.
+_alloc_tick``). That source is the one definition:
 
 * uncompiled, it is the reference and the fast path for a single run (N = 1: about 1 us a
   call, against about 16 us for the same tick as numpy array operations);
@@ -13,9 +14,11 @@ _sf_tick``, ``sandbox.control.observer._raw_tick`` / ``_kf_predict`` / ``_kf_cor
   250: about 1 us a call against 300 us uncompiled and 17 us as numpy).
 
 numba compiles without ``fastmath`` (no reassociation, no FMA contraction), and the kernels
-use only ``+ - * /``, comparisons and libm's ``pow`` (``math.pow``, which LLVM leaves a call
-without fast-math flags): both paths give the same bits, which ``tests/control/
-test_jit_parity.py`` checks entry by entry.
+use only ``+ - * /``, comparisons, ``math.sqrt`` (exact) and libm's ``pow`` (``math.pow``,
+which LLVM leaves a call without fast-math flags; the allocator's kernel also libm's ``cos``,
+``sin``, ``acos`` and ``tanh``, called as CPython's ``math`` calls them): both paths give the
+same bits, which ``tests/control/test_jit_parity.py`` and ``tests/arrays/
+test_allocation_kernel.py`` check entry by entry.
 
 A named scalar formula that kernels share with the rest of the code (the magnet's own field,
 :func:`sandbox.magnetics.fields.equatorial_field_t`) is marked :func:`scalar`: the Python
@@ -129,9 +132,22 @@ def scalar(fn: _F) -> _F:
     return fn
 
 
+_helpers: dict[Callable[..., Any], Any] = {}
+
+
 def _njit(nb: Any, fn: Callable[..., Any], cache: bool = False) -> Any:
     """numba's ``njit`` of ``fn`` (no fast-math), the :func:`scalar` functions it calls
-    replaced by their own compilations (numba cannot call a plain Python function)."""
+    replaced by their own compilations (numba cannot call a plain Python function; one
+    compilation of each helper, however many kernels and helpers call it)."""
+    if not cache:
+        if fn not in _helpers:
+            _helpers[fn] = _njit_new(nb, fn, False)
+        return _helpers[fn]
+    return _njit_new(nb, fn, True)
+
+
+def _njit_new(nb: Any, fn: Callable[..., Any], cache: bool) -> Any:
+    """:func:`_njit` without the helpers' memo."""
     names = _scalar_names(fn)
     if names:
         glb = dict(fn.__globals__)
