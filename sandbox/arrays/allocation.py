@@ -597,54 +597,31 @@ def _basis_rows(nv: int, nmag: int, sp: Any, isp: Any, xs: Any, ys: Any, nm: int
     for i in range(nm):
         x = xs[i]
         y = ys[i]
-        b0 = 0.0
-        b1 = 0.0
-        b2 = 0.0
-        dx0 = 0.0
-        dx1 = 0.0
-        dx2 = 0.0
-        dy0 = 0.0
-        dy1 = 0.0
-        dy2 = 0.0
+        rx = bx[i]
+        ry = by[i]
+        for a in range(6):
+            rx[a] = 0.0
+            ry[a] = 0.0
         if isp[_I_H] != 0 and isp[_I_HCTRL] == 0:
             k = sp[_F_HK] * sp[_F_HCUR]
             if sp[_F_HANG] != 0.0:
-                b0 += k * math.sin(sp[_F_HANG] * _DEG)
-                b2 += k * math.cos(sp[_F_HANG] * _DEG)
+                rx[0] += k * math.sin(sp[_F_HANG] * _DEG)
+                rx[2] += k * math.cos(sp[_F_HANG] * _DEG)
             else:
-                b2 += k
+                rx[2] += k
         for j in range(nmag):
             if isp[_NI + 2 * nv + j] != 0:
                 continue
             o = om + 5 * j
             by_, byx, byy, bz, bzx, bzy = dipole_basis(x, y, 0.0, sp[o], sp[o + 1], sp[o + 2])
-            c = math.cos(sp[o + 4] * _DEG)
-            s = math.sin(sp[o + 4] * _DEG)
-            mc = sp[o + 3] * c
-            ms = -sp[o + 3] * s
-            b0 += mc * bz[0] + ms * by_[0]
-            b1 += mc * bz[1] + ms * by_[1]
-            b2 += mc * bz[2] + ms * by_[2]
-            dx0 += mc * bzx[0] + ms * byx[0]
-            dx1 += mc * bzx[1] + ms * byx[1]
-            dx2 += mc * bzx[2] + ms * byx[2]
-            dy0 += mc * bzy[0] + ms * byy[0]
-            dy1 += mc * bzy[1] + ms * byy[1]
-            dy2 += mc * bzy[2] + ms * byy[2]
-        rx = bx[i]
-        ry = by[i]
-        rx[0] = b0
-        rx[1] = b1
-        rx[2] = b2
-        rx[3] = dx0
-        rx[4] = dx1
-        rx[5] = dx2
-        ry[0] = b0
-        ry[1] = b1
-        ry[2] = b2
-        ry[3] = dy0
-        ry[4] = dy1
-        ry[5] = dy2
+            mc = sp[o + 3] * math.cos(sp[o + 4] * _DEG)
+            ms = -sp[o + 3] * math.sin(sp[o + 4] * _DEG)
+            for a in range(3):
+                rx[a] += mc * bz[a] + ms * by_[a]
+                rx[3 + a] += mc * bzx[a] + ms * byx[a]
+                ry[3 + a] += mc * bzy[a] + ms * byy[a]
+        for a in range(3):
+            ry[a] = rx[a]
         f = 6
         for k in range(nv):
             kind = isp[_NI + 2 * k]
