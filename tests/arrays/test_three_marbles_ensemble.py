@@ -1,5 +1,5 @@
 """``three-marbles`` in the ensemble path (issue 29 item 5, issue 25 item 3): ``--ensemble``
-batches it on the lean loop, says in one line that the allocator runs member by member, and
+batches it on the lean loop (the allocator too: one kernel over the members, so no note), and
 each member's log is the bytes of its run alone."""
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ def test_each_members_log_is_its_run_alone(tmp_path, capsys):
     with EnsembleExecutor(InProcessExecutor(), 2) as ex:
         rows = list(ex.map_unordered(execute_run, _tasks(tmp_path / "ens")))
     err = capsys.readouterr().err
-    assert "three-marbles: the actuator array's allocator" in err  # (the rest is batched)
-    assert len(err.strip().splitlines()) == 1
+    assert "member by member" not in err and "allocator" not in err  # all batched
     assert all(r["status"] == "ok" for r in rows)
     for t in _tasks(tmp_path / "alone"):
         execute_run(t)
@@ -41,6 +40,6 @@ def test_each_members_log_is_its_run_alone(tmp_path, capsys):
             != (tmp_path / "ens" / "r1" / "log.csv").read_bytes())
 
 
-def test_the_note_names_the_reason():
+def test_nothing_goes_member_by_member():
     mod = get("three-marbles")
-    assert "allocator" in batching_note(mod, mod.default_params())
+    assert batching_note(mod, mod.default_params()) == ""
