@@ -357,16 +357,21 @@ class ArrayMap:
         nm = len(xs)
         if len(f) != nm:  # the kernel's non-finite answer
             f = [math.nan] * nm
-        self._fit_state(nm)
+        # wall sides and the law's cache for nm marbles: fresh ones kept unless the tick did
+        # not get to them (a non-finite input leaves the state as it was)
+        sides = self._sides if len(self._sides) == nm else [0.0] * nm
+        cache = self._rho_cache if len(self._rho_cache) == 3 * nm else [-1.0, 1.0, 0.0] * nm
         nv, nmag = len(self._vars), len(self.layout.magnets)
         out_f, out_s = [[0.0] * nm], [[0.0] * nm]
         out_sat, out_i = [[0] * nm], [[0, 0, 0, 0]]
         out_cmd = [[0.0] * (1 + nmag + len(self.layout.coils))]
-        _TICK(1, 1, nm, nv, nmag, [self._sp], [self._isp], f, xs, [self._u], [self._sides],
-              [self._rho_cache], out_f, out_s, out_sat, out_i, out_cmd, self._scratch(nm))
+        _TICK(1, 1, nm, nv, nmag, [self._sp], [self._isp], f, xs, [self._u], [sides], [cache],
+              out_f, out_s, out_sat, out_i, out_cmd, self._scratch(nm))
         sat, bits, iters, err = out_i[0]
         if err:
             raise box_qp_error(err, [0.0, 0.0])
+        if not bits & _R_NONFINITE:
+            self._sides, self._rho_cache = sides, cache
         sat_m = tuple(i for i in range(nm) if out_sat[0][i])
         return ArrayResult(self._to_command(out_cmd[0]), bool(sat), np.array(out_f[0]),
                            _reason_of(sat, bits), tuple(out_s[0]), sat_m, iters)
