@@ -11,7 +11,7 @@ with ``S_k`` half the range of state k and ``h_k`` its home: 0 A for a current (
 energy ``I^2 R``), the middle of the range for an angle (which keeps a redundant array away
 from its limits: without it the solution drifts along the null space into a corner where it
 saturates). Solved by Levenberg-Marquardt, warm-started from the last tick's command, each
-step a box-constrained quadratic programme (:func:`sandbox.detlinalg.box_qp`).
+step a box-constrained quadratic programme (:func:`sandbox.detlinalg.box_qp_core`).
 
 ``F_i`` is the full vector model of the layout's point dipoles, coil pair and small coils
 with the marble's nominal ``chi_eff`` (Eq 3), times the nominal Langevin law's
@@ -891,7 +891,7 @@ def _lm(nv: int, nf: int, nm: int, sp: Any, isp: Any, fd: Any, bx: Any, rho: Any
                     hl[a][b] = hmat[a][b]
                 hl[a][a] += ws + wh + lam
             # most ticks: the unconstrained step stays in the box (one factor, no active-set
-            # bookkeeping); else the box QP (detlinalg's cholesky_solve and box_qp, in place)
+            # bookkeeping); else the box QP (detlinalg: _chol_sub, _fsolve and box_qp_core)
             if _chol_sub(hl, idx, nv, low, info) >= 0:
                 lam *= 10.0
                 continue
