@@ -600,8 +600,10 @@ def main(argv: list[str] | None = None) -> int:
             break
         total_w = sum(weight.values())
         seed = args.seed if r == 0 else (args.seed or 0) + r
-        outcomes += fuzz(lambda path, left=left, w=total_w: max(1, -(-left * weight[path] // w)),
-                         seed, args.timeout, on_case=progress, options_once=r == 0)
+        def share(path: tuple[str, ...], left: int = left, w: int = total_w) -> int:
+            return max(1, -(-left * weight[path] // w))
+
+        outcomes += fuzz(share, seed, args.timeout, on_case=progress, options_once=r == 0)
     s = summary(outcomes, time.perf_counter() - t0)
     if args.out:
         Path(args.out).write_text(json.dumps(s, indent=2))

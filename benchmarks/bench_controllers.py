@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 
 from hardware.emulator_process import EmulatorProcess
-from sandbox.control.controller import build_controller
+from sandbox.control.controller import ForceRequest, build_controller
 from sandbox.magnetics.actuation import build_actuation_map
+from sandbox.magnetics.plant_io import ActuationResult
 from sandbox.params import override
 
 KINDS = ("pi_ff", "pid", "lqi", "smc", "mpc")
@@ -60,7 +61,9 @@ def tick_us(scenario: str, setup, n: int, kind: str, map_: str, ticks: int) -> f
         x = ref[:, 0] + 1e-4 * math.sin(0.7 * k)
         t0 = time.perf_counter()
         out = ctl.update(t, x, ref[:, 0], ref[:, 1], ref[:, 2])
-        f = getattr(out, "force_n", out)
+        # the kinds benchmarked here return forces or a ForceRequest, never actuator values
+        assert not isinstance(out, ActuationResult)
+        f = out.force_n if isinstance(out, ForceRequest) else out
         res = amap.command(f, x)
         ctl.saturation(f, res.force_n, res.saturated)
         if k >= warm:

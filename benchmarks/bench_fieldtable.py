@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-MODELS = {
+MODELS: dict[str, dict[str, Any]] = {
     "dipole + uniform coil (default)": {},
     "cylinder": {"magnets.model": "cylinder"},
     "loops": {"coil.model": "loops"},
@@ -105,12 +105,12 @@ def accuracy(over: dict[str, Any], setup: int, states: int = 40, n: int = 50) ->
     for _ in range(states):
         i = rng.uniform(-2.0, 2.0)
         ang = rng.uniform(0.0, 360.0, fm.n_magnets)
-        fm.set_actuators(i, ang)
-        fast.set_actuators(i, ang)
+        fm.set_actuators(i, ang.tolist())
+        fast.set_actuators(i, ang.tolist())
         xs = rng.uniform(-reach, reach, n)
         pts = np.c_[xs, rng.uniform(-side, side, n), np.zeros(n)]
         ref = fm.marble_forces(pts, np.full(n, vol))
-        got = np.array([fast.force(*q, vol) for q in pts])
+        got = np.array([fast.force(q[0], q[1], q[2], vol) for q in pts])
         err = np.linalg.norm(got - ref, axis=1) / np.linalg.norm(ref, axis=1)
         inner = max(inner, float(err[np.abs(xs) <= 0.05].max()))
         outer = max(outer, float(err.max()))

@@ -97,6 +97,7 @@ def _run(args: list[str], case: str) -> tuple[dict[str, Any], _Page | None]:
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     page = None
     if case == "live+page":
+        assert p.stdout is not None
         line = p.stdout.readline()
         m = re.search(r"http://\S+", line)
         assert m, line
@@ -229,7 +230,7 @@ def _page_cpu_s() -> float:
     """CPU time so far of this process's child processes (Chromium and its driver), s; NaN
     without psutil."""
     try:
-        import psutil
+        import psutil  # type: ignore[import-untyped]
     except ImportError:
         return float("nan")
     tot = 0.0

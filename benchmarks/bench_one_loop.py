@@ -69,7 +69,10 @@ def _kernel_tick(d: dict[str, Any], compiled: bool) -> Any:
 
     ks = [cam._MEASURED, ctl._PI_TICK, act._SETUP1_COMMAND, act._SETUP1_FORCE,
           ctl._PI_SATURATION]
-    meas, pi, cmd, frc, sat = (k.compiled() if compiled else k.py for k in ks)
+    fns = [k.compiled() if compiled else k.py for k in ks]
+    if any(f is None for f in fns):
+        raise SystemExit("numba is not installed: pip install 'fm-sandbox[fast]'")
+    meas, pi, cmd, frc, sat = (f for f in fns if f is not None)
     n = d["x"].shape[0]
     x, f, cur, force = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     s, reason = np.empty(n, bool), np.empty(n, np.int8)
@@ -209,7 +212,9 @@ print(json.dumps(out))
 def setups(old: str | None) -> dict[str, Any]:
     """CPU ms per 50-s run of setup1, setup2 and setup3 in ensembles of 250 (and ``--old``'s)."""
     out: dict[str, Any] = {}
-    cases = [("now", {}, ROOT)] + ([("old", {"PYTHONPATH": old}, Path(old))] if old else [])
+    cases: list[tuple[str, dict[str, str], Path]] = [("now", {}, ROOT)]
+    if old:
+        cases.append(("old", {"PYTHONPATH": old}, Path(old)))
     for name, env, cwd in cases:
         r = subprocess.run([sys.executable, "-c", _SETUPS], capture_output=True, text=True,
                            cwd=cwd, env={**os.environ, **env}, check=True)
@@ -219,7 +224,7 @@ def setups(old: str | None) -> dict[str, Any]:
 
 def processes(old: str | None, repeats: int = 5) -> dict[str, Any]:
     """Median whole-process wall s: the plain script and ``sandbox run setup1``."""
-    runs = {
+    runs: dict[str, tuple[list[str], Path, dict[str, str]]] = {
         "plain script": ([sys.executable, "benchmarks/plain.py"], ROOT, {}),
         "sandbox run setup1": ([sys.executable, "-m", "sandbox", "run", "setup1",
                                 "--no-plots", "--quiet"], ROOT, {}),

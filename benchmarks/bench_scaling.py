@@ -10,6 +10,7 @@ range. The exponents are least-squares slopes of log(wall time) on log(size).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -66,7 +67,7 @@ def run(
     t_dur = []
     for d in durations_s:
         params = override(setup1.default_params(), {"task.duration_s": d})
-        t_dur.append(median_time_s(lambda params=params: run_sandbox(params), repeats, warmup=0))
+        t_dur.append(median_time_s(functools.partial(run_sandbox, params), repeats, warmup=0))
     out["duration_wall_s"] = dict(zip((f"{d:g}" for d in durations_s), t_dur, strict=True))
     sizes = tuple(marbles) + tuple(marbles_large)
     t_n, t_build = [], []

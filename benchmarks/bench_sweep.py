@@ -63,8 +63,8 @@ def run(
         )
         same = pool == ref
         if dask:
-            try:
-                import dask.distributed  # noqa: F401
+            try:  # (``import dask.distributed`` would rebind the flag to the module)
+                from dask import distributed  # noqa: F401
             except ImportError:
                 dask = False
         if dask:

@@ -34,7 +34,8 @@ def _frames(shape: tuple[int, int], n_marbles: int, rng: np.random.Generator,
         return img
 
     cam = SyntheticCamera(render, fps=30.0, rng=rng)
-    return [cam.read().image for _ in range(n_distinct)]
+    frames = [cam.read() for _ in range(n_distinct)]
+    return [f.image for f in frames if f is not None]
 
 
 def run(repeats: int = 5, frames_per_repeat: int = 300,
