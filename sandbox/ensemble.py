@@ -19,9 +19,10 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
   are each member's own object, called member by member (:func:`batching_note` says so in
   one line).
 
-The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
-one-marble run whose controllers stack, with a stacking map on the plain camera model; and
-``two-marbles`` and ``three-marbles``, :data:`MULTI_MARBLE`, below): the
+The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``,
+``identify`` on any of its setups: any one-marble run whose controllers stack, with a
+stacking map on the plain camera model; and ``two-marbles`` and ``three-marbles``,
+:data:`MULTI_MARBLE`, below): the
 plant's part of a tick is one C call for every member (``fm_lockstep_plant`` in
 ``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
@@ -36,7 +37,8 @@ force beside the external force): a member whose own call fails ends with that e
 declared ``per_member`` sends the ensemble to the per-tick path, where each member's world
 steps alone (:func:`lockstep_refusal`, :func:`batching_note` say so); the batching is
 :mod:`sandbox.world.forces.members`. The same loop runs single
-``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
+runs of these scenarios (``sandbox run setup1``, ``sandbox run identify``, ...:
+:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
 (``logs=True``, :meth:`Ensemble.member_log`).
 
 Two marbles (``two-marbles``, issue 25 item 3): a world of two marbles steps wholly in C
@@ -64,7 +66,8 @@ member by member: it is most of the tick's cost (0.25-0.4 ms a member a tick on 
 2-core machine, against 0.02-0.06 ms for the physics), and :func:`batching_note` says so.
 A layout with small coils (their field steps in Python) is refused, member by member.
 
-The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
+The other members (any run the lean loop refuses: a coil DAC, Python built-in effects, a
+controller or map that does not stack, ...; ``lean=False``) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
 members whose steps need Python only for their added forces step one step at a time, the
 forces called once for all of them (:meth:`Ensemble._added_forces`); a member whose next step
@@ -79,11 +82,14 @@ ensemble's wall time shared out over its members, ``kernel`` is the path taken (
 the lean loop).
 
 Batched: scenarios without task logic (no supervisor, no early stop, no task metrics): one
-marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` (:data:`SUPPORTED`), and
+marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` and ``identify`` (its
+multi-sine excitation is a trajectory like the others',
+:func:`~sandbox.control.trajectories.multisine`, read once a tick for the members that share
+it; its fit, ``sandbox fit``, comes after the run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
 (:data:`MULTI_MARBLE`; three-marbles' allocator member by member inside the tick,
-:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry``, ``extract`` and
-``identify`` run task logic in Python on every tick) are not batched:
+:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry`` and ``extract`` run task
+logic in Python on every tick, as does a protocol's sequencer) are not batched:
 ``--ensemble`` runs them member by member and says so (:mod:`sandbox.sweep.batched_executor`);
 :class:`Ensemble` itself refuses them.
 """
@@ -110,7 +116,7 @@ from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m
 from sandbox.world.forces import members as forces_members
 
-SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
+SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
 #: Batched on the lean loop only (issue 25 item 3): worlds of several marbles (the per-tick
 #: path and the single run's lean path are one-marble); refused there, member by member.
 MULTI_MARBLE = ("two-marbles", "three-marbles")
@@ -123,7 +129,6 @@ BATCHED_PROTOCOLS = ("protocol-timed",)
 REFUSED = {
     "carry": "task logic in Python on every tick (dispense, attach, detach, early stop)",
     "extract": "task logic in Python on every tick (needle, extraction, early stop)",
-    "identify": "task logic in Python (its excitation and fit)",
     # a protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol")
     "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
     "positions, each step's end); a protocol of timed steps on one FM is batched "

@@ -166,6 +166,70 @@ class Sum:
 
 
 @dataclass(frozen=True)
+class FadeIn:
+    """``x = centre + w(t) x_inner(t)``, ``w(t) = sin^2(pi t / (2 ramp))`` for ``t < ramp``,
+    0 before 0 and 1 after ``ramp`` (``ramp_s`` 0: no fade).
+
+    The derivatives are exact (product rule), so the feed-forward of Eq 14 sees a consistent
+    trajectory: an oscillation that starts without a step. Positions in m, times in s.
+    """
+
+    inner: Trajectory
+    ramp_s: float
+    centre_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.ramp_s >= 0.0 and math.isfinite(self.ramp_s)):
+            raise ParameterError("ramp_s", self.ramp_s, "s", ">= 0")
+
+    def _window(self, t: float) -> tuple[float, float, float]:
+        if self.ramp_s <= 0.0 or t >= self.ramp_s:
+            return 1.0, 0.0, 0.0
+        if t <= 0.0:
+            return 0.0, 0.0, 0.0
+        q = math.pi / (2.0 * self.ramp_s)
+        s, c = math.sin(q * t), math.cos(q * t)
+        return s * s, 2.0 * q * s * c, 2.0 * q * q * (c * c - s * s)
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        x, v, a = self.inner(t_s)
+        g, dg, ddg = self._window(t_s)
+        return (
+            self.centre_m + g * x,
+            g * v + dg * x,
+            g * a + 2.0 * dg * v + ddg * x,
+        )
+
+
+def multisine(
+    amplitudes_m: Sequence[float],
+    periods_s: Sequence[float],
+    phases_rad: Sequence[float],
+    centre_m: float = 0.0,
+    ramp_s: float = 2.0,
+) -> FadeIn:
+    """``x = centre + w(t) sum_i a_i sin(2 pi t / T_i + phi_i)``, ``w`` the fade-in of
+    :class:`FadeIn` over ``ramp_s``: a :class:`Sum` of :class:`Sine` (the identification
+    experiment's excitation, :mod:`sandbox.tasks.identify`). Amplitudes in m, periods in s.
+
+    Examples
+    --------
+    >>> tr = multisine((0.01, 0.002), (30.0, 3.0), (0.0, 0.5), ramp_s=4.0)
+    >>> tr(0.0)  # faded in from rest
+    (0.0, 0.0, 0.0)
+    >>> tr(10.0) == Sum((Sine(0.01, 30.0), Sine(0.002, 3.0, phase_rad=0.5)))(10.0)
+    True
+    """
+    if not (len(amplitudes_m) == len(periods_s) == len(phases_rad)) or not amplitudes_m:
+        raise ParameterError("phases_rad", len(phases_rad), "",
+                             f"one amplitude, period and phase per component "
+                             f"({len(amplitudes_m)} amplitudes, {len(periods_s)} periods)")
+    parts = tuple(Sine(float(a), float(T), phase_rad=float(ph))
+                  for a, T, ph in zip(amplitudes_m, periods_s, phases_rad, strict=True))
+    return FadeIn(Sum(parts), float(ramp_s), float(centre_m))
+
+
+@dataclass(frozen=True)
 class Piecewise:
     """``segments[i]`` applies from ``starts_s[i]`` on (each sees absolute time)."""
 

@@ -49,6 +49,7 @@ import math
 from dataclasses import dataclass
 
 from sandbox.control.controller import build_controller
+from sandbox.control.trajectories import FadeIn, multisine
 from sandbox.errors import ParameterError
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
@@ -64,45 +65,6 @@ SAFE_MARGIN_M = 0.07  # closest approach to any magnet centre the design allows,
 # less force in the middle of the channel (repulsion only in Setup 3): smaller amplitudes keep
 # their actuators off the limits most of the time.
 SETUP_SCALE = {1: 0.7, 2: 0.7, 3: 0.4}
-
-
-@dataclass(frozen=True)
-class MultiSine:
-    """``x = centre + w(t) sum_i a_i sin(2 pi t / T_i + phi_i)``, ``w`` a smooth fade-in.
-
-    ``w(t) = sin^2(pi t / (2 ramp))`` for ``t < ramp``, then 1; derivatives are exact, so the
-    feed-forward of Eq 14 sees a consistent trajectory. Positions in m, times in s.
-    """
-
-    amplitudes_m: tuple[float, ...]
-    periods_s: tuple[float, ...]
-    phases_rad: tuple[float, ...]
-    centre_m: float = 0.0
-    ramp_s: float = 2.0
-
-    def _window(self, t: float) -> tuple[float, float, float]:
-        if self.ramp_s <= 0.0 or t >= self.ramp_s:
-            return 1.0, 0.0, 0.0
-        if t <= 0.0:
-            return 0.0, 0.0, 0.0
-        q = math.pi / (2.0 * self.ramp_s)
-        s, c = math.sin(q * t), math.cos(q * t)
-        return s * s, 2.0 * q * s * c, 2.0 * q * q * (c * c - s * s)
-
-    def __call__(self, t_s: float) -> tuple[float, float, float]:
-        x = v = a = 0.0
-        for amp, per, ph in zip(self.amplitudes_m, self.periods_s, self.phases_rad, strict=True):
-            w = 2.0 * math.pi / per
-            s, c = math.sin(w * t_s + ph), math.cos(w * t_s + ph)
-            x += amp * s
-            v += amp * w * c
-            a -= amp * w * w * s
-        g, dg, ddg = self._window(t_s)
-        return (
-            self.centre_m + g * x,
-            g * v + dg * x,
-            g * a + 2.0 * dg * v + ddg * x,
-        )
 
 
 @dataclass(frozen=True)
@@ -142,8 +104,9 @@ def default_params() -> Params:
     return Params(task=TaskParams())
 
 
-def trajectory(params: Params) -> MultiSine:
-    """The reference of the experiment; ParameterError if it leaves the safe region."""
+def trajectory(params: Params) -> FadeIn:
+    """The reference of the experiment (:func:`~sandbox.control.trajectories.multisine`);
+    ParameterError if it leaves the safe region."""
     t = params.task
     amps = tuple(
         t.scale * SETUP_SCALE[int(t.setup)] * a for a in (t.amp1_m, t.amp2_m, t.amp3_m, t.amp4_m)
@@ -168,7 +131,7 @@ def trajectory(params: Params) -> MultiSine:
             "a smaller value (safe region)",
             hint=f"the excitation reaches |x| = {reach:.4g} m",
         )
-    return MultiSine(
+    return multisine(
         amps, (t.period1_s, t.period2_s, t.period3_s, t.period4_s), phases, t.center_m, t.ramp_s
     )
 
@@ -198,7 +161,6 @@ def build(params: Params) -> Scenario:
         duration_s=params.task.duration_s,
         title=f"Identification, Setup {setup}",
         screenshots_s=(),
-        notes={"setup": setup},
     )
 
 

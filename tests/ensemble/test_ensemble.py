@@ -244,7 +244,7 @@ def test_stacked_setup1_map_is_each_members_map():
 
 def test_scenarios_with_task_logic_are_refused():
     check_supported("setup1")
-    for name in ("carry", "extract", "identify"):
+    for name in ("carry", "extract"):
         with pytest.raises(ConfigError, match="ensembles run setup1") as e:
             check_supported(name)
         assert "Python" in str(e.value) and len(str(e.value).splitlines()) == 1

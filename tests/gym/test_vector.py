@@ -192,7 +192,9 @@ def test_bad_input_is_a_clear_error_and_moves_nothing():
 
 
 def test_every_batched_id_makes_a_vector_env_with_batched_spaces():
-    assert {sandbox.gym.ENV_IDS[i] for i in BATCHED} == set(SUPPORTED)
+    # every one-marble scenario the ensemble batches has an environment, but the
+    # identification experiment (no reward to learn: it is an excitation for `sandbox fit`)
+    assert {sandbox.gym.ENV_IDS[i] for i in BATCHED} == set(SUPPORTED) - {"identify"}
     for env_id in BATCHED:
         v = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
                          duration_s=0.2)
