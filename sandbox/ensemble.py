@@ -72,8 +72,9 @@ the members' steps up to the tick go to the compiled kernel in one call (``fm_ru
 members whose steps need Python only for their added forces step one step at a time, the
 forces called once for all of them (:meth:`Ensemble._added_forces`); a member whose next step
 needs Python otherwise (its first step, no compiled kernel, Python built-in effects) takes
-that step through its own :meth:`World.step`; the camera frames, the trajectories and the
-actuators stay per member.
+that step through its own :meth:`World.step`; the camera frames and the actuators stay per
+member. On either path the references are read once a tick for each distinct trajectory
+(members whose trajectories are equal share the reading).
 
 Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
 (``tests/ensemble/test_ensemble.py`` checks a sample of members against single runs on
@@ -84,8 +85,8 @@ the lean loop).
 Batched: scenarios without task logic (no supervisor, no early stop, no task metrics): one
 marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` and ``identify`` (its
 multi-sine excitation is a trajectory like the others',
-:func:`~sandbox.control.trajectories.multisine`, read once a tick for the members that share
-it; its fit, ``sandbox fit``, comes after the run) (:data:`SUPPORTED`), and
+:func:`~sandbox.control.trajectories.multisine`; its fit, ``sandbox fit``, comes after the
+run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
 (:data:`MULTI_MARBLE`; three-marbles' allocator member by member inside the tick,
 :data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry`` and ``extract`` run task
@@ -423,8 +424,8 @@ class Ensemble:
         vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
                       for m in maps)
         map_cache = Setup1Map.stack(maps) if vec_map else None
-        trajs = [sc.trajectories[0] for sc in scs]
-        shared_traj = all(tr == trajs[0] for tr in trajs)
+        # the members' references, each distinct trajectory read once a tick
+        uniq, which = _trajectory_groups([sc.trajectories[:1] for sc in scs])
         n_ticks = int(round(self.duration_s / self.period_s))
         alive = np.ones(n, bool)
         errors = [""] * n
@@ -450,14 +451,8 @@ class Ensemble:
             if idx.size == 0:
                 break
             x, valid = self._measure(idx)
-            if shared_traj:
-                r0 = trajs[0](t - t0)
-                xd = np.full(n, r0[0])
-                vd = np.full(n, r0[1])
-                ad = np.full(n, r0[2])
-            else:
-                refs = np.array([trajs[i](t - t0) for i in range(n)])
-                xd, vd, ad = refs[:, 0], refs[:, 1], refs[:, 2]
+            refs = np.array([ts[0](t - t0) for ts in uniq], float)
+            xd, vd, ad = np.ascontiguousarray(refs[which].T)
             f_des, cur, sat, force, reasons, cmds = self._control(
                 t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
             )
@@ -790,6 +785,30 @@ def _ran_one_marble(w: Any, taken: int) -> None:
     st.frame_t = cam.next_index / cam.fps
 
 
+def _trajectory_groups(trajs: Sequence[Sequence[Any]]) -> tuple[list[Any], np.ndarray]:
+    """The distinct ones of the members' trajectories ``trajs`` (member i's, one a marble) and
+    each member's index into them: members whose trajectories are equal (a robust run, a sweep
+    over other keys) read them once, the same floats as each its own. Hashable trajectories
+    (the frozen dataclasses of :mod:`sandbox.control.trajectories`) are grouped by a dict,
+    others by equality."""
+    uniq: list[Any] = []
+    keys: dict[Any, int] = {}
+    loose: list[int] = []  # the groups of unhashable ones
+    which = np.empty(len(trajs), np.intp)
+    for i, ts in enumerate(trajs):
+        key = tuple(ts)
+        try:
+            u = keys.setdefault(key, len(uniq))
+        except TypeError:  # (unhashable: compared with the others of its kind)
+            u = next((g for g in loose if uniq[g] == key), len(uniq))
+            if u == len(uniq):
+                loose.append(u)
+        if u == len(uniq):
+            uniq.append(key)
+        which[i] = u
+    return uniq, which
+
+
 def _one_line(e: BaseException) -> str:
     s = str(e).splitlines()[0] if str(e) else type(e).__name__
     return s[:300]
@@ -1041,18 +1060,12 @@ class _Lockstep:
         # i's marbles at i * nm .. i * nm + nm - 1 (PIFeedForward.stack's order)
         self.nm = nm = len(w0.bodies.marbles)
         ne = n * nm
-        trajs = [list(sc.trajectories[:nm]) for sc in scs]
-        self.shared = all(tr == trajs[0] for tr in trajs)
-        if self.shared:
-            refs = np.array([[tr(t) for tr in trajs[0]] for t in self.t_rel.tolist()],
-                            float).reshape(t_n, nm, 3)
-            # the references as (T, n nm) rows: each tick hands the controller (n nm,) arrays
-            self.refs_n = [np.ascontiguousarray(np.tile(refs[:, :, j], (1, n)))
-                           for j in range(3)]
-        else:
-            refs = np.array([[[tr(t) for tr in ts] for ts in trajs]
-                             for t in self.t_rel.tolist()], float).reshape(t_n, ne, 3)
-            self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
+        # the references, each distinct trajectory read once a tick (_trajectory_groups), as
+        # (T, n nm) rows: each tick hands the controller (n nm,) arrays
+        uniq, which = _trajectory_groups([sc.trajectories[:nm] for sc in scs])
+        refs = np.array([[[tr(t) for tr in ts] for ts in uniq] for t in self.t_rel.tolist()],
+                        float)[:, which].reshape(t_n, ne, 3)
+        self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
         self.pi = stack_controllers([sc.controller for sc in scs], nm)
         maps = [sc.actuation_map for sc in scs]

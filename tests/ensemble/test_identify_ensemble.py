@@ -21,7 +21,9 @@ def _members(setup: int, n: int):
     module = get("identify")
     # 4.5 s: past the 4 s fade-in, into the full excitation
     base = override(module.default_params(), {"task.duration_s": 4.5, "task.setup": setup})
-    ps = [override(base, {"sim.seed": s, "control.kp_per_c": -2.0 - 0.1 * s}) for s in range(n)]
+    # two excitations (task.scale) among the members: each read once a tick, for its members
+    ps = [override(base, {"sim.seed": s, "control.kp_per_c": -2.0 - 0.1 * s,
+                          "task.scale": 1.0 - 0.2 * (s % 2)}) for s in range(n)]
     # a randomised plant (drag, as `robust --uncertain beta=10%`) under each member's gains
     qs = [override(p, {"marble.beta": 1.0 + 0.08 * (s - n / 2)}) for s, p in enumerate(ps)]
     return module, ps, qs
@@ -37,7 +39,7 @@ def test_identify_members_are_their_runs_alone_bit_for_bit(setup, lean, tmp_path
     paths = [tmp_path / f"e{i}.csv" for i in range(len(ps))]
     res = ens.run(log_paths=paths)
     assert all(r.metrics["kernel"] == ("lean" if lean else "c") for r in res)
-    for i in (0, len(ps) - 1):
+    for i in (0, 1, len(ps) - 1):
         alone = run_scenario(module, ps[i], tmp_path / f"m{i}", plant=module.make_world(qs[i]),
                              plots=False, screenshots_s=(), lean=False)
         want = {k: v for k, v in jsonable(alone.metrics).items() if k not in MACHINE}
