@@ -1,7 +1,10 @@
 """Desired trajectories with first and second derivatives (for the feed-forward of Eq 14).
 
 Every trajectory maps time ``t_s`` to ``(x_m, v_m_s, a_m_s2)``. Compose them with
-:class:`Piecewise`; load a measured or hand-drawn one with :class:`FromCSV`.
+:class:`Piecewise`, :class:`Sum` and :class:`FadeIn` (the identification experiment's
+multi-sine, :func:`multisine`); load a measured or hand-drawn one with :class:`FromCSV`. The
+same scalar call serves a run alone and an ensemble (which reads each distinct trajectory once
+a tick for the members that share it).
 
 The paper's trajectories: Eq 15 ``x_d = 3 sin(2 pi t / 50)`` cm is ``Sine(0.03, 50)``;
 Eq 19 is ``Sine(0.015, 50, offset_m=0.03)`` and ``Sine(0.01, 100, offset_m=-0.025,
@@ -295,8 +298,3 @@ def eq19() -> tuple[Trajectory, Trajectory]:
         Sine(0.015, 50.0, offset_m=0.03),
         Sine(0.01, 100.0, offset_m=-0.025, phase_rad=math.pi / 2),
     )
-
-
-def sample(traj: Trajectory, t_s: Sequence[float] | np.ndarray) -> np.ndarray:
-    """Evaluate a trajectory at many times: array of shape (len(t_s), 3)."""
-    return np.array([traj(float(t)) for t in t_s])
