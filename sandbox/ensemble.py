@@ -19,9 +19,10 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
   are each member's own object, called member by member (:func:`batching_note` says so in
   one line).
 
-The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``: any
-one-marble run whose controllers stack, with a stacking map on the plain camera model; and
-``two-marbles`` and ``three-marbles``, :data:`MULTI_MARBLE`, below): the
+The lean loop (:class:`_Lockstep`; ``setup1``, ``setup2``, ``setup3``, ``mixing-a/b``,
+``identify`` on any of its setups: any one-marble run whose controllers stack, with a
+stacking map on the plain camera model; and ``two-marbles`` and ``three-marbles``,
+:data:`MULTI_MARBLE`, below): the
 plant's part of a tick is one C call for every member (``fm_lockstep_plant`` in
 ``sandbox/world/lockstep.c``:
 the steps, a capture recorded, the marble's state read into the tick's columns; the camera
@@ -36,7 +37,8 @@ force beside the external force): a member whose own call fails ends with that e
 declared ``per_member`` sends the ensemble to the per-tick path, where each member's world
 steps alone (:func:`lockstep_refusal`, :func:`batching_note` say so); the batching is
 :mod:`sandbox.world.forces.members`. The same loop runs single
-``sandbox run setup1`` runs (:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
+runs of these scenarios (``sandbox run setup1``, ``sandbox run identify``, ...:
+:mod:`sandbox.tasks.lean`) and writes members' ``log.csv``
 (``logs=True``, :meth:`Ensemble.member_log`).
 
 Two marbles (``two-marbles``, issue 25 item 3): a world of two marbles steps wholly in C
@@ -64,13 +66,15 @@ member by member: it is most of the tick's cost (0.25-0.4 ms a member a tick on 
 2-core machine, against 0.02-0.06 ms for the physics), and :func:`batching_note` says so.
 A layout with small coils (their field steps in Python) is refused, member by member.
 
-The other members (setup2, setup3, and any run the lean loop refuses) take the per-tick path:
+The other members (any run the lean loop refuses: a coil DAC, Python built-in effects, a
+controller or map that does not stack, ...; ``lean=False``) take the per-tick path:
 the members' steps up to the tick go to the compiled kernel in one call (``fm_run_many``); the
 members whose steps need Python only for their added forces step one step at a time, the
 forces called once for all of them (:meth:`Ensemble._added_forces`); a member whose next step
 needs Python otherwise (its first step, no compiled kernel, Python built-in effects) takes
-that step through its own :meth:`World.step`; the camera frames, the trajectories and the
-actuators stay per member.
+that step through its own :meth:`World.step`; the camera frames and the actuators stay per
+member. On either path the references are read once a tick for each distinct trajectory
+(members whose trajectories are equal share the reading).
 
 Per-member metrics are those :func:`sandbox.tasks.runner.run_scenario` writes, bit for bit
 (``tests/ensemble/test_ensemble.py`` checks a sample of members against single runs on
@@ -79,11 +83,14 @@ ensemble's wall time shared out over its members, ``kernel`` is the path taken (
 the lean loop).
 
 Batched: scenarios without task logic (no supervisor, no early stop, no task metrics): one
-marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` (:data:`SUPPORTED`), and
+marble, ``setup1``, ``setup2``, ``setup3``, ``mixing-a``, ``mixing-b`` and ``identify`` (its
+multi-sine excitation is a trajectory like the others',
+:func:`~sandbox.control.trajectories.multisine`; its fit, ``sandbox fit``, comes after the
+run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
 (:data:`MULTI_MARBLE`; three-marbles' allocator member by member inside the tick,
-:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry``, ``extract`` and
-``identify`` run task logic in Python on every tick) are not batched:
+:data:`MEMBER_BY_MEMBER`). The others (:data:`REFUSED`: ``carry`` and ``extract`` run task
+logic in Python on every tick, as does a protocol's sequencer) are not batched:
 ``--ensemble`` runs them member by member and says so (:mod:`sandbox.sweep.batched_executor`);
 :class:`Ensemble` itself refuses them.
 """
@@ -110,7 +117,7 @@ from sandbox.world.actuators import clip_current_a
 from sandbox.world.camera import measured_m
 from sandbox.world.forces import members as forces_members
 
-SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b")
+SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
 #: Batched on the lean loop only (issue 25 item 3): worlds of several marbles (the per-tick
 #: path and the single run's lean path are one-marble); refused there, member by member.
 MULTI_MARBLE = ("two-marbles", "three-marbles")
@@ -123,7 +130,6 @@ BATCHED_PROTOCOLS = ("protocol-timed",)
 REFUSED = {
     "carry": "task logic in Python on every tick (dispense, attach, detach, early stop)",
     "extract": "task logic in Python on every tick (needle, extraction, early stop)",
-    "identify": "task logic in Python (its excitation and fit)",
     # a protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol")
     "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
     "positions, each step's end); a protocol of timed steps on one FM is batched "
@@ -418,8 +424,8 @@ class Ensemble:
         vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
                       for m in maps)
         map_cache = Setup1Map.stack(maps) if vec_map else None
-        trajs = [sc.trajectories[0] for sc in scs]
-        shared_traj = all(tr == trajs[0] for tr in trajs)
+        # the members' references, each distinct trajectory read once a tick
+        uniq, which = _trajectory_groups([sc.trajectories[:1] for sc in scs])
         n_ticks = int(round(self.duration_s / self.period_s))
         alive = np.ones(n, bool)
         errors = [""] * n
@@ -445,14 +451,8 @@ class Ensemble:
             if idx.size == 0:
                 break
             x, valid = self._measure(idx)
-            if shared_traj:
-                r0 = trajs[0](t - t0)
-                xd = np.full(n, r0[0])
-                vd = np.full(n, r0[1])
-                ad = np.full(n, r0[2])
-            else:
-                refs = np.array([trajs[i](t - t0) for i in range(n)])
-                xd, vd, ad = refs[:, 0], refs[:, 1], refs[:, 2]
+            refs = np.array([ts[0](t - t0) for ts in uniq], float)
+            xd, vd, ad = np.ascontiguousarray(refs[which].T)
             f_des, cur, sat, force, reasons, cmds = self._control(
                 t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
             )
@@ -785,6 +785,30 @@ def _ran_one_marble(w: Any, taken: int) -> None:
     st.frame_t = cam.next_index / cam.fps
 
 
+def _trajectory_groups(trajs: Sequence[Sequence[Any]]) -> tuple[list[Any], np.ndarray]:
+    """The distinct ones of the members' trajectories ``trajs`` (member i's, one a marble) and
+    each member's index into them: members whose trajectories are equal (a robust run, a sweep
+    over other keys) read them once, the same floats as each its own. Hashable trajectories
+    (the frozen dataclasses of :mod:`sandbox.control.trajectories`) are grouped by a dict,
+    others by equality."""
+    uniq: list[Any] = []
+    keys: dict[Any, int] = {}
+    loose: list[int] = []  # the groups of unhashable ones
+    which = np.empty(len(trajs), np.intp)
+    for i, ts in enumerate(trajs):
+        key = tuple(ts)
+        try:
+            u = keys.setdefault(key, len(uniq))
+        except TypeError:  # (unhashable: compared with the others of its kind)
+            u = next((g for g in loose if uniq[g] == key), len(uniq))
+            if u == len(uniq):
+                loose.append(u)
+        if u == len(uniq):
+            uniq.append(key)
+        which[i] = u
+    return uniq, which
+
+
 def _one_line(e: BaseException) -> str:
     s = str(e).splitlines()[0] if str(e) else type(e).__name__
     return s[:300]
@@ -1036,18 +1060,12 @@ class _Lockstep:
         # i's marbles at i * nm .. i * nm + nm - 1 (PIFeedForward.stack's order)
         self.nm = nm = len(w0.bodies.marbles)
         ne = n * nm
-        trajs = [list(sc.trajectories[:nm]) for sc in scs]
-        self.shared = all(tr == trajs[0] for tr in trajs)
-        if self.shared:
-            refs = np.array([[tr(t) for tr in trajs[0]] for t in self.t_rel.tolist()],
-                            float).reshape(t_n, nm, 3)
-            # the references as (T, n nm) rows: each tick hands the controller (n nm,) arrays
-            self.refs_n = [np.ascontiguousarray(np.tile(refs[:, :, j], (1, n)))
-                           for j in range(3)]
-        else:
-            refs = np.array([[[tr(t) for tr in ts] for ts in trajs]
-                             for t in self.t_rel.tolist()], float).reshape(t_n, ne, 3)
-            self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
+        # the references, each distinct trajectory read once a tick (_trajectory_groups), as
+        # (T, n nm) rows: each tick hands the controller (n nm,) arrays
+        uniq, which = _trajectory_groups([sc.trajectories[:nm] for sc in scs])
+        refs = np.array([[[tr(t) for tr in ts] for ts in uniq] for t in self.t_rel.tolist()],
+                        float)[:, which].reshape(t_n, ne, 3)
+        self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
         self.pi = stack_controllers([sc.controller for sc in scs], nm)
         maps = [sc.actuation_map for sc in scs]
