@@ -310,6 +310,14 @@ def dipoles_at(
     return bx, by, bz, j00, j01, j02, j11, j12, j22
 
 
+def uniform_coil_xz(k_t_per_a: float, current_a: float, sin_a: float, cos_a: float
+                    ) -> tuple[float, float]:
+    """``(B_x, B_z)`` in T of the uniform coil ``k I (sin a, cos a)``, ``a`` the channel's tilt
+    (Eq 13): for ``UniformCoil`` and :class:`FastDipoleForce` (``magnetic.c`` ``fm_force``)."""
+    b0 = k_t_per_a * current_a
+    return b0 * sin_a, b0 * cos_a
+
+
 class FastDipoleForce(ForceLaw):
     """The field model's force in plain floats (see the module docstring): the world's
     Python path and the reference of the compiled kernel's ``fm_force``.
@@ -360,11 +368,11 @@ class FastDipoleForce(ForceLaw):
 
     def _coil(self, current_a: float) -> None:
         self.current_a = current_a
-        self.bz = self.k_t_per_a * current_a
-        if self.placed:  # kernel.c fm_force: the same two products
-            b0 = self.bz
-            self.bx = b0 * self.coil_sx
-            self.bz = b0 * self.coil_cz
+        if self.placed:
+            self.bx, self.bz = uniform_coil_xz(self.k_t_per_a, current_a, self.coil_sx,
+                                               self.coil_cz)
+        else:
+            self.bz = self.k_t_per_a * current_a
 
     def _moments(self) -> None:
         self.moments = moments_of(self.magnitudes, self.angles, self.tilt_s, self.tilt_c,

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
+from sandbox.magnetics.fastfield import uniform_coil_xz
 from sandbox.magnetics.fields import loop_field, numerical_gradient
 from sandbox.physics import MU0
 
@@ -85,14 +86,11 @@ class UniformCoil:
 
     def field(self, points_m: np.ndarray) -> np.ndarray:
         """Field in T at ``points_m`` (n, 3): ``(0, 0, k I)`` everywhere (tilted by
-        ``angle_deg``)."""
+        ``angle_deg``: :func:`uniform_coil_xz`)."""
         out = np.zeros((np.shape(points_m)[0], 3))
-        if self.angle_deg != 0.0:
-            a = math.radians(self.angle_deg)
-            out[:, 0] = self.k_t_per_a * self.current_a * math.sin(a)
-            out[:, 2] = self.k_t_per_a * self.current_a * math.cos(a)
-            return out
-        out[:, 2] = self.k_t_per_a * self.current_a
+        a = math.radians(self.angle_deg)  # 0: sin 0 = 0 and cos 0 = 1 exactly, B_z = k I
+        out[:, 0], out[:, 2] = uniform_coil_xz(self.k_t_per_a, self.current_a, math.sin(a),
+                                               math.cos(a))
         return out
 
     def gradient(self, points_m: np.ndarray) -> np.ndarray:
