@@ -23,7 +23,7 @@ fields bit for bit as :func:`sandbox.magnetics.model.build_field_model`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -554,9 +554,3 @@ def check_layout(layout: Layout, params: Any, n_marbles: int | None = None) -> L
             f"<= {layout.n_states} (layout {layout.name!r} has {layout.n_states} independent "
             "actuator states: servos, a controlled coil pair, small coils)")
     return layout
-
-
-def with_rest_angles(layout: Layout, angles_deg) -> Layout:
-    """The layout with its magnets' rest (start) angles replaced (deg, one per magnet)."""
-    return replace(layout, magnets=tuple(replace(m, angle_deg=float(a))
-                                         for m, a in zip(layout.magnets, angles_deg, strict=True)))

@@ -322,17 +322,6 @@ def plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
     return _plot(summary, path)
 
 
-def load_summary(path: str | Path) -> list[dict[str, Any]]:
-    """Read a ``summary.csv`` back (numbers as floats)."""
-    with Path(path).open() as fh:
-        rows = list(csv.DictReader(fh))
-    for r in rows:
-        for k, v in r.items():
-            if k not in ("scenario", "condition", "controller"):
-                r[k] = float(v)
-    return rows
-
-
 def _plot(summary: Sequence[dict[str, Any]], path: Path) -> Path:
     from sandbox.plots import _plt
 

@@ -38,7 +38,7 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -287,11 +287,6 @@ def loop_table(spec: TableSpec, coil, tol: float = 1e-15, max_degree: int = 200)
     tab = LoopTable(s_max, np.asarray(c, float), np.asarray(cs, float))
     _remember(key, tab)
     return tab
-
-
-def spec_dict(spec: TableSpec) -> dict:
-    """The spec as a plain dict (for reports)."""
-    return asdict(spec)
 
 
 # -- parameter block (sandbox.params registry) -----------------------------------------------

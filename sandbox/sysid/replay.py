@@ -703,8 +703,3 @@ class Replayer:
 def _get(params: Params, key: str) -> Any:
     b, _, f = key.partition(".")
     return getattr(getattr(params, b), f)
-
-
-def with_values(params: Params, values: dict[str, Any]) -> Params:
-    """``override`` for already-typed values (the fit's trial parameters)."""
-    return override(params, values)

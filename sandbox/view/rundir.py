@@ -32,8 +32,6 @@ from sandbox.errors import ConfigError
 STRING_COLUMNS = ("reason", "events")
 """Log columns that are text, not numbers."""
 
-EVENT_KINDS = ("attach", "detach", "penetrate", "captured", "extraction_complete")
-
 PLAN_FILE = "plan.json"
 """A protocol run's plan in its folder (docs/viewer.md, "A protocol run's plan")."""
 

@@ -164,10 +164,6 @@ class CameraModel:
         """Exposure time of the next frame, in s."""
         return self.next_index / self.fps
 
-    def frame_time_s(self, index: int) -> float:
-        """Exposure time of frame ``index``, in s."""
-        return index / self.fps
-
     def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
         """Exposure ``index`` of the marbles ``ids`` at true ``xt``, ``yt`` (m); its noise is
         drawn now, from the run's generator. Does not queue it (:meth:`capture` does)."""
