@@ -89,6 +89,7 @@ __all__ = [
 REASONS = ("", "singular", "current_limit", "angle_limit")
 
 
+@dataclass
 class GeometryTimesInverse:
     """The one rule that makes a map of a setup's geometry and an inversion model.
 
@@ -99,8 +100,20 @@ class GeometryTimesInverse:
     are the inverse's, applied to the geometry; nothing else chooses by the model.
     """
 
-    model: str
-    vector: VectorInverse | None
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
+
+    @classmethod
+    def stack(cls, maps: list[Any]) -> Any:
+        """One map for an ensemble's members, every parameter an (N,) array (the paper's
+        model only: ``command_batch``)."""
+        if not maps or any(m.model != "paper" for m in maps):
+            raise ValueError(f"{cls.__name__}.stack: the maps must be the paper's (control.map "
+                             "paper)")
+        return _stacked(cls, maps)
 
     @property
     def inverse(self) -> PaperInverse | AxisInverse | VectorInverse:
@@ -305,12 +318,6 @@ class Setup1Map(GeometryTimesInverse, Setup1Geometry):
     1.0
     """
 
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
     @classmethod
     def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
         """One map for an ensemble's members (one marble each), every parameter an (N,) array
@@ -474,20 +481,6 @@ class Setup2Geometry:
 @dataclass
 class Setup2Map(GeometryTimesInverse, Setup2Geometry):
     """Setup 2's map: its geometry (:class:`Setup2Geometry`) times an inverse (``model``)."""
-
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
-    @classmethod
-    def stack(cls, maps: list[Setup2Map]) -> Setup2Map:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("Setup2Map.stack: the maps must be the paper's (control.map paper)")
-        return _stacked(cls, maps)
 
 
 def _cos_range(lo_deg: float, hi_deg: float) -> tuple[float, float]:
@@ -786,20 +779,6 @@ class Setup3Geometry:
 @dataclass
 class Setup3Map(GeometryTimesInverse, Setup3Geometry):
     """Setup 3's map: its geometry (:class:`Setup3Geometry`) times an inverse (``model``)."""
-
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
-    @classmethod
-    def stack(cls, maps: list[Setup3Map]) -> Setup3Map:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("Setup3Map.stack: the maps must be the paper's (control.map paper)")
-        return _stacked(cls, maps)
 
 
 def _setup3_command(f, x, x1, x2, a, c_lo, c_hi, ang, sat, reason):
@@ -1147,15 +1126,6 @@ class TwoMarbleGeometry:
                                 ang, out, sat, reason)
         return entries(self.current_a, n), ang, sat, out, reason
 
-    @classmethod
-    def stack(cls, maps: list[Any]) -> Any:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("TwoMarbleMap.stack: the maps must be the paper's (control.map "
-                             "paper)")
-        return _stacked(cls, maps)
-
 
 @scalar
 def _two_marble_row(xm: float, x1: float, x2: float, ai: float) -> tuple[float, float]:
@@ -1229,12 +1199,6 @@ _TWO_MARBLE_COMMAND = Kernel(_two_marble_command)
 @dataclass
 class TwoMarbleMap(GeometryTimesInverse, TwoMarbleGeometry):
     """The two-marble map: its geometry (:class:`TwoMarbleGeometry`) times an inverse."""
-
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
 
     def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
         """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
