@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
-from sandbox.magnetics.fastfield import uniform_coil_xz
+from sandbox.magnetics.fastfield import moments_of, uniform_coil_xz
 from sandbox.magnetics.fields import loop_field, numerical_gradient
 from sandbox.physics import MU0
 
@@ -38,9 +38,9 @@ def moment_from_cylinder(remanence_t: float, diameter_m: float, length_m: float)
 
 
 def moment_vector(moment_a_m2: float, angle_deg: float) -> np.ndarray:
-    """Moment vector of a magnet at ``angle_deg`` about x (0 deg = +z), shape (3,)."""
-    t = math.radians(angle_deg)
-    return moment_a_m2 * np.array([0.0, -math.sin(t), math.cos(t)])
+    """Moment vector of a magnet at ``angle_deg`` about x (0 deg = +z), shape (3,): the
+    untilted :func:`~sandbox.magnetics.fastfield.moments_of`."""
+    return np.array(moments_of([moment_a_m2], [angle_deg], 0.0, 1.0, False)[0])
 
 
 @dataclass
