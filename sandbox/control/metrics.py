@@ -86,7 +86,6 @@ def _stats(e: np.ndarray) -> dict[str, float]:
     }
 
 
-_ACT = re.compile(r"^act_(.+)$")
 
 
 def percentiles(v: np.ndarray, ps: Sequence[float]) -> list[Any]:
