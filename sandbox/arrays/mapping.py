@@ -34,6 +34,7 @@ import numpy as np
 from sandbox.arrays.allocation import array_map_for
 from sandbox.arrays.layout import Layout, Magnet, check_layout
 from sandbox.errors import ParameterError, check_range
+from sandbox.physics import sphere_radius_m
 
 REASONS = ("", "contact", "capture", "saturation", "rank", "weak")
 CSV_HEADER_PAIR = "x1_m,x2_m,fmax1_n,fmax2_n,condition,reason"
@@ -78,7 +79,7 @@ class Analyser:
         self.layout = layout
         self.n = int(n_marbles)
         mk = params.marble
-        self.radius_m = float((3.0 * mk.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0))
+        self.radius_m = float(sphere_radius_m(mk.volume_m3))
         self.capture_m = check_range("--capture-m", capture_m, "m", 0.0, 1.0)
         self.need_n = check_range("--need-n", need_n, "N", 0.0, 1.0)
         self.max_condition = float(max_condition)
@@ -127,7 +128,7 @@ def _x_range(params: Any, layout: Layout, x_range_m) -> tuple[float, float]:
             raise ParameterError("--x-range-m", (a, b), "m", "lo < hi")
         return a, b
     hl = channel_half_length_m(params)[0]
-    r = float((3.0 * params.marble.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0))
+    r = float(sphere_radius_m(params.marble.volume_m3))
     return -hl + r, hl - r
 
 

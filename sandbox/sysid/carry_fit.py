@@ -48,7 +48,13 @@ from scipy.stats import t as student_t
 
 from sandbox.errors import ConfigError, SandboxError
 from sandbox.params import Params, load_file, override
-from sandbox.physics import capillary_length_m, drag_correction, reynolds_number
+from sandbox.physics import (
+    capillary_length_m,
+    drag_coefficient_n_s_per_m,
+    drag_correction,
+    reynolds_number,
+    sphere_radius_m,
+)
 from sandbox.world.capillary_law import cheerios_force_n, sigma
 
 KEYS = ("liquid.beta", "capillary.scale")
@@ -125,10 +131,10 @@ def _replay(theta: np.ndarray, data: dict[str, Any], t_obs: np.ndarray) -> np.nd
     p: Params = data["params"]
     lq, mk, ch = p.liquid, p.marble, p.channel
     beta, scale = math.exp(theta[0]), math.exp(theta[1])
-    r2 = (3.0 * lq.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+    r2 = sphere_radius_m(lq.volume_m3)
     r1 = mk.radius_m
     m2 = lq.density_kg_m3 * lq.volume_m3
-    c0 = 6.0 * math.pi * beta * r2 * lq.viscosity_pa_s
+    c0 = drag_coefficient_n_s_per_m(beta, r2, lq.viscosity_pa_s)
     lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
     rho = ch.water_density_kg_m3
     s1 = sigma(mk.density_kg_m3 / rho, mk.contact_angle_deg)
@@ -243,7 +249,7 @@ def fit_carry(data: dict[str, Any], position_bias_m: float | None = None) -> dic
     ok = np.isfinite(t) & np.isfinite(x_fm)
     data["fm_path"] = PchipInterpolator(t[ok], x_fm[ok], extrapolate=True)
     p: Params = data["params"]
-    r_sum = p.marble.radius_m + (3.0 * p.liquid.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+    r_sum = p.marble.radius_m + sphere_radius_m(p.liquid.volume_m3)
     lc = capillary_length_m(p.channel.surface_tension_n_m, p.channel.water_density_kg_m3)
     far = np.abs(x_lm - x_fm) - r_sum >= MIN_GAP_LC * lc
     sel = (t > data["t_release"]) & (t <= data["t_end"]) & np.isfinite(x_lm)

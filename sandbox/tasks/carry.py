@@ -44,7 +44,7 @@ import numpy as np
 
 from sandbox.control.metrics import column
 from sandbox.params import Block, Params, p
-from sandbox.physics import capillary_length_m, coast_distance_m
+from sandbox.physics import capillary_length_m, coast_distance_m, sphere_radius_m
 from sandbox.tasks.base import Scenario
 from sandbox.tasks.registry import register
 
@@ -298,7 +298,7 @@ def carry_metrics(
     coast = lc = math.nan
     if params is not None:
         lq, ch = params.liquid, params.channel
-        r2 = (3.0 * lq.volume_m3 / (4.0 * math.pi)) ** (1.0 / 3.0)
+        r2 = sphere_radius_m(lq.volume_m3)
         lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
         if math.isfinite(release_v):
             coast = coast_distance_m(
@@ -358,7 +358,7 @@ def carry_metrics(
 
 def _radii_m(params: Params) -> float:
     """The FM's and the liquid marble's radii added, m."""
-    return params.marble.radius_m + (3 * params.liquid.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    return params.marble.radius_m + sphere_radius_m(params.liquid.volume_m3)
 
 
 def build(params: Params) -> Scenario:
