@@ -364,8 +364,25 @@ def _setup1_force(cur, x, xm, a, mom, k, out):
 _SETUP1_COMMAND = Kernel(_setup1_command)
 _SETUP1_FORCE = Kernel(_setup1_force)
 
+class _AngleBox:
+    """What the geometries of turning magnets share: the angle range ``[angle_min_deg,
+    angle_max_deg]`` (deg) of each magnet at the fixed ``current_a`` (A)."""
+
+    angle_min_deg: Any
+    angle_max_deg: Any
+    current_a: Any
+
+    def cos_range(self) -> tuple[float, float]:
+        """``(cos angle_max, cos angle_min)``: the cosines' range."""
+        return _cos_range(self.angle_min_deg, self.angle_max_deg)
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the corners of the angle box (two magnets; Setup 2 has its own)."""
+        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
+
+
 @dataclass
-class Setup2Geometry:
+class Setup2Geometry(_AngleBox):
     """Setup 2's geometry (Eq 10): one magnet that turns, the coil at a fixed current.
 
     The paper's model (``B = B_H`` at the marble): ``cos theta = F 4 pi r^4 / (3 chi_eff V |m|
@@ -387,10 +404,6 @@ class Setup2Geometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at (all of them)."""
         return x_m
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
 
     def limit_commands(self) -> tuple[ActuatorCommand, ...]:
         """The commands at the actuator limits (the angle range's ends)."""
@@ -610,7 +623,7 @@ def _turned(at, held: tuple[float, float], free: int):
 
 
 @dataclass
-class Setup3Geometry:
+class Setup3Geometry(_AngleBox):
     """Setup 3's geometry (Eq 11, 12): two magnets, one held at ``angle_min_deg``, the other
     turned, the coil at a fixed current.
 
@@ -643,14 +656,6 @@ class Setup3Geometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at (all of them)."""
         return x_m
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
-
-    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
-        """The commands at the corners of the angle box."""
-        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
 
     def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Eq 11's force (N) for ``command`` at positions ``x_m``."""
@@ -829,7 +834,7 @@ _SETUP3_FORCE = Kernel(_setup3_force)
 
 
 @dataclass
-class TwoMarbleGeometry:
+class TwoMarbleGeometry(_AngleBox):
     """Two marbles, two magnets (Eq 16-18): ``F = R C``, ``C = R^-1 F_des``, ``C = cos theta``.
 
     ``R[i, j] = A s_j / r_ij^4`` with ``s = (+1, -1)`` (magnet 1 left pushes +x, magnet 2 right
@@ -854,14 +859,6 @@ class TwoMarbleGeometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at: the first two."""
         return as_vector(x_m)[:2]
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
-
-    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
-        """The commands at the corners of the angle box."""
-        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
 
     def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Eq 16's forces (2,) in N: ``R C``."""
