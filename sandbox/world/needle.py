@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import pymunk
 
 from sandbox.errors import ParameterError
+from sandbox.physics import sphere_radius_m
 from sandbox.world.capillary_law import (
     pipette_fill_rate_m2_s,
     pipette_length_m,
@@ -45,6 +46,15 @@ from sandbox.world.units import (
 if TYPE_CHECKING:
     from sandbox.params import Params
     from sandbox.world.parts import BodiesView, EventSink, StepClock
+
+
+def _rk4(g: Callable[[float], float], s: float, dt: float) -> float:
+    """One classical Runge-Kutta step of ``ds/dt = g(s)`` over ``dt``."""
+    k1 = g(s)
+    k2 = g(s + 0.5 * dt * k1)
+    k3 = g(s + 0.5 * dt * k2)
+    k4 = g(s + dt * k3)
+    return s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
 
 
 class Microneedle:
@@ -206,11 +216,7 @@ class Microneedle:
         def g(s_: float) -> float:
             return tapered_fill_rate_m2_s(math.sqrt(max(s_, 0.0)), *args)
 
-        k1 = g(s)
-        k2 = g(s + 0.5 * dt * k1)
-        k3 = g(s + 0.5 * dt * k2)
-        k4 = g(s + dt * k3)
-        s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        s1 = _rk4(g, s, dt)
         return tapered_volume_m3(math.sqrt(s1), nd.tip_radius_m, k) - v0
 
     def _pipette_dv(self, dt: float, marble_volume_m3: float) -> float:
@@ -230,14 +236,10 @@ class Microneedle:
         def g(s_: float) -> float:
             l_ = math.sqrt(max(s_, 0.0))
             left = max(marble_volume_m3 - (pipette_volume_m3(l_, a0, big, lp) - v0), floor)
-            drive = 2.0 * gamma / (3.0 * left / (4.0 * math.pi)) ** (1.0 / 3.0)
+            drive = 2.0 * gamma / sphere_radius_m(left)
             return pipette_fill_rate_m2_s(l_, a0, big, lp, gamma, th, mu, drive)
 
-        k1 = g(s)
-        k2 = g(s + 0.5 * dt * k1)
-        k3 = g(s + 0.5 * dt * k2)
-        k4 = g(s + dt * k3)
-        s1 = s + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+        s1 = _rk4(g, s, dt)
         return pipette_volume_m3(math.sqrt(s1), a0, big, lp) - v0
 
     def on_post(self, arb: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
