@@ -48,7 +48,6 @@ __all__ = [
     "pipette_length_m",
     "pipette_resistance_pa_s_m3",
     "pipette_fill_rate_m2_s",
-    "shell_grain_push_in_n",
     "wall_meniscus_height_m",
     "wall_energy_j",
     "wall_force_n",
@@ -344,18 +343,3 @@ def pipette_fill_rate_m2_s(
         return 3.0 * dp * a0**3 * a / (4.0 * viscosity_pa_s * (a * a + a * a0 + a0 * a0))
     r = pipette_resistance_pa_s_m3(l_m, a0, bore_radius_m, pull_m, viscosity_pa_s)
     return 2.0 * l_m * dp / (math.pi * a * a * r)
-
-
-def shell_grain_push_in_n(
-    grain_radius_m: float, surface_tension_n_m: float, grain_contact_angle_deg: float
-) -> float:
-    """Largest capillary force that holds a sphere in an interface against being pushed into
-    the liquid, N: ``pi gamma r (1 + cos theta)^2`` (the meniscus pinned on the sphere at the
-    angle that maximises its vertical pull; Scheludko's detachment force, pushed towards the
-    liquid side, e.g. Pitois and Chateau, Langmuir 18 (2002) 9751).
-
-    The needle's tip (a few tens of um) is about one grain of the PTFE shell wide: it
-    penetrates when it pushes the grain in front of it into the core.
-    """
-    c = math.cos(math.radians(grain_contact_angle_deg))
-    return math.pi * surface_tension_n_m * grain_radius_m * (1.0 + c) ** 2
