@@ -63,6 +63,16 @@ def _shown(p: Path | str) -> str:
     return repr(t) if len(t) <= 80 else f"{t[:80]!r}... ({len(t)} characters)"
 
 
+def _probe(folder: Path, p: Path, option: str, what: str) -> None:
+    """Write and remove a probe file in ``folder``; on failure ``option p: what (why)``."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"{option} {_shown(p)}: {what} ({_why(e)})") from None
+
+
 def output_dir(path: str | Path, option: str = "--out") -> Path:
     """Create the folder ``path`` (with its parents) and check that files can be written in it.
 
@@ -78,12 +88,7 @@ def output_dir(path: str | Path, option: str = "--out") -> Path:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ConfigError(f"{option} {_shown(p)}: cannot create the folder ({_why(e)})") from None
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=p)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise ConfigError(f"{option} {_shown(p)}: cannot write in the folder ({_why(e)})") from None
+    _probe(p, p, option, "cannot write in the folder")
     return p
 
 
@@ -103,12 +108,7 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
     if not anc.is_dir():
         raise ConfigError(f"{option} {_shown(p)}: cannot create the folder (Not a directory: "
             f"{str(anc)!r} is a file)")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=anc)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise ConfigError(f"{option} {_shown(p)}: cannot create the folder ({_why(e)})") from None
+    _probe(anc, p, option, "cannot create the folder")
     return p
 
 
