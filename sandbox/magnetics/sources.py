@@ -88,7 +88,10 @@ class UniformCoil:
         """Field in T at ``points_m`` (n, 3): ``(0, 0, k I)`` everywhere (tilted by
         ``angle_deg``: :func:`uniform_coil_xz`)."""
         out = np.zeros((np.shape(points_m)[0], 3))
-        a = math.radians(self.angle_deg)  # 0: sin 0 = 0 and cos 0 = 1 exactly, B_z = k I
+        if self.angle_deg == 0.0:  # B_x stays +0.0 (k I * sin 0 is -0.0 for I < 0)
+            out[:, 2] = self.k_t_per_a * self.current_a
+            return out
+        a = math.radians(self.angle_deg)
         out[:, 0], out[:, 2] = uniform_coil_xz(self.k_t_per_a, self.current_a, math.sin(a),
                                                math.cos(a))
         return out
