@@ -9,7 +9,8 @@ This module is that record, as data:
   the last one that did (``None``: still written), and ``values``, every parameter that first
   writer had with its value there (``"*"``: every scenario; a scenario's name: that scenario's
   own values and its ``task.*`` keys). The identify scenario, born during format 1, counts from
-  its own first writer (7241b2e). Each format is written as the one before and what changed.
+  its own first writer (7241b2e). Each format is written as the one before and what changed
+  (:func:`_next`).
 * :data:`ADDED`: every key added since the first ``params.json`` (a90d028), with the params
   schema revision that added it (``schema``), the commit where it first appeared, ``default``
   (its default then), ``before`` (the value a file that lacks it takes) and why. A dict value
@@ -33,9 +34,17 @@ from collections.abc import Iterable
 from typing import Any
 
 
-def _plus(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``changes`` (keys added or given new values), in key order."""
-    return dict(sorted({**base, **changes}.items()))
+def _next(
+    before: dict[str, dict[str, Any]], changed: dict[str, dict[str, Any]], common: tuple = ()
+) -> dict[str, dict[str, Any]]:
+    """The next format's record: ``before`` with ``changed`` (per section, keys added or given
+    new values) and without the scenarios' own values of the keys ``common`` (now common, in
+    ``"*"``), each section in key order."""
+    return {
+        sec: dict(sorted((k, v) for k, v in {**vals, **changed.get(sec, {})}.items()
+                         if sec == "*" or k not in common))
+        for sec, vals in before.items()
+    }
 
 
 #: format 1's first writer's values (every parameter it wrote)
@@ -210,174 +219,88 @@ _V1: dict[str, dict[str, Any]] = {
     },
 }
 
-#: format 2's first writer's: format 1's common values and the keys added since; the
-#: scenarios' own values in full
-_V2: dict[str, dict[str, Any]] = {
-    "*": _plus(
-        _V1["*"],
-        {
-            "actuators.dac_bits": 0,
-            "actuators.drive": "servo",
-            "actuators.driver_mode": "current",
-            "actuators.noise_std_a": 0.0,
-            "actuators.ripple_a": 0.0,
-            "actuators.ripple_hz": 100.0,
-            "actuators.servo_backlash_deg": 0.0,
-            "actuators.servo_deadband_deg": 0.0,
-            "actuators.servo_resolution_deg": 0.0,
-            "actuators.stepper_microsteps": 16,
-            "actuators.stepper_steps_per_rev": 200,
-            "actuators.tempco_per_k": 0.00393,
-            "actuators.thermal": False,
-            "actuators.thermal_resistance_k_per_w": 2.0,
-            "actuators.thermal_time_constant_s": 600.0,
-            "camera.drop_prob": 0.0,
-            "camera.exposure_s": 0.0,
-            "camera.image_height_px": 128,
-            "camera.image_noise_std": 3.0,
-            "camera.image_width_px": 1024,
-            "camera.jitter_std_s": 0.0,
-            "camera.model": "ideal",
-            "camera.optics_blur_px": 0.8,
-            "control.kd_per_c": -1.0,
-            "control.kind": "pi_ff",
-            "control.lqi_f_max_n": 1e-07,
-            "control.lqi_int_max_m_s": 0.002,
-            "control.lqi_v_max_m_s": 0.005,
-            "control.lqi_x_max_m": 0.001,
-            "control.map": "paper",
-            "control.mpc_df_scale_n": 3e-08,
-            "control.mpc_f_scale_n": 3e-07,
-            "control.mpc_horizon_steps": 15,
-            "control.mpc_x_scale_m": 0.0005,
-            "control.smc_boundary_m_s": 0.001,
-            "control.smc_gain_n": 2e-07,
-            "control.smc_lambda_per_s": 2.0,
-            "drag.law": "stokes",
-            "flow.correlation_length_m": 0.02,
-            "flow.correlation_s": 2.0,
-            "flow.modes": 32,
-            "flow.speed_std_m_s": 0.0,
-            "magnets.diameter_m": 0.02,
-            "magnets.length_m": 0.01,
-            "magnets.model": "dipole",
-            "needle.finite_capacity": False,
-            "needle.prefill_m3": 0.0,
-            "needle.pump_pressure_pa": 1000.0,
-            "needle.tip_x_m": 0.04,
-            "observer.bias": True,
-            "observer.bias_rate_n_sqrt_s": 5e-08,
-            "observer.force_std_n": 3e-08,
-            "observer.kind": "auto",
-            "observer.velocity_filter_s": 0.1,
-            "placement.channel_angle_deg": 0.0,
-            "placement.magnet_offset_x_m": 0.0,
-            "placement.magnet_offset_y_m": 0.0,
-            "placement.magnet_tilt_deg": 0.0,
-            "sim.interaction_cutoff_m": 0.2,
-            "walls.contact_angle_deg": 70.0,
-            "walls.cutoff_m": 0.011,
-            "walls.enabled": False,
-            "walls.image": True,
-            "walls.scale": 1.0,
-        },
-    ),
-    "setup1": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.03,
-        "task.duration_s": 50.0,
-        "task.period_s": 50.0,
-        "task.x0_m": 0.0,
-    },
-    "setup2": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.03,
-        "task.duration_s": 50.0,
-        "task.period_s": 50.0,
-        "task.x0_m": 0.0,
-    },
-    "setup3": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.03,
-        "task.duration_s": 50.0,
-        "task.period_s": 50.0,
-        "task.x0_m": 0.0,
+
+#: format 2's first writer's values: format 1's with these added or changed, and the keys
+#: :data:`_COMMON_2` common to every scenario
+_CHANGED_2: dict[str, dict[str, Any]] = {
+    "*": {
+        "actuators.dac_bits": 0,
+        "actuators.drive": "servo",
+        "actuators.driver_mode": "current",
+        "actuators.noise_std_a": 0.0,
+        "actuators.ripple_a": 0.0,
+        "actuators.ripple_hz": 100.0,
+        "actuators.servo_backlash_deg": 0.0,
+        "actuators.servo_deadband_deg": 0.0,
+        "actuators.servo_resolution_deg": 0.0,
+        "actuators.stepper_microsteps": 16,
+        "actuators.stepper_steps_per_rev": 200,
+        "actuators.tempco_per_k": 0.00393,
+        "actuators.thermal": False,
+        "actuators.thermal_resistance_k_per_w": 2.0,
+        "actuators.thermal_time_constant_s": 600.0,
+        "camera.drop_prob": 0.0,
+        "camera.exposure_s": 0.0,
+        "camera.image_height_px": 128,
+        "camera.image_noise_std": 3.0,
+        "camera.image_width_px": 1024,
+        "camera.jitter_std_s": 0.0,
+        "camera.model": "ideal",
+        "camera.optics_blur_px": 0.8,
+        "control.kd_per_c": -1.0,
+        "control.kind": "pi_ff",
+        "control.lqi_f_max_n": 1e-07,
+        "control.lqi_int_max_m_s": 0.002,
+        "control.lqi_v_max_m_s": 0.005,
+        "control.lqi_x_max_m": 0.001,
+        "control.map": "paper",
+        "control.mpc_df_scale_n": 3e-08,
+        "control.mpc_f_scale_n": 3e-07,
+        "control.mpc_horizon_steps": 15,
+        "control.mpc_x_scale_m": 0.0005,
+        "control.smc_boundary_m_s": 0.001,
+        "control.smc_gain_n": 2e-07,
+        "control.smc_lambda_per_s": 2.0,
+        "drag.law": "stokes",
+        "flow.correlation_length_m": 0.02,
+        "flow.correlation_s": 2.0,
+        "flow.modes": 32,
+        "flow.speed_std_m_s": 0.0,
+        "magnets.diameter_m": 0.02,
+        "magnets.length_m": 0.01,
+        "magnets.model": "dipole",
+        "needle.finite_capacity": False,
+        "needle.prefill_m3": 0.0,
+        "needle.pump_pressure_pa": 1000.0,
+        "needle.tip_x_m": 0.04,
+        "observer.bias": True,
+        "observer.bias_rate_n_sqrt_s": 5e-08,
+        "observer.force_std_n": 3e-08,
+        "observer.kind": "auto",
+        "observer.velocity_filter_s": 0.1,
+        "placement.channel_angle_deg": 0.0,
+        "placement.magnet_offset_x_m": 0.0,
+        "placement.magnet_offset_y_m": 0.0,
+        "placement.magnet_tilt_deg": 0.0,
+        "sim.interaction_cutoff_m": 0.2,
+        "walls.contact_angle_deg": 70.0,
+        "walls.cutoff_m": 0.011,
+        "walls.enabled": False,
+        "walls.image": True,
+        "walls.scale": 1.0,
     },
     "two-marbles": {
         "control.ki_per_c": -2.0,
         "control.kp_per_c": -5.0,
-        "task.duration_s": 100.0,
-    },
-    "mixing-a": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.003,
-        "task.centre0_m": 0.0,
-        "task.centre1_m": 0.02,
-        "task.duration_s": 40.0,
-        "task.move_s": 20.0,
-        "task.period_s": 6.0,
-        "task.x0_m": 0.0,
-    },
-    "mixing-b": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.003,
-        "task.centre0_m": 0.02,
-        "task.centre1_m": -0.01,
-        "task.duration_s": 50.0,
-        "task.move_s": 30.0,
-        "task.period_s": 5.0,
-        "task.x0_m": 0.02,
     },
     "carry": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amplitude_m": 0.02,
-        "task.dispense_s": 70.0,
-        "task.dispensed_gap_m": 0.004,
-        "task.duration_s": 90.0,
         "task.liquid_x_m": 0.028,
-        "task.period_s": 80.0,
-    },
-    "extract": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.approach_s": 20.0,
-        "task.contact_tol_m": 0.0005,
-        "task.duration_s": 90.0,
-    },
-    "identify": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "task.amp1_m": 0.012,
-        "task.amp2_m": 0.004,
-        "task.amp3_m": 0.0015,
-        "task.amp4_m": 0.0006,
-        "task.center_m": 0.0,
-        "task.duration_s": 60.0,
-        "task.period1_s": 30.0,
-        "task.period2_s": 8.0,
-        "task.period3_s": 3.0,
-        "task.period4_s": 1.5,
-        "task.ramp_s": 4.0,
-        "task.scale": 1.0,
-        "task.setup": 1,
-    },
-    # issue 29: born in format 3 (no older file has it); its own keys at
-    # their defaults, so every format has a record of them
-    "three-marbles": {
-        "control.ki_per_c": -2.0,
-        "control.kp_per_c": -5.0,
-        "task.amplitude_m": 0.01,
-        "task.duration_s": 60.0,
-        "task.layout": "three-marbles",
-        "task.spacing_m": 0.04,
     },
 }
+_COMMON_2 = ("magnets.diameter_m", "magnets.length_m", "magnets.model", "needle.tip_x_m",
+             "sim.interaction_cutoff_m")
+_V2 = _next(_V1, _CHANGED_2, _COMMON_2)
+
 
 #: format 3's first writer's: format 2's values with these added or changed
 _CHANGED_3: dict[str, dict[str, Any]] = {
@@ -420,7 +343,7 @@ FORMATS: dict[int, dict[str, Any]] = {
     3: {
         "first_writer": "71af4988274924fa7c1facecdf5a6e93dba542f1",
         "last_writer": None,
-        "values": {sec: _plus(v, _CHANGED_3.get(sec, {})) for sec, v in _V2.items()},
+        "values": _next(_V2, _CHANGED_3),
     },
 }
 
