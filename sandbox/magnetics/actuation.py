@@ -89,6 +89,7 @@ __all__ = [
 REASONS = ("", "singular", "current_limit", "angle_limit")
 
 
+@dataclass
 class GeometryTimesInverse:
     """The one rule that makes a map of a setup's geometry and an inversion model.
 
@@ -99,8 +100,20 @@ class GeometryTimesInverse:
     are the inverse's, applied to the geometry; nothing else chooses by the model.
     """
 
-    model: str
-    vector: VectorInverse | None
+    model: str = "paper"
+    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
+
+    @classmethod
+    def stack(cls, maps: list[Any]) -> Any:
+        """One map for an ensemble's members, every parameter an (N,) array (the paper's
+        model only: ``command_batch``)."""
+        if not maps or any(m.model != "paper" for m in maps):
+            raise ValueError(f"{cls.__name__}.stack: the maps must be the paper's (control.map "
+                             "paper)")
+        return _stacked(cls, maps)
 
     @property
     def inverse(self) -> PaperInverse | AxisInverse | VectorInverse:
@@ -305,12 +318,6 @@ class Setup1Map(GeometryTimesInverse, Setup1Geometry):
     1.0
     """
 
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
     @classmethod
     def stack(cls, maps: list[Setup1Map]) -> Setup1Map:
         """One map for an ensemble's members (one marble each), every parameter an (N,) array
@@ -357,8 +364,25 @@ def _setup1_force(cur, x, xm, a, mom, k, out):
 _SETUP1_COMMAND = Kernel(_setup1_command)
 _SETUP1_FORCE = Kernel(_setup1_force)
 
+class _AngleBox:
+    """What the geometries of turning magnets share: the angle range ``[angle_min_deg,
+    angle_max_deg]`` (deg) of each magnet at the fixed ``current_a`` (A)."""
+
+    angle_min_deg: Any
+    angle_max_deg: Any
+    current_a: Any
+
+    def cos_range(self) -> tuple[float, float]:
+        """``(cos angle_max, cos angle_min)``: the cosines' range."""
+        return _cos_range(self.angle_min_deg, self.angle_max_deg)
+
+    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
+        """The commands at the corners of the angle box (two magnets; Setup 2 has its own)."""
+        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
+
+
 @dataclass
-class Setup2Geometry:
+class Setup2Geometry(_AngleBox):
     """Setup 2's geometry (Eq 10): one magnet that turns, the coil at a fixed current.
 
     The paper's model (``B = B_H`` at the marble): ``cos theta = F 4 pi r^4 / (3 chi_eff V |m|
@@ -380,10 +404,6 @@ class Setup2Geometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at (all of them)."""
         return x_m
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
 
     def limit_commands(self) -> tuple[ActuatorCommand, ...]:
         """The commands at the actuator limits (the angle range's ends)."""
@@ -474,20 +494,6 @@ class Setup2Geometry:
 @dataclass
 class Setup2Map(GeometryTimesInverse, Setup2Geometry):
     """Setup 2's map: its geometry (:class:`Setup2Geometry`) times an inverse (``model``)."""
-
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
-    @classmethod
-    def stack(cls, maps: list[Setup2Map]) -> Setup2Map:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("Setup2Map.stack: the maps must be the paper's (control.map paper)")
-        return _stacked(cls, maps)
 
 
 def _cos_range(lo_deg: float, hi_deg: float) -> tuple[float, float]:
@@ -617,7 +623,7 @@ def _turned(at, held: tuple[float, float], free: int):
 
 
 @dataclass
-class Setup3Geometry:
+class Setup3Geometry(_AngleBox):
     """Setup 3's geometry (Eq 11, 12): two magnets, one held at ``angle_min_deg``, the other
     turned, the coil at a fixed current.
 
@@ -650,14 +656,6 @@ class Setup3Geometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at (all of them)."""
         return x_m
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
-
-    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
-        """The commands at the corners of the angle box."""
-        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
 
     def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Eq 11's force (N) for ``command`` at positions ``x_m``."""
@@ -787,20 +785,6 @@ class Setup3Geometry:
 class Setup3Map(GeometryTimesInverse, Setup3Geometry):
     """Setup 3's map: its geometry (:class:`Setup3Geometry`) times an inverse (``model``)."""
 
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
-
-    @classmethod
-    def stack(cls, maps: list[Setup3Map]) -> Setup3Map:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("Setup3Map.stack: the maps must be the paper's (control.map paper)")
-        return _stacked(cls, maps)
-
 
 def _setup3_command(f, x, x1, x2, a, c_lo, c_hi, ang, sat, reason):
     """Setup 3's paper inverse (Eq 11, 12) for every entry (the one definition; see
@@ -850,7 +834,7 @@ _SETUP3_FORCE = Kernel(_setup3_force)
 
 
 @dataclass
-class TwoMarbleGeometry:
+class TwoMarbleGeometry(_AngleBox):
     """Two marbles, two magnets (Eq 16-18): ``F = R C``, ``C = R^-1 F_des``, ``C = cos theta``.
 
     ``R[i, j] = A s_j / r_ij^4`` with ``s = (+1, -1)`` (magnet 1 left pushes +x, magnet 2 right
@@ -875,14 +859,6 @@ class TwoMarbleGeometry:
     def positions(self, x_m) -> Any:
         """The marble positions a force is asked at: the first two."""
         return as_vector(x_m)[:2]
-
-    def cos_range(self) -> tuple[float, float]:
-        """``(cos angle_max, cos angle_min)``: the cosines' range."""
-        return _cos_range(self.angle_min_deg, self.angle_max_deg)
-
-    def limit_commands(self) -> tuple[ActuatorCommand, ...]:
-        """The commands at the corners of the angle box."""
-        return _corners(self.current_a, self.angle_min_deg, self.angle_max_deg)
 
     def force_paper(self, command: ActuatorCommand, x_m) -> np.ndarray:
         """Eq 16's forces (2,) in N: ``R C``."""
@@ -1147,15 +1123,6 @@ class TwoMarbleGeometry:
                                 ang, out, sat, reason)
         return entries(self.current_a, n), ang, sat, out, reason
 
-    @classmethod
-    def stack(cls, maps: list[Any]) -> Any:
-        """One map for an ensemble's members, every parameter an (N,) array (the paper's
-        model only: :meth:`command_batch`)."""
-        if not maps or any(m.model != "paper" for m in maps):
-            raise ValueError("TwoMarbleMap.stack: the maps must be the paper's (control.map "
-                             "paper)")
-        return _stacked(cls, maps)
-
 
 @scalar
 def _two_marble_row(xm: float, x1: float, x2: float, ai: float) -> tuple[float, float]:
@@ -1229,12 +1196,6 @@ _TWO_MARBLE_COMMAND = Kernel(_two_marble_command)
 @dataclass
 class TwoMarbleMap(GeometryTimesInverse, TwoMarbleGeometry):
     """The two-marble map: its geometry (:class:`TwoMarbleGeometry`) times an inverse."""
-
-    model: str = "paper"
-    vector: VectorInverse | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        check_model(self.model)
 
     def force_matrix(self, x_m, cosines=None) -> tuple[np.ndarray, np.ndarray]:
         """``F ~ f0 + R C`` at ``x_m``: the offset (2,) in N and R (2, 2) in N per cosine.
