@@ -383,9 +383,11 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     import time
 
     out = tmp_path / "o"
-    # a 50 s run, slowed by a video so the signal lands mid-run
+    # an hour simulated, slowed by a video, so the signal lands mid-run however fast the
+    # machine (a 50 s run could end between the log's first flush and the signal)
     p = subprocess.Popen([sys.executable, "-m", "sandbox", "run", "setup1", "--out", str(out),
-                          "--quiet", "--no-plots", "--video", "--seed", "2"],
+                          "--quiet", "--no-plots", "--video", "--seed", "2",
+                          "--set", "task.duration_s=3600"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and p.poll() is None:
@@ -403,7 +405,7 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(tmp_path, sig):
     assert m["interrupted"] is True and rows
     # every tick the loop ran is in the log: the buffer was flushed on the signal
     assert m["sim_s"] == pytest.approx(float(rows[-1]["t_s"]))
-    assert float(rows[-1]["t_s"]) < 50.0
+    assert float(rows[-1]["t_s"]) < 3600.0
 
 
 def test_reader_closing_the_pipe_is_quiet() -> None:
