@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sandbox.errors import ParameterError, check_finite, check_range
+from sandbox.magnetics.fastfield import moments_of, uniform_coil_xz
 from sandbox.magnetics.fields import loop_field, numerical_gradient
 from sandbox.physics import MU0
 
@@ -37,9 +38,9 @@ def moment_from_cylinder(remanence_t: float, diameter_m: float, length_m: float)
 
 
 def moment_vector(moment_a_m2: float, angle_deg: float) -> np.ndarray:
-    """Moment vector of a magnet at ``angle_deg`` about x (0 deg = +z), shape (3,)."""
-    t = math.radians(angle_deg)
-    return moment_a_m2 * np.array([0.0, -math.sin(t), math.cos(t)])
+    """Moment vector of a magnet at ``angle_deg`` about x (0 deg = +z), shape (3,): the
+    untilted :func:`~sandbox.magnetics.fastfield.moments_of`."""
+    return np.array(moments_of([moment_a_m2], [angle_deg], 0.0, 1.0, False)[0])
 
 
 @dataclass
@@ -85,14 +86,14 @@ class UniformCoil:
 
     def field(self, points_m: np.ndarray) -> np.ndarray:
         """Field in T at ``points_m`` (n, 3): ``(0, 0, k I)`` everywhere (tilted by
-        ``angle_deg``)."""
+        ``angle_deg``: :func:`uniform_coil_xz`)."""
         out = np.zeros((np.shape(points_m)[0], 3))
-        if self.angle_deg != 0.0:
-            a = math.radians(self.angle_deg)
-            out[:, 0] = self.k_t_per_a * self.current_a * math.sin(a)
-            out[:, 2] = self.k_t_per_a * self.current_a * math.cos(a)
+        if self.angle_deg == 0.0:  # B_x stays +0.0 (k I * sin 0 is -0.0 for I < 0)
+            out[:, 2] = self.k_t_per_a * self.current_a
             return out
-        out[:, 2] = self.k_t_per_a * self.current_a
+        a = math.radians(self.angle_deg)
+        out[:, 0], out[:, 2] = uniform_coil_xz(self.k_t_per_a, self.current_a, math.sin(a),
+                                               math.cos(a))
         return out
 
     def gradient(self, points_m: np.ndarray) -> np.ndarray:
