@@ -474,8 +474,7 @@ class MarbleEnv(gym.Env):
         p = self._plant
         self._t0 = p.t_s
         self._k = 0
-        self._last_action = np.zeros(self.decoder.n_action, np.float32)
-        self._last_action_l = self._prev_action_l = self._last_action.tolist()
+        self._last_action_l = self._prev_action_l = [0.0] * self.decoder.n_action
         self._last_cmd: ActuatorCommand | None = None
         self._missing = 0
         self.skipped_ticks = 0
@@ -549,7 +548,7 @@ class MarbleEnv(gym.Env):
                 if new is not None:
                     res = tick.result = new
                     supervised = True
-        self._apply(res.command, a.astype(np.float32))
+        self._apply(res.command, a.astype(np.float32).tolist())
         if self._task_logic and sc.stop is not None:
             stop = sc.stop(tick)
         return res, supervised, stop
@@ -562,17 +561,16 @@ class MarbleEnv(gym.Env):
         cmd = dec.command(a)
         return ActuationResult(cmd, False, np.asarray(sc.actuation_map.force(cmd, x)), "")
 
-    def _apply(self, cmd: ActuatorCommand, a32: np.ndarray, a32_l: list[float] | None = None,
-               applied: bool = False) -> None:
-        """Apply ``cmd`` and count the tick, ``a32`` the action as float32 (``a32_l`` its
-        floats, when the caller has them); ``applied``: the caller applied ``cmd`` already
-        (the batched vector env, :meth:`WorldBatch.command_currents`)."""
-        if not applied:
+    def _apply(self, cmd: ActuatorCommand | None, a32_l: list[float]) -> None:
+        """Apply ``cmd`` and count the tick, ``a32_l`` the action's float32 values as floats.
+        ``cmd=None``: the caller applied the command already and keeps it (the batched vector
+        env: :meth:`WorldBatch.command_currents`, the command made an
+        :class:`ActuatorCommand` only when this env steps alone)."""
+        if cmd is not None:
             self.backend.apply(self._live(), cmd)
-        self._last_cmd = cmd
+            self._last_cmd = cmd
         self._prev_action_l = self._last_action_l
-        self._last_action = a32
-        self._last_action_l = a32.tolist() if a32_l is None else a32_l
+        self._last_action_l = a32_l
         self._k += 1
 
     def _finish(self, res: ActuationResult, supervised: bool, stop: str

@@ -137,12 +137,18 @@ class MarbleVectorEnv(VectorEnv):
         self._started = False
         self._n_action = e0.decoder.n_action
         self._force = e0.decoder.mode == "force"
-        self._map_cache: dict[str, Any] = {}
+        self._map_cache: dict[tuple[int, ...], Any] = {}
         self._scale = np.array([float(e.decoder.force_scale_n[0]) for e in self.envs])
         self._task_logic = any(e._task_logic for e in self.envs)
         self._batched_physics = e0.scenario_name in _BATCHED_PHYSICS
         self._one_marble = False  # set at each reset (the worlds' camera and marbles)
         self._shared_traj = False
+        # Setup 1's batched set-points: member i's last command is the current _held_a[i]
+        # while _held[i] (its ActuatorCommand made only when it steps alone, _own)
+        self._held = np.zeros(num_envs, bool)
+        # each member's held x (its _x, m) for the maps: rows refreshed wherever _x is set
+        self._xv = np.zeros((num_envs, e0.n_controlled))
+        self._held_a = np.zeros(num_envs)
         self.closed = False
 
     # ------------------------------------------------------------------ gymnasium API
@@ -178,11 +184,13 @@ class MarbleVectorEnv(VectorEnv):
         for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
             if mask[i]:
                 obs[i], info = env.reset(seed=s, options=options)
+                self._xv[i] = env._x
                 items.append((i, info))
         self._batch.worlds = [env._plant for env in self.envs]
         self._map_cache.clear()
         self._new_members()
         self._autoreset[mask] = False
+        self._held[mask] = False
         self._started = True
         self._obs = obs
         return obs.copy(), _merge(items, n)
@@ -209,7 +217,9 @@ class MarbleVectorEnv(VectorEnv):
         fast = [i for i in live if envs[i]._valid]
         for i in live:
             if not envs[i]._valid:
+                self._own(i)
                 outs[i] = envs[i].step(acts[i])
+                self._xv[i] = envs[i]._x
         block = None
         if fast:
             try:
@@ -256,50 +266,58 @@ class MarbleVectorEnv(VectorEnv):
         measurement, then the observations, rewards, ends and the info of the members in the
         vector form, by the single environment's own functions (:func:`step_outcome`,
         :meth:`StateEncoder.encode_many`, :func:`tick_infos`, :func:`true_states`) on
-        ``(len(idx), ...)`` arrays."""
+        ``(len(idx), ...)`` arrays; each member's own state written back in one pass."""
         envs = self.envs
         m = len(idx)
         sub = [envs[i] for i in idx]
+        worlds: list[Any] = [e._plant for e in sub]  # SimBackend's: each a World
         a = acts[idx]
         a32 = a.astype(np.float32)
         a32_l = a32.tolist()
         now = a32.astype(float)
         prev = np.array([e._last_action_l for e in sub], float)
         # commands: Setup 1's map for all at once, else each member's own map
-        results: list[ActuationResult] | None = None
         stops = [""] * m
         supervised = np.zeros(m, bool)
+        held = False  # Setup 1's currents set for all at once: kept here (_own makes them)
         stacked = self._commands(idx, acts)
         ang = None if stacked is None else stacked[1]
         if stacked is not None and ang is not None:  # two-marbles: angles too
             cur, _, sat = stacked
             command = {"coil_current_a": cur, "magnet1_angle_deg": ang[:, 0],
                        "magnet2_angle_deg": ang[:, 1]}  # ActuatorCommand.as_dict's keys
-            for j, (e, c, aj) in enumerate(zip(sub, cur.tolist(), ang.tolist(), strict=True)):
+            for e, c, aj, al in zip(sub, cur.tolist(), ang.tolist(), a32_l, strict=True):
                 e._missing = 0
-                e._apply(ActuatorCommand(c, tuple(aj)), a32[j], a32_l[j])
+                e._apply(ActuatorCommand(c, tuple(aj)), al)
         elif stacked is not None:
             cur, _, sat = stacked
             command = {"coil_current_a": cur}
             # the set-points for all at once (Actuators.command's, same bits), else each
             # member's own apply
-            applied = self._batch.command_currents(idx, cur)
-            for j, (e, c) in enumerate(zip(sub, cur.tolist(), strict=True)):
-                e._missing = 0
-                e._apply(ActuatorCommand(c, ()), a32[j], a32_l[j], applied)
+            held = self._batch.command_currents(idx, cur)
+            if held:
+                self._held_a[idx] = cur
+                for e, al in zip(sub, a32_l, strict=True):
+                    e._missing = 0
+                    e._apply(None, al)
+            else:
+                for e, c, al in zip(sub, cur.tolist(), a32_l, strict=True):
+                    e._missing = 0
+                    e._apply(ActuatorCommand(c, ()), al)
         else:
-            results = []
+            results: list[ActuationResult] = []
             for j, e in enumerate(sub):
                 if e._task_logic:
                     res, supervised[j], stops[j] = e._act(a[j])
                 else:
                     e._missing = 0
                     res = e._result(a[j])
-                    e._apply(res.command, a32[j], a32_l[j])
+                    e._apply(res.command, a32_l[j])
                 results.append(res)
             dicts = [r.command.as_dict() for r in results]
             command = {k: np.array([d[k] for d in dicts], float) for k in dicts[0]}
             sat = np.array([r.saturated for r in results], bool)
+        self._held[idx] = held
         # the physics to the tick
         targets = [e._t0 + e._k * e.period_s for e in sub]
         if self._batched_physics:
@@ -314,76 +332,86 @@ class MarbleVectorEnv(VectorEnv):
             for e, t in zip(sub, targets, strict=True):
                 e._live().advance_to(t)
         # the measurement (the world's measure, batched for one marble on the plain camera)
-        t0 = [e._t0 for e in sub]
-        t_rel_l = [t - t_0 for t, t_0 in zip(targets, t0, strict=True)]
+        t_rel_l = [t - e._t0 for t, e in zip(targets, sub, strict=True)]
         if self._one_marble:
             xm, valid = self._batch.measure(idx)
             x_all = xm.reshape(m, 1)
-            x = x_all.copy()  # the measured x, else the last held one
-            all_valid = bool(valid.all())
-            for j, e in enumerate(sub):
-                e._t_rel = t_rel_l[j]
-                # the batched read made no Measurement (only task logic reads it: none here)
-                e._meas = None  # type: ignore[assignment]
-                xj = e._x_all = x_all[j]
-                if all_valid or valid[j]:
-                    e._x = e._x_hold = xj
-                    e._valid = True
-                else:
-                    e._valid = False
-                    if math.isfinite(xj[0]):
-                        e._x_hold = xj
-                    e._x = e._x_hold
-                    x[j] = e._x
-                e._raw_events = raw = e.backend.pop_events(e._live())
-                e._events = [_event_dict(v) for v in raw] if raw else []
+            x = x_all
+            if not valid.all():  # the last held x where the frame is not valid
+                x = x_all.copy()
+                for j in np.flatnonzero(~valid).tolist():
+                    e = sub[j]
+                    if math.isfinite(x_all[j, 0]):
+                        e._x_hold = x_all[j]
+                    x[j] = e._x_hold
+            raws = [e.backend.pop_events(w) for e, w in zip(sub, worlds, strict=True)]
+            events = [[_event_dict(v) for v in r] if r else [] for r in raws]
         else:
             for e in sub:
                 e._observe(advance=False)
             x_all = np.array([e._x_all for e in sub], float)
             x = np.array([e._x for e in sub], float)
             valid = np.array([e._valid for e in sub], bool)
+            events = [e._events for e in sub]
+        self._xv[idx] = x
         rows = self._rows(t_rel_l, sub)
         rows_a = np.array(rows, float).reshape(m, -1, 3)
         # reward, ends (the single env's step_outcome on the members' arrays)
-        ts = true_states([e._plant for e in sub])
+        ts = true_states(worlds)
         xc = ts["x_m"][:, envs[0].controlled]
-        e_now = np.array([e.backend.energy_j(e._live()) for e in sub])
-        d_e = e_now - np.array([e._energy0 for e in sub], float)
-        captured = np.array([bool(e._events) and any(v["kind"] == "captured" for v in e._events)
-                             for e in sub], bool)
+        # SimBackend.energy_j's value (the vector env is the simulated pool's), no dicts
+        e_now_l = [w.actuators.total_energy_j() for w in worlds]
+        d_e = np.array(e_now_l, float) - np.array([e._energy0 for e in sub], float)
+        captured = [bool(ev) and any(v["kind"] == "captured" for v in ev) for ev in events]
         k = np.array([e._k for e in sub])
         e0 = envs[0]
-        out = step_outcome(e0.weights, xc, rows_a[:, :, 0], x, now, prev, d_e, captured, stops,
-                           k, e0.n_ticks, e0._exit_x_m)
+        out = step_outcome(e0.weights, xc, rows_a[:, :, 0], x, now, prev, d_e,
+                           np.array(captured, bool), stops, k, e0.n_ticks, e0._exit_x_m)
         te = np.asarray(out.terminated, bool)
         tr = np.asarray(out.truncated, bool)
         done = te | tr
-        for j, e in enumerate(sub):
-            e._energy0 = e_now[j]
         if done.any():
             for j in np.flatnonzero(done).tolist():
                 sub[j]._done = True
                 sub[j].backend.end_episode(sub[j]._plant, out.end[j])
         t_rel = np.array(t_rel_l, float)
+        oc: list[tuple[str, ...]] = [()] * m
         if e0.obs_mode == "state":
             obs, clipped_l = e0.encoder.encode_many(t_rel, x, rows_a, now)
             clipped = np.asarray(clipped_l, bool)
-            oc: list[tuple[str, ...]] = [()] * m
             if clipped.any():
                 names = e0.obs_names
                 for j in np.flatnonzero(clipped.any(axis=1)).tolist():
                     oc[j] = tuple(nm for nm, c in zip(names, clipped[j].tolist(), strict=True)
                                   if c)
-            for j, e in enumerate(sub):
-                e._obs_clipped = oc[j]
         else:
+            obs = None
+        # each member's own state (what its single step would have left)
+        if self._one_marble:
+            for e, t_r, xa, xj, v, raw, ev, en, o in zip(
+                    sub, t_rel_l, x_all, x, valid.tolist(), raws, events, e_now_l, oc,
+                    strict=True):
+                e._t_rel = t_r
+                # the batched read made no Measurement (only task logic reads it: none here)
+                e._meas = None
+                e._x_all = xa
+                if v:
+                    e._x_hold = xa
+                e._x, e._valid = xj, v
+                e._raw_events, e._events = raw, ev
+                e._energy0 = en
+                e._obs_clipped = o
+        else:
+            for e, en, o in zip(sub, e_now_l, oc, strict=True):
+                e._energy0 = en
+                e._obs_clipped = o
+        if obs is None:
             obs = np.stack([e._obs() for e in sub])
             oc = [e._obs_clipped for e in sub]
         info = {"true_state": ts, "_true_state": np.ones(m, np.bool_)}
         info.update(tick_infos(
             m, t_rel, x_all, rows_a[:, :, 0], valid,
-            np.array([e.skipped_ticks for e in sub]), oc, [e._events for e in sub],
+            [e.skipped_ticks for e in sub], oc, events,
             command=command, saturated=sat, supervised=supervised,
             parts=(out.error_mm, d_e, out.action_change), end=out.end))
         return obs, np.asarray(out.reward, float), te, tr, info
@@ -406,9 +434,18 @@ class MarbleVectorEnv(VectorEnv):
             out.append(r)
         return out
 
+    def _own(self, i: int) -> None:
+        """Sub-environment ``i``'s last command made its own (an :class:`ActuatorCommand`, as
+        its single step keeps it) before it steps alone (the hold / safe-command path)."""
+        if self._held[i]:
+            self.envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ())
+            self._held[i] = False
+
     def _reset_one(self, i: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Autoreset sub-environment ``i`` (its generator goes on)."""
         o, info = self.envs[i].reset()
+        self._held[i] = False
+        self._xv[i] = self.envs[i]._x
         self._batch.worlds[i] = self.envs[i]._plant
         self._map_cache.clear()
         self._new_members()
@@ -467,7 +504,7 @@ class MarbleVectorEnv(VectorEnv):
         if not fast or not self._force or self._task_logic:
             return None
         envs = self.envs
-        key = ",".join(map(str, fast))
+        key = tuple(fast)
         if key not in self._map_cache:  # the members' maps as one (the same arithmetic)
             maps = [envs[i]._scenario.actuation_map for i in fast]
             stacked_map: Any = None
@@ -484,13 +521,12 @@ class MarbleVectorEnv(VectorEnv):
             # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits);
             # solve_paper's command_batch on (2 N,) entries, member i's marbles at 2i, 2i+1
             f = np.concatenate([acts[i] * envs[i].decoder.force_scale_n for i in fast])
-            x = np.concatenate([envs[i]._x for i in fast]).astype(float)
+            x = self._xv[fast].reshape(-1)
             cur, ang, sat, _force, _code = stacked.command_batch(f, x)
             return np.asarray(cur, float), ang, sat
         # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits)
         f = acts[fast, 0] * self._scale[fast]
-        x = np.array([envs[i]._x[0] for i in fast], float)
-        cur, sat, _force, _code = stacked.command_many(f, x)
+        cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
 
 

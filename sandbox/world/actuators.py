@@ -411,6 +411,14 @@ class Actuators:
         out["total"] = sum(out.values())
         return out
 
+    def total_energy_j(self) -> float:
+        """``energy_j()["total"]`` (J) without the dict (the batched vector env reads it a
+        tick for every copy): the same sum, in the same order, from 0."""
+        t = 0 + self.struct.e_coil
+        for k in range(self.n_magnets):
+            t += self._e_mag[k]
+        return t
+
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (see :meth:`restore`)."""
         small = ({"small": (tuple(self.commanded_coil_currents_a), tuple(self.coil_currents_a))}

@@ -63,7 +63,9 @@ def batched(env_id, n, seed, actions, **kw):
         ("fm_sandbox/Setup2-v0", {}),
         ("fm_sandbox/Setup3-v0", {"action_mode": "actuators"}),
         ("fm_sandbox/MixingB-v0", {}),
-        ("fm_sandbox/Setup1-v0", {"overrides": {"camera.drop_prob": 0.3}}),  # hold path
+        # dropped frames (the rendered camera's): the hold path, a batched command held
+        ("fm_sandbox/Setup1-v0", {"overrides": {"camera.model": "rendered",
+                                                "camera.drop_prob": 0.3}}),
         ("fm_sandbox/Mixing-v0", {"obs_mode": "pixels", "pixel_shape": (16, 64)}),
     ],
 )
@@ -211,14 +213,13 @@ def test_an_error_mid_step_stops_the_half_stepped_members_until_reset():
     def boom(*a, **k):
         raise RuntimeError("boom")
 
-    v.envs[1].backend.energy_j = boom  # after the physics, before any member's end
+    v.envs[1]._plant.actuators.total_energy_j = boom  # after the physics, before any end
     with pytest.raises(RuntimeError, match="boom"):
         v.step(np.zeros((3, 1)))
     assert [e._done for e in v.envs] == [True, True, True]  # the batch acted, none finished
     with pytest.raises(gym.error.ResetNeeded, match="sub-environment 0"):
         v.step(np.zeros((3, 1)))
-    del v.envs[1].backend.energy_j
-    obs, _ = v.reset(seed=0)
+    obs, _ = v.reset(seed=0)  # new worlds
     v.step(np.zeros((3, 1)))
     v.close()
 

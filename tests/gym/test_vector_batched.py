@@ -174,3 +174,21 @@ def test_a_capture_mid_tick_is_the_single_envs_step():
     o2, r2, d2 = singles_next_step(env_id, n, 1, acts, **kw)
     assert d1[:, :, 0].any()  # captured: terminated
     assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
+
+
+def test_the_total_energy_the_vector_env_reads_is_energy_js_total():
+    """Actuators.total_energy_j (the vector env's per-tick read) is energy_j()["total"] bit
+    for bit, with the magnets' energy in it (Setup 3 turns its magnets)."""
+    from sandbox.magnetics.plant_io import ActuatorCommand
+    from sandbox.tasks import setup3
+
+    w = setup3.make_world(setup3.default_params())
+    a = w.actuators
+    for k in range(12):
+        w.apply(ActuatorCommand(0.3 * (-1) ** k, tuple(40.0 + 9.0 * k + j for j in
+                                                        range(a.n_magnets))))
+        w.advance_to((k + 1) / 30.0)
+        e = a.energy_j()
+        assert np.float64(a.total_energy_j()).tobytes() == np.float64(e["total"]).tobytes()
+    assert a.n_magnets >= 1 and all(e[f"magnet{j + 1}"] > 0.0 for j in range(a.n_magnets))
+    assert e["coil"] > 0.0
