@@ -141,7 +141,8 @@ class MarbleVectorEnv(VectorEnv):
         self._scale = np.array([float(e.decoder.force_scale_n[0]) for e in self.envs])
         self._task_logic = any(e._task_logic for e in self.envs)
         self._batched_physics = e0.scenario_name in _BATCHED_PHYSICS
-        self._one_marble = False  # set at each reset (the worlds' camera and marbles)
+        # set at each reset: the worlds on the plain camera model (no task logic), of one marble
+        self._plain = self._one_marble = False
         self._shared_traj = False
         # Setup 1's batched set-points: member i's last command is the current _held_a[i]
         # while _held[i] (its ActuatorCommand made only when it steps alone, _own)
@@ -333,16 +334,22 @@ class MarbleVectorEnv(VectorEnv):
                 e._live().advance_to(t)
         # the measurement (the world's measure, batched for one marble on the plain camera)
         t_rel_l = [t - e._t0 for t, e in zip(targets, sub, strict=True)]
-        if self._one_marble:
-            xm, valid = self._batch.measure(idx)
-            x_all = xm.reshape(m, 1)
-            x = x_all
+        meas = None
+        if self._plain:  # World.measure for all at once
+            meas = (self._batch.measure(idx) if self._one_marble
+                    else _measure_frames(worlds, envs[0].n_marbles))
+        if meas is not None:
+            xm, got = meas
+            x_all = xm.reshape(m, -1)
+            x = x_all if self._one_marble else x_all[:, envs[0].controlled]
+            finite = np.isfinite(x).all(axis=1)
+            valid = got & finite
             if not valid.all():  # the last held x where the frame is not valid
-                x = x_all.copy()
+                x = x.copy()
                 for j in np.flatnonzero(~valid).tolist():
                     e = sub[j]
-                    if math.isfinite(x_all[j, 0]):
-                        e._x_hold = x_all[j]
+                    if finite[j]:
+                        e._x_hold = x[j]
                     x[j] = e._x_hold
             raws = [e.backend.pop_events(w) for e, w in zip(sub, worlds, strict=True)]
             events = [[_event_dict(v) for v in r] if r else [] for r in raws]
@@ -387,7 +394,7 @@ class MarbleVectorEnv(VectorEnv):
         else:
             obs = None
         # each member's own state (what its single step would have left)
-        if self._one_marble:
+        if meas is not None:
             for e, t_r, xa, xj, v, raw, ev, en, o in zip(
                     sub, t_rel_l, x_all, x, valid.tolist(), raws, events, e_now_l, oc,
                     strict=True):
@@ -396,7 +403,7 @@ class MarbleVectorEnv(VectorEnv):
                 e._meas = None
                 e._x_all = xa
                 if v:
-                    e._x_hold = xa
+                    e._x_hold = xj
                 e._x, e._valid = xj, v
                 e._raw_events, e._events = raw, ev
                 e._energy0 = en
@@ -459,9 +466,9 @@ class MarbleVectorEnv(VectorEnv):
 
         envs = self.envs
         worlds: list[Any] = [e._plant for e in envs]  # SimBackend: each a World
-        self._one_marble = not self._task_logic and all(
-            w is not None and len(w.bodies.marbles) == 1 and type(w.camera) is CameraModel
-            for w in worlds)
+        self._plain = not self._task_logic and all(
+            w is not None and type(w.camera) is CameraModel for w in worlds)
+        self._one_marble = self._plain and all(len(w.bodies.marbles) == 1 for w in worlds)
         tr0 = envs[0]._scenario.trajectories if envs[0]._scenario is not None else None
         self._shared_traj = all(e._scenario is not None and e._scenario.trajectories == tr0
                                 for e in envs)
@@ -528,6 +535,47 @@ class MarbleVectorEnv(VectorEnv):
         f = acts[fast, 0] * self._scale[fast]
         cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
+
+
+def _measure_frames(worlds: Sequence[Any], n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """:meth:`World.measure` of worlds of ``n`` marbles each on the plain camera model, the x
+    part, at once: each world's due frames taken (``capture_due``), its delivered frame's
+    true x, noise, its std and pixel size gathered (:class:`Frame`'s public fields), then
+    :func:`measured_m` over every entry in one call (its kernel entry by entry: the bits of
+    each frame's own ``x_m``). Returns the measured x (N * n,), m, and whether a frame was
+    delivered (N,); None when a frame's marbles are not its world's, in id order (then each
+    world's own measure)."""
+    from sandbox.world.camera import measured_m
+
+    xt: list[float] = []
+    e: list[float] = []
+    std: list[float] = []
+    pix: list[float] = []
+    got: list[bool] = []
+    nan, zeros = [math.nan] * n, [0.0] * n
+    for w in worlds:
+        w.stepper.capture_due()
+        f = w.camera.delivered
+        if f is None:  # no frame yet: NaN, not valid (CameraModel.measurement)
+            got.append(False)
+            xt += nan
+            e += zeros
+            std += zeros
+            pix += zeros
+            continue
+        if len(f.ids) != n or list(f.ids) != w.marble_ids:
+            return None
+        got.append(True)
+        xt += f.x_true_list_m
+        if f.noise is None:
+            e += zeros
+            std += zeros
+        else:
+            e += f.noise[:n].tolist()
+            std += [f.sigma_m] * n
+        pix += [f.pixel_m] * n
+    return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
+                      np.array(pix, float)), np.array(got, bool)
 
 
 def merge_infos(infos: Sequence[dict[str, Any]], n: int) -> dict[str, Any]:

@@ -57,7 +57,8 @@ def test_infos_are_sync_vector_envs_also_out_of_step(env_id, kw):
     s.close()
 
 
-def test_the_batched_step_observes_the_members_at_once(monkeypatch):
+@pytest.mark.parametrize("scenario,dim", [("setup1", 1), ("two-marbles", 2)])
+def test_the_batched_step_observes_the_members_at_once(monkeypatch, scenario, dim):
     calls = []
     orig = MarbleEnv._observe
 
@@ -66,11 +67,11 @@ def test_the_batched_step_observes_the_members_at_once(monkeypatch):
         return orig(self, advance)
 
     monkeypatch.setattr(MarbleEnv, "_observe", spy)
-    v = MarbleVectorEnv("setup1", num_envs=4, duration_s=1.0)
+    v = MarbleVectorEnv(scenario, num_envs=4, duration_s=1.0)
     v.reset(seed=0)
     calls.clear()
     for _ in range(5):
-        v.step(np.zeros((4, 1), np.float32))
+        v.step(np.zeros((4, dim), np.float32))
     assert calls == []  # no member's own measurement, observation, reward or info
     v.close()
 
