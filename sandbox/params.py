@@ -349,7 +349,6 @@ def override(params: Params, values: dict[str, Any]) -> Params:
     """
     blocks = _blocks(params)
     changes: dict[str, dict[str, Any]] = {}
-    keys = valid_keys(params)
     table = {k: dict(v) for k, v in params.forces.items()}
     for key, raw in values.items():
         if key.startswith("forces."):  # forces.NAME.KEY: checked by sandbox.world.forces
@@ -362,7 +361,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
         blk = blocks.get(bname)
         fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
         if fname not in fdefs:
-            near = difflib.get_close_matches(key, keys, n=4, cutoff=0.5)
+            # the valid keys only for the message (a reset of a gym env overrides its seed)
+            near = difflib.get_close_matches(key, valid_keys(params), n=4, cutoff=0.5)
             raise UnknownParameterError(key, near)
         meta: Mapping[str, Any] = fdefs[fname].metadata or {}
         unit = meta.get("unit", "")
