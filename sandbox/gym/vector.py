@@ -17,18 +17,22 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
   by clock); two-marbles' worlds so while no bond holds (a bonded world steps in Python);
 * Setup 1's actuation map (force mode) for all members at once (the members' maps stacked,
   :meth:`Setup1Map.command_many`: the single map's own arithmetic on (N,) arrays) and its
-  set-points (:meth:`~sandbox.ensemble.WorldBatch.command_currents`); the two-marble map
-  (the paper's model) likewise (:meth:`TwoMarbleMap.command_batch`, what its single
-  ``command`` calls for one member); other maps member by member;
-* the measurement at once for one marble on the plain camera (:meth:`WorldBatch.measure`);
+  set-points (:meth:`~sandbox.ensemble.WorldBatch.command_currents`; each member's
+  :class:`ActuatorCommand` made only when it steps alone, :meth:`MarbleVectorEnv._own`);
+  the two-marble map (the paper's model) likewise (:meth:`TwoMarbleMap.command_batch`, what
+  its single ``command`` calls for one member); other maps member by member;
+* the measurement at once on the plain camera (:meth:`WorldBatch.measure` for one marble,
+  :func:`_measure_frames` for several: one :func:`~sandbox.world.camera.measured_m` call);
 * the observation, reward, ends and info by the single environment's own functions on
   ``(N, ...)`` arrays (:func:`~sandbox.gym.env.step_outcome`,
   :meth:`~sandbox.control.policy.StateEncoder.encode_many`, :func:`~sandbox.gym.env.
   tick_infos`, :func:`~sandbox.gym.env.true_states`), the info in the vector form
   ``SyncVectorEnv`` makes (``VectorEnv._add_info``).
 
-Per member still: the ``apply`` of maps other than Setup 1's, the actuators' energy, the
-events, each world's clock and camera frame after the kernel run, and resets. A member whose
+Per member still (plain Python a member, no numpy on it): the ``apply`` of maps other than
+Setup 1's (two-marbles' angles), the reads of the actuators' energy, the true state and the
+events, each world's clock and camera frame after the kernel run (the ensemble's), one pass
+writing each member's episode state back, and resets (a fresh world each). A member whose
 step cannot be batched (no valid frame this tick: the hold / safe-command path) takes its single
 environment's own step; a step with members out of step unpacks the batch's rows
 (:func:`~sandbox.gym.env.info_row`) and merges them as ``SyncVectorEnv`` does.
