@@ -142,7 +142,8 @@ class MarbleVectorEnv(VectorEnv):
         self._n_action = e0.decoder.n_action
         self._force = e0.decoder.mode == "force"
         self._map_cache: dict[tuple[int, ...], Any] = {}
-        self._scale = np.array([float(e.decoder.force_scale_n[0]) for e in self.envs])
+        # each member's force_scale_n (N) a row: (num_envs, n_controlled)
+        self._scale = np.array([e.decoder.force_scale_n for e in self.envs], float)
         self._task_logic = any(e._task_logic for e in self.envs)
         self._batched_physics = e0.scenario_name in _BATCHED_PHYSICS
         # set at each reset: the worlds on the plain camera model (no task logic), of one marble
@@ -531,12 +532,12 @@ class MarbleVectorEnv(VectorEnv):
         if type(stacked) is TwoMarbleMap:
             # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits);
             # solve_paper's command_batch on (2 N,) entries, member i's marbles at 2i, 2i+1
-            f = np.concatenate([acts[i] * envs[i].decoder.force_scale_n for i in fast])
+            f = (acts[fast] * self._scale[fast]).reshape(-1)  # the same products
             x = self._xv[fast].reshape(-1)
             cur, ang, sat, _force, _code = stacked.command_batch(f, x)
             return np.asarray(cur, float), ang, sat
         # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits)
-        f = acts[fast, 0] * self._scale[fast]
+        f = acts[fast, 0] * self._scale[fast, 0]
         cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
 
