@@ -41,6 +41,7 @@ the reset timed with them; ``cpu_steps_per_s_*_steps`` times the steps alone.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -244,6 +245,60 @@ def vector_rates(repeats: int = 15, steps: int = 600, n_vec: int = 8,
     return out
 
 
+def vector_floor(repeats: int = 5, steps: int = 300, n_vec: int = 64,
+                 env_id: str = ENV_ID) -> dict[str, Any]:
+    """Where the batched vector env's CPU goes (``python -m benchmarks.bench_gym floor
+    [ENV_ID [N_VEC]]``): ``vector_rates``' loop of ``n_vec`` copies (``reset(seed=0)`` and
+    ``steps // 4`` steps), each part's process CPU time summed over ``repeats`` loops and
+    given in us a copy-step: ``kernel_us`` the compiled physics (the ``fm_run_many`` calls,
+    ``sandbox.ensemble._run_many`` with its cffi arrays), ``step_us`` the whole ``step``
+    calls, ``reset_us`` the resets (spread over the steps). ``kernel_floor_steps_per_s`` is
+    the rate if everything but the kernel call took no time (the physics' floor);
+    ``cpu_steps_per_s_steps`` and ``cpu_steps_per_s`` the rates without and with resets."""
+    import gymnasium as gym
+
+    import sandbox.ensemble as ens
+    import sandbox.gym  # noqa: F401
+
+    vsteps = max(1, steps // 4)
+    venv = gym.make_vec(env_id, num_envs=n_vec, vectorization_mode="vector_entry_point",
+                        duration_s=(vsteps + 30) * PERIOD_S)
+    dim = int(venv.single_action_space.shape[0])
+    vacts = np.repeat(_actions(vsteps, dim)[:, None, :], n_vec, axis=1)
+    kernel = [0.0]
+    inner = ens._run_many
+
+    def timed(*args: Any) -> Any:
+        t0 = time.process_time()
+        out = inner(*args)
+        kernel[0] += time.process_time() - t0
+        return out
+
+    t_reset = t_step = 0.0
+    ens._run_many = timed  # advance_together and Ensemble._advance look it up by name
+    try:
+        for r in range(repeats + 1):  # the first is a warm-up
+            if r == 1:
+                kernel[0] = t_reset = t_step = 0.0
+            t0 = time.process_time()
+            venv.reset(seed=0)
+            t1 = time.process_time()
+            for k in range(vsteps):
+                venv.step(vacts[k])
+            t2 = time.process_time()
+            t_reset += t1 - t0
+            t_step += t2 - t1
+    finally:
+        ens._run_many = inner
+        venv.close()
+    per = 1e6 / (repeats * vsteps * n_vec)  # s -> us a copy-step
+    return {"kernel_us": kernel[0] * per, "step_us": t_step * per,
+            "step_without_kernel_us": (t_step - kernel[0]) * per, "reset_us": t_reset * per,
+            "kernel_floor_steps_per_s": 1e6 / (kernel[0] * per) if kernel[0] else math.inf,
+            "cpu_steps_per_s_steps": 1e6 / (t_step * per),
+            "cpu_steps_per_s": 1e6 / ((t_step + t_reset) * per)}
+
+
 def run(repeats: int = 15, steps: int = 600, n_vec: int = 8, with_async: bool = True
         ) -> dict[str, Any]:
     """All figures: :func:`overhead` and :func:`vector_rates`."""
@@ -254,11 +309,12 @@ if __name__ == "__main__":
     import os
     import sys
 
-    # python -m benchmarks.bench_gym [overhead|vector [ENV_ID [N_VEC]]]: both parts, or one
+    # python -m benchmarks.bench_gym [overhead|vector|floor [ENV_ID [N_VEC]]]: both parts, or
+    # one (floor: the vector env's kernel call against the rest, 64 copies by default)
     part = sys.argv[1] if len(sys.argv) > 1 else "all"
-    fn = {"all": run, "overhead": overhead, "vector": vector_rates}[part]
+    fn = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor}[part]
     kw: dict[str, Any] = {}
-    if part == "vector" and len(sys.argv) > 2:
+    if part in ("vector", "floor") and len(sys.argv) > 2:
         kw["env_id"] = sys.argv[2]
         if len(sys.argv) > 3:
             kw["n_vec"] = int(sys.argv[3])

@@ -20,3 +20,9 @@ def test_bench_gym_runs_on_a_tiny_case():
                 "steps_per_s_sync2", "steps_per_s_batched2"):
         assert key in out
     assert out["env_step_us"] > out["plant_step_us"] > 0 and out["actuation_map_us"] > 0
+
+
+def test_the_vector_floor_splits_the_kernel_call_from_the_rest():
+    out = bench_gym.vector_floor(repeats=1, steps=8, n_vec=2)
+    assert 0 < out["kernel_us"] < out["step_us"]  # the kernel call was timed, inside the steps
+    assert out["kernel_floor_steps_per_s"] > out["cpu_steps_per_s_steps"] > out["cpu_steps_per_s"]
