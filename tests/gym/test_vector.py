@@ -65,7 +65,9 @@ def batched(env_id, n, seed, actions, **kw):
         ("fm_sandbox/MixingB-v0", {}),
         # dropped frames (the rendered camera's): the hold path, a batched command held
         ("fm_sandbox/Setup1-v0", {"overrides": {"camera.model": "rendered",
-                                                "camera.drop_prob": 0.3}}),
+                                                "camera.drop_prob": 0.3,
+                                                "camera.image_width_px": 128,
+                                                "camera.image_height_px": 16}}),
         ("fm_sandbox/Mixing-v0", {"obs_mode": "pixels", "pixel_shape": (16, 64)}),
     ],
 )
