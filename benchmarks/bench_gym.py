@@ -127,7 +127,7 @@ def overhead(repeats: int = 15, steps: int = 600) -> dict[str, Any]:
 
     acts = _actions(steps)
     env = gym.make(ENV_ID, duration_s=(steps + 30) * PERIOD_S)
-    u = env.unwrapped
+    u: Any = env.unwrapped  # the env's own parts, timed from outside
     backend = TimedBackend()
     u.backend = backend
     env_ns: list[int] = []
@@ -222,7 +222,7 @@ def vector_rates(repeats: int = 15, steps: int = 600, n_vec: int = 8,
         except gym.error.Error as e:  # no vector entry point for this id
             out[f"steps_per_s_{name}"] = f"none: {e}"
             continue
-        dim = int(venv.single_action_space.shape[0])
+        dim = int(venv.single_action_space.shape[0])  # type: ignore[index]  # a Box
         vacts = np.repeat(_actions(vsteps, dim)[:, None, :], n_vec, axis=1)
 
         def loop(venv=venv, vacts=vacts) -> None:
@@ -263,7 +263,7 @@ def vector_floor(repeats: int = 5, steps: int = 300, n_vec: int = 64,
     vsteps = max(1, steps // 4)
     venv = gym.make_vec(env_id, num_envs=n_vec, vectorization_mode="vector_entry_point",
                         duration_s=(vsteps + 30) * PERIOD_S)
-    dim = int(venv.single_action_space.shape[0])
+    dim = int(venv.single_action_space.shape[0])  # type: ignore[index]  # a Box
     vacts = np.repeat(_actions(vsteps, dim)[:, None, :], n_vec, axis=1)
     kernel = [0.0]
     inner = ens._run_many
@@ -275,7 +275,7 @@ def vector_floor(repeats: int = 5, steps: int = 300, n_vec: int = 64,
         return out
 
     t_reset = t_step = 0.0
-    ens._run_many = timed  # advance_together and Ensemble._advance look it up by name
+    ens._run_many = timed  # type: ignore[assignment]  # advance_together and Ensemble._advance look it up by name
     try:
         for r in range(repeats + 1):  # the first is a warm-up
             if r == 1:

@@ -230,7 +230,7 @@ def _page_cpu_s() -> float:
     """CPU time so far of this process's child processes (Chromium and its driver), s; NaN
     without psutil."""
     try:
-        import psutil  # type: ignore[import-untyped]
+        import psutil
     except ImportError:
         return float("nan")
     tot = 0.0
