@@ -30,6 +30,9 @@ def _maps():
     return [array_map_for(lay, p, **({"law": None} if i == 4 else {})) for i, p in enumerate(ps)]
 
 
+# both on one worker: the first compiles the allocator kernel (about 17 s of CPU, cold), the
+# second loads it from numba's cache
+@pytest.mark.xdist_group("allocator_kernel")
 def test_compiled_stack_is_each_members_python_command_bit_for_bit():
     solo, stack = _maps(), ArrayMap.stack(_maps())
     assert jit.path(N) == "numba"

@@ -23,6 +23,9 @@ def _strip(m):
     return {k: v for k, v in jsonable(m).items() if k not in MACHINE}
 
 
+# both on one worker: the first compiles the allocator kernel (about 17 s of CPU, cold), the
+# second loads it from numba's cache
+@pytest.mark.xdist_group("allocator_kernel")
 def test_compiled_allocator_members_are_their_runs_alone(tmp_path, monkeypatch):
     n = jit.THRESHOLD
     calls = []
