@@ -701,19 +701,26 @@ def _features(nv: int, isp: Any, sp: Any, u: Any, w: Any) -> None:
 
 
 @scalar
+def _field_row(nf: int, row: Any, w: Any) -> tuple[float, float, float]:
+    """``B`` (T, three components) of one basis row at the features ``w``: the fixed part
+    ``row[0:3]`` plus ``w_q`` times each feature's ``row[6 + 6 q : 9 + 6 q]``, in that order."""
+    b0 = row[0]
+    b1 = row[1]
+    b2 = row[2]
+    for q in range(nf):
+        wf = w[q]
+        o = 6 + 6 * q
+        b0 += wf * row[o]
+        b1 += wf * row[o + 1]
+        b2 += wf * row[o + 2]
+    return b0, b1, b2
+
+
+@scalar
 def _field_mag(nf: int, nm: int, bx: Any, w: Any, out: Any) -> None:
     """``|B|`` (T) per marble at the features ``w``."""
     for i in range(nm):
-        row = bx[i]
-        b0 = row[0]
-        b1 = row[1]
-        b2 = row[2]
-        for q in range(nf):
-            wf = w[q]
-            o = 6 + 6 * q
-            b0 += wf * row[o]
-            b1 += wf * row[o + 1]
-            b2 += wf * row[o + 2]
+        b0, b1, b2 = _field_row(nf, bx[i], w)
         out[i] = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
 
 
@@ -727,18 +734,13 @@ def _feval(nv: int, nf: int, nm: int, isp: Any, sp: Any, bas: Any, u: Any, rho: 
     pre = sp[_F_PRE]
     for i in range(nm):
         row = bas[i]
-        b0 = row[0]
-        b1 = row[1]
-        b2 = row[2]
+        b0, b1, b2 = _field_row(nf, row, w)
         d0 = row[3]
         d1 = row[4]
         d2 = row[5]
-        for q in range(nf):
+        for q in range(nf):  # the field's derivative along the axis, summed as B is
             wf = w[q]
             o = 6 + 6 * q
-            b0 += wf * row[o]
-            b1 += wf * row[o + 1]
-            b2 += wf * row[o + 2]
             d0 += wf * row[o + 3]
             d1 += wf * row[o + 4]
             d2 += wf * row[o + 5]
