@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 import sandbox
+import sandbox.errors
+import sandbox.notebook  # `import sandbox` does not import it; a test must not rely on another
 from sandbox.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
