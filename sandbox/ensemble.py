@@ -535,32 +535,30 @@ class Ensemble:
         standard deviation, added, quantised with ``np.round`` (the same bits elementwise).
         """
         n = len(self.worlds)
-        xt = np.full(n, np.nan)
-        e = np.zeros(n)
-        std = np.zeros(n)
-        pix = np.zeros(n)
-        has_e = np.zeros(n, bool)
-        got = np.zeros(n, bool)
-        for i in idx:
-            w = self.worlds[i]
-            if w.stepper.frame_t <= w.stepper.t + w.stepper.frame_tol:
-                w.stepper.capture_due()
-            cam = self._cams[i]
+        # gathered in lists, made arrays once (a numpy item write per field is slower)
+        xt, e, std, pix = [math.nan] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        seen = [False] * n
+        ws, cams = self.worlds, self._cams
+        for i in idx.tolist():
+            st = ws[i].stepper
+            if st.frame_t <= st.t + st.frame_tol:
+                st.capture_due()
+            cam = cams[i]
             fr = cam.frames
             if len(fr) < cam.latency_frames + 1:
                 continue
             f = fr[0]
             if not f.x_true_list_m:
                 continue
-            got[i] = True
+            seen[i] = True
             xt[i] = f.x_true_list_m[0]
-            if f.noise is not None:
-                has_e[i] = True
+            if f.noise is not None:  # else its standard deviation stays 0 (no noise)
                 e[i] = f.noise[0]
                 std[i] = f.sigma_m
             pix[i] = f.pixel_m
-        x = measured_m(xt, e, np.where(has_e, std, 0.0), pix)
-        valid = got & np.isfinite(x)
+        x = measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
+                       np.array(pix, float))
+        valid = np.array(seen, bool) & np.isfinite(x)
         return x, valid
 
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
@@ -754,32 +752,43 @@ def _run_many(lib: Any, ffi: Any, ws: Sequence[Any], dt_s: float,
 
 
 def _after_run(w: Any, r: int) -> None:
-    """World ``w``'s Python side after its kernel run's result ``r``: one marble without flags
-    by :func:`_ran_one_marble`, else :meth:`Stepper.after_kernel_run` (which raises the run's
-    error)."""
-    if not (r & 0xFF) and len(w.bodies.marbles) == 1:
-        _ran_one_marble(w, r >> 8)
-    else:
+    """World ``w``'s Python side after its kernel run's result ``r``: :func:`_after_runs` of
+    the one world, else :meth:`Stepper.after_kernel_run` (which raises the run's error)."""
+    if _after_runs([w], [r]):
         w.stepper.after_kernel_run(r)
 
 
-def _ran_one_marble(w: Any, taken: int) -> None:
-    """A one-marble world's Python side after ``taken`` kernel steps without flags:
-    ``Stepper.after_kernel_run`` and one marble's frames (``_capture_due``)."""
-    st = w.stepper
-    st.n_since += taken
-    st.n_steps += taken
-    t_w = st.t = st.t_anchor + st.n_since * w.dt_s
-    cam = w.camera
-    lim = t_w + st.frame_tol
-    if cam.next_index / cam.fps <= lim and cam.next_index > 0:
-        ms = w.bodies.marbles[0]
-        ids, xt, yt = (ms.id,), [ms.s.x], [ms.s.y]
-        frames = cam.frames
-        while cam.next_index / cam.fps <= lim:
-            frames.append(cam.expose(cam.next_index, ids, xt, yt))
-            cam.next_index += 1
-    st.frame_t = cam.next_index / cam.fps
+def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
+    """The Python side of worlds ``ws`` after their kernel runs' results ``res`` (steps taken
+    << 8 | flags), in one pass over the worlds: for a one-marble world whose run raised no
+    flag, :meth:`Stepper.after_kernel_run`'s clock and the one marble's frames
+    (``capture_due``'s; the first frame, index 0 with its prefill, is left to
+    ``capture_due`` itself). Returns the positions ``j`` of the other
+    worlds, each for :meth:`Stepper.after_kernel_run` (not done here)."""
+    rest = []
+    for j, (w, r) in enumerate(zip(ws, res, strict=True)):
+        ms = w.bodies.marbles
+        if r & 0xFF or len(ms) != 1:
+            rest.append(j)
+            continue
+        taken = r >> 8
+        st = w.stepper
+        st.n_since += taken
+        st.n_steps += taken
+        t_w = st.t = st.t_anchor + st.n_since * w.dt_s
+        cam = w.camera
+        k, fps = cam.next_index, cam.fps
+        lim = t_w + st.frame_tol
+        if k > 0 and k / fps <= lim:
+            m = ms[0]
+            ids, xt, yt = (m.id,), [m.s.x], [m.s.y]
+            frames = cam.frames
+            while k / fps <= lim:
+                frames.append(cam.expose(k, ids, xt, yt))
+                k += 1
+            cam.next_index = k
+        st.frame_t = k / fps
+    return rest
 
 
 def _trajectory_groups(trajs: Sequence[Sequence[Any]]) -> tuple[list[Any], np.ndarray]:
@@ -1573,7 +1582,7 @@ class WorldBatch(Ensemble):
         """:meth:`advance` of members ``idx`` to one plant time ``t_s`` (s) when their clocks
         are one and their steps are wholly the kernel's (``backend.fast``: one marble, or
         several while no bond holds): the tick's steps in one ``fm_run_many`` call (one step
-        count, worked out once), each world's clock and frames after (:func:`_after_run`); a
+        count, worked out once), each world's clock and frames after (:func:`_after_runs`); a
         member whose run stopped on a flag (a capture, a contact) goes the rest of the way by
         its own :meth:`World.advance_to`, as a world alone does. Returns
         None, having done nothing, when the members cannot go so (then :meth:`advance`);
@@ -1600,9 +1609,10 @@ class WorldBatch(Ensemble):
 
         errors: dict[int, str] = {}
         res = _run_many(w0.backend.lib, ffi, sel, dt, [k] * len(sel))
-        for i, w, r in zip(idx, sel, res, strict=True):
+        for j in _after_runs(sel, res):  # the worlds not done in its one pass
+            i, w, r = idx[j], sel[j], res[j]
             try:
-                _after_run(w, r)
+                w.stepper.after_kernel_run(r)
                 if r & 0xFF:  # stopped after a flagged step (a capture, a contact's bonds):
                     w.advance_to(t_s)  # the rest of the way as World.advance_to goes on
             except Exception as e:  # noqa: BLE001
