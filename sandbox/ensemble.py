@@ -1619,18 +1619,28 @@ class WorldBatch(Ensemble):
                 errors[int(i)] = _one_line(e)
         return errors
 
-    def command_currents(self, idx: Sequence[int], current_a: np.ndarray) -> bool:
-        """:meth:`Actuators.command` of a current-only command (no angles: the previous angle
-        commands kept) for members ``idx``, ``current_a`` (A, (len(idx),)) each clipped to its
-        coil's limit (:func:`clip_current_a` on the array, the same bits) and set as the
-        commanded current. Returns False, having done nothing, when a current is not finite
-        or a member's driver has a DAC (then each member's own ``apply``, which says why)."""
+    def command_currents(self, idx: Sequence[int], current_a: np.ndarray,
+                         angles_deg: np.ndarray | None = None) -> bool:
+        """:meth:`Actuators.command` for members ``idx``: ``current_a`` (A, (len(idx),)) each
+        clipped to its coil's limit (:func:`clip_current_a` on the array, the same bits) and
+        set as the commanded current; ``angles_deg`` (deg, (len(idx), n_magnets)) each row
+        its member's magnet angle commands, None keeps the previous ones. Returns False,
+        having done nothing, when a value is not finite, a member's driver has a DAC or its
+        drive shapes the angles, or a row is not one angle a magnet (then each member's own
+        ``apply``, which says why or shapes them)."""
         acts = [self.worlds[i].actuators for i in idx]
         if not np.isfinite(current_a).all() or any(a.dac_lsb_a > 0.0 for a in acts):
+            return False
+        if angles_deg is not None and (
+                not np.isfinite(angles_deg).all()
+                or any(a.shapes_angles or a.n_magnets != angles_deg.shape[1] for a in acts)):
             return False
         lim = np.array([a.max_current_a for a in acts], float)
         for a, c in zip(acts, clip_current_a(current_a, lim).tolist(), strict=True):
             a.struct.commanded = c
+        if angles_deg is not None:
+            for a, row in zip(acts, angles_deg.tolist(), strict=True):
+                a.commanded_angles_deg = row
         return True
 
     def measure(self, idx: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:

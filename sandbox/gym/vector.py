@@ -149,12 +149,15 @@ class MarbleVectorEnv(VectorEnv):
         # set at each reset: the worlds on the plain camera model (no task logic), of one marble
         self._plain = self._one_marble = False
         self._shared_traj = False
-        # Setup 1's batched set-points: member i's last command is the current _held_a[i]
+        # the batched set-points: member i's last command is the current _held_a[i]
         # while _held[i] (its ActuatorCommand made only when it steps alone, _own)
         self._held = np.zeros(num_envs, bool)
         # each member's held x (its _x, m) for the maps: rows refreshed wherever _x is set
         self._xv = np.zeros((num_envs, e0.n_controlled))
         self._held_a = np.zeros(num_envs)
+        # and its magnet angle commands _held_ang[i] (deg) when the map commands them
+        # (two-marbles; None until then)
+        self._held_ang: np.ndarray | None = None
         self.closed = False
 
     # ------------------------------------------------------------------ gymnasium API
@@ -285,31 +288,31 @@ class MarbleVectorEnv(VectorEnv):
         # commands: Setup 1's map for all at once, else each member's own map
         stops = [""] * m
         supervised = np.zeros(m, bool)
-        held = False  # Setup 1's currents set for all at once: kept here (_own makes them)
+        held = False  # the set-points set for all at once: kept here (_own makes them)
         stacked = self._commands(idx, acts)
         ang = None if stacked is None else stacked[1]
-        if stacked is not None and ang is not None:  # two-marbles: angles too
-            cur, _, sat = stacked
-            command = {"coil_current_a": cur, "magnet1_angle_deg": ang[:, 0],
-                       "magnet2_angle_deg": ang[:, 1]}  # ActuatorCommand.as_dict's keys
-            for e, c, aj, al in zip(sub, cur.tolist(), ang.tolist(), a32_l, strict=True):
-                e._missing = 0
-                e._apply(ActuatorCommand(c, tuple(aj)), al)
-        elif stacked is not None:
+        if stacked is not None:
             cur, _, sat = stacked
             command = {"coil_current_a": cur}
+            if ang is not None:  # two-marbles: angles too (ActuatorCommand.as_dict's keys)
+                command.update(magnet1_angle_deg=ang[:, 0], magnet2_angle_deg=ang[:, 1])
             # the set-points for all at once (Actuators.command's, same bits), else each
             # member's own apply
-            held = self._batch.command_currents(idx, cur)
+            held = self._batch.command_currents(idx, cur, ang)
             if held:
                 self._held_a[idx] = cur
+                if ang is not None:
+                    if self._held_ang is None:
+                        self._held_ang = np.zeros((self.num_envs, ang.shape[1]))
+                    self._held_ang[idx] = ang
                 for e, al in zip(sub, a32_l, strict=True):
                     e._missing = 0
                     e._apply(None, al)
             else:
-                for e, c, al in zip(sub, cur.tolist(), a32_l, strict=True):
+                angs = [()] * m if ang is None else [tuple(r) for r in ang.tolist()]
+                for e, c, aj, al in zip(sub, cur.tolist(), angs, a32_l, strict=True):
                     e._missing = 0
-                    e._apply(ActuatorCommand(c, ()), al)
+                    e._apply(ActuatorCommand(c, aj), al)
         else:
             results: list[ActuationResult] = []
             for j, e in enumerate(sub):
@@ -450,7 +453,9 @@ class MarbleVectorEnv(VectorEnv):
         """Sub-environment ``i``'s last command made its own (an :class:`ActuatorCommand`, as
         its single step keeps it) before it steps alone (the hold / safe-command path)."""
         if self._held[i]:
-            self.envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ())
+            ha = self._held_ang
+            ang = () if ha is None else tuple(ha[i].tolist())
+            self.envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ang)
             self._held[i] = False
 
     def _reset_one(self, i: int) -> tuple[np.ndarray, dict[str, Any]]:

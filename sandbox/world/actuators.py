@@ -164,6 +164,12 @@ class Actuators:
         return self._dac_lsb
 
     @property
+    def shapes_angles(self) -> bool:
+        """Whether :meth:`command` shapes the angle commands (a drive's resolution, deadband
+        or backlash); False: each finite angle is set as it is."""
+        return self._angle_errors
+
+    @property
     def angles_deg(self) -> tuple[float, ...]:
         """Actual magnet angles in deg."""
         return tuple(self._angles[0 : self.n_magnets])

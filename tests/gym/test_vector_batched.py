@@ -33,6 +33,13 @@ def test_two_marbles_sub_envs_are_the_single_env_through_autoresets(kw):
 
 @pytest.mark.parametrize("env_id,kw", [
     ("fm_sandbox/TwoMarbles-v0", {"duration_s": 0.2}),
+    # dropped frames: a member steps alone on the hold path, its held batched command the
+    # angles' too (MarbleVectorEnv._own)
+    ("fm_sandbox/TwoMarbles-v0", {"duration_s": 0.2,
+                                  "overrides": {"camera.model": "rendered",
+                                                "camera.drop_prob": 0.3,
+                                                "camera.image_width_px": 128,
+                                                "camera.image_height_px": 16}}),
     # 70 mm from the set-point: the error clipped in the obs
     ("fm_sandbox/Setup1-v0", {"duration_s": 0.3, "overrides": {"task.x0_m": 0.07}}),
 ])
