@@ -20,7 +20,8 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
   set-points (:meth:`~sandbox.ensemble.WorldBatch.command_currents`; each member's
   :class:`ActuatorCommand` made only when it steps alone, :meth:`MarbleVectorEnv._own`);
   the two-marble map (the paper's model) likewise (:meth:`TwoMarbleMap.command_batch`, what
-  its single ``command`` calls for one member); other maps member by member;
+  its single ``command`` calls for one member), its angles set with the currents
+  (``command_currents``' ``angles_deg``); other maps member by member;
 * the measurement at once on the plain camera (:meth:`WorldBatch.measure` for one marble,
   :func:`_measure_frames` for several: one :func:`~sandbox.world.camera.measured_m` call);
 * the observation, reward, ends and info by the single environment's own functions on
