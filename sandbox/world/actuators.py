@@ -414,12 +414,13 @@ class Actuators:
     def energy_j(self) -> dict[str, float]:
         """Energy used so far per actuator in J, plus ``"total"``."""
         out = self._energy()
-        out["total"] = sum(out.values())
+        out["total"] = self.total_energy_j()
         return out
 
     def total_energy_j(self) -> float:
-        """``energy_j()["total"]`` (J) without the dict (the batched vector env reads it a
-        tick for every copy): the same sum, in the same order, from 0."""
+        """Energy used so far by all actuators in J: the coil's, then each magnet's, summed
+        in that order from 0 (``energy_j()["total"]``; the batched vector env reads it a tick
+        for every copy, without the dict)."""
         t = 0 + self.struct.e_coil
         for k in range(self.n_magnets):
             t += self._e_mag[k]

@@ -185,8 +185,9 @@ def test_a_capture_mid_tick_is_the_single_envs_step():
 
 
 def test_the_total_energy_the_vector_env_reads_is_energy_js_total():
-    """Actuators.total_energy_j (the vector env's per-tick read) is energy_j()["total"] bit
-    for bit, with the magnets' energy in it (Setup 3 turns its magnets)."""
+    """Actuators.total_energy_j (the vector env's per-tick read, and energy_j()'s "total") is
+    the sum of energy_j()'s per-actuator entries bit for bit, with the magnets' energy in it
+    (Setup 3 turns its magnets)."""
     from sandbox.magnetics.plant_io import ActuatorCommand
     from sandbox.tasks import setup3
 
@@ -197,6 +198,8 @@ def test_the_total_energy_the_vector_env_reads_is_energy_js_total():
                                                         range(a.n_magnets))))
         w.advance_to((k + 1) / 30.0)
         e = a.energy_j()
-        assert np.float64(a.total_energy_j()).tobytes() == np.float64(e["total"]).tobytes()
+        parts = sum(v for key, v in e.items() if key != "total")  # coil, then the magnets
+        assert np.float64(a.total_energy_j()).tobytes() == np.float64(parts).tobytes()
+        assert e["total"] == a.total_energy_j()
     assert a.n_magnets >= 1 and all(e[f"magnet{j + 1}"] > 0.0 for j in range(a.n_magnets))
     assert e["coil"] > 0.0
