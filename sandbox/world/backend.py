@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 from sandbox.errors import ConfigError
@@ -31,6 +32,7 @@ _KERNEL_FN_TYPES = {  # the kernel's pointer types (kernel.c) for pymunk's funct
     "set_vel": "fm_set_vect_fn",
     "get_pos": "fm_get_vect_fn",
     "get_vel": "fm_get_vect_fn",
+    "get_impulse": "fm_get_impulse_fn",  # the bonds' (fm_bonds), not fm_world's
 }
 
 if TYPE_CHECKING:
@@ -106,6 +108,7 @@ class Backend:
         self.kstep: Any = None
         self.krun: Any = None
         self.fast = False  # the next steps go to the kernel without Python around them
+        self.needle_run = False  # ... with the needle's step too (needle.c; not fm_run_many's)
         self.dirty = False  # new bodies: pymunk's own step checks them once
         self.mag_in_c = False
         self.cap_in_c = False
@@ -117,7 +120,7 @@ class Backend:
 
     def bind(self) -> None:
         """(Re)build the compiled kernel's view of the world after a change of structure."""
-        self.fast = False
+        self.fast = self.needle_run = False
         lib = self.lib
         if lib is None:
             return
@@ -157,36 +160,64 @@ class Backend:
         self.bind_bonds()
 
     def bind_bonds(self) -> None:
-        """Tell the kernel which pairs are held by a bond (no capillary force between them)."""
+        """Tell the kernel which pairs are held by a bond (no capillary force between them)
+        and hand it the bonds (their joints, tensions and pull-offs) to filter in its step."""
         if self.lib is None:
             return
         ms = self.bodies.marbles
         n = len(ms)
         flags = bytearray(max(n * n, 1))
-        if self.bonds.joints:
+        bonds = self.bonds
+        joints = bonds.joints
+        if joints:
             pos = {m.id: k for k, m in enumerate(ms)}
-            for a, b in self.bonds.joints:
+            for a, b in joints:
                 i, j = sorted((pos[a], pos[b]))
                 flags[i * n + j] = 1
         self._keep["bonded"] = _kffi.new("unsigned char[]", bytes(flags))
         self.kw.bonded = self._keep["bonded"]
-        self.refresh()  # a bond made or broken: whole kernel runs stop or may resume
+        c = bonds.c
+        slots = []
+        for key, joint in joints.items():  # in Bonds.check_detach's order
+            s = bonds.slots[key]
+            s.joint = _kffi.cast("void *", engine_adapter.c_address(joint))
+            s.pull_off = bonds.limit(key)
+            slots.append(s)
+        self._keep["bonds"] = arr = _kffi.new("fm_bond *[]", slots or 1)
+        c.b, c.n = arr, len(slots)
+        c.on = 1 if slots else 0
+        self.refresh()  # a bond made or broken: whole kernel runs go on (or resume)
 
     def refresh(self) -> None:
         """Whether the next steps can go to the kernel without any Python around them.
 
-        Several marbles too, while no bond holds (a bond's tension is filtered in Python every
-        step, :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>`): until then the
-        bonds have nothing to do but on a contact, which stops the kernel after its step
-        (``FM_CONTACT``, :meth:`_touched`) for Python to do that step's bonds."""
-        self.fast = (
+        Several marbles too, bonded or not: the kernel's step filters the held bonds'
+        tensions (``fm_bond_filter``, the twin of :meth:`Bonds.check_detach
+        <sandbox.world.bonds.Bonds.check_detach>`), so the bonds have nothing to do in Python
+        but on a contact or a break, which stop the kernel after their step (``FM_CONTACT``,
+        :meth:`_touched`; ``FM_BOND``) for Python to do that step's bonds.
+
+        With the needle (modes pipette and constant), ``needle_run``: the world's own kernel
+        runs (``advance_to``) do its step too (``needle.c``, :meth:`Microneedle.kernel_run
+        <sandbox.world.needle.Microneedle.kernel_run>`) while no bond holds; the ensembles'
+        ``fm_run_many`` batches (``fast``) do not take such a world."""
+        whole = (
             self.lib is not None
             and not self.dirty
             and not self.py_forces
             and not self.act_py
-            and not self.bonds.joints
-            and not self.needle.present
         )
+        self.fast = whole and not self.needle.present
+        # issue 25: with the needle, this world's own kernel runs (Microneedle.kernel_run)
+        # (kernel_ok first: it also turns pymunk's needle callback back on for a new marble;
+        # needle.c resizes no joint: Bonds.resize stays Python's)
+        self.needle_run = (
+            self.needle.kernel_ok() and whole and not self.bonds.joints and self.needle.present
+        )
+        if self.lib is not None:
+            self.krun = (
+                partial(self.needle.kernel_run, self.lib) if self.needle_run else self.lib.fm_run
+            )
 
     def _touched(self) -> None:
         """Bonds.on_begin: a contact began in the kernel's step (fm_step says FM_CONTACT)."""
@@ -203,7 +234,7 @@ class Backend:
             lib = None
         self.lib = lib
         self.bonds.on_touch = None
-        self.fast = self.dirty = self.mag_in_c = self.cap_in_c = False
+        self.fast = self.needle_run = self.dirty = self.mag_in_c = self.cap_in_c = False
         self.py_forces = self.py_builtin = True
         if lib is None:
             return
@@ -212,7 +243,9 @@ class Backend:
         self.bonds.on_touch = self._touched
         assert ptr is not None  # lib is None without pymunk's pointers (above)
         for name, addr in ptr.items():
-            setattr(kw, name, _kffi.cast(_KERNEL_FN_TYPES[name], addr))
+            fn = _kffi.cast(_KERNEL_FN_TYPES[name], addr)
+            setattr(self.bonds.c if name == "get_impulse" else kw, name, fn)
+        kw.bonds = self.bonds.c
         kw.space = _kffi.cast("void *", engine_adapter.c_address(self.bodies.space))
         kw.skip = self._keep["skip"] = _kernel.engine_skip(self.bodies.space)  # issue 25
         kw.act = self.actuators.struct
@@ -295,7 +328,7 @@ class Backend:
     def path(self, n_steps: int, n_steps_py: int) -> str:
         """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
         1 % of them through Python: a fresh world's first step, a short last one),
-        ``"c+python"`` (more: Python forces, actuator errors, a bond held between marbles),
+        ``"c+python"`` (more: Python forces, actuator errors, the needle),
         ``"python"`` (no compiled kernel)."""
         if self.lib is None:
             return "python"

@@ -27,6 +27,7 @@ import pymunk
 
 from sandbox.world.bodies import _Marble
 from sandbox.world.capillary_law import cheerios_force_n
+from sandbox.world.kernel import ffi as _kffi
 from sandbox.world.units import (
     _FROM_E,
     _TO_E,
@@ -74,8 +75,13 @@ class Bonds:
         self.events = events
         self.on_change = on_change
         self.joints: dict[tuple[int, int], pymunk.SlideJoint] = {}  # (id, id) ascending
-        self.tension: dict[tuple[int, int], float] = {}  # filtered tension, N
+        # each bond's filtered tension (N) in a cffi struct fm_bond (kernel.c), the one copy
+        # the Python path and the kernel's step (fm_bond_filter) both filter
+        self.slots: dict[tuple[int, int], Any] = {}
         self.pull_offs: dict[tuple[int, int], float] = {}  # each bond's pull-off, N
+        # the held bonds as the kernel sees them (fm_bonds; the backend fills its array)
+        self.c: Any = _kffi.new("fm_bonds *")
+        self.c.unit = IMPULSE_UNIT_N_S
         self.touch: list[tuple[int, int]] = []  # contacts begun this step
         # told of each contact as it begins (the backend: its kernel run stops after the step)
         self.on_touch: Callable[[], None] | None = None
@@ -106,12 +112,36 @@ class Bonds:
             if self.on_touch is not None:
                 self.on_touch()
 
-    def after_step(self, dt: float, t_end: float) -> None:
-        """After the engine's step of ``dt`` (s) ending at ``t_end``: break, then make bonds."""
+    @property
+    def tension(self) -> dict[tuple[int, int], float]:
+        """Each bond's filtered tension, N (read from its struct: a copy)."""
+        return {k: c.tension for k, c in self.slots.items()}
+
+    def after_step(self, dt: float, t_end: float, filtered: bool = False) -> None:
+        """After the engine's step of ``dt`` (s) ending at ``t_end``: break, then make bonds.
+        ``filtered``: the kernel's step filtered the tensions already (kernel.c,
+        ``fm_bond_filter``): only the breaks are left."""
         if self.joints:
-            self.check_detach(dt, t_end)
+            self.check_detach(dt, t_end, filtered)
         if self.touch:
             self.attach(t_end)
+            if self.joints:
+                self._alpha(dt)  # the kernel's next step of dt can filter the new bond
+
+    def _alpha(self, dt: float) -> float:
+        """The filter's weight for a step of ``dt`` (s), also handed to the kernel with dt."""
+        tau = self.params.capillary.bond_filter_s
+        alpha = -math.expm1(-dt / tau) if tau > 0.0 else 1.0
+        self.c.dt, self.c.alpha = dt, alpha
+        return alpha
+
+    def limit(self, key: tuple[int, int]) -> float:
+        """The pull-off of bond ``key``, N (after a restore: the same formula, the same figure)."""
+        limit = self.pull_offs.get(key)
+        if limit is None:
+            by_id = self.bodies.by_id
+            limit = self.pull_offs[key] = self.pull_off_n(by_id[key[0]], by_id[key[1]])
+        return limit
 
     def attach(self, t: float) -> None:
         """Join the pairs that began to touch (``capillary.attach``)."""
@@ -126,29 +156,27 @@ class Bonds:
                 j.collide_bodies = True
                 self.bodies.space.add(j)
                 self.joints[key] = j
-                self.tension[key] = 0.0
+                self.slots[key] = _kffi.new("fm_bond *")
                 self.pull_offs[key] = self.pull_off_n(a, b)
                 self.events.emit(t, "attach", {"ids": key})
                 self.on_change()
         self.touch.clear()
 
-    def check_detach(self, dt: float, t: float) -> None:
-        """Filter each bond's tension over the step ``dt`` (s); break those above pull-off."""
-        tau = self.params.capillary.bond_filter_s
-        alpha = -math.expm1(-dt / tau) if tau > 0.0 else 1.0
-        by_id = self.bodies.by_id
+    def check_detach(self, dt: float, t: float, filtered: bool = False) -> None:
+        """Filter each bond's tension over the step ``dt`` (s); break those above pull-off.
+        ``filtered``: the kernel did the filter (its C twin, ``fm_bond_filter``)."""
+        alpha = self._alpha(dt)
         for key, j in list(self.joints.items()):
-            f = self.tension[key]
-            f += (j.impulse * IMPULSE_UNIT_N_S / dt - f) * alpha
-            self.tension[key] = f
-            limit = self.pull_offs.get(key)
-            if limit is None:  # after a restore: the same formula, the same figure
-                limit = self.pull_off_n(by_id[key[0]], by_id[key[1]])
-                self.pull_offs[key] = limit
+            c = self.slots[key]
+            f = c.tension
+            if not filtered:
+                f += (j.impulse * IMPULSE_UNIT_N_S / dt - f) * alpha
+                c.tension = f
+            limit = self.limit(key)
             if f > limit:
                 self.bodies.space.remove(j)
                 del self.joints[key]
-                del self.tension[key]
+                del self.slots[key]
                 self.pull_offs.pop(key, None)
                 ba, bb = j.a, j.b  # the joint's bodies are those of ids[0], ids[1]
                 data = {
@@ -174,12 +202,12 @@ class Bonds:
         """The held pairs (``attached``, sorted) and their tensions in N."""
         return {
             "attached": sorted(self.joints),
-            "bond_tension_n": [self.tension[k] for k in sorted(self.joints)],
+            "bond_tension_n": [self.slots[k].tension for k in sorted(self.joints)],
         }
 
     def snapshot(self) -> list[tuple[tuple[int, int], float, float]]:
         """Each bond as (pair, joint length in engine units, tension in N)."""
-        return [(k, self.joints[k].max, self.tension[k]) for k in sorted(self.joints)]
+        return [(k, self.joints[k].max, self.slots[k].tension) for k in sorted(self.joints)]
 
     def restore(self, joints: list[tuple[tuple[int, int], float, float]]) -> None:
         """Back to a :meth:`snapshot`: the bonds then, their pull-offs recomputed when next
@@ -188,14 +216,15 @@ class Bonds:
         for j in self.joints.values():
             space.remove(j)
         self.joints.clear()
-        self.tension.clear()
+        self.slots.clear()
         self.pull_offs.clear()
         for key, dmax, ten in joints:
             a, b = by_id[key[0]], by_id[key[1]]
             j = pymunk.SlideJoint(a.body, b.body, (0.0, 0.0), (0.0, 0.0), 0.0, dmax)
             space.add(j)
             self.joints[key] = j
-            self.tension[key] = ten
+            self.slots[key] = c = _kffi.new("fm_bond *")
+            c.tension = ten
         self.touch.clear()
 
 

@@ -121,12 +121,30 @@ def body_handle(body: pymunk.Body) -> Any:
     return body._body if _CP is not None else None
 
 
-def c_address(obj: pymunk.Body | pymunk.Space) -> int:
-    """Address of a pymunk body's or space's C struct (for the compiled kernel)."""
+def c_address(obj: pymunk.Body | pymunk.Space | pymunk.Shape | pymunk.Constraint) -> int:
+    """Address of a pymunk body's, space's, shape's or joint's C struct (for the compiled
+    kernel)."""
     if _CP is None:
         raise ConfigError(f"kernel = 'c': {_reasons.get('pymunk', 'pymunk internals missing')}")
-    raw = obj._body if isinstance(obj, pymunk.Body) else obj._space
+    if isinstance(obj, pymunk.Constraint):
+        raw = obj._constraint
+    elif isinstance(obj, pymunk.Shape):
+        raw = obj._shape
+    else:
+        raw = obj._body if isinstance(obj, pymunk.Body) else obj._space
     return int(_CP[0].cast("uintptr_t", raw))
+
+
+def chipmunk_functions(*names: str) -> tuple[int, ...] | None:
+    """Addresses of Chipmunk functions in pymunk's library (``names``: ``cpBodySetMass``...,
+    what pymunk's own setters call), or None without the internals."""
+    if _CP is None:
+        return None
+    pffi, plib = _CP
+    try:
+        return tuple(int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for n in names)
+    except (AttributeError, TypeError):  # pragma: no cover - another pymunk
+        return None
 
 
 def pymunk_pointers() -> dict[str, int] | None:
@@ -140,6 +158,7 @@ def pymunk_pointers() -> dict[str, int] | None:
         "set_vel": "cpBodySetVelocity",
         "get_pos": "cpBodyGetPosition",
         "get_vel": "cpBodyGetVelocity",
+        "get_impulse": "cpConstraintGetImpulse",  # SlideJoint.impulse (the bonds' filter)
     }
     try:
         return {k: int(pffi.cast("uintptr_t", pffi.addressof(plib, n))) for k, n in names.items()}

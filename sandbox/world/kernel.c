@@ -41,6 +41,19 @@ typedef struct {
 } fm_act;
 
 typedef double (*fm_k1_fn)(double x, int skip_dispatch);
+typedef double (*fm_get_impulse_fn)(void *constraint);
+
+typedef struct {           /* one bond of sandbox.world.bonds.Bonds (its tension lives here) */
+    void *joint;           /* the SlideJoint's cpConstraint (set by the backend) */
+    double tension, pull_off; /* the filtered tension and the pull-off, N */
+} fm_bond;
+
+typedef struct {           /* a world's held bonds (Bonds.c), filtered by fm_step when on */
+    int n, on, done;       /* done: fm_step's last step filtered them */
+    double dt, alpha, unit; /* the step (s) Python's alpha is for, alpha, IMPULSE_UNIT_N_S */
+    fm_bond **b;           /* (n,) in Bonds.joints' order */
+    fm_get_impulse_fn get_impulse; /* cpConstraintGetImpulse: what SlideJoint.impulse calls */
+} fm_bonds;
 
 typedef struct {           /* sandbox.magnetics.fieldtable.CylinderTable, one magnet */
     int nu, nw;
@@ -79,6 +92,8 @@ typedef struct {
     fm_get_vect_fn get_pos, get_vel;
     int contact;             /* set by Bonds.on_begin: a marble contact began in this step */
     fm_skip *skip;           /* cpSpaceStep skipped when it would only integrate (or NULL) */
+    fm_bonds *bonds;         /* the held bonds (Bonds.c, or NULL) */
+    struct fm_needle *nd;    /* the needle's step in fm_step (needle.c), for one run, or NULL */
 } fm_world;
 /* cdef: end */
 
@@ -365,9 +380,35 @@ int fm_post(fm_world *w, double dt, int actuators)
     return flags;
 }
 
-/* One whole step: fm_pre, the engine's step, fm_post (actuators included). FM_CONTACT: two
- * marbles began to touch in the engine's step (pymunk's callback, Bonds.on_begin, set
- * w->contact), so Python does that step's bonds (Bonds.after_step) before the next one. */
+#include "needle.c" /* issue 25: the needle's step (fm_needle_step) */
+
+/* Bonds.check_detach's filter of each held bond's tension after the engine's step of dt:
+ * the same arithmetic in the same order, with Python's alpha for this dt. FM_BOND: a bond's
+ * tension is above its pull-off, or Python's alpha is for another dt (then nothing is done
+ * here, k->done 0, and Python filters this step itself); Python breaks it (Bonds.after_step). */
+#define FM_BOND 8
+static int fm_bond_filter(fm_bonds *k, double dt)
+{
+    k->done = 0;
+    if (!fm_same(dt, k->dt))
+        return FM_BOND;
+    int r = 0;
+    for (int i = 0; i < k->n; i++) {
+        fm_bond *b = k->b[i];
+        double f = b->tension;
+        f += (k->get_impulse(b->joint) * k->unit / dt - f) * k->alpha;
+        b->tension = f;
+        if (f > b->pull_off)
+            r = FM_BOND;
+    }
+    k->done = 1;
+    return r;
+}
+
+/* One whole step: fm_pre, the engine's step, fm_post (actuators included), the bonds'
+ * filter. FM_CONTACT: two marbles began to touch in the engine's step (pymunk's callback,
+ * Bonds.on_begin, set w->contact), so Python does that step's bonds (Bonds.after_step)
+ * before the next one. */
 #define FM_CONTACT 4
 int fm_step(fm_world *w, double dt)
 {
@@ -377,6 +418,9 @@ int fm_step(fm_world *w, double dt)
         return r;
     fm_engine_step(w->skip, w->space, w->space_step, dt);
     r = fm_post(w, dt, 1);
+    if (w->bonds && w->bonds->on)
+        r |= fm_bond_filter(w->bonds, dt);
+    if (w->nd) r = fm_needle_step(w, dt, r);
     return w->contact ? r | FM_CONTACT : r;
 }
 

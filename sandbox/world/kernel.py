@@ -47,6 +47,8 @@ LOCKSTEP_SOURCE = SOURCE.with_name("lockstep.c")  # the plant part of the ensemb
 FORCE_SOURCES += (LOCKSTEP_SOURCE,)  # hashed with kernel.c, which #includes it too
 SKIP_SOURCE = SOURCE.with_name("engine_skip.c")  # the engine step's skip (issue 25)
 FORCE_SOURCES += (SKIP_SOURCE,)
+NEEDLE_SOURCE = SOURCE.with_name("needle.c")  # the needle's step (issue 25)
+FORCE_SOURCES += (NEEDLE_SOURCE,)
 
 
 def _cdef_block(src: str) -> str:
@@ -66,6 +68,7 @@ int fm_run(fm_world *w, double dt, int n);
 void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out);
 void fm_lockstep_plant(fm_lockstep *e, int kk);
 void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count);
+void fm_lockstep_member(fm_lockstep *e, int i, int kk, int done, int count);
 void fm_lockstep_state(fm_lockstep *e, double *out);
 void fm_lockstep_external(fm_lockstep *e, const double *fe);
 void fm_lockstep_command(fm_lockstep *e, const double *current_a, const double *angles_deg,
@@ -79,12 +82,14 @@ void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g,
 FM_CAPTURED = 1  # a marble reached a magnet housing in this step
 FM_AT_MAGNET = 2  # a ferrofluid marble sits on a magnet's centre (the dipole field diverges)
 FM_CONTACT = 4  # two marbles began to touch in this step (Bonds.on_begin set fm_world.contact)
+FM_BOND = 8  # a bond's filtered tension is above its pull-off (or its filter is Python's)
 CAPTURED_NEW = 2  # fm_marble.captured of a marble the kernel captured and Python not yet reported
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 CHOICES = ("auto", "c", "python")
 
 ffi = cffi.FFI()
 ffi.cdef(_cdef_block(SKIP_SOURCE.read_text()))  # Chipmunk's layout and fm_skip (fm_world's)
+ffi.cdef(_cdef_block(NEEDLE_SOURCE.read_text()))  # fm_needle (fm_world's), needle.c's test entry
 ffi.cdef(CDEF)
 ffi.cdef(_cdef_block(LOCKSTEP_SOURCE.read_text()))  # lockstep.c's struct (issue 15)
 ffi.cdef(FUNCS)

@@ -3,7 +3,9 @@
  * kernel.py.
  *
  * Only the plant is here: each member's physics steps to the tick (fm_run; a capture is
- * recorded and the steps go on, as the Python side reports it and goes on) and its state read
+ * recorded and the steps go on, as the Python side reports it and goes on; after a step whose
+ * bonds are Python's, a contact or a break, the member stops there for Python's
+ * Bonds.after_step and fm_lockstep_member runs the rest of its tick) and its state read
  * into the tick's columns; the members' actuator set-points written back. The tick itself
  * (camera frame, controller, actuation map, saturation feedback) is the array-first Python
  * objects a single run uses (issue 25: no hand-written twin of them here).
@@ -28,60 +30,76 @@ typedef struct {
     int *end_tick;     /* the tick a member ended at */
     int *cap_tick;     /* (n, n_m) the tick whose steps captured that marble, -1 */
     int *cap_step;     /* (n, n_m) steps of that tick up to and including the capturing one */
+    int *bond_step;    /* steps of the tick up to and including one whose bonds are Python's
+                          (FM_CONTACT, FM_BOND: the member stopped there), else -1 */
 } fm_lockstep;
 /* cdef: end */
 
 #define FM_LS_MAGNET 1
 
-/* Steps done .. done + count - 1 of tick kk for every running member (fm_run; a capture is
- * recorded and the steps go on); when they are the tick's last (done + count == steps[kk]),
- * the marble's x, y, the coil current and the magnets' angles into the columns. Called with
- * the whole tick (fm_lockstep_plant), or a step at a time when Python forces act between the
- * steps (the added forces of sandbox/world/forces, batched over the members). */
-void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count)
+/* Member i's steps done .. done + count - 1 of tick kk (fm_run; a capture is recorded and
+ * the steps go on; after a step whose bonds are Python's, FM_CONTACT or FM_BOND, the member
+ * stops there: bond_step[i]); when they are the tick's last (done + count == steps[kk]), the
+ * marbles' x, y, the coil current and the magnets' angles into the columns. */
+static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
 {
-    const int n = e->n;
-    for (int i = 0; i < n; i++) {
-        if (e->status[i] != 0)
-            continue;
-        fm_world *w = e->ws[i];
-        int left = count;
-        int ended = 0;
-        while (left > 0) {
-            int r = fm_run(w, e->dt, left);
-            left -= r >> 8;
-            if (r & FM_AT_MAGNET) {
-                e->status[i] = FM_LS_MAGNET;
-                e->end_tick[i] = kk;
-                ended = 1;
-                break;
-            }
-            if (r & FM_CAPTURED) {
-                /* Stepper.kernel_flags: captured once, reported, the steps go on */
-                for (int j = 0; j < e->n_m; j++) {
-                    fm_marble *mb = w->marbles[j];
-                    if (mb->captured == FM_CAPTURED_NEW) {
-                        mb->captured = 1;
-                        e->cap_tick[i * e->n_m + j] = kk;
-                        e->cap_step[i * e->n_m + j] = done + count - left;
-                    }
+    fm_world *w = e->ws[i];
+    int left = count;
+    while (left > 0) {
+        int r = fm_run(w, e->dt, left);
+        left -= r >> 8;
+        if (r & FM_AT_MAGNET) {
+            e->status[i] = FM_LS_MAGNET;
+            e->end_tick[i] = kk;
+            return;
+        }
+        if (r & FM_CAPTURED) {
+            /* Stepper.kernel_flags: captured once, reported, the steps go on */
+            for (int j = 0; j < e->n_m; j++) {
+                fm_marble *mb = w->marbles[j];
+                if (mb->captured == FM_CAPTURED_NEW) {
+                    mb->captured = 1;
+                    e->cap_tick[i * e->n_m + j] = kk;
+                    e->cap_step[i * e->n_m + j] = done + count - left;
                 }
             }
         }
-        if (ended || done + count != e->steps[kk])
-            continue;
-        const long at = (long)kk * n + i;
-        for (int j = 0; j < e->n_m; j++) {
-            e->x_true[at * e->n_m + j] = w->marbles[j]->x;
-            if (e->y_true)
-                e->y_true[at * e->n_m + j] = w->marbles[j]->y;
+        if (r & (FM_CONTACT | FM_BOND)) { /* Python: Bonds.after_step, then the rest */
+            e->bond_step[i] = done + count - left;
+            return;
         }
-        if (e->act_cur)
-            e->act_cur[at] = w->act->current;
-        if (e->act_ang)
-            for (int j = 0; j < e->n_mag; j++)
-                e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
     }
+    if (done + count != e->steps[kk])
+        return;
+    const long at = (long)kk * e->n + i;
+    for (int j = 0; j < e->n_m; j++) {
+        e->x_true[at * e->n_m + j] = w->marbles[j]->x;
+        if (e->y_true)
+            e->y_true[at * e->n_m + j] = w->marbles[j]->y;
+    }
+    if (e->act_cur)
+        e->act_cur[at] = w->act->current;
+    if (e->act_ang)
+        for (int j = 0; j < e->n_mag; j++)
+            e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
+}
+
+/* Steps done .. done + count - 1 of tick kk for every running member (fm_ls_member). Called
+ * with the whole tick (fm_lockstep_plant), or a step at a time when Python forces act between
+ * the steps (the added forces of sandbox/world/forces, batched over the members). */
+void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count)
+{
+    for (int i = 0; i < e->n; i++)
+        if (e->status[i] == 0 && e->bond_step[i] < 0)
+            fm_ls_member(e, i, kk, done, count);
+}
+
+/* Member i's steps done .. done + count - 1 of tick kk alone: the rest of its tick after
+ * Python did the bonds of the step it stopped at. */
+void fm_lockstep_member(fm_lockstep *e, int i, int kk, int done, int count)
+{
+    if (e->status[i] == 0)
+        fm_ls_member(e, i, kk, done, count);
 }
 
 /* Tick kk's plant part for every running member: plant.advance_to, then the marble's x, y,

@@ -13,6 +13,12 @@ the filled column ``l`` is in Poiseuille flow, ``Q = dP / R(l)``, with
 the core's Laplace pressure pushing at the tip); the meniscus moves at ``Q / (pi a(l)^2)``.
 The world integrates ``d(l^2)/dt`` (finite at ``l = 0``) by RK4 over each step, the marble's
 Laplace pressure following its shrinking radius within the step.
+
+Issue 25: with the compiled kernel, whole kernel runs of a world do the needle's step too
+(``needle.c``, the same bits: :meth:`Microneedle.kernel_run`) in the modes pipette and
+constant; a step where a marble not yet through the shell touches the needle, or that also
+began a contact or raised a capture, is left to :meth:`Microneedle.update` (Python), as are
+the other modes.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import pymunk
 
 from sandbox.errors import ParameterError
 from sandbox.physics import sphere_radius_m
+from sandbox.world import engine_adapter
 from sandbox.world.capillary_law import (
     pipette_fill_rate_m2_s,
     pipette_length_m,
@@ -35,17 +42,29 @@ from sandbox.world.capillary_law import (
     tapered_volume_m3,
     washburn_volume_m3,
 )
+from sandbox.world.kernel import ffi as _kffi
 from sandbox.world.units import (
+    _MARBLE,
     _NEEDLE,
     _TO_E,
     EXTRACTION_DONE_FRACTION,
     FORCE_FILTER_TAU_S,
     IMPULSE_UNIT_N_S,
+    M_UNIT_KG,
 )
 
 if TYPE_CHECKING:
     from sandbox.params import Params
     from sandbox.world.parts import BodiesView, EventSink, StepClock
+
+
+FM_NEEDLE = 64  # kernel flag (needle.c): the needle raised an event in the run's last step
+FM_NEEDLE_PY = 128  # kernel flag: that step's needle is left to Python (update)
+KERNEL_FLAGS = FM_NEEDLE | FM_NEEDLE_PY
+_KERNEL_MODES = {"pipette": 0, "constant": 1}  # needle.c's fm_needle.mode
+_KERNEL_EVENTS = {1: "penetrate", 2: "needle_full", 3: "extraction_complete"}
+# pymunk's setters Bodies.set_volume calls (Body.mass, Circle.unsafe_set_radius)
+_SETTERS = engine_adapter.chipmunk_functions("cpBodySetMass", "cpCircleShapeSetRadius")
 
 
 def _rk4(g: Callable[[float], float], s: float, dt: float) -> float:
@@ -93,6 +112,11 @@ class Microneedle:
         self.clock: StepClock | None = None
         self.shape: pymunk.Segment | None = None
         self.volume_m3 = 0.0  # what it holds, m^3
+        self._k: Any = None  # needle.c's fm_needle (kernel_run), built at first use
+        self._k_marbles: tuple[Any, ...] = ()  # the marbles its fm_needle_marble array holds
+        self._k_elems: list[Any] = []
+        self._k_arr: Any = None
+        self._post_off = False  # pymunk's callback off: every marble is through (kernel_run)
 
     @property
     def present(self) -> bool:
@@ -249,9 +273,11 @@ class Microneedle:
         by_shape = self.bodies.by_shape
         for s in arb.shapes:
             m = by_shape.get(s)
-            if m is not None:
+            if m is not None and not m.penetrated:  # once through, update ignores the force
                 j = arb.total_impulse
                 m.needle_raw += math.hypot(j.x, j.y) * IMPULSE_UNIT_N_S / dt
+                if self._k is not None:
+                    self._k.touch = 1  # a kernel run leaves this step to update
 
     def update(self, dt: float, t: float) -> None:
         """After a step of ``dt`` (s) ending at ``t``: filter the contact forces, penetrate,
@@ -316,6 +342,135 @@ class Microneedle:
                     "extraction_complete",
                     {"id": m.id, "volume_m3": m.volume, "needle_volume_m3": self.volume_m3},
                 )
+
+    # -- the kernel's needle step (needle.c, issue 25) ----------------------------------------
+    def kernel_ok(self) -> bool:
+        """True when the kernel can do this needle's step (``needle.c``): modes pipette and
+        constant, and pymunk's setters at hand. Called by the backend after every change of
+        structure (a marble added, a snapshot restored): pymunk's callback is back on if a
+        marble not yet through its shell is there."""
+        if self._post_off and not all(m.penetrated for m in self.bodies.marbles):
+            self._post_solve(True)
+        return (
+            self.shape is not None
+            and self.params.needle.mode in _KERNEL_MODES
+            and _SETTERS is not None
+        )
+
+    def _kernel_struct(self) -> Any:
+        """needle.c's ``fm_needle`` for this needle's parameters (the powers of constants
+        computed here, as the Python path computes them)."""
+        nd = self.params.needle
+        k = _kffi.new("fm_needle *")
+        k.mode = _KERNEL_MODES[nd.mode]
+        k.fixed = 1 if nd.penetration_model == "fixed" else 0
+        k.penetration_n = nd.penetration_n
+        k.gamma = nd.liquid_surface_tension_n_m
+        k.tip_area2 = nd.tip_outer_radius_m**2
+        a0, big = nd.tip_radius_m, 0.5 * nd.capillary_id_m
+        k.a0, k.big, k.lp, k.mu = a0, big, nd.pull_length_m, nd.liquid_viscosity_pa_s
+        k.a03, k.big3, k.big4 = a0**3, big**3, big**4
+        k.cap_c = 2.0 * nd.liquid_surface_tension_n_m * math.cos(math.radians(nd.wetting_angle_deg))
+        k.rate = nd.rate_m3_s
+        k.capacity = self.capacity_m3
+        k.tau, k.done_frac = FORCE_FILTER_TAU_S, EXTRACTION_DONE_FRACTION
+        k.m_unit, k.to_e = M_UNIT_KG, _TO_E
+        assert _SETTERS is not None  # kernel_ok
+        k.set_mass = _kffi.cast("fm_cp_set_double_fn", _SETTERS[0])
+        k.set_radius = _kffi.cast("fm_cp_set_double_fn", _SETTERS[1])
+        return k
+
+    def _sync_in(self) -> Any:
+        """The marbles' needle state into the kernel's structs (before a run)."""
+        k = self._k
+        if k is None:
+            k = self._k = self._kernel_struct()
+        ms = tuple(self.bodies.marbles)
+        if ms != self._k_marbles:  # marbles added or removed: a new array, in their order
+            arr = _kffi.new("fm_needle_marble[]", max(len(ms), 1))
+            for e, m in zip(arr, ms, strict=False):
+                e.shape = _kffi.cast("void *", engine_adapter.c_address(m.shape))
+            k.ms, k.n = arr, len(ms)
+            self._k_marbles, self._k_elems = ms, [arr[i] for i in range(len(ms))]
+            self._k_arr = arr  # kept alive
+        for e, m in zip(self._k_elems, ms, strict=True):
+            e.volume, e.volume0, e.density = m.volume, m.volume0, m.density
+            e.beta, e.viscosity, e.mag_scale = m.beta, m.viscosity, m.mag_scale
+            e.force = m.needle_force
+            e.penetrated, e.extracting = m.penetrated, m.extracting
+            e.event = 0
+        k.volume = self.volume_m3
+        k.touch = 0
+        return k
+
+    def _sync_out(self) -> None:
+        """The kernel's needle state back into the marbles (after a run)."""
+        for e, m in zip(self._k_elems, self._k_marbles, strict=True):
+            m.volume = e.volume
+            m.needle_force = e.force
+            m.penetrated, m.extracting = bool(e.penetrated), bool(e.extracting)
+        self.volume_m3 = self._k.volume
+
+    def _post_solve(self, on: bool) -> None:
+        """pymunk's marble-needle callback (:meth:`on_post`) on or off."""
+        self.bodies.space.on_collision(
+            _MARBLE, _NEEDLE, post_solve=self.on_post if on else pymunk.empty_callback
+        )
+        self._post_off = not on
+
+    def kernel_run(self, lib: Any, kw: Any, dt: float, n: int) -> int:
+        """``fm_run`` of up to ``n`` whole steps of ``dt`` (s) with the needle's step in C
+        (between :meth:`enter_kernel` and :meth:`leave_kernel`): its result (steps << 8 |
+        flags; :data:`FM_NEEDLE`, :data:`FM_NEEDLE_PY` for :meth:`after_kernel`)."""
+        self.enter_kernel(kw, dt)
+        try:
+            r = int(lib.fm_run(kw, dt, n))
+        finally:
+            self.leave_kernel(kw)
+        return r
+
+    def enter_kernel(self, kw: Any, dt: float) -> None:
+        """Before kernel runs of steps of ``dt`` (s) with the needle's step in C: the
+        marbles' needle state into ``needle.c``'s structs, ``fm_world.nd`` set on ``kw``.
+        While every marble is through its shell the pressing force is not needed
+        (:meth:`on_post` would do nothing), so pymunk's callback is off from then on (it costs
+        a Python call a step); :meth:`kernel_ok` turns it back on."""
+        k = self._sync_in()
+        quiet = all(m.penetrated for m in self._k_marbles)
+        if quiet != self._post_off:
+            self._post_solve(not quiet)
+        assert self.clock is not None  # wired by the world before any step
+        self.clock.cur_dt = dt  # the step under way in the runs (on_post's)
+        kw.nd = k
+
+    def leave_kernel(self, kw: Any) -> None:
+        """After :meth:`enter_kernel`'s runs: ``fm_world.nd`` cleared (the per-step paths
+        leave the needle to Python), the kernel's needle state back into the marbles."""
+        kw.nd = _kffi.NULL
+        self._sync_out()
+
+    def after_kernel(self, r: int, dt: float, t: float) -> int:
+        """After a kernel run whose last step (of ``dt`` s, ending at ``t`` s) raised
+        ``r``'s needle flags: emit the kernel's events, or do the step's needle in Python
+        (:data:`FM_NEEDLE_PY`). Returns 1 for a step of Python's, else 0."""
+        if r & FM_NEEDLE_PY:
+            self.update(dt, t)
+            return 1
+        for e, m in zip(self._k_elems, self._k_marbles, strict=True):
+            ev = e.event
+            if not ev:
+                continue
+            e.event = 0
+            kind = _KERNEL_EVENTS[ev]
+            if ev == 1:
+                m.t_pen = t
+                self.events.emit(t, kind, {"id": m.id, "force_n": e.ev_value})
+            else:
+                self.events.emit(
+                    t, kind, {"id": m.id, "volume_m3": e.ev_value, "needle_volume_m3": e.ev_needle}
+                )
+        return 0
+
 
 
 # -- parameter block (sandbox.params registry) -----------------------------------------------

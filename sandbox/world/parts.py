@@ -83,8 +83,12 @@ class BondsView(Protocol):
 
     joints: dict[tuple[int, int], Any]  # the held pairs (ids, ascending) and their joints
     on_touch: Callable[[], None] | None  # called as a contact begins (pymunk's callback)
+    slots: dict[tuple[int, int], Any]  # each bond's fm_bond (tension, pull-off, joint)
+    c: Any  # the held bonds as the kernel filters them (fm_bonds)
 
-    def after_step(self, dt: float, t_end: float) -> None: ...
+    def after_step(self, dt: float, t_end: float, filtered: bool = False) -> None: ...
+
+    def limit(self, key: tuple[int, int]) -> float: ...
 
 
 class NeedleView(Protocol):
@@ -97,6 +101,12 @@ class NeedleView(Protocol):
     def tip_x_m(self) -> float: ...
 
     def update(self, dt: float, t: float) -> None: ...
+
+    def kernel_ok(self) -> bool: ...
+
+    def kernel_run(self, lib: Any, kw: Any, dt: float, n: int) -> int: ...
+
+    def after_kernel(self, r: int, dt: float, t: float) -> int: ...
 
 
 class CameraLike(Protocol):

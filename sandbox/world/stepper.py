@@ -15,6 +15,7 @@ from sandbox.world import engine_adapter
 from sandbox.world import kernel as _kernel
 from sandbox.world.bodies import _Marble, check_dt
 from sandbox.world.forces.drag import step_factors as drag_step_factors
+from sandbox.world.needle import KERNEL_FLAGS as _NEEDLE_FLAGS
 from sandbox.world.units import (
     _FROM_E,
     _TO_E,
@@ -34,6 +35,9 @@ if TYPE_CHECKING:
         NeedleView,
     )
 
+_AFTER = (  # Python after the step
+    _kernel.FM_CAPTURED | _kernel.FM_CONTACT | _kernel.FM_BOND | _NEEDLE_FLAGS
+)
 _BODY_IO = engine_adapter.body_io()
 _FAST_BODY_IO = _BODY_IO is not None
 if _BODY_IO is not None:
@@ -178,7 +182,7 @@ class Stepper:
         if t_s < self.t - tol:
             raise ParameterError("t_s", t_s, "s", f">= current time {self.t:.9g}")
         while self.t + dt <= t_s + tol:
-            if self.backend.fast:
+            if self.backend.fast or self.backend.needle_run:
                 self.kernel_run(t_s + tol)
             else:
                 self.step()
@@ -202,10 +206,10 @@ class Stepper:
         taken, flags = r >> 8, r & 0xFF
         self.n_since = n0 + taken
         self.n_steps += taken
-        if flags & (_kernel.FM_CAPTURED | _kernel.FM_CONTACT):
+        if flags & _AFTER:
             # reported at the end of the step that raised it, as the Python path does
             self.t = a + (self.n_since - 1) * dt
-            self.kernel_flags(flags & (_kernel.FM_CAPTURED | _kernel.FM_CONTACT), dt, True)
+            self.kernel_flags(flags & _AFTER, dt, True)
         self.t = a + self.n_since * dt
         if flags & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
@@ -221,8 +225,10 @@ class Stepper:
     def kernel_flags(self, r: int, dt: float, whole: bool = False) -> None:
         """The flags ``r`` of a kernel step of ``dt`` (s) from time ``self.t`` (s): at a
         magnet raises, a capture is recorded. ``whole``: the kernel's whole step, nothing of
-        :meth:`_after` done for it (the bonds, when a contact began: ``FM_CONTACT``; the
-        captures reported), so it is done here, as :meth:`_after` would."""
+        :meth:`_after` done for it (the bonds, when a contact began or one broke:
+        ``FM_CONTACT``, ``FM_BOND``; the captures reported; the needle's events, its step being
+        the kernel's, ``FM_NEEDLE``, or its step, ``FM_NEEDLE_PY``), so it is done here, as
+        :meth:`_after` would."""
         if r & _kernel.FM_AT_MAGNET:
             raise at_magnet_error()
         if r & _kernel.FM_CAPTURED:
@@ -232,10 +238,12 @@ class Stepper:
                     self.captures.append(m.id)
         if whole:
             t_end = self.t + dt
-            if r & _kernel.FM_CONTACT:
-                self.bonds.after_step(dt, t_end)
+            if r & (_kernel.FM_CONTACT | _kernel.FM_BOND):
+                self.bonds.after_step(dt, t_end, self.filtered())
             if self.captures:
                 self.report_captures(t_end)
+            if r & _NEEDLE_FLAGS:  # the needle's events, or its step in Python (needle.c)
+                self.n_steps_py += self.needle.after_kernel(r, dt, t_end)
 
     def report_captures(self, t_end: float) -> None:
         for i in self.captures:
@@ -262,11 +270,18 @@ class Stepper:
                 self.actuators.advance(dt)
             b.dirty = False
             b.refresh()
+            filtered = False
         else:
             r = b.kstep(b.kw, dt)
+            filtered = self.filtered()
         if r:
             self.kernel_flags(r, dt)
-        self._after(dt, self.t + dt)
+        self._after(dt, self.t + dt, filtered)
+
+    def filtered(self) -> bool:
+        """The kernel's last whole step filtered the bonds' tensions (``fm_bond_filter``)."""
+        c = self.bonds.c
+        return bool(c.on and c.done)
 
     def _step_py(self, dt: float) -> None:
         self.cur_dt = dt
@@ -342,9 +357,10 @@ class Stepper:
             if housings and not s.captured:
                 self._check_capture(m)
 
-    def _after(self, dt: float, t_end: float) -> None:
-        """Bookkeeping after the engine's step: bonds, captures, the needle."""
-        self.bonds.after_step(dt, t_end)
+    def _after(self, dt: float, t_end: float, filtered: bool = False) -> None:
+        """Bookkeeping after the engine's step: bonds (``filtered``: their tensions by the
+        kernel's step), captures, the needle."""
+        self.bonds.after_step(dt, t_end, filtered)
         if self.captures:
             self.report_captures(t_end)
         if self.needle.present:

@@ -60,9 +60,12 @@ guard, the capture test and the actuator dynamics run in the compiled kernel
 (:mod:`sandbox.world.kernel`) when a C compiler is there, with the same arithmetic in the same
 order as the Python path (same bits; ``World(kernel=...)`` chooses). Capillarity, the
 disturbance, the induced marble-marble force, the direct finite-size fields
-(``field_table.mode = direct``), bonds and the needle stay in Python around it.
-``advance_to`` hands whole runs of steps between camera frames to the kernel when nothing
-needs Python in between (one marble, no needle, no disturbance).
+(``field_table.mode = direct``) stay in Python around it; so do a bond's making and breaking
+and the needle's first contact with a marble (the kernel stops after such a step). A held
+bond's tension filter (``fm_bond_filter``) and the needle's uptake (``needle.c``, modes
+``pipette`` and ``constant``) run in the kernel. ``advance_to`` hands whole runs of steps
+between camera frames to the kernel when nothing needs Python in between (no disturbance,
+no force of Python's; :meth:`~sandbox.world.backend.Backend.refresh` decides).
 
 This is unconditionally stable for the drag; contacts need ``dt`` well below the relaxation
 time: ``dt <= min(DT_MAX_S, DT_RELAX_FRACTION * min(m / c))`` (0.01 s and 0.1 m/c), checked
@@ -241,7 +244,6 @@ class World:
     _cap_k: float
     _cutoff: float  # m
     _dist_std: float  # N
-    _dist_tau: float  # s
     _drag_law: str
     _re: dict[int, float]  # each marble's Reynolds number of the last step (drag law on)
     _walls_on: bool
@@ -306,7 +308,6 @@ class World:
         self._cutoff = cp.cutoff_m
         # disturbance
         self._dist_std = p.disturbance.force_std_n
-        self._dist_tau = p.disturbance.correlation_s
         # rig-like effects (issue 17)
         self._drag_law = p.drag.law
         self._re = {}

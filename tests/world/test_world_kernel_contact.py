@@ -1,7 +1,8 @@
-"""Several marbles on the kernel's whole-step path (issue 25, ``twom2``): while no bond holds,
-``advance_to`` hands whole runs of steps to ``fm_run``; a contact (pymunk's callback,
-``Bonds.on_begin``) stops the run after its step (``FM_CONTACT``) and Python does that step's
-bonds. The same bits and events as the Python path, and the steps before a bond took C."""
+"""Several marbles on the kernel's whole-step path (issue 25, ``twom2``): ``advance_to`` hands
+whole runs of steps to ``fm_run``, bonded or not (the kernel filters a bond's tension); a
+contact (pymunk's callback, ``Bonds.on_begin``) stops the run after its step (``FM_CONTACT``)
+and Python does that step's bonds. The same bits and events as the Python path, and the steps
+took C."""
 
 from __future__ import annotations
 
@@ -57,12 +58,12 @@ def test_two_marbles_take_whole_kernel_runs_until_a_bond(attach):
     assert ev_c == ev_py
     if attach:
         assert [e[1] for e in ev_c] == ["attach"]
-        # every step up to the contact took the kernel (bar a fresh world's first); with the
-        # bond held, each step goes through Python (the bond's tension, Bonds.after_step)
+        # every step took the kernel (bar a fresh world's first), the bond's too: the
+        # kernel's step filters its tension (fm_bond_filter), Python only made the bond
         at = round(ev_c[0][0] / c.dt_s)
         assert 0 < at < c.n_steps
-        assert c.n_steps_py == 1 + (c.n_steps - at)
-        assert c.kernel == "c+python"
+        assert c.n_steps_py == 1
+        assert c.kernel == "c"
     else:  # no bond is made: the contact changes nothing, the whole run is the kernel's
         assert ev_c == []
         assert c.n_steps_py == 1
