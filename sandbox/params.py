@@ -319,6 +319,12 @@ def _coerce(key: str, raw: Any, current: Any, unit: str) -> Any:
                 return False
             raise ValueError
         if isinstance(current, int):
+            # an integer as given (a seed above 2**53 would not survive a float: its
+            # neighbours, seed + i of a vector env's copies, would be one world)
+            if isinstance(raw, int) and not isinstance(raw, bool):
+                return raw
+            if isinstance(raw, str) and raw.strip().lstrip("+-").isdigit():
+                return int(raw)
             f = float(raw)
             if not f.is_integer():
                 raise ValueError
@@ -337,6 +343,16 @@ def _coerce(key: str, raw: Any, current: Any, unit: str) -> Any:
         kind = type(current).__name__
         raise ParameterError(key, raw, unit, f"a value of type {kind}") from None
     return raw
+
+
+def value_of(params: Params, key: str) -> Any:
+    """The value of a dotted key: a block's field (``marble.beta``) or a force's
+    (``forces.NAME.KEY``)."""
+    bname, _, fname = key.partition(".")
+    if bname == "forces":
+        name, _, k = fname.partition(".")
+        return params.forces[name][k]
+    return getattr(getattr(params, bname), fname)
 
 
 def override(params: Params, values: dict[str, Any]) -> Params:

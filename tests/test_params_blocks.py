@@ -127,3 +127,20 @@ def test_registering_the_same_class_again_replaces_it():
         assert block_class("walls") is again
     finally:
         P._REGISTRY["walls"] = walls
+
+
+def test_an_integer_parameter_keeps_every_digit():
+    """sim.seed above 2**53, as an int or a --set string, is the integer given (a float's
+    53 bits made seeds s and s + 1 one world); an integral float or '1e3' still passes."""
+    from sandbox.params import override
+    from sandbox.tasks import setup1
+
+    p = setup1.default_params()
+    big = 4720721261117928063
+    assert override(p, {"sim.seed": big}).sim.seed == big
+    assert override(p, {"sim.seed": str(big)}).sim.seed == big
+    assert override(p, {"sim.seed": 2**53 + 1}).sim.seed - 2**53 == 1
+    assert override(p, {"sim.seed": 12.0}).sim.seed == 12
+    assert override(p, {"sim.seed": "1e3"}).sim.seed == 1000
+    w0, w1 = (setup1.make_world(override(p, {"sim.seed": s})) for s in (big - 1, big))
+    assert w0.camera.rng.standard_normal(4).tobytes() != w1.camera.rng.standard_normal(4).tobytes()

@@ -479,7 +479,7 @@ def build_controller(
         return ctl
     from sandbox.control.observer import Observed, observer_from_params
 
-    return Observed(ctl, observer_from_params(params, n, actuation_map))
+    return Observed(ctl, observer_from_params(params))
 
 
 # -- parameter block (sandbox.params registry) -----------------------------------------------

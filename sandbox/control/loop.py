@@ -18,13 +18,14 @@ lands on the tick's time, so it never skips.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -49,6 +50,17 @@ class Tick:
 
 
 Supervisor = Callable[[Tick], ActuationResult | None]
+
+
+@runtime_checkable
+class TickOnlySupervisor(Protocol):
+    """A supervisor that reads only its :class:`Tick` (time, measurement, events) and its
+    world's synced state, so that an ensemble may call each member's own inside a batched
+    tick (the protocol's sequencer declares it: ``tick_only = True``)."""
+
+    tick_only: Literal[True]
+
+    def __call__(self, tick: Tick) -> ActuationResult | None: ...
 
 
 def write_whole(fh: Any, text: str) -> None:
@@ -186,6 +198,18 @@ def first_tick_s(plant: Plant, period_s: float) -> float:
     return float(phase) + (n + TICK_AFTER_FRAME) * period_s
 
 
+def supervise(supervisor: Supervisor | None, tick: Tick) -> tuple[ActuationResult, bool]:
+    """The tick's task-logic step: ``supervisor`` (task logic, or None) may replace the tick's
+    command; returns the result to apply (also left in ``tick.result``) and whether the
+    supervisor replaced it (the row's ``supervised``)."""
+    if supervisor is not None:
+        new = supervisor(tick)
+        if new is not None:
+            tick.result = new
+            return new, True
+    return tick.result, False
+
+
 def run_loop(
     plant: Plant,
     controller: Controller,
@@ -284,12 +308,7 @@ def run_loop(
                 )
             events = plant.pop_events()
             tick = Tick(k, t - t0, meas, x_d, f_des, res, events, plant)
-            supervised = False
-            if supervisor is not None:
-                new = supervisor(tick)
-                if new is not None:
-                    res = tick.result = new
-                    supervised = True
+            res, supervised = supervise(supervisor, tick)
             plant.apply(res.command)
             last_cmd = res.command
             out.events.extend(events)
@@ -320,18 +339,24 @@ def _row(
     true_x: np.ndarray | None,
 ) -> dict[str, Any]:
     row: dict[str, Any] = {"t_s": float(tick.t_s)}
-    for i in range(len(x_all)):
-        row[f"x{i}_true_m"] = float(true_x[i]) if true_x is not None else float("nan")
-        row[f"x{i}_meas_m"] = float(x_all[i])
-    for j, i in enumerate(ctl):
-        row[f"xd{i}_m"] = float(tick.x_d_m[j])
-        ref = row[f"x{i}_true_m"] if true_x is not None else row[f"x{i}_meas_m"]
-        row[f"err{i}_m"] = ref - float(tick.x_d_m[j])
-        row[f"fdes{i}_n"] = float(tick.f_des_n[j])
+    x_keys, c_keys = _row_keys(len(x_all), tuple(ctl))
+    # tolist: the Python floats float() gives of each float64 entry
+    xs = np.asarray(x_all, float).tolist()
+    ts = np.asarray(true_x, float).tolist() if true_x is not None else None
+    for i, (k_true, k_meas) in enumerate(x_keys):
+        row[k_true] = ts[i] if ts is not None else math.nan
+        row[k_meas] = xs[i]
+    xd = np.asarray(tick.x_d_m, float).tolist()
+    fd = np.asarray(tick.f_des_n, float).tolist()
+    for j, (k_xd, k_err, k_f, k_true, k_meas) in enumerate(c_keys):
+        row[k_xd] = xd[j]
+        ref = row[k_true] if ts is not None else row[k_meas]
+        row[k_err] = ref - xd[j]
+        row[k_f] = fd[j]
     for key, v in res.command.as_dict().items():
-        row[f"cmd_{key}"] = v
+        row[_CMD.get(key) or _prefixed(_CMD, "cmd_", key)] = v
     for key, v in plant.actuator_state().items():
-        row[f"act_{key}"] = float(v)
+        row[_ACT.get(key) or _prefixed(_ACT, "act_", key)] = float(v)
     row["saturated"] = bool(res.saturated)
     row["reason"] = res.reason
     row["frame_valid"] = bool(tick.measurement.valid)
@@ -340,3 +365,23 @@ def _row(
     if sim is not None:
         row.update(sim.log_columns())  # plant extras (issue 17: Reynolds numbers)
     return row
+
+
+_CMD: dict[str, str] = {}  # a command's or actuator's key to its column (made once)
+_ACT: dict[str, str] = {}
+
+
+def _prefixed(cache: dict[str, str], prefix: str, key: str) -> str:
+    cache[key] = col = prefix + key
+    return col
+
+
+@functools.lru_cache(maxsize=256)
+def _row_keys(n: int, ctl: tuple[int, ...]) -> tuple[tuple[tuple[str, str], ...],
+                                                      tuple[tuple[str, ...], ...]]:
+    """A row's column names: each marble's ``(x{i}_true_m, x{i}_meas_m)``, each controlled
+    marble's ``(xd{i}_m, err{i}_m, fdes{i}_n, x{i}_true_m, x{i}_meas_m)`` (made once per
+    shape, not every tick)."""
+    return (tuple((f"x{i}_true_m", f"x{i}_meas_m") for i in range(n)),
+            tuple((f"xd{i}_m", f"err{i}_m", f"fdes{i}_n", f"x{i}_true_m", f"x{i}_meas_m")
+                  for i in ctl))

@@ -41,6 +41,15 @@ def column(rows: Rows, key: str) -> np.ndarray:
     return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
 
 
+def cell_float(v: Any) -> float:
+    """A ``log.csv`` cell read back as a float: NaN where it is empty, missing (None) or not
+    a number."""
+    try:
+        return float(v) if v not in ("", None) else math.nan
+    except ValueError:
+        return math.nan
+
+
 def _flag(rows: Rows, key: str) -> np.ndarray:
     """A boolean log column (``supervised``, ``saturated``), False where missing."""
     if isinstance(rows, Mapping):

@@ -735,7 +735,7 @@ def mpc_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) 
         raise ParameterError("control.kind", "mpc", "", "a scenario with an actuation map")
     mk, ctl = params.marble, params.control
     return MPC(
-        observer_from_params(params, n, actuation_map, state_feedback=True),
+        observer_from_params(params, state_feedback=True),
         mk.mass_kg,
         mk.drag_n_s_per_m,
         1.0 / params.camera.fps,

@@ -442,7 +442,7 @@ def resolved_kind(params, state_feedback: bool) -> str:
     return k
 
 
-def observer_from_params(params, n: int = 1, actuation_map: Any = None, state_feedback=False):
+def observer_from_params(params, state_feedback=False):
     """The observer of ``observer.kind`` for the nominal marble and camera."""
     ob, mk, cam = params.observer, params.marble, params.camera
     if resolved_kind(params, state_feedback) == "kalman":

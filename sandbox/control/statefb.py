@@ -295,15 +295,15 @@ class SlidingMode(StateFeedback):
         return self.lam, self.gain, self.phi
 
 
-def _common(params, n: int, actuation_map: Any) -> tuple[Observer, float, float]:
+def _common(params) -> tuple[Observer, float, float]:
     mk = params.marble
-    obs = observer_from_params(params, n, actuation_map, state_feedback=True)
+    obs = observer_from_params(params, state_feedback=True)
     return obs, mk.mass_kg, mk.drag_n_s_per_m
 
 
 def pid_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> PID:
     """``control.kind = pid``: gains ``kp_per_c, ki_per_c, kd_per_c`` times ``c``."""
-    obs, m, c = _common(params, n, actuation_map)
+    obs, m, c = _common(params)
     ctl = params.control
     return PID(
         ctl.kp_per_c * c,
@@ -318,7 +318,7 @@ def pid_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) 
 
 def lqi_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> LQI:
     """``control.kind = lqi``: Bryson weights ``1/x_max^2`` from ``control.lqi_*``."""
-    obs, m, c = _common(params, n, actuation_map)
+    obs, m, c = _common(params)
     ctl = params.control
     k = lqi_gains(
         m,
@@ -334,6 +334,6 @@ def lqi_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) 
 
 def smc_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> SlidingMode:
     """``control.kind = smc``: ``smc_lambda_per_s``, ``smc_gain_n``, ``smc_boundary_m_s``."""
-    obs, m, c = _common(params, n, actuation_map)
+    obs, m, c = _common(params)
     ctl = params.control
     return SlidingMode(ctl.smc_lambda_per_s, ctl.smc_gain_n, ctl.smc_boundary_m_s, obs, m, c)

@@ -16,6 +16,7 @@ say the centre of the oscillation moves at a constant rate and then holds, which
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from collections.abc import Sequence
@@ -150,7 +151,9 @@ class Steps:
             raise ParameterError("times_s", self.times_s, "s", "strictly increasing")
 
     def __call__(self, t_s: float) -> tuple[float, float, float]:
-        i = int(np.searchsorted(self.times_s, t_s, side="right")) - 1
+        # bisect_right: np.searchsorted(side="right")'s index on a sorted sequence, without
+        # making it an array on every call (a tick reads a reference per member)
+        i = bisect.bisect_right(self.times_s, t_s) - 1
         return (self.values_m[max(i, 0)], 0.0, 0.0)
 
 
@@ -240,7 +243,7 @@ class Piecewise:
     segments: tuple[Trajectory, ...]
 
     def __call__(self, t_s: float) -> tuple[float, float, float]:
-        i = int(np.searchsorted(self.starts_s, t_s, side="right")) - 1
+        i = bisect.bisect_right(self.starts_s, t_s) - 1  # (as Steps: searchsorted's index)
         return self.segments[max(i, 0)](t_s)
 
 
