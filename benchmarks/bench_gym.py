@@ -36,7 +36,8 @@ of 8 (``make_vec(..., vectorization_mode="vector_entry_point")``) and ``AsyncVec
 ``python -m benchmarks.bench_gym vector``. Each vector steps 150 ticks from ``reset(seed=0)``
 with the same action sequence as the single environment (force mode, state observation),
 the reset timed with them; ``cpu_steps_per_s_*_steps`` times the steps alone.
-``python -m benchmarks.bench_gym vector fm_sandbox/TwoMarbles-v0 64``: another id, 64 copies.
+``python -m benchmarks.bench_gym vector fm_sandbox/TwoMarbles-v0 64``: another id, 64 copies
+(``--no-async``: without ``AsyncVectorEnv``).
 """
 
 from __future__ import annotations
@@ -309,15 +310,19 @@ if __name__ == "__main__":
     import os
     import sys
 
-    # python -m benchmarks.bench_gym [overhead|vector|floor [ENV_ID [N_VEC]]]: both parts, or
-    # one (floor: the vector env's kernel call against the rest, 64 copies by default)
-    part = sys.argv[1] if len(sys.argv) > 1 else "all"
+    # python -m benchmarks.bench_gym [overhead|vector|floor [ENV_ID [N_VEC]]] [--no-async]:
+    # both parts, or one (floor: the vector env's kernel call against the rest, 64 copies by
+    # default); --no-async leaves AsyncVectorEnv out (N_VEC processes on a shared machine)
+    args = [a for a in sys.argv[1:] if a != "--no-async"]
+    part = args[0] if args else "all"
     fn = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor}[part]
     kw: dict[str, Any] = {}
-    if part in ("vector", "floor") and len(sys.argv) > 2:
-        kw["env_id"] = sys.argv[2]
-        if len(sys.argv) > 3:
-            kw["n_vec"] = int(sys.argv[3])
+    if "--no-async" in sys.argv[1:] and part in ("all", "vector"):
+        kw["with_async"] = False
+    if part in ("vector", "floor") and len(args) > 1:
+        kw["env_id"] = args[1]
+        if len(args) > 2:
+            kw["n_vec"] = int(args[2])
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     for k, v in fn(**kw).items():
         print(f"{k:26s} {v:.1f}" if isinstance(v, float) else f"{k:26s} {v}")

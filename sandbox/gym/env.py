@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sandbox.control.loop import Tick, safe_command
+from sandbox.control.loop import Tick, safe_command, supervise
 from sandbox.control.plant import Measurement, Plant
 from sandbox.control.policy import (
     ACTION_MODES,
@@ -167,7 +167,8 @@ class Backend(Protocol):
 
 
 class SimBackend:
-    """The simulated pool: a fresh :class:`~sandbox.world.World` every episode."""
+    """The simulated pool: a :class:`~sandbox.world.World` every episode (the last one
+    renewed to its start when that gives a fresh world's bits: :meth:`MarbleEnv.reset`)."""
 
     stop_on_bad_action = False
 
@@ -412,6 +413,7 @@ class MarbleEnv(gym.Env):
         self._task_logic = sc.stop is not None or (
             self.use_supervisor and sc.supervisor is not None)
         self._plant: Plant | None = None
+        self._initial: dict[str, Any] | None = None  # the world's start (snapshot.renew)
         self._scenario: Any = None
         self._done = True
         self._closed = False
@@ -442,6 +444,12 @@ class MarbleEnv(gym.Env):
               ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode: a fresh plant (parameters drawn if randomised), the first frame.
 
+        On the simulated pool (:class:`SimBackend`) the last episode's world is renewed
+        instead of built again when that is bit for bit a fresh world
+        (:func:`sandbox.world.snapshot.renew`: one marble, nothing drawn in building it, no
+        parameter overrides or draws beside the seed, the last episode not stopped by an
+        error); else a fresh world.
+
         ``options={"overrides": {key: value}}`` sets plant parameters for this episode
         (not ``sim.seed``: the world's seed is drawn from ``seed``, a ParameterError says so).
         """
@@ -456,6 +464,7 @@ class MarbleEnv(gym.Env):
             if self._plant is not None:
                 self.backend.end_episode(self._plant, "exception")
             self._done = True
+            self._initial = None
             raise
 
     def _reset(self, options: dict[str, Any] | None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -468,10 +477,25 @@ class MarbleEnv(gym.Env):
             overrides.update(dict(options["overrides"]))
         overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
         self.plant_params = override(self.params, overrides)
-        self._scenario = self.module.build(self.params)  # fresh task logic, nominal model
-        self._plant = None
-        self._plant = self.backend.new_plant(self.module, self.plant_params, self._scenario)
-        p = self._plant
+        if self._scenario is None or self._task_logic:  # fresh task logic, nominal model
+            # (without task logic the env reads the scenario's map and trajectories only,
+            # built from the nominal params alone: the same every episode)
+            self._scenario = self.module.build(self.params)
+        # the simulated pool's last world back to its start with the new seed when that is
+        # a fresh world's bits (snapshot.renew says when: one marble, nothing drawn building
+        # it), else a fresh world; a world built with other overrides than the seed is not kept
+        from sandbox.world.snapshot import initial_state, renew  # with the first world's
+        from sandbox.world.world import World  # modules (import sandbox.gym stays light)
+
+        p: Any = self._plant
+        only_seed = len(overrides) == 1 and isinstance(self.backend, SimBackend)
+        if not (only_seed and self._initial is not None and p is not None
+                and renew(p, self._initial, self.plant_params)):
+            self._plant = self._initial = None
+            p = self._plant = self.backend.new_plant(self.module, self.plant_params,
+                                                     self._scenario)
+            if only_seed and type(p) is World:
+                self._initial = initial_state(p)
         self._t0 = p.t_s
         self._k = 0
         self._last_action_l = self._prev_action_l = [0.0] * self.decoder.n_action
@@ -512,6 +536,7 @@ class MarbleEnv(gym.Env):
     def _abort(self, reason: str) -> None:
         self.backend.end_episode(self._plant, reason)  # the rig: coils off at once
         self._done = True
+        self._initial = None  # stopped on an error: the next episode's world is a fresh one
 
     def _step(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         res, supervised, stop = self._act(a)
@@ -543,11 +568,8 @@ class MarbleEnv(gym.Env):
         if self._task_logic:
             tick = Tick(self._k, self._t_rel, self._meas, self._x_d(), f_des, res,
                         self._raw_events, p)
-            if self.use_supervisor and sc.supervisor is not None:
-                new = sc.supervisor(tick)
-                if new is not None:
-                    res = tick.result = new
-                    supervised = True
+            if self.use_supervisor:
+                res, supervised = supervise(sc.supervisor, tick)
         self._apply(res.command, a.astype(np.float32).tolist())
         if self._task_logic and sc.stop is not None:
             stop = sc.stop(tick)

@@ -22,8 +22,9 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
   the two-marble map (the paper's model) likewise (:meth:`TwoMarbleMap.command_batch`, what
   its single ``command`` calls for one member), its angles set with the currents
   (``command_currents``' ``angles_deg``); other maps member by member;
-* the measurement at once on the plain camera (:meth:`WorldBatch.measure` for one marble,
-  :func:`_measure_frames` for several: one :func:`~sandbox.world.camera.measured_m` call);
+* the measurement at once on the plain camera (:meth:`WorldBatch.measure`: one
+  :func:`~sandbox.world.camera.measured_m` call; a frame without a world's marbles, several
+  marbles: each world's own measure);
 * the observation, reward, ends and info by the single environment's own functions on
   ``(N, ...)`` arrays (:func:`~sandbox.gym.env.step_outcome`,
   :meth:`~sandbox.control.policy.StateEncoder.encode_many`, :func:`~sandbox.gym.env.
@@ -33,7 +34,8 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
 Per member still (plain Python a member, no numpy on it): the ``apply`` of maps other than
 Setup 1's (two-marbles' angles), the reads of the actuators' energy, the true state and the
 events, each world's clock and camera frame after the kernel run (the ensemble's), one pass
-writing each member's episode state back, and resets (a fresh world each). A member whose
+writing each member's episode state back, and resets (:meth:`MarbleEnv.reset`: a one-marble
+world renewed to its start, bit for bit a fresh one; else a fresh world). A member whose
 step cannot be batched (no valid frame this tick: the hold / safe-command path) takes its single
 environment's own step; a step with members out of step unpacks the batch's rows
 (:func:`~sandbox.gym.env.info_row`) and merges them as ``SyncVectorEnv`` does.
@@ -55,7 +57,6 @@ of seeds is taken as it is.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -345,8 +346,8 @@ class MarbleVectorEnv(VectorEnv):
         t_rel_l = [t - e._t0 for t, e in zip(targets, sub, strict=True)]
         meas = None
         if self._plain:  # World.measure for all at once
-            meas = (self._batch.measure(idx) if self._one_marble
-                    else _measure_frames(worlds, envs[0].n_marbles))
+            meas = (self._batch.measure(idx) if self._one_marble  # no frame of it: held x
+                    else self._batch.measure(idx, envs[0].n_marbles, fallback=True))
         if meas is not None:
             xm, got = meas
             x_all = xm.reshape(m, -1)
@@ -546,47 +547,6 @@ class MarbleVectorEnv(VectorEnv):
         f = acts[fast, 0] * self._scale[fast, 0]
         cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
-
-
-def _measure_frames(worlds: Sequence[Any], n: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """:meth:`World.measure` of worlds of ``n`` marbles each on the plain camera model, the x
-    part, at once: each world's due frames taken (``capture_due``), its delivered frame's
-    true x, noise, its std and pixel size gathered (:class:`Frame`'s public fields), then
-    :func:`measured_m` over every entry in one call (its kernel entry by entry: the bits of
-    each frame's own ``x_m``). Returns the measured x (N * n,), m, and whether a frame was
-    delivered (N,); None when a frame's marbles are not its world's, in id order (then each
-    world's own measure)."""
-    from sandbox.world.camera import measured_m
-
-    xt: list[float] = []
-    e: list[float] = []
-    std: list[float] = []
-    pix: list[float] = []
-    got: list[bool] = []
-    nan, zeros = [math.nan] * n, [0.0] * n
-    for w in worlds:
-        w.stepper.capture_due()
-        f = w.camera.delivered
-        if f is None:  # no frame yet: NaN, not valid (CameraModel.measurement)
-            got.append(False)
-            xt += nan
-            e += zeros
-            std += zeros
-            pix += zeros
-            continue
-        if len(f.ids) != n or list(f.ids) != w.marble_ids:
-            return None
-        got.append(True)
-        xt += f.x_true_list_m
-        if f.noise is None:
-            e += zeros
-            std += zeros
-        else:
-            e += f.noise[:n].tolist()
-            std += [f.sigma_m] * n
-        pix += [f.pixel_m] * n
-    return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
-                      np.array(pix, float)), np.array(got, bool)
 
 
 def merge_infos(infos: Sequence[dict[str, Any]], n: int) -> dict[str, Any]:

@@ -31,6 +31,14 @@ def verbs(rx):
     return [r["line"].split()[1].split("*")[0] for r in rx]
 
 
+def safe_end(v):
+    """The last three commands with each run of one verb as one: a safety command whose
+    reply came late was sent again (a new seq; driver.SAFE_ATTEMPTS), which a loaded machine
+    does, so ``ZERO DISABLE ZERO ZERO`` ends safe as ``ZERO DISABLE ZERO`` does."""
+    runs = [a for i, a in enumerate(v) if i == 0 or a != v[i - 1]]
+    return runs[-3:]
+
+
 def track(obs):
     return np.clip(np.array([-0.6 * obs[1] + 0.5 * obs[3]], np.float32), -1, 1)
 
@@ -54,7 +62,7 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
         assert info["rig"]["missed_frames"] <= 3 and max(errs) < 10.0
         assert env.render().shape == (360, 1280, 3)
         v = verbs(emulator.received(n0))
-        assert v.count("SET") == 30 and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
+        assert v.count("SET") == 30 and safe_end(v) == ["ZERO", "DISABLE", "ZERO"]
 
         env.reset(seed=1)  # a second episode on the same port: ZERO, ENABLE again
         for _ in range(3):
@@ -71,7 +79,7 @@ def test_episodes_on_the_rig_zero_the_coils_and_a_bad_action_never_reaches_them(
     v = verbs(rx)
     assert v.count("SET") == 33  # only the valid actions were ever sent
     assert not any("nan" in r["line"].lower() for r in rx)
-    assert v[-3:] == ["ZERO", "DISABLE", "ZERO"]
+    assert safe_end(v) == ["ZERO", "DISABLE", "ZERO"]
     assert float(emulator.wait_host_gone()[-1]["current_a"]) == 0.0
 
 
@@ -95,7 +103,7 @@ def test_pixels_on_the_rig_show_the_marble_where_the_simulator_would_draw_it(emu
         assert abs(x) > 0.002 and abs(u - (a * x + b)) <= 2.0
     finally:
         env.close()
-    assert verbs(emulator.received())[-3:] == ["ZERO", "DISABLE", "ZERO"]
+    assert safe_end(verbs(emulator.received())) == ["ZERO", "DISABLE", "ZERO"]
 
 
 def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
@@ -126,7 +134,7 @@ def test_hw_run_with_a_policy_and_with_a_bad_one(emulator, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "policy action" in err and len(err.strip().splitlines()) == 1
     v = verbs(emulator.received(n0))
-    assert v.count("SET") == n_set and v[-3:] == ["ZERO", "DISABLE", "ZERO"]
+    assert v.count("SET") == n_set and safe_end(v) == ["ZERO", "DISABLE", "ZERO"]
 
 
 def test_hw_run_with_a_pixel_policy_sees_the_camera_frame(emulator, tmp_path, capsys):

@@ -133,9 +133,10 @@ def test_eight_copies_take_the_compiled_kernels_with_the_same_bits(kw):
 
 
 def test_two_marbles_touching_in_one_kernel_call_is_the_single_env(monkeypatch):
-    """TwoMarbles' worlds go to the tick in one fm_run_many call while no bond holds; the
-    step in which the marbles touch stops a world's run, and it goes on alone (its bond made,
-    World.advance_to): each copy is still bit for bit its single env."""
+    """TwoMarbles' worlds go to the tick in one fm_run_many call, bonded or not (the kernel's
+    step filters a bond's tension); the step in which the marbles touch stops a world's run,
+    and it goes on alone (its bond made, World.advance_to): each copy is still bit for bit its
+    single env."""
     from sandbox.ensemble import WorldBatch
     from sandbox.magnetics.model import build_field_model
     from sandbox.tasks import two_marbles
@@ -167,9 +168,9 @@ def test_two_marbles_touching_in_one_kernel_call_is_the_single_env(monkeypatch):
     o2, r2, d2 = singles_next_step(env_id, n, 4, acts, **kw)
     assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
     # a run in one call stopped on the contact, its world went on alone and made its bond;
-    # a bonded world never runs in the one call
+    # a bonded world runs in the one call too
     assert (False, True, True) in together
-    assert not any(ok for before, ok, _ in together if before)
+    assert any(ok for before, ok, _ in together if before)
 
 
 def test_a_capture_mid_tick_is_the_single_envs_step():

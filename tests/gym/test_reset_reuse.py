@@ -1,0 +1,148 @@
+"""A reset that renews the sub-environment's world (sandbox.world.snapshot.renew) gives the
+bits a fresh world gives: observations, rewards, ends, infos and the trajectory after."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium", reason="gymnasium is not installed (extra 'gym')")
+
+from sandbox.gym.env import MarbleEnv, SimBackend  # noqa: E402
+from sandbox.gym.vector import MarbleVectorEnv  # noqa: E402
+
+_SIM = SimBackend()
+
+
+class _Fresh:
+    """SimBackend's calls, not a SimBackend: a fresh world at every reset (the reference)."""
+
+    stop_on_bad_action = False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(_SIM, name)
+
+
+def _same(a: Any, b: Any, where: str) -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        if a.dtype == object:
+            _same(a.tolist(), b.tolist(), where)
+        else:
+            assert a.tobytes() == b.tobytes(), where
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for k, (u, v) in enumerate(zip(a, b, strict=True)):
+            _same(u, v, f"{where}[{k}]")
+    elif isinstance(a, float):
+        assert np.float64(a).tobytes() == np.float64(b).tobytes(), where
+    else:
+        assert a == b, where
+
+
+def _episodes(env: MarbleEnv, seeds: list[int | None], acts: np.ndarray,
+              fresh: bool = False) -> list[Any]:
+    out: list[Any] = []
+    k = 0
+    for s in seeds:
+        if fresh:  # the scenario built again too (the env keeps it without task logic)
+            env._scenario = None
+        out.append(env.reset(seed=s))
+        done = False
+        while not done:
+            o, r, te, tr, info = env.step(acts[k % len(acts)])
+            k += 1
+            out.append((o, r, te, tr, info))
+            done = te or tr
+    return out
+
+
+_ERRORS = {"actuators.noise_std_a": 0.01, "actuators.ripple_a": 0.02, "actuators.thermal": True,
+           "actuators.dac_bits": 10, "drag.law": "schiller_naumann"}
+
+
+@pytest.mark.parametrize("scenario,over,renewed", [
+    ("setup1", {}, True),
+    ("setup1", _ERRORS, True),  # the actuators' noise, ripple, heating; the drag law
+    ("setup1", {"disturbance.force_std_n": 1e-6}, False),  # a marble's first draw at build
+    ("two-marbles", {}, False),  # several shapes in the space: fresh worlds
+])
+def test_renewed_world_is_a_fresh_worlds_bits(scenario: str, over: dict[str, Any],
+                                              renewed: bool) -> None:
+    """Many resets (given seeds, repeated, and the generator going on), strong actions that
+    drive the marble into the channel's ends and walls: the same bits as a fresh world each
+    episode; setup1 renews its one world (not when building it draws from the generator),
+    two-marbles builds fresh worlds."""
+    kw = {"duration_s": 2.0, "overrides": over}
+    env = MarbleEnv(scenario, **kw)
+    ref = MarbleEnv(scenario, backend=_Fresh(), **kw)  # type: ignore[arg-type]
+    rng = np.random.default_rng(5)
+    dim = env.action_space.shape[0]  # type: ignore[index]
+    acts = np.repeat(rng.choice([-1.0, 1.0, 0.3], (40, dim)), 4, axis=0).astype(np.float32)
+    seeds: list[int | None] = [3, None, 3, 17, None, None, 0, 2**31]
+    got, want = _episodes(env, seeds, acts), _episodes(ref, seeds, acts, fresh=True)
+    assert len(got) == len(want)
+    for k, (a, b) in enumerate(zip(got, want, strict=True)):
+        _same(a, b, f"item {k}")
+    assert (env._initial is not None) is renewed
+    # the end of the last episode: the plants' own state, bit for bit
+    _same(env._plant.true_x_m().tolist(), ref._plant.true_x_m().tolist(), "true x")
+    assert env._plant.rng.bit_generator.state == ref._plant.rng.bit_generator.state
+
+
+def test_renew_keeps_one_world_and_refuses_what_is_not_a_fresh_worlds() -> None:
+    """setup1: the same world object episode after episode; an episode with parameter
+    overrides, or drawn parameters, builds a fresh one (and is not kept for renewal)."""
+    env = MarbleEnv("setup1", duration_s=0.5)
+    env.reset(seed=1)
+    w = env._plant
+    env.step(np.ones(1, np.float32))
+    env.reset(seed=2)
+    assert env._plant is w
+    env.reset(seed=2, options={"overrides": {"marble.chi": 1.0}})
+    assert env._plant is not w and env._initial is None
+    w2 = env._plant
+    env.reset(seed=3)
+    assert env._plant is not w2 and env._initial is not None
+    r = MarbleEnv("setup1", duration_s=0.5, randomize={"marble.chi": (0.8, 1.2)})
+    r.reset(seed=1)
+    w3 = r._plant
+    r.reset(seed=1)
+    assert r._plant is not w3 and r._initial is None
+
+
+class _FreshEnv(MarbleEnv):
+    """A MarbleEnv that builds its world and scenario afresh every episode (the reference)."""
+
+    def __init__(self, scenario: str, **kw: Any):
+        super().__init__(scenario, backend=_Fresh(), **kw)  # type: ignore[arg-type]
+
+    def reset(self, **kw: Any) -> Any:
+        self._scenario = None
+        return super().reset(**kw)
+
+
+def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds() -> None:
+    """Autoresets (next step) of the batched vector env, its worlds renewed: every step's
+    observations, rewards, ends and infos the bits of SyncVectorEnv's of fresh worlds."""
+    n, kw = 3, {"duration_s": 0.4, "exit_margin_m": 0.08}  # short episodes, early exits
+    v = MarbleVectorEnv("setup1", num_envs=n, **kw)
+    s = gym.vector.SyncVectorEnv([lambda: _FreshEnv("setup1", **kw) for _ in range(n)])
+    _same(v.reset(seed=7), s.reset(seed=7), "reset")
+    worlds = [e._plant for e in v.envs]
+    acts = np.linspace(-1, 1, 40 * n, dtype=np.float32).reshape(40, n, 1)
+    ends = 0
+    for k, a in enumerate(acts):
+        r1, r2 = v.step(a), s.step(a)
+        _same(list(r1), list(r2), f"step {k}")
+        ends += int((r1[2] | r1[3]).sum())
+    assert ends >= 2 * n
+    assert [e._plant for e in v.envs] == worlds  # renewed, not built again
+    v.close()
+    s.close()
