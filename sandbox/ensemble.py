@@ -42,16 +42,18 @@ runs of these scenarios (``sandbox run setup1``, ``sandbox run identify``, ...:
 (``logs=True``, :meth:`Ensemble.member_log`).
 
 Two marbles (``two-marbles``, issue 25 item 3): a world of two marbles steps wholly in C
-(the capillary and induced pair forces have C twins; what needs Python on a run alone's
-every step is the bonds' bookkeeping, :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.
-after_step>`, which has nothing to do until two marbles touch), so it takes the lean loop:
-``lockstep.c``'s marble columns are ``(T, n, n_m)``, every tick array has ``n_m`` entries a
-member (its marbles in world order: the two PI + FF entries in one
+(the capillary and induced pair forces and the bonds' tension filter have C twins; what
+needs Python is the bonds' bookkeeping, :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.
+after_step>`, only after a step in which marbles touched or a bond broke), so it takes the
+lean loop: ``lockstep.c``'s marble columns are ``(T, n, n_m)``, every tick array has
+``n_m`` entries a member (its marbles in world order: the two PI + FF entries in one
 :meth:`PIFeedForward.stack`, ``TwoMarbleMap.stack``'s kernel, the camera's ``2 n_m`` draws a
-frame). A contact between the marbles (pymunk's callback, seen after the tick's steps) makes
-a bond in the run alone (``capillary.attach``), which the kernel does not: that member ends
-there and is run alone from the start (:meth:`Ensemble.run`, ``run_scenario``'s own run;
-without ``attach`` a contact changes nothing). A two-marble ensemble the lean loop refuses
+frame). The kernel's step filters the held bonds' tensions (``fm_bond_filter``); a step in
+which marbles began to touch or a bond's tension passed its pull-off stops that member there
+(``lockstep.c``'s ``bond_step``), Python does that step's :meth:`Bonds.after_step
+<sandbox.world.bonds.Bonds.after_step>` as the run alone does (the bond made or broken, its
+event at that step), and the member's tick goes on in C: no member leaves the lean loop for
+a bond. A two-marble ensemble the lean loop refuses
 (another controller kind or map model, added forces, ...) is not made (:class:`ConfigError`):
 ``--ensemble`` runs its members one by one and says why in one line (:func:`batching_note`).
 
@@ -88,10 +90,38 @@ multi-sine excitation is a trajectory like the others',
 :func:`~sandbox.control.trajectories.multisine`; its fit, ``sandbox fit``, comes after the
 run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
-(:data:`MULTI_MARBLE`). The others (:data:`REFUSED`: ``carry`` and ``extract`` run task
-logic in Python on every tick, as does a protocol's sequencer) are not batched:
-``--ensemble`` runs them member by member and says so (:mod:`sandbox.sweep.batched_executor`);
-:class:`Ensemble` itself refuses them.
+(:data:`MULTI_MARBLE`), ``carry`` on the lean loop with its task logic
+(:data:`SUPERVISED`, below) and ``extract`` on the per-tick path with its task logic
+(:data:`PER_TICK_SUPERVISED`, below), and a protocol's own scenario
+(:data:`BATCHED_PROTOCOLS`: ``sandbox protocol run --runs N --ensemble K``,
+:mod:`sandbox.protocol.success`) on either path by the same predicates. What decides is the
+scenario, not its name: task logic whose supervisor is a protocol's sequencer
+(:func:`sequenced`) is called member by member in the tick; other task logic is refused
+(:class:`Ensemble`), and ``--ensemble`` runs such members one by one and says so
+(:mod:`sandbox.sweep.batched_executor`).
+
+Extract (issue 25 item 3, :data:`PER_TICK_SUPERVISED`): one FM and the needle, on the
+per-tick path (the lean loop has no needle): the members' steps, the needle's uptake included
+(``needle.c``: :meth:`Microneedle.enter_kernel <sandbox.world.needle.Microneedle.enter_kernel>`
+and ``leave_kernel`` around the one ``fm_run_many`` call), batched, and so are the camera's
+measurement, the controller and the map where they stack; each member's own protocol
+sequencer (supervisor, stop, metrics) is called on the tick in run_loop's order (events,
+supervisor, apply, row, stop), its rows kept for its metrics (:meth:`Ensemble._supervised`).
+
+Carry (issue 25 item 3, :data:`SUPERVISED`): two marbles (the FM and its passive liquid
+marble), the FM alone controlled on Setup 3's map. The camera, the log's columns and the
+plant cover both marbles (``n_m`` = 2 a world); the controller and the map see the controlled
+marble (``nc`` = 1 entry a member: run_loop's ``controlled``). Its supervisor, stop and
+metrics are each member's own :class:`~sandbox.protocol.runtime.Sequencer`, called member by
+member in the tick (:meth:`_Lockstep._supervise`, in run_loop's order: after the map and its
+saturation, before the command is sent), on run_loop's :class:`~sandbox.control.loop.Tick`
+with the member's plant events of the tick (the kernel's, :meth:`_Lockstep.timeline`); its
+command replaces the map's (``supervised``, its reason and saturation in the row), the events
+it adds follow the plant's in the tick's events, the set-points it plans are read each tick
+(:meth:`_Lockstep._references`), and a member whose stop says so ends after that tick's row
+(``stopped_by``, not an error) while the others go on; its task metrics are computed from its
+rows and events with its world where it stopped. :func:`batching_note` says in one line that
+the supervisor is what runs member by member.
 """
 
 from __future__ import annotations
@@ -107,7 +137,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.control.controller import PIFeedForward
-from sandbox.control.metrics import actuator_ranges, percentiles, tracking
+from sandbox.control.metrics import actuator_ranges, percentiles, saturated_fraction, tracking
 from sandbox.errors import ConfigError
 from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
@@ -119,36 +149,60 @@ from sandbox.world.forces import members as forces_members
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
 #: Batched on the lean loop only (issue 25 item 3): worlds of several marbles (the per-tick
 #: path and the single run's lean path are one-marble); refused there, member by member.
-MULTI_MARBLE = ("two-marbles", "three-marbles")
+MULTI_MARBLE = ("two-marbles", "three-marbles", "carry")
+#: The registry's scenarios batched on the lean loop with their supervisor (the protocol's
+#: sequencer) called member by member in the tick (:class:`_Lockstep`): ``carry``'s two
+#: marbles, its FM controlled by Setup 3's map. The ensemble itself keys on the scenario
+#: (:func:`sequenced`), not on this name.
+SUPERVISED = ("carry",)
 #: Batched too, not scenarios of the registry: a protocol of timed steps on one FM, its
-#: set-point path replayed before the run (sandbox.protocol.success.timed_schedule).
-BATCHED_PROTOCOLS = ("protocol-timed",)
+#: set-point path replayed before the run (sandbox.protocol.success.timed_schedule), and any
+#: other protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its
+#: sequencer each member's own (:func:`sequenced`), on the lean loop or the per-tick path.
+BATCHED_PROTOCOLS = ("protocol-timed", "protocol")
+#: The registry's scenarios batched on the per-tick path with each member's own task logic
+#: (its protocol's sequencer: supervisor, stop and metrics, called member by member on the
+#: tick; issue 25 item 3): ``extract``'s FM and needle (:meth:`Ensemble._supervised`).
+PER_TICK_SUPERVISED = ("extract",)
 
 
-# why the others are refused (one line each; see the module docstring)
-REFUSED = {
-    "carry": "task logic in Python on every tick (dispense, attach, detach, early stop)",
-    "extract": "task logic in Python on every tick (needle, extraction, early stop)",
-    # a protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol")
-    "protocol": "task logic in Python on every tick (the steps' sequencer: events, measured "
-    "positions, each step's end); a protocol of timed steps on one FM is batched "
-    "(protocol-timed)",
-}
+# why the others are refused (one line each; see the module docstring): none of the
+# registry's now (a protocol's scenario is batched: BATCHED_PROTOCOLS)
+REFUSED: dict[str, str] = {}
 
 #: what of a batched multi-marble scenario still runs member by member inside the lean loop's
 #: tick (said by batching_note)
 #: (none since three-marbles' allocator is one kernel over the members, sandbox.arrays.
 #: allocation's _alloc_tick)
-MEMBER_BY_MEMBER: dict[str, str] = {}
+MEMBER_BY_MEMBER: dict[str, str] = {
+    "carry": "its supervisor (the protocol's sequencer: the tick's attach/detach events, the "
+    "dispense command, steps planned from the measurement, the early stop, the task metrics) "
+    "runs member by member inside the lean loop's tick; the physics, controller, map and "
+    "camera are batched",
+}
+# the same for any scenario whose supervisor is a protocol's sequencer (a protocol's own)
+_SEQ_LEAN = MEMBER_BY_MEMBER["carry"]
+
+
+def sequenced(sc: Any) -> bool:
+    """Whether scenario ``sc``'s task logic is a supervisor that reads only its tick
+    (:class:`~sandbox.control.loop.TickOnlySupervisor`, as the protocol's sequencer declares
+    itself), which both loops call member by member on run_loop's :class:`Tick`: its time,
+    measurement and events (and the needle's volume, on the per-tick path, where the world is
+    synced), so the lean loop may call it (carry, extract, a protocol)."""
+    from sandbox.control.loop import TickOnlySupervisor
+
+    return isinstance(sc.supervisor, TickOnlySupervisor)
 
 
 def check_supported(name: str) -> None:
     """Raise :class:`ConfigError` (one line) unless scenario ``name`` can run as an ensemble."""
-    if name not in SUPPORTED and name not in BATCHED_PROTOCOLS and name not in MULTI_MARBLE:
+    if (name not in SUPPORTED and name not in BATCHED_PROTOCOLS and name not in MULTI_MARBLE
+            and name not in PER_TICK_SUPERVISED):
         why = REFUSED.get(name, "not a one-marble closed loop without task logic")
         raise ConfigError(
             f"--ensemble: scenario {name!r}: {why}; ensembles run "
-            f"{', '.join(SUPPORTED + MULTI_MARBLE)}"
+            f"{', '.join(SUPPORTED + MULTI_MARBLE + PER_TICK_SUPERVISED)}"
         )
 
 
@@ -222,17 +276,27 @@ def batching_note(module: Any, params: Params) -> str:
     """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
     line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
     and :func:`lockstep_refusal`'s (the caller prints it: never silently slower)."""
-    if module.NAME in MULTI_MARBLE:  # the lean loop or member by member
+    sc = module.build(params)
+    if module.NAME in MULTI_MARBLE or sequenced(sc):  # the lean loop, per tick, one by one
         try:
-            Ensemble(module, [params])
+            ens = Ensemble(module, [params])
         except ConfigError as e:
             return f"{module.NAME} runs member by member ({e})"
-        part = MEMBER_BY_MEMBER.get(module.NAME)
-        return f"{module.NAME}: {part}" if part else ""
+        if ens.lean_refusal() == "":
+            part = MEMBER_BY_MEMBER.get(module.NAME, _SEQ_LEAN if sequenced(sc) else "")
+            return f"{module.NAME}: {part}" if part else ""
+        # _run_per_tick's predicates
+        parts = ["its task logic (the protocol's sequencer: supervisor, stop, metrics)"]
+        if stack_controllers([sc.controller]) is None:
+            parts.append(f"its controller (control.kind {params.control.kind!r})")
+        m = sc.actuation_map
+        if not (type(m) in (Setup2Map, Setup3Map) and _stacks(m)):
+            parts.append(f"its actuation map ({type(m).__name__}, control.map {m.model!r})")
+        return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble; "
+                "the physics (the needle's uptake included) and the rest of the tick are batched")
     if module.NAME not in SUPPORTED:
         why = REFUSED.get(module.NAME, "not a one-marble closed loop without task logic")
         return f"{module.NAME} runs member by member ({why})"
-    sc = module.build(params)
     parts = []
     if stack_controllers([sc.controller]) is None:
         parts.append(f"the controller (control.kind {params.control.kind!r}, observer "
@@ -309,8 +373,12 @@ class Ensemble:
             list(scenarios) if scenarios is not None else [module.build(p) for p in self.params]
         )
         self.last: _Lockstep | None = None
-        self.alone: list[int] = []  # members run alone after the lean loop (their marbles touched)
+        # a protocol's sequencer is called member by member on either path (_Lockstep,
+        # _run_per_tick); other task logic is refused
+        self.sequenced = all(sequenced(sc) for sc in self.scenarios)
         for sc in self.scenarios:
+            if self.sequenced:
+                continue
             if sc.supervisor is not None or sc.stop is not None or sc.metrics is not None:
                 raise ConfigError(f"ensemble: scenario {module.NAME!r} has task logic")
         if len({w.dt_s for w in self.worlds}) != 1:
@@ -322,7 +390,8 @@ class Ensemble:
         self.period_s = periods.pop()
         self.duration_s = durations.pop()
         self.plant_params = pp
-        if module.NAME in MULTI_MARBLE:  # several marbles: the lean loop, or not batched
+        # several marbles: the lean loop, or not batched (the per-tick path is one-marble)
+        if module.NAME in MULTI_MARBLE or len(self.worlds[0].bodies.marbles) > 1:
             why = self.lean_refusal()
             if why:
                 raise ConfigError(f"ensemble: {module.NAME}: {why} (worlds of several marbles "
@@ -331,6 +400,9 @@ class Ensemble:
     def lean_refusal(self) -> str:
         """Why this ensemble cannot run on the lean loop, or ``""`` (nothing is changed)."""
         why = lockstep_refusal(self) if self.lean else "lean=False"
+        if not why and not self.sequenced and any(
+                sc.supervisor is not None for sc in self.scenarios):  # (refused above)
+            why = "task logic: each member's supervisor is called on the per-tick path"
         if why:
             return why
         plan = self._plan()
@@ -350,7 +422,8 @@ class Ensemble:
             return None
         plan = self._plan()
         assert plan is not None
-        return _Lockstep(self, plan, self.logs)
+        # a supervised scenario's task metrics read the member's rows: its log's columns
+        return _Lockstep(self, plan, self.logs or self.sequenced)
 
     def member_log(self, i: int, path: str | Path) -> None:
         """Write member ``i``'s ``log.csv`` (after :meth:`run` with ``logs``): the bytes of
@@ -373,41 +446,15 @@ class Ensemble:
         ls = self.lockstep()
         if ls is not None:
             res = self._run_lean(ls, t_wall)
-            alone = {int(i) for i in np.flatnonzero(ls.status == _LS_ALONE)}
             for i, path in enumerate(log_paths or ()):
-                if path is not None and not res[i].error and i not in alone:
+                if path is not None and not res[i].error:
                     write_member_log(path, ls, i)
-            self.alone = sorted(alone)  # (the caller says so: sandbox.sweep.batched_executor)
-            for i in self.alone:
-                res[i] = self._alone(i, None if log_paths is None else log_paths[i])
             return res
         if self.logs and log_paths is None:
             why = self.lean_refusal()
             raise ConfigError(f"ensemble: member_log needs the lean loop ({why}): give log_paths")
         with _MemberLogs(log_paths) as logs:
             return self._run_per_tick(t_wall, logs)
-
-    def _alone(self, i: int, log_path: str | Path | None) -> MemberResult:
-        """Member ``i`` run alone from the start, as ``sandbox sweep`` runs it without
-        ``--ensemble`` (:func:`sandbox.tasks.runner.run_scenario` on a new world): two of its
-        marbles touched, and the bond its run makes is not in the kernel."""
-        import shutil
-        import tempfile
-
-        from sandbox.tasks.runner import run_scenario
-
-        p, q = self.params[i], self.plant_params[i]
-        tmp = tempfile.mkdtemp(prefix="ensemble-alone-")
-        try:
-            plant = self.module.make_world(q) if q is not None else None
-            r = run_scenario(self.module, p, tmp, plant=plant, plots=False, screenshots_s=())
-            if log_path is not None:
-                shutil.copyfile(Path(tmp) / "log.csv", log_path)
-            return MemberResult(r.metrics)
-        except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
-            return MemberResult(error=_one_line(e))
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
 
     def _run_per_tick(self, t_wall: float, logs: _MemberLogs) -> list[MemberResult]:
         ws = self.worlds
@@ -418,9 +465,23 @@ class Ensemble:
         # one controller and one map for every member where the kind stacks (array-first:
         # the objects a single run uses); else each member's own, member by member
         pi = stack_controllers(ctls)
-        vec_map = all(type(m) is Setup1Map and not (m.model == "vector" and m.vector_force)
-                      for m in maps)
+        # task logic (PER_TICK_SUPERVISED): each member's own supervisor and stop on the tick, as
+        # run_loop calls them, its rows kept for its scenario's metrics (run_scenario's)
+        sups = [sc.supervisor for sc in scs]
+        stops = [sc.stop for sc in scs]
+        task = any(f is not None for f in sups + stops)
+        rows: list[list[dict[str, Any]]] | None = (
+            [[] for _ in range(n)] if any(sc.metrics is not None for sc in scs) else None)
+        stopped_by = [""] * n
+        done = np.zeros(n, int)  # ticks each member completed (logged rows)
+        vec_map = not task and all(
+            type(m) is Setup1Map and not (m.model == "vector" and m.vector_force) for m in maps)
         map_cache = Setup1Map.stack(maps) if vec_map else None
+        # Setup 2's and 3's paper maps: one command_batch over the members (the kernel a
+        # run alone calls for its one entry), the commands made per member
+        if not vec_map and len({type(m) for m in maps}) == 1 and type(maps[0]) in (
+                Setup2Map, Setup3Map) and all(_stacks(m) for m in maps):
+            map_cache = type(maps[0]).stack(maps)
         # the members' references, each distinct trajectory read once a tick
         uniq, which = _trajectory_groups([sc.trajectories[:1] for sc in scs])
         n_ticks = int(round(self.duration_s / self.period_s))
@@ -440,7 +501,6 @@ class Ensemble:
         if len(set(t0s)) != 1:
             raise ConfigError("ensemble: members must start at the same time")
         t0 = t0s[0]
-        ticks_done = 0
         for k in range(n_ticks + 1):
             t = t0 + k * self.period_s
             self._advance(t, alive, errors, lib, ffi)
@@ -468,6 +528,17 @@ class Ensemble:
                         continue
                     lim = a.max_current_a
                     a.commanded_current_a = min(max(float(cur[i]), -lim), lim)
+            elif task:  # run_loop's order: events, supervisor, apply, row, stop
+                for i in idx:
+                    try:
+                        self._supervised(i, k, t - t0, x[i], xd[i], f_des[i], cmds, sat, force,
+                                         reasons, sups[i], stops[i], logs, rows, events,
+                                         stopped_by)
+                    except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
+                        alive[i] = False
+                        errors[i] = _one_line(e)
+                        continue
+                    cols.cmd[i].append(cmds[i].as_dict())
             else:
                 for i in idx:
                     w = ws[i]
@@ -482,7 +553,7 @@ class Ensemble:
                     events[i].extend(ev)
                     if cols.cur is None:
                         cols.cmd[i].append(cmds[i].as_dict())
-            if logs.any:
+            if logs.any and not task:
                 for i in idx:
                     if alive[i]:
                         cmd = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
@@ -493,9 +564,49 @@ class Ensemble:
             cols.xd[k] = xd
             cols.sat[k] = sat
             cols.t[k] = t - t0
-            ticks_done = k + 1
+            done[idx] = k + 1
+            if task:  # a member whose stop said why ends here (its row logged), run_loop's break
+                alive[idx[[bool(stopped_by[i]) for i in idx]]] = False
         wall = (time.perf_counter() - t_wall) / n
-        return [self._result(i, cols, ticks_done, events[i], wall, errors[i]) for i in range(n)]
+        return [
+            self._result(i, cols, int(done[i]), events[i], wall, errors[i],
+                         rows=None if rows is None else rows[i], stopped_by=stopped_by[i])
+            for i in range(n)
+        ]
+
+    def _supervised(self, i, k, t, x, xd, f_des, cmds, sat, force, reasons, sup, stop, logs,
+                    rows, events, stopped_by) -> None:
+        """Member ``i``'s tick ``k`` (at ``t`` s from the start) after its controller and
+        map, with its task logic as :func:`~sandbox.control.loop.run_loop` runs it: the
+        plant's events, the supervisor (which may replace the command), the command applied,
+        the row (logged, kept for the metrics), the stop. Writes the tick's command, its
+        saturation flag and reason back into ``cmds``, ``sat`` and ``reasons``."""
+        from sandbox.control.loop import Tick, _row, supervise
+        from sandbox.magnetics.plant_io import Measurement
+
+        w = self.worlds[i]
+        f = w.camera.delivered  # the frame is due already (_measure took it)
+        if f is not None and f.ids == tuple(w.marble_ids) and len(f.ids) == 1:
+            # World.measure's, its x the one _measure made of this frame (measure_frames: the
+            # frame's own x_m, the same bits) without making the frame's arrays; its y is
+            # not read by the task logic (NaN: unknown)
+            meas = Measurement(t_s=f.t_s, x_m=np.array([x]), valid=True, y_m=np.full(1, np.nan))
+        else:
+            meas = w.camera.measurement(w.marble_ids)
+        res = ActuationResult(cmds[i], bool(sat[i]), np.array([force]), reasons[i])
+        ev = w.pop_events()
+        tick = Tick(k, t, meas, np.array([xd]), np.array([f_des]), res, ev, w)
+        res, supervised = supervise(sup, tick)
+        w.apply(res.command)
+        cmds[i], sat[i], reasons[i] = res.command, res.saturated, res.reason
+        events[i].extend(ev)  # (after the supervisor: its step events are the tick's too)
+        row = _row(tick, res, np.asarray(meas.x_m, float), [0], w, w.true_x_m())
+        row["supervised"] = supervised
+        if rows is not None:
+            rows[i].append(row)
+        logs.write(i, row)
+        if stop is not None:
+            stopped_by[i] = stop(tick)
 
     def _run_lean(self, ls: _Lockstep, t_wall: float) -> list[MemberResult]:
         ls.run()
@@ -523,42 +634,26 @@ class Ensemble:
         wall = (time.perf_counter() - t_wall) / len(self.worlds)
         return [
             self._result(i, ls.cols, ls.ticks_of(i), events[i], wall, errors[i], ranges,
-                         lean=True)
+                         lean=True, ls=ls)
             for i in range(len(self.worlds))
         ]
 
     # ------------------------------------------------------------------ one tick
     def _measure(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each member's measured x of its delivered frame (:meth:`World.measure`, one marble).
-
-        :class:`~sandbox.world.camera.Frame`'s arithmetic on (N,) arrays: noise times its
-        standard deviation, added, quantised with ``np.round`` (the same bits elementwise).
-        """
-        n = len(self.worlds)
-        # gathered in lists, made arrays once (a numpy item write per field is slower)
-        xt, e, std, pix = [math.nan] * n, [0.0] * n, [0.0] * n, [0.0] * n
-        seen = [False] * n
-        ws, cams = self.worlds, self._cams
-        for i in idx.tolist():
-            st = ws[i].stepper
-            if st.frame_t <= st.t + st.frame_tol:
-                st.capture_due()
-            cam = cams[i]
-            fr = cam.frames
-            if len(fr) < cam.latency_frames + 1:
-                continue
-            f = fr[0]
-            if not f.x_true_list_m:
-                continue
-            seen[i] = True
-            xt[i] = f.x_true_list_m[0]
-            if f.noise is not None:  # else its standard deviation stays 0 (no noise)
-                e[i] = f.noise[0]
-                std[i] = f.sigma_m
-            pix[i] = f.pixel_m
-        x = measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
-                       np.array(pix, float))
-        valid = np.array(seen, bool) & np.isfinite(x)
+        """Each member's measured x of its delivered frame (:meth:`World.measure`, one marble),
+        (N,) with NaN and not valid for the members not in ``idx``: :func:`measure_frames`
+        (a frame without the member's marble: not valid)."""
+        ws = self.worlds
+        n = len(ws)
+        every = len(idx) == n  # every member alive: no scatter
+        got = measure_frames(ws if every else [ws[i] for i in idx.tolist()], 1)
+        assert got is not None  # fallback=False: never None
+        xm, seen = got
+        if every:
+            return xm, seen & np.isfinite(xm)
+        x = np.full(n, math.nan)
+        valid = np.zeros(n, bool)
+        x[idx], valid[idx] = xm, seen & np.isfinite(xm)
         return x, valid
 
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
@@ -567,6 +662,7 @@ class Ensemble:
         pending = [int(i) for i in np.flatnonzero(alive)]
         while pending:
             batch, ks = [], []
+            needled: list[int] = []  # members of the batch whose kernel runs do their needle
             nxt = []
             forced: dict[float, list[int]] = {}  # by step start: members that step with forces
             last_key: tuple[float, ...] | None = None
@@ -584,8 +680,10 @@ class Ensemble:
                             alive[i] = False
                             errors[i] = _one_line(e)
                     continue
-                if w.backend.fast:
+                if w.backend.fast or w.backend.needle_run:
                     batch.append(i)
+                    if w.backend.needle_run:  # its needle's step in the kernel (needle.c)
+                        needled.append(i)
                     # members in lockstep share the state the step count depends on
                     st = w.stepper
                     key = (dt, st.t_anchor, st.n_since, st.frame_t, st.frame_tol)
@@ -610,7 +708,15 @@ class Ensemble:
                     stepped.add(j)
             nxt = [i for i in nxt if alive[i]]
             if batch:
-                res = _run_many(lib, ffi, [ws[i] for i in batch], ws[batch[0]].dt_s, ks)
+                # Microneedle.kernel_run's enter and leave around the one call (a world alone
+                # runs its needle's step so, Backend.refresh's needle_run)
+                for i in needled:
+                    ws[i].needle.enter_kernel(ws[i].backend.kw, ws[i].dt_s)
+                try:
+                    res = _run_many(lib, ffi, [ws[i] for i in batch], ws[batch[0]].dt_s, ks)
+                finally:
+                    for i in needled:
+                        ws[i].needle.leave_kernel(ws[i].backend.kw)
                 for i, r in zip(batch, res, strict=True):
                     w = ws[i]
                     if i in stepped:  # World.step's own step with its forces (Stepper._step)
@@ -672,6 +778,13 @@ class Ensemble:
             cur, sat, force, code = stacked.command_many(np.where(ok, f, 0.0),
                                                          np.where(ok, x, 0.0))
             reasons = [REASONS[c] for c in code.tolist()]
+        elif not vec_map and stacked is not None and np.all(ok[alive]):  # turned magnets
+            cur, ang, sat, force, code = stacked.command_batch(np.where(ok, f, 0.0),
+                                                               np.where(ok, x, 0.0))
+            reasons = [REASONS[c] for c in code.tolist()]
+            # (_paper_result's command, member by member; an ended member's is not used)
+            cmds = [ActuatorCommand(c, tuple(a))
+                    for c, a in zip(cur.tolist(), ang.tolist(), strict=True)]
         else:
             cur = np.zeros(n)
             sat = np.zeros(n, bool)
@@ -702,7 +815,8 @@ class Ensemble:
         raise ConfigError("ensemble: a member had no camera frame (camera prefill is needed)")
 
     def _result(self, i, cols, ticks, events, wall, error, ranges=None,
-                lean: bool = False) -> MemberResult:
+                lean: bool = False, ls: _Lockstep | None = None, rows=None,
+                stopped_by: str = "") -> MemberResult:
         if error:
             return MemberResult(error=error)
         from sandbox.tasks.runner import _event_dict
@@ -711,7 +825,15 @@ class Ensemble:
         sc = self.scenarios[i]
         p = self.params[i]
         c = cols.member(i, ticks)
-        log = _log_columns(c, sc.controlled)
+        # with task logic on the per-tick path: run_scenario's metrics of its rows
+        log = _log_columns(c, sc.controlled) if rows is None else rows
+        sat_fraction = float(np.mean(c["saturated"])) if ticks else math.nan
+        if rows is not None:  # (the ticks the supervisor commanded are not tracked)
+            sat_fraction = saturated_fraction(rows)
+        elif ls is not None and ls.sup:  # the ticks the supervisor commanded are not tracked
+            log["supervised"] = ls.supervised[:ticks, i].copy()
+            log["saturated"] = c["saturated"]
+            sat_fraction = saturated_fraction(log)
         summary, per = tracking(log, sc.controlled)
         energy = dict(w.energy_j())
         sim_s = float(c["t_s"][-1]) if ticks else 0.0
@@ -723,7 +845,7 @@ class Ensemble:
             "energy_j": energy.get("total", float("nan")),
             "energy_by_actuator_j": {k: v for k, v in energy.items() if k != "total"},
             "actuators": actuator_ranges(log) if ranges is None else ranges[i],
-            "saturated_fraction": float(np.mean(c["saturated"])) if ticks else math.nan,
+            "saturated_fraction": sat_fraction,
             "events": [_event_dict(e) for e in events],
             "sim_s": sim_s,
             "wall_s": wall,
@@ -733,10 +855,15 @@ class Ensemble:
             "kernel": "lean" if lean else w.kernel,
             "captured": any(e.kind == "captured" for e in events),
             "interrupted": False,
-            "stopped_by": "",
+            "stopped_by": stopped_by if ls is None else ls.stopped_by.get(i, ""),
             "status": "completed",  # as run_scenario's (sandbox.tasks.runner.run_status)
             "error": None,
         }
+        if sc.metrics is not None and ls is not None and ls.sup:
+            # the task's metrics from the member's rows and events, its world at its end
+            metrics.update(sc.metrics(ls.member_log(i).dicts(), events, w))
+        elif sc.metrics is not None and rows is not None:  # the per-tick path's rows
+            metrics.update(sc.metrics(rows, events, w))
         return MemberResult(metrics)
 
 
@@ -847,13 +974,16 @@ class _BlockNormal:
 class _Columns:
     """The log columns the metrics need, (ticks, N) arrays filled tick by tick."""
 
-    def __init__(self, n: int, ticks: int, vector_cmd: bool, n_ang: int = 0, nm: int = 1):
+    def __init__(self, n: int, ticks: int, vector_cmd: bool, n_ang: int = 0, nm: int = 1,
+                 ctl: Sequence[int] | None = None):
         self.t = np.zeros(ticks)
-        # the marbles' columns: nm entries per member (its marbles in world order)
+        # the marbles' columns: nm entries per member (its marbles in world order); the
+        # references': one per controlled marble (``ctl``, default all)
         self.nm = nm
+        self.ctl = list(range(nm)) if ctl is None else list(ctl)
         self.x_true = np.full((ticks, n * nm), np.nan)
         self.x_meas = np.full((ticks, n * nm), np.nan)
-        self.xd = np.full((ticks, n * nm), np.nan)
+        self.xd = np.full((ticks, n * len(self.ctl)), np.nan)
         self.sat = np.zeros((ticks, n), bool)
         # Setup 1's map commands the coil current only: one column; others: as_dict per tick
         self.cur = np.full((ticks, n), np.nan) if vector_cmd else None
@@ -865,10 +995,10 @@ class _Columns:
     def member(self, i: int, ticks: int) -> dict[str, Any]:
         """Member ``i``'s columns of its first ``ticks`` ticks: ``err``, ``x_meas``, ``xd``
         (ticks,) for one marble, (ticks, nm) for more."""
-        nm = self.nm
-        sl = i if nm == 1 else slice(i * nm, (i + 1) * nm)
+        nm, nc = self.nm, len(self.ctl)
+        sl: Any = i if nm == 1 else [i * nm + c for c in self.ctl]  # the controlled marbles
         xt = self.x_true[:ticks, sl].copy()
-        xd = self.xd[:ticks, sl].copy()
+        xd = self.xd[:ticks, i if nm == 1 else slice(i * nc, (i + 1) * nc)].copy()
         if self.cur is not None:
             cmds = {"coil_current_a": self.cur[:ticks, i].copy()}
             for j in range(0 if self.ang is None else self.ang.shape[2]):
@@ -903,7 +1033,7 @@ def _log_columns(c: dict[str, Any], controlled: Sequence[int]) -> dict[str, np.n
 
 # ---------------------------------------------------------------------------- the lean loop
 _LS_MAGNET, _LS_NOFRAME, _LS_PYTHON = 1, 2, 3  # lockstep.c's status codes; 2, 3: Python's
-_LS_ALONE = 4  # Python's: a bond would be made (two marbles touched), the member is run alone
+_LS_STOPPED = 5  # Python's: stopped by its scenario's stop (run_loop's stopped_by): no error
 
 
 def _tick_plan(w: Any, n_ticks: int, period_s: float) -> list[int] | None:
@@ -1004,10 +1134,10 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "an actuator array with small coils"
         if w.actuators.n_magnets != ens.worlds[0].actuators.n_magnets:
             return "members with different numbers of magnets"
-        if nm > 1 and (w.bonds.joints or w.bonds.touch or w.added_forces):
-            # a bond's tension is filtered in Python every step; added forces are batched
-            # for one-marble worlds (sandbox.world.forces.members)
-            return "two marbles with a bond or added forces"
+        if nm > 1 and (w.bonds.touch or w.added_forces):
+            # added forces are batched for one-marble worlds (sandbox.world.forces.members);
+            # bonds are the kernel's (fm_bond_filter) but for Python's after their steps
+            return "two marbles with a contact pending or added forces"
         cam = w.camera
         if type(cam) is not CameraModel or not cam.prefill or cam.next_index or cam.frames:
             return "not the plain camera model from its first frame"
@@ -1018,16 +1148,26 @@ def lockstep_refusal(ens: Ensemble) -> str:
     why = forces_members.refusal(ens.worlds)  # the added forces: one call a step for all
     if why:
         return why
-    if stack_controllers([sc.controller for sc in ens.scenarios], nm) is None:
+    # the controlled marbles: every marble, or (a supervised scenario: carry's FM beside its
+    # passive liquid marble) the same subset for every member
+    ctl = list(ens.scenarios[0].controlled)
+    nc = len(ctl)
+    supervised = ens.sequenced
+    if stack_controllers([sc.controller for sc in ens.scenarios], nc) is None:
         return "a controller kind that does not stack (a user's class, mixed observer kinds)"
     for sc in ens.scenarios:
         m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
             return ("not Setup 1's on-axis map or Setup 2's or 3's or the two-marble paper map, "
                     "the same for all")
-        if (((type(m) is TwoMarbleMap) != (nm == 2) and not _is_array_map(m))
-                or list(sc.controlled) != list(range(nm))):
+        mine = list(sc.controlled)
+        if (((type(m) is TwoMarbleMap) != (nc == 2) and not _is_array_map(m))
+                or mine != ctl or not (mine == list(range(nm)) or (
+                    supervised and mine == sorted(set(mine)) and 0 <= mine[0]
+                    and mine[-1] < nm))):
             return "the map's marbles are not the world's"
+        if supervised and (sc.supervisor is None or len(sc.trajectories) < nc):
+            return "a supervised scenario without its supervisor"
 
     def clock_key(w: Any) -> tuple[Any, ...]:
         st = w.stepper
@@ -1066,14 +1206,29 @@ class _Lockstep:
         # i's marbles at i * nm .. i * nm + nm - 1 (PIFeedForward.stack's order)
         self.nm = nm = len(w0.bodies.marbles)
         ne = n * nm
-        # the references, each distinct trajectory read once a tick (_trajectory_groups), as
-        # (T, n nm) rows: each tick hands the controller (n nm,) arrays
-        uniq, which = _trajectory_groups([sc.trajectories[:nm] for sc in scs])
-        refs = np.array([[[tr(t) for tr in ts] for ts in uniq] for t in self.t_rel.tolist()],
-                        float)[:, which].reshape(t_n, ne, 3)
-        self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
+        # the controlled marbles (run_loop's ``controlled``, the same for every member): all of
+        # them, or a supervised scenario's subset (carry: the FM, not its liquid marble); the
+        # controller's and map's arrays have n nc entries, the camera's and the plant's n nm
+        self.ctl = [int(c) for c in scs[0].controlled]
+        self.nc = nc = len(self.ctl)
+        self.all_ctl = self.ctl == list(range(nm))
+        # a supervised scenario (SUPERVISED): each member's own supervisor and stop, called
+        # member by member in the tick (_supervise), which may change its set-points: they are
+        # read each tick (run_loop's order), not up front
+        self.sup = ens.sequenced
+        if self.sup:
+            z = np.full((t_n, n * nc), np.nan)
+            self.refs_n = [z, z.copy(), z.copy()]
+        else:
+            # the references, each distinct trajectory read once a tick (_trajectory_groups),
+            # as (T, n nm) rows: each tick hands the controller (n nm,) arrays
+            uniq, which = _trajectory_groups([sc.trajectories[:nc] for sc in scs])
+            refs = np.array([[[tr(t) for tr in ts] for ts in uniq]
+                             for t in self.t_rel.tolist()], float)[:, which].reshape(t_n,
+                                                                                     n * nc, 3)
+            self.refs_n = [np.ascontiguousarray(refs[:, :, j]) for j in range(3)]
         # the tick's objects, one for all members: the controllers and maps a single run uses
-        self.pi = stack_controllers([sc.controller for sc in scs], nm)
+        self.pi = stack_controllers([sc.controller for sc in scs], nc)
         maps = [sc.actuation_map for sc in scs]
         self.maps = maps
         self.map = type(maps[0]).stack(maps)
@@ -1093,6 +1248,7 @@ class _Lockstep:
         cams = [w.camera for w in ws]
         lat = cams[0].latency_frames
         self.lat = lat
+        self.fps = cams[0].fps
         std = np.array([c.noise_std_m for c in cams], float)
         self.std = np.repeat(std, nm) if nm > 1 else std  # per entry
         pix = np.array([c.pixel_size_m for c in cams], float)
@@ -1108,14 +1264,25 @@ class _Lockstep:
                 for j in range(nm):
                     self.noise[:, i * nm + j] = d[j : per * t_n : per]
                 self.draws[i] = d
-        self.cols = cols = _Columns(n, t_n, True, self.n_ang, nm)
+        self.cols = cols = _Columns(n, t_n, True, self.n_ang, nm, self.ctl)
         assert cols.cur is not None
         cols.t[:] = self.t_rel
-        cols.xd[:] = self.refs_n[0]
+        if self.sup:
+            cols.xd = self.refs_n[0]  # filled tick by tick
+        else:
+            cols.xd[:] = self.refs_n[0]
         self.sat8 = cols.sat.view(np.uint8)
         self.logs = logs
         self.y_true = np.full((t_n, ne), np.nan)
-        self.fdes = np.full((t_n, ne), np.nan)
+        self.fdes = np.full((t_n, n * nc), np.nan)
+        # a supervised member's tick: its command replaced (the row's ``supervised``, with
+        # the supervisor's reason), its events (the plant's, then the supervisor's own, as
+        # the Tick's list), its stop reason (a non-error end after that tick's row)
+        self.supervised = np.zeros((t_n, n), bool)
+        self.sup_reason: dict[tuple[int, int], str] = {}
+        self.tick_events: list[list[tuple[int, list[Any]]]] = [[] for _ in range(n)]
+        self.stopped_by: dict[int, str] = {}
+        self._seen_bonds = [0] * n
         self.act_cur = np.full((t_n, n), np.nan)
         self.act_ang = np.full((t_n, n, self.n_mag), np.nan)
         self.reason = np.zeros((t_n, n), np.int8)
@@ -1124,9 +1291,10 @@ class _Lockstep:
         self.end_tick = np.full(n, -1, np.intc)
         self.cap_tick = np.full(ne, -1, np.intc)  # per marble
         self.cap_step = np.zeros(ne, np.intc)
-        # a bond would be made on a contact (capillary.attach): its member is run alone
-        self.touch = [w.bonds.touch for w in ws] if nm > 1 else []
-        self.attach = [bool(w.bonds.params.capillary.attach) for w in ws]
+        # a member stops after a step whose bonds are Python's (a contact, a break: lockstep.c,
+        # bond_step) for Bonds.after_step (_bonds); its events (step, order, tick, event)
+        self.bond_step = np.full(n, -1, np.intc)
+        self.bond_events: list[list[tuple[int, int, int, Any]]] = [[] for _ in range(n)]
         self.pos = np.zeros(n, np.intc)
         steps = np.array(plan, np.intc)
         self.steps = steps  # the kernel's (tick 1 one short when the worlds are fresh)
@@ -1147,7 +1315,7 @@ class _Lockstep:
             ("steps", steps), ("x_true", cols.x_true), ("y_true", self.y_true),
             ("act_cur", self.act_cur), ("act_ang", self.act_ang),
             ("status", self.status), ("end_tick", self.end_tick), ("cap_tick", self.cap_tick),
-            ("cap_step", self.cap_step),
+            ("cap_step", self.cap_step), ("bond_step", self.bond_step),
         ]
         for name, arr in arrays:
             assert arr.flags.c_contiguous and arr.size >= 1
@@ -1185,6 +1353,8 @@ class _Lockstep:
             if self.status.all():
                 return
             self.lib.fm_lockstep_steps(self.e, k, j, 1)
+            if self.nm > 1:
+                self._bonds(k, j, 1)
 
     def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done."""
@@ -1198,64 +1368,88 @@ class _Lockstep:
                 self._plant_forces(k)
             else:
                 self.lib.fm_lockstep_plant(self.e, k)
-            if self.touch and any(self.touch):
-                self._touched(k)
+                if self.nm > 1:
+                    self._bonds(k, 0, int(self.steps[k]))
             self._tick(k)
             self.done = k + 1
         return self.done
 
-    def _touched(self, k: int) -> None:
-        """Marbles began to touch in tick ``k``'s steps (pymunk's callback, Bonds.on_begin):
-        with ``capillary.attach`` its run alone makes a bond after that step, which the kernel
-        does not, so the member ends here and is run alone (:meth:`Ensemble.run`); without,
-        the contact changes nothing (Bonds.attach forgets it)."""
-        for i, t in enumerate(self.touch):
-            if not t:
-                continue
-            if self.attach[i] and self.status[i] == 0:
-                self.status[i] = _LS_ALONE
-                self.end_tick[i] = k
-            t.clear()
+    def _bonds(self, k: int, done: int, count: int) -> None:
+        """Members that stopped after a step of tick ``k`` whose bonds are Python's (marbles
+        began to touch, FM_CONTACT; a bond's tension is above its pull-off, FM_BOND): that
+        step's :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>` at its time,
+        as its run alone does it (``Stepper.kernel_flags``), then the rest of its steps
+        ``done .. done + count - 1`` of the tick in C."""
+        bs = self.bond_step
+        while True:
+            idx = np.flatnonzero(bs >= 0)
+            if idx.size == 0:
+                return
+            for i in idx.tolist():
+                s = int(bs[i])  # the tick's steps up to and including that one
+                bs[i] = -1
+                w = self.ens.worlds[i]
+                a, n0, _ = self.start[i]
+                # the member's step count then (a fresh world's first step was Python's)
+                n = n0 + self.cum[k] + s + (self.dirty and k == 1)
+                dt = w.dt_s
+                w.bonds.after_step(dt, (a + (n - 1) * dt) + dt, w.stepper.filtered())
+                log = w.event_log
+                new = log.pop()
+                if new:  # kept by step, merged with the captures in finish()
+                    self.bond_events[i].extend((n, q, k, ev) for q, ev in enumerate(new))
+                    del log.log[len(log.log) - len(new):]
+                    log.popped = len(log.log)
+                self.lib.fm_lockstep_member(self.e, i, k, s, done + count - s)
 
     def _tick(self, k: int) -> None:
         """Tick ``k`` of every running member, as run_loop's tick of each alone: the frame
         delivered (latency, noise, pixels), the controller, the map, its saturation back to
-        the controller, the actuators' set-points."""
+        the controller, a supervised member's supervisor and stop (:meth:`_supervise`), the
+        actuators' set-points."""
         cols = self.cols
         assert cols.cur is not None
         status = self.status
         everyone = not status.any()  # the usual tick: no member has ended (no masks)
-        nm = self.nm
+        nm, nc = self.nm, self.nc
         x = measured_m(cols.x_true[max(k - self.lat, 0)], self.noise[k], self.std, self.pix)
-        run_e = None  # the running members' entries (nm per member)
-        if everyone and math.isfinite(x.sum()):
+        # the controlled marbles' entries (run_loop's x_all[controlled]): the controller's
+        # and the map's
+        xc = x if self.all_ctl else np.ascontiguousarray(x.reshape(-1, nm)[:, self.ctl]).ravel()
+        run_e = None  # the running members' controlled entries (nc per member)
+        if everyone and math.isfinite(xc.sum()):
             run = None
             cols.x_meas[k] = x
             self.pos[:] = k + 1
         else:
             run = status == 0
-            run_e = np.repeat(run, nm) if nm > 1 else run
-            cols.x_meas[k, run_e] = x[run_e]
-            bad = ~np.isfinite(x)
-            lost = run & (bad.reshape(-1, nm).any(axis=1) if nm > 1 else bad)
+            run_m = np.repeat(run, nm) if nm > 1 else run
+            cols.x_meas[k, run_m] = x[run_m]
+            bad = ~np.isfinite(xc)
+            lost = run & (bad.reshape(-1, nc).any(axis=1) if nc > 1 else bad)
             if lost.any():
                 status[lost] = _LS_NOFRAME
                 self.end_tick[lost] = k
                 run &= ~lost
-                run_e = np.repeat(run, nm) if nm > 1 else run
+            run_e = np.repeat(run, nc) if nc > 1 else run
             self.pos[run] = k + 1
             if not run.any():
                 return
-            x = np.where(run_e, x, 0.0)  # an ended member's entries are not used
+            xc = np.where(run_e, xc, 0.0)  # an ended member's entries are not used
+        if self.sup:  # read now: the supervisors of the last tick may have changed them
+            self._references(k, run)
         xd, vd, ad = self.refs_n
-        f = self.pi.update(self.t_rel[k], x, xd[k], vd[k], ad[k], active=run_e)
+        f = self.pi.update(self.t_rel[k], xc, xd[k], vd[k], ad[k], active=run_e)
         for i, note in _fallbacks(self.pi).items():
             self.notes[(k, i)] = note
         if run_e is not None:
             f = np.where(run_e, f, 0.0)
-        cur, ang, sat, force, reason = self.map.command_batch(f, x)
+        cur, ang, sat, force, reason = self.map.command_batch(f, xc)
         # run_loop's saturation(f_des, force, saturated): one flag for a member's entries
-        self.pi.saturation(f, force, np.repeat(sat, nm) if nm > 1 else sat, active=run_e)
+        self.pi.saturation(f, force, np.repeat(sat, nc) if nc > 1 else sat, active=run_e)
+        stops: list[tuple[int, str]] = []
+        if self.sup:
+            cur, ang, sat, stops = self._supervise(k, x, f, cur, ang, sat, force, reason, run)
         if run is None:
             self.fdes[k] = f
             cols.cur[k] = cur
@@ -1275,6 +1469,129 @@ class _Lockstep:
         if ang is not None:
             self._ang[:] = ang
         self.lib.fm_lockstep_command(self.e, self._cmd_c, self._ang_c, self.n_ang)
+        for i, why in stops:  # run_loop's stop: after the tick's row and command, no more
+            status[i] = _LS_STOPPED
+            self.end_tick[i] = k + 1
+            self.stopped_by[i] = why
+
+    def _references(self, k: int, run: np.ndarray | None) -> None:
+        """Tick ``k``'s set-points of the running supervised members, each read from its own
+        trajectories (run_loop's ``tr(t - t0)``); an ended member's entries are 0."""
+        t = float(self.t_rel[k])
+        nc = self.nc
+        off = self.status.tolist() if run is None else (~run).tolist()
+        zeros = [(0.0, 0.0, 0.0)] * nc
+        vals: list[Any] = []  # gathered in a list, made an array once (item writes are slower)
+        for i, sc in enumerate(self.ens.scenarios):
+            if off[i]:
+                vals += zeros
+                continue
+            vals += [tr(t) for tr in sc.trajectories[:nc]]
+        a = np.array(vals, float)
+        for j, r in enumerate(self.refs_n):
+            r[k] = a[:, j]
+
+    def _supervise(self, k, x, f, cur, ang, sat, force, reason, run):
+        """Each running member's supervisor on tick ``k`` (member by member, the objects its
+        run alone calls): run_loop's :class:`~sandbox.control.loop.Tick` (its measurement,
+        set-points, desired force, the map's result, the plant's events of the tick's steps),
+        a command it returns replacing the map's (the row's ``supervised``, its reason and
+        saturation), the events it adds kept with the tick's, then its ``stop``. Returns the
+        commands (current, angles, saturated) and the members that stop, (member, reason)."""
+        from sandbox.control.loop import Tick
+        from sandbox.magnetics.plant_io import Measurement
+
+        t = float(self.t_rel[k])
+        n, nm, nc = self.n, self.nm, self.nc
+        names = self.reason_names
+        ws, scs = self.ens.worlds, self.ens.scenarios
+        cur, sat = cur.copy(), sat.copy()
+        ang = None if ang is None else ang.copy()
+        caps = (self.cap_tick.reshape(-1, nm) == k).any(axis=1).tolist()
+        t_frame = (k - self.lat) / self.fps  # the delivered frame's exposure (Frame.t_s)
+        # the tick's arrays copied once, each member's Tick a row of them (its own)
+        xs, ys = x.reshape(n, nm).copy(), np.full((n, nm), np.nan)
+        xds, fs = self.refs_n[0][k].reshape(n, nc).copy(), f.reshape(n, nc).copy()
+        forces = np.asarray(force, float).reshape(n, nc).copy()
+        cur_l, sat_l, why_l = cur.tolist(), sat.tolist(), reason.tolist()
+        ang_l = None if ang is None else ang.tolist()
+        ended = self.status.tolist() if run is None else (~run).tolist()
+        quiet = self._quiet_supervisors()
+        stops = []
+        for i in range(n):
+            if ended[i]:
+                continue
+            ev = self._events_at(i, k, caps[i])
+            q = quiet[i]
+            if q is not None and not ev and t < q.quiet_until_s:
+                continue  # its supervisor would return None and its stop "": nothing to do
+            meas = Measurement(t_s=t_frame, x_m=xs[i], valid=True, y_m=ys[i])
+            why = names[why_l[i]]
+            note = self.notes.get((k, i))
+            if note:
+                why = f"{why};{note}" if why else note
+            cmd = ActuatorCommand(cur_l[i], () if ang_l is None else tuple(ang_l[i]))
+            res = ActuationResult(cmd, sat_l[i], forces[i], why)
+            tick = Tick(k, t, meas, xds[i], fs[i], res, ev, ws[i])
+            sc = scs[i]
+            try:
+                new = sc.supervisor(tick)
+            except Exception as e:  # noqa: BLE001 - as its run alone raises: this member ends
+                self._fail(i, k, e)
+                continue
+            if new is not None:
+                tick.result = new
+                c = new.command
+                cur[i] = c.coil_current_a
+                if c.magnet_angles_deg:
+                    if ang is None or len(c.magnet_angles_deg) != ang.shape[1]:
+                        raise ConfigError("ensemble: a supervisor's command does not set the "
+                                          "map's magnets")
+                    ang[i] = c.magnet_angles_deg
+                sat[i] = bool(new.saturated)
+                self.sup_reason[(k, i)] = new.reason
+                self.supervised[k, i] = True
+            if ev:  # the plant's events of the tick, then the supervisor's own
+                self.tick_events[i].append((k, ev))
+            try:
+                stop = sc.stop(tick) if sc.stop is not None else ""
+            except Exception as e:  # noqa: BLE001 - (after its row: its run alone logged it)
+                self._fail(i, k + 1, e)
+                continue
+            if stop:
+                stops.append((i, stop))
+        return cur, ang, sat, stops
+
+    def _quiet_supervisors(self) -> list[Any]:
+        """Per member: its supervisor when it says until when a tick without events changes
+        nothing (:attr:`Sequencer.quiet_until_s <sandbox.protocol.runtime.Sequencer>`) and the
+        scenario's stop is that supervisor's own (``stop``, ``outcome_stop``: "" meanwhile),
+        else None (called every tick)."""
+        q = getattr(self, "_quiet", None)
+        if q is None:
+            q = self._quiet = [
+                sc.supervisor if hasattr(sc.supervisor, "quiet_until_s") and (
+                    sc.stop is None or getattr(sc.stop, "__self__", None) is sc.supervisor)
+                else None for sc in self.ens.scenarios]
+        return q
+
+    def _fail(self, i: int, ticks: int, e: BaseException) -> None:
+        """Member ``i`` ends with its supervisor's error ``e`` after ``ticks`` logged rows (the
+        others go on; no command of this tick is sent to it)."""
+        self.status[i] = _LS_PYTHON
+        self.end_tick[i] = ticks
+        self.py_errors[i] = e
+
+    def _events_at(self, i: int, k: int, captured: bool) -> list[Any]:
+        """Member ``i``'s plant events of tick ``k``'s steps (what its ``pop_events`` gives
+        run_loop on that tick): a fresh world's first step's at tick 1, then the kernel's
+        steps' in step order (:meth:`timeline`)."""
+        out = list(self.first_events.get(i, ())) if k == 1 else []
+        nb = len(self.bond_events[i])
+        if nb == self._seen_bonds[i] and not captured:
+            return out
+        self._seen_bonds[i] = nb
+        return out + [e for kk, e in self.timeline(i) if kk == k]
 
     def _first_steps(self) -> None:
         """World.step of each fresh member (the first step of tick 1); the kernel does the rest
@@ -1292,11 +1609,8 @@ class _Lockstep:
                 self.pos[i] = 1
                 self.py_errors[i] = e
                 continue
-            if len(w.events) != w.event_log.popped:  # captured on its first step
+            if len(w.events) != w.event_log.popped:  # captured or bonded on its first step
                 self.first_events[i] = w.pop_events()  # (reported by Python, not the kernel)
-            if self.nm > 1 and w.bonds.joints:  # a bond made on the first step: run alone
-                self.status[i] = _LS_ALONE
-                self.end_tick[i] = 1
 
     def sync_clock(self, i: int, ticks: int) -> None:
         """Member ``i``'s world clock after ``ticks`` ticks (what its own advance_to leaves)."""
@@ -1311,7 +1625,6 @@ class _Lockstep:
     def finish(self) -> tuple[list[list[Any]], list[str]]:
         """Bring each world's Python side to where the kernel left it; events and errors."""
         from sandbox.magnetics.fastfield import at_magnet_error
-        from sandbox.world.bodies import Event
         from sandbox.world.camera import Frame
 
         ws = self.ens.worlds
@@ -1324,24 +1637,12 @@ class _Lockstep:
             ticks = self.ticks_of(i)
             self.sync_clock(i, ticks)
             events[i].extend(self.first_events.get(i, ()))
-            if st == _LS_ALONE:  # Ensemble.run runs it alone
-                continue
-            caps = []
-            for j in range(self.nm):
-                k = int(self.cap_tick[i * self.nm + j])
-                if k >= 0:
-                    a, n0, _ = self.start[i]
-                    # the kernel's count within tick 1 starts after a fresh world's Python step
-                    n_cap = (n0 + self.cum[k] + int(self.cap_step[i * self.nm + j])
-                             + (self.dirty and k == 1))
-                    caps.append((n_cap, j))
-            for n_cap, j in sorted(caps):  # in step order, a step's marbles in world order
-                a = self.start[i][0]
-                dt = w.dt_s
-                ev = Event((a + (n_cap - 1) * dt) + dt, "captured", {"id": w.bodies.marbles[j].id})
+            for _, ev in self.timeline(i):
                 w.events.append(ev)
-                w.event_log.popped = len(w.events)
                 events[i].append(ev)
+            w.event_log.popped = len(w.events)
+            if self.sup:  # run_loop's events: each tick's plant events, then its supervisor's
+                events[i] = [e for _, evs in self.tick_events[i] for e in evs]
             if st == _LS_MAGNET:
                 errors[i] = _one_line(at_magnet_error())
                 continue
@@ -1369,6 +1670,26 @@ class _Lockstep:
                 )
         return events, errors
 
+    def timeline(self, i: int) -> list[tuple[int, Any]]:
+        """Member ``i``'s events of the kernel's steps, (tick, event) in step order; in a step
+        the bonds' first, then the captures in world order (``Stepper.kernel_flags``)."""
+        from sandbox.world.bodies import Event
+
+        w = self.ens.worlds[i]
+        a, n0, _ = self.start[i]
+        dt = w.dt_s
+        nm = self.nm
+        rows = [(n, 0, q, k, ev) for n, q, k, ev in self.bond_events[i]]
+        for j in range(nm):
+            k = int(self.cap_tick[i * nm + j])
+            if k >= 0:
+                # the kernel's count within tick 1 starts after a fresh world's Python step
+                n_cap = n0 + self.cum[k] + int(self.cap_step[i * nm + j]) + (self.dirty and k == 1)
+                ev = Event((a + (n_cap - 1) * dt) + dt, "captured", {"id": w.bodies.marbles[j].id})
+                rows.append((n_cap, 1, j, k, ev))
+        rows.sort(key=lambda r: r[:3])
+        return [(k, ev) for _, _, _, k, ev in rows]
+
     def member_log(self, i: int, start: int = 0, stop: int | None = None,
                    lists: bool = True) -> _LogColumns:
         """Member ``i``'s log rows ``start:stop`` (default: all done; needs ``logs``); with
@@ -1384,8 +1705,6 @@ class _Lockstep:
             return at_magnet_error()
         if st == _LS_NOFRAME:
             return ConfigError("ensemble: a member had no finite measurement")
-        if st == _LS_ALONE:
-            return ConfigError("ensemble: two marbles touched (a bond): the member runs alone")
         return self.py_errors.get(i)
 
     def ticks_of(self, i: int) -> int:
@@ -1418,6 +1737,11 @@ class _MemberLogs:
             log.flush()  # the rows CsvLog still holds
         for fh in self._fh.values():
             fh.close()
+
+    def write(self, i: int, row: dict[str, Any]) -> None:
+        """Member ``i``'s row as run_loop made it (none if it has no log)."""
+        if i in self._log:
+            self._log[i](row)
 
     def row(self, i, k, t, w, x, xd, f, cmd, sat, force, reason, events) -> None:
         """Member ``i``'s row of tick ``k`` (after the command was applied), as run_loop's."""
@@ -1459,24 +1783,31 @@ class _LogColumns:
         n = stop - start
         n_mag = ls.ens.worlds[i].actuators.n_magnets
         ev = [""] * n
-        if i in ls.first_events and start <= 1 < stop:  # on the first step (Python): tick 1
-            ev[1 - start] = ";".join(e.kind for e in ls.first_events[i])
-        nm = ls.nm
-        caps = sorted((int(ls.cap_step[i * nm + j]), j) for j in range(nm)
-                      if start <= int(ls.cap_tick[i * nm + j]) < stop)
-        for _, j in caps:  # reported on the tick whose steps raised it, in step order
-            r = int(ls.cap_tick[i * nm + j]) - start
-            ev[r] = f"{ev[r]};captured" if ev[r] else "captured"
+        nm, nc = ls.nm, ls.nc
+        if ls.sup:  # each tick's events as its Tick had them (the plant's, the supervisor's)
+            for k, evs in ls.tick_events[i]:
+                if start <= k < stop:
+                    ev[k - start] = ";".join(e.kind for e in evs)
+        else:
+            if i in ls.first_events and start <= 1 < stop:  # on the first step (Python): tick 1
+                ev[1 - start] = ";".join(e.kind for e in ls.first_events[i])
+            for k, e in ls.timeline(i):  # on the tick whose steps raised it, in step order
+                if start <= k < stop:
+                    r = k - start
+                    ev[r] = f"{ev[r]};{e.kind}" if ev[r] else e.kind
         # run_loop's order: each marble's true and measured x, then each controlled marble's
-        # reference, error and desired force (the marbles are the controlled ones)
+        # reference, error and desired force
         marbles: list[tuple[str, Any]] = []
         refs: list[tuple[str, Any]] = []
         for j in range(nm):
             e_sl = (slice(start, stop), i * nm + j)
-            xt, xd = cols.x_true[e_sl], cols.xd[e_sl]
-            marbles += [(f"x{j}_true_m", tl(xt)), (f"x{j}_meas_m", tl(cols.x_meas[e_sl]))]
+            marbles += [(f"x{j}_true_m", tl(cols.x_true[e_sl])),
+                        (f"x{j}_meas_m", tl(cols.x_meas[e_sl]))]
+        for jj, j in enumerate(ls.ctl):
+            c_sl = (slice(start, stop), i * nc + jj)
+            xt, xd = cols.x_true[start:stop, i * nm + j], cols.xd[c_sl]
             refs += [(f"xd{j}_m", tl(xd)), (f"err{j}_m", tl(xt - xd)),
-                     (f"fdes{j}_n", tl(ls.fdes[e_sl]))]
+                     (f"fdes{j}_n", tl(ls.fdes[c_sl]))]
         self.columns: list[tuple[str, Any]] = [
             ("t_s", tl(cols.t[start:stop])),
             *marbles,
@@ -1491,7 +1822,7 @@ class _LogColumns:
             ("reason", _reasons(ls, i, start, stop)),
             ("frame_valid", [1] * n),
             ("events", ev),
-            ("supervised", [0] * n),
+            ("supervised", tl(ls.supervised[sl].astype(np.uint8))),
         ]
 
     def header(self) -> list[str]:
@@ -1522,6 +1853,9 @@ def _reasons(ls: _Lockstep, i: int, start: int, stop: int) -> list[str]:
         if j == i and start <= k < stop:
             r = out[k - start]
             out[k - start] = f"{r};{note}" if r else note
+    for (k, j), why in ls.sup_reason.items():  # a supervisor's command: its reason
+        if j == i and start <= k < stop:
+            out[k - start] = why
     return out
 
 
@@ -1643,9 +1977,64 @@ class WorldBatch(Ensemble):
                 a.commanded_angles_deg = row
         return True
 
-    def measure(self, idx: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Members ``idx``' measured x (m) and validity, one marble on the plain camera model:
-        :meth:`World.measure`'s, by :meth:`Ensemble._measure` (the batched vector env's)."""
-        self._cams = [w.camera for w in self.worlds]
-        x, valid = self._measure(np.asarray(idx, int))
-        return x[idx], valid[idx]
+    def measure(self, idx: Sequence[int], n_marbles: int = 1, fallback: bool = False
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Members ``idx``' measured x (m), ``(len(idx) * n_marbles,)``, and whether each has
+        a delivered frame of its marbles, on the plain camera model: :meth:`World.measure`'s
+        x part, at once (:func:`measure_frames`; a frame without the member's marbles: NaN
+        and False, or with ``fallback`` None: then the caller measures each world itself)."""
+        ws = self.worlds
+        return measure_frames([ws[i] for i in idx], n_marbles, fallback)
+
+
+def measure_frames(worlds: Sequence[Any], n: int, fallback: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray] | None:
+    """:meth:`World.measure`'s x part for worlds of ``n`` marbles each on the plain camera
+    model, at once: each world's due frames taken (``capture_due``), its delivered frame's
+    true x, noise, its std and pixel size gathered (:class:`~sandbox.world.camera.Frame`'s
+    fields), then :func:`measured_m` over every entry in one call (its kernel entry by
+    entry: the bits of each frame's own ``x_m``).
+
+    Returns the measured x ``(len(worlds) * n,)`` (m) and whether a frame with the world's
+    marbles was delivered, ``(len(worlds),)``. No frame yet: NaN, False. A frame without
+    the world's marbles (``n == 1``: a frame of no marble; else its ids not the world's
+    ``marble_ids``, ``n`` of them in order): NaN, False; with ``fallback``, None instead
+    (the caller then takes each world's own measure).
+    """
+    # gathered in lists, made arrays once (a numpy item write per field is slower)
+    m = len(worlds)
+    xt, e, std, pix = [math.nan] * (m * n), [0.0] * (m * n), [0.0] * (m * n), [0.0] * (m * n)
+    got = [False] * m
+    for j, w in enumerate(worlds):
+        st = w.stepper
+        if st.frame_t <= st.t + st.frame_tol:
+            st.capture_due()
+        cam = w.camera
+        fr = cam.frames
+        if len(fr) <= cam.latency_frames:  # no frame delivered yet (CameraModel.delivered)
+            continue
+        f = fr[0]
+        # one marble: a frame of a marble is its marble's (a one-marble world keeps it);
+        # several: the frame's ids must be the world's n
+        if (not f.x_true_list_m if n == 1
+                else len(f.ids) != n or list(f.ids) != w.marble_ids):
+            if fallback:
+                return None
+            continue
+        got[j] = True
+        noise = f.noise
+        if n == 1:
+            xt[j] = f.x_true_list_m[0]
+            if noise is not None:  # else its standard deviation stays 0 (no noise)
+                e[j] = noise[0]
+                std[j] = f.sigma_m
+            pix[j] = f.pixel_m
+            continue
+        k = j * n
+        xt[k:k + n] = f.x_true_list_m
+        if noise is not None:
+            e[k:k + n] = noise.tolist()[:n]
+            std[k:k + n] = [f.sigma_m] * n
+        pix[k:k + n] = [f.pixel_m] * n
+    return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
+                      np.array(pix, float)), np.array(got, bool)

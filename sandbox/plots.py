@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from sandbox.control.metrics import column
+
 
 def _plt():
     import matplotlib
@@ -91,10 +93,6 @@ def plot_forcemap(
     plt.close(fig)
 
 
-def _col(rows, key):
-    return np.array([float(r.get(key, np.nan)) for r in rows])
-
-
 def plot_run(
     rows: Sequence[dict[str, Any]],
     controlled: Sequence[int],
@@ -105,17 +103,18 @@ def plot_run(
 ) -> list[Path]:
     """Position against desired (Fig 5b...) and actuators against time (Fig 5c...)."""
     plt = _plt()
-    t = _col(rows, "t_s")
+    t = column(rows, "t_s")
     paths = []
     fig, ax = plt.subplots(figsize=(8, 4), dpi=120)
     colors = ["C0", "C1", "C2", "C3"]
     for i in range(n_marbles):
-        key = f"x{i}_true_m" if np.isfinite(_col(rows, f"x{i}_true_m")).any() else f"x{i}_meas_m"
+        key = f"x{i}_true_m" if np.isfinite(column(rows, f"x{i}_true_m")).any() else f"x{i}_meas_m"
         lab = f"marble {i}" + (" (controlled)" if i in controlled else "")
-        ax.plot(t, _col(rows, key) * 100, color=colors[i % 4], lw=1.5, label=lab)
+        ax.plot(t, column(rows, key) * 100, color=colors[i % 4], lw=1.5, label=lab)
     for i in controlled:
         ax.plot(
-            t, _col(rows, f"xd{i}_m") * 100, "--", color=colors[i % 4], lw=1.2, label=f"desired {i}"
+            t, column(rows, f"xd{i}_m") * 100, "--", color=colors[i % 4], lw=1.2,
+            label=f"desired {i}"
         )
     last_label = -1e9
     for e in events:
@@ -149,9 +148,9 @@ def plot_run(
     )
     for ax, k in zip(axes[:, 0], keys, strict=False):
         name = k[4:]
-        ax.plot(t, _col(rows, k), lw=1.2, label="commanded")
+        ax.plot(t, column(rows, k), lw=1.2, label="commanded")
         if f"act_{name}" in rows[0]:
-            ax.plot(t, _col(rows, f"act_{name}"), lw=1.0, alpha=0.7, label="actual")
+            ax.plot(t, column(rows, f"act_{name}"), lw=1.0, alpha=0.7, label="actual")
         unit = "A" if name.endswith("_a") else "deg"
         ax.set_ylabel(f"{name.rsplit('_', 1)[0].replace('_', ' ')} ({unit})")
         ax.grid(alpha=0.3)

@@ -56,7 +56,7 @@ from sandbox.jit import Kernel, path, scalar
 from sandbox.magnetics.loops import loop_basis
 from sandbox.magnetics.onaxis import LangevinLaw, langevin_ratio
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
-from sandbox.physics import MU0
+from sandbox.physics import MU0, sphere_radius_m
 
 _DEG = math.pi / 180.0
 _RAD = 180.0 / math.pi  # math.degrees' factor (the same bits)
@@ -552,7 +552,7 @@ def array_map_for(layout: Layout, params: Any, **kw: Any) -> ArrayMap:
         kw["law"] = LangevinLaw.of(MarbleMaterial(mk.chi, mk.demagnetisation, mk.magnetisation,
                                                   mk.saturation_t))
     if "wall_y_m" not in kw:
-        r = (3.0 * float(mk.volume_m3) / (4.0 * math.pi)) ** (1.0 / 3.0)
+        r = sphere_radius_m(float(mk.volume_m3))
         gap = 0.5 * float(params.channel.width_m) - r
         # a layout with magnets off the axis presses the marbles to a wall (see _wall_sides)
         off = any(m.position_m[1] != 0.0 or m.position_m[2] != 0.0 for m in layout.magnets)

@@ -119,7 +119,7 @@ class Analyser:
         return Point(tuple(xs), tuple(fmax), cond, reason)
 
 
-def _x_range(params: Any, layout: Layout, x_range_m) -> tuple[float, float]:
+def _x_range(params: Any, x_range_m) -> tuple[float, float]:
     from sandbox.checks import channel_half_length_m
 
     if x_range_m is not None:
@@ -173,7 +173,7 @@ def pair_map(layout: Layout, params: Any, n: int = 100, x_range_m=None, **kw: An
     if not 2 <= int(n) <= 1000:
         raise ParameterError("--grid", n, "", "[2, 1000] points per axis")
     an = Analyser(layout, params, 2, **kw)
-    lo, hi = _x_range(params, layout, x_range_m)
+    lo, hi = _x_range(params, x_range_m)
     x = np.linspace(lo, hi, int(n))
     xl = x.tolist()
     fmax = np.zeros((n, n, 2))
@@ -199,7 +199,7 @@ def sampled_table(layout: Layout, params: Any, n_marbles: int, samples: int = 50
     if not 1 <= int(samples) <= 100000:
         raise ParameterError("--samples", samples, "", "[1, 100000]")
     an = Analyser(layout, params, n_marbles, **kw)
-    lo, hi = _x_range(params, layout, x_range_m)
+    lo, hi = _x_range(params, x_range_m)
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(int(samples)):

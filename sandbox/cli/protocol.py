@@ -143,7 +143,7 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     from sandbox.checks import release_run_dir
     from sandbox.protocol.success import markdown, success_runs
     from sandbox.sweep.robust import draw_perturbations
-    from sandbox.tasks.runner import ProgressBar
+    from sandbox.tasks.progress import ProgressBar
 
     batched = ""
     if args.ensemble:

@@ -481,6 +481,7 @@ def add_reproduce_parser(sub) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``sandbox reproduce``."""
     from sandbox.checks import output_dir
+    from sandbox.tasks.runner import jsonable
 
     sections = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in sections if s not in SECTIONS]
@@ -498,7 +499,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if missing:
         raise ConfigError(f"no figures for {', '.join(missing)}: rerun with --only including them")
     text = reproduction_markdown(figures)
-    blob = json.dumps(_clean(figures), indent=1, sort_keys=True) + "\n"
+    blob = json.dumps(jsonable(figures), indent=1, sort_keys=True) + "\n"
     (out / "reproduction.json").write_text(blob)
     (out / "reproduction.md").write_text(text)
     written = [out / "reproduction.md", out / "reproduction.json"]
@@ -514,13 +515,3 @@ _PREFIX = {"scenarios": "setup1.", "forcemap": "forcemap.", "compare": "compare.
            "robust": "robust."}
 
 
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if hasattr(x, "item"):
-        return x.item()
-    return x

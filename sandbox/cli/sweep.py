@@ -11,44 +11,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from sandbox.errors import ConfigError
-
-
-class SweepProgress:
-    """``sweep [#####.....] 12/40 done, 1 failed, 28 s left`` on stderr, on a terminal only."""
-
-    def __init__(self, label: str, stream=None, enabled: bool = True, clock=time.perf_counter):
-        self.stream = stream or sys.stderr
-        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.label, self.clock = label, clock
-        self.t0 = clock()
-        self.start_done: int | None = None
-        self.shown = False
-
-    def __call__(self, done: int, failed: int, total: int, skipped: int = 0) -> None:
-        if not self.enabled:
-            return
-        if self.start_done is None:
-            self.start_done = done
-        el = self.clock() - self.t0
-        new = done - self.start_done
-        left = total - done
-        eta = f"{el / new * left:.0f} s left" if new > 0 else "-- s left"
-        frac = done / total if total else 1.0
-        n = int(frac * 30)
-        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {done}/{total} done, "
-                          f"{failed} failed, {eta}   ")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
+from sandbox.tasks.progress import SweepProgress
 
 
 def _sets(args) -> dict[str, Any]:
@@ -97,7 +64,7 @@ def _check_base(module, base: dict[str, Any], config: str | None, duration: floa
 TUNABLE_BLOCKS = ("control",)
 
 
-def _check_grid_values(module, params, grids, samples=()) -> None:
+def _check_grid_values(params, grids, samples=()) -> None:
     """Every grid value, and the ends of each sampled range, must be a valid value of its key
     (type, range, layout): checked up front, not found out by every run failing."""
     import math
@@ -236,7 +203,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     base = _sets(args)
     keys = [k for k, _ in grids] + [s.key for s in samples] + list(post.keys if post else [])
     params = _check_base(module, base, args.config, args.duration, keys, "sweep")
-    _check_grid_values(module, params, grids, samples)
+    _check_grid_values(params, grids, samples)
     if post is not None:
         from sandbox.sysid.posterior import sweep_runs
 

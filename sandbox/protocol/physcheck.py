@@ -389,8 +389,8 @@ class _Planner:
                                 f"{mg['condition_max']:.3g}"
                                 + (" (the marbles near each other)" if near else ""))
         # per-kind checks (the world's figures)
-        for fm, (s, seg) in segs.items():
-            v, why, ch = self.kind_check(s, fm, seg)
+        for fm, (s, _) in segs.items():
+            v, why, ch = self.kind_check(s, fm)
             if v == "fail" or (v == "tight" and verdict == "ok"):
                 verdict = v
             if why and v == "fail":
@@ -541,7 +541,7 @@ class _Planner:
             return "another setup: " + ", ".join(others)
         return "no slower path fits: the path passes where the setup cannot hold the marble"
 
-    def kind_check(self, s: Step, fm: str, seg: plan.Segment) -> tuple[str, str, str]:
+    def kind_check(self, s: Step, fm: str) -> tuple[str, str, str]:
         """Needle capacity for an extract, the pull-off for a dispense: (verdict, why, change)."""
         if s.kind == "extract":
             w = self.world()

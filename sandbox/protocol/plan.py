@@ -71,7 +71,7 @@ def _sine(a: dict, x0: float, t0: float) -> Sine:
 
 
 def segment(step: Step, x0: float, t0: float, contact_m: float | None = None,
-            needle_target_m: float | None = None) -> Segment:
+            needle_target_m: float | None = None, estimate: bool = True) -> Segment:
     """The set-point path of ``step`` from ``x0`` (m) at ``t0`` (s).
 
     Parameters
@@ -84,6 +84,9 @@ def segment(step: Step, x0: float, t0: float, contact_m: float | None = None,
         For ``fetch`` without ``to_m``: the set-point at contact with the target (m).
     needle_target_m : float, optional
         For ``extract``: the set-point at the needle tip (tip less the FM's radius, m).
+    estimate : bool
+        Estimate a sine fetch's contact time (``t_event_s``, the check's: a search along the
+        path); the run, which waits for the attach event, passes False (``t_event_s`` NaN).
     """
     a, k = step.args, step.kind
     if k in ("move", "fetch", "carry", "push"):
@@ -95,7 +98,8 @@ def segment(step: Step, x0: float, t0: float, contact_m: float | None = None,
                 t1 = t0 + a["duration_s"]
             else:  # a fetch that follows the sine until it attaches
                 t1 = math.inf
-            ev = _first_contact(sine, t0, t1, x0, contact_m) if k == "fetch" else math.nan
+            ev = (_first_contact(sine, t0, t1, x0, contact_m) if k == "fetch" and estimate
+                  else math.nan)
             if not math.isfinite(t1):
                 return Segment(sine, t1, math.nan, k == "fetch", ev)
             if t1 <= t0:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -103,18 +103,11 @@ def protocol_params(parsed: Parsed, sets: dict[str, Any] | None = None,
     lms = [m for m in parsed.marbles if m.kind == "liquid"]
     if lms and lms[0].volume_m3 is not None:
         extra["liquid.volume_m3"] = lms[0].volume_m3
-    if parsed.layout is not None:  # an array's allocation: the three-marbles scenario's gains
-        from sandbox.tasks import three_marbles
+    if parsed.layout is not None or len(fms) == 2:  # an array or two FMs: the stiffer gains
+        from sandbox.tasks.two_marbles import GAINS
 
-        tm = three_marbles.default_params().control
-        extra.update({"control.kp_per_c": tm.kp_per_c, "control.ki_per_c": tm.ki_per_c})
-    elif len(fms) == 2:  # the two-marble map's gains (the two-marbles scenario's defaults)
-        from sandbox.tasks import two_marbles
-
-        tm = two_marbles.default_params().control
-        extra.update({"control.kp_per_c": tm.kp_per_c, "control.ki_per_c": tm.ki_per_c})
-    params = resolve_params({**extra, **parsed.params}, parsed.setup, parsed.preset,
-                            parsed.controller, sets)
+        extra.update(GAINS)
+    params = resolve_params({**extra, **parsed.params}, parsed.preset, parsed.controller, sets)
     s = seed if seed is not None else parsed.seed
     if s is not None:
         params = override(params, {"sim.seed": s})
@@ -153,17 +146,9 @@ def actuation_map(parsed: Parsed, params: Params) -> Any:
 def make_world(parsed: Parsed, params: Params) -> Any:
     """The simulated plant: the setup's magnets (or the layout's array), the marbles in
     declared order, the needle."""
-    from sandbox.magnetics.model import build_field_model
-    from sandbox.world import World
+    from sandbox.tasks.base import magnets_world
 
-    lay = layout_of(parsed, params)
-    if lay is not None:  # as the three-marbles scenario builds it
-        world = World(params, field_model=lay.field_model(params),
-                      rotating_magnets=lay.rotating_flags)
-    else:
-        rotating = (False,) if parsed.setup == 1 else None
-        world = World(params, field_model=build_field_model(params, parsed.setup),
-                      rotating_magnets=rotating)
+    world = magnets_world(params, parsed.setup, layout_of(parsed, params))
     firsts: dict[str, bool] = {}
     for m in parsed.marbles:
         kw = {}
@@ -247,7 +232,7 @@ class _Active:
                 tgt = a["target"]
                 contact = env.contact_m(mid, tgt, x0, env.x(tick, tgt))
             needle = env.needle_target_m(mid) if k == "extract" else None
-            self.seg = plan.segment(step, x0, self.t0, contact, needle)
+            self.seg = plan.segment(step, x0, self.t0, contact, needle, estimate=False)
             sp.traj = self.seg.traj
             self.t_end = self.seg.t_end_s
             self.timeout = plan.default_timeout_s(step, self.seg, self.t0,
@@ -278,6 +263,18 @@ class _Active:
 
             self.helper = Press(env.params, env.index[mid], a.get("contact_tol_m", CONTACT_TOL_M))
             self.v_needle0 = _needle_volume(tick)
+        # before this time (s), a tick without events leaves :meth:`update` "running" with
+        # nothing changed: the comparisons update makes (its bonds change only by events);
+        # a dispense or extract reads every tick's measurement (-inf: never)
+        until = self.deadline - 1e-9
+        if k in ("dispense", "extract"):
+            until = -math.inf
+        elif k == "fetch":
+            if self.on_schedule:
+                until = min(until, self.t_end - 1e-9)
+        elif not (k == "wait" and "event" in a):
+            until = min(until, self.t_end - 1e-9)
+        self.quiet_until_s = until
 
     def update(self, tick: Tick) -> tuple[str, ActuationResult | None]:
         """``("running" | "done" | "failed:<reason>", command or None)``."""
@@ -368,7 +365,7 @@ def _needle_volume(tick: Tick) -> float:
     sim = tick.plant.simulated
     if sim is None:
         return math.nan
-    return float(sim.state().get("needle_volume_m3", 0.0))
+    return float(getattr(sim, "needle_volume_m3", 0.0))  # World.state()'s, without the state
 
 
 class _Parallel:
@@ -413,6 +410,9 @@ class Sequencer:
     ``skip`` goes on, ``retry N`` starts the step again up to N times.
     """
 
+    #: it reads only its tick (sandbox.control.loop.TickOnlySupervisor): ensembles call it
+    tick_only: Literal[True] = True
+
     def __init__(self, parsed: Parsed, params: Params):
         self.parsed = parsed
         self.env = _Env(parsed, params)
@@ -429,6 +429,10 @@ class Sequencer:
         self.step_events: list[StepEvent] = []
         self.outcome = ""  # the last dispense's or extract's word: dispensed, reattached, ...
         self.duration_s = math.inf  # the run's length (build_scenario sets it), s
+        #: Before this time (s) a tick without events changes nothing: the call returns None
+        #: and :meth:`stop` says "" (the running step ends on the clock or an event; -inf:
+        #: call it every tick). A caller may skip such ticks (the lean loop's members do).
+        self.quiet_until_s = -math.inf
         self._prime()
 
     def _prime(self) -> None:
@@ -451,7 +455,7 @@ class Sequencer:
                 tgt = s.args["target"]
                 contact = env.contact_m(mid, tgt, x0, self.parsed.marble(tgt).x_m)
             needle = env.needle_target_m(mid) if s.kind == "extract" else None
-            seg = plan.segment(s, x0, 0.0, contact, needle)
+            seg = plan.segment(s, x0, 0.0, contact, needle, estimate=False)
             sp.traj = seg.traj
             t_end = seg.t_end_s
         if first.kind != "parallel":
@@ -484,7 +488,7 @@ class Sequencer:
                 continue
             mid = s.marble
             needle = env.needle_target_m(mid) if s.kind == "extract" else None
-            seg = plan.segment(s, x[mid](t_end)[0], t_end, None, needle)
+            seg = plan.segment(s, x[mid](t_end)[0], t_end, None, needle, estimate=False)
             env.setpoints[env.slot[mid]].ahead.append((t_end, seg.traj))
             x[mid] = seg.traj
             t_end = _clock_end(s, seg.t_end_s)
@@ -521,6 +525,9 @@ class Sequencer:
                    attempt=self.attempt + 1)
 
     def __call__(self, tick: Tick) -> ActuationResult | None:
+        if tick.t_s < self.quiet_until_s and not tick.events:
+            return None
+        self.quiet_until_s = -math.inf
         for e in tick.events:
             ids = (e.data or {}).get("ids")
             if ids is not None and e.kind == "attach":
@@ -536,6 +543,8 @@ class Sequencer:
             assert self.active is not None
             state, cmd = self.active.update(tick)
             if state == "running":
+                if isinstance(self.active, _Active):
+                    self.quiet_until_s = self.active.quiet_until_s
                 return cmd
             t_end = self.active.end_s if state == "done" else None
             if not self._finish(tick, state, t_end):
@@ -583,6 +592,11 @@ class Sequencer:
 
     def stop(self, tick: Tick) -> str:
         return self.ended
+
+    def outcome_stop(self, tick: Tick) -> str:
+        """:meth:`stop`, naming how the last dispense or extract ended when it did
+        (``dispensed``, ``extraction_complete``, ...: the paper scenarios' stop reasons)."""
+        return (self.outcome or self.ended) if self.stop(tick) else ""
 
     def metrics(self, rows: list[dict[str, Any]], events: Any, plant: Any) -> dict[str, Any]:
         """``protocol``: every step's record with its tracking error; the run's status."""
@@ -741,7 +755,7 @@ def scheduled_start_s(parsed: Parsed, label: str) -> float:
             if s.marble is None or s.marble not in x:
                 ends.append(t + s.args.get("duration_s", 0.0))
                 continue
-            seg = plan.segment(s, x[s.marble], t)
+            seg = plan.segment(s, x[s.marble], t, estimate=False)
             x[s.marble] = seg.x_end_m if math.isfinite(seg.x_end_m) else x[s.marble]
             ends.append(seg.t_end_s if math.isfinite(seg.t_end_s) else t)
         t = max(ends, default=t)

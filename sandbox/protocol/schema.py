@@ -220,8 +220,8 @@ def _channel_half_m(params: Any) -> float:
     return channel_half_length_m(params)[0]
 
 
-def resolve_params(doc_params: dict[str, Any], setup: int, preset: str | None,
-                   controller: str | None, sets: dict[str, Any] | None = None) -> Any:
+def resolve_params(doc_params: dict[str, Any], preset: str | None, controller: str | None,
+                   sets: dict[str, Any] | None = None) -> Any:
     """The parameter tree of a protocol: the defaults with its task block, the preset, its
     ``[params]`` table, then ``sets`` (``--set``)."""
     from sandbox.params import Params, override
@@ -352,7 +352,7 @@ def parse(doc: Any, source: str = "<python>", sets: dict[str, Any] | None = None
         needle_params["needle.tip_x_m"] = needles[0].tip_x_m
     try:
         if params is None:
-            params = resolve_params({**flat, **needle_params}, setup, preset, controller, sets)
+            params = resolve_params({**flat, **needle_params}, preset, controller, sets)
     except ConfigError as e:  # ParameterError is a ValueError, ConfigError a SandboxError
         raise w.fail("params", str(e)) from None
     except ValueError as e:
@@ -479,7 +479,7 @@ class _StepCtx:
                 r = self.radius(self.marbles[marble]) if marble else 0.0
                 lim = self.half_m - r
                 args[k] = w.number(where, k, v, "m", -lim, lim)
-        self.kind_rules(kind, where, args, s)
+        self.kind_rules(kind, where, args)
         return Step(kind, label, marble, args, timeout, on_failure, retries, controller, name)
 
     def failure(self, where: str, v: Any) -> tuple[str, int]:
@@ -520,7 +520,7 @@ class _StepCtx:
                          "a different one each")
         return Step("parallel", label, None, {}, timeout, on_failure, retries, None, name, out)
 
-    def kind_rules(self, kind: str, where: str, a: dict[str, Any], s: dict[str, Any]) -> None:
+    def kind_rules(self, kind: str, where: str, a: dict[str, Any]) -> None:
         w = self.w
         if kind == "fetch":
             self.ref(where, "target", a.get("target"), "liquid")

@@ -120,6 +120,7 @@ class Press:
         self.completed_at: float | None = None
         self.penetrated_at: float | None = None
         self.full_at: float | None = None  # the needle filled up (needle.finite_capacity)
+        self._press: ActuationResult | None = None  # the press command, made once (immutable)
 
     def __call__(self, tick: Tick) -> ActuationResult | None:
         for e in tick.events:
@@ -131,16 +132,19 @@ class Press:
                 self.full_at = e.t_s
         x = tick.measurement.x_m
         i = self.index
-        if self.contact_at is None and len(x) > i and np.isfinite(x[i]):
+        if self.contact_at is None and len(x) > i and math.isfinite(x[i]):
             if x[i] + self.r >= self.tip - self.tol:
                 self.contact_at = tick.t_s
         if self.contact_at is None:
             return None
-        sign = 1.0 if self.tip > 0 else -1.0  # press towards the needle's side
-        angles = (0.0, 180.0) if sign > 0 else (180.0, 0.0)
-        return ActuationResult(
-            ActuatorCommand(self.current_a, angles), False, np.full(1, np.nan), "press"
-        )
+        if self._press is None:
+            sign = 1.0 if self.tip > 0 else -1.0  # press towards the needle's side
+            angles = (0.0, 180.0) if sign > 0 else (180.0, 0.0)
+            force = np.full(1, np.nan)
+            force.flags.writeable = False  # one object every tick: nobody may change it
+            self._press = ActuationResult(
+                ActuatorCommand(self.current_a, angles), False, force, "press")
+        return self._press
 
     def stop(self, tick: Tick) -> str:
         """``"extraction_complete"``, ``"needle_full"`` (1 s after its event) or ``""``."""

@@ -9,6 +9,13 @@ each, member by member (one run after the other, in this process, or spread over
 ``success.json`` and ``success.md`` (the success rate of every step and of the whole
 protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
 own folder ``run-NNNN/`` holds its ``metrics.json`` and ``log.csv``.
+
+``--ensemble K`` (:func:`ensemble_plan`): a protocol of timed steps on one FM runs with its
+set-point path replayed before the run (:func:`timed_schedule`, no task logic in the tick);
+any other protocol whose members the ensemble takes runs with each member's own sequencer
+called in the tick (:func:`sandbox.ensemble.sequenced`): on the lean loop where its world, map
+and controller stack (an FM with liquid marbles, as ``carry``), else on the per-tick path (one
+FM with a needle, as ``extract``); the rest go member by member and say why in one line.
 """
 
 from __future__ import annotations
@@ -50,8 +57,9 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     of ``specs`` with ``sample_seed``, drawn by the caller: the sweeps are a layer above).
     ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
     not depend on where it ran, so the summary is the same. ``ensemble`` > 0: ``ensemble``
-    members at a time on the ensemble's loop where :func:`ensemble_refusal` allows it (the
-    same summary; each ``run-NNNN/`` then holds only ``metrics.json``). ``note``: added to
+    members at a time on the ensemble where :func:`ensemble_refusal` allows it (the
+    same summary; each ``run-NNNN/`` then holds only ``metrics.json``, and ``log.csv`` where
+    each member's sequencer ran in the tick). ``note``: added to
     ``executed`` (``--ensemble`` not batched: :func:`ensemble_refusal`).
     """
     draws = list(draws)[:n_runs]
@@ -59,11 +67,13 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     rows = []
     per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
     reasons: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
-    sched = timed_schedule(parsed, params) if ensemble > 0 else "no --ensemble"
-    batched = not isinstance(sched, str)
+    plan = ensemble_plan(parsed, params) if ensemble > 0 else "no --ensemble"
+    batched = not isinstance(plan, str)
+    paths: Counter = Counter()  # members by the path they took (success.json's executed)
     if batched:
         pool = None
-        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, sched))
+        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, plan,
+                                              paths))
     elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -102,7 +112,7 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
         "sample_seed": sample_seed,
         "seed_base": base,
-        "executed": (f"on the ensemble's loop, {ensemble} members at a time" if batched else
+        "executed": (_executed(plan, ensemble, paths) if batched else
                      "member by member (one run after the other)" if workers <= 1 else
                      f"member by member in {workers} worker processes")
         + (f"; {note}" if note else ""),
@@ -161,7 +171,7 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
     import numpy as np
 
     from sandbox.control.loop import Tick
-    from sandbox.protocol.runtime import Sequencer, _flat, planned_duration_s
+    from sandbox.protocol.runtime import Sequencer, _flat
 
     if len(parsed.marbles) != 1 or parsed.needles:
         return "more than one marble or a needle (the ensemble batches one-marble worlds)"
@@ -177,7 +187,7 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
                     "its own controller")
     seq = Sequencer(parsed, params)
     period = 1.0 / params.camera.fps
-    n = int(round(planned_duration_s(parsed, params) / period))
+    n = int(round(_planned_s(parsed, params) / period))
     meas = SimpleNamespace(x_m=np.full(1, np.nan), valid=True)
     starts: list[int] = []
     trajs: list[Any] = []
@@ -195,6 +205,36 @@ def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | st
     if seq.ended != "protocol_done":
         return "its steps do not all complete on the clock (a timeout shorter than a step)"
     return TickPath(period, starts, trajs), k, seq.metrics([], [], None)["protocol"]
+
+
+_PLANNED: list[Any] = []  # the last (parsed, params without the seed, duration in s)
+
+
+def _planned_s(parsed: Parsed, params: Params) -> float:
+    """:func:`~sandbox.protocol.runtime.planned_duration_s` (s), computed once for the runs of
+    one protocol: the physical check's plan it sums (seconds of field evaluations a build) does
+    not read ``sim.seed``, the one key the runs' nominal parameters differ in."""
+    from sandbox.protocol.runtime import planned_duration_s
+
+    key = override(params, {"sim.seed": 0})
+    if not (_PLANNED and _PLANNED[0] is parsed and _PLANNED[1] == key):
+        _PLANNED[:] = [parsed, key, planned_duration_s(parsed, params)]
+    return float(_PLANNED[2])
+
+
+def _sequenced_module(parsed: Parsed, params: Params) -> Any:
+    """The protocol's scenario module (:class:`~sandbox.protocol.runtime.ProtocolModule`,
+    NAME ``protocol``, each member's own sequencer), its planned duration computed once
+    (:func:`_planned_s`: the value each run alone computes)."""
+    from sandbox.protocol.runtime import ProtocolModule, build_scenario
+
+    class _Module(ProtocolModule):
+        def build(self, p: Params) -> Any:
+            sc = build_scenario(self.parsed, p, duration_s=_planned_s(self.parsed, p))
+            self.sequencer = sc.supervisor
+            return sc
+
+    return _Module(parsed, params)
 
 
 class _TimedModule:
@@ -224,40 +264,102 @@ class _TimedModule:
         return sc
 
 
-def ensemble_refusal(parsed: Parsed, params: Params) -> str:
-    """Why the ensemble's batched loop (:mod:`sandbox.ensemble`) cannot run this protocol's
-    members, or ``""`` (:func:`timed_schedule` batches it).
+def sequenced_refusal(parsed: Parsed, params: Params) -> str:
+    """Why the ensemble cannot run this protocol's members with each member's own sequencer in
+    the tick (:func:`sandbox.ensemble.sequenced`), or ``""``: the ensemble's own predicates
+    on one member (:class:`~sandbox.ensemble.Ensemble`: several marbles need the lean loop,
+    :func:`~sandbox.ensemble.lockstep_refusal`), and neither a step's own controller (a
+    switching controller does not stack) nor a controller that previews the set-points
+    (:data:`NO_PREVIEW`: the path is the sequencer's, made tick by tick)."""
+    from sandbox.ensemble import Ensemble
+    from sandbox.errors import ConfigError
+    from sandbox.protocol.runtime import _flat
 
-    The ensemble batches scenarios without task logic; a protocol's scenario has the steps'
-    sequencer as its supervisor, stop and metrics on every tick
-    (:class:`~sandbox.protocol.runtime.Sequencer`), unless every step ends on the clock on one
-    FM: then its path is known before the run (:func:`timed_schedule`).
-    """
-    why = timed_schedule(parsed, params)
-    if isinstance(why, str):
-        return f"the ensemble refuses a protocol's scenario with task logic: {why}"
+    if params.control.kind not in NO_PREVIEW:
+        return f"control.kind {params.control.kind!r} previews the set-point path"
+    own = next((s for s in _flat(parsed.steps) if s.controller), None)
+    if own is not None:
+        return f"step {own.label} ({own.kind}) runs its own controller"
+    try:
+        Ensemble(_sequenced_module(parsed, params), [params])
+    except ConfigError as e:
+        return str(e).removeprefix("ensemble: ").removeprefix("protocol: ")
     return ""
 
 
+def ensemble_plan(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | str | None:
+    """How ``--ensemble`` runs this protocol's members: :func:`timed_schedule`'s replay (its
+    steps all end on the clock on one FM), None (each member's sequencer in the tick:
+    :func:`sequenced_refusal` allows it), or why not the latter (one line)."""
+    sched = timed_schedule(parsed, params)
+    if not isinstance(sched, str):
+        return sched
+    return sequenced_refusal(parsed, params) or None
+
+
+def ensemble_refusal(parsed: Parsed, params: Params) -> str:
+    """Why the ensemble (:mod:`sandbox.ensemble`) cannot run this protocol's members, or
+    ``""`` (:func:`ensemble_plan` batches it)."""
+    plan = ensemble_plan(parsed, params)
+    if isinstance(plan, str):
+        return f"the ensemble cannot batch this protocol: {plan}"
+    return ""
+
+
+def _executed(plan: Any, k: int, paths: Counter) -> str:
+    """``success.json``'s ``executed`` for a batched run: what ran how."""
+    if plan is not None:
+        return f"on the ensemble's loop, {k} members at a time"
+    said = {"lean": "on the lean loop", "per_tick": "on the per-tick path",
+            "one_by_one": "member by member (the ensemble refused their group)"}
+    how = ", ".join(f"{n} {said[p]}" for p, n in sorted(paths.items()))
+    return (f"on the ensemble, {k} members at a time, each member's sequencer called in the "
+            f"tick: {how}")
+
+
 def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dict[str, Any]],
-                      k: int, sched: Any) -> list[dict[str, Any]]:
-    """The members on the ensemble, ``k`` at a time: each member's ``metrics.json`` (the
-    ensemble's, with the steps' record of the replay) in ``run-NNNN/``."""
+                      k: int, plan: Any, paths: Counter) -> list[dict[str, Any]]:
+    """The members on the ensemble, ``k`` at a time: each member's ``metrics.json`` in
+    ``run-NNNN/`` (the ensemble's; a replay's with the steps' record of the replay). Counts
+    in ``paths`` the path each member took (``lean``, ``per_tick``, ``one_by_one``:
+    a group the ensemble refused, run as without ``--ensemble``)."""
     from sandbox.ensemble import Ensemble
+    from sandbox.errors import ConfigError
     from sandbox.tasks.runner import jsonable
 
-    path, last, record = sched  # timed_schedule's
-    module = _TimedModule(parsed, path, last)
+    module: Any
+    if plan is None:  # each member's own sequencer in the tick
+        module, record = _sequenced_module(parsed, params), None
+    else:
+        path, last, record = plan  # timed_schedule's
+        module = _TimedModule(parsed, path, last)
     out_m: list[dict[str, Any]] = []
     for lo in range(0, len(draws), k):
         idx = range(lo, min(lo + k, len(draws)))
         nominal = [override(params, {"sim.seed": params.sim.seed + i}) for i in idx]
         plants = [override(q, draws[i]) for q, i in zip(nominal, idx, strict=True)]
-        res = Ensemble(module, nominal, plants).run()
+        try:
+            ens = Ensemble(module, nominal, plants)
+        except ConfigError:  # members the one-member probe did not foresee: one by one
+            if plan is not None:
+                raise
+            for i in idx:
+                out_m.append(_member(parsed, params, out / f"run-{i:04d}", i, draws[i]))
+            paths["one_by_one"] += len(idx)
+            continue
+        # each member's log.csv, the bytes of its run alone (its sequencer's rows)
+        folders = [out / f"run-{i:04d}" for i in idx]
+        for f in folders:
+            f.mkdir(parents=True, exist_ok=True)
+        res = ens.run(log_paths=[f / "log.csv" for f in folders] if plan is None else None)
         for i, r in zip(idx, res, strict=True):
             if r.error:
                 raise RuntimeError(f"run {i}: {r.error}")
-            m = dict(r.metrics, protocol=record, scenario="protocol")
+            if plan is None:
+                paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
+                m = dict(r.metrics)
+            else:
+                m = dict(r.metrics, protocol=record, scenario="protocol")
             folder = out / f"run-{i:04d}"
             folder.mkdir(parents=True, exist_ok=True)
             (folder / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))

@@ -8,7 +8,8 @@ give (the same ``results.csv``; ``wall_s`` is the ensemble's wall time per membe
 the ensemble cannot run (task logic: :data:`sandbox.ensemble.REFUSED`; two or three marbles
 off the lean loop) runs member by member, and what is not batched is said in one line on stderr
 (:func:`sandbox.ensemble.batching_note`); a group whose members cannot share an ensemble
-(different ``camera.fps`` or duration) falls back to single runs.
+(different ``camera.fps`` or duration, controller kinds that do not stack) falls back to
+single runs, and says so in one line.
 
 With per-run folders, each member's folder gets ``params.json``, ``log.csv`` and
 ``metrics.json``, the bytes its run alone writes (but for ``wall_s`` and
@@ -65,8 +66,10 @@ def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
     module = modules[tasks[members[0]].scenario]
     try:
         ens = Ensemble(module, params, plants)
-    except ConfigError:
-        return [execute_run(t) for t in tasks]  # members that cannot share one ensemble
+    except ConfigError as e:  # members that cannot share one ensemble: never silently slower
+        print(f"--ensemble: {module.NAME}: {len(members)} members run one by one "
+              f"({one_line(e)})", file=sys.stderr)
+        return [execute_run(t) for t in tasks]
     # per-run folders: log.csv too, written by the ensemble (the bytes of the run alone)
     for j in members:
         if tasks[j].out_dir is not None:
@@ -75,10 +78,6 @@ def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
         None if tasks[j].out_dir is None else Path(tasks[j].out_dir) / "log.csv" for j in members
     ]
     results = ens.run(log_paths=paths if any(p is not None for p in paths) else None)
-    if ens.alone:  # member by member after all: said in one line
-        print(f"--ensemble: {module.NAME}: {len(ens.alone)} of {len(members)} members ran alone "
-              "(their marbles touched: a bond, which the batched kernel does not make)",
-              file=sys.stderr)
     for j, res in zip(members, results, strict=True):
         row, task = rows[j], tasks[j]
         if res.error:
@@ -122,14 +121,14 @@ class EnsembleExecutor:
             yield from self.inner.map_unordered(fn, items)
             return
         tasks = list(items)
-        from sandbox.ensemble import MULTI_MARBLE, SUPPORTED
+        from sandbox.ensemble import MULTI_MARBLE, PER_TICK_SUPERVISED, SUPPORTED
 
         # one group per scenario (robust runs several side by side), N members each; a
         # scenario the ensemble cannot run goes member by member, and says so (one line)
         groups: list[list[Any]] = []
         by: dict[str, list[Any]] = {}
         single: list[Any] = []
-        batched = SUPPORTED + MULTI_MARBLE
+        batched = SUPPORTED + MULTI_MARBLE + PER_TICK_SUPERVISED
         for t in tasks:
             (by.setdefault(t.scenario, []) if t.scenario in batched else single).append(t)
         for name in sorted({t.scenario for t in tasks}):

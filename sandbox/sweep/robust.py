@@ -23,7 +23,8 @@ with several scenarios every scenario sees the same perturbations and seeds.
 
 A run is **lost** when the controller lost the marble, i.e. any of
 
-* a ``captured`` event: the marble was pulled onto a magnet housing;
+* a ``captured`` event: the marble was pulled onto a magnet housing (not when the task sends
+  it there: ``capture_expected``, carry's dispense pulling the FM off its cargo);
 * ``saturated_fraction > 0.5``: the actuator sat at its limit more than half the time;
 * ``max_error_mm > 10``: the marble was more than 1 cm from x_d at some tick (this also
   covers a marble stuck against an end wall of the channel, which it cannot leave);
@@ -49,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ConfigError, ParameterError
+from sandbox.params import value_of
 from sandbox.sweep.spec import make_run_id, parse_distribution, resolve_key
 from sandbox.sweep.sweep import RunTask, leading_columns, run_tasks
 
@@ -160,15 +162,6 @@ def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
     return m.get("lo"), m.get("hi"), m.get("lo_open", False), m.get("hi_open", False)
 
 
-def _get(params, key: str) -> Any:
-    """The value of a dotted key (a block's field, or ``forces.NAME.KEY``)."""
-    bname, _, fname = key.partition(".")
-    if bname == "forces":
-        name, _, k = fname.partition(".")
-        return params.forces[name][k]
-    return getattr(getattr(params, bname), fname)
-
-
 def draw_perturbations(
     params, specs: Sequence[Uncertainty], n_runs: int, sample_seed: int = 0
 ) -> list[dict[str, Any]]:
@@ -182,7 +175,7 @@ def draw_perturbations(
     info = []
     for s in specs:
         bounds = param_bounds(params, s.key)
-        nominal = _get(params, s.key)
+        nominal = value_of(params, s.key)
         info.append((s, bounds, nominal))
     rng = np.random.default_rng(sample_seed)
     out = []
@@ -200,7 +193,8 @@ def is_lost(row: dict[str, Any]) -> bool:
     mae = row.get("mae_mm")
     if not isinstance(mae, (int, float)) or not math.isfinite(mae):
         return True
-    if (row.get("n_captured") or 0) > 0:
+    expected = row.get("capture_expected") in (True, "True")  # (in memory, or from results.csv)
+    if (row.get("n_captured") or 0) > 0 and not expected:
         return True
     if (row.get("saturated_fraction") or 0.0) > LOST_SATURATED_FRACTION:
         return True
@@ -270,7 +264,8 @@ def markdown(summary: Sequence[dict[str, Any]], title: str) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"Lost: a `captured` event, saturated_fraction > {LOST_SATURATED_FRACTION}, "
+        "Lost: a `captured` event (unless the task aims at it: `capture_expected`), "
+        f"saturated_fraction > {LOST_SATURATED_FRACTION}, "
         f"max_error_mm > {LOST_MAX_ERROR_MM:g} or a non-finite MAE. "
         "Statistics over the runs that did not fail.",
     ]

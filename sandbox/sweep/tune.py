@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.errors import ConfigError
+from sandbox.params import value_of
 from sandbox.sweep.spec import make_run_id, resolve_key, with_base
 from sandbox.sweep.sweep import ResultTable, RunTask, execute_run, leading_columns
 
@@ -141,7 +142,7 @@ def tune(
     module = get(scenario)
     params = with_base(module.default_params(), base, keys + list(bounds or {}), "tune")
     boxes = [_box(params, k, (bounds or {}).get(k)) for k in keys]
-    defaults = [getattr(getattr(params, k.split(".")[0]), k.split(".")[1]) for k in keys]
+    defaults = [value_of(params, k) for k in keys]
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -47,14 +47,13 @@ from scipy.optimize import least_squares
 from scipy.stats import t as student_t
 
 from sandbox.errors import ConfigError, UnknownParameterError
-from sandbox.params import Params, override, valid_keys
+from sandbox.params import Params, override, valid_keys, value_of
 from sandbox.sysid.replay import (
     LATENCY_KEY,
     PLANT_KEYS,
     PlantScalars,
     Replayer,
     RunData,
-    _get,
 )
 
 Z95 = 1.959963984540054
@@ -151,13 +150,13 @@ def _structure(params: Params, keys: list[str]) -> np.ndarray:
 
     def phi(p: Params) -> np.ndarray:
         c = combinations(p)
-        own = [math.log(float(_get(p, k))) for k in ACTUATOR_KEYS + GEOMETRY_KEYS]
+        own = [math.log(float(value_of(p, k))) for k in ACTUATOR_KEYS + GEOMETRY_KEYS]
         return np.array([math.log(v) for v in c.values()] + own)
 
     base = phi(params)
     cols = []
     for k in keys:
-        v = float(_get(params, k))
+        v = float(value_of(params, k))
         q = override(params, {k: v * math.exp(1e-6)})
         cols.append((phi(q) - base) / 1e-6)
     return np.array(cols).T if cols else np.zeros((len(base), 0))
@@ -208,7 +207,7 @@ def _bounds(params: Params, key: str) -> tuple[float, float]:
     b, _, f = key.partition(".")
     fd = {x.name: x for x in fields(getattr(params, b))}[f]
     lo, hi = fd.metadata.get("lo"), fd.metadata.get("hi")
-    v = float(_get(params, key))
+    v = float(value_of(params, key))
     lo_v = v / 20.0 if lo is None else max(float(lo), v / 20.0)
     hi_v = v * 20.0 if hi is None else min(float(hi), v * 20.0)
     if lo_v <= 0.0:
@@ -269,7 +268,7 @@ class Problem:
         return override(self.base, vals) if vals else self.base
 
     def theta0(self) -> np.ndarray:
-        return np.array([math.log(float(_get(self.base, k))) for k in self.keys])
+        return np.array([math.log(float(value_of(self.base, k))) for k in self.keys])
 
     def meas(self, s: _RunSeg) -> np.ndarray:
         """Measured positions matched to each segment's ticks, shape (S, n_ticks)."""
@@ -549,8 +548,8 @@ def fit_runs(
     if pinned:
         warnings.append(
             f"not separately identifiable: {', '.join(pinned)} held at the base value(s) "
-            f"{', '.join(f'{_get(base, k):.6g}' for k in pinned)}; chi, volume and moment enter "
-            "only as chi_eff*moment^2/density and chi_eff*moment*k/density (and the volume "
+            f"{', '.join(f'{value_of(base, k):.6g}' for k in pinned)}; chi, volume and moment "
+            "enter only as chi_eff*moment^2/density and chi_eff*moment*k/density (and the volume "
             "with beta as c/m): the estimates of the other keys are conditional on them, "
             "the combinations below are what the data determine"
         )
@@ -753,7 +752,7 @@ def fit_runs(
     rms = math.sqrt(float(r @ r) / n_nz) * prob.sigma
     assumes = {}
     if "marble.beta" in fitted:
-        assumes = {k: float(_get(base, k)) for k in
+        assumes = {k: float(value_of(base, k)) for k in
                    ("marble.volume_m3", "marble.density_kg_m3", "marble.viscosity_pa_s")
                    if k not in fitted}
     return FitResult(
@@ -761,7 +760,7 @@ def fit_runs(
         keys=fitted,
         pinned=pinned + unseen,
         estimate=est,
-        base={k: float(_get(base, k)) for k in keys},
+        base={k: float(value_of(base, k)) for k in keys},
         se=se,
         se_white=se_white,
         interval=interval,

@@ -48,12 +48,13 @@ from typing import Any
 
 import numpy as np
 
+from sandbox.control.metrics import cell_float
 from sandbox.errors import ConfigError, UnknownParameterError
 from sandbox.magnetics.fields import MU0, dipole_field_and_gradient
 from sandbox.magnetics.force import MarbleMaterial, marble_force
 from sandbox.magnetics.model import magnet_layout
 from sandbox.magnetics.sources import UniformCoil
-from sandbox.params import Params, load_file, override
+from sandbox.params import Params, load_file, override, value_of
 
 GRID_STEP_M = 1e-5  # spacing of the force tables along the channel, m
 GRID_MARGIN_M = 0.01  # tables reach this far beyond the measured positions, m
@@ -135,14 +136,7 @@ class RunData:
 
 
 def _col(rows: list[dict[str, str]], key: str) -> np.ndarray:
-    out = np.empty(len(rows))
-    for i, r in enumerate(rows):
-        v = r.get(key, "")
-        try:
-            out[i] = float(v) if v not in ("", None) else math.nan
-        except ValueError:
-            out[i] = math.nan
-    return out
+    return np.array([cell_float(r.get(key)) for r in rows], float)
 
 
 def load_run(run_dir: str | Path, base: dict[str, Any] | None = None) -> RunData:
@@ -533,7 +527,7 @@ class Replayer:
             if len(self._tables) > 64:
                 self._tables.clear()
             self._tables[gkey] = force_table(params, self.run.setup, self.x_lo, self.x_hi)
-        akey = tuple(_get(params, k) for k in ACTUATOR_KEYS) + gkey
+        akey = tuple(value_of(params, k) for k in ACTUATOR_KEYS) + gkey
         if akey not in self._acts:
             if len(self._acts) > 64:  # fitting an actuator key makes a new entry per trial
                 self._acts.clear()
@@ -698,8 +692,3 @@ class Replayer:
         if substeps:
             return xs, vs
         return out
-
-
-def _get(params: Params, key: str) -> Any:
-    b, _, f = key.partition(".")
-    return getattr(getattr(params, b), f)

@@ -14,10 +14,10 @@ A task module (see ``setup1.py`` for the template) defines
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-from sandbox.control.controller import Controller
+from sandbox.control.controller import Controller, build_controller
 from sandbox.control.loop import Tick
 from sandbox.control.plant import ActuationMap
 from sandbox.control.trajectories import Trajectory
@@ -63,4 +63,37 @@ class Scenario:
     metrics: Callable[..., dict[str, Any]] | None = None
     screenshots_s: tuple[float, ...] = ()
     n_marbles: int = 1
-    notes: dict[str, Any] = field(default_factory=dict)
+
+
+def tracking_scenario(params: Any, actuation_map: ActuationMap, trajectories: Sequence[Trajectory],
+                      title: str, screenshots_s: tuple[float, ...] = ()) -> Scenario:
+    """A scenario that tracks ``trajectories`` with every marble: the controller of
+    ``params.control`` over ``actuation_map``, one marble a trajectory (all measured and
+    controlled), ``task.duration_s`` long."""
+    n = len(trajectories)
+    return Scenario(
+        controller=build_controller(params, n, actuation_map=actuation_map,
+                                    trajectories=trajectories),
+        actuation_map=actuation_map,
+        trajectories=trajectories,
+        controlled=list(range(n)),
+        duration_s=params.task.duration_s,
+        title=title,
+        screenshots_s=screenshots_s,
+        n_marbles=n,
+    )
+
+
+def magnets_world(params: Any, setup: int = 1, layout: Any = None) -> Any:
+    """The simulated plant with no marble yet: the channel and the magnets of ``layout``
+    (an actuator array: its own magnets, moments and servos) or else of the paper's
+    ``setup`` (:func:`sandbox.magnetics.model.build_field_model`), Setup 1's magnet fixed
+    (no servo, no servo energy)."""
+    from sandbox.magnetics.model import build_field_model
+    from sandbox.world import World
+
+    if layout is not None:
+        return World(params, field_model=layout.field_model(params),
+                     rotating_magnets=layout.rotating_flags)
+    rotating = (False,) if setup == 1 else None
+    return World(params, field_model=build_field_model(params, setup), rotating_magnets=rotating)

@@ -371,10 +371,6 @@ def build(params: Params) -> Scenario:
     t_disp = scheduled_start_s(parsed, parsed.steps[-1].label)
     box: dict = {}
 
-    def stop(tick) -> str:
-        seq = box["seq"]
-        return (seq.outcome or seq.ended) if seq.stop(tick) else ""
-
     def metrics(rows, events, plant) -> dict:
         pm = box["seq"].metrics(rows, events, plant)
         release = pm["protocol"]["steps"][-1].get("released_at_s")
@@ -384,10 +380,11 @@ def build(params: Params) -> Scenario:
 
     sc = build_scenario(
         parsed, params, duration_s=params.task.duration_s,
-        title="Carrying a liquid marble, Setup 3 (Fig 10)", stop=stop, metrics=metrics,
+        title="Carrying a liquid marble, Setup 3 (Fig 10)", metrics=metrics,
         screenshots_s=(0.0, 10.0, 18.0, 35.0, 65.0, t_disp + 0.5), n_marbles=2,
     )
     box["seq"] = sc.supervisor
+    sc.stop = sc.supervisor.outcome_stop  # the sequencer's own (the lean loop knows it)
     return sc
 
 

@@ -100,10 +100,6 @@ def build(params: Params) -> Scenario:
     t = params.task
     box: dict = {}
 
-    def stop(tick) -> str:
-        seq = box["seq"]
-        return (seq.outcome or seq.ended) if seq.stop(tick) else ""
-
     def metrics(rows, events, plant: Plant) -> dict:
         pm = box["seq"].metrics(rows, events, plant)
         step = pm["protocol"]["steps"][0]
@@ -134,10 +130,11 @@ def build(params: Params) -> Scenario:
 
     sc = build_scenario(
         _parsed(params), params, duration_s=t.duration_s,
-        title="Sample extraction with a microneedle, Setup 3 (Fig 11)", stop=stop,
-        metrics=metrics, screenshots_s=(0.0, t.approach_s, t.approach_s + 10.0), n_marbles=1,
+        title="Sample extraction with a microneedle, Setup 3 (Fig 11)", metrics=metrics,
+        screenshots_s=(0.0, t.approach_s, t.approach_s + 10.0), n_marbles=1,
     )
     box["seq"] = sc.supervisor
+    sc.stop = sc.supervisor.outcome_stop  # the sequencer's own (the lean loop knows it)
     return sc
 
 

@@ -48,12 +48,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import FadeIn, multisine
 from sandbox.errors import ParameterError
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
-from sandbox.tasks.base import Scenario
+from sandbox.tasks.base import Scenario, magnets_world, tracking_scenario
 from sandbox.tasks.registry import register
 
 NAME = "identify"
@@ -138,12 +137,7 @@ def trajectory(params: Params) -> FadeIn:
 
 def make_world(params: Params):
     """The setup's world with one ferrofluid marble at the centre, at rest."""
-    from sandbox.magnetics.model import build_field_model
-    from sandbox.world import World
-
-    setup = int(params.task.setup)
-    rotating = (False,) if setup == 1 else None  # Setup 1's magnet has no servo
-    world = World(params, field_model=build_field_model(params, setup), rotating_magnets=rotating)
+    world = magnets_world(params, int(params.task.setup))
     world.add_ferrofluid_marble(params.task.center_m)
     return world
 
@@ -151,17 +145,9 @@ def make_world(params: Params):
 def build(params: Params) -> Scenario:
     """PI + feed-forward (Eq 14) with the setup's map, tracking the multi-sine."""
     setup = int(params.task.setup)
-    traj = trajectory(params)
-    amap = build_actuation_map(params, setup)
-    return Scenario(
-        controller=build_controller(params, 1, actuation_map=amap, trajectories=[traj]),
-        actuation_map=amap,
-        trajectories=[traj],
-        controlled=[0],
-        duration_s=params.task.duration_s,
-        title=f"Identification, Setup {setup}",
-        screenshots_s=(),
-    )
+    traj = trajectory(params)  # its range check first
+    return tracking_scenario(params, build_actuation_map(params, setup), [traj],
+                             f"Identification, Setup {setup}")
 
 
 register(__name__, order=20)  # also ``python -m sandbox.tasks.identify``

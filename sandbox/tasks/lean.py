@@ -1,15 +1,15 @@
 """A single run on the ensemble's lean loop (issues 15, 25): ``sandbox run setup1``,
-``sandbox run two-marbles``.
+``sandbox run two-marbles``, ``sandbox run carry`` (its supervisor, the protocol's sequencer,
+called in the tick as an ensemble's members' are: :data:`sandbox.ensemble.SUPERVISED`).
 
 :func:`run_lean` is :func:`sandbox.tasks.runner.run_scenario` for a run the lean loop of
-:mod:`sandbox.ensemble` takes (a simulated Setup 1 closed loop, or Fig 8's two marbles while
-they do not touch: see :func:`sandbox.ensemble.lockstep_refusal` and :func:`run_lean`), as an
-ensemble of one: the plant steps in C, the
-tick is the same controller (PI + FF, PID, LQI, sliding mode, their observers), map and
-camera objects as run_loop's (their Python kernels, N = 1), a chunk of ticks at a time, and
-Python writes the chunk's rows. The outputs are those of
-:func:`~sandbox.control.loop.run_loop`'s path byte for byte (``log.csv``, ``params.json``,
-the screenshots, the plots; ``metrics.json`` bar ``wall_s`` and ``realtime_factor``):
+:mod:`sandbox.ensemble` takes (a simulated Setup 1 closed loop, or Fig 8's two marbles: see
+:func:`sandbox.ensemble.lockstep_refusal` and :func:`run_lean`), as an ensemble of one: the
+plant steps in C, the tick is the same controller (PI + FF, PID, LQI, sliding mode, their
+observers), map and camera objects as run_loop's (their Python kernels, N = 1), a chunk of
+ticks at a time, and Python writes the chunk's rows. The outputs are those of
+:func:`~sandbox.control.loop.run_loop`'s path byte for byte (``log.csv``, ``params.json``, the
+screenshots, the plots; ``metrics.json`` bar ``wall_s`` and ``realtime_factor``):
 ``tests/tasks/test_lean.py`` compares them. The log is written as it goes: each chunk's rows
 in one write call of whole lines (:func:`sandbox.control.loop.write_whole`), so a run killed
 outright loses at most the chunk being computed (``CHUNK_TICKS`` ticks, about a millisecond)
@@ -53,7 +53,6 @@ def run_lean(
     quiet: bool,
     clock: Any,
     live: Any = None,
-    remake: Any = None,
 ) -> Any:
     """Run on the lean loop and write the outputs; None (nothing done) when it cannot.
 
@@ -61,20 +60,18 @@ def run_lean(
     chunk's rows as the columns written to ``log.csv`` and, while a page wants one, a frame
     of the chunk's last tick (the world is synced there as for a screenshot).
 
-    ``remake`` (``remake()``: a fresh plant, as ``plant`` was made) lets a run of two marbles
-    (:data:`sandbox.ensemble.MULTI_MARBLE`) take the lean loop too: when its marbles touch
-    and a bond would be made (``capillary.attach``), which the lean loop does not, the run
-    is made again from the start on run_loop's path on ``remake()``'s plant (every output
-    written again: the same bytes as that run alone), as :meth:`Ensemble.run` runs such a
-    member alone. Without it (a plant of the caller's, or ``--live``) a two-marble run is
-    not taken here."""
-    from sandbox.ensemble import MULTI_MARBLE, SUPPORTED, Ensemble
+    A run of several marbles (:data:`sandbox.ensemble.MULTI_MARBLE`) is taken too, its bonds
+    made and broken inside the lean loop as in its run alone (not with ``--live``, whose page
+    this path draws for one marble's columns only)."""
+    from sandbox.ensemble import MULTI_MARBLE, SUPERVISED, SUPPORTED, Ensemble
     from sandbox.world.world import World
 
-    multi = module.NAME in MULTI_MARBLE and remake is not None and live is None
+    multi = module.NAME in MULTI_MARBLE and live is None
     if (module.NAME not in SUPPORTED and not multi) or type(plant) is not World:
         return None
-    if scenario.supervisor is not None or scenario.stop is not None or scenario.metrics:
+    supervised = module.NAME in SUPERVISED  # its supervisor inside the tick (_Lockstep)
+    if not supervised and (scenario.supervisor is not None or scenario.stop is not None
+                           or scenario.metrics):
         return None
     try:
         ens = Ensemble(module, [params], logs=True, worlds=[plant], scenarios=[scenario])
@@ -83,38 +80,15 @@ def run_lean(
     ls = ens.lockstep()
     if ls is None:
         return None
-    r = _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clock, live)
-    if not isinstance(r, _Touched):
-        return r
-    from sandbox.tasks.runner import jsonable, run_scenario
-
-    res = run_scenario(module, params, out, plant=remake(), screenshots_s=shots, plots=plots,
-                       quiet=quiet, clock=clock, lean=False)
-    # wall_s: the lean loop's part too (the same simulated time over the whole wall time)
-    m = res.metrics
-    wall = m["wall_s"] + r.wall_s
-    if m["wall_s"] > 0 and wall > 0:
-        m["realtime_factor"] *= m["wall_s"] / wall
-    m["wall_s"] = wall
-    (out / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))
-    return res
-
-
-class _Touched:
-    """:func:`_run`'s result when two marbles touched (a bond would be made): the run is
-    made again; ``wall_s`` (s) is the lean loop's wall time until then."""
-
-    def __init__(self, wall_s: float) -> None:
-        self.wall_s = wall_s
+    return _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clock, live)
 
 
 def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clock, live):
     from sandbox.control.loop import Tick
     from sandbox.control.plant import Measurement
-    from sandbox.ensemble import _LS_ALONE
     from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
+    from sandbox.tasks.progress import ProgressBar
     from sandbox.tasks.runner import (
-        ProgressBar,
         RunResult,
         _Imaging,
         end_loop,
@@ -181,15 +155,13 @@ def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clo
         finally:
             end_loop(live, bar, imaging)
     wall = clock() - t_wall
-    if not interrupted and ls.status[0] == _LS_ALONE:
-        return _Touched(wall)
     events, _ = ls.finish()
     rows = ls.member_log(0, 0, written).dicts()
     err = ls.error_of(0)
     if err is not None:  # what run_scenario leaves when the loop raises
         write_failed_metrics(out, module, params, rows, scenario.controlled, err)
         raise err
-    metrics = ens._result(0, ls.cols, written, events[0], wall, "", lean=True).metrics
+    metrics = ens._result(0, ls.cols, written, events[0], wall, "", lean=True, ls=ls).metrics
     if interrupted:
         metrics.update(interrupted=True, stopped_by="interrupted", **run_status(True))
         if live is not None and live.feed.stop_reason:

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import moving_centre_sine
 from sandbox.magnetics.actuation import build_actuation_map
 from sandbox.params import Block, Params, p
 from sandbox.tasks import setup1
-from sandbox.tasks.base import Scenario
+from sandbox.tasks.base import Scenario, tracking_scenario
 from sandbox.tasks.registry import register
 
 NAME = "mixing-a"
@@ -58,17 +57,8 @@ def make_world(params: Params):
 def build(params: Params, title: str = "Mixing, Setup 1 (Fig 9a)") -> Scenario:
     t = params.task
     traj = moving_centre_sine(t.centre0_m, t.centre1_m, t.move_s, t.amplitude_m, t.period_s)
-    amap = build_actuation_map(params, 1)
-    trajs = [traj]
-    return Scenario(
-        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0],
-        duration_s=t.duration_s,
-        title=title,
-        screenshots_s=(0.0, t.move_s),
-    )
+    return tracking_scenario(params, build_actuation_map(params, 1), [traj], title,
+                             screenshots_s=(0.0, t.move_s))
 
 
 register(__name__, order=9.1)  # also ``python -m sandbox.tasks.mixing_a``

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,37 +45,8 @@ from sandbox.control.metrics import (
 from sandbox.control.plant import Plant, PlantEvent
 from sandbox.errors import ConfigError
 from sandbox.params import Params, load_file, override, params_document, parse_set
+from sandbox.tasks.progress import ProgressBar
 from sandbox.tasks.registry import ScenarioModule
-
-
-class ProgressBar:
-    """A one-line progress bar on stderr, shown only on a terminal and after 1 s."""
-
-    def __init__(self, label: str, stream=None, enabled: bool = True, clock=time.perf_counter):
-        self.stream = stream or sys.stderr
-        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.label, self.clock = label, clock
-        self.t0 = clock()
-        self._last = -1.0
-
-    def __call__(self, frac: float) -> None:
-        if not self.enabled:
-            return
-        now = self.clock()
-        if now - self.t0 < 1.0 or (now - self._last < 0.1 and frac < 1.0):
-            return
-        self._last = now
-        n = int(frac * 30)
-        eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
-        self.stream.write(
-            f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {frac * 100:5.1f}% eta {eta:5.1f} s"
-        )
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled and self._last >= 0:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def resolve_params(
@@ -294,10 +264,8 @@ def run_scenario(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "params.json").write_text(json.dumps(params_document(params, module.NAME), indent=2))
-    remake = None  # a fresh plant for a lean two-marble run whose marbles touch
     if plant is None:
         plant = module.make_world(params)
-        remake = lambda: module.make_world(params)  # noqa: E731
     scenario = module.build(params)
     period = 1.0 / params.camera.fps
     shots = scenario.screenshots_s if screenshots_s is None else tuple(screenshots_s)
@@ -306,8 +274,7 @@ def run_scenario(
     if lean and lean_live and not video:  # issue 15: the whole loop in C when it can
         from sandbox.tasks.lean import run_lean
 
-        r = run_lean(module, params, out, plant, scenario, shots, plots, quiet, clock, live,
-                     remake)
+        r = run_lean(module, params, out, plant, scenario, shots, plots, quiet, clock, live)
         if r is not None:
             return r
     imaging = _Imaging(plant, scenario, out, shots, video)

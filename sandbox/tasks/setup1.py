@@ -11,12 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import Sine
 from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, p
-from sandbox.tasks.base import Scenario
+from sandbox.tasks.base import Scenario, magnets_world, tracking_scenario
 from sandbox.tasks.registry import register
 
 NAME = "setup1"
@@ -42,11 +40,7 @@ def default_params() -> Params:
 
 def make_world(params: Params, setup: int = SETUP):
     """The simulated plant: the channel, the setup's magnet(s), one ferrofluid marble."""
-    from sandbox.world import World
-
-    # Setup 1's magnet is fixed: no servo, no servo energy
-    rotating = (False,) if setup == 1 else None
-    world = World(params, field_model=build_field_model(params, setup), rotating_magnets=rotating)
+    world = magnets_world(params, setup)
     world.add_ferrofluid_marble(params.task.x0_m)
     return world
 
@@ -54,17 +48,9 @@ def make_world(params: Params, setup: int = SETUP):
 def build(params: Params, setup: int = SETUP, title: str = "Setup 1 (Fig 5)") -> Scenario:
     """Controller (Eq 14), actuation map (Eq 8 + 13) and trajectory (Eq 15)."""
     t = params.task
-    amap = build_actuation_map(params, setup)
-    trajs = [Sine(t.amplitude_m, t.period_s)]
-    return Scenario(
-        controller=build_controller(params, 1, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0],
-        duration_s=t.duration_s,
-        title=title,
-        screenshots_s=(0.0, t.period_s / 4, t.period_s * 3 / 4),
-    )
+    return tracking_scenario(params, build_actuation_map(params, setup),
+                             [Sine(t.amplitude_m, t.period_s)], title,
+                             screenshots_s=(0.0, t.period_s / 4, t.period_s * 3 / 4))
 
 
 register(__name__, order=5)  # also ``python -m sandbox.tasks.setup1``

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import Sine
 from sandbox.params import Block, Params, override, p
-from sandbox.tasks.base import Scenario
+from sandbox.tasks import two_marbles
+from sandbox.tasks.base import Scenario, magnets_world, tracking_scenario
 from sandbox.tasks.registry import register
 
 NAME = "three-marbles"
@@ -42,8 +42,7 @@ class TaskParams(Block):
 def default_params() -> Params:
     """The two-marble scenario's stiffer gains (the magnets' own fields, which a small net
     force must cancel, make the marbles' open loop less stable than in Setup 1)."""
-    return override(Params(task=TaskParams()), {"control.kp_per_c": -5.0,
-                                                 "control.ki_per_c": -2.0})
+    return override(Params(task=TaskParams()), two_marbles.GAINS)
 
 
 def layout_of(params: Params):
@@ -62,11 +61,7 @@ def trajectories(params: Params) -> list[Sine]:
 def make_world(params: Params):
     """The channel, the layout's magnets (the world's own magnets: positions, moments,
     servos) and three FMs at their trajectories' start."""
-    from sandbox.world import World
-
-    lay = layout_of(params)
-    world = World(params, field_model=lay.field_model(params),
-                  rotating_magnets=lay.rotating_flags)
+    world = magnets_world(params, layout=layout_of(params))
     for tr in trajectories(params):
         world.add_ferrofluid_marble(tr(0.0)[0])
     return world
@@ -80,18 +75,9 @@ def build(params: Params) -> Scenario:
     if params.control.kind == "mpc":  # its plan is written for one or two marbles
         raise ParameterError("control.kind", "mpc", "", "pi_ff, pid, lqi or smc with three "
                              "marbles (mpc plans for one or two)")
-    amap = array_map_for(layout_of(params), params)
-    trajs = trajectories(params)
-    return Scenario(
-        controller=build_controller(params, 3, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0, 1, 2],
-        duration_s=params.task.duration_s,
-        title="Three marbles, actuator array (issue 29)",
-        screenshots_s=(0.0, 15.0, 30.0),
-        n_marbles=3,
-    )
+    return tracking_scenario(params, array_map_for(layout_of(params), params),
+                             trajectories(params), "Three marbles, actuator array (issue 29)",
+                             screenshots_s=(0.0, 15.0, 30.0))
 
 
 register(__name__, order=21)  # also ``python -m sandbox.tasks.three_marbles``

@@ -9,12 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sandbox.control.controller import build_controller
 from sandbox.control.trajectories import eq19
 from sandbox.magnetics.actuation import build_actuation_map
-from sandbox.magnetics.model import build_field_model
 from sandbox.params import Block, Params, override, p
-from sandbox.tasks.base import Scenario
+from sandbox.tasks.base import Scenario, magnets_world, tracking_scenario
 from sandbox.tasks.registry import register
 
 NAME = "two-marbles"
@@ -31,17 +29,20 @@ class TaskParams(Block):
     )
 
 
+#: Stiffer gains than the single-marble runs (also the three-marbles scenario's, and a
+#: protocol's with several FMs): near 90 deg the magnets' own attraction, which Eq 16
+#: neglects, dominates the small net forces (physics notes).
+GAINS = {"control.kp_per_c": -5.0, "control.ki_per_c": -2.0}
+
+
 def default_params() -> Params:
-    """Stiffer gains than the single-marble runs: near 90 deg the magnets' own attraction,
-    which Eq 16 neglects, dominates the small net forces (physics notes)."""
-    return override(Params(task=TaskParams()), {"control.kp_per_c": -5.0, "control.ki_per_c": -2.0})
+    """The defaults with the stiffer gains (:data:`GAINS`)."""
+    return override(Params(task=TaskParams()), GAINS)
 
 
 def make_world(params: Params):
     """Setup 3 layout with two ferrofluid marbles at their trajectories' start."""
-    from sandbox.world import World
-
-    world = World(params, field_model=build_field_model(params, 3))
+    world = magnets_world(params, 3)
     for tr in eq19():
         world.add_ferrofluid_marble(tr(0.0)[0])
     return world
@@ -49,18 +50,8 @@ def make_world(params: Params):
 
 def build(params: Params) -> Scenario:
     """Two PI + FF controllers (one array controller) and the two-marble map."""
-    amap = build_actuation_map(params, "two-marbles")
-    trajs = list(eq19())
-    return Scenario(
-        controller=build_controller(params, 2, actuation_map=amap, trajectories=trajs),
-        actuation_map=amap,
-        trajectories=trajs,
-        controlled=[0, 1],
-        duration_s=params.task.duration_s,
-        title="Two marbles, Setup 3 (Fig 8)",
-        screenshots_s=(0.0, 25.0, 50.0),
-        n_marbles=2,
-    )
+    return tracking_scenario(params, build_actuation_map(params, "two-marbles"), list(eq19()),
+                             "Two marbles, Setup 3 (Fig 8)", screenshots_s=(0.0, 25.0, 50.0))
 
 
 register(__name__, order=8)  # also ``python -m sandbox.tasks.two_marbles``

@@ -216,17 +216,6 @@ METRICS_BUDGET = 0.01
 GIL with the control loop; a computation is O(rows so far): 5 ms over 216 000 rows alone,
 up to 50 ms beside a fast run)."""
 
-def json_safe(obj: Any) -> Any:
-    """``obj`` with every non-finite float as None (strict JSON, as the page's other data)."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 class LiveMetrics:
     """A live run's metrics over the rows its pages got, computed by
     :mod:`sandbox.control.metrics` (the one definition that ``metrics.json`` uses) and pushed
@@ -268,8 +257,6 @@ class LiveMetrics:
         self.result: dict[str, Any] | None = None
         self.rows = 0
         """Rows that :attr:`result` is over."""
-        self.cost_s = 0.0
-        """Wall time spent computing so far, s (benchmarks)."""
 
     def offer(self, a: int, columns: list[str], values: np.ndarray) -> None:
         """Rows ``a:a + len(values)`` (``values``: ``(n, len(columns))`` float64, as sent to a
@@ -320,6 +307,7 @@ class LiveMetrics:
             saturated_fraction,
             tracking,
         )
+        from sandbox.tasks.runner import jsonable
 
         with self._computing:
             t0 = self.clock()
@@ -340,9 +328,8 @@ class LiveMetrics:
                 out["energy_estimate_by_actuator_j"] = e
             out["actuators"] = actuator_ranges(cols)
             out["saturated_fraction"] = saturated_fraction(cols)
-            self.result, self.rows = json_safe(out), n
+            self.result, self.rows = jsonable(out), n  # strict JSON, as metrics.json
             cost = self.clock() - t0
-            self.cost_s += cost
             self._at = t0
             every = UNPACED_METRICS_EVERY_S if self.feed.unpaced else METRICS_EVERY_S
             self._gap_s = max(every, cost / METRICS_BUDGET)

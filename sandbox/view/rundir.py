@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sandbox.control.metrics import cell_float
 from sandbox.errors import ConfigError
 
 STRING_COLUMNS = ("reason", "events")
@@ -96,13 +97,6 @@ def read_plan(folder: str | Path) -> tuple[dict[str, Any] | None, str]:
     except (ValueError, AttributeError, TypeError) as exc:
         return None, f"{PLAN_FILE}: {exc}"
     return {"steps": steps, "marbles": marbles_out}, ""
-
-
-def _num(s: str) -> float:
-    try:
-        return float(s)
-    except ValueError:
-        return math.nan
 
 
 def _json_num(v: float) -> float | None:
@@ -210,7 +204,7 @@ class RunDir:
             if name in STRING_COLUMNS:
                 text[name] = list(col)
             else:
-                data[name] = np.array([_num(v) for v in col], float)
+                data[name] = np.array([cell_float(v) for v in col], float)
         return header, data, text
 
     @property

@@ -244,10 +244,12 @@ def test_stacked_setup1_map_is_each_members_map():
 
 def test_scenarios_with_task_logic_are_refused():
     check_supported("setup1")
-    for name in ("carry", "extract"):
-        with pytest.raises(ConfigError, match="ensembles run setup1") as e:
-            check_supported(name)
-        assert "Python" in str(e.value) and len(str(e.value).splitlines()) == 1
+    # (carry, extract and a protocol's scenario are batched with their sequencers:
+    # test_carry_ensemble.py, test_extract_ensemble.py, tests/protocol/test_protocol_ensemble.py)
+    check_supported("protocol")
+    with pytest.raises(ConfigError, match="ensembles run setup1") as e:
+        check_supported("my-task")
+    assert "task logic" in str(e.value) and len(str(e.value).splitlines()) == 1
 
 
 def test_sweep_with_ensembles_gives_the_same_results_csv(tmp_path):
@@ -290,24 +292,32 @@ def test_dask_ensembles_give_the_local_pools_results_csv(tmp_path):
     assert len({r["mae_mm"] for r in a}) == 6  # the plants differ
 
 
-def test_sweep_ensemble_of_carry_runs_member_by_member_and_says_so(tmp_path, capsys):
-    """Issue 25: a scenario the ensemble cannot batch is not refused: its runs go one by one,
-    with one line saying so, and give the rows they give without --ensemble."""
+@pytest.mark.parametrize("name, said", [
+    ("extract", "extract: its task logic"),  # batched, its sequencer member by member
+    ("carry", "carry: its supervisor"),  # batched, its supervisor member by member
+])
+def test_sweep_ensemble_says_what_runs_member_by_member(tmp_path, capsys, name, said):
+    """Issue 25: a scenario the ensemble cannot batch (wholly) is not refused: what goes
+    member by member is said in one line, and the rows and run folders are those without
+    --ensemble."""
     from sandbox.cli import main
 
-    common = ["sweep", "carry", "--seeds", "2", "--duration", "0.5", "--workers", "1",
+    common = ["sweep", name, "--seeds", "2", "--duration", "0.5", "--workers", "1",
               "--quiet"]
     assert main([*common, "--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
     assert main([*common, "--out", str(tmp_path / "b"), "--ensemble", "2"]) == 0
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("--ensemble")]
-    assert len(err) == 1 and "carry runs member by member (task logic" in err[0]
+    assert len(err) == 1 and said in err[0]
     a = list(csv.DictReader((tmp_path / "a" / "results.csv").read_text().splitlines()))
     b = list(csv.DictReader((tmp_path / "b" / "results.csv").read_text().splitlines()))
     assert len(a) == len(b) == 2
     bb = {r["run_id"]: r for r in b}
     for r in a:
         assert {c for c in r if r[c] != bb[r["run_id"]][c]} <= MACHINE
+        for f in ("params.json", "log.csv"):
+            one, ens = (tmp_path / x / "runs" / r["run_id"] / f for x in ("a", "b"))
+            assert ens.read_bytes() == one.read_bytes()
 
 
 def test_what_an_ensemble_does_member_by_member_is_said():
@@ -321,3 +331,24 @@ def test_what_an_ensemble_does_member_by_member_is_said():
     for kind in ("pid", "lqi", "smc", "mpc"):  # issue 25: every built-in kind stacks
         p = override(get("setup1").default_params(), {"control.kind": kind})
         assert batching_note(get("setup1"), p) == ""
+
+
+def test_members_that_cannot_share_an_ensemble_run_one_by_one_and_say_so(tmp_path, capsys):
+    """A group whose members cannot be one ensemble (here two camera rates) runs its members
+    one by one, with one line that says so (never silently slower), and the rows of a
+    sweep without --ensemble."""
+    from sandbox.cli import main
+
+    common = ["sweep", "setup1", "--grid", "camera.fps=30,60", "--duration", "0.5",
+              "--workers", "1", "--quiet", "--no-run-dirs"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    assert main([*common, "--out", str(tmp_path / "b"), "--ensemble", "2"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("--ensemble")]
+    assert len(err) == 1 and "2 members run one by one" in err[0], err
+    a, b = (list(csv.DictReader((tmp_path / x / "results.csv").read_text().splitlines()))
+            for x in ("a", "b"))
+    bb = {r["run_id"]: r for r in b}
+    assert len(a) == len(b) == 2
+    for r in a:
+        assert {c for c in r if r[c] != bb[r["run_id"]][c]} <= MACHINE

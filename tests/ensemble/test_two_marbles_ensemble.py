@@ -59,16 +59,16 @@ def _touching(x2_m):
 
 @pytest.mark.parametrize("attach", [True, False])
 def test_marbles_that_touch_are_their_runs_alone(attach, tmp_path):
-    """A contact makes a bond (capillary.attach) in the run alone, which the kernel does not:
-    that member is run alone; without attach the contact changes nothing and it stays on."""
+    """A contact makes a bond (capillary.attach) in the run alone: the lean loop stops that
+    member after the step for Python's Bonds.after_step and goes on; without attach the
+    contact changes nothing. Either way each member is its run alone."""
     module = _touching(0.0335)
     base = override(MODULE.default_params(), {"task.duration_s": 2.0,
                                               "capillary.attach": attach})
     ps = [override(base, {"sim.seed": s}) for s in range(3)]
     ens = Ensemble(module, ps, ps)
     res = ens.run(log_paths=[tmp_path / f"e{i}.csv" for i in range(3)])
-    assert {r.metrics["kernel"] for r in res} == ({"c+python"} if attach else {"lean"})
-    assert ens.alone == ([0, 1, 2] if attach else [])
+    assert {r.metrics["kernel"] for r in res} == {"lean"}  # a bond's member stays on
     if attach:
         assert any(e["kind"] == "attach" for e in res[0].metrics["events"])
     _check(module, ps, ps, res, tmp_path, (0, 2))

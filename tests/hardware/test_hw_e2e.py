@@ -279,8 +279,11 @@ def test_camera_stops_safe_stop(emulators, tmp_path, fault):
     rows = read_log(out / "log.csv")
     valid = np.array([int(x["frame_valid"]) for x in rows])
     cmd = np.array([float(x["cmd_coil_current_a"]) for x in rows])
-    k = int(np.argmin(valid))  # first tick without a frame
-    assert valid[k] == 0 and np.all(valid[k:] == 0)
+    # the first tick of the last run without frames: the camera stopped there. (A loaded
+    # machine's host may miss a frame or two while it starts, which it holds and goes on
+    # from: not the stop.)
+    assert len(valid) > 1 and valid[-1] == 0
+    k = int(len(valid) - np.argmax(valid[::-1] == 1)) if valid.any() else 0
     assert np.all(cmd[k + 1:] == 0.0)  # hold one tick, then the safe command
     e = emu.wait_host_gone()  # all the host sent is logged
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))

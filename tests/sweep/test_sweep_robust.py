@@ -54,6 +54,10 @@ def test_lost_definition():
     ok = dict(mae_mm=0.2, max_error_mm=1.0, saturated_fraction=0.0, n_captured=0)
     assert not is_lost(ok)
     assert is_lost({**ok, "n_captured": 1})
+    # carry's dispense pulls the FM onto the left magnet by design: not lost
+    assert not is_lost({**ok, "n_captured": 1, "capture_expected": True})
+    assert is_lost({**ok, "n_captured": 1, "capture_expected": False})
+    assert not is_lost({**ok, "n_captured": "1", "capture_expected": "True"} | {"n_captured": 1})
     assert is_lost({**ok, "saturated_fraction": 0.6})
     assert is_lost({**ok, "max_error_mm": 12.0})
     assert is_lost({**ok, "mae_mm": math.nan})

@@ -1,5 +1,5 @@
 """``sandbox run two-marbles`` on the lean loop (issue 25, ``twom2``): the bytes of run_loop's
-path; a run whose marbles touch with ``capillary.attach`` is made again on run_loop's path."""
+path, also when its marbles touch and bond (the bond is made inside the lean loop)."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def _both(tmp_path, module, sets, shots):
     ("x2_m", "attach", "want"),
     [
         (None, True, "lean"),  # Fig 8: the marbles never touch
-        (0.0335, True, "c+python"),  # they touch and a bond is made: run_loop's run
+        (0.0335, True, "lean"),  # they touch and a bond is made: the lean loop goes on
         (0.0335, False, "lean"),  # they touch, nothing is made: the lean loop goes on
     ],
 )
@@ -54,12 +54,16 @@ def test_two_marbles_on_the_lean_loop_write_the_same_bytes(tmp_path, x2_m, attac
     for name in pngs:
         assert (dl / name).read_bytes() == (dr / name).read_bytes()
     kinds = [e["kind"] for e in ml["events"]]
-    assert ("attach" in kinds) == (want == "c+python")
+    assert ("attach" in kinds) == (attach and x2_m is not None)
 
 
-def test_a_callers_plant_of_two_marbles_is_not_taken_by_the_lean_loop(tmp_path):
-    """A plant the caller made cannot be made again: run_loop's path."""
+def test_a_callers_plant_of_two_marbles_takes_the_lean_loop_with_the_same_bytes(tmp_path):
+    """A plant the caller made: the lean loop (nothing is made again since the bond is made
+    inside it), the bytes of run_loop's path on an equal plant."""
     p = override(MODULE.default_params(), {"task.duration_s": 0.5})
-    r = run_scenario(MODULE, p, tmp_path, plant=MODULE.make_world(p), plots=False,
-                     screenshots_s=())
-    assert r.metrics["kernel"] == "c"
+    a, b = tmp_path / "lean", tmp_path / "loop"
+    r = run_scenario(MODULE, p, a, plant=MODULE.make_world(p), plots=False, screenshots_s=())
+    q = run_scenario(MODULE, p, b, plant=MODULE.make_world(p), plots=False, screenshots_s=(),
+                     lean=False)
+    assert r.metrics["kernel"] == "lean" and q.metrics["kernel"] == "c"
+    assert (a / "log.csv").read_bytes() == (b / "log.csv").read_bytes()

@@ -19,8 +19,9 @@ from sandbox.control.metrics import (
     tracking,
 )
 from sandbox.tasks import get
+from sandbox.tasks.runner import jsonable as json_safe
 from sandbox.tasks.runner import resolve_params, run_scenario
-from sandbox.view.live import LiveFeed, LiveHook, LiveMetrics, json_safe
+from sandbox.view.live import LiveFeed, LiveHook, LiveMetrics
 
 
 @pytest.fixture(scope="module")

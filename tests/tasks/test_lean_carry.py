@@ -1,0 +1,40 @@
+"""``sandbox run carry`` on the lean loop (issue 25): an ensemble of one with its supervisor
+(the protocol's sequencer) in the tick; every output the bytes of run_loop's path (the log
+with the dispense's commands and step events, the screenshots, the plots; metrics but for
+the machine's fields and the path taken)."""
+
+from __future__ import annotations
+
+import json
+
+from sandbox.params import override
+from sandbox.tasks import get
+from sandbox.tasks.runner import run_scenario
+
+MODULE = get("carry")
+MACHINE = ("wall_s", "realtime_factor", "kernel")
+# a short carry: attached within a second, carried to -3 cm, held, dispensed (about 26 s)
+SHORT = {"task.duration_s": 30.0, "task.liquid_x_m": 0.012, "task.dispense_s": 6.0,
+         "task.period_s": 40.0, "task.settle_s": 1.0}
+
+
+def test_a_carry_run_on_the_lean_loop_writes_run_loops_bytes(tmp_path):
+    p = override(MODULE.default_params(), SHORT)
+    out = {}
+    for lean in (True, False):
+        d = tmp_path / str(lean)
+        out[lean] = (run_scenario(MODULE, p, d, plots=True, screenshots_s=(0.0, 5.0, 20.0),
+                                  lean=lean), d)
+    (rl, dl), (rr, dr) = out[True], out[False]
+    assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] == "c"
+    assert rl.metrics["stopped_by"] == rr.metrics["stopped_by"] != ""  # the dispense's end
+    names = sorted(f.name for f in dr.iterdir())
+    assert sorted(f.name for f in dl.iterdir()) == names and len(names) == 8
+    for name in names:
+        if name != "metrics.json":
+            assert (dl / name).read_bytes() == (dr / name).read_bytes(), name
+    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
+    for k in MACHINE:
+        ml.pop(k), mr.pop(k)
+    assert list(ml) == list(mr) and ml == mr
+    assert any(e["kind"] == "detach" for e in ml["events"])
