@@ -113,8 +113,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     session = start_live(args, name=f"protocol-{parsed.name}")
     out = out_folder(args, lambda: unique_run_dir(f"protocol-{parsed.name}"))
     if args.runs:
-        (out / "protocol.toml").write_text(proto.to_toml())
-        return _success(args, parsed, params, out, specs)
+        return _success(args, parsed, params, out, specs, proto.to_toml())
     r = run_in_folder(out, session, lambda: run_protocol(
         parsed, params, out, plots=not args.no_plots, quiet=args.quiet, source=args.file,
         live=session.hook if session is not None else None, document=proto.to_toml()))
@@ -136,11 +135,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if m.get("status") == "completed" else 1
 
 
-def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list) -> int:
-    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side."""
+def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list,
+             document: str) -> int:
+    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side.
+
+    ``out`` holds the protocol (``protocol.toml``) and the runs' nominal parameters
+    (``params.json``: run ``i`` has ``sim.seed + i``, its plant the draw in ``runs.csv``);
+    each ``run-NNNN/`` the files of its run alone."""
+    import json
     import time
 
     from sandbox.checks import release_run_dir
+    from sandbox.params import params_document
     from sandbox.protocol.success import markdown, success_runs
     from sandbox.sweep.robust import draw_perturbations
     from sandbox.tasks.progress import ProgressBar
@@ -154,13 +160,16 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
             print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
                   "member by member, as without --ensemble", file=sys.stderr)
             batched = f"--ensemble {args.ensemble} not batched: {why}"
+    (out / "protocol.toml").write_text(document)
+    # the folder was claimed by an empty params.json (fresh_run_dir): the nominal tree
+    (out / "params.json").write_text(json.dumps(params_document(params, "protocol"), indent=2))
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
     try:
         draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
         s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
                          args.workers, draws=draws, note=batched,
-                         ensemble=args.ensemble or 0)
+                         ensemble=args.ensemble or 0, document=document)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -8,14 +8,15 @@ each, member by member (one run after the other, in this process, or spread over
 ``--workers`` processes), run ``i`` with seed ``seed + i``. It writes
 ``success.json`` and ``success.md`` (the success rate of every step and of the whole
 protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
-own folder ``run-NNNN/`` holds its ``metrics.json`` and ``log.csv``.
+own folder ``run-NNNN/`` holds the files of its run alone with ``--no-plots``
+(``protocol.toml``, ``params.json``, ``plan.json``, ``log.csv``, ``metrics.json``), whichever
+way it ran.
 
-``--ensemble K`` (:func:`ensemble_plan`): a protocol of timed steps on one FM runs with its
-set-point path replayed before the run (:func:`timed_schedule`, no task logic in the tick);
-any other protocol whose members the ensemble takes runs with each member's own sequencer
-called in the tick (:func:`sandbox.ensemble.sequenced`): on the lean loop where its world, map
-and controller stack (an FM with liquid marbles, as ``carry``), else on the per-tick path (one
-FM with a needle, as ``extract``); the rest go member by member and say why in one line.
+``--ensemble K`` (:func:`ensemble_refusal`): a protocol whose members the ensemble takes runs
+with each member's own sequencer called in the tick (:func:`sandbox.ensemble.sequenced`): on
+the lean loop where its world, map and controller stack (one FM, an FM with liquid marbles as
+``carry``), else on the per-tick path (one FM with a needle, as ``extract``); the rest go
+member by member and say why in one line.
 """
 
 from __future__ import annotations
@@ -37,20 +38,23 @@ def _reason_key(reason: str) -> str:
 
 
 def _member(parsed: Parsed, params: Params, folder: Path, i: int,
-            d: dict[str, Any]) -> dict[str, Any]:
+            d: dict[str, Any], document: str | None = None) -> dict[str, Any]:
     """Run ``i``: the nominal controller (seed ``sim.seed + i``), the plant perturbed by ``d``;
-    its ``metrics.json`` (what the summary needs)."""
+    its ``metrics.json`` (what the summary needs). ``document``: the protocol's TOML, the
+    folder's ``protocol.toml`` (``sandbox view`` rebuilds the run's world from it)."""
     from sandbox.protocol.runtime import make_world, run_protocol
 
     nominal = override(params, {"sim.seed": params.sim.seed + i})
     plant = make_world(parsed, override(nominal, d))
-    return run_protocol(parsed, nominal, folder, plots=False, plant=plant).metrics
+    return run_protocol(parsed, nominal, folder, plots=False, plant=plant,
+                        document=document).metrics
 
 
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
                  sample_seed: int = 0, progress: Any = None,
                  workers: int = 1, *, draws: list[dict[str, Any]],
-                 note: str = "", ensemble: int = 0) -> dict[str, Any]:
+                 note: str = "", ensemble: int = 0,
+                 document: str | None = None) -> dict[str, Any]:
     """Run ``parsed`` ``n_runs`` times on perturbed plants; the summary (also written).
 
     ``draws``: run ``i``'s perturbed parameters (``sandbox.sweep.robust.draw_perturbations``
@@ -58,33 +62,32 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     ``workers`` > 1: the members in that many processes (``spawn``); each member's bits do
     not depend on where it ran, so the summary is the same. ``ensemble`` > 0: ``ensemble``
     members at a time on the ensemble where :func:`ensemble_refusal` allows it (the
-    same summary; each ``run-NNNN/`` then holds only ``metrics.json``, and ``log.csv`` where
-    each member's sequencer ran in the tick). ``note``: added to
-    ``executed`` (``--ensemble`` not batched: :func:`ensemble_refusal`).
+    same summary, the same ``run-NNNN/`` files). ``note``: added to ``executed``
+    (``--ensemble`` not batched: :func:`ensemble_refusal`). ``document``: the protocol's
+    TOML, written to every ``run-NNNN/protocol.toml`` as a run alone writes it.
     """
     draws = list(draws)[:n_runs]
     base = params.sim.seed
     rows = []
     per_step: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
     reasons: dict[str, Counter] = {s.label: Counter() for s in parsed.steps}
-    plan = ensemble_plan(parsed, params) if ensemble > 0 else "no --ensemble"
-    batched = not isinstance(plan, str)
+    batched = ensemble > 0 and not ensemble_refusal(parsed, params)
     paths: Counter = Counter()  # members by the path they took (success.json's executed)
     if batched:
         pool = None
-        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, plan,
-                                              paths))
+        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, paths,
+                                              document))
     elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-        futures = [pool.submit(_member, parsed, params, out / f"run-{i:04d}", i, d)
+        futures = [pool.submit(_member, parsed, params, out / f"run-{i:04d}", i, d, document)
                    for i, d in enumerate(draws)]
         results = (f.result() for f in futures)
     else:
         pool = None
-        results = (_member(parsed, params, out / f"run-{i:04d}", i, d)
+        results = (_member(parsed, params, out / f"run-{i:04d}", i, d, document)
                    for i, d in enumerate(draws))
     try:
         metrics = []
@@ -112,7 +115,7 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
         "sample_seed": sample_seed,
         "seed_base": base,
-        "executed": (_executed(plan, ensemble, paths) if batched else
+        "executed": (_executed(ensemble, paths) if batched else
                      "member by member (one run after the other)" if workers <= 1 else
                      f"member by member in {workers} worker processes")
         + (f"; {note}" if note else ""),
@@ -134,77 +137,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     return summary
 
 
-#: Steps a batched member may have: they end on the clock alone (no event, no measurement).
-TIMED = ("move", "hold", "wait", "mix")
 #: Controller kinds that take the set-point of the tick only (no preview of the path ahead).
 NO_PREVIEW = ("pi_ff", "pid", "lqi", "smc")
-
-
-class TickPath:
-    """The set-point path a protocol's run takes, tick by tick, as one trajectory: at tick
-    ``k`` (time ``k * period_s``) the trajectory ``trajs[i]`` with ``starts[i] <= k`` (the
-    sequencer's set-point objects themselves, replayed on the tick grid)."""
-
-    def __init__(self, period_s: float, starts: list[int], trajs: list[Any]):
-        self.period_s, self.starts, self.trajs = period_s, starts, trajs
-
-    def __call__(self, t_s: float) -> tuple[float, float, float]:
-        import bisect
-
-        k = int(round(t_s / self.period_s))
-        return self.trajs[bisect.bisect_right(self.starts, k) - 1](t_s)
-
-
-def timed_schedule(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | str:
-    """A protocol whose steps all end on the clock, as the ensemble can batch it: its
-    set-point path (:class:`TickPath`), its last tick and the steps' record, from its
-    :class:`~sandbox.protocol.runtime.Sequencer` replayed on the loop's tick grid (nothing
-    it decides then depends on the plant). Else why not (one line).
-
-    Batched: one ferrofluid marble and no other, no needle, every step a ``move`` (a sine, or
-    to ``to_m`` with ``on_schedule``: no ``tol_m`` wait), ``hold``, ``wait`` for a duration or
-    ``mix`` without a cargo, no step's own controller, a controller without preview
-    (:data:`NO_PREVIEW`), and the replay completing (no timeout shorter than its step).
-    """
-    from types import SimpleNamespace
-
-    import numpy as np
-
-    from sandbox.control.loop import Tick
-    from sandbox.protocol.runtime import Sequencer, _flat
-
-    if len(parsed.marbles) != 1 or parsed.needles:
-        return "more than one marble or a needle (the ensemble batches one-marble worlds)"
-    if params.control.kind not in NO_PREVIEW:  # it reads the set-points ahead (MPC, a user's)
-        return (f"control.kind {params.control.kind!r} previews the set-point path, which a "
-                "run builds step by step")
-    for s in _flat(parsed.steps):
-        a = s.args
-        waits = (s.kind not in TIMED or "event" in a or "cargo" in a or s.controller
-                 or (s.kind == "move" and "to_m" in a and not a.get("on_schedule")))
-        if waits:
-            return (f"step {s.label} ({s.kind}) ends on an event or a measurement, or runs "
-                    "its own controller")
-    seq = Sequencer(parsed, params)
-    period = 1.0 / params.camera.fps
-    n = int(round(_planned_s(parsed, params) / period))
-    meas = SimpleNamespace(x_m=np.full(1, np.nan), valid=True)
-    starts: list[int] = []
-    trajs: list[Any] = []
-    k = 0
-    for k in range(n + 1):
-        t = (0.0 + k * period) - 0.0  # the loop's tick time (run_loop: t0 + k * period - t0)
-        sp = seq.trajectories[0]
-        if not trajs or not sp.same(trajs[-1]):
-            starts.append(k)
-            trajs.append(sp.snapshot())
-        tick = Tick(k, t, meas, np.zeros(1), np.zeros(1), None, [], None)  # type: ignore[arg-type]
-        seq(tick)
-        if seq.stop(tick):
-            break
-    if seq.ended != "protocol_done":
-        return "its steps do not all complete on the clock (a timeout shorter than a step)"
-    return TickPath(period, starts, trajs), k, seq.metrics([], [], None)["protocol"]
 
 
 _PLANNED: list[Any] = []  # the last (parsed, params without the seed, duration in s)
@@ -237,33 +171,6 @@ def _sequenced_module(parsed: Parsed, params: Params) -> Any:
     return _Module(parsed, params)
 
 
-class _TimedModule:
-    """A batched protocol as the ensemble's scenario module: the world of the protocol, the
-    setup's map and controller, the replayed path, no task logic."""
-
-    NAME = "protocol-timed"
-    DESCRIPTION = "a protocol of timed steps on one FM (batched)"
-
-    def __init__(self, parsed: Parsed, path: Any, last_tick: int):
-        self.parsed, self.path, self.last_tick = parsed, path, last_tick
-
-    def default_params(self) -> Params:  # pragma: no cover - the caller gives them
-        raise NotImplementedError
-
-    def make_world(self, params: Params) -> Any:
-        from sandbox.protocol.runtime import make_world
-
-        return make_world(self.parsed, params)
-
-    def build(self, params: Params) -> Any:
-        from sandbox.protocol.runtime import build_scenario
-
-        sc = build_scenario(self.parsed, params, duration_s=self.last_tick / params.camera.fps)
-        sc.trajectories = [self.path]
-        sc.supervisor = sc.stop = sc.metrics = None
-        return sc
-
-
 def sequenced_refusal(parsed: Parsed, params: Params) -> str:
     """Why the ensemble cannot run this protocol's members with each member's own sequencer in
     the tick (:func:`sandbox.ensemble.sequenced`), or ``""``: the ensemble's own predicates
@@ -287,29 +194,15 @@ def sequenced_refusal(parsed: Parsed, params: Params) -> str:
     return ""
 
 
-def ensemble_plan(parsed: Parsed, params: Params) -> tuple[Any, int, dict] | str | None:
-    """How ``--ensemble`` runs this protocol's members: :func:`timed_schedule`'s replay (its
-    steps all end on the clock on one FM), None (each member's sequencer in the tick:
-    :func:`sequenced_refusal` allows it), or why not the latter (one line)."""
-    sched = timed_schedule(parsed, params)
-    if not isinstance(sched, str):
-        return sched
-    return sequenced_refusal(parsed, params) or None
-
-
 def ensemble_refusal(parsed: Parsed, params: Params) -> str:
     """Why the ensemble (:mod:`sandbox.ensemble`) cannot run this protocol's members, or
-    ``""`` (:func:`ensemble_plan` batches it)."""
-    plan = ensemble_plan(parsed, params)
-    if isinstance(plan, str):
-        return f"the ensemble cannot batch this protocol: {plan}"
-    return ""
+    ``""`` (each member's sequencer in the tick: :func:`sequenced_refusal` allows it)."""
+    why = sequenced_refusal(parsed, params)
+    return f"the ensemble cannot batch this protocol: {why}" if why else ""
 
 
-def _executed(plan: Any, k: int, paths: Counter) -> str:
+def _executed(k: int, paths: Counter) -> str:
     """``success.json``'s ``executed`` for a batched run: what ran how."""
-    if plan is not None:
-        return f"on the ensemble's loop, {k} members at a time"
     said = {"lean": "on the lean loop", "per_tick": "on the per-tick path",
             "one_by_one": "member by member (the ensemble refused their group)"}
     how = ", ".join(f"{n} {said[p]}" for p, n in sorted(paths.items()))
@@ -318,21 +211,20 @@ def _executed(plan: Any, k: int, paths: Counter) -> str:
 
 
 def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dict[str, Any]],
-                      k: int, plan: Any, paths: Counter) -> list[dict[str, Any]]:
-    """The members on the ensemble, ``k`` at a time: each member's ``metrics.json`` in
-    ``run-NNNN/`` (the ensemble's; a replay's with the steps' record of the replay). Counts
-    in ``paths`` the path each member took (``lean``, ``per_tick``, ``one_by_one``:
-    a group the ensemble refused, run as without ``--ensemble``)."""
+                      k: int, paths: Counter, document: str | None) -> list[dict[str, Any]]:
+    """The members on the ensemble, ``k`` at a time, each member's own sequencer in the tick;
+    each ``run-NNNN/`` gets the files of its run alone (:func:`_member`): ``protocol.toml``,
+    ``plan.json`` and ``params.json`` before the run, then the ensemble's ``log.csv`` and
+    ``metrics.json``. Counts in ``paths`` the path each member took (``lean``, ``per_tick``,
+    ``one_by_one``: a group the ensemble refused, run as without ``--ensemble``)."""
     from sandbox.ensemble import Ensemble
     from sandbox.errors import ConfigError
+    from sandbox.params import params_document
+    from sandbox.protocol import runtime
     from sandbox.tasks.runner import jsonable
 
-    module: Any
-    if plan is None:  # each member's own sequencer in the tick
-        module, record = _sequenced_module(parsed, params), None
-    else:
-        path, last, record = plan  # timed_schedule's
-        module = _TimedModule(parsed, path, last)
+    module = _sequenced_module(parsed, params)
+    plan: list[bytes | None] = []  # plan.json's bytes, built once: the plan reads no sim.seed
     out_m: list[dict[str, Any]] = []
     for lo in range(0, len(draws), k):
         idx = range(lo, min(lo + k, len(draws)))
@@ -341,29 +233,32 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
         try:
             ens = Ensemble(module, nominal, plants)
         except ConfigError:  # members the one-member probe did not foresee: one by one
-            if plan is not None:
-                raise
             for i in idx:
-                out_m.append(_member(parsed, params, out / f"run-{i:04d}", i, draws[i]))
+                out_m.append(_member(parsed, params, out / f"run-{i:04d}", i, draws[i],
+                                     document))
             paths["one_by_one"] += len(idx)
             continue
-        # each member's log.csv, the bytes of its run alone (its sequencer's rows)
         folders = [out / f"run-{i:04d}" for i in idx]
-        for f in folders:
+        for f, q in zip(folders, nominal, strict=True):  # what run_protocol writes first
             f.mkdir(parents=True, exist_ok=True)
-        res = ens.run(log_paths=[f / "log.csv" for f in folders] if plan is None else None)
-        for i, r in zip(idx, res, strict=True):
+            if document is not None:
+                (f / "protocol.toml").write_text(document)
+            if not plan:
+                runtime.write_run_plan(parsed, q, f)  # none when the plan cannot be built
+                plan.append((f / "plan.json").read_bytes() if (f / "plan.json").is_file()
+                            else None)
+            elif plan[0] is not None:
+                (f / "plan.json").write_bytes(plan[0])
+            (f / "params.json").write_text(json.dumps(params_document(q, module.NAME),
+                                                      indent=2))
+        # each member's log.csv, the bytes of its run alone (its sequencer's rows)
+        res = ens.run(log_paths=[f / "log.csv" for f in folders])
+        for i, f, r in zip(idx, folders, res, strict=True):
             if r.error:
                 raise RuntimeError(f"run {i}: {r.error}")
-            if plan is None:
-                paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
-                m = dict(r.metrics)
-            else:
-                m = dict(r.metrics, protocol=record, scenario="protocol")
-            folder = out / f"run-{i:04d}"
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))
-            out_m.append(m)
+            paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
+            (f / "metrics.json").write_text(json.dumps(jsonable(r.metrics), indent=2))
+            out_m.append(dict(r.metrics))
     return out_m
 
 

@@ -74,8 +74,8 @@ duration_s = 0.5
 
 def test_a_protocol_of_timed_steps_on_one_fm_is_batched_with_the_same_results(tmp_path,
                                                                              capsys):
-    """Its path is the sequencer's, replayed on the tick grid before the run; the members run
-    on the ensemble's lean loop: the same success.json and runs.csv (mae_mm to the bit)."""
+    """Each member's sequencer in the lean loop's tick: the same success.json and runs.csv
+    (mae_mm to the bit)."""
     f = tmp_path / "timed.toml"
     f.write_text(TIMED)
     common = ["protocol", "run", str(f), "--runs", "3", "--uncertain", "beta=20%", "--quiet"]
@@ -83,7 +83,8 @@ def test_a_protocol_of_timed_steps_on_one_fm_is_batched_with_the_same_results(tm
     assert main([*common, "--ensemble", "2", "--out", str(tmp_path / "b")]) == 0
     assert capsys.readouterr().err.strip() == ""  # batched: nothing to say
     a, b = (json.loads((tmp_path / d / "success.json").read_text()) for d in "ab")
-    assert b.pop("executed") == "on the ensemble's loop, 2 members at a time"
+    assert b.pop("executed") == ("on the ensemble, 2 members at a time, each member's "
+                                 "sequencer called in the tick: 3 on the lean loop")
     a.pop("executed")
     assert a == b and a["success_rate"] == 1.0
     assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
@@ -129,8 +130,8 @@ MACHINE = {"wall_s", "realtime_factor", "kernel"}  # the machine's and the path 
 
 def _same_runs(tmp_path, argv, n):
     """``argv`` run without and with ``--ensemble 2``: the same success.json but ``executed``
-    (returned, the ensemble's), runs.csv, and each run's metrics.json (but the machine's
-    fields) and log.csv."""
+    (returned, the ensemble's), runs.csv, and each run's files: the same names, metrics.json
+    the same but the machine's fields, every other file the same bytes."""
     assert main([*argv, "--out", str(tmp_path / "a")]) == 0
     assert main([*argv, "--ensemble", "2", "--out", str(tmp_path / "b")]) == 0
     a, b = (json.loads((tmp_path / d / "success.json").read_text()) for d in "ab")
@@ -144,8 +145,12 @@ def _same_runs(tmp_path, argv, n):
         ma, mb = (json.loads((tmp_path / d / run / "metrics.json").read_text()) for d in "ab")
         assert {k: v for k, v in ma.items() if k not in MACHINE} == {
             k: v for k, v in mb.items() if k not in MACHINE}
-        assert ((tmp_path / "a" / run / "log.csv").read_bytes()
-                == (tmp_path / "b" / run / "log.csv").read_bytes())
+        names = sorted(p.name for p in (tmp_path / "a" / run).iterdir())
+        assert names == sorted(p.name for p in (tmp_path / "b" / run).iterdir())
+        assert {"log.csv", "params.json", "protocol.toml"} <= set(names)
+        for name in set(names) - {"metrics.json"}:
+            assert ((tmp_path / "a" / run / name).read_bytes()
+                    == (tmp_path / "b" / run / name).read_bytes()), name
         ms.append(mb)
     return executed, ms
 
