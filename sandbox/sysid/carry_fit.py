@@ -76,9 +76,20 @@ POSITION_BIAS_M = {"ideal": 0.0, "rendered": 60e-6}
 BIAS_STEP_M = 1e-5
 
 
-def _column(rows: list[dict[str, str]], name: str) -> np.ndarray:
-    return np.array([float(r[name]) if r.get(name, "") not in ("", None) else math.nan
-                     for r in rows])
+def _column(rows: list[dict[str, str]], name: str, path: Path) -> np.ndarray:
+    """Column ``name`` of the log's ``rows`` as floats (an empty or missing cell: NaN); a cell
+    that is not a number is a :class:`ConfigError` naming the file, the column and the row."""
+    out = np.full(len(rows), math.nan)
+    for i, r in enumerate(rows):
+        cell = r.get(name)
+        if cell in ("", None):
+            continue
+        try:
+            out[i] = float(cell)
+        except (TypeError, ValueError):  # a list: extra cells of a short header's row
+            raise ConfigError(f"fit: {path}: column {name}, row {i + 1} (line {i + 2}): "
+                              f"{str(cell)[:40]!r} is not a number") from None
+    return out
 
 
 def load_carry(
@@ -107,12 +118,16 @@ def load_carry(
         )
     with open(d / "log.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    t = _column(rows, "t_s")
-    if truth and not np.isfinite(_column(rows, "x1_true_m")).any():
-        raise ConfigError(f"fit: {d / 'log.csv'} has no true positions (a rig log)")
+    log = d / "log.csv"
+    t = _column(rows, "t_s", log)
+    if truth and not np.isfinite(_column(rows, "x1_true_m", log)).any():
+        raise ConfigError(f"fit: {log} has no true positions (a rig log)")
     use = "true" if truth else "meas"
-    x1, x2 = _column(rows, f"x0_{use}_m"), _column(rows, f"x1_{use}_m")
-    m = json.loads((d / "metrics.json").read_text())
+    x1, x2 = _column(rows, f"x0_{use}_m", log), _column(rows, f"x1_{use}_m", log)
+    try:
+        m = json.loads((d / "metrics.json").read_text())
+    except ValueError as e:
+        raise ConfigError(f"fit: {d / 'metrics.json'}: not JSON ({e})") from None
     t_disp = float(m.get("dispense_at_s", math.nan))
     ev = m.get("events", [])
     rel = next((e for e in ev if e.get("kind") == "detach" and e["t"] >= t_disp), None)
