@@ -107,13 +107,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
         draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
     if args.runs and args.live:
         raise ConfigError("--live: one run at a time (not with --runs)")
+    why = ""
+    if args.runs and args.ensemble:
+        from sandbox.protocol.success import ensemble_refusal
+
+        why = ensemble_refusal(parsed, params)
+        if not why and args.workers > 1:  # batched members run in this process
+            raise ConfigError(f"--workers {args.workers} with --ensemble {args.ensemble}: the "
+                              "ensemble runs its members in this one process: give one of them")
     from sandbox.cli.run import out_folder, run_in_folder
     from sandbox.cli.view import start_live  # --live (None without): before the folder
 
     session = start_live(args, name=f"protocol-{parsed.name}")
     out = out_folder(args, lambda: unique_run_dir(f"protocol-{parsed.name}"))
     if args.runs:
-        return _success(args, parsed, params, out, specs, proto.to_toml())
+        return _success(args, parsed, params, out, specs, proto.to_toml(), why)
     r = run_in_folder(out, session, lambda: run_protocol(
         parsed, params, out, plots=not args.no_plots, quiet=args.quiet, source=args.file,
         live=session.hook if session is not None else None, document=proto.to_toml()))
@@ -136,12 +144,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list,
-             document: str) -> int:
+             document: str, why: str) -> int:
     """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side.
 
     ``out`` holds the protocol (``protocol.toml``) and the runs' nominal parameters
     (``params.json``: run ``i`` has ``sim.seed + i``, its plant the draw in ``runs.csv``);
-    each ``run-NNNN/`` the files of its run alone."""
+    each ``run-NNNN/`` the files of its run alone. ``why``: why ``--ensemble`` cannot batch
+    the protocol (:func:`sandbox.protocol.success.ensemble_refusal`), or ``""``."""
     import json
     import time
 
@@ -152,14 +161,10 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     from sandbox.tasks.progress import ProgressBar
 
     batched = ""
-    if args.ensemble:
-        from sandbox.protocol.success import ensemble_refusal
-
-        why = ensemble_refusal(parsed, params)
-        if why:  # the honest status, before the runs: one line
-            print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
-                  "member by member, as without --ensemble", file=sys.stderr)
-            batched = f"--ensemble {args.ensemble} not batched: {why}"
+    if why:  # the honest status, before the runs: one line
+        print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
+              "member by member, as without --ensemble", file=sys.stderr)
+        batched = f"--ensemble {args.ensemble} not batched: {why}"
     (out / "protocol.toml").write_text(document)
     # the folder was claimed by an empty params.json (fresh_run_dir): the nominal tree
     (out / "params.json").write_text(json.dumps(params_document(params, "protocol"), indent=2))

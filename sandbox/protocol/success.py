@@ -25,9 +25,11 @@ import csv
 import json
 import re
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from sandbox.errors import SandboxError
 from sandbox.params import Params, override
 from sandbox.protocol.schema import Parsed
 
@@ -37,17 +39,40 @@ def _reason_key(reason: str) -> str:
     return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
 
 
+class RunFailed(SandboxError):
+    """A member run raised (a drawn plant whose world cannot be built or run): one line naming
+    the run, its seed and drawn values, and the error's line."""
+
+
+def _failed(i: int, seed: int, d: dict[str, Any], error: str) -> RunFailed:
+    drawn = "".join(f", {k}={v!r}" for k, v in d.items())
+    return RunFailed(f"run {i} (seed {seed}{drawn}) failed: {error}")
+
+
+def _finished(metrics_json: Path) -> bool:
+    """A run folder's ``metrics.json`` says its run finished (not ``failed``)."""
+    try:
+        return json.loads(metrics_json.read_text()).get("status") != "failed"
+    except (OSError, ValueError):
+        return False
+
+
 def _member(parsed: Parsed, params: Params, folder: Path, i: int,
             d: dict[str, Any], document: str | None = None) -> dict[str, Any]:
     """Run ``i``: the nominal controller (seed ``sim.seed + i``), the plant perturbed by ``d``;
     its ``metrics.json`` (what the summary needs). ``document``: the protocol's TOML, the
-    folder's ``protocol.toml`` (``sandbox view`` rebuilds the run's world from it)."""
+    folder's ``protocol.toml`` (``sandbox view`` rebuilds the run's world from it). A run that
+    raises is :class:`RunFailed` (its folder keeps what the runner wrote)."""
     from sandbox.protocol.runtime import make_world, run_protocol
+    from sandbox.tasks.runner import error_line
 
     nominal = override(params, {"sim.seed": params.sim.seed + i})
-    plant = make_world(parsed, override(nominal, d))
-    return run_protocol(parsed, nominal, folder, plots=False, plant=plant,
-                        document=document).metrics
+    try:
+        plant = make_world(parsed, override(nominal, d))
+        return run_protocol(parsed, nominal, folder, plots=False, plant=plant,
+                            document=document).metrics
+    except Exception as e:  # noqa: BLE001 - the summary says which run and why, in one line
+        raise _failed(i, nominal.sim.seed, d, error_line(e)) from None
 
 
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
@@ -75,8 +100,8 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     paths: Counter = Counter()  # members by the path they took (success.json's executed)
     if batched:
         pool = None
-        results: Any = iter(_ensemble_members(parsed, params, out, draws, ensemble, paths,
-                                              document))
+        results: Any = _ensemble_members(parsed, params, out, draws, ensemble, paths,
+                                         document)
     elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -89,12 +114,16 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
         pool = None
         results = (_member(parsed, params, out / f"run-{i:04d}", i, d, document)
                    for i, d in enumerate(draws))
+    metrics = []
     try:
-        metrics = []
         for m in results:
             metrics.append(m)
             if progress is not None:
                 progress(len(metrics) / n_runs)
+    except RunFailed as e:  # the finished runs' folders stay; no summary of a part
+        done = sum(_finished(f) for f in out.glob("run-*/metrics.json"))
+        raise RunFailed(f"protocol {parsed.name}: {e}; {done} of {n_runs} runs finished (their "
+                        f"folders are in {out}/), no success.json") from None
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -211,32 +240,32 @@ def _executed(k: int, paths: Counter) -> str:
 
 
 def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dict[str, Any]],
-                      k: int, paths: Counter, document: str | None) -> list[dict[str, Any]]:
+                      k: int, paths: Counter, document: str | None) -> Iterator[dict[str, Any]]:
     """The members on the ensemble, ``k`` at a time, each member's own sequencer in the tick;
     each ``run-NNNN/`` gets the files of its run alone (:func:`_member`): ``protocol.toml``,
     ``plan.json`` and ``params.json`` before the run, then the ensemble's ``log.csv`` and
-    ``metrics.json``. Counts in ``paths`` the path each member took (``lean``, ``per_tick``,
-    ``one_by_one``: a group the ensemble refused, run as without ``--ensemble``)."""
+    ``metrics.json``; their metrics, in order. Counts in ``paths`` the path each member took
+    (``lean``, ``per_tick``, ``one_by_one``: a group the ensemble refused, or with a world
+    that cannot be built, run as without ``--ensemble``). A member that failed: its group's
+    other members written, then :class:`RunFailed`."""
     from sandbox.ensemble import Ensemble
-    from sandbox.errors import ConfigError
     from sandbox.params import params_document
     from sandbox.protocol import runtime
     from sandbox.tasks.runner import jsonable
 
     module = _sequenced_module(parsed, params)
     plan: list[bytes | None] = []  # plan.json's bytes, built once: the plan reads no sim.seed
-    out_m: list[dict[str, Any]] = []
     for lo in range(0, len(draws), k):
         idx = range(lo, min(lo + k, len(draws)))
         nominal = [override(params, {"sim.seed": params.sim.seed + i}) for i in idx]
         plants = [override(q, draws[i]) for q, i in zip(nominal, idx, strict=True)]
         try:
             ens = Ensemble(module, nominal, plants)
-        except ConfigError:  # members the one-member probe did not foresee: one by one
+        except Exception:  # noqa: BLE001 - members the one-member probe did not foresee, or
+            # a member's world that cannot be built: one by one, as without --ensemble
             for i in idx:
-                out_m.append(_member(parsed, params, out / f"run-{i:04d}", i, draws[i],
-                                     document))
-            paths["one_by_one"] += len(idx)
+                yield _member(parsed, params, out / f"run-{i:04d}", i, draws[i], document)
+                paths["one_by_one"] += 1
             continue
         folders = [out / f"run-{i:04d}" for i in idx]
         for f, q in zip(folders, nominal, strict=True):  # what run_protocol writes first
@@ -253,13 +282,14 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
                                                       indent=2))
         # each member's log.csv, the bytes of its run alone (its sequencer's rows)
         res = ens.run(log_paths=[f / "log.csv" for f in folders])
-        for i, f, r in zip(idx, folders, res, strict=True):
+        for f, r in zip(folders, res, strict=True):
+            if not r.error:
+                (f / "metrics.json").write_text(json.dumps(jsonable(r.metrics), indent=2))
+        for i, q, r in zip(idx, nominal, res, strict=True):
             if r.error:
-                raise RuntimeError(f"run {i}: {r.error}")
+                raise _failed(i, q.sim.seed, draws[i], r.error)
             paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
-            (f / "metrics.json").write_text(json.dumps(jsonable(r.metrics), indent=2))
-            out_m.append(dict(r.metrics))
-    return out_m
+            yield dict(r.metrics)
 
 
 def markdown(s: dict[str, Any]) -> str:

@@ -13,7 +13,8 @@ single runs, and says so in one line.
 
 With per-run folders, each member's folder gets ``params.json``, ``log.csv`` and
 ``metrics.json``, the bytes its run alone writes (but for ``wall_s`` and
-``realtime_factor``).
+``realtime_factor``); a member that failed, its status and error line. A member whose world
+cannot be built (a drawn plant) sends its group member by member, as its run alone fails.
 """
 
 from __future__ import annotations
@@ -70,28 +71,36 @@ def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
         print(f"--ensemble: {module.NAME}: {len(members)} members run one by one "
               f"({one_line(e)})", file=sys.stderr)
         return [execute_run(t) for t in tasks]
-    # per-run folders: log.csv too, written by the ensemble (the bytes of the run alone)
-    for j in members:
+    except Exception as e:  # noqa: BLE001 - a member's world that cannot be built (a drawn
+        # plant): run alone it is that run's failed row, so each member runs alone
+        print(f"--ensemble: {module.NAME}: {len(members)} members run one by one (a member's "
+              f"world: {one_line(e)})", file=sys.stderr)
+        return [execute_run(t) for t in tasks]
+    # per-run folders, as run_scenario writes them: params.json before the run, log.csv by
+    # the ensemble (the bytes of the run alone), metrics.json after it
+    for j, p in zip(members, params, strict=True):
         if tasks[j].out_dir is not None:
-            Path(tasks[j].out_dir).mkdir(parents=True, exist_ok=True)
+            out = Path(tasks[j].out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "params.json").write_text(json.dumps(params_document(p, module.NAME),
+                                                        indent=2))
     paths = [
         None if tasks[j].out_dir is None else Path(tasks[j].out_dir) / "log.csv" for j in members
     ]
     results = ens.run(log_paths=paths if any(p is not None for p in paths) else None)
-    for j, res in zip(members, results, strict=True):
+    for j, p, res in zip(members, params, results, strict=True):
         row, task = rows[j], tasks[j]
         if res.error:
             row.update(status="failed", error=res.error)
-            continue
-        row.update(flatten_metrics(res.metrics))
+        else:
+            row.update(flatten_metrics(res.metrics))
         if task.out_dir is not None:
-            out = Path(task.out_dir)
-            out.mkdir(parents=True, exist_ok=True)
-            p = params[members.index(j)]
-            (out / "params.json").write_text(
-json.dumps(params_document(p, module.NAME), indent=2)
-            )
-            (out / "metrics.json").write_text(json.dumps(jsonable(res.metrics), indent=2))
+            # a failed member: the status and the error's line (its run alone's metrics.json
+            # also has the tracking of the rows logged so far, which the ensemble keeps not)
+            m = res.metrics if not res.error else {
+                "scenario": module.NAME, "seed": p.sim.seed, "status": "failed",
+                "error": res.error, "interrupted": False}
+            (Path(task.out_dir) / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))
     return rows
 
 

@@ -1,11 +1,14 @@
 """``sandbox protocol run FILE --runs N --ensemble K``: each batched member's folder holds the
 files of its run alone (``sandbox protocol run FILE --seed S --no-plots``), byte for byte, but
 for the machine's fields of ``metrics.json``, whose ``kernel`` names the path the member took
-(issue 25 item 3)."""
+(issue 25 item 3). Bad input: one line, exit 2, no traceback, and nothing already recorded
+lost (a failed member leaves the finished runs)."""
 
 from __future__ import annotations
 
 import json
+
+import pytest
 
 from sandbox.cli import main
 
@@ -63,3 +66,66 @@ def test_a_batched_members_folder_is_its_run_alone(tmp_path):
     # the folder's own params.json: the runs' nominal tree (seed 3), not the empty claim
     top = json.loads((tmp_path / "batched" / "params.json").read_text())
     assert top["scenario"] == "protocol" and top["seed"] == 3
+
+
+def _one_line(capsys):
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("extra, doc, said", [
+    (["--ensemble", "0"], SHORT, "--ensemble: 0 is outside [1, 100000]"),
+    (["--ensemble", "2", "--live"], SHORT, "--live"),
+    (["--ensemble", "2", "--workers", "2"], SHORT, "--workers 2 with --ensemble 2"),
+    (["--ensemble", "2"], SHORT.replace("to_m = 0.004", 'to_m = "abc"'), "to_m = 'abc'"),
+    (["--ensemble", "2", "--uncertain", "beta=a:b"], SHORT, "mean:std must be numbers"),
+])
+def test_refused_before_the_folder(tmp_path, capsys, extra, doc, said):
+    f = tmp_path / "p.toml"
+    f.write_text(doc)
+    out = tmp_path / "out"
+    assert main(["protocol", "run", str(f), "--runs", "2", *extra, "--quiet",
+                 "--out", str(out)]) == 2
+    assert said in _one_line(capsys)
+    assert not out.exists()
+
+
+def test_a_plant_that_cannot_be_built_is_one_line(tmp_path, capsys):
+    """A spec whose whole range is outside the parameter's: robust's draws are clipped to the
+    smallest allowed value, a world that fails to build; one line naming the run."""
+    f = tmp_path / "p.toml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
+                 "--uncertain", "beta=uniform(-2,-1)", "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert "run 0 (seed 0, marble.beta=5e-324) failed: ZeroDivisionError" in err, err
+    assert "0 of 2 runs finished" in err
+    assert (out / "protocol.toml").is_file() and not (out / "success.json").exists()
+
+
+def test_a_member_that_fails_in_the_ensemble_keeps_the_others(tmp_path, capsys, monkeypatch):
+    """Member 1 of a group ends with an error: member 0's folder is complete, the line names
+    run 1 and counts the finished run."""
+    import sandbox.ensemble as ensemble
+
+    run = ensemble.Ensemble.run
+
+    def failing(self, *a, **kw):
+        res = run(self, *a, **kw)
+        res[1] = ensemble.MemberResult(error="ValueError: boom")
+        return res
+
+    monkeypatch.setattr(ensemble.Ensemble, "run", failing)
+    f = tmp_path / "p.toml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
+                 "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert "run 1 (seed 1) failed: ValueError: boom" in err and "1 of 2 runs finished" in err
+    m = json.loads((out / "run-0000" / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    assert sorted(p.name for p in (out / "run-0000").iterdir()) == [
+        "log.csv", "metrics.json", "params.json", "plan.json", "protocol.toml"]
