@@ -155,11 +155,10 @@ MULTI_MARBLE = ("two-marbles", "three-marbles", "carry")
 #: marbles, its FM controlled by Setup 3's map. The ensemble itself keys on the scenario
 #: (:func:`sequenced`), not on this name.
 SUPERVISED = ("carry",)
-#: Batched too, not scenarios of the registry: a protocol of timed steps on one FM, its
-#: set-point path replayed before the run (sandbox.protocol.success.timed_schedule), and any
-#: other protocol's scenario (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its
-#: sequencer each member's own (:func:`sequenced`), on the lean loop or the per-tick path.
-BATCHED_PROTOCOLS = ("protocol-timed", "protocol")
+#: Batched too, not a scenario of the registry: a protocol's scenario
+#: (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its sequencer each member's own
+#: (:func:`sequenced`), on the lean loop or the per-tick path.
+BATCHED_PROTOCOLS = ("protocol",)
 #: The registry's scenarios batched on the per-tick path with each member's own task logic
 #: (its protocol's sequencer: supervisor, stop and metrics, called member by member on the
 #: tick; issue 25 item 3): ``extract``'s FM and needle (:meth:`Ensemble._supervised`).
