@@ -107,14 +107,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
         draw_perturbations(params, specs, 1)  # unknown keys, bad specs: before the folder
     if args.runs and args.live:
         raise ConfigError("--live: one run at a time (not with --runs)")
+    why = ""
+    if args.runs and args.ensemble:
+        from sandbox.protocol.success import ensemble_refusal
+
+        why = ensemble_refusal(parsed, params)
+        if not why and args.workers > 1:  # batched members run in this process
+            raise ConfigError(f"--workers {args.workers} with --ensemble {args.ensemble}: the "
+                              "ensemble runs its members in this one process: give one of them")
     from sandbox.cli.run import out_folder, run_in_folder
     from sandbox.cli.view import start_live  # --live (None without): before the folder
 
     session = start_live(args, name=f"protocol-{parsed.name}")
     out = out_folder(args, lambda: unique_run_dir(f"protocol-{parsed.name}"))
     if args.runs:
-        (out / "protocol.toml").write_text(proto.to_toml())
-        return _success(args, parsed, params, out, specs)
+        return _success(args, parsed, params, out, specs, proto.to_toml(), why)
     r = run_in_folder(out, session, lambda: run_protocol(
         parsed, params, out, plots=not args.no_plots, quiet=args.quiet, source=args.file,
         live=session.hook if session is not None else None, document=proto.to_toml()))
@@ -136,31 +143,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if m.get("status") == "completed" else 1
 
 
-def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list) -> int:
-    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side."""
+def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, specs: list,
+             document: str, why: str) -> int:
+    """``--runs N``: the success rates (sandbox.protocol.success); wall clock: the CLI side.
+
+    ``out`` holds the protocol (``protocol.toml``) and the runs' nominal parameters
+    (``params.json``: run ``i`` has ``sim.seed + i``, its plant the draw in ``runs.csv``);
+    each ``run-NNNN/`` the files of its run alone. ``why``: why ``--ensemble`` cannot batch
+    the protocol (:func:`sandbox.protocol.success.ensemble_refusal`), or ``""``."""
+    import json
     import time
 
     from sandbox.checks import release_run_dir
+    from sandbox.params import params_document
     from sandbox.protocol.success import markdown, success_runs
     from sandbox.sweep.robust import draw_perturbations
     from sandbox.tasks.progress import ProgressBar
 
     batched = ""
-    if args.ensemble:
-        from sandbox.protocol.success import ensemble_refusal
-
-        why = ensemble_refusal(parsed, params)
-        if why:  # the honest status, before the runs: one line
-            print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
-                  "member by member, as without --ensemble", file=sys.stderr)
-            batched = f"--ensemble {args.ensemble} not batched: {why}"
+    if why:  # the honest status, before the runs: one line
+        print(f"--ensemble {args.ensemble}: not batched: {why}; the {args.runs} runs go "
+              "member by member, as without --ensemble", file=sys.stderr)
+        batched = f"--ensemble {args.ensemble} not batched: {why}"
+    (out / "protocol.toml").write_text(document)
+    # the folder was claimed by an empty params.json (fresh_run_dir): the nominal tree
+    (out / "params.json").write_text(json.dumps(params_document(params, "protocol"), indent=2))
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
     try:
         draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
         s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
                          args.workers, draws=draws, note=batched,
-                         ensemble=args.ensemble or 0)
+                         ensemble=args.ensemble or 0, document=document)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130
