@@ -443,6 +443,15 @@ class Bodies:
                 "a marble clear of the needle",
                 hint="the needle would be inside the marble",
             )
+        if not m.c > 0.0 or not m.mass > 0.0:  # in range but so small that c or m underflows
+            tiny = [(k, u, v) for k, u, v in (("volume_m3", "m^3", m.volume), ("beta", "1", m.beta),
+                                              ("viscosity_pa_s", "Pa s", m.viscosity))
+                    if v < 1e-200] or [("beta", "1", m.beta)]
+            k, u, v = tiny[0]
+            raise ParameterError(
+                f"{prefix}.{k}", v, u,
+                hint=f"too small: drag 6 pi beta R mu {m.c:.3g} N s/m, mass {m.mass:.3g} kg",
+            )
         bound = min(self.dt_max_s(), DT_RELAX_FRACTION * m.mass / m.c)
         check_dt(self.dt_s, bound)
         m.id = self.next_id

@@ -10,7 +10,7 @@ from sandbox.cli import main
 
 
 def test_a_member_world_that_cannot_be_built_is_a_failed_row_as_alone(tmp_path, capsys):
-    # beta drawn wholly below its range: clipped to 5e-324, a drag of 0 (the world refuses)
+    # beta drawn wholly below its range: clipped to 5e-324, a drag of 0 (the world refuses it)
     common = ["robust", "setup1", "--runs", "2", "--uncertain", "beta=uniform(-2,-1)",
               "--duration", "0.5", "--workers", "1", "--quiet", "--no-plot"]
     assert main([*common, "--out", str(tmp_path / "a")]) == 0
@@ -23,4 +23,4 @@ def test_a_member_world_that_cannot_be_built_is_a_failed_row_as_alone(tmp_path, 
     a, b = (list(csv.DictReader((tmp_path / x / "results.csv").read_text().splitlines()))
             for x in "ab")
     assert a == b and [r["status"] for r in b] == ["failed", "failed"]
-    assert b[0]["error"].startswith("ZeroDivisionError")
+    assert b[0]["error"].startswith("marble.beta = 5e-324 is invalid (too small")

@@ -79,3 +79,15 @@ def test_bad_overrides_and_ids():
     with pytest.raises(ParameterError) as e:
         w.advance_to(0.05)
     _check(e, "t_s")
+
+
+@pytest.mark.parametrize("key, name", [("beta", "marble.beta"), ("volume_m3", "marble.volume_m3"),
+                                       ("viscosity_pa_s", "marble.viscosity_pa_s")])
+def test_a_value_in_range_whose_drag_or_mass_underflows_is_named(key, name):
+    # 5e-324 passes the (0, ...] range check, but 6 pi beta R mu or the mass is then 0.0 and the
+    # time-step bound m / c divided by zero (a traceback before)
+    w = World(quiet())
+    with pytest.raises(ParameterError) as e:
+        w.add_ferrofluid_marble(0.0, **{key: 5e-324})
+    _check(e, name)
+    assert "too small" in str(e.value)
