@@ -389,10 +389,11 @@ def _add_exec(s: argparse.ArgumentParser) -> None:
                    help="run on Dask: tcp://host:8786 (existing scheduler) or 'local' "
                    "(a LocalCluster); needs pip install 'fm-sandbox[cluster]'")
     s.add_argument("--ensemble", type=whole(1, 4096, "runs"), default=None, metavar="N",
-                   help="run N runs at a time in lockstep in one process (scenarios without "
-                   "task logic: setup1/2/3, mixing-a/b, identify, two- and three-marbles; the "
-                   "others, such as carry and extract, run member by member, and it says so); "
-                   "one ensemble is one task of the pool or Dask")
+                   help="run N runs at a time in lockstep in one process (every built-in "
+                   "scenario: carry's and extract's sequencers run member by member inside the "
+                   "batched tick, and it says so; what cannot batch, such as a force that is not "
+                   "vectorised, runs member by member and says so); one ensemble is one task of "
+                   "the pool or Dask")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--resume", action="store_true",
                    help="continue: skip the runs already in DIR/results.csv")
