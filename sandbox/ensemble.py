@@ -507,12 +507,18 @@ class Ensemble:
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
-            x, valid = self._measure(idx)
+            if task:  # the supervisors' Ticks get the frame's y too (World.measure's)
+                x, valid, y = self._measure(idx, with_y=True)
+            else:
+                x, valid = self._measure(idx)
             refs = np.array([ts[0](t - t0) for ts in uniq], float)
             xd, vd, ad = np.ascontiguousarray(refs[which].T)
             f_des, cur, sat, force, reasons, cmds = self._control(
                 t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
             )
+            if task:  # each member's Tick arrays: rows of these (made once a tick, its own)
+                tick_arrays = [np.asarray(a, float).reshape(n, 1).copy()
+                               for a in (x, y, xd, f_des, force)]
             if cols.cur is not None:
                 cols.cur[k] = cur
             now: dict[Any, list[Any]] = {}  # each member's events of this tick (numpy int keys)
@@ -531,7 +537,7 @@ class Ensemble:
             elif task:  # run_loop's order: events, supervisor, apply, row, stop
                 for i in idx:
                     try:
-                        self._supervised(i, k, t - t0, x[i], xd[i], f_des[i], cmds, sat, force,
+                        self._supervised(i, k, t - t0, [a[i] for a in tick_arrays], cmds, sat,
                                          reasons, sups[i], stops[i], logs, rows, events,
                                          stopped_by)
                     except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
@@ -574,28 +580,30 @@ class Ensemble:
             for i in range(n)
         ]
 
-    def _supervised(self, i, k, t, x, xd, f_des, cmds, sat, force, reasons, sup, stop, logs,
+    def _supervised(self, i, k, t, arrays, cmds, sat, reasons, sup, stop, logs,
                     rows, events, stopped_by) -> None:
         """Member ``i``'s tick ``k`` (at ``t`` s from the start) after its controller and
         map, with its task logic as :func:`~sandbox.control.loop.run_loop` runs it: the
         plant's events, the supervisor (which may replace the command), the command applied,
-        the row (logged, kept for the metrics), the stop. Writes the tick's command, its
-        saturation flag and reason back into ``cmds``, ``sat`` and ``reasons``."""
+        the row (logged, kept for the metrics), the stop. ``arrays``: its measured x and y,
+        set-point, desired force and the map's force, (1,) each. Writes the tick's command,
+        its saturation flag and reason back into ``cmds``, ``sat`` and ``reasons``."""
         from sandbox.control.loop import Tick, _row, supervise
         from sandbox.magnetics.plant_io import Measurement
 
+        x, y, xd, f_des, force = arrays
         w = self.worlds[i]
         f = w.camera.delivered  # the frame is due already (_measure took it)
         if f is not None and f.ids == tuple(w.marble_ids) and len(f.ids) == 1:
-            # World.measure's, its x the one _measure made of this frame (measure_frames: the
-            # frame's own x_m, the same bits) without making the frame's arrays; its y is
-            # not read by the task logic (NaN: unknown)
-            meas = Measurement(t_s=f.t_s, x_m=np.array([x]), valid=True, y_m=np.full(1, np.nan))
+            # World.measure's: its x and y the ones _measure made of this frame
+            # (measure_frames: the frame's own x_m and y_m, the same bits) without making
+            # the frame's arrays
+            meas = Measurement(t_s=f.t_s, x_m=x, valid=True, y_m=y)
         else:
             meas = w.camera.measurement(w.marble_ids)
-        res = ActuationResult(cmds[i], bool(sat[i]), np.array([force]), reasons[i])
+        res = ActuationResult(cmds[i], bool(sat[i]), force, reasons[i])
         ev = w.pop_events()
-        tick = Tick(k, t, meas, np.array([xd]), np.array([f_des]), res, ev, w)
+        tick = Tick(k, t, meas, xd, f_des, res, ev, w)
         res, supervised = supervise(sup, tick)
         w.apply(res.command)
         cmds[i], sat[i], reasons[i] = res.command, res.saturated, res.reason
@@ -639,22 +647,28 @@ class Ensemble:
         ]
 
     # ------------------------------------------------------------------ one tick
-    def _measure(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _measure(self, idx: np.ndarray, with_y: bool = False) -> tuple[np.ndarray, ...]:
         """Each member's measured x of its delivered frame (:meth:`World.measure`, one marble),
         (N,) with NaN and not valid for the members not in ``idx``: :func:`measure_frames`
-        (a frame without the member's marble: not valid)."""
+        (a frame without the member's marble: not valid); ``with_y``: its measured y too
+        (the third array)."""
         ws = self.worlds
         n = len(ws)
         every = len(idx) == n  # every member alive: no scatter
-        got = measure_frames(ws if every else [ws[i] for i in idx.tolist()], 1)
+        got = _frames_xy(ws if every else [ws[i] for i in idx.tolist()], 1, False, with_y)
         assert got is not None  # fallback=False: never None
-        xm, seen = got
+        xm, seen, ym = got
         if every:
-            return xm, seen & np.isfinite(xm)
+            out = (xm, seen & np.isfinite(xm))
+            return (*out, ym) if with_y else out
         x = np.full(n, math.nan)
         valid = np.zeros(n, bool)
         x[idx], valid[idx] = xm, seen & np.isfinite(xm)
-        return x, valid
+        if not with_y:
+            return x, valid
+        y = np.full(n, math.nan)
+        y[idx] = ym
+        return x, valid, y
 
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
         """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
@@ -940,6 +954,50 @@ def _trajectory_groups(trajs: Sequence[Sequence[Any]]) -> tuple[list[Any], np.nd
             uniq.append(key)
         which[i] = u
     return uniq, which
+
+
+def _is_setpoint(tr: Any) -> bool:
+    """Whether trajectory ``tr`` is a set-point its supervisor changes (a protocol's
+    :class:`~sandbox.protocol.runtime.Setpoint`: ``paths``, ``snapshot`` and ``same``)."""
+    return hasattr(tr, "paths") and hasattr(tr, "snapshot") and hasattr(tr, "same")
+
+
+class _Ident:
+    """A key part equal only to the same object (a trajectory not compared by value)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: Any):
+        self.obj = obj
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Ident) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
+
+
+def _path_key(v: Any) -> Any:
+    """A hashable key equal for trajectories that give the same bits at every time: frozen
+    dataclasses (the trajectories of :mod:`sandbox.control.trajectories`, pure functions of
+    time) by type and fields, floats by value and sign (0.0 is not -0.0; a NaN is equal only
+    to the same object), a set-point by its paths (:meth:`Setpoint.paths
+    <sandbox.protocol.runtime.Setpoint>`); any other object by identity."""
+    import dataclasses
+
+    t = type(v)
+    if t is float:
+        return (t, v, math.copysign(1.0, v))
+    if t in (int, bool, str) or v is None:
+        return (t, v)
+    if t is tuple:
+        return (t, *(_path_key(x) for x in v))
+    if _is_setpoint(v):
+        return ("setpoint", _path_key(v.paths()))
+    dp = getattr(t, "__dataclass_params__", None)
+    if dp is not None and dp.frozen and dataclasses.is_dataclass(v):
+        return (t, *(_path_key(getattr(v, f.name)) for f in dataclasses.fields(v)))
+    return _Ident(v)
 
 
 def _one_line(e: BaseException) -> str:
@@ -1256,6 +1314,7 @@ class _Lockstep:
         # the frames' noise, drawn as the camera draws it: 2 nm per frame (the marbles' x,
         # then their y), the prefill first
         self.noise = np.zeros((t_n, ne))
+        self.noise_y = np.zeros((t_n, ne))  # the y draws (a supervisor's Tick: _measured_y)
         self.draws: list[np.ndarray | None] = [None] * n  # for the camera buffer at the end
         per = 2 * nm
         for i, c in enumerate(cams):
@@ -1263,6 +1322,7 @@ class _Lockstep:
                 d = c.rng.standard_normal(per * (lat + t_n))
                 for j in range(nm):
                     self.noise[:, i * nm + j] = d[j : per * t_n : per]
+                    self.noise_y[:, i * nm + j] = d[nm + j : per * t_n : per]
                 self.draws[i] = d
         self.cols = cols = _Columns(n, t_n, True, self.n_ang, nm, self.ctl)
         assert cols.cur is not None
@@ -1282,7 +1342,24 @@ class _Lockstep:
         self.sup_reason: dict[tuple[int, int], str] = {}
         self.tick_events: list[list[tuple[int, list[Any]]]] = [[] for _ in range(n)]
         self.stopped_by: dict[int, str] = {}
-        self._seen_bonds = [0] * n
+        # the members' bond events so far and as last handed to their supervisors (a member
+        # whose counts differ has bond events on this tick: _events_at), as arrays so that
+        # the tick's candidates are one comparison (_supervise)
+        self._n_bonds = np.zeros(n, np.intp)
+        self._seen_bonds = np.zeros(n, np.intp)
+        # each member's supervisor's quiet_until_s (-inf: call it every tick), as it left it
+        # after its last call (it changes only inside its call): a tick without events
+        # before it is skipped, for every member in one comparison
+        self._quiet_s = np.full(n, -math.inf)
+        self._quiet_min = -math.inf  # the smallest of them (over the running members)
+        self._n_bonds_all = self._bonds_handed = 0  # bond events made, and seen by _supervise
+        # the set-points (_references): each member's trajectories grouped by value, each
+        # group read once a tick; a member whose supervisor was called is checked again
+        self._ref_check: list[int] = list(range(n))
+        self._ref_objs: list[Any] = [None] * n  # what member i's group key was made of
+        self._ref_key: list[Any] = [None] * n
+        self._ref_gid = np.zeros(n, np.intp)
+        self._ref_groups: list[list[Any]] = []
         self.act_cur = np.full((t_n, n), np.nan)
         self.act_ang = np.full((t_n, n, self.n_mag), np.nan)
         self.reason = np.zeros((t_n, n), np.int8)
@@ -1398,6 +1475,8 @@ class _Lockstep:
                 new = log.pop()
                 if new:  # kept by step, merged with the captures in finish()
                     self.bond_events[i].extend((n, q, k, ev) for q, ev in enumerate(new))
+                    self._n_bonds[i] = len(self.bond_events[i])
+                    self._n_bonds_all += len(new)
                     del log.log[len(log.log) - len(new):]
                     log.popped = len(log.log)
                 self.lib.fm_lockstep_member(self.e, i, k, s, done + count - s)
@@ -1476,20 +1555,55 @@ class _Lockstep:
 
     def _references(self, k: int, run: np.ndarray | None) -> None:
         """Tick ``k``'s set-points of the running supervised members, each read from its own
-        trajectories (run_loop's ``tr(t - t0)``); an ended member's entries are 0."""
+        trajectories (run_loop's ``tr(t - t0)``); an ended member's entries are 0.
+
+        Members whose trajectories are the same function of time (:func:`_path_key`: a
+        protocol's set-points of equal path objects, the members of a sweep often) share one
+        read of them a tick; a member's group is made again only after its supervisor was
+        called (which alone changes its set-points)."""
         t = float(self.t_rel[k])
         nc = self.nc
-        off = self.status.tolist() if run is None else (~run).tolist()
-        zeros = [(0.0, 0.0, 0.0)] * nc
-        vals: list[Any] = []  # gathered in a list, made an array once (item writes are slower)
-        for i, sc in enumerate(self.ens.scenarios):
-            if off[i]:
-                vals += zeros
-                continue
-            vals += [tr(t) for tr in sc.trajectories[:nc]]
-        a = np.array(vals, float)
+        if self._ref_check:
+            self._regroup()
+        # each group's trajectories read once, made an array once, scattered to its members
+        vals = [tr(t) for trs in self._ref_groups for tr in trs]
+        a = np.array(vals, float).reshape(-1, nc, 3)[self._ref_gid].reshape(-1, 3)
+        off = self.status != 0 if run is None else ~run
+        if off.any():
+            a[np.repeat(off, nc) if nc > 1 else off] = 0.0
         for j, r in enumerate(self.refs_n):
             r[k] = a[:, j]
+
+    def _regroup(self) -> None:
+        """The set-point groups again, for the members to check (:attr:`_ref_check`): a
+        member's key is made again only when its trajectories are other objects than those
+        its key was made of (:meth:`Setpoint.same <sandbox.protocol.runtime.Setpoint>`)."""
+        nc = self.nc
+        changed = False
+        for i in sorted(set(self._ref_check)):
+            trs = self.ens.scenarios[i].trajectories[:nc]
+            old = self._ref_objs[i]
+            if old is not None and len(old) == len(trs) and all(
+                    (o.same(tr) if _is_setpoint(o) and _is_setpoint(tr) else o is tr)
+                    for o, tr in zip(old, trs, strict=True)):
+                continue
+            objs = [tr.snapshot() if _is_setpoint(tr) else tr for tr in trs]
+            self._ref_objs[i] = objs
+            self._ref_key[i] = tuple(_path_key(o) for o in objs)
+            changed = True
+        self._ref_check = []
+        if not changed:
+            return
+        index: dict[Any, int] = {}
+        groups: list[list[Any]] = []
+        gid = self._ref_gid
+        for i, key in enumerate(self._ref_key):
+            g = index.get(key)
+            if g is None:
+                g = index[key] = len(groups)
+                groups.append(self._ref_objs[i])
+            gid[i] = g
+        self._ref_groups = groups
 
     def _supervise(self, k, x, f, cur, ang, sat, force, reason, run):
         """Each running member's supervisor on tick ``k`` (member by member, the objects its
@@ -1497,48 +1611,68 @@ class _Lockstep:
         set-points, desired force, the map's result, the plant's events of the tick's steps),
         a command it returns replacing the map's (the row's ``supervised``, its reason and
         saturation), the events it adds kept with the tick's, then its ``stop``. Returns the
-        commands (current, angles, saturated) and the members that stop, (member, reason)."""
+        commands (current, angles, saturated) and the members that stop, (member, reason).
+
+        Which members are called is one comparison over all of them: those with events on
+        the tick (bonds, captures, a fresh world's first step) or at or past their
+        supervisor's ``quiet_until_s``; the others' supervisors would return None and their
+        stops "" (the sequencer's quiet ticks), so no ``Tick`` is made for them."""
+        t = float(self.t_rel[k])
+        n, nm, nc = self.n, self.nm, self.nc
+        # the usual tick: before every running member's quiet time, no new bond event, no
+        # capture, not a fresh world's first step: nobody to call (scalars, one comparison)
+        cap = self.cap_tick == k
+        if (t < self._quiet_min and self._n_bonds_all == self._bonds_handed
+                and not (k == 1 and self.first_events) and not cap.any()):
+            return cur, ang, sat, []
+        caps = cap.reshape(-1, nm).any(axis=1) if nm > 1 else cap
+        due = (self._n_bonds != self._seen_bonds) | caps | ~(t < self._quiet_s)
+        self._bonds_handed = self._n_bonds_all
+        if k == 1 and self.first_events:
+            due[list(self.first_events)] = True
+        running = (self.status == 0) if run is None else run
+        due &= running
+        called = np.flatnonzero(due).tolist()
+        if not called:
+            self._quiet_min = float(np.min(self._quiet_s, where=running, initial=math.inf))
+            return cur, ang, sat, []
         from sandbox.control.loop import Tick
         from sandbox.magnetics.plant_io import Measurement
 
-        t = float(self.t_rel[k])
-        n, nm, nc = self.n, self.nm, self.nc
         names = self.reason_names
         ws, scs = self.ens.worlds, self.ens.scenarios
         cur, sat = cur.copy(), sat.copy()
         ang = None if ang is None else ang.copy()
-        caps = (self.cap_tick.reshape(-1, nm) == k).any(axis=1).tolist()
         t_frame = (k - self.lat) / self.fps  # the delivered frame's exposure (Frame.t_s)
-        # the tick's arrays copied once, each member's Tick a row of them (its own)
-        xs, ys = x.reshape(n, nm).copy(), np.full((n, nm), np.nan)
+        # the tick's arrays copied once, each member's Tick a row of them (its own); y the
+        # same frame's (its run alone's Measurement.y_m)
+        xs, ys = x.reshape(n, nm).copy(), self._measured_y(k).reshape(n, nm)
         xds, fs = self.refs_n[0][k].reshape(n, nc).copy(), f.reshape(n, nc).copy()
         forces = np.asarray(force, float).reshape(n, nc).copy()
-        cur_l, sat_l, why_l = cur.tolist(), sat.tolist(), reason.tolist()
-        ang_l = None if ang is None else ang.tolist()
-        ended = self.status.tolist() if run is None else (~run).tolist()
         quiet = self._quiet_supervisors()
         stops = []
-        for i in range(n):
-            if ended[i]:
-                continue
-            ev = self._events_at(i, k, caps[i])
+        for i in called:
+            ev = self._events_at(i, k, bool(caps[i]))
             q = quiet[i]
-            if q is not None and not ev and t < q.quiet_until_s:
+            if q is not None and not ev and t < self._quiet_s[i]:
                 continue  # its supervisor would return None and its stop "": nothing to do
             meas = Measurement(t_s=t_frame, x_m=xs[i], valid=True, y_m=ys[i])
-            why = names[why_l[i]]
+            why = names[int(reason[i])]
             note = self.notes.get((k, i))
             if note:
                 why = f"{why};{note}" if why else note
-            cmd = ActuatorCommand(cur_l[i], () if ang_l is None else tuple(ang_l[i]))
-            res = ActuationResult(cmd, sat_l[i], forces[i], why)
+            cmd = ActuatorCommand(float(cur[i]), () if ang is None else tuple(ang[i].tolist()))
+            res = ActuationResult(cmd, bool(sat[i]), forces[i], why)
             tick = Tick(k, t, meas, xds[i], fs[i], res, ev, ws[i])
             sc = scs[i]
+            self._ref_check.append(i)  # its set-points may change in its call
             try:
                 new = sc.supervisor(tick)
             except Exception as e:  # noqa: BLE001 - as its run alone raises: this member ends
                 self._fail(i, k, e)
                 continue
+            if q is not None:
+                self._quiet_s[i] = q.quiet_until_s
             if new is not None:
                 tick.result = new
                 c = new.command
@@ -1560,7 +1694,17 @@ class _Lockstep:
                 continue
             if stop:
                 stops.append((i, stop))
+        # the earliest quiet time of the members still running (an ended one's is stale: a
+        # smaller one only means the members are checked one by one on a tick)
+        self._quiet_min = float(np.min(self._quiet_s, where=self.status == 0, initial=math.inf))
         return cur, ang, sat, stops
+
+    def _measured_y(self, k: int) -> np.ndarray:
+        """Every entry's measured y of tick ``k``'s delivered frame (m): the camera's
+        :func:`measured_m` of the frame's true y with its y draws (:class:`Frame`'s
+        ``y_m``)."""
+        return measured_m(self.y_true[max(k - self.lat, 0)], self.noise_y[k], self.std,
+                          self.pix)
 
     def _quiet_supervisors(self) -> list[Any]:
         """Per member: its supervisor when it says until when a tick without events changes
@@ -1587,7 +1731,7 @@ class _Lockstep:
         run_loop on that tick): a fresh world's first step's at tick 1, then the kernel's
         steps' in step order (:meth:`timeline`)."""
         out = list(self.first_events.get(i, ())) if k == 1 else []
-        nb = len(self.bond_events[i])
+        nb = self._n_bonds[i]
         if nb == self._seen_bonds[i] and not captured:
             return out
         self._seen_bonds[i] = nb
@@ -2001,9 +2145,19 @@ def measure_frames(worlds: Sequence[Any], n: int, fallback: bool = False
     ``marble_ids``, ``n`` of them in order): NaN, False; with ``fallback``, None instead
     (the caller then takes each world's own measure).
     """
+    got = _frames_xy(worlds, n, fallback, False)
+    return None if got is None else got[:2]
+
+
+def _frames_xy(worlds: Sequence[Any], n: int, fallback: bool, with_y: bool
+               ) -> tuple[np.ndarray, np.ndarray, Any] | None:
+    """:func:`measure_frames`, and with ``with_y`` the measured y ``(len(worlds) * n,)``
+    (m) as the third entry (:class:`~sandbox.world.camera.Frame`'s ``y_m``: the frame's
+    true y with its y draws; NaN where x is), else None there."""
     # gathered in lists, made arrays once (a numpy item write per field is slower)
     m = len(worlds)
     xt, e, std, pix = [math.nan] * (m * n), [0.0] * (m * n), [0.0] * (m * n), [0.0] * (m * n)
+    yt, ey = ([math.nan] * (m * n), [0.0] * (m * n)) if with_y else ([], [])
     got = [False] * m
     for j, w in enumerate(worlds):
         st = w.stepper
@@ -2029,6 +2183,10 @@ def measure_frames(worlds: Sequence[Any], n: int, fallback: bool = False
                 e[j] = noise[0]
                 std[j] = f.sigma_m
             pix[j] = f.pixel_m
+            if with_y:
+                yt[j] = f.y_true_list_m[0]
+                if noise is not None:
+                    ey[j] = noise[1]
             continue
         k = j * n
         xt[k:k + n] = f.x_true_list_m
@@ -2036,5 +2194,15 @@ def measure_frames(worlds: Sequence[Any], n: int, fallback: bool = False
             e[k:k + n] = noise.tolist()[:n]
             std[k:k + n] = [f.sigma_m] * n
         pix[k:k + n] = [f.pixel_m] * n
-    return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
-                      np.array(pix, float)), np.array(got, bool)
+        if with_y:
+            yt[k:k + n] = f.y_true_list_m
+            if noise is not None:
+                ey[k:k + n] = noise.tolist()[n:2 * n]
+    seen = np.array(got, bool)
+    if not with_y:
+        return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),
+                          np.array(pix, float)), seen, None
+    # x and y in one call (the kernel entry by entry: the bits of each frame's x_m, y_m)
+    both = measured_m(np.array(xt + yt, float), np.array(e + ey, float),
+                      np.array(std + std, float), np.array(pix + pix, float))
+    return both[:m * n], seen, both[m * n:]

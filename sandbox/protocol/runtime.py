@@ -77,6 +77,11 @@ class Setpoint:
                 return tr(t_s)
         return self.traj(t_s)
 
+    def paths(self) -> tuple[Trajectory, tuple[tuple[float, Trajectory], ...]]:
+        """The path objects it reads now: ``(traj, ahead)`` (what an ensemble groups its
+        members' set-points by)."""
+        return self.traj, tuple(self.ahead)
+
     def snapshot(self) -> Setpoint:
         """A copy as it is now (the same path objects)."""
         sp = Setpoint(0.0)
