@@ -874,8 +874,14 @@ class Ensemble:
             "error": None,
         }
         if sc.metrics is not None and ls is not None and ls.sup:
-            # the task's metrics from the member's rows and events, its world at its end
-            metrics.update(sc.metrics(ls.member_log(i).dicts(), events, w))
+            # the task's metrics from the member's rows and events, its world at its end; the
+            # rows as columns to a metrics that reads them so (``reads_columns``: through
+            # sandbox.control.metrics, the same bits), else as run_loop's dicts
+            if getattr(sc.metrics, "reads_columns", False):
+                rows_of: Any = dict(ls.member_log(i, lists=False).columns)
+            else:
+                rows_of = ls.member_log(i).dicts()
+            metrics.update(sc.metrics(rows_of, events, w))
         elif sc.metrics is not None and rows is not None:  # the per-tick path's rows
             metrics.update(sc.metrics(rows, events, w))
         return MemberResult(metrics)

@@ -31,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sandbox.control.loop import Tick
+from sandbox.control.metrics import column
 from sandbox.control.trajectories import Constant, Trajectory
 from sandbox.magnetics.plant_io import ActuationResult
 from sandbox.params import Block, Params, p
@@ -603,9 +604,11 @@ class Sequencer:
         (``dispensed``, ``extraction_complete``, ...: the paper scenarios' stop reasons)."""
         return (self.outcome or self.ended) if self.stop(tick) else ""
 
-    def metrics(self, rows: list[dict[str, Any]], events: Any, plant: Any) -> dict[str, Any]:
-        """``protocol``: every step's record with its tracking error; the run's status."""
-        t = np.array([r["t_s"] for r in rows]) if rows else np.zeros(0)
+    def metrics(self, rows: Any, events: Any, plant: Any) -> dict[str, Any]:
+        """``protocol``: every step's record with its tracking error; the run's status.
+        ``rows``: the run's rows as dicts or as columns (:data:`sandbox.control.metrics.Rows`:
+        ``reads_columns``, so an ensemble hands it its columns without making dicts)."""
+        t = column(rows, "t_s")  # (the rows as dicts or as columns: the same bits)
         recs = []
         for j, (s, rec) in enumerate(zip(self.parsed.steps, self.records, strict=True)):
             r = dict(rec)
@@ -665,12 +668,16 @@ class Sequencer:
         errs = []
         for m in fms:
             col = f"err{self.env.index[m]}_m"
-            e = np.array([rows[k].get(col, math.nan) for k in np.flatnonzero(sel)], float)
+            e = column(rows, col)[sel]
             errs.append(np.abs(e[np.isfinite(e)]))
         e = np.concatenate(errs) if errs else np.zeros(0)
         if not len(e):
             return {}
         return {"mae_mm": float(e.mean() * 1e3), "max_error_mm": float(e.max() * 1e3)}
+
+
+# the metrics read the rows through sandbox.control.metrics (dicts or columns, the same bits)
+Sequencer.metrics.__dict__["reads_columns"] = True
 
 
 def planned_duration_s(parsed: Parsed, params: Params) -> float:

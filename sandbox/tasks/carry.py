@@ -378,6 +378,9 @@ def build(params: Params) -> Scenario:
         out.update(protocol=pm["protocol"], step_events=pm["step_events"])
         return out
 
+    # both read the rows through sandbox.control.metrics: dicts or columns (the same bits)
+    metrics.__dict__["reads_columns"] = True
+
     sc = build_scenario(
         parsed, params, duration_s=params.task.duration_s,
         title="Carrying a liquid marble, Setup 3 (Fig 10)", metrics=metrics,
