@@ -23,6 +23,7 @@ column and ``metrics.json``'s ``events`` at the tick they happened; ``metrics.js
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -745,7 +746,15 @@ def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
 
 def paper_protocol(name: str) -> dict[str, Any]:
     """The document of a protocol of ``sandbox/protocol/paper/`` (``name``: its file), the
-    definition of a scenario built from it."""
+    definition of a scenario built from it: a new copy on each call (the caller may change
+    it), the file read and parsed once per process (an ensemble builds each member's)."""
+    import copy
+
+    return copy.deepcopy(_paper_document(name))
+
+
+@functools.cache
+def _paper_document(name: str) -> dict[str, Any]:
     import tomllib
 
     path = Path(__file__).with_name("paper") / name
