@@ -23,6 +23,7 @@ column and ``metrics.json``'s ``events`` at the tick they happened; ``metrics.js
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sandbox.control.loop import Tick
+from sandbox.control.metrics import column
 from sandbox.control.trajectories import Constant, Trajectory
 from sandbox.magnetics.plant_io import ActuationResult
 from sandbox.params import Block, Params, p
@@ -76,6 +78,11 @@ class Setpoint:
             if t_s >= t1:
                 return tr(t_s)
         return self.traj(t_s)
+
+    def paths(self) -> tuple[Trajectory, tuple[tuple[float, Trajectory], ...]]:
+        """The path objects it reads now: ``(traj, ahead)`` (what an ensemble groups its
+        members' set-points by)."""
+        return self.traj, tuple(self.ahead)
 
     def snapshot(self) -> Setpoint:
         """A copy as it is now (the same path objects)."""
@@ -598,9 +605,11 @@ class Sequencer:
         (``dispensed``, ``extraction_complete``, ...: the paper scenarios' stop reasons)."""
         return (self.outcome or self.ended) if self.stop(tick) else ""
 
-    def metrics(self, rows: list[dict[str, Any]], events: Any, plant: Any) -> dict[str, Any]:
-        """``protocol``: every step's record with its tracking error; the run's status."""
-        t = np.array([r["t_s"] for r in rows]) if rows else np.zeros(0)
+    def metrics(self, rows: Any, events: Any, plant: Any) -> dict[str, Any]:
+        """``protocol``: every step's record with its tracking error; the run's status.
+        ``rows``: the run's rows as dicts or as columns (:data:`sandbox.control.metrics.Rows`:
+        ``reads_columns``, so an ensemble hands it its columns without making dicts)."""
+        t = column(rows, "t_s")  # (the rows as dicts or as columns: the same bits)
         recs = []
         for j, (s, rec) in enumerate(zip(self.parsed.steps, self.records, strict=True)):
             r = dict(rec)
@@ -660,12 +669,16 @@ class Sequencer:
         errs = []
         for m in fms:
             col = f"err{self.env.index[m]}_m"
-            e = np.array([rows[k].get(col, math.nan) for k in np.flatnonzero(sel)], float)
+            e = column(rows, col)[sel]
             errs.append(np.abs(e[np.isfinite(e)]))
         e = np.concatenate(errs) if errs else np.zeros(0)
         if not len(e):
             return {}
         return {"mae_mm": float(e.mean() * 1e3), "max_error_mm": float(e.max() * 1e3)}
+
+
+# the metrics read the rows through sandbox.control.metrics (dicts or columns, the same bits)
+Sequencer.metrics.__dict__["reads_columns"] = True
 
 
 def planned_duration_s(parsed: Parsed, params: Params) -> float:
@@ -733,7 +746,15 @@ def build_scenario(parsed: Parsed, params: Params, **kw: Any) -> Any:
 
 def paper_protocol(name: str) -> dict[str, Any]:
     """The document of a protocol of ``sandbox/protocol/paper/`` (``name``: its file), the
-    definition of a scenario built from it."""
+    definition of a scenario built from it: a new copy on each call (the caller may change
+    it), the file read and parsed once per process (an ensemble builds each member's)."""
+    import copy
+
+    return copy.deepcopy(_paper_document(name))
+
+
+@functools.cache
+def _paper_document(name: str) -> dict[str, Any]:
     import tomllib
 
     path = Path(__file__).with_name("paper") / name
