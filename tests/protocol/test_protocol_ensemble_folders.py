@@ -100,7 +100,7 @@ def test_a_plant_that_cannot_be_built_is_one_line(tmp_path, capsys):
     assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
                  "--uncertain", "beta=uniform(-2,-1)", "--out", str(out)]) == 2
     err = _one_line(capsys)
-    assert "run 0 (seed 0, marble.beta=5e-324) failed: ZeroDivisionError" in err, err
+    assert "run 0 (seed 0, marble.beta=5e-324) failed: marble.beta = 5e-324 is invalid" in err, err
     assert "0 of 2 runs finished" in err
     assert (out / "protocol.toml").is_file() and not (out / "success.json").exists()
 
