@@ -71,7 +71,7 @@ _ERRORS = {"actuators.noise_std_a": 0.01, "actuators.ripple_a": 0.02, "actuators
     ("setup1", {}, True),
     ("setup1", _ERRORS, True),  # the actuators' noise, ripple, heating; the drag law
     ("setup1", {"disturbance.force_std_n": 1e-6}, False),  # a marble's first draw at build
-    ("two-marbles", {}, False),  # several shapes in the space: fresh worlds
+    ("two-marbles", {}, True),  # several shapes, numbered as a fresh space numbers them
 ])
 def test_renewed_world_is_a_fresh_worlds_bits(scenario: str, over: dict[str, Any],
                                               renewed: bool) -> None:
@@ -128,15 +128,18 @@ class _FreshEnv(MarbleEnv):
         return super().reset(**kw)
 
 
-def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds() -> None:
+@pytest.mark.parametrize("scenario", ["setup1", "two-marbles"])
+def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds(
+        scenario: str) -> None:
     """Autoresets (next step) of the batched vector env, its worlds renewed: every step's
     observations, rewards, ends and infos the bits of SyncVectorEnv's of fresh worlds."""
     n, kw = 3, {"duration_s": 0.4, "exit_margin_m": 0.08}  # short episodes, early exits
-    v = MarbleVectorEnv("setup1", num_envs=n, **kw)
-    s = gym.vector.SyncVectorEnv([lambda: _FreshEnv("setup1", **kw) for _ in range(n)])
+    v = MarbleVectorEnv(scenario, num_envs=n, **kw)
+    s = gym.vector.SyncVectorEnv([lambda: _FreshEnv(scenario, **kw) for _ in range(n)])
     _same(v.reset(seed=7), s.reset(seed=7), "reset")
     worlds = [e._plant for e in v.envs]
-    acts = np.linspace(-1, 1, 40 * n, dtype=np.float32).reshape(40, n, 1)
+    dim = v.single_action_space.shape[0]  # type: ignore[index]
+    acts = np.linspace(-1, 1, 40 * n * dim, dtype=np.float32).reshape(40, n, dim)
     ends = 0
     for k, a in enumerate(acts):
         r1, r2 = v.step(a), s.step(a)
@@ -146,3 +149,47 @@ def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds() ->
     assert [e._plant for e in v.envs] == worlds  # renewed, not built again
     v.close()
     s.close()
+
+
+@pytest.mark.parametrize("scenario", ["setup1", "two-marbles"])
+def test_a_world_renewed_after_a_contact_steps_as_a_fresh_one(scenario: str) -> None:
+    """A world whose episode ends with its marbles held against a magnet's housing (a
+    contact solved on the last step: bias velocities left for the next step, arbiters
+    cached) renewed by ``snapshot.renew``: its shapes numbered as a fresh world's, and the
+    next 200 ticks with commands the bits of a fresh world's (true x, velocities, events)."""
+    from sandbox.magnetics.plant_io import ActuatorCommand
+    from sandbox.params import override
+    from sandbox.tasks import get
+    from sandbox.world import snapshot
+
+    mod = get(scenario)
+    params = override(mod.default_params(), {"sim.seed": 3})
+    angles = (90.0, 90.0) if scenario == "two-marbles" else ()
+
+    def run(w: Any, n: int) -> list[tuple[bytes, bytes, bytes, int]]:
+        out = []
+        for k in range(1, n):
+            w.apply(ActuatorCommand(0.4 * float(np.sin(k / 7.0)), angles))
+            w.advance_to(k / 30.0)
+            st = w.bodies.state()
+            out.append((st["x_m"].tobytes(), st["vx_m_s"].tobytes(), st["vy_m_s"].tobytes(),
+                        len(w.event_log.log)))
+        return out
+
+    fresh = mod.make_world(params)
+    want_numbers = snapshot.shape_numbers(fresh)
+    want = run(fresh, 200)
+    w = mod.make_world(params)
+    snap = snapshot.initial_state(w)
+    assert snap is not None and snap["shape_numbers"] == want_numbers
+    for k in range(1, 400):  # no command: the marbles drift onto the magnets and stay
+        w.advance_to(k / 30.0)
+    assert any(e.kind == "captured" for e in w.event_log.log)
+    bias = snapshot._body_bias(w)
+    assert bias is not None and any(b.v_bias.x != 0.0 for b in bias)
+    for _ in range(2):  # renewed twice: the numbers a fresh space's each time
+        assert snapshot.renew(w, snap, params)
+        assert snapshot.shape_numbers(w) == want_numbers
+        assert [type(s).__name__ for s in w.bodies.space.shapes] == [
+            type(s).__name__ for s in fresh.bodies.space.shapes]
+        assert run(w, 200) == want
