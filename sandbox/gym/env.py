@@ -181,6 +181,17 @@ class SimBackend:
     def pop_events(self, plant: Any) -> list[Any]:
         return plant.pop_events()
 
+    @staticmethod
+    def pop_events_many(worlds: Sequence[Any]) -> list[list[Any]]:
+        """:meth:`pop_events` of each world (``World.pop_events``: its event log's new
+        entries), an empty list without the call where its log has nothing new (most
+        worlds, most ticks: the batched vector env's)."""
+        out: list[list[Any]] = []
+        for w in worlds:
+            ev = w.event_log
+            out.append(ev.pop() if ev.popped != len(ev.log) else [])
+        return out
+
     def apply(self, plant: Plant, command: ActuatorCommand) -> None:
         plant.apply(command)
 
@@ -475,8 +486,9 @@ class MarbleEnv(gym.Env):
         if options and "overrides" in options:
             _no_seed(options["overrides"], "options['overrides']")
             overrides.update(dict(options["overrides"]))
-        overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
-        self.plant_params = override(self.params, overrides)
+        seed = overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
+        self.plant_params = (override(self.params, overrides) if len(overrides) > 1
+                             else with_seed(self.params, seed))
         if self._scenario is None or self._task_logic:  # fresh task logic, nominal model
             # (without task logic the env reads the scenario's map and trajectories only,
             # built from the nominal params alone: the same every episode)
@@ -926,12 +938,13 @@ def _true_columns(worlds: Sequence[Any]) -> tuple[list[float], np.ndarray, list[
     vals: list[float] = []
     ts: list[float] = []
     needle: list[float] = []
+    add_t, add_needle = ts.append, needle.append
     for w in worlds:
         for m in w.bodies.marbles:
             s = m.s  # the marble's hot fields (what its properties read)
             vals += (s.x, s.y, s.vx, s.vy, m.volume, s.radius)
-        ts.append(w.stepper.t)  # World.t_s
-        needle.append(w.needle.volume_m3)  # World.needle_volume_m3
+        add_t(w.stepper.t)  # World.t_s
+        add_needle(w.needle.volume_m3)  # World.needle_volume_m3
     return ts, np.array(vals, float).reshape(-1, 6).T.copy(), needle
 
 
@@ -958,6 +971,15 @@ def true_state(world: Any) -> dict[str, Any]:
     ts, a, needle = _true_columns([world])
     return {"t_s": ts[0], "x_m": a[0], "y_m": a[1], "vx_m_s": a[2], "vy_m_s": a[3],
             "volume_m3": a[4], "radius_m": a[5], "needle_volume_m3": needle[0]}
+
+
+def with_seed(params: Params, seed: int) -> Params:
+    """``override(params, {"sim.seed": seed})`` for an int ``seed`` (what ``override`` makes
+    of it: the same blocks, the ``sim`` block's seed replaced, checked by its own
+    ``__post_init__``), without looking the key up: a reset's one override."""
+    from dataclasses import replace
+
+    return replace(params, sim=replace(params.sim, seed=seed))
 
 
 def _no_seed(overrides: Any, name: str) -> None:

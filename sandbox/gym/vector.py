@@ -70,6 +70,7 @@ from sandbox.errors import ConfigError, ParameterError, SandboxError
 from sandbox.gym.env import (
     BATCHED,
     MarbleEnv,
+    SimBackend,
     _event_dict,
     info_row,
     step_outcome,
@@ -361,7 +362,7 @@ class MarbleVectorEnv(VectorEnv):
                     if finite[j]:
                         e._x_hold = x[j]
                     x[j] = e._x_hold
-            raws = [e.backend.pop_events(w) for e, w in zip(sub, worlds, strict=True)]
+            raws = SimBackend.pop_events_many(worlds)  # each member's backend's
             events = [[_event_dict(v) for v in r] if r else [] for r in raws]
         else:
             for e in sub:

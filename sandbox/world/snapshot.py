@@ -109,7 +109,8 @@ def renew(world: World, snap: dict[str, Any], params: Any) -> bool:
     if ([m.id for m in w.bodies.marbles] != snap["order"] or w.bonds.joints
             or w.needle.present or w.bodies.next_id != snap["next_id"]):
         return False
-    restore(w, snap, rng_state=np.random.default_rng(params.sim.seed).bit_generator.state)
+    # default_rng(seed)'s generator state (its bit generator is PCG64(seed))
+    restore(w, snap, rng_state=np.random.PCG64(params.sim.seed).state)
     w.params = params
     # a step that solved a contact leaves the bodies' bias velocities for the next one's
     # position update (which clears them); pymunk does not restore them: a fresh body's 0
@@ -120,13 +121,13 @@ def renew(world: World, snap: dict[str, Any], params: Any) -> bool:
     for m in ms:
         space.remove(m.body, m.shape)
     numbers = snap["shape_numbers"]
-    if numbers is not None:
-        fn = _numbering()
-        assert fn is not None  # shape_numbers found them
+    fn = _numbering() if numbers is not None else None
+    if fn is not None:
         fn[1](_ptr(space), numbers[0])
     for m in ms:  # the same bodies: the kernel's view (bound by restore) holds
         space.add(m.body, m.shape)
-    if numbers is not None and shape_numbers(w) != numbers:  # pragma: no cover - a bug
+    # the shapes take the counter's numbers in turn: back at its fresh value, they have theirs
+    if fn is not None and fn[0](_ptr(space)) != numbers[-1] + 1:  # pragma: no cover - a bug
         raise AssertionError("renew: the space numbers the marbles' shapes otherwise")
     return True
 

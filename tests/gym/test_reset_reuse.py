@@ -193,3 +193,22 @@ def test_a_world_renewed_after_a_contact_steps_as_a_fresh_one(scenario: str) -> 
         assert [type(s).__name__ for s in w.bodies.space.shapes] == [
             type(s).__name__ for s in fresh.bodies.space.shapes]
         assert run(w, 200) == want
+
+
+def test_with_seed_is_override_of_the_seed() -> None:
+    """A reset's plant parameters (``with_seed``) are ``override``'s for ``sim.seed``: equal
+    trees, the seed an int as given (above 2**53 too), a bad seed refused alike."""
+    from sandbox.gym.env import with_seed
+    from sandbox.params import override
+    from sandbox.tasks import get
+
+    for name in ("setup1", "two-marbles", "carry"):
+        p = override(get(name).default_params(), {"marble.beta": 1.25})
+        for seed in (0, 7, 2**53 + 1, 2**63 - 2):
+            got, want = with_seed(p, seed), override(p, {"sim.seed": seed})
+            assert got == want and type(got.sim.seed) is int and got.sim.seed == seed
+            assert got.marble is p.marble and got.forces == want.forces
+    with pytest.raises(ValueError):
+        override(p, {"sim.seed": -1})
+    with pytest.raises(ValueError):
+        with_seed(p, -1)
