@@ -464,21 +464,43 @@ class MarbleEnv(gym.Env):
         ``options={"overrides": {key: value}}`` sets plant parameters for this episode
         (not ``sim.seed``: the world's seed is drawn from ``seed``, a ParameterError says so).
         """
+        self._begin(seed, options)
+        try:
+            return self._first()
+        except BaseException:
+            self._failed()
+            raise
+
+    def _begin(self, seed: int | None, options: dict[str, Any] | None) -> None:
+        """:meth:`reset` up to the first observation (:meth:`_first`): the generator, the
+        plant and the episode's counters (the batched vector env observes its copies at
+        once after this)."""
         super().reset(seed=seed)
         if self._closed:
             raise gym.error.ClosedEnvironmentError("reset() on a closed environment")
         if self._plant is not None:
             self.backend.end_episode(self._plant, "reset")
         try:
-            return self._reset(options)
+            self._reset(options)
         except BaseException:
-            if self._plant is not None:
-                self.backend.end_episode(self._plant, "exception")
-            self._done = True
-            self._initial = None
+            self._failed()
             raise
 
-    def _reset(self, options: dict[str, Any] | None) -> tuple[np.ndarray, dict[str, Any]]:
+    def _failed(self) -> None:
+        """A reset stopped by an exception: the episode over, the next world a fresh one."""
+        if self._plant is not None:
+            self.backend.end_episode(self._plant, "exception")
+        self._done = True
+        self._initial = None
+
+    def _first(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """The episode's first observation and info (the end of :meth:`reset`): the frame of
+        tick 0, no events in the info."""
+        self._observe()
+        obs = self._obs()
+        return obs, self._info(events=[], reward_parts=None)
+
+    def _reset(self, options: dict[str, Any] | None) -> None:
         rng = self.np_random
         overrides: dict[str, Any] = {}
         if self.sampler is not None:
@@ -517,9 +539,6 @@ class MarbleEnv(gym.Env):
         self._x_hold = trajectory_start(self._scenario)
         self._energy0 = self.backend.energy_j(p)
         self._done = False
-        self._observe()
-        obs = self._obs()
-        return obs, self._info(events=[], reward_parts=None)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control tick with ``action`` (see the class docstring)."""

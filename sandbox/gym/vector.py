@@ -193,19 +193,41 @@ class MarbleVectorEnv(VectorEnv):
                 raise ParameterError("seed", seeds, "", f"an int or a list of {n} seeds")
         items: list[tuple[int, dict[str, Any]]] = []
         obs = self._obs.copy()
-        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
-            if mask[i]:
-                obs[i], info = env.reset(seed=s, options=options)
-                self._xv[i] = env._x
-                items.append((i, info))
-        self._batch.worlds = [env._plant for env in self.envs]
-        self._map_cache.clear()
-        self._new_members()
+        together = bool(mask.all())  # every copy: their first observations at once
+        begun: list[MarbleEnv] = []
+        try:
+            for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+                if not mask[i]:
+                    continue
+                if together:  # each one's reset up to its first observation
+                    env._begin(s, options)
+                    begun.append(env)
+                else:
+                    obs[i], info = env.reset(seed=s, options=options)
+                    self._xv[i] = env._x
+                    items.append((i, info))
+            self._batch.worlds = [env._plant for env in self.envs]
+            self._map_cache.clear()
+            self._new_members()
+            first = self._first_all() if together else None
+            if together and first is None:  # each one's own first observation
+                for i, env in enumerate(self.envs):
+                    obs[i], info = env._first()
+                    self._xv[i] = env._x
+                    items.append((i, info))
+        except BaseException:  # as each one's reset: stopped, the next world a fresh one
+            for env in begun:
+                env._failed()
+            raise
         self._autoreset[mask] = False
         self._held[mask] = False
         self._started = True
+        if first is not None:
+            obs, info_v = first
+        else:
+            info_v = _merge(items, n)
         self._obs = obs
-        return obs.copy(), _merge(items, n)
+        return obs.copy(), info_v
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
@@ -345,25 +367,9 @@ class MarbleVectorEnv(VectorEnv):
                 e._live().advance_to(t)
         # the measurement (the world's measure, batched for one marble on the plain camera)
         t_rel_l = [t - e._t0 for t, e in zip(targets, sub, strict=True)]
-        meas = None
-        if self._plain:  # World.measure for all at once
-            meas = (self._batch.measure(idx) if self._one_marble  # no frame of it: held x
-                    else self._batch.measure(idx, envs[0].n_marbles, fallback=True))
+        meas = self._measure_many(idx, sub, worlds)
         if meas is not None:
-            xm, got = meas
-            x_all = xm.reshape(m, -1)
-            x = x_all if self._one_marble else x_all[:, envs[0].controlled]
-            finite = np.isfinite(x).all(axis=1)
-            valid = got & finite
-            if not valid.all():  # the last held x where the frame is not valid
-                x = x.copy()
-                for j in np.flatnonzero(~valid).tolist():
-                    e = sub[j]
-                    if finite[j]:
-                        e._x_hold = x[j]
-                    x[j] = e._x_hold
-            raws = SimBackend.pop_events_many(worlds)  # each member's backend's
-            events = [[_event_dict(v) for v in r] if r else [] for r in raws]
+            x_all, x, valid, raws, events = meas
         else:
             for e in sub:
                 e._observe(advance=False)
@@ -393,32 +399,10 @@ class MarbleVectorEnv(VectorEnv):
                 sub[j]._done = True
                 sub[j].backend.end_episode(sub[j]._plant, out.end[j])
         t_rel = np.array(t_rel_l, float)
-        oc: list[tuple[str, ...]] = [()] * m
-        if e0.obs_mode == "state":
-            obs, clipped_l = e0.encoder.encode_many(t_rel, x, rows_a, now)
-            clipped = np.asarray(clipped_l, bool)
-            if clipped.any():
-                names = e0.obs_names
-                for j in np.flatnonzero(clipped.any(axis=1)).tolist():
-                    oc[j] = tuple(nm for nm, c in zip(names, clipped[j].tolist(), strict=True)
-                                  if c)
-        else:
-            obs = None
+        obs, oc = self._encode(t_rel, x, rows_a, now)
         # each member's own state (what its single step would have left)
         if meas is not None:
-            for e, t_r, xa, xj, v, raw, ev, en, o in zip(
-                    sub, t_rel_l, x_all, x, valid.tolist(), raws, events, e_now_l, oc,
-                    strict=True):
-                e._t_rel = t_r
-                # the batched read made no Measurement (only task logic reads it: none here)
-                e._meas = None
-                e._x_all = xa
-                if v:
-                    e._x_hold = xj
-                e._x, e._valid = xj, v
-                e._raw_events, e._events = raw, ev
-                e._energy0 = en
-                e._obs_clipped = o
+            _observed(sub, t_rel_l, x_all, x, valid.tolist(), raws, events, e_now_l, oc)
         else:
             for e, en, o in zip(sub, e_now_l, oc, strict=True):
                 e._energy0 = en
@@ -433,6 +417,91 @@ class MarbleVectorEnv(VectorEnv):
             command=command, saturated=sat, supervised=supervised,
             parts=(out.error_mm, d_e, out.action_change), end=out.end))
         return obs, np.asarray(out.reward, float), te, tr, info
+
+    def _measure_many(self, idx: list[int], sub: list[MarbleEnv], worlds: list[Any]
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Any], list[Any]
+                                 ] | None:
+        """Members ``idx``' measurement at once on the plain camera (``World.measure`` of each,
+        :meth:`WorldBatch.measure`), as their ``_observe`` takes it: each one's measured x of
+        every marble ``(m, n_marbles)``, its controlled ones' x, held where the frame is not
+        valid (the last held x; a finite one held anew), whether it is valid, and the events
+        popped (raw, and as the info's dicts); None where the measurement is not batched
+        (then each member's own ``_observe``; nothing popped)."""
+        if not self._plain:
+            return None
+        e0 = self.envs[0]
+        meas = (self._batch.measure(idx) if self._one_marble  # no frame of it: held x
+                else self._batch.measure(idx, e0.n_marbles, fallback=True))
+        if meas is None:
+            return None
+        xm, got = meas
+        x_all = xm.reshape(len(idx), -1)
+        x = x_all if self._one_marble else x_all[:, e0.controlled]
+        finite = np.isfinite(x).all(axis=1)
+        valid = got & finite
+        if not valid.all():  # the last held x where the frame is not valid
+            x = x.copy()
+            for j in np.flatnonzero(~valid).tolist():
+                e = sub[j]
+                if finite[j]:
+                    e._x_hold = x[j]
+                x[j] = e._x_hold
+        raws = SimBackend.pop_events_many(worlds)  # each member's backend's
+        events = [[_event_dict(v) for v in r] if r else [] for r in raws]
+        return x_all, x, valid, raws, events
+
+    def _encode(self, t_rel: np.ndarray, x: np.ndarray, rows_a: np.ndarray, now: np.ndarray
+                ) -> tuple[np.ndarray | None, list[tuple[str, ...]]]:
+        """The state observations of members at ``t_rel`` (s) with held x ``x``, set-point
+        rows ``rows_a`` ``(m, n, 3)`` and last actions ``now`` (``StateEncoder.encode_many``:
+        the single ``_obs``'s kernel) and each one's clipped entries' names; None (pixels:
+        each member's own ``_obs``) and no names otherwise."""
+        e0 = self.envs[0]
+        oc: list[tuple[str, ...]] = [()] * len(t_rel)
+        if e0.obs_mode != "state":
+            return None, oc
+        obs, clipped_l = e0.encoder.encode_many(t_rel, x, rows_a, now)
+        clipped = np.asarray(clipped_l, bool)
+        if clipped.any():
+            names = e0.obs_names
+            for j in np.flatnonzero(clipped.any(axis=1)).tolist():
+                oc[j] = tuple(nm for nm, c in zip(names, clipped[j].tolist(), strict=True)
+                              if c)
+        return obs, oc
+
+    def _first_all(self) -> tuple[np.ndarray, dict[str, Any]] | None:
+        """Every copy's first observation and info after its ``MarbleEnv._begin``, at once:
+        what each one's ``_first`` gives (the frame of tick 0 by :meth:`_measure_many`, the
+        set-points, :meth:`_encode`, :func:`tick_infos` and :func:`true_states` in the vector
+        form ``_merge`` makes of the single infos; no events in the info); None, having taken
+        no frame, where the measurement or the observation is not batched (then each one's
+        own ``_first``)."""
+        envs = self.envs
+        if not self._plain or envs[0].obs_mode != "state":
+            return None
+        n = self.num_envs
+        idx = list(range(n))
+        worlds: list[Any] = [e._plant for e in envs]
+        ticks = [e._t0 + e._k * e.period_s for e in envs]  # _observe's tick (k = 0)
+        for w, t in zip(worlds, ticks, strict=True):
+            w.advance_to(t)
+        meas = self._measure_many(idx, envs, worlds)
+        if meas is None:  # its frames taken, the same frames for each one's own measure
+            return None
+        x_all, x, valid, raws, events = meas
+        self._xv[:] = x
+        t_rel_l = [t - e._t0 for t, e in zip(ticks, envs, strict=True)]
+        rows_a = np.array(self._rows(t_rel_l, envs), float).reshape(n, -1, 3)
+        t_rel = np.array(t_rel_l, float)
+        now = np.array([e._last_action_l for e in envs], float)
+        obs, oc = self._encode(t_rel, x, rows_a, now)
+        assert obs is not None  # the state observation (checked above)
+        _observed(envs, t_rel_l, x_all, x, valid.tolist(), raws, events,
+                  [e._energy0 for e in envs], oc)
+        info = {"true_state": true_states(worlds), "_true_state": np.ones(n, np.bool_)}
+        info.update(tick_infos(n, t_rel, x_all, rows_a[:, :, 0], valid,
+                               [e.skipped_ticks for e in envs], oc, [[] for _ in envs]))
+        return obs, info
 
     def _rows(self, t_rel: list[float], sub: list[MarbleEnv]) -> list[list[Any]]:
         """Each member's ``(x_d, v_d, a_d)`` per controlled marble at its ``t_rel``
@@ -548,6 +617,25 @@ class MarbleVectorEnv(VectorEnv):
         f = acts[fast, 0] * self._scale[fast, 0]
         cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
+
+
+def _observed(sub: Sequence[MarbleEnv], t_rel: list[float], x_all: np.ndarray, x: np.ndarray,
+              valid: list[bool], raws: list[Any], events: list[Any], energy_j: list[float],
+              clipped: list[tuple[str, ...]]) -> None:
+    """Each member's own state after a batched measurement and observation: what its
+    ``_observe`` and ``_obs`` would have left (its ``_energy0`` the energy read with it)."""
+    for e, t_r, xa, xj, v, raw, ev, en, o in zip(
+            sub, t_rel, x_all, x, valid, raws, events, energy_j, clipped, strict=True):
+        e._t_rel = t_r
+        # the batched read made no Measurement (only task logic reads it: none here)
+        e._meas = None
+        e._x_all = xa
+        if v:
+            e._x_hold = xj
+        e._x, e._valid = xj, v
+        e._raw_events, e._events = raw, ev
+        e._energy0 = en
+        e._obs_clipped = o
 
 
 def merge_infos(infos: Sequence[dict[str, Any]], n: int) -> dict[str, Any]:

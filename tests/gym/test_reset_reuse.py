@@ -147,6 +147,12 @@ def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds(
         ends += int((r1[2] | r1[3]).sum())
     assert ends >= 2 * n
     assert [e._plant for e in v.envs] == worlds  # renewed, not built again
+    # every copy reset at once: their first observations measured together (no Measurement
+    # made), the bits of SyncVectorEnv's resets
+    for seeds in ([3, 3, 40], None, 11):
+        _same(v.reset(seed=seeds), s.reset(seed=seeds), f"reset {seeds}")
+        assert all(e._meas is None for e in v.envs)
+        _same(list(v.step(acts[0])), list(s.step(acts[0])), f"after reset {seeds}")
     v.close()
     s.close()
 
