@@ -241,19 +241,21 @@ class MarbleVectorEnv(VectorEnv):
             i = resetting.index(True)
             raise gym.error.ResetNeeded(f"sub-environment {i}'s episode has ended: reset it "
                                         "(reset(options={'reset_mask': mask}))")
-        live = [i for i in range(n) if not resetting[i]]
-        for i in live:
-            if envs[i]._done:  # ended by an exception in an earlier step
+        # members with a valid frame take the batched path; the others their own step
+        fast: list[int] = []
+        alone: list[int] = []
+        for i, (e, r) in enumerate(zip(envs, resetting, strict=True)):
+            if r:
+                continue
+            if e._done:  # ended by an exception in an earlier step (before anyone acts)
                 raise gym.error.ResetNeeded(f"sub-environment {i} stopped on an error: "
                                             "call reset()")
+            (fast if e._valid else alone).append(i)
         outs: list[Any] = [None] * n
-        # members with a valid frame take the batched path; the others their own step
-        fast = [i for i in live if envs[i]._valid]
-        for i in live:
-            if not envs[i]._valid:
-                self._own(i)
-                outs[i] = envs[i].step(acts[i])
-                self._xv[i] = envs[i]._x
+        for i in alone:
+            self._own(i)
+            outs[i] = envs[i].step(acts[i])
+            self._xv[i] = envs[i]._x
         block = None
         if fast:
             try:
