@@ -7,6 +7,7 @@ the world adds its clock, needle, generator and the forces' state.
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -35,7 +36,7 @@ def snapshot(world: World) -> dict[str, Any]:
     }
 
 
-def restore(world: World, snap: dict[str, Any], rng_state: dict[str, Any] | None = None
+def restore(world: World, snap: dict[str, Any], rng_state: Mapping[str, Any] | None = None
             ) -> None:
     """Return ``world`` to a :func:`snapshot` of it (see :meth:`World.restore
     <sandbox.world.world.World.restore>`); ``rng_state``: the generator's state to take
@@ -65,9 +66,10 @@ def initial_state(world: World) -> dict[str, Any] | None:
     :func:`renew`; None when it cannot be renewed to the bits of a fresh world: its building
     drew from the generator (a fresh world's would then differ with the seed) or it has
     another generator; it has a bond or the needle; forces added from outside (their state
-    is theirs, not the snapshot's) or a camera other than the plain model; several marbles
-    where the space's numbering of shapes cannot be set (:func:`_numbering`, see
-    :func:`renew`)."""
+    is theirs, not the snapshot's) or a camera other than the plain model; a pymunk whose
+    Chipmunk layout the engine skip has not checked (:func:`_body_bias`: a body's bias
+    velocity could not be cleared); several marbles where the space's numbering of shapes
+    cannot be set (:func:`_numbering`, see :func:`renew`)."""
     import numpy as np
 
     from sandbox.world.camera import CameraModel
@@ -92,7 +94,10 @@ def renew(world: World, snap: dict[str, Any], params: Any) -> bool:
     ``params`` would be, bit for bit; False, having done nothing, when it cannot be (its
     marbles or bonds are no longer those of ``snap``: then build a fresh one).
 
-    The pymunk space is made as a fresh one is: the marbles' bodies and shapes leave it (no
+    The bodies' bias velocities (Chipmunk's ``v_bias``, ``w_bias``: what a step that solved
+    a contact leaves for the next step's position update) are cleared, as a fresh body's;
+    pymunk gives no access to them, so through ``engine_skip.c``'s checked layout. The
+    pymunk space is made as a fresh one is: the marbles' bodies and shapes leave it (no
     contact cached from the episode, the dynamic tree and its leaf set empty) and come back
     in the order they were built, their shapes numbered as a fresh space numbers them
     (Chipmunk's shape counter set back to the first marble's number, by pymunk's own
