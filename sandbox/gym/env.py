@@ -457,9 +457,10 @@ class MarbleEnv(gym.Env):
 
         On the simulated pool (:class:`SimBackend`) the last episode's world is renewed
         instead of built again when that is bit for bit a fresh world
-        (:func:`sandbox.world.snapshot.renew`: one marble, nothing drawn in building it, no
-        parameter overrides or draws beside the seed, the last episode not stopped by an
-        error); else a fresh world.
+        (:func:`sandbox.world.snapshot.renew`: nothing drawn in building it, no bond or
+        needle, no parameter overrides or draws beside the seed, the last episode not
+        stopped by an error; several marbles' shapes numbered as a fresh space numbers
+        them); else a fresh world.
 
         ``options={"overrides": {key: value}}`` sets plant parameters for this episode
         (not ``sim.seed``: the world's seed is drawn from ``seed``, a ParameterError says so).
@@ -516,8 +517,9 @@ class MarbleEnv(gym.Env):
             # built from the nominal params alone: the same every episode)
             self._scenario = self.module.build(self.params)
         # the simulated pool's last world back to its start with the new seed when that is
-        # a fresh world's bits (snapshot.renew says when: one marble, nothing drawn building
-        # it), else a fresh world; a world built with other overrides than the seed is not kept
+        # a fresh world's bits (snapshot.renew says when: nothing drawn building it, no
+        # bond), else a fresh world; a world built with other overrides than the seed is not
+        # kept
         from sandbox.world.snapshot import initial_state, renew  # with the first world's
         from sandbox.world.world import World  # modules (import sandbox.gym stays light)
 

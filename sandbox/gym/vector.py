@@ -34,8 +34,10 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
 Per member still (plain Python a member, no numpy on it): the ``apply`` of maps other than
 Setup 1's (two-marbles' angles), the reads of the actuators' energy, the true state and the
 events, each world's clock and camera frame after the kernel run (the ensemble's), one pass
-writing each member's episode state back, and resets (:meth:`MarbleEnv.reset`: a one-marble
-world renewed to its start, bit for bit a fresh one; else a fresh world). A member whose
+writing each member's episode state back, and each reset's plant (``MarbleEnv._begin``: the
+world renewed to its start, bit for bit a fresh one, :func:`sandbox.world.snapshot.renew`;
+else a fresh world). A reset of every copy takes their first observations at once
+(:meth:`MarbleVectorEnv._first_all`: the step's measurement, encoding and info). A member whose
 step cannot be batched (no valid frame this tick: the hold / safe-command path) takes its single
 environment's own step; a step with members out of step unpacks the batch's rows
 (:func:`~sandbox.gym.env.info_row`) and merges them as ``SyncVectorEnv`` does.
