@@ -218,3 +218,29 @@ def test_with_seed_is_override_of_the_seed() -> None:
         override(p, {"sim.seed": -1})
     with pytest.raises(ValueError):
         with_seed(p, -1)
+
+
+@pytest.mark.parametrize("mode", ["force", "actuators"])
+def test_the_episode_after_a_capture_is_a_fresh_worlds(mode: str) -> None:
+    """An episode that ends captured (the marble held against the magnet's housing: a
+    contact solved on its last step), then a reset that renews the world: the next episode's
+    observations and rewards are a fresh world's (on main before this test they differed
+    from the next episode's first steps: the bias velocity the contact left)."""
+    kw = {"duration_s": 6.0, "action_mode": mode}
+    env = MarbleEnv("setup1", **kw)
+    ref = MarbleEnv("setup1", backend=_Fresh(), **kw)  # type: ignore[arg-type]
+    push, calm = np.full(1, -1.0, np.float32), np.full(1, 0.2, np.float32)
+    for e in (env, ref):
+        e.reset(seed=1)
+        while True:
+            *_, te, tr, info = e.step(push)
+            if te or tr:
+                break
+        assert info["end"] == "captured"
+    ref._scenario = None
+    got, want = [env.reset(seed=2)], [ref.reset(seed=2)]
+    for _ in range(40):
+        got.append(env.step(calm))
+        want.append(ref.step(calm))
+    _same(got, want, "after the capture")
+    assert env._initial is not None  # renewed, not built again
