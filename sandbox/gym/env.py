@@ -181,6 +181,17 @@ class SimBackend:
     def pop_events(self, plant: Any) -> list[Any]:
         return plant.pop_events()
 
+    @staticmethod
+    def pop_events_many(worlds: Sequence[Any]) -> list[list[Any]]:
+        """:meth:`pop_events` of each world (``World.pop_events``: its event log's new
+        entries), an empty list without the call where its log has nothing new (most
+        worlds, most ticks: the batched vector env's)."""
+        out: list[list[Any]] = []
+        for w in worlds:
+            ev = w.event_log
+            out.append(ev.pop() if ev.popped != len(ev.log) else [])
+        return out
+
     def apply(self, plant: Plant, command: ActuatorCommand) -> None:
         plant.apply(command)
 
@@ -446,28 +457,51 @@ class MarbleEnv(gym.Env):
 
         On the simulated pool (:class:`SimBackend`) the last episode's world is renewed
         instead of built again when that is bit for bit a fresh world
-        (:func:`sandbox.world.snapshot.renew`: one marble, nothing drawn in building it, no
-        parameter overrides or draws beside the seed, the last episode not stopped by an
-        error); else a fresh world.
+        (:func:`sandbox.world.snapshot.renew`: nothing drawn in building it, no bond or
+        needle, no parameter overrides or draws beside the seed, the last episode not
+        stopped by an error; several marbles' shapes numbered as a fresh space numbers
+        them); else a fresh world.
 
         ``options={"overrides": {key: value}}`` sets plant parameters for this episode
         (not ``sim.seed``: the world's seed is drawn from ``seed``, a ParameterError says so).
         """
+        self._begin(seed, options)
+        try:
+            return self._first()
+        except BaseException:
+            self._failed()
+            raise
+
+    def _begin(self, seed: int | None, options: dict[str, Any] | None) -> None:
+        """:meth:`reset` up to the first observation (:meth:`_first`): the generator, the
+        plant and the episode's counters (the batched vector env observes its copies at
+        once after this)."""
         super().reset(seed=seed)
         if self._closed:
             raise gym.error.ClosedEnvironmentError("reset() on a closed environment")
         if self._plant is not None:
             self.backend.end_episode(self._plant, "reset")
         try:
-            return self._reset(options)
+            self._reset(options)
         except BaseException:
-            if self._plant is not None:
-                self.backend.end_episode(self._plant, "exception")
-            self._done = True
-            self._initial = None
+            self._failed()
             raise
 
-    def _reset(self, options: dict[str, Any] | None) -> tuple[np.ndarray, dict[str, Any]]:
+    def _failed(self) -> None:
+        """A reset stopped by an exception: the episode over, the next world a fresh one."""
+        if self._plant is not None:
+            self.backend.end_episode(self._plant, "exception")
+        self._done = True
+        self._initial = None
+
+    def _first(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """The episode's first observation and info (the end of :meth:`reset`): the frame of
+        tick 0, no events in the info."""
+        self._observe()
+        obs = self._obs()
+        return obs, self._info(events=[], reward_parts=None)
+
+    def _reset(self, options: dict[str, Any] | None) -> None:
         rng = self.np_random
         overrides: dict[str, Any] = {}
         if self.sampler is not None:
@@ -475,15 +509,17 @@ class MarbleEnv(gym.Env):
         if options and "overrides" in options:
             _no_seed(options["overrides"], "options['overrides']")
             overrides.update(dict(options["overrides"]))
-        overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
-        self.plant_params = override(self.params, overrides)
+        seed = overrides["sim.seed"] = int(rng.integers(0, 2**63 - 1))
+        self.plant_params = (override(self.params, overrides) if len(overrides) > 1
+                             else with_seed(self.params, seed))
         if self._scenario is None or self._task_logic:  # fresh task logic, nominal model
             # (without task logic the env reads the scenario's map and trajectories only,
             # built from the nominal params alone: the same every episode)
             self._scenario = self.module.build(self.params)
         # the simulated pool's last world back to its start with the new seed when that is
-        # a fresh world's bits (snapshot.renew says when: one marble, nothing drawn building
-        # it), else a fresh world; a world built with other overrides than the seed is not kept
+        # a fresh world's bits (snapshot.renew says when: nothing drawn building it, no
+        # bond), else a fresh world; a world built with other overrides than the seed is not
+        # kept
         from sandbox.world.snapshot import initial_state, renew  # with the first world's
         from sandbox.world.world import World  # modules (import sandbox.gym stays light)
 
@@ -505,9 +541,6 @@ class MarbleEnv(gym.Env):
         self._x_hold = trajectory_start(self._scenario)
         self._energy0 = self.backend.energy_j(p)
         self._done = False
-        self._observe()
-        obs = self._obs()
-        return obs, self._info(events=[], reward_parts=None)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control tick with ``action`` (see the class docstring)."""
@@ -926,12 +959,13 @@ def _true_columns(worlds: Sequence[Any]) -> tuple[list[float], np.ndarray, list[
     vals: list[float] = []
     ts: list[float] = []
     needle: list[float] = []
+    add_t, add_needle = ts.append, needle.append
     for w in worlds:
         for m in w.bodies.marbles:
             s = m.s  # the marble's hot fields (what its properties read)
             vals += (s.x, s.y, s.vx, s.vy, m.volume, s.radius)
-        ts.append(w.stepper.t)  # World.t_s
-        needle.append(w.needle.volume_m3)  # World.needle_volume_m3
+        add_t(w.stepper.t)  # World.t_s
+        add_needle(w.needle.volume_m3)  # World.needle_volume_m3
     return ts, np.array(vals, float).reshape(-1, 6).T.copy(), needle
 
 
@@ -958,6 +992,15 @@ def true_state(world: Any) -> dict[str, Any]:
     ts, a, needle = _true_columns([world])
     return {"t_s": ts[0], "x_m": a[0], "y_m": a[1], "vx_m_s": a[2], "vy_m_s": a[3],
             "volume_m3": a[4], "radius_m": a[5], "needle_volume_m3": needle[0]}
+
+
+def with_seed(params: Params, seed: int) -> Params:
+    """``override(params, {"sim.seed": seed})`` for an int ``seed`` (what ``override`` makes
+    of it: the same blocks, the ``sim`` block's seed replaced, checked by its own
+    ``__post_init__``), without looking the key up: a reset's one override."""
+    from dataclasses import replace
+
+    return replace(params, sim=replace(params.sim, seed=seed))
 
 
 def _no_seed(overrides: Any, name: str) -> None:

@@ -71,7 +71,7 @@ _ERRORS = {"actuators.noise_std_a": 0.01, "actuators.ripple_a": 0.02, "actuators
     ("setup1", {}, True),
     ("setup1", _ERRORS, True),  # the actuators' noise, ripple, heating; the drag law
     ("setup1", {"disturbance.force_std_n": 1e-6}, False),  # a marble's first draw at build
-    ("two-marbles", {}, False),  # several shapes in the space: fresh worlds
+    ("two-marbles", {}, True),  # several shapes, numbered as a fresh space numbers them
 ])
 def test_renewed_world_is_a_fresh_worlds_bits(scenario: str, over: dict[str, Any],
                                               renewed: bool) -> None:
@@ -128,15 +128,18 @@ class _FreshEnv(MarbleEnv):
         return super().reset(**kw)
 
 
-def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds() -> None:
+@pytest.mark.parametrize("scenario", ["setup1", "two-marbles"])
+def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds(
+        scenario: str) -> None:
     """Autoresets (next step) of the batched vector env, its worlds renewed: every step's
     observations, rewards, ends and infos the bits of SyncVectorEnv's of fresh worlds."""
     n, kw = 3, {"duration_s": 0.4, "exit_margin_m": 0.08}  # short episodes, early exits
-    v = MarbleVectorEnv("setup1", num_envs=n, **kw)
-    s = gym.vector.SyncVectorEnv([lambda: _FreshEnv("setup1", **kw) for _ in range(n)])
+    v = MarbleVectorEnv(scenario, num_envs=n, **kw)
+    s = gym.vector.SyncVectorEnv([lambda: _FreshEnv(scenario, **kw) for _ in range(n)])
     _same(v.reset(seed=7), s.reset(seed=7), "reset")
     worlds = [e._plant for e in v.envs]
-    acts = np.linspace(-1, 1, 40 * n, dtype=np.float32).reshape(40, n, 1)
+    dim = v.single_action_space.shape[0]  # type: ignore[index]
+    acts = np.linspace(-1, 1, 40 * n * dim, dtype=np.float32).reshape(40, n, dim)
     ends = 0
     for k, a in enumerate(acts):
         r1, r2 = v.step(a), s.step(a)
@@ -144,5 +147,100 @@ def test_the_batched_vector_env_renewing_is_sync_vector_env_of_fresh_worlds() ->
         ends += int((r1[2] | r1[3]).sum())
     assert ends >= 2 * n
     assert [e._plant for e in v.envs] == worlds  # renewed, not built again
+    # every copy reset at once: their first observations measured together (no Measurement
+    # made), the bits of SyncVectorEnv's resets
+    for seeds in ([3, 3, 40], None, 11):
+        _same(v.reset(seed=seeds), s.reset(seed=seeds), f"reset {seeds}")
+        assert all(e._meas is None for e in v.envs)
+        _same(list(v.step(acts[0])), list(s.step(acts[0])), f"after reset {seeds}")
     v.close()
     s.close()
+
+
+@pytest.mark.parametrize("scenario", ["setup1", "two-marbles"])
+def test_a_world_renewed_after_a_contact_steps_as_a_fresh_one(scenario: str) -> None:
+    """A world whose episode ends with its marbles held against a magnet's housing (a
+    contact solved on the last step: bias velocities left for the next step, arbiters
+    cached) renewed by ``snapshot.renew``: its shapes numbered as a fresh world's, and the
+    next 200 ticks with commands the bits of a fresh world's (true x, velocities, events)."""
+    from sandbox.magnetics.plant_io import ActuatorCommand
+    from sandbox.params import override
+    from sandbox.tasks import get
+    from sandbox.world import snapshot
+
+    mod = get(scenario)
+    params = override(mod.default_params(), {"sim.seed": 3})
+    angles = (90.0, 90.0) if scenario == "two-marbles" else ()
+
+    def run(w: Any, n: int) -> list[tuple[bytes, bytes, bytes, int]]:
+        out = []
+        for k in range(1, n):
+            w.apply(ActuatorCommand(0.4 * float(np.sin(k / 7.0)), angles))
+            w.advance_to(k / 30.0)
+            st = w.bodies.state()
+            out.append((st["x_m"].tobytes(), st["vx_m_s"].tobytes(), st["vy_m_s"].tobytes(),
+                        len(w.event_log.log)))
+        return out
+
+    fresh = mod.make_world(params)
+    want_numbers = snapshot.shape_numbers(fresh)
+    want = run(fresh, 200)
+    w = mod.make_world(params)
+    snap = snapshot.initial_state(w)
+    assert snap is not None and snap["shape_numbers"] == want_numbers
+    for k in range(1, 400):  # no command: the marbles drift onto the magnets and stay
+        w.advance_to(k / 30.0)
+    assert any(e.kind == "captured" for e in w.event_log.log)
+    bias = snapshot._body_bias(w)
+    assert bias is not None and any(b.v_bias.x != 0.0 for b in bias)
+    for _ in range(2):  # renewed twice: the numbers a fresh space's each time
+        assert snapshot.renew(w, snap, params)
+        assert snapshot.shape_numbers(w) == want_numbers
+        assert [type(s).__name__ for s in w.bodies.space.shapes] == [
+            type(s).__name__ for s in fresh.bodies.space.shapes]
+        assert run(w, 200) == want
+
+
+def test_with_seed_is_override_of_the_seed() -> None:
+    """A reset's plant parameters (``with_seed``) are ``override``'s for ``sim.seed``: equal
+    trees, the seed an int as given (above 2**53 too), a bad seed refused alike."""
+    from sandbox.gym.env import with_seed
+    from sandbox.params import override
+    from sandbox.tasks import get
+
+    for name in ("setup1", "two-marbles", "carry"):
+        p = override(get(name).default_params(), {"marble.beta": 1.25})
+        for seed in (0, 7, 2**53 + 1, 2**63 - 2):
+            got, want = with_seed(p, seed), override(p, {"sim.seed": seed})
+            assert got == want and type(got.sim.seed) is int and got.sim.seed == seed
+            assert got.marble is p.marble and got.forces == want.forces
+    with pytest.raises(ValueError):
+        override(p, {"sim.seed": -1})
+    with pytest.raises(ValueError):
+        with_seed(p, -1)
+
+
+@pytest.mark.parametrize("mode", ["force", "actuators"])
+def test_the_episode_after_a_capture_is_a_fresh_worlds(mode: str) -> None:
+    """An episode that ends captured (the marble held against the magnet's housing: a
+    contact solved on its last step), then a reset that renews the world: the next episode's
+    observations and rewards are a fresh world's (on main before this test they differed
+    from the next episode's first steps: the bias velocity the contact left)."""
+    kw = {"duration_s": 6.0, "action_mode": mode}
+    env = MarbleEnv("setup1", **kw)
+    ref = MarbleEnv("setup1", backend=_Fresh(), **kw)  # type: ignore[arg-type]
+    push, calm = np.full(1, -1.0, np.float32), np.full(1, 0.2, np.float32)
+    for e in (env, ref):
+        e.reset(seed=1)
+        while True:
+            *_, te, tr, info = e.step(push)
+            if te or tr:
+                break
+        assert info["end"] == "captured"
+    ref._scenario = None
+    got, want = [env.reset(seed=2)], [ref.reset(seed=2)]
+    for _ in range(40):
+        got.append(env.step(calm))
+        want.append(ref.step(calm))
+    _same(got, want, "after the capture")
+    assert env._initial is not None  # renewed, not built again
