@@ -7,7 +7,9 @@ first use compiles ``kernel.c`` into a shared library in the cache directory (ab
 once per source and compiler) and loads it with cffi in ABI mode, so no Python headers are
 needed. The C code does the same floating-point operations in the same order as the Python
 path (built with ``-ffp-contract=off``, no fast-math), so a run gives the same bits with and
-without it; ``tests/world/test_world_kernel.py`` checks that on every scenario.
+without it; ``tests/world/test_world_kernel.py`` checks that on every scenario. The structs'
+declarations (``DECLARATIONS``) come as cffi's out-of-line module kept in the cache
+(:func:`sandbox.cbuild.cached_ffi`: made once, no C parser at run time; ``FFI_DETAIL``).
 
 Choosing
 --------
@@ -32,9 +34,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import cffi
-
 from sandbox.cbuild import cache_dir as cache_dir  # the one cache directory (re-exported)
+from sandbox.cbuild import cached_ffi
 from sandbox.errors import ConfigError
 from sandbox.world import engine_adapter
 
@@ -87,12 +88,15 @@ CAPTURED_NEW = 2  # fm_marble.captured of a marble the kernel captured and Pytho
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 CHOICES = ("auto", "c", "python")
 
-ffi = cffi.FFI()
-ffi.cdef(_cdef_block(SKIP_SOURCE.read_text()))  # Chipmunk's layout and fm_skip (fm_world's)
-ffi.cdef(_cdef_block(NEEDLE_SOURCE.read_text()))  # fm_needle (fm_world's), needle.c's test entry
-ffi.cdef(CDEF)
-ffi.cdef(_cdef_block(LOCKSTEP_SOURCE.read_text()))  # lockstep.c's struct (issue 15)
-ffi.cdef(FUNCS)
+DECLARATIONS = (
+    _cdef_block(SKIP_SOURCE.read_text()),  # Chipmunk's layout and fm_skip (fm_world's)
+    _cdef_block(NEEDLE_SOURCE.read_text()),  # fm_needle (fm_world's), needle.c's test entry
+    CDEF,
+    _cdef_block(LOCKSTEP_SOURCE.read_text()),  # lockstep.c's struct (issue 15)
+    FUNCS,
+)
+# the declarations' FFI from the cache (no pycparser at run time), else parsed now
+ffi, FFI_DETAIL = cached_ffi("fmkernel", DECLARATIONS)
 
 _lib: Any = None
 _status: dict[str, str] = {}
@@ -255,6 +259,7 @@ def main() -> int:
     """Build the kernel and print what the world will use (``sandbox kernel``)."""
     s = status()
     print(f"kernel: {s['kernel']} ({s['detail']})")
+    print(f"declarations: {FFI_DETAIL}")
     e = engine_adapter.status()
     print(f"engine: pymunk {e['pymunk']}, scipy {e['scipy']}, fast body I/O {e['fast_body_io']}"
           + (f"; fallbacks: {e['fallbacks']}" if e["fallbacks"] else ""))

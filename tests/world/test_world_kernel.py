@@ -339,12 +339,16 @@ def test_without_a_compiler_the_prebuilt_kernel_is_taken(tmp_path):
     code = ("import shutil; from sandbox.world import kernel; from sandbox.tasks import get;"
             "from sandbox.world.world import World; m = get('setup1');"
             "w = m.make_world(m.default_params());"
-            "print(shutil.which('cc'), shutil.which('gcc'), w.kernel, kernel.status()['detail'])")
+            "print(shutil.which('cc'), shutil.which('gcc'), w.kernel, kernel.status()['detail'],"
+            "kernel.FFI_DETAIL)")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=120, check=True).stdout.split()
     assert out[:3] == ["None", "None", "c"], out
     assert out[3] == "prebuilt" and "_fmkernel" in out[4]
-    assert not (tmp_path / "cache").exists()  # nothing was built
+    # nothing was compiled: the cache holds only the declarations' module (no compiler needed)
+    assert out[5] == "cached", out
+    cached = [p.name for p in (tmp_path / "cache").rglob("*") if p.is_file()]
+    assert len(cached) == 1 and cached[0].startswith("fmkernel-ffi-"), cached
 
 
 def test_a_prebuilt_kernel_of_other_sources_is_not_taken(monkeypatch):
