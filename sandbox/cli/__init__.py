@@ -12,7 +12,7 @@ import errno
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -241,10 +241,77 @@ def _version() -> str:
     return f"sandbox (fm-sandbox) {__version__}"
 
 
-def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
+def _add_hw(sub: argparse._SubParsersAction) -> None:
+    try:
+        from hardware.cli import add_hw_parser
+    except ImportError:  # pragma: no cover - hardware is part of the same distribution
+        return
+    add_hw_parser(sub)
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    try:
+        from sandbox.cli.sweep import add_sweep_parsers
+    except ImportError:
+        return
+    add_sweep_parsers(sub)
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from sandbox.cli.bench import add_bench_parser  # issue 16: bench-controllers
+
+    add_bench_parser(sub)
+
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from sandbox.cli.reproduce import add_reproduce_parser
+
+    add_reproduce_parser(sub)
+
+
+def _add_fit(sub: argparse._SubParsersAction) -> None:
+    from sandbox.cli.fit import add_fit_parser  # system identification (issue 12)
+
+    add_fit_parser(sub)
+
+
+def _add_protocol(sub: argparse._SubParsersAction) -> None:
+    from sandbox.cli.protocol import add_protocol_parser  # issue 28: protocols
+
+    add_protocol_parser(sub)
+
+
+def _add_array(sub: argparse._SubParsersAction) -> None:
+    from sandbox.cli.array import add_array_parser  # actuator arrays (issue 29)
+
+    add_array_parser(sub)
+
+
+# The commands defined in this module, and those of the other modules by the function that
+# adds them (in ``sandbox --help`` order; tests/tasks/test_cli_groups.py checks the names
+# against what each function adds). ``sandbox NAME ...`` builds only NAME's, so a run does not
+# import the other commands' modules (about 40 ms of a whole process); any other first word
+# (none, ``--help``, a typo) builds them all.
+_CORE = ("params", "forcemap", "list", "kernel", "run", "view", "compare")
+_GROUPS: tuple[tuple[tuple[str, ...], Callable[[argparse._SubParsersAction], None]], ...] = (
+    (("hw",), _add_hw),
+    (("sweep", "sweep-plot", "robust", "tune"), _add_sweep),
+    (("bench-controllers",), _add_bench),
+    (("reproduce",), _add_reproduce),
+    (("fit",), _add_fit),
+    (("protocol",), _add_protocol),
+    (("array",), _add_array),
+)
+_ALL = frozenset(_CORE).union(*(names for names, _ in _GROUPS))
+
+
+def build_parser(scenario: str | None = None, command: str | None = None
+                 ) -> argparse.ArgumentParser:
     """The argument parser of the ``sandbox`` command.
 
     ``scenario``: the name given to ``sandbox run``, whose ``task.*`` keys ``--help`` lists.
+    ``command``: the command about to be parsed (``argv[0]``); when it is a known one, the
+    other modules' commands are left out (the same parse of that command, a faster start).
     """
     ap = OneLineParser(
         prog="sandbox",
@@ -323,34 +390,10 @@ def build_parser(scenario: str | None = None) -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_compare)
 
-    try:
-        from hardware.cli import add_hw_parser
-    except ImportError:  # pragma: no cover - hardware is part of the same distribution
-        add_hw_parser = None  # type: ignore[assignment]
-    if add_hw_parser is not None:
-        add_hw_parser(sub)
-    try:
-        from sandbox.cli.sweep import add_sweep_parsers
-    except ImportError:
-        add_sweep_parsers = None  # type: ignore[assignment]
-    if add_sweep_parsers is not None:
-        add_sweep_parsers(sub)
-    from sandbox.cli.bench import add_bench_parser  # issue 16: bench-controllers
-
-    add_bench_parser(sub)
-    from sandbox.cli.reproduce import add_reproduce_parser
-
-    add_reproduce_parser(sub)
-    from sandbox.cli.fit import add_fit_parser  # system identification (issue 12)
-
-    add_fit_parser(sub)
-    from sandbox.cli.protocol import add_protocol_parser  # issue 28: protocols
-
-    add_protocol_parser(sub)
-
-    from sandbox.cli.array import add_array_parser  # actuator arrays (issue 29)
-
-    add_array_parser(sub)
+    only = command if command in _ALL else None  # a known command: its own group alone
+    for names, add in _GROUPS:
+        if only is None or only in names:
+            add(sub)
     return ap
 
 
@@ -367,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # `sandbox run NAME --help` lists NAME's task.* keys
     name = argv[1] if len(argv) > 1 and argv[0] == "run" else None
-    ap = build_parser(name)
+    ap = build_parser(name, argv[0] if argv else None)
     try:
         args = ap.parse_args(argv)
     except SystemExit as e:  # a usage error (one line, OneLineParser.error): status 2
