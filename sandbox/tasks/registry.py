@@ -112,6 +112,42 @@ def _import(name: str, where: str) -> None:
         raise ConfigError(f"scenario module {name!r} ({where}) cannot be imported: {e}") from None
 
 
+def _may_declare(group: str) -> bool:
+    """False only when no distribution :mod:`importlib.metadata` can find declares ``group``.
+
+    Importing it and reading every distribution's entry points is about 40 ms of a run's
+    start; this looks where its path finder looks (every ``sys.path`` folder's ``*.dist-info``
+    and ``*.egg-info``, an ``.egg``'s ``EGG-INFO``) for an ``entry_points.txt`` that names the
+    group at all. Anything else that could hold distributions (a zip on the path, another
+    finder that lists them) answers True: then importlib.metadata decides, as before.
+    """
+    import importlib.machinery
+
+    if any(hasattr(f, "find_distributions") and f is not importlib.machinery.PathFinder
+           for f in sys.meta_path):
+        return True
+    needle = group.encode()
+    for entry in sys.path:
+        base = os.fsdecode(entry) if entry else "."
+        try:
+            names = os.listdir(base)
+        except NotADirectoryError:  # a zip file
+            return True
+        except OSError:  # not there (or a path hook's name): nothing found there either
+            continue
+        egg = base.lower().endswith(".egg")
+        for n in names:
+            low = n.lower()
+            if low.endswith((".dist-info", ".egg-info")) or (egg and low == "egg-info"):
+                try:
+                    with open(os.path.join(base, n, "entry_points.txt"), "rb") as f:
+                        if needle in f.read():
+                            return True
+                except OSError:  # none (or a one-file .egg-info): no entry points
+                    continue
+    return False
+
+
 def discover() -> None:
     """Import the built-in scenario modules, the entry points and ``FM_SANDBOX_SCENARIOS``.
 
@@ -133,10 +169,12 @@ def discover() -> None:
             for info in pkgutil.iter_modules(pkg.__path__):
                 if not info.name.startswith("_"):
                     importlib.import_module(f"{pkg.__name__}.{info.name}")
-            from importlib.metadata import entry_points
+            if _may_declare(ENTRY_POINT_GROUP):
+                from importlib.metadata import entry_points
 
-            for ep in entry_points(group=ENTRY_POINT_GROUP):
-                _import(ep.value.split(":")[0], f"entry point {ep.name} of {ENTRY_POINT_GROUP}")
+                for ep in entry_points(group=ENTRY_POINT_GROUP):
+                    _import(ep.value.split(":")[0],
+                            f"entry point {ep.name} of {ENTRY_POINT_GROUP}")
             for name in filter(None, (s.strip() for s in os.environ.get(ENV_VAR, "").split(","))):
                 _import(name, ENV_VAR)
             _discovered = True

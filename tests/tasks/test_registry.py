@@ -70,3 +70,32 @@ def test_python_m_on_a_scenario_module_runs_it(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert "setup3: MAE" in r.stdout
     assert (out / "metrics.json").exists()
+
+
+def test_entry_points_are_read_only_where_a_distribution_may_declare_some(tmp_path, monkeypatch):
+    import importlib.metadata
+
+    # every group of this environment's entry points is seen, and a group nobody declares not
+    groups = {ep.group for d in importlib.metadata.distributions() for ep in d.entry_points}
+    assert groups and all(registry._may_declare(g) for g in groups)
+    assert not registry._may_declare("fm_sandbox.no-such-group")
+    info = tmp_path / "Some_Pkg-1.0.dist-info"
+    info.mkdir()
+    (info / "entry_points.txt").write_text("[console_scripts]\nx = y:z\n")
+    monkeypatch.setattr(sys, "path", [str(tmp_path), str(tmp_path / "missing")])
+    assert not registry._may_declare(registry.ENTRY_POINT_GROUP)
+    (info / "entry_points.txt").write_text(f"[{registry.ENTRY_POINT_GROUP}]\nx = y\n")
+    assert registry._may_declare(registry.ENTRY_POINT_GROUP)
+    (info / "entry_points.txt").unlink()
+    (tmp_path / "a.zip").write_bytes(b"")  # a zip on the path: importlib.metadata decides
+    monkeypatch.setattr(sys, "path", [str(tmp_path), str(tmp_path / "a.zip")])
+    assert registry._may_declare(registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(sys, "path", [str(tmp_path)])
+    assert not registry._may_declare(registry.ENTRY_POINT_GROUP)
+
+    class Lister:  # another finder that lists distributions
+        def find_distributions(self, context=None):
+            return iter(())
+
+    monkeypatch.setattr(sys, "meta_path", [*sys.meta_path, Lister()])
+    assert registry._may_declare(registry.ENTRY_POINT_GROUP)
