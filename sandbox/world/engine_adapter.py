@@ -23,6 +23,7 @@ on the public API only.
 from __future__ import annotations
 
 import ctypes
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -43,7 +44,22 @@ def _version(s: str) -> tuple[int, int]:
 
 
 def _installed_pymunk() -> str:
-    # the distribution's version: pymunk 7.0.0's own ``pymunk.version`` says "2.0.0"
+    # the distribution's version: pymunk 7.0.0's own ``pymunk.version`` says "2.0.0". Read
+    # from the one pymunk-*.dist-info beside the imported package when there is one (what
+    # importlib.metadata finds there; its import is about 30 ms of a run's start), else by it.
+    site = os.path.dirname(os.path.dirname(os.path.abspath(pymunk.__file__ or "")))
+    try:
+        infos = [n for n in os.listdir(site)
+                 if n.lower().startswith("pymunk-") and n.lower().endswith(".dist-info")]
+        if len(infos) == 1:
+            with open(os.path.join(site, infos[0], "METADATA"), encoding="utf-8") as f:
+                for line in f:
+                    if line.startswith("Version:"):
+                        return line[len("Version:"):].strip()
+                    if not line.strip():  # the end of the headers
+                        break
+    except OSError:
+        pass
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -20,6 +20,21 @@ def test_pymunk_6_is_refused_with_what_to_install() -> None:
     ea.check_pymunk((7, 0))  # the lower bound itself is accepted
 
 
+def test_pymunks_version_is_its_distributions(tmp_path, monkeypatch) -> None:
+    import importlib.metadata
+
+    want = importlib.metadata.version("pymunk")
+    assert ea.PYMUNK == ea._installed_pymunk() == want  # read beside the package
+    for n in ("pymunk-7.0.0.dist-info", "pymunk-7.1.0.dist-info"):  # two: not guessed
+        (tmp_path / n).mkdir()
+        (tmp_path / n / "METADATA").write_text(f"Name: pymunk\nVersion: {n[7:12]}\n\n")
+    monkeypatch.setattr(pymunk, "__file__", str(tmp_path / "pymunk" / "__init__.py"))
+    assert ea._installed_pymunk() == want  # importlib.metadata's
+    (tmp_path / "pymunk-7.1.0.dist-info" / "METADATA").unlink()
+    (tmp_path / "pymunk-7.1.0.dist-info").rmdir()
+    assert ea._installed_pymunk() == "7.0.0"
+
+
 def test_internals_only_in_the_tested_range() -> None:
     assert ea.internals_supported((7, 0))
     assert ea.internals_supported((7, 99))
