@@ -117,7 +117,7 @@ def _generate_ffi(name: str, cdefs: Sequence[str], path: Path) -> str:
     A subprocess loads it and realizes every type (an abort there cannot take this process
     with it); only when it ran and its layout equals the parsed FFI's is the module kept as is,
     else the file records why and holds no FFI (the in-line one is used; not tried again for
-    these declarations)."""
+    these declarations). OSError when the check could not be run (nothing is written)."""
     import contextlib
     import io
     import json
@@ -138,12 +138,15 @@ def _generate_ffi(name: str, cdefs: Sequence[str], path: Path) -> str:
         try:
             r = subprocess.run([sys.executable, "-c", _CHECK, root, tmp], capture_output=True,
                                text=True, timeout=120)
+        except (OSError, subprocess.SubprocessError) as e:  # not run through: again next time
+            raise OSError(f"the check did not run: {e}") from None
+        try:
             ok = r.returncode == 0 and json.loads(r.stdout) == json.loads(
                 json.dumps(ffi_layout(inline)))
-            why = "" if ok else (f"the check exited {r.returncode}" if r.returncode
-                                 else "the check's layout differs from the parsed one")
-        except (OSError, subprocess.SubprocessError, ValueError) as e:
-            ok, why = False, f"the check failed: {e}"
+        except ValueError:  # it printed no layout
+            ok = False
+        why = "" if ok else (f"the check exited {r.returncode}" if r.returncode
+                             else "the check's layout differs from the parsed one")
         if not ok:
             Path(tmp).write_text(f"# {name}: out-of-line FFI not used\nffi = None\n"
                                  f"reason = {why!r}\n")

@@ -67,3 +67,11 @@ def test_a_cache_that_cannot_be_written_parses_in_line(tmp_path, monkeypatch):
     ffi, how = cbuild.cached_ffi("t", SELF_REF)
     assert how.startswith("parsed at import (") and "no cache" not in how, how
     assert ffi.typeof("pfn").kind == "function"
+
+
+def test_a_check_that_could_not_run_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("FM_SANDBOX_CACHE", str(tmp_path))
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python"))
+    ffi, how = cbuild.cached_ffi("t", SELF_REF)
+    assert how.startswith("parsed at import (OSError: the check did not run"), how
+    assert list(tmp_path.iterdir()) == []  # tried again next time
