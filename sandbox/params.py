@@ -26,7 +26,6 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import threading
 from collections.abc import Callable, Mapping
@@ -378,6 +377,8 @@ def override(params: Params, values: dict[str, Any]) -> Params:
         fdefs = {f.name: f for f in fields(blk)} if blk is not None else {}
         if fname not in fdefs:
             # the valid keys only for the message (a reset of a gym env overrides its seed)
+            import difflib  # (only for this message)
+
             near = difflib.get_close_matches(key, valid_keys(params), n=4, cutoff=0.5)
             raise UnknownParameterError(key, near)
         meta: Mapping[str, Any] = fdefs[fname].metadata or {}

@@ -27,10 +27,7 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
-import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -121,6 +118,11 @@ def cache_key(compiler: str) -> str:
 
 
 def _build() -> Path:
+    # (imported here: a run on the prebuilt or cached library never builds)
+    import shutil
+    import subprocess
+    import tempfile
+
     cc = os.environ.get("CC", "cc")
     exe = shutil.which(cc)
     if exe is None:
@@ -181,6 +183,8 @@ def load() -> Any:
     _lib = prebuilt()
     if _lib is not None:
         return _lib
+    import subprocess
+
     try:
         path = _build()
         _lib = ffi.dlopen(str(path))

@@ -34,7 +34,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
-import difflib
 import importlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -623,6 +622,8 @@ def _build(name: str, raw: Mapping[str, Any]) -> tuple[str, Any, dict[str, Any]]
     given = {k: v for k, v in raw.items() if k != "impl"}
     for k in given:
         if k not in decl:
+            import difflib  # (only for the message)
+
             near = difflib.get_close_matches(k, list(decl), n=4, cutoff=0.5)
             raise UnknownParameterError(
                 f"forces.{name}.{k}", [f"forces.{name}.{n}" for n in near] or
@@ -704,6 +705,8 @@ def parameter(params: Params, key: str) -> tuple[Any, Mapping[str, Any]]:
     raw = params.forces.get(name)
     if raw is None or k == "impl" or k not in raw:
         known = [f"forces.{n}.{p}" for n, r in params.forces.items() for p in r if p != "impl"]
+        import difflib  # (only for the message)
+
         near = difflib.get_close_matches(key, known, n=4, cutoff=0.5)
         raise UnknownParameterError(key, near)
     decl = _declared(load_impl(name, raw["impl"]))
