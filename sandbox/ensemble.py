@@ -128,6 +128,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -228,11 +229,11 @@ def _is_array_map(m: Any) -> bool:
 
 def _fallbacks(ctl: Any) -> dict[int, str]:
     """The tick's fallback notes of a stacked controller (entry -> ``mpc_fallback:<why>``):
-    only a stacked MPC falls back (:attr:`StackedMPC.notes`; imported here, as
-    :func:`stack_controllers` does, so that a run without MPC does not import it)."""
-    from sandbox.control.mpc import StackedMPC
-
-    return ctl.notes if isinstance(ctl, StackedMPC) else {}
+    only a stacked MPC falls back (:attr:`StackedMPC.notes`). Called every tick: a StackedMPC
+    exists only once its module is imported (:func:`stack_controllers` imports it), so a run
+    without MPC neither imports it nor pays an import statement a tick."""
+    mpc = sys.modules.get("sandbox.control.mpc")
+    return ctl.notes if mpc is not None and isinstance(ctl, mpc.StackedMPC) else {}
 
 
 def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
