@@ -30,6 +30,14 @@ the kernel's disk cache is named after all their code.
 ``FM_SANDBOX_JIT=python`` in the environment keeps every kernel uncompiled (``auto``, the
 default, compiles when numba is installed and N >= THRESHOLD).
 
+Where the compiled kernels are kept (numba's disk cache, loaded at a process's first call of
+each: about 3 ms a kernel once numba has started): next to their sources (the package's
+``__pycache__``) when that is writable, as in a checkout or an editable install; on an
+installed package whose directory is not, in ``$FM_SANDBOX_CACHE/numba`` when that is set,
+else numba's user cache (``~/.cache/numba``); ``NUMBA_CACHE_DIR`` overrides all of them.
+With no writable place at all the kernels are compiled in every process (about 0.2-0.9 s
+each) and the first says so in one line, instead of numba's error.
+
 Examples
 --------
 >>> def double(x, out):
@@ -47,6 +55,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
+import tempfile
 import types
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -71,13 +81,43 @@ def _load() -> Any:
             # Intel's SVML (when icc_rt is installed) would vectorise math.pow with its own
             # last bits: off, so the compiled loops call libm's pow as the Python source does
             os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
+            place = _cache_place()
             try:
                 import numba
             except ImportError:
                 _why = "numba not installed (pip install 'fm-sandbox[fast]')"
             else:
+                cfg: Any = numba.config
+                if place and not cfg.CACHE_DIR:  # numba was imported before this
+                    cfg.CACHE_DIR = place
                 _numba = numba
     return _numba
+
+
+def _writable(d: str) -> bool:
+    """Whether numba could keep its cache in ``d`` (created if missing), tested as numba
+    tests it: a temporary file written there."""
+    try:
+        os.makedirs(d, exist_ok=True)
+        tempfile.TemporaryFile(dir=d).close()
+    except OSError:
+        return False
+    return True
+
+
+def _cache_place() -> str:
+    """Point numba's cache at ``$FM_SANDBOX_CACHE/numba`` when the package's ``__pycache__``
+    is not writable (an installed package) and the user named the sandbox's cache (numba's
+    own choice then is its user cache, whatever ``FM_SANDBOX_CACHE`` says). Before numba's
+    import, which reads ``NUMBA_CACHE_DIR`` from the environment. The directory chosen, or
+    ``""``."""
+    mine = os.environ.get("FM_SANDBOX_CACHE")
+    if not mine or os.environ.get("NUMBA_CACHE_DIR"):
+        return ""
+    if _writable(os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+        return ""
+    os.environ["NUMBA_CACHE_DIR"] = place = os.path.join(mine, "numba")
+    return place
 
 
 def status() -> str:
@@ -162,7 +202,28 @@ def _njit_new(nb: Any, fn: Callable[..., Any], cache: bool) -> Any:
         new.__qualname__ = f"{fn.__qualname__}_{tag.hexdigest()[:12]}"
         new.__module__, new.__doc__ = fn.__module__, fn.__doc__
         fn = new
-    return nb.njit(cache=cache, fastmath=False, error_model="numpy")(fn)
+    opts = {"fastmath": False, "error_model": "numpy"}
+    if cache:
+        try:
+            return nb.njit(cache=True, **opts)(fn)
+        except RuntimeError as e:  # numba found no writable cache directory for fn's file
+            if "no locator available" not in str(e):
+                raise
+            _uncached_note()
+    return nb.njit(cache=False, **opts)(fn)
+
+
+_noted = False
+
+
+def _uncached_note() -> None:
+    """Say once per process that compiled kernels are not kept (one line on stderr)."""
+    global _noted
+    if not _noted:
+        _noted = True
+        print("ticks: numba's compiled kernels cannot be cached (no writable __pycache__, "
+              "NUMBA_CACHE_DIR, FM_SANDBOX_CACHE or ~/.cache): compiled in this process",
+              file=sys.stderr)
 
 
 def _scalar_names(fn: Callable[..., Any]) -> list[str]:
