@@ -153,16 +153,19 @@ SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
 MULTI_MARBLE = ("two-marbles", "three-marbles", "carry")
 #: The registry's scenarios batched on the lean loop with their supervisor (the protocol's
 #: sequencer) called member by member in the tick (:class:`_Lockstep`): ``carry``'s two
-#: marbles, its FM controlled by Setup 3's map. The ensemble itself keys on the scenario
+#: marbles, its FM controlled by Setup 3's map; ``extract``'s FM and needle (its uptake in C,
+#: ``needle.c``, between the needle's ``enter_kernel`` and ``leave_kernel``). The ensemble itself keys on the scenario
 #: (:func:`sequenced`), not on this name.
-SUPERVISED = ("carry",)
+SUPERVISED = ("carry", "extract")
 #: Batched too, not a scenario of the registry: a protocol's scenario
 #: (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its sequencer each member's own
 #: (:func:`sequenced`), on the lean loop or the per-tick path.
 BATCHED_PROTOCOLS = ("protocol",)
 #: The registry's scenarios batched on the per-tick path with each member's own task logic
 #: (its protocol's sequencer: supervisor, stop and metrics, called member by member on the
-#: tick; issue 25 item 3): ``extract``'s FM and needle (:meth:`Ensemble._supervised`).
+#: tick; issue 25 item 3) when the lean loop refuses them: ``extract`` with a needle whose
+#: uptake runs in Python (``needle.mode`` other than pipette and constant;
+#: :meth:`Ensemble._supervised`).
 PER_TICK_SUPERVISED = ("extract",)
 
 
@@ -1186,9 +1189,10 @@ def lockstep_refusal(ens: Ensemble) -> str:
         return "members not in lockstep"
     nm = len(ens.worlds[0].bodies.marbles)
     for w in ens.worlds:
-        if (w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py
-                or w.needle.shape is not None):
+        if w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py:
             return "a member's steps need Python"
+        if w.needle.present and not _needle_in_c(w):
+            return "a needle whose uptake runs in Python (needle.mode not pipette or constant)"
         array = _is_array_map(ens.scenarios[0].actuation_map)
         if len(w.bodies.marbles) != nm or not (
                 array or (w.actuators.n_magnets <= 2 and nm in (1, 2))):
@@ -1198,6 +1202,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "an actuator array with small coils"
         if w.actuators.n_magnets != ens.worlds[0].actuators.n_magnets:
             return "members with different numbers of magnets"
+        if w.needle.present and (nm > 1 or w.added_forces):  # (needle_run: no bond held)
+            return "a needle with several marbles or added forces"
         if nm > 1 and (w.bonds.touch or w.added_forces):
             # added forces are batched for one-marble worlds (sandbox.world.forces.members);
             # bonds are the kernel's (fm_bond_filter) but for Python's after their steps
@@ -1243,6 +1249,13 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if clock_key(w) != key:
             return "members not in lockstep"
     return ""
+
+
+def _needle_in_c(w: Any) -> bool:
+    """Whether world ``w``'s needle steps in C on the lean loop (``needle.c``: modes pipette
+    and constant; :meth:`Backend.refresh <sandbox.world.backend.Backend.refresh>`'s
+    ``needle_run`` once a fresh world's first step is done)."""
+    return bool(w.needle.kernel_ok() and not w.bonds.joints)
 
 
 class _Lockstep:
@@ -1377,7 +1390,13 @@ class _Lockstep:
         # a member stops after a step whose bonds are Python's (a contact, a break: lockstep.c,
         # bond_step) for Bonds.after_step (_bonds); its events (step, order, tick, event)
         self.bond_step = np.full(n, -1, np.intc)
-        self.bond_events: list[list[tuple[int, int, int, Any]]] = [[] for _ in range(n)]
+        self.py_flags = np.zeros(n, np.intc)  # that step's flags (bonds', needle's)
+        # (step, order, index, tick, event): order 0 the bonds', 2 the needle's (after the
+        # captures', 1: Stepper.kernel_flags' order)
+        self.bond_events: list[list[tuple[int, int, int, int, Any]]] = [[] for _ in range(n)]
+        # the members whose needle steps in C (needle.c: Microneedle.enter_kernel before the
+        # tick's kernel steps, leave_kernel after them; lockstep_refusal: every needle can)
+        self.needled = [i for i, w in enumerate(ws) if w.needle.present]
         self.pos = np.zeros(n, np.intc)
         steps = np.array(plan, np.intc)
         self.steps = steps  # the kernel's (tick 1 one short when the worlds are fresh)
@@ -1399,6 +1418,7 @@ class _Lockstep:
             ("act_cur", self.act_cur), ("act_ang", self.act_ang),
             ("status", self.status), ("end_tick", self.end_tick), ("cap_tick", self.cap_tick),
             ("cap_step", self.cap_step), ("bond_step", self.bond_step),
+            ("py_flags", self.py_flags),
         ]
         for name, arr in arrays:
             assert arr.flags.c_contiguous and arr.size >= 1
@@ -1449,6 +1469,8 @@ class _Lockstep:
                 self._first_steps()
             if self.forces is not None:
                 self._plant_forces(k)
+            elif self.needled:
+                self._plant_needled(k)
             else:
                 self.lib.fm_lockstep_plant(self.e, k)
                 if self.nm > 1:
@@ -1457,12 +1479,39 @@ class _Lockstep:
             self.done = k + 1
         return self.done
 
+    def _plant_needled(self, k: int) -> None:
+        """Tick ``k``'s plant part with the members' needles in C: each running member's
+        :meth:`Microneedle.enter_kernel <sandbox.world.needle.Microneedle.enter_kernel>`, the
+        tick's steps (a member stops after a step with the needle's event or its step in
+        Python: :meth:`_bonds`), ``leave_kernel`` (what the world's own kernel runs do,
+        :meth:`Microneedle.kernel_run <sandbox.world.needle.Microneedle.kernel_run>`), so the
+        supervisors read the needle's state of the tick."""
+        ws, status = self.ens.worlds, self.status
+        # (tick 0 has no steps: a fresh world is still dirty, its first step Python's)
+        on = [i for i in self.needled if status[i] == 0] if self.steps[k] else []
+        for i in on:
+            w = ws[i]
+            if not w.backend.needle_run:  # (lockstep_refusal checked it could)
+                raise ConfigError("ensemble: a member's needle left the kernel")
+            w.needle.enter_kernel(w.backend.kw, w.dt_s)
+        try:
+            self.lib.fm_lockstep_plant(self.e, k)
+            self._bonds(k, 0, int(self.steps[k]))
+        finally:
+            for i in on:
+                ws[i].needle.leave_kernel(ws[i].backend.kw)
+
     def _bonds(self, k: int, done: int, count: int) -> None:
-        """Members that stopped after a step of tick ``k`` whose bonds are Python's (marbles
-        began to touch, FM_CONTACT; a bond's tension is above its pull-off, FM_BOND): that
-        step's :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>` at its time,
-        as its run alone does it (``Stepper.kernel_flags``), then the rest of its steps
-        ``done .. done + count - 1`` of the tick in C."""
+        """Members that stopped after a step of tick ``k`` whose bonds or needle are Python's
+        (marbles began to touch, FM_CONTACT; a bond's tension is above its pull-off, FM_BOND;
+        the needle raised an event, FM_NEEDLE, or leaves its step to Python, FM_NEEDLE_PY):
+        that step's :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>` and
+        :meth:`Microneedle.after_kernel <sandbox.world.needle.Microneedle.after_kernel>` at
+        its time, as its run alone does them (``Stepper.kernel_flags``), then the rest of its
+        steps ``done .. done + count - 1`` of the tick in C."""
+        from sandbox.world.kernel import FM_BOND, FM_CONTACT
+        from sandbox.world.needle import KERNEL_FLAGS
+
         bs = self.bond_step
         while True:
             idx = np.flatnonzero(bs >= 0)
@@ -1476,16 +1525,30 @@ class _Lockstep:
                 # the member's step count then (a fresh world's first step was Python's)
                 n = n0 + self.cum[k] + s + (self.dirty and k == 1)
                 dt = w.dt_s
-                w.bonds.after_step(dt, (a + (n - 1) * dt) + dt, w.stepper.filtered())
-                log = w.event_log
-                new = log.pop()
-                if new:  # kept by step, merged with the captures in finish()
-                    self.bond_events[i].extend((n, q, k, ev) for q, ev in enumerate(new))
-                    self._n_bonds[i] = len(self.bond_events[i])
-                    self._n_bonds_all += len(new)
-                    del log.log[len(log.log) - len(new):]
-                    log.popped = len(log.log)
+                t_end = (a + (n - 1) * dt) + dt
+                flags = int(self.py_flags[i])
+                if flags & (FM_CONTACT | FM_BOND):
+                    w.bonds.after_step(dt, t_end, w.stepper.filtered())
+                    self._python_events(i, n, 0, k)
+                if flags & KERNEL_FLAGS:  # its needle's state out of the kernel and back
+                    nd, kw = w.needle, w.backend.kw
+                    nd.leave_kernel(kw)
+                    w.stepper.n_steps_py += nd.after_kernel(flags, dt, t_end)
+                    self._python_events(i, n, 2, k)
+                    nd.enter_kernel(kw, dt)
                 self.lib.fm_lockstep_member(self.e, i, k, s, done + count - s)
+
+    def _python_events(self, i: int, n: int, order: int, k: int) -> None:
+        """Member ``i``'s events that Python just made for its step ``n`` of tick ``k``,
+        taken off its log: kept by step, merged with the captures in :meth:`finish`."""
+        log = self.ens.worlds[i].event_log
+        new = log.pop()
+        if new:
+            self.bond_events[i].extend((n, order, q, k, ev) for q, ev in enumerate(new))
+            self._n_bonds[i] = len(self.bond_events[i])
+            self._n_bonds_all += len(new)
+            del log.log[len(log.log) - len(new):]
+            log.popped = len(log.log)
 
     def _tick(self, k: int) -> None:
         """Tick ``k`` of every running member, as run_loop's tick of each alone: the frame
@@ -1822,14 +1885,15 @@ class _Lockstep:
 
     def timeline(self, i: int) -> list[tuple[int, Any]]:
         """Member ``i``'s events of the kernel's steps, (tick, event) in step order; in a step
-        the bonds' first, then the captures in world order (``Stepper.kernel_flags``)."""
+        the bonds' first, then the captures in world order, then the needle's
+        (``Stepper.kernel_flags``)."""
         from sandbox.world.bodies import Event
 
         w = self.ens.worlds[i]
         a, n0, _ = self.start[i]
         dt = w.dt_s
         nm = self.nm
-        rows = [(n, 0, q, k, ev) for n, q, k, ev in self.bond_events[i]]
+        rows = list(self.bond_events[i])
         for j in range(nm):
             k = int(self.cap_tick[i * nm + j])
             if k >= 0:

@@ -1,6 +1,7 @@
 """A single run on the ensemble's lean loop (issues 15, 25): ``sandbox run setup1``,
-``sandbox run two-marbles``, ``sandbox run carry`` (its supervisor, the protocol's sequencer,
-called in the tick as an ensemble's members' are: :data:`sandbox.ensemble.SUPERVISED`).
+``sandbox run two-marbles``, ``sandbox run carry`` and ``sandbox run extract`` (their
+supervisor, the protocol's sequencer, called in the tick as an ensemble's members' are:
+:data:`sandbox.ensemble.SUPERVISED`; extract's needle steps in C, ``needle.c``).
 
 :func:`run_lean` is :func:`sandbox.tasks.runner.run_scenario` for a run the lean loop of
 :mod:`sandbox.ensemble` takes (a simulated Setup 1 closed loop, or Fig 8's two marbles: see
@@ -67,9 +68,10 @@ def run_lean(
     from sandbox.world.world import World
 
     multi = module.NAME in MULTI_MARBLE and live is None
-    if (module.NAME not in SUPPORTED and not multi) or type(plant) is not World:
-        return None
     supervised = module.NAME in SUPERVISED  # its supervisor inside the tick (_Lockstep)
+    if (module.NAME not in SUPPORTED and not multi and not (supervised and live is None)
+            or type(plant) is not World):
+        return None
     if not supervised and (scenario.supervisor is not None or scenario.stop is not None
                            or scenario.metrics):
         return None

@@ -30,16 +30,19 @@ typedef struct {
     int *end_tick;     /* the tick a member ended at */
     int *cap_tick;     /* (n, n_m) the tick whose steps captured that marble, -1 */
     int *cap_step;     /* (n, n_m) steps of that tick up to and including the capturing one */
-    int *bond_step;    /* steps of the tick up to and including one whose bonds are Python's
-                          (FM_CONTACT, FM_BOND: the member stopped there), else -1 */
+    int *bond_step;    /* steps of the tick up to and including one whose bonds or needle are
+                          Python's (FM_CONTACT, FM_BOND, FM_NEEDLE, FM_NEEDLE_PY: the member
+                          stopped there), else -1 */
+    int *py_flags;     /* that step's flags (fm_run's low byte) */
 } fm_lockstep;
 /* cdef: end */
 
 #define FM_LS_MAGNET 1
 
 /* Member i's steps done .. done + count - 1 of tick kk (fm_run; a capture is recorded and
- * the steps go on; after a step whose bonds are Python's, FM_CONTACT or FM_BOND, the member
- * stops there: bond_step[i]); when they are the tick's last (done + count == steps[kk]), the
+ * the steps go on; after a step whose bonds or needle are Python's, FM_CONTACT or FM_BOND, a
+ * needle's event FM_NEEDLE or its step in Python FM_NEEDLE_PY (needle.c), the member stops
+ * there: bond_step[i], py_flags[i]); when they are the tick's last (done + count == steps[kk]), the
  * marbles' x, y, the coil current and the magnets' angles into the columns. */
 static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
 {
@@ -64,8 +67,10 @@ static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
                 }
             }
         }
-        if (r & (FM_CONTACT | FM_BOND)) { /* Python: Bonds.after_step, then the rest */
+        if (r & (FM_CONTACT | FM_BOND | FM_NEEDLE | FM_NEEDLE_PY)) {
+            /* Python: Stepper.kernel_flags' bonds and needle of that step, then the rest */
             e->bond_step[i] = done + count - left;
+            e->py_flags[i] = r & 0xFF;
             return;
         }
     }

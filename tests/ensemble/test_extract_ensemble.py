@@ -12,7 +12,7 @@ import pytest
 from sandbox.ensemble import Ensemble, batching_note, check_supported
 from sandbox.params import override
 from sandbox.tasks import get
-from sandbox.tasks.runner import jsonable, run_scenario
+from sandbox.tasks.runner import jsonable, params_document, run_scenario
 
 MACHINE = {"wall_s", "realtime_factor"}  # the machine's
 
@@ -45,7 +45,7 @@ def test_extract_members_are_their_runs_alone(tmp_path):
     for i, r in enumerate(res):
         assert not r.error
         alone = run_scenario(module, ps[i], tmp_path / f"m{i}", plant=module.make_world(qs[i]),
-                             plots=False, screenshots_s=())
+                             plots=False, screenshots_s=(), lean=False)
         a = {k: v for k, v in jsonable(alone.metrics).items() if k not in MACHINE}
         b = {k: v for k, v in jsonable(r.metrics).items() if k not in MACHINE}
         assert json.dumps(b) == json.dumps(a)  # the same keys in the same order, bit for bit
@@ -57,6 +57,43 @@ def test_extract_members_are_their_runs_alone(tmp_path):
         # the needle's uptake in the kernel (needle.c) but for the washburn member's
         assert m["kernel"] == ("c+python" if i == 2 else "c")
     assert outcomes == {"extraction_complete", "needle_full"}  # both early stops, per member
+
+
+def test_extract_members_on_the_lean_loop_are_their_runs_alone(tmp_path):
+    """Without a needle of Python's the members go on the lean loop (their needles' uptake in
+    C, their sequencers in the tick): pipette and constant needles, both early stops."""
+    module, ps, qs = _members()
+    keep = [0, 1, 3]  # not the washburn member
+    ps = [override(ps[0], {"needle.mode": "pipette"}), ps[1], ps[3]]
+    qs = [override(qs[0], {"needle.mode": "pipette"}), qs[1], qs[3]]
+    ens = Ensemble(module, ps, qs)
+    assert ens.lean_refusal() == ""
+    paths = [tmp_path / f"e{i}.csv" for i in keep]
+    res = ens.run(log_paths=paths)
+    assert ens.last is not None  # the lean loop's
+    outcomes = set()
+    for j, r in enumerate(res):
+        assert not r.error and r.metrics["kernel"] == "lean"
+        d = tmp_path / f"m{j}"
+        alone = run_scenario(module, ps[j], d, plant=module.make_world(qs[j]), plots=False,
+                             screenshots_s=(), lean=False)  # run_loop's path
+        a = {k: v for k, v in jsonable(alone.metrics).items() if k not in MACHINE | {"kernel"}}
+        b = {k: v for k, v in jsonable(r.metrics).items() if k not in MACHINE | {"kernel"}}
+        assert json.dumps(b) == json.dumps(a)  # the same keys in the same order, bit for bit
+        assert paths[j].read_bytes() == (d / "log.csv").read_bytes()
+        doc = json.loads((d / "params.json").read_text())
+        assert json.loads(json.dumps(params_document(ps[j], module.NAME))) == doc
+        assert r.metrics["contact_at_s"] < r.metrics["penetration_at_s"]
+        outcomes.add(r.metrics["stopped_by"])
+    assert {"extraction_complete", "needle_full"} <= outcomes
+
+
+def test_a_washburn_needle_keeps_extract_on_the_per_tick_path():
+    module, ps, qs = _members()
+    ens = Ensemble(module, ps, qs)
+    assert "needle" in ens.lean_refusal() and ens.lockstep() is None
+    note = batching_note(module, ps[2])
+    assert "needle" in note and len(note.splitlines()) == 1
 
 
 def test_extract_ensemble_says_what_runs_member_by_member():
