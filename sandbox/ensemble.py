@@ -90,9 +90,9 @@ multi-sine excitation is a trajectory like the others',
 :func:`~sandbox.control.trajectories.multisine`; its fit, ``sandbox fit``, comes after the
 run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
-(:data:`MULTI_MARBLE`), ``carry`` on the lean loop with its task logic
-(:data:`SUPERVISED`, below) and ``extract`` on the per-tick path with its task logic
-(:data:`PER_TICK_SUPERVISED`, below), and a protocol's own scenario
+(:data:`MULTI_MARBLE`), ``carry`` and ``extract`` on the lean loop with their task logic
+(:data:`SUPERVISED`, below; ``extract`` with a needle of Python's on the per-tick path,
+:data:`PER_TICK_SUPERVISED`), and a protocol's own scenario
 (:data:`BATCHED_PROTOCOLS`: ``sandbox protocol run --runs N --ensemble K``,
 :mod:`sandbox.protocol.success`) on either path by the same predicates. What decides is the
 scenario, not its name: task logic whose supervisor is a protocol's sequencer
@@ -100,13 +100,20 @@ scenario, not its name: task logic whose supervisor is a protocol's sequencer
 (:class:`Ensemble`), and ``--ensemble`` runs such members one by one and says so
 (:mod:`sandbox.sweep.batched_executor`).
 
-Extract (issue 25 item 3, :data:`PER_TICK_SUPERVISED`): one FM and the needle, on the
-per-tick path (the lean loop has no needle): the members' steps, the needle's uptake included
-(``needle.c``: :meth:`Microneedle.enter_kernel <sandbox.world.needle.Microneedle.enter_kernel>`
-and ``leave_kernel`` around the one ``fm_run_many`` call), batched, and so are the camera's
-measurement, the controller and the map where they stack; each member's own protocol
-sequencer (supervisor, stop, metrics) is called on the tick in run_loop's order (events,
-supervisor, apply, row, stop), its rows kept for its metrics (:meth:`Ensemble._supervised`).
+Extract (issue 25 item 3, :data:`SUPERVISED`): one FM and the needle, on the lean loop as
+carry (below), its needle's uptake in C (``needle.c``: :meth:`Microneedle.enter_kernel
+<sandbox.world.needle.Microneedle.enter_kernel>` and ``leave_kernel`` around each tick's
+kernel steps, :meth:`_Lockstep._plant_needled`); a member stops after a step whose needle
+raised an event or is Python's (``FM_NEEDLE``, ``FM_NEEDLE_PY``: the pressing force before
+the shell breaks) for :meth:`Microneedle.after_kernel
+<sandbox.world.needle.Microneedle.after_kernel>`, then the rest of its tick in C
+(:meth:`_Lockstep._bonds`). With a needle whose uptake law is Python's (``needle.mode``
+``tapered``, ``poiseuille``, ``washburn``) the ensemble takes the per-tick path
+(:data:`PER_TICK_SUPERVISED`, said by :func:`batching_note`): the members' steps batched in
+one ``fm_run_many`` call where their needle is in C, the camera's measurement, the controller
+and the map where they stack; each member's own protocol sequencer (supervisor, stop,
+metrics) called on the tick in run_loop's order (events, supervisor, apply, row, stop), its
+rows kept for its metrics (:meth:`Ensemble._supervised`).
 
 Carry (issue 25 item 3, :data:`SUPERVISED`): two marbles (the FM and its passive liquid
 marble), the FM alone controlled on Setup 3's map. The camera, the log's columns and the
@@ -154,8 +161,8 @@ MULTI_MARBLE = ("two-marbles", "three-marbles", "carry")
 #: The registry's scenarios batched on the lean loop with their supervisor (the protocol's
 #: sequencer) called member by member in the tick (:class:`_Lockstep`): ``carry``'s two
 #: marbles, its FM controlled by Setup 3's map; ``extract``'s FM and needle (its uptake in C,
-#: ``needle.c``, between the needle's ``enter_kernel`` and ``leave_kernel``). The ensemble itself keys on the scenario
-#: (:func:`sequenced`), not on this name.
+#: ``needle.c``, between the needle's ``enter_kernel`` and ``leave_kernel``). The ensemble
+#: itself keys on the scenario (:func:`sequenced`), not on this name.
 SUPERVISED = ("carry", "extract")
 #: Batched too, not a scenario of the registry: a protocol's scenario
 #: (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its sequencer each member's own
@@ -182,6 +189,9 @@ MEMBER_BY_MEMBER: dict[str, str] = {
     "dispense command, steps planned from the measurement, the early stop, the task metrics) "
     "runs member by member inside the lean loop's tick; the physics, controller, map and "
     "camera are batched",
+    "extract": "its supervisor (the protocol's sequencer: the approach, the press, the early "
+    "stop, the task metrics) runs member by member inside the lean loop's tick; the physics "
+    "(the needle's uptake included), controller, map and camera are batched",
 }
 # the same for any scenario whose supervisor is a protocol's sequencer (a protocol's own)
 _SEQ_LEAN = MEMBER_BY_MEMBER["carry"]
@@ -285,7 +295,8 @@ def batching_note(module: Any, params: Params) -> str:
             ens = Ensemble(module, [params])
         except ConfigError as e:
             return f"{module.NAME} runs member by member ({e})"
-        if ens.lean_refusal() == "":
+        why = ens.lean_refusal()
+        if why == "":
             part = MEMBER_BY_MEMBER.get(module.NAME, _SEQ_LEAN if sequenced(sc) else "")
             return f"{module.NAME}: {part}" if part else ""
         # _run_per_tick's predicates
@@ -295,8 +306,13 @@ def batching_note(module: Any, params: Params) -> str:
         m = sc.actuation_map
         if not (type(m) in (Setup2Map, Setup3Map) and _stacks(m)):
             parts.append(f"its actuation map ({type(m).__name__}, control.map {m.model!r})")
-        return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble; "
-                "the physics (the needle's uptake included) and the rest of the tick are batched")
+        w = ens.worlds[0]
+        if w.needle.present and not _needle_in_c(w):
+            parts.append(f"its needle's uptake (needle.mode {params.needle.mode!r})")
+        physics = ("the physics (the needle's uptake included)"
+                   if w.needle.present and _needle_in_c(w) else "the physics")
+        return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
+                f"(on the per-tick path: {why}); {physics} and the rest of the tick are batched")
     if module.NAME not in SUPPORTED:
         why = REFUSED.get(module.NAME, "not a one-marble closed loop without task logic")
         return f"{module.NAME} runs member by member ({why})"
@@ -1192,7 +1208,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py:
             return "a member's steps need Python"
         if w.needle.present and not _needle_in_c(w):
-            return "a needle whose uptake runs in Python (needle.mode not pipette or constant)"
+            return "a needle whose uptake law is Python's, needle.mode not pipette or constant"
         array = _is_array_map(ens.scenarios[0].actuation_map)
         if len(w.bodies.marbles) != nm or not (
                 array or (w.actuators.n_magnets <= 2 and nm in (1, 2))):
