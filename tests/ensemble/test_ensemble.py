@@ -293,7 +293,7 @@ def test_dask_ensembles_give_the_local_pools_results_csv(tmp_path):
 
 
 @pytest.mark.parametrize("name, said", [
-    ("extract", "extract: its task logic"),  # batched, its sequencer member by member
+    ("extract", "extract: its supervisor"),  # batched, its sequencer member by member
     ("carry", "carry: its supervisor"),  # batched, its supervisor member by member
 ])
 def test_sweep_ensemble_says_what_runs_member_by_member(tmp_path, capsys, name, said):

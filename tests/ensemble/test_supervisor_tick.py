@@ -1,6 +1,6 @@
 """What a batched member's supervisor reads of its Tick is what its run alone's reads
 (issue 25 item 1): the measurement (x and y of the same frame, its time), on the per-tick
-path (extract) and on the lean loop (carry), for a supervisor that reads every tick (no
+path (extract with a needle of Python's) and on the lean loop (carry, extract), for a supervisor that reads every tick (no
 ``quiet_until_s``: called on every tick)."""
 
 from __future__ import annotations
@@ -62,9 +62,18 @@ def _check(module, ps, lean):
 
 def test_per_tick_supervisor_reads_the_frames_y():
     module = get("extract")
-    base = override(module.default_params(), {"task.duration_s": 2.0})
+    # a needle whose uptake law is Python's keeps extract on the per-tick path
+    base = override(module.default_params(), {"task.duration_s": 2.0, "needle.mode": "washburn",
+                                              "needle.washburn_radius_m": 2e-3})
     ps = [override(base, {"sim.seed": s, "camera.noise_std_m": 2e-5}) for s in (1, 2)]
     _check(module, ps, lean=False)
+
+
+def test_lean_extract_supervisor_reads_the_frames_y():
+    module = get("extract")
+    base = override(module.default_params(), {"task.duration_s": 2.0})
+    ps = [override(base, {"sim.seed": s, "camera.noise_std_m": 2e-5}) for s in (1, 2)]
+    _check(module, ps, lean=True)
 
 
 def test_lean_supervisor_reads_the_frames_y():

@@ -188,10 +188,9 @@ def test_a_carry_protocol_runs_its_sequencers_on_the_lean_loop(tmp_path, capsys,
         assert [s["status"] for s in m["protocol"]["steps"]][:4] == ["done"] * 4
 
 
-def test_a_needle_protocol_runs_its_sequencers_on_the_per_tick_path(tmp_path, capsys,
-                                                                    monkeypatch):
-    """extract_fig11 on a short press: one FM and the needle, each member's sequencer on the
-    per-tick path (the lean loop has no needle), each run as alone."""
+def test_a_needle_protocol_runs_its_sequencers_on_the_lean_loop(tmp_path, capsys, monkeypatch):
+    """extract_fig11 on a short press: one FM and the needle, each member's sequencer in the
+    lean loop's tick (its needle's uptake in C), each run as alone."""
     doc = (EX / "extract_fig11.toml").read_text()
     for a, b in (("tip_x_m = 0.04", "tip_x_m = 0.02"), ("approach_s = 20.0", "approach_s = 3.0")):
         assert a in doc
@@ -205,9 +204,9 @@ def test_a_needle_protocol_runs_its_sequencers_on_the_per_tick_path(tmp_path, ca
                                          "--uncertain", "beta=20%", "--quiet"], 3)
     assert capsys.readouterr().err.strip() == ""
     assert executed == ("on the ensemble, 2 members at a time, each member's sequencer "
-                        "called in the tick: 3 on the per-tick path")
+                        "called in the tick: 3 on the lean loop")
     for m in ms:
-        assert m["kernel"] == "c" and m["protocol"]["status"] == "completed"
+        assert m["kernel"] == "lean" and m["protocol"]["status"] == "completed"
         st = m["protocol"]["steps"][0]  # the press broke the shell, the needle took the core
         assert st["contact_at_s"] < st["penetration_at_s"] < m["sim_s"] < 12.0
         assert m["extracted_fraction"] > 0.9

@@ -159,7 +159,7 @@ def test_extract_run_same_bytes_as_python_path(tmp_path, monkeypatch):
         monkeypatch.setenv("FM_SANDBOX_KERNEL", kernel)
         p = resolve_params(mod, seed=0, duration_s=25.0)
         d = tmp_path / kernel
-        run_scenario(mod, p, d, plots=False, screenshots_s=(), quiet=True)
+        run_scenario(mod, p, d, plots=False, screenshots_s=(), quiet=True, lean=False)
         m = json.loads((d / "metrics.json").read_text())
         path = m.pop("kernel")
         for k in ("wall_s", "realtime_factor"):
