@@ -1,7 +1,7 @@
 """What a batched member's supervisor reads of its Tick is what its run alone's reads
 (issue 25 item 1): the measurement (x and y of the same frame, its time), on the per-tick
-path (extract with a needle of Python's) and on the lean loop (carry, extract), for a supervisor that reads every tick (no
-``quiet_until_s``: called on every tick)."""
+path (extract with a needle of Python's) and on the lean loop (carry, extract), for a
+supervisor that reads every tick (no ``quiet_until_s``: called on every tick)."""
 
 from __future__ import annotations
 
