@@ -90,9 +90,9 @@ multi-sine excitation is a trajectory like the others',
 :func:`~sandbox.control.trajectories.multisine`; its fit, ``sandbox fit``, comes after the
 run) (:data:`SUPPORTED`), and
 two or three, ``two-marbles`` and ``three-marbles`` on the lean loop only
-(:data:`MULTI_MARBLE`), ``carry`` on the lean loop with its task logic
-(:data:`SUPERVISED`, below) and ``extract`` on the per-tick path with its task logic
-(:data:`PER_TICK_SUPERVISED`, below), and a protocol's own scenario
+(:data:`MULTI_MARBLE`), ``carry`` and ``extract`` on the lean loop with their task logic
+(:data:`SUPERVISED`, below; ``extract`` with a needle of Python's on the per-tick path,
+:data:`PER_TICK_SUPERVISED`), and a protocol's own scenario
 (:data:`BATCHED_PROTOCOLS`: ``sandbox protocol run --runs N --ensemble K``,
 :mod:`sandbox.protocol.success`) on either path by the same predicates. What decides is the
 scenario, not its name: task logic whose supervisor is a protocol's sequencer
@@ -100,13 +100,20 @@ scenario, not its name: task logic whose supervisor is a protocol's sequencer
 (:class:`Ensemble`), and ``--ensemble`` runs such members one by one and says so
 (:mod:`sandbox.sweep.batched_executor`).
 
-Extract (issue 25 item 3, :data:`PER_TICK_SUPERVISED`): one FM and the needle, on the
-per-tick path (the lean loop has no needle): the members' steps, the needle's uptake included
-(``needle.c``: :meth:`Microneedle.enter_kernel <sandbox.world.needle.Microneedle.enter_kernel>`
-and ``leave_kernel`` around the one ``fm_run_many`` call), batched, and so are the camera's
-measurement, the controller and the map where they stack; each member's own protocol
-sequencer (supervisor, stop, metrics) is called on the tick in run_loop's order (events,
-supervisor, apply, row, stop), its rows kept for its metrics (:meth:`Ensemble._supervised`).
+Extract (issue 25 item 3, :data:`SUPERVISED`): one FM and the needle, on the lean loop as
+carry (below), its needle's uptake in C (``needle.c``: :meth:`Microneedle.enter_kernel
+<sandbox.world.needle.Microneedle.enter_kernel>` and ``leave_kernel`` around each tick's
+kernel steps, :meth:`_Lockstep._plant_needled`); a member stops after a step whose needle
+raised an event or is Python's (``FM_NEEDLE``, ``FM_NEEDLE_PY``: the pressing force before
+the shell breaks) for :meth:`Microneedle.after_kernel
+<sandbox.world.needle.Microneedle.after_kernel>`, then the rest of its tick in C
+(:meth:`_Lockstep._bonds`). With a needle whose uptake law is Python's (``needle.mode``
+``tapered``, ``poiseuille``, ``washburn``) the ensemble takes the per-tick path
+(:data:`PER_TICK_SUPERVISED`, said by :func:`batching_note`): the members' steps batched in
+one ``fm_run_many`` call where their needle is in C, the camera's measurement, the controller
+and the map where they stack; each member's own protocol sequencer (supervisor, stop,
+metrics) called on the tick in run_loop's order (events, supervisor, apply, row, stop), its
+rows kept for its metrics (:meth:`Ensemble._supervised`).
 
 Carry (issue 25 item 3, :data:`SUPERVISED`): two marbles (the FM and its passive liquid
 marble), the FM alone controlled on Setup 3's map. The camera, the log's columns and the
@@ -153,16 +160,19 @@ SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
 MULTI_MARBLE = ("two-marbles", "three-marbles", "carry")
 #: The registry's scenarios batched on the lean loop with their supervisor (the protocol's
 #: sequencer) called member by member in the tick (:class:`_Lockstep`): ``carry``'s two
-#: marbles, its FM controlled by Setup 3's map. The ensemble itself keys on the scenario
-#: (:func:`sequenced`), not on this name.
-SUPERVISED = ("carry",)
+#: marbles, its FM controlled by Setup 3's map; ``extract``'s FM and needle (its uptake in C,
+#: ``needle.c``, between the needle's ``enter_kernel`` and ``leave_kernel``). The ensemble
+#: itself keys on the scenario (:func:`sequenced`), not on this name.
+SUPERVISED = ("carry", "extract")
 #: Batched too, not a scenario of the registry: a protocol's scenario
 #: (sandbox.protocol.runtime.ProtocolModule, NAME "protocol"), its sequencer each member's own
 #: (:func:`sequenced`), on the lean loop or the per-tick path.
 BATCHED_PROTOCOLS = ("protocol",)
 #: The registry's scenarios batched on the per-tick path with each member's own task logic
 #: (its protocol's sequencer: supervisor, stop and metrics, called member by member on the
-#: tick; issue 25 item 3): ``extract``'s FM and needle (:meth:`Ensemble._supervised`).
+#: tick; issue 25 item 3) when the lean loop refuses them: ``extract`` with a needle whose
+#: uptake runs in Python (``needle.mode`` other than pipette and constant;
+#: :meth:`Ensemble._supervised`).
 PER_TICK_SUPERVISED = ("extract",)
 
 
@@ -179,6 +189,9 @@ MEMBER_BY_MEMBER: dict[str, str] = {
     "dispense command, steps planned from the measurement, the early stop, the task metrics) "
     "runs member by member inside the lean loop's tick; the physics, controller, map and "
     "camera are batched",
+    "extract": "its supervisor (the protocol's sequencer: the approach, the press, the early "
+    "stop, the task metrics) runs member by member inside the lean loop's tick; the physics "
+    "(the needle's uptake included), controller, map and camera are batched",
 }
 # the same for any scenario whose supervisor is a protocol's sequencer (a protocol's own)
 _SEQ_LEAN = MEMBER_BY_MEMBER["carry"]
@@ -282,7 +295,8 @@ def batching_note(module: Any, params: Params) -> str:
             ens = Ensemble(module, [params])
         except ConfigError as e:
             return f"{module.NAME} runs member by member ({e})"
-        if ens.lean_refusal() == "":
+        why = ens.lean_refusal()
+        if why == "":
             part = MEMBER_BY_MEMBER.get(module.NAME, _SEQ_LEAN if sequenced(sc) else "")
             return f"{module.NAME}: {part}" if part else ""
         # _run_per_tick's predicates
@@ -292,8 +306,13 @@ def batching_note(module: Any, params: Params) -> str:
         m = sc.actuation_map
         if not (type(m) in (Setup2Map, Setup3Map) and _stacks(m)):
             parts.append(f"its actuation map ({type(m).__name__}, control.map {m.model!r})")
-        return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble; "
-                "the physics (the needle's uptake included) and the rest of the tick are batched")
+        w = ens.worlds[0]
+        if w.needle.present and not _needle_in_c(w):
+            parts.append(f"its needle's uptake (needle.mode {params.needle.mode!r})")
+        physics = ("the physics (the needle's uptake included)"
+                   if w.needle.present and _needle_in_c(w) else "the physics")
+        return (f"{module.NAME}: {' and '.join(parts)} run member by member in the ensemble "
+                f"(on the per-tick path: {why}); {physics} and the rest of the tick are batched")
     if module.NAME not in SUPPORTED:
         why = REFUSED.get(module.NAME, "not a one-marble closed loop without task logic")
         return f"{module.NAME} runs member by member ({why})"
@@ -1186,9 +1205,10 @@ def lockstep_refusal(ens: Ensemble) -> str:
         return "members not in lockstep"
     nm = len(ens.worlds[0].bodies.marbles)
     for w in ens.worlds:
-        if (w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py
-                or w.needle.shape is not None):
+        if w.backend.lib is None or w.backend.py_builtin or w.stepper.act_py:
             return "a member's steps need Python"
+        if w.needle.present and not _needle_in_c(w):
+            return "a needle whose uptake law is Python's, needle.mode not pipette or constant"
         array = _is_array_map(ens.scenarios[0].actuation_map)
         if len(w.bodies.marbles) != nm or not (
                 array or (w.actuators.n_magnets <= 2 and nm in (1, 2))):
@@ -1198,6 +1218,8 @@ def lockstep_refusal(ens: Ensemble) -> str:
             return "an actuator array with small coils"
         if w.actuators.n_magnets != ens.worlds[0].actuators.n_magnets:
             return "members with different numbers of magnets"
+        if w.needle.present and (nm > 1 or w.added_forces):  # (needle_run: no bond held)
+            return "a needle with several marbles or added forces"
         if nm > 1 and (w.bonds.touch or w.added_forces):
             # added forces are batched for one-marble worlds (sandbox.world.forces.members);
             # bonds are the kernel's (fm_bond_filter) but for Python's after their steps
@@ -1243,6 +1265,13 @@ def lockstep_refusal(ens: Ensemble) -> str:
         if clock_key(w) != key:
             return "members not in lockstep"
     return ""
+
+
+def _needle_in_c(w: Any) -> bool:
+    """Whether world ``w``'s needle steps in C on the lean loop (``needle.c``: modes pipette
+    and constant; :meth:`Backend.refresh <sandbox.world.backend.Backend.refresh>`'s
+    ``needle_run`` once a fresh world's first step is done)."""
+    return bool(w.needle.kernel_ok() and not w.bonds.joints)
 
 
 class _Lockstep:
@@ -1377,7 +1406,13 @@ class _Lockstep:
         # a member stops after a step whose bonds are Python's (a contact, a break: lockstep.c,
         # bond_step) for Bonds.after_step (_bonds); its events (step, order, tick, event)
         self.bond_step = np.full(n, -1, np.intc)
-        self.bond_events: list[list[tuple[int, int, int, Any]]] = [[] for _ in range(n)]
+        self.py_flags = np.zeros(n, np.intc)  # that step's flags (bonds', needle's)
+        # (step, order, index, tick, event): order 0 the bonds', 2 the needle's (after the
+        # captures', 1: Stepper.kernel_flags' order)
+        self.bond_events: list[list[tuple[int, int, int, int, Any]]] = [[] for _ in range(n)]
+        # the members whose needle steps in C (needle.c: Microneedle.enter_kernel before the
+        # tick's kernel steps, leave_kernel after them; lockstep_refusal: every needle can)
+        self.needled = [i for i, w in enumerate(ws) if w.needle.present]
         self.pos = np.zeros(n, np.intc)
         steps = np.array(plan, np.intc)
         self.steps = steps  # the kernel's (tick 1 one short when the worlds are fresh)
@@ -1399,6 +1434,7 @@ class _Lockstep:
             ("act_cur", self.act_cur), ("act_ang", self.act_ang),
             ("status", self.status), ("end_tick", self.end_tick), ("cap_tick", self.cap_tick),
             ("cap_step", self.cap_step), ("bond_step", self.bond_step),
+            ("py_flags", self.py_flags),
         ]
         for name, arr in arrays:
             assert arr.flags.c_contiguous and arr.size >= 1
@@ -1449,6 +1485,8 @@ class _Lockstep:
                 self._first_steps()
             if self.forces is not None:
                 self._plant_forces(k)
+            elif self.needled:
+                self._plant_needled(k)
             else:
                 self.lib.fm_lockstep_plant(self.e, k)
                 if self.nm > 1:
@@ -1457,12 +1495,39 @@ class _Lockstep:
             self.done = k + 1
         return self.done
 
+    def _plant_needled(self, k: int) -> None:
+        """Tick ``k``'s plant part with the members' needles in C: each running member's
+        :meth:`Microneedle.enter_kernel <sandbox.world.needle.Microneedle.enter_kernel>`, the
+        tick's steps (a member stops after a step with the needle's event or its step in
+        Python: :meth:`_bonds`), ``leave_kernel`` (what the world's own kernel runs do,
+        :meth:`Microneedle.kernel_run <sandbox.world.needle.Microneedle.kernel_run>`), so the
+        supervisors read the needle's state of the tick."""
+        ws, status = self.ens.worlds, self.status
+        # (tick 0 has no steps: a fresh world is still dirty, its first step Python's)
+        on = [i for i in self.needled if status[i] == 0] if self.steps[k] else []
+        for i in on:
+            w = ws[i]
+            if not w.backend.needle_run:  # (lockstep_refusal checked it could)
+                raise ConfigError("ensemble: a member's needle left the kernel")
+            w.needle.enter_kernel(w.backend.kw, w.dt_s)
+        try:
+            self.lib.fm_lockstep_plant(self.e, k)
+            self._bonds(k, 0, int(self.steps[k]))
+        finally:
+            for i in on:
+                ws[i].needle.leave_kernel(ws[i].backend.kw)
+
     def _bonds(self, k: int, done: int, count: int) -> None:
-        """Members that stopped after a step of tick ``k`` whose bonds are Python's (marbles
-        began to touch, FM_CONTACT; a bond's tension is above its pull-off, FM_BOND): that
-        step's :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>` at its time,
-        as its run alone does it (``Stepper.kernel_flags``), then the rest of its steps
-        ``done .. done + count - 1`` of the tick in C."""
+        """Members that stopped after a step of tick ``k`` whose bonds or needle are Python's
+        (marbles began to touch, FM_CONTACT; a bond's tension is above its pull-off, FM_BOND;
+        the needle raised an event, FM_NEEDLE, or leaves its step to Python, FM_NEEDLE_PY):
+        that step's :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.after_step>` and
+        :meth:`Microneedle.after_kernel <sandbox.world.needle.Microneedle.after_kernel>` at
+        its time, as its run alone does them (``Stepper.kernel_flags``), then the rest of its
+        steps ``done .. done + count - 1`` of the tick in C."""
+        from sandbox.world.kernel import FM_BOND, FM_CONTACT
+        from sandbox.world.needle import KERNEL_FLAGS
+
         bs = self.bond_step
         while True:
             idx = np.flatnonzero(bs >= 0)
@@ -1476,16 +1541,30 @@ class _Lockstep:
                 # the member's step count then (a fresh world's first step was Python's)
                 n = n0 + self.cum[k] + s + (self.dirty and k == 1)
                 dt = w.dt_s
-                w.bonds.after_step(dt, (a + (n - 1) * dt) + dt, w.stepper.filtered())
-                log = w.event_log
-                new = log.pop()
-                if new:  # kept by step, merged with the captures in finish()
-                    self.bond_events[i].extend((n, q, k, ev) for q, ev in enumerate(new))
-                    self._n_bonds[i] = len(self.bond_events[i])
-                    self._n_bonds_all += len(new)
-                    del log.log[len(log.log) - len(new):]
-                    log.popped = len(log.log)
+                t_end = (a + (n - 1) * dt) + dt
+                flags = int(self.py_flags[i])
+                if flags & (FM_CONTACT | FM_BOND):
+                    w.bonds.after_step(dt, t_end, w.stepper.filtered())
+                    self._python_events(i, n, 0, k)
+                if flags & KERNEL_FLAGS:  # its needle's state out of the kernel and back
+                    nd, kw = w.needle, w.backend.kw
+                    nd.leave_kernel(kw)
+                    w.stepper.n_steps_py += nd.after_kernel(flags, dt, t_end)
+                    self._python_events(i, n, 2, k)
+                    nd.enter_kernel(kw, dt)
                 self.lib.fm_lockstep_member(self.e, i, k, s, done + count - s)
+
+    def _python_events(self, i: int, n: int, order: int, k: int) -> None:
+        """Member ``i``'s events that Python just made for its step ``n`` of tick ``k``,
+        taken off its log: kept by step, merged with the captures in :meth:`finish`."""
+        log = self.ens.worlds[i].event_log
+        new = log.pop()
+        if new:
+            self.bond_events[i].extend((n, order, q, k, ev) for q, ev in enumerate(new))
+            self._n_bonds[i] = len(self.bond_events[i])
+            self._n_bonds_all += len(new)
+            del log.log[len(log.log) - len(new):]
+            log.popped = len(log.log)
 
     def _tick(self, k: int) -> None:
         """Tick ``k`` of every running member, as run_loop's tick of each alone: the frame
@@ -1822,14 +1901,15 @@ class _Lockstep:
 
     def timeline(self, i: int) -> list[tuple[int, Any]]:
         """Member ``i``'s events of the kernel's steps, (tick, event) in step order; in a step
-        the bonds' first, then the captures in world order (``Stepper.kernel_flags``)."""
+        the bonds' first, then the captures in world order, then the needle's
+        (``Stepper.kernel_flags``)."""
         from sandbox.world.bodies import Event
 
         w = self.ens.worlds[i]
         a, n0, _ = self.start[i]
         dt = w.dt_s
         nm = self.nm
-        rows = [(n, 0, q, k, ev) for n, q, k, ev in self.bond_events[i]]
+        rows = list(self.bond_events[i])
         for j in range(nm):
             k = int(self.cap_tick[i * nm + j])
             if k >= 0:
