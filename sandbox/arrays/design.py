@@ -157,11 +157,6 @@ def allocator_margin_n(layout: Layout, params: Any, configs: Sequence[Sequence[f
     return float(worst)
 
 
-def _moved(layout: Layout, xs: dict[str, float]) -> Layout:
-    """``layout`` with the magnets named in ``xs`` at those x positions (m)."""
-    return _apply(layout, {f"{k}.x_m": v for k, v in xs.items()})
-
-
 def _apply(layout: Layout, vals: dict[str, float]) -> Layout:
     """``layout`` with the variables ``vals`` (``"NAME.x_m"``, ``"NAME.y_m"``,
     ``"NAME.moment_a_m2"``) set."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sandbox.arrays.design import _moved, allocator_margin_n, design
+from sandbox.arrays.design import _apply, allocator_margin_n, design
 from sandbox.arrays.layout import layout_from_dict
 from sandbox.params import default_params
 
@@ -27,7 +27,7 @@ def test_finds_the_known_optimum_of_one_marble_and_one_magnet():
     # quadratic terms by about as much
     assert abs(r.positions_m["m"] - 0.015) < 1e-3, r.positions_m
     assert r.margin_after_n > 1.8 * r.margin_before_n  # from x_k = 5 mm
-    fine = max(allocator_margin_n(_moved(lay, {"m": x}), p, [[0.0]])
+    fine = max(allocator_margin_n(_apply(lay, {"m.x_m": x}), p, [[0.0]])
                for x in np.linspace(0.012, 0.018, 13))
     assert r.margin_after_n >= fine * (1 - 1e-3)
 
