@@ -408,22 +408,10 @@ class Bodies:
                 hint=f"radius {r:.4g} m",
             )
         eps = 1e-12  # m: rounding of the sums below
-        if abs(y) + r > hw + eps:
-            raise ParameterError(
-                "y_m",
-                y_m,
-                "m",
-                f"[{-(hw - r):.6g}, {hw - r:.6g}]",
-                hint="marble outside the channel",
-            )
-        if abs(x) + r > hl + eps:
-            raise ParameterError(
-                "x_m",
-                x_m,
-                "m",
-                f"[{-(hl - r):.6g}, {hl - r:.6g}]",
-                hint="marble outside the channel",
-            )
+        for name, given, v, half in (("y_m", y_m, y, hw), ("x_m", x_m, x, hl)):
+            if abs(v) + r > half + eps:
+                raise ParameterError(name, given, "m", f"[{-(half - r):.6g}, {half - r:.6g}]",
+                                     hint="marble outside the channel")
         for o in self.marbles:
             d = math.hypot(o.x - x, o.y - y)
             if d < o.radius + r - eps:
