@@ -15,8 +15,9 @@ way it ran.
 ``--ensemble K`` (:func:`ensemble_refusal`): a protocol whose members the ensemble takes runs
 with each member's own sequencer called in the tick (:func:`sandbox.ensemble.sequenced`): on
 the lean loop where its world, map and controller stack (one FM, an FM with liquid marbles as
-``carry``), else on the per-tick path (one FM with a needle, as ``extract``); the rest go
-member by member and say why in one line.
+``carry``, one FM with a needle whose uptake runs in C as ``extract``), else on the per-tick
+path (a needle mode that steps in Python); the rest go member by member and say why in one
+line.
 """
 
 from __future__ import annotations
