@@ -907,15 +907,15 @@ def _after_run(w: Any, r: int) -> None:
 
 def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
     """The Python side of worlds ``ws`` after their kernel runs' results ``res`` (steps taken
-    << 8 | flags), in one pass over the worlds: for a one-marble world whose run raised no
-    flag, :meth:`Stepper.after_kernel_run`'s clock and the one marble's frames
-    (``capture_due``'s; the first frame, index 0 with its prefill, is left to
-    ``capture_due`` itself). Returns the positions ``j`` of the other
-    worlds, each for :meth:`Stepper.after_kernel_run` (not done here)."""
+    << 8 | flags), in one pass over the worlds: for a world whose run raised no flag,
+    :meth:`Stepper.after_kernel_run`'s clock and its marbles' frames (``capture_due``'s and
+    ``CameraModel.capture``'s, in their order: the marbles' ids, true x and y as the
+    camera keeps them; the first frame, index 0 with its prefill, is left to
+    ``capture_due`` itself). Returns the positions ``j`` of the other worlds, each for
+    :meth:`Stepper.after_kernel_run` (not done here)."""
     rest = []
     for j, (w, r) in enumerate(zip(ws, res, strict=True)):
-        ms = w.bodies.marbles
-        if r & 0xFF or len(ms) != 1:
+        if r & 0xFF:
             rest.append(j)
             continue
         taken = r >> 8
@@ -927,12 +927,19 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
         k, fps = cam.next_index, cam.fps
         lim = t_w + st.frame_tol
         if k > 0 and k / fps <= lim:
-            m = ms[0]
-            ids, xt, yt = (m.id,), [m.s.x], [m.s.y]
-            frames = cam.frames
-            while k / fps <= lim:
-                frames.append(cam.expose(k, ids, xt, yt))
-                k += 1
+            ms = w.bodies.marbles
+            frames, expose = cam.frames, cam.expose
+            if len(ms) == 1:
+                s = ms[0].s
+                ids, xt, yt = (ms[0].id,), [s.x], [s.y]
+                while k / fps <= lim:
+                    frames.append(expose(k, ids, xt, yt))
+                    k += 1
+            else:
+                ids = tuple([m.id for m in ms])
+                while k / fps <= lim:  # capture's own lists, one a frame
+                    frames.append(expose(k, ids, [m.s.x for m in ms], [m.s.y for m in ms]))
+                    k += 1
             cam.next_index = k
         st.frame_t = k / fps
     return rest
@@ -2120,11 +2127,14 @@ class WorldBatch(Ensemble):
                 or any(a.shapes_angles or a.n_magnets != angles_deg.shape[1] for a in acts)):
             return False
         lim = np.array([a.max_current_a for a in acts], float)
-        for a, c in zip(acts, clip_current_a(current_a, lim).tolist(), strict=True):
+        cur = clip_current_a(current_a, lim).tolist()
+        if angles_deg is None:
+            for a, c in zip(acts, cur, strict=True):
+                a.struct.commanded = c
+            return True
+        for a, c, row in zip(acts, cur, angles_deg.tolist(), strict=True):  # one pass
             a.struct.commanded = c
-        if angles_deg is not None:
-            for a, row in zip(acts, angles_deg.tolist(), strict=True):
-                a.commanded_angles_deg = row
+            a.commanded_angles_deg = row
         return True
 
     def measure(self, idx: Sequence[int], n_marbles: int = 1, fallback: bool = False
@@ -2197,13 +2207,14 @@ def _frames_xy(worlds: Sequence[Any], n: int, fallback: bool, with_y: bool
         k = j * n
         xt[k:k + n] = f.x_true_list_m
         if noise is not None:
-            e[k:k + n] = noise.tolist()[:n]
+            nl = noise.tolist()  # x's draws, then y's
+            e[k:k + n] = nl[:n]
             std[k:k + n] = [f.sigma_m] * n
         pix[k:k + n] = [f.pixel_m] * n
         if with_y:
             yt[k:k + n] = f.y_true_list_m
             if noise is not None:
-                ey[k:k + n] = noise.tolist()[n:2 * n]
+                ey[k:k + n] = nl[n:2 * n]
     seen = np.array(got, bool)
     if not with_y:
         return measured_m(np.array(xt, float), np.array(e, float), np.array(std, float),

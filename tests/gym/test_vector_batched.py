@@ -204,3 +204,53 @@ def test_the_total_energy_the_vector_env_reads_is_energy_js_total():
         assert e["total"] == a.total_energy_j()
     assert a.n_magnets >= 1 and all(e[f"magnet{j + 1}"] > 0.0 for j in range(a.n_magnets))
     assert e["coil"] > 0.0
+
+
+def test_two_marble_worlds_stepped_together_are_each_world_alone():
+    """WorldBatch.advance_together's bookkeeping after the one kernel call (the ensemble's
+    _after_runs, several marbles a world: their clocks and camera frames, not each world's
+    Stepper.after_kernel_run) leaves every world as World.advance_to alone does: the same
+    clock, frames (ids, times, true positions, noise draws) and generator state."""
+    import sandbox.ensemble as ens
+    from sandbox.ensemble import WorldBatch
+    from sandbox.magnetics.plant_io import ActuatorCommand
+    from sandbox.params import override
+    from sandbox.tasks import two_marbles
+
+    def worlds():
+        p = two_marbles.default_params()
+        return [two_marbles.make_world(override(p, {"sim.seed": s})) for s in (3, 4, 5)]
+
+    def state(w):
+        st, cam = w.stepper, w.camera
+        frames = [(f.index, f.t_s, f.ids, list(f.x_true_list_m), list(f.y_true_list_m),
+                   None if f.noise is None else f.noise.tobytes()) for f in cam.frames]
+        return (st.t, st.n_since, st.n_steps, st.frame_t, cam.next_index, frames,
+                w.rng.bit_generator.state, [(m.s.x, m.s.y, m.s.vx, m.s.vy)
+                                            for m in w.bodies.marbles])
+
+    together, alone = worlds(), worlds()
+    batch = WorldBatch(together)
+    runs = []
+    orig = ens._after_runs
+
+    def spy(ws, res):
+        rest = orig(ws, res)
+        runs.append((len(ws), len(rest)))
+        return rest
+
+    ens._after_runs = spy
+    try:
+        for k in range(1, 40):
+            cmd = ActuatorCommand(0.4 * np.sin(k / 5.0), (30.0 + k, 60.0 - k))
+            for w in together + alone:
+                w.apply(cmd)
+            if batch.advance_together([0, 1, 2], k / 30.0) is None:
+                assert not batch.advance([0, 1, 2], [k / 30.0] * 3)
+            for w in alone:
+                w.advance_to(k / 30.0)
+            assert [state(w) for w in together] == [state(w) for w in alone]
+    finally:
+        ens._after_runs = orig
+    assert (3, 0) in runs  # worlds of two marbles done in _after_runs' one pass
+    assert all(len(w.bodies.marbles) == 2 for w in together)
