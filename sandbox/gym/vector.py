@@ -60,6 +60,7 @@ of seeds is taken as it is.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
 from typing import Any
 
 import gymnasium as gym
@@ -313,7 +314,7 @@ class MarbleVectorEnv(VectorEnv):
         a32 = a.astype(np.float32)
         a32_l = a32.tolist()
         now = a32.astype(float)
-        prev = np.array([e._last_action_l for e in sub], float)
+        prev = _stacked([e._last_action_l for e in sub], m)
         # commands: Setup 1's map for all at once, else each member's own map
         stops = [""] * m
         supervised = np.zeros(m, bool)
@@ -383,7 +384,7 @@ class MarbleVectorEnv(VectorEnv):
             events = [e._events for e in sub]
         self._xv[idx] = x
         rows = self._rows(t_rel_l, sub)
-        rows_a = np.array(rows, float).reshape(m, -1, 3)
+        rows_a = _stacked(list(chain.from_iterable(rows)), m).reshape(m, -1, 3)
         # reward, ends (the single env's step_outcome on the members' arrays)
         ts = true_states(worlds)
         xc = ts["x_m"][:, envs[0].controlled]
@@ -495,9 +496,10 @@ class MarbleVectorEnv(VectorEnv):
         x_all, x, valid, raws, events = meas
         self._xv[:] = x
         t_rel_l = [t - e._t0 for t, e in zip(ticks, envs, strict=True)]
-        rows_a = np.array(self._rows(t_rel_l, envs), float).reshape(n, -1, 3)
+        rows_a = _stacked(list(chain.from_iterable(self._rows(t_rel_l, envs))), n
+                          ).reshape(n, -1, 3)
         t_rel = np.array(t_rel_l, float)
-        now = np.array([e._last_action_l for e in envs], float)
+        now = _stacked([e._last_action_l for e in envs], n)
         obs, oc = self._encode(t_rel, x, rows_a, now)
         assert obs is not None  # the state observation (checked above)
         _observed(envs, t_rel_l, x_all, x, valid.tolist(), raws, events,
@@ -621,6 +623,13 @@ class MarbleVectorEnv(VectorEnv):
         f = acts[fast, 0] * self._scale[fast, 0]
         cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
         return cur, None, sat
+
+
+def _stacked(rows: Sequence[Sequence[Any]], m: int) -> np.ndarray:
+    """``np.array(rows, float)`` of ``rows``, equal-length sequences of numbers, as ``(m,
+    -1)``: made from the one flat list (numpy's shape discovery of nested lists costs about
+    as much again; the same values)."""
+    return np.array(list(chain.from_iterable(rows)), float).reshape(m, -1)
 
 
 def _observed(sub: Sequence[MarbleEnv], t_rel: list[float], x_all: np.ndarray, x: np.ndarray,
