@@ -23,6 +23,9 @@ from benchmarks import bench_cli_fuzz as fz  # noqa: E402
 
 LEAVES = fz.all_leaves()
 
+# one worker runs the module: its fuzz (the module fixture, about 40 s) once, not on both
+pytestmark = pytest.mark.xdist_group("cli_fuzz")
+
 
 def test_every_subcommand_is_found():
     # the walk reaches the nested ones and the ones added by other modules' parsers
