@@ -324,6 +324,10 @@ def cmd_robust(args: argparse.Namespace) -> int:
                       draws=draws, title=title)
 
     res = _run_with_executor(args, "robust", go)
+    from sandbox.sweep.robust import redrawn_notes
+
+    for note in redrawn_notes(res.get("redrawn", {}), args.runs):
+        print(f"robust: {note}", file=sys.stderr)
     if not args.quiet:
         for s in res["summary"]:
             lf = s["lost_fraction"]
@@ -450,7 +454,10 @@ def add_sweep_parsers(sub) -> None:
     s.add_argument("--setups", default=None, help="setups side by side, e.g. 1,2,3")
     s.add_argument("--scenarios", default=None, help="scenarios side by side, comma separated")
     s.add_argument("--uncertain", action="append", default=[], metavar="KEY=SPEC",
-                   help="20%% (normal), ±20%% (uniform), mean:std or dist(a,b); repeatable")
+                   help="20%% (normal), ±20%% (uniform), mean:std or dist(a,b); repeatable. "
+                   "A uniform support must lie within the parameter's allowed range and a "
+                   "normal have at least half its mass in it (else exit 2, before any run); "
+                   "a normal's draws outside are drawn again, and counted")
     s.add_argument("--runs", type=whole(1, MAX_RUNS, "runs"), default=50,
                    help="Monte Carlo runs per scenario")
     s.add_argument("--sample-seed", type=whole(0, SEED_MAX), default=0,

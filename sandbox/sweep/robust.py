@@ -16,8 +16,16 @@ Uncertainty specifications (``--uncertain KEY=SPEC``, repeatable; short names as
 * ``1.2:0.1``: normal with absolute mean 1.2 and standard deviation 0.1;
 * ``uniform(a,b)``, ``normal(mu,sigma)``, ``loguniform(a,b)``: absolute distributions.
 
-Draws outside the parameter's allowed range are redrawn (up to 1000 times, then clipped), so
-every perturbed plant is valid. All draws come from one generator seeded by
+The distribution must fit the parameter's allowed range, checked before any run (one line,
+exit 2, naming the parameter, its unit, its range and the distribution's support,
+:func:`check_support`): a bounded one (``±20%``, ``uniform``, ``loguniform``) must lie
+wholly inside it (a support partly outside is refused too: drawing again only there would
+silently be another distribution, clipping would pile runs on the bound); a normal one
+(unbounded support) must have at least half its mass inside, and its draws outside are drawn
+again (a normal truncated to the range: never clipped), their count reported
+(``redrawn`` in :func:`robust`'s result, a line in ``robust.md`` and on stderr).
+
+All draws come from one generator seeded by
 ``--sample-seed``; run ``i`` also gets the seed ``seed_base + i`` (noise, disturbances), and
 with several scenarios every scenario sees the same perturbations and seeds.
 
@@ -84,16 +92,39 @@ class Uncertainty:
             return float(rng.uniform(self.a, self.b))
         return float(math.exp(rng.uniform(math.log(self.a), math.log(self.b))))
 
-    def draw(self, rng: np.random.Generator, nominal: float, bounds) -> float:
-        """One value inside ``bounds = (lo, hi, lo_open, hi_open)`` (redrawn, then clipped)."""
+    def draw(self, rng: np.random.Generator, nominal: float, bounds) -> tuple[float, int]:
+        """One value inside ``bounds = (lo, hi, lo_open, hi_open)`` and how many draws
+        outside were drawn again (:func:`check_support` passed: at least half the mass is
+        inside, so 1000 misses in a row, 2**-1000, mean a broken generator)."""
         lo, hi, lo_open, hi_open = bounds
-        for _ in range(1000):
+        for again in range(1000):
             v = self._one(rng, nominal)
             if _inside(v, lo, hi, lo_open, hi_open):
-                return v
-        lo_c = -math.inf if lo is None else (math.nextafter(lo, math.inf) if lo_open else lo)
-        hi_c = math.inf if hi is None else (math.nextafter(hi, -math.inf) if hi_open else hi)
-        return float(min(max(v, lo_c), hi_c))
+                return v, again
+        raise ConfigError(f"--uncertain {self.key} {_describe(self)}: 1000 draws in a row "
+                          "outside the allowed range")  # pragma: no cover - see above
+
+    def support(self, nominal: float) -> tuple[float, float]:
+        """The distribution's support ``(lo, hi)`` (a normal's: all reals)."""
+        if self.kind == "rel_uniform":
+            w = abs(nominal) * self.a
+            return nominal - w, nominal + w
+        if self.kind in ("uniform", "loguniform"):
+            return self.a, self.b
+        if self.kind == "rel_normal" and nominal == 0.0:  # std 0: the nominal value only
+            return 0.0, 0.0
+        return -math.inf, math.inf
+
+    def normal_mass_inside(self, nominal: float, lo: float | None, hi: float | None) -> float:
+        """A normal kind's probability of a draw inside ``[lo, hi]`` (None: unbounded)."""
+        mu, sd = (nominal, abs(nominal) * self.a) if self.kind == "rel_normal" else (self.a, self.b)
+        a = -math.inf if lo is None else float(lo)
+        b = math.inf if hi is None else float(hi)
+
+        def cdf(x: float) -> float:
+            return 0.5 * (1.0 + math.erf((x - mu) / (sd * math.sqrt(2.0))))
+
+        return cdf(b) - cdf(a)
 
 
 def _inside(v: float, lo, hi, lo_open: bool, hi_open: bool) -> bool:
@@ -140,8 +171,42 @@ def parse_uncertain(expr: str) -> Uncertainty:
     )
 
 
+def check_support(s: Uncertainty, nominal: float, bounds, unit: str) -> None:
+    """Refuse (ConfigError, one line) a distribution that does not fit the parameter's
+    allowed range ``bounds``: a bounded support reaching outside it (an end on an open bound
+    is accepted: that one value is drawn again), a normal with less than half its mass
+    inside (see the module docstring)."""
+    from sandbox.errors import describe_range
+
+    lo, hi, lo_open, hi_open = bounds
+    s_lo, s_hi = s.support(nominal)
+    rng = describe_range(lo, hi, lo_open, hi_open)
+    what = f"the allowed range {rng} of {s.key} ({'dimensionless' if unit in ('', '1') else unit})"
+    head = f"--uncertain {s.key} {_describe(s)}"
+    if math.isfinite(s_lo) or math.isfinite(s_hi):  # a bounded support
+        out_lo = lo is not None and s_lo < lo
+        out_hi = hi is not None and s_hi > hi
+        if not (out_lo or out_hi):
+            return
+        # (touching the range at one end only is wholly outside: that value is never drawn)
+        wholly = (lo is not None and s_hi <= lo) or (hi is not None and s_lo >= hi)
+        where = "wholly" if wholly else "partly"
+        raise ConfigError(f"{head}: its support [{s_lo:g}, {s_hi:g}] lies {where} outside "
+                          f"{what}; give a distribution within the range (values outside "
+                          "are neither clipped nor drawn again)")
+    p = s.normal_mass_inside(nominal, lo, hi)
+    if p < 0.5:
+        raise ConfigError(f"{head}: support all reals, {p * 100:.3g} % of it inside {what}; "
+                          "a normal needs at least half its mass inside (its draws outside "
+                          "are drawn again)")
+
+
 def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
     """``(lo, hi, lo_open, hi_open)`` of a numeric parameter from its metadata."""
+    return _bounds_and_unit(params, key)[0]
+
+
+def _bounds_and_unit(params, key: str) -> tuple[tuple[Any, Any, bool, bool], str]:
     bname, _, fname = key.partition(".")
     if bname == "forces":  # an added force's own parameter (its class declares the range)
         from sandbox.world.forces.registry import parameter
@@ -159,13 +224,19 @@ def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
         value = getattr(blk, fname)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(key, value, m.get("unit", ""), "a number to perturb")
-    return m.get("lo"), m.get("hi"), m.get("lo_open", False), m.get("hi_open", False)
+    bounds = (m.get("lo"), m.get("hi"), m.get("lo_open", False), m.get("hi_open", False))
+    return bounds, str(m.get("unit", ""))
 
 
 def draw_perturbations(
-    params, specs: Sequence[Uncertainty], n_runs: int, sample_seed: int = 0
+    params, specs: Sequence[Uncertainty], n_runs: int, sample_seed: int = 0,
+    redrawn: dict[str, int] | None = None,
 ) -> list[dict[str, Any]]:
-    """``n_runs`` dicts of perturbed plant values (one generator, run by run, key by key)."""
+    """``n_runs`` dicts of perturbed plant values (one generator, run by run, key by key).
+
+    Each distribution is checked against its parameter's range first (:func:`check_support`,
+    before any run). ``redrawn`` (optional) gets, per key, the draws that fell outside the
+    range and were drawn again (a normal's tails)."""
     if n_runs < 1:
         raise ConfigError(f"--runs {n_runs}: need at least 1")
     keys = [s.key for s in specs]
@@ -174,17 +245,22 @@ def draw_perturbations(
         raise ConfigError(f"--uncertain: key {dup[0]!r} is given more than once")
     info = []
     for s in specs:
-        bounds = param_bounds(params, s.key)
+        bounds, unit = _bounds_and_unit(params, s.key)
         nominal = value_of(params, s.key)
+        check_support(s, float(nominal), bounds, unit)
         info.append((s, bounds, nominal))
     rng = np.random.default_rng(sample_seed)
     out = []
+    again = dict.fromkeys(keys, 0)
     for _ in range(n_runs):
         d: dict[str, Any] = {}
         for s, bounds, nominal in info:
-            v = s.draw(rng, float(nominal), bounds)
+            v, n_again = s.draw(rng, float(nominal), bounds)
+            again[s.key] += n_again
             d[s.key] = int(round(v)) if isinstance(nominal, int) else v
         out.append(d)
+    if redrawn is not None:
+        redrawn.update(again)
     return out
 
 
@@ -335,14 +411,17 @@ def robust(
     keys = [s.key for s in specs] if draws is None else list(draws[0]) if draws else []
     given = draws
     draws = None
+    redrawn: dict[str, int] = {}
     for name in scenarios:
         module = get(name)
         nominal = with_base(module.default_params(), base, keys, "robust")
         if given is not None:
             draws = list(given)
             continue
-        d = draw_perturbations(nominal, specs, n_runs, sample_seed)
-        draws = d if draws is None else draws  # the first scenario's nominal sets the draws
+        again: dict[str, int] = {}
+        d = draw_perturbations(nominal, specs, n_runs, sample_seed, again)
+        if draws is None:  # the first scenario's nominal sets the draws
+            draws, redrawn = d, again
     draws = draws or []
     tasks = []
     for name in scenarios:
@@ -372,11 +451,21 @@ def robust(
     files.append(p)
     unc = title or ", ".join(f"{s.key} {_describe(s)}" for s in specs)
     p = out / "robust.md"
-    p.write_text(markdown(summary, f"Robustness: {len(draws)} runs, {unc}"))
+    notes = redrawn_notes(redrawn, len(draws))
+    p.write_text(markdown(summary, f"Robustness: {len(draws)} runs, {unc}")
+                 + "".join(f"\n{n}\n" for n in notes))
     files.append(p)
     if plot:
         files.append(plot_robust(res.rows, scenarios, out / "robust.png"))
-    return {"summary": summary, "rows": res.rows, "files": files, "result": res}
+    return {"summary": summary, "rows": res.rows, "files": files, "result": res,
+            "redrawn": redrawn}
+
+
+def redrawn_notes(redrawn: dict[str, int], n_runs: int) -> list[str]:
+    """One line per key whose draws fell outside its range (and were drawn again)."""
+    return [f"{k}: {n} draws outside the allowed range were drawn again for {n_runs} runs "
+            "(a normal truncated to the range; none clipped)"
+            for k, n in redrawn.items() if n]
 
 
 def _describe(s: Uncertainty) -> str:

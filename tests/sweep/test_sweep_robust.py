@@ -117,3 +117,39 @@ def test_robust_cli_three_setups_same_perturbations(tmp_path, capsys):
     assert "setup3: 3 runs" in capsys.readouterr().out
     assert main(["robust", "setup1", "--uncertain", "beta=wide", "--out", str(out)]) == 2
     assert main(["robust", "--uncertain", "beta=5%", "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("beta=uniform(-2,-1)", "support [-2, -1] lies wholly outside"),
+    ("beta=uniform(-1,1)", "support [-1, 1] lies partly outside"),
+    ("beta=±150%", "support [-0.5, 2.5] lies partly outside"),
+    ("beta=normal(-5,0.1)", "support all reals, 0 % of it inside"),
+    ("coil.max_current_a=uniform(40,60)", "range (0, 50] of coil.max_current_a (A)"),
+])
+def test_robust_refuses_a_distribution_outside_the_range_before_any_run(tmp_path, capsys,
+                                                                       spec, words):
+    """A support outside the parameter's range (wholly or partly; a normal with most of its
+    mass outside) is one line naming the parameter, its unit, its range and the support,
+    exit 2, before any run: no draw is clipped to the bound."""
+    out = tmp_path / "r"
+    rc = main(["robust", "setup1", "--uncertain", spec, "--runs", "3", "--workers", "1",
+               "--duration", "0.05", "--out", str(out), "--no-plot", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and words in err, err
+    if "beta" in spec:
+        assert "the allowed range (0, 10000] of marble.beta (dimensionless)" in err
+    assert not (out / "results.csv").exists()
+
+
+def test_a_normal_s_tails_outside_the_range_are_drawn_again_and_counted(tmp_path):
+    p = setup1.default_params()
+    again: dict[str, int] = {}
+    draws = draw_perturbations(p, [parse_uncertain("beta=100%")], 400, 3, again)
+    beta = np.array([d["marble.beta"] for d in draws])
+    # about 16 % of N(1, 1) is below 0: drawn again, never clipped onto the bound
+    assert 30 < again["marble.beta"] < 110 and (beta > 1e-9).all()
+    res = robust(["setup1"], [parse_uncertain("beta=100%")], 40, tmp_path / "r",
+                 InProcessExecutor(), duration_s=0.05, plot=False)
+    n = res["redrawn"]["marble.beta"]
+    assert n > 0 and f"marble.beta: {n} draws outside the allowed range were drawn again" in (
+        tmp_path / "r" / "robust.md").read_text()
