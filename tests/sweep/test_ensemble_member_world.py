@@ -10,8 +10,9 @@ from sandbox.cli import main
 
 
 def test_a_member_world_that_cannot_be_built_is_a_failed_row_as_alone(tmp_path, capsys):
-    # beta drawn wholly below its range: clipped to 5e-324, a drag of 0 (the world refuses it)
-    common = ["robust", "setup1", "--runs", "2", "--uncertain", "beta=uniform(-2,-1)",
+    # beta drawn inside its range (0, 1e4] but so small that the drag underflows to 0 (the
+    # world refuses it; a range wholly outside is refused before any run)
+    common = ["robust", "setup1", "--runs", "2", "--uncertain", "beta=uniform(1e-322,2e-322)",
               "--duration", "0.5", "--workers", "1", "--quiet", "--no-plot"]
     assert main([*common, "--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
@@ -23,4 +24,4 @@ def test_a_member_world_that_cannot_be_built_is_a_failed_row_as_alone(tmp_path, 
     a, b = (list(csv.DictReader((tmp_path / x / "results.csv").read_text().splitlines()))
             for x in "ab")
     assert a == b and [r["status"] for r in b] == ["failed", "failed"]
-    assert b[0]["error"].startswith("marble.beta = 5e-324 is invalid (too small")
+    assert b[0]["error"].startswith("marble.beta = 1.63e-322 is invalid (too small")
