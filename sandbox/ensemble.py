@@ -340,10 +340,32 @@ def batching_note(module: Any, params: Params) -> str:
 
 @dataclass
 class MemberResult:
-    """One member's outcome: its metrics (as ``metrics.json``) or the error that ended it."""
+    """One member's outcome: its metrics (as its run alone's ``metrics.json``) and, when an
+    error ended it, that error's line and the exception (its run alone would have raised it;
+    its metrics are then the failed run's: :func:`sandbox.tasks.runner.failed_metrics`)."""
 
     metrics: dict[str, Any] = field(default_factory=dict)
     error: str = ""
+    exc: BaseException | None = None
+
+
+class EnsembleInterrupted(KeyboardInterrupt):
+    """Ctrl-C (a ``KeyboardInterrupt``) during :meth:`Ensemble.run`: each member's result at
+    that point, as its run alone leaves it on Ctrl-C (:func:`sandbox.tasks.runner.run_scenario`):
+    a running member's metrics of the ticks it completed with ``status: interrupted``, a
+    member that had already stopped or failed its own; their logs are written."""
+
+    def __init__(self, results: list[MemberResult]):
+        super().__init__("interrupted")
+        self.results = results
+
+
+def mark_interrupted(metrics: dict[str, Any]) -> dict[str, Any]:
+    """A run's metrics as Ctrl-C leaves them (run_scenario's and run_lean's keys, in place)."""
+    from sandbox.tasks.runner import run_status
+
+    metrics.update(interrupted=True, stopped_by="interrupted", **run_status(True))
+    return metrics
 
 
 class Ensemble:
@@ -455,7 +477,11 @@ class Ensemble:
         """Run every member to the end; their metrics, in member order.
 
         ``log_paths``: where to write each member's ``log.csv`` (None: not that member's), the
-        bytes of its run alone, on either path (the per-tick path writes them as it goes).
+        bytes of its run alone, on either path (the per-tick path writes them as it goes); a
+        failed member's holds the rows up to its failure, as its run alone's.
+
+        A ``KeyboardInterrupt`` (Ctrl-C) raises :class:`EnsembleInterrupted` with every
+        member's result at that point, the logs written (the ticks completed).
         """
         t_wall = time.perf_counter()
         if log_paths is not None:
@@ -464,16 +490,24 @@ class Ensemble:
             self.logs = True
         ls = self.lockstep()
         if ls is not None:
-            res = self._run_lean(ls, t_wall)
-            for i, path in enumerate(log_paths or ()):
-                if path is not None and not res[i].error:
-                    write_member_log(path, ls, i)
+            try:
+                res = self._run_lean(ls, t_wall)
+            except EnsembleInterrupted:
+                self._write_logs(ls, log_paths)
+                raise
+            self._write_logs(ls, log_paths)
             return res
         if self.logs and log_paths is None:
             why = self.lean_refusal()
             raise ConfigError(f"ensemble: member_log needs the lean loop ({why}): give log_paths")
         with _MemberLogs(log_paths) as logs:
             return self._run_per_tick(t_wall, logs)
+
+    @staticmethod
+    def _write_logs(ls: _Lockstep, log_paths: Sequence[str | Path | None] | None) -> None:
+        for i, path in enumerate(log_paths or ()):
+            if path is not None:  # (a failed member's: the rows up to its failure)
+                write_member_log(path, ls, i)
 
     def _run_per_tick(self, t_wall: float, logs: _MemberLogs) -> list[MemberResult]:
         ws = self.worlds
@@ -505,7 +539,7 @@ class Ensemble:
         uniq, which = _trajectory_groups([sc.trajectories[:1] for sc in scs])
         n_ticks = int(round(self.duration_s / self.period_s))
         alive = np.ones(n, bool)
-        errors = [""] * n
+        errors: list[Any] = [""] * n  # the exception that ended a member
         cols = _Columns(n, n_ticks + 1, vec_map)
         events: list[list[Any]] = [[] for _ in range(n)]
         lib = next((w.backend.lib for w in ws if w.backend.lib is not None), None)
@@ -520,6 +554,48 @@ class Ensemble:
         if len(set(t0s)) != 1:
             raise ConfigError("ensemble: members must start at the same time")
         t0 = t0s[0]
+        try:
+            self._ticks(n_ticks, t0, alive, errors, lib, ffi, task, pi, vec_map, maps, ctls,
+                        map_cache, uniq, which, cols, events, sups, stops, logs, rows,
+                        stopped_by, done)
+        except KeyboardInterrupt:
+            raise self._interrupted_per_tick(t_wall, cols, done, events, errors, rows,
+                                             stopped_by, alive, logs) from None
+        wall = (time.perf_counter() - t_wall) / n
+        return [
+            self._result(i, cols, int(done[i]), events[i], wall,
+                         _one_line(errors[i]) if errors[i] else "",
+                         rows=None if rows is None else rows[i], stopped_by=stopped_by[i],
+                         exc=errors[i] or None)
+            for i in range(n)
+        ]
+
+    def _interrupted_per_tick(self, t_wall, cols, done, events, errors, rows, stopped_by,
+                              alive, logs) -> EnsembleInterrupted:
+        """The per-tick path's results after Ctrl-C: each member of the ticks it completed
+        (a tick cut short is no row: its rows written to a log already are cut off,
+        :meth:`_MemberLogs.keep`), the running ones ``interrupted``."""
+        n = len(self.worlds)
+        wall = (time.perf_counter() - t_wall) / n
+        out = []
+        for i in range(n):
+            ticks = int(done[i])
+            logs.keep(i, ticks)
+            mine = None if rows is None else rows[i][:ticks]
+            r = self._result(i, cols, ticks, events[i], wall,
+                             _one_line(errors[i]) if errors[i] else "", rows=mine,
+                             stopped_by=stopped_by[i], exc=errors[i] or None)
+            if alive[i] and not errors[i] and not stopped_by[i]:
+                mark_interrupted(r.metrics)
+            out.append(r)
+        return EnsembleInterrupted(out)
+
+    def _ticks(self, n_ticks, t0, alive, errors, lib, ffi, task, pi, vec_map, maps, ctls,
+               map_cache, uniq, which, cols, events, sups, stops, logs, rows, stopped_by,
+               done) -> None:
+        """The per-tick path's ticks (:meth:`_run_per_tick`), filling its arrays."""
+        ws = self.worlds
+        n = len(ws)
         for k in range(n_ticks + 1):
             t = t0 + k * self.period_s
             self._advance(t, alive, errors, lib, ffi)
@@ -561,7 +637,7 @@ class Ensemble:
                                          stopped_by)
                     except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
                         alive[i] = False
-                        errors[i] = _one_line(e)
+                        errors[i] = e
                         continue
                     cols.cmd[i].append(cmds[i].as_dict())
             else:
@@ -572,7 +648,7 @@ class Ensemble:
                         w.apply(cmds[i])
                     except Exception as e:  # noqa: BLE001 - a failed member ends, the rest go on
                         alive[i] = False
-                        errors[i] = _one_line(e)
+                        errors[i] = e
                         continue
                     now[i] = ev
                     events[i].extend(ev)
@@ -589,15 +665,9 @@ class Ensemble:
             cols.xd[k] = xd
             cols.sat[k] = sat
             cols.t[k] = t - t0
-            done[idx] = k + 1
+            done[idx[alive[idx]]] = k + 1  # (not a member that failed on this tick: no row)
             if task:  # a member whose stop said why ends here (its row logged), run_loop's break
                 alive[idx[[bool(stopped_by[i]) for i in idx]]] = False
-        wall = (time.perf_counter() - t_wall) / n
-        return [
-            self._result(i, cols, int(done[i]), events[i], wall, errors[i],
-                         rows=None if rows is None else rows[i], stopped_by=stopped_by[i])
-            for i in range(n)
-        ]
 
     def _supervised(self, i, k, t, arrays, cmds, sat, reasons, sup, stop, logs,
                     rows, events, stopped_by) -> None:
@@ -636,7 +706,10 @@ class Ensemble:
             stopped_by[i] = stop(tick)
 
     def _run_lean(self, ls: _Lockstep, t_wall: float) -> list[MemberResult]:
-        ls.run()
+        try:
+            ls.run()
+        except KeyboardInterrupt:
+            raise self._interrupted_lean(ls, t_wall) from None
         events, errors = ls.finish()
         # the commands' ranges of every member in one call: percentiles along axis 0 are
         # the same sort and interpolation column by column (the same bits)
@@ -661,9 +734,26 @@ class Ensemble:
         wall = (time.perf_counter() - t_wall) / len(self.worlds)
         return [
             self._result(i, ls.cols, ls.ticks_of(i), events[i], wall, errors[i], ranges,
-                         lean=True, ls=ls)
+                         lean=True, ls=ls, exc=ls.error_of(i) if errors[i] else None)
             for i in range(len(self.worlds))
         ]
+
+    def _interrupted_lean(self, ls: _Lockstep, t_wall: float) -> EnsembleInterrupted:
+        """The lean loop's results after Ctrl-C: each member of the ticks it completed, the
+        running ones ``interrupted`` (run_lean's metrics of a run alone on Ctrl-C)."""
+        running = ls.status == 0
+        ls.cut_short()
+        events, errors = ls.finish()
+        self.last = ls
+        wall = (time.perf_counter() - t_wall) / len(self.worlds)
+        out = []
+        for i in range(len(self.worlds)):
+            r = self._result(i, ls.cols, ls.ticks_of(i), events[i], wall, errors[i],
+                             lean=True, ls=ls, exc=ls.error_of(i) if errors[i] else None)
+            if running[i]:
+                mark_interrupted(r.metrics)
+            out.append(r)
+        return EnsembleInterrupted(out)
 
     # ------------------------------------------------------------------ one tick
     def _measure(self, idx: np.ndarray, with_y: bool = False) -> tuple[np.ndarray, ...]:
@@ -690,7 +780,8 @@ class Ensemble:
         return x, valid, y
 
     def _advance(self, t_s: float, alive, errors, lib, ffi) -> None:
-        """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched)."""
+        """Every live member to plant time ``t_s`` (World.advance_to, the kernel runs batched);
+        a member whose step raises ends, its exception in ``errors``."""
         ws = self.worlds
         pending = [int(i) for i in np.flatnonzero(alive)]
         while pending:
@@ -711,7 +802,7 @@ class Ensemble:
                             w.step(rest)
                         except Exception as e:  # noqa: BLE001
                             alive[i] = False
-                            errors[i] = _one_line(e)
+                            errors[i] = e
                     continue
                 if w.backend.fast or w.backend.needle_run:
                     batch.append(i)
@@ -730,7 +821,7 @@ class Ensemble:
                         w.step()
                     except Exception as e:  # noqa: BLE001
                         alive[i] = False
-                        errors[i] = _one_line(e)
+                        errors[i] = e
                         continue
                 nxt.append(i)
             stepped = set()  # the members whose forces were evaluated: one kernel step each
@@ -759,7 +850,7 @@ class Ensemble:
                                 forces_members.finish_flagged_step(w, r & 0xFF)
                             except Exception as e:  # noqa: BLE001
                                 alive[i] = False
-                                errors[i] = _one_line(e)
+                                errors[i] = e
                                 if i in nxt:
                                     nxt.remove(i)
                             continue
@@ -767,12 +858,12 @@ class Ensemble:
                         _after_run(w, r)
                     except Exception as e:  # noqa: BLE001
                         alive[i] = False
-                        errors[i] = _one_line(e)
+                        errors[i] = e
                         if i in nxt:
                             nxt.remove(i)
             pending = nxt
 
-    def _added_forces(self, group: list[int], alive: np.ndarray, errors: list[str]) -> list[int]:
+    def _added_forces(self, group: list[int], alive: np.ndarray, errors: list[Any]) -> list[int]:
         """The added forces of members ``group`` (their steps starting at the same time)
         called once for all of them (:func:`sandbox.world.forces.members.per_tick_forces`);
         members whose forces differ take their own step instead. Returns the members ready
@@ -787,12 +878,12 @@ class Ensemble:
                     w.step()
                 except Exception as e:  # noqa: BLE001
                     alive[i] = False
-                    errors[i] = _one_line(e)
+                    errors[i] = e
             return []
         ready, failed = forces_members.per_tick_forces(ws)
         for r, err in failed.items():
             alive[group[r]] = False
-            errors[group[r]] = _one_line(err)
+            errors[group[r]] = err
         return [group[r] for r in ready]
 
     def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
@@ -849,10 +940,10 @@ class Ensemble:
 
     def _result(self, i, cols, ticks, events, wall, error, ranges=None,
                 lean: bool = False, ls: _Lockstep | None = None, rows=None,
-                stopped_by: str = "") -> MemberResult:
-        if error:
+                stopped_by: str = "", exc: BaseException | None = None) -> MemberResult:
+        if error and exc is None:
             return MemberResult(error=error)
-        from sandbox.tasks.runner import _event_dict
+        from sandbox.tasks.runner import _event_dict, failed_metrics
 
         w = self.worlds[i]
         sc = self.scenarios[i]
@@ -867,6 +958,9 @@ class Ensemble:
             log["supervised"] = ls.supervised[:ticks, i].copy()
             log["saturated"] = c["saturated"]
             sat_fraction = saturated_fraction(log)
+        if exc is not None:  # its run alone's metrics.json when its loop raised
+            return MemberResult(failed_metrics(self.module.NAME, p.sim.seed, log,
+                                               sc.controlled, exc), error=error, exc=exc)
         summary, per = tracking(log, sc.controlled)
         energy = dict(w.energy_j())
         sim_s = float(c["t_s"][-1]) if ticks else 0.0
@@ -1095,7 +1189,7 @@ class _Columns:
                 assert self.ang is not None
                 cmds[f"magnet{j + 1}_angle_deg"] = self.ang[:ticks, i, j].copy()
         else:
-            cmd = self.cmd[i]
+            cmd = self.cmd[i][:ticks]  # (a tick Ctrl-C cut short may have a command)
             keys = list(cmd[0]) if cmd else []
             cmds = {k: np.array([float(d.get(k, math.nan)) for d in cmd]) for k in keys}
         return {
@@ -1948,6 +2042,12 @@ class _Lockstep:
         """Ticks member ``i`` completed (logged rows)."""
         return int(self.pos[i]) if self.status[i] == 0 else int(self.end_tick[i])
 
+    def cut_short(self) -> None:
+        """After a ``KeyboardInterrupt`` inside :meth:`run`: the running members' rows end
+        at the last whole tick (:attr:`done`), not at one the interrupt cut short."""
+        run = self.status == 0
+        self.pos[run] = np.minimum(self.pos[run], self.done)
+
 
 
 class _MemberLogs:
@@ -1959,6 +2059,8 @@ class _MemberLogs:
         self.any = any(p is not None for p in self.paths)
         self._fh: dict[int, Any] = {}
         self._log: dict[int, Any] = {}
+        self._rows = [0] * len(self.paths)  # rows written per member
+        self._keep: dict[int, int] = {}  # member: rows its log keeps (after Ctrl-C)
 
     def __enter__(self) -> _MemberLogs:
         from sandbox.control.loop import CsvLog
@@ -1974,10 +2076,19 @@ class _MemberLogs:
             log.flush()  # the rows CsvLog still holds
         for fh in self._fh.values():
             fh.close()
+        for i, n in self._keep.items():
+            if i in self._fh and self._rows[i] > n:
+                _keep_rows(Path(self.paths[i]), n)  # type: ignore[arg-type]
+
+    def keep(self, i: int, n: int) -> None:
+        """Member ``i``'s log is to end after ``n`` rows (a tick that Ctrl-C cut short logged
+        some members' rows only), on closing."""
+        self._keep[i] = n
 
     def write(self, i: int, row: dict[str, Any]) -> None:
         """Member ``i``'s row as run_loop made it (none if it has no log)."""
         if i in self._log:
+            self._rows[i] += 1
             self._log[i](row)
 
     def row(self, i, k, t, w, x, xd, f, cmd, sat, force, reason, events) -> None:
@@ -1993,7 +2104,15 @@ class _MemberLogs:
                     events, w)
         row = _row(tick, res, xa, [0], w, w.true_x_m())
         row["supervised"] = False
+        self._rows[i] += 1
         self._log[i](row)
+
+
+def _keep_rows(path: Path, n: int) -> None:
+    """Cut ``log.csv`` at ``path`` after its header and ``n`` rows (whole lines; none: an
+    empty file, as a run_loop run with no row leaves it)."""
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(b"".join(lines[: 1 + n]) if n else b"")
 
 
 def _tolist(a: np.ndarray) -> list[Any]:
@@ -2135,7 +2254,7 @@ class WorldBatch(Ensemble):
         """
         ws = self.worlds
         n = len(ws)
-        errors = [""] * n
+        errors: list[Any] = [""] * n  # (_advance leaves a failed member's exception)
         lib = next((ws[i].backend.lib for i in idx if ws[i].backend.lib is not None), None)
         ffi = None
         if lib is not None:
@@ -2147,7 +2266,7 @@ class WorldBatch(Ensemble):
             alive = np.zeros(n, bool)
             alive[members] = True
             self._advance(t, alive, errors, lib, ffi)
-        return {i: e for i, e in enumerate(errors) if e}
+        return {i: _one_line(e) for i, e in enumerate(errors) if e}
 
     def advance_together(self, idx: Sequence[int], t_s: float) -> dict[int, str] | None:
         """:meth:`advance` of members ``idx`` to one plant time ``t_s`` (s) when their clocks

@@ -13,7 +13,12 @@ single runs, and says so in one line.
 
 With per-run folders, each member's folder gets ``params.json``, ``log.csv`` and
 ``metrics.json``, the bytes its run alone writes (but for ``wall_s`` and
-``realtime_factor``); a member that failed, its status and error line. A member whose world
+``realtime_factor``), a failed member's too (the rows logged up to its failure, the failed
+run's metrics: :func:`sandbox.tasks.runner.failed_metrics`). On Ctrl-C
+(``KeyboardInterrupt``) each member of the group being run gets what its run alone leaves:
+the rows of the ticks it completed and its metrics, ``status: interrupted`` (a member already
+stopped or failed: its own); the group's rows are not in ``results.csv`` (``--resume`` runs it
+again), the folders of the groups done before are not touched. A member whose world
 cannot be built (a drawn plant) sends its group member by member, as its run alone fails.
 """
 
@@ -34,7 +39,6 @@ def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
     from sandbox.params import params_document
     from sandbox.sweep.sweep import _params_for, execute_run, flatten_metrics, one_line
     from sandbox.tasks import get
-    from sandbox.tasks.runner import jsonable
 
     rows: list[dict[str, Any]] = []
     members: list[int] = []
@@ -87,21 +91,41 @@ def execute_ensemble(tasks: Sequence[Any]) -> list[dict[str, Any]]:
     paths = [
         None if tasks[j].out_dir is None else Path(tasks[j].out_dir) / "log.csv" for j in members
     ]
-    results = ens.run(log_paths=paths if any(p is not None for p in paths) else None)
+    from sandbox.ensemble import EnsembleInterrupted
+
+    try:
+        results = ens.run(log_paths=paths if any(p is not None for p in paths) else None)
+    except EnsembleInterrupted as e:  # Ctrl-C: each member's folder as its run alone leaves it
+        for j, p, res in zip(members, params, e.results, strict=True):
+            if tasks[j].out_dir is not None:
+                write_metrics(Path(tasks[j].out_dir), _metrics(res, module.NAME, p))
+        raise KeyboardInterrupt from None  # (no row: as execute_run, the group is to resume)
     for j, p, res in zip(members, params, results, strict=True):
         row, task = rows[j], tasks[j]
-        if res.error:
-            row.update(status="failed", error=res.error)
+        if res.error:  # execute_run's row of the run alone's exception
+            row.update(status="failed",
+                       error=one_line(res.exc) if res.exc is not None else res.error)
         else:
             row.update(flatten_metrics(res.metrics))
         if task.out_dir is not None:
-            # a failed member: the status and the error's line (its run alone's metrics.json
-            # also has the tracking of the rows logged so far, which the ensemble keeps not)
-            m = res.metrics if not res.error else {
-                "scenario": module.NAME, "seed": p.sim.seed, "status": "failed",
-                "error": res.error, "interrupted": False}
-            (Path(task.out_dir) / "metrics.json").write_text(json.dumps(jsonable(m), indent=2))
+            # a failed member: its run alone's (the status, the error's line, the tracking
+            # of the rows logged up to the failure, which its log.csv holds)
+            write_metrics(Path(task.out_dir), _metrics(res, module.NAME, p))
     return rows
+
+
+def _metrics(res: Any, name: str, p: Any) -> dict[str, Any]:
+    """A member's metrics.json: its result's (a failed member's too, when the ensemble made
+    them), else the failure's status and line."""
+    return res.metrics or {"scenario": name, "seed": p.sim.seed, "status": "failed",
+                           "error": res.error, "interrupted": False}
+
+
+def write_metrics(out: Path, metrics: dict[str, Any]) -> None:
+    """A member's ``metrics.json``, as :func:`sandbox.tasks.runner.run_scenario` writes it."""
+    from sandbox.tasks.runner import jsonable
+
+    (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
 
 
 class EnsembleExecutor:

@@ -146,6 +146,7 @@ def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clo
                 bar(min(ls.done, n_ticks) / max(n_ticks, 1))
         except KeyboardInterrupt:
             interrupted = True
+            ls.cut_short()  # a tick the interrupt cut short is no row
             done = ls.ticks_of(0)
             if done > written:
                 write_block(fh, ls.member_log(0, written, done), written == 0)

@@ -136,22 +136,32 @@ def run_status(interrupted: bool) -> dict[str, Any]:
     return {"status": "interrupted" if interrupted else "completed", "error": None}
 
 
-def write_failed_metrics(out: Path, module: ScenarioModule, params: Params,
-                         rows: list[dict[str, Any]], controlled: Any, err: BaseException) -> None:
-    """The ``metrics.json`` a run leaves when its loop raised: status, the error's line
-    (:func:`error_line`) and the tracking figures of the rows logged so far (the log is
-    already on disk)."""
-    msg = error_line(err)
-    partial = {
-        "scenario": module.NAME,
-        "seed": params.sim.seed,
+def failed_metrics(name: str, seed: int, rows: Any, controlled: Any,
+                   err: BaseException) -> dict[str, Any]:
+    """The metrics of a run whose loop raised: status, the error's line (:func:`error_line`)
+    and the tracking figures of the rows logged so far (``rows``: run_loop's dicts, or the
+    log's columns, as :mod:`sandbox.control.metrics` takes them). One definition for a run
+    alone and a failed ensemble member (:meth:`sandbox.ensemble.Ensemble.run`)."""
+    from sandbox.control.metrics import column
+
+    t = column(rows, "t_s")
+    return {
+        "scenario": name,
+        "seed": seed,
         "status": "failed",
-        "error": msg,
+        "error": error_line(err),
         "interrupted": False,
-        "ticks": len(rows),
-        "sim_s": rows[-1]["t_s"] if rows else 0.0,
+        "ticks": int(t.size),
+        "sim_s": float(t[-1]) if t.size else 0.0,
         **tracking(rows, controlled)[0],
     }
+
+
+def write_failed_metrics(out: Path, module: ScenarioModule, params: Params,
+                         rows: list[dict[str, Any]], controlled: Any, err: BaseException) -> None:
+    """The ``metrics.json`` a run leaves when its loop raised (:func:`failed_metrics`; the
+    log is already on disk)."""
+    partial = failed_metrics(module.NAME, params.sim.seed, rows, controlled, err)
     (out / "metrics.json").write_text(json.dumps(jsonable(partial), indent=2))
 
 
