@@ -299,3 +299,45 @@ def test_ctrl_c_inside_a_tick_logs_no_row_of_that_tick(path, tmp_path, monkeypat
         m = _same_folder(Path(t.out_dir), d)
         assert m["status"] == "interrupted" and _rows(d) == k_stop
         monkeypatch.setattr(module, "build", build)
+
+
+SIGINT_AT_TICK = """
+import os, signal, sys
+import sandbox.ensemble as ensemble
+from sandbox.cli import main
+
+tick = ensemble._Lockstep._tick
+seen = [0]
+
+def patched(self, k):  # a real SIGINT to this process at the start of the 2nd group's tick 9
+    if k == 9:
+        seen[0] += 1
+        if seen[0] == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+    return tick(self, k)
+
+ensemble._Lockstep._tick = patched
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_real_sigint_mid_group_exits_130_with_the_members_folders(tmp_path):
+    """One process and a real SIGINT (sent by the process to itself at a given tick: no
+    timing): exit 130, the second group's members interrupted, the first group's done."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "sigint.py"
+    script.write_text(SIGINT_AT_TICK)
+    out = tmp_path / "r"
+    p = subprocess.run(
+        [sys.executable, str(script), "robust", "setup1", "--uncertain", "beta=10%", "--runs",
+         "4", "--ensemble", "2", "--workers", "1", "--duration", "0.5", "--run-dirs", "--out",
+         str(out), "--no-plot", "--quiet"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 130 and "Traceback" not in p.stderr, p.stderr
+    rows = list(csv.DictReader((out / "results.csv").read_text().splitlines()))
+    assert len(rows) == 2
+    status = sorted(json.loads((d / "metrics.json").read_text())["status"]
+                    for d in (out / "runs").iterdir())
+    assert status == ["completed", "completed", "interrupted", "interrupted"]
+    assert sorted(_rows(d) for d in (out / "runs").iterdir()) == [9, 9, 16, 16]
