@@ -248,11 +248,12 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
     ``metrics.json``; their metrics, in order. Counts in ``paths`` the path each member took
     (``lean``, ``per_tick``, ``one_by_one``: a group the ensemble refused, or with a world
     that cannot be built, run as without ``--ensemble``). A member that failed: its group's
-    other members written, then :class:`RunFailed`."""
-    from sandbox.ensemble import Ensemble
+    other members written (the failed one's as its run alone's), then :class:`RunFailed`.
+    Ctrl-C: the group's folders as the runs alone leave them, then KeyboardInterrupt."""
+    from sandbox.ensemble import Ensemble, EnsembleInterrupted
     from sandbox.params import params_document
     from sandbox.protocol import runtime
-    from sandbox.tasks.runner import jsonable
+    from sandbox.tasks.runner import error_line
 
     module = _sequenced_module(parsed, params)
     plan: list[bytes | None] = []  # plan.json's bytes, built once: the plan reads no sim.seed
@@ -282,15 +283,35 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
             (f / "params.json").write_text(json.dumps(params_document(q, module.NAME),
                                                       indent=2))
         # each member's log.csv, the bytes of its run alone (its sequencer's rows)
-        res = ens.run(log_paths=[f / "log.csv" for f in folders])
-        for f, r in zip(folders, res, strict=True):
-            if not r.error:
-                (f / "metrics.json").write_text(json.dumps(jsonable(r.metrics), indent=2))
+        try:
+            res = ens.run(log_paths=[f / "log.csv" for f in folders])
+        except EnsembleInterrupted as e:  # Ctrl-C: each member's folder as its run alone's
+            _member_metrics(ens, folders, e.results)
+            raise KeyboardInterrupt from None
+        _member_metrics(ens, folders, res)
         for i, q, r in zip(idx, nominal, res, strict=True):
-            if r.error:
-                raise _failed(i, q.sim.seed, draws[i], r.error)
+            if r.error:  # (_member's line of the run alone's exception)
+                raise _failed(i, q.sim.seed, draws[i],
+                              error_line(r.exc) if r.exc is not None else r.error)
             paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
             yield dict(r.metrics)
+
+
+def _member_metrics(ens: Any, folders: list[Path], res: list[Any]) -> None:
+    """Each member's ``metrics.json`` as its run alone (:func:`run_protocol`) leaves it: its
+    metrics (Ctrl-C: ``status: interrupted``); a failed member's, the failed run's with the
+    steps record of its own sequencer (:func:`~sandbox.protocol.runtime.add_steps_record`)."""
+    from types import SimpleNamespace
+
+    from sandbox.protocol.runtime import add_steps_record
+    from sandbox.tasks.runner import jsonable
+
+    for f, r, sc in zip(folders, res, ens.scenarios, strict=True):
+        if not r.metrics:
+            continue
+        (f / "metrics.json").write_text(json.dumps(jsonable(r.metrics), indent=2))
+        if r.error:
+            add_steps_record(SimpleNamespace(sequencer=sc.supervisor), f / "metrics.json")
 
 
 def markdown(s: dict[str, Any]) -> str:

@@ -80,6 +80,8 @@ def _one_line(capsys):
     (["--ensemble", "2", "--workers", "2"], SHORT, "--workers 2 with --ensemble 2"),
     (["--ensemble", "2"], SHORT.replace("to_m = 0.004", 'to_m = "abc"'), "to_m = 'abc'"),
     (["--ensemble", "2", "--uncertain", "beta=a:b"], SHORT, "mean:std must be numbers"),
+    (["--ensemble", "2", "--uncertain", "beta=uniform(-2,-1)"], SHORT,
+     "support [-2, -1] lies wholly outside the allowed range (0, 10000] of marble.beta"),
 ])
 def test_refused_before_the_folder(tmp_path, capsys, extra, doc, said):
     f = tmp_path / "p.toml"
@@ -92,15 +94,15 @@ def test_refused_before_the_folder(tmp_path, capsys, extra, doc, said):
 
 
 def test_a_plant_that_cannot_be_built_is_one_line(tmp_path, capsys):
-    """A spec whose whole range is outside the parameter's: robust's draws are clipped to the
-    smallest allowed value, a world that fails to build; one line naming the run."""
+    """A beta inside its range but so small that the drag underflows: a world that fails to
+    build; one line naming the run (a range wholly outside is refused before the folder)."""
     f = tmp_path / "p.toml"
     f.write_text(SHORT)
     out = tmp_path / "out"
     assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
-                 "--uncertain", "beta=uniform(-2,-1)", "--out", str(out)]) == 2
+                 "--uncertain", "beta=uniform(1e-322,2e-322)", "--out", str(out)]) == 2
     err = _one_line(capsys)
-    assert "run 0 (seed 0, marble.beta=5e-324) failed: marble.beta = 5e-324 is invalid" in err, err
+    assert "run 0 (seed 0, marble.beta=1.63e-322) failed: marble.beta = 1.63e-322 is" in err, err
     assert "0 of 2 runs finished" in err
     assert (out / "protocol.toml").is_file() and not (out / "success.json").exists()
 
@@ -129,3 +131,79 @@ def test_a_member_that_fails_in_the_ensemble_keeps_the_others(tmp_path, capsys, 
     assert m["status"] == "completed"
     assert sorted(p.name for p in (out / "run-0000").iterdir()) == [
         "log.csv", "metrics.json", "params.json", "plan.json", "protocol.toml"]
+
+
+def _same_as_alone(member, alone):
+    for name in ("log.csv", "params.json", "plan.json", "protocol.toml"):
+        assert (member / name).read_bytes() == (alone / name).read_bytes(), name
+    mb, ma = (json.loads((d / "metrics.json").read_text()) for d in (member, alone))
+    drop = MACHINE | {"kernel"}
+    assert json.dumps({k: v for k, v in mb.items() if k not in drop}) == json.dumps(
+        {k: v for k, v in ma.items() if k not in drop})
+    return mb
+
+
+def test_a_member_whose_sequencer_raises_leaves_its_run_alone_s_folder(tmp_path, capsys,
+                                                                      monkeypatch):
+    """The sequencer raising on its first working call from tick 20 on (not a quiet one:
+    the lean loop skips those; batched, in the lean loop's tick): the member's log up to that
+    tick, the failed run's metrics with its steps record, as its run alone's."""
+    from sandbox.protocol.runtime import Sequencer
+
+    call = Sequencer.__call__
+
+    def failing(self, tick):
+        if tick.k >= 20 and not (tick.t_s < self.quiet_until_s and not tick.events):
+            raise RuntimeError("the sequencer failed")
+        return call(self, tick)
+
+    monkeypatch.setattr(Sequencer, "__call__", failing)
+    f = tmp_path / "p.toml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--seed", "3",
+                 "--quiet", "--out", str(out)]) == 2
+    assert "run 0 (seed 3) failed: RuntimeError: the sequencer failed" in _one_line(capsys)
+    alone = tmp_path / "alone"
+    with pytest.raises(RuntimeError, match="the sequencer failed"):  # (a bug: not one line)
+        main(["protocol", "run", str(f), "--seed", "3", "--no-plots", "--quiet", "--out",
+              str(alone)])
+    m = _same_as_alone(out / "run-0000", alone)
+    assert m["status"] == "failed" and m["ticks"] >= 20 and m["protocol"]["status"] == "failed"
+
+
+def test_ctrl_c_mid_group_leaves_each_member_s_run_alone_folder(tmp_path, monkeypatch):
+    """Ctrl-C at tick 12 (batched: the lean loop's tick; alone, run_loop's: the sequencer's
+    call of that tick): each member's log to tick 11 and metrics ``interrupted`` with the
+    protocol's record, as its run alone's; exit 130."""
+    import sandbox.ensemble as ensemble
+    from sandbox.protocol.runtime import Sequencer
+
+    tick = ensemble._Lockstep._tick
+
+    def stop_tick(self, k):
+        if k == 12:
+            raise KeyboardInterrupt
+        return tick(self, k)
+
+    monkeypatch.setattr(ensemble._Lockstep, "_tick", stop_tick)
+    f = tmp_path / "p.toml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--seed", "3",
+                 "--quiet", "--out", str(out)]) == 130
+    call = Sequencer.__call__
+
+    def stop_call(self, t):
+        if t.k == 12:
+            raise KeyboardInterrupt
+        return call(self, t)
+
+    monkeypatch.setattr(Sequencer, "__call__", stop_call)
+    for i in range(2):
+        alone = tmp_path / f"alone-{i}"
+        assert main(["protocol", "run", str(f), "--seed", str(3 + i), "--no-plots", "--quiet",
+                     "--out", str(alone)]) == 130
+        m = _same_as_alone(out / f"run-{i:04d}", alone)
+        assert m["status"] == "interrupted" and m["protocol"]["status"] == "interrupted"
+        assert len((alone / "log.csv").read_text().splitlines()) == 1 + 12
