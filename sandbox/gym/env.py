@@ -622,11 +622,15 @@ class MarbleEnv(gym.Env):
         env: :meth:`WorldBatch.command_currents`, the command made an
         :class:`ActuatorCommand` only when this env steps alone)."""
         if cmd is not None:
-            self.backend.apply(self._live(), cmd)
-            self._last_cmd = cmd
+            self._command(cmd)
         self._prev_action_l = self._last_action_l
         self._last_action_l = a32_l
         self._k += 1
+
+    def _command(self, cmd: ActuatorCommand) -> None:
+        """Apply ``cmd`` to the plant and keep it (the hold path's last command)."""
+        self.backend.apply(self._live(), cmd)
+        self._last_cmd = cmd
 
     def _finish(self, res: ActuationResult, supervised: bool, stop: str
                 ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

@@ -128,8 +128,8 @@ class MarbleVectorEnv(VectorEnv):
         if env_kwargs.get("backend") is not None:
             raise ConfigError("batched vector env: a custom backend is not batched")
         env_kwargs.pop("max_episode_steps", None)  # make_vec's; the episode is duration_s
-        self.envs = [MarbleEnv(get(scenario).NAME, **env_kwargs) for _ in range(num_envs)]
-        e0 = self.envs[0]
+        self._envs = [MarbleEnv(get(scenario).NAME, **env_kwargs) for _ in range(num_envs)]
+        e0 = self._envs[0]
         self.num_envs = num_envs
         self.single_observation_space = e0.observation_space
         self.single_action_space = e0.action_space
@@ -149,8 +149,8 @@ class MarbleVectorEnv(VectorEnv):
         self._force = e0.decoder.mode == "force"
         self._map_cache: dict[tuple[int, ...], Any] = {}
         # each member's force_scale_n (N) a row: (num_envs, n_controlled)
-        self._scale = np.array([e.decoder.force_scale_n for e in self.envs], float)
-        self._task_logic = any(e._task_logic for e in self.envs)
+        self._scale = np.array([e.decoder.force_scale_n for e in self._envs], float)
+        self._task_logic = any(e._task_logic for e in self._envs)
         self._batched_physics = e0.scenario_name in _BATCHED_PHYSICS
         # set at each reset: the worlds on the plain camera model (no task logic), of one marble
         self._plain = self._one_marble = False
@@ -164,7 +164,37 @@ class MarbleVectorEnv(VectorEnv):
         # and its magnet angle commands _held_ang[i] (deg) when the map commands them
         # (two-marbles; None until then)
         self._held_ang: np.ndarray | None = None
+        # The copies' episode state as arrays over copies (each MarbleEnv's attribute of that
+        # name in brackets): the batched step reads and writes these; a member's own
+        # attributes are written from them only when it steps or resets alone or is read
+        # (_sync, the envs property) and read back after (_pull). _xv above is its _x.
+        na, nc, nm = e0.decoder.n_action, e0.n_controlled, e0.n_marbles
+        self._kv = np.zeros(num_envs, np.int64)  # ticks done (_k)
+        self._t0v = np.zeros(num_envs)  # the episode's start, plant time (_t0), s
+        self._e0v = np.zeros(num_envs)  # the actuators' energy at the last tick (_energy0), J
+        self._la = np.zeros((num_envs, na))  # the last action's float32 values (_last_action_l)
+        self._pa = np.zeros((num_envs, na))  # the one before (_prev_action_l)
+        self._xhv = np.zeros((num_envs, nc))  # the held x (_x_hold), m
+        self._xallv = np.zeros((num_envs, nm))  # every marble's measured x (_x_all), m
+        self._trel = np.zeros(num_envs)  # the tick's time in the episode (_t_rel), s
+        self._validv = np.zeros(num_envs, bool)  # the frame valid (_valid)
+        self._donev = np.ones(num_envs, bool)  # the episode over (_done)
+        self._skipv = np.zeros(num_envs, np.int64)  # (skipped_ticks)
+        # and per copy (_rows, _raw_events, _events, _obs_clipped)
+        self._rows_l: list[Any] = [None] * num_envs
+        self._raw_l: list[Any] = [[] for _ in range(num_envs)]
+        self._ev_l: list[Any] = [[] for _ in range(num_envs)]
+        self._oc_l: list[Any] = [()] * num_envs
+        self._lazy = np.zeros(num_envs, bool)  # the member's own attributes behind these
         self.closed = False
+
+    @property
+    def envs(self) -> list[MarbleEnv]:
+        """The sub-environments, each one's episode state (which the batched step keeps in
+        the vector env's arrays) written to its own attributes first."""
+        for i in np.flatnonzero(self._lazy | self._held).tolist():
+            self._sync(i)
+        return self._envs
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
@@ -198,29 +228,32 @@ class MarbleVectorEnv(VectorEnv):
         obs = self._obs.copy()
         together = bool(mask.all())  # every copy: their first observations at once
         begun: list[MarbleEnv] = []
+        envs = self._envs
         try:
-            for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            for i, (env, s) in enumerate(zip(envs, seeds, strict=True)):
                 if not mask[i]:
                     continue
                 if together:  # each one's reset up to its first observation
                     env._begin(s, options)
                     begun.append(env)
+                    self._pull(i, observed=False)
                 else:
                     obs[i], info = env.reset(seed=s, options=options)
-                    self._xv[i] = env._x
+                    self._pull(i)
                     items.append((i, info))
-            self._batch.worlds = [env._plant for env in self.envs]
+            self._batch.worlds = [env._plant for env in envs]
             self._map_cache.clear()
             self._new_members()
             first = self._first_all() if together else None
             if together and first is None:  # each one's own first observation
-                for i, env in enumerate(self.envs):
+                for i, env in enumerate(envs):
                     obs[i], info = env._first()
-                    self._xv[i] = env._x
+                    self._pull(i)
                     items.append((i, info))
         except BaseException:  # as each one's reset: stopped, the next world a fresh one
             for env in begun:
                 env._failed()
+            self._donev = np.array([e._done for e in envs], bool)
             raise
         self._autoreset[mask] = False
         self._held[mask] = False
@@ -237,28 +270,29 @@ class MarbleVectorEnv(VectorEnv):
         """One tick of every sub-environment (see the module docstring for autoreset)."""
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
-        n, envs = self.num_envs, self.envs
+        n, envs = self.num_envs, self._envs
         acts = self._check(actions)
         resetting = self._autoreset.tolist()
         if self.autoreset_mode == AutoresetMode.DISABLED and any(resetting):
             i = resetting.index(True)
             raise gym.error.ResetNeeded(f"sub-environment {i}'s episode has ended: reset it "
                                         "(reset(options={'reset_mask': mask}))")
+        live = ~self._autoreset
+        stopped = live & self._donev  # ended by an exception in an earlier step
+        if stopped.any():  # (before anyone acts)
+            i = int(np.flatnonzero(stopped)[0])
+            raise gym.error.ResetNeeded(f"sub-environment {i} stopped on an error: "
+                                        "call reset()")
         # members with a valid frame take the batched path; the others their own step
-        fast: list[int] = []
-        alone: list[int] = []
-        for i, (e, r) in enumerate(zip(envs, resetting, strict=True)):
-            if r:
-                continue
-            if e._done:  # ended by an exception in an earlier step (before anyone acts)
-                raise gym.error.ResetNeeded(f"sub-environment {i} stopped on an error: "
-                                            "call reset()")
-            (fast if e._valid else alone).append(i)
+        fast = np.flatnonzero(live & self._validv).tolist()
+        alone = np.flatnonzero(live & ~self._validv).tolist()
         outs: list[Any] = [None] * n
         for i in alone:
-            self._own(i)
-            outs[i] = envs[i].step(acts[i])
-            self._xv[i] = envs[i]._x
+            self._sync(i)
+            try:
+                outs[i] = envs[i].step(acts[i])
+            finally:  # its state, also where the step raised (then it is done)
+                self._pull(i)
         block = None
         if fast:
             try:
@@ -266,6 +300,7 @@ class MarbleVectorEnv(VectorEnv):
             except BaseException:  # acted, not yet observed: made safe
                 for i in fast:
                     envs[i]._abort("exception")
+                self._donev[fast] = True
                 raise
         same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
         if block is not None and len(fast) == n:  # the usual step: the block is the step
@@ -305,24 +340,26 @@ class MarbleVectorEnv(VectorEnv):
         measurement, then the observations, rewards, ends and the info of the members in the
         vector form, by the single environment's own functions (:func:`step_outcome`,
         :meth:`StateEncoder.encode_many`, :func:`tick_infos`, :func:`true_states`) on
-        ``(len(idx), ...)`` arrays; each member's own state written back in one pass."""
-        envs = self.envs
+        ``(len(idx), ...)`` arrays; the members' episode state kept in the vector env's
+        arrays (their own attributes written when read: :meth:`_sync`)."""
+        envs = self._envs
         m = len(idx)
-        sub = [envs[i] for i in idx]
-        worlds: list[Any] = [e._plant for e in sub]  # SimBackend's: each a World
-        a = acts[idx]
+        every = m == self.num_envs  # the usual step: slices, the lists as they are
+        ix: Any = slice(None) if every else np.array(idx)
+        sub = envs if every else [envs[i] for i in idx]
+        worlds: list[Any] = (self._batch.worlds if every  # SimBackend's: each a World
+                             else [self._batch.worlds[i] for i in idx])
+        a = acts[ix]
         a32 = a.astype(np.float32)
-        a32_l = a32.tolist()
-        now = a32.astype(float)
-        prev = _stacked([e._last_action_l for e in sub], m)
+        now = a32.astype(float)  # the action's float32 values (MarbleEnv._apply's a32_l)
+        prev = self._la[ix].copy()
         # commands: Setup 1's map for all at once, else each member's own map
         stops = [""] * m
         supervised = np.zeros(m, bool)
         held = False  # the set-points set for all at once: kept here (_own makes them)
         stacked = self._commands(idx, acts)
-        ang = None if stacked is None else stacked[1]
         if stacked is not None:
-            cur, _, sat = stacked
+            cur, ang, sat = stacked
             command = {"coil_current_a": cur}
             if ang is not None:  # two-marbles: angles too (ActuatorCommand.as_dict's keys)
                 command.update(magnet1_angle_deg=ang[:, 0], magnet2_angle_deg=ang[:, 1])
@@ -330,20 +367,23 @@ class MarbleVectorEnv(VectorEnv):
             # member's own apply
             held = self._batch.command_currents(idx, cur, ang)
             if held:
-                self._held_a[idx] = cur
+                self._held_a[ix] = cur
                 if ang is not None:
                     if self._held_ang is None:
                         self._held_ang = np.zeros((self.num_envs, ang.shape[1]))
-                    self._held_ang[idx] = ang
-                for e, al in zip(sub, a32_l, strict=True):
-                    e._missing = 0
-                    e._apply(None, al)
+                    self._held_ang[ix] = ang
             else:
                 angs = [()] * m if ang is None else [tuple(r) for r in ang.tolist()]
-                for e, c, aj, al in zip(sub, cur.tolist(), angs, a32_l, strict=True):
-                    e._missing = 0
-                    e._apply(ActuatorCommand(c, aj), al)
-        else:
+                for e, c, aj in zip(sub, cur.tolist(), angs, strict=True):
+                    e._command(ActuatorCommand(c, aj))
+            # MarbleEnv._apply's count of the tick, over the members
+            self._pa[ix] = prev
+            self._la[ix] = now
+            self._kv[ix] += 1
+            self._lazy[ix] = True
+        else:  # each member's own map (and task logic) on its own state
+            self._sync_many(idx)
+            a32_l = a32.tolist()
             results: list[ActuationResult] = []
             for j, e in enumerate(sub):
                 if e._task_logic:
@@ -353,88 +393,86 @@ class MarbleVectorEnv(VectorEnv):
                     res = e._result(a[j])
                     e._apply(res.command, a32_l[j])
                 results.append(res)
+            self._pull_many(idx)
             dicts = [r.command.as_dict() for r in results]
             command = {k: np.array([d[k] for d in dicts], float) for k in dicts[0]}
             sat = np.array([r.saturated for r in results], bool)
-        self._held[idx] = held
-        # the physics to the tick
-        targets = [e._t0 + e._k * e.period_s for e in sub]
+        self._held[ix] = held
+        # the physics to the tick (MarbleEnv._observe's t)
+        t0 = self._t0v[ix]
+        tv = t0 + self._kv[ix] * envs[0].period_s
         if self._batched_physics:
             errs = None
-            if len(set(targets)) == 1:  # the usual tick: every member's clock one
-                errs = self._batch.advance_together(idx, targets[0])
+            if (tv == tv[0]).all():  # the usual tick: every member's clock one
+                errs = self._batch.advance_together(idx, float(tv[0]))
             if errs is None:
-                errs = self._batch.advance(idx, targets)
+                errs = self._batch.advance(idx, tv.tolist())
             for i, msg in errs.items():
                 raise SandboxError(f"sub-environment {i}: {msg}")
         else:
-            for e, t in zip(sub, targets, strict=True):
+            for e, t in zip(sub, tv.tolist(), strict=True):
                 e._live().advance_to(t)
-        # the measurement (the world's measure, batched for one marble on the plain camera)
-        t_rel_l = [t - e._t0 for t, e in zip(targets, sub, strict=True)]
-        meas = self._measure_many(idx, sub, worlds)
+        t_rel = tv - t0
+        # the measurement (the world's measure, batched on the plain camera)
+        meas = self._measure_many(idx, ix, worlds)
         if meas is not None:
             x_all, x, valid, raws, events = meas
-        else:
+        else:  # each member's own _observe
+            self._sync_many(idx)
             for e in sub:
                 e._observe(advance=False)
-            x_all = np.array([e._x_all for e in sub], float)
-            x = np.array([e._x for e in sub], float)
-            valid = np.array([e._valid for e in sub], bool)
+            self._pull_many(idx)
+            x_all, x, valid = self._xallv[ix], self._xv[ix], self._validv[ix]
+            raws = [e._raw_events for e in sub]
             events = [e._events for e in sub]
-        self._xv[idx] = x
-        rows = self._rows(t_rel_l, sub)
-        rows_a = _stacked(list(chain.from_iterable(rows)), m).reshape(m, -1, 3)
+        rows_a, rows = self._rows(t_rel, sub)
         # reward, ends (the single env's step_outcome on the members' arrays)
         ts = true_states(worlds)
         xc = ts["x_m"][:, envs[0].controlled]
         # SimBackend.energy_j's value (the vector env is the simulated pool's), no dicts
-        e_now_l = [w.actuators.total_energy_j() for w in worlds]
-        d_e = np.array(e_now_l, float) - np.array([e._energy0 for e in sub], float)
-        captured = [bool(ev) and any(v["kind"] == "captured" for v in ev) for ev in events]
-        k = np.array([e._k for e in sub])
+        e_now = np.array([w.actuators.total_energy_j() for w in worlds], float)
+        d_e = e_now - self._e0v[ix]
+        self._e0v[ix] = e_now
+        captured = (np.array([bool(ev) and any(v["kind"] == "captured" for v in ev)
+                              for ev in events], bool) if any(events) else np.zeros(m, bool))
         e0 = envs[0]
-        out = step_outcome(e0.weights, xc, rows_a[:, :, 0], x, now, prev, d_e,
-                           np.array(captured, bool), stops, k, e0.n_ticks, e0._exit_x_m)
+        out = step_outcome(e0.weights, xc, rows_a[:, :, 0], x, now, prev, d_e, captured,
+                           stops, self._kv[ix], e0.n_ticks, e0._exit_x_m)
         te = np.asarray(out.terminated, bool)
         tr = np.asarray(out.truncated, bool)
         done = te | tr
         if done.any():
             for j in np.flatnonzero(done).tolist():
                 sub[j]._done = True
+                self._donev[idx[j]] = True
                 sub[j].backend.end_episode(sub[j]._plant, out.end[j])
-        t_rel = np.array(t_rel_l, float)
         obs, oc = self._encode(t_rel, x, rows_a, now)
-        # each member's own state (what its single step would have left)
-        if meas is not None:
-            _observed(sub, t_rel_l, x_all, x, valid.tolist(), raws, events, e_now_l, oc)
-        else:
-            for e, en, o in zip(sub, e_now_l, oc, strict=True):
-                e._energy0 = en
-                e._obs_clipped = o
-        if obs is None:
+        self._observed(idx, ix, t_rel, x_all, valid, rows, raws, events, oc)
+        if obs is None:  # pixels: each member's own _obs
+            self._sync_many(idx)
             obs = np.stack([e._obs() for e in sub])
             oc = [e._obs_clipped for e in sub]
+            self._put(self._oc_l, idx, oc)
         info = {"true_state": ts, "_true_state": np.ones(m, np.bool_)}
         info.update(tick_infos(
-            m, t_rel, x_all, rows_a[:, :, 0], valid,
-            [e.skipped_ticks for e in sub], oc, events,
+            m, t_rel, x_all, rows_a[:, :, 0], valid, self._skipv[ix], oc, events,
             command=command, saturated=sat, supervised=supervised,
             parts=(out.error_mm, d_e, out.action_change), end=out.end))
         return obs, np.asarray(out.reward, float), te, tr, info
 
-    def _measure_many(self, idx: list[int], sub: list[MarbleEnv], worlds: list[Any]
+    def _measure_many(self, idx: list[int], ix: Any, worlds: list[Any]
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Any], list[Any]
                                  ] | None:
-        """Members ``idx``' measurement at once on the plain camera (``World.measure`` of each,
-        :meth:`WorldBatch.measure`), as their ``_observe`` takes it: each one's measured x of
-        every marble ``(m, n_marbles)``, its controlled ones' x, held where the frame is not
-        valid (the last held x; a finite one held anew), whether it is valid, and the events
-        popped (raw, and as the info's dicts); None where the measurement is not batched
-        (then each member's own ``_observe``; nothing popped)."""
+        """Members ``idx``' (``ix``: their rows of the state arrays) measurement at once on
+        the plain camera (``World.measure`` of each, :meth:`WorldBatch.measure`), as their
+        ``_observe`` takes it: each one's measured x of every marble ``(m, n_marbles)``, its
+        controlled ones' x, held where the frame is not valid (the last held x; a finite one
+        held anew: the held rows ``_xhv`` and ``_xv`` set), whether it is valid, and the
+        events popped (raw, and as the info's dicts); None where the measurement is not
+        batched (then each member's own ``_observe``; nothing popped or set)."""
         if not self._plain:
             return None
-        e0 = self.envs[0]
+        e0 = self._envs[0]
         meas = (self._batch.measure(idx) if self._one_marble  # no frame of it: held x
                 else self._batch.measure(idx, e0.n_marbles, fallback=True))
         if meas is None:
@@ -444,16 +482,94 @@ class MarbleVectorEnv(VectorEnv):
         x = x_all if self._one_marble else x_all[:, e0.controlled]
         finite = np.isfinite(x).all(axis=1)
         valid = got & finite
-        if not valid.all():  # the last held x where the frame is not valid
+        if not finite.all():  # the last held x where it is not finite
             x = x.copy()
-            for j in np.flatnonzero(~valid).tolist():
-                e = sub[j]
-                if finite[j]:
-                    e._x_hold = x[j]
-                x[j] = e._x_hold
+            x[~finite] = self._xhv[ix][~finite]
+        self._xhv[ix] = x  # held anew where finite, else what was held
+        self._xv[ix] = x
         raws = SimBackend.pop_events_many(worlds)  # each member's backend's
         events = [[_event_dict(v) for v in r] if r else [] for r in raws]
         return x_all, x, valid, raws, events
+
+    def _observed(self, idx: list[int], ix: Any, t_rel: np.ndarray, x_all: np.ndarray,
+                  valid: np.ndarray, rows: list[Any], raws: list[Any], events: list[Any],
+                  clipped: list[tuple[str, ...]]) -> None:
+        """Members ``idx``' state after a batched measurement and observation, in the state
+        arrays (``ix`` their rows): what each one's ``_observe`` and ``_obs`` would have left
+        (its held x and x set by :meth:`_measure_many`); their own attributes behind."""
+        self._trel[ix] = t_rel
+        self._xallv[ix] = x_all
+        self._validv[ix] = valid
+        put = self._put
+        put(self._rows_l, idx, rows)
+        put(self._raw_l, idx, raws)
+        put(self._ev_l, idx, events)
+        put(self._oc_l, idx, clipped)
+        self._lazy[ix] = True
+
+    def _put(self, lst: list[Any], idx: list[int], vals: list[Any]) -> None:
+        """``lst[idx[j]] = vals[j]`` (the whole list at once where ``idx`` is every copy)."""
+        if len(idx) == self.num_envs:
+            lst[:] = vals
+        else:
+            for i, v in zip(idx, vals, strict=True):
+                lst[i] = v
+
+    def _sync(self, i: int) -> None:
+        """Sub-environment ``i``'s own attributes from the state arrays (what its single
+        steps would have left: the batched read made no Measurement, only task logic reads
+        it) and its last command made its own (:meth:`_own`), before it steps or is read
+        alone."""
+        if self._lazy[i]:
+            e = self._envs[i]
+            e._k = int(self._kv[i])
+            e._energy0 = float(self._e0v[i])
+            e._last_action_l = self._la[i].tolist()
+            e._prev_action_l = self._pa[i].tolist()
+            e._missing = 0  # a batched step's frame was valid
+            e._t_rel = float(self._trel[i])
+            e._meas = None
+            e._x_all = self._xallv[i].copy()
+            e._x = self._xv[i].copy()
+            e._x_hold = self._xhv[i].copy()
+            e._valid = bool(self._validv[i])
+            e._rows = self._rows_l[i]
+            e._raw_events = self._raw_l[i]
+            e._events = self._ev_l[i]
+            e._obs_clipped = self._oc_l[i]
+            self._lazy[i] = False
+        self._own(i)
+
+    def _sync_many(self, idx: list[int]) -> None:
+        for i in idx:
+            self._sync(i)
+
+    def _pull(self, i: int, observed: bool = True) -> None:
+        """The state arrays' rows of sub-environment ``i`` from its own attributes, after it
+        stepped or reset alone (``observed=False``: reset up to its first observation)."""
+        e = self._envs[i]
+        self._kv[i] = e._k
+        self._t0v[i] = e._t0
+        self._e0v[i] = e._energy0
+        self._la[i] = e._last_action_l
+        self._pa[i] = e._prev_action_l
+        self._xhv[i] = e._x_hold
+        self._skipv[i] = e.skipped_ticks
+        self._donev[i] = e._done
+        if observed:
+            self._xv[i] = e._x
+            self._xallv[i] = e._x_all
+            self._trel[i] = e._t_rel
+            self._validv[i] = e._valid
+            self._rows_l[i] = e._rows
+            self._raw_l[i] = e._raw_events
+            self._ev_l[i] = e._events
+            self._oc_l[i] = e._obs_clipped
+        self._lazy[i] = False
+
+    def _pull_many(self, idx: list[int]) -> None:
+        for i in idx:
+            self._pull(i)
 
     def _encode(self, t_rel: np.ndarray, x: np.ndarray, rows_a: np.ndarray, now: np.ndarray
                 ) -> tuple[np.ndarray | None, list[tuple[str, ...]]]:
@@ -461,7 +577,7 @@ class MarbleVectorEnv(VectorEnv):
         rows ``rows_a`` ``(m, n, 3)`` and last actions ``now`` (``StateEncoder.encode_many``:
         the single ``_obs``'s kernel) and each one's clipped entries' names; None (pixels:
         each member's own ``_obs``) and no names otherwise."""
-        e0 = self.envs[0]
+        e0 = self._envs[0]
         oc: list[tuple[str, ...]] = [()] * len(t_rel)
         if e0.obs_mode != "state":
             return None, oc
@@ -481,51 +597,53 @@ class MarbleVectorEnv(VectorEnv):
         form ``_merge`` makes of the single infos; no events in the info); None, having taken
         no frame, where the measurement or the observation is not batched (then each one's
         own ``_first``)."""
-        envs = self.envs
+        envs = self._envs
         if not self._plain or envs[0].obs_mode != "state":
             return None
         n = self.num_envs
         idx = list(range(n))
-        worlds: list[Any] = [e._plant for e in envs]
-        ticks = [e._t0 + e._k * e.period_s for e in envs]  # _observe's tick (k = 0)
-        for w, t in zip(worlds, ticks, strict=True):
+        worlds: list[Any] = self._batch.worlds
+        ticks = self._t0v + self._kv * envs[0].period_s  # _observe's tick (k = 0)
+        for w, t in zip(worlds, ticks.tolist(), strict=True):
             w.advance_to(t)
-        meas = self._measure_many(idx, envs, worlds)
+        every = slice(None)
+        meas = self._measure_many(idx, every, worlds)
         if meas is None:  # its frames taken, the same frames for each one's own measure
             return None
         x_all, x, valid, raws, events = meas
-        self._xv[:] = x
-        t_rel_l = [t - e._t0 for t, e in zip(ticks, envs, strict=True)]
-        rows_a = _stacked(list(chain.from_iterable(self._rows(t_rel_l, envs))), n
-                          ).reshape(n, -1, 3)
-        t_rel = np.array(t_rel_l, float)
-        now = _stacked([e._last_action_l for e in envs], n)
-        obs, oc = self._encode(t_rel, x, rows_a, now)
+        t_rel = ticks - self._t0v
+        rows_a, rows = self._rows(t_rel, envs)
+        obs, oc = self._encode(t_rel, x, rows_a, self._la.copy())
         assert obs is not None  # the state observation (checked above)
-        _observed(envs, t_rel_l, x_all, x, valid.tolist(), raws, events,
-                  [e._energy0 for e in envs], oc)
+        self._observed(idx, every, t_rel, x_all, valid, rows, raws, events, oc)
         info = {"true_state": true_states(worlds), "_true_state": np.ones(n, np.bool_)}
-        info.update(tick_infos(n, t_rel, x_all, rows_a[:, :, 0], valid,
-                               [e.skipped_ticks for e in envs], oc, [[] for _ in envs]))
+        info.update(tick_infos(n, t_rel, x_all, rows_a[:, :, 0], valid, self._skipv, oc,
+                               [[] for _ in envs]))
         return obs, info
 
-    def _rows(self, t_rel: list[float], sub: list[MarbleEnv]) -> list[list[Any]]:
-        """Each member's ``(x_d, v_d, a_d)`` per controlled marble at its ``t_rel``
-        (computed once per distinct time when the members' trajectories are one)."""
+    def _rows(self, t_rel: np.ndarray, sub: list[MarbleEnv]) -> tuple[np.ndarray, list[Any]]:
+        """The members' set-point rows at their ``t_rel`` (s): ``(m, n, 3)`` (x_d, v_d, a_d
+        per controlled marble) and each one's list of them (its ``_rows``); computed once per
+        distinct time when the members' trajectories are one."""
+        m = len(sub)
+        t_l = t_rel.tolist()
+        if self._shared_traj and (t_rel == t_rel[0]).all():  # the usual tick: once for all
+            r = [tr(t_l[0]) for tr in sub[0]._scenario.trajectories]
+            one = np.array(list(chain.from_iterable(r)), float).reshape(1, -1, 3)
+            return np.repeat(one, m, axis=0), [r] * m
+        out: list[Any] = []
         if not self._shared_traj:
-            for e, t in zip(sub, t_rel, strict=True):
-                e._rows = [tr(t) for tr in e._scenario.trajectories]
-            return [e._rows for e in sub]
-        cache: dict[float, list[Any]] = {}
-        trajs = sub[0]._scenario.trajectories
-        out = []
-        for e, t in zip(sub, t_rel, strict=True):
-            r = cache.get(t)
-            if r is None:
-                r = cache[t] = [tr(t) for tr in trajs]
-            e._rows = r
-            out.append(r)
-        return out
+            for e, t in zip(sub, t_l, strict=True):
+                out.append([tr(t) for tr in e._scenario.trajectories])
+        else:
+            cache: dict[float, list[Any]] = {}
+            trajs = sub[0]._scenario.trajectories
+            for t in t_l:
+                r = cache.get(t)
+                if r is None:
+                    r = cache[t] = [tr(t) for tr in trajs]
+                out.append(r)
+        return _stacked(list(chain.from_iterable(out)), m).reshape(m, -1, 3), out
 
     def _own(self, i: int) -> None:
         """Sub-environment ``i``'s last command made its own (an :class:`ActuatorCommand`, as
@@ -533,15 +651,19 @@ class MarbleVectorEnv(VectorEnv):
         if self._held[i]:
             ha = self._held_ang
             ang = () if ha is None else tuple(ha[i].tolist())
-            self.envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ang)
+            self._envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ang)
             self._held[i] = False
 
     def _reset_one(self, i: int) -> tuple[np.ndarray, dict[str, Any]]:
         """Autoreset sub-environment ``i`` (its generator goes on)."""
-        o, info = self.envs[i].reset()
+        e = self._envs[i]
+        try:
+            o, info = e.reset()
+        finally:
+            self._donev[i] = e._done
         self._held[i] = False
-        self._xv[i] = self.envs[i]._x
-        self._batch.worlds[i] = self.envs[i]._plant
+        self._pull(i)
+        self._batch.worlds[i] = e._plant
         self._map_cache.clear()
         self._new_members()
         return o, info
@@ -552,7 +674,7 @@ class MarbleVectorEnv(VectorEnv):
         computed once per time (the members' trajectories equal)."""
         from sandbox.world.camera import CameraModel
 
-        envs = self.envs
+        envs = self._envs
         worlds: list[Any] = [e._plant for e in envs]  # SimBackend: each a World
         self._plain = not self._task_logic and all(
             w is not None and type(w.camera) is CameraModel for w in worlds)
@@ -568,7 +690,7 @@ class MarbleVectorEnv(VectorEnv):
         return tuple(env.render() for env in self.envs)
 
     def close_extras(self, **kwargs: Any) -> None:
-        for env in self.envs:
+        for env in self._envs:
             env.close()
 
     # ------------------------------------------------------------------ internals
@@ -587,7 +709,7 @@ class MarbleVectorEnv(VectorEnv):
             bad = ~self._autoreset & ~np.all((a >= -1.0) & (a <= 1.0), axis=1)
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
-                self.envs[i].decoder.check(a[i], f"actions[{i}]")  # raises with the message
+                self._envs[i].decoder.check(a[i], f"actions[{i}]")  # raises with the message
         return a
 
     def _commands(self, fast: list[int], acts: np.ndarray
@@ -598,7 +720,7 @@ class MarbleVectorEnv(VectorEnv):
         (each member's own map)."""
         if not fast or not self._force or self._task_logic:
             return None
-        envs = self.envs
+        envs = self._envs
         key = tuple(fast)
         if key not in self._map_cache:  # the members' maps as one (the same arithmetic)
             maps = [envs[i]._scenario.actuation_map for i in fast]
@@ -630,25 +752,6 @@ def _stacked(rows: Sequence[Sequence[Any]], m: int) -> np.ndarray:
     -1)``: made from the one flat list (numpy's shape discovery of nested lists costs about
     as much again; the same values)."""
     return np.array(list(chain.from_iterable(rows)), float).reshape(m, -1)
-
-
-def _observed(sub: Sequence[MarbleEnv], t_rel: list[float], x_all: np.ndarray, x: np.ndarray,
-              valid: list[bool], raws: list[Any], events: list[Any], energy_j: list[float],
-              clipped: list[tuple[str, ...]]) -> None:
-    """Each member's own state after a batched measurement and observation: what its
-    ``_observe`` and ``_obs`` would have left (its ``_energy0`` the energy read with it)."""
-    for e, t_r, xa, xj, v, raw, ev, en, o in zip(
-            sub, t_rel, x_all, x, valid, raws, events, energy_j, clipped, strict=True):
-        e._t_rel = t_r
-        # the batched read made no Measurement (only task logic reads it: none here)
-        e._meas = None
-        e._x_all = xa
-        if v:
-            e._x_hold = xj
-        e._x, e._valid = xj, v
-        e._raw_events, e._events = raw, ev
-        e._energy0 = en
-        e._obs_clipped = o
 
 
 def merge_infos(infos: Sequence[dict[str, Any]], n: int) -> dict[str, Any]:
