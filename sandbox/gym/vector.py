@@ -244,7 +244,7 @@ class MarbleVectorEnv(VectorEnv):
             self._batch.worlds = [env._plant for env in envs]
             self._map_cache.clear()
             self._new_members()
-            first = self._first_all() if together else None
+            first = self._first_many(list(range(n))) if together else None
             if together and first is None:  # each one's own first observation
                 for i, env in enumerate(envs):
                     obs[i], info = env._first()
@@ -316,18 +316,27 @@ class MarbleVectorEnv(VectorEnv):
                            info_row(info_b, j))
         obs: list[Any] = [None] * n
         rew, term, trunc = [0.0] * n, [False] * n, [False] * n
-        infos_l: list[dict[str, Any]] = []
+        infos_l: list[Any] = [None] * n
+        ridx = [i for i in range(n) if resetting[i]]  # next-step autoreset
+        if ridx:  # reset together (their first observations at once)
+            r_obs, r_info = self._reset_many(ridx)
+            if len(ridx) == n:  # every copy (episodes of one length): the reset is the step
+                self._autoreset = np.zeros(n, bool)
+                self._obs = r_obs
+                return r_obs.copy(), np.zeros(n), np.zeros(n, bool), np.zeros(n, bool), r_info
+            for j, i in enumerate(ridx):
+                obs[i], infos_l[i] = r_obs[j], info_row(r_info, j)
+        ended = []
         for i in range(n):
-            if resetting[i]:  # next-step autoreset
-                o, info = self._reset_one(i)
-            else:
-                o, rew[i], term[i], trunc[i], info = outs[i]
-                if same_step and (term[i] or trunc[i]):  # as SyncVectorEnv: final, then reset
-                    final = {"final_obs": o, "final_info": info}
-                    o, info = self._reset_one(i)
-                    info = {**final, **info}
-            obs[i] = o
-            infos_l.append(info)
+            if not resetting[i]:
+                obs[i], rew[i], term[i], trunc[i], infos_l[i] = outs[i]
+                if same_step and (term[i] or trunc[i]):
+                    ended.append(i)
+        if ended:  # as SyncVectorEnv: the final observation and info, then the reset's
+            r_obs, r_info = self._reset_many(ended)
+            for j, i in enumerate(ended):
+                final = {"final_obs": obs[i], "final_info": infos_l[i]}
+                obs[i], infos_l[i] = r_obs[j], {**final, **info_row(r_info, j)}
         te, tr = np.array(term, bool), np.array(trunc, bool)
         self._autoreset = np.zeros(n, bool) if same_step else te | tr
         self._obs = np.stack(obs)
@@ -590,35 +599,36 @@ class MarbleVectorEnv(VectorEnv):
                               if c)
         return obs, oc
 
-    def _first_all(self) -> tuple[np.ndarray, dict[str, Any]] | None:
-        """Every copy's first observation and info after its ``MarbleEnv._begin``, at once:
-        what each one's ``_first`` gives (the frame of tick 0 by :meth:`_measure_many`, the
-        set-points, :meth:`_encode`, :func:`tick_infos` and :func:`true_states` in the vector
-        form ``_merge`` makes of the single infos; no events in the info); None, having taken
-        no frame, where the measurement or the observation is not batched (then each one's
-        own ``_first``)."""
+    def _first_many(self, idx: list[int]) -> tuple[np.ndarray, dict[str, Any]] | None:
+        """Copies ``idx``' first observations and infos after their ``MarbleEnv._begin``, at
+        once: what each one's ``_first`` gives (the frame of tick 0 by :meth:`_measure_many`,
+        the set-points, :meth:`_encode`, :func:`tick_infos` and :func:`true_states` in the
+        vector form ``_merge`` makes of the single infos; no events in the info); None,
+        having taken no frame, where the measurement or the observation is not batched (then
+        each one's own ``_first``)."""
         envs = self._envs
         if not self._plain or envs[0].obs_mode != "state":
             return None
-        n = self.num_envs
-        idx = list(range(n))
-        worlds: list[Any] = self._batch.worlds
-        ticks = self._t0v + self._kv * envs[0].period_s  # _observe's tick (k = 0)
+        m = len(idx)
+        ix: Any = slice(None) if m == self.num_envs else np.array(idx)
+        sub = [envs[i] for i in idx]
+        worlds: list[Any] = [self._batch.worlds[i] for i in idx]
+        t0 = self._t0v[ix]
+        ticks = t0 + self._kv[ix] * envs[0].period_s  # _observe's tick (k = 0)
         for w, t in zip(worlds, ticks.tolist(), strict=True):
             w.advance_to(t)
-        every = slice(None)
-        meas = self._measure_many(idx, every, worlds)
+        meas = self._measure_many(idx, ix, worlds)
         if meas is None:  # its frames taken, the same frames for each one's own measure
             return None
         x_all, x, valid, raws, events = meas
-        t_rel = ticks - self._t0v
-        rows_a, rows = self._rows(t_rel, envs)
-        obs, oc = self._encode(t_rel, x, rows_a, self._la.copy())
+        t_rel = ticks - t0
+        rows_a, rows = self._rows(t_rel, sub)
+        obs, oc = self._encode(t_rel, x, rows_a, self._la[ix].copy())
         assert obs is not None  # the state observation (checked above)
-        self._observed(idx, every, t_rel, x_all, valid, rows, raws, events, oc)
-        info = {"true_state": true_states(worlds), "_true_state": np.ones(n, np.bool_)}
-        info.update(tick_infos(n, t_rel, x_all, rows_a[:, :, 0], valid, self._skipv, oc,
-                               [[] for _ in envs]))
+        self._observed(idx, ix, t_rel, x_all, valid, rows, raws, events, oc)
+        info = {"true_state": true_states(worlds), "_true_state": np.ones(m, np.bool_)}
+        info.update(tick_infos(m, t_rel, x_all, rows_a[:, :, 0], valid, self._skipv[ix], oc,
+                               [[] for _ in sub]))
         return obs, info
 
     def _rows(self, t_rel: np.ndarray, sub: list[MarbleEnv]) -> tuple[np.ndarray, list[Any]]:
@@ -654,19 +664,38 @@ class MarbleVectorEnv(VectorEnv):
             self._envs[i]._last_cmd = ActuatorCommand(float(self._held_a[i]), ang)
             self._held[i] = False
 
-    def _reset_one(self, i: int) -> tuple[np.ndarray, dict[str, Any]]:
-        """Autoreset sub-environment ``i`` (its generator goes on)."""
-        e = self._envs[i]
+    def _reset_many(self, idx: list[int]) -> tuple[np.ndarray, dict[str, Any]]:
+        """Autoreset sub-environments ``idx`` (their generators go on): each one's
+        ``MarbleEnv._begin``, then their first observations at once (:meth:`_first_many`;
+        else each one's own ``_first``). Returns their observations ``(len(idx), ...)`` and
+        infos in the vector form (:func:`info_row` gives each one's)."""
+        envs = self._envs
+        begun: list[MarbleEnv] = []
         try:
-            o, info = e.reset()
-        finally:
-            self._donev[i] = e._done
-        self._held[i] = False
-        self._pull(i)
-        self._batch.worlds[i] = e._plant
-        self._map_cache.clear()
-        self._new_members()
-        return o, info
+            for i in idx:
+                e = envs[i]
+                e._begin(None, None)
+                begun.append(e)
+                self._held[i] = False
+                self._pull(i, observed=False)
+                self._batch.worlds[i] = e._plant
+            self._map_cache.clear()
+            self._new_members()
+            first = self._first_many(idx)
+            if first is None:  # each one's own first observation
+                items = []
+                for j, i in enumerate(idx):
+                    o, info = envs[i]._first()
+                    self._pull(i)
+                    items.append((j, info, o))
+                obs = np.stack([o for _, _, o in items])
+                return obs, _merge([(j, info) for j, info, _ in items], len(idx))
+        except BaseException:  # as each one's reset: stopped, the next world a fresh one
+            for e in begun:
+                e._failed()
+            self._donev = np.array([e._done for e in envs], bool)
+            raise
+        return first
 
     def _new_members(self) -> None:
         """What the batched step may take for the members' worlds and trajectories now: the
