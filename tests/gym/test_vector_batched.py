@@ -74,12 +74,59 @@ def test_the_batched_step_observes_the_members_at_once(monkeypatch, scenario, di
         return orig(self, advance)
 
     monkeypatch.setattr(MarbleEnv, "_observe", spy)
-    v = MarbleVectorEnv(scenario, num_envs=4, duration_s=1.0)
+    v = MarbleVectorEnv(scenario, num_envs=4, duration_s=0.1)  # 3-step episodes
     v.reset(seed=0)
     calls.clear()
-    for _ in range(5):
+    for _ in range(9):  # two autoresets of every copy
         v.step(np.zeros((4, dim), np.float32))
-    assert calls == []  # no member's own measurement, observation, reward or info
+    # no member's own measurement, observation, reward or info, nor first observation
+    assert calls == []
+    v.close()
+
+
+_STATE = ("_k", "_t0", "_energy0", "_last_action_l", "_prev_action_l", "_missing", "_t_rel",
+          "_x_all", "_x", "_x_hold", "_valid", "_rows", "_raw_events", "_events",
+          "_obs_clipped", "skipped_ticks", "_done")
+
+
+@pytest.mark.parametrize("scenario,kw", [
+    ("setup1", {"duration_s": 0.3}),
+    ("two-marbles", {"duration_s": 0.3, "action_mode": "actuators"}),
+    # dropped frames: members stepping alone between batched steps
+    ("setup1", {"duration_s": 0.3, "overrides": {
+        "camera.model": "rendered", "camera.drop_prob": 0.3, "camera.image_width_px": 128,
+        "camera.image_height_px": 16}}),
+])
+def test_each_members_own_state_read_is_its_single_envs(scenario, kw):
+    """The vector env keeps its copies' episode state in arrays over copies; a member read
+    (``envs``) has its single env's attributes, bit for bit, at every step and through
+    autoresets (the last command too where the batch holds it)."""
+    n = 3
+    v = MarbleVectorEnv(scenario, num_envs=n, **kw)
+    singles = [MarbleEnv(scenario, **kw) for _ in range(n)]
+    v.reset(seed=4)
+    for i, e in enumerate(singles):
+        e.reset(seed=4 + i)
+    dim = v.single_action_space.shape[0]
+    acts = np.random.default_rng(3).uniform(-1, 1, (22, n, dim)).astype(np.float32)
+    done = [False] * n
+    for k, a in enumerate(acts):
+        v.step(a)
+        for i, e in enumerate(singles):
+            if done[i]:
+                e.reset()
+                done[i] = False
+            else:
+                done[i] = any(e.step(a[i])[2:4])
+        for i, (mine, ref) in enumerate(zip(v.envs, singles, strict=True)):
+            for name in _STATE:
+                got, want = getattr(mine, name), getattr(ref, name)
+                where = f"step {k} copy {i} {name}"
+                if isinstance(want, np.ndarray):
+                    assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), where
+                else:
+                    assert type(got) is type(want) and got == want, where
+            assert mine._last_cmd == ref._last_cmd, f"step {k} copy {i} _last_cmd"
     v.close()
 
 
