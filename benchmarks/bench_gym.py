@@ -37,7 +37,8 @@ of 8 (``make_vec(..., vectorization_mode="vector_entry_point")``) and ``AsyncVec
 with the same action sequence as the single environment (force mode, state observation),
 the reset timed with them; ``cpu_steps_per_s_*_steps`` times the steps alone.
 ``python -m benchmarks.bench_gym vector fm_sandbox/TwoMarbles-v0 64``: another id, 64 copies
-(``--no-async``: without ``AsyncVectorEnv``).
+(``--no-async``: without ``AsyncVectorEnv``). ``python -m benchmarks.bench_gym autoreset``:
+episodes ended and autoreset as a learner steps them (:func:`vector_autoreset`).
 """
 
 from __future__ import annotations
@@ -300,6 +301,41 @@ def vector_floor(repeats: int = 5, steps: int = 300, n_vec: int = 64,
             "cpu_steps_per_s": 1e6 / ((t_step + t_reset) * per)}
 
 
+def vector_autoreset(repeats: int = 3, steps: int = 300, n_vec: int = 64,
+                     env_id: str = ENV_ID) -> dict[str, Any]:
+    """Episodes with Gymnasium's next-step autoreset, as a learner steps them (``python -m
+    benchmarks.bench_gym autoreset [ENV_ID [N_VEC]]``): ``SyncVectorEnv`` and the batched
+    vector env of ``n_vec`` copies, episodes of ``steps // 4`` ticks, each loop ``steps // 4
+    + 1`` steps (one episode and the step that autoresets every copy), least process CPU
+    time over ``repeats`` loops after a warm one. ``cpu_steps_per_s_*`` counts every step
+    (the autoreset's too), ``autoreset_us_*`` is that one step's CPU a copy."""
+    import gymnasium as gym
+
+    import sandbox.gym  # noqa: F401
+
+    ep = max(1, steps // 4)
+    out: dict[str, Any] = {}
+    for mode, name in (("sync", "sync"), ("vector_entry_point", "batched")):
+        venv = gym.make_vec(env_id, num_envs=n_vec, vectorization_mode=mode,
+                            duration_s=ep * PERIOD_S)
+        dim = int(venv.single_action_space.shape[0])  # type: ignore[index]  # a Box
+        vacts = np.repeat(_actions(ep + 1, dim)[:, None, :], n_vec, axis=1)
+        venv.reset(seed=0)
+        best = (math.inf, math.inf)
+        for r in range(repeats + 1):  # the first is a warm-up
+            per = []
+            for k in range(ep + 1):  # ends every episode at step ep - 1, autoresets at ep
+                t0 = time.process_time()
+                venv.step(vacts[k])
+                per.append(time.process_time() - t0)
+            if r:
+                best = min(best, (sum(per), per[-1]))
+        venv.close()
+        out[f"cpu_steps_per_s_{name}{n_vec}"] = n_vec * (ep + 1) / best[0]
+        out[f"autoreset_us_{name}{n_vec}"] = best[1] / n_vec * 1e6
+    return out
+
+
 def run(repeats: int = 15, steps: int = 600, n_vec: int = 8, with_async: bool = True
         ) -> dict[str, Any]:
     """All figures: :func:`overhead` and :func:`vector_rates`."""
@@ -310,16 +346,18 @@ if __name__ == "__main__":
     import os
     import sys
 
-    # python -m benchmarks.bench_gym [overhead|vector|floor [ENV_ID [N_VEC]]] [--no-async]:
-    # both parts, or one (floor: the vector env's kernel call against the rest, 64 copies by
-    # default); --no-async leaves AsyncVectorEnv out (N_VEC processes on a shared machine)
+    # python -m benchmarks.bench_gym [overhead|vector|floor|autoreset [ENV_ID [N_VEC]]]
+    # [--no-async]: both parts, or one (floor: the vector env's kernel call against the rest,
+    # autoreset: episodes with next-step autoresets; 64 copies by default); --no-async
+    # leaves AsyncVectorEnv out (N_VEC processes on a shared machine)
     args = [a for a in sys.argv[1:] if a != "--no-async"]
     part = args[0] if args else "all"
-    fn = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor}[part]
+    fn = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor,
+          "autoreset": vector_autoreset}[part]
     kw: dict[str, Any] = {}
     if "--no-async" in sys.argv[1:] and part in ("all", "vector"):
         kw["with_async"] = False
-    if part in ("vector", "floor") and len(args) > 1:
+    if part in ("vector", "floor", "autoreset") and len(args) > 1:
         kw["env_id"] = args[1]
         if len(args) > 2:
             kw["n_vec"] = int(args[2])

@@ -26,3 +26,9 @@ def test_the_vector_floor_splits_the_kernel_call_from_the_rest():
     out = bench_gym.vector_floor(repeats=1, steps=8, n_vec=2)
     assert 0 < out["kernel_us"] < out["step_us"]  # the kernel call was timed, inside the steps
     assert out["kernel_floor_steps_per_s"] > out["cpu_steps_per_s_steps"] > out["cpu_steps_per_s"]
+
+
+def test_the_autoreset_figures_count_every_step_and_the_autoreset_one():
+    out = bench_gym.vector_autoreset(repeats=1, steps=8, n_vec=2)
+    for name in ("sync2", "batched2"):
+        assert out[f"cpu_steps_per_s_{name}"] > 0 and out[f"autoreset_us_{name}"] > 0
