@@ -31,15 +31,21 @@ over their arrays (:meth:`MarbleVectorEnv._step_many`):
   tick_infos`, :func:`~sandbox.gym.env.true_states`), the info in the vector form
   ``SyncVectorEnv`` makes (``VectorEnv._add_info``).
 
+The copies' episode state (ticks done, the start, the actuators' energy, the last two
+actions, the held and measured x, the frame's validity, the set-point rows, the events) is
+the vector env's arrays over copies; a member's own attributes are written from them only
+when it steps or resets alone or is read (``envs``: :meth:`MarbleVectorEnv._sync`, and read
+back after, ``_pull``), so a read member is its single env's, bit for bit.
+
 Per member still (plain Python a member, no numpy on it): the ``apply`` of maps other than
 Setup 1's (two-marbles' angles), the reads of the actuators' energy, the true state and the
-events, each world's clock and camera frame after the kernel run (the ensemble's), one pass
-writing each member's episode state back, and each reset's plant (``MarbleEnv._begin``: the
-world renewed to its start, bit for bit a fresh one, :func:`sandbox.world.snapshot.renew`;
-else a fresh world). A reset of every copy takes their first observations at once
-(:meth:`MarbleVectorEnv._first_all`: the step's measurement, encoding and info). A member whose
-step cannot be batched (no valid frame this tick: the hold / safe-command path) takes its single
-environment's own step; a step with members out of step unpacks the batch's rows
+events, each world's clock and camera frame after the kernel run (the ensemble's), and each
+reset's plant (``MarbleEnv._begin``: the world renewed to its start, bit for bit a fresh
+one, :func:`sandbox.world.snapshot.renew`; else a fresh world). A reset of every copy, and
+the copies an autoreset resets on one step, take their first observations at once
+(:meth:`MarbleVectorEnv._first_many`: the step's measurement, encoding and info). A member
+whose step cannot be batched (no valid frame this tick: the hold / safe-command path) takes
+its single environment's own step; a step with members out of step unpacks the batch's rows
 (:func:`~sandbox.gym.env.info_row`) and merges them as ``SyncVectorEnv`` does.
 
 Autoreset (``autoreset_mode=``, in ``metadata["autoreset_mode"]``), as ``SyncVectorEnv``
@@ -537,7 +543,7 @@ class MarbleVectorEnv(VectorEnv):
             e._prev_action_l = self._pa[i].tolist()
             e._missing = 0  # a batched step's frame was valid
             e._t_rel = float(self._trel[i])
-            e._meas = None
+            e._meas = None  # type: ignore[assignment]  # only task logic reads it: none here
             e._x_all = self._xallv[i].copy()
             e._x = self._xv[i].copy()
             e._x_hold = self._xhv[i].copy()
@@ -649,10 +655,10 @@ class MarbleVectorEnv(VectorEnv):
             cache: dict[float, list[Any]] = {}
             trajs = sub[0]._scenario.trajectories
             for t in t_l:
-                r = cache.get(t)
-                if r is None:
-                    r = cache[t] = [tr(t) for tr in trajs]
-                out.append(r)
+                rt = cache.get(t)
+                if rt is None:
+                    rt = cache[t] = [tr(t) for tr in trajs]
+                out.append(rt)
         return _stacked(list(chain.from_iterable(out)), m).reshape(m, -1, 3), out
 
     def _own(self, i: int) -> None:
