@@ -911,10 +911,8 @@ def _pack_vector(n: int, cols: list[tuple[str, Any, str]]) -> dict[str, Any]:
         arr: Any
         if kind == "d":
             arr = _pack_vector(n, v)
-        elif kind == "o":
-            arr = np.empty(n, dtype=object)
-            for i in range(n):
-                arr[i] = v[i]
+        elif kind == "o":  # each copy's object as it is (a tuple, a list: not unpacked)
+            arr = np.fromiter(v, dtype=object, count=n)
         elif kind == "e":
             arr = np.full(n, None, dtype=object)
             for i, s in enumerate(v):
