@@ -9,7 +9,8 @@ This module is that record, as data:
   the last one that did (``None``: still written), and ``values``, every parameter that first
   writer had with its value there (``"*"``: every scenario; a scenario's name: that scenario's
   own values and its ``task.*`` keys). The identify scenario, born during format 1, counts from
-  its own first writer (7241b2e). Each format is written as the one before and what changed
+  its own first writer (7241b2e). Each format is written as the one before, the keys of
+  :data:`ADDED` its first writer had since, at their ``default``, and the values changed since
   (:func:`_next`).
 * :data:`ADDED`: every key added since the first ``params.json`` (a90d028), with the params
   schema revision that added it (``schema``), the commit where it first appeared, ``default``
@@ -35,23 +36,38 @@ from typing import Any
 
 
 def _next(
-    before: dict[str, dict[str, Any]], changed: dict[str, dict[str, Any]], common: tuple = ()
+    before: dict[str, dict[str, Any]], since: int, upto: int, changed: dict[str, dict[str, Any]],
+    common: tuple = (),
 ) -> dict[str, dict[str, Any]]:
-    """The next format's record: ``before`` with ``changed`` (per section, keys added or given
-    new values) and without the scenarios' own values of the keys ``common`` (now common, in
-    ``"*"``), each section in key order."""
+    """The next format's record: ``before`` with the keys of :data:`ADDED` of schema revisions
+    ``since`` + 1 to ``upto`` at their ``default`` (a per-scenario default in its scenario's
+    section), then ``changed`` (per section, values changed since they were added or written),
+    and without the scenarios' own values of the keys ``common`` (now common, in ``"*"``), each
+    section in key order."""
+    new = {sec: dict(vals) for sec, vals in before.items()}
+    for key, a in ADDED.items():
+        if since < a["schema"] <= upto:
+            default = a["default"]
+            for sec, v in (default.items() if isinstance(default, dict) else [("*", default)]):
+                new[sec][key] = v
+    for sec, vals in changed.items():
+        new[sec].update(vals)
     return {
-        sec: dict(sorted((k, v) for k, v in {**vals, **changed.get(sec, {})}.items()
-                         if sec == "*" or k not in common))
-        for sec, vals in before.items()
+        sec: dict(sorted((k, v) for k, v in vals.items() if sec == "*" or k not in common))
+        for sec, vals in new.items()
     }
 
 
-#: the own values of Setups 1, 2 and 3 in format 1 (the same sine)
-_SINE: dict[str, Any] = {
+#: the own values of most scenarios in format 1: the PI gains per C and the needle's tip
+_PI: dict[str, Any] = {
     "control.ki_per_c": -1.0,
     "control.kp_per_c": -2.0,
     "needle.tip_x_m": 0.05,
+}
+
+#: the own values of Setups 1, 2 and 3 in format 1 (the same sine)
+_SINE: dict[str, Any] = {
+    **_PI,
     "task.amplitude_m": 0.03,
     "task.duration_s": 50.0,
     "task.period_s": 50.0,
@@ -129,9 +145,7 @@ _V1: dict[str, dict[str, Any]] = {
         "task.duration_s": 100.0,
     },
     "mixing-a": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "needle.tip_x_m": 0.05,
+        **_PI,
         "task.amplitude_m": 0.003,
         "task.centre0_m": 0.0,
         "task.centre1_m": 0.02,
@@ -141,9 +155,7 @@ _V1: dict[str, dict[str, Any]] = {
         "task.x0_m": 0.0,
     },
     "mixing-b": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "needle.tip_x_m": 0.05,
+        **_PI,
         "task.amplitude_m": 0.003,
         "task.centre0_m": 0.02,
         "task.centre1_m": -0.01,
@@ -153,9 +165,7 @@ _V1: dict[str, dict[str, Any]] = {
         "task.x0_m": 0.02,
     },
     "carry": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "needle.tip_x_m": 0.05,
+        **_PI,
         "task.amplitude_m": 0.02,
         "task.dispense_s": 70.0,
         "task.dispensed_gap_m": 0.004,
@@ -164,9 +174,7 @@ _V1: dict[str, dict[str, Any]] = {
         "task.period_s": 80.0,
     },
     "extract": {
-        "control.ki_per_c": -1.0,
-        "control.kp_per_c": -2.0,
-        "needle.tip_x_m": 0.05,
+        **_PI,
         "task.approach_s": 20.0,
         "task.contact_tol_m": 0.0005,
         "task.duration_s": 90.0,
@@ -207,141 +215,16 @@ _V1: dict[str, dict[str, Any]] = {
 }
 
 
-#: format 2's first writer's values: format 1's with these added or changed, and the keys
-#: :data:`_COMMON_2` common to every scenario
-_CHANGED_2: dict[str, dict[str, Any]] = {
-    "*": {
-        "actuators.dac_bits": 0,
-        "actuators.drive": "servo",
-        "actuators.driver_mode": "current",
-        "actuators.noise_std_a": 0.0,
-        "actuators.ripple_a": 0.0,
-        "actuators.ripple_hz": 100.0,
-        "actuators.servo_backlash_deg": 0.0,
-        "actuators.servo_deadband_deg": 0.0,
-        "actuators.servo_resolution_deg": 0.0,
-        "actuators.stepper_microsteps": 16,
-        "actuators.stepper_steps_per_rev": 200,
-        "actuators.tempco_per_k": 0.00393,
-        "actuators.thermal": False,
-        "actuators.thermal_resistance_k_per_w": 2.0,
-        "actuators.thermal_time_constant_s": 600.0,
-        "camera.drop_prob": 0.0,
-        "camera.exposure_s": 0.0,
-        "camera.image_height_px": 128,
-        "camera.image_noise_std": 3.0,
-        "camera.image_width_px": 1024,
-        "camera.jitter_std_s": 0.0,
-        "camera.model": "ideal",
-        "camera.optics_blur_px": 0.8,
-        "control.kd_per_c": -1.0,
-        "control.kind": "pi_ff",
-        "control.lqi_f_max_n": 1e-07,
-        "control.lqi_int_max_m_s": 0.002,
-        "control.lqi_v_max_m_s": 0.005,
-        "control.lqi_x_max_m": 0.001,
-        "control.map": "paper",
-        "control.mpc_df_scale_n": 3e-08,
-        "control.mpc_f_scale_n": 3e-07,
-        "control.mpc_horizon_steps": 15,
-        "control.mpc_x_scale_m": 0.0005,
-        "control.smc_boundary_m_s": 0.001,
-        "control.smc_gain_n": 2e-07,
-        "control.smc_lambda_per_s": 2.0,
-        "drag.law": "stokes",
-        "flow.correlation_length_m": 0.02,
-        "flow.correlation_s": 2.0,
-        "flow.modes": 32,
-        "flow.speed_std_m_s": 0.0,
-        "magnets.diameter_m": 0.02,
-        "magnets.length_m": 0.01,
-        "magnets.model": "dipole",
-        "needle.finite_capacity": False,
-        "needle.prefill_m3": 0.0,
-        "needle.pump_pressure_pa": 1000.0,
-        "needle.tip_x_m": 0.04,
-        "observer.bias": True,
-        "observer.bias_rate_n_sqrt_s": 5e-08,
-        "observer.force_std_n": 3e-08,
-        "observer.kind": "auto",
-        "observer.velocity_filter_s": 0.1,
-        "placement.channel_angle_deg": 0.0,
-        "placement.magnet_offset_x_m": 0.0,
-        "placement.magnet_offset_y_m": 0.0,
-        "placement.magnet_tilt_deg": 0.0,
-        "sim.interaction_cutoff_m": 0.2,
-        "walls.contact_angle_deg": 70.0,
-        "walls.cutoff_m": 0.011,
-        "walls.enabled": False,
-        "walls.image": True,
-        "walls.scale": 1.0,
-    },
-    "two-marbles": {
-        "control.ki_per_c": -2.0,
-        "control.kp_per_c": -5.0,
-    },
-    "carry": {
-        "task.liquid_x_m": 0.028,
-    },
-}
-_COMMON_2 = ("magnets.diameter_m", "magnets.length_m", "magnets.model", "needle.tip_x_m",
-             "sim.interaction_cutoff_m")
-_V2 = _next(_V1, _CHANGED_2, _COMMON_2)
-
-
-#: format 3's first writer's: format 2's values with these added or changed
-_CHANGED_3: dict[str, dict[str, Any]] = {
-    "*": {
-        "capillary.bond_filter_s": 0.01,
-        "capillary.cutoff_m": 0.016,
-        "capillary.pull_off_model": "contact",
-        "capillary.pull_off_n": 0.0,
-        "capillary.scale": 1.0,
-        "coil.loop_radius_m": 0.5,
-        "coil.turns": 1010,
-        "field_table.half_length_m": 0.09,
-        "field_table.half_width_m": 0.0018,
-        "field_table.mode": "tabulated",
-        "field_table.step_rel": 0.01,
-        "marble.magnetisation": "langevin",
-        "needle.finite_capacity": True,
-    },
-    "carry": {
-        "task.dispense_x_m": -0.03,
-        "task.duration_s": 110.0,
-        "task.liquid_x_m": 0.034,
-        "task.move_to_dispense": True,
-        "task.settle_s": 20.0,
-    },
-}
-
-#: ``format`` -> its first writer, last writer and the values its first writer wrote.
-FORMATS: dict[int, dict[str, Any]] = {
-    1: {
-        "first_writer": "a90d0281283afa38a4259ab7e6831a4b371e560c",
-        "last_writer": "06fcf699295c111e202bddb2e281bf928a8fabf0",
-        "values": _V1,
-    },
-    2: {
-        "first_writer": "69e832c9f979fa0e389e2e792b47e1f33a3c159c",
-        "last_writer": "38c03a41f46556c585a04008542c926322a49e98",
-        "values": _V2,
-    },
-    3: {
-        "first_writer": "71af4988274924fa7c1facecdf5a6e93dba542f1",
-        "last_writer": None,
-        "values": _next(_V2, _CHANGED_3),
-    },
-}
-
 _KEPT = "its default when added reproduced the old behaviour"
 
 
-def _kept(schema: int, commit: str, values: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def _kept(
+    schema: int, commit: str, values: dict[str, Any], why: str = _KEPT
+) -> dict[str, dict[str, Any]]:
     """The :data:`ADDED` rows of keys added at ``commit`` (schema revision ``schema``) whose
-    default then reproduced the old behaviour: ``before`` is ``default``, each key's value in
-    ``values``."""
-    return {k: {"schema": schema, "commit": commit, "before": v, "default": v, "why": _KEPT}
+    default then reproduced the old behaviour (or, ``why``, that older files cannot tell):
+    ``before`` is ``default``, each key's value in ``values``."""
+    return {k: {"schema": schema, "commit": commit, "before": v, "default": v, "why": why}
             for k, v in values.items()}
 
 
@@ -485,41 +368,13 @@ ADDED: dict[str, dict[str, Any]] = {
         "why": "the shell broke at needle.penetration_n before the derived Laplace threshold "
         "(13959bf, issue 27)",
     },
-    "needle.pull_length_m": {
-        "schema": 10,
-        "commit": "13959bffd510625a8e11f0f98b558c38538ed347",
-        "before": 6e-3,
-        "default": 6e-3,
-        "why": "acts only in needle.mode pipette, which older files cannot name",
-    },
-    "needle.capillary_od_m": {
-        "schema": 10,
-        "commit": "13959bffd510625a8e11f0f98b558c38538ed347",
-        "before": 1.6e-3,
-        "default": 1.6e-3,
-        "why": "acts only in needle.mode pipette, which older files cannot name",
-    },
-    "needle.capillary_id_m": {
-        "schema": 10,
-        "commit": "13959bffd510625a8e11f0f98b558c38538ed347",
-        "before": 0.86e-3,
-        "default": 0.86e-3,
-        "why": "acts only in needle.mode pipette, which older files cannot name",
-    },
-    "needle.liquid_viscosity_pa_s": {
-        "schema": 10,
-        "commit": "13959bffd510625a8e11f0f98b558c38538ed347",
-        "before": 5e-3,
-        "default": 5e-3,
-        "why": "acts only in needle.mode pipette, which older files cannot name",
-    },
-    "needle.liquid_surface_tension_n_m": {
-        "schema": 10,
-        "commit": "13959bffd510625a8e11f0f98b558c38538ed347",
-        "before": 0.072,
-        "default": 0.072,
-        "why": "acts only in needle.mode pipette, which older files cannot name",
-    },
+    **_kept(10, "13959bffd510625a8e11f0f98b558c38538ed347", {
+        "needle.pull_length_m": 6e-3,
+        "needle.capillary_od_m": 1.6e-3,
+        "needle.capillary_id_m": 0.86e-3,
+        "needle.liquid_viscosity_pa_s": 5e-3,
+        "needle.liquid_surface_tension_n_m": 0.072,
+    }, why="acts only in needle.mode pipette, which older files cannot name"),
     "control.anti_windup_rounding": {
         "schema": 11,
         "commit": "85776bb9f7f19f47f89be5bded4b41ffe2e7de87",
@@ -537,6 +392,69 @@ ADDED: dict[str, dict[str, Any]] = {
 #: newest ``schema`` in :data:`ADDED`. Adding a parameter adds a row with the next number.
 PARAMS_SCHEMA: int = max(a["schema"] for a in ADDED.values())
 
+
+#: format 2's first writer's values: format 1's, the keys of :data:`ADDED` of schema revisions
+#: 1 to 6 (its writer's) at their defaults and these values changed since, and the keys
+#: :data:`_COMMON_2` common to every scenario
+_CHANGED_2: dict[str, dict[str, Any]] = {
+    "*": {
+        "control.lqi_int_max_m_s": 0.002,
+        "control.lqi_v_max_m_s": 0.005,
+        "control.lqi_x_max_m": 0.001,
+        "control.mpc_df_scale_n": 3e-08,
+        "control.mpc_x_scale_m": 0.0005,
+        "needle.tip_x_m": 0.04,
+    },
+    "two-marbles": {
+        "control.ki_per_c": -2.0,
+        "control.kp_per_c": -5.0,
+    },
+    "carry": {
+        "task.liquid_x_m": 0.028,
+    },
+}
+_COMMON_2 = ("magnets.diameter_m", "magnets.length_m", "magnets.model", "needle.tip_x_m",
+             "sim.interaction_cutoff_m")
+_V2 = _next(_V1, 0, 6, _CHANGED_2, _COMMON_2)
+
+
+#: format 3's first writer's: format 2's values, the keys of :data:`ADDED` of schema revisions
+#: 7 to 9 at their defaults and these values changed since
+_CHANGED_3: dict[str, dict[str, Any]] = {
+    "*": {
+        "capillary.cutoff_m": 0.016,
+        "capillary.pull_off_n": 0.0,
+        "capillary.scale": 1.0,
+        "coil.loop_radius_m": 0.5,
+        "coil.turns": 1010,
+        "marble.magnetisation": "langevin",
+        "needle.finite_capacity": True,
+    },
+    "carry": {
+        "task.duration_s": 110.0,
+        "task.liquid_x_m": 0.034,
+        "task.settle_s": 20.0,
+    },
+}
+
+#: ``format`` -> its first writer, last writer and the values its first writer wrote.
+FORMATS: dict[int, dict[str, Any]] = {
+    1: {
+        "first_writer": "a90d0281283afa38a4259ab7e6831a4b371e560c",
+        "last_writer": "06fcf699295c111e202bddb2e281bf928a8fabf0",
+        "values": _V1,
+    },
+    2: {
+        "first_writer": "69e832c9f979fa0e389e2e792b47e1f33a3c159c",
+        "last_writer": "38c03a41f46556c585a04008542c926322a49e98",
+        "values": _V2,
+    },
+    3: {
+        "first_writer": "71af4988274924fa7c1facecdf5a6e93dba542f1",
+        "last_writer": None,
+        "values": _next(_V2, 6, 9, _CHANGED_3),
+    },
+}
 
 def _for_scenario(value: Any, scenario: str | None) -> tuple[bool, Any]:
     """``value`` as ``scenario`` has it: (False, None) if a per-scenario value lacks it."""
