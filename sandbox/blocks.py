@@ -1,7 +1,9 @@
 """The owners of the parameter blocks: importing this module registers every block.
 
 Each block of :class:`sandbox.params.Params` is declared at the end of the module that reads
-it and registered there (:func:`sandbox.params.register_block`). ``sandbox.params`` sits below
+it, in a section of its own (``# -- parameter block ...``, with its own imports so that it stands
+alone), and registered there (:func:`sandbox.params.register_block`; docs/architecture.md,
+"Parameters: blocks beside their owners"). ``sandbox.params`` sits below
 those modules and never imports them; the package root gives it a loader that imports this
 module the first time a block is needed, so ``Params()`` always has every block. This module
 imports the control layer, so it sits above it (with the tasks); only the root imports it.

@@ -289,10 +289,7 @@ def loop_table(spec: TableSpec, coil, tol: float = 1e-15, max_degree: int = 200)
     return tab
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``field_table.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block field_table.* (see sandbox.blocks) -------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 

@@ -254,11 +254,7 @@ def _table_spec(params, finite: bool):
     return spec
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``coil.*``, ``magnets.*`` and ``placement.*`` parameter blocks of the tree, declared beside
-# the code that reads them; sandbox.params assembles the tree from its registry
-# (docs/architecture.md, "Parameters: blocks beside their owners"). The imports are here so that the
-# section stands alone.
+# -- parameter blocks coil.*, magnets.* and placement.* (see sandbox.blocks) ----------------------
 
 from dataclasses import dataclass  # noqa: E402
 

@@ -458,10 +458,7 @@ class Actuators:
             self.struct.resistance, self.struct.tau = r, tau
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``actuators.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block actuators.* (see sandbox.blocks) ---------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 

@@ -547,10 +547,7 @@ class Bodies:
             self.space.reindex_shapes_for_body(m.body)
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``marble.*`` and ``liquid.*`` parameter blocks of the tree, declared beside the code that
-# reads them; sandbox.params assembles the tree from its registry (docs/architecture.md,
-# "Parameters: blocks beside their owners"). The imports are here so that the section stands alone.
+# -- parameter blocks marble.* and liquid.* (see sandbox.blocks) ----------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 from math import pi  # noqa: E402

@@ -228,10 +228,7 @@ class Bonds:
         self.touch.clear()
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``capillary.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block capillary.* (see sandbox.blocks) ---------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 

@@ -230,10 +230,7 @@ class CameraModel:
         self.frames = deque(s["frames"], maxlen=self.latency_frames + 1)
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``camera.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block camera.* (see sandbox.blocks) ------------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 

@@ -473,10 +473,7 @@ class Microneedle:
 
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``needle.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block needle.* (see sandbox.blocks) ------------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 from math import pi  # noqa: E402

@@ -745,10 +745,7 @@ def _later() -> None:
     """A listener until the backend exists (nothing changes before it is wired)."""
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``channel.*`` and ``sim.*`` parameter blocks of the tree, declared beside the code that reads
-# them; sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters:
-# blocks beside their owners"). The imports are here so that the section stands alone.
+# -- parameter blocks channel.* and sim.* (see sandbox.blocks) ------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 

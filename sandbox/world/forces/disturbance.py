@@ -70,10 +70,7 @@ FORCE = BuiltinForce(
 )
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``disturbance.*`` parameter block of the tree, declared beside the code that reads it;
-# sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters: blocks
-# beside their owners"). The imports are here so that the section stands alone.
+# -- parameter block disturbance.* (see sandbox.blocks) -------------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 
