@@ -326,10 +326,8 @@ class Backend:
         self._keep["field"] = keep
 
     def path(self, n_steps: int, n_steps_py: int) -> str:
-        """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
-        1 % of them through Python: a fresh world's first step, a short last one),
-        ``"c+python"`` (more: Python forces, actuator errors, the needle),
-        ``"python"`` (no compiled kernel)."""
+        """The path ``n_steps`` steps took, ``n_steps_py`` of them through Python
+        (:attr:`sandbox.world.world.World.kernel` says which is which)."""
         if self.lib is None:
             return "python"
         return "c" if n_steps_py <= 0.01 * max(n_steps, 1) else "c+python"

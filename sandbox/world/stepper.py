@@ -170,12 +170,7 @@ class Stepper:
             self.capture_due()
 
     def advance_to(self, t_s: float) -> None:
-        """Step until plant time ``t_s``.
-
-        Full steps of ``sim.dt_s`` are taken while they fit; a shorter last step lands on
-        ``t_s`` exactly. A control period that is a whole number of steps (the default 1/30 s
-        is 10 steps of 1/300 s) never needs one, so time stays on the step grid.
-        """
+        """Step until plant time ``t_s`` (:meth:`sandbox.world.world.World.advance_to`)."""
         t_s = check_finite("t_s", t_s, "s")
         dt = self.dt_s
         tol = 1e-6 * dt

@@ -609,7 +609,8 @@ class World:
     def kernel(self) -> str:
         """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
         1 % of them through Python: a fresh world's first step, a short last one),
-        ``"c+python"`` (more: Python forces, actuator errors, a bond held between marbles),
+        ``"c+python"`` (more: Python forces, actuator errors, the needle in a mode C does not
+        step, a bond held between marbles),
         ``"python"`` (no compiled kernel)."""
         return self.backend.path(self.stepper.n_steps, self.stepper.n_steps_py)
 
