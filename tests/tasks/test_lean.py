@@ -6,13 +6,11 @@ import csv
 import json
 
 import pytest
-from lean_pair import lean_and_loop
+from lean_pair import lean_and_loop, same_metrics
 
 from sandbox.ensemble import Ensemble, lockstep_refusal
 from sandbox.tasks import get
 from sandbox.tasks.runner import resolve_params
-
-MACHINE = ("wall_s", "realtime_factor", "kernel")  # kernel: the path taken
 
 
 def _both(tmp_path, sets, duration, shots=(), name="setup1"):
@@ -35,10 +33,7 @@ def test_lean_run_writes_the_same_bytes(tmp_path, sets, duration, what):
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] == "c"
     assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert list(ml) == list(mr) and ml == mr
+    ml = same_metrics(dl, dr)
     assert rl.rows == rr.rows and rl.events == rr.events
     for png in dr.glob("*.png"):
         assert (dl / png.name).read_bytes() == png.read_bytes()
@@ -66,10 +61,7 @@ def test_setups_2_and_3_on_the_lean_loop_write_the_same_bytes(tmp_path, name, se
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] != "lean"
     assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert ml == mr and list(ml["actuators"]) == list(mr["actuators"])
+    ml = same_metrics(dl, dr)
     header = (dl / "log.csv").read_text().splitlines()[0]
     assert "cmd_magnet1_angle_deg" in header
     assert ("cmd_magnet2_angle_deg" in header) == (name == "setup3")
@@ -95,10 +87,7 @@ def test_every_stacking_kind_on_the_lean_loop_writes_the_same_bytes(tmp_path, na
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] != "lean"
     assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert ml == mr
+    ml = same_metrics(dl, dr)
     if "coil.max_current_a=0.9" in sets:
         assert 0.0 < ml["saturated_fraction"] < 1.0
 

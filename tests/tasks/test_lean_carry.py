@@ -5,14 +5,12 @@ the machine's fields and the path taken)."""
 
 from __future__ import annotations
 
-import json
+from lean_pair import lean_and_loop, same_folders
 
 from sandbox.params import override
 from sandbox.tasks import get
-from sandbox.tasks.runner import run_scenario
 
 MODULE = get("carry")
-MACHINE = ("wall_s", "realtime_factor", "kernel")
 # a short carry: attached within a second, carried to -3 cm, held, dispensed (about 26 s)
 SHORT = {"task.duration_s": 30.0, "task.liquid_x_m": 0.012, "task.dispense_s": 6.0,
          "task.period_s": 40.0, "task.settle_s": 1.0}
@@ -20,21 +18,10 @@ SHORT = {"task.duration_s": 30.0, "task.liquid_x_m": 0.012, "task.dispense_s": 6
 
 def test_a_carry_run_on_the_lean_loop_writes_run_loops_bytes(tmp_path):
     p = override(MODULE.default_params(), SHORT)
-    out = {}
-    for lean in (True, False):
-        d = tmp_path / str(lean)
-        out[lean] = (run_scenario(MODULE, p, d, plots=True, screenshots_s=(0.0, 5.0, 20.0),
-                                  lean=lean), d)
+    out = lean_and_loop(tmp_path, MODULE, p, (0.0, 5.0, 20.0), plots=True)
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] == "c"
     assert rl.metrics["stopped_by"] == rr.metrics["stopped_by"] != ""  # the dispense's end
-    names = sorted(f.name for f in dr.iterdir())
-    assert sorted(f.name for f in dl.iterdir()) == names and len(names) == 8
-    for name in names:
-        if name != "metrics.json":
-            assert (dl / name).read_bytes() == (dr / name).read_bytes(), name
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert list(ml) == list(mr) and ml == mr
+    ml = same_folders(dl, dr)
+    assert len(list(dl.iterdir())) == 8
     assert any(e["kind"] == "detach" for e in ml["events"])

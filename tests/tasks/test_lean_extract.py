@@ -6,16 +6,13 @@ plots; metrics but for the machine's fields and the path taken)."""
 
 from __future__ import annotations
 
-import json
-
 import pytest
+from lean_pair import lean_and_loop, same_folders
 
 from sandbox.params import override
 from sandbox.tasks import get
-from sandbox.tasks.runner import run_scenario
 
 MODULE = get("extract")
-MACHINE = ("wall_s", "realtime_factor", "kernel")
 # a short extract: contact at about 5 s, the shell pressed through (the pressing force is
 # Python's: FM_NEEDLE_PY steps), the core taken up (pipette: its law in needle.c; constant
 # with a small needle: it fills first)
@@ -29,22 +26,11 @@ MODES = {
 @pytest.mark.parametrize("mode", sorted(MODES))
 def test_an_extract_run_on_the_lean_loop_writes_run_loops_bytes(tmp_path, mode):
     p = override(MODULE.default_params(), {**SHORT, **MODES[mode]})
-    out = {}
-    for lean in (True, False):
-        d = tmp_path / str(lean)
-        out[lean] = (run_scenario(MODULE, p, d, plots=True, screenshots_s=(0.0, 3.0, 6.0),
-                                  lean=lean), d)
+    out = lean_and_loop(tmp_path, MODULE, p, (0.0, 3.0, 6.0), plots=True)
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == "lean" and rr.metrics["kernel"] == "c"
-    names = sorted(f.name for f in dr.iterdir())
-    assert sorted(f.name for f in dl.iterdir()) == names and len(names) >= 6
-    for name in names:
-        if name != "metrics.json":
-            assert (dl / name).read_bytes() == (dr / name).read_bytes(), name
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert list(ml) == list(mr) and ml == mr
+    ml = same_folders(dl, dr)
+    assert len(list(dl.iterdir())) >= 6
     assert ml["contact_at_s"] < ml["penetration_at_s"]  # the press broke the shell
     assert ml["extracted_fraction"] > 0.01
     kinds = [e["kind"] for e in ml["events"]]

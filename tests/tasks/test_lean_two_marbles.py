@@ -3,10 +3,8 @@ path, also when its marbles touch and bond (the bond is made inside the lean loo
 
 from __future__ import annotations
 
-import json
-
 import pytest
-from lean_pair import lean_and_loop
+from lean_pair import lean_and_loop, same_metrics
 from touching_marbles import touching
 
 from sandbox.params import override
@@ -14,7 +12,6 @@ from sandbox.tasks import get
 from sandbox.tasks.runner import run_scenario
 
 MODULE = get("two-marbles")
-MACHINE = ("wall_s", "realtime_factor", "kernel")  # the machine and the path taken
 
 
 def _module(x2_m=None):
@@ -43,11 +40,8 @@ def test_two_marbles_on_the_lean_loop_write_the_same_bytes(tmp_path, x2_m, attac
     (rl, dl), (rr, dr) = out[True], out[False]
     assert rl.metrics["kernel"] == want and rr.metrics["kernel"] in ("c", "c+python")
     assert (dl / "log.csv").read_bytes() == (dr / "log.csv").read_bytes()
-    ml, mr = (json.loads((d / "metrics.json").read_text()) for d in (dl, dr))
-    assert ml["wall_s"] > 0 and ml["realtime_factor"] > 0
-    for k in MACHINE:
-        ml.pop(k), mr.pop(k)
-    assert list(ml) == list(mr) and ml == mr
+    assert rl.metrics["wall_s"] > 0 and rl.metrics["realtime_factor"] > 0
+    ml = same_metrics(dl, dr)
     assert rl.rows == rr.rows and rl.events == rr.events
     pngs = sorted(p.name for p in dr.glob("*.png"))
     assert len(pngs) == 2 and sorted(p.name for p in dl.glob("*.png")) == pngs
