@@ -56,26 +56,10 @@ def plot_forcemap(
             )
         )
     for x0, stable in fmap.zeros:
-        if stable:
-            ax.plot(
-                x0 * 100,
-                0,
-                marker="*",
-                ms=16,
-                color="gold",
-                mec="k",
-                label=f"stable zero-force point x = {x0 * 100:.2f} cm",
-            )
-        else:
-            ax.plot(
-                x0 * 100,
-                0,
-                marker="x",
-                ms=10,
-                color="red",
-                mew=2,
-                label=f"unstable zero-force point x = {x0 * 100:.2f} cm",
-            )
+        style = (dict(marker="*", ms=16, color="gold", mec="k") if stable
+                 else dict(marker="x", ms=10, color="red", mew=2))
+        kind = "stable" if stable else "unstable"
+        ax.plot(x0 * 100, 0, **style, label=f"{kind} zero-force point x = {x0 * 100:.2f} cm")
     xs = [
         fmap.x_m[0],
         fmap.x_m[-1],
