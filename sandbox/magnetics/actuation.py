@@ -144,16 +144,6 @@ class GeometryTimesInverse:
         """The nominal vector model's ``(command, x) -> F_x``, or None."""
         return None if self.vector is None else self.vector.force_fn
 
-    @property
-    def law(self) -> LangevinLaw | None:
-        """The nominal marble's Langevin law, or None (linear, or no vector model)."""
-        return None if self.vector is None else self.vector.law
-
-    @property
-    def axis_exact(self) -> bool:
-        """Whether the on-axis closed form is the nominal vector model."""
-        return self.vector is not None and self.vector.exact
-
 
 @dataclass
 class Setup1Geometry:

@@ -50,7 +50,7 @@ def _cases(m, setup, rng, n):
 @pytest.mark.parametrize("setup", SETUPS)
 def test_langevin_start_is_the_reference_map(setup):
     p, m = _map(setup)
-    assert m.law is not None and m.axis_exact  # the default nominal model
+    assert m.vector.law is not None and m.vector.exact  # the default nominal model
     rng = np.random.default_rng(11)
     n_free = n_sat = 0
     for x, f in _cases(m, setup, rng, 60):
@@ -80,7 +80,7 @@ def test_the_langevin_axis_closed_form_is_the_vector_model_on_the_axis(setup):
     rng = np.random.default_rng(5)
     checked = 0
     for x, f in _cases(m, setup, rng, 40):
-        r = m.solve_langevin(m.law, f, x)
+        r = m.solve_langevin(m.vector.law, f, x)
         if r is None:
             continue
         np.testing.assert_allclose(r.force_n, m.vector_force(r.command, x), rtol=1e-10)
@@ -103,7 +103,7 @@ def test_law_slope_is_the_derivative_of_the_secant_susceptibility():
 
 def test_linear_law_has_no_langevin_start():
     p, m = _map(2, {"marble.magnetisation": "linear"})
-    assert m.law is None
+    assert m.vector.law is None
     r = m.command([5e-8], [0.01])
     assert r.force_n[0] == pytest.approx(5e-8, rel=1e-4)
 
@@ -111,14 +111,14 @@ def test_linear_law_has_no_langevin_start():
 def test_a_placement_error_is_refined_on_the_vector_model():
     # a tilted magnet: the closed form is only the start, the vector model corrects it
     p, m = _map(3, {"placement.magnet_tilt_deg": 3.0})
-    assert not axis_is_exact(build_field_model(p, 3)) and not m.axis_exact
+    assert not axis_is_exact(build_field_model(p, 3)) and not m.vector.exact
     gaps = []
     for x, f in ((0.01, 5e-8), (-0.02, -3e-8), (0.03, 1e-8)):
         r = m.command([f], [x])
         assert not r.saturated
         got = m.vector_force(r.command, [x])[0]
         assert got == pytest.approx(f, rel=1e-4) and r.force_n[0] == got
-        start = m.solve_langevin(m.law, [f], [x])
+        start = m.solve_langevin(m.vector.law, [f], [x])
         assert start is not None
         gaps.append(abs(m.vector_force(start.command, [x])[0] / f - 1.0))
     assert max(gaps) > 1e-4  # the start alone would miss: the refinement did the rest
