@@ -609,7 +609,8 @@ class World:
     def kernel(self) -> str:
         """The path the steps so far took: ``"c"`` (the compiled kernel's whole step; at most
         1 % of them through Python: a fresh world's first step, a short last one),
-        ``"c+python"`` (more: Python forces, actuator errors, a bond held between marbles),
+        ``"c+python"`` (more: Python forces, actuator errors, the needle in a mode C does not
+        step, a bond held between marbles),
         ``"python"`` (no compiled kernel)."""
         return self.backend.path(self.stepper.n_steps, self.stepper.n_steps_py)
 
@@ -745,10 +746,7 @@ def _later() -> None:
     """A listener until the backend exists (nothing changes before it is wired)."""
 
 
-# -- parameter block (sandbox.params registry) -----------------------------------------------
-# The ``channel.*`` and ``sim.*`` parameter blocks of the tree, declared beside the code that reads
-# them; sandbox.params assembles the tree from its registry (docs/architecture.md, "Parameters:
-# blocks beside their owners"). The imports are here so that the section stands alone.
+# -- parameter blocks channel.* and sim.* (see sandbox.blocks) ------------------------------------
 
 from dataclasses import dataclass  # noqa: E402
 
