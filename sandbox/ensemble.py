@@ -9,7 +9,8 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
   control.controller.PIFeedForward.stack`, per-entry gains, model, flags and clamp, an
   ``active`` mask for members without a frame; PID, LQI and sliding mode on a raw or Kalman
   observer, :meth:`~sandbox.control.statefb.StateFeedback.stack`, the observers stacked too;
-  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`; one-marble MPC,
+  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`; all of these
+  with one entry per marble, for one, two or three marbles; one-marble MPC,
   :meth:`~sandbox.control.mpc.MPC.stack`, its plans one kernel), their maps into
   one map of their class (``stack`` and ``command_batch`` of Setup 1's on-axis map, of
   Setup 2's and 3's paper maps and of the two-marble paper map, Eq 18), the camera's measurement
@@ -46,20 +47,20 @@ Two marbles (``two-marbles``, issue 25 item 3): a world of two marbles steps who
 needs Python is the bonds' bookkeeping, :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.
 after_step>`, only after a step in which marbles touched or a bond broke), so it takes the
 lean loop: ``lockstep.c``'s marble columns are ``(T, n, n_m)``, every tick array has
-``n_m`` entries a member (its marbles in world order: the two PI + FF entries in one
-:meth:`PIFeedForward.stack`, ``TwoMarbleMap.stack``'s kernel, the camera's ``2 n_m`` draws a
-frame). The kernel's step filters the held bonds' tensions (``fm_bond_filter``); a step in
+``n_m`` entries a member (its marbles in world order: the two entries of its controller in
+one stack, :func:`stack_controllers`, ``TwoMarbleMap.stack``'s kernel, the camera's ``2 n_m``
+draws a frame). The kernel's step filters the held bonds' tensions (``fm_bond_filter``); a step in
 which marbles began to touch or a bond's tension passed its pull-off stops that member there
 (``lockstep.c``'s ``bond_step``), Python does that step's :meth:`Bonds.after_step
 <sandbox.world.bonds.Bonds.after_step>` as the run alone does (the bond made or broken, its
 event at that step), and the member's tick goes on in C: no member leaves the lean loop for
 a bond. A two-marble ensemble the lean loop refuses
-(another controller kind or map model, added forces, ...) is not made (:class:`ConfigError`):
+(MPC, a user's controller, another map model, added forces, ...) is not made (:class:`ConfigError`):
 ``--ensemble`` runs its members one by one and says why in one line (:func:`batching_note`).
 
 Three marbles (``three-marbles``, issue 25 item 3) take the same lean loop: ``n_m`` = 3
-marbles and the layout's five magnets a world, the three PI + FF entries of each member in one
-:meth:`PIFeedForward.stack`, the camera's ``2 n_m`` draws a frame, the same touch rule. The
+marbles and the layout's five magnets a world, the three controller entries of each member
+in one stack (:func:`stack_controllers`), the camera's ``2 n_m`` draws a frame, the same touch rule. The
 array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Marquardt least
 squares, warm-started from the member's last tick) is stacked as :meth:`ArrayMap.stack
 <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is one call of the
@@ -250,18 +251,18 @@ def _fallbacks(ctl: Any) -> dict[int, str]:
 
 
 def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
-    """One controller for an ensemble's members (``entries`` each: one per marble) when their
-    kind stacks, else None: PI + FF (:meth:`PIFeedForward.stack`), PID / LQI / sliding mode on
-    a raw or Kalman observer (:meth:`~sandbox.control.statefb.StateFeedback.stack`), PI + FF
-    behind an observer (:meth:`~sandbox.control.observer.Observed.stack`), one-marble MPC
-    (:meth:`~sandbox.control.mpc.MPC.stack`); with two marbles (``entries`` 2) PI + FF only.
-    The others (a user's class, members on different observer kinds) run member by member."""
+    """One controller for an ensemble's members (``entries`` each: one per controlled marble,
+    in member order) when their kind stacks, else None: PI + FF (:meth:`PIFeedForward.stack`),
+    PID / LQI / sliding mode on a raw or Kalman observer (:meth:`~sandbox.control.statefb.
+    StateFeedback.stack`, the observers stacked with ``entries`` a member), PI + FF behind an
+    observer (:meth:`~sandbox.control.observer.Observed.stack`), for any number of marbles;
+    MPC of one marble (:meth:`~sandbox.control.mpc.MPC.stack`, its plans one tick kernel).
+    The others (a user's class, members on different observer kinds, MPC of two marbles)
+    run member by member."""
     kinds = {type(c) for c in ctls}
     if kinds == {PIFeedForward}:
         if all(c.kp.size == entries and c.ki.size == entries for c in ctls):
             return PIFeedForward.stack(ctls)
-        return None
-    if entries != 1:
         return None
     from sandbox.control.mpc import MPC
     from sandbox.control.observer import MarbleKalman, Observed, RawObserver
@@ -272,14 +273,14 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
         return None
     try:
         if kinds <= {PID, LQI, SlidingMode}:
-            return StateFeedback.stack(ctls)
-        if kinds == {MPC}:  # one-marble MPC: its plans one tick kernel (MPC.stack)
+            return StateFeedback.stack(ctls, entries)
+        if kinds == {MPC} and entries == 1:  # its plans one tick kernel (MPC.stack)
             return MPC.stack(ctls)
         if kinds == {Observed} and all(
-            type(c.inner) is PIFeedForward and c.inner.kp.size == 1 and c.inner.ki.size == 1
-            for c in ctls
+            type(c.inner) is PIFeedForward and c.inner.kp.size == entries
+            and c.inner.ki.size == entries for c in ctls
         ):
-            return Observed.stack(ctls)
+            return Observed.stack(ctls, entries)
     except ConfigError:  # (a stack that cannot be made: member by member)
         return None
     return None

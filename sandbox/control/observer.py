@@ -119,9 +119,11 @@ class RawObserver:
         self.reset()
 
     @classmethod
-    def stack(cls, obs: Sequence[RawObserver]) -> RawObserver:
-        """One observer for the members ``obs`` (one entry each), entries in member order."""
-        return cls(np.array([float(o.filter_s) for o in obs]))
+    def stack(cls, obs: Sequence[RawObserver], entries: int = 1) -> RawObserver:
+        """One observer for the members ``obs`` (``entries`` each: one per marble), entries
+        in member order, each with its member's time constant."""
+        return cls(np.concatenate([np.broadcast_to(np.asarray(o.filter_s, float), (entries,))
+                                   for o in obs]))
 
     def reset(self) -> None:
         self._started = np.zeros(0, bool)
@@ -285,12 +287,15 @@ class MarbleKalman:
         return (self.m, self.c, self.r, self.latency_s, self.q_f, float(self.bias), self.q_b)
 
     @classmethod
-    def stack(cls, obs: Sequence[MarbleKalman]) -> MarbleKalman:
-        """One filter for the members ``obs`` (one entry each, entries in member order).
+    def stack(cls, obs: Sequence[MarbleKalman], entries: int = 1) -> MarbleKalman:
+        """One filter for the members ``obs`` (``entries`` each: one per marble, entries in
+        member order).
 
         The covariance and the gain depend only on the model and the tick times, which
-        members in lockstep share: the members must have the same filter parameters (else a
-        one-line ConfigError); each entry's state is its own."""
+        members in lockstep share (and a member's marbles share alone): the members must have
+        the same filter parameters (else a one-line ConfigError); each entry's state is its
+        own, so any number of entries a member is the same filter (``entries`` is taken for
+        the other observers' sake)."""
         keys = {o._key() for o in obs}
         if len(keys) != 1:
             raise ConfigError("MarbleKalman.stack: members' filter parameters differ")
@@ -458,31 +463,33 @@ def observer_from_params(params, state_feedback=False):
     return RawObserver(ob.velocity_filter_s)
 
 
-def stack_observers(obs: Sequence[Any]) -> Any:
-    """One observer for an ensemble's members (one entry each): :meth:`RawObserver.stack` or
-    :meth:`MarbleKalman.stack` (one per parameter set when they differ); a one-line
-    ConfigError for any other mix."""
+def stack_observers(obs: Sequence[Any], entries: int = 1) -> Any:
+    """One observer for an ensemble's members (``entries`` each: one per marble, in member
+    order): :meth:`RawObserver.stack` or :meth:`MarbleKalman.stack` (one per parameter set
+    when they differ); a one-line ConfigError for any other mix."""
     kinds = {type(o) for o in obs}
     if kinds == {RawObserver}:
-        return RawObserver.stack(obs)
+        return RawObserver.stack(obs, entries)
     if kinds == {MarbleKalman}:
         if len({o._key() for o in obs}) == 1:
-            return MarbleKalman.stack(obs)
-        return _KalmanGroups(obs)
+            return MarbleKalman.stack(obs, entries)
+        return _KalmanGroups(obs, entries)
     raise ConfigError(f"stack_observers: cannot stack {sorted(k.__name__ for k in kinds)}")
 
 
 class _KalmanGroups:
     """Stacked Kalman filters of members whose filter parameters differ (e.g. a sweep over
     the nominal mass): one :meth:`MarbleKalman.stack` per parameter set over its members'
-    entries (its covariance is that set's), the estimates gathered in member order."""
+    entries (``entries`` a member; its covariance is that set's), the estimates gathered in
+    member order."""
 
-    def __init__(self, obs: Sequence[MarbleKalman]):
+    def __init__(self, obs: Sequence[MarbleKalman], entries: int = 1):
         groups: dict[tuple[float, ...], list[int]] = {}
         for i, o in enumerate(obs):
             groups.setdefault(o._key(), []).append(i)
-        self.n = len(obs)
-        self.parts = [(np.array(idx), MarbleKalman.stack([obs[i] for i in idx]))
+        self.n = len(obs) * entries
+        self.parts = [((np.array(idx)[:, None] * entries + np.arange(entries)).ravel(),
+                       MarbleKalman.stack([obs[i] for i in idx], entries))
                       for idx in groups.values()]
 
     def reset(self) -> None:
@@ -519,11 +526,13 @@ class Observed:
         self.estimate: Estimate | None = None
 
     @classmethod
-    def stack(cls, ctls: Sequence[Observed]) -> Observed:
-        """One for an ensemble's members: their inner controllers stacked (``type(inner).
-        stack``), their observers too (:func:`stack_observers`)."""
+    def stack(cls, ctls: Sequence[Observed], entries: int = 1) -> Observed:
+        """One for an ensemble's members (``entries`` each: one per marble, in member order):
+        their inner controllers stacked (``type(inner).stack``, which knows its members'
+        entries), their observers too (:func:`stack_observers`)."""
         inner = [c.inner for c in ctls]
-        return cls(type(inner[0]).stack(inner), stack_observers([c.observer for c in ctls]))
+        return cls(type(inner[0]).stack(inner),
+                   stack_observers([c.observer for c in ctls], entries))
 
     def reset(self) -> None:
         self.inner.reset()

@@ -91,15 +91,18 @@ class StateFeedback:
                 float(self.uses_integral), float(self.compensate_bias))
 
     @classmethod
-    def stack(cls, ctls: Sequence[StateFeedback]) -> StateFeedback:
-        """One controller for the members ``ctls`` (PID, LQI or sliding mode, one entry each;
-        their observers stacked by :func:`~sandbox.control.observer.stack_observers`): what
-        each would do alone, entry by entry."""
+    def stack(cls, ctls: Sequence[StateFeedback], entries: int = 1) -> StateFeedback:
+        """One controller for the members ``ctls`` (PID, LQI or sliding mode, ``entries`` each:
+        one per marble, in member order; their observers stacked by
+        :func:`~sandbox.control.observer.stack_observers`): what each would do alone, entry
+        by entry (a member alone gives each of its marbles its one law, gains and model)."""
         if not ctls:
             raise ConfigError("StateFeedback.stack: no controllers")
+        if entries < 1:
+            raise ConfigError(f"StateFeedback.stack: entries = {entries}, need >= 1")
         one = StateFeedback.__new__(StateFeedback)
-        one.observer = stack_observers([c.observer for c in ctls])
-        cols = np.array([c._entry() for c in ctls], float).T
+        one.observer = stack_observers([c.observer for c in ctls], entries)
+        cols = np.array([c._entry() for c in ctls for _ in range(entries)], float).T
         one._stacked = tuple(np.ascontiguousarray(col) for col in cols)
         one.uses_integral = bool(cols[8].any())
         one.reset()
