@@ -55,19 +55,20 @@ which marbles began to touch or a bond's tension passed its pull-off stops that 
 <sandbox.world.bonds.Bonds.after_step>` as the run alone does (the bond made or broken, its
 event at that step), and the member's tick goes on in C: no member leaves the lean loop for
 a bond. A two-marble ensemble the lean loop refuses
-(MPC, a user's controller, another map model, added forces, ...) is not made (:class:`ConfigError`):
-``--ensemble`` runs its members one by one and says why in one line (:func:`batching_note`).
+(MPC, a user's controller, another map model, added forces, ...) is not made
+(:class:`ConfigError`): ``--ensemble`` runs its members one by one and says why in one line
+(:func:`batching_note`).
 
 Three marbles (``three-marbles``, issue 25 item 3) take the same lean loop: ``n_m`` = 3
 marbles and the layout's five magnets a world, the three controller entries of each member
-in one stack (:func:`stack_controllers`), the camera's ``2 n_m`` draws a frame, the same touch rule. The
-array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Marquardt least
-squares, warm-started from the member's last tick) is stacked as :meth:`ArrayMap.stack
-<sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is one call of the
-allocator's tick kernel over all members (the one definition, which a single run calls for
-one member; numba's compilation of it from :data:`sandbox.jit.THRESHOLD` members on: about
-16 us a member a tick against 0.25-0.4 ms member by member before). A layout with small
-coils (their field steps in Python) is refused, member by member.
+in one stack (:func:`stack_controllers`), the camera's ``2 n_m`` draws a frame, the same touch
+rule. The array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a
+Levenberg-Marquardt least squares, warm-started from the member's last tick) is stacked as
+:meth:`ArrayMap.stack <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch``
+is one call of the allocator's tick kernel over all members (the one definition, which a
+single run calls for one member; numba's compilation of it from :data:`sandbox.jit.THRESHOLD`
+members on: about 16 us a member a tick against 0.25-0.4 ms member by member before). A
+layout with small coils (their field steps in Python) is refused, member by member.
 
 The other members (any run the lean loop refuses: a coil DAC, Python built-in effects, a
 controller or map that does not stack, ...; ``lean=False``) take the per-tick path:
@@ -284,6 +285,15 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
     except ConfigError:  # (a stack that cannot be made: member by member)
         return None
     return None
+
+
+def unstacked_why(ctls: Sequence[Any], entries: int = 1) -> str:
+    """Why :func:`stack_controllers` gives None for ``ctls`` (``entries`` each), one phrase."""
+    mpc = sys.modules.get("sandbox.control.mpc")  # (stack_controllers imported it)
+    if entries > 1 and mpc is not None and all(type(c) is mpc.MPC for c in ctls):
+        return (f"MPC of {entries} marbles, whose plan is each run's own object (MPC.stack and "
+                "its tick kernel plan one marble)")
+    return "a controller kind that does not stack (a user's class, mixed observer kinds)"
 
 
 def batching_note(module: Any, params: Params) -> str:
@@ -1248,7 +1258,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
     nc = len(ctl)
     supervised = ens.sequenced
     if stack_controllers([sc.controller for sc in ens.scenarios], nc) is None:
-        return "a controller kind that does not stack (a user's class, mixed observer kinds)"
+        return unstacked_why([sc.controller for sc in ens.scenarios], nc)
     for sc in ens.scenarios:
         m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):

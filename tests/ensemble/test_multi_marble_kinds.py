@@ -92,3 +92,10 @@ def test_a_single_two_marble_pid_run_takes_the_lean_loop_with_the_same_bytes(tmp
     assert _strip(lean.metrics) == _strip(loop.metrics)
     for f in ("log.csv", "params.json"):
         assert (dl / f).read_bytes() == (dd / f).read_bytes()
+
+
+def test_two_marble_mpc_says_in_one_line_why_it_runs_member_by_member():
+    module = get("two-marbles")
+    note = batching_note(module, override(module.default_params(), {"control.kind": "mpc"}))
+    assert note.startswith("two-marbles runs member by member (") and "MPC of 2 marbles" in note
+    assert len(note.splitlines()) == 1
