@@ -21,7 +21,8 @@
    script (``benchmarks/plain.py``), alternating, median of 5 (and ``--old``'s).
 4. **Setups 1-3 in ensembles of 250**: CPU per 50-s run (``--only setups``, and ``--old``'s).
 5. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``
-   (best of 3).
+   (best of 3); ``--kinds-scenario two-marbles`` (or ``three-marbles``) the same on that
+   scenario (a kind the scenario does not take, or whose ensemble is refused, is left out).
 6. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
    wall and CPU (children included).
 """
@@ -251,24 +252,32 @@ def processes(old: str | None, repeats: int = 5) -> dict[str, Any]:
     return out
 
 
-def kinds(members: int = 50, duration_s: float = 10.0, repeats: int = 3) -> dict[str, float]:
-    """CPU ms per setup1 run of ``duration_s`` in an ensemble of ``members``, per controller
-    kind (and PI + FF with the Kalman observer, PID on the raw observer), best of
-    ``repeats`` (building the members included: it is part of a run's cost)."""
+def kinds(members: int = 50, duration_s: float = 10.0, repeats: int = 3,
+          scenario: str = "setup1") -> dict[str, float]:
+    """CPU ms per ``scenario`` run of ``duration_s`` in an ensemble of ``members``, per
+    controller kind (and PI + FF with the Kalman observer, PID on the raw observer), best of
+    ``repeats`` (building the members included: it is part of a run's cost). A kind the
+    scenario refuses (three-marbles' MPC) or whose ensemble is not made (runs member by
+    member: two-marbles' MPC) is left out."""
     from sandbox.ensemble import Ensemble
+    from sandbox.errors import ConfigError, ParameterError
     from sandbox.params import override
     from sandbox.tasks import get
 
-    m = get("setup1")
+    m = get(scenario)
     out: dict[str, float] = {}
     for kind, extra in (("pi_ff", {}), ("pi_ff+kalman", {"observer.kind": "kalman"}),
                         ("pid", {"control.kind": "pid"}),
                         ("pid+raw", {"control.kind": "pid", "observer.kind": "none"}),
                         ("lqi", {"control.kind": "lqi"}), ("smc", {"control.kind": "smc"}),
                         ("mpc", {"control.kind": "mpc"})):
-        base = override(m.default_params(), {"task.duration_s": duration_s, **extra})
-        ps = [override(base, {"sim.seed": s}) for s in range(members)]
-        Ensemble(m, ps[:8]).run()  # warm (numba's cache, imports)
+        try:
+            base = override(m.default_params(), {"task.duration_s": duration_s, **extra})
+            ps = [override(base, {"sim.seed": s}) for s in range(members)]
+            Ensemble(m, ps[:8]).run()  # warm (numba's cache, imports)
+        except (ConfigError, ParameterError) as e:
+            print(f"{scenario} {kind}: left out ({str(e).splitlines()[0]})", file=sys.stderr)
+            continue
         best = math.inf
         for _ in range(repeats):
             t = time.process_time()
@@ -299,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mc", type=int, default=0, help="also the robust Monte Carlo of N runs")
     ap.add_argument("--only", choices=("kernels", "ensemble", "processes", "mc", "kinds",
                                            "setups"))
+    ap.add_argument("--kinds-scenario", default="setup1",
+                    help="the scenario of the controller kinds' figures (default setup1)")
     a = ap.parse_args(argv)
     res: dict[str, Any] = {}
     if a.only in (None, "kernels"):
@@ -310,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.only in (None, "setups"):
         res["setups_ms_cpu_per_run"] = setups(a.old)
     if a.only in (None, "kinds"):
-        res["kinds_ms_cpu_per_10s_run"] = kinds()
+        res["kinds_ms_cpu_per_10s_run"] = kinds(scenario=a.kinds_scenario)
     if a.mc and a.only in (None, "mc"):
         res["monte_carlo"] = monte_carlo(a.mc)
     print(json.dumps(res, indent=2))

@@ -8,7 +8,7 @@ import pytest
 from lean_pair import lean_and_loop
 
 from sandbox.control.controller import PIFeedForward
-from sandbox.control.observer import MarbleKalman, Observed, RawObserver
+from sandbox.control.observer import MarbleKalman, Observed, RawObserver, _KalmanGroups
 from sandbox.control.statefb import StateFeedback
 from sandbox.ensemble import Ensemble, batching_note
 from sandbox.params import override
@@ -16,14 +16,15 @@ from sandbox.tasks import get
 from sandbox.tasks.runner import jsonable, run_scenario
 
 MACHINE = {"wall_s", "realtime_factor", "kernel"}  # the machine and the path taken
-OBSERVER = {"none": RawObserver, "kalman": MarbleKalman}
+OBSERVER = {"none": RawObserver, "kalman": MarbleKalman, "kalman-groups": _KalmanGroups}
 # members' kinds, mixed in one ensemble (StateFeedback.stack takes a law per entry): two-marble
 # members 4 (8 entries), three-marble members 3 (9 entries), numba's ticks when installed; PI +
 # FF behind a Kalman filter on two marbles (three: the same Observed.stack, its alone runs'
-# allocator is the costly part of this file)
+# allocator is the costly part of this file); "kalman-groups": the members' nominal marbles in
+# two sets, so two stacked filters (_KalmanGroups) with their entries gathered in member order
 CASES = [
     ("two-marbles", 0.5, "none", ("pid", "lqi", "smc", "pid")),
-    ("two-marbles", 0.5, "kalman", ("lqi", "smc", "pid", "lqi")),
+    ("two-marbles", 0.5, "kalman-groups", ("lqi", "smc", "pid", "lqi")),
     ("two-marbles", 0.5, "kalman", ("pi_ff",) * 4),
     ("three-marbles", 0.3, "none", ("pid", "lqi", "smc")),
     ("three-marbles", 0.3, "kalman", ("smc", "pid", "lqi")),
@@ -43,11 +44,13 @@ def test_multi_marble_kinds_are_batched_and_each_member_is_its_run_alone(
     module = get(name)
     members = len(kinds)
     base = override(module.default_params(), {"task.duration_s": duration_s,
-                                              "observer.kind": observer})
+                                              "observer.kind": observer.split("-")[0]})
+    vol = base.marble.volume_m3
     ps = [override(base, {"sim.seed": s, "control.kind": kind,
                           "control.kp_per_c": -5.0 - 0.7 * s,
                           "control.smc_gain_n": 2e-7 * (1 + 0.2 * s),
-                          "control.lqi_x_max_m": 1e-3 * (1 + 0.1 * s)})
+                          "control.lqi_x_max_m": 1e-3 * (1 + 0.1 * s),
+                          "marble.volume_m3": vol * (1 + 0.05 * (s % 2) * (observer != "kalman"))})
           for s, kind in enumerate(kinds)]
     for p in ps:
         assert batching_note(module, p) == ""
