@@ -9,7 +9,8 @@ the same objects (issue 25: no hand-written twin of a controller, map or camera 
   control.controller.PIFeedForward.stack`, per-entry gains, model, flags and clamp, an
   ``active`` mask for members without a frame; PID, LQI and sliding mode on a raw or Kalman
   observer, :meth:`~sandbox.control.statefb.StateFeedback.stack`, the observers stacked too;
-  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`; one-marble MPC,
+  PI + FF behind an observer, :meth:`~sandbox.control.observer.Observed.stack`; all of these
+  with one entry per marble, for one, two or three marbles; one-marble MPC,
   :meth:`~sandbox.control.mpc.MPC.stack`, its plans one kernel), their maps into
   one map of their class (``stack`` and ``command_batch`` of Setup 1's on-axis map, of
   Setup 2's and 3's paper maps and of the two-marble paper map, Eq 18), the camera's measurement
@@ -46,27 +47,28 @@ Two marbles (``two-marbles``, issue 25 item 3): a world of two marbles steps who
 needs Python is the bonds' bookkeeping, :meth:`Bonds.after_step <sandbox.world.bonds.Bonds.
 after_step>`, only after a step in which marbles touched or a bond broke), so it takes the
 lean loop: ``lockstep.c``'s marble columns are ``(T, n, n_m)``, every tick array has
-``n_m`` entries a member (its marbles in world order: the two PI + FF entries in one
-:meth:`PIFeedForward.stack`, ``TwoMarbleMap.stack``'s kernel, the camera's ``2 n_m`` draws a
-frame). The kernel's step filters the held bonds' tensions (``fm_bond_filter``); a step in
+``n_m`` entries a member (its marbles in world order: the two entries of its controller in
+one stack, :func:`stack_controllers`, ``TwoMarbleMap.stack``'s kernel, the camera's ``2 n_m``
+draws a frame). The kernel's step filters the held bonds' tensions (``fm_bond_filter``); a step in
 which marbles began to touch or a bond's tension passed its pull-off stops that member there
 (``lockstep.c``'s ``bond_step``), Python does that step's :meth:`Bonds.after_step
 <sandbox.world.bonds.Bonds.after_step>` as the run alone does (the bond made or broken, its
 event at that step), and the member's tick goes on in C: no member leaves the lean loop for
 a bond. A two-marble ensemble the lean loop refuses
-(another controller kind or map model, added forces, ...) is not made (:class:`ConfigError`):
-``--ensemble`` runs its members one by one and says why in one line (:func:`batching_note`).
+(MPC, a user's controller, another map model, added forces, ...) is not made
+(:class:`ConfigError`): ``--ensemble`` runs its members one by one and says why in one line
+(:func:`batching_note`).
 
 Three marbles (``three-marbles``, issue 25 item 3) take the same lean loop: ``n_m`` = 3
-marbles and the layout's five magnets a world, the three PI + FF entries of each member in one
-:meth:`PIFeedForward.stack`, the camera's ``2 n_m`` draws a frame, the same touch rule. The
-array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a Levenberg-Marquardt least
-squares, warm-started from the member's last tick) is stacked as :meth:`ArrayMap.stack
-<sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch`` is one call of the
-allocator's tick kernel over all members (the one definition, which a single run calls for
-one member; numba's compilation of it from :data:`sandbox.jit.THRESHOLD` members on: about
-16 us a member a tick against 0.25-0.4 ms member by member before). A layout with small
-coils (their field steps in Python) is refused, member by member.
+marbles and the layout's five magnets a world, the three controller entries of each member
+in one stack (:func:`stack_controllers`), the camera's ``2 n_m`` draws a frame, the same touch
+rule. The array's allocator (:class:`~sandbox.arrays.allocation.ArrayMap`: a
+Levenberg-Marquardt least squares, warm-started from the member's last tick) is stacked as
+:meth:`ArrayMap.stack <sandbox.arrays.allocation.ArrayMap.stack>`, whose ``command_batch``
+is one call of the allocator's tick kernel over all members (the one definition, which a
+single run calls for one member; numba's compilation of it from :data:`sandbox.jit.THRESHOLD`
+members on: about 16 us a member a tick against 0.25-0.4 ms member by member before). A
+layout with small coils (their field steps in Python) is refused, member by member.
 
 The other members (any run the lean loop refuses: a coil DAC, Python built-in effects, a
 controller or map that does not stack, ...; ``lean=False``) take the per-tick path:
@@ -250,18 +252,18 @@ def _fallbacks(ctl: Any) -> dict[int, str]:
 
 
 def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
-    """One controller for an ensemble's members (``entries`` each: one per marble) when their
-    kind stacks, else None: PI + FF (:meth:`PIFeedForward.stack`), PID / LQI / sliding mode on
-    a raw or Kalman observer (:meth:`~sandbox.control.statefb.StateFeedback.stack`), PI + FF
-    behind an observer (:meth:`~sandbox.control.observer.Observed.stack`), one-marble MPC
-    (:meth:`~sandbox.control.mpc.MPC.stack`); with two marbles (``entries`` 2) PI + FF only.
-    The others (a user's class, members on different observer kinds) run member by member."""
+    """One controller for an ensemble's members (``entries`` each: one per controlled marble,
+    in member order) when their kind stacks, else None: PI + FF (:meth:`PIFeedForward.stack`),
+    PID / LQI / sliding mode on a raw or Kalman observer (:meth:`~sandbox.control.statefb.
+    StateFeedback.stack`, the observers stacked with ``entries`` a member), PI + FF behind an
+    observer (:meth:`~sandbox.control.observer.Observed.stack`), for any number of marbles;
+    MPC of one marble (:meth:`~sandbox.control.mpc.MPC.stack`, its plans one tick kernel).
+    The others (a user's class, members on different observer kinds, MPC of two marbles)
+    run member by member."""
     kinds = {type(c) for c in ctls}
     if kinds == {PIFeedForward}:
         if all(c.kp.size == entries and c.ki.size == entries for c in ctls):
             return PIFeedForward.stack(ctls)
-        return None
-    if entries != 1:
         return None
     from sandbox.control.mpc import MPC
     from sandbox.control.observer import MarbleKalman, Observed, RawObserver
@@ -272,17 +274,26 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
         return None
     try:
         if kinds <= {PID, LQI, SlidingMode}:
-            return StateFeedback.stack(ctls)
-        if kinds == {MPC}:  # one-marble MPC: its plans one tick kernel (MPC.stack)
+            return StateFeedback.stack(ctls, entries)
+        if kinds == {MPC} and entries == 1:  # its plans one tick kernel (MPC.stack)
             return MPC.stack(ctls)
         if kinds == {Observed} and all(
-            type(c.inner) is PIFeedForward and c.inner.kp.size == 1 and c.inner.ki.size == 1
-            for c in ctls
+            type(c.inner) is PIFeedForward and c.inner.kp.size == entries
+            and c.inner.ki.size == entries for c in ctls
         ):
-            return Observed.stack(ctls)
+            return Observed.stack(ctls, entries)
     except ConfigError:  # (a stack that cannot be made: member by member)
         return None
     return None
+
+
+def unstacked_why(ctls: Sequence[Any], entries: int = 1) -> str:
+    """Why :func:`stack_controllers` gives None for ``ctls`` (``entries`` each), one phrase."""
+    mpc = sys.modules.get("sandbox.control.mpc")  # (stack_controllers imported it)
+    if entries > 1 and mpc is not None and all(type(c) is mpc.MPC for c in ctls):
+        return (f"MPC of {entries} marbles, whose plan is each run's own object (MPC.stack and "
+                "its tick kernel plan one marble)")
+    return "a controller kind that does not stack (a user's class, mixed observer kinds)"
 
 
 def batching_note(module: Any, params: Params) -> str:
@@ -1341,7 +1352,7 @@ def lockstep_refusal(ens: Ensemble) -> str:
     nc = len(ctl)
     supervised = ens.sequenced
     if stack_controllers([sc.controller for sc in ens.scenarios], nc) is None:
-        return "a controller kind that does not stack (a user's class, mixed observer kinds)"
+        return unstacked_why([sc.controller for sc in ens.scenarios], nc)
     for sc in ens.scenarios:
         m = sc.actuation_map
         if not _stacks(m) or type(m) is not type(ens.scenarios[0].actuation_map):
