@@ -425,6 +425,7 @@ class Ensemble:
             list(scenarios) if scenarios is not None else [module.build(p) for p in self.params]
         )
         self.last: _Lockstep | None = None
+        self._ls: _Lockstep | None = None  # (lockstep: built once)
         # a protocol's sequencer is called member by member on either path (_Lockstep,
         # _run_per_tick); other task logic is refused
         self.sequenced = all(sequenced(sc) for sc in self.scenarios)
@@ -468,14 +469,18 @@ class Ensemble:
                           self.period_s)
 
     def lockstep(self) -> _Lockstep | None:
-        """The lean loop for this ensemble (it draws the camera noise: once per run), or None
-        (:meth:`lean_refusal` says why)."""
-        if self.lean_refusal():
-            return None
-        plan = self._plan()
-        assert plan is not None
-        # a supervised scenario's task metrics read the member's rows: its log's columns
-        return _Lockstep(self, plan, self.logs or self.sequenced)
+        """The lean loop for this ensemble, or None (:meth:`lean_refusal` says why).
+
+        Built once and kept until :meth:`run` runs it: building it draws the members' camera
+        noise from their generators, so a second one would be another run's."""
+        if self._ls is None:
+            if self.lean_refusal():
+                return None
+            plan = self._plan()
+            assert plan is not None
+            # a supervised scenario's task metrics read the member's rows: its log's columns
+            self._ls = _Lockstep(self, plan, self.logs or self.sequenced)
+        return self._ls
 
     def member_log(self, i: int, path: str | Path) -> None:
         """Write member ``i``'s ``log.csv`` (after :meth:`run` with ``logs``): the bytes of
@@ -500,7 +505,9 @@ class Ensemble:
                 raise ConfigError("ensemble: one log path (or None) per member")
             self.logs = True
         ls = self.lockstep()
+        self._ls = None  # (run: a later lockstep() is another run's)
         if ls is not None:
+            ls.logs = ls.logs or self.logs
             try:
                 res = self._run_lean(ls, t_wall)
             except EnsembleInterrupted:

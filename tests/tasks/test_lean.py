@@ -130,3 +130,24 @@ def test_ctrl_c_on_the_lean_loop_keeps_the_log(tmp_path, monkeypatch):
     m = json.loads((out / "metrics.json").read_text())
     assert m["interrupted"] is True and m["stopped_by"] == "interrupted"
     assert m["sim_s"] == float(rows[-1]["t_s"])
+
+
+def test_lockstep_before_run_does_not_move_the_run(tmp_path):
+    """Building the lean loop draws the members' camera noise: ``lockstep()`` called before
+    ``run()`` is the object the run uses, so the members' logs and metrics are those of a run
+    that never asked (a second build would have drawn the next frames' noise)."""
+    m = get("setup1")
+    sets = ["camera.noise_std_m=2e-5"]
+
+    def members(ask: bool) -> tuple[list, list[bytes]]:
+        ens = Ensemble(m, [resolve_params(m, sets=sets, duration_s=0.5, seed=s) for s in (1, 2)])
+        if ask:
+            assert ens.lockstep() is ens.lockstep() is not None
+        paths = [tmp_path / f"{ask}-{i}.csv" for i in range(2)]
+        res = ens.run(log_paths=paths)
+        wall = {"wall_s", "realtime_factor"}
+        return ([{k: v for k, v in r.metrics.items() if k not in wall} for r in res],
+                [p.read_bytes() for p in paths])
+
+    plain, asked = members(False), members(True)
+    assert plain == asked and plain[1][0] != plain[1][1]
