@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import pymunk
 
+from sandbox.world import engine_adapter
 from sandbox.world.bodies import _Marble
 from sandbox.world.capillary_law import cheerios_force_n
 from sandbox.world.kernel import ffi as _kffi
@@ -205,23 +206,40 @@ class Bonds:
             "bond_tension_n": [self.slots[k].tension for k in sorted(self.joints)],
         }
 
-    def snapshot(self) -> list[tuple[tuple[int, int], float, float]]:
-        """Each bond as (pair, joint length in engine units, tension in N)."""
-        return [(k, self.joints[k].max, self.slots[k].tension) for k in sorted(self.joints)]
+    def snapshot(self) -> list[tuple[tuple[int, int], float, float, float | None]]:
+        """Each bond as (pair, joint length in engine units, tension in N, the joint's
+        accumulated impulse or None), in the order the space's solver takes the joints.
 
-    def restore(self, joints: list[tuple[tuple[int, int], float, float]]) -> None:
-        """Back to a :meth:`snapshot`: the bonds then, their pull-offs recomputed when next
-        needed, no contact pending."""
+        The accumulated impulse (Chipmunk's ``jnAcc``, engine units) is the warm start the
+        next step begins from: restored with it, a bonded pair goes on bit for bit. None
+        where pymunk's internals cannot be read (``engine_adapter.slide_joint_acc``)."""
+        if not self.joints:
+            return []
+        order = engine_adapter.constraint_order(self.bodies.space)
+        if order is None:
+            ks = sorted(self.joints)
+        else:
+            by_address = {engine_adapter.c_address(j): k for k, j in self.joints.items()}
+            ks = [by_address[a] for a in order if a in by_address]
+        return [(k, self.joints[k].max, self.slots[k].tension,
+                 engine_adapter.slide_joint_acc(self.joints[k])) for k in ks]
+
+    def restore(self, joints: list[tuple]) -> None:
+        """Back to a :meth:`snapshot`: the bonds then, in the solver's order then, with
+        their warm start, their pull-offs recomputed when next needed, no contact pending.
+        (A snapshot's bond of 3 values, without the warm start, starts from none.)"""
         space, by_id = self.bodies.space, self.bodies.by_id
         for j in self.joints.values():
             space.remove(j)
         self.joints.clear()
         self.slots.clear()
         self.pull_offs.clear()
-        for key, dmax, ten in joints:
+        for key, dmax, ten, *acc in joints:
             a, b = by_id[key[0]], by_id[key[1]]
             j = pymunk.SlideJoint(a.body, b.body, (0.0, 0.0), (0.0, 0.0), 0.0, dmax)
             space.add(j)
+            if acc and acc[0] is not None:
+                engine_adapter.set_slide_joint_acc(j, acc[0])
             self.joints[key] = j
             self.slots[key] = c = _kffi.new("fm_bond *")
             c.tension = ten

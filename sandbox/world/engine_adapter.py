@@ -370,3 +370,118 @@ def skip_applies(kffi: Any, space: pymunk.Space, klass: int) -> bool:
     sp = kffi.cast("fm_cp_space *", c_address(space))
     tree = kffi.cast("fm_cp_tree *", sp.dynamicShapes)
     return int(kffi.cast("uintptr_t", tree.klass)) == klass
+
+
+# ---- a bond's warm start: the SlideJoint's accumulated impulse (World.snapshot / restore)
+
+# cpSlideJoint as pymunk 7.4.0 builds it (include/chipmunk/chipmunk_structs.h: cpConstraint,
+# then the joint's own fields), in cffi's ABI mode: no compiler. pymunk's ``impulse`` is
+# |jnAcc| and read-only; the solver's next step starts from jnAcc (applyCachedImpulse), so a
+# snapshot that is to go on bit for bit keeps it and a restored joint is given it back.
+_SLIDE_CDEF = """
+typedef struct { double x, y; } fm_sj_vect;
+typedef struct {
+    const void *klass;
+    void *space, *a, *b, *next_a, *next_b;
+    double maxForce, errorBias, maxBias;
+    unsigned char collideBodies;
+    void *preSolve, *postSolve, *userData;
+    fm_sj_vect anchorA, anchorB;
+    double min, max;
+    fm_sj_vect r1, r2, n;
+    double nMass, jnAcc, bias;
+} fm_cp_slide;
+"""
+_slide: dict[str, Any] = {}
+
+
+def _probe_slide(sffi: Any) -> None:
+    """A scratch SlideJoint read through ``_SLIDE_CDEF``: every field pymunk has a getter
+    for, distinct values, and jnAcc against ``impulse`` once the joint pulled; raise
+    AssertionError at the first difference."""
+    s = pymunk.Space()
+    a, b = pymunk.Body(2.0, 3.0), pymunk.Body(1.5, 2.5)
+    a.position, b.position = (0.0, 0.0), (4.0, 0.5)
+    b.velocity = (1.25, 0.0)
+    j = pymunk.SlideJoint(a, b, (0.125, -0.25), (-0.375, 0.5), 0.75, 1.5)
+    j.max_force, j.error_bias, j.max_bias, j.collide_bodies = 1e6, 0.0625, 1e5, False
+    s.add(a, b, j)
+    sj = sffi.cast("fm_cp_slide *", c_address(j))
+    assert (sj.anchorA.x, sj.anchorA.y, sj.anchorB.x, sj.anchorB.y) == (0.125, -0.25, -0.375, 0.5)
+    assert (sj.min, sj.max, sj.maxForce, sj.errorBias, sj.maxBias) == (0.75, 1.5, 1e6, 0.0625,
+                                                                      1e5)
+    assert sj.collideBodies == 0 and sj.jnAcc == 0.0
+    assert int(sffi.cast("uintptr_t", sj.a)) == c_address(a)
+    assert int(sffi.cast("uintptr_t", sj.b)) == c_address(b)
+    assert int(sffi.cast("uintptr_t", sj.space)) == c_address(s)
+    s.step(0.01)  # stretched past max and moving apart: it pulls
+    assert sj.jnAcc < 0.0 and -sj.jnAcc == j.impulse
+    r1 = a.rotation_vector.cpvrotate(j.anchor_a - a.center_of_gravity)
+    assert (sj.r1.x, sj.r1.y) == tuple(r1)
+
+
+def _slide_ffi() -> Any:
+    """The cffi instance of ``_SLIDE_CDEF``, or None where this pymunk's layout is not
+    checked to be it (the reason in :func:`status`)."""
+    if "ffi" in _slide:
+        return _slide["ffi"]
+    sffi = None
+    if not __debug__:  # python -O strips the probe's asserts
+        _reasons["bond_state"] = "bond warm start not kept: python -O leaves its layout unchecked"
+    elif _CP is None:
+        _reasons["bond_state"] = "bond warm start not kept: pymunk internals unavailable"
+    elif _chipmunk_commit() not in SKIP_CHIPMUNK:
+        _reasons["bond_state"] = (f"bond warm start not kept: Chipmunk "
+                                  f"{pymunk.chipmunk_version} is not a checked layout")
+    else:
+        import cffi
+
+        sffi = cffi.FFI()
+        sffi.cdef(_SLIDE_CDEF)
+        try:
+            _probe_slide(sffi)
+        except (AssertionError, AttributeError, TypeError) as e:  # pragma: no cover
+            _reasons["bond_state"] = f"bond warm start not kept: layout differs ({e!r})"
+            sffi = None
+    _slide["ffi"] = sffi
+    return sffi
+
+
+def slide_joint_acc(joint: pymunk.SlideJoint) -> float | None:
+    """The joint's accumulated impulse (Chipmunk's ``jnAcc``, engine units; <= 0), or None
+    where it cannot be read (:func:`_slide_ffi`)."""
+    sffi = _slide_ffi()
+    if sffi is None:
+        return None
+    return float(sffi.cast("fm_cp_slide *", c_address(joint)).jnAcc)
+
+
+def set_slide_joint_acc(joint: pymunk.SlideJoint, jn_acc: float) -> bool:
+    """Give the joint the accumulated impulse ``jn_acc`` (a :func:`slide_joint_acc`); False,
+    having done nothing, where it cannot be set."""
+    sffi = _slide_ffi()
+    if sffi is None:
+        return False
+    sffi.cast("fm_cp_slide *", c_address(joint)).jnAcc = jn_acc
+    return True
+
+
+def space_dt(space: pymunk.Space, dt: float) -> None:
+    """Set the space's last step (Chipmunk's ``curr_dt``): the next step scales the warm
+    start by ``dt / curr_dt`` (0 for a space never stepped: none). Without the internals,
+    nothing."""
+    if _CP is not None:
+        _CP[1].cpSpaceSetCurrentTimeStep(space._space, dt)
+
+
+def constraint_order(space: pymunk.Space) -> list[int] | None:
+    """The addresses (:func:`c_address`) of the space's constraints in the order its solver
+    takes them (Chipmunk's array: a removal moves the last one into the gap), or None
+    without the internals."""
+    if _CP is None:
+        return None
+    pffi, plib = _CP
+    got: list[Any] = []
+    plib.cpSpaceEachConstraint(space._space, plib.ext_cpSpaceConstraintIteratorFunc,
+                               pffi.new_handle(got))
+    return [int(pffi.cast("uintptr_t", c)) for c in got]

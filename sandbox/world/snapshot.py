@@ -10,6 +10,8 @@ import copy
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from sandbox.world import engine_adapter
+
 if TYPE_CHECKING:
     from sandbox.world.world import World
 
@@ -25,6 +27,9 @@ def snapshot(world: World) -> dict[str, Any]:
         "order": bodies["order"],
         "next_id": bodies["next_id"],
         "joints": w.bonds.snapshot(),
+        # the space's last step: the next one scales the joints' warm start by dt / it
+        "space_dt": w.bodies.space.current_time_step,
+        "bias": _bias_of(w),
         "needle": w.needle.present,
         "needle_volume_m3": w.needle.volume_m3,
         "actuators": w.actuators.snapshot(),
@@ -45,7 +50,10 @@ def restore(world: World, snap: dict[str, Any], rng_state: Mapping[str, Any] | N
     st, ev = w.stepper, w.event_log
     st.t, st.t_anchor, st.n_since, st.n_steps = s["t"]
     w.bodies.restore(s)
+    _set_bias(w, s.get("bias"))
     w.bonds.restore(s["joints"])
+    if "space_dt" in s:
+        engine_adapter.space_dt(w.bodies.space, s["space_dt"])
     if s["needle"] and not w.needle.present:
         w.needle.add()
     w.needle.volume_m3 = s["needle_volume_m3"]
@@ -59,6 +67,23 @@ def restore(world: World, snap: dict[str, Any], rng_state: Mapping[str, Any] | N
     st.captures.clear()
     w.bodies.reindex()
     w.backend.bind()
+
+
+def _bias_of(world: World) -> list[tuple[float, float, float]] | None:
+    """The marbles' bias velocities (``v_bias``, ``w_bias``: what a step that solved a
+    contact leaves for the next step's position update), or None where they cannot be read
+    (:func:`_body_bias`)."""
+    bodies = _body_bias(world)
+    return None if bodies is None else [(b.v_bias.x, b.v_bias.y, b.w_bias) for b in bodies]
+
+
+def _set_bias(world: World, bias: list[tuple[float, float, float]] | None) -> None:
+    """The marbles' bias velocities back to a :func:`_bias_of` (nothing without them)."""
+    bodies = _body_bias(world) if bias is not None else None
+    if bodies is None or bias is None:
+        return
+    for b, (vx, vy, wb) in zip(bodies, bias, strict=True):
+        b.v_bias.x, b.v_bias.y, b.w_bias = vx, vy, wb
 
 
 def initial_state(world: World) -> dict[str, Any] | None:

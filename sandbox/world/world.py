@@ -710,9 +710,15 @@ class World:
         """Return to a :meth:`snapshot` of this world.
 
         Marbles added after the snapshot are removed. The trajectory that follows is
-        bit-identical to the original when no contact was active at the snapshot; with
-        contacts, pymunk's warm-start impulses are not restored and it agrees to solver
-        tolerance.
+        bit-identical to the original when no contact was active at the snapshot nor in
+        the few steps before it (Chipmunk's ``collision_persistence``), in this world or
+        in another built alike: a bond's joint gets its accumulated impulse back (the warm
+        start of its next step), the space its last step (which scales it) and the bodies
+        their bias velocities (what a contact's last solve leaves for the next position
+        update). The space's cached contacts (Chipmunk's arbiters, their warm starts and
+        the broad phase's pairs) are not part of a snapshot: with a contact then, the run
+        agrees to solver tolerance. Without pymunk's internals (another pymunk,
+        ``engine_adapter.status``) neither the joint's nor the bodies' part is kept.
         """
         _snapshot.restore(self, snap)
 

@@ -86,7 +86,7 @@ def test_the_kernel_hands_a_step_of_another_dt_to_pythons_filter():
 def test_a_bonded_world_restored_from_a_snapshot_is_the_python_paths():
     """World.restore while a bond holds: the kernel filters the restored bond's tension (its
     struct rebound, the pull-off recomputed) and breaks it with the Python path's bits (a
-    restored joint starts without Chipmunk's warm start, on both paths alike)."""
+    restored joint gets its warm start back, on both paths alike)."""
     out = {}
     for kernel in ("c", "python"):
         p = quiet(**{"capillary.enabled": True, "liquid.beta": 10.0})
