@@ -490,7 +490,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         with rig:
             # phase-locks time zero to the camera (may wait a frame); ENABLE goes out at the
             # first tick, so neither that wait nor the runner's set-up meets the watchdog
-            rig.start(enable=lambda: driver.enable(reply_timeout_s=0.25))
+            rig.start(enable=driver.enable)  # (PREFLIGHT_REPLY_TIMEOUT_S: nothing driven yet)
             try:
                 result = run_scenario(_RigScenario(module, rig, 1.0 / params.camera.fps),
                                       params, out, plant=rig, plots=not args.no_plots,

@@ -57,6 +57,13 @@ except ImportError:  # pragma: no cover - Windows
 #: 0.4 s; the firmware's watchdog (0.25 s) zeroes the coil meanwhile anyway.
 SAFE_ATTEMPTS = 8
 
+#: Per-attempt reply timeout of the commands sent before the first ENABLE is acknowledged
+#: (HELLO, CAPS, STATUS, the start's ZERO, ENABLE itself), s, when the driver's own is
+#: shorter: nothing is driven yet and no control tick waits on them, so a slow answer (a
+#: loaded host, a board still settling) is worth waiting for rather than failing the run.
+#: A firmware answers within a few ms; a dead or wrong device still fails within seconds.
+PREFLIGHT_REPLY_TIMEOUT_S = 0.5
+
 class LinkError(HardwareError):
     """The link failed a command: no reply after every retry, or acknowledgements that did
     not match what was sent (a line damaged in a way its checksum did not show). The caller's
@@ -377,6 +384,9 @@ class RigDriver:
         """Damaged lines that arrived while a reply was awaited (each resent at once)."""
         self.ack_mismatches = 0
         """Acknowledgements whose values differed from the command sent (each one resent)."""
+        self.enabled_once = False
+        """True once an ENABLE was acknowledged: from then on every command has
+        :attr:`reply_timeout_s` (before, :data:`PREFLIGHT_REPLY_TIMEOUT_S` at least)."""
 
     # ------------------------------------------------------------ lifecycle
     @classmethod
@@ -498,10 +508,12 @@ class RigDriver:
     def enable(self, reply_timeout_s: float | None = None) -> None:
         """Turn the outputs on (also clears a latched watchdog trip).
 
-        ``reply_timeout_s`` overrides the per-attempt timeout (nothing is driven yet, so a
-        slow first answer can be waited for).
+        ``reply_timeout_s`` overrides the per-attempt timeout (by default, before the first
+        ENABLE, :data:`PREFLIGHT_REPLY_TIMEOUT_S`: nothing is driven yet, so a slow first
+        answer can be waited for).
         """
         self.call("ENABLE", timeout_s=reply_timeout_s)
+        self.enabled_once = True
 
     def disable(self) -> None:
         """Current to 0 at once and outputs off; servos hold (a safety command: up to
@@ -692,6 +704,15 @@ class RigDriver:
         if data:
             self._inbox.extend(self._parser.feed(data))
 
+    def _read_waiting(self) -> None:
+        """What the port holds already, without waiting (nothing when it holds nothing)."""
+        try:
+            waiting = self.port.in_waiting
+        except _PORT_ERRORS as exc:
+            raise self._lost(exc) from None
+        if waiting > 0:
+            self._read_some()
+
     def _note(self, msg: Message) -> None:
         """A message that is not the reply being waited for."""
         if isinstance(msg, Event) or (isinstance(msg, Err) and msg.seq is None):
@@ -714,6 +735,8 @@ class RigDriver:
         ``attempts`` (the safety commands) overrides ``1 + retries`` when larger."""
         attempts = max(1 + self.retries, attempts or 0)
         timeout = self.reply_timeout_s if timeout_s is None else float(timeout_s)
+        if timeout_s is None and not self.enabled_once:
+            timeout = max(timeout, PREFLIGHT_REPLY_TIMEOUT_S)
         mismatched = 0
         for _ in range(attempts):
             self._seq = next_seq(self._seq)
@@ -765,6 +788,7 @@ class RigDriver:
         """The reply to ``seq``, or None at the deadline or as soon as a damaged line arrives
         (most likely that reply: resending at once beats waiting out the timeout)."""
         damaged = self._parser.bad_checksum + self._parser.no_checksum + self._parser.malformed
+        last_look = False
         while True:
             while self._inbox:
                 msg = self._inbox.popleft()
@@ -779,5 +803,12 @@ class RigDriver:
                 self.damaged_replies += 1
                 return None
             if self._clock() >= deadline:
-                return None
+                # one last look at what the port already holds: a host that was not
+                # scheduled while its reply arrived (a loaded machine) finds it there, and
+                # counts no timeout for an answer that came in time
+                if last_look:
+                    return None
+                last_look = True
+                self._read_waiting()
+                continue
             self._read_some()

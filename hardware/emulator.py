@@ -284,9 +284,13 @@ class _Log:
     """The ``--log`` CSV, flushed per row."""
 
     FIELDS = ("t_s", "event", "line", "current_a", "target_current_a", "angle1_deg",
-              "angle2_deg", "enabled", "wdt", "world_t_s", "currents_a", "angles_deg")
+              "angle2_deg", "enabled", "wdt", "world_t_s", "currents_a", "angles_deg",
+              "prev_look_t_s")
     """(``currents_a``, ``angles_deg``: every coil channel's and servo's, space-separated,
-    issue 29; the columns before them are coil 1's and servos 1 and 2's)"""
+    issue 29; the columns before them are coil 1's and servos 1 and 2's. ``prev_look_t_s``:
+    the loop's pass before the one that logged the row, s; what the row records happened
+    after it: a loaded machine's late loop shows as a gap between the two, which tells the
+    firmware's timing from the emulator's lateness)"""
 
     def __init__(self, path: str | None):
         self.fh = open(path, "w", newline="") if path else None  # noqa: SIM115 - long-lived
@@ -296,7 +300,7 @@ class _Log:
             self.flush()
 
     def row(self, t_s: float, event: str, line: str, emu: FirmwareEmulator,
-            world_t_s: float) -> None:
+            world_t_s: float, prev_look_t_s: float = 0.0) -> None:
         if self.w is None:
             return
         s = emu.state()
@@ -304,7 +308,8 @@ class _Log:
                          f"{s['target_current_a']:.3f}", f"{s['angle1_deg']:.1f}",
                          f"{s['angle2_deg']:.1f}", int(s["enabled"]), int(s["wdt"]),
                          f"{world_t_s:.6f}", " ".join(f"{i:.3f}" for i in emu.currents_a),
-                         " ".join(f"{a:.1f}" for a in emu.angles_deg)])
+                         " ".join(f"{a:.1f}" for a in emu.angles_deg),
+                         f"{prev_look_t_s:.6f}"])
         self.flush()
 
     def flush(self) -> None:
@@ -411,6 +416,7 @@ class Emulator:
         self._stop_after: float | None = None
         self._last_state: tuple | None = None
         self._now = 0.0
+        self._prev_look = 0.0  # the loop's pass before the current one (firmware time, s)
 
     # -------------------------------------------------------------- pieces
     def _render(self, t_s: float) -> np.ndarray:
@@ -439,7 +445,7 @@ class Emulator:
                s["enabled"], s["wdt"], self.fw.currents_a, self.fw.angles_deg)
         if event != "state" or key != self._last_state:
             self._last_state = key
-            self.log.row(now, event, line, self.fw, self.world.t_s)
+            self.log.row(now, event, line, self.fw, self.world.t_s, self._prev_look)
 
     def _enable_faults(self, on: bool = True) -> None:
         o = self.opt
@@ -477,6 +483,7 @@ class Emulator:
     # -------------------------------------------------------------- loop
     def step(self) -> float:
         """One pass of the loop; returns the time until the next frame, s."""
+        self._prev_look = self._now
         now = self._now = self.t()
         if self._stop_after is not None and now >= self._stop_after:
             self._log_state(now, "exit_after_disconnect")
@@ -498,13 +505,25 @@ class Emulator:
             self._log_state(now, "host_gone")
         self.host_present = present
         out = b""
+        booted = False
         if self.reboot_at is not None and now >= self.reboot_at:
             self.reboot_at = None
             self.fw.reset(now_s=now, reset_cause="external")
             self._log_state(now, "boot", "reset=external")
+            booted = True
+        if data and not booted and self.reboot_at is None and self._prev_look < now:
+            # bytes that came while this loop was not running (a loaded machine) are taken
+            # at its last look, before the firmware's clock moves on: a board's own loop
+            # runs every millisecond and would have had them then, so the emulator's
+            # lateness never trips the watchdog on a host that was on time (the gap is in
+            # the log: prev_look_t_s)
+            self._now = self._prev_look
+            out += self.link_dev.tick(self._prev_look)
+            out += self.link_dev.feed(data)  # rx rows are logged as the firmware gets them
+            self._now, data = now, b""
         out += self.link_dev.tick(now)
         if data:
-            out += self.link_dev.feed(data)  # rx rows are logged as the firmware gets them
+            out += self.link_dev.feed(data)
         if present and self.reboot_at is None:
             self.serial.write(out)
         # the world starts with the first ENABLE

@@ -10,6 +10,7 @@ reads them, and :meth:`EmulatorProcess.stop` ends it (SIGTERM, then SIGKILL).
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -45,6 +46,9 @@ class EmulatorProcess:
         Environment of the child (default: this process's).
     timeout_s : float
         How long to wait for the ready lines, s.
+    nice : int, optional
+        The emulator's niceness where the system allows it (a negative one needs root): it
+        stands in for a board with a CPU of its own, which no load on the host delays.
 
     Attributes
     ----------
@@ -68,8 +72,16 @@ class EmulatorProcess:
         cwd: str | Path | None = None,
         env: Mapping[str, str] | None = None,
         timeout_s: float = 30.0,
+        nice: int | None = None,
     ):
         cmd = [sys.executable, "-m", "sandbox", "hw", "emulate", *args]
+
+        def _niceness() -> None:  # where the system allows it (a negative one needs root)
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, int(nice or 0))
+            except OSError:
+                pass
+
         self.proc = subprocess.Popen(
             cmd,
             stdout=subprocess.PIPE,
@@ -77,6 +89,7 @@ class EmulatorProcess:
             text=True,
             cwd=cwd,
             env=None if env is None else dict(env),
+            preexec_fn=_niceness if nice is not None else None,  # noqa: PLW1509 - no threads yet
         )
         self.info: dict[str, str] = {}
         lines: list[str] = []

@@ -16,6 +16,27 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
+EMULATOR_NICE = -10
+"""The emulator runs ahead of the machine's other processes (where allowed: root): it
+stands in for the rig's board, whose own CPU no load on the host delays (the host itself
+runs at the machine's default, as it would)."""
+
+
+HOST_NICE = -5
+"""``sandbox hw run`` subprocesses run ahead of the machine's other processes too (where
+allowed), behind the emulator: a rig's host is a machine of its own, not one shared with
+other test suites; the tests check what the host does, not how it copes with a starved CPU
+(a host late by the firmware's 250 ms watchdog is honestly refused, NOT_ENABLED)."""
+
+
+def host_priority() -> None:
+    """``preexec_fn`` of the host subprocesses: :data:`HOST_NICE` where allowed."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, HOST_NICE)
+    except OSError:
+        pass
+
+
 class Emulator(EmulatorProcess):
     """``sandbox hw emulate`` with a receive log; ``info`` has its PORT, CAMERA and CALIB."""
 
@@ -23,7 +44,7 @@ class Emulator(EmulatorProcess):
         self.log = tmp / f"emu-{time.monotonic_ns()}.csv"
         args = ["--seed", str(seed), "--log", str(self.log), "--calib-out",
                 str(tmp / "calib.json"), *extra]  # fmt: skip
-        super().__init__(args, cwd=tmp, env=ENV)
+        super().__init__(args, cwd=tmp, env=ENV, nice=EMULATOR_NICE)
 
     def rows(self) -> list[dict[str, str]]:
         with open(self.log) as fh:
@@ -55,9 +76,10 @@ class Emulator(EmulatorProcess):
         return [r for r in self.rows() if r["event"] == "rx"][since:]
 
 
-def run_host(args, timeout=60) -> subprocess.CompletedProcess:
+def run_host(args, timeout=120) -> subprocess.CompletedProcess:
     """``args`` as a subprocess (the tree on its path), its output captured as text."""
-    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout)
+    return subprocess.run(args, capture_output=True, text=True, env=ENV, timeout=timeout,
+                          preexec_fn=host_priority)  # noqa: PLW1509 - no threads in it
 
 
 def run_in_process(args, capsys) -> subprocess.CompletedProcess:

@@ -137,9 +137,55 @@ def test_no_reply_raises_after_all_attempts(make, clock):
         clock,
         retries=2,
     )
+    drv.enabled_once = True  # mid-run: the driver's own timeout (before ENABLE: below)
     with pytest.raises(HardwareError, match=r"^no reply to PING from scripted:// after 3 "):
         drv.ping()
     assert clock() == pytest.approx(0.6, abs=0.02)
+    port.assert_done()
+
+
+def test_before_enable_a_reply_is_waited_for_longer(make, clock):
+    """Before the first ENABLE nothing is driven: each attempt waits
+    PREFLIGHT_REPLY_TIMEOUT_S (0.5 s) where the run's commands wait reply_timeout_s (a
+    loaded machine's emulator used to miss HELLO's 3 x 0.05 s: "no reply to HELLO")."""
+    from hardware.driver import PREFLIGHT_REPLY_TIMEOUT_S
+
+    assert PREFLIGHT_REPLY_TIMEOUT_S == 0.5
+    port, drv = make(
+        [(b"1 PING*064728\n", b""), (b"2 PING*066A6C\n", b""), (b"3 PING*06814F\n", b"")],
+        clock, retries=2, reply_timeout_s=0.05)
+    with pytest.raises(HardwareError, match=r"after 3 attempts of 0.5 s$"):
+        drv.ping()
+    assert clock() == pytest.approx(1.5, abs=0.03)
+    port.assert_done()
+
+
+def test_a_reply_that_came_while_the_host_was_not_looking_is_taken(hw, clock):
+    """The host is not scheduled from just after its command until past the attempt's
+    deadline (a loaded machine), while the reply arrives in time: it looks once more at what
+    the port holds before it calls the attempt lost, so one attempt, no retry."""
+
+    class Descheduled(hw.ScriptedPort):
+        held = b""
+
+        def write(self, data):
+            n = super().write(data)
+            self.held, self._rx = bytes(self._rx), bytearray()  # on its way
+            return n
+
+        def read(self, size=1):
+            if self.held:  # the host's wait ends empty; it runs again 1 s later, the reply
+                clock.advance(1.0)  # in the port since
+                self._rx += self.held
+                self.held = b""
+                return b""
+            return super().read(size)
+
+    port = Descheduled([(b"1 PING*064728\n", encode_line("1 OK"))], clock)
+    drv = RigDriver(port, clock=clock, reply_timeout_s=0.05)
+    drv.enabled_once = True
+    drv.ping()
+    assert drv.sent[-1] == "1 PING*064728" and len(drv.sent) == 1
     port.assert_done()
 
 
@@ -153,6 +199,7 @@ def test_the_safe_stop_zero_tries_harder_than_other_commands(make, clock):
              b"5 ZERO*0629D8\n", b"6 ZERO*06049C\n", b"7 ZERO*06EFBF\n", b"8 ZERO*0677EB\n"]
     assert SAFE_ATTEMPTS == len(lines)
     port, drv = make([(line, b"") for line in lines], clock, retries=2)
+    drv.enabled_once = True  # the run's safe stop
     with pytest.raises(HardwareError, match=r"^no reply to ZERO from scripted:// after 8 "):
         drv.zero()
     assert clock() == pytest.approx(8 * 0.2, abs=0.05)

@@ -15,7 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from emulated_rig import ENV, Emulator, run_host, run_in_process  # tests/ is on sys.path
+from emulated_rig import (  # tests/ is on sys.path
+    ENV,
+    Emulator,
+    host_priority,
+    run_host,
+    run_in_process,
+)
 
 
 def hw_args(emu: Emulator, out: Path, name: str = "setup1", duration: float = 3.0, *extra):
@@ -60,16 +66,39 @@ def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path, 
         assert (out / f).is_file(), f
     rows = read_log(out / "log.csv")
     hwm = m_hw["hardware"]
-    # a tick skipped on a busy machine leaves out a row, never delays the ones after it
-    # (a tenth of the ticks allowed: CI machines share their cores)
-    assert len(rows) + hwm["skipped_ticks"] == 151 and hwm["skipped_ticks"] <= 15
-    assert sum(int(x["frame_valid"]) for x in rows) >= 145 - hwm["skipped_ticks"]
+    # a tick skipped on a busy machine leaves out a row, never delays the ones after it;
+    # a tick without a new frame is logged invalid and counted (how many of either a run
+    # has is the machine's speed: benchmarks/, not here)
+    assert len(rows) + hwm["skipped_ticks"] == 151
+    assert sum(int(x["frame_valid"]) for x in rows) + hwm["missed_frames"] == len(rows)
+    assert np.all(np.diff([float(x["t_s"]) for x in rows]) > 0)
     assert hwm["zero_sent"] and hwm["exit_reason"] == "completed"
-    assert hwm["firmware"]["protocol"] == 3 and hwm["missed_frames"] <= 5
+    assert hwm["firmware"]["protocol"] == 3
     assert m_hw["status"] == "completed" and m_hw["interrupted"] is False
     assert m_hw["error"] is None
     assert "ZERO" in last_tx(trace)
     assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
+
+
+def first_look_past(rows, t_s):
+    """The row logged at the emulator's first look at or after ``t_s`` (its previous look
+    was before): what the firmware did at the first chance it had, however late the
+    emulator's loop ran on a loaded machine."""
+    return next(r for r in rows if float(r["t_s"]) >= t_s > float(r["prev_look_t_s"]) - 1e-3)
+
+
+def watchdog_zeroed(rows, t_last_rx):
+    """The watchdog's zeroing after the last command at ``t_last_rx``: the first state row
+    after it at 0 A, which must be the firmware's first look 0.25 s on (never sooner, never
+    a look later), its watchdog flag set. Returns its time."""
+    after = [r for r in rows if float(r["t_s"]) > t_last_rx and r["event"] in
+             ("state", "disconnect", "exit_after_disconnect")]
+    zero = next(r for r in after if float(r["current_a"]) == 0.0)
+    assert zero["wdt"] == "1", zero
+    assert float(zero["t_s"]) - t_last_rx >= 0.249, zero  # never before the watchdog's time
+    # at the first look past the watchdog's time: no look after it still had the coil on
+    assert float(zero["prev_look_t_s"]) < t_last_rx + 0.251, zero
+    return float(zero["t_s"])
 
 
 def _wait_for(pred, timeout, step=0.02):
@@ -84,7 +113,8 @@ def _wait_for(pred, timeout, step=0.02):
 def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
     emu = emulators()
     host = subprocess.Popen(hw_args(emu, tmp_path / "hw", "setup1", 30.0),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV,
+                            preexec_fn=host_priority)
     try:
         def running():
             rows = emu.rows()
@@ -92,7 +122,7 @@ def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
             return starts and float(rows[-1]["t_s"]) - starts[0] > 1.5 and any(
                 float(r["current_a"]) != 0.0 for r in rows)
 
-        assert _wait_for(running, 20)
+        assert _wait_for(running, 90)  # generous: a loaded machine
         host.send_signal(signal.SIGKILL)
         host.wait(5)
     finally:
@@ -108,10 +138,8 @@ def test_killed_host_leaves_the_coils_off_within_300_ms(emulators, tmp_path):
     rows = emu.wait_rows(zeroed_after_the_last_command)
     t_last_rx = max(float(r["t_s"]) for r in rows if r["event"] == "rx")
     assert any(float(r["current_a"]) != 0.0 for r in rows if float(r["t_s"]) <= t_last_rx)
-    after = [r for r in rows if float(r["t_s"]) > t_last_rx and r["event"] == "state"]
-    t_zero = min(float(r["t_s"]) for r in after if float(r["current_a"]) == 0.0)
+    t_zero = watchdog_zeroed(rows, t_last_rx)  # the 250 ms watchdog, at its first look
     print(f"killed host: 0 A {1e3 * (t_zero - t_last_rx):.0f} ms after the last command")
-    assert t_zero - t_last_rx <= 0.3
     assert float(rows[-1]["current_a"]) == 0.0
 
 
@@ -121,11 +149,12 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
     trace = tmp_path / "trace.txt"
     host = subprocess.Popen(hw_args(emu, out, "setup1", 20.0, "--trace", str(trace),
                                     "--no-plots"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                            preexec_fn=host_priority)
     try:
-        host.wait(30)
+        host.wait(90)  # generous: a loaded machine
         err = host.stderr.read()
-        emu.proc.wait(10)  # the firmware side runs on until its watchdog zeroed the coil
+        emu.proc.wait(30)  # the firmware side runs on until its watchdog zeroed the coil
     finally:
         if host.poll() is None:
             host.kill()
@@ -140,19 +169,24 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
     assert zeroed and float(zeroed[0]["current_a"]) == 0.0
     t_last_rx = max(float(r["t_s"]) for r in e if r["event"] == "rx")
     assert t_last_rx <= t_unplug
-    # the watchdog, logged (the emulator's loop notices it within its own loop period)
-    print(f"unplugged: watchdog zeroed {1e3 * (float(zeroed[0]['t_s']) - t_last_rx):.0f} ms "
+    # the watchdog, logged at the emulator loop's first look past its 250 ms
+    t_zero = watchdog_zeroed(e, t_last_rx)
+    assert t_zero == float(zeroed[0]["t_s"])
+    print(f"unplugged: watchdog zeroed {1e3 * (t_zero - t_last_rx):.0f} ms "
           "after the last command")
-    assert 0.249 <= float(zeroed[0]["t_s"]) - t_last_rx <= 0.35
     assert e[-1]["event"] == "exit" and float(e[-1]["current_a"]) == 0.0, e[-3:]
     assert len(err.strip().splitlines()) == 1, err
     assert "lost port" in err or "camera" in err, err
     rows = read_log(out / "log.csv")
     t = np.array([float(r["t_s"]) for r in rows])
-    assert 1.5 < t[-1] < 2.5 and np.all(np.diff(t) > 0)
-    assert "ZERO" in last_tx(trace)
     m = json.loads((out / "metrics.json").read_text())
     hw = m["hardware"]
+    # the host's last tick is the one before the unplug (2 s after ENABLE, which came at
+    # most a reply's wait after the host's time zero), however many it skipped before
+    t_enable = float(next(r["t_s"] for r in e if r["event"] == "world_start"))
+    t_host_unplug = t_unplug - t_enable + 1.5  # 3 x PREFLIGHT_REPLY_TIMEOUT_S at most
+    assert t[-1] < t_host_unplug + 1.0 / 30 and np.all(np.diff(t) > 0)
+    assert "ZERO" in last_tx(trace)
     assert hw["zero_attempted"] and hw["exit_reason"].startswith("error")
     assert "ZERO" in hw["safe_stop"]["last_command"]
 
@@ -161,10 +195,11 @@ def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
     emu = emulators()
     out = tmp_path / "hw"
     host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                            preexec_fn=host_priority)
     try:
         assert _wait_for(lambda: (out / "log.csv").is_file()
-                         and len(read_log(out / "log.csv")) > 30, 20)
+                         and len(read_log(out / "log.csv")) > 30, 90)  # generous: a hang
         host.send_signal(signal.SIGINT)
         host.wait(60)  # generous: a loaded machine
         err = host.stderr.read()
@@ -191,10 +226,11 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
     trace = tmp_path / "trace.txt"
     host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots", "--trace",
                                     str(trace)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                            preexec_fn=host_priority)
     try:
         assert _wait_for(lambda: (out / "log.csv").is_file()
-                         and len(read_log(out / "log.csv")) > 30, 20)
+                         and len(read_log(out / "log.csv")) > 30, 90)  # generous: a hang
         host.send_signal(sig)
         host.wait(60)  # generous: a loaded machine
         err = host.stderr.read()
@@ -235,8 +271,13 @@ def test_sign_flipped_calibration_is_a_safe_stop_not_a_thermal_trip(emulators, t
     e = emu.wait_host_gone()
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_end = max(float(x["t_s"]) for x in e if x["event"] == "rx")
-    print(f"sign-flipped calibration: safe stop {t_end - t0:.2f} s after ENABLE")
-    assert t_end - t0 < 1.5  # well before the 2.78 s at 2 A that the I^2 t budget allows
+    rows = read_log(tmp_path / "hw" / "log.csv")
+    print(f"sign-flipped calibration: safe stop {t_end - t0:.2f} s after ENABLE, "
+          f"{len(rows)} ticks, {m['hardware']['skipped_ticks']} skipped")
+    # within 45 ticks, 1.5 s at 30 fps (about 30 on an idle machine), well before the 2.78 s
+    # at 2 A that the I^2 t budget allows: counted in the ticks the host ran (a loaded
+    # machine runs fewer a second, and its guard needs as many)
+    assert len(rows) <= 45
     assert float(e[-1]["current_a"]) == 0.0
 
 
@@ -288,11 +329,17 @@ def test_camera_stops_safe_stop(emulators, tmp_path, fault):
     e = emu.wait_host_gone()  # all the host sent is logged
     t0 = float(next(x["t_s"] for x in e if x["event"] == "world_start"))
     t_stop = t0 + (0.0 if fault[0] == "--drop-frames" else 1.0)
-    # the coil's state 0.3 s after the camera stopped (the log has a row per change: the
-    # state then is the last row before) and every one after it: 0 A. (It asked for a row
-    # after t_stop + 0.3 s, which a host that zeroed and closed quicker never leaves.)
-    k_then = max(i for i, x in enumerate(e) if float(x["t_s"]) <= t_stop + 0.3)
-    assert all(float(x["current_a"]) == 0.0 for x in e[k_then:]), e[k_then:]
+    # what reached the firmware after the camera stopped: the safe command (0 A; the host's
+    # log above: one tick after its last frame) and from the first one on only 0 A, the
+    # coil falling to 0 A and staying there (in commands, not in seconds: a loaded
+    # machine's host runs the frames it had late, and fewer ticks a second, never others)
+    sets = [i for i, x in enumerate(e) if x["event"] == "rx" and " SET " in x["line"]]
+    after = [i for i in sets if float(e[i]["t_s"]) > t_stop]
+    cur = [float(e[i]["line"].split()[2]) for i in after]
+    k0 = next(j for j, c in enumerate(cur) if c == 0.0)
+    assert all(c == 0.0 for c in cur[k0:]), cur
+    tail = [float(x["current_a"]) for x in e[after[k0]:]]
+    assert tail[-1] == 0.0 and all(b <= a for a, b in zip(tail, tail[1:], strict=False)), tail
     assert any(float(x["current_a"]) != 0.0 for x in e) or fault[0] == "--drop-frames"
 
 

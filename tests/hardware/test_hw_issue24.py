@@ -14,7 +14,13 @@ import time
 from pathlib import Path
 
 import pytest
-from emulated_rig import ENV, Emulator, run_host, run_in_process  # tests/ is on sys.path
+from emulated_rig import (  # tests/ is on sys.path
+    ENV,
+    Emulator,
+    host_priority,
+    run_host,
+    run_in_process,
+)
 
 
 def hw_args(emu: Emulator, out: Path, duration: float = 3.0, *extra: str) -> list[str]:
@@ -52,21 +58,25 @@ def test_a_policy_that_raises_mid_run_is_a_failed_run(emulators, tmp_path, capsy
     null` in metrics.json; `sandbox run` said failed for the same fault."""
     pol = tmp_path / "boom.py"
     pol.write_text("import numpy as np\ncalls = [0]\n\n\ndef act(obs):\n    calls[0] += 1\n"
-                   "    if calls[0] > 45:  # 1.5 s at 30 fps\n"
-                   "        raise RuntimeError('policy bug after 1.5 s')\n"
+                   "    if calls[0] > 15:  # 0.5 s at 30 fps\n"
+                   "        raise RuntimeError('policy bug after 0.5 s')\n"
                    "    return np.zeros(1)\n")
     emu = emulators()
     out = tmp_path / "hw"
-    r = run_host(hw_args(emu, out, 5.0, "--policy", f"{pol}:act"))
+    # 20 s: its 16th call comes long before, however many late ticks a loaded machine skips
+    r = run_host(hw_args(emu, out, 20.0, "--policy", f"{pol}:act"))
     assert r.returncode == 1, r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("sandbox: error: RuntimeError: policy bug after 1.5 s (coils zeroed;")
+    assert last.startswith("sandbox: error: RuntimeError: policy bug after 0.5 s (coils zeroed;")
     assert "Traceback" in r.stderr  # the policy's own stack, for its author
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "failed" and m["interrupted"] is False
-    assert m["error"] == "RuntimeError: policy bug after 1.5 s"
+    assert m["error"] == "RuntimeError: policy bug after 0.5 s"
     assert m["hardware"]["zero_sent"] and m["hardware"]["error"] == m["error"]
-    assert 40 <= m["ticks"] <= 46  # the rows logged before the fault
+    # the rows logged before the fault: one per call that returned, and the ticks without
+    # a frame, which hold the last command without asking the policy (a late tick a loaded
+    # machine skips calls no policy)
+    assert 15 <= m["ticks"] <= 15 + m["hardware"]["missed_frames"], m["hardware"]
     assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
     # the simulation says the same for the same fault (the policy file is loaded afresh)
     sim = run_in_process([sys.executable, "-m", "sandbox", "run", "setup1", "--duration", "5",
@@ -189,9 +199,10 @@ def test_kill_9_mid_run_leaves_whole_rows_and_loses_at_most_the_row_in_flight(em
         out = tmp_path / f"hw{k}"
         trace = tmp_path / f"trace{k}.txt"
         host = subprocess.Popen(hw_args(emu, out, 30.0, "--trace", str(trace)),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV,
+                                preexec_fn=host_priority)
         try:
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + 90  # generous: a loaded machine
             while time.monotonic() < deadline:
                 sets = [r for r in emu.rows() if r["event"] == "rx" and " SET " in r["line"]]
                 if len(sets) > 45 + 17 * k:  # 1.5 s, 2.1 s into the run

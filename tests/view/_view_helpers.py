@@ -104,8 +104,9 @@ class Proc:
                 stream.close()
 
 
-def wait_js(drv, expr: str, timeout_s: float = 20.0):
-    """Poll a JavaScript expression until it is truthy; returns its value."""
+def wait_js(drv, expr: str, timeout_s: float = 60.0):
+    """Poll a JavaScript expression until it is truthy; returns its value. (The timeout only
+    catches a page that never gets there: generous, a loaded machine's run and page are slow.)"""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         v = drv.execute_script(f"return ({expr});")
