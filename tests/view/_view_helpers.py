@@ -73,7 +73,9 @@ class Proc:
         for line in stream:
             sink.append(line)
 
-    def wait_line(self, pattern: str, timeout_s: float = 30.0) -> str:
+    def wait_line(self, pattern: str, timeout_s: float = 90.0) -> str:
+        """The first output line matching ``pattern`` (the timeout only catches a process
+        that never prints it: generous, a loaded machine starts a process slowly)."""
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -90,7 +92,7 @@ class Proc:
         raise AssertionError(f"no line matching {pattern!r}; stdout {''.join(self.out)!r} "
                              f"stderr {''.join(self.err)!r}")
 
-    def url(self, timeout_s: float = 30.0) -> str:
+    def url(self, timeout_s: float = 90.0) -> str:
         m = URL_RE.search(self.wait_line(r"http://", timeout_s))
         assert m
         return m.group(1)

@@ -578,12 +578,16 @@ def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, vi
           f"(WebDriver's click took {1e3 * (t_click - t_webdriver):.0f} ms; server "
           f"+{1e3 * (t_server - t_click):.0f} ms, ZERO sent +{1e3 * (t_zero_tx - t_click):.0f} "
           f"ms)")
-    # the Stop's ZERO is the host's next command after the click (a SET in flight then may
-    # still go out first), and the firmware is at 0 A from the look that got it on: in the
-    # order of what went over the wire, not in ms (a loaded machine's are its own; the
-    # figures above are printed)
-    after = [line.split(" ", 1)[-1].split()[0] for line, t in sent_all if t >= t_click]
-    assert "ZERO" in after and after.index("ZERO") <= 1, after
+    # the Stop's ZERO is the host's next command once the server has the Stop (the SET of a
+    # tick in flight then may still go out first), and the firmware is at 0 A from the look
+    # that got it on: in the order of what went over the wire, not in ms (a loaded
+    # machine's are its own; the figures above are printed)
+    t_got = t_server if t_server == t_server else t_click  # (NaN: the server's time unknown)
+    cmds = [line.split(" ", 1)[-1] for line, t in sent_all if t >= t_got]
+    # a command sent again after a late reply (a new seq, the same line) is one command
+    cmds = [c for i, c in enumerate(cmds) if i == 0 or c != cmds[i - 1]]
+    verbs_after = [c.split()[0] for c in cmds]
+    assert "ZERO" in verbs_after and verbs_after.index("ZERO") <= 1, cmds
     i_zero = next(i for i, (r, t) in enumerate(zip(e_rows, t_mono, strict=True))
                   if t >= t_click and r["event"] == "rx" and " ZERO" in r["line"])
     states = [r for r in e_rows[i_zero + 1:] if r["event"] == "state"]
