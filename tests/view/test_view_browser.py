@@ -473,7 +473,8 @@ def test_hw_live_stop_button_zeroes_the_coils_and_records_why(browser, procs, vi
     except AssertionError:
         stats = browser.execute_script("return JSON.stringify(window.viewerStats);")
         raise AssertionError(f"page {stats[:500]}; host {''.join(host.err)}") from None
-    assert "x0 " in browser.find_element(By.ID, "readout").text
+    # drawn on the page's next frames (waited for: a loaded machine's page paints late)
+    wait_js(browser, "document.getElementById('readout').textContent.includes('x0 ')")
     assert browser.find_element(By.ID, "pool0").get_attribute("data-k")
 
     # Stop without the token: refused, the run goes on
