@@ -170,11 +170,14 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
     (out / "params.json").write_text(json.dumps(params_document(params, "protocol"), indent=2))
     bar = ProgressBar(f"protocol {parsed.name}", enabled=not args.quiet)
     t0 = time.perf_counter()
-    try:
-        draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
-        s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
-                         args.workers, draws=draws, note=batched,
-                         ensemble=args.ensemble or 0, document=document)
+    from sandbox.cli.run import stop_signals_as_interrupt
+
+    try:  # (SIGTERM/SIGHUP as Ctrl-C: the members running write their partial logs)
+        with stop_signals_as_interrupt():
+            draws = draw_perturbations(params, specs, args.runs, args.sample_seed)
+            s = success_runs(parsed, params, out, specs, args.runs, args.sample_seed, bar,
+                             args.workers, draws=draws, note=batched,
+                             ensemble=args.ensemble or 0, document=document)
     except KeyboardInterrupt:
         print(f"interrupted: the finished runs are in {out}", file=sys.stderr)
         return 130

@@ -11,10 +11,11 @@ and printing live here, on the command-line side.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -26,6 +27,22 @@ R = TypeVar("R")
 
 def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001 - handler signature
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def stop_signals_as_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP (a scheduler's time limit, a closed terminal) raise
+    ``KeyboardInterrupt`` inside the block, as Ctrl-C does, so that what a run or a sweep has
+    recorded is written as on Ctrl-C; the handlers before are restored after. Off the main
+    thread (where handlers cannot be set) nothing changes."""
+    stop = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    main = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop if main}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def out_folder(args: argparse.Namespace, default: Callable[[], Path]) -> Path:
@@ -49,12 +66,10 @@ def run_in_folder(out: Path, session: Any, run: Callable[[], R]) -> R | None:
     run : callable
         The run itself; a ``KeyboardInterrupt`` from it means stopped.
     """
-    stop_signals = [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    main = threading.current_thread() is threading.main_thread()  # handlers need the main thread
-    old = {sig: signal.signal(sig, _raise_interrupt) for sig in stop_signals if main}
     state = "failed"
     try:
-        r = run()
+        with stop_signals_as_interrupt():
+            r = run()
         state = "finished"
         return r
     except KeyboardInterrupt:
@@ -69,8 +84,6 @@ def run_in_folder(out: Path, session: Any, run: Callable[[], R]) -> R | None:
                   f"{', '.join(held) or 'nothing'})", file=sys.stderr)
         return None
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
         if session is not None:
             session.close(state, {"out": str(out)})
         release_run_dir(out)  # the folder's lock (the OS drops it too if this process dies)

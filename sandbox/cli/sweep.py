@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sandbox.cli.run import stop_signals_as_interrupt
 from sandbox.errors import ConfigError
 from sandbox.tasks.progress import SweepProgress
 
@@ -162,8 +163,8 @@ def _executor(args):
 def _run_with_executor(args, label: str, fn):
     bar = SweepProgress(label, enabled=not args.quiet)
     ex = _executor(args)
-    try:
-        with ex:
+    try:  # SIGTERM/SIGHUP as Ctrl-C: the members running write their partial logs
+        with stop_signals_as_interrupt(), ex:
             return fn(ex, bar)
     except KeyboardInterrupt:
         bar.close()

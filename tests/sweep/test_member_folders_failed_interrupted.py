@@ -309,11 +309,13 @@ from sandbox.cli import main
 tick = ensemble._Lockstep._tick
 seen = [0]
 
-def patched(self, k):  # a real SIGINT to this process at the start of the 2nd group's tick 9
+SIG = getattr(signal, os.environ["FM_TEST_SIGNAL"])
+
+def patched(self, k):  # a real signal to this process at the start of the 2nd group's tick 9
     if k == 9:
         seen[0] += 1
         if seen[0] == 2:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), SIG)
     return tick(self, k)
 
 ensemble._Lockstep._tick = patched
@@ -321,9 +323,12 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_a_real_sigint_mid_group_exits_130_with_the_members_folders(tmp_path):
-    """One process and a real SIGINT (sent by the process to itself at a given tick: no
-    timing): exit 130, the second group's members interrupted, the first group's done."""
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_real_sigint_mid_group_exits_130_with_the_members_folders(tmp_path, sig):
+    """One process and a real SIGINT, or SIGTERM as a scheduler's time limit sends (sent by
+    the process to itself at a given tick: no timing): exit 130, the second group's members
+    interrupted, the first group's done."""
+    import os
     import subprocess
     import sys
 
@@ -333,7 +338,8 @@ def test_a_real_sigint_mid_group_exits_130_with_the_members_folders(tmp_path):
     p = subprocess.run(
         [sys.executable, str(script), "robust", "setup1", "--uncertain", "beta=10%", "--runs",
          "4", "--ensemble", "2", "--workers", "1", "--duration", "0.5", "--run-dirs", "--out",
-         str(out), "--no-plot", "--quiet"], capture_output=True, text=True, timeout=120)
+         str(out), "--no-plot", "--quiet"], capture_output=True, text=True, timeout=120,
+        env={**os.environ, "FM_TEST_SIGNAL": sig})
     assert p.returncode == 130 and "Traceback" not in p.stderr, p.stderr
     rows = list(csv.DictReader((out / "results.csv").read_text().splitlines()))
     assert len(rows) == 2
