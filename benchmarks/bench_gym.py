@@ -350,10 +350,17 @@ if __name__ == "__main__":
     # [--no-async]: both parts, or one (floor: the vector env's kernel call against the rest,
     # autoreset: episodes with next-step autoresets; 64 copies by default); --no-async
     # leaves AsyncVectorEnv out (N_VEC processes on a shared machine)
+    usage = ("usage: python -m benchmarks.bench_gym [overhead|vector|floor|autoreset "
+             "[ENV_ID [N_VEC]]] [--no-async]")
     args = [a for a in sys.argv[1:] if a != "--no-async"]
     part = args[0] if args else "all"
-    fn = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor,
-          "autoreset": vector_autoreset}[part]
+    parts = {"all": run, "overhead": overhead, "vector": vector_rates, "floor": vector_floor,
+             "autoreset": vector_autoreset}
+    if part not in parts or (len(args) > 2 and not args[2].isdigit()):
+        helped = part in ("-h", "--help")
+        print(usage, file=sys.stdout if helped else sys.stderr)
+        sys.exit(0 if helped else 2)
+    fn = parts[part]
     kw: dict[str, Any] = {}
     if "--no-async" in sys.argv[1:] and part in ("all", "vector"):
         kw["with_async"] = False
