@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -30,7 +31,10 @@ other test suites; the tests check what the host does, not how it copes with a s
 
 
 def host_priority() -> None:
-    """``preexec_fn`` of the host subprocesses: :data:`HOST_NICE` where allowed."""
+    """``preexec_fn`` of the host subprocesses: :data:`HOST_NICE` where allowed, and SIGINT
+    at its default (a suite started in the background, ``cmd &``, ignores SIGINT, and the
+    host would inherit that: the tests' Ctrl-C would not reach it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         os.setpriority(os.PRIO_PROCESS, 0, HOST_NICE)
     except OSError:

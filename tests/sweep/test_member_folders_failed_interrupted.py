@@ -306,6 +306,8 @@ import os, signal, sys
 import sandbox.ensemble as ensemble
 from sandbox.cli import main
 
+# Ctrl-C's handler, as in a foreground process (a suite started with `cmd &` ignores SIGINT)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 tick = ensemble._Lockstep._tick
 seen = [0]
 
