@@ -314,9 +314,11 @@ def run_loop(
             out.events.extend(events)
             row = _row(tick, res, x_all, ctl, plant, None if sim is None else sim.true_x_m())
             row["supervised"] = supervised
-            out.rows.append(row)
+            # the log first, then the rows the metrics read: a Ctrl-C while the row is being
+            # formatted leaves it out of both (before, sim_s could be a row the log lacked)
             if sink is not None:
                 sink(row)
+            out.rows.append(row)
             if progress is not None:
                 progress(k / max(n_ticks, 1))
             if stop is not None:
