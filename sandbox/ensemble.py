@@ -2239,13 +2239,6 @@ def write_member_log(path: str | Path, ls: _Lockstep, i: int) -> None:
         ls.member_log(i).write(fh, header=True)
 
 
-def run_ensemble(
-    module: Any, params: Sequence[Params], plant_params: Sequence[Params | None] | None = None
-) -> list[MemberResult]:
-    """Build and run an :class:`Ensemble`; per-member results in order."""
-    return Ensemble(module, params, plant_params).run()
-
-
 # ----------------------------------------------------------------------------- per-tick API
 # Issue 13 (sandbox/gym/vector.py, the batched Gymnasium vector env): the ensemble's batched
 # advance for a caller that runs its own control. Kept apart from Ensemble.run on purpose.

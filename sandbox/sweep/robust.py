@@ -201,11 +201,6 @@ def check_support(s: Uncertainty, nominal: float, bounds, unit: str) -> None:
                           "are drawn again)")
 
 
-def param_bounds(params, key: str) -> tuple[Any, Any, bool, bool]:
-    """``(lo, hi, lo_open, hi_open)`` of a numeric parameter from its metadata."""
-    return _bounds_and_unit(params, key)[0]
-
-
 def _bounds_and_unit(params, key: str) -> tuple[tuple[Any, Any, bool, bool], str]:
     bname, _, fname = key.partition(".")
     if bname == "forces":  # an added force's own parameter (its class declares the range)
