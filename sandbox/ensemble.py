@@ -243,7 +243,7 @@ def _is_array_map(m: Any) -> bool:
 
 
 def _fallbacks(ctl: Any) -> dict[int, str]:
-    """The tick's fallback notes of a stacked controller (entry -> ``mpc_fallback:<why>``):
+    """The tick's fallback notes of a stacked controller (member -> ``mpc_fallback:<why>``):
     only a stacked MPC falls back (:attr:`StackedMPC.notes`). Called every tick: a StackedMPC
     exists only once its module is imported (:func:`stack_controllers` imports it), so a run
     without MPC neither imports it nor pays an import statement a tick."""
@@ -257,9 +257,9 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
     PID / LQI / sliding mode on a raw or Kalman observer (:meth:`~sandbox.control.statefb.
     StateFeedback.stack`, the observers stacked with ``entries`` a member), PI + FF behind an
     observer (:meth:`~sandbox.control.observer.Observed.stack`), for any number of marbles;
-    MPC of one marble (:meth:`~sandbox.control.mpc.MPC.stack`, its plans one tick kernel).
-    The others (a user's class, members on different observer kinds, MPC of two marbles)
-    run member by member."""
+    MPC of one or two marbles (:meth:`~sandbox.control.mpc.MPC.stack`, its plans one tick
+    kernel). The others (a user's class, members on different observer kinds) run member by
+    member."""
     kinds = {type(c) for c in ctls}
     if kinds == {PIFeedForward}:
         if all(c.kp.size == entries and c.ki.size == entries for c in ctls):
@@ -275,7 +275,7 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
     try:
         if kinds <= {PID, LQI, SlidingMode}:
             return StateFeedback.stack(ctls, entries)
-        if kinds == {MPC} and entries == 1:  # its plans one tick kernel (MPC.stack)
+        if kinds == {MPC} and all(c.n == entries for c in ctls):  # one tick kernel (MPC.stack)
             return MPC.stack(ctls)
         if kinds == {Observed} and all(
             type(c.inner) is PIFeedForward and c.inner.kp.size == entries
@@ -289,10 +289,6 @@ def stack_controllers(ctls: Sequence[Any], entries: int = 1) -> Any:
 
 def unstacked_why(ctls: Sequence[Any], entries: int = 1) -> str:
     """Why :func:`stack_controllers` gives None for ``ctls`` (``entries`` each), one phrase."""
-    mpc = sys.modules.get("sandbox.control.mpc")  # (stack_controllers imported it)
-    if entries > 1 and mpc is not None and all(type(c) is mpc.MPC for c in ctls):
-        return (f"MPC of {entries} marbles, whose plan is each run's own object (MPC.stack and "
-                "its tick kernel plan one marble)")
     return "a controller kind that does not stack (a user's class, mixed observer kinds)"
 
 

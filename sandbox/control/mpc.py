@@ -64,9 +64,10 @@ from sandbox.control.observer import (
     observer_from_params,
     stack_observers,
 )
-from sandbox.detlinalg import box_qp_core, box_qp_error
+from sandbox.detlinalg import _fsolve, box_qp_core, box_qp_error
 from sandbox.errors import ConfigError, ParameterError
 from sandbox.jit import Kernel, as_vector
+from sandbox.magnetics.actuation import _two_marble_row
 
 MAX_HORIZON = {1: 60, 2: 25}  # ticks, by number of marbles
 
@@ -114,7 +115,10 @@ class MPC:
         # set with scipy's BVLS (one marble at 60 ticks about 2 ms; two marbles past a 33 ms
         # tick beyond about 25) and kept with detlinalg's solver: one marble at 60 ticks
         # 0.9 ms median, two at 25 about 0.7 ms (docs/performance.md, issue 24)
-        hmax = MAX_HORIZON[min(n, 2)]
+        if n not in MAX_HORIZON:
+            raise ParameterError("control.kind", "mpc", "", "one or two marbles (its plan is "
+                                 f"written for those; {n} given)")
+        hmax = MAX_HORIZON[n]
         if not (isinstance(horizon, int) and 1 <= horizon <= hmax):
             raise ParameterError(
                 "control.mpc_horizon_steps",
@@ -141,26 +145,21 @@ class MPC:
         # the constant matrices: a pure function of the model, shared by an ensemble's
         # members (the products and the inverse on plain floats take milliseconds)
         (self._P, self._G, self._Gt, self._D, self._Gsum, self._X, self._w,
-         self._Xinv) = _matrices(self.m, self.c, period_s, horizon, x_scale_m, f_scale_n,
+         self._Xf) = _matrices(self.m, self.c, period_s, horizon, x_scale_m, f_scale_n,
                                  df_scale_n, n == 1)
-        self._factors: dict[tuple[int, ...], list[list[float]]] = {}  # two marbles: X's
         self.reset()
 
     def reset(self) -> None:
         self.observer.reset()
-        self._x_pred: np.ndarray | None = None  # two marbles: the plan's positions, shifted
-        self._u_prev: np.ndarray | None = None  # and its cosines
-        if self.two:
-            self._f_last = np.zeros(self.n)
-        elif "_plans_one" in self.__dict__:  # one marble: the tick kernel's state (N = 1)
+        if "_plans_one" in self.__dict__:  # the tick kernel's state (one member)
             self._plans.reset()
         self.estimate: Estimate | None = None
         self.fallbacks = 0
 
     @property
     def _plans(self) -> _Plans:
-        """One marble: the plan's state and tick (:class:`_Plans` of this one entry), made
-        on first use (an ensemble's members never use their own)."""
+        """The plan's state and tick (:class:`_Plans` of this one member: one entry, or two
+        for two marbles), made on first use (an ensemble's members never use their own)."""
         p = self.__dict__.get("_plans_one")
         if p is None:
             p = self.__dict__["_plans_one"] = _Plans([self])
@@ -170,16 +169,11 @@ class MPC:
     def _f_last(self) -> np.ndarray:
         """The force the map delivered on the last tick (N, shape (n,)): the force-rate
         cost's start."""
-        if self.two:
-            return self.__dict__["_f_last_two"]
         return np.array(self._plans.flast, float)
 
     @_f_last.setter
     def _f_last(self, v: Any) -> None:
-        if self.two:
-            self.__dict__["_f_last_two"] = _vec(v)
-        else:
-            self._plans.flast[:] = _vec(v).tolist()
+        self._plans.flast[:] = _vec(v).tolist()
 
     def _key(self) -> tuple[float, ...]:
         """What fixes this controller's constant matrices (members sharing it share them)."""
@@ -188,11 +182,14 @@ class MPC:
 
     @classmethod
     def stack(cls, ctls: Sequence[MPC]) -> StackedMPC:
-        """One controller for an ensemble's members (one-marble MPCs, one entry each; their
-        observers stacked by :func:`~sandbox.control.observer.stack_observers`): what each
-        would do alone, entry by entry (:class:`StackedMPC`)."""
-        if not ctls or any(type(c) is not MPC or c.two for c in ctls):
-            raise ConfigError("MPC.stack: one-marble MPC controllers only")
+        """One controller for an ensemble's members (MPCs of one marble, one entry each, or
+        of two, two entries each in member order; their observers stacked by
+        :func:`~sandbox.control.observer.stack_observers`): what each would do alone, entry
+        by entry (:class:`StackedMPC`)."""
+        if not ctls or any(type(c) is not MPC for c in ctls):
+            raise ConfigError("MPC.stack: MPC controllers only")
+        if len({c.n for c in ctls}) != 1:
+            raise ConfigError("MPC.stack: members must plan the same number of marbles")
         return StackedMPC(ctls)
 
     # -- references ------------------------------------------------------------------------
@@ -204,107 +201,13 @@ class MPC:
                            [self.c] * self.n, [self.m] * self.n)
 
     # -- the problem -----------------------------------------------------------------------
-    def _linear(self, r1: list[float], ff: list[float], f_last: float) -> list[float]:
-        """The linear term of the normal equations for one marble's forces:
-        ``G^T r1 / xs^2 + ff / fs^2 + D^T d0 / dfs^2`` (``d0 = (f_last, 0, ...)``)."""
-        wx, wf, wd = self._w
-        Gt = self._Gt
-        out = [wx * dl.dot(Gt[j], r1) + wf * ff[j] for j in range(self.N)]
-        out[0] += wd * f_last  # D^T d0: only d0[0] is non-zero, D[0][0] = 1
-        return out
-
-    def _interior(self, cs, f0, Rs, c_lo: float, c_hi: float) -> list[float] | None:
-        """The two marbles' unconstrained plan in cosines (2N), None if it leaves the box or
-        an ``R_k`` is singular."""
-        N = self.N
-        key = tuple(range(N))
-        low = self._factors.get(key)
-        if low is None:
-            low = self._factors[key] = dl.cholesky(self._X)
-        fa, fb = (dl.factored_solve(low, c) for c in cs)
-        u: list[float] = []
-        for k in range(N):
-            (p, q), (r, t) = Rs[k]
-            det = p * t - q * r
-            e0, e1 = fa[k] - f0[0][k], fb[k] - f0[1][k]
-            if det == 0.0 or not math.isfinite(det):
-                return None
-            u0, u1 = (t * e0 - q * e1) / det, (p * e1 - r * e0) / det
-            if not (c_lo <= u0 <= c_hi and c_lo <= u1 <= c_hi):
-                return None
-            u += (u0, u1)
-        return u
-
     def _solve(self, est, xr: np.ndarray, ff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Forces at tick 0 (n,) and the predicted positions (n, N)."""
-        if not self.two:  # the tick kernel, one entry
-            f, plan, fails = self._plans.solve(est, xr, ff, None)
-            if fails:
-                raise _TickFailure(fails[0])
-            return f, plan
-        N, G, P, X = self.N, self._G, self._P, self._X
-        xp = self._x_pred if self._x_pred is not None else xr
-        xs_l, vs_l, bs_l = est.x_m.tolist(), est.v_m_s.tolist(), est.bias_n.tolist()
-        free = [
-            [P[k][0] * xs_l[i] + P[k][1] * vs_l[i] + bs_l[i] * self._Gsum[k] for k in range(N)]
-            for i in range(self.n)
-        ]
-        xr_l, ff_l, fl = xr.tolist(), ff.tolist(), self._f_last.tolist()
-        # decision: cosines C_k (2 per tick); F_i,k = f0_i,k + R_k[i] . C_k, so the
-        # normal equations are H = sum_i M_i^T X M_i, g = sum_i M_i^T (c_i - X f0_i)
-        c_lo = math.cos(math.radians(self.map.angle_max_deg))
-        c_hi = math.cos(math.radians(self.map.angle_min_deg))
-        f0 = [[0.0] * N for _ in range(2)]
-        Rs: list[list[list[float]]] = []
-        c_lin = self._u_prev
-        for k in range(N):
-            ck = None if c_lin is None else c_lin[2 * k : 2 * k + 2]
-            off, R = self.map.force_matrix(xp[:, k], ck)
-            off_l, R_l = np.asarray(off, float).tolist(), np.asarray(R, float).tolist()
-            f0[0][k], f0[1][k] = off_l
-            Rs.append(R_l)
-        n2 = 2 * N
-        cs = []
-        for i in range(2):
-            r1 = [a - b for a, b in zip(xr_l[i], free[i], strict=True)]
-            cs.append(self._linear(r1, ff_l[i], fl[i]))
-        # F = f0 + M C is one-to-one while every R_k is invertible, so the unconstrained
-        # plan is each marble's own X F_i = c_i (X's factor is kept); when its cosines are
-        # in the box it is the answer, and no 2N x 2N system is built (the usual tick)
-        u = self._interior(cs, f0, Rs, c_lo, c_hi)
-        if u is None:
-            H = [[0.0] * n2 for _ in range(n2)]
-            gv = [0.0] * n2
-            for i in range(2):
-                xf = [dl.dot(row, f0[i]) for row in X]
-                w = [a - b for a, b in zip(cs[i], xf, strict=True)]
-                ra = [Rs[m][i][0] for m in range(N)]
-                rb = [Rs[m][i][1] for m in range(N)]
-                for k in range(N):
-                    Xk = X[k]
-                    for a, rka in enumerate((ra[k], rb[k])):
-                        gv[2 * k + a] += rka * w[k]
-                        row = H[2 * k + a]
-                        m2 = 0
-                        for xkm, rma, rmb in zip(Xk, ra, rb, strict=True):
-                            t = rka * xkm
-                            row[m2] += t * rma
-                            row[m2 + 1] += t * rmb
-                            m2 += 2
-            x0 = None if self._u_prev is None else self._u_prev.tolist()
-            u, _ = dl.box_qp(H, gv, [c_lo] * n2, [c_hi] * n2, x0,
-                             max(self.max_iter, 4 * n2 + 20))
-        self._u_prev = np.array([*u[2:], *u[-2:]])
-        fk = [
-            [f0[i][k] + Rs[k][i][0] * u[2 * k] + Rs[k][i][1] * u[2 * k + 1] for k in range(N)]
-            for i in range(2)
-        ]
-        if not all(math.isfinite(v) for row in fk for v in row):
-            raise FloatingPointError("non-finite plan")
-        x_plan = [
-            [free[i][k] + dl.dot(G[k], fk[i]) for k in range(N)] for i in range(len(fk))
-        ]
-        return np.array([row[0] for row in fk]), np.array(x_plan)
+        """Forces at tick 0 (n,) and the predicted positions (n, N): the tick kernel for this
+        one member (raises :class:`_TickFailure` where its plan fails)."""
+        f, plan, fails = self._plans.solve(est, xr, ff, None)
+        if fails:
+            raise _TickFailure(fails[0])
+        return f, plan
 
     def _fallback(self, est, ff: np.ndarray, x_d: np.ndarray, v_d: np.ndarray) -> np.ndarray:
         # feed-forward + a PD at about -6c / -1c, clipped to what the map can reach here
@@ -318,22 +221,11 @@ class MPC:
         est = self.observer.update(t_s, x_m)
         self.estimate = est
         x_d, v_d, a_d = _vec(x_d_m), _vec(v_d_m_s), _vec(a_d_m_s2)
-        if not self.two:  # the tick kernel, one entry (StackedMPC's, N = 1)
-            f, notes = self._plans.step(t_s, est, x_d, v_d, a_d, None)
-            if notes:
-                self.fallbacks += 1
-                return ForceRequest(f, notes[0])
-            return f
-        xr, ff = self._refs(t_s, x_d, v_d, a_d)
-        try:
-            f, plan = self._solve(est, xr, ff)
-        except Exception as e:  # the tick must go on: safe command, say why in the log
+        # the tick kernel, one member (StackedMPC's, N = 1)
+        f, notes = self._plans.step(t_s, est, x_d, v_d, a_d, None)
+        if notes:  # the tick goes on: the safe command, and the log says why
             self.fallbacks += 1
-            self._x_pred = None
-            self._u_prev = None
-            return ForceRequest(self._fallback(est, ff, x_d, v_d), f"mpc_fallback:{_why(e)}")
-        # the plan's positions, shifted one tick, bound the next tick's forces
-        self._x_pred = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
+            return ForceRequest(f, notes[0])
         return f
 
     def saturation(self, desired_n, achieved_n, saturated: bool = True) -> None:
@@ -347,7 +239,8 @@ def _matrices(m: float, c: float, T: float, N: int, xs: float, fs: float, dfs: f
               inverse: bool) -> tuple[Any, ...]:
     """MPC's constant matrices for the model ``(m, c, T)``, horizon ``N`` and cost scales:
     ``P`` (N, 2), ``G``, ``G^T``, ``D`` (N, N), ``G``'s row sums, ``X``, the weights and
-    ``X^-1`` (when ``inverse``; else None). Read only: members share them."""
+    ``X^-1`` (when ``inverse``: one marble's range-space solve), else ``X``'s Cholesky factor
+    (two marbles' unconstrained plan). Read only: members share them."""
     phi_a, gam_a = discrete_model(m, c, T, bias=False)
     phi, gam = phi_a.tolist(), gam_a.tolist()
     # x_k (k = 1..N) = P[k-1] . z0 + sum_j G[k-1][j] (F_j + d), plain floats (no BLAS)
@@ -367,7 +260,7 @@ def _matrices(m: float, c: float, T: float, N: int, xs: float, fs: float, dfs: f
     gtg, dtd = dl.matmul(Gt, G), dl.matmul(dl.transpose(D), D)
     X = [[wx * gtg[i][j] + (wf if i == j else 0.0) + wd * dtd[i][j] for j in range(N)]
          for i in range(N)]
-    return P, G, Gt, D, Gsum, X, (wx, wf, wd), dl.spd_inverse(X) if inverse else None
+    return P, G, Gt, D, Gsum, X, (wx, wf, wd), dl.spd_inverse(X) if inverse else dl.cholesky(X)
 
 
 def _why(e: BaseException) -> str:
@@ -419,10 +312,12 @@ def _bound_rows(lo_a: np.ndarray, hi_a: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 class _Plans:
-    """The one-marble plans of ``M`` entries (a run alone: one; an ensemble: its members)
-    and their tick: the references, the force bounds at the predicted positions, then one
-    call of :func:`_mpc_tick` (the Python source below :data:`sandbox.jit.THRESHOLD` entries,
-    its state in Python lists; numba's compilation of it from there on, in arrays).
+    """The plans of ``M`` members (a run alone: one; an ensemble: its members) and their
+    tick: the references, the force bounds (one marble) or the force matrices (two) at the
+    predicted positions, then one call of the tick kernel, :func:`_mpc_tick` (one marble,
+    an entry a member) or :func:`_mpc2_tick` (two marbles, two entries a member in member
+    order): the Python source below :data:`sandbox.jit.THRESHOLD` members, its state in
+    Python lists; numba's compilation of it from there on, in arrays.
 
     Members whose models (mass, drag, period, horizon, cost scales) agree share one set of
     constant matrices; the horizon may differ from member to member.
@@ -431,6 +326,7 @@ class _Plans:
     def __init__(self, ctls: Sequence[MPC]):
         self.ctls = list(ctls)
         M = self.M = len(self.ctls)
+        nm = self.nm = self.ctls[0].n  # entries a member: its marbles
         self.N = max(c.N for c in self.ctls)
         self.T = self.ctls[0].T
         if any(c.T != self.T for c in self.ctls):
@@ -453,7 +349,7 @@ class _Plans:
             return out
 
         P0, P1, GS = np.zeros((S, N)), np.zeros((S, N)), np.zeros((S, N))
-        G, GT, X, XI = (np.zeros((S, N, N)) for _ in range(4))
+        G, GT, X, XF = (np.zeros((S, N, N)) for _ in range(4))
         W = np.zeros((S, 3))
         HZ, IT = np.zeros(S, np.int64), np.zeros(S, np.int64)
         for s, c in enumerate(reps):
@@ -462,57 +358,104 @@ class _Plans:
             P1[s, :n] = [row[1] for row in c._P]
             GS[s, :n] = c._Gsum
             G[s], GT[s], X[s] = pad2(c._G, n), pad2(c._Gt, n), pad2(c._X, n)
-            assert c._Xinv is not None
-            XI[s] = pad2(c._Xinv, n)
+            XF[s] = pad2(c._Xf, n)  # X^-1 (one marble), X's Cholesky factor (two)
             W[s] = c._w
-            HZ[s], IT[s] = n, max(c.max_iter, 4 * n + 20)
+            HZ[s], IT[s] = n, max(c.max_iter, 4 * nm * n + 20)
         self.hz = [c.N for c in self.ctls]
         self.numba = jit.path(M) == "numba"
-        self._const = [np.array(mi, np.int64), P0, P1, GS, G, GT, X, XI, W, HZ, IT]
-        # the previews: members sharing a trajectory (equal ones) and a model, computed once
+        self._const = [np.array(mi, np.int64), P0, P1, GS, G, GT, X, XF, W, HZ, IT]
+        # the previews, an entry a marble: entries sharing a trajectory (equal ones) and a
+        # model, computed once
+        self.trs = [c.trajectories[j] if j < len(c.trajectories) else None
+                    for c in self.ctls for j in range(nm)]
         groups: list[tuple[Any, float, float, list[int]]] = []
-        for i, c in enumerate(self.ctls):
-            tr = c.trajectories[0] if c.trajectories else None
+        for e, tr in enumerate(self.trs):
+            c = self.ctls[e // nm]
             for g in groups if tr is not None else ():
                 if g[1] == c.c and g[2] == c.m and (g[0] is tr or _equal(g[0], tr)):
-                    g[3].append(i)
+                    g[3].append(e)
                     break
             else:
-                groups.append((tr, c.c, c.m, [i]))
+                groups.append((tr, c.c, c.m, [e]))
         self.groups = [(tr, c_, m_, np.array(idx) if tr is not None else idx[0])
                        for tr, c_, m_, idx in groups]
-        self.trs = [c.trajectories[0] if c.trajectories else None for c in self.ctls]
-        # the force bounds: Setup 1's on-axis map for every member and every predicted tick
-        # in one kernel call (its force at the current limits), else each member's own map
-        from sandbox.magnetics.actuation import Setup1Map
-
         maps = [c.map for c in self.ctls]
         self.maps = maps
-        self._s1 = None
-        if all(type(mp) is Setup1Map and (mp.model != "vector" or mp.vector is None)
-               for mp in maps):
-            self._s1 = Setup1Map.stack([mp for mp in maps for _ in range(N)])
-            imax = np.repeat(np.array([float(mp.max_current_a) for mp in maps]), N)
-            self._imax = (-imax, imax)
+        self._s1: Any = None
+        self._paper: list[list[Any]] | None = None
+        if nm == 2:
+            self._two_marble_maps(maps)
+        else:
+            # the force bounds: Setup 1's on-axis map for every member and every predicted
+            # tick in one kernel call (its force at the current limits), else each member's
+            # own map
+            from sandbox.magnetics.actuation import Setup1Map
+
+            if all(type(mp) is Setup1Map and (mp.model != "vector" or mp.vector is None)
+                   for mp in maps):
+                self._s1 = Setup1Map.stack([mp for mp in maps for _ in range(N)])
+                imax = np.repeat(np.array([float(mp.max_current_a) for mp in maps]), N)
+                self._imax = (-imax, imax)
         self.reset()
+
+    def _two_marble_maps(self, maps: list[Any]) -> None:
+        """Two marbles: the cosines' box of each member, and for the paper's two-marble map
+        (``F = R C``, Eq 17) its rows' parameters, so that R at every member's predicted
+        positions is one call of :func:`_paper_rows` (the map's own row formula); any other
+        map is asked member by member (``force_matrix``)."""
+        from sandbox.magnetics.actuation import TwoMarbleMap
+        from sandbox.magnetics.onaxis import prefactor
+
+        self.c_lo = [math.cos(math.radians(mp.angle_max_deg)) for mp in maps]
+        self.c_hi = [math.cos(math.radians(mp.angle_min_deg)) for mp in maps]
+        if all(type(mp) is TwoMarbleMap and mp.model == "paper" for mp in maps):
+            # the map's R (TwoMarbleGeometry.matrix): A B_H = prefactor(chi, V, m) B_H
+            self._paper = [[float(mp.magnet1_x_m) for mp in maps],
+                           [float(mp.magnet2_x_m) for mp in maps],
+                           [prefactor(mp.chi_eff, mp.volume_m3, mp.moment_a_m2) * mp.b_h_t
+                            for mp in maps],
+                           [c.N for c in self.ctls]]
 
     def reset(self) -> None:
         """No plan yet (the references bound the first tick), no force delivered yet."""
-        M, N = self.M, self.N
-        st = [np.zeros((M, N)), np.zeros((M, N), np.int64), np.zeros(M, bool),
-              np.zeros((M, N)), np.zeros((M, N)), np.zeros(M, bool)]
-        scratch = [np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N, np.int64),
-                   np.zeros(N), np.zeros(N), np.zeros(N), np.zeros((N, N)),
-                   np.zeros(N, np.int64), np.zeros(N, np.int64)]
-        out = [np.zeros(M), np.zeros(M, np.int64), np.zeros((M, 2))]
+        M, N, nm = self.M, self.N, self.nm
+        E = M * nm
         conv = (lambda a: a) if self.numba else (lambda a: a.tolist())
-        self.fprev, self.side, self.has_prev, self.plan, self.xpred, self.has_pred = (
-            conv(a) for a in st)
+        if nm == 1:
+            st = [np.zeros((M, N)), np.zeros((M, N), np.int64), np.zeros(M, bool),
+                  np.zeros((M, N)), np.zeros((M, N)), np.zeros(M, bool)]
+            scratch = [np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N),
+                       np.zeros(N, np.int64), np.zeros(N), np.zeros(N), np.zeros(N),
+                       np.zeros((N, N)), np.zeros(N, np.int64), np.zeros(N, np.int64)]
+            self.fprev, self.side, self.has_prev, self.plan, self.xpred, self.has_pred = (
+                conv(a) for a in st)
+        else:
+            n2 = 2 * N
+            # the cosines of the last plan (shifted one tick: the warm start), the plan's
+            # positions and those shifted (the next tick's force matrices are taken there)
+            st = [np.zeros((M, n2)), np.zeros(M, bool), np.zeros((E, N)), np.zeros((E, N)),
+                  np.zeros(M, bool)]
+            scratch = [np.zeros((2, N)), np.zeros((2, N)), np.zeros((2, N)), np.zeros(N),
+                       np.zeros(n2), np.zeros((n2, n2)), np.zeros(n2), np.zeros(n2),
+                       np.zeros(n2), np.zeros(n2, np.int64), np.zeros(n2), np.zeros(n2),
+                       np.zeros(n2), np.zeros((n2, n2)), np.zeros(n2, np.int64),
+                       np.zeros(n2, np.int64)]
+            self.uprev, self.has_prev, self.plan, self.xpred, self.has_pred = (
+                conv(a) for a in st)
+            self._rows = conv(np.zeros((E, N, 2)))
+            self._f0 = conv(np.zeros((E, N)))  # the paper's model: F = R C, no offset
+        out = [np.zeros(E), np.zeros(M, np.int64), np.zeros((M, 2))]
         self.f, self.status, self.info = (conv(a) for a in out)
         self._scratch = [conv(a) for a in scratch]
-        self.flast = conv(np.zeros(M))
+        self.flast = conv(np.zeros(E))
         if "_const_k" not in self.__dict__:
             self._const_k = [conv(a) for a in self._const]
+            if nm == 2:
+                self._box = [conv(np.array(self.c_lo)), conv(np.array(self.c_hi))]
+                if self._paper is not None:
+                    p = self._paper
+                    self._paper_k = [conv(np.array(p[0])), conv(np.array(p[1])),
+                                     conv(np.array(p[2])), conv(np.array(p[3], np.int64))]
 
     def _bounds(self, xp: np.ndarray, active: np.ndarray | None) -> tuple[Any, Any, dict]:
         """The plan's box at the predicted positions ``xp`` (M, N): lo, hi (M, N), and the
@@ -537,24 +480,63 @@ class _Plans:
                 bad[i] = _why(e)
         return lo, hi, bad
 
+    def _force_matrices(self, xp: np.ndarray, active: np.ndarray) -> tuple[Any, Any, dict]:
+        """Two marbles: ``F ~ f0 + R C`` at the predicted positions ``xp`` (2 M, N), as the
+        kernel takes them: ``f0`` (2 M, N) and R's rows (2 M, N, 2) (entry ``2 i + j``: marble
+        j of member i), and the members whose map failed there (member -> reason). The
+        paper's map: one call of :func:`_paper_rows`; another: each member's
+        ``force_matrix`` tick by tick, linearised at the last plan's cosines."""
+        bad: dict[int, str] = {}
+        if self._paper is not None:
+            _PAPER_ROWS(self.M, xp if self.numba else xp.tolist(), *self._paper_k, self._rows)
+            return self._f0, self._rows, bad
+        f0, rows = np.zeros((2 * self.M, self.N)), np.zeros((2 * self.M, self.N, 2))
+        for i, mp in enumerate(self.maps):
+            if not active[i]:
+                continue
+            u = np.asarray(self.uprev[i], float) if self.has_prev[i] else None
+            try:
+                for k in range(self.hz[i]):
+                    off, R = mp.force_matrix(xp[2 * i : 2 * i + 2, k],
+                                             None if u is None else u[2 * k : 2 * k + 2])
+                    f0[2 * i : 2 * i + 2, k] = np.asarray(off, float)
+                    rows[2 * i : 2 * i + 2, k] = np.asarray(R, float)
+            except Exception as e:  # noqa: BLE001 - this member's tick falls back
+                bad[i] = _why(e)
+        if self.numba:
+            return f0, rows, bad
+        return f0.tolist(), rows.tolist(), bad
+
     def solve(self, est: Estimate, xr: np.ndarray, ff: np.ndarray, active: Any
               ) -> tuple[np.ndarray, np.ndarray, dict[int, str]]:
-        """Every active entry's plan for the estimate ``est`` and the preview ``xr, ff``
-        (M, N): the forces at tick 0 (M,), the planned positions (M, N) and the entries
-        whose plan failed (entry -> reason; their plan state is reset)."""
-        M, N = self.M, self.N
+        """Every active member's plan for the estimate ``est`` and the preview ``xr, ff``
+        (an entry a marble: (M nm, N)): the forces at tick 0 (M nm,), the planned positions
+        (M nm, N) and the members whose plan failed (member -> reason; their plan state is
+        reset)."""
+        M, N, nm = self.M, self.N, self.nm
         conv = (lambda a: a) if self.numba else (lambda a: a.tolist())
         act = np.ones(M, bool) if active is None else np.array(active, bool)
         has = np.asarray(self.has_pred, bool)
+        if nm > 1:
+            has = np.repeat(has, nm)
         xp = np.where(has[:, None], np.asarray(self.xpred, float), xr) if has.any() else xr
-        lo, hi, bad = self._bounds(xp, act)
+        if nm == 1:
+            lo, hi, bad = self._bounds(xp, act)
+        else:
+            f0, rows, bad = self._force_matrices(xp, act)
         for i in bad:
             act[i] = False
-        xe, ve, be = (jit.entries(v, M) for v in (est.x_m, est.v_m_s, est.bias_n))
-        _MPC_TICK(M, conv(act), conv(xe), conv(ve), conv(be), conv(xr), conv(ff), conv(lo),
-                  conv(hi), self.flast, *self._const_k, self.fprev, self.side, self.has_prev,
-                  self.plan, self.xpred, self.has_pred, self.f, self.status, self.info,
-                  *self._scratch)
+        xe, ve, be = (jit.entries(v, M * nm) for v in (est.x_m, est.v_m_s, est.bias_n))
+        if nm == 1:
+            _MPC_TICK(M, conv(act), conv(xe), conv(ve), conv(be), conv(xr), conv(ff),
+                      conv(lo), conv(hi), self.flast, *self._const_k, self.fprev, self.side,
+                      self.has_prev, self.plan, self.xpred, self.has_pred, self.f,
+                      self.status, self.info, *self._scratch)
+        else:
+            _MPC2_TICK(M, conv(act), conv(xe), conv(ve), conv(be), conv(xr), conv(ff), f0,
+                       rows, *self._box, self.flast, *self._const_k, self.uprev,
+                       self.has_prev, self.plan, self.xpred, self.has_pred, self.f,
+                       self.status, self.info, *self._scratch)
         fails = dict(bad)
         for i in range(M):
             code = int(self.status[i])
@@ -569,23 +551,24 @@ class _Plans:
 
     def step(self, t_s: float, est: Estimate, x_d, v_d, a_d, active: Any
              ) -> tuple[np.ndarray, dict[int, str]]:
-        """One tick: the forces (M,) and, for the entries that fell back on this tick, the
-        log's note (``mpc_fallback:<why>``)."""
-        M = self.M
-        xd, vd, ad = (jit.entries(v, M) for v in (x_d, v_d, a_d))
+        """One tick: the forces (M nm,) and, for the members that fell back on this tick,
+        the log's note (``mpc_fallback:<why>``)."""
+        E, nm = self.M * self.nm, self.nm
+        xd, vd, ad = (jit.entries(v, E) for v in (x_d, v_d, a_d))
         xr, ff = _references(t_s, self.T, self.N, self.trs, xd, vd, ad, None, None,
                              self.groups)
         f, _, fails = self.solve(est, xr, ff, active)
         notes: dict[int, str] = {}
         for i, why in fails.items():
             c = self.ctls[i]
-            one = Estimate(est.x_m[i : i + 1], est.v_m_s[i : i + 1], est.bias_n[i : i + 1])
-            f[i] = c._fallback(one, ff[i : i + 1], xd[i : i + 1], vd[i : i + 1])[0]
+            a, b = i * nm, i * nm + nm
+            one = Estimate(est.x_m[a:b], est.v_m_s[a:b], est.bias_n[a:b])
+            f[a:b] = c._fallback(one, ff[a:b], xd[a:b], vd[a:b])
             notes[i] = f"mpc_fallback:{why}"
         return f, notes
 
     def set_last(self, a: np.ndarray, active: Any) -> None:
-        """The force delivered on this tick (N, (M,)) for the active entries."""
+        """The force delivered on this tick (N, (M nm,)) for the active entries."""
         vals = a.tolist()
         if active is None:
             self.flast[:] = a if self.numba else vals
@@ -603,14 +586,16 @@ def _equal(a: Any, b: Any) -> bool:
 
 
 class StackedMPC:
-    """One-marble MPCs of an ensemble's members as one controller (:meth:`MPC.stack`): one
-    entry per member, the plans one tick kernel call (:class:`_Plans`), the observers
-    stacked. ``update`` and ``saturation`` take ``active`` (members without a frame keep
-    their plan); a member whose plan fails on a tick gets its fallback command, and
-    :attr:`notes` (member -> ``mpc_fallback:<why>``) says so for that tick's log."""
+    """MPCs of an ensemble's members as one controller (:meth:`MPC.stack`): one entry per
+    member and marble (two-marble members: entries ``2 i, 2 i + 1``), the plans one tick
+    kernel call (:class:`_Plans`), the observers stacked. ``update`` and ``saturation`` take
+    ``active`` (by entry; members without a frame keep their plan); a member whose plan
+    fails on a tick gets its fallback command, and :attr:`notes` (member ->
+    ``mpc_fallback:<why>``) says so for that tick's log."""
 
     def __init__(self, ctls: Sequence[MPC]):
-        self.observer = stack_observers([c.observer for c in ctls])
+        self.nm = ctls[0].n
+        self.observer = stack_observers([c.observer for c in ctls], self.nm)
         self._plans = _Plans(ctls)
         self.n = len(ctls)
         self.reset()
@@ -623,23 +608,45 @@ class StackedMPC:
         self.fallbacks = np.zeros(self.n, np.int64)
 
     def update(self, t_s: float, x_m, x_d_m, v_d_m_s, a_d_m_s2, active=None) -> np.ndarray:
-        """Desired force per member (N, shape (M,)) at ``t_s`` (s)."""
+        """Desired force per entry (N, shape (M nm,)) at ``t_s`` (s)."""
         if active is None:
             est = self.observer.update(t_s, x_m)
+            members = None
         else:
             est = self.observer.update(t_s, x_m, active=active)
+            # (a member's entries are active together: the lean loop's run_e)
+            members = np.asarray(active, bool)[:: self.nm] if self.nm > 1 else active
         self.estimate = est
-        f, self.notes = self._plans.step(t_s, est, x_d_m, v_d_m_s, a_d_m_s2, active)
+        f, self.notes = self._plans.step(t_s, est, x_d_m, v_d_m_s, a_d_m_s2, members)
         for i in self.notes:
             self.fallbacks[i] += 1
         return f
 
     def saturation(self, desired_n, achieved_n, saturated=True, active=None) -> None:
-        """What the map delivered (N, shape (M,)): the observer's input and the next
+        """What the map delivered (N, shape (M nm,)): the observer's input and the next
         tick's force-rate start."""
         a = np.nan_to_num(_vec(achieved_n), nan=0.0)
         self.observer.input(a)
         self._plans.set_last(a, active)
+
+
+@jit.scalar
+def _mpc_linear(n, p0, p1, gs, gt, wx, wf, wd, xi, vi, bi, xri, ffi, fl, free, r1, gv):
+    """One marble's free response and the normal equations' linear term over its ``n``
+    ticks (both kernels' first step): ``free_k = P[k] . (x, v) + d sum_j G[k][j]``, ``r1 =
+    x_d - free``, ``gv = G^T r1 / xs^2 + ff / fs^2 + D^T d0 / dfs^2`` (``d0 = (fl, 0, ...)``,
+    the last force delivered)."""
+    # x_k (k = 1..N) = P[k-1] . z0 + sum_j G[k-1][j] (F_j + d)
+    for k in range(n):
+        free[k] = p0[k] * xi + p1[k] * vi + bi * gs[k]
+        r1[k] = xri[k] - free[k]
+    for j in range(n):
+        row = gt[j]
+        acc = 0.0
+        for k in range(n):
+            acc += row[k] * r1[k]
+        gv[j] = wx * acc + wf * ffi[j]
+    gv[0] += wd * fl  # D^T d0: only d0[0] is non-zero, D[0][0] = 1
 
 
 def _mpc_tick(active, xe, ve, be, xr, ff, lo, hi, flast, mi, P0, P1, GS, G, GT, X, XI, W, HZ,
@@ -665,22 +672,10 @@ def _mpc_tick(active, xe, ve, be, xr, ff, lo, hi, flast, mi, P0, P1, GS, G, GT, 
         xi = xe[i]
         vi = ve[i]
         bi = be[i]
-        xri = xr[i]
-        ffi = ff[i]
         loi = lo[i]
         hii = hi[i]
-        # x_k (k = 1..N) = P[k-1] . z0 + sum_j G[k-1][j] (F_j + d)
-        for k in range(n):
-            free[k] = p0[k] * xi + p1[k] * vi + bi * gs[k]
-            r1[k] = xri[k] - free[k]
-        gt = GT[s]
-        for j in range(n):
-            row = gt[j]
-            acc = 0.0
-            for k in range(n):
-                acc += row[k] * r1[k]
-            gv[j] = wx * acc + wf * ffi[j]
-        gv[0] += wd * flast[i]  # D^T d0: only d0[0] is non-zero, D[0][0] = 1
+        _mpc_linear(n, p0, p1, gs, GT[s], wx, wf, wd, xi, vi, bi, xr[i], ff[i], flast[i], free,
+                    r1, gv)
         fp = fprev[i]
         sd = side[i]
         if has_prev[i]:
@@ -727,6 +722,171 @@ def _mpc_tick(active, xe, ve, be, xr, ff, lo, hi, flast, mi, P0, P1, GS, G, GT, 
 
 
 _MPC_TICK = Kernel(_mpc_tick)
+
+
+def _mpc2_tick(active, xe, ve, be, xr, ff, f0, rows, clo, chi, flast, mi, P0, P1, GS, G, GT, X,
+               LOW, W, HZ, IT, uprev, has_prev, plan, xpred, has_pred, f, status, info, free,
+               cv, fa, r1, u, H, gv, lov, hiv, st, y, z, rhs, low, fr, fx):
+    """One tick of every active member's two-marble plan (the one definition; see
+    :mod:`sandbox.jit`, and :class:`MPC` for the problem): member i's marbles are entries
+    ``2 i, 2 i + 1`` of ``xe .. ff``, ``f0``, ``rows`` (R's rows, ``F_k ~ f0_k + R_k C_k``)
+    and ``flast``. Each marble's free response and linear term (:func:`_mpc_linear`, as one
+    marble's); the unconstrained plan, each marble's own ``X F = c`` (``LOW``: X's Cholesky
+    factor) turned into cosines through the 2x2 ``R_k``; where that leaves the box or an
+    ``R_k`` is singular, the normal equations in cosines ``H = sum_i M_i^T X M_i`` and the
+    box-constrained solve (:func:`sandbox.detlinalg.box_qp_core`) warm-started from the
+    last plan's cosines; the forces and the plan's positions. ``status``: -1 the
+    unconstrained plan, 0/1 the box's solve, 2/3 it failed (:func:`~sandbox.detlinalg.
+    box_qp_error`), 4 a non-finite plan."""
+    for i in range(len(active)):
+        if not active[i]:
+            continue
+        s = mi[i]
+        n = HZ[s]
+        n2 = 2 * n
+        w = W[s]
+        x_ = X[s]
+        lw = LOW[s]
+        a = 2 * i
+        for j in range(2):
+            e = a + j
+            _mpc_linear(n, P0[s], P1[s], GS[s], GT[s], w[0], w[1], w[2], xe[e], ve[e], be[e],
+                        xr[e], ff[e], flast[e], free[j], r1, cv[j])
+        c_lo = clo[i]
+        c_hi = chi[i]
+        r0 = rows[a]
+        q0 = rows[a + 1]
+        g0 = f0[a]
+        h0 = f0[a + 1]
+        # F = f0 + M C is one-to-one while every R_k is invertible, so the unconstrained
+        # plan is each marble's own X F_j = c_j; when its cosines are in the box it is the
+        # answer, and no 2N x 2N system is built (the usual tick)
+        for j in range(2):
+            fj = fa[j]
+            cj = cv[j]
+            for k in range(n):
+                fj[k] = cj[k]
+            _fsolve(lw, n, fj)
+        inside = True
+        for k in range(n):
+            p = r0[k][0]
+            q = r0[k][1]
+            r = q0[k][0]
+            t = q0[k][1]
+            det = p * t - q * r
+            e0 = fa[0][k] - g0[k]
+            e1 = fa[1][k] - h0[k]
+            if det == 0.0 or not math.isfinite(det):
+                inside = False
+                break
+            u0 = (t * e0 - q * e1) / det
+            u1 = (p * e1 - r * e0) / det
+            if not (c_lo <= u0 <= c_hi and c_lo <= u1 <= c_hi):
+                inside = False
+                break
+            u[2 * k] = u0
+            u[2 * k + 1] = u1
+        if inside:
+            status[i] = -1
+        else:
+            # the normal equations in cosines: H = sum_j M_j^T X M_j, g = sum_j M_j^T (c_j -
+            # X f0_j), M_j's row k the 2 cosines of tick k (R_k's row j)
+            for p in range(n2):
+                gv[p] = 0.0
+                lov[p] = c_lo
+                hiv[p] = c_hi
+                hp = H[p]
+                for q in range(n2):
+                    hp[q] = 0.0
+            for j in range(2):
+                rj = rows[a + j]
+                fj = f0[a + j]
+                cj = cv[j]
+                for k in range(n):
+                    xk = x_[k]
+                    acc = 0.0
+                    for m in range(n):
+                        acc += xk[m] * fj[m]
+                    wk = cj[k] - acc
+                    for b in range(2):
+                        rkb = rj[k][b]
+                        gv[2 * k + b] += rkb * wk
+                        hrow = H[2 * k + b]
+                        for m in range(n):
+                            t = rkb * xk[m]
+                            hrow[2 * m] += t * rj[m][0]
+                            hrow[2 * m + 1] += t * rj[m][1]
+            up = uprev[i]
+            if has_prev[i]:
+                for p in range(n2):
+                    u[p] = up[p]
+            else:
+                for p in range(n2):
+                    u[p] = 0.0
+            code = box_qp_core(H, gv, lov, hiv, u, n2, IT[s], H, False, st, y, z, rhs, low, fr,
+                               fx, info[i])
+            status[i] = code
+            if code >= 2:
+                continue
+        # the cosines shifted one tick: the next tick's warm start (and linearisation)
+        up = uprev[i]
+        for p in range(n2 - 2):
+            up[p] = u[p + 2]
+        up[n2 - 2] = u[n2 - 2]
+        up[n2 - 1] = u[n2 - 1]
+        has_prev[i] = True
+        finite = True
+        for j in range(2):
+            rj = rows[a + j]
+            fj = f0[a + j]
+            fk = fa[j]  # (the unconstrained forces are not needed any more)
+            for k in range(n):
+                v = fj[k] + rj[k][0] * u[2 * k] + rj[k][1] * u[2 * k + 1]
+                fk[k] = v
+                if not math.isfinite(v):
+                    finite = False
+        if not finite:
+            status[i] = 4
+            continue
+        g = G[s]
+        for j in range(2):
+            fk = fa[j]
+            fr_ = free[j]
+            pl = plan[a + j]
+            xp = xpred[a + j]
+            for k in range(n):
+                row = g[k]
+                acc = 0.0
+                for m in range(n):
+                    acc += row[m] * fk[m]
+                pl[k] = fr_[k] + acc
+            # the plan's positions, shifted one tick: the next tick's force matrices
+            for k in range(n):
+                xp[k] = pl[k + 1] if k + 1 < n else pl[n - 1]
+            f[a + j] = fk[0]
+        has_pred[i] = True
+
+
+_MPC2_TICK = Kernel(_mpc2_tick)
+
+
+def _paper_rows(xp, x1, x2, ai, hz, rows):
+    """R's rows (Eq 17) of every member's marbles at their predicted positions ``xp`` (2 M,
+    N; entry ``2 i + j`` marble j of member i) over its horizon ``hz[i]``: the two-marble
+    map's own row formula (:func:`~sandbox.magnetics.actuation._two_marble_row`, ``ai`` = A
+    B_H), what ``TwoMarbleMap.force_matrix`` gives with the paper's model."""
+    for e in range(len(xp)):
+        i = e // 2
+        xe = xp[e]
+        re = rows[e]
+        for k in range(hz[i]):
+            r_a, r_b = _two_marble_row(xe[k], x1[i], x2[i], ai[i])
+            rk = re[k]
+            rk[0] = r_a
+            rk[1] = r_b
+
+
+_PAPER_ROWS = Kernel(_paper_rows)
 
 
 def mpc_from_params(params, *, n: int = 1, actuation_map=None, trajectories=()) -> MPC:

@@ -118,7 +118,7 @@ def test_mpc_plan_is_the_bvls_minimiser(horizon, box):
     (1, 0.01, "interior"), (6, 0.002, "interior"), (6, 0.05, "box"), (6, 0.2, "box"),
     (15, 0.01, "box"), (15, 0.2, "box"),
 ])
-def test_two_marble_mpc_plan_is_the_bvls_minimiser(horizon, amp, path, monkeypatch):
+def test_two_marble_mpc_plan_is_the_bvls_minimiser(horizon, amp, path):
     """Two marbles: the interior shortcut (each marble's own normal equations) and the
     box-constrained active set give the plan BVLS gave on the stacked problem in cosines."""
     two = _TwoMap()
@@ -132,13 +132,9 @@ def test_two_marble_mpc_plan_is_the_bvls_minimiser(horizon, amp, path, monkeypat
     mpc = MPC(Est(), M, C, T, horizon, 5e-4, 3e-7, 3e-8, two, [_Ref(amp), _Ref(-amp)], n=2)
     mpc._f_last = np.array([1e-8, -2e-8])
     xr, ff = mpc._refs(0.5, [0, 0], [0, 0], [0, 0])
-    import sandbox.control.mpc as mpc_mod
-
-    calls = []
-    real = mpc_mod.dl.box_qp
-    monkeypatch.setattr(mpc_mod.dl, "box_qp", lambda *a, **k: calls.append(1) or real(*a, **k))
     f, plan = mpc._solve(Est, xr, ff)
-    assert ("box" if calls else "interior") == path
+    # the tick kernel's status: -1 the unconstrained plan, 0/1 the box's active set
+    assert ("interior" if mpc._plans.status[0] == -1 else "box") == path
     N = horizon
     G, P, D = (np.array(v) for v in (mpc._G, mpc._P, mpc._D))
     free = (Est.x_m[:, None] * P[:, 0] + Est.v_m_s[:, None] * P[:, 1]
