@@ -21,8 +21,9 @@
    script (``benchmarks/plain.py``), alternating, median of 5 (and ``--old``'s).
 4. **Setups 1-3 in ensembles of 250**: CPU per 50-s run (``--only setups``, and ``--old``'s).
 5. **Controller kinds**: CPU per 10-s setup1 run in an ensemble of 50, per ``control.kind``
-   (best of 3); ``--kinds-scenario two-marbles`` (or ``three-marbles``) the same on that
-   scenario (a kind the scenario does not take, or whose ensemble is refused, is left out).
+   (best of 3), and its ratio to PI + FF's; ``--kinds-scenario two-marbles`` (or
+   ``three-marbles``) the same on that scenario (a kind the scenario does not take, or whose
+   ensemble is refused, is left out).
 6. ``--mc RUNS``: ``sandbox robust setup1 --uncertain beta=10% --runs RUNS --ensemble 250``,
    wall and CPU (children included).
 """
@@ -257,8 +258,7 @@ def kinds(members: int = 50, duration_s: float = 10.0, repeats: int = 3,
     """CPU ms per ``scenario`` run of ``duration_s`` in an ensemble of ``members``, per
     controller kind (and PI + FF with the Kalman observer, PID on the raw observer), best of
     ``repeats`` (building the members included: it is part of a run's cost). A kind the
-    scenario refuses (three-marbles' MPC) or whose ensemble is not made (runs member by
-    member: two-marbles' MPC) is left out."""
+    scenario refuses (three-marbles' MPC) or whose ensemble is not made is left out."""
     from sandbox.ensemble import Ensemble
     from sandbox.errors import ConfigError, ParameterError
     from sandbox.params import override
@@ -321,7 +321,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.only in (None, "setups"):
         res["setups_ms_cpu_per_run"] = setups(a.old)
     if a.only in (None, "kinds"):
-        res["kinds_ms_cpu_per_10s_run"] = kinds(scenario=a.kinds_scenario)
+        res["kinds_ms_cpu_per_10s_run"] = ks = kinds(scenario=a.kinds_scenario)
+        if "pi_ff" in ks:  # the issue's figure: each kind's cost against PI + FF's
+            res["kinds_ratio_to_pi_ff"] = {k: v / ks["pi_ff"] for k, v in ks.items()}
     if a.mc and a.only in (None, "mc"):
         res["monte_carlo"] = monte_carlo(a.mc)
     print(json.dumps(res, indent=2))

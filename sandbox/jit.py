@@ -3,9 +3,9 @@
 A tick kernel is a plain Python function that loops over an ensemble's entries with scalar
 float arithmetic (``sandbox.control.controller._pi_tick``, ``sandbox.control.statefb.
 _sf_tick``, ``sandbox.control.observer._raw_tick`` / ``_kf_predict`` / ``_kf_correct``,
-``sandbox.control.mpc._mpc_tick``, ``sandbox.magnetics.actuation._setup1_command``,
-``sandbox.world.camera._measured``, the array allocator's ``sandbox.arrays.allocation.
-_alloc_tick``). That source is the one definition:
+``sandbox.control.mpc._mpc_tick`` / ``_mpc2_tick``, ``sandbox.magnetics.actuation.
+_setup1_command``, ``sandbox.world.camera._measured``, the array allocator's ``sandbox.arrays.
+allocation._alloc_tick``). That source is the one definition:
 
 * uncompiled, it is the reference and the fast path for a single run (N = 1: about 1 us a
   call, against about 16 us for the same tick as numpy array operations);

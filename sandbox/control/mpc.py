@@ -32,17 +32,21 @@ If the solve fails or returns something non-finite, the tick falls back to a saf
 (feed-forward plus a PD on the estimate, clipped to the reachable range) and the note
 ``mpc_fallback:<why>`` goes to the log's ``reason`` column.
 
-One marble, one run or an ensemble (issue 25): the plan's tick is one kernel over entries,
-:func:`_mpc_tick` (the free response, the linear term, the warm start, the solve by
-:func:`sandbox.detlinalg.box_qp_core`, the planned positions), its state in :class:`_Plans`.
-A run alone calls it with one entry (the Python source, on Python lists); an ensemble stacks
-its members' controllers into one (:meth:`MPC.stack`, :class:`StackedMPC`: the observers
+One run or an ensemble, one marble or two (issue 25): the plan's tick is one kernel over
+members, :func:`_mpc_tick` (one marble, an entry a member: the free response, the linear
+term, the warm start, the solve by :func:`sandbox.detlinalg.box_qp_core`, the planned
+positions) or :func:`_mpc2_tick` (two marbles, two entries a member: each marble's free
+response and linear term by the same :func:`_mpc_linear`, the unconstrained plan, else the
+normal equations in cosines and the same ``box_qp_core``), its state in :class:`_Plans`
+(arrays over members: the last plan, its working set or cosines, its positions). A run alone
+calls it with one member (the Python source, on Python lists); an ensemble stacks its
+members' controllers into one (:meth:`MPC.stack`, :class:`StackedMPC`: the observers
 stacked, members with equal models sharing one set of matrices, the horizon per member) and
 calls the same source compiled by numba from :data:`sandbox.jit.THRESHOLD` members on (on
-arrays). The references of members sharing a trajectory are read once a tick, and Setup 1's
-force bounds for every member and predicted tick are one call of the map's kernel. The two
-marbles' plan (no ensemble runs it) stays a per-run object that calls :func:`~sandbox.
-detlinalg.box_qp`, whose method is the same ``box_qp_core``.
+arrays). The references of entries sharing a trajectory are read once a tick; Setup 1's
+force bounds for every member and predicted tick are one call of the map's kernel, and so
+are the paper two-marble map's force matrices (:func:`_paper_rows`, the map's own row
+formula); other maps are asked member by member.
 """
 
 from __future__ import annotations
