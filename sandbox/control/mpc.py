@@ -274,7 +274,7 @@ def _why(e: BaseException) -> str:
 
 
 class _TickFailure(Exception):
-    """A one-marble plan that failed on this tick (:meth:`MPC._solve`); the reason is the
+    """A plan that failed on this tick (:meth:`MPC._solve`); the reason is the
     failure's own (``"ValueError box_qp: need lo <= hi"``)."""
 
 
