@@ -930,13 +930,8 @@ class TwoMarbleGeometry(_AngleBox):
         """The rows of R (Eq 17) on floats: ``A / r1^4`` and ``-A / r2^4`` per marble, with
         the distances to the magnets floored at ``R_MIN_M``."""
         a = prefactor(self.chi_eff, self.volume_m3, self.moment_a_m2) * self.b_h_t
-        rows = []
-        for xi in as_vector(x).tolist():
-            r1 = floored_m(xi - self.magnet1_x_m)
-            r2 = floored_m(self.magnet2_x_m - xi)
-            q1, q2 = r1 * r1, r2 * r2
-            rows.append(((1.0 / (q1 * q1)) * a, (-1.0 / (q2 * q2)) * a))
-        return rows
+        return [_two_marble_row(xi, self.magnet1_x_m, self.magnet2_x_m, a)
+                for xi in as_vector(x).tolist()]
 
     def matrix(self, x_m) -> np.ndarray:
         """The 2x2 matrix R of Eq 17 (N per unit cosine) at marble positions ``x_m`` (2,)."""
