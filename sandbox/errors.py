@@ -61,6 +61,14 @@ class HardwareError(SandboxError):
     """The rig, its port or its camera failed (lost port, no banner, wrong firmware...)."""
 
 
+class RunError(SandboxError):
+    """A run that failed part way, not bad input: its folder records it (``metrics.json``'s
+    ``status`` ``failed`` with the error's line, the log up to the failure). The CLI prints
+    the one line and exits with :attr:`exit_code` 1 (a failed run), not 2."""
+
+    exit_code = 1
+
+
 def check_finite(name: str, value: float, unit: str = "") -> float:
     """Return ``float(value)`` or raise :class:`ParameterError` if it is NaN or infinite."""
     try:

@@ -421,7 +421,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except SandboxError as e:
         print(f"sandbox: error: {e}", file=sys.stderr)
-        return 2
+        return getattr(e, "exit_code", 2)  # 2: bad input; a failed run's RunError: 1
     except BrokenPipeError:
         # the reader went away (`sandbox params | head`): quiet, as a tool killed by SIGPIPE
         devnull = os.open(os.devnull, os.O_WRONLY)

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from sandbox.checks import check_layout, fresh_run_dir, release_run_dir
-from sandbox.errors import ConfigError
+from sandbox.errors import ConfigError, RunError, SandboxError
 
 R = TypeVar("R")
 
@@ -72,6 +72,10 @@ def run_in_folder(out: Path, session: Any, run: Callable[[], R]) -> R | None:
             r = run()
         state = "finished"
         return r
+    except SandboxError:
+        raise  # bad input met on the way (a NaN policy action): its own line, exit 2
+    except Exception as e:  # noqa: BLE001 - a run that failed part way: one line, exit 1
+        raise RunError(failed_run_line(e, out)) from None
     except KeyboardInterrupt:
         state = "stopped"
         viewer = session is not None and session.stopped_from_viewer
@@ -87,6 +91,25 @@ def run_in_folder(out: Path, session: Any, run: Callable[[], R]) -> R | None:
         if session is not None:
             session.close(state, {"out": str(out)})
         release_run_dir(out)  # the folder's lock (the OS drops it too if this process dies)
+
+
+def failed_run_line(err: BaseException, out: Path) -> str:
+    """The one line a run that raised part way ends with: the error's line
+    (:func:`sandbox.tasks.runner.error_line`, as ``metrics.json`` keeps it) and what its
+    folder holds (the log up to the failure and the failed run's metrics, or nothing yet)."""
+    import json
+
+    from sandbox.tasks.runner import error_line
+
+    where = f"no log or metrics in {out}"
+    try:
+        m = json.loads((out / "metrics.json").read_text())
+        if m.get("status") == "failed":
+            where = (f"partial log ({int(m.get('ticks', 0))} ticks, to t = "
+                     f"{float(m.get('sim_s', 0.0)):.3f} s) and metrics in {out}")
+    except (OSError, ValueError, TypeError):
+        pass  # (no metrics.json: the run failed before its first tick)
+    return f"{error_line(err)} ({where})"
 
 
 def run_from_args(args: argparse.Namespace) -> int:

@@ -110,7 +110,8 @@ def segment(step: Step, x0: float, t0: float, contact_m: float | None = None,
             dur = a["duration_s"]
         else:
             dur = abs(x1 - x0) / a["speed_m_s"]
-        if dur <= 0.0 or x1 == x0:
+        if dur <= 0.0 or x1 == x0 or not t0 + dur > t0:  # (a motion shorter than the clock's
+            # resolution at t0, a tiny move after a long run: a jump, not an empty ramp)
             return Segment(Constant(x1), t0, x1, k == "fetch", t0 if k == "fetch" else math.nan)
         cls = Smooth if a.get("shape") == "smooth" else Ramp
         tr = cls(x0, x1, t0, t0 + dur)
@@ -119,6 +120,8 @@ def segment(step: Step, x0: float, t0: float, contact_m: float | None = None,
         per = a["period_s"] if "period_s" in a else 1.0 / a["frequency_hz"]
         dur = a["duration_s"] if "duration_s" in a else a["cycles"] * per
         c1 = a.get("centre_to_m", x0)
+        if not t0 + dur > t0:  # shorter than the clock's resolution at t0: nothing to mix
+            return Segment(Constant(c1), t0, c1)
         osc = Sine(a["amplitude_m"], per, 0.0, -2 * math.pi * t0 / per)
         mix = Sum((Ramp(x0, c1, t0, t0 + dur), osc))
         return Segment(_held(mix, t0, t0 + dur), t0 + dur, mix(t0 + dur)[0])

@@ -220,6 +220,10 @@ class _Active:
         self.end_s: float | None = None  # set when done on the clock: the planned end, s
         self._late = False  # a tick at or after the planned end has passed without the end
         self.outcome = ""  # a dispense's or extract's own word for how it ended
+        # a marble the step plans from at its start (a fetch's target, a dispense's cargo)
+        # had no finite measurement on that tick (a dropped frame): the step fails on its
+        # first update with why (its on_failure decides), never a path planned from NaN
+        self.unseen = ""
         a, k = step.args, step.kind
         mid = step.marble
         if mid is None:  # hold / wait for every FM
@@ -237,7 +241,13 @@ class _Active:
             contact = None
             if k == "fetch":
                 tgt = a["target"]
-                contact = env.contact_m(mid, tgt, x0, env.x(tick, tgt))
+                x_tgt = env.x(tick, tgt)
+                if (math.isfinite(x_tgt) or "to_m" in a
+                        or a.get("shape") == "sine"):  # (these need no contact point)
+                    contact = env.contact_m(mid, tgt, x0, x_tgt)
+                else:
+                    self.unseen = f"{tgt!r} not measured at the step's start (a lost frame)"
+                    contact = x0
             needle = env.needle_target_m(mid) if k == "extract" else None
             self.seg = plan.segment(step, x0, self.t0, contact, needle, estimate=False)
             sp.traj = self.seg.traj
@@ -259,7 +269,11 @@ class _Active:
             if "side" in a:  # where the cargo is taken to be (the paper's carry: right)
                 side = 1.0 if a["side"] == "right" else -1.0
             else:  # measured at the step's start
-                side = 1.0 if env.x(tick, a["cargo"]) >= env.x(tick, mid) else -1.0
+                x_fm, x_lm = env.x(tick, mid), env.x(tick, a["cargo"])
+                if not (math.isfinite(x_fm) and math.isfinite(x_lm)):
+                    self.unseen = (f"{mid!r} or {a['cargo']!r} not measured at the step's "
+                                   "start (a lost frame): the cargo's side is not known")
+                side = 1.0 if x_lm >= x_fm else -1.0
             angles = (180.0, 0.0) if side > 0 else (0.0, 180.0)
             self.helper = Dispense(self.t0, env.params.coil.fixed_current_a,
                                    a.get("gap_m", plan.GAP_M), a.get("settle_s", plan.SETTLE_S),
@@ -287,6 +301,8 @@ class _Active:
         """``("running" | "done" | "failed:<reason>", command or None)``."""
         env, step, a, k = self.env, self.step, self.step.args, self.step.kind
         t = tick.t_s
+        if self.unseen:
+            return f"failed:{self.unseen}", None
         lost = self.cargo is not None and self.cargo not in env.bonds
         if lost and k != "dispense" and not self.on_schedule:
             return f"failed:cargo {a['cargo']!r} is not attached to {step.marble!r}", None

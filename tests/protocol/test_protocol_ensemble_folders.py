@@ -165,9 +165,8 @@ def test_a_member_whose_sequencer_raises_leaves_its_run_alone_s_folder(tmp_path,
                  "--quiet", "--out", str(out)]) == 2
     assert "run 0 (seed 3) failed: RuntimeError: the sequencer failed" in _one_line(capsys)
     alone = tmp_path / "alone"
-    with pytest.raises(RuntimeError, match="the sequencer failed"):  # (a bug: not one line)
-        main(["protocol", "run", str(f), "--seed", "3", "--no-plots", "--quiet", "--out",
-              str(alone)])
+    assert main(["protocol", "run", str(f), "--seed", "3", "--no-plots", "--quiet", "--out",
+                 str(alone)]) == 1  # a failed run: one line (test_protocol_run_failures.py)
     m = _same_as_alone(out / "run-0000", alone)
     assert m["status"] == "failed" and m["ticks"] >= 20 and m["protocol"]["status"] == "failed"
 
