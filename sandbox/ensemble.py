@@ -296,10 +296,26 @@ def unstacked_why(ctls: Sequence[Any], entries: int = 1) -> str:
     return "a controller kind that does not stack (a user's class, mixed observer kinds)"
 
 
+def _camera_refusal(worlds: Sequence[Any]) -> str:
+    """Why the members' cameras cannot be batched (``""``: they can): both of the ensemble's
+    paths measure a frame as the plain camera model does (:func:`measure_frames`, the
+    lean loop's pre-drawn noise), not a rendered camera's tracker (its own measurement and
+    dropped frames, its generator's own order of draws)."""
+    from sandbox.world.camera import CameraModel
+
+    if any(type(w.camera) is not CameraModel for w in worlds):
+        return ("camera.model 'rendered': each member's frames are rendered and tracked alone "
+                "(the ensemble measures the plain camera model's frames)")
+    return ""
+
+
 def batching_note(module: Any, params: Params) -> str:
     """What of scenario ``module`` with ``params`` an ensemble does member by member, as one
     line (``""``: everything is batched). The predicates are :meth:`Ensemble._run_per_tick`'s
     and :func:`lockstep_refusal`'s (the caller prints it: never silently slower)."""
+    if params.camera.model != "ideal":  # (Ensemble refuses it: _camera_refusal)
+        return (f"{module.NAME} runs member by member (camera.model {params.camera.model!r}: "
+                "each member's frames are rendered and tracked alone)")
     sc = module.build(params)
     if module.NAME in MULTI_MARBLE or sequenced(sc):  # the lean loop, per tick, one by one
         try:
@@ -436,6 +452,9 @@ class Ensemble:
                 raise ConfigError(f"ensemble: scenario {module.NAME!r} has task logic")
         if len({w.dt_s for w in self.worlds}) != 1:
             raise ConfigError("ensemble: members must share sim.dt_s")
+        why = _camera_refusal(self.worlds)
+        if why:
+            raise ConfigError(f"ensemble: {why}")
         periods = {1.0 / p.camera.fps for p in self.params}
         durations = {sc.duration_s for sc in self.scenarios}
         if len(periods) != 1 or len(durations) != 1:
@@ -565,9 +584,17 @@ class Ensemble:
         if lib is not None:
             from sandbox.world.kernel import ffi
         self._cams = [w.camera for w in ws]
-        if all(w.disturbance_std_n == 0.0 for w in ws):  # the camera is the generator's only user
+        from sandbox.world.camera import CameraModel
+
+        # the plain camera model the generator's only user (its normals drawn in blocks; a
+        # rendered camera draws other numbers too: its own generator, its own order)
+        if all(w.disturbance_std_n == 0.0 and type(w.camera) is CameraModel for w in ws):
             for cam in self._cams:
                 cam.rng = _BlockNormal(cam.rng)
+        # run_loop's lost frames (:meth:`_hold`): each member's count of ticks in a row
+        # without a finite measurement; the last tick's commands (None: no tick yet)
+        self._missing = np.zeros(n, np.intp)
+        self._last: tuple[Any, Any] | None = None
         t0s = [w.t_s for w in ws]
         if len(set(t0s)) != 1:
             raise ConfigError("ensemble: members must start at the same time")
@@ -624,6 +651,11 @@ class Ensemble:
                 x, valid, y = self._measure(idx, with_y=True)
             else:
                 x, valid = self._measure(idx)
+            if not valid[idx].all():  # lost frames: the members that hold, the others' end
+                self._lost_per_tick(valid, alive, errors, pi)
+                idx = np.flatnonzero(alive)
+                if idx.size == 0:
+                    break
             refs = np.array([ts[0](t - t0) for ts in uniq], float)
             xd, vd, ad = np.ascontiguousarray(refs[which].T)
             f_des, cur, sat, force, reasons, cmds = self._control(
@@ -684,6 +716,7 @@ class Ensemble:
             cols.sat[k] = sat
             cols.t[k] = t - t0
             done[idx[alive[idx]]] = k + 1  # (not a member that failed on this tick: no row)
+            self._last = (cmds, cur)  # run_loop's last_cmd of each member: what a lost frame holds
             if task:  # a member whose stop said why ends here (its row logged), run_loop's break
                 alive[idx[[bool(stopped_by[i]) for i in idx]]] = False
 
@@ -907,8 +940,11 @@ class Ensemble:
     def _control(self, t, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, stacked):
         n = len(maps)
         ok = valid & alive
+        self._missing[ok] = 0
         cmds: list[ActuatorCommand] | None = None
-        if pi is not None:
+        if pi is not None and not ok.any():  # every member holds: run_loop calls nobody
+            f = np.full(n, np.nan)
+        elif pi is not None:
             f = pi.update(t, np.where(ok, x, 0.0), xd, vd, ad, active=ok)
         else:
             f = np.full(n, np.nan)
@@ -945,16 +981,46 @@ class Ensemble:
                 reasons[i] = res.reason
         for i, note in _fallbacks(pi).items():
             reasons[i] = f"{reasons[i]};{note}" if reasons[i] else note
-        if pi is not None:
+        if pi is not None and ok.any():
             pi.saturation(f, force, sat, active=ok)
-        else:
+        elif pi is None:
             for i in np.flatnonzero(ok):
                 ctls[i].saturation(f[i : i + 1], force[i : i + 1], bool(sat[i]))
         f = np.where(ok, f, np.nan)
         return f, cur, sat, force, reasons, cmds
 
-    def _hold(self, i: int) -> ActuationResult:  # pragma: no cover - prefilled camera
-        raise ConfigError("ensemble: a member had no camera frame (camera prefill is needed)")
+    def _hold(self, i: int) -> ActuationResult:
+        """Member ``i``'s tick without a finite measurement, as run_loop's: its last command
+        again (none yet: ``ActuatorCommand()``), from the second such tick in a row the safe
+        command (current 0, the magnets held); not saturated, no force."""
+        from sandbox.control.loop import safe_command
+
+        self._missing[i] += 1
+        last = ActuatorCommand()
+        if self._last is not None:  # the last tick's command list, else Setup 1's currents
+            cmds, cur = self._last
+            last = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
+        held = self._missing[i] < 2
+        return ActuationResult(last if held else safe_command(last), False,
+                               np.full(1, np.nan), "hold" if held else "no_frames")
+
+    def _lost_per_tick(self, valid, alive, errors, pi) -> None:
+        """The per-tick path's members without a finite measurement on a tick: they hold
+        (:meth:`_hold`), but where a stacked Kalman filter would move them with the members
+        that tick (its entries share their tick times and covariance): those end, saying
+        why (their run alone holds)."""
+        lost = alive & ~valid
+        obs = sys.modules.get("sandbox.control.observer")
+        if pi is None or obs is None or not (alive & valid).any() or not any(
+                isinstance(getattr(sc.controller, "observer", None), obs.MarbleKalman)
+                for sc in self.scenarios):
+            return
+        for i in np.flatnonzero(lost).tolist():
+            alive[i] = False
+            errors[i] = ConfigError(
+                "ensemble: a member lost its frames while others did not, and its stacked "
+                "controller (a Kalman filter) cannot hold it alone: run it alone (its run "
+                "alone holds its command)")
 
     def _result(self, i, cols, ticks, events, wall, error, ranges=None,
                 lean: bool = False, ls: _Lockstep | None = None, rows=None,
@@ -1234,7 +1300,7 @@ def _log_columns(c: dict[str, Any], controlled: Sequence[int]) -> dict[str, np.n
 
 
 # ---------------------------------------------------------------------------- the lean loop
-_LS_MAGNET, _LS_NOFRAME, _LS_PYTHON = 1, 2, 3  # lockstep.c's status codes; 2, 3: Python's
+_LS_MAGNET, _LS_PYTHON = 1, 3  # lockstep.c's status codes; 3: Python's (2 is no more used)
 _LS_STOPPED = 5  # Python's: stopped by its scenario's stop (run_loop's stopped_by): no error
 
 
@@ -1519,6 +1585,13 @@ class _Lockstep:
         self.reason = np.zeros((t_n, n), np.int8)
         self.notes: dict[tuple[int, int], str] = {}  # (tick, member): a controller's note
         self.status = np.zeros(n, np.intc)
+        # run_loop's lost frames: a member without a finite measurement of its controlled
+        # marbles holds its last command (its controller and map not called), two such ticks
+        # in a row send the safe command (:meth:`_hold`); its count of them, and the reason of
+        # each held tick's row (tick, member) -> "hold" | "no_frames"
+        self.missing = np.zeros(n, np.intp)
+        self._missing_any = False
+        self.held: dict[tuple[int, int], str] = {}
         self.end_tick = np.full(n, -1, np.intc)
         self.cap_tick = np.full(ne, -1, np.intc)  # per marble
         self.cap_step = np.zeros(ne, np.intc)
@@ -1700,10 +1773,14 @@ class _Lockstep:
         # and the map's
         xc = x if self.all_ctl else np.ascontiguousarray(x.reshape(-1, nm)[:, self.ctl]).ravel()
         run_e = None  # the running members' controlled entries (nc per member)
+        hold = None  # the running members that hold this tick (no finite measurement)
         if everyone and math.isfinite(xc.sum()):
             run = None
             cols.x_meas[k] = x
             self.pos[:] = k + 1
+            if self._missing_any:  # frames are back for every member
+                self.missing[:] = 0
+                self._missing_any = False
         else:
             run = status == 0
             run_m = np.repeat(run, nm) if nm > 1 else run
@@ -1711,25 +1788,39 @@ class _Lockstep:
             bad = ~np.isfinite(xc)
             lost = run & (bad.reshape(-1, nc).any(axis=1) if nc > 1 else bad)
             if lost.any():
-                status[lost] = _LS_NOFRAME
-                self.end_tick[lost] = k
-                run &= ~lost
+                hold = self._lost(k, lost)  # (a member that cannot hold here ends)
+                run &= status == 0
+            if self._missing_any:
+                self.missing[run & ~lost] = 0
             run_e = np.repeat(run, nc) if nc > 1 else run
             self.pos[run] = k + 1
             if not run.any():
                 return
             xc = np.where(run_e, xc, 0.0)  # an ended member's entries are not used
+        # the entries whose controller and map tick: not a holding member's (run_loop calls
+        # neither on its tick)
+        act_e = run_e
+        if hold is not None:
+            act_e = run_e & ~(np.repeat(hold, nc) if nc > 1 else hold)
         if self.sup:  # read now: the supervisors of the last tick may have changed them
             self._references(k, run)
         xd, vd, ad = self.refs_n
-        f = self.pi.update(self.t_rel[k], xc, xd[k], vd[k], ad[k], active=run_e)
-        for i, note in _fallbacks(self.pi).items():
-            self.notes[(k, i)] = note
-        if run_e is not None:
-            f = np.where(run_e, f, 0.0)
-        cur, ang, sat, force, reason = self.map.command_batch(f, xc)
-        # run_loop's saturation(f_des, force, saturated): one flag for a member's entries
-        self.pi.saturation(f, force, np.repeat(sat, nc) if nc > 1 else sat, active=run_e)
+        if act_e is not None and not act_e.any():  # every running member holds: no tick
+            f = np.full(self.n * nc, np.nan)
+            cur, sat = np.zeros(self.n), np.zeros(self.n, bool)
+            force, reason = np.full(self.n * nc, np.nan), np.zeros(self.n, np.int8)
+            ang = None if cols.ang is None else np.zeros((self.n, self.n_ang))
+        else:
+            f = self.pi.update(self.t_rel[k], xc, xd[k], vd[k], ad[k], active=act_e)
+            for i, note in _fallbacks(self.pi).items():
+                self.notes[(k, i)] = note
+            if act_e is not None:
+                f = np.where(act_e, f, 0.0)
+            cur, ang, sat, force, reason = self.map.command_batch(f, xc)
+            # run_loop's saturation(f_des, force, saturated): one flag for a member's entries
+            self.pi.saturation(f, force, np.repeat(sat, nc) if nc > 1 else sat, active=act_e)
+        if hold is not None:
+            f, cur, ang, sat, force = self._hold(k, hold, f, cur, ang, sat, force)
         stops: list[tuple[int, str]] = []
         if self.sup:
             cur, ang, sat, stops = self._supervise(k, x, f, cur, ang, sat, force, reason, run)
@@ -1756,6 +1847,63 @@ class _Lockstep:
             status[i] = _LS_STOPPED
             self.end_tick[i] = k + 1
             self.stopped_by[i] = why
+
+    def _lost(self, k: int, lost: np.ndarray) -> np.ndarray:
+        """Tick ``k``'s running members ``lost`` without a finite measurement of their
+        controlled marbles: the ones that hold this tick as run_loop does (returned), the
+        ones that cannot ended with why. A member holds alone where its controller and map
+        leave it as its run alone that skipped the tick: not a stacked Kalman filter (its
+        entries share their tick times and covariance) nor an actuator array's allocation
+        (warm-started per member) while another member ticks; nor on tick 0 with turned
+        magnets (run_loop's first row would have no angle columns: with the camera's
+        prefilled first frame, a finite start, it never happens)."""
+        lost = lost.copy()
+        why = ""
+        if k == 0 and self.n_ang:
+            why = "ensemble: a member had no finite measurement on its first tick"
+        elif not lost[self.status == 0].all() and not self._holds_alone():
+            why = ("ensemble: a member lost its frames while others did not, and its stacked "
+                   "controller (a Kalman filter) or map (an actuator array's) cannot hold it "
+                   "alone: run it alone (its run alone holds its command)")
+        if why:
+            for i in np.flatnonzero(lost).tolist():
+                self._fail(i, k, ConfigError(why))
+            return np.zeros_like(lost)
+        self.missing[lost] += 1
+        self._missing_any = True
+        return lost
+
+    def _holds_alone(self) -> bool:
+        """Whether the stacked controller and map leave a member outside their ``active``
+        entries as its run alone that did not call them (:meth:`_lost`)."""
+        if _is_array_map(self.maps[0]):
+            return False
+        obs = sys.modules.get("sandbox.control.observer")  # (no Kalman filter without it)
+        return obs is None or not any(
+            isinstance(getattr(sc.controller, "observer", None), obs.MarbleKalman)
+            for sc in self.ens.scenarios)
+
+    def _hold(self, k, hold, f, cur, ang, sat, force):
+        """run_loop's tick of the members ``hold`` without a frame: no desired force, the
+        last command again (the first tick: ``ActuatorCommand()``), from the second such
+        tick in a row the safe command (current 0, the magnets held), not saturated, the
+        reason ``hold`` or ``no_frames``. Returns the tick's arrays with theirs."""
+        cols, nc = self.cols, self.nc
+        assert cols.cur is not None
+        f, force = f.copy(), np.asarray(force, float).copy()
+        cur, sat = cur.copy(), sat.copy()
+        ang = None if ang is None else ang.copy()
+        for i in np.flatnonzero(hold).tolist():
+            f[i * nc:(i + 1) * nc] = np.nan
+            force[i * nc:(i + 1) * nc] = np.nan
+            safe = self.missing[i] >= 2
+            cur[i] = 0.0 if safe or k == 0 else cols.cur[k - 1, i]
+            if ang is not None and cols.ang is not None:
+                ang[i] = cols.ang[k - 1, i]  # (k > 0: _lost)
+            sat[i] = False
+            self.notes.pop((k, i), None)
+            self.held[(k, i)] = "no_frames" if safe else "hold"
+        return f, cur, ang, sat, force
 
     def _references(self, k: int, run: np.ndarray | None) -> None:
         """Tick ``k``'s set-points of the running supervised members, each read from its own
@@ -1861,7 +2009,7 @@ class _Lockstep:
             if q is not None and not ev and t < self._quiet_s[i]:
                 continue  # its supervisor would return None and its stop "": nothing to do
             meas = Measurement(t_s=t_frame, x_m=xs[i], valid=True, y_m=ys[i])
-            why = names[int(reason[i])]
+            why = self.held.get((k, i)) or names[int(reason[i])]
             note = self.notes.get((k, i))
             if note:
                 why = f"{why};{note}" if why else note
@@ -1994,9 +2142,6 @@ class _Lockstep:
             if st == _LS_MAGNET:
                 errors[i] = _one_line(at_magnet_error())
                 continue
-            if st == _LS_NOFRAME:
-                errors[i] = "ensemble: a member had no finite measurement"
-                continue
             if st == _LS_PYTHON:
                 errors[i] = _one_line(self.py_errors[i])
                 continue
@@ -2052,8 +2197,6 @@ class _Lockstep:
         st = int(self.status[i])
         if st == _LS_MAGNET:
             return at_magnet_error()
-        if st == _LS_NOFRAME:
-            return ConfigError("ensemble: a member had no finite measurement")
         return self.py_errors.get(i)
 
     def ticks_of(self, i: int) -> int:
@@ -2227,6 +2370,9 @@ def _reasons(ls: _Lockstep, i: int, start: int, stop: int) -> list[str]:
         if j == i and start <= k < stop:
             r = out[k - start]
             out[k - start] = f"{r};{note}" if r else note
+    for (k, j), why in ls.held.items():  # a held tick (lost frames): run_loop's reason
+        if j == i and start <= k < stop:
+            out[k - start] = why
     for (k, j), why in ls.sup_reason.items():  # a supervisor's command: its reason
         if j == i and start <= k < stop:
             out[k - start] = why
