@@ -599,10 +599,13 @@ class Ensemble:
         if len(set(t0s)) != 1:
             raise ConfigError("ensemble: members must start at the same time")
         t0 = t0s[0]
+        from sandbox.control.loop import TickGuard
+
         try:
-            self._ticks(n_ticks, t0, alive, errors, lib, ffi, task, pi, vec_map, maps, ctls,
-                        map_cache, uniq, which, cols, events, sups, stops, logs, rows,
-                        stopped_by, done)
+            with TickGuard() as guard:  # each tick's commit whole (_ticks)
+                self._ticks(n_ticks, t0, alive, errors, lib, ffi, task, pi, vec_map, maps,
+                            ctls, map_cache, uniq, which, cols, events, sups, stops, logs,
+                            rows, stopped_by, done, guard)
         except KeyboardInterrupt:
             raise self._interrupted_per_tick(t_wall, cols, done, events, errors, rows,
                                              stopped_by, alive, logs) from None
@@ -637,8 +640,10 @@ class Ensemble:
 
     def _ticks(self, n_ticks, t0, alive, errors, lib, ffi, task, pi, vec_map, maps, ctls,
                map_cache, uniq, which, cols, events, sups, stops, logs, rows, stopped_by,
-               done) -> None:
-        """The per-tick path's ticks (:meth:`_run_per_tick`), filling its arrays."""
+               done, guard) -> None:
+        """The per-tick path's ticks (:meth:`_run_per_tick`), filling its arrays; each
+        tick's commit (from the members' events to :attr:`done`) whole: a stop signal waits
+        for its end (``guard``, :class:`~sandbox.control.loop.TickGuard`)."""
         ws = self.worlds
         n = len(ws)
         for k in range(n_ticks + 1):
@@ -661,6 +666,7 @@ class Ensemble:
             f_des, cur, sat, force, reasons, cmds = self._control(
                 t - t0, x, xd, vd, ad, valid, alive, pi, vec_map, maps, ctls, map_cache
             )
+            guard.hold()
             if task:  # each member's Tick arrays: rows of these (made once a tick, its own)
                 tick_arrays = [np.asarray(a, float).reshape(n, 1).copy()
                                for a in (x, y, xd, f_des, force)]
@@ -716,9 +722,10 @@ class Ensemble:
             cols.sat[k] = sat
             cols.t[k] = t - t0
             done[idx[alive[idx]]] = k + 1  # (not a member that failed on this tick: no row)
-            self._last = (cmds, cur)  # run_loop's last_cmd of each member: what a lost frame holds
+            self._last = (cmds, cur)  # each member's run_loop last_cmd: what a lost frame holds
             if task:  # a member whose stop said why ends here (its row logged), run_loop's break
                 alive[idx[[bool(stopped_by[i]) for i in idx]]] = False
+            guard.release()
 
     def _supervised(self, i, k, t, arrays, cmds, sat, reasons, sup, stop, logs,
                     rows, events, stopped_by) -> None:
@@ -1667,24 +1674,41 @@ class _Lockstep:
             if self.nm > 1:
                 self._bonds(k, j, 1)
 
-    def run(self, upto: int | None = None) -> int:
-        """Ticks up to ``upto`` (default: all); returns the ticks done."""
+    def run(self, upto: int | None = None, guard: Any = None) -> int:
+        """Ticks up to ``upto`` (default: all); returns the ticks done.
+
+        Each tick is committed whole (:class:`~sandbox.control.loop.TickGuard`, ``guard``
+        or one of its own for the call): a stop signal waits for the end of the tick, so
+        none lands between a tick's plant part (its captures and bond events noted) or a
+        supervisor's call and :attr:`done`; a ``KeyboardInterrupt`` comes out between
+        ticks."""
+        from sandbox.control.loop import TickGuard
+
         end = self.T if upto is None else min(upto, self.T)
-        while self.done < end:
-            k = self.done
-            if k == 1 and self.dirty and not self._fresh_done:
-                # a fresh world takes its first step through Python (World.step) after tick 0
-                self._first_steps()
-            if self.forces is not None:
-                self._plant_forces(k)
-            elif self.needled:
-                self._plant_needled(k)
-            else:
-                self.lib.fm_lockstep_plant(self.e, k)
-                if self.nm > 1:
-                    self._bonds(k, 0, int(self.steps[k]))
-            self._tick(k)
-            self.done = k + 1
+        g = TickGuard() if guard is None else guard
+        if guard is None:
+            g.__enter__()
+        try:
+            while self.done < end:
+                g.hold()
+                k = self.done
+                if k == 1 and self.dirty and not self._fresh_done:
+                    # a fresh world's first step goes through Python (World.step) after tick 0
+                    self._first_steps()
+                if self.forces is not None:
+                    self._plant_forces(k)
+                elif self.needled:
+                    self._plant_needled(k)
+                else:
+                    self.lib.fm_lockstep_plant(self.e, k)
+                    if self.nm > 1:
+                        self._bonds(k, 0, int(self.steps[k]))
+                self._tick(k)
+                self.done = k + 1
+                g.release()
+        finally:
+            if guard is None:
+                g.__exit__()
         return self.done
 
     def _plant_needled(self, k: int) -> None:

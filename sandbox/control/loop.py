@@ -22,6 +22,8 @@ import functools
 import io
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -169,6 +171,70 @@ class LoopResult:
     skipped_ticks: int = 0
 
 
+class TickGuard:
+    """Holds the stop signals while a tick's bookkeeping is committed, so that a tick is
+    recorded whole or not at all (its row in the log and in the rows the metrics read, its
+    events, its supervisor's state), never in part.
+
+    While :meth:`hold` is in force, SIGINT (and SIGTERM/SIGHUP where a Python handler makes
+    them ``KeyboardInterrupt``, :func:`sandbox.cli.run.stop_signals_as_interrupt`) are noted,
+    not acted on; :meth:`release` runs the noted signal's own handler (which raises
+    ``KeyboardInterrupt``) at the end of the commit. A second signal while one is noted acts
+    at once (a commit that hangs can still be stopped). The handlers are put in place once
+    for the run (:meth:`__enter__`, restored by :meth:`__exit__`); a hold and a release are
+    two attribute writes a tick. Off the main thread (where no signal handler runs) and for
+    a signal whose handler is not Python's (ignored, the OS default) nothing changes.
+
+    The cost of holding: a Ctrl-C (or the viewer's Stop) lands at the end of the tick being
+    committed, one tick's bookkeeping later (with ``--pace``, after that row's wait).
+    """
+
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                    if hasattr(signal, n))
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.pending: tuple[Any, int, Any] | None = None  # (handler, signum, frame)
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> TickGuard:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                old = signal.getsignal(sig)
+                if callable(old):
+                    self._old[sig] = old
+                    signal.signal(sig, self._noted)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+        self.holding = False
+        self.pending = None  # (a signal noted while the loop was already ending)
+
+    def _noted(self, signum: int, frame: Any) -> None:
+        old = self._old.get(signum)
+        if old is None:  # pragma: no cover - (handlers restored meanwhile)
+            return
+        if self.holding and self.pending is None:
+            self.pending = (old, signum, frame)
+            return
+        old(signum, frame)
+
+    def hold(self) -> None:
+        """From now on the stop signals wait for :meth:`release`."""
+        self.holding = True
+
+    def release(self) -> None:
+        """The commit is done: a signal noted meanwhile acts now (raises)."""
+        self.holding = False
+        p = self.pending
+        if p is not None:
+            self.pending = None
+            p[0](p[1], p[2])
+
+
 def safe_command(last: ActuatorCommand) -> ActuatorCommand:
     """Coil current 0, magnets held at their last angles (the firmware's safe state)."""
     return ActuatorCommand(0.0, tuple(last.magnet_angles_deg))
@@ -263,6 +329,8 @@ def run_loop(
     last_cmd: ActuatorCommand | None = None
     missing = 0
     k = -1
+    guard = TickGuard()  # the stop signals wait while a tick is committed
+    guard.__enter__()
     try:
         while k < n_ticks:
             k += 1
@@ -306,6 +374,10 @@ def run_loop(
                 res = ActuationResult(
                     cmd, False, np.full(len(ctl), np.nan), "hold" if missing < 2 else "no_frames"
                 )
+            # the tick's commit: from its events to its row in the log and in the rows, a
+            # stop signal waits (TickGuard): a tick is recorded whole (the supervisor's state,
+            # the events, both rows) or, stopped before this point, not at all
+            guard.hold()
             events = plant.pop_events()
             tick = Tick(k, t - t0, meas, x_d, f_des, res, events, plant)
             res, supervised = supervise(supervisor, tick)
@@ -314,21 +386,21 @@ def run_loop(
             out.events.extend(events)
             row = _row(tick, res, x_all, ctl, plant, None if sim is None else sim.true_x_m())
             row["supervised"] = supervised
-            # the log first, then the rows the metrics read: a Ctrl-C while the row is being
-            # formatted leaves it out of both (before, sim_s could be a row the log lacked)
             if sink is not None:
                 sink(row)
             out.rows.append(row)
             if progress is not None:
                 progress(k / max(n_ticks, 1))
-            if stop is not None:
-                why = stop(tick)
-                if why:
-                    out.stopped_by = why
-                    break
+            why = stop(tick) if stop is not None else ""
+            guard.release()  # (a Ctrl-C noted meanwhile is raised here, the tick recorded)
+            if why:
+                out.stopped_by = why
+                break
     except KeyboardInterrupt:
         out.interrupted = True
         out.stopped_by = "interrupted"
+    finally:
+        guard.__exit__()
     return out
 
 

@@ -86,7 +86,7 @@ def run_lean(
 
 
 def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clock, live):
-    from sandbox.control.loop import Tick
+    from sandbox.control.loop import Tick, TickGuard
     from sandbox.control.plant import Measurement
     from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
     from sandbox.tasks.progress import ProgressBar
@@ -127,16 +127,20 @@ def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clo
     if live is not None:  # --live: the page's facts, frames from the plant's renderer
         live_begin(live, module, scenario, out, imaging)
     t_wall = clock()
-    with (out / "log.csv").open("w", newline="") as fh:
+    # each tick committed whole, and a chunk's rows written with the count of them
+    guard = TickGuard()
+    with (out / "log.csv").open("w", newline="") as fh, guard:
         try:
             while ls.done < ls.T and not ls.status[0]:
                 end = min(ls.T, ls.done + CHUNK_TICKS)
                 if shot_ticks and shot_ticks[0] < end:
                     end = shot_ticks[0] + 1
-                ls.run(end)
+                ls.run(end, guard)
+                guard.hold()  # (a stop signal waits for the chunk's rows to be on disk)
                 done = ls.ticks_of(0)
-                start, written = written, done  # (a Ctrl-C inside the write repeats no row)
+                start, written = written, done
                 write_block(fh, ls.member_log(0, start, done), start == 0)
+                guard.release()
                 if live is not None and done > start:  # the page: these rows (and a frame)
                     live.on_block(done - start,
                                   lambda lists, a=start, b=done: ls.member_log(0, a, b, lists),
