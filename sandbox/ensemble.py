@@ -1644,6 +1644,7 @@ class _Lockstep:
         self._ang = np.zeros((n, max(self.n_ang, 1)))
         self._ang_c = ffi.from_buffer("double[]", self._ang)
         self.done = 0
+        self.guard: Any = None  # a caller's TickGuard for run() (run_lean's), else its own
         # the added forces (registered or configured: the same for every member, none per
         # member, lockstep_refusal): one call a step for all running members (_plant_forces)
         self.forces = (
@@ -1674,17 +1675,18 @@ class _Lockstep:
             if self.nm > 1:
                 self._bonds(k, j, 1)
 
-    def run(self, upto: int | None = None, guard: Any = None) -> int:
+    def run(self, upto: int | None = None) -> int:
         """Ticks up to ``upto`` (default: all); returns the ticks done.
 
-        Each tick is committed whole (:class:`~sandbox.control.loop.TickGuard`, ``guard``
-        or one of its own for the call): a stop signal waits for the end of the tick, so
-        none lands between a tick's plant part (its captures and bond events noted) or a
-        supervisor's call and :attr:`done`; a ``KeyboardInterrupt`` comes out between
-        ticks."""
+        Each tick is committed whole (:class:`~sandbox.control.loop.TickGuard`:
+        :attr:`guard`, the caller's, or one of its own for the call): a stop signal waits
+        for the end of the tick, so none lands between a tick's plant part (its captures
+        and bond events noted) or a supervisor's call and :attr:`done`; a
+        ``KeyboardInterrupt`` comes out between ticks."""
         from sandbox.control.loop import TickGuard
 
         end = self.T if upto is None else min(upto, self.T)
+        guard = self.guard
         g = TickGuard() if guard is None else guard
         if guard is None:
             g.__enter__()

@@ -128,14 +128,14 @@ def _run(ens, ls, module, params, out, plant, scenario, shots, plots, quiet, clo
         live_begin(live, module, scenario, out, imaging)
     t_wall = clock()
     # each tick committed whole, and a chunk's rows written with the count of them
-    guard = TickGuard()
+    guard = ls.guard = TickGuard()
     with (out / "log.csv").open("w", newline="") as fh, guard:
         try:
             while ls.done < ls.T and not ls.status[0]:
                 end = min(ls.T, ls.done + CHUNK_TICKS)
                 if shot_ticks and shot_ticks[0] < end:
                     end = shot_ticks[0] + 1
-                ls.run(end, guard)
+                ls.run(end)
                 guard.hold()  # (a stop signal waits for the chunk's rows to be on disk)
                 done = ls.ticks_of(0)
                 start, written = written, done

@@ -348,4 +348,5 @@ def test_a_real_sigint_mid_group_exits_130_with_the_members_folders(tmp_path, si
     status = sorted(json.loads((d / "metrics.json").read_text())["status"]
                     for d in (out / "runs").iterdir())
     assert status == ["completed", "completed", "interrupted", "interrupted"]
-    assert sorted(_rows(d) for d in (out / "runs").iterdir()) == [9, 9, 16, 16]
+    # the tick the signal landed in (9) recorded whole (TickGuard): rows of ticks 0..9
+    assert sorted(_rows(d) for d in (out / "runs").iterdir()) == [10, 10, 16, 16]
