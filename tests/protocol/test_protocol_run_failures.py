@@ -138,3 +138,35 @@ def test_a_motion_shorter_than_the_clock_s_resolution_is_a_jump(tmp_path, capsys
     assert m["protocol"]["status"] == "completed"
     assert [s["status"] for s in m["protocol"]["steps"]] == ["done", "done"]
     assert "error" not in capsys.readouterr().err
+
+
+def test_sandbox_run_that_fails_part_way_is_one_line_and_exit_1_too(tmp_path, capsys,
+                                                                    monkeypatch):
+    """The same for ``sandbox run`` (one definition: sandbox.cli.run.run_in_folder): a
+    controller of the user's that raises after 0.5 s (on main: its traceback)."""
+    from sandbox.control import controller
+
+    class Buggy:
+        def __init__(self, params, *, n=1, actuation_map=None, trajectories=None):
+            self.n = n
+
+        def update(self, t_s, x_m, x_d_m, v_d_m_s, a_d_m_s2):
+            if t_s > 0.5:
+                raise ZeroDivisionError("in my controller")
+            return np.zeros(self.n)
+
+        def saturation(self, desired_n, achieved_n, saturated=True):
+            pass
+
+        def reset(self):
+            pass
+
+    monkeypatch.setitem(controller.CONTROLLERS, "buggy", Buggy)
+    out = tmp_path / "run"
+    assert main(["run", "setup1", "--duration", "1", "--no-plots", "--quiet", "--set",
+                 "control.kind=buggy", "--out", str(out)]) == 1
+    assert capsys.readouterr().err == (
+        f"sandbox: error: ZeroDivisionError: in my controller (partial log (16 ticks, to "
+        f"t = 0.500 s) and metrics in {out})\n")
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "failed" and len(_rows(out)) == 16
