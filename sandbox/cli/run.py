@@ -107,7 +107,9 @@ def failed_run_line(err: BaseException, out: Path) -> str:
         if m.get("status") == "failed":
             where = (f"partial log ({int(m.get('ticks', 0))} ticks, to t = "
                      f"{float(m.get('sim_s', 0.0)):.3f} s) and metrics in {out}")
-    except (OSError, ValueError, TypeError):
+        else:  # the loop ended; what came after it failed (a plot, a file)
+            where = f"the run's log and metrics ({m.get('status')}) are in {out}"
+    except (OSError, ValueError, TypeError, AttributeError):
         pass  # (no metrics.json: the run failed before its first tick)
     return f"{error_line(err)} ({where})"
 
