@@ -105,6 +105,10 @@ def with_base(params: Any, base: dict[str, Any] | None, keys: Iterable[str] = ()
         out = resolve_config(out)
         forces_keys = [f"forces.{k}" for k in flatten(out.forces)]
     check_keys(list(keys) + list(base or {}), list(valid_keys(params)) + forces_keys, what)
+    if "camera.model" not in keys:  # (a swept camera.model: each run's own camera decides)
+        from sandbox.tasks.runner import check_camera_keys
+
+        check_camera_keys(out, list(keys) + list(base or {}), what)
     return out
 
 

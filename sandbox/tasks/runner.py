@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,7 +83,34 @@ def resolve_params(
         params = override(params, {"task.duration_s": duration_s})
     params = resolve_config(params)
     check_layout(params)  # no magnet or housing inside the channel
+    check_camera_keys(params, [parse_set(s)[0] for s in sets], "--set")
     return params
+
+
+#: The camera keys only the rendered camera reads (``camera.model = rendered``: the world
+#: renders each frame and the rig's tracker measures it); the ideal camera ignores them.
+RENDERED_ONLY = ("image_width_px", "image_height_px", "image_noise_std", "optics_blur_px",
+                 "exposure_s", "jitter_std_s", "drop_prob")
+
+
+def check_camera_keys(params: Params, keys: Sequence[str], option: str) -> None:
+    """Refuse a key the user gave (``keys``: ``--set`` and the like, not a config file, which
+    may be an old run's ``params.json`` holding every key) that the run's camera would ignore:
+    one line, exit 2, instead of a run that silently lacks the effect asked for.
+
+    Raises
+    ------
+    ConfigError
+        For ``camera.drop_prob``, ``exposure_s``, ``jitter_std_s`` or an ``image_*`` key
+        given while ``camera.model`` is ``ideal``.
+    """
+    if params.camera.model != "ideal":
+        return
+    bad = [k for k in keys if k.startswith("camera.") and k[7:] in RENDERED_ONLY]
+    if bad:
+        raise ConfigError(f"{option} {bad[0]}: only the rendered camera uses it "
+                          "(camera.model = ideal ignores it); add --set camera.model=rendered "
+                          "or the rig preset (--preset rig)")
 
 
 @dataclass
