@@ -153,7 +153,7 @@ from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
-from sandbox.world.camera import measured_m
+from sandbox.world.camera import CameraModel, Exposures, measured_m
 from sandbox.world.forces import members as forces_members
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
@@ -1036,6 +1036,11 @@ def _after_run(w: Any, r: int) -> None:
         w.stepper.after_kernel_run(r)
 
 
+#: _after_runs keeps the plain cameras' frames as rows of one Exposures a pass (made Frames
+#: when read); False: each a Frame at once (the eager reference the tests compare with)
+DEFER_FRAMES = True
+
+
 def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
     """The Python side of worlds ``ws`` after their kernel runs' results ``res`` (steps taken
     << 8 | flags), in one pass over the worlds: for a world whose run raised no flag,
@@ -1043,8 +1048,16 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
     ``CameraModel.capture``'s, in their order: the marbles' ids, true x and y as the
     camera keeps them; the first frame, index 0 with its prefill, is left to
     ``capture_due`` itself). Returns the positions ``j`` of the other worlds, each for
-    :meth:`Stepper.after_kernel_run` (not done here)."""
+    :meth:`Stepper.after_kernel_run` (not done here).
+
+    A plain camera's one frame of the pass (the usual tick) is a row of the pass's one
+    :class:`~sandbox.world.camera.Exposures` instead of a Frame: its noise drawn now from
+    its own generator, as ``CameraModel.expose`` draws it, into the row; the Frame made
+    when its frames are read (``CameraModel.frames``), the batched measurement reading
+    the rows as they are (:func:`_frames_xy`)."""
     rest = []
+    ex: Exposures | None = None
+    defer = DEFER_FRAMES
     for j, (w, r) in enumerate(zip(ws, res, strict=True)):
         if r & 0xFF:
             rest.append(j)
@@ -1059,8 +1072,43 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
         lim = t_w + st.frame_tol
         if k > 0 and k / fps <= lim:
             ms = w.bodies.marbles
+            nm = len(ms)
+            if defer and nm and (k + 1) / fps > lim and type(cam) is CameraModel:
+                if ex is None:  # the pass's rows, appended to through bound methods
+                    ex = Exposures(nm, len(ws))
+                    draws, row = ex.draws, 0
+                    add_k, add_ids, add_e = ex.index.append, ex.ids.append, ex.noise.append
+                    add_x, add_y = ex.xt.append, ex.yt.append
+                    add_sig, add_pix = ex.sigma.append, ex.pixel.append
+                if ex.n == nm:  # one frame, a row: capture's ids and true x, y
+                    sig = cam.noise_std_m
+                    if sig > 0.0:  # CameraModel._noise's draws, in the row
+                        e = draws[row]
+                        cam.rng.standard_normal(out=e)
+                        ex.noisy += 1
+                    else:
+                        e = None
+                    if nm == 1:
+                        m0 = ms[0]
+                        s = m0.s
+                        add_ids((m0.id,))
+                        add_x(s.x)
+                        add_y(s.y)
+                    else:
+                        add_ids(tuple([m.id for m in ms]))
+                        ex.xt += [m.s.x for m in ms]
+                        ex.yt += [m.s.y for m in ms]
+                    add_k(k)
+                    add_e(e)
+                    add_sig(sig)
+                    add_pix(cam.pixel_size_m)
+                    cam.due_rows.append((ex, row))
+                    row += 1
+                    cam.next_index = k = k + 1
+                    st.frame_t = k / fps
+                    continue
             frames, expose = cam.frames, cam.expose
-            if len(ms) == 1:
+            if nm == 1:
                 s = ms[0].s
                 ids, xt, yt = (ms[0].id,), [s.x], [s.y]
                 while k / fps <= lim:
@@ -2387,8 +2435,11 @@ def _frames_xy(worlds: Sequence[Any], n: int, fallback: bool, with_y: bool
     """:func:`measure_frames`, and with ``with_y`` the measured y ``(len(worlds) * n,)``
     (m) as the third entry (:class:`~sandbox.world.camera.Frame`'s ``y_m``: the frame's
     true y with its y draws; NaN where x is), else None there."""
-    # gathered in lists, made arrays once (a numpy item write per field is slower)
     m = len(worlds)
+    ex = _delivered_rows(worlds, n)
+    if ex is not None:  # the delivered frames are rows 0..m-1 of one Exposures
+        return _rows_xy(ex, m, n, with_y)
+    # gathered in lists, made arrays once (a numpy item write per field is slower)
     xt, e, std, pix = [math.nan] * (m * n), [0.0] * (m * n), [0.0] * (m * n), [0.0] * (m * n)
     yt, ey = ([math.nan] * (m * n), [0.0] * (m * n)) if with_y else ([], [])
     got = [False] * m
@@ -2396,40 +2447,38 @@ def _frames_xy(worlds: Sequence[Any], n: int, fallback: bool, with_y: bool
         st = w.stepper
         if st.frame_t <= st.t + st.frame_tol:
             st.capture_due()
-        cam = w.camera
-        fr = cam.frames
-        if len(fr) <= cam.latency_frames:  # no frame delivered yet (CameraModel.delivered)
+        # the delivered frame's fields (CameraModel.delivered's, a row not made a Frame)
+        f = w.camera.delivered_parts()
+        if f is None:  # no frame delivered yet
             continue
-        f = fr[0]
+        ids, xl, yl, noise, sigma, pixel = f
         # one marble: a frame of a marble is its marble's (a one-marble world keeps it);
         # several: the frame's ids must be the world's n
-        if (not f.x_true_list_m if n == 1
-                else len(f.ids) != n or list(f.ids) != w.marble_ids):
+        if (not xl if n == 1 else len(ids) != n or list(ids) != w.marble_ids):
             if fallback:
                 return None
             continue
         got[j] = True
-        noise = f.noise
         if n == 1:
-            xt[j] = f.x_true_list_m[0]
+            xt[j] = xl[0]
             if noise is not None:  # else its standard deviation stays 0 (no noise)
                 e[j] = noise[0]
-                std[j] = f.sigma_m
-            pix[j] = f.pixel_m
+                std[j] = sigma
+            pix[j] = pixel
             if with_y:
-                yt[j] = f.y_true_list_m[0]
+                yt[j] = yl[0]
                 if noise is not None:
                     ey[j] = noise[1]
             continue
         k = j * n
-        xt[k:k + n] = f.x_true_list_m
+        xt[k:k + n] = xl
         if noise is not None:
             nl = noise.tolist()  # x's draws, then y's
             e[k:k + n] = nl[:n]
-            std[k:k + n] = [f.sigma_m] * n
-        pix[k:k + n] = [f.pixel_m] * n
+            std[k:k + n] = [sigma] * n
+        pix[k:k + n] = [pixel] * n
         if with_y:
-            yt[k:k + n] = f.y_true_list_m
+            yt[k:k + n] = yl
             if noise is not None:
                 ey[k:k + n] = nl[n:2 * n]
     seen = np.array(got, bool)
@@ -2440,3 +2489,51 @@ def _frames_xy(worlds: Sequence[Any], n: int, fallback: bool, with_y: bool
     both = measured_m(np.array(xt + yt, float), np.array(e + ey, float),
                       np.array(std + std, float), np.array(pix + pix, float))
     return both[:m * n], seen, both[m * n:]
+
+
+def _delivered_rows(worlds: Sequence[Any], n: int) -> Exposures | None:
+    """The :class:`~sandbox.world.camera.Exposures` whose rows ``0..len(worlds)-1`` are the
+    worlds' delivered frames, in order, each of the world's ``n`` marbles (``n == 1``: a
+    marble; else its ``marble_ids``), no frame due now: the usual tick after
+    :func:`_after_runs`; else None (then :func:`_frames_xy` reads each world's frames)."""
+    ex = None
+    for j, w in enumerate(worlds):
+        st = w.stepper
+        if st.frame_t <= st.t + st.frame_tol:  # capture_due would take a frame
+            return None
+        cam = w.camera
+        due = cam.due_rows
+        back = cam.latency_frames + 1
+        if len(due) < back:  # (not a row: a Frame, or none delivered yet)
+            return None
+        ej, row = due[-back]
+        if ex is None:
+            ex = ej
+            if ex.n != n:
+                return None
+        if ej is not ex or row != j or (n > 1 and list(ex.ids[j]) != w.marble_ids):
+            return None
+    return ex
+
+
+def _rows_xy(ex: Exposures, m: int, n: int, with_y: bool
+             ) -> tuple[np.ndarray, np.ndarray, Any]:
+    """:func:`_frames_xy` of frames that are rows ``0..m-1`` of ``ex``: the same fields
+    (true x, the x draws, their std, the pixel size; y likewise) as arrays, one
+    :func:`measured_m` call (the bits of each row's Frame's ``x_m``, ``y_m``)."""
+    k = m * n
+    d = ex.draws[:m]
+    if ex.noisy == len(ex.ids):  # every row noisy (made so far: rows 0..m-1 among them)
+        std = np.repeat(np.array(ex.sigma[:m], float), n) if n > 1 else np.array(ex.sigma[:m])
+    else:  # a row without noise: its std 0 (measured_m adds nothing there; its draws zeros)
+        std = np.repeat(np.array([0.0 if v is None else sg
+                                  for v, sg in zip(ex.noise[:m], ex.sigma[:m], strict=True)]), n)
+    # (contiguous: the kernel's compiled signature)
+    e, ey = np.ascontiguousarray(d[:, :n]).reshape(-1), np.ascontiguousarray(d[:, n:]).reshape(-1)
+    pix = np.repeat(np.array(ex.pixel[:m], float), n) if n > 1 else np.array(ex.pixel[:m])
+    seen = np.ones(m, bool)
+    if not with_y:
+        return measured_m(np.array(ex.xt[:k], float), e, std, pix), seen, None
+    both = measured_m(np.array(ex.xt[:k] + ex.yt[:k], float), np.concatenate((e, ey)),
+                      np.concatenate((std, std)), np.concatenate((pix, pix)))
+    return both[:k], seen, both[k:]

@@ -135,6 +135,45 @@ class Frame:
         return f"Frame(index={self.index}, t_s={self.t_s!r}, ids={self.ids})"
 
 
+class Exposures:
+    """Frames of several plain cameras exposed together, one a camera (row ``j``), each row
+    what its camera's :meth:`CameraModel.expose` makes a :class:`Frame` of: the frame's
+    index, marble ids, true positions as given and its noise, drawn from that camera's own
+    generator at exposure into row ``j`` of ``draws`` (``sandbox.ensemble._after_runs``). A
+    row becomes its camera's :class:`Frame` only when that camera's frames are read
+    (:attr:`CameraModel.frames`: the same Frame, bit for bit); the ensemble's batched
+    measurement reads the rows as they are (``sandbox.ensemble._frames_xy``), without a
+    Frame a camera a tick.
+
+    Public, read-only by convention: ``n`` (marbles a row), ``draws`` (``(rows, 2 n)``:
+    each row's standard normal draws, x's then y's; zeros in a row without noise),
+    ``noisy`` (rows with noise, of those made), and lists over the rows: ``index``,
+    ``ids``, ``xt``, ``yt`` (the true x and y, m, ``n`` a row, row after row), ``noise``
+    (each row's draws, a view of its row of ``draws``, or None), ``sigma`` and ``pixel``
+    (each row's noise std and pixel size, m).
+    """
+
+    __slots__ = ("n", "draws", "noisy", "index", "ids", "xt", "yt", "noise", "sigma", "pixel")
+
+    def __init__(self, n: int, rows: int):
+        self.n = n
+        self.draws = np.zeros((rows, 2 * n))
+        self.noisy = 0
+        self.index: list[int] = []
+        self.ids: list[tuple[int, ...]] = []
+        self.xt: list[float] = []
+        self.yt: list[float] = []
+        self.noise: list[np.ndarray | None] = []
+        self.sigma: list[float] = []
+        self.pixel: list[float] = []
+
+    def frame(self, j: int, fps: float) -> Frame:
+        """Row ``j`` as the :class:`Frame` its camera's :meth:`CameraModel.expose` makes."""
+        n, k = self.n, self.index[j]
+        return Frame(k, k / fps, self.ids[j], self.xt[j * n:(j + 1) * n],
+                     self.yt[j * n:(j + 1) * n], self.noise[j], self.sigma[j], self.pixel[j])
+
+
 class CameraModel:
     """Frame timing, latency, noise and quantisation of the synthetic camera.
 
@@ -157,7 +196,22 @@ class CameraModel:
         self.rng = rng
         self.prefill = prefill
         self.next_index = 0
-        self.frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        self._frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        # exposed, not yet made Frames: (Exposures, row), oldest first, at
+        # most the deque's length (older ones would have left it); public, read-only by
+        # convention (the ensemble's batched measurement reads the delivered one's row)
+        self.due_rows: deque[tuple[Exposures, int]] = deque(maxlen=self.latency_frames + 1)
+
+    @property
+    def frames(self) -> deque[Frame]:
+        """The last ``latency_frames + 1`` exposures, oldest first (the deque the camera
+        keeps; rows exposed by :meth:`expose_row` made Frames first)."""
+        if self.due_rows:
+            fr, fps = self._frames, self.fps
+            for ex, j in self.due_rows:
+                fr.append(ex.frame(j, fps))
+            self.due_rows.clear()
+        return self._frames
 
     @property
     def next_frame_time_s(self) -> float:
@@ -167,11 +221,13 @@ class CameraModel:
     def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
         """Exposure ``index`` of the marbles ``ids`` at true ``xt``, ``yt`` (m); its noise is
         drawn now, from the run's generator. Does not queue it (:meth:`capture` does)."""
-        n = len(xt)
-        e = None
-        if self.noise_std_m > 0.0 and n:
-            e = self.rng.standard_normal(2 * n)
-        return Frame(index, index / self.fps, ids, xt, yt, e, self.noise_std_m, self.pixel_size_m)
+        return Frame(index, index / self.fps, ids, xt, yt, self._noise(len(xt)),
+                     self.noise_std_m, self.pixel_size_m)
+
+    def _noise(self, n: int) -> np.ndarray | None:
+        """A frame of ``n`` marbles' noise draws (x's, then y's), from the run's generator
+        (the ensemble's ``_after_runs`` draws an :class:`Exposures` row so, in place)."""
+        return self.rng.standard_normal(2 * n) if self.noise_std_m > 0.0 and n else None
 
     def capture(self, ids: Sequence[int], x_m: Sequence[float], y_m: Sequence[float]) -> Frame:
         """Expose the next frame with the true positions at its exposure time."""
@@ -185,6 +241,24 @@ class CameraModel:
         self.frames.append(f)
         self.next_index += 1
         return f
+
+    def delivered_parts(self) -> tuple[tuple[int, ...], Sequence[float], Sequence[float],
+                                       np.ndarray | None, float, float] | None:
+        """What :attr:`delivered` is made of, without making a Frame of a row: its marble
+        ids, true x and y (m) as given, noise draws (x's, then y's, or None), noise std and
+        pixel size (m) (:class:`Frame`'s public fields); None when none is delivered yet."""
+        due, back = self.due_rows, self.latency_frames + 1
+        if len(due) >= back:
+            ex, j = due[-back]
+            n = ex.n
+            return (ex.ids[j], ex.xt[j * n:(j + 1) * n], ex.yt[j * n:(j + 1) * n], ex.noise[j],
+                    ex.sigma[j], ex.pixel[j])
+        fr = self._frames
+        i = len(fr) + len(due) - back  # the deque's entry once the rows are appended
+        if i < 0:
+            return None
+        f = fr[i]
+        return f.ids, f.x_true_list_m, f.y_true_list_m, f.noise, f.sigma_m, f.pixel_m
 
     @property
     def newest(self) -> Frame | None:
@@ -227,7 +301,8 @@ class CameraModel:
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
         self.next_index = s["next_index"]
-        self.frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+        self.due_rows.clear()
+        self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)
 
 
 # -- parameter block camera.* (see sandbox.blocks) ------------------------------------------------
