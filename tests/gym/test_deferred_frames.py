@@ -110,6 +110,9 @@ def test_worlds_stepped_together_measure_and_read_their_frames_as_alone(module, 
             assert seen.all()
             want = np.concatenate([w.measure().x_m for w in alone])
             assert x.tobytes() == want.tobytes()
+            x2, _, y = ens._frames_xy(together, nm, False, True)  # the ensemble's x and y
+            want_y = np.concatenate([w.measure().y_m for w in alone])
+            assert x2.tobytes() == want.tobytes() and y.tobytes() == want_y.tobytes()
             if k % 3 == 0:
                 assert [_world_state(w) for w in together] == [_world_state(w) for w in alone]
     finally:
