@@ -153,7 +153,7 @@ from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
 from sandbox.world.actuators import clip_current_a
-from sandbox.world.camera import CameraModel, Exposures, measured_m
+from sandbox.world.camera import CameraModel, Exposures, draw_rows, measured_m
 from sandbox.world.forces import members as forces_members
 
 SUPPORTED = ("setup1", "setup2", "setup3", "mixing-a", "mixing-b", "identify")
@@ -1076,18 +1076,17 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
             if defer and nm and (k + 1) / fps > lim and type(cam) is CameraModel:
                 if ex is None:  # the pass's rows, appended to through bound methods
                     ex = Exposures(nm, len(ws))
-                    draws, row = ex.draws, 0
-                    add_k, add_ids, add_e = ex.index.append, ex.ids.append, ex.noise.append
+                    row = 0
+                    add_k, add_ids = ex.index.append, ex.ids.append
                     add_x, add_y = ex.xt.append, ex.yt.append
                     add_sig, add_pix = ex.sigma.append, ex.pixel.append
+                    noisy: list[Any] = []
+                    noisy_rows: list[int] = []
                 if ex.n == nm:  # one frame, a row: capture's ids and true x, y
                     sig = cam.noise_std_m
-                    if sig > 0.0:  # CameraModel._noise's draws, in the row
-                        e = draws[row]
-                        cam.rng.standard_normal(out=e)
-                        ex.noisy += 1
-                    else:
-                        e = None
+                    if sig > 0.0:  # its draws after the pass, in the order of the worlds
+                        noisy.append(cam)
+                        noisy_rows.append(row)
                     if nm == 1:
                         m0 = ms[0]
                         s = m0.s
@@ -1099,7 +1098,6 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
                         ex.xt += [m.s.x for m in ms]
                         ex.yt += [m.s.y for m in ms]
                     add_k(k)
-                    add_e(e)
                     add_sig(sig)
                     add_pix(cam.pixel_size_m)
                     cam.due_rows.append((ex, row))
@@ -1121,6 +1119,8 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
                     k += 1
             cam.next_index = k
         st.frame_t = k / fps
+    if ex is not None:
+        draw_rows(ex, noisy, noisy_rows)
     return rest
 
 
@@ -2522,12 +2522,8 @@ def _rows_xy(ex: Exposures, m: int, n: int, with_y: bool
     (true x, the x draws, their std, the pixel size; y likewise) as arrays, one
     :func:`measured_m` call (the bits of each row's Frame's ``x_m``, ``y_m``)."""
     k = m * n
-    d = ex.draws[:m]
-    if ex.noisy == len(ex.ids):  # every row noisy (made so far: rows 0..m-1 among them)
-        std = np.repeat(np.array(ex.sigma[:m], float), n) if n > 1 else np.array(ex.sigma[:m])
-    else:  # a row without noise: its std 0 (measured_m adds nothing there; its draws zeros)
-        std = np.repeat(np.array([0.0 if v is None else sg
-                                  for v, sg in zip(ex.noise[:m], ex.sigma[:m], strict=True)]), n)
+    d = ex.draws[:m]  # zeros in a row without noise, whose std is 0 (measured_m adds nothing)
+    std = np.repeat(np.array(ex.sigma[:m], float), n) if n > 1 else np.array(ex.sigma[:m])
     # (contiguous: the kernel's compiled signature)
     e, ey = np.ascontiguousarray(d[:, :n]).reshape(-1), np.ascontiguousarray(d[:, n:]).reshape(-1)
     pix = np.repeat(np.array(ex.pixel[:m], float), n) if n > 1 else np.array(ex.pixel[:m])

@@ -139,39 +139,90 @@ class Exposures:
     """Frames of several plain cameras exposed together, one a camera (row ``j``), each row
     what its camera's :meth:`CameraModel.expose` makes a :class:`Frame` of: the frame's
     index, marble ids, true positions as given and its noise, drawn from that camera's own
-    generator at exposure into row ``j`` of ``draws`` (``sandbox.ensemble._after_runs``). A
-    row becomes its camera's :class:`Frame` only when that camera's frames are read
+    generator at exposure into row ``j`` of ``draws`` (:func:`draw_rows`). A row becomes
+    its camera's :class:`Frame` only when that camera's frames are read
     (:attr:`CameraModel.frames`: the same Frame, bit for bit); the ensemble's batched
     measurement reads the rows as they are (``sandbox.ensemble._frames_xy``), without a
     Frame a camera a tick.
 
     Public, read-only by convention: ``n`` (marbles a row), ``draws`` (``(rows, 2 n)``:
-    each row's standard normal draws, x's then y's; zeros in a row without noise),
-    ``noisy`` (rows with noise, of those made), and lists over the rows: ``index``,
-    ``ids``, ``xt``, ``yt`` (the true x and y, m, ``n`` a row, row after row), ``noise``
-    (each row's draws, a view of its row of ``draws``, or None), ``sigma`` and ``pixel``
-    (each row's noise std and pixel size, m).
+    each row's standard normal draws, x's then y's, where its ``sigma > 0``; zeros
+    elsewhere), and lists over the rows: ``index``, ``ids``, ``xt``, ``yt`` (the true x
+    and y, m, ``n`` a row, row after row), ``sigma`` and ``pixel`` (each row's noise std
+    and pixel size, m; a row has noise draws exactly where its std is > 0, as
+    :meth:`CameraModel.expose` draws them).
     """
 
-    __slots__ = ("n", "draws", "noisy", "index", "ids", "xt", "yt", "noise", "sigma", "pixel")
+    __slots__ = ("n", "draws", "index", "ids", "xt", "yt", "sigma", "pixel")
 
     def __init__(self, n: int, rows: int):
         self.n = n
         self.draws = np.zeros((rows, 2 * n))
-        self.noisy = 0
         self.index: list[int] = []
         self.ids: list[tuple[int, ...]] = []
         self.xt: list[float] = []
         self.yt: list[float] = []
-        self.noise: list[np.ndarray | None] = []
         self.sigma: list[float] = []
         self.pixel: list[float] = []
+
+    def noise(self, j: int) -> np.ndarray | None:
+        """Row ``j``'s draws (a view of its row of ``draws``), or None (no noise)."""
+        return self.draws[j] if self.sigma[j] > 0.0 else None
 
     def frame(self, j: int, fps: float) -> Frame:
         """Row ``j`` as the :class:`Frame` its camera's :meth:`CameraModel.expose` makes."""
         n, k = self.n, self.index[j]
         return Frame(k, k / fps, self.ids[j], self.xt[j * n:(j + 1) * n],
-                     self.yt[j * n:(j + 1) * n], self.noise[j], self.sigma[j], self.pixel[j])
+                     self.yt[j * n:(j + 1) * n], self.noise(j), self.sigma[j], self.pixel[j])
+
+
+def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int]) -> None:
+    """The noise of row ``rows[k]`` of ``ex``, camera ``cams[k]``'s, in order: what its
+    :meth:`CameraModel.expose` draws (``2 n`` standard normals from its generator), in
+    place in ``ex.draws``. A numpy Generator's through numpy's own
+    ``random_standard_normal_fill`` on its bit generator (the C function
+    ``Generator.standard_normal`` calls: the same numbers and generator state, without
+    its Python call; numpy's documented cffi route), else its ``standard_normal``."""
+    if not cams:
+        return
+    n2 = 2 * ex.n
+    d = ex.draws
+    fill = _normal_fill()
+    if fill is None:
+        for cam, j in zip(cams, rows, strict=True):
+            d[j] = cam.rng.standard_normal(n2)
+        return
+    ffi, f = fill
+    base = ffi.cast("double *", d.ctypes.data)
+    gen = np.random.Generator
+    for cam, j in zip(cams, rows, strict=True):
+        rng = cam.rng
+        if type(rng) is not gen:  # (the ensemble's block of draws: its standard_normal)
+            d[j] = rng.standard_normal(n2)
+            continue
+        bg = cam._bitgen
+        if bg is None or bg[0] is not rng:
+            bg = cam._bitgen = (rng, rng.bit_generator.cffi.bit_generator)
+        f(bg[1], n2, base + n2 * j)
+
+
+_FILL: Any = False  # (ffi, numpy's random_standard_normal_fill), None: not there; False: unread
+
+
+def _normal_fill() -> Any:
+    global _FILL
+    if _FILL is False:
+        _FILL = None
+        try:
+            import cffi
+
+            ffi = cffi.FFI()
+            ffi.cdef("void random_standard_normal_fill(void *bitgen, intptr_t cnt, double *out);")
+            lib = ffi.dlopen(np.random._generator.__file__)
+            _FILL = (ffi, lib.random_standard_normal_fill)
+        except (ImportError, OSError, AttributeError):  # then each Generator's own call
+            pass
+    return _FILL
 
 
 class CameraModel:
@@ -201,6 +252,7 @@ class CameraModel:
         # most the deque's length (older ones would have left it); public, read-only by
         # convention (the ensemble's batched measurement reads the delivered one's row)
         self.due_rows: deque[tuple[Exposures, int]] = deque(maxlen=self.latency_frames + 1)
+        self._bitgen: tuple[Any, Any] | None = None  # (rng, its bitgen_t *): draw_rows'
 
     @property
     def frames(self) -> deque[Frame]:
@@ -226,7 +278,7 @@ class CameraModel:
 
     def _noise(self, n: int) -> np.ndarray | None:
         """A frame of ``n`` marbles' noise draws (x's, then y's), from the run's generator
-        (the ensemble's ``_after_runs`` draws an :class:`Exposures` row so, in place)."""
+        (:func:`draw_rows` draws an :class:`Exposures` row so, in place)."""
         return self.rng.standard_normal(2 * n) if self.noise_std_m > 0.0 and n else None
 
     def capture(self, ids: Sequence[int], x_m: Sequence[float], y_m: Sequence[float]) -> Frame:
@@ -251,7 +303,7 @@ class CameraModel:
         if len(due) >= back:
             ex, j = due[-back]
             n = ex.n
-            return (ex.ids[j], ex.xt[j * n:(j + 1) * n], ex.yt[j * n:(j + 1) * n], ex.noise[j],
+            return (ex.ids[j], ex.xt[j * n:(j + 1) * n], ex.yt[j * n:(j + 1) * n], ex.noise(j),
                     ex.sigma[j], ex.pixel[j])
         fr = self._frames
         i = len(fr) + len(due) - back  # the deque's entry once the rows are appended
