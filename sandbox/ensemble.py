@@ -1119,8 +1119,8 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
                     k += 1
             cam.next_index = k
         st.frame_t = k / fps
-    if ex is not None:
-        draw_rows(ex, noisy, noisy_rows)
+    if ex is not None:  # every row's draws (the kernel's one call where there is one)
+        draw_rows(ex, noisy, noisy_rows, ws[0].backend.lib)
     return rest
 
 

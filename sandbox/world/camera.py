@@ -176,37 +176,48 @@ class Exposures:
                      self.yt[j * n:(j + 1) * n], self.noise(j), self.sigma[j], self.pixel[j])
 
 
-def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int]) -> None:
+def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
+              lib: Any = None) -> None:
     """The noise of row ``rows[k]`` of ``ex``, camera ``cams[k]``'s, in order: what its
     :meth:`CameraModel.expose` draws (``2 n`` standard normals from its generator), in
     place in ``ex.draws``. A numpy Generator's through numpy's own
     ``random_standard_normal_fill`` on its bit generator (the C function
     ``Generator.standard_normal`` calls: the same numbers and generator state, without
-    its Python call; numpy's documented cffi route), else its ``standard_normal``."""
+    its Python call; numpy's documented cffi route), every row in one call of the compiled
+    kernel ``lib`` (``fm_normal_rows``); without the kernel, or a camera whose generator
+    is not a numpy Generator (the ensemble's block of draws), by its ``standard_normal``."""
     if not cams:
         return
     n2 = 2 * ex.n
     d = ex.draws
     fill = _normal_fill()
-    if fill is None:
-        for cam, j in zip(cams, rows, strict=True):
-            d[j] = cam.rng.standard_normal(n2)
-        return
-    ffi, f = fill
-    base = ffi.cast("double *", d.ctypes.data)
     gen = np.random.Generator
+    addrs: list[int] = []
+    at: list[int] = []
     for cam, j in zip(cams, rows, strict=True):
         rng = cam.rng
-        if type(rng) is not gen:  # (the ensemble's block of draws: its standard_normal)
+        if lib is None or fill is None or type(rng) is not gen:
             d[j] = rng.standard_normal(n2)
             continue
         bg = cam._bitgen
-        if bg is None or bg[0] is not rng:
-            bg = cam._bitgen = (rng, rng.bit_generator.cffi.bit_generator)
-        f(bg[1], n2, base + n2 * j)
+        if bg is None or bg[0] is not rng:  # (its bit generator's bitgen_t *, as an int)
+            bg = cam._bitgen = (rng, int(fill[0].cast("uintptr_t",
+                                                     rng.bit_generator.cffi.bit_generator)))
+        addrs.append(bg[1])
+        at.append(j)
+    if addrs:
+        from sandbox.world.kernel import ffi as kffi
+
+        a = np.array(addrs, np.uintp)
+        r = np.array(at, np.intc)
+        lib.fm_normal_rows(kffi.cast("fm_normal_fill_fn", fill[2]),
+                           kffi.cast("uintptr_t *", a.ctypes.data),
+                           kffi.cast("int *", r.ctypes.data), len(addrs), n2,
+                           kffi.cast("double *", d.ctypes.data))
 
 
-_FILL: Any = False  # (ffi, numpy's random_standard_normal_fill), None: not there; False: unread
+#: (ffi, numpy's random_standard_normal_fill, its address); None: not there; False: not read
+_FILL: Any = False
 
 
 def _normal_fill() -> Any:
@@ -219,7 +230,8 @@ def _normal_fill() -> Any:
             ffi = cffi.FFI()
             ffi.cdef("void random_standard_normal_fill(void *bitgen, intptr_t cnt, double *out);")
             lib = ffi.dlopen(np.random._generator.__file__)
-            _FILL = (ffi, lib.random_standard_normal_fill)
+            f = lib.random_standard_normal_fill
+            _FILL = (ffi, f, int(ffi.cast("uintptr_t", f)))
         except (ImportError, OSError, AttributeError):  # then each Generator's own call
             pass
     return _FILL

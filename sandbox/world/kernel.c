@@ -444,6 +444,18 @@ void fm_run_many(fm_world **ws, int m, double dt, const int *n, int *out)
         out[i] = fm_run(ws[i], dt, n[i]);
 }
 
+/* Issue 25: a kernel pass's camera noise (sandbox.world.camera.draw_rows): for each k, cnt
+   standard normals from bit generator bitgens[k] (a numpy bitgen_t *) into out + cnt * rows[k],
+   in order, by numpy's own random_standard_normal_fill (fill: its address, the C function
+   Generator.standard_normal calls: the same numbers and generator state). */
+typedef void (*fm_normal_fill_fn)(void *bitgen, intptr_t cnt, double *out);
+void fm_normal_rows(fm_normal_fill_fn fill, const uintptr_t *bitgens, const int *rows, int m,
+                    intptr_t cnt, double *out)
+{
+    for (int k = 0; k < m; k++)
+        fill((void *)bitgens[k], cnt, out + cnt * rows[k]);
+}
+
 /* Issue 15: the lean closed loop of an ensemble (fm_lockstep_run), in its own file. */
 #include "lockstep.c"
 

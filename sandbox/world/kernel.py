@@ -72,6 +72,9 @@ void fm_lockstep_external(fm_lockstep *e, const double *fe);
 void fm_lockstep_command(fm_lockstep *e, const double *current_a, const double *angles_deg,
                          int n_ang);
 const char *fm_source_hash(void);
+typedef void (*fm_normal_fill_fn)(void *bitgen, intptr_t cnt, double *out);
+void fm_normal_rows(fm_normal_fill_fn fill, const uintptr_t *bitgens, const int *rows, int m,
+                    intptr_t cnt, double *out);
 double fm_susceptibility(double b, double chi0, double sat_t, double demag_c);
 void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g, double damping,
                        double dt);

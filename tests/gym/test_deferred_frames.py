@@ -17,6 +17,7 @@ from sandbox.gym.vector import MarbleVectorEnv  # noqa: E402
 from sandbox.magnetics.plant_io import ActuatorCommand  # noqa: E402
 from sandbox.params import override  # noqa: E402
 from sandbox.tasks import setup1, two_marbles  # noqa: E402
+from sandbox.world import camera  # noqa: E402
 
 
 def _frames(cam):
@@ -58,11 +59,17 @@ def _run_vector(monkeypatch, defer, scenario, kw):
     return out, rows
 
 
-@pytest.mark.parametrize("scenario,kw", [
-    ("setup1", {"duration_s": 0.2}),
-    ("two-marbles", {"duration_s": 0.2, "action_mode": "actuators"}),
+@pytest.mark.parametrize("scenario,kw,fill", [
+    ("setup1", {"duration_s": 0.2}, True),
+    # without numpy's random_standard_normal_fill: each Generator's standard_normal
+    ("setup1", {"duration_s": 0.2}, False),
+    ("two-marbles", {"duration_s": 0.2, "action_mode": "actuators"}, True),
 ])
-def test_vector_env_frames_made_when_read_are_the_eager_ones(monkeypatch, scenario, kw):
+def test_vector_env_frames_made_when_read_are_the_eager_ones(monkeypatch, scenario, kw, fill):
+    if not fill:
+        monkeypatch.setattr(camera, "_FILL", None)
+    else:
+        assert camera._normal_fill() is not None  # (numpy's function is there)
     eager, rows0 = _run_vector(monkeypatch, False, scenario, kw)
     lazy, rows1 = _run_vector(monkeypatch, True, scenario, kw)
     assert rows0 == 0 and rows1 > 0  # the rows path was taken (and only when deferred)
