@@ -199,11 +199,7 @@ def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
         if lib is None or fill is None or type(rng) is not gen:
             d[j] = rng.standard_normal(n2)
             continue
-        bg = cam._bitgen
-        if bg is None or bg[0] is not rng:  # (its bit generator's bitgen_t *, as an int)
-            bg = cam._bitgen = (rng, int(fill[0].cast("uintptr_t",
-                                                     rng.bit_generator.cffi.bit_generator)))
-        addrs.append(bg[1])
+        addrs.append(cam.bitgen_address())
         at.append(j)
     if addrs:
         from sandbox.world.kernel import ffi as kffi
@@ -225,11 +221,14 @@ def _normal_fill() -> Any:
     if _FILL is False:
         _FILL = None
         try:
+            import importlib
+
             import cffi
 
             ffi = cffi.FFI()
             ffi.cdef("void random_standard_normal_fill(void *bitgen, intptr_t cnt, double *out);")
-            lib = ffi.dlopen(np.random._generator.__file__)
+            # (numpy's Generator extension exports it: numpy.random's cffi example's route)
+            lib = ffi.dlopen(importlib.import_module("numpy.random._generator").__file__)
             f = lib.random_standard_normal_fill
             _FILL = (ffi, f, int(ffi.cast("uintptr_t", f)))
         except (ImportError, OSError, AttributeError):  # then each Generator's own call
@@ -276,6 +275,17 @@ class CameraModel:
                 fr.append(ex.frame(j, fps))
             self.due_rows.clear()
         return self._frames
+
+    def bitgen_address(self) -> int:
+        """The address of the generator's bit generator state (numpy's ``bitgen_t``, what
+        :func:`draw_rows` gives numpy's ``random_standard_normal_fill``); kept while
+        ``rng`` is the same object. Only for a numpy Generator."""
+        bg = self._bitgen
+        rng = self.rng
+        if bg is None or bg[0] is not rng:
+            bg = self._bitgen = (rng, int(_normal_fill()[0].cast(
+                "uintptr_t", rng.bit_generator.cffi.bit_generator)))
+        return bg[1]
 
     @property
     def next_frame_time_s(self) -> float:
