@@ -135,6 +135,107 @@ class Frame:
         return f"Frame(index={self.index}, t_s={self.t_s!r}, ids={self.ids})"
 
 
+class Exposures:
+    """Frames of several plain cameras exposed together, one a camera (row ``j``), each row
+    what its camera's :meth:`CameraModel.expose` makes a :class:`Frame` of: the frame's
+    index, marble ids, true positions as given and its noise, drawn from that camera's own
+    generator at exposure into row ``j`` of ``draws`` (:func:`draw_rows`). A row becomes
+    its camera's :class:`Frame` only when that camera's frames are read
+    (:attr:`CameraModel.frames`: the same Frame, bit for bit); the ensemble's batched
+    measurement reads the rows as they are (``sandbox.ensemble._frames_xy``), without a
+    Frame a camera a tick.
+
+    Public, read-only by convention: ``n`` (marbles a row), ``draws`` (``(rows, 2 n)``:
+    each row's standard normal draws, x's then y's, where its ``sigma > 0``; zeros
+    elsewhere), and lists over the rows: ``index``, ``ids``, ``xt``, ``yt`` (the true x
+    and y, m, ``n`` a row, row after row), ``sigma`` and ``pixel`` (each row's noise std
+    and pixel size, m; a row has noise draws exactly where its std is > 0, as
+    :meth:`CameraModel.expose` draws them).
+    """
+
+    __slots__ = ("n", "draws", "index", "ids", "xt", "yt", "sigma", "pixel")
+
+    def __init__(self, n: int, rows: int):
+        self.n = n
+        self.draws = np.zeros((rows, 2 * n))
+        self.index: list[int] = []
+        self.ids: list[tuple[int, ...]] = []
+        self.xt: list[float] = []
+        self.yt: list[float] = []
+        self.sigma: list[float] = []
+        self.pixel: list[float] = []
+
+    def noise(self, j: int) -> np.ndarray | None:
+        """Row ``j``'s draws (a view of its row of ``draws``), or None (no noise)."""
+        return self.draws[j] if self.sigma[j] > 0.0 else None
+
+    def frame(self, j: int, fps: float) -> Frame:
+        """Row ``j`` as the :class:`Frame` its camera's :meth:`CameraModel.expose` makes."""
+        n, k = self.n, self.index[j]
+        return Frame(k, k / fps, self.ids[j], self.xt[j * n:(j + 1) * n],
+                     self.yt[j * n:(j + 1) * n], self.noise(j), self.sigma[j], self.pixel[j])
+
+
+def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
+              lib: Any = None) -> None:
+    """The noise of row ``rows[k]`` of ``ex``, camera ``cams[k]``'s, in order: what its
+    :meth:`CameraModel.expose` draws (``2 n`` standard normals from its generator), in
+    place in ``ex.draws``. A numpy Generator's through numpy's own
+    ``random_standard_normal_fill`` on its bit generator (the C function
+    ``Generator.standard_normal`` calls: the same numbers and generator state, without
+    its Python call; numpy's documented cffi route), every row in one call of the compiled
+    kernel ``lib`` (``fm_normal_rows``); without the kernel, or a camera whose generator
+    is not a numpy Generator (the ensemble's block of draws), by its ``standard_normal``."""
+    if not cams:
+        return
+    n2 = 2 * ex.n
+    d = ex.draws
+    fill = _normal_fill()
+    gen = np.random.Generator
+    addrs: list[int] = []
+    at: list[int] = []
+    for cam, j in zip(cams, rows, strict=True):
+        rng = cam.rng
+        if lib is None or fill is None or type(rng) is not gen:
+            d[j] = rng.standard_normal(n2)
+            continue
+        addrs.append(cam.bitgen_address())
+        at.append(j)
+    if addrs:
+        from sandbox.world.kernel import ffi as kffi
+
+        a = np.array(addrs, np.uintp)
+        r = np.array(at, np.intc)
+        lib.fm_normal_rows(kffi.cast("fm_normal_fill_fn", fill[2]),
+                           kffi.cast("uintptr_t *", a.ctypes.data),
+                           kffi.cast("int *", r.ctypes.data), len(addrs), n2,
+                           kffi.cast("double *", d.ctypes.data))
+
+
+#: (ffi, numpy's random_standard_normal_fill, its address); None: not there; False: not read
+_FILL: Any = False
+
+
+def _normal_fill() -> Any:
+    global _FILL
+    if _FILL is False:
+        _FILL = None
+        try:
+            import importlib
+
+            import cffi
+
+            ffi = cffi.FFI()
+            ffi.cdef("void random_standard_normal_fill(void *bitgen, intptr_t cnt, double *out);")
+            # (numpy's Generator extension exports it: numpy.random's cffi example's route)
+            lib = ffi.dlopen(importlib.import_module("numpy.random._generator").__file__)
+            f = lib.random_standard_normal_fill
+            _FILL = (ffi, f, int(ffi.cast("uintptr_t", f)))
+        except (ImportError, OSError, AttributeError):  # then each Generator's own call
+            pass
+    return _FILL
+
+
 class CameraModel:
     """Frame timing, latency, noise and quantisation of the synthetic camera.
 
@@ -157,7 +258,34 @@ class CameraModel:
         self.rng = rng
         self.prefill = prefill
         self.next_index = 0
-        self.frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        self._frames: deque[Frame] = deque(maxlen=self.latency_frames + 1)
+        # exposed, not yet made Frames: (Exposures, row), oldest first, at
+        # most the deque's length (older ones would have left it); public, read-only by
+        # convention (the ensemble's batched measurement reads the delivered one's row)
+        self.due_rows: deque[tuple[Exposures, int]] = deque(maxlen=self.latency_frames + 1)
+        self._bitgen: tuple[Any, Any] | None = None  # (rng, its bitgen_t *): draw_rows'
+
+    @property
+    def frames(self) -> deque[Frame]:
+        """The last ``latency_frames + 1`` exposures, oldest first (the deque the camera
+        keeps; rows exposed by :meth:`expose_row` made Frames first)."""
+        if self.due_rows:
+            fr, fps = self._frames, self.fps
+            for ex, j in self.due_rows:
+                fr.append(ex.frame(j, fps))
+            self.due_rows.clear()
+        return self._frames
+
+    def bitgen_address(self) -> int:
+        """The address of the generator's bit generator state (numpy's ``bitgen_t``, what
+        :func:`draw_rows` gives numpy's ``random_standard_normal_fill``); kept while
+        ``rng`` is the same object. Only for a numpy Generator."""
+        bg = self._bitgen
+        rng = self.rng
+        if bg is None or bg[0] is not rng:
+            bg = self._bitgen = (rng, int(_normal_fill()[0].cast(
+                "uintptr_t", rng.bit_generator.cffi.bit_generator)))
+        return bg[1]
 
     @property
     def next_frame_time_s(self) -> float:
@@ -167,11 +295,13 @@ class CameraModel:
     def expose(self, index: int, ids: tuple[int, ...], xt: list, yt: list) -> Frame:
         """Exposure ``index`` of the marbles ``ids`` at true ``xt``, ``yt`` (m); its noise is
         drawn now, from the run's generator. Does not queue it (:meth:`capture` does)."""
-        n = len(xt)
-        e = None
-        if self.noise_std_m > 0.0 and n:
-            e = self.rng.standard_normal(2 * n)
-        return Frame(index, index / self.fps, ids, xt, yt, e, self.noise_std_m, self.pixel_size_m)
+        return Frame(index, index / self.fps, ids, xt, yt, self._noise(len(xt)),
+                     self.noise_std_m, self.pixel_size_m)
+
+    def _noise(self, n: int) -> np.ndarray | None:
+        """A frame of ``n`` marbles' noise draws (x's, then y's), from the run's generator
+        (:func:`draw_rows` draws an :class:`Exposures` row so, in place)."""
+        return self.rng.standard_normal(2 * n) if self.noise_std_m > 0.0 and n else None
 
     def capture(self, ids: Sequence[int], x_m: Sequence[float], y_m: Sequence[float]) -> Frame:
         """Expose the next frame with the true positions at its exposure time."""
@@ -185,6 +315,24 @@ class CameraModel:
         self.frames.append(f)
         self.next_index += 1
         return f
+
+    def delivered_parts(self) -> tuple[tuple[int, ...], Sequence[float], Sequence[float],
+                                       np.ndarray | None, float, float] | None:
+        """What :attr:`delivered` is made of, without making a Frame of a row: its marble
+        ids, true x and y (m) as given, noise draws (x's, then y's, or None), noise std and
+        pixel size (m) (:class:`Frame`'s public fields); None when none is delivered yet."""
+        due, back = self.due_rows, self.latency_frames + 1
+        if len(due) >= back:
+            ex, j = due[-back]
+            n = ex.n
+            return (ex.ids[j], ex.xt[j * n:(j + 1) * n], ex.yt[j * n:(j + 1) * n], ex.noise(j),
+                    ex.sigma[j], ex.pixel[j])
+        fr = self._frames
+        i = len(fr) + len(due) - back  # the deque's entry once the rows are appended
+        if i < 0:
+            return None
+        f = fr[i]
+        return f.ids, f.x_true_list_m, f.y_true_list_m, f.noise, f.sigma_m, f.pixel_m
 
     @property
     def newest(self) -> Frame | None:
@@ -227,7 +375,8 @@ class CameraModel:
     def restore(self, s: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
         self.next_index = s["next_index"]
-        self.frames = deque(s["frames"], maxlen=self.latency_frames + 1)
+        self.due_rows.clear()
+        self._frames = deque(s["frames"], maxlen=self.latency_frames + 1)
 
 
 # -- parameter block camera.* (see sandbox.blocks) ------------------------------------------------
