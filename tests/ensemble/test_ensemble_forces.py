@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from failing_forces import fails_for_seed  # tests/ is on sys.path (tests/conftest.py)
 
 from sandbox.ensemble import Ensemble, batching_note
 from sandbox.errors import ConfigError
@@ -111,25 +112,8 @@ def test_a_per_member_force_runs_member_by_member_and_says_so(tmp_path):
     assert got == _alone(ps[2], tmp_path, 2)
 
 
-@dataclasses.dataclass(frozen=True)
-class FailsForSeed:
-    """Non-finite on the members whose seed is ``seed`` from ``t_s`` on."""
-
-    seed: int = 2
-    t_s: float = 0.2
-    name: str = "fails"
-
-    def forces_n(self, ctx: ForceContext) -> np.ndarray:
-        out = np.zeros((ctx.members, ctx.n, 2))
-        if ctx.t_s >= self.t_s - 1e-9:
-            seeds = np.array([p.sim.seed for p in ctx.member_params])
-            out[seeds == self.seed] = np.inf
-        return out
-
-
 def test_a_force_failing_for_one_member_ends_that_member_only(tmp_path):
-    kv = {"forces.fails.impl": f"{__name__}:FailsForSeed"}
-    ps = _members(4, 0.5, **kv)
+    ps = _members(4, 0.5, **fails_for_seed(2))
     res = Ensemble(get("setup1"), ps).run()
     assert res[2].error == "force 'fails' returned a non-finite value at t = 0.2 s (marble id 0)"
     with pytest.raises(Exception, match="non-finite value at t = 0.2 s") as e:

@@ -17,37 +17,19 @@ import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
+from failing_forces import fails_for_seed  # tests/ is on sys.path (tests/conftest.py)
 
 import sandbox.ensemble as ensemble
 from sandbox.cli import main
 from sandbox.sweep.batched_executor import execute_ensemble
 from sandbox.sweep.sweep import RunTask, execute_run
 from sandbox.tasks import get
-from sandbox.world.forces import ForceContext
 
 MACHINE = ("wall_s", "realtime_factor")  # the machine's: not the run's
 
 
-@dataclasses.dataclass(frozen=True)
-class FailsForSeed:
-    """Non-finite on the members whose seed is ``seed`` from ``t_s`` on (a physics error
-    mid-run: the world refuses the step)."""
-
-    seed: int = 1
-    t_s: float = 0.2
-    name: str = "fails"
-
-    def forces_n(self, ctx: ForceContext) -> np.ndarray:
-        out = np.zeros((ctx.members, ctx.n, 2))
-        if ctx.t_s >= self.t_s - 1e-9:
-            seeds = np.array([p.sim.seed for p in ctx.member_params])
-            out[seeds == self.seed] = np.inf
-        return out
-
-
-FAILS = {"forces.fails.impl": f"{__name__}:FailsForSeed"}
+FAILS = fails_for_seed(1)  # member seed 1 fails at 0.2 s
 
 
 def _tasks(scenario: str, out: Path, n: int, duration: float, base=None, plant=None):
