@@ -235,6 +235,22 @@ def clock() -> FakeClock:
     return FakeClock()
 
 
+@pytest.fixture(scope="session")
+def arduino_core(tmp_path_factory) -> Callable[[str], tuple[Path, list[str]]]:
+    """``arduino_core(board)``: the Arduino core's objects for ``board``, built on first use and
+    kept for the session (tests/hardware/_avr.py; the avr tests share one xdist group)."""
+    from _avr import build_core
+
+    made: dict[str, tuple[Path, list[str]]] = {}
+
+    def get(board: str) -> tuple[Path, list[str]]:
+        if board not in made:
+            made[board] = build_core(board, tmp_path_factory.mktemp(f"arduino-{board}"))
+        return made[board]
+
+    return get
+
+
 @pytest.fixture
 def pty_emulator():
     emu = PtyEmulator()
