@@ -281,6 +281,8 @@ def reference() -> dict[str, str]:
     return _run("default", True)
 
 
+# one worker: the reference (a subprocess of every controller and scenario) made once
+@pytest.mark.xdist_group("cpu_settings")
 @pytest.mark.parametrize("setting", [s for s in SETTINGS if s != "default"])
 def test_every_controller_is_bit_identical_under_every_cpu_setting(setting, reference):
     got = _run(setting, True)

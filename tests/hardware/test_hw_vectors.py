@@ -26,6 +26,9 @@ CASES = json.loads(VECTORS.read_text())
 VECTOR_CONFIG = FirmwareConfig(current_cont_a=1.2)
 GXX = shutil.which("g++")
 needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not installed: C++ core not tested")
+# one worker: the module's core_exe is built once, into the one hardware/firmware/build (two
+# workers each built it there at once)
+pytestmark = pytest.mark.xdist_group("hw_vectors")
 
 
 def run_python_case(case: dict) -> list[str]:

@@ -29,6 +29,9 @@ By = pytest.importorskip("selenium.webdriver.common.by").By
 ActionChains = pytest.importorskip("selenium.webdriver.common.action_chains").ActionChains
 Keys = pytest.importorskip("selenium.webdriver.common.keys").Keys
 
+# one worker: one Chromium for the module (the browser fixture), not one on each
+pytestmark = pytest.mark.xdist_group("browser")
+
 ATTACH_BGR = (192, 101, 21)  # the page's colour of attach markers, #1565c0
 
 
