@@ -4,7 +4,8 @@ The golden checksums (tests/world/test_golden.py), the paper's claims
 (tests/tasks/test_reproduction.py) and the needle's default extract
 (tests/world/test_world_needle.py) check the same seeded runs: each is run once here (as
 ``sandbox run NAME --seed S --no-plots``, in process) and read by all of them. Callers only
-read the result (rows, metrics).
+read the result (rows, metrics). The tests that read them are marked :data:`ON_ONE_WORKER`:
+with pytest-xdist each worker has its own session, and a run read on both was made twice.
 """
 
 from __future__ import annotations
@@ -13,7 +14,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 _RUNS: dict[tuple[str, int, tuple[str, ...]], Any] = {}
+#: the mark of a test (or module) that reads the seeded runs: all such tests on one xdist worker
+ON_ONE_WORKER = pytest.mark.xdist_group("seeded_runs")
 _FOLDER = tempfile.TemporaryDirectory(prefix="seeded-runs-")  # removed when the session ends
 
 

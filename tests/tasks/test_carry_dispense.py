@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 import pytest
+from seeded_runs import ON_ONE_WORKER
 from test_reproduction import run_result
 
 from sandbox.magnetics.model import build_field_model
@@ -85,6 +86,7 @@ def test_the_bond_breaks_when_its_tension_crosses_the_pull_off(law):
     assert _bond_tension_n(p, -_fm_force_n(p, x_early, (180.0, 0.0)), -v) < limit
 
 
+@ON_ONE_WORKER  # seed 0: the seeded run (tests/seeded_runs.py)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_path_factory):
     mod = get("carry")

@@ -1,7 +1,9 @@
 """The paper's claims, checked on seeded full-length runs (see docs/reproduction.md)."""
 
 import pytest
-from seeded_runs import seeded_run  # tests/ is on sys.path (tests/conftest.py)
+from seeded_runs import ON_ONE_WORKER, seeded_run  # tests/ is on sys.path (tests/conftest.py)
+
+pytestmark = ON_ONE_WORKER  # the golden checksums' runs, made once
 
 
 def run_result(name, tmp_path_factory, **sets):

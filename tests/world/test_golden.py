@@ -23,8 +23,9 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ (also as a script)
-from seeded_runs import seeded_run  # noqa: E402
+from seeded_runs import ON_ONE_WORKER, seeded_run  # noqa: E402
 
+pytestmark = ON_ONE_WORKER  # the runs other tests read too, made once
 GOLDEN = Path(__file__).with_name("golden_checksums.json")
 SEEDS = (0, 1)
 

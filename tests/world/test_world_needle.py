@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from _world_helpers import quiet
+from seeded_runs import ON_ONE_WORKER, seeded_run  # tests/ is on sys.path (tests/conftest.py)
 
 from sandbox.magnetics.model import build_field_model
 from sandbox.magnetics.plant_io import ActuatorCommand
@@ -189,9 +190,8 @@ def test_a_pipette_too_small_for_the_core_stops_full():
     assert w.state()["needle_volume_m3"] == pytest.approx(cap, rel=1e-12)
 
 
+@ON_ONE_WORKER  # the session's seeded run (tests/seeded_runs.py), made once
 def test_default_extract_takes_up_the_whole_core():
-    from seeded_runs import seeded_run  # the session's seeded run (tests/seeded_runs.py)
-
     m = seeded_run("extract", 0).metrics
     assert m["outcome"] == "extraction_complete"
     assert m["stopped_by"] == "extraction_complete"
