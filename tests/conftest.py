@@ -14,6 +14,14 @@ def pytest_addoption(parser):
                      help="serial port of a real rig; runs tests/hardware/test_real_rig.py")
 
 
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``slow`` (several seconds each) first, the rest in their order.
+    pytest-xdist hands the tests out in this order as the workers ask (after the xdist
+    groups, largest first): a long test handed out last kept one worker busy after the other
+    had run out of tests. Every worker sorts the same collection alike."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture
 def rig_port(request):
     """The real rig's port, or skip (hardware tests are opt-in)."""

@@ -45,6 +45,7 @@ print(sum(c.stats.cache_misses.values()),
 """
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_an_unwritable_package_keeps_its_compiled_kernels_in_the_sandbox_cache(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env.update(FM_SANDBOX_CACHE=str(tmp_path / "cache"), HOME=str(tmp_path / "home"),

@@ -47,6 +47,7 @@ def last_tx(trace: Path) -> str:
     return lines[-1].split(" tx ", 1)[1]
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_setup1_on_the_emulator_tracks_like_the_simulation(emulators, tmp_path, capsys):
     emu = emulators(seed=3)
     out = tmp_path / "hw"

@@ -188,6 +188,7 @@ def test_a_frozen_camera_is_a_safe_stop_no_response(emulators, tmp_path):
 # ------------------------------------------------------------------ item 5: kill -9
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_kill_9_mid_run_leaves_whole_rows_and_loses_at_most_the_row_in_flight(emulators,
                                                                               tmp_path):
     """The rig's log is written a whole row per write: after SIGKILL it ends in a whole row

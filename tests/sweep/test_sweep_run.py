@@ -22,6 +22,7 @@ def _metrics_by_run(path):
     return {r["run_id"]: {k: v for k, v in r.items() if k not in MACHINE_COLUMNS} for r in rows}
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_local_pool_and_dask_give_identical_tables(tmp_path):
     a, b = tmp_path / "pool", tmp_path / "dask"
     assert main(["sweep", "setup1", *GRID, *SHORT, "--workers", "2", "--no-run-dirs",

@@ -193,6 +193,7 @@ def test_latency_profile_finds_the_planted_frames(runs):
     assert min(res.latency_profile, key=res.latency_profile.get) == 2
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_fit_setup3_two_runs_and_fitted_toml(runs, tmp_path):
     out = tmp_path / "f" / "fitted.toml"
     rc = main(
@@ -367,6 +368,7 @@ def test_skipped_ticks_are_put_back_on_the_tick_grid(runs, tmp_path):
     assert abs(res.estimate["marble.beta"] - PLANT["marble.beta"]) < 4 * res.se["marble.beta"]
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_a_flat_latency_profile_warns(tmp_path):
     """Issue 27 item 6: a run that barely moves (5 % of the design amplitudes, 8 s) does not
     determine the latency (planted 1, fitted 2 here): the profile's next-best cost is within
@@ -410,6 +412,7 @@ def test_carry_fit_recovers_the_liquid_marbles_drag_and_the_bonds_strength(tmp_p
     assert p.liquid.beta == rep["estimate"]["liquid.beta"]
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_validate_replays_a_held_out_run_at_its_own_delay(runs):
     """Issue 27 item 6: with a rig fit's sub-frame delay (here a made-up 0.4 frame) the
     held-out run is replayed at the delay it has itself (a simulated run: whole frames, ~0),

@@ -7,6 +7,7 @@ makes the white likelihood-ratio statistic too large."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.stats import t as student_t
 
 from sandbox.params import override
@@ -62,6 +63,7 @@ def test_a_barely_moving_run_warns_through_the_segment_test(tmp_path):
     assert len(flat) == 1 and "segments the next-best latency" in flat[0], res.warnings
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_a_half_frame_delay_is_not_called_flat(tmp_path):
     """A rig's delay falls between frames: 2 and 3 whole frames with their fitted fractions
     (+-0.75) both reach the same 2.5-frame delay at equal cost. That is not a flat profile

@@ -140,6 +140,7 @@ def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_
         "rig",
     ],
 )
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_issue_27_dispense_stays_dispensed(preset, tmp_path):
     """One detach after the dispense command, no re-attach in settle_s, the liquid marble at
     rest in the water (not closing on the FM) at least 4 capillary lengths (surface gap) from
@@ -327,6 +328,7 @@ def test_without_detach_events_the_measured_gap_marks_the_release():
     assert carry_metrics(rows, [], None, t0)["outcome"] == "not_released"
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_the_2_mm_needs_a_drag_at_which_the_fm_cannot_carry_the_liquid_marble(tmp_path):
     """The decision figure of docs/fidelity.md ("What it would take"): with Schiller-Naumann
     drag the liquid marble stays within about 2 mm only at 8 times that drag, and then the FM

@@ -60,6 +60,7 @@ def test_overwrite_of_a_live_run_is_refused_with_its_pid(tmp_path, capsys):
     assert json.loads((out / "metrics.json").read_text())["scenario"] == "setup1"
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_two_runs_with_overwrite_at_once_never_mix(tmp_path):
     """`sandbox run --overwrite` on the folder of a `sandbox run` that is still going: refused
     (exit 2, its pid); the folder ends with the first run's params and metrics, not a mix."""

@@ -5,6 +5,7 @@ the machine's fields and the path taken)."""
 
 from __future__ import annotations
 
+import pytest
 from lean_pair import lean_and_loop, same_folders
 
 from sandbox.params import override
@@ -16,6 +17,7 @@ SHORT = {"task.duration_s": 30.0, "task.liquid_x_m": 0.012, "task.dispense_s": 6
          "task.period_s": 40.0, "task.settle_s": 1.0}
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_a_carry_run_on_the_lean_loop_writes_run_loops_bytes(tmp_path):
     p = override(MODULE.default_params(), SHORT)
     out = lean_and_loop(tmp_path, MODULE, p, (0.0, 5.0, 20.0), plots=True)

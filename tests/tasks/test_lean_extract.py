@@ -24,6 +24,7 @@ MODES = {
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_an_extract_run_on_the_lean_loop_writes_run_loops_bytes(tmp_path, mode):
     p = override(MODULE.default_params(), {**SHORT, **MODES[mode]})
     out = lean_and_loop(tmp_path, MODULE, p, (0.0, 3.0, 6.0), plots=True)

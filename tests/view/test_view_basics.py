@@ -546,6 +546,7 @@ def test_how_a_run_ended_is_shown_as_alarms_and_states(tmp_path):
     assert ok.status()["state"] == "stopped" and ok.status()["alarms"] == []
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_a_stop_on_the_rigs_waiting_page_cancels_the_run_before_the_coils_are_enabled(
         tmp_path, procs):
     """``hw run --live --live-wait``: a Stop while the host waits for its page ends it before

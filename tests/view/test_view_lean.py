@@ -32,6 +32,7 @@ def _watched_hook(frames: dict[int, np.ndarray]) -> LiveHook:
     return hook
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_live_on_the_lean_loop_is_the_same_run_and_feeds_the_page_the_same(tmp_path):
     m = get("setup1")
     p = resolve_params(m, duration_s=12.0)  # 361 ticks: chunks end at ticks 255 and 360

@@ -107,6 +107,7 @@ def test_no_compiler_falls_back_to_python(monkeypatch, tmp_path):
         ("extract", 40.0),  # penetration, 20 s of the pipette's uptake
     ],
 )
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_scenarios_identical_on_both_paths(name, duration, tmp_path, monkeypatch):
     mod = get(name)
     res = {}
