@@ -192,41 +192,12 @@ def test_disconnect_stops_the_host_with_a_one_line_error(emulators, tmp_path):
     assert "ZERO" in hw["safe_stop"]["last_command"]
 
 
-def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
+def _signal_mid_run(emulators, tmp_path, sig, *extra):
+    """A 30 s setup1 run on an emulator (``hw run``, a child), sent ``sig`` once its log has
+    30 rows: ``(its exit status, its stderr, its run folder, the emulator)``."""
     emu = emulators()
     out = tmp_path / "hw"
-    host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
-                            preexec_fn=host_priority)
-    try:
-        assert _wait_for(lambda: (out / "log.csv").is_file()
-                         and len(read_log(out / "log.csv")) > 30, 90)  # generous: a hang
-        host.send_signal(signal.SIGINT)
-        host.wait(60)  # generous: a loaded machine
-        err = host.stderr.read()
-    finally:
-        if host.poll() is None:
-            host.kill()
-            host.wait()
-        host.stdout.close()
-        host.stderr.close()
-    assert host.returncode == 130, err
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["interrupted"] is True and m["status"] == "interrupted"
-    assert m["hardware"]["signal"] == "SIGINT"
-    assert m["hardware"]["zero_sent"] and m["hardware"]["exit_reason"] == "interrupted"
-    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
-
-
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
-    """SIGHUP (a closed terminal) used to kill the host without zeroing; both now end the run
-    as SIGINT does: ZERO on the wire, metrics written, exit 130."""
-    emu = emulators()
-    out = tmp_path / "hw"
-    trace = tmp_path / "trace.txt"
-    host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots", "--trace",
-                                    str(trace)),
+    host = subprocess.Popen(hw_args(emu, out, "setup1", 30.0, "--no-plots", *extra),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
                             preexec_fn=host_priority)
     try:
@@ -241,7 +212,26 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
             host.wait()
         host.stdout.close()
         host.stderr.close()
-    assert host.returncode == 130, err
+    return host.returncode, err, out, emu
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_zeroes(emulators, tmp_path):
+    rc, err, out, emu = _signal_mid_run(emulators, tmp_path, signal.SIGINT)
+    assert rc == 130, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and m["status"] == "interrupted"
+    assert m["hardware"]["signal"] == "SIGINT"
+    assert m["hardware"]["zero_sent"] and m["hardware"]["exit_reason"] == "interrupted"
+    assert float(emu.wait_host_gone()[-1]["current_a"]) == 0.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_end_the_run_like_ctrl_c(emulators, tmp_path, sig):
+    """SIGHUP (a closed terminal) used to kill the host without zeroing; both now end the run
+    as SIGINT does: ZERO on the wire, metrics written, exit 130."""
+    trace = tmp_path / "trace.txt"
+    rc, err, out, emu = _signal_mid_run(emulators, tmp_path, sig, "--trace", str(trace))
+    assert rc == 130, err
     assert f"interrupted by {sig.name}" in err and len(err.strip().splitlines()) == 1
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "interrupted" and m["interrupted"] is True and m["error"] is None

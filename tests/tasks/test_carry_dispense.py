@@ -48,6 +48,19 @@ def _bond_tension_n(params, f_fm_n: float, v_m_s: float) -> float:
     return (m2 * f_fm_n + v_m_s * (m1 * c2 - m2 * c1)) / (m1 + m2)
 
 
+def _pair_capillarity(params) -> tuple[float, float, float, float, float]:
+    """The capillary length (m), the FM's and the liquid marble's radii (m) and sigmas of
+    ``params`` (sandbox.world.capillary_law): ``(lc, r1, r2, s1, s2)``."""
+    from sandbox.world.capillary_law import capillary_length_m, sigma
+
+    ch, mk, lq = params.channel, params.marble, params.liquid
+    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
+    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    return lc, r1, r2, s1, s2
+
+
 def _dispense_from_rest(params):
     """The pair at rest at -3 cm, then the dispense command: events and the pair a tick
     before the bond broke."""
@@ -163,19 +176,14 @@ def test_the_end_walls_meniscus_outpushes_the_captured_fms_pull_on_the_liquid_ma
     (0.5 s relaxation time), it re-attaches without the walls and is pushed away with them."""
     from sandbox.world.capillary_law import (
         capillary_charge_m,
-        capillary_length_m,
         cheerios_force_n,
-        sigma,
         wall_force_n,
         wall_meniscus_height_m,
     )
 
     p = resolve_params(get("carry"), seed=0, preset="rig")
-    ch, mk, lq = p.channel, p.marble, p.liquid
-    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    ch = p.channel
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
     q2, h0 = capillary_charge_m(r2, s2, lc), wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
     for l_m in np.linspace(3.5e-3, 0.03, 50):  # the FM's centre r1 from the wall
         push = wall_force_n(l_m + r1, q2, h0, ch.surface_tension_n_m, lc)
@@ -212,20 +220,14 @@ def test_with_the_pairs_images_in_the_walls_the_fm_would_outpull_the_end_wall():
 
     from sandbox.world.capillary_law import (
         capillary_charge_m,
-        capillary_length_m,
         cheerios_prefactor_n,
-        sigma,
         wall_force_n,
         wall_meniscus_height_m,
     )
 
     p = resolve_params(get("carry"), seed=0, preset="rig")
-    ch, mk, lq = p.channel, p.marble, p.liquid
-    g, w = ch.surface_tension_n_m, ch.width_m
-    lc = capillary_length_m(g, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    g, w = p.channel.surface_tension_n_m, p.channel.width_m
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
     pre = cheerios_prefactor_n(r1, r2, s1, s2, g, lc)
     h0 = wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
     q2 = capillary_charge_m(r2, s2, lc)
@@ -407,15 +409,12 @@ def test_no_dispense_design_keeps_the_liquid_marble_4_capillary_lengths_off_on_t
     (``test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break``); and breaking
     the bond while the pair moves right (the liquid marble leaving away from the FM) would need
     the FM moving right inside that zone."""
-    from sandbox.world.capillary_law import capillary_length_m, cheerios_force_n, sigma
+    from sandbox.world.capillary_law import cheerios_force_n
 
     p = resolve_params(get("carry"), seed=0)
     assert p.drag.law == "stokes" and not p.walls.enabled
     ch, mk, lq = p.channel, p.marble, p.liquid
-    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
 
     def pull(l_m):
         return p.capillary.scale * cheerios_force_n(
