@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 import pytest
+from seeded_runs import ON_ONE_WORKER
 from test_reproduction import run_result
 
 from sandbox.magnetics.model import build_field_model
@@ -45,6 +46,19 @@ def _bond_tension_n(params, f_fm_n: float, v_m_s: float) -> float:
     r2 = (3 * params.liquid.volume_m3 / (4 * math.pi)) ** (1 / 3)
     c2 = 6 * math.pi * params.liquid.beta * r2 * params.liquid.viscosity_pa_s
     return (m2 * f_fm_n + v_m_s * (m1 * c2 - m2 * c1)) / (m1 + m2)
+
+
+def _pair_capillarity(params) -> tuple[float, float, float, float, float]:
+    """The capillary length (m), the FM's and the liquid marble's radii (m) and sigmas of
+    ``params`` (sandbox.world.capillary_law): ``(lc, r1, r2, s1, s2)``."""
+    from sandbox.world.capillary_law import capillary_length_m, sigma
+
+    ch, mk, lq = params.channel, params.marble, params.liquid
+    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
+    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
+    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
+    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    return lc, r1, r2, s1, s2
 
 
 def _dispense_from_rest(params):
@@ -85,6 +99,7 @@ def test_the_bond_breaks_when_its_tension_crosses_the_pull_off(law):
     assert _bond_tension_n(p, -_fm_force_n(p, x_early, (180.0, 0.0)), -v) < limit
 
 
+@ON_ONE_WORKER  # seed 0: the seeded run (tests/seeded_runs.py)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_path_factory):
     mod = get("carry")
@@ -138,6 +153,7 @@ def test_carry_detaches_once_near_the_magnet_and_measures_the_release(seed, tmp_
         "rig",
     ],
 )
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_issue_27_dispense_stays_dispensed(preset, tmp_path):
     """One detach after the dispense command, no re-attach in settle_s, the liquid marble at
     rest in the water (not closing on the FM) at least 4 capillary lengths (surface gap) from
@@ -160,19 +176,14 @@ def test_the_end_walls_meniscus_outpushes_the_captured_fms_pull_on_the_liquid_ma
     (0.5 s relaxation time), it re-attaches without the walls and is pushed away with them."""
     from sandbox.world.capillary_law import (
         capillary_charge_m,
-        capillary_length_m,
         cheerios_force_n,
-        sigma,
         wall_force_n,
         wall_meniscus_height_m,
     )
 
     p = resolve_params(get("carry"), seed=0, preset="rig")
-    ch, mk, lq = p.channel, p.marble, p.liquid
-    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    ch = p.channel
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
     q2, h0 = capillary_charge_m(r2, s2, lc), wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
     for l_m in np.linspace(3.5e-3, 0.03, 50):  # the FM's centre r1 from the wall
         push = wall_force_n(l_m + r1, q2, h0, ch.surface_tension_n_m, lc)
@@ -209,20 +220,14 @@ def test_with_the_pairs_images_in_the_walls_the_fm_would_outpull_the_end_wall():
 
     from sandbox.world.capillary_law import (
         capillary_charge_m,
-        capillary_length_m,
         cheerios_prefactor_n,
-        sigma,
         wall_force_n,
         wall_meniscus_height_m,
     )
 
     p = resolve_params(get("carry"), seed=0, preset="rig")
-    ch, mk, lq = p.channel, p.marble, p.liquid
-    g, w = ch.surface_tension_n_m, ch.width_m
-    lc = capillary_length_m(g, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    g, w = p.channel.surface_tension_n_m, p.channel.width_m
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
     pre = cheerios_prefactor_n(r1, r2, s1, s2, g, lc)
     h0 = wall_meniscus_height_m(p.walls.contact_angle_deg, lc)
     q2 = capillary_charge_m(r2, s2, lc)
@@ -325,6 +330,7 @@ def test_without_detach_events_the_measured_gap_marks_the_release():
     assert carry_metrics(rows, [], None, t0)["outcome"] == "not_released"
 
 
+@pytest.mark.slow  # several seconds: handed out first (tests/conftest.py)
 def test_the_2_mm_needs_a_drag_at_which_the_fm_cannot_carry_the_liquid_marble(tmp_path):
     """The decision figure of docs/fidelity.md ("What it would take"): with Schiller-Naumann
     drag the liquid marble stays within about 2 mm only at 8 times that drag, and then the FM
@@ -403,15 +409,12 @@ def test_no_dispense_design_keeps_the_liquid_marble_4_capillary_lengths_off_on_t
     (``test_only_where_every_actuator_setting_captures_the_fm_can_the_bond_break``); and breaking
     the bond while the pair moves right (the liquid marble leaving away from the FM) would need
     the FM moving right inside that zone."""
-    from sandbox.world.capillary_law import capillary_length_m, cheerios_force_n, sigma
+    from sandbox.world.capillary_law import cheerios_force_n
 
     p = resolve_params(get("carry"), seed=0)
     assert p.drag.law == "stokes" and not p.walls.enabled
     ch, mk, lq = p.channel, p.marble, p.liquid
-    lc = capillary_length_m(ch.surface_tension_n_m, ch.water_density_kg_m3)
-    r1, r2 = mk.radius_m, (3 * lq.volume_m3 / (4 * math.pi)) ** (1 / 3)
-    s1 = sigma(mk.density_kg_m3 / ch.water_density_kg_m3, mk.contact_angle_deg)
-    s2 = sigma(lq.density_kg_m3 / ch.water_density_kg_m3, lq.contact_angle_deg)
+    lc, r1, r2, s1, s2 = _pair_capillarity(p)
 
     def pull(l_m):
         return p.capillary.scale * cheerios_force_n(
