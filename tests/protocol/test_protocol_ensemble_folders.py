@@ -9,28 +9,9 @@ from __future__ import annotations
 import json
 
 import pytest
+from short_protocol import SHORT  # tests/ is on sys.path (tests/conftest.py)
 
 from sandbox.cli import main
-
-SHORT = """name = "short"
-setup = 1
-
-[[marbles]]
-id = "fm"
-kind = "ferrofluid"
-x_m = 0.0
-
-[[steps]]
-do = "move"
-marble = "fm"
-to_m = 0.004
-speed_m_s = 0.004
-on_schedule = true
-
-[[steps]]
-do = "hold"
-duration_s = 0.5
-"""
 
 MACHINE = {"wall_s", "realtime_factor", "kernel"}  # the machine's and the path taken
 

@@ -12,30 +12,11 @@ import json
 import math
 
 import numpy as np
+from short_protocol import SHORT  # tests/ is on sys.path (tests/conftest.py)
 
 from sandbox.cli import main
 from sandbox.protocol import Protocol
 from sandbox.protocol.runtime import make_world, protocol_params, run_protocol
-
-SHORT = """name = "short"
-setup = 1
-
-[[marbles]]
-id = "fm"
-kind = "ferrofluid"
-x_m = 0.0
-
-[[steps]]
-do = "move"
-marble = "fm"
-to_m = 0.004
-speed_m_s = 0.004
-on_schedule = true
-
-[[steps]]
-do = "hold"
-duration_s = 0.5
-"""
 
 
 def _rows(path):
