@@ -377,6 +377,10 @@ def test_live_scrub_back_shows_the_runs_frame_at_that_time(tmp_path):
         with pytest.raises(urllib.error.HTTPError) as e:  # nothing to show before the run
             urllib.request.urlopen(base + "/api/live/frame?t=1", timeout=10)
         assert e.value.code == 404
+        # the error's response holds the socket and pytest.raises' traceback makes a cycle:
+        # unclosed, it warned (ResourceWarning, an error here) in whichever test the
+        # collector ran next
+        e.value.close()
         module = get("carry")
         params = resolve_params(module, duration_s=20.0)
         run_scenario(module, params, tmp_path / "run", plots=False, screenshots_s=(),
