@@ -996,16 +996,14 @@ class Ensemble:
         """Member ``i``'s tick without a finite measurement, as run_loop's: its last command
         again (none yet: ``ActuatorCommand()``), from the second such tick in a row the safe
         command (current 0, the magnets held); not saturated, no force."""
-        from sandbox.control.loop import safe_command
+        from sandbox.control.loop import held
 
         self._missing[i] += 1
-        last = ActuatorCommand()
+        last = None
         if self._last is not None:  # the last tick's command list, else Setup 1's currents
             cmds, cur = self._last
             last = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
-        held = self._missing[i] < 2
-        return ActuationResult(last if held else safe_command(last), False,
-                               np.full(1, np.nan), "hold" if held else "no_frames")
+        return held(last, int(self._missing[i]), 1)
 
     def _lost_per_tick(self, valid, alive, errors, pi) -> None:
         """The per-tick path's members without a finite measurement on a tick: they hold
@@ -1958,6 +1956,8 @@ class _Lockstep:
         last command again (the first tick: ``ActuatorCommand()``), from the second such
         tick in a row the safe command (current 0, the magnets held), not saturated, the
         reason ``hold`` or ``no_frames``. Returns the tick's arrays with theirs."""
+        from sandbox.control.loop import held
+
         cols, nc = self.cols, self.nc
         assert cols.cur is not None
         f, force = f.copy(), np.asarray(force, float).copy()
@@ -1966,13 +1966,16 @@ class _Lockstep:
         for i in np.flatnonzero(hold).tolist():
             f[i * nc:(i + 1) * nc] = np.nan
             force[i * nc:(i + 1) * nc] = np.nan
-            safe = self.missing[i] >= 2
-            cur[i] = 0.0 if safe or k == 0 else cols.cur[k - 1, i]
+            # run_loop's rule (held) on the member's last current; the magnets stay where
+            # they were under either command
+            last = None if k == 0 else ActuatorCommand(float(cols.cur[k - 1, i]), ())
+            res = held(last, int(self.missing[i]), nc)
+            cur[i] = res.command.coil_current_a
             if ang is not None and cols.ang is not None:
                 ang[i] = cols.ang[k - 1, i]  # (k > 0: _lost)
             sat[i] = False
             self.notes.pop((k, i), None)
-            self.held[(k, i)] = "no_frames" if safe else "hold"
+            self.held[(k, i)] = res.reason
         return f, cur, ang, sat, force
 
     def _references(self, k: int, run: np.ndarray | None) -> None:

@@ -240,6 +240,17 @@ def safe_command(last: ActuatorCommand) -> ActuatorCommand:
     return ActuatorCommand(0.0, tuple(last.magnet_angles_deg))
 
 
+def held(last: ActuatorCommand | None, missing: int, n: int) -> ActuationResult:
+    """The tick without a finite measurement (the ``missing``-th in a row, >= 1) of ``n``
+    controlled marbles: the last command again (none yet: ``ActuatorCommand()``), from the
+    second such tick in a row the safe command; not saturated, no force (NaN, (n,) in N), the
+    reason ``hold`` or ``no_frames``. The one rule of run_loop, the envs and the ensembles."""
+    hold = last if last is not None else ActuatorCommand()
+    first = missing < 2
+    return ActuationResult(hold if first else safe_command(hold), False, np.full(n, np.nan),
+                           "hold" if first else "no_frames")
+
+
 #: Where the first tick falls after a frame on a plant whose frames arrive on a grid (the rig),
 #: in periods: soon after the frame (``measure`` waits for one that is late), so the sub-frame
 #: delay of the rig path stays well inside the half frame at which its whole-frame latency would
@@ -369,11 +380,7 @@ def run_loop(
             else:
                 missing += 1
                 f_des = np.full(len(ctl), np.nan)
-                hold = last_cmd if last_cmd is not None else ActuatorCommand()
-                cmd = hold if missing < 2 else safe_command(hold)
-                res = ActuationResult(
-                    cmd, False, np.full(len(ctl), np.nan), "hold" if missing < 2 else "no_frames"
-                )
+                res = held(last_cmd, missing, len(ctl))
             # the tick's commit: from its events to its row in the log and in the rows, a
             # stop signal waits (TickGuard): a tick is recorded whole (the supervisor's state,
             # the events, both rows) or, stopped before this point, not at all

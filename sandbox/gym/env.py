@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sandbox.control.loop import Tick, safe_command, supervise
+from sandbox.control.loop import Tick, held, supervise
 from sandbox.control.plant import Measurement, Plant
 from sandbox.control.policy import (
     ACTION_MODES,
@@ -592,10 +592,7 @@ class MarbleEnv(gym.Env):
         else:  # as the loop runner: hold one tick, then the safe command
             self._missing += 1
             f_des = np.full(self.n_controlled, np.nan)
-            hold = self._last_cmd if self._last_cmd is not None else ActuatorCommand()
-            cmd = hold if self._missing < 2 else safe_command(hold)
-            res = ActuationResult(cmd, False, np.full(self.n_controlled, np.nan),
-                                  "hold" if self._missing < 2 else "no_frames")
+            res = held(self._last_cmd, self._missing, self.n_controlled)
         supervised = False
         stop = ""
         if self._task_logic:
