@@ -26,8 +26,8 @@ CASES = json.loads(VECTORS.read_text())
 VECTOR_CONFIG = FirmwareConfig(current_cont_a=1.2)
 GXX = shutil.which("g++")
 needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not installed: C++ core not tested")
-# one worker: the module's core_exe is built once, into the one hardware/firmware/build (two
-# workers each built it there at once)
+# one worker: the module's core_exe is built once (into a temporary folder, so that two suites
+# run in one checkout do not build into the one hardware/firmware/build at once)
 pytestmark = pytest.mark.xdist_group("hw_vectors")
 
 
@@ -110,10 +110,10 @@ def _build(vectors: Path, build: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def core_exe() -> Path:
+def core_exe(tmp_path_factory) -> Path:
     if GXX is None:
         pytest.skip("g++ not installed: C++ core not tested")
-    return _build(VECTORS, FW / "build")
+    return _build(VECTORS, tmp_path_factory.mktemp("fw_build"))
 
 
 @needs_gxx
