@@ -652,11 +652,6 @@ class Ensemble:
                 x, valid, y = self._measure(idx, with_y=True)
             else:
                 x, valid = self._measure(idx)
-            if not valid[idx].all():  # lost frames: the members that hold, the others' end
-                self._lost_per_tick(valid, alive, errors, pi)
-                idx = np.flatnonzero(alive)
-                if idx.size == 0:
-                    break
             refs = np.array([ts[0](t - t0) for ts in uniq], float)
             xd, vd, ad = np.ascontiguousarray(refs[which].T)
             f_des, cur, sat, force, reasons, cmds = self._control(
@@ -1004,24 +999,6 @@ class Ensemble:
             cmds, cur = self._last
             last = cmds[i] if cmds is not None else ActuatorCommand(float(cur[i]), ())
         return held(last, int(self._missing[i]), 1)
-
-    def _lost_per_tick(self, valid, alive, errors, pi) -> None:
-        """The per-tick path's members without a finite measurement on a tick: they hold
-        (:meth:`_hold`), but where a stacked Kalman filter would move them with the members
-        that tick (its entries share their tick times and covariance): those end, saying
-        why (their run alone holds)."""
-        lost = alive & ~valid
-        obs = sys.modules.get("sandbox.control.observer")
-        if pi is None or obs is None or not (alive & valid).any() or not any(
-                isinstance(getattr(sc.controller, "observer", None), obs.MarbleKalman)
-                for sc in self.scenarios):
-            return
-        for i in np.flatnonzero(lost).tolist():
-            alive[i] = False
-            errors[i] = ConfigError(
-                "ensemble: a member lost its frames while others did not, and its stacked "
-                "controller (a Kalman filter) cannot hold it alone: run it alone (its run "
-                "alone holds its command)")
 
     def _result(self, i, cols, ticks, events, wall, error, ranges=None,
                 lean: bool = False, ls: _Lockstep | None = None, rows=None,
@@ -1918,38 +1895,20 @@ class _Lockstep:
 
     def _lost(self, k: int, lost: np.ndarray) -> np.ndarray:
         """Tick ``k``'s running members ``lost`` without a finite measurement of their
-        controlled marbles: the ones that hold this tick as run_loop does (returned), the
-        ones that cannot ended with why. A member holds alone where its controller and map
-        leave it as its run alone that skipped the tick: not a stacked Kalman filter (its
-        entries share their tick times and covariance) nor an actuator array's allocation
-        (warm-started per member) while another member ticks; nor on tick 0 with turned
-        magnets (run_loop's first row would have no angle columns: with the camera's
-        prefilled first frame, a finite start, it never happens)."""
+        controlled marbles: the ones that hold this tick as run_loop does (returned: their
+        controller's and map's entries left out of the tick, as their run alone calls
+        neither), the ones that cannot ended with why: on tick 0 with turned magnets
+        (run_loop's first row would have no angle columns: with the camera's prefilled first
+        frame, a finite start, it never happens)."""
         lost = lost.copy()
-        why = ""
         if k == 0 and self.n_ang:
             why = "ensemble: a member had no finite measurement on its first tick"
-        elif not lost[self.status == 0].all() and not self._holds_alone():
-            why = ("ensemble: a member lost its frames while others did not, and its stacked "
-                   "controller (a Kalman filter) or map (an actuator array's) cannot hold it "
-                   "alone: run it alone (its run alone holds its command)")
-        if why:
             for i in np.flatnonzero(lost).tolist():
                 self._fail(i, k, ConfigError(why))
             return np.zeros_like(lost)
         self.missing[lost] += 1
         self._missing_any = True
         return lost
-
-    def _holds_alone(self) -> bool:
-        """Whether the stacked controller and map leave a member outside their ``active``
-        entries as its run alone that did not call them (:meth:`_lost`)."""
-        if _is_array_map(self.maps[0]):
-            return False
-        obs = sys.modules.get("sandbox.control.observer")  # (no Kalman filter without it)
-        return obs is None or not any(
-            isinstance(getattr(sc.controller, "observer", None), obs.MarbleKalman)
-            for sc in self.ens.scenarios)
 
     def _hold(self, k, hold, f, cur, ang, sat, force):
         """run_loop's tick of the members ``hold`` without a frame: no desired force, the

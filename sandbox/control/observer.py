@@ -465,49 +465,102 @@ def observer_from_params(params, state_feedback=False):
 
 def stack_observers(obs: Sequence[Any], entries: int = 1) -> Any:
     """One observer for an ensemble's members (``entries`` each: one per marble, in member
-    order): :meth:`RawObserver.stack` or :meth:`MarbleKalman.stack` (one per parameter set
-    when they differ); a one-line ConfigError for any other mix."""
+    order): :meth:`RawObserver.stack`, or for Kalman filters :class:`_KalmanGroups` (one
+    :meth:`MarbleKalman.stack` per parameter set, split where members skip a tick); a
+    one-line ConfigError for any other mix."""
     kinds = {type(o) for o in obs}
     if kinds == {RawObserver}:
         return RawObserver.stack(obs, entries)
     if kinds == {MarbleKalman}:
-        if len({o._key() for o in obs}) == 1:
-            return MarbleKalman.stack(obs, entries)
         return _KalmanGroups(obs, entries)
     raise ConfigError(f"stack_observers: cannot stack {sorted(k.__name__ for k in kinds)}")
 
 
 class _KalmanGroups:
-    """Stacked Kalman filters of members whose filter parameters differ (e.g. a sweep over
-    the nominal mass): one :meth:`MarbleKalman.stack` per parameter set over its members'
-    entries (``entries`` a member; its covariance is that set's), the estimates gathered in
-    member order."""
+    """Stacked Kalman filters of an ensemble's members: one :meth:`MarbleKalman.stack` (a
+    *part*) per set of entries that share their filter parameters and their history of tick
+    times (the covariance and gain depend on nothing else), the estimates gathered in member
+    order.
+
+    The parts start as one per parameter set (a sweep over the nominal mass has several).
+    An ``update`` whose ``active`` leaves some of a part's entries out (a member without a
+    frame holds, an ended member) splits the part in two, each a copy of its filter with its
+    own entries' states and inputs; the left-out part is not called, so each entry's filter
+    is its run alone's, which was not called on that tick either. ``input`` goes to the
+    parts the last ``update`` moved (run_loop's saturation follows that tick's update)."""
 
     def __init__(self, obs: Sequence[MarbleKalman], entries: int = 1):
         groups: dict[tuple[float, ...], list[int]] = {}
         for i, o in enumerate(obs):
             groups.setdefault(o._key(), []).append(i)
         self.n = len(obs) * entries
-        self.parts = [((np.array(idx)[:, None] * entries + np.arange(entries)).ravel(),
-                       MarbleKalman.stack([obs[i] for i in idx], entries))
-                      for idx in groups.values()]
+        self._filters = [MarbleKalman.stack([obs[i] for i in idx], entries)
+                         for idx in groups.values()]
+        self._groups = [(np.array(idx)[:, None] * entries + np.arange(entries)).ravel()
+                        for idx in groups.values()]
+        self.reset()
 
     def reset(self) -> None:
-        for _, o in self.parts:
+        for o in self._filters:
             o.reset()
+        self.parts = list(zip(self._groups, self._filters, strict=True))
+        self._part = np.empty(self.n, np.int64)  # entry -> its part
+        for j, (idx, _) in enumerate(self.parts):
+            self._part[idx] = j
+        self._moved: list[int] = list(range(len(self.parts)))
+        self._est = (np.zeros(self.n), np.zeros(self.n), np.zeros(self.n))
+
+    def _split(self, active: np.ndarray) -> list[int]:
+        """The parts with every entry in ``active`` (those with some split first)."""
+        k = len(self.parts)
+        on = np.bincount(self._part, weights=active, minlength=k)
+        size = np.bincount(self._part, minlength=k)
+        for j in np.flatnonzero((on > 0) & (on < size)).tolist():
+            idx, o = self.parts[j]
+            sel = active[idx]
+            self.parts[j] = (idx[sel], _kalman_part(o, sel))
+            self.parts.append((idx[~sel], _kalman_part(o, ~sel)))
+            self._part[idx[~sel]] = len(self.parts) - 1
+            on = np.append(on, 0)
+        return np.flatnonzero(on > 0).tolist()
 
     def update(self, t_s: float, x_meas_m: Any, active: Any = None) -> Estimate:
         x = np.array(x_meas_m, float, ndmin=1)
-        xe, ve, be = np.empty(self.n), np.empty(self.n), np.empty(self.n)
-        for idx, o in self.parts:
+        if active is None or len(self.parts) == 1 and np.all(active):
+            moved = list(range(len(self.parts)))
+        else:
+            moved = self._split(_all(active, self.n))
+        self._moved = moved
+        if len(self.parts) == 1 and moved:  # one filter over every entry: as it is
+            return self.parts[0][1].update(t_s, x)
+        xe, ve, be = self._est
+        for j in moved:
+            idx, o = self.parts[j]
             est = o.update(t_s, x[idx])
             xe[idx], ve[idx], be[idx] = est.x_m, est.v_m_s, est.bias_n
-        return Estimate(xe, ve, be)
+        # (a left-out entry's estimate is the last one it had: not read)
+        return Estimate(xe.copy(), ve.copy(), be.copy())
 
     def input(self, force_n: Any) -> None:
         a = _vec(force_n)
-        for idx, o in self.parts:
+        if len(self.parts) == 1:
+            if self._moved:
+                self.parts[0][1].input(a)
+            return
+        for j in self._moved:
+            idx, o = self.parts[j]
             o.input(a[idx])
+
+
+def _kalman_part(o: MarbleKalman, sel: np.ndarray) -> MarbleKalman:
+    """A copy of the stacked filter ``o`` over its entries ``sel`` (a bool mask): the shared
+    covariance, tick times and input times as they are, the entries' states and inputs."""
+    new = copy.copy(o)
+    new._cache = dict(o._cache)
+    if o._z.shape[0]:
+        new._z = o._z[sel].copy()
+    new._inputs = [(t, u[sel].copy()) for t, u in o._inputs]
+    return new
 
 
 class Observed:

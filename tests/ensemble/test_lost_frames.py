@@ -28,12 +28,12 @@ LOST = range(30, 34)  # the frames lost: 4 in a row, from t = 1 s
 
 
 class _LostFrames:
-    """A camera generator whose normal draws for frames ``LOST`` are NaN (``per`` draws a
-    frame: the x and y of each marble)."""
+    """A camera generator whose normal draws for frames ``lost`` (default :data:`LOST`) are
+    NaN (``per`` draws a frame: the x and y of each marble)."""
 
-    def __init__(self, rng, per: int):
+    def __init__(self, rng, per: int, lost: range = LOST):
         self.rng, self.pos = rng, 0
-        self.lo, self.hi = per * LOST.start, per * LOST.stop
+        self.lo, self.hi = per * lost.start, per * lost.stop
 
     def standard_normal(self, size=None):
         d = np.array(self.rng.standard_normal(size), float, ndmin=1)
@@ -43,17 +43,18 @@ class _LostFrames:
         return d
 
 
-def _world(module, p, lose: bool):
+def _world(module, p, lose: bool | range):
     w = module.make_world(p)
     if lose:
-        w.camera.rng = _LostFrames(w.camera.rng, 2 * len(w.bodies.marbles))
+        w.camera.rng = _LostFrames(w.camera.rng, 2 * len(w.bodies.marbles),
+                                   LOST if lose is True else lose)
     return w
 
 
 def _reasons(path):
     import csv
 
-    with open(path / "log.csv", newline="") as fh:
+    with open(path, newline="") as fh:
         return [r["reason"] for r in csv.DictReader(fh)]
 
 
@@ -72,12 +73,16 @@ def test_a_single_lean_run_holds_as_run_loop_does(name, sets, tmp_path):
     assert res[True].metrics["kernel"] == "lean" and res[False].metrics["kernel"] != "lean"
     m = same_folders(tmp_path / "lean", tmp_path / "loop")
     assert m["status"] == "completed"
-    reasons = _reasons(tmp_path / "lean")
+    reasons = _reasons(tmp_path / "lean" / "log.csv")
     assert reasons[LOST.start] == "hold" and reasons[LOST.stop - 1] == "no_frames"
 
 
 def _member_and_alone(module, ps, lose, lean, tmp_path):
-    ws = [_world(module, p, i == lose) for i, p in enumerate(ps)]
+    """Members ``ps`` batched (``lose``: a member's index, whose frames :data:`LOST` are
+    lost, or {member: the frames it loses}) and each alone on run_loop's path: per member
+    (same log bytes, same metrics, its batched metrics)."""
+    lose = {lose: LOST} if isinstance(lose, int) else lose
+    ws = [_world(module, p, lose.get(i, False)) for i, p in enumerate(ps)]
     paths = [tmp_path / f"e{i}.csv" for i in range(len(ps))]
     ens = Ensemble(module, ps, worlds=ws, lean=lean)
     assert (ens.lean_refusal() == "") == lean
@@ -85,7 +90,7 @@ def _member_and_alone(module, ps, lose, lean, tmp_path):
     out = []
     for i, p in enumerate(ps):
         d = tmp_path / f"alone{i}"
-        run_scenario(module, p, d, plant=_world(module, p, i == lose), plots=False,
+        run_scenario(module, p, d, plant=_world(module, p, lose.get(i, False)), plots=False,
                      screenshots_s=(), lean=False)
         alone = {k: v for k, v in json.loads((d / "metrics.json").read_text()).items()
                  if k not in MACHINE}
@@ -104,19 +109,43 @@ def test_an_ensemble_member_that_loses_frames_is_its_run_alone(lean, tmp_path):
         assert same_log and same_metrics and m["status"] == "completed"
 
 
-def test_a_stacked_kalman_member_that_loses_frames_alone_ends_saying_why(tmp_path):
-    """A stacked Kalman filter moves every entry on a tick (shared tick times and
-    covariance): a member without a frame while the others tick cannot hold as alone. It
-    ends, failed, saying so in one line; the others are their runs alone."""
-    module = get("setup1")
-    base = override(module.default_params(), {"task.duration_s": 2.0,
-                                              "observer.kind": "kalman"})
-    ps = [override(base, {"sim.seed": s}) for s in range(3)]
-    out = _member_and_alone(module, ps, 0, True, tmp_path)
-    m0 = out[0][2]
-    assert m0["status"] == "failed" and m0["ticks"] == LOST.start  # its rows before it
-    assert "cannot hold it alone: run it alone" in m0["error"]
-    assert all(a and b for a, b, _ in out[1:])
+# stacked controllers and maps with per-member state beyond PI + FF's: the Kalman filter
+# (entries sharing a covariance and tick times: split where a member holds), the actuator
+# array's allocation (warm start, wall sides, the law's cache: left as they were); members
+# losing frames at different times (several splits); from jit.THRESHOLD members numba's ticks
+# (there the members' nominal marbles in two sets: two filters, _KalmanGroups, each split)
+STACKED = [
+    ("setup1", 2.0, {"observer.kind": "kalman"}, 3, True),
+    ("setup1", 2.0, {"observer.kind": "kalman"}, 3, False),
+    ("setup1", 2.0, {"observer.kind": "kalman", "control.kind": "lqi"}, 8, True),
+    ("two-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "pid"}, 3, True),
+    ("two-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "mpc"}, 3, True),
+    ("three-marbles", 1.5, {}, 3, True),
+    ("three-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "smc"}, 3, True),
+]
+
+
+@pytest.mark.parametrize(("name", "duration_s", "sets", "members", "lean"), STACKED)
+def test_a_stacked_member_that_loses_frames_alone_is_its_run_alone(
+        name, duration_s, sets, members, lean, tmp_path):
+    """A member whose frames are lost while the others tick holds as its run alone (the
+    last command, then the safe one); every member's log and metrics are its run alone's.
+    (On main such a member ended, failed: "its stacked controller (a Kalman filter) or map
+    (an actuator array's) cannot hold it alone".)"""
+    module = get(name)
+    base = override(module.default_params(), {"task.duration_s": duration_s, **sets})
+    vol = base.marble.volume_m3
+    ps = [override(base, {"sim.seed": s, "marble.volume_m3": vol * (1 + 0.05 * (s % 2)
+                                                                   * (members > 3))})
+          for s in range(members)]
+    lose = {0: LOST, members - 1: range(35, 37)}
+    for i, (same_log, same_metrics, m) in enumerate(
+            _member_and_alone(module, ps, lose, lean, tmp_path)):
+        assert m["status"] == "completed" and (same_log, same_metrics) == (True, True), i
+    for i, lost in lose.items():
+        reasons = _reasons(tmp_path / f"e{i}.csv")
+        assert reasons[lost.start] == "hold" and reasons[lost.stop - 1] == (
+            "no_frames" if len(lost) > 1 else "hold")
 
 
 def test_the_rendered_camera_is_not_batched_and_the_note_says_so():

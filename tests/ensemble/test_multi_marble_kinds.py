@@ -11,7 +11,7 @@ from lean_pair import lean_and_loop
 from sandbox import jit
 from sandbox.control.controller import PIFeedForward
 from sandbox.control.mpc import StackedMPC
-from sandbox.control.observer import MarbleKalman, Observed, RawObserver, _KalmanGroups
+from sandbox.control.observer import Observed, RawObserver, _KalmanGroups
 from sandbox.control.statefb import StateFeedback
 from sandbox.ensemble import Ensemble, batching_note
 from sandbox.params import override
@@ -19,12 +19,14 @@ from sandbox.tasks import get
 from sandbox.tasks.runner import jsonable, run_scenario
 
 MACHINE = {"wall_s", "realtime_factor", "kernel"}  # the machine and the path taken
-OBSERVER = {"none": RawObserver, "kalman": MarbleKalman, "kalman-groups": _KalmanGroups}
+OBSERVER = {"none": RawObserver, "kalman": _KalmanGroups, "kalman-groups": _KalmanGroups}
+PARTS = {"kalman": 1, "kalman-groups": 2}  # the stacked Kalman filters' parameter sets
 # members' kinds, mixed in one ensemble (StateFeedback.stack takes a law per entry): two-marble
 # members 4 (8 entries), three-marble members 3 (9 entries), numba's ticks when installed; PI +
 # FF behind a Kalman filter on two marbles (three: the same Observed.stack, its alone runs'
 # allocator is the costly part of this file); "kalman-groups": the members' nominal marbles in
-# two sets, so two stacked filters (_KalmanGroups) with their entries gathered in member order
+# two sets, so two stacked filters (_KalmanGroups' parts), their entries gathered in member
+# order
 # two-marble MPC: 8 members on two filters' sets (numba's compiled ticks when installed),
 # their horizons and cost scales apart, one pair with a cost that keeps its plan on the
 # cosines' box (the active set, not the unconstrained plan); 3 on raw observers (the Python
@@ -93,6 +95,8 @@ def test_multi_marble_kinds_are_batched_and_each_member_is_its_run_alone(
         assert isinstance(ctl, StateFeedback)
         assert ctl._stacked is not None and ctl._stacked[0].size == members * nm
     assert type(ctl.observer) is OBSERVER[observer]
+    if observer in PARTS:
+        assert len(ctl.observer.parts) == PARTS[observer]
     logs = set()
     for i in range(members):
         alone = run_scenario(module, ps[i], tmp_path / f"m{i}", plant=module.make_world(qs[i]),
