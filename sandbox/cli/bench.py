@@ -463,7 +463,12 @@ def cmd_bench_controllers(args) -> int:
             sys.stderr.write("\n")
         print(markdown(res["summary"], "bench-controllers"))
         print(f"wrote {', '.join(str(f) for f in res['files'])}")
-    return 0
+    from sandbox.cli.run import runs_status
+
+    failed = [f"run {r['scenario']} {r['controller']} {r['condition']} {r['index']}: "
+              f"{r.get('error')}" for r in res["rows"] if r["status"] != "ok"]
+    return runs_status("bench-controllers", failed, len(res["rows"]),
+                       f"their rows are in {Path(args.out) / 'results.csv'}")
 
 
 def add_bench_parser(sub) -> None:

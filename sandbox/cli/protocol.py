@@ -189,4 +189,8 @@ def _success(args: argparse.Namespace, parsed: Any, params: Any, out: Path, spec
         print(markdown(s), end="")
         print(f"{args.runs} runs in {wall:.1f} s wall; wrote {out}/ (success.json, success.md, "
               "runs.csv, run-NNNN/)")
-    return 0
+    # a failed step is the experiment's result (the success rates); a run that raised is not
+    from sandbox.cli.run import runs_status
+
+    return runs_status(f"protocol run {parsed.name}", s["raised"], args.runs,
+                       f"their rows are in {out}/runs.csv, their folders in {out}/")

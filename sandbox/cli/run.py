@@ -45,6 +45,20 @@ def stop_signals_as_interrupt() -> Iterator[None]:
             signal.signal(sig, h)
 
 
+def runs_status(command: str, failed: list[str], n_runs: int, where: str) -> int:
+    """The exit status of a command of many runs (README, "Exit status"): 0 when every run
+    ran to its end, whatever it found (a lost marble, a failed protocol step: the
+    experiment's result, in its summary); 1 when some raised (an error, not a result: its
+    row says so, its folder keeps its partial log and failed metrics), after one line on
+    stderr saying how many of ``n_runs``, the first of ``failed`` (each ``"run ID: error
+    line"``) and ``where`` their rows are."""
+    if not failed:
+        return 0
+    print(f"sandbox {command}: {len(failed)} of {n_runs} runs failed (the first: {failed[0]}); "
+          f"{where}", file=sys.stderr)
+    return 1
+
+
 def out_folder(args: argparse.Namespace, default: Callable[[], Path]) -> Path:
     """The run folder of ``--out``/``--overwrite`` (checked, locked), else ``default()``."""
     if args.out:

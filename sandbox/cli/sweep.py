@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sandbox.cli.run import stop_signals_as_interrupt
+from sandbox.cli.run import runs_status, stop_signals_as_interrupt
 from sandbox.errors import ConfigError
 from sandbox.tasks.progress import SweepProgress
 
@@ -251,9 +251,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         p = plot_sweep(res.rows, keys[0], args.metric, out / f"sweep_{args.metric}.png", y)
         if not args.quiet:
             print(f"wrote {p}")
-    if res.n_runs and res.n_failed == res.n_runs:
-        return 1
-    return 0
+    failed = [f"run {r['run_id']}: {r.get('error')}" for r in res.rows
+              if r.get("status") != "ok"]
+    return runs_status(f"sweep {module.NAME}", failed, res.n_runs,
+                       f"their rows are in {res.table}")
 
 
 def cmd_sweep_plot(args: argparse.Namespace) -> int:
@@ -337,7 +338,11 @@ def cmd_robust(args: argparse.Namespace) -> int:
                   f"(p5 {s['mae_mm_p5']:.3g}, p95 {s['mae_mm_p95']:.3g}), "
                   f"energy p50 {s['energy_j_p50']:.3g} J")
         print("wrote " + ", ".join(str(p) for p in res["files"]))
-    return 0
+    # (a lost marble is the Monte Carlo's statistic; a run that raised is not: counted apart)
+    failed = [f"run {r['run_id']}: {r.get('error')}" for r in res["rows"]
+              if r.get("status") != "ok"]
+    return runs_status("robust", failed, len(res["rows"]),
+                       f"their rows are in {Path(args.out) / 'results.csv'}")
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -382,7 +387,16 @@ def cmd_tune(args: argparse.Namespace) -> int:
             en = f"{e['energy_j']:.4g} J" if e["energy_j"] is not None else "-"
             print(f"  {label:<6} objective {e['objective']:.4g}, MAE {mae}, energy {en}")
         print(f"wrote {Path(args.out) / 'tune.json'}")
-    return 0
+    # a failed trial is the search's (it scores PENALTY); the defaults' or the answer's is not
+    bad = [(label, e) for label, e in (("before", r["before"]), ("after", r["after"]))
+           if e["failed"]]
+    if not bad:
+        return 0
+    print(f"sandbox tune {module.NAME}: the {' and the '.join(lb for lb, _ in bad)} "
+          f"evaluation had {' and '.join(str(e['failed']) for _, e in bad)} failed run(s) of "
+          f"{len(r['seeds'])}; their rows are in {Path(args.out) / 'results.csv'}",
+          file=sys.stderr)
+    return 1
 
 
 def _add_exec(s: argparse.ArgumentParser) -> None:

@@ -30,7 +30,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from sandbox.errors import SandboxError
 from sandbox.params import Params, override
 from sandbox.protocol.schema import Parsed
 
@@ -40,22 +39,16 @@ def _reason_key(reason: str) -> str:
     return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
 
 
-class RunFailed(SandboxError):
-    """A member run raised (a drawn plant whose world cannot be built or run): one line naming
-    the run, its seed and drawn values, and the error's line."""
+#: The key of a member's result that raised (:func:`_failed`): its one line, in place of its
+#: metrics (its folder keeps what the runner wrote: the partial log, the failed metrics).
+RAISED = "raised"
 
 
-def _failed(i: int, seed: int, d: dict[str, Any], error: str) -> RunFailed:
+def _failed(i: int, seed: int, d: dict[str, Any], error: str) -> dict[str, str]:
+    """Run ``i``'s result when it raised (a drawn plant whose world cannot be built or run):
+    one line naming the run, its seed and drawn values, and the error's line."""
     drawn = "".join(f", {k}={v!r}" for k, v in d.items())
-    return RunFailed(f"run {i} (seed {seed}{drawn}) failed: {error}")
-
-
-def _finished(metrics_json: Path) -> bool:
-    """A run folder's ``metrics.json`` says its run finished (not ``failed``)."""
-    try:
-        return json.loads(metrics_json.read_text()).get("status") != "failed"
-    except (OSError, ValueError):
-        return False
+    return {RAISED: f"run {i} (seed {seed}{drawn}) failed: {error}"}
 
 
 def _member(parsed: Parsed, params: Params, folder: Path, i: int,
@@ -63,7 +56,7 @@ def _member(parsed: Parsed, params: Params, folder: Path, i: int,
     """Run ``i``: the nominal controller (seed ``sim.seed + i``), the plant perturbed by ``d``;
     its ``metrics.json`` (what the summary needs). ``document``: the protocol's TOML, the
     folder's ``protocol.toml`` (``sandbox view`` rebuilds the run's world from it). A run that
-    raises is :class:`RunFailed` (its folder keeps what the runner wrote)."""
+    raises gives :func:`_failed`'s line (its folder keeps what the runner wrote)."""
     from sandbox.protocol.runtime import make_world, run_protocol
     from sandbox.tasks.runner import error_line
 
@@ -73,7 +66,7 @@ def _member(parsed: Parsed, params: Params, folder: Path, i: int,
         return run_protocol(parsed, nominal, folder, plots=False, plant=plant,
                             document=document).metrics
     except Exception as e:  # noqa: BLE001 - the summary says which run and why, in one line
-        raise _failed(i, nominal.sim.seed, d, error_line(e)) from None
+        return _failed(i, nominal.sim.seed, d, error_line(e))
 
 
 def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_runs: int,
@@ -121,14 +114,15 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
             metrics.append(m)
             if progress is not None:
                 progress(len(metrics) / n_runs)
-    except RunFailed as e:  # the finished runs' folders stay; no summary of a part
-        done = sum(_finished(f) for f in out.glob("run-*/metrics.json"))
-        raise RunFailed(f"protocol {parsed.name}: {e}; {done} of {n_runs} runs finished (their "
-                        f"folders are in {out}/), no success.json") from None
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+    raised: list[dict[str, Any]] = []  # the runs that raised: rows of their own, apart
     for i, (d, m) in enumerate(zip(draws, metrics, strict=True)):
+        if RAISED in m:
+            raised.append({"run": i, "seed": base + i, **d, "status": "error",
+                           "error": m[RAISED]})
+            continue
         pr = m["protocol"]
         row: dict[str, Any] = {"run": i, "seed": base + i, **d, "status": pr["status"],
                                "mae_mm": m.get("mae_mm")}
@@ -138,10 +132,15 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
                 reasons[st["step"]][_reason_key(st["reason"])] += 1
             row[f"step{st['step']}"] = st["status"]
         rows.append(row)
-    n = len(rows)
+    n = len(rows)  # the rates are of the runs that ran to their end (a raised run is no result)
+
+    def rate(k: int) -> float | None:
+        return k / n if n else None
+
     summary = {
         "protocol": parsed.name,
-        "runs": n,
+        "runs": len(metrics),
+        "raised": [r["error"] for r in raised],  # (the rates are of the others)
         "uncertain": [f"{s.key}={s.kind}:{s.a:g}" + (f",{s.b:g}" if s.b else "") for s in specs],
         "sample_seed": sample_seed,
         "seed_base": base,
@@ -149,10 +148,10 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
                      "member by member (one run after the other)" if workers <= 1 else
                      f"member by member in {workers} worker processes")
         + (f"; {note}" if note else ""),
-        "success_rate": sum(r["status"] == "completed" for r in rows) / n,
+        "success_rate": rate(sum(r["status"] == "completed" for r in rows)),
         "steps": [
             {"step": s.label, "do": s.kind,
-             "success_rate": per_step[s.label]["done"] / n,
+             "success_rate": rate(per_step[s.label]["done"]),
              "statuses": dict(per_step[s.label]),
              "failure_reasons": dict(reasons[s.label].most_common())}
             for s in parsed.steps
@@ -160,10 +159,12 @@ def success_runs(parsed: Parsed, params: Params, out: Path, specs: list[Any], n_
     }
     (out / "success.json").write_text(json.dumps(summary, indent=2))
     (out / "success.md").write_text(markdown(summary))
+    table = sorted(rows + raised, key=lambda r: r["run"])
+    cols = list(dict.fromkeys(k for r in rows + raised for k in r))  # (error: last, if any)
     with (out / "runs.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w = csv.DictWriter(fh, fieldnames=cols, restval="")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(table)
     return summary
 
 
@@ -247,8 +248,8 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
     ``plan.json`` and ``params.json`` before the run, then the ensemble's ``log.csv`` and
     ``metrics.json``; their metrics, in order. Counts in ``paths`` the path each member took
     (``lean``, ``per_tick``, ``one_by_one``: a group the ensemble refused, or with a world
-    that cannot be built, run as without ``--ensemble``). A member that failed: its group's
-    other members written (the failed one's as its run alone's), then :class:`RunFailed`.
+    that cannot be built, run as without ``--ensemble``). A member that failed: its folder as
+    its run alone's, :func:`_failed`'s line in place of its metrics.
     Ctrl-C: the group's folders as the runs alone leave them, then KeyboardInterrupt."""
     from sandbox.ensemble import Ensemble, EnsembleInterrupted
     from sandbox.params import params_document
@@ -282,6 +283,7 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
                 (f / "plan.json").write_bytes(plan[0])
             (f / "params.json").write_text(json.dumps(params_document(q, module.NAME),
                                                       indent=2))
+        path = "lean" if ens.lockstep() is not None else "per_tick"  # (Ensemble.run takes it)
         # each member's log.csv, the bytes of its run alone (its sequencer's rows)
         try:
             res = ens.run(log_paths=[f / "log.csv" for f in folders])
@@ -290,11 +292,12 @@ def _ensemble_members(parsed: Parsed, params: Params, out: Path, draws: list[dic
             raise KeyboardInterrupt from None
         _member_metrics(ens, folders, res)
         for i, q, r in zip(idx, nominal, res, strict=True):
+            paths[path] += 1
             if r.error:  # (_member's line of the run alone's exception)
-                raise _failed(i, q.sim.seed, draws[i],
+                yield _failed(i, q.sim.seed, draws[i],
                               error_line(r.exc) if r.exc is not None else r.error)
-            paths["lean" if r.metrics.get("kernel") == "lean" else "per_tick"] += 1
-            yield dict(r.metrics)
+            else:
+                yield dict(r.metrics)
 
 
 def _member_metrics(ens: Any, folders: list[Path], res: list[Any]) -> None:
@@ -317,10 +320,18 @@ def _member_metrics(ens: Any, folders: list[Path], res: list[Any]) -> None:
 def markdown(s: dict[str, Any]) -> str:
     """The summary as a Markdown table."""
     lines = [f"# {s['protocol']}: {s['runs']} runs, {', '.join(s['uncertain'])}", "",
-             f"Whole protocol: **{s['success_rate'] * 100:.1f} %** completed "
+             f"Whole protocol: **{_pct(s['success_rate'])}** completed "
              f"({s['executed']}).", "", "| step | do | success | failures (reason: count) |",
              "|---|---|---|---|"]
     for st in s["steps"]:
         why = "; ".join(f"{k}: {v}" for k, v in st["failure_reasons"].items()) or "-"
-        lines.append(f"| {st['step']} | {st['do']} | {st['success_rate'] * 100:.1f} % | {why} |")
+        lines.append(f"| {st['step']} | {st['do']} | {_pct(st['success_rate'])} | {why} |")
+    if s["raised"]:  # the runs that raised: no result, counted apart
+        lines += ["", f"{len(s['raised'])} of the {s['runs']} runs raised (an error, not a "
+                  "result: not in the rates above):", ""]
+        lines += [f"* {line}" for line in s["raised"]]
     return "\n".join(lines) + "\n"
+
+
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{rate * 100:.1f} %"

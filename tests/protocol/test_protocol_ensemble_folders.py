@@ -1,8 +1,9 @@
 """``sandbox protocol run FILE --runs N --ensemble K``: each batched member's folder holds the
 files of its run alone (``sandbox protocol run FILE --seed S --no-plots``), byte for byte, but
 for the machine's fields of ``metrics.json``, whose ``kernel`` names the path the member took
-(issue 25 item 3). Bad input: one line, exit 2, no traceback, and nothing already recorded
-lost (a failed member leaves the finished runs)."""
+(issue 25 item 3). Bad input: one line, exit 2, no traceback. A run that raises is not bad
+input: the other runs go on, the summary counts it apart (success.json's ``raised``, its row
+in runs.csv), its folder is its run alone's, and the command exits 1 after one line."""
 
 from __future__ import annotations
 
@@ -76,21 +77,26 @@ def test_refused_before_the_folder(tmp_path, capsys, extra, doc, said):
 
 def test_a_plant_that_cannot_be_built_is_one_line(tmp_path, capsys):
     """A beta inside its range but so small that the drag underflows: a world that fails to
-    build; one line naming the run (a range wholly outside is refused before the folder)."""
+    build; one line naming the run, exit 1 (a range wholly outside is refused before the
+    folder, exit 2); no rates of runs that ran (none did)."""
     f = tmp_path / "p.toml"
     f.write_text(SHORT)
     out = tmp_path / "out"
     assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
-                 "--uncertain", "beta=uniform(1e-322,2e-322)", "--out", str(out)]) == 2
+                 "--uncertain", "beta=uniform(1e-322,2e-322)", "--out", str(out)]) == 1
     err = _one_line(capsys)
-    assert "run 0 (seed 0, marble.beta=1.63e-322) failed: marble.beta = 1.63e-322 is" in err, err
-    assert "0 of 2 runs finished" in err
-    assert (out / "protocol.toml").is_file() and not (out / "success.json").exists()
+    assert "2 of 2 runs failed (the first: run 0 (seed 0, marble.beta=1.63e-322) failed: " \
+        "marble.beta = 1.63e-322 is" in err, err
+    s = json.loads((out / "success.json").read_text())
+    assert s["runs"] == 2 and len(s["raised"]) == 2 and s["success_rate"] is None
+    rows = (out / "runs.csv").read_text().splitlines()
+    assert rows[0] == "run,seed,marble.beta,status,error" and len(rows) == 3
+    assert rows[2].startswith('1,1,1.24e-322,error,"run 1 (seed 1, marble.beta=1.24e-322) failed')
 
 
 def test_a_member_that_fails_in_the_ensemble_keeps_the_others(tmp_path, capsys, monkeypatch):
-    """Member 1 of a group ends with an error: member 0's folder is complete, the line names
-    run 1 and counts the finished run."""
+    """Member 1 of a group ends with an error: member 0's folder is complete and its run is
+    the summary's (the rates of the runs that ran); the line names run 1; exit 1."""
     import sandbox.ensemble as ensemble
 
     run = ensemble.Ensemble.run
@@ -105,13 +111,17 @@ def test_a_member_that_fails_in_the_ensemble_keeps_the_others(tmp_path, capsys, 
     f.write_text(SHORT)
     out = tmp_path / "out"
     assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--quiet",
-                 "--out", str(out)]) == 2
+                 "--out", str(out)]) == 1
     err = _one_line(capsys)
-    assert "run 1 (seed 1) failed: ValueError: boom" in err and "1 of 2 runs finished" in err
+    assert "1 of 2 runs failed (the first: run 1 (seed 1) failed: ValueError: boom)" in err
     m = json.loads((out / "run-0000" / "metrics.json").read_text())
     assert m["status"] == "completed"
     assert sorted(p.name for p in (out / "run-0000").iterdir()) == [
         "log.csv", "metrics.json", "params.json", "plan.json", "protocol.toml"]
+    s = json.loads((out / "success.json").read_text())
+    assert s["raised"] == ["run 1 (seed 1) failed: ValueError: boom"]
+    assert s["success_rate"] == 1.0 and s["executed"].endswith("2 on the lean loop")
+    assert "1 of the 2 runs raised" in (out / "success.md").read_text()
 
 
 def _same_as_alone(member, alone):
@@ -143,7 +153,7 @@ def test_a_member_whose_sequencer_raises_leaves_its_run_alone_s_folder(tmp_path,
     f.write_text(SHORT)
     out = tmp_path / "out"
     assert main(["protocol", "run", str(f), "--runs", "2", "--ensemble", "2", "--seed", "3",
-                 "--quiet", "--out", str(out)]) == 2
+                 "--quiet", "--out", str(out)]) == 1
     assert "run 0 (seed 3) failed: RuntimeError: the sequencer failed" in _one_line(capsys)
     alone = tmp_path / "alone"
     assert main(["protocol", "run", str(f), "--seed", "3", "--no-plots", "--quiet", "--out",
