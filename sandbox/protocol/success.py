@@ -10,7 +10,10 @@ each, member by member (one run after the other, in this process, or spread over
 protocol, and the failures' reasons counted) and ``runs.csv`` (one row per run); each run's
 own folder ``run-NNNN/`` holds the files of its run alone with ``--no-plots``
 (``protocol.toml``, ``params.json``, ``plan.json``, ``log.csv``, ``metrics.json``), whichever
-way it ran.
+way it ran. A run that raises (a drawn plant whose world cannot be built or stepped) is no
+result: the others go on, ``success.json``'s ``raised`` has its line, its row in ``runs.csv``
+``status`` ``error`` and the line, and the rates are those of the runs that ran to their end
+(the command then exits 1: README, "Exit status").
 
 ``--ensemble K`` (:func:`ensemble_refusal`): a protocol whose members the ensemble takes runs
 with each member's own sequencer called in the tick (:func:`sandbox.ensemble.sequenced`): on
