@@ -120,7 +120,7 @@ STACKED = [
     ("setup1", 2.0, {"observer.kind": "kalman", "control.kind": "lqi"}, 8, True),
     ("two-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "pid"}, 3, True),
     ("two-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "mpc"}, 3, True),
-    ("three-marbles", 1.5, {}, 3, True),
+    ("three-marbles", 1.5, {}, 8, True),
     ("three-marbles", 1.5, {"observer.kind": "kalman", "control.kind": "smc"}, 3, True),
 ]
 
