@@ -2,31 +2,27 @@
 
 Every trajectory maps time ``t_s`` to ``(x_m, v_m_s, a_m_s2)``. Compose them with
 :class:`Piecewise`, :class:`Sum` and :class:`FadeIn` (the identification experiment's
-multi-sine, :func:`multisine`); load a measured or hand-drawn one with :class:`FromCSV`. The
-same scalar call serves a run alone and an ensemble (which reads each distinct trajectory once
-a tick for the members that share it).
+multi-sine, :func:`multisine`). The same scalar call serves a run alone and an ensemble
+(which reads each distinct trajectory once a tick for the members that share it).
 
 The paper's trajectories: Eq 15 ``x_d = 3 sin(2 pi t / 50)`` cm is ``Sine(0.03, 50)``;
 Eq 19 is ``Sine(0.015, 50, offset_m=0.03)`` and ``Sine(0.01, 100, offset_m=-0.025,
 phase_rad=pi/2)``; Fig 10 is ``Sine(0.02, 80)``. Fig 9's printed formulas are garbled (a
 ``0.1 t sin(...)`` term would grow without bound, contradicting the captions); the captions
 say the centre of the oscillation moves at a constant rate and then holds, which
-:func:`fig9a` and :func:`fig9b` implement with a configurable amplitude.
+:func:`moving_centre_sine` implements (the values: the ``mixing-a`` and ``mixing-b``
+scenarios' ``task.*`` parameters).
 """
 
 from __future__ import annotations
 
 import bisect
-import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
-import numpy as np
-
-from sandbox.errors import ConfigError, ParameterError
+from sandbox.errors import ParameterError
 
 
 class Trajectory(Protocol):
@@ -135,29 +131,6 @@ class Smooth(_Move):
 
 
 @dataclass(frozen=True)
-class Steps:
-    """Piecewise-constant set-points: ``values_m[i]`` from ``times_s[i]`` on.
-
-    The derivatives are zero (a step has no finite feed-forward).
-    """
-
-    times_s: tuple[float, ...]
-    values_m: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        if len(self.times_s) != len(self.values_m) or not self.times_s:
-            raise ParameterError("values_m", len(self.values_m), "", "one value per time")
-        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
-            raise ParameterError("times_s", self.times_s, "s", "strictly increasing")
-
-    def __call__(self, t_s: float) -> tuple[float, float, float]:
-        # bisect_right: np.searchsorted(side="right")'s index on a sorted sequence, without
-        # making it an array on every call (a tick reads a reference per member)
-        i = bisect.bisect_right(self.times_s, t_s) - 1
-        return (self.values_m[max(i, 0)], 0.0, 0.0)
-
-
-@dataclass(frozen=True)
 class Sum:
     """The sum of several trajectories (e.g. a moving centre plus an oscillation)."""
 
@@ -243,39 +216,10 @@ class Piecewise:
     segments: tuple[Trajectory, ...]
 
     def __call__(self, t_s: float) -> tuple[float, float, float]:
-        i = bisect.bisect_right(self.starts_s, t_s) - 1  # (as Steps: searchsorted's index)
+        # bisect_right: np.searchsorted(side="right")'s index on a sorted sequence, without
+        # making it an array on every call (a tick reads a reference per member)
+        i = bisect.bisect_right(self.starts_s, t_s) - 1
         return self.segments[max(i, 0)](t_s)
-
-
-class FromCSV:
-    """A trajectory from a CSV file with columns ``t_s,x_m`` (a cubic spline through them).
-
-    Derivatives come from the spline; outside the time range the ends are held.
-    """
-
-    def __init__(self, path: str | Path):
-        from scipy.interpolate import CubicSpline
-
-        path = Path(path)
-        try:
-            with path.open(newline="") as fh:
-                rows = list(csv.DictReader(fh))
-        except OSError as e:
-            raise ConfigError(f"trajectory {path}: cannot read ({e.strerror})") from None
-        try:
-            t = np.array([float(r["t_s"]) for r in rows])
-            x = np.array([float(r["x_m"]) for r in rows])
-        except (KeyError, ValueError, TypeError):
-            raise ConfigError(f"trajectory {path}: needs numeric columns t_s,x_m") from None
-        if len(t) < 2 or np.any(np.diff(t) <= 0):
-            raise ConfigError(f"trajectory {path}: needs >= 2 rows with increasing t_s")
-        self.t0, self.t1 = float(t[0]), float(t[-1])
-        self._s = CubicSpline(t, x, bc_type="natural")
-
-    def __call__(self, t_s: float) -> tuple[float, float, float]:
-        if t_s <= self.t0 or t_s >= self.t1:
-            return (float(self._s(min(max(t_s, self.t0), self.t1))), 0.0, 0.0)
-        return (float(self._s(t_s)), float(self._s(t_s, 1)), float(self._s(t_s, 2)))
 
 
 def moving_centre_sine(
@@ -283,16 +227,6 @@ def moving_centre_sine(
 ) -> Trajectory:
     """Centre from ``c0_m`` to ``c1_m`` over ``[0, t_move_s]``, then held, plus a sine."""
     return Sum((Ramp(c0_m, c1_m, 0.0, t_move_s), Sine(amplitude_m, period_s)))
-
-
-def fig9a(amplitude_m: float = 0.005) -> Trajectory:
-    """Fig 9a (reading of the captions): centre 0 -> 2 cm over 0..20 s, period 6 s."""
-    return moving_centre_sine(0.0, 0.02, 20.0, amplitude_m, 6.0)
-
-
-def fig9b(amplitude_m: float = 0.005) -> Trajectory:
-    """Fig 9b (reading of the captions): centre 2 -> -1 cm over 0..30 s, period 5 s."""
-    return moving_centre_sine(0.02, -0.01, 30.0, amplitude_m, 5.0)
 
 
 def eq19() -> tuple[Trajectory, Trajectory]:
