@@ -545,12 +545,6 @@ class TcpFrameServer(_SourceBase):
                 self._clients.append(conn)
                 self._new_client.notify_all()
 
-    @property
-    def n_clients(self) -> int:
-        """Number of connected clients."""
-        with self._lock:
-            return len(self._clients)
-
     def wait_for_client(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` s until at least one client is connected."""
         with self._lock:

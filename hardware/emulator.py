@@ -436,9 +436,6 @@ class Emulator:
         """Firmware time: seconds since the emulator started."""
         return self.clock() - self.t_boot
 
-    def world_time(self) -> float:
-        return self.world.t_s
-
     def _log_state(self, now: float, event: str = "state", line: str = "") -> None:
         s = self.fw.state()
         key = (s["current_a"], s["target_current_a"], s["angle1_deg"], s["angle2_deg"],

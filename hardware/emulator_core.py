@@ -389,10 +389,6 @@ class FirmwareEmulator:
         """Coil channels this firmware drives."""
         return self._n_coils
 
-    def channel_thermal_used(self, channel: int) -> float:
-        """Fraction of coil ``channel``'s (1..n_coils) I^2 t budget in use, 0..1."""
-        return self._used_ch[channel - 1] / self._budget
-
     def channel_thermal_tripped(self, channel: int) -> bool:
         """True while coil ``channel``'s I^2 t budget is exhausted."""
         return self._thermal_ch[channel - 1]

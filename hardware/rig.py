@@ -213,24 +213,6 @@ class RigPlant:
         self._last_frame_wall = float(self._clock())
         self._last_frame_t = float(frame.t_s)
 
-    def wait_first_frame(self, timeout_s: float) -> Any:
-        """Read one frame (pre-flight check); it is kept for the first :meth:`measure`.
-
-        Raises
-        ------
-        HardwareError
-            No frame within ``timeout_s``.
-        """
-        frame = self.camera.read(timeout_s)
-        if frame is None:
-            name = getattr(self.camera, "address", None) or getattr(self.camera, "device", "")
-            raise HardwareError(f"camera {name or type(self.camera).__name__}: no frame within "
-                                f"{timeout_s:g} s")
-        self._pending = frame
-        self._last_frame_wall = float(self._clock())
-        self._last_frame_t = float(frame.t_s)
-        return frame
-
     def start(self, sync_timeout_s: float = 1.0, enable: Callable[[], Any] | None = None
               ) -> None:
         """Time zero: just after a fresh frame arrives, so deadlines fall after frames.
