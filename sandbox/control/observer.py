@@ -427,11 +427,6 @@ class MarbleKalman:
         else:
             self._inputs.append((self._t_last, f))
 
-    @property
-    def covariance(self) -> np.ndarray:
-        """Covariance of the filtered state at the last exposure, shape (k, k)."""
-        return np.array(self._p)[: self.k, : self.k]
-
 
 def measurement_variance(params) -> float:
     """Camera position variance in m^2: white noise plus uniform pixel quantisation."""
