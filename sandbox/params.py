@@ -35,7 +35,6 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from sandbox._version import __version__
 from sandbox.errors import ConfigError, ParameterError, UnknownParameterError, describe_range
-from sandbox.physics import MU0 as MU0  # re-exported: older code imports it from here
 
 if TYPE_CHECKING:  # the blocks' owners are above this layer: imported for the type checker only
     from sandbox.control.controller import Control as Control
