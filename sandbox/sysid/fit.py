@@ -46,7 +46,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import t as student_t
 
-from sandbox.errors import ConfigError, UnknownParameterError
+from sandbox.errors import ConfigError
 from sandbox.params import Params, override, valid_keys, value_of
 from sandbox.sysid.replay import (
     LATENCY_KEY,
@@ -86,7 +86,7 @@ def resolve_fit_keys(spec: str, params: Params) -> tuple[list[str], bool]:
     Raises UnknownParameterError for an unknown key, ConfigError for a key that does not
     affect the replayed plant.
     """
-    from sandbox.sweep.spec import ALIASES, resolve_key
+    from sandbox.sweep.spec import ALIASES, check_keys, resolve_key
 
     keys: list[str] = []
     latency = False
@@ -95,11 +95,8 @@ def resolve_fit_keys(spec: str, params: Params) -> tuple[list[str], bool]:
         if not raw.strip():
             continue
         key = resolve_key(raw)
-        if key not in valid:
-            import difflib
-
-            near = difflib.get_close_matches(key, valid + list(ALIASES), n=4, cutoff=0.5)
-            raise UnknownParameterError(key, near)
+        if key not in valid:  # the near keys of a sweep's unknown key
+            check_keys([key], valid, "fit")
         if key == LATENCY_KEY:
             latency = True
             continue
