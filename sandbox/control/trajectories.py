@@ -2,8 +2,9 @@
 
 Every trajectory maps time ``t_s`` to ``(x_m, v_m_s, a_m_s2)``. Compose them with
 :class:`Piecewise`, :class:`Sum` and :class:`FadeIn` (the identification experiment's
-multi-sine, :func:`multisine`). The same scalar call serves a run alone and an ensemble
-(which reads each distinct trajectory once a tick for the members that share it).
+multi-sine, :func:`multisine`); load a measured or hand-drawn one with :class:`FromCSV`. The
+same scalar call serves a run alone and an ensemble (which reads each distinct trajectory once
+a tick for the members that share it).
 
 The paper's trajectories: Eq 15 ``x_d = 3 sin(2 pi t / 50)`` cm is ``Sine(0.03, 50)``;
 Eq 19 is ``Sine(0.015, 50, offset_m=0.03)`` and ``Sine(0.01, 100, offset_m=-0.025,
@@ -17,12 +18,16 @@ scenarios' ``task.*`` parameters).
 from __future__ import annotations
 
 import bisect
+import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
-from sandbox.errors import ParameterError
+import numpy as np
+
+from sandbox.errors import ConfigError, ParameterError
 
 
 class Trajectory(Protocol):
@@ -131,6 +136,27 @@ class Smooth(_Move):
 
 
 @dataclass(frozen=True)
+class Steps:
+    """Piecewise-constant set-points: ``values_m[i]`` from ``times_s[i]`` on.
+
+    The derivatives are zero (a step has no finite feed-forward).
+    """
+
+    times_s: tuple[float, ...]
+    values_m: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.times_s) != len(self.values_m) or not self.times_s:
+            raise ParameterError("values_m", len(self.values_m), "", "one value per time")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ParameterError("times_s", self.times_s, "s", "strictly increasing")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        i = bisect.bisect_right(self.times_s, t_s) - 1  # (as Piecewise: searchsorted's index)
+        return (self.values_m[max(i, 0)], 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class Sum:
     """The sum of several trajectories (e.g. a moving centre plus an oscillation)."""
 
@@ -220,6 +246,37 @@ class Piecewise:
         # making it an array on every call (a tick reads a reference per member)
         i = bisect.bisect_right(self.starts_s, t_s) - 1
         return self.segments[max(i, 0)](t_s)
+
+
+class FromCSV:
+    """A trajectory from a CSV file with columns ``t_s,x_m`` (a cubic spline through them).
+
+    Derivatives come from the spline; outside the time range the ends are held.
+    """
+
+    def __init__(self, path: str | Path):
+        from scipy.interpolate import CubicSpline
+
+        path = Path(path)
+        try:
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        except OSError as e:
+            raise ConfigError(f"trajectory {path}: cannot read ({e.strerror})") from None
+        try:
+            t = np.array([float(r["t_s"]) for r in rows])
+            x = np.array([float(r["x_m"]) for r in rows])
+        except (KeyError, ValueError, TypeError):
+            raise ConfigError(f"trajectory {path}: needs numeric columns t_s,x_m") from None
+        if len(t) < 2 or np.any(np.diff(t) <= 0):
+            raise ConfigError(f"trajectory {path}: needs >= 2 rows with increasing t_s")
+        self.t0, self.t1 = float(t[0]), float(t[-1])
+        self._s = CubicSpline(t, x, bc_type="natural")
+
+    def __call__(self, t_s: float) -> tuple[float, float, float]:
+        if t_s <= self.t0 or t_s >= self.t1:
+            return (float(self._s(min(max(t_s, self.t0), self.t1))), 0.0, 0.0)
+        return (float(self._s(t_s)), float(self._s(t_s, 1)), float(self._s(t_s, 2)))
 
 
 def moving_centre_sine(

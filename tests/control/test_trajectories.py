@@ -1,10 +1,12 @@
 """Trajectories: values of the paper's formulas and derivatives against finite differences."""
 
+import math
+
 import numpy as np
 import pytest
 
 from sandbox.control import trajectories as tr
-from sandbox.errors import ParameterError
+from sandbox.errors import ConfigError, ParameterError
 from sandbox.tasks import mixing_a, mixing_b
 
 
@@ -52,6 +54,23 @@ def test_paper_values():
     a, b = _fig9(mixing_a.TaskParams, 0.0), _fig9(mixing_b.TaskParams, 0.0)
     assert a(10.0)[0] == pytest.approx(0.01) and a(35.0)[0] == pytest.approx(0.02)
     assert b(15.0)[0] == pytest.approx(0.005) and b(45.0)[0] == pytest.approx(-0.01)
+
+
+def test_steps_and_csv(tmp_path):
+    s = tr.Steps((0.0, 5.0), (0.0, 0.01))
+    assert s(4.99) == (0.0, 0.0, 0.0) and s(5.0)[0] == 0.01
+    t = np.linspace(0, 10, 101)
+    p = tmp_path / "traj.csv"
+    p.write_text("t_s,x_m\n" + "\n".join(f"{a},{0.01 * math.sin(a)}" for a in t))
+    f = tr.FromCSV(p)
+    x, v, a = f(3.0)
+    assert x == pytest.approx(0.01 * math.sin(3.0), abs=1e-6)
+    assert v == pytest.approx(0.01 * math.cos(3.0), abs=1e-5)
+    assert a == pytest.approx(-0.01 * math.sin(3.0), abs=2e-4)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n1,2\n")
+    with pytest.raises(ConfigError, match="t_s,x_m"):
+        tr.FromCSV(bad)
 
 
 def test_bad_trajectory_parameters():
