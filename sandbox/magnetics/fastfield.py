@@ -81,7 +81,8 @@ def langevin_chi(b_t: float, chi0: float, sat_t: float, demag_c: float) -> float
     (k + 1 - j)``) instead of run to. Repeats are looked for once the step is down at the
     last bits (``|dx| <= 1e-12 x``; a repeat missed only costs iterations), and ``L`` of an
     iterate already evaluated is reused: the same bits as running all iterations, fewer
-    ``tanh`` (issue 25). ``magnetic.c`` ``fm_langevin_chi``, operation for operation.
+    ``tanh`` (issue 25). ``magnetic.c`` ``fm_langevin_chis``, operation for operation (there
+    a world's marbles' solves go side by side, each with its own operations).
 
     >>> round(langevin_chi(1e-7, 1.5, 0.011, 1.5), 9)   # the linear limit, chi_eff = 1
     1.0

@@ -196,10 +196,10 @@ int fm_pre(fm_world *w, double dt)
                 px[a] = fm_mid_x(w, m, half);
                 py[a] = m->y + m->vy * half;
                 vol[a] = m->magvol;
-                if (fm_force(w, px[a], py[a], vol[a], f[a], b[a], &chi[a]))
-                    return FM_AT_MAGNET;
                 a++;
             }
+            if (fm_force(w, nf, px, py, vol, f, b, chi))
+                return FM_AT_MAGNET;
             if (w->interact && nf > 1)
                 fm_pairs(w, nf, px, py, vol, chi, b, f);
             for (a = 0; a < nf; a++) {

@@ -75,7 +75,8 @@ const char *fm_source_hash(void);
 typedef void (*fm_normal_fill_fn)(void *bitgen, intptr_t cnt, double *out);
 void fm_normal_rows(fm_normal_fill_fn fill, const uintptr_t *bitgens, const int *rows, int m,
                     intptr_t cnt, double *out);
-double fm_susceptibility(double b, double chi0, double sat_t, double demag_c);
+void fm_susceptibilities(const double *b, int n, double chi0, double sat_t, double demag_c,
+                         double *out);
 void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g, double damping,
                        double dt);
 """

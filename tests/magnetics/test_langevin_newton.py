@@ -1,6 +1,7 @@
 """Issue 25: the Langevin susceptibility's Newton solve, read off its cycle when its iterates
 repeat, gives the bits of the plain 60-iteration loop (kept here as the reference), in Python
-(``fastfield.langevin_chi``) and in C (``magnetic.c`` ``fm_langevin_chi``)."""
+(``fastfield.langevin_chi``) and in C (``magnetic.c`` ``fm_langevin_chis``: one field alone, or
+several side by side as a world's marbles are solved)."""
 
 from __future__ import annotations
 
@@ -77,9 +78,43 @@ def test_c_gives_the_reference_bits():
     lib = kernel.load()
     if lib is None:
         pytest.skip(f"no C kernel: {kernel.status()['detail']}")
-    got = [bits(lib.fm_susceptibility(*a)) for a in CASES]
+    got = [bits(susceptibilities(lib, [a[0]], *a[1:])[0]) for a in CASES]
     bad = [a for a, g, (r, _) in zip(CASES, got, REF, strict=True) if g != bits(r)]
     assert not bad, f"{len(bad)} differ, first {bad[:3]}"
+
+
+def susceptibilities(lib, b, chi0, sat_t, demag_c):
+    from sandbox.world.kernel import ffi
+
+    out = ffi.new("double[]", len(b))
+    lib.fm_susceptibilities(ffi.new("double[]", list(b)), len(b), chi0, sat_t, demag_c, out)
+    return list(out)
+
+
+def test_c_side_by_side_gives_each_fields_bits():
+    # a world's marbles solved side by side (fm_force: up to FM_LANES at a time, then the
+    # rest): each its own bits, whatever its neighbours do (one stops at once, at h = 0, or
+    # after the series, another cycles for 60 iterations)
+    from sandbox.world import kernel
+
+    lib = kernel.load()
+    if lib is None:
+        pytest.skip(f"no C kernel: {kernel.status()['detail']}")
+    rng = np.random.default_rng(7)
+    sets: dict[tuple[float, ...], list[int]] = {}
+    for j, a in enumerate(CASES):
+        sets.setdefault(a[1:], []).append(j)
+    bad = n = 0
+    for law, idx in sets.items():
+        idx = list(rng.permutation(idx))
+        for size in (2, 3, 4, 5, 9):
+            for i in range(0, len(idx), size):
+                grp = idx[i:i + size]
+                got = susceptibilities(lib, [CASES[j][0] for j in grp], *law)
+                bad += sum(bits(g) != bits(REF[j][0]) for g, j in zip(got, grp, strict=True))
+                n += len(grp)
+    assert n == 5 * len(CASES)
+    assert bad == 0
 
 
 def test_reference_is_physical():

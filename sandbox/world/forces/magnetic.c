@@ -33,7 +33,8 @@ static int fm_seen_at(const double *xs, int n, double x)
     return -1;
 }
 
-/* fastfield.langevin_chi: secant susceptibility mu0 |M| / |B0| of a Langevin sphere.
+/* fastfield.langevin_chi of n fields b[0..n-1] (T) into out: secant susceptibility
+ * mu0 |M| / |B0| of a Langevin sphere, each solved alone, operation for operation.
  * Newton's method with a 1e-15 relative stop that the rounding of L(x) often cannot reach:
  * then the iterates wander over a few doubles until one repeats. The step x -> x - dx is a
  * function of x alone, so from a repeat (the next iterate equal to iterate j, no stop so far)
@@ -42,47 +43,78 @@ static int fm_seen_at(const double *xs, int n, double x)
  * 9 % of setup1's steps ran all 60 iterations, a tanh each). Repeats are looked for once the
  * step is down at the last bits (|dx| <= 1e-12 x; a repeat missed only costs iterations). The
  * final L(x) of an iterate already evaluated is reused. The same bits as running all
- * iterations (tests/magnetics/test_langevin_newton.py). */
-static double fm_langevin_chi(double b, double chi0, double sat_t, double demag_c)
+ * iterations (tests/magnetics/test_langevin_newton.py).
+ *
+ * Up to FM_LANES solves go through their iterations side by side (iteration k of each in
+ * turn, a solve dropping out when it stops): each is a chain of dependent tanh calls and
+ * divisions, so the processor overlaps the independent chains (issue 25: two marbles' two
+ * solves in 0.6 of the time of one after the other). Each solve's own operations are the
+ * same, in the same order: the same bits as one at a time. */
+#define FM_LANES 4
+static inline __attribute__((always_inline)) void fm_langevin_chis(
+    const double *b, int n, double chi0, double sat_t, double demag_c, double *out)
 {
-    double h = 3.0 * chi0 * b / sat_t;
     double lin = 1.0 + demag_c / 3.0;
-    if (h <= 0.0)
-        return chi0 / lin;
-    double xs[FM_NEWTON_MAX], ls[FM_NEWTON_MAX]; /* iterate k, L of iterate k */
-    double x = h / lin;
-    double lx, dl;
-    int at = -1; /* an evaluated iterate that is the last one */
-    for (int k = 0; k < FM_NEWTON_MAX; k++) {
-        fm_langevin(x, &lx, &dl);
-        xs[k] = x;
-        ls[k] = lx;
-        double dx = (x + demag_c * lx - h) / (1.0 + demag_c * dl);
-        double xn = x - dx;
-        if (!(dx > 1e-15 * xn) && !(dx < -1e-15 * xn)) {
-            if (xn == x && x != 0.0)
-                at = k;
-            x = xn;
-            break;
+    for (int g = 0; g < n; g += FM_LANES) {
+        int m = n - g < FM_LANES ? n - g : FM_LANES;
+        double h[FM_LANES], x[FM_LANES];
+        double xs[FM_LANES][FM_NEWTON_MAX], ls[FM_LANES][FM_NEWTON_MAX]; /* iterate k, its L */
+        int at[FM_LANES];            /* an evaluated iterate that is the last one, or -1 */
+        unsigned live = 0, todo;     /* bit q: solve q iterates (h > 0); has not stopped */
+        for (int q = 0; q < m; q++) {
+            h[q] = 3.0 * chi0 * b[g + q] / sat_t;
+            at[q] = -1;
+            if (h[q] <= 0.0) {
+                out[g + q] = chi0 / lin;
+            } else {
+                x[q] = h[q] / lin;
+                live |= 1u << q;
+            }
         }
-        int j = dx > 1e-12 * xn || dx < -1e-12 * xn ? -1 : fm_seen_at(xs, k + 1, xn);
-        x = xn;
-        if (j >= 0) {
-            at = j + (FM_NEWTON_MAX - j) % (k + 1 - j);
-            break;
+        todo = live;
+        for (int k = 0; todo && k < FM_NEWTON_MAX; k++) {
+            for (int q = 0; q < m; q++) {
+                if (!(todo >> q & 1u))
+                    continue;
+                double lx, dl, xq = x[q];
+                fm_langevin(xq, &lx, &dl);
+                xs[q][k] = xq;
+                ls[q][k] = lx;
+                double dx = (xq + demag_c * lx - h[q]) / (1.0 + demag_c * dl);
+                double xn = xq - dx;
+                if (!(dx > 1e-15 * xn) && !(dx < -1e-15 * xn)) {
+                    if (xn == xq && xq != 0.0)
+                        at[q] = k;
+                    x[q] = xn;
+                    todo &= ~(1u << q);
+                    continue;
+                }
+                int j = dx > 1e-12 * xn || dx < -1e-12 * xn ? -1 : fm_seen_at(xs[q], k + 1, xn);
+                x[q] = xn;
+                if (j >= 0) {
+                    at[q] = j + (FM_NEWTON_MAX - j) % (k + 1 - j);
+                    todo &= ~(1u << q);
+                }
+            }
+        }
+        for (int q = 0; q < m; q++) {
+            if (!(live >> q & 1u))
+                continue;
+            double lx, dl;
+            if (at[q] >= 0)
+                lx = ls[q][at[q]];
+            else
+                fm_langevin(x[q], &lx, &dl);
+            out[g + q] = 3.0 * chi0 * lx / h[q];
         }
     }
-    if (at >= 0)
-        lx = ls[at];
-    else
-        fm_langevin(x, &lx, &dl);
-    return 3.0 * chi0 * lx / h;
 }
 
 /* The same, for the tests (tests/magnetics/test_langevin_newton.py): C against Python. */
-double fm_susceptibility(double b, double chi0, double sat_t, double demag_c)
+void fm_susceptibilities(const double *b, int n, double chi0, double sat_t, double demag_c,
+                         double *out)
 {
-    return fm_langevin_chi(b, chi0, sat_t, demag_c);
+    fm_langevin_chis(b, n, chi0, sat_t, demag_c, out);
 }
 
 /* fastfield.lagrange4 */
@@ -210,10 +242,9 @@ static int fm_cylinder(const fm_table *tab, double c, double s, double tc, doubl
     return 0;
 }
 
-/* FastDipoleForce.force_field_chi for one point, z = 0: force f (N), field b (T) and the
- * marble's secant susceptibility chi. */
-static int fm_force(const fm_world *w, double x, double y, double volume, double *f, double *b,
-                    double *chi)
+/* FastDipoleForce.field_and_jacobian at one point, z = 0: bj = (bx, by, bz, j00, j01, j02,
+ * j11, j12, j22), T and T/m; FM_AT_MAGNET on a magnet's centre. */
+static int fm_field(const fm_world *w, double x, double y, double *bj)
 {
     const double pi = 3.141592653589793;
     double bx = 0.0, by = 0.0, bz = w->k_t_per_a * w->act->current;
@@ -276,16 +307,50 @@ static int fm_force(const fm_world *w, double x, double y, double volume, double
         j02 += gs * x;
         j12 += gs * y;
     }
-    double c = w->chi_eff;
-    if (w->langevin)
-        c = fm_langevin_chi(sqrt(bx * bx + by * by + bz * bz), w->chi0, w->sat_t, w->demag_c);
-    *chi = c;
-    double s = c * volume / w->mu0;
-    f[0] = s * (bx * j00 + by * j01 + bz * j02);
-    f[1] = s * (bx * j01 + by * j11 + bz * j12);
-    f[2] = s * (bx * j02 + by * j12 + bz * j22);
-    b[0] = bx;
-    b[1] = by;
-    b[2] = bz;
+    bj[0] = bx;
+    bj[1] = by;
+    bj[2] = bz;
+    bj[3] = j00;
+    bj[4] = j01;
+    bj[5] = j02;
+    bj[6] = j11;
+    bj[7] = j12;
+    bj[8] = j22;
+    return 0;
+}
+
+/* FastDipoleForce.forces' fields and ForceLaw.law of each of n points (mid-step x px, y py,
+ * z = 0) with ferrofluid volume vol: force f (N), field b (T) and secant susceptibility chi;
+ * FM_AT_MAGNET (nothing written) when a point sits on a magnet's centre. Every point's field
+ * first (as forces does), then their Langevin susceptibilities side by side
+ * (fm_langevin_chis), then each law. */
+static int fm_force(const fm_world *w, int n, const double *px, const double *py,
+                    const double *vol, double (*f)[3], double (*b)[3], double *chi)
+{
+    double bj[n][9], bm[n];
+    for (int a = 0; a < n; a++)
+        if (fm_field(w, px[a], py[a], bj[a]))
+            return FM_AT_MAGNET;
+    if (w->langevin) {
+        for (int a = 0; a < n; a++) {
+            const double *q = bj[a];
+            bm[a] = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+        }
+        fm_langevin_chis(bm, n, w->chi0, w->sat_t, w->demag_c, chi);
+    } else {
+        for (int a = 0; a < n; a++)
+            chi[a] = w->chi_eff;
+    }
+    for (int a = 0; a < n; a++) { /* ForceLaw.law */
+        const double *q = bj[a];
+        double bx = q[0], by = q[1], bz = q[2];
+        double s = chi[a] * vol[a] / w->mu0;
+        f[a][0] = s * (bx * q[3] + by * q[4] + bz * q[5]);
+        f[a][1] = s * (bx * q[4] + by * q[6] + bz * q[7]);
+        f[a][2] = s * (bx * q[5] + by * q[7] + bz * q[8]);
+        b[a][0] = bx;
+        b[a][1] = by;
+        b[a][2] = bz;
+    }
     return 0;
 }
