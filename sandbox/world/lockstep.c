@@ -89,14 +89,72 @@ static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
             e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
 }
 
+/* The memory a member's step reads, asked of the cache ahead of the member's turn (issue 25:
+ * an ensemble of 250 worlds does not stay in the cache from one tick to the next, and a step
+ * chases pointers through Chipmunk's space). Only prefetches: nothing is read into a result
+ * or written. Stage 0 the world's struct, stage 1 what it points to, stage 2 what those
+ * point to (each stage's pointers were fetched by the stage before, a member earlier). */
+static void fm_ls_prefetch(const fm_world *w, int stage)
+{
+    if (stage == 0) {
+        for (int b = 0; b < (int)sizeof *w; b += 64)
+            __builtin_prefetch((const char *)w + b);
+        return;
+    }
+    const fm_cp_space *sp = (const fm_cp_space *)w->space;
+    if (stage == 1) {
+        for (int j = 0; j < w->n; j++)
+            __builtin_prefetch(w->marbles + j);
+        __builtin_prefetch(w->act);
+        __builtin_prefetch(w->mag_pos);
+        __builtin_prefetch(w->moments);
+        __builtin_prefetch(w->skip);
+        __builtin_prefetch(w->bonds);
+        for (int b = 0; b < (int)sizeof *sp; b += 64)
+            __builtin_prefetch((const char *)sp + b);
+        return;
+    }
+    for (int j = 0; j < w->n; j++) {
+        const fm_marble *m = w->marbles[j];
+        for (int b = 0; b < (int)sizeof *m; b += 64)
+            __builtin_prefetch((const char *)m + b);
+    }
+    __builtin_prefetch(w->act->angles);
+    __builtin_prefetch(sp->arbiters);
+    __builtin_prefetch(sp->constraints);
+    __builtin_prefetch(sp->cachedArbiters);
+    __builtin_prefetch(sp->postStepCallbacks);
+    __builtin_prefetch(sp->rousedBodies);
+    __builtin_prefetch(sp->contactBuffersHead);
+    __builtin_prefetch(sp->dynamicShapes);
+    __builtin_prefetch(sp->dynamicBodies);
+    if (stage == 2)
+        return;
+    const fm_cp_array *bodies = sp->dynamicBodies;
+    for (int j = 0; j < bodies->num && j < FM_SKIP_MAX_BODIES; j++)
+        for (int b = 0; b < (int)sizeof(fm_cp_body); b += 64)
+            __builtin_prefetch((const char *)bodies->arr[j] + b);
+    const fm_cp_tree *tree = (const fm_cp_tree *)sp->dynamicShapes;
+    if (w->skip && tree->klass == w->skip->tree_klass) { /* (a BB tree: fm_skip_step's test) */
+        __builtin_prefetch(tree->leafArray);
+        __builtin_prefetch(tree->root);
+    }
+    if (sp->contactBuffersHead)
+        __builtin_prefetch(sp->contactBuffersHead->next);
+}
+
 /* Steps done .. done + count - 1 of tick kk for every running member (fm_ls_member). Called
  * with the whole tick (fm_lockstep_plant), or a step at a time when Python forces act between
  * the steps (the added forces of sandbox/world/forces, batched over the members). */
 void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count)
 {
-    for (int i = 0; i < e->n; i++)
+    for (int i = 0; i < e->n; i++) {
+        for (int s = 0; s < 4; s++)
+            if (i + 4 - s < e->n && e->status[i + 4 - s] == 0)
+                fm_ls_prefetch(e->ws[i + 4 - s], s);
         if (e->status[i] == 0 && e->bond_step[i] < 0)
             fm_ls_member(e, i, kk, done, count);
+    }
 }
 
 /* Member i's steps done .. done + count - 1 of tick kk alone: the rest of its tick after
