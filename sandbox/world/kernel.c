@@ -154,58 +154,60 @@ static void fm_turn(fm_world *w, int k, double *c, double *s)
     }
 }
 
-/* Forces (magnetic when mag_in_c, capillary when cap_in_c), exact drag, and the bodies' new
- * velocity and pre-shifted position. Returns FM_AT_MAGNET if a marble sits on a magnet's centre (nothing written). */
-int fm_pre(fm_world *w, double dt)
+/* fm_pre's first part: the magnets' moments, and each ferrofluid marble (fm), its mid-step
+ * point (px, py) and ferrofluid volume; returns their number. */
+static int fm_pre_points(fm_world *w, double half, fm_marble **fm, double *px, double *py,
+                         double *vol)
+{
+    for (int k = 0; k < w->n_mag; k++) {
+        double c, s;
+        fm_turn(w, k, &c, &s);
+        double mag = w->mag_strength[k];
+        if (w->mag_table) { /* FastDipoleForce._moments */
+            w->turns[2 * k] = c;
+            w->turns[2 * k + 1] = s;
+        }
+        if (w->placed) {
+            double mc = mag * w->tilt_c;
+            w->moments[3 * k] = mag * w->tilt_s;
+            w->moments[3 * k + 1] = -mc * s;
+            w->moments[3 * k + 2] = mc * c;
+        } else {
+            w->moments[3 * k] = 0.0;
+            w->moments[3 * k + 1] = -mag * s;
+            w->moments[3 * k + 2] = mag * c;
+        }
+    }
+    int a = 0;
+    for (int i = 0; i < w->n; i++) {
+        fm_marble *m = w->marbles[i];
+        if (!m->ferro)
+            continue;
+        fm[a] = m;
+        px[a] = fm_mid_x(w, m, half);
+        py[a] = m->y + m->vy * half;
+        vol[a] = m->magvol;
+        a++;
+    }
+    return a;
+}
+
+/* fm_pre's last part, after the nf ferrofluid marbles' forces f, fields b and
+ * susceptibilities chi (FastDipoleForce.forces): the induced pair forces summed in (a, b)
+ * order as the Python path's near_pairs gives them, the marbles' magnetic forces, the
+ * capillary force (cap_in_c), exact drag, and the bodies' new velocity and pre-shifted
+ * position. */
+static void fm_pre_rest(fm_world *w, double dt, int nf, fm_marble **fm, const double *px,
+                        const double *py, const double *vol, const double *chi,
+                        double (*b)[3], double (*f)[3])
 {
     double half = 0.5 * dt;
-    if (w->mag_in_c) {
-        for (int k = 0; k < w->n_mag; k++) {
-            double c, s;
-            fm_turn(w, k, &c, &s);
-            double mag = w->mag_strength[k];
-            if (w->mag_table) { /* FastDipoleForce._moments */
-                w->turns[2 * k] = c;
-                w->turns[2 * k + 1] = s;
-            }
-            if (w->placed) {
-                double mc = mag * w->tilt_c;
-                w->moments[3 * k] = mag * w->tilt_s;
-                w->moments[3 * k + 1] = -mc * s;
-                w->moments[3 * k + 2] = mc * c;
-            } else {
-                w->moments[3 * k] = 0.0;
-                w->moments[3 * k + 1] = -mag * s;
-                w->moments[3 * k + 2] = mag * c;
-            }
-        }
-        int nf = 0;
-        for (int i = 0; i < w->n; i++)
-            nf += w->marbles[i]->ferro;
-        if (nf > 0) {
-            /* FastDipoleForce.forces: the external field's force on each FM, then the induced
-             * pair forces summed in (a, b) order as the Python path's near_pairs gives them */
-            double f[nf][3], b[nf][3], px[nf], py[nf], vol[nf], chi[nf];
-            fm_marble *fm[nf];
-            int a = 0;
-            for (int i = 0; i < w->n; i++) {
-                fm_marble *m = w->marbles[i];
-                if (!m->ferro)
-                    continue;
-                fm[a] = m;
-                px[a] = fm_mid_x(w, m, half);
-                py[a] = m->y + m->vy * half;
-                vol[a] = m->magvol;
-                a++;
-            }
-            if (fm_force(w, nf, px, py, vol, f, b, chi))
-                return FM_AT_MAGNET;
-            if (w->interact && nf > 1)
-                fm_pairs(w, nf, px, py, vol, chi, b, f);
-            for (a = 0; a < nf; a++) {
-                fm[a]->fmx = f[a][0];
-                fm[a]->fmy = f[a][1];
-            }
+    if (nf > 0) {
+        if (w->interact && nf > 1)
+            fm_pairs(w, nf, px, py, vol, chi, b, f);
+        for (int a = 0; a < nf; a++) {
+            fm[a]->fmx = f[a][0];
+            fm[a]->fmy = f[a][1];
         }
     }
     if (w->cap_in_c && w->n > 1)
@@ -233,6 +235,22 @@ int fm_pre(fm_world *w, double dt)
         w->set_pos(m->body, pos);
         w->set_vel(m->body, vel);
     }
+}
+
+/* Forces (magnetic when mag_in_c, capillary when cap_in_c), exact drag, and the bodies' new
+ * velocity and pre-shifted position. Returns FM_AT_MAGNET if a marble sits on a magnet's centre (nothing written). */
+int fm_pre(fm_world *w, double dt)
+{
+    int n = w->n > 0 ? w->n : 1;
+    fm_marble *fm[n];
+    double f[n][3], b[n][3], px[n], py[n], vol[n], chi[n];
+    int nf = 0;
+    if (w->mag_in_c) {
+        nf = fm_pre_points(w, 0.5 * dt, fm, px, py, vol);
+        if (nf > 0 && fm_force(w, nf, px, py, vol, f, b, chi))
+            return FM_AT_MAGNET;
+    }
+    fm_pre_rest(w, dt, nf, fm, px, py, vol, chi, b, f);
     return 0;
 }
 
@@ -410,18 +428,69 @@ static int fm_bond_filter(fm_bonds *k, double dt)
  * Bonds.on_begin, set w->contact), so Python does that step's bonds (Bonds.after_step)
  * before the next one. */
 #define FM_CONTACT 4
+static int fm_step_rest(fm_world *w, double dt) /* fm_step after fm_pre */
+{
+    fm_engine_step(w->skip, w->space, w->space_step, dt);
+    int r = fm_post(w, dt, 1);
+    if (w->bonds && w->bonds->on)
+        r |= fm_bond_filter(w->bonds, dt);
+    if (w->nd) r = fm_needle_step(w, dt, r);
+    return w->contact ? r | FM_CONTACT : r;
+}
+
 int fm_step(fm_world *w, double dt)
 {
     w->contact = 0;
     int r = fm_pre(w, dt);
     if (r)
         return r;
-    fm_engine_step(w->skip, w->space, w->space_step, dt);
-    r = fm_post(w, dt, 1);
-    if (w->bonds && w->bonds->on)
-        r |= fm_bond_filter(w->bonds, dt);
-    if (w->nd) r = fm_needle_step(w, dt, r);
-    return w->contact ? r | FM_CONTACT : r;
+    return fm_step_rest(w, dt);
+}
+
+/* One fm_step of each of two independent worlds (an ensemble's members: nothing is shared),
+ * r[q] world q's result: their ferrofluid marbles' Langevin solves side by side in one
+ * fm_langevin_chis (issue 25: a world of one such marble has no second solve to overlap
+ * with), each world's operations otherwise fm_step's in its order: the same bits. Worlds
+ * that do not fit the lanes (or without the Langevin law in C) step one after the other. */
+#define FM_PAIR_M (FM_LANES / 2) /* marbles a world may have */
+static void fm_step2(fm_world *w1, fm_world *w2, double dt, int *r)
+{
+    fm_world *ws[2] = {w1, w2};
+    if (!(w1->mag_in_c && w2->mag_in_c && w1->langevin && w2->langevin
+          && w1->n <= FM_PAIR_M && w2->n <= FM_PAIR_M)) {
+        r[0] = fm_step(w1, dt);
+        r[1] = fm_step(w2, dt);
+        return;
+    }
+    fm_marble *fm[2][FM_PAIR_M];
+    double px[2][FM_PAIR_M], py[2][FM_PAIR_M], vol[2][FM_PAIR_M], chi[2][FM_PAIR_M];
+    double f[2][FM_PAIR_M][3], b[2][FM_PAIR_M][3], bj[2][FM_PAIR_M][9];
+    double bm[FM_LANES], c0[FM_LANES], st[FM_LANES], dc[FM_LANES], ch[FM_LANES];
+    int nf[2], ok[2], m = 0;
+    for (int q = 0; q < 2; q++) {
+        fm_world *w = ws[q];
+        w->contact = 0;
+        nf[q] = fm_pre_points(w, 0.5 * dt, fm[q], px[q], py[q], vol[q]);
+        ok[q] = nf[q] == 0 || !fm_fields(w, nf[q], px[q], py[q], bj[q]);
+        if (ok[q] && nf[q] > 0) {
+            fm_lanes(w, nf[q], bj[q], bm + m, c0 + m, st + m, dc + m);
+            m += nf[q];
+        }
+    }
+    fm_langevin_chis(bm, m, c0, st, dc, ch);
+    m = 0;
+    for (int q = 0; q < 2; q++) {
+        fm_world *w = ws[q];
+        if (!ok[q]) {
+            r[q] = FM_AT_MAGNET; /* (fm_pre's: nothing written) */
+            continue;
+        }
+        for (int a = 0; a < nf[q]; a++)
+            chi[q][a] = ch[m++];
+        fm_laws(w, nf[q], bj[q], vol[q], chi[q], f[q], b[q]);
+        fm_pre_rest(w, dt, nf[q], fm[q], px[q], py[q], vol[q], chi[q], b[q], f[q]);
+        r[q] = fm_step_rest(w, dt);
+    }
 }
 
 /* Up to n whole steps; stops after a step that returned flags. Returns the flags in the low

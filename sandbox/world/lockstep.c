@@ -1,10 +1,11 @@
 /* Issue 15/25: the plant's part of an ensemble's lean loop (sandbox/ensemble.py, _Lockstep),
- * #included at the end of kernel.c (so it sees fm_world and fm_run) and hashed with it by
- * kernel.py.
+ * #included at the end of kernel.c (so it sees fm_world, fm_step and fm_step2) and hashed
+ * with it by kernel.py.
  *
- * Only the plant is here: each member's physics steps to the tick (fm_run; a capture is
- * recorded and the steps go on, as the Python side reports it and goes on; after a step whose
- * bonds are Python's, a contact or a break, the member stops there for Python's
+ * Only the plant is here: each member's physics steps to the tick (fm_step; two members'
+ * steps together, fm_step2; a capture is recorded and the steps go on, as the Python side
+ * reports it and goes on; after a step whose bonds are Python's, a contact or a break, the
+ * member stops there for Python's
  * Bonds.after_step and fm_lockstep_member runs the rest of its tick) and its state read
  * into the tick's columns; the members' actuator set-points written back. The tick itself
  * (camera frame, controller, actuation map, saturation feedback) is the array-first Python
@@ -39,43 +40,44 @@ typedef struct {
 
 #define FM_LS_MAGNET 1
 
-/* Member i's steps done .. done + count - 1 of tick kk (fm_run; a capture is recorded and
- * the steps go on; after a step whose bonds or needle are Python's, FM_CONTACT or FM_BOND, a
- * needle's event FM_NEEDLE or its step in Python FM_NEEDLE_PY (needle.c), the member stops
- * there: bond_step[i], py_flags[i]); when they are the tick's last (done + count == steps[kk]), the
- * marbles' x, y, the coil current and the magnets' angles into the columns. */
-static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
+/* Member i's step result r (fm_step's flags), the tick's steps up to and including that
+ * step upto: 1 when its tick's steps go on (none, a capture: recorded, as the Python side
+ * reports it and goes on), 0 when it stops there: at a magnet (ended), or after a step whose
+ * bonds or needle are Python's, FM_CONTACT or FM_BOND, a needle's event FM_NEEDLE or its
+ * step in Python FM_NEEDLE_PY (needle.c: bond_step[i], py_flags[i]). */
+static int fm_ls_flags(fm_lockstep *e, int i, int kk, int r, int upto)
 {
-    fm_world *w = e->ws[i];
-    int left = count;
-    while (left > 0) {
-        int r = fm_run(w, e->dt, left);
-        left -= r >> 8;
-        if (r & FM_AT_MAGNET) {
-            e->status[i] = FM_LS_MAGNET;
-            e->end_tick[i] = kk;
-            return;
-        }
-        if (r & FM_CAPTURED) {
-            /* Stepper.kernel_flags: captured once, reported, the steps go on */
-            for (int j = 0; j < e->n_m; j++) {
-                fm_marble *mb = w->marbles[j];
-                if (mb->captured == FM_CAPTURED_NEW) {
-                    mb->captured = 1;
-                    e->cap_tick[i * e->n_m + j] = kk;
-                    e->cap_step[i * e->n_m + j] = done + count - left;
-                }
+    if (r & FM_AT_MAGNET) {
+        e->status[i] = FM_LS_MAGNET;
+        e->end_tick[i] = kk;
+        return 0;
+    }
+    if (r & FM_CAPTURED) {
+        /* Stepper.kernel_flags: captured once, reported, the steps go on */
+        fm_world *w = e->ws[i];
+        for (int j = 0; j < e->n_m; j++) {
+            fm_marble *mb = w->marbles[j];
+            if (mb->captured == FM_CAPTURED_NEW) {
+                mb->captured = 1;
+                e->cap_tick[i * e->n_m + j] = kk;
+                e->cap_step[i * e->n_m + j] = upto;
             }
         }
-        if (r & (FM_CONTACT | FM_BOND | FM_NEEDLE | FM_NEEDLE_PY)) {
-            /* Python: Stepper.kernel_flags' bonds and needle of that step, then the rest */
-            e->bond_step[i] = done + count - left;
-            e->py_flags[i] = r & 0xFF;
-            return;
-        }
     }
-    if (done + count != e->steps[kk])
-        return;
+    if (r & (FM_CONTACT | FM_BOND | FM_NEEDLE | FM_NEEDLE_PY)) {
+        /* Python: Stepper.kernel_flags' bonds and needle of that step, then the rest */
+        e->bond_step[i] = upto;
+        e->py_flags[i] = r & 0xFF;
+        return 0;
+    }
+    return 1;
+}
+
+/* Member i's state at the end of tick kk into the columns: the marbles' x, y, the coil
+ * current and the magnets' angles. */
+static void fm_ls_columns(fm_lockstep *e, int i, int kk)
+{
+    const fm_world *w = e->ws[i];
     const long at = (long)kk * e->n + i;
     for (int j = 0; j < e->n_m; j++) {
         e->x_true[at * e->n_m + j] = w->marbles[j]->x;
@@ -89,11 +91,51 @@ static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
             e->act_ang[at * e->n_mag + j] = j < w->act->n_mag ? w->act->angles[j] : 0.0;
 }
 
+/* Member i's steps done .. done + count - 1 of tick kk (fm_run's steps, each step's flags
+ * handled by fm_ls_flags); when they are the tick's last (done + count == steps[kk]), its
+ * columns (fm_ls_columns). */
+static void fm_ls_member(fm_lockstep *e, int i, int kk, int done, int count)
+{
+    fm_world *w = e->ws[i];
+    for (int s = 0; s < count; s++) {
+        int r = fm_step(w, e->dt);
+        if (r && !fm_ls_flags(e, i, kk, r, done + s + 1))
+            return;
+    }
+    if (done + count == e->steps[kk])
+        fm_ls_columns(e, i, kk);
+}
+
+/* fm_ls_member of members i and j, their steps two at a time (fm_step2); from a step that
+ * stops one of them, the other's rest alone. */
+static void fm_ls_pair(fm_lockstep *e, int i, int j, int kk, int done, int count)
+{
+    fm_world *wi = e->ws[i], *wj = e->ws[j];
+    for (int s = 0; s < count; s++) {
+        int r[2];
+        fm_step2(wi, wj, e->dt, r);
+        int gi = !r[0] || fm_ls_flags(e, i, kk, r[0], done + s + 1);
+        int gj = !r[1] || fm_ls_flags(e, j, kk, r[1], done + s + 1);
+        if (!gi || !gj) {
+            if (gi)
+                fm_ls_member(e, i, kk, done + s + 1, count - s - 1);
+            if (gj)
+                fm_ls_member(e, j, kk, done + s + 1, count - s - 1);
+            return;
+        }
+    }
+    if (done + count == e->steps[kk]) {
+        fm_ls_columns(e, i, kk);
+        fm_ls_columns(e, j, kk);
+    }
+}
+
 /* The memory a member's step reads, asked of the cache ahead of the member's turn (issue 25:
  * an ensemble of 250 worlds does not stay in the cache from one tick to the next, and a step
  * chases pointers through Chipmunk's space). Only prefetches: nothing is read into a result
- * or written. Stage 0 the world's struct, stage 1 what it points to, stage 2 what those
- * point to (each stage's pointers were fetched by the stage before, a member earlier). */
+ * or written. Stage 0 the world's struct, stage 1 what it points to (marbles, actuators,
+ * space), stage 2 what those point to, stage 3 the bodies and the shapes' tree (each stage's
+ * pointers were fetched by the stage before, a member earlier). */
 static void fm_ls_prefetch(const fm_world *w, int stage)
 {
     if (stage == 0) {
@@ -148,13 +190,22 @@ static void fm_ls_prefetch(const fm_world *w, int stage)
  * the steps (the added forces of sandbox/world/forces, batched over the members). */
 void fm_lockstep_steps(fm_lockstep *e, int kk, int done, int count)
 {
+    int held = -1; /* a running member waiting for the next one: the two step together */
     for (int i = 0; i < e->n; i++) {
         for (int s = 0; s < 4; s++)
             if (i + 4 - s < e->n && e->status[i + 4 - s] == 0)
                 fm_ls_prefetch(e->ws[i + 4 - s], s);
-        if (e->status[i] == 0 && e->bond_step[i] < 0)
-            fm_ls_member(e, i, kk, done, count);
+        if (e->status[i] != 0 || e->bond_step[i] >= 0)
+            continue;
+        if (held < 0) {
+            held = i;
+            continue;
+        }
+        fm_ls_pair(e, held, i, kk, done, count);
+        held = -1;
     }
+    if (held >= 0)
+        fm_ls_member(e, held, kk, done, count);
 }
 
 /* Member i's steps done .. done + count - 1 of tick kk alone: the rest of its tick after

@@ -52,22 +52,25 @@ static int fm_seen_at(const double *xs, int n, double x)
  * same, in the same order: the same bits as one at a time. */
 #define FM_LANES 4
 static inline __attribute__((always_inline)) void fm_langevin_chis(
-    const double *b, int n, double chi0, double sat_t, double demag_c, double *out)
+    const double *b, int n, const double *chi0, const double *sat_t, const double *demag_c,
+    double *out)
 {
-    double lin = 1.0 + demag_c / 3.0;
     for (int g = 0; g < n; g += FM_LANES) {
         int m = n - g < FM_LANES ? n - g : FM_LANES;
-        double h[FM_LANES], x[FM_LANES];
+        double h[FM_LANES], x[FM_LANES], lin[FM_LANES], c0[FM_LANES], dc[FM_LANES];
         double xs[FM_LANES][FM_NEWTON_MAX], ls[FM_LANES][FM_NEWTON_MAX]; /* iterate k, its L */
         int at[FM_LANES];            /* an evaluated iterate that is the last one, or -1 */
         unsigned live = 0, todo;     /* bit q: solve q iterates (h > 0); has not stopped */
         for (int q = 0; q < m; q++) {
-            h[q] = 3.0 * chi0 * b[g + q] / sat_t;
+            c0[q] = chi0[g + q];
+            dc[q] = demag_c[g + q];
+            h[q] = 3.0 * c0[q] * b[g + q] / sat_t[g + q];
+            lin[q] = 1.0 + dc[q] / 3.0;
             at[q] = -1;
             if (h[q] <= 0.0) {
-                out[g + q] = chi0 / lin;
+                out[g + q] = c0[q] / lin[q];
             } else {
-                x[q] = h[q] / lin;
+                x[q] = h[q] / lin[q];
                 live |= 1u << q;
             }
         }
@@ -80,7 +83,7 @@ static inline __attribute__((always_inline)) void fm_langevin_chis(
                 fm_langevin(xq, &lx, &dl);
                 xs[q][k] = xq;
                 ls[q][k] = lx;
-                double dx = (xq + demag_c * lx - h[q]) / (1.0 + demag_c * dl);
+                double dx = (xq + dc[q] * lx - h[q]) / (1.0 + dc[q] * dl);
                 double xn = xq - dx;
                 if (!(dx > 1e-15 * xn) && !(dx < -1e-15 * xn)) {
                     if (xn == xq && xq != 0.0)
@@ -105,7 +108,7 @@ static inline __attribute__((always_inline)) void fm_langevin_chis(
                 lx = ls[q][at[q]];
             else
                 fm_langevin(x[q], &lx, &dl);
-            out[g + q] = 3.0 * chi0 * lx / h[q];
+            out[g + q] = 3.0 * c0[q] * lx / h[q];
         }
     }
 }
@@ -114,7 +117,13 @@ static inline __attribute__((always_inline)) void fm_langevin_chis(
 void fm_susceptibilities(const double *b, int n, double chi0, double sat_t, double demag_c,
                          double *out)
 {
-    fm_langevin_chis(b, n, chi0, sat_t, demag_c, out);
+    double c0[n], st[n], dc[n];
+    for (int a = 0; a < n; a++) {
+        c0[a] = chi0;
+        st[a] = sat_t;
+        dc[a] = demag_c;
+    }
+    fm_langevin_chis(b, n, c0, st, dc, out);
 }
 
 /* fastfield.lagrange4 */
@@ -319,31 +328,42 @@ static int fm_field(const fm_world *w, double x, double y, double *bj)
     return 0;
 }
 
-/* FastDipoleForce.forces' fields and ForceLaw.law of each of n points (mid-step x px, y py,
- * z = 0) with ferrofluid volume vol: force f (N), field b (T) and secant susceptibility chi;
- * FM_AT_MAGNET (nothing written) when a point sits on a magnet's centre. Every point's field
- * first (as forces does), then their Langevin susceptibilities side by side
- * (fm_langevin_chis), then each law. */
-static int fm_force(const fm_world *w, int n, const double *px, const double *py,
-                    const double *vol, double (*f)[3], double (*b)[3], double *chi)
+/* FastDipoleForce.forces' fields at n points (mid-step x px, y py, z = 0) into bj;
+ * FM_AT_MAGNET when one sits on a magnet's centre. */
+static int fm_fields(const fm_world *w, int n, const double *px, const double *py,
+                     double (*bj)[9])
 {
-    double bj[n][9], bm[n];
     for (int a = 0; a < n; a++)
         if (fm_field(w, px[a], py[a], bj[a]))
             return FM_AT_MAGNET;
-    if (w->langevin) {
-        for (int a = 0; a < n; a++) {
-            const double *q = bj[a];
-            bm[a] = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
-        }
-        fm_langevin_chis(bm, n, w->chi0, w->sat_t, w->demag_c, chi);
-    } else {
-        for (int a = 0; a < n; a++)
-            chi[a] = w->chi_eff;
+    return 0;
+}
+
+/* The law's inputs of a Langevin world's n fields (one lane each: fm_langevin_chis): |B|
+ * and the marble law's chi0, mu0 Ms and 3 chi0 N. */
+static void fm_lanes(const fm_world *w, int n, double (*bj)[9], double *bm, double *c0,
+                     double *st, double *dc)
+{
+    for (int a = 0; a < n; a++) {
+        const double *q = bj[a];
+        bm[a] = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+        c0[a] = w->chi0;
+        st[a] = w->sat_t;
+        dc[a] = w->demag_c;
     }
-    for (int a = 0; a < n; a++) { /* ForceLaw.law */
+}
+
+/* ForceLaw.law of each of n points with ferrofluid volume vol and susceptibility chi (its
+ * Langevin one, or chi_eff when the world's law is linear: chi NULL): force f (N), field b (T),
+ * chi written back. */
+static void fm_laws(const fm_world *w, int n, double (*bj)[9], const double *vol, double *chi,
+                    double (*f)[3], double (*b)[3])
+{
+    for (int a = 0; a < n; a++) {
         const double *q = bj[a];
         double bx = q[0], by = q[1], bz = q[2];
+        if (!w->langevin)
+            chi[a] = w->chi_eff;
         double s = chi[a] * vol[a] / w->mu0;
         f[a][0] = s * (bx * q[3] + by * q[4] + bz * q[5]);
         f[a][1] = s * (bx * q[4] + by * q[6] + bz * q[7]);
@@ -352,5 +372,23 @@ static int fm_force(const fm_world *w, int n, const double *px, const double *py
         b[a][1] = by;
         b[a][2] = bz;
     }
+}
+
+/* FastDipoleForce.forces' fields and ForceLaw.law of each of n points: force f (N), field b
+ * (T) and secant susceptibility chi; FM_AT_MAGNET (nothing written) when a point sits on a
+ * magnet's centre. Every point's field first (as forces does), then their Langevin
+ * susceptibilities side by side (fm_langevin_chis), then each law. */
+static int fm_force(const fm_world *w, int n, const double *px, const double *py,
+                    const double *vol, double (*f)[3], double (*b)[3], double *chi)
+{
+    double bj[n][9];
+    if (fm_fields(w, n, px, py, bj))
+        return FM_AT_MAGNET;
+    if (w->langevin) {
+        double bm[n], c0[n], st[n], dc[n];
+        fm_lanes(w, n, bj, bm, c0, st, dc);
+        fm_langevin_chis(bm, n, c0, st, dc, chi);
+    }
+    fm_laws(w, n, bj, vol, chi, f, b);
     return 0;
 }
