@@ -20,7 +20,7 @@ from setuptools import Extension, setup
 WORLD = Path(__file__).resolve().parent / "sandbox" / "world"
 SOURCES = [WORLD / "kernel.c", *(WORLD / "forces" / f"{n}.c" for n in
                                 ("magnetic", "pair_induced", "capillary")), WORLD / "lockstep.c",
-           WORLD / "engine_skip.c", WORLD / "needle.c"]
+           WORLD / "engine_skip.c", WORLD / "needle.c", WORLD / "batch.c"]
 
 
 def source_hash() -> str:

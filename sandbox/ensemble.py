@@ -152,7 +152,7 @@ from sandbox.errors import ConfigError
 from sandbox.magnetics.actuation import REASONS, Setup1Map, Setup2Map, Setup3Map, TwoMarbleMap
 from sandbox.magnetics.plant_io import ActuationResult, ActuatorCommand
 from sandbox.params import Params
-from sandbox.world.actuators import clip_current_a
+from sandbox.world.actuators import clip_current_a, energy_total_j
 from sandbox.world.camera import CameraModel, Exposures, draw_rows, measured_m
 from sandbox.world.forces import members as forces_members
 
@@ -1086,13 +1086,15 @@ class Ensemble:
 
 
 def _run_many(lib: Any, ffi: Any, ws: Sequence[Any], dt_s: float,
-              steps: Sequence[int]) -> list[int]:
+              steps: Sequence[int], view: Any = None) -> list[int]:
     """``fm_run_many``: world ``ws[j]`` up to ``steps[j]`` whole steps of ``dt_s`` (s) in one
-    kernel call; each world's ``fm_run`` result (steps taken << 8 | flags)."""
+    kernel call; each world's ``fm_run`` result (steps taken << 8 | flags). ``view``: the
+    worlds' ``fm_world *[]`` if made already (:meth:`WorldBatch.view`)."""
     m = len(ws)
     out = ffi.new("int[]", m)
-    lib.fm_run_many(ffi.new("fm_world *[]", [w.backend.kw for w in ws]), m, dt_s,
-                    ffi.new("int[]", list(steps)), out)
+    if view is None:
+        view = ffi.new("fm_world *[]", [w.backend.kw for w in ws])
+    lib.fm_run_many(view, m, dt_s, ffi.new("int[]", list(steps)), out)
     return ffi.unpack(out, m)
 
 
@@ -1108,7 +1110,7 @@ def _after_run(w: Any, r: int) -> None:
 DEFER_FRAMES = True
 
 
-def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
+def _after_runs(ws: Sequence[Any], res: Sequence[int], xy: Any = None) -> list[int]:
     """The Python side of worlds ``ws`` after their kernel runs' results ``res`` (steps taken
     << 8 | flags), in one pass over the worlds: for a world whose run raised no flag,
     :meth:`Stepper.after_kernel_run`'s clock and its marbles' frames (``capture_due``'s and
@@ -1121,8 +1123,12 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
     :class:`~sandbox.world.camera.Exposures` instead of a Frame: its noise drawn now from
     its own generator, as ``CameraModel.expose`` draws it, into the row; the Frame made
     when its frames are read (``CameraModel.frames``), the batched measurement reading
-    the rows as they are (:func:`_frames_xy`)."""
+    the rows as they are (:func:`_frames_xy`). ``xy``: the worlds' marbles' true x and y
+    and their count a world ``n``: ``(x, y, n)``, lists world after world, as the kernel's
+    structs hold them (:meth:`WorldBatch.marbles`: the values ``m.s.x``, ``m.s.y`` give);
+    None: each marble's own read."""
     rest = []
+    xs, ys, xn = xy if xy is not None else ((), (), -1)
     ex: Exposures | None = None
     defer = DEFER_FRAMES
     for j, (w, r) in enumerate(zip(ws, res, strict=True)):
@@ -1154,7 +1160,15 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int]) -> list[int]:
                     if sig > 0.0:  # its draws after the pass, in the order of the worlds
                         noisy.append(cam)
                         noisy_rows.append(row)
-                    if nm == 1:
+                    if nm == xn == 1:  # (the structs read in one call)
+                        add_ids((ms[0].id,))
+                        add_x(xs[j])
+                        add_y(ys[j])
+                    elif nm == xn:
+                        add_ids(tuple([m.id for m in ms]))
+                        ex.xt += xs[j * nm:(j + 1) * nm]
+                        ex.yt += ys[j * nm:(j + 1) * nm]
+                    elif nm == 1:
                         m0 = ms[0]
                         s = m0.s
                         add_ids((m0.id,))
@@ -2474,6 +2488,54 @@ class WorldBatch(Ensemble):
 
     def __init__(self, worlds: Sequence[Any]):  # no scenario: only the worlds are stepped
         self.worlds = list(worlds)
+        # (the worlds, their fm_world *[], their Actuators) of the last view: kept while
+        # the same worlds are asked for (a vector env's every step, between its resets)
+        self._view: tuple[list[Any], Any, list[Any]] | None = None
+
+    def view(self, sel: list[Any]) -> Any:
+        """The compiled kernel's ``fm_world *[]`` of worlds ``sel`` (for one call over them:
+        ``fm_run_many``, :meth:`marbles`, :meth:`energies`, :meth:`command_currents`),
+        made once while ``sel`` are the same worlds; None where a world has no kernel."""
+        v = self._view
+        if v is not None and v[0] == sel:  # (the same objects: list equality by identity first)
+            return v[1]
+        if not sel or any(w.backend.lib is None for w in sel):
+            return None
+        from sandbox.world.kernel import ffi
+
+        kws = ffi.new("fm_world *[]", [w.backend.kw for w in sel])
+        self._view = (list(sel), kws, [w.actuators for w in sel])
+        return kws
+
+    def _sel(self, idx: Sequence[int]) -> list[Any]:
+        ws = self.worlds
+        return ws if len(idx) == len(ws) else [ws[i] for i in idx]
+
+    def marbles(self, idx: Sequence[int], n: int) -> np.ndarray | None:
+        """Members ``idx``' marbles' x, y, vx, vy and radius (m, m/s) as their structs hold
+        them (``m.s.x``, ...: the same doubles), ``(len(idx) * n, 5)`` world after world, in
+        one kernel call; None without the kernel or where a world has not ``n`` marbles."""
+        sel = self._sel(idx)
+        kws = self.view(sel)
+        if kws is None:
+            return None
+        out = np.empty((len(sel) * n, 5))
+        if sel[0].backend.lib.fm_batch_marbles(kws, len(sel), n, _dptr(out)) != 0:
+            return None
+        return out
+
+    def energies(self, idx: Sequence[int]) -> np.ndarray:
+        """Members ``idx``' actuators' energies so far (J, (len(idx),)): each one's
+        :meth:`Actuators.total_energy_j`, its parts read from the structs in one kernel call
+        where there is one (summed by the same :func:`energy_total_j`)."""
+        sel = self._sel(idx)
+        kws = self.view(sel)
+        if kws is not None:
+            n_mag = sel[0].actuators.n_magnets
+            parts = np.empty((len(sel), 1 + n_mag))
+            if sel[0].backend.lib.fm_batch_energies(kws, len(sel), n_mag, _dptr(parts)) == 0:
+                return energy_total_j(parts[:, 0], parts[:, 1:].T)
+        return np.array([w.actuators.total_energy_j() for w in sel], float)
 
     def advance(self, idx: Sequence[int], t_s: Sequence[float]) -> dict[int, str]:
         """World ``idx[j]`` to plant time ``t_s[j]`` (s), for every j.
@@ -2507,8 +2569,7 @@ class WorldBatch(Ensemble):
         its own :meth:`World.advance_to`, as a world alone does. Returns
         None, having done nothing, when the members cannot go so (then :meth:`advance`);
         else ``{member: one-line error}``."""
-        ws = self.worlds
-        sel = [ws[i] for i in idx]
+        sel = self._sel(idx)
         w0 = sel[0]
         st0 = w0.stepper
         dt = w0.dt_s
@@ -2528,8 +2589,16 @@ class WorldBatch(Ensemble):
         from sandbox.world.kernel import ffi
 
         errors: dict[int, str] = {}
-        res = _run_many(w0.backend.lib, ffi, sel, dt, [k] * len(sel))
-        for j in _after_runs(sel, res):  # the worlds not done in its one pass
+        lib = w0.backend.lib
+        view = self.view(sel)
+        res = _run_many(lib, ffi, sel, dt, [k] * len(sel), view)
+        xy = None
+        if view is not None:  # the marbles' true x, y for the frames, in one call
+            nm = len(w0.bodies.marbles)
+            pos = np.empty((len(sel) * nm, 5))
+            if lib.fm_batch_marbles(view, len(sel), nm, _dptr(pos)) == 0:
+                xy = (pos[:, 0].tolist(), pos[:, 1].tolist(), nm)
+        for j in _after_runs(sel, res, xy):  # the worlds not done in its one pass
             i, w, r = idx[j], sel[j], res[j]
             try:
                 w.stepper.after_kernel_run(r)
@@ -2548,15 +2617,22 @@ class WorldBatch(Ensemble):
         having done nothing, when a value is not finite, a member's driver has a DAC or its
         drive shapes the angles, or a row is not one angle a magnet (then each member's own
         ``apply``, which says why or shapes them)."""
-        acts = [self.worlds[i].actuators for i in idx]
-        if not np.isfinite(current_a).all() or any(a.dac_lsb_a > 0.0 for a in acts):
+        sel = self._sel(idx)
+        kws = self.view(sel)
+        acts = [w.actuators for w in sel] if kws is None else self._view[2]  # type: ignore[index]
+        if not np.isfinite(current_a).all() or max([a.dac_lsb_a for a in acts]) > 0.0:
             return False
         if angles_deg is not None and (
                 not np.isfinite(angles_deg).all()
                 or any(a.shapes_angles or a.n_magnets != angles_deg.shape[1] for a in acts)):
             return False
         lim = np.array([a.max_current_a for a in acts], float)
-        cur = clip_current_a(current_a, lim).tolist()
+        cur_a = clip_current_a(current_a, lim)
+        if angles_deg is None and kws is not None:  # the structs' set-points in one call
+            cur_a = np.ascontiguousarray(cur_a, float)
+            sel[0].backend.lib.fm_batch_command(kws, len(sel), _dptr(cur_a))
+            return True
+        cur = cur_a.tolist()
         if angles_deg is None:
             for a, c in zip(acts, cur, strict=True):
                 a.struct.commanded = c
@@ -2574,6 +2650,14 @@ class WorldBatch(Ensemble):
         and False, or with ``fallback`` None: then the caller measures each world itself)."""
         ws = self.worlds
         return measure_frames([ws[i] for i in idx], n_marbles, fallback)
+
+
+def _dptr(a: np.ndarray) -> Any:
+    """A C-contiguous float64 array's data as the kernel's ``double *`` (numpy's buffer:
+    ``ndarray.ctypes`` costs about 5 us a call)."""
+    from sandbox.world.kernel import ffi
+
+    return ffi.from_buffer("double *", a)
 
 
 def measure_frames(worlds: Sequence[Any], n: int, fallback: bool = False

@@ -949,12 +949,23 @@ def info_row(info: dict[str, Any], i: int) -> dict[str, Any]:
 
 _TRUE_STATE = ("t_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "volume_m3", "radius_m",
                "needle_volume_m3")
+_TRUE_MASKS = tuple("_" + k for k in _TRUE_STATE)  # the vector form's masks' keys
 
 
-def _true_columns(worlds: Sequence[Any]) -> tuple[list[float], np.ndarray, list[float]]:
+def _true_columns(worlds: Sequence[Any], structs: np.ndarray | None = None
+                  ) -> tuple[list[float], np.ndarray, list[float]]:
     """The worlds' times, their marbles' x, y, vx, vy, volume, radius as a (6, N * marbles)
     array (fresh, each row contiguous: world after world) and their needles' volumes, read
-    in one pass."""
+    in one pass; ``structs``: the marbles' x, y, vx, vy, radius as their structs hold them,
+    ``(N * marbles, 5)`` (:meth:`sandbox.ensemble.WorldBatch.marbles`, one kernel call),
+    so that only the volumes, times and needles are read here."""
+    if structs is not None:
+        a = np.empty((6, len(structs)))
+        a[:4] = structs[:, :4].T
+        a[4] = [m.volume for w in worlds for m in w.bodies.marbles]
+        a[5] = structs[:, 4]
+        return ([w.stepper.t for w in worlds], a,  # World.t_s
+                [w.needle.volume_m3 for w in worlds])  # World.needle_volume_m3
     vals: list[float] = []
     ts: list[float] = []
     needle: list[float] = []
@@ -968,16 +979,18 @@ def _true_columns(worlds: Sequence[Any]) -> tuple[list[float], np.ndarray, list[
     return ts, np.array(vals, float).reshape(-1, 6).T.copy(), needle
 
 
-def true_states(worlds: Sequence[Any]) -> dict[str, Any]:
+def true_states(worlds: Sequence[Any], structs: np.ndarray | None = None) -> dict[str, Any]:
     """The worlds' ``{k: world.state()[k] for k in _TRUE_STATE}`` in the vector form (each
     key an array over the worlds, ``_key`` its mask); one world's is :func:`true_state`.
-    The worlds have the same number of marbles."""
-    ts, a, needle = _true_columns(worlds)
+    The worlds have the same number of marbles (``structs``: :func:`_true_columns`')."""
+    ts, a, needle = _true_columns(worlds, structs)
     n = len(worlds)
     out: dict[str, Any] = {}
-    for key, v in zip(_TRUE_STATE, (np.array(ts, float), *(r.reshape(n, -1) for r in a),
-                                    np.array(needle, float)), strict=True):
-        out[key], out["_" + key] = v, np.ones(n, np.bool_)
+    ones = np.ones(n, np.bool_)
+    for key, mask, v in zip(_TRUE_STATE, _TRUE_MASKS,
+                            (np.array(ts, float), *a.reshape(6, n, -1), np.array(needle, float)),
+                            strict=True):
+        out[key], out[mask] = v, ones.copy()
     return out
 
 

@@ -192,6 +192,7 @@ class MarbleVectorEnv(VectorEnv):
         self._ev_l: list[Any] = [[] for _ in range(num_envs)]
         self._oc_l: list[Any] = [()] * num_envs
         self._lazy = np.zeros(num_envs, bool)  # the member's own attributes behind these
+        self._every = list(range(num_envs))
         self.closed = False
 
     @property
@@ -283,15 +284,18 @@ class MarbleVectorEnv(VectorEnv):
             i = resetting.index(True)
             raise gym.error.ResetNeeded(f"sub-environment {i}'s episode has ended: reset it "
                                         "(reset(options={'reset_mask': mask}))")
-        live = ~self._autoreset
-        stopped = live & self._donev  # ended by an exception in an earlier step
-        if stopped.any():  # (before anyone acts)
-            i = int(np.flatnonzero(stopped)[0])
-            raise gym.error.ResetNeeded(f"sub-environment {i} stopped on an error: "
-                                        "call reset()")
-        # members with a valid frame take the batched path; the others their own step
-        fast = np.flatnonzero(live & self._validv).tolist()
-        alone = np.flatnonzero(live & ~self._validv).tolist()
+        if self._validv.all() and not (self._autoreset.any() or self._donev.any()):
+            fast, alone = self._every, []  # the usual step: every copy batched
+        else:
+            live = ~self._autoreset
+            stopped = live & self._donev  # ended by an exception in an earlier step
+            if stopped.any():  # (before anyone acts)
+                i = int(np.flatnonzero(stopped)[0])
+                raise gym.error.ResetNeeded(f"sub-environment {i} stopped on an error: "
+                                            "call reset()")
+            # members with a valid frame take the batched path; the others their own step
+            fast = np.flatnonzero(live & self._validv).tolist()
+            alone = np.flatnonzero(live & ~self._validv).tolist()
         outs: list[Any] = [None] * n
         for i in alone:
             self._sync(i)
@@ -442,10 +446,10 @@ class MarbleVectorEnv(VectorEnv):
             events = [e._events for e in sub]
         rows_a, rows = self._rows(t_rel, sub)
         # reward, ends (the single env's step_outcome on the members' arrays)
-        ts = true_states(worlds)
+        ts = true_states(worlds, self._batch.marbles(idx, envs[0].n_marbles))
         xc = ts["x_m"][:, envs[0].controlled]
         # SimBackend.energy_j's value (the vector env is the simulated pool's), no dicts
-        e_now = np.array([w.actuators.total_energy_j() for w in worlds], float)
+        e_now = self._batch.energies(idx)
         d_e = e_now - self._e0v[ix]
         self._e0v[ix] = e_now
         captured = (np.array([bool(ev) and any(v["kind"] == "captured" for v in ev)
@@ -632,7 +636,8 @@ class MarbleVectorEnv(VectorEnv):
         obs, oc = self._encode(t_rel, x, rows_a, self._la[ix].copy())
         assert obs is not None  # the state observation (checked above)
         self._observed(idx, ix, t_rel, x_all, valid, rows, raws, events, oc)
-        info = {"true_state": true_states(worlds), "_true_state": np.ones(m, np.bool_)}
+        info = {"true_state": true_states(worlds, self._batch.marbles(idx, envs[0].n_marbles)),
+                "_true_state": np.ones(m, np.bool_)}
         info.update(tick_infos(m, t_rel, x_all, rows_a[:, :, 0], valid, self._skipv[ix], oc,
                                [[] for _ in sub]))
         return obs, info
@@ -769,16 +774,17 @@ class MarbleVectorEnv(VectorEnv):
         stacked = self._map_cache[key]
         if stacked is None:
             return None
+        ix: Any = slice(None) if len(fast) == self.num_envs else fast  # (every copy: views)
         if type(stacked) is TwoMarbleMap:
             # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits);
             # solve_paper's command_batch on (2 N,) entries, member i's marbles at 2i, 2i+1
-            f = (acts[fast] * self._scale[fast]).reshape(-1)  # the same products
-            x = self._xv[fast].reshape(-1)
+            f = (acts[ix] * self._scale[ix]).reshape(-1)  # the same products
+            x = self._xv[ix].reshape(-1).copy()
             cur, ang, sat, _force, _code = stacked.command_batch(f, x)
             return np.asarray(cur, float), ang, sat
         # a * force_scale_n as MarbleEnv._act makes it, member by member (same bits)
-        f = acts[fast, 0] * self._scale[fast, 0]
-        cur, sat, _force, _code = stacked.command_many(f, self._xv[fast, 0])
+        f = acts[ix, 0] * self._scale[ix, 0]
+        cur, sat, _force, _code = stacked.command_many(f, self._xv[ix, 0].copy())
         return cur, None, sat
 
 

@@ -64,6 +64,15 @@ def _struct_field(name: str, doc: str, settable: bool = False) -> property:
     return property(get, put if settable else None, doc=doc)
 
 
+def energy_total_j(e_coil, e_mag):
+    """The actuators' total energy (J): 0, plus the coil's ``e_coil``, plus each magnet's
+    ``e_mag[k]`` in order; floats, or arrays over worlds (``e_mag`` rows of ``(N,)``: the
+    batched vector env's, :meth:`sandbox.ensemble.WorldBatch.energies`), the same bits."""
+    t = 0 + e_coil
+    for e in e_mag:
+        t = t + e
+    return t
+
 
 def clip_current_a(current_a, max_current_a):
     """The coil set-point(s) the actuator takes: ``current_a`` (A) clipped to
@@ -421,10 +430,7 @@ class Actuators:
         """Energy used so far by all actuators in J: the coil's, then each magnet's, summed
         in that order from 0 (``energy_j()["total"]``; the batched vector env reads it a tick
         for every copy, without the dict)."""
-        t = 0 + self.struct.e_coil
-        for k in range(self.n_magnets):
-            t += self._e_mag[k]
-        return t
+        return energy_total_j(self.struct.e_coil, self._e_mag[0:self.n_magnets])
 
     def snapshot(self) -> dict[str, Any]:
         """State as plain values (see :meth:`restore`)."""

@@ -459,6 +459,9 @@ void fm_normal_rows(fm_normal_fill_fn fill, const uintptr_t *bitgens, const int 
 /* Issue 15: the lean closed loop of an ensemble (fm_lockstep_run), in its own file. */
 #include "lockstep.c"
 
+/* Issue 25: many worlds' structs read and written in one call (the batched vector env). */
+#include "batch.c"
+
 /* Issue 25: the hash of these sources, compiled in by the package's build (setup.py) so
  * that kernel.py takes a prebuilt library only when it is built from its own sources. */
 #ifndef FM_SOURCE_HASH

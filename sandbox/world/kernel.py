@@ -47,6 +47,8 @@ SKIP_SOURCE = SOURCE.with_name("engine_skip.c")  # the engine step's skip (issue
 FORCE_SOURCES += (SKIP_SOURCE,)
 NEEDLE_SOURCE = SOURCE.with_name("needle.c")  # the needle's step (issue 25)
 FORCE_SOURCES += (NEEDLE_SOURCE,)
+BATCH_SOURCE = SOURCE.with_name("batch.c")  # many worlds' structs in one call (issue 25)
+FORCE_SOURCES += (BATCH_SOURCE,)
 
 
 def _cdef_block(src: str) -> str:
@@ -75,6 +77,9 @@ const char *fm_source_hash(void);
 typedef void (*fm_normal_fill_fn)(void *bitgen, intptr_t cnt, double *out);
 void fm_normal_rows(fm_normal_fill_fn fill, const uintptr_t *bitgens, const int *rows, int m,
                     intptr_t cnt, double *out);
+int fm_batch_marbles(fm_world *const *ws, int m, int nm, double *out);
+int fm_batch_energies(fm_world *const *ws, int m, int n_mag, double *out);
+void fm_batch_command(fm_world *const *ws, int m, const double *current_a);
 double fm_susceptibility(double b, double chi0, double sat_t, double demag_c);
 void fm_skip_integrate(const fm_skip *k, void *body, void *circle, fm_cp_vect g, double damping,
                        double dt);

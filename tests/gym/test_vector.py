@@ -217,12 +217,13 @@ def test_an_error_mid_step_stops_the_half_stepped_members_until_reset():
     def boom(*a, **k):
         raise RuntimeError("boom")
 
-    v.envs[1]._plant.actuators.total_energy_j = boom  # after the physics, before any end
+    v._batch.energies = boom  # the energies' read: after the physics, before any end
     with pytest.raises(RuntimeError, match="boom"):
         v.step(np.zeros((3, 1)))
     assert [e._done for e in v.envs] == [True, True, True]  # the batch acted, none finished
     with pytest.raises(gym.error.ResetNeeded, match="sub-environment 0"):
         v.step(np.zeros((3, 1)))
+    del v._batch.energies
     obs, _ = v.reset(seed=0)  # new worlds
     v.step(np.zeros((3, 1)))
     v.close()

@@ -281,8 +281,8 @@ def test_two_marble_worlds_stepped_together_are_each_world_alone():
     runs = []
     orig = ens._after_runs
 
-    def spy(ws, res):
-        rest = orig(ws, res)
+    def spy(ws, res, xy=None):
+        rest = orig(ws, res, xy)
         runs.append((len(ws), len(rest)))
         return rest
 
