@@ -301,3 +301,54 @@ def test_two_marble_worlds_stepped_together_are_each_world_alone():
         ens._after_runs = orig
     assert (3, 0) in runs  # worlds of two marbles done in _after_runs' one pass
     assert all(len(w.bodies.marbles) == 2 for w in together)
+
+
+@pytest.mark.parametrize("scenario", ["setup3", "two-marbles"])
+def test_the_worlds_structs_read_in_one_call_are_each_worlds_own_reads(monkeypatch, scenario):
+    """WorldBatch.marbles, energies and command_currents (batch.c: the structs of every world
+    in one kernel call, the vector env's step) are each world's own reads and writes bit for
+    bit: the marbles' x, y, vx, vy, radius, Actuators.total_energy_j (magnets' energies in it:
+    Setup 3 and two-marbles turn theirs), and the clipped coil set-point; a world of another
+    marble count, or a world without the compiled kernel, takes each world's own read."""
+    from sandbox.ensemble import WorldBatch
+    from sandbox.gym.env import true_states
+    from sandbox.magnetics.plant_io import ActuatorCommand
+    from sandbox.params import override
+    from sandbox.tasks import get
+
+    sc = get(scenario)
+    ws = [sc.make_world(override(sc.default_params(), {"sim.seed": s})) for s in (1, 2, 3)]
+    if ws[0].backend.lib is None:
+        pytest.skip("no compiled kernel")
+    b = WorldBatch(ws)
+    nm, na = len(ws[0].bodies.marbles), ws[0].actuators.n_magnets
+    for k in range(1, 9):
+        for j, w in enumerate(ws):
+            ang = tuple(30.0 + 7.0 * k + j if i == 0 else 60.0 for i in range(na))
+            w.apply(ActuatorCommand(0.2 * (j + 1) * (-1) ** k, ang))
+            w.advance_to(k / 30.0)
+        pos = b.marbles([0, 1, 2], nm)
+        assert pos is not None
+        own = [(m.s.x, m.s.y, m.s.vx, m.s.vy, m.s.radius) for w in ws for m in w.bodies.marbles]
+        assert pos.tobytes() == np.array(own, float).tobytes()
+        ts1, ts2 = true_states(ws, pos), true_states(ws)
+        assert ts1.keys() == ts2.keys()
+        assert all(np.asarray(ts1[key]).tobytes() == np.asarray(ts2[key]).tobytes()
+                   for key in ts1)
+        e = b.energies([0, 1, 2])
+        assert e.tobytes() == np.array([w.actuators.total_energy_j() for w in ws]).tobytes()
+        assert b.marbles([0, 1, 2], nm + 1) is None  # not that many marbles: each its own
+    assert all(e > 0.0)
+    cur = np.array([0.5, -1e3, 1e3])  # clipped to each coil's limit, as Actuators.command
+    assert b.command_currents([0, 1, 2], cur)
+    for w, c in zip(ws, cur.tolist(), strict=True):
+        a = w.actuators
+        assert a.commanded_current_a == min(max(c, -a.max_current_a), a.max_current_a)
+    before = ws[1].actuators.commanded_current_a
+    assert b.command_currents([2, 0], np.array([0.25, -0.125]))  # a subset, in its order
+    assert [w.actuators.commanded_current_a for w in ws] == [-0.125, before, 0.25]
+    monkeypatch.setenv("FM_SANDBOX_KERNEL", "python")
+    py = WorldBatch([sc.make_world(sc.default_params())])
+    assert py.worlds[0].backend.lib is None
+    assert py.marbles([0], nm) is None
+    assert py.energies([0]).tolist() == [py.worlds[0].actuators.total_energy_j()]
