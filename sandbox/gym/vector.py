@@ -37,11 +37,15 @@ the vector env's arrays over copies; a member's own attributes are written from 
 when it steps or resets alone or is read (``envs``: :meth:`MarbleVectorEnv._sync`, and read
 back after, ``_pull``), so a read member is its single env's, bit for bit.
 
-Per member still (plain Python a member, no numpy on it): the ``apply`` of maps other than
-Setup 1's (two-marbles' angles), the reads of the actuators' energy, the true state and the
-events, each world's clock and camera frame after the kernel run (the ensemble's), and each
-reset's plant (``MarbleEnv._begin``: the world renewed to its start, bit for bit a fresh
-one, :func:`sandbox.world.snapshot.renew`; else a fresh world). A reset of every copy, and
+The worlds' kernel structs are read and written in one compiled call each (the marbles'
+true state, the actuators' energies, the coil set-points: :meth:`WorldBatch.marbles`,
+:meth:`~WorldBatch.energies`, :meth:`~WorldBatch.command_currents`; ``batch.c``), and worlds
+whose clocks were one take one new clock and their frames' rows at once. Per member still
+(plain Python a member, no numpy on it): the ``apply`` of maps other than Setup 1's
+(two-marbles' angles), the reads of the events, volumes and needles, each world's clock
+and camera fields written after the kernel run (the ensemble's), and each reset's plant
+(``MarbleEnv._begin``: the world renewed to its start, bit for bit a fresh one,
+:func:`sandbox.world.snapshot.renew`; else a fresh world). A reset of every copy, and
 the copies an autoreset resets on one step, take their first observations at once
 (:meth:`MarbleVectorEnv._first_many`: the step's measurement, encoding and info). A member
 whose step cannot be batched (no valid frame this tick: the hold / safe-command path) takes
