@@ -1,9 +1,17 @@
 """Opt-in real-rig tests: ``pytest --rig-port /dev/ttyACM0`` (skipped without it)."""
 
+import os
 import sys
 from pathlib import Path
 
 import pytest
+
+# Bytecode is written and read: the suite starts about a hundred Python processes (the CLI,
+# the emulated rig, workers), and with PYTHONDONTWRITEBYTECODE set (as some containers do)
+# each of them, and each xdist worker, compiled the whole package from source again (about
+# 0.3 s of CPU a process in a fresh clone). The children inherit the environment.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 
 # shared test helpers (tests/emulated_rig.py) import by name from every test folder
 sys.path.insert(0, str(Path(__file__).resolve().parent))
