@@ -27,7 +27,7 @@ typedef struct {
     /* columns (T, n); x_true, y_true (T, n, n_m); act_ang (T, n, n_mag) */
     double *x_true, *y_true, *act_cur, *act_ang;
     /* per member (n,) */
-    int *status;       /* 0 running, 1 at a magnet (ended), 2 no finite measurement (ended) */
+    int *status;       /* 0 running, 1 at a magnet (ended); others: Python's (ensemble._LS_*) */
     int *end_tick;     /* the tick a member ended at */
     int *cap_tick;     /* (n, n_m) the tick whose steps captured that marble, -1 */
     int *cap_step;     /* (n, n_m) steps of that tick up to and including the capturing one */
