@@ -1182,53 +1182,6 @@ def _after_runs(ws: Sequence[Any], res: Sequence[int], xy: Any = None) -> list[i
     return rest
 
 
-def _after_together(ws: Sequence[Any], r: int, xy: tuple[list[float], list[float], int],
-                    memo: dict[str, Any]) -> bool:
-    """:func:`_after_runs` of worlds whose clocks were one (:meth:`WorldBatch.
-    advance_together`'s key) and whose runs gave one result ``r`` without a flag, each on
-    the plain camera taking one frame of the pass (a row): their one new clock worked out
-    once (the same expressions, on the same values), the rows' lists made at once, each
-    world's clock, camera and queue then set; the draws by :func:`draw_rows` (``memo``: its
-    generators' addresses, the caller's). ``xy``: :func:`_after_runs`'. Returns False,
-    having done nothing, where a world is otherwise (then :func:`_after_runs`)."""
-    xs, ys, nm = xy
-    if not DEFER_FRAMES or r & 0xFF or nm < 1:
-        return False
-    w0 = ws[0]
-    st0 = w0.stepper
-    taken = r >> 8
-    n_since = st0.n_since + taken
-    t_w = st0.t_anchor + n_since * w0.dt_s
-    lim = t_w + st0.frame_tol
-    cams = [w.camera for w in ws]
-    ks = [c.next_index for c in cams]
-    fps = [c.fps for c in cams]
-    ms = [w.bodies.marbles for w in ws]
-    # each camera a plain one taking one frame now, not its first (capture_due's prefill)
-    if not (all([type(c) is CameraModel for c in cams])
-            and all([k > 0 and k / f <= lim < (k + 1) / f for k, f in zip(ks, fps, strict=True)])
-            and all([len(q) == nm for q in ms])):
-        return False
-    ex = Exposures(nm, len(ws))
-    ex.index = ks
-    ex.ids = ([(q[0].id,) for q in ms] if nm == 1
-              else [tuple([m.id for m in q]) for q in ms])
-    ex.xt, ex.yt = xs, ys
-    ex.sigma = sig = [c.noise_std_m for c in cams]
-    ex.pixel = [c.pixel_size_m for c in cams]
-    for j, (w, c, k, f) in enumerate(zip(ws, cams, ks, fps, strict=True)):
-        st = w.stepper
-        st.n_since = n_since
-        st.n_steps += taken
-        st.t = t_w
-        c.due_rows.append((ex, j))
-        c.next_index = k + 1
-        st.frame_t = (k + 1) / f
-    noisy = [j for j, v in enumerate(sig) if v > 0.0]  # their draws, in the worlds' order
-    draw_rows(ex, [cams[j] for j in noisy], noisy, w0.backend.lib, memo)
-    return True
-
-
 def _trajectory_groups(trajs: Sequence[Sequence[Any]]) -> tuple[list[Any], np.ndarray]:
     """The distinct ones of the members' trajectories ``trajs`` (member i's, one a marble) and
     each member's index into them: members whose trajectories are equal (a robust run, a sweep
@@ -2497,7 +2450,6 @@ class WorldBatch(Ensemble):
         # (the worlds, their fm_world *[], their Actuators) of the last view: kept while
         # the same worlds are asked for (a vector env's every step, between its resets)
         self._view: tuple[list[Any], Any, list[Any]] | None = None
-        self._draws: dict[str, Any] = {}  # draw_rows' memo (the generators' addresses)
 
     def view(self, sel: list[Any]) -> Any:
         """The compiled kernel's ``fm_world *[]`` of worlds ``sel`` (for one call over them:
@@ -2605,9 +2557,6 @@ class WorldBatch(Ensemble):
             pos = np.empty((len(sel) * nm, 5))
             if lib.fm_batch_marbles(view, len(sel), nm, _dptr(pos)) == 0:
                 xy = (pos[:, 0].tolist(), pos[:, 1].tolist(), nm)
-                if res.count(res[0]) == len(res) and _after_together(sel, res[0], xy,
-                                                                     self._draws):
-                    return errors  # (every world so: their one clock, one row each)
         for j in _after_runs(sel, res, xy):  # the worlds not done in its one pass
             i, w, r = idx[j], sel[j], res[j]
             try:

@@ -177,7 +177,7 @@ class Exposures:
 
 
 def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
-              lib: Any = None, memo: dict[str, Any] | None = None) -> None:
+              lib: Any = None) -> None:
     """The noise of row ``rows[k]`` of ``ex``, camera ``cams[k]``'s, in order: what its
     :meth:`CameraModel.expose` draws (``2 n`` standard normals from its generator), in
     place in ``ex.draws``. A numpy Generator's through numpy's own
@@ -185,26 +185,13 @@ def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
     ``Generator.standard_normal`` calls: the same numbers and generator state, without
     its Python call; numpy's documented cffi route), every row in one call of the compiled
     kernel ``lib`` (``fm_normal_rows``); without the kernel, or a camera whose generator
-    is not a numpy Generator (the ensemble's block of draws), by its ``standard_normal``.
-    ``memo``: a dict the caller keeps between calls (the batched vector env's), in which the
-    bit generators' addresses are kept while the cameras' generators and rows are the same."""
+    is not a numpy Generator (the ensemble's block of draws), by its ``standard_normal``."""
     if not cams:
         return
     n2 = 2 * ex.n
     d = ex.draws
     fill = _normal_fill()
     gen = np.random.Generator
-    if memo is not None and lib is not None and fill is not None:
-        rngs = [cam.rng for cam in cams]
-        got = memo.get("rows")
-        if got is None or got[0] != rngs or got[1] != rows:  # (identity: a Generator's ==)
-            got = None
-            if all(type(rng) is gen for rng in rngs):
-                got = memo["rows"] = (rngs, list(rows), np.array(
-                    [cam.bitgen_address() for cam in cams], np.uintp), np.array(rows, np.intc))
-        if got is not None:
-            _fill_rows(lib, fill, got[2], got[3], n2, d)
-            return
     addrs: list[int] = []
     at: list[int] = []
     for cam, j in zip(cams, rows, strict=True):
@@ -214,20 +201,13 @@ def draw_rows(ex: Exposures, cams: Sequence[CameraModel], rows: Sequence[int],
             continue
         addrs.append(cam.bitgen_address())
         at.append(j)
-    if addrs:
-        _fill_rows(lib, fill, np.array(addrs, np.uintp), np.array(at, np.intc), n2, d)
+    if addrs:  # numpy's buffers as the pointers (``ndarray.ctypes`` costs about 5 us a call)
+        from sandbox.world.kernel import ffi as kffi
 
-
-def _fill_rows(lib: Any, fill: Any, addrs: np.ndarray, rows: np.ndarray, n2: int,
-               d: np.ndarray) -> None:
-    """``fm_normal_rows``: ``n2`` draws from bit generator ``addrs[k]`` into row ``rows[k]``
-    of ``d``, for every k, in one kernel call (numpy's buffers as the pointers:
-    ``ndarray.ctypes`` costs about 5 us a call)."""
-    from sandbox.world.kernel import ffi as kffi
-
-    lib.fm_normal_rows(kffi.cast("fm_normal_fill_fn", fill[2]),
-                       kffi.from_buffer("uintptr_t[]", addrs), kffi.from_buffer("int[]", rows),
-                       len(addrs), n2, kffi.from_buffer("double[]", d))
+        lib.fm_normal_rows(kffi.cast("fm_normal_fill_fn", fill[2]),
+                           kffi.from_buffer("uintptr_t[]", np.array(addrs, np.uintp)),
+                           kffi.from_buffer("int[]", np.array(at, np.intc)), len(addrs), n2,
+                           kffi.from_buffer("double[]", d))
 
 
 #: (ffi, numpy's random_standard_normal_fill, its address); None: not there; False: not read

@@ -253,10 +253,8 @@ def test_the_total_energy_the_vector_env_reads_is_energy_js_total():
     assert e["coil"] > 0.0
 
 
-@pytest.mark.parametrize("one_clock", [True, False])
-def test_two_marble_worlds_stepped_together_are_each_world_alone(monkeypatch, one_clock):
+def test_two_marble_worlds_stepped_together_are_each_world_alone():
     """WorldBatch.advance_together's bookkeeping after the one kernel call (the ensemble's
-    _after_together, their one clock and rows made at once, or with ``one_clock`` off its
     _after_runs, several marbles a world: their clocks and camera frames, not each world's
     Stepper.after_kernel_run) leaves every world as World.advance_to alone does: the same
     clock, frames (ids, times, true positions, noise draws) and generator state."""
@@ -289,14 +287,6 @@ def test_two_marble_worlds_stepped_together_are_each_world_alone(monkeypatch, on
         return rest
 
     ens._after_runs = spy
-    ones = []
-    orig_one = ens._after_together
-
-    def spy_one(*a):
-        ones.append(orig_one(*a))
-        return ones[-1]
-
-    monkeypatch.setattr(ens, "_after_together", spy_one if one_clock else lambda *a: False)
     try:
         for k in range(1, 40):
             cmd = ActuatorCommand(0.4 * np.sin(k / 5.0), (30.0 + k, 60.0 - k))
@@ -309,10 +299,7 @@ def test_two_marble_worlds_stepped_together_are_each_world_alone(monkeypatch, on
             assert [state(w) for w in together] == [state(w) for w in alone]
     finally:
         ens._after_runs = orig
-    if one_clock:  # their one clock and rows, most ticks (not the first frame's)
-        assert ones.count(True) >= 30
-    else:
-        assert (3, 0) in runs  # worlds of two marbles done in _after_runs' one pass
+    assert (3, 0) in runs  # worlds of two marbles done in _after_runs' one pass
     assert all(len(w.bodies.marbles) == 2 for w in together)
 
 
